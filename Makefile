@@ -1,0 +1,27 @@
+# SEA force-control stack. Every target that runs code first runs `setup`
+# (idempotent, stamp-based: a no-change `make setup` takes about a second).
+.PHONY: setup demo test table3 bench clean distclean
+
+setup:
+	scripts/setup_env.sh
+
+demo: setup
+	scripts/run.sh python -m sea_sim.table3
+
+test: setup
+	scripts/run.sh python -m pytest -q tests
+
+table3: setup
+	scripts/run.sh python -m sea_sim.table3
+
+bench: setup
+	scripts/run.sh python -m sea_sim.bench
+
+# Build outputs and caches (keeps .venv and results/).
+clean:
+	rm -rf ros2_ws/build ros2_ws/install ros2_ws/log .pytest_cache .hypothesis
+	find . -path ./.venv -prune -o -path ./.git -prune -o -type d -name __pycache__ -print0 | xargs -0 rm -rf
+
+# clean + the venv (next `make setup` reinstalls everything, ~1 min).
+distclean: clean
+	rm -rf .venv

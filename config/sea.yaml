@@ -1,0 +1,49 @@
+# SEA force-control stack: the one source of every plant and controller parameter.
+# Written as a ROS 2 parameters file, so the same file feeds `--params-file` of
+# every node and the in-process core (sea_control.params.load_stack_config).
+# SI units throughout; the paper's symbols are given beside each key.
+/**:
+  ros__parameters:
+    sample_time_s: 0.001          # control period T_s [s] (1 kHz)
+
+    plant:                        # Table I, plus what the paper leaves open
+      motor_inertia: 1.2927e-04   # J_m [kg m^2]
+      motor_damping: 6.233e-05    # B_m [N m s/rad]
+      spring_stiffness: 5000.0    # K [N m/rad]
+      gear_ratio: 100.0           # N [-]
+      link_inertia: 0.03          # J_l [kg m^2]
+      link_damping: 5.0           # B_l [N m s/rad]
+      link_length: 0.3            # l_l [m], eq. (13); not given in the paper (our choice)
+      link_mass: 1.0              # m_l [kg], eq. (13); not given in the paper (our choice)
+      gravity: 9.81               # g [m/s^2]
+      motor_torque_limit: 10.0    # u_L = -u_H [N m], Table II input saturation
+      integration_substeps: 10    # plant integration steps per control period
+
+    dob:                          # disturbance observer, eq. (12)
+      q1_cutoff_hz: 150.0         # omega_c of the Butterworth Q1 [Hz] (paper: 150 Hz)
+
+    ff_pid:                       # FF+PID of Oh & Kong, Table II
+      kp: 3.0                     # K_p [N m/rad] on deflection error
+      ki: 0.1                     # K_i [N m/(rad s)]
+      kd: 0.5                     # K_d [N m s/rad]
+      derivative_filter_hz: 200.0 # first-order roll-off of the D term [Hz] (our choice)
+      q2_cutoff_hz: 30.0          # Q2 low-pass, Table II: 60*pi rad/s = 30 Hz
+      q2_form: critically_damped  # critically_damped (double real pole) | butterworth
+
+    mpc:                          # eq. (6)-(11), Table II
+      prediction_horizon: 30      # P [samples]
+      control_horizon: 10         # M [samples]
+      output_weight: 225.0        # W_e
+      input_weight: 0.03          # W_u
+      # The paper leaves the next five open; README "Choices" gives each one's effect.
+      input_weight_on: delta_u    # delta_u (MATLAB MPC Toolbox rate weight) | u (eq. 6 literally)
+      output_unit: rad            # rad: error weighed as deflection (the paper's theta_d_ref) | nm
+      squared_weights: true       # true: MATLAB convention, cost (w*e)^2
+      reference_preview: false    # true: the future reference is known over the horizon
+      estimator_disturbance_variance: 1.0e-04  # output-disturbance noise (MATLAB default 1):
+                                               # 1e-4 reproduces the paper's MPC vs MPC+DOB gap
+      estimator_measurement_variance: 1.0   # measurement noise (MATLAB default 1)
+      estimator_state_variance: 0.0         # process noise on the model states
+      osqp_eps_abs: 1.0e-07
+      osqp_eps_rel: 1.0e-07
+      osqp_max_iter: 200

@@ -1,0 +1,75 @@
+"""A SISO discrete-time filter in transposed direct form II, cheap enough for 1 kHz.
+
+Plain Python floats on purpose: for the third-order filters used here a loop over
+a list is several times faster than numpy's per-call overhead.
+"""
+from __future__ import annotations
+
+import numpy as np
+import scipy.signal as signal
+
+__all__ = ["DiscreteFilter", "tustin"]
+
+
+def tustin(num, den, dt: float) -> "DiscreteFilter":
+    """Discretise the proper continuous transfer function num/den (descending
+    powers of s) with the bilinear (Tustin) transform at sample time ``dt`` [s]."""
+    if len(np.trim_zeros(np.atleast_1d(num), "f")) > len(np.trim_zeros(np.atleast_1d(den), "f")):
+        raise ValueError("transfer function is improper: cannot realise it causally")
+    b, a, _ = signal.cont2discrete((num, den), dt, method="bilinear")
+    return DiscreteFilter(np.ravel(b), np.ravel(a), dt)
+
+
+class DiscreteFilter:
+    """y = B(z)/A(z) x with A(z) normalised so that a[0] = 1.
+
+    Parameters
+    ----------
+    b, a : array_like
+        Numerator and denominator in descending powers of z, same length after
+        padding; a[0] != 0.
+    dt : float
+        Sample time [s] this filter was designed for.
+    """
+
+    def __init__(self, b, a, dt: float):
+        b = np.atleast_1d(np.asarray(b, dtype=float))
+        a = np.atleast_1d(np.asarray(a, dtype=float))
+        if a[0] == 0.0:
+            raise ValueError("a[0] must be non-zero")
+        n = max(len(a), len(b))
+        b = np.pad(b, (n - len(b), 0)) / a[0]
+        a = np.pad(a, (n - len(a), 0)) / a[0]
+        self.b = [float(v) for v in b]
+        self.a = [float(v) for v in a]
+        self.dt = float(dt)
+        self.order = n - 1
+        self._z = [0.0] * self.order
+
+    @property
+    def dc_gain(self) -> float:
+        return sum(self.b) / sum(self.a)
+
+    @property
+    def feedthrough(self) -> float:
+        """The direct term b0: the part of this sample's input in this sample's output."""
+        return self.b[0]
+
+    def reset(self, steady_input: float = 0.0) -> None:
+        """Set the state to the steady state for a constant input (0: at rest)."""
+        if self.order == 0:
+            return
+        zi = signal.lfiltic(self.b, self.a, [self.dc_gain * steady_input] * self.order,
+                            [steady_input] * self.order)
+        self._z = [float(v) for v in zi]
+
+    def step(self, x: float) -> float:
+        """Advance one sample with input ``x`` and return the output."""
+        z = self._z
+        y = self.b[0] * x + (z[0] if z else 0.0)
+        b, a, n = self.b, self.a, self.order
+        for i in range(n - 1):
+            z[i] = z[i + 1] + b[i + 1] * x - a[i + 1] * y
+        if n:
+            z[n - 1] = b[n] * x - a[n] * y
+        return y

@@ -1,0 +1,71 @@
+"""Disturbance observer (Section II-D): d_hat = Q1 (P_n^-1 theta_d - tau).
+
+d_hat is the input-equivalent disturbance at the motor [N m]: the plant behaves as
+theta_d = P_n (tau + d), so commanding tau = u_c - d_hat makes it look nominal to
+the outer controller u_c.
+
+Discretisation: Q1 P_n^-1 (biproper, since Q1 has relative degree 2 like P_n) and
+Q1 are each discretised with Tustin. The exact inverse of the zero-order-hold
+model is not used: its sampling zero lies at z ~ -0.999, whose inverse would ring
+at the Nyquist frequency.
+
+Causality: at sample k the observer knows theta_d[k] and the torque applied over
+the previous period, tau[k-1] (the plant reports it with the state). Using
+tau[k-1] keeps the DOB a separate block (and a separate node) off the critical
+path, with no algebraic loop through the command.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from sea_control.discrete_filter import tustin
+from sea_control.filters import butterworth2
+from sea_control.nominal_model import NominalPlant
+
+__all__ = ["DisturbanceObserver"]
+
+
+class DisturbanceObserver:
+    """Parameters
+    ----------
+    nominal : NominalPlant
+        P_n of eq. (3).
+    q1_cutoff_hz : float
+        Cut-off of the Butterworth Q1 [Hz] (paper: 150 Hz).
+    dt : float
+        Sample time [s].
+    """
+
+    def __init__(self, nominal: NominalPlant, q1_cutoff_hz: float, dt: float):
+        if not q1_cutoff_hz < 0.5 / dt:
+            raise ValueError(f"q1_cutoff_hz = {q1_cutoff_hz} Hz is not below the Nyquist "
+                             f"frequency {0.5 / dt} Hz")
+        q_num, q_den = butterworth2(q1_cutoff_hz)
+        # Q1 P_n^-1 = q_num den_Pn / (q_den num_Pn)
+        self._inverse_model = tustin(np.polymul(q_num, nominal.den),
+                                     np.polymul(q_den, nominal.num), dt)
+        self._q1 = tustin(q_num, q_den, dt)
+        self.dt = dt
+        self.q1_cutoff_hz = q1_cutoff_hz
+        self.estimate = 0.0
+
+    def reset(self) -> None:
+        self._inverse_model.reset()
+        self._q1.reset()
+        self.estimate = 0.0
+
+    def step(self, deflection: float, applied_torque_prev: float) -> float:
+        """Advance one sample.
+
+        deflection : theta_d[k] [rad]; applied_torque_prev : tau[k-1] [N m], the
+        motor torque actually applied over the period that ended at sample k.
+        Returns d_hat[k] [N m]. A non-finite input leaves the filters untouched
+        and returns NaN, so the caller cannot mistake it for an estimate.
+        """
+        if not (math.isfinite(deflection) and math.isfinite(applied_torque_prev)):
+            return math.nan
+        self.estimate = (self._inverse_model.step(deflection)
+                         - self._q1.step(applied_torque_prev))
+        return self.estimate

@@ -1,0 +1,75 @@
+"""Model-based feedforward P_n^-1 Q2 and PID feedback on deflection (Section II-C, [1])."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from sea_control.discrete_filter import tustin
+from sea_control.filters import lowpass2
+from sea_control.nominal_model import NominalPlant
+from sea_control.params import FfPidParams
+
+__all__ = ["Feedforward", "PidController"]
+
+
+class Feedforward:
+    """u_ff = P_n^-1 Q2 theta_d_ref: the torque that makes the nominal plant follow
+    the low-passed reference. Q2 is second order so that P_n^-1 Q2 (P_n has relative
+    degree 2) is proper; Tustin-discretised."""
+
+    def __init__(self, nominal: NominalPlant, q2_form: str, q2_cutoff_hz: float, dt: float):
+        q_num, q_den = lowpass2(q2_form, q2_cutoff_hz)
+        self._filter = tustin(np.polymul(q_num, nominal.den), np.polymul(q_den, nominal.num), dt)
+
+    def reset(self, reference_deflection: float = 0.0) -> None:
+        self._filter.reset(reference_deflection)
+
+    def step(self, reference_deflection: float) -> float:
+        """theta_d_ref [rad] -> feedforward torque [N m]."""
+        return self._filter.step(reference_deflection)
+
+
+class PidController:
+    """PID on the deflection error e = theta_d_ref - theta_d [rad], Table II gains.
+
+    The derivative is rolled off by a first-order filter at ``derivative_filter_hz``;
+    integral and derivative are Tustin-discretised. Anti-windup by conditional
+    integration: the integrator holds while the output is at the torque limit
+    and the error would drive it further out.
+    """
+
+    def __init__(self, params: FfPidParams, dt: float, torque_limit: float):
+        self.kp, self.ki, self.kd = params.kp, params.ki, params.kd
+        self.dt, self.limit = dt, torque_limit
+        tf = 1.0 / (2.0 * math.pi * params.derivative_filter_hz)
+        self._derivative = tustin([self.kd, 0.0], [tf, 1.0], dt)
+        self.reset()
+
+    def reset(self, integral_torque: float = 0.0) -> None:
+        """``integral_torque`` [N m]: initial integrator output (for bumpless hand-over)."""
+        self._derivative.reset()
+        self.integral = float(integral_torque)
+        self._e_prev = 0.0
+
+    def track(self, error: float, offset: float, applied: float) -> None:
+        """Follow while another law drives the plant: keep the derivative filter
+        current and set the integrator so that this PID plus ``offset`` would have
+        produced ``applied`` [N m]."""
+        p_d = self.kp * error + self._derivative.step(error)
+        self.integral = min(max(applied - offset, -self.limit), self.limit) - p_d
+        self._e_prev = error
+
+    def step(self, error: float, offset: float = 0.0) -> tuple[float, float]:
+        """Returns (pid output, output + offset clipped to the limit) [N m]. ``offset`` is
+        what is added to the PID output before the limit (the feedforward), so that
+        anti-windup sees the real saturation."""
+        candidate = self.integral + 0.5 * self.ki * self.dt * (error + self._e_prev)
+        p_d = self.kp * error + self._derivative.step(error)
+        total = p_d + candidate + offset
+        winding_out = (total > self.limit and error > 0) or (total < -self.limit and error < 0)
+        if not winding_out:
+            self.integral = candidate
+        self._e_prev = error
+        out = p_d + self.integral
+        return out, min(max(out + offset, -self.limit), self.limit)

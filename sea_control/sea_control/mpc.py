@@ -1,0 +1,192 @@
+"""Linear offset-free MPC on the nominal plant (Section II-B, eq. 6-11), solved by OSQP.
+
+Model: P_n discretised with zero-order hold at the control period, output either
+the deflection [rad] or the spring torque K theta_d [N m] (``output_unit``).
+Offset-free as MATLAB's MPC Toolbox is by default: an integrated-white-noise
+output disturbance d is appended (y = C x + d, d+ = d + w, the d(t) of eq. 11),
+and a steady-state Kalman filter estimates [x; d] from the measured output.
+
+QP (condensed, decision variables the M moves dU):
+
+    min  sum_{j=1..P} We (y[k+j] - r[k+j])^2 + sum_{j=0..M-1} Wu v[k+j]^2
+    s.t. u_L <= u[k+j] <= u_H,  j = 0..M-1   (u held after M, so this bounds all)
+
+with v = du (``input_weight_on: delta_u``, MATLAB's rate weight) or v = u (eq. 6
+read literally). Hessian and constraint matrix are built once; each step only
+q, l and u change, and OSQP warm-starts from the previous solution.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import osqp
+import scipy.linalg as la
+import scipy.sparse as sparse
+
+from sea_control.nominal_model import NominalPlant
+from sea_control.params import MpcParams
+
+__all__ = ["ModelPredictiveController", "MpcSolution"]
+
+_OSQP_OK = {osqp.SolverStatus.OSQP_SOLVED}
+
+
+@dataclass
+class MpcSolution:
+    """What one MPC step produced."""
+    u: float             # motor torque u_c [N m]
+    solved: bool         # False: OSQP failed or hit its cap; u is the clipped fallback
+    iterations: int
+    solve_time_us: float
+
+
+class ModelPredictiveController:
+    """Parameters
+    ----------
+    nominal : NominalPlant
+    params : MpcParams
+    dt : float
+        Control period [s].
+    spring_stiffness : float
+        K [N m/rad], to weigh the error as spring torque when output_unit is 'nm'.
+    torque_limit : float
+        u_H = -u_L [N m].
+    """
+
+    def __init__(self, nominal: NominalPlant, params: MpcParams, dt: float,
+                 spring_stiffness: float, torque_limit: float):
+        p, m = params.prediction_horizon, params.control_horizon
+        if m > p:
+            raise ValueError("control_horizon must not exceed prediction_horizon")
+        self.params, self.dt = params, dt
+        self.horizon, self.moves = p, m
+        self.u_min, self.u_max = -torque_limit, torque_limit
+        self.output_scale = spring_stiffness if params.output_unit == "nm" else 1.0
+
+        a, b, c, _ = nominal.discrete_state_space(dt)
+        c = c * self.output_scale
+        nx = a.shape[0]
+        # augmented model z = [x; d]
+        self.A = la.block_diag(a, np.eye(1))
+        self.B = np.vstack([b, np.zeros((1, 1))])
+        self.C = np.hstack([c, np.ones((1, 1))])
+        self._model_a, self._model_b, self._model_c = a, b, c
+        nz = nx + 1
+
+        q = np.diag([params.estimator_state_variance] * nx + [params.estimator_disturbance_variance])
+        r = np.array([[params.estimator_measurement_variance]])
+        cov = la.solve_discrete_are(self.A.T, self.C.T, q, r)
+        self.kalman_gain = cov @ self.C.T / (self.C @ cov @ self.C.T + r)  # (nz, 1)
+
+        # Y = Psi z + Gamma U over j = 1..P; U = 1 u_prev + T dU
+        psi = np.zeros((p, nz))
+        markov = np.zeros(p)  # C A^i B
+        power = np.eye(nz)
+        for i in range(p):
+            markov[i] = (self.C @ power @ self.B).item()
+            power = self.A @ power
+            psi[i] = (self.C @ power).ravel()
+        gamma = np.zeros((p, p))
+        for i in range(p):
+            gamma[i, :i + 1] = markov[i::-1]
+        hold = np.zeros((p, m))
+        for i in range(p):
+            hold[i, :min(i, m - 1) + 1] = 1.0
+        g = gamma @ hold  # (P, M)
+
+        we, wu = params.output_weight, params.input_weight
+        if params.squared_weights:
+            we, wu = we * we, wu * wu
+        lower = np.tril(np.ones((m, m)))
+        hess = 2.0 * we * g.T @ g
+        self._q_from_z = 2.0 * we * g.T @ psi
+        self._q_from_u = 2.0 * we * g.T @ gamma.sum(axis=1)
+        self._q_from_r = -2.0 * we * g.T
+        if params.input_weight_on == "delta_u":
+            hess += 2.0 * wu * np.eye(m)
+        else:
+            hess += 2.0 * wu * lower.T @ lower
+            self._q_from_u = self._q_from_u + 2.0 * wu * lower.T @ np.ones(m)
+        self.hessian = hess
+        self._hess_inv_first_row = np.linalg.solve(hess, np.eye(m))[0]
+        self._lower = lower
+
+        self._solver = osqp.OSQP()
+        self._solver.setup(P=sparse.triu(sparse.csc_matrix(hess), format="csc"),
+                           q=np.zeros(m), A=sparse.csc_matrix(lower),
+                           l=np.full(m, self.u_min), u=np.full(m, self.u_max),
+                           eps_abs=params.osqp_eps_abs, eps_rel=params.osqp_eps_rel,
+                           max_iter=params.osqp_max_iter, warm_starting=True,
+                           polishing=False, verbose=False)
+        self.fallbacks = 0
+        self.reset()
+
+    # -- state --------------------------------------------------------------
+    def reset(self, u_prev: float = 0.0, measured_output: float | None = None) -> None:
+        """Start from steady state at input ``u_prev`` [N m]; with ``measured_output``
+        (in the MPC's output unit) the disturbance state absorbs the difference, so a
+        hand-over from another controller is bumpless."""
+        nx = self._model_a.shape[0]
+        x_ss = np.linalg.solve(np.eye(nx) - self._model_a, self._model_b.ravel() * u_prev)
+        y_ss = float((self._model_c @ x_ss).item())
+        d = 0.0 if measured_output is None else measured_output - y_ss
+        self._z_pred = np.concatenate([x_ss, [d]])
+        self.u_prev = float(u_prev)
+
+    def output_of(self, deflection: float) -> float:
+        """The measured output in the MPC's unit from a deflection [rad]."""
+        return deflection * self.output_scale
+
+    def unconstrained_first_move(self, q: np.ndarray) -> float:
+        """Closed-form first move du_0 of the QP without constraints."""
+        return -float(self._hess_inv_first_row @ q)
+
+    def linear_cost(self, z: np.ndarray, reference: np.ndarray) -> np.ndarray:
+        return self._q_from_z @ z + self._q_from_u * self.u_prev + self._q_from_r @ reference
+
+    def track(self, deflection: float, u_applied: float) -> None:
+        """Keep the estimator current while another law drives the plant: update
+        with the measurement, then predict with the input that was applied."""
+        z = self._z_pred + self.kalman_gain.ravel() * (
+            self.output_of(deflection) - float((self.C @ self._z_pred).item()))
+        self.u_prev = float(u_applied)
+        self._z_pred = self.A @ z + self.B.ravel() * self.u_prev
+
+    # -- the step -----------------------------------------------------------
+    def step(self, deflection: float, reference_deflection) -> MpcSolution:
+        """One control period.
+
+        deflection : measured theta_d[k] [rad].
+        reference_deflection : desired theta_d [rad], a scalar (held over the
+            horizon) or an array of the next P samples r[k+1..k+P].
+        Returns the move u[k] [N m] to hold over the next period.
+        """
+        y = self.output_of(deflection)
+        innovation = y - float((self.C @ self._z_pred).item())
+        z = self._z_pred + self.kalman_gain.ravel() * innovation
+        ref = np.broadcast_to(np.asarray(reference_deflection, dtype=float) * self.output_scale,
+                              (self.horizon,))
+        q = self.linear_cost(z, ref)
+
+        lower = self.u_min - self.u_prev
+        upper = self.u_max - self.u_prev
+        t0 = time.perf_counter()
+        self._solver.update(q=q, l=np.full(self.moves, lower), u=np.full(self.moves, upper))
+        res = self._solver.solve(raise_error=False)
+        solve_us = (time.perf_counter() - t0) * 1e6
+        solved = res.info.status_val in _OSQP_OK and res.x is not None \
+            and math.isfinite(res.x[0])
+        if solved:
+            du = float(res.x[0])
+        else:
+            # Counted fallback: the unconstrained optimum, clipped to the limits.
+            self.fallbacks += 1
+            du = self.unconstrained_first_move(q)
+        u = min(max(self.u_prev + du, self.u_min), self.u_max)
+        self.u_prev = u
+        self._z_pred = self.A @ z + self.B.ravel() * u
+        return MpcSolution(u=u, solved=solved, iterations=int(res.info.iter),
+                           solve_time_us=solve_us)

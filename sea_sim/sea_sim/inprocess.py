@@ -1,0 +1,85 @@
+"""One scenario under one controller mode, all in this process: the reference run.
+
+The loop is the same sample-by-sample exchange the ROS nodes make (plant state k
+-> DOB estimate k -> command k -> plant advances), so a lockstep run through the
+nodes must give the same trajectory to rounding.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from sea_control.dob import DisturbanceObserver
+from sea_control.force_controller import ForceController
+from sea_control.params import StackConfig
+from sea_control.scoring import rms_tracking_error
+from sea_sim.plant import SeaPlant
+from sea_sim.scenario import Scenario
+
+__all__ = ["RunResult", "simulate", "build_plant", "reference_preview"]
+
+
+@dataclass
+class RunResult:
+    scenario: str
+    mode: str
+    time_s: np.ndarray
+    reference_torque: np.ndarray       # tau_ref [N m]
+    spring_torque: np.ndarray          # K theta_d [N m]
+    motor_torque: np.ndarray           # tau [N m]
+    controller_output: np.ndarray      # u_c [N m]
+    disturbance_estimate: np.ndarray   # d_hat [N m]
+    fallbacks: int = 0
+    saturated_steps: int = 0
+    step_time_us: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+    @property
+    def rms_error(self) -> float:
+        return rms_tracking_error(self.reference_torque, self.spring_torque)
+
+
+def build_plant(cfg: StackConfig, scenario: Scenario) -> SeaPlant:
+    return SeaPlant.with_variation(cfg.plant, cfg.sample_time_s, scenario.link_inertia_scale,
+                                   scenario.link_damping_scale, scenario.gravity)
+
+
+def reference_preview(scenario: Scenario, cfg: StackConfig, k: int):
+    """r[k+1..k+P] in deflection [rad] when the MPC previews the reference, else None."""
+    if not cfg.mpc.reference_preview:
+        return None
+    dt, k_spring = cfg.sample_time_s, cfg.plant.spring_stiffness
+    return np.array([scenario.reference((k + j) * dt) / k_spring
+                     for j in range(1, cfg.mpc.prediction_horizon + 1)])
+
+
+def simulate(cfg: StackConfig, scenario: Scenario, mode: str, time_steps: bool = False) -> RunResult:
+    """Run ``scenario`` under ``mode``; ``time_steps`` also records each controller
+    step's wall time [us] (DOB + law)."""
+    dt, k_spring = cfg.sample_time_s, cfg.plant.spring_stiffness
+    n = scenario.steps(dt)
+    plant = build_plant(cfg, scenario)
+    ctrl = ForceController(cfg, mode)
+    dob = DisturbanceObserver(ctrl.nominal, cfg.dob.q1_cutoff_hz, dt)
+    rec = np.zeros((6, n))
+    step_us = np.zeros(n) if time_steps else np.zeros(0)
+    saturated = 0
+    clock = time.perf_counter
+    for k in range(n):
+        t = k * dt
+        deflection = plant.deflection
+        t0 = clock()
+        d_hat = dob.step(deflection, plant.applied_torque)
+        tau_ref = scenario.reference(t)
+        out = ctrl.step(tau_ref / k_spring, deflection, d_hat,
+                        reference_preview(scenario, cfg, k))
+        if time_steps:
+            step_us[k] = (clock() - t0) * 1e6
+        saturated += out.saturated
+        rec[:, k] = (t, tau_ref, k_spring * deflection, out.motor_torque,
+                     out.controller_output, d_hat)
+        plant.step(out.motor_torque, scenario.spring_disturbance, scenario.link_disturbance)
+    fallbacks = ctrl.mpc.fallbacks
+    return RunResult(scenario.name, mode, *rec, fallbacks=fallbacks, saturated_steps=saturated,
+                     step_time_us=step_us)

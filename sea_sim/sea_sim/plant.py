@@ -1,0 +1,129 @@
+"""The two-mass SEA of Fig. 1-2, integrated for the simulator (eq. 1-5, 13).
+
+States x = [theta_m, omega_m, theta_l, omega_l] (motor angle before the gear, link
+angle) [rad, rad/s]:
+
+    J_m dw_m = tau_m - B_m w_m - (K theta_d + D_s) / N
+    J_l dw_l = K theta_d + D_s + D_l - B_l w_l - m_l g (l_l/2) sin(theta_l)
+    theta_d  = theta_m / N - theta_l                                   (eq. 4)
+
+D_s acts in the spring (on both sides), D_l on the link; gravity (eq. 13) is a
+link torque of a pendulum hanging at theta_l = 0, so it restores. These signs
+reproduce eq. (5) exactly; tests check it.
+
+Integration: the linear part is discretised exactly (zero-order hold) for a
+substep of T_s / integration_substeps; motor torque is held over the period,
+D_l, D_s and gravity are held over each substep.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+import scipy.linalg as la
+
+from sea_control.params import PlantParams
+
+__all__ = ["SeaPlant", "PlantState", "continuous_model"]
+
+
+@dataclass
+class PlantState:
+    motor_angle: float      # theta_m [rad]
+    motor_velocity: float   # [rad/s]
+    link_angle: float       # theta_l [rad]
+    link_velocity: float    # [rad/s]
+    deflection: float       # theta_d [rad]
+    spring_torque: float    # K theta_d [N m]
+
+
+def continuous_model(p: PlantParams):
+    """(A, B) of the linear part; inputs [tau_m, D_s, D_l + gravity] [N m]."""
+    n, k = p.gear_ratio, p.spring_stiffness
+    jm, bm, jl, bl = p.motor_inertia, p.motor_damping, p.link_inertia, p.link_damping
+    a = np.array([
+        [0.0, 1.0, 0.0, 0.0],
+        [-k / (n * n * jm), -bm / jm, k / (n * jm), 0.0],
+        [0.0, 0.0, 0.0, 1.0],
+        [k / (n * jl), 0.0, -k / jl, -bl / jl],
+    ])
+    b = np.array([
+        [0.0, 0.0, 0.0],
+        [1.0 / jm, -1.0 / (n * jm), 0.0],
+        [0.0, 0.0, 0.0],
+        [0.0, 1.0 / jl, 1.0 / jl],
+    ])
+    return a, b
+
+
+class SeaPlant:
+    """Parameters
+    ----------
+    params : PlantParams
+        The simulated plant (scenario variations already applied).
+    dt : float
+        Control period [s]; ``step`` advances by this much.
+    gravity_on : bool
+        Include the link gravity of eq. (13).
+    """
+
+    def __init__(self, params: PlantParams, dt: float, gravity_on: bool = True):
+        self.params, self.dt = params, dt
+        self.substeps = params.integration_substeps
+        h = dt / self.substeps
+        a, b = continuous_model(params)
+        # exact ZOH: expm([[A, B], [0, 0]] h)
+        aug = np.zeros((7, 7))
+        aug[:4, :4], aug[:4, 4:] = a, b
+        e = la.expm(aug * h)
+        self._ad, self._bd = e[:4, :4], e[:4, 4:]
+        self._gravity_torque = (params.link_mass * params.gravity * params.link_length / 2.0
+                                if gravity_on else 0.0)
+        self.x = np.zeros(4)
+        self.time = 0.0
+        self.applied_torque = 0.0
+
+    @classmethod
+    def with_variation(cls, nominal: PlantParams, dt: float, link_inertia_scale: float = 1.0,
+                       link_damping_scale: float = 1.0, gravity_on: bool = True) -> "SeaPlant":
+        p = replace(nominal, link_inertia=nominal.link_inertia * link_inertia_scale,
+                    link_damping=nominal.link_damping * link_damping_scale)
+        return cls(p, dt, gravity_on)
+
+    def reset(self) -> None:
+        self.x = np.zeros(4)
+        self.time = 0.0
+        self.applied_torque = 0.0
+
+    @property
+    def deflection(self) -> float:
+        return float(self.x[0] / self.params.gear_ratio - self.x[2])
+
+    def state(self) -> PlantState:
+        d = self.deflection
+        return PlantState(float(self.x[0]), float(self.x[1]), float(self.x[2]), float(self.x[3]),
+                          d, self.params.spring_stiffness * d)
+
+    def step(self, motor_torque: float, spring_disturbance=0.0, link_disturbance=0.0) -> None:
+        """Advance one control period holding ``motor_torque`` [N m].
+
+        The disturbances [N m] are numbers or callables of time [s], sampled at the
+        start of every substep. A non-finite torque is a caller bug: refused here.
+        """
+        if not math.isfinite(motor_torque):
+            raise ValueError(f"non-finite motor torque {motor_torque!r}")
+        lim = self.params.motor_torque_limit
+        tau = min(max(motor_torque, -lim), lim)
+        h = self.dt / self.substeps
+        x, ad, bd, g = self.x, self._ad, self._bd, self._gravity_torque
+        for i in range(self.substeps):
+            t = self.time + i * h
+            ds = spring_disturbance(t) if callable(spring_disturbance) else spring_disturbance
+            dl = link_disturbance(t) if callable(link_disturbance) else link_disturbance
+            if g:
+                dl -= g * math.sin(x[2])
+            x = ad @ x + bd @ np.array([tau, ds, dl])
+        self.x = x
+        self.time += self.dt
+        self.applied_torque = tau

@@ -1,0 +1,32 @@
+import os
+
+from setuptools import find_packages, setup
+
+package_name = 'sea_sim'
+
+# colcon runs setup.py from this directory; make relative paths safe anyway.
+os.chdir(os.path.dirname(os.path.abspath(__file__)))
+
+setup(
+    name=package_name,
+    version='0.1.0',
+    packages=find_packages(exclude=['test']),
+    data_files=[
+        ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
+        ('share/' + package_name, ['package.xml']),
+    ],
+    install_requires=['setuptools'],
+    zip_safe=True,
+    maintainer='SEA force-control team',
+    maintainer_email='sea@example.com',
+    description='SEA plant simulation, reference generator, simulated CAN module, Table 3 runs.',
+    license='Apache-2.0',
+    entry_points={
+        'console_scripts': [
+            'plant = sea_sim.nodes.plant_node:main',
+            'reference = sea_sim.nodes.reference_node:main',
+            'can_module = sea_sim.can_module:main',
+            'table3 = sea_sim.table3:main',
+        ],
+    },
+)

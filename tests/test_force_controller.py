@@ -1,0 +1,110 @@
+"""Mode registry, bad inputs and bumpless switching."""
+import math
+
+import numpy as np
+import pytest
+
+from sea_control.dob import DisturbanceObserver
+from sea_control.force_controller import MODES, ForceController, SolverStatus, check_mode
+from sea_sim.plant import SeaPlant
+
+
+def test_unknown_mode_lists_valid_ones(cfg):
+    with pytest.raises(ValueError) as err:
+        ForceController(cfg, "lqr")
+    for name in MODES:
+        assert name in str(err.value)
+
+
+def hold_force(cfg, mode, target_nm, steps):
+    dt = cfg.sample_time_s
+    plant = SeaPlant(cfg.plant, dt, gravity_on=False)
+    ctrl = ForceController(cfg, mode)
+    dob = DisturbanceObserver(ctrl.nominal, cfg.dob.q1_cutoff_hz, dt)
+    for _ in range(steps):
+        d = dob.step(plant.deflection, plant.applied_torque)
+        plant.step(ctrl.step(target_nm / cfg.plant.spring_stiffness, plant.deflection,
+                             d).motor_torque)
+    return plant.state().spring_torque
+
+
+@pytest.mark.parametrize("mode", [m for m in MODES if check_mode(m).law != "pid"])
+def test_model_based_modes_hold_a_constant_force(cfg, mode):
+    assert hold_force(cfg, mode, 2.0, 3000) == pytest.approx(2.0, abs=0.01)
+
+
+@pytest.mark.parametrize("mode", ["pid", "pid_dob"])
+def test_pid_alone_is_weak_with_table2_gains(cfg, mode):
+    """K_p = 3 N m/rad on deflection gives a loop gain K_p P_n(0) ~ 0.05: the PID
+    alone only creeps towards the target (why the paper pairs it with the FF)."""
+    early, late = hold_force(cfg, mode, 2.0, 1000), hold_force(cfg, mode, 2.0, 3000)
+    assert 0.0 < early < late < 2.0
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
+def test_non_finite_input_gives_zero_torque(cfg, bad):
+    ctrl = ForceController(cfg, "mpc_dob")
+    ctrl.step(1e-3, 0.0, 0.0)
+    out = ctrl.step(bad, 0.0, 0.0)
+    assert out.motor_torque == 0.0 and out.solver_status == SolverStatus.INVALID_INPUT
+    out = ctrl.step(1e-3, bad, 0.0)
+    assert out.motor_torque == 0.0
+    out = ctrl.step(1e-3, 1e-3, bad)  # a bad estimate: no compensation, still a command
+    assert math.isfinite(out.motor_torque) and out.disturbance_compensation == 0.0
+    assert ctrl.invalid_inputs == 3
+
+
+def run_with_switch(cfg, first, second, reference, switch_at=1500, n=2000, bumpless=True,
+                    gravity=True):
+    dt, k_s = cfg.sample_time_s, cfg.plant.spring_stiffness
+    plant = SeaPlant(cfg.plant, dt, gravity_on=gravity)
+    ctrl = ForceController(cfg, first)
+    dob = DisturbanceObserver(ctrl.nominal, cfg.dob.q1_cutoff_hz, dt)
+    taus = []
+    for k in range(n):
+        ref = reference(k * dt) / k_s
+        d = dob.step(plant.deflection, plant.applied_torque)
+        if k == switch_at:
+            if bumpless:
+                ctrl.set_mode(second, ref, plant.deflection, d)
+            else:
+                ctrl = ForceController(cfg, second)
+        taus.append(ctrl.step(ref, plant.deflection, d).motor_torque)
+        plant.step(taus[-1])
+    return np.array(taus)
+
+
+MODEL_BASED = ["mpc", "mpc_dob", "ff_pid", "ff_pid_dob"]
+
+
+@pytest.mark.parametrize("first, second", [(a, b) for a in MODEL_BASED for b in MODEL_BASED
+                                           if a != b])
+def test_switch_while_holding_a_force_is_bumpless(cfg, first, second):
+    """At a steady hold (no gravity, so there is one) every law asks for about the
+    torque already applied: a hand-over must not move it; a cold start does.
+    'About': FF+PID leaves ~1e-4 N m of force error (its integrator is slow), which
+    the MPC removes at once, a motor-torque step of ~4e-4 N m."""
+    hold = lambda t: 5.0  # noqa: E731
+    kw = dict(switch_at=3000, n=3002, gravity=False)  # 3 s: 13 time constants of -4.3 rad/s
+    taus = run_with_switch(cfg, first, second, hold, **kw)
+    assert abs(taus[3000] - taus[2999]) < 1e-3  # N m, against ~0.056 N m held
+    cold = run_with_switch(cfg, first, second, hold, bumpless=False, **kw)
+    assert abs(cold[3000] - cold[2999]) > 10 * abs(taus[3000] - taus[2999])
+
+
+@pytest.mark.parametrize("first, second", [("mpc", "mpc_dob"), ("mpc_dob", "mpc"),
+                                           ("ff_pid", "ff_pid_dob"), ("mpc_dob", "pid")])
+def test_switch_on_a_moving_reference_continues_smoothly(cfg, first, second):
+    """Same law (DOB in or out) or a switch to a law that asks for little: the
+    step at the switch is no larger than the steps just before."""
+    sine = lambda t: 5.0 * math.sin(2 * math.pi * t)  # noqa: E731
+    taus = run_with_switch(cfg, first, second, sine)
+    typical = np.max(np.abs(np.diff(taus[1000:1500])))
+    assert abs(taus[1500] - taus[1499]) <= 2 * typical
+
+
+def test_switch_to_unknown_mode_keeps_the_old_one(cfg):
+    ctrl = ForceController(cfg, "mpc")
+    with pytest.raises(ValueError):
+        ctrl.set_mode("bogus", 0.0, 0.0)
+    assert ctrl.mode == "mpc" and ctrl.spec == MODES["mpc"]
