@@ -1,0 +1,35 @@
+"""Topic names and QoS shared by every node, the recorder and the replay tool.
+
+Names are relative, so ``--ros-args -r __ns:=/knee`` runs a second actuator.
+All control topics are RELIABLE, KEEP_LAST: a lockstep run must not lose a
+sample and the recorder must see every message; on a 1 kHz loop a depth of 10
+covers any burst while a late sample stays visible as late (its seq says so).
+"""
+from __future__ import annotations
+
+__all__ = ["STATE", "REFERENCE", "COMMAND", "DISTURBANCE", "DIAGNOSTICS", "CLOCK",
+           "TOPIC_TYPES", "CONTROL_QOS_DEPTH", "control_qos"]
+
+STATE = "state"                        # sea_msgs/ActuatorState, plant or CAN driver -> all
+REFERENCE = "reference"                # sea_msgs/ForceReference, reference node -> controller
+COMMAND = "command"                    # sea_msgs/MotorTorqueCommand, controller -> plant/driver
+DISTURBANCE = "disturbance_estimate"   # sea_msgs/DisturbanceEstimate, DOB -> controller
+DIAGNOSTICS = "/diagnostics"           # diagnostic_msgs/DiagnosticArray, every node, 1 Hz
+CLOCK = "/clock"                       # rosgraph_msgs/Clock, plant in lockstep mode
+
+TOPIC_TYPES = {
+    STATE: "sea_msgs/msg/ActuatorState",
+    REFERENCE: "sea_msgs/msg/ForceReference",
+    COMMAND: "sea_msgs/msg/MotorTorqueCommand",
+    DISTURBANCE: "sea_msgs/msg/DisturbanceEstimate",
+}
+
+CONTROL_QOS_DEPTH = 10
+
+
+def control_qos():
+    """QoS of the control topics (imports rclpy lazily: this module stays ROS-free)."""
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=CONTROL_QOS_DEPTH,
+                      reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.VOLATILE)
