@@ -173,6 +173,16 @@ class ForceController:
         law.rebase(self.last.motor_torque + d_hat)
         self._law, self.spec, self.mode = law, spec, mode
 
+    def take_over(self, previous: "ForceController", reference: float, deflection: float,
+                  disturbance_estimate: float = 0.0) -> None:
+        """Continue from ``previous`` (e.g. after new gains were loaded): every law
+        starts at steady state for the torque ``previous`` last sent."""
+        self.last = previous.last
+        d_hat = disturbance_estimate if (self.spec.use_dob and math.isfinite(disturbance_estimate)) \
+            else 0.0
+        for law in self._laws.values():
+            law.handover(previous.last.motor_torque + d_hat, reference, deflection)
+
     def hold_zero(self, status: SolverStatus) -> ControlOutput:
         """Zero torque (stale state, bad input); the laws restart bumplessly after."""
         self.last = ControlOutput(0.0, 0.0, 0.0, False, status, 0.0, self.mode)

@@ -34,6 +34,7 @@ class RunResult:
     fallbacks: int = 0
     saturated_steps: int = 0
     step_time_us: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    solve_time_us: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
     @property
     def rms_error(self) -> float:
@@ -56,7 +57,7 @@ def reference_preview(scenario: Scenario, cfg: StackConfig, k: int):
 
 def simulate(cfg: StackConfig, scenario: Scenario, mode: str, time_steps: bool = False) -> RunResult:
     """Run ``scenario`` under ``mode``; ``time_steps`` also records each controller
-    step's wall time [us] (DOB + law)."""
+    step's wall time [us] (DOB + law) and the QP solve time [us] (MPC modes)."""
     dt, k_spring = cfg.sample_time_s, cfg.plant.spring_stiffness
     n = scenario.steps(dt)
     plant = build_plant(cfg, scenario)
@@ -64,6 +65,7 @@ def simulate(cfg: StackConfig, scenario: Scenario, mode: str, time_steps: bool =
     dob = DisturbanceObserver(ctrl.nominal, cfg.dob.q1_cutoff_hz, dt)
     rec = np.zeros((6, n))
     step_us = np.zeros(n) if time_steps else np.zeros(0)
+    solve_us = np.zeros(n) if time_steps else np.zeros(0)
     saturated = 0
     clock = time.perf_counter
     for k in range(n):
@@ -76,10 +78,11 @@ def simulate(cfg: StackConfig, scenario: Scenario, mode: str, time_steps: bool =
                         reference_preview(scenario, cfg, k))
         if time_steps:
             step_us[k] = (clock() - t0) * 1e6
+            solve_us[k] = out.solve_time_us
         saturated += out.saturated
         rec[:, k] = (t, tau_ref, k_spring * deflection, out.motor_torque,
                      out.controller_output, d_hat)
         plant.step(out.motor_torque, scenario.spring_disturbance, scenario.link_disturbance)
     fallbacks = ctrl.mpc.fallbacks
     return RunResult(scenario.name, mode, *rec, fallbacks=fallbacks, saturated_steps=saturated,
-                     step_time_us=step_us)
+                     step_time_us=step_us, solve_time_us=solve_us)

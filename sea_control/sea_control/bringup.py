@@ -1,0 +1,192 @@
+"""Bring the stack up for one scenario and mode, run it to the end, stop it cleanly.
+
+    bringup --scenario 1 --mode mpc_dob --clock lockstep            # separate processes
+    bringup --scenario 1 --mode mpc_dob --clock realtime --composed  # one process
+    bringup ... --record run.mcap                                    # + the MCAP recorder
+
+The equivalent of ``ros2 launch sea_control sea.launch.py`` on hosts that have
+ros2launch (this machine has none). Exit status: 0 when the plant finished the
+scenario and every node stopped cleanly; 1 when a node died or the run failed;
+2 for bad arguments. Prints the run summary as JSON.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from sea_control.force_controller import MODES
+from sea_control.params import ConfigError, config_dir
+
+__all__ = ["main", "node_command", "NODES"]
+
+# (package, executable, python module) of each node, in start order
+NODES = {
+    "plant": ("sea_sim", "plant", "sea_sim.nodes.plant_node"),
+    "reference": ("sea_sim", "reference", "sea_sim.nodes.reference_node"),
+    "dob": ("sea_control", "dob", "sea_control.nodes.dob_node"),
+    "controller": ("sea_control", "controller", "sea_control.nodes.controller_node"),
+    "recorder": ("sea_control", "recorder", "sea_control.nodes.recorder_node"),
+}
+
+
+def node_command(name: str) -> list[str]:
+    """The installed executable (what ``ros2 run`` runs), else ``python -m``."""
+    package, exe, module = NODES[name]
+    try:
+        from ament_index_python.packages import get_package_prefix
+        path = Path(get_package_prefix(package)) / "lib" / package / exe
+        if path.is_file():
+            return [str(path)]
+    except Exception:  # noqa: BLE001 - not installed: fall back to the module
+        pass
+    return [sys.executable, "-m", module]
+
+
+def node_parameters(name: str, args) -> dict:
+    common = {"clock_mode": args.clock}
+    per_node = {
+        "plant": {"scenario": args.scenario, "duration_s": float(args.duration or 0.0),
+                  "result_path": str(args.result), "expected_subscribers":
+                  3 + (1 if args.record else 0)},
+        "reference": {"scenario": args.scenario},
+        "dob": {},
+        "controller": {"mode": args.mode},
+        "recorder": {"output": str(args.record), "scenario": args.scenario, "mode": args.mode},
+    }[name]
+    if name in ("dob", "reference", "recorder"):
+        common = {}
+    return {**common, **per_node}
+
+
+def ros_args(params: dict, params_file: Path) -> list[str]:
+    out = ["--ros-args", "--params-file", str(params_file)]
+    for key, value in params.items():
+        text = json.dumps(value) if isinstance(value, str) else str(value).lower() \
+            if isinstance(value, bool) else repr(value)
+        out += ["-p", f"{key}:={text}"]
+    return out
+
+
+def run_separate(args, names) -> tuple[int, str]:
+    env = dict(os.environ, ROS_DOMAIN_ID=str(args.domain_id), PYTHONUNBUFFERED="1")
+    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    procs = {}
+    for name in names:
+        cmd = node_command(name) + ros_args(node_parameters(name, args), args.params_file)
+        procs[name] = subprocess.Popen(cmd, env=env, start_new_session=True)
+    deadline = time.monotonic() + args.timeout
+    failure = ""
+    while time.monotonic() < deadline:
+        if procs["plant"].poll() is not None:
+            break
+        dead = [n for n, p in procs.items() if n != "plant" and p.poll() is not None]
+        if dead:
+            failure = f"node(s) died: {', '.join(f'{n} (exit {procs[n].returncode})' for n in dead)}"
+            break
+        time.sleep(0.05)
+    else:
+        failure = f"run did not finish within {args.timeout} s"
+    for name, p in procs.items():
+        if p.poll() is None:
+            p.send_signal(signal.SIGINT)
+    for name, p in procs.items():
+        try:
+            p.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+            failure = failure or f"{name} ignored SIGINT and was killed"
+    if not failure:
+        bad = {n: p.returncode for n, p in procs.items() if p.returncode not in (0, -2)}
+        if bad:
+            failure = "non-zero exit: " + ", ".join(f"{n}={c}" for n, c in bad.items())
+    return (1 if failure else 0), failure
+
+
+def run_composed(args, names) -> tuple[int, str]:
+    """All nodes in this process on one EventsExecutor (the fastest wiring here)."""
+    os.environ["ROS_DOMAIN_ID"] = str(args.domain_id)
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    from rclpy.parameter import Parameter
+
+    from sea_control.nodes.runner import run_nodes
+
+    def factory(name):
+        package, exe, module = NODES[name]
+        import importlib
+        mod = importlib.import_module(module)
+        cls = next(getattr(mod, a) for a in mod.__all__ if a.endswith("Node"))
+        overrides = [Parameter(k, value=v) for k, v in node_parameters(name, args).items()]
+        return lambda: cls(parameter_overrides=overrides)
+
+    deadline = time.monotonic() + args.timeout
+    rc = run_nodes([factory(n) for n in names],
+                   ["--ros-args", "--params-file", str(args.params_file)],
+                   until=lambda nodes: nodes[0].finished or time.monotonic() > deadline)
+    if rc:
+        return rc, "a node failed to start"
+    if time.monotonic() > deadline:
+        return 1, f"run did not finish within {args.timeout} s"
+    return 0, ""
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scenario", default="1", help="Table III row or scenario YAML path")
+    ap.add_argument("--mode", default="mpc_dob", help=f"one of {', '.join(MODES)}")
+    ap.add_argument("--clock", default="lockstep", choices=("lockstep", "realtime"))
+    ap.add_argument("--composed", action="store_true", help="all nodes in one process")
+    ap.add_argument("--duration", type=float, default=None, help="seconds (default: scenario)")
+    ap.add_argument("--record", type=Path, default=None, help="write an MCAP recording here")
+    ap.add_argument("--result", type=Path, default=None, help="trajectory .npz (default: temp)")
+    ap.add_argument("--params-file", type=Path, default=None,
+                    help="ROS parameter file (default config/sea.yaml)")
+    ap.add_argument("--domain-id", type=int, default=int(os.environ.get("ROS_DOMAIN_ID", 0)))
+    ap.add_argument("--timeout", type=float, default=120.0, help="give up after [s]")
+    args = ap.parse_args(argv)
+    if args.mode not in MODES:
+        print(f"error: unknown mode {args.mode!r}; valid modes: {', '.join(MODES)}",
+              file=sys.stderr)
+        return 2
+    try:
+        args.params_file = args.params_file or config_dir() / "sea.yaml"
+        from sea_sim.nodes.plant_node import load_scenario_param
+        load_scenario_param(args.scenario)
+    except (ConfigError, ImportError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    tmp = None
+    if args.result is None:
+        tmp = tempfile.mkdtemp(prefix="sea_run_")
+        args.result = Path(tmp) / "result.npz"
+    names = ["plant", "reference", "dob", "controller"] + (["recorder"] if args.record else [])
+    t0 = time.perf_counter()
+    rc, failure = (run_composed if args.composed else run_separate)(args, names)
+    wall = time.perf_counter() - t0
+    summary = {"ok": False, "wall_s": round(wall, 2), "wiring":
+               "composed" if args.composed else "separate"}
+    if args.result.is_file():
+        import numpy as np
+        with np.load(args.result) as data:
+            summary.update(json.loads(str(data["summary"])))
+        summary["ok"] = rc == 0
+    elif not failure:
+        rc, failure = 1, "the plant wrote no result"
+    if failure:
+        summary["failure"] = failure
+    print(json.dumps(summary))
+    if tmp:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return rc
+
+
+if __name__ == "__main__":
+    sys.exit(main())

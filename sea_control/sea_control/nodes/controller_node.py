@@ -1,0 +1,218 @@
+"""Force controller node: a thin adapter around sea_control.force_controller.
+
+Event-driven: every ActuatorState sample k is answered by one MotorTorqueCommand
+with seq k. The reference and the DOB estimate come on their own topics:
+
+* ``clock_mode: lockstep`` — the answer to k waits until reference k and (in a
+  DOB mode) estimate k have arrived, so a run is deterministic and equals the
+  in-process run sample for sample.
+* ``clock_mode: realtime`` — the newest reference and estimate are used at
+  once (the DOB stays off the critical path); older-than-k inputs are counted.
+
+``mode`` may change at run time (``ros2 param set /controller mode ff_pid_dob``);
+the switch is bumpless and an unknown mode is refused with the list of valid ones.
+"""
+from __future__ import annotations
+
+import math
+import time
+
+import rclpy
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.node import Node
+
+from sea_control.force_controller import MODES, ForceController, SolverStatus, check_mode
+from sea_control.loop_stats import LoopStats
+from sea_control.nodes.diagnostics import DiagnosticsPublisher
+from sea_control.nodes.ros_params import StackParameters, declare_plain
+from sea_control.nodes.runner import run_node
+from sea_control.topics import COMMAND, DISTURBANCE, REFERENCE, STATE, control_qos
+from sea_msgs.msg import ActuatorState, DisturbanceEstimate, ForceReference, MotorTorqueCommand
+
+__all__ = ["ControllerNode", "main"]
+
+CLOCK_MODES = ("lockstep", "realtime")
+
+
+class ControllerNode(Node):
+    def __init__(self, **kwargs):
+        super().__init__("controller", **kwargs)
+        self.params = StackParameters(self, on_change=self._on_stack_change)
+        self.declare_parameter("mode", "mpc_dob", ParameterDescriptor(
+            description=f"control law: {', '.join(MODES)}",
+            additional_constraints=f"one of: {', '.join(MODES)}"))
+        self.clock_mode = declare_plain(self, "clock_mode", "realtime",
+                                        "lockstep: wait for reference and estimate of each "
+                                        "sample; realtime: use the newest",
+                                        read_only=True, choices=CLOCK_MODES)
+        self.state_timeout_s = declare_plain(
+            self, "state_timeout_s", 0.005, "no state for this long: command zero torque",
+            unit="s", gt=0.0)
+        mode = self.get_parameter("mode").value
+        check_mode(mode)  # a bad start-up mode is fatal: nothing sensible to run
+        self.controller = ForceController(self.params.config, mode)
+        self.params.add_check(self._check_mode_param)
+        self.add_post_set_parameters_callback(self._apply_mode)
+
+        qos = control_qos()
+        self._pub = self.create_publisher(MotorTorqueCommand, COMMAND, qos)
+        self.create_subscription(ActuatorState, STATE, self._on_state, qos)
+        self.create_subscription(ForceReference, REFERENCE, self._on_reference, qos)
+        self.create_subscription(DisturbanceEstimate, DISTURBANCE, self._on_estimate, qos)
+        self._references: dict[int, float] = {}   # seq -> desired deflection [rad]
+        self._estimates: dict[int, float] = {}    # seq -> d_hat [N m]
+        self._newest_reference = (-1, math.nan)
+        self._newest_estimate = (-1, math.nan)
+        self._pending: ActuatorState | None = None
+        self._last_seq = -1
+        self._last_deflection = 0.0
+        self._last_state_time = None
+        self._msg = MotorTorqueCommand()
+        self.stats = LoopStats()
+        self._solve_us_sum = 0.0
+        self._solve_n = 0
+        DiagnosticsPublisher(self, self.stats, extra=self._diag_extra, level=self._diag_level)
+        if self.clock_mode == "realtime":
+            self.create_timer(self.state_timeout_s, self._watch_state)
+
+    # -- parameters -----------------------------------------------------------
+    def _check_mode_param(self, params) -> str | None:
+        for p in params:
+            if p.name == "mode":
+                try:
+                    check_mode(p.value)
+                except ValueError as err:
+                    return str(err)
+        return None
+
+    def _apply_mode(self, params) -> None:
+        for p in params:
+            if p.name == "mode":
+                ref = self._newest_reference[1]
+                old = self.controller.mode
+                self.controller.set_mode(p.value, ref if math.isfinite(ref) else 0.0,
+                                         self._last_deflection, self._newest_estimate[1])
+                self.get_logger().info(f"mode {old} -> {p.value}")
+
+    def _on_stack_change(self, cfg) -> None:
+        # Gains and weights define the laws' matrices: rebuild, then take over
+        # from the torque last sent.
+        ref = self._newest_reference[1]
+        new = ForceController(cfg, self.controller.mode)
+        new.take_over(self.controller, ref if math.isfinite(ref) else 0.0,
+                      self._last_deflection, self._newest_estimate[1])
+        self.controller = new
+
+    # -- inputs -----------------------------------------------------------------
+    def _on_reference(self, msg: ForceReference) -> None:
+        if not math.isfinite(msg.deflection):
+            self.stats.count("rejected_reference")
+        self._newest_reference = (msg.seq, msg.deflection)
+        if self.clock_mode == "lockstep":
+            self._references[msg.seq] = msg.deflection
+            self._try_answer()
+
+    def _on_estimate(self, msg: DisturbanceEstimate) -> None:
+        value = msg.disturbance_torque if msg.valid else math.nan
+        self._newest_estimate = (msg.seq, value)
+        if self.clock_mode == "lockstep":
+            self._estimates[msg.seq] = value
+            self._try_answer()
+
+    def _on_state(self, msg: ActuatorState) -> None:
+        if msg.seq <= self._last_seq:  # a resent or reordered sample: answered already
+            self.stats.count("duplicate_state")
+            if msg.seq == self._last_seq:  # our answer may have been lost: send it again
+                self._pub.publish(self._msg)
+            return
+        self._pending = msg
+        self._last_state_time = time.monotonic()
+        self._try_answer()
+
+    # -- the step ---------------------------------------------------------------
+    def _try_answer(self) -> None:
+        msg = self._pending
+        if msg is None:
+            return
+        k = msg.seq
+        if self.clock_mode == "lockstep":
+            if k not in self._references:
+                return
+            if self.controller.spec.use_dob and k not in self._estimates:
+                return
+            reference = self._references.pop(k)
+            estimate = self._estimates.pop(k, math.nan)
+            for table in (self._references, self._estimates):
+                for old in [s for s in table if s < k]:
+                    del table[old]
+        else:
+            seq_r, reference = self._newest_reference
+            seq_e, estimate = self._newest_estimate
+            if seq_r < k:
+                self.stats.count("old_reference")
+            if self.controller.spec.use_dob and seq_e < k:
+                self.stats.count("old_estimate")
+        self._pending = None
+        self.stats.tick()
+        if not msg.valid:
+            out = self.controller.hold_zero(SolverStatus.STALE_STATE)
+            self.stats.count("invalid_state")
+        else:
+            out = self.controller.step(reference, msg.deflection, estimate)
+        self._last_seq = k
+        self._last_deflection = msg.deflection
+        cmd = self._msg
+        cmd.header.stamp = msg.header.stamp
+        cmd.header.frame_id = msg.header.frame_id
+        cmd.seq = k
+        cmd.motor_torque = out.motor_torque
+        cmd.controller_output = out.controller_output
+        cmd.disturbance_compensation = out.disturbance_compensation
+        cmd.mode = out.mode
+        cmd.saturated = out.saturated
+        cmd.solver_status = int(out.solver_status)
+        cmd.solve_time_us = out.solve_time_us
+        self._pub.publish(cmd)
+        if out.solver_status == SolverStatus.FALLBACK:
+            self.stats.count("solver_fallback")
+        if out.solver_status == SolverStatus.INVALID_INPUT:
+            self.stats.count("invalid_input")
+        self._solve_us_sum += out.solve_time_us
+        self._solve_n += 1
+        self.stats.done()
+
+    def _watch_state(self) -> None:
+        """Real time: no state within the timeout -> one zero-torque command."""
+        if self._last_state_time is None:
+            return
+        if time.monotonic() - self._last_state_time > self.state_timeout_s \
+                and self.controller.last.solver_status != SolverStatus.STALE_STATE:
+            out = self.controller.hold_zero(SolverStatus.STALE_STATE)
+            cmd = MotorTorqueCommand(seq=max(self._last_seq, 0), motor_torque=0.0, mode=out.mode,
+                                     solver_status=int(SolverStatus.STALE_STATE))
+            cmd.header.stamp = self.get_clock().now().to_msg()
+            self._pub.publish(cmd)
+            self.stats.count("stale_state")
+            self.get_logger().warn("state stale: commanding zero torque",
+                                   throttle_duration_sec=1.0)
+
+    def _diag_extra(self) -> dict:
+        mean = self._solve_us_sum / self._solve_n if self._solve_n else 0.0
+        self._solve_us_sum, self._solve_n = 0.0, 0
+        return {"mode": self.controller.mode, "solve_time_mean_us": f"{mean:.1f}",
+                "qp_fallbacks_total": self.controller.mpc.fallbacks,
+                "invalid_inputs_total": self.controller.invalid_inputs}
+
+    def _diag_level(self):
+        from diagnostic_msgs.msg import DiagnosticStatus
+        if self.controller.last.solver_status == SolverStatus.STALE_STATE:
+            return DiagnosticStatus.WARN, "state stale: zero torque"
+        return DiagnosticStatus.OK, f"running {self.controller.mode}"
+
+
+def main(args=None) -> int:
+    return run_node(ControllerNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,41 @@
+"""1 Hz diagnostic_msgs/DiagnosticArray from a node's LoopStats and counters."""
+from __future__ import annotations
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rclpy.node import Node
+
+from sea_control.loop_stats import LoopStats
+from sea_control.topics import DIAGNOSTICS
+
+__all__ = ["DiagnosticsPublisher"]
+
+
+class DiagnosticsPublisher:
+    """Publishes one DiagnosticStatus per second for ``node``.
+
+    ``extra()`` returns more key/values (solver time, mode...); ``level()``
+    returns (level, message) so a node can report WARN/ERROR conditions.
+    """
+
+    def __init__(self, node: Node, stats: LoopStats, extra=None, level=None,
+                 period_s: float = 1.0):
+        self.node, self.stats = node, stats
+        self._extra, self._level = extra, level
+        self._pub = node.create_publisher(DiagnosticArray, DIAGNOSTICS, 10)
+        self._timer = node.create_timer(period_s, self.publish)
+
+    def publish(self) -> None:
+        s = self.stats
+        values = {k: f"{v:.1f}" for k, v in s.summary().items()}
+        values.update({f"{k}_window": str(v) for k, v in s.window.items()})
+        values.update({f"{k}_total": str(v) for k, v in s.totals.items()})
+        if self._extra is not None:
+            values.update({k: str(v) for k, v in self._extra().items()})
+        level, message = self._level() if self._level is not None else (DiagnosticStatus.OK, "ok")
+        status = DiagnosticStatus(level=level, name=f"{self.node.get_fully_qualified_name()}",
+                                  message=message, hardware_id=self.node.get_name(),
+                                  values=[KeyValue(key=k, value=v) for k, v in values.items()])
+        msg = DiagnosticArray(status=[status])
+        msg.header.stamp = self.node.get_clock().now().to_msg()
+        self._pub.publish(msg)
+        s.reset_window()

@@ -1,0 +1,70 @@
+"""``main()`` of every node: init, spin on an EventsExecutor, shut down cleanly.
+
+EventsExecutor: on this 2-core VM one inter-process hop costs ~0.3 ms with it
+against ~0.4 ms with the SingleThreadedExecutor (issue #3 measurements).
+"""
+from __future__ import annotations
+
+import signal
+import sys
+
+import rclpy
+from rclpy.exceptions import ParameterException
+from rclpy.executors import ExternalShutdownException
+
+__all__ = ["make_executor", "run_node", "run_nodes"]
+
+
+def make_executor(kind: str = "events"):
+    if kind == "events":
+        from rclpy.experimental import EventsExecutor
+        return EventsExecutor()
+    if kind == "single":
+        from rclpy.executors import SingleThreadedExecutor
+        return SingleThreadedExecutor()
+    raise ValueError(f"unknown executor {kind!r}: events, single")
+
+
+def run_nodes(factories, args=None, executor: str = "events", until=None) -> int:
+    """Create the nodes, spin until shutdown (or until ``until(nodes)`` is true), destroy.
+
+    SIGTERM is turned into a clean shutdown like SIGINT. Returns 0, or 1 when a
+    node raised during construction (a bad start-up parameter: the message says why).
+    """
+    rclpy.init(args=args)
+    signal.signal(signal.SIGTERM, lambda *_: rclpy.try_shutdown())
+    nodes = []
+    try:
+        for make in factories:
+            nodes.append(make())
+    except (ValueError, KeyError, ParameterException) as err:
+        print(f"error: {err}", file=sys.stderr)
+        for n in nodes:
+            n.destroy_node()
+        rclpy.try_shutdown()
+        return 1
+    ex = make_executor(executor)
+    for n in nodes:
+        ex.add_node(n)
+    try:
+        while rclpy.ok():
+            # spin_once with a timeout: the EventsExecutor's blocking spin has been
+            # seen to ignore SIGTERM (issue #3).
+            ex.spin_once(timeout_sec=0.1)
+            if until is not None and until(nodes):
+                break
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        for n in nodes:
+            close = getattr(n, "close", None)
+            if close is not None:
+                close()
+            n.destroy_node()
+        ex.shutdown()
+        rclpy.try_shutdown()
+    return 0
+
+
+def run_node(cls, args=None) -> int:
+    return run_nodes([cls], args)

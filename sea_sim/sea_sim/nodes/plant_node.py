@@ -1,0 +1,271 @@
+"""SEA plant simulator node: the core's SeaPlant behind the actuator topics.
+
+Publishes ActuatorState k on ``state`` and applies the MotorTorqueCommand that
+answers it over the period [k, k+1). Two clocks:
+
+* ``lockstep`` — sample k+1 is computed only once command k has arrived; /clock
+  carries the simulated time. Deterministic: equals sea_sim.inprocess.simulate.
+* ``realtime`` — a dedicated thread on absolute deadlines (no drifting timer).
+  At tick k+1 the plant advances over [k, k+1) with command k if it arrived
+  ("fresh"), else holds the last command (late); with no command for
+  ``command_timeout_s`` it applies zero torque and flags STATUS_STALE_COMMAND.
+
+A non-finite command never reaches the plant: it is rejected and counted.
+The run ends after the scenario's duration; ``result_path`` (.npz) keeps the
+trajectory and timing counters for scoring.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
+
+from sea_control.loop_stats import LoopStats
+from sea_control.nodes.diagnostics import DiagnosticsPublisher
+from sea_control.nodes.ros_params import StackParameters, declare_plain, refuse_changes
+from sea_control.nodes.runner import run_nodes
+from sea_control.topics import CLOCK, COMMAND, STATE, control_qos
+from sea_msgs.msg import ActuatorState, MotorTorqueCommand
+from sea_sim.inprocess import build_plant
+from sea_sim.scenario import load_scenario, scenario_path
+
+__all__ = ["PlantNode", "main", "load_scenario_param"]
+
+CLOCK_MODES = ("lockstep", "realtime")
+
+
+def load_scenario_param(value: str):
+    """A Table III row name ('5.2') or a path to a scenario YAML file."""
+    path = Path(value)
+    return load_scenario(path if path.suffix in (".yaml", ".yml") else scenario_path(value))
+
+
+class PlantNode(Node):
+    def __init__(self, **kwargs):
+        super().__init__("plant", **kwargs)
+        self.params = StackParameters(self, sections=("plant",), on_change=refuse_changes)
+        cfg = self.params.config
+        self.scenario = load_scenario_param(declare_plain(
+            self, "scenario", "1", "Table III row or scenario YAML path", read_only=True))
+        self.clock_mode = declare_plain(self, "clock_mode", "realtime",
+                                        "lockstep or realtime", read_only=True,
+                                        choices=CLOCK_MODES)
+        self.command_timeout_s = declare_plain(
+            self, "command_timeout_s", 0.005, "no command for this long: zero torque",
+            unit="s", gt=0.0)
+        self.expected_subscribers = declare_plain(
+            self, "expected_subscribers", 3, "start once this many nodes subscribe to state",
+            read_only=True, ge=0)
+        self.resend_s = declare_plain(self, "lockstep_resend_s", 0.5,
+                                      "lockstep: resend a sample not answered within this",
+                                      unit="s", gt=0.0)
+        self.result_path = declare_plain(self, "result_path", "",
+                                         "write the trajectory here (.npz) when done")
+        self.frame_id = declare_plain(self, "frame_id", "sea", "frame_id of the state header")
+        duration = declare_plain(self, "duration_s", 0.0,
+                                 "run length; 0: the scenario's duration", unit="s", ge=0.0)
+        self.dt = cfg.sample_time_s
+        self.n = int(round(duration / self.dt)) if duration > 0 else self.scenario.steps(self.dt)
+        self.plant = build_plant(cfg, self.scenario)
+        self.spring_stiffness = cfg.plant.spring_stiffness
+
+        qos = control_qos()
+        self._state_pub = self.create_publisher(ActuatorState, STATE, qos)
+        self._clock_pub = self.create_publisher(Clock, CLOCK, 10) \
+            if self.clock_mode == "lockstep" else None
+        self.create_subscription(MotorTorqueCommand, COMMAND, self._on_command, qos)
+
+        n = self.n
+        self.trajectory = np.full((4, n), np.nan)  # t, spring torque, motor torque, reference
+        self.fresh = np.zeros(n, dtype=bool)
+        self.received = np.zeros(n, dtype=bool)
+        self.latency_s = np.full(n, np.nan)
+        self._publish_time = np.zeros(n)
+        self.k = 0
+        self.finished = False
+        self.started = False
+        self._lock = threading.Lock()
+        self._latest = (-1, 0.0, None)   # (seq, torque, monotonic arrival)
+        self._applied_seq = -1
+        self._status = ActuatorState.STATUS_OK
+        self._sent_at = 0.0
+        self.stats = LoopStats()
+        DiagnosticsPublisher(self, self.stats, extra=self._diag_extra)
+        self._startup_timer = self.create_timer(0.01, self._try_start)
+        self._thread = None
+
+    # -- start-up -----------------------------------------------------------------
+    def _try_start(self) -> None:
+        if self.started:
+            return
+        if self.count_subscribers(STATE) < self.expected_subscribers or \
+                (self.expected_subscribers and self.count_publishers(COMMAND) < 1):
+            return
+        self.started = True
+        self._startup_timer.cancel()
+        self.get_logger().info(f"scenario {self.scenario.name}: {self.n} samples, "
+                               f"{self.clock_mode}")
+        if self.clock_mode == "lockstep":
+            self._publish_state(0)
+            self.create_timer(self.resend_s, self._resend)
+        else:
+            self._thread = threading.Thread(target=self._realtime_loop, name="plant_rt",
+                                            daemon=True)
+            self._thread.start()
+
+    # -- state out -------------------------------------------------------------------
+    def _publish_state(self, k: int) -> None:
+        s = self.plant.state()
+        msg = ActuatorState()
+        t = k * self.dt
+        msg.header.stamp.sec = int(t)
+        msg.header.stamp.nanosec = int(round((t - int(t)) * 1e9))
+        msg.header.frame_id = self.frame_id
+        msg.seq = k
+        msg.deflection = s.deflection
+        msg.spring_torque = s.spring_torque
+        msg.motor_angle, msg.motor_velocity = s.motor_angle, s.motor_velocity
+        msg.link_angle, msg.link_velocity = s.link_angle, s.link_velocity
+        msg.applied_motor_torque = self.plant.applied_torque
+        msg.answered_command_seq = max(self._applied_seq, 0)
+        msg.valid = True
+        msg.status = self._status
+        self.trajectory[:, k] = (t, s.spring_torque, math.nan,
+                                 self.scenario.reference(t))
+        self._publish_time[k] = time.monotonic()
+        self._sent_at = self._publish_time[k]
+        self._state_pub.publish(msg)
+        if self._clock_pub is not None:
+            self._clock_pub.publish(Clock(clock=msg.header.stamp))
+
+    def _advance(self, torque: float) -> None:
+        k = self.k
+        self.plant.step(torque, self.scenario.spring_disturbance, self.scenario.link_disturbance)
+        self.trajectory[2, k] = torque
+        self.k = k + 1
+
+    # -- commands in -----------------------------------------------------------------
+    def _on_command(self, msg: MotorTorqueCommand) -> None:
+        now = time.monotonic()
+        if not math.isfinite(msg.motor_torque):
+            self.stats.count("rejected_command")
+            self.get_logger().warn("non-finite command rejected", throttle_duration_sec=1.0)
+            return
+        k = msg.seq
+        if 0 <= k < self.n and not self.received[k]:
+            self.received[k] = True
+            self.latency_s[k] = now - self._publish_time[k]
+        with self._lock:
+            self._latest = (k, msg.motor_torque, now)
+        if self.clock_mode == "lockstep" and not self.finished and k == self.k and self.started:
+            self.stats.tick()
+            self.fresh[k] = True
+            self._applied_seq = k
+            self._advance(msg.motor_torque)
+            if self.k >= self.n:
+                self._finish()
+            else:
+                self._publish_state(self.k)
+            self.stats.done()
+
+    def _resend(self) -> None:
+        if not self.finished and time.monotonic() - self._sent_at > self.resend_s:
+            # start-up race (a subscriber matched late) or a lost message
+            self.stats.count("resent_state")
+            self._publish_state(self.k)
+
+    # -- real time -----------------------------------------------------------------------
+    def _realtime_loop(self) -> None:
+        period = self.dt
+        t0 = time.monotonic() + 0.01
+        self._sleep_until(t0)
+        self._publish_state(0)
+        for k in range(1, self.n + 1):
+            self._sleep_until(t0 + k * period)
+            if self.finished:
+                return
+            self.stats.tick()
+            now = time.monotonic()
+            with self._lock:
+                seq, torque, arrived = self._latest
+            if seq == k - 1:
+                self.fresh[k - 1] = True
+                self._status = ActuatorState.STATUS_OK
+                self._applied_seq = seq
+            else:
+                self.stats.count("late_command")
+                if arrived is None or now - arrived > self.command_timeout_s:
+                    if self._status != ActuatorState.STATUS_STALE_COMMAND:
+                        self.get_logger().warn("no command within the timeout: zero torque")
+                    torque = 0.0
+                    self._status = ActuatorState.STATUS_STALE_COMMAND
+                    self.stats.count("stale_command")
+            self._advance(torque)
+            if k < self.n:
+                self._publish_state(k)
+            self.stats.done()
+        self._finish()
+
+    @staticmethod
+    def _sleep_until(deadline: float) -> None:
+        while True:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                return
+            time.sleep(remaining)
+
+    # -- end of run ---------------------------------------------------------------------
+    def _finish(self) -> None:
+        if self.finished:
+            return
+        self.finished = True
+        summary = self.summary()
+        self.get_logger().info("run done: " + json.dumps(summary))
+        if self.result_path:
+            path = Path(self.result_path)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = path.with_suffix(".tmp.npz")
+            np.savez(tmp, time_s=self.trajectory[0], spring_torque=self.trajectory[1],
+                     motor_torque=self.trajectory[2], reference_torque=self.trajectory[3],
+                     fresh=self.fresh, received=self.received, latency_s=self.latency_s,
+                     summary=json.dumps(summary))
+            os.replace(tmp, path)  # readers never see a half-written file
+
+    def summary(self) -> dict:
+        n = self.k if self.clock_mode == "lockstep" else self.n
+        err = self.trajectory[3, :n] - self.trajectory[1, :n]
+        lat = self.latency_s[np.isfinite(self.latency_s)]
+        return {
+            "scenario": self.scenario.name, "clock_mode": self.clock_mode, "samples": int(n),
+            "rms_nm": float(np.sqrt(np.mean(err ** 2))) if n else math.nan,
+            "fresh_ratio": float(self.fresh[:n].mean()) if n else 0.0,
+            "never_answered": int((~self.received[:n]).sum()),
+            "latency_us_median": float(np.median(lat) * 1e6) if lat.size else math.nan,
+            "latency_us_p99": float(np.percentile(lat, 99) * 1e6) if lat.size else math.nan,
+            "rejected_commands": self.stats.totals.get("rejected_command", 0),
+            "stale_command_periods": self.stats.totals.get("stale_command", 0),
+        }
+
+    def _diag_extra(self) -> dict:
+        return {"sample": self.k, "of": self.n, "clock_mode": self.clock_mode,
+                "fresh_ratio": f"{self.fresh[:max(self.k, 1)].mean():.4f}"}
+
+    def close(self) -> None:
+        self.finished = True
+        if self._thread is not None:
+            self._thread.join(timeout=1.0)
+
+
+def main(args=None) -> int:
+    return run_nodes([PlantNode], args, until=lambda nodes: nodes[0].finished)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,58 @@
+"""Force reference node: the scenario's reference, one sample ahead of the plant.
+
+On ActuatorState k it publishes ForceReference k+1 (and k, if that was not yet
+sent), so reference k is at the controller a whole period before state k: the
+reference adds no hop to the control loop, and lockstep stays deterministic.
+"""
+from __future__ import annotations
+
+from rclpy.node import Node
+
+from sea_control.nodes.ros_params import StackParameters, declare_plain, refuse_changes
+from sea_control.nodes.runner import run_node
+from sea_control.topics import REFERENCE, STATE, control_qos
+from sea_msgs.msg import ActuatorState, ForceReference
+from sea_sim.nodes.plant_node import load_scenario_param
+
+__all__ = ["ReferenceNode", "main"]
+
+
+class ReferenceNode(Node):
+    def __init__(self, **kwargs):
+        super().__init__("reference", **kwargs)
+        cfg = StackParameters(self, sections=("plant",), on_change=refuse_changes).config
+        self.scenario = load_scenario_param(declare_plain(
+            self, "scenario", "1", "Table III row or scenario YAML path", read_only=True))
+        self.dt = cfg.sample_time_s
+        self.spring_stiffness = cfg.plant.spring_stiffness
+        qos = control_qos()
+        self._pub = self.create_publisher(ForceReference, REFERENCE, qos)
+        self.create_subscription(ActuatorState, STATE, self._on_state, qos)
+        self._next = 0  # first seq not yet published
+
+    def _publish(self, k: int) -> None:
+        t = k * self.dt
+        msg = ForceReference(seq=k)
+        msg.header.stamp.sec = int(t)
+        msg.header.stamp.nanosec = int(round((t - int(t)) * 1e9))
+        msg.spring_torque = self.scenario.reference(t)
+        msg.deflection = msg.spring_torque / self.spring_stiffness
+        self._pub.publish(msg)
+
+    def _on_state(self, msg: ActuatorState) -> None:
+        k = msg.seq
+        if k + 1 < self._next:  # a resent sample: the controller may have missed ours
+            self._publish(k)
+            self._publish(k + 1)
+            return
+        for seq in range(max(self._next, k), k + 2):
+            self._publish(seq)
+        self._next = k + 2
+
+
+def main(args=None) -> int:
+    return run_node(ReferenceNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
