@@ -201,7 +201,10 @@ class PlantNode(Node):
                 self._applied_seq = seq
             else:
                 self.stats.count("late_command")
-                if arrived is None or now - arrived > self.command_timeout_s:
+                # stale by wall time or by plant time (after an overrun the loop
+                # catches up periods back to back, and wall time says little)
+                if arrived is None or now - arrived > self.command_timeout_s \
+                        or (k - 1 - seq) * period > self.command_timeout_s + 1e-9:
                     if self._status != ActuatorState.STATUS_STALE_COMMAND:
                         self.get_logger().warn("no command within the timeout: zero torque")
                     torque = 0.0

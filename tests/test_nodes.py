@@ -1,0 +1,214 @@
+"""The node graph as real processes (Fast DDS, a private ROS_DOMAIN_ID per test)."""
+import dataclasses
+import itertools
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+pytestmark = pytest.mark.ros
+
+if not os.environ.get("SEA_ENV"):
+    pytest.skip("ROS env not sourced (use scripts/run.sh or make test)", allow_module_level=True)
+
+from sea_control.bringup import node_command, ros_args  # noqa: E402
+from sea_control.params import config_dir  # noqa: E402
+from sea_sim.inprocess import simulate  # noqa: E402
+
+_domains = itertools.count(101 + os.getpid() % 50)
+
+
+@pytest.fixture
+def domain():
+    return next(_domains) % 200 + 1
+
+
+def bringup(domain, tmp_path, *extra):
+    result = tmp_path / "result.npz"
+    cmd = [sys.executable, "-m", "sea_control.bringup", "--domain-id", str(domain),
+           "--result", str(result), "--timeout", "90", *extra]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    summary = json.loads(proc.stdout.strip().splitlines()[-1])
+    return proc.returncode, summary, result
+
+
+@pytest.mark.parametrize("mode", ["mpc", "mpc_dob", "ff_pid_dob"])
+def test_lockstep_through_separate_nodes_equals_inprocess(cfg, scenario, domain, tmp_path, mode):
+    rc, summary, result = bringup(domain, tmp_path, "--scenario", "4", "--mode", mode,
+                                  "--clock", "lockstep", "--duration", "0.6")
+    assert rc == 0, summary
+    ref = simulate(cfg, dataclasses.replace(scenario("4"), duration_s=0.6), mode)
+    with np.load(result) as run:
+        np.testing.assert_allclose(run["spring_torque"], ref.spring_torque, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(run["motor_torque"], ref.motor_torque, rtol=0, atol=1e-12)
+    assert abs(summary["rms_nm"] - ref.rms_error) < 1e-6
+    assert summary["fresh_ratio"] == 1.0
+
+
+def test_lockstep_composed_equals_inprocess(cfg, scenario, domain, tmp_path):
+    rc, summary, result = bringup(domain, tmp_path, "--scenario", "2", "--mode", "mpc_dob",
+                                  "--clock", "lockstep", "--duration", "0.6", "--composed")
+    assert rc == 0, summary
+    ref = simulate(cfg, dataclasses.replace(scenario("2"), duration_s=0.6), "mpc_dob")
+    assert abs(summary["rms_nm"] - ref.rms_error) < 1e-6
+    with np.load(result) as run:
+        np.testing.assert_allclose(run["spring_torque"], ref.spring_torque, rtol=0, atol=1e-12)
+
+
+def test_realtime_run_completes_and_accounts_for_every_period(domain, tmp_path):
+    rc, summary, result = bringup(domain, tmp_path, "--scenario", "3", "--mode", "ff_pid_dob",
+                                  "--clock", "realtime", "--duration", "1.0")
+    assert rc == 0, summary
+    assert summary["samples"] == 1000
+    with np.load(result) as run:
+        assert np.all(np.isfinite(run["motor_torque"]))
+        assert run["fresh"].mean() == pytest.approx(summary["fresh_ratio"])
+        assert run["received"].sum() > 0  # the controller did answer
+
+
+def test_bad_arguments_are_refused():
+    proc = subprocess.run([sys.executable, "-m", "sea_control.bringup", "--mode", "lqr"],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2 and "valid modes" in proc.stderr
+    proc = subprocess.run([sys.executable, "-m", "sea_control.bringup", "--scenario", "9.9"],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2 and "no scenario" in proc.stderr
+
+
+class Graph:
+    """Node processes started by hand, so a test can poke and kill them."""
+
+    def __init__(self, domain, params):
+        self.env = dict(os.environ, ROS_DOMAIN_ID=str(domain), PYTHONUNBUFFERED="1")
+        self.procs = {}
+        for name, p in params.items():
+            cmd = node_command(name) + ros_args(p, config_dir() / "sea.yaml")
+            self.procs[name] = subprocess.Popen(cmd, env=self.env, stdout=subprocess.PIPE,
+                                                stderr=subprocess.STDOUT, text=True,
+                                                start_new_session=True)
+
+    def stop(self):
+        for p in self.procs.values():
+            if p.poll() is None:
+                p.send_signal(signal.SIGINT)
+        for p in self.procs.values():
+            try:
+                p.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+            if p.stdout is not None:
+                p.stdout.close()
+
+
+def test_controller_killed_plant_goes_to_zero_torque(domain, tmp_path):
+    result = tmp_path / "r.npz"
+    timeout_s = 0.005
+    g = Graph(domain, {
+        "plant": {"clock_mode": "realtime", "scenario": "5.1", "duration_s": 4.0,
+                  "result_path": str(result), "command_timeout_s": timeout_s},
+        "reference": {"scenario": "5.1"}, "dob": {},
+        "controller": {"clock_mode": "realtime", "mode": "ff_pid_dob"}})
+    try:
+        deadline = time.monotonic() + 60
+        while "scenario 5.1" not in _peek(g.procs["plant"]):  # the plant's start-up line
+            assert time.monotonic() < deadline, "plant never started"
+        time.sleep(1.5)
+        g.procs["controller"].kill()
+        g.procs["plant"].wait(timeout=60)
+    finally:
+        g.stop()
+    with np.load(result) as run:
+        received = np.flatnonzero(run["received"])
+        torque = run["motor_torque"]
+        summary = json.loads(str(run["summary"]))
+    assert received.size > 100, "the controller never drove the plant"
+    last = received[-1]
+    assert last < len(torque) - 100, "the kill did not stop the commands"
+    assert np.any(torque[:last] != 0.0)
+    # the timeout after the last command, plus the period that notices it
+    settle = last + int(math.ceil(timeout_s / 1e-3)) + 2
+    assert np.all(torque[settle:] == 0.0)
+    assert summary["stale_command_periods"] >= len(torque) - settle
+
+
+def _peek(proc):
+    """One line of a node's output (blocks until there is one)."""
+    line = proc.stdout.readline()
+    if not line and proc.poll() is not None:
+        raise AssertionError(f"node exited with {proc.returncode}")
+    return line
+
+
+def test_mode_switch_at_run_time_and_refused_parameters(domain, tmp_path):
+    import rclpy
+    from rcl_interfaces.msg import Parameter as ParameterMsg
+    from rcl_interfaces.srv import SetParameters
+    from rclpy.parameter import Parameter
+
+    from sea_control.topics import COMMAND, control_qos
+    from sea_msgs.msg import MotorTorqueCommand
+
+    g = Graph(domain, {
+        "plant": {"clock_mode": "lockstep", "scenario": "3", "duration_s": 60.0,
+                  "expected_subscribers": 3},
+        "reference": {"scenario": "3"}, "dob": {},
+        "controller": {"clock_mode": "lockstep", "mode": "mpc_dob"}})
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=domain)
+    try:
+        node = rclpy.create_node("test_probe", context=ctx)
+        modes = []
+        node.create_subscription(MotorTorqueCommand, COMMAND,
+                                 lambda m: modes.append((m.seq, m.mode, m.motor_torque)),
+                                 control_qos())
+        client = node.create_client(SetParameters, "/controller/set_parameters")
+        ex = rclpy.executors.SingleThreadedExecutor(context=ctx)
+        ex.add_node(node)
+
+        def spin_until(pred, timeout=60.0):
+            end = time.monotonic() + timeout
+            while time.monotonic() < end:
+                ex.spin_once(timeout_sec=0.05)
+                if pred():
+                    return True
+            return False
+
+        def set_param(name, value):
+            req = SetParameters.Request(parameters=[Parameter(name, value=value).to_parameter_msg()])
+            fut = client.call_async(req)
+            assert spin_until(fut.done, 30), f"no answer setting {name}"
+            return fut.result().results[0]
+
+        assert spin_until(lambda: len(modes) > 200), "no commands from the controller"
+        assert modes[-1][1] == "mpc_dob"
+        assert client.wait_for_service(timeout_sec=10)
+        res = set_param("mode", "ff_pid_dob")
+        assert res.successful, res.reason
+        n = len(modes)
+        assert spin_until(lambda: len(modes) > n + 200)
+        assert modes[-1][1] == "ff_pid_dob"
+        switch = next(i for i in range(n - 5, len(modes)) if modes[i][1] == "ff_pid_dob")
+        assert all(m == "mpc_dob" for _, m, _ in modes[:switch])
+
+        res = set_param("mode", "bogus")
+        assert not res.successful and "valid modes" in res.reason
+        res = set_param("mpc.output_weight", -1.0)
+        assert not res.successful and "output_weight" in res.reason
+        res = set_param("mpc.prediction_horizon", 40)
+        assert not res.successful  # read-only: structure needs a restart
+        n = len(modes)
+        assert spin_until(lambda: len(modes) > n + 200), "the controller stopped"
+        assert modes[-1][1] == "ff_pid_dob"
+        assert all(math.isfinite(t) for _, _, t in modes)
+        assert g.procs["controller"].poll() is None
+        node.destroy_node()
+    finally:
+        rclpy.shutdown(context=ctx)
+        g.stop()
