@@ -1,6 +1,6 @@
 # SEA force-control stack. Every target that runs code first runs `setup`
 # (idempotent, stamp-based: a no-change `make setup` takes about a second).
-.PHONY: setup demo test table3 bench clean distclean
+.PHONY: setup demo test table3 bench bench-ros clean distclean
 
 setup:
 	scripts/setup_env.sh
@@ -16,6 +16,9 @@ table3: setup
 
 bench: setup
 	scripts/run.sh python -m sea_sim.bench
+
+bench-ros: setup
+	scripts/run.sh python -m sea_sim.bench_ros
 
 # Build outputs and caches (keeps .venv and results/).
 clean:

@@ -33,6 +33,7 @@ setup(
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
+        ('share/' + package_name + '/launch', glob('launch/*.launch.py')),
     ] + config_data_files(),
     install_requires=['setuptools'],
     zip_safe=True,

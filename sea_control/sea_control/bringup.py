@@ -75,6 +75,35 @@ def ros_args(params: dict, params_file: Path) -> list[str]:
     return out
 
 
+def process_cpu_s(pid: int) -> float | None:
+    """User + system CPU time of a live process [s] (Linux /proc), None if gone."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return None
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+class CpuMeter:
+    """CPU % of each node over the last ``window_s`` of the run (start-up excluded)."""
+
+    def __init__(self, window_s: float):
+        self.window_s, self.samples = window_s, {}
+
+    def sample(self, name: str, cpu_s: float | None) -> None:
+        if cpu_s is not None:
+            self.samples.setdefault(name, []).append((time.monotonic(), cpu_s))
+
+    def percent(self, end: float) -> dict:
+        out = {}
+        for name, samples in self.samples.items():
+            inside = [s for s in samples if end - self.window_s <= s[0] <= end]
+            if len(inside) >= 2 and inside[-1][0] > inside[0][0]:
+                (t0, c0), (t1, c1) = inside[0], inside[-1]
+                out[name] = round(100.0 * (c1 - c0) / (t1 - t0), 1)
+        return out
+
+
 def run_separate(args, names) -> tuple[int, str]:
     env = dict(os.environ, ROS_DOMAIN_ID=str(args.domain_id), PYTHONUNBUFFERED="1")
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
@@ -85,6 +114,8 @@ def run_separate(args, names) -> tuple[int, str]:
     deadline = time.monotonic() + args.timeout
     failure = ""
     while time.monotonic() < deadline:
+        for name, p in procs.items():
+            args.cpu.sample(name, process_cpu_s(p.pid))
         if procs["plant"].poll() is not None:
             break
         dead = [n for n, p in procs.items() if n != "plant" and p.poll() is not None]
@@ -128,9 +159,18 @@ def run_composed(args, names) -> tuple[int, str]:
         return lambda: cls(parameter_overrides=overrides)
 
     deadline = time.monotonic() + args.timeout
+
+    next_sample = [0.0]
+
+    def until(nodes):  # called after every executor event: keep it cheap
+        now = time.monotonic()
+        if now >= next_sample[0]:
+            args.cpu.sample("composed", process_cpu_s(os.getpid()))
+            next_sample[0] = now + 0.05
+        return nodes[0].finished or now > deadline
+
     rc = run_nodes([factory(n) for n in names],
-                   ["--ros-args", "--params-file", str(args.params_file)],
-                   until=lambda nodes: nodes[0].finished or time.monotonic() > deadline)
+                   ["--ros-args", "--params-file", str(args.params_file)], until=until)
     if rc:
         return rc, "a node failed to start"
     if time.monotonic() > deadline:
@@ -168,9 +208,12 @@ def main(argv=None) -> int:
         tmp = tempfile.mkdtemp(prefix="sea_run_")
         args.result = Path(tmp) / "result.npz"
     names = ["plant", "reference", "dob", "controller"] + (["recorder"] if args.record else [])
+    window = 0.8 * (args.duration or load_scenario_param(args.scenario).duration_s)
+    args.cpu = CpuMeter(window)
     t0 = time.perf_counter()
     rc, failure = (run_composed if args.composed else run_separate)(args, names)
     wall = time.perf_counter() - t0
+    cpu_pct = args.cpu.percent(time.monotonic())
     summary = {"ok": False, "wall_s": round(wall, 2), "wiring":
                "composed" if args.composed else "separate"}
     if args.result.is_file():
@@ -178,6 +221,7 @@ def main(argv=None) -> int:
         with np.load(args.result) as data:
             summary.update(json.loads(str(data["summary"])))
         summary["ok"] = rc == 0
+        summary["cpu_pct"] = cpu_pct
     elif not failure:
         rc, failure = 1, "the plant wrote no result"
     if failure:

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import signal
 import sys
+import time
 
 import rclpy
 from rclpy.exceptions import ParameterException
@@ -46,11 +47,20 @@ def run_nodes(factories, args=None, executor: str = "events", until=None) -> int
     ex = make_executor(executor)
     for n in nodes:
         ex.add_node(n)
+    # Nodes with a real-time tick (the plant) expose next_deadline()/on_deadline():
+    # this loop is their absolute-deadline timing loop.
+    timed = [n for n in nodes if hasattr(n, "next_deadline")]
     try:
         while rclpy.ok():
+            timeout = 0.1
+            if timed:
+                due = min(n.next_deadline() for n in timed)
+                timeout = min(timeout, max(0.0, due - time.monotonic()))
             # spin_once with a timeout: the EventsExecutor's blocking spin has been
             # seen to ignore SIGTERM (issue #3).
-            ex.spin_once(timeout_sec=0.1)
+            ex.spin_once(timeout_sec=timeout)
+            for n in timed:
+                n.on_deadline()
             if until is not None and until(nodes):
                 break
     except (KeyboardInterrupt, ExternalShutdownException):

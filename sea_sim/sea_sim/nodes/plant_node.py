@@ -5,7 +5,8 @@ answers it over the period [k, k+1). Two clocks:
 
 * ``lockstep`` — sample k+1 is computed only once command k has arrived; /clock
   carries the simulated time. Deterministic: equals sea_sim.inprocess.simulate.
-* ``realtime`` — a dedicated thread on absolute deadlines (no drifting timer).
+* ``realtime`` — ticks on absolute deadlines (no drifting timer), run by the
+  executor loop itself (see ``next_deadline``).
   At tick k+1 the plant advances over [k, k+1) with command k if it arrived
   ("fresh"), else holds the last command (late); with no command for
   ``command_timeout_s`` it applies zero torque and flags STATUS_STALE_COMMAND.
@@ -19,7 +20,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import threading
 import time
 from pathlib import Path
 
@@ -91,15 +91,16 @@ class PlantNode(Node):
         self.k = 0
         self.finished = False
         self.started = False
-        self._lock = threading.Lock()
         self._latest = (-1, 0.0, None)   # (seq, torque, monotonic arrival)
         self._applied_seq = -1
         self._status = ActuatorState.STATUS_OK
         self._sent_at = 0.0
+        self._run_started = self._run_ended = None
         self.stats = LoopStats()
         DiagnosticsPublisher(self, self.stats, extra=self._diag_extra)
         self._startup_timer = self.create_timer(0.01, self._try_start)
-        self._thread = None
+        self._t0 = None     # real time: monotonic time of tick 0
+        self._tick = 0      # real time: next tick to run
 
     # -- start-up -----------------------------------------------------------------
     def _try_start(self) -> None:
@@ -109,16 +110,14 @@ class PlantNode(Node):
                 (self.expected_subscribers and self.count_publishers(COMMAND) < 1):
             return
         self.started = True
+        self._run_started = time.monotonic()
         self._startup_timer.cancel()
         self.get_logger().info(f"scenario {self.scenario.name}: {self.n} samples, "
                                f"{self.clock_mode}")
         if self.clock_mode == "lockstep":
             self._publish_state(0)
             self.create_timer(self.resend_s, self._resend)
-        else:
-            self._thread = threading.Thread(target=self._realtime_loop, name="plant_rt",
-                                            daemon=True)
-            self._thread.start()
+
 
     # -- state out -------------------------------------------------------------------
     def _publish_state(self, k: int) -> None:
@@ -162,8 +161,7 @@ class PlantNode(Node):
         if 0 <= k < self.n and not self.received[k]:
             self.received[k] = True
             self.latency_s[k] = now - self._publish_time[k]
-        with self._lock:
-            self._latest = (k, msg.motor_torque, now)
+        self._latest = (k, msg.motor_torque, now)
         if self.clock_mode == "lockstep" and not self.finished and k == self.k and self.started:
             self.stats.tick()
             self.fresh[k] = True
@@ -182,53 +180,60 @@ class PlantNode(Node):
             self._publish_state(self.k)
 
     # -- real time -----------------------------------------------------------------------
-    def _realtime_loop(self) -> None:
-        period = self.dt
-        t0 = time.monotonic() + 0.01
-        self._sleep_until(t0)
-        self._publish_state(0)
-        for k in range(1, self.n + 1):
-            self._sleep_until(t0 + k * period)
-            if self.finished:
-                return
-            self.stats.tick()
-            now = time.monotonic()
-            with self._lock:
-                seq, torque, arrived = self._latest
-            if seq == k - 1:
-                self.fresh[k - 1] = True
-                self._status = ActuatorState.STATUS_OK
-                self._applied_seq = seq
-            else:
-                self.stats.count("late_command")
-                # stale by wall time or by plant time (after an overrun the loop
-                # catches up periods back to back, and wall time says little)
-                if arrived is None or now - arrived > self.command_timeout_s \
-                        or (k - 1 - seq) * period > self.command_timeout_s + 1e-9:
-                    if self._status != ActuatorState.STATUS_STALE_COMMAND:
-                        self.get_logger().warn("no command within the timeout: zero torque")
-                    torque = 0.0
-                    self._status = ActuatorState.STATUS_STALE_COMMAND
-                    self.stats.count("stale_command")
-            self._advance(torque)
-            if k < self.n:
-                self._publish_state(k)
-            self.stats.done()
-        self._finish()
+    # The timing loop is the executor loop itself (sea_control.nodes.runner): it
+    # sleeps in spin_once until next_deadline() and then calls on_deadline(). One
+    # thread for timing and callbacks: nothing waits on the GIL, and composed
+    # nodes run strictly in turn.
+    def next_deadline(self) -> float:
+        """Monotonic time [s] of the next real-time tick (inf when none is due)."""
+        if self.clock_mode != "realtime" or not self.started or self.finished:
+            return math.inf
+        if self._t0 is None:
+            self._t0 = time.monotonic() + 0.01
+        return self._t0 + self._tick * self.dt
 
-    @staticmethod
-    def _sleep_until(deadline: float) -> None:
-        while True:
-            remaining = deadline - time.monotonic()
-            if remaining <= 0:
-                return
-            time.sleep(remaining)
+    def on_deadline(self) -> None:
+        """Run the tick whose deadline has passed, if any (one per call: the loop
+        calls again at once, so an overrun is caught up period by period)."""
+        deadline = self.next_deadline()
+        if time.monotonic() < deadline:
+            return
+        k = self._tick
+        self._tick += 1
+        if k == 0:
+            self._publish_state(0)
+            return
+        self.stats.tick()
+        now = time.monotonic()
+        seq, torque, arrived = self._latest
+        if seq == k - 1:
+            self.fresh[k - 1] = True
+            self._status = ActuatorState.STATUS_OK
+            self._applied_seq = seq
+        else:
+            self.stats.count("late_command")
+            # stale by wall time or by plant time (after an overrun ticks are caught
+            # up back to back, and wall time says little)
+            if arrived is None or now - arrived > self.command_timeout_s \
+                    or (k - 1 - seq) * self.dt > self.command_timeout_s + 1e-9:
+                if self._status != ActuatorState.STATUS_STALE_COMMAND:
+                    self.get_logger().warn("no command within the timeout: zero torque")
+                torque = 0.0
+                self._status = ActuatorState.STATUS_STALE_COMMAND
+                self.stats.count("stale_command")
+        self._advance(torque)
+        if k < self.n:
+            self._publish_state(k)
+        else:
+            self._finish()
+        self.stats.done()
 
     # -- end of run ---------------------------------------------------------------------
     def _finish(self) -> None:
         if self.finished:
             return
         self.finished = True
+        self._run_ended = time.monotonic()
         summary = self.summary()
         self.get_logger().info("run done: " + json.dumps(summary))
         if self.result_path:
@@ -254,6 +259,8 @@ class PlantNode(Node):
             "latency_us_p99": float(np.percentile(lat, 99) * 1e6) if lat.size else math.nan,
             "rejected_commands": self.stats.totals.get("rejected_command", 0),
             "stale_command_periods": self.stats.totals.get("stale_command", 0),
+            "run_wall_s": (self._run_ended - self._run_started)
+            if self._run_ended and self._run_started else math.nan,
         }
 
     def _diag_extra(self) -> dict:
@@ -262,8 +269,6 @@ class PlantNode(Node):
 
     def close(self) -> None:
         self.finished = True
-        if self._thread is not None:
-            self._thread.join(timeout=1.0)
 
 
 def main(args=None) -> int:
