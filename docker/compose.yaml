@@ -1,4 +1,5 @@
-# SEA stack: simulated plant + controller + recorder, one container each.
+# SEA stack: simulated plant (+ its reference), DOB, controller and recorder, one
+# container each.
 # UNTESTED HERE: no Docker engine on the development machine.
 #
 #   docker compose -f docker/compose.yaml up --build
@@ -22,7 +23,17 @@ services:
   sim:
     <<: *sea
     command: >-
-      bash -c 'exec ros2 run sea_sim plant --ros-args --params-file "$$SEA_PARAMS"'
+      bash -c 'exec ros2 run sea_sim plant --ros-args --params-file "$$SEA_PARAMS" -p scenario:=1 -p expected_subscribers:=4'
+
+  reference:
+    <<: *sea
+    command: >-
+      bash -c 'exec ros2 run sea_sim reference --ros-args --params-file "$$SEA_PARAMS" -p scenario:=1'
+
+  dob:
+    <<: *sea
+    command: >-
+      bash -c 'exec ros2 run sea_control dob --ros-args --params-file "$$SEA_PARAMS"'
 
   controller:
     <<: *sea
@@ -37,4 +48,4 @@ services:
       - ../results:/opt/sea/results
     working_dir: /opt/sea/results
     command: >-
-      bash -c 'exec ros2 run sea_control recorder --ros-args --params-file "$$SEA_PARAMS"'
+      bash -c 'exec ros2 run sea_control recorder --ros-args --params-file "$$SEA_PARAMS" -p output:=/opt/sea/results/run.mcap -p scenario:=1 -p mode:=mpc_dob'

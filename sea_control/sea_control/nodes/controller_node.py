@@ -106,7 +106,10 @@ class ControllerNode(Node):
     # -- inputs -----------------------------------------------------------------
     def _on_reference(self, msg: ForceReference) -> None:
         if not math.isfinite(msg.deflection):
+            # kept, not dropped: the step then commands zero torque for this sample
             self.stats.count("rejected_reference")
+            self.get_logger().warn("non-finite reference: zero torque while it lasts",
+                                   throttle_duration_sec=1.0)
         self._newest_reference = (msg.seq, msg.deflection)
         if self.clock_mode == "lockstep":
             self._references[msg.seq] = msg.deflection

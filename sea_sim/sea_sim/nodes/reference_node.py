@@ -8,6 +8,8 @@ from __future__ import annotations
 
 from rclpy.node import Node
 
+from sea_control.loop_stats import LoopStats
+from sea_control.nodes.diagnostics import DiagnosticsPublisher
 from sea_control.nodes.ros_params import StackParameters, declare_plain, refuse_changes
 from sea_control.nodes.runner import run_node
 from sea_control.topics import REFERENCE, STATE, control_qos
@@ -29,6 +31,9 @@ class ReferenceNode(Node):
         self._pub = self.create_publisher(ForceReference, REFERENCE, qos)
         self.create_subscription(ActuatorState, STATE, self._on_state, qos)
         self._next = 0  # first seq not yet published
+        self.stats = LoopStats()
+        DiagnosticsPublisher(self, self.stats, extra=lambda: {"scenario": self.scenario.name,
+                                                               "next_seq": self._next})
 
     def _publish(self, k: int) -> None:
         t = k * self.dt
@@ -40,6 +45,7 @@ class ReferenceNode(Node):
         self._pub.publish(msg)
 
     def _on_state(self, msg: ActuatorState) -> None:
+        self.stats.tick()
         k = msg.seq
         if k + 1 < self._next:  # a resent sample: the controller may have missed ours
             self._publish(k)
@@ -48,6 +54,7 @@ class ReferenceNode(Node):
         for seq in range(max(self._next, k), k + 2):
             self._publish(seq)
         self._next = k + 2
+        self.stats.done()
 
 
 def main(args=None) -> int:
