@@ -148,7 +148,7 @@ def _peek(proc):
 
 def test_mode_switch_at_run_time_and_refused_parameters(domain, tmp_path):
     import rclpy
-    from rcl_interfaces.msg import Parameter as ParameterMsg
+    from diagnostic_msgs.msg import DiagnosticArray
     from rcl_interfaces.srv import SetParameters
     from rclpy.parameter import Parameter
 
@@ -168,6 +168,12 @@ def test_mode_switch_at_run_time_and_refused_parameters(domain, tmp_path):
         node.create_subscription(MotorTorqueCommand, COMMAND,
                                  lambda m: modes.append((m.seq, m.mode, m.motor_torque)),
                                  control_qos())
+        diagnostics = {}
+        node.create_subscription(
+            DiagnosticArray, "/diagnostics",
+            lambda m: diagnostics.update({st.hardware_id: {kv.key: kv.value for kv in st.values}
+                                          for st in m.status}), 10)
+        bad_command = node.create_publisher(MotorTorqueCommand, COMMAND, control_qos())
         client = node.create_client(SetParameters, "/controller/set_parameters")
         ex = rclpy.executors.SingleThreadedExecutor(context=ctx)
         ex.add_node(node)
@@ -208,6 +214,14 @@ def test_mode_switch_at_run_time_and_refused_parameters(domain, tmp_path):
         assert modes[-1][1] == "ff_pid_dob"
         assert all(math.isfinite(t) for _, _, t in modes)
         assert g.procs["controller"].poll() is None
+
+        # every node reports at 1 Hz; a NaN command is refused and counted by the plant
+        bad_command.publish(MotorTorqueCommand(seq=modes[-1][0] + 1, motor_torque=math.nan))
+        assert spin_until(lambda: {"plant", "controller", "dob", "reference"} <= diagnostics.keys()
+                          and diagnostics["plant"].get("rejected_command_total") == "1", 10), \
+            diagnostics
+        assert diagnostics["controller"]["mode"] == "ff_pid_dob"
+        assert float(diagnostics["controller"]["rate_hz"]) > 0
         node.destroy_node()
     finally:
         rclpy.shutdown(context=ctx)
