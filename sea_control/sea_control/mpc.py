@@ -114,13 +114,10 @@ class ModelPredictiveController:
         self._hess_inv_first_row = np.linalg.solve(hess, np.eye(m))[0]
         self._lower = lower
 
-        self._solver = osqp.OSQP()
-        self._solver.setup(P=sparse.triu(sparse.csc_matrix(hess), format="csc"),
-                           q=np.zeros(m), A=sparse.csc_matrix(lower),
-                           l=np.full(m, self.u_min), u=np.full(m, self.u_max),
-                           eps_abs=params.osqp_eps_abs, eps_rel=params.osqp_eps_rel,
-                           max_iter=params.osqp_max_iter, warm_starting=True,
-                           polishing=False, verbose=False)
+        self._q_from_r_sum = self._q_from_r.sum(axis=1)  # a reference held over P
+        self._solver = _QpSolver(hess, lower, self.u_min, self.u_max, params)
+        self._bounds_lower = np.empty(m)
+        self._bounds_upper = np.empty(m)
         self.fallbacks = 0
         self.reset()
 
@@ -144,8 +141,12 @@ class ModelPredictiveController:
         """Closed-form first move du_0 of the QP without constraints."""
         return -float(self._hess_inv_first_row @ q)
 
-    def linear_cost(self, z: np.ndarray, reference: np.ndarray) -> np.ndarray:
-        return self._q_from_z @ z + self._q_from_u * self.u_prev + self._q_from_r @ reference
+    def linear_cost(self, z: np.ndarray, reference) -> np.ndarray:
+        """q of the QP; ``reference`` in the output unit, a scalar (held over the
+        horizon) or the P future values."""
+        ref_term = self._q_from_r_sum * reference if np.ndim(reference) == 0 \
+            else self._q_from_r @ reference
+        return self._q_from_z @ z + self._q_from_u * self.u_prev + ref_term
 
     def track(self, deflection: float, u_applied: float) -> None:
         """Keep the estimator current while another law drives the plant: update
@@ -167,20 +168,22 @@ class ModelPredictiveController:
         y = self.output_of(deflection)
         innovation = y - float((self.C @ self._z_pred).item())
         z = self._z_pred + self.kalman_gain.ravel() * innovation
-        ref = np.broadcast_to(np.asarray(reference_deflection, dtype=float) * self.output_scale,
-                              (self.horizon,))
+        if np.ndim(reference_deflection) == 0:
+            ref = float(reference_deflection) * self.output_scale
+        else:
+            ref = np.asarray(reference_deflection, dtype=float) * self.output_scale
+            if ref.shape != (self.horizon,):
+                raise ValueError(f"reference preview must have {self.horizon} samples")
         q = self.linear_cost(z, ref)
 
-        lower = self.u_min - self.u_prev
-        upper = self.u_max - self.u_prev
+        self._bounds_lower.fill(self.u_min - self.u_prev)
+        self._bounds_upper.fill(self.u_max - self.u_prev)
         t0 = time.perf_counter()
-        self._solver.update(q=q, l=np.full(self.moves, lower), u=np.full(self.moves, upper))
-        res = self._solver.solve(raise_error=False)
+        first, status, iterations = self._solver.solve(q, self._bounds_lower, self._bounds_upper)
         solve_us = (time.perf_counter() - t0) * 1e6
-        solved = res.info.status_val in _OSQP_OK and res.x is not None \
-            and math.isfinite(res.x[0])
+        solved = status in _OSQP_OK and math.isfinite(first)
         if solved:
-            du = float(res.x[0])
+            du = first
         else:
             # Counted fallback: the unconstrained optimum, clipped to the limits.
             self.fallbacks += 1
@@ -188,5 +191,40 @@ class ModelPredictiveController:
         u = min(max(self.u_prev + du, self.u_min), self.u_max)
         self.u_prev = u
         self._z_pred = self.A @ z + self.B.ravel() * u
-        return MpcSolution(u=u, solved=solved, iterations=int(res.info.iter),
-                           solve_time_us=solve_us)
+        return MpcSolution(u=u, solved=solved, iterations=iterations, solve_time_us=solve_us)
+
+
+class _QpSolver:
+    """OSQP behind the one call the 1 kHz loop needs.
+
+    The public ``OSQP.solve()`` rebuilds a results namespace and a derivative
+    cache on every call, about as long as the solve itself here; the extension
+    object it wraps (``OSQP._solver``, osqp 1.x) solves the same problem without
+    them. Where that object is missing (another osqp version) the public API
+    is used: same result, slower.
+    """
+
+    def __init__(self, hessian, constraints, u_min, u_max, params: MpcParams):
+        m = hessian.shape[0]
+        self._osqp = osqp.OSQP()
+        self._osqp.setup(P=sparse.triu(sparse.csc_matrix(hessian), format="csc"),
+                         q=np.zeros(m), A=sparse.csc_matrix(constraints),
+                         l=np.full(m, u_min), u=np.full(m, u_max),
+                         eps_abs=params.osqp_eps_abs, eps_rel=params.osqp_eps_rel,
+                         max_iter=params.osqp_max_iter, warm_starting=True,
+                         polishing=False, verbose=False)
+        ext = getattr(self._osqp, "_solver", None)
+        self._ext = ext if all(hasattr(ext, a) for a in ("update_data_vec", "solve", "info",
+                                                          "solution")) else None
+
+    def solve(self, q, lower, upper) -> tuple[float, int, int]:
+        """(first decision variable, OSQP status value, iterations)."""
+        if self._ext is not None:
+            self._ext.update_data_vec(q=q, l=lower, u=upper)
+            self._ext.solve()
+            info = self._ext.info
+            return float(self._ext.solution.x[0]), info.status_val, info.iter
+        self._osqp.update(q=q, l=lower, u=upper)
+        res = self._osqp.solve(raise_error=False)
+        x0 = float(res.x[0]) if res.x is not None else math.nan
+        return x0, res.info.status_val, res.info.iter
