@@ -1,0 +1,83 @@
+"""Parameters of the CAN driver (``config/can.yaml``, section ``can``).
+
+The schema uses the same field metadata as ``sea_control.params`` (unit,
+description, range, read_only), so the YAML loader and the ROS node validate
+with one set of rules. ``read_only`` marks what only takes effect on restart
+(the bus, the node id, the DBC).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from sea_control.params import (ConfigError, config_dir, from_mapping, load_yaml,
+                                ros_parameters, spec)
+
+__all__ = ["CanParams", "INTERFACES", "load_can_config", "check_consistency", "dbc_path"]
+
+INTERFACES = ("socketcan", "virtual", "udp_multicast")
+
+
+@dataclass(frozen=True)
+class CanParams:
+    """Everything in the ``can`` section of ``config/can.yaml``."""
+    interface: str = spec("", "python-can interface", choices=INTERFACES, read_only=True)
+    channel: str = spec("", "channel: SocketCAN device (can0), virtual channel name, or "
+                            "multicast group (udp_multicast)", read_only=True)
+    udp_port: int = spec("", "UDP port of the multicast group (udp_multicast only)",
+                         ge=1024, le=65535, read_only=True)
+    bitrate: int = spec("bit/s", "CAN bit rate (SocketCAN: set with `ip link`, see README)",
+                        ge=10_000, le=1_000_000, read_only=True)
+    node_id: int = spec("", "module node id, added to the DBC base frame IDs", ge=1, le=127,
+                        read_only=True)
+    dbc_file: str = spec("", "CAN database; empty: sea_module.dbc in the config directory",
+                         read_only=True)
+    command_timeout_s: float = spec("s", "watchdog: no controller command for this long -> "
+                                         "zero torque and disable", gt=0.0, le=1.0)
+    response_timeout_s: float = spec("s", "how long one period waits for the module's answer "
+                                          "(below the sample time)", gt=0.0, le=0.1)
+    status_timeout_s: float = spec("s", "no status frame for this long -> module lost "
+                                        "(diagnostics ERROR)", gt=0.0, le=10.0)
+    deflection_limit_rad: float = spec("rad", "|deflection| above this -> latched fault, zero "
+                                              "torque (inside the DBC range)", gt=0.0)
+    torque_limit_nm: float = spec("N m", "commands clipped to +-this; |applied torque| above "
+                                         "it -> latched fault", gt=0.0, le=80.0)
+    max_counter_jump: int = spec("", "largest alive-counter step read as lost frames; larger "
+                                     "steps are out of order", ge=1, le=14)
+    backoff_initial_s: float = spec("s", "first pause after a bus error (doubles per error)",
+                                    gt=0.0, le=1.0)
+    backoff_max_s: float = spec("s", "longest pause after repeated bus errors", gt=0.0, le=10.0)
+    reopen_after_errors: int = spec("", "consecutive bus errors before the bus is reopened; "
+                                        "0: never", ge=0, le=100_000)
+
+
+def check_consistency(p: CanParams) -> None:
+    """Cross-field rules; raises ValueError saying which fields disagree."""
+    if p.backoff_initial_s > p.backoff_max_s:
+        raise ValueError(f"'can.backoff_initial_s' = {p.backoff_initial_s} s must not exceed "
+                         f"'can.backoff_max_s' = {p.backoff_max_s} s")
+
+
+def load_can_config(path: Path | str | None = None) -> CanParams:
+    """Load and validate ``config/can.yaml`` (or ``path``), a ROS 2 parameter file."""
+    path = Path(path) if path is not None else config_dir() / "can.yaml"
+    params = ros_parameters(load_yaml(path), str(path))
+    if not isinstance(params, dict) or "can" not in params:
+        raise ConfigError(f"{path}: missing section 'can'")
+    unknown = sorted(set(params) - {"can"})
+    if unknown:
+        raise ConfigError(f"{path}: unknown key(s) {', '.join(unknown)}")
+    p = from_mapping(CanParams, params["can"], str(path), "can.")
+    try:
+        check_consistency(p)
+    except ValueError as err:
+        raise ConfigError(f"{path}: {err}") from None
+    return p
+
+
+def dbc_path(p: CanParams) -> Path:
+    """The DBC file ``p`` names (relative paths: against the config directory)."""
+    if not p.dbc_file:
+        return config_dir() / "sea_module.dbc"
+    path = Path(p.dbc_file)
+    return path if path.is_absolute() else config_dir() / path

@@ -1,0 +1,277 @@
+"""CAN driver node: a real SEA module (or the simulated one) behind the actuator topics.
+
+A thin rclpy adapter around ``sea_control.can.driver.CanDriver``, a drop-in
+for the plant node in real time: it publishes sea_msgs/ActuatorState on
+``state`` (seq k, applied_motor_torque, answered_command_seq), takes
+sea_msgs/MotorTorqueCommand on ``command``, and follows the same safety rules
+(zero torque and STATUS_STALE_COMMAND after ``can.command_timeout_s`` without
+a command; non-finite commands refused and counted). Beyond the plant node:
+latched faults (limits, module faults) with the ``~/reset_fault`` service
+(std_srvs/Trigger), and bus faults in the 1 Hz diagnostics.
+
+The 1 kHz exchange runs on absolute deadlines in the executor loop itself
+(``next_deadline``/``on_deadline``, called by sea_control.nodes.runner, as for
+the plant node): send the command frame, wait up to ``can.response_timeout_s``
+for the answer, publish it. One thread for timing and callbacks, so nothing
+waits for the GIL. After an overrun of more than a period the schedule
+restarts instead of sending a burst of frames: the module lives in real time.
+
+    can_driver --ros-args --params-file config/sea.yaml --params-file config/can.yaml
+"""
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+import time
+
+import can
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.node import Node
+from std_srvs.srv import Trigger
+
+from sea_control.can.bus import open_bus, socketcan_bitrate
+from sea_control.can.codec import SeaCodec
+from sea_control.can.config import CanParams, check_consistency, dbc_path, load_can_config
+from sea_control.can.driver import CanDriver, StateRecord
+from sea_control.loop_stats import LoopStats
+from sea_control.nodes.ros_params import StackParameters, declare_plain, refuse_changes
+from sea_control.nodes.runner import run_node
+from sea_control.params import check_value, field_specs
+from sea_control.topics import COMMAND, DIAGNOSTICS, STATE, control_qos
+from sea_msgs.msg import ActuatorState, MotorTorqueCommand
+
+__all__ = ["CanDriverNode", "main", "record_to_msg"]
+
+_PREFIX = "can."
+
+
+def record_to_msg(record: StateRecord, frame_id: str, msg: ActuatorState | None = None
+                  ) -> ActuatorState:
+    """The ActuatorState of ``record``, stamped with the status frame's bus time."""
+    msg = msg if msg is not None else ActuatorState()
+    stamp = record.rx_timestamp if record.rx_timestamp > 0 else time.time()
+    msg.header.stamp.sec = int(stamp)
+    msg.header.stamp.nanosec = min(int(round((stamp - int(stamp)) * 1e9)), 999_999_999)
+    msg.header.frame_id = frame_id
+    msg.seq = record.seq
+    msg.deflection = record.deflection
+    msg.spring_torque = record.spring_torque
+    msg.motor_angle = record.motor_angle
+    msg.motor_velocity = record.motor_velocity
+    msg.link_angle = record.link_angle
+    msg.link_velocity = record.link_velocity
+    msg.applied_motor_torque = record.applied_motor_torque
+    msg.answered_command_seq = record.answered_command_seq
+    msg.valid = record.valid
+    msg.status = record.status
+    return msg
+
+
+class _RosLogHandler(logging.Handler):
+    """The driver core logs with ``logging``; in the node that goes to the ROS log."""
+
+    def __init__(self, logger):
+        super().__init__()
+        self._logger = logger
+
+    def emit(self, record: logging.LogRecord) -> None:
+        text = self.format(record)
+        if record.levelno >= logging.ERROR:
+            self._logger.error(text)
+        elif record.levelno >= logging.WARNING:
+            self._logger.warn(text)
+        else:
+            self._logger.info(text)
+
+
+def _forward_driver_log(ros_logger) -> None:
+    log = logging.getLogger("sea_control.can.driver")
+    log.handlers = [h for h in log.handlers if not isinstance(h, _RosLogHandler)]
+    log.addHandler(_RosLogHandler(ros_logger))
+    log.setLevel(logging.INFO)
+    log.propagate = False
+
+
+class _DownBus(can.BusABC):
+    """Stands in for a bus that could not be opened: every call fails, so the
+    driver's error path (back-off, reopen) brings the real one up later."""
+
+    def __init__(self, reason: str):
+        self.reason = reason
+        super().__init__(channel=None)
+
+    def send(self, msg, timeout=None):
+        raise can.CanOperationError(f"bus not open: {self.reason}")
+
+    def _recv_internal(self, timeout):
+        raise can.CanOperationError(f"bus not open: {self.reason}")
+
+
+class CanDriverNode(Node):
+    def __init__(self, **kwargs):
+        super().__init__("can_driver", **kwargs)
+        stack = StackParameters(self, sections=("plant",), on_change=refuse_changes).config
+        self.dt = stack.sample_time_s
+        self.frame_id = declare_plain(self, "frame_id", "sea", "frame_id of the state header",
+                                      read_only=True)
+        _forward_driver_log(self.get_logger())
+        self.params = self._declare_can_params(load_can_config())
+        if self.params.response_timeout_s >= self.dt:
+            raise ValueError(f"'can.response_timeout_s' = {self.params.response_timeout_s} s "
+                             f"must be below the sample time {self.dt} s")
+        codec = SeaCodec(self.params.node_id, dbc_path(self.params))
+        factory = lambda: open_bus(self.params, codec.receive_filters())  # noqa: E731
+        try:
+            bus = factory()
+        except Exception as err:  # noqa: BLE001 - python-can raises many kinds here
+            if not self.params.reopen_after_errors:
+                raise ValueError(f"cannot open {self.params.interface} channel "
+                                 f"{self.params.channel!r}: {err}") from None
+            self.get_logger().error(f"cannot open {self.params.interface} channel "
+                                    f"{self.params.channel!r}: {err}; retrying")
+            bus = _DownBus(str(err))
+        self._check_bitrate()
+        self.driver = CanDriver(bus, codec, self.params, stack.plant.spring_stiffness,
+                                stack.plant.gear_ratio, bus_factory=factory)
+        self.add_on_set_parameters_callback(self._on_set)
+
+        qos = control_qos()
+        self._state_pub = self.create_publisher(ActuatorState, STATE, qos)
+        self.create_subscription(MotorTorqueCommand, COMMAND, self._on_command, qos)
+        self.create_service(Trigger, "~/reset_fault", self._on_reset)
+        self._diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS, 10)
+        self.create_timer(1.0, self._publish_diagnostics)
+        self.loop_stats = LoopStats()
+        self.overruns = 0
+        self._msg = ActuatorState()
+        self._deadline: float | None = None   # monotonic time of the next exchange
+        self._closed = False
+        self.get_logger().info(
+            f"node {codec.node_id} on {self.params.interface}:{self.params.channel}, "
+            f"{1.0 / self.dt:.0f} Hz, DBC {codec.path}")
+
+    # -- parameters ---------------------------------------------------------------------
+    def _declare_can_params(self, defaults: CanParams) -> CanParams:
+        values = {}
+        for name, meta in field_specs(CanParams).items():
+            limits = {k: meta[k] for k in ("gt", "ge", "lt", "le", "choices")
+                      if meta.get(k) is not None}
+            values[name] = declare_plain(self, _PREFIX + name, getattr(defaults, name),
+                                         meta["description"], read_only=meta["read_only"],
+                                         unit=meta["unit"], **limits)
+        params = CanParams(**values)
+        check_consistency(params)
+        return params
+
+    def _on_set(self, changes) -> SetParametersResult:
+        specs = field_specs(CanParams)
+        updates = {}
+        for p in changes:
+            if not p.name.startswith(_PREFIX):
+                continue
+            name = p.name[len(_PREFIX):]
+            meta = specs.get(name)
+            if meta is None:
+                return SetParametersResult(successful=False, reason=f"unknown parameter {p.name}")
+            value = p.value
+            if meta["type"] is float and isinstance(value, int) and not isinstance(value, bool):
+                value = float(value)
+            try:
+                updates[name] = check_value(p.name, value, meta)
+            except ValueError as err:
+                return SetParametersResult(successful=False, reason=str(err))
+        if not updates:
+            return SetParametersResult(successful=True)
+        new = dataclasses.replace(self.params, **updates)
+        if new.response_timeout_s >= self.dt:
+            return SetParametersResult(successful=False, reason=(
+                f"'can.response_timeout_s' must be below the sample time {self.dt} s"))
+        try:
+            self.driver.update_params(new)
+        except ValueError as err:
+            return SetParametersResult(successful=False, reason=str(err))
+        self.params = new
+        return SetParametersResult(successful=True)
+
+    def _check_bitrate(self) -> None:
+        if self.params.interface != "socketcan":
+            return
+        actual = socketcan_bitrate(self.params.channel)
+        if actual is not None and actual != self.params.bitrate:
+            self.get_logger().error(
+                f"{self.params.channel} runs at {actual} bit/s but can.bitrate is "
+                f"{self.params.bitrate}: no module will be heard (see README: ip link)")
+
+    # -- controller side ---------------------------------------------------------------------
+    def _on_command(self, msg: MotorTorqueCommand) -> None:
+        if not self.driver.command(msg.seq, msg.motor_torque):
+            self.get_logger().warn("non-finite command rejected", throttle_duration_sec=1.0)
+
+    def _on_reset(self, request, response):
+        response.success, response.message = self.driver.reset()
+        (self.get_logger().info if response.success else self.get_logger().warn)(
+            f"reset_fault: {response.message}")
+        return response
+
+    # -- the 1 kHz exchange ------------------------------------------------------------------
+    def next_deadline(self) -> float:
+        """Monotonic time [s] of the next exchange (inf once closed)."""
+        if self._closed:
+            return math.inf
+        if self._deadline is None:
+            self._deadline = time.monotonic()
+        return self._deadline
+
+    def on_deadline(self) -> None:
+        """Run the exchange whose deadline has passed, if any."""
+        if self._closed or time.monotonic() < self.next_deadline():
+            return
+        self.exchange()
+        self._deadline += self.dt
+        if time.monotonic() - self._deadline > self.dt:
+            self.overruns += 1
+            self.loop_stats.count("overrun")
+            self._deadline = time.monotonic()
+
+    def exchange(self) -> None:
+        """One period: command frame out, the module's answer in, states published."""
+        self.loop_stats.tick()
+        self.driver.tick()
+        for record in self.driver.poll(self.params.response_timeout_s):
+            try:
+                self._state_pub.publish(record_to_msg(record, self.frame_id, self._msg))
+            except Exception as err:  # noqa: BLE001 - rclpy raises RCLError
+                self.loop_stats.count("publish_error")
+                self.get_logger().error(f"publishing the state failed: {err}",
+                                        throttle_duration_sec=1.0)
+        self.loop_stats.done()
+
+    # -- diagnostics -------------------------------------------------------------------------
+    def _publish_diagnostics(self) -> None:
+        d = self.driver.diagnostics()
+        values = {k: f"{v:.1f}" for k, v in self.loop_stats.summary().items()}
+        self.loop_stats.reset_window()
+        values.update({k: str(v) for k, v in d.values.items()})
+        values["overruns_total"] = str(self.overruns)
+        status = DiagnosticStatus(level=bytes([d.level]),
+                                  name=self.get_fully_qualified_name(), message=d.message,
+                                  hardware_id=f"{self.params.interface}:{self.params.channel}/"
+                                              f"node{self.params.node_id}",
+                                  values=[KeyValue(key=k, value=v) for k, v in values.items()])
+        msg = DiagnosticArray(status=[status])
+        msg.header.stamp = self.get_clock().now().to_msg()
+        self._diag_pub.publish(msg)
+
+    def close(self) -> None:
+        self._closed = True
+        self.driver.close()
+
+
+def main(args=None) -> int:
+    return run_node(CanDriverNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

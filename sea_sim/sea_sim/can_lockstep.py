@@ -1,0 +1,202 @@
+"""The in-process closed loop of ``sea_sim.inprocess.simulate``, with the plant behind a port.
+
+``run_closed_loop`` is simulate's loop (plant sample k -> DOB -> controller ->
+plant advances), written against a ``PlantPort``; ``InProcessPort`` puts the
+SeaPlant directly behind it (and reproduces ``simulate`` bit for bit, which
+a test checks), ``CanPort`` puts the CAN driver, a python-can bus and a
+``SimulatedModule`` behind it, in lockstep on a simulated clock. The
+difference between the two runs is then exactly what the bus adds: the
+DBC's quantisation.
+
+    python -m sea_sim.can_lockstep --scenario 4 --mode mpc_dob
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import itertools
+import json
+import time
+from typing import Protocol
+
+import can
+import numpy as np
+
+from sea_control.can.codec import SeaCodec
+from sea_control.can.config import CanParams, load_can_config
+from sea_control.can.driver import CanDriver, StateRecord
+from sea_control.dob import DisturbanceObserver
+from sea_control.force_controller import ForceController
+from sea_control.params import StackConfig
+from sea_sim.can_module import FaultInjection, SimulatedModule
+from sea_sim.inprocess import RunResult, build_plant, reference_preview
+from sea_sim.scenario import Scenario
+
+__all__ = ["PlantPort", "InProcessPort", "CanPort", "SimClock", "run_closed_loop",
+           "virtual_pair", "simulate_over_can"]
+
+_channels = itertools.count()
+
+
+class PlantPort(Protocol):
+    def sample(self) -> tuple[float, float]:
+        """theta_d[k] [rad] and the torque applied over [k-1, k) [N m]."""
+
+    def apply(self, k: int, motor_torque: float) -> None:
+        """Apply ``motor_torque`` [N m] over [k, k+1)."""
+
+
+class SimClock:
+    """Simulated monotonic time [s], shared by the driver and the module."""
+
+    def __init__(self, t: float = 0.0):
+        self.t = t
+
+    def __call__(self) -> float:
+        return self.t
+
+
+def run_closed_loop(cfg: StackConfig, scenario: Scenario, mode: str, port: PlantPort) -> RunResult:
+    """``simulate``'s loop with the plant behind ``port``."""
+    dt, k_spring = cfg.sample_time_s, cfg.plant.spring_stiffness
+    n = scenario.steps(dt)
+    ctrl = ForceController(cfg, mode)
+    dob = DisturbanceObserver(ctrl.nominal, cfg.dob.q1_cutoff_hz, dt)
+    rec = np.zeros((6, n))
+    saturated = 0
+    for k in range(n):
+        t = k * dt
+        deflection, applied_prev = port.sample()
+        d_hat = dob.step(deflection, applied_prev)
+        tau_ref = scenario.reference(t)
+        out = ctrl.step(tau_ref / k_spring, deflection, d_hat,
+                        reference_preview(scenario, cfg, k))
+        saturated += out.saturated
+        rec[:, k] = (t, tau_ref, k_spring * deflection, out.motor_torque,
+                     out.controller_output, d_hat)
+        port.apply(k, out.motor_torque)
+    return RunResult(scenario.name, mode, *rec, fallbacks=ctrl.mpc.fallbacks,
+                     saturated_steps=saturated)
+
+
+class InProcessPort:
+    """The SeaPlant itself (what ``simulate`` does)."""
+
+    def __init__(self, cfg: StackConfig, scenario: Scenario):
+        self.plant, self.scenario = build_plant(cfg, scenario), scenario
+
+    def sample(self) -> tuple[float, float]:
+        return self.plant.deflection, self.plant.applied_torque
+
+    def apply(self, k: int, motor_torque: float) -> None:
+        self.plant.step(motor_torque, self.scenario.spring_disturbance,
+                        self.scenario.link_disturbance)
+
+
+class CanPort:
+    """Driver -> bus -> simulated module, one exchange per sample on a SimClock.
+
+    Parameters
+    ----------
+    driver, module : sharing one bus channel and ``clock``
+    clock : SimClock
+    dt : float
+        Sample time [s].
+    timeout : float
+        Wall time [s] to wait for an answer before giving up (RuntimeError).
+    """
+
+    def __init__(self, driver: CanDriver, module: SimulatedModule, clock: SimClock, dt: float,
+                 timeout: float = 1.0):
+        self.driver, self.module, self.clock, self.dt, self.timeout = \
+            driver, module, clock, dt, timeout
+        self.records: list[StateRecord] = []
+        module.boot()
+        self._record = self._next_record()
+
+    def _next_record(self) -> StateRecord:
+        records = self.driver.poll(self.timeout)
+        if not records:
+            raise RuntimeError("no answer from the simulated module")
+        self.records.extend(records)
+        return records[-1]
+
+    def sample(self) -> tuple[float, float]:
+        r = self._record
+        if not r.valid:
+            raise RuntimeError(f"invalid sample {r}")
+        return r.deflection, r.applied_motor_torque
+
+    def apply(self, k: int, motor_torque: float) -> None:
+        self.clock.t = k * self.dt
+        self.driver.command(self._record.seq, motor_torque)
+        self.driver.tick()
+        self.module.process_pending()
+        self._record = self._next_record()
+
+
+def virtual_pair(cfg: StackConfig, scenario: Scenario | None = None,
+                 params: CanParams | None = None, faults: FaultInjection = FaultInjection(),
+                 clock=None, node_id: int | None = None, **module_kwargs):
+    """(driver, module, clock) on a fresh python-can ``virtual`` channel.
+
+    With ``scenario`` the module's plant has its variation and disturbances;
+    without, the nominal plant without disturbances.
+    """
+    params = params or load_can_config()
+    channel = f"sea-can-{next(_channels)}-{time.monotonic_ns()}"
+    params = dataclasses.replace(params, interface="virtual", channel=channel,
+                                 node_id=node_id or params.node_id)
+    clock = clock if clock is not None else SimClock()
+    codec = SeaCodec(params.node_id)
+    host_bus = can.Bus(interface="virtual", channel=channel, ignore_config=True)
+    module_bus = can.Bus(interface="virtual", channel=channel, ignore_config=True)
+    driver = CanDriver(host_bus, codec, params, cfg.plant.spring_stiffness,
+                       cfg.plant.gear_ratio, clock=clock)
+    if scenario is not None:
+        plant = build_plant(cfg, scenario)
+        module_kwargs.setdefault("spring_disturbance", scenario.spring_disturbance)
+        module_kwargs.setdefault("link_disturbance", scenario.link_disturbance)
+    else:
+        from sea_sim.plant import SeaPlant
+        plant = SeaPlant(cfg.plant, cfg.sample_time_s)
+    module = SimulatedModule(module_bus, codec, plant, faults=faults, clock=clock,
+                             **module_kwargs)
+    return driver, module, clock
+
+
+def simulate_over_can(cfg: StackConfig, scenario: Scenario, mode: str,
+                      params: CanParams | None = None) -> tuple[RunResult, CanDriver]:
+    """``scenario`` under ``mode`` through driver + virtual bus + simulated module."""
+    driver, module, clock = virtual_pair(cfg, scenario, params)
+    try:
+        port = CanPort(driver, module, clock, cfg.sample_time_s)
+        return run_closed_loop(cfg, scenario, mode, port), driver
+    finally:
+        driver.close()
+        module.bus.shutdown()
+
+
+def main(argv=None) -> int:
+    from sea_control.params import load_stack_config
+    from sea_sim.inprocess import simulate
+    from sea_sim.scenario import load_scenario, scenario_path
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scenario", default="1")
+    ap.add_argument("--mode", default="mpc_dob")
+    args = ap.parse_args(argv)
+    cfg = load_stack_config()
+    scenario = load_scenario(scenario_path(args.scenario))
+    ref = simulate(cfg, scenario, args.mode)
+    t0 = time.perf_counter()
+    bus, driver = simulate_over_can(cfg, scenario, args.mode)
+    wall = time.perf_counter() - t0
+    print(json.dumps({"scenario": scenario.name, "mode": args.mode,
+                      "rms_inprocess_nm": ref.rms_error, "rms_can_nm": bus.rms_error,
+                      "ratio": bus.rms_error / ref.rms_error, "wall_s": round(wall, 2),
+                      "frames_tx": driver.stats.tx_frames, "frames_rx": driver.stats.rx_frames}))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,258 @@
+"""The can_driver node: the plant node's topics and safety rules over a CAN bus.
+
+In-process: the node on a python-can ``virtual`` channel, a SimulatedModule
+serving that channel in a thread, and a test node playing the controller.
+Conditions are awaited with generous deadlines (no timing assertions).
+"""
+import itertools
+import math
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+
+pytestmark = pytest.mark.ros
+
+if not os.environ.get("SEA_ENV"):
+    pytest.skip("ROS env not sourced (use scripts/run.sh or make test)", allow_module_level=True)
+
+import can  # noqa: E402
+import rclpy  # noqa: E402
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus  # noqa: E402
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from rclpy.node import Node  # noqa: E402
+from rclpy.parameter import Parameter  # noqa: E402
+from std_srvs.srv import Trigger  # noqa: E402
+
+from sea_control.can.codec import SeaCodec  # noqa: E402
+from sea_control.can.driver import StateStatus  # noqa: E402
+from sea_control.nodes.can_driver_node import CanDriverNode  # noqa: E402
+from sea_control.params import config_dir  # noqa: E402
+from sea_control.topics import COMMAND, DIAGNOSTICS, STATE, control_qos  # noqa: E402
+from sea_msgs.msg import ActuatorState, MotorTorqueCommand  # noqa: E402
+from sea_sim.can_module import SimulatedModule  # noqa: E402
+from sea_sim.plant import SeaPlant  # noqa: E402
+
+_channels = itertools.count()
+
+
+@pytest.fixture(scope="module")
+def ros():
+    rclpy.init(domain_id=150 + os.getpid() % 50)
+    yield
+    rclpy.try_shutdown()
+
+
+class Controller(Node):
+    """Answers every state with ``torque`` (None: stays silent)."""
+
+    def __init__(self):
+        super().__init__(f"fake_controller_{next(_channels)}")
+        self.torque = 0.0
+        self.states, self.diagnostics = [], []
+        self._pub = self.create_publisher(MotorTorqueCommand, COMMAND, control_qos())
+        self.create_subscription(ActuatorState, STATE, self._on_state, control_qos())
+        self.create_subscription(DiagnosticArray, DIAGNOSTICS, self.diagnostics.append, 10)
+        self.reset = self.create_client(Trigger, "/can_driver/reset_fault")
+
+    def _on_state(self, msg):
+        self.states.append(msg)
+        if self.torque is not None:
+            self._pub.publish(MotorTorqueCommand(seq=msg.seq, motor_torque=self.torque))
+
+
+class Graph:
+    def __init__(self, cfg, module=True, **overrides):
+        channel = f"node-test-{next(_channels)}-{time.monotonic_ns()}"
+        params = {"can.interface": "virtual", "can.channel": channel, **overrides}
+        self.node = CanDriverNode(parameter_overrides=[Parameter(k, value=v)
+                                                       for k, v in params.items()])
+        self.ctrl = Controller()
+        self.ex = SingleThreadedExecutor()
+        self.ex.add_node(self.node)
+        self.ex.add_node(self.ctrl)
+        self.stop = threading.Event()
+        self.module = None
+        if module:
+            bus = can.Bus(interface="virtual", channel=channel, ignore_config=True)
+            self.module = SimulatedModule(bus, SeaCodec(1), SeaPlant(cfg.plant, cfg.sample_time_s))
+            self.thread = threading.Thread(target=self.module.run, args=(self.stop,), daemon=True)
+            self.thread.start()
+
+    def spin_until(self, cond, timeout=10.0):
+        """The loop of sea_control.nodes.runner: spin until the node's next
+        deadline, then let it run its exchange."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            due = self.node.next_deadline()
+            self.ex.spin_once(timeout_sec=min(0.01, max(0.0, due - time.monotonic())))
+            self.node.on_deadline()
+            if cond():
+                return True
+        return False
+
+    def call_reset(self):
+        assert self.ctrl.reset.wait_for_service(timeout_sec=5.0)
+        future = self.ctrl.reset.call_async(Trigger.Request())
+        assert self.spin_until(future.done)
+        return future.result()
+
+    def close(self):
+        self.stop.set()
+        if self.module is not None:
+            self.thread.join(timeout=2.0)
+            self.module.bus.shutdown()
+        self.node.close()
+        self.ex.shutdown()
+        self.node.destroy_node()
+        self.ctrl.destroy_node()
+
+
+@pytest.fixture
+def graph(ros, cfg):
+    made = []
+
+    def make(**kwargs):
+        made.append(Graph(cfg, **kwargs))
+        return made[-1]
+    yield make
+    for g in made:
+        g.close()
+
+
+def test_states_flow_and_commands_reach_the_module(graph):
+    g = graph()
+    g.ctrl.torque = 0.01
+    assert g.spin_until(lambda: len(g.ctrl.states) > 200)
+    seqs = [s.seq for s in g.ctrl.states]
+    assert all(b > a for a, b in zip(seqs, seqs[1:]))
+    answered = [s for s in g.ctrl.states if s.applied_motor_torque == pytest.approx(0.01)]
+    assert answered and all(s.answered_command_seq < s.seq for s in answered)
+    last = g.ctrl.states[-1]
+    assert last.valid and last.spring_torque == pytest.approx(5000.0 * last.deflection)
+    assert last.header.frame_id == "sea"
+
+
+def test_silence_trips_the_watchdog_and_commands_revive_it(graph):
+    g = graph()
+    g.ctrl.torque = 0.01
+    assert g.spin_until(lambda: len(g.ctrl.states) > 50)
+    g.ctrl.torque = None
+    stale = lambda: g.ctrl.states[-1].status & StateStatus.STALE_COMMAND \
+        and g.ctrl.states[-1].applied_motor_torque == 0.0  # noqa: E731
+    assert g.spin_until(stale)
+    assert g.node.driver.stats.watchdog_trips >= 1
+    g.ctrl.torque = 0.02
+    assert g.spin_until(lambda: g.ctrl.states[-1].applied_motor_torque == pytest.approx(0.02))
+    g.ctrl.torque = math.nan
+    assert g.spin_until(lambda: g.node.driver.stats.nonfinite_commands > 10)
+
+
+def test_limit_fault_latches_and_the_service_resets_it(graph):
+    g = graph()
+    g.ctrl.torque = 1.0          # winds the spring beyond 0.01 rad
+    assert g.spin_until(lambda: g.ctrl.states and g.ctrl.states[-1].status & StateStatus.FAULT)
+    assert not g.ctrl.states[-1].valid
+    g.ctrl.torque = 0.0
+    limit = g.node.params.deflection_limit_rad
+    assert g.spin_until(lambda: abs(g.ctrl.states[-1].deflection) < 0.5 * limit)
+    reply = g.call_reset()
+    assert reply.success and "cleared" in reply.message
+    assert g.spin_until(lambda: g.ctrl.states[-1].valid
+                        and not g.ctrl.states[-1].status & StateStatus.FAULT)
+    reply = g.call_reset()
+    assert reply.success and reply.message == "no fault latched"
+
+
+def test_parameters_are_checked_at_run_time(graph):
+    g = graph(module=False)
+    bad = {"can.deflection_limit_rad": (0.5, "DBC deflection range"),
+           "can.command_timeout_s": (-1.0, "out of range"),      # the descriptor's range
+           "can.status_timeout_s": (0.0, "must be > 0.0"),       # strict bound: our check
+           "can.node_id": (3, "read-only"),
+           "can.response_timeout_s": (0.002, "below the sample time"),
+           "can.backoff_initial_s": (0.9, "must not exceed")}  # backoff_max_s is 0.5
+    for name, (value, why) in bad.items():
+        result = g.node.set_parameters([Parameter(name, value=value)])[0]
+        assert not result.successful and why in result.reason, (name, result.reason)
+    result = g.node.set_parameters([Parameter("can.command_timeout_s", value=0.01)])[0]
+    assert result.successful and g.node.driver.params.command_timeout_s == 0.01
+
+
+def test_diagnostics_report_a_missing_module(graph):
+    g = graph(module=False)
+    assert g.spin_until(lambda: g.ctrl.diagnostics, timeout=5.0)
+    status = g.ctrl.diagnostics[-1].status[0]
+    assert status.level == DiagnosticStatus.ERROR and "module lost" in status.message
+    assert status.hardware_id.startswith("virtual:") and status.hardware_id.endswith("node1")
+    keys = {kv.key for kv in status.values}
+    assert {"bus_state", "tx_frames_total", "rate_hz", "latency_p99_us"} <= keys
+
+
+def test_bad_startup_parameters_are_refused(ros):
+    with pytest.raises(Exception, match="node_id"):
+        CanDriverNode(parameter_overrides=[Parameter("can.interface", value="virtual"),
+                                           Parameter("can.node_id", value=0)])
+    with pytest.raises(ValueError, match="response_timeout_s"):
+        CanDriverNode(parameter_overrides=[Parameter("can.interface", value="virtual"),
+                                           Parameter("can.response_timeout_s", value=0.005)])
+
+
+def test_console_script_refuses_a_bad_params_file(tmp_path):
+    bad = tmp_path / "can.yaml"
+    bad.write_text((config_dir() / "can.yaml").read_text().replace("torque_limit_nm: 10.0",
+                                                                 "torque_limit_nm: -1.0"))
+    proc = subprocess.run([sys.executable, "-m", "sea_control.nodes.can_driver_node",
+                           "--ros-args", "--params-file", str(config_dir() / "sea.yaml"),
+                           "--params-file", str(bad), "-p", "can.interface:=virtual"],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 1 and "torque_limit_nm" in proc.stderr
+
+
+def _installed(package, exe):
+    from ament_index_python.packages import get_package_prefix
+    path = os.path.join(get_package_prefix(package), "lib", package, exe)
+    assert os.path.isfile(path), f"{exe} not installed: run make setup"
+    return path
+
+
+def test_console_scripts_run_over_udp_multicast_and_stop_cleanly(ros, tmp_path):
+    """can_module and can_driver as the installed executables, two processes on
+    loopback multicast; states reach this process; SIGINT ends both cleanly."""
+    port = 44300 + os.getpid() % 500
+    bus_args = ["--interface", "udp_multicast", "--channel", "239.74.163.2", "--port", str(port)]
+    try:
+        probe = can.Bus(interface="udp_multicast", channel="239.74.163.2", port=port,
+                        ignore_config=True)
+        probe.shutdown()
+    except (can.CanError, OSError) as err:
+        pytest.skip(f"udp_multicast unusable here: {err}")
+    env = dict(os.environ, ROS_DOMAIN_ID=str(150 + os.getpid() % 50))
+    module = subprocess.Popen([_installed("sea_sim", "can_module"), *bus_args],
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    driver = subprocess.Popen(
+        [_installed("sea_control", "can_driver"), "--ros-args",
+         "--params-file", str(config_dir() / "sea.yaml"),
+         "--params-file", str(config_dir() / "can.yaml"),
+         "-p", "can.interface:=udp_multicast", "-p", "can.channel:=239.74.163.2",
+         "-p", f"can.udp_port:={port}"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    listener = Controller()      # answers with zero torque
+    try:
+        deadline = time.monotonic() + 30.0
+        while len(listener.states) < 200 and time.monotonic() < deadline:
+            assert driver.poll() is None and module.poll() is None
+            rclpy.spin_once(listener, timeout_sec=0.05)
+        assert len(listener.states) >= 200
+        assert all(s.valid for s in listener.states[-100:])
+    finally:
+        listener.destroy_node()
+        for proc in (driver, module):
+            proc.send_signal(signal.SIGINT)
+        outputs = [proc.communicate(timeout=15) for proc in (driver, module)]
+    assert driver.returncode == 0 and "Traceback" not in outputs[0][1], outputs[0][1][-2000:]
+    assert module.returncode == 0 and '"commands"' in outputs[1][0]
