@@ -1,6 +1,6 @@
 # SEA force-control stack. Every target that runs code first runs `setup`
 # (idempotent, stamp-based: a no-change `make setup` takes about a second).
-.PHONY: setup demo test table3 bench bench-ros clean distclean
+.PHONY: setup demo test table3 bench bench-ros bench-can clean distclean
 
 setup:
 	scripts/setup_env.sh
@@ -19,6 +19,9 @@ bench: setup
 
 bench-ros: setup
 	scripts/run.sh python -m sea_sim.bench_ros
+
+bench-can: setup
+	scripts/run.sh python -m sea_control.can.bench
 
 # Build outputs and caches (keeps .venv and results/).
 clean:

@@ -27,8 +27,8 @@ from sea_control.can.codec import (CommandFrame, FrameKind, KinematicsFrame, Sea
 from sea_control.can.config import load_can_config
 from sea_control.can.driver import BusState, CanDriver, StateStatus
 from sea_control.params import ConfigError
-from sea_sim.can_lockstep import (CanPort, InProcessPort, SimClock, run_closed_loop,
-                                  virtual_pair)
+from sea_sim.can_lockstep import CanPort, SimClock, virtual_pair
+from sea_sim.inprocess import InProcessPort, run_closed_loop
 from sea_sim.can_module import FaultInjection, SimulatedModule
 from sea_sim.inprocess import simulate
 from sea_sim.plant import SeaPlant

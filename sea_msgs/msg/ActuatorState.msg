@@ -2,7 +2,7 @@
 
 # status bit flags (field `status`)
 uint8 STATUS_OK=0
-uint8 STATUS_STALE_COMMAND=1   # no fresh command for this period: previous torque held
+uint8 STATUS_STALE_COMMAND=1   # no command within the timeout: zero torque applied
 uint8 STATUS_FAULT=2           # drive / bus fault
 uint8 STATUS_INVALID=4         # measurement not valid
 

@@ -1,10 +1,7 @@
-"""The in-process closed loop of ``sea_sim.inprocess.simulate``, with the plant behind a port.
+"""The in-process closed loop (``sea_sim.inprocess.run_closed_loop``) through the CAN bus.
 
-``run_closed_loop`` is simulate's loop (plant sample k -> DOB -> controller ->
-plant advances), written against a ``PlantPort``; ``InProcessPort`` puts the
-SeaPlant directly behind it (and reproduces ``simulate`` bit for bit, which
-a test checks), ``CanPort`` puts the CAN driver, a python-can bus and a
-``SimulatedModule`` behind it, in lockstep on a simulated clock. The
+``CanPort`` puts the CAN driver, a python-can bus and a ``SimulatedModule``
+behind the loop's plant port, in lockstep on a simulated clock. The
 difference between the two runs is then exactly what the bus adds: the
 DBC's quantisation.
 
@@ -17,33 +14,21 @@ import dataclasses
 import itertools
 import json
 import time
-from typing import Protocol
 
 import can
-import numpy as np
 
 from sea_control.can.codec import SeaCodec
 from sea_control.can.config import CanParams, load_can_config
 from sea_control.can.driver import CanDriver, StateRecord
-from sea_control.dob import DisturbanceObserver
-from sea_control.force_controller import ForceController
 from sea_control.params import StackConfig
 from sea_sim.can_module import FaultInjection, SimulatedModule
-from sea_sim.inprocess import RunResult, build_plant, reference_preview
+from sea_sim.inprocess import RunResult, build_plant, run_closed_loop
 from sea_sim.scenario import Scenario
 
-__all__ = ["PlantPort", "InProcessPort", "CanPort", "SimClock", "run_closed_loop",
+__all__ = ["CanPort", "SimClock",
            "virtual_pair", "simulate_over_can"]
 
 _channels = itertools.count()
-
-
-class PlantPort(Protocol):
-    def sample(self) -> tuple[float, float]:
-        """theta_d[k] [rad] and the torque applied over [k-1, k) [N m]."""
-
-    def apply(self, k: int, motor_torque: float) -> None:
-        """Apply ``motor_torque`` [N m] over [k, k+1)."""
 
 
 class SimClock:
@@ -54,43 +39,6 @@ class SimClock:
 
     def __call__(self) -> float:
         return self.t
-
-
-def run_closed_loop(cfg: StackConfig, scenario: Scenario, mode: str, port: PlantPort) -> RunResult:
-    """``simulate``'s loop with the plant behind ``port``."""
-    dt, k_spring = cfg.sample_time_s, cfg.plant.spring_stiffness
-    n = scenario.steps(dt)
-    ctrl = ForceController(cfg, mode)
-    dob = DisturbanceObserver(ctrl.nominal, cfg.dob.q1_cutoff_hz, dt)
-    rec = np.zeros((6, n))
-    saturated = 0
-    for k in range(n):
-        t = k * dt
-        deflection, applied_prev = port.sample()
-        d_hat = dob.step(deflection, applied_prev)
-        tau_ref = scenario.reference(t)
-        out = ctrl.step(tau_ref / k_spring, deflection, d_hat,
-                        reference_preview(scenario, cfg, k))
-        saturated += out.saturated
-        rec[:, k] = (t, tau_ref, k_spring * deflection, out.motor_torque,
-                     out.controller_output, d_hat)
-        port.apply(k, out.motor_torque)
-    return RunResult(scenario.name, mode, *rec, fallbacks=ctrl.mpc.fallbacks,
-                     saturated_steps=saturated)
-
-
-class InProcessPort:
-    """The SeaPlant itself (what ``simulate`` does)."""
-
-    def __init__(self, cfg: StackConfig, scenario: Scenario):
-        self.plant, self.scenario = build_plant(cfg, scenario), scenario
-
-    def sample(self) -> tuple[float, float]:
-        return self.plant.deflection, self.plant.applied_torque
-
-    def apply(self, k: int, motor_torque: float) -> None:
-        self.plant.step(motor_torque, self.scenario.spring_disturbance,
-                        self.scenario.link_disturbance)
 
 
 class CanPort:

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from typing import Protocol
 
 import numpy as np
 
@@ -18,7 +19,8 @@ from sea_control.scoring import rms_tracking_error
 from sea_sim.plant import SeaPlant
 from sea_sim.scenario import Scenario
 
-__all__ = ["RunResult", "simulate", "build_plant", "reference_preview"]
+__all__ = ["RunResult", "simulate", "run_closed_loop", "PlantPort", "InProcessPort",
+           "build_plant", "reference_preview"]
 
 
 @dataclass
@@ -55,12 +57,38 @@ def reference_preview(scenario: Scenario, cfg: StackConfig, k: int):
                      for j in range(1, cfg.mpc.prediction_horizon + 1)])
 
 
-def simulate(cfg: StackConfig, scenario: Scenario, mode: str, time_steps: bool = False) -> RunResult:
-    """Run ``scenario`` under ``mode``; ``time_steps`` also records each controller
-    step's wall time [us] (DOB + law) and the QP solve time [us] (MPC modes)."""
+class PlantPort(Protocol):
+    """Where the closed loop meets the plant: the SeaPlant itself, or a CAN bus with a
+    (simulated) module behind it (sea_sim.can_lockstep.CanPort)."""
+
+    def sample(self) -> tuple[float, float]:
+        """theta_d[k] [rad] and the torque applied over [k-1, k) [N m]."""
+
+    def apply(self, k: int, motor_torque: float) -> None:
+        """Apply ``motor_torque`` [N m] over [k, k+1)."""
+
+
+class InProcessPort:
+    """The SeaPlant itself."""
+
+    def __init__(self, cfg: StackConfig, scenario: Scenario):
+        self.plant, self.scenario = build_plant(cfg, scenario), scenario
+
+    def sample(self) -> tuple[float, float]:
+        return self.plant.deflection, self.plant.applied_torque
+
+    def apply(self, k: int, motor_torque: float) -> None:
+        self.plant.step(motor_torque, self.scenario.spring_disturbance,
+                        self.scenario.link_disturbance)
+
+
+def run_closed_loop(cfg: StackConfig, scenario: Scenario, mode: str, port: PlantPort,
+                    time_steps: bool = False) -> RunResult:
+    """Run ``scenario`` under ``mode`` with the plant behind ``port``; ``time_steps``
+    also records each controller step's wall time [us] (DOB + law) and the QP
+    solve time [us] (MPC modes)."""
     dt, k_spring = cfg.sample_time_s, cfg.plant.spring_stiffness
     n = scenario.steps(dt)
-    plant = build_plant(cfg, scenario)
     ctrl = ForceController(cfg, mode)
     dob = DisturbanceObserver(ctrl.nominal, cfg.dob.q1_cutoff_hz, dt)
     rec = np.zeros((6, n))
@@ -70,9 +98,9 @@ def simulate(cfg: StackConfig, scenario: Scenario, mode: str, time_steps: bool =
     clock = time.perf_counter
     for k in range(n):
         t = k * dt
-        deflection = plant.deflection
+        deflection, applied_prev = port.sample()
         t0 = clock()
-        d_hat = dob.step(deflection, plant.applied_torque)
+        d_hat = dob.step(deflection, applied_prev)
         tau_ref = scenario.reference(t)
         out = ctrl.step(tau_ref / k_spring, deflection, d_hat,
                         reference_preview(scenario, cfg, k))
@@ -82,7 +110,11 @@ def simulate(cfg: StackConfig, scenario: Scenario, mode: str, time_steps: bool =
         saturated += out.saturated
         rec[:, k] = (t, tau_ref, k_spring * deflection, out.motor_torque,
                      out.controller_output, d_hat)
-        plant.step(out.motor_torque, scenario.spring_disturbance, scenario.link_disturbance)
-    fallbacks = ctrl.mpc.fallbacks
-    return RunResult(scenario.name, mode, *rec, fallbacks=fallbacks, saturated_steps=saturated,
-                     step_time_us=step_us, solve_time_us=solve_us)
+        port.apply(k, out.motor_torque)
+    return RunResult(scenario.name, mode, *rec, fallbacks=ctrl.mpc.fallbacks,
+                     saturated_steps=saturated, step_time_us=step_us, solve_time_us=solve_us)
+
+
+def simulate(cfg: StackConfig, scenario: Scenario, mode: str, time_steps: bool = False) -> RunResult:
+    """Run ``scenario`` under ``mode`` on the simulated SEA (see run_closed_loop)."""
+    return run_closed_loop(cfg, scenario, mode, InProcessPort(cfg, scenario), time_steps)
