@@ -50,6 +50,8 @@ if [ "$_sea_ok" = 1 ]; then
   : "${COLCON_TRACE:=}"
   . "$_sea_root/ros2_ws/install/setup.bash"
   [ -z "$COLCON_TRACE" ] && unset COLCON_TRACE
+  # `ros2 run PKG EXE` stand-in (this machine has no ros2cli); a real ros2 wins
+  command -v ros2 >/dev/null 2>&1 || _sea_prepend PATH "$_sea_root/scripts/bin"
   # drop empty elements (colcon leaves e.g. a trailing ':' in LD_LIBRARY_PATH = current dir)
   for _sea_v in PATH LD_LIBRARY_PATH PYTHONPATH AMENT_PREFIX_PATH CMAKE_PREFIX_PATH; do
     eval "_sea_x=\"\${$_sea_v:-}\""

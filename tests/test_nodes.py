@@ -226,3 +226,12 @@ def test_mode_switch_at_run_time_and_refused_parameters(domain, tmp_path):
     finally:
         rclpy.shutdown(context=ctx)
         g.stop()
+
+
+def test_ros2_run_reaches_the_installed_executable_and_refuses_a_bad_mode():
+    """`ros2 run sea_control controller` (the stand-in here, the CLI on a ROS host)
+    runs the installed console script; a bad start-up mode is fatal with a reason."""
+    proc = subprocess.run(["ros2", "run", "sea_control", "controller", "--ros-args",
+                           "-p", "mode:=lqr"], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 1
+    assert "unknown mode 'lqr'; valid modes: mpc, mpc_dob, ff_pid_dob" in proc.stderr
