@@ -1,0 +1,204 @@
+"""MCAP recorder node: the stack's topics into one MCAP file per run.
+
+    recorder --ros-args -p output:=runs/s1_mpc_dob.mcap -p scenario:=1 -p mode:=mpc_dob
+
+Subscribes to ``state``, ``reference``, ``command``, ``disturbance_estimate``
+(resolved in the node's namespace) and ``/diagnostics``, and writes every
+message, still serialised (raw subscriptions: no decode, no re-encode), with
+:class:`sea_control.recording.writer.McapWriter`. A topic's channel is created
+at its first message, when its publishers are known, so the file carries their
+offered QoS as ``ros2 bag record`` does.
+
+Losing nothing at 1 kHz: the control topics use the control QoS (reliable,
+volatile) but with a deeper reader history (``queue_depth``, default 1000 =
+1 s at 1 kHz): depth is local to the subscription, so matching is unchanged,
+and a recorder delayed by a disk stall catches up instead of dropping.
+
+Stopping: SIGINT or SIGTERM ends intake; the messages the middleware has
+already delivered are still taken and written, then the file is closed with
+its summary (a complete, indexed file). A hard kill loses the open chunk only
+(``chunk_period_s``, default 0.25 s): see :mod:`sea_control.recording.writer`.
+The per-topic counts are logged at the end and returned by :meth:`close`.
+"""
+from __future__ import annotations
+
+import datetime
+import signal
+import sys
+import time
+from pathlib import Path
+
+import rclpy
+from rclpy.node import Node
+from rclpy.qos import QoSProfile
+
+from sea_control.nodes.ros_params import declare_plain
+from sea_control.recording.run_info import run_metadata
+from sea_control.recording.writer import McapWriter
+from sea_control.topics import COMMAND, DIAGNOSTICS, DISTURBANCE, REFERENCE, STATE, \
+    TOPIC_TYPES, control_qos
+
+__all__ = ["RecorderNode", "main", "default_output"]
+
+DIAGNOSTICS_TYPE = "diagnostic_msgs/msg/DiagnosticArray"
+
+
+def default_output(folder: Path | str, scenario: str, mode: str) -> Path:
+    """``<folder>/run_<scenario>_<mode>_<UTC time>.mcap``."""
+    stamp = datetime.datetime.now(datetime.timezone.utc).strftime("%Y%m%dT%H%M%SZ")
+    parts = [p for p in (scenario, mode) if p]
+    return Path(folder) / f"run_{'_'.join(parts + [stamp])}.mcap"
+
+
+def _params_file_from_args(argv) -> str:
+    """The first ``--params-file`` among ROS arguments (what bring-up passes)."""
+    argv = list(argv or ())
+    for i, arg in enumerate(argv[:-1]):
+        if arg == "--params-file":
+            return argv[i + 1]
+    return ""
+
+
+class RecorderNode(Node):
+    def __init__(self, argv=None, **kwargs):
+        super().__init__("recorder", **kwargs)
+        output = declare_plain(self, "output", "recordings/",
+                               "MCAP file to write; a folder (ending in /) gets an automatic "
+                               "name", read_only=True)
+        self.scenario = declare_plain(self, "scenario", "", "scenario of the run (metadata)",
+                                      read_only=True)
+        self.mode = declare_plain(self, "mode", "", "controller mode of the run (metadata)",
+                                  read_only=True)
+        params_file = declare_plain(self, "params_file", "",
+                                    "parameter file whose text is stored; default: the "
+                                    "--params-file given, else config/sea.yaml", read_only=True)
+        depth = declare_plain(self, "queue_depth", 1000, "reader history per control topic",
+                              read_only=True, ge=1)
+        chunk_period = declare_plain(self, "chunk_period_s", 0.25,
+                                     "close a chunk at least this often (bounds a kill's loss)",
+                                     unit="s", gt=0.0, read_only=True)
+        compression = declare_plain(self, "compression", "zstd", "chunk compression",
+                                    read_only=True, choices=("zstd", "lz4", "none"))
+        self.with_info = declare_plain(self, "executor", "events",
+                                       "events (faster) or single (also records publish "
+                                       "times)", read_only=True,
+                                       choices=("events", "single")) == "single"
+        path = Path(output)
+        if output.endswith("/") or path.is_dir():
+            path = default_output(path, self.scenario, self.mode)
+        meta = run_metadata(self.scenario, self.mode,
+                            params_file or _params_file_from_args(argv or sys.argv) or None,
+                            recorder="sea_control recorder node")
+        self.writer = McapWriter(path, run_metadata=meta, compression=compression,
+                                 chunk_period_s=chunk_period)
+        self.path = path
+        self._sim_time = self.get_parameter("use_sim_time").value
+        qos = control_qos()
+        qos.depth = depth
+        self._subs = []
+        for name in (STATE, REFERENCE, COMMAND, DISTURBANCE):
+            self._subscribe(name, TOPIC_TYPES[name], qos)
+        # ROS's default publisher QoS (reliable, volatile, depth 10) is what
+        # diagnostics publishers use.
+        self._subscribe(DIAGNOSTICS, DIAGNOSTICS_TYPE, QoSProfile(depth=100))
+        # a stalled stream still gets its open chunk written within this period
+        self.create_timer(min(chunk_period, 0.1), self.writer.flush_if_due)
+        self.get_logger().info(f"recording to {path}")
+
+    def _subscribe(self, topic: str, type_name: str, qos) -> None:
+        from sea_control.recording.reader import import_message_class
+        cls = import_message_class(type_name)
+        state = {"topic": None}
+
+        def on_message(data, info=None):
+            if state["topic"] is None:
+                state["topic"] = self._open_channel(sub, type_name)
+            now = self.get_clock().now().nanoseconds if self._sim_time else time.time_ns()
+            if info:   # single-threaded executor: the middleware's send time and counter
+                self.writer.write(state["topic"], data, now, info.get("source_timestamp") or now,
+                                  info.get("publication_sequence_number") or 0)
+            else:
+                self.writer.write(state["topic"], data, now)
+
+        callback = on_message if self.with_info else (lambda data: on_message(data))
+        sub = self.create_subscription(cls, topic, callback, qos, raw=True)
+        self._subs.append(sub)
+
+    def _open_channel(self, sub, type_name: str) -> str:
+        """Register the channel of ``sub`` with its publishers' offered QoS."""
+        topic = sub.topic_name   # fully qualified (namespace and remapping applied)
+        try:
+            offered = [info.qos_profile for info in self.get_publishers_info_by_topic(topic)]
+        except Exception:  # noqa: BLE001 - the graph query is informative only
+            offered = []
+        self.writer.add_topic(topic, type_name, offered or None)
+        return topic
+
+    @property
+    def counts(self) -> dict[str, int]:
+        return dict(self.writer.counts)
+
+    def drain(self) -> int:
+        """Take and write what the middleware has already delivered; returns how many."""
+        taken = 0
+        for sub in self._subs:
+            while True:
+                try:
+                    with sub.handle:
+                        got = sub.handle.take_message(sub.msg_type, sub.raw)
+                except Exception:  # noqa: BLE001 - context gone: nothing more to take
+                    break
+                if got is None:
+                    break
+                if self.with_info:
+                    sub.callback(*got)
+                else:
+                    sub.callback(got[0])
+                taken += 1
+        return taken
+
+    def close(self) -> dict[str, int]:
+        """Drain, write the summary, close the file; returns the counts per topic."""
+        if not self.writer.closed:
+            self.drain()
+            self.writer.close()
+            self.get_logger().info(f"wrote {self.path}: "
+                                   + ", ".join(f"{t} {n}" for t, n in self.counts.items()))
+        return self.counts
+
+
+def main(args=None) -> int:
+    """Record until SIGINT/SIGTERM; exit 0 with a complete file, 1 if start-up failed."""
+    from rclpy.signals import SignalHandlerOptions
+
+    from sea_control.nodes.runner import make_executor
+    # Own signal handling: rclpy's would shut the context down at once, and the
+    # messages already delivered could then no longer be taken and written.
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    stop = []
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda signum, _frame: stop.append(signum))
+    try:
+        node = RecorderNode(argv=args if args is not None else sys.argv)
+    except (ValueError, OSError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        rclpy.try_shutdown()
+        return 1
+    executor = make_executor("single" if node.with_info else "events")
+    executor.add_node(node)
+    try:
+        while not stop and rclpy.ok():
+            executor.spin_once(timeout_sec=0.1)
+        # after the signal: whatever is still queued in the executor or the readers
+        for _ in range(20):
+            executor.spin_once(timeout_sec=0.01)
+    finally:
+        node.close()
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,91 @@
+"""The ``sea_run`` metadata that makes a recording self-describing.
+
+Keys (all strings, as MCAP metadata requires):
+
+``scenario``, ``mode``
+    Table III row name (e.g. ``"5.2"``) and controller mode (e.g. ``"mpc_dob"``).
+``parameters``
+    The full YAML text of the stack parameter file the run used (``config/sea.yaml``
+    or the ``--params-file`` given), so a recording can be re-run offline with
+    exactly its parameters.
+``parameters_file``
+    Where that text was read from (informative only).
+``git_revision``
+    ``git rev-parse HEAD`` of the source tree, with ``-dirty`` if it had local
+    changes; ``unknown`` outside a git checkout.
+``created_utc``, ``recorder``
+    When and by what the file was written.
+"""
+from __future__ import annotations
+
+import datetime
+import subprocess
+from pathlib import Path
+from typing import Mapping
+
+from sea_control.params import ConfigError, StackConfig, config_dir, load_stack_config
+
+__all__ = ["run_metadata", "git_revision", "config_from_metadata"]
+
+
+def git_revision(start: Path | None = None) -> str:
+    """HEAD of the git checkout holding ``start`` (default: this package), or 'unknown'."""
+    where = Path(start or __file__).resolve()
+    where = where if where.is_dir() else where.parent
+    try:
+        head = subprocess.run(["git", "-C", str(where), "rev-parse", "HEAD"],
+                              capture_output=True, text=True, timeout=5, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "-C", str(where), "status", "--porcelain",
+                                "--untracked-files=no"],
+                               capture_output=True, text=True, timeout=5, check=True).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    return head + ("-dirty" if dirty else "") if head else "unknown"
+
+
+def run_metadata(scenario: str, mode: str, parameters_file: Path | str | None = None,
+                 recorder: str = "sea_control") -> dict[str, str]:
+    """The ``sea_run`` record for a run of ``scenario`` under ``mode``.
+
+    ``parameters_file`` defaults to ``config/sea.yaml`` (:func:`config_dir`).
+    A file that cannot be read is recorded as an empty text, not an error: the
+    recording itself matters more than its description.
+    """
+    path = Path(parameters_file) if parameters_file else config_dir() / "sea.yaml"
+    try:
+        text = path.read_text()
+    except OSError:
+        text = ""
+    return {
+        "scenario": str(scenario),
+        "mode": str(mode),
+        "parameters": text,
+        "parameters_file": str(path),
+        "git_revision": git_revision(),
+        "created_utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "recorder": recorder,
+    }
+
+
+def config_from_metadata(meta: Mapping[str, str], source: str) -> StackConfig:
+    """The StackConfig a recording was made with, parsed from its ``parameters`` text.
+
+    Raises
+    ------
+    ConfigError
+        If the recording holds no parameters or they do not validate.
+    """
+    import tempfile
+    text = meta.get("parameters", "")
+    if not text.strip():
+        raise ConfigError(f"{source}: the recording holds no parameters (sea_run.parameters); "
+                          "pass --config")
+    # load_stack_config validates a file; a temporary copy keeps one validation path.
+    with tempfile.NamedTemporaryFile("w", suffix=".yaml", delete=True) as tmp:
+        tmp.write(text)
+        tmp.flush()
+        try:
+            return load_stack_config(tmp.name)
+        except ConfigError as err:
+            raise ConfigError(f"{source} (sea_run.parameters): "
+                              f"{str(err).split(': ', 1)[-1]}") from None

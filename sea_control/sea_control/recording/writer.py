@@ -1,0 +1,312 @@
+"""An MCAP writer for ROS 2 recordings, equivalent to ``ros2 bag record -s mcap``.
+
+What it writes (the ``ros2`` MCAP profile, as rosbag2_storage_mcap of Jazzy does):
+
+- header profile ``ros2``; one schema per message type, encoding ``ros2msg``,
+  holding the full definition with dependencies (:mod:`.schemas`);
+- one channel per topic, message encoding ``cdr``, channel metadata
+  ``offered_qos_profiles`` (rosbag2's YAML, metadata version 9) and ``topic_type_hash``;
+- messages as CDR bytes exactly as ``rclpy.serialization.serialize_message``
+  (or a raw subscription) gives them;
+- a metadata record ``sea_run`` (scenario, mode, parameter YAML, git revision),
+  written first so that even a killed recording describes itself, and at close
+  a metadata record ``rosbag2`` (key ``serialized_metadata``: the bag metadata
+  YAML rosbag2 writes, so ``ros2 bag info`` shows the right distro and QoS);
+- chunked, zstd (or lz4) compressed, with message indexes, and a summary with
+  schemas, channels, Statistics (per-channel counts) and chunk indexes.
+
+Crash safety: a chunk is closed and handed to the OS (``write`` + ``flush``)
+when it holds ``chunk_size`` bytes or has been open ``chunk_period_s``,
+whichever comes first. A SIGKILL therefore loses only the open chunk: at most
+``chunk_period_s`` of messages (0.25 s by default; about 1000 messages, ~60 kB
+at 1 kHz on the four control topics), plus the summary, which
+:mod:`.reader` does without. ``fsync=True`` also survives a power cut, at a cost.
+"""
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+from typing import Any, Iterable, Mapping
+
+import yaml
+
+from sea_control.recording.schemas import message_definition, type_hash
+
+__all__ = ["McapWriter", "qos_profiles_yaml", "qos_to_dict", "PROFILE", "LIBRARY"]
+
+PROFILE = "ros2"
+SCHEMA_ENCODING = "ros2msg"
+MESSAGE_ENCODING = "cdr"
+LIBRARY = "sea_control.recording"
+ROSBAG2_METADATA_VERSION = 9   # rosbag2 of Jazzy: QoS policies written as strings
+# Size of an MCAP Message record around its payload: opcode 1 + length 8 +
+# channel id 2 + sequence 4 + log time 8 + publish time 8 [bytes].
+_MESSAGE_RECORD_OVERHEAD = 31
+
+
+def _duration_dict(value: Any) -> dict:
+    """rclpy Duration, a number of nanoseconds, or a {sec, nsec} mapping -> {sec, nsec}."""
+    if isinstance(value, Mapping):
+        return {"sec": int(value["sec"]), "nsec": int(value["nsec"])}
+    ns = int(getattr(value, "nanoseconds", value) or 0)
+    return {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}
+
+
+# rmw's policy enums (rmw/types.h) by value, for profiles that carry plain ints
+# (rclpy's TopicEndpointInfo.qos_profile does); names as rmw_qos_*_to_str spells them.
+_POLICY_NAMES = {
+    "history": ("system_default", "keep_last", "keep_all", "unknown"),
+    "reliability": ("system_default", "reliable", "best_effort", "unknown", "best_available"),
+    "durability": ("system_default", "transient_local", "volatile", "unknown", "best_available"),
+    "liveliness": ("system_default", "automatic", "manual_by_node", "manual_by_topic", "unknown",
+                   "best_available"),
+}
+
+
+def _policy(kind: str, value: Any) -> str:
+    """An rclpy policy enum, an rmw int or a string -> rmw's name (``'reliable'``),
+    the form rosbag2 writes from metadata version 9 on."""
+    if isinstance(value, int):   # IntEnum members too: their value is rmw's
+        names = _POLICY_NAMES[kind]
+        return names[int(value)] if 0 <= int(value) < len(names) else "unknown"
+    return str(getattr(value, "name", value)).lower()
+
+
+def qos_to_dict(profile: Any) -> dict:
+    """One QoS profile (rclpy ``QoSProfile`` or a mapping in rosbag2's form) as the
+    mapping rosbag2 serialises; durations as {sec, nsec}."""
+    if isinstance(profile, Mapping):
+        get = profile.__getitem__
+    else:
+        def get(key):
+            return getattr(profile, key)
+    return {
+        "history": _policy("history", get("history")),
+        "depth": int(get("depth")),
+        "reliability": _policy("reliability", get("reliability")),
+        "durability": _policy("durability", get("durability")),
+        "deadline": _duration_dict(get("deadline")),
+        "lifespan": _duration_dict(get("lifespan")),
+        "liveliness": _policy("liveliness", get("liveliness")),
+        "liveliness_lease_duration": _duration_dict(get("liveliness_lease_duration")),
+        "avoid_ros_namespace_conventions": bool(get("avoid_ros_namespace_conventions")),
+    }
+
+
+def qos_profiles_yaml(profiles: Iterable[Any]) -> str:
+    """The ``offered_qos_profiles`` channel metadata: a YAML list of QoS mappings."""
+    return yaml.safe_dump([qos_to_dict(p) for p in profiles], sort_keys=False,
+                          default_flow_style=False)
+
+
+class McapWriter:
+    """Write one ROS 2 recording (one run) to an MCAP file.
+
+    Parameters
+    ----------
+    path : str or Path
+        File to create (overwritten). Parent folders are created.
+    run_metadata : mapping of str to str, optional
+        Written at once as the metadata record ``sea_run``.
+    compression : {'zstd', 'lz4', 'none'}
+        Chunk compression.
+    chunk_size : int
+        Close a chunk once it holds this many uncompressed bytes [bytes].
+    chunk_period_s : float
+        Close a chunk once it has been open this long [s, wall clock]; bounds
+        what a hard kill loses. Checked on every write and by :meth:`flush_if_due`.
+    fsync : bool
+        ``os.fsync`` after every chunk (survives power loss, not only a kill).
+    clock : callable
+        Monotonic clock [s] for ``chunk_period_s`` (injectable for tests).
+
+    Notes
+    -----
+    Not thread-safe: call it from one thread (the recorder's executor thread).
+    """
+
+    def __init__(self, path, *, run_metadata: Mapping[str, str] | None = None,
+                 compression: str = "zstd", chunk_size: int = 256 * 1024,
+                 chunk_period_s: float = 0.25, fsync: bool = False, clock=time.monotonic):
+        from mcap.writer import CompressionType, Writer
+        if chunk_size <= 0 or chunk_period_s <= 0:
+            raise ValueError("chunk_size and chunk_period_s must be positive")
+        try:
+            kind = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
+                    "none": CompressionType.NONE}[compression]
+        except KeyError:
+            raise ValueError(f"compression {compression!r}: use zstd, lz4 or none") from None
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._file = open(self.path, "wb")
+        # The mcap Writer would close chunks by size only; give it a size it never
+        # reaches and close chunks here, by size *and* age, flushing each to the OS.
+        self._mcap = Writer(self._file, chunk_size=1 << 62, compression=kind, enable_crcs=True)
+        self._mcap.start(profile=PROFILE, library=f"{LIBRARY} (mcap-python)")
+        self.compression = compression
+        self.chunk_size = int(chunk_size)
+        self.chunk_period_s = float(chunk_period_s)
+        self._fsync = fsync
+        self._clock = clock
+        self._schemas: dict[str, int] = {}
+        self._channels: dict[str, int] = {}
+        self._topics: dict[str, dict] = {}        # topic -> {type, qos, hash}
+        self.counts: dict[str, int] = {}          # messages written per topic
+        self.chunks_written = 0
+        self._open_bytes = 0                      # uncompressed message bytes in the open chunk
+        self._open_messages = 0
+        self._chunk_opened = 0.0
+        self._first_log_ns: int | None = None
+        self._last_log_ns = 0
+        self.closed = False
+        self.run_metadata = dict(run_metadata or {})
+        if run_metadata:
+            self.add_metadata("sea_run", run_metadata)
+            self._file.flush()
+
+    # -- set-up -------------------------------------------------------------------
+    def add_metadata(self, name: str, data: Mapping[str, str]) -> None:
+        """A metadata record (string keys and values), outside the chunks."""
+        self._mcap.add_metadata(name, {str(k): str(v) for k, v in data.items()})
+
+    def add_topic(self, topic: str, type_name: str, offered_qos: Any = None) -> int:
+        """Register ``topic`` of ``type_name`` (``pkg/msg/Type``) and return its channel id.
+
+        ``offered_qos`` is the publishers' QoS: a YAML string already in rosbag2's
+        form, one profile, or a list of profiles (see :func:`qos_to_dict`); None
+        leaves the list empty (rosbag2 then plays with its default QoS).
+        """
+        if topic in self._channels:
+            return self._channels[topic]
+        if type_name not in self._schemas:
+            self._schemas[type_name] = self._mcap.register_schema(
+                type_name, SCHEMA_ENCODING, message_definition(type_name).encode())
+        if offered_qos is None:
+            qos_text = "[]\n"  # what rosbag2 writes when it saw no publisher
+        elif isinstance(offered_qos, str):
+            qos_text = offered_qos
+        else:
+            profiles = offered_qos if isinstance(offered_qos, (list, tuple)) else [offered_qos]
+            qos_text = qos_profiles_yaml(profiles)
+        digest = type_hash(type_name)
+        channel = self._mcap.register_channel(
+            topic, MESSAGE_ENCODING, self._schemas[type_name],
+            {"offered_qos_profiles": qos_text, "topic_type_hash": digest})
+        self._channels[topic] = channel
+        self._topics[topic] = {"type": type_name, "qos": qos_text, "hash": digest}
+        self.counts[topic] = 0
+        return channel
+
+    # -- data -----------------------------------------------------------------------
+    def write(self, topic: str, data: bytes, log_time_ns: int, publish_time_ns: int | None = None,
+              sequence: int = 0) -> None:
+        """Append one serialised (CDR) message on a registered ``topic``.
+
+        ``log_time_ns``: receive time [ns]; ``publish_time_ns``: send time [ns]
+        (defaults to the log time); ``sequence``: publisher sequence number (MCAP
+        keeps 32 bits of it).
+        """
+        if self.closed:
+            raise ValueError(f"{self.path}: writer is closed")
+        try:
+            channel = self._channels[topic]
+        except KeyError:
+            raise KeyError(f"topic {topic!r} was not registered with add_topic") from None
+        log_time_ns = int(log_time_ns)
+        self._mcap.add_message(channel, log_time_ns, bytes(data),
+                               log_time_ns if publish_time_ns is None else int(publish_time_ns),
+                               int(sequence) & 0xFFFFFFFF)
+        self.counts[topic] += 1
+        if self._first_log_ns is None:
+            self._first_log_ns = log_time_ns
+        self._first_log_ns = min(self._first_log_ns, log_time_ns)
+        self._last_log_ns = max(self._last_log_ns, log_time_ns)
+        if self._open_messages == 0:
+            self._chunk_opened = self._clock()
+        self._open_messages += 1
+        self._open_bytes += len(data) + _MESSAGE_RECORD_OVERHEAD
+        if self._open_bytes >= self.chunk_size:
+            self.flush()
+        else:
+            self.flush_if_due()
+
+    def write_message(self, topic: str, msg: Any, log_time_ns: int,
+                      publish_time_ns: int | None = None, sequence: int = 0) -> None:
+        """Serialise a ROS message with rclpy and append it (see :meth:`write`)."""
+        from rclpy.serialization import serialize_message
+        self.write(topic, serialize_message(msg), log_time_ns, publish_time_ns, sequence)
+
+    def flush_if_due(self) -> bool:
+        """Close the open chunk if it is older than ``chunk_period_s``; True if it did.
+        Call it from a timer so that a stalled stream is flushed too."""
+        if self._open_messages and self._clock() - self._chunk_opened >= self.chunk_period_s:
+            self.flush()
+            return True
+        return False
+
+    def flush(self) -> None:
+        """Close the open chunk (if it holds messages) and hand it to the OS."""
+        if self._open_messages:
+            self.chunks_written += 1
+        self._mcap.flush()
+        if self._fsync:
+            os.fsync(self._file.fileno())
+        self._open_bytes = self._open_messages = 0
+
+    # -- end ------------------------------------------------------------------------
+    @property
+    def message_count(self) -> int:
+        return sum(self.counts.values())
+
+    def rosbag2_metadata_yaml(self) -> str:
+        """The bag metadata rosbag2 stores in its ``rosbag2`` metadata record."""
+        start = self._first_log_ns or 0
+        duration = max(0, self._last_log_ns - start)
+        topics = []
+        for topic, info in self._topics.items():
+            topics.append({"topic_metadata": {
+                "name": topic, "type": info["type"], "serialization_format": MESSAGE_ENCODING,
+                "offered_qos_profiles": yaml.safe_load(info["qos"]) or [],
+                "type_description_hash": info["hash"]},
+                "message_count": self.counts[topic]})
+        custom = {f"sea_run.{k}": v for k, v in self.run_metadata.items()
+                  if k in ("scenario", "mode", "git_revision")}
+        doc = {
+            "version": ROSBAG2_METADATA_VERSION,
+            "storage_identifier": "mcap",
+            "duration": {"nanoseconds": duration},
+            "starting_time": {"nanoseconds_since_epoch": start},
+            "message_count": self.message_count,
+            "topics_with_message_count": topics,
+            "compression_format": "",   # chunk compression is inside MCAP, not rosbag2's
+            "compression_mode": "",
+            "relative_file_paths": [self.path.name],
+            "files": [{"path": self.path.name,
+                       "starting_time": {"nanoseconds_since_epoch": start},
+                       "duration": {"nanoseconds": duration},
+                       "message_count": self.message_count}],
+            "custom_data": custom,
+            "ros_distro": os.environ.get("ROS_DISTRO", "jazzy"),
+        }
+        return yaml.safe_dump(doc, sort_keys=False, default_flow_style=False)
+
+    def close(self) -> None:
+        """Write the last chunk, the ``rosbag2`` metadata, the summary and the footer."""
+        if self.closed:
+            return
+        self.flush()
+        self.add_metadata("rosbag2", {"serialized_metadata": self.rosbag2_metadata_yaml(),
+                                      "ROS_DISTRO": os.environ.get("ROS_DISTRO", "jazzy")})
+        self._mcap.finish()
+        self._file.flush()
+        if self._fsync:
+            os.fsync(self._file.fileno())
+        self._file.close()
+        self.closed = True
+
+    def __enter__(self) -> "McapWriter":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()

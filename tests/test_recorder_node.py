@@ -1,0 +1,165 @@
+"""The recorder node as a process: K messages per topic at ~1 kHz in, exactly K in the file.
+
+A test publisher (its own rclpy context) and the recorder (a subprocess) share a
+private ROS_DOMAIN_ID. Publishing waits until the recorder is matched, and
+before the stop signal every publisher waits until the recorder acknowledged
+all its messages (reliable QoS), so the count check is exact, not timing-based.
+"""
+import itertools
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+pytestmark = pytest.mark.ros
+
+if not os.environ.get("SEA_ENV"):
+    pytest.skip("ROS env not sourced (use scripts/run.sh or make test)", allow_module_level=True)
+
+import rclpy  # noqa: E402
+from rclpy.duration import Duration  # noqa: E402
+from rclpy.qos import QoSProfile  # noqa: E402
+
+from sea_control.recording.reader import Recording  # noqa: E402
+from sea_control.topics import COMMAND, DISTURBANCE, REFERENCE, STATE, control_qos  # noqa: E402
+from sea_msgs.msg import ActuatorState, DisturbanceEstimate, ForceReference, \
+    MotorTorqueCommand  # noqa: E402
+from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
+
+K = 400            # messages per control topic
+N_DIAG = 3
+# domains 201..230: apart from tests/test_nodes.py's (102..~160); a new one per test
+_domains = itertools.count(os.getpid())
+
+
+@pytest.fixture
+def ros(request):
+    """(domain id, context, node) of the test publisher side."""
+    domain_id = 201 + next(_domains) % 30
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=domain_id)
+    node = rclpy.create_node("test_publisher", context=ctx)
+    yield domain_id, ctx, node
+    node.destroy_node()
+    rclpy.try_shutdown(context=ctx)
+
+
+def start(cmd, domain_id):
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain_id), PYTHONUNBUFFERED="1",
+               ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    return subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            text=True)
+
+
+def start_recorder(domain_id, output, **params):
+    cmd = [sys.executable, "-m", "sea_control.nodes.recorder_node", "--ros-args",
+           "-p", f"output:={output}"] + [a for k, v in params.items()
+                                         for a in ("-p", f"{k}:={v}")]
+    return start(cmd, domain_id)
+
+
+def wait_matched(publishers, proc, timeout=30.0):
+    deadline = time.monotonic() + timeout
+    while any(p.get_subscription_count() < 1 for p in publishers):
+        assert proc.poll() is None, proc.communicate()[0]
+        assert time.monotonic() < deadline, "the recorder never subscribed"
+        time.sleep(0.05)
+
+
+def stop(proc, sig):
+    proc.send_signal(sig)
+    out, _ = proc.communicate(timeout=30)
+    return proc.returncode, out
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_recorder_keeps_every_message_at_1khz(ros, tmp_path, sig):
+    domain_id, ctx, node = ros
+    path = tmp_path / "run.mcap"
+    proc = start_recorder(domain_id, path, scenario="t", mode="pid")
+    # The control QoS, with a history deep enough to hold the whole burst: discovery
+    # is asymmetric, so our publishers can see the recorder before its readers see
+    # them, and a depth-10 history would already have dropped what a reader that
+    # matches a moment later asks to have resent. The recorder side is unchanged.
+    qos = control_qos()
+    qos.depth = K + 10
+    topics = {STATE: ActuatorState, REFERENCE: ForceReference, COMMAND: MotorTorqueCommand,
+              DISTURBANCE: DisturbanceEstimate}
+    pubs = {t: node.create_publisher(cls, t, qos) for t, cls in topics.items()}
+    diag = node.create_publisher(DiagnosticArray, "/diagnostics", QoSProfile(depth=N_DIAG))
+    try:
+        wait_matched(list(pubs.values()) + [diag], proc)
+        msgs = {t: cls() for t, cls in topics.items()}
+        period = 1e-3
+        t0 = time.monotonic()
+        for k in range(K):
+            for topic, msg in msgs.items():
+                msg.seq = k
+                pubs[topic].publish(msg)
+            if k % (K // N_DIAG + 1) == 0:
+                diag.publish(DiagnosticArray())
+            delay = t0 + (k + 1) * period - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+        for p in list(pubs.values()) + [diag]:
+            assert p.wait_for_all_acked(Duration(seconds=20)), "not acknowledged"
+        rc, out = stop(proc, sig)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert rc == 0, out
+    rec = Recording(path)
+    seqs = {}
+    for raw in rec.messages():
+        seqs.setdefault(raw.topic, []).append(raw)
+    assert rec.complete and rec.problems == []
+    for topic in topics:
+        got = [rec.decode(m).seq for m in seqs["/" + topic]]
+        assert got == list(range(K)), topic
+    assert len(seqs["/diagnostics"]) == N_DIAG
+    assert rec.metadata["sea_run"]["mode"] == "pid"
+    assert {rec.channels[c].topic: n for c, n in rec.statistics.channel_message_counts.items()} \
+        == {"/" + t: K for t in topics} | {"/diagnostics": N_DIAG}
+    assert "wrote" in out   # the recorder logged its counts
+
+
+def test_replay_republishes_a_recording_the_recorder_gets_back(ros, tmp_path, recorded_run):
+    """replay (a process) -> recorder (a process): the same messages on the same topics.
+    (Compared decoded: the middleware pads payloads to 4 bytes, so raw bytes may differ.)"""
+    domain_id, _, _ = ros
+    copy = tmp_path / "again.mcap"
+    rec_proc = start_recorder(domain_id, copy)
+    try:
+        player = start([sys.executable, "-m", "sea_control.recording.replay", str(recorded_run),
+                        "--rate", "4", "--wait-for-subscribers", "1", "--delay", "0.3"],
+                       domain_id)
+        out, _ = player.communicate(timeout=60)
+        assert player.returncode == 0, out
+        rc, log = stop(rec_proc, signal.SIGINT)
+    finally:
+        if rec_proc.poll() is None:
+            rec_proc.kill()
+            rec_proc.communicate()
+    assert rc == 0, log
+    def messages(path):
+        rec, out = Recording(path), {}
+        for raw in rec.messages():
+            out.setdefault(raw.topic, []).append(rec.decode(raw))
+        return out
+    original, again = messages(recorded_run), messages(copy)
+    assert set(original) == {"/state", "/reference", "/command", "/disturbance_estimate"}
+    assert again == original
+
+
+@pytest.fixture
+def recorded_run(cfg, scenario, tmp_path):
+    import dataclasses
+
+    from sea_control.recording.from_run import record_run
+    from sea_sim.inprocess import simulate
+    sc = dataclasses.replace(scenario("3"), duration_s=0.2)
+    return record_run(simulate(cfg, sc, "ff_pid_dob"), tmp_path / "orig.mcap", cfg, sc)
