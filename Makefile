@@ -1,12 +1,12 @@
 # SEA force-control stack. Every target that runs code first runs `setup`
 # (idempotent, stamp-based: a no-change `make setup` takes about a second).
-.PHONY: setup demo test table3 bench bench-ros bench-can clean distclean
+.PHONY: setup demo test table3 bench bench-ros bench-can bench-recording clean distclean
 
 setup:
 	scripts/setup_env.sh
 
 demo: setup
-	scripts/run.sh python -m sea_sim.table3
+	scripts/run.sh python -m sea_sim.demo
 
 test: setup
 	scripts/run.sh python -m pytest -q tests
@@ -22,6 +22,9 @@ bench-ros: setup
 
 bench-can: setup
 	scripts/run.sh python -m sea_control.can.bench
+
+bench-recording: setup
+	scripts/run.sh python -m sea_control.recording.bench
 
 # Build outputs and caches (keeps .venv and results/).
 clean:

@@ -59,7 +59,8 @@ def node_parameters(name: str, args) -> dict:
         "reference": {"scenario": args.scenario},
         "dob": {},
         "controller": {"mode": args.mode},
-        "recorder": {"output": str(args.record), "scenario": args.scenario, "mode": args.mode},
+        "recorder": {"output": str(args.record), "scenario": args.scenario, "mode": args.mode,
+                     "params_file": str(args.params_file)},
     }[name]
     if name in ("dob", "reference", "recorder"):
         common = {}

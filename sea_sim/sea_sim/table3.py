@@ -73,11 +73,15 @@ def format_table(rows: dict, paper: dict, modes: list[str]) -> str:
     for name, row in rows.items():
         cells = []
         for m in modes:
-            ours, ref = row[m], paper.get(name, {}).get(m)
-            cells.append(f"{ours:7.4f} ({ref:6.4f} x{ours / ref:4.2f})" if ref
-                         else f"{ours:7.4f}{'':15}")
+            ours, ref = row.get(m), paper.get(name, {}).get(m)
+            if ours is None:
+                cells.append("-")
+            elif ref:
+                cells.append(f"{ours:7.4f} ({ref:6.4f} x{ours / ref:4.2f})")
+            else:
+                cells.append(f"{ours:7.4f}{'':15}")
         lines.append(f"{name:>8} | " + " | ".join(f"{c:>22}" for c in cells))
-    lines.append("cells: ours [N m] (paper, ratio ours/paper)")
+    lines.append("cells: ours [N m] (paper, ratio ours/paper); '-': not run")
     return "\n".join(lines)
 
 

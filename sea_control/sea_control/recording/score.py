@@ -235,12 +235,10 @@ def table_document(scores: list[RunScore], wall_s: float = 0.0) -> tuple[dict, l
 
 
 def format_scores(doc: dict) -> str:
-    """Table III text as ``sea_sim.table3`` prints it; a missing cell shows ``nan``."""
+    """Table III text as ``sea_sim.table3`` prints it; a cell not recorded shows '-'."""
     from sea_sim.table3 import format_table
     modes = _mode_order({m for row in doc["rows"].values() for m in row})
-    # format_table needs every cell: fill the unrecorded ones with NaN (shown as 'nan')
-    rows = {name: {m: row.get(m, math.nan) for m in modes} for name, row in doc["rows"].items()}
-    return format_table(rows, doc["paper"], modes)
+    return format_table(doc["rows"], doc["paper"], modes)
 
 
 def main(argv=None) -> int:
