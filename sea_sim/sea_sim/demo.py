@@ -82,7 +82,7 @@ def main(argv=None) -> int:
         diffs = [abs(recorded[r][m] - inproc[r][m]) for r in recorded for m in recorded[r]
                  if m in inproc.get(r, {})]
         print(f"largest |RMS(recorded through the nodes) - RMS(in-process)|: "
-              f"{max(diffs):.2e} N m over {len(diffs)} runs")
+              f"{max(diffs):.2e} N m over {len(diffs)} runs (both JSONs round to 1e-6 N m)")
     if failed:
         print(f"error: {len(failed)} run(s) failed", file=sys.stderr)
         return 1
