@@ -1,0 +1,15 @@
+"""Beyond the paper (issue 6): robustness sweeps, frequency analysis, automatic tuning.
+
+Everything here is built on the in-process core (``sea_control`` controllers and
+``sea_sim.plant.SeaPlant``); nothing re-implements a control law or the plant.
+
+Modules
+-------
+lti          discrete state-space blocks and their interconnection (numpy only)
+linearize    LTI models of the core's plant, DOB, feedforward, PID and MPC law
+perturbed    one closed-loop run with plant variation, sensor noise, extra delay
+parallel     local / Ray / Dask map with a progress bar
+sweep        ``python -m sea_sim.analysis.sweep``: Monte-Carlo or grid robustness sweep
+frequency    ``python -m sea_sim.analysis.frequency``: bandwidth, |S|, margins, Bode
+tuning       ``python -m sea_sim.analysis.tuning``: scipy.optimize tuning to a params YAML
+"""

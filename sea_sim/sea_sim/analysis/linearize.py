@@ -1,0 +1,284 @@
+"""LTI models of the core's loop, read off the objects the core builds.
+
+Nothing here designs a filter or a control law: the blocks come from the
+coefficients of the core's ``DiscreteFilter`` objects (DOB, feedforward, PID
+derivative), the PID gains, the MPC's augmented model, Kalman gain and QP cost
+(probed through ``linear_cost`` / ``unconstrained_first_move``), and the plant's
+``continuous_model``. With gravity off and no limit active, the response from
+the reference to the force is exactly what ``perturbed.run`` /
+``inprocess.simulate`` compute, sample for sample (the disturbance paths hold
+D_l, D_s per sample where the simulator holds them per substep).
+
+Signals (all per control sample k):
+
+    r       reference deflection theta_d_ref [rad] (= tau_ref / K)
+    y       measured deflection theta_d [rad]
+    u_c     law output [N m]
+    dhat    DOB estimate [N m] (DOB modes)
+    c       command u_c - dhat (or u_c) [N m]
+    tau_a   torque the plant applies and reports over [k, k+1) [N m]: c, or c one
+            sample late (``extra_delay``)
+    tau_phys  torque that physically acts on the motor (= tau_a when closed)
+    d_s, d_l  spring and link disturbances [N m], held over the sample
+
+Margins: the loop is cut between tau_a and tau_phys, i.e. where an actuator
+gain or phase error would sit. The DOB's own torque input (the plant's report,
+tau[k-1]) stays on the controller side of the cut: the driver reports what it
+was asked for, not what physically acts. Cutting before that tap instead
+would leave the DOB's integral action (1 / (1 - Q1 z^-1)) out of L and make
+the DOB loops look as if they had no low-frequency gain.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.signal as signal
+
+from sea_control.dob import DisturbanceObserver
+from sea_control.force_controller import ForceController, check_mode
+from sea_control.mpc import ModelPredictiveController
+from sea_control.params import PlantParams, StackConfig
+from sea_sim.analysis.lti import Block, System, delay, from_filter, from_tf, interconnect, static
+from sea_sim.plant import continuous_model
+
+__all__ = ["ClosedLoop", "LawBlocks", "plant_block", "mpc_law_gains", "law_blocks", "build_loop"]
+
+
+def plant_block(p: PlantParams, dt: float) -> Block:
+    """The simulated plant from (tau_phys, d_s, d_l) [N m] to the deflection y [rad].
+
+    Parameters
+    ----------
+    p : PlantParams
+        The plant (possibly perturbed) as ``SeaPlant`` would simulate it.
+    dt : float
+        Control period [s]; zero-order-hold discretisation.
+
+    Notes
+    -----
+    ``continuous_model`` has 4 states [theta_m, w_m, theta_l, w_l]; the rigid-body
+    mode (motor and link turning together) is invisible in theta_d and sits at
+    z = 1, which would pollute the pole check. Projecting onto
+    [theta_d, w_m, w_l] removes exactly that mode: its direction [N, 0, 1, 0]
+    is mapped to zero by A, so the projection is exact. For the held motor
+    torque the ZOH is exact (as the plant's substeps are); the disturbances are
+    held per substep in the simulation, per sample here.
+    """
+    a, b = continuous_model(p)
+    t = np.array([[1.0 / p.gear_ratio, 0.0, -1.0, 0.0],
+                  [0.0, 1.0, 0.0, 0.0],
+                  [0.0, 0.0, 0.0, 1.0]])
+    rigid = np.array([p.gear_ratio, 0.0, 1.0, 0.0])
+    if np.abs(a @ rigid).max() > 1e-9 * np.abs(a).max():
+        raise ValueError("plant model changed: the rigid-body mode is no longer decoupled")
+    t_right = np.linalg.pinv(t)
+    a_r, b_r = t @ a @ t_right, t @ b
+    c_r, d_r = np.array([[1.0, 0.0, 0.0]]), np.zeros((1, 3))
+    ad, bd, cd, dd, _ = signal.cont2discrete((a_r, b_r, c_r, d_r), dt, method="zoh")
+    return Block(ad, bd, cd, dd, ("tau_phys", "d_s", "d_l"), ("y",))
+
+
+@dataclass(frozen=True)
+class MpcGains:
+    """The MPC's unconstrained law, u = u_prev - h (Qz z + Qu u_prev + Qr r_vec)."""
+    kz: np.ndarray        # h Qz, (nz,)
+    ku: float             # h Qu
+    kr: np.ndarray        # h Qr, (P,): weight of each previewed reference sample
+    a: np.ndarray         # augmented model [x; d]
+    b: np.ndarray
+    c: np.ndarray
+    kalman: np.ndarray    # (nz,)
+    output_scale: float   # 1 (rad) or K (N m)
+
+
+def mpc_law_gains(mpc: ModelPredictiveController) -> MpcGains:
+    """Read the linear law off the core's MPC through its public methods.
+
+    ``linear_cost`` is linear in (z, u_prev, reference); probing it with unit
+    vectors gives the matrices, and ``unconstrained_first_move`` gives the first
+    row h of H^-1 (du = -h q). The controller is restored afterwards.
+    """
+    nz, horizon = mpc.A.shape[0], mpc.horizon
+    saved = mpc.u_prev
+    try:
+        mpc.u_prev = 0.0
+        zero_z, zero_r = np.zeros(nz), np.zeros(horizon)
+        q_z = np.column_stack([mpc.linear_cost(e, zero_r) for e in np.eye(nz)])
+        q_r = np.column_stack([mpc.linear_cost(zero_z, e) for e in np.eye(horizon)])
+        mpc.u_prev = 1.0
+        q_u = mpc.linear_cost(zero_z, zero_r)
+    finally:
+        mpc.u_prev = saved
+    h = np.array([-mpc.unconstrained_first_move(e) for e in np.eye(mpc.moves)])
+    return MpcGains(kz=h @ q_z, ku=float(h @ q_u), kr=h @ q_r, a=mpc.A, b=mpc.B.ravel(),
+                    c=mpc.C.ravel(), kalman=mpc.kalman_gain.ravel(),
+                    output_scale=mpc.output_scale)
+
+
+def _mpc_block(g: MpcGains) -> Block:
+    """The MPC law with its Kalman filter as a block (y, r_mpc) -> u_c.
+
+    States [z_pred; u_prev]. Per step (as ``ModelPredictiveController.step``):
+    z_f = z_p + L (s y - C z_p); u = u_prev - kz z_f - ku u_prev - r_mpc;
+    z_p+ = A z_f + B u; u_prev+ = u. ``r_mpc`` is the reference term h Qr r_vec
+    (a gain times r without preview, see ``ClosedLoop``).
+    """
+    nz = g.a.shape[0]
+    m = np.eye(nz) - np.outer(g.kalman, g.c)
+    ly = g.kalman * g.output_scale
+    cu_x = np.concatenate([-g.kz @ m, [1.0 - g.ku]])      # u from the state
+    du_y, du_r = -float(g.kz @ ly), -1.0                  # u from y and r_mpc
+    a = np.zeros((nz + 1, nz + 1))
+    a[:nz, :nz] = g.a @ m
+    a[:nz] += np.outer(g.b, cu_x)
+    a[nz] = cu_x
+    b = np.zeros((nz + 1, 2))
+    b[:nz, 0] = g.a @ ly + g.b * du_y
+    b[:nz, 1] = g.b * du_r
+    b[nz] = [du_y, du_r]
+    return Block(a, b, cu_x[None, :], np.array([[du_y, du_r]]), ("y", "r_mpc"), ("u_c",))
+
+
+def _pid_blocks(ctrl: ForceController, with_ff: bool) -> list[Block]:
+    """u_c = FF(z) r + PID(z) (r - y), from the core's PID and feedforward objects.
+
+    PID(z) = kp + D(z) + (ki dt / 2)(z + 1)/(z - 1): the Tustin integral of
+    ``PidController.step``; D(z) is its derivative filter.
+    """
+    law = ctrl._laws["ff_pid" if with_ff else "pid"]
+    pid = law.pid
+    half = 0.5 * pid.ki * pid.dt
+    blocks = [static([[1.0, -1.0]], ("r", "y"), ("e",)),
+              static([[pid.kp]], ("e",), ("u_p",)),
+              from_filter(pid._derivative, "e", "u_d"),
+              from_tf([half, half], [1.0, -1.0], "e", "u_i")]
+    terms = ["u_p", "u_d", "u_i"]
+    if with_ff:
+        blocks.append(from_filter(law.ff._filter, "r", "u_ff"))
+        terms.append("u_ff")
+    blocks.append(static([[1.0] * len(terms)], terms, ("u_c",)))
+    return blocks
+
+
+def _dob_blocks(dob: DisturbanceObserver) -> list[Block]:
+    """dhat[k] = (Q1 P_n^-1)(z) y[k] - Q1(z) tau_a[k-1], the core's two filters."""
+    return [from_filter(dob._inverse_model, "y", "dhat_y"),
+            delay("tau_a", "tau_prev", 1),
+            from_filter(dob._q1, "tau_prev", "dhat_tau"),
+            static([[1.0, -1.0]], ("dhat_y", "dhat_tau"), ("dhat",))]
+
+
+@dataclass(frozen=True)
+class ClosedLoop:
+    """One mode's loop around one plant, closed and opened at the plant input.
+
+    closed : inputs (r or r_mpc, d_s, d_l), outputs (y, tau_a)
+    opened : inputs (tau_phys, r or r_mpc, d_s, d_l), outputs (y, tau_a): the loop
+        cut between the torque the plant reports (tau_a, which the DOB reads) and
+        the torque that physically acts (tau_phys); L = -tau_a / tau_phys.
+    mpc : the MPC gains (MPC modes), for the reference term.
+    preview : the MPC previews the reference: the reference input is then
+        ``r_mpc`` and ``tracking`` applies the (non-causal) preview gain.
+    """
+    mode: str
+    closed: System
+    opened: System
+    spring_stiffness: float        # nominal K [N m/rad]: force = K y
+    mpc: MpcGains | None
+    preview: bool
+
+    @property
+    def dt(self) -> float:
+        return self.closed.dt
+
+    def _reference_gain(self, f_hz) -> np.ndarray | float:
+        """r -> r_mpc with preview: s sum_j kr_j r[k+j], r[k+j] = z^j r[k] (without
+        preview the held reference is the static gain s sum_j kr_j inside the loop)."""
+        g = self.mpc
+        z = np.exp(2j * np.pi * np.atleast_1d(f_hz)[:, None] * self.dt)
+        powers = z ** np.arange(1, len(g.kr) + 1)[None, :]
+        return g.output_scale * (powers @ g.kr)
+
+    def tracking(self, f_hz) -> np.ndarray:
+        """T(z) = force / force reference (= y / r)."""
+        if not self.preview:
+            return self.closed.freqresp(f_hz, "y", "r")
+        return self.closed.freqresp(f_hz, "y", "r_mpc") * self._reference_gain(f_hz)
+
+    def loop_gain(self, f_hz) -> np.ndarray:
+        """L(z) at the plant input (negative-feedback convention: S = 1 / (1 + L))."""
+        return -self.opened.freqresp(f_hz, "tau_a", "tau_phys")
+
+    def sensitivity(self, f_hz) -> np.ndarray:
+        return 1.0 / (1.0 + self.loop_gain(f_hz))
+
+    def disturbance_to_force(self, f_hz, which: str = "d_l") -> np.ndarray:
+        """Spring torque per N m of link (``d_l``) or spring (``d_s``) disturbance."""
+        return self.spring_stiffness * self.closed.freqresp(f_hz, "y", which)
+
+    def is_stable(self) -> bool:
+        return self.closed.is_stable()
+
+
+@dataclass(frozen=True)
+class LawBlocks:
+    """A mode's controller side of the loop (law, DOB, command sum), plant-independent."""
+    blocks: tuple[Block, ...]
+    mpc: MpcGains | None
+    preview: bool
+
+
+def law_blocks(cfg: StackConfig, mode: str) -> LawBlocks:
+    """The blocks of ``mode`` from a fresh ``ForceController(cfg, mode)``: build
+    once, reuse for several plants or delays (the MPC set-up is the costly part)."""
+    spec = check_mode(mode)
+    dt = cfg.sample_time_s
+    ctrl = ForceController(cfg, mode)
+    law: list[Block]
+    mpc = None
+    preview = spec.law == "mpc" and cfg.mpc.reference_preview
+    if spec.law == "mpc":
+        mpc = mpc_law_gains(ctrl.mpc)
+        law = [_mpc_block(mpc)]
+        if not preview:
+            law.append(static([[mpc.output_scale * float(mpc.kr.sum())]], ("r",), ("r_mpc",)))
+    else:
+        law = _pid_blocks(ctrl, with_ff=spec.law == "ff_pid")
+    if spec.use_dob:
+        dob = DisturbanceObserver(ctrl.nominal, cfg.dob.q1_cutoff_hz, dt)
+        law += _dob_blocks(dob) + [static([[1.0, -1.0]], ("u_c", "dhat"), ("c",))]
+    else:
+        law.append(static([[1.0]], ("u_c",), ("c",)))
+    return LawBlocks(tuple(law), mpc, preview)
+
+
+def build_loop(cfg: StackConfig, mode: str, plant: PlantParams | None = None,
+               extra_delay: int = 0, actuator_gain: float = 1.0,
+               law: LawBlocks | None = None) -> ClosedLoop:
+    """The linear loop of ``mode`` around a plant.
+
+    Parameters
+    ----------
+    cfg : StackConfig
+        Controllers (they keep the nominal model ``cfg.plant``).
+    mode : str
+    plant : PlantParams, optional
+        The plant the loop runs on (default: the nominal one).
+    extra_delay : int
+        Samples between command and applied torque (as ``perturbed.run``).
+    actuator_gain : float
+        tau_phys = gain * tau_a in the closed loop (1: exact actuator); used to
+        check gain margins against the closed-loop poles.
+    law : LawBlocks, optional
+        ``law_blocks(cfg, mode)`` already built.
+    """
+    dt = cfg.sample_time_s
+    law = law or law_blocks(cfg, mode)
+    ref_in = "r_mpc" if law.preview else "r"
+    loop = list(law.blocks) + [plant_block(plant or cfg.plant, dt),
+                               delay("c", "tau_a", extra_delay)]
+    closed = interconnect(loop + [static([[actuator_gain]], ("tau_a",), ("tau_phys",))],
+                          (ref_in, "d_s", "d_l"), ("y", "tau_a"), dt)
+    opened = interconnect(loop, ("tau_phys", ref_in, "d_s", "d_l"), ("y", "tau_a"), dt)
+    return ClosedLoop(mode, closed, opened, cfg.plant.spring_stiffness, law.mpc, law.preview)

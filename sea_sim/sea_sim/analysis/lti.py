@@ -1,0 +1,207 @@
+"""Discrete-time LTI blocks with named signals, and their interconnection.
+
+Just enough linear-systems algebra for the frequency analysis, in numpy: a block
+is ``x+ = A x + B u, y = C x + D u`` whose inputs and outputs are named signals;
+``interconnect`` wires blocks by those names (each signal has exactly one source:
+a block output or an external input) and returns one state-space ``System``.
+Summing junctions and sign changes are static blocks (``static``), a transport
+delay is ``delay``.
+
+Why not python-control: its ``interconnect`` does the same, but pulls in another
+dependency for ~100 lines; scipy.signal has no interconnection at all.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.signal as signal
+
+__all__ = ["Block", "System", "static", "delay", "from_tf", "from_filter", "interconnect"]
+
+
+@dataclass(frozen=True)
+class Block:
+    """One LTI block ``x+ = A x + B u, y = C x + D u``.
+
+    ``inputs`` / ``outputs`` name the signals of u and y, in order.
+    """
+    a: np.ndarray
+    b: np.ndarray
+    c: np.ndarray
+    d: np.ndarray
+    inputs: tuple[str, ...]
+    outputs: tuple[str, ...]
+
+    def __post_init__(self):
+        n, m, p = self.a.shape[0], len(self.inputs), len(self.outputs)
+        shapes = {"a": (n, n), "b": (n, m), "c": (p, n), "d": (p, m)}
+        for name, shape in shapes.items():
+            if getattr(self, name).shape != shape:
+                raise ValueError(f"block {self.outputs}: {name} has shape "
+                                 f"{getattr(self, name).shape}, expected {shape}")
+
+
+def _arr(x, shape) -> np.ndarray:
+    return np.asarray(x, dtype=float).reshape(shape)
+
+
+def static(gains, inputs, outputs) -> Block:
+    """y = G u, no state (a summing junction or a gain). ``gains`` has shape
+    (len(outputs), len(inputs))."""
+    inputs, outputs = tuple(inputs), tuple(outputs)
+    g = _arr(gains, (len(outputs), len(inputs)))
+    return Block(np.zeros((0, 0)), np.zeros((0, len(inputs))), np.zeros((len(outputs), 0)), g,
+                 inputs, outputs)
+
+
+def delay(source: str, target: str, samples: int = 1) -> Block:
+    """target[k] = source[k - samples]; ``samples = 0`` is a plain wire."""
+    if samples < 0:
+        raise ValueError("a delay cannot be negative")
+    if samples == 0:
+        return static([[1.0]], (source,), (target,))
+    a = np.eye(samples, k=-1)                       # shift register
+    b = np.zeros((samples, 1))
+    b[0, 0] = 1.0
+    c = np.zeros((1, samples))
+    c[0, -1] = 1.0
+    return Block(a, b, c, np.zeros((1, 1)), (source,), (target,))
+
+
+def from_tf(num, den, source: str, target: str) -> Block:
+    """SISO block from a proper transfer function in z (descending powers)."""
+    num = np.trim_zeros(np.atleast_1d(np.asarray(num, dtype=float)), "f")
+    den = np.trim_zeros(np.atleast_1d(np.asarray(den, dtype=float)), "f")
+    if len(num) > len(den):
+        raise ValueError("improper transfer function")
+    if len(den) == 1:
+        return static([[num[0] / den[0] if len(num) else 0.0]], (source,), (target,))
+    a, b, c, d = signal.tf2ss(num, den)
+    return Block(a, b, c, d, (source,), (target,))
+
+
+def from_filter(filt, source: str, target: str) -> Block:
+    """Block of a ``sea_control.discrete_filter.DiscreteFilter`` (its b, a)."""
+    return from_tf(filt.b, filt.a, source, target)
+
+
+@dataclass(frozen=True)
+class System:
+    """The interconnection: ``x+ = A x + B w, z = C x + D w`` at sample time ``dt`` [s]."""
+    a: np.ndarray
+    b: np.ndarray
+    c: np.ndarray
+    d: np.ndarray
+    dt: float
+    inputs: tuple[str, ...]
+    outputs: tuple[str, ...]
+
+    def poles(self) -> np.ndarray:
+        """Eigenvalues of A (closed-loop poles in z, including hidden modes)."""
+        return np.linalg.eigvals(self.a) if self.a.size else np.zeros(0, dtype=complex)
+
+    def spectral_radius(self) -> float:
+        p = self.poles()
+        return float(np.max(np.abs(p))) if p.size else 0.0
+
+    def is_stable(self, margin: float = 1e-9) -> bool:
+        """All poles strictly inside the unit circle (by ``margin``)."""
+        return self.spectral_radius() < 1.0 - margin
+
+    def freqresp(self, f_hz, output: str, input: str) -> np.ndarray:
+        """Complex response from ``input`` to ``output`` at frequencies ``f_hz`` [Hz]
+        (z = exp(j 2 pi f dt))."""
+        i, o = self.inputs.index(input), self.outputs.index(output)
+        f = np.atleast_1d(np.asarray(f_hz, dtype=float))
+        z = np.exp(2j * np.pi * f * self.dt)
+        n = self.a.shape[0]
+        d = self.d[o, i]
+        if n == 0:
+            return np.full(f.shape, d, dtype=complex)
+        # (zI - A) X = B[:, i] for all z at once
+        lhs = z[:, None, None] * np.eye(n)[None] - self.a[None]
+        x = np.linalg.solve(lhs, np.broadcast_to(self.b[:, i], (len(f), n))[..., None])[..., 0]
+        return x @ self.c[o] + d
+
+    def simulate(self, inputs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """Time response from rest; ``inputs`` maps input names to equal-length series
+        (missing inputs are zero). Returns every output series."""
+        n_steps = len(next(iter(inputs.values())))
+        w = np.zeros((n_steps, len(self.inputs)))
+        for name, series in inputs.items():
+            w[:, self.inputs.index(name)] = series
+        x = np.zeros(self.a.shape[0])
+        z = np.zeros((n_steps, len(self.outputs)))
+        for k in range(n_steps):
+            z[k] = self.c @ x + self.d @ w[k]
+            x = self.a @ x + self.b @ w[k]
+        return {name: z[:, j] for j, name in enumerate(self.outputs)}
+
+
+def _block_diag(mats, rows, cols) -> np.ndarray:
+    out = np.zeros((sum(rows), sum(cols)))
+    r = c = 0
+    for m, nr, nc in zip(mats, rows, cols):
+        out[r:r + nr, c:c + nc] = m
+        r, c = r + nr, c + nc
+    return out
+
+
+def interconnect(blocks: list[Block], inputs, outputs, dt: float) -> System:
+    """Wire ``blocks`` by signal name.
+
+    Parameters
+    ----------
+    blocks : list of Block
+        Every block input must be a block output or one of ``inputs``.
+    inputs : sequence of str
+        External input signals.
+    outputs : sequence of str
+        Signals to expose (block outputs or external inputs).
+    dt : float
+        Sample time [s].
+
+    Raises ValueError on a signal with two sources or none, or an algebraic loop
+    (I - D M singular).
+    """
+    inputs, outputs = tuple(inputs), tuple(outputs)
+    sources: dict[str, tuple[str, int]] = {name: ("ext", j) for j, name in enumerate(inputs)}
+    y_names = [s for blk in blocks for s in blk.outputs]
+    for j, name in enumerate(y_names):
+        if name in sources:
+            raise ValueError(f"signal {name!r} has two sources")
+        sources[name] = ("blk", j)
+    u_names = [s for blk in blocks for s in blk.inputs]
+    ns = [blk.a.shape[0] for blk in blocks]
+    nu = [len(blk.inputs) for blk in blocks]
+    ny = [len(blk.outputs) for blk in blocks]
+    a = _block_diag([blk.a for blk in blocks], ns, ns)
+    b = _block_diag([blk.b for blk in blocks], ns, nu)
+    c = _block_diag([blk.c for blk in blocks], ny, ns)
+    d = _block_diag([blk.d for blk in blocks], ny, nu)
+    # u_all = M y_all + N w
+    m = np.zeros((len(u_names), len(y_names)))
+    nmat = np.zeros((len(u_names), len(inputs)))
+    for i, name in enumerate(u_names):
+        if name not in sources:
+            raise ValueError(f"signal {name!r} has no source")
+        kind, j = sources[name]
+        (m if kind == "blk" else nmat)[i, j] = 1.0
+    loop = np.eye(len(y_names)) - d @ m
+    if abs(np.linalg.det(loop)) < 1e-12:
+        raise ValueError("algebraic loop: I - D M is singular")
+    e = np.linalg.inv(loop)
+    # y_all = E C x + E D N w
+    a_cl = a + b @ m @ e @ c
+    b_cl = b @ (m @ e @ d @ nmat + nmat)
+    py = np.zeros((len(outputs), len(y_names)))
+    pw = np.zeros((len(outputs), len(inputs)))
+    for i, name in enumerate(outputs):
+        if name not in sources:
+            raise ValueError(f"output {name!r} is not a signal")
+        kind, j = sources[name]
+        (py if kind == "blk" else pw)[i, j] = 1.0
+    c_cl = py @ e @ c
+    d_cl = py @ e @ d @ nmat + pw
+    return System(a_cl, b_cl, c_cl, d_cl, dt, inputs, outputs)

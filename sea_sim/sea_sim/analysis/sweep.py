@@ -1,0 +1,444 @@
+"""Robustness sweep: every mode over seeded Monte-Carlo or grid plant variations.
+
+    python -m sea_sim.analysis.sweep                         # config/sweep.yaml, results/
+    python -m sea_sim.analysis.sweep --samples 20 --jobs 2 --bench
+    python -m sea_sim.analysis.sweep --backend dask          # local Dask instance
+    python -m sea_sim.analysis.sweep --backend ray --address auto
+
+Each sample is one ``perturbed.Perturbation`` (J_l, B_l, K, J_m, B_m scales,
+deflection noise, extra delay), run under every mode with the same noise
+sequence (common random numbers: modes are compared on identical plants).
+Sample i is drawn from ``numpy.random.default_rng([seed, i])``, so a sample
+does not depend on how many there are or which worker runs it.
+
+A run is *unstable* if its state becomes non-finite or |K_nom theta_d| exceeds
+``unstable.force_bound_nm`` (the run stops there), or its RMS error exceeds
+``unstable.rms_nm``. The RMS statistics are over the stable runs only; the
+unstable share is reported beside them.
+
+Writes ``<out>/sweep.json``::
+
+    {"scenario", "duration_s", "method", "samples", "seed", "backend", "jobs",
+     "wall_s", "cpu_s" (local backend: CPU time of all workers), "load_average_1min":
+     [before, after], "config_source", "stack_source",
+     "unstable_definition": {"rms_nm", "force_bound_nm"},
+     "parameters": {name: {distribution, low, high, values, value}},
+     "modes": {mode: {"runs", "stable_runs", "unstable_runs", "unstable_share",
+                      "linear_unstable_share", "median_rms_nm", "p95_rms_nm",
+                      "worst_rms_nm", "nominal_rms_nm"}},
+     "runs": [{"sample", "mode", "perturbation": {...}, "rms_nm" (null if
+               diverged), "max_abs_force_nm", "unstable", "reason"
+               (null | "diverged" | "rms"), "linear_stable", "mpc_fallbacks"}]}
+
+``linear_stable`` cross-checks each run with the linear loop of ``linearize``
+around the same plant and delay (no limits, gravity or noise): a run can be
+unstable by the RMS rule yet linearly stable (a poorly damped loop) or, rarely,
+linearly unstable but held by the torque limit below the RMS threshold.
+
+and ``<out>/sweep.png`` (violin and box of the RMS per mode), with ``--bench``
+also ``<out>/bench_sweep.json`` (wall time against the 5-minute bar).
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import functools
+import itertools
+import json
+import math
+import os
+import platform
+import resource
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Mapping
+
+import numpy as np
+
+from sea_control.force_controller import MODES
+from sea_control.params import ConfigError, StackConfig, config_dir, load_stack_config, load_yaml
+from sea_sim.analysis.linearize import build_loop, law_blocks
+from sea_sim.analysis.parallel import BACKENDS, BackendUnavailable, parallel_map
+from sea_sim.analysis.perturbed import Perturbation, run
+from sea_sim.scenario import Scenario, load_scenario, scenario_path
+from sea_sim.table3 import apply_overrides
+
+__all__ = ["ParameterRange", "SweepConfig", "load_sweep_config", "draw_samples",
+           "run_sweep", "summarize", "plot_sweep", "main"]
+
+PARAMETERS = tuple(f.name for f in dataclasses.fields(Perturbation) if f.name != "noise_seed")
+DISTRIBUTIONS = ("uniform", "log_uniform", "choice", "fixed")
+BENCH_TARGET_S = 300.0  # issue 6: 200 samples x 3 modes of a 10 s scenario in 5 minutes
+
+
+@dataclass(frozen=True)
+class ParameterRange:
+    """How one ``Perturbation`` field varies (see config/sweep.yaml)."""
+    name: str
+    distribution: str
+    low: float | None = None
+    high: float | None = None
+    values: tuple | None = None
+    value: float | None = None
+
+    def draw(self, rng: np.random.Generator):
+        if self.distribution == "uniform":
+            return float(rng.uniform(self.low, self.high))
+        if self.distribution == "log_uniform":
+            return float(math.exp(rng.uniform(math.log(self.low), math.log(self.high))))
+        if self.distribution == "choice":
+            return self.values[int(rng.integers(len(self.values)))]
+        return self.value
+
+    def grid(self) -> tuple:
+        if self.values is not None:
+            return self.values
+        return (self.value,) if self.distribution == "fixed" else ()
+
+
+@dataclass(frozen=True)
+class SweepConfig:
+    scenario: str
+    duration_s: float | None
+    modes: tuple[str, ...]
+    method: str
+    samples: int
+    seed: int
+    parameters: tuple[ParameterRange, ...]
+    rms_unstable_nm: float
+    force_bound_nm: float
+    source: str = ""
+
+
+def _number(raw, where: str, source: str, positive: bool = False) -> float:
+    if isinstance(raw, bool) or not isinstance(raw, (int, float)) or not math.isfinite(raw):
+        raise ConfigError(f"{source}: '{where}' must be a finite number, got {raw!r}")
+    if positive and raw <= 0:
+        raise ConfigError(f"{source}: '{where}' must be > 0, got {raw!r}")
+    return float(raw)
+
+
+def _parameter(name: str, raw, source: str) -> ParameterRange:
+    where = f"sweep.parameters.{name}"
+    if name not in PARAMETERS:
+        raise ConfigError(f"{source}: unknown parameter '{where}'; one of {', '.join(PARAMETERS)}")
+    if not isinstance(raw, Mapping) or raw.get("distribution") not in DISTRIBUTIONS:
+        raise ConfigError(f"{source}: '{where}.distribution' must be one of "
+                          f"{', '.join(DISTRIBUTIONS)}")
+    unknown = sorted(set(raw) - {"distribution", "low", "high", "values", "value"})
+    if unknown:
+        raise ConfigError(f"{source}: unknown key(s) {', '.join(f'{where}.{u}' for u in unknown)}")
+    dist = raw["distribution"]
+    positive = name.endswith("_scale")
+    low = high = value = None
+    values = None
+    if "values" in raw:
+        if not isinstance(raw["values"], list) or not raw["values"]:
+            raise ConfigError(f"{source}: '{where}.values' must be a non-empty list")
+        values = tuple(_number(v, f"{where}.values", source, positive) for v in raw["values"])
+        if name == "extra_delay_samples":
+            values = tuple(int(v) for v in values)
+    if dist in ("uniform", "log_uniform"):
+        for key in ("low", "high"):
+            if key not in raw:
+                raise ConfigError(f"{source}: missing key '{where}.{key}' for {dist}")
+        low = _number(raw["low"], f"{where}.low", source, positive or dist == "log_uniform")
+        high = _number(raw["high"], f"{where}.high", source, positive or dist == "log_uniform")
+        if not low <= high:
+            raise ConfigError(f"{source}: '{where}': low must not exceed high")
+        if name == "extra_delay_samples":
+            raise ConfigError(f"{source}: '{where}' is an integer: use choice or fixed")
+    elif dist == "choice" and values is None:
+        raise ConfigError(f"{source}: '{where}' with choice needs 'values'")
+    elif dist == "fixed":
+        if "value" not in raw:
+            raise ConfigError(f"{source}: missing key '{where}.value' for fixed")
+        value = _number(raw["value"], f"{where}.value", source, positive)
+        if name == "extra_delay_samples":
+            value = int(value)
+    rng = ParameterRange(name, dist, low, high, values, value)
+    try:  # the Perturbation checks signs and integrality
+        for v in (rng.low, rng.high, rng.value, *(rng.values or ())):
+            if v is not None:
+                Perturbation(**{name: v})
+    except ValueError as err:
+        raise ConfigError(f"{source}: '{where}': {err}") from None
+    return rng
+
+
+def load_sweep_config(path: Path | str | None = None) -> SweepConfig:
+    """Load and validate ``config/sweep.yaml`` (or ``path``); errors name file and key."""
+    path = Path(path) if path is not None else config_dir() / "sweep.yaml"
+    source = str(path)
+    doc = load_yaml(path)
+    if not isinstance(doc, Mapping) or not isinstance(doc.get("sweep"), Mapping):
+        raise ConfigError(f"{source}: missing key 'sweep'")
+    raw = doc["sweep"]
+    keys = {"scenario", "duration_s", "modes", "method", "samples", "seed", "parameters",
+            "unstable"}
+    unknown = sorted(set(raw) - keys)
+    if unknown:
+        raise ConfigError(f"{source}: unknown key(s) {', '.join('sweep.' + u for u in unknown)}")
+    missing = sorted(keys - set(raw))
+    if missing:
+        raise ConfigError(f"{source}: missing key(s) {', '.join('sweep.' + m for m in missing)}")
+    modes = raw["modes"]
+    if not isinstance(modes, list) or not modes or any(m not in MODES for m in modes):
+        raise ConfigError(f"{source}: 'sweep.modes' must list modes among {', '.join(MODES)}")
+    if raw["method"] not in ("monte_carlo", "grid"):
+        raise ConfigError(f"{source}: 'sweep.method' must be monte_carlo or grid")
+    for key in ("samples", "seed"):
+        if isinstance(raw[key], bool) or not isinstance(raw[key], int) or raw[key] < (
+                1 if key == "samples" else 0):
+            raise ConfigError(f"{source}: 'sweep.{key}' must be a "
+                              f"{'positive' if key == 'samples' else 'non-negative'} integer")
+    if not isinstance(raw["parameters"], Mapping):
+        raise ConfigError(f"{source}: 'sweep.parameters' must be a mapping")
+    unstable = raw["unstable"]
+    if not isinstance(unstable, Mapping) or set(unstable) != {"rms_nm", "force_bound_nm"}:
+        raise ConfigError(f"{source}: 'sweep.unstable' needs exactly rms_nm and force_bound_nm")
+    duration = raw["duration_s"]
+    return SweepConfig(
+        scenario=str(raw["scenario"]),
+        duration_s=None if duration is None else _number(duration, "sweep.duration_s", source,
+                                                         True),
+        modes=tuple(modes), method=raw["method"], samples=raw["samples"], seed=raw["seed"],
+        parameters=tuple(_parameter(n, r, source) for n, r in raw["parameters"].items()),
+        rms_unstable_nm=_number(unstable["rms_nm"], "sweep.unstable.rms_nm", source, True),
+        force_bound_nm=_number(unstable["force_bound_nm"], "sweep.unstable.force_bound_nm",
+                               source, True),
+        source=source)
+
+
+def draw_samples(sc: SweepConfig) -> list[Perturbation]:
+    """The sweep's plants: ``samples`` seeded draws, or the grid's combinations.
+
+    Every sample carries its own noise seed, drawn from the same stream.
+    """
+    if sc.method == "grid":
+        axes = [(p.name, p.grid()) for p in sc.parameters if p.grid()]
+        combos = itertools.product(*(values for _, values in axes))
+        return [Perturbation(**dict(zip((n for n, _ in axes), combo)),
+                             noise_seed=int(np.random.default_rng([sc.seed, i]).integers(2**31)))
+                for i, combo in enumerate(combos)]
+    samples = []
+    for i in range(sc.samples):
+        rng = np.random.default_rng([sc.seed, i])
+        values = {p.name: p.draw(rng) for p in sc.parameters}
+        samples.append(Perturbation(**values, noise_seed=int(rng.integers(2**31))))
+    return samples
+
+
+@functools.lru_cache(maxsize=16)
+def _law(cfg: StackConfig, mode: str):
+    # per worker process: the controller side of the linear loop is the same for
+    # every sample (the controllers keep the nominal model)
+    return law_blocks(cfg, mode)
+
+
+def linear_stable(cfg: StackConfig, mode: str, perturbation: Perturbation,
+                  scenario: Scenario | None = None) -> bool:
+    """Is the linear loop (``linearize``: no limits, gravity and noise off) around
+    the perturbed plant (times the scenario's J_l / B_l scales), with its extra
+    delay, stable?"""
+    loop = build_loop(cfg, mode, plant=perturbation.plant_params(cfg.plant, scenario),
+                      extra_delay=perturbation.extra_delay_samples, law=_law(cfg, mode))
+    return loop.is_stable()
+
+
+def _job(work) -> dict:
+    """One run (module level so that every backend can pickle it by reference)."""
+    cfg, scenario, mode, index, perturbation, rms_limit, force_bound = work
+    res = run(cfg, scenario, mode, perturbation, force_bound_nm=force_bound)
+    reason = "diverged" if res.diverged else ("rms" if res.rms_error > rms_limit else None)
+    return {"sample": index, "mode": mode, "perturbation": dataclasses.asdict(perturbation),
+            "rms_nm": None if res.diverged else round(res.rms_error, 6),
+            "max_abs_force_nm": None if res.diverged else round(res.max_abs_force, 4),
+            "unstable": reason is not None, "reason": reason,
+            "linear_stable": linear_stable(cfg, mode, perturbation, scenario),
+            "mpc_fallbacks": res.fallbacks}
+
+
+def summarize(runs: list[dict], modes) -> dict:
+    """Per mode: run counts, unstable share, median / p95 / worst RMS of stable runs."""
+    out = {}
+    for mode in modes:
+        mine = [r for r in runs if r["mode"] == mode]
+        rms = np.array([r["rms_nm"] for r in mine if not r["unstable"]], dtype=float)
+        unstable = sum(r["unstable"] for r in mine)
+        stat = (lambda f: round(float(f(rms)), 6)) if rms.size else (lambda f: None)
+        linear = sum(not r["linear_stable"] for r in mine)
+        out[mode] = {"runs": len(mine), "stable_runs": int(rms.size), "unstable_runs": unstable,
+                     "unstable_share": round(unstable / len(mine), 6) if mine else None,
+                     "linear_unstable_share": round(linear / len(mine), 6) if mine else None,
+                     "median_rms_nm": stat(np.median),
+                     "p95_rms_nm": stat(lambda v: np.percentile(v, 95)),
+                     "worst_rms_nm": stat(np.max)}
+    return out
+
+
+def _scenario(sc: SweepConfig) -> Scenario:
+    scenario = load_scenario(scenario_path(sc.scenario))
+    if sc.duration_s is not None:
+        scenario = dataclasses.replace(scenario, duration_s=sc.duration_s)
+    return scenario
+
+
+def _cpu_seconds() -> float:
+    """User + system CPU time of this process and its finished children [s] (the
+    local pool's workers are reaped when the pool closes)."""
+    me, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(
+        resource.RUSAGE_CHILDREN)
+    return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
+
+
+def run_sweep(cfg: StackConfig, sc: SweepConfig, backend: str = "local", jobs: int | None = None,
+              address: str | None = None, progress: bool = True) -> dict:
+    """Run the sweep and return the ``sweep.json`` document (see the module docstring)."""
+    scenario = _scenario(sc)
+    samples = draw_samples(sc)
+    nominal = Perturbation()
+    work = [(cfg, scenario, mode, -1, nominal, sc.rms_unstable_nm, sc.force_bound_nm)
+            for mode in sc.modes]
+    work += [(cfg, scenario, mode, i, p, sc.rms_unstable_nm, sc.force_bound_nm)
+             for i, p in enumerate(samples) for mode in sc.modes]
+    jobs = max(1, jobs or os.cpu_count() or 1)
+    load_before = os.getloadavg()[0]
+    cpu0 = _cpu_seconds()
+    t0 = time.perf_counter()
+    results = parallel_map(_job, work, backend, jobs, address, progress, desc="sweep")
+    wall = time.perf_counter() - t0
+    cpu = _cpu_seconds() - cpu0
+    nominal_runs, runs = results[:len(sc.modes)], results[len(sc.modes):]
+    modes = summarize(runs, sc.modes)
+    for r in nominal_runs:
+        modes[r["mode"]]["nominal_rms_nm"] = r["rms_nm"]
+    return {"scenario": sc.scenario, "duration_s": scenario.duration_s, "method": sc.method,
+            "samples": len(samples), "seed": sc.seed, "backend": backend, "jobs": jobs,
+            "wall_s": round(wall, 2), "cpu_s": round(cpu, 2) if backend == "local" else None,
+            "load_average_1min": [round(load_before, 2),
+                                                             round(os.getloadavg()[0], 2)],
+            "config_source": sc.source, "stack_source": cfg.source,
+            "unstable_definition": {"rms_nm": sc.rms_unstable_nm,
+                                    "force_bound_nm": sc.force_bound_nm},
+            "parameters": {p.name: {k: v for k, v in dataclasses.asdict(p).items()
+                                    if k != "name" and v is not None} for p in sc.parameters},
+            "modes": modes, "runs": runs}
+
+
+def plot_sweep(doc: dict, path: Path) -> Path:
+    """Violin + box of the stable runs' RMS per mode; unstable share and nominal marked."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    modes = list(doc["modes"])
+    data = [np.array([r["rms_nm"] for r in doc["runs"] if r["mode"] == m and not r["unstable"]])
+            for m in modes]
+    fig, ax = plt.subplots(figsize=(2.2 + 2.0 * len(modes), 5))
+    pos = np.arange(1, len(modes) + 1)
+    filled = [i for i, d in enumerate(data) if d.size]
+    if filled:
+        ax.violinplot([data[i] for i in filled], positions=pos[filled], showextrema=False)
+        ax.boxplot([data[i] for i in filled], positions=pos[filled], widths=0.15,
+                   showfliers=True, flierprops=dict(markersize=3))
+    for i, m in enumerate(modes):
+        s = doc["modes"][m]
+        if s.get("nominal_rms_nm") is not None:
+            ax.plot(pos[i], s["nominal_rms_nm"], "r*", ms=10,
+                    label="nominal plant" if i == 0 else None)
+    ax.set_xticks(pos, [f"{m}\nunstable {100 * doc['modes'][m]['unstable_share']:.1f} %"
+                        for m in modes])
+    ax.set_yscale("log")
+    ax.set_ylabel("RMS force error [N m] (stable runs)")
+    ax.set_title(f"Scenario {doc['scenario']}: {doc['samples']} {doc['method']} samples")
+    ax.grid(alpha=0.3, which="both", axis="y")
+    ax.legend(loc="upper right", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--sweep", default=None, help="sweep file (default config/sweep.yaml)")
+    ap.add_argument("--config", default=None, help="stack parameter file (default config/sea.yaml)")
+    ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                    help="override a controller parameter (repeatable)")
+    ap.add_argument("--samples", type=int, default=None, help="override sweep.samples")
+    ap.add_argument("--seed", type=int, default=None, help="override sweep.seed")
+    ap.add_argument("--method", choices=("monte_carlo", "grid"), default=None)
+    ap.add_argument("--scenario", default=None, help="override sweep.scenario")
+    ap.add_argument("--duration", type=float, default=None, help="override sweep.duration_s [s]")
+    ap.add_argument("--modes", nargs="*", default=None, help="override sweep.modes")
+    ap.add_argument("--backend", choices=BACKENDS, default="local")
+    ap.add_argument("--address", default=None, help="join this Ray/Dask cluster")
+    ap.add_argument("--jobs", type=int, default=os.cpu_count() or 1)
+    ap.add_argument("--out", default="results")
+    ap.add_argument("--no-plots", action="store_true")
+    ap.add_argument("--no-progress", action="store_true")
+    ap.add_argument("--bench", action="store_true", help="also write <out>/bench_sweep.json")
+    args = ap.parse_args(argv)
+    try:
+        cfg = apply_overrides(load_stack_config(args.config), args.set)
+        sc = load_sweep_config(args.sweep)
+        changes = {k: v for k, v in (("samples", args.samples), ("seed", args.seed),
+                                     ("method", args.method), ("scenario", args.scenario),
+                                     ("duration_s", args.duration)) if v is not None}
+        if args.modes:
+            bad = [m for m in args.modes if m not in MODES]
+            if bad:
+                raise ConfigError(f"unknown mode(s) {', '.join(bad)}; valid: {', '.join(MODES)}")
+            changes["modes"] = tuple(args.modes)
+        sc = dataclasses.replace(sc, **changes)
+        scenario_path(sc.scenario)
+    except ConfigError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    try:
+        doc = run_sweep(cfg, sc, args.backend, args.jobs, args.address, not args.no_progress)
+    except BackendUnavailable as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 3
+    doc["overrides"] = args.set
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "sweep.json").write_text(json.dumps(doc, indent=1))
+    print(f"{'mode':>11} {'median':>8} {'p95':>8} {'worst':>8} {'nominal':>8} {'unstable':>9} "
+          f"{'lin.unst':>9}")
+    fmt = lambda v: f"{v:8.4f}" if v is not None else f"{'-':>8}"  # noqa: E731
+    for mode, s in doc["modes"].items():
+        print(f"{mode:>11} {fmt(s['median_rms_nm'])} {fmt(s['p95_rms_nm'])} "
+              f"{fmt(s['worst_rms_nm'])} {fmt(s['nominal_rms_nm'])} "
+              f"{100 * s['unstable_share']:8.1f}% {100 * s['linear_unstable_share']:8.1f}%")
+    runs = len(doc["runs"]) + len(doc["modes"])
+    print(f"{runs} runs ({doc['samples']} samples x {len(doc['modes'])} modes + nominal) in "
+          f"{doc['wall_s']:.1f} s on {doc['jobs']} {doc['backend']} worker(s); "
+          f"wrote {out / 'sweep.json'}")
+    if not args.no_plots:
+        print(f"plot: {plot_sweep(doc, out / 'sweep.png')}")
+    if args.bench:
+        bench = {"what": "robustness sweep wall time", "samples": doc["samples"],
+                 "modes": list(doc["modes"]), "runs": runs, "scenario": doc["scenario"],
+                 "duration_s": doc["duration_s"], "backend": doc["backend"], "jobs": doc["jobs"],
+                 "cpu_count": os.cpu_count(), "wall_s": doc["wall_s"],
+                 "cpu_s": doc["cpu_s"],
+                 "cpu_s_per_run": round(doc["cpu_s"] / runs, 3) if doc["cpu_s"] else None,
+                 # what the same work takes on an otherwise idle machine with `jobs` cores
+                 "idle_estimate_s": round(doc["cpu_s"] / min(doc["jobs"], os.cpu_count() or 1),
+                                          1) if doc["cpu_s"] else None,
+                 "target_s": BENCH_TARGET_S, "met": doc["wall_s"] <= BENCH_TARGET_S,
+                 # other work on the machine slows the sweep: 1-min load before, after
+                 "load_average_1min": doc["load_average_1min"],
+                 "python": platform.python_version(),
+                 "date": time.strftime("%Y-%m-%d %H:%M:%S")}
+        (out / "bench_sweep.json").write_text(json.dumps(bench, indent=2))
+        print(f"bench: {bench['wall_s']} s (target {BENCH_TARGET_S:.0f} s, "
+              f"{'met' if bench['met'] else 'NOT met'}); wrote {out / 'bench_sweep.json'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
