@@ -21,7 +21,8 @@ tuning:
   optimizer:
     method: differential_evolution   # differential_evolution (global, seeded) | nelder_mead (local)
     seed: 7
-    max_evaluations: 120         # objective evaluations (each: every training scenario)
+    max_evaluations: 120         # objective evaluations, each runs every training scenario
+                                 # (differential_evolution: whole generations, at least one)
     popsize: 4                   # differential_evolution: population = popsize x parameters
     workers: 2                   # differential_evolution: parallel evaluations (cores)
 

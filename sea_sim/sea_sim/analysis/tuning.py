@@ -297,6 +297,8 @@ def _optimise(obj: Objective, x0: np.ndarray, tc: TuningConfig, budget: int, wor
                        options={"maxfev": budget, "initial_simplex": np.array(simplex),
                                 "xatol": 1e-3, "fatol": 1e-5})
         return res.x, float(res.fun), int(res.nfev)
+    # whole generations within the budget (the initial population counts as one),
+    # but at least the initial population
     members = tc.popsize * len(bounds)
     maxiter = max(0, budget // members - 1)
     res = differential_evolution(obj, bounds, maxiter=maxiter, popsize=tc.popsize, rng=tc.seed,
