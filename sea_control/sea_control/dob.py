@@ -51,6 +51,16 @@ class DisturbanceObserver:
         self.q1_cutoff_hz = q1_cutoff_hz
         self.estimate = 0.0
 
+    @property
+    def inverse_model_filter(self):
+        """The discrete Q1 P_n^-1 (input theta_d [rad], output [N m])."""
+        return self._inverse_model
+
+    @property
+    def q1_filter(self):
+        """The discrete Q1 on the applied torque (input tau[k-1] [N m])."""
+        return self._q1
+
     def reset(self) -> None:
         self._inverse_model.reset()
         self._q1.reset()

@@ -22,6 +22,11 @@ class Feedforward:
         q_num, q_den = lowpass2(q2_form, q2_cutoff_hz)
         self._filter = tustin(np.polymul(q_num, nominal.den), np.polymul(q_den, nominal.num), dt)
 
+    @property
+    def filter(self):
+        """The discrete P_n^-1 Q2 (input theta_d_ref [rad], output [N m])."""
+        return self._filter
+
     def reset(self, reference_deflection: float = 0.0) -> None:
         self._filter.reset(reference_deflection)
 
@@ -45,6 +50,11 @@ class PidController:
         tf = 1.0 / (2.0 * math.pi * params.derivative_filter_hz)
         self._derivative = tustin([self.kd, 0.0], [tf, 1.0], dt)
         self.reset()
+
+    @property
+    def derivative_filter(self):
+        """The discrete, rolled-off K_d s (input error [rad], output [N m])."""
+        return self._derivative
 
     def reset(self, integral_torque: float = 0.0) -> None:
         """``integral_torque`` [N m]: initial integrator output (for bumpless hand-over)."""

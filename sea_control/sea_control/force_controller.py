@@ -159,6 +159,11 @@ class ForceController:
     def mpc(self) -> ModelPredictiveController:
         return self._laws["mpc"].mpc
 
+    def law(self, name: str):
+        """The law object behind ``MODES[...].law`` ('mpc', 'ff_pid', 'pid'): its
+        ``.mpc``, or ``.pid`` and ``.ff`` (None for 'pid'), for analysis."""
+        return self._laws[name]
+
     def set_mode(self, mode: str, reference: float, deflection: float,
                  disturbance_estimate: float = 0.0) -> None:
         """Switch law bumplessly: the new law starts from the state that reproduces

@@ -6,6 +6,7 @@ nodes must give the same trajectory to rounding.
 """
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 from typing import Protocol
@@ -35,6 +36,7 @@ class RunResult:
     disturbance_estimate: np.ndarray   # d_hat [N m]
     fallbacks: int = 0
     saturated_steps: int = 0
+    diverged: bool = False               # stopped early (see run_closed_loop)
     step_time_us: np.ndarray = field(default_factory=lambda: np.zeros(0))
     solve_time_us: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
@@ -58,11 +60,15 @@ def reference_preview(scenario: Scenario, cfg: StackConfig, k: int):
 
 
 class PlantPort(Protocol):
-    """Where the closed loop meets the plant: the SeaPlant itself, or a CAN bus with a
-    (simulated) module behind it (sea_sim.can_lockstep.CanPort)."""
+    """Where the closed loop meets the plant: the SeaPlant itself, a CAN bus with a
+    (simulated) module behind it (sea_sim.can_lockstep.CanPort), or a plant with
+    sensor noise and delay (sea_sim.analysis.perturbed.PerturbedPort).
+
+    A port may also have ``true_deflection() -> float``: what is scored when the
+    measurement the controllers see is not the truth (noise)."""
 
     def sample(self) -> tuple[float, float]:
-        """theta_d[k] [rad] and the torque applied over [k-1, k) [N m]."""
+        """Measured theta_d[k] [rad] and the torque applied over [k-1, k) [N m]."""
 
     def apply(self, k: int, motor_torque: float) -> None:
         """Apply ``motor_torque`` [N m] over [k, k+1)."""
@@ -83,10 +89,14 @@ class InProcessPort:
 
 
 def run_closed_loop(cfg: StackConfig, scenario: Scenario, mode: str, port: PlantPort,
-                    time_steps: bool = False) -> RunResult:
-    """Run ``scenario`` under ``mode`` with the plant behind ``port``; ``time_steps``
-    also records each controller step's wall time [us] (DOB + law) and the QP
-    solve time [us] (MPC modes)."""
+                    time_steps: bool = False, force_bound_nm: float = math.inf) -> RunResult:
+    """Run ``scenario`` under ``mode`` with the plant behind ``port``.
+
+    ``time_steps`` also records each controller step's wall time [us] (DOB + law)
+    and the QP solve time [us] (MPC modes). The run stops early, ``diverged``, when
+    the scored spring torque K theta_d (K of ``cfg``, theta_d true) is non-finite
+    or beyond ``force_bound_nm`` [N m]; the series then end before that sample.
+    """
     dt, k_spring = cfg.sample_time_s, cfg.plant.spring_stiffness
     n = scenario.steps(dt)
     ctrl = ForceController(cfg, mode)
@@ -96,9 +106,15 @@ def run_closed_loop(cfg: StackConfig, scenario: Scenario, mode: str, port: Plant
     solve_us = np.zeros(n) if time_steps else np.zeros(0)
     saturated = 0
     clock = time.perf_counter
+    truth = getattr(port, "true_deflection", None)
+    steps, diverged = n, False
     for k in range(n):
         t = k * dt
         deflection, applied_prev = port.sample()
+        force = k_spring * (truth() if truth is not None else deflection)
+        if not (math.isfinite(force) and abs(force) <= force_bound_nm):
+            steps, diverged = k, True
+            break
         t0 = clock()
         d_hat = dob.step(deflection, applied_prev)
         tau_ref = scenario.reference(t)
@@ -108,11 +124,11 @@ def run_closed_loop(cfg: StackConfig, scenario: Scenario, mode: str, port: Plant
             step_us[k] = (clock() - t0) * 1e6
             solve_us[k] = out.solve_time_us
         saturated += out.saturated
-        rec[:, k] = (t, tau_ref, k_spring * deflection, out.motor_torque,
-                     out.controller_output, d_hat)
+        rec[:, k] = (t, tau_ref, force, out.motor_torque, out.controller_output, d_hat)
         port.apply(k, out.motor_torque)
-    return RunResult(scenario.name, mode, *rec, fallbacks=ctrl.mpc.fallbacks,
-                     saturated_steps=saturated, step_time_us=step_us, solve_time_us=solve_us)
+    return RunResult(scenario.name, mode, *rec[:, :steps], fallbacks=ctrl.mpc.fallbacks,
+                     saturated_steps=saturated, step_time_us=step_us[:steps],
+                     solve_time_us=solve_us[:steps], diverged=diverged)
 
 
 def simulate(cfg: StackConfig, scenario: Scenario, mode: str, time_steps: bool = False) -> RunResult:

@@ -146,16 +146,16 @@ def _pid_blocks(ctrl: ForceController, with_ff: bool) -> list[Block]:
     PID(z) = kp + D(z) + (ki dt / 2)(z + 1)/(z - 1): the Tustin integral of
     ``PidController.step``; D(z) is its derivative filter.
     """
-    law = ctrl._laws["ff_pid" if with_ff else "pid"]
+    law = ctrl.law("ff_pid" if with_ff else "pid")
     pid = law.pid
     half = 0.5 * pid.ki * pid.dt
     blocks = [static([[1.0, -1.0]], ("r", "y"), ("e",)),
               static([[pid.kp]], ("e",), ("u_p",)),
-              from_filter(pid._derivative, "e", "u_d"),
+              from_filter(pid.derivative_filter, "e", "u_d"),
               from_tf([half, half], [1.0, -1.0], "e", "u_i")]
     terms = ["u_p", "u_d", "u_i"]
     if with_ff:
-        blocks.append(from_filter(law.ff._filter, "r", "u_ff"))
+        blocks.append(from_filter(law.ff.filter, "r", "u_ff"))
         terms.append("u_ff")
     blocks.append(static([[1.0] * len(terms)], terms, ("u_c",)))
     return blocks
@@ -163,9 +163,9 @@ def _pid_blocks(ctrl: ForceController, with_ff: bool) -> list[Block]:
 
 def _dob_blocks(dob: DisturbanceObserver) -> list[Block]:
     """dhat[k] = (Q1 P_n^-1)(z) y[k] - Q1(z) tau_a[k-1], the core's two filters."""
-    return [from_filter(dob._inverse_model, "y", "dhat_y"),
+    return [from_filter(dob.inverse_model_filter, "y", "dhat_y"),
             delay("tau_a", "tau_prev", 1),
-            from_filter(dob._q1, "tau_prev", "dhat_tau"),
+            from_filter(dob.q1_filter, "tau_prev", "dhat_tau"),
             static([[1.0, -1.0]], ("dhat_y", "dhat_tau"), ("dhat",))]
 
 

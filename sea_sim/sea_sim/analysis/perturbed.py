@@ -1,13 +1,12 @@
 """One closed-loop run of the core with a perturbed plant, sensor noise and delay.
 
-``sea_sim.inprocess.simulate`` runs the nominal loop; the sweep and the tuner
-also need what it has no hook for yet: plant parameters beyond J_l / B_l, noise
-on the measured deflection, an extra sample of command delay, a reference that
-is not a scenario signal (a chirp), and an early stop when a run diverges.
-``run`` is that loop, on the same objects in the same order (plant state k ->
-DOB estimate k -> command k -> plant advances), so with ``Perturbation()`` it
-reproduces ``simulate`` exactly (a test checks it). Once ``simulate`` grows
-those hooks (see the analysis README section), ``run`` can call it instead.
+The sweep and the tuner need more than ``simulate``'s nominal plant: plant
+parameters beyond J_l / B_l, noise on the measured deflection, an extra sample
+of command delay, a reference that is not a scenario signal (a chirp), and an
+early stop when a run diverges.
+``run`` is the core's closed loop (``sea_sim.inprocess.run_closed_loop``) with
+the plant behind a ``PerturbedPort``, so with ``Perturbation()`` it reproduces
+``simulate`` exactly (a test checks it).
 
 What is scored: the RMS of tau_ref - K_nom theta_d, theta_d the true
 (noise-free) deflection and K_nom the nominal stiffness, i.e. the force the
@@ -24,11 +23,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sea_control.dob import DisturbanceObserver
-from sea_control.force_controller import ForceController
 from sea_control.params import PlantParams, StackConfig
 from sea_control.scoring import rms_tracking_error
-from sea_sim.inprocess import reference_preview
+from sea_sim.inprocess import run_closed_loop
 from sea_sim.plant import SeaPlant
 from sea_sim.scenario import Scenario
 
@@ -139,10 +136,40 @@ class LoopResult:
     motor_torque: np.ndarray | None = None
 
 
+class PerturbedPort:
+    """The perturbed SeaPlant behind the closed loop's plant port: noise on the
+    deflection the DOB and controller read, and ``extra_delay_samples`` of
+    command delay (the plant holds zero torque until the first command arrives)."""
+
+    def __init__(self, cfg: StackConfig, scenario: Scenario, perturbation: Perturbation):
+        self.plant = SeaPlant(perturbation.plant_params(cfg.plant, scenario), cfg.sample_time_s,
+                              scenario.gravity)
+        self.scenario = scenario
+        n = scenario.steps(cfg.sample_time_s)
+        self._noise = (np.random.default_rng(perturbation.noise_seed)
+                       .normal(0.0, perturbation.deflection_noise_std_rad, n)
+                       if perturbation.deflection_noise_std_rad > 0 else np.zeros(n))
+        self._pending = deque([0.0] * perturbation.extra_delay_samples)
+        self._k = 0
+
+    def sample(self) -> tuple[float, float]:
+        return self.plant.deflection + self._noise[self._k], self.plant.applied_torque
+
+    def true_deflection(self) -> float:
+        return self.plant.deflection
+
+    def apply(self, k: int, motor_torque: float) -> None:
+        self._pending.append(motor_torque)
+        self.plant.step(self._pending.popleft(), self.scenario.spring_disturbance,
+                        self.scenario.link_disturbance)
+        self._k += 1
+
+
 def run(cfg: StackConfig, scenario: Scenario, mode: str,
         perturbation: Perturbation = Perturbation(), *, force_bound_nm: float = math.inf,
         record: bool = False) -> LoopResult:
-    """Run ``scenario`` under ``mode`` on the perturbed plant.
+    """Run ``scenario`` under ``mode`` on the perturbed plant (the core's closed loop,
+    ``sea_sim.inprocess.run_closed_loop``, with a ``PerturbedPort``).
 
     Parameters
     ----------
@@ -159,38 +186,15 @@ def run(cfg: StackConfig, scenario: Scenario, mode: str,
     record : bool
         Keep the reference, force and motor-torque series.
     """
-    dt, k_nom = cfg.sample_time_s, cfg.plant.spring_stiffness
-    n = scenario.steps(dt)
-    plant = SeaPlant(perturbation.plant_params(cfg.plant, scenario), dt, scenario.gravity)
-    ctrl = ForceController(cfg, mode)
-    dob = DisturbanceObserver(ctrl.nominal, cfg.dob.q1_cutoff_hz, dt)
-    noise = (np.random.default_rng(perturbation.noise_seed)
-             .normal(0.0, perturbation.deflection_noise_std_rad, n)
-             if perturbation.deflection_noise_std_rad > 0 else np.zeros(n))
-    # commands waiting to reach the plant; the plant starts holding zero torque
-    pending = deque([0.0] * perturbation.extra_delay_samples)
-    ref, force, torque = np.zeros(n), np.zeros(n), np.zeros(n)
-    diverged = False
-    steps = n
-    for k in range(n):
-        t = k * dt
-        true_deflection = plant.deflection
-        f = k_nom * true_deflection
-        if not (math.isfinite(f) and abs(f) <= force_bound_nm):
-            diverged, steps = True, k
-            break
-        measured = true_deflection + noise[k]
-        d_hat = dob.step(measured, plant.applied_torque)
-        tau_ref = scenario.reference(t)
-        out = ctrl.step(tau_ref / k_nom, measured, d_hat, reference_preview(scenario, cfg, k))
-        ref[k], force[k], torque[k] = tau_ref, f, out.motor_torque
-        pending.append(out.motor_torque)
-        plant.step(pending.popleft(), scenario.spring_disturbance, scenario.link_disturbance)
-    ref, force, torque = ref[:steps], force[:steps], torque[:steps]
-    rms = rms_tracking_error(ref, force) if steps else math.nan
-    max_force = float(np.max(np.abs(force))) if steps else 0.0
-    if diverged:
+    r = run_closed_loop(cfg, scenario, mode, PerturbedPort(cfg, scenario, perturbation),
+                        force_bound_nm=force_bound_nm)
+    steps = len(r.time_s)
+    if r.diverged:
         rms, max_force = math.inf, math.inf
-    return LoopResult(rms, max_force, diverged, steps, ctrl.mpc.fallbacks,
-                      ref if record else None, force if record else None,
-                      torque if record else None)
+    else:
+        rms = rms_tracking_error(r.reference_torque, r.spring_torque) if steps else math.nan
+        max_force = float(np.max(np.abs(r.spring_torque))) if steps else 0.0
+    return LoopResult(rms, max_force, r.diverged, steps, r.fallbacks,
+                      r.reference_torque if record else None,
+                      r.spring_torque if record else None,
+                      r.motor_torque if record else None)
