@@ -1,6 +1,6 @@
 # SEA force-control stack. Every target that runs code first runs `setup`
 # (idempotent, stamp-based: a no-change `make setup` takes about a second).
-.PHONY: setup demo test table3 bench bench-ros bench-can bench-recording clean distclean
+.PHONY: setup demo test table3 bench bench-ros bench-can bench-recording sweep frequency tuning clean distclean
 
 setup:
 	scripts/setup_env.sh
@@ -25,6 +25,16 @@ bench-can: setup
 
 bench-recording: setup
 	scripts/run.sh python -m sea_control.recording.bench
+
+# Beyond the paper (issue 6): robustness sweep, frequency analysis, automatic tuning.
+sweep: setup
+	scripts/run.sh python -m sea_sim.analysis.sweep
+
+frequency: setup
+	scripts/run.sh python -m sea_sim.analysis.frequency
+
+tuning: setup
+	scripts/run.sh python -m sea_sim.analysis.tuning
 
 # Build outputs and caches (keeps .venv and results/).
 clean:

@@ -27,6 +27,9 @@ setup(
             'reference = sea_sim.nodes.reference_node:main',
             'can_module = sea_sim.can_module:main',
             'table3 = sea_sim.table3:main',
+            'sweep = sea_sim.analysis.sweep:main',
+            'frequency = sea_sim.analysis.frequency:main',
+            'tuning = sea_sim.analysis.tuning:main',
         ],
     },
 )
