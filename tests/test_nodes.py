@@ -113,7 +113,7 @@ def test_controller_killed_plant_goes_to_zero_torque(domain, tmp_path):
     g = Graph(domain, {
         "plant": {"clock_mode": "realtime", "scenario": "5.1", "duration_s": 4.0,
                   "result_path": str(result), "command_timeout_s": timeout_s},
-        "reference": {"scenario": "5.1"}, "dob": {},
+        "reference": {"scenario": "5.1"}, "dob": {"clock_mode": "realtime"},
         "controller": {"clock_mode": "realtime", "mode": "ff_pid_dob"}})
     try:
         deadline = time.monotonic() + 60
@@ -158,7 +158,7 @@ def test_mode_switch_at_run_time_and_refused_parameters(domain, tmp_path):
     g = Graph(domain, {
         "plant": {"clock_mode": "lockstep", "scenario": "3", "duration_s": 60.0,
                   "expected_subscribers": 3},
-        "reference": {"scenario": "3"}, "dob": {},
+        "reference": {"scenario": "3"}, "dob": {"clock_mode": "lockstep"},
         "controller": {"clock_mode": "lockstep", "mode": "mpc_dob"}})
     ctx = rclpy.Context()
     rclpy.init(context=ctx, domain_id=domain)

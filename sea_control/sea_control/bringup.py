@@ -62,7 +62,7 @@ def node_parameters(name: str, args) -> dict:
         "recorder": {"output": str(args.record), "scenario": args.scenario, "mode": args.mode,
                      "params_file": str(args.params_file)},
     }[name]
-    if name in ("dob", "reference", "recorder"):
+    if name in ("reference", "recorder"):
         common = {}
     return {**common, **per_node}
 

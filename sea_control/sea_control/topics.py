@@ -8,7 +8,7 @@ covers any burst while a late sample stays visible as late (its seq says so).
 from __future__ import annotations
 
 __all__ = ["STATE", "REFERENCE", "COMMAND", "DISTURBANCE", "DIAGNOSTICS", "CLOCK",
-           "TOPIC_TYPES", "CONTROL_QOS_DEPTH", "control_qos"]
+           "TOPIC_TYPES", "CONTROL_QOS_DEPTH", "control_qos", "input_qos"]
 
 STATE = "state"                        # sea_msgs/ActuatorState, plant or CAN driver -> all
 REFERENCE = "reference"                # sea_msgs/ForceReference, reference node -> controller
@@ -27,9 +27,16 @@ TOPIC_TYPES = {
 CONTROL_QOS_DEPTH = 10
 
 
-def control_qos():
+def control_qos(depth: int = CONTROL_QOS_DEPTH):
     """QoS of the control topics (imports rclpy lazily: this module stays ROS-free)."""
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=CONTROL_QOS_DEPTH,
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
                       reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.VOLATILE)
+
+
+def input_qos(clock_mode: str):
+    """QoS of a control node's input subscriptions. Lockstep: every sample (depth 10).
+    Real time: only the newest (depth 1): a queue of old samples would make a node
+    that fell behind later still, answering samples the plant has moved past."""
+    return control_qos(1 if clock_mode == "realtime" else CONTROL_QOS_DEPTH)

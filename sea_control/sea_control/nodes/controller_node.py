@@ -26,7 +26,8 @@ from sea_control.loop_stats import LoopStats
 from sea_control.nodes.diagnostics import DiagnosticsPublisher
 from sea_control.nodes.ros_params import StackParameters, declare_plain
 from sea_control.nodes.runner import run_node
-from sea_control.topics import COMMAND, DISTURBANCE, REFERENCE, STATE, control_qos
+from sea_control.topics import (COMMAND, DISTURBANCE, REFERENCE, STATE, control_qos,
+                                 input_qos)
 from sea_msgs.msg import ActuatorState, DisturbanceEstimate, ForceReference, MotorTorqueCommand
 
 __all__ = ["ControllerNode", "main"]
@@ -54,8 +55,8 @@ class ControllerNode(Node):
         self.params.add_check(self._check_mode_param)
         self.add_post_set_parameters_callback(self._apply_mode)
 
-        qos = control_qos()
-        self._pub = self.create_publisher(MotorTorqueCommand, COMMAND, qos)
+        self._pub = self.create_publisher(MotorTorqueCommand, COMMAND, control_qos())
+        qos = input_qos(self.clock_mode)
         self.create_subscription(ActuatorState, STATE, self._on_state, qos)
         self.create_subscription(ForceReference, REFERENCE, self._on_reference, qos)
         self.create_subscription(DisturbanceEstimate, DISTURBANCE, self._on_estimate, qos)

@@ -15,9 +15,9 @@ from sea_control.dob import DisturbanceObserver
 from sea_control.loop_stats import LoopStats
 from sea_control.nominal_model import NominalPlant
 from sea_control.nodes.diagnostics import DiagnosticsPublisher
-from sea_control.nodes.ros_params import StackParameters
+from sea_control.nodes.ros_params import StackParameters, declare_plain
 from sea_control.nodes.runner import run_node
-from sea_control.topics import DISTURBANCE, STATE, control_qos
+from sea_control.topics import DISTURBANCE, STATE, control_qos, input_qos
 from sea_msgs.msg import ActuatorState, DisturbanceEstimate
 
 __all__ = ["DobNode", "main"]
@@ -28,9 +28,10 @@ class DobNode(Node):
         super().__init__("dob", **kwargs)
         self.params = StackParameters(self, sections=("plant", "dob"), on_change=self._rebuild)
         self._rebuild(self.params.config)
-        qos = control_qos()
-        self._pub = self.create_publisher(DisturbanceEstimate, DISTURBANCE, qos)
-        self.create_subscription(ActuatorState, STATE, self._on_state, qos)
+        clock_mode = declare_plain(self, "clock_mode", "realtime", "lockstep or realtime",
+                                   read_only=True, choices=("lockstep", "realtime"))
+        self._pub = self.create_publisher(DisturbanceEstimate, DISTURBANCE, control_qos())
+        self.create_subscription(ActuatorState, STATE, self._on_state, input_qos(clock_mode))
         self._last_seq = -1
         self._msg = DisturbanceEstimate()
         self.stats = LoopStats()
@@ -43,6 +44,9 @@ class DobNode(Node):
                                             cfg.dob.q1_cutoff_hz, cfg.sample_time_s)
 
     def _on_state(self, msg: ActuatorState) -> None:
+        if self._last_seq >= 0 and msg.seq > self._last_seq + 1:
+            # real time, fell behind: the filters step once over the gap
+            self.stats.count("skipped_samples", msg.seq - self._last_seq - 1)
         if msg.seq <= self._last_seq:  # resent sample: stepping twice would corrupt the filters
             self.stats.count("duplicate_state")
             if msg.seq == self._last_seq:

@@ -31,7 +31,7 @@ from sea_control.loop_stats import LoopStats
 from sea_control.nodes.diagnostics import DiagnosticsPublisher
 from sea_control.nodes.ros_params import StackParameters, declare_plain, refuse_changes
 from sea_control.nodes.runner import run_nodes
-from sea_control.topics import CLOCK, COMMAND, STATE, control_qos
+from sea_control.topics import CLOCK, COMMAND, STATE, control_qos, input_qos
 from sea_msgs.msg import ActuatorState, MotorTorqueCommand
 from sea_sim.inprocess import build_plant
 from sea_sim.scenario import load_scenario, scenario_path
@@ -76,11 +76,11 @@ class PlantNode(Node):
         self.plant = build_plant(cfg, self.scenario)
         self.spring_stiffness = cfg.plant.spring_stiffness
 
-        qos = control_qos()
-        self._state_pub = self.create_publisher(ActuatorState, STATE, qos)
+        self._state_pub = self.create_publisher(ActuatorState, STATE, control_qos())
         self._clock_pub = self.create_publisher(Clock, CLOCK, 10) \
             if self.clock_mode == "lockstep" else None
-        self.create_subscription(MotorTorqueCommand, COMMAND, self._on_command, qos)
+        self.create_subscription(MotorTorqueCommand, COMMAND, self._on_command,
+                                 input_qos(self.clock_mode))
 
         n = self.n
         self.trajectory = np.full((4, n), np.nan)  # t, spring torque, motor torque, reference
