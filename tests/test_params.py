@@ -1,7 +1,5 @@
 """Bad parameter and scenario files fail at load with the file and key named."""
 import math
-import shutil
-from pathlib import Path
 
 import pytest
 import yaml

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import yaml
 
-from sea_control.force_controller import MODES, PAPER_MODES
+from sea_control.force_controller import MODES, PAPER_MODES, check_mode
 from sea_control.params import ConfigError, StackConfig, config_dir, load_stack_config
 from sea_sim.inprocess import RunResult, simulate
 from sea_sim.scenario import list_scenarios, load_scenario, scenario_path
@@ -135,9 +135,8 @@ def main(argv=None) -> int:
         for s in scenarios:
             scenario_path(s)
         for m in args.modes:
-            if m not in MODES:
-                raise ConfigError(f"unknown mode {m!r}; valid modes: {', '.join(MODES)}")
-    except ConfigError as err:
+            check_mode(m)
+    except ValueError as err:  # ConfigError too
         print(f"error: {err}", file=sys.stderr)
         return 2
     out = Path(args.out)

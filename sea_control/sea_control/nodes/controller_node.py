@@ -17,7 +17,6 @@ from __future__ import annotations
 import math
 import time
 
-import rclpy
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 

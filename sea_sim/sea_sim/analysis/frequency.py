@@ -35,8 +35,8 @@ from pathlib import Path
 import numpy as np
 from scipy.optimize import brentq
 
-from sea_control.force_controller import MODES, PAPER_MODES
-from sea_control.params import ConfigError, StackConfig, load_stack_config
+from sea_control.force_controller import PAPER_MODES, check_mode
+from sea_control.params import StackConfig, load_stack_config
 from sea_sim.analysis.linearize import ClosedLoop, build_loop, law_blocks
 from sea_sim.analysis.perturbed import Chirp, run
 from sea_sim.scenario import Scenario, Signal
@@ -266,9 +266,8 @@ def main(argv=None) -> int:
     try:
         cfg = apply_overrides(load_stack_config(args.config), args.set)
         for m in args.modes:
-            if m not in MODES:
-                raise ConfigError(f"unknown mode {m!r}; valid modes: {', '.join(MODES)}")
-    except ConfigError as err:
+            check_mode(m)
+    except ValueError as err:  # ConfigError too
         print(f"error: {err}", file=sys.stderr)
         return 2
     out = Path(args.out)
