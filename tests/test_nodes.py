@@ -51,6 +51,17 @@ def test_lockstep_through_separate_nodes_equals_inprocess(cfg, scenario, domain,
     assert summary["fresh_ratio"] == 1.0
 
 
+def test_lockstep_with_the_plant_publishing_the_reference_equals_inprocess(
+        cfg, scenario, domain, tmp_path):
+    rc, summary, result = bringup(domain, tmp_path, "--scenario", "1", "--mode", "mpc_dob",
+                                  "--clock", "lockstep", "--duration", "0.6",
+                                  "--reference-from-plant")
+    assert rc == 0, summary
+    ref = simulate(cfg, dataclasses.replace(scenario("1"), duration_s=0.6), "mpc_dob")
+    with np.load(result) as run:
+        np.testing.assert_allclose(run["spring_torque"], ref.spring_torque, rtol=0, atol=1e-12)
+
+
 def test_lockstep_composed_equals_inprocess(cfg, scenario, domain, tmp_path):
     rc, summary, result = bringup(domain, tmp_path, "--scenario", "2", "--mode", "mpc_dob",
                                   "--clock", "lockstep", "--duration", "0.6", "--composed")

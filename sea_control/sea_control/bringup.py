@@ -54,8 +54,9 @@ def node_parameters(name: str, args) -> dict:
     common = {"clock_mode": args.clock}
     per_node = {
         "plant": {"scenario": args.scenario, "duration_s": float(args.duration or 0.0),
-                  "result_path": str(args.result), "expected_subscribers":
-                  3 + (1 if args.record else 0)},
+                  "result_path": str(args.result), "publish_reference": args.reference_from_plant,
+                  "expected_subscribers": (2 if args.reference_from_plant else 3)
+                  + (1 if args.record else 0)},
         "reference": {"scenario": args.scenario},
         "dob": {},
         "controller": {"mode": args.mode},
@@ -186,6 +187,8 @@ def main(argv=None) -> int:
     ap.add_argument("--clock", default="lockstep", choices=("lockstep", "realtime"))
     ap.add_argument("--composed", action="store_true", help="all nodes in one process")
     ap.add_argument("--duration", type=float, default=None, help="seconds (default: scenario)")
+    ap.add_argument("--reference-from-plant", action="store_true",
+                    help="the plant publishes the reference (no reference node)")
     ap.add_argument("--record", type=Path, default=None, help="write an MCAP recording here")
     ap.add_argument("--result", type=Path, default=None, help="trajectory .npz (default: temp)")
     ap.add_argument("--params-file", type=Path, default=None,
@@ -199,7 +202,7 @@ def main(argv=None) -> int:
         return 2
     try:
         args.params_file = args.params_file or config_dir() / "sea.yaml"
-        from sea_sim.nodes.plant_node import load_scenario_param
+        from sea_sim.scenario import load_scenario_param
         load_scenario_param(args.scenario)
     except (ConfigError, ImportError) as err:
         print(f"error: {err}", file=sys.stderr)
@@ -208,7 +211,8 @@ def main(argv=None) -> int:
     if args.result is None:
         tmp = tempfile.mkdtemp(prefix="sea_run_")
         args.result = Path(tmp) / "result.npz"
-    names = ["plant", "reference", "dob", "controller"] + (["recorder"] if args.record else [])
+    names = ["plant"] + ([] if args.reference_from_plant else ["reference"]) \
+        + ["dob", "controller"] + (["recorder"] if args.record else [])
     window = 0.8 * (args.duration or load_scenario_param(args.scenario).duration_s)
     args.cpu = CpuMeter(window)
     t0 = time.perf_counter()

@@ -34,6 +34,12 @@ from sea_sim.inprocess import simulate
 from sea_sim.scenario import load_scenario, scenario_path
 
 
+# "separate_reference_from_plant": separate processes, the plant publishing the
+# reference (no reference node), the cheapest separate wiring.
+WIRINGS = {"separate": [], "composed": ["--composed"],
+           "separate_reference_from_plant": ["--reference-from-plant"]}
+
+
 def bringup(*args: str) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         proc = subprocess.run([sys.executable, "-m", "sea_control.bringup", "--result",
@@ -84,8 +90,8 @@ def main(argv=None) -> int:
     short = dataclasses.replace(scenario, duration_s=args.lockstep_duration)
     doc = {"lockstep": {}, "realtime": {}}
     common = ["--scenario", args.scenario, "--domain-id", str(args.domain_id)]
-    for wiring in ("separate", "composed"):
-        flag = ["--composed"] if wiring == "composed" else []
+    for wiring in WIRINGS:
+        flag = WIRINGS[wiring]
         rows = {}
         for mode in PAPER_MODES:
             s = bringup(*common, "--mode", mode, "--clock", "lockstep", "--duration",
@@ -96,8 +102,8 @@ def main(argv=None) -> int:
             print(f"lockstep {wiring} {mode}: {rows[mode]}", file=sys.stderr)
         doc["lockstep"][wiring] = rows
     on_time = []
-    for wiring in ("separate", "composed"):
-        flag = ["--composed"] if wiring == "composed" else []
+    for wiring in WIRINGS:
+        flag = WIRINGS[wiring]
         loop = BareLoop()
         loop.start()
         s = bringup(*common, "--mode", args.realtime_mode, "--clock", "realtime",

@@ -15,7 +15,8 @@ import numpy as np
 
 from sea_control.params import ConfigError, check_value, config_dir, load_yaml
 
-__all__ = ["Signal", "Scenario", "load_scenario", "scenario_path", "list_scenarios"]
+__all__ = ["Signal", "Scenario", "load_scenario", "scenario_path", "list_scenarios",
+           "load_scenario_param"]
 
 _SIGNAL_KEYS = {
     "none": (),
@@ -136,3 +137,9 @@ def list_scenarios() -> list[str]:
     """Table III row names present under config/scenarios, in table order."""
     names = [p.stem[1:] for p in (config_dir() / "scenarios").glob("s*.yaml")]
     return sorted(names, key=lambda n: tuple(int(x) for x in n.split(".")))
+
+
+def load_scenario_param(value: str) -> Scenario:
+    """A Table III row name ('5.2') or a path to a scenario YAML file."""
+    path = Path(value)
+    return load_scenario(path if path.suffix in (".yaml", ".yml") else scenario_path(value))

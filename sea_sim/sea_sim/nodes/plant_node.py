@@ -31,20 +31,16 @@ from sea_control.loop_stats import LoopStats
 from sea_control.nodes.diagnostics import DiagnosticsPublisher
 from sea_control.nodes.ros_params import StackParameters, declare_plain, refuse_changes
 from sea_control.nodes.runner import run_nodes
-from sea_control.topics import CLOCK, COMMAND, STATE, control_qos, input_qos
-from sea_msgs.msg import ActuatorState, MotorTorqueCommand
+from sea_control.nodes.stamps import set_stamp
+from sea_control.topics import CLOCK, COMMAND, REFERENCE, STATE, control_qos, input_qos
+from sea_msgs.msg import ActuatorState, ForceReference, MotorTorqueCommand
 from sea_sim.inprocess import build_plant
-from sea_sim.scenario import load_scenario, scenario_path
+from sea_sim.nodes.reference_node import reference_message
+from sea_sim.scenario import load_scenario_param
 
-__all__ = ["PlantNode", "main", "load_scenario_param"]
+__all__ = ["PlantNode", "main"]
 
 CLOCK_MODES = ("lockstep", "realtime")
-
-
-def load_scenario_param(value: str):
-    """A Table III row name ('5.2') or a path to a scenario YAML file."""
-    path = Path(value)
-    return load_scenario(path if path.suffix in (".yaml", ".yml") else scenario_path(value))
 
 
 class PlantNode(Node):
@@ -69,6 +65,10 @@ class PlantNode(Node):
         self.result_path = declare_plain(self, "result_path", "",
                                          "write the trajectory here (.npz) when done")
         self.frame_id = declare_plain(self, "frame_id", "sea", "frame_id of the state header")
+        self.publish_reference = declare_plain(
+            self, "publish_reference", False,
+            "also publish the scenario's force reference, one sample ahead (no reference "
+            "node needed: one process and one message per sample fewer)", read_only=True)
         duration = declare_plain(self, "duration_s", 0.0,
                                  "run length; 0: the scenario's duration", unit="s", ge=0.0)
         self.dt = cfg.sample_time_s
@@ -79,6 +79,8 @@ class PlantNode(Node):
         self._state_pub = self.create_publisher(ActuatorState, STATE, control_qos())
         self._clock_pub = self.create_publisher(Clock, CLOCK, 10) \
             if self.clock_mode == "lockstep" else None
+        self._reference_pub = self.create_publisher(ForceReference, REFERENCE, control_qos()) \
+            if self.publish_reference else None
         self.create_subscription(MotorTorqueCommand, COMMAND, self._on_command,
                                  input_qos(self.clock_mode))
 
@@ -124,8 +126,7 @@ class PlantNode(Node):
         s = self.plant.state()
         msg = ActuatorState()
         t = k * self.dt
-        msg.header.stamp.sec = int(t)
-        msg.header.stamp.nanosec = int(round((t - int(t)) * 1e9))
+        set_stamp(msg.header, t)
         msg.header.frame_id = self.frame_id
         msg.seq = k
         msg.deflection = s.deflection
@@ -140,6 +141,12 @@ class PlantNode(Node):
                                  self.scenario.reference(t))
         self._publish_time[k] = time.monotonic()
         self._sent_at = self._publish_time[k]
+        if self._reference_pub is not None:
+            # reference k+1 goes out with state k (and reference 0 with state 0), as
+            # the reference node would send it
+            for seq in ((0, 1) if k == 0 else (k + 1,)):
+                self._reference_pub.publish(reference_message(
+                    self.scenario, self.dt, self.spring_stiffness, seq))
         self._state_pub.publish(msg)
         if self._clock_pub is not None:
             self._clock_pub.publish(Clock(clock=msg.header.stamp))

@@ -12,11 +12,12 @@ from sea_control.loop_stats import LoopStats
 from sea_control.nodes.diagnostics import DiagnosticsPublisher
 from sea_control.nodes.ros_params import StackParameters, declare_plain, refuse_changes
 from sea_control.nodes.runner import run_node
+from sea_control.nodes.stamps import set_stamp
 from sea_control.topics import REFERENCE, STATE, control_qos
 from sea_msgs.msg import ActuatorState, ForceReference
-from sea_sim.nodes.plant_node import load_scenario_param
+from sea_sim.scenario import load_scenario_param
 
-__all__ = ["ReferenceNode", "main"]
+__all__ = ["ReferenceNode", "reference_message", "main"]
 
 
 class ReferenceNode(Node):
@@ -36,13 +37,7 @@ class ReferenceNode(Node):
                                                                "next_seq": self._next})
 
     def _publish(self, k: int) -> None:
-        t = k * self.dt
-        msg = ForceReference(seq=k)
-        msg.header.stamp.sec = int(t)
-        msg.header.stamp.nanosec = int(round((t - int(t)) * 1e9))
-        msg.spring_torque = self.scenario.reference(t)
-        msg.deflection = msg.spring_torque / self.spring_stiffness
-        self._pub.publish(msg)
+        self._pub.publish(reference_message(self.scenario, self.dt, self.spring_stiffness, k))
 
     def _on_state(self, msg: ActuatorState) -> None:
         self.stats.tick()
@@ -55,6 +50,17 @@ class ReferenceNode(Node):
             self._publish(seq)
         self._next = k + 2
         self.stats.done()
+
+
+def reference_message(scenario, dt: float, spring_stiffness: float, k: int) -> ForceReference:
+    """ForceReference of sample k: the scenario's torque at k dt [N m] and the
+    deflection that gives it [rad]."""
+    t = k * dt
+    msg = ForceReference(seq=k)
+    set_stamp(msg.header, t)
+    msg.spring_torque = scenario.reference(t)
+    msg.deflection = msg.spring_torque / spring_stiffness
+    return msg
 
 
 def main(args=None) -> int:
