@@ -22,7 +22,7 @@ import yaml
 __all__ = [
     "ConfigError", "PlantParams", "DobParams", "FfPidParams", "MpcParams",
     "StackConfig", "config_dir", "load_stack_config", "load_yaml", "from_mapping",
-    "spec", "field_specs",
+    "spec", "field_specs", "load_section",
 ]
 
 
@@ -202,6 +202,14 @@ def load_yaml(path: Path | str) -> Any:
         return yaml.safe_load(text)
     except yaml.YAMLError as err:
         raise ConfigError(f"{path}: not valid YAML: {err}") from None
+
+
+def load_section(path: Path | str, key: str) -> Mapping:
+    """The mapping under top-level ``key`` of a YAML file (scenario, sweep, tuning)."""
+    doc = load_yaml(path)
+    if not isinstance(doc, Mapping) or not isinstance(doc.get(key), Mapping):
+        raise ConfigError(f"{path}: missing key '{key}'")
+    return doc[key]
 
 
 def ros_parameters(doc: Any, source: str) -> Mapping:

@@ -13,7 +13,7 @@ from typing import Mapping
 
 import numpy as np
 
-from sea_control.params import ConfigError, check_value, config_dir, load_yaml
+from sea_control.params import ConfigError, check_value, config_dir, load_section
 
 __all__ = ["Signal", "Scenario", "load_scenario", "scenario_path", "list_scenarios",
            "load_scenario_param"]
@@ -97,10 +97,7 @@ def _signal(raw, source: str, key: str) -> Signal:
 def load_scenario(path: Path | str) -> Scenario:
     """Load and validate a scenario file; errors name the file and key."""
     source = str(path)
-    doc = load_yaml(path)
-    if not isinstance(doc, Mapping) or not isinstance(doc.get("scenario"), Mapping):
-        raise ConfigError(f"{source}: missing key 'scenario'")
-    raw = doc["scenario"]
+    raw = load_section(path, "scenario")
     fields = {"name": {"type": str}, "description": {"type": str},
               "duration_s": dict(_NUMBER, gt=0.0), "gravity": {"type": bool},
               "link_inertia_scale": dict(_NUMBER, gt=0.0),

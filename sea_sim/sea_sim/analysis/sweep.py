@@ -58,7 +58,8 @@ from typing import Mapping
 import numpy as np
 
 from sea_control.force_controller import MODES
-from sea_control.params import ConfigError, StackConfig, config_dir, load_stack_config, load_yaml
+from sea_control.params import (ConfigError, StackConfig, config_dir, load_section,
+                                load_stack_config)
 from sea_sim.analysis.linearize import build_loop, law_blocks
 from sea_sim.analysis.parallel import BACKENDS, BackendUnavailable, parallel_map
 from sea_sim.analysis.perturbed import Perturbation, run
@@ -172,10 +173,7 @@ def load_sweep_config(path: Path | str | None = None) -> SweepConfig:
     """Load and validate ``config/sweep.yaml`` (or ``path``); errors name file and key."""
     path = Path(path) if path is not None else config_dir() / "sweep.yaml"
     source = str(path)
-    doc = load_yaml(path)
-    if not isinstance(doc, Mapping) or not isinstance(doc.get("sweep"), Mapping):
-        raise ConfigError(f"{source}: missing key 'sweep'")
-    raw = doc["sweep"]
+    raw = load_section(path, "sweep")
     keys = {"scenario", "duration_s", "modes", "method", "samples", "seed", "parameters",
             "unstable"}
     unknown = sorted(set(raw) - keys)

@@ -47,7 +47,7 @@ from scipy.optimize import differential_evolution, minimize
 
 from sea_control.force_controller import MODES
 from sea_control.params import (ConfigError, DobParams, FfPidParams, MpcParams, StackConfig,
-                                config_dir, field_specs, load_stack_config, load_yaml)
+                                config_dir, field_specs, load_stack_config, load_section)
 from sea_sim.analysis.frequency import frequency_grid, robustness_metrics
 from sea_sim.analysis.linearize import build_loop, law_blocks
 from sea_sim.analysis.parallel import parallel_map
@@ -149,10 +149,7 @@ def load_tuning_config(path: Path | str | None = None) -> TuningConfig:
     """Load and validate ``config/tuning.yaml`` (or ``path``)."""
     path = Path(path) if path is not None else config_dir() / "tuning.yaml"
     source = str(path)
-    doc = load_yaml(path)
-    if not isinstance(doc, Mapping) or not isinstance(doc.get("tuning"), Mapping):
-        raise ConfigError(f"{source}: missing key 'tuning'")
-    raw = doc["tuning"]
+    raw = load_section(path, "tuning")
     keys = {"training", "held_out", "duration_s", "constraints", "optimizer", "modes"}
     if set(raw) != keys:
         raise ConfigError(f"{source}: 'tuning' needs exactly the keys {', '.join(sorted(keys))}")
