@@ -120,11 +120,18 @@ class Graph:
 
 def test_controller_killed_plant_goes_to_zero_torque(domain, tmp_path):
     result = tmp_path / "r.npz"
-    timeout_s = 0.005
+    # 50 ms, not the 5 ms default: on a loaded 2-core VM a real-time controller can
+    # lag several periods, and the test needs it driving the plant before the kill
+    timeout_s = 0.05
+    # The plant publishes the reference here: in about 1 of 6 real-time starts the
+    # controller was seen never to receive the reference node's messages (both
+    # alive, every other link fine; not understood yet, see README), which this
+    # test is not about.
     g = Graph(domain, {
         "plant": {"clock_mode": "realtime", "scenario": "5.1", "duration_s": 4.0,
-                  "result_path": str(result), "command_timeout_s": timeout_s},
-        "reference": {"scenario": "5.1"}, "dob": {"clock_mode": "realtime"},
+                  "result_path": str(result), "command_timeout_s": timeout_s,
+                  "publish_reference": True, "expected_subscribers": 2},
+        "dob": {"clock_mode": "realtime"},
         "controller": {"clock_mode": "realtime", "mode": "ff_pid_dob"}})
     try:
         deadline = time.monotonic() + 60

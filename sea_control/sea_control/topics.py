@@ -36,7 +36,18 @@ def control_qos(depth: int = CONTROL_QOS_DEPTH):
 
 
 def input_qos(clock_mode: str):
-    """QoS of a control node's input subscriptions. Lockstep: every sample (depth 10).
-    Real time: only the newest (depth 1): a queue of old samples would make a node
-    that fell behind later still, answering samples the plant has moved past."""
-    return control_qos(1 if clock_mode == "realtime" else CONTROL_QOS_DEPTH)
+    """QoS of a control node's input subscriptions.
+
+    Lockstep: every sample, reliably (control_qos). Real time: the newest sample
+    only, best effort (ROS's sensor-data convention; a best-effort reader matches
+    the reliable writers, so the recorder still gets everything). A queue of old
+    samples would make a node that fell behind later still; and a reliable
+    depth-1 reader was seen here to never receive a writer's samples at all
+    after a start-up race.
+    """
+    if clock_mode != "realtime":
+        return control_qos()
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                      reliability=ReliabilityPolicy.BEST_EFFORT,
+                      durability=DurabilityPolicy.VOLATILE)

@@ -210,6 +210,8 @@ class ControllerNode(Node):
         from diagnostic_msgs.msg import DiagnosticStatus
         if self.controller.last.solver_status == SolverStatus.STALE_STATE:
             return DiagnosticStatus.WARN, "state stale: zero torque"
+        if self._last_seq >= 0 and self._newest_reference[0] < 0:
+            return DiagnosticStatus.WARN, "states but no reference yet: zero torque"
         return DiagnosticStatus.OK, f"running {self.controller.mode}"
 
 
