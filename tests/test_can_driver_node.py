@@ -41,9 +41,11 @@ _channels = itertools.count()
 
 
 @pytest.fixture(scope="module")
-def ros():
-    rclpy.init(domain_id=150 + os.getpid() % 50)
-    yield
+def ros(new_domain_id):
+    """This module's ROS domain id, rclpy initialised on it."""
+    domain_id = new_domain_id()
+    rclpy.init(domain_id=domain_id)
+    yield domain_id
     rclpy.try_shutdown()
 
 
@@ -231,7 +233,7 @@ def test_console_scripts_run_over_udp_multicast_and_stop_cleanly(ros, tmp_path):
         probe.shutdown()
     except (can.CanError, OSError) as err:
         pytest.skip(f"udp_multicast unusable here: {err}")
-    env = dict(os.environ, ROS_DOMAIN_ID=str(150 + os.getpid() % 50))
+    env = dict(os.environ, ROS_DOMAIN_ID=str(ros))
     module = subprocess.Popen([_installed("sea_sim", "can_module"), *bus_args],
                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     driver = subprocess.Popen(

@@ -1,6 +1,5 @@
 """The node graph as real processes (Fast DDS, a private ROS_DOMAIN_ID per test)."""
 import dataclasses
-import itertools
 import json
 import math
 import os
@@ -21,20 +20,15 @@ from sea_control.bringup import node_command, ros_args  # noqa: E402
 from sea_control.params import config_dir  # noqa: E402
 from sea_sim.inprocess import simulate  # noqa: E402
 
-_domains = itertools.count(101 + os.getpid() % 50)
-
-
-@pytest.fixture
-def domain():
-    return next(_domains) % 200 + 1
-
-
 def bringup(domain, tmp_path, *extra):
     result = tmp_path / "result.npz"
     cmd = [sys.executable, "-m", "sea_control.bringup", "--domain-id", str(domain),
            "--result", str(result), "--timeout", "90", *extra]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
     summary = json.loads(proc.stdout.strip().splitlines()[-1])
+    if proc.returncode != 0:  # the whole story, not pytest's shortened repr
+        pytest.fail(f"bringup exited {proc.returncode}: {json.dumps(summary)}\n"
+                    f"--- its stderr (tail) ---\n{proc.stderr[-6000:]}")
     return proc.returncode, summary, result
 
 
@@ -81,6 +75,40 @@ def test_realtime_run_completes_and_accounts_for_every_period(domain, tmp_path):
         assert np.all(np.isfinite(run["motor_torque"]))
         assert run["fresh"].mean() == pytest.approx(summary["fresh_ratio"])
         assert run["received"].sum() > 0  # the controller did answer
+    assert math.isfinite(summary["arming_s"])
+
+
+def test_realtime_clock_waits_for_the_whole_loop(cfg, scenario, domain, tmp_path):
+    """The reference node comes 1 s late: the plant's clock must not start (it
+    would run at zero torque, for want of a reference) until a valid command
+    answers state 0; then the run is a normal one."""
+    result = tmp_path / "r.npz"
+    g = Graph(domain, {
+        # it counts dob and controller only, so arming begins without a reference
+        "plant": {"clock_mode": "realtime", "scenario": "1", "duration_s": 1.0,
+                  "result_path": str(result), "expected_subscribers": 2},
+        "dob": {"clock_mode": "realtime"},
+        "controller": {"clock_mode": "realtime", "mode": "mpc_dob"}})
+    try:
+        deadline = time.monotonic() + 60
+        while "samples, realtime" not in _peek(g.procs["plant"]):  # arming begins
+            assert time.monotonic() < deadline, "plant never started"
+        time.sleep(1.0)
+        late = Graph(domain, {"reference": {"scenario": "1"}})
+        try:
+            g.procs["plant"].wait(timeout=60)
+        finally:
+            late.stop()
+    finally:
+        g.stop()
+    with np.load(result) as run:
+        summary = json.loads(str(run["summary"]))
+        torque = run["motor_torque"]
+    assert summary["arming_s"] > 1.0, summary  # it did wait for the reference
+    # no zero-torque start (exact zeros come only from the zero-torque hold)
+    assert np.all(torque[:50] != 0.0), torque[:50]
+    ref = simulate(cfg, dataclasses.replace(scenario("1"), duration_s=1.0), "mpc_dob")
+    assert summary["rms_nm"] < 2.0 * ref.rms_error, (summary, ref.rms_error)
 
 
 def test_bad_arguments_are_refused():
@@ -123,19 +151,15 @@ def test_controller_killed_plant_goes_to_zero_torque(domain, tmp_path):
     # 50 ms, not the 5 ms default: on a loaded 2-core VM a real-time controller can
     # lag several periods, and the test needs it driving the plant before the kill
     timeout_s = 0.05
-    # The plant publishes the reference here: in about 1 of 6 real-time starts the
-    # controller was seen never to receive the reference node's messages (both
-    # alive, every other link fine; not understood yet, see README), which this
-    # test is not about.
     g = Graph(domain, {
         "plant": {"clock_mode": "realtime", "scenario": "5.1", "duration_s": 4.0,
-                  "result_path": str(result), "command_timeout_s": timeout_s,
-                  "publish_reference": True, "expected_subscribers": 2},
+                  "result_path": str(result), "command_timeout_s": timeout_s},
+        "reference": {"scenario": "5.1"},
         "dob": {"clock_mode": "realtime"},
         "controller": {"clock_mode": "realtime", "mode": "ff_pid_dob"}})
     try:
         deadline = time.monotonic() + 60
-        while "scenario 5.1" not in _peek(g.procs["plant"]):  # the plant's start-up line
+        while "real-time clock started" not in _peek(g.procs["plant"]):
             assert time.monotonic() < deadline, "plant never started"
         time.sleep(1.5)
         g.procs["controller"].kill()

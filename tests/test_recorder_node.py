@@ -5,7 +5,6 @@ private ROS_DOMAIN_ID. Publishing waits until the recorder is matched, and
 before the stop signal every publisher waits until the recorder acknowledged
 all its messages (reliable QoS), so the count check is exact, not timing-based.
 """
-import itertools
 import os
 import signal
 import subprocess
@@ -31,14 +30,10 @@ from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 
 K = 400            # messages per control topic
 N_DIAG = 3
-# domains 201..230: apart from tests/test_nodes.py's (102..~160); a new one per test
-_domains = itertools.count(os.getpid())
-
-
 @pytest.fixture
-def ros(request):
+def ros(domain):
     """(domain id, context, node) of the test publisher side."""
-    domain_id = 201 + next(_domains) % 30
+    domain_id = domain
     ctx = rclpy.Context()
     rclpy.init(context=ctx, domain_id=domain_id)
     node = rclpy.create_node("test_publisher", context=ctx)

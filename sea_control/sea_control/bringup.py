@@ -134,8 +134,13 @@ def run_separate(args, names) -> tuple[int, str]:
         try:
             p.wait(timeout=10)
         except subprocess.TimeoutExpired:
-            p.kill()
-            p.wait()
+            # SIGABRT first: the node's faulthandler prints where it hung
+            p.send_signal(signal.SIGABRT)
+            try:
+                p.wait(timeout=2)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
             failure = failure or f"{name} ignored SIGINT and was killed"
     if not failure:
         bad = {n: p.returncode for n, p in procs.items() if p.returncode not in (0, -2)}

@@ -57,7 +57,8 @@ class ControllerNode(Node):
         self._pub = self.create_publisher(MotorTorqueCommand, COMMAND, control_qos())
         qos = input_qos(self.clock_mode)
         self.create_subscription(ActuatorState, STATE, self._on_state, qos)
-        self.create_subscription(ForceReference, REFERENCE, self._on_reference, qos)
+        self._reference_sub = self.create_subscription(ForceReference, REFERENCE,
+                                                       self._on_reference, qos)
         self.create_subscription(DisturbanceEstimate, DISTURBANCE, self._on_estimate, qos)
         self._references: dict[int, float] = {}   # seq -> desired deflection [rad]
         self._estimates: dict[int, float] = {}    # seq -> d_hat [N m]
@@ -123,14 +124,21 @@ class ControllerNode(Node):
             self._try_answer()
 
     def _on_state(self, msg: ActuatorState) -> None:
-        if msg.seq <= self._last_seq:  # a resent or reordered sample: answered already
-            self.stats.count("duplicate_state")
+        if msg.seq <= self._last_seq and not self._answer_again(msg):
+            self.stats.count("duplicate_state")  # a resent or reordered sample
             if msg.seq == self._last_seq:  # our answer may have been lost: send it again
                 self._pub.publish(self._msg)
             return
         self._pending = msg
         self._last_state_time = time.monotonic()
         self._try_answer()
+
+    def _answer_again(self, msg: ActuatorState) -> bool:
+        """Real time: a resent sample answered with zero torque for want of a
+        reference (the plant's arming resends state 0) is answered afresh: the
+        reference may be here now, and the laws did not step for the zero answer."""
+        return self.clock_mode == "realtime" and msg.seq == self._last_seq \
+            and self._msg.solver_status == int(SolverStatus.INVALID_INPUT)
 
     # -- the step ---------------------------------------------------------------
     def _try_answer(self) -> None:
@@ -204,7 +212,11 @@ class ControllerNode(Node):
         self._solve_us_sum, self._solve_n = 0.0, 0
         return {"mode": self.controller.mode, "solve_time_mean_us": f"{mean:.1f}",
                 "qp_fallbacks_total": self.controller.mpc.fallbacks,
-                "invalid_inputs_total": self.controller.invalid_inputs}
+                "invalid_inputs_total": self.controller.invalid_inputs,
+                # matched (DDS), not just seen in the graph: a link that never
+                # matched shows here
+                "reference_publishers_matched": self._reference_sub.get_publisher_count(),
+                "reference_publishers_in_graph": self.count_publishers(REFERENCE)}
 
     def _diag_level(self):
         from diagnostic_msgs.msg import DiagnosticStatus

@@ -5,8 +5,11 @@ against ~0.4 ms with the SingleThreadedExecutor (issue #3 measurements).
 """
 from __future__ import annotations
 
+import faulthandler
+import os
 import signal
 import sys
+import threading
 import time
 
 import rclpy
@@ -32,6 +35,10 @@ def run_nodes(factories, args=None, executor: str = "events", until=None) -> int
     SIGTERM is turned into a clean shutdown like SIGINT. Returns 0, or 1 when a
     node raised during construction (a bad start-up parameter: the message says why).
     """
+    # where a hung node is: SIGABRT (bringup's last resort) or `kill -USR1 <pid>`
+    # print every thread's Python stack
+    faulthandler.enable()
+    faulthandler.register(signal.SIGUSR1, all_threads=True)
     rclpy.init(args=args)
     signal.signal(signal.SIGTERM, lambda *_: rclpy.try_shutdown())
     nodes = []
@@ -66,14 +73,40 @@ def run_nodes(factories, args=None, executor: str = "events", until=None) -> int
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        for n in nodes:
-            close = getattr(n, "close", None)
-            if close is not None:
-                close()
-            n.destroy_node()
-        ex.shutdown()
-        rclpy.try_shutdown()
+        _teardown(nodes, ex)
     return 0
+
+
+TEARDOWN_LIMIT_S = 5.0
+
+
+def _teardown(nodes, ex) -> None:
+    """Close the nodes, shut the executor down, destroy the nodes, shut rclpy down.
+
+    The executor goes first, while every entity is still alive: destroying nodes
+    first left the EventsExecutor's shutdown hung in an event handler's __exit__
+    (seen in ~1 of 400 node exits here). A watchdog ends the process should
+    teardown hang all the same: the run's work is done and saved by then.
+    """
+    done = threading.Event()
+
+    def watchdog():
+        if not done.wait(TEARDOWN_LIMIT_S):
+            print(f"warning: rclpy teardown hung for {TEARDOWN_LIMIT_S:.0f} s; exiting "
+                  "without it (stacks follow)", file=sys.stderr, flush=True)
+            faulthandler.dump_traceback(all_threads=True)
+            os._exit(0)
+
+    threading.Thread(target=watchdog, daemon=True).start()
+    for n in nodes:
+        close = getattr(n, "close", None)
+        if close is not None:
+            close()
+    ex.shutdown()
+    for n in nodes:
+        n.destroy_node()
+    rclpy.try_shutdown()
+    done.set()
 
 
 def run_node(cls, args=None) -> int:

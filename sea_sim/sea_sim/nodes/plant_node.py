@@ -6,7 +6,10 @@ answers it over the period [k, k+1). Two clocks:
 * ``lockstep`` — sample k+1 is computed only once command k has arrived; /clock
   carries the simulated time. Deterministic: equals sea_sim.inprocess.simulate.
 * ``realtime`` — ticks on absolute deadlines (no drifting timer), run by the
-  executor loop itself (see ``next_deadline``).
+  executor loop itself (see ``next_deadline``). The clock starts only once the
+  loop is proven end to end ("armed"): state 0 is sent until a valid command
+  answers it, i.e. the controller has state and reference (a DDS link that
+  matches late, or never, would otherwise leave a run at zero torque).
   At tick k+1 the plant advances over [k, k+1) with command k if it arrived
   ("fresh"), else holds the last command (late); with no command for
   ``command_timeout_s`` it applies zero torque and flags STATUS_STALE_COMMAND.
@@ -62,6 +65,10 @@ class PlantNode(Node):
         self.resend_s = declare_plain(self, "lockstep_resend_s", 0.5,
                                       "lockstep: resend a sample not answered within this",
                                       unit="s", gt=0.0)
+        self.arming_resend_s = declare_plain(
+            self, "arming_resend_s", 0.02,
+            "real time, before the clock starts: resend state 0 this often until a valid "
+            "command answers it", unit="s", gt=0.0)
         self.result_path = declare_plain(self, "result_path", "",
                                          "write the trajectory here (.npz) when done")
         self.frame_id = declare_plain(self, "frame_id", "sea", "frame_id of the state header")
@@ -93,6 +100,9 @@ class PlantNode(Node):
         self.k = 0
         self.finished = False
         self.started = False
+        self.armed = False  # real time: a valid command has answered state 0
+        self._arming_since = None
+        self.arming_s = math.nan  # real time: from the first state 0 to its valid answer
         self._latest = (-1, 0.0, None)   # (seq, torque, monotonic arrival)
         self._applied_seq = -1
         self._status = ActuatorState.STATUS_OK
@@ -116,9 +126,32 @@ class PlantNode(Node):
         self._startup_timer.cancel()
         self.get_logger().info(f"scenario {self.scenario.name}: {self.n} samples, "
                                f"{self.clock_mode}")
+        self._publish_state(0)
         if self.clock_mode == "lockstep":
-            self._publish_state(0)
             self.create_timer(self.resend_s, self._resend)
+        else:
+            self._arming_since = time.monotonic()
+            self._arming_timer = self.create_timer(self.arming_resend_s, self._arm)
+
+    def _arm(self) -> None:
+        """Real time, before tick 0: resend state 0 (the reference node answers a
+        resend with reference 0 again) until a valid command has answered it."""
+        if self.armed:
+            self._arming_timer.cancel()
+            return
+        waited = time.monotonic() - self._arming_since
+        if waited > 1.0:
+            self.get_logger().warn(
+                f"real time not started after {waited:.1f} s: no valid command answers "
+                "state 0 yet (is the controller's reference or state link matched? see its "
+                "diagnostics)", throttle_duration_sec=2.0)
+        self.stats.count("arming_resend")
+        self._publish_state(0)
+
+    @staticmethod
+    def _is_valid_answer(msg: MotorTorqueCommand) -> bool:
+        return msg.solver_status not in (MotorTorqueCommand.SOLVER_STALE_STATE,
+                                         MotorTorqueCommand.SOLVER_INVALID_INPUT)
 
 
     # -- state out -------------------------------------------------------------------
@@ -169,6 +202,17 @@ class PlantNode(Node):
             self.received[k] = True
             self.latency_s[k] = now - self._publish_time[k]
         self._latest = (k, msg.motor_torque, now)
+        if not self.armed and self.started and self.clock_mode == "realtime" and k == 0 \
+                and self._is_valid_answer(msg):
+            self.armed = True
+            self.arming_s = now - self._arming_since
+            self._run_started = now
+            # sample 0 is timed again from tick 0 on, like every other sample
+            self.received[0], self.latency_s[0] = False, math.nan
+            self._latest = (-1, 0.0, None)
+            self.get_logger().info(f"armed after {self.arming_s * 1e3:.0f} ms: real-time "
+                                   "clock started")
+            return
         if self.clock_mode == "lockstep" and not self.finished and k == self.k and self.started:
             self.stats.tick()
             self.fresh[k] = True
@@ -193,7 +237,7 @@ class PlantNode(Node):
     # nodes run strictly in turn.
     def next_deadline(self) -> float:
         """Monotonic time [s] of the next real-time tick (inf when none is due)."""
-        if self.clock_mode != "realtime" or not self.started or self.finished:
+        if self.clock_mode != "realtime" or not self.armed or self.finished:
             return math.inf
         if self._t0 is None:
             self._t0 = time.monotonic() + 0.01
@@ -268,6 +312,7 @@ class PlantNode(Node):
             "stale_command_periods": self.stats.totals.get("stale_command", 0),
             "run_wall_s": (self._run_ended - self._run_started)
             if self._run_ended and self._run_started else math.nan,
+            "arming_s": self.arming_s,
         }
 
     def _diag_extra(self) -> dict:

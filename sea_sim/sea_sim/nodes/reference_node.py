@@ -34,7 +34,9 @@ class ReferenceNode(Node):
         self._next = 0  # first seq not yet published
         self.stats = LoopStats()
         DiagnosticsPublisher(self, self.stats, extra=lambda: {"scenario": self.scenario.name,
-                                                               "next_seq": self._next})
+                                                               "next_seq": self._next,
+                                                               "subscribers_matched":
+                                                               self._pub.get_subscription_count()})
 
     def _publish(self, k: int) -> None:
         self._pub.publish(reference_message(self.scenario, self.dt, self.spring_stiffness, k))
