@@ -3,7 +3,6 @@ import dataclasses
 import json
 import math
 import os
-import signal
 import subprocess
 import sys
 import time
@@ -18,6 +17,7 @@ if not os.environ.get("SEA_ENV"):
 
 from sea_control.bringup import node_command, ros_args  # noqa: E402
 from sea_control.params import config_dir  # noqa: E402
+from sea_control.processes import stop_processes  # noqa: E402
 from sea_sim.inprocess import simulate  # noqa: E402
 
 def bringup(domain, tmp_path, *extra):
@@ -133,15 +133,8 @@ class Graph:
                                                 start_new_session=True)
 
     def stop(self):
+        stop_processes(self.procs.values())
         for p in self.procs.values():
-            if p.poll() is None:
-                p.send_signal(signal.SIGINT)
-        for p in self.procs.values():
-            try:
-                p.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
             if p.stdout is not None:
                 p.stdout.close()
 
@@ -159,7 +152,7 @@ def test_controller_killed_plant_goes_to_zero_torque(domain, tmp_path):
         "controller": {"clock_mode": "realtime", "mode": "ff_pid_dob"}})
     try:
         deadline = time.monotonic() + 60
-        while "real-time clock started" not in _peek(g.procs["plant"]):
+        while "realtime run started" not in _peek(g.procs["plant"]):
             assert time.monotonic() < deadline, "plant never started"
         time.sleep(1.5)
         g.procs["controller"].kill()

@@ -15,7 +15,6 @@ import argparse
 import json
 import os
 import shutil
-import signal
 import subprocess
 import sys
 import tempfile
@@ -24,6 +23,7 @@ from pathlib import Path
 
 from sea_control.force_controller import MODES
 from sea_control.params import ConfigError, config_dir
+from sea_control.processes import stop_processes
 
 __all__ = ["main", "node_command", "NODES"]
 
@@ -127,21 +127,10 @@ def run_separate(args, names) -> tuple[int, str]:
         time.sleep(0.05)
     else:
         failure = f"run did not finish within {args.timeout} s"
-    for name, p in procs.items():
-        if p.poll() is None:
-            p.send_signal(signal.SIGINT)
-    for name, p in procs.items():
-        try:
-            p.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            # SIGABRT first: the node's faulthandler prints where it hung
-            p.send_signal(signal.SIGABRT)
-            try:
-                p.wait(timeout=2)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
-            failure = failure or f"{name} ignored SIGINT and was killed"
+    forced = stop_processes(procs.values())
+    names = [n for n, p in procs.items() if p in forced]
+    if names:
+        failure = failure or f"{', '.join(names)} ignored SIGINT and was killed"
     if not failure:
         bad = {n: p.returncode for n, p in procs.items() if p.returncode not in (0, -2)}
         if bad:

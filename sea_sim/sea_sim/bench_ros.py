@@ -2,11 +2,14 @@
 
 Writes ``results/bench_ros.json``:
 
-    {"lockstep": {"separate"|"composed": {"<mode>": {"samples_per_s", "rms_nm",
-                                                     "inprocess_rms_nm"}}},
-     "realtime": {"separate"|"composed": {"mode", "fresh_ratio", "latency_us":
-                                          {"median", "p99"}, "cpu_pct": {"<node>": ..}}},
+    {"lockstep": {"<wiring>": {"<mode>": {"samples_per_s", "arming_s", "rms_nm",
+                                          "inprocess_rms_nm"}}},
+     "realtime": {"<wiring>": {"mode", "fresh_ratio", "latency_us": {"median", "p99"},
+                               "cpu_pct": {"<node>": ..}, "arming_s", ...}},
      "machine_on_time_ratio": ..}
+
+wiring: separate, composed, separate_reference_from_plant. samples_per_s counts
+from the arming on (the plant's first valid answer; ``arming_s`` is the wait).
 
 Targets (2-core VM): lockstep >= 1000 samples/s separate, >= 3000 composed; real
 time fresh ratio >= 95 % separate, >= 99 % composed. ``machine_on_time_ratio`` is
@@ -97,7 +100,7 @@ def main(argv=None) -> int:
             s = bringup(*common, "--mode", mode, "--clock", "lockstep", "--duration",
                         str(args.lockstep_duration), *flag)
             rows[mode] = {"samples_per_s": round(s["samples"] / s["run_wall_s"], 1),
-                          "rms_nm": s["rms_nm"],
+                          "arming_s": round(s["arming_s"], 4), "rms_nm": s["rms_nm"],
                           "inprocess_rms_nm": simulate(cfg, short, mode).rms_error}
             print(f"lockstep {wiring} {mode}: {rows[mode]}", file=sys.stderr)
         doc["lockstep"][wiring] = rows
@@ -113,7 +116,8 @@ def main(argv=None) -> int:
             "mode": args.realtime_mode, "fresh_ratio": s["fresh_ratio"],
             "latency_us": {"median": s["latency_us_median"], "p99": s["latency_us_p99"]},
             "cpu_pct": s.get("cpu_pct", {}), "rms_nm": s["rms_nm"],
-            "stale_command_periods": s["stale_command_periods"]}
+            "stale_command_periods": s["stale_command_periods"],
+            "arming_s": round(s["arming_s"], 4)}
         print(f"realtime {wiring}: {doc['realtime'][wiring]}", file=sys.stderr)
     doc["machine_on_time_ratio"] = round(float(np.mean(on_time)), 4)
     out = Path(args.out)

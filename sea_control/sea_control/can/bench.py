@@ -45,6 +45,7 @@ from sea_control.can.codec import CommandFrame, SeaCodec, StatusFrame
 from sea_control.can.config import load_can_config
 from sea_control.can.driver import CanDriver
 from sea_control.params import config_dir, load_stack_config
+from sea_control.processes import stop_processes
 
 __all__ = ["main", "bench_codec", "bench_virtual", "bench_udp", "bench_scores"]
 
@@ -210,12 +211,7 @@ def bench_udp(duration_s: float, unpaced_cycles: int) -> dict:
                 "counter_errors": driver.stats.counter_errors,
                 "lost_samples": driver.stats.lost_samples}
     finally:
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGINT)
-            try:
-                proc.communicate(timeout=10)
-            except subprocess.TimeoutExpired:
-                proc.kill()
+        stop_processes([proc])
         driver.close()
 
 

@@ -6,10 +6,14 @@ answers it over the period [k, k+1). Two clocks:
 * ``lockstep`` — sample k+1 is computed only once command k has arrived; /clock
   carries the simulated time. Deterministic: equals sea_sim.inprocess.simulate.
 * ``realtime`` — ticks on absolute deadlines (no drifting timer), run by the
-  executor loop itself (see ``next_deadline``). The clock starts only once the
-  loop is proven end to end ("armed"): state 0 is sent until a valid command
-  answers it, i.e. the controller has state and reference (a DDS link that
-  matches late, or never, would otherwise leave a run at zero torque).
+  executor loop itself (see ``next_deadline``).
+
+Either clock starts only once the loop is proven end to end ("armed"): state 0
+is resent every ``arming_resend_s`` until a valid command answers it, i.e. the
+controller has state and reference. A DDS link that matches late (seen here:
+~2.4 s in about 1 of 6 starts) would otherwise leave a real-time run at zero
+torque, or stall a lockstep one until the slow resend; ``run_wall_s`` counts
+from the arming on, ``arming_s`` says how long it took.
   At tick k+1 the plant advances over [k, k+1) with command k if it arrived
   ("fresh"), else holds the last command (late); with no command for
   ``command_timeout_s`` it applies zero torque and flags STATUS_STALE_COMMAND.
@@ -100,9 +104,9 @@ class PlantNode(Node):
         self.k = 0
         self.finished = False
         self.started = False
-        self.armed = False  # real time: a valid command has answered state 0
+        self.armed = False  # a valid command has answered state 0
         self._arming_since = None
-        self.arming_s = math.nan  # real time: from the first state 0 to its valid answer
+        self.arming_s = math.nan  # from the first state 0 to its valid answer [s]
         self._latest = (-1, 0.0, None)   # (seq, torque, monotonic arrival)
         self._applied_seq = -1
         self._status = ActuatorState.STATUS_OK
@@ -127,26 +131,36 @@ class PlantNode(Node):
         self.get_logger().info(f"scenario {self.scenario.name}: {self.n} samples, "
                                f"{self.clock_mode}")
         self._publish_state(0)
+        self._arming_since = time.monotonic()
+        self._arming_timer = self.create_timer(self.arming_resend_s, self._arm)
         if self.clock_mode == "lockstep":
             self.create_timer(self.resend_s, self._resend)
-        else:
-            self._arming_since = time.monotonic()
-            self._arming_timer = self.create_timer(self.arming_resend_s, self._arm)
 
     def _arm(self) -> None:
-        """Real time, before tick 0: resend state 0 (the reference node answers a
-        resend with reference 0 again) until a valid command has answered it."""
+        """Before the run: resend state 0 (the reference node answers a resend
+        with reference 0 again) until a valid command has answered it."""
         if self.armed:
             self._arming_timer.cancel()
             return
         waited = time.monotonic() - self._arming_since
         if waited > 1.0:
             self.get_logger().warn(
-                f"real time not started after {waited:.1f} s: no valid command answers "
+                f"run not started after {waited:.1f} s: no valid command answers "
                 "state 0 yet (is the controller's reference or state link matched? see its "
                 "diagnostics)", throttle_duration_sec=2.0)
         self.stats.count("arming_resend")
         self._publish_state(0)
+
+    def _armed(self, now: float) -> None:
+        self.armed = True
+        self.arming_s = now - self._arming_since
+        self._run_started = now
+        if self.clock_mode == "realtime":
+            # sample 0 is timed again from tick 0 on, like every other sample
+            self.received[0], self.latency_s[0] = False, math.nan
+            self._latest = (-1, 0.0, None)
+        self.get_logger().info(f"armed after {self.arming_s * 1e3:.0f} ms: "
+                               f"{self.clock_mode} run started")
 
     @staticmethod
     def _is_valid_answer(msg: MotorTorqueCommand) -> bool:
@@ -202,17 +216,10 @@ class PlantNode(Node):
             self.received[k] = True
             self.latency_s[k] = now - self._publish_time[k]
         self._latest = (k, msg.motor_torque, now)
-        if not self.armed and self.started and self.clock_mode == "realtime" and k == 0 \
-                and self._is_valid_answer(msg):
-            self.armed = True
-            self.arming_s = now - self._arming_since
-            self._run_started = now
-            # sample 0 is timed again from tick 0 on, like every other sample
-            self.received[0], self.latency_s[0] = False, math.nan
-            self._latest = (-1, 0.0, None)
-            self.get_logger().info(f"armed after {self.arming_s * 1e3:.0f} ms: real-time "
-                                   "clock started")
-            return
+        if not self.armed and self.started and k == 0 and self._is_valid_answer(msg):
+            self._armed(now)
+            if self.clock_mode == "realtime":
+                return  # the clock starts now; tick 0 sends state 0 again
         if self.clock_mode == "lockstep" and not self.finished and k == self.k and self.started:
             self.stats.tick()
             self.fresh[k] = True
