@@ -246,8 +246,8 @@ class PlantNode(Node):
         """Monotonic time [s] of the next real-time tick (inf when none is due)."""
         if self.clock_mode != "realtime" or not self.armed or self.finished:
             return math.inf
-        if self._t0 is None:
-            self._t0 = time.monotonic() + 0.01
+        if self._t0 is None:  # armed just now: tick 0 at once (the loop is ready)
+            self._t0 = time.monotonic()
         return self._t0 + self._tick * self.dt
 
     def on_deadline(self) -> None:
