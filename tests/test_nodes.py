@@ -250,12 +250,14 @@ def test_mode_switch_at_run_time_and_refused_parameters(domain, tmp_path):
         assert g.procs["controller"].poll() is None
 
         # every node reports at 1 Hz; a NaN command is refused and counted by the plant
+        # (one message, sent once the plant is matched: links can match late here)
+        assert spin_until(lambda: bad_command.get_subscription_count() >= 1, 30)
         bad_command.publish(MotorTorqueCommand(seq=modes[-1][0] + 1, motor_torque=math.nan))
         # (at 1 Hz of sim time the controller's last report may still predate the switch)
         assert spin_until(lambda: {"plant", "controller", "dob", "reference"} <= diagnostics.keys()
                           and diagnostics["plant"].get("rejected_command_total") == "1"
                           and diagnostics["controller"].get("mode") == "ff_pid_dob", 10), \
-            diagnostics
+            {k: diagnostics.get(k) for k in ("plant", "controller")}
         assert float(diagnostics["controller"]["rate_hz"]) > 0
         node.destroy_node()
     finally:

@@ -23,7 +23,7 @@ from pathlib import Path
 
 from sea_control.force_controller import MODES
 from sea_control.params import ConfigError, config_dir
-from sea_control.processes import stop_processes
+from sea_control.processes import TEARDOWN_HUNG_RETURNCODE, stop_processes
 
 __all__ = ["main", "node_command", "NODES"]
 
@@ -131,8 +131,12 @@ def run_separate(args, names) -> tuple[int, str]:
     names = [n for n, p in procs.items() if p in forced]
     if names:
         failure = failure or f"{', '.join(names)} ignored SIGINT and was killed"
+    hung = [n for n, p in procs.items() if p.returncode == TEARDOWN_HUNG_RETURNCODE]
+    if hung:  # after the run, inside rclpy: reported, not a failed run
+        args.warnings.append(f"teardown hung in rclpy, ended by its watchdog: {', '.join(hung)}")
     if not failure:
-        bad = {n: p.returncode for n, p in procs.items() if p.returncode not in (0, -2)}
+        bad = {n: p.returncode for n, p in procs.items()
+               if p.returncode not in (0, -2, TEARDOWN_HUNG_RETURNCODE)}
         if bad:
             failure = "non-zero exit: " + ", ".join(f"{n}={c}" for n, c in bad.items())
     return (1 if failure else 0), failure
@@ -209,6 +213,7 @@ def main(argv=None) -> int:
         + ["dob", "controller"] + (["recorder"] if args.record else [])
     window = 0.8 * (args.duration or load_scenario_param(args.scenario).duration_s)
     args.cpu = CpuMeter(window)
+    args.warnings = []
     t0 = time.perf_counter()
     rc, failure = (run_composed if args.composed else run_separate)(args, names)
     wall = time.perf_counter() - t0
@@ -225,6 +230,8 @@ def main(argv=None) -> int:
         rc, failure = 1, "the plant wrote no result"
     if failure:
         summary["failure"] = failure
+    if args.warnings:
+        summary["warnings"] = args.warnings
     print(json.dumps(summary))
     if tmp:
         shutil.rmtree(tmp, ignore_errors=True)

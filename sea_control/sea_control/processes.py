@@ -4,7 +4,11 @@ from __future__ import annotations
 import signal
 import subprocess
 
-__all__ = ["stop_processes"]
+__all__ = ["stop_processes", "TEARDOWN_HUNG_RETURNCODE"]
+
+# how a node process ends whose rclpy teardown hung: its watchdog's SIGALRM
+# (sea_control.nodes.runner); the run's work was done and saved before
+TEARDOWN_HUNG_RETURNCODE = -signal.SIGALRM
 
 
 def stop_processes(procs, grace_s: float = 10.0) -> list:

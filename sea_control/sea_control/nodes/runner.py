@@ -6,10 +6,8 @@ against ~0.4 ms with the SingleThreadedExecutor (issue #3 measurements).
 from __future__ import annotations
 
 import faulthandler
-import os
 import signal
 import sys
-import threading
 import time
 
 import rclpy
@@ -77,27 +75,23 @@ def run_nodes(factories, args=None, executor: str = "events", until=None) -> int
     return 0
 
 
-TEARDOWN_LIMIT_S = 5.0
+TEARDOWN_LIMIT_S = 5
 
 
 def _teardown(nodes, ex) -> None:
     """Close the nodes, shut the executor down, destroy the nodes, shut rclpy down.
 
-    The executor goes first, while every entity is still alive: destroying nodes
-    first left the EventsExecutor's shutdown hung in an event handler's __exit__
-    (seen in ~1 of 400 node exits here). A watchdog ends the process should
-    teardown hang all the same: the run's work is done and saved by then.
+    The executor goes first, while every entity is still alive. Even so, teardown
+    was seen to hang, about once in 400 node exits here, inside rclpy's C code
+    (the EventsExecutor's shutdown, or destroy_node) with the GIL held, so no
+    Python thread could end it. The watchdog is therefore the C level's: after
+    TEARDOWN_LIMIT_S faulthandler prints every thread's stack, and a second later
+    SIGALRM ends the process (``processes.TEARDOWN_HUNG_RETURNCODE``). The run's
+    work is done and saved by then.
     """
-    done = threading.Event()
-
-    def watchdog():
-        if not done.wait(TEARDOWN_LIMIT_S):
-            print(f"warning: rclpy teardown hung for {TEARDOWN_LIMIT_S:.0f} s; exiting "
-                  "without it (stacks follow)", file=sys.stderr, flush=True)
-            faulthandler.dump_traceback(all_threads=True)
-            os._exit(0)
-
-    threading.Thread(target=watchdog, daemon=True).start()
+    faulthandler.dump_traceback_later(TEARDOWN_LIMIT_S)
+    signal.signal(signal.SIGALRM, signal.SIG_DFL)
+    signal.alarm(TEARDOWN_LIMIT_S + 1)
     for n in nodes:
         close = getattr(n, "close", None)
         if close is not None:
@@ -106,7 +100,8 @@ def _teardown(nodes, ex) -> None:
     for n in nodes:
         n.destroy_node()
     rclpy.try_shutdown()
-    done.set()
+    signal.alarm(0)
+    faulthandler.cancel_dump_traceback_later()
 
 
 def run_node(cls, args=None) -> int:

@@ -7,16 +7,16 @@ answers it over the period [k, k+1). Two clocks:
   carries the simulated time. Deterministic: equals sea_sim.inprocess.simulate.
 * ``realtime`` — ticks on absolute deadlines (no drifting timer), run by the
   executor loop itself (see ``next_deadline``).
+  At tick k+1 the plant advances over [k, k+1) with command k if it arrived
+  ("fresh"), else holds the last command (late); with no command for
+  ``command_timeout_s`` it applies zero torque and flags STATUS_STALE_COMMAND.
 
 Either clock starts only once the loop is proven end to end ("armed"): state 0
 is resent every ``arming_resend_s`` until a valid command answers it, i.e. the
 controller has state and reference. A DDS link that matches late (seen here:
-~2.4 s in about 1 of 6 starts) would otherwise leave a real-time run at zero
-torque, or stall a lockstep one until the slow resend; ``run_wall_s`` counts
-from the arming on, ``arming_s`` says how long it took.
-  At tick k+1 the plant advances over [k, k+1) with command k if it arrived
-  ("fresh"), else holds the last command (late); with no command for
-  ``command_timeout_s`` it applies zero torque and flags STATUS_STALE_COMMAND.
+~2.4 s, in some starts) would otherwise leave a real-time run at zero torque, or
+stall a lockstep one until the slow resend; ``run_wall_s`` counts from the
+arming on, ``arming_s`` says how long it took.
 
 A non-finite command never reaches the plant: it is rejected and counted.
 The run ends after the scenario's duration; ``result_path`` (.npz) keeps the
@@ -71,8 +71,8 @@ class PlantNode(Node):
                                       unit="s", gt=0.0)
         self.arming_resend_s = declare_plain(
             self, "arming_resend_s", 0.02,
-            "real time, before the clock starts: resend state 0 this often until a valid "
-            "command answers it", unit="s", gt=0.0)
+            "before the run starts: resend state 0 this often until a valid command "
+            "answers it", unit="s", gt=0.0)
         self.result_path = declare_plain(self, "result_path", "",
                                          "write the trajectory here (.npz) when done")
         self.frame_id = declare_plain(self, "frame_id", "sea", "frame_id of the state header")
@@ -166,7 +166,6 @@ class PlantNode(Node):
     def _is_valid_answer(msg: MotorTorqueCommand) -> bool:
         return msg.solver_status not in (MotorTorqueCommand.SOLVER_STALE_STATE,
                                          MotorTorqueCommand.SOLVER_INVALID_INPUT)
-
 
     # -- state out -------------------------------------------------------------------
     def _publish_state(self, k: int) -> None:
