@@ -30,6 +30,8 @@ from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 
 K = 400            # messages per control topic
 N_DIAG = 3
+
+
 @pytest.fixture
 def ros(domain):
     """(domain id, context, node) of the test publisher side."""
