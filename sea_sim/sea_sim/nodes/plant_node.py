@@ -133,15 +133,10 @@ class PlantNode(Node):
         self._publish_state(0)
         self._arming_since = time.monotonic()
         self._arming_timer = self.create_timer(self.arming_resend_s, self._arm)
-        if self.clock_mode == "lockstep":
-            self.create_timer(self.resend_s, self._resend)
 
     def _arm(self) -> None:
         """Before the run: resend state 0 (the reference node answers a resend
         with reference 0 again) until a valid command has answered it."""
-        if self.armed:
-            self._arming_timer.cancel()
-            return
         waited = time.monotonic() - self._arming_since
         if waited > 1.0:
             self.get_logger().warn(
@@ -153,6 +148,9 @@ class PlantNode(Node):
 
     def _armed(self, now: float) -> None:
         self.armed = True
+        self._arming_timer.cancel()
+        if self.clock_mode == "lockstep":  # from now on the slow resend covers losses
+            self.create_timer(self.resend_s, self._resend)
         self.arming_s = now - self._arming_since
         self._run_started = now
         if self.clock_mode == "realtime":
