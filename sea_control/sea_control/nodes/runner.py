@@ -82,7 +82,7 @@ def _teardown(nodes, ex) -> None:
     """Close the nodes, shut the executor down, destroy the nodes, shut rclpy down.
 
     The executor goes first, while every entity is still alive. Even so, teardown
-    was seen to hang, about once in 400 node exits here, inside rclpy's C code
+    was seen to hang (3 times in ~2400 node exits here) inside rclpy's C code
     (the EventsExecutor's shutdown, or destroy_node) with the GIL held, so no
     Python thread could end it. The watchdog is therefore the C level's: after
     TEARDOWN_LIMIT_S faulthandler prints every thread's stack, and a second later
