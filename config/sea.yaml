@@ -47,3 +47,15 @@
       osqp_eps_abs: 1.0e-07
       osqp_eps_rel: 1.0e-07
       osqp_max_iter: 200
+
+    safety:                       # fault detection and reaction (docs/safety.md)
+      command_timeout_s: 0.005    # plant / driver: zero torque this long after the last valid command
+      state_timeout_s: 0.005      # controller: zero torque this long after the last state
+      estimate_max_age_s: 0.003   # controller: older DOB estimates unused (DOB modes continue without)
+      dob_restart_gap_s: 0.005    # DOB: a longer gap in the states restarts the observer
+      dob_warmup_s: 0.02          # DOB: estimate invalid this long after a (re)start (~3 Q1 time constants)
+      timing_window_s: 0.2        # window of the on-time share
+      min_fresh_share: 0.8        # on-time share below this: timing lost -> fallback mode, ERROR
+      timing_fallback_mode: ff_pid  # stable with late commands (docs/safety.md: measured)
+      degraded_late_share: 0.05   # late share in the 1 s diagnostics window above this: WARN
+      spring_torque_limit_nm: 30.0  # |K theta_d| above: latched zero torque (3x the references' 10 N m)

@@ -34,25 +34,25 @@ U64_BIG = 2**64 - 3  # exercises the full uint64 range
 
 def _actuator_state():
     return sea.ActuatorState(
-        header=_header(), seq=U64_BIG, deflection=0.0123, spring_torque=4.56,
+        header=_header(), seq=U64_BIG, run_id=2**32 - 1, deflection=0.0123, spring_torque=4.56,
         motor_angle=-12.5, motor_velocity=314.159, link_angle=0.7071, link_velocity=-1.25,
         applied_motor_torque=0.333, answered_command_seq=U64_BIG - 1, valid=True,
         status=sea.ActuatorState.STATUS_STALE_COMMAND | sea.ActuatorState.STATUS_INVALID)
 
 
 def _force_reference():
-    return sea.ForceReference(header=_header(), seq=42, spring_torque=-7.5, deflection=-0.0375)
+    return sea.ForceReference(header=_header(), seq=42, run_id=3, spring_torque=-7.5, deflection=-0.0375)
 
 
 def _motor_torque_command():
     return sea.MotorTorqueCommand(
-        header=_header(), seq=U64_BIG, motor_torque=1.5, controller_output=1.2,
+        header=_header(), seq=U64_BIG, run_id=7, controller_id="/knee/controller#1a2b", motor_torque=1.5, controller_output=1.2,
         disturbance_compensation=0.3, mode="mpc_dob", saturated=True,
         solver_status=sea.MotorTorqueCommand.SOLVER_FALLBACK, solve_time_us=87.25)
 
 
 def _disturbance_estimate():
-    return sea.DisturbanceEstimate(header=_header(), seq=7, disturbance_torque=-0.0421, valid=True)
+    return sea.DisturbanceEstimate(header=_header(), seq=7, run_id=3, disturbance_torque=-0.0421, valid=True)
 
 
 BUILDERS = {
@@ -63,14 +63,14 @@ BUILDERS = {
 }
 
 EXPECTED_FIELDS = {
-    "ActuatorState": ["header", "seq", "deflection", "spring_torque", "motor_angle",
+    "ActuatorState": ["header", "seq", "run_id", "deflection", "spring_torque", "motor_angle",
                       "motor_velocity", "link_angle", "link_velocity", "applied_motor_torque",
                       "answered_command_seq", "valid", "status"],
-    "ForceReference": ["header", "seq", "spring_torque", "deflection"],
-    "MotorTorqueCommand": ["header", "seq", "motor_torque", "controller_output",
+    "ForceReference": ["header", "seq", "run_id", "spring_torque", "deflection"],
+    "MotorTorqueCommand": ["header", "seq", "run_id", "controller_id", "motor_torque", "controller_output",
                            "disturbance_compensation", "mode", "saturated", "solver_status",
                            "solve_time_us"],
-    "DisturbanceEstimate": ["header", "seq", "disturbance_torque", "valid"],
+    "DisturbanceEstimate": ["header", "seq", "run_id", "disturbance_torque", "valid"],
 }
 
 

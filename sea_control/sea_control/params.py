@@ -20,7 +20,8 @@ from typing import Any, Mapping
 import yaml
 
 __all__ = [
-    "ConfigError", "PlantParams", "DobParams", "FfPidParams", "MpcParams",
+    "ConfigError", "PlantParams", "DobParams", "FfPidParams", "MpcParams", "SafetyParams",
+    "SAFE_MODES",
     "StackConfig", "config_dir", "load_stack_config", "load_yaml", "from_mapping",
     "spec", "field_specs", "load_section",
 ]
@@ -155,6 +156,45 @@ class MpcParams:
     osqp_max_iter: int = spec("", "OSQP iteration cap (then the counted fallback)", ge=1)
 
 
+SAFE_MODES = ("mpc", "mpc_dob", "ff_pid_dob", "pid", "ff_pid", "pid_dob")
+
+
+@dataclass(frozen=True)
+class SafetyParams:
+    """Fault detection and reaction (sea_control.safety): watchdogs, input ages,
+    the timing monitor and the spring-torque envelope. Shared by the plant, the CAN
+    driver and the controller, so the simulator enforces what the hardware does."""
+    command_timeout_s: float = spec(
+        "s", "no valid command for this long: zero torque (bound: this plus one period)",
+        gt=0, le=1.0)
+    state_timeout_s: float = spec(
+        "s", "controller: no state for this long: command zero torque", gt=0, le=1.0)
+    estimate_max_age_s: float = spec(
+        "s", "controller: a DOB estimate older than this is not used; the DOB modes "
+        "continue without it (mpc_dob as mpc, ff_pid_dob as ff_pid), bumplessly", ge=0,
+        le=0.1)
+    dob_restart_gap_s: float = spec(
+        "s", "DOB: a gap in the states longer than this restarts the observer from the "
+        "current measurement instead of stepping over the gap", gt=0, le=1.0)
+    dob_warmup_s: float = spec(
+        "s", "DOB: after a (re)start the estimate is flagged invalid for this long", ge=0,
+        le=1.0)
+    timing_window_s: float = spec(
+        "s", "window over which the share of commands applied on time is measured",
+        gt=0, le=10.0)
+    min_fresh_share: float = spec(
+        "", "share of on-time commands below which timing is lost (a fault)", ge=0, le=1)
+    timing_fallback_mode: str = spec(
+        "", "mode the controller runs while timing is lost (one that stays stable with "
+        "late commands)", choices=SAFE_MODES)
+    degraded_late_share: float = spec(
+        "", "share of late commands in the diagnostics window above which the level is "
+        "WARN", ge=0, le=1)
+    spring_torque_limit_nm: float = spec(
+        "N m", "|spring torque| above this: latched fault, zero torque (plant and driver)",
+        gt=0, le=1000.0)
+
+
 @dataclass(frozen=True)
 class StackConfig:
     """Everything in ``config/sea.yaml``."""
@@ -163,6 +203,7 @@ class StackConfig:
     dob: DobParams
     ff_pid: FfPidParams
     mpc: MpcParams
+    safety: SafetyParams
     source: str = ""
 
     def with_section(self, name: str, **changes) -> "StackConfig":
@@ -173,7 +214,8 @@ class StackConfig:
         return dataclasses.replace(self, **{name: new})
 
 
-_SECTIONS = {"plant": PlantParams, "dob": DobParams, "ff_pid": FfPidParams, "mpc": MpcParams}
+_SECTIONS = {"plant": PlantParams, "dob": DobParams, "ff_pid": FfPidParams, "mpc": MpcParams,
+             "safety": SafetyParams}
 
 
 def config_dir() -> Path:

@@ -8,6 +8,7 @@ uint8 STATUS_INVALID=4         # measurement not valid
 
 std_msgs/Header header
 uint64 seq                     # sample index k
+uint32 run_id                  # run epoch: a new value each time the plant or driver (re)starts a run; 0 = none
 float64 deflection             # spring deflection theta_d [rad]
 float64 spring_torque          # spring torque K*theta_d [Nm]
 float64 motor_angle            # motor angle [rad], motor side (before the gear)

@@ -9,6 +9,8 @@ uint8 SOLVER_INVALID_INPUT=4   # non-finite reference or state: zero torque comm
 
 std_msgs/Header header
 uint64 seq                     # = seq of the ActuatorState this command answers
+uint32 run_id                  # = run_id of that ActuatorState
+string controller_id           # identity of the writer (fully qualified node name + instance token); the plant or driver follows one
 float64 motor_torque           # commanded motor torque [Nm] (after DOB compensation and saturation)
 float64 controller_output      # controller output u_c before DOB compensation [Nm]
 float64 disturbance_compensation  # DOB compensation added to u_c [Nm]

@@ -21,7 +21,7 @@ from sea_control.params import StackConfig, check_value, field_specs, load_stack
 
 __all__ = ["StackParameters", "declare_plain", "refuse_changes"]
 
-_SECTIONS = ("plant", "dob", "ff_pid", "mpc")
+_SECTIONS = ("plant", "dob", "ff_pid", "mpc", "safety")
 
 
 def _descriptor(name: str, meta: dict, read_only: bool | None = None) -> ParameterDescriptor:

@@ -1,0 +1,294 @@
+"""The safety rules, in plain Python: one implementation for the plant node, the
+CAN driver and the controller (no rclpy; every rule takes the time as an argument,
+so a test drives it by hand with a fixed period).
+
+What each block guarantees (docs/safety.md has the bounds as measured):
+
+* ``CommandWatchdog`` - zero torque from at most ``timeout_s`` + one period after
+  the last valid command, counted in plant time (periods) and in wall time,
+  whichever trips first.
+* ``ArmingGate`` - torque only after a valid command has answered the first
+  state of a run (the loop is proven end to end), and only from the writer that
+  armed it (``SingleWriter``).
+* ``RunEpoch`` - a restarted plant or driver starts a new run id; the nodes
+  that follow it drop the old run's messages and restart with the new one.
+* ``InputAge`` - an input (the DOB estimate, the reference) is used only while it
+  is at most a few periods older than the sample it serves.
+* ``OnTimeMonitor`` - the share of periods whose command was on time over a
+  sliding window; below a bound, timing is lost (a fault).
+* ``TorqueEnvelope`` - a spring torque outside the envelope latches zero torque
+  (safe torque off) until reset.
+* ``DegradeSupervisor`` - the controller's effective mode from the requested one
+  and the health of its inputs: without a fresh estimate a DOB mode continues
+  without the DOB; while timing is lost, the configured fallback mode.
+"""
+from __future__ import annotations
+
+import collections
+import enum
+import math
+import os
+import random
+from dataclasses import dataclass
+
+__all__ = ["Level", "CommandWatchdog", "ArmingGate", "SingleWriter", "RunEpoch", "InputAge",
+           "OnTimeMonitor", "TorqueEnvelope", "DegradeSupervisor", "new_run_id",
+           "without_dob", "writer_identity"]
+
+
+class Level(enum.IntEnum):
+    """diagnostic_msgs/DiagnosticStatus levels (OK, WARN, ERROR)."""
+    OK = 0
+    WARN = 1
+    ERROR = 2
+
+
+def new_run_id() -> int:
+    """A non-zero 32-bit run id, different on every (re)start (0 means 'none')."""
+    return random.SystemRandom().randrange(1, 2**32)
+
+
+def writer_identity(node_name: str) -> str:
+    """What a controller puts in ``MotorTorqueCommand.controller_id``: its fully
+    qualified name plus a per-process token, so two controllers started under
+    the same name are still told apart."""
+    return f"{node_name}#{os.getpid():x}{random.SystemRandom().randrange(16**4):04x}"
+
+
+class CommandWatchdog:
+    """Zero torque when no valid command came for ``timeout_s``.
+
+    ``feed(now_s, sample)`` on each valid command (``sample``: the period it
+    answers); ``expired(now_s, sample)`` before applying a torque for the period
+    that starts at ``sample``. It expires when ``timeout_s`` has passed in wall
+    time since the last valid command, or in plant time since the period that
+    command was for (after an overrun a simulator catches up back to back, and
+    wall time says little). Checked once per period, so torque is zero from at
+    most ``timeout_s`` + one period after the last valid command.
+    """
+
+    def __init__(self, timeout_s: float, period_s: float):
+        self.timeout_s, self.period_s = float(timeout_s), float(period_s)
+        self._fed_at: float | None = None
+        self._fed_sample: int | None = None
+        self.trips = 0
+        self.tripped = False
+
+    def feed(self, now_s: float, sample: int) -> None:
+        self._fed_at, self._fed_sample = now_s, sample
+        self.tripped = False
+
+    def expired(self, now_s: float, sample: int) -> bool:
+        if self._fed_at is None:
+            return True
+        late_wall = now_s - self._fed_at >= self.timeout_s - 1e-9
+        late_plant = (sample - self._fed_sample) * self.period_s >= self.timeout_s - 1e-9
+        if late_wall or late_plant:
+            if not self.tripped:
+                self.trips += 1
+            self.tripped = True
+            return True
+        return False
+
+
+class SingleWriter:
+    """One writer of ``command``: the plant or driver follows the controller it
+    armed with (``owner``) and counts every other writer."""
+
+    def __init__(self):
+        self.owner: str | None = None
+        self.others: dict[str, int] = {}
+
+    def adopt(self, writer: str) -> None:
+        self.owner = writer
+
+    def accept(self, writer: str) -> bool:
+        """True when ``writer`` may drive the motor (it is the owner, or no owner
+        is chosen yet); otherwise it is counted as another writer."""
+        if self.owner is None or writer == self.owner:
+            return True
+        self.others[writer] = self.others.get(writer, 0) + 1
+        return False
+
+    def release(self) -> None:
+        """The run ended or the node was deactivated: the next arming picks again."""
+        self.owner = None
+
+
+class ArmingGate:
+    """Torque only once a valid command answered sample 0 of the run."""
+
+    def __init__(self):
+        self.armed = False
+        self.writer = SingleWriter()
+
+    def offer(self, sample: int, valid: bool, writer: str) -> bool:
+        """A command came; returns True if it armed the gate just now."""
+        if self.armed or sample != 0 or not valid:
+            return False
+        self.armed = True
+        self.writer.adopt(writer)
+        return True
+
+    def disarm(self) -> None:
+        self.armed = False
+        self.writer.release()
+
+
+class RunEpoch:
+    """Which run a follower (controller, DOB, reference) is in.
+
+    A message of another run id than the current one starts a new run, unless that
+    id was retired (an earlier run: a late message of a dead plant); id 0 is
+    "no run" and belongs to every run (a standalone reference generator).
+    """
+
+    def __init__(self):
+        self.run_id: int | None = None
+        self._retired: collections.deque[int] = collections.deque(maxlen=16)
+        self.changes = 0
+        self.stale = 0
+
+    def classify(self, run_id: int) -> str:
+        """'same', 'new' (adopted: the caller restarts its state) or 'stale' (drop it)."""
+        if run_id == self.run_id:
+            return "same"
+        if run_id in self._retired:
+            self.stale += 1
+            return "stale"
+        if self.run_id is not None:
+            self._retired.append(self.run_id)
+            self.changes += 1
+        self.run_id = run_id
+        return "new"
+
+    def matches(self, run_id: int) -> bool:
+        """For inputs that follow the state's run (reference, estimate)."""
+        return run_id == 0 or run_id == self.run_id
+
+
+class InputAge:
+    """An input is fresh while its sample is at most ``max_age_s`` behind the one it
+    serves (``max_age_s`` = 0: it must be the same sample)."""
+
+    def __init__(self, max_age_s: float, period_s: float):
+        self.max_age_samples = int(math.floor(max_age_s / period_s + 1e-9))
+
+    def fresh(self, input_sample: int, sample: int) -> bool:
+        return input_sample >= 0 and 0 <= sample - input_sample <= self.max_age_samples
+
+
+class OnTimeMonitor:
+    """Share of on-time periods over the last ``window`` periods.
+
+    ``lost`` is set when the share falls below ``min_share`` over a full window,
+    and cleared once a whole window is back above it (hysteresis of one window, so
+    the fallback does not flicker)."""
+
+    def __init__(self, window: int, min_share: float):
+        self.window = max(int(window), 1)
+        self.min_share = float(min_share)
+        self._ring = collections.deque(maxlen=self.window)
+        self._on_time = 0
+        self.lost = False
+        self.losses = 0
+        self._good_run = 0
+
+    def reset(self) -> None:
+        self._ring.clear()
+        self._on_time, self._good_run, self.lost = 0, 0, False
+
+    @property
+    def share(self) -> float:
+        return self._on_time / len(self._ring) if self._ring else 1.0
+
+    def update(self, on_time: bool) -> bool:
+        """Record one period; returns ``lost``."""
+        if len(self._ring) == self.window:
+            self._on_time -= self._ring[0]
+        self._ring.append(on_time)
+        self._on_time += on_time
+        full = len(self._ring) == self.window
+        if not self.lost and full and self.share < self.min_share:
+            self.lost, self._good_run = True, 0
+            self.losses += 1
+        elif self.lost:
+            self._good_run = self._good_run + 1 if on_time else 0
+            if self._good_run >= self.window and self.share >= self.min_share:
+                self.lost = False
+        return self.lost
+
+
+class TorqueEnvelope:
+    """|spring torque| above ``limit_nm`` (or not finite) latches a fault."""
+
+    def __init__(self, limit_nm: float):
+        self.limit_nm = float(limit_nm)
+        self.fault: str | None = None
+
+    def check(self, spring_torque_nm: float) -> str | None:
+        """The latched fault (None while inside the envelope and never outside)."""
+        if self.fault is None and not (abs(spring_torque_nm) <= self.limit_nm):
+            self.fault = (f"spring torque {spring_torque_nm:.2f} N m outside the envelope "
+                          f"+-{self.limit_nm:g} N m")
+        return self.fault
+
+    def reset(self, spring_torque_nm: float) -> bool:
+        """Clear the fault if the spring is back inside the envelope."""
+        if abs(spring_torque_nm) <= self.limit_nm:
+            self.fault = None
+            return True
+        return False
+
+
+_WITHOUT_DOB = {"mpc_dob": "mpc", "ff_pid_dob": "ff_pid", "pid_dob": "pid"}
+
+
+def without_dob(mode: str) -> str:
+    """The mode's law without DOB compensation (the mode itself if it has none)."""
+    return _WITHOUT_DOB.get(mode, mode)
+
+
+@dataclass
+class Health:
+    """What the supervisor decided for one period (reported in the diagnostics)."""
+    mode: str
+    level: Level
+    reason: str
+
+
+class DegradeSupervisor:
+    """The controller's effective mode for the requested ``mode``.
+
+    * timing lost (``OnTimeMonitor`` on the plant's answered commands): the
+      fallback mode, at level ERROR (its DOB dropped too if the estimate is stale);
+    * the DOB estimate stale (``InputAge``): the mode without DOB, at WARN;
+    * otherwise the requested mode, OK.
+    The caller switches its ForceController with ``set_mode`` whenever the
+    effective mode changes, which is bumpless in both directions.
+    """
+
+    def __init__(self, estimate_age: InputAge, on_time: OnTimeMonitor, fallback_mode: str):
+        self.estimate_age, self.on_time, self.fallback_mode = estimate_age, on_time, fallback_mode
+        self.estimate_dropouts = 0
+        self._estimate_ok = True
+
+    def decide(self, mode: str, uses_dob: bool, sample: int, estimate_sample: int,
+               estimate_valid: bool, answered_on_time: bool | None) -> Health:
+        """``answered_on_time``: whether the state says our last command was applied in
+        its own period (None before the first command)."""
+        lost = self.on_time.update(answered_on_time) if answered_on_time is not None \
+            else self.on_time.lost
+        target = self.fallback_mode if lost else mode
+        reason = "timing lost: running the fallback mode" if lost else ""
+        level = Level.ERROR if lost else Level.OK
+        if target in _WITHOUT_DOB or uses_dob:
+            ok = estimate_valid and self.estimate_age.fresh(estimate_sample, sample)
+            if not ok and self._estimate_ok:
+                self.estimate_dropouts += 1
+            self._estimate_ok = ok
+            if not ok and target in _WITHOUT_DOB:
+                target = without_dob(target)
+                if not lost:
+                    level, reason = Level.WARN, "DOB estimate stale: running without it"
+        return Health(target, level, reason)
