@@ -270,5 +270,5 @@ def test_ros2_run_reaches_the_installed_executable_and_refuses_a_bad_mode():
     runs the installed console script; a bad start-up mode is fatal with a reason."""
     proc = subprocess.run(["ros2", "run", "sea_control", "controller", "--ros-args",
                            "-p", "mode:=lqr"], capture_output=True, text=True, timeout=60)
-    assert proc.returncode == 1
+    assert proc.returncode == 2  # a configuration error
     assert "unknown mode 'lqr'; valid modes: mpc, mpc_dob, ff_pid_dob" in proc.stderr

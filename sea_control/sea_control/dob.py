@@ -66,6 +66,20 @@ class DisturbanceObserver:
         self._q1.reset()
         self.estimate = 0.0
 
+    def restart(self, deflection: float, applied_torque_prev: float) -> float:
+        """Start again from the current measurement, as if ``deflection`` [rad] and
+        ``applied_torque_prev`` [N m] had been constant for ever (after a gap in
+        the samples: stepping once over it would kick the filters). Returns the
+        estimate this gives, the static one P_n(0)^-1 theta_d - tau."""
+        if not (math.isfinite(deflection) and math.isfinite(applied_torque_prev)):
+            self.reset()
+            return math.nan
+        self._inverse_model.reset(deflection)
+        self._q1.reset(applied_torque_prev)
+        self.estimate = (self._inverse_model.dc_gain * deflection
+                         - self._q1.dc_gain * applied_torque_prev)
+        return self.estimate
+
     def step(self, deflection: float, applied_torque_prev: float) -> float:
         """Advance one sample.
 

@@ -262,33 +262,39 @@ class DegradeSupervisor:
 
     * timing lost (``OnTimeMonitor`` on the plant's answered commands): the
       fallback mode, at level ERROR (its DOB dropped too if the estimate is stale);
-    * the DOB estimate stale (``InputAge``): the mode without DOB, at WARN;
+    * the DOB estimate stale (``InputAge``): the mode without DOB, at WARN, until
+      the estimate has been fresh for ``take_back_samples`` in a row (so a DOB
+      that is only just keeping up does not toggle the compensation every period);
     * otherwise the requested mode, OK.
     The caller switches its ForceController with ``set_mode`` whenever the
     effective mode changes, which is bumpless in both directions.
     """
 
-    def __init__(self, estimate_age: InputAge, on_time: OnTimeMonitor, fallback_mode: str):
+    def __init__(self, estimate_age: InputAge, on_time: OnTimeMonitor, fallback_mode: str,
+                 take_back_samples: int = 1):
         self.estimate_age, self.on_time, self.fallback_mode = estimate_age, on_time, fallback_mode
+        self.take_back_samples = max(int(take_back_samples), 1)
         self.estimate_dropouts = 0
-        self._estimate_ok = True
+        self._fresh_run = self.take_back_samples  # start trusting the estimate
 
     def decide(self, mode: str, uses_dob: bool, sample: int, estimate_sample: int,
                estimate_valid: bool, answered_on_time: bool | None) -> Health:
         """``answered_on_time``: whether the state says our last command was applied in
-        its own period (None before the first command)."""
+        its own period (None when there is nothing to judge yet, e.g. sample 0)."""
         lost = self.on_time.update(answered_on_time) if answered_on_time is not None \
             else self.on_time.lost
         target = self.fallback_mode if lost else mode
         reason = "timing lost: running the fallback mode" if lost else ""
         level = Level.ERROR if lost else Level.OK
-        if target in _WITHOUT_DOB or uses_dob:
-            ok = estimate_valid and self.estimate_age.fresh(estimate_sample, sample)
-            if not ok and self._estimate_ok:
+        fresh = estimate_valid and self.estimate_age.fresh(estimate_sample, sample)
+        if fresh:
+            self._fresh_run += 1
+        else:
+            if self._fresh_run >= self.take_back_samples and (uses_dob or target in _WITHOUT_DOB):
                 self.estimate_dropouts += 1
-            self._estimate_ok = ok
-            if not ok and target in _WITHOUT_DOB:
-                target = without_dob(target)
-                if not lost:
-                    level, reason = Level.WARN, "DOB estimate stale: running without it"
+            self._fresh_run = 0
+        if target in _WITHOUT_DOB and self._fresh_run < self.take_back_samples:
+            target = without_dob(target)
+            if not lost:
+                level, reason = Level.WARN, "DOB estimate stale: running without it"
         return Health(target, level, reason)

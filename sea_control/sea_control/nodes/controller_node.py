@@ -11,6 +11,13 @@ with seq k. The reference and the DOB estimate come on their own topics:
 
 ``mode`` may change at run time (``ros2 param set /controller mode ff_pid_dob``);
 the switch is bumpless and an unknown mode is refused with the list of valid ones.
+
+Safety (the rules are sea_control.safety's; docs/safety.md): the controller
+follows the run id of the states (a restarted plant or driver is followed, the
+old run's messages dropped), signs every command with its identity, runs a DOB
+mode without the DOB while the estimate is stale, and runs
+``safety.timing_fallback_mode`` while the plant reports too few of its commands
+applied on time. ``mode`` is what was asked for; each command's ``mode`` is what ran.
 """
 from __future__ import annotations
 
@@ -25,6 +32,8 @@ from sea_control.loop_stats import LoopStats
 from sea_control.nodes.diagnostics import DiagnosticsPublisher
 from sea_control.nodes.ros_params import StackParameters, declare_plain
 from sea_control.nodes.runner import run_node
+from sea_control.safety import (DegradeSupervisor, InputAge, Level, OnTimeMonitor, RunEpoch,
+                                writer_identity)
 from sea_control.topics import (COMMAND, DISTURBANCE, REFERENCE, STATE, control_qos,
                                  input_qos)
 from sea_msgs.msg import ActuatorState, DisturbanceEstimate, ForceReference, MotorTorqueCommand
@@ -45,12 +54,13 @@ class ControllerNode(Node):
                                         "lockstep: wait for reference and estimate of each "
                                         "sample; realtime: use the newest",
                                         read_only=True, choices=CLOCK_MODES)
-        self.state_timeout_s = declare_plain(
-            self, "state_timeout_s", 0.005, "no state for this long: command zero torque",
-            unit="s", gt=0.0)
         mode = self.get_parameter("mode").value
         check_mode(mode)  # a bad start-up mode is fatal: nothing sensible to run
+        self.requested_mode = mode
         self.controller = ForceController(self.params.config, mode)
+        self.controller_id = writer_identity(self.get_fully_qualified_name())
+        self.epoch = RunEpoch()
+        self._make_supervisor(self.params.config)
         self.params.add_check(self._check_mode_param)
         self.add_post_set_parameters_callback(self._apply_mode)
 
@@ -73,8 +83,24 @@ class ControllerNode(Node):
         self._solve_us_sum = 0.0
         self._solve_n = 0
         DiagnosticsPublisher(self, self.stats, extra=self._diag_extra, level=self._diag_level)
-        if self.clock_mode == "realtime":
-            self.create_timer(self.state_timeout_s, self._watch_state)
+        self._state_timer = None
+        self._arm_state_watch(self.params.config)
+
+    def _make_supervisor(self, cfg) -> None:
+        s, dt = cfg.safety, cfg.sample_time_s
+        self.supervisor = DegradeSupervisor(
+            InputAge(s.estimate_max_age_s, dt),
+            OnTimeMonitor(round(s.timing_window_s / dt), s.min_fresh_share),
+            s.timing_fallback_mode, take_back_samples=max(1, round(s.dob_warmup_s / dt)))
+
+    def _arm_state_watch(self, cfg) -> None:
+        """Real time: check every state_timeout_s for a missing state."""
+        self.state_timeout_s = cfg.safety.state_timeout_s
+        if self.clock_mode != "realtime":
+            return
+        if self._state_timer is not None:
+            self.destroy_timer(self._state_timer)
+        self._state_timer = self.create_timer(self.state_timeout_s, self._watch_state)
 
     # -- parameters -----------------------------------------------------------
     def _check_mode_param(self, params) -> str | None:
@@ -89,11 +115,16 @@ class ControllerNode(Node):
     def _apply_mode(self, params) -> None:
         for p in params:
             if p.name == "mode":
-                ref = self._newest_reference[1]
-                old = self.controller.mode
-                self.controller.set_mode(p.value, ref if math.isfinite(ref) else 0.0,
-                                         self._last_deflection, self._newest_estimate[1])
+                old = self.requested_mode
+                self.requested_mode = p.value
+                self._switch(p.value)
                 self.get_logger().info(f"mode {old} -> {p.value}")
+
+    def _switch(self, mode: str) -> None:
+        """Run ``mode`` from the next step on, bumplessly."""
+        ref = self._newest_reference[1]
+        self.controller.set_mode(mode, ref if math.isfinite(ref) else 0.0,
+                                 self._last_deflection, self._newest_estimate[1])
 
     def _on_stack_change(self, cfg) -> None:
         # Gains and weights define the laws' matrices: rebuild, then take over
@@ -103,9 +134,16 @@ class ControllerNode(Node):
         new.take_over(self.controller, ref if math.isfinite(ref) else 0.0,
                       self._last_deflection, self._newest_estimate[1])
         self.controller = new
+        if cfg.safety != self.params.config.safety:
+            self._make_supervisor(cfg)
+            if cfg.safety.state_timeout_s != self.state_timeout_s:
+                self._arm_state_watch(cfg)
 
     # -- inputs -----------------------------------------------------------------
     def _on_reference(self, msg: ForceReference) -> None:
+        if not self.epoch.matches(msg.run_id):
+            self.stats.count("other_run_reference")
+            return
         if not math.isfinite(msg.deflection):
             # kept, not dropped: the step then commands zero torque for this sample
             self.stats.count("rejected_reference")
@@ -117,6 +155,9 @@ class ControllerNode(Node):
             self._try_answer()
 
     def _on_estimate(self, msg: DisturbanceEstimate) -> None:
+        if not self.epoch.matches(msg.run_id):
+            self.stats.count("other_run_estimate")
+            return
         value = msg.disturbance_torque if msg.valid else math.nan
         self._newest_estimate = (msg.seq, value)
         if self.clock_mode == "lockstep":
@@ -124,6 +165,12 @@ class ControllerNode(Node):
             self._try_answer()
 
     def _on_state(self, msg: ActuatorState) -> None:
+        run = self.epoch.classify(msg.run_id)
+        if run == "stale":
+            self.stats.count("stale_run_state")  # a late message of a run that ended
+            return
+        if run == "new":
+            self._follow_new_run(msg.run_id)
         if msg.seq <= self._last_seq and not self._answer_again(msg):
             self.stats.count("duplicate_state")  # a resent or reordered sample
             if msg.seq == self._last_seq:  # our answer may have been lost: send it again
@@ -132,6 +179,20 @@ class ControllerNode(Node):
         self._pending = msg
         self._last_state_time = time.monotonic()
         self._try_answer()
+
+    def _follow_new_run(self, run_id: int) -> None:
+        """A (re)started plant or driver: forget the old run's samples; the laws
+        restart from zero torque (as after a stale state) at its first sample."""
+        if self._last_seq >= 0:
+            self.get_logger().info(f"new run {run_id:08x}: following it")
+        self._references.clear()
+        self._estimates.clear()
+        self._newest_reference = (-1, math.nan)
+        self._newest_estimate = (-1, math.nan)
+        self._pending = None
+        self._last_seq = -1
+        self.controller.hold_zero(SolverStatus.STALE_STATE)
+        self.supervisor.on_time.reset()
 
     def _answer_again(self, msg: ActuatorState) -> bool:
         """Real time: a resent sample answered with zero torque for want of a
@@ -169,6 +230,7 @@ class ControllerNode(Node):
             out = self.controller.hold_zero(SolverStatus.STALE_STATE)
             self.stats.count("invalid_state")
         else:
+            self._supervise(msg, estimate)
             out = self.controller.step(reference, msg.deflection, estimate)
         self._last_seq = k
         self._last_deflection = msg.deflection
@@ -176,6 +238,8 @@ class ControllerNode(Node):
         cmd.header.stamp = msg.header.stamp
         cmd.header.frame_id = msg.header.frame_id
         cmd.seq = k
+        cmd.run_id = msg.run_id
+        cmd.controller_id = self.controller_id
         cmd.motor_torque = out.motor_torque
         cmd.controller_output = out.controller_output
         cmd.disturbance_compensation = out.disturbance_compensation
@@ -192,6 +256,26 @@ class ControllerNode(Node):
         self._solve_n += 1
         self.stats.done()
 
+    def _supervise(self, msg: ActuatorState, estimate: float) -> None:
+        """Pick the mode that runs this period from the health of the inputs."""
+        spec = MODES[self.requested_mode]
+        k = msg.seq
+        on_time = None if k == 0 or self._last_seq < 0 else msg.answered_command_seq + 1 >= k
+        health = self.supervisor.decide(
+            self.requested_mode, spec.use_dob, k,
+            self._newest_estimate[0] if self.clock_mode == "realtime" else k,
+            math.isfinite(estimate), on_time)
+        if health.mode != self.controller.mode:
+            self._switch(health.mode)
+            self.stats.count("degraded_switch")
+            if health.reason:
+                self.get_logger().warn(f"{health.reason} ({health.mode} for "
+                                       f"{self.requested_mode})", throttle_duration_sec=1.0)
+        if health.level == Level.ERROR:
+            self.stats.count("timing_lost")
+        elif health.level == Level.WARN:
+            self.stats.count("estimate_stale")
+
     def _watch_state(self) -> None:
         """Real time: no state within the timeout -> one zero-torque command."""
         if self._last_state_time is None:
@@ -200,6 +284,8 @@ class ControllerNode(Node):
                 and self.controller.last.solver_status != SolverStatus.STALE_STATE:
             out = self.controller.hold_zero(SolverStatus.STALE_STATE)
             cmd = MotorTorqueCommand(seq=max(self._last_seq, 0), motor_torque=0.0, mode=out.mode,
+                                     run_id=self.epoch.run_id or 0,
+                                     controller_id=self.controller_id,
                                      solver_status=int(SolverStatus.STALE_STATE))
             cmd.header.stamp = self.get_clock().now().to_msg()
             self._pub.publish(cmd)
@@ -210,7 +296,12 @@ class ControllerNode(Node):
     def _diag_extra(self) -> dict:
         mean = self._solve_us_sum / self._solve_n if self._solve_n else 0.0
         self._solve_us_sum, self._solve_n = 0.0, 0
-        return {"mode": self.controller.mode, "solve_time_mean_us": f"{mean:.1f}",
+        return {"mode": self.controller.mode, "requested_mode": self.requested_mode,
+                "solve_time_mean_us": f"{mean:.1f}",
+                "run_id": f"{self.epoch.run_id or 0:08x}",
+                "controller_id": self.controller_id,
+                "on_time_share": f"{self.supervisor.on_time.share:.3f}",
+                "estimate_dropouts_total": self.supervisor.estimate_dropouts,
                 "qp_fallbacks_total": self.controller.mpc.fallbacks,
                 "invalid_inputs_total": self.controller.invalid_inputs,
                 # matched (DDS), not just seen in the graph: a link that never
@@ -219,12 +310,30 @@ class ControllerNode(Node):
                 "reference_publishers_in_graph": self.count_publishers(REFERENCE)}
 
     def _diag_level(self):
-        from diagnostic_msgs.msg import DiagnosticStatus
+        """ERROR: a second writer on ``command``, or timing lost; WARN: degraded
+        (stale state or estimate, no reference, rejected inputs); OK otherwise.
+        Counts are over the 1 s diagnostics window."""
+        w = self.stats.window
+        writers = self.count_publishers(COMMAND)
+        if writers > 1:
+            return Level.ERROR, f"{writers} publishers on {COMMAND}: only one controller " \
+                                "may drive the motor"
+        if w.get("timing_lost"):
+            return Level.ERROR, (f"timing lost: ran {self.supervisor.fallback_mode} for "
+                                 f"{w['timing_lost']} periods (on-time share "
+                                 f"{self.supervisor.on_time.share:.2f})")
         if self.controller.last.solver_status == SolverStatus.STALE_STATE:
-            return DiagnosticStatus.WARN, "state stale: zero torque"
+            return Level.WARN, "state stale: zero torque"
         if self._last_seq >= 0 and self._newest_reference[0] < 0:
-            return DiagnosticStatus.WARN, "states but no reference yet: zero torque"
-        return DiagnosticStatus.OK, f"running {self.controller.mode}"
+            return Level.WARN, "states but no reference yet: zero torque"
+        if w.get("estimate_stale"):
+            return Level.WARN, (f"DOB estimate stale in {w['estimate_stale']} periods: "
+                                f"ran {self.controller.mode} for {self.requested_mode}")
+        rejected = sum(w.get(k, 0) for k in ("rejected_reference", "invalid_input",
+                                             "invalid_state", "stale_state"))
+        if rejected:
+            return Level.WARN, f"{rejected} rejected or invalid inputs"
+        return Level.OK, f"running {self.controller.mode}"
 
 
 def main(args=None) -> int:

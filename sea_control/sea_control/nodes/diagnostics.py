@@ -32,6 +32,8 @@ class DiagnosticsPublisher:
         if self._extra is not None:
             values.update({k: str(v) for k, v in self._extra().items()})
         level, message = self._level() if self._level is not None else (DiagnosticStatus.OK, "ok")
+        if isinstance(level, int):  # sea_control.safety.Level; the message field is a byte
+            level = bytes([int(level)])
         status = DiagnosticStatus(level=level, name=f"{self.node.get_fully_qualified_name()}",
                                   message=message, hardware_id=self.node.get_name(),
                                   values=[KeyValue(key=k, value=v) for k, v in values.items()])

@@ -17,6 +17,7 @@ from sea_control.nominal_model import NominalPlant
 from sea_control.nodes.diagnostics import DiagnosticsPublisher
 from sea_control.nodes.ros_params import StackParameters, declare_plain
 from sea_control.nodes.runner import run_node
+from sea_control.safety import Level, RunEpoch
 from sea_control.topics import DISTURBANCE, STATE, control_qos, input_qos
 from sea_msgs.msg import ActuatorState, DisturbanceEstimate
 
@@ -26,45 +27,88 @@ __all__ = ["DobNode", "main"]
 class DobNode(Node):
     def __init__(self, **kwargs):
         super().__init__("dob", **kwargs)
-        self.params = StackParameters(self, sections=("plant", "dob"), on_change=self._rebuild)
+        self.params = StackParameters(self, sections=("plant", "dob", "safety"),
+                                      on_change=self._rebuild)
         self._rebuild(self.params.config)
         clock_mode = declare_plain(self, "clock_mode", "realtime", "lockstep or realtime",
                                    read_only=True, choices=("lockstep", "realtime"))
         self._pub = self.create_publisher(DisturbanceEstimate, DISTURBANCE, control_qos())
         self.create_subscription(ActuatorState, STATE, self._on_state, input_qos(clock_mode))
+        self.epoch = RunEpoch()
         self._last_seq = -1
+        self._warm_until = 0   # first seq whose estimate is valid again after a (re)start
         self._msg = DisturbanceEstimate()
         self.stats = LoopStats()
-        DiagnosticsPublisher(self, self.stats, extra=lambda: {
-            "q1_cutoff_hz": self.observer.q1_cutoff_hz, "estimate_nm": f"{self.observer.estimate:.5f}"})
+        DiagnosticsPublisher(self, self.stats, level=self._diag_level, extra=lambda: {
+            "q1_cutoff_hz": self.observer.q1_cutoff_hz,
+            "estimate_nm": f"{self.observer.estimate:.5f}",
+            "run_id": f"{self.epoch.run_id or 0:08x}"})
 
     def _rebuild(self, cfg) -> None:
         # A new cut-off or nominal model restarts the observer from rest.
+        dt = cfg.sample_time_s
         self.observer = DisturbanceObserver(NominalPlant.from_params(cfg.plant),
-                                            cfg.dob.q1_cutoff_hz, cfg.sample_time_s)
+                                            cfg.dob.q1_cutoff_hz, dt)
+        self._restart_gap = max(1, round(cfg.safety.dob_restart_gap_s / dt))
+        self._warmup = round(cfg.safety.dob_warmup_s / dt)
 
     def _on_state(self, msg: ActuatorState) -> None:
-        if self._last_seq >= 0 and msg.seq > self._last_seq + 1:
-            # real time, fell behind: the filters step once over the gap
-            self.stats.count("skipped_samples", msg.seq - self._last_seq - 1)
+        run = self.epoch.classify(msg.run_id)
+        if run == "stale":
+            self.stats.count("stale_run_state")
+            return
+        if run == "new":  # a new plant or driver: from rest at its first sample, as in-process
+            if self._last_seq >= 0:
+                self.get_logger().info(f"new run {msg.run_id:08x}: observer from rest")
+            self.observer.reset()
+            self._last_seq, self._warm_until = -1, 0
         if msg.seq <= self._last_seq:  # resent sample: stepping twice would corrupt the filters
             self.stats.count("duplicate_state")
             if msg.seq == self._last_seq:
                 self._pub.publish(self._msg)
             return
         self.stats.tick()
+        gap = msg.seq - self._last_seq - 1 if self._last_seq >= 0 else 0
+        if gap:
+            self.stats.count("skipped_samples", gap)
+        if not msg.valid:
+            d_hat = math.nan
+        elif gap >= self._restart_gap:
+            # back from a stall: the filters restart from the current measurement
+            # instead of stepping once over the gap (which kicked d_hat to ~-25 N m)
+            d_hat = self.observer.restart(msg.deflection, msg.applied_motor_torque)
+            self._warm_until = msg.seq + self._warmup
+            self.stats.count("restarts")
+            self.get_logger().warn(f"{gap} samples missed: observer restarted",
+                                   throttle_duration_sec=1.0)
+        else:
+            d_hat = self.observer.step(msg.deflection, msg.applied_motor_torque)
         self._last_seq = msg.seq
-        d_hat = self.observer.step(msg.deflection, msg.applied_motor_torque) if msg.valid \
-            else math.nan
         out = self._msg
         out.header = msg.header
         out.seq = msg.seq
-        out.valid = math.isfinite(d_hat)
-        out.disturbance_torque = d_hat if out.valid else 0.0
-        if not out.valid:
+        out.run_id = msg.run_id
+        # while warming up after a restart the estimate is not offered for use
+        out.valid = math.isfinite(d_hat) and msg.seq >= self._warm_until
+        out.disturbance_torque = d_hat if math.isfinite(d_hat) else 0.0
+        if not math.isfinite(d_hat):
             self.stats.count("invalid_state")
         self._pub.publish(out)
         self.stats.done()
+
+    def _diag_level(self):
+        """WARN while degraded (samples skipped, restarted, invalid states in the
+        window, or still warming up); OK otherwise."""
+        w = self.stats.window
+        if w.get("restarts"):
+            return Level.WARN, f"observer restarted after a gap ({w['restarts']}x)"
+        if w.get("invalid_state"):
+            return Level.WARN, f"{w['invalid_state']} invalid states"
+        if w.get("skipped_samples"):
+            return Level.WARN, f"{w['skipped_samples']} samples skipped (fell behind)"
+        if self._last_seq >= 0 and self._last_seq < self._warm_until:
+            return Level.WARN, "warming up"
+        return Level.OK, "ok"
 
 
 def main(args=None) -> int:

@@ -19,6 +19,14 @@ stall a lockstep one until the slow resend; ``run_wall_s`` counts from the
 arming on, ``arming_s`` says how long it took.
 
 A non-finite command never reaches the plant: it is rejected and counted.
+Safety rules (sea_control.safety, as the CAN driver applies them): each start
+draws a new ``run_id`` that the states carry, and commands of another run are
+dropped; the plant follows the one controller it armed with and reports any
+other writer on ``command`` at level ERROR; the command watchdog gives zero
+torque from at most ``safety.command_timeout_s`` + one period after the last
+valid command; a spring torque outside ``safety.spring_torque_limit_nm`` latches
+zero torque for the rest of the run; the on-time share is monitored. Every
+such fault is listed in the summary's ``faults``.
 The run ends after the scenario's duration; ``result_path`` (.npz) keeps the
 trajectory and timing counters for scoring.
 """
@@ -39,6 +47,8 @@ from sea_control.nodes.diagnostics import DiagnosticsPublisher
 from sea_control.nodes.ros_params import StackParameters, declare_plain, refuse_changes
 from sea_control.nodes.runner import run_nodes
 from sea_control.nodes.stamps import set_stamp
+from sea_control.safety import (ArmingGate, CommandWatchdog, Level, OnTimeMonitor,
+                                TorqueEnvelope, new_run_id)
 from sea_control.topics import CLOCK, COMMAND, REFERENCE, STATE, control_qos, input_qos
 from sea_msgs.msg import ActuatorState, ForceReference, MotorTorqueCommand
 from sea_sim.inprocess import build_plant
@@ -53,26 +63,24 @@ CLOCK_MODES = ("lockstep", "realtime")
 class PlantNode(Node):
     def __init__(self, **kwargs):
         super().__init__("plant", **kwargs)
-        self.params = StackParameters(self, sections=("plant",), on_change=refuse_changes)
+        self.params = StackParameters(self, sections=("plant", "safety"),
+                                      on_change=refuse_changes)
         cfg = self.params.config
         self.scenario = load_scenario_param(declare_plain(
             self, "scenario", "1", "Table III row or scenario YAML path", read_only=True))
         self.clock_mode = declare_plain(self, "clock_mode", "realtime",
                                         "lockstep or realtime", read_only=True,
                                         choices=CLOCK_MODES)
-        self.command_timeout_s = declare_plain(
-            self, "command_timeout_s", 0.005, "no command for this long: zero torque",
-            unit="s", gt=0.0)
         self.expected_subscribers = declare_plain(
             self, "expected_subscribers", 3, "start once this many nodes subscribe to state",
             read_only=True, ge=0)
         self.resend_s = declare_plain(self, "lockstep_resend_s", 0.5,
                                       "lockstep: resend a sample not answered within this",
-                                      unit="s", gt=0.0)
+                                      read_only=True, unit="s", gt=0.0)
         self.arming_resend_s = declare_plain(
             self, "arming_resend_s", 0.02,
             "before the run starts: resend state 0 this often until a valid command "
-            "answers it", unit="s", gt=0.0)
+            "answers it", read_only=True, unit="s", gt=0.0)
         self.result_path = declare_plain(self, "result_path", "",
                                          "write the trajectory here (.npz) when done")
         self.frame_id = declare_plain(self, "frame_id", "sea", "frame_id of the state header")
@@ -86,6 +94,14 @@ class PlantNode(Node):
         self.n = int(round(duration / self.dt)) if duration > 0 else self.scenario.steps(self.dt)
         self.plant = build_plant(cfg, self.scenario)
         self.spring_stiffness = cfg.plant.spring_stiffness
+        safety = cfg.safety
+        self.run_id = new_run_id()
+        self.gate = ArmingGate()
+        self.watchdog = CommandWatchdog(safety.command_timeout_s, self.dt)
+        self.envelope = TorqueEnvelope(safety.spring_torque_limit_nm)
+        self.on_time = OnTimeMonitor(round(safety.timing_window_s / self.dt),
+                                     safety.min_fresh_share)
+        self._degraded_late_share = safety.degraded_late_share
 
         self._state_pub = self.create_publisher(ActuatorState, STATE, control_qos())
         self._clock_pub = self.create_publisher(Clock, CLOCK, 10) \
@@ -109,13 +125,15 @@ class PlantNode(Node):
         self.arming_s = math.nan  # from the first state 0 to its valid answer [s]
         self._latest = (-1, 0.0, None)   # (seq, torque, monotonic arrival)
         self._applied_seq = -1
-        self._status = ActuatorState.STATUS_OK
+        self._stale = False  # zero torque for want of a command (STATUS_STALE_COMMAND)
         self._sent_at = 0.0
         self._run_started = self._run_ended = None
         self.stats = LoopStats()
-        DiagnosticsPublisher(self, self.stats, extra=self._diag_extra)
+        self._k_at_window = 0
+        DiagnosticsPublisher(self, self.stats, extra=self._diag_extra, level=self._diag_level)
         self._startup_timer = self.create_timer(0.01, self._try_start)
         self._t0 = None     # real time: monotonic time of tick 0
+        self._losses_reported = 0
         self._tick = 0      # real time: next tick to run
 
     # -- start-up -----------------------------------------------------------------
@@ -173,6 +191,7 @@ class PlantNode(Node):
         set_stamp(msg.header, t)
         msg.header.frame_id = self.frame_id
         msg.seq = k
+        msg.run_id = self.run_id
         msg.deflection = s.deflection
         msg.spring_torque = s.spring_torque
         msg.motor_angle, msg.motor_velocity = s.motor_angle, s.motor_velocity
@@ -180,7 +199,8 @@ class PlantNode(Node):
         msg.applied_motor_torque = self.plant.applied_torque
         msg.answered_command_seq = max(self._applied_seq, 0)
         msg.valid = True
-        msg.status = self._status
+        msg.status = (ActuatorState.STATUS_STALE_COMMAND if self._stale else 0) | \
+            (ActuatorState.STATUS_FAULT if self.envelope.fault else 0)
         self.trajectory[:, k] = (t, s.spring_torque, math.nan,
                                  self.scenario.reference(t))
         self._publish_time[k] = time.monotonic()
@@ -190,16 +210,20 @@ class PlantNode(Node):
             # the reference node would send it
             for seq in ((0, 1) if k == 0 else (k + 1,)):
                 self._reference_pub.publish(reference_message(
-                    self.scenario, self.dt, self.spring_stiffness, seq))
+                    self.scenario, self.dt, self.spring_stiffness, seq, self.run_id))
         self._state_pub.publish(msg)
         if self._clock_pub is not None:
             self._clock_pub.publish(Clock(clock=msg.header.stamp))
 
     def _advance(self, torque: float) -> None:
         k = self.k
+        if self.envelope.fault is not None:
+            torque = 0.0  # latched: safe torque off for the rest of the run
         self.plant.step(torque, self.scenario.spring_disturbance, self.scenario.link_disturbance)
         self.trajectory[2, k] = torque
         self.k = k + 1
+        if self.envelope.fault is None and self.envelope.check(self.plant.state().spring_torque):
+            self.get_logger().error(f"{self.envelope.fault}: zero torque, latched")
 
     # -- commands in -----------------------------------------------------------------
     def _on_command(self, msg: MotorTorqueCommand) -> None:
@@ -208,12 +232,25 @@ class PlantNode(Node):
             self.stats.count("rejected_command")
             self.get_logger().warn("non-finite command rejected", throttle_duration_sec=1.0)
             return
+        if msg.run_id != self.run_id:
+            self.stats.count("other_run_command")  # answers a run that is not this one
+            return
+        if not self.gate.writer.accept(msg.controller_id):
+            self.stats.count("other_writer_command")
+            self.get_logger().error(
+                f"command from {msg.controller_id!r} ignored: following "
+                f"{self.gate.writer.owner!r} (only one controller may drive the motor)",
+                throttle_duration_sec=1.0)
+            return
         k = msg.seq
         if 0 <= k < self.n and not self.received[k]:
             self.received[k] = True
             self.latency_s[k] = now - self._publish_time[k]
         self._latest = (k, msg.motor_torque, now)
-        if not self.armed and self.started and k == 0 and self._is_valid_answer(msg):
+        if self._is_valid_answer(msg):
+            self.watchdog.feed(now, k)
+        if not self.armed and self.started and self.gate.offer(k, self._is_valid_answer(msg),
+                                                               msg.controller_id):
             self._armed(now)
             if self.clock_mode == "realtime":
                 return  # the clock starts now; tick 0 sends state 0 again
@@ -261,21 +298,23 @@ class PlantNode(Node):
         self.stats.tick()
         now = time.monotonic()
         seq, torque, arrived = self._latest
-        if seq == k - 1:
+        on_time = seq == k - 1
+        if on_time:
             self.fresh[k - 1] = True
-            self._status = ActuatorState.STATUS_OK
             self._applied_seq = seq
+            self._stale = False
         else:
             self.stats.count("late_command")
-            # stale by wall time or by plant time (after an overrun ticks are caught
-            # up back to back, and wall time says little)
-            if arrived is None or now - arrived > self.command_timeout_s \
-                    or (k - 1 - seq) * self.dt > self.command_timeout_s + 1e-9:
-                if self._status != ActuatorState.STATUS_STALE_COMMAND:
+            if self.watchdog.expired(now, k - 1):
+                if not self._stale:
                     self.get_logger().warn("no command within the timeout: zero torque")
+                self._stale = True
                 torque = 0.0
-                self._status = ActuatorState.STATUS_STALE_COMMAND
                 self.stats.count("stale_command")
+        if self.on_time.update(on_time) and self.on_time.losses > self._losses_reported:
+            self._losses_reported = self.on_time.losses
+            self.get_logger().error(f"timing lost: on-time share {self.on_time.share:.2f} "
+                                    f"< {self.on_time.min_share:g}")
         self._advance(torque)
         if k < self.n:
             self._publish_state(k)
@@ -298,7 +337,7 @@ class PlantNode(Node):
             np.savez(tmp, time_s=self.trajectory[0], spring_torque=self.trajectory[1],
                      motor_torque=self.trajectory[2], reference_torque=self.trajectory[3],
                      fresh=self.fresh, received=self.received, latency_s=self.latency_s,
-                     summary=json.dumps(summary))
+                     publish_monotonic_s=self._publish_time, summary=json.dumps(summary))
             os.replace(tmp, path)  # readers never see a half-written file
 
     def summary(self) -> dict:
@@ -317,11 +356,61 @@ class PlantNode(Node):
             "run_wall_s": (self._run_ended - self._run_started)
             if self._run_ended and self._run_started else math.nan,
             "arming_s": self.arming_s,
+            "run_id": self.run_id,
+            "faults": self.faults(),
         }
+
+    def faults(self) -> list[str]:
+        """Every safety bound crossed in this run, one line each (empty: none)."""
+        out = []
+        t = self.stats.totals
+        if self.watchdog.trips and self.clock_mode == "realtime":
+            out.append(f"command watchdog tripped {self.watchdog.trips}x "
+                       f"({t.get('stale_command', 0)} zero-torque periods)")
+        if self.envelope.fault:
+            out.append(self.envelope.fault)
+        if self.on_time.losses:
+            out.append(f"timing lost {self.on_time.losses}x (on-time share below "
+                       f"{self.on_time.min_share:g} over {self.on_time.window} periods)")
+        if self.gate.writer.others:
+            out.append("commands from other writers ignored: " + ", ".join(
+                f"{w} ({n})" for w, n in sorted(self.gate.writer.others.items())))
+        return out
 
     def _diag_extra(self) -> dict:
         return {"sample": self.k, "of": self.n, "clock_mode": self.clock_mode,
-                "fresh_ratio": f"{self.fresh[:max(self.k, 1)].mean():.4f}"}
+                "fresh_ratio": f"{self.fresh[:max(self.k, 1)].mean():.4f}",
+                "run_id": f"{self.run_id:08x}", "following": self.gate.writer.owner or "",
+                "on_time_share": f"{self.on_time.share:.3f}"}
+
+    def _diag_level(self):
+        """ERROR: envelope fault, watchdog trip or timing lost in the window, a
+        second writer on ``command``; WARN: late or rejected commands above
+        ``safety.degraded_late_share`` of the window; OK otherwise."""
+        w = self.stats.window
+        writers = self.count_publishers(COMMAND)
+        if self.envelope.fault:
+            return Level.ERROR, self.envelope.fault + ": zero torque (latched)"
+        if w.get("other_writer_command") or writers > 1:
+            return Level.ERROR, (f"{writers} publishers on {COMMAND}; following "
+                                 f"{self.gate.writer.owner!r}, others ignored")
+        if w.get("stale_command"):
+            return Level.ERROR, (f"command watchdog: {w['stale_command']} zero-torque "
+                                 "periods")
+        if self.on_time.lost:
+            return Level.ERROR, f"timing lost: on-time share {self.on_time.share:.2f}"
+        ticks = max(self._ticks_in_window(), 1)
+        late = w.get("late_command", 0) + w.get("rejected_command", 0)
+        if late / ticks > self._degraded_late_share:
+            return Level.WARN, f"{late} of {ticks} commands late or rejected"
+        if not self.armed and self.started:
+            return Level.WARN, "arming: no valid command answers state 0 yet"
+        return Level.OK, "ok" if self.armed else "waiting for the graph"
+
+    def _ticks_in_window(self) -> int:
+        k, since = self.k, self._k_at_window
+        self._k_at_window = k
+        return k - since
 
     def close(self) -> None:
         self.finished = True

@@ -13,6 +13,7 @@ from sea_control.nodes.diagnostics import DiagnosticsPublisher
 from sea_control.nodes.ros_params import StackParameters, declare_plain, refuse_changes
 from sea_control.nodes.runner import run_node
 from sea_control.nodes.stamps import set_stamp
+from sea_control.safety import RunEpoch
 from sea_control.topics import REFERENCE, STATE, control_qos
 from sea_msgs.msg import ActuatorState, ForceReference
 from sea_sim.scenario import load_scenario_param
@@ -32,6 +33,7 @@ class ReferenceNode(Node):
         self._pub = self.create_publisher(ForceReference, REFERENCE, qos)
         self.create_subscription(ActuatorState, STATE, self._on_state, qos)
         self._next = 0  # first seq not yet published
+        self.epoch = RunEpoch()
         self.stats = LoopStats()
         DiagnosticsPublisher(self, self.stats, extra=lambda: {"scenario": self.scenario.name,
                                                                "next_seq": self._next,
@@ -39,9 +41,15 @@ class ReferenceNode(Node):
                                                                self._pub.get_subscription_count()})
 
     def _publish(self, k: int) -> None:
-        self._pub.publish(reference_message(self.scenario, self.dt, self.spring_stiffness, k))
+        self._pub.publish(reference_message(self.scenario, self.dt, self.spring_stiffness, k,
+                                            self.epoch.run_id or 0))
 
     def _on_state(self, msg: ActuatorState) -> None:
+        run = self.epoch.classify(msg.run_id)
+        if run == "stale":
+            return
+        if run == "new":  # a restarted plant: its scenario starts again at sample 0
+            self._next = 0
         self.stats.tick()
         k = msg.seq
         if k + 1 < self._next:  # a resent sample: the controller may have missed ours
@@ -54,11 +62,12 @@ class ReferenceNode(Node):
         self.stats.done()
 
 
-def reference_message(scenario, dt: float, spring_stiffness: float, k: int) -> ForceReference:
-    """ForceReference of sample k: the scenario's torque at k dt [N m] and the
-    deflection that gives it [rad]."""
+def reference_message(scenario, dt: float, spring_stiffness: float, k: int,
+                      run_id: int = 0) -> ForceReference:
+    """ForceReference of sample k of run ``run_id``: the scenario's torque at k dt
+    [N m] and the deflection that gives it [rad]."""
     t = k * dt
-    msg = ForceReference(seq=k)
+    msg = ForceReference(seq=k, run_id=run_id)
     set_stamp(msg.header, t)
     msg.spring_torque = scenario.reference(t)
     msg.deflection = msg.spring_torque / spring_stiffness

@@ -1,0 +1,134 @@
+"""The safety rules (sea_control.safety) driven by hand with a fixed period."""
+import pytest
+
+from sea_control.safety import (ArmingGate, CommandWatchdog, DegradeSupervisor, InputAge, Level,
+                                OnTimeMonitor, RunEpoch, SingleWriter, TorqueEnvelope,
+                                new_run_id, without_dob, writer_identity)
+
+DT = 0.001
+
+
+def test_watchdog_zeroes_within_timeout_plus_one_period_in_plant_time():
+    wd = CommandWatchdog(0.005, DT)
+    assert wd.expired(0.0, 0)  # never fed: no torque
+    wd.feed(0.0, 10)  # the command for period 10
+    # the plant holds it while the periods after it are within the timeout ...
+    held = [k for k in range(11, 30) if not wd.expired(0.0, k)]
+    assert held == [11, 12, 13, 14]
+    # ... and zero torque starts 5 periods (= the timeout) after the command's period
+    assert wd.expired(0.0, 15) and wd.trips == 1
+    wd.expired(0.0, 16)
+    assert wd.trips == 1  # one trip per outage
+    wd.feed(0.0, 20)
+    assert not wd.expired(0.0, 21) and not wd.tripped
+
+
+def test_watchdog_zeroes_in_wall_time_when_the_plant_clock_stalls():
+    wd = CommandWatchdog(0.005, DT)
+    wd.feed(1.000, 10)
+    assert not wd.expired(1.004, 11)
+    assert wd.expired(1.005, 11)  # same period in plant time, but 5 ms of wall time
+
+
+def test_arming_gate_adopts_the_writer_that_answered_sample_0():
+    gate = ArmingGate()
+    assert not gate.offer(3, True, "/a#1")       # not an answer to sample 0
+    assert not gate.offer(0, False, "/a#1")      # a zero-torque (invalid) answer
+    assert gate.offer(0, True, "/a#1") and gate.armed
+    assert not gate.offer(0, True, "/b#2")       # armed once
+    assert gate.writer.accept("/a#1")
+    assert not gate.writer.accept("/b#2") and not gate.writer.accept("/b#2")
+    assert gate.writer.others == {"/b#2": 2}
+    gate.disarm()
+    assert gate.writer.owner is None and gate.writer.accept("/b#2")
+
+
+def test_single_writer_accepts_anyone_before_an_owner_is_chosen():
+    w = SingleWriter()
+    assert w.accept("/x#1") and w.accept("/y#2") and w.others == {}
+
+
+def test_run_epoch_follows_a_restart_and_drops_the_old_run():
+    e = RunEpoch()
+    assert e.classify(11) == "new" and e.classify(11) == "same"
+    assert e.classify(22) == "new" and e.changes == 1
+    assert e.classify(11) == "stale" and e.stale == 1  # a late message of the dead plant
+    assert e.matches(22) and e.matches(0) and not e.matches(11)
+
+
+def test_new_run_ids_are_nonzero_and_differ():
+    ids = {new_run_id() for _ in range(100)}
+    assert len(ids) == 100 and 0 not in ids and max(ids) < 2**32
+
+
+def test_writer_identity_differs_between_instances_of_one_name():
+    a, b = writer_identity("/controller"), writer_identity("/controller")
+    assert a != b and a.startswith("/controller#")
+
+
+@pytest.mark.parametrize("max_age_s, ok_ages", [(0.0, [0]), (0.003, [0, 1, 2, 3])])
+def test_input_age(max_age_s, ok_ages):
+    age = InputAge(max_age_s, DT)
+    assert [a for a in range(6) if age.fresh(100 - a, 100)] == ok_ages
+    assert not age.fresh(-1, 0)       # nothing received yet
+    assert not age.fresh(101, 100)    # from the future: another run
+
+
+def test_on_time_monitor_loses_and_regains_with_a_window_of_hysteresis():
+    m = OnTimeMonitor(10, 0.8)
+    for _ in range(10):
+        assert not m.update(True)
+    assert not m.update(False) and not m.update(False)  # 8 of 10: at the bound
+    assert m.update(False) and m.losses == 1            # 7 of 10: lost
+    for i in range(9):
+        assert m.update(True), i  # the share is back, but not for a whole window yet
+    assert not m.update(True)
+    assert m.losses == 1
+
+
+def test_torque_envelope_latches_until_reset_inside():
+    env = TorqueEnvelope(30.0)
+    assert env.check(29.9) is None and env.check(-30.0) is None
+    assert "31.00" in env.check(31.0)
+    assert env.check(0.0) is not None  # latched
+    assert not env.reset(40.0) and env.reset(1.0) and env.check(1.0) is None
+    assert env.check(float("nan")) is not None  # a non-finite measurement is a fault
+
+
+def test_without_dob():
+    assert [without_dob(m) for m in ("mpc_dob", "ff_pid_dob", "pid_dob", "mpc", "ff_pid")] \
+        == ["mpc", "ff_pid", "pid", "mpc", "ff_pid"]
+
+
+def supervisor(take_back=3):
+    return DegradeSupervisor(InputAge(0.002, DT), OnTimeMonitor(10, 0.8), "ff_pid",
+                             take_back_samples=take_back)
+
+
+def test_stale_estimate_drops_the_dob_and_takes_it_back_after_a_fresh_run():
+    sup = supervisor()
+    h = sup.decide("mpc_dob", True, 100, 99, True, True)
+    assert (h.mode, h.level) == ("mpc_dob", Level.OK)
+    h = sup.decide("mpc_dob", True, 101, 98, True, True)  # 3 samples old > 2
+    assert (h.mode, h.level) == ("mpc", Level.WARN) and sup.estimate_dropouts == 1
+    modes = [sup.decide("mpc_dob", True, k, k - 1, True, True).mode for k in range(102, 106)]
+    assert modes == ["mpc", "mpc", "mpc_dob", "mpc_dob"]  # back after 3 fresh in a row
+    assert sup.decide("ff_pid_dob", True, 106, 106, False, True).mode == "ff_pid"  # invalid
+
+
+def test_lost_timing_runs_the_fallback_at_error_and_recovers():
+    sup = supervisor()
+    for k in range(10):
+        sup.decide("mpc_dob", True, k, k, True, True)
+    levels = [sup.decide("mpc_dob", True, k, k, True, False) for k in range(10, 13)]
+    assert [h.mode for h in levels] == ["mpc_dob", "mpc_dob", "ff_pid"]
+    assert levels[-1].level == Level.ERROR
+    for k in range(13, 23):
+        h = sup.decide("mpc_dob", True, k, k, True, True)
+    assert (h.mode, h.level) == ("mpc_dob", Level.OK)
+
+
+def test_fallback_mode_with_dob_loses_it_when_the_estimate_is_stale():
+    sup = DegradeSupervisor(InputAge(0.0, DT), OnTimeMonitor(1, 1.0), "ff_pid_dob")
+    h = sup.decide("mpc", False, 5, 3, True, False)
+    assert (h.mode, h.level) == ("ff_pid", Level.ERROR)
