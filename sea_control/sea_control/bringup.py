@@ -3,29 +3,44 @@
     bringup --scenario 1 --mode mpc_dob --clock lockstep            # separate processes
     bringup --scenario 1 --mode mpc_dob --clock realtime --composed  # one process
     bringup ... --record run.mcap                                    # + the MCAP recorder
+    bringup ... --clock realtime --rt        # SCHED_FIFO + a core for plant and controller
 
 The equivalent of ``ros2 launch sea_control sea.launch.py`` on hosts that have
-ros2launch (this machine has none). Exit status: 0 when the plant finished the
-scenario and every node stopped cleanly; 1 when a node died or the run failed;
-2 for bad arguments. Prints the run summary as JSON.
+ros2launch (this machine has none). Prints the run summary as JSON (stdout, last
+line); the nodes' stdout is bringup's, their stderr is forwarded to bringup's.
+
+Exit status:
+  0    the plant finished the scenario, no safety fault, every node stopped cleanly;
+  1    a node died, the run timed out, the plant wrote no result or reported
+       safety faults (the summary's "failure" says which);
+  2    bad arguments or configuration: refused before any node starts (one line
+       on stderr naming the argument, or the file and key), or refused by a node
+       at start-up ("failure": "node(s) failed to start: <node> (exit 2): <its line>");
+  130  interrupted by SIGINT (Ctrl-C), 143 by SIGTERM: every node started is
+       stopped first, the summary says "ok": false, "failure": "interrupted (SIGINT)".
 """
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import math
 import os
 import shutil
+import signal
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
 from sea_control.force_controller import MODES
 from sea_control.params import ConfigError, config_dir
-from sea_control.processes import TEARDOWN_HUNG_RETURNCODE, stop_processes
+from sea_control.processes import (STOP_SIGNALS, TEARDOWN_HUNG_RETURNCODE, check_duration,
+                                   set_realtime, stop_processes, stop_signals_held)
 
-__all__ = ["main", "node_command", "NODES"]
+__all__ = ["main", "node_command", "NODES", "RT_PRIORITY", "MAX_DOMAIN_ID"]
 
 # (package, executable, python module) of each node, in start order
 NODES = {
@@ -35,6 +50,31 @@ NODES = {
     "controller": ("sea_control", "controller", "sea_control.nodes.controller_node"),
     "recorder": ("sea_control", "recorder", "sea_control.nodes.recorder_node"),
 }
+# nodes whose main is sea_control.nodes.runner.run_nodes (it unblocks the stop
+# signals held while the process starts; the recorder has its own main)
+RUNNER_NODES = ("plant", "reference", "dob", "controller")
+
+# --rt: SCHED_FIFO priorities of the critical path (they and its core: see apply_rt)
+RT_PRIORITY = {"plant": 80, "controller": 70}
+COMPOSED_RT_PRIORITY = 80
+
+MAX_DOMAIN_ID = 101  # Fast DDS ports above it fall in Linux's ephemeral range
+OK_EXITS = (0, -signal.SIGINT, TEARDOWN_HUNG_RETURNCODE)
+CONFIG_EXIT = 2
+
+
+class Interrupt:
+    """The stop signal bringup received (its handlers only record it)."""
+    signum: int | None = None
+
+    @classmethod
+    def handler(cls, signum, _frame) -> None:
+        if cls.signum is None:
+            cls.signum = signum
+
+    @classmethod
+    def failure(cls) -> tuple[int, str]:
+        return 128 + cls.signum, f"interrupted ({signal.Signals(cls.signum).name})"
 
 
 def node_command(name: str) -> list[str]:
@@ -106,28 +146,121 @@ class CpuMeter:
         return out
 
 
+class StderrTail(threading.Thread):
+    """Forwards a child's stderr to ours and keeps its last non-blank line."""
+
+    def __init__(self, stream):
+        super().__init__(daemon=True)
+        self.stream, self.last = stream, ""
+        self.start()
+
+    def run(self) -> None:
+        out = getattr(sys.stderr, "buffer", None)
+        for raw in iter(self.stream.readline, b""):
+            try:
+                if out is not None:
+                    out.write(raw)
+                    out.flush()
+                else:
+                    sys.stderr.write(raw.decode(errors="replace"))
+            except (OSError, ValueError):
+                pass
+            line = raw.decode(errors="replace").strip()
+            if line:
+                self.last = line
+        self.stream.close()
+
+    def line(self, wait_s: float = 2.0) -> str:
+        self.join(wait_s)
+        return self.last
+
+
+def rt_plan(composed: bool) -> tuple[set | None, set | None, list[str]]:
+    """(cores of the critical path, cores of the rest, problems)."""
+    cpus = sorted(os.sched_getaffinity(0))
+    if len(cpus) < 2:
+        return None, None, [f"only {len(cpus)} CPU: no core of its own for the critical path"]
+    return {cpus[-1]}, set(cpus[:-1]), []
+
+
+def apply_rt(pid: int, priority: int | None, cpus) -> list[str]:
+    problems = []
+    for what, kw in (("SCHED_FIFO", dict(priority=priority)), ("CPU affinity", dict(cpus=cpus))):
+        if next(iter(kw.values())) is None:
+            continue
+        try:
+            set_realtime(pid, **kw)
+        except OSError as err:
+            problems.append(f"{what} not set ({err.strerror or err})")
+    return problems
+
+
+def rt_warning(args, problems: list[str]) -> None:
+    if problems:
+        text = "--rt: " + "; ".join(dict.fromkeys(problems)) + "; running anyway"
+        print(f"warning: {text}", file=sys.stderr, flush=True)
+        args.warnings.append(text)
+
+
+def describe_exits(procs, tails, names) -> tuple[int, str]:
+    """(2 when every one of the named processes refused its configuration, else 1;
+    'node(s) failed to start: controller (exit 2): <its last stderr line>' and/or
+    'node(s) died: ...')."""
+    def one(n):
+        line = tails[n].line() if n in tails else ""
+        return f"{n} (exit {procs[n].returncode})" + (f": {line}" if line else "")
+    failed = [one(n) for n in names if procs[n].returncode == CONFIG_EXIT]
+    died = [one(n) for n in names if procs[n].returncode != CONFIG_EXIT]
+    text = "; ".join(([f"node(s) failed to start: {', '.join(failed)}"] if failed else [])
+                     + ([f"node(s) died: {', '.join(died)}"] if died else []))
+    return (1 if died else CONFIG_EXIT), text
+
+
 def run_separate(args, names) -> tuple[int, str]:
     env = dict(os.environ, ROS_DOMAIN_ID=str(args.domain_id), PYTHONUNBUFFERED="1")
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    procs = {}
-    for name in names:
-        cmd = node_command(name) + ros_args(node_parameters(name, args), args.params_file)
-        procs[name] = subprocess.Popen(cmd, env=env, start_new_session=True)
-    deadline = time.monotonic() + args.timeout
-    failure = ""
-    while time.monotonic() < deadline:
-        for name, p in procs.items():
-            args.cpu.sample(name, process_cpu_s(p.pid))
-        if procs["plant"].poll() is not None:
-            break
-        dead = [n for n, p in procs.items() if n != "plant" and p.poll() is not None]
-        if dead:
-            failure = f"node(s) died: {', '.join(f'{n} (exit {procs[n].returncode})' for n in dead)}"
-            break
-        time.sleep(0.05)
-    else:
-        failure = f"run did not finish within {args.timeout} s"
-    forced = stop_processes(procs.values())
+    procs, tails = {}, {}
+    rc, failure = 0, ""
+    critical = rest = None
+    problems = []
+    if args.rt:
+        critical, rest, problems = rt_plan(composed=False)
+        if rest:  # bringup itself and what it starts; the critical path is moved
+            problems += apply_rt(0, None, rest)
+    try:
+        for name in names:
+            if Interrupt.signum is not None:
+                break
+            cmd = node_command(name) + ros_args(node_parameters(name, args), args.params_file)
+            with stop_signals_held() if name in RUNNER_NODES else contextlib.nullcontext():
+                p = subprocess.Popen(cmd, env=env, start_new_session=True,
+                                     stderr=subprocess.PIPE)
+            procs[name] = p
+            tails[name] = StderrTail(p.stderr)
+            if args.rt and name in RT_PRIORITY:
+                problems += apply_rt(p.pid, RT_PRIORITY[name], critical)
+        if args.rt:
+            rt_warning(args, problems)
+        deadline = time.monotonic() + args.timeout
+        while Interrupt.signum is None:
+            if time.monotonic() >= deadline:
+                rc, failure = 1, f"run did not finish within {args.timeout} s"
+                break
+            for name, p in procs.items():
+                args.cpu.sample(name, process_cpu_s(p.pid))
+            if procs["plant"].poll() is not None:
+                if procs["plant"].returncode not in OK_EXITS:
+                    rc, failure = describe_exits(procs, tails, ["plant"])
+                break
+            dead = [n for n, p in procs.items() if n != "plant" and p.poll() is not None]
+            if dead:
+                rc, failure = describe_exits(procs, tails, dead)
+                break
+            time.sleep(0.05)
+    finally:
+        forced = stop_processes(procs.values())
+    if Interrupt.signum is not None:
+        return Interrupt.failure()
     names = [n for n, p in procs.items() if p in forced]
     if names:
         failure = failure or f"{', '.join(names)} ignored SIGINT and was killed"
@@ -135,20 +268,24 @@ def run_separate(args, names) -> tuple[int, str]:
     if hung:  # after the run, inside rclpy: reported, not a failed run
         args.warnings.append(f"teardown hung in rclpy, ended by its watchdog: {', '.join(hung)}")
     if not failure:
-        bad = {n: p.returncode for n, p in procs.items()
-               if p.returncode not in (0, -2, TEARDOWN_HUNG_RETURNCODE)}
+        bad = {n: p.returncode for n, p in procs.items() if p.returncode not in OK_EXITS}
         if bad:
             failure = "non-zero exit: " + ", ".join(f"{n}={c}" for n, c in bad.items())
-    return (1 if failure else 0), failure
+    for t in tails.values():
+        t.join(2.0)
+    return (rc or (1 if failure else 0)), failure
 
 
 def run_composed(args, names) -> tuple[int, str]:
     """All nodes in this process on one EventsExecutor (the fastest wiring here)."""
     os.environ["ROS_DOMAIN_ID"] = str(args.domain_id)
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    if args.rt:  # the whole process: before rclpy starts its threads, they inherit it
+        critical, _, problems = rt_plan(composed=True)
+        rt_warning(args, problems + apply_rt(0, COMPOSED_RT_PRIORITY, critical))
     from rclpy.parameter import Parameter
 
-    from sea_control.nodes.runner import run_nodes
+    from sea_control.nodes import runner
 
     def factory(name):
         package, exe, module = NODES[name]
@@ -156,8 +293,13 @@ def run_composed(args, names) -> tuple[int, str]:
         mod = importlib.import_module(module)
         cls = next(getattr(mod, a) for a in mod.__all__ if a.endswith("Node"))
         overrides = [Parameter(k, value=v) for k, v in node_parameters(name, args).items()]
-        return lambda: cls(parameter_overrides=overrides)
+        make = lambda: cls(parameter_overrides=overrides)  # noqa: E731
+        make.node_name = name
+        return make
 
+    factories = [factory(n) for n in names]
+    if Interrupt.signum is not None:
+        return Interrupt.failure()
     deadline = time.monotonic() + args.timeout
 
     next_sample = [0.0]
@@ -167,15 +309,60 @@ def run_composed(args, names) -> tuple[int, str]:
         if now >= next_sample[0]:
             args.cpu.sample("composed", process_cpu_s(os.getpid()))
             next_sample[0] = now + 0.05
-        return nodes[0].finished or now > deadline
+        return nodes[0].finished or now > deadline or Interrupt.signum is not None
 
-    rc = run_nodes([factory(n) for n in names],
-                   ["--ros-args", "--params-file", str(args.params_file)], until=until)
+    rc = runner.run_nodes(factories, ["--ros-args", "--params-file", str(args.params_file)],
+                          until=until)
+    if runner.stop_signal() is not None:
+        Interrupt.handler(runner.stop_signal(), None)
+    if Interrupt.signum is not None:
+        return Interrupt.failure()
     if rc:
-        return rc, "a node failed to start"
+        what = "failed to start" if rc == CONFIG_EXIT else "died"
+        return rc, f"node(s) {what}: composed (exit {rc}): {runner.startup_failure()}"
     if time.monotonic() > deadline:
         return 1, f"run did not finish within {args.timeout} s"
     return 0, ""
+
+
+def refuse(msg: str) -> int:
+    print(f"error: {msg}", file=sys.stderr)
+    return 2
+
+
+def check_arguments(args) -> int:
+    """0, or 2 after one line on stderr naming the argument (or file and key)."""
+    if args.mode not in MODES:
+        return refuse(f"unknown mode {args.mode!r}; valid modes: {', '.join(MODES)}")
+    if not (math.isfinite(args.timeout) and args.timeout > 0):
+        return refuse(f"--timeout must be > 0 s, got {args.timeout:g}")
+    if not 0 <= args.domain_id <= MAX_DOMAIN_ID:
+        return refuse(f"--domain-id must be 0..{MAX_DOMAIN_ID}, got {args.domain_id}")
+    try:
+        from sea_control.params import load_stack_config
+        from sea_sim.scenario import load_scenario_param
+        args.params_file = args.params_file or config_dir() / "sea.yaml"
+        cfg = load_stack_config(args.params_file)
+        scenario = load_scenario_param(args.scenario)
+    except (ConfigError, ImportError, OSError) as err:
+        return refuse(str(err))
+    try:
+        if args.duration is not None:
+            check_duration(args.duration, cfg.sample_time_s, name="--duration")
+        else:
+            check_duration(scenario.duration_s, cfg.sample_time_s,
+                           name=f"scenario {args.scenario!r}: duration_s")
+    except ValueError as err:
+        return refuse(str(err))
+    args.scenario_duration_s = scenario.duration_s
+    return 0
+
+
+def plant_faults(summary: dict) -> list[str]:
+    faults = summary.get("faults")
+    if not faults:
+        return []
+    return [str(f) for f in faults] if isinstance(faults, (list, tuple)) else [str(faults)]
 
 
 def main(argv=None) -> int:
@@ -184,58 +371,72 @@ def main(argv=None) -> int:
     ap.add_argument("--mode", default="mpc_dob", help=f"one of {', '.join(MODES)}")
     ap.add_argument("--clock", default="lockstep", choices=("lockstep", "realtime"))
     ap.add_argument("--composed", action="store_true", help="all nodes in one process")
-    ap.add_argument("--duration", type=float, default=None, help="seconds (default: scenario)")
+    ap.add_argument("--duration", type=float, default=None,
+                    help="seconds (default: scenario); at least 10 sample periods, at most "
+                    "1 hour (less if the plant's arrays would not fit in memory)")
     ap.add_argument("--reference-from-plant", action="store_true",
                     help="the plant publishes the reference (no reference node)")
     ap.add_argument("--record", type=Path, default=None, help="write an MCAP recording here")
     ap.add_argument("--result", type=Path, default=None, help="trajectory .npz (default: temp)")
     ap.add_argument("--params-file", type=Path, default=None,
                     help="ROS parameter file (default config/sea.yaml)")
-    ap.add_argument("--domain-id", type=int, default=int(os.environ.get("ROS_DOMAIN_ID", 0)))
+    ap.add_argument("--domain-id", type=int, default=int(os.environ.get("ROS_DOMAIN_ID", 0)),
+                    help=f"ROS_DOMAIN_ID, 0..{MAX_DOMAIN_ID}")
     ap.add_argument("--timeout", type=float, default=120.0, help="give up after [s]")
+    ap.add_argument("--rt", action="store_true",
+                    help="SCHED_FIFO (plant %(p)d, controller %(c)d; --composed: the process "
+                    "%(k)d) and one core for plant and controller, the rest on the others; "
+                    "where not permitted: a warning, and the run goes on"
+                    % dict(p=RT_PRIORITY["plant"], c=RT_PRIORITY["controller"],
+                           k=COMPOSED_RT_PRIORITY))
     args = ap.parse_args(argv)
-    if args.mode not in MODES:
-        print(f"error: unknown mode {args.mode!r}; valid modes: {', '.join(MODES)}",
-              file=sys.stderr)
-        return 2
-    try:
-        args.params_file = args.params_file or config_dir() / "sea.yaml"
-        from sea_sim.scenario import load_scenario_param
-        load_scenario_param(args.scenario)
-    except (ConfigError, ImportError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
+    rc = check_arguments(args)
+    if rc:
+        return rc
+    Interrupt.signum = None
+    previous = {sig: signal.signal(sig, Interrupt.handler) for sig in STOP_SIGNALS}
     tmp = None
-    if args.result is None:
-        tmp = tempfile.mkdtemp(prefix="sea_run_")
-        args.result = Path(tmp) / "result.npz"
-    names = ["plant"] + ([] if args.reference_from_plant else ["reference"]) \
-        + ["dob", "controller"] + (["recorder"] if args.record else [])
-    window = 0.8 * (args.duration or load_scenario_param(args.scenario).duration_s)
-    args.cpu = CpuMeter(window)
-    args.warnings = []
-    t0 = time.perf_counter()
-    rc, failure = (run_composed if args.composed else run_separate)(args, names)
-    wall = time.perf_counter() - t0
-    cpu_pct = args.cpu.percent(time.monotonic())
-    summary = {"ok": False, "wall_s": round(wall, 2), "wiring":
-               "composed" if args.composed else "separate"}
-    if args.result.is_file():
-        import numpy as np
-        with np.load(args.result) as data:
-            summary.update(json.loads(str(data["summary"])))
-        summary["ok"] = rc == 0
-        summary["cpu_pct"] = cpu_pct
-    elif not failure:
-        rc, failure = 1, "the plant wrote no result"
-    if failure:
-        summary["failure"] = failure
-    if args.warnings:
-        summary["warnings"] = args.warnings
-    print(json.dumps(summary))
-    if tmp:
-        shutil.rmtree(tmp, ignore_errors=True)
-    return rc
+    try:
+        if args.result is None:
+            tmp = tempfile.mkdtemp(prefix="sea_run_")
+            args.result = Path(tmp) / "result.npz"
+        else:  # a result left by an earlier run is not this run's
+            args.result.unlink(missing_ok=True)
+        names = ["plant"] + ([] if args.reference_from_plant else ["reference"]) \
+            + ["dob", "controller"] + (["recorder"] if args.record else [])
+        args.cpu = CpuMeter(0.8 * (args.duration or args.scenario_duration_s))
+        args.warnings = []
+        t0 = time.perf_counter()
+        rc, failure = (run_composed if args.composed else run_separate)(args, names)
+        wall = time.perf_counter() - t0
+        cpu_pct = args.cpu.percent(time.monotonic())
+        summary = {"ok": False, "wall_s": round(wall, 2), "wiring":
+                   "composed" if args.composed else "separate"}
+        if args.result.is_file() and Interrupt.signum is None:
+            import numpy as np
+            with np.load(args.result) as data:
+                summary.update(json.loads(str(data["summary"])))
+            faults = plant_faults(summary)
+            if faults:
+                rc = rc or 1
+                failure = "; ".join(([failure] if failure else [])
+                                    + [f"safety fault(s): {'; '.join(faults)}"])
+            summary["ok"] = rc == 0
+            summary["cpu_pct"] = cpu_pct
+        elif not failure:
+            rc, failure = 1, "the plant wrote no result"
+        if failure:
+            summary["failure"] = failure
+        if args.warnings:
+            summary["warnings"] = args.warnings
+        print(json.dumps(summary), flush=True)
+        return rc
+    finally:
+        if tmp:
+            shutil.rmtree(tmp, ignore_errors=True)
+        for sig, handler in previous.items():
+            if handler is not None:
+                signal.signal(sig, handler)
 
 
 if __name__ == "__main__":

@@ -2,19 +2,63 @@
 
 EventsExecutor: on this 2-core VM one inter-process hop costs ~0.3 ms with it
 against ~0.4 ms with the SingleThreadedExecutor (issue #3 measurements).
+
+Stopping: SIGINT and SIGTERM only set a flag (rclpy's own signal handlers are not
+installed: they shut the context down from another thread, in the middle of
+``EventsExecutor.spin_once``, which then died with ``RuntimeError: Unable to
+convert call argument '0'``); the loop sees the flag within one spin (<= 0.1 s) and
+tears down in order. A stop signal at any moment (during ``rclpy.init``, the
+nodes' construction or the spin) ends the node with exit status 0 and no
+traceback. A stop signal sent while the process is still importing is held
+when bring-up started it (``processes.stop_signals_held``) and delivered here.
+
+Exit status: 0 finished or stopped on purpose; 2 a configuration error at
+start-up (one line on stderr: ``<node>: error: <why>``); 1 any other error at
+start-up (its traceback, then that one line last).
 """
 from __future__ import annotations
 
 import faulthandler
+import re
 import signal
 import sys
+import threading
 import time
+import traceback
 
 import rclpy
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
+from rclpy.signals import SignalHandlerOptions
 
-__all__ = ["make_executor", "run_node", "run_nodes"]
+from sea_control.processes import STOP_SIGNALS
+
+__all__ = ["make_executor", "run_node", "run_nodes", "stop_signal", "startup_failure",
+           "node_label", "CONFIG_ERROR_EXIT"]
+
+CONFIG_ERROR_EXIT = 2
+
+# errors of a node's start-up that mean "bad configuration", not a bug
+_CONFIG_ERRORS = (ValueError, KeyError, ParameterException)
+
+_stop_signal: int | None = None
+_failure_line = ""
+
+
+def stop_signal() -> int | None:
+    """The stop signal (SIGINT/SIGTERM) the last ``run_nodes`` received, else None."""
+    return _stop_signal
+
+
+def startup_failure() -> str:
+    """The one line the last ``run_nodes`` printed when a node failed to start."""
+    return _failure_line
+
+
+def _on_stop(signum, _frame) -> None:
+    global _stop_signal
+    if _stop_signal is None:
+        _stop_signal = signum
 
 
 def make_executor(kind: str = "events"):
@@ -27,28 +71,98 @@ def make_executor(kind: str = "events"):
     raise ValueError(f"unknown executor {kind!r}: events, single")
 
 
-def run_nodes(factories, args=None, executor: str = "events", until=None) -> int:
-    """Create the nodes, spin until shutdown (or until ``until(nodes)`` is true), destroy.
+def node_label(make) -> str:
+    """What a start-up error calls the node: ``make.node_name``, else the class
+    name without "Node" in snake case (ControllerNode -> controller)."""
+    name = getattr(make, "node_name", None)
+    if name:
+        return str(name)
+    cls = getattr(make, "__name__", "") or type(make).__name__
+    cls = re.sub(r"Node$", "", cls) or "node"
+    return re.sub(r"(?<!^)(?=[A-Z])", "_", cls).lower() if cls != "<lambda>" else "node"
 
-    SIGTERM is turned into a clean shutdown like SIGINT. Returns 0, or 1 when a
-    node raised during construction (a bad start-up parameter: the message says why).
+
+def _one_line(err: BaseException) -> str:
+    text = str(err) if not isinstance(err, KeyError) or not err.args else \
+        f"missing key {err.args[0]!r}"
+    return " ".join(text.split()) or type(err).__name__
+
+
+def _startup_failed(label: str, err: BaseException, config: bool) -> int:
+    global _failure_line
+    if config:
+        _failure_line = f"{label}: error: {_one_line(err)}"
+    else:
+        traceback.print_exception(err)
+        _failure_line = f"{label}: error: {type(err).__name__}: {_one_line(err)}"
+    print(_failure_line, file=sys.stderr, flush=True)
+    return CONFIG_ERROR_EXIT if config else 1
+
+
+def _quietly(fn) -> None:
+    try:
+        fn()
+    except Exception:  # noqa: BLE001 - cleaning up after a failure or a stop
+        pass
+
+
+def run_nodes(factories, args=None, executor: str = "events", until=None) -> int:
+    """Create the nodes, spin until stopped (or until ``until(nodes)`` is true), destroy.
+
+    SIGINT and SIGTERM stop it cleanly (``stop_signal()`` tells which came).
+    Returns 0; 2 when a node's construction refused its configuration (ValueError,
+    KeyError, rclpy ParameterException; one line names the node and the cause) or
+    rclpy.init refused the arguments; 1 for any other start-up error.
     """
+    global _stop_signal, _failure_line
+    _stop_signal, _failure_line = None, ""
+    factories = list(factories)
     # where a hung node is: SIGABRT (bringup's last resort) or `kill -USR1 <pid>`
     # print every thread's Python stack
     faulthandler.enable()
     faulthandler.register(signal.SIGUSR1, all_threads=True)
-    rclpy.init(args=args)
-    signal.signal(signal.SIGTERM, lambda *_: rclpy.try_shutdown())
+    main_thread = threading.current_thread() is threading.main_thread()
+    previous = {}
+    if main_thread:
+        for sig in STOP_SIGNALS:
+            previous[sig] = signal.signal(sig, _on_stop)
+        # held by bring-up while this process was starting: delivered now, to _on_stop
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, STOP_SIGNALS)
+    try:
+        return _run(factories, args, executor, until)
+    finally:
+        # give back handlers a caller installed (bringup --composed); a node
+        # process keeps _on_stop, so a late second Ctrl-C prints nothing
+        for sig, handler in previous.items():
+            if callable(handler) and handler is not signal.default_int_handler:
+                signal.signal(sig, handler)
+
+
+def _run(factories, args, executor, until) -> int:
+    labels = [node_label(f) for f in factories]
+    if _stop_signal is not None:
+        return 0
+    try:
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    except Exception as err:  # noqa: BLE001 - bad --ros-args, params file
+        if _stop_signal is not None:
+            return 0
+        return _startup_failed(",".join(labels), err, config=True)
     nodes = []
     try:
         for make in factories:
+            if _stop_signal is not None:
+                break
             nodes.append(make())
-    except (ValueError, KeyError, ParameterException) as err:
-        print(f"error: {err}", file=sys.stderr)
+    except BaseException as err:  # noqa: BLE001 - reported below, or a stop
         for n in nodes:
-            n.destroy_node()
+            _quietly(n.destroy_node)
         rclpy.try_shutdown()
-        return 1
+        if _stop_signal is not None or isinstance(err, KeyboardInterrupt):
+            return 0
+        if not isinstance(err, Exception):
+            raise
+        return _startup_failed(labels[len(nodes)], err, isinstance(err, _CONFIG_ERRORS))
     ex = make_executor(executor)
     for n in nodes:
         ex.add_node(n)
@@ -56,13 +170,13 @@ def run_nodes(factories, args=None, executor: str = "events", until=None) -> int
     # this loop is their absolute-deadline timing loop.
     timed = [n for n in nodes if hasattr(n, "next_deadline")]
     try:
-        while rclpy.ok():
+        while _stop_signal is None and rclpy.ok():
             timeout = 0.1
             if timed:
                 due = min(n.next_deadline() for n in timed)
                 timeout = min(timeout, max(0.0, due - time.monotonic()))
             # spin_once with a timeout: the EventsExecutor's blocking spin has been
-            # seen to ignore SIGTERM (issue #3).
+            # seen to ignore SIGTERM (issue #3); a stop signal is seen within it.
             ex.spin_once(timeout_sec=timeout)
             for n in timed:
                 n.on_deadline()
@@ -70,6 +184,11 @@ def run_nodes(factories, args=None, executor: str = "events", until=None) -> int
                 break
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except RuntimeError:
+        # the EventsExecutor's "Unable to convert call argument" when the context
+        # was shut down under it: a stop; anything else stays visible
+        if _stop_signal is None and rclpy.ok():
+            raise
     finally:
         _teardown(nodes, ex)
     return 0
