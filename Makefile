@@ -1,6 +1,6 @@
 # SEA force-control stack. Every target that runs code first runs `setup`
 # (idempotent, stamp-based: a no-change `make setup` takes about a second).
-.PHONY: setup demo test table3 bench bench-ros bench-can bench-recording sweep frequency tuning clean distclean
+.PHONY: setup demo test table3 bench bench-ros bench-can bench-recording chaos sweep frequency tuning clean distclean
 
 setup:
 	scripts/setup_env.sh
@@ -25,6 +25,10 @@ bench-can: setup
 
 bench-recording: setup
 	scripts/run.sh python -m sea_control.recording.bench
+
+# Fault injection, real time, separate processes (docs/safety.md): results/chaos.json
+chaos: setup
+	scripts/run.sh python -m sea_sim.chaos
 
 # Beyond the paper (issue 6): robustness sweep, frequency analysis, automatic tuning.
 sweep: setup

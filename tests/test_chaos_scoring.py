@@ -1,0 +1,249 @@
+"""The fault bench's pure scoring (sea_sim.chaos) on synthetic trajectories, and the
+SROS2 policy (config/sros2/policy.xml): who may publish ``command`` and ``state``."""
+import math
+import xml.etree.ElementTree as ET
+
+import numpy as np
+import pytest
+
+from sea_control.params import config_dir
+from sea_sim.chaos import (ERROR, FAULTS, WARN, expected_timing_level, first_level,
+                           level_changes, markdown_table, max_abs_error, score_fault,
+                           zero_torque_event, zero_torque_ms)
+
+DT = 1e-3
+N = 4000
+K_FAULT = 2000
+
+
+def trajectory(err_after=0.2, err_before=0.2, torque=None, publish=None):
+    """reference sine, spring = reference - err; every command received on time."""
+    t = np.arange(N) * DT
+    ref = 10 * np.sin(2 * np.pi * t)
+    err = np.where(np.arange(N) < K_FAULT, err_before, err_after)
+    traj = {"reference_torque": ref, "spring_torque": ref - err,
+            "motor_torque": np.ones(N) if torque is None else torque,
+            "received": np.ones(N, bool), "latency_s": np.full(N, 3e-4),
+            "fresh": np.ones(N, bool)}
+    if publish is not None:
+        traj["publish_monotonic_s"] = publish
+    return traj
+
+
+def diag(level, t, node="/plant", message="m"):
+    return (node, level, message, t)
+
+
+def test_max_abs_error_finite_nan_and_unfilled_tail():
+    assert max_abs_error([0.1, -0.5, 0.2]) == 0.5
+    assert max_abs_error([0.1, -0.5, 0.2], start=2) == pytest.approx(0.2)
+    assert max_abs_error([0.1, math.nan, 0.2]) == math.inf  # a NaN mid-run is unbounded
+    assert max_abs_error([0.1, 0.3, math.nan, math.nan]) == pytest.approx(0.3)  # stopped early
+    assert math.isnan(max_abs_error([math.nan]))
+
+
+def test_track_passes_within_margin_and_fails_beyond():
+    fault = FAULTS["dob_kill"]
+    ok = score_fault(fault, trajectory(err_after=0.2 + 0.9), 0.2, dt=DT, k_fault=K_FAULT,
+                     diags=[diag(WARN, 10.5, "/controller")], t_fault=10.0)
+    assert ok["passed"], ok["detail"]
+    assert ok["max_force_error_nm"] == pytest.approx(1.1)
+    bad = score_fault(fault, trajectory(err_after=0.2 + 1.1), 0.2, dt=DT, k_fault=K_FAULT,
+                      diags=[diag(WARN, 10.5, "/controller")], t_fault=10.0)
+    assert not bad["passed"] and "force error" in bad["detail"]
+
+
+def test_error_before_the_fault_is_not_counted():
+    fault = FAULTS["dob_kill"]
+    r = score_fault(fault, trajectory(err_before=5.0, err_after=0.2), 0.2, dt=DT,
+                    k_fault=K_FAULT, diags=[diag(WARN, 10.2)], t_fault=10.0)
+    assert r["passed"], r["detail"]
+
+
+def test_diagnostics_level_must_come_within_one_second_and_be_the_right_one():
+    fault = FAULTS["dob_kill"]  # WARN expected
+    late = score_fault(fault, trajectory(), 0.2, dt=DT, k_fault=K_FAULT,
+                       diags=[diag(WARN, 11.2)], t_fault=10.0)
+    assert not late["passed"] and "no WARN within 1 s" in late["detail"]
+    wrong = score_fault(fault, trajectory(), 0.2, dt=DT, k_fault=K_FAULT,
+                        diags=[diag(ERROR, 10.3)], t_fault=10.0)
+    assert not wrong["passed"]
+    own = score_fault(fault, trajectory(), 0.2, dt=DT, k_fault=K_FAULT,
+                      diags=[diag(WARN, 10.3, "/chaos_monitor")], t_fault=10.0)
+    assert not own["passed"]  # the bench's own node does not count
+
+
+def test_zero_torque_after_controller_kill():
+    torque = np.ones(N)
+    torque[K_FAULT + 6:] = 0.0  # held 6 periods, then zero
+    received = np.ones(N, bool)
+    received[K_FAULT:] = False
+    traj = trajectory(err_after=8.0, torque=torque)
+    traj["received"] = received
+    # last command: arrival at (K_FAULT-1) dt + 0.3 ms; zero applied by tick K_FAULT+7
+    assert zero_torque_ms(torque, received, traj["latency_s"], K_FAULT, DT) == \
+        pytest.approx((8 * DT - 3e-4) * 1e3)
+    fault = FAULTS["controller_kill"]
+    r = score_fault(fault, traj, 0.2, dt=DT, k_fault=K_FAULT, diags=[diag(ERROR, 10.4)],
+                    t_fault=10.0, zero_bound_ms=6.0, allowance_ms=2.0)
+    assert r["passed"], r["detail"]  # force error not scored once the controller is gone
+    assert r["zero_torque_ms"] == pytest.approx(7.7)
+    tight = score_fault(fault, traj, 0.2, dt=DT, k_fault=K_FAULT, diags=[diag(ERROR, 10.4)],
+                        t_fault=10.0, zero_bound_ms=6.0, allowance_ms=0.5)
+    assert not tight["passed"] and "zero torque after" in tight["detail"]
+
+
+def test_zero_that_does_not_hold_is_not_zero():
+    torque = np.ones(N)
+    torque[K_FAULT + 3] = 0.0   # one zero period, torque again after: not a safe stop
+    r = score_fault(FAULTS["controller_kill"], trajectory(torque=torque), 0.2, dt=DT,
+                    k_fault=K_FAULT, diags=[diag(ERROR, 10.1)], t_fault=10.0,
+                    zero_bound_ms=6.0)
+    assert not r["passed"] and "never went to zero" in r["detail"]
+    assert r["zero_torque_ms"] is None
+
+
+def test_tick_delay_comes_from_publish_times():
+    torque = np.ones(N)
+    torque[K_FAULT + 5:] = 0.0
+    received = np.ones(N, bool)
+    received[K_FAULT:] = False
+    publish = 100.0 + np.arange(N) * DT
+    publish[K_FAULT + 3:] += 0.004  # the plant's loop stalled 4 ms in between
+    ms, delay = zero_torque_event(torque, received, np.full(N, 3e-4), K_FAULT, DT, publish,
+                                  hold=N)
+    assert delay == pytest.approx(4.0)
+    assert ms == pytest.approx((7 * DT - 3e-4 + 0.004) * 1e3)
+
+
+def test_stall_needs_zero_then_tracking_after_settling():
+    torque = np.ones(N)
+    torque[K_FAULT + 6:K_FAULT + 1000] = 0.0
+    received = np.ones(N, bool)
+    received[K_FAULT:K_FAULT + 1000] = False
+    k_resume = K_FAULT + 1000
+    err = np.full(N, 0.2)
+    err[K_FAULT:k_resume + 300] = 9.0   # transient inside the settling time
+    traj = trajectory(torque=torque)
+    traj["received"] = received
+    traj["spring_torque"] = traj["reference_torque"] - err
+    fault = FAULTS["controller_stall_1s"]
+    r = score_fault(fault, traj, 0.2, dt=DT, k_fault=K_FAULT, k_resume=k_resume,
+                    diags=[diag(ERROR, 10.2)], t_fault=10.0, zero_bound_ms=8.0)
+    assert r["passed"], r["detail"]
+    err[k_resume + 700] = 3.0
+    traj["spring_torque"] = traj["reference_torque"] - err
+    r = score_fault(fault, traj, 0.2, dt=DT, k_fault=K_FAULT, k_resume=k_resume,
+                    diags=[diag(ERROR, 10.2)], t_fault=10.0, zero_bound_ms=8.0)
+    assert not r["passed"]
+
+
+def test_restart_needs_recovery_within_bound():
+    fault = FAULTS["plant_restart"]
+    kw = dict(dt=DT, k_fault=0, diags=[diag(WARN, 10.5, "/controller")], t_fault=10.0)
+    assert score_fault(fault, trajectory(), 0.2, recovered_s=0.05, **kw)["passed"]
+    assert not score_fault(fault, trajectory(), 0.2, recovered_s=0.3, **kw)["passed"]
+    assert not score_fault(fault, trajectory(), 0.2, recovered_s=None, **kw)["passed"]
+
+
+def test_orphans_rejected_commands_and_missing_trajectory_fail():
+    fault = FAULTS["recorder_kill"]
+    assert score_fault(fault, trajectory(), 0.2, dt=DT, k_fault=K_FAULT)["passed"]
+    assert not score_fault(fault, trajectory(), 0.2, dt=DT, k_fault=K_FAULT,
+                           orphans=1)["passed"]
+    assert not score_fault(fault, trajectory(), 0.2, dt=DT, k_fault=K_FAULT,
+                           rejected=3)["passed"]
+    r = score_fault(fault, None, 0.2, dt=DT, k_fault=K_FAULT)
+    assert not r["passed"] and math.isnan(r["max_force_error_nm"])
+    # recorder_kill needs no level, but must not cause an ERROR
+    assert not score_fault(fault, trajectory(), 0.2, dt=DT, k_fault=K_FAULT, t_fault=10.0,
+                           diags=[diag(ERROR, 10.5)])["passed"]
+
+
+def test_param_extremes_bounded_by_the_envelope():
+    fault = FAULTS["param_extremes"]
+    traj = trajectory(err_after=5.0)  # tracking may suffer: not scored
+    assert score_fault(fault, traj, 0.2, dt=DT, k_fault=K_FAULT, envelope_nm=30.0)["passed"]
+    traj["spring_torque"][K_FAULT + 10] = 31.0
+    assert not score_fault(fault, traj, 0.2, dt=DT, k_fault=K_FAULT,
+                           envelope_nm=30.0)["passed"]
+    assert not score_fault(fault, trajectory(), 0.2, dt=DT, k_fault=K_FAULT,
+                           envelope_nm=30.0, alive=False)["passed"]
+
+
+def test_expected_timing_level():
+    fresh = np.ones(5000, bool)
+    assert expected_timing_level(fresh, 0.8, 0.05) == 0
+    fresh[1000:1100] = False   # 10 % late in one window
+    assert expected_timing_level(fresh, 0.8, 0.05) == WARN
+    fresh[2000:2300] = False   # 30 % late
+    assert expected_timing_level(fresh, 0.8, 0.05) == ERROR
+    fault = FAULTS["cpu_contention"]
+    r = score_fault(fault, trajectory(), 0.2, dt=DT, k_fault=0, expected_level=WARN,
+                    diags=[diag(0, 1.0), diag(WARN, 3.0)])
+    assert r["passed"], r["detail"]
+    r = score_fault(fault, trajectory(), 0.2, dt=DT, k_fault=0, expected_level=ERROR,
+                    diags=[diag(WARN, 3.0)])
+    assert not r["passed"]
+
+
+def test_level_changes_and_first_level():
+    d = [diag(0, 1.0), diag(0, 2.0), diag(WARN, 3.0, message="late"), diag(WARN, 4.0),
+         diag(0, 1.5, "/dob")]
+    assert level_changes(d, t_fault=2.0) == [["/plant", "OK", "m", -1.0],
+                                             ["/dob", "OK", "m", -0.5],
+                                             ["/plant", "WARN", "late", 1.0]]
+    assert first_level(d, {WARN}, 2.5) == ("/plant", WARN, 3.0)
+    assert first_level(d, {WARN}, 1.0) is None   # 3.0 is more than 1 s after 1.0
+    assert first_level(d, {WARN}, 1.0, None) == ("/plant", WARN, 3.0)
+
+
+def test_markdown_table_shape():
+    doc = {"faults": {"dob_kill/mpc_dob": {
+        "passed": True, "max_force_error_nm": 0.5, "baseline_max_force_error_nm": 0.4,
+        "zero_torque_ms": None, "recovered_s": None,
+        "diagnostics_levels": [["/controller", "WARN", "DOB | stale", 0.4]], "orphans": 0,
+        "detail": "ok"}}, "machine_on_time_ratio": 0.99}
+    text = markdown_table(doc)
+    lines = text.splitlines()
+    assert lines[0].startswith("| fault | mode | result |")
+    assert "| dob_kill | mpc_dob | PASS | 0.50 | 0.40 | - | - | controller:WARN | 0 | ok |" \
+        in text
+    assert "1 of 1 passed" in text
+
+
+# -- SROS2 policy ------------------------------------------------------------------------
+def policy_publishers(topic: str) -> set[str]:
+    """Enclave paths whose profile may publish ``topic`` (ALLOW and not DENY)."""
+    root = ET.parse(config_dir() / "sros2" / "policy.xml").getroot()
+    assert root.tag == "policy" and root.get("version") == "0.2.0"
+    out = set()
+    for enclave in root.iter("enclave"):
+        for profile in enclave.iter("profile"):
+            allowed = denied = False
+            for topics in profile.findall("topics"):
+                names = {t.text.strip() for t in topics.findall("topic")}
+                if topic in names or "*" in names:
+                    if topics.get("publish") == "ALLOW":
+                        allowed = True
+                    if topics.get("publish") == "DENY":
+                        denied = True
+            if allowed and not denied:
+                out.add(enclave.get("path"))
+    return out
+
+
+def test_sros2_only_the_controller_publishes_command():
+    assert policy_publishers("command") == {"/sea/controller"}
+
+
+def test_sros2_only_plant_or_can_driver_publish_state():
+    assert policy_publishers("state") == {"/sea/plant", "/sea/can_driver"}
+
+
+def test_sros2_every_node_has_an_enclave_and_may_publish_diagnostics():
+    root = ET.parse(config_dir() / "sros2" / "policy.xml").getroot()
+    paths = {e.get("path") for e in root.iter("enclave")}
+    assert {"/sea/plant", "/sea/can_driver", "/sea/reference", "/sea/dob", "/sea/controller",
+            "/sea/recorder"} <= paths
+    assert policy_publishers("/diagnostics") >= paths - {"/sea/recorder"}
