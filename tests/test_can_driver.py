@@ -135,30 +135,53 @@ def test_lockstep_over_the_bus_scores_within_5_percent(cfg, scenario, params, mo
 
 # -- watchdog, commands --------------------------------------------------------------------
 
-def test_watchdog_zeroes_and_disables_then_a_fresh_command_reenables(rig, params):
+def test_watchdog_zeroes_and_disables_then_a_fresh_command_reenables(rig, cfg):
     r = rig()
     r.step(torque=0.05, n=5)
     assert r.driver.enabled and r.module.plant.applied_torque == pytest.approx(0.05)
     r.sent_commands()
-    timeout_periods = int(round(params.command_timeout_s / DT))
-    r.step(n=timeout_periods)          # within the timeout: the last torque is held
+    # safety.command_timeout_s, the plant node's rule (sea_control.safety): zero
+    # torque from at most the timeout plus one period after the last command
+    timeout_periods = int(round(cfg.safety.command_timeout_s / DT))
+    r.step(n=timeout_periods - 1)      # within the timeout: the last torque is held
     held = r.sent_commands()
-    assert [f.enable for f in held] == [True] * timeout_periods
+    assert [f.enable for f in held] == [True] * (timeout_periods - 1)
     assert all(f.motor_torque_nm == pytest.approx(0.05) for f in held)
-    assert r.driver.stats.held_commands == timeout_periods
+    assert r.driver.stats.held_commands == timeout_periods - 1
     assert not r.last.status & StateStatus.STALE_COMMAND
-    got = r.step(n=3)                  # beyond it: zero torque, disabled, flagged
+    got = r.step(n=3)                  # from the timeout on: zero torque, disabled, flagged
     frames = r.sent_commands()
     assert [(f.enable, f.motor_torque_nm) for f in frames] == [(False, 0.0)] * 3
     assert r.module.plant.applied_torque == 0.0
     assert all(rec.status & StateStatus.STALE_COMMAND for rec in got)
     assert all(rec.valid for rec in got)  # the measurement itself is fine
     assert r.driver.stats.watchdog_trips == 1 and not r.driver.enabled
-    assert r.driver.diagnostics().level == 1
+    d = r.driver.diagnostics()
+    assert d.level == 2 and "watchdog" in d.message
     r.step(torque=0.02)
     frame = r.sent_commands()[-1]
     assert frame.enable and frame.motor_torque_nm == pytest.approx(0.02)
     assert r.driver.enabled and not r.last.status & StateStatus.STALE_COMMAND
+
+
+def test_watchdog_counts_samples_too(rig, cfg):
+    """Plant time: when samples come back to back (a module catching up), the
+    watchdog trips on the samples answered without a command even though little
+    wall time passed."""
+    r = rig()
+    r.step(torque=0.05, n=3)
+    r.sent_commands()
+    periods = int(round(cfg.safety.command_timeout_s / DT))
+    t = r.clock.t
+    for _ in range(periods + 1):   # samples advance, the clock does not
+        r.driver.tick()
+        r.module.process_pending()
+        r.last = r.driver.poll(0.0)[-1]
+    assert r.clock.t == t
+    frames = r.sent_commands()
+    assert frames[-1].enable is False and frames[-1].motor_torque_nm == 0.0
+    assert [f.enable for f in frames[:periods - 1]] == [True] * (periods - 1)
+    assert r.driver.stats.watchdog_trips == 1
 
 
 def test_non_finite_commands_are_refused_and_never_sent(rig):
@@ -212,7 +235,8 @@ def test_poll_waits_for_the_answer_to_the_newest_command(cfg, params):
     late, newest = answer(0, 0), answer(1, 1)   # to command frames 0 and 1
     bus = ScriptedBus([("now", m) for m in late] + [("later", m) for m in newest])
     driver = CanDriver(bus, codec, params, cfg.plant.spring_stiffness, cfg.plant.gear_ratio,
-                       clock=SimClock())
+                       clock=SimClock(), safety=cfg.safety, period_s=cfg.sample_time_s)
+    assert driver.command(0, 0.0)   # armed (else every record is state 0)
     driver.tick()
     driver.tick()          # frame 1 goes out before frame 0 was answered
     got = driver.poll(0.01)
@@ -224,13 +248,18 @@ def test_poll_waits_for_the_answer_to_the_newest_command(cfg, params):
 
 # -- limits and latched faults --------------------------------------------------------------
 
-def test_deflection_limit_latches_a_fault_until_reset(rig):
+def test_spring_torque_envelope_latches_a_fault_until_reset(rig, cfg):
     r = rig()
+    # the tighter of the stack's limit and K times the module's deflection limit
+    assert r.driver.envelope.limit_nm == min(
+        cfg.safety.spring_torque_limit_nm,
+        cfg.plant.spring_stiffness * r.driver.params.deflection_limit_rad)
     for _ in range(1000):              # 1 N m of motor torque winds the spring up
         r.step(torque=1.0)
         if r.driver.fault:
             break
-    assert r.driver.fault and "deflection" in r.driver.fault
+    assert r.driver.fault and "spring torque" in r.driver.fault
+    assert abs(r.last.spring_torque) > r.driver.envelope.limit_nm
     assert r.last.status & StateStatus.FAULT and not r.last.valid
     r.sent_commands()
     r.step(torque=1.0, n=3)            # the controller keeps asking: refused
@@ -238,7 +267,7 @@ def test_deflection_limit_latches_a_fault_until_reset(rig):
     assert r.module.plant.applied_torque == 0.0
     for _ in range(2000):              # zero torque: the spring unwinds
         r.step(torque=0.0)
-        if abs(r.last.deflection) < 0.5 * r.driver.params.deflection_limit_rad:
+        if abs(r.last.spring_torque) < 0.5 * r.driver.envelope.limit_nm:
             break
     ok, why = r.driver.reset()
     assert ok and "cleared" in why and r.driver.fault is None
@@ -507,7 +536,30 @@ def test_two_modules_share_a_bus(cfg, params):
 
 def test_shipped_can_yaml_is_valid(params):
     assert (params.interface, params.channel, params.bitrate) == ("socketcan", "can0", 1_000_000)
-    assert params.command_timeout_s == 0.005
+    assert (params.max_delay_s, params.max_loss_share) == (0.005, 0.01)
+    assert not hasattr(params, "command_timeout_s")   # one source: safety.command_timeout_s
+
+
+def test_the_watchdog_timeout_lives_in_the_safety_section_only(tmp_path):
+    text = (ROOT / "config" / "can.yaml").read_text()
+    path = tmp_path / "can.yaml"
+    path.write_text(text.replace("      node_id: 1 ", "      command_timeout_s: 0.005\n"
+                                                    "      node_id: 1 "))
+    with pytest.raises(ConfigError, match=r"'can.command_timeout_s' was replaced by "
+                                          r"'safety.command_timeout_s'"):
+        load_can_config(path)
+
+
+def test_a_tighter_deflection_limit_sets_the_envelope(cfg, params):
+    p = dataclasses.replace(params, deflection_limit_rad=0.002)   # 10 N m at K = 5000
+    driver, module, _ = virtual_pair(cfg, params=p)
+    try:
+        assert driver.envelope.limit_nm == pytest.approx(cfg.plant.spring_stiffness * 0.002)
+        driver.update_params(p, dataclasses.replace(cfg.safety, spring_torque_limit_nm=5.0))
+        assert driver.envelope.limit_nm == 5.0
+    finally:
+        driver.close()
+        module.bus.shutdown()
 
 
 def test_bad_parameters_are_refused_with_a_reason(tmp_path, cfg, params):
@@ -522,8 +574,13 @@ def test_bad_parameters_are_refused_with_a_reason(tmp_path, cfg, params):
     try:
         with pytest.raises(ValueError, match="DBC deflection range"):
             driver.update_params(dataclasses.replace(params, deflection_limit_rad=0.1))
-        driver.update_params(dataclasses.replace(params, command_timeout_s=0.05))
-        assert driver.params.command_timeout_s == 0.05
+        with pytest.raises(ValueError, match="safety.command_timeout_s"):
+            driver.update_params(params, dataclasses.replace(cfg.safety,
+                                                             command_timeout_s=0.0005))
+        with pytest.raises(ValueError, match="response_timeout_s"):
+            driver.update_params(dataclasses.replace(params, response_timeout_s=0.002))
+        driver.update_params(params, dataclasses.replace(cfg.safety, command_timeout_s=0.05))
+        assert driver.watchdog.timeout_s == 0.05
     finally:
         driver.close()
         module.bus.shutdown()

@@ -77,7 +77,9 @@ class CanPort:
 
     def apply(self, k: int, motor_torque: float) -> None:
         self.clock.t = k * self.dt
-        self.driver.command(self._record.seq, motor_torque)
+        # the port owns the driver: it answers the driver's own run, as one writer
+        self.driver.command(self._record.seq, motor_torque, run_id=self._record.run_id,
+                            controller_id="can_lockstep")
         self.driver.tick()
         self.module.process_pending()
         self._record = self._next_record()
@@ -100,7 +102,8 @@ def virtual_pair(cfg: StackConfig, scenario: Scenario | None = None,
     host_bus = can.Bus(interface="virtual", channel=channel, ignore_config=True)
     module_bus = can.Bus(interface="virtual", channel=channel, ignore_config=True)
     driver = CanDriver(host_bus, codec, params, cfg.plant.spring_stiffness,
-                       cfg.plant.gear_ratio, clock=clock)
+                       cfg.plant.gear_ratio, clock=clock, safety=cfg.safety,
+                       period_s=cfg.sample_time_s)
     if scenario is not None:
         plant = build_plant(cfg, scenario)
         module_kwargs.setdefault("spring_disturbance", scenario.spring_disturbance)

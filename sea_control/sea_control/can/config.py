@@ -1,5 +1,10 @@
 """Parameters of the CAN driver (``config/can.yaml``, section ``can``).
 
+The command watchdog's timeout and the spring-torque limit are not here: they
+are the stack's ``safety.command_timeout_s`` and ``safety.spring_torque_limit_nm``
+(config/sea.yaml), one value for the plant simulator and the driver. A can.yaml
+that still sets ``can.command_timeout_s`` is refused with a message saying so.
+
 The schema uses the same field metadata as ``sea_control.params`` (unit,
 description, range, read_only), so the YAML loader and the ROS node validate
 with one set of rules. ``read_only`` marks what only takes effect on restart
@@ -17,6 +22,9 @@ __all__ = ["CanParams", "INTERFACES", "load_can_config", "check_consistency", "d
 
 INTERFACES = ("socketcan", "virtual", "udp_multicast")
 
+# keys that moved to the stack's safety section (one source of truth)
+_MOVED = {"command_timeout_s": "safety.command_timeout_s"}
+
 
 @dataclass(frozen=True)
 class CanParams:
@@ -32,14 +40,14 @@ class CanParams:
                         read_only=True)
     dbc_file: str = spec("", "CAN database; empty: sea_module.dbc in the config directory",
                          read_only=True)
-    command_timeout_s: float = spec("s", "watchdog: no controller command for this long -> "
-                                         "zero torque and disable", gt=0.0, le=1.0)
     response_timeout_s: float = spec("s", "how long one period waits for the module's answer "
                                           "(below the sample time)", gt=0.0, le=0.1)
     status_timeout_s: float = spec("s", "no status frame for this long -> module lost "
                                         "(diagnostics ERROR)", gt=0.0, le=10.0)
-    deflection_limit_rad: float = spec("rad", "|deflection| above this -> latched fault, zero "
-                                              "torque (inside the DBC range)", gt=0.0)
+    deflection_limit_rad: float = spec("rad", "the module's deflection limit (inside the DBC "
+                                              "range): the driver's spring-torque envelope is "
+                                              "the tighter of K times this and "
+                                              "safety.spring_torque_limit_nm", gt=0.0)
     torque_limit_nm: float = spec("N m", "commands clipped to +-this; |applied torque| above "
                                          "it -> latched fault", gt=0.0, le=80.0)
     max_counter_jump: int = spec("", "largest alive-counter step read as lost frames; larger "
@@ -49,6 +57,11 @@ class CanParams:
     backoff_max_s: float = spec("s", "longest pause after repeated bus errors", gt=0.0, le=10.0)
     reopen_after_errors: int = spec("", "consecutive bus errors before the bus is reopened; "
                                         "0: never", ge=0, le=100_000)
+    max_delay_s: float = spec("s", "module answer delay (p99 over the diagnostics window, "
+                                   "command frame -> its status) above this -> WARN", gt=0.0,
+                              le=1.0)
+    max_loss_share: float = spec("", "share of samples lost (alive-counter gaps) in the "
+                                     "diagnostics window above this -> WARN", ge=0.0, le=1.0)
 
 
 def check_consistency(p: CanParams) -> None:
@@ -67,7 +80,13 @@ def load_can_config(path: Path | str | None = None) -> CanParams:
     unknown = sorted(set(params) - {"can"})
     if unknown:
         raise ConfigError(f"{path}: unknown key(s) {', '.join(unknown)}")
-    p = from_mapping(CanParams, params["can"], str(path), "can.")
+    section = params["can"]
+    if isinstance(section, dict):
+        for key, where in _MOVED.items():
+            if key in section:
+                raise ConfigError(f"{path}: 'can.{key}' was replaced by '{where}' "
+                                  "(config/sea.yaml, shared with the plant): remove it here")
+    p = from_mapping(CanParams, section, str(path), "can.")
     try:
         check_consistency(p)
     except ValueError as err:

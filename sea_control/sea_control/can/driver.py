@@ -4,26 +4,56 @@ Once per control period the owner calls ``tick()``, which sends one command
 frame, then ``poll()``, which turns the module's answer into a ``StateRecord``
 (the content of a sea_msgs/ActuatorState). ``command()`` hands in the
 controller's newest torque from any thread. The safety rules are the plant
-simulator node's, so the rest of the stack cannot tell the two apart:
+simulator node's, taken from ``sea_control.safety`` (one implementation for
+both, values from the ``safety`` section of config/sea.yaml), so the rest of
+the stack cannot tell the two apart:
 
-* Watchdog: no controller command for ``command_timeout_s`` -> zero torque,
-  ``Enable = 0``, samples flagged STALE_COMMAND; a fresh command re-enables.
+* Runs (``RunEpoch`` on the consumers' side): the driver draws a new
+  ``run_id`` (``new_run_id``) when it is created and at every ``start_run()``
+  (the node's lifecycle activate); every record carries it, and a command of
+  another run id is dropped and counted (``other_run_commands``). Run id 0 is
+  refused too: it cannot tell which run it answers, and a controller still
+  answering a previous run is exactly what the id is for. In-process callers
+  (lockstep, benches) own the driver and pass ``run_id=None``.
+* Arming (``ArmingGate`` / ``SingleWriter``): no torque until a valid command
+  answered sample 0 of the run. Until then every record is published as seq
+  0 (state 0 resent with the newest measurement, as the plant node resends
+  state 0), zero torque, disabled, STALE_COMMAND. The controller whose command
+  armed the gate is followed; commands of any other ``controller_id`` are
+  dropped and counted (``other_writer_commands``, diagnostics ERROR).
+* Watchdog (``CommandWatchdog``, ``safety.command_timeout_s``): no valid
+  command for the timeout, in wall time or in samples -> zero torque,
+  ``Enable = 0``, samples flagged STALE_COMMAND, from at most the timeout plus
+  one period after the last valid command; a fresh command re-enables.
   Non-finite commands are refused and counted, never sent.
 * Alive counters: a repeated or out-of-order status counter -> the sample is
   published with ``valid = False`` (the controller holds zero torque); lost
   frames advance ``seq`` by the gap so late data is visible as late.
-* Limits: |deflection| beyond ``deflection_limit_rad`` (or at the DBC range),
-  |applied torque| beyond ``torque_limit_nm``, or a fault reported by the
-  module -> latched fault: zero torque, disabled, samples ``valid = False``
-  with STATUS_FAULT, until ``reset()`` (refused while the cause persists).
+* Limits: |spring torque| K theta_d outside the envelope (``TorqueEnvelope``:
+  the tighter of ``safety.spring_torque_limit_nm`` and K
+  ``can.deflection_limit_rad``, the module's mechanical limit), a deflection at
+  the DBC range, |applied torque| beyond ``torque_limit_nm``, or a fault
+  reported by the module -> latched fault: zero torque, disabled, samples
+  ``valid = False`` with STATUS_FAULT, until ``reset()`` (refused while the
+  cause persists).
 * Bus faults: error frames (bus-off, error-passive...), failed sends (ENOBUFS,
   ENETDOWN, can.CanOperationError) and failed receives are counted and
   reported; transmission pauses with exponential back-off and, after
   ``reopen_after_errors`` consecutive errors, the bus is reopened. Nothing
   raised by the bus leaves ``tick()`` or ``poll()``.
 
-Threading: ``tick``/``poll``/``handle`` belong to one I/O thread; ``command``,
-``reset``, ``update_params`` and ``diagnostics`` may come from another.
+``diagnostics()`` levels (over the window since its previous call): ERROR for a
+latched fault, a watchdog trip, another command writer (or more than one
+publisher, as the node counts them), bus-off / bus down, module lost; WARN when
+degraded: late or held commands above ``safety.degraded_late_share`` of the
+armed periods, rejected commands, answers later than the period's wait above
+that share, an answer delay (p99) above ``can.max_delay_s``, sample loss above
+``can.max_loss_share``, counter / frame / bus errors, not armed or stopped; OK
+only when all of it is clean.
+
+Threading: ``tick``/``poll``/``handle``/``start_run``/``stop_run`` belong to one
+I/O thread; ``command``, ``reset``, ``update_params`` and ``diagnostics`` may
+come from another.
 """
 from __future__ import annotations
 
@@ -44,8 +74,10 @@ from sea_control.can.codec import (AliveCounterCheck, CommandFrame, CounterVerdi
                                    FrameKind, HeartbeatFrame, KinematicsFrame, Rejected,
                                    RejectReason, SeaCodec, StatusFrame, COUNTER_MODULUS)
 from sea_control.can.config import CanParams, check_consistency
+from sea_control.params import SafetyParams
+from sea_control.safety import ArmingGate, CommandWatchdog, Level, TorqueEnvelope, new_run_id
 
-__all__ = ["CanDriver", "StateRecord", "StateStatus", "BusState", "DriverStats",
+__all__ = ["CanDriver", "check_driver_params", "StateRecord", "StateStatus", "BusState", "DriverStats",
            "Diagnostics", "ERROR_CLASSES", "CAN_ERR_BUSOFF", "CAN_ERR_RESTARTED",
            "CAN_ERR_CRTL"]
 
@@ -103,6 +135,7 @@ class StateRecord:
     link_velocity: float          # [rad/s]
     applied_motor_torque: float   # applied over the period that ended at this sample [N m]
     answered_command_seq: int     # seq of the controller command that produced it
+    run_id: int                   # the driver's run this sample belongs to
     valid: bool
     status: int                   # StateStatus bits
     latency_s: float              # status frame on the bus -> this record [s]
@@ -119,6 +152,17 @@ class DriverStats:
     nonfinite_commands: int = 0
     clamped_commands: int = 0
     held_commands: int = 0         # period without a new command: previous torque resent
+    late_commands: int = 0         # the newest command answers an older sample than the newest
+    armed_periods: int = 0         # frames sent while armed (the late share's denominator)
+    other_run_commands: int = 0    # run_id not the current run (0 included): dropped
+    other_writer_commands: int = 0  # controller_id not the one that armed: dropped
+    unarmed_commands: int = 0      # before arming, not answering sample 0 validly: dropped
+    stopped_commands: int = 0      # while no run is open (node inactive): dropped
+    superseded_commands: int = 0   # older seq than the command already held: dropped
+    invalid_commands: int = 0      # stale-state / invalid-input answers (do not feed the watchdog)
+    late_answers: int = 0          # periods whose answer had not come when poll() returned
+    runs: int = 0                  # runs started (creation + start_run)
+    arms: int = 0                  # runs armed
     watchdog_trips: int = 0        # enabled -> no command within the timeout
     watchdog_frames: int = 0       # zero-torque frames sent by the watchdog
     counter_errors: int = 0        # repeated / out-of-order status counters
@@ -161,6 +205,26 @@ class Diagnostics:
     values: dict
 
 
+def check_driver_params(p: CanParams, safety: SafetyParams, period_s: float,
+                        codec: SeaCodec) -> None:
+    """Every rule across the driver's parameters (the ``can`` fields, the ``safety``
+    values it applies, the period, the DBC); ValueError naming the fields."""
+    check_consistency(p)
+    defl_max = codec.value_range(FrameKind.STATUS, "deflection_rad")[1]
+    if p.deflection_limit_rad >= defl_max:
+        raise ValueError(f"'can.deflection_limit_rad' = {p.deflection_limit_rad} rad must "
+                         f"lie inside the DBC deflection range +-{defl_max} rad")
+    if p.response_timeout_s >= period_s:
+        raise ValueError(f"'can.response_timeout_s' = {p.response_timeout_s} s must be below "
+                         f"the sample time {period_s} s")
+    if safety.command_timeout_s < period_s:
+        raise ValueError(f"'safety.command_timeout_s' = {safety.command_timeout_s} s must be "
+                         f"at least one period ({period_s} s): it would trip every sample")
+    if p.max_delay_s < period_s:
+        raise ValueError(f"'can.max_delay_s' = {p.max_delay_s} s must be at least one period "
+                         f"({period_s} s): every answer takes part of one")
+
+
 @dataclass(frozen=True)
 class _Sent:
     """What a command frame carried, looked up again by the counter its answer echoes."""
@@ -168,6 +232,7 @@ class _Sent:
     torque: float
     timed_out: bool     # watchdog zero frame
     reset_epoch: int    # number of resets before this frame
+    sent_at: float      # clock() when it went out [s], for the answer delay
 
 
 class CanDriver:
@@ -187,25 +252,37 @@ class CanDriver:
         passes simulated time).
     bus_factory : callable, optional
         Opens a new bus; used to reopen after repeated errors.
+    safety : SafetyParams, optional
+        The shared safety rules' values (the ``safety`` section of sea.yaml);
+        default: those of the shipped config/sea.yaml.
+    period_s : float, optional
+        The control period (sample_time_s); default: the shipped sea.yaml's.
     """
 
     def __init__(self, bus: can.BusABC, codec: SeaCodec, params: CanParams,
                  spring_stiffness: float, gear_ratio: float,
                  clock: Callable[[], float] = time.monotonic,
-                 bus_factory: Callable[[], can.BusABC] | None = None):
+                 bus_factory: Callable[[], can.BusABC] | None = None, *,
+                 safety: SafetyParams | None = None, period_s: float | None = None):
+        if safety is None or period_s is None:
+            # one source of the values even for callers that do not pass them
+            from sea_control.params import load_stack_config
+            shipped = load_stack_config()
+            safety = safety if safety is not None else shipped.safety
+            period_s = period_s if period_s is not None else shipped.sample_time_s
         self.bus, self.codec, self._clock, self._bus_factory = bus, codec, clock, bus_factory
         self._install_filters()
         self.spring_stiffness, self.gear_ratio = float(spring_stiffness), float(gear_ratio)
-        self._defl_max = codec.value_range(FrameKind.STATUS, "deflection_rad")[1]
+        self.period_s = float(period_s)
         self._torque_lsb = codec.resolution(FrameKind.STATUS, "applied_torque_nm")
-        self._check_params(params)
-        self.params = params
+        self._check_params(params, safety)
+        self.params, self.safety = params, safety
         self.stats = DriverStats()
         self._lock = threading.Lock()
         now = clock()
-        # controller command (guarded by _lock)
-        self._cmd_seq, self._cmd_torque, self._cmd_time, self._cmd_new = 0, 0.0, None, False
-        self.enabled = False
+        self.watchdog = CommandWatchdog(safety.command_timeout_s, self.period_s)
+        self.envelope = TorqueEnvelope(self.envelope_limit_nm(params, safety))
+        self.gate = ArmingGate()
         self.fault: str | None = None
         self._reset_epoch, self._reset_frames = 0, 0
         # transmit side (I/O thread)
@@ -213,6 +290,7 @@ class CanDriver:
         self._sent: list[_Sent | None] = [None] * COUNTER_MODULUS
         self._awaiting: int | None = None    # counter of the newest frame not yet answered
         self._sent_any = False
+        self._answer_due = False             # a frame went out since the last poll()
         self._backoff = params.backoff_initial_s
         self._tx_resume_at = self._rx_resume_at = -math.inf
         self._errors_in_row = {"tx": 0, "rx": 0}
@@ -220,17 +298,15 @@ class CanDriver:
         self.last_error = ""
         # receive side (I/O thread)
         self._counter = AliveCounterCheck(params.max_counter_jump)
-        self._seq: int | None = None
-        self._good_seq = 0
-        self._bad_since_good = 0
         self._kin: KinematicsFrame | None = None
         self._last_status: StatusFrame | None = None
-        self._last_status_time = now
         self.module_lost = False
         self.heartbeat: HeartbeatFrame | None = None
         self.module_fault: FaultFrame | None = None
         self.last_record: StateRecord | None = None
         self._latencies = collections.deque(maxlen=2000)
+        self._delays = collections.deque(maxlen=10_000)   # answer delays since diagnostics()
+        self._begin_run(now)
         self._diag_prev = self.stats.counters()
 
     def _install_filters(self) -> None:
@@ -243,56 +319,148 @@ class CanDriver:
         if isinstance(self.bus, SocketcanBus):
             self.bus.set_filters(self.codec.receive_filters())
 
-    # -- parameters -------------------------------------------------------------------
-    def _check_params(self, p: CanParams) -> None:
-        check_consistency(p)
-        if p.deflection_limit_rad >= self._defl_max:
-            raise ValueError(f"'can.deflection_limit_rad' = {p.deflection_limit_rad} rad must "
-                             f"lie inside the DBC deflection range +-{self._defl_max} rad")
+    # -- runs ---------------------------------------------------------------------------
+    def _begin_run(self, now: float) -> None:
+        """A new run: new id, disarmed, sample numbering from 0 (caller holds the
+        lock or owns the driver alone)."""
+        self.run_id = new_run_id()
+        self.running = True
+        self.gate.disarm()
+        self.enabled = False
+        self._cmd_seq, self._cmd_torque, self._cmd_new = 0, 0.0, False
+        self.watchdog = CommandWatchdog(self.safety.command_timeout_s, self.period_s)
+        # sample numbering: _raw counts samples of this run from its first record;
+        # seq = _raw - _base once armed (the record state 0 was last sent as), else 0
+        self._raw: int | None = None
+        self._good_raw = 0
+        self._bad_since_good = 0
+        self._base: int | None = None
+        self._counter.reset()
+        self._last_status_time = now   # module-lost counts from the start of the run
+        self.stats.runs += 1
 
-    def update_params(self, params: CanParams) -> None:
-        """Take new run-time parameters (timeouts, limits, back-off); ValueError if
-        they are inconsistent. Bus, node id and DBC need a new driver."""
-        self._check_params(params)
+    def start_run(self) -> int:
+        """Open a new run (the node's activate): a new run id, disarmed until a valid
+        command answers its sample 0. Returns the run id."""
         with self._lock:
-            self.params = params
+            self._begin_run(self._clock())
+            run_id = self.run_id
+        _log.info("run %08x started: zero torque until a valid command answers state 0",
+                  run_id)
+        return run_id
+
+    def stop_run(self, zero_frames: int = _RESET_FRAMES) -> int:
+        """Close the run (the node's deactivate, or an error): disarm and send
+        ``zero_frames`` zero-torque frames with Enable = 0 at once, so the module
+        stops now rather than at its own timeout. Returns the frames sent."""
+        with self._lock:
+            self.running = False
+            self.gate.disarm()
+            self.enabled = False
+        sent = sum(self.tick() for _ in range(zero_frames))
+        _log.info("run %08x stopped: %d zero-torque frames sent, disabled", self.run_id, sent)
+        return sent
+
+    @property
+    def armed(self) -> bool:
+        return self.gate.armed
+
+    # -- parameters -------------------------------------------------------------------
+    def envelope_limit_nm(self, params: CanParams, safety: SafetyParams) -> float:
+        """The spring-torque envelope: the tighter of the stack's limit and the one
+        the module's deflection limit gives (K can.deflection_limit_rad)."""
+        return min(safety.spring_torque_limit_nm,
+                   self.spring_stiffness * params.deflection_limit_rad)
+
+    def _check_params(self, p: CanParams, safety: SafetyParams) -> None:
+        check_driver_params(p, safety, self.period_s, self.codec)
+
+    def update_params(self, params: CanParams, safety: SafetyParams | None = None) -> None:
+        """Take new run-time parameters (timeouts, limits, back-off, safety values);
+        ValueError if they are inconsistent. Bus, node id and DBC need a new driver.
+        A latched fault stays latched under a new envelope (reset clears it)."""
+        safety = safety if safety is not None else self.safety
+        self._check_params(params, safety)
+        with self._lock:
+            self.params, self.safety = params, safety
             self._counter.max_jump = params.max_counter_jump
+            self.watchdog.timeout_s = safety.command_timeout_s
+            self.envelope.limit_nm = self.envelope_limit_nm(params, safety)
 
     # -- controller side ----------------------------------------------------------------
-    def command(self, seq: int, motor_torque: float) -> bool:
+    def command(self, seq: int, motor_torque: float, run_id: int | None = None,
+                controller_id: str = "", valid: bool = True) -> bool:
         """The controller's newest command (seq of the state it answers, torque [N m]).
 
-        Returns False for a non-finite torque: refused and counted, and it does
-        not feed the watchdog. A torque beyond ``torque_limit_nm`` is clipped.
+        ``run_id``: the run it answers (None: an in-process caller that owns the
+        driver); ``controller_id``: the writer; ``valid``: False for the
+        controller's stale-state / invalid-input answers (zero torque), which
+        neither arm nor feed the watchdog. Returns False when the command is
+        dropped (non-finite, another run, another writer, before arming and not
+        answering state 0, superseded, no run open); every drop is counted. A
+        torque beyond ``torque_limit_nm`` is clipped.
         """
         try:
             torque = float(motor_torque)
         except (TypeError, ValueError):
             torque = math.nan
-        if not math.isfinite(torque):
-            self.stats.nonfinite_commands += 1
-            return False
-        lim = self.params.torque_limit_nm
-        if not -lim <= torque <= lim:
-            self.stats.clamped_commands += 1
-            torque = min(max(torque, -lim), lim)
         with self._lock:
-            self._cmd_seq, self._cmd_torque = int(seq), torque
-            self._cmd_time, self._cmd_new = self._clock(), True
-        self.stats.commands += 1
+            st = self.stats
+            if not math.isfinite(torque):
+                st.nonfinite_commands += 1
+                return False
+            if run_id is not None and run_id != self.run_id:
+                st.other_run_commands += 1
+                return False
+            if not self.running:
+                st.stopped_commands += 1
+                return False
+            writer = str(controller_id)
+            if not self.gate.writer.accept(writer):
+                st.other_writer_commands += 1
+                return False
+            seq = int(seq)
+            if not self.gate.armed:
+                if not self.gate.offer(seq, bool(valid), writer):
+                    st.unarmed_commands += 1
+                    return False
+                # state 0 of the run is the record last sent as seq 0
+                self._base = self._raw if self._raw is not None else 0
+                st.arms += 1
+                _log.info("run %08x armed by %r", self.run_id, writer)
+            elif seq < self._cmd_seq:
+                st.superseded_commands += 1   # reordered, or a resent answer to state 0
+                return False
+            lim = self.params.torque_limit_nm
+            if not -lim <= torque <= lim:
+                st.clamped_commands += 1
+                torque = min(max(torque, -lim), lim)
+            now = self._clock()
+            self._cmd_seq, self._cmd_torque, self._cmd_new = seq, torque, True
+            if valid:
+                self.watchdog.feed(now, seq)
+            else:
+                st.invalid_commands += 1
+            st.commands += 1
         return True
 
     def reset(self) -> tuple[bool, str]:
         """Clear a latched fault (the ~/reset_fault service). Refused while the
-        last sample still breaks a limit; the module's own faults are cleared by
+        last sample is still outside a limit; the module's own faults are cleared by
         FaultReset on the next command frames."""
         with self._lock:
             if self.fault is None:
                 return True, "no fault latched"
-            cause = self._limit_violation(self._last_status) if self._last_status else None
+            last = self._last_status
+            cause = self._limit_violation(last) if last is not None else None
+            if cause is None and self.envelope.fault is not None and last is not None \
+                    and not self.envelope.reset(self.spring_stiffness * last.deflection_rad):
+                cause = (f"spring torque {self.spring_stiffness * last.deflection_rad:+.2f} "
+                         f"N m outside the envelope +-{self.envelope.limit_nm:g} N m")
             if cause:
                 self.stats.resets_refused += 1
                 return False, f"not reset: {cause}"
+            self.envelope.fault = None
             reason, self.fault = self.fault, None
             self._reset_epoch += 1
             self._reset_frames = _RESET_FRAMES
@@ -304,7 +472,8 @@ class CanDriver:
     def tick(self) -> bool:
         """Send this period's command frame; True if it went out."""
         now = self._clock()
-        self._check_module(now)
+        if self.running:
+            self._check_module(now)
         with self._lock:
             torque, enable, seq, timed_out = self._choose(now)
             fault_reset = self._reset_frames > 0
@@ -316,29 +485,44 @@ class CanDriver:
         msg = self.codec.encode(CommandFrame(torque, enable, fault_reset, counter))
         if not self._send(msg, now):
             return False
-        self._sent[counter] = _Sent(seq, torque, timed_out, epoch)
-        self._awaiting, self._sent_any = counter, True
+        self._sent[counter] = _Sent(seq, torque, timed_out, epoch, now)
+        self._awaiting, self._sent_any, self._answer_due = counter, True, True
         self._tx_counter = (counter + 1) % COUNTER_MODULUS
         if fault_reset:
             with self._lock:
                 self._reset_frames = max(self._reset_frames - 1, 0)
         return True
 
+    def _sample(self) -> int:
+        """The run's index of the newest sample (the period this frame starts)."""
+        if self._base is None or self._raw is None:
+            return 0
+        return self._raw - self._base
+
     def _choose(self, now: float) -> tuple[float, bool, int, bool]:
         """(torque, enable, seq, timed out) for this period; caller holds _lock."""
         if self.fault is not None:
             self.enabled = False
             return 0.0, False, self._cmd_seq, False
-        if self._cmd_time is None or now - self._cmd_time > self.params.command_timeout_s:
-            if self.enabled:
-                self.stats.watchdog_trips += 1
-                _log.warning("no controller command for %.1f ms: zero torque, disabled",
-                             self.params.command_timeout_s * 1e3)
-            self.enabled = False
-            self.stats.watchdog_frames += 1
+        if not self.running or not self.gate.armed:
+            self.enabled = False   # no run, or not armed yet: zero torque
             return 0.0, False, self._cmd_seq, True
-        if not self._cmd_new:
-            self.stats.held_commands += 1
+        self.stats.armed_periods += 1
+        sample = self._sample()
+        if not (self._cmd_new and self._cmd_seq >= sample):
+            was_tripped = self.watchdog.tripped
+            if self.watchdog.expired(now, sample):
+                if not was_tripped:
+                    self.stats.watchdog_trips += 1
+                    _log.warning("no valid controller command for %.1f ms: zero torque, "
+                                 "disabled", self.watchdog.timeout_s * 1e3)
+                self.enabled = False
+                self.stats.watchdog_frames += 1
+                return 0.0, False, self._cmd_seq, True
+            if self._cmd_new:
+                self.stats.late_commands += 1   # an older sample's answer: applied late
+            else:
+                self.stats.held_commands += 1
         self._cmd_new = False
         self.enabled = True
         return self._cmd_torque, True, self._cmd_seq, False
@@ -363,6 +547,12 @@ class CanDriver:
             record = self.handle(msg)
             if record is not None:
                 records.append(record)
+        if self._answer_due:
+            # this period's answer did not come within its wait: the module is late
+            # (unlike the delay, not aliased by the 4-bit echo counter)
+            self._answer_due = False
+            if self._awaiting is not None and self.running:
+                self.stats.late_answers += 1
         return records
 
     # -- bus I/O ---------------------------------------------------------------------------
@@ -472,19 +662,19 @@ class CanDriver:
     def _on_status(self, frame: StatusFrame, msg, now: float) -> StateRecord:
         verdict, step = self._counter.check(frame.counter)
         usable = verdict.usable
-        if self._seq is None:
-            seq = 0
+        if self._raw is None:
+            raw = 0
         elif verdict in (CounterVerdict.OK, CounterVerdict.LOST):
             # counted from the last good sample (bad ones in between do not shift
             # it), and always past the previous record: consumers drop seq <= last
-            seq = max(self._good_seq + step, self._seq + 1)
+            raw = max(self._good_raw + step, self._raw + 1)
         else:
-            seq = self._seq + 1
+            raw = self._raw + 1
         if verdict is CounterVerdict.LOST:
             # samples that did arrive, with a bad counter, are not lost
             self.stats.lost_samples += max(step - 1 - self._bad_since_good, 0)
         if usable:
-            self._good_seq, self._bad_since_good = seq, 0
+            self._good_raw, self._bad_since_good = raw, 0
         else:
             self.stats.counter_errors += 1
             self._bad_since_good += 1
@@ -495,10 +685,15 @@ class CanDriver:
         sent = self._sent[frame.command_counter]
         if sent is None:
             self.stats.unanswered_echo += 1
+        else:
+            # modulo 16 periods (the 4-bit echo): a longer delay reads shorter, but
+            # then every answer also misses its period (late_answers)
+            self._delays.append(now - sent.sent_at)
         if frame.command_counter == self._awaiting:
             self._awaiting = None
+        spring_torque = self.spring_stiffness * frame.deflection_rad
         with self._lock:
-            cause = self._limit_violation(frame)
+            cause = self._limit_violation(frame) or self.envelope.check(spring_torque)
             if cause:
                 self._latch(cause)
             elif frame.fault and (sent is None or sent.reset_epoch >= self._reset_epoch):
@@ -507,6 +702,12 @@ class CanDriver:
                     f": {self.module_fault.code_name}" if self.module_fault else ""))
             faulted = self.fault is not None
             answered = sent.seq if sent is not None else self._cmd_seq
+            self._raw = raw
+            # before arming every record is state 0 (resent with the newest data)
+            seq = raw - self._base if self._base is not None else 0
+            if self._base is None:
+                answered = 0
+            run_id = self.run_id
         status = StateStatus.OK
         if (sent is None or sent.timed_out) or frame.command_timeout:
             status |= StateStatus.STALE_COMMAND
@@ -518,16 +719,16 @@ class CanDriver:
         d = frame.deflection_rad
         stamp = getattr(msg, "timestamp", 0.0) or 0.0
         record = StateRecord(
-            seq=seq, rx_timestamp=stamp, deflection=d, spring_torque=self.spring_stiffness * d,
+            seq=seq, rx_timestamp=stamp, deflection=d, spring_torque=spring_torque,
             motor_angle=self.gear_ratio * (d + link_angle), link_angle=link_angle,
             motor_velocity=kin.motor_velocity_rad_s if kin is not None else math.nan,
             link_velocity=kin.link_velocity_rad_s if kin is not None else math.nan,
             applied_motor_torque=frame.applied_torque_nm, answered_command_seq=answered,
+            run_id=run_id,
             # a faulted sample is not controllable: the controller must hold zero
             valid=usable and not faulted and not frame.deflection_overrange,
             status=int(status), latency_s=(time.time() - stamp) if stamp > 0 else math.nan,
             counter_verdict=verdict.value)
-        self._seq = seq
         self._last_status, self._last_status_time = frame, now
         if self.module_lost:
             self.module_lost = False
@@ -539,11 +740,12 @@ class CanDriver:
         return record
 
     def _limit_violation(self, frame: StatusFrame) -> str | None:
+        """Limits other than the spring-torque envelope (the sensor range, the
+        applied torque); the envelope is ``self.envelope``."""
         p = self.params
-        if frame.deflection_overrange or abs(frame.deflection_rad) > p.deflection_limit_rad:
-            return (f"deflection {frame.deflection_rad:+.6f} rad beyond the limit "
-                    f"+-{p.deflection_limit_rad} rad"
-                    + (" (sensor range)" if frame.deflection_overrange else ""))
+        if frame.deflection_overrange:
+            return (f"deflection {frame.deflection_rad:+.6f} rad at the sensor range "
+                    f"(DBC), beyond the limit +-{p.deflection_limit_rad} rad")
         # one bit of slack: a command at the limit comes back rounded to the grid
         if abs(frame.applied_torque_nm) > p.torque_limit_nm + self._torque_lsb:
             return (f"applied torque {frame.applied_torque_nm:+.5f} N m beyond the limit "
@@ -602,37 +804,93 @@ class CanDriver:
         p50, p99 = np.percentile(np.fromiter(self._latencies, float), [50, 99])
         return float(p50), float(p99)
 
-    def diagnostics(self) -> Diagnostics:
-        """Level, message and key values; counters as totals and since the last call."""
+    def diagnostics(self, command_publishers: int | None = None) -> Diagnostics:
+        """Level, message and key values; counters as totals and since the last call
+        (the window). ``command_publishers``: publishers on the command topic, as
+        the node counts them (more than one is an ERROR)."""
         now = self._clock()
         counters = self.stats.counters()
         window = {k: v - self._diag_prev.get(k, 0) for k, v in counters.items()}
         self._diag_prev = counters
-        level, message = 0, "enabled" if self.enabled else "disabled"
-        warn = [name for name in ("counter_errors", "malformed_frames", "tx_errors", "rx_errors",
-                                  "kinematics_missing", "error_frames", "nonfinite_commands")
-                if window.get(name)]
-        if self.bus_state in (BusState.WARNING, BusState.PASSIVE):
-            warn.append(self.bus_state.value)
-        if not self.enabled and self.fault is None:
-            warn.append("no controller command: zero torque")
-        if warn:
-            level, message = 1, "; ".join(warn)
-        errors = []
+        delays = np.fromiter(self._delays, float) if self._delays else np.zeros(0)
+        self._delays.clear()
+        p = self.params
+        errors, warn = [], []
+        # ERROR: the motor is (or was, in the window) not under safe control
         if self.fault is not None:
             errors.append(f"fault latched: {self.fault}")
         if self.bus_state in (BusState.BUS_OFF, BusState.DOWN):
             errors.append(f"bus {self.bus_state.value}: {self.last_error}")
-        if self.module_lost:
+        if self.module_lost and self.running:
             errors.append(f"module lost: no status for {now - self._last_status_time:.3f} s")
+        if window.get("watchdog_trips") or (self.gate.armed and self.watchdog.tripped):
+            errors.append(f"command watchdog: no valid command for "
+                          f"{self.watchdog.timeout_s * 1e3:.1f} ms, zero torque "
+                          f"({window.get('watchdog_frames', 0)} zero frames in the window)")
+        others = self.gate.writer.others
+        if window.get("other_writer_commands"):
+            errors.append(f"{window['other_writer_commands']} commands from other writers "
+                          f"ignored ({', '.join(sorted(others))}); following "
+                          f"{self.gate.writer.owner!r}")
+        if command_publishers is not None and command_publishers > 1:
+            errors.append(f"{command_publishers} publishers on the command topic "
+                          "(one controller may drive the motor)")
+        # WARN: degraded (late, lost, rejected, erroneous) or not producing torque
+        armed_periods = window.get("armed_periods", 0)
+        late = window.get("late_commands", 0) + window.get("held_commands", 0)
+        late_share = late / armed_periods if armed_periods else 0.0
+        if late_share > self.safety.degraded_late_share:
+            warn.append(f"{late} of {armed_periods} periods with a late or held command")
+        rejected = window.get("nonfinite_commands", 0) + window.get("other_run_commands", 0)
+        if rejected:
+            warn.append(f"{rejected} commands rejected (non-finite or another run)")
+        sent = window.get("tx_frames", 0)
+        answers_late = window.get("late_answers", 0)
+        answers_late_share = answers_late / sent if sent else 0.0
+        if answers_late_share > self.safety.degraded_late_share:
+            warn.append(f"{answers_late} of {sent} answers later than the period's wait")
+        delay_p99 = float(np.percentile(delays, 99)) if delays.size else math.nan
+        if delays.size and delay_p99 > p.max_delay_s:
+            warn.append(f"module answers {delay_p99 * 1e3:.1f} ms late (p99; bound "
+                        f"{p.max_delay_s * 1e3:g} ms)")
+        lost = window.get("lost_samples", 0)
+        samples = lost + window.get("states", 0)
+        loss_share = lost / samples if samples else 0.0
+        if loss_share > p.max_loss_share:
+            warn.append(f"{lost} of {samples} samples lost ({loss_share:.1%}; bound "
+                        f"{p.max_loss_share:.1%})")
+        warn += [f"{name} {window[name]}" for name in (
+            "counter_errors", "malformed_frames", "tx_errors", "rx_errors",
+            "kinematics_missing", "error_frames") if window.get(name)]
+        if self.bus_state in (BusState.WARNING, BusState.PASSIVE):
+            warn.append(self.bus_state.value)
+        if not self.running:
+            warn.append("stopped: zero torque, disabled")
+        elif not self.gate.armed and self.fault is None:
+            warn.append("arming: no valid command answers state 0 yet (zero torque)")
         if errors:
-            level, message = 2, "; ".join(errors)
+            level, message = Level.ERROR, "; ".join(errors)
+        elif warn:
+            level, message = Level.WARN, "; ".join(warn)
+        else:
+            level, message = Level.OK, "armed, enabled"
         p50, p99 = self.latency_percentiles()
-        values = {"node_id": self.codec.node_id, "interface": self.params.interface,
-                  "channel": self.params.channel, "bus_state": self.bus_state.value,
+        values = {"node_id": self.codec.node_id, "interface": p.interface,
+                  "channel": p.channel, "bus_state": self.bus_state.value,
+                  "run_id": f"{self.run_id:08x}", "running": self.running,
+                  "armed": self.gate.armed, "following": self.gate.writer.owner or "",
                   "enabled": self.enabled, "fault": self.fault or "",
+                  "envelope_nm": f"{self.envelope.limit_nm:g}",
+                  "command_timeout_ms": f"{self.watchdog.timeout_s * 1e3:g}",
+                  "late_share": f"{late_share:.4f}", "loss_share": f"{loss_share:.4f}",
+                  "late_answer_share": f"{answers_late_share:.4f}",
+                  "answer_delay_p99_ms": f"{delay_p99 * 1e3:.3f}",
                   "latency_p50_us": f"{p50 * 1e6:.1f}", "latency_p99_us": f"{p99 * 1e6:.1f}",
                   "last_error": self.last_error}
+        if command_publishers is not None:
+            values["command_publishers"] = command_publishers
+        if others:
+            values["other_writers"] = ", ".join(f"{w} ({n})" for w, n in sorted(others.items()))
         if self.heartbeat is not None:
             hb = self.heartbeat
             values.update(module_state=hb.state_name, motor_current_a=f"{hb.motor_current_a:.3f}",
@@ -641,7 +899,7 @@ class CanDriver:
                           module_tx_errors=hb.tx_error_count, module_rx_errors=hb.rx_error_count)
         values.update({f"{k}_total": v for k, v in counters.items()})
         values.update({f"{k}_window": v for k, v in window.items() if v})
-        return Diagnostics(level, message, values)
+        return Diagnostics(int(level), message, values)
 
     def close(self) -> None:
         try:
