@@ -31,6 +31,7 @@ from std_srvs.srv import Trigger  # noqa: E402
 from sea_control.can.codec import SeaCodec  # noqa: E402
 from sea_control.can.driver import StateStatus  # noqa: E402
 from sea_control.nodes.can_driver_node import CanDriverNode  # noqa: E402
+from sea_control.nodes.runner import CONFIG_ERROR_EXIT  # noqa: E402
 from sea_control.params import config_dir  # noqa: E402
 from sea_control.topics import COMMAND, DIAGNOSTICS, STATE, control_qos  # noqa: E402
 from sea_msgs.msg import ActuatorState, MotorTorqueCommand  # noqa: E402
@@ -50,10 +51,12 @@ def ros(new_domain_id):
 
 
 class Controller(Node):
-    """Answers every state with ``torque`` (None: stays silent)."""
+    """Answers every state with ``torque`` (None: stays silent), as the controller
+    node does: the state's seq and run_id, its own controller_id."""
 
     def __init__(self):
         super().__init__(f"fake_controller_{next(_channels)}")
+        self.controller_id = self.get_fully_qualified_name()
         self.torque = 0.0
         self.states, self.diagnostics = [], []
         self._pub = self.create_publisher(MotorTorqueCommand, COMMAND, control_qos())
@@ -64,13 +67,19 @@ class Controller(Node):
     def _on_state(self, msg):
         self.states.append(msg)
         if self.torque is not None:
-            self._pub.publish(MotorTorqueCommand(seq=msg.seq, motor_torque=self.torque))
+            self._pub.publish(MotorTorqueCommand(seq=msg.seq, run_id=msg.run_id,
+                                                 controller_id=self.controller_id,
+                                                 motor_torque=self.torque))
 
 
 class Graph:
     def __init__(self, cfg, module=True, **overrides):
         channel = f"node-test-{next(_channels)}-{time.monotonic_ns()}"
-        params = {"can.interface": "virtual", "can.channel": channel, **overrides}
+        # A generous watchdog: in one process on 2 shared cores the fake controller
+        # answers up to ~15 samples late, and the watchdog also counts samples
+        # (safety.CommandWatchdog), so the shipped 5 ms would hold zero torque here.
+        params = {"can.interface": "virtual", "can.channel": channel,
+                  "safety.command_timeout_s": 0.05, **overrides}
         self.node = CanDriverNode(parameter_overrides=[Parameter(k, value=v)
                                                        for k, v in params.items()])
         self.ctrl = Controller()
@@ -130,8 +139,10 @@ def test_states_flow_and_commands_reach_the_module(graph):
     g = graph()
     g.ctrl.torque = 0.01
     assert g.spin_until(lambda: len(g.ctrl.states) > 200)
-    seqs = [s.seq for s in g.ctrl.states]
+    # state 0 is resent (with the newest measurement) until a command answers it
+    seqs = [s.seq for s in g.ctrl.states if s.seq > 0]
     assert all(b > a for a, b in zip(seqs, seqs[1:]))
+    assert {s.run_id for s in g.ctrl.states} == {g.node.driver.run_id} != {0}
     answered = [s for s in g.ctrl.states if s.applied_motor_torque == pytest.approx(0.01)]
     assert answered and all(s.answered_command_seq < s.seq for s in answered)
     last = g.ctrl.states[-1]
@@ -173,7 +184,8 @@ def test_limit_fault_latches_and_the_service_resets_it(graph):
 def test_parameters_are_checked_at_run_time(graph):
     g = graph(module=False)
     bad = {"can.deflection_limit_rad": (0.5, "DBC deflection range"),
-           "can.command_timeout_s": (-1.0, "out of range"),      # the descriptor's range
+           "safety.command_timeout_s": (-1.0, "out of range"),   # the descriptor's range
+           "can.max_delay_s": (0.0005, "at least one period"),   # the driver's rule
            "can.status_timeout_s": (0.0, "must be > 0.0"),       # strict bound: our check
            "can.node_id": (3, "read-only"),
            "can.response_timeout_s": (0.002, "below the sample time"),
@@ -181,8 +193,11 @@ def test_parameters_are_checked_at_run_time(graph):
     for name, (value, why) in bad.items():
         result = g.node.set_parameters([Parameter(name, value=value)])[0]
         assert not result.successful and why in result.reason, (name, result.reason)
-    result = g.node.set_parameters([Parameter("can.command_timeout_s", value=0.01)])[0]
-    assert result.successful and g.node.driver.params.command_timeout_s == 0.01
+    # the watchdog's timeout is the stack's (one value for the plant and the driver)
+    result = g.node.set_parameters([Parameter("safety.command_timeout_s", value=0.01)])[0]
+    assert result.successful and g.node.driver.watchdog.timeout_s == 0.01
+    result = g.node.set_parameters([Parameter("safety.spring_torque_limit_nm", value=20.0)])[0]
+    assert result.successful and g.node.driver.envelope.limit_nm == 20.0
 
 
 def test_diagnostics_report_a_missing_module(graph):
@@ -212,7 +227,7 @@ def test_console_script_refuses_a_bad_params_file(tmp_path):
                            "--ros-args", "--params-file", str(config_dir() / "sea.yaml"),
                            "--params-file", str(bad), "-p", "can.interface:=virtual"],
                           capture_output=True, text=True, timeout=60)
-    assert proc.returncode == 1 and "torque_limit_nm" in proc.stderr
+    assert proc.returncode == CONFIG_ERROR_EXIT and "torque_limit_nm" in proc.stderr
 
 
 def _installed(package, exe):

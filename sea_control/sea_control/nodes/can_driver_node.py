@@ -2,12 +2,31 @@
 
 A thin rclpy adapter around ``sea_control.can.driver.CanDriver``, a drop-in
 for the plant node in real time: it publishes sea_msgs/ActuatorState on
-``state`` (seq k, applied_motor_torque, answered_command_seq), takes
-sea_msgs/MotorTorqueCommand on ``command``, and follows the same safety rules
-(zero torque and STATUS_STALE_COMMAND after ``can.command_timeout_s`` without
-a command; non-finite commands refused and counted). Beyond the plant node:
-latched faults (limits, module faults) with the ``~/reset_fault`` service
-(std_srvs/Trigger), and bus faults in the 1 Hz diagnostics.
+``state`` (seq k, run_id, applied_motor_torque, answered_command_seq), takes
+sea_msgs/MotorTorqueCommand on ``command``, and follows the same safety rules,
+from the same code (sea_control.safety via the driver core) and the same values
+(the ``safety`` section of sea.yaml): commands of another run id are dropped,
+the controller that armed the run is followed and any other writer reported at
+ERROR (as is more than one publisher on ``command``), zero torque and
+STATUS_STALE_COMMAND from ``safety.command_timeout_s`` + one period without a
+valid command, a spring torque outside the envelope latches zero torque.
+Beyond the plant node: latched faults (limits, module faults) with the
+``~/reset_fault`` service (std_srvs/Trigger), bus faults in the 1 Hz
+diagnostics.
+
+A lifecycle node (sea_control.nodes.lifecycle.ManagedNode):
+
+* unconfigured: parameters declared, no bus;
+* configure: parameters validated (the CAN ones with the safety ones), bus opened;
+* activate: a new run (new run_id, the states carry it), armed by the first
+  valid command answering its state 0, torque enabled from then on;
+* deactivate: zero-torque frames with Enable = 0 at once, disarmed, the
+  exchange stops (no states published while inactive);
+* cleanup / shutdown: bus closed (shutdown from active sends the zero frames first);
+* any failed transition (on_error): zero-torque frames, bus closed.
+
+``autostart`` (default true) runs configure + activate at start, so
+``ros2 run sea_control can_driver`` drives the module at once.
 
 The 1 kHz exchange runs on absolute deadlines in the executor loop itself
 (``next_deadline``/``on_deadline``, called by sea_control.nodes.runner, as for
@@ -28,23 +47,29 @@ import time
 import can
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import SetParametersResult
-from rclpy.node import Node
 from std_srvs.srv import Trigger
 
 from sea_control.can.bus import open_bus, socketcan_bitrate
 from sea_control.can.codec import SeaCodec
-from sea_control.can.config import CanParams, check_consistency, dbc_path, load_can_config
-from sea_control.can.driver import CanDriver, StateRecord
+from sea_control.can.config import CanParams, dbc_path, load_can_config
+from sea_control.can.driver import CanDriver, StateRecord, check_driver_params
 from sea_control.loop_stats import LoopStats
-from sea_control.nodes.ros_params import StackParameters, declare_plain, refuse_changes
+from sea_control.nodes.lifecycle import ManagedNode, TransitionFailed
+from sea_control.nodes.ros_params import StackParameters, declare_plain
 from sea_control.nodes.runner import run_node
-from sea_control.params import check_value, field_specs
+from sea_control.params import StackConfig, check_value, field_specs
+from sea_control.safety import Level
 from sea_control.topics import COMMAND, DIAGNOSTICS, STATE, control_qos
 from sea_msgs.msg import ActuatorState, MotorTorqueCommand
 
 __all__ = ["CanDriverNode", "main", "record_to_msg"]
 
 _PREFIX = "can."
+# parameters that moved to the stack's safety section: a params file still setting
+# them would otherwise be ignored without a word (undeclared)
+_MOVED = {"can.command_timeout_s": "safety.command_timeout_s"}
+# the plant node's rule: these answers carry zero torque and neither arm nor feed
+_INVALID_ANSWERS = (MotorTorqueCommand.SOLVER_STALE_STATE, MotorTorqueCommand.SOLVER_INVALID_INPUT)
 
 
 def record_to_msg(record: StateRecord, frame_id: str, msg: ActuatorState | None = None
@@ -64,6 +89,7 @@ def record_to_msg(record: StateRecord, frame_id: str, msg: ActuatorState | None 
     msg.link_velocity = record.link_velocity
     msg.applied_motor_torque = record.applied_motor_torque
     msg.answered_command_seq = record.answered_command_seq
+    msg.run_id = record.run_id
     msg.valid = record.valid
     msg.status = record.status
     return msg
@@ -109,32 +135,19 @@ class _DownBus(can.BusABC):
         raise can.CanOperationError(f"bus not open: {self.reason}")
 
 
-class CanDriverNode(Node):
+class CanDriverNode(ManagedNode):
+    node_name = "can_driver"   # what sea_control.nodes.runner calls it in errors
+
     def __init__(self, **kwargs):
         super().__init__("can_driver", **kwargs)
-        stack = StackParameters(self, sections=("plant",), on_change=refuse_changes).config
-        self.dt = stack.sample_time_s
+        self._stack = StackParameters(self, sections=("plant", "safety"),
+                                      on_change=self._on_stack_change)
+        self.dt = self._stack.config.sample_time_s
         self.frame_id = declare_plain(self, "frame_id", "sea", "frame_id of the state header",
                                       read_only=True)
         _forward_driver_log(self.get_logger())
         self.params = self._declare_can_params(load_can_config())
-        if self.params.response_timeout_s >= self.dt:
-            raise ValueError(f"'can.response_timeout_s' = {self.params.response_timeout_s} s "
-                             f"must be below the sample time {self.dt} s")
-        codec = SeaCodec(self.params.node_id, dbc_path(self.params))
-        factory = lambda: open_bus(self.params, codec.receive_filters())  # noqa: E731
-        try:
-            bus = factory()
-        except Exception as err:  # noqa: BLE001 - python-can raises many kinds here
-            if not self.params.reopen_after_errors:
-                raise ValueError(f"cannot open {self.params.interface} channel "
-                                 f"{self.params.channel!r}: {err}") from None
-            self.get_logger().error(f"cannot open {self.params.interface} channel "
-                                    f"{self.params.channel!r}: {err}; retrying")
-            bus = _DownBus(str(err))
-        self._check_bitrate()
-        self.driver = CanDriver(bus, codec, self.params, stack.plant.spring_stiffness,
-                                stack.plant.gear_ratio, bus_factory=factory)
+        self.driver: CanDriver | None = None
         self.add_on_set_parameters_callback(self._on_set)
 
         qos = control_qos()
@@ -148,9 +161,65 @@ class CanDriverNode(Node):
         self._msg = ActuatorState()
         self._deadline: float | None = None   # monotonic time of the next exchange
         self._closed = False
+        self.autostart_if_requested()
+
+    # -- lifecycle -------------------------------------------------------------------------
+    def do_configure(self) -> None:
+        moved = [k for k in _MOVED if k in getattr(self, "_parameter_overrides", {})]
+        if moved:
+            raise TransitionFailed("; ".join(f"'{k}' was replaced by '{_MOVED[k]}' "
+                                             "(config/sea.yaml)" for k in moved))
+        p, safety = self.params, self._stack.config.safety
+        try:
+            codec = SeaCodec(p.node_id, dbc_path(p))
+            check_driver_params(p, safety, self.dt, codec)
+        except (ValueError, OSError) as err:
+            raise TransitionFailed(str(err)) from None
+        factory = lambda: open_bus(self.params, codec.receive_filters())  # noqa: E731
+        try:
+            bus = factory()
+        except Exception as err:  # noqa: BLE001 - python-can raises many kinds here
+            if not p.reopen_after_errors:
+                raise TransitionFailed(f"cannot open {p.interface} channel {p.channel!r}: "
+                                       f"{err}") from None
+            self.get_logger().error(f"cannot open {p.interface} channel {p.channel!r}: "
+                                    f"{err}; retrying")
+            bus = _DownBus(str(err))
+        self._check_bitrate()
+        plant = self._stack.config.plant
+        self.driver = CanDriver(bus, codec, p, plant.spring_stiffness, plant.gear_ratio,
+                                bus_factory=factory, safety=safety, period_s=self.dt)
         self.get_logger().info(
-            f"node {codec.node_id} on {self.params.interface}:{self.params.channel}, "
-            f"{1.0 / self.dt:.0f} Hz, DBC {codec.path}")
+            f"node {codec.node_id} on {p.interface}:{p.channel}, {1.0 / self.dt:.0f} Hz, "
+            f"envelope +-{self.driver.envelope.limit_nm:g} N m, watchdog "
+            f"{safety.command_timeout_s * 1e3:g} ms, DBC {codec.path}")
+
+    def do_activate(self) -> None:
+        self.driver.start_run()
+        self._deadline = None   # the exchange starts at once
+
+    def do_deactivate(self) -> None:
+        self.driver.stop_run()
+
+    def do_cleanup(self) -> None:
+        self._release()
+
+    def do_shutdown(self) -> None:
+        self._release()
+
+    def do_error(self) -> None:
+        self._release()
+
+    def _release(self) -> None:
+        """Zero torque first if a run is open, then close the bus."""
+        driver, self.driver = self.driver, None
+        if driver is None:
+            return
+        try:
+            if driver.running:
+                driver.stop_run()
+        finally:
+            driver.close()
 
     # -- parameters ---------------------------------------------------------------------
     def _declare_can_params(self, defaults: CanParams) -> CanParams:
@@ -161,9 +230,20 @@ class CanDriverNode(Node):
             values[name] = declare_plain(self, _PREFIX + name, getattr(defaults, name),
                                          meta["description"], read_only=meta["read_only"],
                                          unit=meta["unit"], **limits)
-        params = CanParams(**values)
-        check_consistency(params)
-        return params
+        return CanParams(**values)   # checked across fields at configure
+
+    def _check(self, params: CanParams, stack: StackConfig) -> None:
+        """ValueError unless the driver could run with these values."""
+        if self.driver is not None:
+            self.driver.update_params(params, stack.safety)
+        else:
+            check_driver_params(params, stack.safety, self.dt,
+                                SeaCodec(params.node_id, dbc_path(params)))
+
+    def _on_stack_change(self, cfg: StackConfig) -> None:
+        if cfg.plant != self._stack.config.plant:
+            raise ValueError("the plant parameters are fixed while the node runs: restart it")
+        self._check(self.params, cfg)
 
     def _on_set(self, changes) -> SetParametersResult:
         specs = field_specs(CanParams)
@@ -174,7 +254,9 @@ class CanDriverNode(Node):
             name = p.name[len(_PREFIX):]
             meta = specs.get(name)
             if meta is None:
-                return SetParametersResult(successful=False, reason=f"unknown parameter {p.name}")
+                hint = f" (now '{_MOVED[p.name]}')" if p.name in _MOVED else ""
+                return SetParametersResult(successful=False,
+                                           reason=f"unknown parameter {p.name}{hint}")
             value = p.value
             if meta["type"] is float and isinstance(value, int) and not isinstance(value, bool):
                 value = float(value)
@@ -185,11 +267,8 @@ class CanDriverNode(Node):
         if not updates:
             return SetParametersResult(successful=True)
         new = dataclasses.replace(self.params, **updates)
-        if new.response_timeout_s >= self.dt:
-            return SetParametersResult(successful=False, reason=(
-                f"'can.response_timeout_s' must be below the sample time {self.dt} s"))
         try:
-            self.driver.update_params(new)
+            self._check(new, self._stack.config)
         except ValueError as err:
             return SetParametersResult(successful=False, reason=str(err))
         self.params = new
@@ -206,19 +285,36 @@ class CanDriverNode(Node):
 
     # -- controller side ---------------------------------------------------------------------
     def _on_command(self, msg: MotorTorqueCommand) -> None:
-        if not self.driver.command(msg.seq, msg.motor_torque):
-            self.get_logger().warn("non-finite command rejected", throttle_duration_sec=1.0)
+        driver = self.driver
+        if driver is None or not self.is_active:
+            self.loop_stats.count("inactive_command")
+            return
+        if driver.command(msg.seq, msg.motor_torque, run_id=msg.run_id,
+                          controller_id=msg.controller_id,
+                          valid=msg.solver_status not in _INVALID_ANSWERS):
+            return
+        log = self.get_logger()
+        if not math.isfinite(msg.motor_torque):
+            log.warn("non-finite command rejected", throttle_duration_sec=1.0)
+        elif driver.gate.writer.owner is not None and msg.controller_id != \
+                driver.gate.writer.owner and msg.run_id == driver.run_id:
+            log.error(f"command from {msg.controller_id!r} ignored: following "
+                      f"{driver.gate.writer.owner!r} (only one controller may drive the motor)",
+                      throttle_duration_sec=1.0)
 
     def _on_reset(self, request, response):
-        response.success, response.message = self.driver.reset()
+        if self.driver is None:
+            response.success, response.message = False, f"not configured ({self.lifecycle_state})"
+        else:
+            response.success, response.message = self.driver.reset()
         (self.get_logger().info if response.success else self.get_logger().warn)(
             f"reset_fault: {response.message}")
         return response
 
     # -- the 1 kHz exchange ------------------------------------------------------------------
     def next_deadline(self) -> float:
-        """Monotonic time [s] of the next exchange (inf once closed)."""
-        if self._closed:
+        """Monotonic time [s] of the next exchange (inf unless active)."""
+        if self._closed or self.driver is None or not self.is_active:
             return math.inf
         if self._deadline is None:
             self._deadline = time.monotonic()
@@ -226,7 +322,7 @@ class CanDriverNode(Node):
 
     def on_deadline(self) -> None:
         """Run the exchange whose deadline has passed, if any."""
-        if self._closed or time.monotonic() < self.next_deadline():
+        if time.monotonic() < self.next_deadline():
             return
         self.exchange()
         self._deadline += self.dt
@@ -250,13 +346,19 @@ class CanDriverNode(Node):
 
     # -- diagnostics -------------------------------------------------------------------------
     def _publish_diagnostics(self) -> None:
-        d = self.driver.diagnostics()
+        state = self.lifecycle_state
+        if self.driver is not None:
+            d = self.driver.diagnostics(command_publishers=self.count_publishers(COMMAND))
+            level, message, extra = d.level, d.message, d.values
+        else:
+            level, message, extra = int(Level.WARN), f"{state}: bus closed, no torque", {}
         values = {k: f"{v:.1f}" for k, v in self.loop_stats.summary().items()}
         self.loop_stats.reset_window()
-        values.update({k: str(v) for k, v in d.values.items()})
+        values.update({k: str(v) for k, v in extra.items()})
+        values["lifecycle_state"] = state
         values["overruns_total"] = str(self.overruns)
-        status = DiagnosticStatus(level=bytes([d.level]),
-                                  name=self.get_fully_qualified_name(), message=d.message,
+        status = DiagnosticStatus(level=bytes([level]),
+                                  name=self.get_fully_qualified_name(), message=message,
                                   hardware_id=f"{self.params.interface}:{self.params.channel}/"
                                               f"node{self.params.node_id}",
                                   values=[KeyValue(key=k, value=v) for k, v in values.items()])
@@ -265,8 +367,17 @@ class CanDriverNode(Node):
         self._diag_pub.publish(msg)
 
     def close(self) -> None:
+        """Teardown (sea_control.nodes.runner): the shutdown transition, so an
+        active driver sends its zero-torque frames before the bus closes."""
+        if self._closed:
+            return
         self._closed = True
-        self.driver.close()
+        try:
+            if self.lifecycle_state in ("unconfigured", "inactive", "active"):
+                self.trigger_shutdown()
+        except Exception:  # noqa: BLE001 - teardown goes on regardless
+            pass
+        self._release()
 
 
 def main(args=None) -> int:
