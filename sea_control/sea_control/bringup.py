@@ -50,8 +50,8 @@ NODES = {
     "controller": ("sea_control", "controller", "sea_control.nodes.controller_node"),
     "recorder": ("sea_control", "recorder", "sea_control.nodes.recorder_node"),
 }
-# nodes whose main is sea_control.nodes.runner.run_nodes (it unblocks the stop
-# signals held while the process starts; the recorder has its own main)
+# nodes whose main is sea_control.nodes.runner.run_nodes (it unblocks the SIGINT
+# held while the process starts; the recorder has its own main)
 RUNNER_NODES = ("plant", "reference", "dob", "controller")
 
 # --rt: SCHED_FIFO priorities of the critical path (they and its core: see apply_rt)
@@ -59,7 +59,10 @@ RT_PRIORITY = {"plant": 80, "controller": 70}
 COMPOSED_RT_PRIORITY = 80
 
 MAX_DOMAIN_ID = 101  # Fast DDS ports above it fall in Linux's ephemeral range
-OK_EXITS = (0, -signal.SIGINT, TEARDOWN_HUNG_RETURNCODE)
+# how a node stopped by bringup may end: 0 (stopped cleanly by the runner), -15
+# (SIGTERM while still importing), -2 (SIGINT, a node of other code)
+STOP_SIGNAL = signal.SIGTERM
+OK_EXITS = (0, -signal.SIGINT, -signal.SIGTERM, TEARDOWN_HUNG_RETURNCODE)
 CONFIG_EXIT = 2
 
 
@@ -258,12 +261,12 @@ def run_separate(args, names) -> tuple[int, str]:
                 break
             time.sleep(0.05)
     finally:
-        forced = stop_processes(procs.values())
+        forced = stop_processes(procs.values(), sig=STOP_SIGNAL)
     if Interrupt.signum is not None:
         return Interrupt.failure()
     names = [n for n, p in procs.items() if p in forced]
     if names:
-        failure = failure or f"{', '.join(names)} ignored SIGINT and was killed"
+        failure = failure or f"{', '.join(names)} ignored SIGTERM and was killed"
     hung = [n for n, p in procs.items() if p.returncode == TEARDOWN_HUNG_RETURNCODE]
     if hung:  # after the run, inside rclpy: reported, not a failed run
         args.warnings.append(f"teardown hung in rclpy, ended by its watchdog: {', '.join(hung)}")

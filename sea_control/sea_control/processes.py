@@ -75,17 +75,18 @@ def check_duration(duration_s, sample_time_s: float, name: str = "duration_s") -
 
 # -- start ----------------------------------------------------------------------------
 @contextlib.contextmanager
-def stop_signals_held():
-    """Block SIGINT/SIGTERM in this thread while children are started inside it.
+def stop_signals_held(signals=(signal.SIGINT,)):
+    """Block ``signals`` (SIGINT) in this thread while children are started inside it.
 
-    A child inherits the blocked mask across exec: a stop signal sent while it is
-    still importing (Python's default handler would print a KeyboardInterrupt
-    traceback) stays pending until ``sea_control.nodes.runner`` has installed its
-    handlers and unblocks it, then stops the node cleanly. Signals sent to this
-    process meanwhile are delivered when the block ends.
+    A child inherits the blocked mask across exec: a SIGINT sent while it is still
+    importing (Python's default handler would print a KeyboardInterrupt traceback)
+    stays pending until ``sea_control.nodes.runner`` has installed its handlers and
+    unblocks it, then stops the node cleanly. (SIGTERM needs no holding: until the
+    runner's handler is installed its default action ends the process silently.)
+    Signals sent to this process meanwhile are delivered when the block ends.
     Only for children that unblock them (those whose main is runner.run_nodes).
     """
-    old = signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, signals)
     try:
         yield
     finally:
@@ -116,14 +117,17 @@ def set_realtime(pid: int, priority: int | None = None, cpus=None) -> None:
 
 
 # -- stop ----------------------------------------------------------------------------
-def stop_processes(procs, grace_s: float = 10.0) -> list:
-    """SIGINT to every live process, then wait for each; one still alive after
-    ``grace_s`` gets SIGABRT (a node's faulthandler prints where it hung), then
-    SIGKILL. Returns the processes that had to be forced."""
+def stop_processes(procs, grace_s: float = 10.0, sig: int = signal.SIGINT) -> list:
+    """``sig`` (SIGINT) to every live process, then wait for each; one still alive
+    after ``grace_s`` gets SIGABRT (a node's faulthandler prints where it hung), then
+    SIGKILL. Returns the processes that had to be forced.
+
+    bringup sends SIGTERM: a node still importing ends at once and silently (exit
+    -15), a running one stops cleanly (exit 0) like on SIGINT."""
     procs = list(procs)
     for p in procs:
         if p.poll() is None:
-            p.send_signal(signal.SIGINT)
+            p.send_signal(sig)
     forced = []
     for p in procs:
         try:

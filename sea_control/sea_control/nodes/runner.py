@@ -9,8 +9,9 @@ installed: they shut the context down from another thread, in the middle of
 convert call argument '0'``); the loop sees the flag within one spin (<= 0.1 s) and
 tears down in order. A stop signal at any moment (during ``rclpy.init``, the
 nodes' construction or the spin) ends the node with exit status 0 and no
-traceback. A stop signal sent while the process is still importing is held
-when bring-up started it (``processes.stop_signals_held``) and delivered here.
+traceback. Before run_nodes (the node's imports) SIGTERM's default action ends
+the process silently (exit -15); a SIGINT then is held when bring-up started the
+process (``processes.stop_signals_held``) and delivered here.
 
 Exit status: 0 finished or stopped on purpose; 2 a configuration error at
 start-up (one line on stderr: ``<node>: error: <why>``); 1 any other error at
@@ -126,7 +127,7 @@ def run_nodes(factories, args=None, executor: str = "events", until=None) -> int
     if main_thread:
         for sig in STOP_SIGNALS:
             previous[sig] = signal.signal(sig, _on_stop)
-        # held by bring-up while this process was starting: delivered now, to _on_stop
+        # SIGINT held by bring-up while this process started: delivered now, to _on_stop
         signal.pthread_sigmask(signal.SIG_UNBLOCK, STOP_SIGNALS)
     try:
         return _run(factories, args, executor, until)
