@@ -43,7 +43,7 @@
       estimator_disturbance_variance: 1.0e-04  # output-disturbance noise (MATLAB default 1):
                                                # 1e-4 reproduces the paper's MPC vs MPC+DOB gap
       estimator_measurement_variance: 1.0   # measurement noise (MATLAB default 1)
-      estimator_state_variance: 0.0         # process noise on the model states
+      estimator_state_variance: 0.0         # process noise on the model states, entering at its input (Q = this B B^T)
       osqp_eps_abs: 1.0e-07
       osqp_eps_rel: 1.0e-07
       osqp_max_iter: 200

@@ -4,7 +4,8 @@ import math
 import pytest
 import yaml
 
-from sea_control.params import ConfigError, config_dir, load_stack_config
+from sea_control.params import ConfigError, config_dir, load_layered, load_stack_config, \
+    stack_keys
 from sea_sim.scenario import list_scenarios, load_scenario, scenario_path
 
 
@@ -22,7 +23,29 @@ def params(doc):
 
 @pytest.mark.parametrize("mutate, words", [
     (lambda d: params(d)["plant"].pop("link_inertia"), ["missing", "plant.link_inertia"]),
-    (lambda d: params(d)["plant"].update(link_inertia=-0.03), ["plant.link_inertia", "> 0"]),
+    (lambda d: params(d)["plant"].update(link_inertia=-0.03), ["plant.link_inertia", ">= "]),
+    (lambda d: params(d)["plant"].update(link_damping=0.0), ["plant.link_damping", ">= "]),
+    (lambda d: params(d)["mpc"].update(output_weight=1e300), ["mpc.output_weight", "<= "]),
+    (lambda d: params(d)["plant"].update(gear_ratio=1e300), ["plant.gear_ratio", "<= "]),
+    (lambda d: params(d)["ff_pid"].update(kp="abc"), ["ff_pid.kp", "number"]),
+    (lambda d: params(d)["ff_pid"].update(q2_form=3), ["ff_pid.q2_form", "string"]),
+    (lambda d: params(d)["mpc"].update(squared_weights=1), ["mpc.squared_weights", "true or"]),
+    (lambda d: params(d)["dob"].update(q1_cutoff_hz=math.inf), ["dob.q1_cutoff_hz", "finite"]),
+    (lambda d: params(d).update(sample_time_s=0.0), ["sample_time_s", ">= "]),
+    (lambda d: params(d).update(sample_tme_s=0.001), ["unknown", "sample_tme_s"]),
+    (lambda d: params(d).pop("sample_time_s"), ["missing", "sample_time_s"]),
+    (lambda d: params(d)["safety"].pop("dob_warmup_s"), ["missing", "safety.dob_warmup_s"]),
+    # rules across fields
+    (lambda d: params(d)["dob"].update(q1_cutoff_hz=500.0), ["dob.q1_cutoff_hz", "Nyquist"]),
+    (lambda d: params(d)["ff_pid"].update(q2_cutoff_hz=600.0), ["ff_pid.q2_cutoff_hz",
+                                                                "Nyquist"]),
+    (lambda d: params(d)["ff_pid"].update(derivative_filter_hz=500.0),
+     ["ff_pid.derivative_filter_hz", "Nyquist"]),
+    (lambda d: params(d).update(sample_time_s=0.005), ["dob.q1_cutoff_hz", "Nyquist"]),
+    (lambda d: params(d)["mpc"].update(control_horizon=31), ["mpc.control_horizon",
+                                                             "mpc.prediction_horizon"]),
+    (lambda d: params(d)["safety"].update(state_timeout_s=0.0005),
+     ["safety.state_timeout_s", "one period"]),
     (lambda d: params(d)["plant"].update(motor_inertia=math.nan), ["plant.motor_inertia", "finite"]),
     (lambda d: params(d)["mpc"].update(prediction_horizon="30"), ["mpc.prediction_horizon",
                                                                   "integer"]),
@@ -34,9 +57,118 @@ def test_bad_stack_file(tmp_path, mutate, words):
     path = edited_copy(tmp_path, mutate)
     with pytest.raises(ConfigError) as err:
         load_stack_config(path)
-    assert str(path) in str(err.value)
+    assert str(err.value).startswith(f"{path}: ")
+    assert "\n" not in str(err.value)  # one line
     for w in words:
         assert w in str(err.value)
+
+
+def write(tmp_path, text, name="mine.yaml"):
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+def shipped_text():
+    return (config_dir() / "sea.yaml").read_text()
+
+
+@pytest.mark.parametrize("text, words", [
+    ("", ["empty file"]),
+    ("# only a comment\n", ["empty file"]),
+    ("/**:\n  ros__parameters:\n", ["'ros__parameters' is empty"]),
+    ("/**:\n  parameters: {}\n", ["missing key 'ros__parameters'"]),
+    ("- 1\n- 2\n", ["expected a ROS 2 parameter file"]),
+    ("/**:\n  ros__parameters:\n    plant: 3\n", ["'plant' must be a mapping"]),
+])
+def test_empty_and_misshapen_files_are_refused_clearly(tmp_path, text, words):
+    path = write(tmp_path, text)
+    with pytest.raises(ConfigError) as err:
+        load_stack_config(path)
+    assert str(err.value).startswith(f"{path}: ")
+    for w in words:
+        assert w in str(err.value)
+
+
+@pytest.mark.parametrize("written, value", [
+    ("1e-3", 1e-3), ("1.0e+2", 100.0), ("1.5e2", 150.0), (".5", 0.5), ("2.", 2.0),
+    ("1E1", 10.0),
+])
+def test_floats_read_as_ros_reads_them(tmp_path, written, value):
+    """PyYAML alone reads '1e-3' and '1.5e2' as strings; ROS reads doubles."""
+    text = shipped_text().replace("output_weight: 225.0", f"output_weight: {written}")
+    assert text != shipped_text()
+    cfg = load_stack_config(write(tmp_path, text))
+    assert cfg.mpc.output_weight == value
+    assert isinstance(cfg.mpc.output_weight, float)
+
+
+def test_a_huge_float_is_out_of_range_not_a_string(tmp_path):
+    text = shipped_text().replace("gear_ratio: 100.0", "gear_ratio: 1.0e300")
+    with pytest.raises(ConfigError, match=r"'plant\.gear_ratio' = 1e\+300 must be <="):
+        load_stack_config(write(tmp_path, text))
+
+
+def test_integers_stay_integers(tmp_path, cfg):
+    assert isinstance(cfg.mpc.prediction_horizon, int)
+    text = shipped_text().replace("prediction_horizon: 30", "prediction_horizon: 3e1")
+    with pytest.raises(ConfigError, match="mpc.prediction_horizon.*integer"):
+        load_stack_config(write(tmp_path, text))
+
+
+PARTIAL = """/**:
+  ros__parameters:
+    mpc:
+      output_weight: 100.0
+    sample_time_s: 0.0005
+"""
+
+
+def test_a_partial_file_is_refused_alone_and_layered_on_request(tmp_path, cfg):
+    partial = write(tmp_path, PARTIAL)
+    with pytest.raises(ConfigError) as err:
+        load_stack_config(partial)
+    assert str(partial) in str(err.value) and "missing" in str(err.value)
+    shipped = config_dir() / "sea.yaml"
+    for layered in (load_layered([shipped, partial]), load_stack_config(partial, base=shipped)):
+        assert layered.mpc.output_weight == 100.0 and layered.sample_time_s == 0.0005
+        assert layered.mpc.input_weight == cfg.mpc.input_weight  # the rest from the base
+        assert layered.plant == cfg.plant
+        assert str(partial) in layered.source
+    # the later file wins
+    assert load_layered([partial, shipped]).mpc.output_weight == cfg.mpc.output_weight
+
+
+@pytest.mark.parametrize("text, words", [
+    (PARTIAL.replace("output_weight", "output_wieght"), ["unknown", "mpc.output_wieght"]),
+    (PARTIAL.replace("100.0", "-1.0"), ["mpc.output_weight", ">= "]),
+    (PARTIAL.replace("0.0005", "0.005"), ["Nyquist"]),  # the layers together are checked
+    ("", ["empty file"]),
+])
+def test_a_bad_layer_is_named(tmp_path, text, words):
+    partial = write(tmp_path, text)
+    with pytest.raises(ConfigError) as err:
+        load_layered([config_dir() / "sea.yaml", partial])
+    assert str(partial) in str(err.value)
+    for w in words:
+        assert w in str(err.value)
+
+
+def test_layers_together_must_be_complete(tmp_path):
+    a = write(tmp_path, PARTIAL, "a.yaml")
+    b = write(tmp_path, PARTIAL.replace("100.0", "50.0"), "b.yaml")
+    with pytest.raises(ConfigError) as err:
+        load_layered([a, b])
+    assert "missing" in str(err.value) and str(a) in str(err.value) and str(b) in str(err.value)
+
+
+def test_every_number_has_finite_bounds():
+    for key, meta in stack_keys().items():
+        if meta["type"] in (int, float):
+            lo = meta["ge"] if meta.get("ge") is not None else meta.get("gt")
+            hi = meta["le"] if meta.get("le") is not None else meta.get("lt")
+            assert lo is not None and hi is not None, key
+            assert math.isfinite(lo) and math.isfinite(hi) and lo < hi, key
 
 
 def test_the_shipped_file_loads_with_table_values(cfg):
@@ -49,6 +181,8 @@ def test_the_shipped_file_loads_with_table_values(cfg):
 def test_override_is_validated(cfg):
     with pytest.raises(ConfigError, match="mpc.output_weight"):
         cfg.with_section("mpc", output_weight=-1.0)
+    with pytest.raises(ConfigError, match="dob.q1_cutoff_hz.*Nyquist"):
+        cfg.with_section("dob", q1_cutoff_hz=600.0)
 
 
 def test_all_table3_scenarios_present_and_valid():

@@ -16,6 +16,8 @@ def tustin(num, den, dt: float) -> "DiscreteFilter":
     powers of s) with the bilinear (Tustin) transform at sample time ``dt`` [s]."""
     if len(np.trim_zeros(np.atleast_1d(num), "f")) > len(np.trim_zeros(np.atleast_1d(den), "f")):
         raise ValueError("transfer function is improper: cannot realise it causally")
+    if not (np.isfinite(dt) and dt > 0.0):
+        raise ValueError(f"sample time must be positive and finite, got {dt!r} s")
     b, a, _ = signal.cont2discrete((num, den), dt, method="bilinear")
     return DiscreteFilter(np.ravel(b), np.ravel(a), dt)
 
@@ -40,6 +42,10 @@ class DiscreteFilter:
         n = max(len(a), len(b))
         b = np.pad(b, (n - len(b), 0)) / a[0]
         a = np.pad(a, (n - len(a), 0)) / a[0]
+        # refused here rather than found as a NaN torque at 1 kHz
+        if not (np.all(np.isfinite(b)) and np.all(np.isfinite(a))):
+            raise ValueError("filter coefficients are not finite (sample time or "
+                             "continuous design out of range)")
         self.b = [float(v) for v in b]
         self.a = [float(v) for v in a]
         self.dt = float(dt)

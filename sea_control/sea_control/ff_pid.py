@@ -5,7 +5,7 @@ import math
 
 import numpy as np
 
-from sea_control.discrete_filter import tustin
+from sea_control.discrete_filter import DiscreteFilter, tustin
 from sea_control.filters import lowpass2
 from sea_control.nominal_model import NominalPlant
 from sea_control.params import FfPidParams
@@ -48,7 +48,9 @@ class PidController:
         self.kp, self.ki, self.kd = params.kp, params.ki, params.kd
         self.dt, self.limit = dt, torque_limit
         tf = 1.0 / (2.0 * math.pi * params.derivative_filter_hz)
-        self._derivative = tustin([self.kd, 0.0], [tf, 1.0], dt)
+        # K_d = 0: a zero filter (scipy warns on an all-zero numerator)
+        self._derivative = tustin([self.kd, 0.0], [tf, 1.0], dt) if self.kd != 0.0 \
+            else DiscreteFilter([0.0, 0.0], [1.0, 0.0], dt)
         self.reset()
 
     @property

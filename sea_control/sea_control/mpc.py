@@ -76,10 +76,7 @@ class ModelPredictiveController:
         self._model_a, self._model_b, self._model_c = a, b, c
         nz = nx + 1
 
-        q = np.diag([params.estimator_state_variance] * nx + [params.estimator_disturbance_variance])
-        r = np.array([[params.estimator_measurement_variance]])
-        cov = la.solve_discrete_are(self.A.T, self.C.T, q, r)
-        self.kalman_gain = cov @ self.C.T / (self.C @ cov @ self.C.T + r)  # (nz, 1)
+        self.kalman_gain = _kalman_gain(self.A, self.B, self.C, params)  # (nz, 1)
 
         # Y = Psi z + Gamma U over j = 1..P; U = 1 u_prev + T dU
         psi = np.zeros((p, nz))
@@ -111,11 +108,19 @@ class ModelPredictiveController:
             hess += 2.0 * wu * lower.T @ lower
             self._q_from_u = self._q_from_u + 2.0 * wu * lower.T @ np.ones(m)
         self.hessian = hess
-        self._hess_inv_first_row = np.linalg.solve(hess, np.eye(m))[0]
+        # pinv, not solve: with W_u = 0 and a long horizon the Hessian can be
+        # singular to working precision; the fallback must still be a number
+        self._hess_inv_first_row = la.pinvh(hess)[0] if _ill_conditioned(hess) \
+            else np.linalg.solve(hess, np.eye(m))[0]
         self._lower = lower
 
         self._q_from_r_sum = self._q_from_r.sum(axis=1)  # a reference held over P
-        self._solver = _QpSolver(hess, lower, self.u_min, self.u_max, params)
+        # OSQP works on H / s and q / s (same minimiser): its tolerances and step
+        # sizes are tuned for data of order one, and it refuses huge entries.
+        # s is a power of two (exact) and 1 for a Hessian already of moderate size,
+        # so the shipped tuning solves bit for bit as before.
+        self.qp_scale = _qp_scale(hess)
+        self._solver = _QpSolver(hess / self.qp_scale, lower, self.u_min, self.u_max, params)
         self._bounds_lower = np.empty(m)
         self._bounds_upper = np.empty(m)
         self.fallbacks = 0
@@ -132,6 +137,20 @@ class ModelPredictiveController:
         d = 0.0 if measured_output is None else measured_output - y_ss
         self._z_pred = np.concatenate([x_ss, [d]])
         self.u_prev = float(u_prev)
+
+    def shift_input(self, u_new: float) -> None:
+        """Continue as if ``u_new`` [N m] had been the input held so far, e.g. when the
+        DOB's compensation is dropped or taken back (the law's output then jumps by
+        d_hat). The model state moves by the steady-state effect of the change and
+        the output-disturbance state takes it up, so the predicted output, and the
+        move that holds it, stay where they were: the switch is bumpless and the
+        disturbance the DOB was compensating is still compensated."""
+        nx = self._model_a.shape[0]
+        dx = np.linalg.solve(np.eye(nx) - self._model_a,
+                             self._model_b.ravel() * (float(u_new) - self.u_prev))
+        self._z_pred[:nx] += dx
+        self._z_pred[nx] -= float((self._model_c @ dx).item())
+        self.u_prev = float(u_new)
 
     def output_of(self, deflection: float) -> float:
         """The measured output in the MPC's unit from a deflection [rad]."""
@@ -179,7 +198,8 @@ class ModelPredictiveController:
         self._bounds_lower.fill(self.u_min - self.u_prev)
         self._bounds_upper.fill(self.u_max - self.u_prev)
         t0 = time.perf_counter()
-        first, status, iterations = self._solver.solve(q, self._bounds_lower, self._bounds_upper)
+        first, status, iterations = self._solver.solve(q / self.qp_scale, self._bounds_lower,
+                                                       self._bounds_upper)
         solve_us = (time.perf_counter() - t0) * 1e6
         solved = status in _OSQP_OK and math.isfinite(first)
         if solved:
@@ -188,10 +208,54 @@ class ModelPredictiveController:
             # Counted fallback: the unconstrained optimum, clipped to the limits.
             self.fallbacks += 1
             du = self.unconstrained_first_move(q)
+            if not math.isfinite(du):  # never a NaN into u_prev and the estimator
+                du = 0.0
         u = min(max(self.u_prev + du, self.u_min), self.u_max)
         self.u_prev = u
         self._z_pred = self.A @ z + self.B.ravel() * u
         return MpcSolution(u=u, solved=solved, iterations=iterations, solve_time_us=solve_us)
+
+
+def _kalman_gain(a, b, c, params: MpcParams) -> np.ndarray:
+    """Steady-state Kalman gain of the augmented model z = [x; d].
+
+    The process noise on the model states enters where the model is driven, at
+    its input (variance ``estimator_state_variance`` [N^2 m^2] times B B^T): a
+    noise of the same size on every state of a canonical realisation would
+    weigh states that differ by ten orders of magnitude alike, and the Riccati
+    equation has no reliable solution then.
+    """
+    nx = a.shape[0] - 1
+    bx = b[:nx]
+    q = np.zeros_like(a)
+    q[:nx, :nx] = params.estimator_state_variance * (bx @ bx.T)
+    q[nx, nx] = params.estimator_disturbance_variance
+    r = np.array([[params.estimator_measurement_variance]])
+    try:
+        cov = la.solve_discrete_are(a.T, c.T, q, r)
+    except (np.linalg.LinAlgError, ValueError) as err:
+        raise ValueError(f"MPC estimator: no steady-state Kalman filter for these "
+                         f"'mpc.estimator_*' variances ({err})") from None
+    gain = cov @ c.T / (c @ cov @ c.T + r)
+    if not np.all(np.isfinite(gain)):
+        raise ValueError("MPC estimator: the Kalman gain is not finite for these "
+                         "'mpc.estimator_*' variances")
+    return gain
+
+
+def _ill_conditioned(matrix: np.ndarray) -> bool:
+    return not np.linalg.cond(matrix) < 1e12
+
+
+def _qp_scale(hessian: np.ndarray) -> float:
+    """A power of two near the Hessian's largest diagonal entry, or 1 when that
+    entry lies within [2^-10, 2^10] already."""
+    top = float(np.max(np.abs(np.diag(hessian))))
+    if not (math.isfinite(top) and top > 0.0):
+        raise ValueError("MPC: the QP Hessian is not finite and positive; check the weights")
+    if 2.0 ** -10 <= top <= 2.0 ** 10:
+        return 1.0
+    return 2.0 ** round(math.log2(top))
 
 
 class _QpSolver:

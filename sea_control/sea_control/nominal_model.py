@@ -37,6 +37,13 @@ class NominalPlant:
         num = link / n
         den = np.polyadd(np.polymul([1.0, 0.0], np.polymul(motor, link)),
                          np.polyadd(k * motor, k / n**2 * link))
+        # P_n(0) = B_l / (N K B_m + K B_l / N): the feedforward and the DOB invert
+        # P_n, so a zero (B_l = 0) or non-finite coefficient is refused here
+        if not (np.all(np.isfinite(num)) and np.all(np.isfinite(den))):
+            raise ValueError("nominal plant: coefficients are not finite")
+        if num[-1] == 0.0 or den[-1] == 0.0:
+            raise ValueError("nominal plant: P_n(0) is 0 or infinite (link_damping must "
+                             "be > 0)")
         return cls(num=num, den=den)
 
     @property

@@ -5,25 +5,40 @@ description, range and whether it may change at run time. The same metadata
 validates the YAML files here and declares the ROS parameters in the nodes
 (``sea_control.nodes.ros_params``), so a range is written once.
 
+Every number has a finite lower and upper bound: the ranges are where the
+controllers are numerically sound (tests/test_param_extremes.py builds and runs
+every mode at each bound), not merely where the physics has a sign. Rules that
+tie fields together (cut-offs below Nyquist, M <= P, timeouts of at least one
+period) are checked whenever a StackConfig is built (``check_consistency``).
+
 Files are ROS 2 parameter files (``/**: ros__parameters: {...}``), so the file
 that feeds the in-process core is the one a node gets with ``--params-file``.
+Floats are read as YAML 1.2 and ROS read them (``1e-3``, ``1.0e300``, ``.5``),
+not as PyYAML's YAML 1.1, which takes ``1.0e300`` for a string.
+
+A stack file is complete (``load_stack_config``) or explicitly layered on others
+(``load_layered``, or ``load_stack_config(path, base=...)``): later files override
+keys of earlier ones, every key of every file must be known, and the layers
+together must give every key.
 """
 from __future__ import annotations
 
 import dataclasses
 import math
 import os
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Iterable, Mapping, Sequence
 
 import yaml
 
 __all__ = [
     "ConfigError", "PlantParams", "DobParams", "FfPidParams", "MpcParams", "SafetyParams",
-    "SAFE_MODES",
-    "StackConfig", "config_dir", "load_stack_config", "load_yaml", "from_mapping",
-    "spec", "field_specs", "load_section",
+    "SAFE_MODES", "SECTIONS", "SAMPLE_TIME_SPEC",
+    "StackConfig", "config_dir", "load_stack_config", "load_layered", "load_yaml",
+    "from_mapping", "spec", "field_specs", "load_section", "check_value",
+    "check_consistency", "stack_keys", "ros_parameters", "parse_yaml",
 ]
 
 
@@ -56,7 +71,10 @@ def check_value(name: str, value: Any, meta: Mapping) -> Any:
     if typ is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ValueError(f"'{name}' must be a number, got {value!r}")
-        value = float(value)
+        try:
+            value = float(value)
+        except OverflowError:  # an int beyond the double range
+            raise ValueError(f"'{name}' must be finite, got {value!r}") from None
         if not math.isfinite(value):
             raise ValueError(f"'{name}' must be finite, got {value!r}")
     elif typ is int:
@@ -100,37 +118,55 @@ def from_mapping(cls, mapping: Any, source: str, prefix: str = ""):
     return cls(**values)
 
 
+# -- the schema ---------------------------------------------------------------
+# Bounds: a SEA from a finger joint to a large leg (inertias, stiffness, gear),
+# loops from 100 Hz to 100 kHz. Where a bound is tighter than the physics needs,
+# the comment says which computation it keeps sound.
+
+SAMPLE_TIME_SPEC = dict(type=float, unit="s", description="control period T_s",
+                        ge=1e-5, le=1e-2, read_only=True)
+
+
 @dataclass(frozen=True)
 class PlantParams:
     """Two-mass SEA of Fig. 1-2 (Table I) and the limits of its motor."""
-    motor_inertia: float = spec("kg m^2", "J_m, motor rotor inertia (motor side)", gt=0)
-    motor_damping: float = spec("N m s/rad", "B_m, motor viscous friction", ge=0)
-    spring_stiffness: float = spec("N m/rad", "K, spring constant", gt=0)
-    gear_ratio: float = spec("", "N, gear ratio (motor turns per link turn)", gt=0)
-    link_inertia: float = spec("kg m^2", "J_l, link inertia", gt=0)
-    link_damping: float = spec("N m s/rad", "B_l, link viscous friction", ge=0)
-    link_length: float = spec("m", "l_l, length of the link arm in eq. (13)", ge=0)
-    link_mass: float = spec("kg", "m_l, mass of the link arm in eq. (13)", ge=0)
-    gravity: float = spec("m/s^2", "g, gravitational acceleration", ge=0)
-    motor_torque_limit: float = spec("N m", "u_H = -u_L, motor torque saturation", gt=0)
+    motor_inertia: float = spec("kg m^2", "J_m, motor rotor inertia (motor side)",
+                                ge=1e-7, le=1.0)
+    motor_damping: float = spec("N m s/rad", "B_m, motor viscous friction", ge=0.0, le=1.0)
+    spring_stiffness: float = spec("N m/rad", "K, spring constant", ge=1.0, le=1e6)
+    gear_ratio: float = spec("", "N, gear ratio (motor turns per link turn)", ge=1.0, le=1000.0)
+    link_inertia: float = spec("kg m^2", "J_l, link inertia", ge=1e-5, le=100.0)
+    # B_l > 0 keeps P_n(0) = B_l / (N K B_m + K B_l / N) away from 0: the feedforward
+    # and the DOB divide by it (1 / dc_gain, P_n^-1 has its pole at -B_l / J_l).
+    link_damping: float = spec("N m s/rad", "B_l, link viscous friction", ge=1e-3, le=1000.0)
+    link_length: float = spec("m", "l_l, length of the link arm in eq. (13)", ge=0.0, le=10.0)
+    link_mass: float = spec("kg", "m_l, mass of the link arm in eq. (13)", ge=0.0, le=1000.0)
+    gravity: float = spec("m/s^2", "g, gravitational acceleration", ge=0.0, le=30.0)
+    motor_torque_limit: float = spec("N m", "u_H = -u_L, motor torque saturation",
+                                     ge=1e-3, le=1000.0)
+    # the plant is exact (ZOH) for the linear part; substeps only sample gravity
+    # and the disturbances more finely, so 100 is plenty (and keeps a run cheap)
     integration_substeps: int = spec("", "plant integration steps per control period", ge=1,
-                                     le=1000)
+                                     le=100)
 
 
 @dataclass(frozen=True)
 class DobParams:
     """Disturbance observer, eq. (12)."""
-    q1_cutoff_hz: float = spec("Hz", "cut-off of the 2nd-order Butterworth Q1", gt=0)
+    q1_cutoff_hz: float = spec("Hz", "cut-off of the 2nd-order Butterworth Q1 "
+                                     "(below Nyquist, 0.5 / sample_time_s)", ge=0.1, le=1e4)
 
 
 @dataclass(frozen=True)
 class FfPidParams:
     """Model-based feedforward P_n^-1 Q2 with PID feedback on deflection (Oh & Kong)."""
-    kp: float = spec("N m/rad", "K_p, proportional gain on deflection error", ge=0)
-    ki: float = spec("N m/(rad s)", "K_i, integral gain on deflection error", ge=0)
-    kd: float = spec("N m s/rad", "K_d, derivative gain on deflection error", ge=0)
-    derivative_filter_hz: float = spec("Hz", "first-order roll-off of the derivative term", gt=0)
-    q2_cutoff_hz: float = spec("Hz", "cut-off of the feedforward low-pass Q2", gt=0)
+    kp: float = spec("N m/rad", "K_p, proportional gain on deflection error", ge=0.0, le=1e5)
+    ki: float = spec("N m/(rad s)", "K_i, integral gain on deflection error", ge=0.0, le=1e6)
+    kd: float = spec("N m s/rad", "K_d, derivative gain on deflection error", ge=0.0, le=1e3)
+    derivative_filter_hz: float = spec("Hz", "first-order roll-off of the derivative term "
+                                             "(below Nyquist)", ge=0.1, le=1e4)
+    q2_cutoff_hz: float = spec("Hz", "cut-off of the feedforward low-pass Q2 (below Nyquist)",
+                               ge=0.1, le=1e4)
     q2_form: str = spec("", "shape of Q2", choices=("critically_damped", "butterworth"))
 
 
@@ -141,19 +177,28 @@ class MpcParams:
                                    read_only=True)
     control_horizon: int = spec("samples", "M, control horizon (moves), M <= P", ge=1, le=200,
                                 read_only=True)
-    output_weight: float = spec("", "W_e, weight on the predicted tracking error", gt=0)
-    input_weight: float = spec("", "W_u, weight on the input (or its rate)", ge=0)
+    # Weights: the QP is scaled (sea_control.mpc), so only their ratio matters to
+    # OSQP; 1e-6..1e6 (1e-12..1e12 squared) stays far inside double precision.
+    output_weight: float = spec("", "W_e, weight on the predicted tracking error",
+                                ge=1e-6, le=1e6)
+    input_weight: float = spec("", "W_u, weight on the input (or its rate)", ge=0.0, le=1e6)
     input_weight_on: str = spec("", "what W_u weighs", choices=("delta_u", "u"))
     output_unit: str = spec("", "unit the error is weighed in", choices=("nm", "rad"))
     squared_weights: bool = spec("", "MATLAB convention: the cost squares the weights")
     reference_preview: bool = spec("", "use the future reference over the horizon")
+    # Kalman filter: the Riccati equation stays well posed for noise ratios
+    # within 1e-9..1e6 of each other
     estimator_disturbance_variance: float = spec(
-        "", "variance of the output-disturbance integrator's driving noise", gt=0)
-    estimator_measurement_variance: float = spec("", "variance of the measurement noise", gt=0)
-    estimator_state_variance: float = spec("", "process-noise variance on the model states", ge=0)
-    osqp_eps_abs: float = spec("", "OSQP absolute tolerance", gt=0)
-    osqp_eps_rel: float = spec("", "OSQP relative tolerance", ge=0)
-    osqp_max_iter: int = spec("", "OSQP iteration cap (then the counted fallback)", ge=1)
+        "", "variance of the output-disturbance integrator's driving noise", ge=1e-9, le=1e3)
+    estimator_measurement_variance: float = spec("", "variance of the measurement noise",
+                                                 ge=1e-6, le=1e3)
+    estimator_state_variance: float = spec(
+        "N^2 m^2", "process-noise variance on the model states, entering at the model's "
+        "input (Q_x = this B B^T)", ge=0.0, le=1e3)
+    osqp_eps_abs: float = spec("", "OSQP absolute tolerance", ge=1e-12, le=1e-1)
+    osqp_eps_rel: float = spec("", "OSQP relative tolerance", ge=0.0, le=1e-1)
+    osqp_max_iter: int = spec("", "OSQP iteration cap (then the counted fallback)", ge=1,
+                              le=100_000)
 
 
 SAFE_MODES = ("mpc", "mpc_dob", "ff_pid_dob", "pid", "ff_pid", "pid_dob")
@@ -165,23 +210,25 @@ class SafetyParams:
     the timing monitor and the spring-torque envelope. Shared by the plant, the CAN
     driver and the controller, so the simulator enforces what the hardware does."""
     command_timeout_s: float = spec(
-        "s", "no valid command for this long: zero torque (bound: this plus one period)",
-        gt=0, le=1.0)
+        "s", "no valid command for this long: zero torque (bound: this plus one period); "
+        "at least one period", gt=0, le=1.0)
     state_timeout_s: float = spec(
-        "s", "controller: no state for this long: command zero torque", gt=0, le=1.0)
+        "s", "controller: no state for this long: command zero torque; at least one period",
+        gt=0, le=1.0)
     estimate_max_age_s: float = spec(
         "s", "controller: a DOB estimate older than this is not used; the DOB modes "
         "continue without it (mpc_dob as mpc, ff_pid_dob as ff_pid), bumplessly", ge=0,
         le=0.1)
     dob_restart_gap_s: float = spec(
         "s", "DOB: a gap in the states longer than this restarts the observer from the "
-        "current measurement instead of stepping over the gap", gt=0, le=1.0)
+        "current measurement instead of stepping over the gap; at least one period",
+        gt=0, le=1.0)
     dob_warmup_s: float = spec(
         "s", "DOB: after a (re)start the estimate is flagged invalid for this long", ge=0,
         le=1.0)
     timing_window_s: float = spec(
-        "s", "window over which the share of commands applied on time is measured",
-        gt=0, le=10.0)
+        "s", "window over which the share of commands applied on time is measured; "
+        "at least one period", gt=0, le=10.0)
     min_fresh_share: float = spec(
         "", "share of on-time commands below which timing is lost (a fault)", ge=0, le=1)
     timing_fallback_mode: str = spec(
@@ -195,9 +242,66 @@ class SafetyParams:
         gt=0, le=1000.0)
 
 
+SECTIONS = {"plant": PlantParams, "dob": DobParams, "ff_pid": FfPidParams, "mpc": MpcParams,
+            "safety": SafetyParams}
+_SECTIONS = SECTIONS  # the old private name
+
+
+def stack_keys() -> dict[str, dict]:
+    """Every key of a stack file, dotted ('sample_time_s', 'plant.gear_ratio', ...) ->
+    its metadata."""
+    keys = {"sample_time_s": SAMPLE_TIME_SPEC}
+    for section, cls in SECTIONS.items():
+        keys.update({f"{section}.{k}": m for k, m in field_specs(cls).items()})
+    return keys
+
+
+# -- rules across fields ----------------------------------------------------------
+# (keys, must hold, why): checked on every StackConfig, so a file, an override and a
+# run-time ROS change all meet them.
+def _nyquist_rule(key: str):
+    section, name = key.split(".")
+    return ((key, "sample_time_s"),
+            lambda c: getattr(getattr(c, section), name) < 0.5 / c.sample_time_s,
+            lambda c: f"'{key}' = {getattr(getattr(c, section), name)!r} Hz must be below "
+                      f"the Nyquist frequency 0.5 / 'sample_time_s' = "
+                      f"{0.5 / c.sample_time_s:g} Hz")
+
+
+def _period_rule(key: str):
+    section, name = key.split(".")
+    return ((key, "sample_time_s"),
+            lambda c: getattr(getattr(c, section), name) >= c.sample_time_s,
+            lambda c: f"'{key}' = {getattr(getattr(c, section), name)!r} s must be at least "
+                      f"one period, 'sample_time_s' = {c.sample_time_s!r} s")
+
+
+_RULES = [
+    _nyquist_rule("dob.q1_cutoff_hz"),
+    _nyquist_rule("ff_pid.q2_cutoff_hz"),
+    _nyquist_rule("ff_pid.derivative_filter_hz"),
+    (("mpc.control_horizon", "mpc.prediction_horizon"),
+     lambda c: c.mpc.control_horizon <= c.mpc.prediction_horizon,
+     lambda c: f"'mpc.control_horizon' = {c.mpc.control_horizon} must not exceed "
+               f"'mpc.prediction_horizon' = {c.mpc.prediction_horizon}"),
+    # a timeout shorter than the period trips on every sample
+    _period_rule("safety.command_timeout_s"),
+    _period_rule("safety.state_timeout_s"),
+    _period_rule("safety.dob_restart_gap_s"),
+    _period_rule("safety.timing_window_s"),
+]
+
+
+def check_consistency(cfg: "StackConfig") -> None:
+    """The rules across fields; raises ConfigError naming the source and the keys."""
+    for _keys, ok, why in _RULES:
+        if not ok(cfg):
+            raise ConfigError(f"{cfg.source or 'configuration'}: {why(cfg)}")
+
+
 @dataclass(frozen=True)
 class StackConfig:
-    """Everything in ``config/sea.yaml``."""
+    """Everything in ``config/sea.yaml``; validated as a whole when built."""
     sample_time_s: float
     plant: PlantParams
     dob: DobParams
@@ -206,18 +310,24 @@ class StackConfig:
     safety: SafetyParams
     source: str = ""
 
+    def __post_init__(self):
+        try:
+            check_value("sample_time_s", self.sample_time_s, SAMPLE_TIME_SPEC)
+        except ValueError as err:
+            raise ConfigError(f"{self.source or 'configuration'}: {err}") from None
+        check_consistency(self)
+
     def with_section(self, name: str, **changes) -> "StackConfig":
         """A copy with some fields of one section changed (validated again)."""
         section = getattr(self, name)
         merged = dataclasses.asdict(section) | changes
-        new = from_mapping(type(section), merged, f"{self.source} (override)", f"{name}.")
-        return dataclasses.replace(self, **{name: new})
+        source = self.source if self.source.endswith("(override)") \
+            else f"{self.source} (override)"
+        new = from_mapping(type(section), merged, source, f"{name}.")
+        return dataclasses.replace(self, source=source, **{name: new})
 
 
-_SECTIONS = {"plant": PlantParams, "dob": DobParams, "ff_pid": FfPidParams, "mpc": MpcParams,
-             "safety": SafetyParams}
-
-
+# -- files ------------------------------------------------------------------------
 def config_dir() -> Path:
     """The folder holding sea.yaml and scenarios/: $SEA_CONFIG_DIR, else the repo's
     config/ (found from this file, following symlinks), else the installed share."""
@@ -234,16 +344,36 @@ def config_dir() -> Path:
         raise ConfigError("cannot find config/: set SEA_CONFIG_DIR") from err
 
 
+class _Loader(yaml.SafeLoader):
+    """SafeLoader reading floats as YAML 1.2 (and ROS's parameter parser) do:
+    ``1e-3``, ``1.0e300``, ``.5`` and ``5.`` are floats. PyYAML's YAML 1.1 rule wants
+    a dot and a signed exponent, so it reads ``1.0e300`` as a string that ROS reads
+    as a double. Integers still resolve first (their resolver comes earlier)."""
+
+
+_Loader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"""^[-+]?(?:[0-9][0-9_]*\.[0-9_]*(?:[eE][-+]?[0-9]+)?
+                       |\.[0-9][0-9_]*(?:[eE][-+]?[0-9]+)?
+                       |[0-9][0-9_]*[eE][-+]?[0-9]+)$""", re.X),
+    list("-+0123456789."))
+
+
+def parse_yaml(text: str, source: str = "<string>") -> Any:
+    """YAML text -> Python, floats as ROS reads them (see _Loader)."""
+    try:
+        return yaml.load(text, Loader=_Loader)  # noqa: S506 - a SafeLoader subclass
+    except yaml.YAMLError as err:
+        raise ConfigError(f"{source}: not valid YAML: {' '.join(str(err).split())}") from None
+
+
 def load_yaml(path: Path | str) -> Any:
     path = Path(path)
     try:
         text = path.read_text()
     except OSError as err:
         raise ConfigError(f"{path}: cannot read: {err.strerror}") from None
-    try:
-        return yaml.safe_load(text)
-    except yaml.YAMLError as err:
-        raise ConfigError(f"{path}: not valid YAML: {err}") from None
+    return parse_yaml(text, str(path))
 
 
 def load_section(path: Path | str, key: str) -> Mapping:
@@ -256,34 +386,95 @@ def load_section(path: Path | str, key: str) -> Mapping:
 
 def ros_parameters(doc: Any, source: str) -> Mapping:
     """The ``ros__parameters`` mapping of a ROS 2 parameter file (first node entry)."""
+    if doc is None:
+        raise ConfigError(f"{source}: empty file (expected a ROS 2 parameter file, "
+                          "'/**: ros__parameters: ...')")
     if not isinstance(doc, Mapping) or not doc:
-        raise ConfigError(f"{source}: expected a ROS 2 parameter file")
+        raise ConfigError(f"{source}: expected a ROS 2 parameter file "
+                          "('/**: ros__parameters: ...')")
     node = next(iter(doc.values()))
     if not isinstance(node, Mapping) or "ros__parameters" not in node:
         raise ConfigError(f"{source}: missing key 'ros__parameters'")
-    return node["ros__parameters"]
+    params = node["ros__parameters"]
+    if params is None:
+        raise ConfigError(f"{source}: 'ros__parameters' is empty")
+    if not isinstance(params, Mapping):
+        raise ConfigError(f"{source}: 'ros__parameters' must be a mapping")
+    return params
 
 
-def load_stack_config(path: Path | str | None = None) -> StackConfig:
-    """Load and validate ``config/sea.yaml`` (or ``path``)."""
-    path = Path(path) if path is not None else config_dir() / "sea.yaml"
-    params = ros_parameters(load_yaml(path), str(path))
-    if "sample_time_s" not in params:
-        raise ConfigError(f"{path}: missing key 'sample_time_s'")
-    try:
-        ts = check_value("sample_time_s", params["sample_time_s"],
-                         {"type": float, "gt": 0.0, "unit": "s"})
-    except ValueError as err:
-        raise ConfigError(f"{path}: {err}") from None
-    sections = {}
-    for name, cls in _SECTIONS.items():
-        if name not in params:
-            raise ConfigError(f"{path}: missing section '{name}'")
-        sections[name] = from_mapping(cls, params[name], str(path), f"{name}.")
-    unknown = sorted(set(params) - set(_SECTIONS) - {"sample_time_s"})
+def _flat_keys(params: Mapping, source: str) -> dict[str, tuple[Any, str]]:
+    """Dotted key -> (value, source) of one file's ros__parameters; unknown keys and
+    misshapen sections raise ConfigError naming the file and key."""
+    known = stack_keys()
+    out, unknown = {}, []
+    for top, value in params.items():
+        if top in SECTIONS:
+            if not isinstance(value, Mapping):
+                raise ConfigError(f"{source}: '{top}' must be a mapping")
+            for name, v in value.items():
+                key = f"{top}.{name}"
+                if key in known:
+                    out[key] = (v, source)
+                else:
+                    unknown.append(key)
+        elif top in known:
+            out[top] = (value, source)
+        else:
+            unknown.append(str(top))
     if unknown:
-        raise ConfigError(f"{path}: unknown key(s) {', '.join(unknown)}")
-    if sections["mpc"].control_horizon > sections["mpc"].prediction_horizon:
-        raise ConfigError(f"{path}: 'mpc.control_horizon' must not exceed "
-                          "'mpc.prediction_horizon'")
-    return StackConfig(sample_time_s=ts, source=str(path), **sections)
+        raise ConfigError(f"{source}: unknown key(s) {', '.join(sorted(unknown))}")
+    return out
+
+
+def _build(values: Mapping[str, tuple[Any, str]], source: str, missing_hint: str = "") \
+        -> StackConfig:
+    """StackConfig from dotted keys -> (value, the file it came from)."""
+    for section in SECTIONS:
+        if not any(k.startswith(section + ".") for k in values):
+            raise ConfigError(f"{source}: missing section '{section}'{missing_hint}")
+    checked = {}
+    for key, meta in stack_keys().items():
+        if key not in values:
+            raise ConfigError(f"{source}: missing key '{key}' ({meta['description']})"
+                              f"{missing_hint}")
+        value, origin = values[key]
+        try:
+            checked[key] = check_value(key, value, meta)
+        except ValueError as err:
+            raise ConfigError(f"{origin}: {err}") from None
+    sections = {s: cls(**{n: checked[f"{s}.{n}"] for n in field_specs(cls)})
+                for s, cls in SECTIONS.items()}
+    return StackConfig(sample_time_s=checked["sample_time_s"], source=source, **sections)
+
+
+def load_layered(paths: Sequence[Path | str]) -> StackConfig:
+    """Load stack files in order, each overriding the keys of the ones before.
+
+    Every file must be a non-empty ROS 2 parameter file whose keys are all known
+    (an error names that file and key); together they must give every key (an
+    error names the last file). A value error names the file the value came from.
+    """
+    paths = [Path(p) for p in paths]
+    if not paths:
+        raise ConfigError("no parameter file given")
+    values: dict[str, tuple[Any, str]] = {}
+    for path in paths:
+        values.update(_flat_keys(ros_parameters(load_yaml(path), str(path)), str(path)))
+    source = " + ".join(map(str, paths))
+    hint = "" if len(paths) == 1 else f" (in none of {', '.join(map(str, paths))})"
+    return _build(values, str(paths[-1]) if len(paths) == 1 else source, hint)
+
+
+def load_stack_config(path: Path | str | None = None,
+                      base: Path | str | Iterable[Path | str] | None = None) -> StackConfig:
+    """Load and validate ``config/sea.yaml`` (or ``path``).
+
+    Without ``base`` the file must be complete. With ``base`` (a file or files,
+    e.g. ``config_dir() / "sea.yaml"``) ``path`` is layered on it: see load_layered.
+    """
+    path = Path(path) if path is not None else config_dir() / "sea.yaml"
+    if base is None:
+        return load_layered([path])
+    bases = [base] if isinstance(base, (str, Path)) else list(base)
+    return load_layered([*bases, path])
