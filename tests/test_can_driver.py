@@ -246,6 +246,156 @@ def test_poll_waits_for_the_answer_to_the_newest_command(cfg, params):
     assert driver.poll(0.0) == []
 
 
+# -- runs, arming, one writer (sea_control.safety) -------------------------------------------
+
+def test_records_carry_the_run_id_and_state_0_repeats_until_armed(rig):
+    r = rig()
+    run = r.driver.run_id
+    assert run != 0 and r.last.run_id == run
+    got = r.step(n=3)                          # no controller yet
+    assert [g.seq for g in got] == [0, 0, 0]   # state 0 resent with the newest data
+    assert all(g.status & StateStatus.STALE_COMMAND and g.run_id == run for g in got)
+    assert not r.driver.armed
+    assert r.driver.command(1, 0.1) is False             # answers no state 0: no arming
+    assert r.driver.command(0, 0.1, valid=False) is False  # an invalid answer neither
+    assert r.driver.stats.unarmed_commands == 2
+    assert all(not f.enable for f in r.sent_commands())
+    assert r.driver.command(0, 0.01, run_id=run, controller_id="ctl") is True
+    assert r.driver.armed and r.driver.gate.writer.owner == "ctl"
+    r.driver.tick()
+    r.module.process_pending()
+    first = r.driver.poll(0.0)
+    assert [g.seq for g in first] == [1] and r.sent_commands()[-1].enable
+
+
+def test_commands_of_another_run_are_dropped_and_a_new_run_starts_over(rig):
+    r = rig()
+    old = r.driver.run_id
+    assert r.driver.command(0, 0.0, run_id=old, controller_id="ctl")
+    r.step(n=5)
+    assert r.driver.command(0, 0.0, run_id=0) is False        # no run: refused too
+    assert r.driver.command(6, 0.0, run_id=old + 1) is False
+    assert r.driver.stats.other_run_commands == 2
+    new = r.driver.start_run()
+    assert new != old and not r.driver.armed
+    got = r.step(n=2)
+    assert [(g.seq, g.run_id) for g in got] == [(0, new), (0, new)]
+    assert r.driver.command(6, 0.01, run_id=old, controller_id="ctl") is False
+    # another controller may arm the new run (the old owner was released)
+    assert r.driver.command(0, 0.01, run_id=new, controller_id="ctl2")
+    assert r.driver.gate.writer.owner == "ctl2"
+
+
+def test_stop_run_sends_zero_frames_and_drops_commands(rig):
+    r = rig()
+    r.step(torque=0.05, n=5)
+    r.sent_commands()
+    assert r.driver.stop_run() == 3
+    frames = r.sent_commands()
+    assert [(f.enable, f.motor_torque_nm) for f in frames] == [(False, 0.0)] * 3
+    r.module.process_pending()
+    assert r.module.plant.applied_torque == 0.0
+    assert r.driver.command(r.last.seq, 0.05) is False
+    assert r.driver.stats.stopped_commands == 1
+    d = r.driver.diagnostics()
+    assert d.level == 1 and "stopped" in d.message
+
+
+def test_a_second_writer_is_ignored_and_reported_at_error(rig):
+    r = rig()
+    assert r.driver.command(0, 0.01, controller_id="/controller#1")
+    r.step(n=2)
+    r.driver.diagnostics()
+    assert r.driver.command(r.last.seq, 0.5, controller_id="/controller#2") is False
+    r.step(n=1)
+    assert r.sent_commands()[-1].motor_torque_nm == pytest.approx(0.01)  # still the owner's
+    d = r.driver.diagnostics()
+    assert d.level == 2 and "/controller#2" in d.message and "other writers" in d.message
+    assert r.driver.stats.other_writer_commands == 1
+    assert d.values["following"] == "/controller#1"
+
+
+# -- diagnostics levels, by hand on the simulated clock -----------------------------------------
+
+def _settled(r, periods=20):
+    """Armed and running cleanly; the diagnostics window starts now."""
+    r.step(torque=0.0, n=periods)
+    r.driver.diagnostics()
+
+
+def test_diagnostics_ok_only_when_every_input_is_fresh(rig):
+    r = rig()
+    assert r.driver.diagnostics().level == 1      # not armed yet: WARN
+    _settled(r)
+    r.step(torque=0.01, n=100)
+    d = r.driver.diagnostics()
+    assert (d.level, d.message) == (0, "armed, enabled")
+    assert d.values["run_id"] == f"{r.driver.run_id:08x}" and d.values["armed"] is True
+
+
+@pytest.mark.parametrize("every, level", [(10, 1), (25, 0)])
+def test_held_commands_above_the_late_share_warn(rig, cfg, every, level):
+    """safety.degraded_late_share (5 %): a command missing every 10th period is
+    WARN, every 25th (4 %) is not."""
+    r = rig()
+    _settled(r)
+    for k in range(200):
+        r.step(torque=None if k % every == every - 1 else 0.01)
+    d = r.driver.diagnostics()
+    assert d.level == level, d.message
+    assert float(d.values["late_share"]) == pytest.approx(1 / every, abs=0.01)
+    if level:
+        assert "late or held" in d.message
+
+
+def test_rejected_commands_warn(rig):
+    r = rig()
+    _settled(r)
+    r.driver.command(r.last.seq, math.nan)
+    r.step(torque=0.0, n=5)
+    d = r.driver.diagnostics()
+    assert d.level == 1 and "rejected" in d.message
+    r.step(torque=0.0, n=5)
+    r.driver.command(r.last.seq, 0.0, run_id=r.driver.run_id ^ 1)
+    d = r.driver.diagnostics()
+    assert d.level == 1 and "1 commands rejected" in d.message
+    r.step(torque=0.0, n=5)
+    assert r.driver.diagnostics().level == 0     # clean window again
+
+
+def test_a_module_answering_30_ms_late_warns(rig):
+    r = rig(faults=FaultInjection(delay_s=0.030))
+    r.step(torque=0.0, n=60)       # past the start-up gap (module lost, ERROR)
+    assert not r.driver.module_lost
+    r.driver.diagnostics()
+    r.step(torque=0.0, n=100)
+    d = r.driver.diagnostics()
+    assert d.level == 1, d.message
+    assert "answers later than the period's wait" in d.message
+    assert "ms late (p99" in d.message   # measured modulo 16 periods: 14 ms here
+    assert float(d.values["answer_delay_p99_ms"]) > r.driver.params.max_delay_s * 1e3
+
+
+def test_losing_5_percent_of_samples_warns(rig):
+    r = rig(faults=FaultInjection(drop_probability=0.05, seed=11))
+    _settled(r)
+    r.step(torque=0.0, n=400)
+    d = r.driver.diagnostics()
+    assert d.level == 1, d.message
+    assert "samples lost" in d.message
+    assert 0.02 < float(d.values["loss_share"]) < 0.09
+
+
+def test_more_than_one_command_publisher_is_an_error(rig):
+    r = rig()
+    _settled(r)
+    r.step(torque=0.0, n=5)
+    assert r.driver.diagnostics(command_publishers=1).level == 0
+    r.step(torque=0.0, n=5)
+    d = r.driver.diagnostics(command_publishers=2)
+    assert d.level == 2 and "2 publishers" in d.message
+
+
 # -- limits and latched faults --------------------------------------------------------------
 
 def test_spring_torque_envelope_latches_a_fault_until_reset(rig, cfg):
