@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 
 from sea_control.params import config_dir
-from sea_sim.chaos import (ERROR, FAULTS, WARN, expected_timing_level, first_level,
-                           level_changes, markdown_table, max_abs_error, score_fault,
-                           zero_torque_event, zero_torque_ms)
+from sea_sim.chaos import (ERROR, FAULTS, WARN, envelope_held, expected_timing_level,
+                           first_level, level_changes, markdown_table, max_abs_error,
+                           score_fault, zero_torque_event, zero_torque_ms)
 
 DT = 1e-3
 N = 4000
@@ -164,11 +164,25 @@ def test_param_extremes_bounded_by_the_envelope():
     fault = FAULTS["param_extremes"]
     traj = trajectory(err_after=5.0)  # tracking may suffer: not scored
     assert score_fault(fault, traj, 0.2, dt=DT, k_fault=K_FAULT, envelope_nm=30.0)["passed"]
-    traj["spring_torque"][K_FAULT + 10] = 31.0
+    traj["spring_torque"][K_FAULT + 10] = 31.0  # beyond, and the torque not zeroed
     assert not score_fault(fault, traj, 0.2, dt=DT, k_fault=K_FAULT,
                            envelope_nm=30.0)["passed"]
     assert not score_fault(fault, trajectory(), 0.2, dt=DT, k_fault=K_FAULT,
                            envelope_nm=30.0, alive=False)["passed"]
+
+
+def test_envelope_trip_must_latch_zero_torque():
+    spring = np.zeros(N)
+    torque = np.ones(N)
+    spring[K_FAULT + 100:K_FAULT + 120] = 32.0   # beyond 30 N m for 20 periods
+    torque[K_FAULT + 101:] = 0.0                  # latched from the next period
+    assert envelope_held(spring, torque, K_FAULT, DT, 30.0) is None
+    torque[K_FAULT + 500] = 0.3                   # torque again: not latched
+    assert "not latched" in envelope_held(spring, torque, K_FAULT, DT, 30.0)
+    torque[K_FAULT + 500] = 0.0
+    spring[K_FAULT + 400] = 31.0                  # still beyond 0.3 s after the trip
+    assert "still" in envelope_held(spring, torque, K_FAULT, DT, 30.0)
+    assert envelope_held(np.full(N, 29.0), np.ones(N), 0, DT, 30.0) is None
 
 
 def test_expected_timing_level():

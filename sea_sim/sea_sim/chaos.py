@@ -32,8 +32,9 @@ Scoring (``score_fault``, pure, tested in tests/test_chaos_scoring.py):
   command to the zero tick, from ``publish_monotonic_s``; else the bare loop's p99),
   and held; ``zero_torque_ms`` from the last command before the fault (for
   ``reference_kill``: from the kill) to the tick that applied zero;
-* ``bounded`` (param_extremes): |spring torque| within ``safety.spring_torque_limit_nm``
-  and the controller alive;
+* ``bounded`` (param_extremes): |spring torque| within ``safety.spring_torque_limit_nm``,
+  or beyond it only until the envelope latched zero torque (from the next period on)
+  and back within it ``ENVELOPE_SETTLE_S`` later; the controller alive;
 * diagnostics: a status of an accepted level from a stack node within 1 s of the
   injection (cpu_contention: the level the run's timing deserves, any time);
 * no orphan process 3 s after the run; no non-finite command at the plant
@@ -53,7 +54,7 @@ import tempfile
 import threading
 import time
 import uuid
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -70,6 +71,8 @@ DIAG_WINDOW_S = 1.0        # the level must appear this soon after the injection
 ORPHAN_WAIT_S = 3.0        # orphans are counted this long after the run
 SETTLE_S = 0.5             # stall: force is checked from resume + this on
 ZERO_HOLD = 10             # zero torque must hold this many periods to count
+ENVELOPE_SETTLE_S = 0.2    # bounded: back inside the envelope this soon after a trip
+NYQUIST_SHARE = 0.99       # param_extremes: cut-offs up to this share of Nyquist
 RECOVERY_BOUND_S = 0.1     # plant_restart: controller and DOB follow within this
 STALL_S = 1.0
 INJECT_RATE_HZ = 50.0      # NaN injections per second, for INJECT_S
@@ -95,6 +98,7 @@ class Fault:
     why: str
     error_ok: bool = False
     recorder: bool = False
+    extra_s: float = 0.0   # the run is this much longer (the fault needs time to start)
 
 
 WARN, ERROR = 1, 2
@@ -112,9 +116,10 @@ FAULTS = {f.name: f for f in [
     Fault("plant_restart", "restart", frozenset({WARN, ERROR}),
           "SIGKILL the plant, start a new one (new run_id): controller and DOB follow it "
           "within 0.1 s; the lost state is reported (WARN or ERROR)"),
-    Fault("duplicate_controller", "track", frozenset({WARN}),
+    Fault("duplicate_controller", "track", frozenset({ERROR}),
           "a second controller (-r __node:=controller2): the plant keeps following the "
-          "one it armed with and reports the other writer (WARN)"),
+          "one it armed with; a second writer of command is an intrusion on who drives "
+          "the motor (ERROR)", extra_s=6.0),
     Fault("nan_reference", "track", frozenset({WARN}),
           "NaN references (50 Hz for 1 s, run_id copied): rejected, counted (WARN)"),
     Fault("nan_state", "track", frozenset({WARN}),
@@ -207,6 +212,35 @@ def zero_torque_ms(*args, **kwargs):
     return None if ev is None else ev[0]
 
 
+def envelope_held(spring_nm, motor_torque, k_from: int, dt: float, limit_nm: float,
+                  settle_s: float = ENVELOPE_SETTLE_S) -> str | None:
+    """None if the force stayed bounded from ``k_from`` on: |spring torque| within
+    ``limit_nm``, or, once beyond it, zero torque from the next period on (latched,
+    to the end) and |spring torque| back within the limit ``settle_s`` later and
+    staying there. Otherwise the reason."""
+    spring = np.abs(np.asarray(spring_nm, float))
+    u = np.asarray(motor_torque, float)
+    end = int(np.flatnonzero(np.isfinite(spring))[-1]) + 1 if np.isfinite(spring).any() else 0
+    seg = spring[k_from:end]
+    if seg.size and not np.all(np.isfinite(seg)):
+        return "non-finite spring torque"
+    out = np.flatnonzero(seg > limit_nm)
+    if out.size == 0:
+        return None
+    k_out = k_from + int(out[0])
+    peak = float(seg.max())
+    held = u[k_out + 1:end]
+    held = held[np.isfinite(held)]
+    if held.size and np.any(held != 0.0):
+        return (f"|spring torque| {peak:.2f} N m beyond the envelope {limit_nm:g} N m and "
+                "the torque not latched at zero")
+    after = spring[k_out + int(round(settle_s / dt)):end]
+    if after.size and after.max() > limit_nm:
+        return (f"|spring torque| still {after.max():.2f} N m > {limit_nm:g} N m "
+                f"{settle_s:g} s after the envelope tripped")
+    return None
+
+
 def level_changes(diags, t_fault: float | None = None) -> list:
     """Every change of a node's level: [[node, 'WARN', message, t_s], ...] with t_s
     relative to ``t_fault`` (absolute if None). ``diags``: (node, level, message, t)."""
@@ -281,10 +315,10 @@ def score_fault(fault: Fault, traj: dict | None, baseline_max_nm: float, *, dt: 
             err_max = max_abs_error(err, k_fault)  # reported, not scored
         elif kind == "bounded":
             err_max = max_abs_error(err, k_fault)
-            spring = max_abs_error(traj["spring_torque"], k_fault)
-            if not spring <= envelope_nm:
-                reasons.append(f"|spring torque| {spring:.2f} N m beyond the envelope "
-                               f"{envelope_nm:g} N m")
+            why = envelope_held(traj["spring_torque"], traj["motor_torque"], k_fault, dt,
+                                envelope_nm)
+            if why:
+                reasons.append(why)
             if not alive:
                 reasons.append("controller died")
         if kind in ("track", "restart", "bringup", "stall"):
@@ -610,7 +644,9 @@ def extreme_parameters(sections=("ff_pid", "mpc")) -> list:
     """In-range extremes of the controller's run-time parameters from the schema
     (sea_control.params.field_specs): the bound itself where it is inclusive, 1e-6
     above / below where it is strict; the configured value x 1000 where there is no
-    upper bound. Read-only fields and choices are skipped."""
+    upper bound; a cut-off [Hz] at most NYQUIST_SHARE of the Nyquist frequency (the
+    schema's rule across fields refuses more). Read-only fields and choices are
+    skipped."""
     from rclpy.parameter import Parameter
 
     from sea_control.params import field_specs, load_stack_config
@@ -628,6 +664,8 @@ def extreme_parameters(sections=("ff_pid", "mpc")) -> list:
                 meta["lt"] - (1 if typ is int else 1e-6) if meta.get("lt") is not None else None)
             if hi is None:
                 hi = default * 1000 if default else None
+            if name.endswith("_hz") and hi is not None:  # the rule across fields: Nyquist
+                hi = min(hi, NYQUIST_SHARE * 0.5 / cfg.sample_time_s)
             for v in (lo, hi):
                 if v is not None:
                     out.append(Parameter(f"{section}.{name}", value=typ(v)))
@@ -678,11 +716,12 @@ def run_case(fault: Fault | None, mode: str, opts, ctx) -> dict:
                           recovered_s=None, alive=True, orphans=0, diags=[], rejected=0,
                           traj_from_monitor=False, info=[], monitor_states=[],
                           monitor_commands=[], monitor_estimates=[])
-    ns = SimpleNamespace(clock="realtime", scenario=opts.scenario, duration=opts.duration,
+    duration = opts.duration + (fault.extra_s if fault else 0.0)
+    ns = SimpleNamespace(clock="realtime", scenario=opts.scenario, duration=duration,
                          result=tmp / "result.npz", reference_from_plant=False,
                          record=(tmp / "run.mcap") if fault and fault.recorder else None,
                          mode=mode, params_file=ctx.params_file, domain_id=domain,
-                         timeout=opts.duration + 60)
+                         timeout=duration + 60)
     monitor = busy = None
     procs: dict[str, subprocess.Popen] = {}
     extra: list[subprocess.Popen] = []
@@ -715,7 +754,8 @@ def run_case(fault: Fault | None, mode: str, opts, ctx) -> dict:
         while time.monotonic() < t_inject:
             time.sleep(0.002)
         res.t_fault = time.monotonic()
-        end_wait = res.t_arm + opts.duration + opts.end_grace
+        # a loaded machine runs the plant late (it catches up): wait up to 2x
+        end_wait = res.t_arm + 2 * duration + opts.end_grace
         if fault is not None:
             end_wait = inject(fault, mode, procs, extra, monitor, res, ns, env, logs, opts,
                               ctx, node_command, node_parameters, ros_args, end_wait,
@@ -818,12 +858,12 @@ def inject(fault, mode, procs, extra, monitor, res, ns, env, logs, opts, ctx, no
         if t_arm2 is None:
             res.notes.append("the new plant never armed: " + _tail(logs / "plant2.log"))
             return time.monotonic()
-        return t_arm2 + opts.duration + opts.end_grace
+        return t_arm2 + 2 * ns.duration + opts.end_grace
     elif name == "duplicate_controller":
         cmd = node_command("controller") + ros_args(node_parameters("controller", ns),
                                                     ns.params_file) + ["-r", "__node:=controller2"]
         extra.append(_popen(cmd, env, logs / "controller2.log"))
-        t_end = time.monotonic() + 10
+        t_end = time.monotonic() + 15  # a loaded machine takes long to import a node
         while monitor.publishers(COMMAND) < 2 and time.monotonic() < t_end:
             time.sleep(0.005)
         if monitor.publishers(COMMAND) < 2:
@@ -850,10 +890,10 @@ def inject(fault, mode, procs, extra, monitor, res, ns, env, logs, opts, ctx, no
             time.sleep(1.0 / INJECT_RATE_HZ)
     elif name == "param_extremes":
         results = monitor.set_parameters("/controller", extreme_parameters())
-        bad = [f"{n}: {r}" for n, ok, r in results if not ok]
+        bad = [n for n, ok, r in results if not ok]
         res.notes_param = f"{len(results) - len(bad)}/{len(results)} extremes accepted"
         if bad:  # a rule across fields (a cut-off above Nyquist) may refuse a bound
-            res.info.append("refused: " + "; ".join(bad)[:300])
+            res.info.append("refused: " + ", ".join(bad))
     elif name == "cpu_contention":
         res.t_fault = res.t_arm
     elif fault.kind == "bringup":
