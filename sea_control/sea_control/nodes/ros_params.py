@@ -4,24 +4,65 @@ Each dataclass field becomes a parameter ``<section>.<field>`` with a descriptor
 (description with unit, numeric range, read_only), its default taken from
 config/sea.yaml; ``--params-file`` and ``-p`` override as usual. Changes at run
 time go through one validating callback: a bad value is refused with the reason
-and the node keeps the old one.
+and the node keeps the old one; whatever the check raises, the node lives on.
+
+Start-up check of the overrides (``check_overrides``). ROS silently ignores an
+override whose name no one declares, and silently drops a ``-p`` whose type
+differs from the same key's type in an earlier ``--params-file``. So, before any
+stack parameter is declared, every override the node got (``--params-file``,
+``-p``, ``parameter_overrides=``; and each ``-p`` rule on the command line, which
+catches the dropped ones) is classified:
+
+* ``sample_time_s`` and ``<section>.<field>`` of the stack's sections (plant,
+  dob, ff_pid, mpc, safety): the key must exist in the schema and the value must
+  have its type and lie in its range -- even when this node does not declare
+  that section, since one params file (``/**``) feeds every node;
+* ``can.<field>``: must be a field of the CAN driver's schema (its node
+  validates the values);
+* node-local names of any node of the stack (``NODE_LOCAL_NAMES``: ``scenario``,
+  ``mode``, ``clock_mode``, ...), names a node passes in ``node_parameters``, and
+  rclpy's own (``use_sim_time``, ``qos_overrides.*``): accepted, the declaring
+  node checks them;
+* anything else (``ff_pid.kpp``, ``plant.foo``, ``scenaro``): refused.
+
+A refusal is a ConfigError (a ValueError: the node runner prints it as one line
+and exits 2) naming the key and saying "parameter override", since rclpy does
+not tell which file an override came from. An integer given for a float
+parameter (``-p ff_pid.kp:=3``, ``kp: 3`` in a file) is taken as that float, as
+our YAML loader does; rclpy alone would refuse it.
 """
 from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Callable
+import sys
+from typing import Callable, Iterable, Sequence
 
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from sea_control.params import StackConfig, check_value, field_specs, load_stack_config
+from sea_control.params import (SAMPLE_TIME_SPEC, SECTIONS, ConfigError, StackConfig,
+                                check_value, field_specs, from_mapping, load_stack_config,
+                                parse_yaml, stack_keys)
 
-__all__ = ["StackParameters", "declare_plain", "refuse_changes"]
+__all__ = ["StackParameters", "declare_plain", "refuse_changes", "check_overrides",
+           "NODE_LOCAL_NAMES"]
 
-_SECTIONS = ("plant", "dob", "ff_pid", "mpc", "safety")
+_SECTIONS = tuple(SECTIONS)
+
+# Node-local parameters of the stack's nodes (plant, reference, DOB, controller,
+# CAN driver, recorder, lifecycle). A shared params file may carry any of them;
+# tests/test_ros_params.py checks that every name a node declares is listed.
+NODE_LOCAL_NAMES = frozenset({
+    "arming_resend_s", "autostart", "chunk_period_s", "clock_mode", "command_timeout_s",
+    "compression", "duration_s", "executor", "expected_subscribers", "frame_id",
+    "lockstep_resend_s", "mode", "output", "params_file", "publish_reference",
+    "queue_depth", "result_path", "scenario", "state_timeout_s",
+})
+_RCLPY_NAMES = frozenset({"use_sim_time", "start_type_description_service"})
+_RCLPY_PREFIXES = ("qos_overrides.",)
 
 
 def _descriptor(name: str, meta: dict, read_only: bool | None = None) -> ParameterDescriptor:
@@ -29,8 +70,8 @@ def _descriptor(name: str, meta: dict, read_only: bool | None = None) -> Paramet
     desc = ParameterDescriptor(name=name, description=f"{meta['description']}{unit}",
                                read_only=meta.get("read_only", False) if read_only is None
                                else read_only)
-    lo = meta.get("gt", meta.get("ge"))
-    hi = meta.get("lt", meta.get("le"))
+    lo = meta["gt"] if meta.get("gt") is not None else meta.get("ge")
+    hi = meta["lt"] if meta.get("lt") is not None else meta.get("le")
     if meta["type"] is float and (lo is not None or hi is not None):
         desc.floating_point_range = [FloatingPointRange(
             from_value=float(lo) if lo is not None else -math.inf,
@@ -45,17 +86,37 @@ def _descriptor(name: str, meta: dict, read_only: bool | None = None) -> Paramet
     return desc
 
 
+def _take_int_as_float(node: Node, name: str, meta: dict) -> None:
+    """An INTEGER override of a float parameter becomes the DOUBLE it means
+    (rclpy's declare_parameter would raise InvalidParameterTypeException)."""
+    override = node._parameter_overrides.get(name)
+    if override is None or meta["type"] is not float:
+        return
+    value = override.value
+    if isinstance(value, int) and not isinstance(value, bool):
+        node._parameter_overrides[name] = Parameter(name, Parameter.Type.DOUBLE, float(value))
+
+
 def declare_plain(node: Node, name: str, default, description: str, read_only: bool = False,
                   **limits):
     """Declare one node-specific parameter (not part of sea.yaml); returns its value.
 
     A string parameter also takes a number (``-p scenario:=3`` arrives as an
-    integer) and reads it as its text."""
+    integer) and reads it as its text. A float parameter takes an integer. An
+    override of the wrong type or out of range raises a one-line ConfigError."""
     meta = {"type": type(default), "description": description, "unit": limits.pop("unit", ""),
             **limits}
     descriptor = _descriptor(name, meta, read_only)
     if isinstance(default, str):
         descriptor.dynamic_typing = True
+    else:
+        _take_int_as_float(node, name, meta)
+        override = node._parameter_overrides.get(name)
+        if override is not None:
+            try:
+                check_value(name, override.value, meta)
+            except ValueError as err:
+                raise ConfigError(f"parameter override: {err}") from None
     node.declare_parameter(name, default, descriptor)
     value = node.get_parameter(name).value
     if isinstance(default, str) and isinstance(value, (int, float)) \
@@ -63,13 +124,96 @@ def declare_plain(node: Node, name: str, default, description: str, read_only: b
         value = str(value)
     if isinstance(default, float) and isinstance(value, int) and not isinstance(value, bool):
         value = float(value)
-    check_value(name, value, meta)
+    try:
+        check_value(name, value, meta)
+    except ValueError as err:
+        raise ConfigError(f"parameter override: {err}") from None
     return value
 
 
 def refuse_changes(cfg: StackConfig) -> None:
     """``on_change`` for nodes whose parameters are fixed for a run (the plant)."""
     raise ValueError("these parameters are fixed for a run: restart the node to change them")
+
+
+# -- the start-up check of the overrides -------------------------------------------
+def _can_keys() -> set[str]:
+    from sea_control.can.config import CanParams  # the CAN driver's schema
+    return {f"can.{k}" for k in field_specs(CanParams)}
+
+
+def _classify(name: str, stack: dict, local: Iterable[str]) -> str | None:
+    """None if ``name`` is a key somebody declares; else why it is refused."""
+    if name in stack:
+        return None
+    head = name.split(".", 1)[0]
+    if head in SECTIONS:
+        return f"unknown stack key '{name}' (section '{head}' has: " \
+               f"{', '.join(k.split('.', 1)[1] for k in stack if k.startswith(head + '.'))})"
+    if head == "can":
+        return None if name in _can_keys() else f"unknown CAN driver key '{name}'"
+    if name in NODE_LOCAL_NAMES or name in _RCLPY_NAMES or name in local \
+            or name.startswith(_RCLPY_PREFIXES):
+        return None
+    return f"unknown parameter '{name}': no node of the stack declares it " \
+           f"(stack keys: sample_time_s, {', '.join(s + '.*' for s in SECTIONS)}, can.*)"
+
+
+def _command_line_rules(argv: Sequence[str], node_names: set[str]) -> list[tuple[str, str]]:
+    """(name, value text) of every ``-p name:=value`` inside ``--ros-args ... [--]``
+    of ``argv`` that applies to a node called one of ``node_names``."""
+    rules, in_ros, i = [], False, 0
+    while i < len(argv):
+        arg = argv[i]
+        if arg == "--ros-args":
+            in_ros = True
+        elif arg == "--":
+            in_ros = False
+        elif in_ros and arg in ("-p", "--param") and i + 1 < len(argv):
+            rule = argv[i + 1]
+            i += 1
+            target, _, value = rule.partition(":=")
+            node, sep, name = target.rpartition(":")
+            if sep and node not in node_names:
+                pass  # a rule for another node
+            else:
+                rules.append((name, value))
+        i += 1
+    return rules
+
+
+def check_overrides(node: Node, local: Iterable[str] = (),
+                    argv: Sequence[str] | None = None) -> None:
+    """Refuse, with a one-line ConfigError, any override of ``node`` (and any
+    ``-p`` rule in ``argv``, default sys.argv) that is not a known key or, for a
+    stack key, has the wrong type or is out of range. ``local``: the node's own
+    names beyond NODE_LOCAL_NAMES. The rule is in the module docstring."""
+    stack, local = stack_keys(), set(local)
+    for name, param in node._parameter_overrides.items():
+        why = _classify(name, stack, local)
+        if why is not None:
+            raise ConfigError(f"parameter override: {why}")
+        if name in stack:
+            _check_stack_value(name, param.value, stack[name], "parameter override")
+    names = {node.get_name(), node.get_fully_qualified_name(),
+             node.get_fully_qualified_name().lstrip("/")}
+    for name, text in _command_line_rules(sys.argv if argv is None else argv, names):
+        why = _classify(name, stack, local)
+        if why is not None:
+            raise ConfigError(f"parameter override -p {name}:={text}: {why}")
+        if name in stack:
+            try:
+                value = parse_yaml(text, f"-p {name}")
+            except ConfigError as err:
+                raise ConfigError(f"parameter override {err}") from None
+            _check_stack_value(name, value, stack[name], f"parameter override -p {name}:={text}")
+
+
+def _check_stack_value(name: str, value, meta: dict, source: str) -> None:
+    try:
+        check_value(name, value, meta)
+    except ValueError as err:
+        raise ConfigError(f"{source}: {err}") from None
 
 
 class StackParameters:
@@ -81,59 +225,96 @@ class StackParameters:
     node : rclpy Node
     sections : sections to declare (a node declares only what it uses)
     on_change : called with the new StackConfig after an accepted run-time change;
-        it may raise ValueError to refuse the change.
+        it may raise (any exception) to refuse the change.
+    node_parameters : the node's own parameter names beyond NODE_LOCAL_NAMES (an
+        override of them is not an unknown key).
     """
 
     def __init__(self, node: Node, sections=_SECTIONS,
-                 on_change: Callable[[StackConfig], None] | None = None):
+                 on_change: Callable[[StackConfig], None] | None = None,
+                 node_parameters: Iterable[str] = ()):
         self.node, self.sections, self.on_change = node, tuple(sections), on_change
+        check_overrides(node, node_parameters)
         defaults = load_stack_config()
-        self._specs = {}
-        node.declare_parameter("sample_time_s", defaults.sample_time_s, ParameterDescriptor(
-            description="control period T_s [s]", read_only=True))
+        self._defaults = defaults
+        self._specs = {"sample_time_s": SAMPLE_TIME_SPEC}
+        _take_int_as_float(node, "sample_time_s", SAMPLE_TIME_SPEC)
+        node.declare_parameter("sample_time_s", defaults.sample_time_s,
+                               _descriptor("sample_time_s", SAMPLE_TIME_SPEC))
         for section in self.sections:
             values = dataclasses.asdict(getattr(defaults, section))
             for field, meta in field_specs(type(getattr(defaults, section))).items():
                 name = f"{section}.{field}"
                 self._specs[name] = meta
+                _take_int_as_float(node, name, meta)
                 node.declare_parameter(name, values[field], _descriptor(name, meta))
-        self.config = self._read(defaults)
+        self.config = self._read()
         self._extra_checks: list[Callable[[list[Parameter]], str | None]] = []
         node.add_on_set_parameters_callback(self._on_set)
 
-    def _read(self, base: StackConfig, pending: dict | None = None) -> StackConfig:
-        """StackConfig from the node's parameters (plus ``pending`` changes), validated."""
+    def _value(self, name: str, pending: dict):
+        """A key's value: a pending change, else the declared parameter, else the
+        override of a section this node does not declare (so the rules across
+        fields see what the other nodes run with), else sea.yaml's."""
+        if name in pending:
+            return pending[name]
+        if name in self._specs:
+            return self.node.get_parameter(name).value
+        override = self.node._parameter_overrides.get(name)
+        if override is not None:
+            return override.value
+        section, field = name.split(".", 1)
+        return getattr(getattr(self._defaults, section), field)
+
+    def _read(self, pending: dict | None = None) -> StackConfig:
+        """StackConfig from the node's parameters (plus ``pending`` changes), validated
+        as a whole (one construction, so the rules across fields see all new values)."""
         pending = pending or {}
-        cfg = base
-        for section in self.sections:
-            prefix = f"{section}."
-            values = {n[len(prefix):]: pending.get(n, self.node.get_parameter(n).value)
-                      for n in self._specs if n.startswith(prefix)}
-            cfg = cfg.with_section(section, **values)
-        ts = pending.get("sample_time_s", self.node.get_parameter("sample_time_s").value)
-        return dataclasses.replace(cfg, sample_time_s=float(ts), source="ROS parameters")
+        source = "ROS parameters"
+        sections = {}
+        for section, cls in SECTIONS.items():
+            values = {f: self._value(f"{section}.{f}", pending) for f in field_specs(cls)}
+            sections[section] = from_mapping(cls, values, source, f"{section}.")
+        ts = self._value("sample_time_s", pending)
+        try:
+            ts = check_value("sample_time_s", ts, SAMPLE_TIME_SPEC)
+        except ValueError as err:
+            raise ConfigError(f"{source}: {err}") from None
+        return StackConfig(sample_time_s=ts, source=source, **sections)
 
     def add_check(self, check: Callable[[list[Parameter]], str | None]) -> None:
         """Another validator for parameters outside sea.yaml (returns a reason or None)."""
         self._extra_checks.append(check)
 
     def _on_set(self, params: list[Parameter]) -> SetParametersResult:
+        # Any exception is a refusal with its reason: raised out of this callback it
+        # would end the node's executor (and the node) over one bad `param set`.
+        try:
+            return self._validate(params)
+        except ValueError as err:  # ConfigError is a ValueError: its text says it all
+            return SetParametersResult(successful=False, reason=str(err))
+        except Exception as err:  # noqa: BLE001 - see above
+            return SetParametersResult(successful=False,
+                                       reason=f"{type(err).__name__}: {err}")
+
+    def _validate(self, params: list[Parameter]) -> SetParametersResult:
         for check in self._extra_checks:
             reason = check(params)
             if reason:
-                return SetParametersResult(successful=False, reason=reason)
-        pending = {p.name: p.value for p in params if p.name in self._specs
-                   or p.name == "sample_time_s"}
+                return SetParametersResult(successful=False, reason=str(reason))
+        pending = {}
+        for p in params:
+            if p.name not in self._specs:
+                continue
+            value = p.value
+            if self._specs[p.name]["type"] is float and isinstance(value, int) \
+                    and not isinstance(value, bool):
+                value = float(value)
+            pending[p.name] = check_value(p.name, value, self._specs[p.name])
         if not pending:
             return SetParametersResult(successful=True)
-        try:
-            for name, value in pending.items():
-                if name in self._specs:
-                    check_value(name, value, self._specs[name])
-            new = self._read(self.config, pending)
-            if self.on_change is not None:
-                self.on_change(new)
-        except ValueError as err:  # ConfigError is a ValueError
-            return SetParametersResult(successful=False, reason=str(err))
+        new = self._read(pending)
+        if self.on_change is not None:
+            self.on_change(new)
         self.config = new
         return SetParametersResult(successful=True)
