@@ -85,8 +85,9 @@ class _MpcLaw:
         self.mpc.track(deflection, u_c)
 
     def rebase(self, u_c: float) -> None:
-        """Make the next move start from ``u_c`` (hand-over from another law)."""
-        self.mpc.u_prev = u_c
+        """Make the next move start from ``u_c`` (hand-over from another law, or the
+        DOB's compensation dropped or taken back) without stepping the torque."""
+        self.mpc.shift_input(u_c)
 
     def step(self, reference, deflection, preview):
         sol = self.mpc.step(deflection, reference if preview is None else preview)

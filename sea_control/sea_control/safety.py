@@ -162,6 +162,9 @@ class RunEpoch:
         self.run_id = run_id
         return "new"
 
+    def is_retired(self, run_id: int) -> bool:
+        return run_id in self._retired
+
     def matches(self, run_id: int) -> bool:
         """For inputs that follow the state's run (reference, estimate)."""
         return run_id == 0 or run_id == self.run_id

@@ -21,6 +21,7 @@ applied on time. ``mode`` is what was asked for; each command's ``mode`` is what
 """
 from __future__ import annotations
 
+import collections
 import math
 import time
 
@@ -74,6 +75,7 @@ class ControllerNode(Node):
         self._estimates: dict[int, float] = {}    # seq -> d_hat [N m]
         self._newest_reference = (-1, math.nan)
         self._newest_estimate = (-1, math.nan)
+        self._early_inputs = collections.deque(maxlen=8)  # inputs of a run not yet seen
         self._pending: ActuatorState | None = None
         self._last_seq = -1
         self._last_deflection = 0.0
@@ -142,7 +144,7 @@ class ControllerNode(Node):
     # -- inputs -----------------------------------------------------------------
     def _on_reference(self, msg: ForceReference) -> None:
         if not self.epoch.matches(msg.run_id):
-            self.stats.count("other_run_reference")
+            self._other_run_input(msg, self._on_reference)
             return
         if not math.isfinite(msg.deflection):
             # kept, not dropped: the step then commands zero torque for this sample
@@ -156,13 +158,22 @@ class ControllerNode(Node):
 
     def _on_estimate(self, msg: DisturbanceEstimate) -> None:
         if not self.epoch.matches(msg.run_id):
-            self.stats.count("other_run_estimate")
+            self._other_run_input(msg, self._on_estimate)
             return
         value = msg.disturbance_torque if msg.valid else math.nan
         self._newest_estimate = (msg.seq, value)
         if self.clock_mode == "lockstep":
             self._estimates[msg.seq] = value
             self._try_answer()
+
+    def _other_run_input(self, msg, handler) -> None:
+        """An input of another run: a retired run's is dropped; a new run's may come
+        just before its first state (the plant sends reference 0 and 1 ahead of
+        state 0), so the last few are kept for when that state comes."""
+        if self.epoch.is_retired(msg.run_id):
+            self.stats.count("stale_run_input")
+        else:
+            self._early_inputs.append((msg, handler))
 
     def _on_state(self, msg: ActuatorState) -> None:
         run = self.epoch.classify(msg.run_id)
@@ -193,6 +204,10 @@ class ControllerNode(Node):
         self._last_seq = -1
         self.controller.hold_zero(SolverStatus.STALE_STATE)
         self.supervisor.on_time.reset()
+        early = [(m, h) for m, h in self._early_inputs if m.run_id == run_id]
+        self._early_inputs.clear()
+        for m, handler in early:
+            handler(m)
 
     def _answer_again(self, msg: ActuatorState) -> bool:
         """Real time: a resent sample answered with zero torque for want of a

@@ -1,0 +1,249 @@
+"""Deterministic fault cases, node by node, driven by hand with a fixed sequence of
+messages in this process: a stale DOB estimate, a new run, lost timing, a second
+command writer, commands of another run, the spring-torque envelope.
+
+(The timing-dependent cases, in real time through separate processes, are in the
+fault-injection bench: ``make chaos``.)"""
+import math
+import os
+import time
+
+import pytest
+
+if not os.environ.get("SEA_ENV"):
+    pytest.skip("ROS env not sourced (use scripts/run.sh or make test)", allow_module_level=True)
+
+import rclpy  # noqa: E402
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from rclpy.parameter import Parameter  # noqa: E402
+
+from sea_control.dob import DisturbanceObserver  # noqa: E402
+from sea_control.nodes.controller_node import ControllerNode  # noqa: E402
+from sea_control.nominal_model import NominalPlant  # noqa: E402
+from sea_control.safety import Level  # noqa: E402
+from sea_control.topics import COMMAND, DISTURBANCE, REFERENCE, STATE, control_qos  # noqa: E402
+from sea_msgs.msg import (ActuatorState, DisturbanceEstimate, ForceReference,  # noqa: E402
+                          MotorTorqueCommand)
+from sea_sim.inprocess import build_plant  # noqa: E402
+from sea_sim.nodes.plant_node import PlantNode  # noqa: E402
+
+pytestmark = pytest.mark.ros
+
+RUN_A, RUN_B = 0x1111, 0x2222
+
+
+@pytest.fixture
+def ros(domain):
+    rclpy.init(args=["--ros-args"], domain_id=domain)
+    ex = SingleThreadedExecutor()
+    nodes = []
+    yield ex, nodes
+    for n in nodes:
+        ex.remove_node(n)
+        n.destroy_node()
+    rclpy.try_shutdown()
+
+
+def spin_until(ex, cond, timeout_s=5.0):
+    end = time.monotonic() + timeout_s
+    while not cond():
+        if time.monotonic() > end:
+            raise AssertionError("timed out")
+        ex.spin_once(timeout_sec=0.01)
+
+
+class Harness:
+    """Plays plant, reference and DOB for a controller node, one sample at a time,
+    with the core's plant and observer behind it."""
+
+    def __init__(self, ex, nodes, cfg, scenario, mode="mpc_dob"):
+        self.ctl = ControllerNode(parameter_overrides=[
+            Parameter("mode", value=mode), Parameter("clock_mode", value="realtime"),
+            # this harness takes a few ms a sample: the controller's own state
+            # watchdog must not fire between them
+            Parameter("safety.state_timeout_s", value=1.0)])
+        self.io = rclpy.create_node("harness")
+        nodes += [self.ctl, self.io]
+        ex.add_node(self.ctl)
+        ex.add_node(self.io)
+        self.ex, self.cfg = ex, cfg
+        q = control_qos()
+        self.state_pub = self.io.create_publisher(ActuatorState, STATE, q)
+        self.ref_pub = self.io.create_publisher(ForceReference, REFERENCE, q)
+        self.est_pub = self.io.create_publisher(DisturbanceEstimate, DISTURBANCE, q)
+        self.commands = {}
+        self.io.create_subscription(MotorTorqueCommand, COMMAND, self._on_command, q)
+        spin_until(ex, lambda: all(p.get_subscription_count() >= 1 for p in
+                                   (self.state_pub, self.ref_pub, self.est_pub))
+                   and self.ctl.count_subscribers(COMMAND) >= 1)
+        self.plant = build_plant(cfg, scenario)
+        self.dob = DisturbanceObserver(NominalPlant.from_params(cfg.plant),
+                                       cfg.dob.q1_cutoff_hz, cfg.sample_time_s)
+        self.reference_nm = 5.0
+        self.spring_disturbance_nm = 0.0
+        self.force_error_nm = []  # |reference - spring torque| after each step
+        self.estimate_seq = -1
+
+    def _on_command(self, msg):
+        self.commands[(msg.run_id, msg.seq)] = msg
+
+    def step(self, k, run_id=RUN_A, estimate=True, answered=None):
+        """Sample k: reference k and (if ``estimate``) estimate k-1, then state k;
+        returns command k. ``answered``: seq the state reports as applied."""
+        s = self.plant.state()
+        ref = ForceReference(seq=k, run_id=run_id, spring_torque=self.reference_nm,
+                             deflection=self.reference_nm / self.cfg.plant.spring_stiffness)
+        self.ref_pub.publish(ref)
+        estimate = estimate and k > 0
+        if estimate:
+            d_hat = self.dob.step(s.deflection, self.plant.applied_torque)
+            self.estimate_seq = k - 1
+            self.est_pub.publish(DisturbanceEstimate(seq=k - 1, run_id=run_id, valid=True,
+                                                     disturbance_torque=d_hat))
+        def arrived(newest, seq):  # taken, or kept for a run whose first state is next
+            return newest[0] == seq or any(m.seq == seq and m.run_id == run_id
+                                           for m, _ in self.ctl._early_inputs)
+        spin_until(self.ex, lambda: arrived(self.ctl._newest_reference, k) and
+                   (not estimate or arrived(self.ctl._newest_estimate, k - 1)))
+        self.state_pub.publish(ActuatorState(
+            seq=k, run_id=run_id, deflection=s.deflection, spring_torque=s.spring_torque,
+            applied_motor_torque=self.plant.applied_torque, valid=True,
+            answered_command_seq=max(k - 1, 0) if answered is None else answered))
+        spin_until(self.ex, lambda: (run_id, k) in self.commands)
+        cmd = self.commands[(run_id, k)]
+        self.plant.step(cmd.motor_torque, self.spring_disturbance_nm)
+        self.force_error_nm.append(abs(self.reference_nm - self.plant.state().spring_torque))
+        return cmd
+
+
+def test_stale_estimate_runs_mpc_dob_as_mpc_bumplessly_and_takes_it_back(
+        ros, cfg, scenario):
+    h = Harness(*ros, cfg, scenario("3"))
+    h.spring_disturbance_nm = 10.0  # what the DOB compensates: d_hat (motor side) well away from 0
+    cmds = [h.step(k) for k in range(200)]
+    take_back = round(cfg.safety.dob_warmup_s / cfg.sample_time_s)
+    # no estimate yet at k = 0: without the DOB until it has been fresh for take_back
+    assert {c.mode for c in cmds[take_back + 1:]} == {"mpc_dob"} and cmds[0].mode == "mpc"
+    # the DOB stalls at k = 200: its last estimate (sent with state 199) is for 198
+    cmds += [h.step(k, estimate=False) for k in range(200, 260)]
+    max_age = round(cfg.safety.estimate_max_age_s / cfg.sample_time_s)
+    first_mpc = next(k for k in range(200, 260) if cmds[k].mode == "mpc")
+    assert first_mpc == 198 + max_age + 1  # the first sample the estimate is too old for
+    assert cmds[first_mpc].disturbance_compensation == 0.0
+    assert h.ctl._diag_level()[0] == Level.WARN
+    # bumpless: dropping the compensation does not step the torque by it (the law
+    # takes over from the torque last sent)
+    d_hat = cmds[first_mpc - 1].disturbance_compensation
+    assert abs(d_hat) > 0.05
+    handover = abs(cmds[first_mpc].motor_torque - cmds[first_mpc - 1].motor_torque)
+    assert handover < 0.1 * abs(d_hat), (handover, d_hat)
+    # the DOB is back: the controller takes it back after a fresh run, bumplessly
+    cmds += [h.step(k) for k in range(260, 330)]
+    back = next(k for k in range(260, 330) if cmds[k].mode == "mpc_dob")
+    take_back = round(cfg.safety.dob_warmup_s / cfg.sample_time_s)
+    assert back == 260 + take_back - 1
+    assert abs(cmds[back].motor_torque - cmds[back - 1].motor_torque) < 0.1 * abs(d_hat)
+    assert abs(cmds[back].disturbance_compensation) > 0.05
+    # the force error during and after the stall stays within the one before it
+    before, after = max(h.force_error_nm[100:200]), max(h.force_error_nm[200:330])
+    assert after <= before + 0.1, (before, after)
+
+
+def test_a_new_run_is_followed_and_the_old_runs_messages_dropped(ros, cfg, scenario):
+    h = Harness(*ros, cfg, scenario("1"), mode="ff_pid_dob")
+    for k in range(50):
+        assert h.step(k).run_id == RUN_A
+    h.plant = build_plant(cfg, scenario("1"))  # the plant restarts
+    cmd = h.step(0, run_id=RUN_B)
+    assert cmd.run_id == RUN_B and cmd.seq == 0 and math.isfinite(cmd.motor_torque)
+    for k in range(1, 20):
+        h.step(k, run_id=RUN_B)
+    # a late state of the old run is dropped, not answered
+    n = len(h.commands)
+    h.state_pub.publish(ActuatorState(seq=60, run_id=RUN_A, valid=True))
+    for _ in range(20):
+        h.ex.spin_once(timeout_sec=0.01)
+    assert len(h.commands) == n and h.ctl.stats.totals.get("stale_run_state") == 1
+
+
+def test_lost_timing_runs_the_fallback_mode_at_error(ros, cfg, scenario):
+    h = Harness(*ros, cfg, scenario("1"))
+    window = round(cfg.safety.timing_window_s / cfg.sample_time_s)
+    for k in range(window):
+        assert h.step(k).mode == "mpc_dob" or k <= 20
+    # every state now says our command came a period late
+    modes = [h.step(k, answered=k - 2).mode for k in range(window, window + 60)]
+    late_allowed = int(window * (1 - cfg.safety.min_fresh_share))
+    assert modes[late_allowed] == "mpc_dob" and modes[late_allowed + 1] == "ff_pid"
+    assert cfg.safety.timing_fallback_mode == "ff_pid"
+    assert h.ctl._diag_level()[0] == Level.ERROR
+
+
+class PlantHarness:
+    """Plays two controllers for a lockstep plant node."""
+
+    def __init__(self, ex, nodes, scenario="1"):
+        self.plant = PlantNode(parameter_overrides=[
+            Parameter("clock_mode", value="lockstep"), Parameter("scenario", value=scenario),
+            Parameter("expected_subscribers", value=1), Parameter("duration_s", value=0.3)])
+        self.io = rclpy.create_node("controllers")
+        nodes += [self.plant, self.io]
+        ex.add_node(self.plant)
+        ex.add_node(self.io)
+        self.ex = ex
+        self.pub = self.io.create_publisher(MotorTorqueCommand, COMMAND, control_qos())
+        self.states = []
+        self.io.create_subscription(ActuatorState, STATE, self.states.append, control_qos())
+
+    def answer(self, torque_of, writers=("/controller#a",), run_id=None, until=100_000):
+        """Answer every state (resends too) with a command from each writer, in order."""
+        answered = set()
+        done = [0]
+
+        def pump():
+            for s in self.states[done[0]:]:
+                done[0] += 1
+                answered.add(s.seq)
+                for w in writers:
+                    self.pub.publish(MotorTorqueCommand(
+                        seq=s.seq, run_id=s.run_id if run_id is None else run_id,
+                        controller_id=w, motor_torque=torque_of(w, s.seq),
+                        solver_status=MotorTorqueCommand.SOLVER_OK))
+            return self.plant.finished or done[0] >= until
+        spin_until(self.ex, pump, timeout_s=30)
+
+
+def test_the_plant_follows_the_controller_it_armed_with(ros):
+    h = PlantHarness(*ros)
+    # the first writer arms; a second one asks for the full torque limit every period
+    # (0.1 N m at the motor holds ~9 N m in the spring, inside the envelope)
+    h.answer(lambda w, k: 0.1 if w.endswith("a") else 10.0,
+             writers=("/controller#a", "/controller#b"))
+    assert h.plant.finished
+    applied = h.plant.trajectory[2, :h.plant.n]
+    assert set(applied.tolist()) == {0.1}
+    assert h.plant.gate.writer.owner == "/controller#a"
+    assert h.plant.gate.writer.others["/controller#b"] >= h.plant.n - 1  # the last after the end
+    assert any("other writers" in f for f in h.plant.summary()["faults"])
+    assert h.plant._diag_level()[0] == Level.ERROR
+
+
+def test_the_plant_drops_commands_of_another_run(ros):
+    h = PlantHarness(*ros)
+    h.answer(lambda w, k: 1.0, run_id=12345, until=5)
+    assert not h.plant.armed and h.plant.k == 0
+    assert h.plant.stats.totals.get("other_run_command", 0) >= 1
+
+
+def test_the_spring_torque_envelope_latches_zero_torque(ros, cfg):
+    h = PlantHarness(*ros, scenario="1")
+    h.answer(lambda w, k: 10.0)  # full motor torque: the spring winds up past the envelope
+    assert h.plant.finished
+    spring = h.plant.trajectory[1, :h.plant.n]
+    motor = h.plant.trajectory[2, :h.plant.n]
+    limit = cfg.safety.spring_torque_limit_nm
+    crossed = int(next(i for i, t in enumerate(spring) if abs(t) > limit))
+    assert (motor[crossed:] == 0.0).all() and (motor[:crossed - 1] == 10.0).all()
+    assert h.states[-1].status & ActuatorState.STATUS_FAULT
+    assert any("envelope" in f for f in h.plant.summary()["faults"])
+    assert h.plant._diag_level()[0] == Level.ERROR
