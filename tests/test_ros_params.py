@@ -142,6 +142,40 @@ def test_a_node_console_script_refuses_a_wrong_type_in_one_line(domain):
     assert "Traceback" not in proc.stderr, proc.stderr
 
 
+PARTIAL = "/**:\n  ros__parameters:\n    ff_pid:\n      kp: 4.5\n"
+
+
+def test_a_partial_params_file_must_be_layered_on_a_complete_one(make_node, tmp_path):
+    mine = tmp_path / "mine.yaml"
+    mine.write_text(PARTIAL)
+    refused_file(make_node(["--params-file", str(mine)]), str(mine), "missing key",
+                 "--params-file config/sea.yaml --params-file")
+    node = make_node(["--params-file", SEA_YAML, "--params-file", str(mine)])
+    assert StackParameters(node).config.ff_pid.kp == 4.5
+
+
+@pytest.mark.parametrize("text, words", [
+    ("", ["empty file"]),
+    (PARTIAL.replace("kp:", "kpp:"), ["'ff_pid.kpp'"]),
+    (PARTIAL.replace("4.5", "-4.5"), ["'ff_pid.kp' = -4.5 must be >= 0"]),
+    (PARTIAL + "    sample_tme_s: 0.001\n", ["'sample_tme_s'"]),
+])
+def test_a_bad_params_file_is_named(make_node, tmp_path, text, words):
+    mine = tmp_path / "mine.yaml"
+    mine.write_text(text)
+    node = make_node(["--params-file", SEA_YAML, "--params-file", str(mine)])
+    refused_file(node, str(mine), *words)
+
+
+def refused_file(node, path, *words):
+    with pytest.raises(ConfigError) as err:
+        StackParameters(node)
+    text = str(err.value)
+    assert text.startswith(f"{path}: ") and "\n" not in text, text
+    for w in words:
+        assert w in text, text
+
+
 # -- run time ------------------------------------------------------------------------
 def test_a_run_time_change_that_raises_anything_is_refused_and_the_node_lives(make_node):
     calls = []

@@ -25,6 +25,14 @@ catches the dropped ones) is classified:
   node checks them;
 * anything else (``ff_pid.kpp``, ``plant.foo``, ``scenaro``): refused.
 
+The ``--params-file`` files on the command line are read too (rcl keeps no copy
+of the arguments, so sys.argv is read; a node built in-process from other args is
+checked by its overrides only): an empty file, or an unknown key or bad value in
+one, is an error naming that file; and if any file gives stack keys, the files
+together must give all of them -- a partial file is layered on a complete one
+explicitly (``--params-file config/sea.yaml --params-file mine.yaml``), never
+filled in silently from sea.yaml's defaults. ``-p`` alone may change single keys.
+
 A refusal is a ConfigError (a ValueError: the node runner prints it as one line
 and exits 2) naming the key and saying "parameter override", since rclpy does
 not tell which file an override came from. An integer given for a float
@@ -45,7 +53,7 @@ from rclpy.parameter import Parameter
 
 from sea_control.params import (SAMPLE_TIME_SPEC, SECTIONS, ConfigError, StackConfig,
                                 check_value, field_specs, from_mapping, load_stack_config,
-                                parse_yaml, stack_keys)
+                                load_yaml, parse_yaml, stack_keys)
 
 __all__ = ["StackParameters", "declare_plain", "refuse_changes", "check_overrides",
            "NODE_LOCAL_NAMES"]
@@ -159,45 +167,106 @@ def _classify(name: str, stack: dict, local: Iterable[str]) -> str | None:
            f"(stack keys: sample_time_s, {', '.join(s + '.*' for s in SECTIONS)}, can.*)"
 
 
-def _command_line_rules(argv: Sequence[str], node_names: set[str]) -> list[tuple[str, str]]:
-    """(name, value text) of every ``-p name:=value`` inside ``--ros-args ... [--]``
-    of ``argv`` that applies to a node called one of ``node_names``."""
-    rules, in_ros, i = [], False, 0
+def _ros_options(argv: Sequence[str], options: tuple[str, ...]) -> list[str]:
+    """The values of ``options`` (e.g. ``-p``) inside ``--ros-args ... [--]``."""
+    out, in_ros, i = [], False, 0
     while i < len(argv):
         arg = argv[i]
         if arg == "--ros-args":
             in_ros = True
         elif arg == "--":
             in_ros = False
-        elif in_ros and arg in ("-p", "--param") and i + 1 < len(argv):
-            rule = argv[i + 1]
+        elif in_ros and arg in options and i + 1 < len(argv):
+            out.append(argv[i + 1])
             i += 1
-            target, _, value = rule.partition(":=")
-            node, sep, name = target.rpartition(":")
-            if sep and node not in node_names:
-                pass  # a rule for another node
-            else:
-                rules.append((name, value))
         i += 1
+    return out
+
+
+def _command_line_rules(argv: Sequence[str], node_names: set[str]) -> list[tuple[str, str]]:
+    """(name, value text) of every ``-p name:=value`` inside ``--ros-args ... [--]``
+    of ``argv`` that applies to a node called one of ``node_names``."""
+    rules = []
+    for rule in _ros_options(argv, ("-p", "--param")):
+        target, _, value = rule.partition(":=")
+        node, sep, name = target.rpartition(":")
+        if not sep or node.lstrip("/") in node_names:  # else a rule for another node
+            rules.append((name, value))
     return rules
+
+
+_WILDCARDS = ("/**", "**", "/*", "*")
+
+
+def _file_keys(path: str, node_names: set[str]) -> dict[str, object]:
+    """Dotted key -> value of the entries of params file ``path`` that apply to the
+    node (wildcards and its name; later entries win, as in rcl)."""
+    doc = load_yaml(path)
+    if doc is None:
+        raise ConfigError(f"{path}: empty file (expected a ROS 2 parameter file, "
+                          "'/**: ros__parameters: ...')")
+    keys: dict[str, object] = {}
+    if not isinstance(doc, dict):
+        return keys  # rcl accepted it; nothing of ours to check
+    for target, entry in doc.items():
+        if not (target in _WILDCARDS or str(target).lstrip("/") in node_names):
+            continue
+        params = entry.get("ros__parameters") if isinstance(entry, dict) else None
+        if isinstance(params, dict):
+            keys.update(_flatten(params))
+    return keys
+
+
+def _flatten(mapping: dict, prefix: str = "") -> dict[str, object]:
+    out = {}
+    for key, value in mapping.items():
+        if isinstance(value, dict):
+            out.update(_flatten(value, f"{prefix}{key}."))
+        else:
+            out[f"{prefix}{key}"] = value
+    return out
+
+
+def _check_params_files(argv: Sequence[str], node_names: set[str], stack: dict,
+                        local: set[str]) -> None:
+    """The ``--params-file`` files of ``argv``: known keys (errors name the file),
+    not empty, and the ones with stack keys complete together: a partial file is
+    layered explicitly (``--params-file config/sea.yaml --params-file mine.yaml``),
+    not silently filled in from sea.yaml's defaults."""
+    given: dict[str, str] = {}
+    stack_files: list[str] = []
+    for path in _ros_options(argv, ("--params-file",)):
+        keys = _file_keys(path, node_names)
+        for name, value in keys.items():
+            why = _classify(name, stack, local)
+            if why is not None:
+                raise ConfigError(f"{path}: {why}")
+            if name in stack:
+                _check_stack_value(name, value, stack[name], path)
+                given[name] = path
+        if any(name in stack for name in keys):
+            stack_files.append(path)
+    missing = [k for k in stack if k not in given]
+    if stack_files and missing:
+        raise ConfigError(f"{stack_files[-1]}: missing key '{missing[0]}'"
+                          f"{f' (and {len(missing) - 1} more)' if len(missing) > 1 else ''}; "
+                          "a partial file goes after a complete one: --params-file "
+                          "config/sea.yaml --params-file <yours>")
 
 
 def check_overrides(node: Node, local: Iterable[str] = (),
                     argv: Sequence[str] | None = None) -> None:
-    """Refuse, with a one-line ConfigError, any override of ``node`` (and any
-    ``-p`` rule in ``argv``, default sys.argv) that is not a known key or, for a
-    stack key, has the wrong type or is out of range. ``local``: the node's own
-    names beyond NODE_LOCAL_NAMES. The rule is in the module docstring."""
+    """Refuse, with a one-line ConfigError, an override of ``node`` that is not a
+    known key or, for a stack key, has the wrong type or is out of range; so too a
+    ``-p`` rule or ``--params-file`` in ``argv`` (default sys.argv: rcl keeps no
+    copy, and drops some rules silently), where the file is then named and its
+    stack keys must be complete. ``local``: the node's own names beyond
+    NODE_LOCAL_NAMES. The rule is in the module docstring."""
     stack, local = stack_keys(), set(local)
-    for name, param in node._parameter_overrides.items():
-        why = _classify(name, stack, local)
-        if why is not None:
-            raise ConfigError(f"parameter override: {why}")
-        if name in stack:
-            _check_stack_value(name, param.value, stack[name], "parameter override")
-    names = {node.get_name(), node.get_fully_qualified_name(),
-             node.get_fully_qualified_name().lstrip("/")}
-    for name, text in _command_line_rules(sys.argv if argv is None else argv, names):
+    names = {node.get_name(), node.get_fully_qualified_name().lstrip("/")}
+    argv = sys.argv if argv is None else argv
+    _check_params_files(argv, names, stack, local)  # first: these errors name the file
+    for name, text in _command_line_rules(argv, names):
         why = _classify(name, stack, local)
         if why is not None:
             raise ConfigError(f"parameter override -p {name}:={text}: {why}")
@@ -207,6 +276,12 @@ def check_overrides(node: Node, local: Iterable[str] = (),
             except ConfigError as err:
                 raise ConfigError(f"parameter override {err}") from None
             _check_stack_value(name, value, stack[name], f"parameter override -p {name}:={text}")
+    for name, param in node._parameter_overrides.items():
+        why = _classify(name, stack, local)
+        if why is not None:
+            raise ConfigError(f"parameter override: {why}")
+        if name in stack:
+            _check_stack_value(name, param.value, stack[name], "parameter override")
 
 
 def _check_stack_value(name: str, value, meta: dict, source: str) -> None:
