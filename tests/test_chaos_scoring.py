@@ -73,6 +73,23 @@ def test_diagnostics_level_must_come_within_one_second_and_be_the_right_one():
     assert not own["passed"]  # the bench's own node does not count
 
 
+def test_a_higher_level_already_there_masks_the_deserved_one_but_a_new_one_does_not():
+    fault = FAULTS["dob_kill"]  # WARN expected
+    before = [diag(ERROR, 9.4, "/controller")]
+    masked = score_fault(fault, trajectory(), 0.2, dt=DT, k_fault=K_FAULT, t_fault=10.0,
+                         diags=before + [diag(ERROR, 10.4, "/controller")])
+    assert masked["passed"], masked["detail"]
+    fresh = score_fault(fault, trajectory(), 0.2, dt=DT, k_fault=K_FAULT, t_fault=10.0,
+                        diags=[diag(0, 9.4, "/controller"), diag(ERROR, 10.4, "/controller")])
+    assert not fresh["passed"]
+    # "no ERROR" faults: an ERROR already there before the fault is not the fault's
+    rec = FAULTS["recorder_kill"]
+    assert score_fault(rec, trajectory(), 0.2, dt=DT, k_fault=K_FAULT, t_fault=10.0,
+                       diags=before + [diag(ERROR, 10.4, "/controller")])["passed"]
+    assert not score_fault(rec, trajectory(), 0.2, dt=DT, k_fault=K_FAULT, t_fault=10.0,
+                           diags=[diag(WARN, 9.4, "/plant"), diag(ERROR, 10.4)])["passed"]
+
+
 def test_zero_torque_after_controller_kill():
     torque = np.ones(N)
     torque[K_FAULT + 6:] = 0.0  # held 6 periods, then zero
@@ -221,7 +238,7 @@ def test_markdown_table_shape():
     text = markdown_table(doc)
     lines = text.splitlines()
     assert lines[0].startswith("| fault | mode | result |")
-    assert "| dob_kill | mpc_dob | PASS | 0.50 | 0.40 | - | - | controller:WARN | 0 | ok |" \
+    assert "| dob_kill | mpc_dob | PASS | 0.50 | 0.40 | - | - | controller:WARN@+0.4 | 0 | ok |" \
         in text
     assert "1 of 1 passed" in text
 

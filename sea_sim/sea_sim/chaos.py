@@ -61,7 +61,8 @@ from types import SimpleNamespace
 import numpy as np
 
 __all__ = ["FAULTS", "MODES", "Fault", "force_error", "max_abs_error", "zero_torque_ms",
-           "first_level", "expected_timing_level", "score_fault", "markdown_table",
+           "zero_torque_event", "envelope_held", "first_level", "level_before",
+           "deserved_level", "new_level", "expected_timing_level", "score_fault", "markdown_table",
            "text_table", "level_changes", "main"]
 
 MODES = ("mpc_dob", "ff_pid_dob")
@@ -266,6 +267,41 @@ def first_level(diags, levels, t_from: float, window_s: float | None = DIAG_WIND
     return None
 
 
+def level_before(diags, node: str, t: float):
+    """The level of ``node``'s last status before ``t`` (None if it sent none)."""
+    before = [d for d in diags if d[0] == node and d[3] < t]
+    return max(before, key=lambda d: d[3])[1] if before else None
+
+
+def deserved_level(diags, levels, t_from: float, window_s: float = DIAG_WINDOW_S,
+                   exclude=("/chaos_monitor",)) -> str | None:
+    """Whether a level in ``levels`` was reported within ``window_s`` of ``t_from``:
+    'seen'; 'masked' when instead a higher level came from a node that already
+    reported that higher level before ``t_from`` (a level shows the worst condition
+    only, so a pre-existing ERROR hides a new WARN); None otherwise."""
+    top = max(levels)
+    masked = False
+    for node, level, message, t in sorted(diags, key=lambda d: d[3]):
+        if node in exclude or t < t_from or t > t_from + window_s:
+            continue
+        if level in levels:
+            return "seen"
+        if level > top and (level_before(diags, node, t_from) or 0) >= level:
+            masked = True
+    return "masked" if masked else None
+
+
+def new_level(diags, level: int, t_from: float, exclude=("/chaos_monitor",)):
+    """(node, t) of the first status at ``level`` (or worse) after ``t_from`` from a
+    node whose last status before ``t_from`` was better, else None."""
+    for node, lvl, message, t in sorted(diags, key=lambda d: d[3]):
+        if node in exclude or t < t_from or lvl < level:
+            continue
+        if (level_before(diags, node, t_from) or 0) < level:
+            return node, t
+    return None
+
+
 def expected_timing_level(fresh, min_fresh_share: float, degraded_late_share: float,
                           window: int = 1000) -> int:
     """The level a run's timing deserves: ERROR if some window's on-time share is below
@@ -354,14 +390,18 @@ def score_fault(fault: Fault, traj: dict | None, baseline_max_nm: float, *, dt: 
         elif first_level(diags, {ERROR}, -math.inf, None) is not None:
             reasons.append("ERROR reported though timing was within bounds")
     elif levels:
-        if first_level(diags, levels, t_fault, DIAG_WINDOW_S) is None:
+        seen = deserved_level(diags, levels, t_fault, DIAG_WINDOW_S)
+        if seen is None:
             names = "/".join(LEVELS[v] for v in sorted(levels))
             reasons.append(f"no {names} within {DIAG_WINDOW_S:g} s")
+        elif seen == "masked":
+            out["level_note"] = "masked: an ERROR already reported before the fault"
         elif first_level(diags, levels, t_fault - 1.5, 1.5) is not None:
-            out["level_before_fault"] = True  # reported, but already before: not its cause
-    elif not fault.error_ok and fault.kind != "bringup" \
-            and first_level(diags, {ERROR}, t_fault, None) is not None:
-        reasons.append("ERROR reported")
+            out["level_note"] = "that level was already reported before the fault"
+    elif not fault.error_ok and fault.kind != "bringup":
+        new = new_level(diags, ERROR, t_fault)
+        if new is not None:
+            reasons.append(f"ERROR reported by {new[0]}")
     if orphans:
         reasons.append(f"{orphans} orphan process(es)")
     if rejected:
@@ -378,26 +418,43 @@ def _num(v, fmt):
     return "-" if v is None or (isinstance(v, float) and not math.isfinite(v)) else fmt.format(v)
 
 
-def _rows(doc: dict):
+def _short_detail(detail: str) -> str:
+    """The reasons of a detail string and its run's on-time share, without the rest
+    of the bracketed context (domain, baseline note, plant faults)."""
+    reasons, _, extras = (detail or "").partition(" [")
+    fresh = re.search(r"(?:^|; )(fresh \d\.\d+)", extras)
+    masked = "masked" in extras
+    parts = [reasons] + ([fresh.group(1)] if fresh else []) + (["level masked"] if masked
+                                                               else [])
+    return "; ".join(parts)
+
+
+def _rows(doc: dict, short: bool = False):
     for key, e in doc.get("faults", {}).items():
         fault, _, mode = key.partition("/")
-        seen = sorted({f"{node.lstrip('/')}:{lvl}" for node, lvl, _m, t in
-                       e.get("diagnostics_levels", []) if lvl != "OK"})
+        # the non-OK levels around and after the injection, first time of each (s)
+        seen, shown = [], set()
+        for node, lvl, _m, t in e.get("diagnostics_levels", []):
+            tag = f"{node.lstrip('/')}:{lvl}"
+            if lvl != "OK" and t is not None and t >= -1.0 and tag not in shown:
+                shown.add(tag)
+                seen.append(f"{tag}@{t:+.1f}")
         yield [fault, mode, "PASS" if e.get("passed") else "FAIL",
                _num(e.get("max_force_error_nm"), "{:.2f}"),
                _num(e.get("baseline_max_force_error_nm"), "{:.2f}"),
                _num(e.get("zero_torque_ms"), "{:.1f}"), _num(e.get("recovered_s"), "{:.3f}"),
-               ", ".join(seen) or "-", str(e.get("orphans", "-")), e.get("detail", "")]
+               ", ".join(seen) or "-", str(e.get("orphans", "-")),
+               _short_detail(e.get("detail", "")) if short else e.get("detail", "")]
 
 
 HEADER = ["fault", "mode", "result", "max err N m", "baseline N m", "zero ms",
-          "recovered s", "non-OK levels", "orphans", "detail"]
+          "recovered s", "non-OK levels (s from fault)", "orphans", "detail"]
 
 
 def markdown_table(doc: dict) -> str:
     """The fault table of a chaos.json document, as Markdown."""
     lines = ["| " + " | ".join(HEADER) + " |", "|" + "---|" * len(HEADER)]
-    for row in _rows(doc):
+    for row in _rows(doc, short=True):
         lines.append("| " + " | ".join(c.replace("|", "\\|") for c in row) + " |")
     passed = sum(1 for e in doc.get("faults", {}).values() if e.get("passed"))
     lines.append("")
@@ -407,7 +464,7 @@ def markdown_table(doc: dict) -> str:
 
 
 def text_table(doc: dict, detail_width: int = 70) -> str:
-    rows = [HEADER] + [r[:-1] + [r[-1][:detail_width]] for r in _rows(doc)]
+    rows = [HEADER] + [r[:-1] + [r[-1][:detail_width]] for r in _rows(doc, short=True)]
     widths = [max(len(r[i]) for r in rows) for i in range(len(HEADER))]
     return "\n".join("  ".join(c.ljust(w) for c, w in zip(r, widths)).rstrip() for r in rows)
 
@@ -976,8 +1033,9 @@ def score_run(fault: Fault, res, baseline_max: float, ctx) -> dict:
                       + ("the plant's tick delay" if "publish_monotonic_s" in traj
                          else "the bare loop's p99 lateness (times t0 + k dt: no "
                               "publish_monotonic_s)"))
-    if entry.pop("level_before_fault", False):
-        extras.append("that level was already reported before the fault")
+    note = entry.pop("level_note", None)
+    if note:
+        extras.append(note)
     if expected is not None:
         extras.append(f"timing deserves {LEVELS[expected]}")
     if res.summary:
@@ -1076,8 +1134,16 @@ def main(argv=None) -> int:
             for name in faults:
                 fault = FAULTS[name]
                 t = time.monotonic()
-                res = run_case(fault, mode, args, ctx)
-                entry = score_run(fault, res, baseline, ctx)
+                try:
+                    res = run_case(fault, mode, args, ctx)
+                    entry = score_run(fault, res, baseline, ctx)
+                except Exception as err:  # noqa: BLE001 - a bench bug fails one case only
+                    _stop(list(_LIVE), grace_s=3.0)
+                    _kill_now(list(_LIVE))
+                    entry = {"passed": False, "max_force_error_nm": None,
+                             "baseline_max_force_error_nm": baseline, "zero_torque_ms": None,
+                             "recovered_s": None, "diagnostics_levels": [], "orphans": 0,
+                             "detail": f"bench error: {type(err).__name__}: {err}"}
                 doc["faults"][f"{name}/{mode}"] = entry
                 print(f"{name}/{mode}: {'PASS' if entry['passed'] else 'FAIL'} "
                       f"({time.monotonic() - t:.0f} s) {entry['detail']}", file=sys.stderr)
