@@ -76,3 +76,36 @@ def test_non_finite_input_gives_nan_and_keeps_state(cfg):
     assert np.isnan(a.step(float("nan"), 0.0))
     assert np.isnan(a.step(1e-4, float("inf")))
     assert a.step(6e-4, 0.02) == b.step(6e-4, 0.02)  # the bad samples left no trace
+
+
+def test_the_building_blocks_refuse_what_would_give_nan_filters(cfg):
+    """Below the schema (which keeps these out): a clear ValueError at build, not a
+    NaN torque at 1 kHz."""
+    import dataclasses
+    import math
+
+    from sea_control.discrete_filter import DiscreteFilter, tustin
+    from sea_control.filters import butterworth2, critically_damped2
+    for bad in (0.0, -1.0, math.inf, math.nan):
+        with pytest.raises(ValueError, match="cut-off"):
+            butterworth2(bad)
+        with pytest.raises(ValueError, match="cut-off"):
+            critically_damped2(bad)
+    with pytest.raises(ValueError, match="not finite"):
+        DiscreteFilter([1.0, math.inf], [1.0, 0.5], 1e-3)
+    with pytest.raises(ValueError, match="sample time"):
+        tustin([1.0], [1.0, 1.0], 0.0)
+    with pytest.raises(ValueError, match="link_damping"):
+        NominalPlant.from_params(dataclasses.replace(cfg.plant, link_damping=0.0))
+
+
+def test_estimate_stays_finite_just_below_nyquist(cfg):
+    nominal = NominalPlant.from_params(cfg.plant)
+    nyquist = 0.5 / cfg.sample_time_s
+    dob = DisturbanceObserver(nominal, nyquist * (1 - 1e-9), cfg.sample_time_s)
+    plant = SeaPlant(cfg.plant, cfg.sample_time_s, gravity_on=False)
+    est = []
+    for k in range(500):
+        est.append(dob.step(plant.deflection, plant.applied_torque))
+        plant.step(1.0 if k % 50 < 25 else -1.0)
+    assert np.all(np.isfinite(est)) and max(map(abs, est)) < 1e3

@@ -1,4 +1,6 @@
 """MPC: constraints, offset-free tracking under mismatch, and the closed form."""
+import math
+
 import numpy as np
 import pytest
 
@@ -93,3 +95,68 @@ def test_fallback_is_counted_and_bounded(cfg):
 def test_horizon_consistency_is_checked(cfg):
     with pytest.raises(ValueError):
         make_mpc(cfg, control_horizon=40)
+
+
+# -- numeric robustness: every accepted value builds a working MPC -----------------
+def test_state_noise_enters_at_the_input_so_any_realisation_gives_the_same_filter(cfg):
+    """Q_x = sigma^2 B B^T: the predicted output's gain C K does not depend on the
+    state coordinates (a noise on each canonical state did, and made the Riccati
+    equation unsolvable for most values)."""
+    from sea_control.mpc import _kalman_gain
+    c = cfg.with_section("mpc", estimator_state_variance=1.0, output_unit="nm")
+    mpc, _ = make_mpc(c)
+    gain = _kalman_gain(mpc.A, mpc.B, mpc.C, c.mpc)
+    rng = np.random.default_rng(3)
+    t = np.eye(4)
+    t[:3, :3] = rng.normal(size=(3, 3)) + 3 * np.eye(3)
+    ti = np.linalg.inv(t)
+    other = _kalman_gain(ti @ mpc.A @ t, ti @ mpc.B, mpc.C @ t, c.mpc)
+    assert np.all(np.isfinite(gain))
+    assert (mpc.C @ t @ other).item() == pytest.approx((mpc.C @ gain).item(), rel=1e-6)
+    # it did act: without state noise only the disturbance state is corrected
+    without = make_mpc(cfg, output_unit="nm")[0].kalman_gain
+    assert np.abs(gain[:3]).max() > 1e6 * np.abs(without[:3]).max()
+
+
+@pytest.mark.parametrize("variance", [1e-6, 1e-2, 1.0, 31.6, 999.0])
+@pytest.mark.parametrize("unit", ["rad", "nm"])
+def test_any_state_noise_in_range_builds(cfg, variance, unit):
+    mpc, _ = make_mpc(cfg, estimator_state_variance=variance, output_unit=unit)
+    assert np.all(np.isfinite(mpc.kalman_gain))
+
+
+def test_the_shipped_tuning_is_not_rescaled(cfg):
+    assert make_mpc(cfg)[0].qp_scale == 1.0
+
+
+def test_huge_weights_are_scaled_for_osqp_and_give_the_closed_form(cfg):
+    stiff = cfg.with_section("plant", spring_stiffness=1e6)
+    mpc, c = make_mpc(stiff, output_weight=1e6, input_weight=1e-3, output_unit="nm",
+                      osqp_eps_abs=1e-10, osqp_eps_rel=1e-10, osqp_max_iter=20000)
+    assert mpc.qp_scale > 2.0 ** 10 and math.log2(mpc.qp_scale).is_integer()
+    mpc.reset(u_prev=0.02)
+    z_pred = mpc._z_pred.copy()
+    deflection, ref = 1e-7, 1.01e-7  # small: no constraint active
+    y = mpc.output_of(deflection)
+    z = z_pred + mpc.kalman_gain.ravel() * (y - float((mpc.C @ z_pred).item()))
+    expected = mpc.u_prev + brute_force_first_move(mpc, c, z, ref * mpc.output_scale)
+    sol = mpc.step(deflection, ref)
+    assert abs(expected) < c.plant.motor_torque_limit
+    assert sol.solved and sol.u == pytest.approx(expected, rel=1e-4, abs=1e-9)
+
+
+def test_zero_input_weight_builds_and_moves(cfg):
+    mpc, c = make_mpc(cfg, input_weight=0.0, prediction_horizon=200, control_horizon=200)
+    sol = mpc.step(0.0, 1e-3)
+    assert math.isfinite(sol.u) and sol.u != 0.0
+    assert np.isfinite(mpc.unconstrained_first_move(np.ones(200)))
+
+
+def test_a_failed_solve_never_lets_a_nan_out(cfg):
+    mpc, c = make_mpc(cfg)
+    mpc._solver.solve = lambda q, lo, hi: (math.nan, -1, 0)
+    mpc._hess_inv_first_row = np.full_like(mpc._hess_inv_first_row, math.nan)
+    sol = mpc.step(1e-4, 2e-3)
+    assert not sol.solved and mpc.fallbacks == 1
+    assert math.isfinite(sol.u) and math.isfinite(mpc.u_prev)
+    assert np.all(np.isfinite(mpc._z_pred))
