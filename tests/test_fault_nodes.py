@@ -182,10 +182,11 @@ def test_lost_timing_runs_the_fallback_mode_at_error(ros, cfg, scenario):
 class PlantHarness:
     """Plays two controllers for a lockstep plant node."""
 
-    def __init__(self, ex, nodes, scenario="1"):
+    def __init__(self, ex, nodes, scenario="1", autostart=True):
         self.plant = PlantNode(parameter_overrides=[
             Parameter("clock_mode", value="lockstep"), Parameter("scenario", value=scenario),
-            Parameter("expected_subscribers", value=1), Parameter("duration_s", value=0.3)])
+            Parameter("expected_subscribers", value=1), Parameter("duration_s", value=0.3),
+            Parameter("autostart", value=autostart)])
         self.io = rclpy.create_node("controllers")
         nodes += [self.plant, self.io]
         ex.add_node(self.plant)

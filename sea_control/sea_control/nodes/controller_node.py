@@ -18,6 +18,13 @@ old run's messages dropped), signs every command with its identity, runs a DOB
 mode without the DOB while the estimate is stale, and runs
 ``safety.timing_fallback_mode`` while the plant reports too few of its commands
 applied on time. ``mode`` is what was asked for; each command's ``mode`` is what ran.
+
+A lifecycle node (sea_control.nodes.lifecycle.ManagedNode): configure builds the
+laws (the QP) from the validated parameters; only while ``active`` does it
+drive the motor. Outside ``active`` every state is answered with zero torque
+(status STALE_STATE, which arms nothing and feeds no watchdog); activate starts
+the laws from zero torque. ``autostart`` (default true) configures and activates
+at start, as ``ros2 run`` expects; bringup sets it false and drives the transitions.
 """
 from __future__ import annotations
 
@@ -26,11 +33,11 @@ import math
 import time
 
 from rcl_interfaces.msg import ParameterDescriptor
-from rclpy.node import Node
 
 from sea_control.force_controller import MODES, ForceController, SolverStatus, check_mode
 from sea_control.loop_stats import LoopStats
 from sea_control.nodes.diagnostics import DiagnosticsPublisher
+from sea_control.nodes.lifecycle import ManagedNode
 from sea_control.nodes.ros_params import StackParameters, declare_plain
 from sea_control.nodes.runner import run_node
 from sea_control.safety import (DegradeSupervisor, InputAge, Level, OnTimeMonitor, RunEpoch,
@@ -44,7 +51,9 @@ __all__ = ["ControllerNode", "main"]
 CLOCK_MODES = ("lockstep", "realtime")
 
 
-class ControllerNode(Node):
+class ControllerNode(ManagedNode):
+    node_name = "controller"   # what sea_control.nodes.runner calls it in errors
+
     def __init__(self, **kwargs):
         super().__init__("controller", **kwargs)
         self.params = StackParameters(self, on_change=self._on_stack_change)
@@ -87,6 +96,24 @@ class ControllerNode(Node):
         DiagnosticsPublisher(self, self.stats, extra=self._diag_extra, level=self._diag_level)
         self._state_timer = None
         self._arm_state_watch(self.params.config)
+        self.autostart_if_requested()
+
+    # -- lifecycle ----------------------------------------------------------------
+    def do_configure(self) -> None:
+        # the laws (and the MPC's QP) from the parameters as they are now
+        self.controller = ForceController(self.params.config, self.controller.mode)
+        self._make_supervisor(self.params.config)
+
+    def do_activate(self) -> None:
+        # the laws start from zero torque at the next state (as after a stale state)
+        self.controller.hold_zero(SolverStatus.STALE_STATE)
+        self.supervisor.on_time.reset()
+
+    def do_deactivate(self) -> None:
+        self._publish_zero()
+
+    def do_error(self) -> None:
+        self._publish_zero()
 
     def _make_supervisor(self, cfg) -> None:
         s, dt = cfg.safety, cfg.sample_time_s
@@ -176,6 +203,10 @@ class ControllerNode(Node):
             self._early_inputs.append((msg, handler))
 
     def _on_state(self, msg: ActuatorState) -> None:
+        if not self.is_active:
+            self.stats.count("inactive_state")
+            self._publish_zero(msg.seq, msg.run_id)
+            return
         run = self.epoch.classify(msg.run_id)
         if run == "stale":
             self.stats.count("stale_run_state")  # a late message of a run that ended
@@ -291,19 +322,24 @@ class ControllerNode(Node):
         elif health.level == Level.WARN:
             self.stats.count("estimate_stale")
 
+    def _publish_zero(self, seq: int | None = None, run_id: int | None = None) -> None:
+        """One zero-torque command (status STALE_STATE: it arms nothing and feeds
+        no watchdog); the laws restart from zero torque after it."""
+        out = self.controller.hold_zero(SolverStatus.STALE_STATE)
+        cmd = MotorTorqueCommand(
+            seq=max(self._last_seq, 0) if seq is None else seq, motor_torque=0.0,
+            mode=out.mode, run_id=(self.epoch.run_id or 0) if run_id is None else run_id,
+            controller_id=self.controller_id, solver_status=int(SolverStatus.STALE_STATE))
+        cmd.header.stamp = self.get_clock().now().to_msg()
+        self._pub.publish(cmd)
+
     def _watch_state(self) -> None:
         """Real time: no state within the timeout -> one zero-torque command."""
-        if self._last_state_time is None:
+        if self._last_state_time is None or not self.is_active:
             return
         if time.monotonic() - self._last_state_time > self.state_timeout_s \
                 and self.controller.last.solver_status != SolverStatus.STALE_STATE:
-            out = self.controller.hold_zero(SolverStatus.STALE_STATE)
-            cmd = MotorTorqueCommand(seq=max(self._last_seq, 0), motor_torque=0.0, mode=out.mode,
-                                     run_id=self.epoch.run_id or 0,
-                                     controller_id=self.controller_id,
-                                     solver_status=int(SolverStatus.STALE_STATE))
-            cmd.header.stamp = self.get_clock().now().to_msg()
-            self._pub.publish(cmd)
+            self._publish_zero()
             self.stats.count("stale_state")
             self.get_logger().warn("state stale: commanding zero torque",
                                    throttle_duration_sec=1.0)
@@ -333,6 +369,8 @@ class ControllerNode(Node):
         if writers > 1:
             return Level.ERROR, f"{writers} publishers on {COMMAND}: only one controller " \
                                 "may drive the motor"
+        if not self.is_active:
+            return Level.WARN, f"{self.lifecycle_state}: zero torque"
         if w.get("timing_lost"):
             return Level.ERROR, (f"timing lost: ran {self.supervisor.fallback_mode} for "
                                  f"{w['timing_lost']} periods (on-time share "

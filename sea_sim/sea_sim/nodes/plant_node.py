@@ -27,6 +27,11 @@ torque from at most ``safety.command_timeout_s`` + one period after the last
 valid command; a spring torque outside ``safety.spring_torque_limit_nm`` latches
 zero torque for the rest of the run; the on-time share is monitored. Every
 such fault is listed in the summary's ``faults``.
+
+A lifecycle node like the CAN driver (sea_control.nodes.lifecycle.ManagedNode):
+the run starts (and arms) only once ``active``; deactivate disables the torque
+(zero for the rest of the run, as a drive's disable would); ``autostart``
+(default true) configures and activates at start.
 The run ends after the scenario's duration; ``result_path`` (.npz) keeps the
 trajectory and timing counters for scoring.
 """
@@ -39,11 +44,11 @@ import time
 from pathlib import Path
 
 import numpy as np
-from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 
 from sea_control.loop_stats import LoopStats
 from sea_control.nodes.diagnostics import DiagnosticsPublisher
+from sea_control.nodes.lifecycle import ManagedNode
 from sea_control.nodes.ros_params import StackParameters, declare_plain, refuse_changes
 from sea_control.nodes.runner import run_nodes
 from sea_control.nodes.stamps import set_stamp
@@ -60,7 +65,9 @@ __all__ = ["PlantNode", "main"]
 CLOCK_MODES = ("lockstep", "realtime")
 
 
-class PlantNode(Node):
+class PlantNode(ManagedNode):
+    node_name = "plant"   # what sea_control.nodes.runner calls it in errors
+
     def __init__(self, **kwargs):
         super().__init__("plant", **kwargs)
         self.params = StackParameters(self, sections=("plant", "safety"),
@@ -134,11 +141,23 @@ class PlantNode(Node):
         self._startup_timer = self.create_timer(0.01, self._try_start)
         self._t0 = None     # real time: monotonic time of tick 0
         self._losses_reported = 0
+        self.torque_enabled = False  # only while active
+        self.autostart_if_requested()
+
+    # -- lifecycle ------------------------------------------------------------------
+    def do_activate(self) -> None:
+        self.torque_enabled = True
+
+    def do_deactivate(self) -> None:
+        self.torque_enabled = False  # zero torque from the next period on
+
+    def do_error(self) -> None:
+        self.torque_enabled = False
         self._tick = 0      # real time: next tick to run
 
     # -- start-up -----------------------------------------------------------------
     def _try_start(self) -> None:
-        if self.started:
+        if self.started or not self.is_active:
             return
         if self.count_subscribers(STATE) < self.expected_subscribers or \
                 (self.expected_subscribers and self.count_publishers(COMMAND) < 1):
@@ -217,8 +236,8 @@ class PlantNode(Node):
 
     def _advance(self, torque: float) -> None:
         k = self.k
-        if self.envelope.fault is not None:
-            torque = 0.0  # latched: safe torque off for the rest of the run
+        if self.envelope.fault is not None or not self.torque_enabled:
+            torque = 0.0  # latched fault, or disabled: safe torque off
         self.plant.step(torque, self.scenario.spring_disturbance, self.scenario.link_disturbance)
         self.trajectory[2, k] = torque
         self.k = k + 1
@@ -391,6 +410,8 @@ class PlantNode(Node):
         writers = self.count_publishers(COMMAND)
         if self.envelope.fault:
             return Level.ERROR, self.envelope.fault + ": zero torque (latched)"
+        if not self.torque_enabled:
+            return Level.WARN, f"{self.lifecycle_state}: torque disabled"
         if w.get("other_writer_command") or writers > 1:
             return Level.ERROR, (f"{writers} publishers on {COMMAND}; following "
                                  f"{self.gate.writer.owner!r}, others ignored")
