@@ -21,13 +21,19 @@ Exit status:
 """
 from __future__ import annotations
 
+import signal
+
+_EARLY_SIGNALS: list = []
+if __name__ == "__main__":  # python -m: a stop signal during the imports is recorded too
+    for _sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(_sig, lambda signum, _frame: _EARLY_SIGNALS.append(signum))
+
 import argparse
 import contextlib
 import json
 import math
 import os
 import shutil
-import signal
 import subprocess
 import sys
 import tempfile
@@ -35,7 +41,6 @@ import threading
 import time
 from pathlib import Path
 
-from sea_control.force_controller import MODES
 from sea_control.params import ConfigError, config_dir
 from sea_control.processes import (STOP_SIGNALS, TEARDOWN_HUNG_RETURNCODE, check_duration,
                                    set_realtime, stop_processes, stop_signals_held)
@@ -66,14 +71,23 @@ OK_EXITS = (0, -signal.SIGINT, -signal.SIGTERM, TEARDOWN_HUNG_RETURNCODE)
 CONFIG_EXIT = 2
 
 
+class Interrupted(Exception):
+    """A stop signal before any node was started: unwinds the imports and checks."""
+
+
 class Interrupt:
-    """The stop signal bringup received (its handlers only record it)."""
+    """The stop signal bringup received. Before the nodes start, the handler raises
+    Interrupted; from then on it only records it (the run loop stops the nodes)."""
     signum: int | None = None
+    raise_now = False
+    started = False  # the run (and its nodes) started
 
     @classmethod
     def handler(cls, signum, _frame) -> None:
         if cls.signum is None:
             cls.signum = signum
+        if cls.raise_now:
+            raise Interrupted
 
     @classmethod
     def failure(cls) -> tuple[int, str]:
@@ -329,11 +343,12 @@ def run_composed(args, names) -> tuple[int, str]:
 
 
 def refuse(msg: str) -> int:
-    print(f"error: {msg}", file=sys.stderr)
+    if Interrupt.signum is None:  # else: an import cut short by the interrupt
+        print(f"error: {msg}", file=sys.stderr)
     return 2
 
 
-def check_arguments(args) -> int:
+def check_arguments(args, MODES) -> int:
     """0, or 2 after one line on stderr naming the argument (or file and key)."""
     if args.mode not in MODES:
         return refuse(f"unknown mode {args.mode!r}; valid modes: {', '.join(MODES)}")
@@ -369,6 +384,34 @@ def plant_faults(summary: dict) -> list[str]:
 
 
 def main(argv=None) -> int:
+    # from the start: a stop signal during the imports (scipy: seconds on a busy
+    # machine) or the checks is recorded, and no node is started after it
+    Interrupt.signum = _EARLY_SIGNALS[0] if _EARLY_SIGNALS else None
+    Interrupt.raise_now, Interrupt.started = True, False
+    previous = {sig: signal.signal(sig, Interrupt.handler) for sig in STOP_SIGNALS}
+    rc = None
+    try:
+        if Interrupt.signum is None:
+            rc = _main(argv)
+    except BaseException:
+        # raised by the handler, or what an extension module's init made of it
+        # ("ImportError: initialization failed"): an interrupt if one came first
+        Interrupt.raise_now = False
+        if Interrupt.signum is None or Interrupt.started:
+            raise
+    finally:
+        Interrupt.raise_now = False
+        for sig, handler in previous.items():
+            if handler is not None:
+                signal.signal(sig, handler)
+    if Interrupt.signum is not None and not Interrupt.started:  # nothing started yet
+        rc, failure = Interrupt.failure()
+        print(json.dumps({"ok": False, "failure": failure}), flush=True)
+    return rc
+
+
+def _main(argv) -> int:
+    from sea_control.force_controller import MODES
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenario", default="1", help="Table III row or scenario YAML path")
     ap.add_argument("--mode", default="mpc_dob", help=f"one of {', '.join(MODES)}")
@@ -393,11 +436,9 @@ def main(argv=None) -> int:
                     % dict(p=RT_PRIORITY["plant"], c=RT_PRIORITY["controller"],
                            k=COMPOSED_RT_PRIORITY))
     args = ap.parse_args(argv)
-    rc = check_arguments(args)
+    rc = check_arguments(args, MODES)
     if rc:
         return rc
-    Interrupt.signum = None
-    previous = {sig: signal.signal(sig, Interrupt.handler) for sig in STOP_SIGNALS}
     tmp = None
     try:
         if args.result is None:
@@ -410,7 +451,12 @@ def main(argv=None) -> int:
         args.cpu = CpuMeter(0.8 * (args.duration or args.scenario_duration_s))
         args.warnings = []
         t0 = time.perf_counter()
-        rc, failure = (run_composed if args.composed else run_separate)(args, names)
+        # from here on the handler only records; the run loops stop what they started
+        Interrupt.raise_now, Interrupt.started = False, True
+        if Interrupt.signum is not None:
+            rc, failure = Interrupt.failure()
+        else:
+            rc, failure = (run_composed if args.composed else run_separate)(args, names)
         wall = time.perf_counter() - t0
         cpu_pct = args.cpu.percent(time.monotonic())
         summary = {"ok": False, "wall_s": round(wall, 2), "wiring":
@@ -437,9 +483,6 @@ def main(argv=None) -> int:
     finally:
         if tmp:
             shutil.rmtree(tmp, ignore_errors=True)
-        for sig, handler in previous.items():
-            if handler is not None:
-                signal.signal(sig, handler)
 
 
 if __name__ == "__main__":
