@@ -133,6 +133,17 @@ def test_tick_delay_comes_from_publish_times():
     assert ms == pytest.approx((7 * DT - 3e-4 + 0.004) * 1e3)
 
 
+def test_last_command_is_the_latest_arrival_not_the_highest_seq():
+    torque = np.ones(N)
+    torque[K_FAULT + 6:] = 0.0
+    received = np.zeros(N, bool)
+    received[:K_FAULT] = True
+    latency = np.full(N, 3e-4)
+    latency[K_FAULT - 3] = 5e-3  # an answer to an older state that came last
+    ms = zero_torque_ms(torque, received, latency, K_FAULT, DT)
+    assert ms == pytest.approx(((K_FAULT + 7) * DT - ((K_FAULT - 3) * DT + 5e-3)) * 1e3)
+
+
 def test_stall_needs_zero_then_tracking_after_settling():
     torque = np.ones(N)
     torque[K_FAULT + 6:K_FAULT + 1000] = 0.0

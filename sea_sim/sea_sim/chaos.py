@@ -28,8 +28,9 @@ Scoring (``score_fault``, pure, tested in tests/test_chaos_scoring.py):
   (``restart``), before the signal (``bringup``);
 * where the controller (or its reference) is gone (``zero``, ``stall``): torque zero
   within ``safety.command_timeout_s`` + one period + an allowance measured in the
-  run (how much longer the plant's own ticks took than nominal from the last
-  command to the zero tick, from ``publish_monotonic_s``; else the bare loop's p99),
+  run (the longest gap between the plant's own ticks from the last command to the
+  zero tick, beyond one period, from ``publish_monotonic_s``; else the bare loop's
+  p99),
   and held; ``zero_torque_ms`` from the last command before the fault (for
   ``reference_kill``: from the kill) to the tick that applied zero;
 * ``bounded`` (param_extremes): |spring torque| within ``safety.spring_torque_limit_nm``,
@@ -47,6 +48,7 @@ import json
 import math
 import os
 import re
+import shutil
 import signal
 import subprocess
 import sys
@@ -171,9 +173,10 @@ def zero_torque_event(motor_torque, received, latency_s, k_from: int, dt: float,
     period k >= ``k_from`` whose applied torque is exactly 0 and stays 0 for ``hold``
     periods (or up to ``k_until`` / the end); the tick that applied it published
     state k+1. Times are ``publish_s`` (monotonic time of each state publish) when
-    known, else k*dt (only differences are used). ``tick_delay_ms``: how much longer
-    the plant's own ticks took over that interval than nominal (0 without
-    ``publish_s``): the part of the delay that is the enforcing loop's lateness.
+    known, else k*dt (only differences are used). ``tick_delay_ms``: the longest gap
+    between two of the plant's ticks over that interval, beyond one period (0 without
+    ``publish_s``): the watchdog acts at the first tick past its timeout, so that is
+    how late the enforcing loop itself could make it.
     """
     u = np.asarray(motor_torque, float)
     n = u.size
@@ -192,18 +195,19 @@ def zero_torque_event(motor_torque, received, latency_s, k_from: int, dt: float,
     t_zero = pub[k_zero + 1] if k_zero + 1 < pub.size and np.isfinite(pub[k_zero + 1]) \
         else pub[k_zero] + dt
     k_zero_tick = k_zero + 1 if k_zero + 1 < pub.size else k_zero
-    if t_ref_s is None:
+    if t_ref_s is None:  # the latest arrival of a command for a period before k_zero
         rec = np.flatnonzero(np.asarray(received, bool)[:k_zero])
         if rec.size == 0:
             return None
-        j = int(rec[-1])
-        lat = float(np.asarray(latency_s, float)[j])
-        t_ref_s = pub[j] + (lat if math.isfinite(lat) else 0.0)
-    else:
-        j = max(min(int(k_from), pub.size - 1), 0)
+        lat = np.asarray(latency_s, float)[rec]
+        t_ref_s = float(np.max(pub[rec] + np.where(np.isfinite(lat), lat, 0.0)))
     delay = 0.0
-    if measured and np.isfinite(pub[j]) and np.isfinite(pub[k_zero_tick]):
-        delay = max((pub[k_zero_tick] - pub[j]) - (k_zero_tick - j) * dt, 0.0)
+    if measured:  # the longest gap between the plant's ticks from t_ref to the zero tick
+        i0 = int(np.searchsorted(np.where(np.isfinite(pub), pub, np.inf), t_ref_s))
+        seg = pub[max(i0 - 1, 0):k_zero_tick + 1]
+        gaps = np.diff(seg[np.isfinite(seg)])
+        if gaps.size:
+            delay = max(float(gaps.max()) - dt, 0.0)
     return float((t_zero - t_ref_s) * 1e3), float(delay * 1e3)
 
 
@@ -852,6 +856,8 @@ def run_case(fault: Fault | None, mode: str, opts, ctx) -> dict:
                     pass
     path = tmp / ("result2.npz" if name == "plant_restart" else "result.npz")
     res.traj, res.summary = _load_npz(path)
+    if path.is_file():  # kept beside the logs, to look at or score again
+        shutil.copyfile(path, logs / "result.npz")
     if res.traj is None and kind == "bringup" and res.monitor_states:
         res.traj = _traj_from_states(res.monitor_states, ctx.scenario, dt, res.t_fault)
         res.traj_from_monitor = True
