@@ -192,7 +192,7 @@ class StderrTail(threading.Thread):
         return self.last
 
 
-def rt_plan(composed: bool) -> tuple[set | None, set | None, list[str]]:
+def rt_plan() -> tuple[set | None, set | None, list[str]]:
     """(cores of the critical path, cores of the rest, problems)."""
     cpus = sorted(os.sched_getaffinity(0))
     if len(cpus) < 2:
@@ -241,7 +241,7 @@ def run_separate(args, names) -> tuple[int, str]:
     critical = rest = None
     problems = []
     if args.rt:
-        critical, rest, problems = rt_plan(composed=False)
+        critical, rest, problems = rt_plan()
         if rest:  # bringup itself and what it starts; the critical path is moved
             problems += apply_rt(0, None, rest)
     try:
@@ -297,9 +297,12 @@ def run_composed(args, names) -> tuple[int, str]:
     """All nodes in this process on one EventsExecutor (the fastest wiring here)."""
     os.environ["ROS_DOMAIN_ID"] = str(args.domain_id)
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    if args.rt:  # the whole process: before rclpy starts its threads, they inherit it
-        critical, _, problems = rt_plan(composed=True)
-        rt_warning(args, problems + apply_rt(0, COMPOSED_RT_PRIORITY, critical))
+    if args.rt:  # the whole process: before rclpy starts its threads, they inherit it.
+        # No core of its own: pinned to one core, its main thread (busy while the
+        # plant catches up) starved its own FIFO middleware threads (seen: a livelock
+        # that also ignored SIGTERM). On all cores it is what README measured
+        # (`chrt -f 50`, composed).
+        rt_warning(args, apply_rt(0, COMPOSED_RT_PRIORITY, None))
     from rclpy.parameter import Parameter
 
     from sea_control.nodes import runner
@@ -430,9 +433,10 @@ def _main(argv) -> int:
                     help=f"ROS_DOMAIN_ID, 0..{MAX_DOMAIN_ID}")
     ap.add_argument("--timeout", type=float, default=120.0, help="give up after [s]")
     ap.add_argument("--rt", action="store_true",
-                    help="SCHED_FIFO (plant %(p)d, controller %(c)d; --composed: the process "
-                    "%(k)d) and one core for plant and controller, the rest on the others; "
-                    "where not permitted: a warning, and the run goes on"
+                    help="SCHED_FIFO (plant %(p)d, controller %(c)d) and one core for plant "
+                    "and controller, the rest on the others (--composed: the process at "
+                    "%(k)d, on every core); where not permitted: a warning, and the run "
+                    "goes on"
                     % dict(p=RT_PRIORITY["plant"], c=RT_PRIORITY["controller"],
                            k=COMPOSED_RT_PRIORITY))
     args = ap.parse_args(argv)
