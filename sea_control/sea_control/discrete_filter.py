@@ -18,7 +18,11 @@ def tustin(num, den, dt: float) -> "DiscreteFilter":
         raise ValueError("transfer function is improper: cannot realise it causally")
     if not (np.isfinite(dt) and dt > 0.0):
         raise ValueError(f"sample time must be positive and finite, got {dt!r} s")
-    b, a, _ = signal.cont2discrete((num, den), dt, method="bilinear")
+    # The polynomial substitution s = 2/dt (z - 1)/(z + 1), not a detour through
+    # a state-space realisation: for the 5th-order P_n^-1 Q filters with far-apart
+    # poles (light link, cut-off near Nyquist) that realisation is singular to
+    # working precision and loses three digits of the response.
+    b, a = signal.bilinear(np.atleast_1d(num), np.atleast_1d(den), fs=1.0 / dt)
     return DiscreteFilter(np.ravel(b), np.ravel(a), dt)
 
 
