@@ -52,7 +52,7 @@
       command_timeout_s: 0.005    # plant / driver: zero torque this long after the last valid command
       state_timeout_s: 0.005      # controller: zero torque this long after the last state
       estimate_max_age_s: 0.003   # controller: older DOB estimates unused (DOB modes continue without)
-      dob_restart_gap_s: 0.005    # DOB: a longer gap in the states restarts the observer
+      dob_restart_gap_s: 0.01     # DOB: shorter gaps are interpolated, longer ones restart the observer
       dob_warmup_s: 0.02          # DOB: estimate invalid this long after a (re)start (~3 Q1 time constants)
       timing_window_s: 0.2        # window of the on-time share
       min_fresh_share: 0.8        # on-time share below this: timing lost -> fallback mode, ERROR

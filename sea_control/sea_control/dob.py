@@ -50,6 +50,7 @@ class DisturbanceObserver:
         self.dt = dt
         self.q1_cutoff_hz = q1_cutoff_hz
         self.estimate = 0.0
+        self._last_inputs: tuple[float, float] | None = None  # (theta_d, tau) last taken
 
     @property
     def inverse_model_filter(self):
@@ -65,6 +66,25 @@ class DisturbanceObserver:
         self._inverse_model.reset()
         self._q1.reset()
         self.estimate = 0.0
+        self._last_inputs = None
+
+    def step_over_gap(self, deflection: float, applied_torque_prev: float, missed: int) -> float:
+        """Advance over ``missed`` samples that never came, then this one.
+
+        The missed inputs are interpolated linearly between the last sample taken
+        and this one. Stepping once over the gap instead (as if the jump had
+        happened in one period) kicks d_hat by about 0.08 N m per missed sample on
+        the paper's plant, ten times the estimate itself in scenario 3; the
+        interpolated estimate stays within 1e-4 N m of the uninterrupted one for
+        gaps up to 10 samples (docs/safety.md). Longer gaps: ``restart``."""
+        last = self._last_inputs
+        if missed > 0 and last is not None and math.isfinite(deflection) \
+                and math.isfinite(applied_torque_prev):
+            (d0, t0), n = last, missed + 1
+            for j in range(1, n):
+                f = j / n
+                self.step(d0 + f * (deflection - d0), t0 + f * (applied_torque_prev - t0))
+        return self.step(deflection, applied_torque_prev)
 
     def restart(self, deflection: float, applied_torque_prev: float) -> float:
         """Start again from the current measurement, as if ``deflection`` [rad] and
@@ -76,6 +96,7 @@ class DisturbanceObserver:
             return math.nan
         self._inverse_model.reset(deflection)
         self._q1.reset(applied_torque_prev)
+        self._last_inputs = (deflection, applied_torque_prev)
         self.estimate = (self._inverse_model.dc_gain * deflection
                          - self._q1.dc_gain * applied_torque_prev)
         return self.estimate
@@ -92,4 +113,5 @@ class DisturbanceObserver:
             return math.nan
         self.estimate = (self._inverse_model.step(deflection)
                          - self._q1.step(applied_torque_prev))
+        self._last_inputs = (deflection, applied_torque_prev)
         return self.estimate

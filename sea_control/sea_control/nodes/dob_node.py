@@ -4,6 +4,12 @@ On every ActuatorState k it publishes DisturbanceEstimate k from theta_d[k] and
 the torque the plant reports as applied over the previous period. It sits
 beside the controller, not in front of it, so in real time it adds no hop to
 the control loop.
+
+Real time on a busy host: samples the node never saw (it takes the newest
+only) are interpolated for gaps shorter than ``safety.dob_restart_gap_s``; after
+a longer gap (a stall) the observer restarts from the current measurement and
+flags its estimate invalid for ``safety.dob_warmup_s``, so the controller runs
+without it meanwhile. A new run id (a restarted plant) starts it from rest.
 """
 from __future__ import annotations
 
@@ -81,8 +87,8 @@ class DobNode(Node):
             self.stats.count("restarts")
             self.get_logger().warn(f"{gap} samples missed: observer restarted",
                                    throttle_duration_sec=1.0)
-        else:
-            d_hat = self.observer.step(msg.deflection, msg.applied_motor_torque)
+        else:  # a short gap (a busy host): the missed samples interpolated
+            d_hat = self.observer.step_over_gap(msg.deflection, msg.applied_motor_torque, gap)
         self._last_seq = msg.seq
         out = self._msg
         out.header = msg.header
