@@ -6,10 +6,12 @@ schema excludes (gt/lt) is refused at load, naming the key.
 
 When a rule across fields would refuse the combination with sea.yaml's other
 values (a cut-off above Nyquist at the default period, M > P), the partner is
-moved to where the rule holds, so the bound itself is still tried.
+moved to where the rule holds, so the bound itself is still tried. A few seeded
+random combinations put several parameters at their bounds at once.
 """
 import functools
 import math
+import random
 import zlib
 
 import numpy as np
@@ -183,3 +185,32 @@ def test_a_value_beyond_each_bound_is_refused_naming_the_key():
         for bad in (lo - step, hi + step):
             with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
                 build(dict(base, **{key: meta["type"](bad)}))
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_random_combinations_of_bounds_work_too(seed):
+    """Several parameters at a bound (or a random value inside) at once: the
+    extremes interact (a light link with a cut-off near Nyquist, huge weights on a
+    stiff spring). Seeded, so a failure reproduces."""
+    rng = random.Random(seed)
+    keys = sorted(k for k, m in stack_keys().items()
+                  if m["type"] in (int, float) and k not in NOT_IN_THE_LOOP)
+    values = defaults()
+    chosen = rng.sample(keys, 10)
+    for key in chosen:
+        meta = stack_keys()[key]
+        lo, hi = bounds(meta)
+        if meta["type"] is int:
+            inner = rng.randint(lo, min(hi, 60))
+        elif lo > 0:
+            inner = math.exp(rng.uniform(math.log(lo), math.log(hi)))
+        else:
+            inner = rng.uniform(lo, hi)
+        values[key] = rng.choice([lo, hi, inner])
+    for key in chosen:
+        values = with_partners_moved(values, key)
+    cfg = build(values)
+    rows = closed_loop(cfg, list(MODES)[seed % len(MODES)])
+    assert np.all(np.isfinite(rows)), {k: values[k] for k in chosen}
+    assert np.all(np.abs(rows[:, 0]) <= cfg.plant.motor_torque_limit)
+    assert np.any(rows[:, 0] != 0.0)
