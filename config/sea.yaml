@@ -2,6 +2,11 @@
 # Written as a ROS 2 parameters file, so the same file feeds `--params-file` of
 # every node and the in-process core (sea_control.params.load_stack_config).
 # SI units throughout; the paper's symbols are given beside each key.
+# Ranges and the rules across keys (cut-offs below Nyquist, M <= P, timeouts of
+# at least one period): sea_control/sea_control/params.py, the only place they live.
+# A file of your own is complete, or layered on this one explicitly:
+#   load_layered([config/sea.yaml, mine.yaml]) in Python,
+#   --params-file config/sea.yaml --params-file mine.yaml for a node.
 /**:
   ros__parameters:
     sample_time_s: 0.001          # control period T_s [s] (1 kHz)
