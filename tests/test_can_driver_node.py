@@ -24,18 +24,20 @@ import can  # noqa: E402
 import rclpy  # noqa: E402
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from rclpy.lifecycle import TransitionCallbackReturn  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
+from lifecycle_msgs.srv import ChangeState  # noqa: E402
 from std_srvs.srv import Trigger  # noqa: E402
 
-from sea_control.can.codec import SeaCodec  # noqa: E402
+from sea_control.can.codec import CommandFrame, SeaCodec  # noqa: E402
 from sea_control.can.driver import StateStatus  # noqa: E402
 from sea_control.nodes.can_driver_node import CanDriverNode  # noqa: E402
 from sea_control.nodes.runner import CONFIG_ERROR_EXIT  # noqa: E402
 from sea_control.params import config_dir  # noqa: E402
 from sea_control.topics import COMMAND, DIAGNOSTICS, STATE, control_qos  # noqa: E402
 from sea_msgs.msg import ActuatorState, MotorTorqueCommand  # noqa: E402
-from sea_sim.can_module import SimulatedModule  # noqa: E402
+from sea_sim.can_module import FaultInjection, SimulatedModule  # noqa: E402
 from sea_sim.plant import SeaPlant  # noqa: E402
 
 _channels = itertools.count()
@@ -54,15 +56,21 @@ class Controller(Node):
     """Answers every state with ``torque`` (None: stays silent), as the controller
     node does: the state's seq and run_id, its own controller_id."""
 
-    def __init__(self):
-        super().__init__(f"fake_controller_{next(_channels)}")
+    def __init__(self, namespace="/"):
+        super().__init__(f"fake_controller_{next(_channels)}", namespace=namespace)
         self.controller_id = self.get_fully_qualified_name()
         self.torque = 0.0
         self.states, self.diagnostics = [], []
         self._pub = self.create_publisher(MotorTorqueCommand, COMMAND, control_qos())
         self.create_subscription(ActuatorState, STATE, self._on_state, control_qos())
-        self.create_subscription(DiagnosticArray, DIAGNOSTICS, self.diagnostics.append, 10)
-        self.reset = self.create_client(Trigger, "/can_driver/reset_fault")
+        # /diagnostics is global: keep only this graph's (other sessions may share the domain)
+        self._driver_name = f"{namespace.rstrip('/')}/can_driver"
+        self.create_subscription(DiagnosticArray, DIAGNOSTICS, self._on_diagnostics, 10)
+        self.reset = self.create_client(Trigger, f"{self._driver_name}/reset_fault")
+
+    def _on_diagnostics(self, msg):
+        if msg.status and msg.status[0].name == self._driver_name:
+            self.diagnostics.append(msg)
 
     def _on_state(self, msg):
         self.states.append(msg)
@@ -73,16 +81,18 @@ class Controller(Node):
 
 
 class Graph:
-    def __init__(self, cfg, module=True, **overrides):
+    def __init__(self, cfg, module=True, faults=FaultInjection(), **overrides):
         channel = f"node-test-{next(_channels)}-{time.monotonic_ns()}"
         # A generous watchdog: in one process on 2 shared cores the fake controller
         # answers up to ~15 samples late, and the watchdog also counts samples
         # (safety.CommandWatchdog), so the shipped 5 ms would hold zero torque here.
         params = {"can.interface": "virtual", "can.channel": channel,
                   "safety.command_timeout_s": 0.05, **overrides}
-        self.node = CanDriverNode(parameter_overrides=[Parameter(k, value=v)
-                                                       for k, v in params.items()])
-        self.ctrl = Controller()
+        # a namespace of its own: other sessions' graphs may share the ROS domain
+        self.ns = f"/can_test_{os.getpid()}_{next(_channels)}"
+        self.node = CanDriverNode(namespace=self.ns, parameter_overrides=[
+            Parameter(k, value=v) for k, v in params.items()])
+        self.ctrl = Controller(self.ns)
         self.ex = SingleThreadedExecutor()
         self.ex.add_node(self.node)
         self.ex.add_node(self.ctrl)
@@ -90,7 +100,8 @@ class Graph:
         self.module = None
         if module:
             bus = can.Bus(interface="virtual", channel=channel, ignore_config=True)
-            self.module = SimulatedModule(bus, SeaCodec(1), SeaPlant(cfg.plant, cfg.sample_time_s))
+            self.module = SimulatedModule(bus, SeaCodec(1), SeaPlant(cfg.plant, cfg.sample_time_s),
+                                          faults=faults)
             self.thread = threading.Thread(target=self.module.run, args=(self.stop,), daemon=True)
             self.thread.start()
 
@@ -208,6 +219,152 @@ def test_diagnostics_report_a_missing_module(graph):
     assert status.hardware_id.startswith("virtual:") and status.hardware_id.endswith("node1")
     keys = {kv.key for kv in status.values}
     assert {"bus_state", "tx_frames_total", "rate_hz", "latency_p99_us"} <= keys
+
+
+def _diagnostic(g, cond, timeout=15.0):
+    """The first diagnostics status (after now) that satisfies ``cond``, else None."""
+    seen = len(g.ctrl.diagnostics)
+    found = []
+
+    def check():
+        for msg in g.ctrl.diagnostics[seen:]:
+            if cond(msg.status[0]):
+                found.append(msg.status[0])
+                return True
+        return False
+    g.spin_until(check, timeout=timeout)
+    return found[0] if found else None
+
+
+def test_a_lossy_module_is_reported_at_warn(graph):
+    g = graph(faults=FaultInjection(drop_probability=0.05, seed=2))
+    g.ctrl.torque = 0.0
+    status = _diagnostic(g, lambda st: "samples lost" in st.message)
+    assert status is not None, [m.status[0].message for m in g.ctrl.diagnostics]
+    assert status.level == DiagnosticStatus.WARN
+
+
+def test_a_second_controller_is_ignored_and_reported_at_error(graph):
+    g = graph()
+    g.ctrl.torque = 0.01
+    assert g.spin_until(lambda: g.ctrl.states and
+                        g.ctrl.states[-1].applied_motor_torque == pytest.approx(0.01))
+    other = Controller(g.ns)
+    other.torque = 0.03
+    g.ex.add_node(other)
+    try:
+        status = _diagnostic(g, lambda st: st.level == DiagnosticStatus.ERROR)
+        assert status is not None
+        assert "other writers" in status.message or "2 publishers" in status.message
+        assert g.node.driver.stats.other_writer_commands > 0
+        values = {kv.key: kv.value for kv in status.values}
+        assert values["following"] == g.ctrl.controller_id
+        # the motor kept the owner's torque throughout
+        assert all(s.applied_motor_torque in (0.0, pytest.approx(0.01))
+                   for s in g.ctrl.states)
+    finally:
+        g.ex.remove_node(other)
+        other.destroy_node()
+
+
+def test_a_second_command_publisher_alone_is_an_error(graph):
+    """Even before it sends anything: count_publishers(command) > 1."""
+    g = graph()
+    g.ctrl.torque = 0.01
+    assert g.spin_until(lambda: g.ctrl.states and
+                        g.ctrl.states[-1].applied_motor_torque == pytest.approx(0.01))
+    other = Controller(g.ns)
+    other.torque = None                  # silent: only its publisher is there
+    g.ex.add_node(other)
+    try:
+        status = _diagnostic(g, lambda st: st.level == DiagnosticStatus.ERROR)
+        assert status is not None and "2 publishers on the command topic" in status.message
+        assert g.node.driver.stats.other_writer_commands == 0
+    finally:
+        g.ex.remove_node(other)
+        other.destroy_node()
+
+
+class Spy:
+    """Every command frame on the channel, drained on demand."""
+
+    def __init__(self, channel):
+        self.bus = can.Bus(interface="virtual", channel=channel, ignore_config=True)
+        self.codec = SeaCodec(1)
+
+    def frames(self):
+        out = []
+        while (msg := self.bus.recv(0.0)) is not None:
+            frame = self.codec.decode(msg)
+            if isinstance(frame, CommandFrame):
+                out.append((frame.enable, frame.motor_torque_nm))
+        return out
+
+
+def test_lifecycle_transitions_by_hand_zero_torque_outside_active(graph):
+    g = graph(autostart=False)
+    spy = Spy(g.node.params.channel)
+    g.ctrl.torque = 0.01
+    try:
+        assert g.node.lifecycle_state == "unconfigured" and g.node.driver is None
+        g.spin_until(lambda: False, timeout=0.2)
+        assert spy.frames() == [] and g.ctrl.states == []
+        # configure through the service, as a lifecycle manager would
+        change = g.ctrl.create_client(ChangeState, f"{g.ns}/can_driver/change_state")
+        assert change.wait_for_service(timeout_sec=5.0)
+        req = ChangeState.Request()
+        req.transition.label = "configure"
+        future = change.call_async(req)
+        assert g.spin_until(future.done) and future.result().success
+        assert g.node.lifecycle_state == "inactive" and g.node.driver is not None
+        g.spin_until(lambda: False, timeout=0.2)
+        assert spy.frames() == [] and g.ctrl.states == []    # bus open, nothing sent
+        runs = []
+        for _ in range(2):                                   # activate twice: two runs
+            assert g.node.trigger_activate() == TransitionCallbackReturn.SUCCESS
+            runs.append(g.node.driver.run_id)
+            assert g.spin_until(lambda: g.ctrl.states and g.ctrl.states[-1].run_id == runs[-1]
+                                and g.ctrl.states[-1].applied_motor_torque
+                                == pytest.approx(0.01))
+            assert (True, pytest.approx(0.01)) in spy.frames()
+            assert g.node.trigger_deactivate() == TransitionCallbackReturn.SUCCESS
+            assert spy.frames() == [(False, 0.0)] * 3        # at once, and only those
+            assert g.spin_until(lambda: g.module.plant.applied_torque == 0.0)
+            states_out = g.node.driver.stats.states
+            g.spin_until(lambda: False, timeout=0.2)   # (states in flight arrive)
+            n_states = len(g.ctrl.states)
+            g.spin_until(lambda: False, timeout=0.2)
+            assert spy.frames() == [] and len(g.ctrl.states) == n_states
+            assert g.node.driver.stats.states == states_out   # the exchange stopped
+            assert g.module.plant.applied_torque == 0.0
+        assert runs[0] != runs[1] and 0 not in runs
+        assert g.node.trigger_cleanup() == TransitionCallbackReturn.SUCCESS
+        assert g.node.lifecycle_state == "unconfigured" and g.node.driver is None
+        status = _diagnostic(g, lambda st: True, timeout=5.0)
+        assert status.level == DiagnosticStatus.WARN and "unconfigured" in status.message
+    finally:
+        spy.bus.shutdown()
+
+
+def test_an_error_in_a_transition_zeroes_the_torque_and_closes_the_bus(graph):
+    g = graph()
+    spy = Spy(g.node.params.channel)
+    g.ctrl.torque = 0.01
+    try:
+        assert g.spin_until(lambda: g.ctrl.states and
+                            g.ctrl.states[-1].applied_motor_torque == pytest.approx(0.01))
+        driver = g.node.driver
+
+        def broken():
+            raise RuntimeError("deactivate broke")
+        g.node.do_deactivate = broken            # the hook fails: on_error takes over
+        spy.frames()
+        assert g.node.trigger_deactivate() == TransitionCallbackReturn.ERROR
+        assert spy.frames() == [(False, 0.0)] * 3
+        assert g.node.lifecycle_state == "unconfigured" and g.node.driver is None
+        assert not driver.running and "deactivate broke" in g.node.last_transition_error
+    finally:
+        spy.bus.shutdown()
 
 
 def test_bad_startup_parameters_are_refused(ros):
