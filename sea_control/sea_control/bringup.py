@@ -275,6 +275,7 @@ def run_separate(args, names) -> tuple[int, str]:
                 break
             time.sleep(0.05)
     finally:
+        args.run_end = time.monotonic()  # the CPU window ends here, not after the stop
         forced = stop_processes(procs.values(), sig=STOP_SIGNAL)
     if Interrupt.signum is not None:
         return Interrupt.failure()
@@ -462,7 +463,7 @@ def _main(argv) -> int:
         else:
             rc, failure = (run_composed if args.composed else run_separate)(args, names)
         wall = time.perf_counter() - t0
-        cpu_pct = args.cpu.percent(time.monotonic())
+        cpu_pct = args.cpu.percent(getattr(args, "run_end", time.monotonic()))
         summary = {"ok": False, "wall_s": round(wall, 2), "wiring":
                    "composed" if args.composed else "separate"}
         if args.result.is_file() and Interrupt.signum is None:
