@@ -9,8 +9,11 @@ values (a cut-off above Nyquist at the default period, M > P), the partner is
 moved to where the rule holds, so the bound itself is still tried. A few seeded
 random combinations put several parameters at their bounds at once.
 """
+import ctypes
 import functools
+import importlib.util
 import math
+import pathlib
 import random
 import zlib
 
@@ -102,6 +105,29 @@ def with_partners_moved(values: dict, key: str) -> dict:
 
 def build(values: dict):
     return _build({k: (val, "test") for k, val in values.items()}, "test")
+
+
+@pytest.fixture(scope="module", autouse=True)
+def single_threaded_blas():
+    """OpenBLAS on one thread while these tests run: their matrices are 4 x 4 to
+    200 x 200, and on a busy 2-core machine the threads' hand-offs cost 3x the
+    arithmetic. The thread counts are restored after. Nothing changes where the
+    libraries or their functions are not found."""
+    restore = []
+    for package in ("numpy", "scipy"):
+        folder = pathlib.Path(importlib.util.find_spec(package).origin).parent.parent
+        for lib in sorted((folder / f"{package}.libs").glob("*openblas*.so*")):
+            handle = ctypes.CDLL(str(lib))
+            for suffix in ("64_", ""):
+                get = getattr(handle, f"scipy_openblas_get_num_threads{suffix}", None)
+                set_ = getattr(handle, f"scipy_openblas_set_num_threads{suffix}", None)
+                if get is not None and set_ is not None:
+                    restore.append((set_, get()))
+                    set_(1)
+                    break
+    yield
+    for set_, threads in restore:
+        set_(threads)
 
 
 MODE_STEPS = 7  # periods per mode; every mode in one run of 6 x 7 periods
