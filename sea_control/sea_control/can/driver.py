@@ -77,8 +77,8 @@ from sea_control.can.config import CanParams, check_consistency
 from sea_control.params import SafetyParams
 from sea_control.safety import ArmingGate, CommandWatchdog, Level, TorqueEnvelope, new_run_id
 
-__all__ = ["CanDriver", "check_driver_params", "StateRecord", "StateStatus", "BusState", "DriverStats",
-           "Diagnostics", "ERROR_CLASSES", "CAN_ERR_BUSOFF", "CAN_ERR_RESTARTED",
+__all__ = ["CanDriver", "check_driver_params", "StateRecord", "StateStatus", "BusState",
+           "DriverStats", "Diagnostics", "ERROR_CLASSES", "CAN_ERR_BUSOFF", "CAN_ERR_RESTARTED",
            "CAN_ERR_CRTL"]
 
 _log = logging.getLogger("sea_control.can.driver")
