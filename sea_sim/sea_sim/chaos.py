@@ -122,7 +122,7 @@ FAULTS = {f.name: f for f in [
     Fault("duplicate_controller", "track", frozenset({ERROR}),
           "a second controller (-r __node:=controller2): the plant keeps following the "
           "one it armed with; a second writer of command is an intrusion on who drives "
-          "the motor (ERROR)", extra_s=6.0),
+          "the motor (ERROR)", extra_s=3.0),
     Fault("nan_reference", "track", frozenset({WARN}),
           "NaN references (50 Hz for 1 s, run_id copied): rejected, counted (WARN)"),
     Fault("nan_state", "track", frozenset({WARN}),
@@ -682,6 +682,14 @@ class Monitor:
 
 
 # -- one run --------------------------------------------------------------------------------
+PREWARMED_CONTROLLER = """\
+import os, sys, time
+from sea_control.nodes import controller_node
+while not os.path.exists(sys.argv[1]):
+    time.sleep(0.005)
+sys.exit(controller_node.main(["controller"] + sys.argv[2:]))
+"""
+
 _ARMED = re.compile(rb"\[INFO\] \[(\d+\.\d+)\] \[plant\]: armed after")
 
 
@@ -806,6 +814,15 @@ def run_case(fault: Fault | None, mode: str, opts, ctx) -> dict:
             for n in names:
                 cmd = node_command(n) + ros_args(node_parameters(n, ns), ns.params_file)
                 procs[n] = _popen(cmd, env, logs / f"{n}.log")
+            if name == "duplicate_controller":
+                # the second controller's process starts with the others and imports its
+                # modules (seconds on a loaded machine) but creates its node only at the
+                # injection, when the bench creates go_file
+                ns.go_file = tmp / "go_controller2"
+                cmd = [sys.executable, "-c", PREWARMED_CONTROLLER, str(ns.go_file)] + ros_args(
+                    node_parameters("controller", ns), ns.params_file) + [
+                    "-r", "__node:=controller2"]
+                extra.append(_popen(cmd, env, logs / "controller2.log"))
             plant_log = logs / "plant.log"
         res.t_arm = wait_armed(plant_log, t_start + opts.arm_timeout, list(procs.values()))
         if res.t_arm is None:
@@ -923,15 +940,14 @@ def inject(fault, mode, procs, extra, monitor, res, ns, env, logs, opts, ctx, no
             return time.monotonic()
         return t_arm2 + 2 * ns.duration + opts.end_grace
     elif name == "duplicate_controller":
-        cmd = node_command("controller") + ros_args(node_parameters("controller", ns),
-                                                    ns.params_file) + ["-r", "__node:=controller2"]
-        extra.append(_popen(cmd, env, logs / "controller2.log"))
-        t_end = time.monotonic() + 15  # a loaded machine takes long to import a node
+        ns.go_file.touch()  # the pre-imported second controller starts its node now
+        t_end = time.monotonic() + 15
         while monitor.publishers(COMMAND) < 2 and time.monotonic() < t_end:
             time.sleep(0.005)
         if monitor.publishers(COMMAND) < 2:
             res.notes.append("controller2's publisher never appeared")
-        res.t_fault = time.monotonic()  # the second writer exists from now on
+        else:
+            res.t_fault = time.monotonic()  # the second writer exists from now on
     elif name in ("nan_reference", "nan_state"):
         t_end = time.monotonic() + INJECT_S
         while time.monotonic() < t_end:
