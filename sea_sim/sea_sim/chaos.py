@@ -775,7 +775,7 @@ def run_case(fault: Fault | None, mode: str, opts, ctx) -> dict:
     tmp = Path(tempfile.mkdtemp(prefix=f"sea_chaos_{name}_{mode}_"))
     logs = opts.logs / f"{name}_{mode}"
     logs.mkdir(parents=True, exist_ok=True)
-    for old in logs.glob("*.log"):
+    for old in list(logs.glob("*.log")) + list(logs.glob("*.npz")):
         old.unlink()
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
                PYTHONUNBUFFERED="1", SEA_CHAOS_RUN=marker)
