@@ -63,10 +63,10 @@ def inside(meta, side: str):
     if meta["type"] is int:
         return lo + 1 if side == "lo" else hi - 1
     if lo > 0:  # ranges over decades: a step that is small on a log scale
-        ratio = (hi / lo) ** 1e-3
+        ratio = (hi / lo) ** 1e-6
         return lo * ratio if side == "lo" else hi / ratio
     span = hi - lo
-    return lo + 1e-3 * span if side == "lo" else hi - 1e-3 * span
+    return lo + 1e-6 * span if side == "lo" else hi - 1e-6 * span
 
 
 def cases():

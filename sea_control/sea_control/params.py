@@ -201,6 +201,10 @@ class MpcParams:
                               le=100_000)
 
 
+# a timeout shorter than one period trips on every sample (the rule across fields
+# compares with the configured period; this is the shortest period there is)
+_SHORTEST_PERIOD = SAMPLE_TIME_SPEC["ge"]
+
 SAFE_MODES = ("mpc", "mpc_dob", "ff_pid_dob", "pid", "ff_pid", "pid_dob")
 
 
@@ -211,10 +215,10 @@ class SafetyParams:
     driver and the controller, so the simulator enforces what the hardware does."""
     command_timeout_s: float = spec(
         "s", "no valid command for this long: zero torque (bound: this plus one period); "
-        "at least one period", gt=0, le=1.0)
+        "at least one period", ge=_SHORTEST_PERIOD, le=1.0)
     state_timeout_s: float = spec(
         "s", "controller: no state for this long: command zero torque; at least one period",
-        gt=0, le=1.0)
+        ge=_SHORTEST_PERIOD, le=1.0)
     estimate_max_age_s: float = spec(
         "s", "controller: a DOB estimate older than this is not used; the DOB modes "
         "continue without it (mpc_dob as mpc, ff_pid_dob as ff_pid), bumplessly", ge=0,
@@ -222,13 +226,13 @@ class SafetyParams:
     dob_restart_gap_s: float = spec(
         "s", "DOB: a gap in the states longer than this restarts the observer from the "
         "current measurement instead of stepping over the gap; at least one period",
-        gt=0, le=1.0)
+        ge=_SHORTEST_PERIOD, le=1.0)
     dob_warmup_s: float = spec(
         "s", "DOB: after a (re)start the estimate is flagged invalid for this long", ge=0,
         le=1.0)
     timing_window_s: float = spec(
         "s", "window over which the share of commands applied on time is measured; "
-        "at least one period", gt=0, le=10.0)
+        "at least one period", ge=_SHORTEST_PERIOD, le=10.0)
     min_fresh_share: float = spec(
         "", "share of on-time commands below which timing is lost (a fault)", ge=0, le=1)
     timing_fallback_mode: str = spec(
