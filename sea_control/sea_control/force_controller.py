@@ -84,6 +84,11 @@ class _MpcLaw:
     def track(self, reference: float, deflection: float, u_c: float) -> None:
         self.mpc.track(deflection, u_c)
 
+    def catch_up(self, reference: float, deflection: float, u_c: float) -> None:
+        """A period this law should have run but did not: its estimator predicts
+        with what was applied (no QP: the move would not be sent)."""
+        self.mpc.track(deflection, u_c)
+
     def rebase(self, u_c: float) -> None:
         """Make the next move start from ``u_c`` (hand-over from another law, or the
         DOB's compensation dropped or taken back) without stepping the torque."""
@@ -123,6 +128,13 @@ class _PidLaw:
     def rebase(self, u_c: float) -> None:
         self.pid.integral += u_c - self._last_output
         self._last_output = u_c
+
+    def catch_up(self, reference: float, deflection: float, u_c: float) -> None:
+        """A period this law should have run but did not: the feedforward and the PID
+        advance as if it had (tracking the applied torque instead would cancel the
+        feedforward's progress)."""
+        u_ff = self.ff.step(reference) if self.ff is not None else 0.0
+        self.pid.step(reference - deflection, offset=u_ff)
 
     def step(self, reference, deflection, preview):
         u_ff = self.ff.step(reference) if self.ff is not None else 0.0
@@ -188,6 +200,37 @@ class ForceController:
             else 0.0
         for law in self._laws.values():
             law.handover(previous.last.motor_torque + d_hat, reference, deflection)
+
+    def catch_up(self, missed: int, reference_before: float, reference: float,
+                 deflection_before: float, deflection: float, applied_torque: float,
+                 disturbance_estimate: float = 0.0) -> None:
+        """Advance every law over ``missed`` periods whose states never came (real
+        time on a busy host), before ``step`` answers the current one.
+
+        Reference and deflection [rad] are interpolated between the last sample
+        answered and this one; ``applied_torque`` [N m] is what the plant reports
+        it held meanwhile. Without this, each law steps once over the gap and its
+        filters and estimator fall behind the plant: in 2 s of scenario 3 with 3
+        states in every 10 missed, MPC+DOB went from 0.055 to 1.35 N m RMS (caught
+        up: 0.056), FF+PID+DOB from 0.45 to 1.91 (0.48); tests/test_catch_up.py.
+        """
+        values = (reference_before, reference, deflection_before, deflection, applied_torque)
+        if missed <= 0 or not all(math.isfinite(v) for v in values) \
+                or self.last.solver_status in (SolverStatus.INVALID_INPUT,
+                                               SolverStatus.STALE_STATE):
+            return  # nothing to catch up, or the laws restart from zero torque anyway
+        d_hat = disturbance_estimate if self.spec.use_dob \
+            and math.isfinite(disturbance_estimate) else 0.0
+        n = missed + 1
+        for j in range(1, n):
+            f = j / n
+            ref = reference_before + f * (reference - reference_before)
+            defl = deflection_before + f * (deflection - deflection_before)
+            for law in self._laws.values():
+                if law is self._law:
+                    law.catch_up(ref, defl, applied_torque + d_hat)
+                else:
+                    law.track(ref, defl, applied_torque)
 
     def hold_zero(self, status: SolverStatus) -> ControlOutput:
         """Zero torque (stale state, bad input); the laws restart bumplessly after."""

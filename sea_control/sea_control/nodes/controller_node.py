@@ -88,6 +88,7 @@ class ControllerNode(ManagedNode):
         self._pending: ActuatorState | None = None
         self._last_seq = -1
         self._last_deflection = 0.0
+        self._last_reference = 0.0
         self._last_state_time = None
         self._msg = MotorTorqueCommand()
         self.stats = LoopStats()
@@ -277,7 +278,18 @@ class ControllerNode(ManagedNode):
             self.stats.count("invalid_state")
         else:
             self._supervise(msg, estimate)
+            missed = k - self._last_seq - 1 if self._last_seq >= 0 else 0
+            if missed * self.params.config.sample_time_s >= self.state_timeout_s:
+                # as long as the plant's watchdog: it holds zero torque by now, and
+                # the laws restart from there
+                self.controller.hold_zero(SolverStatus.STALE_STATE)
+            elif missed:  # real time: states we never saw (we take the newest only)
+                self.stats.count("missed_states", missed)
+                self.controller.catch_up(missed, self._last_reference, reference,
+                                         self._last_deflection, msg.deflection,
+                                         msg.applied_motor_torque, estimate)
             out = self.controller.step(reference, msg.deflection, estimate)
+            self._last_reference = reference
         self._last_seq = k
         self._last_deflection = msg.deflection
         cmd = self._msg
