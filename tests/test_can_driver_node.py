@@ -406,6 +406,9 @@ def test_console_scripts_run_over_udp_multicast_and_stop_cleanly(ros, tmp_path):
     except (can.CanError, OSError) as err:
         pytest.skip(f"udp_multicast unusable here: {err}")
     env = dict(os.environ, ROS_DOMAIN_ID=str(ros))
+    # a namespace of its own: a graph of another session on the same domain id must
+    # not pass for this driver's states
+    ns = f"/can_cli_{os.getpid()}"
     module = subprocess.Popen([_installed("sea_sim", "can_module"), *bus_args],
                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     driver = subprocess.Popen(
@@ -413,9 +416,9 @@ def test_console_scripts_run_over_udp_multicast_and_stop_cleanly(ros, tmp_path):
          "--params-file", str(config_dir() / "sea.yaml"),
          "--params-file", str(config_dir() / "can.yaml"),
          "-p", "can.interface:=udp_multicast", "-p", "can.channel:=239.74.163.2",
-         "-p", f"can.udp_port:={port}"],
+         "-p", f"can.udp_port:={port}", "-r", f"__ns:={ns}"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
-    listener = Controller()      # answers with zero torque
+    listener = Controller(ns)    # answers with zero torque
     try:
         deadline = time.monotonic() + 30.0
         while len(listener.states) < 200 and time.monotonic() < deadline:
