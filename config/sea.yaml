@@ -61,6 +61,6 @@
       dob_warmup_s: 0.02          # DOB: estimate invalid this long after a (re)start (~3 Q1 time constants)
       timing_window_s: 0.2        # window of the on-time share
       min_fresh_share: 0.8        # on-time share below this: timing lost -> fallback mode, ERROR
-      timing_fallback_mode: ff_pid  # stable with late commands (docs/safety.md: measured)
+      timing_fallback_mode: without_dob  # DOB dropped: GM >= 23 dB with an extra sample (docs/safety.md)
       degraded_late_share: 0.05   # late share in the 1 s diagnostics window above this: WARN
       spring_torque_limit_nm: 30.0  # |K theta_d| above: latched zero torque (3x the references' 10 N m)

@@ -174,8 +174,8 @@ def test_lost_timing_runs_the_fallback_mode_at_error(ros, cfg, scenario):
     # every state now says our command came a period late
     modes = [h.step(k, answered=k - 2).mode for k in range(window, window + 60)]
     late_allowed = int(window * (1 - cfg.safety.min_fresh_share))
-    assert modes[late_allowed] == "mpc_dob" and modes[late_allowed + 1] == "ff_pid"
-    assert cfg.safety.timing_fallback_mode == "ff_pid"
+    assert cfg.safety.timing_fallback_mode == "without_dob"
+    assert modes[late_allowed] == "mpc_dob" and modes[late_allowed + 1] == "mpc"
     assert h.ctl._diag_level()[0] == Level.ERROR
 
 

@@ -132,3 +132,9 @@ def test_fallback_mode_with_dob_loses_it_when_the_estimate_is_stale():
     sup = DegradeSupervisor(InputAge(0.0, DT), OnTimeMonitor(1, 1.0), "ff_pid_dob")
     h = sup.decide("mpc", False, 5, 3, True, False)
     assert (h.mode, h.level) == ("ff_pid", Level.ERROR)
+
+
+def test_the_without_dob_fallback_keeps_the_requested_law():
+    sup = DegradeSupervisor(InputAge(0.0, DT), OnTimeMonitor(1, 1.0), "without_dob")
+    assert sup.decide("ff_pid_dob", True, 5, 5, True, False).mode == "ff_pid"
+    assert sup.decide("mpc", False, 6, 6, True, False).mode == "mpc"

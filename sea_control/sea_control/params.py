@@ -205,7 +205,8 @@ class MpcParams:
 # compares with the configured period; this is the shortest period there is)
 _SHORTEST_PERIOD = SAMPLE_TIME_SPEC["ge"]
 
-SAFE_MODES = ("mpc", "mpc_dob", "ff_pid_dob", "pid", "ff_pid", "pid_dob")
+# what safety.timing_fallback_mode may name: a mode, or the requested one without its DOB
+SAFE_MODES = ("without_dob", "mpc", "mpc_dob", "ff_pid_dob", "pid", "ff_pid", "pid_dob")
 
 
 @dataclass(frozen=True)
@@ -237,7 +238,8 @@ class SafetyParams:
         "", "share of on-time commands below which timing is lost (a fault)", ge=0, le=1)
     timing_fallback_mode: str = spec(
         "", "mode the controller runs while timing is lost (one that stays stable with "
-        "late commands)", choices=SAFE_MODES)
+        "late commands); without_dob: the requested mode without its DOB, whose "
+        "delay margin is the loop's smallest", choices=SAFE_MODES)
     degraded_late_share: float = spec(
         "", "share of late commands in the diagnostics window above which the level is "
         "WARN", ge=0, le=1)

@@ -286,7 +286,10 @@ class DegradeSupervisor:
         its own period (None when there is nothing to judge yet, e.g. sample 0)."""
         lost = self.on_time.update(answered_on_time) if answered_on_time is not None \
             else self.on_time.lost
-        target = self.fallback_mode if lost else mode
+        target = mode
+        if lost:
+            target = without_dob(mode) if self.fallback_mode == "without_dob" \
+                else self.fallback_mode
         reason = "timing lost: running the fallback mode" if lost else ""
         level = Level.ERROR if lost else Level.OK
         fresh = estimate_valid and self.estimate_age.fresh(estimate_sample, sample)
