@@ -20,7 +20,8 @@ from pathlib import Path
 import yaml
 
 from sea_control.force_controller import MODES, PAPER_MODES, check_mode
-from sea_control.params import ConfigError, StackConfig, config_dir, load_stack_config
+from sea_control.params import (ConfigError, StackConfig, config_dir, load_stack_config,
+                                parse_yaml)
 from sea_sim.inprocess import RunResult, simulate
 from sea_sim.scenario import list_scenarios, load_scenario, scenario_path
 
@@ -40,7 +41,7 @@ def apply_overrides(cfg: StackConfig, settings: list[str]) -> StackConfig:
             raise ConfigError(f"--set {item!r}: expected section.key=value")
         if not hasattr(cfg, section) or not dataclasses.is_dataclass(getattr(cfg, section)):
             raise ConfigError(f"--set {item!r}: no section {section!r}")
-        cfg = cfg.with_section(section, **{name: yaml.safe_load(raw)})
+        cfg = cfg.with_section(section, **{name: parse_yaml(raw, f"--set {item!r}")})
     return cfg
 
 
