@@ -52,6 +52,7 @@ from sea_control.nodes.lifecycle import ManagedNode
 from sea_control.nodes.ros_params import StackParameters, declare_plain, refuse_changes
 from sea_control.nodes.runner import run_nodes
 from sea_control.nodes.stamps import set_stamp
+from sea_control.processes import check_duration
 from sea_control.safety import (ArmingGate, CommandWatchdog, Level, OnTimeMonitor,
                                 TorqueEnvelope, new_run_id)
 from sea_control.topics import CLOCK, COMMAND, REFERENCE, STATE, control_qos, input_qos
@@ -98,7 +99,9 @@ class PlantNode(ManagedNode):
         duration = declare_plain(self, "duration_s", 0.0,
                                  "run length; 0: the scenario's duration", unit="s", ge=0.0)
         self.dt = cfg.sample_time_s
-        self.n = int(round(duration / self.dt)) if duration > 0 else self.scenario.steps(self.dt)
+        # the per-sample arrays below must fit: refused with one line before them
+        self.n = check_duration(duration if duration > 0 else self.scenario.duration_s, self.dt,
+                                name="duration_s")
         self.plant = build_plant(cfg, self.scenario)
         self.spring_stiffness = cfg.plant.spring_stiffness
         safety = cfg.safety
@@ -140,6 +143,7 @@ class PlantNode(ManagedNode):
         DiagnosticsPublisher(self, self.stats, extra=self._diag_extra, level=self._diag_level)
         self._startup_timer = self.create_timer(0.01, self._try_start)
         self._t0 = None     # real time: monotonic time of tick 0
+        self._tick = 0      # real time: next tick to run
         self._losses_reported = 0
         self.torque_enabled = False  # only while active
         self.autostart_if_requested()
@@ -153,7 +157,6 @@ class PlantNode(ManagedNode):
 
     def do_error(self) -> None:
         self.torque_enabled = False
-        self._tick = 0      # real time: next tick to run
 
     # -- start-up -----------------------------------------------------------------
     def _try_start(self) -> None:
