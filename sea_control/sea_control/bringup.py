@@ -9,6 +9,11 @@ The equivalent of ``ros2 launch sea_control sea.launch.py`` on hosts that have
 ros2launch (this machine has none). Prints the run summary as JSON (stdout, last
 line); the nodes' stdout is bringup's, their stderr is forwarded to bringup's.
 
+The lifecycle nodes (controller, plant) start with ``autostart:=false``; bringup
+configures and activates them, the controller first, through their
+``~/change_state`` services (composed: directly), so the plant arms only once
+the controller is active.
+
 Exit status:
   0    the plant finished the scenario, no safety fault, every node stopped cleanly;
   1    a node died, the run timed out, the plant wrote no result or reported
@@ -122,7 +127,65 @@ def node_parameters(name: str, args) -> dict:
     }[name]
     if name in ("reference", "recorder"):
         common = {}
+    if name in MANAGED:
+        common = {**common, "autostart": False}  # bringup drives their transitions
     return {**common, **per_node}
+
+
+# lifecycle nodes, in the order bringup configures and activates them: the
+# controller is ready before the plant may arm and start its run
+MANAGED = ("controller", "plant")
+LIFECYCLE_TIMEOUT_S = 60.0
+
+
+class Lifecycle(threading.Thread):
+    """Configure and activate the separate processes' managed nodes, beside the
+    loop that watches the processes (a node that dies meanwhile is reported by
+    that loop, not waited for here). ``error`` says why it failed, if it did."""
+
+    def __init__(self, domain_id: int, names):
+        super().__init__(daemon=True, name="lifecycle")
+        self.domain_id, self.names = domain_id, [n for n in MANAGED if n in names]
+        self.error = ""
+
+    def run(self) -> None:
+        import rclpy
+        from rclpy.signals import SignalHandlerOptions
+
+        from sea_control.nodes.lifecycle import TransitionError, drive_transitions
+        context = rclpy.Context()
+        rclpy.init(context=context, domain_id=self.domain_id,
+                   signal_handler_options=SignalHandlerOptions.NO)
+        try:
+            from rclpy.node import Node
+            node = Node("bringup_lifecycle", context=context)
+            try:
+                for name in self.names:
+                    drive_transitions(name, ["configure", "activate"], LIFECYCLE_TIMEOUT_S,
+                                      node=node)
+            finally:
+                node.destroy_node()
+        except TransitionError as err:
+            self.error = f"lifecycle: {err}"
+        finally:
+            rclpy.try_shutdown(context=context)
+
+
+def activated(make, name):
+    """``make`` (a node factory) followed by configure and activate, for the
+    composed wiring, where bringup drives its in-process nodes directly."""
+    def build():
+        node = make()
+        if name in MANAGED:
+            for label, trigger in (("configure", node.trigger_configure),
+                                   ("activate", node.trigger_activate)):
+                trigger()
+                if node.lifecycle_state not in ("inactive", "active"):
+                    raise ValueError(f"{name}: {label} failed: "
+                                     f"{node.last_transition_error or 'see the log'}")
+        return node
+    build.node_name = name
+    return build
 
 
 def ros_args(params: dict, params_file: Path) -> list[str]:
@@ -258,10 +321,15 @@ def run_separate(args, names) -> tuple[int, str]:
                 problems += apply_rt(p.pid, RT_PRIORITY[name], critical)
         if args.rt:
             rt_warning(args, problems)
+        lifecycle = Lifecycle(args.domain_id, procs)
+        lifecycle.start()
         deadline = time.monotonic() + args.timeout
         while Interrupt.signum is None:
             if time.monotonic() >= deadline:
                 rc, failure = 1, f"run did not finish within {args.timeout} s"
+                break
+            if lifecycle.error:
+                rc, failure = 1, lifecycle.error
                 break
             for name, p in procs.items():
                 args.cpu.sample(name, process_cpu_s(p.pid))
@@ -318,7 +386,7 @@ def run_composed(args, names) -> tuple[int, str]:
         make.node_name = name
         return make
 
-    factories = [factory(n) for n in names]
+    factories = [activated(factory(n), n) for n in names]
     if Interrupt.signum is not None:
         return Interrupt.failure()
     deadline = time.monotonic() + args.timeout
