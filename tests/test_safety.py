@@ -138,3 +138,10 @@ def test_the_without_dob_fallback_keeps_the_requested_law():
     sup = DegradeSupervisor(InputAge(0.0, DT), OnTimeMonitor(1, 1.0), "without_dob")
     assert sup.decide("ff_pid_dob", True, 5, 5, True, False).mode == "ff_pid"
     assert sup.decide("mpc", False, 6, 6, True, False).mode == "mpc"
+
+
+def test_zero_torque_answers_are_not_valid_answers():
+    from sea_control.force_controller import SolverStatus
+    from sea_control.safety import is_valid_answer
+    assert [s.name for s in SolverStatus if not is_valid_answer(s)] == \
+        ["STALE_STATE", "INVALID_INPUT"]

@@ -31,9 +31,17 @@ import os
 import random
 from dataclasses import dataclass
 
+from sea_control.force_controller import SolverStatus
+
 __all__ = ["Level", "CommandWatchdog", "ArmingGate", "SingleWriter", "RunEpoch", "InputAge",
            "OnTimeMonitor", "TorqueEnvelope", "DegradeSupervisor", "new_run_id",
-           "without_dob", "writer_identity"]
+           "without_dob", "writer_identity", "is_valid_answer"]
+
+
+def is_valid_answer(solver_status: int) -> bool:
+    """Whether a command may arm a run and feed the watchdog: not the zero torque a
+    controller sends for want of a state (or while inactive) or for a bad input."""
+    return solver_status not in (SolverStatus.STALE_STATE, SolverStatus.INVALID_INPUT)
 
 
 class Level(enum.IntEnum):

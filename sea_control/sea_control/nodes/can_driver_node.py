@@ -58,7 +58,7 @@ from sea_control.nodes.lifecycle import ManagedNode, TransitionFailed
 from sea_control.nodes.ros_params import StackParameters, declare_plain
 from sea_control.nodes.runner import run_node
 from sea_control.params import StackConfig, check_value, field_specs
-from sea_control.safety import Level
+from sea_control.safety import Level, is_valid_answer
 from sea_control.topics import COMMAND, DIAGNOSTICS, STATE, control_qos
 from sea_msgs.msg import ActuatorState, MotorTorqueCommand
 
@@ -69,7 +69,6 @@ _PREFIX = "can."
 # them would otherwise be ignored without a word (undeclared)
 _MOVED = {"can.command_timeout_s": "safety.command_timeout_s"}
 # the plant node's rule: these answers carry zero torque and neither arm nor feed
-_INVALID_ANSWERS = (MotorTorqueCommand.SOLVER_STALE_STATE, MotorTorqueCommand.SOLVER_INVALID_INPUT)
 
 
 def record_to_msg(record: StateRecord, frame_id: str, msg: ActuatorState | None = None
@@ -291,7 +290,7 @@ class CanDriverNode(ManagedNode):
             return
         if driver.command(msg.seq, msg.motor_torque, run_id=msg.run_id,
                           controller_id=msg.controller_id,
-                          valid=msg.solver_status not in _INVALID_ANSWERS):
+                          valid=is_valid_answer(msg.solver_status)):
             return
         log = self.get_logger()
         if not math.isfinite(msg.motor_torque):

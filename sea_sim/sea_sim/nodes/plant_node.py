@@ -54,7 +54,7 @@ from sea_control.nodes.runner import run_nodes
 from sea_control.nodes.stamps import set_stamp
 from sea_control.processes import check_duration
 from sea_control.safety import (ArmingGate, CommandWatchdog, Level, OnTimeMonitor,
-                                TorqueEnvelope, new_run_id)
+                                TorqueEnvelope, is_valid_answer, new_run_id)
 from sea_control.topics import CLOCK, COMMAND, REFERENCE, STATE, control_qos, input_qos
 from sea_msgs.msg import ActuatorState, ForceReference, MotorTorqueCommand
 from sea_sim.inprocess import build_plant
@@ -200,11 +200,6 @@ class PlantNode(ManagedNode):
         self.get_logger().info(f"armed after {self.arming_s * 1e3:.0f} ms: "
                                f"{self.clock_mode} run started")
 
-    @staticmethod
-    def _is_valid_answer(msg: MotorTorqueCommand) -> bool:
-        return msg.solver_status not in (MotorTorqueCommand.SOLVER_STALE_STATE,
-                                         MotorTorqueCommand.SOLVER_INVALID_INPUT)
-
     # -- state out -------------------------------------------------------------------
     def _publish_state(self, k: int) -> None:
         s = self.plant.state()
@@ -269,10 +264,10 @@ class PlantNode(ManagedNode):
             self.received[k] = True
             self.latency_s[k] = now - self._publish_time[k]
         self._latest = (k, msg.motor_torque, now)
-        if self._is_valid_answer(msg):
+        valid = is_valid_answer(msg.solver_status)
+        if valid:
             self.watchdog.feed(now, k)
-        if not self.armed and self.started and self.gate.offer(k, self._is_valid_answer(msg),
-                                                               msg.controller_id):
+        if not self.armed and self.started and self.gate.offer(k, valid, msg.controller_id):
             self._armed(now)
             if self.clock_mode == "realtime":
                 return  # the clock starts now; tick 0 sends state 0 again
