@@ -452,7 +452,7 @@ def _rows(doc: dict, short: bool = False):
 
 
 HEADER = ["fault", "mode", "result", "max err N m", "baseline N m", "zero ms",
-          "recovered s", "non-OK levels (s from fault)", "orphans", "detail"]
+          "recovered s", "level changes (s from fault)", "orphans", "detail"]
 
 
 def markdown_table(doc: dict) -> str:
