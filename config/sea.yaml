@@ -56,6 +56,7 @@
     safety:                       # fault detection and reaction (docs/safety.md)
       command_timeout_s: 0.005    # plant / driver: zero torque this long after the last valid command
       state_timeout_s: 0.005      # controller: zero torque this long after the last state
+      reference_max_age_s: 0.005  # controller: an older reference gives zero torque (its source is gone)
       estimate_max_age_s: 0.003   # controller: older DOB estimates unused (DOB modes continue without)
       dob_restart_gap_s: 0.01     # DOB: shorter gaps are interpolated, longer ones restart the observer
       dob_warmup_s: 0.02          # DOB: estimate invalid this long after a (re)start (~3 Q1 time constants)

@@ -87,13 +87,14 @@ class Harness:
     def _on_command(self, msg):
         self.commands[(msg.run_id, msg.seq)] = msg
 
-    def step(self, k, run_id=RUN_A, estimate=True, answered=None):
+    def step(self, k, run_id=RUN_A, estimate=True, answered=None, reference=True):
         """Sample k: reference k and (if ``estimate``) estimate k-1, then state k;
         returns command k. ``answered``: seq the state reports as applied."""
         s = self.plant.state()
         ref = ForceReference(seq=k, run_id=run_id, spring_torque=self.reference_nm,
                              deflection=self.reference_nm / self.cfg.plant.spring_stiffness)
-        self.ref_pub.publish(ref)
+        if reference:
+            self.ref_pub.publish(ref)
         estimate = estimate and k > 0
         if estimate:
             d_hat = self.dob.step(s.deflection, self.plant.applied_torque)
@@ -103,7 +104,7 @@ class Harness:
         def arrived(newest, seq):  # taken, or kept for a run whose first state is next
             return newest[0] == seq or any(m.seq == seq and m.run_id == run_id
                                            for m, _ in self.ctl._early_inputs)
-        spin_until(self.ex, lambda: arrived(self.ctl._newest_reference, k) and
+        spin_until(self.ex, lambda: (not reference or arrived(self.ctl._newest_reference, k)) and
                    (not estimate or arrived(self.ctl._newest_estimate, k - 1)))
         self.state_pub.publish(ActuatorState(
             seq=k, run_id=run_id, deflection=s.deflection, spring_torque=s.spring_torque,
@@ -164,6 +165,20 @@ def test_a_new_run_is_followed_and_the_old_runs_messages_dropped(ros, cfg, scena
     for _ in range(20):
         h.ex.spin_once(timeout_sec=0.01)
     assert len(h.commands) == n and h.ctl.stats.totals.get("stale_run_state") == 1
+
+
+def test_a_stale_reference_gives_zero_torque_not_the_last_one_held(ros, cfg, scenario):
+    h = Harness(*ros, cfg, scenario("1"), mode="ff_pid_dob")
+    for k in range(50):
+        h.step(k)
+    # the reference source dies after reference 49
+    cmds = [h.step(k, reference=False) for k in range(50, 70)]
+    limit = round(cfg.safety.reference_max_age_s / cfg.sample_time_s)
+    torques = [c.motor_torque for c in cmds]
+    assert all(t != 0.0 for t in torques[:limit])  # a late reference is used a while
+    assert all(t == 0.0 for t in torques[limit:])
+    assert cmds[-1].solver_status == MotorTorqueCommand.SOLVER_INVALID_INPUT
+    assert h.ctl._diag_level()[0] == Level.WARN
 
 
 def test_lost_timing_runs_the_fallback_mode_at_error(ros, cfg, scenario):

@@ -269,6 +269,14 @@ class ControllerNode(ManagedNode):
             seq_e, estimate = self._newest_estimate
             if seq_r < k:
                 self.stats.count("old_reference")
+            cfg = self.params.config
+            if (k - seq_r) * cfg.sample_time_s > cfg.safety.reference_max_age_s + 1e-9:
+                # the reference source is gone (or this far behind): zero torque, not
+                # the last reference held for ever
+                reference = math.nan
+                self.stats.count("stale_reference")
+                self.get_logger().warn("reference stale: zero torque",
+                                       throttle_duration_sec=1.0)
             if self.controller.spec.use_dob and seq_e < k:
                 self.stats.count("old_estimate")
         self._pending = None
@@ -391,6 +399,8 @@ class ControllerNode(ManagedNode):
             return Level.WARN, "state stale: zero torque"
         if self._last_seq >= 0 and self._newest_reference[0] < 0:
             return Level.WARN, "states but no reference yet: zero torque"
+        if w.get("stale_reference"):
+            return Level.WARN, f"reference stale in {w['stale_reference']} periods: zero torque"
         if w.get("estimate_stale"):
             return Level.WARN, (f"DOB estimate stale in {w['estimate_stale']} periods: "
                                 f"ran {self.controller.mode} for {self.requested_mode}")
