@@ -313,6 +313,8 @@ step_pip() {
     run python3 -m venv --system-site-packages "$SEA_VENV"
   fi
   run touch "$SEA_VENV/COLCON_IGNORE"
+  # colcon from apt, run by the venv's python in step 4 (the ros:jazzy image has it)
+  need_apt "'$SEA_VENV/bin/python' -c 'import colcon_core'" python3-colcon-common-extensions
   printf '+ %s --host-constraints > %q\n' "$0" "$SEA_VENV/sea-constraints.txt"
   if [ "$MODE" != dry-run ]; then manifest constraints > "$SEA_VENV/sea-constraints.txt"; fi
   run "$SEA_VENV/bin/python" -m pip install --disable-pip-version-check \
@@ -330,7 +332,6 @@ print("venv ok: numpy", numpy.__version__, "scipy", scipy.__version__, "osqp", o
 step_build() {
   log "4. colcon build (the venv's python runs colcon)"
   ros_env
-  need_apt "'$SEA_VENV/bin/python' -c 'import colcon_core'" python3-colcon-common-extensions
   printf '+ cd %q\n' "$WS"
   (cd "$WS" && run "$SEA_VENV/bin/python" -m colcon build --base-paths src \
       --event-handlers console_direct+ --cmake-args -DBUILD_TESTING=OFF)

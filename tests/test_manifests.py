@@ -14,6 +14,7 @@ Plain Python: no ROS, no network; the two script tests run bash.
 from __future__ import annotations
 
 import ast
+import functools
 import re
 import shutil
 import subprocess
@@ -111,6 +112,7 @@ def pins(root: Path = ROOT) -> dict[str, str]:
     return out
 
 
+@functools.lru_cache(maxsize=None)
 def third_party_imports(directory: Path, skip=("setup.py",)) -> dict[str, set[str]]:
     """top-level module -> files (relative to directory's parent) importing it, stdlib left out."""
     found: dict[str, set[str]] = {}
@@ -339,3 +341,41 @@ def test_planted_bad_yaml_fails(copy):
     (copy / "rosdep" / "sea.yaml").write_text("sea-x-pip: [unclosed\n")
     r = run_script(copy, "--check")
     assert r.returncode == 1 and "does not load" in r.stderr
+
+
+# ------------------------------------------------------------------ docker (static: no engine here)
+def test_dockerignore_keeps_the_environment_and_outputs_out():
+    lines = {l.strip() for l in (ROOT / ".dockerignore").read_text().splitlines()
+             if l.strip() and not l.startswith("#")}
+    for entry in (".venv", "ros2_ws/build", "ros2_ws/install", "ros2_ws/log", "results",
+                  "recordings", ".git", "**/__pycache__", ".pytest_cache", ".hypothesis"):
+        assert entry in lines, entry
+    assert not any(l.startswith("ros2_ws/src") or l in ("ros2_ws", "config", "rosdep")
+                   for l in lines)
+
+
+def test_dockerfile_installs_through_the_host_script():
+    text = (ROOT / "docker" / "Dockerfile").read_text()
+    runs = " ".join(re.findall(r"^RUN ((?:.*\\\n)*.*)", text, re.M))
+    assert re.search(r"^FROM ros:jazzy$", text, re.M)
+    assert "scripts/install_ros_host.sh --deps-only" in runs
+    assert "scripts/install_ros_host.sh --build-only" in runs
+    assert "pip" not in runs and "colcon build" not in runs and "apt-get install" not in runs
+    # the dependency layer copies every file the script reads for steps 1-3
+    for path in ("scripts/install_ros_host.sh", "rosdep/", "requirements/constraints.txt",
+                 *(f"{p}/package.xml" for p in WORKSPACE)):
+        assert re.search(rf"^COPY {re.escape(path)} ", text, re.M), path
+
+
+def test_compose_run_ends_with_the_plant():
+    compose = yaml.safe_load((ROOT / "docker" / "compose.yaml").read_text())
+    text = (ROOT / "docker" / "compose.yaml").read_text()
+    default = [n for n, s in compose["services"].items() if "profiles" not in s]
+    assert default == ["stack"]
+    assert compose["services"]["stack"]["command"][:4] == ["ros2", "run", "sea_sim", "bringup"]
+    assert "--exit-code-from stack" in text and "--exit-code-from sim" in text
+    for name, svc in compose["services"].items():
+        for m in re.finditer(r"ros2 run (\w+) (\w+)", str(svc["command"]) if isinstance(
+                svc["command"], str) else " ".join(svc["command"])):
+            setup = (ROOT / m.group(1) / "setup.py").read_text()
+            assert re.search(rf"'{m.group(2)} = ", setup), f"{name}: no {m.group(1)} {m.group(2)}"
