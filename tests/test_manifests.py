@@ -379,3 +379,16 @@ def test_compose_run_ends_with_the_plant():
                 svc["command"], str) else " ".join(svc["command"])):
             setup = (ROOT / m.group(1) / "setup.py").read_text()
             assert re.search(rf"'{m.group(2)} = ", setup), f"{name}: no {m.group(1)} {m.group(2)}"
+
+
+def test_docs_commands_match_the_files():
+    text = (ROOT / "docs" / "ros-host.md").read_text()
+    for key, rule in sea_yaml().items():
+        assert f"--skip-keys {key}" in text, key
+        for req in rule["ubuntu"]["pip"]["packages"]:
+            assert req in text, req
+    for cmd in ("rosdep update", "rosdep install --from-paths sea_msgs sea_control sea_sim",
+                "python3 -m venv --system-site-packages", "-m colcon build",
+                "source ros2_ws/install/setup.bash",
+                "ros2 run sea_control controller --ros-args -p mode:=mpc_dob"):
+        assert cmd in text, cmd
