@@ -114,8 +114,9 @@ FAULTS = {f.name: f for f in [
           "SIGKILL the DOB: the controller runs its mode without the DOB (WARN)"),
     Fault("dob_stall_1s", "track", frozenset({WARN}),
           "SIGSTOP the DOB for 1 s: without the DOB while stale (WARN), DOB restarts after"),
-    Fault("reference_kill", "zero", frozenset({ERROR}),
-          "SIGKILL the reference: no goal, the controller commands zero torque (ERROR)"),
+    Fault("reference_kill", "zero", frozenset({WARN, ERROR}),
+          "SIGKILL the reference: no goal, the controller commands zero torque; WARN "
+          "(the controller handles it) or ERROR (the actuator cannot do its task)"),
     Fault("plant_restart", "restart", frozenset({WARN, ERROR}),
           "SIGKILL the plant, start a new one (new run_id): controller and DOB follow it "
           "within 0.1 s; the lost state is reported (WARN or ERROR)"),
