@@ -751,6 +751,16 @@ def _load_npz(path: Path) -> tuple[dict | None, dict]:
     return traj, summary
 
 
+def _params(node_parameters, name: str, ns) -> dict:
+    """bringup's parameters of a node, but a lifecycle node configures and activates
+    itself (``autostart``, its own default): bringup drives their transitions, the
+    bench starts the processes itself."""
+    params = dict(node_parameters(name, ns))
+    if "autostart" in params:
+        params["autostart"] = True
+    return params
+
+
 def _k_of(t: float, traj: dict | None, t0: float | None, dt: float) -> int:
     if traj is not None and "publish_monotonic_s" in traj:
         pub = np.asarray(traj["publish_monotonic_s"], float)
@@ -813,7 +823,8 @@ def run_case(fault: Fault | None, mode: str, opts, ctx) -> dict:
             names = ["plant", "reference", "dob", "controller"] + (
                 ["recorder"] if ns.record else [])
             for n in names:
-                cmd = node_command(n) + ros_args(node_parameters(n, ns), ns.params_file)
+                cmd = node_command(n) + ros_args(_params(node_parameters, n, ns),
+                                                 ns.params_file)
                 procs[n] = _popen(cmd, env, logs / f"{n}.log")
             if name == "duplicate_controller":
                 # the second controller's process starts with the others and imports its
@@ -821,7 +832,7 @@ def run_case(fault: Fault | None, mode: str, opts, ctx) -> dict:
                 # injection, when the bench creates go_file
                 ns.go_file = tmp / "go_controller2"
                 cmd = [sys.executable, "-c", PREWARMED_CONTROLLER, str(ns.go_file)] + ros_args(
-                    node_parameters("controller", ns), ns.params_file) + [
+                    _params(node_parameters, "controller", ns), ns.params_file) + [
                     "-r", "__node:=controller2"]
                 extra.append(_popen(cmd, env, logs / "controller2.log"))
             plant_log = logs / "plant.log"
@@ -931,7 +942,8 @@ def inject(fault, mode, procs, extra, monitor, res, ns, env, logs, opts, ctx, no
         old_run = monitor.last_state.run_id if monitor.last_state is not None else 0
         old_seq = monitor.last_state.seq if monitor.last_state is not None else 0
         ns2 = SimpleNamespace(**{**vars(ns), "result": ns.result.with_name("result2.npz")})
-        cmd = node_command("plant") + ros_args(node_parameters("plant", ns2), ns.params_file)
+        cmd = node_command("plant") + ros_args(_params(node_parameters, "plant", ns2),
+                                               ns.params_file)
         procs["plant2"] = _popen(cmd, env, logs / "plant2.log")
         t_arm2 = wait_armed(logs / "plant2.log", time.monotonic() + opts.arm_timeout,
                             [procs["plant2"]])
