@@ -21,10 +21,10 @@ bench-ros: setup
 	scripts/run.sh python -m sea_sim.bench_ros
 
 bench-can: setup
-	scripts/run.sh python -m sea_control.can.bench
+	scripts/run.sh python -m sea_sim.bench_can
 
 bench-recording: setup
-	scripts/run.sh python -m sea_control.recording.bench
+	scripts/run.sh python -m sea_sim.bench_recording
 
 # Fault injection, real time, separate processes (docs/safety.md): results/chaos.json
 chaos: setup

@@ -193,7 +193,7 @@ while IFS= read -r -d '' f; do BUILD_INPUTS+=("$f"); done < <(
     find "$ROOT/sea_msgs" -type f -not -name '*~' -print0
     for p in sea_control sea_sim; do
       find "$ROOT/$p" -maxdepth 2 \( -name package.xml -o -name setup.py -o -name setup.cfg \
-        -o -path "$ROOT/$p/resource/*" \) -type f -print0
+        -o -path "$ROOT/$p/resource/*" -o -path "$ROOT/$p/launch/*" \) -type f -print0
     done
   } | LC_ALL=C sort -z
 )
@@ -211,6 +211,9 @@ if [ "$FORCE_BUILD" = 0 ] && [ -f "$BUILD_STAMP" ] && [ -f "$WS/install/setup.ba
 else
   log "building ros2_ws (colcon build --symlink-install)"
   rm -f "$BUILD_STAMP"
+  # --symlink-install leaves links to files since renamed or removed (a moved
+  # launch file or module): colcon stops on them ("doesn't exist"), so drop them
+  find "$WS/build" "$WS/install" -xtype l -delete 2>/dev/null || true
   (
     cd "$WS"
     export VIRTUAL_ENV="$VENV"

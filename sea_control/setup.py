@@ -46,7 +46,7 @@ setup(
             'controller = sea_control.nodes.controller_node:main',
             'dob = sea_control.nodes.dob_node:main',
             'can_driver = sea_control.nodes.can_driver_node:main',
-            'bringup = sea_control.bringup:main',
+            'reference = sea_control.nodes.reference_node:main',
             'score = sea_control.recording.score:main',
             'replay = sea_control.recording.replay:main',
             'recorder = sea_control.nodes.recorder_node:main',

@@ -1,4 +1,5 @@
 import os
+from glob import glob
 
 from setuptools import find_packages, setup
 
@@ -14,6 +15,7 @@ setup(
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
+        ('share/' + package_name + '/launch', glob('launch/*.launch.py')),
     ],
     install_requires=['setuptools'],
     zip_safe=True,
@@ -24,7 +26,8 @@ setup(
     entry_points={
         'console_scripts': [
             'plant = sea_sim.nodes.plant_node:main',
-            'reference = sea_sim.nodes.reference_node:main',
+            'bringup = sea_sim.bringup:main',
+            'score_table = sea_sim.score_table:main',
             'can_module = sea_sim.can_module:main',
             'table3 = sea_sim.table3:main',
             'sweep = sea_sim.analysis.sweep:main',

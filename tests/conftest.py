@@ -4,7 +4,7 @@ import os
 import pytest
 
 from sea_control.params import load_stack_config
-from sea_sim.scenario import load_scenario, scenario_path
+from sea_control.scenario import load_scenario, scenario_path
 
 
 @pytest.fixture(scope="session")

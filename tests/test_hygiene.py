@@ -14,12 +14,12 @@ import pytest
 if not os.environ.get("SEA_ENV"):
     pytest.skip("ROS env not sourced (use scripts/run.sh or make test)", allow_module_level=True)
 
-from sea_control import bringup  # noqa: E402
 from sea_control.params import config_dir  # noqa: E402
 from sea_control.processes import (MAX_DURATION_S, MIN_PERIODS, check_duration,  # noqa: E402
                                    stop_signals_held)
+from sea_sim import bringup  # noqa: E402
 
-BRINGUP = [sys.executable, "-m", "sea_control.bringup"]
+BRINGUP = [sys.executable, "-m", "sea_sim.bringup"]
 
 
 # -- /proc helpers ----------------------------------------------------------------------

@@ -15,9 +15,9 @@ pytestmark = pytest.mark.ros
 if not os.environ.get("SEA_ENV"):
     pytest.skip("ROS env not sourced (use scripts/run.sh or make test)", allow_module_level=True)
 
-from sea_control.bringup import node_command, ros_args  # noqa: E402
 from sea_control.params import config_dir  # noqa: E402
 from sea_control.processes import stop_processes  # noqa: E402
+from sea_sim.bringup import node_command, ros_args  # noqa: E402
 from sea_sim.inprocess import simulate  # noqa: E402
 
 def bringup(domain, tmp_path, *extra, timing_faults_ok=False):
@@ -26,7 +26,7 @@ def bringup(domain, tmp_path, *extra, timing_faults_ok=False):
     (watchdog trips, timing lost): on a busy host those are the safety layer
     doing its job, and the test checks what it is about."""
     result = tmp_path / "result.npz"
-    cmd = [sys.executable, "-m", "sea_control.bringup", "--domain-id", str(domain),
+    cmd = [sys.executable, "-m", "sea_sim.bringup", "--domain-id", str(domain),
            "--result", str(result), "--timeout", "90", *extra]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
     summary = json.loads(proc.stdout.strip().splitlines()[-1])
@@ -121,10 +121,10 @@ def test_realtime_clock_waits_for_the_whole_loop(domain, tmp_path):
 
 
 def test_bad_arguments_are_refused():
-    proc = subprocess.run([sys.executable, "-m", "sea_control.bringup", "--mode", "lqr"],
+    proc = subprocess.run([sys.executable, "-m", "sea_sim.bringup", "--mode", "lqr"],
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2 and "valid modes" in proc.stderr
-    proc = subprocess.run([sys.executable, "-m", "sea_control.bringup", "--scenario", "9.9"],
+    proc = subprocess.run([sys.executable, "-m", "sea_sim.bringup", "--scenario", "9.9"],
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2 and "no scenario" in proc.stderr
 

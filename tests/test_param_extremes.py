@@ -25,8 +25,8 @@ from sea_control.force_controller import MODES, ForceController, SolverStatus
 from sea_control.params import ConfigError, SECTIONS, config_dir, load_yaml, ros_parameters, \
     stack_keys
 from sea_control.params import _build  # the loader's own builder: same checks as a file
+from sea_control.scenario import Scenario, Signal
 from sea_sim.inprocess import InProcessPort, reference_preview
-from sea_sim.scenario import Scenario, Signal
 
 NYQUIST_KEYS = ("dob.q1_cutoff_hz", "ff_pid.q2_cutoff_hz", "ff_pid.derivative_filter_hz")
 PERIOD_KEYS = ("safety.command_timeout_s", "safety.state_timeout_s",

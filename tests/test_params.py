@@ -6,7 +6,7 @@ import yaml
 
 from sea_control.params import ConfigError, config_dir, load_layered, load_stack_config, \
     stack_keys
-from sea_sim.scenario import list_scenarios, load_scenario, scenario_path
+from sea_control.scenario import list_scenarios, load_scenario, scenario_path
 
 
 def edited_copy(tmp_path, mutate, name="sea.yaml"):

@@ -1,6 +1,6 @@
 """MCAP recording, reading (also damaged and foreign files), offline scoring and re-runs.
 
-No ROS graph: recordings come from in-process runs (recording.from_run), which
+No ROS graph: recordings come from in-process runs (sea_sim.from_run), which
 writes the messages the lockstep nodes publish. Needs rclpy.serialization and
 sea_msgs, hence the ROS environment (scripts/run.sh or make test).
 """
@@ -37,13 +37,14 @@ from std_msgs.msg import Header  # noqa: E402
 from sea_control.params import config_dir  # noqa: E402
 from sea_control.recording import score as score_mod  # noqa: E402
 from sea_control.recording.cdr import flat_decoder  # noqa: E402
-from sea_control.recording.from_run import record_run  # noqa: E402
 from sea_control.recording.offline import rerun  # noqa: E402
 from sea_control.recording.reader import Recording, RecordingError, RecordingWarning  # noqa: E402
 from sea_control.recording.replay import qos_from_metadata, schedule  # noqa: E402
 from sea_control.recording.schemas import DELIMITER, message_definition  # noqa: E402
 from sea_control.recording.writer import McapWriter, qos_profiles_yaml  # noqa: E402
 from sea_control.topics import control_qos  # noqa: E402
+from sea_sim import score_table  # noqa: E402
+from sea_sim.from_run import record_run  # noqa: E402
 from sea_sim.inprocess import simulate  # noqa: E402
 
 DURATION_S = 0.6          # short runs: the tests are about files, not control
@@ -369,7 +370,7 @@ def test_recorded_score_equals_inprocess_score(recorded, runs, mode):
 def test_folder_gives_table3_json_and_plots(recorded, tmp_path, capsys):
     out = tmp_path / "out"
     folder = recorded["mpc_dob"].parent
-    assert score_mod.main([str(folder), "--out", str(out)]) == 0
+    assert score_table.main([str(folder), "--out", str(out)]) == 0
     doc = json.loads((out / "table3.json").read_text())
     assert set(doc) >= {"rows", "paper", "config"}
     assert set(doc["rows"]["1"]) == {"mpc_dob", "ff_pid_dob"}
@@ -378,6 +379,17 @@ def test_folder_gives_table3_json_and_plots(recorded, tmp_path, capsys):
     assert (out / "fig_scenario_1.png").stat().st_size > 1000
     text = capsys.readouterr().out
     assert "scenario |" in text and "(1.4626 x" in text
+
+
+def test_robot_side_score_prints_each_run_and_writes_json(recorded, tmp_path, capsys):
+    folder = recorded["mpc_dob"].parent
+    assert score_mod.main([str(folder), "--json", str(tmp_path / "scores.json")]) == 0
+    text = capsys.readouterr().out
+    assert "mode mpc_dob: RMS" in text and "mode ff_pid_dob: RMS" in text
+    assert "scenario |" not in text   # Table III is sea_sim.score_table's
+    runs = json.loads((tmp_path / "scores.json").read_text())
+    assert {r["mode"] for r in runs} == {"mpc_dob", "ff_pid_dob"}
+    assert all(r["complete"] and r["scenario"] == "1" for r in runs)
 
 
 # -- offline re-run ---------------------------------------------------------------------

@@ -17,8 +17,8 @@ import numpy as np
 
 from sea_control.force_controller import MODES
 from sea_control.params import load_stack_config
+from sea_control.scenario import list_scenarios, load_scenario, scenario_path
 from sea_sim.inprocess import simulate
-from sea_sim.scenario import list_scenarios, load_scenario, scenario_path
 from sea_sim.table3 import run_table
 
 

@@ -33,8 +33,8 @@ import numpy as np
 
 from sea_control.force_controller import PAPER_MODES
 from sea_control.params import load_stack_config
+from sea_control.scenario import load_scenario, scenario_path
 from sea_sim.inprocess import simulate
-from sea_sim.scenario import load_scenario, scenario_path
 
 
 # "separate_reference_from_plant": separate processes, the plant publishing the
@@ -45,7 +45,7 @@ WIRINGS = {"separate": [], "composed": ["--composed"],
 
 def bringup(*args: str) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
-        proc = subprocess.run([sys.executable, "-m", "sea_control.bringup", "--result",
+        proc = subprocess.run([sys.executable, "-m", "sea_sim.bringup", "--result",
                                str(Path(tmp) / "r.npz"), *args],
                               capture_output=True, text=True, timeout=600)
     lines = proc.stdout.strip().splitlines()

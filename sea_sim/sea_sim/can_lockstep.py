@@ -21,9 +21,13 @@ from sea_control.can.codec import SeaCodec
 from sea_control.can.config import CanParams, load_can_config
 from sea_control.can.driver import CanDriver, StateRecord
 from sea_control.params import StackConfig
+from sea_control.params import load_stack_config
+from sea_control.scenario import Scenario
+from sea_control.scenario import load_scenario, scenario_path
 from sea_sim.can_module import FaultInjection, SimulatedModule
 from sea_sim.inprocess import RunResult, build_plant, run_closed_loop
-from sea_sim.scenario import Scenario
+from sea_sim.inprocess import simulate
+from sea_sim.plant import SeaPlant
 
 __all__ = ["CanPort", "SimClock",
            "virtual_pair", "simulate_over_can"]
@@ -109,7 +113,6 @@ def virtual_pair(cfg: StackConfig, scenario: Scenario | None = None,
         module_kwargs.setdefault("spring_disturbance", scenario.spring_disturbance)
         module_kwargs.setdefault("link_disturbance", scenario.link_disturbance)
     else:
-        from sea_sim.plant import SeaPlant
         plant = SeaPlant(cfg.plant, cfg.sample_time_s)
     module = SimulatedModule(module_bus, codec, plant, faults=faults, clock=clock,
                              **module_kwargs)
@@ -129,9 +132,6 @@ def simulate_over_can(cfg: StackConfig, scenario: Scenario, mode: str,
 
 
 def main(argv=None) -> int:
-    from sea_control.params import load_stack_config
-    from sea_sim.inprocess import simulate
-    from sea_sim.scenario import load_scenario, scenario_path
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenario", default="1")
     ap.add_argument("--mode", default="mpc_dob")

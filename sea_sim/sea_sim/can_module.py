@@ -35,10 +35,15 @@ from dataclasses import dataclass
 
 import can
 
+from sea_control.can.bus import open_bus
 from sea_control.can.codec import (CommandFrame, FaultFrame, FrameKind, HeartbeatFrame,
                                    KinematicsFrame, Rejected, SeaCodec, StatusFrame,
                                    COUNTER_MODULUS)
+from sea_control.can.config import load_can_config
 from sea_control.can.driver import CAN_ERR_BUSOFF, CAN_ERR_RESTARTED
+from sea_control.params import ConfigError, load_stack_config
+from sea_control.scenario import load_scenario, scenario_path
+from sea_sim.inprocess import build_plant
 from sea_sim.plant import SeaPlant
 
 __all__ = ["FaultInjection", "SimulatedModule", "main"]
@@ -281,12 +286,6 @@ def _error_frame(error_class: int) -> can.Message:
 
 
 def main(argv=None) -> int:
-    from sea_control.can.bus import open_bus
-    from sea_control.can.config import load_can_config
-    from sea_control.params import ConfigError, load_stack_config
-    from sea_sim.inprocess import build_plant
-    from sea_sim.scenario import load_scenario, scenario_path
-
     ap = argparse.ArgumentParser(description="simulated SEA module on a CAN bus")
     ap.add_argument("--interface", default="udp_multicast",
                     choices=("socketcan", "virtual", "udp_multicast"))

@@ -15,7 +15,7 @@ from pathlib import Path
 
 from sea_control.force_controller import PAPER_MODES
 from sea_control.params import load_stack_config
-from sea_sim.scenario import list_scenarios
+from sea_control.scenario import list_scenarios
 from sea_sim.table3 import apply_overrides, paper_table, run_table
 
 VARIANTS = {

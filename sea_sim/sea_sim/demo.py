@@ -4,7 +4,7 @@
 2. Every Table III row x paper mode through the nodes in lockstep, each run
    recorded to MCAP (results/runs/s<row>_<mode>.mcap); composed in one process
    by default (fast), ``--separate`` for one process per node.
-3. The recordings scored offline (``score``): results/recorded/table3.json +
+3. The recordings scored offline (``sea_sim.score_table``): results/recorded/table3.json +
    plots, and the largest difference to the in-process scores (must be ~0:
    lockstep through the nodes is the in-process run).
 """
@@ -20,11 +20,12 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 from sea_control.force_controller import PAPER_MODES
-from sea_sim.scenario import list_scenarios
+from sea_control.scenario import list_scenarios
+from sea_sim import score_table, table3
 
 
 def run_through_nodes(row: str, mode: str, runs: Path, domain: int, separate: bool) -> dict:
-    cmd = [sys.executable, "-m", "sea_control.bringup", "--scenario", row, "--mode", mode,
+    cmd = [sys.executable, "-m", "sea_sim.bringup", "--scenario", row, "--mode", mode,
            "--clock", "lockstep", "--record", str(runs / f"s{row}_{mode}.mcap"),
            "--domain-id", str(domain), "--timeout", "600"]
     if not separate:
@@ -47,7 +48,6 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     out = Path(args.out)
     if not args.skip_inprocess:
-        from sea_sim import table3
         print("== 1. Table III in-process ==", flush=True)
         if table3.main(["--out", str(out)]) != 0:
             return 1
@@ -74,8 +74,7 @@ def main(argv=None) -> int:
     failed = [s for s in summaries if not s.get("ok")]
 
     print("\n== 3. The recordings scored offline ==", flush=True)
-    from sea_control.recording import score
-    rc = score.main([str(runs), "--out", str(out / "recorded")])
+    rc = score_table.main([str(runs), "--out", str(out / "recorded")])
     recorded = json.loads((out / "recorded" / "table3.json").read_text())["rows"]
     if not args.skip_inprocess:
         inproc = json.loads((out / "table3.json").read_text())["rows"]

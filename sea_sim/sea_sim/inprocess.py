@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
@@ -16,33 +15,12 @@ import numpy as np
 from sea_control.dob import DisturbanceObserver
 from sea_control.force_controller import ForceController
 from sea_control.params import StackConfig
-from sea_control.scoring import rms_tracking_error
+from sea_control.scenario import Scenario
+from sea_control.scoring import RunResult
 from sea_sim.plant import SeaPlant
-from sea_sim.scenario import Scenario
 
 __all__ = ["RunResult", "simulate", "run_closed_loop", "PlantPort", "InProcessPort",
            "build_plant", "reference_preview"]
-
-
-@dataclass
-class RunResult:
-    scenario: str
-    mode: str
-    time_s: np.ndarray
-    reference_torque: np.ndarray       # tau_ref [N m]
-    spring_torque: np.ndarray          # K theta_d [N m]
-    motor_torque: np.ndarray           # tau [N m]
-    controller_output: np.ndarray      # u_c [N m]
-    disturbance_estimate: np.ndarray   # d_hat [N m]
-    fallbacks: int = 0
-    saturated_steps: int = 0
-    diverged: bool = False               # stopped early (see run_closed_loop)
-    step_time_us: np.ndarray = field(default_factory=lambda: np.zeros(0))
-    solve_time_us: np.ndarray = field(default_factory=lambda: np.zeros(0))
-
-    @property
-    def rms_error(self) -> float:
-        return rms_tracking_error(self.reference_torque, self.spring_torque)
 
 
 def build_plant(cfg: StackConfig, scenario: Scenario) -> SeaPlant:

@@ -22,8 +22,8 @@ import yaml
 from sea_control.force_controller import MODES, PAPER_MODES, check_mode
 from sea_control.params import (ConfigError, StackConfig, config_dir, load_stack_config,
                                 parse_yaml)
+from sea_control.scenario import list_scenarios, load_scenario, scenario_path
 from sea_sim.inprocess import RunResult, simulate
-from sea_sim.scenario import list_scenarios, load_scenario, scenario_path
 
 __all__ = ["run_table", "paper_table", "apply_overrides", "main"]
 

@@ -4,8 +4,8 @@
 ``config``  the ``can`` parameters (config/can.yaml)
 ``bus``     opening a python-can bus from those parameters
 ``driver``  the driver core: watchdog, alive counters, limits, bus-fault recovery
-``bench``   throughput and latency benchmark (results/bench_can.json)
 
 The ROS adapter is ``sea_control.nodes.can_driver_node``; the simulated module
-on the bus is ``sea_sim.can_module``.
+on the bus is ``sea_sim.can_module``; the benchmark (results/bench_can.json) is
+``sea_sim.bench_can``.
 """

@@ -28,6 +28,8 @@ from typing import Union
 import can
 import cantools
 
+from sea_control.params import config_dir
+
 __all__ = [
     "FrameKind", "RejectReason", "Rejected", "CommandFrame", "StatusFrame", "KinematicsFrame",
     "FaultFrame", "HeartbeatFrame", "Frame", "SeaCodec", "CounterVerdict", "AliveCounterCheck",
@@ -164,7 +166,6 @@ _FIELD_TYPES = {cls: {f.name: f.type for f in fields(cls)} for cls in _SIGNALS}
 
 
 def default_dbc() -> Path:
-    from sea_control.params import config_dir
     return config_dir() / "sea_module.dbc"
 
 

@@ -75,6 +75,7 @@ from sea_control.can.codec import (AliveCounterCheck, CommandFrame, CounterVerdi
                                    RejectReason, SeaCodec, StatusFrame, COUNTER_MODULUS)
 from sea_control.can.config import CanParams, check_consistency
 from sea_control.params import SafetyParams
+from sea_control.params import load_stack_config
 from sea_control.safety import ArmingGate, CommandWatchdog, Level, TorqueEnvelope, new_run_id
 
 __all__ = ["CanDriver", "check_driver_params", "StateRecord", "StateStatus", "BusState",
@@ -266,7 +267,6 @@ class CanDriver:
                  safety: SafetyParams | None = None, period_s: float | None = None):
         if safety is None or period_s is None:
             # one source of the values even for callers that do not pass them
-            from sea_control.params import load_stack_config
             shipped = load_stack_config()
             safety = safety if safety is not None else shipped.safety
             period_s = period_s if period_s is not None else shipped.sample_time_s

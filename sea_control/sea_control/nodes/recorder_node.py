@@ -31,8 +31,11 @@ from pathlib import Path
 import rclpy
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
+from rclpy.signals import SignalHandlerOptions
 
 from sea_control.nodes.ros_params import declare_plain
+from sea_control.nodes.runner import make_executor
+from sea_control.recording.reader import import_message_class
 from sea_control.recording.run_info import run_metadata
 from sea_control.recording.writer import McapWriter
 from sea_control.topics import COMMAND, DIAGNOSTICS, DISTURBANCE, REFERENCE, STATE, \
@@ -106,7 +109,6 @@ class RecorderNode(Node):
         self.get_logger().info(f"recording to {path}")
 
     def _subscribe(self, topic: str, type_name: str, qos) -> None:
-        from sea_control.recording.reader import import_message_class
         cls = import_message_class(type_name)
         state = {"topic": None}
 
@@ -169,9 +171,6 @@ class RecorderNode(Node):
 
 def main(args=None) -> int:
     """Record until SIGINT/SIGTERM; exit 0 with a complete file, 1 if start-up failed."""
-    from rclpy.signals import SignalHandlerOptions
-
-    from sea_control.nodes.runner import make_executor
     # Own signal handling: rclpy's would shut the context down at once, and the
     # messages already delivered could then no longer be taken and written.
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)

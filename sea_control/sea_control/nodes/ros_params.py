@@ -51,6 +51,7 @@ from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescr
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
+from sea_control.can.config import CanParams  # the CAN driver's schema
 from sea_control.params import (SAMPLE_TIME_SPEC, SECTIONS, ConfigError, StackConfig,
                                 check_value, field_specs, from_mapping, load_stack_config,
                                 load_yaml, parse_yaml, stack_keys)
@@ -146,7 +147,6 @@ def refuse_changes(cfg: StackConfig) -> None:
 
 # -- the start-up check of the overrides -------------------------------------------
 def _can_keys() -> set[str]:
-    from sea_control.can.config import CanParams  # the CAN driver's schema
     return {f"can.{k}" for k in field_specs(CanParams)}
 
 

@@ -21,8 +21,10 @@ import numpy as np
 
 from sea_control.dob import DisturbanceObserver
 from sea_control.force_controller import ForceController, check_mode
+from sea_control.nominal_model import NominalPlant
 from sea_control.params import StackConfig
 from sea_control.recording.reader import Recording, RecordingError
+from sea_control.recording.run_info import config_from_metadata
 
 __all__ = ["RecordedSamples", "OfflineReport", "load_samples", "open_loop", "rerun"]
 
@@ -169,8 +171,6 @@ def rerun(path, mode: str, cfg: StackConfig | None = None, namespace: str = "",
     """Re-run recording ``path`` open loop under ``mode`` (a controller mode, or
     ``'dob'`` for the observer alone) with ``cfg`` (default: the parameters stored
     in the recording)."""
-    from sea_control.nominal_model import NominalPlant
-    from sea_control.recording.run_info import config_from_metadata
     samples = load_samples(path, namespace, warn=warn)
     if cfg is None:
         cfg = config_from_metadata(samples.metadata, str(path))

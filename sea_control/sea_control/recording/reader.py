@@ -32,6 +32,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterable, Iterator
 
+from sea_control.recording.cdr import Unsupported, flat_decoder
+
 __all__ = ["RecordingError", "RecordingWarning", "ChannelInfo", "RawMessage", "Recording",
            "MCAP_MAGIC", "import_message_class"]
 
@@ -386,7 +388,6 @@ class Recording:
         """A function giving the fields ``names`` (dotted, e.g. ``'header.stamp.sec'``)
         of a message on ``channel`` as a tuple: the fast flat CDR decoder when the
         type allows (:mod:`.cdr`), else :meth:`decode` and attribute look-ups."""
-        from sea_control.recording.cdr import Unsupported, flat_decoder
         fast = flat_decoder(channel.schema_name)
         if fast is not None and all(n in fast.names for n in names):
             idx = [fast.index(n) for n in names]

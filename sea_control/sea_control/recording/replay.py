@@ -29,7 +29,11 @@ import time
 
 import yaml
 
+from sea_control.params import ConfigError, load_stack_config
+from sea_control.recording.offline import rerun
 from sea_control.recording.reader import Recording, RecordingError
+from sea_control.recording.reader import import_message_class
+from sea_control.topics import control_qos
 
 __all__ = ["main", "qos_from_metadata", "schedule", "play"]
 
@@ -106,8 +110,6 @@ def play(node, plan, publishers, loop: bool = False, clock=time.monotonic,
 
 
 def _offline(args) -> int:
-    from sea_control.params import ConfigError, load_stack_config
-    from sea_control.recording.offline import rerun
     try:
         cfg = load_stack_config(args.config) if args.config else None
         report = rerun(args.file, args.offline, cfg, args.namespace,
@@ -146,9 +148,6 @@ def _republish(args, ros_args) -> int:
     import rclpy
     from rclpy.duration import Duration
     from rclpy.executors import ExternalShutdownException
-
-    from sea_control.recording.reader import import_message_class
-    from sea_control.topics import control_qos
     rec = Recording(args.file, warn=False)
     try:
         messages = rec.read_all(args.topics)

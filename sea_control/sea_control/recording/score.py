@@ -1,24 +1,23 @@
-"""Score recordings offline: RMS force-tracking error per run, Table III per folder.
+"""Score recordings offline: RMS force-tracking error per run.
 
     score run.mcap                       # RMS of each run in the file
-    score recordings/ --out results/recorded   # Table III beside the paper's + plots
+    score recordings/ --json scores.json # every run below the folder, + a JSON list
 
 A run is one actuator namespace of a file (``/state`` + ``/reference``, or
 ``/knee/state`` + ``/knee/reference``). Reference k and state k are paired by
 ``seq``, not by arrival time, so the score is the one the in-process benchmark
 computes (``sea_control.scoring.rms_tracking_error`` of tau_ref - K theta_d) and a
-lockstep run's recording scores exactly like ``sea_sim.inprocess.simulate``.
+lockstep run's recording scores exactly like the in-process simulation.
 States flagged ``valid = false`` are left out; a resent sample counts once.
 
-A damaged file is scored from what it still holds, with a warning. The folder
-output has the shape and text format of ``sea_sim.table3``: ``table3.json``
-(``{"rows", "paper", "config", ...}``) and ``fig_scenario_<name>.png``.
+A damaged file is scored from what it still holds, with a warning. Robot-side:
+no simulator needed. The Table III view of a folder (beside the paper's, with
+plots) is the simulator package's: ``python -m sea_sim.score_table``.
 """
 from __future__ import annotations
 
 import argparse
 import collections
-import dataclasses
 import json
 import math
 import sys
@@ -29,8 +28,10 @@ from pathlib import Path
 import numpy as np
 
 from sea_control.recording.reader import Recording, RecordingError
+from sea_control.scoring import RunResult, rms_tracking_error
 
-__all__ = ["RunScore", "score_recording", "score_paths", "table_document", "main"]
+__all__ = ["RunScore", "score_recording", "score_paths", "print_scores", "score_record",
+           "main"]
 
 STATE_T = "sea_msgs/msg/ActuatorState"
 REFERENCE_T = "sea_msgs/msg/ForceReference"
@@ -56,7 +57,7 @@ class RunScore:
     fallbacks: int            # commands with SOLVER_FALLBACK
     complete: bool            # the file was read to its footer without problems
     problems: list = field(default_factory=list)
-    result: object = None     # sea_sim.inprocess.RunResult built from the recording
+    result: RunResult | None = None   # the matched samples as a run
     parameters: str = ""      # sea_run.parameters (YAML text), '' if absent
 
     @property
@@ -102,9 +103,8 @@ def _collect(rec: Recording) -> dict:
     return runs
 
 
-def _run_result(scenario: str, mode: str, seqs: list[int], tables) -> object:
-    """A sea_sim RunResult of the matched samples (so table3's plots take it)."""
-    from sea_sim.inprocess import RunResult
+def _run_result(scenario: str, mode: str, seqs: list[int], tables) -> RunResult:
+    """The RunResult of the matched samples (what the Table III plots take)."""
     states, refs = tables[STATE_T], tables[REFERENCE_T]
     cmds, ests = tables[COMMAND_T], tables[ESTIMATE_T]
     nan = math.nan
@@ -133,7 +133,6 @@ def score_recording(path, warn: bool = True) -> list[RunScore]:
         If the file is not MCAP, or holds no ActuatorState and ForceReference
         channels (nothing to score); the message says which.
     """
-    from sea_control.scoring import rms_tracking_error
     rec = Recording(path, warn=warn)
     runs = _collect(rec)
     meta = rec.metadata.get("sea_run", {})
@@ -178,80 +177,16 @@ def score_paths(paths, warn: bool = False) -> tuple[list[RunScore], list[str]]:
     return scores, errors
 
 
-def _row_key(name: str):
-    try:
-        return (0, tuple(int(x) for x in name.split(".")), name)
-    except ValueError:
-        return (1, (), name)
+def score_record(s: RunScore) -> dict:
+    """One run's score as a JSON-able dict."""
+    return {"file": str(s.path), "namespace": s.namespace, "scenario": s.scenario,
+            "mode": s.mode, "rms_nm": None if math.isnan(s.rms_nm) else round(s.rms_nm, 9),
+            "matched": s.matched, "complete": s.complete, "problems": s.problems}
 
 
-def _mode_order(modes) -> list[str]:
-    from sea_control.force_controller import MODES, PAPER_MODES
-    known = [m for m in PAPER_MODES if m in modes] + \
-        [m for m in MODES if m in modes and m not in PAPER_MODES]
-    return known + sorted(m for m in modes if m not in known)
-
-
-def _config_dict(parameters: str, source: str) -> dict:
-    from sea_control.params import ConfigError
-    from sea_control.recording.run_info import config_from_metadata
-    try:
-        cfg = config_from_metadata({"parameters": parameters}, source)
-    except ConfigError as err:
-        return {"error": str(err)}
-    return {"mpc": dataclasses.asdict(cfg.mpc), "dob": dataclasses.asdict(cfg.dob),
-            "ff_pid": dataclasses.asdict(cfg.ff_pid), "plant": dataclasses.asdict(cfg.plant),
-            "sample_time_s": cfg.sample_time_s, "overrides": []}
-
-
-def table_document(scores: list[RunScore], wall_s: float = 0.0) -> tuple[dict, list[str]]:
-    """The table3.json document of ``scores`` and the notes on it (duplicates,
-    differing parameters). ``rows[scenario][mode]`` is rounded like table3's."""
-    from sea_sim.table3 import paper_table
-    rows: dict[str, dict] = {}
-    notes = []
-    for s in sorted(scores, key=lambda s: (_row_key(s.scenario), s.label)):
-        if math.isnan(s.rms_nm):
-            continue
-        row = rows.setdefault(s.scenario, {})
-        if s.mode in row:
-            notes.append(f"scenario {s.scenario} mode {s.mode} recorded more than once; "
-                         f"{s.label} is the one in the table")
-        row[s.mode] = round(s.rms_nm, 6)
-    params = [s.parameters for s in scores if s.parameters]
-    config = _config_dict(params[0], scores[0].label) if params else {}
-    if len(set(params)) > 1:
-        notes.append("the recordings were made with different parameters; 'config' is the "
-                     "first one's, 'recordings' lists each")
-    doc = {"rows": {k: rows[k] for k in sorted(rows, key=_row_key)},
-           "paper": paper_table(), "config": config,
-           "wall_s": round(wall_s, 3), "mpc_fallbacks": sum(s.fallbacks for s in scores),
-           "recordings": [{"file": str(s.path), "namespace": s.namespace,
-                           "scenario": s.scenario, "mode": s.mode,
-                           "rms_nm": None if math.isnan(s.rms_nm) else round(s.rms_nm, 9),
-                           "matched": s.matched, "complete": s.complete,
-                           "problems": s.problems} for s in scores]}
-    return doc, notes
-
-
-def format_scores(doc: dict) -> str:
-    """Table III text as ``sea_sim.table3`` prints it; a cell not recorded shows '-'."""
-    from sea_sim.table3 import format_table
-    modes = _mode_order({m for row in doc["rows"].values() for m in row})
-    return format_table(doc["rows"], doc["paper"], modes)
-
-
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("paths", nargs="+", help="MCAP files and/or folders of them")
-    ap.add_argument("--out", default=None,
-                    help="write table3.json and plots here (default for a folder: "
-                         "results/recorded; a single file writes nothing unless given)")
-    ap.add_argument("--no-plots", action="store_true")
-    args = ap.parse_args(argv)
-    t0 = time.perf_counter()
-    scores, errors = score_paths(args.paths)
-    wall = time.perf_counter() - t0
+def print_scores(scores: list[RunScore], errors: list[str]) -> int:
+    """The errors and warnings (stderr) and one line per run (stdout); 2 if nothing
+    was scored, else 0."""
     for err in errors:
         print(f"error: {err}", file=sys.stderr)
     for problem in dict.fromkeys(p for s in scores for p in s.problems):
@@ -263,22 +198,26 @@ def main(argv=None) -> int:
         flag = "" if s.complete else "  (incomplete file: scored from what it holds)"
         print(f"{s.label}: scenario {s.scenario} mode {s.mode}: RMS {s.rms_nm:.6f} N m over "
               f"{s.matched} samples{flag}")
-    folder = any(Path(p).is_dir() for p in args.paths) or len(scores) > 1
-    out = Path(args.out) if args.out else (Path("results/recorded") if folder else None)
-    if out is None:
-        return 0
-    doc, notes = table_document(scores, wall)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "table3.json").write_text(json.dumps(doc, indent=2))
-    print()
-    print(format_scores(doc))
-    for note in notes:
-        print(f"note: {note}")
-    print(f"\n{len(scores)} run(s) scored in {wall:.2f} s; wrote {out / 'table3.json'}")
-    if not args.no_plots:
-        from sea_sim.table3 import plot_runs
-        paths = plot_runs([s.result for s in scores], out)
-        print(f"plots: {', '.join(str(p) for p in paths) or 'none (no paper-mode runs)'}")
+    return 0
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("paths", nargs="+", help="MCAP files and/or folders of them")
+    ap.add_argument("--json", type=Path, default=None,
+                    help="also write the runs' scores here as a JSON list")
+    args = ap.parse_args(argv)
+    t0 = time.perf_counter()
+    scores, errors = score_paths(args.paths)
+    wall = time.perf_counter() - t0
+    rc = print_scores(scores, errors)
+    if rc:
+        return rc
+    if args.json is not None:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps([score_record(s) for s in scores], indent=2))
+        print(f"wrote {args.json}")
+    print(f"{len(scores)} run(s) scored in {wall:.2f} s")
     return 0
 
 

@@ -37,9 +37,9 @@ from scipy.optimize import brentq
 
 from sea_control.force_controller import PAPER_MODES, check_mode
 from sea_control.params import StackConfig, load_stack_config
+from sea_control.scenario import Scenario, Signal
 from sea_sim.analysis.linearize import ClosedLoop, build_loop, law_blocks
 from sea_sim.analysis.perturbed import Chirp, run
-from sea_sim.scenario import Scenario, Signal
 from sea_sim.table3 import apply_overrides
 
 __all__ = ["frequency_grid", "tracking_bandwidth_hz", "margins", "robustness_metrics",

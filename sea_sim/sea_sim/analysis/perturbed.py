@@ -24,10 +24,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from sea_control.params import PlantParams, StackConfig
+from sea_control.scenario import Scenario
 from sea_control.scoring import rms_tracking_error
 from sea_sim.inprocess import run_closed_loop
 from sea_sim.plant import SeaPlant
-from sea_sim.scenario import Scenario
 
 __all__ = ["Perturbation", "LoopResult", "Chirp", "run"]
 

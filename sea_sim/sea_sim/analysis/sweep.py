@@ -60,10 +60,10 @@ import numpy as np
 from sea_control.force_controller import MODES
 from sea_control.params import (ConfigError, StackConfig, config_dir, load_section,
                                 load_stack_config)
+from sea_control.scenario import Scenario, load_scenario, scenario_path
 from sea_sim.analysis.linearize import build_loop, law_blocks
 from sea_sim.analysis.parallel import BACKENDS, BackendUnavailable, parallel_map
 from sea_sim.analysis.perturbed import Perturbation, run
-from sea_sim.scenario import Scenario, load_scenario, scenario_path
 from sea_sim.table3 import apply_overrides
 
 __all__ = ["ParameterRange", "SweepConfig", "load_sweep_config", "draw_samples",

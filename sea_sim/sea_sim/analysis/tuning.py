@@ -48,11 +48,11 @@ from scipy.optimize import differential_evolution, minimize
 from sea_control.force_controller import MODES
 from sea_control.params import (ConfigError, DobParams, FfPidParams, MpcParams, StackConfig,
                                 config_dir, field_specs, load_stack_config, load_section)
+from sea_control.scenario import Scenario, load_scenario, scenario_path
 from sea_sim.analysis.frequency import frequency_grid, robustness_metrics
 from sea_sim.analysis.linearize import build_loop, law_blocks
 from sea_sim.analysis.parallel import parallel_map
 from sea_sim.analysis.perturbed import run
-from sea_sim.scenario import Scenario, load_scenario, scenario_path
 
 __all__ = ["FreeParameter", "Constraints", "TuningConfig", "load_tuning_config", "Objective",
            "tune", "write_params_yaml", "main"]

@@ -49,17 +49,17 @@ from rosgraph_msgs.msg import Clock
 from sea_control.loop_stats import LoopStats
 from sea_control.nodes.diagnostics import DiagnosticsPublisher
 from sea_control.nodes.lifecycle import ManagedNode
+from sea_control.nodes.reference_node import reference_message
 from sea_control.nodes.ros_params import StackParameters, declare_plain, refuse_changes
 from sea_control.nodes.runner import run_nodes
 from sea_control.nodes.stamps import set_stamp
 from sea_control.processes import check_duration
 from sea_control.safety import (ArmingGate, CommandWatchdog, Level, OnTimeMonitor,
                                 TorqueEnvelope, is_valid_answer, new_run_id)
+from sea_control.scenario import load_scenario_param
 from sea_control.topics import CLOCK, COMMAND, REFERENCE, STATE, control_qos, input_qos
 from sea_msgs.msg import ActuatorState, ForceReference, MotorTorqueCommand
 from sea_sim.inprocess import build_plant
-from sea_sim.nodes.reference_node import reference_message
-from sea_sim.scenario import load_scenario_param
 
 __all__ = ["PlantNode", "main"]
 

@@ -1,7 +1,7 @@
-"""Record an in-process run (``sea_sim.inprocess.RunResult``) as an MCAP file.
+"""Record an in-process run (``sea_control.scoring.RunResult``) as an MCAP file.
 
 The file holds exactly the messages the lockstep ROS nodes publish for that run
-(``sea_sim.nodes.plant_node``, ``reference_node``, ``sea_control.nodes.dob_node``,
+(``sea_sim.nodes.plant_node``, ``sea_control.nodes.reference_node``, ``dob_node``,
 ``controller_node``), in the order they arrive at a recorder:
 
 ====  ==============================  ===========================================
@@ -32,7 +32,11 @@ from sea_control.force_controller import SolverStatus, check_mode
 from sea_control.params import StackConfig
 from sea_control.recording.run_info import run_metadata
 from sea_control.recording.writer import McapWriter
+from sea_control.scenario import Scenario, load_scenario, scenario_path
+from sea_control.scoring import RunResult
 from sea_control.topics import COMMAND, DISTURBANCE, REFERENCE, STATE, TOPIC_TYPES, control_qos
+from sea_msgs.msg import ActuatorState, DisturbanceEstimate, ForceReference, MotorTorqueCommand
+from sea_sim.inprocess import build_plant
 
 __all__ = ["record_run", "FRAME_ID"]
 
@@ -46,7 +50,6 @@ def _stamp(header, t_ns: int) -> None:
 
 def _plant_states(result, cfg: StackConfig, scenario):
     """Plant states 0..n-1 of the run, re-created by replaying its motor torques."""
-    from sea_sim.inprocess import build_plant
     plant = build_plant(cfg, scenario)
     states = []
     for tau in result.motor_torque:
@@ -61,28 +64,25 @@ def _plant_states(result, cfg: StackConfig, scenario):
     return states
 
 
-def record_run(result, path, cfg: StackConfig, scenario=None, *,
+def record_run(result: RunResult, path, cfg: StackConfig, scenario: Scenario | None = None, *,
                parameters_file: Path | str | None = None, **writer_options) -> Path:
     """Write ``result`` to ``path`` as the nodes' messages; returns the path.
 
     Parameters
     ----------
-    result : sea_sim.inprocess.RunResult
+    result : sea_control.scoring.RunResult
     path : str or Path
         The ``.mcap`` file to write.
     cfg : StackConfig
         The parameters of the run (its YAML file goes into ``sea_run``).
-    scenario : sea_sim.scenario.Scenario, optional
+    scenario : sea_control.scenario.Scenario, optional
         The run's scenario; default: the Table III scenario named ``result.scenario``.
     parameters_file : path, optional
         The parameter file to embed; default ``cfg.source``.
     **writer_options
         Passed to :class:`McapWriter` (compression, chunk_size, chunk_period_s).
     """
-    from sea_msgs.msg import ActuatorState, DisturbanceEstimate, ForceReference, MotorTorqueCommand
-
     if scenario is None:
-        from sea_sim.scenario import load_scenario, scenario_path
         scenario = load_scenario(scenario_path(result.scenario))
     spec = check_mode(result.mode)
     states = _plant_states(result, cfg, scenario)
@@ -92,7 +92,7 @@ def record_run(result, path, cfg: StackConfig, scenario=None, *,
     solve_us = result.solve_time_us if len(result.solve_time_us) == len(result.time_s) else None
     status = int(SolverStatus.OK if spec.law == "mpc" else SolverStatus.NONE)
     meta = run_metadata(result.scenario, result.mode, parameters_file or cfg.source or None,
-                        recorder="sea_control.recording.from_run")
+                        recorder="sea_sim.from_run")
     qos = control_qos()
     path = Path(path)
     ref, state, est, cmd = ForceReference(), ActuatorState(), DisturbanceEstimate(), \

@@ -1,7 +1,7 @@
 """CAN driver benchmark: throughput and latency, written to ``results/bench_can.json``.
 
-    python -m sea_control.can.bench              # everything (~40 s)
-    python -m sea_control.can.bench --quick      # no closed-loop scores, shorter runs
+    python -m sea_sim.bench_can              # everything (~40 s)
+    python -m sea_sim.bench_can --quick      # no closed-loop scores, shorter runs
 
 Measured (all on the python-can interfaces available here; SocketCAN itself
 needs a vcan or can device):
@@ -18,8 +18,9 @@ needs a vcan or can device):
 * ``lockstep_scores``: Table III scenario 1, each paper mode, RMS error
   through driver + bus + module against ``sea_sim.inprocess.simulate``.
 
-The bench imports ``sea_sim`` (the simulated module): run it where both
-packages are importable (scripts/run.sh).
+A simulator tool (the module on the bus is ``sea_sim.can_module``): run it where
+both packages are importable (scripts/run.sh). Without rclpy the published
+ActuatorState latency is left out.
 """
 from __future__ import annotations
 
@@ -40,12 +41,28 @@ import can
 import cantools
 import numpy as np
 
+import sea_control
+import sea_sim
+
 from sea_control.can.bus import open_bus
 from sea_control.can.codec import CommandFrame, SeaCodec, StatusFrame
 from sea_control.can.config import load_can_config
 from sea_control.can.driver import CanDriver
 from sea_control.params import config_dir, load_stack_config
+from sea_control.force_controller import PAPER_MODES
 from sea_control.processes import stop_processes
+from sea_control.scenario import load_scenario, scenario_path
+from sea_sim.can_lockstep import simulate_over_can, virtual_pair
+from sea_sim.inprocess import simulate
+
+try:  # optional: the latency up to a published ActuatorState
+    import rclpy
+
+    from sea_control.nodes.can_driver_node import record_to_msg
+    from sea_control.topics import STATE, control_qos
+    from sea_msgs.msg import ActuatorState
+except ImportError:
+    rclpy = None
 
 __all__ = ["main", "bench_codec", "bench_virtual", "bench_udp", "bench_scores"]
 
@@ -63,8 +80,6 @@ def _pct(values_s) -> dict:
 
 def _package_path() -> str:
     """PYTHONPATH for a child process: where this sea_control and sea_sim live."""
-    import sea_control
-    import sea_sim
     dirs = [str(Path(p.__file__).resolve().parent.parent) for p in (sea_control, sea_sim)]
     return os.pathsep.join(dirs + [os.environ.get("PYTHONPATH", "")])
 
@@ -82,12 +97,7 @@ def bench_codec() -> dict:
 
 def _ros_publisher():
     """(publish(record), close) through an rclpy publisher, or None without rclpy."""
-    try:
-        import rclpy
-        from sea_control.nodes.can_driver_node import record_to_msg
-        from sea_control.topics import STATE, control_qos
-        from sea_msgs.msg import ActuatorState
-    except ImportError:
+    if rclpy is None:
         return None
     rclpy.init(domain_id=random.Random(os.getpid()).randrange(100, 200))
     node = rclpy.create_node("can_bench")
@@ -104,7 +114,6 @@ def _ros_publisher():
 
 
 def bench_virtual(cycles: int) -> dict:
-    from sea_sim.can_lockstep import virtual_pair
     cfg = load_stack_config()
     driver, module, clock = virtual_pair(cfg, clock=time.monotonic)
     ros = _ros_publisher()
@@ -216,10 +225,6 @@ def bench_udp(duration_s: float, unpaced_cycles: int) -> dict:
 
 
 def bench_scores(scenario_name: str = "1") -> dict:
-    from sea_control.force_controller import PAPER_MODES
-    from sea_sim.can_lockstep import simulate_over_can
-    from sea_sim.inprocess import simulate
-    from sea_sim.scenario import load_scenario, scenario_path
     cfg = load_stack_config()
     scenario = load_scenario(scenario_path(scenario_name))
     rows = {}

@@ -5,8 +5,10 @@
     bringup ... --record run.mcap                                    # + the MCAP recorder
     bringup ... --clock realtime --rt        # SCHED_FIFO + a core for plant and controller
 
-The equivalent of ``ros2 launch sea_control sea.launch.py`` on hosts that have
-ros2launch (this machine has none). Prints the run summary as JSON (stdout, last
+The equivalent of ``ros2 launch sea_sim sim.launch.py`` on hosts that have
+ros2launch (this machine has none). A simulator tool: the plant is sea_sim's; the
+reference, DOB, controller and recorder are sea_control's (a robot runs those
+without sea_sim: ``ros2 launch sea_control robot.launch.py``). Prints the run summary as JSON (stdout, last
 line); the nodes' stdout is bringup's, their stderr is forwarded to bringup's.
 
 The lifecycle nodes (controller, plant) start with ``autostart:=false``; bringup
@@ -35,6 +37,7 @@ if __name__ == "__main__":  # python -m: a stop signal during the imports is rec
 
 import argparse
 import contextlib
+import importlib
 import json
 import math
 import os
@@ -46,16 +49,26 @@ import threading
 import time
 from pathlib import Path
 
-from sea_control.params import ConfigError, config_dir
+import numpy as np
+import rclpy
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.signals import SignalHandlerOptions
+
+from sea_control.force_controller import MODES
+from sea_control.nodes import runner
+from sea_control.nodes.lifecycle import TransitionError, drive_transitions
+from sea_control.params import ConfigError, config_dir, load_stack_config
 from sea_control.processes import (STOP_SIGNALS, TEARDOWN_HUNG_RETURNCODE, check_duration,
                                    set_realtime, stop_processes, stop_signals_held)
+from sea_control.scenario import load_scenario_param
 
 __all__ = ["main", "node_command", "NODES", "RT_PRIORITY", "MAX_DOMAIN_ID"]
 
 # (package, executable, python module) of each node, in start order
 NODES = {
     "plant": ("sea_sim", "plant", "sea_sim.nodes.plant_node"),
-    "reference": ("sea_sim", "reference", "sea_sim.nodes.reference_node"),
+    "reference": ("sea_control", "reference", "sea_control.nodes.reference_node"),
     "dob": ("sea_control", "dob", "sea_control.nodes.dob_node"),
     "controller": ("sea_control", "controller", "sea_control.nodes.controller_node"),
     "recorder": ("sea_control", "recorder", "sea_control.nodes.recorder_node"),
@@ -149,15 +162,10 @@ class Lifecycle(threading.Thread):
         self.error = ""
 
     def run(self) -> None:
-        import rclpy
-        from rclpy.signals import SignalHandlerOptions
-
-        from sea_control.nodes.lifecycle import TransitionError, drive_transitions
         context = rclpy.Context()
         rclpy.init(context=context, domain_id=self.domain_id,
                    signal_handler_options=SignalHandlerOptions.NO)
         try:
-            from rclpy.node import Node
             node = Node("bringup_lifecycle", context=context)
             try:
                 for name in self.names:
@@ -372,13 +380,8 @@ def run_composed(args, names) -> tuple[int, str]:
         # that also ignored SIGTERM). On all cores it is what README measured
         # (`chrt -f 50`, composed).
         rt_warning(args, apply_rt(0, COMPOSED_RT_PRIORITY, None))
-    from rclpy.parameter import Parameter
-
-    from sea_control.nodes import runner
-
     def factory(name):
         package, exe, module = NODES[name]
-        import importlib
         mod = importlib.import_module(module)
         cls = next(getattr(mod, a) for a in mod.__all__ if a.endswith("Node"))
         overrides = [Parameter(k, value=v) for k, v in node_parameters(name, args).items()]
@@ -420,7 +423,7 @@ def refuse(msg: str) -> int:
     return 2
 
 
-def check_arguments(args, MODES) -> int:
+def check_arguments(args) -> int:
     """0, or 2 after one line on stderr naming the argument (or file and key)."""
     if args.mode not in MODES:
         return refuse(f"unknown mode {args.mode!r}; valid modes: {', '.join(MODES)}")
@@ -429,12 +432,10 @@ def check_arguments(args, MODES) -> int:
     if not 0 <= args.domain_id <= MAX_DOMAIN_ID:
         return refuse(f"--domain-id must be 0..{MAX_DOMAIN_ID}, got {args.domain_id}")
     try:
-        from sea_control.params import load_stack_config
-        from sea_sim.scenario import load_scenario_param
         args.params_file = args.params_file or config_dir() / "sea.yaml"
         cfg = load_stack_config(args.params_file)
         scenario = load_scenario_param(args.scenario)
-    except (ConfigError, ImportError, OSError) as err:
+    except (ConfigError, OSError) as err:
         return refuse(str(err))
     try:
         if args.duration is not None:
@@ -483,7 +484,6 @@ def main(argv=None) -> int:
 
 
 def _main(argv) -> int:
-    from sea_control.force_controller import MODES
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenario", default="1", help="Table III row or scenario YAML path")
     ap.add_argument("--mode", default="mpc_dob", help=f"one of {', '.join(MODES)}")
@@ -509,7 +509,7 @@ def _main(argv) -> int:
                     % dict(p=RT_PRIORITY["plant"], c=RT_PRIORITY["controller"],
                            k=COMPOSED_RT_PRIORITY))
     args = ap.parse_args(argv)
-    rc = check_arguments(args, MODES)
+    rc = check_arguments(args)
     if rc:
         return rc
     tmp = None
@@ -535,7 +535,6 @@ def _main(argv) -> int:
         summary = {"ok": False, "wall_s": round(wall, 2), "wiring":
                    "composed" if args.composed else "separate"}
         if args.result.is_file() and Interrupt.signum is None:
-            import numpy as np
             with np.load(args.result) as data:
                 summary.update(json.loads(str(data["summary"])))
             faults = plant_faults(summary)

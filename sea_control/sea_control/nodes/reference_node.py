@@ -14,9 +14,9 @@ from sea_control.nodes.ros_params import StackParameters, declare_plain, refuse_
 from sea_control.nodes.runner import run_node
 from sea_control.nodes.stamps import set_stamp
 from sea_control.safety import RunEpoch
+from sea_control.scenario import load_scenario_param
 from sea_control.topics import REFERENCE, STATE, control_qos
 from sea_msgs.msg import ActuatorState, ForceReference
-from sea_sim.scenario import load_scenario_param
 
 __all__ = ["ReferenceNode", "reference_message", "main"]
 

@@ -1,6 +1,6 @@
 """Recording benchmark: recorder CPU and bytes/s at 1 kHz, scoring time per 10 s run.
 
-    python -m sea_control.recording.bench [--seconds 10] [--out results/bench_recording.json]
+    python -m sea_sim.bench_recording [--seconds 10] [--out results/bench_recording.json]
 
 1. The recorder node (a process, each executor) records the four control topics
    published at 1 kHz by this process (private ROS_DOMAIN_ID) for ``--seconds``.
@@ -26,6 +26,17 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+
+from sea_control.params import load_stack_config
+from sea_control.recording.offline import rerun
+from sea_control.recording.reader import Recording, import_message_class
+from sea_control.recording.score import score_recording
+from sea_control.recording.writer import McapWriter
+from sea_control.scenario import load_scenario, scenario_path
+from sea_control.topics import TOPIC_TYPES, control_qos
+from sea_msgs.msg import ActuatorState
+from sea_sim.from_run import record_run
+from sea_sim.inprocess import simulate
 
 __all__ = ["main"]
 
@@ -62,9 +73,6 @@ def bench_recorder(seconds: float, executor: str, domain_id: int) -> dict:
     """Record the four control topics at 1 kHz for ``seconds`` with one executor kind."""
     import rclpy
     from rclpy.duration import Duration
-
-    from sea_control.topics import TOPIC_TYPES, control_qos
-    from sea_control.recording.reader import Recording, import_message_class
     out = Path(tempfile.mkdtemp(prefix="bench_rec_")) / "bench.mcap"
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain_id), PYTHONUNBUFFERED="1")
     proc = subprocess.Popen([sys.executable, "-m", "sea_control.nodes.recorder_node",
@@ -123,8 +131,6 @@ def bench_recorder(seconds: float, executor: str, domain_id: int) -> dict:
 
 
 def bench_writer(n: int = 20000) -> dict:
-    from sea_control.recording.writer import McapWriter
-    from sea_msgs.msg import ActuatorState
     with tempfile.TemporaryDirectory() as tmp:
         msg = ActuatorState()
         from rclpy.serialization import serialize_message
@@ -139,12 +145,6 @@ def bench_writer(n: int = 20000) -> dict:
 
 
 def bench_scoring(repeats: int = 3) -> dict:
-    from sea_control.params import load_stack_config
-    from sea_control.recording.from_run import record_run
-    from sea_control.recording.offline import rerun
-    from sea_control.recording.score import score_recording
-    from sea_sim.inprocess import simulate
-    from sea_sim.scenario import load_scenario, scenario_path
     cfg = load_stack_config()
     sc = dataclasses.replace(load_scenario(scenario_path("1")), duration_s=10.0)
     result = simulate(cfg, sc, "mpc_dob")
