@@ -104,3 +104,13 @@ sea-python3-dask-distributed-pip:
   ubuntu:
     pip:
       packages: ['dask==2026.11.0', 'distributed==2026.11.0']
+
+# import-linter: tests/test_architecture.py checks the package layering (.importlinter)
+# with it (skipped without it); a test dependency only. No rosdep key.
+sea-python3-import-linter-pip:
+  debian:
+    pip:
+      packages: ['import-linter==2.17']
+  ubuntu:
+    pip:
+      packages: ['import-linter==2.17']

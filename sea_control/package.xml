@@ -46,6 +46,7 @@
   <!-- the repository's tests/ (shared with sea_sim) -->
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-hypothesis</test_depend>
+  <test_depend>sea-python3-import-linter-pip</test_depend>
   <test_depend>builtin_interfaces</test_depend>
 
   <export>

@@ -41,6 +41,7 @@
   <!-- the repository's tests/ (shared with sea_control) -->
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-hypothesis</test_depend>
+  <test_depend>sea-python3-import-linter-pip</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

@@ -71,6 +71,8 @@ NOT_IMPORTED = {
     },
     "sea_sim": {},
 }
+# Test dependencies the tests load without an import statement.
+TEST_TOOLS = {"sea-python3-import-linter-pip": 'importorskip("importlinter")'}
 # Version floors a pin must satisfy (why the apt package is not used).
 MINIMUM = {"scipy": (1, 15), "python-can": (4, 6)}
 
@@ -212,6 +214,15 @@ def test_imports_of_the_tests_are_declared():
                 if m not in local and m not in OPTIONAL_IMPORTS and m not in WORKSPACE
                 and IMPORT_TO_KEY.get(m) not in declared]
     assert not problems, "\n".join(problems)
+
+
+def test_test_tools_are_declared_and_used():
+    tests_text = "".join(p.read_text() for p in (ROOT / "tests").glob("test_*.py")
+                         if p.name != "test_manifests.py")
+    for key, marker in TEST_TOOLS.items():
+        assert marker in tests_text, f"{key}: no test uses it ({marker})"
+        for pkg in PY_PACKAGES:
+            assert manifest_keys(ROOT, pkg).get(key) == "test_depend", f"{pkg}: {key}"
 
 
 def test_optional_imports_are_optional():
