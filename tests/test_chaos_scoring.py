@@ -144,6 +144,17 @@ def test_last_command_is_the_latest_arrival_not_the_highest_seq():
     assert ms == pytest.approx(((K_FAULT + 7) * DT - ((K_FAULT - 3) * DT + 5e-3)) * 1e3)
 
 
+def test_answers_that_arrive_after_the_zero_tick_are_not_the_last_command():
+    torque = np.ones(N)
+    torque[K_FAULT + 6:] = 0.0
+    received = np.zeros(N, bool)
+    received[:K_FAULT] = True
+    latency = np.full(N, 3e-4)
+    latency[K_FAULT - 1] = 1.0  # answered a second later, by a resumed controller
+    ms = zero_torque_ms(torque, received, latency, K_FAULT, DT)
+    assert ms == pytest.approx(((K_FAULT + 7) * DT - ((K_FAULT - 2) * DT + 3e-4)) * 1e3)
+
+
 def test_stall_needs_zero_then_tracking_after_settling():
     torque = np.ones(N)
     torque[K_FAULT + 6:K_FAULT + 1000] = 0.0

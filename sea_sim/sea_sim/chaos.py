@@ -196,12 +196,15 @@ def zero_torque_event(motor_torque, received, latency_s, k_from: int, dt: float,
     t_zero = pub[k_zero + 1] if k_zero + 1 < pub.size and np.isfinite(pub[k_zero + 1]) \
         else pub[k_zero] + dt
     k_zero_tick = k_zero + 1 if k_zero + 1 < pub.size else k_zero
-    if t_ref_s is None:  # the latest arrival of a command for a period before k_zero
+    if t_ref_s is None:  # the latest arrival, before the zero tick, of a command for a
+        # period before k_zero (a resumed controller's answers to old states come later)
         rec = np.flatnonzero(np.asarray(received, bool)[:k_zero])
-        if rec.size == 0:
-            return None
         lat = np.asarray(latency_s, float)[rec]
-        t_ref_s = float(np.max(pub[rec] + np.where(np.isfinite(lat), lat, 0.0)))
+        arrival = pub[rec] + np.where(np.isfinite(lat), lat, 0.0)
+        arrival = arrival[arrival <= t_zero]
+        if arrival.size == 0:
+            return None
+        t_ref_s = float(np.max(arrival))
     delay = 0.0
     if measured:  # the longest gap between the plant's ticks from t_ref to the zero tick
         i0 = int(np.searchsorted(np.where(np.isfinite(pub), pub, np.inf), t_ref_s))
