@@ -39,7 +39,7 @@ setup(
     zip_safe=True,
     maintainer='SEA force-control team',
     maintainer_email='sea@example.com',
-    description='Force control of series elastic actuators (MPC/PID + DOB), CAN driver, recording.',
+    description='Force control of series elastic actuators (MPC/PID + DOB), reference generator, CAN driver, recording.',
     license='Apache-2.0',
     entry_points={
         'console_scripts': [

@@ -21,7 +21,7 @@ setup(
     zip_safe=True,
     maintainer='SEA force-control team',
     maintainer_email='sea@example.com',
-    description='SEA plant simulation, reference generator, simulated CAN module, Table 3 runs.',
+    description='SEA plant simulation, bringup of the simulated graph, simulated CAN module, Table 3 runs and benches.',
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
