@@ -133,7 +133,7 @@ def test_huge_weights_are_scaled_for_osqp_and_give_the_closed_form(cfg):
     stiff = cfg.with_section("plant", spring_stiffness=1e6)
     mpc, c = make_mpc(stiff, output_weight=1e6, input_weight=1e-3, output_unit="nm",
                       osqp_eps_abs=1e-10, osqp_eps_rel=1e-10, osqp_max_iter=20000)
-    assert mpc.qp_scale > 2.0 ** 10 and math.log2(mpc.qp_scale).is_integer()
+    assert mpc.qp_scale > 2.0 ** 40 and math.log2(mpc.qp_scale).is_integer()
     mpc.reset(u_prev=0.02)
     z_pred = mpc._z_pred.copy()
     deflection, ref = 1e-7, 1.01e-7  # small: no constraint active

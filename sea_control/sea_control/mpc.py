@@ -249,11 +249,16 @@ def _ill_conditioned(matrix: np.ndarray) -> bool:
 
 def _qp_scale(hessian: np.ndarray) -> float:
     """A power of two near the Hessian's largest diagonal entry, or 1 when that
-    entry lies within [2^-10, 2^10] already."""
+    entry lies within [2^-40, 2^40] already.
+
+    Scaling divides OSQP's dual residual by the scale while its tolerances stay
+    put, so a scaled QP is solved less exactly in the original units: with the
+    error weighed in N m (Hessian ~2e8) a window of [2^-10, 2^10] cost the chirp
+    cross-check its 1e-3 agreement (2e-2). Only what OSQP cannot take is scaled."""
     top = float(np.max(np.abs(np.diag(hessian))))
     if not (math.isfinite(top) and top > 0.0):
         raise ValueError("MPC: the QP Hessian is not finite and positive; check the weights")
-    if 2.0 ** -10 <= top <= 2.0 ** 10:
+    if 2.0 ** -40 <= top <= 2.0 ** 40:
         return 1.0
     return 2.0 ** round(math.log2(top))
 

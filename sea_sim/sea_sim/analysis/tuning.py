@@ -47,7 +47,7 @@ from scipy.optimize import differential_evolution, minimize
 
 from sea_control.force_controller import MODES
 from sea_control.params import (ConfigError, DobParams, FfPidParams, MpcParams, StackConfig,
-                                config_dir, field_specs, load_stack_config, load_section)
+                                SECTIONS, config_dir, field_specs, load_stack_config, load_section)
 from sea_control.scenario import Scenario, load_scenario, scenario_path
 from sea_sim.analysis.frequency import frequency_grid, robustness_metrics
 from sea_sim.analysis.linearize import build_loop, law_blocks
@@ -307,7 +307,7 @@ def _optimise(obj: Objective, x0: np.ndarray, tc: TuningConfig, budget: int, wor
 def write_params_yaml(cfg: StackConfig, path: Path, header: str = "") -> Path:
     """``cfg`` as a ROS 2 parameter file in the layout of config/sea.yaml."""
     params = {"sample_time_s": float(cfg.sample_time_s)}
-    for section in ("plant", "dob", "ff_pid", "mpc"):
+    for section in SECTIONS:  # every section: the file is complete, as the loader wants
         params[section] = dataclasses.asdict(getattr(cfg, section))
     text = yaml.safe_dump({"/**": {"ros__parameters": params}}, sort_keys=False)
     comment = "".join(f"# {line}\n" if line else "#\n" for line in header.splitlines())
