@@ -780,7 +780,7 @@ def _tail(path: Path, n: int = 300) -> str:
 
 def run_case(fault: Fault | None, mode: str, opts, ctx) -> dict:
     """One run (fault None: the baseline). Returns the raw measurements."""
-    from sea_control.bringup import node_command, node_parameters, ros_args
+    from sea_sim.bringup import node_command, node_parameters, ros_args
     from sea_control.topics import COMMAND, REFERENCE, STATE
     from sea_msgs.msg import ActuatorState, ForceReference
     name = fault.name if fault else "baseline"
@@ -816,7 +816,7 @@ def run_case(fault: Fault | None, mode: str, opts, ctx) -> dict:
                           estimate=name == "plant_restart")
         t_start = time.monotonic()
         if kind == "bringup":
-            cmd = [sys.executable, "-m", "sea_control.bringup", "--scenario", opts.scenario,
+            cmd = [sys.executable, "-m", "sea_sim.bringup", "--scenario", opts.scenario,
                    "--mode", mode, "--clock", "realtime", "--duration",
                    str(opts.duration + 30), "--domain-id", str(domain), "--result",
                    str(ns.result), "--timeout", str(opts.duration + 60)]
@@ -1152,7 +1152,7 @@ def main(argv=None) -> int:
               f"modes: {', '.join(MODES)}", file=sys.stderr)
         return 2
     from sea_control.params import config_dir, load_stack_config
-    from sea_sim.scenario import load_scenario_param
+    from sea_control.scenario import load_scenario_param
     args.logs = args.logs or args.out.parent / "chaos_logs"
     args.out.parent.mkdir(parents=True, exist_ok=True)
     ctx = SimpleNamespace(cfg=load_stack_config(), params_file=config_dir() / "sea.yaml",
