@@ -21,7 +21,7 @@ from sea_control.dob import DisturbanceObserver
 from sea_control.loop_stats import LoopStats
 from sea_control.nominal_model import NominalPlant
 from sea_control.nodes.diagnostics import DiagnosticsPublisher
-from sea_control.nodes.ros_params import StackParameters, declare_plain
+from sea_control.nodes.ros_params import SIMULATOR_KEYS, StackParameters, declare_plain
 from sea_control.nodes.runner import run_node
 from sea_control.safety import Level, RunEpoch
 from sea_control.topics import DISTURBANCE, STATE, control_qos, input_qos
@@ -33,8 +33,14 @@ __all__ = ["DobNode", "main"]
 class DobNode(Node):
     def __init__(self, **kwargs):
         super().__init__("dob", **kwargs)
-        self.params = StackParameters(self, sections=("plant", "dob", "safety"),
-                                      on_change=self._rebuild)
+        self.params = StackParameters(
+            self, sections=("plant", "dob", "safety"), on_change=self._rebuild,
+            unused=SIMULATOR_KEYS + ("plant.motor_torque_limit",) + tuple(
+                f"safety.{k}" for k in ("command_timeout_s", "state_timeout_s",
+                                        "reference_max_age_s", "estimate_max_age_s",
+                                        "timing_window_s", "min_fresh_share",
+                                        "timing_fallback_mode", "degraded_late_share",
+                                        "spring_torque_limit_nm")))
         self._rebuild(self.params.config)
         clock_mode = declare_plain(self, "clock_mode", "realtime", "lockstep or realtime",
                                    read_only=True, choices=("lockstep", "realtime"))
@@ -53,6 +59,7 @@ class DobNode(Node):
     def _rebuild(self, cfg) -> None:
         # A new cut-off or nominal model restarts the observer from rest.
         dt = cfg.sample_time_s
+        self.cfg = cfg  # what the observer and the gap rules are built from
         self.observer = DisturbanceObserver(NominalPlant.from_params(cfg.plant),
                                             cfg.dob.q1_cutoff_hz, dt)
         self._restart_gap = max(1, round(cfg.safety.dob_restart_gap_s / dt))

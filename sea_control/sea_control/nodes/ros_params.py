@@ -57,6 +57,7 @@ from sea_control.params import (SAMPLE_TIME_SPEC, SECTIONS, ConfigError, StackCo
                                 load_yaml, parse_yaml, stack_keys)
 
 __all__ = ["StackParameters", "declare_plain", "refuse_changes", "check_overrides",
+           "SIMULATOR_KEYS",
            "NODE_LOCAL_NAMES"]
 
 _SECTIONS = tuple(SECTIONS)
@@ -138,6 +139,11 @@ def declare_plain(node: Node, name: str, default, description: str, read_only: b
     except ValueError as err:
         raise ConfigError(f"parameter override: {err}") from None
     return value
+
+
+# plant keys only the simulator reads (the controller and the DOB use the nominal model)
+SIMULATOR_KEYS = ("plant.link_length", "plant.link_mass", "plant.gravity",
+                  "plant.integration_substeps")
 
 
 def refuse_changes(cfg: StackConfig) -> None:
@@ -303,26 +309,35 @@ class StackParameters:
         it may raise (any exception) to refuse the change.
     node_parameters : the node's own parameter names beyond NODE_LOCAL_NAMES (an
         override of them is not an unknown key).
+    unused : dotted keys of the declared sections this node does not use: declared
+        (a shared file sets them) but read-only.
     """
 
     def __init__(self, node: Node, sections=_SECTIONS,
                  on_change: Callable[[StackConfig], None] | None = None,
-                 node_parameters: Iterable[str] = ()):
+                 node_parameters: Iterable[str] = (), unused: Iterable[str] = ()):
         self.node, self.sections, self.on_change = node, tuple(sections), on_change
+        unused = frozenset(unused)
         check_overrides(node, node_parameters)
         defaults = load_stack_config()
         self._defaults = defaults
         self._specs = {"sample_time_s": SAMPLE_TIME_SPEC}
         _take_int_as_float(node, "sample_time_s", SAMPLE_TIME_SPEC)
+        # the period is fixed for a run (plant, driver and filters are built on it);
+        # a node whose parameters are fixed for a run declares every one read-only
+        fixed = on_change is refuse_changes
         node.declare_parameter("sample_time_s", defaults.sample_time_s,
-                               _descriptor("sample_time_s", SAMPLE_TIME_SPEC))
+                               _descriptor("sample_time_s", SAMPLE_TIME_SPEC, read_only=True))
         for section in self.sections:
             values = dataclasses.asdict(getattr(defaults, section))
             for field, meta in field_specs(type(getattr(defaults, section))).items():
                 name = f"{section}.{field}"
                 self._specs[name] = meta
                 _take_int_as_float(node, name, meta)
-                node.declare_parameter(name, values[field], _descriptor(name, meta))
+                # a key this node does not use is read-only here: setting it on this
+                # node would report success and change nothing
+                node.declare_parameter(name, values[field], _descriptor(
+                    name, meta, read_only=True if fixed or name in unused else None))
         self.config = self._read()
         self._extra_checks: list[Callable[[list[Parameter]], str | None]] = []
         node.add_on_set_parameters_callback(self._on_set)
