@@ -30,7 +30,7 @@ bench-recording: setup
 chaos: setup
 	scripts/run.sh python -m sea_sim.chaos
 
-# Beyond the paper (issue 6): robustness sweep, frequency analysis, automatic tuning.
+# Beyond the paper: robustness sweep, frequency analysis, automatic tuning.
 sweep: setup
 	scripts/run.sh python -m sea_sim.analysis.sweep
 

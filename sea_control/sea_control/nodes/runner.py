@@ -1,7 +1,7 @@
 """``main()`` of every node: init, spin on an EventsExecutor, shut down cleanly.
 
 EventsExecutor: on this 2-core VM one inter-process hop costs ~0.3 ms with it
-against ~0.4 ms with the SingleThreadedExecutor (issue #3 measurements).
+against ~0.4 ms with the SingleThreadedExecutor (measured 2026-12-12, docs/real-time.md).
 
 Stopping: SIGINT and SIGTERM only set a flag (rclpy's own signal handlers are not
 installed: they shut the context down from another thread, in the middle of
@@ -177,7 +177,7 @@ def _run(factories, args, executor, until) -> int:
                 due = min(n.next_deadline() for n in timed)
                 timeout = min(timeout, max(0.0, due - time.monotonic()))
             # spin_once with a timeout: the EventsExecutor's blocking spin has been
-            # seen to ignore SIGTERM (issue #3); a stop signal is seen within it.
+            # seen to ignore SIGTERM; a stop signal is seen within it.
             ex.spin_once(timeout_sec=timeout)
             for n in timed:
                 n.on_deadline()

@@ -1,4 +1,4 @@
-"""MCAP recording, replay and offline scoring of SEA runs (issue 4).
+"""MCAP recording, replay and offline scoring of SEA runs.
 
 Modules, one job each:
 

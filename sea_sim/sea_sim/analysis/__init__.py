@@ -1,4 +1,4 @@
-"""Beyond the paper (issue 6): robustness sweeps, frequency analysis, automatic tuning.
+"""Beyond the paper: robustness sweeps, frequency analysis, automatic tuning.
 
 Everything here is built on the in-process core (``sea_control`` controllers and
 ``sea_sim.plant.SeaPlant``); nothing re-implements a control law or the plant.

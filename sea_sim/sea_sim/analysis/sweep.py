@@ -71,7 +71,7 @@ __all__ = ["ParameterRange", "SweepConfig", "load_sweep_config", "draw_samples",
 
 PARAMETERS = tuple(f.name for f in dataclasses.fields(Perturbation) if f.name != "noise_seed")
 DISTRIBUTIONS = ("uniform", "log_uniform", "choice", "fixed")
-BENCH_TARGET_S = 300.0  # issue 6: 200 samples x 3 modes of a 10 s scenario in 5 minutes
+BENCH_TARGET_S = 300.0  # the target: 200 samples x 3 modes of a 10 s scenario in 5 minutes
 
 
 @dataclass(frozen=True)
