@@ -62,6 +62,13 @@ from types import SimpleNamespace
 
 import numpy as np
 
+from sea_control.params import config_dir, field_specs, load_stack_config
+from sea_control.processes import stop_processes
+from sea_control.scenario import load_scenario_param
+from sea_control.topics import (COMMAND, DIAGNOSTICS, DISTURBANCE, REFERENCE, STATE, control_qos,
+                                input_qos)
+from sea_sim.bench_ros import BareLoop
+
 __all__ = ["FAULTS", "MODES", "Fault", "force_error", "max_abs_error", "zero_torque_ms",
            "zero_torque_event", "envelope_held", "first_level", "level_before",
            "deserved_level", "new_level", "expected_timing_level", "score_fault", "markdown_table",
@@ -506,7 +513,6 @@ def _kill_now(procs) -> None:
 
 
 def _stop(procs, grace_s: float = 5.0) -> list:
-    from sea_control.processes import stop_processes
     procs = [p for p in procs if p is not None]
     for p in procs:  # a stopped process cannot act on SIGINT
         if p.poll() is None:
@@ -595,7 +601,6 @@ class Monitor:
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.signals import SignalHandlerOptions
 
-        from sea_control.topics import COMMAND, DIAGNOSTICS, DISTURBANCE, STATE, input_qos
         from sea_msgs.msg import ActuatorState, DisturbanceEstimate, MotorTorqueCommand
         self._rclpy = rclpy
         self.ctx = rclpy.Context()
@@ -648,7 +653,6 @@ class Monitor:
         return self.node.count_publishers(topic)
 
     def publish(self, topic: str, msg) -> None:
-        from sea_control.topics import control_qos
         if topic not in self._pubs:
             self._pubs[topic] = self.node.create_publisher(type(msg), topic, control_qos())
         self._pubs[topic].publish(msg)
@@ -721,8 +725,6 @@ def extreme_parameters(sections=("ff_pid", "mpc")) -> list:
     schema's rule across fields refuses more). Read-only fields and choices are
     skipped."""
     from rclpy.parameter import Parameter
-
-    from sea_control.params import field_specs, load_stack_config
     cfg = load_stack_config()
     out = []
     for section in sections:
@@ -780,9 +782,9 @@ def _tail(path: Path, n: int = 300) -> str:
 
 def run_case(fault: Fault | None, mode: str, opts, ctx) -> dict:
     """One run (fault None: the baseline). Returns the raw measurements."""
-    from sea_sim.bringup import node_command, node_parameters, ros_args
-    from sea_control.topics import COMMAND, REFERENCE, STATE
+    # rclpy and the generated messages: here, so the scoring imports without ROS
     from sea_msgs.msg import ActuatorState, ForceReference
+    from sea_sim.bringup import node_command, node_parameters, ros_args
     name = fault.name if fault else "baseline"
     domain = ctx.domains()
     marker = f"chaos-{uuid.uuid4().hex[:12]}"
@@ -1030,7 +1032,6 @@ def _recovery(monitor, t_kill, old_run, old_seq, timeout_s: float = 15.0):
 # -- the bench ---------------------------------------------------------------------------------
 def machine_on_time(duration_s: float) -> tuple[float, float]:
     """(share of 1 ms periods met, p99 lateness [s]) of a bare absolute-deadline loop."""
-    from sea_sim.bench_ros import BareLoop
     loop = BareLoop()
     loop.start()
     time.sleep(duration_s)
@@ -1151,8 +1152,6 @@ def main(argv=None) -> int:
         print(f"error: unknown {', '.join(unknown)}; faults: {', '.join(FAULTS)}; "
               f"modes: {', '.join(MODES)}", file=sys.stderr)
         return 2
-    from sea_control.params import config_dir, load_stack_config
-    from sea_control.scenario import load_scenario_param
     args.logs = args.logs or args.out.parent / "chaos_logs"
     args.out.parent.mkdir(parents=True, exist_ok=True)
     ctx = SimpleNamespace(cfg=load_stack_config(), params_file=config_dir() / "sea.yaml",
