@@ -3,7 +3,7 @@
 <package format="3">
   <name>sea_sim</name>
   <version>0.1.0</version>
-  <description>Series elastic actuator plant simulation, reference generator, simulated CAN module and the Table 3 experiments.</description>
+  <description>Series elastic actuator plant simulation, bring-up, simulated CAN module, the Table 3 experiments and the benches.</description>
   <maintainer email="sea@example.com">SEA force-control team</maintainer>
   <license>Apache-2.0</license>
 
