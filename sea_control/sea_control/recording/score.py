@@ -12,7 +12,7 @@ States flagged ``valid = false`` are left out; a resent sample counts once.
 
 A damaged file is scored from what it still holds, with a warning. Robot-side:
 no simulator needed. The Table III view of a folder (beside the paper's, with
-plots) is the simulator package's: ``python -m sea_sim.score_table``.
+plots) is the simulator package's ``score_table`` module (``make demo`` uses it).
 """
 from __future__ import annotations
 
