@@ -239,7 +239,9 @@ class PlantNode(ManagedNode):
         self.plant.step(torque, self.scenario.spring_disturbance, self.scenario.link_disturbance)
         self.trajectory[2, k] = torque
         self.k = k + 1
-        if self.envelope.fault is None and self.envelope.check(self.plant.state().spring_torque):
+        # the spring torque alone: the full state is built once per tick, for the message
+        if self.envelope.fault is None and self.envelope.check(
+                self.plant.params.spring_stiffness * self.plant.deflection):
             self.get_logger().error(f"{self.envelope.fault}: zero torque, latched")
 
     # -- commands in -----------------------------------------------------------------
