@@ -9,7 +9,7 @@ demo: setup
 	scripts/run.sh python -m sea_sim.demo
 
 test: setup
-	scripts/run.sh python -m pytest -q tests
+	scripts/run.sh python -m pytest -q
 
 table3: setup
 	scripts/run.sh python -m sea_sim.table3

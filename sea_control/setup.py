@@ -36,6 +36,7 @@ setup(
         ('share/' + package_name + '/launch', glob('launch/*.launch.py')),
     ] + config_data_files(),
     install_requires=['setuptools'],
+    tests_require=['pytest'],
     zip_safe=True,
     maintainer='SEA force-control team',
     maintainer_email='sea@example.com',

@@ -49,6 +49,7 @@ IMPORT_TO_KEY = {
     "osqp": "sea-python3-osqp-pip",
     "can": "sea-python3-can-pip",              # python-can >= 4.6 (cantools 45); apt 4.1
     "cantools": "sea-python3-cantools-pip",
+    "canopen": "sea-python3-canopen-pip",
     "mcap": "sea-python3-mcap-pip",
     "mcap_ros2": "sea-python3-mcap-ros2-support-pip",
     "zstandard": "sea-python3-zstandard-pip",
@@ -115,11 +116,15 @@ def pins(root: Path = ROOT) -> dict[str, str]:
 
 
 @functools.lru_cache(maxsize=None)
-def third_party_imports(directory: Path, skip=("setup.py",)) -> dict[str, set[str]]:
-    """top-level module -> files (relative to directory's parent) importing it, stdlib left out."""
+def third_party_imports(directory: Path, skip=("setup.py", "pytest_fixtures.py"),
+                        skip_dirs=("test",)) -> dict[str, set[str]]:
+    """top-level module -> files (relative to directory's parent) importing it, stdlib left out.
+    A package's test/ folder and its pytest fixtures are the tests' (test_depend), not the
+    package's run-time imports."""
     found: dict[str, set[str]] = {}
     for path in sorted(directory.rglob("*.py")):
-        if path.name in skip or "__pycache__" in path.parts:
+        rel_parts = path.relative_to(directory).parts
+        if path.name in skip or "__pycache__" in path.parts or rel_parts[0] in skip_dirs:
             continue
         tree = ast.parse(path.read_text(), str(path))
         for node in ast.walk(tree):
@@ -205,19 +210,28 @@ def test_nothing_declared_is_unused(pkg):
     assert not problems, "\n".join(problems)
 
 
-def test_imports_of_the_tests_are_declared():
-    declared = {k for pkg in WORKSPACE for k in manifest_keys(ROOT, pkg)}
-    local = {p.stem for p in (ROOT / "tests").glob("*.py")}
-    problems = [f"tests/: {m} (in {sorted(f)[0]}) maps to {IMPORT_TO_KEY.get(m)!r}, "
-                "which no package.xml declares (add a <test_depend>)"
-                for m, f in sorted(third_party_imports(ROOT / "tests").items())
-                if m not in local and m not in OPTIONAL_IMPORTS and m not in WORKSPACE
+# A package's test/ needs what that package declares (colcon test runs it alone); the
+# repository's tests/ may use anything a workspace package declares.
+TEST_DIRS = {"sea_control/test": ("sea_control",), "sea_sim/test": ("sea_sim", "sea_control"),
+             "tests": WORKSPACE}
+
+
+@pytest.mark.parametrize("test_dir", sorted(TEST_DIRS))
+def test_imports_of_the_tests_are_declared(test_dir):
+    declared = {k for pkg in TEST_DIRS[test_dir] for k in manifest_keys(ROOT, pkg)}
+    local = {p.stem for p in (ROOT / test_dir).glob("*.py")}
+    problems = [f"{test_dir}/: {m} (in {sorted(f)[0]}) maps to {IMPORT_TO_KEY.get(m)!r}, "
+                f"which no package.xml of {TEST_DIRS[test_dir]} declares (add a <test_depend>)"
+                for m, f in sorted(third_party_imports(ROOT / test_dir, skip=(),
+                                                       skip_dirs=()).items())
+                if m not in local and m not in OPTIONAL_IMPORTS
+                and m not in TEST_DIRS[test_dir]
                 and IMPORT_TO_KEY.get(m) not in declared]
     assert not problems, "\n".join(problems)
 
 
 def test_test_tools_are_declared_and_used():
-    tests_text = "".join(p.read_text() for p in (ROOT / "tests").glob("test_*.py")
+    tests_text = "".join(p.read_text() for d in TEST_DIRS for p in (ROOT / d).glob("test_*.py")
                          if p.name != "test_manifests.py")
     for key, marker in TEST_TOOLS.items():
         assert marker in tests_text, f"{key}: no test uses it ({marker})"

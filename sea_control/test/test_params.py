@@ -52,6 +52,11 @@ def params(doc):
     (lambda d: params(d)["mpc"].update(output_unit="furlong"), ["mpc.output_unit", "nm"]),
     (lambda d: params(d)["dob"].update(q1_cutof_hz=150.0), ["unknown", "dob.q1_cutof_hz"]),
     (lambda d: params(d).pop("ff_pid"), ["missing section", "ff_pid"]),
+    # the simulator's keys live in their own section, not in the nominal plant's
+    (lambda d: params(d).pop("simulator"), ["missing section", "simulator"]),
+    (lambda d: params(d)["plant"].update(gravity=9.81), ["unknown", "plant.gravity"]),
+    (lambda d: params(d)["simulator"].update(integration_substeps=0),
+     ["simulator.integration_substeps", ">= "]),
 ])
 def test_bad_stack_file(tmp_path, mutate, words):
     path = edited_copy(tmp_path, mutate)

@@ -86,8 +86,9 @@ def test_each_dynamic_parameter_takes_effect_and_the_rest_are_read_only(context,
         assert changed >= (30 if make is ControllerNode else 8) and read_only >= 4
         assert node.describe_parameter("sample_time_s").read_only
         # what the node does not use is read-only, not a set that changes nothing
-        for name in ("plant.gravity", "safety.command_timeout_s"):
-            assert node.describe_parameter(name).read_only, name
+        assert node.describe_parameter("safety.command_timeout_s").read_only
+        # and the simulator's section is not declared at all
+        assert not node.has_parameter("simulator.gravity")
     finally:
         node.destroy_node()
 

@@ -18,7 +18,7 @@ def test_unknown_mode_lists_valid_ones(cfg):
 
 def hold_force(cfg, mode, target_nm, steps):
     dt = cfg.sample_time_s
-    plant = SeaPlant(cfg.plant, dt, gravity_on=False)
+    plant = SeaPlant(cfg.plant, dt, gravity_on=False, simulator=cfg.simulator)
     ctrl = ForceController(cfg, mode)
     dob = DisturbanceObserver(ctrl.nominal, cfg.dob.q1_cutoff_hz, dt)
     for _ in range(steps):
@@ -57,7 +57,7 @@ def test_non_finite_input_gives_zero_torque(cfg, bad):
 def run_with_switch(cfg, first, second, reference, switch_at=1500, n=2000, bumpless=True,
                     gravity=True):
     dt, k_s = cfg.sample_time_s, cfg.plant.spring_stiffness
-    plant = SeaPlant(cfg.plant, dt, gravity_on=gravity)
+    plant = SeaPlant(cfg.plant, dt, gravity_on=gravity, simulator=cfg.simulator)
     ctrl = ForceController(cfg, first)
     dob = DisturbanceObserver(ctrl.nominal, cfg.dob.q1_cutoff_hz, dt)
     taus = []

@@ -24,7 +24,7 @@ from sea_control.nodes.ros_params import NODE_LOCAL_NAMES, StackParameters  # no
 from sea_control.params import ConfigError, config_dir, stack_keys  # noqa: E402
 
 SEA_YAML = str(config_dir() / "sea.yaml")
-ROOT = pathlib.Path(__file__).resolve().parents[1]
+ROOT = pathlib.Path(__file__).resolve().parents[2]  # the repository
 
 
 @pytest.fixture
@@ -154,6 +154,23 @@ def test_a_partial_params_file_must_be_layered_on_a_complete_one(make_node, tmp_
     assert StackParameters(node).config.ff_pid.kp == 4.5
 
 
+def test_a_robot_file_needs_no_simulator_section_but_the_plant_does(make_node, tmp_path):
+    doc = pathlib.Path(SEA_YAML).read_text()
+    head, sep, _tail = doc.partition("\n    simulator:")
+    assert sep, "config/sea.yaml has no simulator section"
+    robot = tmp_path / "robot.yaml"
+    robot.write_text(head + "\n")
+    node = make_node(["--params-file", str(robot)])
+    cfg = StackParameters(node).config  # controller's sections: everything but the simulator
+    assert cfg.plant.gear_ratio == 100.0 and not node.has_parameter("simulator.gravity")
+    refused_file(make_node(["--params-file", str(robot)]), str(robot),
+                 "missing key 'simulator.", sections=("plant", "simulator", "safety"))
+    # a robot file that starts the simulator's section must complete it
+    (tmp_path / "half.yaml").write_text(head + "\n    simulator:\n      gravity: 1.0\n")
+    refused_file(make_node(["--params-file", str(tmp_path / "half.yaml")]),
+                 str(tmp_path / "half.yaml"), "missing key 'simulator.")
+
+
 @pytest.mark.parametrize("text, words", [
     ("", ["empty file"]),
     (PARTIAL.replace("kp:", "kpp:"), ["'ff_pid.kpp'"]),
@@ -167,9 +184,9 @@ def test_a_bad_params_file_is_named(make_node, tmp_path, text, words):
     refused_file(node, str(mine), *words)
 
 
-def refused_file(node, path, *words):
+def refused_file(node, path, *words, **kwargs):
     with pytest.raises(ConfigError) as err:
-        StackParameters(node)
+        StackParameters(node, **kwargs)
     text = str(err.value)
     assert text.startswith(f"{path}: ") and "\n" not in text, text
     for w in words:

@@ -46,7 +46,7 @@ def test_integrated_step_response_matches_transfer_function(cfg):
     """Held motor torque, no gravity: the ZOH-integrated plant equals the exact
     continuous response of P_n at every sample."""
     dt = cfg.sample_time_s
-    plant = SeaPlant(cfg.plant, dt, gravity_on=False)
+    plant = SeaPlant(cfg.plant, dt, gravity_on=False, simulator=cfg.simulator)
     n = 500
     ours = []
     for _ in range(n):
@@ -59,7 +59,7 @@ def test_integrated_step_response_matches_transfer_function(cfg):
 
 
 def test_gravity_restores_a_displaced_link(cfg):
-    plant = SeaPlant(cfg.plant, cfg.sample_time_s, gravity_on=True)
+    plant = SeaPlant(cfg.plant, cfg.sample_time_s, gravity_on=True, simulator=cfg.simulator)
     plant.x[:] = [cfg.plant.gear_ratio * 0.5, 0.0, 0.5, 0.0]  # link at 0.5 rad, spring relaxed
     for _ in range(200):
         plant.step(0.0)
@@ -67,7 +67,7 @@ def test_gravity_restores_a_displaced_link(cfg):
 
 
 def test_torque_is_saturated_and_nan_refused(cfg):
-    plant = SeaPlant(cfg.plant, cfg.sample_time_s)
+    plant = SeaPlant(cfg.plant, cfg.sample_time_s, simulator=cfg.simulator)
     plant.step(1e3)
     assert plant.applied_torque == cfg.plant.motor_torque_limit
     with pytest.raises(ValueError, match="non-finite"):

@@ -100,8 +100,8 @@ class Graph:
         self.module = None
         if module:
             bus = can.Bus(interface="virtual", channel=channel, ignore_config=True)
-            self.module = SimulatedModule(bus, SeaCodec(1), SeaPlant(cfg.plant, cfg.sample_time_s),
-                                          faults=faults)
+            plant = SeaPlant(cfg.plant, cfg.sample_time_s, simulator=cfg.simulator)
+            self.module = SimulatedModule(bus, SeaCodec(1), plant, faults=faults)
             self.thread = threading.Thread(target=self.module.run, args=(self.stop,), daemon=True)
             self.thread.start()
 

@@ -1,6 +1,6 @@
 """sea_msgs: every field survives a CDR round trip through rclpy.serialization.
 
-Needs the colcon-built workspace: run via `scripts/run.sh python -m pytest -q tests/test_msgs.py`
+Needs the colcon-built workspace: run via `scripts/run.sh python -m pytest -q sea_control/test/test_msgs.py`
 or `make test`. Outside that environment (SEA_ENV unset) the module is skipped instead of failing.
 """
 import os

@@ -10,7 +10,7 @@ from sea_sim.plant import SeaPlant
 
 def run_hold(cfg, mode, spring=0.0, link=0.0, seconds=1.5, ref_nm=5.0):
     dt = cfg.sample_time_s
-    plant = SeaPlant(cfg.plant, dt, gravity_on=False)
+    plant = SeaPlant(cfg.plant, dt, gravity_on=False, simulator=cfg.simulator)
     ctrl = ForceController(cfg, mode)
     dob = DisturbanceObserver(ctrl.nominal, cfg.dob.q1_cutoff_hz, dt)
     err, est = [], []
@@ -45,7 +45,7 @@ def test_step_disturbance_estimated_and_rejected(cfg, spring, link):
 def test_estimate_is_zero_on_the_nominal_plant_at_rest(cfg):
     nominal = NominalPlant.from_params(cfg.plant)
     dob = DisturbanceObserver(nominal, cfg.dob.q1_cutoff_hz, cfg.sample_time_s)
-    plant = SeaPlant(cfg.plant, cfg.sample_time_s, gravity_on=False)
+    plant = SeaPlant(cfg.plant, cfg.sample_time_s, gravity_on=False, simulator=cfg.simulator)
     tau = 0.05
     for _ in range(3000):
         d = dob.step(plant.deflection, plant.applied_torque)
@@ -103,7 +103,7 @@ def test_estimate_stays_finite_just_below_nyquist(cfg):
     nominal = NominalPlant.from_params(cfg.plant)
     nyquist = 0.5 / cfg.sample_time_s
     dob = DisturbanceObserver(nominal, nyquist * (1 - 1e-9), cfg.sample_time_s)
-    plant = SeaPlant(cfg.plant, cfg.sample_time_s, gravity_on=False)
+    plant = SeaPlant(cfg.plant, cfg.sample_time_s, gravity_on=False, simulator=cfg.simulator)
     est = []
     for k in range(500):
         est.append(dob.step(plant.deflection, plant.applied_torque))

@@ -33,7 +33,7 @@ from sea_sim.can_module import FaultInjection, SimulatedModule
 from sea_sim.inprocess import simulate
 from sea_sim.plant import SeaPlant
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]  # the repository
 DT = 0.001
 
 
@@ -656,7 +656,8 @@ def test_two_modules_share_a_bus(cfg, params):
         drv = CanDriver(can.Bus(interface="virtual", channel=channel, ignore_config=True), codec,
                         p, cfg.plant.spring_stiffness, cfg.plant.gear_ratio, clock=clock)
         mod = SimulatedModule(can.Bus(interface="virtual", channel=channel, ignore_config=True),
-                              codec, SeaPlant(cfg.plant, DT), clock=clock)
+                              codec, SeaPlant(cfg.plant, DT, simulator=cfg.simulator),
+                              clock=clock)
         rigs.append((drv, mod, clock))
     try:
         for drv, mod, _ in rigs:
@@ -783,7 +784,8 @@ def test_udp_multicast_across_two_processes(cfg, params):
             assert proc.poll() is None, proc.communicate()
             driver.poll(0.1)
         assert driver.heartbeat is not None, "no heartbeat from the module process"
-        local = SeaPlant(cfg.plant, cfg.sample_time_s)   # what the module should compute
+        # what the module should compute
+        local = SeaPlant(cfg.plant, cfg.sample_time_s, simulator=cfg.simulator)
         torques = 0.05 * np.sin(np.arange(300) * 0.05)
         answered = 0
         for tau in torques:

@@ -19,7 +19,7 @@ def make_mpc(cfg, **changes):
 @pytest.mark.parametrize("weight_on", ["delta_u", "u"])
 def test_input_constraints_never_violated(cfg, weight_on):
     mpc, c = make_mpc(cfg, input_weight_on=weight_on)
-    plant = SeaPlant(c.plant, c.sample_time_s, gravity_on=False)
+    plant = SeaPlant(c.plant, c.sample_time_s, gravity_on=False, simulator=c.simulator)
     limit = c.plant.motor_torque_limit
     us = []
     for k in range(600):
@@ -38,7 +38,8 @@ def test_no_steady_state_offset_under_model_mismatch(cfg, jl, bl):
     removes the offset. (No gravity: on a spinning link it is a periodic
     disturbance, so there would be no steady state to check.)"""
     dt = cfg.sample_time_s
-    plant = SeaPlant.with_variation(cfg.plant, dt, jl, bl, gravity_on=False)
+    plant = SeaPlant.with_variation(cfg.plant, dt, jl, bl, gravity_on=False,
+                                    simulator=cfg.simulator)
     ctrl = ForceController(cfg, "mpc")
     ref_nm = 6.0
     for k in range(4000):
