@@ -11,18 +11,14 @@
   ros__parameters:
     sample_time_s: 0.001          # control period T_s [s] (1 kHz)
 
-    plant:                        # Table I, plus what the paper leaves open
+    plant:                        # the nominal model, Table I (controllers, DOB, CAN driver)
       motor_inertia: 1.2927e-04   # J_m [kg m^2]
       motor_damping: 6.233e-05    # B_m [N m s/rad]
       spring_stiffness: 5000.0    # K [N m/rad]
       gear_ratio: 100.0           # N [-]
       link_inertia: 0.03          # J_l [kg m^2]
       link_damping: 5.0           # B_l [N m s/rad]
-      link_length: 0.3            # l_l [m], eq. (13); not given in the paper (our choice)
-      link_mass: 1.0              # m_l [kg], eq. (13); not given in the paper (our choice)
-      gravity: 9.81               # g [m/s^2]
       motor_torque_limit: 10.0    # u_L = -u_H [N m], Table II input saturation
-      integration_substeps: 10    # plant integration steps per control period
 
     dob:                          # disturbance observer, eq. (12)
       q1_cutoff_hz: 150.0         # omega_c of the Butterworth Q1 [Hz] (paper: 150 Hz)
@@ -36,8 +32,7 @@
       q2_form: critically_damped  # critically_damped (double real pole) | butterworth
 
     mpc:                          # eq. (6)-(11), Table II
-      sample_time_s: 0.001        # the MPC's own sample time [s], a whole number of control periods
-      prediction_horizon: 30      # P [MPC samples]
+      prediction_horizon: 30      # P [samples]
       control_horizon: 10         # M [samples]
       output_weight: 225.0        # W_e
       input_weight: 0.03          # W_u
@@ -66,3 +61,9 @@
       timing_fallback_mode: without_dob  # DOB dropped: GM >= 23 dB with an extra sample (docs/safety.md)
       degraded_late_share: 0.05   # late share in the 1 s diagnostics window above this: WARN
       spring_torque_limit_nm: 30.0  # |K theta_d| above: latched zero torque (3x the references' 10 N m)
+
+    simulator:                    # only the simulated plant reads these (a robot needs none)
+      link_length: 0.3            # l_l [m], eq. (13); not given in the paper (our choice)
+      link_mass: 1.0              # m_l [kg], eq. (13); not given in the paper (our choice)
+      gravity: 9.81               # g [m/s^2]
+      integration_substeps: 10    # plant integration steps per control period

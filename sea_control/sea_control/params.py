@@ -6,7 +6,7 @@ validates the YAML files here and declares the ROS parameters in the nodes
 (``sea_control.nodes.ros_params``), so a range is written once.
 
 Every number has a finite lower and upper bound: the ranges are where the
-controllers are numerically sound (tests/test_param_extremes.py builds and runs
+controllers are numerically sound (sea_sim/test/test_param_extremes.py builds and runs
 every mode at each bound), not merely where the physics has a sign. Rules that
 tie fields together (cut-offs below Nyquist, M <= P, timeouts of at least one
 period) are checked whenever a StackConfig is built (``check_consistency``).
@@ -35,10 +35,10 @@ import yaml
 
 __all__ = [
     "ConfigError", "PlantParams", "DobParams", "FfPidParams", "MpcParams", "SafetyParams",
-    "SAFE_MODES", "SECTIONS", "SAMPLE_TIME_SPEC",
+    "SimulatorParams", "SAFE_MODES", "SECTIONS", "ROBOT_SECTIONS", "SAMPLE_TIME_SPEC",
     "StackConfig", "config_dir", "load_stack_config", "load_layered", "load_yaml",
     "from_mapping", "spec", "field_specs", "load_section", "check_value",
-    "check_consistency", "stack_keys", "ros_parameters", "parse_yaml", "whole_periods",
+    "check_consistency", "stack_keys", "ros_parameters", "parse_yaml",
 ]
 
 
@@ -129,7 +129,9 @@ SAMPLE_TIME_SPEC = dict(type=float, unit="s", description="control period T_s",
 
 @dataclass(frozen=True)
 class PlantParams:
-    """Two-mass SEA of Fig. 1-2 (Table I) and the limits of its motor."""
+    """The nominal model of the two-mass SEA of Fig. 1-2 (Table I) and the limit of
+    its motor: what the controllers, the DOB and the CAN driver use. The simulator
+    builds its plant from these and from SimulatorParams."""
     motor_inertia: float = spec("kg m^2", "J_m, motor rotor inertia (motor side)",
                                 ge=1e-7, le=1.0)
     motor_damping: float = spec("N m s/rad", "B_m, motor viscous friction", ge=0.0, le=1.0)
@@ -139,11 +141,17 @@ class PlantParams:
     # B_l > 0 keeps P_n(0) = B_l / (N K B_m + K B_l / N) away from 0: the feedforward
     # and the DOB divide by it (1 / dc_gain, P_n^-1 has its pole at -B_l / J_l).
     link_damping: float = spec("N m s/rad", "B_l, link viscous friction", ge=1e-3, le=1000.0)
+    motor_torque_limit: float = spec("N m", "u_H = -u_L, motor torque saturation",
+                                     ge=1e-3, le=1000.0)
+
+
+@dataclass(frozen=True)
+class SimulatorParams:
+    """What only the simulated plant reads: the link's gravity load of eq. (13),
+    which no controller models, and how finely the plant is integrated."""
     link_length: float = spec("m", "l_l, length of the link arm in eq. (13)", ge=0.0, le=10.0)
     link_mass: float = spec("kg", "m_l, mass of the link arm in eq. (13)", ge=0.0, le=1000.0)
     gravity: float = spec("m/s^2", "g, gravitational acceleration", ge=0.0, le=30.0)
-    motor_torque_limit: float = spec("N m", "u_H = -u_L, motor torque saturation",
-                                     ge=1e-3, le=1000.0)
     # the plant is exact (ZOH) for the linear part; substeps only sample gravity
     # and the disturbances more finely, so 100 is plenty (and keeps a run cheap)
     integration_substeps: int = spec("", "plant integration steps per control period", ge=1,
@@ -173,11 +181,6 @@ class FfPidParams:
 @dataclass(frozen=True)
 class MpcParams:
     """Linear offset-free MPC on the nominal plant, eq. (6)-(11)."""
-    # the MPC's own rate: the DOB, the feedforward and the plant stay at the control
-    # period; the MPC model, its estimator and its horizons run at this one
-    sample_time_s: float = spec("s", "MPC sample time: solves every this long, a whole "
-                                     "number of control periods; horizons count these "
-                                     "samples", ge=1e-5, le=0.1, read_only=True)
     prediction_horizon: int = spec("samples", "P, prediction horizon", ge=1, le=500,
                                    read_only=True)
     control_horizon: int = spec("samples", "M, control horizon (moves), M <= P", ge=1, le=200,
@@ -257,7 +260,9 @@ class SafetyParams:
 
 
 SECTIONS = {"plant": PlantParams, "dob": DobParams, "ff_pid": FfPidParams, "mpc": MpcParams,
-            "safety": SafetyParams}
+            "safety": SafetyParams, "simulator": SimulatorParams}
+# the sections a robot (controller, DOB, CAN driver) uses: every one but the simulator's
+ROBOT_SECTIONS = tuple(s for s in SECTIONS if s != "simulator")
 _SECTIONS = SECTIONS  # the old private name
 
 
@@ -290,21 +295,10 @@ def _period_rule(key: str):
                       f"one period, 'sample_time_s' = {c.sample_time_s!r} s")
 
 
-def whole_periods(interval_s: float, period_s: float) -> int | None:
-    """``interval_s`` / ``period_s`` when it is a whole number >= 1 (to 1e-9), else None."""
-    ratio = interval_s / period_s
-    n = round(ratio)
-    return n if n >= 1 and abs(ratio - n) <= 1e-9 * n else None
-
-
 _RULES = [
     _nyquist_rule("dob.q1_cutoff_hz"),
     _nyquist_rule("ff_pid.q2_cutoff_hz"),
     _nyquist_rule("ff_pid.derivative_filter_hz"),
-    (("mpc.sample_time_s", "sample_time_s"),
-     lambda c: whole_periods(c.mpc.sample_time_s, c.sample_time_s) is not None,
-     lambda c: f"'mpc.sample_time_s' = {c.mpc.sample_time_s!r} s must be a whole number "
-               f"(>= 1) of control periods, 'sample_time_s' = {c.sample_time_s!r} s"),
     (("mpc.control_horizon", "mpc.prediction_horizon"),
      lambda c: c.mpc.control_horizon <= c.mpc.prediction_horizon,
      lambda c: f"'mpc.control_horizon' = {c.mpc.control_horizon} must not exceed "
@@ -333,6 +327,7 @@ class StackConfig:
     ff_pid: FfPidParams
     mpc: MpcParams
     safety: SafetyParams
+    simulator: SimulatorParams
     source: str = ""
 
     def __post_init__(self):

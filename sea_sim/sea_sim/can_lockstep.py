@@ -113,7 +113,7 @@ def virtual_pair(cfg: StackConfig, scenario: Scenario | None = None,
         module_kwargs.setdefault("spring_disturbance", scenario.spring_disturbance)
         module_kwargs.setdefault("link_disturbance", scenario.link_disturbance)
     else:
-        plant = SeaPlant(cfg.plant, cfg.sample_time_s)
+        plant = SeaPlant(cfg.plant, cfg.sample_time_s, simulator=cfg.simulator)
     module = SimulatedModule(module_bus, codec, plant, faults=faults, clock=clock,
                              **module_kwargs)
     return driver, module, clock

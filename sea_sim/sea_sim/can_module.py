@@ -317,7 +317,8 @@ def main(argv=None) -> int:
             plant = build_plant(cfg, scenario)
             ds, dl = scenario.spring_disturbance, scenario.link_disturbance
         else:
-            plant, ds, dl = SeaPlant(cfg.plant, cfg.sample_time_s), 0.0, 0.0
+            plant = SeaPlant(cfg.plant, cfg.sample_time_s, simulator=cfg.simulator)
+            ds, dl = 0.0, 0.0
         params = dataclasses.replace(load_can_config(), interface=args.interface,
                                      channel=args.channel, udp_port=args.port)
         bus = open_bus(params, codec.receive_filters([FrameKind.COMMAND]))

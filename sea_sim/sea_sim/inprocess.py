@@ -14,7 +14,6 @@ import numpy as np
 
 from sea_control.dob import DisturbanceObserver
 from sea_control.force_controller import ForceController
-from sea_control.mpc import preview_periods
 from sea_control.params import StackConfig
 from sea_control.scenario import Scenario
 from sea_control.scoring import RunResult
@@ -26,18 +25,17 @@ __all__ = ["RunResult", "simulate", "run_closed_loop", "PlantPort", "InProcessPo
 
 def build_plant(cfg: StackConfig, scenario: Scenario) -> SeaPlant:
     return SeaPlant.with_variation(cfg.plant, cfg.sample_time_s, scenario.link_inertia_scale,
-                                   scenario.link_damping_scale, scenario.gravity)
+                                   scenario.link_damping_scale, scenario.gravity,
+                                   simulator=cfg.simulator)
 
 
 def reference_preview(scenario: Scenario, cfg: StackConfig, k: int):
-    """The reference in deflection [rad] at the MPC's P prediction instants after
-    period k (r[k+1..k+P] when the MPC runs at the control period) when the MPC
-    previews the reference, else None."""
+    """r[k+1..k+P] in deflection [rad] when the MPC previews the reference, else None."""
     if not cfg.mpc.reference_preview:
         return None
     dt, k_spring = cfg.sample_time_s, cfg.plant.spring_stiffness
     return np.array([scenario.reference((k + j) * dt) / k_spring
-                     for j in preview_periods(cfg.mpc, dt)])
+                     for j in range(1, cfg.mpc.prediction_horizon + 1)])
 
 
 class PlantPort(Protocol):

@@ -23,7 +23,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 import scipy.linalg as la
 
-from sea_control.params import PlantParams
+from sea_control.params import PlantParams, SimulatorParams
 
 __all__ = ["SeaPlant", "PlantState", "continuous_model"]
 
@@ -66,11 +66,14 @@ class SeaPlant:
         Control period [s]; ``step`` advances by this much.
     gravity_on : bool
         Include the link gravity of eq. (13).
+    simulator : SimulatorParams
+        The link's gravity load and the integration substeps (``cfg.simulator``).
     """
 
-    def __init__(self, params: PlantParams, dt: float, gravity_on: bool = True):
-        self.params, self.dt = params, dt
-        self.substeps = params.integration_substeps
+    def __init__(self, params: PlantParams, dt: float, gravity_on: bool = True, *,
+                 simulator: SimulatorParams):
+        self.params, self.dt, self.simulator = params, dt, simulator
+        self.substeps = simulator.integration_substeps
         h = dt / self.substeps
         a, b = continuous_model(params)
         # exact ZOH: expm([[A, B], [0, 0]] h)
@@ -78,18 +81,19 @@ class SeaPlant:
         aug[:4, :4], aug[:4, 4:] = a, b
         e = la.expm(aug * h)
         self._ad, self._bd = e[:4, :4], e[:4, 4:]
-        self._gravity_torque = (params.link_mass * params.gravity * params.link_length / 2.0
-                                if gravity_on else 0.0)
+        self._gravity_torque = (simulator.link_mass * simulator.gravity
+                                * simulator.link_length / 2.0 if gravity_on else 0.0)
         self.x = np.zeros(4)
         self.time = 0.0
         self.applied_torque = 0.0
 
     @classmethod
     def with_variation(cls, nominal: PlantParams, dt: float, link_inertia_scale: float = 1.0,
-                       link_damping_scale: float = 1.0, gravity_on: bool = True) -> "SeaPlant":
+                       link_damping_scale: float = 1.0, gravity_on: bool = True, *,
+                       simulator: SimulatorParams) -> "SeaPlant":
         p = replace(nominal, link_inertia=nominal.link_inertia * link_inertia_scale,
                     link_damping=nominal.link_damping * link_damping_scale)
-        return cls(p, dt, gravity_on)
+        return cls(p, dt, gravity_on, simulator=simulator)
 
     def reset(self) -> None:
         self.x = np.zeros(4)

@@ -38,7 +38,7 @@ from sea_control.force_controller import MODES, ForceController, SolverStatus, c
 from sea_control.loop_stats import LoopStats
 from sea_control.nodes.diagnostics import DiagnosticsPublisher
 from sea_control.nodes.lifecycle import ManagedNode
-from sea_control.nodes.ros_params import SIMULATOR_KEYS, StackParameters, declare_plain
+from sea_control.nodes.ros_params import StackParameters, declare_plain
 from sea_control.nodes.runner import run_node
 from sea_control.safety import (DegradeSupervisor, InputAge, Level, OnTimeMonitor, RunEpoch,
                                 writer_identity)
@@ -57,7 +57,7 @@ class ControllerNode(ManagedNode):
     def __init__(self, **kwargs):
         super().__init__("controller", **kwargs)
         self.params = StackParameters(self, on_change=self._on_stack_change,
-                                      unused=SIMULATOR_KEYS + (
+                                      unused=(
                                           "safety.command_timeout_s", "safety.dob_restart_gap_s",
                                           "safety.degraded_late_share",
                                           "safety.spring_torque_limit_nm"))

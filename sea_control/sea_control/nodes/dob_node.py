@@ -21,7 +21,7 @@ from sea_control.dob import DisturbanceObserver
 from sea_control.loop_stats import LoopStats
 from sea_control.nominal_model import NominalPlant
 from sea_control.nodes.diagnostics import DiagnosticsPublisher
-from sea_control.nodes.ros_params import SIMULATOR_KEYS, StackParameters, declare_plain
+from sea_control.nodes.ros_params import StackParameters, declare_plain
 from sea_control.nodes.runner import run_node
 from sea_control.safety import Level, RunEpoch
 from sea_control.topics import DISTURBANCE, STATE, control_qos, input_qos
@@ -35,7 +35,7 @@ class DobNode(Node):
         super().__init__("dob", **kwargs)
         self.params = StackParameters(
             self, sections=("plant", "dob", "safety"), on_change=self._rebuild,
-            unused=SIMULATOR_KEYS + ("plant.motor_torque_limit",) + tuple(
+            unused=("plant.motor_torque_limit",) + tuple(
                 f"safety.{k}" for k in ("command_timeout_s", "state_timeout_s",
                                         "reference_max_age_s", "estimate_max_age_s",
                                         "timing_window_s", "min_fresh_share",

@@ -14,7 +14,7 @@ stack parameter is declared, every override the node got (``--params-file``,
 catches the dropped ones) is classified:
 
 * ``sample_time_s`` and ``<section>.<field>`` of the stack's sections (plant,
-  dob, ff_pid, mpc, safety): the key must exist in the schema and the value must
+  dob, ff_pid, mpc, safety, simulator): the key must exist in the schema and the value must
   have its type and lie in its range -- even when this node does not declare
   that section, since one params file (``/**``) feeds every node;
 * ``can.<field>``: must be a field of the CAN driver's schema (its node
@@ -29,7 +29,8 @@ The ``--params-file`` files on the command line are read too (rcl keeps no copy
 of the arguments, so sys.argv is read; a node built in-process from other args is
 checked by its overrides only): an empty file, or an unknown key or bad value in
 one, is an error naming that file; and if any file gives stack keys, the files
-together must give all of them -- a partial file is layered on a complete one
+together must give all of them (the simulator's section only for the plant node,
+or once one of its keys is given) -- a partial file is layered on a complete one
 explicitly (``--params-file config/sea.yaml --params-file mine.yaml``), never
 filled in silently from sea.yaml's defaults. ``-p`` alone may change single keys.
 
@@ -52,19 +53,20 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from sea_control.can.config import CanParams  # the CAN driver's schema
-from sea_control.params import (SAMPLE_TIME_SPEC, SECTIONS, ConfigError, StackConfig,
-                                check_value, field_specs, from_mapping, load_stack_config,
-                                load_yaml, parse_yaml, stack_keys)
+from sea_control.params import (ROBOT_SECTIONS, SAMPLE_TIME_SPEC, SECTIONS, ConfigError,
+                                SimulatorParams, StackConfig, check_value, field_specs,
+                                from_mapping, load_stack_config, load_yaml, parse_yaml,
+                                stack_keys)
 
 __all__ = ["StackParameters", "declare_plain", "refuse_changes", "check_overrides",
            "SIMULATOR_KEYS",
            "NODE_LOCAL_NAMES"]
 
-_SECTIONS = tuple(SECTIONS)
+_SECTIONS = ROBOT_SECTIONS  # what a node declares unless told: never the simulator's
 
 # Node-local parameters of the stack's nodes (plant, reference, DOB, controller,
 # CAN driver, recorder, lifecycle). A shared params file may carry any of them;
-# tests/test_ros_params.py checks that every name a node declares is listed.
+# sea_sim/test/test_ros_params.py checks that every name a node declares is listed.
 NODE_LOCAL_NAMES = frozenset({
     "arming_resend_s", "autostart", "chunk_period_s", "clock_mode", "command_timeout_s",
     "compression", "duration_s", "executor", "expected_subscribers", "frame_id",
@@ -141,9 +143,10 @@ def declare_plain(node: Node, name: str, default, description: str, read_only: b
     return value
 
 
-# plant keys only the simulator reads (the controller and the DOB use the nominal model)
-SIMULATOR_KEYS = ("plant.link_length", "plant.link_mass", "plant.gravity",
-                  "plant.integration_substeps")
+# keys only the simulator reads (the controller, the DOB and the driver use the nominal
+# model): their section is declared by the plant node alone, and a robot's files need not
+# give it
+SIMULATOR_KEYS = tuple(f"simulator.{k}" for k in field_specs(SimulatorParams))
 
 
 def refuse_changes(cfg: StackConfig) -> None:
@@ -234,11 +237,13 @@ def _flatten(mapping: dict, prefix: str = "") -> dict[str, object]:
 
 
 def _check_params_files(argv: Sequence[str], node_names: set[str], stack: dict,
-                        local: set[str]) -> None:
+                        local: set[str], simulator: bool = False) -> None:
     """The ``--params-file`` files of ``argv``: known keys (errors name the file),
     not empty, and the ones with stack keys complete together: a partial file is
     layered explicitly (``--params-file config/sea.yaml --params-file mine.yaml``),
-    not silently filled in from sea.yaml's defaults."""
+    not silently filled in from sea.yaml's defaults. The simulator's section must be
+    complete only for a node that declares it (``simulator``) or once a file gives
+    one of its keys: a robot's files need not carry it."""
     given: dict[str, str] = {}
     stack_files: list[str] = []
     for path in _ros_options(argv, ("--params-file",)):
@@ -252,6 +257,8 @@ def _check_params_files(argv: Sequence[str], node_names: set[str], stack: dict,
                 given[name] = path
         if any(name in stack for name in keys):
             stack_files.append(path)
+    if not simulator and not any(k in given for k in SIMULATOR_KEYS):
+        stack = {k: m for k, m in stack.items() if k not in SIMULATOR_KEYS}
     missing = [k for k in stack if k not in given]
     if stack_files and missing:
         raise ConfigError(f"{stack_files[-1]}: missing key '{missing[0]}'"
@@ -261,17 +268,20 @@ def _check_params_files(argv: Sequence[str], node_names: set[str], stack: dict,
 
 
 def check_overrides(node: Node, local: Iterable[str] = (),
-                    argv: Sequence[str] | None = None) -> None:
+                    argv: Sequence[str] | None = None,
+                    sections: Iterable[str] = _SECTIONS) -> None:
     """Refuse, with a one-line ConfigError, an override of ``node`` that is not a
     known key or, for a stack key, has the wrong type or is out of range; so too a
     ``-p`` rule or ``--params-file`` in ``argv`` (default sys.argv: rcl keeps no
     copy, and drops some rules silently), where the file is then named and its
     stack keys must be complete. ``local``: the node's own names beyond
-    NODE_LOCAL_NAMES. The rule is in the module docstring."""
+    NODE_LOCAL_NAMES. ``sections``: the ones the node declares (whether its files
+    must give the simulator's). The rule is in the module docstring."""
     stack, local = stack_keys(), set(local)
     names = {node.get_name(), node.get_fully_qualified_name().lstrip("/")}
     argv = sys.argv if argv is None else argv
-    _check_params_files(argv, names, stack, local)  # first: these errors name the file
+    # first: these errors name the file
+    _check_params_files(argv, names, stack, local, simulator="simulator" in set(sections))
     for name, text in _command_line_rules(argv, names):
         why = _classify(name, stack, local)
         if why is not None:
@@ -318,7 +328,7 @@ class StackParameters:
                  node_parameters: Iterable[str] = (), unused: Iterable[str] = ()):
         self.node, self.sections, self.on_change = node, tuple(sections), on_change
         unused = frozenset(unused)
-        check_overrides(node, node_parameters)
+        check_overrides(node, node_parameters, sections=self.sections)
         defaults = load_stack_config()
         self._defaults = defaults
         self._specs = {"sample_time_s": SAMPLE_TIME_SPEC}

@@ -143,7 +143,7 @@ class PerturbedPort:
 
     def __init__(self, cfg: StackConfig, scenario: Scenario, perturbation: Perturbation):
         self.plant = SeaPlant(perturbation.plant_params(cfg.plant, scenario), cfg.sample_time_s,
-                              scenario.gravity)
+                              scenario.gravity, simulator=cfg.simulator)
         self.scenario = scenario
         n = scenario.steps(cfg.sample_time_s)
         self._noise = (np.random.default_rng(perturbation.noise_seed)

@@ -71,7 +71,7 @@ class PlantNode(ManagedNode):
 
     def __init__(self, **kwargs):
         super().__init__("plant", **kwargs)
-        self.params = StackParameters(self, sections=("plant", "safety"),
+        self.params = StackParameters(self, sections=("plant", "simulator", "safety"),
                                       on_change=refuse_changes)
         cfg = self.params.config
         self.scenario = load_scenario_param(declare_plain(
