@@ -36,6 +36,7 @@ from rcl_interfaces.msg import ParameterDescriptor
 
 from sea_control.force_controller import MODES, ForceController, SolverStatus, check_mode
 from sea_control.loop_stats import LoopStats
+from sea_control.nodes.announce import announce, watch_inputs
 from sea_control.nodes.diagnostics import DiagnosticsPublisher
 from sea_control.nodes.lifecycle import ManagedNode
 from sea_control.nodes.ros_params import StackParameters, declare_plain
@@ -80,10 +81,17 @@ class ControllerNode(ManagedNode):
 
         self._pub = self.create_publisher(MotorTorqueCommand, COMMAND, control_qos())
         qos = input_qos(self.clock_mode)
-        self.create_subscription(ActuatorState, STATE, self._on_state, qos)
+        subs = [self.create_subscription(ActuatorState, STATE, self._on_state, qos)]
         self._reference_sub = self.create_subscription(ForceReference, REFERENCE,
                                                        self._on_reference, qos)
-        self.create_subscription(DisturbanceEstimate, DISTURBANCE, self._on_estimate, qos)
+        subs += [self._reference_sub,
+                 self.create_subscription(DisturbanceEstimate, DISTURBANCE, self._on_estimate,
+                                          qos)]
+        # a silent input is said (the estimate only while a DOB mode is asked for)
+        self._inputs = watch_inputs(self, subs)
+        self._heard = self._inputs.heard
+        self._state_topic, self._reference_topic, self._estimate_topic = self._inputs.names
+        self._inputs.need(self._estimate_topic, MODES[mode].use_dob)
         self._references: dict[int, float] = {}   # seq -> desired deflection [rad]
         self._estimates: dict[int, float] = {}    # seq -> d_hat [N m]
         self._newest_reference = (-1, math.nan)
@@ -101,6 +109,12 @@ class ControllerNode(ManagedNode):
         DiagnosticsPublisher(self, self.stats, extra=self._diag_extra, level=self._diag_level)
         self._state_timer = None
         self._arm_state_watch(self.params.config)
+        cfg = self.params.config
+        announce(self, self.clock_mode, subs, [self._pub], mode=mode,
+                 sample_time_s=cfg.sample_time_s,
+                 **{"mpc.prediction_horizon": cfg.mpc.prediction_horizon,
+                    "mpc.control_horizon": cfg.mpc.control_horizon,
+                    "ff_pid.kp": cfg.ff_pid.kp, "autostart": self.autostart})
         self.autostart_if_requested()
 
     # -- lifecycle ----------------------------------------------------------------
@@ -152,6 +166,7 @@ class ControllerNode(ManagedNode):
             if p.name == "mode":
                 old = self.requested_mode
                 self.requested_mode = p.value
+                self._inputs.need(self._estimate_topic, MODES[p.value].use_dob)
                 self._switch(p.value)
                 self.get_logger().info(f"mode {old} -> {p.value}")
 
@@ -176,6 +191,7 @@ class ControllerNode(ManagedNode):
 
     # -- inputs -----------------------------------------------------------------
     def _on_reference(self, msg: ForceReference) -> None:
+        self._heard(self._reference_topic)
         if not self.epoch.matches(msg.run_id):
             self._other_run_input(msg, self._on_reference)
             return
@@ -190,6 +206,7 @@ class ControllerNode(ManagedNode):
             self._try_answer()
 
     def _on_estimate(self, msg: DisturbanceEstimate) -> None:
+        self._heard(self._estimate_topic)
         if not self.epoch.matches(msg.run_id):
             self._other_run_input(msg, self._on_estimate)
             return
@@ -209,6 +226,7 @@ class ControllerNode(ManagedNode):
             self._early_inputs.append((msg, handler))
 
     def _on_state(self, msg: ActuatorState) -> None:
+        self._heard(self._state_topic)
         if not self.is_active:
             self.stats.count("inactive_state")
             self._publish_zero(msg.seq, msg.run_id)

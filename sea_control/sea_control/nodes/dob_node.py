@@ -19,6 +19,7 @@ from rclpy.node import Node
 
 from sea_control.dob import DisturbanceObserver
 from sea_control.loop_stats import LoopStats
+from sea_control.nodes.announce import announce, watch_inputs
 from sea_control.nominal_model import NominalPlant
 from sea_control.nodes.diagnostics import DiagnosticsPublisher
 from sea_control.nodes.ros_params import StackParameters, declare_plain
@@ -45,7 +46,10 @@ class DobNode(Node):
         clock_mode = declare_plain(self, "clock_mode", "realtime", "lockstep or realtime",
                                    read_only=True, choices=("lockstep", "realtime"))
         self._pub = self.create_publisher(DisturbanceEstimate, DISTURBANCE, control_qos())
-        self.create_subscription(ActuatorState, STATE, self._on_state, input_qos(clock_mode))
+        state_sub = self.create_subscription(ActuatorState, STATE, self._on_state,
+                                             input_qos(clock_mode))
+        self._inputs = watch_inputs(self, [state_sub])
+        self._state_topic = state_sub.topic_name
         self.epoch = RunEpoch()
         self._last_seq = -1
         self._warm_until = 0   # first seq whose estimate is valid again after a (re)start
@@ -55,6 +59,10 @@ class DobNode(Node):
             "q1_cutoff_hz": self.observer.q1_cutoff_hz,
             "estimate_nm": f"{self.observer.estimate:.5f}",
             "run_id": f"{self.epoch.run_id or 0:08x}"})
+        cfg = self.params.config
+        announce(self, clock_mode, [state_sub], [self._pub], sample_time_s=cfg.sample_time_s,
+                 **{"dob.q1_cutoff_hz": cfg.dob.q1_cutoff_hz,
+                    "safety.dob_restart_gap_s": cfg.safety.dob_restart_gap_s})
 
     def _rebuild(self, cfg) -> None:
         # A new cut-off or nominal model restarts the observer from rest.
@@ -66,6 +74,7 @@ class DobNode(Node):
         self._warmup = round(cfg.safety.dob_warmup_s / dt)
 
     def _on_state(self, msg: ActuatorState) -> None:
+        self._inputs.heard(self._state_topic)
         run = self.epoch.classify(msg.run_id)
         if run == "stale":
             self.stats.count("stale_run_state")

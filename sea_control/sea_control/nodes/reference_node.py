@@ -9,6 +9,7 @@ from __future__ import annotations
 from rclpy.node import Node
 
 from sea_control.loop_stats import LoopStats
+from sea_control.nodes.announce import announce, watch_inputs
 from sea_control.nodes.diagnostics import DiagnosticsPublisher
 from sea_control.nodes.ros_params import StackParameters, declare_plain, refuse_changes
 from sea_control.nodes.runner import run_node
@@ -31,7 +32,9 @@ class ReferenceNode(Node):
         self.spring_stiffness = cfg.plant.spring_stiffness
         qos = control_qos()
         self._pub = self.create_publisher(ForceReference, REFERENCE, qos)
-        self.create_subscription(ActuatorState, STATE, self._on_state, qos)
+        state_sub = self.create_subscription(ActuatorState, STATE, self._on_state, qos)
+        self._inputs = watch_inputs(self, [state_sub])
+        self._state_topic = state_sub.topic_name
         self._next = 0  # first seq not yet published
         self.epoch = RunEpoch()
         self.stats = LoopStats()
@@ -39,12 +42,16 @@ class ReferenceNode(Node):
                                                                "next_seq": self._next,
                                                                "subscribers_matched":
                                                                self._pub.get_subscription_count()})
+        # no clock of its own: it answers each state, in either clock
+        announce(self, None, [state_sub], [self._pub], scenario=self.scenario.name,
+                 duration_s=self.scenario.duration_s, sample_time_s=self.dt)
 
     def _publish(self, k: int) -> None:
         self._pub.publish(reference_message(self.scenario, self.dt, self.spring_stiffness, k,
                                             self.epoch.run_id or 0))
 
     def _on_state(self, msg: ActuatorState) -> None:
+        self._inputs.heard(self._state_topic)
         run = self.epoch.classify(msg.run_id)
         if run == "stale":
             return
