@@ -17,6 +17,7 @@
   <!-- std_msgs: not imported; the MCAP recorder reads std_msgs/Header's .msg from the ament index -->
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
+  <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>lifecycle_msgs</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>std_srvs</exec_depend>

@@ -36,6 +36,7 @@ import yaml
 __all__ = [
     "ConfigError", "PlantParams", "DobParams", "FfPidParams", "MpcParams", "SafetyParams",
     "SimulatorParams", "SAFE_MODES", "SECTIONS", "ROBOT_SECTIONS", "SAMPLE_TIME_SPEC",
+    "JOINT_STATE_RATE_SPEC",
     "StackConfig", "config_dir", "load_stack_config", "load_layered", "load_yaml",
     "from_mapping", "spec", "field_specs", "load_section", "check_value",
     "check_consistency", "stack_keys", "ros_parameters", "parse_yaml",
@@ -125,6 +126,13 @@ def from_mapping(cls, mapping: Any, source: str, prefix: str = ""):
 
 SAMPLE_TIME_SPEC = dict(type=float, unit="s", description="control period T_s",
                         ge=1e-5, le=1e-2, read_only=True)
+
+# Node-local (not in config/sea.yaml): the plant and the CAN driver declare it from
+# here, default beside its bounds. The upper bound is the fastest loop's rate.
+JOINT_STATE_RATE_SPEC = dict(
+    type=float, unit="Hz", default=100.0, read_only=True, ge=0.0, le=1e5,
+    description="sensor_msgs/JointState on joint_states this often, every "
+                "round(1 / (rate sample_time_s)) samples and at most every sample; 0: none")
 
 
 @dataclass(frozen=True)

@@ -54,6 +54,8 @@ from sea_control.can.codec import SeaCodec
 from sea_control.can.config import CanParams, dbc_path, load_can_config
 from sea_control.can.driver import CanDriver, StateRecord, check_driver_params
 from sea_control.loop_stats import LoopStats
+from sea_control.nodes.announce import announce, watch_inputs
+from sea_control.nodes.joint_state import JointStateOutput
 from sea_control.nodes.lifecycle import ManagedNode, TransitionFailed
 from sea_control.nodes.ros_params import StackParameters, declare_plain
 from sea_control.nodes.runner import run_node
@@ -151,7 +153,12 @@ class CanDriverNode(ManagedNode):
 
         qos = control_qos()
         self._state_pub = self.create_publisher(ActuatorState, STATE, qos)
-        self.create_subscription(MotorTorqueCommand, COMMAND, self._on_command, qos)
+        command_sub = self.create_subscription(MotorTorqueCommand, COMMAND, self._on_command,
+                                               qos)
+        # commands are needed while active (a run is open)
+        self._inputs = watch_inputs(self, [command_sub], started=False)
+        self._command_topic = command_sub.topic_name
+        self.joint_states = JointStateOutput(self, self.dt, self.frame_id)
         self.create_service(Trigger, "~/reset_fault", self._on_reset)
         self._diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS, 10)
         self.create_timer(1.0, self._publish_diagnostics)
@@ -160,6 +167,13 @@ class CanDriverNode(ManagedNode):
         self._msg = ActuatorState()
         self._deadline: float | None = None   # monotonic time of the next exchange
         self._closed = False
+        p = self.params
+        announce(self, "realtime", [command_sub], [
+            x for x in (self._state_pub, self.joint_states.publisher) if x is not None],
+            **{"can.node_id": p.node_id, "can.interface": p.interface,
+               "can.channel": p.channel, "sample_time_s": self.dt,
+               "joint_state_rate_hz": self.joint_states.actual_rate_hz,
+               "autostart": self.autostart})
         self.autostart_if_requested()
 
     # -- lifecycle -------------------------------------------------------------------------
@@ -196,8 +210,10 @@ class CanDriverNode(ManagedNode):
     def do_activate(self) -> None:
         self.driver.start_run()
         self._deadline = None   # the exchange starts at once
+        self._inputs.start()
 
     def do_deactivate(self) -> None:
+        self._inputs.stop()
         self.driver.stop_run()
 
     def do_cleanup(self) -> None:
@@ -284,6 +300,7 @@ class CanDriverNode(ManagedNode):
 
     # -- controller side ---------------------------------------------------------------------
     def _on_command(self, msg: MotorTorqueCommand) -> None:
+        self._inputs.heard(self._command_topic)
         driver = self.driver
         if driver is None or not self.is_active:
             self.loop_stats.count("inactive_command")
@@ -336,7 +353,12 @@ class CanDriverNode(ManagedNode):
         self.driver.tick()
         for record in self.driver.poll(self.params.response_timeout_s):
             try:
-                self._state_pub.publish(record_to_msg(record, self.frame_id, self._msg))
+                msg = record_to_msg(record, self.frame_id, self._msg)
+                self._state_pub.publish(msg)
+                if record.valid:
+                    self.joint_states.sample(record.seq, msg.header.stamp, record.motor_angle,
+                                             record.motor_velocity, record.link_angle,
+                                             record.link_velocity, record.spring_torque)
             except Exception as err:  # noqa: BLE001 - rclpy raises RCLError
                 self.loop_stats.count("publish_error")
                 self.get_logger().error(f"publishing the state failed: {err}",

@@ -70,7 +70,8 @@ _SECTIONS = ROBOT_SECTIONS  # what a node declares unless told: never the simula
 NODE_LOCAL_NAMES = frozenset({
     "arming_resend_s", "autostart", "chunk_period_s", "clock_mode", "command_timeout_s",
     "compression", "duration_s", "executor", "expected_subscribers", "frame_id",
-    "lockstep_resend_s", "mode", "output", "params_file", "publish_reference",
+    "joint_state_rate_hz", "lockstep_resend_s", "mode", "output", "params_file",
+    "publish_reference",
     "queue_depth", "result_path", "scenario", "state_timeout_s",
 })
 _RCLPY_NAMES = frozenset({"use_sim_time", "start_type_description_service"})

@@ -47,7 +47,9 @@ import numpy as np
 from rosgraph_msgs.msg import Clock
 
 from sea_control.loop_stats import LoopStats
+from sea_control.nodes.announce import announce, watch_inputs
 from sea_control.nodes.diagnostics import DiagnosticsPublisher
+from sea_control.nodes.joint_state import JointStateOutput
 from sea_control.nodes.lifecycle import ManagedNode
 from sea_control.nodes.reference_node import reference_message
 from sea_control.nodes.ros_params import StackParameters, declare_plain, refuse_changes
@@ -118,8 +120,12 @@ class PlantNode(ManagedNode):
             if self.clock_mode == "lockstep" else None
         self._reference_pub = self.create_publisher(ForceReference, REFERENCE, control_qos()) \
             if self.publish_reference else None
-        self.create_subscription(MotorTorqueCommand, COMMAND, self._on_command,
-                                 input_qos(self.clock_mode))
+        command_sub = self.create_subscription(MotorTorqueCommand, COMMAND, self._on_command,
+                                               input_qos(self.clock_mode))
+        # commands are needed once the run is armed (before, the arming warns)
+        self._inputs = watch_inputs(self, [command_sub], started=False)
+        self._command_topic = command_sub.topic_name
+        self.joint_states = JointStateOutput(self, self.dt, self.frame_id)
 
         n = self.n
         self.trajectory = np.full((4, n), np.nan)  # t, spring torque, motor torque, reference
@@ -146,6 +152,12 @@ class PlantNode(ManagedNode):
         self._tick = 0      # real time: next tick to run
         self._losses_reported = 0
         self.torque_enabled = False  # only while active
+        announce(self, self.clock_mode, [command_sub], [
+            p for p in (self._state_pub, self._reference_pub, self._clock_pub,
+                        self.joint_states.publisher) if p is not None],
+            scenario=self.scenario.name, samples=self.n, sample_time_s=self.dt,
+            joint_state_rate_hz=self.joint_states.actual_rate_hz,
+            expected_subscribers=self.expected_subscribers, autostart=self.autostart)
         self.autostart_if_requested()
 
     # -- lifecycle ------------------------------------------------------------------
@@ -188,6 +200,7 @@ class PlantNode(ManagedNode):
 
     def _armed(self, now: float) -> None:
         self.armed = True
+        self._inputs.start()
         self._arming_timer.cancel()
         if self.clock_mode == "lockstep":  # from now on the slow resend covers losses
             self.create_timer(self.resend_s, self._resend)
@@ -229,6 +242,8 @@ class PlantNode(ManagedNode):
                 self._reference_pub.publish(reference_message(
                     self.scenario, self.dt, self.spring_stiffness, seq, self.run_id))
         self._state_pub.publish(msg)
+        self.joint_states.sample(k, msg.header.stamp, s.motor_angle, s.motor_velocity,
+                                 s.link_angle, s.link_velocity, s.spring_torque)
         if self._clock_pub is not None:
             self._clock_pub.publish(Clock(clock=msg.header.stamp))
 
@@ -247,6 +262,7 @@ class PlantNode(ManagedNode):
     # -- commands in -----------------------------------------------------------------
     def _on_command(self, msg: MotorTorqueCommand) -> None:
         now = time.monotonic()
+        self._inputs.heard(self._command_topic)
         if not math.isfinite(msg.motor_torque):
             self.stats.count("rejected_command")
             self.get_logger().warn("non-finite command rejected", throttle_duration_sec=1.0)
@@ -346,6 +362,7 @@ class PlantNode(ManagedNode):
         if self.finished:
             return
         self.finished = True
+        self._inputs.stop()
         self._run_ended = time.monotonic()
         summary = self.summary()
         self.get_logger().info("run done: " + json.dumps(summary))
