@@ -1,6 +1,12 @@
-"""MCAP recorder node: the stack's topics into one MCAP file per run.
+"""MCAP recorder node: the stack's topics into one bag per run.
 
-    recorder --ros-args -p output:=runs/s1_mpc_dob.mcap -p scenario:=1 -p mode:=mpc_dob
+    recorder --ros-args -p output:=runs/s1_mpc_dob -p scenario:=1 -p mode:=mpc_dob
+
+``output``: a bag folder, as ``ros2 bag record -s mcap -o runs/s1_mpc_dob`` writes
+it (``runs/s1_mpc_dob/s1_mpc_dob_0.mcap`` and, at the end, ``metadata.yaml``
+beside it; the folder must be new); a folder ending in ``/`` gets a bag folder
+with an automatic name inside it; a name ending in ``.mcap`` is one bare MCAP
+file (what bring-up and the demo write, many runs to one folder).
 
 Subscribes to ``state``, ``reference``, ``command``, ``disturbance_estimate``
 (resolved in the node's namespace) and ``/diagnostics``, and writes every
@@ -33,24 +39,35 @@ from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from rclpy.signals import SignalHandlerOptions
 
+from sea_control.nodes.announce import announce, watch_inputs
 from sea_control.nodes.ros_params import declare_plain
 from sea_control.nodes.runner import make_executor
 from sea_control.recording.reader import import_message_class
 from sea_control.recording.run_info import run_metadata
-from sea_control.recording.writer import McapWriter
+from sea_control.recording.writer import McapWriter, bag_paths
 from sea_control.topics import COMMAND, DIAGNOSTICS, DISTURBANCE, REFERENCE, STATE, \
     TOPIC_TYPES, control_qos
 
-__all__ = ["RecorderNode", "main", "default_output"]
+__all__ = ["RecorderNode", "main", "default_output", "output_paths"]
 
 DIAGNOSTICS_TYPE = "diagnostic_msgs/msg/DiagnosticArray"
 
 
 def default_output(folder: Path | str, scenario: str, mode: str) -> Path:
-    """``<folder>/run_<scenario>_<mode>_<UTC time>.mcap``."""
+    """``<folder>/run_<scenario>_<mode>_<UTC time>``: a bag folder's name."""
     stamp = datetime.datetime.now(datetime.timezone.utc).strftime("%Y%m%dT%H%M%SZ")
     parts = [p for p in (scenario, mode) if p]
-    return Path(folder) / f"run_{'_'.join(parts + [stamp])}.mcap"
+    return Path(folder) / f"run_{'_'.join(parts + [stamp])}"
+
+
+def output_paths(output: str, scenario: str = "", mode: str = "") -> tuple[Path, bool]:
+    """(MCAP file to write, whether it is a bag folder's) for the ``output`` parameter."""
+    path = Path(output)
+    if output.endswith("/") or path.is_dir():
+        path = default_output(path, scenario, mode)
+    if path.suffix == ".mcap":
+        return path, False
+    return bag_paths(path)[1], True
 
 
 def _params_file_from_args(argv) -> str:
@@ -66,8 +83,9 @@ class RecorderNode(Node):
     def __init__(self, argv=None, **kwargs):
         super().__init__("recorder", **kwargs)
         output = declare_plain(self, "output", "recordings/",
-                               "MCAP file to write; a folder (ending in /) gets an automatic "
-                               "name", read_only=True)
+                               "bag folder to write (new); a folder ending in / gets one "
+                               "with an automatic name; a name ending in .mcap: one MCAP "
+                               "file", read_only=True)
         self.scenario = declare_plain(self, "scenario", "", "scenario of the run (metadata)",
                                       read_only=True)
         self.mode = declare_plain(self, "mode", "", "controller mode of the run (metadata)",
@@ -86,19 +104,19 @@ class RecorderNode(Node):
                                        "events (faster) or single (also records publish "
                                        "times)", read_only=True,
                                        choices=("events", "single")) == "single"
-        path = Path(output)
-        if output.endswith("/") or path.is_dir():
-            path = default_output(path, self.scenario, self.mode)
+        path, is_bag = output_paths(output, self.scenario, self.mode)
         meta = run_metadata(self.scenario, self.mode,
                             params_file or _params_file_from_args(argv or sys.argv) or None,
                             recorder="sea_control recorder node")
         self.writer = McapWriter(path, run_metadata=meta, compression=compression,
-                                 chunk_period_s=chunk_period)
+                                 chunk_period_s=chunk_period, bag_metadata=is_bag)
         self.path = path
+        self.bag = path.parent if is_bag else None
         self._sim_time = self.get_parameter("use_sim_time").value
         qos = control_qos()
         qos.depth = depth
         self._subs = []
+        self._heard = {}   # topic -> the input watch's heard, for the ones a run needs
         for name in (STATE, REFERENCE, COMMAND, DISTURBANCE):
             self._subscribe(name, TOPIC_TYPES[name], qos)
         # ROS's default publisher QoS (reliable, volatile, depth 10) is what
@@ -106,15 +124,23 @@ class RecorderNode(Node):
         self._subscribe(DIAGNOSTICS, DIAGNOSTICS_TYPE, QoSProfile(depth=100))
         # a stalled stream still gets its open chunk written within this period
         self.create_timer(min(chunk_period, 0.1), self.writer.flush_if_due)
-        self.get_logger().info(f"recording to {path}")
+        needed = [s for s in self._subs if s.topic_name.rsplit("/", 1)[-1] in (STATE, COMMAND)]
+        watch = watch_inputs(self, needed)
+        self._heard.update({s.topic_name: watch.heard for s in needed})
+        announce(self, None, self._subs, [], output=self.bag or path,
+                 bag_folder=self.bag is not None, compression=compression,
+                 queue_depth=depth, executor="single" if self.with_info else "events")
 
     def _subscribe(self, topic: str, type_name: str, qos) -> None:
         cls = import_message_class(type_name)
-        state = {"topic": None}
+        state = {"topic": None, "heard": None}
 
         def on_message(data, info=None):
             if state["topic"] is None:
                 state["topic"] = self._open_channel(sub, type_name)
+                state["heard"] = self._heard.get(state["topic"])
+            if state["heard"] is not None:
+                state["heard"](state["topic"])
             now = self.get_clock().now().nanoseconds if self._sim_time else time.time_ns()
             if info:   # single-threaded executor: the middleware's send time and counter
                 self.writer.write(state["topic"], data, now, info.get("source_timestamp") or now,
@@ -164,7 +190,7 @@ class RecorderNode(Node):
         if not self.writer.closed:
             self.drain()
             self.writer.close()
-            self.get_logger().info(f"wrote {self.path}: "
+            self.get_logger().info(f"wrote {self.bag or self.path}: "
                                    + ", ".join(f"{t} {n}" for t, n in self.counts.items()))
         return self.counts
 

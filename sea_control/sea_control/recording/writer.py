@@ -13,7 +13,11 @@ What it writes (the ``ros2`` MCAP profile, as rosbag2_storage_mcap of Jazzy does
   a metadata record ``rosbag2`` (key ``serialized_metadata``: the bag metadata
   YAML rosbag2 writes, so ``ros2 bag info`` shows the right distro and QoS);
 - chunked, zstd (or lz4) compressed, with message indexes, and a summary with
-  schemas, channels, Statistics (per-channel counts) and chunk indexes.
+  schemas, channels, Statistics (per-channel counts) and chunk indexes;
+- as a bag folder (:func:`bag_paths`, ``bag_metadata=True``): the file is
+  ``<folder>/<name>_0.mcap`` and, at close, ``<folder>/metadata.yaml`` beside it
+  (``rosbag2_bagfile_information``, the same document as the ``rosbag2`` record),
+  the layout ``ros2 bag record -s mcap -o <folder>`` leaves.
 
 Crash safety: a chunk is closed and handed to the OS (``write`` + ``flush``)
 when it holds ``chunk_size`` bytes or has been open ``chunk_period_s``,
@@ -33,13 +37,15 @@ import yaml
 
 from sea_control.recording.schemas import message_definition, type_hash
 
-__all__ = ["McapWriter", "qos_profiles_yaml", "qos_to_dict", "PROFILE", "LIBRARY"]
+__all__ = ["McapWriter", "qos_profiles_yaml", "qos_to_dict", "bag_paths", "PROFILE", "LIBRARY",
+           "BAG_METADATA"]
 
 PROFILE = "ros2"
 SCHEMA_ENCODING = "ros2msg"
 MESSAGE_ENCODING = "cdr"
 LIBRARY = "sea_control.recording"
 ROSBAG2_METADATA_VERSION = 9   # rosbag2 of Jazzy: QoS policies written as strings
+BAG_METADATA = "metadata.yaml"   # rosbag2's name for a bag folder's description
 # Size of an MCAP Message record around its payload: opcode 1 + length 8 +
 # channel id 2 + sequence 4 + log time 8 + publish time 8 [bytes].
 _MESSAGE_RECORD_OVERHEAD = 31
@@ -94,6 +100,18 @@ def qos_to_dict(profile: Any) -> dict:
     }
 
 
+def bag_paths(folder: Path | str) -> tuple[Path, Path]:
+    """(bag folder, its MCAP file): ``runs/s1`` -> ``runs/s1``, ``runs/s1/s1_0.mcap``,
+    as rosbag2 names the first file of a bag. A folder that exists and holds
+    anything is refused (ValueError), as ``ros2 bag record`` refuses it."""
+    folder = Path(folder)
+    if folder.suffix == ".mcap":
+        raise ValueError(f"{folder}: a bag folder is named without .mcap")
+    if folder.exists() and (not folder.is_dir() or any(folder.iterdir())):
+        raise ValueError(f"{folder}: already exists (a bag folder must be new or empty)")
+    return folder, folder / f"{folder.name}_0.mcap"
+
+
 def qos_profiles_yaml(profiles: Iterable[Any]) -> str:
     """The ``offered_qos_profiles`` channel metadata: a YAML list of QoS mappings."""
     return yaml.safe_dump([qos_to_dict(p) for p in profiles], sort_keys=False,
@@ -120,6 +138,9 @@ class McapWriter:
         ``os.fsync`` after every chunk (survives power loss, not only a kill).
     clock : callable
         Monotonic clock [s] for ``chunk_period_s`` (injectable for tests).
+    bag_metadata : bool
+        At close, also write ``metadata.yaml`` beside the file: the folder holding
+        ``path`` is then a rosbag2 bag folder (give it ``path`` from :func:`bag_paths`).
 
     Notes
     -----
@@ -128,7 +149,8 @@ class McapWriter:
 
     def __init__(self, path, *, run_metadata: Mapping[str, str] | None = None,
                  compression: str = "zstd", chunk_size: int = 256 * 1024,
-                 chunk_period_s: float = 0.25, fsync: bool = False, clock=time.monotonic):
+                 chunk_period_s: float = 0.25, fsync: bool = False, clock=time.monotonic,
+                 bag_metadata: bool = False):
         from mcap.writer import CompressionType, Writer
         if chunk_size <= 0 or chunk_period_s <= 0:
             raise ValueError("chunk_size and chunk_period_s must be positive")
@@ -145,6 +167,7 @@ class McapWriter:
         self._mcap = Writer(self._file, chunk_size=1 << 62, compression=kind, enable_crcs=True)
         self._mcap.start(profile=PROFILE, library=f"{LIBRARY} (mcap-python)")
         self.compression = compression
+        self.bag_metadata = bool(bag_metadata)
         self.chunk_size = int(chunk_size)
         self.chunk_period_s = float(chunk_period_s)
         self._fsync = fsync
@@ -259,8 +282,8 @@ class McapWriter:
     def message_count(self) -> int:
         return sum(self.counts.values())
 
-    def rosbag2_metadata_yaml(self) -> str:
-        """The bag metadata rosbag2 stores in its ``rosbag2`` metadata record."""
+    def rosbag2_metadata(self) -> dict:
+        """The bag metadata (rosbag2's BagMetadata, version 9) as a mapping."""
         start = self._first_log_ns or 0
         duration = max(0, self._last_log_ns - start)
         topics = []
@@ -289,7 +312,29 @@ class McapWriter:
             "custom_data": custom,
             "ros_distro": os.environ.get("ROS_DISTRO", "jazzy"),
         }
-        return yaml.safe_dump(doc, sort_keys=False, default_flow_style=False)
+        return doc
+
+    def rosbag2_metadata_yaml(self) -> str:
+        """The bag metadata rosbag2 stores in its ``rosbag2`` metadata record."""
+        return yaml.safe_dump(self.rosbag2_metadata(), sort_keys=False,
+                              default_flow_style=False)
+
+    @property
+    def bag_metadata_path(self) -> Path:
+        return self.path.parent / BAG_METADATA
+
+    def _write_bag_metadata(self) -> None:
+        """``metadata.yaml`` beside the file (rosbag2's ``rosbag2_bagfile_information``),
+        written whole or not at all."""
+        text = yaml.safe_dump({"rosbag2_bagfile_information": self.rosbag2_metadata()},
+                              sort_keys=False, default_flow_style=False)
+        tmp = self.bag_metadata_path.with_suffix(".yaml.tmp")
+        with open(tmp, "w") as f:
+            f.write(text)
+            f.flush()
+            if self._fsync:
+                os.fsync(f.fileno())
+        os.replace(tmp, self.bag_metadata_path)
 
     def close(self) -> None:
         """Write the last chunk, the ``rosbag2`` metadata, the summary and the footer."""
@@ -304,6 +349,8 @@ class McapWriter:
             os.fsync(self._file.fileno())
         self._file.close()
         self.closed = True
+        if self.bag_metadata:
+            self._write_bag_metadata()
 
     def __enter__(self) -> "McapWriter":
         return self
