@@ -9,6 +9,7 @@
 /**:
   ros__parameters:
     can:
+      protocol: sea_dbc           # sea_dbc | cia402 (a CANopen drive: config/cia402.yaml)
       interface: socketcan        # socketcan | virtual | udp_multicast (tests, simulation)
       channel: can0               # SocketCAN device; virtual: any name; udp_multicast: group
       udp_port: 43113             # udp_multicast only

@@ -49,6 +49,16 @@ sea-python3-cantools-pip:
     pip:
       packages: ['cantools==45.1.0']
 
+# canopen (CiA 402 drives: NMT, SDO, PDO, SYNC, EMCY, heartbeat; LocalNode for the
+# simulated drive); no rosdep key.
+sea-python3-canopen-pip:
+  debian:
+    pip:
+      packages: ['canopen==2.4.1']
+  ubuntu:
+    pip:
+      packages: ['canopen==2.4.1']
+
 # msgpack: python-can's udp_multicast interface (sea_control.can.bus, config/can.yaml) imports it.
 # The standard key python3-msgpack is Ubuntu 24.04's 1.0.3; the stack is tested with 1.2.
 sea-python3-msgpack-pip:

@@ -36,6 +36,7 @@
        msgpack is not imported: python-can's udp_multicast interface needs it -->
   <exec_depend>sea-python3-can-pip</exec_depend>
   <exec_depend>sea-python3-cantools-pip</exec_depend>
+  <exec_depend>sea-python3-canopen-pip</exec_depend>
   <exec_depend>sea-python3-msgpack-pip</exec_depend>
 
   <!-- recording: MCAP (ros2 profile) and the chunk codecs the reader uses itself -->

@@ -33,6 +33,7 @@
   <!-- benches: CAN (python-can >= 4.6, cantools) and recording (mcap) -->
   <exec_depend>sea-python3-can-pip</exec_depend>
   <exec_depend>sea-python3-cantools-pip</exec_depend>
+  <exec_depend>sea-python3-canopen-pip</exec_depend>
   <exec_depend>sea-python3-mcap-pip</exec_depend>
 
   <!-- the robustness sweep: backend dask (the Ray backend is optional and not declared) -->

@@ -18,9 +18,12 @@ from pathlib import Path
 from sea_control.params import (ConfigError, config_dir, from_mapping, load_yaml,
                                 ros_parameters, spec)
 
-__all__ = ["CanParams", "INTERFACES", "load_can_config", "check_consistency", "dbc_path"]
+__all__ = ["CanParams", "INTERFACES", "PROTOCOLS", "load_can_config", "check_consistency",
+           "dbc_path"]
 
 INTERFACES = ("socketcan", "virtual", "udp_multicast")
+# sea_dbc: config/sea_module.dbc; cia402: a CANopen CiA 402 drive (config/cia402.yaml)
+PROTOCOLS = ("sea_dbc", "cia402")
 
 # keys that moved to the stack's safety section (one source of truth)
 _MOVED = {"command_timeout_s": "safety.command_timeout_s"}
@@ -29,6 +32,9 @@ _MOVED = {"command_timeout_s": "safety.command_timeout_s"}
 @dataclass(frozen=True)
 class CanParams:
     """Everything in the ``can`` section of ``config/can.yaml``."""
+    protocol: str = spec("", "what is on the bus: sea_dbc (config/sea_module.dbc) or a CANopen "
+                             "CiA 402 drive (config/cia402.yaml)", choices=PROTOCOLS,
+                         read_only=True)
     interface: str = spec("", "python-can interface", choices=INTERFACES, read_only=True)
     channel: str = spec("", "channel: SocketCAN device (can0), virtual channel name, or "
                             "multicast group (udp_multicast)", read_only=True)

@@ -1,0 +1,722 @@
+"""The CAN driver core for a CANopen CiA 402 drive (``can.protocol: cia402``), no rclpy.
+
+The same driver as the DBC one (``sea_control.can.driver.CanDriver``, subclassed):
+the same ``command()``, runs, arming, watchdog, envelope, latched faults and
+reset, bus-fault handling and diagnostics, from the same ``sea_control.safety``
+code and values. Only the frames differ:
+
+* **Bring-up** (``bring_up()``, blocking, the node's configure): NMT reset
+  communication and the boot-up message; over SDO the heartbeat producer time
+  (0x1017), the communication cycle period (0x1006) and interpolation period
+  (0x60C2), the PDO mapping of config/cia402.yaml (transmission type 1: every
+  SYNC), cyclic synchronous torque mode (0x6060 = 10, checked in 0x6061), the
+  units (rated torque 0x6076 [mN m], encoder increments 0x608F), the power
+  state machine up to SWITCHED ON (clearing a fault first), then NMT start.
+* **Each period** (``tick()``): RPDO1 (controlword, target torque in per mille
+  of the rated torque) then SYNC. The drive applies the torque and answers
+  with its TPDOs (statusword, torque, position, velocity, the second encoder);
+  the TPDOs received after a SYNC are that SYNC's sample. CANopen PDOs carry no
+  counter, so the driver numbers the SYNCs itself (4 bits, as the DBC's alive
+  counter): a period without a complete answer is a lost sample, a second
+  answer in one period is dropped and counted. A TPDO that is late by more than
+  a period arrives in the next period and is taken as its sample: one period
+  old, undetectable without a drive-side counter (docs/can.md).
+* **The CiA 402 state machine**: the controlword moves the drive one
+  transition per period toward OPERATION ENABLED while the run is armed and
+  commands are fresh, toward SWITCHED ON (torque off) otherwise. A drive that
+  does not reach OPERATION ENABLED within ``cia402.enable_timeout_s`` latches a
+  fault. ``reset()`` sends fault reset (a rising edge of bit 7) to a drive in
+  FAULT.
+* **Latched faults with zero torque**, besides the DBC driver's: the drive in
+  FAULT, an EMCY with an error code, no heartbeat for
+  ``cia402.heartbeat_timeout_s`` (heartbeat consumer), a heartbeat reporting
+  any NMT state but OPERATIONAL.
+
+Units: torque [N m] = per mille x 0x6076 [mN m] / 1e6; motor angle [rad] =
+increments x 2 pi / increments per revolution; the second encoder's
+increments per rad from config/cia402.yaml. With a deflection encoder the link
+angle is theta_m / N - theta_d, with a link encoder the deflection is; the
+velocity of the other side is the difference quotient over the period.
+"""
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+import struct
+import threading
+import time
+from dataclasses import dataclass
+from typing import Callable
+
+import can
+import canopen
+from canopen.emcy import EMCY_STRUCT, EmcyError
+from canopen.nmt import NMT_STATES
+from canopen.sdo.exceptions import SdoError
+
+from sea_control.can.bus import open_bus
+from sea_control.can.cia402_config import (CONTROLWORD, POSITION_ACTUAL, STATUSWORD,
+                                           TARGET_TORQUE, TORQUE_ACTUAL, VELOCITY_ACTUAL,
+                                           Cia402Layout, Cia402Params, eds_path, layout,
+                                           load_od)
+from sea_control.can.cia402_state import (CST_MODE, FAULT, FAULT_REACTION, OPERATION_ENABLED,
+                                          SW_INTERNAL_LIMIT, SWITCHED_ON, controlword_toward,
+                                          state_of)
+from sea_control.can.codec import (COUNTER_MODULUS, FrameKind, KinematicsFrame, StatusFrame)
+from sea_control.can.config import CanParams
+from sea_control.can.driver import (BusState, CanDriver, Diagnostics, DriverStats, StateRecord,
+                                    _Sent)
+from sea_control.params import SafetyParams
+from sea_control.safety import Level
+
+__all__ = ["Cia402Driver", "Cia402Codec", "Cia402Units", "Cia402Stats", "Cia402Error",
+           "check_cia402_params", "units_from_od", "NMT_OPERATIONAL", "SYNC_ID"]
+
+_log = logging.getLogger("sea_control.can.driver")
+
+SYNC_ID = 0x80
+NMT_OPERATIONAL = 5
+_INT32_MAX = 2**31 - 1
+_INT16_MAX = 2**15 - 1
+
+
+class Cia402Error(RuntimeError):
+    """Bring-up failed; the message says at which step and why (one line)."""
+
+
+@dataclass(frozen=True)
+class Cia402Units:
+    """Physical value of one unit of each PDO object."""
+    rated_torque_nm: float            # 0x6076 / 1000: torque objects are per mille of it
+    motor_increments_per_rev: int     # 0x6064 units
+    velocity_rad_s_per_unit: float    # 0x606C units, motor side
+    second_increments_per_rad: float
+
+    @property
+    def torque_nm_per_unit(self) -> float:
+        return self.rated_torque_nm / 1000.0
+
+    @property
+    def motor_rad_per_increment(self) -> float:
+        return 2.0 * math.pi / self.motor_increments_per_rev
+
+
+def units_from_od(cia: Cia402Params, od, rated_torque_mnm: float | None = None,
+                  increments: int | None = None) -> Cia402Units:
+    """Units from config/cia402.yaml, the values read from the drive (``rated_torque_mnm``,
+    ``increments``: 0x6076, 0x608F) or else the EDS defaults."""
+    if rated_torque_mnm is None:
+        rated_torque_mnm = _od_default(od, 0x6076, 0)
+    if cia.motor_increments_per_rev:
+        increments = cia.motor_increments_per_rev
+    elif increments is None:
+        inc, revs = _od_default(od, 0x608F, 1), _od_default(od, 0x608F, 2) or 1
+        increments = int(inc / revs) if inc else 0
+    if not rated_torque_mnm or rated_torque_mnm <= 0:
+        raise ValueError("the drive's rated torque (0x6076) is unknown or zero: torque cannot "
+                         "be scaled")
+    if not increments or increments <= 0:
+        raise ValueError("motor encoder increments unknown: set cia402.motor_increments_per_rev "
+                         "(the EDS and the drive give no 0x608F)")
+    velocity = cia.velocity_rad_s_per_unit or 2.0 * math.pi / increments
+    return Cia402Units(rated_torque_mnm / 1000.0, int(increments), velocity,
+                       cia.second_encoder_increments_per_rad)
+
+
+def _od_default(od, index: int, sub: int):
+    try:
+        obj = od[index]
+        if not isinstance(obj, canopen.objectdictionary.ODVariable):
+            obj = obj[sub]
+    except KeyError:
+        return None
+    return obj.value if obj.value is not None else obj.default
+
+
+def check_cia402_params(p: CanParams, cia: Cia402Params, units: Cia402Units,
+                        period_s: float) -> None:
+    """Rules across the cia402, can and period values; ValueError naming the fields."""
+    max_torque = _INT16_MAX * units.torque_nm_per_unit
+    if p.torque_limit_nm > max_torque:
+        raise ValueError(f"'can.torque_limit_nm' = {p.torque_limit_nm} N m is beyond what the "
+                         f"target torque 0x6071 can carry: 32767 per mille of the rated torque "
+                         f"{units.rated_torque_nm:g} N m = {max_torque:.3f} N m")
+    if cia.heartbeat_timeout_s <= cia.heartbeat_period_ms * 1e-3:
+        raise ValueError(f"'cia402.heartbeat_timeout_s' = {cia.heartbeat_timeout_s} s must "
+                         f"exceed the heartbeat period 'cia402.heartbeat_period_ms' = "
+                         f"{cia.heartbeat_period_ms} ms")
+    if cia.enable_timeout_s < 2 * period_s:
+        raise ValueError(f"'cia402.enable_timeout_s' = {cia.enable_timeout_s} s must be at "
+                         f"least two periods ({2 * period_s} s): a transition takes one")
+
+
+class Cia402Codec:
+    """What the driver core asks of a codec (node id, ranges, resolutions, filters),
+    for the PDO layout of config/cia402.yaml."""
+
+    def __init__(self, node_id: int, pdo_layout: Cia402Layout, units: Cia402Units,
+                 second_kind: str, path):
+        self.node_id, self.layout, self.units, self.path = node_id, pdo_layout, units, path
+        self.second_kind = second_kind
+        self.tpdo_ids = {0x180 + 0x100 * (n - 1) + node_id: n for n in pdo_layout.tpdos}
+        self.rpdo_id = 0x200 + node_id
+        self.emcy_id = 0x80 + node_id
+        self.heartbeat_id = 0x700 + node_id
+        self.sdo_tx_id, self.sdo_rx_id = 0x580 + node_id, 0x600 + node_id
+        self.own_ids = {SYNC_ID, 0, self.rpdo_id, self.sdo_rx_id}
+        self._rpdo = pdo_layout.rpdos[1]
+
+    def resolution(self, kind: FrameKind, field: str) -> float:
+        if field == "applied_torque_nm":
+            return self.units.torque_nm_per_unit
+        if field == "deflection_rad":
+            return 1.0 / self.units.second_increments_per_rad
+        raise KeyError(field)
+
+    def value_range(self, kind: FrameKind, field: str) -> tuple[float, float]:
+        if field == "deflection_rad":
+            if self.second_kind != "deflection":
+                return -math.inf, math.inf
+            top = _INT32_MAX / self.units.second_increments_per_rad
+            return -top, top
+        if field == "applied_torque_nm":
+            top = _INT16_MAX * self.units.torque_nm_per_unit
+            return -top, top
+        raise KeyError(field)
+
+    def receive_filters(self) -> list[dict]:
+        ids = sorted(self.tpdo_ids) + [self.emcy_id, self.heartbeat_id, self.sdo_tx_id]
+        return [{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in ids]
+
+    def torque_units(self, torque_nm: float) -> int:
+        """Target torque 0x6071 [per mille of the rated torque], rounded, within INT16."""
+        units = round(torque_nm / self.units.torque_nm_per_unit)
+        return max(-_INT16_MAX, min(_INT16_MAX, units))
+
+    def encode_rpdo(self, controlword: int, torque_units: int) -> can.Message:
+        values = {CONTROLWORD: controlword, TARGET_TORQUE: torque_units}
+        data = b"".join(m.encode(values.get(m.key, 0)) for m in self._rpdo)
+        return can.Message(arbitration_id=self.rpdo_id, data=data, is_extended_id=False)
+
+
+@dataclass
+class Cia402Stats(DriverStats):
+    """DriverStats plus the CANopen events."""
+    sync_frames: int = 0
+    emcy_frames: int = 0
+    heartbeats: int = 0
+    heartbeat_timeouts: int = 0
+    nmt_state_errors: int = 0      # a heartbeat reporting anything but OPERATIONAL
+    enable_timeouts: int = 0       # OPERATION ENABLED not reached in time
+    duplicate_answers: int = 0     # a second complete TPDO set after one SYNC: dropped
+    incomplete_answers: int = 0    # some TPDOs of a SYNC missing when the next went out
+    sdo_frames: int = 0            # SDO answers outside bring-up (ignored)
+
+
+class _BringUpListener(can.Listener):
+    """During bring-up a notifier thread reads the bus: frames go to canopen (SDO
+    answers, heartbeats); after NMT start the drive's PDOs and EMCYs are also kept
+    for the driver, so the first sample is not lost to the thread."""
+
+    def __init__(self, driver: "Cia402Driver"):
+        self.driver = driver
+        codec = driver.codec
+        self._keep = set(codec.tpdo_ids) | {codec.emcy_id}
+
+    def on_message_received(self, msg: can.Message) -> None:
+        if msg.is_error_frame or msg.is_remote_frame:
+            return
+        self.driver.network.notify(msg.arbitration_id, msg.data, msg.timestamp)
+        if self.driver._keep_frames and msg.arbitration_id in self._keep:
+            self.driver._early.append(msg)
+
+
+class Cia402Driver(CanDriver):
+    """Parameters
+    ----------
+    bus : can.BusABC
+        An open bus; the driver owns it.
+    params : CanParams
+        The ``can`` section (node id, timeouts, limits).
+    cia : Cia402Params
+        The ``cia402`` section (EDS, PDO mapping, units, heartbeat, enable timeout).
+    spring_stiffness, gear_ratio, clock, bus_factory, safety, period_s
+        As for ``CanDriver``.
+    od : canopen.ObjectDictionary, optional
+        The drive's object dictionary (default: from ``cia.eds_file``).
+    """
+
+    def __init__(self, bus: can.BusABC, params: CanParams, cia: Cia402Params,
+                 spring_stiffness: float, gear_ratio: float,
+                 clock: Callable[[], float] = time.monotonic,
+                 bus_factory: Callable[[], can.BusABC] | None = None, *,
+                 safety: SafetyParams | None = None, period_s: float | None = None, od=None):
+        self.cia = cia
+        self.od = od if od is not None else load_od(cia, params.node_id)
+        self.pdo_layout = layout(cia, self.od)
+        self.units = units_from_od(cia, self.od)
+        codec = Cia402Codec(params.node_id, self.pdo_layout, self.units, cia.second_encoder,
+                            eds_path(cia))
+        super().__init__(bus, codec, params, spring_stiffness, gear_ratio, clock, bus_factory,
+                         safety=safety, period_s=period_s)
+        self.stats = Cia402Stats(**dataclasses.asdict(self.stats))
+        self._diag_prev = self.stats.counters()
+        self.network = canopen.Network(bus)
+        self.node = canopen.RemoteNode(params.node_id, self.od)
+        self.network.add_node(self.node)
+        self._hb_lock = threading.Condition()
+        self._hb_seen: list[int] = []      # NMT states heard during bring-up
+        self.node.nmt.add_heartbeat_callback(self._bring_up_heartbeat)
+        self.brought_up = False
+        # drive side as last heard
+        self.statusword: int | None = None
+        self.drive_state = "UNKNOWN"
+        self.nmt_state: int | None = None
+        self._hb_time = clock()
+        self.last_emcy: EmcyError | None = None
+        self._enable_since: float | None = None
+        self._reset_at = -math.inf
+        # the SYNC windows: answers are numbered by the SYNC they follow
+        self._window = 0
+        self._partial: dict[int, bytes] = {}
+        self._window_answered = False
+        self._pending: list[StateRecord] = []
+        self._prev_second: tuple[int, float] | None = None
+        self._keep_frames = False
+        self._early: list = []             # the drive's frames the bring-up listener kept
+
+    # -- parameters -----------------------------------------------------------------------
+    def _check_params(self, p: CanParams, safety: SafetyParams) -> None:
+        super()._check_params(p, safety)
+        check_cia402_params(p, self.cia, self.codec.units, self.period_s)
+
+    def update_cia402(self, cia: Cia402Params) -> None:
+        """Take new run-time cia402 values (heartbeat and enable timeouts); the rest
+        (read_only) needs a new driver. ValueError if inconsistent."""
+        check_cia402_params(self.params, cia, self.codec.units, self.period_s)
+        self.cia = cia
+
+    # -- bring-up ---------------------------------------------------------------------------
+    def _bring_up_heartbeat(self, state: int) -> None:
+        with self._hb_lock:
+            self._hb_seen.append(state)
+            self._hb_lock.notify_all()
+
+    def _wait_heartbeat(self, states: set[int], timeout: float, what: str) -> None:
+        deadline = time.monotonic() + timeout
+        with self._hb_lock:
+            while not any(s in states for s in self._hb_seen):
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    heard = ", ".join(NMT_STATES.get(s, str(s)) for s in self._hb_seen)
+                    raise Cia402Error(f"node {self.codec.node_id}: {what} within {timeout:g} s"
+                                      + (f" (heard: {heard})" if heard else
+                                         " (nothing heard: is the drive powered, on this bus, "
+                                         "at this node id and bit rate?)"))
+                self._hb_lock.wait(left)
+
+    def _sdo(self, index: int, sub: int, value=None, what: str = ""):
+        """One SDO upload (``value`` None) or download; Cia402Error naming the object."""
+        name = what or self._name(index, sub)
+        try:
+            obj = self.node.sdo[index]
+            if not isinstance(self.od[index], canopen.objectdictionary.ODVariable):
+                obj = obj[sub]
+            if value is None:
+                return obj.raw
+            obj.raw = value
+            return value
+        except (SdoError, KeyError, struct.error, ValueError) as err:
+            verb = "reading" if value is None else f"writing {value!r} to"
+            raise Cia402Error(f"node {self.codec.node_id}: SDO {verb} 0x{index:04X}:{sub:02X} "
+                              f"({name}) failed: {err}") from None
+
+    def _name(self, index: int, sub: int) -> str:
+        try:
+            obj = self.od[index]
+            return obj.name if isinstance(obj, canopen.objectdictionary.ODVariable) \
+                else f"{obj.name}: {obj[sub].name}"
+        except KeyError:
+            return "not in the EDS"
+
+    def bring_up(self) -> None:
+        """Configure the drive and start it (see the module docstring). Blocking, for
+        at most the boot, SDO and enable timeouts; Cia402Error says what failed."""
+        cia, node_id = self.cia, self.codec.node_id
+        self.network.bus = self.bus
+        self.node.sdo.RESPONSE_TIMEOUT = cia.sdo_timeout_s
+        notifier = can.Notifier(self.bus, [_BringUpListener(self)], timeout=0.01)
+        try:
+            with self._hb_lock:
+                self._hb_seen.clear()
+            if cia.reset_communication:
+                self.node.nmt.state = "RESET COMMUNICATION"
+                self._wait_heartbeat({0}, cia.boot_timeout_s,
+                                     "no boot-up message after NMT reset communication")
+            self.node.nmt.state = "PRE-OPERATIONAL"
+            self._configure_sdo()
+            self._configure_pdos()
+            self._sdo(0x6060, 0, CST_MODE, "modes of operation")
+            self._wait_sdo(0x6061, 0, lambda v: v == CST_MODE,
+                           f"the drive did not take cyclic synchronous torque mode (0x6060 = "
+                           f"{CST_MODE})")
+            self._read_units()
+            self._switch_on()
+            with self._hb_lock:
+                self._hb_seen.clear()
+            self._keep_frames = True     # from NMT start on, the PDOs are the driver's
+            self.node.nmt.state = "OPERATIONAL"
+            self._wait_heartbeat({NMT_OPERATIONAL}, cia.boot_timeout_s,
+                                 "no heartbeat in OPERATIONAL after NMT start")
+        except Cia402Error:
+            raise
+        except Exception as err:  # noqa: BLE001 - canopen and the bus raise many kinds
+            raise Cia402Error(f"node {node_id}: bring-up failed: {err}") from None
+        finally:
+            notifier.stop()
+            self._keep_frames = False
+        self.nmt_state, self._hb_time = NMT_OPERATIONAL, self._clock()
+        self.brought_up = True
+        _log.info("CiA 402 drive %d OPERATIONAL in cyclic synchronous torque mode, %s; rated "
+                  "torque %g N m, %d increments/rev", node_id, self.drive_state,
+                  self.units.rated_torque_nm, self.units.motor_increments_per_rev)
+
+    def _configure_sdo(self) -> None:
+        self._sdo(0x1017, 0, self.cia.heartbeat_period_ms, "producer heartbeat time")
+        if 0x1006 in self.od:
+            self._sdo(0x1006, 0, int(round(self.period_s * 1e6)), "communication cycle period")
+        if 0x60C2 in self.od:
+            for exponent in (-3, -4, -5, -6):
+                value = self.period_s / 10.0 ** exponent
+                if abs(value - round(value)) < 1e-9 and 1 <= round(value) <= 255:
+                    self._sdo(0x60C2, 1, int(round(value)), "interpolation time period")
+                    self._sdo(0x60C2, 2, exponent, "interpolation time index")
+                    break
+
+    def _configure_pdos(self) -> None:
+        """The mapping of config/cia402.yaml, transmission type 1; other PDOs disabled."""
+        for maps, wanted in ((self.node.rpdo, self.pdo_layout.rpdos),
+                             (self.node.tpdo, self.pdo_layout.tpdos)):
+            for number, pdo in maps.map.items():
+                try:
+                    pdo.read(from_od=True)
+                    pdo.clear()
+                    for obj in wanted.get(number, ()):
+                        pdo.add_variable(obj.index, obj.subindex)
+                    pdo.trans_type = 1
+                    pdo.enabled = number in wanted
+                    pdo.save()
+                except (SdoError, KeyError) as err:
+                    kind = "RPDO" if maps is self.node.rpdo else "TPDO"
+                    raise Cia402Error(f"node {self.codec.node_id}: mapping {kind}{number} "
+                                      f"failed: {err}") from None
+
+    def _read_units(self) -> None:
+        rated = self._sdo(0x6076, 0, what="motor rated torque")
+        increments = None
+        if not self.cia.motor_increments_per_rev:
+            inc = self._sdo(0x608F, 1, what="position encoder resolution: increments")
+            revs = self._sdo(0x608F, 2, what="position encoder resolution: revolutions") or 1
+            increments = int(inc // revs)
+        try:
+            units = units_from_od(self.cia, self.od, rated, increments)
+            check_cia402_params(self.params, self.cia, units, self.period_s)
+        except ValueError as err:
+            raise Cia402Error(f"node {self.codec.node_id}: {err}") from None
+        self.units = self.codec.units = units
+        self._torque_lsb = units.torque_nm_per_unit
+
+    def _wait_sdo(self, index: int, sub: int, ok, what: str):
+        deadline = time.monotonic() + self.cia.enable_timeout_s + self.cia.sdo_timeout_s
+        while True:
+            value = self._sdo(index, sub)
+            if ok(value):
+                return value
+            if time.monotonic() > deadline:
+                raise Cia402Error(f"node {self.codec.node_id}: {what}: 0x{index:04X} reads "
+                                  f"{value}")
+            time.sleep(0.002)
+
+    def _switch_on(self) -> None:
+        """Over SDO up to SWITCHED ON (power stage ready, no torque); a drive in FAULT
+        gets a fault reset first."""
+        deadline = time.monotonic() + self.cia.enable_timeout_s + self.cia.sdo_timeout_s
+        previous = None
+        while True:
+            sw = self._sdo(0x6041, 0, what="statusword")
+            state = state_of(sw)
+            self.statusword, self.drive_state = sw, state
+            if state == SWITCHED_ON:
+                return
+            if time.monotonic() > deadline:
+                raise Cia402Error(f"node {self.codec.node_id}: the drive did not reach "
+                                  f"SWITCHED ON within {self.cia.enable_timeout_s:g} s: "
+                                  f"{state} (statusword 0x{sw:04X})")
+            if state == FAULT and previous == FAULT:
+                self._sdo(0x6040, 0, 0, "controlword")   # bit 7 low, for the next edge
+            cw = controlword_toward(state, enable=False, fault_reset=state == FAULT)
+            self._sdo(0x6040, 0, cw, "controlword")
+            previous = state
+            time.sleep(0.002)
+
+    # -- one period ---------------------------------------------------------------------------
+    def tick(self) -> bool:
+        """This period's RPDO and SYNC; True if both went out."""
+        self._drain()
+        now = self._clock()
+        if self.running:
+            self._check_module(now)
+        self._check_heartbeat(now)
+        with self._lock:
+            torque, enable, seq, timed_out = self._choose(now)
+            fault_reset = self._reset_frames > 0
+            epoch = self._reset_epoch
+        self._check_enable(enable, now)
+        if self.fault is not None:
+            torque, enable = 0.0, False
+        cw = controlword_toward(self.drive_state, enable, fault_reset)
+        if now < self._tx_resume_at:
+            self.stats.tx_skipped_backoff += 1
+            return False
+        units = self.codec.torque_units(torque) if enable else 0
+        if not self._send(self.codec.encode_rpdo(cw, units), now):
+            return False
+        if not self._send(can.Message(arbitration_id=SYNC_ID, data=b"", is_extended_id=False),
+                          now):
+            return False
+        self.stats.sync_frames += 1
+        if self._partial and not self._window_answered:
+            self.stats.incomplete_answers += 1
+        self._window += 1
+        self._partial, self._window_answered = {}, False
+        counter = self._window % COUNTER_MODULUS
+        self._sent[counter] = _Sent(seq, units * self.codec.units.torque_nm_per_unit,
+                                    timed_out, epoch, now)
+        self._awaiting, self._sent_any, self._answer_due = counter, True, True
+        if fault_reset:
+            with self._lock:
+                self._reset_frames = max(self._reset_frames - 1, 0)
+        return True
+
+    def _take_early(self) -> None:
+        early, self._early = self._early, []
+        for msg in early:
+            record = self.handle(msg)
+            if record is not None:
+                self._pending.append(record)
+
+    def _drain(self) -> None:
+        """Frames queued since the last poll belong to the period that is closing."""
+        self._take_early()
+        for _ in range(256):
+            msg = self._recv(0.0)
+            if msg is None:
+                return
+            record = self.handle(msg)
+            if record is not None:
+                self._pending.append(record)
+
+    def poll(self, timeout: float = 0.0, max_frames: int = 256) -> list[StateRecord]:
+        self._take_early()
+        records, self._pending = self._pending, []
+        if records and not self._sent_any:
+            return records    # state 0 (before the first SYNC) is in
+        return records + super().poll(timeout, max_frames)
+
+    def _check_heartbeat(self, now: float) -> None:
+        if not self.brought_up or self.fault is not None:
+            return
+        age = now - self._hb_time
+        if age > self.cia.heartbeat_timeout_s:
+            self.stats.heartbeat_timeouts += 1
+            with self._lock:
+                self._latch(f"heartbeat lost: none from node {self.codec.node_id} for "
+                            f"{age * 1e3:.0f} ms (consumer timeout "
+                            f"{self.cia.heartbeat_timeout_s * 1e3:g} ms)")
+
+    def _check_enable(self, enable: bool, now: float) -> None:
+        """A drive asked to enable must reach OPERATION ENABLED in time."""
+        if not enable or self.drive_state == OPERATION_ENABLED or self.fault is not None:
+            self._enable_since = None
+            return
+        if self._enable_since is None:
+            self._enable_since = now
+        elif now - self._enable_since > self.cia.enable_timeout_s:
+            self.stats.enable_timeouts += 1
+            sw = f"0x{self.statusword:04X}" if self.statusword is not None else "none"
+            with self._lock:
+                self._latch(f"the drive did not reach OPERATION ENABLED within "
+                            f"{self.cia.enable_timeout_s * 1e3:g} ms: {self.drive_state} "
+                            f"(statusword {sw})")
+            self._enable_since = None
+
+    def reset(self) -> tuple[bool, str]:
+        """Clear a latched fault; refused while the drive's heartbeat is missing or it is
+        not OPERATIONAL. A drive in FAULT gets fault reset on the next periods."""
+        if self.fault is not None:
+            now = self._clock()
+            if now - self._hb_time > self.cia.heartbeat_timeout_s:
+                self.stats.resets_refused += 1
+                return False, (f"not reset: no heartbeat from node {self.codec.node_id} for "
+                               f"{(now - self._hb_time) * 1e3:.0f} ms")
+            if self.nmt_state != NMT_OPERATIONAL:
+                self.stats.resets_refused += 1
+                state = NMT_STATES.get(self.nmt_state, str(self.nmt_state))
+                return False, (f"not reset: the drive is {state}, not OPERATIONAL (bring it up "
+                               "again: lifecycle cleanup, configure)")
+        ok, message = super().reset()
+        if ok:
+            self._reset_at = self._clock()
+        return ok, message
+
+    # -- received frames ------------------------------------------------------------------------
+    def handle(self, msg) -> StateRecord | None:
+        now = self._clock()
+        self.stats.rx_frames += 1
+        if getattr(msg, "is_error_frame", False):
+            self._on_error_frame(msg, now)
+            return None
+        cob = int(msg.arbitration_id)
+        data = bytes(msg.data)
+        if msg.is_extended_id or getattr(msg, "is_remote_frame", False):
+            return self._malformed("not_classic_data_frame")
+        codec = self.codec
+        if cob in codec.own_ids:
+            self.stats.own_frames += 1
+            return None
+        known = cob in codec.tpdo_ids or cob in (codec.emcy_id, codec.heartbeat_id,
+                                                 codec.sdo_tx_id)
+        if not known:
+            self.stats.foreign_frames += 1
+            return None
+        if self.bus_state in (BusState.BUS_OFF, BusState.DOWN):
+            self._recovered("drive heard again")
+        if cob in codec.tpdo_ids:
+            return self._on_tpdo(codec.tpdo_ids[cob], data, msg, now)
+        if cob == codec.heartbeat_id:
+            return self._on_heartbeat(data, now)
+        if cob == codec.emcy_id:
+            return self._on_emcy(data, msg)
+        self.stats.sdo_frames += 1
+        return None
+
+    def _malformed(self, reason: str) -> None:
+        self.stats.malformed_frames += 1
+        self.stats.malformed[reason] = self.stats.malformed.get(reason, 0) + 1
+        return None
+
+    def _on_heartbeat(self, data: bytes, now: float) -> None:
+        if len(data) != 1:
+            return self._malformed("heartbeat_length")
+        state = data[0] & 0x7F
+        self.stats.heartbeats += 1
+        self._hb_time, self.nmt_state = now, state
+        if self.brought_up and state != NMT_OPERATIONAL:
+            self.stats.nmt_state_errors += 1
+            with self._lock:
+                self._latch(f"drive left OPERATIONAL: heartbeat reports "
+                            f"{'boot-up' if state == 0 else NMT_STATES.get(state, state)}")
+        return None
+
+    def _on_emcy(self, data: bytes, msg) -> None:
+        if len(data) != 8:
+            return self._malformed("emcy_length")
+        code, register, extra = EMCY_STRUCT.unpack(data)
+        self.stats.emcy_frames += 1
+        entry = EmcyError(code, register, extra, getattr(msg, "timestamp", 0.0) or 0.0)
+        self.last_emcy = entry
+        if code & 0xFF00:     # 0x00xx: error reset / no error
+            with self._lock:
+                self._latch(f"EMCY from node {self.codec.node_id}: {entry}")
+        return None
+
+    def _on_tpdo(self, number: int, data: bytes, msg, now: float) -> StateRecord | None:
+        if len(data) != self.pdo_layout.tpdo_bytes(number):
+            return self._malformed("tpdo_length")
+        if self._window_answered:
+            self.stats.duplicate_answers += 1
+            return None
+        self._partial[number] = data
+        if len(self._partial) < len(self.pdo_layout.tpdos):
+            return None
+        self._window_answered = True
+        values = {}
+        for n, objects in self.pdo_layout.tpdos.items():
+            for obj in objects:
+                values[obj.key] = obj.decode(self._partial[n])
+        return self._on_sample(values, msg, now)
+
+    def _on_sample(self, values: dict, msg, now: float) -> StateRecord:
+        units, n_gear = self.codec.units, self.gear_ratio
+        sw = int(values[STATUSWORD])
+        self.statusword, self.drive_state = sw, state_of(sw)
+        motor_angle = values[POSITION_ACTUAL] * units.motor_rad_per_increment
+        motor_velocity = values[VELOCITY_ACTUAL] * units.velocity_rad_s_per_unit
+        raw_second = int(values[self.pdo_layout.second_encoder])
+        second = raw_second / units.second_increments_per_rad
+        if self.cia.second_encoder == "deflection":
+            deflection, link_angle = second, motor_angle / n_gear - second
+            overrange = abs(raw_second) >= _INT32_MAX
+        else:
+            link_angle, deflection = second, motor_angle / n_gear - second
+            overrange = False
+        window = self._window
+        prev, self._prev_second = self._prev_second, (window, second)
+        rate = (second - prev[1]) / ((window - prev[0]) * self.period_s) \
+            if prev is not None and window > prev[0] else 0.0
+        link_velocity = motor_velocity / n_gear - rate \
+            if self.cia.second_encoder == "deflection" else rate
+        counter = window % COUNTER_MODULUS
+        drive_fault = self.drive_state in (FAULT, FAULT_REACTION)
+        # a drive takes a few periods to leave FAULT after the reset: not a new fault yet
+        in_reset = now - self._reset_at <= self.cia.enable_timeout_s
+        status = StatusFrame(
+            deflection_rad=deflection,
+            applied_torque_nm=values[TORQUE_ACTUAL] * units.torque_nm_per_unit,
+            command_counter=counter, enabled=self.drive_state == OPERATION_ENABLED,
+            command_timeout=False, fault=drive_fault and not in_reset,
+            torque_limited=bool(sw & SW_INTERNAL_LIMIT), counter=counter,
+            deflection_overrange=overrange)
+        self._kin = KinematicsFrame(link_angle, motor_velocity, link_velocity, counter)
+        return self._on_status(status, msg, now)
+
+    # -- reporting ------------------------------------------------------------------------------
+    def diagnostics(self, command_publishers: int | None = None) -> Diagnostics:
+        d = super().diagnostics(command_publishers)
+        values = dict(d.values)
+        warn = [f"{name.replace('_', ' ')} {values[name + '_window']}" for name in
+                ("duplicate_answers", "incomplete_answers") if values.get(name + "_window")]
+        level, message = d.level, d.message
+        if warn and level == Level.OK:
+            level, message = int(Level.WARN), "; ".join(warn)
+        elif warn:
+            message = f"{message}; {'; '.join(warn)}"
+        now = self._clock()
+        values.update(
+            protocol="cia402", drive_state=self.drive_state,
+            statusword=f"0x{self.statusword:04X}" if self.statusword is not None else "",
+            nmt_state=NMT_STATES.get(self.nmt_state, "") if self.nmt_state is not None else "",
+            heartbeat_age_ms=f"{(now - self._hb_time) * 1e3:.1f}",
+            last_emcy=str(self.last_emcy) if self.last_emcy is not None else "",
+            rated_torque_nm=f"{self.units.rated_torque_nm:g}",
+            torque_resolution_nm=f"{self.units.torque_nm_per_unit:g}")
+        return Diagnostics(level, message, values)
+
+    def close(self) -> None:
+        self.network.bus = None
+        super().close()
+
+    # -- construction ---------------------------------------------------------------------------
+    @classmethod
+    def open(cls, params: CanParams, cia: Cia402Params, spring_stiffness: float,
+             gear_ratio: float, *, safety: SafetyParams, period_s: float) -> "Cia402Driver":
+        """Open the bus of ``params`` (receive filters on SocketCAN) and build the
+        driver; not brought up yet. ValueError for bad parameters, can.CanError /
+        OSError when the bus cannot be opened."""
+        od = load_od(cia, params.node_id)
+        codec = Cia402Codec(params.node_id, layout(cia, od), units_from_od(cia, od),
+                            cia.second_encoder, eds_path(cia))
+        factory = lambda: open_bus(params, codec.receive_filters())  # noqa: E731
+        return cls(factory(), params, cia, spring_stiffness, gear_ratio, bus_factory=factory,
+                   safety=safety, period_s=period_s, od=od)

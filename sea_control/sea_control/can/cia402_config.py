@@ -1,0 +1,218 @@
+"""Parameters of a CANopen CiA 402 drive (``config/cia402.yaml``, section ``cia402``).
+
+Read when ``can.protocol`` is ``cia402``; the bus, node id, timeouts and limits
+stay in the ``can`` section (config/can.yaml) and the safety values in
+``safety`` (config/sea.yaml), as for the DBC driver. The schema uses
+``sea_control.params.spec``, so the YAML loader and the ROS node validate with
+one set of rules.
+
+PDO mappings are strings of object dictionary entries, ``"0x6041 0x6077:00"``
+(index, optional sub-index), in PDO order; their sizes and types come from the
+EDS. ``layout()`` checks them against the EDS: every object exists and is PDO
+mappable, a PDO holds at most 64 bits, and the objects the driver needs are
+mapped (RPDO: controlword 0x6040, target torque 0x6071; TPDO: statusword
+0x6041, position 0x6064, velocity 0x606C, torque 0x6077 and the second encoder).
+"""
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+from pathlib import Path
+
+import canopen
+
+from sea_control.params import (ConfigError, config_dir, from_mapping, load_yaml,
+                                ros_parameters, spec)
+
+__all__ = ["Cia402Params", "Cia402Layout", "MappedObject", "SECOND_ENCODER_KINDS",
+           "load_cia402_config", "eds_path", "parse_object", "layout", "load_od",
+           "CONTROLWORD", "STATUSWORD", "TARGET_TORQUE", "TORQUE_ACTUAL", "POSITION_ACTUAL",
+           "VELOCITY_ACTUAL", "MAX_TPDOS", "MAX_RPDOS"]
+
+SECOND_ENCODER_KINDS = ("deflection", "link")
+CONTROLWORD, STATUSWORD = (0x6040, 0), (0x6041, 0)
+TARGET_TORQUE, TORQUE_ACTUAL = (0x6071, 0), (0x6077, 0)
+POSITION_ACTUAL, VELOCITY_ACTUAL = (0x6064, 0), (0x606C, 0)
+MAX_RPDOS, MAX_TPDOS = 1, 3     # the slots this schema has (rpdo1, tpdo1..3)
+
+_OBJECT = re.compile(r"^(0x[0-9A-Fa-f]{1,4}|[0-9]{1,5})(?::(0x[0-9A-Fa-f]{1,2}|[0-9]{1,3}))?$")
+
+
+@dataclass(frozen=True)
+class Cia402Params:
+    """Everything in the ``cia402`` section of ``config/cia402.yaml``."""
+    eds_file: str = spec("", "the drive's EDS; empty: sea_cia402.eds in the config directory "
+                             "(the simulated drive's)", read_only=True)
+    reset_communication: bool = spec("", "bring-up starts with NMT reset communication and "
+                                         "waits for the boot-up message", read_only=True)
+    boot_timeout_s: float = spec("s", "wait for the boot-up message after the reset",
+                                 gt=0.0, le=60.0, read_only=True)
+    sdo_timeout_s: float = spec("s", "wait for one SDO answer during bring-up", gt=0.0,
+                                le=10.0, read_only=True)
+    heartbeat_period_ms: int = spec("ms", "producer heartbeat time written to the drive "
+                                          "(0x1017)", ge=1, le=65535, read_only=True)
+    heartbeat_timeout_s: float = spec("s", "heartbeat consumer: no heartbeat for this long "
+                                           "-> latched fault, zero torque", gt=0.0, le=10.0)
+    enable_timeout_s: float = spec("s", "the drive must reach OPERATION ENABLED (or, at "
+                                        "bring-up, SWITCHED ON) this soon after it is asked "
+                                        "to; else latched fault", gt=0.0, le=10.0)
+    rpdo1_mapping: str = spec("", "RPDO1 objects, host -> drive, sent before each SYNC",
+                              read_only=True)
+    tpdo1_mapping: str = spec("", "TPDO1 objects, drive -> host after each SYNC",
+                              read_only=True)
+    tpdo2_mapping: str = spec("", "TPDO2 objects (empty: TPDO2 disabled)", read_only=True)
+    tpdo3_mapping: str = spec("", "TPDO3 objects (empty: TPDO3 disabled)", read_only=True)
+    second_encoder_object: str = spec("", "object of the second (spring-side) encoder, "
+                                          "index[:sub]", read_only=True)
+    second_encoder: str = spec("", "what the second encoder measures: the spring's "
+                                   "deflection or the link angle", choices=SECOND_ENCODER_KINDS,
+                               read_only=True)
+    second_encoder_increments_per_rad: float = spec("1/rad", "second encoder resolution",
+                                                    gt=0.0, le=1e12, read_only=True)
+    motor_increments_per_rev: int = spec("", "motor encoder increments per motor revolution "
+                                             "(0x6064 units); 0: read 0x608F from the drive",
+                                         ge=0, le=2**31 - 1, read_only=True)
+    velocity_rad_s_per_unit: float = spec("rad/s", "motor velocity of one unit of 0x606C; "
+                                                   "0: increments/s of the motor encoder",
+                                          ge=0.0, le=1e3, read_only=True)
+
+
+@dataclass(frozen=True)
+class MappedObject:
+    """One object in a PDO: where it sits and how to decode it (from the EDS)."""
+    index: int
+    subindex: int
+    bits: int
+    offset_bits: int
+    od: canopen.objectdictionary.ODVariable
+
+    @property
+    def key(self) -> tuple[int, int]:
+        return self.index, self.subindex
+
+    def decode(self, data: bytes) -> int:
+        start = self.offset_bits // 8
+        return self.od.decode_raw(bytes(data[start:start + self.bits // 8]))
+
+    def encode(self, value: int) -> bytes:
+        return self.od.encode_raw(int(value))
+
+
+@dataclass(frozen=True)
+class Cia402Layout:
+    """The checked PDO layout: RPDO1 and the enabled TPDOs (number -> objects)."""
+    rpdos: dict[int, tuple[MappedObject, ...]]
+    tpdos: dict[int, tuple[MappedObject, ...]]
+    second_encoder: tuple[int, int]
+
+    def tpdo_bytes(self, number: int) -> int:
+        return sum(m.bits for m in self.tpdos[number]) // 8
+
+
+def parse_object(text: str, key: str) -> tuple[int, int]:
+    """``"0x6041"`` / ``"0x2001:01"`` -> (index, subindex); ValueError naming ``key``."""
+    m = _OBJECT.match(text.strip())
+    if not m:
+        raise ValueError(f"'{key}': {text!r} is not an object 'index[:sub]' (e.g. 0x6041, "
+                         "0x2001:01)")
+    index = int(m.group(1), 0)
+    sub = int(m.group(2), 0) if m.group(2) else 0
+    if not 0 < index <= 0xFFFF or sub > 0xFF:
+        raise ValueError(f"'{key}': {text!r} is outside the object dictionary's range")
+    return index, sub
+
+
+def eds_path(p: Cia402Params) -> Path:
+    if not p.eds_file:
+        return config_dir() / "sea_cia402.eds"
+    path = Path(p.eds_file)
+    return path if path.is_absolute() else config_dir() / path
+
+
+def load_od(p: Cia402Params, node_id: int) -> canopen.ObjectDictionary:
+    """The drive's object dictionary from its EDS; ValueError naming the file."""
+    path = eds_path(p)
+    if not path.is_file():
+        raise ValueError(f"'cia402.eds_file': {path} does not exist")
+    try:
+        return canopen.import_od(str(path), node_id)
+    except Exception as err:  # noqa: BLE001 - the EDS parser raises many kinds
+        raise ValueError(f"'cia402.eds_file': {path} is not a readable EDS: {err}") from None
+
+
+def _variable(od, index: int, sub: int, key: str):
+    try:
+        obj = od[index]
+        if not isinstance(obj, canopen.objectdictionary.ODVariable):
+            obj = obj[sub]
+    except KeyError:
+        raise ValueError(f"'{key}': object 0x{index:04X}:{sub:02X} is not in the EDS") from None
+    return obj
+
+
+def _map(od, text: str, key: str) -> tuple[MappedObject, ...]:
+    out, offset = [], 0
+    for token in text.split():
+        index, sub = parse_object(token, key)
+        var = _variable(od, index, sub, key)
+        if not var.pdo_mappable:
+            raise ValueError(f"'{key}': 0x{index:04X}:{sub:02X} ({var.name}) is not PDO "
+                             "mappable in the EDS")
+        bits = len(var)
+        if bits % 8:
+            raise ValueError(f"'{key}': 0x{index:04X}:{sub:02X} has {bits} bits; only whole "
+                             "bytes are supported")
+        out.append(MappedObject(index, sub, bits, offset, var))
+        offset += bits
+    if offset > 64:
+        raise ValueError(f"'{key}' maps {offset} bits: a PDO holds at most 64")
+    return tuple(out)
+
+
+def layout(p: Cia402Params, od) -> Cia402Layout:
+    """The PDO layout of ``p`` checked against ``od``; ValueError naming the key."""
+    rpdo = _map(od, p.rpdo1_mapping, "cia402.rpdo1_mapping")
+    tpdos = {}
+    for n in range(1, MAX_TPDOS + 1):
+        key = f"cia402.tpdo{n}_mapping"
+        mapped = _map(od, getattr(p, f"tpdo{n}_mapping"), key)
+        if mapped:
+            tpdos[n] = mapped
+    second = parse_object(p.second_encoder_object, "cia402.second_encoder_object")
+    _variable(od, *second, "cia402.second_encoder_object")
+    have_r = {m.key for m in rpdo}
+    for need, what in ((CONTROLWORD, "controlword"), (TARGET_TORQUE, "target torque")):
+        if need not in have_r:
+            raise ValueError(f"'cia402.rpdo1_mapping' must map the {what} 0x{need[0]:04X}")
+    have_t = [m.key for ms in tpdos.values() for m in ms]
+    for need, what in ((STATUSWORD, "statusword"), (POSITION_ACTUAL, "position actual value"),
+                       (VELOCITY_ACTUAL, "velocity actual value"),
+                       (TORQUE_ACTUAL, "torque actual value"), (second, "second encoder")):
+        if need not in have_t:
+            raise ValueError(f"the TPDOs (cia402.tpdo1..3_mapping) must map the {what} "
+                             f"0x{need[0]:04X}:{need[1]:02X}")
+    twice = sorted({k for k in have_t if have_t.count(k) > 1})
+    if twice:
+        raise ValueError("the TPDOs map " + ", ".join(f"0x{i:04X}:{s:02X}" for i, s in twice)
+                         + " more than once")
+    return Cia402Layout({1: rpdo}, tpdos, second)
+
+
+def load_cia402_config(path: Path | str | None = None) -> Cia402Params:
+    """Load and validate ``config/cia402.yaml`` (or ``path``), a ROS 2 parameter file."""
+    path = Path(path) if path is not None else config_dir() / "cia402.yaml"
+    params = ros_parameters(load_yaml(path), str(path))
+    if not isinstance(params, dict) or "cia402" not in params:
+        raise ConfigError(f"{path}: missing section 'cia402'")
+    unknown = sorted(set(params) - {"cia402"})
+    if unknown:
+        raise ConfigError(f"{path}: unknown key(s) {', '.join(unknown)}")
+    p = from_mapping(Cia402Params, params["cia402"], str(path), "cia402.")
+    for key in ("rpdo1_mapping", "tpdo1_mapping", "tpdo2_mapping", "tpdo3_mapping"):
+        try:
+            for token in getattr(p, key).split():
+                parse_object(token, f"cia402.{key}")
+            parse_object(p.second_encoder_object, "cia402.second_encoder_object")
+        except ValueError as err:
+            raise ConfigError(f"{path}: {err}") from None
+    return p
