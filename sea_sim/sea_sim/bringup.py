@@ -4,6 +4,8 @@
     bringup --scenario 1 --mode mpc_dob --clock realtime --composed  # one process
     bringup ... --record run.mcap                                    # + the MCAP recorder
     bringup ... --clock realtime --rt        # SCHED_FIFO + a core for plant and controller
+    bringup ... --group plant,controller,dob # the robot layout: those three in one process
+    bringup ... --trace DIR                  # per-hop timing breakdown in the summary
 
 The equivalent of ``ros2 launch sea_sim sim.launch.py`` on hosts that have
 ros2launch (this machine has none). A simulator tool: the plant is sea_sim's; the
@@ -58,12 +60,14 @@ from rclpy.signals import SignalHandlerOptions
 from sea_control.force_controller import MODES
 from sea_control.nodes import runner
 from sea_control.nodes.lifecycle import TransitionError, drive_transitions
+from sea_control.nodes.stamps import TRACE_ENV, breakdown, load_traces
 from sea_control.params import ConfigError, config_dir, load_stack_config
 from sea_control.processes import (STOP_SIGNALS, TEARDOWN_HUNG_RETURNCODE, check_duration,
                                    set_realtime, stop_processes, stop_signals_held)
 from sea_control.scenario import load_scenario_param
 
-__all__ = ["main", "node_command", "NODES", "RT_PRIORITY", "MAX_DOMAIN_ID"]
+__all__ = ["main", "node_command", "partition", "group_command", "NODES", "RT_PRIORITY",
+           "MAX_DOMAIN_ID"]
 
 # (package, executable, python module) of each node, in start order
 NODES = {
@@ -110,6 +114,51 @@ class Interrupt:
     @classmethod
     def failure(cls) -> tuple[int, str]:
         return 128 + cls.signum, f"interrupted ({signal.Signals(cls.signum).name})"
+
+
+def partition(groups, names) -> list[list[str]]:
+    """The processes of a run: each ``--group`` ("plant,controller,dob") one process,
+    every node of ``names`` in no group a process of its own, in start order.
+    ValueError (naming the group) for an unknown node, a node in two groups, a node
+    this run does not start, or the recorder in a group (it has its own main)."""
+    out, seen = [], set()
+    for spec in groups or ():
+        members = [m.strip() for m in spec.split(",") if m.strip()]
+        if not members:
+            raise ValueError(f"--group {spec!r}: no node named")
+        for m in members:
+            if m not in NODES:
+                raise ValueError(f"--group {spec!r}: unknown node {m!r}; nodes: "
+                                 f"{', '.join(NODES)}")
+            if m in seen:
+                raise ValueError(f"--group {spec!r}: {m} is already in another group")
+            if m not in names:
+                raise ValueError(f"--group {spec!r}: this run starts no {m} "
+                                 f"(it starts {', '.join(names)})")
+            if m == "recorder" and len(members) > 1:
+                raise ValueError(f"--group {spec!r}: the recorder runs in a process of its own")
+            seen.add(m)
+        out.append(sorted(members, key=names.index))
+    out += [[n] for n in names if n not in seen]
+    return sorted(out, key=lambda g: names.index(g[0]))
+
+
+def group_label(group) -> str:
+    return "+".join(group)
+
+
+def group_command(group, args) -> list[str]:
+    """One process for ``group``: the node's own executable when alone, else
+    ``sea_control.nodes.group`` with each node's parameters of its own."""
+    if len(group) == 1:
+        return node_command(group[0]) + ros_args(node_parameters(group[0], args),
+                                                 args.params_file)
+    cmd = [sys.executable, "-m", "sea_control.nodes.group"]
+    for name in group:
+        cmd += ["--node", f"{name}={NODES[name][2]}"]
+    params = {name: node_parameters(name, args) for name in group}
+    return cmd + ["--params", json.dumps(params), "--ros-args", "--params-file",
+                  str(args.params_file)]
 
 
 def node_command(name: str) -> list[str]:
@@ -304,32 +353,52 @@ def describe_exits(procs, tails, names) -> tuple[int, str]:
     return (1 if died else CONFIG_EXIT), text
 
 
+def dds_environment(args) -> dict:
+    """The environment every node process gets for DDS: the domain, localhost
+    discovery, and ``--dds-profile`` (a Fast DDS XML profile) when given."""
+    env = {"ROS_DOMAIN_ID": str(args.domain_id)}
+    if os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE") is None:
+        env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    if getattr(args, "dds_profile", None):
+        profile = str(Path(args.dds_profile).resolve())
+        env.update(FASTRTPS_DEFAULT_PROFILES_FILE=profile, FASTDDS_DEFAULT_PROFILES_FILE=profile)
+    if getattr(args, "trace", None):
+        env[TRACE_ENV] = str(Path(args.trace).resolve())
+    return env
+
+
 def run_separate(args, names) -> tuple[int, str]:
-    env = dict(os.environ, ROS_DOMAIN_ID=str(args.domain_id), PYTHONUNBUFFERED="1")
-    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    """One process per group (``--group``; default: one per node)."""
+    groups = partition(getattr(args, "group", None), names)
+    os.environ.update(dds_environment(args))  # bringup's own participant (lifecycle) too
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
     procs, tails = {}, {}
     rc, failure = 0, ""
     critical = rest = None
     problems = []
+    plant = next(group_label(g) for g in groups if "plant" in g)
     if args.rt:
         critical, rest, problems = rt_plan()
         if rest:  # bringup itself and what it starts; the critical path is moved
             problems += apply_rt(0, None, rest)
     try:
-        for name in names:
+        for group in groups:
             if Interrupt.signum is not None:
                 break
-            cmd = node_command(name) + ros_args(node_parameters(name, args), args.params_file)
-            with stop_signals_held() if name in RUNNER_NODES else contextlib.nullcontext():
-                p = subprocess.Popen(cmd, env=env, start_new_session=True,
-                                     stderr=subprocess.PIPE)
-            procs[name] = p
-            tails[name] = StderrTail(p.stderr)
-            if args.rt and name in RT_PRIORITY:
-                problems += apply_rt(p.pid, RT_PRIORITY[name], critical)
+            label = group_label(group)
+            runner_main = any(n in RUNNER_NODES for n in group)
+            with stop_signals_held() if runner_main else contextlib.nullcontext():
+                p = subprocess.Popen(group_command(group, args), env=env,
+                                     start_new_session=True, stderr=subprocess.PIPE)
+            procs[label] = p
+            tails[label] = StderrTail(p.stderr)
+            priority = max((RT_PRIORITY[n] for n in group if n in RT_PRIORITY), default=None)
+            if args.rt and priority is not None:
+                problems += apply_rt(p.pid, priority, critical)
         if args.rt:
             rt_warning(args, problems)
-        lifecycle = Lifecycle(args.domain_id, procs)
+        lifecycle = Lifecycle(args.domain_id, [n for g in groups for n in g
+                                               if group_label(g) in procs])
         lifecycle.start()
         deadline = time.monotonic() + args.timeout
         while Interrupt.signum is None:
@@ -341,11 +410,11 @@ def run_separate(args, names) -> tuple[int, str]:
                 break
             for name, p in procs.items():
                 args.cpu.sample(name, process_cpu_s(p.pid))
-            if procs["plant"].poll() is not None:
-                if procs["plant"].returncode not in OK_EXITS:
-                    rc, failure = describe_exits(procs, tails, ["plant"])
+            if procs[plant].poll() is not None:
+                if procs[plant].returncode not in OK_EXITS:
+                    rc, failure = describe_exits(procs, tails, [plant])
                 break
-            dead = [n for n, p in procs.items() if n != "plant" and p.poll() is not None]
+            dead = [n for n, p in procs.items() if n != plant and p.poll() is not None]
             if dead:
                 rc, failure = describe_exits(procs, tails, dead)
                 break
@@ -372,8 +441,7 @@ def run_separate(args, names) -> tuple[int, str]:
 
 def run_composed(args, names) -> tuple[int, str]:
     """All nodes in this process on one EventsExecutor (the fastest wiring here)."""
-    os.environ["ROS_DOMAIN_ID"] = str(args.domain_id)
-    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    os.environ.update(dds_environment(args))
     if args.rt:  # the whole process: before rclpy starts its threads, they inherit it.
         # No core of its own: pinned to one core, its main thread (busy while the
         # plant catches up) starved its own FIFO middleware threads (seen: a livelock
@@ -446,7 +514,24 @@ def check_arguments(args) -> int:
     except ValueError as err:
         return refuse(str(err))
     args.scenario_duration_s = scenario.duration_s
+    if args.group and args.composed:
+        return refuse("--group and --composed exclude each other (--composed: one process)")
+    try:
+        partition(args.group, run_nodes_of(args))
+    except ValueError as err:
+        return refuse(str(err))
+    if args.trace is not None and args.trace.exists() and (
+            not args.trace.is_dir() or any(args.trace.iterdir())):
+        return refuse(f"--trace {args.trace}: must be a new or empty folder")
+    if args.dds_profile is not None and not args.dds_profile.is_file():
+        return refuse(f"--dds-profile {args.dds_profile}: no such file")
     return 0
+
+
+def run_nodes_of(args) -> list[str]:
+    """The nodes this run starts, in start order."""
+    return ["plant"] + ([] if args.reference_from_plant else ["reference"]) \
+        + ["dob", "controller"] + (["recorder"] if args.record else [])
 
 
 def plant_faults(summary: dict) -> list[str]:
@@ -494,6 +579,16 @@ def _main(argv) -> int:
                     "1 hour (less if the plant's arrays would not fit in memory)")
     ap.add_argument("--reference-from-plant", action="store_true",
                     help="the plant publishes the reference (no reference node)")
+    ap.add_argument("--group", action="append", default=None, metavar="NODE,NODE",
+                    help="run these nodes in one process (repeatable; each node stays its "
+                    "own node on its own topics); nodes in no group get a process each. "
+                    "The robot layout: --group plant,controller,dob")
+    ap.add_argument("--dds-profile", type=Path, default=None,
+                    help="a Fast DDS XML profile for every node (e.g. "
+                    "config/fastdds_one_host.xml: shared memory only)")
+    ap.add_argument("--trace", type=Path, default=None, metavar="DIR",
+                    help="tracing: every node writes its per-sample stamps to DIR/<node>.npz; "
+                    "the summary gets the per-hop breakdown (costs time itself)")
     ap.add_argument("--record", type=Path, default=None, help="write an MCAP recording here")
     ap.add_argument("--result", type=Path, default=None, help="trajectory .npz (default: temp)")
     ap.add_argument("--params-file", type=Path, default=None,
@@ -519,8 +614,7 @@ def _main(argv) -> int:
             args.result = Path(tmp) / "result.npz"
         else:  # a result left by an earlier run is not this run's
             args.result.unlink(missing_ok=True)
-        names = ["plant"] + ([] if args.reference_from_plant else ["reference"]) \
-            + ["dob", "controller"] + (["recorder"] if args.record else [])
+        names = run_nodes_of(args)
         args.cpu = CpuMeter(0.8 * (args.duration or args.scenario_duration_s))
         args.warnings = []
         t0 = time.perf_counter()
@@ -533,7 +627,9 @@ def _main(argv) -> int:
         wall = time.perf_counter() - t0
         cpu_pct = args.cpu.percent(getattr(args, "run_end", time.monotonic()))
         summary = {"ok": False, "wall_s": round(wall, 2), "wiring":
-                   "composed" if args.composed else "separate"}
+                   "composed" if args.composed else "separate",
+                   "processes": [names] if args.composed else
+                   [g for g in partition(args.group, names)]}
         if args.result.is_file() and Interrupt.signum is None:
             with np.load(args.result) as data:
                 summary.update(json.loads(str(data["summary"])))
@@ -544,6 +640,8 @@ def _main(argv) -> int:
                                     + [f"safety fault(s): {'; '.join(faults)}"])
             summary["ok"] = rc == 0
             summary["cpu_pct"] = cpu_pct
+            if args.trace is not None:
+                summary["trace"] = breakdown(*load_traces(args.trace), skip=1)
         elif not failure:
             rc, failure = 1, "the plant wrote no result"
         if failure:

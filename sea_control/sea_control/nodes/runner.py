@@ -32,6 +32,7 @@ from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.signals import SignalHandlerOptions
 
+from sea_control.nodes import stamps
 from sea_control.processes import STOP_SIGNALS
 
 __all__ = ["make_executor", "run_node", "run_nodes", "stop_signal", "startup_failure",
@@ -143,6 +144,7 @@ def _run(factories, args, executor, until) -> int:
     labels = [node_label(f) for f in factories]
     if _stop_signal is not None:
         return 0
+    tracer = stamps.install()  # tracing mode (SEA_TRACE_DIR): before the nodes exist
     try:
         rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     except Exception as err:  # noqa: BLE001 - bad --ros-args, params file
@@ -178,9 +180,12 @@ def _run(factories, args, executor, until) -> int:
                 timeout = min(timeout, max(0.0, due - time.monotonic()))
             # spin_once with a timeout: the EventsExecutor's blocking spin has been
             # seen to ignore SIGTERM; a stop signal is seen within it.
-            ex.spin_once(timeout_sec=timeout)
-            for n in timed:
-                n.on_deadline()
+            if tracer is None:
+                ex.spin_once(timeout_sec=timeout)
+                for n in timed:
+                    n.on_deadline()
+            else:
+                _traced_turn(tracer, ex, timeout, timed)
             if until is not None and until(nodes):
                 break
     except (KeyboardInterrupt, ExternalShutdownException):
@@ -192,7 +197,22 @@ def _run(factories, args, executor, until) -> int:
             raise
     finally:
         _teardown(nodes, ex)
+        if tracer is not None:
+            tracer.save(tracer.folder, "+".join(labels))
     return 0
+
+
+def _traced_turn(tracer, ex, timeout, timed) -> None:
+    """One turn of the loop with the tracing mode's stamps: when the loop was free,
+    and each real-time tick that published (a tick of the plant)."""
+    tracer.loop_free()
+    ex.spin_once(timeout_sec=timeout)
+    for n in timed:
+        tracer.loop_free()
+        entry, before = time.monotonic_ns(), len(tracer.pubs)
+        n.on_deadline()
+        if len(tracer.pubs) > before:
+            tracer.tick(n.get_name(), tracer.pubs[-1][2], entry)
 
 
 TEARDOWN_LIMIT_S = 5

@@ -1,0 +1,31 @@
+<?xml version="1.0" encoding="UTF-8" ?>
+<!--
+  Fast DDS profile for a graph whose nodes all run on one host (bringup
+  dds-profile option; or FASTRTPS_DEFAULT_PROFILES_FILE=<this file> for ros2 run):
+  shared memory only, no UDP, for discovery and data alike. Fast DDS's default
+  already prefers shared memory between processes of one host, but keeps UDP
+  beside it (every participant also opens and polls UDP sockets, and discovery
+  goes over UDP); this profile drops UDP. Data-sharing (zero copy) needs bounded
+  types, which ours are not (strings: frame_id, controller_id, mode).
+  What it changed here: docs/real-time.md (bench-ros, cuts.shm).
+  Not for a graph that spans hosts (or containers without a shared /dev/shm).
+-->
+<dds xmlns="http://www.eprosima.com">
+  <profiles>
+    <transport_descriptors>
+      <transport_descriptor>
+        <transport_id>shm_one_host</transport_id>
+        <type>SHM</type>
+        <segment_size>1048576</segment_size>
+      </transport_descriptor>
+    </transport_descriptors>
+    <participant profile_name="sea_one_host" is_default_profile="true">
+      <rtps>
+        <userTransports>
+          <transport_id>shm_one_host</transport_id>
+        </userTransports>
+        <useBuiltinTransports>false</useBuiltinTransports>
+      </rtps>
+    </participant>
+  </profiles>
+</dds>
