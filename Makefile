@@ -1,6 +1,6 @@
 # SEA force-control stack. Every target that runs code first runs `setup`
 # (idempotent, stamp-based: a no-change `make setup` takes about a second).
-.PHONY: setup demo test table3 bench bench-ros bench-can bench-recording chaos sweep frequency tuning clean distclean
+.PHONY: setup demo test table3 bench bench-ros bench-can bench-recording chaos sweep frequency tuning sysid clean distclean
 
 setup:
 	scripts/setup_env.sh
@@ -39,6 +39,10 @@ frequency: setup
 
 tuning: setup
 	scripts/run.sh python -m sea_sim.analysis.tuning
+
+# Identification on the simulator, perturbed plant (docs/identification.md): results/sysid.json
+sysid: setup
+	scripts/run.sh python -m sea_sim.sysid_bench
 
 # Build outputs and caches (keeps .venv and results/).
 clean:

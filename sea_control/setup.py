@@ -51,6 +51,7 @@ setup(
             'score = sea_control.recording.score:main',
             'replay = sea_control.recording.replay:main',
             'recorder = sea_control.nodes.recorder_node:main',
+            'sysid = sea_control.sysid.cli:main',
         ],
     },
 )

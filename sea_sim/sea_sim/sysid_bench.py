@@ -1,0 +1,227 @@
+"""``make sysid``: identification end to end on the simulator, with a perturbed plant.
+
+1. The simulated module's plant differs from config/sea.yaml (the "data sheet"):
+   J_l x 1.3, B_l x 0.7, K x 0.9, J_m x 1.1, white noise on the deflection its
+   encoder reports, no gravity load on the link (the identification is run with
+   the link unloaded; the linear model has no gravity).
+2. The excitation (config/scenarios/excitation_multisine.yaml, open loop on the
+   motor torque) goes through the robot's CAN driver core (its command watchdog,
+   arming and spring-torque envelope: sea_control.safety), the DBC codec (its
+   quantisation) and the python-can virtual bus to the simulated module, in
+   lockstep (sea_sim.can_lockstep.CanPort). The states are recorded as MCAP.
+3. ``sysid`` (sea_control.sysid.cli) identifies the recording and writes the
+   parameter file.
+4. MPC+DOB runs a Table III scenario on the perturbed plant (same deflection
+   noise) with the identified model and with the true model as nominal plant.
+
+    python -m sea_sim.sysid_bench [--excitation multisine] [--scenario 1] [--noise 2e-5]
+
+Writes results/sysid.json (keys: docs/identification.md) and results/sysid/
+(identification.mcap, identified.yaml, bode.png, report.json).
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from sea_control.force_controller import SolverStatus
+from sea_control.params import ConfigError, StackConfig, config_dir, load_layered, \
+    load_stack_config
+from sea_control.recording.run_info import run_metadata
+from sea_control.recording.writer import McapWriter
+from sea_control.scenario import load_scenario_param
+from sea_control.scoring import rms_tracking_error
+from sea_control.sysid import cli
+from sea_control.sysid.excitation import Excitation, excitation_path, load_excitation
+from sea_control.sysid.model import FREE
+from sea_control.topics import COMMAND, STATE, TOPIC_TYPES, control_qos
+from sea_msgs.msg import ActuatorState, MotorTorqueCommand
+from sea_sim.analysis.perturbed import Perturbation, run
+from sea_sim.can_lockstep import CanPort, virtual_pair
+from sea_sim.plant import PlantState, SeaPlant
+
+__all__ = ["TRUE_SCALES", "NoisyEncoderPlant", "true_plant", "record_excitation", "main"]
+
+# the perturbed plant of the experiment: true value / config/sea.yaml value
+TRUE_SCALES = {"link_inertia": 1.3, "link_damping": 0.7, "spring_stiffness": 0.9,
+               "motor_inertia": 1.1, "motor_damping": 1.0}
+_CONTROLLER_ID = "sysid_excitation"
+
+
+class NoisyEncoderPlant(SeaPlant):
+    """A SeaPlant whose reported deflection carries white noise (std ``noise_std_rad``):
+    what the module's deflection encoder sends. The dynamics see the true one."""
+
+    def __init__(self, *args, noise_std_rad: float = 0.0, seed: int = 0, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.noise_std_rad = noise_std_rad
+        self._rng = np.random.default_rng(seed)
+
+    def state(self) -> PlantState:
+        s = super().state()
+        if self.noise_std_rad > 0.0:
+            d = s.deflection + float(self._rng.normal(0.0, self.noise_std_rad))
+            s = dataclasses.replace(s, deflection=d, spring_torque=self.params.spring_stiffness * d)
+        return s
+
+
+def true_plant(cfg: StackConfig):
+    """The perturbed plant's parameters (``TRUE_SCALES`` times ``cfg.plant``)."""
+    return dataclasses.replace(cfg.plant, **{n: getattr(cfg.plant, n) * s
+                                             for n, s in TRUE_SCALES.items()})
+
+
+def record_excitation(cfg: StackConfig, excitation: Excitation, path: Path,
+                      noise_std_rad: float, seed: int = 0) -> dict:
+    """Run ``excitation`` open loop through driver + bus + module (the perturbed,
+    noisy plant) and record the states and commands to ``path``; returns counts."""
+    dt = cfg.sample_time_s
+    torque = excitation.samples(dt)
+    driver, module, clock = virtual_pair(cfg)
+    module.plant = NoisyEncoderPlant(true_plant(cfg), dt, False, simulator=cfg.simulator,
+                                     noise_std_rad=noise_std_rad, seed=seed)
+    meta = run_metadata(f"excitation_{excitation.name}", "excitation",
+                        config_dir() / "sea.yaml", recorder="sea_sim.sysid_bench")
+    meta["excitation"] = Path(excitation.source).read_text() if excitation.source else ""
+    qos = control_qos()
+    dt_ns = int(round(dt * 1e9))
+    t0 = time.perf_counter()
+    try:
+        port = CanPort(driver, module, clock, dt)
+        for k, tau in enumerate(torque):
+            port.sample()
+            port.apply(k, float(tau))
+        port.sample()
+    finally:
+        driver.close()
+        module.bus.shutdown()
+    wall = time.perf_counter() - t0
+    state, cmd = ActuatorState(), MotorTorqueCommand()
+    with McapWriter(path, run_metadata=meta) as w:
+        for topic in (STATE, COMMAND):
+            w.add_topic("/" + topic, TOPIC_TYPES[topic], qos)
+        for r in port.records:
+            t_ns = r.seq * dt_ns
+            state.header.stamp.sec, state.header.stamp.nanosec = divmod(t_ns, 1_000_000_000)
+            state.header.frame_id = "sea"
+            state.seq, state.run_id = r.seq, r.run_id
+            state.deflection, state.spring_torque = r.deflection, r.spring_torque
+            state.motor_angle, state.motor_velocity = r.motor_angle, r.motor_velocity
+            state.link_angle, state.link_velocity = r.link_angle, r.link_velocity
+            state.applied_motor_torque = r.applied_motor_torque
+            state.answered_command_seq = r.answered_command_seq
+            state.valid, state.status = r.valid, r.status
+            w.write_message("/" + STATE, state, t_ns)
+            if r.seq < len(torque):
+                cmd.header = state.header
+                cmd.seq, cmd.run_id, cmd.controller_id = r.seq, r.run_id, _CONTROLLER_ID
+                cmd.motor_torque = cmd.controller_output = float(torque[r.seq])
+                cmd.disturbance_compensation = 0.0
+                cmd.mode = "excitation"
+                cmd.saturated = abs(float(torque[r.seq])) > cfg.plant.motor_torque_limit
+                cmd.solver_status = int(SolverStatus.NONE)
+                w.write_message("/" + COMMAND, cmd, t_ns)
+    return {"states": len(port.records), "invalid_states": sum(not r.valid for r in port.records),
+            "wall_s": round(wall, 2),
+            "max_abs_spring_torque_nm": float(max(abs(r.spring_torque) for r in port.records))}
+
+
+def control_rms(cfg_model: StackConfig, cfg: StackConfig, scenario, noise_std_rad: float,
+                seed: int) -> float:
+    """RMS [N m] of MPC+DOB with ``cfg_model.plant`` as nominal plant on the
+    perturbed plant (the true spring torque K_true theta_d is scored)."""
+    truth = true_plant(cfg)
+    scales = {f"{n}_scale": getattr(truth, n) / getattr(cfg_model.plant, n) for n in FREE}
+    pert = Perturbation(**scales, deflection_noise_std_rad=noise_std_rad, noise_seed=seed)
+    r = run(cfg_model, scenario, "mpc_dob", pert, record=True)
+    # run() scores K_model theta_d; the physical force is K_true theta_d
+    force = r.spring_torque * (truth.spring_stiffness / cfg_model.plant.spring_stiffness)
+    return rms_tracking_error(r.reference_torque, force)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--excitation", default="multisine",
+                    help="config/scenarios/excitation_<name>.yaml, or a YAML path")
+    ap.add_argument("--scenario", default="1", help="Table III row for the control comparison")
+    ap.add_argument("--noise", type=float, default=2e-5,
+                    help="deflection encoder noise, standard deviation [rad]")
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--out", type=Path, default=Path("results"))
+    args = ap.parse_args(argv)
+    if not args.noise >= 0:
+        print(f"sysid_bench: --noise {args.noise} must be >= 0", file=sys.stderr)
+        return 2
+    try:
+        cfg = load_stack_config()
+        excitation = load_excitation(excitation_path(args.excitation))
+        excitation.check_sample_time(cfg.sample_time_s)
+        scenario = load_scenario_param(args.scenario)
+    except ConfigError as err:
+        print(f"sysid_bench: {err}", file=sys.stderr)
+        return 2
+    folder = args.out / "sysid"
+    folder.mkdir(parents=True, exist_ok=True)
+    mcap = folder / "identification.mcap"
+    t0 = time.perf_counter()
+    rec_info = record_excitation(cfg, excitation, mcap, args.noise, args.seed)
+    t1 = time.perf_counter()
+    cmd = [str(mcap), "--out", str(folder), "--json", str(folder / "report.json"),
+           "--band", str(excitation.f_min_hz), str(excitation.f_max_hz)]
+    status = cli.main(cmd)
+    t2 = time.perf_counter()
+    if status == 2:
+        return 2
+    report = json.loads((folder / "report.json").read_text())
+    cfg_id = load_layered([config_dir() / "sea.yaml", folder / "identified.yaml"])
+    truth = true_plant(cfg)
+    cfg_true = cfg.with_section("plant", **{n: getattr(truth, n) for n in FREE})
+    rms_id = control_rms(cfg_id, cfg, scenario, args.noise, args.seed)
+    rms_true = control_rms(cfg_true, cfg, scenario, args.noise, args.seed)
+    rms_base = control_rms(cfg, cfg, scenario, args.noise, args.seed)
+    t3 = time.perf_counter()
+    params = {n: {"true": getattr(truth, n), "identified": getattr(cfg_id.plant, n),
+                  "rel_error": getattr(cfg_id.plant, n) / getattr(truth, n) - 1.0,
+                  "ci95": report["parameters"][n]["ci95"],
+                  "first_guess": report["parameters"][n]["first_guess"],
+                  "data_sheet": getattr(cfg.plant, n)} for n in FREE}
+    out = {
+        "parameters": params,
+        "fit_percent": report["fit_percent"],
+        "rms_with_identified_nm": rms_id,
+        "rms_with_true_nm": rms_true,
+        "rms_with_data_sheet_nm": rms_base,
+        "rms_ratio_identified_to_true": rms_id / rms_true,
+        "targets": {"max_abs_rel_error": max(abs(p["rel_error"]) for p in params.values()),
+                    "every_parameter_within_3_percent":
+                        all(abs(p["rel_error"]) <= 0.03 for p in params.values()),
+                    "rms_within_5_percent_of_true": abs(rms_id / rms_true - 1.0) <= 0.05},
+        "setup": {"excitation": str(excitation_path(args.excitation)),
+                  "signal": excitation.signal, "amplitude_nm": excitation.amplitude_nm,
+                  "band_hz": [excitation.f_min_hz, excitation.f_max_hz],
+                  "duration_s": excitation.duration_s,
+                  "deflection_noise_std_rad": args.noise, "seed": args.seed,
+                  "true_scales": TRUE_SCALES, "control_scenario": scenario.name,
+                  "control_mode": "mpc_dob", "path": "CAN driver core + DBC + virtual bus",
+                  "outputs_fitted": list(report["output_fit_percent"]),
+                  "output_fit_percent": report["output_fit_percent"]},
+        "recording": rec_info | {"file": str(mcap)},
+        "sysid_exit_status": status,
+        "wall_s": {"excitation_run": round(t1 - t0, 1), "sysid": round(t2 - t1, 1),
+                   "control_runs": round(t3 - t2, 1)},
+        "command": "make sysid  (scripts/run.sh python -m sea_sim.sysid_bench)",
+    }
+    (args.out / "sysid.json").write_text(json.dumps(out, indent=2) + "\n")
+    print(json.dumps({k: out[k] for k in ("fit_percent", "rms_with_identified_nm",
+                                          "rms_with_true_nm", "targets")}, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
