@@ -31,6 +31,8 @@
   <exec_depend>sea-python3-scipy-pip</exec_depend>
   <exec_depend>sea-python3-osqp-pip</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
+  <!-- sysid: the Bode plot of the identified model against the data -->
+  <exec_depend>python3-matplotlib</exec_depend>
 
   <!-- CAN: python-can >= 4.6 (cantools 45 needs it; apt has 4.1), DBC codec;
        msgpack is not imported: python-can's udp_multicast interface needs it -->
