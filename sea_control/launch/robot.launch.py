@@ -1,43 +1,66 @@
-"""ros2 launch sea_control robot.launch.py scenario:=1 mode:=mpc_dob record:=run.mcap
+"""ros2 launch sea_control robot.launch.py namespace:=knee node_id:=2 mode:=mpc_dob record:=knee_run
 
-The robot: the CAN driver (the actuator on the bus), the reference generator
-(the scenario's reference), the DOB and the controller as separate processes,
-all on config/sea.yaml (+ config/can.yaml for the driver); with ``record:=PATH``
-also the MCAP recorder. sea_control only: no simulator on a robot (the simulated
-actuator is ``ros2 launch sea_sim sim.launch.py``). ROS 2 hosts only: this
-machine has no ros2launch (not run here).
+The robot: the CAN driver (the module with ``node_id`` on the bus), the reference
+generator, the DOB and the controller as separate processes in ``namespace``, on
+``params_file`` (+ ``can_params_file`` for the driver); with ``record:=NAME`` also
+the recorder, writing the bag folder NAME (``NAME/NAME_0.mcap`` + ``metadata.yaml``).
+sea_control only: no simulator on a robot (``ros2 launch sea_sim sim.launch.py``).
+
+Every node that has a clock takes ``clock_mode`` (the DOB's and the controller's
+input QoS and waiting follow it; the driver is real time by nature, so keep the
+default ``realtime`` on a robot). The launch ends, and so every node with it,
+when the driver or the controller exits (a fault, a stop): nothing keeps
+commanding, or waiting for, a motor whose loop is gone.
+
+ROS 2 hosts only: this machine has no ``launch``/``launch_ros`` (not on PyPI);
+sea_control/test/test_launch_files.py checks the file's structure instead.
 """
-import os
-
-from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument
+from launch.actions import DeclareLaunchArgument, RegisterEventHandler, Shutdown
 from launch.conditions import IfCondition
-from launch.substitutions import LaunchConfiguration, PythonExpression
+from launch.event_handlers import OnProcessExit
+from launch.substitutions import LaunchConfiguration, PathJoinSubstitution, PythonExpression
 from launch_ros.actions import Node
+from launch_ros.substitutions import FindPackageShare
+
+ARGUMENTS = [
+    ("namespace", "", "namespace of every node and topic (one actuator per namespace)"),
+    ("params_file", PathJoinSubstitution([FindPackageShare("sea_control"), "config",
+                                          "sea.yaml"]), "the stack's parameter file"),
+    ("can_params_file", PathJoinSubstitution([FindPackageShare("sea_control"), "config",
+                                              "can.yaml"]), "the CAN driver's parameter file"),
+    ("scenario", "1", "Table III row or scenario YAML path (the reference)"),
+    ("mode", "mpc_dob", "control law: mpc, mpc_dob, ff_pid_dob, pid, ff_pid, pid_dob"),
+    ("clock_mode", "realtime", "realtime | lockstep"),
+    ("record", "", "bag folder to record to ('' = no recorder)"),
+    ("node_id", "1", "CAN node id of the module (1..127)"),
+]
 
 
 def generate_launch_description():
-    config = os.path.join(get_package_share_directory("sea_control"), "config")
-    params = os.path.join(config, "sea.yaml")
-    scenario = LaunchConfiguration("scenario")
-    mode = LaunchConfiguration("mode")
-    record = LaunchConfiguration("record")
-    return LaunchDescription([
-        DeclareLaunchArgument("scenario", default_value="1",
-                              description="Table III row or scenario YAML path"),
-        DeclareLaunchArgument("mode", default_value="mpc_dob"),
-        DeclareLaunchArgument("record", default_value="",
-                              description="MCAP file to record to ('' = no recorder)"),
-        Node(package="sea_control", executable="can_driver", name="can_driver",
-             parameters=[params, os.path.join(config, "can.yaml")]),
-        Node(package="sea_control", executable="reference", name="reference",
-             parameters=[params, {"scenario": scenario}]),
-        Node(package="sea_control", executable="dob", name="dob", parameters=[params]),
-        Node(package="sea_control", executable="controller", name="controller",
-             parameters=[params, {"mode": mode, "clock_mode": "realtime"}]),
-        Node(package="sea_control", executable="recorder", name="recorder",
-             condition=IfCondition(PythonExpression(["'", record, "' != ''"])),
-             parameters=[params, {"output": record, "scenario": scenario, "mode": mode,
-                                  "params_file": params}]),
-    ])
+    arg = {name: LaunchConfiguration(name) for name, _, _ in ARGUMENTS}
+    ns, params, clock = arg["namespace"], arg["params_file"], arg["clock_mode"]
+    driver = Node(package="sea_control", executable="can_driver", name="can_driver",
+                  namespace=ns, parameters=[params, arg["can_params_file"],
+                                            {"can.node_id": arg["node_id"]}])
+    controller = Node(package="sea_control", executable="controller", name="controller",
+                      namespace=ns, parameters=[params, {"mode": arg["mode"],
+                                                         "clock_mode": clock}])
+    nodes = [
+        driver,
+        Node(package="sea_control", executable="reference", name="reference", namespace=ns,
+             parameters=[params, {"scenario": arg["scenario"]}]),
+        Node(package="sea_control", executable="dob", name="dob", namespace=ns,
+             parameters=[params, {"clock_mode": clock}]),
+        controller,
+        Node(package="sea_control", executable="recorder", name="recorder", namespace=ns,
+             condition=IfCondition(PythonExpression(["'", arg["record"], "' != ''"])),
+             parameters=[{"output": arg["record"], "scenario": arg["scenario"],
+                          "mode": arg["mode"], "params_file": params}]),
+    ]
+    ends = [RegisterEventHandler(OnProcessExit(
+        target_action=action, on_exit=[Shutdown(reason=f"{label} exited")]))
+        for action, label in ((driver, "can_driver"), (controller, "controller"))]
+    return LaunchDescription(
+        [DeclareLaunchArgument(name, default_value=default, description=text)
+         for name, default, text in ARGUMENTS] + nodes + ends)

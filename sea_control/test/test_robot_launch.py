@@ -1,0 +1,72 @@
+"""robot.launch.py's structure, read with ast (``launch``/``launch_ros`` are not on
+PyPI, so the file cannot be run here): the arguments, every node in the
+namespace with the parameter file, clock_mode to every node that has one, and
+a Shutdown when the driver or the controller exits. The checker itself is
+tested on files with each fault planted."""
+import textwrap
+from pathlib import Path
+
+import pytest
+
+from sea_control.launch_structure import (declares_clock_mode, launch_problems,  # noqa: E402
+                                          read_launch_file)
+
+PKG = Path(__file__).resolve().parents[1]          # sea_control/
+LAUNCH = PKG / "launch" / "robot.launch.py"
+
+
+def test_robot_launch_declares_every_argument_and_ends_with_the_driver_or_controller():
+    s = read_launch_file(LAUNCH)
+    assert launch_problems(s, {"sea_control": PKG}, ["driver", "controller"]) == []
+    assert {n.executable for n in s.nodes} == {"can_driver", "reference", "dob", "controller",
+                                              "recorder"}
+    by_exe = {n.executable: n for n in s.nodes}
+    # the nodes with a clock get it; the driver its node id; the recorder the bag name
+    assert {e for e, n in by_exe.items() if "clock_mode" in n.parameter_keys} == \
+        {"dob", "controller"}
+    assert "can.node_id" in by_exe["can_driver"].parameter_keys
+    assert {"output", "params_file"} <= by_exe["recorder"].parameter_keys
+    assert "condition" in by_exe["recorder"].keywords
+
+
+def test_the_clock_mode_rule_reads_the_node_sources():
+    nodes = PKG / "sea_control" / "nodes"
+    assert declares_clock_mode(nodes / "controller_node.py")
+    assert declares_clock_mode(nodes / "dob_node.py")
+    assert not declares_clock_mode(nodes / "reference_node.py")
+
+
+GOOD = '''
+from launch_ros.actions import Node
+ARGUMENTS = [
+    ("namespace", "", ""), ("params_file", "", ""), ("mode", "", ""),
+    ("clock_mode", "", ""), ("record", "", ""), ("node_id", "", "")]
+def generate_launch_description():
+    ctl = Node(package="sea_control", executable="controller", namespace=ns,
+               parameters=[params, {"mode": m, "clock_mode": clock}])
+    dob = Node(package="sea_control", executable="dob", namespace=ns,
+               parameters=[params, {"clock_mode": clock}])
+    return [RegisterEventHandler(OnProcessExit(target_action=ctl,
+                                               on_exit=[Shutdown(reason="x")]))]
+'''
+
+
+@pytest.mark.parametrize("fault, old, new", [
+    ("argument 'node_id' not declared", '("node_id", "", "")', '("nodeid", "", "")'),
+    ("dob: declares clock_mode but the launch does not pass it",
+     'parameters=[params, {"clock_mode": clock}]', 'parameters=[params]'),
+    ("dob: no namespace", 'executable="dob", namespace=ns,', 'executable="dob",'),
+    ("controller: not given the parameter file",
+     'parameters=[params, {"mode"', 'parameters=[{"mode"'),
+    ("no OnProcessExit -> Shutdown for 'ctl'", 'on_exit=[Shutdown(reason="x")]', 'on_exit=[]'),
+    ("sea_control/dobb: no such console script", 'executable="dob"', 'executable="dobb"'),
+])
+def test_the_checker_finds_each_planted_fault(tmp_path, fault, old, new):
+    good = tmp_path / "good.launch.py"
+    good.write_text(textwrap.dedent(GOOD))
+    assert launch_problems(read_launch_file(good), {"sea_control": PKG}, ["ctl"]) == []
+    assert GOOD.count(old) == 1
+    bad = tmp_path / "bad.launch.py"
+    bad.write_text(textwrap.dedent(GOOD.replace(old, new)))
+    problems = launch_problems(read_launch_file(bad), {"sea_control": PKG}, ["ctl"])
+    assert len(problems) == 1 and fault in problems[0], problems
