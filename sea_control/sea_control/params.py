@@ -49,25 +49,52 @@ class ConfigError(ValueError):
 
 def spec(unit: str, description: str, *, gt: float | None = None, ge: float | None = None,
          le: float | None = None, lt: float | None = None, choices: tuple | None = None,
-         read_only: bool = False):
-    """A dataclass field with no default whose metadata describes the parameter."""
-    return field(metadata=dict(unit=unit, description=description, gt=gt, ge=ge, le=le,
-                               lt=lt, choices=choices, read_only=read_only))
+         read_only: bool = False, default: Any = dataclasses.MISSING):
+    """A dataclass field whose metadata describes the parameter.
+
+    Without ``default`` a file must give the key (the stack's sections); with one, a
+    file may leave it out (node-local parameters, optional keys of the analysis
+    files). A field typed ``X | None`` also takes null; one typed ``tuple[X, ...]``
+    takes a non-empty list whose every item meets the bounds and choices."""
+    return field(default=default, metadata=dict(
+        unit=unit, description=description, gt=gt, ge=ge, le=le, lt=lt, choices=choices,
+        read_only=read_only))
+
+
+_TYPES = {"float": float, "int": int, "str": str, "bool": bool}
 
 
 def field_specs(cls) -> dict[str, dict]:
-    """Field name -> metadata dict (with the Python type under 'type')."""
-    hints = {f.name: f.type for f in dataclasses.fields(cls)}
+    """Field name -> metadata dict: the Python type under 'type' (of the items, with
+    'sequence' true, for a tuple field), 'nullable' for ``X | None``, and 'default'
+    when the field has one."""
     out = {}
     for f in dataclasses.fields(cls):
         meta = dict(f.metadata)
-        meta["type"] = {"float": float, "int": int, "str": str, "bool": bool}[hints[f.name]]
+        if "description" not in meta:
+            continue  # not a parameter (e.g. StackConfig.source)
+        text = f.type if isinstance(f.type, str) else \
+            f.type.__name__ if isinstance(f.type, type) else str(f.type)
+        if text.endswith(" | None"):
+            meta["nullable"], text = True, text[:-len(" | None")]
+        if text.startswith("tuple[") and text.endswith(", ...]"):
+            meta["sequence"], text = True, text[len("tuple["):-len(", ...]")]
+        meta["type"] = _TYPES[text]
+        if f.default is not dataclasses.MISSING:
+            meta["default"] = f.default
         out[f.name] = meta
     return out
 
 
 def check_value(name: str, value: Any, meta: Mapping) -> Any:
     """Return ``value`` converted to the field's type, or raise ValueError saying why."""
+    if value is None and meta.get("nullable"):
+        return None
+    if meta.get("sequence"):
+        if not isinstance(value, (list, tuple)) or not value:
+            raise ValueError(f"'{name}' must be a non-empty list, got {value!r}")
+        item = {k: v for k, v in meta.items() if k not in ("sequence", "nullable")}
+        return tuple(check_value(name, v, item) for v in value)
     typ = meta["type"]
     if typ is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
@@ -111,6 +138,8 @@ def from_mapping(cls, mapping: Any, source: str, prefix: str = ""):
     values = {}
     for name, meta in specs.items():
         if name not in mapping:
+            if "default" in meta:
+                continue
             raise ConfigError(f"{source}: missing key '{prefix}{name}' ({meta['description']})")
         try:
             values[name] = check_value(prefix + name, mapping[name], meta)

@@ -228,14 +228,23 @@ def test_an_extra_check_that_raises_is_a_refusal(make_node):
 
 
 # -- the list of node-local names ----------------------------------------------------
-_DECLARED = re.compile(r'declare_(?:plain\(\s*(?:self|node)\s*,|parameter\()\s*"([A-Za-z_.]+)"')
+_DECLARED = re.compile(r'declare_parameter\(\s*"([A-Za-z_.]+)"')
+_SCHEMA = re.compile(r'declare_params\(\s*(?:self|node)\s*,\s*(\w+)')
 
 
 def test_every_name_a_node_declares_is_known_to_the_override_check():
+    from sea_control.can.config import CanParams
+    from sea_control.node_params import NODES
     sources = [*(ROOT / "sea_control" / "sea_control").rglob("*.py"),
                *(ROOT / "sea_sim" / "sea_sim").rglob("*.py")]
-    declared = {m.group(1): p for p in sources for m in _DECLARED.finditer(p.read_text())}
-    assert "mode" in declared and "scenario" in declared  # the scan does find them
+    texts = {p: p.read_text() for p in sources}
+    declared = {m.group(1): p for p, t in texts.items() for m in _DECLARED.finditer(t)}
+    schemas = {m.group(1): p for p, t in texts.items() for m in _SCHEMA.finditer(t)}
+    # the scan does find them: every node declares its own parameters from the schema
+    assert {"ControllerNodeParams", "PlantNodeParams", "CanParams"} <= set(schemas)
     unknown = {n: str(p.relative_to(ROOT)) for n, p in declared.items()
                if n not in NODE_LOCAL_NAMES and n not in stack_keys()}
-    assert not unknown, f"add these to ros_params.NODE_LOCAL_NAMES: {unknown}"
+    assert not unknown, f"declare these from sea_control.node_params: {unknown}"
+    known = {cls.__name__ for classes in NODES.values() for cls in classes} | {"CanParams"}
+    stray = {c: str(p.relative_to(ROOT)) for c, p in schemas.items() if c not in known}
+    assert not stray, f"add these to sea_control.node_params.NODES: {stray}"

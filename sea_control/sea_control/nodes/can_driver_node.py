@@ -57,7 +57,8 @@ from sea_control.loop_stats import LoopStats
 from sea_control.nodes.announce import announce, watch_inputs
 from sea_control.nodes.joint_state import JointStateOutput
 from sea_control.nodes.lifecycle import ManagedNode, TransitionFailed
-from sea_control.nodes.ros_params import StackParameters, declare_plain
+from sea_control.node_params import CanDriverNodeParams
+from sea_control.nodes.ros_params import StackParameters, declare_params
 from sea_control.nodes.runner import run_node
 from sea_control.params import StackConfig, check_value, field_specs
 from sea_control.safety import Level, is_valid_answer
@@ -144,10 +145,10 @@ class CanDriverNode(ManagedNode):
         self._stack = StackParameters(self, sections=("plant", "safety"),
                                       on_change=self._on_stack_change)
         self.dt = self._stack.config.sample_time_s
-        self.frame_id = declare_plain(self, "frame_id", "sea", "frame_id of the state header",
-                                      read_only=True)
+        self.frame_id = declare_params(self, CanDriverNodeParams).frame_id
         _forward_driver_log(self.get_logger())
-        self.params = self._declare_can_params(load_can_config())
+        # can.* from config/can.yaml's values, checked across fields at configure
+        self.params = declare_params(self, CanParams, _PREFIX, defaults=load_can_config())
         self.driver: CanDriver | None = None
         self.add_on_set_parameters_callback(self._on_set)
 
@@ -237,16 +238,6 @@ class CanDriverNode(ManagedNode):
             driver.close()
 
     # -- parameters ---------------------------------------------------------------------
-    def _declare_can_params(self, defaults: CanParams) -> CanParams:
-        values = {}
-        for name, meta in field_specs(CanParams).items():
-            limits = {k: meta[k] for k in ("gt", "ge", "lt", "le", "choices")
-                      if meta.get(k) is not None}
-            values[name] = declare_plain(self, _PREFIX + name, getattr(defaults, name),
-                                         meta["description"], read_only=meta["read_only"],
-                                         unit=meta["unit"], **limits)
-        return CanParams(**values)   # checked across fields at configure
-
     def _check(self, params: CanParams, stack: StackConfig) -> None:
         """ValueError unless the driver could run with these values."""
         if self.driver is not None:

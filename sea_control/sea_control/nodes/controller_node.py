@@ -32,14 +32,13 @@ import collections
 import math
 import time
 
-from rcl_interfaces.msg import ParameterDescriptor
-
 from sea_control.force_controller import MODES, ForceController, SolverStatus, check_mode
 from sea_control.loop_stats import LoopStats
 from sea_control.nodes.announce import announce, watch_inputs
 from sea_control.nodes.diagnostics import DiagnosticsPublisher
 from sea_control.nodes.lifecycle import ManagedNode
-from sea_control.nodes.ros_params import StackParameters, declare_plain
+from sea_control.node_params import ControllerNodeParams
+from sea_control.nodes.ros_params import StackParameters, declare_params
 from sea_control.nodes.runner import run_node
 from sea_control.safety import (DegradeSupervisor, InputAge, Level, OnTimeMonitor, RunEpoch,
                                 writer_identity)
@@ -48,8 +47,6 @@ from sea_control.topics import (COMMAND, DISTURBANCE, REFERENCE, STATE, control_
 from sea_msgs.msg import ActuatorState, DisturbanceEstimate, ForceReference, MotorTorqueCommand
 
 __all__ = ["ControllerNode", "main"]
-
-CLOCK_MODES = ("lockstep", "realtime")
 
 
 class ControllerNode(ManagedNode):
@@ -62,14 +59,9 @@ class ControllerNode(ManagedNode):
                                           "safety.command_timeout_s", "safety.dob_restart_gap_s",
                                           "safety.degraded_late_share",
                                           "safety.spring_torque_limit_nm"))
-        self.declare_parameter("mode", "mpc_dob", ParameterDescriptor(
-            description=f"control law: {', '.join(MODES)}",
-            additional_constraints=f"one of: {', '.join(MODES)}"))
-        self.clock_mode = declare_plain(self, "clock_mode", "realtime",
-                                        "lockstep: wait for reference and estimate of each "
-                                        "sample; realtime: use the newest",
-                                        read_only=True, choices=CLOCK_MODES)
-        mode = self.get_parameter("mode").value
+        local = declare_params(self, ControllerNodeParams)
+        self.clock_mode = local.clock_mode
+        mode = local.mode
         check_mode(mode)  # a bad start-up mode is fatal: nothing sensible to run
         self.requested_mode = mode
         self.controller = ForceController(self.params.config, mode)

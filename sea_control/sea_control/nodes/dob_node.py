@@ -22,7 +22,8 @@ from sea_control.loop_stats import LoopStats
 from sea_control.nodes.announce import announce, watch_inputs
 from sea_control.nominal_model import NominalPlant
 from sea_control.nodes.diagnostics import DiagnosticsPublisher
-from sea_control.nodes.ros_params import StackParameters, declare_plain
+from sea_control.node_params import DobNodeParams
+from sea_control.nodes.ros_params import StackParameters, declare_params
 from sea_control.nodes.runner import run_node
 from sea_control.safety import Level, RunEpoch
 from sea_control.topics import DISTURBANCE, STATE, control_qos, input_qos
@@ -43,8 +44,7 @@ class DobNode(Node):
                                         "timing_fallback_mode", "degraded_late_share",
                                         "spring_torque_limit_nm")))
         self._rebuild(self.params.config)
-        clock_mode = declare_plain(self, "clock_mode", "realtime", "lockstep or realtime",
-                                   read_only=True, choices=("lockstep", "realtime"))
+        clock_mode = declare_params(self, DobNodeParams).clock_mode
         self._pub = self.create_publisher(DisturbanceEstimate, DISTURBANCE, control_qos())
         state_sub = self.create_subscription(ActuatorState, STATE, self._on_state,
                                              input_qos(clock_mode))

@@ -14,8 +14,8 @@ from __future__ import annotations
 
 from sensor_msgs.msg import JointState
 
-from sea_control.nodes.ros_params import declare_plain
-from sea_control.params import JOINT_STATE_RATE_SPEC
+from sea_control.node_params import JointStateParams
+from sea_control.nodes.ros_params import declare_params
 
 __all__ = ["JointStateOutput", "samples_per_message", "JOINT_STATES", "RATE_KEY"]
 
@@ -35,11 +35,7 @@ class JointStateOutput:
     the JointState of every n-th sample given to :meth:`sample`."""
 
     def __init__(self, node, sample_time_s: float, frame_id: str):
-        spec = {k: v for k, v in JOINT_STATE_RATE_SPEC.items()
-                if k not in ("type", "default", "description", "read_only")}
-        self.rate_hz = declare_plain(node, RATE_KEY, JOINT_STATE_RATE_SPEC["default"],
-                                     JOINT_STATE_RATE_SPEC["description"],
-                                     read_only=JOINT_STATE_RATE_SPEC["read_only"], **spec)
+        self.rate_hz = declare_params(node, JointStateParams).joint_state_rate_hz
         self.every = samples_per_message(self.rate_hz, sample_time_s)
         # the rate it really gets (a whole number of samples per message)
         self.actual_rate_hz = 1.0 / (self.every * sample_time_s) if self.every else 0.0

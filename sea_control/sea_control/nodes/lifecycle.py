@@ -60,8 +60,10 @@ import time
 import traceback
 
 from lifecycle_msgs.srv import ChangeState, GetState
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
+
+from sea_control.node_params import LifecycleParams
+from sea_control.nodes.ros_params import declare_params
 
 __all__ = ["ManagedNode", "TransitionFailed", "TransitionError", "drive_transitions",
            "get_state", "PRIMARY_STATES"]
@@ -87,10 +89,7 @@ class ManagedNode(LifecycleNode):
     def __init__(self, node_name: str, **kwargs):
         super().__init__(node_name, **kwargs)
         self.last_transition_error = ""
-        self.declare_parameter("autostart", True, ParameterDescriptor(
-            description="configure and activate on start (false: wait for a lifecycle "
-                        "manager, e.g. bringup, to call ~/change_state)", read_only=True))
-        self.autostart = bool(self.get_parameter("autostart").value)
+        self.autostart = declare_params(self, LifecycleParams).autostart
 
     # -- hooks (override) --------------------------------------------------------------
     def do_configure(self) -> None:

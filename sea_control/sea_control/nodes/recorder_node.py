@@ -40,7 +40,8 @@ from rclpy.qos import QoSProfile
 from rclpy.signals import SignalHandlerOptions
 
 from sea_control.nodes.announce import announce, watch_inputs
-from sea_control.nodes.ros_params import declare_plain
+from sea_control.node_params import RecorderNodeParams
+from sea_control.nodes.ros_params import declare_params
 from sea_control.nodes.runner import make_executor
 from sea_control.recording.reader import import_message_class
 from sea_control.recording.run_info import run_metadata
@@ -82,28 +83,11 @@ def _params_file_from_args(argv) -> str:
 class RecorderNode(Node):
     def __init__(self, argv=None, **kwargs):
         super().__init__("recorder", **kwargs)
-        output = declare_plain(self, "output", "recordings/",
-                               "bag folder to write (new); a folder ending in / gets one "
-                               "with an automatic name; a name ending in .mcap: one MCAP "
-                               "file", read_only=True)
-        self.scenario = declare_plain(self, "scenario", "", "scenario of the run (metadata)",
-                                      read_only=True)
-        self.mode = declare_plain(self, "mode", "", "controller mode of the run (metadata)",
-                                  read_only=True)
-        params_file = declare_plain(self, "params_file", "",
-                                    "parameter file whose text is stored; default: the "
-                                    "--params-file given, else config/sea.yaml", read_only=True)
-        depth = declare_plain(self, "queue_depth", 1000, "reader history per control topic",
-                              read_only=True, ge=1)
-        chunk_period = declare_plain(self, "chunk_period_s", 0.25,
-                                     "close a chunk at least this often (bounds a kill's loss)",
-                                     unit="s", gt=0.0, read_only=True)
-        compression = declare_plain(self, "compression", "zstd", "chunk compression",
-                                    read_only=True, choices=("zstd", "lz4", "none"))
-        self.with_info = declare_plain(self, "executor", "events",
-                                       "events (faster) or single (also records publish "
-                                       "times)", read_only=True,
-                                       choices=("events", "single")) == "single"
+        local = declare_params(self, RecorderNodeParams)
+        output, self.scenario, self.mode = local.output, local.scenario, local.mode
+        params_file, depth = local.params_file, local.queue_depth
+        chunk_period, compression = local.chunk_period_s, local.compression
+        self.with_info = local.executor == "single"
         path, is_bag = output_paths(output, self.scenario, self.mode)
         meta = run_metadata(self.scenario, self.mode,
                             params_file or _params_file_from_args(argv or sys.argv) or None,

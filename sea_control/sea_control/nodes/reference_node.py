@@ -11,7 +11,8 @@ from rclpy.node import Node
 from sea_control.loop_stats import LoopStats
 from sea_control.nodes.announce import announce, watch_inputs
 from sea_control.nodes.diagnostics import DiagnosticsPublisher
-from sea_control.nodes.ros_params import StackParameters, declare_plain, refuse_changes
+from sea_control.node_params import ReferenceNodeParams
+from sea_control.nodes.ros_params import StackParameters, declare_params, refuse_changes
 from sea_control.nodes.runner import run_node
 from sea_control.nodes.stamps import set_stamp
 from sea_control.safety import RunEpoch
@@ -26,8 +27,7 @@ class ReferenceNode(Node):
     def __init__(self, **kwargs):
         super().__init__("reference", **kwargs)
         cfg = StackParameters(self, sections=("plant",), on_change=refuse_changes).config
-        self.scenario = load_scenario_param(declare_plain(
-            self, "scenario", "1", "Table III row or scenario YAML path", read_only=True))
+        self.scenario = load_scenario_param(declare_params(self, ReferenceNodeParams).scenario)
         self.dt = cfg.sample_time_s
         self.spring_stiffness = cfg.plant.spring_stiffness
         qos = control_qos()

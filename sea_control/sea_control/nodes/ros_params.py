@@ -53,27 +53,21 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from sea_control.can.config import CanParams  # the CAN driver's schema
+from sea_control.node_params import NODE_LOCAL_NAMES
 from sea_control.params import (ROBOT_SECTIONS, SAMPLE_TIME_SPEC, SECTIONS, ConfigError,
                                 SimulatorParams, StackConfig, check_value, field_specs,
                                 from_mapping, load_stack_config, load_yaml, parse_yaml,
                                 stack_keys)
 
-__all__ = ["StackParameters", "declare_plain", "refuse_changes", "check_overrides",
+__all__ = ["StackParameters", "declare_params", "declare_spec", "refuse_changes", "check_overrides",
            "SIMULATOR_KEYS",
            "NODE_LOCAL_NAMES"]
 
 _SECTIONS = ROBOT_SECTIONS  # what a node declares unless told: never the simulator's
 
-# Node-local parameters of the stack's nodes (plant, reference, DOB, controller,
-# CAN driver, recorder, lifecycle). A shared params file may carry any of them;
-# sea_sim/test/test_ros_params.py checks that every name a node declares is listed.
-NODE_LOCAL_NAMES = frozenset({
-    "arming_resend_s", "autostart", "chunk_period_s", "clock_mode", "command_timeout_s",
-    "compression", "duration_s", "executor", "expected_subscribers", "frame_id",
-    "joint_state_rate_hz", "lockstep_resend_s", "mode", "output", "params_file",
-    "publish_reference",
-    "queue_depth", "result_path", "scenario", "state_timeout_s",
-})
+# Node-local parameters of the stack's nodes (sea_control.node_params): a shared params
+# file may carry any of them; sea_sim/test/test_ros_params.py checks that every name a
+# node declares is there.
 _RCLPY_NAMES = frozenset({"use_sim_time", "start_type_description_service"})
 _RCLPY_PREFIXES = ("qos_overrides.",)
 
@@ -110,17 +104,15 @@ def _take_int_as_float(node: Node, name: str, meta: dict) -> None:
         node._parameter_overrides[name] = Parameter(name, Parameter.Type.DOUBLE, float(value))
 
 
-def declare_plain(node: Node, name: str, default, description: str, read_only: bool = False,
-                  **limits):
-    """Declare one node-specific parameter (not part of sea.yaml); returns its value.
+def declare_spec(node: Node, name: str, meta: dict, default):
+    """Declare one parameter described by schema metadata ``meta`` (see
+    sea_control.params.spec) with ``default``; returns its checked value.
 
     A string parameter also takes a number (``-p scenario:=3`` arrives as an
     integer) and reads it as its text. A float parameter takes an integer. An
     override of the wrong type or out of range raises a one-line ConfigError."""
-    meta = {"type": type(default), "description": description, "unit": limits.pop("unit", ""),
-            **limits}
-    descriptor = _descriptor(name, meta, read_only)
-    if isinstance(default, str):
+    descriptor = _descriptor(name, meta, meta.get("read_only", False))
+    if meta["type"] is str:
         descriptor.dynamic_typing = True
     else:
         _take_int_as_float(node, name, meta)
@@ -132,16 +124,25 @@ def declare_plain(node: Node, name: str, default, description: str, read_only: b
                 raise ConfigError(f"parameter override: {err}") from None
     node.declare_parameter(name, default, descriptor)
     value = node.get_parameter(name).value
-    if isinstance(default, str) and isinstance(value, (int, float)) \
-            and not isinstance(value, bool):
+    if meta["type"] is str and isinstance(value, (int, float)) and not isinstance(value, bool):
         value = str(value)
-    if isinstance(default, float) and isinstance(value, int) and not isinstance(value, bool):
+    if meta["type"] is float and isinstance(value, int) and not isinstance(value, bool):
         value = float(value)
     try:
-        check_value(name, value, meta)
+        return check_value(name, value, meta)
     except ValueError as err:
         raise ConfigError(f"parameter override: {err}") from None
-    return value
+
+
+def declare_params(node: Node, cls, prefix: str = "", defaults=None):
+    """Declare every field of schema dataclass ``cls`` as parameter ``<prefix><field>``
+    (defaults: the fields' own, or those of the instance ``defaults``); returns the
+    ``cls`` built from the values the node got. Errors as declare_spec."""
+    values = {}
+    for name, meta in field_specs(cls).items():
+        default = getattr(defaults, name) if defaults is not None else meta["default"]
+        values[name] = declare_spec(node, prefix + name, meta, default)
+    return cls(**values)
 
 
 # keys only the simulator reads (the controller, the DOB and the driver use the nominal

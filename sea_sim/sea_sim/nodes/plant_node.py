@@ -52,7 +52,8 @@ from sea_control.nodes.diagnostics import DiagnosticsPublisher
 from sea_control.nodes.joint_state import JointStateOutput
 from sea_control.nodes.lifecycle import ManagedNode
 from sea_control.nodes.reference_node import reference_message
-from sea_control.nodes.ros_params import StackParameters, declare_plain, refuse_changes
+from sea_control.node_params import PlantNodeParams
+from sea_control.nodes.ros_params import StackParameters, declare_params, refuse_changes
 from sea_control.nodes.runner import run_nodes
 from sea_control.nodes.stamps import set_stamp
 from sea_control.processes import check_duration
@@ -65,9 +66,6 @@ from sea_sim.inprocess import build_plant
 
 __all__ = ["PlantNode", "main"]
 
-CLOCK_MODES = ("lockstep", "realtime")
-
-
 class PlantNode(ManagedNode):
     node_name = "plant"   # what sea_control.nodes.runner calls it in errors
 
@@ -76,30 +74,16 @@ class PlantNode(ManagedNode):
         self.params = StackParameters(self, sections=("plant", "simulator", "safety"),
                                       on_change=refuse_changes)
         cfg = self.params.config
-        self.scenario = load_scenario_param(declare_plain(
-            self, "scenario", "1", "Table III row or scenario YAML path", read_only=True))
-        self.clock_mode = declare_plain(self, "clock_mode", "realtime",
-                                        "lockstep or realtime", read_only=True,
-                                        choices=CLOCK_MODES)
-        self.expected_subscribers = declare_plain(
-            self, "expected_subscribers", 3, "start once this many nodes subscribe to state",
-            read_only=True, ge=0)
-        self.resend_s = declare_plain(self, "lockstep_resend_s", 0.5,
-                                      "lockstep: resend a sample not answered within this",
-                                      read_only=True, unit="s", gt=0.0)
-        self.arming_resend_s = declare_plain(
-            self, "arming_resend_s", 0.02,
-            "before the run starts: resend state 0 this often until a valid command "
-            "answers it", read_only=True, unit="s", gt=0.0)
-        self.result_path = declare_plain(self, "result_path", "",
-                                         "write the trajectory here (.npz) when done")
-        self.frame_id = declare_plain(self, "frame_id", "sea", "frame_id of the state header")
-        self.publish_reference = declare_plain(
-            self, "publish_reference", False,
-            "also publish the scenario's force reference, one sample ahead (no reference "
-            "node needed: one process and one message per sample fewer)", read_only=True)
-        duration = declare_plain(self, "duration_s", 0.0,
-                                 "run length; 0: the scenario's duration", unit="s", ge=0.0)
+        local = declare_params(self, PlantNodeParams)
+        self.scenario = load_scenario_param(local.scenario)
+        self.clock_mode = local.clock_mode
+        self.expected_subscribers = local.expected_subscribers
+        self.resend_s = local.lockstep_resend_s
+        self.arming_resend_s = local.arming_resend_s
+        self.result_path = local.result_path
+        self.frame_id = local.frame_id
+        self.publish_reference = local.publish_reference
+        duration = local.duration_s
         self.dt = cfg.sample_time_s
         # the per-sample arrays below must fit: refused with one line before them
         self.n = check_duration(duration if duration > 0 else self.scenario.duration_s, self.dt,
