@@ -1,5 +1,6 @@
-"""Process groups of bring-up (--group), its one-host DDS profile, the tracing mode:
-the partition rules, and a lockstep run through a group equal to the in-process run."""
+"""Process groups of bring-up (--group), its one-host DDS profile, serialised messages
+(--wire raw), the tracing mode: the partition rules, and one lockstep run with all of
+them that equals the in-process run (~30-50 s on a loaded host: one graph start)."""
 import dataclasses
 import json
 import os
@@ -78,14 +79,15 @@ def test_the_one_host_profile_is_fast_dds_xml_with_shared_memory_only():
 
 
 @pytest.mark.ros
-def test_lockstep_through_the_robot_layout_equals_inprocess_and_traces_every_hop(
+def test_lockstep_through_the_robot_layout_raw_on_shared_memory_equals_inprocess_and_traces(
         cfg, scenario, domain, tmp_path):
     result, trace = tmp_path / "r.npz", tmp_path / "trace"
     proc = subprocess.run(
         [sys.executable, "-m", "sea_sim.bringup", "--scenario", "1", "--mode", "mpc_dob",
          "--clock", "lockstep", "--duration", "0.3", "--group", "plant,controller,dob",
          "--domain-id", str(domain), "--result", str(result), "--timeout", "90",
-         "--trace", str(trace), "--dds-profile", str(config_dir() / "fastdds_one_host.xml")],
+         "--trace", str(trace), "--dds-profile", str(config_dir() / "fastdds_one_host.xml"),
+         "--wire", "raw"],
         capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr[-4000:]
     summary = json.loads(proc.stdout.strip().splitlines()[-1])

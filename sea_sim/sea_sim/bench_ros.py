@@ -67,6 +67,7 @@ WIRINGS = {
 # the cuts of the period, each measured against the plain wiring in the same run:
 # (bringup flags, extra environment, busy processes on the host)
 CUTS = {
+    "raw": (["--wire", "raw"], {}, 0),
     "shm": (["--dds-profile", str(config_dir() / "fastdds_one_host.xml")], {}, 0),
     "rt": (["--rt"], {}, 0),
     "busy2": ([], {}, 2),

@@ -61,6 +61,7 @@ from sea_control.force_controller import MODES
 from sea_control.nodes import runner
 from sea_control.nodes.lifecycle import TransitionError, drive_transitions
 from sea_control.nodes.stamps import TRACE_ENV, breakdown, load_traces
+from sea_control.nodes.wire import WIRE_ENV
 from sea_control.params import ConfigError, config_dir, load_stack_config
 from sea_control.processes import (STOP_SIGNALS, TEARDOWN_HUNG_RETURNCODE, check_duration,
                                    set_realtime, stop_processes, stop_signals_held)
@@ -364,6 +365,8 @@ def dds_environment(args) -> dict:
         env.update(FASTRTPS_DEFAULT_PROFILES_FILE=profile, FASTDDS_DEFAULT_PROFILES_FILE=profile)
     if getattr(args, "trace", None):
         env[TRACE_ENV] = str(Path(args.trace).resolve())
+    if getattr(args, "wire", None):
+        env[WIRE_ENV] = args.wire
     return env
 
 
@@ -589,6 +592,9 @@ def _main(argv) -> int:
     ap.add_argument("--trace", type=Path, default=None, metavar="DIR",
                     help="tracing: every node writes its per-sample stamps to DIR/<node>.npz; "
                     "the summary gets the per-hop breakdown (costs time itself)")
+    ap.add_argument("--wire", choices=("typed", "raw"), default=None,
+                    help="raw: the control topics' messages taken and sent as CDR bytes "
+                    "(no rclpy message objects on the hot path); default typed")
     ap.add_argument("--record", type=Path, default=None, help="write an MCAP recording here")
     ap.add_argument("--result", type=Path, default=None, help="trajectory .npz (default: temp)")
     ap.add_argument("--params-file", type=Path, default=None,

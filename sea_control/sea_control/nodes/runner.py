@@ -32,7 +32,7 @@ from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.signals import SignalHandlerOptions
 
-from sea_control.nodes import stamps
+from sea_control.nodes import stamps, wire
 from sea_control.processes import STOP_SIGNALS
 
 __all__ = ["make_executor", "run_node", "run_nodes", "stop_signal", "startup_failure",
@@ -144,7 +144,13 @@ def _run(factories, args, executor, until) -> int:
     labels = [node_label(f) for f in factories]
     if _stop_signal is not None:
         return 0
-    tracer = stamps.install()  # tracing mode (SEA_TRACE_DIR): before the nodes exist
+    # before the nodes exist: the tracing mode (SEA_TRACE_DIR), then serialised
+    # messages (SEA_WIRE=raw; outside the tracer's stamps, so they time its encoding)
+    tracer = stamps.install()
+    try:
+        wire.install()
+    except ValueError as err:
+        return _startup_failed(",".join(labels), err, config=True)
     try:
         rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     except Exception as err:  # noqa: BLE001 - bad --ros-args, params file

@@ -78,7 +78,10 @@ class Tracer:
             try:
                 callback(msg)
             finally:
-                takes.append((node, topic, getattr(msg, "seq", -1), free, entry, _now()))
+                # a raw subscription's bytes: the seq its decoding callback read
+                seq = getattr(msg, "seq", None)
+                takes.append((node, topic, getattr(callback, "last_seq", -1) if seq is None
+                              else seq, free, entry, _now()))
         return traced
 
     def tick(self, node: str, seq: int, entry: int) -> None:
@@ -135,7 +138,7 @@ def install(folder=None) -> Tracer | None:
         return create_publisher(self, msg_type, topic, qos_profile, **kw)
 
     def traced_subscription(self, msg_type, topic, callback, qos_profile, **kw):
-        if topic in TRACED_TOPICS and not kw.get("raw"):
+        if topic in TRACED_TOPICS:
             callback = tracer.wrap_callback(self.get_name(), topic, callback)
         return create_subscription(self, msg_type, topic, callback, qos_profile, **kw)
 
