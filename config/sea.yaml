@@ -32,7 +32,8 @@
       q2_form: critically_damped  # critically_damped (double real pole) | butterworth
 
     mpc:                          # eq. (6)-(11), Table II
-      prediction_horizon: 30      # P [samples]
+      sample_time_s: 0.001        # the MPC's own sample time [s], a whole number of control periods
+      prediction_horizon: 30      # P [MPC samples]
       control_horizon: 10         # M [samples]
       output_weight: 225.0        # W_e
       input_weight: 0.03          # W_u

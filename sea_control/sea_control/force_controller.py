@@ -29,7 +29,7 @@ class SolverStatus(enum.IntEnum):
     """Mirrors the SOLVER_* constants of sea_msgs/MotorTorqueCommand."""
     NONE = 0           # the law has no solver
     OK = 1
-    FALLBACK = 2       # the QP failed or hit its cap; clipped unconstrained move used
+    FALLBACK = 2       # OSQP failed or hit its cap; the exact active-set move used
     STALE_STATE = 3    # no fresh state: zero torque
     INVALID_INPUT = 4  # non-finite reference or measurement: zero torque
 

@@ -1,19 +1,30 @@
 """Linear offset-free MPC on the nominal plant (Section II-B, eq. 6-11), solved by OSQP.
 
-Model: P_n discretised with zero-order hold at the control period, output either
-the deflection [rad] or the spring torque K theta_d [N m] (``output_unit``).
+Model: P_n discretised with zero-order hold at the MPC's own sample time
+``mpc.sample_time_s`` (n control periods; n = 1 by default), output either the
+deflection [rad] or the spring torque K theta_d [N m] (``output_unit``).
 Offset-free as MATLAB's MPC Toolbox is by default: an integrated-white-noise
 output disturbance d is appended (y = C x + d, d+ = d + w, the d(t) of eq. 11),
 and a steady-state Kalman filter estimates [x; d] from the measured output.
 
-QP (condensed, decision variables the M moves dU):
+QP (condensed, decision variables the M moves dU, one per MPC sample):
 
     min  sum_{j=1..P} We (y[k+j] - r[k+j])^2 + sum_{j=0..M-1} Wu v[k+j]^2
     s.t. u_L <= u[k+j] <= u_H,  j = 0..M-1   (u held after M, so this bounds all)
 
 with v = du (``input_weight_on: delta_u``, MATLAB's rate weight) or v = u (eq. 6
-read literally). Hessian and constraint matrix are built once; each step only
-q, l and u change, and OSQP warm-starts from the previous solution.
+read literally). Hessian and constraint matrix are built once; each solve only
+q, l and u change, and OSQP warm-starts from the previous solution. When OSQP
+fails or hits its cap, the same QP is solved exactly by a primal active-set
+method on the box of the absolute moves (``solve_box_qp``): the fallback is the
+constrained optimum, not a clipped unconstrained move.
+
+Rates: ``step`` is called every control period. Every n periods the MPC measures,
+solves and starts holding its first move (a zero-order hold, as its model
+assumes); in between it holds that move. The estimator predicts every period
+with the one-period model and the input that was applied, so a law switch or a
+hand-over at any period finds it current; with a held input n one-period
+predictions are the n-period model's one.
 """
 from __future__ import annotations
 
@@ -27,9 +38,9 @@ import scipy.linalg as la
 import scipy.sparse as sparse
 
 from sea_control.nominal_model import NominalPlant
-from sea_control.params import MpcParams
+from sea_control.params import MpcParams, whole_periods
 
-__all__ = ["ModelPredictiveController", "MpcSolution"]
+__all__ = ["ModelPredictiveController", "MpcSolution", "preview_periods", "solve_box_qp"]
 
 _OSQP_OK = {osqp.SolverStatus.OSQP_SOLVED}
 
@@ -38,9 +49,25 @@ _OSQP_OK = {osqp.SolverStatus.OSQP_SOLVED}
 class MpcSolution:
     """What one MPC step produced."""
     u: float             # motor torque u_c [N m]
-    solved: bool         # False: OSQP failed or hit its cap; u is the clipped fallback
+    solved: bool         # False: OSQP failed or hit its cap; u is the exact fallback's
     iterations: int
     solve_time_us: float
+    new_move: bool = True  # False: a period between solves, the last move held
+
+
+def periods_per_sample(params: MpcParams, dt: float) -> int:
+    """n, the control periods per MPC sample; a ValueError when not a whole number."""
+    n = whole_periods(params.sample_time_s, dt)
+    if n is None:
+        raise ValueError(f"mpc.sample_time_s = {params.sample_time_s!r} s is not a whole "
+                         f"number of control periods of {dt!r} s")
+    return n
+
+
+def preview_periods(params: MpcParams, dt: float) -> np.ndarray:
+    """How many control periods ahead each previewed reference sample lies: n, 2n, ..,
+    P n (the MPC's prediction instants); the preview is r at these offsets."""
+    return periods_per_sample(params, dt) * np.arange(1, params.prediction_horizon + 1)
 
 
 class ModelPredictiveController:
@@ -49,7 +76,8 @@ class ModelPredictiveController:
     nominal : NominalPlant
     params : MpcParams
     dt : float
-        Control period [s].
+        Control period [s]; the MPC runs every ``params.sample_time_s`` (a whole
+        number of these).
     spring_stiffness : float
         K [N m/rad], to weigh the error as spring torque when output_unit is 'nm'.
     torque_limit : float
@@ -62,18 +90,30 @@ class ModelPredictiveController:
         if m > p:
             raise ValueError("control_horizon must not exceed prediction_horizon")
         self.params, self.dt = params, dt
+        self.periods_per_sample = n = periods_per_sample(params, dt)
+        self.sample_time = n * dt
         self.horizon, self.moves = p, m
         self.u_min, self.u_max = -torque_limit, torque_limit
         self.output_scale = spring_stiffness if params.output_unit == "nm" else 1.0
 
-        a, b, c, _ = nominal.discrete_state_space(dt)
+        # augmented models z = [x; d]: A, B at the MPC's sample time (prediction,
+        # Kalman gain), A_period, B_period over one control period (the estimator's
+        # prediction every period); the same object when n = 1
+        a, b, c, _ = nominal.discrete_state_space(self.sample_time)
         c = c * self.output_scale
         nx = a.shape[0]
-        # augmented model z = [x; d]
         self.A = la.block_diag(a, np.eye(1))
         self.B = np.vstack([b, np.zeros((1, 1))])
         self.C = np.hstack([c, np.ones((1, 1))])
-        self._model_a, self._model_b, self._model_c = a, b, c
+        if n == 1:
+            a1, b1 = a, b
+            self.A_period, self.B_period = self.A, self.B
+        else:
+            a1, b1, _, _ = nominal.discrete_state_space(dt)
+            self.A_period = la.block_diag(a1, np.eye(1))
+            self.B_period = np.vstack([b1, np.zeros((1, 1))])
+        self._b_period = self.B_period.ravel()
+        self._model_a, self._model_b, self._model_c = a1, b1, c
         nz = nx + 1
 
         self.kalman_gain = _kalman_gain(self.A, self.B, self.C, params)  # (nz, 1)
@@ -113,6 +153,13 @@ class ModelPredictiveController:
         self._hess_inv_first_row = la.pinvh(hess)[0] if _ill_conditioned(hess) \
             else np.linalg.solve(hess, np.eye(m))[0]
         self._lower = lower
+        # the exact fallback works on the absolute moves U = u_prev + L dU, whose
+        # constraints are a box: H_U = D^T H D with D = L^-1 (first differences)
+        diff = np.linalg.inv(lower)
+        self._box_hessian = diff.T @ hess @ diff
+        self._box_from_q = diff.T
+        self._box_from_u = -diff.T @ hess[:, 0]  # D 1 u_prev = e_0 u_prev
+        self.box_iteration_budget = 4 * m + 10
 
         self._q_from_r_sum = self._q_from_r.sum(axis=1)  # a reference held over P
         # OSQP works on H / s and q / s (same minimiser): its tolerances and step
@@ -124,6 +171,7 @@ class ModelPredictiveController:
         self._bounds_lower = np.empty(m)
         self._bounds_upper = np.empty(m)
         self.fallbacks = 0
+        self._countdown = 0  # control periods until the next solve
         self.reset()
 
     # -- state --------------------------------------------------------------
@@ -137,6 +185,7 @@ class ModelPredictiveController:
         d = 0.0 if measured_output is None else measured_output - y_ss
         self._z_pred = np.concatenate([x_ss, [d]])
         self.u_prev = float(u_prev)
+        self._countdown = 0
 
     def shift_input(self, u_new: float) -> None:
         """Continue as if ``u_new`` [N m] had been the input held so far, e.g. when the
@@ -151,6 +200,7 @@ class ModelPredictiveController:
         self._z_pred[:nx] += dx
         self._z_pred[nx] -= float((self._model_c @ dx).item())
         self.u_prev = float(u_new)
+        self._countdown = 0  # the move held so far is not this law's: solve next period
 
     def output_of(self, deflection: float) -> float:
         """The measured output in the MPC's unit from a deflection [rad]."""
@@ -160,6 +210,18 @@ class ModelPredictiveController:
         """Closed-form first move du_0 of the QP without constraints."""
         return -float(self._hess_inv_first_row @ q)
 
+    def constrained_moves(self, q: np.ndarray) -> tuple[np.ndarray, int, bool]:
+        """The exact solution dU of the QP with the input limits, from ``q`` and
+        ``u_prev``: (moves, active-set iterations, converged)."""
+        q_box = self._box_from_q @ q + self._box_from_u * self.u_prev
+        u, iterations, ok = solve_box_qp(self._box_hessian, q_box, self.u_min, self.u_max,
+                                         self.box_iteration_budget)
+        return np.diff(u, prepend=self.u_prev), iterations, ok
+
+    def preview_offsets(self) -> np.ndarray:
+        """Control periods ahead of each previewed reference sample (n, 2n, .., P n)."""
+        return self.periods_per_sample * np.arange(1, self.horizon + 1)
+
     def linear_cost(self, z: np.ndarray, reference) -> np.ndarray:
         """q of the QP; ``reference`` in the output unit, a scalar (held over the
         horizon) or the P future values."""
@@ -168,12 +230,17 @@ class ModelPredictiveController:
         return self._q_from_z @ z + self._q_from_u * self.u_prev + ref_term
 
     def track(self, deflection: float, u_applied: float) -> None:
-        """Keep the estimator current while another law drives the plant: update
-        with the measurement, then predict with the input that was applied."""
-        z = self._z_pred + self.kalman_gain.ravel() * (
-            self.output_of(deflection) - float((self.C @ self._z_pred).item()))
+        """Keep the estimator current while another law drives the plant (one call
+        per control period): update with the measurement at the MPC's sample
+        instants, then predict one period with the input that was applied."""
+        z = self._z_pred
+        if self._countdown == 0:
+            z = z + self.kalman_gain.ravel() * (
+                self.output_of(deflection) - float((self.C @ z).item()))
+            self._countdown = self.periods_per_sample
+        self._countdown -= 1
         self.u_prev = float(u_applied)
-        self._z_pred = self.A @ z + self.B.ravel() * self.u_prev
+        self._z_pred = self.A_period @ z + self._b_period * self.u_prev
 
     # -- the step -----------------------------------------------------------
     def step(self, deflection: float, reference_deflection) -> MpcSolution:
@@ -181,9 +248,17 @@ class ModelPredictiveController:
 
         deflection : measured theta_d[k] [rad].
         reference_deflection : desired theta_d [rad], a scalar (held over the
-            horizon) or an array of the next P samples r[k+1..k+P].
-        Returns the move u[k] [N m] to hold over the next period.
+            horizon) or an array of the P samples at ``preview_offsets()``
+            periods ahead (r[k+1..k+P] at n = 1). Read only when a solve is due.
+        Returns the move u[k] [N m] to hold over the next period: a new one every
+        n periods, the last one in between.
         """
+        if self._countdown > 0:
+            self._countdown -= 1
+            self._z_pred = self.A_period @ self._z_pred + self._b_period * self.u_prev
+            return MpcSolution(u=self.u_prev, solved=True, iterations=0, solve_time_us=0.0,
+                               new_move=False)
+        self._countdown = self.periods_per_sample - 1
         y = self.output_of(deflection)
         innovation = y - float((self.C @ self._z_pred).item())
         z = self._z_pred + self.kalman_gain.ravel() * innovation
@@ -205,15 +280,77 @@ class ModelPredictiveController:
         if solved:
             du = first
         else:
-            # Counted fallback: the unconstrained optimum, clipped to the limits.
+            # Counted fallback: the same QP solved exactly (active set on the box of
+            # the absolute moves); the clipped unconstrained move only if even that
+            # fails (a non-finite q), and never a NaN into u_prev and the estimator.
             self.fallbacks += 1
-            du = self.unconstrained_first_move(q)
-            if not math.isfinite(du):  # never a NaN into u_prev and the estimator
+            moves, extra, ok = self.constrained_moves(q)
+            iterations += extra
+            du = float(moves[0]) if ok and math.isfinite(moves[0]) \
+                else self.unconstrained_first_move(q)
+            if not math.isfinite(du):
                 du = 0.0
+            solve_us = (time.perf_counter() - t0) * 1e6
         u = min(max(self.u_prev + du, self.u_min), self.u_max)
         self.u_prev = u
-        self._z_pred = self.A @ z + self.B.ravel() * u
+        self._z_pred = self.A_period @ z + self._b_period * u
         return MpcSolution(u=u, solved=solved, iterations=iterations, solve_time_us=solve_us)
+
+
+def solve_box_qp(hessian: np.ndarray, q: np.ndarray, lower: float, upper: float,
+                 max_iter: int) -> tuple[np.ndarray, int, bool]:
+    """min 1/2 x^T H x + q^T x subject to lower <= x_i <= upper: a primal active-set
+    method, exact (to rounding) when it converges.
+
+    Starts from the unconstrained minimiser clipped to the box, with the clipped
+    components fixed at their bounds; each iteration either steps to the minimiser
+    with the fixed set held (stopping at the first bound in the way, which joins
+    the set) or, at that minimiser, frees the fixed component whose multiplier has
+    the wrong sign. Returns (x, iterations, converged); the cost falls at every
+    step, so the number of iterations is small for the 10 moves here (the budget
+    is a guard, see ``ModelPredictiveController.box_iteration_budget``).
+    """
+    h = np.asarray(hessian, dtype=float)
+    q = np.asarray(q, dtype=float)
+    n = q.size
+    if not (np.all(np.isfinite(h)) and np.all(np.isfinite(q))):
+        return np.zeros(n), 0, False
+    x = np.clip(np.linalg.lstsq(h, -q, rcond=None)[0], lower, upper)
+    fixed = np.zeros(n, dtype=np.int8)  # -1 at the lower bound, +1 at the upper, 0 free
+    fixed[x <= lower] = -1
+    fixed[x >= upper] = 1
+    scale = max(1.0, float(np.max(np.abs(q))),
+                float(np.max(np.abs(h))) * max(abs(lower), abs(upper)))
+    tol_x = 1e-12 * max(1.0, abs(lower), abs(upper))
+    tol_g = 1e-11 * scale
+    for iteration in range(1, max_iter + 1):
+        free = fixed == 0
+        target = x.copy()
+        if free.any():
+            rhs = -(q[free] + h[np.ix_(free, ~free)] @ x[~free])
+            target[free] = np.linalg.lstsq(h[np.ix_(free, free)], rhs, rcond=None)[0]
+        step = target - x
+        if np.max(np.abs(step), initial=0.0) <= tol_x:
+            grad = h @ x + q
+            multiplier = np.where(fixed == -1, grad, np.where(fixed == 1, -grad, np.inf))
+            worst = int(np.argmin(multiplier))
+            if not multiplier[worst] < -tol_g:
+                return x, iteration, True
+            fixed[worst] = 0
+            continue
+        alpha, blocking = 1.0, -1
+        for i in np.flatnonzero(free & (step != 0.0)):
+            bound = upper if step[i] > 0 else lower
+            a_i = (bound - x[i]) / step[i]
+            if a_i < alpha:
+                alpha, blocking = max(a_i, 0.0), int(i)
+        x = x + alpha * step
+        if blocking >= 0:
+            side = 1 if step[blocking] > 0 else -1
+            fixed[blocking] = side
+            x[blocking] = upper if side > 0 else lower
+        np.clip(x, lower, upper, out=x)
+    return x, max_iter, False
 
 
 def _kalman_gain(a, b, c, params: MpcParams) -> np.ndarray:

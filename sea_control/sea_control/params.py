@@ -39,7 +39,7 @@ __all__ = [
     "JOINT_STATE_RATE_SPEC",
     "StackConfig", "config_dir", "load_stack_config", "load_layered", "load_yaml",
     "from_mapping", "spec", "field_specs", "load_section", "check_value",
-    "check_consistency", "stack_keys", "ros_parameters", "parse_yaml",
+    "check_consistency", "stack_keys", "ros_parameters", "parse_yaml", "whole_periods",
 ]
 
 
@@ -218,6 +218,11 @@ class FfPidParams:
 @dataclass(frozen=True)
 class MpcParams:
     """Linear offset-free MPC on the nominal plant, eq. (6)-(11)."""
+    # the MPC's own rate: the DOB, the feedforward and the plant stay at the control
+    # period; the MPC model, its estimator and its horizons run at this one
+    sample_time_s: float = spec("s", "MPC sample time: solves every this long, a whole "
+                                     "number of control periods; horizons count these "
+                                     "samples", ge=1e-5, le=0.1, read_only=True)
     prediction_horizon: int = spec("samples", "P, prediction horizon", ge=1, le=500,
                                    read_only=True)
     control_horizon: int = spec("samples", "M, control horizon (moves), M <= P", ge=1, le=200,
@@ -332,10 +337,21 @@ def _period_rule(key: str):
                       f"one period, 'sample_time_s' = {c.sample_time_s!r} s")
 
 
+def whole_periods(interval_s: float, period_s: float) -> int | None:
+    """``interval_s`` / ``period_s`` when it is a whole number >= 1 (to 1e-9), else None."""
+    ratio = interval_s / period_s
+    n = round(ratio)
+    return n if n >= 1 and abs(ratio - n) <= 1e-9 * n else None
+
+
 _RULES = [
     _nyquist_rule("dob.q1_cutoff_hz"),
     _nyquist_rule("ff_pid.q2_cutoff_hz"),
     _nyquist_rule("ff_pid.derivative_filter_hz"),
+    (("mpc.sample_time_s", "sample_time_s"),
+     lambda c: whole_periods(c.mpc.sample_time_s, c.sample_time_s) is not None,
+     lambda c: f"'mpc.sample_time_s' = {c.mpc.sample_time_s!r} s must be a whole number "
+               f"(>= 1) of control periods, 'sample_time_s' = {c.sample_time_s!r} s"),
     (("mpc.control_horizon", "mpc.prediction_horizon"),
      lambda c: c.mpc.control_horizon <= c.mpc.prediction_horizon,
      lambda c: f"'mpc.control_horizon' = {c.mpc.control_horizon} must not exceed "

@@ -14,6 +14,7 @@ import numpy as np
 
 from sea_control.dob import DisturbanceObserver
 from sea_control.force_controller import ForceController
+from sea_control.mpc import preview_periods
 from sea_control.params import StackConfig
 from sea_control.scenario import Scenario
 from sea_control.scoring import RunResult
@@ -30,12 +31,14 @@ def build_plant(cfg: StackConfig, scenario: Scenario) -> SeaPlant:
 
 
 def reference_preview(scenario: Scenario, cfg: StackConfig, k: int):
-    """r[k+1..k+P] in deflection [rad] when the MPC previews the reference, else None."""
+    """The reference in deflection [rad] at the MPC's P prediction instants after
+    period k (r[k+1..k+P] when the MPC runs at the control period) when the MPC
+    previews the reference, else None."""
     if not cfg.mpc.reference_preview:
         return None
     dt, k_spring = cfg.sample_time_s, cfg.plant.spring_stiffness
     return np.array([scenario.reference((k + j) * dt) / k_spring
-                     for j in range(1, cfg.mpc.prediction_horizon + 1)])
+                     for j in preview_periods(cfg.mpc, dt)])
 
 
 class PlantPort(Protocol):

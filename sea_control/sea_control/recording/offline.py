@@ -120,7 +120,7 @@ def _diff(new: np.ndarray, old: np.ndarray) -> tuple[int, float, float]:
 
 def open_loop(samples: RecordedSamples, controller: ForceController | None,
               observer: DisturbanceObserver, use_recorded_estimate: bool = False,
-              preview_horizon: int = 0) -> OfflineReport:
+              preview_horizon: int = 0, preview_stride: int = 1) -> OfflineReport:
     """Feed ``samples`` through ``observer`` and ``controller`` (None: observer alone).
 
     Parameters
@@ -132,8 +132,10 @@ def open_loop(samples: RecordedSamples, controller: ForceController | None,
         Give the controller the recorded d_hat instead of the re-run observer's,
         to look at the control law alone.
     preview_horizon : int
-        P, when the MPC previews the reference: r[k+1..k+P] is taken from the
-        recording (the last reference repeated past its end).
+        P, when the MPC previews the reference: r at its P prediction instants is
+        taken from the recording (the last reference repeated past its end).
+    preview_stride : int
+        Control periods per MPC sample (r[k+s], r[k+2s], .., r[k+Ps]).
     """
     n = len(samples.seq)
     gaps = int(np.sum(np.diff(samples.seq) != 1))
@@ -148,7 +150,7 @@ def open_loop(samples: RecordedSamples, controller: ForceController | None,
         d_in = float(samples.estimate[i]) if use_recorded_estimate else d_new[i]
         preview = None
         if preview_horizon:
-            idx = np.minimum(np.arange(i + 1, i + 1 + preview_horizon), n - 1)
+            idx = np.minimum(i + preview_stride * np.arange(1, 1 + preview_horizon), n - 1)
             preview = refs[idx]
         out = controller.step(float(refs[i]), float(samples.deflection[i]), d_in, preview)
         tau[i], u_c[i] = out.motor_torque, out.controller_output
@@ -181,4 +183,5 @@ def rerun(path, mode: str, cfg: StackConfig | None = None, namespace: str = "",
         check_mode(mode)
         controller = ForceController(cfg, mode)
     horizon = cfg.mpc.prediction_horizon if cfg.mpc.reference_preview else 0
-    return open_loop(samples, controller, observer, use_recorded_estimate, horizon)
+    stride = controller.mpc.periods_per_sample if controller is not None else 1
+    return open_loop(samples, controller, observer, use_recorded_estimate, horizon, stride)
