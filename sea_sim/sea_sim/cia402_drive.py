@@ -142,6 +142,7 @@ class Cia402Drive:
         self.error_code = 0
         self._outbox: list = []
         self._order = itertools.count()
+        self._last_due = -math.inf
         self._next_heartbeat = clock()
         self._rpdo_vars: dict = {}
         self._tpdos: list = []
@@ -230,6 +231,11 @@ class Cia402Drive:
         self._rpdo_vars = {(v.index, v.subindex): (m, v) for m in self.node.rpdo.map.values()
                            if m.enabled for v in m.map}
         self._tpdos = [m for m in self.node.tpdo.map.values() if m.enabled and m.map]
+        for m in self.node.tpdo.map.values():
+            # our own TPDOs come back on a loopback bus (udp_multicast): not an input
+            if m.cob_id in self.network.subscribers and \
+                    m.on_message in self.network.subscribers[m.cob_id]:
+                self.network.unsubscribe(m.cob_id, m.on_message)
 
     def _rpdo(self, key, default):
         entry = self._rpdo_vars.get(key)
@@ -284,11 +290,14 @@ class Cia402Drive:
     # -- frames out ------------------------------------------------------------------------
     def _send_tpdos(self, delay: float) -> None:
         values = self._measured()
+        # one transmit queue: a late answer holds up the ones behind it, as on a real bus
+        due = max(self._clock() + delay, self._last_due)
+        self._last_due = due
         for m in self._tpdos:
             for var in m.map:
                 var.raw = values.get((var.index, var.subindex), 0)
             msg = can.Message(arbitration_id=m.cob_id, data=bytes(m.data), is_extended_id=False)
-            heapq.heappush(self._outbox, (self._clock() + delay, next(self._order), msg))
+            heapq.heappush(self._outbox, (due, next(self._order), msg))
         self._flush()
 
     def _send_heartbeat(self) -> None:
@@ -389,6 +398,10 @@ class Cia402Port:
             raise RuntimeError("no answer from the simulated CiA 402 drive")
         self.records.extend(records)
         return records[-1]
+
+    def true_deflection(self) -> float:
+        """What is scored: the plant's deflection, not the encoder's (as in process)."""
+        return self.drive.plant.deflection
 
     def sample(self) -> tuple[float, float]:
         r = self._record

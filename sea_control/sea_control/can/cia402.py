@@ -88,14 +88,18 @@ class Cia402Error(RuntimeError):
 @dataclass(frozen=True)
 class Cia402Units:
     """Physical value of one unit of each PDO object."""
-    rated_torque_nm: float            # 0x6076 / 1000: torque objects are per mille of it
+    rated_torque_mnm: float           # 0x6076: torque objects are per mille of it
     motor_increments_per_rev: int     # 0x6064 units
     velocity_rad_s_per_unit: float    # 0x606C units, motor side
     second_increments_per_rad: float
 
     @property
+    def rated_torque_nm(self) -> float:
+        return self.rated_torque_mnm / 1e3
+
+    @property
     def torque_nm_per_unit(self) -> float:
-        return self.rated_torque_nm / 1000.0
+        return self.rated_torque_mnm / 1e6
 
     @property
     def motor_rad_per_increment(self) -> float:
@@ -120,7 +124,7 @@ def units_from_od(cia: Cia402Params, od, rated_torque_mnm: float | None = None,
         raise ValueError("motor encoder increments unknown: set cia402.motor_increments_per_rev "
                          "(the EDS and the drive give no 0x608F)")
     velocity = cia.velocity_rad_s_per_unit or 2.0 * math.pi / increments
-    return Cia402Units(rated_torque_mnm / 1000.0, int(increments), velocity,
+    return Cia402Units(float(rated_torque_mnm), int(increments), velocity,
                        cia.second_encoder_increments_per_rad)
 
 
@@ -318,7 +322,7 @@ class Cia402Driver(CanDriver):
 
     def _sdo(self, index: int, sub: int, value=None, what: str = ""):
         """One SDO upload (``value`` None) or download; Cia402Error naming the object."""
-        name = what or self._name(index, sub)
+        name = self._name(index, sub) if index in self.od else what
         try:
             obj = self.node.sdo[index]
             if not isinstance(self.od[index], canopen.objectdictionary.ODVariable):

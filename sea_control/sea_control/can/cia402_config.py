@@ -7,7 +7,7 @@ stay in the ``can`` section (config/can.yaml) and the safety values in
 one set of rules.
 
 PDO mappings are strings of object dictionary entries, ``"0x6041 0x6077:00"``
-(index, optional sub-index), in PDO order; their sizes and types come from the
+(index, optional sub-index in hex), in PDO order; their sizes and types come from the
 EDS. ``layout()`` checks them against the EDS: every object exists and is PDO
 mappable, a PDO holds at most 64 bits, and the objects the driver needs are
 mapped (RPDO: controlword 0x6040, target torque 0x6071; TPDO: statusword
@@ -35,7 +35,9 @@ TARGET_TORQUE, TORQUE_ACTUAL = (0x6071, 0), (0x6077, 0)
 POSITION_ACTUAL, VELOCITY_ACTUAL = (0x6064, 0), (0x606C, 0)
 MAX_RPDOS, MAX_TPDOS = 1, 3     # the slots this schema has (rpdo1, tpdo1..3)
 
-_OBJECT = re.compile(r"^(0x[0-9A-Fa-f]{1,4}|[0-9]{1,5})(?::(0x[0-9A-Fa-f]{1,2}|[0-9]{1,3}))?$")
+# index: 0x hex (a bare 6041 would read as decimal); sub-index: hex, as CANopen documents
+# write it (6041:00), 0x optional
+_OBJECT = re.compile(r"^(0x[0-9A-Fa-f]{1,4})(?::(?:0x)?([0-9A-Fa-f]{1,2}))?$")
 
 
 @dataclass(frozen=True)
@@ -115,8 +117,8 @@ def parse_object(text: str, key: str) -> tuple[int, int]:
     if not m:
         raise ValueError(f"'{key}': {text!r} is not an object 'index[:sub]' (e.g. 0x6041, "
                          "0x2001:01)")
-    index = int(m.group(1), 0)
-    sub = int(m.group(2), 0) if m.group(2) else 0
+    index = int(m.group(1), 16)
+    sub = int(m.group(2), 16) if m.group(2) else 0
     if not 0 < index <= 0xFFFF or sub > 0xFF:
         raise ValueError(f"'{key}': {text!r} is outside the object dictionary's range")
     return index, sub
@@ -208,11 +210,8 @@ def load_cia402_config(path: Path | str | None = None) -> Cia402Params:
     if unknown:
         raise ConfigError(f"{path}: unknown key(s) {', '.join(unknown)}")
     p = from_mapping(Cia402Params, params["cia402"], str(path), "cia402.")
-    for key in ("rpdo1_mapping", "tpdo1_mapping", "tpdo2_mapping", "tpdo3_mapping"):
-        try:
-            for token in getattr(p, key).split():
-                parse_object(token, f"cia402.{key}")
-            parse_object(p.second_encoder_object, "cia402.second_encoder_object")
-        except ValueError as err:
-            raise ConfigError(f"{path}: {err}") from None
+    try:
+        layout(p, load_od(p, 1))   # the mapping against the EDS (node id only fills COB-IDs)
+    except ValueError as err:
+        raise ConfigError(f"{path}: {err}") from None
     return p
