@@ -86,3 +86,19 @@ def test_every_sea_control_module_imports_without_sea_sim():
     proc = subprocess.run([sys.executable, "-c", _IMPORT_ALL], cwd=ROOT, capture_output=True,
                           text=True, timeout=300)
     assert proc.returncode == 0, f"needs sea_sim:\n{proc.stdout}{proc.stderr[-3000:]}"
+
+
+def test_test_modules_have_unique_names_across_the_test_folders():
+    """`make test` collects the packages' test/ and tests/ in one pytest run
+    (rootdir-relative imports, no __init__.py): two test files with one name clash
+    ("import file mismatch"). colcon test, one package at a time, would not show it."""
+    seen: dict[str, str] = {}
+    clashes = []
+    for folder in ("sea_control/test", "sea_sim/test", "tests"):
+        for path in sorted((ROOT / folder).glob("*.py")):
+            if path.name == "conftest.py":
+                continue
+            if path.stem in seen:
+                clashes.append(f"{folder}/{path.name} and {seen[path.stem]}")
+            seen[path.stem] = f"{folder}/{path.name}"
+    assert not clashes, "rename one of each: " + "; ".join(clashes)
