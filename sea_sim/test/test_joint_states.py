@@ -75,7 +75,7 @@ def joint_states_match(joint_states, states, every, prefix="sea"):
 
 
 @pytest.mark.parametrize("rate_hz", [100.0, 250.0, 0.0])
-def test_the_plant_publishes_joint_states_every_nth_sample(ros, rate_hz):
+def test_the_plant_publishes_joint_states_every_nth_sample(ros, rate_hz, capfd):
     ex, nodes = ros
     ns = f"/js_plant_{os.getpid()}_{next(_ids)}"
     plant = PlantNode(namespace=ns, parameter_overrides=[
@@ -100,6 +100,11 @@ def test_the_plant_publishes_joint_states_every_nth_sample(ros, rate_hz):
                                            motor_torque=0.05 * math.sin(0.1 * s.seq),
                                            solver_status=MotorTorqueCommand.SOLVER_OK))
     every = samples_per_message(rate_hz, plant.dt)
+    # its start line names what it listens to and publishes, the rate it really gets
+    start = [ln for ln in capfd.readouterr().err.splitlines() if "]: started: " in ln]
+    assert len(start) == 1 and f"in {ns}/command; out {ns}/state, /clock" in start[0]
+    assert (f"{ns}/joint_states" in start[0]) == bool(every)
+    assert f"joint_state_rate_hz {1.0 / (every * plant.dt) if every else 0.0:g}" in start[0]
     if not every:
         assert plant.joint_states.publisher is None and plant.count_publishers(JOINT_STATES) == 0
         return
@@ -117,7 +122,7 @@ def test_a_joint_state_rate_outside_the_schema_is_refused_in_one_line(ros, bad):
         PlantNode(parameter_overrides=[Parameter("joint_state_rate_hz", value=bad)])
 
 
-def test_the_can_driver_publishes_joint_states_of_the_modules_states(ros, cfg):
+def test_the_can_driver_publishes_joint_states_of_the_modules_states(ros, cfg, capfd):
     ex, nodes = ros
     channel = f"js-test-{os.getpid()}-{next(_ids)}"
     ns = f"/js_can_{os.getpid()}_{next(_ids)}"
@@ -163,5 +168,8 @@ def test_the_can_driver_publishes_joint_states_of_the_modules_states(ros, cfg):
         node.close()
         bus.shutdown()
     every = samples_per_message(200.0, cfg.sample_time_s)
+    start = [ln for ln in capfd.readouterr().err.splitlines() if "]: started: " in ln]
+    assert len(start) == 1 and f"in {ns}/command; out {ns}/state, {ns}/joint_states" in start[0]
+    assert f"can.channel {channel}" in start[0]
     seqs = joint_states_match(joint_states, states, every)
     assert len(seqs) >= 5 and seqs == sorted(set(seqs))
