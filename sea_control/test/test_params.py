@@ -228,3 +228,41 @@ def test_unreadable_and_malformed_files(tmp_path):
     bad.write_text("a: [1, 2\n")
     with pytest.raises(ConfigError, match="not valid YAML"):
         load_stack_config(bad)
+
+
+# -- the generated parameter tables of the README -------------------------------------
+def test_the_readme_parameter_tables_are_current():
+    from sea_control.param_docs import SEA_CONTROL_README, sea_control_blocks, update_file
+    assert update_file(SEA_CONTROL_README, sea_control_blocks(), check=True), \
+        "sea_control/README.md: run python -m sea_control.param_docs"
+
+
+def test_a_stale_table_or_a_lost_block_is_found(tmp_path):
+    from sea_control.param_docs import (SEA_CONTROL_README, render, sea_control_blocks,
+                                        update_file)
+    text = SEA_CONTROL_README.read_text()
+    assert "| `plant.gear_ratio` | double | `100.0` | [1.0, 1000.0] |" in text
+    stale = tmp_path / "README.md"
+    stale.write_text(text.replace("| `plant.gear_ratio` | double | `100.0`",
+                                  "| `plant.gear_ratio` | double | `50.0`"))
+    assert not update_file(stale, sea_control_blocks(), check=True)
+    assert update_file(stale, sea_control_blocks(), check=False) is False  # rewritten...
+    assert stale.read_text() == text                                     # ...to the current
+    cut = text.replace("<!-- END generated: can -->", "")
+    with pytest.raises(ConfigError, match="no generated block can"):
+        render(cut.replace("<!-- BEGIN generated: can -->", ""), sea_control_blocks(), "x.md")
+
+
+def test_every_stack_and_node_key_is_in_a_table():
+    from sea_control.can.config import CanParams
+    from sea_control.node_params import NODE_LOCAL_NAMES
+    from sea_control.param_docs import SEA_CONTROL_README
+    from sea_control.params import field_specs
+    text = SEA_CONTROL_README.read_text()
+    robot = [k for k in stack_keys() if not k.startswith("simulator.")]
+    names = robot + [f"can.{k}" for k in field_specs(CanParams)] + sorted(
+        NODE_LOCAL_NAMES - {"expected_subscribers", "lockstep_resend_s", "arming_resend_s",
+                            "result_path", "publish_reference", "duration_s"})  # the plant's
+    missing = [n for n in names if f"| `{n}` |" not in text]
+    assert not missing, missing
+    assert "| `simulator." not in text  # a robot needs none of them
