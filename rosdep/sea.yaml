@@ -124,3 +124,13 @@ sea-python3-import-linter-pip:
   ubuntu:
     pip:
       packages: ['import-linter==2.17']
+
+# rosbags: sea_control/test/test_bag_folder.py opens the recorder's bag folders with
+# this independent rosbag2 reader (skipped without it); a test dependency only.
+sea-python3-rosbags-pip:
+  debian:
+    pip:
+      packages: ['rosbags==0.11.9']
+  ubuntu:
+    pip:
+      packages: ['rosbags==0.11.9']

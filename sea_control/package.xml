@@ -51,6 +51,7 @@
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-hypothesis</test_depend>
   <test_depend>sea-python3-import-linter-pip</test_depend>
+  <test_depend>sea-python3-rosbags-pip</test_depend>
   <test_depend>builtin_interfaces</test_depend>
 
   <export>

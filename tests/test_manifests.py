@@ -56,6 +56,7 @@ IMPORT_TO_KEY = {
     "lz4": "sea-python3-lz4-pip",
     "msgpack": "sea-python3-msgpack-pip",
     "dask": "sea-python3-dask-distributed-pip",
+    "rosbags": "sea-python3-rosbags-pip",      # tests only: an independent rosbag2 reader
     # workspace packages
     "sea_msgs": "sea_msgs", "sea_control": "sea_control", "sea_sim": "sea_sim",
 }
