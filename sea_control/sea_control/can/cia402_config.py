@@ -2,7 +2,8 @@
 
 Read when ``can.protocol`` is ``cia402``; the bus, node id, timeouts and limits
 stay in the ``can`` section (config/can.yaml) and the safety values in
-``safety`` (config/sea.yaml), as for the DBC driver. The schema uses
+``safety`` (config/sea.yaml), as for the DBC driver. Every ``cia402`` value is
+read at configure (read_only: the node takes a change on its next configure). The schema uses
 ``sea_control.params.spec``, so the YAML loader and the ROS node validate with
 one set of rules.
 
@@ -54,10 +55,12 @@ class Cia402Params:
     heartbeat_period_ms: int = spec("ms", "producer heartbeat time written to the drive "
                                           "(0x1017)", ge=1, le=65535, read_only=True)
     heartbeat_timeout_s: float = spec("s", "heartbeat consumer: no heartbeat for this long "
-                                           "-> latched fault, zero torque", gt=0.0, le=10.0)
+                                           "-> latched fault, zero torque", gt=0.0, le=10.0,
+                                      read_only=True)
     enable_timeout_s: float = spec("s", "the drive must reach OPERATION ENABLED (or, at "
                                         "bring-up, SWITCHED ON) this soon after it is asked "
-                                        "to; else latched fault", gt=0.0, le=10.0)
+                                        "to; else latched fault", gt=0.0, le=10.0,
+                                   read_only=True)
     rpdo1_mapping: str = spec("", "RPDO1 objects, host -> drive, sent before each SYNC",
                               read_only=True)
     tpdo1_mapping: str = spec("", "TPDO1 objects, drive -> host after each SYNC",

@@ -51,6 +51,8 @@ from std_srvs.srv import Trigger
 
 from sea_control.can.bus import open_bus, socketcan_bitrate
 from sea_control.can.codec import SeaCodec
+from sea_control.can.cia402 import Cia402Driver, Cia402Error
+from sea_control.can.cia402_config import Cia402Params, load_cia402_config
 from sea_control.can.config import CanParams, dbc_path, load_can_config
 from sea_control.can.driver import CanDriver, StateRecord, check_driver_params
 from sea_control.loop_stats import LoopStats
@@ -68,6 +70,7 @@ from sea_msgs.msg import ActuatorState, MotorTorqueCommand
 __all__ = ["CanDriverNode", "main", "record_to_msg"]
 
 _PREFIX = "can."
+_CIA402_NAMES = tuple(f"cia402.{k}" for k in field_specs(Cia402Params))
 # parameters that moved to the stack's safety section: a params file still setting
 # them would otherwise be ignored without a word (undeclared)
 _MOVED = {"can.command_timeout_s": "safety.command_timeout_s"}
@@ -143,12 +146,16 @@ class CanDriverNode(ManagedNode):
     def __init__(self, **kwargs):
         super().__init__("can_driver", **kwargs)
         self._stack = StackParameters(self, sections=("plant", "safety"),
-                                      on_change=self._on_stack_change)
+                                      on_change=self._on_stack_change,
+                                      node_parameters=_CIA402_NAMES)
         self.dt = self._stack.config.sample_time_s
         self.frame_id = declare_params(self, CanDriverNodeParams).frame_id
         _forward_driver_log(self.get_logger())
         # can.* from config/can.yaml's values, checked across fields at configure
         self.params = declare_params(self, CanParams, _PREFIX, defaults=load_can_config())
+        # cia402.* (config/cia402.yaml): read when can.protocol is cia402
+        self.cia402 = declare_params(self, Cia402Params, "cia402.",
+                                     defaults=load_cia402_config())
         self.driver: CanDriver | None = None
         self.add_on_set_parameters_callback(self._on_set)
 
@@ -184,6 +191,9 @@ class CanDriverNode(ManagedNode):
             raise TransitionFailed("; ".join(f"'{k}' was replaced by '{_MOVED[k]}' "
                                              "(config/sea.yaml)" for k in moved))
         p, safety = self.params, self._stack.config.safety
+        if p.protocol == "cia402":
+            self.driver = self._configure_cia402(p, safety)
+            return
         try:
             codec = SeaCodec(p.node_id, dbc_path(p))
             check_driver_params(p, safety, self.dt, codec)
@@ -207,6 +217,29 @@ class CanDriverNode(ManagedNode):
             f"node {codec.node_id} on {p.interface}:{p.channel}, {1.0 / self.dt:.0f} Hz, "
             f"envelope +-{self.driver.envelope.limit_nm:g} N m, watchdog "
             f"{safety.command_timeout_s * 1e3:g} ms, DBC {codec.path}")
+
+    def _configure_cia402(self, p: CanParams, safety) -> Cia402Driver:
+        """Open the bus and bring the CiA 402 drive up (NMT, SDO, PDOs, SWITCHED ON)."""
+        plant = self._stack.config.plant
+        try:
+            driver = Cia402Driver.open(p, self.cia402, plant.spring_stiffness,
+                                       plant.gear_ratio, safety=safety, period_s=self.dt)
+        except ValueError as err:
+            raise TransitionFailed(str(err)) from None
+        except Exception as err:  # noqa: BLE001 - python-can raises many kinds here
+            raise TransitionFailed(f"cannot open {p.interface} channel {p.channel!r}: "
+                                   f"{err}") from None
+        self._check_bitrate()
+        try:
+            driver.bring_up()
+        except Cia402Error as err:
+            driver.close()
+            raise TransitionFailed(str(err)) from None
+        self.get_logger().info(
+            f"CiA 402 drive {p.node_id} on {p.interface}:{p.channel}, SYNC at "
+            f"{1.0 / self.dt:.0f} Hz, envelope +-{driver.envelope.limit_nm:g} N m, watchdog "
+            f"{safety.command_timeout_s * 1e3:g} ms, EDS {driver.codec.path}")
+        return driver
 
     def do_activate(self) -> None:
         self.driver.start_run()
