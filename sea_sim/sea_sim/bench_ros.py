@@ -12,8 +12,12 @@ Writes ``results/bench_ros.json``:
                                "inprocess_max_abs_force_error_nm",
                                "latency_us_median" {..}, "latency_us_p99" {..},
                                "bare_loop_on_time_ratio" {..}, "cpu_pct" {node: median},
+                               "lockstep_samples_per_s" {..} (--lockstep-rate),
                                "targets" {..}, "runs" [one dict per repetition]}},
      "cuts": {"<cut>": {"<wiring>": same as realtime}},   # --cuts: one change each
+     "trace": {"<wiring>": {"hops_us", "compute_us", ...}},  # --trace: one traced run
+     "codec_us": {"<type>": {"typed_serialize_us", "typed_deserialize_us", "raw_encode_us",
+                             "raw_take_us", "new_message_us", "bytes"}},
      "machine_on_time_ratio", "host": {"add_loop_s" [before, after], "load_average_1min"}}
 
 Wirings (``WIRINGS``): ``separate`` (every node its own process), ``composed``
@@ -70,6 +74,9 @@ CUTS = {
     "raw": (["--wire", "raw"], {}, 0),
     "shm": (["--dds-profile", str(config_dir() / "fastdds_one_host.xml")], {}, 0),
     "rt": (["--rt"], {}, 0),
+    "raw_rt": (["--wire", "raw", "--rt"], {}, 0),
+    "all": (["--wire", "raw", "--rt", "--dds-profile",
+             str(config_dir() / "fastdds_one_host.xml")], {}, 0),
     "busy2": ([], {}, 2),
     "busy2_rt": (["--rt"], {}, 2),
 }
@@ -200,6 +207,7 @@ def aggregate(wiring: str, runs: list[dict], mode: str, duration: float,
            "latency_us_median": spread(r["latency_us_median"] for r in runs),
            "latency_us_p99": spread(r["latency_us_p99"] for r in runs),
            "bare_loop_on_time_ratio": spread(r["bare_loop_on_time_ratio"] for r in runs),
+           "lockstep_samples_per_s": spread(r.get("lockstep_samples_per_s") for r in runs),
            "cpu_pct": {n: round(float(np.median(v)), 1) for n, v in cpu.items()},
            "runs": runs}
     row["targets"] = targets(wiring, row)
@@ -246,12 +254,63 @@ def realtime(args, common, configs) -> dict:
                 on_time = loop.stop()
                 busy.stop()
             r = run_summary(s, arrays, on_time)
+            if args.lockstep_rate:  # throughput: what a message costs, whatever the timing
+                ls, _ = bringup(*common, "--mode", args.realtime_mode, "--clock", "lockstep",
+                                "--duration", str(args.lockstep_duration), *WIRINGS[wiring],
+                                *flags, env=env)
+                r["lockstep_samples_per_s"] = round(ls["samples"] / ls["run_wall_s"], 1) \
+                    if ls.get("run_wall_s") else None
             runs[(wiring, cut)].append(r)
             print(f"realtime {wiring}{'+' + cut if cut else ''} #{rep + 1}: "
                   f"fresh {r['fresh_ratio']}, rms {r['rms_nm']}, max |e| "
                   f"{r['max_abs_force_error_nm']}, bare {r['bare_loop_on_time_ratio']}",
                   file=sys.stderr)
     return runs
+
+
+def codec_costs(number: int = 5000) -> dict:
+    """Per message type, the CPU cost [us] of what a hop does to a message in
+    Python: rclpy's typed serialise / deserialise against the wire mode's encode
+    and take (sea_control.nodes.wire), and building a new message object (what a
+    node that does not reuse its message pays per tick)."""
+    import timeit
+
+    from rclpy.serialization import deserialize_message, serialize_message
+
+    from sea_control.nodes.wire import Codec
+    from sea_msgs.msg import (ActuatorState, DisturbanceEstimate, ForceReference,
+                              MotorTorqueCommand)
+    out = {}
+    for cls in (ActuatorState, ForceReference, MotorTorqueCommand, DisturbanceEstimate):
+        msg = cls()
+        if hasattr(msg, "controller_id"):
+            msg.controller_id, msg.mode = "/controller#0123abcd", "mpc_dob"
+        msg.header.frame_id = "sea"
+        data, codec = serialize_message(msg), Codec(cls)
+
+        def us(fn):
+            return round(min(timeit.repeat(fn, number=number, repeat=3)) / number * 1e6, 2)
+        out[cls.__name__] = {"typed_serialize_us": us(lambda: serialize_message(msg)),
+                             "typed_deserialize_us": us(lambda: deserialize_message(data, cls)),
+                             "raw_encode_us": us(lambda: codec.encode(msg)),
+                             "raw_take_us": us(lambda: codec.take(data)),
+                             "new_message_us": us(cls), "bytes": len(data)}
+    return out
+
+
+def traced(args, common, wirings) -> dict:
+    """One real-time run per wiring in the tracing mode (bringup --trace): the hops'
+    breakdown, and what the run scored with the tracer's own cost in it."""
+    out = {}
+    for wiring in wirings:
+        with tempfile.TemporaryDirectory() as tmp:
+            s, arrays = bringup(*common, "--mode", args.realtime_mode, "--clock", "realtime",
+                                "--duration", str(args.realtime_duration), *WIRINGS[wiring],
+                                "--trace", str(Path(tmp) / "trace"))
+        out[wiring] = {**s.get("trace", {}), "fresh_ratio": s.get("fresh_ratio"),
+                       "rms_nm": s.get("rms_nm"), "cpu_pct": s.get("cpu_pct", {})}
+        print(f"traced {wiring}: fresh {s.get('fresh_ratio')}", file=sys.stderr)
+    return out
 
 
 def main(argv=None) -> int:
@@ -266,6 +325,11 @@ def main(argv=None) -> int:
     ap.add_argument("--cuts", default="",
                     help=f"also run each wiring with each of these: {', '.join(CUTS)}")
     ap.add_argument("--skip-lockstep", action="store_true")
+    ap.add_argument("--lockstep-rate", action="store_true",
+                    help="also a lockstep run (--lockstep-duration) after each real-time run, "
+                    "same wiring and cut: its samples/s (key lockstep_samples_per_s)")
+    ap.add_argument("--trace", action="store_true",
+                    help="also one traced run per wiring: the per-hop breakdown (key trace)")
     ap.add_argument("--domain-id", type=int, default=77)
     ap.add_argument("--out", default="results")
     args = ap.parse_args(argv)
@@ -295,6 +359,9 @@ def main(argv=None) -> int:
         doc["cuts"] = {c: {w: aggregate(w, runs[(w, c)], args.realtime_mode,
                                         args.realtime_duration, inprocess) for w in wirings}
                        for c in cuts}
+    if args.trace:
+        doc["trace"] = traced(args, common, wirings)
+    doc["codec_us"] = codec_costs()
     plain = [r["bare_loop_on_time_ratio"] for w in wirings for r in runs[(w, None)]]
     doc["machine_on_time_ratio"] = round(float(np.median(plain)), 4)
     host["add_loop_s"].append(add_loop_s())
