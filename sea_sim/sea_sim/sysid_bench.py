@@ -27,6 +27,7 @@ import json
 import sys
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 
@@ -77,23 +78,13 @@ def true_plant(cfg: StackConfig):
                                              for n, s in TRUE_SCALES.items()})
 
 
-def record_excitation(cfg: StackConfig, excitation: Excitation, path: Path,
-                      noise_std_rad: float, seed: int = 0) -> dict:
-    """Run ``excitation`` open loop through driver + bus + module (the perturbed,
-    noisy plant) and record the states and commands to ``path``; returns counts."""
-    dt = cfg.sample_time_s
-    torque = excitation.samples(dt)
+def _run_over_can(cfg: StackConfig, plant: SeaPlant, torque: np.ndarray) -> list:
+    """The torques open loop through driver + virtual bus + module; the driver's
+    StateRecords (sample 0 .. len(torque))."""
     driver, module, clock = virtual_pair(cfg)
-    module.plant = NoisyEncoderPlant(true_plant(cfg), dt, False, simulator=cfg.simulator,
-                                     noise_std_rad=noise_std_rad, seed=seed)
-    meta = run_metadata(f"excitation_{excitation.name}", "excitation",
-                        config_dir() / "sea.yaml", recorder="sea_sim.sysid_bench")
-    meta["excitation"] = Path(excitation.source).read_text() if excitation.source else ""
-    qos = control_qos()
-    dt_ns = int(round(dt * 1e9))
-    t0 = time.perf_counter()
+    module.plant = plant
     try:
-        port = CanPort(driver, module, clock, dt)
+        port = CanPort(driver, module, clock, cfg.sample_time_s)
         for k, tau in enumerate(torque):
             port.sample()
             port.apply(k, float(tau))
@@ -101,12 +92,53 @@ def record_excitation(cfg: StackConfig, excitation: Excitation, path: Path,
     finally:
         driver.close()
         module.bus.shutdown()
+    return port.records
+
+
+def _run_inprocess(plant: SeaPlant, torque: np.ndarray) -> list:
+    """The torques straight into the plant (no bus, no quantisation): one
+    StateRecord-like row per sample, for tests."""
+    rows = []
+    for k in range(len(torque) + 1):
+        s = plant.state()
+        rows.append(SimpleNamespace(
+            seq=k, run_id=1, deflection=s.deflection, spring_torque=s.spring_torque,
+            motor_angle=s.motor_angle, motor_velocity=s.motor_velocity,
+            link_angle=s.link_angle, link_velocity=s.link_velocity,
+            applied_motor_torque=plant.applied_torque, answered_command_seq=max(k - 1, 0),
+            valid=True, status=0))
+        if k < len(torque):
+            plant.step(float(torque[k]))
+    return rows
+
+
+def record_excitation(cfg: StackConfig, excitation: Excitation, path: Path,
+                      noise_std_rad: float, seed: int = 0, over_can: bool = True,
+                      plant_params=None, parameters_file: Path | None = None) -> dict:
+    """Run ``excitation`` open loop on the perturbed, noisy plant (``plant_params``,
+    default ``true_plant(cfg)``; no gravity) and record states and commands to
+    ``path``; returns counts. ``over_can``: through driver + bus + module (the
+    safety rules and the DBC's quantisation), else straight into the plant. The
+    recording stores ``parameters_file`` (default config/sea.yaml): what the robot
+    believes, the base of the identification."""
+    dt = cfg.sample_time_s
+    torque = excitation.samples(dt)
+    plant = NoisyEncoderPlant(plant_params or true_plant(cfg), dt, False,
+                              simulator=cfg.simulator, noise_std_rad=noise_std_rad, seed=seed)
+    t0 = time.perf_counter()
+    records = _run_over_can(cfg, plant, torque) if over_can else _run_inprocess(plant, torque)
     wall = time.perf_counter() - t0
+    meta = run_metadata(f"excitation_{excitation.name}", "excitation",
+                        parameters_file or config_dir() / "sea.yaml",
+                        recorder="sea_sim.sysid_bench")
+    meta["excitation"] = Path(excitation.source).read_text() if excitation.source else ""
+    qos = control_qos()
+    dt_ns = int(round(dt * 1e9))
     state, cmd = ActuatorState(), MotorTorqueCommand()
     with McapWriter(path, run_metadata=meta) as w:
         for topic in (STATE, COMMAND):
             w.add_topic("/" + topic, TOPIC_TYPES[topic], qos)
-        for r in port.records:
+        for r in records:
             t_ns = r.seq * dt_ns
             state.header.stamp.sec, state.header.stamp.nanosec = divmod(t_ns, 1_000_000_000)
             state.header.frame_id = "sea"
@@ -127,9 +159,9 @@ def record_excitation(cfg: StackConfig, excitation: Excitation, path: Path,
                 cmd.saturated = abs(float(torque[r.seq])) > cfg.plant.motor_torque_limit
                 cmd.solver_status = int(SolverStatus.NONE)
                 w.write_message("/" + COMMAND, cmd, t_ns)
-    return {"states": len(port.records), "invalid_states": sum(not r.valid for r in port.records),
+    return {"states": len(records), "invalid_states": sum(not r.valid for r in records),
             "wall_s": round(wall, 2),
-            "max_abs_spring_torque_nm": float(max(abs(r.spring_torque) for r in port.records))}
+            "max_abs_spring_torque_nm": float(max(abs(r.spring_torque) for r in records))}
 
 
 def control_rms(cfg_model: StackConfig, cfg: StackConfig, scenario, noise_std_rad: float,

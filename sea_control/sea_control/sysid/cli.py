@@ -10,7 +10,7 @@ Writes, in ``--out`` (default: beside the recording):
   each with its 95 % confidence interval in a comment; checked by the schema
   (layered on the base) before it is written;
 - ``bode.png``: the measured frequency response against the identified model,
-  the first guess and the base file's model;
+  the first guess and the base file's model (not with ``--no-plot``);
 - ``sysid.json`` (or ``--json FILE``): parameters, intervals, fit %.
 
 The base (N, the sample time and everything not identified) is the parameter
@@ -94,6 +94,7 @@ def write_bode(result: Identification, base: StackConfig, path: Path) -> Path:
     frf = result.frf
     f = np.geomspace(frf.f_hz.min(), frf.f_hz.max(), 600)
     fig, (ax_m, ax_p) = plt.subplots(2, 1, sharex=True, figsize=(7, 6))
+    fig.subplots_adjust(left=0.14, right=0.97, top=0.94, bottom=0.09, hspace=0.08)
     ax_m.loglog(frf.f_hz, np.abs(frf.response), ".", color="k", label="measured (H1)")
     ax_p.semilogx(frf.f_hz, np.degrees(np.unwrap(np.angle(frf.response))), ".", color="k")
     for plant, style, label in ((result.params, "-", "identified"),
@@ -109,7 +110,6 @@ def write_bode(result: Identification, base: StackConfig, path: Path) -> Path:
     ax_m.legend(fontsize=8)
     for ax in (ax_m, ax_p):
         ax.grid(True, which="both", alpha=0.3)
-    fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
@@ -125,7 +125,10 @@ def _base_config(record, recording: str, params_files) -> tuple[StackConfig, lis
     recording's parameters when none is given)."""
     if params_files:
         return load_layered(params_files), list(params_files)
-    cfg = config_from_metadata(record.metadata, recording)
+    try:
+        cfg = config_from_metadata(record.metadata, recording)
+    except ConfigError as err:
+        raise ConfigError(str(err).replace("pass --config", "pass --params-file")) from None
     tmp = Path(tempfile.mkdtemp(prefix="sysid-")) / "recorded.yaml"
     tmp.write_text(record.metadata["parameters"])
     return cfg, [tmp]
@@ -149,6 +152,7 @@ def main(argv=None) -> int:
                          "segment to 0.4 / sample time)")
     ap.add_argument("--segment-s", type=float, default=10.0,
                     help="Welch segment of the frequency response [s]")
+    ap.add_argument("--no-plot", action="store_true", help="skip bode.png")
     ap.add_argument("--max-ci", type=float, default=0.10,
                     help="exit 1 when a 95 %% interval is wider than +- this share")
     args = ap.parse_args(argv)
@@ -188,7 +192,8 @@ def main(argv=None) -> int:
     report = summary(result, base) | {"recording": str(args.recording),
                                       "parameter_file": str(yaml_path),
                                       "states": record.states, "skipped_states": record.skipped}
-    report["bode_png"] = str(write_bode(result, base, out / "bode.png"))
+    report["bode_png"] = None if args.no_plot else str(write_bode(result, base,
+                                                                  out / "bode.png"))
     json_path = args.json or out / "sysid.json"
     json_path.parent.mkdir(parents=True, exist_ok=True)
     json_path.write_text(json.dumps(report, indent=2) + "\n")
@@ -197,9 +202,9 @@ def main(argv=None) -> int:
         p = report["parameters"][n]
         print(f"{SYMBOLS[n] + ' ' + n:18.18s} {p['base']:11.4e} {p['identified']:11.4e}   "
               f"[{p['ci95'][0]:.4e}, {p['ci95'][1]:.4e}]")
+    wrote = ", ".join(str(p) for p in (yaml_path, report["bode_png"], json_path) if p)
     print(f"deflection fit {result.fit_percent:.2f} % (first guess "
-          f"{result.initial_fit_percent:.2f} %); wrote {yaml_path}, {report['bode_png']}, "
-          f"{json_path}")
+          f"{result.initial_fit_percent:.2f} %); wrote {wrote}")
     wide = [n for n in FREE if not result.rel_std[n] * 1.96 <= args.max_ci]
     for note in result.messages:
         print(f"note: {note}", file=sys.stderr)

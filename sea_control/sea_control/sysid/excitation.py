@@ -154,7 +154,7 @@ def load_excitation(path: Path | str) -> Excitation:
         raise ConfigError(f"{source}: unknown key(s) "
                           f"{', '.join('excitation.' + u for u in unknown)}")
     signal_kind = raw.get("signal")
-    if signal_kind != "multisine" and "lines" in raw:
+    if signal_kind in SIGNALS and signal_kind != "multisine" and "lines" in raw:
         raise ConfigError(f"{source}: 'excitation.lines' is for a multisine only, not a "
                           f"{signal_kind!r}")
     values = {"lines": 1}

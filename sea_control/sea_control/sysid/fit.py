@@ -193,12 +193,14 @@ def fit_percent(measured: np.ndarray, model: np.ndarray) -> float:
 
 def fit_output_error(torque_nm: np.ndarray, measured: dict[str, np.ndarray], dt: float,
                      start: PlantParams, noise_std: dict[str, float],
-                     tolerance: float = 1e-10):
+                     tolerance: float = 1e-10, max_evaluations: int = 400):
     """One weighted output-error fit from ``start``: (params, offset_rad, result).
 
     Unknowns: the log of each FREE parameter and a deflection offset [rad] (the
     encoder zero of a real module). Each output's residual is divided by its
-    ``noise_std`` (same unit), so the outputs weigh as their noise says.
+    ``noise_std`` (same unit), so the outputs weigh as their noise says. At most
+    ``max_evaluations`` simulations (Jacobian columns included): a record that
+    leaves a direction flat would otherwise crawl along it.
     """
     u = np.asarray(torque_nm, dtype=float)
     names = list(measured)
@@ -220,7 +222,7 @@ def fit_output_error(torque_nm: np.ndarray, measured: dict[str, np.ndarray], dt:
 
     z0 = np.concatenate([np.log(values_of(start)), [0.0]])
     sol = opt.least_squares(residual, z0, method="lm", xtol=tolerance, ftol=tolerance,
-                            gtol=tolerance, max_nfev=2000)
+                            gtol=tolerance, max_nfev=max_evaluations)
     return with_values(start, np.exp(sol.x[:-1])), float(sol.x[-1] * offset_scale), sol
 
 
