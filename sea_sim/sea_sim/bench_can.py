@@ -17,6 +17,12 @@ needs a vcan or can device):
   datagram's kernel timestamp -> state record) p50/p99; then unpaced.
 * ``lockstep_scores``: Table III scenario 1, each paper mode, RMS error
   through driver + bus + module against ``sea_sim.inprocess.simulate``.
+* ``cia402``: the CANopen CiA 402 backend against the simulated drive
+  (``sea_sim.cia402_drive``): ``lockstep`` (scenario 1, each paper mode:
+  ``rms_nm`` through driver + virtual bus + drive, ``inprocess_rms_nm``,
+  ``relative``), and ``udp_multicast_answered_in_period``: the share of SYNC
+  periods, paced at 1 kHz with the drive in another process, whose TPDOs came
+  within the period (details under ``udp_multicast_2proc``).
 
 A simulator tool (the module on the bus is ``sea_sim.can_module``): run it where
 both packages are importable (scripts/run.sh). Without rclpy the published
@@ -45,6 +51,8 @@ import sea_control
 import sea_sim
 
 from sea_control.can.bus import open_bus
+from sea_control.can.cia402 import Cia402Driver, Cia402Error
+from sea_control.can.cia402_config import load_cia402_config
 from sea_control.can.codec import CommandFrame, SeaCodec, StatusFrame
 from sea_control.can.config import load_can_config
 from sea_control.can.driver import CanDriver
@@ -53,6 +61,7 @@ from sea_control.force_controller import PAPER_MODES
 from sea_control.processes import stop_processes
 from sea_control.scenario import load_scenario, scenario_path
 from sea_sim.can_lockstep import simulate_over_can, virtual_pair
+from sea_sim.cia402_drive import simulate_over_cia402
 from sea_sim.inprocess import simulate
 
 try:  # optional: the latency up to a published ActuatorState
@@ -64,9 +73,11 @@ try:  # optional: the latency up to a published ActuatorState
 except ImportError:
     rclpy = None
 
-__all__ = ["main", "bench_codec", "bench_virtual", "bench_udp", "bench_scores"]
+__all__ = ["main", "bench_codec", "bench_virtual", "bench_udp", "bench_scores",
+           "bench_cia402_lockstep", "bench_cia402_udp"]
 
 GROUP = "239.74.163.2"
+CIA402_GROUP = "239.74.163.3"
 
 
 def _pct(values_s) -> dict:
@@ -239,6 +250,86 @@ def bench_scores(scenario_name: str = "1") -> dict:
     return {"scenario": scenario_name, "duration_s": scenario.duration_s, "rows": rows}
 
 
+def bench_cia402_lockstep(scenario_name: str = "1") -> dict:
+    """Each paper mode through the CiA 402 driver, the virtual bus and the simulated
+    drive, against the in-process run (the difference: the CANopen units)."""
+    cfg = load_stack_config()
+    scenario = load_scenario(scenario_name if scenario_name.endswith(".yaml")
+                             else scenario_path(scenario_name))
+    rows = {}
+    for mode in PAPER_MODES:
+        ref = simulate(cfg, scenario, mode)
+        t0 = time.perf_counter()
+        run, driver = simulate_over_cia402(cfg, scenario, mode)
+        rows[mode] = {"rms_nm": round(run.rms_error, 9),
+                      "inprocess_rms_nm": round(ref.rms_error, 9),
+                      "relative": float(f"{abs(run.rms_error / ref.rms_error - 1.0):.3g}"),
+                      "torque_resolution_nm": driver.units.torque_nm_per_unit,
+                      "wall_s": round(time.perf_counter() - t0, 2)}
+    return rows
+
+
+def bench_cia402_udp(duration_s: float) -> dict:
+    """The drive in another process over udp_multicast; SYNC paced at 1 kHz on
+    absolute deadlines: the share of periods answered (all TPDOs in) within the
+    period, the round trip SYNC -> sample."""
+    cfg = load_stack_config()
+    port = 43900 + random.Random(os.getpid()).randrange(700)
+    node = 9
+    params = dataclasses.replace(load_can_config(), protocol="cia402",
+                                 interface="udp_multicast", channel=CIA402_GROUP,
+                                 udp_port=port, node_id=node)
+    cia = dataclasses.replace(load_cia402_config(), boot_timeout_s=30.0)
+    env = dict(os.environ, PYTHONPATH=_package_path())
+    proc = subprocess.Popen([sys.executable, "-m", "sea_sim.cia402_drive", "--interface",
+                             "udp_multicast", "--channel", CIA402_GROUP, "--port", str(port),
+                             "--node-id", str(node)], env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        driver = Cia402Driver.open(params, cia, cfg.plant.spring_stiffness,
+                                   cfg.plant.gear_ratio, safety=cfg.safety,
+                                   period_s=cfg.sample_time_s)
+    except (can.CanError, OSError) as err:
+        stop_processes([proc])
+        return {"skipped": f"udp_multicast unusable: {err}"}
+    try:
+        proc.stdout.readline()             # the drive is listening
+        try:
+            driver.bring_up()
+        except Cia402Error as err:
+            return {"skipped": f"bring-up failed: {err}"}
+        last = driver.poll(1.0)
+        last = last[-1] if last else driver.last_record
+        period, n = cfg.sample_time_s, int(round(duration_s / cfg.sample_time_s))
+        round_trip, answered = [], 0
+        t_start = next_t = time.monotonic()
+        for _ in range(n):
+            if last is not None:
+                driver.command(last.seq, 0.0, run_id=last.run_id, controller_id="bench")
+            sent = time.monotonic()
+            driver.tick()
+            got = driver.poll(0.8 * period)
+            if got:
+                last = got[-1]
+                if time.monotonic() - sent <= period:
+                    answered += 1
+                    round_trip.append(time.monotonic() - sent)
+            next_t += period
+            pause = next_t - time.monotonic()
+            if pause > 0:
+                time.sleep(pause)
+        wall = time.monotonic() - t_start
+        s = driver.stats
+        return {"target_hz": round(1.0 / period), "periods": n, "wall_s": round(wall, 3),
+                "answered_in_period": answered, "answered_share": round(answered / n, 4),
+                "round_trip_us": _pct(round_trip), "late_answers": s.late_answers,
+                "lost_samples": s.lost_samples, "duplicate_answers": s.duplicate_answers,
+                "fault": driver.fault or ""}
+    finally:
+        driver.close()
+        stop_processes([proc])
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=None,
@@ -258,6 +349,11 @@ def main(argv=None) -> int:
     }
     if not args.quick:
         result["lockstep_scores"] = bench_scores("1")
+    udp = bench_cia402_udp(1.0 if args.quick else 5.0)
+    result["cia402"] = {"udp_multicast_answered_in_period": udp.get("answered_share"),
+                        "udp_multicast_2proc": udp}
+    if not args.quick:
+        result["cia402"]["lockstep"] = bench_cia402_lockstep("1")
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_suffix(".tmp")
     tmp.write_text(json.dumps(result, indent=2) + "\n")

@@ -143,6 +143,7 @@ class Cia402Drive:
         self._outbox: list = []
         self._order = itertools.count()
         self._last_due = -math.inf
+        self._unit_cache: dict | None = None
         self._next_heartbeat = clock()
         self._rpdo_vars: dict = {}
         self._tpdos: list = []
@@ -165,28 +166,41 @@ class Cia402Drive:
         except KeyError:
             return obj.value if obj.value is not None else obj.default
 
+    def _units(self) -> dict:
+        """The unit objects, read once after every write (a SYNC must not decode the
+        object dictionary thirteen times)."""
+        if self._unit_cache is None:
+            v = self._sdo_value
+            self._unit_cache = {
+                "torque": v(0x6076) / 1e6,                 # per mille of mN m
+                "increments": v(0x608F, 1) / (v(0x608F, 2) or 1),
+                "deflection": v(0x2003), "link": v(0x2004), "max_torque": v(0x6072),
+                "heartbeat_ms": v(0x1017)}
+        return self._unit_cache
+
     @property
     def torque_nm_per_unit(self) -> float:
-        return self._sdo_value(0x6076) / 1e6   # per mille of mN m
+        return self._units()["torque"]
 
     @property
     def motor_increments_per_rev(self) -> float:
-        return self._sdo_value(0x608F, 1) / (self._sdo_value(0x608F, 2) or 1)
+        return self._units()["increments"]
 
     def _measured(self) -> dict:
         """Object -> raw value of the present sample."""
         s = self.plant.state()
-        inc = self.motor_increments_per_rev
-        limited = abs(self._target * self.torque_nm_per_unit) > self.plant.params.motor_torque_limit
+        u = self._units()
+        inc, lsb = u["increments"], u["torque"]
+        limited = abs(self._target * lsb) > self.plant.params.motor_torque_limit
         clip = lambda v: max(-2**31 + 1, min(2**31 - 1, round(v)))  # noqa: E731
         return {
             (0x6041, 0): statusword_of(self.state, limited and self.state == OPERATION_ENABLED),
             (0x6061, 0): self.mode,
             (0x6064, 0): clip(s.motor_angle / (2 * math.pi) * inc),
             (0x606C, 0): clip(s.motor_velocity / (2 * math.pi) * inc),
-            (0x6077, 0): round(self.plant.applied_torque / self.torque_nm_per_unit),
-            (0x2001, 0): clip(s.deflection * self._sdo_value(0x2003)),
-            (0x2002, 0): clip(s.link_angle / (2 * math.pi) * self._sdo_value(0x2004)),
+            (0x6077, 0): round(self.plant.applied_torque / lsb),
+            (0x2001, 0): clip(s.deflection * u["deflection"]),
+            (0x2002, 0): clip(s.link_angle / (2 * math.pi) * u["link"]),
             (0x603F, 0): self.error_code,
             (0x1001, 0): 1 if self.state in (FAULT, FAULT_REACTION) else 0,
         }
@@ -195,6 +209,7 @@ class Cia402Drive:
         return self._measured().get((index, subindex))
 
     def _on_write(self, index: int, subindex: int, od, data: bytes):
+        self._unit_cache = None      # (the value is stored after the callbacks)
         if index == 0x6040:
             self._controlword(od.decode_raw(data))
         elif index == 0x6060:
@@ -215,6 +230,7 @@ class Cia402Drive:
         if cmd in (_NMT_RESET_NODE, _NMT_RESET_COMM):
             for index in [i for i in self.node.data_store if 0x1000 <= i < 0x2000]:
                 del self.node.data_store[index]   # communication parameters to defaults
+            self._unit_cache = None
             self._tpdos, self._rpdo_vars = [], {}
             if cmd == _NMT_RESET_NODE:
                 self.state, self.mode, self.error_code = SWITCH_ON_DISABLED, 0, 0
@@ -230,7 +246,9 @@ class Cia402Drive:
         self.node.tpdo.read()
         self._rpdo_vars = {(v.index, v.subindex): (m, v) for m in self.node.rpdo.map.values()
                            if m.enabled for v in m.map}
-        self._tpdos = [m for m in self.node.tpdo.map.values() if m.enabled and m.map]
+        # (COB-ID, [(object, its OD entry)]) of each enabled TPDO, in mapping order
+        self._tpdos = [(m.cob_id, [((v.index, v.subindex), v.od) for v in m.map])
+                       for m in self.node.tpdo.map.values() if m.enabled and m.map]
         for m in self.node.tpdo.map.values():
             # our own TPDOs come back on a loopback bus (udp_multicast): not an input
             if m.cob_id in self.network.subscribers and \
@@ -248,14 +266,12 @@ class Cia402Drive:
             return
         self._controlword(self._rpdo((0x6040, 0), self._cw_prev))
         self._target = self._rpdo((0x6071, 0), 0)
-        torque = self._target * self.torque_nm_per_unit if self.state == OPERATION_ENABLED \
-            else 0.0
-        # the drive's own limit (0x6072, per mille), then the motor's
-        limit = self._sdo_value(0x6072) * self.torque_nm_per_unit
-        torque = max(-limit, min(limit, torque))
-        # a real drive applies what it can represent: the plant gets the torque on the grid
-        self.plant.step(round(torque / self.torque_nm_per_unit) * self.torque_nm_per_unit,
-                        self._ds, self._dl)
+        # per mille of the rated torque, within the drive's own limit (0x6072); the
+        # motor's limit is the plant's
+        u = self._units()
+        units = max(-u["max_torque"], min(u["max_torque"], self._target)) \
+            if self.state == OPERATION_ENABLED else 0
+        self.plant.step(units * u["torque"], self._ds, self._dl)
         self.syncs += 1
         self._maybe_fault()
         f = self.faults
@@ -293,10 +309,9 @@ class Cia402Drive:
         # one transmit queue: a late answer holds up the ones behind it, as on a real bus
         due = max(self._clock() + delay, self._last_due)
         self._last_due = due
-        for m in self._tpdos:
-            for var in m.map:
-                var.raw = values.get((var.index, var.subindex), 0)
-            msg = can.Message(arbitration_id=m.cob_id, data=bytes(m.data), is_extended_id=False)
+        for cob_id, objects in self._tpdos:
+            data = b"".join(od.encode_raw(values.get(key, 0)) for key, od in objects)
+            msg = can.Message(arbitration_id=cob_id, data=data, is_extended_id=False)
             heapq.heappush(self._outbox, (due, next(self._order), msg))
         self._flush()
 
@@ -315,7 +330,7 @@ class Cia402Drive:
 
     def _housekeeping(self) -> None:
         now = self._clock()
-        period_ms = self._sdo_value(0x1017)
+        period_ms = self._units()["heartbeat_ms"]
         lost = self.faults.heartbeat_lost_at_s is not None and \
             self.plant.time + 1e-12 >= self.faults.heartbeat_lost_at_s
         if period_ms and not lost and now >= self._next_heartbeat:

@@ -94,7 +94,7 @@ def test_bring_up_configures_the_drive_as_the_yaml_says(rig, cia):
     assert drive.nmt_state == 5 and drive.mode == 10 and drive.state == SWITCHED_ON
     assert drive._sdo_value(0x1017) == cia.heartbeat_period_ms
     assert drive._sdo_value(0x1006) == round(rig.dt * 1e6)
-    mapped = {m.cob_id: [(v.index, v.subindex) for v in m.map] for m in drive._tpdos}
+    mapped = {cob: [key for key, _ in objects] for cob, objects in drive._tpdos}
     assert mapped == {0x181: [(0x6041, 0), (0x6077, 0), (0x6064, 0)],
                       0x281: [(0x606C, 0), (0x2001, 0)]}
     assert sorted(drive._rpdo_vars) == [(0x6040, 0), (0x6071, 0)]
