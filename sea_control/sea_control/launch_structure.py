@@ -18,10 +18,10 @@ from __future__ import annotations
 import ast
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterable
+from typing import Iterable, Mapping
 
 __all__ = ["LaunchNode", "LaunchStructure", "read_launch_file", "console_scripts",
-           "declares_clock_mode", "launch_problems", "REQUIRED_ARGUMENTS"]
+           "launch_problems", "REQUIRED_ARGUMENTS"]
 
 
 @dataclass
@@ -141,26 +141,16 @@ def console_scripts(setup_py: Path | str) -> dict[str, str]:
 
 
 REQUIRED_ARGUMENTS = ("namespace", "params_file", "mode", "clock_mode", "record", "node_id")
-def declares_clock_mode(module_file: Path | str) -> bool:
-    """True if the node module's code (not its docstrings) reads a ``clock_mode``:
-    as a parameter name, a variable or an attribute, however it is declared."""
-    tree = ast.parse(Path(module_file).read_text())
-    for n in ast.walk(tree):
-        if (isinstance(n, ast.Constant) and n.value == "clock_mode") or \
-                (isinstance(n, ast.Name) and n.id == "clock_mode") or \
-                (isinstance(n, ast.Attribute) and n.attr == "clock_mode"):
-            return True
-    return False
-
-
-def launch_problems(structure: LaunchStructure, packages: dict[str, Path],
-                    must_end_with: Iterable[str], stack_params: str = "params") -> list[str]:
+def launch_problems(structure: LaunchStructure, packages: Mapping[str, Path],
+                    must_end_with: Iterable[str], node_parameters: Mapping[str, Iterable[str]],
+                    stack_params: str = "params") -> list[str]:
     """What is wrong with a launch file of this project, one line each (empty: nothing).
 
-    ``packages``: package name -> its source folder (holding setup.py and the
-    package). Rules: the common arguments are declared; every Node runs a console
-    script its package has, in the ``namespace``; a node that declares
-    ``clock_mode`` gets it; every node but the recorder gets the stack's
+    ``packages``: package name -> its source folder (holding setup.py);
+    ``node_parameters``: executable -> the node-local parameters it declares (the
+    schema, sea_control.node_params). Rules: the common arguments are declared;
+    every Node runs a console script its package has, in the ``namespace``; a node
+    that has ``clock_mode`` gets it; every node but the recorder gets the stack's
     parameter file (variable ``stack_params``); the launch shuts down when any of
     ``must_end_with`` (variables) exits."""
     out = []
@@ -174,14 +164,13 @@ def launch_problems(structure: LaunchStructure, packages: dict[str, Path],
         if node.kind != "Node":
             continue
         label = f"{name}: {node.package}/{node.executable}"
-        module = scripts.get(node.package, {}).get(node.executable)
-        if module is None:
+        if node.executable not in scripts.get(node.package, {}):
             out.append(f"{label}: no such console script in {node.package}/setup.py")
             continue
         if "namespace" not in node.keywords:
             out.append(f"{label}: no namespace")
-        source = packages[node.package] / (module.replace(".", "/") + ".py")
-        if declares_clock_mode(source) and "clock_mode" not in node.parameter_keys:
+        if "clock_mode" in set(node_parameters.get(node.executable, ())) \
+                and "clock_mode" not in node.parameter_keys:
             out.append(f"{label}: declares clock_mode but the launch does not pass it")
         if node.executable != "recorder" and stack_params not in node.parameter_names:
             out.append(f"{label}: not given the parameter file ({stack_params})")

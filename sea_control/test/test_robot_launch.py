@@ -8,16 +8,21 @@ from pathlib import Path
 
 import pytest
 
-from sea_control.launch_structure import (declares_clock_mode, launch_problems,  # noqa: E402
-                                          read_launch_file)
+from sea_control.launch_structure import launch_problems, read_launch_file
+from sea_control.node_params import NODES
+from sea_control.params import field_specs
 
 PKG = Path(__file__).resolve().parents[1]          # sea_control/
 LAUNCH = PKG / "launch" / "robot.launch.py"
+# executable -> its node-local parameters, from the schema
+NODE_PARAMETERS = {n: {f for cls in classes for f in field_specs(cls)}
+                   for n, classes in NODES.items()}
 
 
 def test_robot_launch_declares_every_argument_and_ends_with_the_driver_or_controller():
     s = read_launch_file(LAUNCH)
-    assert launch_problems(s, {"sea_control": PKG}, ["driver", "controller"]) == []
+    assert launch_problems(s, {"sea_control": PKG}, ["driver", "controller"],
+                           NODE_PARAMETERS) == []
     assert {n.executable for n in s.nodes} == {"can_driver", "reference", "dob", "controller",
                                               "recorder"}
     by_exe = {n.executable: n for n in s.nodes}
@@ -29,11 +34,9 @@ def test_robot_launch_declares_every_argument_and_ends_with_the_driver_or_contro
     assert "condition" in by_exe["recorder"].keywords
 
 
-def test_the_clock_mode_rule_reads_the_node_sources():
-    nodes = PKG / "sea_control" / "nodes"
-    assert declares_clock_mode(nodes / "controller_node.py")
-    assert declares_clock_mode(nodes / "dob_node.py")
-    assert not declares_clock_mode(nodes / "reference_node.py")
+def test_the_nodes_with_a_clock_are_the_ones_the_schema_says():
+    assert {n for n, p in NODE_PARAMETERS.items() if "clock_mode" in p} == \
+        {"controller", "dob", "plant"}
 
 
 GOOD = '''
@@ -64,9 +67,23 @@ def generate_launch_description():
 def test_the_checker_finds_each_planted_fault(tmp_path, fault, old, new):
     good = tmp_path / "good.launch.py"
     good.write_text(textwrap.dedent(GOOD))
-    assert launch_problems(read_launch_file(good), {"sea_control": PKG}, ["ctl"]) == []
+    assert launch_problems(read_launch_file(good), {"sea_control": PKG}, ["ctl"],
+                           NODE_PARAMETERS) == []
     assert GOOD.count(old) == 1
     bad = tmp_path / "bad.launch.py"
     bad.write_text(textwrap.dedent(GOOD.replace(old, new)))
-    problems = launch_problems(read_launch_file(bad), {"sea_control": PKG}, ["ctl"])
+    problems = launch_problems(read_launch_file(bad), {"sea_control": PKG}, ["ctl"],
+                               NODE_PARAMETERS)
     assert len(problems) == 1 and fault in problems[0], problems
+
+
+def test_robot_launch_builds_where_launch_is_installed():
+    """On a ROS 2 host (skipped here: launch is not on PyPI): the description builds."""
+    import importlib.util
+    pytest.importorskip("launch_ros")
+    spec = importlib.util.spec_from_file_location("robot_launch", LAUNCH)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    kinds = [type(e).__name__ for e in module.generate_launch_description().entities]
+    assert kinds.count("DeclareLaunchArgument") == len(read_launch_file(LAUNCH).arguments)
+    assert kinds.count("Node") == 5 and kinds.count("RegisterEventHandler") == 2

@@ -19,9 +19,10 @@ sea_sim/test/test_launch_files.py checks this file's structure.
 """
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, ExecuteProcess, RegisterEventHandler, Shutdown
-from launch.conditions import IfCondition, LaunchConfigurationEquals
+from launch.conditions import IfCondition
 from launch.event_handlers import OnProcessExit
-from launch.substitutions import LaunchConfiguration, PathJoinSubstitution, PythonExpression
+from launch.substitutions import (EqualsSubstitution, LaunchConfiguration, PathJoinSubstitution,
+                                  PythonExpression)
 from launch_ros.actions import Node
 from launch_ros.substitutions import FindPackagePrefix, FindPackageShare
 
@@ -44,8 +45,8 @@ ARGUMENTS = [
 def generate_launch_description():
     arg = {name: LaunchConfiguration(name) for name, _, _ in ARGUMENTS}
     ns, params, clock = arg["namespace"], arg["params_file"], arg["clock_mode"]
-    use_plant = LaunchConfigurationEquals("driver", "plant")
-    use_can = LaunchConfigurationEquals("driver", "can")
+    use_plant = IfCondition(EqualsSubstitution(arg["driver"], "plant"))
+    use_can = IfCondition(EqualsSubstitution(arg["driver"], "can"))
     plant = Node(package="sea_sim", executable="plant", name="plant", namespace=ns,
                  condition=use_plant,
                  parameters=[params, {"scenario": arg["scenario"], "clock_mode": clock}])
