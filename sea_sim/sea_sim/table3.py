@@ -2,9 +2,12 @@
 
     python -m sea_sim.table3                      # all rows, all modes, plots
     python -m sea_sim.table3 --set mpc.output_unit=nm --out results/nm
+    python -m sea_sim.table3 --stress             # the stress plants instead (sea_sim.stress)
 
 Writes ``<out>/table3.json`` ({"rows", "paper", "config"}) and Fig. 5/6-style
-plots ``<out>/fig_scenario_<name>.png``.
+plots ``<out>/fig_scenario_<name>.png``; with ``--stress``, ``<out>/stress.json``
+(the plants of config/stress_plants.yaml beside the nominal one, the RMS of each
+window: see ``sea_sim.stress``).
 """
 from __future__ import annotations
 
@@ -24,6 +27,7 @@ from sea_control.params import (ConfigError, StackConfig, config_dir, load_stack
                                 parse_yaml)
 from sea_control.scenario import list_scenarios, load_scenario, scenario_path
 from sea_sim.inprocess import RunResult, simulate
+from sea_sim.stress import format_stress, load_stress_config, run_stress
 
 __all__ = ["run_table", "paper_table", "apply_overrides", "main"]
 
@@ -122,28 +126,42 @@ def plot_runs(results: list[RunResult], out: Path) -> list[Path]:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenarios", nargs="*", default=None, help="Table III rows (default: all)")
-    ap.add_argument("--modes", nargs="*", default=list(MODES), help="controller modes")
+    ap.add_argument("--modes", nargs="*", default=None,
+                    help="controller modes (default: all; --stress: the stress file's)")
     ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                     help="override a parameter of config/sea.yaml (repeatable)")
     ap.add_argument("--config", default=None, help="stack parameter file (default config/sea.yaml)")
     ap.add_argument("--out", default="results", help="output folder")
     ap.add_argument("--jobs", type=int, default=os.cpu_count() or 1)
     ap.add_argument("--no-plots", action="store_true")
+    ap.add_argument("--stress", action="store_true",
+                    help="run the stress plants (and the nominal one) instead of Table III")
+    ap.add_argument("--stress-plants", default=None, metavar="FILE",
+                    help="stress plants file (default config/stress_plants.yaml)")
     args = ap.parse_args(argv)
     try:
         cfg = apply_overrides(load_stack_config(args.config), args.set)
-        scenarios = args.scenarios or list_scenarios()
+        stress = load_stress_config(args.stress_plants) if args.stress else None
+        scenarios = args.scenarios or (list(stress.scenarios) if stress else list_scenarios())
+        modes = args.modes or (list(stress.modes) if stress else list(MODES))
         for s in scenarios:
             scenario_path(s)
-        for m in args.modes:
+        for m in modes:
             check_mode(m)
     except ValueError as err:  # ConfigError too
         print(f"error: {err}", file=sys.stderr)
         return 2
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    if stress is not None:
+        stress = dataclasses.replace(stress, scenarios=tuple(scenarios), modes=tuple(modes))
+        doc = run_stress(cfg, stress, args.jobs) | {"overrides": args.set}
+        (out / "stress.json").write_text(json.dumps(doc, indent=1))
+        print(format_stress(doc))
+        print(f"\n{doc['wall_s']:.1f} s; wrote {out / 'stress.json'}")
+        return 0
     t0 = time.perf_counter()
-    results = run_table(cfg, scenarios, args.modes, args.jobs)
+    results = run_table(cfg, scenarios, modes, args.jobs)
     wall = time.perf_counter() - t0
     rows: dict[str, dict] = {}
     fallbacks = 0
@@ -158,7 +176,7 @@ def main(argv=None) -> int:
                       "sample_time_s": cfg.sample_time_s, "overrides": args.set},
            "wall_s": round(wall, 2), "mpc_fallbacks": fallbacks}
     (out / "table3.json").write_text(json.dumps(doc, indent=2))
-    print(format_table(rows, paper, args.modes))
+    print(format_table(rows, paper, modes))
     print(f"\n{len(results)} runs in {wall:.1f} s; MPC QP fallbacks: {fallbacks}; "
           f"wrote {out / 'table3.json'}")
     if not args.no_plots:
