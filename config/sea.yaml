@@ -22,6 +22,7 @@
 
     dob:                          # disturbance observer, eq. (12)
       q1_cutoff_hz: 150.0         # omega_c of the Butterworth Q1 [Hz] (paper: 150 Hz)
+      form: previous_torque       # discretisation (docs/robust-loops.md): previous_torque | current_torque | zoh_previous_torque
 
     ff_pid:                       # FF+PID of Oh & Kong, Table II
       kp: 3.0                     # K_p [N m/rad] on deflection error

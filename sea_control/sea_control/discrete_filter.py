@@ -65,6 +65,11 @@ class DiscreteFilter:
         """The direct term b0: the part of this sample's input in this sample's output."""
         return self.b[0]
 
+    def peek(self) -> float:
+        """The output the next ``step`` gives less its ``feedthrough`` times the next
+        input: the part fixed by the inputs already taken."""
+        return self._z[0] if self._z else 0.0
+
     def reset(self, steady_input: float = 0.0) -> None:
         """Set the state to the steady state for a constant input (0: at rest)."""
         if self.order == 0:

@@ -40,8 +40,8 @@ class PidController:
 
     The derivative is rolled off by a first-order filter at ``derivative_filter_hz``;
     integral and derivative are Tustin-discretised. Anti-windup by conditional
-    integration: the integrator holds while the output is at the torque limit
-    and the error would drive it further out.
+    integration: the integrator holds while the torque that reaches the motor is
+    at its limit and the error would drive it further out.
     """
 
     def __init__(self, params: FfPidParams, dt: float, torque_limit: float):
@@ -72,16 +72,21 @@ class PidController:
         self.integral = min(max(applied - offset, -self.limit), self.limit) - p_d
         self._e_prev = error
 
-    def step(self, error: float, offset: float = 0.0) -> tuple[float, float]:
-        """Returns (pid output, output + offset clipped to the limit) [N m]. ``offset`` is
-        what is added to the PID output before the limit (the feedforward), so that
-        anti-windup sees the real saturation."""
+    def step(self, error: float, offset: float = 0.0,
+             window: tuple[float, float] | None = None) -> tuple[float, float]:
+        """Returns (pid output, output + offset clipped to ``window``) [N m].
+
+        ``offset`` is what is added to the PID output (the feedforward); ``window``
+        (low, high) [N m] is the range of output + offset that reaches the motor
+        unclipped (default: +-limit; with a DOB the limit shifted by its
+        compensation), so that anti-windup sees the torque actually applied."""
+        low, high = (-self.limit, self.limit) if window is None else window
         candidate = self.integral + 0.5 * self.ki * self.dt * (error + self._e_prev)
         p_d = self.kp * error + self._derivative.step(error)
         total = p_d + candidate + offset
-        winding_out = (total > self.limit and error > 0) or (total < -self.limit and error < 0)
+        winding_out = (total > high and error > 0) or (total < low and error < 0)
         if not winding_out:
             self.integral = candidate
         self._e_prev = error
         out = p_d + self.integral
-        return out, min(max(out + offset, -self.limit), self.limit)
+        return out, min(max(out + offset, low), high)

@@ -7,8 +7,11 @@ A mode is a feedback law (MPC, FF+PID or PID) with or without DOB compensation:
     tau = sat(u_c)          (without)
 
 The DOB itself runs outside (``sea_control.dob``; its own node in ROS) and hands
-its newest estimate in. ``ForceController`` is what the in-process runs and the
-controller node both use.
+its newest estimate in. With ``dob.form: current_torque`` that estimate leaves
+out the q0 tau[k] part of d_hat (it depends on the torque being decided), and
+this closes the loop exactly: tau = sat((u_c - estimate) / (1 - q0)). The limit
+acts on tau, after the DOB term; the PID's anti-windup sees that same limit.
+``ForceController`` is what the in-process runs and the controller node both use.
 """
 from __future__ import annotations
 
@@ -16,6 +19,7 @@ import enum
 import math
 from dataclasses import dataclass
 
+from sea_control.dob import DisturbanceObserver
 from sea_control.ff_pid import Feedforward, PidController
 from sea_control.mpc import ModelPredictiveController
 from sea_control.nominal_model import NominalPlant
@@ -64,7 +68,7 @@ def check_mode(mode: str) -> ModeSpec:
 class ControlOutput:
     motor_torque: float              # tau, what goes to the motor [N m]
     controller_output: float         # u_c [N m]
-    disturbance_compensation: float  # d_hat subtracted [N m] (0 without DOB)
+    disturbance_compensation: float  # d_hat for the tau sent [N m] (0 without DOB)
     saturated: bool
     solver_status: SolverStatus
     solve_time_us: float
@@ -84,7 +88,7 @@ class _MpcLaw:
     def track(self, reference: float, deflection: float, u_c: float) -> None:
         self.mpc.track(deflection, u_c)
 
-    def catch_up(self, reference: float, deflection: float, u_c: float) -> None:
+    def catch_up(self, reference: float, deflection: float, u_c: float, window=None) -> None:
         """A period this law should have run but did not: its estimator predicts
         with what was applied (no QP: the move would not be sent)."""
         self.mpc.track(deflection, u_c)
@@ -94,7 +98,8 @@ class _MpcLaw:
         DOB's compensation dropped or taken back) without stepping the torque."""
         self.mpc.shift_input(u_c)
 
-    def step(self, reference, deflection, preview):
+    def step(self, reference, deflection, preview, window=None):
+        # ``window``: unused, the QP keeps u_c within the limit itself
         sol = self.mpc.step(deflection, reference if preview is None else preview)
         status = SolverStatus.OK if sol.solved else SolverStatus.FALLBACK
         return sol.u, status, sol.solve_time_us
@@ -129,16 +134,20 @@ class _PidLaw:
         self.pid.integral += u_c - self._last_output
         self._last_output = u_c
 
-    def catch_up(self, reference: float, deflection: float, u_c: float) -> None:
+    def catch_up(self, reference: float, deflection: float, u_c: float, window=None) -> None:
         """A period this law should have run but did not: the feedforward and the PID
         advance as if it had (tracking the applied torque instead would cancel the
         feedforward's progress)."""
         u_ff = self.ff.step(reference) if self.ff is not None else 0.0
-        self.pid.step(reference - deflection, offset=u_ff)
+        self.pid.step(reference - deflection, offset=u_ff, window=window)
 
-    def step(self, reference, deflection, preview):
+    def step(self, reference, deflection, preview, window=None):
+        """u_c = feedforward + PID [N m], not clipped: the limit acts on the motor
+        torque; ``window`` (low, high) is the u_c range that stays inside it, for
+        the anti-windup."""
         u_ff = self.ff.step(reference) if self.ff is not None else 0.0
-        _, u = self.pid.step(reference - deflection, offset=u_ff)
+        out, _ = self.pid.step(reference - deflection, offset=u_ff, window=window)
+        u = out + u_ff
         self._last_output = u
         return u, SolverStatus.NONE, 0.0
 
@@ -167,6 +176,10 @@ class ForceController:
                       "ff_pid": _PidLaw(cfg, self.nominal, use_ff=True),
                       "pid": _PidLaw(cfg, self.nominal, use_ff=False)}
         self._law = self._laws[self.spec.law]
+        # q0 of the current-torque DOB (0 for the forms that need no closing here)
+        self.torque_feedthrough = DisturbanceObserver.from_params(
+            self.nominal, cfg.dob, cfg.sample_time_s).torque_feedthrough \
+            if cfg.dob.form == "current_torque" else 0.0
 
     @property
     def mpc(self) -> ModelPredictiveController:
@@ -186,9 +199,7 @@ class ForceController:
         if mode == self.mode:
             return
         law = self._laws[spec.law]
-        d_hat = disturbance_estimate if (spec.use_dob and math.isfinite(disturbance_estimate)) \
-            else 0.0
-        law.rebase(self.last.motor_torque + d_hat)
+        law.rebase(self._law_output(self.last.motor_torque, disturbance_estimate, spec.use_dob))
         self._law, self.spec, self.mode = law, spec, mode
 
     def take_over(self, previous: "ForceController", reference: float, deflection: float,
@@ -196,10 +207,10 @@ class ForceController:
         """Continue from ``previous`` (e.g. after new gains were loaded): every law
         starts at steady state for the torque ``previous`` last sent."""
         self.last = previous.last
-        d_hat = disturbance_estimate if (self.spec.use_dob and math.isfinite(disturbance_estimate)) \
-            else 0.0
+        u_c = self._law_output(previous.last.motor_torque, disturbance_estimate,
+                               self.spec.use_dob)
         for law in self._laws.values():
-            law.handover(previous.last.motor_torque + d_hat, reference, deflection)
+            law.handover(u_c, reference, deflection)
 
     def catch_up(self, missed: int, reference_before: float, reference: float,
                  deflection_before: float, deflection: float, applied_torque: float,
@@ -212,15 +223,15 @@ class ForceController:
         it held meanwhile. Without this, each law steps once over the gap and its
         filters and estimator fall behind the plant: in 2 s of scenario 3 with 3
         states in every 10 missed, MPC+DOB went from 0.055 to 1.35 N m RMS (caught
-        up: 0.056), FF+PID+DOB from 0.45 to 1.91 (0.48); tests/test_catch_up.py.
+        up: 0.056), FF+PID+DOB from 0.45 to 1.91 (0.48); sea_sim/test/test_catch_up.py.
         """
         values = (reference_before, reference, deflection_before, deflection, applied_torque)
         if missed <= 0 or not all(math.isfinite(v) for v in values) \
                 or self.last.solver_status in (SolverStatus.INVALID_INPUT,
                                                SolverStatus.STALE_STATE):
             return  # nothing to catch up, or the laws restart from zero torque anyway
-        d_hat = disturbance_estimate if self.spec.use_dob \
-            and math.isfinite(disturbance_estimate) else 0.0
+        u_c = self._law_output(applied_torque, disturbance_estimate, self.spec.use_dob)
+        window = self._window(*self._compensation_terms(disturbance_estimate, self.spec.use_dob))
         n = missed + 1
         for j in range(1, n):
             f = j / n
@@ -228,9 +239,28 @@ class ForceController:
             defl = deflection_before + f * (deflection - deflection_before)
             for law in self._laws.values():
                 if law is self._law:
-                    law.catch_up(ref, defl, applied_torque + d_hat)
+                    law.catch_up(ref, defl, u_c, window)
                 else:
                     law.track(ref, defl, applied_torque)
+
+    def _compensation_terms(self, disturbance_estimate: float, use_dob: bool
+                            ) -> tuple[float, float]:
+        """(estimate [N m], q0) the command is built from: (0, 0) without DOB or
+        without a finite estimate."""
+        if use_dob and math.isfinite(disturbance_estimate):
+            return disturbance_estimate, self.torque_feedthrough
+        return 0.0, 0.0
+
+    def _law_output(self, torque: float, disturbance_estimate: float, use_dob: bool) -> float:
+        """The u_c [N m] that yields motor torque ``torque`` [N m] with this estimate:
+        where a law starts so that the torque does not step."""
+        estimate, q0 = self._compensation_terms(disturbance_estimate, use_dob)
+        return (1.0 - q0) * torque + estimate
+
+    def _window(self, estimate: float, q0: float) -> tuple[float, float]:
+        """The u_c range [N m] whose motor torque stays inside the limit."""
+        half = (1.0 - q0) * self.limit
+        return estimate - half, estimate + half
 
     def hold_zero(self, status: SolverStatus) -> ControlOutput:
         """Zero torque (stale state, bad input); the laws restart bumplessly after."""
@@ -243,7 +273,8 @@ class ForceController:
 
         reference : desired deflection theta_d_ref[k] [rad] (= tau_ref / K).
         deflection : measured theta_d[k] [rad].
-        disturbance_estimate : d_hat [N m] from the DOB (ignored without DOB).
+        disturbance_estimate : the DOB's estimate [N m] (ignored without DOB; with
+            ``dob.form: current_torque`` without its q0 tau[k] part).
         preview : optional r[k+1..k+P] [rad] for the MPC's reference preview.
         """
         if not (math.isfinite(reference) and math.isfinite(deflection)):
@@ -251,18 +282,17 @@ class ForceController:
             return self.hold_zero(SolverStatus.INVALID_INPUT)
         if self.last.solver_status in (SolverStatus.INVALID_INPUT, SolverStatus.STALE_STATE):
             self._law.handover(0.0, reference, deflection)
-        u_c, status, solve_us = self._law.step(reference, deflection, preview)
-        d_hat = 0.0
-        if self.spec.use_dob:
-            if math.isfinite(disturbance_estimate):
-                d_hat = disturbance_estimate
-            else:
-                self.invalid_inputs += 1
-        tau = u_c - d_hat
+        if self.spec.use_dob and not math.isfinite(disturbance_estimate):
+            self.invalid_inputs += 1
+        estimate, q0 = self._compensation_terms(disturbance_estimate, self.spec.use_dob)
+        u_c, status, solve_us = self._law.step(reference, deflection, preview,
+                                               self._window(estimate, q0))
+        tau = (u_c - estimate) / (1.0 - q0)
         saturated = not -self.limit <= tau <= self.limit
         tau = min(max(tau, -self.limit), self.limit)
         if not math.isfinite(tau):  # belt and braces: nothing non-finite reaches a motor
             return self.hold_zero(SolverStatus.INVALID_INPUT)
+        d_hat = estimate - q0 * tau
         for law in self._laws.values():
             if law is not self._law:
                 law.track(reference, deflection, tau)

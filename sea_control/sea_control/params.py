@@ -201,6 +201,14 @@ class DobParams:
     """Disturbance observer, eq. (12)."""
     q1_cutoff_hz: float = spec("Hz", "cut-off of the 2nd-order Butterworth Q1 "
                                      "(below Nyquist, 0.5 / sample_time_s)", ge=0.1, le=1e4)
+    # read-only: the DOB and the controller must agree on it (the controller closes
+    # the current-torque form's feedthrough)
+    form: str = spec("", "discretisation: previous_torque (Tustin, Q1 fed tau[k-1]), "
+                         "current_torque (Tustin, algebraic loop closed by the controller), "
+                         "zoh_previous_torque (model matching on the ZOH plant, strictly "
+                         "proper Q1)",
+                     choices=("previous_torque", "current_torque", "zoh_previous_torque"),
+                     read_only=True)
 
 
 @dataclass(frozen=True)

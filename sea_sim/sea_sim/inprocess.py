@@ -82,7 +82,7 @@ def run_closed_loop(cfg: StackConfig, scenario: Scenario, mode: str, port: Plant
     dt, k_spring = cfg.sample_time_s, cfg.plant.spring_stiffness
     n = scenario.steps(dt)
     ctrl = ForceController(cfg, mode)
-    dob = DisturbanceObserver(ctrl.nominal, cfg.dob.q1_cutoff_hz, dt)
+    dob = DisturbanceObserver.from_params(ctrl.nominal, cfg.dob, dt)
     rec = np.zeros((6, n))
     step_us = np.zeros(n) if time_steps else np.zeros(0)
     solve_us = np.zeros(n) if time_steps else np.zeros(0)

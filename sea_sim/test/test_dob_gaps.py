@@ -2,33 +2,40 @@
 import numpy as np
 import pytest
 
-from sea_control.dob import DisturbanceObserver
+from sea_control.dob import DOB_FORMS, DisturbanceObserver
 from sea_control.force_controller import ForceController
 from sea_control.nominal_model import NominalPlant
 from sea_sim.inprocess import build_plant
 
 
+@pytest.fixture(scope="module", params=DOB_FORMS)
+def form_cfg(cfg, request):
+    return cfg.with_section("dob", form=request.param)
+
+
 @pytest.fixture(scope="module")
-def recorded(cfg, scenario):
-    """(theta_d, tau_prev) of 2 s of scenario 3 under MPC+DOB, and the DOB's estimates."""
+def recorded(form_cfg, scenario):
+    """(theta_d, tau_prev) of 2 s of scenario 3 under MPC+DOB, the DOB's estimates, and
+    the whole d_hat the controller used (current_torque: with its q0 tau[k] part)."""
+    cfg = form_cfg
     sc = scenario("3")
     dt, k_spring = cfg.sample_time_s, cfg.plant.spring_stiffness
     plant, ctl = build_plant(cfg, sc), ForceController(cfg, "mpc_dob")
     dob = make(cfg)
-    inputs, estimates, d_hat = [], [], 0.0
+    inputs, estimates, used = [], [], []
     for k in range(2000):
         s = plant.state()
         inputs.append((s.deflection, plant.applied_torque))
         estimates.append(dob.step(*inputs[-1]))
-        out = ctl.step(sc.reference(k * dt) / k_spring, s.deflection, d_hat)
-        d_hat = estimates[-1]
+        out = ctl.step(sc.reference(k * dt) / k_spring, s.deflection, estimates[-1])
+        used.append(out.disturbance_compensation)
         plant.step(out.motor_torque, sc.spring_disturbance, sc.link_disturbance)
-    return inputs, np.array(estimates)
+    return inputs, np.array(estimates), np.array(used)
 
 
 def make(cfg):
-    return DisturbanceObserver(NominalPlant.from_params(cfg.plant), cfg.dob.q1_cutoff_hz,
-                               cfg.sample_time_s)
+    return DisturbanceObserver.from_params(NominalPlant.from_params(cfg.plant), cfg.dob,
+                                           cfg.sample_time_s)
 
 
 def rerun(cfg, inputs, start, gap, how):
@@ -46,9 +53,10 @@ def rerun(cfg, inputs, start, gap, how):
 
 
 @pytest.mark.parametrize("gap", [1, 3, 10])
-def test_a_short_gap_interpolated_stays_on_the_uninterrupted_estimate(cfg, recorded, gap):
-    inputs, full = recorded
-    typical = np.abs(full[500:]).max()
+def test_a_short_gap_interpolated_stays_on_the_uninterrupted_estimate(form_cfg, recorded, gap):
+    cfg, (inputs, full, used) = form_cfg, recorded
+    # estimate and d_hat differ by q0 tau[k], the same in every re-run of the inputs
+    typical = np.abs(used[500:]).max()
     after = slice(1500 + gap, 1600)
     err_interp = np.abs(rerun(cfg, inputs, 1500, gap, "interpolate")[after] - full[after]).max()
     err_once = np.abs(rerun(cfg, inputs, 1500, gap, "step")[after] - full[after]).max()
@@ -56,21 +64,22 @@ def test_a_short_gap_interpolated_stays_on_the_uninterrupted_estimate(cfg, recor
     assert err_once > 5 * typical  # what stepping once over the gap did
 
 
-def test_a_restart_takes_the_static_estimate_and_settles(cfg, recorded):
-    inputs, full = recorded
+def test_a_restart_takes_the_static_estimate_and_settles(form_cfg, recorded):
+    cfg, (inputs, full, used) = form_cfg, recorded
     out = rerun(cfg, inputs, 1000, 500, "restart")
     dc = NominalPlant.from_params(cfg.plant).dc_gain
     theta_d, tau = inputs[1500]
-    assert out[1500] == pytest.approx(theta_d / dc - tau, rel=1e-9)
+    # with the torque held (current_torque: the q0 tau[k] part added for tau[k] = tau)
+    assert make(cfg).compensation(out[1500], tau) == pytest.approx(theta_d / dc - tau, rel=1e-9)
     warmup = round(cfg.safety.dob_warmup_s / cfg.sample_time_s)
     # the static estimate is off while the plant moves (the node flags it invalid for
     # the warm-up); after the warm-up it is back near the uninterrupted one
     assert np.abs(out[1500 + warmup:1600] - full[1500 + warmup:1600]).max() \
-        < 2 * np.abs(full[500:]).max()
+        < 2 * np.abs(used[500:]).max()
 
 
-def test_non_finite_inputs_leave_the_observer_alone(cfg):
-    dob = make(cfg)
+def test_non_finite_inputs_leave_the_observer_alone(form_cfg):
+    dob = make(form_cfg)
     dob.step(1e-3, 0.5)
     before = dob.estimate
     assert np.isnan(dob.step_over_gap(float("nan"), 0.0, missed=2))

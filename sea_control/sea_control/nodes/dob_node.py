@@ -3,7 +3,9 @@
 On every ActuatorState k it publishes DisturbanceEstimate k from theta_d[k] and
 the torque the plant reports as applied over the previous period. It sits
 beside the controller, not in front of it, so in real time it adds no hop to
-the control loop.
+the control loop. With ``dob.form: current_torque`` the published
+``disturbance_torque`` is the part of d_hat[k] that does not depend on tau[k]
+(``DisturbanceObserver.estimate``); the controller closes the rest.
 
 Real time on a busy host: samples the node never saw (it takes the newest
 only) are interpolated for gaps shorter than ``safety.dob_restart_gap_s``; after
@@ -57,6 +59,7 @@ class DobNode(Node):
         self.stats = LoopStats()
         DiagnosticsPublisher(self, self.stats, level=self._diag_level, extra=lambda: {
             "q1_cutoff_hz": self.observer.q1_cutoff_hz,
+            "form": self.observer.form,
             "estimate_nm": f"{self.observer.estimate:.5f}",
             "run_id": f"{self.epoch.run_id or 0:08x}"})
         cfg = self.params.config
@@ -68,8 +71,8 @@ class DobNode(Node):
         # A new cut-off or nominal model restarts the observer from rest.
         dt = cfg.sample_time_s
         self.cfg = cfg  # what the observer and the gap rules are built from
-        self.observer = DisturbanceObserver(NominalPlant.from_params(cfg.plant),
-                                            cfg.dob.q1_cutoff_hz, dt)
+        self.observer = DisturbanceObserver.from_params(NominalPlant.from_params(cfg.plant),
+                                                        cfg.dob, dt)
         self._restart_gap = max(1, round(cfg.safety.dob_restart_gap_s / dt))
         self._warmup = round(cfg.safety.dob_warmup_s / dt)
 

@@ -176,8 +176,8 @@ def rerun(path, mode: str, cfg: StackConfig | None = None, namespace: str = "",
     samples = load_samples(path, namespace, warn=warn)
     if cfg is None:
         cfg = config_from_metadata(samples.metadata, str(path))
-    observer = DisturbanceObserver(NominalPlant.from_params(cfg.plant), cfg.dob.q1_cutoff_hz,
-                                   cfg.sample_time_s)
+    observer = DisturbanceObserver.from_params(NominalPlant.from_params(cfg.plant), cfg.dob,
+                                               cfg.sample_time_s)
     controller = None
     if mode != "dob":
         check_mode(mode)

@@ -162,11 +162,27 @@ def _pid_blocks(ctrl: ForceController, with_ff: bool) -> list[Block]:
 
 
 def _dob_blocks(dob: DisturbanceObserver) -> list[Block]:
-    """dhat[k] = (Q1 P_n^-1)(z) y[k] - Q1(z) tau_a[k-1], the core's two filters."""
-    return [from_filter(dob.inverse_model_filter, "y", "dhat_y"),
-            delay("tau_a", "tau_prev", 1),
-            from_filter(dob.q1_filter, "tau_prev", "dhat_tau"),
-            static([[1.0, -1.0]], ("dhat_y", "dhat_tau"), ("dhat",))]
+    """The DOB and the command, from the core's two filters F and T.
+
+    previous_torque: dhat[k] = F(z) y[k] - Q1(z) tau_a[k-1], c = u_c - dhat.
+    The forms that read ahead: the observer's estimate is F y[k] less the part
+    of (T tau_a)[k] fixed by tau_a[<= k-1], i.e. R(z) tau_a[k-1] with
+    R = z (T - t0), t0 = T's feedthrough; the controller closes the rest,
+    c = (u_c - estimate) / (1 - t0) (as ``ForceController.step``).
+    """
+    blocks = [from_filter(dob.inverse_model_filter, "y", "dhat_y"),
+              delay("tau_a", "tau_prev", 1)]
+    if not dob.reads_ahead:
+        return blocks + [from_filter(dob.q1_filter, "tau_prev", "dhat_tau"),
+                         static([[1.0, -1.0]], ("dhat_y", "dhat_tau"), ("dhat",)),
+                         static([[1.0, -1.0]], ("u_c", "dhat"), ("c",))]
+    t = dob.q1_filter
+    b, a = np.asarray(t.b), np.asarray(t.a)
+    rest = np.append(b[1:] - b[0] * a[1:], 0.0)
+    q0 = dob.torque_feedthrough
+    return blocks + [from_tf(rest, a, "tau_prev", "dhat_tau"),
+                     static([[1.0, -1.0]], ("dhat_y", "dhat_tau"), ("dhat",)),
+                     static([[1.0 / (1.0 - q0), -1.0 / (1.0 - q0)]], ("u_c", "dhat"), ("c",))]
 
 
 @dataclass(frozen=True)
@@ -239,6 +255,12 @@ def law_blocks(cfg: StackConfig, mode: str) -> LawBlocks:
     mpc = None
     preview = spec.law == "mpc" and cfg.mpc.reference_preview
     if spec.law == "mpc":
+        if ctrl.mpc.periods_per_sample != 1:
+            # held over n periods, the MPC makes the loop periodic, not time-invariant
+            raise ValueError(f"linear analysis of {mode}: the MPC runs every "
+                             f"{ctrl.mpc.periods_per_sample} control periods "
+                             f"('mpc.sample_time_s'); only an MPC at the control period "
+                             f"is modelled (set mpc.sample_time_s = sample_time_s)")
         mpc = mpc_law_gains(ctrl.mpc)
         law = [_mpc_block(mpc)]
         if not preview:
@@ -246,8 +268,7 @@ def law_blocks(cfg: StackConfig, mode: str) -> LawBlocks:
     else:
         law = _pid_blocks(ctrl, with_ff=spec.law == "ff_pid")
     if spec.use_dob:
-        dob = DisturbanceObserver(ctrl.nominal, cfg.dob.q1_cutoff_hz, dt)
-        law += _dob_blocks(dob) + [static([[1.0, -1.0]], ("u_c", "dhat"), ("c",))]
+        law += _dob_blocks(DisturbanceObserver.from_params(ctrl.nominal, cfg.dob, dt))
     else:
         law.append(static([[1.0]], ("u_c",), ("c",)))
     return LawBlocks(tuple(law), mpc, preview)

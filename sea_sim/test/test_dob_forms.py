@@ -1,0 +1,98 @@
+"""The DOB's discretisations (dob.form): what each computes, checked independently
+of the code that computes it, and the linear loop of each against a simulation."""
+import numpy as np
+import pytest
+
+from sea_control.discrete_filter import DiscreteFilter, tustin
+from sea_control.dob import DisturbanceObserver
+from sea_control.filters import butterworth2
+from sea_control.force_controller import ForceController
+from sea_control.nominal_model import NominalPlant
+from sea_sim.analysis import frequency
+from sea_sim.analysis.linearize import build_loop
+from sea_sim.plant import SeaPlant
+
+
+def test_zoh_form_recovers_q_d_times_the_disturbance_exactly_on_the_nominal_plant(cfg):
+    """On the ZOH nominal plant theta_d = P_zoh (tau + d), d_hat[k] = (Q_d d)[k] with
+    Q_d strictly proper: the estimate at k needs d up to k-1 only, whatever tau is."""
+    nominal, dt = NominalPlant.from_params(cfg.plant), cfg.sample_time_s
+    a, b, c, _ = nominal.discrete_state_space(dt)
+    dob = DisturbanceObserver(nominal, cfg.dob.q1_cutoff_hz, dt, "zoh_previous_torque")
+    q_d = dob.q1_filter
+    assert q_d.feedthrough == 0.0 and dob.torque_feedthrough == 0.0
+    assert q_d.dc_gain == pytest.approx(1.0, rel=1e-12)
+    reference = DiscreteFilter(q_d.b, q_d.a, dt)
+    rng = np.random.default_rng(7)
+    tau, dist = rng.normal(size=600), np.sin(0.05 * np.arange(600)) + 0.3
+    x, tau_prev, err = np.zeros((3, 1)), 0.0, []
+    for k in range(600):
+        d_hat = dob.step(float((c @ x)[0, 0]), tau_prev)
+        err.append(d_hat - reference.peek())
+        reference.step(dist[k])
+        x = a @ x + b * (tau[k] + dist[k])
+        tau_prev = tau[k]
+    assert np.abs(err).max() < 1e-8 * np.abs(dist).max()
+    # the Tustin form on the previous torque is not exact: the check can fail
+    other = DisturbanceObserver(nominal, cfg.dob.q1_cutoff_hz, dt, "previous_torque")
+    x, tau_prev, reference, err = np.zeros((3, 1)), 0.0, DiscreteFilter(q_d.b, q_d.a, dt), []
+    for k in range(600):
+        err.append(other.step(float((c @ x)[0, 0]), tau_prev) - reference.peek())
+        reference.step(dist[k])
+        x = a @ x + b * (tau[k] + dist[k])
+        tau_prev = tau[k]
+    assert np.abs(err).max() > 1e-3
+
+
+def test_current_torque_form_solves_the_algebraic_loop_exactly(cfg, scenario):
+    """The controller closes d_hat[k] = F theta_d[k] - Q1 tau[k] with tau[k] =
+    sat(u_c[k] - d_hat[k]): checked against Q1 and F of its own (Tustin of the
+    continuous design) fed the torque of the same sample."""
+    # a motor limit the square's edges reach (1.8 N m at 10 N m of spring torque)
+    cfg = cfg.with_section("dob", form="current_torque").with_section("plant",
+                                                                      motor_torque_limit=1.0)
+    dt, k_spring, nominal = cfg.sample_time_s, cfg.plant.spring_stiffness, \
+        NominalPlant.from_params(cfg.plant)
+    q_num, q_den = butterworth2(cfg.dob.q1_cutoff_hz)
+    q1 = tustin(q_num, q_den, dt)
+    inverse = tustin(np.polymul(q_num, nominal.den), np.polymul(q_den, nominal.num), dt)
+    sc = scenario("1")
+    plant, ctrl = SeaPlant(cfg.plant, dt, gravity_on=False, simulator=cfg.simulator), \
+        ForceController(cfg, "ff_pid_dob")
+    dob = DisturbanceObserver.from_params(ctrl.nominal, cfg.dob, dt)
+    assert ctrl.torque_feedthrough == dob.torque_feedthrough == q1.feedthrough > 0.05
+    worst, worst_sum, saturated = 0.0, 0.0, 0
+    for k in range(800):
+        y = plant.deflection
+        out = ctrl.step(sc.reference(k * dt) / k_spring, y, dob.step(y, plant.applied_torque))
+        d_hat = inverse.step(y) - q1.step(out.motor_torque)
+        worst = max(worst, abs(out.disturbance_compensation - d_hat))
+        if not out.saturated:
+            worst_sum = max(worst_sum, abs(out.controller_output - d_hat - out.motor_torque))
+        saturated += out.saturated
+        plant.step(out.motor_torque, sc.spring_disturbance, sc.link_disturbance)
+    assert worst < 1e-9 and worst_sum < 1e-9
+    assert saturated > 0  # the square's edges: the limit case is covered too
+
+
+@pytest.mark.parametrize("form, mode", [("current_torque", "ff_pid_dob"),
+                                        ("zoh_previous_torque", "ff_pid_dob"),
+                                        ("current_torque", "mpc_dob")])
+def test_the_linear_loop_of_each_form_matches_a_chirp(cfg, form, mode):
+    """As test_analysis' chirp check, for the forms other than previous_torque (the
+    one that test covers); the previous_torque model must not match."""
+    cfg = cfg.with_section("dob", form=form)
+    f, measured, predicted = frequency.chirp_estimate(cfg, mode, 1.0, sweep_s=0.5, tail_s=0.6)
+    band = (f >= 2.0) & (f <= 60.0)
+    assert band.sum() > 50
+    assert (np.abs(measured[band] - predicted[band]) / np.abs(predicted[band])).max() < 1e-3
+    other = build_loop(cfg.with_section("dob", form="previous_torque"), mode).tracking(f[band])
+    assert (np.abs(measured[band] - other) / np.abs(other)).max() > 1e-2
+
+
+def test_zoh_form_refuses_a_plant_it_cannot_match(cfg):
+    """A ZOH zero outside the unit circle would make F unstable: refused, naming the key."""
+    from sea_control.dob import zoh_matched_filters
+    nominal = NominalPlant(num=np.array([-1.0, 1.0]), den=np.array([1.0, 3.0, 3.0, 1.0]))
+    with pytest.raises(ValueError, match="dob.form zoh_previous_torque"):
+        zoh_matched_filters(nominal, butterworth2(150.0)[1], 1e-3)
