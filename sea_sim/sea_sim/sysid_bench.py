@@ -8,7 +8,8 @@
    motor torque) goes through the robot's CAN driver core (its command watchdog,
    arming and spring-torque envelope: sea_control.safety), the DBC codec (its
    quantisation) and the python-can virtual bus to the simulated module, in
-   lockstep (sea_sim.can_lockstep.CanPort). The states are recorded as MCAP.
+   lockstep: the robot's excitation loop (sea_control.sysid.excite) with the
+   module answering every command. The states are recorded as MCAP.
 3. ``sysid`` (sea_control.sysid.cli) identifies the recording and writes the
    parameter file.
 4. MPC+DOB runs a Table III scenario on the perturbed plant (same deflection
@@ -31,20 +32,16 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from sea_control.force_controller import SolverStatus
 from sea_control.params import ConfigError, StackConfig, config_dir, load_layered, \
     load_stack_config
-from sea_control.recording.run_info import run_metadata
-from sea_control.recording.writer import McapWriter
 from sea_control.scenario import load_scenario_param
 from sea_control.scoring import rms_tracking_error
 from sea_control.sysid import cli
 from sea_control.sysid.excitation import Excitation, excitation_path, load_excitation
+from sea_control.sysid.excite import excitation_metadata, excite, write_recording
 from sea_control.sysid.model import FREE
-from sea_control.topics import COMMAND, STATE, TOPIC_TYPES, control_qos
-from sea_msgs.msg import ActuatorState, MotorTorqueCommand
 from sea_sim.analysis.perturbed import Perturbation, run
-from sea_sim.can_lockstep import CanPort, virtual_pair
+from sea_sim.can_lockstep import virtual_pair
 from sea_sim.plant import PlantState, SeaPlant
 
 __all__ = ["TRUE_SCALES", "NoisyEncoderPlant", "true_plant", "record_excitation", "main"]
@@ -52,7 +49,6 @@ __all__ = ["TRUE_SCALES", "NoisyEncoderPlant", "true_plant", "record_excitation"
 # the perturbed plant of the experiment: true value / config/sea.yaml value
 TRUE_SCALES = {"link_inertia": 1.3, "link_damping": 0.7, "spring_stiffness": 0.9,
                "motor_inertia": 1.1, "motor_damping": 1.0}
-_CONTROLLER_ID = "sysid_excitation"
 
 
 class NoisyEncoderPlant(SeaPlant):
@@ -79,20 +75,18 @@ def true_plant(cfg: StackConfig):
 
 
 def _run_over_can(cfg: StackConfig, plant: SeaPlant, torque: np.ndarray) -> list:
-    """The torques open loop through driver + virtual bus + module; the driver's
-    StateRecords (sample 0 .. len(torque))."""
+    """The torques open loop through driver + virtual bus + module in lockstep (the
+    robot's loop, ``sea_control.sysid.excite.excite``); the driver's StateRecords."""
     driver, module, clock = virtual_pair(cfg)
     module.plant = plant
+    dt = cfg.sample_time_s
     try:
-        port = CanPort(driver, module, clock, cfg.sample_time_s)
-        for k, tau in enumerate(torque):
-            port.sample()
-            port.apply(k, float(tau))
-        port.sample()
+        module.boot()
+        return excite(driver, torque, before=lambda k: setattr(clock, "t", k * dt),
+                      after=lambda k: module.process_pending(), timeout_s=1.0)
     finally:
         driver.close()
         module.bus.shutdown()
-    return port.records
 
 
 def _run_inprocess(plant: SeaPlant, torque: np.ndarray) -> list:
@@ -128,37 +122,9 @@ def record_excitation(cfg: StackConfig, excitation: Excitation, path: Path,
     t0 = time.perf_counter()
     records = _run_over_can(cfg, plant, torque) if over_can else _run_inprocess(plant, torque)
     wall = time.perf_counter() - t0
-    meta = run_metadata(f"excitation_{excitation.name}", "excitation",
-                        parameters_file or config_dir() / "sea.yaml",
-                        recorder="sea_sim.sysid_bench")
-    meta["excitation"] = Path(excitation.source).read_text() if excitation.source else ""
-    qos = control_qos()
-    dt_ns = int(round(dt * 1e9))
-    state, cmd = ActuatorState(), MotorTorqueCommand()
-    with McapWriter(path, run_metadata=meta) as w:
-        for topic in (STATE, COMMAND):
-            w.add_topic("/" + topic, TOPIC_TYPES[topic], qos)
-        for r in records:
-            t_ns = r.seq * dt_ns
-            state.header.stamp.sec, state.header.stamp.nanosec = divmod(t_ns, 1_000_000_000)
-            state.header.frame_id = "sea"
-            state.seq, state.run_id = r.seq, r.run_id
-            state.deflection, state.spring_torque = r.deflection, r.spring_torque
-            state.motor_angle, state.motor_velocity = r.motor_angle, r.motor_velocity
-            state.link_angle, state.link_velocity = r.link_angle, r.link_velocity
-            state.applied_motor_torque = r.applied_motor_torque
-            state.answered_command_seq = r.answered_command_seq
-            state.valid, state.status = r.valid, r.status
-            w.write_message("/" + STATE, state, t_ns)
-            if r.seq < len(torque):
-                cmd.header = state.header
-                cmd.seq, cmd.run_id, cmd.controller_id = r.seq, r.run_id, _CONTROLLER_ID
-                cmd.motor_torque = cmd.controller_output = float(torque[r.seq])
-                cmd.disturbance_compensation = 0.0
-                cmd.mode = "excitation"
-                cmd.saturated = abs(float(torque[r.seq])) > cfg.plant.motor_torque_limit
-                cmd.solver_status = int(SolverStatus.NONE)
-                w.write_message("/" + COMMAND, cmd, t_ns)
+    meta = excitation_metadata(excitation, parameters_file or config_dir() / "sea.yaml",
+                               "sea_sim.sysid_bench")
+    write_recording(path, records, torque, cfg, meta)
     return {"states": len(records), "invalid_states": sum(not r.valid for r in records),
             "wall_s": round(wall, 2),
             "max_abs_spring_torque_nm": float(max(abs(r.spring_torque) for r in records))}

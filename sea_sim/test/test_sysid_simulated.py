@@ -91,3 +91,70 @@ def test_the_can_path_records_the_quantised_applied_torque(cfg, short_excitation
     assert np.max(np.abs(rec.torque_nm - torque)) > 0.0
     d = rec.outputs["deflection"]
     assert np.max(np.abs(d - np.round(d / 1e-8) * 1e-8)) < 1e-12
+
+
+def test_sysid_excite_runs_in_real_time_against_a_module(cfg, tmp_path):
+    """The robot-side excitation (console script sysid_excite) on a virtual bus, a
+    simulated module answering from a thread: it records a run sysid can read
+    (the stored parameters are complete). Real time on a loaded host: late
+    periods are held or zeroed torques, so only the structure is checked."""
+    import threading
+    import time
+
+    import can
+    import yaml
+
+    from sea_control.can.codec import SeaCodec
+    from sea_control.recording.run_info import config_from_metadata
+    from sea_control.sysid import excite
+    from sea_sim.can_module import SimulatedModule
+    from sea_sim.plant import SeaPlant
+
+    channel = f"sysid-rt-{time.monotonic_ns()}"
+    can_raw = yaml.safe_load((config_dir() / "can.yaml").read_text())
+    can_raw["/**"]["ros__parameters"]["can"].update(interface="virtual", channel=channel)
+    can_file = tmp_path / "can.yaml"
+    can_file.write_text(yaml.safe_dump(can_raw))
+    ex_raw = yaml.safe_load(excitation_path("multisine").read_text())
+    ex_raw["excitation"].update(duration_s=1.0, f_min_hz=1.0, amplitude_nm=0.2, ramp_s=0.1)
+    ex_file = tmp_path / "excitation_rt.yaml"
+    ex_file.write_text(yaml.safe_dump(ex_raw))
+    layer = tmp_path / "mine.yaml"
+    layer.write_text("/**:\n  ros__parameters:\n    plant:\n      link_inertia: 0.031\n")
+
+    node_id = can_raw["/**"]["ros__parameters"]["can"]["node_id"]
+    module = SimulatedModule(can.Bus(interface="virtual", channel=channel, ignore_config=True),
+                             SeaCodec(node_id), SeaPlant(cfg.plant, cfg.sample_time_s, False,
+                                                         simulator=cfg.simulator))
+    stop = threading.Event()
+
+    def serve():
+        # announce sample 0 until the host's first command (its bus opens late on a
+        # loaded host), then answer every command
+        while module.commands == 0 and not stop.is_set():
+            module.boot()
+            for _ in range(50):
+                module.process_pending()
+                time.sleep(1e-3)
+        while not stop.is_set():
+            module.process_pending()
+            time.sleep(1e-4)
+
+    thread = threading.Thread(target=serve, daemon=True)
+    thread.start()
+    out = tmp_path / "rt.mcap"
+    try:
+        status = excite.main(["--excitation", str(ex_file), "--params-file",
+                              str(config_dir() / "sea.yaml"), "--params-file", str(layer),
+                              "--can-file", str(can_file), "--out", str(out)])
+    finally:
+        stop.set()
+        thread.join(2.0)
+        module.bus.shutdown()
+    assert status == 0
+    rec = load_record(out)
+    assert rec.states > 100
+    assert rec.metadata["mode"] == "excitation"
+    stored = config_from_metadata(rec.metadata, str(out))
+    assert stored.plant.link_inertia == 0.031   # the layers, merged into one file
+    assert stored.plant.gear_ratio == cfg.plant.gear_ratio
