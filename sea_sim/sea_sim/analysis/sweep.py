@@ -58,15 +58,17 @@ from typing import Mapping
 import numpy as np
 
 from sea_control.force_controller import MODES
-from sea_control.params import (ConfigError, StackConfig, config_dir, load_section,
-                                load_stack_config)
+from sea_control.params import (ConfigError, StackConfig, config_dir, from_mapping,
+                                load_section, load_stack_config, spec)
+from sea_control.processes import MAX_DURATION_S
 from sea_control.scenario import Scenario, load_scenario, scenario_path
 from sea_sim.analysis.linearize import build_loop, law_blocks
 from sea_sim.analysis.parallel import BACKENDS, BackendUnavailable, parallel_map
 from sea_sim.analysis.perturbed import Perturbation, run
 from sea_sim.table3 import apply_overrides
 
-__all__ = ["ParameterRange", "SweepConfig", "load_sweep_config", "draw_samples",
+__all__ = ["ParameterRange", "SweepConfig", "SweepParams", "UnstableParams",
+           "DistributionParams", "load_sweep_config", "draw_samples",
            "run_sweep", "summarize", "plot_sweep", "main"]
 
 PARAMETERS = tuple(f.name for f in dataclasses.fields(Perturbation) if f.name != "noise_seed")
@@ -113,52 +115,73 @@ class SweepConfig:
     source: str = ""
 
 
-def _number(raw, where: str, source: str, positive: bool = False) -> float:
-    if isinstance(raw, bool) or not isinstance(raw, (int, float)) or not math.isfinite(raw):
-        raise ConfigError(f"{source}: '{where}' must be a finite number, got {raw!r}")
-    if positive and raw <= 0:
-        raise ConfigError(f"{source}: '{where}' must be > 0, got {raw!r}")
-    return float(raw)
+@dataclass(frozen=True)
+class SweepParams:
+    """The run settings of ``config/sweep.yaml`` (its ``parameters`` and ``unstable``
+    sections: DistributionParams, UnstableParams)."""
+    scenario: str = spec("", "Table III row to run (its own J_l/B_l scales also apply)")
+    duration_s: float | None = spec("s", "run length (null: the scenario's own)", gt=0.0,
+                                    le=MAX_DURATION_S)
+    modes: tuple[str, ...] = spec("", "the modes to run", choices=tuple(MODES))
+    method: str = spec("", "monte_carlo: `samples` seeded draws; grid: every combination of "
+                           "the parameters' values", choices=("monte_carlo", "grid"))
+    samples: int = spec("", "Monte-Carlo draws (grid: ignored)", ge=1, le=1_000_000)
+    seed: int = spec("", "Monte-Carlo and noise seed: same seed, same samples", ge=0,
+                     le=2**32 - 1)
+
+
+@dataclass(frozen=True)
+class UnstableParams:
+    """``sweep.unstable``: a run is unstable if any of these holds."""
+    rms_nm: float = spec("N m", "RMS force error above this", gt=0.0, le=1e4)
+    force_bound_nm: float = spec("N m", "|K_nom theta_d| ever above this (the run is "
+                                        "stopped), or non-finite", gt=0.0, le=1e4)
+
+
+# every Perturbation quantity is a non-negative scale, standard deviation or delay
+_VALUE = dict(ge=0.0, le=1e3)
+
+
+@dataclass(frozen=True)
+class DistributionParams:
+    """``sweep.parameters.<name>``: how one Perturbation field varies."""
+    distribution: str = spec("", "uniform, log_uniform (low, high), choice (values, equal "
+                                 "probability) or fixed (value)", choices=DISTRIBUTIONS)
+    low: float | None = spec("", "uniform, log_uniform: lower end", **_VALUE, default=None)
+    high: float | None = spec("", "uniform, log_uniform: upper end", **_VALUE, default=None)
+    values: tuple[float, ...] | None = spec("", "choice: the values; method grid: the grid",
+                                            **_VALUE, default=None)
+    value: float | None = spec("", "fixed: the value", **_VALUE, default=None)
 
 
 def _parameter(name: str, raw, source: str) -> ParameterRange:
     where = f"sweep.parameters.{name}"
     if name not in PARAMETERS:
         raise ConfigError(f"{source}: unknown parameter '{where}'; one of {', '.join(PARAMETERS)}")
-    if not isinstance(raw, Mapping) or raw.get("distribution") not in DISTRIBUTIONS:
-        raise ConfigError(f"{source}: '{where}.distribution' must be one of "
-                          f"{', '.join(DISTRIBUTIONS)}")
-    unknown = sorted(set(raw) - {"distribution", "low", "high", "values", "value"})
-    if unknown:
-        raise ConfigError(f"{source}: unknown key(s) {', '.join(f'{where}.{u}' for u in unknown)}")
-    dist = raw["distribution"]
-    positive = name.endswith("_scale")
-    low = high = value = None
-    values = None
-    if "values" in raw:
-        if not isinstance(raw["values"], list) or not raw["values"]:
-            raise ConfigError(f"{source}: '{where}.values' must be a non-empty list")
-        values = tuple(_number(v, f"{where}.values", source, positive) for v in raw["values"])
-        if name == "extra_delay_samples":
-            values = tuple(int(v) for v in values)
-    if dist in ("uniform", "log_uniform"):
-        for key in ("low", "high"):
-            if key not in raw:
-                raise ConfigError(f"{source}: missing key '{where}.{key}' for {dist}")
-        low = _number(raw["low"], f"{where}.low", source, positive or dist == "log_uniform")
-        high = _number(raw["high"], f"{where}.high", source, positive or dist == "log_uniform")
-        if not low <= high:
-            raise ConfigError(f"{source}: '{where}': low must not exceed high")
-        if name == "extra_delay_samples":
+    d = from_mapping(DistributionParams, raw, source, f"{where}.")
+    dist, positive = d.distribution, name.endswith("_scale")
+    needs = {"uniform": ("low", "high"), "log_uniform": ("low", "high"), "choice": ("values",),
+             "fixed": ("value",)}[dist]
+    for key in needs:
+        if getattr(d, key) is None:
+            raise ConfigError(f"{source}: missing key '{where}.{key}' for {dist}")
+    # rules across the keys: scales and log-uniform ends are > 0, low <= high
+    for key in ("low", "high", "value", "values"):
+        given = getattr(d, key)
+        for v in (given if isinstance(given, tuple) else (given,)):
+            if v is not None and (positive or (dist == "log_uniform" and key != "values")) \
+                    and not v > 0:
+                raise ConfigError(f"{source}: '{where}.{key}' must be > 0, got {v!r}")
+    low, high, value = (d.low, d.high, None) if dist in ("uniform", "log_uniform") else \
+        (None, None, d.value if dist == "fixed" else None)
+    if low is not None and not low <= high:
+        raise ConfigError(f"{source}: '{where}': low must not exceed high")
+    values = d.values
+    if name == "extra_delay_samples":
+        if low is not None:
             raise ConfigError(f"{source}: '{where}' is an integer: use choice or fixed")
-    elif dist == "choice" and values is None:
-        raise ConfigError(f"{source}: '{where}' with choice needs 'values'")
-    elif dist == "fixed":
-        if "value" not in raw:
-            raise ConfigError(f"{source}: missing key '{where}.value' for fixed")
-        value = _number(raw["value"], f"{where}.value", source, positive)
-        if name == "extra_delay_samples":
-            value = int(value)
+        values = None if values is None else tuple(int(v) for v in values)
+        value = None if value is None else int(value)
     rng = ParameterRange(name, dist, low, high, values, value)
     try:  # the Perturbation checks signs and integrality
         for v in (rng.low, rng.high, rng.value, *(rng.values or ())):
@@ -173,40 +196,23 @@ def load_sweep_config(path: Path | str | None = None) -> SweepConfig:
     """Load and validate ``config/sweep.yaml`` (or ``path``); errors name file and key."""
     path = Path(path) if path is not None else config_dir() / "sweep.yaml"
     source = str(path)
-    raw = load_section(path, "sweep")
-    keys = {"scenario", "duration_s", "modes", "method", "samples", "seed", "parameters",
-            "unstable"}
-    unknown = sorted(set(raw) - keys)
-    if unknown:
-        raise ConfigError(f"{source}: unknown key(s) {', '.join('sweep.' + u for u in unknown)}")
-    missing = sorted(keys - set(raw))
-    if missing:
-        raise ConfigError(f"{source}: missing key(s) {', '.join('sweep.' + m for m in missing)}")
-    modes = raw["modes"]
-    if not isinstance(modes, list) or not modes or any(m not in MODES for m in modes):
-        raise ConfigError(f"{source}: 'sweep.modes' must list modes among {', '.join(MODES)}")
-    if raw["method"] not in ("monte_carlo", "grid"):
-        raise ConfigError(f"{source}: 'sweep.method' must be monte_carlo or grid")
-    for key in ("samples", "seed"):
-        if isinstance(raw[key], bool) or not isinstance(raw[key], int) or raw[key] < (
-                1 if key == "samples" else 0):
-            raise ConfigError(f"{source}: 'sweep.{key}' must be a "
-                              f"{'positive' if key == 'samples' else 'non-negative'} integer")
-    if not isinstance(raw["parameters"], Mapping):
+    raw = dict(load_section(path, "sweep"))
+    sections = {}
+    for key in ("parameters", "unstable"):
+        if key not in raw:
+            raise ConfigError(f"{source}: missing key 'sweep.{key}'")
+        sections[key] = raw.pop(key)
+    if not isinstance(sections["parameters"], Mapping):
         raise ConfigError(f"{source}: 'sweep.parameters' must be a mapping")
-    unstable = raw["unstable"]
-    if not isinstance(unstable, Mapping) or set(unstable) != {"rms_nm", "force_bound_nm"}:
-        raise ConfigError(f"{source}: 'sweep.unstable' needs exactly rms_nm and force_bound_nm")
-    duration = raw["duration_s"]
+    if isinstance(raw.get("scenario"), (int, float)) and not isinstance(raw["scenario"], bool):
+        raw["scenario"] = str(raw["scenario"])  # a Table III row written as a number
+    run = from_mapping(SweepParams, raw, source, "sweep.")
+    unstable = from_mapping(UnstableParams, sections["unstable"], source, "sweep.unstable.")
     return SweepConfig(
-        scenario=str(raw["scenario"]),
-        duration_s=None if duration is None else _number(duration, "sweep.duration_s", source,
-                                                         True),
-        modes=tuple(modes), method=raw["method"], samples=raw["samples"], seed=raw["seed"],
-        parameters=tuple(_parameter(n, r, source) for n, r in raw["parameters"].items()),
-        rms_unstable_nm=_number(unstable["rms_nm"], "sweep.unstable.rms_nm", source, True),
-        force_bound_nm=_number(unstable["force_bound_nm"], "sweep.unstable.force_bound_nm",
-                               source, True),
+        scenario=run.scenario, duration_s=run.duration_s, modes=run.modes, method=run.method,
+        samples=run.samples, seed=run.seed,
+        parameters=tuple(_parameter(n, r, source) for n, r in sections["parameters"].items()),
+        rms_unstable_nm=unstable.rms_nm, force_bound_nm=unstable.force_bound_nm,
         source=source)
 
 
