@@ -1,6 +1,6 @@
 # SEA force-control stack. Every target that runs code first runs `setup`
 # (idempotent, stamp-based: a no-change `make setup` takes about a second).
-.PHONY: setup demo test table3 bench bench-ros bench-can bench-recording chaos sweep frequency tuning sysid clean distclean
+.PHONY: setup demo test table3 readings figures bench bench-ros bench-can bench-recording chaos sweep frequency tuning sysid clean distclean
 
 setup:
 	scripts/setup_env.sh
@@ -13,6 +13,14 @@ test: setup
 
 table3: setup
 	scripts/run.sh python -m sea_sim.table3
+
+# Every open reading of the paper scored on Table III (docs/reproduction.md): results/readings.json
+readings: setup
+	scripts/run.sh python -m sea_sim.readings
+
+# Fig. 5/6-style figures of each scenario, whole run and zoomed: results/fig5_6/*.png
+figures: setup
+	scripts/run.sh python -m sea_sim.readings_figures
 
 bench: setup
 	scripts/run.sh python -m sea_sim.bench

@@ -210,13 +210,29 @@ class ModelPredictiveController:
         """Closed-form first move du_0 of the QP without constraints."""
         return -float(self._hess_inv_first_row @ q)
 
-    def constrained_moves(self, q: np.ndarray) -> tuple[np.ndarray, int, bool]:
+    def constrained_moves(self, q: np.ndarray, start: np.ndarray | None = None
+                          ) -> tuple[np.ndarray, int, bool]:
         """The exact solution dU of the QP with the input limits, from ``q`` and
-        ``u_prev``: (moves, active-set iterations, converged)."""
+        ``u_prev``: (moves, active-set iterations, converged). ``start``: a guess of
+        which absolute moves sit at a limit (see ``solve_box_qp``)."""
         q_box = self._box_from_q @ q + self._box_from_u * self.u_prev
         u, iterations, ok = solve_box_qp(self._box_hessian, q_box, self.u_min, self.u_max,
-                                         self.box_iteration_budget)
+                                         self.box_iteration_budget, start)
         return np.diff(u, prepend=self.u_prev), iterations, ok
+
+    def condensed_law(self) -> dict[str, np.ndarray]:
+        """The QP's data as arrays, for batched or linear analysis: q = q_from_z z +
+        q_from_u u_prev + q_from_r r (r the P previewed samples); the unconstrained
+        moves are -hessian_inverse q; the box form is what ``constrained_moves``
+        solves."""
+        inverse = la.pinvh(self.hessian) if _ill_conditioned(self.hessian) \
+            else np.linalg.solve(self.hessian, np.eye(self.moves))
+        return {"q_from_z": self._q_from_z.copy(), "q_from_u": self._q_from_u.copy(),
+                "q_from_r": self._q_from_r.copy(), "hessian_inverse": inverse,
+                # the same QP in the absolute moves U, whose limits are a box:
+                # 1/2 U^T box_hessian U + (box_from_q q + box_from_u u_prev)^T U
+                "box_hessian": self._box_hessian.copy(), "box_from_q": self._box_from_q.copy(),
+                "box_from_u": self._box_from_u.copy()}
 
     def preview_offsets(self) -> np.ndarray:
         """Control periods ahead of each previewed reference sample (n, 2n, .., P n)."""
@@ -298,43 +314,66 @@ class ModelPredictiveController:
 
 
 def solve_box_qp(hessian: np.ndarray, q: np.ndarray, lower: float, upper: float,
-                 max_iter: int) -> tuple[np.ndarray, int, bool]:
+                 max_iter: int, start: np.ndarray | None = None
+                 ) -> tuple[np.ndarray, int, bool]:
     """min 1/2 x^T H x + q^T x subject to lower <= x_i <= upper: a primal active-set
     method, exact (to rounding) when it converges.
 
-    Starts from the unconstrained minimiser clipped to the box, with the clipped
-    components fixed at their bounds; each iteration either steps to the minimiser
+    Starts from the minimiser with the components of ``start`` fixed (-1 at the
+    lower bound, +1 at the upper, 0 free; default: none fixed) clipped to the box,
+    the clipped components fixed too; each iteration either steps to the minimiser
     with the fixed set held (stopping at the first bound in the way, which joins
     the set) or, at that minimiser, frees the fixed component whose multiplier has
     the wrong sign. Returns (x, iterations, converged); the cost falls at every
     step, so the number of iterations is small for the 10 moves here (the budget
-    is a guard, see ``ModelPredictiveController.box_iteration_budget``).
+    is a guard, see ``ModelPredictiveController.box_iteration_budget``). The fixed
+    set it ended with is ``solve_box_qp.last_fixed`` (a warm start for the next).
     """
     h = np.asarray(hessian, dtype=float)
     q = np.asarray(q, dtype=float)
     n = q.size
     if not (np.all(np.isfinite(h)) and np.all(np.isfinite(q))):
         return np.zeros(n), 0, False
-    x = np.clip(np.linalg.lstsq(h, -q, rcond=None)[0], lower, upper)
-    fixed = np.zeros(n, dtype=np.int8)  # -1 at the lower bound, +1 at the upper, 0 free
-    fixed[x <= lower] = -1
-    fixed[x >= upper] = 1
+    fixed = np.zeros(n, dtype=np.int8) if start is None else np.array(start, dtype=np.int8)
     scale = max(1.0, float(np.max(np.abs(q))),
                 float(np.max(np.abs(h))) * max(abs(lower), abs(upper)))
     tol_x = 1e-12 * max(1.0, abs(lower), abs(upper))
     tol_g = 1e-11 * scale
-    for iteration in range(1, max_iter + 1):
+    # First a few primal-dual active-set steps (each set from the last point's
+    # bound violations and multiplier signs): they usually land on the optimal set
+    # at once. The primal method below then proves it, or finishes the job from there.
+    weight = np.maximum(np.abs(np.diag(h)), 1e-300)
+    pdas = min(_PDAS_STEPS, max_iter)
+    iteration = 0
+    while True:
+        x = np.where(fixed < 0, lower, np.where(fixed > 0, upper, 0.0))
+        x = _fixed_set_minimiser(h, q, x, fixed == 0)
+        iteration += 1
+        if iteration > pdas:
+            break
+        grad = np.where(fixed == 0, 0.0, h @ x + q)
+        new = np.where(grad + weight * (lower - x) > 0, -1,
+                       np.where(grad + weight * (upper - x) < 0, 1, 0)).astype(np.int8)
+        if np.array_equal(new, fixed):
+            if (np.all(x >= lower - tol_x) and np.all(x <= upper + tol_x)
+                    and np.all(np.where(fixed == -1, grad, np.where(fixed == 1, -grad, 0.0))
+                               >= -tol_g)):
+                solve_box_qp.last_fixed = fixed  # the optimum: KKT hold
+                return np.clip(x, lower, upper), iteration, True
+            break
+        fixed = new
+    x = np.clip(x, lower, upper)
+    fixed[(fixed == 0) & (x <= lower)] = -1
+    fixed[(fixed == 0) & (x >= upper)] = 1
+    for iteration in range(iteration + 1, max_iter + 1):
         free = fixed == 0
-        target = x.copy()
-        if free.any():
-            rhs = -(q[free] + h[np.ix_(free, ~free)] @ x[~free])
-            target[free] = np.linalg.lstsq(h[np.ix_(free, free)], rhs, rcond=None)[0]
-        step = target - x
+        step = _fixed_set_minimiser(h, q, x, free) - x
         if np.max(np.abs(step), initial=0.0) <= tol_x:
             grad = h @ x + q
             multiplier = np.where(fixed == -1, grad, np.where(fixed == 1, -grad, np.inf))
             worst = int(np.argmin(multiplier))
             if not multiplier[worst] < -tol_g:
+                solve_box_qp.last_fixed = fixed
                 return x, iteration, True
             fixed[worst] = 0
             continue
@@ -350,7 +389,28 @@ def solve_box_qp(hessian: np.ndarray, q: np.ndarray, lower: float, upper: float,
             fixed[blocking] = side
             x[blocking] = upper if side > 0 else lower
         np.clip(x, lower, upper, out=x)
+    solve_box_qp.last_fixed = fixed
     return x, max_iter, False
+
+
+solve_box_qp.last_fixed = None
+_PDAS_STEPS = 6
+
+
+def _fixed_set_minimiser(h, q, x, free):
+    """x with its free components replaced by the minimiser over them (the others held)."""
+    out = x.copy()
+    if not free.any():
+        return out
+    h_ff = h[free][:, free]
+    rhs = -(q[free] + h[free][:, ~free] @ x[~free])
+    try:
+        out[free] = np.linalg.solve(h_ff, rhs)
+    except np.linalg.LinAlgError:  # singular (W_u = 0): one minimiser of the line
+        out[free] = np.linalg.lstsq(h_ff, rhs, rcond=None)[0]
+    if not np.all(np.isfinite(out)):
+        out[free] = np.linalg.lstsq(h_ff, rhs, rcond=None)[0]
+    return out
 
 
 def _kalman_gain(a, b, c, params: MpcParams) -> np.ndarray:

@@ -100,6 +100,18 @@ def with_partners_moved(values: dict, key: str) -> dict:
         v["mpc.prediction_horizon"] = max(v["mpc.prediction_horizon"], v[key])
     elif key == "mpc.prediction_horizon":
         v["mpc.control_horizon"] = min(v["mpc.control_horizon"], v[key])
+    elif key == "mpc.sample_time_s":
+        # the control period that divides it into a whole number of periods, near today's
+        n = max(1, round(v[key] / ts))
+        v["sample_time_s"] = ts = max(v[key] / n, stack_keys()["sample_time_s"]["ge"])
+        for k in NYQUIST_KEYS:
+            v[k] = min(v[k], 0.4 / ts)
+        for k in PERIOD_KEYS:
+            v[k] = max(v[k], ts)
+        return v
+    # the MPC's sample time stays a whole number of the (possibly new) periods
+    ts = v["sample_time_s"]
+    v["mpc.sample_time_s"] = ts * max(1, round(v["mpc.sample_time_s"] / ts))
     return v
 
 
