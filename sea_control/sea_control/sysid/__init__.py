@@ -15,6 +15,9 @@ Modules, one job each:
                 intervals and fit %
 ``cli``         console script ``sysid RECORDING``: the fit, a Bode PNG, and a
                 parameter YAML to layer on ``config/sea.yaml`` with ``--params-file``
+``excite``      console script ``sysid_excite``: the excitation open loop through
+                the CAN driver core (its arming, watchdog and envelope), recorded
+                as MCAP; its loop also runs the simulator's lockstep experiment
 
 Robot side: nothing here needs the simulator (a module can identify itself).
 The simulated end-to-end experiment is ``sea_sim.sysid_bench`` (``make sysid``).
