@@ -39,7 +39,8 @@ __all__ = [
     "JOINT_STATE_RATE_SPEC",
     "StackConfig", "config_dir", "load_stack_config", "load_layered", "load_yaml",
     "from_mapping", "spec", "field_specs", "load_section", "check_value",
-    "check_consistency", "stack_keys", "ros_parameters", "parse_yaml", "whole_periods",
+    "check_consistency", "stack_keys", "ros_parameters", "parse_yaml",
+    "load_params_section", "whole_periods",
     "StressPlantParams", "StressParams", "RobustTuningParams", "ROBUST_OBJECTIVES",
 ]
 
@@ -483,6 +484,19 @@ def ros_parameters(doc: Any, source: str) -> Mapping:
     if not isinstance(params, Mapping):
         raise ConfigError(f"{source}: 'ros__parameters' must be a mapping")
     return params
+
+
+def load_params_section(path: Path | str, section: str, cls):
+    """Dataclass ``cls`` from section ``section`` of the ROS 2 parameter file ``path``
+    (``/**: ros__parameters: {section: {...}}``), the only key there: the files of the
+    CAN driver. Errors name the file and the dotted key."""
+    params = ros_parameters(load_yaml(path), str(path))
+    if section not in params:
+        raise ConfigError(f"{path}: missing section '{section}'")
+    unknown = sorted(map(str, set(params) - {section}))
+    if unknown:
+        raise ConfigError(f"{path}: unknown key(s) {', '.join(unknown)}")
+    return from_mapping(cls, params[section], str(path), f"{section}.")
 
 
 def _flat_keys(params: Mapping, source: str) -> dict[str, tuple[Any, str]]:

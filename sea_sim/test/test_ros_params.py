@@ -61,7 +61,8 @@ def refused(node, *words, **kwargs):
 def test_the_shipped_file_and_node_local_keys_of_other_nodes_are_accepted(make_node, tmp_path):
     shared = tmp_path / "shared.yaml"
     local = ('    scenario: "4"\n    clock_mode: lockstep\n    duration_s: 1.0\n'
-             '    autostart: true\n    can:\n      interface: virtual\n')
+             '    autostart: true\n    can:\n      interface: virtual\n'
+             '    cia402:\n      boot_timeout_s: 1.0\n')
     text = pathlib.Path(SEA_YAML).read_text().replace("ros__parameters:\n",
                                                      "ros__parameters:\n" + local, 1)
     shared.write_text(text + "/probe:\n  ros__parameters:\n    mode: mpc_dob\n")
@@ -77,6 +78,8 @@ def test_the_shipped_file_and_node_local_keys_of_other_nodes_are_accepted(make_n
     ("scenaro", "4", ["'scenaro'", "no node of the stack declares it"]),
     ("ffpid.kp", 1.0, ["'ffpid.kp'"]),
     ("can.interfac", "virtual", ["'can.interfac'"]),
+    ("cia402.eds", "x.eds", ["'cia402.eds'"]),
+    ("simulator.gravty", 9.81, ["'simulator.gravty'", "section 'simulator' has: link_length"]),
 ])
 def test_an_unknown_key_is_refused_even_in_a_section_the_node_does_not_declare(
         make_node, name, value, words):
@@ -233,8 +236,8 @@ _SCHEMA = re.compile(r'declare_params\(\s*(?:self|node)\s*,\s*(\w+)')
 
 
 def test_every_name_a_node_declares_is_known_to_the_override_check():
-    from sea_control.can.config import CanParams
     from sea_control.node_params import NODES
+    from sea_control.nodes.ros_params import DRIVER_SECTIONS
     sources = [*(ROOT / "sea_control" / "sea_control").rglob("*.py"),
                *(ROOT / "sea_sim" / "sea_sim").rglob("*.py")]
     texts = {p: p.read_text() for p in sources}
@@ -245,6 +248,7 @@ def test_every_name_a_node_declares_is_known_to_the_override_check():
     unknown = {n: str(p.relative_to(ROOT)) for n, p in declared.items()
                if n not in NODE_LOCAL_NAMES and n not in stack_keys()}
     assert not unknown, f"declare these from sea_control.node_params: {unknown}"
-    known = {cls.__name__ for classes in NODES.values() for cls in classes} | {"CanParams"}
+    known = {cls.__name__ for classes in NODES.values() for cls in classes} | {
+        cls.__name__ for cls in DRIVER_SECTIONS.values()}
     stray = {c: str(p.relative_to(ROOT)) for c, p in schemas.items() if c not in known}
     assert not stray, f"add these to sea_control.node_params.NODES: {stray}"

@@ -22,8 +22,7 @@ from pathlib import Path
 
 import canopen
 
-from sea_control.params import (ConfigError, config_dir, from_mapping, load_yaml,
-                                ros_parameters, spec)
+from sea_control.params import ConfigError, config_dir, load_params_section, spec
 
 __all__ = ["Cia402Params", "Cia402Layout", "MappedObject", "SECOND_ENCODER_KINDS",
            "load_cia402_config", "eds_path", "parse_object", "layout", "load_od",
@@ -206,13 +205,7 @@ def layout(p: Cia402Params, od) -> Cia402Layout:
 def load_cia402_config(path: Path | str | None = None) -> Cia402Params:
     """Load and validate ``config/cia402.yaml`` (or ``path``), a ROS 2 parameter file."""
     path = Path(path) if path is not None else config_dir() / "cia402.yaml"
-    params = ros_parameters(load_yaml(path), str(path))
-    if not isinstance(params, dict) or "cia402" not in params:
-        raise ConfigError(f"{path}: missing section 'cia402'")
-    unknown = sorted(set(params) - {"cia402"})
-    if unknown:
-        raise ConfigError(f"{path}: unknown key(s) {', '.join(unknown)}")
-    p = from_mapping(Cia402Params, params["cia402"], str(path), "cia402.")
+    p = load_params_section(path, "cia402", Cia402Params)
     try:
         layout(p, load_od(p, 1))   # the mapping against the EDS (node id only fills COB-IDs)
     except ValueError as err:

@@ -15,7 +15,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from sea_control.params import (ConfigError, config_dir, from_mapping, load_yaml,
+from sea_control.params import (ConfigError, config_dir, load_params_section, load_yaml,
                                 ros_parameters, spec)
 
 __all__ = ["CanParams", "INTERFACES", "PROTOCOLS", "load_can_config", "check_consistency",
@@ -53,7 +53,7 @@ class CanParams:
     deflection_limit_rad: float = spec("rad", "the module's deflection limit (inside the DBC "
                                               "range): the driver's spring-torque envelope is "
                                               "the tighter of K times this and "
-                                              "safety.spring_torque_limit_nm", gt=0.0)
+                                              "safety.spring_torque_limit_nm", gt=0.0, le=1.0)
     torque_limit_nm: float = spec("N m", "commands clipped to +-this; |applied torque| above "
                                          "it -> latched fault", gt=0.0, le=80.0)
     max_counter_jump: int = spec("", "largest alive-counter step read as lost frames; larger "
@@ -80,19 +80,13 @@ def check_consistency(p: CanParams) -> None:
 def load_can_config(path: Path | str | None = None) -> CanParams:
     """Load and validate ``config/can.yaml`` (or ``path``), a ROS 2 parameter file."""
     path = Path(path) if path is not None else config_dir() / "can.yaml"
-    params = ros_parameters(load_yaml(path), str(path))
-    if not isinstance(params, dict) or "can" not in params:
-        raise ConfigError(f"{path}: missing section 'can'")
-    unknown = sorted(set(params) - {"can"})
-    if unknown:
-        raise ConfigError(f"{path}: unknown key(s) {', '.join(unknown)}")
-    section = params["can"]
+    section = ros_parameters(load_yaml(path), str(path)).get("can")
     if isinstance(section, dict):
         for key, where in _MOVED.items():
             if key in section:
                 raise ConfigError(f"{path}: 'can.{key}' was replaced by '{where}' "
                                   "(config/sea.yaml, shared with the plant): remove it here")
-    p = from_mapping(CanParams, section, str(path), "can.")
+    p = load_params_section(path, "can", CanParams)
     try:
         check_consistency(p)
     except ValueError as err:

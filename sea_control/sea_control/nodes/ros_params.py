@@ -17,8 +17,8 @@ catches the dropped ones) is classified:
   dob, ff_pid, mpc, safety, simulator): the key must exist in the schema and the value must
   have its type and lie in its range -- even when this node does not declare
   that section, since one params file (``/**``) feeds every node;
-* ``can.<field>``: must be a field of the CAN driver's schema (its node
-  validates the values);
+* ``can.<field>``, ``cia402.<field>``: must be a field of the CAN driver's
+  schema (its node validates the values);
 * node-local names of any node of the stack (``NODE_LOCAL_NAMES``: ``scenario``,
   ``mode``, ``clock_mode``, ...), names a node passes in ``node_parameters``, and
   rclpy's own (``use_sim_time``, ``qos_overrides.*``): accepted, the declaring
@@ -52,6 +52,7 @@ from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescr
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
+from sea_control.can.cia402_config import Cia402Params
 from sea_control.can.config import CanParams  # the CAN driver's schema
 from sea_control.node_params import NODE_LOCAL_NAMES
 from sea_control.params import (ROBOT_SECTIONS, SAMPLE_TIME_SPEC, SECTIONS, ConfigError,
@@ -157,8 +158,13 @@ def refuse_changes(cfg: StackConfig) -> None:
 
 
 # -- the start-up check of the overrides -------------------------------------------
-def _can_keys() -> set[str]:
-    return {f"can.{k}" for k in field_specs(CanParams)}
+# the CAN driver's own sections (config/can.yaml, config/cia402.yaml): a shared file may
+# set them for the driver; their values are checked by the driver, which declares them
+DRIVER_SECTIONS = {"can": CanParams, "cia402": Cia402Params}
+
+
+def _driver_keys(head: str) -> set[str]:
+    return {f"{head}.{k}" for k in field_specs(DRIVER_SECTIONS[head])}
 
 
 def _classify(name: str, stack: dict, local: Iterable[str]) -> str | None:
@@ -169,13 +175,14 @@ def _classify(name: str, stack: dict, local: Iterable[str]) -> str | None:
     if head in SECTIONS:
         return f"unknown stack key '{name}' (section '{head}' has: " \
                f"{', '.join(k.split('.', 1)[1] for k in stack if k.startswith(head + '.'))})"
-    if head == "can":
-        return None if name in _can_keys() else f"unknown CAN driver key '{name}'"
+    if head in DRIVER_SECTIONS:
+        return None if name in _driver_keys(head) else f"unknown CAN driver key '{name}'"
     if name in NODE_LOCAL_NAMES or name in _RCLPY_NAMES or name in local \
             or name.startswith(_RCLPY_PREFIXES):
         return None
     return f"unknown parameter '{name}': no node of the stack declares it " \
-           f"(stack keys: sample_time_s, {', '.join(s + '.*' for s in SECTIONS)}, can.*)"
+           f"(stack keys: sample_time_s, {', '.join(s + '.*' for s in SECTIONS)}; the CAN " \
+           f"driver's: {', '.join(s + '.*' for s in DRIVER_SECTIONS)})"
 
 
 def _ros_options(argv: Sequence[str], options: tuple[str, ...]) -> list[str]:
