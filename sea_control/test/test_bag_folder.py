@@ -25,6 +25,7 @@ from sea_control.nodes.recorder_node import RecorderNode, output_paths  # noqa: 
 from sea_control.recording.writer import BAG_METADATA, McapWriter, bag_paths  # noqa: E402
 from sea_control.topics import COMMAND, STATE, control_qos  # noqa: E402
 from sea_msgs.msg import ActuatorState, MotorTorqueCommand  # noqa: E402
+from sensor_msgs.msg import JointState  # noqa: E402
 
 # rmw's policy names as rosbag2 writes them from metadata version 9 on (rmw_qos_*_to_str)
 POLICIES = {"history": {"system_default", "keep_last", "keep_all", "unknown"},
@@ -155,7 +156,8 @@ def test_the_recorder_node_writes_a_bag_folder(tmp_path, domain):
         ex.add_node(io)
         qos = control_qos(50)
         pubs = [io.create_publisher(ActuatorState, STATE, qos),
-                io.create_publisher(MotorTorqueCommand, COMMAND, qos)]
+                io.create_publisher(MotorTorqueCommand, COMMAND, qos),
+                io.create_publisher(JointState, "joint_states", qos)]
         deadline = time.monotonic() + 20
         while any(p.get_subscription_count() < 1 for p in pubs):
             assert time.monotonic() < deadline, "the recorder never subscribed"
@@ -163,7 +165,9 @@ def test_the_recorder_node_writes_a_bag_folder(tmp_path, domain):
         for k in range(20):
             pubs[0].publish(ActuatorState(seq=k, valid=True))
             pubs[1].publish(MotorTorqueCommand(seq=k))
-        while sum(rec.counts.values()) < 40 and time.monotonic() < deadline:
+            if k % 10 == 0:   # the plant's 100 Hz beside its 1 kHz
+                pubs[2].publish(JointState(name=["sea_motor", "sea_link"], effort=[k, k]))
+        while sum(rec.counts.values()) < 42 and time.monotonic() < deadline:
             ex.spin_once(timeout_sec=0.02)
         counts = rec.close()
         ex.remove_node(rec)
@@ -174,8 +178,10 @@ def test_the_recorder_node_writes_a_bag_folder(tmp_path, domain):
         rclpy.try_shutdown()
     folder = tmp_path / "run1"
     assert rec.bag == folder and rec.path == folder / "run1_0.mcap"
-    assert counts == {f"{ns}/state": 20, f"{ns}/command": 20}
+    assert counts == {f"{ns}/state": 20, f"{ns}/command": 20, f"{ns}/joint_states": 2}
     m = check_rosbag2_metadata(folder)
     assert m["custom_data"]["sea_run.mode"] == "mpc"
-    seqs = [(topic, msg.seq) for topic, _, msg in rosbags_messages(folder)]
-    assert sorted(s for t, s in seqs if t == f"{ns}/state") == list(range(20))
+    got = rosbags_messages(folder)
+    assert sorted(msg.seq for t, _, msg in got if t == f"{ns}/state") == list(range(20))
+    assert [list(msg.effort) for t, _, msg in got if t == f"{ns}/joint_states"] == \
+        [[0.0, 0.0], [10.0, 10.0]]

@@ -8,8 +8,8 @@ beside it; the folder must be new); a folder ending in ``/`` gets a bag folder
 with an automatic name inside it; a name ending in ``.mcap`` is one bare MCAP
 file (what bring-up and the demo write, many runs to one folder).
 
-Subscribes to ``state``, ``reference``, ``command``, ``disturbance_estimate``
-(resolved in the node's namespace) and ``/diagnostics``, and writes every
+Subscribes to ``state``, ``reference``, ``command``, ``disturbance_estimate``,
+``joint_states`` (resolved in the node's namespace) and ``/diagnostics``, and writes every
 message, still serialised (raw subscriptions: no decode, no re-encode), with
 :class:`sea_control.recording.writer.McapWriter`. A topic's channel is created
 at its first message, when its publishers are known, so the file carries their
@@ -52,6 +52,8 @@ from sea_control.topics import COMMAND, DIAGNOSTICS, DISTURBANCE, REFERENCE, STA
 __all__ = ["RecorderNode", "main", "default_output", "output_paths"]
 
 DIAGNOSTICS_TYPE = "diagnostic_msgs/msg/DiagnosticArray"
+JOINT_STATES = "joint_states"   # the plant's and the CAN driver's sensor_msgs/JointState
+JOINT_STATE_TYPE = "sensor_msgs/msg/JointState"
 
 
 def default_output(folder: Path | str, scenario: str, mode: str) -> Path:
@@ -106,6 +108,7 @@ class RecorderNode(Node):
         # ROS's default publisher QoS (reliable, volatile, depth 10) is what
         # diagnostics publishers use.
         self._subscribe(DIAGNOSTICS, DIAGNOSTICS_TYPE, QoSProfile(depth=100))
+        self._subscribe(JOINT_STATES, JOINT_STATE_TYPE, QoSProfile(depth=100))
         # a stalled stream still gets its open chunk written within this period
         self.create_timer(min(chunk_period, 0.1), self.writer.flush_if_due)
         needed = [s for s in self._subs if s.topic_name.rsplit("/", 1)[-1] in (STATE, COMMAND)]
