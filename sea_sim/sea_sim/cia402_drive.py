@@ -45,7 +45,7 @@ import canopen
 from canopen.network import PeriodicMessageTask
 
 from sea_control.can.bus import open_bus
-from sea_control.can.cia402 import Cia402Driver
+from sea_control.can.cia402 import Cia402Driver, Cia402Error
 from sea_control.can.cia402_config import Cia402Params, eds_path, load_cia402_config
 from sea_control.can.cia402_state import (CST_MODE, FAULT, FAULT_REACTION, OPERATION_ENABLED,
                                           SWITCH_ON_DISABLED, drive_transition, statusword_of)
@@ -506,6 +506,8 @@ def main(argv=None) -> int:
     ap.add_argument("--mode", default="mpc_dob")
     args = ap.parse_args(argv)
     try:
+        if not 1 <= args.node_id <= 127:
+            raise ValueError(f"--node-id {args.node_id}: a CANopen node id is 1..127")
         cfg = load_stack_config(args.config)
         if args.lockstep:
             scenario = load_scenario(scenario_path(args.scenario or "1"))
@@ -525,7 +527,8 @@ def main(argv=None) -> int:
             plant = build_plant(cfg, scenario)
             ds, dl = scenario.spring_disturbance, scenario.link_disturbance
         else:
-            plant, ds, dl = SeaPlant(cfg.plant, cfg.sample_time_s, simulator=cfg.simulator), 0.0, 0.0
+            plant = SeaPlant(cfg.plant, cfg.sample_time_s, simulator=cfg.simulator)
+            ds, dl = 0.0, 0.0
         params = dataclasses.replace(load_can_config(), interface=args.interface,
                                      channel=args.channel, udp_port=args.port)
         bus = open_bus(params, [{"can_id": i, "can_mask": 0x7FF, "extended": False}
@@ -533,7 +536,7 @@ def main(argv=None) -> int:
                                           0x300 + args.node_id, 0x600 + args.node_id)])
         drive = Cia402Drive(bus, args.node_id, plant, eds=args.eds, spring_disturbance=ds,
                             link_disturbance=dl, faults=faults)
-    except (ConfigError, ValueError, OSError, can.CanError, struct.error) as err:
+    except (ConfigError, ValueError, OSError, can.CanError, struct.error, Cia402Error) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     stop = threading.Event()

@@ -25,12 +25,11 @@ import pytest
 
 from sea_control.can.cia402 import Cia402Driver, Cia402Error
 from sea_control.can.cia402_config import load_cia402_config
-from sea_control.can.cia402_state import (FAULT, OPERATION_ENABLED, SWITCHED_ON,
-                                          SWITCH_ON_DISABLED)
+from sea_control.can.cia402_state import FAULT, OPERATION_ENABLED, SWITCHED_ON
 from sea_control.can.config import load_can_config
 from sea_control.can.driver import StateStatus
 from sea_control.safety import Level
-from sea_sim.cia402_drive import (Cia402Drive, Cia402Port, DriveFaults, simulate_over_cia402,
+from sea_sim.cia402_drive import (Cia402Port, DriveFaults, main, simulate_over_cia402,
                                   virtual_cia402_pair)
 from sea_sim.inprocess import InProcessPort, run_closed_loop, simulate
 from sea_sim.plant import SeaPlant
@@ -439,3 +438,11 @@ def test_udp_multicast_across_two_processes(cfg, cia):
         out, err = proc.communicate(timeout=10)
     assert proc.returncode == 0, err
     assert '"syncs": 203' in out, out      # 200 + the three zero frames of stop_run
+
+
+@pytest.mark.parametrize("argv, message", [(["--node-id", "200"], "--node-id 200"),
+                                           (["--config", "/nonexistent.yaml"], "cannot read")])
+def test_the_drive_command_refuses_bad_arguments_in_one_line(argv, message, capsys):
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert message in err and len(err.strip().splitlines()) == 1 and "Traceback" not in err
