@@ -1,9 +1,11 @@
-"""What each of the paper's open choices does to Table III (the README's "Choices").
+"""What each of the paper's open choices does to Table III, one at a time.
 
     python -m sea_sim.choices          # -> results/choices.json and a Markdown table
 
 Each variant is config/sea.yaml with one or two parameters changed; for each it
 reports the three paper modes' RMS per row and whether the paper's rankings hold.
+The choices interact, so the reading closest to the paper comes from the full
+factorial of ``sea_sim.readings``, not from these.
 """
 from __future__ import annotations
 
@@ -27,6 +29,8 @@ VARIANTS = {
     "MPC: error in N m, weights not squared": ["mpc.output_unit=nm", "mpc.squared_weights=false"],
     "MPC: W_u on u, not du (eq. 6 literally)": ["mpc.input_weight_on=u"],
     "MPC: reference preview": ["mpc.reference_preview=true"],
+    "MPC: at 2 ms (horizon 60 ms)": ["mpc.sample_time_s=0.002"],
+    "MPC: at 5 ms (horizon 150 ms)": ["mpc.sample_time_s=0.005"],
     "FF: Butterworth Q2": ["ff_pid.q2_form=butterworth"],
     "DOB: Q1 at 150 rad/s (23.9 Hz)": ["dob.q1_cutoff_hz=23.873241463784300"],
 }

@@ -306,7 +306,20 @@ def main(argv=None) -> int:
     ap.add_argument("--no-verify", action="store_true",
                     help="skip re-running the best reading through the full loop")
     ap.add_argument("--no-progress", action="store_true")
+    ap.add_argument("--markdown", action="store_true",
+                    help="print the top readings and the front of <out>/readings*.json as "
+                         "Markdown, run nothing")
     args = ap.parse_args(argv)
+    if args.markdown:
+        try:
+            readings = json.loads((Path(args.out) / "readings.json").read_text())
+            summary = json.loads((Path(args.out) / "readings_summary.json").read_text())
+        except (OSError, ValueError) as err:
+            print(f"error: --markdown: cannot read {args.out}/readings*.json: {err}",
+                  file=sys.stderr)
+            return 2
+        print(markdown(readings, summary))
+        return 0
     try:
         cfg = load_stack_config(args.config)
         restrict = _restrictions(args.only)
@@ -352,6 +365,39 @@ def main(argv=None) -> int:
           f"({cpu:.0f} s CPU); today's configuration ranks {rank}; verification {check}; "
           f"wrote {out / 'readings.json'}")
     return 0
+
+
+_SHORT = {"mpc.sample_time_s": "T_mpc", "mpc.reference_preview": "preview",
+          "mpc.squared_weights": "squared", "mpc.output_unit": "unit",
+          "mpc.input_weight_on": "W_u on", "mpc.estimator_disturbance_variance": "variance",
+          "ff_pid.q2_form": "Q2", "dob.form": "DOB form", "scoring": "scoring"}
+
+
+def markdown(readings: list[dict], summary: dict, top: int = 10) -> str:
+    """The top readings and the front as Markdown tables (for docs/reproduction.md)."""
+    keys = list(_SHORT)
+    head = "| # | " + " | ".join(_SHORT[k] for k in keys) + \
+        " | cells ±30 % | mean abs ln | MPC+DOB < FF+PID+DOB | DOB helps MPC (of 8) | " \
+        "FF+PID+DOB robust to J_l | MPC < MPC+DOB in 5.3 |"
+    rule = "|" + "---|" * (len(keys) + 7)
+
+    def line(i, r):
+        c = r["choices"]
+        k = r["conclusions"]
+        cells = " | ".join(f"{c[x] * 1e3:g} ms" if x == "mpc.sample_time_s" else str(c[x])
+                           for x in keys)
+        return (f"| {i} | {cells} | {r['cells_within_30pct']} | "
+                f"{r['mean_abs_log_ratio']:.3f} | {k['mpc_dob_beats_ff_pid_dob_rows']} | "
+                f"{k['dob_improves_mpc_rows']} | {k['ff_pid_dob_more_robust_to_J_l']} | "
+                f"{k['mpc_beats_mpc_dob_in_5_3']} |")
+    lines = [head, rule] + [line(i + 1, r) for i, r in enumerate(readings[:top])]
+    lines += ["", "| cells ±30 % | conclusions kept (of 4) | mean abs ln | reading |",
+              "|---|---|---|---|"]
+    for f in summary["front"]:
+        lines.append(f"| {f['cells_within_30pct']} | {f['conclusions_kept']} | "
+                     f"{f['mean_abs_log_ratio']} | "
+                     + ", ".join(f"{_SHORT[k]} {v}" for k, v in f["choices"].items()) + " |")
+    return "\n".join(lines)
 
 
 def _cpu_seconds() -> float:

@@ -120,3 +120,15 @@ def test_a_bad_restriction_is_one_line_and_exit_2(tmp_path, capsys, bad):
     assert main(["--out", str(tmp_path), "--only", bad]) == 2
     err = capsys.readouterr().err
     assert err.startswith("error: --only") and len(err.strip().splitlines()) == 1
+
+
+def test_figures_zoom_on_an_edge_and_a_disturbance_step(cfg, scenario, tmp_path):
+    from sea_sim.readings_figures import plot_scenario, zoom_windows
+    (edge_title, e0, e1), (step_title, s0, s1) = zoom_windows(scenario("1"))
+    assert e0 < 1.0 < e1 and s0 < 3.5 < s1 and "step" in step_title
+    (peak_title, p0, p1), (sine_title, _, _) = zoom_windows(scenario("4"))
+    assert p0 < 0.25 < p1 and "sine" in sine_title
+    sc = dataclasses.replace(scenario("1"), duration_s=1.1)
+    runs = [simulate(cfg, sc, m) for m in ("mpc", "mpc_dob", "ff_pid_dob")]
+    path = plot_scenario(runs, sc, tmp_path / "s1.png")
+    assert path.stat().st_size > 10_000
