@@ -74,7 +74,7 @@ except ImportError:
     rclpy = None
 
 __all__ = ["main", "bench_codec", "bench_virtual", "bench_udp", "bench_scores",
-           "bench_cia402_lockstep", "bench_cia402_udp"]
+           "bench_cia402_lockstep", "bench_cia402_udp", "host_on_time_share"]
 
 GROUP = "239.74.163.2"
 CIA402_GROUP = "239.74.163.3"
@@ -269,6 +269,21 @@ def bench_cia402_lockstep(scenario_name: str = "1") -> dict:
     return rows
 
 
+def host_on_time_share(duration_s: float = 1.0, period_s: float = 1e-3,
+                       slack_s: float = 0.5e-3) -> float:
+    """The share of a bare loop's periods (sleep to absolute deadlines) woken less
+    than ``slack_s`` late: what this host allows any 1 kHz loop right now."""
+    n, on_time = int(round(duration_s / period_s)), 0
+    next_t = time.monotonic() + period_s
+    for _ in range(n):
+        pause = next_t - time.monotonic()
+        if pause > 0:
+            time.sleep(pause)
+        on_time += time.monotonic() - next_t < slack_s
+        next_t += period_s
+    return round(on_time / n, 4)
+
+
 def bench_cia402_udp(duration_s: float) -> dict:
     """The drive in another process over udp_multicast; SYNC paced at 1 kHz on
     absolute deadlines: the share of periods answered (all TPDOs in) within the
@@ -301,6 +316,7 @@ def bench_cia402_udp(duration_s: float) -> dict:
         last = driver.poll(1.0)
         last = last[-1] if last else driver.last_record
         period, n = cfg.sample_time_s, int(round(duration_s / cfg.sample_time_s))
+        on_time = host_on_time_share(1.0, period)
         round_trip, answered = [], 0
         t_start = next_t = time.monotonic()
         for _ in range(n):
@@ -324,7 +340,10 @@ def bench_cia402_udp(duration_s: float) -> dict:
                 "answered_in_period": answered, "answered_share": round(answered / n, 4),
                 "round_trip_us": _pct(round_trip), "late_answers": s.late_answers,
                 "lost_samples": s.lost_samples, "duplicate_answers": s.duplicate_answers,
-                "fault": driver.fault or ""}
+                "fault": driver.fault or "",
+                # context: a bare 1 kHz loop's on-time share (< 0.5 ms late) just before
+                "host_on_time_share": on_time,
+                "load_average_1min": round(os.getloadavg()[0], 1)}
     finally:
         driver.close()
         stop_processes([proc])
