@@ -15,17 +15,19 @@ README with the same functions.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import math
 import re
 import sys
 from pathlib import Path
 from typing import Callable, Iterable, Mapping
 
-from sea_control.params import (SAMPLE_TIME_SPEC, SECTIONS, ConfigError, config_dir,
-                                field_specs, load_stack_config)
+from sea_control.can.cia402_config import Cia402Params, load_cia402_config
+from sea_control.can.config import CanParams, load_can_config
+from sea_control.node_params import NODES
+from sea_control.params import (SAMPLE_TIME_SPEC, SECTIONS, ConfigError, field_specs,
+                                load_stack_config)
 
-__all__ = ["table", "stack_table", "node_table", "render", "update_file", "main",
+__all__ = ["table", "dataclass_rows", "stack_table", "node_table", "render", "update_file", "main",
            "SEA_CONTROL_README", "sea_control_blocks"]
 
 _BLOCK = re.compile(r"(<!-- BEGIN generated: (?P<name>[\w.-]+) -->\n)(?P<body>.*?)"
@@ -80,23 +82,32 @@ def _cell(text: str) -> str:
     return " ".join(str(text).split()).replace("|", "\\|")
 
 
-def table(rows: Iterable[tuple[str, Mapping, object]]) -> str:
-    """A Markdown table of (key, metadata, default) rows."""
-    lines = ["| Parameter | Type | Default | Range | Unit | Run time | Description |",
-             "|---|---|---|---|---|---|---|"]
+def table(rows: Iterable[tuple[str, Mapping, object]], ros: bool = True) -> str:
+    """A Markdown table of (key, metadata, default) rows; ``ros``: ROS parameters
+    (their default and whether one may change at run time), else keys of a file
+    (whose values are in the file itself)."""
+    head = ["Parameter", "Type", *(["Default"] if ros else []), "Range", "Unit",
+            *(["Run time"] if ros else []), "Description"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for key, meta, default in rows:
         lines.append("| " + " | ".join([
-            f"`{key}`", _type(meta), _value(default), _range(meta),
-            _cell(meta.get("unit", "")), "read-only" if meta.get("read_only") else "yes",
+            f"`{key}`", _type(meta),
+            *([("" if default is _NONE else _value(default))] if ros else []),
+            _range(meta), _cell(meta.get("unit", "")),
+            *(["read-only" if meta.get("read_only") else "yes"] if ros else []),
             _cell(meta["description"])]) + " |")
     return "\n".join(lines) + "\n"
+
+
+_NONE = object()  # no default to show
 
 
 def dataclass_rows(cls, prefix: str = "", defaults=None):
     """Rows of schema dataclass ``cls``: defaults from the instance ``defaults`` (a
     loaded file), else the fields' own (blank when there is none)."""
     for name, meta in field_specs(cls).items():
-        default = getattr(defaults, name) if defaults is not None else meta.get("default", "")
+        default = getattr(defaults, name) if defaults is not None \
+            else meta.get("default", _NONE)
         yield prefix + name, meta, default
 
 
@@ -147,9 +158,6 @@ SEA_CONTROL_README = Path(__file__).resolve().parents[1] / "README.md"
 
 
 def sea_control_blocks() -> dict[str, Callable[[], str]]:
-    from sea_control.can.cia402_config import Cia402Params, load_cia402_config
-    from sea_control.can.config import CanParams, load_can_config
-    from sea_control.node_params import NODES
     blocks = {
         "stack": lambda: stack_table(s for s in SECTIONS if s != "simulator"),
         "can": lambda: table(dataclass_rows(CanParams, "can.", load_can_config())),

@@ -4,8 +4,11 @@ import math
 import pytest
 import yaml
 
-from sea_control.params import ConfigError, config_dir, load_layered, load_stack_config, \
-    stack_keys
+from sea_control.can.config import CanParams
+from sea_control.node_params import NODE_LOCAL_NAMES
+from sea_control.param_docs import SEA_CONTROL_README, render, sea_control_blocks, update_file
+from sea_control.params import ConfigError, config_dir, field_specs, load_layered, \
+    load_stack_config, stack_keys
 from sea_control.scenario import list_scenarios, load_scenario, scenario_path
 
 
@@ -232,14 +235,11 @@ def test_unreadable_and_malformed_files(tmp_path):
 
 # -- the generated parameter tables of the README -------------------------------------
 def test_the_readme_parameter_tables_are_current():
-    from sea_control.param_docs import SEA_CONTROL_README, sea_control_blocks, update_file
     assert update_file(SEA_CONTROL_README, sea_control_blocks(), check=True), \
         "sea_control/README.md: run python -m sea_control.param_docs"
 
 
 def test_a_stale_table_or_a_lost_block_is_found(tmp_path):
-    from sea_control.param_docs import (SEA_CONTROL_README, render, sea_control_blocks,
-                                        update_file)
     text = SEA_CONTROL_README.read_text()
     assert "| `plant.gear_ratio` | double | `100.0` | [1.0, 1000.0] |" in text
     stale = tmp_path / "README.md"
@@ -254,10 +254,6 @@ def test_a_stale_table_or_a_lost_block_is_found(tmp_path):
 
 
 def test_every_stack_and_node_key_is_in_a_table():
-    from sea_control.can.config import CanParams
-    from sea_control.node_params import NODE_LOCAL_NAMES
-    from sea_control.param_docs import SEA_CONTROL_README
-    from sea_control.params import field_specs
     text = SEA_CONTROL_README.read_text()
     robot = [k for k in stack_keys() if not k.startswith("simulator.")]
     names = robot + [f"can.{k}" for k in field_specs(CanParams)] + sorted(

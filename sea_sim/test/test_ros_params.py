@@ -20,7 +20,9 @@ from rclpy.context import Context  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 
-from sea_control.nodes.ros_params import NODE_LOCAL_NAMES, StackParameters  # noqa: E402
+from sea_control.node_params import NODES  # noqa: E402
+from sea_control.nodes.ros_params import (DRIVER_SECTIONS, NODE_LOCAL_NAMES,  # noqa: E402
+                                          StackParameters)
 from sea_control.params import ConfigError, config_dir, stack_keys  # noqa: E402
 
 SEA_YAML = str(config_dir() / "sea.yaml")
@@ -236,8 +238,6 @@ _SCHEMA = re.compile(r'declare_params\(\s*(?:self|node)\s*,\s*(\w+)')
 
 
 def test_every_name_a_node_declares_is_known_to_the_override_check():
-    from sea_control.node_params import NODES
-    from sea_control.nodes.ros_params import DRIVER_SECTIONS
     sources = [*(ROOT / "sea_control" / "sea_control").rglob("*.py"),
                *(ROOT / "sea_sim" / "sea_sim").rglob("*.py")]
     texts = {p: p.read_text() for p in sources}
