@@ -58,6 +58,7 @@ from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
 
 from sea_control.force_controller import MODES
+from sea_control.node_params import CLOCK_MODES
 from sea_control.nodes import runner
 from sea_control.nodes.lifecycle import TransitionError, drive_transitions
 from sea_control.nodes.stamps import TRACE_ENV, breakdown, load_traces
@@ -575,7 +576,7 @@ def _main(argv) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenario", default="1", help="Table III row or scenario YAML path")
     ap.add_argument("--mode", default="mpc_dob", help=f"one of {', '.join(MODES)}")
-    ap.add_argument("--clock", default="lockstep", choices=("lockstep", "realtime"))
+    ap.add_argument("--clock", default="lockstep", choices=CLOCK_MODES)
     ap.add_argument("--composed", action="store_true", help="all nodes in one process")
     ap.add_argument("--duration", type=float, default=None,
                     help="seconds (default: scenario); at least 10 sample periods, at most "
