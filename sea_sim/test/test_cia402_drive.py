@@ -229,6 +229,26 @@ def test_simulate_over_cia402_runs_a_paper_mode(cfg, scenario):
     assert len(run.spring_torque) == 100 and driver.stats.heartbeats > 0
 
 
+def test_a_link_encoder_gives_the_deflection_from_the_motor_angle(cfg, cia):
+    """second_encoder: link (0x2002, 2^20 increments/rev): theta_d = theta_m / N - theta_l,
+    within one increment of each encoder."""
+    per_rev = 2**20
+    link = dataclasses.replace(cia, tpdo2_mapping="0x606C 0x2002", second_encoder="link",
+                               second_encoder_object="0x2002",
+                               second_encoder_increments_per_rad=per_rev / (2 * np.pi))
+    r = Rig(cfg, cia=link)
+    try:
+        r.run(30, torque=0.05)
+        s = r.drive.plant.state()
+        n = cfg.plant.gear_ratio
+        bound = 2 * np.pi / per_rev + 2 * np.pi / r.driver.units.motor_increments_per_rev / n
+        assert r.last.link_angle == pytest.approx(s.link_angle, abs=2 * np.pi / per_rev)
+        assert r.last.deflection == pytest.approx(s.deflection, abs=bound)
+        assert s.deflection > 10 * bound          # the check is not vacuous
+    finally:
+        r.close()
+
+
 # -- the shared safety layer ------------------------------------------------------------------
 
 def test_no_torque_until_armed_then_enable_in_one_period(rig):
