@@ -16,6 +16,7 @@
    noise) with the identified model and with the true model as nominal plant.
 
     python -m sea_sim.sysid_bench [--excitation multisine] [--scenario 1] [--noise 2e-5]
+    python -m sea_sim.sysid_bench --inprocess --velocity-noise 0.43 0.014 --out results/x
 
 Writes results/sysid.json (keys: docs/identification.md) and results/sysid/
 (identification.mcap, identified.yaml, bode.png, report.json).
@@ -52,12 +53,16 @@ TRUE_SCALES = {"link_inertia": 1.3, "link_damping": 0.7, "spring_stiffness": 0.9
 
 
 class NoisyEncoderPlant(SeaPlant):
-    """A SeaPlant whose reported deflection carries white noise (std ``noise_std_rad``):
-    what the module's deflection encoder sends. The dynamics see the true one."""
+    """A SeaPlant whose reported deflection carries white noise (std ``noise_std_rad``),
+    and its velocities ``velocity_noise_std`` (motor, link) [rad/s]: what the
+    module's encoders send. The dynamics see the true values."""
 
-    def __init__(self, *args, noise_std_rad: float = 0.0, seed: int = 0, **kwargs):
+    def __init__(self, *args, noise_std_rad: float = 0.0,
+                 velocity_noise_std: tuple[float, float] = (0.0, 0.0), seed: int = 0,
+                 **kwargs):
         super().__init__(*args, **kwargs)
         self.noise_std_rad = noise_std_rad
+        self.velocity_noise_std = velocity_noise_std
         self._rng = np.random.default_rng(seed)
 
     def state(self) -> PlantState:
@@ -65,6 +70,11 @@ class NoisyEncoderPlant(SeaPlant):
         if self.noise_std_rad > 0.0:
             d = s.deflection + float(self._rng.normal(0.0, self.noise_std_rad))
             s = dataclasses.replace(s, deflection=d, spring_torque=self.params.spring_stiffness * d)
+        wm, wl = self.velocity_noise_std
+        if wm > 0.0 or wl > 0.0:
+            s = dataclasses.replace(
+                s, motor_velocity=s.motor_velocity + float(self._rng.normal(0.0, wm)),
+                link_velocity=s.link_velocity + float(self._rng.normal(0.0, wl)))
         return s
 
 
@@ -108,7 +118,8 @@ def _run_inprocess(plant: SeaPlant, torque: np.ndarray) -> list:
 
 def record_excitation(cfg: StackConfig, excitation: Excitation, path: Path,
                       noise_std_rad: float, seed: int = 0, over_can: bool = True,
-                      plant_params=None, parameters_file: Path | None = None) -> dict:
+                      plant_params=None, parameters_file: Path | None = None,
+                      velocity_noise_std: tuple[float, float] = (0.0, 0.0)) -> dict:
     """Run ``excitation`` open loop on the perturbed, noisy plant (``plant_params``,
     default ``true_plant(cfg)``; no gravity) and record states and commands to
     ``path``; returns counts. ``over_can``: through driver + bus + module (the
@@ -118,7 +129,8 @@ def record_excitation(cfg: StackConfig, excitation: Excitation, path: Path,
     dt = cfg.sample_time_s
     torque = excitation.samples(dt)
     plant = NoisyEncoderPlant(plant_params or true_plant(cfg), dt, False,
-                              simulator=cfg.simulator, noise_std_rad=noise_std_rad, seed=seed)
+                              simulator=cfg.simulator, noise_std_rad=noise_std_rad,
+                              velocity_noise_std=velocity_noise_std, seed=seed)
     t0 = time.perf_counter()
     records = _run_over_can(cfg, plant, torque) if over_can else _run_inprocess(plant, torque)
     wall = time.perf_counter() - t0
@@ -150,11 +162,19 @@ def main(argv=None) -> int:
     ap.add_argument("--scenario", default="1", help="Table III row for the control comparison")
     ap.add_argument("--noise", type=float, default=2e-5,
                     help="deflection encoder noise, standard deviation [rad]")
+    ap.add_argument("--velocity-noise", type=float, nargs=2, default=(0.0, 0.0),
+                    metavar=("MOTOR", "LINK"),
+                    help="white noise on the reported motor and link velocities, standard "
+                         "deviations [rad/s] (default: none, only the DBC's quantisation)")
+    ap.add_argument("--inprocess", action="store_true",
+                    help="the excitation straight into the plant: no driver, bus or "
+                         "quantisation (faster)")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--out", type=Path, default=Path("results"))
-    args = ap.parse_args(argv)
-    if not args.noise >= 0:
-        print(f"sysid_bench: --noise {args.noise} must be >= 0", file=sys.stderr)
+    given = list(sys.argv[1:] if argv is None else argv)
+    args = ap.parse_args(given)
+    if not (args.noise >= 0 and all(v >= 0 for v in args.velocity_noise)):
+        print("sysid_bench: --noise and --velocity-noise must be >= 0", file=sys.stderr)
         return 2
     try:
         cfg = load_stack_config()
@@ -168,7 +188,9 @@ def main(argv=None) -> int:
     folder.mkdir(parents=True, exist_ok=True)
     mcap = folder / "identification.mcap"
     t0 = time.perf_counter()
-    rec_info = record_excitation(cfg, excitation, mcap, args.noise, args.seed)
+    rec_info = record_excitation(cfg, excitation, mcap, args.noise, args.seed,
+                                 over_can=not args.inprocess,
+                                 velocity_noise_std=tuple(args.velocity_noise))
     t1 = time.perf_counter()
     cmd = [str(mcap), "--out", str(folder), "--json", str(folder / "report.json"),
            "--band", str(excitation.f_min_hz), str(excitation.f_max_hz)]
@@ -204,16 +226,22 @@ def main(argv=None) -> int:
                   "signal": excitation.signal, "amplitude_nm": excitation.amplitude_nm,
                   "band_hz": [excitation.f_min_hz, excitation.f_max_hz],
                   "duration_s": excitation.duration_s,
-                  "deflection_noise_std_rad": args.noise, "seed": args.seed,
+                  "deflection_noise_std_rad": args.noise,
+                  "velocity_noise_std_rad_s": {"motor": args.velocity_noise[0],
+                                               "link": args.velocity_noise[1]},
+                  "seed": args.seed,
                   "true_scales": TRUE_SCALES, "control_scenario": scenario.name,
-                  "control_mode": "mpc_dob", "path": "CAN driver core + DBC + virtual bus",
+                  "control_mode": "mpc_dob",
+                  "path": "in-process plant" if args.inprocess
+                  else "CAN driver core + DBC + virtual bus",
                   "outputs_fitted": list(report["output_fit_percent"]),
                   "output_fit_percent": report["output_fit_percent"]},
         "recording": rec_info | {"file": str(mcap)},
         "sysid_exit_status": status,
         "wall_s": {"excitation_run": round(t1 - t0, 1), "sysid": round(t2 - t1, 1),
                    "control_runs": round(t3 - t2, 1)},
-        "command": "make sysid  (scripts/run.sh python -m sea_sim.sysid_bench)",
+        "command": " ".join(["scripts/run.sh python -m sea_sim.sysid_bench", *given]).strip()
+        + ("" if given else "  (make sysid)"),
     }
     (args.out / "sysid.json").write_text(json.dumps(out, indent=2) + "\n")
     print(json.dumps({k: out[k] for k in ("fit_percent", "rms_with_identified_nm",
