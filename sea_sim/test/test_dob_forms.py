@@ -96,3 +96,38 @@ def test_zoh_form_refuses_a_plant_it_cannot_match(cfg):
     nominal = NominalPlant(num=np.array([-1.0, 1.0]), den=np.array([1.0, 3.0, 3.0, 1.0]))
     with pytest.raises(ValueError, match="dob.form zoh_previous_torque"):
         zoh_matched_filters(nominal, butterworth2(150.0)[1], 1e-3)
+
+
+def test_dob_forms_writes_its_keys_and_refuses_bad_arguments(tmp_path, capsys):
+    from sea_sim.analysis import dob_forms
+    assert dob_forms.main(["--forms", "tustin", "--out", str(tmp_path)]) == 2
+    assert "--forms: unknown form(s) tustin" in capsys.readouterr().err
+    assert dob_forms.main(["--samples", "0", "--out", str(tmp_path)]) == 2
+    assert dob_forms.main(["--forms", "current_torque", "--samples", "2", "--no-table3",
+                           "--grid-points", "60", "--jobs", "1", "--no-progress",
+                           "--out", str(tmp_path)]) == 0
+    import json
+    doc = json.loads((tmp_path / "dob_forms.json").read_text())
+    entry = doc["forms"]["current_torque"]
+    assert set(entry) == {"nominal", "sweep_plants"} and doc["sweep_config"]["samples"] == 2
+    for mode in ("mpc_dob", "ff_pid_dob"):
+        s = entry["sweep_plants"][mode]
+        assert s["no_extra_delay"]["plants"] == 2
+        assert {"unstable_share", "worst_gain_margin_db", "worst_phase_margin_deg",
+                "worst_sensitivity_peak_db"} <= set(s["one_sample_delay"])
+        # one extra sample costs gain margin on the nominal plant
+        nominal = entry["nominal"][mode]
+        assert nominal["one_sample_delay"]["gain_margin_db"] \
+            < nominal["no_extra_delay"]["gain_margin_db"]
+    # --merge joins runs of one form each; a different sweep set-up is refused
+    other = dict(doc, forms={"zoh_previous_torque": entry})
+    (tmp_path / "b.json").write_text(json.dumps(other))
+    merged = tmp_path / "merged"
+    assert dob_forms.main(["--merge", str(tmp_path / "dob_forms.json"), str(tmp_path / "b.json"),
+                           "--out", str(merged)]) == 0
+    assert set(json.loads((merged / "dob_forms.json").read_text())["forms"]) == {
+        "current_torque", "zoh_previous_torque"}
+    (tmp_path / "c.json").write_text(json.dumps(dict(other, grid_points=7)))
+    assert dob_forms.main(["--merge", str(tmp_path / "dob_forms.json"), str(tmp_path / "c.json"),
+                           "--out", str(merged)]) == 2
+    assert "'grid_points' differs" in capsys.readouterr().err

@@ -5,6 +5,10 @@ sweep's unstable share.
     python -m sea_sim.analysis.dob_forms                   # -> results/dob_forms.json
     python -m sea_sim.analysis.dob_forms --samples 40 --no-table3
     python -m sea_sim.analysis.dob_forms --sweep-runs      # also the simulated sweep (slow)
+    python -m sea_sim.analysis.dob_forms --merge a/dob_forms.json b/dob_forms.json
+
+``--merge`` joins documents written by runs of one form each (on several hosts,
+or in parallel) into one; they must share the sweep set-up and the grid.
 
 For each form (``sea_control.dob``; everything else from the stack file):
 
@@ -50,7 +54,7 @@ from sea_sim.analysis.sweep import _scenario, draw_samples, load_sweep_config, r
 from sea_sim.choices import rankings
 from sea_sim.table3 import apply_overrides, run_table
 
-__all__ = ["DOB_MODES", "plant_margins", "summarize_margins", "compare_forms", "main"]
+__all__ = ["DOB_MODES", "plant_margins", "summarize_margins", "compare_forms", "merge", "main"]
 
 DOB_MODES = ("mpc_dob", "ff_pid_dob")
 DELAYS = {"no_extra_delay": 0, "one_sample_delay": 1}
@@ -149,6 +153,20 @@ def compare_forms(cfg: StackConfig, forms, samples: int | None = None, jobs: int
     return doc
 
 
+def merge(paths) -> dict:
+    """One document from several (``--merge``); a different sweep set-up, grid or
+    overrides is refused (ValueError naming the file)."""
+    docs = [json.loads(p.read_text()) for p in paths]
+    out = dict(docs[0], forms={}, wall_s=0.0, merged_from=[str(p) for p in paths])
+    for p, d in zip(paths, docs):
+        for key in ("sweep_config", "grid_points", "overrides", "stack_source"):
+            if d.get(key) != docs[0].get(key):
+                raise ValueError(f"{p}: '{key}' differs from {paths[0]}")
+        out["forms"].update(d["forms"])
+        out["wall_s"] = round(out["wall_s"] + d["wall_s"], 1)
+    return out
+
+
 def _fmt(v, spec=".2f") -> str:
     return "-" if v is None else format(v, spec)
 
@@ -168,6 +186,8 @@ def main(argv=None) -> int:
     ap.add_argument("--jobs", type=int, default=os.cpu_count() or 1)
     ap.add_argument("--out", default="results")
     ap.add_argument("--no-progress", action="store_true")
+    ap.add_argument("--merge", nargs="+", default=None, metavar="JSON",
+                    help="join these dob_forms.json files instead of computing")
     args = ap.parse_args(argv)
     try:
         cfg = apply_overrides(load_stack_config(args.config), args.set)
@@ -183,9 +203,17 @@ def main(argv=None) -> int:
     except ConfigError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
-    doc = compare_forms(cfg, args.forms, args.samples, max(1, args.jobs), not args.no_table3,
-                        args.sweep_runs, args.grid_points, not args.no_progress)
-    doc["overrides"] = args.set
+    if args.merge:
+        try:
+            doc = merge([Path(p) for p in args.merge])
+        except (OSError, ValueError, KeyError) as err:
+            print(f"error: --merge: {err}", file=sys.stderr)
+            return 2
+    else:
+        doc = compare_forms(cfg, args.forms, args.samples, max(1, args.jobs),
+                            not args.no_table3, args.sweep_runs, args.grid_points,
+                            not args.no_progress)
+        doc["overrides"] = args.set
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     path = out / "dob_forms.json"
