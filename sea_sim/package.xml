@@ -39,10 +39,12 @@
   <!-- the robustness sweep: backend dask (the Ray backend is optional and not declared) -->
   <exec_depend>sea-python3-dask-distributed-pip</exec_depend>
 
-  <!-- the repository's tests/ (shared with sea_control) -->
+  <!-- test/ (colcon test) -->
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-hypothesis</test_depend>
   <test_depend>sea-python3-import-linter-pip</test_depend>
+  <!-- tests/test_install_from_manifests.py reads the wheels' requirements -->
+  <test_depend>python3-packaging</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

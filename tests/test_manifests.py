@@ -44,6 +44,7 @@ IMPORT_TO_KEY = {
     # apt (standard rosdep keys; Ubuntu 24.04's versions suffice)
     "numpy": "python3-numpy", "yaml": "python3-yaml", "matplotlib": "python3-matplotlib",
     "tqdm": "python3-tqdm", "pytest": "python3-pytest", "hypothesis": "python3-hypothesis",
+    "packaging": "python3-packaging",
     # pip (rosdep/sea.yaml): no rosdep key, or apt's is too old
     "scipy": "sea-python3-scipy-pip",          # >= 1.15 (tuning's rng=); apt 1.11
     "osqp": "sea-python3-osqp-pip",
