@@ -47,7 +47,9 @@ from scipy.optimize import differential_evolution, minimize
 
 from sea_control.force_controller import MODES
 from sea_control.params import (ConfigError, DobParams, FfPidParams, MpcParams, StackConfig,
-                                SECTIONS, config_dir, field_specs, load_stack_config, load_section)
+                                SECTIONS, check_value, config_dir, field_specs, from_mapping,
+                                load_stack_config, load_section, spec)
+from sea_control.processes import MAX_DURATION_S
 from sea_control.scenario import Scenario, load_scenario, scenario_path
 from sea_sim.analysis.frequency import frequency_grid, robustness_metrics
 from sea_sim.analysis.linearize import build_loop, law_blocks
@@ -89,11 +91,46 @@ class FreeParameter:
 
 @dataclass(frozen=True)
 class Constraints:
-    min_gain_margin_db: float
-    min_phase_margin_deg: float
-    max_sensitivity_peak_db: float
-    with_extra_delay: bool
-    force_bound_nm: float
+    """``tuning.constraints``: on the linear loop around the nominal plant."""
+    min_gain_margin_db: float = spec("dB", "gain margin at least this", ge=0.0, le=60.0)
+    min_phase_margin_deg: float = spec("deg", "phase margin at least this", ge=0.0, le=90.0)
+    max_sensitivity_peak_db: float = spec("dB", "peak of |S| at most this (distance of L to "
+                                                "-1 at least 10^(-this/20))", gt=0.0, le=40.0)
+    with_extra_delay: bool = spec("", "the margins must also hold with one extra sample of "
+                                      "delay (separate nodes)")
+    force_bound_nm: float = spec("N m", "a training run above this |force| is unstable: "
+                                        "rejected", gt=0.0, le=1e4)
+
+
+@dataclass(frozen=True)
+class OptimizerParams:
+    """``tuning.optimizer``."""
+    method: str = spec("", "differential_evolution (global, seeded) or nelder_mead (local)",
+                       choices=METHODS)
+    seed: int = spec("", "optimizer seed", ge=0, le=2**32 - 1)
+    max_evaluations: int = spec("", "objective evaluations (differential_evolution: whole "
+                                    "generations, at least one)", ge=1, le=100_000)
+    popsize: int = spec("", "differential_evolution: population = popsize x parameters",
+                        ge=1, le=1000)
+    workers: int = spec("", "differential_evolution: parallel evaluations (cores)", ge=1,
+                        le=1024)
+
+
+@dataclass(frozen=True)
+class RangeParams:
+    """A free parameter's search range, ``tuning.modes.<mode>.<section.key>`` (the
+    bounds themselves must lie in that key's own range)."""
+    low: float = spec("", "lower end of the search range", ge=-1e12, le=1e12)
+    high: float = spec("", "upper end of the search range (above low)", ge=-1e12, le=1e12)
+    scale: str = spec("", "log: search log10(value) (low > 0); linear: the value",
+                      choices=("log", "linear"))
+
+
+# the keys of ``tuning`` that are not sections of their own
+_WEIGHT = dict(type=float, unit="", description="weight of the scenario in the objective",
+               gt=0.0, le=1e3)
+_DURATION = dict(type=float, unit="s", description="shorten every scenario (null: its own)",
+                 gt=0.0, le=MAX_DURATION_S, nullable=True)
 
 
 @dataclass(frozen=True)
@@ -111,18 +148,12 @@ class TuningConfig:
     source: str = ""
 
 
-def _num(raw, where, source, positive=False) -> float:
-    if isinstance(raw, bool) or not isinstance(raw, (int, float)) or not math.isfinite(raw):
-        raise ConfigError(f"{source}: '{where}' must be a finite number, got {raw!r}")
-    if positive and raw <= 0:
-        raise ConfigError(f"{source}: '{where}' must be > 0")
-    return float(raw)
-
-
-def _int(raw, where, source, minimum) -> int:
-    if isinstance(raw, bool) or not isinstance(raw, int) or raw < minimum:
-        raise ConfigError(f"{source}: '{where}' must be an integer >= {minimum}")
-    return raw
+def _checked(where: str, raw, meta: Mapping, source: str):
+    """check_value with the file named: one validation path for every file."""
+    try:
+        return check_value(where, raw, meta)
+    except ValueError as err:
+        raise ConfigError(f"{source}: {err}") from None
 
 
 def _free_parameter(name: str, raw, source: str) -> FreeParameter:
@@ -134,12 +165,12 @@ def _free_parameter(name: str, raw, source: str) -> FreeParameter:
     specs = field_specs(_TUNABLE_SECTIONS[section])
     if key not in specs or specs[key]["type"] is not float or specs[key]["read_only"]:
         raise ConfigError(f"{source}: '{where}': not a tunable (float, writable) parameter")
-    if not isinstance(raw, Mapping) or set(raw) != {"low", "high", "scale"} \
-            or raw["scale"] not in ("log", "linear"):
-        raise ConfigError(f"{source}: '{where}' needs low, high and scale (log | linear)")
-    log = raw["scale"] == "log"
-    low = _num(raw["low"], f"{where}.low", source, positive=log)
-    high = _num(raw["high"], f"{where}.high", source, positive=log)
+    r = from_mapping(RangeParams, raw, source, f"{where}.")
+    log = r.scale == "log"
+    low = _checked(f"{where}.low", r.low, specs[key], source)     # in the key's own range
+    high = _checked(f"{where}.high", r.high, specs[key], source)
+    if log and not low > 0:
+        raise ConfigError(f"{source}: '{where}.low' = {low!r} must be > 0 with scale log")
     if not low < high:
         raise ConfigError(f"{source}: '{where}': low must be below high")
     return FreeParameter(section, key, low, high, log)
@@ -155,27 +186,12 @@ def load_tuning_config(path: Path | str | None = None) -> TuningConfig:
         raise ConfigError(f"{source}: 'tuning' needs exactly the keys {', '.join(sorted(keys))}")
     if not isinstance(raw["training"], Mapping) or not raw["training"]:
         raise ConfigError(f"{source}: 'tuning.training' must map scenarios to weights")
-    training = tuple((str(s), _num(w, f"tuning.training.{s}", source, positive=True))
+    training = tuple((str(s), _checked(f"tuning.training.{s}", w, _WEIGHT, source))
                      for s, w in raw["training"].items())
     if not isinstance(raw["held_out"], list):
         raise ConfigError(f"{source}: 'tuning.held_out' must be a list of scenarios")
-    c = raw["constraints"]
-    ckeys = {"min_gain_margin_db", "min_phase_margin_deg", "max_sensitivity_peak_db",
-             "with_extra_delay", "force_bound_nm"}
-    if not isinstance(c, Mapping) or set(c) != ckeys or not isinstance(c["with_extra_delay"], bool):
-        raise ConfigError(f"{source}: 'tuning.constraints' needs exactly "
-                          f"{', '.join(sorted(ckeys))}")
-    constraints = Constraints(
-        _num(c["min_gain_margin_db"], "tuning.constraints.min_gain_margin_db", source),
-        _num(c["min_phase_margin_deg"], "tuning.constraints.min_phase_margin_deg", source),
-        _num(c["max_sensitivity_peak_db"], "tuning.constraints.max_sensitivity_peak_db", source),
-        c["with_extra_delay"],
-        _num(c["force_bound_nm"], "tuning.constraints.force_bound_nm", source, positive=True))
-    o = raw["optimizer"]
-    okeys = {"method", "seed", "max_evaluations", "popsize", "workers"}
-    if not isinstance(o, Mapping) or set(o) != okeys or o["method"] not in METHODS:
-        raise ConfigError(f"{source}: 'tuning.optimizer' needs {', '.join(sorted(okeys))}; "
-                          f"method one of {', '.join(METHODS)}")
+    constraints = from_mapping(Constraints, raw["constraints"], source, "tuning.constraints.")
+    o = from_mapping(OptimizerParams, raw["optimizer"], source, "tuning.optimizer.")
     if not isinstance(raw["modes"], Mapping) or any(m not in MODES for m in raw["modes"]):
         raise ConfigError(f"{source}: 'tuning.modes' keys must be modes ({', '.join(MODES)})")
     modes = {}
@@ -186,13 +202,9 @@ def load_tuning_config(path: Path | str | None = None) -> TuningConfig:
     duration = raw["duration_s"]
     return TuningConfig(
         training=training, held_out=tuple(str(s) for s in raw["held_out"]),
-        duration_s=None if duration is None else _num(duration, "tuning.duration_s", source,
-                                                      positive=True),
-        constraints=constraints, method=o["method"],
-        seed=_int(o["seed"], "tuning.optimizer.seed", source, 0),
-        max_evaluations=_int(o["max_evaluations"], "tuning.optimizer.max_evaluations", source, 1),
-        popsize=_int(o["popsize"], "tuning.optimizer.popsize", source, 1),
-        workers=_int(o["workers"], "tuning.optimizer.workers", source, 1),
+        duration_s=_checked("tuning.duration_s", duration, _DURATION, source),
+        constraints=constraints, method=o.method, seed=o.seed,
+        max_evaluations=o.max_evaluations, popsize=o.popsize, workers=o.workers,
         modes=modes, source=source)
 
 
