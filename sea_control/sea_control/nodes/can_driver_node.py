@@ -60,9 +60,9 @@ from sea_control.nodes.announce import announce, watch_inputs
 from sea_control.nodes.joint_state import JointStateOutput
 from sea_control.nodes.lifecycle import ManagedNode, TransitionFailed
 from sea_control.node_params import CanDriverNodeParams
-from sea_control.nodes.ros_params import StackParameters, declare_params
+from sea_control.nodes.ros_params import StackParameters, check_change, declare_params
 from sea_control.nodes.runner import run_node
-from sea_control.params import StackConfig, check_value, field_specs
+from sea_control.params import StackConfig, field_specs
 from sea_control.safety import Level, is_valid_answer
 from sea_control.topics import COMMAND, DIAGNOSTICS, STATE, control_qos
 from sea_msgs.msg import ActuatorState, MotorTorqueCommand
@@ -296,11 +296,8 @@ class CanDriverNode(ManagedNode):
                 hint = f" (now '{_MOVED[p.name]}')" if p.name in _MOVED else ""
                 return SetParametersResult(successful=False,
                                            reason=f"unknown parameter {p.name}{hint}")
-            value = p.value
-            if meta["type"] is float and isinstance(value, int) and not isinstance(value, bool):
-                value = float(value)
             try:
-                updates[name] = check_value(p.name, value, meta)
+                updates[name] = check_change(p.name, p.value, meta)
             except ValueError as err:
                 return SetParametersResult(successful=False, reason=str(err))
         if not updates:

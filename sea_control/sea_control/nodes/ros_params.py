@@ -60,7 +60,8 @@ from sea_control.params import (ROBOT_SECTIONS, SAMPLE_TIME_SPEC, SECTIONS, Conf
                                 from_mapping, load_stack_config, load_yaml, parse_yaml,
                                 stack_keys)
 
-__all__ = ["StackParameters", "declare_params", "declare_spec", "refuse_changes", "check_overrides",
+__all__ = ["StackParameters", "declare_params", "declare_spec", "check_change",
+           "refuse_changes", "check_overrides",
            "SIMULATOR_KEYS",
            "NODE_LOCAL_NAMES"]
 
@@ -133,6 +134,14 @@ def declare_spec(node: Node, name: str, meta: dict, default):
         return check_value(name, value, meta)
     except ValueError as err:
         raise ConfigError(f"parameter override: {err}") from None
+
+
+def check_change(name: str, value, meta: dict):
+    """A run-time value of parameter ``name`` checked against its schema ``meta``
+    (an integer for a float parameter is that float); ValueError says why not."""
+    if meta["type"] is float and isinstance(value, int) and not isinstance(value, bool):
+        value = float(value)
+    return check_value(name, value, meta)
 
 
 def declare_params(node: Node, cls, prefix: str = "", defaults=None):
@@ -415,11 +424,7 @@ class StackParameters:
         for p in params:
             if p.name not in self._specs:
                 continue
-            value = p.value
-            if self._specs[p.name]["type"] is float and isinstance(value, int) \
-                    and not isinstance(value, bool):
-                value = float(value)
-            pending[p.name] = check_value(p.name, value, self._specs[p.name])
+            pending[p.name] = check_change(p.name, p.value, self._specs[p.name])
         if not pending:
             return SetParametersResult(successful=True)
         new = self._read(pending)
