@@ -1,4 +1,4 @@
-"""Grey-box identification of the two-mass SEA from motor torque and deflection.
+"""Grey-box identification of the two-mass SEA from motor torque, deflection and velocities.
 
 Three steps, each starting from the one before (MATLAB's tfest then greyest):
 
@@ -19,11 +19,12 @@ Three steps, each starting from the one before (MATLAB's tfest then greyest):
 Why more than the deflection: from theta_d alone the five parameters are
 nearly unidentifiable with realistic encoder noise. Scaling K, J_l and B_l
 together while B_m goes to zero changes P_n by little (B_m weighs ~0.3 % of the
-s^2 coefficient and ~15 % of the DC gain); for Table I and 2e-5 rad of noise the
-Cramer-Rao bound on B_m from a 30-60 s multisine of 0.3-0.5 N m is 55-130 %. The motor and link
-velocities a module reports anyway (sea_msgs/ActuatorState, config/sea_module.dbc)
-separate the motor side from the link side: the same record then bounds every
-parameter below ~1 %.
+s^2 coefficient and ~15 % of the DC gain); for Table I and 2e-5 rad of noise
+the Cramer-Rao bound on B_m from a 30-60 s multisine of 0.3-0.5 N m is
+55-130 %. The motor and link velocities a module reports anyway
+(sea_msgs/ActuatorState, config/sea_module.dbc) separate the motor side from the
+link side: with the DBC's quantisation as their only noise the same record
+bounds every parameter below ~1 % (docs/identification.md: with encoder noise).
 
 Confidence intervals come from the Jacobian at the optimum (the Gauss-Newton
 covariance s^2 (J^T J)^-1, s^2 the residual variance): right for white
@@ -40,8 +41,7 @@ import scipy.signal as signal
 
 from sea_control.params import PlantParams
 from sea_control.sysid.model import (FREE, OUTPUTS, coefficients_to_params, discrete_tf,
-                                     simulate,
-                                     values_of, with_values)
+                                     simulate, values_of, with_values)
 
 __all__ = ["Frf", "Identification", "estimate_frf", "first_guess", "fit_output_error",
            "fit_percent", "identify", "discrete_response"]
