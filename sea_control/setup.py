@@ -44,13 +44,13 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
-            'controller = sea_control.nodes.controller_node:main',
-            'dob = sea_control.nodes.dob_node:main',
-            'can_driver = sea_control.nodes.can_driver_node:main',
-            'reference = sea_control.nodes.reference_node:main',
+            'controller = sea_control.nodes.entry:controller',
+            'dob = sea_control.nodes.entry:dob',
+            'can_driver = sea_control.nodes.entry:can_driver',
+            'reference = sea_control.nodes.entry:reference',
             'score = sea_control.recording.score:main',
             'replay = sea_control.recording.replay:main',
-            'recorder = sea_control.nodes.recorder_node:main',
+            'recorder = sea_control.nodes.entry:recorder',
             'sysid = sea_control.sysid.cli:main',
             'sysid_excite = sea_control.sysid.excite:main',
         ],

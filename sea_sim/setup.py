@@ -26,7 +26,7 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
-            'plant = sea_sim.nodes.plant_node:main',
+            'plant = sea_sim.nodes.entry:plant',
             'bringup = sea_sim.bringup:main',
             'score_table = sea_sim.score_table:main',
             'can_module = sea_sim.can_module:main',
