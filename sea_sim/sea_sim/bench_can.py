@@ -318,6 +318,7 @@ def bench_cia402_udp(duration_s: float) -> dict:
         period, n = cfg.sample_time_s, int(round(duration_s / cfg.sample_time_s))
         on_time = host_on_time_share(1.0, period)
         round_trip, answered = [], 0
+        cpu0 = time.process_time()
         t_start = next_t = time.monotonic()
         for _ in range(n):
             if last is not None:
@@ -335,8 +336,11 @@ def bench_cia402_udp(duration_s: float) -> dict:
             if pause > 0:
                 time.sleep(pause)
         wall = time.monotonic() - t_start
+        cpu = time.process_time() - cpu0
         s = driver.stats
         return {"target_hz": round(1.0 / period), "periods": n, "wall_s": round(wall, 3),
+                # the host's own CPU per period (driver + this loop, not the drive's process)
+                "host_cpu_us_per_period": round(cpu / n * 1e6, 1),
                 "answered_in_period": answered, "answered_share": round(answered / n, 4),
                 "round_trip_us": _pct(round_trip), "late_answers": s.late_answers,
                 "lost_samples": s.lost_samples, "duplicate_answers": s.duplicate_answers,
