@@ -8,13 +8,13 @@ name a shared params file may carry (``NODE_LOCAL_NAMES``), and the package
 READMEs list them (``sea_control.docs``). The simulator's plant node is described
 here too: a robot's nodes must accept a shared file that configures it.
 
-No rclpy here: the schema is plain data, read by the docs without ROS.
+No rclpy here, nor anything heavy: every node imports this (through
+ros_params), the recorder and the reference node too.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
 
-from sea_control.force_controller import MODES
 from sea_control.params import JOINT_STATE_RATE_SPEC, field_specs, spec
 from sea_control.processes import MAX_DURATION_S
 
@@ -50,9 +50,10 @@ class JointStateParams:
 @dataclass(frozen=True)
 class ControllerNodeParams:
     """``controller``: the force control law."""
-    # no ``choices``: the node's own check names the valid modes, at start and at run time
-    mode: str = spec("", f"control law: {', '.join(MODES)} (changes at run time, "
-                         "bumplessly)", default="mpc_dob")
+    # no ``choices``: the node checks it against sea_control.force_controller.MODES (a
+    # test keeps this text current), which this light module does not import
+    mode: str = spec("", "control law: mpc, mpc_dob, ff_pid_dob, pid, ff_pid, pid_dob "
+                         "(changes at run time, bumplessly)", default="mpc_dob")
     clock_mode: str = spec("", "lockstep: wait for reference and estimate of each sample; "
                                "realtime: use the newest", choices=CLOCK_MODES,
                            read_only=True, default="realtime")

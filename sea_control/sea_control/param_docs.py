@@ -21,8 +21,8 @@ import sys
 from pathlib import Path
 from typing import Callable, Iterable, Mapping
 
-from sea_control.can.cia402_config import Cia402Params, load_cia402_config
-from sea_control.can.config import CanParams, load_can_config
+from sea_control.can.cia402_config import load_cia402_config
+from sea_control.can.config import CanParams, Cia402Params, load_can_config
 from sea_control.node_params import NODES
 from sea_control.params import (SAMPLE_TIME_SPEC, SECTIONS, ConfigError, field_specs,
                                 load_stack_config)

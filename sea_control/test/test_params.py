@@ -262,3 +262,20 @@ def test_every_stack_and_node_key_is_in_a_table():
     missing = [n for n in names if f"| `{n}` |" not in text]
     assert not missing, missing
     assert "| `simulator." not in text  # a robot needs none of them
+
+
+def test_the_node_local_schema_names_every_mode_and_stays_light():
+    import subprocess
+    import sys
+
+    from sea_control.force_controller import MODES
+    from sea_control.node_params import ControllerNodeParams
+    text = field_specs(ControllerNodeParams)["mode"]["description"]
+    assert all(m in text.replace(",", " ").split() for m in MODES), text
+    # every node imports these schemas: not the solver or the CANopen stack with them
+    probe = ("import sys, sea_control.node_params, sea_control.can.config; "
+             "print(sorted(m for m in ('osqp', 'canopen', 'scipy', 'sea_control.force_controller')"
+             " if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True,
+                         check=True).stdout.strip()
+    assert out == "[]", out

@@ -22,14 +22,15 @@ from pathlib import Path
 
 import canopen
 
-from sea_control.params import ConfigError, config_dir, load_params_section, spec
+# the schema lives with the CAN driver's other one (light: no canopen import for it)
+from sea_control.can.config import SECOND_ENCODER_KINDS, Cia402Params
+from sea_control.params import ConfigError, config_dir, load_params_section
 
 __all__ = ["Cia402Params", "Cia402Layout", "MappedObject", "SECOND_ENCODER_KINDS",
            "load_cia402_config", "eds_path", "parse_object", "layout", "load_od",
            "CONTROLWORD", "STATUSWORD", "TARGET_TORQUE", "TORQUE_ACTUAL", "POSITION_ACTUAL",
            "VELOCITY_ACTUAL", "MAX_TPDOS", "MAX_RPDOS"]
 
-SECOND_ENCODER_KINDS = ("deflection", "link")
 CONTROLWORD, STATUSWORD = (0x6040, 0), (0x6041, 0)
 TARGET_TORQUE, TORQUE_ACTUAL = (0x6071, 0), (0x6077, 0)
 POSITION_ACTUAL, VELOCITY_ACTUAL = (0x6064, 0), (0x606C, 0)
@@ -38,47 +39,6 @@ MAX_RPDOS, MAX_TPDOS = 1, 3     # the slots this schema has (rpdo1, tpdo1..3)
 # index: 0x hex (a bare 6041 would read as decimal); sub-index: hex, as CANopen documents
 # write it (6041:00), 0x optional
 _OBJECT = re.compile(r"^(0x[0-9A-Fa-f]{1,4})(?::(?:0x)?([0-9A-Fa-f]{1,2}))?$")
-
-
-@dataclass(frozen=True)
-class Cia402Params:
-    """Everything in the ``cia402`` section of ``config/cia402.yaml``."""
-    eds_file: str = spec("", "the drive's EDS; empty: sea_cia402.eds in the config directory "
-                             "(the simulated drive's)", read_only=True)
-    reset_communication: bool = spec("", "bring-up starts with NMT reset communication and "
-                                         "waits for the boot-up message", read_only=True)
-    boot_timeout_s: float = spec("s", "wait for the boot-up message after the reset",
-                                 gt=0.0, le=60.0, read_only=True)
-    sdo_timeout_s: float = spec("s", "wait for one SDO answer during bring-up", gt=0.0,
-                                le=10.0, read_only=True)
-    heartbeat_period_ms: int = spec("ms", "producer heartbeat time written to the drive "
-                                          "(0x1017)", ge=1, le=65535, read_only=True)
-    heartbeat_timeout_s: float = spec("s", "heartbeat consumer: no heartbeat for this long "
-                                           "-> latched fault, zero torque", gt=0.0, le=10.0,
-                                      read_only=True)
-    enable_timeout_s: float = spec("s", "the drive must reach OPERATION ENABLED (or, at "
-                                        "bring-up, SWITCHED ON) this soon after it is asked "
-                                        "to; else latched fault", gt=0.0, le=10.0,
-                                   read_only=True)
-    rpdo1_mapping: str = spec("", "RPDO1 objects, host -> drive, sent before each SYNC",
-                              read_only=True)
-    tpdo1_mapping: str = spec("", "TPDO1 objects, drive -> host after each SYNC",
-                              read_only=True)
-    tpdo2_mapping: str = spec("", "TPDO2 objects (empty: TPDO2 disabled)", read_only=True)
-    tpdo3_mapping: str = spec("", "TPDO3 objects (empty: TPDO3 disabled)", read_only=True)
-    second_encoder_object: str = spec("", "object of the second (spring-side) encoder, "
-                                          "index[:sub]", read_only=True)
-    second_encoder: str = spec("", "what the second encoder measures: the spring's "
-                                   "deflection or the link angle", choices=SECOND_ENCODER_KINDS,
-                               read_only=True)
-    second_encoder_increments_per_rad: float = spec("1/rad", "second encoder resolution",
-                                                    gt=0.0, le=1e12, read_only=True)
-    motor_increments_per_rev: int = spec("", "motor encoder increments per motor revolution "
-                                             "(0x6064 units); 0: read 0x608F from the drive",
-                                         ge=0, le=2**31 - 1, read_only=True)
-    velocity_rad_s_per_unit: float = spec("rad/s", "motor velocity of one unit of 0x606C; "
-                                                   "0: increments/s of the motor encoder",
-                                          ge=0.0, le=1e3, read_only=True)
 
 
 @dataclass(frozen=True)

@@ -18,8 +18,8 @@ from pathlib import Path
 from sea_control.params import (ConfigError, config_dir, load_params_section, load_yaml,
                                 ros_parameters, spec)
 
-__all__ = ["CanParams", "INTERFACES", "PROTOCOLS", "load_can_config", "check_consistency",
-           "dbc_path"]
+__all__ = ["CanParams", "Cia402Params", "SECOND_ENCODER_KINDS", "INTERFACES", "PROTOCOLS",
+           "load_can_config", "check_consistency", "dbc_path"]
 
 INTERFACES = ("socketcan", "virtual", "udp_multicast")
 # sea_dbc: config/sea_module.dbc; cia402: a CANopen CiA 402 drive (config/cia402.yaml)
@@ -68,6 +68,51 @@ class CanParams:
                               le=1.0)
     max_loss_share: float = spec("", "share of samples lost (alive-counter gaps) in the "
                                      "diagnostics window above this -> WARN", ge=0.0, le=1.0)
+
+
+SECOND_ENCODER_KINDS = ("deflection", "link")
+
+
+@dataclass(frozen=True)
+class Cia402Params:
+    """Everything in the ``cia402`` section of ``config/cia402.yaml``, read when
+    ``protocol`` is ``cia402`` (its loader and the PDO layout: can.cia402_config)."""
+    eds_file: str = spec("", "the drive's EDS; empty: sea_cia402.eds in the config directory "
+                             "(the simulated drive's)", read_only=True)
+    reset_communication: bool = spec("", "bring-up starts with NMT reset communication and "
+                                         "waits for the boot-up message", read_only=True)
+    boot_timeout_s: float = spec("s", "wait for the boot-up message after the reset",
+                                 gt=0.0, le=60.0, read_only=True)
+    sdo_timeout_s: float = spec("s", "wait for one SDO answer during bring-up", gt=0.0,
+                                le=10.0, read_only=True)
+    heartbeat_period_ms: int = spec("ms", "producer heartbeat time written to the drive "
+                                          "(0x1017)", ge=1, le=65535, read_only=True)
+    heartbeat_timeout_s: float = spec("s", "heartbeat consumer: no heartbeat for this long "
+                                           "-> latched fault, zero torque", gt=0.0, le=10.0,
+                                      read_only=True)
+    enable_timeout_s: float = spec("s", "the drive must reach OPERATION ENABLED (or, at "
+                                        "bring-up, SWITCHED ON) this soon after it is asked "
+                                        "to; else latched fault", gt=0.0, le=10.0,
+                                   read_only=True)
+    rpdo1_mapping: str = spec("", "RPDO1 objects, host -> drive, sent before each SYNC",
+                              read_only=True)
+    tpdo1_mapping: str = spec("", "TPDO1 objects, drive -> host after each SYNC",
+                              read_only=True)
+    tpdo2_mapping: str = spec("", "TPDO2 objects (empty: TPDO2 disabled)", read_only=True)
+    tpdo3_mapping: str = spec("", "TPDO3 objects (empty: TPDO3 disabled)", read_only=True)
+    second_encoder_object: str = spec("", "object of the second (spring-side) encoder, "
+                                          "index[:sub]", read_only=True)
+    second_encoder: str = spec("", "what the second encoder measures: the spring's "
+                                   "deflection or the link angle", choices=SECOND_ENCODER_KINDS,
+                               read_only=True)
+    second_encoder_increments_per_rad: float = spec("1/rad", "second encoder resolution",
+                                                    gt=0.0, le=1e12, read_only=True)
+    motor_increments_per_rev: int = spec("", "motor encoder increments per motor revolution "
+                                             "(0x6064 units); 0: read 0x608F from the drive",
+                                         ge=0, le=2**31 - 1, read_only=True)
+    velocity_rad_s_per_unit: float = spec("rad/s", "motor velocity of one unit of 0x606C; "
+                                                   "0: increments/s of the motor encoder",
+                                          ge=0.0, le=1e3, read_only=True)
 
 
 def check_consistency(p: CanParams) -> None:

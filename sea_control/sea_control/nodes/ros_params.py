@@ -52,8 +52,7 @@ from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescr
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from sea_control.can.cia402_config import Cia402Params
-from sea_control.can.config import CanParams  # the CAN driver's schema
+from sea_control.can.config import CanParams, Cia402Params  # the CAN driver's schemas
 from sea_control.node_params import NODE_LOCAL_NAMES
 from sea_control.params import (ROBOT_SECTIONS, SAMPLE_TIME_SPEC, SECTIONS, ConfigError,
                                 SimulatorParams, StackConfig, check_value, field_specs,
