@@ -25,7 +25,8 @@ How it stays fast (a plain factorial is ~80,000 runs of 10 s):
 
 Writes ``<out>/readings.json``: a list, best first, of {"choices",
 "cells_within_30pct", "mean_abs_log_ratio", "conclusions", "keeps_conclusions",
-"limit"}, the first ``--rows`` of them with their "rows"; and
+"limit"}, the first ``--rows`` of them and today's configuration with their
+"rows"; and
 ``<out>/readings_summary.json``: timing, the verification, the front between
 matching cells and keeping the paper's conclusions, and where today's
 configuration ranks.
@@ -343,7 +344,7 @@ def main(argv=None) -> int:
     rank = next((i for i, r in enumerate(readings) if r["choices"] == today), None)
     pareto = front(readings, len(scenarios))
     for i, r in enumerate(readings):
-        if i >= args.rows:
+        if i >= args.rows and i != rank:  # today's configuration keeps its rows too
             r.pop("rows", None)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

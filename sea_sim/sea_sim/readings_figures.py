@@ -8,11 +8,12 @@ Each PNG, ``<out>/scenario_<row>.png``: the spring torque of MPC, MPC+DOB and
 FF+PID+DOB against the reference over the whole run (top), then the first
 reference edge after 0.5 s (a sine reference: its first peak) and the first
 disturbance step (sine disturbances: one period of them) zoomed, force above and
-tracking error below.
+tracking error below. ``<out>/rms.json``: the runs' RMS, row -> mode [N m].
 """
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import sys
 from pathlib import Path
@@ -113,6 +114,11 @@ def main(argv=None) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     results = run_table(cfg, names, list(PAPER_MODES), args.jobs)
+    rows: dict = {}
+    for r in results:
+        rows.setdefault(r.scenario, {})[r.mode] = round(r.rms_error, 6)
+    (out / "rms.json").write_text(json.dumps({"rows": rows, "config": cfg.source,
+                                              "overrides": args.set}, indent=1))
     for sc in scenarios:
         runs = [r for r in results if r.scenario == sc.name]
         path = plot_scenario(runs, sc, out / f"scenario_{sc.name}.png")
