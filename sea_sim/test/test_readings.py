@@ -132,3 +132,16 @@ def test_figures_zoom_on_an_edge_and_a_disturbance_step(cfg, scenario, tmp_path)
     runs = [simulate(cfg, sc, m) for m in ("mpc", "mpc_dob", "ff_pid_dob")]
     path = plot_scenario(runs, sc, tmp_path / "s1.png")
     assert path.stat().st_size > 10_000
+
+
+def test_the_variants_layer_on_sea_yaml_and_are_readings_of_the_search():
+    """config/variants/*.yaml are partial files of the search's choices: layered on
+    sea.yaml they build, and each is one of the readings (its choices at a level)."""
+    from sea_control.params import config_dir, load_layered
+    from sea_sim.readings import config_choices
+    for name in ("paper_reading", "before_readings"):
+        cfg = load_layered([config_dir() / "sea.yaml", config_dir() / "variants" / f"{name}.yaml"])
+        choices = config_choices(cfg)
+        assert all(choices[k] in CHOICES[k] for k in CHOICES), name
+    paper = load_layered([config_dir() / "sea.yaml", config_dir() / "variants" / "paper_reading.yaml"])
+    assert paper.mpc.sample_time_s == 3 * paper.sample_time_s and paper.mpc.output_unit == "nm"
