@@ -1,7 +1,9 @@
 # Automatic tuning (python -m sea_sim.analysis.tuning): per mode, the free
-# parameters below are chosen to minimise the weighted mean RMS force error
-# over the training scenarios, subject to the margin constraints. The start
-# point is config/sea.yaml (the paper's Table II values).
+# parameters below are chosen to minimise the robust objective (below) over
+# perturbed plants, or with robust.objective: nominal the weighted mean RMS
+# force error over the training scenarios, subject to the margin constraints.
+# The start point is config/sea.yaml (the paper's Table II values). The
+# training / held_out scenarios are reported, start vs tuned, either way.
 tuning:
   training:                      # Table III row -> weight in the objective
     "1": 1.0                     # square reference, step disturbances
@@ -10,6 +12,31 @@ tuning:
     "6.1": 1.0                   # square, plant B_l x 0.75
   held_out: ["2", "4", "5.1", "5.2", "6.2"]   # reported, never optimised on
   duration_s: null               # shorten every scenario [s] (null: the scenario's own 10 s)
+
+  # The robust objective (RobustTuningParams in sea_control/sea_control/params.py):
+  # the nominal plant plus `plants` seeded draws from the ranges of
+  # config/sweep.yaml, each with and without the extra sample of delay
+  # (constraints.with_extra_delay), each running `scenarios` for duration_s. The
+  # margin constraints must hold on every one of these plants; the objective is
+  # the CVaR (mean of the worst cvar_share of the runs) or the worst case of their
+  # RMS. objective: nominal tunes on the nominal plant only (training above).
+  # Held-out plants (their own seed) are only reported.
+  robust:
+    objective: cvar              # nominal | worst_case | cvar
+    cvar_share: 0.25             # cvar: the worst quarter of the runs
+    plants: 3                    # perturbed training plants beside the nominal one
+    seed: 11                     # not the sweep's seed: its plants stay unseen
+    scenarios: ["1"]             # square reference with step disturbances
+    duration_s: 2.0              # one period of the square wave: both edges
+    held_out_plants: 10
+    held_out_seed: 12
+    # margins on each perturbed plant, with and without the extra sample: a modulus
+    # margin of 0.25 (|S| <= 12 dB) and the gain and phase margins it implies
+    # (1 / 0.75 = 2.5 dB, 2 asin(0.125) = 14 deg). The nominal plant's 6 dB / 30 deg /
+    # 6 dB on every plant is out of reach (docs/analysis.md, worst-case tuning).
+    plant_min_gain_margin_db: 2.5
+    plant_min_phase_margin_deg: 14.0
+    plant_max_sensitivity_peak_db: 12.0
 
   constraints:                   # on the linear loop around the nominal plant (frequency.py)
     min_gain_margin_db: 6.0
@@ -21,9 +48,11 @@ tuning:
   optimizer:
     method: differential_evolution   # differential_evolution (global, seeded) | nelder_mead (local)
     seed: 7
-    max_evaluations: 120         # objective evaluations, each runs every training scenario
+    max_evaluations: 36          # objective evaluations, each runs every robust run (or with
+                                 # objective nominal every training scenario: 120 was used)
                                  # (differential_evolution: whole generations, at least one)
-    popsize: 4                   # differential_evolution: population = popsize x parameters
+    popsize: 3                   # differential_evolution: population = popsize x parameters
+                                 # (objective nominal: 4 was used)
     workers: 2                   # differential_evolution: parallel evaluations (cores)
 
   # Free parameters per mode: section.key of config/sea.yaml -> search range;

@@ -248,7 +248,9 @@ def test_frequency_command_writes_json_and_plots(tmp_path):
 # -- tuning ----------------------------------------------------------------------------
 
 def tiny_tuning(**changes):
+    """The nominal objective (the robust one: test_robust_tuning.py)."""
     tc = tuning.load_tuning_config()
+    changes.setdefault("robust", dataclasses.replace(tc.robust, objective="nominal"))
     return dataclasses.replace(tc, training=(("1", 1.0),), held_out=("2",), duration_s=1.2,
                                method="nelder_mead", max_evaluations=8, **changes)
 

@@ -3,12 +3,17 @@
     python -m sea_sim.analysis.tuning                          # mpc_dob and ff_pid_dob
     python -m sea_sim.analysis.tuning --modes ff_pid_dob --budget 40 --out /tmp/t
 
-Objective: the weighted mean RMS force error over the training scenarios of
-config/tuning.yaml, each run through the core (``perturbed.run`` with the
-nominal plant of the scenario, i.e. ``inprocess.simulate``). Constraints, on the
-linear loop around the nominal plant (``frequency.loop_metrics``): closed loop
-stable, gain margin, phase margin and |S| peak within bounds, optionally also
-with one extra sample of command delay. A point that breaks a constraint is
+Objective (``tuning.robust``): the worst case or the CVaR of the RMS force error
+over a seeded set of perturbed plants (the nominal one and draws from the
+ranges of config/sweep.yaml), each with and without the extra sample of delay,
+each run through the core (``perturbed.run``); with ``objective: nominal`` the
+weighted mean RMS over the training scenarios on the nominal plant of each
+scenario (``inprocess.simulate``). Constraints, on the linear loop around the
+nominal plant (``frequency.loop_metrics``): closed loop stable, gain margin,
+phase margin and |S| peak within bounds, optionally also with one extra sample
+of command delay; with a robust objective also on every perturbed plant
+(``robust.plant_*``). The report adds held-out plants (a seed of their own) and
+the linear stability of the sweep's own plants, start vs tuned. A point that breaks a constraint is
 not simulated; it scores ``PENALTY * (1 + violation)``, so the optimiser is
 pushed back towards the feasible set. The start point (config/sea.yaml: the
 paper's values) is always in the search (``x0`` of differential evolution, the
@@ -46,18 +51,20 @@ import yaml
 from scipy.optimize import differential_evolution, minimize
 
 from sea_control.force_controller import MODES
-from sea_control.params import (ConfigError, DobParams, FfPidParams, MpcParams, StackConfig,
-                                SECTIONS, check_value, config_dir, field_specs, from_mapping,
-                                load_stack_config, load_section, spec)
+from sea_control.params import (ConfigError, DobParams, FfPidParams, MpcParams,
+                                RobustTuningParams, StackConfig, SECTIONS, check_value,
+                                config_dir, field_specs, from_mapping, load_stack_config,
+                                load_section, spec)
 from sea_control.processes import MAX_DURATION_S
 from sea_control.scenario import Scenario, load_scenario, scenario_path
 from sea_sim.analysis.frequency import frequency_grid, robustness_metrics
 from sea_sim.analysis.linearize import build_loop, law_blocks
 from sea_sim.analysis.parallel import parallel_map
-from sea_sim.analysis.perturbed import run
+from sea_sim.analysis.perturbed import Perturbation, run
+from sea_sim.analysis.sweep import SweepConfig, draw_samples, linear_stable, load_sweep_config
 
 __all__ = ["FreeParameter", "Constraints", "TuningConfig", "load_tuning_config", "Objective",
-           "tune", "write_params_yaml", "main"]
+           "RobustSet", "robust_set", "tune", "write_params_yaml", "main"]
 
 PENALTY = 1000.0            # objective of an infeasible or unstable point [N m]
 MARGIN_GRID_POINTS = 400    # frequency points for the constraint check (0.05 Hz .. Nyquist)
@@ -145,6 +152,8 @@ class TuningConfig:
     popsize: int
     workers: int
     modes: Mapping[str, tuple[FreeParameter, ...]]
+    robust: RobustTuningParams | None = None   # None (no 'robust' key): the nominal objective
+    robust_scenarios: tuple[str, ...] = ()
     source: str = ""
 
 
@@ -182,8 +191,9 @@ def load_tuning_config(path: Path | str | None = None) -> TuningConfig:
     source = str(path)
     raw = load_section(path, "tuning")
     keys = {"training", "held_out", "duration_s", "constraints", "optimizer", "modes"}
-    if set(raw) != keys:
-        raise ConfigError(f"{source}: 'tuning' needs exactly the keys {', '.join(sorted(keys))}")
+    if not keys <= set(raw) <= keys | {"robust"}:
+        raise ConfigError(f"{source}: 'tuning' needs exactly the keys {', '.join(sorted(keys))}"
+                          " (and optionally robust)")
     if not isinstance(raw["training"], Mapping) or not raw["training"]:
         raise ConfigError(f"{source}: 'tuning.training' must map scenarios to weights")
     training = tuple((str(s), _checked(f"tuning.training.{s}", w, _WEIGHT, source))
@@ -199,13 +209,27 @@ def load_tuning_config(path: Path | str | None = None) -> TuningConfig:
         if not isinstance(params, Mapping) or not params:
             raise ConfigError(f"{source}: 'tuning.modes.{mode}' must map parameters to ranges")
         modes[mode] = tuple(_free_parameter(n, r, source) for n, r in params.items())
+    robust, robust_scenarios = _robust_section(raw.get("robust"), source)
     duration = raw["duration_s"]
     return TuningConfig(
         training=training, held_out=tuple(str(s) for s in raw["held_out"]),
         duration_s=_checked("tuning.duration_s", duration, _DURATION, source),
         constraints=constraints, method=o.method, seed=o.seed,
         max_evaluations=o.max_evaluations, popsize=o.popsize, workers=o.workers,
-        modes=modes, source=source)
+        modes=modes, robust=robust, robust_scenarios=robust_scenarios, source=source)
+
+
+def _robust_section(raw, source: str):
+    if raw is None:
+        return None, ()
+    if not isinstance(raw, Mapping) or "scenarios" not in raw:
+        raise ConfigError(f"{source}: 'tuning.robust' must be a mapping with 'scenarios'")
+    scenarios = raw["scenarios"]
+    if not isinstance(scenarios, list) or not scenarios:
+        raise ConfigError(f"{source}: 'tuning.robust.scenarios' must be a non-empty list")
+    params = from_mapping(RobustTuningParams, {k: v for k, v in raw.items() if k != "scenarios"},
+                          source, "tuning.robust.")
+    return params, tuple(str(s) for s in scenarios)
 
 
 def _scenario(name: str, duration_s: float | None) -> Scenario:
@@ -232,20 +256,111 @@ def check_constraints(cfg: StackConfig, mode: str, c: Constraints) -> tuple[floa
         m = robustness_metrics(build_loop(cfg, mode, extra_delay=delay, law=law), grid)
         report[f"extra_delay_{delay}"] = {k: m[k] for k in (
             "stable", "gain_margin_db", "phase_margin_deg", "sensitivity_peak_db")}
-        if not m["stable"]:
-            violation += 10.0
-            continue
-        gm = m["gain_margin_db"] if m["gain_margin_db"] is not None else math.inf
-        pm = m["phase_margin_deg"] if m["phase_margin_deg"] is not None else 180.0
-        violation += max(0.0, c.min_gain_margin_db - gm) / max(c.min_gain_margin_db, 1.0)
-        violation += max(0.0, c.min_phase_margin_deg - pm) / max(c.min_phase_margin_deg, 1.0)
-        violation += max(0.0, m["sensitivity_peak_db"] - c.max_sensitivity_peak_db) / max(
-            c.max_sensitivity_peak_db, 1.0)
+        violation += _violation(m, c)
     return violation, report
+
+
+def _violation(m: dict, c: Constraints) -> float:
+    """Shortfall of one loop's metrics, each relative to its bound; unstable: 10."""
+    if not m["stable"]:
+        return 10.0
+    gm = m["gain_margin_db"] if m["gain_margin_db"] is not None else math.inf
+    pm = m["phase_margin_deg"] if m["phase_margin_deg"] is not None else 180.0
+    return (max(0.0, c.min_gain_margin_db - gm) / max(c.min_gain_margin_db, 1.0)
+            + max(0.0, c.min_phase_margin_deg - pm) / max(c.min_phase_margin_deg, 1.0)
+            + max(0.0, m["sensitivity_peak_db"] - c.max_sensitivity_peak_db)
+            / max(c.max_sensitivity_peak_db, 1.0))
+
+
+@dataclass(frozen=True)
+class RobustSet:
+    """The perturbed plants of a robust objective, and how runs on them are scored.
+
+    ``plants`` carry no delay: each runs once per entry of ``delays``. The first
+    is the nominal plant (its margins are the nominal constraint check's).
+    """
+    objective: str
+    cvar_share: float
+    plants: tuple[Perturbation, ...]
+    delays: tuple[int, ...]
+    scenarios: tuple[Scenario, ...]
+    plant_constraints: Constraints | None = None   # None: the nominal plant's
+
+    def runs(self):
+        """Every (perturbation with its delay, scenario) the objective runs."""
+        return [(dataclasses.replace(p, extra_delay_samples=d), s)
+                for p in self.plants for d in self.delays for s in self.scenarios]
+
+    def score(self, rms: list[float]) -> float:
+        """worst_case: the largest; cvar: the mean of the worst ceil(share x n)."""
+        ordered = sorted(rms, reverse=True)
+        if self.objective == "worst_case":
+            return ordered[0]
+        tail = max(1, math.ceil(self.cvar_share * len(ordered) - 1e-9))
+        return float(np.mean(ordered[:tail]))
+
+
+def draw_plants(sweep: SweepConfig, count: int, seed: int) -> list[Perturbation]:
+    """``count`` seeded draws from the sweep's ranges, without their extra delay (the
+    robust objective runs each plant with and without it)."""
+    if count == 0:
+        return []
+    draws = draw_samples(dataclasses.replace(sweep, method="monte_carlo", samples=count,
+                                             seed=seed))
+    return [dataclasses.replace(p, extra_delay_samples=0) for p in draws]
+
+
+def robust_set(tc: TuningConfig, sweep: SweepConfig) -> RobustSet | None:
+    """The training plants of ``tc.robust`` (None for the nominal objective)."""
+    r = tc.robust
+    if r is None or r.objective == "nominal":
+        return None
+    scenarios = tuple(_scenario(s, r.duration_s) for s in tc.robust_scenarios)
+    plants = (Perturbation(),) + tuple(draw_plants(sweep, r.plants, r.seed))
+    plant_constraints = dataclasses.replace(
+        tc.constraints, min_gain_margin_db=r.plant_min_gain_margin_db,
+        min_phase_margin_deg=r.plant_min_phase_margin_deg,
+        max_sensitivity_peak_db=r.plant_max_sensitivity_peak_db)
+    return RobustSet(r.objective, r.cvar_share, plants,
+                     (0, 1) if tc.constraints.with_extra_delay else (0,), scenarios,
+                     plant_constraints)
+
+
+def check_plant_constraints(cfg: StackConfig, mode: str, c: Constraints,
+                            plants) -> tuple[float, dict]:
+    """``check_constraints`` on the linear loop around each perturbed plant (and each
+    delay case); (summed violation, the worst margins over them and how many fail)."""
+    grid = frequency_grid(cfg.sample_time_s, MARGIN_GRID_POINTS)
+    law = law_blocks(cfg, mode)
+    violation, unstable, failing = 0.0, 0, 0
+    gm = pm = math.inf
+    s_peak = -math.inf
+    for p in plants:
+        for delay in ((0, 1) if c.with_extra_delay else (0,)):
+            m = robustness_metrics(build_loop(cfg, mode, plant=p.plant_params(cfg.plant),
+                                              extra_delay=delay, law=law), grid)
+            v = _violation(m, c)
+            violation, failing = violation + v, failing + (v > 0)
+            if not m["stable"]:
+                unstable += 1
+                continue
+            gm = min(gm, m["gain_margin_db"] if m["gain_margin_db"] is not None else math.inf)
+            pm = min(pm, m["phase_margin_deg"] if m["phase_margin_deg"] is not None else 180.0)
+            s_peak = max(s_peak, m["sensitivity_peak_db"])
+    finite = lambda v: round(v, 3) if math.isfinite(v) else None  # noqa: E731
+    return violation, {"loops": len(plants) * (2 if c.with_extra_delay else 1),
+                       "unstable": unstable, "failing": failing,
+                       "min_gain_margin_db": finite(gm), "min_phase_margin_deg": finite(pm),
+                       "max_sensitivity_peak_db": finite(s_peak)}
 
 
 class Objective:
     """x (search space) -> weighted mean RMS [N m]; picklable for parallel workers.
+
+    With ``robust`` the objective is instead its score (worst case or CVaR) of the
+    RMS over every perturbed plant x delay x robust scenario, and margin
+    constraints hold on every one of those plants too (``robust.plant_constraints``);
+    a diverged run is infeasible.
 
     Parameters
     ----------
@@ -256,12 +371,14 @@ class Objective:
     training : sequence of (scenario name, weight)
     duration_s : float or None
     constraints : Constraints
+    robust : RobustSet or None
     """
 
-    def __init__(self, cfg, mode, params, training, duration_s, constraints):
+    def __init__(self, cfg, mode, params, training, duration_s, constraints, robust=None):
         self.cfg, self.mode, self.params = cfg, mode, tuple(params)
         self.scenarios = [(_scenario(s, duration_s), w) for s, w in training]
         self.constraints = constraints
+        self.robust = robust
 
     def values(self, x) -> list[float]:
         return [p.from_x(float(v)) for p, v in zip(self.params, x)]
@@ -272,12 +389,19 @@ class Objective:
         try:
             cfg = apply_values(self.cfg, self.params, values)
             violation, margins = check_constraints(cfg, self.mode, self.constraints)
+            if self.robust is not None:
+                extra, margins["perturbed_plants"] = check_plant_constraints(
+                    cfg, self.mode, self.robust.plant_constraints or self.constraints,
+                    self.robust.plants[1:])
+                violation += extra
         except (ConfigError, ValueError, np.linalg.LinAlgError) as err:
             return {"objective": PENALTY * 11.0, "feasible": False, "error": str(err),
                     "values": values, "margins": None, "rms": {}}
         out = {"values": values, "margins": margins, "rms": {}, "violation": violation}
         if violation > 0:
             return out | {"objective": PENALTY * (1.0 + violation), "feasible": False}
+        if self.robust is not None:
+            return out | self._robust_objective(cfg)
         total = weight = 0.0
         for scenario, w in self.scenarios:
             res = run(cfg, scenario, self.mode, force_bound_nm=self.constraints.force_bound_nm)
@@ -287,6 +411,20 @@ class Objective:
             out["rms"][scenario.name] = res.rms_error
             total, weight = total + w * res.rms_error, weight + w
         return out | {"objective": total / weight, "feasible": True}
+
+    def _robust_objective(self, cfg: StackConfig) -> dict:
+        rms = []
+        for perturbation, scenario in self.robust.runs():
+            res = run(cfg, scenario, self.mode, perturbation,
+                      force_bound_nm=self.constraints.force_bound_nm)
+            if res.diverged or not math.isfinite(res.rms_error):
+                return {"objective": PENALTY, "feasible": False,
+                        "error": f"diverged on scenario {scenario.name}, {perturbation}"}
+            rms.append(res.rms_error)
+        score = self.robust.score(rms)
+        return {"objective": score, "feasible": True,
+                "robust_rms": {"runs": len(rms), "mean_nm": float(np.mean(rms)),
+                               "worst_nm": max(rms), "score_nm": score}}
 
     def __call__(self, x) -> float:
         return float(self.evaluate(x)["objective"])
@@ -334,15 +472,24 @@ def _rms_job(work) -> float:
 
 
 def tune(cfg: StackConfig, mode: str, tc: TuningConfig, budget: int | None = None,
-         workers: int | None = None, progress: bool = True) -> tuple[StackConfig, dict]:
-    """Tune ``mode``; returns (tuned config, report dict of ``tuning_<mode>.json``)."""
+         workers: int | None = None, progress: bool = True, sweep: SweepConfig | None = None,
+         sweep_check: bool = True) -> tuple[StackConfig, dict]:
+    """Tune ``mode``; returns (tuned config, report dict of ``tuning_<mode>.json``).
+
+    ``sweep`` (default config/sweep.yaml) gives the ranges the perturbed plants are
+    drawn from; ``sweep_check``: also count, start vs tuned, the sweep's own plants
+    whose linear loop is unstable.
+    """
     if mode not in tc.modes:
         raise ConfigError(f"{tc.source}: no free parameters for mode {mode!r} "
                           f"(tuning.modes has {', '.join(tc.modes)})")
     params = tc.modes[mode]
     budget = budget or tc.max_evaluations
     workers = workers or tc.workers
-    obj = Objective(cfg, mode, params, tc.training, tc.duration_s, tc.constraints)
+    if tc.robust is not None and tc.robust.objective != "nominal" and sweep is None:
+        sweep = load_sweep_config()
+    rs = robust_set(tc, sweep) if sweep is not None else None
+    obj = Objective(cfg, mode, params, tc.training, tc.duration_s, tc.constraints, rs)
     start_values = [getattr(getattr(cfg, p.section), p.key) for p in params]
     for p, v in zip(params, start_values):
         if not p.low <= v <= p.high:
@@ -370,10 +517,13 @@ def tune(cfg: StackConfig, mode: str, tc: TuningConfig, budget: int | None = Non
     report = {
         "mode": mode, "method": tc.method, "seed": tc.seed, "budget": budget,
         "evaluations": nfev, "wall_s": round(wall, 1), "workers": workers,
-        "objective": {"definition": "weighted mean RMS over training scenarios [N m]",
+        "objective": {"definition": _definition(rs),
                       "start": round(start["objective"], 6),
                       "tuned": round(tuned_eval["objective"], 6),
-                      "optimiser_best": round(best, 6)},
+                      "optimiser_best": round(best, 6),
+                      # false: no point met every constraint; the least violating is kept
+                      "feasible_start": bool(start["feasible"]),
+                      "feasible_tuned": bool(tuned_eval["feasible"])},
         "parameters": {p.name: {"start": v0, "tuned": v1, "low": p.low, "high": p.high,
                                 "scale": "log" if p.log else "linear"}
                        for p, v0, v1 in zip(params, start_values, tuned_eval["values"])},
@@ -386,8 +536,84 @@ def tune(cfg: StackConfig, mode: str, tc: TuningConfig, budget: int | None = Non
                                 "tuned": _mean([v["tuned_rms_nm"] for v in per.values()
                                                 if v["set"] == group])}
                         for group in ("training", "held_out")},
-        "stack_source": cfg.source, "tuning_source": tc.source}
+        "stack_source": cfg.source, "tuning_source": tc.source,
+        "dob": dataclasses.asdict(cfg.dob)}
+    if rs is not None:
+        report["robust"] = robust_report(cfg, tuned_cfg, mode, tc, rs, sweep, start,
+                                         tuned_eval, workers, progress, sweep_check)
     return tuned_cfg, report
+
+
+def _definition(rs: RobustSet | None) -> str:
+    if rs is None:
+        return "weighted mean RMS over training scenarios [N m]"
+    what = "largest RMS" if rs.objective == "worst_case" else \
+        f"CVaR: mean RMS of the worst {rs.cvar_share:g} share of the runs"
+    return (f"{what} over {len(rs.plants)} plants (the nominal + seeded draws) x extra delay "
+            f"{list(rs.delays)} x scenarios {[s.name for s in rs.scenarios]} [N m]")
+
+
+def _plant_job(work) -> dict:
+    """One held-out run: its RMS (None if diverged), unstable by the sweep's rule, and
+    the linear loop's verdict."""
+    cfg, scenario, mode, perturbation, bound, rms_limit = work
+    res = run(cfg, scenario, mode, perturbation, force_bound_nm=bound)
+    rms = None if res.diverged or not math.isfinite(res.rms_error) else res.rms_error
+    return {"rms_nm": rms, "unstable": rms is None or rms > rms_limit,
+            "linear_stable": linear_stable(cfg, mode, perturbation, scenario)}
+
+
+def _linear_job(work) -> bool:
+    cfg, mode, perturbation, scenario = work
+    return linear_stable(cfg, mode, perturbation, scenario)
+
+
+def _plant_summary(runs: list[dict]) -> dict:
+    stable = [r["rms_nm"] for r in runs if not r["unstable"]]
+    return {"runs": len(runs), "unstable": sum(r["unstable"] for r in runs),
+            "linear_unstable": sum(not r["linear_stable"] for r in runs),
+            "mean_rms_nm": _mean(stable),
+            "worst_rms_nm": round(max(stable), 6) if stable else None}
+
+
+def robust_report(cfg, tuned_cfg, mode, tc, rs, sweep, start, tuned_eval, workers, progress,
+                  sweep_check=True) -> dict:
+    """The ``robust`` key of ``tuning_<mode>.json``: the training plants' scores, start
+    vs tuned, and the same on held-out plants (seeded draws of their own, with and
+    without the extra delay; *unstable* by the sweep's rule: diverged or RMS above
+    ``sweep.unstable.rms_nm``) and, with ``sweep_check``, how many of the sweep's
+    own plants (its seed, its delays) have an unstable linear loop."""
+    r = tc.robust
+    held = RobustSet(rs.objective, rs.cvar_share,
+                     tuple(draw_plants(sweep, r.held_out_plants, r.held_out_seed)), rs.delays,
+                     rs.scenarios)
+    runs = held.runs()
+    work = [(c, s, mode, p, tc.constraints.force_bound_nm, sweep.rms_unstable_nm)
+            for c in (cfg, tuned_cfg) for p, s in runs]
+    out = parallel_map(_plant_job, work, "local", workers, progress=progress,
+                       desc=f"held-out plants {mode}")
+    held_out = {"plants": r.held_out_plants, "seed": r.held_out_seed,
+                "start": _plant_summary(out[:len(runs)]),
+                "tuned": _plant_summary(out[len(runs):])}
+    doc = {"objective": rs.objective, "cvar_share": rs.cvar_share,
+           "scenarios": [s.name for s in rs.scenarios], "duration_s": r.duration_s,
+           "delays": list(rs.delays), "plants_seed": r.seed,
+           "plant_constraints": dataclasses.asdict(rs.plant_constraints)
+           if rs.plant_constraints is not None else None,
+           "training_plants": [dataclasses.asdict(p) for p in rs.plants],
+           "training": {"start": start.get("robust_rms"), "tuned": tuned_eval.get("robust_rms")},
+           "held_out": held_out, "sweep_source": sweep.source}
+    if sweep_check:
+        scenario = _scenario(sweep.scenario, None)
+        samples = draw_samples(sweep)
+        verdicts = parallel_map(_linear_job, [(c, mode, p, scenario) for c in (cfg, tuned_cfg)
+                                              for p in samples], "local", workers,
+                                progress=progress, desc=f"sweep plants {mode}")
+        doc["sweep_plants"] = {"samples": len(samples), "seed": sweep.seed,
+                               "linear_unstable": {
+                                   "start": sum(not v for v in verdicts[:len(samples)]),
+                                   "tuned": sum(not v for v in verdicts[len(samples):])}}
+    return doc
 
 
 def _mean(values):
@@ -414,7 +640,9 @@ def format_report(reports: dict) -> str:
     for mode, r in reports.items():
         lines.append(f"== {mode}: objective {r['objective']['start']:.4f} -> "
                      f"{r['objective']['tuned']:.4f} N m ({r['evaluations']} evaluations, "
-                     f"{r['wall_s']:.0f} s)")
+                     f"{r['wall_s']:.0f} s)"
+                     + ("" if r["objective"].get("feasible_tuned", True) else
+                        "; INFEASIBLE: no point met every constraint, the least violating kept"))
         for name, p in r["parameters"].items():
             lines.append(f"   {name:<40} {p['start']:>12.6g} -> {p['tuned']:>12.6g}")
         lines.append(f"   {'scenario':>8} {'set':>9} {'start':>8} {'tuned':>8}")
@@ -422,6 +650,15 @@ def format_report(reports: dict) -> str:
             fmt = lambda x: f"{x:8.4f}" if x is not None else f"{'div':>8}"  # noqa: E731
             lines.append(f"   {s:>8} {v['set']:>9} {fmt(v['start_rms_nm'])} "
                          f"{fmt(v['tuned_rms_nm'])}")
+        if "robust" in r:
+            rb = r["robust"]
+            for group in ("start", "tuned"):
+                h = rb["held_out"][group]
+                sweep_line = (f", sweep plants linearly unstable "
+                              f"{rb['sweep_plants']['linear_unstable'][group]}/"
+                              f"{rb['sweep_plants']['samples']}" if "sweep_plants" in rb else "")
+                lines.append(f"   held-out plants, {group}: {h['unstable']}/{h['runs']} unstable, "
+                             f"mean RMS {h['mean_rms_nm']}, worst {h['worst_rms_nm']}{sweep_line}")
     if len(reports) > 1:
         lines.append("== ranking per scenario (best first): start | tuned")
         for s, v in summary(reports).items():
@@ -439,25 +676,40 @@ def main(argv=None) -> int:
     ap.add_argument("--budget", type=int, default=None, help="override max_evaluations")
     ap.add_argument("--method", choices=METHODS, default=None)
     ap.add_argument("--seed", type=int, default=None)
+    ap.add_argument("--popsize", type=int, default=None, help="override popsize")
     ap.add_argument("--workers", type=int, default=None)
     ap.add_argument("--duration", type=float, default=None, help="override duration_s [s]")
     ap.add_argument("--training", nargs="*", default=None, help="override training scenarios "
                     "(weight 1 each)")
     ap.add_argument("--held-out", nargs="*", default=None)
+    ap.add_argument("--objective", choices=("nominal", "worst_case", "cvar"), default=None,
+                    help="override tuning.robust.objective")
+    ap.add_argument("--sweep", default=None, help="ranges of the perturbed plants "
+                    "(default config/sweep.yaml)")
+    ap.add_argument("--no-sweep-check", action="store_true",
+                    help="skip the linear check of the sweep's own plants")
     ap.add_argument("--out", default="results/tuning")
     ap.add_argument("--no-progress", action="store_true")
     args = ap.parse_args(argv)
     try:
         cfg = load_stack_config(args.config)
         tc = load_tuning_config(args.tuning)
+        sweep = load_sweep_config(args.sweep)
         changes = {k: v for k, v in (("method", args.method), ("seed", args.seed),
-                                     ("duration_s", args.duration)) if v is not None}
+                                     ("duration_s", args.duration), ("popsize", args.popsize))
+                   if v is not None}
+        if changes.get("popsize", 1) < 1:
+            raise ConfigError(f"--popsize {args.popsize}: must be at least 1")
+        if args.objective is not None:
+            if tc.robust is None:
+                raise ConfigError(f"--objective: {tc.source} has no 'tuning.robust' section")
+            changes["robust"] = dataclasses.replace(tc.robust, objective=args.objective)
         if args.training is not None:
             changes["training"] = tuple((s, 1.0) for s in args.training)
         if args.held_out is not None:
             changes["held_out"] = tuple(args.held_out)
         tc = dataclasses.replace(tc, **changes)
-        for s in [s for s, _ in tc.training] + list(tc.held_out):
+        for s in [s for s, _ in tc.training] + list(tc.held_out) + list(tc.robust_scenarios):
             scenario_path(s)
         for m in args.modes:
             if m not in tc.modes:
@@ -469,10 +721,11 @@ def main(argv=None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     reports = {}
     for mode in args.modes:
-        tuned_cfg, report = tune(cfg, mode, tc, args.budget, args.workers, not args.no_progress)
+        tuned_cfg, report = tune(cfg, mode, tc, args.budget, args.workers, not args.no_progress,
+                                 sweep, not args.no_sweep_check)
         header = (f"Tuned by python -m sea_sim.analysis.tuning for mode {mode} "
                   f"({tc.method}, seed {tc.seed}, {report['evaluations']} evaluations).\n"
-                  f"Objective (mean RMS over training {', '.join(s for s, _ in tc.training)}): "
+                  f"Objective ({report['objective']['definition']}): "
                   f"{report['objective']['start']:.4f} -> {report['objective']['tuned']:.4f} N m.\n"
                   "Tuned: " + ", ".join(report["parameters"]) + ". Everything else: "
                   f"{cfg.source}.\nUse with the nodes: --params-file <this file>, mode {mode}.")
@@ -483,6 +736,9 @@ def main(argv=None) -> int:
     (out / "tuning_summary.json").write_text(json.dumps(
         {"modes": {m: {"objective": r["objective"], "mean_rms_nm": r["mean_rms_nm"],
                        "parameters": r["parameters"], "params_file": r["params_file"]}
+                   | ({"robust": {k: r["robust"][k] for k in ("training", "held_out",
+                                                               "sweep_plants")
+                                  if k in r["robust"]}} if "robust" in r else {})
                    for m, r in reports.items()},
          "scenarios": summary(reports)}, indent=2))
     print(format_report(reports))
