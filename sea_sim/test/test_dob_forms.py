@@ -109,7 +109,8 @@ def test_dob_forms_writes_its_keys_and_refuses_bad_arguments(tmp_path, capsys):
     import json
     doc = json.loads((tmp_path / "dob_forms.json").read_text())
     entry = doc["forms"]["current_torque"]
-    assert set(entry) == {"nominal", "sweep_plants"} and doc["sweep_config"]["samples"] == 2
+    assert set(entry) == {"nominal", "link_inertia_scan", "sweep_plants"}
+    assert doc["sweep_config"]["samples"] == 2
     for mode in ("mpc_dob", "ff_pid_dob"):
         s = entry["sweep_plants"][mode]
         assert s["no_extra_delay"]["plants"] == 2

@@ -16,6 +16,8 @@ For each form (``sea_control.dob``; everything else from the stack file):
   paper's rankings (``sea_sim.choices.rankings``);
 - ``nominal``: stability, |S| peak, gain and phase margin of each DOB mode's
   linear loop around the nominal plant, without and with one extra sample;
+- ``link_inertia_scan``: the same around the nominal plant with J_l scaled by
+  ``LINK_INERTIA_SCALES`` (the heavy links are where the sweep's runs fail);
 - ``sweep_plants``: the same loop around each of the sweep's plants
   (config/sweep.yaml, scenario's J_l / B_l scales applied), every plant once
   with no extra delay and once with one sample (``no_extra_delay``,
@@ -27,7 +29,7 @@ For each form (``sea_control.dob``; everything else from the stack file):
   or RMS above the sweep's threshold).
 
 Writes ``<out>/dob_forms.json``: {"forms": {form: {"table3", "nominal",
-"sweep_plants", "sweep"?}}, "default_form", "modes", "sweep_config",
+"link_inertia_scan", "sweep_plants", "sweep"?}}, "default_form", "modes", "sweep_config",
 "grid_points", "stack_source", "wall_s", "load_average_1min"}.
 """
 from __future__ import annotations
@@ -59,6 +61,7 @@ __all__ = ["DOB_MODES", "plant_margins", "summarize_margins", "compare_forms", "
 DOB_MODES = ("mpc_dob", "ff_pid_dob")
 DELAYS = {"no_extra_delay": 0, "one_sample_delay": 1}
 MARGIN_KEYS = ("gain_margin_db", "phase_margin_deg", "sensitivity_peak_db")
+LINK_INERTIA_SCALES = (0.5, 1.5, 2.0)  # where the sweep's failures come from
 
 
 @functools.lru_cache(maxsize=16)
@@ -112,6 +115,21 @@ def _nominal(cfg: StackConfig, mode: str, grid_points: int) -> dict:
             for key, d in DELAYS.items()}
 
 
+def _link_inertia_scan(cfg: StackConfig, mode: str, grid_points: int) -> dict:
+    """{J_l scale: {delay key: metrics}}: the nominal plant with only J_l scaled."""
+    grid = frequency_grid(cfg.sample_time_s, points=grid_points)
+    law = _law(cfg, mode)
+    out = {}
+    for scale in LINK_INERTIA_SCALES:
+        plant = dataclasses.replace(cfg.plant, link_inertia=cfg.plant.link_inertia * scale)
+        out[str(scale)] = {key: {k: m[k] for k in ("stable", "gain_crossover_hz") + MARGIN_KEYS}
+                           for key, d in DELAYS.items()
+                           for m in [robustness_metrics(build_loop(cfg, mode, plant=plant,
+                                                                   extra_delay=d, law=law),
+                                                        grid)]}
+    return out
+
+
 def compare_forms(cfg: StackConfig, forms, samples: int | None = None, jobs: int = 1,
                   table3: bool = True, sweep_runs: bool = False, grid_points: int = 400,
                   progress: bool = True) -> dict:
@@ -137,6 +155,8 @@ def compare_forms(cfg: StackConfig, forms, samples: int | None = None, jobs: int
                 rows.setdefault(r.scenario, {})[r.mode] = round(r.rms_error, 6)
             entry["table3"] = {"rows": rows, "rankings": rankings(rows)}
         entry["nominal"] = {m: _nominal(fcfg, m, grid_points) for m in DOB_MODES}
+        entry["link_inertia_scan"] = {m: _link_inertia_scan(fcfg, m, grid_points)
+                                      for m in DOB_MODES}
         work = [(fcfg, m, p, scenario, grid_points) for m in DOB_MODES for p in plants]
         margins = parallel_map(plant_margins, work, "local", jobs, None, progress,
                                desc=f"margins {form}")
