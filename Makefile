@@ -1,6 +1,6 @@
 # SEA force-control stack. Every target that runs code first runs `setup`
 # (idempotent, stamp-based: a no-change `make setup` takes about a second).
-.PHONY: setup demo test table3 readings figures bench bench-ros bench-can bench-recording chaos sweep frequency tuning sysid clean distclean
+.PHONY: setup demo test table3 readings figures bench bench-ros bench-can bench-recording chaos sweep frequency dob-forms tuning sysid clean distclean
 
 setup:
 	scripts/setup_env.sh
@@ -44,6 +44,10 @@ sweep: setup
 
 frequency: setup
 	scripts/run.sh python -m sea_sim.analysis.frequency
+
+# The DOB's discretisations side by side (docs/robust-loops.md): results/dob_forms.json
+dob-forms: setup
+	scripts/run.sh python -m sea_sim.analysis.dob_forms
 
 tuning: setup
 	scripts/run.sh python -m sea_sim.analysis.tuning
