@@ -1,6 +1,6 @@
 # SEA force-control stack. Every target that runs code first runs `setup`
 # (idempotent, stamp-based: a no-change `make setup` takes about a second).
-.PHONY: setup demo test table3 readings figures bench bench-ros bench-can bench-recording chaos sweep frequency dob-forms tuning sysid clean distclean
+.PHONY: setup demo test table3 stress readings figures bench bench-ros bench-can bench-recording chaos sweep frequency dob-forms tuning sysid clean distclean
 
 setup:
 	scripts/setup_env.sh
@@ -13,6 +13,10 @@ test: setup
 
 table3: setup
 	scripts/run.sh python -m sea_sim.table3
+
+# Table III's rows on the stress plants (config/stress_plants.yaml): results/stress.json
+stress: setup
+	scripts/run.sh python -m sea_sim.table3 --stress
 
 # Every open reading of the paper scored on Table III (docs/reproduction.md): results/readings.json
 readings: setup
