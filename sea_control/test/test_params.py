@@ -279,3 +279,23 @@ def test_the_node_local_schema_names_every_mode_and_stays_light():
     out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True,
                          check=True).stdout.strip()
     assert out == "[]", out
+
+
+def _unbounded(classes):
+    out = []
+    for cls in classes:
+        for name, meta in field_specs(cls).items():
+            if meta["type"] in (int, float) and not meta.get("choices") and (
+                    (meta.get("gt") is None and meta.get("ge") is None)
+                    or (meta.get("lt") is None and meta.get("le") is None)):
+                out.append(f"{cls.__name__}.{name}")
+    return out
+
+
+def test_every_number_of_every_robot_schema_has_finite_bounds():
+    from sea_control.can.config import Cia402Params
+    from sea_control.node_params import NODES
+    from sea_control.params import SECTIONS
+    classes = [*SECTIONS.values(), CanParams, Cia402Params,
+               *{cls for classes in NODES.values() for cls in classes}]
+    assert not _unbounded(classes)

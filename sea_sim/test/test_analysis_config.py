@@ -106,3 +106,18 @@ def test_every_level_of_the_readings_search_is_a_value_the_schema_accepts():
     for key, levels in stack_choices.items():
         for level in levels:
             check_value(key, level, keys[key])  # raises if the schema refuses it
+
+
+def test_every_number_of_the_analysis_schemas_has_finite_bounds():
+    from sea_control.params import RobustTuningParams, StressParams, StressPlantParams, \
+        field_specs
+    bad = []
+    for cls in (sweep.SweepParams, sweep.UnstableParams, sweep.DistributionParams,
+                tuning.Constraints, tuning.OptimizerParams, tuning.RangeParams,
+                RobustTuningParams, StressParams, StressPlantParams):
+        for name, meta in field_specs(cls).items():
+            if meta["type"] in (int, float) and not (
+                    (meta.get("gt") is not None or meta.get("ge") is not None)
+                    and (meta.get("lt") is not None or meta.get("le") is not None)):
+                bad.append(f"{cls.__name__}.{name}")
+    assert not bad
