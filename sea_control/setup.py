@@ -12,12 +12,13 @@ os.chdir(os.path.dirname(os.path.abspath(__file__)))
 def config_data_files():
     """The repo's top-level config/ tree, reached through the relative symlink
     sea_control/config -> ../config, installed to share/sea_control/config/...
-    (YAML parameter files, config/scenarios/*.yaml, config/*.dbc)."""
+    (YAML parameter files, config/scenarios/*.yaml, the DBC and EDS files, the Fast DDS
+    profile and the SROS2 policy)."""
     entries = []
     for root, dirs, _files in os.walk('config', followlinks=True):
         dirs.sort()
         files = sorted(
-            f for pattern in ('*.yaml', '*.yml', '*.dbc')
+            f for pattern in ('*.yaml', '*.yml', '*.dbc', '*.eds', '*.xml')
             for f in glob(os.path.join(root, pattern))
             if os.path.isfile(f)
         )
