@@ -62,16 +62,22 @@ def zoh_matched_filters(nominal: NominalPlant, q_den: np.ndarray, dt: float
     # D = 0: the leading coefficient is rounding; relative degree 1 leaves 2 zeros
     num = num[len(num) - len(den) + 1:] if abs(num[0]) <= 1e-9 * np.abs(num).max() else num
     zeros = np.roots(num)
+    gain = num[0] / den[0]
+    a_q = np.real(np.poly(np.exp(np.roots(q_den) * dt)))
+    if len(zeros) == 2 and np.all(np.abs(zeros.imag) > 0.0) and np.abs(zeros).max() < 0.9:
+        # a plant fast against dt: the zeros form a complex pair well inside the
+        # unit circle, nothing rings if both are inverted (Q_d of relative degree 2)
+        g = np.polyval(a_q, 1.0)
+        return (DiscreteFilter(g * den / den[0], gain * np.real(np.polymul(a_q, np.poly(zeros))),
+                               dt), DiscreteFilter([0.0, 0.0, g], a_q, dt))
     if len(zeros) != 2 or np.any(np.abs(zeros.imag) > 1e-9 * max(1.0, np.abs(zeros).max())):
-        raise ValueError("dob.form zoh_previous_torque: the ZOH nominal plant has no pair of "
-                         f"real zeros (zeros {zeros}); use previous_torque or current_torque")
+        raise ValueError("dob.form zoh_previous_torque: the ZOH nominal plant's zeros "
+                         f"{zeros} cannot be matched; use previous_torque or current_torque")
     z_s, z_m = sorted(zeros.real)  # the sampling zero is the one near -1
     if not abs(z_m) < 1.0:
         raise ValueError(f"dob.form zoh_previous_torque: the ZOH nominal plant's zero "
                          f"{z_m:.6g} is not inside the unit circle (F would be unstable); "
                          "use previous_torque or current_torque")
-    gain = num[0] / den[0]
-    a_q = np.real(np.poly(np.exp(np.roots(q_den) * dt)))
     g = np.polyval(a_q, 1.0) / (1.0 - z_s)
     q_d = DiscreteFilter([g, -g * z_s], a_q, dt)
     inverse = DiscreteFilter(g * den / den[0], gain * np.polymul(a_q, [1.0, -z_m]), dt)

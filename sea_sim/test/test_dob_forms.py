@@ -1,5 +1,7 @@
 """The DOB's discretisations (dob.form): what each computes, checked independently
 of the code that computes it, and the linear loop of each against a simulation."""
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -13,10 +15,17 @@ from sea_sim.analysis.linearize import build_loop
 from sea_sim.plant import SeaPlant
 
 
-def test_zoh_form_recovers_q_d_times_the_disturbance_exactly_on_the_nominal_plant(cfg):
+# a plant fast against the sample time: its ZOH zeros are a complex pair
+FAST_PLANT = dict(motor_inertia=1e-7, motor_damping=1e-9, spring_stiffness=1e6, gear_ratio=1.0,
+                  link_inertia=1e-5, link_damping=5.0)
+
+
+@pytest.mark.parametrize("changes", [{}, FAST_PLANT], ids=["paper", "fast"])
+def test_zoh_form_recovers_q_d_times_the_disturbance_exactly_on_the_nominal_plant(cfg, changes):
     """On the ZOH nominal plant theta_d = P_zoh (tau + d), d_hat[k] = (Q_d d)[k] with
     Q_d strictly proper: the estimate at k needs d up to k-1 only, whatever tau is."""
-    nominal, dt = NominalPlant.from_params(cfg.plant), cfg.sample_time_s
+    plant = dataclasses.replace(cfg.plant, **changes)
+    nominal, dt = NominalPlant.from_params(plant), cfg.sample_time_s
     a, b, c, _ = nominal.discrete_state_space(dt)
     dob = DisturbanceObserver(nominal, cfg.dob.q1_cutoff_hz, dt, "zoh_previous_torque")
     q_d = dob.q1_filter
