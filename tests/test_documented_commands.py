@@ -7,7 +7,9 @@ What "works" means per kind, so the whole check stays a few tens of seconds:
   that knows every option the docs give it (`ARGS --help` exits 0 and the help
   names each `--option`); a choice the docs pass (`--clock realtime`) is checked
   by argparse itself before `--help` is reached;
-- `scripts/run.sh ros2 run PKG EXE --ros-args ...`: the installed executable starts
+- `scripts/run.sh ros2 run PKG TOOL ARGS` of a command-line tool (sysid...): as a
+  module, through `--help`;
+- `scripts/run.sh ros2 run PKG NODE --ros-args ...`: the installed executable starts
   with those parameters, says so (an INFO line) and is still running two seconds
   later (a refused parameter exits 2 at once), then stops cleanly on SIGINT.
 Placeholders the docs use (`DIR`, `<mode>`, `{a,b}`, a user's `mine.yaml`) are
@@ -29,6 +31,10 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
+# The executables that are long-running processes (nodes, the simulated CAN module);
+# every other `ros2 run` target is a command-line tool.
+RUNNING_EXECUTABLES = {"controller", "dob", "can_driver", "reference", "recorder", "plant",
+                       "can_module"}
 NODE_START_LIMIT_S = 60.0  # generous: a loaded 2-core host takes ~10 s to import rclpy + numpy
 NODE_ALIVE_S = 2.0
 
@@ -121,6 +127,16 @@ def check_python_modules(commands: list[list[str]], env: dict) -> list[str | Non
     return verdicts
 
 
+def check_tool(command: list[str], env: dict) -> str | None:
+    run = subprocess.run([*command, "--help"], cwd=ROOT, capture_output=True, text=True,
+                         timeout=120, env=env)
+    if run.returncode != 0:
+        return f"--help exited {run.returncode}: {(run.stderr or run.stdout).strip()[-300:]}"
+    unknown = sorted({a.split("=")[0] for a in command if a.startswith("--")} - set(
+        re.findall(r"--[a-z][a-z0-9-]*", run.stdout)))
+    return f"options not in its --help: {unknown}" if unknown else None
+
+
 def check_node(command: list[str], env: dict) -> str | None:
     """Started, still running once it has said what it does (its first line: a
     node's INFO line, can_module's banner), then stopped by SIGINT without a traceback."""
@@ -168,10 +184,14 @@ def test_every_documented_command_works_as_pasted(tmp_path, new_domain_id):
     env = dict(os.environ)
     verdicts: dict[tuple[str, str], str | None] = {}
     modules = [c for c in commands if c[1].split()[1:3] == ["python", "-m"]]
-    nodes = [c for c in commands if c[1].split()[1:3] == ["ros2", "run"]]
+    ros2_run = [c for c in commands if c[1].split()[1:3] == ["ros2", "run"]]
+    nodes = [c for c in ros2_run if c[1].split()[4] in RUNNING_EXECUTABLES]
+    tools = [c for c in ros2_run if c not in nodes]
     for c in commands:
         if c[1].startswith("make "):
             verdicts[c] = check_make(c[1].split())
+        elif c in tools:
+            verdicts[c] = check_tool(c[1].split(), env)
         elif c not in modules and c not in nodes:
             verdicts[c] = "not a kind of command this test knows: add it here"
     with ThreadPoolExecutor(max_workers=len(nodes) + 1) as pool:
