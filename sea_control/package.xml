@@ -47,7 +47,7 @@
   <exec_depend>sea-python3-zstandard-pip</exec_depend>
   <exec_depend>sea-python3-lz4-pip</exec_depend>
 
-  <!-- the repository's tests/ (shared with sea_sim) -->
+  <!-- test/ (colcon test) and the shared fixtures sea_control/pytest_fixtures.py -->
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-hypothesis</test_depend>
   <test_depend>sea-python3-import-linter-pip</test_depend>

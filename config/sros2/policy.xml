@@ -6,7 +6,7 @@
      /sea/plant or /sea/can_driver may publish `state`. Everything not ALLOWed is
      denied under ROS_SECURITY_STRATEGY=Enforce.
      Untried on this machine: its Fast DDS build has DDS-Security disabled and there
-     is no ros2 CLI; tests/test_chaos_scoring.py checks the rule by parsing this file.
+     is no ros2 CLI; sea_sim/test/test_chaos_scoring.py checks the rule by parsing this file.
      Make the keystore and enclaves on a ROS host: see docs/safety.md. -->
 <policy version="0.2.0">
   <enclaves>

@@ -83,7 +83,7 @@ def bench_recorder(seconds: float, executor: str, domain_id: int) -> dict:
     rclpy.init(context=ctx, domain_id=domain_id)
     node = rclpy.create_node("bench_publisher", context=ctx)
     qos = control_qos()
-    qos.depth = 1000   # see tests/test_recorder_node.py: survive the discovery race
+    qos.depth = 1000   # see sea_sim/test/test_recorder_node.py: survive the discovery race
     pubs = {t: node.create_publisher(import_message_class(TOPIC_TYPES[t]), t, qos)
             for t in TOPICS}
     msgs = {t: import_message_class(TOPIC_TYPES[t])() for t in TOPICS}

@@ -20,7 +20,7 @@ written as null. ``diagnostics_levels`` lists every change of a node's level see
 relative to the injection. docs/safety.md has the fault table (what each fault is,
 what it must cause, which level it deserves) and the numbers of the last full run.
 
-Scoring (``score_fault``, pure, tested in tests/test_chaos_scoring.py):
+Scoring (``score_fault``, pure, tested in sea_sim/test/test_chaos_scoring.py):
 
 * force: the force error ``reference - spring torque`` (the plant's .npz) must stay
   within the baseline's maximum + 1 N m from the injection on (``track``), after
