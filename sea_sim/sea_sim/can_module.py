@@ -327,15 +327,23 @@ def main(argv=None) -> int:
         return 2
     module = SimulatedModule(bus, codec, plant, spring_disturbance=ds, link_disturbance=dl,
                              faults=faults, deflection_limit_rad=args.deflection_limit)
+    return serve(module, bus, f"can_module: node {args.node_id} on {args.interface}:"
+                              f"{args.channel}", args.duration)
+
+
+def serve(device, bus, banner: str, duration_s: float | None) -> int:
+    """Run a simulated device (``run(stop, duration_s)``, ``summary()``) on ``bus``
+    until SIGINT/SIGTERM or ``duration_s``; print ``banner`` first and the summary
+    (JSON) last; the bus is shut down in every case."""
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
-    print(f"can_module: node {args.node_id} on {args.interface}:{args.channel}", flush=True)
+    print(banner, flush=True)
     try:
-        module.run(stop, args.duration)
+        device.run(stop, duration_s)
     finally:
         bus.shutdown()
-        print(json.dumps(module.summary()), flush=True)
+        print(json.dumps(device.summary()), flush=True)
     return 0
 
 

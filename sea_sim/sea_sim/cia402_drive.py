@@ -33,7 +33,6 @@ import itertools
 import json
 import math
 import random
-import signal
 import struct
 import sys
 import threading
@@ -54,6 +53,7 @@ from sea_control.can.driver import StateRecord
 from sea_control.params import ConfigError, StackConfig, load_stack_config
 from sea_control.scenario import Scenario, load_scenario, scenario_path
 from sea_sim.can_lockstep import SimClock
+from sea_sim.can_module import serve
 from sea_sim.inprocess import RunResult, build_plant, run_closed_loop, simulate
 from sea_sim.plant import SeaPlant
 
@@ -539,16 +539,8 @@ def main(argv=None) -> int:
     except (ConfigError, ValueError, OSError, can.CanError, struct.error, Cia402Error) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
-    print(f"cia402_drive: node {args.node_id} on {args.interface}:{args.channel}", flush=True)
-    try:
-        drive.run(stop, args.duration)
-    finally:
-        bus.shutdown()
-        print(json.dumps(drive.summary()), flush=True)
-    return 0
+    return serve(drive, bus, f"cia402_drive: node {args.node_id} on {args.interface}:"
+                             f"{args.channel}", args.duration)
 
 
 if __name__ == "__main__":
