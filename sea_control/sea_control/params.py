@@ -580,8 +580,7 @@ def load_stack_config(path: Path | str | None = None,
 
 @dataclass(frozen=True)
 class StressPlantParams:
-    """One stress plant of ``config/stress_plants.yaml`` (``python -m sea_sim.table3
-    --stress``): how the simulated plant and its sensor differ from the nominal model,
+    """One stress plant of ``config/stress_plants.yaml`` (``make stress``): how the simulated plant and its sensor differ from the nominal model,
     which the controllers keep. A key a plant leaves out is nominal."""
     window_rms_tolerance: float = spec(
         "", "target: every window's RMS at most (1 + this) x the nominal plant's, same "
