@@ -23,9 +23,12 @@ import subprocess
 from pathlib import Path
 from typing import Mapping
 
-from sea_control.params import ConfigError, StackConfig, config_dir, load_stack_config
+import yaml
 
-__all__ = ["run_metadata", "git_revision", "config_from_metadata"]
+from sea_control.params import (ConfigError, StackConfig, config_dir, load_stack_config,
+                                parse_yaml)
+
+__all__ = ["run_metadata", "git_revision", "config_from_metadata", "upgrade_parameters"]
 
 
 def git_revision(start: Path | None = None) -> str:
@@ -80,6 +83,7 @@ def config_from_metadata(meta: Mapping[str, str], source: str) -> StackConfig:
     if not text.strip():
         raise ConfigError(f"{source}: the recording holds no parameters (sea_run.parameters); "
                           "pass --config")
+    text = upgrade_parameters(text, f"{source} (sea_run.parameters)")
     # load_stack_config validates a file; a temporary copy keeps one validation path.
     with tempfile.NamedTemporaryFile("w", suffix=".yaml", delete=True) as tmp:
         tmp.write(text)
@@ -89,3 +93,37 @@ def config_from_metadata(meta: Mapping[str, str], source: str) -> StackConfig:
         except ConfigError as err:
             raise ConfigError(f"{source} (sea_run.parameters): "
                               f"{str(err).split(': ', 1)[-1]}") from None
+
+
+# Keys that left `plant` for `simulator` when the nominal model was split from what only
+# the simulated plant reads.
+_MOVED_TO_SIMULATOR = ("link_length", "link_mass", "gravity", "integration_substeps")
+
+
+def upgrade_parameters(text: str, source: str) -> str:
+    """Parameters written by an earlier schema, as today's schema spells the same run:
+    the simulator-only keys move from ``plant`` to ``simulator``; ``dob.form`` is
+    ``previous_torque`` and ``mpc.sample_time_s`` the control period, the only
+    discretisation and MPC rate that existed before those keys. A file that has them
+    is returned unchanged, so a recording is never re-read with other values."""
+    doc = parse_yaml(text, source)
+    try:
+        params = next(iter(doc.values()))["ros__parameters"]
+    except (AttributeError, KeyError, StopIteration, TypeError):
+        return text  # not a parameter file: load_stack_config says what is wrong
+    changed = False
+    plant = params.get("plant")
+    if isinstance(plant, dict) and "simulator" not in params \
+            and any(k in plant for k in _MOVED_TO_SIMULATOR):
+        params["simulator"] = {k: plant.pop(k) for k in _MOVED_TO_SIMULATOR if k in plant}
+        changed = True
+    dob = params.get("dob")
+    if isinstance(dob, dict) and "form" not in dob:
+        dob["form"] = "previous_torque"
+        changed = True
+    mpc = params.get("mpc")
+    if isinstance(mpc, dict) and "sample_time_s" not in mpc and "sample_time_s" in params:
+        mpc["sample_time_s"] = params["sample_time_s"]
+        changed = True
+    return yaml.safe_dump(doc, sort_keys=False) if changed else text
+
