@@ -248,18 +248,8 @@ class SimulatedModule:
     def process_pending(self, timeout: float = 0.0, max_frames: int = 256) -> int:
         """Handle what is on the bus (waiting up to ``timeout`` [s] for the first
         frame), then send what is due. Returns the number of commands applied."""
-        applied = 0
         self._housekeeping()
-        wait = timeout
-        for _ in range(max_frames):
-            try:
-                msg = self.bus.recv(wait)
-            except can.CanError:
-                break
-            if msg is None:
-                break
-            applied += self.handle(msg)
-            wait = 0.0
+        applied = sum(drain(self.bus, self.handle, timeout, max_frames))
         self._housekeeping()
         return applied
 
@@ -329,6 +319,21 @@ def main(argv=None) -> int:
                              faults=faults, deflection_limit_rad=args.deflection_limit)
     return serve(module, bus, f"can_module: node {args.node_id} on {args.interface}:"
                               f"{args.channel}", args.duration)
+
+
+def drain(bus, handle, timeout: float, max_frames: int):
+    """Yield ``handle(frame)`` for each frame on ``bus``: the first waited for up to
+    ``timeout`` [s], the rest only while already queued; at most ``max_frames``."""
+    wait = timeout
+    for _ in range(max_frames):
+        try:
+            msg = bus.recv(wait)
+        except can.CanError:
+            return
+        if msg is None:
+            return
+        yield handle(msg)
+        wait = 0.0
 
 
 def serve(device, bus, banner: str, duration_s: float | None) -> int:

@@ -53,7 +53,7 @@ from sea_control.can.driver import StateRecord
 from sea_control.params import ConfigError, StackConfig, load_stack_config
 from sea_control.scenario import Scenario, load_scenario, scenario_path
 from sea_sim.can_lockstep import SimClock
-from sea_sim.can_module import serve
+from sea_sim.can_module import drain, serve
 from sea_sim.inprocess import RunResult, build_plant, run_closed_loop, simulate
 from sea_sim.plant import SeaPlant
 
@@ -347,19 +347,8 @@ class Cia402Drive:
     def process_pending(self, timeout: float = 0.0, max_frames: int = 256) -> int:
         """Handle what is on the bus (waiting up to ``timeout`` [s] for the first
         frame), then send what is due. Returns the number of frames handled."""
-        handled = 0
         self._housekeeping()
-        wait = timeout
-        for _ in range(max_frames):
-            try:
-                msg = self.bus.recv(wait)
-            except can.CanError:
-                break
-            if msg is None:
-                break
-            self.handle(msg)
-            handled += 1
-            wait = 0.0
+        handled = sum(1 for _ in drain(self.bus, self.handle, timeout, max_frames))
         self._housekeeping()
         return handled
 
