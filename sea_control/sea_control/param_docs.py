@@ -169,26 +169,30 @@ def sea_control_blocks() -> dict[str, Callable[[], str]]:
     return blocks
 
 
-def main(argv=None) -> int:
+def cli(prog: str, readme: Path, blocks, argv=None) -> int:
+    """The command line of a package's table generator (``python -m <pkg>.param_docs``):
+    rewrite ``readme``'s generated blocks, or with ``--check`` exit 1 if one is stale."""
     ap = argparse.ArgumentParser(
-        prog="python -m sea_control.param_docs",
-        description="Rewrite the generated parameter tables of sea_control/README.md "
-                    "from the schema.")
+        prog=prog, description=f"Rewrite the generated parameter tables of {readme.parent.name}"
+                               "/README.md from the schema.")
     ap.add_argument("--check", action="store_true",
                     help="change nothing; exit 1 if a table is not current")
-    ap.add_argument("--readme", type=Path, default=SEA_CONTROL_README,
-                    help=f"the README (default: {SEA_CONTROL_README})")
+    ap.add_argument("--readme", type=Path, default=readme,
+                    help=f"the README (default: {readme})")
     args = ap.parse_args(argv)
     try:
-        current = update_file(args.readme, sea_control_blocks(), args.check)
+        current = update_file(args.readme, blocks(), args.check)
     except ConfigError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     if args.check and not current:
-        print(f"{args.readme}: parameter tables are not current: run "
-              "python -m sea_control.param_docs", file=sys.stderr)
+        print(f"{args.readme}: parameter tables are not current: run {prog}", file=sys.stderr)
         return 1
     return 0
+
+
+def main(argv=None) -> int:
+    return cli("python -m sea_control.param_docs", SEA_CONTROL_README, sea_control_blocks, argv)
 
 
 if __name__ == "__main__":

@@ -5,14 +5,13 @@ if one is not current, as the package tests do).
 """
 from __future__ import annotations
 
-import argparse
 import sys
 from pathlib import Path
 from typing import Callable
 
 from sea_control.node_params import NODES
-from sea_control.param_docs import node_table, stack_table, table, update_file
-from sea_control.params import ConfigError, RobustTuningParams, field_specs
+from sea_control.param_docs import cli, node_table, stack_table, table
+from sea_control.params import RobustTuningParams, field_specs
 from sea_sim.analysis.sweep import DistributionParams, SweepParams, UnstableParams
 from sea_sim.analysis.tuning import (_DURATION, _WEIGHT, Constraints, OptimizerParams,
                                      RangeParams)
@@ -47,25 +46,7 @@ def sea_sim_blocks() -> dict[str, Callable[[], str]]:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(
-        prog="python -m sea_sim.param_docs",
-        description="Rewrite the generated parameter tables of sea_sim/README.md from the "
-                    "schema.")
-    ap.add_argument("--check", action="store_true",
-                    help="change nothing; exit 1 if a table is not current")
-    ap.add_argument("--readme", type=Path, default=SEA_SIM_README,
-                    help=f"the README (default: {SEA_SIM_README})")
-    args = ap.parse_args(argv)
-    try:
-        current = update_file(args.readme, sea_sim_blocks(), args.check)
-    except ConfigError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
-    if args.check and not current:
-        print(f"{args.readme}: parameter tables are not current: run "
-              "python -m sea_sim.param_docs", file=sys.stderr)
-        return 1
-    return 0
+    return cli("python -m sea_sim.param_docs", SEA_SIM_README, sea_sim_blocks, argv)
 
 
 if __name__ == "__main__":
