@@ -260,14 +260,26 @@ def test_mode_switch_at_run_time_and_refused_parameters(domain, tmp_path):
         assert all(math.isfinite(t) for _, _, t in modes)
         assert g.procs["controller"].poll() is None
 
-        # every node reports at 1 Hz; a NaN command is refused and counted by the plant
-        # (one message, sent once the plant is matched: links can match late here)
+        # every node reports at 1 Hz; a NaN command is refused and counted by the plant.
+        # Sent once the plant is matched, and again each second until it is counted: the
+        # writer can see the reader before the reader has matched the writer (one CI run
+        # lost the single message), and a report lags its count by up to a second of sim
+        # time (~2 s of wall time here). Never more counted than sent.
         assert spin_until(lambda: bad_command.get_subscription_count() >= 1, 30)
-        bad_command.publish(MotorTorqueCommand(seq=modes[-1][0] + 1, motor_torque=math.nan))
+        sent_at = []  # wall times of the NaN commands sent
+
+        def nan_counted():
+            rejected = int(diagnostics.get("plant", {}).get("rejected_command_total", "0"))
+            if rejected == 0 and (not sent_at or time.monotonic() > sent_at[-1] + 1.0):
+                bad_command.publish(MotorTorqueCommand(seq=modes[-1][0] + 1,
+                                                       motor_torque=math.nan))
+                sent_at.append(time.monotonic())
+            return rejected >= 1
+        assert spin_until(nan_counted, 30), diagnostics.get("plant")
+        assert 1 <= int(diagnostics["plant"]["rejected_command_total"]) <= len(sent_at)
         # (at 1 Hz of sim time the controller's last report may still predate the switch)
         assert spin_until(lambda: {"plant", "controller", "dob", "reference"} <= diagnostics.keys()
-                          and diagnostics["plant"].get("rejected_command_total") == "1"
-                          and diagnostics["controller"].get("mode") == "ff_pid_dob", 10), \
+                          and diagnostics["controller"].get("mode") == "ff_pid_dob", 30), \
             {k: diagnostics.get(k) for k in ("plant", "controller")}
         assert float(diagnostics["controller"]["rate_hz"]) > 0
         node.destroy_node()
