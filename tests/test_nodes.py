@@ -41,12 +41,15 @@ def bringup(domain, tmp_path, *extra, timing_faults_ok=False):
     return proc.returncode, summary, result
 
 
-@pytest.mark.parametrize("mode", ["mpc", "mpc_dob", "ff_pid_dob"])
-def test_lockstep_through_separate_nodes_equals_inprocess(cfg, scenario, domain, tmp_path, mode):
-    rc, summary, result = bringup(domain, tmp_path, "--scenario", "4", "--mode", mode,
+# FF+PID+DOB on scenario 1: a reference that starts at +10 N m, where the node's
+# start from a zero-torque hold once left FF+PID 12x worse than in-process
+@pytest.mark.parametrize("mode, name", [("mpc", "4"), ("mpc_dob", "4"), ("ff_pid_dob", "1")])
+def test_lockstep_through_separate_nodes_equals_inprocess(cfg, scenario, domain, tmp_path, mode,
+                                                          name):
+    rc, summary, result = bringup(domain, tmp_path, "--scenario", name, "--mode", mode,
                                   "--clock", "lockstep", "--duration", "0.6")
     assert rc == 0, summary
-    ref = simulate(cfg, dataclasses.replace(scenario("4"), duration_s=0.6), mode)
+    ref = simulate(cfg, dataclasses.replace(scenario(name), duration_s=0.6), mode)
     with np.load(result) as run:
         np.testing.assert_allclose(run["spring_torque"], ref.spring_torque, rtol=0, atol=1e-12)
         np.testing.assert_allclose(run["motor_torque"], ref.motor_torque, rtol=0, atol=1e-12)

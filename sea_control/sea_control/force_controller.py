@@ -82,8 +82,13 @@ class _MpcLaw:
                                              cfg.plant.motor_torque_limit)
 
     def handover(self, u_c: float, reference: float, deflection: float) -> None:
-        """Cold start from steady state (after a zero-torque hold)."""
+        """Cold start from steady state at ``u_c`` (new gains, ``take_over``)."""
         self.mpc.reset(u_prev=u_c, measured_output=self.mpc.output_of(deflection))
+
+    def restart(self, reference: float, deflection: float) -> None:
+        """After a zero-torque hold: from zero torque at the measured deflection (the
+        move penalty makes the return to the reference gradual)."""
+        self.handover(0.0, reference, deflection)
 
     def track(self, reference: float, deflection: float, u_c: float) -> None:
         self.mpc.track(deflection, u_c)
@@ -117,13 +122,25 @@ class _PidLaw:
         self._last_output = 0.0
 
     def handover(self, u_c: float, reference: float, deflection: float) -> None:
-        """Cold start from steady state (after a zero-torque hold)."""
+        """Cold start from steady state at ``u_c`` (new gains, ``take_over``): the
+        integrator takes up what the feedforward and P term do not give."""
         u_ff = 0.0
         if self.ff is not None:
             self.ff.reset(reference)
             u_ff = self._ff_dc * reference
         self.pid.reset(integral_torque=u_c - u_ff - self.pid.kp * (reference - deflection))
         self._last_output = u_c
+
+    def restart(self, reference: float, deflection: float) -> None:
+        """After a zero-torque hold: the law as at the start of a run. Not ``handover``
+        to zero torque: that sets the integrator to cancel the whole feedforward, and
+        with K_i this small the cancellation outlived the run (FF+PID+DOB through the
+        nodes, which start from a zero-torque hold, tracked scenario 1 at 9.9 N m RMS
+        against 0.83 in-process)."""
+        if self.ff is not None:
+            self.ff.reset(0.0)
+        self.pid.reset(0.0)
+        self._last_output = 0.0
 
     def track(self, reference: float, deflection: float, u_c: float) -> None:
         u_ff = self.ff.step(reference) if self.ff is not None else 0.0
@@ -212,6 +229,23 @@ class ForceController:
         for law in self._laws.values():
             law.handover(u_c, reference, deflection)
 
+    def bridge_gap(self, missed: int, zero_after: int, reference_before: float,
+                   reference: float, deflection_before: float, deflection: float,
+                   applied_torque: float, disturbance_estimate: float = 0.0) -> str:
+        """Before ``step`` answers a state that follows ``missed`` states nobody saw
+        (real time: the controller takes the newest only). A gap of ``zero_after``
+        periods or more (as long as the plant's command watchdog: it holds zero
+        torque by now) restarts the laws from zero torque; a shorter one is caught
+        up (``catch_up``). Returns "zero", "caught_up" or "" (no gap)."""
+        if missed >= zero_after:
+            self.hold_zero(SolverStatus.STALE_STATE)
+            return "zero"
+        if missed > 0:
+            self.catch_up(missed, reference_before, reference, deflection_before, deflection,
+                          applied_torque, disturbance_estimate)
+            return "caught_up"
+        return ""
+
     def catch_up(self, missed: int, reference_before: float, reference: float,
                  deflection_before: float, deflection: float, applied_torque: float,
                  disturbance_estimate: float = 0.0) -> None:
@@ -281,7 +315,7 @@ class ForceController:
             self.invalid_inputs += 1
             return self.hold_zero(SolverStatus.INVALID_INPUT)
         if self.last.solver_status in (SolverStatus.INVALID_INPUT, SolverStatus.STALE_STATE):
-            self._law.handover(0.0, reference, deflection)
+            self._law.restart(reference, deflection)
         if self.spec.use_dob and not math.isfinite(disturbance_estimate):
             self.invalid_inputs += 1
         estimate, q0 = self._compensation_terms(disturbance_estimate, self.spec.use_dob)

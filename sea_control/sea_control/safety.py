@@ -34,8 +34,8 @@ from dataclasses import dataclass
 from sea_control.force_controller import SolverStatus
 
 __all__ = ["Level", "CommandWatchdog", "ArmingGate", "SingleWriter", "RunEpoch", "InputAge",
-           "OnTimeMonitor", "TorqueEnvelope", "DegradeSupervisor", "new_run_id",
-           "without_dob", "writer_identity", "is_valid_answer"]
+           "OnTimeMonitor", "FreshShareFloor", "TorqueEnvelope", "DegradeSupervisor", "new_run_id",
+           "without_dob", "writer_identity", "is_valid_answer", "missed_periods_for"]
 
 
 def is_valid_answer(solver_status: int) -> bool:
@@ -61,6 +61,11 @@ def writer_identity(node_name: str) -> str:
     qualified name plus a per-process token, so two controllers started under
     the same name are still told apart."""
     return f"{node_name}#{os.getpid():x}{random.SystemRandom().randrange(16**4):04x}"
+
+
+def missed_periods_for(duration_s: float, period_s: float) -> int:
+    """The fewest whole periods that last at least ``duration_s``."""
+    return max(1, math.ceil(duration_s / period_s - 1e-9))
 
 
 class CommandWatchdog:
@@ -228,6 +233,45 @@ class OnTimeMonitor:
             if self._good_run >= self.window and self.share >= self.min_share:
                 self.lost = False
         return self.lost
+
+
+class FreshShareFloor:
+    """Latched zero torque when the share of fresh commands over the last ``window``
+    periods falls below ``floor`` (a starved loop: below this share even the mode
+    without the DOB does more harm than safe torque off; the floor is measured in
+    docs/safety.md, ``make starvation``).
+
+    The plant or the driver feeds it every period it applies a torque; a fault,
+    once latched, stays until ``reset`` (the reset_fault service), like the
+    envelope's. Judged over full windows only, so a run's first periods (and the
+    periods after a reset) cannot trip it."""
+
+    def __init__(self, window: int, floor: float):
+        self.window = max(int(window), 1)
+        self.floor = float(floor)
+        self._ring = collections.deque(maxlen=self.window)
+        self._fresh = 0
+        self.fault: str | None = None
+
+    @property
+    def share(self) -> float:
+        return self._fresh / len(self._ring) if self._ring else 1.0
+
+    def update(self, fresh: bool) -> bool:
+        """Record one period; True while the fault is latched."""
+        if len(self._ring) == self.window:
+            self._fresh -= self._ring[0]
+        self._ring.append(bool(fresh))
+        self._fresh += bool(fresh)
+        if self.fault is None and len(self._ring) == self.window and self.share < self.floor:
+            self.fault = (f"fresh commands {self.share:.2f} of the last {self.window} periods, "
+                          f"below the floor {self.floor:g}")
+        return self.fault is not None
+
+    def reset(self) -> None:
+        """Clear the fault and start a new window."""
+        self._ring.clear()
+        self._fresh, self.fault = 0, None
 
 
 class TorqueEnvelope:

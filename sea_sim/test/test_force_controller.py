@@ -108,3 +108,44 @@ def test_switch_to_unknown_mode_keeps_the_old_one(cfg):
     with pytest.raises(ValueError):
         ctrl.set_mode("bogus", 0.0, 0.0)
     assert ctrl.mode == "mpc" and ctrl.spec == MODES["mpc"]
+
+
+@pytest.mark.parametrize("mode", list(MODES))
+def test_a_start_from_a_zero_torque_hold_is_the_start_of_a_new_controller(cfg, scenario, mode):
+    """The controller node starts every run from a zero-torque hold (activation, a
+    new run): its commands must be the in-process controller's. Scenario 1 starts at
+    +10 N m, where a restart that hands over to zero torque made FF+PID's integrator
+    cancel the whole feedforward (9.9 N m RMS through the nodes against 0.83)."""
+    sc = scenario("1")
+    K, dt = cfg.plant.spring_stiffness, cfg.sample_time_s
+    fresh, restarted = ForceController(cfg, mode), ForceController(cfg, mode)
+    restarted.hold_zero(SolverStatus.STALE_STATE)
+    plant = SeaPlant(cfg.plant, dt, gravity_on=False, simulator=cfg.simulator)
+    dob = DisturbanceObserver(fresh.nominal, cfg.dob.q1_cutoff_hz, dt)
+    for k in range(300):
+        d = dob.step(plant.deflection, plant.applied_torque)
+        r = sc.reference(k * dt) / K
+        want = fresh.step(r, plant.deflection, d)
+        got = restarted.step(r, plant.deflection, d)
+        assert got.motor_torque == want.motor_torque, k
+        plant.step(want.motor_torque)
+
+
+@pytest.mark.parametrize("mode", ["ff_pid", "ff_pid_dob", "mpc", "mpc_dob"])
+def test_after_a_zero_torque_gap_the_force_comes_back(cfg, mode):
+    """20 ms of zero torque (a stale state) while holding 5 N m: within 0.5 s the
+    force is back within 10 % (the restart must not leave a bias behind)."""
+    dt, K = cfg.sample_time_s, cfg.plant.spring_stiffness
+    plant = SeaPlant(cfg.plant, dt, gravity_on=False, simulator=cfg.simulator)
+    ctrl = ForceController(cfg, mode)
+    dob = DisturbanceObserver(ctrl.nominal, cfg.dob.q1_cutoff_hz, dt)
+    for k in range(2500):
+        d = dob.step(plant.deflection, plant.applied_torque)
+        if 1500 <= k < 1520:
+            torque = ctrl.hold_zero(SolverStatus.STALE_STATE).motor_torque
+        else:
+            torque = ctrl.step(5.0 / K, plant.deflection, d).motor_torque
+        plant.step(torque)
+        if k == 1499:
+            assert plant.state().spring_torque == pytest.approx(5.0, rel=0.02)
+    assert plant.state().spring_torque == pytest.approx(5.0, rel=0.1)

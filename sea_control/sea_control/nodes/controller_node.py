@@ -41,7 +41,7 @@ from sea_control.node_params import ControllerNodeParams
 from sea_control.nodes.ros_params import StackParameters, declare_params
 from sea_control.nodes.runner import run_node
 from sea_control.safety import (DegradeSupervisor, InputAge, Level, OnTimeMonitor, RunEpoch,
-                                writer_identity)
+                                missed_periods_for, writer_identity)
 from sea_control.topics import (COMMAND, DISTURBANCE, REFERENCE, STATE, control_qos,
                                  input_qos)
 from sea_msgs.msg import ActuatorState, DisturbanceEstimate, ForceReference, MotorTorqueCommand
@@ -137,6 +137,8 @@ class ControllerNode(ManagedNode):
     def _arm_state_watch(self, cfg) -> None:
         """Real time: check every state_timeout_s for a missing state."""
         self.state_timeout_s = cfg.safety.state_timeout_s
+        self._zero_after_missed = missed_periods_for(cfg.safety.state_timeout_s,
+                                                     cfg.sample_time_s)
         if self.clock_mode != "realtime":
             return
         if self._state_timer is not None:
@@ -302,15 +304,11 @@ class ControllerNode(ManagedNode):
         else:
             self._supervise(msg, estimate)
             missed = k - self._last_seq - 1 if self._last_seq >= 0 else 0
-            if missed * self.params.config.sample_time_s >= self.state_timeout_s:
-                # as long as the plant's watchdog: it holds zero torque by now, and
-                # the laws restart from there
-                self.controller.hold_zero(SolverStatus.STALE_STATE)
-            elif missed:  # real time: states we never saw (we take the newest only)
+            if self.controller.bridge_gap(
+                    missed, self._zero_after_missed, self._last_reference, reference,
+                    self._last_deflection, msg.deflection, msg.applied_motor_torque,
+                    estimate) == "caught_up":
                 self.stats.count("missed_states", missed)
-                self.controller.catch_up(missed, self._last_reference, reference,
-                                         self._last_deflection, msg.deflection,
-                                         msg.applied_motor_torque, estimate)
             out = self.controller.step(reference, msg.deflection, estimate)
             self._last_reference = reference
         self._last_seq = k
