@@ -1,6 +1,6 @@
 # SEA force-control stack. Every target that runs code first runs `setup`
 # (idempotent, stamp-based: a no-change `make setup` takes about a second).
-.PHONY: setup demo test table3 stress readings figures bench bench-ros bench-can bench-recording chaos sweep frequency dob-forms tuning sysid clean distclean
+.PHONY: setup demo test table3 stress readings figures bench bench-ros bench-can bench-recording chaos starvation sweep frequency dob-forms tuning sysid clean distclean
 
 setup:
 	scripts/setup_env.sh
@@ -41,6 +41,10 @@ bench-recording: setup
 # Fault injection, real time, separate processes (docs/safety.md): results/chaos.json
 chaos: setup
 	scripts/run.sh python -m sea_sim.chaos
+
+# A starved controller, in-process, under the shipped safety values: results/starvation.json
+starvation: setup
+	scripts/run.sh python -m sea_sim.starvation
 
 # Beyond the paper: robustness sweep, frequency analysis, automatic tuning.
 sweep: setup

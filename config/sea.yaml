@@ -58,9 +58,11 @@
       estimate_max_age_s: 0.003   # controller: older DOB estimates unused (DOB modes continue without)
       dob_restart_gap_s: 0.01     # DOB: shorter gaps are interpolated, longer ones restart the observer
       dob_warmup_s: 0.02          # DOB: estimate invalid this long after a (re)start (~3 Q1 time constants)
-      timing_window_s: 0.2        # window of the on-time share
+      timing_window_s: 0.05       # window of the on-time share (short: a starved MPC leaves the envelope within ~60 ms)
+      timing_recover_s: 1.0       # timing lost cleared after this long on time in a row (long: starvation comes in bursts)
       min_fresh_share: 0.8        # on-time share below this: timing lost -> fallback mode, ERROR
-      timing_fallback_mode: without_dob  # DOB dropped: GM >= 23 dB with an extra sample (docs/safety.md)
+      stop_fresh_share: 0.2       # plant / driver: on-time share below this: starved, latched zero torque (docs/safety.md)
+      timing_fallback_mode: ff_pid  # the law that stays inside the envelope when starved (docs/safety.md)
       degraded_late_share: 0.05   # late share in the 1 s diagnostics window above this: WARN
       spring_torque_limit_nm: 30.0  # |K theta_d| above: latched zero torque (3x the references' 10 N m)
 

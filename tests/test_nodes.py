@@ -23,14 +23,14 @@ from sea_sim.inprocess import simulate  # noqa: E402
 def bringup(domain, tmp_path, *extra, timing_faults_ok=False):
     """Run bringup; a non-zero exit fails the test with its whole story, except,
     with ``timing_faults_ok``, a real-time run that only reports timing faults
-    (watchdog trips, timing lost): on a busy host those are the safety layer
-    doing its job, and the test checks what it is about."""
+    (watchdog trips, timing lost, the starvation stop): on a busy host those are
+    the safety layer doing its job, and the test checks what it is about."""
     result = tmp_path / "result.npz"
     cmd = [sys.executable, "-m", "sea_sim.bringup", "--domain-id", str(domain),
            "--result", str(result), "--timeout", "90", *extra]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
     summary = json.loads(proc.stdout.strip().splitlines()[-1])
-    timing = ("command watchdog", "timing lost")
+    timing = ("command watchdog", "timing lost", "fresh commands")
     if timing_faults_ok and proc.returncode == 1 and summary.get("faults") and \
             all(f.startswith(timing) for f in summary["faults"]) and \
             summary.get("failure", "").startswith("safety fault"):

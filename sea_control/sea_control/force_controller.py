@@ -132,13 +132,19 @@ class _PidLaw:
         self._last_output = u_c
 
     def restart(self, reference: float, deflection: float) -> None:
-        """After a zero-torque hold: the law as at the start of a run. Not ``handover``
-        to zero torque: that sets the integrator to cancel the whole feedforward, and
-        with K_i this small the cancellation outlived the run (FF+PID+DOB through the
-        nodes, which start from a zero-torque hold, tracked scenario 1 at 9.9 N m RMS
-        against 0.83 in-process)."""
+        """After a zero-torque hold: the law as at the start of a run, from the force
+        the spring holds now. The feedforward restarts at steady state at the
+        measured deflection, so it answers only the step from there to the
+        reference: at a run's start (deflection 0) that is a new law exactly; after
+        a short gap the spring has relaxed a little and the step is small (a
+        feedforward restarted from zero answered the whole reference again after
+        each gap and drove a starved loop past the envelope, sea_sim.starvation).
+        Not ``handover`` to zero torque: that sets the integrator to cancel the whole
+        feedforward, and with K_i this small the cancellation outlived the run
+        (FF+PID+DOB through the nodes, which start from a zero-torque hold, tracked
+        scenario 1 at 9.9 N m RMS against 0.83 in-process)."""
         if self.ff is not None:
-            self.ff.reset(0.0)
+            self.ff.reset(deflection if math.isfinite(deflection) else 0.0)
         self.pid.reset(0.0)
         self._last_output = 0.0
 
@@ -208,15 +214,24 @@ class ForceController:
         return self._laws[name]
 
     def set_mode(self, mode: str, reference: float, deflection: float,
-                 disturbance_estimate: float = 0.0) -> None:
+                 disturbance_estimate: float = 0.0, cold: bool = False) -> None:
         """Switch law bumplessly: the new law starts from the state that reproduces
         the torque last sent, so the first new command differs from it only by what
-        the new law itself asks. Unknown names raise ValueError; nothing changes."""
+        the new law itself asks. ``cold`` (the fallback taking over from a law that
+        lost its timing): another law restarts from the measured deflection instead
+        (``restart``), so it does not inherit the torque of a law that could not
+        hold the loop (a starved MPC had wound the motor up to 2.3 N m, and a
+        bumpless FF+PID kept it in its integrator: the spring left the envelope,
+        sea_sim.starvation). Unknown names raise ValueError; nothing changes."""
         spec = check_mode(mode)
         if mode == self.mode:
             return
         law = self._laws[spec.law]
-        law.rebase(self._law_output(self.last.motor_torque, disturbance_estimate, spec.use_dob))
+        if cold and law is not self._law and math.isfinite(deflection):
+            law.restart(reference, deflection)
+        else:
+            law.rebase(self._law_output(self.last.motor_torque, disturbance_estimate,
+                                        spec.use_dob))
         self._law, self.spec, self.mode = law, spec, mode
 
     def take_over(self, previous: "ForceController", reference: float, deflection: float,

@@ -299,6 +299,14 @@ class SafetyParams:
         "at least one period", ge=_SHORTEST_PERIOD, le=10.0)
     min_fresh_share: float = spec(
         "", "share of on-time commands below which timing is lost (a fault)", ge=0, le=1)
+    timing_recover_s: float = spec(
+        "s", "timing lost is cleared (the requested mode taken back) only after this "
+        "long of on-time commands in a row; at least one period", ge=_SHORTEST_PERIOD,
+        le=60.0)
+    stop_fresh_share: float = spec(
+        "", "plant / driver: share of on-time commands over the timing window below "
+        "which the loop is starved: latched zero torque until reset; 0: never; at most "
+        "min_fresh_share (the fallback comes first)", ge=0, le=1)
     timing_fallback_mode: str = spec(
         "", "mode the controller runs while timing is lost (one that stays stable with "
         "late commands); without_dob: the requested mode without its DOB, whose "
@@ -371,6 +379,12 @@ _RULES = [
     _period_rule("safety.state_timeout_s"),
     _period_rule("safety.dob_restart_gap_s"),
     _period_rule("safety.timing_window_s"),
+    _period_rule("safety.timing_recover_s"),
+    (("safety.stop_fresh_share", "safety.min_fresh_share"),
+     lambda c: c.safety.stop_fresh_share <= c.safety.min_fresh_share,
+     lambda c: f"'safety.stop_fresh_share' = {c.safety.stop_fresh_share!r} must not exceed "
+               f"'safety.min_fresh_share' = {c.safety.min_fresh_share!r} (the fallback "
+               "mode comes before the stop)"),
 ]
 
 

@@ -198,11 +198,14 @@ class OnTimeMonitor:
     """Share of on-time periods over the last ``window`` periods.
 
     ``lost`` is set when the share falls below ``min_share`` over a full window,
-    and cleared once a whole window is back above it (hysteresis of one window, so
-    the fallback does not flicker)."""
+    and cleared once ``recover`` periods in a row were on time (default: one
+    window) with the share back above it: quick to declare, slow to clear, so a
+    loop that is starved in bursts does not return to the law it cannot hold in
+    each good burst."""
 
-    def __init__(self, window: int, min_share: float):
+    def __init__(self, window: int, min_share: float, recover: int | None = None):
         self.window = max(int(window), 1)
+        self.recover = self.window if recover is None else max(int(recover), 1)
         self.min_share = float(min_share)
         self._ring = collections.deque(maxlen=self.window)
         self._on_time = 0
@@ -230,7 +233,7 @@ class OnTimeMonitor:
             self.losses += 1
         elif self.lost:
             self._good_run = self._good_run + 1 if on_time else 0
-            if self._good_run >= self.window and self.share >= self.min_share:
+            if self._good_run >= self.recover and self.share >= self.min_share:
                 self.lost = False
         return self.lost
 
@@ -310,6 +313,7 @@ class Health:
     mode: str
     level: Level
     reason: str
+    cold: bool = False   # switch to ``mode`` cold (ForceController.set_mode): timing lost
 
 
 class DegradeSupervisor:
@@ -325,6 +329,16 @@ class DegradeSupervisor:
     effective mode changes, which is bumpless in both directions.
     """
 
+    @classmethod
+    def from_params(cls, safety, period_s: float) -> "DegradeSupervisor":
+        """The controller's supervisor from the ``safety`` section (SafetyParams)."""
+        return cls(InputAge(safety.estimate_max_age_s, period_s),
+                   OnTimeMonitor(round(safety.timing_window_s / period_s),
+                                 safety.min_fresh_share,
+                                 round(safety.timing_recover_s / period_s)),
+                   safety.timing_fallback_mode,
+                   take_back_samples=max(1, round(safety.dob_warmup_s / period_s)))
+
     def __init__(self, estimate_age: InputAge, on_time: OnTimeMonitor, fallback_mode: str,
                  take_back_samples: int = 1):
         self.estimate_age, self.on_time, self.fallback_mode = estimate_age, on_time, fallback_mode
@@ -333,9 +347,17 @@ class DegradeSupervisor:
         self._fresh_run = self.take_back_samples  # start trusting the estimate
 
     def decide(self, mode: str, uses_dob: bool, sample: int, estimate_sample: int,
-               estimate_valid: bool, answered_on_time: bool | None) -> Health:
+               estimate_valid: bool, answered_on_time: bool | None,
+               missed: int = 0) -> Health:
         """``answered_on_time``: whether the state says our last command was applied in
-        its own period (None when there is nothing to judge yet, e.g. sample 0)."""
+        its own period (None when there is nothing to judge yet, e.g. sample 0);
+        ``missed``: states before this one that were never answered (real time: the
+        controller takes the newest only). Each is a period without a fresh command:
+        judged per answer only, a controller answering one state in five took five
+        times the window to see its timing lost, and a starved MPC crossed the
+        envelope first (sea_sim.starvation)."""
+        for _ in range(min(max(int(missed), 0), self.on_time.window)):
+            self.on_time.update(False)
         lost = self.on_time.update(answered_on_time) if answered_on_time is not None \
             else self.on_time.lost
         target = mode
@@ -355,4 +377,4 @@ class DegradeSupervisor:
             target = without_dob(target)
             if not lost:
                 level, reason = Level.WARN, "DOB estimate stale: running without it"
-        return Health(target, level, reason)
+        return Health(target, level, reason, cold=lost)

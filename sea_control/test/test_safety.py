@@ -1,9 +1,10 @@
 """The safety rules (sea_control.safety) driven by hand with a fixed period."""
 import pytest
 
-from sea_control.safety import (ArmingGate, CommandWatchdog, DegradeSupervisor, InputAge, Level,
-                                OnTimeMonitor, RunEpoch, SingleWriter, TorqueEnvelope,
-                                new_run_id, without_dob, writer_identity)
+from sea_control.safety import (ArmingGate, CommandWatchdog, DegradeSupervisor,
+                                FreshShareFloor, InputAge, Level, OnTimeMonitor, RunEpoch,
+                                SingleWriter, TorqueEnvelope, missed_periods_for, new_run_id,
+                                without_dob, writer_identity)
 
 DT = 0.001
 
@@ -86,6 +87,47 @@ def test_on_time_monitor_loses_and_regains_with_a_window_of_hysteresis():
     assert m.losses == 1
 
 
+def test_on_time_monitor_takes_the_requested_law_back_only_after_recover_periods():
+    m = OnTimeMonitor(10, 0.8, recover=25)
+    for _ in range(10):
+        m.update(True)
+    for _ in range(3):
+        m.update(False)
+    assert m.lost
+    for i in range(24):
+        assert m.update(True), i   # a good window is not enough: 25 in a row
+    assert not m.update(True)
+    m.update(False)
+    m.update(False)
+    m.update(False)
+    assert m.lost and m.losses == 2
+    for _ in range(20):
+        m.update(True)
+    m.update(False)                 # one late period restarts the count
+    assert all(m.update(True) for _ in range(24)) and not m.update(True)
+
+
+def test_fresh_share_floor_latches_below_the_floor_over_a_full_window_until_reset():
+    f = FreshShareFloor(10, 0.3)
+    assert not any(f.update(False) for _ in range(9))   # not a full window yet
+    assert f.update(False) and "0.00 of the last 10 periods" in f.fault
+    assert all(f.update(True) for _ in range(20))       # latched: fresh again is not enough
+    f.reset()
+    assert f.fault is None and f.share == 1.0
+    for k in range(30):                                  # 3 fresh in 10: at the floor
+        assert not f.update(k % 10 < 3), k
+    f.update(False)                                      # 2 in 10 now (the window slides)
+    assert f.fault is not None
+    never = FreshShareFloor(10, 0.0)
+    assert not any(never.update(False) for _ in range(100))
+
+
+def test_missed_periods_for_rounds_up_to_whole_periods():
+    assert missed_periods_for(0.005, DT) == 5
+    assert missed_periods_for(0.0045, DT) == 5
+    assert missed_periods_for(0.0001, DT) == 1
+
+
 def test_torque_envelope_latches_until_reset_inside():
     env = TorqueEnvelope(30.0)
     assert env.check(29.9) is None and env.check(-30.0) is None
@@ -126,6 +168,28 @@ def test_lost_timing_runs_the_fallback_at_error_and_recovers():
     for k in range(13, 23):
         h = sup.decide("mpc_dob", True, k, k, True, True)
     assert (h.mode, h.level) == ("mpc_dob", Level.OK)
+
+
+def test_states_never_answered_count_as_late_periods():
+    """A controller answering one state in five, each on time: judged per answer its
+    timing looked perfect; per period (the four missed count) it is lost within the
+    window."""
+    sup = supervisor()
+    for k in range(10):
+        sup.decide("mpc_dob", True, k, k, True, True)
+    modes = [sup.decide("mpc_dob", True, k, k, True, True, missed=4).mode
+             for k in range(15, 40, 5)]
+    assert modes[0] == "ff_pid" and sup.on_time.losses == 1
+
+
+def test_supervisor_from_params_takes_every_value_from_the_safety_section(cfg):
+    s, dt = cfg.safety, cfg.sample_time_s
+    sup = DegradeSupervisor.from_params(s, dt)
+    assert sup.on_time.window == round(s.timing_window_s / dt)
+    assert sup.on_time.recover == round(s.timing_recover_s / dt)
+    assert sup.on_time.min_share == s.min_fresh_share
+    assert sup.fallback_mode == s.timing_fallback_mode
+    assert sup.estimate_age.max_age_samples == round(s.estimate_max_age_s / dt)
 
 
 def test_fallback_mode_with_dob_loses_it_when_the_estimate_is_stale():

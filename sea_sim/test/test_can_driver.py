@@ -845,3 +845,29 @@ def test_vcan_closed_loop_with_kernel_filters(cfg, scenario, params):
     finally:
         driver.close()
         module.bus.shutdown()
+
+
+def test_a_starved_controller_latches_a_fault_until_reset(rig, cfg):
+    """safety.stop_fresh_share: a controller whose command comes in one period of ten
+    (fresh share 0.1) over a whole timing window latches zero torque, disabled, until
+    reset; one that misses every tenth period (0.9) does not."""
+    assert 0.1 < cfg.safety.stop_fresh_share < 0.9
+    window = round(cfg.safety.timing_window_s / DT)
+    r = rig()
+    _settled(r)
+    for k in range(2 * window):
+        r.step(torque=None if k % 10 == 9 else 0.01)
+    assert r.driver.fault is None
+    for k in range(2 * window):
+        r.step(torque=0.01 if k % 10 == 0 else None)
+        if r.driver.fault:
+            break
+    assert r.driver.fault and "fresh commands" in r.driver.fault, r.driver.fault
+    assert k < window   # judged over the sliding window, not from the onset on
+    r.sent_commands()
+    r.step(torque=0.01, n=3)        # the controller is back: still latched
+    assert all(not f.enable and f.motor_torque_nm == 0.0 for f in r.sent_commands())
+    ok, why = r.driver.reset()
+    assert ok and "fresh commands" in why and r.driver.fault is None
+    r.step(torque=0.01, n=3)
+    assert all(f.enable for f in r.sent_commands()[-2:])

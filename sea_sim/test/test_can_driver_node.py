@@ -85,9 +85,12 @@ class Graph:
         channel = f"node-test-{next(_channels)}-{time.monotonic_ns()}"
         # A generous watchdog: in one process on 2 shared cores the fake controller
         # answers up to ~15 samples late, and the watchdog also counts samples
-        # (safety.CommandWatchdog), so the shipped 5 ms would hold zero torque here.
+        # (safety.CommandWatchdog), so the shipped 5 ms would hold zero torque here;
+        # for the same reason its fresh share is low, and the starvation stop is off
+        # (tested with a fixed period in test_can_driver.py).
         params = {"can.interface": "virtual", "can.channel": channel,
-                  "safety.command_timeout_s": 0.05, **overrides}
+                  "safety.command_timeout_s": 0.05, "safety.stop_fresh_share": 0.0,
+                  **overrides}
         # a namespace of its own: other sessions' graphs may share the ROS domain
         self.ns = f"/can_test_{os.getpid()}_{next(_channels)}"
         self.node = CanDriverNode(namespace=self.ns, parameter_overrides=[
@@ -416,7 +419,10 @@ def test_console_scripts_run_over_udp_multicast_and_stop_cleanly(ros, tmp_path):
          "--params-file", str(config_dir() / "sea.yaml"),
          "--params-file", str(config_dir() / "can.yaml"),
          "-p", "can.interface:=udp_multicast", "-p", "can.channel:=239.74.163.2",
-         "-p", f"can.udp_port:={port}", "-r", f"__ns:={ns}"],
+         "-p", f"can.udp_port:={port}", "-r", f"__ns:={ns}",
+         # the listener answers when this process gets round to it, not every period:
+         # the starvation stop would latch (it is tested in test_can_driver.py)
+         "-p", "safety.stop_fresh_share:=0.0"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     listener = Controller(ns)    # answers with zero torque
     try:

@@ -72,9 +72,11 @@ class Graph:
     def __init__(self, cfg, drive=True, faults=DriveFaults(), **overrides):
         channel = f"cia402-node-{next(_names)}-{time.monotonic_ns()}"
         # generous timeouts: one process on 2 shared cores answers late (see
-        # test_can_driver_node.py); the fault paths have their fast tests in test_cia402_drive
+        # test_can_driver_node.py, also why the starvation stop is off); the fault paths
+        # have their fast tests in test_cia402_drive
         params = {"can.protocol": "cia402", "can.interface": "virtual", "can.channel": channel,
-                  "safety.command_timeout_s": 0.05, "cia402.heartbeat_timeout_s": 2.0,
+                  "safety.command_timeout_s": 0.05, "safety.stop_fresh_share": 0.0,
+                  "cia402.heartbeat_timeout_s": 2.0,
                   "cia402.enable_timeout_s": 2.0, "cia402.boot_timeout_s": 1.0, **overrides}
         self.stop = threading.Event()
         self.drive = None

@@ -20,7 +20,7 @@ from rclpy.parameter import Parameter  # noqa: E402
 from sea_control.dob import DisturbanceObserver  # noqa: E402
 from sea_control.nodes.controller_node import ControllerNode  # noqa: E402
 from sea_control.nominal_model import NominalPlant  # noqa: E402
-from sea_control.safety import Level  # noqa: E402
+from sea_control.safety import Level, without_dob  # noqa: E402
 from sea_control.topics import COMMAND, DISTURBANCE, REFERENCE, STATE, control_qos  # noqa: E402
 from sea_msgs.msg import (ActuatorState, DisturbanceEstimate, ForceReference,  # noqa: E402
                           MotorTorqueCommand)
@@ -189,8 +189,9 @@ def test_lost_timing_runs_the_fallback_mode_at_error(ros, cfg, scenario):
     # every state now says our command came a period late
     modes = [h.step(k, answered=k - 2).mode for k in range(window, window + 60)]
     late_allowed = int(window * (1 - cfg.safety.min_fresh_share))
-    assert cfg.safety.timing_fallback_mode == "without_dob"
-    assert modes[late_allowed] == "mpc_dob" and modes[late_allowed + 1] == "mpc"
+    fallback = cfg.safety.timing_fallback_mode
+    expected = without_dob("mpc_dob") if fallback == "without_dob" else fallback
+    assert modes[late_allowed] == "mpc_dob" and modes[late_allowed + 1] == expected
     assert h.ctl._diag_level()[0] == Level.ERROR
 
 

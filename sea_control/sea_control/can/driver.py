@@ -36,6 +36,10 @@ the stack cannot tell the two apart:
   reported by the module -> latched fault: zero torque, disabled, samples
   ``valid = False`` with STATUS_FAULT, until ``reset()`` (refused while the
   cause persists).
+* Starvation (``FreshShareFloor``, ``safety.stop_fresh_share``): fresh commands
+  below that share of the last ``safety.timing_window_s`` of armed periods ->
+  the same latched fault (the controller is too starved to be safe; below the
+  fallback's ``min_fresh_share``, docs/safety.md).
 * Bus faults: error frames (bus-off, error-passive...), failed sends (ENOBUFS,
   ENETDOWN, can.CanOperationError) and failed receives are counted and
   reported; transmission pauses with exponential back-off and, after
@@ -76,7 +80,8 @@ from sea_control.can.codec import (AliveCounterCheck, CommandFrame, CounterVerdi
 from sea_control.can.config import CanParams, check_consistency
 from sea_control.params import SafetyParams
 from sea_control.params import load_stack_config
-from sea_control.safety import ArmingGate, CommandWatchdog, Level, TorqueEnvelope, new_run_id
+from sea_control.safety import (ArmingGate, CommandWatchdog, FreshShareFloor, Level,
+                                TorqueEnvelope, new_run_id)
 
 __all__ = ["CanDriver", "check_driver_params", "StateRecord", "StateStatus", "BusState",
            "DriverStats", "Diagnostics", "ERROR_CLASSES", "CAN_ERR_BUSOFF", "CAN_ERR_RESTARTED",
@@ -329,6 +334,7 @@ class CanDriver:
         self.enabled = False
         self._cmd_seq, self._cmd_torque, self._cmd_new = 0, 0.0, False
         self.watchdog = CommandWatchdog(self.safety.command_timeout_s, self.period_s)
+        self.starved = self._fresh_share_floor(self.safety)
         # sample numbering: _raw counts samples of this run from its first record;
         # seq = _raw - _base once armed (the record state 0 was last sent as), else 0
         self._raw: int | None = None
@@ -366,6 +372,11 @@ class CanDriver:
         return self.gate.armed
 
     # -- parameters -------------------------------------------------------------------
+    def _fresh_share_floor(self, safety: SafetyParams) -> FreshShareFloor:
+        """The starvation stop over the timing window, in this driver's periods."""
+        return FreshShareFloor(round(safety.timing_window_s / self.period_s),
+                               safety.stop_fresh_share)
+
     def envelope_limit_nm(self, params: CanParams, safety: SafetyParams) -> float:
         """The spring-torque envelope: the tighter of the stack's limit and the one
         the module's deflection limit gives (K can.deflection_limit_rad)."""
@@ -386,6 +397,9 @@ class CanDriver:
             self._counter.max_jump = params.max_counter_jump
             self.watchdog.timeout_s = safety.command_timeout_s
             self.envelope.limit_nm = self.envelope_limit_nm(params, safety)
+            if (self.starved.window, self.starved.floor) != \
+                    (round(safety.timing_window_s / self.period_s), safety.stop_fresh_share):
+                self.starved = self._fresh_share_floor(safety)  # a latched fault stays
 
     # -- controller side ----------------------------------------------------------------
     def command(self, seq: int, motor_torque: float, run_id: int | None = None,
@@ -461,6 +475,7 @@ class CanDriver:
                 self.stats.resets_refused += 1
                 return False, f"not reset: {cause}"
             self.envelope.fault = None
+            self.starved.reset()
             reason, self.fault = self.fault, None
             self._reset_epoch += 1
             self._reset_frames = _RESET_FRAMES
@@ -509,7 +524,11 @@ class CanDriver:
             return 0.0, False, self._cmd_seq, True
         self.stats.armed_periods += 1
         sample = self._sample()
-        if not (self._cmd_new and self._cmd_seq >= sample):
+        fresh = self._cmd_new and self._cmd_seq >= sample
+        if self.starved.update(fresh):
+            self._latch(self.starved.fault)
+            return 0.0, False, self._cmd_seq, False
+        if not fresh:
             was_tripped = self.watchdog.tripped
             if self.watchdog.expired(now, sample):
                 if not was_tripped:

@@ -40,7 +40,7 @@ from sea_control.nodes.lifecycle import ManagedNode
 from sea_control.node_params import ControllerNodeParams
 from sea_control.nodes.ros_params import StackParameters, declare_params
 from sea_control.nodes.runner import run_node
-from sea_control.safety import (DegradeSupervisor, InputAge, Level, OnTimeMonitor, RunEpoch,
+from sea_control.safety import (DegradeSupervisor, Level, RunEpoch,
                                 missed_periods_for, writer_identity)
 from sea_control.topics import (COMMAND, DISTURBANCE, REFERENCE, STATE, control_qos,
                                  input_qos)
@@ -129,10 +129,7 @@ class ControllerNode(ManagedNode):
     def _make_supervisor(self, cfg) -> None:
         s, dt = cfg.safety, cfg.sample_time_s
         self.safety = s  # what the supervisor and the input ages are built from
-        self.supervisor = DegradeSupervisor(
-            InputAge(s.estimate_max_age_s, dt),
-            OnTimeMonitor(round(s.timing_window_s / dt), s.min_fresh_share),
-            s.timing_fallback_mode, take_back_samples=max(1, round(s.dob_warmup_s / dt)))
+        self.supervisor = DegradeSupervisor.from_params(s, dt)
 
     def _arm_state_watch(self, cfg) -> None:
         """Real time: check every state_timeout_s for a missing state."""
@@ -164,11 +161,11 @@ class ControllerNode(ManagedNode):
                 self._switch(p.value)
                 self.get_logger().info(f"mode {old} -> {p.value}")
 
-    def _switch(self, mode: str) -> None:
-        """Run ``mode`` from the next step on, bumplessly."""
+    def _switch(self, mode: str, cold: bool = False) -> None:
+        """Run ``mode`` from the next step on, bumplessly (``cold``: ForceController.set_mode)."""
         ref = self._newest_reference[1]
         self.controller.set_mode(mode, ref if math.isfinite(ref) else 0.0,
-                                 self._last_deflection, self._newest_estimate[1])
+                                 self._last_deflection, self._newest_estimate[1], cold=cold)
 
     def _on_stack_change(self, cfg) -> None:
         # Gains and weights define the laws' matrices: rebuild, then take over
@@ -302,8 +299,8 @@ class ControllerNode(ManagedNode):
             out = self.controller.hold_zero(SolverStatus.STALE_STATE)
             self.stats.count("invalid_state")
         else:
-            self._supervise(msg, estimate)
             missed = k - self._last_seq - 1 if self._last_seq >= 0 else 0
+            self._supervise(msg, estimate, missed)
             if self.controller.bridge_gap(
                     missed, self._zero_after_missed, self._last_reference, reference,
                     self._last_deflection, msg.deflection, msg.applied_motor_torque,
@@ -335,17 +332,18 @@ class ControllerNode(ManagedNode):
         self._solve_n += 1
         self.stats.done()
 
-    def _supervise(self, msg: ActuatorState, estimate: float) -> None:
-        """Pick the mode that runs this period from the health of the inputs."""
+    def _supervise(self, msg: ActuatorState, estimate: float, missed: int) -> None:
+        """Pick the mode that runs this period from the health of the inputs
+        (``missed``: states before this one never answered)."""
         spec = MODES[self.requested_mode]
         k = msg.seq
         on_time = None if k == 0 or self._last_seq < 0 else msg.answered_command_seq + 1 >= k
         health = self.supervisor.decide(
             self.requested_mode, spec.use_dob, k,
             self._newest_estimate[0] if self.clock_mode == "realtime" else k,
-            math.isfinite(estimate), on_time)
+            math.isfinite(estimate), on_time, missed)
         if health.mode != self.controller.mode:
-            self._switch(health.mode)
+            self._switch(health.mode, cold=health.cold)
             self.stats.count("degraded_switch")
             if health.reason:
                 self.get_logger().warn(f"{health.reason} ({health.mode} for "

@@ -104,7 +104,9 @@ def upgrade_parameters(text: str, source: str) -> str:
     """Parameters written by an earlier schema, as today's schema spells the same run:
     the simulator-only keys move from ``plant`` to ``simulator``; ``dob.form`` is
     ``previous_torque`` and ``mpc.sample_time_s`` the control period, the only
-    discretisation and MPC rate that existed before those keys. A file that has them
+    discretisation and MPC rate that existed before those keys, and
+    ``safety.stop_fresh_share`` 0 (no starvation stop) and ``safety.timing_recover_s``
+    the timing window (the only recovery there was). A file that has them
     is returned unchanged, so a recording is never re-read with other values."""
     doc = parse_yaml(text, source)
     try:
@@ -124,6 +126,14 @@ def upgrade_parameters(text: str, source: str) -> str:
     mpc = params.get("mpc")
     if isinstance(mpc, dict) and "sample_time_s" not in mpc and "sample_time_s" in params:
         mpc["sample_time_s"] = params["sample_time_s"]
+        changed = True
+    safety = params.get("safety")
+    if isinstance(safety, dict) and "stop_fresh_share" not in safety:
+        safety["stop_fresh_share"] = 0.0  # the starvation stop did not exist: never
+        changed = True
+    if isinstance(safety, dict) and "timing_recover_s" not in safety \
+            and "timing_window_s" in safety:
+        safety["timing_recover_s"] = safety["timing_window_s"]  # it was one window
         changed = True
     return yaml.safe_dump(doc, sort_keys=False) if changed else text
 

@@ -25,8 +25,9 @@ dropped; the plant follows the one controller it armed with and reports any
 other writer on ``command`` at level ERROR; the command watchdog gives zero
 torque from at most ``safety.command_timeout_s`` + one period after the last
 valid command; a spring torque outside ``safety.spring_torque_limit_nm`` latches
-zero torque for the rest of the run; the on-time share is monitored. Every
-such fault is listed in the summary's ``faults``.
+zero torque for the rest of the run, and so does a fresh-command share below
+``safety.stop_fresh_share`` over the timing window (a starved loop); the on-time
+share is monitored. Every such fault is listed in the summary's ``faults``.
 
 A lifecycle node like the CAN driver (sea_control.nodes.lifecycle.ManagedNode):
 the run starts (and arms) only once ``active``; deactivate disables the torque
@@ -57,8 +58,8 @@ from sea_control.nodes.ros_params import StackParameters, declare_params, refuse
 from sea_control.nodes.runner import run_nodes
 from sea_control.nodes.stamps import set_stamp
 from sea_control.processes import check_duration
-from sea_control.safety import (ArmingGate, CommandWatchdog, Level, OnTimeMonitor,
-                                TorqueEnvelope, is_valid_answer, new_run_id)
+from sea_control.safety import (ArmingGate, CommandWatchdog, FreshShareFloor, Level,
+                                OnTimeMonitor, TorqueEnvelope, is_valid_answer, new_run_id)
 from sea_control.scenario import load_scenario_param
 from sea_control.topics import CLOCK, COMMAND, REFERENCE, STATE, control_qos, input_qos
 from sea_msgs.msg import ActuatorState, ForceReference, MotorTorqueCommand
@@ -97,6 +98,8 @@ class PlantNode(ManagedNode):
         self.envelope = TorqueEnvelope(safety.spring_torque_limit_nm)
         self.on_time = OnTimeMonitor(round(safety.timing_window_s / self.dt),
                                      safety.min_fresh_share)
+        self.starved = FreshShareFloor(round(safety.timing_window_s / self.dt),
+                                       safety.stop_fresh_share)
         self._degraded_late_share = safety.degraded_late_share
 
         self._state_pub = self.create_publisher(ActuatorState, STATE, control_qos())
@@ -214,7 +217,7 @@ class PlantNode(ManagedNode):
         msg.answered_command_seq = max(self._applied_seq, 0)
         msg.valid = True
         msg.status = (ActuatorState.STATUS_STALE_COMMAND if self._stale else 0) | \
-            (ActuatorState.STATUS_FAULT if self.envelope.fault else 0)
+            (ActuatorState.STATUS_FAULT if self.envelope.fault or self.starved.fault else 0)
         self.trajectory[:, k] = (t, s.spring_torque, math.nan,
                                  self.scenario.reference(t))
         self._publish_time[k] = time.monotonic()
@@ -233,7 +236,8 @@ class PlantNode(ManagedNode):
 
     def _advance(self, torque: float) -> None:
         k = self.k
-        if self.envelope.fault is not None or not self.torque_enabled:
+        if self.envelope.fault is not None or self.starved.fault is not None \
+                or not self.torque_enabled:
             torque = 0.0  # latched fault, or disabled: safe torque off
         self.plant.step(torque, self.scenario.spring_disturbance, self.scenario.link_disturbance)
         self.trajectory[2, k] = torque
@@ -330,6 +334,8 @@ class PlantNode(ManagedNode):
                 self._stale = True
                 torque = 0.0
                 self.stats.count("stale_command")
+        if self.starved.fault is None and self.starved.update(on_time):
+            self.get_logger().error(f"{self.starved.fault}: zero torque, latched")
         if self.on_time.update(on_time) and self.on_time.losses > self._losses_reported:
             self._losses_reported = self.on_time.losses
             self.get_logger().error(f"timing lost: on-time share {self.on_time.share:.2f} "
@@ -389,6 +395,8 @@ class PlantNode(ManagedNode):
                        f"({t.get('stale_command', 0)} zero-torque periods)")
         if self.envelope.fault:
             out.append(self.envelope.fault)
+        if self.starved.fault:
+            out.append(self.starved.fault)
         if self.on_time.losses:
             out.append(f"timing lost {self.on_time.losses}x (on-time share below "
                        f"{self.on_time.min_share:g} over {self.on_time.window} periods)")
@@ -409,8 +417,9 @@ class PlantNode(ManagedNode):
         ``safety.degraded_late_share`` of the window; OK otherwise."""
         w = self.stats.window
         writers = self.count_publishers(COMMAND)
-        if self.envelope.fault:
-            return Level.ERROR, self.envelope.fault + ": zero torque (latched)"
+        for fault in (self.envelope.fault, self.starved.fault):
+            if fault:
+                return Level.ERROR, fault + ": zero torque (latched)"
         if not self.torque_enabled:
             return Level.WARN, f"{self.lifecycle_state}: torque disabled"
         if w.get("other_writer_command") or writers > 1:

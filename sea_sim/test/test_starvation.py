@@ -1,0 +1,58 @@
+"""A starved controller, in-process (sea_sim.starvation): the shipped safety values keep
+the spring inside the envelope where the previous ones let a starved MPC out of it."""
+import numpy as np
+import pytest
+
+from sea_sim.starvation import Starvation, answer_pattern, is_unsafe, run_starved
+
+# safety values before the starvation sweep (commit 13b0a3d): the DOB-less fallback,
+# a 0.2 s window cleared after one window, no stop
+BEFORE = dict(timing_fallback_mode="without_dob", timing_window_s=0.2, timing_recover_s=0.2,
+              stop_fresh_share=0.0)
+# one scheduled period then ~2 starved, from 0.5 s on: under the values before, MPC
+# (the DOB-less fallback) left the envelope 0.97 s after the onset
+BURSTS = Starvation(scheduled_share=0.3, mean_gap_periods=2, answer_delay=1, seed=0)
+
+
+def test_the_pattern_is_unbroken_before_the_onset_and_starved_after(cfg):
+    dt = cfg.sample_time_s
+    s = Starvation(0.3, 10, answer_delay=2, seed=3, onset_s=0.1)
+    a = answer_pattern(2000, s, dt)
+    assert np.array_equal(a[1:101], np.arange(100))          # every state, fresh
+    after = a[101:]
+    answered = after[after >= 0]
+    assert 0.2 < len(answered) / len(after) < 0.4             # ~ the scheduled share
+    ticks = np.nonzero(after >= 0)[0] + 101
+    assert np.all(after[after >= 0] == ticks - 2)            # answered 2 periods late
+    assert np.array_equal(a, answer_pattern(2000, s, dt))    # deterministic
+
+
+def test_an_unbroken_loop_is_the_inprocess_run(cfg, scenario):
+    from sea_sim.inprocess import simulate
+    import dataclasses
+    sc = dataclasses.replace(scenario("1"), duration_s=1.0)
+    r = run_starved(cfg, sc, "mpc_dob", Starvation(1.0, 1, onset_s=1.0))
+    assert r.fresh_share == 1.0 and r.zero_torque_share == 0.0
+    assert r.rms_error_nm == pytest.approx(simulate(cfg, sc, "mpc_dob").rms_error, abs=1e-9)
+
+
+@pytest.mark.parametrize("mode", ["mpc_dob", "mpc"])
+def test_a_starved_mpc_stays_inside_the_envelope(cfg, scenario, mode):
+    limit = cfg.safety.spring_torque_limit_nm
+    before = run_starved(cfg.with_section("safety", **BEFORE), scenario("1"), mode, BURSTS,
+                         duration_s=1.6)
+    assert before.envelope_fault_s is not None
+    now = run_starved(cfg, scenario("1"), mode, BURSTS, duration_s=1.6)
+    assert now.envelope_fault_s is None and now.max_abs_spring_torque_nm < 0.5 * limit
+    assert not is_unsafe(vars(now) | {"scenario": "1"}, limit, {"1": 9.9})
+
+
+def test_a_loop_starved_below_the_stop_is_latched_at_zero_torque(cfg, scenario):
+    s = Starvation(0.05, 20, seed=1, onset_s=0.5)
+    r = run_starved(cfg, scenario("3"), "ff_pid_dob", s, duration_s=1.5)
+    window_s = cfg.safety.timing_window_s
+    assert r.floor_fault_s is not None and 0.5 < r.floor_fault_s <= 0.5 + window_s + 0.01
+    assert r.envelope_fault_s is None
+    off = run_starved(cfg.with_section("safety", stop_fresh_share=0.0), scenario("3"),
+                      "ff_pid_dob", s, duration_s=1.5)
+    assert off.floor_fault_s is None and off.zero_torque_share < r.zero_torque_share
