@@ -61,7 +61,8 @@
       timing_window_s: 0.05       # window of the on-time share (short: a starved MPC leaves the envelope within ~60 ms)
       timing_recover_s: 1.0       # timing lost cleared after this long on time in a row (long: starvation comes in bursts)
       min_fresh_share: 0.8        # on-time share below this: timing lost -> fallback mode, ERROR
-      stop_fresh_share: 0.2       # plant / driver: on-time share below this: starved, latched zero torque (docs/safety.md)
+      stop_watchdog_trips: 10     # plant / driver: this many watchdog trips in stop_window_s (torque pulsing): latched zero torque
+      stop_window_s: 1.0          # window of stop_watchdog_trips
       timing_fallback_mode: ff_pid  # the law that stays inside the envelope when starved (docs/safety.md)
       degraded_late_share: 0.05   # late share in the 1 s diagnostics window above this: WARN
       spring_torque_limit_nm: 30.0  # |K theta_d| above: latched zero torque (3x the references' 10 N m)

@@ -30,7 +30,7 @@ def bringup(domain, tmp_path, *extra, timing_faults_ok=False):
            "--result", str(result), "--timeout", "90", *extra]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
     summary = json.loads(proc.stdout.strip().splitlines()[-1])
-    timing = ("command watchdog", "timing lost", "fresh commands")
+    timing = ("command watchdog", "timing lost", "starved")
     if timing_faults_ok and proc.returncode == 1 and summary.get("faults") and \
             all(f.startswith(timing) for f in summary["faults"]) and \
             summary.get("failure", "").startswith("safety fault"):

@@ -303,10 +303,13 @@ class SafetyParams:
         "s", "timing lost is cleared (the requested mode taken back) only after this "
         "long of on-time commands in a row; at least one period", ge=_SHORTEST_PERIOD,
         le=60.0)
-    stop_fresh_share: float = spec(
-        "", "plant / driver: share of on-time commands over the timing window below "
-        "which the loop is starved: latched zero torque until reset; 0: never; at most "
-        "min_fresh_share (the fallback comes first)", ge=0, le=1)
+    stop_watchdog_trips: int = spec(
+        "", "plant / driver: this many command-watchdog trips or more within "
+        "stop_window_s (the torque pulsing between zero and stale commands: a starved "
+        "loop): latched zero torque until reset; 0: never", ge=0, le=100_000)
+    stop_window_s: float = spec(
+        "s", "window over which stop_watchdog_trips are counted; at least one period",
+        ge=_SHORTEST_PERIOD, le=60.0)
     timing_fallback_mode: str = spec(
         "", "mode the controller runs while timing is lost (one that stays stable with "
         "late commands); without_dob: the requested mode without its DOB, whose "
@@ -380,11 +383,7 @@ _RULES = [
     _period_rule("safety.dob_restart_gap_s"),
     _period_rule("safety.timing_window_s"),
     _period_rule("safety.timing_recover_s"),
-    (("safety.stop_fresh_share", "safety.min_fresh_share"),
-     lambda c: c.safety.stop_fresh_share <= c.safety.min_fresh_share,
-     lambda c: f"'safety.stop_fresh_share' = {c.safety.stop_fresh_share!r} must not exceed "
-               f"'safety.min_fresh_share' = {c.safety.min_fresh_share!r} (the fallback "
-               "mode comes before the stop)"),
+    _period_rule("safety.stop_window_s"),
 ]
 
 

@@ -34,7 +34,7 @@ from dataclasses import dataclass
 from sea_control.force_controller import SolverStatus
 
 __all__ = ["Level", "CommandWatchdog", "ArmingGate", "SingleWriter", "RunEpoch", "InputAge",
-           "OnTimeMonitor", "FreshShareFloor", "TorqueEnvelope", "DegradeSupervisor", "new_run_id",
+           "OnTimeMonitor", "StarvationStop", "TorqueEnvelope", "DegradeSupervisor", "new_run_id",
            "without_dob", "writer_identity", "is_valid_answer", "missed_periods_for"]
 
 
@@ -238,43 +238,51 @@ class OnTimeMonitor:
         return self.lost
 
 
-class FreshShareFloor:
-    """Latched zero torque when the share of fresh commands over the last ``window``
-    periods falls below ``floor`` (a starved loop: below this share even the mode
-    without the DOB does more harm than safe torque off; the floor is measured in
-    docs/safety.md, ``make starvation``).
+class StarvationStop:
+    """Latched zero torque when the command watchdog tripped ``max_trips`` times or
+    more within the last ``window`` periods: the torque is pulsing between the
+    watchdog's zero and commands built from old states, which a controller that gets
+    the CPU only now and then does (seen on a starved host: 800-960 trips per 5 s
+    run) and which the spring's resonance answers (docs/safety.md, "Starvation").
+    One long stall is one trip: the watchdog holds zero torque and the loop resumes
+    when the controller does.
 
-    The plant or the driver feeds it every period it applies a torque; a fault,
-    once latched, stays until ``reset`` (the reset_fault service), like the
-    envelope's. Judged over full windows only, so a run's first periods (and the
-    periods after a reset) cannot trip it."""
+    Fed every armed period with ``live`` (the torque came from a command, not the
+    watchdog's zero); a trip is a live period followed by a zero one. A fault, once
+    latched, stays until ``reset`` (the reset_fault service), like the envelope's.
+    ``max_trips`` 0: never."""
 
-    def __init__(self, window: int, floor: float):
+    def __init__(self, window: int, max_trips: int):
         self.window = max(int(window), 1)
-        self.floor = float(floor)
+        self.max_trips = int(max_trips)
         self._ring = collections.deque(maxlen=self.window)
-        self._fresh = 0
+        self._trips = 0
+        self._live = True
         self.fault: str | None = None
 
     @property
-    def share(self) -> float:
-        return self._fresh / len(self._ring) if self._ring else 1.0
+    def trips(self) -> int:
+        """Watchdog trips within the window."""
+        return self._trips
 
-    def update(self, fresh: bool) -> bool:
+    def update(self, live: bool) -> bool:
         """Record one period; True while the fault is latched."""
+        trip = self._live and not live
+        self._live = bool(live)
         if len(self._ring) == self.window:
-            self._fresh -= self._ring[0]
-        self._ring.append(bool(fresh))
-        self._fresh += bool(fresh)
-        if self.fault is None and len(self._ring) == self.window and self.share < self.floor:
-            self.fault = (f"fresh commands {self.share:.2f} of the last {self.window} periods, "
-                          f"below the floor {self.floor:g}")
+            self._trips -= self._ring[0]
+        self._ring.append(trip)
+        self._trips += trip
+        if self.fault is None and self.max_trips > 0 and self._trips >= self.max_trips:
+            self.fault = (f"starved: the command watchdog tripped {self._trips}x within "
+                          f"{self.window} periods (the torque pulsing), the stop is "
+                          f"{self.max_trips}")
         return self.fault is not None
 
     def reset(self) -> None:
         """Clear the fault and start a new window."""
         self._ring.clear()
-        self._fresh, self.fault = 0, None
+        self._trips, self._live, self.fault = 0, True, None
 
 
 class TorqueEnvelope:

@@ -2,7 +2,7 @@
 import pytest
 
 from sea_control.safety import (ArmingGate, CommandWatchdog, DegradeSupervisor,
-                                FreshShareFloor, InputAge, Level, OnTimeMonitor, RunEpoch,
+                                StarvationStop, InputAge, Level, OnTimeMonitor, RunEpoch,
                                 SingleWriter, TorqueEnvelope, missed_periods_for, new_run_id,
                                 without_dob, writer_identity)
 
@@ -107,19 +107,22 @@ def test_on_time_monitor_takes_the_requested_law_back_only_after_recover_periods
     assert all(m.update(True) for _ in range(24)) and not m.update(True)
 
 
-def test_fresh_share_floor_latches_below_the_floor_over_a_full_window_until_reset():
-    f = FreshShareFloor(10, 0.3)
-    assert not any(f.update(False) for _ in range(9))   # not a full window yet
-    assert f.update(False) and "0.00 of the last 10 periods" in f.fault
-    assert all(f.update(True) for _ in range(20))       # latched: fresh again is not enough
+def test_starvation_stop_counts_watchdog_trips_in_its_window_and_latches_until_reset():
+    f = StarvationStop(20, 3)
+    pulses = [True, True, False, False] * 2          # two trips in 8 periods
+    assert not any(f.update(x) for x in pulses)
+    assert not any(f.update(False) for _ in range(50))   # one long stall: no new trip
+    assert not any(f.update(True) for _ in range(30))    # the two trips left the window
+    assert f.trips == 0
+    for x in [True, False] * 2:
+        assert not f.update(x)
+    assert f.update(True) is False and f.update(False) and f.trips == 3
+    assert "tripped 3x within 20 periods" in f.fault
+    assert all(f.update(True) for _ in range(40))        # latched: live again is not enough
     f.reset()
-    assert f.fault is None and f.share == 1.0
-    for k in range(30):                                  # 3 fresh in 10: at the floor
-        assert not f.update(k % 10 < 3), k
-    f.update(False)                                      # 2 in 10 now (the window slides)
-    assert f.fault is not None
-    never = FreshShareFloor(10, 0.0)
-    assert not any(never.update(False) for _ in range(100))
+    assert f.fault is None and f.trips == 0
+    never = StarvationStop(20, 0)
+    assert not any(never.update(k % 2 == 0) for k in range(200))
 
 
 def test_missed_periods_for_rounds_up_to_whole_periods():

@@ -1,19 +1,20 @@
-"""A starved control loop, in this process: how little on-time control is still safe.
+"""A starved control loop, in this process: which law survives it, and the stop.
 
 On an overloaded host the real-time graph answers only some of the plant's states,
 late, in bursts (docs/real-time.md: 0-12 % fresh commands, commands built from
 states 10-40 ms old, the spring past the +-30 N m envelope). This bench replays
-such starvation deterministically, without processes, to find the floor of the
-fresh share below which even the fallback (the mode without its DOB) is not safe,
-and to check the rule that latches zero torque there (``safety.FreshShareFloor``).
+such starvation deterministically, without processes: which mode stays inside
+the envelope (the timing fallback's choice), and what the stop that latches zero
+torque in a loop whose watchdog keeps tripping (``safety.StarvationStop``) does.
 
 The loop is the real-time graph's, with the same rule objects:
 
 * the plant ticks every period; at tick k+1 it applies the command answering
   state k if one came ("fresh"), else holds the newest command it has, until
   the ``CommandWatchdog`` (plant time since the state that command answered)
-  gives zero torque; ``FreshShareFloor`` (when ``floor`` is given) latches zero
-  torque; the ``TorqueEnvelope`` latches it at |K theta_d| > the limit;
+  gives zero torque; ``StarvationStop`` latches zero torque when the watchdog
+  trips too often (the torque pulsing); the ``TorqueEnvelope`` latches it at
+  |K theta_d| > the limit;
 * the controller runs only in the periods the starvation pattern gives it; it
   then answers the newest state, ``answer_delay`` periods before the tick that
   applies it, through ``DegradeSupervisor`` (timing lost -> the fallback mode)
@@ -28,6 +29,8 @@ scheduled as give the long-run ``scheduled_share``.
 
     python -m sea_sim.starvation                 # the sweep -> results/starvation.json
     python -m sea_sim.starvation --quick         # fewer cases (a minute)
+    python -m sea_sim.starvation --set safety.timing_fallback_mode=without_dob --out x.json
+    python -m sea_sim.starvation --markdown now=results/starvation.json before=x.json
 """
 from __future__ import annotations
 
@@ -45,13 +48,13 @@ import yaml
 from sea_control.dob import DisturbanceObserver
 from sea_control.force_controller import ForceController
 from sea_control.params import StackConfig, load_stack_config
-from sea_control.safety import (CommandWatchdog, DegradeSupervisor, FreshShareFloor,
+from sea_control.safety import (CommandWatchdog, DegradeSupervisor, StarvationStop,
                                 TorqueEnvelope, missed_periods_for)
 from sea_control.scenario import Scenario, load_scenario_param
 from sea_sim.inprocess import build_plant
 
 __all__ = ["Starvation", "answer_pattern", "StarvedRun", "run_starved", "sweep",
-           "zero_torque_rms_error", "is_unsafe", "summarize", "main"]
+           "zero_torque_rms_error", "is_unsafe", "summarize", "markdown_table", "main"]
 
 
 @dataclass(frozen=True)
@@ -92,29 +95,29 @@ def answer_pattern(n: int, s: Starvation, period_s: float) -> np.ndarray:
 @dataclass
 class StarvedRun:
     fresh_share: float          # share of ticks that applied a fresh command
-    zero_torque_share: float    # share of ticks at zero torque (watchdog, floor, envelope)
+    zero_torque_share: float    # share of ticks at zero torque (watchdog, stop, envelope)
     rms_error_nm: float
     max_abs_error_nm: float
     max_abs_spring_torque_nm: float
+    watchdog_trips: int              # zero torque after a commanded period, over the run
     envelope_fault_s: float | None   # when the envelope latched [s], None: never
-    floor_fault_s: float | None      # when the fresh-share floor latched [s], None: never
+    stop_fault_s: float | None       # when the starvation stop latched [s], None: never
 
 
 def run_starved(cfg: StackConfig, scenario: Scenario, mode: str, s: Starvation,
                 duration_s: float | None = None) -> StarvedRun:
     """``scenario`` under ``mode`` with the controller starved as ``s`` says, under
-    the safety rules of ``cfg`` (``safety.stop_fresh_share`` 0: no starvation stop)."""
+    the safety rules of ``cfg`` (``safety.stop_watchdog_trips`` 0: no starvation stop)."""
     dt, k_spring = cfg.sample_time_s, cfg.plant.spring_stiffness
     safety = cfg.safety
     n = int(round((duration_s or scenario.duration_s) / dt))
     plant = build_plant(cfg, scenario)
     ctl = ForceController(cfg, mode)
     dob = DisturbanceObserver.from_params(ctl.nominal, cfg.dob, dt)
-    window = round(safety.timing_window_s / dt)
     supervisor = DegradeSupervisor.from_params(safety, dt)
     watchdog = CommandWatchdog(safety.command_timeout_s, dt)
     envelope = TorqueEnvelope(safety.spring_torque_limit_nm)
-    guard = FreshShareFloor(window, safety.stop_fresh_share)
+    guard = StarvationStop(round(safety.stop_window_s / dt), safety.stop_watchdog_trips)
     zero_after = missed_periods_for(safety.state_timeout_s, dt)
     answers = answer_pattern(n, s, dt)
 
@@ -124,11 +127,12 @@ def run_starved(cfg: StackConfig, scenario: Scenario, mode: str, s: Starvation,
     answered_seq = np.full(n, -1)  # the command applied over [k-1, k) answered this state
     reference = np.array([scenario.reference(k * dt) / k_spring for k in range(n)])
     force = np.zeros(n)
-    fresh = zero = 0
+    fresh = zero = trips = 0
+    was_live = True
     latest_seq, latest_torque = -1, 0.0
     applied_seq = -1
     last_k, last_ref, last_defl = -1, 0.0, 0.0
-    envelope_at = floor_at = None
+    envelope_at = stop_at = None
     for k in range(n):
         deflection[k], applied_before[k] = plant.deflection, plant.applied_torque
         answered_seq[k] = applied_seq
@@ -151,13 +155,16 @@ def run_starved(cfg: StackConfig, scenario: Scenario, mode: str, s: Starvation,
         # tick k + 1: the plant's choice, as plant_node.on_deadline makes it
         on_time = latest_seq == k
         torque = latest_torque
+        expired = not on_time and watchdog.expired((k + 1) * dt, k)
         if on_time:
             applied_seq = k
             fresh += 1
-        elif watchdog.expired((k + 1) * dt, k):
+        elif expired:
             torque = 0.0
-        if guard.update(on_time) and floor_at is None:
-            floor_at = (k + 1) * dt
+        trips += was_live and expired
+        was_live = not expired
+        if guard.update(not expired) and stop_at is None:
+            stop_at = (k + 1) * dt
         if envelope.fault is not None or guard.fault is not None:
             torque = 0.0
         zero += torque == 0.0
@@ -167,7 +174,7 @@ def run_starved(cfg: StackConfig, scenario: Scenario, mode: str, s: Starvation,
     err = reference * k_spring - force
     return StarvedRun(fresh / n, zero / n, float(np.sqrt(np.mean(err ** 2))),
                       float(np.max(np.abs(err))), float(np.max(np.abs(force))),
-                      envelope_at, floor_at)
+                      int(trips), envelope_at, stop_at)
 
 
 def _case(args) -> dict:
@@ -224,11 +231,37 @@ def summarize(rows: list[dict], limit_nm: float, zero_torque_rms: dict) -> dict:
                 "runs": len(sel),
                 "unsafe": sum(is_unsafe(r, limit_nm, zero_torque_rms) for r in sel),
                 "envelope_crossed": sum(r["max_abs_spring_torque_nm"] > limit_nm for r in sel),
-                "floor_latched": sum(r["floor_fault_s"] is not None for r in sel),
+                "stopped": sum(r["stop_fault_s"] is not None for r in sel),
                 "max_spring_torque_nm": max(r["max_abs_spring_torque_nm"] for r in sel),
                 "median_rms_error_nm": float(np.median([r["rms_error_nm"] for r in sel]))}
         out[mode] = table
     return out
+
+
+def markdown_table(results: dict[str, dict]) -> str:
+    """Per mode, one row per results file (label -> the JSON of a sweep): runs,
+    unsafe runs, envelope crossings, stops latched, the largest spring torque and the
+    median / worst RMS error."""
+    lines = ["| mode | safety values | runs | unsafe | past the envelope | stopped (latched) "
+             r"| max \|spring torque\| [N m] | RMS error median / max [N m] |",
+             "|---|---|---|---|---|---|---|---|"]
+    modes = sorted({r["mode"] for res in results.values() for r in res["runs"]})
+    for mode in modes:
+        for label, res in results.items():
+            runs = [r for r in res["runs"] if r["mode"] == mode]
+            if not runs:
+                continue
+            limit = res["safety"]["spring_torque_limit_nm"]
+            zero = res["zero_torque_rms_error_nm"]
+            rms = [r["rms_error_nm"] for r in runs]
+            lines.append(
+                f"| {mode} | {label} | {len(runs)} "
+                f"| {sum(is_unsafe(r, limit, zero) for r in runs)} "
+                f"| {sum(r['max_abs_spring_torque_nm'] > limit for r in runs)} "
+                f"| {sum(r['stop_fault_s'] is not None for r in runs)} "
+                f"| {max(r['max_abs_spring_torque_nm'] for r in runs):.1f} "
+                f"| {np.median(rms):.2f} / {max(rms):.2f} |")
+    return "\n".join(lines)
 
 
 def main(argv=None) -> int:
@@ -245,7 +278,24 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="fewer cases")
     ap.add_argument("--jobs", type=int, default=2, help="worker processes")
     ap.add_argument("--out", default="results/starvation.json")
+    ap.add_argument("--markdown", nargs="+", metavar="LABEL=JSON",
+                    help="print the per-mode table of these sweeps and exit")
     a = ap.parse_args(argv)
+    if a.markdown:
+        try:
+            results = {item.partition("=")[0]: json.loads(Path(item.partition("=")[2])
+                                                          .read_text())
+                       for item in a.markdown}
+        except (OSError, ValueError) as e:
+            print(f"starvation: --markdown: {e}", file=sys.stderr)
+            return 2
+        try:
+            print(markdown_table(results))
+        except (KeyError, TypeError) as e:
+            print(f"starvation: --markdown: not a sweep of this version (no {e})",
+                  file=sys.stderr)
+            return 2
+        return 0
     try:
         cfg = load_stack_config(a.params)
         for item in a.set:
@@ -281,7 +331,7 @@ def main(argv=None) -> int:
         for lo, row in table.items():
             print(f"  fresh {lo}: {row['unsafe']}/{row['runs']} unsafe, "
                   f"{row['envelope_crossed']} past the envelope, "
-                  f"{row['floor_latched']} latched by the floor, max |tau_s| "
+                  f"{row['stopped']} stopped (latched), max |tau_s| "
                   f"{row['max_spring_torque_nm']:.1f} N m, "
                   f"median RMS {row['median_rms_error_nm']:.2f} N m")
     print(f"wrote {out} ({len(rows)} runs, {result['wall_s']:.0f} s)")

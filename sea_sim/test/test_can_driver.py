@@ -848,26 +848,40 @@ def test_vcan_closed_loop_with_kernel_filters(cfg, scenario, params):
 
 
 def test_a_starved_controller_latches_a_fault_until_reset(rig, cfg):
-    """safety.stop_fresh_share: a controller whose command comes in one period of ten
-    (fresh share 0.1) over a whole timing window latches zero torque, disabled, until
-    reset; one that misses every tenth period (0.9) does not."""
-    assert 0.1 < cfg.safety.stop_fresh_share < 0.9
-    window = round(cfg.safety.timing_window_s / DT)
+    """safety.stop_watchdog_trips: a controller whose command comes in one period of
+    ten makes the watchdog trip once per command (the torque pulsing); that many
+    trips within stop_window_s latch zero torque, disabled, until reset. A controller
+    that misses every tenth period (never a trip), one whose every command is two
+    periods late (live, late) and one long silence (one trip) do not."""
+    s = cfg.safety
+    assert round(s.command_timeout_s / DT) < 10 and s.stop_watchdog_trips >= 2
+    window = round(s.stop_window_s / DT)
     r = rig()
     _settled(r)
-    for k in range(2 * window):
+    for k in range(300):
         r.step(torque=None if k % 10 == 9 else 0.01)
-    assert r.driver.fault is None
-    for k in range(2 * window):
+    for k in range(300):                # every command two periods late: live, late
+        r.k += 1
+        r.clock.t = r.k * DT
+        r.driver.command(r.last.seq - 2, 0.01)
+        r.driver.tick()
+        r.module.process_pending()
+        r.last = (r.driver.poll(0.0) or [r.last])[-1]
+    assert r.driver.stats.late_commands >= 290
+    r.step(torque=None, n=200)          # one long silence
+    r.step(torque=0.01, n=window)       # ... and back, until it left the window
+    assert r.driver.fault is None and r.driver.stats.watchdog_trips == 1
+    for k in range(20 * s.stop_watchdog_trips):
         r.step(torque=0.01 if k % 10 == 0 else None)
         if r.driver.fault:
             break
-    assert r.driver.fault and "fresh commands" in r.driver.fault, r.driver.fault
-    assert k < window   # judged over the sliding window, not from the onset on
+    assert r.driver.fault and "starved" in r.driver.fault, r.driver.fault
+    # the stall, then the pulses up to the one the stop latched on instead
+    assert r.driver.stats.watchdog_trips == s.stop_watchdog_trips
     r.sent_commands()
     r.step(torque=0.01, n=3)        # the controller is back: still latched
     assert all(not f.enable and f.motor_torque_nm == 0.0 for f in r.sent_commands())
     ok, why = r.driver.reset()
-    assert ok and "fresh commands" in why and r.driver.fault is None
+    assert ok and "starved" in why and r.driver.fault is None
     r.step(torque=0.01, n=3)
     assert all(f.enable for f in r.sent_commands()[-2:])

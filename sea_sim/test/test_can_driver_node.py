@@ -89,7 +89,7 @@ class Graph:
         # for the same reason its fresh share is low, and the starvation stop is off
         # (tested with a fixed period in test_can_driver.py).
         params = {"can.interface": "virtual", "can.channel": channel,
-                  "safety.command_timeout_s": 0.05, "safety.stop_fresh_share": 0.0,
+                  "safety.command_timeout_s": 0.05, "safety.stop_watchdog_trips": 0,
                   **overrides}
         # a namespace of its own: other sessions' graphs may share the ROS domain
         self.ns = f"/can_test_{os.getpid()}_{next(_channels)}"
@@ -422,7 +422,7 @@ def test_console_scripts_run_over_udp_multicast_and_stop_cleanly(ros, tmp_path):
          "-p", f"can.udp_port:={port}", "-r", f"__ns:={ns}",
          # the listener answers when this process gets round to it, not every period:
          # the starvation stop would latch (it is tested in test_can_driver.py)
-         "-p", "safety.stop_fresh_share:=0.0"],
+         "-p", "safety.stop_watchdog_trips:=0"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     listener = Controller(ns)    # answers with zero torque
     try:

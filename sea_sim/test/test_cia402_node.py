@@ -75,7 +75,7 @@ class Graph:
         # test_can_driver_node.py, also why the starvation stop is off); the fault paths
         # have their fast tests in test_cia402_drive
         params = {"can.protocol": "cia402", "can.interface": "virtual", "can.channel": channel,
-                  "safety.command_timeout_s": 0.05, "safety.stop_fresh_share": 0.0,
+                  "safety.command_timeout_s": 0.05, "safety.stop_watchdog_trips": 0,
                   "cia402.heartbeat_timeout_s": 2.0,
                   "cia402.enable_timeout_s": 2.0, "cia402.boot_timeout_s": 1.0, **overrides}
         self.stop = threading.Event()

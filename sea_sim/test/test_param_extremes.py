@@ -5,8 +5,7 @@ finite DOB estimate over a short closed-loop run on the simulated SEA. A bound t
 schema excludes (gt/lt) is refused at load, naming the key.
 
 When a rule across fields would refuse the combination with sea.yaml's other
-values (a cut-off above Nyquist at the default period, M > P, a starvation stop
-above the fallback's share), the partner is
+values (a cut-off above Nyquist at the default period, M > P), the partner is
 moved to where the rule holds, so the bound itself is still tried. A few seeded
 random combinations put several parameters at their bounds at once.
 """
@@ -31,7 +30,8 @@ from sea_sim.inprocess import InProcessPort, reference_preview
 
 NYQUIST_KEYS = ("dob.q1_cutoff_hz", "ff_pid.q2_cutoff_hz", "ff_pid.derivative_filter_hz")
 PERIOD_KEYS = ("safety.command_timeout_s", "safety.state_timeout_s",
-               "safety.dob_restart_gap_s", "safety.timing_window_s", "safety.timing_recover_s")
+               "safety.dob_restart_gap_s", "safety.timing_window_s", "safety.timing_recover_s",
+               "safety.stop_window_s")
 # read by the safety rules (sea_control.safety), not by the controller, DOB or plant:
 # their bounds are checked at load only
 NOT_IN_THE_LOOP = tuple(k for k in stack_keys() if k.startswith("safety."))
@@ -97,10 +97,6 @@ def with_partners_moved(values: dict, key: str) -> dict:
         v["sample_time_s"] = stack_keys()["sample_time_s"]["ge"]  # the fastest loop
     elif key in PERIOD_KEYS and v[key] < ts:
         v["sample_time_s"] = max(v[key], stack_keys()["sample_time_s"]["ge"])
-    elif key == "safety.stop_fresh_share":  # the stop at most the fallback's share
-        v["safety.min_fresh_share"] = max(v["safety.min_fresh_share"], v[key])
-    elif key == "safety.min_fresh_share":
-        v["safety.stop_fresh_share"] = min(v["safety.stop_fresh_share"], v[key])
     elif key == "mpc.control_horizon":
         v["mpc.prediction_horizon"] = max(v["mpc.prediction_horizon"], v[key])
     elif key == "mpc.prediction_horizon":

@@ -8,7 +8,7 @@ from sea_sim.starvation import Starvation, answer_pattern, is_unsafe, run_starve
 # safety values before the starvation sweep (commit 13b0a3d): the DOB-less fallback,
 # a 0.2 s window cleared after one window, no stop
 BEFORE = dict(timing_fallback_mode="without_dob", timing_window_s=0.2, timing_recover_s=0.2,
-              stop_fresh_share=0.0)
+              stop_watchdog_trips=0)
 # one scheduled period then ~2 starved, from 0.5 s on: under the values before, MPC
 # (the DOB-less fallback) left the envelope 0.97 s after the onset
 BURSTS = Starvation(scheduled_share=0.3, mean_gap_periods=2, answer_delay=1, seed=0)
@@ -47,12 +47,21 @@ def test_a_starved_mpc_stays_inside_the_envelope(cfg, scenario, mode):
     assert not is_unsafe(vars(now) | {"scenario": "1"}, limit, {"1": 9.9})
 
 
-def test_a_loop_starved_below_the_stop_is_latched_at_zero_torque(cfg, scenario):
-    s = Starvation(0.05, 20, seed=1, onset_s=0.5)
-    r = run_starved(cfg, scenario("3"), "ff_pid_dob", s, duration_s=1.5)
-    window_s = cfg.safety.timing_window_s
-    assert r.floor_fault_s is not None and 0.5 < r.floor_fault_s <= 0.5 + window_s + 0.01
+def test_a_pulsing_loop_is_stopped_and_a_stall_or_a_late_loop_is_not(cfg, scenario):
+    """Starved stretches of ~20 periods: the watchdog trips at each, the stop latches
+    once stop_watchdog_trips of them fall in its window. One long stall is a single
+    trip; answers two periods late (every state answered) are never the watchdog's."""
+    s = Starvation(0.3, 20, seed=1, onset_s=0.5)
+    r = run_starved(cfg, scenario("3"), "ff_pid_dob", s, duration_s=2.0)
+    assert r.stop_fault_s is not None and 0.5 < r.stop_fault_s < 0.5 + cfg.safety.stop_window_s
     assert r.envelope_fault_s is None
-    off = run_starved(cfg.with_section("safety", stop_fresh_share=0.0), scenario("3"),
-                      "ff_pid_dob", s, duration_s=1.5)
-    assert off.floor_fault_s is None and off.zero_torque_share < r.zero_torque_share
+    off = run_starved(cfg.with_section("safety", stop_watchdog_trips=0), scenario("3"),
+                      "ff_pid_dob", s, duration_s=2.0)
+    assert off.stop_fault_s is None and off.watchdog_trips > cfg.safety.stop_watchdog_trips
+    assert off.zero_torque_share < r.zero_torque_share
+    stall = run_starved(cfg, scenario("3"), "ff_pid_dob", Starvation(0.0, 1, onset_s=0.5),
+                        duration_s=1.0)
+    assert stall.watchdog_trips == 1 and stall.stop_fault_s is None
+    late = run_starved(cfg, scenario("3"), "ff_pid_dob", Starvation(1.0, 1, answer_delay=2),
+                       duration_s=1.5)
+    assert late.watchdog_trips == 0 and late.stop_fault_s is None and late.rms_error_nm < 2.0

@@ -36,10 +36,10 @@ the stack cannot tell the two apart:
   reported by the module -> latched fault: zero torque, disabled, samples
   ``valid = False`` with STATUS_FAULT, until ``reset()`` (refused while the
   cause persists).
-* Starvation (``FreshShareFloor``, ``safety.stop_fresh_share``): fresh commands
-  below that share of the last ``safety.timing_window_s`` of armed periods ->
-  the same latched fault (the controller is too starved to be safe; below the
-  fallback's ``min_fresh_share``, docs/safety.md).
+* Starvation (``StarvationStop``): the watchdog tripping
+  ``safety.stop_watchdog_trips`` times within ``safety.stop_window_s`` (the
+  torque pulsing: a controller too starved to control) -> the same latched fault
+  (docs/safety.md).
 * Bus faults: error frames (bus-off, error-passive...), failed sends (ENOBUFS,
   ENETDOWN, can.CanOperationError) and failed receives are counted and
   reported; transmission pauses with exponential back-off and, after
@@ -80,7 +80,7 @@ from sea_control.can.codec import (AliveCounterCheck, CommandFrame, CounterVerdi
 from sea_control.can.config import CanParams, check_consistency
 from sea_control.params import SafetyParams
 from sea_control.params import load_stack_config
-from sea_control.safety import (ArmingGate, CommandWatchdog, FreshShareFloor, Level,
+from sea_control.safety import (ArmingGate, CommandWatchdog, StarvationStop, Level,
                                 TorqueEnvelope, new_run_id)
 
 __all__ = ["CanDriver", "check_driver_params", "StateRecord", "StateStatus", "BusState",
@@ -334,7 +334,7 @@ class CanDriver:
         self.enabled = False
         self._cmd_seq, self._cmd_torque, self._cmd_new = 0, 0.0, False
         self.watchdog = CommandWatchdog(self.safety.command_timeout_s, self.period_s)
-        self.starved = self._fresh_share_floor(self.safety)
+        self.starved = self._starvation_stop(self.safety)
         # sample numbering: _raw counts samples of this run from its first record;
         # seq = _raw - _base once armed (the record state 0 was last sent as), else 0
         self._raw: int | None = None
@@ -372,10 +372,10 @@ class CanDriver:
         return self.gate.armed
 
     # -- parameters -------------------------------------------------------------------
-    def _fresh_share_floor(self, safety: SafetyParams) -> FreshShareFloor:
+    def _starvation_stop(self, safety: SafetyParams) -> StarvationStop:
         """The starvation stop over the timing window, in this driver's periods."""
-        return FreshShareFloor(round(safety.timing_window_s / self.period_s),
-                               safety.stop_fresh_share)
+        return StarvationStop(round(safety.stop_window_s / self.period_s),
+                              safety.stop_watchdog_trips)
 
     def envelope_limit_nm(self, params: CanParams, safety: SafetyParams) -> float:
         """The spring-torque envelope: the tighter of the stack's limit and the one
@@ -397,9 +397,9 @@ class CanDriver:
             self._counter.max_jump = params.max_counter_jump
             self.watchdog.timeout_s = safety.command_timeout_s
             self.envelope.limit_nm = self.envelope_limit_nm(params, safety)
-            if (self.starved.window, self.starved.floor) != \
-                    (round(safety.timing_window_s / self.period_s), safety.stop_fresh_share):
-                self.starved = self._fresh_share_floor(safety)  # a latched fault stays
+            if (self.starved.window, self.starved.max_trips) != \
+                    (round(safety.stop_window_s / self.period_s), safety.stop_watchdog_trips):
+                self.starved = self._starvation_stop(safety)  # a latched fault stays
 
     # -- controller side ----------------------------------------------------------------
     def command(self, seq: int, motor_torque: float, run_id: int | None = None,
@@ -525,12 +525,13 @@ class CanDriver:
         self.stats.armed_periods += 1
         sample = self._sample()
         fresh = self._cmd_new and self._cmd_seq >= sample
-        if self.starved.update(fresh):
+        was_tripped = self.watchdog.tripped
+        expired = not fresh and self.watchdog.expired(now, sample)
+        if self.starved.update(not expired):   # live: a command, not the watchdog's zero
             self._latch(self.starved.fault)
             return 0.0, False, self._cmd_seq, False
         if not fresh:
-            was_tripped = self.watchdog.tripped
-            if self.watchdog.expired(now, sample):
+            if expired:
                 if not was_tripped:
                     self.stats.watchdog_trips += 1
                     _log.warning("no valid controller command for %.1f ms: zero torque, "

@@ -105,7 +105,7 @@ def upgrade_parameters(text: str, source: str) -> str:
     the simulator-only keys move from ``plant`` to ``simulator``; ``dob.form`` is
     ``previous_torque`` and ``mpc.sample_time_s`` the control period, the only
     discretisation and MPC rate that existed before those keys, and
-    ``safety.stop_fresh_share`` 0 (no starvation stop) and ``safety.timing_recover_s``
+    ``safety.stop_watchdog_trips`` 0 (no starvation stop) and ``safety.timing_recover_s``
     the timing window (the only recovery there was). A file that has them
     is returned unchanged, so a recording is never re-read with other values."""
     doc = parse_yaml(text, source)
@@ -128,8 +128,9 @@ def upgrade_parameters(text: str, source: str) -> str:
         mpc["sample_time_s"] = params["sample_time_s"]
         changed = True
     safety = params.get("safety")
-    if isinstance(safety, dict) and "stop_fresh_share" not in safety:
-        safety["stop_fresh_share"] = 0.0  # the starvation stop did not exist: never
+    if isinstance(safety, dict) and "stop_watchdog_trips" not in safety:
+        safety["stop_watchdog_trips"] = 0  # the starvation stop did not exist: never
+        safety.setdefault("stop_window_s", 1.0)
         changed = True
     if isinstance(safety, dict) and "timing_recover_s" not in safety \
             and "timing_window_s" in safety:

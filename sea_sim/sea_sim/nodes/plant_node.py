@@ -25,8 +25,9 @@ dropped; the plant follows the one controller it armed with and reports any
 other writer on ``command`` at level ERROR; the command watchdog gives zero
 torque from at most ``safety.command_timeout_s`` + one period after the last
 valid command; a spring torque outside ``safety.spring_torque_limit_nm`` latches
-zero torque for the rest of the run, and so does a fresh-command share below
-``safety.stop_fresh_share`` over the timing window (a starved loop); the on-time
+zero torque for the rest of the run, and so does a starved loop (the watchdog
+tripping ``safety.stop_watchdog_trips`` times within ``safety.stop_window_s``);
+the on-time
 share is monitored. Every such fault is listed in the summary's ``faults``.
 
 A lifecycle node like the CAN driver (sea_control.nodes.lifecycle.ManagedNode):
@@ -58,7 +59,7 @@ from sea_control.nodes.ros_params import StackParameters, declare_params, refuse
 from sea_control.nodes.runner import run_nodes
 from sea_control.nodes.stamps import set_stamp
 from sea_control.processes import check_duration
-from sea_control.safety import (ArmingGate, CommandWatchdog, FreshShareFloor, Level,
+from sea_control.safety import (ArmingGate, CommandWatchdog, StarvationStop, Level,
                                 OnTimeMonitor, TorqueEnvelope, is_valid_answer, new_run_id)
 from sea_control.scenario import load_scenario_param
 from sea_control.topics import CLOCK, COMMAND, REFERENCE, STATE, control_qos, input_qos
@@ -98,8 +99,8 @@ class PlantNode(ManagedNode):
         self.envelope = TorqueEnvelope(safety.spring_torque_limit_nm)
         self.on_time = OnTimeMonitor(round(safety.timing_window_s / self.dt),
                                      safety.min_fresh_share)
-        self.starved = FreshShareFloor(round(safety.timing_window_s / self.dt),
-                                       safety.stop_fresh_share)
+        self.starved = StarvationStop(round(safety.stop_window_s / self.dt),
+                                      safety.stop_watchdog_trips)
         self._degraded_late_share = safety.degraded_late_share
 
         self._state_pub = self.create_publisher(ActuatorState, STATE, control_qos())
@@ -334,7 +335,8 @@ class PlantNode(ManagedNode):
                 self._stale = True
                 torque = 0.0
                 self.stats.count("stale_command")
-        if self.starved.fault is None and self.starved.update(on_time):
+        # live: the torque comes from a command, not the watchdog's zero
+        if self.starved.fault is None and self.starved.update(on_time or not self._stale):
             self.get_logger().error(f"{self.starved.fault}: zero torque, latched")
         if self.on_time.update(on_time) and self.on_time.losses > self._losses_reported:
             self._losses_reported = self.on_time.losses
