@@ -334,7 +334,8 @@ class DegradeSupervisor:
       that is only just keeping up does not toggle the compensation every period);
     * otherwise the requested mode, OK.
     The caller switches its ForceController with ``set_mode`` whenever the
-    effective mode changes, which is bumpless in both directions.
+    effective mode changes: bumplessly, except into the fallback for lost timing
+    (``Health.cold``: the fallback law does not inherit the failing law's torque).
     """
 
     @classmethod
