@@ -373,7 +373,7 @@ class CanDriver:
 
     # -- parameters -------------------------------------------------------------------
     def _starvation_stop(self, safety: SafetyParams) -> StarvationStop:
-        """The starvation stop over the timing window, in this driver's periods."""
+        """The starvation stop over ``stop_window_s``, in this driver's periods."""
         return StarvationStop(round(safety.stop_window_s / self.period_s),
                               safety.stop_watchdog_trips)
 

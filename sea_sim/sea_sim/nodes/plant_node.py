@@ -27,8 +27,8 @@ torque from at most ``safety.command_timeout_s`` + one period after the last
 valid command; a spring torque outside ``safety.spring_torque_limit_nm`` latches
 zero torque for the rest of the run, and so does a starved loop (the watchdog
 tripping ``safety.stop_watchdog_trips`` times within ``safety.stop_window_s``);
-the on-time
-share is monitored. Every such fault is listed in the summary's ``faults``.
+the on-time share is monitored. Every such fault is listed in the summary's
+``faults``.
 
 A lifecycle node like the CAN driver (sea_control.nodes.lifecycle.ManagedNode):
 the run starts (and arms) only once ``active``; deactivate disables the torque
