@@ -1,4 +1,5 @@
 """Mode registry, bad inputs and bumpless switching."""
+import dataclasses
 import math
 
 import numpy as np
@@ -149,3 +150,22 @@ def test_after_a_zero_torque_gap_the_force_comes_back(cfg, mode):
         if k == 1499:
             assert plant.state().spring_torque == pytest.approx(5.0, rel=0.02)
     assert plant.state().spring_torque == pytest.approx(5.0, rel=0.1)
+
+
+def test_a_cold_switch_does_not_inherit_the_torque_of_the_law_that_lost_the_loop(cfg):
+    """set_mode(cold=True), the fallback for lost timing: the new law answers from the
+    measured deflection; a bumpless switch would carry the old law's torque on."""
+    K = cfg.plant.spring_stiffness
+    ref = defl = 5.0 / K                       # holding 5 N m, at the reference
+    warm, cold = ForceController(cfg, "ff_pid"), ForceController(cfg, "mpc")
+    for c in (warm, cold):
+        c.set_mode("mpc", ref, defl)
+        for _ in range(50):
+            c.step(ref, defl)
+        # a starving MPC winds the motor up: its last torque, 20x the steady one
+        c.last = dataclasses.replace(c.last, motor_torque=2.0)
+    warm.set_mode("ff_pid", ref, defl)
+    cold.set_mode("ff_pid", ref, defl, cold=True)
+    steady = 5.0 / (K * ForceController(cfg, "ff_pid").nominal.dc_gain)
+    assert warm.step(ref, defl).motor_torque == pytest.approx(2.0, abs=0.05)
+    assert cold.step(ref, defl).motor_torque == pytest.approx(steady, rel=0.05)
