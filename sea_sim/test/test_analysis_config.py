@@ -20,6 +20,16 @@ def edited(tmp_path, name, section, mutate):
     return path
 
 
+def refused_in_one_line(path, load, words):
+    """``load(path)`` raises one line that starts with the file and holds ``words``."""
+    with pytest.raises(ConfigError) as err:
+        load(path)
+    text = str(err.value)
+    assert text.startswith(f"{path}: ") and "\n" not in text, text
+    for w in words:
+        assert w in text, text
+
+
 @pytest.mark.parametrize("mutate, words", [
     (lambda d: d.update(samples=0), ["'sweep.samples' = 0 must be >= 1"]),
     (lambda d: d.update(samples=2.5), ["'sweep.samples'", "integer"]),
@@ -42,13 +52,8 @@ def edited(tmp_path, name, section, mutate):
      ["unknown key(s) sweep.parameters.link_inertia_scale.sigma"]),
 ])
 def test_a_bad_sweep_file_names_file_and_key(tmp_path, mutate, words):
-    path = edited(tmp_path, "sweep.yaml", "sweep", mutate)
-    with pytest.raises(ConfigError) as err:
-        sweep.load_sweep_config(path)
-    text = str(err.value)
-    assert text.startswith(f"{path}: ") and "\n" not in text, text
-    for w in words:
-        assert w in text, text
+    refused_in_one_line(edited(tmp_path, "sweep.yaml", "sweep", mutate),
+                        sweep.load_sweep_config, words)
 
 
 def test_the_shipped_sweep_and_null_duration_load(tmp_path):
@@ -74,13 +79,8 @@ def test_the_shipped_sweep_and_null_duration_load(tmp_path):
      ["'tuning.modes.<mode>.dob.q1_cutoff_hz.scale' = 'cubic'"]),
 ])
 def test_a_bad_tuning_file_names_file_and_key(tmp_path, mutate, words):
-    path = edited(tmp_path, "tuning.yaml", "tuning", mutate)
-    with pytest.raises(ConfigError) as err:
-        tuning.load_tuning_config(path)
-    text = str(err.value)
-    assert text.startswith(f"{path}: ") and "\n" not in text, text
-    for w in words:
-        assert w in text, text
+    refused_in_one_line(edited(tmp_path, "tuning.yaml", "tuning", mutate),
+                        tuning.load_tuning_config, words)
 
 
 @pytest.mark.parametrize("module, option, name, section, mutate, key", [
