@@ -63,7 +63,7 @@ class Starvation:
     mean_gap_periods: float  # mean length of a starved stretch [periods]
     answer_delay: int = 1    # state k's answer is applied at tick k + answer_delay (1: fresh)
     seed: int = 0
-    onset_s: float = 0.5     # the loop runs unbroken until then (a full timing window)
+    onset_s: float = 0.5     # the loop runs unbroken until then (ten timing windows)
 
 
 def answer_pattern(n: int, s: Starvation, period_s: float) -> np.ndarray:
