@@ -286,6 +286,25 @@ def test_commands_of_another_run_are_dropped_and_a_new_run_starts_over(rig):
     assert r.driver.gate.writer.owner == "ctl2"
 
 
+def test_answers_to_the_last_run_read_stale_in_the_next_run(rig):
+    # the race CI hit: a run's last answers (to frames the driver sent but did not
+    # poll for before it stopped) arrive after the next run started; they report
+    # the old run's torque and must not read as answers to the new run's commands
+    r = rig()
+    r.step(torque=0.05, n=5)
+    r.driver.command(r.last.seq, 0.05)
+    r.driver.tick()
+    r.module.process_pending()                 # answered, not polled
+    unanswered = r.driver.stats.unanswered_echo
+    r.driver.stop_run()
+    new = r.driver.start_run()
+    late = r.driver.poll(0.0)
+    assert late[0].applied_motor_torque == pytest.approx(0.05, abs=1e-3)
+    assert all(g.run_id == new and g.seq == 0 and g.answered_command_seq == 0
+               and g.status & StateStatus.STALE_COMMAND for g in late)
+    assert r.driver.stats.unanswered_echo == unanswered + 1
+
+
 def test_stop_run_sends_zero_frames_and_drops_commands(rig):
     r = rig()
     r.step(torque=0.05, n=5)

@@ -326,10 +326,17 @@ def test_lifecycle_transitions_by_hand_zero_torque_outside_active(graph):
         for _ in range(2):                                   # activate twice: two runs
             assert g.node.trigger_activate() == TransitionCallbackReturn.SUCCESS
             runs.append(g.node.driver.run_id)
-            assert g.spin_until(lambda: g.ctrl.states and g.ctrl.states[-1].run_id == runs[-1]
+            # the command must be on the bus: a state of the new run reporting 0.01
+            # applied is not enough, since the module's answer to the last run's first
+            # zero frame (0.01 over the period before it) may arrive after activate
+            sent = []
+            assert g.spin_until(lambda: sent.extend(spy.frames())
+                                or (True, pytest.approx(0.01)) in sent
+                                and g.ctrl.states[-1].run_id == runs[-1]
+                                and g.ctrl.states[-1].answered_command_seq > 0
                                 and g.ctrl.states[-1].applied_motor_torque
                                 == pytest.approx(0.01))
-            assert (True, pytest.approx(0.01)) in spy.frames()
+            spy.frames()                                     # (drained)
             assert g.node.trigger_deactivate() == TransitionCallbackReturn.SUCCESS
             assert spy.frames() == [(False, 0.0)] * 3        # at once, and only those
             assert g.spin_until(lambda: g.module.plant.applied_torque == 0.0)

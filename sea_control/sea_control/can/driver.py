@@ -174,7 +174,7 @@ class DriverStats:
     counter_errors: int = 0        # repeated / out-of-order status counters
     lost_samples: int = 0          # counter gaps
     kinematics_missing: int = 0    # status without its kinematics frame
-    unanswered_echo: int = 0       # status echoing a command counter we did not send
+    unanswered_echo: int = 0       # status echoing a command counter this run did not send
     foreign_frames: int = 0        # frames of other modules (user-space interfaces)
     own_frames: int = 0            # our own command frames seen again (multicast loopback)
     malformed_frames: int = 0
@@ -292,7 +292,7 @@ class CanDriver:
         self._reset_epoch, self._reset_frames = 0, 0
         # transmit side (I/O thread)
         self._tx_counter = 0
-        self._sent: list[_Sent | None] = [None] * COUNTER_MODULUS
+        self._sent: list[_Sent | None] = []   # by echo counter; per run (_begin_run)
         self._awaiting: int | None = None    # counter of the newest frame not yet answered
         self._sent_any = False
         self._answer_due = False             # a frame went out since the last poll()
@@ -333,6 +333,9 @@ class CanDriver:
         self.gate.disarm()
         self.enabled = False
         self._cmd_seq, self._cmd_torque, self._cmd_new = 0, 0.0, False
+        # answers to the last run's frames (its stop's zero frames) may still come:
+        # they must read as unanswered (stale command), not as this run's commands
+        self._sent = [None] * COUNTER_MODULUS
         self.watchdog = CommandWatchdog(self.safety.command_timeout_s, self.period_s)
         self.starved = self._starvation_stop(self.safety)
         # sample numbering: _raw counts samples of this run from its first record;
