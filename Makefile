@@ -9,7 +9,7 @@ demo: setup
 	scripts/run.sh python -m sea_sim.demo
 
 test: setup
-	scripts/run.sh python -m pytest -q
+	scripts/run.sh python -m pytest -q -n 2 --dist worksteal
 
 table3: setup
 	scripts/run.sh python -m sea_sim.table3

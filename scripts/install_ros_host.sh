@@ -61,7 +61,7 @@ STANDARD_KEYS=(
   lifecycle_msgs rcl_interfaces rclpy rosgraph_msgs rosidl_default_generators
   rosidl_default_runtime sensor_msgs std_msgs std_srvs
   python3-hypothesis python3-matplotlib python3-numpy python3-packaging python3-pytest
-  python3-tqdm python3-yaml
+  python3-pytest-xdist python3-tqdm python3-yaml
 )
 # END STANDARD_KEYS
 # Also standard but deliberately not used (too old on Ubuntu 24.04; see rosdep/sea.yaml):

@@ -50,6 +50,7 @@
   <!-- test/ (colcon test) and the shared fixtures sea_control/pytest_fixtures.py -->
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-hypothesis</test_depend>
+  <test_depend>python3-pytest-xdist</test_depend>
   <test_depend>sea-python3-import-linter-pip</test_depend>
   <test_depend>sea-python3-rosbags-pip</test_depend>
   <test_depend>builtin_interfaces</test_depend>

@@ -42,6 +42,7 @@
   <!-- test/ (colcon test) -->
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-hypothesis</test_depend>
+  <test_depend>python3-pytest-xdist</test_depend>
   <test_depend>sea-python3-import-linter-pip</test_depend>
   <!-- tests/test_install_from_manifests.py reads the wheels' requirements -->
   <test_depend>python3-packaging</test_depend>

@@ -20,13 +20,19 @@ def scenario():
 
 # ROS_DOMAIN_ID 1..101 only: on Linux the higher ones put Fast DDS's ports inside
 # the ephemeral range (32768-60999), where another socket may hold them. One
-# counter for the whole session, so no two tests share a domain; the pid offset
-# keeps concurrent sessions apart.
-_domains = itertools.count(os.getpid() % 101)
+# counter for the whole session, so no two tests share a domain; the offset keeps
+# concurrent sessions apart. Under pytest-xdist each worker cycles through its own
+# block of the range (a common stride would let two workers meet after a wrap).
+_worker = int(os.environ.get("PYTEST_XDIST_WORKER", "gw0").removeprefix("gw") or 0)
+_workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
+_block = max(1, 101 // _workers)
+_offset = int(os.environ.get("PYTEST_XDIST_TESTRUNUID", "")[:8] or "0", 16) if _workers > 1 \
+    else os.getpid()
+_domains = itertools.count(_offset)
 
 
 def next_domain_id() -> int:
-    return next(_domains) % 101 + 1
+    return (_worker % _workers) * _block + next(_domains) % _block + 1
 
 
 @pytest.fixture
