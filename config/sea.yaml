@@ -61,6 +61,7 @@
       timing_window_s: 0.05       # window of the on-time share (short: a starved MPC leaves the envelope within ~60 ms)
       timing_recover_s: 1.0       # timing lost cleared after this long on time in a row (long: starvation comes in bursts)
       min_fresh_share: 0.8        # on-time share below this: timing lost -> fallback mode, ERROR
+      late_command: hold          # plant / driver, a late command: hold its torque, or plan (its MPC's next move)
       stop_watchdog_trips: 10     # plant / driver: this many watchdog trips in stop_window_s (torque pulsing): latched zero torque
       stop_window_s: 1.0          # window of stop_watchdog_trips
       timing_fallback_mode: ff_pid  # the law that stays inside the envelope when starved (docs/safety.md)

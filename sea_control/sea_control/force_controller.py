@@ -17,7 +17,9 @@ from __future__ import annotations
 
 import enum
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+
+import numpy as np
 
 from sea_control.dob import DisturbanceObserver
 from sea_control.ff_pid import Feedforward, PidController
@@ -27,6 +29,8 @@ from sea_control.params import StackConfig
 
 __all__ = ["MODES", "ModeSpec", "SolverStatus", "ControlOutput", "ForceController",
            "check_mode"]
+
+_NO_PLAN = np.zeros(0)
 
 
 class SolverStatus(enum.IntEnum):
@@ -73,6 +77,10 @@ class ControlOutput:
     solver_status: SolverStatus
     solve_time_us: float
     mode: str
+    # tau [N m] for the periods after this one, as far as the law plans (MPC: its
+    # M moves with this period's compensation; FF+PID: none): what the plant or
+    # driver applies when the next command is late (safety.late_command: plan)
+    planned_motor_torque: np.ndarray = field(default_factory=lambda: _NO_PLAN)
 
 
 class _MpcLaw:
@@ -108,6 +116,9 @@ class _MpcLaw:
         sol = self.mpc.step(deflection, reference if preview is None else preview)
         status = SolverStatus.OK if sol.solved else SolverStatus.FALLBACK
         return sol.u, status, sol.solve_time_us
+
+    def planned_inputs(self) -> np.ndarray:
+        return self.mpc.planned_inputs()
 
 
 class _PidLaw:
@@ -173,6 +184,9 @@ class _PidLaw:
         u = out + u_ff
         self._last_output = u
         return u, SolverStatus.NONE, 0.0
+
+    def planned_inputs(self) -> np.ndarray:
+        return _NO_PLAN   # no model to plan with: a late period holds the last torque
 
 
 class ForceController:
@@ -342,8 +356,14 @@ class ForceController:
         if not math.isfinite(tau):  # belt and braces: nothing non-finite reaches a motor
             return self.hold_zero(SolverStatus.INVALID_INPUT)
         d_hat = estimate - q0 * tau
+        plan = self._law.planned_inputs()
+        if plan.size:
+            plan = np.clip((plan - estimate) / (1.0 - q0), -self.limit, self.limit)
+            if not np.all(np.isfinite(plan)):
+                plan = _NO_PLAN
         for law in self._laws.values():
             if law is not self._law:
                 law.track(reference, deflection, tau)
-        self.last = ControlOutput(tau, u_c, d_hat, saturated, status, solve_us, self.mode)
+        self.last = ControlOutput(tau, u_c, d_hat, saturated, status, solve_us, self.mode,
+                                  plan)
         return self.last

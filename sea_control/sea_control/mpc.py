@@ -43,6 +43,7 @@ from sea_control.params import MpcParams, whole_periods
 __all__ = ["ModelPredictiveController", "MpcSolution", "preview_periods", "solve_box_qp"]
 
 _OSQP_OK = {osqp.SolverStatus.OSQP_SOLVED}
+_NO_PLAN = np.zeros(0)
 
 
 @dataclass
@@ -186,6 +187,7 @@ class ModelPredictiveController:
         self._z_pred = np.concatenate([x_ss, [d]])
         self.u_prev = float(u_prev)
         self._countdown = 0
+        self._plan, self._plan_at = _NO_PLAN, 0
 
     def shift_input(self, u_new: float) -> None:
         """Continue as if ``u_new`` [N m] had been the input held so far, e.g. when the
@@ -245,6 +247,25 @@ class ModelPredictiveController:
             else self._q_from_r @ reference
         return self._q_from_z @ z + self._q_from_u * self.u_prev + ref_term
 
+    def _set_plan(self, u: float, moves: np.ndarray | None) -> None:
+        # the M moves the QP chose, as inputs per control period from this one
+        # (each move held n periods); without them (the clipped fallback) u held
+        if moves is None:
+            absolute = np.array([u])
+        else:
+            absolute = np.clip(self.u_prev + np.cumsum(moves), self.u_min, self.u_max)
+            absolute[0] = u
+        self._plan = np.repeat(absolute, self.periods_per_sample)
+        self._plan_at = 0
+
+    def planned_inputs(self) -> np.ndarray:
+        """u_c [N m] the last solve planned for the control periods after the
+        current one, one per period, as far as its M moves reach (u is held after
+        them); empty while no plan is current (before the first solve, while
+        another law drives the plant). What a plant applies when this period's
+        command is late (``safety.late_command: plan``)."""
+        return self._plan[self._plan_at + 1:]
+
     def track(self, deflection: float, u_applied: float) -> None:
         """Keep the estimator current while another law drives the plant (one call
         per control period): update with the measurement at the MPC's sample
@@ -256,6 +277,7 @@ class ModelPredictiveController:
             self._countdown = self.periods_per_sample
         self._countdown -= 1
         self.u_prev = float(u_applied)
+        self._plan, self._plan_at = _NO_PLAN, 0
         self._z_pred = self.A_period @ z + self._b_period * self.u_prev
 
     # -- the step -----------------------------------------------------------
@@ -271,6 +293,7 @@ class ModelPredictiveController:
         """
         if self._countdown > 0:
             self._countdown -= 1
+            self._plan_at += 1
             self._z_pred = self.A_period @ self._z_pred + self._b_period * self.u_prev
             return MpcSolution(u=self.u_prev, solved=True, iterations=0, solve_time_us=0.0,
                                new_move=False)
@@ -293,8 +316,10 @@ class ModelPredictiveController:
                                                        self._bounds_upper)
         solve_us = (time.perf_counter() - t0) * 1e6
         solved = status in _OSQP_OK and math.isfinite(first)
+        moves = None
         if solved:
             du = first
+            moves = self._solver.moves()
         else:
             # Counted fallback: the same QP solved exactly (active set on the box of
             # the absolute moves); the clipped unconstrained move only if even that
@@ -304,10 +329,13 @@ class ModelPredictiveController:
             iterations += extra
             du = float(moves[0]) if ok and math.isfinite(moves[0]) \
                 else self.unconstrained_first_move(q)
+            if not (ok and np.all(np.isfinite(moves))):
+                moves = None
             if not math.isfinite(du):
                 du = 0.0
             solve_us = (time.perf_counter() - t0) * 1e6
         u = min(max(self.u_prev + du, self.u_min), self.u_max)
+        self._set_plan(u, moves)
         self.u_prev = u
         self._z_pred = self.A_period @ z + self._b_period * u
         return MpcSolution(u=u, solved=solved, iterations=iterations, solve_time_us=solve_us)
@@ -489,8 +517,14 @@ class _QpSolver:
             self._ext.update_data_vec(q=q, l=lower, u=upper)
             self._ext.solve()
             info = self._ext.info
-            return float(self._ext.solution.x[0]), info.status_val, info.iter
+            self._x = self._ext.solution.x
+            return float(self._x[0]), info.status_val, info.iter
         self._osqp.update(q=q, l=lower, u=upper)
         res = self._osqp.solve(raise_error=False)
+        self._x = res.x
         x0 = float(res.x[0]) if res.x is not None else math.nan
         return x0, res.info.status_val, res.info.iter
+
+    def moves(self) -> np.ndarray:
+        """Every decision variable of the last solve (a copy)."""
+        return np.array(self._x, dtype=float)

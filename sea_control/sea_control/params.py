@@ -303,6 +303,10 @@ class SafetyParams:
         "s", "timing lost is cleared (the requested mode taken back) only after this "
         "long of on-time commands in a row; at least one period", ge=_SHORTEST_PERIOD,
         le=60.0)
+    late_command: str = spec(
+        "", "plant / driver, a period whose command is late (until command_timeout_s): "
+        "hold the newest command's torque, or plan: apply the move its MPC planned for "
+        "this period (FF+PID plans none: held)", choices=("hold", "plan"))
     stop_watchdog_trips: int = spec(
         "", "plant / driver: this many command-watchdog trips or more within "
         "stop_window_s (the torque pulsing between zero and stale commands: a starved "

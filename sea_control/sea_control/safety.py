@@ -35,7 +35,8 @@ from sea_control.force_controller import SolverStatus
 
 __all__ = ["Level", "CommandWatchdog", "ArmingGate", "SingleWriter", "RunEpoch", "InputAge",
            "OnTimeMonitor", "StarvationStop", "TorqueEnvelope", "DegradeSupervisor", "new_run_id",
-           "without_dob", "writer_identity", "is_valid_answer", "missed_periods_for"]
+           "without_dob", "writer_identity", "is_valid_answer", "missed_periods_for",
+           "late_command_torque", "planned_periods", "MAX_PLANNED_PERIODS"]
 
 
 def is_valid_answer(solver_status: int) -> bool:
@@ -66,6 +67,35 @@ def writer_identity(node_name: str) -> str:
 def missed_periods_for(duration_s: float, period_s: float) -> int:
     """The fewest whole periods that last at least ``duration_s``."""
     return max(1, math.ceil(duration_s / period_s - 1e-9))
+
+
+# MotorTorqueCommand.planned_motor_torque's bound (sea_msgs/msg/MotorTorqueCommand.msg)
+MAX_PLANNED_PERIODS = 32
+
+
+def planned_periods(safety, period_s: float) -> int:
+    """How many planned torques a command carries (``safety.late_command: plan``):
+    the periods a late command can still cover before the watchdog's zero, at most
+    the message's bound; 0 with ``hold``."""
+    if safety.late_command != "plan":
+        return 0
+    return min(missed_periods_for(safety.command_timeout_s, period_s), MAX_PLANNED_PERIODS)
+
+
+def late_command_torque(torque_nm: float, planned_nm, periods_late: int,
+                        policy: str) -> float:
+    """The motor torque [N m] for a period whose own command has not come, while
+    the watchdog still allows the newest one (``torque_nm``, with the torques
+    ``planned_nm`` its controller planned for the periods after it).
+
+    ``periods_late``: periods since the one that command was for (1: the next).
+    ``policy`` (``safety.late_command``): "hold" keeps ``torque_nm``; "plan"
+    applies the plan's move for this period, its last move past its end, and
+    holds when there is no plan (FF+PID sends none). One rule for the plant
+    node, the CAN driver and the in-process starvation replay."""
+    if policy == "plan" and periods_late >= 1 and len(planned_nm):
+        return float(planned_nm[min(periods_late, len(planned_nm)) - 1])
+    return torque_nm
 
 
 class CommandWatchdog:

@@ -46,7 +46,8 @@ def _force_reference():
 
 def _motor_torque_command():
     return sea.MotorTorqueCommand(
-        header=_header(), seq=U64_BIG, run_id=7, controller_id="/knee/controller#1a2b", motor_torque=1.5, controller_output=1.2,
+        header=_header(), seq=U64_BIG, run_id=7, controller_id="/knee/controller#1a2b", motor_torque=1.5,
+        planned_motor_torque=[1.25, -0.5, 3.0], controller_output=1.2,
         disturbance_compensation=0.3, mode="mpc_dob", saturated=True,
         solver_status=sea.MotorTorqueCommand.SOLVER_FALLBACK, solve_time_us=87.25)
 
@@ -67,7 +68,8 @@ EXPECTED_FIELDS = {
                       "motor_velocity", "link_angle", "link_velocity", "applied_motor_torque",
                       "answered_command_seq", "valid", "status"],
     "ForceReference": ["header", "seq", "run_id", "spring_torque", "deflection"],
-    "MotorTorqueCommand": ["header", "seq", "run_id", "controller_id", "motor_torque", "controller_output",
+    "MotorTorqueCommand": ["header", "seq", "run_id", "controller_id", "motor_torque",
+                           "planned_motor_torque", "controller_output",
                            "disturbance_compensation", "mode", "saturated", "solver_status",
                            "solve_time_us"],
     "DisturbanceEstimate": ["header", "seq", "run_id", "disturbance_torque", "valid"],

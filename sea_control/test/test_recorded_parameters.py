@@ -11,13 +11,14 @@ SIMULATOR_KEYS = ("link_length", "link_mass", "gravity", "integration_substeps")
 
 def older_file() -> tuple[str, dict]:
     """config/sea.yaml as the schema before the split wrote it: the simulator keys
-    inside plant, no dob.form, no mpc.sample_time_s."""
+    inside plant, no dob.form, no mpc.sample_time_s, no safety.late_command."""
     doc = yaml.safe_load((config_dir() / "sea.yaml").read_text())
     params = doc["/**"]["ros__parameters"]
     simulator = params.pop("simulator")
     params["plant"].update(simulator)
     del params["dob"]["form"]
     del params["mpc"]["sample_time_s"]
+    del params["safety"]["late_command"]
     return yaml.safe_dump(doc), simulator
 
 
@@ -29,6 +30,7 @@ def test_an_older_recordings_parameters_give_todays_config():
     assert {k: getattr(old.simulator, k) for k in SIMULATOR_KEYS} == simulator
     assert old.dob.form == "previous_torque"
     assert old.mpc.sample_time_s == old.sample_time_s
+    assert old.safety.late_command == "hold"   # what every run did before the key
     assert old.plant == today.plant
 
 

@@ -1,5 +1,6 @@
 """Serialised messages on the control topics (sea_control.nodes.wire): the bytes it
 packs read back as the typed message, the views it decodes read like the typed messages."""
+import array
 import math
 import os
 import random
@@ -32,6 +33,8 @@ def random_message(cls, rng):
             setattr(msg, name, rng.random() < 0.5)
         elif kind == "string":
             setattr(msg, name, rng.choice(["", "mpc_dob", "/knee/controller#3fa2c1"]))
+        elif kind.startswith("sequence<double"):   # the plan: empty to its bound (32)
+            setattr(msg, name, [rng.uniform(-1e3, 1e3) for _ in range(rng.choice([0, 1, 5, 32]))])
         else:
             bits = {"uint8": 8, "uint32": 32, "uint64": 64}[kind]
             setattr(msg, name, rng.randrange(2 ** bits))
@@ -52,7 +55,10 @@ def test_raw_round_trip_equals_typed(cls):
         assert typed == msg
         view = codec.take(data)
         for name in cls.get_fields_and_field_types():
-            assert getattr(view, name) == getattr(typed, name), name
+            value = getattr(typed, name)
+            if isinstance(value, array.array):   # a sequence reads as a tuple
+                value = tuple(value)
+            assert getattr(view, name) == value, name
         assert isinstance(view.header, type(typed.header))   # a real Header
 
 

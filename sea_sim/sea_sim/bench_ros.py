@@ -43,9 +43,11 @@ idle day here): absolute figures move with it; compare within one run.
 from __future__ import annotations
 
 import argparse
+import atexit
 import dataclasses
 import json
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -54,6 +56,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import yaml
 
 from sea_control.force_controller import PAPER_MODES
 from sea_control.params import config_dir, load_stack_config
@@ -69,7 +72,8 @@ WIRINGS = {
     "robot": ["--group", "plant,controller,dob", "--group", "reference"],
 }
 # the cuts of the period, each measured against the plain wiring in the same run:
-# (bringup flags, extra environment, busy processes on the host)
+# (bringup flags, or a function making them, extra environment, busy processes on
+# the host)
 CUTS = {
     "raw": (["--wire", "raw"], {}, 0),
     "shm": (["--dds-profile", str(config_dir() / "fastdds_one_host.xml")], {}, 0),
@@ -79,12 +83,36 @@ CUTS = {
              str(config_dir() / "fastdds_one_host.xml")], {}, 0),
     "busy2": ([], {}, 2),
     "busy2_rt": (["--rt"], {}, 2),
+    # what a late period applies (safety.late_command), against the shipped choice
+    "late_hold": (lambda: params_variant(late_command="hold"), {}, 0),
+    "late_plan": (lambda: params_variant(late_command="plan"), {}, 0),
+    "late_hold_busy2": (lambda: params_variant(late_command="hold"), {}, 2),
+    "late_plan_busy2": (lambda: params_variant(late_command="plan"), {}, 2),
 }
 LOCKSTEP_WIRINGS = ("separate", "composed", "separate_reference_from_plant")
 # which target each wiring answers to: (fresh rule, RMS ratio bound)
 TARGETS = {"separate": ("0.95", 1.15), "composed": ("bare-0.005", 1.05),
            "robot": ("bare-0.005", 1.05), "separate_reference_from_plant": ("0.95", 1.15)}
 MAX_ERROR_MARGIN_NM = 1.0
+
+
+_VARIANTS: dict = {}
+
+
+def params_variant(**safety) -> list[str]:
+    """``--params-file`` of config/sea.yaml with these safety keys changed (a file
+    in a temporary folder, made once per variant)."""
+    key = tuple(sorted(safety.items()))
+    if key not in _VARIANTS:
+        doc = yaml.safe_load((config_dir() / "sea.yaml").read_text())
+        doc["/**"]["ros__parameters"]["safety"].update(safety)
+        folder = Path(tempfile.mkdtemp(prefix="bench_ros_params_"))
+        atexit.register(shutil.rmtree, folder, ignore_errors=True)
+        path = folder / ("_".join(f"{k}_{v}" for k, v in key) + ".yaml")
+        path.write_text(yaml.safe_dump(doc, sort_keys=False))
+        load_stack_config(path)   # a variant the schema refuses must not run
+        _VARIANTS[key] = ["--params-file", str(path)]
+    return _VARIANTS[key]
 
 
 def bringup(*args: str, env: dict | None = None) -> tuple[dict, dict]:
@@ -243,6 +271,7 @@ def realtime(args, common, configs) -> dict:
     for rep in range(args.repeats):
         for wiring, cut in configs:
             flags, env, busy_n = CUTS[cut] if cut else ([], {}, 0)
+            flags = flags() if callable(flags) else flags
             busy = Busy(busy_n)
             loop = BareLoop()
             loop.start()

@@ -10,9 +10,10 @@ torque in a loop whose watchdog keeps tripping (``safety.StarvationStop``) does.
 The loop is the real-time graph's, with the same rule objects:
 
 * the plant ticks every period; at tick k+1 it applies the command answering
-  state k if one came ("fresh"), else holds the newest command it has, until
-  the ``CommandWatchdog`` (plant time since the state that command answered)
-  gives zero torque; ``StarvationStop`` latches zero torque when the watchdog
+  state k if one came ("fresh"), else the newest command it has (its torque, or
+  with ``safety.late_command: plan`` the move its MPC planned for this period:
+  ``safety.late_command_torque``), until the ``CommandWatchdog`` (plant time
+  since the state that command answered) gives zero torque; ``StarvationStop`` latches zero torque when the watchdog
   trips too often (the torque pulsing); the ``TorqueEnvelope`` latches it at
   |K theta_d| > the limit;
 * the controller runs only in the periods the starvation pattern gives it; it
@@ -49,7 +50,8 @@ from sea_control.dob import DisturbanceObserver
 from sea_control.force_controller import ForceController
 from sea_control.params import StackConfig, load_stack_config
 from sea_control.safety import (CommandWatchdog, DegradeSupervisor, StarvationStop,
-                                TorqueEnvelope, missed_periods_for)
+                                TorqueEnvelope, late_command_torque, missed_periods_for,
+                                planned_periods)
 from sea_control.scenario import Scenario, load_scenario_param
 from sea_sim.inprocess import build_plant
 
@@ -119,6 +121,7 @@ def run_starved(cfg: StackConfig, scenario: Scenario, mode: str, s: Starvation,
     envelope = TorqueEnvelope(safety.spring_torque_limit_nm)
     guard = StarvationStop(round(safety.stop_window_s / dt), safety.stop_watchdog_trips)
     zero_after = missed_periods_for(safety.state_timeout_s, dt)
+    plan_periods = planned_periods(safety, dt)   # what the command message carries
     answers = answer_pattern(n, s, dt)
 
     deflection = np.zeros(n)
@@ -129,7 +132,7 @@ def run_starved(cfg: StackConfig, scenario: Scenario, mode: str, s: Starvation,
     force = np.zeros(n)
     fresh = zero = trips = 0
     was_live = True
-    latest_seq, latest_torque = -1, 0.0
+    latest_seq, latest_torque, latest_plan = -1, 0.0, ()
     applied_seq = -1
     last_k, last_ref, last_defl = -1, 0.0, 0.0
     envelope_at = stop_at = None
@@ -151,6 +154,7 @@ def run_starved(cfg: StackConfig, scenario: Scenario, mode: str, s: Starvation,
             out = ctl.step(reference[j], deflection[j], estimate[j])
             last_k, last_ref, last_defl = j, reference[j], deflection[j]
             latest_seq, latest_torque = j, out.motor_torque
+            latest_plan = out.planned_motor_torque[:plan_periods]
             watchdog.feed(k * dt, j)
         # tick k + 1: the plant's choice, as plant_node.on_deadline makes it
         on_time = latest_seq == k
@@ -161,6 +165,9 @@ def run_starved(cfg: StackConfig, scenario: Scenario, mode: str, s: Starvation,
             fresh += 1
         elif expired:
             torque = 0.0
+        else:
+            torque = late_command_torque(torque, latest_plan, k - latest_seq,
+                                         safety.late_command)
         trips += was_live and expired
         was_live = not expired
         if guard.update(not expired) and stop_at is None:

@@ -4,6 +4,7 @@ No ROS graph: recordings come from in-process runs (sea_sim.from_run), which
 writes the messages the lockstep nodes publish. Needs rclpy.serialization and
 sea_msgs, hence the ROS environment (scripts/run.sh or make test).
 """
+import array
 import dataclasses
 import io
 import json
@@ -97,7 +98,8 @@ def sample_messages():
         "/reference": ("sea_msgs/msg/ForceReference", sea.ForceReference(
             header=header(frame=""), seq=42, spring_torque=-7.5, deflection=-0.0015)),
         "/command": ("sea_msgs/msg/MotorTorqueCommand", sea.MotorTorqueCommand(
-            header=header(frame="x"), seq=43, motor_torque=1.5, controller_output=1.2,
+            header=header(frame="x"), seq=43, motor_torque=1.5,
+            planned_motor_torque=[1.4, 1.3125, -2.0], controller_output=1.2,
             disturbance_compensation=0.3, mode="mpc_dob", saturated=True,
             solver_status=sea.MotorTorqueCommand.SOLVER_FALLBACK, solve_time_us=87.25)),
         "/disturbance_estimate": ("sea_msgs/msg/DisturbanceEstimate", sea.DisturbanceEstimate(
@@ -143,6 +145,8 @@ def test_fast_decoder_agrees_with_rclpy():
             expected = msg
             for part in name.split("."):
                 expected = getattr(expected, part)
+            if isinstance(expected, array.array):   # a sequence decodes to a tuple
+                expected = tuple(expected)
             assert value == expected, name
 
 

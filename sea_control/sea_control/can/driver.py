@@ -81,7 +81,7 @@ from sea_control.can.config import CanParams, check_consistency
 from sea_control.params import SafetyParams
 from sea_control.params import load_stack_config
 from sea_control.safety import (ArmingGate, CommandWatchdog, StarvationStop, Level,
-                                TorqueEnvelope, new_run_id)
+                                TorqueEnvelope, late_command_torque, new_run_id)
 
 __all__ = ["CanDriver", "check_driver_params", "StateRecord", "StateStatus", "BusState",
            "DriverStats", "Diagnostics", "ERROR_CLASSES", "CAN_ERR_BUSOFF", "CAN_ERR_RESTARTED",
@@ -333,6 +333,7 @@ class CanDriver:
         self.gate.disarm()
         self.enabled = False
         self._cmd_seq, self._cmd_torque, self._cmd_new = 0, 0.0, False
+        self._cmd_plan: list[float] = []
         # answers to the last run's frames (its stop's zero frames) may still come:
         # they must read as unanswered (stale command), not as this run's commands
         self._sent = [None] * COUNTER_MODULUS
@@ -406,24 +407,27 @@ class CanDriver:
 
     # -- controller side ----------------------------------------------------------------
     def command(self, seq: int, motor_torque: float, run_id: int | None = None,
-                controller_id: str = "", valid: bool = True) -> bool:
+                controller_id: str = "", valid: bool = True, planned=()) -> bool:
         """The controller's newest command (seq of the state it answers, torque [N m]).
 
         ``run_id``: the run it answers (None: an in-process caller that owns the
         driver); ``controller_id``: the writer; ``valid``: False for the
         controller's stale-state / invalid-input answers (zero torque), which
-        neither arm nor feed the watchdog. Returns False when the command is
-        dropped (non-finite, another run, another writer, before arming and not
-        answering state 0, superseded, no run open); every drop is counted. A
-        torque beyond ``torque_limit_nm`` is clipped.
+        neither arm nor feed the watchdog; ``planned``: the torques its controller
+        planned for the periods after it (``safety.late_command``). Returns False
+        when the command is dropped (non-finite torque or plan, another run, another
+        writer, before arming and not answering state 0, superseded, no run open);
+        every drop is counted. A torque beyond ``torque_limit_nm`` is clipped, each
+        planned one too.
         """
         try:
             torque = float(motor_torque)
+            plan = [float(p) for p in planned]
         except (TypeError, ValueError):
-            torque = math.nan
+            torque, plan = math.nan, []
         with self._lock:
             st = self.stats
-            if not math.isfinite(torque):
+            if not (math.isfinite(torque) and all(map(math.isfinite, plan))):
                 st.nonfinite_commands += 1
                 return False
             if run_id is not None and run_id != self.run_id:
@@ -452,8 +456,10 @@ class CanDriver:
             if not -lim <= torque <= lim:
                 st.clamped_commands += 1
                 torque = min(max(torque, -lim), lim)
+            plan = [min(max(p, -lim), lim) for p in plan]
             now = self._clock()
             self._cmd_seq, self._cmd_torque, self._cmd_new = seq, torque, True
+            self._cmd_plan = plan
             if valid:
                 self.watchdog.feed(now, seq)
             else:
@@ -548,7 +554,9 @@ class CanDriver:
                 self.stats.held_commands += 1
         self._cmd_new = False
         self.enabled = True
-        return self._cmd_torque, True, self._cmd_seq, False
+        torque = self._cmd_torque if fresh else late_command_torque(
+            self._cmd_torque, self._cmd_plan, sample - self._cmd_seq, self.safety.late_command)
+        return torque, True, self._cmd_seq, False
 
     def poll(self, timeout: float = 0.0, max_frames: int = 256) -> list[StateRecord]:
         """Handle received frames: wait up to ``timeout`` [s, wall time] for the

@@ -328,10 +328,12 @@ class CanDriverNode(ManagedNode):
             return
         if driver.command(msg.seq, msg.motor_torque, run_id=msg.run_id,
                           controller_id=msg.controller_id,
-                          valid=is_valid_answer(msg.solver_status)):
+                          valid=is_valid_answer(msg.solver_status),
+                          planned=msg.planned_motor_torque):
             return
         log = self.get_logger()
-        if not math.isfinite(msg.motor_torque):
+        if not (math.isfinite(msg.motor_torque)
+                and all(map(math.isfinite, msg.planned_motor_torque))):
             log.warn("non-finite command rejected", throttle_duration_sec=1.0)
         elif driver.gate.writer.owner is not None and msg.controller_id != \
                 driver.gate.writer.owner and msg.run_id == driver.run_id:

@@ -43,7 +43,8 @@ class DobNode(Node):
                 f"safety.{k}" for k in ("command_timeout_s", "state_timeout_s",
                                         "reference_max_age_s", "estimate_max_age_s",
                                         "timing_window_s", "timing_recover_s",
-                                        "min_fresh_share", "stop_watchdog_trips",
+                                        "min_fresh_share", "late_command",
+                                        "stop_watchdog_trips",
                                         "stop_window_s",
                                         "timing_fallback_mode", "degraded_late_share",
                                         "spring_torque_limit_nm")))

@@ -103,12 +103,16 @@ class RecorderNode(Node):
         qos.depth = depth
         self._subs = []
         self._heard = {}   # topic -> the input watch's heard, for the ones a run needs
-        for name in (STATE, REFERENCE, COMMAND, DISTURBANCE):
-            self._subscribe(name, TOPIC_TYPES[name], qos)
         # ROS's default publisher QoS (reliable, volatile, depth 10) is what
         # diagnostics publishers use.
         self._subscribe(DIAGNOSTICS, DIAGNOSTICS_TYPE, QoSProfile(depth=100))
         self._subscribe(JOINT_STATES, JOINT_STATE_TYPE, QoSProfile(depth=100))
+        # state last: the plant starts a run once its state readers are there; made
+        # last, this reader is usually matched last too (Fast DDS announces a
+        # participant's endpoints in the order they are made), so the run's first
+        # commands and references find the other readers here. Likely, not certain.
+        for name in (REFERENCE, COMMAND, DISTURBANCE, STATE):
+            self._subscribe(name, TOPIC_TYPES[name], qos)
         # a stalled stream still gets its open chunk written within this period
         self.create_timer(min(chunk_period, 0.1), self.writer.flush_if_due)
         needed = [s for s in self._subs if s.topic_name.rsplit("/", 1)[-1] in (STATE, COMMAND)]

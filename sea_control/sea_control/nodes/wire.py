@@ -22,8 +22,8 @@ import operator
 import os
 import struct
 
-from sea_control.recording.cdr import (_PRIMITIVES, FlatDecoder, Unsupported, _leaves,
-                                       _message_class, _Segment)
+from sea_control.recording.cdr import (FlatDecoder, Unsupported, _leaves, _message_class,
+                                       _plan, _Sequence, is_leaf)
 from sea_control.topics import COMMAND, DISTURBANCE, REFERENCE, STATE
 
 __all__ = ["WIRE_ENV", "WIRE_TOPICS", "FlatEncoder", "view_class", "Codec", "install",
@@ -47,18 +47,7 @@ class FlatEncoder:
     def __init__(self, msg_class):
         leaves = _leaves(msg_class)
         self._get = operator.attrgetter(*[n for n, _ in leaves])
-        self._plan: list = []   # _Segment (a run of primitives) or None (a string)
-        run: list[str] = []
-        for _, kind in leaves:
-            if kind == "string":
-                if run:
-                    self._plan.append((_Segment(run), len(run)))
-                    run = []
-                self._plan.append((None, 1))
-            else:
-                run.append(kind)
-        if run:
-            self._plan.append((_Segment(run), len(run)))
+        self._plan = _plan(leaves)   # (_Segment, _Sequence or None = a string, leaves)
         self._strings: dict[str, bytes] = {}   # a string's encoding, once per value
 
     def __call__(self, msg) -> bytes:
@@ -77,6 +66,15 @@ class FlatEncoder:
                 pad = -pos % 4
                 out.append(b"\0" * pad + data)
                 pos += pad + len(data)
+            elif isinstance(seg, _Sequence):
+                items = values[i]
+                pad = -pos % 4
+                out.append(b"\0" * pad + _U32.pack(len(items)))
+                pos += pad + 4
+                if len(items):
+                    pad = -pos % seg.size
+                    out.append(b"\0" * pad + seg.of(len(items)).pack(*items))
+                    pos += pad + len(items) * seg.size
             else:
                 st, size = seg.at(pos)
                 out.append(st.pack(*values[i:i + count]))
@@ -87,7 +85,7 @@ class FlatEncoder:
 
 def _fill(obj, cls, values, i: int) -> int:
     for name, kind in cls.get_fields_and_field_types().items():
-        if kind in _PRIMITIVES or kind == "string":
+        if is_leaf(kind):
             setattr(obj, name, values[i])
             i += 1
         else:
@@ -102,7 +100,7 @@ def view_class(msg_class):
     plain, nested = [], []
     i = 0
     for name, kind in msg_class.get_fields_and_field_types().items():
-        if kind in _PRIMITIVES or kind == "string":
+        if is_leaf(kind):
             plain.append((name, i))
             i += 1
         else:

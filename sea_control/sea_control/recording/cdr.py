@@ -9,20 +9,22 @@ microseconds into a tuple of its leaf fields (``'header.stamp.sec'``, ``'seq'``,
 
 The layout is built from the generated Python class's field list, so it follows
 the ``.msg`` files; tests compare it with rclpy's result field by field.
-Anything else (arrays, sequences, big-endian or XCDR2 data) is refused with
-:class:`Unsupported` and the caller falls back to rclpy.
+Sequences of primitives (MotorTorqueCommand's plan) decode to a tuple. Anything
+else (fixed arrays, sequences of messages or strings, big-endian or XCDR2 data)
+is refused with :class:`Unsupported` and the caller falls back to rclpy.
 
 Encoding handled: classic CDR (XCDR1) little-endian as Fast DDS writes it:
 a 4-byte encapsulation header ``00 01 00 00``, then each primitive aligned to
 its own size (at most 8) counted from the end of that header, strings as a
-4-aligned uint32 length that includes the NUL, then the bytes.
+4-aligned uint32 length that includes the NUL, then the bytes; a sequence as a
+4-aligned uint32 count, then its elements, the first aligned to their size.
 """
 from __future__ import annotations
 
 import importlib
 import struct
 
-__all__ = ["Unsupported", "FlatDecoder", "flat_decoder"]
+__all__ = ["Unsupported", "FlatDecoder", "flat_decoder", "sequence_element"]
 
 _PRIMITIVES = {   # rosidl type name -> (struct code, size [bytes])
     "boolean": ("?", 1), "octet": ("B", 1), "byte": ("B", 1), "char": ("B", 1),
@@ -48,17 +50,67 @@ def _message_class(type_name: str):
         raise Unsupported(f"type {type_name!r} is not importable") from None
 
 
+def sequence_element(kind: str) -> str | None:
+    """The primitive of a ``sequence<double>`` or ``sequence<double, 32>`` field
+    type, else None."""
+    if kind.startswith("sequence<") and kind.endswith(">"):
+        element = kind[len("sequence<"):-1].split(",")[0].strip()
+        return element if element in _PRIMITIVES else None
+    return None
+
+
+def is_leaf(kind: str) -> bool:
+    """A field the flat codecs carry as one value (a primitive, a string, a
+    sequence of primitives as a tuple)."""
+    return kind in _PRIMITIVES or kind == "string" or sequence_element(kind) is not None
+
+
 def _leaves(cls, prefix: str = "") -> list[tuple[str, str]]:
-    """(dotted name, primitive type or 'string') of every leaf field, in wire order."""
+    """(dotted name, primitive type, 'string' or 'sequence<primitive...>') of
+    every leaf field, in wire order."""
     out = []
     for name, kind in cls.get_fields_and_field_types().items():
-        if kind in _PRIMITIVES or kind == "string":
+        if is_leaf(kind):
             out.append((prefix + name, kind))
         elif "/" in kind and "<" not in kind and "[" not in kind:
             out.extend(_leaves(_message_class(kind), f"{prefix}{name}."))
         else:
             raise Unsupported(f"field {prefix}{name} of type {kind!r} is not flat")
     return out
+
+
+class _Sequence:
+    """A sequence of one primitive: count, then the elements."""
+
+    def __init__(self, kind: str):
+        self.code, self.size = _PRIMITIVES[sequence_element(kind)]
+        self._structs: dict[int, struct.Struct] = {}
+
+    def of(self, n: int) -> struct.Struct:
+        st = self._structs.get(n)
+        if st is None:
+            st = struct.Struct(f"<{n}{self.code}")
+            if len(self._structs) < 64:
+                self._structs[n] = st
+        return st
+
+
+def _plan(leaves) -> list:
+    """Runs of primitives (_Segment), strings (None) and sequences (_Sequence),
+    in wire order, each with the number of leaves it carries."""
+    plan: list = []
+    run: list[str] = []
+    for _, kind in leaves:
+        if kind in _PRIMITIVES:
+            run.append(kind)
+            continue
+        if run:
+            plan.append((_Segment(run), len(run)))
+            run = []
+        plan.append((None if kind == "string" else _Sequence(kind), 1))
+    if run:
+        plan.append((_Segment(run), len(run)))
+    return plan
 
 
 class _Segment:
@@ -95,18 +147,7 @@ class FlatDecoder:
         leaves = _leaves(_message_class(type_name))
         self.type_name = type_name
         self.names = [n for n, _ in leaves]
-        self._plan: list = []           # _Segment or None (= a string)
-        run: list[str] = []
-        for _, kind in leaves:
-            if kind == "string":
-                if run:
-                    self._plan.append(_Segment(run))
-                    run = []
-                self._plan.append(None)
-            else:
-                run.append(kind)
-        if run:
-            self._plan.append(_Segment(run))
+        self._plan = [seg for seg, _ in _plan(leaves)]
 
     def index(self, name: str) -> int:
         return self.names.index(name)
@@ -129,6 +170,18 @@ class FlatDecoder:
                 start = 4 + pos + 4
                 out.append(bytes(data[start:start + max(n - 1, 0)]).decode("utf-8"))
                 pos += 4 + n
+            elif isinstance(seg, _Sequence):
+                pos += -pos % 4
+                (n,) = _U32.unpack_from(data, 4 + pos)
+                pos += 4
+                if n:
+                    pos += -pos % seg.size
+                    if 4 + pos + n * seg.size > len(data):
+                        raise Unsupported("sequence longer than the message")
+                    out.append(seg.of(n).unpack_from(data, 4 + pos))
+                    pos += n * seg.size
+                else:
+                    out.append(())
             else:
                 st, size = seg.at(pos)
                 out.extend(st.unpack_from(data, 4 + pos))

@@ -132,6 +132,9 @@ def upgrade_parameters(text: str, source: str) -> str:
         safety["stop_watchdog_trips"] = 0  # the starvation stop did not exist: never
         safety.setdefault("stop_window_s", 1.0)
         changed = True
+    if isinstance(safety, dict) and "late_command" not in safety:
+        safety["late_command"] = "hold"  # the only behaviour before the key
+        changed = True
     if isinstance(safety, dict) and "timing_recover_s" not in safety \
             and "timing_window_s" in safety:
         safety["timing_recover_s"] = safety["timing_window_s"]  # it was one window

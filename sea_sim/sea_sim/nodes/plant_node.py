@@ -60,7 +60,8 @@ from sea_control.nodes.runner import run_nodes
 from sea_control.nodes.stamps import set_stamp
 from sea_control.processes import check_duration
 from sea_control.safety import (ArmingGate, CommandWatchdog, StarvationStop, Level,
-                                OnTimeMonitor, TorqueEnvelope, is_valid_answer, new_run_id)
+                                OnTimeMonitor, TorqueEnvelope, is_valid_answer, late_command_torque,
+                                new_run_id)
 from sea_control.scenario import load_scenario_param
 from sea_control.topics import CLOCK, COMMAND, REFERENCE, STATE, control_qos, input_qos
 from sea_msgs.msg import ActuatorState, ForceReference, MotorTorqueCommand
@@ -102,6 +103,7 @@ class PlantNode(ManagedNode):
         self.starved = StarvationStop(round(safety.stop_window_s / self.dt),
                                       safety.stop_watchdog_trips)
         self._degraded_late_share = safety.degraded_late_share
+        self.late_command = safety.late_command
 
         self._state_pub = self.create_publisher(ActuatorState, STATE, control_qos())
         self._clock_pub = self.create_publisher(Clock, CLOCK, 10) \
@@ -127,7 +129,7 @@ class PlantNode(ManagedNode):
         self.armed = False  # a valid command has answered state 0
         self._arming_since = None
         self.arming_s = math.nan  # from the first state 0 to its valid answer [s]
-        self._latest = (-1, 0.0, None)   # (seq, torque, monotonic arrival)
+        self._latest = (-1, 0.0, None, ())   # (seq, torque, monotonic arrival, plan)
         self._applied_seq = -1
         self._stale = False  # zero torque for want of a command (STATUS_STALE_COMMAND)
         self._sent_at = 0.0
@@ -197,7 +199,7 @@ class PlantNode(ManagedNode):
         if self.clock_mode == "realtime":
             # sample 0 is timed again from tick 0 on, like every other sample
             self.received[0], self.latency_s[0] = False, math.nan
-            self._latest = (-1, 0.0, None)
+            self._latest = (-1, 0.0, None, ())
         self.get_logger().info(f"armed after {self.arming_s * 1e3:.0f} ms: "
                                f"{self.clock_mode} run started")
 
@@ -252,7 +254,8 @@ class PlantNode(ManagedNode):
     def _on_command(self, msg: MotorTorqueCommand) -> None:
         now = time.monotonic()
         self._inputs.heard(self._command_topic)
-        if not math.isfinite(msg.motor_torque):
+        plan = msg.planned_motor_torque
+        if not (math.isfinite(msg.motor_torque) and all(map(math.isfinite, plan))):
             self.stats.count("rejected_command")
             self.get_logger().warn("non-finite command rejected", throttle_duration_sec=1.0)
             return
@@ -270,7 +273,7 @@ class PlantNode(ManagedNode):
         if 0 <= k < self.n and not self.received[k]:
             self.received[k] = True
             self.latency_s[k] = now - self._publish_time[k]
-        self._latest = (k, msg.motor_torque, now)
+        self._latest = (k, msg.motor_torque, now, plan)
         valid = is_valid_answer(msg.solver_status)
         if valid:
             self.watchdog.feed(now, k)
@@ -321,7 +324,7 @@ class PlantNode(ManagedNode):
             return
         self.stats.tick()
         now = time.monotonic()
-        seq, torque, arrived = self._latest
+        seq, torque, arrived, plan = self._latest
         on_time = seq == k - 1
         if on_time:
             self.fresh[k - 1] = True
@@ -335,6 +338,8 @@ class PlantNode(ManagedNode):
                 self._stale = True
                 torque = 0.0
                 self.stats.count("stale_command")
+            else:
+                torque = late_command_torque(torque, plan, k - 1 - seq, self.late_command)
         # live: the torque comes from a command, not the watchdog's zero
         if self.starved.fault is None and self.starved.update(on_time or not self._stale):
             self.get_logger().error(f"{self.starved.fault}: zero torque, latched")
