@@ -22,6 +22,17 @@ Definitions (frequencies in Hz, z = exp(j 2 pi f T_s)):
   crossovers; delay margin = that lag / (2 pi f_c T_s) [samples];
 - disturbance-to-force: spring torque per N m of link (D_l) or spring (D_s)
   disturbance.
+
+An MPC that solves every n > 1 control periods (``mpc.sample_time_s``) makes
+the loop periodic, not time-invariant (``linearize.ClosedLoop.periods``). Its
+responses are then the 0th harmonic (a sine in, the same frequency out), |S| is
+the lifted loop's largest singular value, and the margins are found from
+stability itself: the smallest actuator gain factor g (real for the gain
+margins, exp(-j phi) for the phase margin) at which the frame's monodromy has a
+multiplier on the unit circle. At n = 1 that is exactly where L(z) reaches -1, so
+the two definitions agree (a test checks it); the frequency reported is the
+critical multiplier's, within [0, 1 / (2 n T_s)] (aliases of it are
+indistinguishable), and no delay margin is given.
 """
 from __future__ import annotations
 
@@ -42,7 +53,8 @@ from sea_sim.analysis.linearize import ClosedLoop, build_loop, law_blocks
 from sea_sim.analysis.perturbed import Chirp, run
 from sea_sim.table3 import apply_overrides
 
-__all__ = ["frequency_grid", "tracking_bandwidth_hz", "margins", "robustness_metrics",
+__all__ = ["frequency_grid", "tracking_bandwidth_hz", "margins", "periodic_margins",
+           "robustness_metrics",
            "loop_metrics", "analyse",
            "chirp_estimate", "main"]
 
@@ -90,6 +102,8 @@ def margins(loop: ClosedLoop, grid: np.ndarray) -> dict:
     gain_reduction_margin_db / _hz (None if none), phase_margin_deg,
     gain_crossover_hz and delay_margin_samples (None without a gain crossover).
     """
+    if loop.periods > 1:
+        return periodic_margins(loop)
     dt = loop.dt
     lg = loop.loop_gain(grid)
     # gain margins: L real and negative
@@ -119,13 +133,82 @@ def margins(loop: ClosedLoop, grid: np.ndarray) -> dict:
             "delay_margin_samples": delay}
 
 
+def _closed_under_gain(loop: ClosedLoop):
+    """g -> the phases' closed-loop A with tau_phys = g tau_a (g complex allowed)."""
+    phases = loop.opened.phases
+    i, o = phases[0].inputs.index("tau_phys"), phases[0].outputs.index("tau_a")
+
+    def a_of(g: complex) -> list[np.ndarray]:
+        return [ph.a + (g / (1.0 - g * ph.d[o, i])) * np.outer(ph.b[:, i], ph.c[o])
+                for ph in phases]
+    return a_of
+
+
+def _multipliers(a_phases) -> np.ndarray:
+    phi = np.eye(a_phases[0].shape[0], dtype=complex)
+    for a in a_phases:
+        phi = a @ phi
+    return np.linalg.eigvals(phi)
+
+
+def _first_unstable(radius, values: np.ndarray):
+    """The first of ``values`` (a path of gains, from the nominal on) where the
+    frame's largest multiplier reaches the unit circle, refined; None if never."""
+    r = np.array([radius(v) for v in values]) - 1.0
+    hit = np.nonzero(r >= 0)[0]
+    if hit.size == 0:
+        return None
+    j = hit[0]
+    if j == 0:
+        return values[0]
+    return brentq(lambda v: radius(v) - 1.0, values[j - 1], values[j], xtol=1e-10)
+
+
+def periodic_margins(loop: ClosedLoop) -> dict:
+    """The margins of a periodic loop (module docstring), the keys of ``margins``.
+
+    All are None when the loop is unstable at nominal gain."""
+    none = {"gain_margin_db": None, "gain_margin_hz": None, "gain_reduction_margin_db": None,
+            "gain_reduction_margin_hz": None, "phase_margin_deg": None,
+            "gain_crossover_hz": None, "delay_margin_samples": None}
+    if not loop.is_stable():
+        return none
+    a_of = _closed_under_gain(loop)
+    frame_s = loop.dt * loop.periods
+
+    def radius_db(db):
+        return float(np.max(np.abs(_multipliers(a_of(10.0 ** (db / 20.0))))))
+
+    def radius_deg(deg):
+        return float(np.max(np.abs(_multipliers(a_of(np.exp(-1j * math.radians(deg)))))))
+
+    def critical_hz(g) -> float:
+        mult = _multipliers(a_of(g))
+        lam = mult[np.argmax(np.abs(mult))]
+        return abs(float(np.angle(lam))) / (2.0 * math.pi * frame_s)
+
+    out = dict(none)
+    up = _first_unstable(radius_db, np.linspace(0.0, 60.0, 241))
+    if up is not None:
+        out["gain_margin_db"], out["gain_margin_hz"] = up, critical_hz(10.0 ** (up / 20.0))
+    down = _first_unstable(radius_db, np.linspace(0.0, -60.0, 241))
+    if down is not None:
+        out["gain_reduction_margin_db"] = down
+        out["gain_reduction_margin_hz"] = critical_hz(10.0 ** (down / 20.0))
+    lag = _first_unstable(radius_deg, np.linspace(0.0, 360.0, 361))
+    if lag is not None:
+        out["phase_margin_deg"] = lag
+        out["gain_crossover_hz"] = critical_hz(np.exp(-1j * math.radians(lag)))
+    return out
+
+
 def _rounded(d: dict) -> dict:
     return {k: (round(v, 6) if isinstance(v, float) else v) for k, v in d.items()}
 
 
 def robustness_metrics(loop: ClosedLoop, grid: np.ndarray) -> dict:
     """Closed-loop stability, |S| peak and the margins (what the tuner constrains)."""
-    s = _db(loop.sensitivity(grid))
+    s = _db(loop.sensitivity_gain(grid))
     i_s = int(np.argmax(s))
     out = {"stable": loop.is_stable(), "spectral_radius": loop.closed.spectral_radius(),
            "sensitivity_peak_db": float(s[i_s]), "sensitivity_peak_hz": float(grid[i_s])}
@@ -215,7 +298,7 @@ def plot(cfg: StackConfig, modes, out: Path, grid: np.ndarray) -> list[Path]:
             axes[0].semilogx(grid, _db(tr), **kw)
             # the exact Nyquist point is real: its phase is 0 or 180, not continuous
             axes[1].semilogx(grid[:-1], np.degrees(np.unwrap(np.angle(tr[:-1]))), **kw)
-            axes[2].semilogx(grid, _db(loop.sensitivity(grid)), **kw)
+            axes[2].semilogx(grid, _db(loop.sensitivity_gain(grid)), **kw)
             axes[3].semilogx(grid, _db(loop.disturbance_to_force(grid)), **kw)
     labels = ["|T| force/force_ref [dB]", "phase T [deg]", "|S| [dB]", "|D_l -> force| [dB]"]
     for ax, label in zip(axes, labels):

@@ -39,7 +39,8 @@ from sea_control.dob import DisturbanceObserver
 from sea_control.force_controller import ForceController, check_mode
 from sea_control.mpc import ModelPredictiveController
 from sea_control.params import PlantParams, StackConfig
-from sea_sim.analysis.lti import Block, System, delay, from_filter, from_tf, interconnect, static
+from sea_sim.analysis.lti import (Block, PeriodicSystem, System, delay, from_filter, from_tf,
+                                  interconnect, static)
 from sea_sim.plant import continuous_model
 
 __all__ = ["ClosedLoop", "LawBlocks", "plant_block", "mpc_law_gains", "law_blocks", "build_loop"]
@@ -90,6 +91,8 @@ class MpcGains:
     c: np.ndarray
     kalman: np.ndarray    # (nz,)
     output_scale: float   # 1 (rad) or K (N m)
+    offsets: np.ndarray   # control periods ahead of each previewed reference sample
+    periods: int = 1      # control periods per MPC sample (it solves in phase 0)
 
 
 def mpc_law_gains(mpc: ModelPredictiveController) -> MpcGains:
@@ -111,9 +114,11 @@ def mpc_law_gains(mpc: ModelPredictiveController) -> MpcGains:
     finally:
         mpc.u_prev = saved
     h = np.array([-mpc.unconstrained_first_move(e) for e in np.eye(mpc.moves)])
-    return MpcGains(kz=h @ q_z, ku=float(h @ q_u), kr=h @ q_r, a=mpc.A, b=mpc.B.ravel(),
-                    c=mpc.C.ravel(), kalman=mpc.kalman_gain.ravel(),
-                    output_scale=mpc.output_scale)
+    # the estimator predicts every control period (A_period), whatever the MPC's rate
+    return MpcGains(kz=h @ q_z, ku=float(h @ q_u), kr=h @ q_r, a=mpc.A_period,
+                    b=mpc.B_period.ravel(), c=mpc.C.ravel(), kalman=mpc.kalman_gain.ravel(),
+                    output_scale=mpc.output_scale, offsets=mpc.preview_offsets(),
+                    periods=mpc.periods_per_sample)
 
 
 def _mpc_block(g: MpcGains) -> Block:
@@ -138,6 +143,20 @@ def _mpc_block(g: MpcGains) -> Block:
     b[:nz, 1] = g.b * du_r
     b[nz] = [du_y, du_r]
     return Block(a, b, cu_x[None, :], np.array([[du_y, du_r]]), ("y", "r_mpc"), ("u_c",))
+
+
+def _mpc_hold_block(g: MpcGains) -> Block:
+    """The MPC between its solves (phases 1..n-1 of its sample): the estimator only
+    predicts, z_p+ = A z_p + B u_prev, and the move is held, u = u_prev; y and
+    r_mpc are not read. Same states as ``_mpc_block``."""
+    nz = g.a.shape[0]
+    a = np.zeros((nz + 1, nz + 1))
+    a[:nz, :nz] = g.a
+    a[:nz, nz] = g.b
+    a[nz, nz] = 1.0
+    c = np.zeros((1, nz + 1))
+    c[0, nz] = 1.0
+    return Block(a, np.zeros((nz + 1, 2)), c, np.zeros((1, 2)), ("y", "r_mpc"), ("u_c",))
 
 
 def _pid_blocks(ctrl: ForceController, with_ff: bool) -> list[Block]:
@@ -198,8 +217,8 @@ class ClosedLoop:
         ``r_mpc`` and ``tracking`` applies the (non-causal) preview gain.
     """
     mode: str
-    closed: System
-    opened: System
+    closed: System | PeriodicSystem
+    opened: System | PeriodicSystem
     spring_stiffness: float        # nominal K [N m/rad]: force = K y
     mpc: MpcGains | None
     preview: bool
@@ -208,12 +227,21 @@ class ClosedLoop:
     def dt(self) -> float:
         return self.closed.dt
 
+    @property
+    def periods(self) -> int:
+        """Control periods per MPC sample: 1 for a time-invariant loop; n > 1 for an
+        MPC that solves every n periods (a periodic loop: its responses are the 0th
+        harmonic, ``PeriodicSystem.freqresp``; its margins ``frequency.margins``
+        finds from the frame's stability, its |S| from the lifted loop)."""
+        return getattr(self.closed, "periods", 1)
+
     def _reference_gain(self, f_hz) -> np.ndarray | float:
-        """r -> r_mpc with preview: s sum_j kr_j r[k+j], r[k+j] = z^j r[k] (without
-        preview the held reference is the static gain s sum_j kr_j inside the loop)."""
+        """r -> r_mpc with preview: s sum_j kr_j r[k+o_j], r[k+o_j] = z^o_j r[k], o_j
+        the preview offsets (j n at n periods per MPC sample; without preview the
+        held reference is the static gain s sum_j kr_j inside the loop)."""
         g = self.mpc
         z = np.exp(2j * np.pi * np.atleast_1d(f_hz)[:, None] * self.dt)
-        powers = z ** np.arange(1, len(g.kr) + 1)[None, :]
+        powers = z ** g.offsets[None, :]
         return g.output_scale * (powers @ g.kr)
 
     def tracking(self, f_hz) -> np.ndarray:
@@ -229,6 +257,18 @@ class ClosedLoop:
     def sensitivity(self, f_hz) -> np.ndarray:
         return 1.0 / (1.0 + self.loop_gain(f_hz))
 
+    def sensitivity_gain(self, f_hz) -> np.ndarray:
+        """|S| at each frequency f; for a periodic loop the largest singular value
+        of the lifted S = (I + L)^-1 over a frame: the largest gain of an input
+        at f or at its aliases f + m / (n T_s) (for a loop that is in fact
+        time-invariant, the largest |S| among them). At n = 1, |S|; its peak over
+        the frequencies is the loop's H-infinity norm either way."""
+        if self.periods == 1:
+            return np.abs(self.sensitivity(f_hz))
+        loop = -self.opened.lifted_freqresp(f_hz, "tau_a", "tau_phys")
+        eye = np.eye(self.periods)[None]
+        return np.linalg.svd(np.linalg.inv(eye + loop), compute_uv=False)[:, 0]
+
     def disturbance_to_force(self, f_hz, which: str = "d_l") -> np.ndarray:
         """Spring torque per N m of link (``d_l``) or spring (``d_s``) disturbance."""
         return self.spring_stiffness * self.closed.freqresp(f_hz, "y", which)
@@ -239,8 +279,12 @@ class ClosedLoop:
 
 @dataclass(frozen=True)
 class LawBlocks:
-    """A mode's controller side of the loop (law, DOB, command sum), plant-independent."""
-    blocks: tuple[Block, ...]
+    """A mode's controller side of the loop (law, DOB, command sum), plant-independent.
+
+    ``phases``: the blocks of each control period of the law's cycle, one tuple
+    per period (one for a time-invariant law; n for an MPC solving every n
+    periods: its solve, then n - 1 periods holding the move)."""
+    phases: tuple[tuple[Block, ...], ...]
     mpc: MpcGains | None
     preview: bool
 
@@ -254,24 +298,23 @@ def law_blocks(cfg: StackConfig, mode: str) -> LawBlocks:
     law: list[Block]
     mpc = None
     preview = spec.law == "mpc" and cfg.mpc.reference_preview
+    hold: list[Block] = []
     if spec.law == "mpc":
-        if ctrl.mpc.periods_per_sample != 1:
-            # held over n periods, the MPC makes the loop periodic, not time-invariant
-            raise ValueError(f"linear analysis of {mode}: the MPC runs every "
-                             f"{ctrl.mpc.periods_per_sample} control periods "
-                             f"('mpc.sample_time_s'); only an MPC at the control period "
-                             f"is modelled (set mpc.sample_time_s = sample_time_s)")
         mpc = mpc_law_gains(ctrl.mpc)
         law = [_mpc_block(mpc)]
+        hold = [_mpc_hold_block(mpc)]
         if not preview:
             law.append(static([[mpc.output_scale * float(mpc.kr.sum())]], ("r",), ("r_mpc",)))
+            hold.append(law[-1])
     else:
         law = _pid_blocks(ctrl, with_ff=spec.law == "ff_pid")
     if spec.use_dob:
-        law += _dob_blocks(DisturbanceObserver.from_params(ctrl.nominal, cfg.dob, dt))
+        rest = _dob_blocks(DisturbanceObserver.from_params(ctrl.nominal, cfg.dob, dt))
     else:
-        law.append(static([[1.0]], ("u_c",), ("c",)))
-    return LawBlocks(tuple(law), mpc, preview)
+        rest = [static([[1.0]], ("u_c",), ("c",))]
+    solve = tuple(law + rest)
+    periods = mpc.periods if mpc is not None else 1
+    return LawBlocks((solve,) + (tuple(hold + rest),) * (periods - 1), mpc, preview)
 
 
 def build_loop(cfg: StackConfig, mode: str, plant: PlantParams | None = None,
@@ -297,9 +340,17 @@ def build_loop(cfg: StackConfig, mode: str, plant: PlantParams | None = None,
     dt = cfg.sample_time_s
     law = law or law_blocks(cfg, mode)
     ref_in = "r_mpc" if law.preview else "r"
-    loop = list(law.blocks) + [plant_block(plant or cfg.plant, dt),
-                               delay("c", "tau_a", extra_delay)]
-    closed = interconnect(loop + [static([[actuator_gain]], ("tau_a",), ("tau_phys",))],
-                          (ref_in, "d_s", "d_l"), ("y", "tau_a"), dt)
-    opened = interconnect(loop, ("tau_phys", ref_in, "d_s", "d_l"), ("y", "tau_a"), dt)
+    around = [plant_block(plant or cfg.plant, dt), delay("c", "tau_a", extra_delay)]
+    closed, opened = [], []
+    for blocks in law.phases:
+        loop = list(blocks) + around
+        closed.append(interconnect(
+            loop + [static([[actuator_gain]], ("tau_a",), ("tau_phys",))],
+            (ref_in, "d_s", "d_l"), ("y", "tau_a"), dt))
+        opened.append(interconnect(loop, ("tau_phys", ref_in, "d_s", "d_l"), ("y", "tau_a"),
+                                   dt))
+    if len(law.phases) == 1:
+        closed, opened = closed[0], opened[0]
+    else:
+        closed, opened = PeriodicSystem(tuple(closed)), PeriodicSystem(tuple(opened))
     return ClosedLoop(mode, closed, opened, cfg.plant.spring_stiffness, law.mpc, law.preview)

@@ -4,6 +4,8 @@ Just enough linear-systems algebra for the frequency analysis, in numpy: a block
 is ``x+ = A x + B u, y = C x + D u`` whose inputs and outputs are named signals;
 ``interconnect`` wires blocks by those names (each signal has exactly one source:
 a block output or an external input) and returns one state-space ``System``.
+A loop whose blocks change from sample to sample with period n (an MPC that
+solves every n control periods) is a ``PeriodicSystem`` of n such systems.
 Summing junctions and sign changes are static blocks (``static``), a transport
 delay is ``delay``.
 
@@ -17,7 +19,8 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.signal as signal
 
-__all__ = ["Block", "System", "static", "delay", "from_tf", "from_filter", "interconnect"]
+__all__ = ["Block", "System", "PeriodicSystem", "static", "delay", "from_tf", "from_filter",
+           "interconnect"]
 
 
 @dataclass(frozen=True)
@@ -205,3 +208,121 @@ def interconnect(blocks: list[Block], inputs, outputs, dt: float) -> System:
     c_cl = py @ e @ c
     d_cl = py @ e @ d @ nmat + pw
     return System(a_cl, b_cl, c_cl, d_cl, dt, inputs, outputs)
+
+
+@dataclass(frozen=True)
+class PeriodicSystem:
+    """A linear periodic system: at sample k, ``phases[k % n]`` acts (phase 0 at
+    k = 0). Every phase has the same states, inputs and outputs.
+
+    It is analysed through its *lifting* over one frame of n samples, the LTI
+    system at n dt from the n inputs of a frame to its n outputs (Bittanti and
+    Colaneri, *Periodic Systems: Filtering and Control*, 2009): the frame's state-transition
+    matrix (the monodromy) gives stability, and the lifted frequency response the
+    rest. With n = 1 every result equals the one ``System``'s.
+    """
+    phases: tuple[System, ...]
+
+    def __post_init__(self):
+        first = self.phases[0]
+        for ph in self.phases[1:]:
+            if (ph.a.shape, ph.inputs, ph.outputs, ph.dt) != \
+                    (first.a.shape, first.inputs, first.outputs, first.dt):
+                raise ValueError("periodic system: the phases differ in states or signals")
+
+    @property
+    def dt(self) -> float:
+        return self.phases[0].dt
+
+    @property
+    def inputs(self) -> tuple[str, ...]:
+        return self.phases[0].inputs
+
+    @property
+    def outputs(self) -> tuple[str, ...]:
+        return self.phases[0].outputs
+
+    @property
+    def periods(self) -> int:
+        return len(self.phases)
+
+    def monodromy(self) -> np.ndarray:
+        """A_{n-1} ... A_1 A_0: the state one frame on."""
+        phi = np.eye(self.phases[0].a.shape[0])
+        for ph in self.phases:
+            phi = ph.a @ phi
+        return phi
+
+    def poles(self) -> np.ndarray:
+        """The characteristic multipliers (eigenvalues of the monodromy), per frame."""
+        phi = self.monodromy()
+        return np.linalg.eigvals(phi) if phi.size else np.zeros(0, dtype=complex)
+
+    def spectral_radius(self) -> float:
+        """Per sample (the n-th root of the multipliers' radius), so that it reads
+        like an LTI system's."""
+        p = self.poles()
+        return float(np.max(np.abs(p))) ** (1.0 / self.periods) if p.size else 0.0
+
+    def is_stable(self, margin: float = 1e-9) -> bool:
+        return self.spectral_radius() < 1.0 - margin
+
+    def lifted(self, output: str, input: str):
+        """(Phi, B_l, C_l, D_l) of the lifted system from ``input`` over a frame
+        (n values) to ``output`` over the same frame."""
+        i, o = self.inputs.index(input), self.outputs.index(output)
+        n, nx = self.periods, self.phases[0].a.shape[0]
+        # transition from the start of phase j to the start of phase m: A_{m-1}..A_j
+        trans = [[None] * (n + 1) for _ in range(n + 1)]
+        for j in range(n + 1):
+            trans[j][j] = np.eye(nx)
+            for m in range(j + 1, n + 1):
+                trans[j][m] = self.phases[m - 1].a @ trans[j][m - 1]
+        b_l = np.column_stack([trans[j + 1][n] @ self.phases[j].b[:, i] for j in range(n)]) \
+            if nx else np.zeros((0, n))
+        c_l = np.vstack([self.phases[m].c[o] @ trans[0][m] for m in range(n)]) \
+            if nx else np.zeros((n, 0))
+        d_l = np.zeros((n, n))
+        for m in range(n):
+            d_l[m, m] = self.phases[m].d[o, i]
+            for j in range(m):
+                if nx:
+                    d_l[m, j] = self.phases[m].c[o] @ trans[j + 1][m] @ self.phases[j].b[:, i]
+        return trans[0][n], b_l, c_l, d_l
+
+    def lifted_freqresp(self, f_hz, output: str, input: str) -> np.ndarray:
+        """The lifted response G(Z), Z = exp(j 2 pi f n dt), shape (len(f), n, n):
+        entry [m, j] from the input at phase j to the output at phase m."""
+        phi, b_l, c_l, d_l = self.lifted(output, input)
+        f = np.atleast_1d(np.asarray(f_hz, dtype=float))
+        z = np.exp(2j * np.pi * f * self.dt * self.periods)
+        nx = phi.shape[0]
+        if nx == 0:
+            return np.broadcast_to(d_l, (len(f),) + d_l.shape).astype(complex)
+        lhs = z[:, None, None] * np.eye(nx)[None] - phi[None]
+        x = np.linalg.solve(lhs, np.broadcast_to(b_l, (len(f),) + b_l.shape))
+        return c_l[None] @ x + d_l[None]
+
+    def freqresp(self, f_hz, output: str, input: str) -> np.ndarray:
+        """The response at the input's own frequency (the 0th harmonic: what a sine
+        at f gives at f, averaged over the frame); a periodic system also answers
+        at f + m / (n dt), which this leaves out. Equals ``System.freqresp`` for
+        a system that is in fact time-invariant."""
+        f = np.atleast_1d(np.asarray(f_hz, dtype=float))
+        g = self.lifted_freqresp(f, output, input)
+        w = np.exp(2j * np.pi * f[:, None] * self.dt * np.arange(self.periods)[None, :])
+        return np.einsum("fm,fmj,fj->f", w.conj(), g, w) / self.periods
+
+    def simulate(self, inputs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """Time response from rest, phase 0 at the first sample (as ``System.simulate``)."""
+        n_steps = len(next(iter(inputs.values())))
+        w = np.zeros((n_steps, len(self.inputs)))
+        for name, series in inputs.items():
+            w[:, self.inputs.index(name)] = series
+        x = np.zeros(self.phases[0].a.shape[0])
+        z = np.zeros((n_steps, len(self.outputs)))
+        for k in range(n_steps):
+            ph = self.phases[k % self.periods]
+            z[k] = ph.c @ x + ph.d @ w[k]
+            x = ph.a @ x + ph.b @ w[k]
+        return {name: z[:, j] for j, name in enumerate(self.outputs)}
