@@ -59,9 +59,9 @@
       dob_restart_gap_s: 0.01     # DOB: shorter gaps are interpolated, longer ones restart the observer
       dob_warmup_s: 0.02          # DOB: estimate invalid this long after a (re)start (~3 Q1 time constants)
       timing_window_s: 0.05       # window of the on-time share (short: a starved MPC leaves the envelope within ~60 ms)
-      timing_recover_s: 1.0       # timing lost cleared after this long on time in a row (long: starvation comes in bursts)
-      min_fresh_share: 0.8        # on-time share below this: timing lost -> fallback mode, ERROR
-      late_command: hold          # plant / driver, a late command: hold its torque, or plan (its MPC's next move)
+      timing_recover_s: 0.25      # timing lost cleared after this long on time in a row (docs/safety.md: with the plan, 0.25 s is safe)
+      min_fresh_share: 0.65       # on-time share below this: timing lost -> fallback mode, ERROR
+      late_command: plan          # plant / driver, a late command: its MPC's move for the period (plan), or its torque again (hold)
       stop_watchdog_trips: 10     # plant / driver: this many watchdog trips in stop_window_s (torque pulsing): latched zero torque
       stop_window_s: 1.0          # window of stop_watchdog_trips
       timing_fallback_mode: ff_pid  # the law that stays inside the envelope when starved (docs/safety.md)

@@ -88,6 +88,19 @@ CUTS = {
     "late_plan": (lambda: params_variant(late_command="plan"), {}, 0),
     "late_hold_busy2": (lambda: params_variant(late_command="hold"), {}, 2),
     "late_plan_busy2": (lambda: params_variant(late_command="plan"), {}, 2),
+    # the plan with a lower on-time floor for the timing fallback (safety.min_fresh_share)
+    "plan_floor65": (lambda: params_variant(late_command="plan", min_fresh_share=0.65), {}, 0),
+    "plan_floor50": (lambda: params_variant(late_command="plan", min_fresh_share=0.5), {}, 0),
+    # ... and timing lost cleared sooner (safety.timing_recover_s)
+    "plan_floor65_recover25": (lambda: params_variant(
+        late_command="plan", min_fresh_share=0.65, timing_recover_s=0.25), {}, 0),
+    "plan_floor50_recover25": (lambda: params_variant(
+        late_command="plan", min_fresh_share=0.5, timing_recover_s=0.25), {}, 0),
+    "plan_floor65_recover25_busy2": (lambda: params_variant(
+        late_command="plan", min_fresh_share=0.65, timing_recover_s=0.25), {}, 2),
+    # the safety values before the plan (2026-12-16), against today's
+    "before_plan": (lambda: params_variant(
+        late_command="hold", min_fresh_share=0.8, timing_recover_s=1.0), {}, 0),
 }
 LOCKSTEP_WIRINGS = ("separate", "composed", "separate_reference_from_plant")
 # which target each wiring answers to: (fresh rule, RMS ratio bound)

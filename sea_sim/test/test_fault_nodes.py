@@ -188,10 +188,12 @@ def test_lost_timing_runs_the_fallback_mode_at_error(ros, cfg, scenario):
         assert h.step(k).mode == "mpc_dob" or k <= 20
     # every state now says our command came a period late
     modes = [h.step(k, answered=k - 2).mode for k in range(window, window + 60)]
-    late_allowed = int(window * (1 - cfg.safety.min_fresh_share))
+    # the most late periods a window may hold and keep its share; modes[i] comes
+    # with i + 1 of them
+    late_allowed = math.floor(window * (1 - cfg.safety.min_fresh_share) + 1e-9)
     fallback = cfg.safety.timing_fallback_mode
     expected = without_dob("mpc_dob") if fallback == "without_dob" else fallback
-    assert modes[late_allowed] == "mpc_dob" and modes[late_allowed + 1] == expected
+    assert modes[late_allowed - 1] == "mpc_dob" and modes[late_allowed] == expected
     assert h.ctl._diag_level()[0] == Level.ERROR
 
 

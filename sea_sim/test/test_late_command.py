@@ -116,17 +116,19 @@ def test_the_controller_plans_motor_torque_with_its_compensation(cfg):
 
 def test_an_unstarved_loop_never_uses_the_plan(cfg):
     plan = cfg.with_section("safety", late_command="plan")
+    hold = cfg.with_section("safety", late_command="hold")
     s = Starvation(1.0, 1.0)
     scenario = load_scenario_param("1")
     assert run_starved(plan, scenario, "mpc", s, 0.6) == \
-        run_starved(cfg, scenario, "mpc", s, 0.6)
+        run_starved(hold, scenario, "mpc", s, 0.6)
 
 
 def test_a_starved_mpc_runs_on_its_plan(cfg):
     # the same starvation; held and planned late periods differ from the first gap on
     starved = Starvation(0.5, 5.0, onset_s=0.1)
     scenario = load_scenario_param("3")
-    base = cfg.with_section("safety", min_fresh_share=0.0, stop_watchdog_trips=0)
+    base = cfg.with_section("safety", min_fresh_share=0.0, stop_watchdog_trips=0,
+                            late_command="hold")
     held = run_starved(base, scenario, "mpc", starved, 0.5)
     planned = run_starved(base.with_section("safety", late_command="plan"), scenario, "mpc",
                           starved, 0.5)

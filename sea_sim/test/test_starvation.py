@@ -6,9 +6,9 @@ import pytest
 from sea_sim.starvation import Starvation, answer_pattern, is_unsafe, run_starved
 
 # safety values before the starvation sweep (commit 13b0a3d): the DOB-less fallback,
-# a 0.2 s window cleared after one window, no stop
+# a 0.2 s window cleared after one window, no stop, a late command's torque held
 BEFORE = dict(timing_fallback_mode="without_dob", timing_window_s=0.2, timing_recover_s=0.2,
-              stop_watchdog_trips=0)
+              min_fresh_share=0.8, stop_watchdog_trips=0, late_command="hold")
 # one scheduled period then ~2 starved, from 0.5 s on: under the values before, MPC
 # (the DOB-less fallback) left the envelope 0.97 s after the onset
 BURSTS = Starvation(scheduled_share=0.3, mean_gap_periods=2, answer_delay=1, seed=0)
