@@ -233,7 +233,7 @@ class ClosedLoop:
         MPC that solves every n periods (a periodic loop: its responses are the 0th
         harmonic, ``PeriodicSystem.freqresp``; its margins ``frequency.margins``
         finds from the frame's stability, its |S| from the lifted loop)."""
-        return getattr(self.closed, "periods", 1)
+        return self.closed.periods
 
     def _reference_gain(self, f_hz) -> np.ndarray | float:
         """r -> r_mpc with preview: s sum_j kr_j r[k+o_j], r[k+o_j] = z^o_j r[k], o_j

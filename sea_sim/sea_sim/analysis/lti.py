@@ -100,6 +100,8 @@ class System:
     inputs: tuple[str, ...]
     outputs: tuple[str, ...]
 
+    periods = 1   # a time-invariant system is its own frame (see ``PeriodicSystem``)
+
     def poles(self) -> np.ndarray:
         """Eigenvalues of A (closed-loop poles in z, including hidden modes)."""
         return np.linalg.eigvals(self.a) if self.a.size else np.zeros(0, dtype=complex)
