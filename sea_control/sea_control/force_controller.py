@@ -26,6 +26,7 @@ from sea_control.ff_pid import Feedforward, PidController
 from sea_control.mpc import ModelPredictiveController
 from sea_control.nominal_model import NominalPlant
 from sea_control.params import StackConfig
+from sea_control.periods import planned_periods
 
 __all__ = ["MODES", "ModeSpec", "SolverStatus", "ControlOutput", "ForceController",
            "check_mode"]
@@ -78,8 +79,9 @@ class ControlOutput:
     solve_time_us: float
     mode: str
     # tau [N m] for the periods after this one, as far as the law plans (MPC: its
-    # M moves with this period's compensation; FF+PID: none): what the plant or
-    # driver applies when the next command is late (safety.late_command: plan)
+    # M moves with this period's compensation; FF+PID: none), at most
+    # plan_periods of them: what the plant or driver applies when the next
+    # command is late (safety.late_command: plan)
     planned_motor_torque: np.ndarray = field(default_factory=lambda: _NO_PLAN)
 
 
@@ -213,10 +215,25 @@ class ForceController:
                       "ff_pid": _PidLaw(cfg, self.nominal, use_ff=True),
                       "pid": _PidLaw(cfg, self.nominal, use_ff=False)}
         self._law = self._laws[self.spec.law]
+        # planned torques a command carries: none with late_command hold (no cost)
+        self.plan_periods = planned_periods(cfg.safety, cfg.sample_time_s)
         # q0 of the current-torque DOB (0 for the forms that need no closing here)
         self.torque_feedthrough = DisturbanceObserver.from_params(
             self.nominal, cfg.dob, cfg.sample_time_s).torque_feedthrough \
             if cfg.dob.form == "current_torque" else 0.0
+
+    def _planned_torques(self, estimate: float, q0: float) -> np.ndarray:
+        """The law's planned u_c as motor torques with this period's compensation,
+        clipped; none if any is not finite. Python floats: a handful of values,
+        where numpy's per-call cost would dominate the 1 kHz step."""
+        raw = self._law.planned_inputs()[:self.plan_periods]
+        if not raw.size:
+            return _NO_PLAN
+        scale, lim = 1.0 / (1.0 - q0), self.limit
+        values = [(u - estimate) * scale for u in raw.tolist()]
+        if not all(map(math.isfinite, values)):
+            return _NO_PLAN
+        return np.array([min(max(v, -lim), lim) for v in values])
 
     @property
     def mpc(self) -> ModelPredictiveController:
@@ -356,11 +373,7 @@ class ForceController:
         if not math.isfinite(tau):  # belt and braces: nothing non-finite reaches a motor
             return self.hold_zero(SolverStatus.INVALID_INPUT)
         d_hat = estimate - q0 * tau
-        plan = self._law.planned_inputs()
-        if plan.size:
-            plan = np.clip((plan - estimate) / (1.0 - q0), -self.limit, self.limit)
-            if not np.all(np.isfinite(plan)):
-                plan = _NO_PLAN
+        plan = self._planned_torques(estimate, q0) if self.plan_periods else _NO_PLAN
         for law in self._laws.values():
             if law is not self._law:
                 law.track(reference, deflection, tau)

@@ -248,15 +248,10 @@ class ModelPredictiveController:
         return self._q_from_z @ z + self._q_from_u * self.u_prev + ref_term
 
     def _set_plan(self, u: float, moves: np.ndarray | None) -> None:
-        # the M moves the QP chose, as inputs per control period from this one
-        # (each move held n periods); without them (the clipped fallback) u held
-        if moves is None:
-            absolute = np.array([u])
-        else:
-            absolute = np.clip(self.u_prev + np.cumsum(moves), self.u_min, self.u_max)
-            absolute[0] = u
-        self._plan = np.repeat(absolute, self.periods_per_sample)
-        self._plan_at = 0
+        # kept as the solve left it and expanded only when asked for (nobody asks
+        # with late_command: hold): the 1 kHz step need not pay for it
+        self._plan, self._plan_at = None, 0
+        self._plan_from = (u, self.u_prev, moves)
 
     def planned_inputs(self) -> np.ndarray:
         """u_c [N m] the last solve planned for the control periods after the
@@ -264,6 +259,20 @@ class ModelPredictiveController:
         them); empty while no plan is current (before the first solve, while
         another law drives the plant). What a plant applies when this period's
         command is late (``safety.late_command: plan``)."""
+        if self._plan is None:
+            # the M moves the QP chose as inputs per control period from the
+            # solve's (each held n periods; the first is u, the one applied);
+            # without them (the clipped fallback) u held. Python floats: M values,
+            # where numpy's per-call cost would dominate
+            u, level, moves = self._plan_from
+            absolute = [u]
+            if moves is not None:
+                steps = moves.tolist()
+                level += steps[0]
+                for du in steps[1:]:
+                    level += du
+                    absolute.append(min(max(level, self.u_min), self.u_max))
+            self._plan = np.repeat(absolute, self.periods_per_sample)
         return self._plan[self._plan_at + 1:]
 
     def track(self, deflection: float, u_applied: float) -> None:

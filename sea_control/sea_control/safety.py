@@ -32,6 +32,7 @@ import random
 from dataclasses import dataclass
 
 from sea_control.force_controller import SolverStatus
+from sea_control.periods import MAX_PLANNED_PERIODS, missed_periods_for, planned_periods
 
 __all__ = ["Level", "CommandWatchdog", "ArmingGate", "SingleWriter", "RunEpoch", "InputAge",
            "OnTimeMonitor", "StarvationStop", "TorqueEnvelope", "DegradeSupervisor", "new_run_id",
@@ -62,24 +63,6 @@ def writer_identity(node_name: str) -> str:
     qualified name plus a per-process token, so two controllers started under
     the same name are still told apart."""
     return f"{node_name}#{os.getpid():x}{random.SystemRandom().randrange(16**4):04x}"
-
-
-def missed_periods_for(duration_s: float, period_s: float) -> int:
-    """The fewest whole periods that last at least ``duration_s``."""
-    return max(1, math.ceil(duration_s / period_s - 1e-9))
-
-
-# MotorTorqueCommand.planned_motor_torque's bound (sea_msgs/msg/MotorTorqueCommand.msg)
-MAX_PLANNED_PERIODS = 32
-
-
-def planned_periods(safety, period_s: float) -> int:
-    """How many planned torques a command carries (``safety.late_command: plan``):
-    the periods a late command can still cover before the watchdog's zero, at most
-    the message's bound; 0 with ``hold``."""
-    if safety.late_command != "plan":
-        return 0
-    return min(missed_periods_for(safety.command_timeout_s, period_s), MAX_PLANNED_PERIODS)
 
 
 def late_command_torque(torque_nm: float, planned_nm, periods_late: int,

@@ -50,8 +50,7 @@ from sea_control.dob import DisturbanceObserver
 from sea_control.force_controller import ForceController
 from sea_control.params import StackConfig, load_stack_config
 from sea_control.safety import (CommandWatchdog, DegradeSupervisor, StarvationStop,
-                                TorqueEnvelope, late_command_torque, missed_periods_for,
-                                planned_periods)
+                                TorqueEnvelope, late_command_torque, missed_periods_for)
 from sea_control.scenario import Scenario, load_scenario_param
 from sea_sim.inprocess import build_plant
 
@@ -121,7 +120,6 @@ def run_starved(cfg: StackConfig, scenario: Scenario, mode: str, s: Starvation,
     envelope = TorqueEnvelope(safety.spring_torque_limit_nm)
     guard = StarvationStop(round(safety.stop_window_s / dt), safety.stop_watchdog_trips)
     zero_after = missed_periods_for(safety.state_timeout_s, dt)
-    plan_periods = planned_periods(safety, dt)   # what the command message carries
     answers = answer_pattern(n, s, dt)
 
     deflection = np.zeros(n)
@@ -154,7 +152,7 @@ def run_starved(cfg: StackConfig, scenario: Scenario, mode: str, s: Starvation,
             out = ctl.step(reference[j], deflection[j], estimate[j])
             last_k, last_ref, last_defl = j, reference[j], deflection[j]
             latest_seq, latest_torque = j, out.motor_torque
-            latest_plan = out.planned_motor_torque[:plan_periods]
+            latest_plan = out.planned_motor_torque   # what the command carries
             watchdog.feed(k * dt, j)
         # tick k + 1: the plant's choice, as plant_node.on_deadline makes it
         on_time = latest_seq == k

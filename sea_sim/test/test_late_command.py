@@ -102,11 +102,15 @@ def test_another_law_driving_clears_the_plan(cfg):
 
 
 def test_the_controller_plans_motor_torque_with_its_compensation(cfg):
-    ctl = ForceController(cfg, "mpc_dob")
+    ctl = ForceController(cfg.with_section("safety", late_command="plan"), "mpc_dob")
     out = ctl.step(0.001, 0.0, disturbance_estimate=0.05)
     u_plan = ctl.mpc.planned_inputs()
+    assert ctl.plan_periods == planned_periods(cfg.safety, cfg.sample_time_s) > 0
+    assert len(u_plan) > ctl.plan_periods   # the command carries only what can act
     np.testing.assert_allclose(out.planned_motor_torque,
-                               np.clip(u_plan - 0.05, -ctl.limit, ctl.limit))
+                               np.clip(u_plan[:ctl.plan_periods] - 0.05, -ctl.limit, ctl.limit))
+    held = ForceController(cfg.with_section("safety", late_command="hold"), "mpc_dob")
+    assert held.step(0.001, 0.0, disturbance_estimate=0.05).planned_motor_torque.size == 0
     assert out.motor_torque == pytest.approx(out.controller_output - 0.05)
     for mode in ("ff_pid", "ff_pid_dob", "pid"):
         assert ForceController(cfg, mode).step(0.001, 0.0).planned_motor_torque.size == 0

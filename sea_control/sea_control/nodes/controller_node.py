@@ -41,7 +41,7 @@ from sea_control.node_params import ControllerNodeParams
 from sea_control.nodes.ros_params import StackParameters, declare_params
 from sea_control.nodes.runner import run_node
 from sea_control.safety import (DegradeSupervisor, Level, RunEpoch,
-                                missed_periods_for, planned_periods, writer_identity)
+                                missed_periods_for, writer_identity)
 from sea_control.topics import (COMMAND, DISTURBANCE, REFERENCE, STATE, control_qos,
                                  input_qos)
 from sea_msgs.msg import ActuatorState, DisturbanceEstimate, ForceReference, MotorTorqueCommand
@@ -136,7 +136,6 @@ class ControllerNode(ManagedNode):
         self.state_timeout_s = cfg.safety.state_timeout_s
         self._zero_after_missed = missed_periods_for(cfg.safety.state_timeout_s,
                                                      cfg.sample_time_s)
-        self._planned_periods = planned_periods(cfg.safety, cfg.sample_time_s)
         if self.clock_mode != "realtime":
             return
         if self._state_timer is not None:
@@ -318,7 +317,7 @@ class ControllerNode(ManagedNode):
         cmd.run_id = msg.run_id
         cmd.controller_id = self.controller_id
         cmd.motor_torque = out.motor_torque
-        cmd.planned_motor_torque = out.planned_motor_torque[:self._planned_periods].tolist()
+        cmd.planned_motor_torque = out.planned_motor_torque.tolist()
         cmd.controller_output = out.controller_output
         cmd.disturbance_compensation = out.disturbance_compensation
         cmd.mode = out.mode
