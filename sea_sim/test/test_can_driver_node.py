@@ -259,7 +259,9 @@ def test_a_second_controller_is_ignored_and_reported_at_error(graph):
         status = _diagnostic(g, lambda st: st.level == DiagnosticStatus.ERROR)
         assert status is not None
         assert "other writers" in status.message or "2 publishers" in status.message
-        assert g.node.driver.stats.other_writer_commands > 0
+        # the ERROR can come from the second publisher alone (its discovery), before
+        # the driver has taken one of its commands: wait for those to be counted
+        assert g.spin_until(lambda: g.node.driver.stats.other_writer_commands > 0)
         values = {kv.key: kv.value for kv in status.values}
         assert values["following"] == g.ctrl.controller_id
         # the motor kept the owner's torque throughout
