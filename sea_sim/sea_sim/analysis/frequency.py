@@ -50,6 +50,7 @@ from sea_control.force_controller import PAPER_MODES, check_mode
 from sea_control.params import StackConfig, load_stack_config
 from sea_control.scenario import Scenario, Signal
 from sea_sim.analysis.linearize import ClosedLoop, build_loop, law_blocks
+from sea_sim.analysis.lti import monodromy
 from sea_sim.analysis.perturbed import Chirp, run
 from sea_sim.table3 import apply_overrides
 
@@ -145,10 +146,7 @@ def _closed_under_gain(loop: ClosedLoop):
 
 
 def _multipliers(a_phases) -> np.ndarray:
-    phi = np.eye(a_phases[0].shape[0], dtype=complex)
-    for a in a_phases:
-        phi = a @ phi
-    return np.linalg.eigvals(phi)
+    return np.linalg.eigvals(monodromy(a_phases))
 
 
 def _first_unstable(radius, values: np.ndarray):

@@ -19,8 +19,8 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.signal as signal
 
-__all__ = ["Block", "System", "PeriodicSystem", "static", "delay", "from_tf", "from_filter",
-           "interconnect"]
+__all__ = ["Block", "System", "PeriodicSystem", "monodromy", "static", "delay", "from_tf",
+           "from_filter", "interconnect"]
 
 
 @dataclass(frozen=True)
@@ -212,6 +212,14 @@ def interconnect(blocks: list[Block], inputs, outputs, dt: float) -> System:
     return System(a_cl, b_cl, c_cl, d_cl, dt, inputs, outputs)
 
 
+def monodromy(a_phases) -> np.ndarray:
+    """A_{n-1} ... A_1 A_0 of the phases' state matrices (complex ones too)."""
+    phi = np.eye(a_phases[0].shape[0], dtype=np.result_type(*a_phases))
+    for a in a_phases:
+        phi = a @ phi
+    return phi
+
+
 @dataclass(frozen=True)
 class PeriodicSystem:
     """A linear periodic system: at sample k, ``phases[k % n]`` acts (phase 0 at
@@ -250,10 +258,7 @@ class PeriodicSystem:
 
     def monodromy(self) -> np.ndarray:
         """A_{n-1} ... A_1 A_0: the state one frame on."""
-        phi = np.eye(self.phases[0].a.shape[0])
-        for ph in self.phases:
-            phi = ph.a @ phi
-        return phi
+        return monodromy([ph.a for ph in self.phases])
 
     def poles(self) -> np.ndarray:
         """The characteristic multipliers (eigenvalues of the monodromy), per frame."""
