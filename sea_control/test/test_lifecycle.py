@@ -2,6 +2,7 @@
 ``drive_transitions`` client against a node spinning in another thread."""
 import os
 import threading
+import time
 
 import pytest
 
@@ -11,10 +12,12 @@ if not os.environ.get("SEA_ENV"):
     pytest.skip("ROS env not sourced (use scripts/run.sh or make test)", allow_module_level=True)
 
 import rclpy  # noqa: E402
+from lifecycle_msgs.srv import GetState  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.lifecycle import TransitionCallbackReturn  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 
+from sea_control.nodes import lifecycle  # noqa: E402
 from sea_control.nodes.lifecycle import (ManagedNode, TransitionError,  # noqa: E402
                                          TransitionFailed, drive_transitions, get_state)
 
@@ -32,14 +35,15 @@ _names = iter(range(10**6))
 class Probe(ManagedNode):
     """Records the hooks it ran; ``refuse`` / ``explode`` name a hook to fail."""
 
-    def __init__(self, refuse="", explode="", autostart=False):
-        self.calls, self.refuse, self.explode = [], refuse, explode
+    def __init__(self, refuse="", explode="", autostart=False, slow_s=0.0):
+        self.calls, self.refuse, self.explode, self.slow_s = [], refuse, explode, slow_s
         super().__init__(f"probe_{os.getpid()}_{next(_names)}", parameter_overrides=[
             Parameter("autostart", value=autostart)])
         self.autostart_if_requested()
 
     def _hook(self, name):
         self.calls.append(name)
+        time.sleep(self.slow_s)
         if name == self.refuse:
             raise TransitionFailed(f"{name} refused on purpose")
         if name == self.explode:
@@ -137,3 +141,88 @@ def test_drive_transitions_over_the_services(ros):
         n.destroy_node()
     with pytest.raises(TransitionError, match="not available"):
         drive_transitions("/no_such_node_here", ["configure"], timeout_s=0.3)
+
+
+class _Future:
+    def __init__(self, result=None):
+        self._result = result
+
+    def done(self):
+        return self._result is not None
+
+    def result(self):
+        return self._result
+
+    def cancel(self):
+        pass
+
+
+class _Client:
+    """A service client whose answers are lost (``answer``: None) or given."""
+
+    def __init__(self, name, answer):
+        self.srv_name, self.answer, self.requests = name, answer, []
+
+    def wait_for_service(self, timeout_sec):
+        return True
+
+    def call_async(self, request):
+        self.requests.append(request)
+        return _Future(self.answer(request) if self.answer else None)
+
+
+class _Executor:
+    def spin_until_future_complete(self, future, timeout_sec):
+        pass
+
+
+def test_a_transition_whose_answer_is_lost_is_done_once_the_node_is_there(monkeypatch):
+    """The answer to change_state never comes: the transition is sent once (its
+    hook must not run twice) and counts as done when get_state shows the node
+    where it leads; a node still where it was is waited for until the deadline."""
+    monkeypatch.setattr(lifecycle, "ATTEMPT_S", 0.01)
+    change = _Client("/n/change_state", None)
+
+    def state(label):
+        def answer(_req):
+            resp = GetState.Response()
+            resp.current_state.label = label
+            return resp
+        return answer
+    there = _Client("/n/get_state", state("inactive"))
+    assert lifecycle._transition(None, _Executor(), change, there, "configure",
+                                 time.monotonic() + 5.0)
+    assert len(change.requests) == 1 and len(there.requests) == 1
+    not_yet = _Client("/n/get_state", state("unconfigured"))
+    with pytest.raises(TransitionError, match="no answer within the timeout"):
+        lifecycle._transition(None, _Executor(), change, not_yet, "configure",
+                              time.monotonic() + 0.2)
+    assert len(change.requests) == 2 and len(not_yet.requests) > 1   # read again, not resent
+
+
+def test_a_slow_transition_is_waited_for_not_sent_again(ros, monkeypatch):
+    """Slower than one attempt: the client reads the state meanwhile and the hook
+    runs once; a hook that refuses still fails with its refusal."""
+    monkeypatch.setattr(lifecycle, "ATTEMPT_S", 0.2)
+    for refuse, expect in (("", "active"), ("configure", None)):
+        n = Probe(slow_s=0.5, refuse=refuse)
+        ex = SingleThreadedExecutor()
+        ex.add_node(n)
+        stop = threading.Event()
+        t = threading.Thread(target=lambda: [ex.spin_once(timeout_sec=0.05)
+                                             for _ in iter(stop.is_set, True)], daemon=True)
+        t.start()
+        try:
+            name = n.get_fully_qualified_name()
+            if expect:
+                assert drive_transitions(name, ["configure", "activate"], 10.0) == expect
+                assert n.calls == ["configure", "activate"]   # each ran once
+            else:
+                with pytest.raises(TransitionError, match="configure refused"):
+                    drive_transitions(name, ["configure"], 10.0)
+                assert n.calls == ["configure"]
+        finally:
+            stop.set()
+            t.join(2.0)
+            ex.shutdown()
+            n.destroy_node()

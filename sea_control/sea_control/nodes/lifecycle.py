@@ -185,17 +185,61 @@ def _service(node_name: str, what: str) -> str:
     return f"{name.rstrip('/')}/{what}"
 
 
+# How long a request waits for its answer before the client looks again. A
+# service can be matched for requests while its answers cannot reach this client
+# yet (DDS matches the two directions separately): the answer is lost, the
+# request not. Seen once in ~12 suite runs: bringup waited its whole 60 s for a
+# configure the controller had carried out.
+ATTEMPT_S = 2.0
+
+# where each transition leads (the states of lifecycle_msgs/State)
+DESTINATION = {"configure": "inactive", "activate": "active", "deactivate": "inactive",
+               "cleanup": "unconfigured", "shutdown": "finalized"}
+
+
 def _call(node, executor, client, request, deadline: float, what: str):
+    """The answer to ``request``, for a read (get_state): sent again after each
+    ``ATTEMPT_S`` without an answer, until ``deadline``."""
     remaining = deadline - time.monotonic()
     if not client.wait_for_service(timeout_sec=max(remaining, 0.0)):
         raise TransitionError(f"{client.srv_name} not available within the timeout ({what})")
-    future = client.call_async(request)
-    executor.spin_until_future_complete(future, timeout_sec=max(deadline - time.monotonic(),
-                                                                0.0))
-    if not future.done():
+    while True:
+        future = client.call_async(request)
+        left = max(deadline - time.monotonic(), 0.0)
+        executor.spin_until_future_complete(future, timeout_sec=min(ATTEMPT_S, left))
+        if future.done():
+            return future.result()
         future.cancel()
-        raise TransitionError(f"{client.srv_name}: no answer within the timeout ({what})")
-    return future.result()
+        if time.monotonic() >= deadline:
+            raise TransitionError(f"{client.srv_name}: no answer within the timeout ({what})")
+
+
+def _transition(node, executor, change, get, label: str, deadline: float) -> bool:
+    """Request transition ``label`` once (a transition is not sent twice: its hook
+    would run again); True when it succeeded. While its answer does not come, the
+    node's state is read: once it stands where the transition leads, the
+    transition is done and only its answer was lost."""
+    if not change.wait_for_service(timeout_sec=max(deadline - time.monotonic(), 0.0)):
+        raise TransitionError(f"{change.srv_name} not available within the timeout ({label})")
+    req = ChangeState.Request()
+    req.transition.label = str(label)
+    future = change.call_async(req)
+    while True:
+        left = max(deadline - time.monotonic(), 0.0)
+        executor.spin_until_future_complete(future, timeout_sec=min(ATTEMPT_S, left))
+        if future.done():
+            return bool(future.result().success)
+        if time.monotonic() >= deadline:
+            future.cancel()
+            raise TransitionError(f"{change.srv_name}: no answer within the timeout ({label})")
+        # answered once the node is through with the transition
+        state = _call(node, executor, get, GetState.Request(), deadline,
+                      "get_state").current_state.label
+        if future.done():
+            return bool(future.result().success)
+        if state == DESTINATION.get(str(label)):
+            future.cancel()
+            return True
 
 
 class _Session:
@@ -249,10 +293,7 @@ def drive_transitions(node_name: str, transitions, timeout_s: float = 5.0, *,
         change = s.client(ChangeState, _service(node_name, "change_state"))
         get = s.client(GetState, _service(node_name, "get_state"))
         for label in transitions:
-            req = ChangeState.Request()
-            req.transition.label = str(label)
-            resp = _call(s.node, s.executor, change, req, deadline, label)
-            if not resp.success:
+            if not _transition(s.node, s.executor, change, get, label, deadline):
                 state = _call(s.node, s.executor, get, GetState.Request(), deadline,
                               "get_state").current_state.label
                 raise TransitionError(f"{node_name}: {label} refused (now {state}; "
