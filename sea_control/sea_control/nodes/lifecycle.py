@@ -188,8 +188,9 @@ def _service(node_name: str, what: str) -> str:
 # How long a request waits for its answer before the client looks again. A
 # service can be matched for requests while its answers cannot reach this client
 # yet (DDS matches the two directions separately): the answer is lost, the
-# request not. Seen once in ~12 suite runs: bringup waited its whole 60 s for a
-# configure the controller had carried out.
+# request not. Seen once in ~12 suite runs: bringup waited its whole 60 s for the
+# controller's configure, the node alive; whether its request or only the answer
+# was lost is not known, and only the lost answer is covered here.
 ATTEMPT_S = 2.0
 
 # where each transition leads (the states of lifecycle_msgs/State)
