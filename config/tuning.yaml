@@ -28,6 +28,10 @@ tuning:
     seed: 11                     # not the sweep's seed: its plants stay unseen
     scenarios: ["1"]             # square reference with step disturbances
     duration_s: 2.0              # one period of the square wave: both edges
+    # linear stability only (no run, no margins), with and without the extra sample, on
+    # this many draws of `seed` (the first `plants` are the training plants): the heavy
+    # links that fail with the extra sample are too rare to be among 3 draws
+    stability_plants: 100
     held_out_plants: 10
     held_out_seed: 12
     # margins on each perturbed plant, with and without the extra sample: a modulus
@@ -56,20 +60,22 @@ tuning:
     workers: 2                   # differential_evolution: parallel evaluations (cores)
 
   # Free parameters per mode: section.key of config/sea.yaml -> search range;
-  # scale log searches log10(value). Only the W_e / W_u ratio matters to the
+  # scale log searches log10(value). Q1's cut-off reaches down to 5 Hz: below the
+  # resonance of the heaviest link the DOB's loop keeps its margins on every plant
+  # (docs/robust-loops.md, "Q1's cut-off"). Only the W_e / W_u ratio matters to the
   # MPC's argmin, and only the disturbance / measurement variance ratio to its
   # Kalman gain, so W_e and the measurement variance stay fixed.
   modes:
     mpc_dob:
       mpc.input_weight: {low: 1.0e-4, high: 0.3, scale: log}
       mpc.estimator_disturbance_variance: {low: 1.0e-6, high: 10.0, scale: log}
-      dob.q1_cutoff_hz: {low: 40.0, high: 300.0, scale: log}
+      dob.q1_cutoff_hz: {low: 5.0, high: 300.0, scale: log}
     ff_pid_dob:
       ff_pid.kp: {low: 0.3, high: 3000.0, scale: log}
       ff_pid.ki: {low: 0.01, high: 10000.0, scale: log}
       ff_pid.kd: {low: 0.005, high: 5.0, scale: log}
       ff_pid.q2_cutoff_hz: {low: 10.0, high: 150.0, scale: log}
-      dob.q1_cutoff_hz: {low: 40.0, high: 300.0, scale: log}
+      dob.q1_cutoff_hz: {low: 5.0, high: 300.0, scale: log}
     mpc:
       mpc.input_weight: {low: 1.0e-4, high: 0.3, scale: log}
       mpc.estimator_disturbance_variance: {low: 1.0e-6, high: 10.0, scale: log}

@@ -643,6 +643,10 @@ class RobustTuningParams:
     seed: int = spec("", "seed of the training plants' draws", ge=0, le=2**31 - 1)
     duration_s: float = spec("s", "length of each run on a perturbed plant", ge=0.01,
                              le=100.0)
+    stability_plants: int = spec(
+        "", "seeded draws (seed) whose linear loop must be stable with and without the extra "
+        "delay: a cheap check that reaches the corners of the ranges the few simulated "
+        "training plants miss (the first `plants` of them are those plants)", ge=0, le=10_000)
     held_out_plants: int = spec("", "plants drawn with held_out_seed, only reported",
                                 ge=0, le=10_000)
     held_out_seed: int = spec("", "seed of the held-out plants' draws", ge=0, le=2**31 - 1)

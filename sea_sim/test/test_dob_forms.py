@@ -114,11 +114,16 @@ def test_dob_forms_writes_its_keys_and_refuses_bad_arguments(tmp_path, capsys):
     assert dob_forms.main(["--samples", "0", "--out", str(tmp_path)]) == 2
     assert dob_forms.main(["--forms", "current_torque", "--samples", "2", "--no-table3",
                            "--grid-points", "60", "--jobs", "1", "--no-progress",
-                           "--out", str(tmp_path)]) == 0
+                           "--q1-scan", "10", "150", "--out", str(tmp_path)]) == 0
     import json
     doc = json.loads((tmp_path / "dob_forms.json").read_text())
     entry = doc["forms"]["current_torque"]
-    assert set(entry) == {"nominal", "link_inertia_scan", "sweep_plants"}
+    assert set(entry) == {"nominal", "link_inertia_scan", "sweep_plants", "q1_scan"}
+    assert set(entry["q1_scan"]) == {"10", "150"}
+    assert set(entry["q1_scan"]["10"]["mpc_dob"]) == {
+        "as_drawn_unstable_share", "no_extra_delay_unstable_share",
+        "one_sample_delay_unstable_share", "nominal_one_sample_gain_margin_db",
+        "nominal_one_sample_phase_margin_deg", "nominal_one_sample_sensitivity_peak_db"}
     assert doc["sweep_config"]["samples"] == 2
     for mode in ("mpc_dob", "ff_pid_dob"):
         s = entry["sweep_plants"][mode]
@@ -141,3 +146,22 @@ def test_dob_forms_writes_its_keys_and_refuses_bad_arguments(tmp_path, capsys):
     assert dob_forms.main(["--merge", str(tmp_path / "dob_forms.json"), str(tmp_path / "c.json"),
                            "--out", str(merged)]) == 2
     assert "'grid_points' differs" in capsys.readouterr().err
+    assert dob_forms.main(["--q1-scan", "600", "--out", str(tmp_path)]) == 2
+    assert "--q1-scan 600:" in capsys.readouterr().err
+
+
+def test_q1_scan_a_cutoff_below_the_heavy_links_resonance_keeps_it_stable(cfg, scenario):
+    """J_l x 2 (resonance ~46 Hz): with the paper's 150 Hz the DOB loops are unstable
+    with one extra sample; at 10 Hz every case is stable."""
+    from sea_sim.analysis import dob_forms
+    from sea_sim.analysis.perturbed import Perturbation
+    heavy = [Perturbation(link_inertia_scale=2.0, extra_delay_samples=1)]
+    scan = dob_forms.q1_scan(cfg, heavy, scenario("1"), (10.0, 150.0), grid_points=60)
+    for mode in ("mpc_dob", "ff_pid_dob"):
+        assert scan["150"][mode]["one_sample_delay_unstable_share"] == 1.0
+        assert scan["150"][mode]["as_drawn_unstable_share"] == 1.0
+        assert all(scan["10"][mode][f"{k}_unstable_share"] == 0.0
+                   for k in ("as_drawn", "no_extra_delay", "one_sample_delay"))
+        # the nominal margins it is bought with: more gain margin, not less
+        assert scan["10"][mode]["nominal_one_sample_gain_margin_db"] \
+            > scan["150"][mode]["nominal_one_sample_gain_margin_db"]

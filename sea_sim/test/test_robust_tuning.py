@@ -87,6 +87,34 @@ def test_margins_hold_on_every_plant_not_only_the_nominal(cfg):
     assert not res["feasible"] and res["objective"] > tuning.PENALTY
 
 
+def test_stability_plants_make_an_unstable_corner_infeasible(cfg):
+    """A plant only the linear stability check sees: the paper's MPC+DOB on J_l x 2 is
+    unstable with the extra sample, so the point is infeasible although no simulated
+    plant and no margin check covers it; Q1 below that link's resonance is stable."""
+    heavy = (Perturbation(link_inertia_scale=2.0),)
+    violation, counts = tuning.check_stability(cfg, "mpc_dob", heavy, (0, 1))
+    assert counts == {"loops": 2, "unstable": 1} and violation == pytest.approx(5.0)
+    low_q1 = cfg.with_section("dob", q1_cutoff_hz=10.0)
+    assert tuning.check_stability(low_q1, "mpc_dob", heavy, (0, 1)) == (
+        0.0, {"loops": 2, "unstable": 0})
+    tc = robust_tc()
+    rs = tuning.RobustSet("cvar", 0.5, (Perturbation(),), (0, 1),
+                          (tuning._scenario("1", 0.3),), stability_plants=heavy)
+    params = tc.modes["mpc_dob"]
+    obj = tuning.Objective(cfg, "mpc_dob", params, tc.training, 0.3, tc.constraints, rs)
+    x0 = np.array([p.to_x(getattr(getattr(cfg, p.section), p.key)) for p in params])
+    res = obj.evaluate(x0)
+    assert not res["feasible"] and res["margins"]["stability_plants"]["unstable"] == 1
+    assert res["objective"] == pytest.approx(tuning.PENALTY * (1.0 + 5.0))
+
+
+def test_stability_plants_are_seeded_and_begin_with_the_training_plants():
+    sc = sweep.load_sweep_config()
+    rs = tuning.robust_set(robust_tc(plants=3, stability_plants=20), sc)
+    assert len(rs.stability_plants) == 20 and rs.stability_plants[:3] == rs.plants[1:]
+    assert tuning.robust_set(robust_tc(stability_plants=0), sc).stability_plants == ()
+
+
 def test_robust_tuning_reports_held_out_plants(cfg):
     tc = robust_tc()
     tuned_cfg, report = tuning.tune(cfg, "ff_pid_dob", tc, workers=1, progress=False,

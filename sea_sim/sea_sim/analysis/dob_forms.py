@@ -24,12 +24,16 @@ For each form (``sea_control.dob``; everything else from the stack file):
   ``one_sample_delay``: share of unstable loops, and over the stable ones the
   worst and the median margins) and once with its own drawn delay
   (``as_drawn_linear_unstable_share``, the sweep's ``linear_unstable_share``);
+- ``q1_scan``: per Q1 cut-off of ``--q1-scan`` (default ``Q1_SCAN_HZ``), each DOB
+  mode's share of the sweep's plants whose linear loop is unstable as drawn, with
+  no extra delay and with one sample, and its nominal margins with one sample
+  (stability only over the plants: cheap, so the whole range of cut-offs);
 - ``sweep`` (``--sweep-runs``): ``sweep.run_sweep``'s per-mode summary for the
   DOB modes (simulated runs with limits, noise and gravity; unstable = diverged
   or RMS above the sweep's threshold).
 
 Writes ``<out>/dob_forms.json``: {"forms": {form: {"table3", "nominal",
-"link_inertia_scan", "sweep_plants", "sweep"?}}, "default_form", "modes", "sweep_config",
+"link_inertia_scan", "sweep_plants", "q1_scan", "sweep"?}}, "default_form", "modes", "sweep_config",
 "grid_points", "stack_source", "wall_s", "load_average_1min"}.
 """
 from __future__ import annotations
@@ -62,6 +66,8 @@ DOB_MODES = ("mpc_dob", "ff_pid_dob")
 DELAYS = {"no_extra_delay": 0, "one_sample_delay": 1}
 MARGIN_KEYS = ("gain_margin_db", "phase_margin_deg", "sensitivity_peak_db")
 LINK_INERTIA_SCALES = (0.5, 1.5, 2.0)  # where the sweep's failures come from
+# from well below the lightest resonance to near Nyquist (500 Hz at 1 kHz)
+Q1_SCAN_HZ = (10.0, 15.0, 20.0, 30.0, 50.0, 80.0, 150.0, 250.0, 300.0)
 
 
 @functools.lru_cache(maxsize=16)
@@ -130,9 +136,39 @@ def _link_inertia_scan(cfg: StackConfig, mode: str, grid_points: int) -> dict:
     return out
 
 
+def _stable_job(work) -> bool:
+    cfg, mode, perturbation, scenario, delay = work
+    law = _law(cfg, mode)
+    return build_loop(cfg, mode, plant=perturbation.plant_params(cfg.plant, scenario),
+                      extra_delay=delay, law=law).is_stable()
+
+
+def q1_scan(cfg: StackConfig, plants, scenario, cutoffs_hz, grid_points: int,
+            jobs: int = 1, progress: bool = False) -> dict:
+    """{cut-off: {mode: unstable shares over ``plants`` and nominal margins}} (``q1_scan``
+    of the module docstring)."""
+    cfgs = {q: cfg.with_section("dob", q1_cutoff_hz=float(q)) for q in cutoffs_hz}
+    cases = [("as_drawn", None), ("no_extra_delay", 0), ("one_sample_delay", 1)]
+    work = [(c, m, p, scenario, p.extra_delay_samples if d is None else d)
+            for c in cfgs.values() for m in DOB_MODES for _, d in cases for p in plants]
+    stable = iter(parallel_map(_stable_job, work, "local", jobs, None, progress,
+                               desc=f"Q1 scan {cfg.dob.form}"))
+    out: dict = {}
+    for q, c in cfgs.items():
+        out[f"{q:g}"] = {}
+        for m in DOB_MODES:
+            shares = {f"{key}_unstable_share":
+                      round(sum(not next(stable) for _ in plants) / len(plants), 6)
+                      for key, _ in cases}
+            nominal = _nominal(c, m, grid_points)["one_sample_delay"]
+            out[f"{q:g}"][m] = shares | {f"nominal_one_sample_{k}": nominal[k]
+                                         for k in MARGIN_KEYS}
+    return out
+
+
 def compare_forms(cfg: StackConfig, forms, samples: int | None = None, jobs: int = 1,
                   table3: bool = True, sweep_runs: bool = False, grid_points: int = 400,
-                  progress: bool = True) -> dict:
+                  progress: bool = True, q1_cutoffs_hz=Q1_SCAN_HZ) -> dict:
     """The ``dob_forms.json`` document (module docstring)."""
     sc = load_sweep_config()
     if samples is not None:
@@ -163,6 +199,9 @@ def compare_forms(cfg: StackConfig, forms, samples: int | None = None, jobs: int
         entry["sweep_plants"] = {m: summarize_margins(margins[i * len(plants):
                                                                (i + 1) * len(plants)])
                                  for i, m in enumerate(DOB_MODES)}
+        if q1_cutoffs_hz:
+            entry["q1_scan"] = q1_scan(fcfg, plants, scenario, q1_cutoffs_hz, grid_points,
+                                       jobs, progress)
         if sweep_runs:
             swept = run_sweep(fcfg, dataclasses.replace(sc, modes=DOB_MODES), "local", jobs,
                               progress=progress)
@@ -201,6 +240,8 @@ def main(argv=None) -> int:
     ap.add_argument("--grid-points", type=int, default=400,
                     help="frequency points per loop (log-spaced, plus Nyquist)")
     ap.add_argument("--no-table3", action="store_true")
+    ap.add_argument("--q1-scan", nargs="*", type=float, default=list(Q1_SCAN_HZ),
+                    metavar="HZ", help="Q1 cut-offs of the stability scan (none: skip it)")
     ap.add_argument("--sweep-runs", action="store_true",
                     help="also run the simulated sweep for the DOB modes (slow)")
     ap.add_argument("--jobs", type=int, default=os.cpu_count() or 1)
@@ -219,6 +260,11 @@ def main(argv=None) -> int:
             raise ConfigError(f"--samples must be >= 1, got {args.samples}")
         if not 10 <= args.grid_points <= 100000:
             raise ConfigError(f"--grid-points must be in [10, 100000], got {args.grid_points}")
+        for q in args.q1_scan:  # the schema's bounds and rules, as for a file
+            try:
+                cfg.with_section("dob", q1_cutoff_hz=q)
+            except ConfigError as err:
+                raise ConfigError(f"--q1-scan {q:g}: {err}") from None
         load_sweep_config()  # a bad sweep file: one line, exit 2
     except ConfigError as err:
         print(f"error: {err}", file=sys.stderr)
@@ -232,7 +278,7 @@ def main(argv=None) -> int:
     else:
         doc = compare_forms(cfg, args.forms, args.samples, max(1, args.jobs),
                             not args.no_table3, args.sweep_runs, args.grid_points,
-                            not args.no_progress)
+                            not args.no_progress, tuple(args.q1_scan))
         doc["overrides"] = args.set
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -252,6 +298,9 @@ def main(argv=None) -> int:
                       f"{_fmt(s['worst_sensitivity_peak_db']):>6}")
         if "table3" in e:
             print(f"{form:>20} table3 rankings {e['table3']['rankings']}")
+        for q, per_mode in e.get("q1_scan", {}).items():
+            print(f"{form:>20} Q1 {q:>5} Hz: unstable as drawn " + ", ".join(
+                f"{m} {100 * v['as_drawn_unstable_share']:.1f} %" for m, v in per_mode.items()))
         if "sweep" in e:
             print(f"{form:>20} sweep unstable share " + ", ".join(
                 f"{m} {100 * s['unstable_share']:.1f} %" for m, s in e["sweep"].items()))

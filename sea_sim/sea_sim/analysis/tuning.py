@@ -12,7 +12,8 @@ scenario (``inprocess.simulate``). Constraints, on the linear loop around the
 nominal plant (``frequency.loop_metrics``): closed loop stable, gain margin,
 phase margin and |S| peak within bounds, optionally also with one extra sample
 of command delay; with a robust objective also on every perturbed plant
-(``robust.plant_*``). The report adds held-out plants (a seed of their own) and
+(``robust.plant_*``), and a stable linear loop on each of ``robust.stability_plants``
+further draws at every delay. The report adds held-out plants (a seed of their own) and
 the linear stability of the sweep's own plants, start vs tuned. A point that breaks a constraint is
 not simulated; it scores ``PENALTY * (1 + violation)``, so the optimiser is
 pushed back towards the feasible set. The start point (config/sea.yaml: the
@@ -285,6 +286,8 @@ class RobustSet:
     delays: tuple[int, ...]
     scenarios: tuple[Scenario, ...]
     plant_constraints: Constraints | None = None   # None: the nominal plant's
+    # linear stability only, at every delay: cheap enough for many plants
+    stability_plants: tuple[Perturbation, ...] = ()
 
     def runs(self):
         """Every (perturbation with its delay, scenario) the objective runs."""
@@ -323,7 +326,21 @@ def robust_set(tc: TuningConfig, sweep: SweepConfig) -> RobustSet | None:
         max_sensitivity_peak_db=r.plant_max_sensitivity_peak_db)
     return RobustSet(r.objective, r.cvar_share, plants,
                      (0, 1) if tc.constraints.with_extra_delay else (0,), scenarios,
-                     plant_constraints)
+                     plant_constraints, tuple(draw_plants(sweep, r.stability_plants, r.seed)))
+
+
+def check_stability(cfg: StackConfig, mode: str, plants, delays) -> tuple[float, dict]:
+    """(violation, counts): each unstable linear loop of ``plants`` x ``delays`` adds
+    ``_violation``'s 10 for an unstable loop divided by the number of loops, so that
+    one is enough to make a point infeasible and fewer is always better."""
+    if not plants:
+        return 0.0, {"loops": 0, "unstable": 0}
+    law = law_blocks(cfg, mode)
+    unstable = sum(not build_loop(cfg, mode, plant=p.plant_params(cfg.plant), extra_delay=d,
+                                  law=law).is_stable()
+                   for p in plants for d in delays)
+    loops = len(plants) * len(delays)
+    return 10.0 * unstable / loops, {"loops": loops, "unstable": unstable}
 
 
 def check_plant_constraints(cfg: StackConfig, mode: str, c: Constraints,
@@ -393,7 +410,9 @@ class Objective:
                 extra, margins["perturbed_plants"] = check_plant_constraints(
                     cfg, self.mode, self.robust.plant_constraints or self.constraints,
                     self.robust.plants[1:])
-                violation += extra
+                unstable, margins["stability_plants"] = check_stability(
+                    cfg, self.mode, self.robust.stability_plants, self.robust.delays)
+                violation += extra + unstable
         except (ConfigError, ValueError, np.linalg.LinAlgError) as err:
             return {"objective": PENALTY * 11.0, "feasible": False, "error": str(err),
                     "values": values, "margins": None, "rms": {}}
@@ -601,6 +620,7 @@ def robust_report(cfg, tuned_cfg, mode, tc, rs, sweep, start, tuned_eval, worker
            "plant_constraints": dataclasses.asdict(rs.plant_constraints)
            if rs.plant_constraints is not None else None,
            "training_plants": [dataclasses.asdict(p) for p in rs.plants],
+           "stability_plants": len(rs.stability_plants),
            "training": {"start": start.get("robust_rms"), "tuned": tuned_eval.get("robust_rms")},
            "held_out": held_out, "sweep_source": sweep.source}
     if sweep_check:
