@@ -52,8 +52,9 @@ tuning:
   optimizer:
     method: differential_evolution   # differential_evolution (global, seeded) | nelder_mead (local)
     seed: 7
-    max_evaluations: 36          # objective evaluations, each runs every robust run (or with
-                                 # objective nominal every training scenario: 120 was used)
+    max_evaluations: 150         # objective evaluations, each runs every robust run (or with
+                                 # objective nominal every training scenario: 120 was used);
+                                 # 150: 3-6 min per mode on an idle 2-core host
                                  # (differential_evolution: whole generations, at least one)
     popsize: 3                   # differential_evolution: population = popsize x parameters
                                  # (objective nominal: 4 was used)
