@@ -286,8 +286,9 @@ def test_margin_constraint_rejects_an_aggressive_dob_without_simulating(cfg):
 
 
 def test_tuning_config_rejects_plant_parameters(tmp_path):
-    text = (tuning.config_dir() / "tuning.yaml").read_text().replace(
-        "dob.q1_cutoff_hz: {low: 40.0", "plant.link_inertia: {low: 40.0", 1)
+    original = (tuning.config_dir() / "tuning.yaml").read_text()
+    text = original.replace("dob.q1_cutoff_hz: {", "plant.link_inertia: {", 1)
+    assert text != original  # the edit must hit a searched parameter
     bad = tmp_path / "tuning.yaml"
     bad.write_text(text)
     with pytest.raises(ConfigError, match="plant"):
