@@ -1,5 +1,7 @@
-"""The node runner's teardown watchdog: a hang inside C code that holds the GIL
-(what rclpy's teardown was seen to do) still ends the process."""
+"""The node runner: its teardown watchdog (a hang inside C code that holds the GIL,
+what rclpy's teardown was seen to do, still ends the process) and its timing loop's
+order (the answers to a tick run before the next one)."""
+import json
 import os
 import subprocess
 import sys
@@ -58,3 +60,64 @@ print("still here")
                           timeout=60)
     assert proc.returncode == 0, proc.stderr
     assert "still here" in proc.stdout and "Timeout" not in proc.stderr
+
+
+# -- the timing loop's order --------------------------------------------------------------
+BEHIND_LOOP = """
+import json, math, sys
+from rclpy.node import Node
+from rclpy.qos import QoSProfile
+from std_msgs.msg import Int64
+from sea_control.nodes.runner import run_nodes
+
+TICKS = 300
+QOS = QoSProfile(depth=1000)
+
+class Ticker(Node):
+    # a real-time tick that is always due: the process has fallen behind for good
+    def __init__(self):
+        super().__init__("ticker")
+        self.pub = self.create_publisher(Int64, "probe_tick", QOS)
+        self.create_subscription(Int64, "probe_answer", self.on_answer, QOS)
+        self.k, self.answered, self.lags, self.finished = 0, -1, [], False
+
+    def on_answer(self, msg):
+        self.answered = max(self.answered, msg.data)
+
+    def next_deadline(self):
+        return -math.inf if not self.finished else math.inf
+
+    def on_deadline(self):
+        if self.finished:
+            return
+        if self.k > 0:
+            self.lags.append(self.k - 1 - self.answered)  # 0: tick k-1 answered in time
+        if self.k == TICKS:
+            self.finished = True
+            print(json.dumps(self.lags), flush=True)
+            return
+        self.pub.publish(Int64(data=self.k))
+        self.k += 1
+
+class Answerer(Node):
+    def __init__(self):
+        super().__init__("answerer")
+        self.pub = self.create_publisher(Int64, "probe_answer", QOS)
+        self.create_subscription(Int64, "probe_tick", lambda m: self.pub.publish(m), QOS)
+
+sys.exit(run_nodes([Ticker, Answerer], ["--ros-args"], until=lambda nodes: nodes[0].finished))
+"""
+
+
+def test_a_tick_runs_only_after_the_answers_to_the_one_before_even_when_behind():
+    """A process holding a tick and the nodes that answer it (composed, the robot
+    layout) runs every message already there before the next tick: with one event
+    per tick, as the loop once had it, a process that fell behind never caught up
+    (the answers lagged more with every tick)."""
+    proc = subprocess.run([sys.executable, "-c", BEHIND_LOOP], capture_output=True, text=True,
+                          timeout=60, env=dict(os.environ, ROS_DOMAIN_ID="0",
+                                               ROS_AUTOMATIC_DISCOVERY_RANGE="OFF"))
+    assert proc.returncode == 0, proc.stderr
+    lags = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert len(lags) == 300
+    assert max(lags) == 0, lags

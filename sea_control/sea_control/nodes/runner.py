@@ -144,8 +144,11 @@ def _run(factories, args, executor, until) -> int:
     labels = [node_label(f) for f in factories]
     if _stop_signal is not None:
         return 0
-    # before the nodes exist: the tracing mode (SEA_TRACE_DIR), then serialised
-    # messages (SEA_WIRE=raw; outside the tracer's stamps, so they time its encoding)
+    # before the nodes exist, innermost first: the timing loop's callback counter (so
+    # the tracer still reads what the raw decoder leaves on its callback), the
+    # tracing mode (SEA_TRACE_DIR), then serialised messages (SEA_WIRE=raw; outside
+    # the tracer's stamps, so they time its encoding)
+    _count_callbacks()
     tracer = stamps.install()
     try:
         wire.install()
@@ -188,6 +191,8 @@ def _run(factories, args, executor, until) -> int:
             # seen to ignore SIGTERM; a stop signal is seen within it.
             if tracer is None:
                 ex.spin_once(timeout_sec=timeout)
+                if timed:
+                    _drain(ex)
                 for n in timed:
                     n.on_deadline()
             else:
@@ -213,12 +218,58 @@ def _traced_turn(tracer, ex, timeout, timed) -> None:
     and each real-time tick that published (a tick of the plant)."""
     tracer.loop_free()
     ex.spin_once(timeout_sec=timeout)
+    if timed:
+        _drain(ex, tracer.loop_free)
     for n in timed:
         tracer.loop_free()
         entry, before = time.monotonic_ns(), len(tracer.pubs)
         n.on_deadline()
         if len(tracer.pubs) > before:
             tracer.tick(n.get_name(), tracer.pubs[-1][2], entry)
+
+
+# -- the timing loop's order: every message already here before the next tick ------
+# A process that holds a real-time tick (plant or driver) and the nodes answering it
+# (composed, the robot layout) must run the answers to tick k before tick k + 1.
+# spin_once runs at most one event, and a tick makes several (state to controller
+# and DOB, their command and estimate): one event per tick, as the loop had it, let
+# the queue grow as soon as the process fell behind once, until the watchdog stopped
+# the run (robot layout at SCHED_FIFO beside two busy processes, docs/real-time.md).
+DRAIN_LIMIT = 32  # events per turn at most: a flood cannot hold the tick back for long
+
+_callbacks_run = 0
+
+
+def _count_callbacks() -> None:
+    """Count every subscription callback of this process (``_callbacks_run``): the
+    only way to tell that ``spin_once(0)`` found nothing ready, which rclpy does not
+    say. Installed once per process, before the nodes exist."""
+    from rclpy.node import Node
+    create = Node.create_subscription
+    if getattr(create, "counts_callbacks", False):
+        return
+
+    def counting(self, msg_type, topic, callback, qos_profile, **kw):
+        def counted(*args):
+            global _callbacks_run
+            _callbacks_run += 1
+            return callback(*args)
+        counted.__wrapped__ = callback  # rclpy reads the signature (message_info or not)
+        return create(self, msg_type, topic, counted, qos_profile, **kw)
+    counting.counts_callbacks = True
+    Node.create_subscription = counting
+
+
+def _drain(ex, before_each=None) -> int:
+    """Run the messages that are ready now, up to DRAIN_LIMIT; how many ran."""
+    for n in range(DRAIN_LIMIT):
+        if before_each is not None:
+            before_each()
+        count = _callbacks_run
+        ex.spin_once(timeout_sec=0.0)
+        if _callbacks_run == count:
+            return n
+    return DRAIN_LIMIT
 
 
 TEARDOWN_LIMIT_S = 5
