@@ -299,7 +299,7 @@ def test_the_plants_faults_fail_the_run(faults, monkeypatch, capsys, tmp_path):
 
 
 # -- 5. --rt -------------------------------------------------------------------------------
-def test_rt_runs_the_plant_sched_fifo_on_a_core_of_its_own(domain):
+def test_rt_runs_the_plant_sched_fifo_on_a_core_of_its_own_and_the_dob_below_it(domain):
     proc = subprocess.Popen(BRINGUP + ["--clock", "realtime", "--rt", "--duration", "20",
                                        "--reference-from-plant", "--timeout", "60",
                                        "--domain-id", str(domain)],
@@ -310,13 +310,14 @@ def test_rt_runs_the_plant_sched_fifo_on_a_core_of_its_own(domain):
                         or f"{n}_node" in c): p for p, (_, c) in kids.items()}
         policy = {n: os.sched_getscheduler(p) for n, p in by_name.items()}
         cores = {n: os.sched_getaffinity(p) for n, p in by_name.items()}
-        prio = os.sched_getparam(by_name["plant"]).sched_priority
+        prio = {n: os.sched_getparam(p).sched_priority for n, p in by_name.items()}
     finally:
         proc.send_signal(signal.SIGTERM)
         out, err = proc.communicate(timeout=40)
-    assert policy["plant"] == os.SCHED_FIFO and prio == bringup.RT_PRIORITY["plant"], policy
+    assert policy["plant"] == os.SCHED_FIFO and prio["plant"] == bringup.RT_PRIORITY["plant"]
     assert policy["controller"] == os.SCHED_FIFO, policy
-    assert policy["dob"] == os.SCHED_OTHER, policy
+    assert policy["dob"] == os.SCHED_FIFO, policy  # below the critical path, off its core
+    assert prio["dob"] == bringup.RT_PRIORITY["dob"] < prio["controller"], prio
     if len(os.sched_getaffinity(0)) >= 2:
         assert cores["plant"] == cores["controller"] and not cores["plant"] & cores["dob"]
     assert "--rt" not in err, err[-2000:]  # no 'not permitted' warning as root

@@ -13,7 +13,8 @@ import subprocess
 
 __all__ = ["stop_processes", "TEARDOWN_HUNG_RETURNCODE", "STOP_SIGNALS",
            "check_duration", "max_duration_s", "MAX_DURATION_S", "MIN_PERIODS",
-           "PLANT_BYTES_PER_SAMPLE", "stop_signals_held", "set_realtime"]
+           "PLANT_BYTES_PER_SAMPLE", "stop_signals_held", "set_realtime",
+           "middleware_above_executor"]
 
 # how a node process ends whose rclpy teardown hung: its watchdog's SIGALRM
 # (sea_control.nodes.runner); the run's work was done and saved before
@@ -114,6 +115,32 @@ def set_realtime(pid: int, priority: int | None = None, cpus=None) -> None:
         except ProcessLookupError:  # a thread that ended meanwhile
             if tid == pid:
                 raise
+
+
+def middleware_above_executor() -> int | None:
+    """In a process whose main thread (the executor) runs SCHED_FIFO at p, put every
+    other thread (the middleware's: Fast DDS receive, event and watchdog threads)
+    at p + 1; returns p + 1, or None when the process is not real time.
+
+    At one priority on one core, SCHED_FIFO never preempts: a message from another
+    process waited until the executor thread blocked, and a process that had fallen
+    behind (so never blocked) stopped hearing the reference for seconds
+    (docs/real-time.md). The middleware's threads do little and must not wait."""
+    pid = os.getpid()
+    try:
+        if os.sched_getscheduler(pid) != os.SCHED_FIFO:
+            return None
+        above = min(os.sched_getparam(pid).sched_priority + 1,
+                    os.sched_get_priority_max(os.SCHED_FIFO))
+    except OSError:
+        return None
+    for tid in _threads(pid):
+        if tid != pid:
+            try:
+                os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(above))
+            except OSError:  # ended meanwhile, or not permitted: it stays as it was
+                pass
+    return above
 
 
 # -- stop ----------------------------------------------------------------------------

@@ -121,3 +121,37 @@ def test_a_tick_runs_only_after_the_answers_to_the_one_before_even_when_behind()
     lags = json.loads(proc.stdout.strip().splitlines()[-1])
     assert len(lags) == 300
     assert max(lags) == 0, lags
+
+
+MIDDLEWARE_ABOVE = """
+import json, os, threading
+from sea_control.processes import middleware_above_executor, set_realtime
+assert middleware_above_executor() is None  # not real time: nothing changes
+try:
+    set_realtime(0, priority=10)
+except PermissionError:
+    print(json.dumps("not permitted"))
+    raise SystemExit(0)
+go = threading.Event()
+t = threading.Thread(target=go.wait)
+t.start()
+above = middleware_above_executor()
+prio = {"main": os.sched_getparam(0).sched_priority,
+        "other": os.sched_getparam(t.native_id).sched_priority,
+        "other_policy": os.sched_getscheduler(t.native_id) == os.SCHED_FIFO, "above": above}
+go.set()
+t.join()
+print(json.dumps(prio))
+"""
+
+
+def test_a_real_time_process_puts_its_other_threads_above_its_executor():
+    """At one SCHED_FIFO priority on one core a message from another process waited
+    for the executor thread to block; the middleware's threads go one above it."""
+    proc = subprocess.run([sys.executable, "-c", MIDDLEWARE_ABOVE], capture_output=True,
+                          text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    prio = json.loads(proc.stdout.strip().splitlines()[-1])
+    if prio == "not permitted":
+        pytest.skip("SCHED_FIFO not permitted here")
+    assert prio == {"main": 10, "other": 11, "other_policy": True, "above": 11}

@@ -83,8 +83,13 @@ NODES = {
 # held while the process starts; the recorder has its own main)
 RUNNER_NODES = ("plant", "reference", "dob", "controller")
 
-# --rt: SCHED_FIFO priorities of the critical path (they and its core: see apply_rt)
-RT_PRIORITY = {"plant": 80, "controller": 70}
+# --rt: SCHED_FIFO priorities. The critical path (plant or driver, controller) gets a
+# core of its own; the DOB and the reference run on the other cores, at a priority too:
+# a reference or an estimate late by a few samples takes the torque to zero or the
+# DOB out (safety.reference_max_age_s, dob_max_age_s), and beside two busy processes
+# a reference at normal priority fell that far behind (docs/real-time.md).
+RT_PRIORITY = {"plant": 80, "controller": 70, "dob": 60, "reference": 50}
+CRITICAL_PATH = ("plant", "controller")
 COMPOSED_RT_PRIORITY = 80
 
 MAX_DOMAIN_ID = 101  # Fast DDS ports above it fall in Linux's ephemeral range
@@ -398,7 +403,8 @@ def run_separate(args, names) -> tuple[int, str]:
             tails[label] = StderrTail(p.stderr)
             priority = max((RT_PRIORITY[n] for n in group if n in RT_PRIORITY), default=None)
             if args.rt and priority is not None:
-                problems += apply_rt(p.pid, priority, critical)
+                cores = critical if any(n in CRITICAL_PATH for n in group) else rest
+                problems += apply_rt(p.pid, priority, cores)
         if args.rt:
             rt_warning(args, problems)
         lifecycle = Lifecycle(args.domain_id, [n for g in groups for n in g
@@ -604,11 +610,12 @@ def _main(argv) -> int:
                     help=f"ROS_DOMAIN_ID, 0..{MAX_DOMAIN_ID}")
     ap.add_argument("--timeout", type=float, default=120.0, help="give up after [s]")
     ap.add_argument("--rt", action="store_true",
-                    help="SCHED_FIFO (plant %(p)d, controller %(c)d) and one core for plant "
-                    "and controller, the rest on the others (--composed: the process at "
-                    "%(k)d, on every core); where not permitted: a warning, and the run "
-                    "goes on"
+                    help="SCHED_FIFO (plant %(p)d, controller %(c)d, DOB %(d)d, reference "
+                    "%(r)d) and one core for plant and controller, the rest on the others "
+                    "(--composed: the process at %(k)d, on every core); where not "
+                    "permitted: a warning, and the run goes on"
                     % dict(p=RT_PRIORITY["plant"], c=RT_PRIORITY["controller"],
+                           d=RT_PRIORITY["dob"], r=RT_PRIORITY["reference"],
                            k=COMPOSED_RT_PRIORITY))
     args = ap.parse_args(argv)
     rc = check_arguments(args)

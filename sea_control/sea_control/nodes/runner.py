@@ -33,7 +33,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.signals import SignalHandlerOptions
 
 from sea_control.nodes import stamps, wire
-from sea_control.processes import STOP_SIGNALS
+from sea_control.processes import STOP_SIGNALS, middleware_above_executor
 
 __all__ = ["make_executor", "run_node", "run_nodes", "stop_signal", "startup_failure",
            "node_label", "CONFIG_ERROR_EXIT"]
@@ -178,6 +178,7 @@ def _run(factories, args, executor, until) -> int:
     ex = make_executor(executor)
     for n in nodes:
         ex.add_node(n)
+    middleware_above_executor()  # their threads exist now (bringup --rt set this one's)
     # Nodes with a real-time tick (the plant) expose next_deadline()/on_deadline():
     # this loop is their absolute-deadline timing loop.
     timed = [n for n in nodes if hasattr(n, "next_deadline")]
