@@ -20,6 +20,7 @@ start-up (its traceback, then that one line last).
 from __future__ import annotations
 
 import faulthandler
+import math
 import re
 import signal
 import sys
@@ -184,7 +185,7 @@ def _run(factories, args, executor, until) -> int:
     timed = [n for n in nodes if hasattr(n, "next_deadline")]
     try:
         while _stop_signal is None and rclpy.ok():
-            timeout = 0.1
+            timeout, due = 0.1, math.inf
             if timed:
                 due = min(n.next_deadline() for n in timed)
                 timeout = min(timeout, max(0.0, due - time.monotonic()))
@@ -192,12 +193,12 @@ def _run(factories, args, executor, until) -> int:
             # seen to ignore SIGTERM; a stop signal is seen within it.
             if tracer is None:
                 ex.spin_once(timeout_sec=timeout)
-                if timed:
+                if time.monotonic() >= due:  # a tick is due: what is here goes first
                     _drain(ex)
                 for n in timed:
                     n.on_deadline()
             else:
-                _traced_turn(tracer, ex, timeout, timed)
+                _traced_turn(tracer, ex, timeout, timed, due)
             if until is not None and until(nodes):
                 break
     except (KeyboardInterrupt, ExternalShutdownException):
@@ -214,12 +215,12 @@ def _run(factories, args, executor, until) -> int:
     return 0
 
 
-def _traced_turn(tracer, ex, timeout, timed) -> None:
+def _traced_turn(tracer, ex, timeout, timed, due) -> None:
     """One turn of the loop with the tracing mode's stamps: when the loop was free,
     and each real-time tick that published (a tick of the plant)."""
     tracer.loop_free()
     ex.spin_once(timeout_sec=timeout)
-    if timed:
+    if time.monotonic() >= due:
         _drain(ex, tracer.loop_free)
     for n in timed:
         tracer.loop_free()
@@ -236,6 +237,8 @@ def _traced_turn(tracer, ex, timeout, timed) -> None:
 # and DOB, their command and estimate): one event per tick, as the loop had it, let
 # the queue grow as soon as the process fell behind once, until the watchdog stopped
 # the run (robot layout at SCHED_FIFO beside two busy processes, docs/real-time.md).
+# Only once a tick is due: lockstep has no deadline (its messages drive it), and
+# a drain there would only add an empty spin per message.
 DRAIN_LIMIT = 32  # events per turn at most: a flood cannot hold the tick back for long
 
 _callbacks_run = 0
