@@ -298,6 +298,31 @@ def test_the_plants_faults_fail_the_run(faults, monkeypatch, capsys, tmp_path):
         assert rc == 0 and summary["ok"] is True and "failure" not in summary
 
 
+LIFECYCLE_STOPPED = """
+import json, sys, time
+from sea_sim.bringup import Lifecycle
+lc = Lifecycle(int(sys.argv[1]), ["controller", "plant"])  # nodes that never answer
+lc.start()
+time.sleep(1.0)  # inside its first configure call
+t0 = time.monotonic()
+lc.stop()
+print(json.dumps({"alive": lc.is_alive(), "stop_s": time.monotonic() - t0, "error": lc.error}))
+"""
+
+
+def test_bringup_ends_its_lifecycle_thread_before_it_returns(domain):
+    """A node that refuses its configuration ends bringup while the lifecycle thread
+    still waits for it; left inside rclpy at interpreter exit, that thread once
+    aborted bringup (exit -6, 'terminate called without an active exception')."""
+    proc = subprocess.run([sys.executable, "-c", LIFECYCLE_STOPPED, str(domain)],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert out["alive"] is False and out["error"] == "", out
+    assert out["stop_s"] < 5.0, out  # not left to its 60 s transition deadline
+    assert "Traceback" not in proc.stderr, proc.stderr
+
+
 # -- 5. --rt -------------------------------------------------------------------------------
 def test_rt_runs_the_plant_sched_fifo_on_a_core_of_its_own_and_the_dob_below_it(domain):
     proc = subprocess.Popen(BRINGUP + ["--clock", "realtime", "--rt", "--duration", "20",

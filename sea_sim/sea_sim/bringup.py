@@ -216,23 +216,41 @@ class Lifecycle(threading.Thread):
         super().__init__(daemon=True, name="lifecycle")
         self.domain_id, self.names = domain_id, [n for n in MANAGED if n in names]
         self.error = ""
+        self._context = rclpy.Context()
+        self._stopping = False
 
     def run(self) -> None:
-        context = rclpy.Context()
+        context = self._context
         rclpy.init(context=context, domain_id=self.domain_id,
                    signal_handler_options=SignalHandlerOptions.NO)
         try:
             node = Node("bringup_lifecycle", context=context)
             try:
                 for name in self.names:
+                    if self._stopping:
+                        break
                     drive_transitions(name, ["configure", "activate"], LIFECYCLE_TIMEOUT_S,
                                       node=node)
             finally:
                 node.destroy_node()
         except TransitionError as err:
-            self.error = f"lifecycle: {err}"
+            if not self._stopping:
+                self.error = f"lifecycle: {err}"
+        except Exception:  # noqa: BLE001 - the context shut down under a call by stop()
+            if not self._stopping:
+                raise
         finally:
             rclpy.try_shutdown(context=context)
+
+    def stop(self, timeout_s: float = 5.0) -> None:
+        """End the thread before bringup returns. A thread still inside rclpy when
+        the interpreter exits aborts the process ('terminate called without an
+        active exception', exit -6), seen when a node refused its configuration
+        while its transitions were being driven."""
+        self._stopping = True
+        if self.is_alive():
+            rclpy.try_shutdown(context=self._context)
+            self.join(timeout_s)
 
 
 def activated(make, name):
@@ -383,7 +401,7 @@ def run_separate(args, names) -> tuple[int, str]:
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     procs, tails = {}, {}
     rc, failure = 0, ""
-    critical = rest = None
+    critical = rest = lifecycle = None
     problems = []
     plant = next(group_label(g) for g in groups if "plant" in g)
     if args.rt:
@@ -432,6 +450,8 @@ def run_separate(args, names) -> tuple[int, str]:
     finally:
         args.run_end = time.monotonic()  # the CPU window ends here, not after the stop
         forced = stop_processes(procs.values(), sig=STOP_SIGNAL)
+        if lifecycle is not None:
+            lifecycle.stop()
     if Interrupt.signum is not None:
         return Interrupt.failure()
     names = [n for n, p in procs.items() if p in forced]
