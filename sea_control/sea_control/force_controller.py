@@ -108,10 +108,11 @@ class _MpcLaw:
         with what was applied (no QP: the move would not be sent)."""
         self.mpc.track(deflection, u_c)
 
-    def rebase(self, u_c: float) -> None:
+    def rebase(self, u_c: float, same_law: bool = False) -> None:
         """Make the next move start from ``u_c`` (hand-over from another law, or the
-        DOB's compensation dropped or taken back) without stepping the torque."""
-        self.mpc.shift_input(u_c)
+        DOB's compensation dropped or taken back: ``same_law``, which keeps the MPC's
+        sampling instants) without stepping the torque."""
+        self.mpc.shift_input(u_c, solve_next=not same_law)
 
     def step(self, reference, deflection, preview, window=None):
         # ``window``: unused, the QP keeps u_c within the limit itself
@@ -166,7 +167,7 @@ class _PidLaw:
         self.pid.track(reference - deflection, u_ff, u_c)
         self._last_output = u_c
 
-    def rebase(self, u_c: float) -> None:
+    def rebase(self, u_c: float, same_law: bool = False) -> None:
         self.pid.integral += u_c - self._last_output
         self._last_output = u_c
 
@@ -262,7 +263,7 @@ class ForceController:
             law.restart(reference, deflection)
         else:
             law.rebase(self._law_output(self.last.motor_torque, disturbance_estimate,
-                                        spec.use_dob))
+                                        spec.use_dob), same_law=law is self._law)
         self._law, self.spec, self.mode = law, spec, mode
 
     def take_over(self, previous: "ForceController", reference: float, deflection: float,

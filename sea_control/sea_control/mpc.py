@@ -189,20 +189,27 @@ class ModelPredictiveController:
         self._countdown = 0
         self._plan, self._plan_at = _NO_PLAN, 0
 
-    def shift_input(self, u_new: float) -> None:
+    def shift_input(self, u_new: float, solve_next: bool = True) -> None:
         """Continue as if ``u_new`` [N m] had been the input held so far, e.g. when the
         DOB's compensation is dropped or taken back (the law's output then jumps by
         d_hat). The model state moves by the steady-state effect of the change and
         the output-disturbance state takes it up, so the predicted output, and the
         move that holds it, stay where they were: the switch is bumpless and the
-        disturbance the DOB was compensating is still compensated."""
+        disturbance the DOB was compensating is still compensated.
+
+        ``solve_next``: solve in the next period (the move held so far was another
+        law's); False keeps the MPC's own sampling instants, and ``u_new`` is held
+        until the next of them (the DOB dropped or taken back: the held move was this
+        MPC's, shifted by d_hat). At one period per sample the two are the same."""
         nx = self._model_a.shape[0]
         dx = np.linalg.solve(np.eye(nx) - self._model_a,
                              self._model_b.ravel() * (float(u_new) - self.u_prev))
         self._z_pred[:nx] += dx
         self._z_pred[nx] -= float((self._model_c @ dx).item())
         self.u_prev = float(u_new)
-        self._countdown = 0  # the move held so far is not this law's: solve next period
+        if solve_next:
+            self._countdown = 0
+        self._plan, self._plan_at = _NO_PLAN, 0  # the plan was for the input before
 
     def output_of(self, deflection: float) -> float:
         """The measured output in the MPC's unit from a deflection [rad]."""

@@ -169,3 +169,42 @@ def test_a_cold_switch_does_not_inherit_the_torque_of_the_law_that_lost_the_loop
     steady = 5.0 / (K * ForceController(cfg, "ff_pid").nominal.dc_gain)
     assert warm.step(ref, defl).motor_torque == pytest.approx(2.0, abs=0.05)
     assert cold.step(ref, defl).motor_torque == pytest.approx(steady, rel=0.05)
+
+
+@pytest.mark.parametrize("second", ["mpc", "mpc_dob"])
+def test_the_dob_dropped_or_taken_back_keeps_the_mpcs_own_sampling_instants(cfg, second):
+    """An MPC that solves every 3 periods: dropping or taking back the DOB shifts
+    its input by d_hat and holds it until the MPC's next own solve, on the grid it
+    had (solving at once, off that grid, moved the torque by 13 % of d_hat through
+    the nodes). A hand-over from another law still solves at once."""
+    cfg3 = cfg.with_section("mpc", sample_time_s=3 * cfg.sample_time_s)
+    first = "mpc_dob" if second == "mpc" else "mpc"
+    dt, k_s = cfg3.sample_time_s, cfg3.plant.spring_stiffness
+    plant = SeaPlant(cfg3.plant, dt, gravity_on=True, simulator=cfg3.simulator)
+    ctrl = ForceController(cfg3, first)
+    dob = DisturbanceObserver(ctrl.nominal, cfg3.dob.q1_cutoff_hz, dt)
+    sine = lambda t: 5.0 * math.sin(2 * math.pi * t)  # noqa: E731
+    switch_at = 1501  # 1500 is a solve (every third period from 0): off the grid
+    taus, solves = [], []
+    for k in range(1510):
+        ref, d = sine(k * dt) / k_s, dob.step(plant.deflection, plant.applied_torque)
+        if k == switch_at:
+            ctrl.set_mode(second, ref, plant.deflection, d)
+        out = ctrl.step(ref, plant.deflection, d)
+        if out.solve_time_us > 0.0:
+            solves.append(k)
+        taus.append(out.motor_torque)
+        plant.step(taus[-1], 10.0)  # a spring disturbance: d_hat well away from 0
+    assert [k for k in solves if k >= 1497] == [1497, 1500, 1503, 1506, 1509]
+    d_hat = dob.step(plant.deflection, plant.applied_torque)
+    assert abs(d_hat) > 0.05
+    # held until the MPC's next own solve: no step at the switch, where a solve moved
+    # it (with the DOB back, the torque then moves by the estimate's own change only)
+    assert taus[1501] == pytest.approx(taus[1500], abs=1e-12)
+    if second == "mpc":
+        assert taus[1502] == taus[1501]
+    handover = ForceController(cfg3, "ff_pid_dob")
+    for k in range(3):
+        handover.step(0.0, 0.0, 0.0)
+    handover.set_mode("mpc", 0.0, 0.0, 0.0)
+    assert handover.step(0.0, 0.0, 0.0).solve_time_us > 0.0  # another law's move: solve now
