@@ -84,10 +84,11 @@ NODES = {
 RUNNER_NODES = ("plant", "reference", "dob", "controller")
 
 # --rt: SCHED_FIFO priorities. The critical path (plant or driver, controller) gets a
-# core of its own; the DOB and the reference run on the other cores, at a priority too:
-# a reference or an estimate late by a few samples takes the torque to zero or the
-# DOB out (safety.reference_max_age_s, dob_max_age_s), and beside two busy processes
-# a reference at normal priority fell that far behind (docs/real-time.md).
+# core of its own; the DOB and the reference run on the other cores, at a priority too,
+# above anything of normal priority there: a reference or an estimate a few samples
+# late takes the torque to zero or the DOB out (safety.reference_max_age_s,
+# estimate_max_age_s). (Alone this did not cure the robot layout's lost reference
+# beside two busy processes; the middleware's priority did, docs/real-time.md.)
 RT_PRIORITY = {"plant": 80, "controller": 70, "dob": 60, "reference": 50}
 CRITICAL_PATH = ("plant", "controller")
 COMPOSED_RT_PRIORITY = 80
