@@ -367,6 +367,7 @@ class DegradeSupervisor:
         self.take_back_samples = max(int(take_back_samples), 1)
         self.estimate_dropouts = 0
         self._fresh_run = self.take_back_samples  # start trusting the estimate
+        self._fresh_sample: int | None = None  # the sample last counted in the run
 
     def decide(self, mode: str, uses_dob: bool, sample: int, estimate_sample: int,
                estimate_valid: bool, answered_on_time: bool | None,
@@ -390,11 +391,16 @@ class DegradeSupervisor:
         level = Level.ERROR if lost else Level.OK
         fresh = estimate_valid and self.estimate_age.fresh(estimate_sample, sample)
         if fresh:
-            self._fresh_run += 1
+            # samples, not calls: a state resent while the plant arms (sample 0, each
+            # with the DOB's estimate for it) once counted as many fresh samples, and
+            # the DOB came back 3 samples into the first edge (30 N m, docs/safety.md)
+            if sample != self._fresh_sample:
+                self._fresh_run += 1
+                self._fresh_sample = sample
         else:
             if self._fresh_run >= self.take_back_samples and (uses_dob or target in _WITHOUT_DOB):
                 self.estimate_dropouts += 1
-            self._fresh_run = 0
+            self._fresh_run, self._fresh_sample = 0, None
         if target in _WITHOUT_DOB and self._fresh_run < self.take_back_samples:
             target = without_dob(target)
             if not lost:

@@ -161,6 +161,18 @@ def test_stale_estimate_drops_the_dob_and_takes_it_back_after_a_fresh_run():
     assert sup.decide("ff_pid_dob", True, 106, 106, False, True).mode == "ff_pid"  # invalid
 
 
+def test_a_resent_state_counts_once_towards_taking_the_dob_back():
+    """While the plant arms it resends state 0, and the DOB answers each with its
+    estimate for 0: counted per call, 17 resends took the DOB back 3 samples into
+    the first square edge, and the spring reached 30 N m (robot layout, real time)."""
+    sup = supervisor(take_back=5)
+    assert sup.decide("mpc_dob", True, 0, -1, True, None).mode == "mpc"  # nothing yet
+    for _ in range(20):
+        assert sup.decide("mpc_dob", True, 0, 0, True, None).mode == "mpc"
+    modes = [sup.decide("mpc_dob", True, k, k, True, True).mode for k in range(1, 7)]
+    assert modes == ["mpc"] * 3 + ["mpc_dob"] * 3  # samples 0..4 fresh: back at 4
+
+
 def test_lost_timing_runs_the_fallback_at_error_and_recovers():
     sup = supervisor()
     for k in range(10):
