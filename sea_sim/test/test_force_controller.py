@@ -208,3 +208,33 @@ def test_the_dob_dropped_or_taken_back_keeps_the_mpcs_own_sampling_instants(cfg,
         handover.step(0.0, 0.0, 0.0)
     handover.set_mode("mpc", 0.0, 0.0, 0.0)
     assert handover.step(0.0, 0.0, 0.0).solve_time_us > 0.0  # another law's move: solve now
+
+
+@pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
+    "known hazard, docs/safety.md 'What this does not cover': the DOB taken back on a "
+    "square edge, while the MPC is at its limit, shifts the MPC by an estimate that is "
+    "a transient, not a disturbance"))
+@pytest.mark.parametrize("take_back_at", [1001, 1002, 1005])
+def test_the_dob_taken_back_on_a_square_edge_keeps_the_spring_near_the_reference(
+        cfg, scenario, take_back_at):
+    """Scenario 1 under MPC+DOB, the DOB dropped at 0.9 s (a stale estimate) and
+    taken back just after the edge at 1 s: the spring must stay near the ±10 N m
+    reference, as it does when the DOB comes back before the edge (10.6 N m) or
+    30 ms after it (12.4). Measured: 35.7, 57.5 and 30.7 N m."""
+    from sea_sim.inprocess import build_plant
+    sc = scenario("1")
+    dt, k_s = cfg.sample_time_s, cfg.plant.spring_stiffness
+    plant, ctrl = build_plant(cfg, sc), ForceController(cfg, "mpc_dob")
+    dob = DisturbanceObserver(ctrl.nominal, cfg.dob.q1_cutoff_hz, dt)
+    peak = 0.0
+    for k in range(1300):
+        s = plant.state()
+        d = dob.step(s.deflection, plant.applied_torque)
+        ref = sc.reference(k * dt) / k_s
+        if k in (900, take_back_at):
+            ctrl.set_mode("mpc" if k == 900 else "mpc_dob", ref, s.deflection, d)
+        plant.step(ctrl.step(ref, s.deflection, d).motor_torque, sc.spring_disturbance,
+                   sc.link_disturbance)
+        if k > 950:
+            peak = max(peak, abs(plant.state().spring_torque))
+    assert peak < 15.0, peak
