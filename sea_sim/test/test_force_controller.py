@@ -220,7 +220,7 @@ def test_the_dob_taken_back_on_a_square_edge_keeps_the_spring_near_the_reference
     """Scenario 1 under MPC+DOB, the DOB dropped at 0.9 s (a stale estimate) and
     taken back just after the edge at 1 s: the spring must stay near the ±10 N m
     reference, as it does when the DOB comes back before the edge (10.6 N m) or
-    30 ms after it (12.4). Measured: 35.7, 57.5 and 30.7 N m."""
+    12 ms or more after it (12.4). Measured: 35.7, 57.5 and 30.7 N m."""
     from sea_sim.inprocess import build_plant
     sc = scenario("1")
     dt, k_s = cfg.sample_time_s, cfg.plant.spring_stiffness
