@@ -14,6 +14,15 @@ import pytest
 SLOW_NODE = "import time\nREADY.touch()\ntime.sleep(60)\ndef main():\n    return 5\n"
 
 
+def _as_a_shell_starts_it() -> None:
+    """SIGINT at its default and not held in the child, whatever the state of the
+    test worker that forks it: once in a full suite the child slept through the
+    SIGINT and returned main()'s 5; the cause was not found, and this takes the
+    worker's signal state (a held or ignored SIGINT is inherited) out of it."""
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 @pytest.mark.parametrize("interrupt", [True, False])
 def test_ctrl_c_during_a_node_import_is_not_a_traceback(tmp_path, interrupt):
     ready = tmp_path / "importing"
@@ -24,7 +33,8 @@ def test_ctrl_c_during_a_node_import_is_not_a_traceback(tmp_path, interrupt):
         [sys.executable, "-c", "import sys; from sea_control.nodes.entry import run_main; "
          "sys.exit(run_main('slow_node'))"],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-        env=dict(os.environ, PYTHONPATH=os.pathsep.join([str(tmp_path), *sys.path])))
+        env=dict(os.environ, PYTHONPATH=os.pathsep.join([str(tmp_path), *sys.path])),
+        preexec_fn=_as_a_shell_starts_it)
     deadline = time.monotonic() + 60
     while not ready.exists() and time.monotonic() < deadline and proc.poll() is None:
         time.sleep(0.05)
