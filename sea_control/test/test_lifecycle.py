@@ -1,5 +1,6 @@
 """sea_control.nodes.lifecycle: hooks, failure handling, autostart, and the
 ``drive_transitions`` client against a node spinning in another thread."""
+import contextlib
 import os
 import threading
 import time
@@ -27,6 +28,25 @@ def ros(new_domain_id):
     rclpy.init(domain_id=new_domain_id())
     yield
     rclpy.try_shutdown()
+
+
+@contextlib.contextmanager
+def spinning(node):
+    """``node`` served by its own executor in another thread (as a node process
+    would be) while the block drives it over its services; destroyed after."""
+    ex = SingleThreadedExecutor()
+    ex.add_node(node)
+    stop = threading.Event()
+    t = threading.Thread(target=lambda: [ex.spin_once(timeout_sec=0.05)
+                                         for _ in iter(stop.is_set, True)], daemon=True)
+    t.start()
+    try:
+        yield node.get_fully_qualified_name()
+    finally:
+        stop.set()
+        t.join(2.0)
+        ex.shutdown()
+        node.destroy_node()
 
 
 _names = iter(range(10**6))
@@ -119,14 +139,7 @@ def test_autostart(ros):
 
 def test_drive_transitions_over_the_services(ros):
     n = Probe()
-    ex = SingleThreadedExecutor()
-    ex.add_node(n)
-    stop = threading.Event()
-    t = threading.Thread(target=lambda: [ex.spin_once(timeout_sec=0.05)
-                                         for _ in iter(stop.is_set, True)], daemon=True)
-    t.start()
-    try:
-        name = n.get_fully_qualified_name()
+    with spinning(n) as name:
         assert drive_transitions(name, ["configure", "activate"], timeout_s=10.0) == "active"
         assert n.calls == ["configure", "activate"]
         assert get_state(name, 5.0) == "active"
@@ -134,11 +147,6 @@ def test_drive_transitions_over_the_services(ros):
         with pytest.raises(TransitionError, match="cleanup refused"):
             drive_transitions(name, ["cleanup"], timeout_s=5.0)
         assert drive_transitions(name, ["deactivate", "cleanup"], 10.0) == "unconfigured"
-    finally:
-        stop.set()
-        t.join(2.0)
-        ex.shutdown()
-        n.destroy_node()
     with pytest.raises(TransitionError, match="not available"):
         drive_transitions("/no_such_node_here", ["configure"], timeout_s=0.3)
 
@@ -206,14 +214,7 @@ def test_a_slow_transition_is_waited_for_not_sent_again(ros, monkeypatch):
     monkeypatch.setattr(lifecycle, "ATTEMPT_S", 0.2)
     for refuse, expect in (("", "active"), ("configure", None)):
         n = Probe(slow_s=0.5, refuse=refuse)
-        ex = SingleThreadedExecutor()
-        ex.add_node(n)
-        stop = threading.Event()
-        t = threading.Thread(target=lambda: [ex.spin_once(timeout_sec=0.05)
-                                             for _ in iter(stop.is_set, True)], daemon=True)
-        t.start()
-        try:
-            name = n.get_fully_qualified_name()
+        with spinning(n) as name:
             if expect:
                 assert drive_transitions(name, ["configure", "activate"], 10.0) == expect
                 assert n.calls == ["configure", "activate"]   # each ran once
@@ -221,8 +222,3 @@ def test_a_slow_transition_is_waited_for_not_sent_again(ros, monkeypatch):
                 with pytest.raises(TransitionError, match="configure refused"):
                     drive_transitions(name, ["configure"], 10.0)
                 assert n.calls == ["configure"]
-        finally:
-            stop.set()
-            t.join(2.0)
-            ex.shutdown()
-            n.destroy_node()
