@@ -11,6 +11,9 @@ its newest estimate in. With ``dob.form: current_torque`` that estimate leaves
 out the q0 tau[k] part of d_hat (it depends on the torque being decided), and
 this closes the loop exactly: tau = sat((u_c - estimate) / (1 - q0)). The limit
 acts on tau, after the DOB term; the PID's anti-windup sees that same limit.
+Entering a DOB mode from one without, the compensation moves from what the law
+took up when the DOB was dropped to d_hat over ``safety.dob_ramp_in_s``
+(``set_mode``).
 ``ForceController`` is what the in-process runs and the controller node both use.
 """
 from __future__ import annotations
@@ -222,6 +225,11 @@ class ForceController:
         self.torque_feedthrough = DisturbanceObserver.from_params(
             self.nominal, cfg.dob, cfg.sample_time_s).torque_feedthrough \
             if cfg.dob.form == "current_torque" else 0.0
+        # The compensation applied is dob_base_nm + dob_share * (estimate - base):
+        # the estimate itself (share 1) but while it ramps in (set_mode).
+        self.dob_ramp_periods = round(cfg.safety.dob_ramp_in_s / cfg.sample_time_s)
+        self.dob_share, self.dob_base_nm = 1.0, 0.0
+        self._taken_up_nm = 0.0   # the compensation the law took up when the DOB was dropped
 
     def _planned_torques(self, estimate: float, q0: float) -> np.ndarray:
         """The law's planned u_c as motor torques with this period's compensation,
@@ -259,7 +267,23 @@ class ForceController:
         if mode == self.mode:
             return
         law = self._laws[spec.law]
-        if cold and law is not self._law and math.isfinite(deflection):
+        if self.spec.use_dob and not spec.use_dob:
+            # dropped: the law takes up the compensation sent last (bumpless)
+            self._taken_up_nm = self.last.disturbance_compensation
+        restart = cold and law is not self._law and math.isfinite(deflection)
+        if spec.use_dob and not self.spec.use_dob and self.dob_ramp_periods > 0:
+            # Taken back: the law gives back what it took up at the drop, and the
+            # compensation moves from that to the estimate over safety.dob_ramp_in_s.
+            # Not the law shifted by the whole estimate at once: in a transient the
+            # estimate is the model error's swing, and the law, shifted by it as if
+            # it were a slow disturbance, ran the spring to 36-58 N m on a square
+            # edge and 25-30 N m after a disturbance step where 10-12 is usual. Nor
+            # the compensation ramped from zero: the law keeps what it took up, and
+            # FF+PID+DOB (K_i = 0.1) compensated a steady 10 N m twice for seconds
+            # (docs/safety.md, "The DOB taken back").
+            self.dob_share = 0.0
+            self.dob_base_nm = 0.0 if restart else self._taken_up_nm
+        if restart:
             law.restart(reference, deflection)
         else:
             law.rebase(self._law_output(self.last.motor_torque, disturbance_estimate,
@@ -271,6 +295,9 @@ class ForceController:
         """Continue from ``previous`` (e.g. after new gains were loaded): every law
         starts at steady state for the torque ``previous`` last sent."""
         self.last = previous.last
+        if self.dob_ramp_periods:
+            self.dob_share, self.dob_base_nm = previous.dob_share, previous.dob_base_nm
+        self._taken_up_nm = previous._taken_up_nm
         u_c = self._law_output(previous.last.motor_torque, disturbance_estimate,
                                self.spec.use_dob)
         for law in self._laws.values():
@@ -329,7 +356,9 @@ class ForceController:
         """(estimate [N m], q0) the command is built from: (0, 0) without DOB or
         without a finite estimate."""
         if use_dob and math.isfinite(disturbance_estimate):
-            return disturbance_estimate, self.torque_feedthrough
+            share = self.dob_share
+            return (self.dob_base_nm + share * (disturbance_estimate - self.dob_base_nm),
+                    share * self.torque_feedthrough)
         return 0.0, 0.0
 
     def _law_output(self, torque: float, disturbance_estimate: float, use_dob: bool) -> float:
@@ -380,4 +409,6 @@ class ForceController:
                 law.track(reference, deflection, tau)
         self.last = ControlOutput(tau, u_c, d_hat, saturated, status, solve_us, self.mode,
                                   plan)
+        if self.spec.use_dob and self.dob_share < 1.0:
+            self.dob_share = min(1.0, self.dob_share + 1.0 / self.dob_ramp_periods)
         return self.last

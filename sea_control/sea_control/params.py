@@ -294,6 +294,11 @@ class SafetyParams:
     dob_warmup_s: float = spec(
         "s", "DOB: after a (re)start the estimate is flagged invalid for this long", ge=0,
         le=1.0)
+    dob_ramp_in_s: float = spec(
+        "s", "controller: the DOB's compensation, entering the loop (the DOB taken back "
+        "after a stale estimate, a switch into a DOB mode), rises from zero over this "
+        "long instead of shifting the law by the whole estimate at once (in a transient "
+        "that shift ran the spring away, docs/safety.md); 0: at once", ge=0, le=1.0)
     timing_window_s: float = spec(
         "s", "window over which the share of commands applied on time is measured; "
         "at least one period", ge=_SHORTEST_PERIOD, le=10.0)

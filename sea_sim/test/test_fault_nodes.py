@@ -144,7 +144,12 @@ def test_stale_estimate_runs_mpc_dob_as_mpc_bumplessly_and_takes_it_back(
     take_back = round(cfg.safety.dob_warmup_s / cfg.sample_time_s)
     assert back == 260 + take_back - 1
     assert abs(cmds[back].motor_torque - cmds[back - 1].motor_torque) < 0.1 * abs(d_hat)
-    assert abs(cmds[back].disturbance_compensation) > 0.05
+    # ... its compensation moving from the one the law took up at the drop to the
+    # estimate over safety.dob_ramp_in_s
+    ramp = round(cfg.safety.dob_ramp_in_s / cfg.sample_time_s)
+    assert cmds[back].disturbance_compensation == pytest.approx(d_hat)
+    assert cmds[back + ramp].disturbance_compensation == pytest.approx(
+        cmds[back + ramp + 1].disturbance_compensation, abs=0.01)
     # the force error during and after the stall stays within the one before it
     before, after = max(h.force_error_nm[100:200]), max(h.force_error_nm[200:330])
     assert after <= before + 0.1, (before, after)

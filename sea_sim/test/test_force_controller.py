@@ -210,31 +210,71 @@ def test_the_dob_dropped_or_taken_back_keeps_the_mpcs_own_sampling_instants(cfg,
     assert handover.step(0.0, 0.0, 0.0).solve_time_us > 0.0  # another law's move: solve now
 
 
-@pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
-    "known hazard, docs/safety.md 'What this does not cover': the DOB taken back on a "
-    "square edge, while the MPC is at its limit, shifts the MPC by an estimate that is "
-    "a transient, not a disturbance"))
-@pytest.mark.parametrize("take_back_at", [1001, 1002, 1005])
-def test_the_dob_taken_back_on_a_square_edge_keeps_the_spring_near_the_reference(
-        cfg, scenario, take_back_at):
-    """Scenario 1 under MPC+DOB, the DOB dropped at 0.9 s (a stale estimate) and
-    taken back just after the edge at 1 s: the spring must stay near the ±10 N m
-    reference, as it does when the DOB comes back before the edge (10.6 N m) or
-    12 ms or more after it (12.4). Measured: 35.7, 57.5 and 30.7 N m."""
+def dob_taken_back(cfg, sc, mode, stale_from, fresh_from, ramp_in_s=None):
+    """Scenario ``sc`` under ``mode`` with the controller node's supervisor: the DOB
+    estimate stale from sample ``stale_from`` (its DOB node stalled) and fresh again
+    from ``fresh_from`` (``dob_warmup_s`` later the DOB comes back). Returns the
+    largest |spring torque| [N m] over the 0.4 s after ``stale_from`` + 50 and the
+    sample the DOB came back at."""
+    from sea_control.safety import DegradeSupervisor
     from sea_sim.inprocess import build_plant
-    sc = scenario("1")
+    if ramp_in_s is not None:
+        cfg = dataclasses.replace(cfg, safety=dataclasses.replace(cfg.safety,
+                                                                  dob_ramp_in_s=ramp_in_s))
     dt, k_s = cfg.sample_time_s, cfg.plant.spring_stiffness
-    plant, ctrl = build_plant(cfg, sc), ForceController(cfg, "mpc_dob")
+    plant, ctrl = build_plant(cfg, sc), ForceController(cfg, mode)
+    supervisor = DegradeSupervisor.from_params(cfg.safety, dt)
     dob = DisturbanceObserver(ctrl.nominal, cfg.dob.q1_cutoff_hz, dt)
-    peak = 0.0
-    for k in range(1300):
+    peak, back_at = 0.0, None
+    for k in range(stale_from + 450):
         s = plant.state()
         d = dob.step(s.deflection, plant.applied_torque)
         ref = sc.reference(k * dt) / k_s
-        if k in (900, take_back_at):
-            ctrl.set_mode("mpc" if k == 900 else "mpc_dob", ref, s.deflection, d)
+        estimate_sample = 0 if stale_from <= k < fresh_from else k
+        health = supervisor.decide(mode, True, k, estimate_sample, True, True)
+        if health.mode != ctrl.mode:
+            ctrl.set_mode(health.mode, ref, s.deflection, d)
+            if health.mode == mode:
+                back_at = k
         plant.step(ctrl.step(ref, s.deflection, d).motor_torque, sc.spring_disturbance,
                    sc.link_disturbance)
-        if k > 950:
+        if k > stale_from + 50:
             peak = max(peak, abs(plant.state().spring_torque))
-    assert peak < 15.0, peak
+    return peak, back_at
+
+
+# Scenario 1: the square edge at 1 s (the DOB stale from 0.9 s) and the 1 N m step
+# of D_l at 3.5 s (stale from 3.4 s); fresh from f, the DOB is back at f + 19,
+# 1-4 samples after the event.
+TRANSIENTS = {"edge": (900, (982, 983, 985)), "D_l step": (3400, (3483, 3485))}
+
+
+@pytest.mark.parametrize("mode", ["mpc_dob", "ff_pid_dob"])
+@pytest.mark.parametrize("event", TRANSIENTS)
+def test_the_dob_taken_back_in_a_transient_leaves_the_spring_as_if_never_lost(
+        cfg, scenario, mode, event):
+    """Taken back 1-4 samples after a square edge, the DOB's compensation entered
+    at once ran the spring to 36-58 N m (MPC+DOB) and 34-43 N m (FF+PID+DOB), and
+    after the disturbance step to 15-17 and 25-30 N m, where these runs otherwise
+    stay at 10-12 N m: the estimate, the model error's swing then, shifted the law
+    as if it were a slow disturbance. Ramped in (safety.dob_ramp_in_s), the peak
+    is within 1 N m of the worse of the runs whose DOB was never lost and never
+    came back."""
+    stale_from, freshes = TRANSIENTS[event]
+    bound = 1.0 + max(dob_taken_back(cfg, scenario("1"), mode, stale_from, fresh_from)[0]
+                      for fresh_from in (stale_from, stale_from + 450))
+    for fresh_from in freshes:
+        peak, back_at = dob_taken_back(cfg, scenario("1"), mode, stale_from, fresh_from)
+        assert back_at == fresh_from + 19, back_at
+        assert peak < bound, (fresh_from, peak, bound)
+
+
+@pytest.mark.parametrize("mode, event", [("mpc_dob", "edge"), ("ff_pid_dob", "D_l step")])
+def test_the_dob_taken_back_at_once_in_a_transient_runs_the_spring_away(
+        cfg, scenario, mode, event):
+    """The hazard the ramp removes, kept measured (dob_ramp_in_s 0: at once)."""
+    stale_from, freshes = TRANSIENTS[event]
+    bound = max(dob_taken_back(cfg, scenario("1"), mode, stale_from, fresh_from)[0]
+                for fresh_from in (stale_from, stale_from + 450))
+    peak, _ = dob_taken_back(cfg, scenario("1"), mode, stale_from, freshes[1], ramp_in_s=0.0)
+    assert peak > bound + 10.0, (peak, bound)

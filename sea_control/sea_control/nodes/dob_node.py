@@ -42,6 +42,7 @@ class DobNode(Node):
             unused=("plant.motor_torque_limit",) + tuple(
                 f"safety.{k}" for k in ("command_timeout_s", "state_timeout_s",
                                         "reference_max_age_s", "estimate_max_age_s",
+                                        "dob_ramp_in_s",
                                         "timing_window_s", "timing_recover_s",
                                         "min_fresh_share", "late_command",
                                         "stop_watchdog_trips",

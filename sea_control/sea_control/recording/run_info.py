@@ -105,8 +105,9 @@ def upgrade_parameters(text: str, source: str) -> str:
     the simulator-only keys move from ``plant`` to ``simulator``; ``dob.form`` is
     ``previous_torque`` and ``mpc.sample_time_s`` the control period, the only
     discretisation and MPC rate that existed before those keys, and
-    ``safety.stop_watchdog_trips`` 0 (no starvation stop) and ``safety.timing_recover_s``
-    the timing window (the only recovery there was). A file that has them
+    ``safety.stop_watchdog_trips`` 0 (no starvation stop), ``safety.timing_recover_s``
+    the timing window (the only recovery there was) and
+    ``safety.dob_ramp_in_s`` 0 (the DOB's compensation entered at once). A file that has them
     is returned unchanged, so a recording is never re-read with other values."""
     doc = parse_yaml(text, source)
     try:
@@ -134,6 +135,9 @@ def upgrade_parameters(text: str, source: str) -> str:
         changed = True
     if isinstance(safety, dict) and "late_command" not in safety:
         safety["late_command"] = "hold"  # the only behaviour before the key
+        changed = True
+    if isinstance(safety, dict) and "dob_ramp_in_s" not in safety:
+        safety["dob_ramp_in_s"] = 0.0  # the compensation entered at once
         changed = True
     if isinstance(safety, dict) and "timing_recover_s" not in safety \
             and "timing_window_s" in safety:
