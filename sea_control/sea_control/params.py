@@ -294,6 +294,11 @@ class SafetyParams:
     dob_warmup_s: float = spec(
         "s", "DOB: after a (re)start the estimate is flagged invalid for this long", ge=0,
         le=1.0)
+    dob_standby: bool = spec(
+        "", "controller, real time: while the DOB node's estimate is stale, use the "
+        "controller's own observer (the same sea_control.dob on the states it answers) "
+        "instead of running without the DOB (losing it in a transient ran the spring "
+        "away, docs/safety.md)")
     dob_ramp_in_s: float = spec(
         "s", "controller: the DOB's compensation, entering the loop (the DOB taken back "
         "after a stale estimate, a switch into a DOB mode), rises from zero over this "

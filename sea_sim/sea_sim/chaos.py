@@ -118,9 +118,9 @@ FAULTS = {f.name: f for f in [
     Fault("controller_stall_1s", "stall", frozenset({ERROR}),
           "SIGSTOP the controller for 1 s: zero torque while stalled (ERROR), tracking after"),
     Fault("dob_kill", "track", frozenset({WARN}),
-          "SIGKILL the DOB: the controller runs its mode without the DOB (WARN)"),
+          "SIGKILL the DOB: the controller's standby observer stands in (WARN)"),
     Fault("dob_stall_1s", "track", frozenset({WARN}),
-          "SIGSTOP the DOB for 1 s: without the DOB while stale (WARN), DOB restarts after"),
+          "SIGSTOP the DOB for 1 s: the standby observer while stale (WARN), DOB restarts after"),
     Fault("reference_kill", "zero", frozenset({WARN, ERROR}),
           "SIGKILL the reference: no goal, the controller commands zero torque; WARN "
           "(the controller handles it) or ERROR (the actuator cannot do its task)"),

@@ -56,12 +56,12 @@ class Harness:
     """Plays plant, reference and DOB for a controller node, one sample at a time,
     with the core's plant and observer behind it."""
 
-    def __init__(self, ex, nodes, cfg, scenario, mode="mpc_dob"):
+    def __init__(self, ex, nodes, cfg, scenario, mode="mpc_dob", overrides=()):
         self.ctl = ControllerNode(parameter_overrides=[
             Parameter("mode", value=mode), Parameter("clock_mode", value="realtime"),
             # this harness takes a few ms a sample: the controller's own state
             # watchdog must not fire between them
-            Parameter("safety.state_timeout_s", value=1.0)])
+            Parameter("safety.state_timeout_s", value=1.0), *overrides])
         self.io = rclpy.create_node("harness")
         nodes += [self.ctl, self.io]
         ex.add_node(self.ctl)
@@ -83,6 +83,7 @@ class Harness:
         self.spring_disturbance_nm = 0.0
         self.force_error_nm = []  # |reference - spring torque| after each step
         self.estimate_seq = -1
+        self.plant_states = []  # (deflection, applied torque) of each state sent
 
     def _on_command(self, msg):
         self.commands[(msg.run_id, msg.seq)] = msg
@@ -91,6 +92,7 @@ class Harness:
         """Sample k: reference k and (if ``estimate``) estimate k-1, then state k;
         returns command k. ``answered``: seq the state reports as applied."""
         s = self.plant.state()
+        self.plant_states.append((s.deflection, self.plant.applied_torque))
         ref = ForceReference(seq=k, run_id=run_id, spring_torque=self.reference_nm,
                              deflection=self.reference_nm / self.cfg.plant.spring_stiffness)
         if reference:
@@ -119,7 +121,9 @@ class Harness:
 
 def test_stale_estimate_runs_mpc_dob_as_mpc_bumplessly_and_takes_it_back(
         ros, cfg, scenario):
-    h = Harness(*ros, cfg, scenario("3"))
+    """Without the standby observer (or while it warms up)."""
+    h = Harness(*ros, cfg, scenario("3"), overrides=[Parameter("safety.dob_standby",
+                                                                value=False)])
     h.spring_disturbance_nm = 10.0  # what the DOB compensates: d_hat (motor side) well away from 0
     cmds = [h.step(k) for k in range(200)]
     take_back = round(cfg.safety.dob_warmup_s / cfg.sample_time_s)
@@ -151,6 +155,37 @@ def test_stale_estimate_runs_mpc_dob_as_mpc_bumplessly_and_takes_it_back(
     assert cmds[back + ramp].disturbance_compensation == pytest.approx(
         cmds[back + ramp + 1].disturbance_compensation, abs=0.01)
     # the force error during and after the stall stays within the one before it
+    before, after = max(h.force_error_nm[100:200]), max(h.force_error_nm[200:330])
+    assert after <= before + 0.1, (before, after)
+
+
+def test_a_stale_estimate_is_replaced_by_the_standby_observers_and_the_dob_kept(
+        ros, cfg, scenario):
+    """safety.dob_standby (default): the controller's own observer, fed the states
+    it answers, gives the estimate while the DOB node's is stale; it is the same
+    sea_control.dob on the same states, so the compensation is the one the DOB node
+    would have sent, and the mode never changes."""
+    h = Harness(*ros, cfg, scenario("3"))
+    h.spring_disturbance_nm = 10.0
+    cmds = [h.step(k) for k in range(200)]
+    assert {c.mode for c in cmds[1:]} == {"mpc_dob"}   # state 0: the standby's own
+    own = DisturbanceObserver(NominalPlant.from_params(cfg.plant), cfg.dob.q1_cutoff_hz,
+                              cfg.sample_time_s)
+    for k in range(200):   # the harness's DOB, as the node's: sample k's estimate
+        own.step(h.plant_states[k][0], h.plant_states[k][1])
+    stalled = []
+    for k in range(200, 260):          # the DOB node stalls
+        h.step(k, estimate=False)
+        stalled.append((h.commands[(RUN_A, k)], own.step(*h.plant_states[k])))
+    assert {c.mode for c, _ in stalled} == {"mpc_dob"}
+    # the last estimate (sent with state 199) is for 198: the standby's from the
+    # first sample it is too old for
+    first = 198 + round(cfg.safety.estimate_max_age_s / cfg.sample_time_s) + 1
+    for c, d_hat in stalled[first - 200:]:
+        assert c.disturbance_compensation == pytest.approx(d_hat, rel=1e-9, abs=1e-12)
+    assert h.ctl.stats.totals.get("standby_estimate") == 1 + 260 - first  # and state 0
+    assert h.ctl._diag_level()[0] == Level.WARN
+    cmds += [h.step(k) for k in range(260, 330)]
     before, after = max(h.force_error_nm[100:200]), max(h.force_error_nm[200:330])
     assert after <= before + 0.1, (before, after)
 

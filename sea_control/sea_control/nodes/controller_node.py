@@ -14,8 +14,10 @@ the switch is bumpless and an unknown mode is refused with the list of valid one
 
 Safety (the rules are sea_control.safety's; docs/safety.md): the controller
 follows the run id of the states (a restarted plant or driver is followed, the
-old run's messages dropped), signs every command with its identity, runs a DOB
-mode without the DOB while the estimate is stale, and runs
+old run's messages dropped), signs every command with its identity, replaces a
+stale DOB estimate by its standby observer's (real time, ``safety.dob_standby``;
+sea_control.dob_stream, the DOB node's own code, on the states it answers) or,
+without one, runs a DOB mode without the DOB, and runs
 ``safety.timing_fallback_mode`` while the plant reports too few of its commands
 applied on time. ``mode`` is what was asked for; each command's ``mode`` is what ran.
 
@@ -40,6 +42,7 @@ from sea_control.nodes.lifecycle import ManagedNode
 from sea_control.node_params import ControllerNodeParams
 from sea_control.nodes.ros_params import StackParameters, declare_params
 from sea_control.nodes.runner import run_node
+from sea_control.dob_stream import StateObserver
 from sea_control.safety import (DegradeSupervisor, Level, RunEpoch,
                                 missed_periods_for, writer_identity)
 from sea_control.topics import (COMMAND, DISTURBANCE, REFERENCE, STATE, control_qos,
@@ -56,7 +59,7 @@ class ControllerNode(ManagedNode):
         super().__init__("controller", **kwargs)
         self.params = StackParameters(self, on_change=self._on_stack_change,
                                       unused=(
-                                          "safety.command_timeout_s", "safety.dob_restart_gap_s",
+                                          "safety.command_timeout_s",
                                           "safety.degraded_late_share",
                                           "safety.spring_torque_limit_nm"))
         local = declare_params(self, ControllerNodeParams)
@@ -130,6 +133,16 @@ class ControllerNode(ManagedNode):
         s, dt = cfg.safety, cfg.sample_time_s
         self.safety = s  # what the supervisor and the input ages are built from
         self.supervisor = DegradeSupervisor.from_params(s, dt)
+        self._make_standby(cfg)
+
+    def _make_standby(self, cfg) -> None:
+        """Real time: the controller's own observer, fed every state it answers, whose
+        estimate stands in while the DOB node's is stale (``safety.dob_standby``):
+        dropping the DOB 3-6 samples into a square edge ran the spring to 34-42 N m
+        with MPC+DOB (docs/safety.md, "The DOB lost"). From rest, as the DOB node's
+        observer is after new parameters."""
+        self.standby = StateObserver(cfg) \
+            if cfg.safety.dob_standby and self.clock_mode == "realtime" else None
 
     def _arm_state_watch(self, cfg) -> None:
         """Real time: check every state_timeout_s for a missing state."""
@@ -161,11 +174,14 @@ class ControllerNode(ManagedNode):
                 self._switch(p.value)
                 self.get_logger().info(f"mode {old} -> {p.value}")
 
-    def _switch(self, mode: str, cold: bool = False) -> None:
-        """Run ``mode`` from the next step on, bumplessly (``cold``: ForceController.set_mode)."""
+    def _switch(self, mode: str, cold: bool = False, estimate: float | None = None) -> None:
+        """Run ``mode`` from the next step on, bumplessly (``cold``: ForceController.set_mode;
+        ``estimate``: the one this period uses, the newest by default)."""
         ref = self._newest_reference[1]
         self.controller.set_mode(mode, ref if math.isfinite(ref) else 0.0,
-                                 self._last_deflection, self._newest_estimate[1], cold=cold)
+                                 self._last_deflection,
+                                 self._newest_estimate[1] if estimate is None else estimate,
+                                 cold=cold)
 
     def _on_stack_change(self, cfg) -> None:
         # Gains and weights define the laws' matrices: rebuild, then take over
@@ -177,6 +193,9 @@ class ControllerNode(ManagedNode):
         self.controller = new
         if cfg.safety != self.params.config.safety:
             self._make_supervisor(cfg)
+        elif self.standby is not None and (cfg.plant, cfg.dob) != \
+                (self.params.config.plant, self.params.config.dob):
+            self._make_standby(cfg)
             if cfg.safety.state_timeout_s != self.state_timeout_s:
                 self._arm_state_watch(cfg)
 
@@ -246,6 +265,8 @@ class ControllerNode(ManagedNode):
         self._estimates.clear()
         self._newest_reference = (-1, math.nan)
         self._newest_estimate = (-1, math.nan)
+        if self.standby is not None:
+            self.standby.reset()
         self._pending = None
         self._last_seq = -1
         self.controller.hold_zero(SolverStatus.STALE_STATE)
@@ -274,7 +295,7 @@ class ControllerNode(ManagedNode):
             if self.controller.spec.use_dob and k not in self._estimates:
                 return
             reference = self._references.pop(k)
-            estimate = self._estimates.pop(k, math.nan)
+            seq_e, estimate = k, self._estimates.pop(k, math.nan)
             for table in (self._references, self._estimates):
                 for old in [s for s in table if s < k]:
                     del table[old]
@@ -293,6 +314,7 @@ class ControllerNode(ManagedNode):
                                        throttle_duration_sec=1.0)
             if self.controller.spec.use_dob and seq_e < k:
                 self.stats.count("old_estimate")
+            seq_e, estimate = self._standing_in(msg, seq_e, estimate)
         self._pending = None
         self.stats.tick()
         if not msg.valid:
@@ -300,7 +322,7 @@ class ControllerNode(ManagedNode):
             self.stats.count("invalid_state")
         else:
             missed = k - self._last_seq - 1 if self._last_seq >= 0 else 0
-            self._supervise(msg, estimate, missed)
+            self._supervise(msg, estimate, seq_e, missed)
             if self.controller.bridge_gap(
                     missed, self._zero_after_missed, self._last_reference, reference,
                     self._last_deflection, msg.deflection, msg.applied_motor_torque,
@@ -333,18 +355,36 @@ class ControllerNode(ManagedNode):
         self._solve_n += 1
         self.stats.done()
 
-    def _supervise(self, msg: ActuatorState, estimate: float, missed: int) -> None:
+    def _standing_in(self, msg: ActuatorState, seq_e: int, estimate: float
+                     ) -> tuple[int, float]:
+        """Real time: (sample, value) of the estimate to use for state ``msg``: the
+        DOB node's while it is fresh, else the standby observer's (if valid)."""
+        if self.standby is None:
+            return seq_e, estimate
+        own = self.standby.feed(msg.seq, msg.deflection, msg.applied_motor_torque, msg.valid)
+        if not self.controller.spec.use_dob and not MODES[self.requested_mode].use_dob:
+            return seq_e, estimate
+        if math.isfinite(estimate) and self.supervisor.estimate_age.fresh(seq_e, msg.seq):
+            return seq_e, estimate
+        if not own.valid:
+            return seq_e, estimate
+        self.stats.count("standby_estimate")
+        return msg.seq, own.d_hat
+
+    def _supervise(self, msg: ActuatorState, estimate: float, estimate_seq: int,
+                   missed: int) -> None:
         """Pick the mode that runs this period from the health of the inputs
-        (``missed``: states before this one never answered)."""
+        (``estimate_seq``: the sample of the estimate used, real time; ``missed``:
+        states before this one never answered)."""
         spec = MODES[self.requested_mode]
         k = msg.seq
         on_time = None if k == 0 or self._last_seq < 0 else msg.answered_command_seq + 1 >= k
         health = self.supervisor.decide(
             self.requested_mode, spec.use_dob, k,
-            self._newest_estimate[0] if self.clock_mode == "realtime" else k,
+            estimate_seq if self.clock_mode == "realtime" else k,
             math.isfinite(estimate), on_time, missed)
         if health.mode != self.controller.mode:
-            self._switch(health.mode, cold=health.cold)
+            self._switch(health.mode, cold=health.cold, estimate=estimate)
             self.stats.count("degraded_switch")
             if health.reason:
                 self.get_logger().warn(f"{health.reason} ({health.mode} for "
@@ -413,6 +453,9 @@ class ControllerNode(ManagedNode):
             return Level.WARN, "states but no reference yet: zero torque"
         if w.get("stale_reference"):
             return Level.WARN, f"reference stale in {w['stale_reference']} periods: zero torque"
+        if w.get("standby_estimate"):
+            return Level.WARN, (f"DOB estimate stale in {w['standby_estimate']} periods: "
+                                "ran on the controller's standby observer")
         if w.get("estimate_stale"):
             return Level.WARN, (f"DOB estimate stale in {w['estimate_stale']} periods: "
                                 f"ran {self.controller.mode} for {self.requested_mode}")

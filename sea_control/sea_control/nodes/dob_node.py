@@ -1,4 +1,4 @@
-"""Disturbance observer node: a thin adapter around sea_control.dob.
+"""Disturbance observer node: a thin adapter around sea_control.dob_stream.
 
 On every ActuatorState k it publishes DisturbanceEstimate k from theta_d[k] and
 the torque the plant reports as applied over the previous period. It sits
@@ -10,8 +10,9 @@ the control loop. With ``dob.form: current_torque`` the published
 Real time on a busy host: samples the node never saw (it takes the newest
 only) are interpolated for gaps shorter than ``safety.dob_restart_gap_s``; after
 a longer gap (a stall) the observer restarts from the current measurement and
-flags its estimate invalid for ``safety.dob_warmup_s``, so the controller runs
-without it meanwhile. A new run id (a restarted plant) starts it from rest.
+flags its estimate invalid for ``safety.dob_warmup_s``, so the controller uses
+its standby observer (``safety.dob_standby``, the same StateObserver) or runs
+without the DOB meanwhile. A new run id (a restarted plant) starts it from rest.
 """
 from __future__ import annotations
 
@@ -19,10 +20,9 @@ import math
 
 from rclpy.node import Node
 
-from sea_control.dob import DisturbanceObserver
+from sea_control.dob_stream import StateObserver
 from sea_control.loop_stats import LoopStats
 from sea_control.nodes.announce import announce, watch_inputs
-from sea_control.nominal_model import NominalPlant
 from sea_control.nodes.diagnostics import DiagnosticsPublisher
 from sea_control.node_params import DobNodeParams
 from sea_control.nodes.ros_params import StackParameters, declare_params
@@ -42,7 +42,7 @@ class DobNode(Node):
             unused=("plant.motor_torque_limit",) + tuple(
                 f"safety.{k}" for k in ("command_timeout_s", "state_timeout_s",
                                         "reference_max_age_s", "estimate_max_age_s",
-                                        "dob_ramp_in_s",
+                                        "dob_ramp_in_s", "dob_standby",
                                         "timing_window_s", "timing_recover_s",
                                         "min_fresh_share", "late_command",
                                         "stop_watchdog_trips",
@@ -57,8 +57,6 @@ class DobNode(Node):
         self._inputs = watch_inputs(self, [state_sub])
         self._state_topic = state_sub.topic_name
         self.epoch = RunEpoch()
-        self._last_seq = -1
-        self._warm_until = 0   # first seq whose estimate is valid again after a (re)start
         self._msg = DisturbanceEstimate()
         self.stats = LoopStats()
         DiagnosticsPublisher(self, self.stats, level=self._diag_level, extra=lambda: {
@@ -73,12 +71,9 @@ class DobNode(Node):
 
     def _rebuild(self, cfg) -> None:
         # A new cut-off or nominal model restarts the observer from rest.
-        dt = cfg.sample_time_s
         self.cfg = cfg  # what the observer and the gap rules are built from
-        self.observer = DisturbanceObserver.from_params(NominalPlant.from_params(cfg.plant),
-                                                        cfg.dob, dt)
-        self._restart_gap = max(1, round(cfg.safety.dob_restart_gap_s / dt))
-        self._warmup = round(cfg.safety.dob_warmup_s / dt)
+        self.stream = StateObserver(cfg)
+        self.observer = self.stream.observer
 
     def _on_state(self, msg: ActuatorState) -> None:
         self._inputs.heard(self._state_topic)
@@ -87,40 +82,30 @@ class DobNode(Node):
             self.stats.count("stale_run_state")
             return
         if run == "new":  # a new plant or driver: from rest at its first sample, as in-process
-            if self._last_seq >= 0:
+            if self.stream.last_seq >= 0:
                 self.get_logger().info(f"new run {msg.run_id:08x}: observer from rest")
-            self.observer.reset()
-            self._last_seq, self._warm_until = -1, 0
-        if msg.seq <= self._last_seq:  # resent sample: stepping twice would corrupt the filters
+            self.stream.reset()
+        est = self.stream.feed(msg.seq, msg.deflection, msg.applied_motor_torque, msg.valid)
+        if est.how == "resent":
             self.stats.count("duplicate_state")
-            if msg.seq == self._last_seq:
+            if msg.seq == self.stream.last_seq:
                 self._pub.publish(self._msg)
             return
         self.stats.tick()
-        gap = msg.seq - self._last_seq - 1 if self._last_seq >= 0 else 0
-        if gap:
-            self.stats.count("skipped_samples", gap)
-        if not msg.valid:
-            d_hat = math.nan
-        elif gap >= self._restart_gap:
-            # back from a stall: the filters restart from the current measurement
-            # instead of stepping once over the gap (which kicked d_hat to ~-25 N m)
-            d_hat = self.observer.restart(msg.deflection, msg.applied_motor_torque)
-            self._warm_until = msg.seq + self._warmup
+        if est.missed:
+            self.stats.count("skipped_samples", est.missed)
+        if est.how == "restart":
             self.stats.count("restarts")
-            self.get_logger().warn(f"{gap} samples missed: observer restarted",
+            self.get_logger().warn(f"{est.missed} samples missed: observer restarted",
                                    throttle_duration_sec=1.0)
-        else:  # a short gap (a busy host): the missed samples interpolated
-            d_hat = self.observer.step_over_gap(msg.deflection, msg.applied_motor_torque, gap)
-        self._last_seq = msg.seq
         out = self._msg
         out.header = msg.header
         out.seq = msg.seq
         out.run_id = msg.run_id
         # while warming up after a restart the estimate is not offered for use
-        out.valid = math.isfinite(d_hat) and msg.seq >= self._warm_until
-        out.disturbance_torque = d_hat if math.isfinite(d_hat) else 0.0
-        if not math.isfinite(d_hat):
+        out.valid = est.valid
+        out.disturbance_torque = est.d_hat if math.isfinite(est.d_hat) else 0.0
+        if est.how == "invalid":
             self.stats.count("invalid_state")
         self._pub.publish(out)
         self.stats.done()
@@ -135,7 +120,7 @@ class DobNode(Node):
             return Level.WARN, f"{w['invalid_state']} invalid states"
         if w.get("skipped_samples"):
             return Level.WARN, f"{w['skipped_samples']} samples skipped (fell behind)"
-        if self._last_seq >= 0 and self._last_seq < self._warm_until:
+        if self.stream.warming_up:
             return Level.WARN, "warming up"
         return Level.OK, "ok"
 

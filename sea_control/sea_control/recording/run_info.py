@@ -107,7 +107,8 @@ def upgrade_parameters(text: str, source: str) -> str:
     discretisation and MPC rate that existed before those keys, and
     ``safety.stop_watchdog_trips`` 0 (no starvation stop), ``safety.timing_recover_s``
     the timing window (the only recovery there was) and
-    ``safety.dob_ramp_in_s`` 0 (the DOB's compensation entered at once). A file that has them
+    ``safety.dob_ramp_in_s`` 0 (the DOB's compensation entered at once) and
+    ``safety.dob_standby`` false (a stale estimate dropped the DOB). A file that has them
     is returned unchanged, so a recording is never re-read with other values."""
     doc = parse_yaml(text, source)
     try:
@@ -135,6 +136,9 @@ def upgrade_parameters(text: str, source: str) -> str:
         changed = True
     if isinstance(safety, dict) and "late_command" not in safety:
         safety["late_command"] = "hold"  # the only behaviour before the key
+        changed = True
+    if isinstance(safety, dict) and "dob_standby" not in safety:
+        safety["dob_standby"] = False  # a stale estimate dropped the DOB
         changed = True
     if isinstance(safety, dict) and "dob_ramp_in_s" not in safety:
         safety["dob_ramp_in_s"] = 0.0  # the compensation entered at once
