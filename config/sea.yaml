@@ -33,7 +33,7 @@
       q2_form: critically_damped  # critically_damped (double real pole) | butterworth
 
     mpc:                          # eq. (6)-(11), Table II
-      sample_time_s: 0.001        # the MPC's own sample time [s], a whole number of control periods
+      sample_time_s: 0.003        # the MPC's own sample time [s], a whole number of control periods (docs/reproduction.md: reading #10)
       prediction_horizon: 30      # P [MPC samples]
       control_horizon: 10         # M [samples]
       output_weight: 225.0        # W_e

@@ -3,6 +3,7 @@ in-process run sample for sample (the controller node steps the same law)."""
 import dataclasses
 import json
 import os
+import re
 import subprocess
 import sys
 
@@ -20,10 +21,10 @@ from sea_sim.inprocess import simulate  # noqa: E402
 
 def test_lockstep_with_the_mpc_at_3_periods_equals_inprocess(scenario, domain, tmp_path):
     text = (config_dir() / "sea.yaml").read_text()
-    for old, new in (("sample_time_s: 0.001        # the MPC", "sample_time_s: 0.003        # the MPC"),
-                     ("output_unit: rad", "output_unit: nm")):
-        assert text.count(old) == 1, old
-        text = text.replace(old, new)
+    text, n = re.subn(r"sample_time_s: [0-9.]+( +# the MPC)", r"sample_time_s: 0.003\1", text)
+    assert n == 1
+    assert text.count("output_unit: rad") == 1
+    text = text.replace("output_unit: rad", "output_unit: nm")
     params = tmp_path / "sea_mpc_3ms.yaml"
     params.write_text(text)
     cfg = load_stack_config(params)

@@ -198,7 +198,9 @@ def test_predicted_tracking_matches_a_chirp_below_the_resonance(cfg, mode, mpc_c
     (below the 65.6 Hz resonance). The model is exact there, so the tolerance is
     tight; the same loop with one sample of extra delay must NOT pass it (the test
     can fail)."""
-    cfg = cfg.with_section("mpc", **mpc_changes) if mpc_changes else cfg
+    # the MPC at the control period: T(z) of a time-invariant loop (an MPC at its own
+    # slower rate is periodic; test_periodic_loop checks that one against sines)
+    cfg = cfg.with_section("mpc", sample_time_s=cfg.sample_time_s, **mpc_changes)
     f, measured, predicted = frequency.chirp_estimate(cfg, mode, amplitude_nm, sweep_s=1.0,
                                                       tail_s=1.0)
     band = (f >= 1.0) & (f <= 60.0)

@@ -90,7 +90,8 @@ def test_current_torque_form_solves_the_algebraic_loop_exactly(cfg, scenario):
 def test_the_linear_loop_of_each_form_matches_a_chirp(cfg, form, mode):
     """As test_analysis' chirp check, for the forms other than previous_torque (the
     one that test covers); the previous_torque model must not match."""
-    cfg = cfg.with_section("dob", form=form)
+    # the MPC at the control period: a time-invariant loop (as test_analysis' check)
+    cfg = cfg.with_section("dob", form=form).with_section("mpc", sample_time_s=cfg.sample_time_s)
     f, measured, predicted = frequency.chirp_estimate(cfg, mode, 1.0, sweep_s=0.5, tail_s=0.6)
     band = (f >= 2.0) & (f <= 60.0)
     assert band.sum() > 50

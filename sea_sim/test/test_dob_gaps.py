@@ -10,7 +10,12 @@ from sea_sim.inprocess import build_plant
 
 @pytest.fixture(scope="module", params=DOB_FORMS)
 def form_cfg(cfg, request):
-    return cfg.with_section("dob", form=request.param)
+    # The MPC at the control period, so the torque over a gap is smooth: at its own
+    # 3 ms (config/sea.yaml) the torque is a staircase and the straight line the
+    # interpolation draws through it is off by 5e-4 N m whatever the gap
+    # (docs/reproduction.md), which is the MPC's hold, not the DOB's gap handling.
+    return cfg.with_section("dob", form=request.param).with_section(
+        "mpc", sample_time_s=cfg.sample_time_s)
 
 
 @pytest.fixture(scope="module")

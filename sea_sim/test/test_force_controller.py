@@ -245,19 +245,19 @@ def dob_taken_back(cfg, sc, mode, stale_from, fresh_from, ramp_in_s=None):
 
 # Scenario 1: the square edge at 1 s (the DOB stale from 0.9 s) and the 1 N m step
 # of D_l at 3.5 s (stale from 3.4 s); fresh from f, the DOB is back at f + 19,
-# 1-4 samples after the event.
-TRANSIENTS = {"edge": (900, (982, 983, 985)), "D_l step": (3400, (3483, 3485))}
+# 1-7 samples after the event (with the MPC at 3 ms the worst comes later: 5 and 8).
+TRANSIENTS = {"edge": (900, (982, 983, 985, 988)), "D_l step": (3400, (3483, 3485))}
 
 
 @pytest.mark.parametrize("mode", ["mpc_dob", "ff_pid_dob"])
 @pytest.mark.parametrize("event", TRANSIENTS)
 def test_the_dob_taken_back_in_a_transient_leaves_the_spring_as_if_never_lost(
         cfg, scenario, mode, event):
-    """Taken back 1-4 samples after a square edge, the DOB's compensation entered
-    at once ran the spring to 36-58 N m (MPC+DOB) and 34-43 N m (FF+PID+DOB), and
-    after the disturbance step to 15-17 and 25-30 N m, where these runs otherwise
-    stay at 10-12 N m: the estimate, the model error's swing then, shifted the law
-    as if it were a slow disturbance. Ramped in (safety.dob_ramp_in_s), the peak
+    """Taken back 1-7 samples after a square edge, the DOB's compensation entered
+    at once ran the spring to 36-58 N m (MPC+DOB, the MPC at 1 ms; 44-71 at 3 ms)
+    and 34-45 N m (FF+PID+DOB), and after the disturbance step to 15-22 and 25-31
+    N m, where these runs otherwise stay at 10-12 N m: the estimate, the model
+    error's swing then, shifted the law as if it were a slow disturbance. Ramped in (safety.dob_ramp_in_s), the peak
     is within 1 N m of the worse of the runs whose DOB was never lost and never
     came back."""
     stale_from, freshes = TRANSIENTS[event]
@@ -276,5 +276,6 @@ def test_the_dob_taken_back_at_once_in_a_transient_runs_the_spring_away(
     stale_from, freshes = TRANSIENTS[event]
     bound = max(dob_taken_back(cfg, scenario("1"), mode, stale_from, fresh_from)[0]
                 for fresh_from in (stale_from, stale_from + 450))
-    peak, _ = dob_taken_back(cfg, scenario("1"), mode, stale_from, freshes[1], ramp_in_s=0.0)
+    peak = max(dob_taken_back(cfg, scenario("1"), mode, stale_from, fresh_from,
+                              ramp_in_s=0.0)[0] for fresh_from in freshes)
     assert peak > bound + 10.0, (peak, bound)

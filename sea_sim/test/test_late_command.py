@@ -62,8 +62,9 @@ def _mpc(cfg, **mpc):
 
 
 def test_the_plan_is_the_qps_own_moves(cfg):
-    # unconstrained here (a small step): the moves are -H^-1 q, solved independently
-    mpc = _mpc(cfg)
+    # unconstrained here (a small step): the moves are -H^-1 q, solved independently;
+    # one move a period (the next test: three periods a move)
+    mpc = _mpc(cfg, sample_time_s=cfg.sample_time_s)
     law = mpc.condensed_law()
     reference = 0.5 / cfg.plant.spring_stiffness
     for k in range(5):

@@ -33,7 +33,7 @@ def _as_periodic(loop: ClosedLoop, copies: int) -> ClosedLoop:
 
 @pytest.mark.parametrize("copies", [1, 3])
 def test_a_time_invariant_loop_lifted_reads_as_itself(cfg, copies):
-    loop = build_loop(cfg, "mpc_dob")
+    loop = build_loop(_at(cfg, 1), "mpc_dob")
     lifted = _as_periodic(loop, copies)
     f = np.geomspace(0.5, 499.0, 40)
     np.testing.assert_allclose(lifted.tracking(f), loop.tracking(f), rtol=1e-9, atol=1e-12)
@@ -47,7 +47,7 @@ def test_a_time_invariant_loop_lifted_reads_as_itself(cfg, copies):
 
 @pytest.mark.parametrize("mode", ["mpc_dob", "mpc"])
 def test_periodic_margins_at_one_period_are_the_classical_ones(cfg, mode):
-    loop = build_loop(cfg, mode, extra_delay=1)
+    loop = build_loop(_at(cfg, 1), mode, extra_delay=1)
     classical = frequency.margins(loop, frequency.frequency_grid(cfg.sample_time_s, 1500))
     periodic = frequency.periodic_margins(_as_periodic(loop, 1))
     assert periodic["gain_margin_db"] == pytest.approx(classical["gain_margin_db"], abs=1e-6)
@@ -126,8 +126,8 @@ def test_an_unstable_periodic_loop_has_no_margins(cfg):
 
 
 def test_phases_that_differ_in_their_states_are_refused(cfg):
-    a = build_loop(cfg, "mpc_dob").closed
-    b = build_loop(cfg, "mpc").closed
+    a = build_loop(_at(cfg, 1), "mpc_dob").closed
+    b = build_loop(_at(cfg, 1), "mpc").closed
     with pytest.raises(ValueError, match="phases differ"):
         PeriodicSystem((a, b))
 

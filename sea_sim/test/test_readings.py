@@ -21,7 +21,8 @@ def short(scenario, names, seconds):
 @pytest.mark.parametrize("changes", [
     {},
     # every period a new move, the limits in the way at the first edge
-    {"output_unit": "nm", "squared_weights": False, "reference_preview": True},
+    {"sample_time_s": 0.001, "output_unit": "nm", "squared_weights": False,
+     "reference_preview": True},
     # a slower MPC with preview and a fast estimator
     {"sample_time_s": 0.003, "reference_preview": True, "estimator_disturbance_variance": 1.0},
 ])

@@ -39,8 +39,9 @@ def test_an_unbroken_loop_is_the_inprocess_run(cfg, scenario):
 @pytest.mark.parametrize("mode", ["mpc_dob", "mpc"])
 def test_a_starved_mpc_stays_inside_the_envelope(cfg, scenario, mode):
     limit = cfg.safety.spring_torque_limit_nm
-    before = run_starved(cfg.with_section("safety", **BEFORE), scenario("1"), mode, BURSTS,
-                         duration_s=1.6)
+    # the values of 2026-12-16, when the MPC also ran at the control period
+    before = run_starved(cfg.with_section("safety", **BEFORE).with_section(
+        "mpc", sample_time_s=cfg.sample_time_s), scenario("1"), mode, BURSTS, duration_s=1.6)
     assert before.envelope_fault_s is not None
     now = run_starved(cfg, scenario("1"), mode, BURSTS, duration_s=1.6)
     assert now.envelope_fault_s is None and now.max_abs_spring_torque_nm < 0.5 * limit
