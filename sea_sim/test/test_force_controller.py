@@ -210,12 +210,14 @@ def test_the_dob_dropped_or_taken_back_keeps_the_mpcs_own_sampling_instants(cfg,
     assert handover.step(0.0, 0.0, 0.0).solve_time_us > 0.0  # another law's move: solve now
 
 
-def dob_taken_back(cfg, sc, mode, stale_from, fresh_from, ramp_in_s=None):
+def dob_taken_back(cfg, sc, mode, stale_from, fresh_from, ramp_in_s=None, noise_rad=0.0,
+                   seed=1):
     """Scenario ``sc`` under ``mode`` with the controller node's supervisor: the DOB
     estimate stale from sample ``stale_from`` (its DOB node stalled) and fresh again
-    from ``fresh_from`` (``dob_warmup_s`` later the DOB comes back). Returns the
-    largest |spring torque| [N m] over the 0.4 s after ``stale_from`` + 50 and the
-    sample the DOB came back at."""
+    from ``fresh_from`` (``dob_warmup_s`` later the DOB comes back); ``noise_rad``:
+    white noise on the measured deflection. Returns the largest |spring torque|
+    [N m] over the 0.4 s after ``stale_from`` + 50 and the sample the DOB came
+    back at."""
     from sea_control.safety import DegradeSupervisor
     from sea_sim.inprocess import build_plant
     if ramp_in_s is not None:
@@ -226,17 +228,18 @@ def dob_taken_back(cfg, sc, mode, stale_from, fresh_from, ramp_in_s=None):
     supervisor = DegradeSupervisor.from_params(cfg.safety, dt)
     dob = DisturbanceObserver(ctrl.nominal, cfg.dob.q1_cutoff_hz, dt)
     peak, back_at = 0.0, None
+    rng = np.random.default_rng(seed)
     for k in range(stale_from + 450):
-        s = plant.state()
-        d = dob.step(s.deflection, plant.applied_torque)
+        y = plant.state().deflection + (rng.normal(0.0, noise_rad) if noise_rad else 0.0)
+        d = dob.step(y, plant.applied_torque)
         ref = sc.reference(k * dt) / k_s
         estimate_sample = 0 if stale_from <= k < fresh_from else k
         health = supervisor.decide(mode, True, k, estimate_sample, True, True)
         if health.mode != ctrl.mode:
-            ctrl.set_mode(health.mode, ref, s.deflection, d)
+            ctrl.set_mode(health.mode, ref, y, d)
             if health.mode == mode:
                 back_at = k
-        plant.step(ctrl.step(ref, s.deflection, d).motor_torque, sc.spring_disturbance,
+        plant.step(ctrl.step(ref, y, d).motor_torque, sc.spring_disturbance,
                    sc.link_disturbance)
         if k > stale_from + 50:
             peak = max(peak, abs(plant.state().spring_torque))
@@ -279,3 +282,44 @@ def test_the_dob_taken_back_at_once_in_a_transient_runs_the_spring_away(
     peak = max(dob_taken_back(cfg, scenario("1"), mode, stale_from, fresh_from,
                               ramp_in_s=0.0)[0] for fresh_from in freshes)
     assert peak > bound + 10.0, (peak, bound)
+
+
+def _dropped_and_taken_back_in_one_period(cfg, sc, mode, seed, switch=True):
+    """Largest |spring torque| [N m] after 0.95 s of scenario ``sc`` with the
+    sweep's largest deflection noise (2e-5 rad), the DOB dropped and taken back at
+    0.9 s in the same period (the limit of a one-period dropout) if ``switch``."""
+    from sea_sim.inprocess import build_plant
+    dt = cfg.sample_time_s
+    plant, ctrl = build_plant(cfg, sc), ForceController(cfg, mode)
+    dob = DisturbanceObserver(ctrl.nominal, cfg.dob.q1_cutoff_hz, dt)
+    rng, peak = np.random.default_rng(seed), 0.0
+    for k in range(1500):
+        y = plant.state().deflection + rng.normal(0.0, 2e-5)
+        d = dob.step(y, plant.applied_torque)
+        ref = sc.reference(k * dt) / cfg.plant.spring_stiffness
+        if switch and k == 900:
+            ctrl.set_mode(MODES[mode].law, ref, y, d)
+            ctrl.set_mode(mode, ref, y, d)
+        plant.step(ctrl.step(ref, y, d).motor_torque, sc.spring_disturbance,
+                   sc.link_disturbance)
+        if k > 950:
+            peak = max(peak, abs(plant.state().spring_torque))
+    return peak
+
+
+@pytest.mark.parametrize("seed", [3, 8])
+def test_under_noise_the_dob_taken_back_gives_the_law_back_what_it_took_up(
+        cfg, scenario, seed):
+    """Taken back at once, the law was shifted by this period's estimate while the
+    drop had taken up the last one: under the sweep's largest deflection noise
+    the two differ by the estimate's noise, and FF+PID+DOB ran the spring to 43 and
+    66 N m with these seeds (10.6 and 10.9 without the switch). The ramp gives back
+    what was taken up: the loop ends as it was."""
+    sc = scenario("1")
+    never = _dropped_and_taken_back_in_one_period(cfg, sc, "ff_pid_dob", seed, switch=False)
+    ramped = _dropped_and_taken_back_in_one_period(cfg, sc, "ff_pid_dob", seed)
+    at_once = _dropped_and_taken_back_in_one_period(
+        dataclasses.replace(cfg, safety=dataclasses.replace(cfg.safety, dob_ramp_in_s=0.0)),
+        sc, "ff_pid_dob", seed)
+    assert ramped < never + 1.0, (ramped, never)
+    assert at_once > never + 20.0, (at_once, never)   # the hazard, kept measured
