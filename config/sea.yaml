@@ -59,7 +59,7 @@
       dob_restart_gap_s: 0.01     # DOB: shorter gaps are interpolated, longer ones restart the observer
       dob_warmup_s: 0.02          # DOB: estimate invalid this long after a (re)start (~3 Q1 time constants)
       dob_standby: true           # controller, real time: a stale DOB estimate is replaced by the controller's own
-      dob_ramp_in_s: 0.02         # controller: the DOB's compensation enters from zero over this long (docs/safety.md)
+      dob_ramp_in_s: 0.02         # controller: the DOB's compensation enters and leaves the loop over this long (docs/safety.md)
       timing_window_s: 0.05       # window of the on-time share (short: a starved MPC leaves the envelope within ~60 ms)
       timing_recover_s: 0.25      # timing lost cleared after this long on time in a row (docs/safety.md: with the plan, 0.25 s is safe)
       min_fresh_share: 0.65       # on-time share below this: timing lost -> fallback mode, ERROR

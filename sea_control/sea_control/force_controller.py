@@ -12,8 +12,9 @@ out the q0 tau[k] part of d_hat (it depends on the torque being decided), and
 this closes the loop exactly: tau = sat((u_c - estimate) / (1 - q0)). The limit
 acts on tau, after the DOB term; the PID's anti-windup sees that same limit.
 Entering a DOB mode from one without, the compensation moves from what the law
-took up when the DOB was dropped to d_hat over ``safety.dob_ramp_in_s``
-(``set_mode``).
+took up when the DOB was dropped to d_hat over ``safety.dob_ramp_in_s``; leaving
+it, the law takes up the compensation low-passed over that span and the rest of
+it ramps out (``set_mode``).
 ``ForceController`` is what the in-process runs and the controller node both use.
 """
 from __future__ import annotations
@@ -230,6 +231,11 @@ class ForceController:
         self.dob_ramp_periods = round(cfg.safety.dob_ramp_in_s / cfg.sample_time_s)
         self.dob_share, self.dob_base_nm = 1.0, 0.0
         self._taken_up_nm = 0.0   # the compensation the law took up when the DOB was dropped
+        # After a drop, the part of the compensation the law did not take up, ramping
+        # out; what it takes up is the compensation low-passed over the ramp's span.
+        self.dob_residual_nm, self._residual_step_nm = 0.0, 0.0
+        self._compensation_lp_nm = 0.0
+        self._lp_gain = 1.0 / self.dob_ramp_periods if self.dob_ramp_periods else 1.0
 
     def _planned_torques(self, estimate: float, q0: float) -> np.ndarray:
         """The law's planned u_c as motor torques with this period's compensation,
@@ -267,10 +273,17 @@ class ForceController:
         if mode == self.mode:
             return
         law = self._laws[spec.law]
-        if self.spec.use_dob and not spec.use_dob:
-            # dropped: the law takes up the compensation sent last (bumpless)
-            self._taken_up_nm = self.last.disturbance_compensation
         restart = cold and law is not self._law and math.isfinite(deflection)
+        if self.spec.use_dob and not spec.use_dob:
+            # Dropped: the law takes up the compensation low-passed, and the rest of
+            # what was sent ramps out; the law took up the last compensation
+            # itself, a sample of the estimate's noise included (~0.2 N m at the
+            # sweep's largest deflection noise), and FF+PID's slow integrator kept
+            # it: the force sagged to 6.7 N m of 10 (docs/safety.md).
+            sent = self.last.disturbance_compensation
+            self._taken_up_nm = self._compensation_lp_nm if self.dob_ramp_periods else sent
+            self.dob_residual_nm = 0.0 if restart else sent - self._taken_up_nm
+            self._residual_step_nm = self.dob_residual_nm * self._lp_gain
         if spec.use_dob and not self.spec.use_dob and self.dob_ramp_periods > 0:
             # Taken back: the law gives back what it took up at the drop, and the
             # compensation moves from that to the estimate over safety.dob_ramp_in_s.
@@ -281,8 +294,11 @@ class ForceController:
             # the compensation ramped from zero: the law keeps what it took up, and
             # FF+PID+DOB (K_i = 0.1) compensated a steady 10 N m twice for seconds
             # (docs/safety.md, "The DOB taken back").
+            # (from what is applied now: what the law took up and what is left of the
+            # rest, which the law must not take up either)
             self.dob_share = 0.0
-            self.dob_base_nm = 0.0 if restart else self._taken_up_nm
+            self.dob_base_nm = 0.0 if restart else self._taken_up_nm + self.dob_residual_nm
+            self.dob_residual_nm = 0.0
         if restart:
             law.restart(reference, deflection)
         else:
@@ -297,7 +313,10 @@ class ForceController:
         self.last = previous.last
         if self.dob_ramp_periods:
             self.dob_share, self.dob_base_nm = previous.dob_share, previous.dob_base_nm
+            self.dob_residual_nm = previous.dob_residual_nm
+            self._residual_step_nm = previous._residual_step_nm
         self._taken_up_nm = previous._taken_up_nm
+        self._compensation_lp_nm = previous._compensation_lp_nm
         u_c = self._law_output(previous.last.motor_torque, disturbance_estimate,
                                self.spec.use_dob)
         for law in self._laws.values():
@@ -353,9 +372,12 @@ class ForceController:
 
     def _compensation_terms(self, disturbance_estimate: float, use_dob: bool
                             ) -> tuple[float, float]:
-        """(estimate [N m], q0) the command is built from: (0, 0) without DOB or
-        without a finite estimate."""
-        if use_dob and math.isfinite(disturbance_estimate):
+        """(estimate [N m], q0) the command is built from: without DOB what is left
+        of the compensation after a drop (0 once it has ramped out), with DOB but
+        without a finite estimate (0, 0)."""
+        if not use_dob:
+            return self.dob_residual_nm, 0.0
+        if math.isfinite(disturbance_estimate):
             share = self.dob_share
             return (self.dob_base_nm + share * (disturbance_estimate - self.dob_base_nm),
                     share * self.torque_feedthrough)
@@ -392,6 +414,7 @@ class ForceController:
             return self.hold_zero(SolverStatus.INVALID_INPUT)
         if self.last.solver_status in (SolverStatus.INVALID_INPUT, SolverStatus.STALE_STATE):
             self._law.restart(reference, deflection)
+            self.dob_residual_nm = 0.0   # from zero torque: nothing left to ramp out
         if self.spec.use_dob and not math.isfinite(disturbance_estimate):
             self.invalid_inputs += 1
         estimate, q0 = self._compensation_terms(disturbance_estimate, self.spec.use_dob)
@@ -409,6 +432,12 @@ class ForceController:
                 law.track(reference, deflection, tau)
         self.last = ControlOutput(tau, u_c, d_hat, saturated, status, solve_us, self.mode,
                                   plan)
-        if self.spec.use_dob and self.dob_share < 1.0:
-            self.dob_share = min(1.0, self.dob_share + 1.0 / self.dob_ramp_periods)
+        if self.spec.use_dob:
+            self._compensation_lp_nm += self._lp_gain * (d_hat - self._compensation_lp_nm)
+            if self.dob_share < 1.0:
+                self.dob_share = min(1.0, self.dob_share + 1.0 / self.dob_ramp_periods)
+        elif self.dob_residual_nm:
+            # linear to zero, the last step exact (no float remainder left over)
+            left = self.dob_residual_nm - self._residual_step_nm
+            self.dob_residual_nm = 0.0 if left * self.dob_residual_nm <= 1e-15 else left
         return self.last

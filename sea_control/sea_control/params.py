@@ -300,10 +300,12 @@ class SafetyParams:
         "instead of running without the DOB (losing it in a transient ran the spring "
         "away, docs/safety.md)")
     dob_ramp_in_s: float = spec(
-        "s", "controller: the DOB's compensation, entering the loop (the DOB taken back "
-        "after a stale estimate, a switch into a DOB mode), rises from zero over this "
-        "long instead of shifting the law by the whole estimate at once (in a transient "
-        "that shift ran the spring away, docs/safety.md); 0: at once", ge=0, le=1.0)
+        "s", "controller: the DOB's compensation entering the loop (the DOB taken back, "
+        "a switch into a DOB mode) moves to the estimate over this long instead of "
+        "shifting the law by the whole estimate at once; leaving it, the law takes up "
+        "the compensation low-passed over this long and the rest ramps out (in a "
+        "transient, or with a noisy estimate, the whole of it ran the spring away, "
+        "docs/safety.md); 0: at once, the last compensation taken up", ge=0, le=1.0)
     timing_window_s: float = spec(
         "s", "window over which the share of commands applied on time is measured; "
         "at least one period", ge=_SHORTEST_PERIOD, le=10.0)

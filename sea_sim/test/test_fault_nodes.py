@@ -134,7 +134,11 @@ def test_stale_estimate_runs_mpc_dob_as_mpc_bumplessly_and_takes_it_back(
     max_age = round(cfg.safety.estimate_max_age_s / cfg.sample_time_s)
     first_mpc = next(k for k in range(200, 260) if cmds[k].mode == "mpc")
     assert first_mpc == 198 + max_age + 1  # the first sample the estimate is too old for
-    assert cmds[first_mpc].disturbance_compensation == 0.0
+    # what the law did not take up (the compensation's last move) ramps out
+    ramp = round(cfg.safety.dob_ramp_in_s / cfg.sample_time_s)
+    left = [abs(cmds[k].disturbance_compensation) for k in range(first_mpc, first_mpc + ramp)]
+    assert left[0] < 0.05 * abs(cmds[first_mpc - 1].disturbance_compensation)
+    assert cmds[first_mpc + ramp].disturbance_compensation == 0.0
     assert h.ctl._diag_level()[0] == Level.WARN
     # bumpless: dropping the compensation does not step the torque by it (the law
     # takes over from the torque last sent)
@@ -148,10 +152,9 @@ def test_stale_estimate_runs_mpc_dob_as_mpc_bumplessly_and_takes_it_back(
     take_back = round(cfg.safety.dob_warmup_s / cfg.sample_time_s)
     assert back == 260 + take_back - 1
     assert abs(cmds[back].motor_torque - cmds[back - 1].motor_torque) < 0.1 * abs(d_hat)
-    # ... its compensation moving from the one the law took up at the drop to the
-    # estimate over safety.dob_ramp_in_s
-    ramp = round(cfg.safety.dob_ramp_in_s / cfg.sample_time_s)
-    assert cmds[back].disturbance_compensation == pytest.approx(d_hat)
+    # ... its compensation moving from the one the law took up at the drop (the
+    # compensation low-passed, here within 2 % of the last one) to the estimate
+    assert cmds[back].disturbance_compensation == pytest.approx(d_hat, rel=0.02)
     assert cmds[back + ramp].disturbance_compensation == pytest.approx(
         cmds[back + ramp + 1].disturbance_compensation, abs=0.01)
     # the force error during and after the stall stays within the one before it

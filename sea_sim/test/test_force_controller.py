@@ -185,7 +185,7 @@ def test_the_dob_dropped_or_taken_back_keeps_the_mpcs_own_sampling_instants(cfg,
     dob = DisturbanceObserver(ctrl.nominal, cfg3.dob.q1_cutoff_hz, dt)
     sine = lambda t: 5.0 * math.sin(2 * math.pi * t)  # noqa: E731
     switch_at = 1501  # 1500 is a solve (every third period from 0): off the grid
-    taus, solves = [], []
+    taus, comps, solves = [], [], []
     for k in range(1510):
         ref, d = sine(k * dt) / k_s, dob.step(plant.deflection, plant.applied_torque)
         if k == switch_at:
@@ -194,6 +194,7 @@ def test_the_dob_dropped_or_taken_back_keeps_the_mpcs_own_sampling_instants(cfg,
         if out.solve_time_us > 0.0:
             solves.append(k)
         taus.append(out.motor_torque)
+        comps.append(out.disturbance_compensation)
         plant.step(taus[-1], 10.0)  # a spring disturbance: d_hat well away from 0
     assert [k for k in solves if k >= 1497] == [1497, 1500, 1503, 1506, 1509]
     d_hat = dob.step(plant.deflection, plant.applied_torque)
@@ -201,8 +202,8 @@ def test_the_dob_dropped_or_taken_back_keeps_the_mpcs_own_sampling_instants(cfg,
     # held until the MPC's next own solve: no step at the switch, where a solve moved
     # it (with the DOB back, the torque then moves by the estimate's own change only)
     assert taus[1501] == pytest.approx(taus[1500], abs=1e-12)
-    if second == "mpc":
-        assert taus[1502] == taus[1501]
+    if second == "mpc":   # held: the torque moves only as the rest of d_hat ramps out
+        assert taus[1502] - taus[1501] == pytest.approx(comps[1501] - comps[1502], abs=1e-12)
     handover = ForceController(cfg3, "ff_pid_dob")
     for k in range(3):
         handover.step(0.0, 0.0, 0.0)
@@ -211,13 +212,13 @@ def test_the_dob_dropped_or_taken_back_keeps_the_mpcs_own_sampling_instants(cfg,
 
 
 def dob_taken_back(cfg, sc, mode, stale_from, fresh_from, ramp_in_s=None, noise_rad=0.0,
-                   seed=1):
+                   seed=1, peak_from=50):
     """Scenario ``sc`` under ``mode`` with the controller node's supervisor: the DOB
     estimate stale from sample ``stale_from`` (its DOB node stalled) and fresh again
     from ``fresh_from`` (``dob_warmup_s`` later the DOB comes back); ``noise_rad``:
     white noise on the measured deflection. Returns the largest |spring torque|
-    [N m] over the 0.4 s after ``stale_from`` + 50 and the sample the DOB came
-    back at."""
+    [N m] from ``stale_from`` + ``peak_from`` to ``stale_from`` + 450 and the
+    sample the DOB came back at."""
     from sea_control.safety import DegradeSupervisor
     from sea_sim.inprocess import build_plant
     if ramp_in_s is not None:
@@ -241,7 +242,7 @@ def dob_taken_back(cfg, sc, mode, stale_from, fresh_from, ramp_in_s=None, noise_
                 back_at = k
         plant.step(ctrl.step(ref, y, d).motor_torque, sc.spring_disturbance,
                    sc.link_disturbance)
-        if k > stale_from + 50:
+        if k > stale_from + peak_from:
             peak = max(peak, abs(plant.state().spring_torque))
     return peak, back_at
 
@@ -282,6 +283,29 @@ def test_the_dob_taken_back_at_once_in_a_transient_runs_the_spring_away(
     peak = max(dob_taken_back(cfg, scenario("1"), mode, stale_from, fresh_from,
                               ramp_in_s=0.0)[0] for fresh_from in freshes)
     assert peak > bound + 10.0, (peak, bound)
+
+
+@pytest.mark.parametrize("mode", ["mpc_dob", "ff_pid_dob"])
+def test_the_dob_lost_on_a_square_edge_keeps_the_spring_inside_half_the_envelope(
+        cfg, scenario, mode):
+    """The DOB lost 2-9 samples after the edge (no standby: lockstep, or the standby
+    warming up) and never back. The law taking up the last compensation sent, the
+    edge's swing included, ran the spring to 21-36 N m with MPC+DOB (34-42 with the
+    MPC at 1 ms) and 17-23 with FF+PID+DOB; taking it up low-passed, with the rest
+    ramped out, at most 14.0 (docs/safety.md, "The DOB lost")."""
+    half = 0.5 * cfg.safety.spring_torque_limit_nm
+    for j in (2, 3, 4, 6, 9):
+        peak, _ = dob_taken_back(cfg, scenario("1"), mode, 1000 + j, 10**9, peak_from=-60)
+        assert peak < half, (j, peak)
+
+
+def test_the_dob_lost_on_a_square_edge_taking_up_the_last_compensation_runs_away(
+        cfg, scenario):
+    """The hazard the low-passed take-up removes, kept measured (dob_ramp_in_s 0:
+    the law takes up what was sent last)."""
+    peak = max(dob_taken_back(cfg, scenario("1"), "mpc_dob", 1000 + j, 10**9, ramp_in_s=0.0,
+                              peak_from=-60)[0] for j in (4, 6, 9))
+    assert peak > cfg.safety.spring_torque_limit_nm, peak
 
 
 def _dropped_and_taken_back_in_one_period(cfg, sc, mode, seed, switch=True):

@@ -107,7 +107,8 @@ def upgrade_parameters(text: str, source: str) -> str:
     discretisation and MPC rate that existed before those keys, and
     ``safety.stop_watchdog_trips`` 0 (no starvation stop), ``safety.timing_recover_s``
     the timing window (the only recovery there was) and
-    ``safety.dob_ramp_in_s`` 0 (the DOB's compensation entered at once) and
+    ``safety.dob_ramp_in_s`` 0 (the DOB's compensation entered at once, and the
+    law took up the last one when it was dropped) and
     ``safety.dob_standby`` false (a stale estimate dropped the DOB). A file that has them
     is returned unchanged, so a recording is never re-read with other values."""
     doc = parse_yaml(text, source)
