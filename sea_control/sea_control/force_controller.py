@@ -293,9 +293,9 @@ class ForceController:
             # edge and 25-30 N m after a disturbance step where 10-12 is usual. Nor
             # the compensation ramped from zero: the law keeps what it took up, and
             # FF+PID+DOB (K_i = 0.1) compensated a steady 10 N m twice for seconds
-            # (docs/safety.md, "The DOB taken back").
-            # (from what is applied now: what the law took up and what is left of the
-            # rest, which the law must not take up either)
+            # (docs/safety.md, "The DOB taken back"). The ramp starts from what is
+            # applied now: what the law took up plus what is left of the rest (which
+            # the law must not take up either: it would keep the drop's noise).
             self.dob_share = 0.0
             self.dob_base_nm = 0.0 if restart else self._taken_up_nm + self.dob_residual_nm
             self.dob_residual_nm = 0.0

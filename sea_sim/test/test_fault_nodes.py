@@ -309,3 +309,18 @@ def test_the_spring_torque_envelope_latches_zero_torque(ros, cfg):
     assert h.states[-1].status & ActuatorState.STATUS_FAULT
     assert any("envelope" in f for f in h.plant.summary()["faults"])
     assert h.plant._diag_level()[0] == Level.ERROR
+
+
+def test_safety_values_set_at_run_time_reach_the_watch_and_the_standby(ros, cfg, scenario):
+    """A new state timeout re-arms the controller's state watch; dob_standby off
+    removes the standby observer, on builds it again (from rest)."""
+    h = Harness(*ros, cfg, scenario("3"))
+    for k in range(5):
+        h.step(k)
+    assert h.ctl.standby is not None and h.ctl.standby.last_seq == 4
+    assert h.ctl.set_parameters([Parameter("safety.state_timeout_s", value=0.5)])[0].successful
+    assert h.ctl.state_timeout_s == 0.5
+    assert h.ctl.set_parameters([Parameter("safety.dob_standby", value=False)])[0].successful
+    assert h.ctl.standby is None
+    assert h.ctl.set_parameters([Parameter("safety.dob_standby", value=True)])[0].successful
+    assert h.ctl.standby is not None and h.ctl.standby.last_seq == -1

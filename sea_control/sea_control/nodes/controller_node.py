@@ -192,12 +192,12 @@ class ControllerNode(ManagedNode):
                       self._last_deflection, self._newest_estimate[1])
         self.controller = new
         if cfg.safety != self.params.config.safety:
-            self._make_supervisor(cfg)
+            self._make_supervisor(cfg)   # and the standby observer
+            if cfg.safety.state_timeout_s != self.state_timeout_s:
+                self._arm_state_watch(cfg)
         elif self.standby is not None and (cfg.plant, cfg.dob) != \
                 (self.params.config.plant, self.params.config.dob):
             self._make_standby(cfg)
-            if cfg.safety.state_timeout_s != self.state_timeout_s:
-                self._arm_state_watch(cfg)
 
     # -- inputs -----------------------------------------------------------------
     def _on_reference(self, msg: ForceReference) -> None:

@@ -105,7 +105,7 @@ class DobNode(Node):
         # while warming up after a restart the estimate is not offered for use
         out.valid = est.valid
         out.disturbance_torque = est.d_hat if math.isfinite(est.d_hat) else 0.0
-        if est.how == "invalid":
+        if not math.isfinite(est.d_hat):   # flagged invalid, or not finite
             self.stats.count("invalid_state")
         self._pub.publish(out)
         self.stats.done()
