@@ -6,6 +6,7 @@ import dataclasses
 import pytest
 
 from sea_control.force_controller import ForceController
+from sea_control.safety import without_dob
 
 ESTIMATE = 0.3   # N m: the DOB estimate when the DOB is taken back
 AT_DROP = -0.2   # N m: the one when it was dropped (what the law took up)
@@ -26,7 +27,7 @@ def compensation_after_taking_the_dob_back(cfg, mode, steps=25, noise=()):
     enough for the low-passed compensation to settle, dropped for longer than the
     ramp, then taken back with ESTIMATE."""
     ctrl = ForceController(cfg, mode)
-    law_alone = {"mpc_dob": "mpc", "ff_pid_dob": "ff_pid", "pid_dob": "pid"}[mode]
+    law_alone = without_dob(mode)
     for k in range(400):
         ctrl.step(0.0, 0.0, AT_DROP + (noise[k % len(noise)] if noise else 0.0))
     ctrl.set_mode(law_alone, 0.0, 0.0, float("nan"))   # dropped: the estimate is stale
@@ -77,7 +78,7 @@ def test_a_drop_takes_up_the_compensation_low_passed_and_ramps_out_the_rest(cfg,
     for k in range(400):
         ctrl.step(0.0, 0.0, AT_DROP + (0.2, -0.2)[k % 2])
     sent = ctrl.last
-    ctrl.set_mode({"mpc_dob": "mpc", "ff_pid_dob": "ff_pid"}[mode], 0.0, 0.0, float("nan"))
+    ctrl.set_mode(without_dob(mode), 0.0, 0.0, float("nan"))
     outs = [ctrl.step(0.0, 0.0, float("nan")) for _ in range(n + 2)]
     residual = sent.disturbance_compensation - AT_DROP
     assert outs[0].disturbance_compensation == pytest.approx(residual, abs=0.02)

@@ -7,6 +7,7 @@ import pytest
 
 from sea_control.dob import DisturbanceObserver
 from sea_control.force_controller import MODES, ForceController, SolverStatus, check_mode
+from sea_sim.dob_transients import dob_taken_back, dropped_and_taken_back_in_one_period
 from sea_sim.plant import SeaPlant
 
 
@@ -211,42 +212,6 @@ def test_the_dob_dropped_or_taken_back_keeps_the_mpcs_own_sampling_instants(cfg,
     assert handover.step(0.0, 0.0, 0.0).solve_time_us > 0.0  # another law's move: solve now
 
 
-def dob_taken_back(cfg, sc, mode, stale_from, fresh_from, ramp_in_s=None, noise_rad=0.0,
-                   seed=1, peak_from=50):
-    """Scenario ``sc`` under ``mode`` with the controller node's supervisor: the DOB
-    estimate stale from sample ``stale_from`` (its DOB node stalled) and fresh again
-    from ``fresh_from`` (``dob_warmup_s`` later the DOB comes back); ``noise_rad``:
-    white noise on the measured deflection. Returns the largest |spring torque|
-    [N m] from ``stale_from`` + ``peak_from`` to ``stale_from`` + 450 and the
-    sample the DOB came back at."""
-    from sea_control.safety import DegradeSupervisor
-    from sea_sim.inprocess import build_plant
-    if ramp_in_s is not None:
-        cfg = dataclasses.replace(cfg, safety=dataclasses.replace(cfg.safety,
-                                                                  dob_ramp_in_s=ramp_in_s))
-    dt, k_s = cfg.sample_time_s, cfg.plant.spring_stiffness
-    plant, ctrl = build_plant(cfg, sc), ForceController(cfg, mode)
-    supervisor = DegradeSupervisor.from_params(cfg.safety, dt)
-    dob = DisturbanceObserver(ctrl.nominal, cfg.dob.q1_cutoff_hz, dt)
-    peak, back_at = 0.0, None
-    rng = np.random.default_rng(seed)
-    for k in range(stale_from + 450):
-        y = plant.state().deflection + (rng.normal(0.0, noise_rad) if noise_rad else 0.0)
-        d = dob.step(y, plant.applied_torque)
-        ref = sc.reference(k * dt) / k_s
-        estimate_sample = 0 if stale_from <= k < fresh_from else k
-        health = supervisor.decide(mode, True, k, estimate_sample, True, True)
-        if health.mode != ctrl.mode:
-            ctrl.set_mode(health.mode, ref, y, d)
-            if health.mode == mode:
-                back_at = k
-        plant.step(ctrl.step(ref, y, d).motor_torque, sc.spring_disturbance,
-                   sc.link_disturbance)
-        if k > stale_from + peak_from:
-            peak = max(peak, abs(plant.state().spring_torque))
-    return peak, back_at
-
-
 # Scenario 1: the square edge at 1 s (the DOB stale from 0.9 s) and the 1 N m step
 # of D_l at 3.5 s (stale from 3.4 s); fresh from f, the DOB is back at f + 19,
 # 1-7 samples after the event (with the MPC at 3 ms the worst comes later: 5 and 8).
@@ -261,9 +226,9 @@ def test_the_dob_taken_back_in_a_transient_leaves_the_spring_as_if_never_lost(
     at once ran the spring to 36-58 N m (MPC+DOB, the MPC at 1 ms; 44-71 at 3 ms)
     and 34-45 N m (FF+PID+DOB), and after the disturbance step to 15-22 and 25-31
     N m, where these runs otherwise stay at 10-12 N m: the estimate, the model
-    error's swing then, shifted the law as if it were a slow disturbance. Ramped in (safety.dob_ramp_in_s), the peak
-    is within 1 N m of the worse of the runs whose DOB was never lost and never
-    came back."""
+    error's swing then, shifted the law as if it were a slow disturbance. Ramped in
+    (safety.dob_ramp_in_s), the peak is within 1 N m of the worse of the runs whose
+    DOB was never lost and never came back."""
     stale_from, freshes = TRANSIENTS[event]
     bound = 1.0 + max(dob_taken_back(cfg, scenario("1"), mode, stale_from, fresh_from)[0]
                       for fresh_from in (stale_from, stale_from + 450))
@@ -308,29 +273,6 @@ def test_the_dob_lost_on_a_square_edge_taking_up_the_last_compensation_runs_away
     assert peak > cfg.safety.spring_torque_limit_nm, peak
 
 
-def _dropped_and_taken_back_in_one_period(cfg, sc, mode, seed, switch=True):
-    """Largest |spring torque| [N m] after 0.95 s of scenario ``sc`` with the
-    sweep's largest deflection noise (2e-5 rad), the DOB dropped and taken back at
-    0.9 s in the same period (the limit of a one-period dropout) if ``switch``."""
-    from sea_sim.inprocess import build_plant
-    dt = cfg.sample_time_s
-    plant, ctrl = build_plant(cfg, sc), ForceController(cfg, mode)
-    dob = DisturbanceObserver(ctrl.nominal, cfg.dob.q1_cutoff_hz, dt)
-    rng, peak = np.random.default_rng(seed), 0.0
-    for k in range(1500):
-        y = plant.state().deflection + rng.normal(0.0, 2e-5)
-        d = dob.step(y, plant.applied_torque)
-        ref = sc.reference(k * dt) / cfg.plant.spring_stiffness
-        if switch and k == 900:
-            ctrl.set_mode(MODES[mode].law, ref, y, d)
-            ctrl.set_mode(mode, ref, y, d)
-        plant.step(ctrl.step(ref, y, d).motor_torque, sc.spring_disturbance,
-                   sc.link_disturbance)
-        if k > 950:
-            peak = max(peak, abs(plant.state().spring_torque))
-    return peak
-
-
 @pytest.mark.parametrize("seed", [3, 8])
 def test_under_noise_the_dob_taken_back_gives_the_law_back_what_it_took_up(
         cfg, scenario, seed):
@@ -340,10 +282,18 @@ def test_under_noise_the_dob_taken_back_gives_the_law_back_what_it_took_up(
     66 N m with these seeds (10.6 and 10.9 without the switch). The ramp gives back
     what was taken up: the loop ends as it was."""
     sc = scenario("1")
-    never = _dropped_and_taken_back_in_one_period(cfg, sc, "ff_pid_dob", seed, switch=False)
-    ramped = _dropped_and_taken_back_in_one_period(cfg, sc, "ff_pid_dob", seed)
-    at_once = _dropped_and_taken_back_in_one_period(
+    never = dropped_and_taken_back_in_one_period(cfg, sc, "ff_pid_dob", seed, switch=False)
+    ramped = dropped_and_taken_back_in_one_period(cfg, sc, "ff_pid_dob", seed)
+    at_once = dropped_and_taken_back_in_one_period(
         dataclasses.replace(cfg, safety=dataclasses.replace(cfg.safety, dob_ramp_in_s=0.0)),
         sc, "ff_pid_dob", seed)
     assert ramped < never + 1.0, (ramped, never)
     assert at_once > never + 20.0, (at_once, never)   # the hazard, kept measured
+
+
+def test_the_transients_bench_refuses_a_bad_override_in_one_line(tmp_path, capsys):
+    from sea_sim.dob_transients import main
+    out = tmp_path / "dob_transients.json"
+    assert main(["--set", "mpc.nokey=1", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "mpc.nokey" in err and not out.exists()
