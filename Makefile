@@ -1,50 +1,50 @@
 # SEA force-control stack. Every target that runs code first runs `setup`
 # (idempotent, stamp-based: a no-change `make setup` takes about a second).
-.PHONY: setup demo test table3 stress readings figures bench bench-ros bench-can bench-recording chaos starvation sweep frequency dob-forms tuning sysid clean distclean
+.PHONY: setup demo test table3 stress readings figures bench bench-ros bench-can bench-recording chaos starvation sweep frequency dob-forms tuning sysid report clean distclean
 
 setup:
 	scripts/setup_env.sh
 
 demo: setup
-	scripts/run.sh python -m sea_sim.demo
+	scripts/run.sh python -m sea_sim.paper.demo
 
 test: setup
 	scripts/run.sh python -m pytest -q -n 2 --dist worksteal
 
 table3: setup
-	scripts/run.sh python -m sea_sim.table3
+	scripts/run.sh python -m sea_sim.paper.table3
 
 # Table III's rows on the stress plants (config/stress_plants.yaml): results/stress.json
 stress: setup
-	scripts/run.sh python -m sea_sim.table3 --stress
+	scripts/run.sh python -m sea_sim.paper.table3 --stress
 
 # Every open reading of the paper scored on Table III (docs/reproduction.md): results/readings.json
 readings: setup
-	scripts/run.sh python -m sea_sim.readings
+	scripts/run.sh python -m sea_sim.paper.readings
 
 # Fig. 5/6-style figures of each scenario, whole run and zoomed: results/fig5_6/*.png
 figures: setup
-	scripts/run.sh python -m sea_sim.readings_figures
+	scripts/run.sh python -m sea_sim.paper.readings_figures
 
 bench: setup
-	scripts/run.sh python -m sea_sim.bench
+	scripts/run.sh python -m sea_sim.bench.speed
 
 bench-ros: setup
-	scripts/run.sh python -m sea_sim.bench_ros
+	scripts/run.sh python -m sea_sim.bench.ros_graph
 
 bench-can: setup
-	scripts/run.sh python -m sea_sim.bench_can
+	scripts/run.sh python -m sea_sim.bench.can_bus
 
 bench-recording: setup
-	scripts/run.sh python -m sea_sim.bench_recording
+	scripts/run.sh python -m sea_sim.bench.recording
 
 # Fault injection, real time, separate processes (docs/safety.md): results/chaos.json
 chaos: setup
-	scripts/run.sh python -m sea_sim.chaos
+	scripts/run.sh python -m sea_sim.bench.chaos
 
 # A starved controller, in-process, under the shipped safety values: results/starvation.json
 starvation: setup
-	scripts/run.sh python -m sea_sim.starvation
+	scripts/run.sh python -m sea_sim.bench.starvation
 
 # Beyond the paper: robustness sweep, frequency analysis, automatic tuning.
 sweep: setup
@@ -62,7 +62,11 @@ tuning: setup
 
 # Identification on the simulator, perturbed plant (docs/identification.md): results/sysid.json
 sysid: setup
-	scripts/run.sh python -m sea_sim.sysid_bench
+	scripts/run.sh python -m sea_sim.bench.sysid
+
+# One page per results/*.json under docs/results/, with the run's date and host (docs/results/README.md)
+report: setup
+	scripts/run.sh python -m sea_sim.bench.report
 
 # Build outputs and caches (keeps .venv and results/).
 clean:

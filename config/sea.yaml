@@ -38,7 +38,7 @@
       control_horizon: 10         # M [samples]
       output_weight: 225.0        # W_e
       input_weight: 0.03          # W_u
-      # The paper leaves the next five open; README "Choices" gives each one's effect.
+      # The paper leaves the next five open; docs/reproduction.md, "Choices the paper leaves open", gives each one's effect.
       input_weight_on: delta_u    # delta_u (MATLAB MPC Toolbox rate weight) | u (eq. 6 literally)
       output_unit: rad            # rad: error weighed as deflection (the paper's theta_d_ref) | nm
       squared_weights: true       # true: MATLAB convention, cost (w*e)^2

@@ -1,10 +1,10 @@
-# Stress plants beside Table III's rows (python -m sea_sim.table3 --stress):
+# Stress plants beside Table III's rows (python -m sea_sim.paper.table3 --stress):
 # each plant runs every scenario below under every mode, beside the nominal plant,
 # and reports the RMS force error of each window_s window, so that a loop that
 # rings (a burst, or a steady oscillation) shows up in the window where it does.
 # The controllers always keep the nominal model of config/sea.yaml; only the
 # simulated plant and its sensor change (sea_sim/sea_sim/analysis/perturbed.py).
-# Keys and bounds: StressPlantParams / StressParams in sea_control/sea_control/params.py;
+# Keys and bounds: StressPlantParams / StressParams in sea_sim/sea_sim/paper/stress.py;
 # a key a plant leaves out is nominal (scale 1.0, no noise, no extra delay).
 stress:
   scenarios: ["1", "3"]          # Table III rows: square and sine, both with step disturbances

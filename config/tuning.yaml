@@ -13,7 +13,7 @@ tuning:
   held_out: ["2", "4", "5.1", "5.2", "6.2"]   # reported, never optimised on
   duration_s: null               # shorten every scenario [s] (null: the scenario's own 10 s)
 
-  # The robust objective (RobustTuningParams in sea_control/sea_control/params.py):
+  # The robust objective (RobustTuningParams in sea_sim/sea_sim/analysis/tuning.py):
   # the nominal plant plus `plants` seeded draws from the ranges of
   # config/sweep.yaml, each with and without the extra sample of delay
   # (constraints.with_extra_delay), each running `scenarios` for duration_s. The

@@ -8,7 +8,7 @@
 #   `ros2 launch sea_sim sim.launch.py` that also runs the scenario to its end): it
 #   starts plant, reference, DOB, controller and recorder as processes, drives the
 #   lifecycle nodes, stops every node when the plant is done and exits (0: ok, 1: a
-#   node died / safety faults / timeout; see sea_sim/sea_sim/bringup.py). Its exit
+#   node died / safety faults / timeout; see sea_sim/sea_sim/sim/bringup.py). Its exit
 #   ends the run; --exit-code-from makes it compose's exit status.
 #
 # One container per node instead (profile "separate"); name the services, and let the

@@ -2,7 +2,7 @@
 <?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
 <package format="3">
   <name>sea_control</name>
-  <version>0.1.0</version>
+  <version>0.2.0</version>
   <description>Force control of series elastic actuators: controller (MPC/PID + DOB) nodes, CAN driver, recording tools.</description>
   <maintainer email="sea@example.com">SEA force-control team</maintainer>
   <license>Apache-2.0</license>
@@ -47,7 +47,7 @@
   <exec_depend>sea-python3-zstandard-pip</exec_depend>
   <exec_depend>sea-python3-lz4-pip</exec_depend>
 
-  <!-- test/ (colcon test) and the shared fixtures sea_control/pytest_fixtures.py -->
+  <!-- test/ (colcon test), with the test helpers the other test folders share -->
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-hypothesis</test_depend>
   <test_depend>python3-pytest-xdist</test_depend>

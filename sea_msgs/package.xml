@@ -2,7 +2,7 @@
 <?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
 <package format="3">
   <name>sea_msgs</name>
-  <version>0.1.0</version>
+  <version>0.2.0</version>
   <description>Messages of the SEA force-control stack (actuator state, force reference, motor torque command, disturbance estimate). SI units.</description>
   <maintainer email="sea@example.com">SEA force-control team</maintainer>
   <license>Apache-2.0</license>

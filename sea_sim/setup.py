@@ -10,7 +10,7 @@ os.chdir(os.path.dirname(os.path.abspath(__file__)))
 
 setup(
     name=package_name,
-    version='0.1.0',
+    version='0.2.0',
     packages=find_packages(exclude=['test']),
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
@@ -26,11 +26,11 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
-            'plant = sea_sim.nodes.entry:plant',
-            'bringup = sea_sim.bringup:main',
-            'score_table = sea_sim.score_table:main',
-            'can_module = sea_sim.can_module:main',
-            'table3 = sea_sim.table3:main',
+            'plant = sea_sim.sim.nodes.entry:plant',
+            'bringup = sea_sim.sim.bringup:main',
+            'score_table = sea_sim.paper.score_table:main',
+            'can_module = sea_sim.sim.can_module:main',
+            'table3 = sea_sim.paper.table3:main',
             'sweep = sea_sim.analysis.sweep:main',
             'frequency = sea_sim.analysis.frequency:main',
             'tuning = sea_sim.analysis.tuning:main',

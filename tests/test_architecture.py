@@ -48,13 +48,13 @@ def test_the_contract_catches_a_function_local_import(tmp_path):
     planted.write_text(planted.read_text() + textwrap.dedent("""
 
         def _planted():
-            from sea_sim.plant import SeaPlant  # the edge the contract forbids
+            from sea_sim.sim.plant import SeaPlant  # the edge the contract forbids
             return SeaPlant
         """))
     proc = lint(tmp_path)
     report = proc.stdout + proc.stderr
     assert proc.returncode == 1, report
-    assert "sea_control.scoring -> sea_sim.plant" in report, report
+    assert "sea_control.scoring -> sea_sim.sim.plant" in report, report
     assert "BROKEN" in report, report
 
 

@@ -16,7 +16,7 @@ if not os.environ.get("SEA_ENV"):
     pytest.skip("ROS env not sourced (use scripts/run.sh or make test)", allow_module_level=True)
 
 from sea_control.params import config_dir, load_stack_config  # noqa: E402
-from sea_sim.inprocess import simulate  # noqa: E402
+from sea_sim.sim.inprocess import simulate  # noqa: E402
 
 
 def params_file(tmp_path, form: str):
@@ -36,7 +36,7 @@ def test_lockstep_through_separate_nodes_equals_inprocess_for_each_form(
     cfg = load_stack_config(path)
     assert cfg.dob.form == form
     result = tmp_path / "result.npz"
-    cmd = [sys.executable, "-m", "sea_sim.bringup", "--domain-id", str(domain),
+    cmd = [sys.executable, "-m", "sea_sim.sim.bringup", "--domain-id", str(domain),
            "--result", str(result), "--timeout", "90", "--scenario", "4", "--mode", mode,
            "--clock", "lockstep", "--duration", "0.6", "--params-file", str(path)]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120)

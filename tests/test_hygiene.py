@@ -17,9 +17,9 @@ if not os.environ.get("SEA_ENV"):
 from sea_control.params import config_dir  # noqa: E402
 from sea_control.processes import (MAX_DURATION_S, MIN_PERIODS, check_duration,  # noqa: E402
                                    stop_signals_held)
-from sea_sim import bringup  # noqa: E402
+from sea_sim.sim import bringup  # noqa: E402
 
-BRINGUP = [sys.executable, "-m", "sea_sim.bringup"]
+BRINGUP = [sys.executable, "-m", "sea_sim.sim.bringup"]
 
 
 # -- /proc helpers ----------------------------------------------------------------------
@@ -300,7 +300,7 @@ def test_the_plants_faults_fail_the_run(faults, monkeypatch, capsys, tmp_path):
 
 LIFECYCLE_STOPPED = """
 import json, sys, time
-from sea_sim.bringup import Lifecycle
+from sea_sim.sim.bringup import Lifecycle
 lc = Lifecycle(int(sys.argv[1]), ["controller", "plant"])  # nodes that never answer
 lc.start()
 time.sleep(1.0)  # inside its first configure call

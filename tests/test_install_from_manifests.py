@@ -193,7 +193,7 @@ def recording(views, tmp_path_factory, new_domain_id) -> Path:
     python, domain = str(views["sim"]), new_domain_id()
     env = view_env(views["sim"].parent.parent, ("sea_msgs", "sea_control", "sea_sim"), domain)
     out = tmp_path_factory.mktemp("recorded") / "run.mcap"
-    run = subprocess.run([python, "-m", "sea_sim.bringup", "--scenario", "1", "--mode", "mpc_dob",
+    run = subprocess.run([python, "-m", "sea_sim.sim.bringup", "--scenario", "1", "--mode", "mpc_dob",
                           "--clock", "lockstep", "--duration", "1.0", "--record", str(out),
                           "--domain-id", str(domain)],
                          env=env, capture_output=True, text=True, timeout=240, cwd=out.parent)

@@ -52,8 +52,10 @@ def test_ctrl_c_during_a_node_import_is_not_a_traceback(tmp_path, interrupt):
 def test_the_console_scripts_enter_through_the_quiet_entry_points():
     from pathlib import Path
     root = Path(__file__).resolve().parents[1]
-    for pkg, nodes in (("sea_control", ("controller", "dob", "can_driver", "reference",
-                                        "recorder")), ("sea_sim", ("plant",))):
+    for pkg, entry, nodes in (
+            ("sea_control", "sea_control.nodes.entry",
+             ("controller", "dob", "can_driver", "reference", "recorder")),
+            ("sea_sim", "sea_sim.sim.nodes.entry", ("plant",))):
         text = (root / pkg / "setup.py").read_text()
         for node in nodes:
-            assert f"'{node} = {pkg}.nodes.entry:{node}'" in text, f"{pkg}: {node}"
+            assert f"'{node} = {entry}:{node}'" in text, f"{pkg}: {node}"

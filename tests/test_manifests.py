@@ -118,11 +118,11 @@ def pins(root: Path = ROOT) -> dict[str, str]:
 
 
 @functools.lru_cache(maxsize=None)
-def third_party_imports(directory: Path, skip=("setup.py", "pytest_fixtures.py"),
+def third_party_imports(directory: Path, skip=("setup.py",),
                         skip_dirs=("test",)) -> dict[str, set[str]]:
     """top-level module -> files (relative to directory's parent) importing it, stdlib left out.
-    A package's test/ folder and its pytest fixtures are the tests' (test_depend), not the
-    package's run-time imports."""
+    A package's test/ folder (with the shared test helpers) is the tests' (test_depend), not
+    the package's run-time imports."""
     found: dict[str, set[str]] = {}
     for path in sorted(directory.rglob("*.py")):
         rel_parts = path.relative_to(directory).parts
@@ -216,12 +216,15 @@ def test_nothing_declared_is_unused(pkg):
 # repository's tests/ may use anything a workspace package declares.
 TEST_DIRS = {"sea_control/test": ("sea_control",), "sea_sim/test": ("sea_sim", "sea_control"),
              "tests": WORKSPACE}
+# the test helpers every test folder imports (shared_fixtures, launch_structure): on
+# sys.path through pytest.ini's pythonpath
+SHARED_TEST_HELPERS = "sea_control/test"
 
 
 @pytest.mark.parametrize("test_dir", sorted(TEST_DIRS))
 def test_imports_of_the_tests_are_declared(test_dir):
     declared = {k for pkg in TEST_DIRS[test_dir] for k in manifest_keys(ROOT, pkg)}
-    local = {p.stem for p in (ROOT / test_dir).glob("*.py")}
+    local = {p.stem for d in (test_dir, SHARED_TEST_HELPERS) for p in (ROOT / d).glob("*.py")}
     problems = [f"{test_dir}/: {m} (in {sorted(f)[0]}) maps to {IMPORT_TO_KEY.get(m)!r}, "
                 f"which no package.xml of {TEST_DIRS[test_dir]} declares (add a <test_depend>)"
                 for m, f in sorted(third_party_imports(ROOT / test_dir, skip=(),

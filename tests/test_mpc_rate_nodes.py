@@ -16,7 +16,7 @@ if not os.environ.get("SEA_ENV"):
     pytest.skip("ROS env not sourced (use scripts/run.sh or make test)", allow_module_level=True)
 
 from sea_control.params import config_dir, load_stack_config  # noqa: E402
-from sea_sim.inprocess import simulate  # noqa: E402
+from sea_sim.sim.inprocess import simulate  # noqa: E402
 
 
 def test_lockstep_with_the_mpc_at_3_periods_equals_inprocess(scenario, domain, tmp_path):
@@ -30,7 +30,7 @@ def test_lockstep_with_the_mpc_at_3_periods_equals_inprocess(scenario, domain, t
     cfg = load_stack_config(params)
     assert cfg.mpc.sample_time_s == pytest.approx(3 * cfg.sample_time_s)
     result = tmp_path / "result.npz"
-    proc = subprocess.run([sys.executable, "-m", "sea_sim.bringup", "--domain-id", str(domain),
+    proc = subprocess.run([sys.executable, "-m", "sea_sim.sim.bringup", "--domain-id", str(domain),
                            "--result", str(result), "--timeout", "90", "--scenario", "1",
                            "--mode", "mpc_dob", "--clock", "lockstep", "--duration", "0.6",
                            "--composed", "--params-file", str(params)],

@@ -17,8 +17,8 @@ if not os.environ.get("SEA_ENV"):
 
 from sea_control.params import config_dir  # noqa: E402
 from sea_control.processes import stop_processes  # noqa: E402
-from sea_sim.bringup import node_command, ros_args  # noqa: E402
-from sea_sim.inprocess import simulate  # noqa: E402
+from sea_sim.sim.bringup import node_command, ros_args  # noqa: E402
+from sea_sim.sim.inprocess import simulate  # noqa: E402
 
 def bringup(domain, tmp_path, *extra, timing_faults_ok=False):
     """Run bringup; a non-zero exit fails the test with its whole story, except,
@@ -26,7 +26,7 @@ def bringup(domain, tmp_path, *extra, timing_faults_ok=False):
     (watchdog trips, timing lost, the starvation stop): on a busy host those are
     the safety layer doing its job, and the test checks what it is about."""
     result = tmp_path / "result.npz"
-    cmd = [sys.executable, "-m", "sea_sim.bringup", "--domain-id", str(domain),
+    cmd = [sys.executable, "-m", "sea_sim.sim.bringup", "--domain-id", str(domain),
            "--result", str(result), "--timeout", "90", *extra]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
     summary = json.loads(proc.stdout.strip().splitlines()[-1])
@@ -125,10 +125,10 @@ def test_realtime_clock_waits_for_the_whole_loop(domain, tmp_path):
 
 
 def test_bad_arguments_are_refused():
-    proc = subprocess.run([sys.executable, "-m", "sea_sim.bringup", "--mode", "lqr"],
+    proc = subprocess.run([sys.executable, "-m", "sea_sim.sim.bringup", "--mode", "lqr"],
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2 and "valid modes" in proc.stderr
-    proc = subprocess.run([sys.executable, "-m", "sea_sim.bringup", "--scenario", "9.9"],
+    proc = subprocess.run([sys.executable, "-m", "sea_sim.sim.bringup", "--scenario", "9.9"],
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2 and "no scenario" in proc.stderr
 
@@ -272,14 +272,14 @@ def test_mode_switch_at_run_time_and_refused_parameters(domain, tmp_path):
         sent_at = []  # wall times of the NaN commands sent
 
         def nan_counted():
-            rejected = int(diagnostics.get("plant", {}).get("rejected_command_total", "0"))
+            rejected = int(diagnostics.get("plant", {}).get("nonfinite_commands_total", "0"))
             if rejected == 0 and (not sent_at or time.monotonic() > sent_at[-1] + 1.0):
                 bad_command.publish(MotorTorqueCommand(seq=modes[-1][0] + 1,
                                                        motor_torque=math.nan))
                 sent_at.append(time.monotonic())
             return rejected >= 1
         assert spin_until(nan_counted, 30), diagnostics.get("plant")
-        assert 1 <= int(diagnostics["plant"]["rejected_command_total"]) <= len(sent_at)
+        assert 1 <= int(diagnostics["plant"]["nonfinite_commands_total"]) <= len(sent_at)
         # (at 1 Hz of sim time the controller's last report may still predate the switch)
         assert spin_until(lambda: {"plant", "controller", "dob", "reference"} <= diagnostics.keys()
                           and diagnostics["controller"].get("mode") == "ff_pid_dob", 30), \

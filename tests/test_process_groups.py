@@ -14,8 +14,8 @@ if not os.environ.get("SEA_ENV"):
     pytest.skip("ROS env not sourced (use scripts/run.sh or make test)", allow_module_level=True)
 
 from sea_control.params import config_dir  # noqa: E402
-from sea_sim import bringup  # noqa: E402
-from sea_sim.inprocess import simulate  # noqa: E402
+from sea_sim.sim import bringup  # noqa: E402
+from sea_sim.sim.inprocess import simulate  # noqa: E402
 
 NAMES = ["plant", "reference", "dob", "controller"]
 
@@ -83,7 +83,7 @@ def test_lockstep_through_the_robot_layout_raw_on_shared_memory_equals_inprocess
         cfg, scenario, domain, tmp_path):
     result, trace = tmp_path / "r.npz", tmp_path / "trace"
     proc = subprocess.run(
-        [sys.executable, "-m", "sea_sim.bringup", "--scenario", "1", "--mode", "mpc_dob",
+        [sys.executable, "-m", "sea_sim.sim.bringup", "--scenario", "1", "--mode", "mpc_dob",
          "--clock", "lockstep", "--duration", "0.3", "--group", "plant,controller,dob",
          "--domain-id", str(domain), "--result", str(result), "--timeout", "90",
          "--trace", str(trace), "--dds-profile", str(config_dir() / "fastdds_one_host.xml"),

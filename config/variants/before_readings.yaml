@@ -1,10 +1,10 @@
 # The defaults of config/sea.yaml before the search over the paper's readings moved
-# them (2026-12-22; python -m sea_sim.readings, docs/reproduction.md): the MPC at the control period
+# them (2026-12-22; python -m sea_sim.paper.readings, docs/reproduction.md): the MPC at the control period
 # (it tracks 20-25 % closer on squares, twice as close on sines; 13 of Table III's cells),
 # no preview, MATLAB's squared weights, the error in rad, W_u on du, a slow
 # output-disturbance estimator. Layered on sea.yaml, never complete by itself:
 #   load_layered([config/sea.yaml, config/variants/before_readings.yaml])
-#   python -m sea_sim.readings_figures --config config/variants/before_readings.yaml
+#   python -m sea_sim.paper.readings_figures --config config/variants/before_readings.yaml
 /**:
   ros__parameters:
     mpc:

@@ -44,6 +44,7 @@ from sea_control.discrete_filter import DiscreteFilter, tustin
 from sea_control.filters import butterworth2
 from sea_control.nominal_model import NominalPlant
 from sea_control.params import DobParams, field_specs
+from sea_control.periods import across_gap
 
 __all__ = ["DOB_FORMS", "DisturbanceObserver", "zoh_matched_filters"]
 
@@ -171,10 +172,8 @@ class DisturbanceObserver:
         last = self._last_inputs
         if missed > 0 and last is not None and math.isfinite(deflection) \
                 and math.isfinite(applied_torque_prev):
-            (d0, t0), n = last, missed + 1
-            for j in range(1, n):
-                f = j / n
-                self.step(d0 + f * (deflection - d0), t0 + f * (applied_torque_prev - t0))
+            for d, t in across_gap(missed, last, (deflection, applied_torque_prev)):
+                self.step(d, t)
         return self.step(deflection, applied_torque_prev)
 
     def restart(self, deflection: float, applied_torque_prev: float) -> float:

@@ -30,7 +30,7 @@ from sea_control.ff_pid import Feedforward, PidController
 from sea_control.mpc import ModelPredictiveController
 from sea_control.nominal_model import NominalPlant
 from sea_control.params import StackConfig
-from sea_control.periods import planned_periods
+from sea_control.periods import across_gap, planned_periods
 
 __all__ = ["MODES", "ModeSpec", "SolverStatus", "ControlOutput", "ForceController",
            "check_mode"]
@@ -156,7 +156,7 @@ class _PidLaw:
         reference: at a run's start (deflection 0) that is a new law exactly; after
         a short gap the spring has relaxed a little and the step is small (a
         feedforward restarted from zero answered the whole reference again after
-        each gap and drove a starved loop past the envelope, sea_sim.starvation).
+        each gap and drove a starved loop past the envelope, sea_sim.bench.starvation).
         Not ``handover`` to zero torque: that sets the integrator to cancel the whole
         feedforward, and with K_i this small the cancellation outlived the run
         (FF+PID+DOB through the nodes, which start from a zero-torque hold, tracked
@@ -268,7 +268,7 @@ class ForceController:
         (``restart``), so it does not inherit the torque of a law that could not
         hold the loop (a starved MPC had wound the motor up to 2.3 N m, and a
         bumpless FF+PID kept it in its integrator: the spring left the envelope,
-        sea_sim.starvation). Unknown names raise ValueError; nothing changes."""
+        sea_sim.bench.starvation). Unknown names raise ValueError; nothing changes."""
         spec = check_mode(mode)
         if mode == self.mode:
             return
@@ -347,10 +347,9 @@ class ForceController:
 
         Reference and deflection [rad] are interpolated between the last sample
         answered and this one; ``applied_torque`` [N m] is what the plant reports
-        it held meanwhile. Without this, each law steps once over the gap and its
-        filters and estimator fall behind the plant: in 2 s of scenario 3 with 3
-        states in every 10 missed, MPC+DOB went from 0.055 to 1.35 N m RMS (caught
-        up: 0.056), FF+PID+DOB from 0.45 to 1.91 (0.48); sea_sim/test/test_catch_up.py.
+        it held meanwhile (``periods.across_gap``). Without this, each law would step
+        once over the gap and its filters and estimator fall behind the plant
+        (sea_sim/test/test_catch_up.py compares both on a plant).
         """
         values = (reference_before, reference, deflection_before, deflection, applied_torque)
         if missed <= 0 or not all(math.isfinite(v) for v in values) \
@@ -359,11 +358,8 @@ class ForceController:
             return  # nothing to catch up, or the laws restart from zero torque anyway
         u_c = self._law_output(applied_torque, disturbance_estimate, self.spec.use_dob)
         window = self._window(*self._compensation_terms(disturbance_estimate, self.spec.use_dob))
-        n = missed + 1
-        for j in range(1, n):
-            f = j / n
-            ref = reference_before + f * (reference - reference_before)
-            defl = deflection_before + f * (deflection - deflection_before)
+        for ref, defl in across_gap(missed, (reference_before, deflection_before),
+                                    (reference, deflection)):
             for law in self._laws.values():
                 if law is self._law:
                     law.catch_up(ref, defl, u_c, window)

@@ -123,6 +123,10 @@ class RecorderNodeParams:
 class CanDriverNodeParams:
     """``can_driver``: one SEA module on a CAN bus (its ``can.*`` keys: CanParams)."""
     frame_id: str = spec("", "frame_id of the state header", read_only=True, default="sea")
+    expected_subscribers: int = spec(
+        "", "arm only once this many nodes subscribe to state (a recorder or a bench tap "
+        "that must see the run from its first sample); 0: as soon as a controller answers",
+        ge=0, le=100, read_only=True, default=0)
 
 
 # node -> the dataclasses of its node-local parameters (docs and the start-up check)

@@ -41,7 +41,6 @@ __all__ = [
     "from_mapping", "spec", "field_specs", "load_section", "check_value",
     "check_consistency", "stack_keys", "ros_parameters", "parse_yaml",
     "load_params_section", "whole_periods",
-    "StressPlantParams", "StressParams", "RobustTuningParams", "ROBUST_OBJECTIVES",
 ]
 
 
@@ -342,7 +341,6 @@ SECTIONS = {"plant": PlantParams, "dob": DobParams, "ff_pid": FfPidParams, "mpc"
             "safety": SafetyParams, "simulator": SimulatorParams}
 # the sections a robot (controller, DOB, CAN driver) uses: every one but the simulator's
 ROBOT_SECTIONS = tuple(s for s in SECTIONS if s != "simulator")
-_SECTIONS = SECTIONS  # the old private name
 
 
 def stack_keys() -> dict[str, dict]:
@@ -604,68 +602,3 @@ def load_stack_config(path: Path | str | None = None,
     bases = [base] if isinstance(base, (str, Path)) else list(base)
     return load_layered([*bases, path])
 
-
-# -- analysis files beside the stack file (not stack keys, never ROS parameters) ----
-
-@dataclass(frozen=True)
-class StressPlantParams:
-    """One stress plant of ``config/stress_plants.yaml`` (``make stress``): how the simulated plant and its sensor differ from the nominal model,
-    which the controllers keep. A key a plant leaves out is nominal."""
-    window_rms_tolerance: float = spec(
-        "", "target: every window's RMS at most (1 + this) x the nominal plant's, same "
-        "mode, scenario and window", ge=0.0, le=10.0)
-    link_inertia_scale: float = spec("", "J_l multiplier", ge=0.1, le=10.0, default=1.0)
-    link_damping_scale: float = spec("", "B_l multiplier", ge=0.1, le=10.0, default=1.0)
-    spring_stiffness_scale: float = spec("", "K multiplier (the force is still read as "
-                                             "K_nom theta_d)", ge=0.2, le=5.0, default=1.0)
-    motor_inertia_scale: float = spec("", "J_m multiplier", ge=0.1, le=10.0, default=1.0)
-    motor_damping_scale: float = spec("", "B_m multiplier", ge=0.1, le=10.0, default=1.0)
-    deflection_noise_std_rad: float = spec("rad", "std of white noise on the measured "
-                                                  "deflection", ge=0.0, le=1e-3, default=0.0)
-    extra_delay_samples: int = spec("samples", "command delay beyond the loop's own",
-                                    ge=0, le=10, default=0)
-    noise_seed: int = spec("", "seed of the noise sequence", ge=0, le=2**31 - 1, default=0)
-
-
-@dataclass(frozen=True)
-class StressParams:
-    """The run settings of ``config/stress_plants.yaml`` (its plants: StressPlantParams)."""
-    window_s: float = spec("s", "length of the windows whose RMS is reported", ge=0.01,
-                           le=100.0)
-    force_bound_nm: float = spec("N m", "a run is stopped as diverged above this |K_nom "
-                                        "theta_d|", gt=0.0, le=1e4)
-
-
-ROBUST_OBJECTIVES = ("nominal", "worst_case", "cvar")
-
-
-@dataclass(frozen=True)
-class RobustTuningParams:
-    """``tuning.robust`` of ``config/tuning.yaml`` (sea_sim.analysis.tuning): the set of
-    perturbed plants the objective and the margin constraints cover. Plants are
-    seeded draws from the ranges of ``config/sweep.yaml`` (the nominal plant is
-    always one of them), each run with and without the extra sample of delay when
-    ``tuning.constraints.with_extra_delay`` is on, each held to the plant_* margins."""
-    objective: str = spec(
-        "", "nominal: weighted mean RMS over the training scenarios on the nominal plant; "
-        "worst_case: the largest RMS over plants x delays x robust scenarios; cvar: the "
-        "mean of the worst cvar_share of those runs", choices=ROBUST_OBJECTIVES)
-    cvar_share: float = spec("", "cvar: share of the worst runs averaged", gt=0.0, le=1.0)
-    plants: int = spec("", "perturbed training plants beside the nominal one", ge=0, le=1000)
-    seed: int = spec("", "seed of the training plants' draws", ge=0, le=2**31 - 1)
-    duration_s: float = spec("s", "length of each run on a perturbed plant", ge=0.01,
-                             le=100.0)
-    stability_plants: int = spec(
-        "", "seeded draws (seed) whose linear loop must be stable with and without the extra "
-        "delay: a cheap check that reaches the corners of the ranges the few simulated "
-        "training plants miss (the first `plants` of them are those plants)", ge=0, le=10_000)
-    held_out_plants: int = spec("", "plants drawn with held_out_seed, only reported",
-                                ge=0, le=10_000)
-    held_out_seed: int = spec("", "seed of the held-out plants' draws", ge=0, le=2**31 - 1)
-    # on each perturbed plant (the nominal one keeps tuning.constraints)
-    plant_min_gain_margin_db: float = spec("dB", "gain margin on every perturbed plant at "
-                                                 "least this", ge=0.0, le=60.0)
-    plant_min_phase_margin_deg: float = spec("deg", "phase margin on every perturbed plant "
-                                                    "at least this", ge=0.0, le=90.0)
-    plant_max_sensitivity_peak_db: float = spec("dB", "|S| peak on every perturbed plant at "
-                                                      "most this", gt=0.0, le=40.0)

@@ -1,10 +1,11 @@
 """Durations counted in control periods, where the safety rules and the controller
-must agree on the count (no rclpy; re-exported by ``sea_control.safety``)."""
+must agree on the count (no rclpy; re-exported by ``sea_control.safety``), and the
+one interpolation over the samples a gap skipped (``across_gap``)."""
 from __future__ import annotations
 
 import math
 
-__all__ = ["missed_periods_for", "planned_periods", "MAX_PLANNED_PERIODS"]
+__all__ = ["missed_periods_for", "planned_periods", "across_gap", "MAX_PLANNED_PERIODS"]
 
 # MotorTorqueCommand.planned_motor_torque's bound (sea_msgs/msg/MotorTorqueCommand.msg)
 MAX_PLANNED_PERIODS = 32
@@ -22,3 +23,15 @@ def planned_periods(safety, period_s: float) -> int:
     if safety.late_command != "plan":
         return 0
     return min(missed_periods_for(safety.command_timeout_s, period_s), MAX_PLANNED_PERIODS)
+
+
+def across_gap(missed: int, before: tuple[float, ...], now: tuple[float, ...]):
+    """The inputs of the ``missed`` samples between the last one taken (values
+    ``before``) and this one (``now``), linearly interpolated: for j = 1..missed,
+    the tuple ``before + j / (missed + 1) * (now - before)``, element by element
+    (the gap bridging of ``ForceController.catch_up`` and
+    ``DisturbanceObserver.step_over_gap``). Nothing for ``missed`` <= 0."""
+    n = missed + 1
+    for j in range(1, n):
+        f = j / n
+        yield tuple(a + f * (b - a) for a, b in zip(before, now))

@@ -378,7 +378,7 @@ class DegradeSupervisor:
         controller takes the newest only). Each is a period without a fresh command:
         judged per answer only, a controller answering one state in five took five
         times the window to see its timing lost, and a starved MPC crossed the
-        envelope first (sea_sim.starvation)."""
+        envelope first (sea_sim.bench.starvation)."""
         for _ in range(min(max(int(missed), 0), self.on_time.window)):
             self.on_time.update(False)
         lost = self.on_time.update(answered_on_time) if answered_on_time is not None \

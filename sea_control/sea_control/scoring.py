@@ -36,7 +36,7 @@ class RunResult:
     disturbance_estimate: np.ndarray   # d_hat [N m]
     fallbacks: int = 0
     saturated_steps: int = 0
-    diverged: bool = False               # stopped early (see sea_sim.inprocess.run_closed_loop)
+    diverged: bool = False               # stopped early (see sea_sim.sim.inprocess.run_closed_loop)
     step_time_us: np.ndarray = field(default_factory=lambda: np.zeros(0))
     solve_time_us: np.ndarray = field(default_factory=lambda: np.zeros(0))
 

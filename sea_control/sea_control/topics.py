@@ -42,8 +42,7 @@ def input_qos(clock_mode: str):
     only, best effort (ROS's sensor-data convention; a best-effort reader matches
     the reliable writers, so the recorder still gets everything). A queue of old
     samples would make a node that fell behind later still; and a reliable
-    depth-1 reader was seen here to never receive a writer's samples at all
-    after a start-up race.
+    depth-1 reader can miss a writer's samples altogether after a start-up race.
     """
     if clock_mode != "realtime":
         return control_qos()

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from sea_control.launch_structure import launch_problems, read_launch_file
+from launch_structure import launch_problems, read_launch_file
 from sea_control.node_params import NODES
 from sea_control.params import field_specs
 

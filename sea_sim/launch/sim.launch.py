@@ -13,7 +13,7 @@ does: the plant exits after the scenario and everything is shut down with it
 the module has no end of its own: stop it with Ctrl-C.
 
 ROS 2 hosts only: this machine has no ``launch``/``launch_ros`` (not on PyPI);
-``python -m sea_sim.bringup`` is the equivalent here (it also drives the lifecycle
+``python -m sea_sim.sim.bringup`` is the equivalent here (it also drives the lifecycle
 transitions, which this file leaves to the nodes' autostart), and
 sea_sim/test/test_launch_files.py checks this file's structure.
 """

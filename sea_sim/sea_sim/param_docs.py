@@ -11,10 +11,10 @@ from typing import Callable
 
 from sea_control.node_params import NODES
 from sea_control.param_docs import cli, node_table, stack_table, table
-from sea_control.params import RobustTuningParams, field_specs
+from sea_control.params import field_specs
 from sea_sim.analysis.sweep import DistributionParams, SweepParams, UnstableParams
 from sea_sim.analysis.tuning import (_DURATION, _WEIGHT, Constraints, OptimizerParams,
-                                     RangeParams)
+                                     RangeParams, RobustTuningParams)
 
 __all__ = ["SEA_SIM_README", "sea_sim_blocks", "main"]
 

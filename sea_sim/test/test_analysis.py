@@ -16,7 +16,7 @@ from sea_sim.analysis import frequency, parallel, sweep, tuning
 from sea_sim.analysis.linearize import build_loop, plant_block
 from sea_sim.analysis.lti import interconnect
 from sea_sim.analysis.perturbed import Perturbation, run
-from sea_sim.inprocess import simulate
+from sea_sim.sim.inprocess import simulate
 
 PAPER = ("mpc", "mpc_dob", "ff_pid_dob")
 

@@ -9,7 +9,7 @@ import yaml
 
 from sea_control.params import ConfigError, check_value, config_dir, stack_keys
 from sea_sim.analysis import sweep, tuning
-from sea_sim.readings import CHOICES
+from sea_sim.paper.readings import CHOICES
 
 
 def edited(tmp_path, name, section, mutate):
@@ -109,12 +109,12 @@ def test_every_level_of_the_readings_search_is_a_value_the_schema_accepts():
 
 
 def test_every_number_of_the_analysis_schemas_has_finite_bounds():
-    from sea_control.params import RobustTuningParams, StressParams, StressPlantParams, \
-        field_specs
+    from sea_control.params import field_specs
+    from sea_sim.paper import stress
     bad = []
     for cls in (sweep.SweepParams, sweep.UnstableParams, sweep.DistributionParams,
                 tuning.Constraints, tuning.OptimizerParams, tuning.RangeParams,
-                RobustTuningParams, StressParams, StressPlantParams):
+                tuning.RobustTuningParams, stress.StressParams, stress.StressPlantParams):
         for name, meta in field_specs(cls).items():
             if meta["type"] in (int, float) and not (
                     (meta.get("gt") is not None or meta.get("ge") is not None)

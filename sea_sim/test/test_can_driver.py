@@ -1,4 +1,4 @@
-"""CAN driver core + simulated module (sea_control.can.driver, sea_sim.can_module).
+"""CAN driver core + simulated module (sea_control.can.driver, sea_sim.sim.can_module).
 
 In one process over python-can ``virtual`` on a simulated clock (deterministic:
 a virtual bus delivers synchronously, so ``poll(0)`` sees every answer), across
@@ -27,11 +27,11 @@ from sea_control.can.codec import (CommandFrame, FrameKind, KinematicsFrame, Sea
 from sea_control.can.config import load_can_config
 from sea_control.can.driver import BusState, CanDriver, StateStatus
 from sea_control.params import ConfigError
-from sea_sim.can_lockstep import CanPort, SimClock, virtual_pair
-from sea_sim.inprocess import InProcessPort, run_closed_loop
-from sea_sim.can_module import FaultInjection, SimulatedModule
-from sea_sim.inprocess import simulate
-from sea_sim.plant import SeaPlant
+from sea_sim.sim.can_lockstep import CanPort, SimClock, virtual_pair
+from sea_sim.sim.inprocess import InProcessPort, run_closed_loop
+from sea_sim.sim.can_module import FaultInjection, SimulatedModule
+from sea_sim.sim.inprocess import simulate
+from sea_sim.sim.plant import SeaPlant
 
 ROOT = Path(__file__).resolve().parents[2]  # the repository
 DT = 0.001
@@ -147,7 +147,7 @@ def test_watchdog_zeroes_and_disables_then_a_fresh_command_reenables(rig, cfg):
     held = r.sent_commands()
     assert [f.enable for f in held] == [True] * (timeout_periods - 1)
     assert all(f.motor_torque_nm == pytest.approx(0.05) for f in held)
-    assert r.driver.stats.held_commands == timeout_periods - 1
+    assert r.driver.guard.counts["held_commands"] == timeout_periods - 1
     assert not r.last.status & StateStatus.STALE_COMMAND
     got = r.step(n=3)                  # from the timeout on: zero torque, disabled, flagged
     frames = r.sent_commands()
@@ -155,7 +155,7 @@ def test_watchdog_zeroes_and_disables_then_a_fresh_command_reenables(rig, cfg):
     assert r.module.plant.applied_torque == 0.0
     assert all(rec.status & StateStatus.STALE_COMMAND for rec in got)
     assert all(rec.valid for rec in got)  # the measurement itself is fine
-    assert r.driver.stats.watchdog_trips == 1 and not r.driver.enabled
+    assert r.driver.guard.counts["watchdog_trips"] == 1 and not r.driver.enabled
     d = r.driver.diagnostics()
     assert d.level == 2 and "watchdog" in d.message
     r.step(torque=0.02)
@@ -181,7 +181,7 @@ def test_watchdog_counts_samples_too(rig, cfg):
     frames = r.sent_commands()
     assert frames[-1].enable is False and frames[-1].motor_torque_nm == 0.0
     assert [f.enable for f in frames[:periods - 1]] == [True] * (periods - 1)
-    assert r.driver.stats.watchdog_trips == 1
+    assert r.driver.guard.counts["watchdog_trips"] == 1
 
 
 def test_non_finite_commands_are_refused_and_never_sent(rig):
@@ -189,7 +189,7 @@ def test_non_finite_commands_are_refused_and_never_sent(rig):
     for bad in (math.nan, math.inf, -math.inf, "x", None):
         assert r.driver.command(0, bad) is False
     r.step(n=2)
-    assert r.driver.stats.nonfinite_commands == 5
+    assert r.driver.guard.counts["nonfinite_commands"] == 5
     frames = r.sent_commands()
     assert frames and all(math.isfinite(f.motor_torque_nm) and not f.enable for f in frames)
 
@@ -198,7 +198,7 @@ def test_commands_beyond_the_torque_limit_are_clipped(rig, params):
     r = rig()
     r.step(torque=1e3)
     assert r.sent_commands()[-1].motor_torque_nm == pytest.approx(params.torque_limit_nm)
-    assert r.driver.stats.clamped_commands == 1
+    assert r.driver.guard.counts["clamped_commands"] == 1
 
 
 def test_answered_command_seq_follows_the_controller(rig):
@@ -258,7 +258,7 @@ def test_records_carry_the_run_id_and_state_0_repeats_until_armed(rig):
     assert not r.driver.armed
     assert r.driver.command(1, 0.1) is False             # answers no state 0: no arming
     assert r.driver.command(0, 0.1, valid=False) is False  # an invalid answer neither
-    assert r.driver.stats.unarmed_commands == 2
+    assert r.driver.guard.counts["unarmed_commands"] == 2
     assert all(not f.enable for f in r.sent_commands())
     assert r.driver.command(0, 0.01, run_id=run, controller_id="ctl") is True
     assert r.driver.armed and r.driver.gate.writer.owner == "ctl"
@@ -275,7 +275,7 @@ def test_commands_of_another_run_are_dropped_and_a_new_run_starts_over(rig):
     r.step(n=5)
     assert r.driver.command(0, 0.0, run_id=0) is False        # no run: refused too
     assert r.driver.command(6, 0.0, run_id=old + 1) is False
-    assert r.driver.stats.other_run_commands == 2
+    assert r.driver.guard.counts["other_run_commands"] == 2
     new = r.driver.start_run()
     assert new != old and not r.driver.armed
     got = r.step(n=2)
@@ -315,7 +315,7 @@ def test_stop_run_sends_zero_frames_and_drops_commands(rig):
     r.module.process_pending()
     assert r.module.plant.applied_torque == 0.0
     assert r.driver.command(r.last.seq, 0.05) is False
-    assert r.driver.stats.stopped_commands == 1
+    assert r.driver.guard.counts["stopped_commands"] == 1
     d = r.driver.diagnostics()
     assert d.level == 1 and "stopped" in d.message
 
@@ -330,7 +330,7 @@ def test_a_second_writer_is_ignored_and_reported_at_error(rig):
     assert r.sent_commands()[-1].motor_torque_nm == pytest.approx(0.01)  # still the owner's
     d = r.driver.diagnostics()
     assert d.level == 2 and "/controller#2" in d.message and "other writers" in d.message
-    assert r.driver.stats.other_writer_commands == 1
+    assert r.driver.guard.counts["other_writer_commands"] == 1
     assert d.values["following"] == "/controller#1"
 
 
@@ -444,7 +444,7 @@ def test_spring_torque_envelope_latches_a_fault_until_reset(rig, cfg):
     frames = r.sent_commands()[-3:]
     assert [f.fault_reset for f in frames] == [True, True, True] and all(f.enable for f in frames)
     assert r.last.valid and not r.last.status & StateStatus.FAULT
-    assert r.driver.stats.faults_latched == 1 and r.driver.stats.resets == 1
+    assert r.driver.guard.counts["faults_latched"] == 1 and r.driver.stats.resets == 1
 
 
 def test_applied_torque_beyond_the_limit_latches_a_fault(rig, params):
@@ -793,7 +793,7 @@ def test_udp_multicast_across_two_processes(cfg, params):
     driver = CanDriver(bus, codec, p, cfg.plant.spring_stiffness, cfg.plant.gear_ratio)
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(
         [str(ROOT / "sea_control"), str(ROOT / "sea_sim"), os.environ.get("PYTHONPATH", "")]))
-    proc = subprocess.Popen([sys.executable, "-m", "sea_sim.can_module", "--interface",
+    proc = subprocess.Popen([sys.executable, "-m", "sea_sim.sim.can_module", "--interface",
                              "udp_multicast", "--channel", GROUP, "--port", str(port),
                              "--node-id", str(node), "--duration", "60"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
@@ -848,7 +848,7 @@ def test_vcan_closed_loop_with_kernel_filters(cfg, scenario, params):
     clock = SimClock()
     driver = CanDriver(open_bus(p, codec.receive_filters()), codec, p,
                        cfg.plant.spring_stiffness, cfg.plant.gear_ratio, clock=clock)
-    from sea_sim.inprocess import build_plant
+    from sea_sim.sim.inprocess import build_plant
     module = SimulatedModule(open_bus(p, codec.receive_filters([FrameKind.COMMAND])), codec,
                              build_plant(cfg, sc), spring_disturbance=sc.spring_disturbance,
                              link_disturbance=sc.link_disturbance, clock=clock)
@@ -886,17 +886,17 @@ def test_a_starved_controller_latches_a_fault_until_reset(rig, cfg):
         r.driver.tick()
         r.module.process_pending()
         r.last = (r.driver.poll(0.0) or [r.last])[-1]
-    assert r.driver.stats.late_commands >= 290
+    assert r.driver.guard.counts["late_commands"] >= 290
     r.step(torque=None, n=200)          # one long silence
     r.step(torque=0.01, n=window)       # ... and back, until it left the window
-    assert r.driver.fault is None and r.driver.stats.watchdog_trips == 1
+    assert r.driver.fault is None and r.driver.guard.counts["watchdog_trips"] == 1
     for k in range(20 * s.stop_watchdog_trips):
         r.step(torque=0.01 if k % 10 == 0 else None)
         if r.driver.fault:
             break
     assert r.driver.fault and "starved" in r.driver.fault, r.driver.fault
     # the stall, then the pulses up to the one the stop latched on instead
-    assert r.driver.stats.watchdog_trips == s.stop_watchdog_trips
+    assert r.driver.guard.counts["watchdog_trips"] == s.stop_watchdog_trips
     r.sent_commands()
     r.step(torque=0.01, n=3)        # the controller is back: still latched
     assert all(not f.enable and f.motor_torque_nm == 0.0 for f in r.sent_commands())

@@ -37,8 +37,8 @@ from sea_control.nodes.runner import CONFIG_ERROR_EXIT  # noqa: E402
 from sea_control.params import config_dir  # noqa: E402
 from sea_control.topics import COMMAND, DIAGNOSTICS, STATE, control_qos  # noqa: E402
 from sea_msgs.msg import ActuatorState, MotorTorqueCommand  # noqa: E402
-from sea_sim.can_module import FaultInjection, SimulatedModule  # noqa: E402
-from sea_sim.plant import SeaPlant  # noqa: E402
+from sea_sim.sim.can_module import FaultInjection, SimulatedModule  # noqa: E402
+from sea_sim.sim.plant import SeaPlant  # noqa: E402
 
 _channels = itertools.count()
 
@@ -172,11 +172,11 @@ def test_silence_trips_the_watchdog_and_commands_revive_it(graph):
     stale = lambda: g.ctrl.states[-1].status & StateStatus.STALE_COMMAND \
         and g.ctrl.states[-1].applied_motor_torque == 0.0  # noqa: E731
     assert g.spin_until(stale)
-    assert g.node.driver.stats.watchdog_trips >= 1
+    assert g.node.driver.guard.counts["watchdog_trips"] >= 1
     g.ctrl.torque = 0.02
     assert g.spin_until(lambda: g.ctrl.states[-1].applied_motor_torque == pytest.approx(0.02))
     g.ctrl.torque = math.nan
-    assert g.spin_until(lambda: g.node.driver.stats.nonfinite_commands > 10)
+    assert g.spin_until(lambda: g.node.driver.guard.counts["nonfinite_commands"] > 10)
 
 
 def test_limit_fault_latches_and_the_service_resets_it(graph):
@@ -261,7 +261,7 @@ def test_a_second_controller_is_ignored_and_reported_at_error(graph):
         assert "other writers" in status.message or "2 publishers" in status.message
         # the ERROR can come from the second publisher alone (its discovery), before
         # the driver has taken one of its commands: wait for those to be counted
-        assert g.spin_until(lambda: g.node.driver.stats.other_writer_commands > 0)
+        assert g.spin_until(lambda: g.node.driver.guard.counts["other_writer_commands"] > 0)
         values = {kv.key: kv.value for kv in status.values}
         assert values["following"] == g.ctrl.controller_id
         # the motor kept the owner's torque throughout
@@ -284,7 +284,7 @@ def test_a_second_command_publisher_alone_is_an_error(graph):
     try:
         status = _diagnostic(g, lambda st: st.level == DiagnosticStatus.ERROR)
         assert status is not None and "2 publishers on the command topic" in status.message
-        assert g.node.driver.stats.other_writer_commands == 0
+        assert g.node.driver.guard.counts["other_writer_commands"] == 0
     finally:
         g.ex.remove_node(other)
         other.destroy_node()

@@ -6,7 +6,7 @@ import pytest
 from sea_control.dob import DisturbanceObserver
 from sea_control.force_controller import ForceController
 from sea_control.nominal_model import NominalPlant
-from sea_sim.inprocess import build_plant
+from sea_sim.sim.inprocess import build_plant
 
 
 def run(cfg, sc, mode, skip_every, burst, catch_up, n=2000):

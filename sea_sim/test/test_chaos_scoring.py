@@ -1,4 +1,4 @@
-"""The fault bench's pure scoring (sea_sim.chaos) on synthetic trajectories, and the
+"""The fault bench's pure scoring (sea_sim.bench.chaos) on synthetic trajectories, and the
 SROS2 policy (config/sros2/policy.xml): who may publish ``command`` and ``state``."""
 import math
 import xml.etree.ElementTree as ET
@@ -7,9 +7,12 @@ import numpy as np
 import pytest
 
 from sea_control.params import config_dir
-from sea_sim.chaos import (ERROR, FAULTS, WARN, envelope_held, expected_timing_level,
-                           first_level, level_changes, markdown_table, max_abs_error,
-                           score_fault, zero_torque_event, zero_torque_ms)
+from sea_control.safety import Level
+from sea_sim.bench.chaos import (FAULTS, Observed, envelope_held, expected_timing_level,
+                                 first_level, level_changes, markdown_table, max_abs_error,
+                                 score_fault, zero_torque_event, zero_torque_ms)
+
+WARN, ERROR = Level.WARN, Level.ERROR
 
 DT = 1e-3
 N = 4000
@@ -34,6 +37,11 @@ def diag(level, t, node="/plant", message="m"):
     return (node, level, message, t)
 
 
+def score(fault, traj, baseline_max_nm, **observed):
+    """score_fault with what the run observed given as keywords (``Observed``'s fields)."""
+    return score_fault(fault, traj, baseline_max_nm, Observed(**observed))
+
+
 def test_max_abs_error_finite_nan_and_unfilled_tail():
     assert max_abs_error([0.1, -0.5, 0.2]) == 0.5
     assert max_abs_error([0.1, -0.5, 0.2], start=2) == pytest.approx(0.2)
@@ -44,31 +52,31 @@ def test_max_abs_error_finite_nan_and_unfilled_tail():
 
 def test_track_passes_within_margin_and_fails_beyond():
     fault = FAULTS["dob_kill"]
-    ok = score_fault(fault, trajectory(err_after=0.2 + 0.9), 0.2, dt=DT, k_fault=K_FAULT,
+    ok = score(fault, trajectory(err_after=0.2 + 0.9), 0.2, dt=DT, k_fault=K_FAULT,
                      diags=[diag(WARN, 10.5, "/controller")], t_fault=10.0)
     assert ok["passed"], ok["detail"]
     assert ok["max_force_error_nm"] == pytest.approx(1.1)
-    bad = score_fault(fault, trajectory(err_after=0.2 + 1.1), 0.2, dt=DT, k_fault=K_FAULT,
+    bad = score(fault, trajectory(err_after=0.2 + 1.1), 0.2, dt=DT, k_fault=K_FAULT,
                       diags=[diag(WARN, 10.5, "/controller")], t_fault=10.0)
     assert not bad["passed"] and "force error" in bad["detail"]
 
 
 def test_error_before_the_fault_is_not_counted():
     fault = FAULTS["dob_kill"]
-    r = score_fault(fault, trajectory(err_before=5.0, err_after=0.2), 0.2, dt=DT,
+    r = score(fault, trajectory(err_before=5.0, err_after=0.2), 0.2, dt=DT,
                     k_fault=K_FAULT, diags=[diag(WARN, 10.2)], t_fault=10.0)
     assert r["passed"], r["detail"]
 
 
 def test_diagnostics_level_must_come_within_one_second_and_be_the_right_one():
     fault = FAULTS["dob_kill"]  # WARN expected
-    late = score_fault(fault, trajectory(), 0.2, dt=DT, k_fault=K_FAULT,
+    late = score(fault, trajectory(), 0.2, dt=DT, k_fault=K_FAULT,
                        diags=[diag(WARN, 11.2)], t_fault=10.0)
     assert not late["passed"] and "no WARN within 1 s" in late["detail"]
-    wrong = score_fault(fault, trajectory(), 0.2, dt=DT, k_fault=K_FAULT,
+    wrong = score(fault, trajectory(), 0.2, dt=DT, k_fault=K_FAULT,
                         diags=[diag(ERROR, 10.3)], t_fault=10.0)
     assert not wrong["passed"]
-    own = score_fault(fault, trajectory(), 0.2, dt=DT, k_fault=K_FAULT,
+    own = score(fault, trajectory(), 0.2, dt=DT, k_fault=K_FAULT,
                       diags=[diag(WARN, 10.3, "/chaos_monitor")], t_fault=10.0)
     assert not own["passed"]  # the bench's own node does not count
 
@@ -76,17 +84,17 @@ def test_diagnostics_level_must_come_within_one_second_and_be_the_right_one():
 def test_a_higher_level_already_there_masks_the_deserved_one_but_a_new_one_does_not():
     fault = FAULTS["dob_kill"]  # WARN expected
     before = [diag(ERROR, 9.4, "/controller")]
-    masked = score_fault(fault, trajectory(), 0.2, dt=DT, k_fault=K_FAULT, t_fault=10.0,
+    masked = score(fault, trajectory(), 0.2, dt=DT, k_fault=K_FAULT, t_fault=10.0,
                          diags=before + [diag(ERROR, 10.4, "/controller")])
     assert masked["passed"], masked["detail"]
-    fresh = score_fault(fault, trajectory(), 0.2, dt=DT, k_fault=K_FAULT, t_fault=10.0,
+    fresh = score(fault, trajectory(), 0.2, dt=DT, k_fault=K_FAULT, t_fault=10.0,
                         diags=[diag(0, 9.4, "/controller"), diag(ERROR, 10.4, "/controller")])
     assert not fresh["passed"]
     # "no ERROR" faults: an ERROR already there before the fault is not the fault's
     rec = FAULTS["recorder_kill"]
-    assert score_fault(rec, trajectory(), 0.2, dt=DT, k_fault=K_FAULT, t_fault=10.0,
+    assert score(rec, trajectory(), 0.2, dt=DT, k_fault=K_FAULT, t_fault=10.0,
                        diags=before + [diag(ERROR, 10.4, "/controller")])["passed"]
-    assert not score_fault(rec, trajectory(), 0.2, dt=DT, k_fault=K_FAULT, t_fault=10.0,
+    assert not score(rec, trajectory(), 0.2, dt=DT, k_fault=K_FAULT, t_fault=10.0,
                            diags=[diag(WARN, 9.4, "/plant"), diag(ERROR, 10.4)])["passed"]
 
 
@@ -101,11 +109,11 @@ def test_zero_torque_after_controller_kill():
     assert zero_torque_ms(torque, received, traj["latency_s"], K_FAULT, DT) == \
         pytest.approx((8 * DT - 3e-4) * 1e3)
     fault = FAULTS["controller_kill"]
-    r = score_fault(fault, traj, 0.2, dt=DT, k_fault=K_FAULT, diags=[diag(ERROR, 10.4)],
+    r = score(fault, traj, 0.2, dt=DT, k_fault=K_FAULT, diags=[diag(ERROR, 10.4)],
                     t_fault=10.0, zero_bound_ms=6.0, allowance_ms=2.0)
     assert r["passed"], r["detail"]  # force error not scored once the controller is gone
     assert r["zero_torque_ms"] == pytest.approx(7.7)
-    tight = score_fault(fault, traj, 0.2, dt=DT, k_fault=K_FAULT, diags=[diag(ERROR, 10.4)],
+    tight = score(fault, traj, 0.2, dt=DT, k_fault=K_FAULT, diags=[diag(ERROR, 10.4)],
                         t_fault=10.0, zero_bound_ms=6.0, allowance_ms=0.5)
     assert not tight["passed"] and "zero torque after" in tight["detail"]
 
@@ -113,7 +121,7 @@ def test_zero_torque_after_controller_kill():
 def test_zero_that_does_not_hold_is_not_zero():
     torque = np.ones(N)
     torque[K_FAULT + 3] = 0.0   # one zero period, torque again after: not a safe stop
-    r = score_fault(FAULTS["controller_kill"], trajectory(torque=torque), 0.2, dt=DT,
+    r = score(FAULTS["controller_kill"], trajectory(torque=torque), 0.2, dt=DT,
                     k_fault=K_FAULT, diags=[diag(ERROR, 10.1)], t_fault=10.0,
                     zero_bound_ms=6.0)
     assert not r["passed"] and "never went to zero" in r["detail"]
@@ -167,12 +175,12 @@ def test_stall_needs_zero_then_tracking_after_settling():
     traj["received"] = received
     traj["spring_torque"] = traj["reference_torque"] - err
     fault = FAULTS["controller_stall_1s"]
-    r = score_fault(fault, traj, 0.2, dt=DT, k_fault=K_FAULT, k_resume=k_resume,
+    r = score(fault, traj, 0.2, dt=DT, k_fault=K_FAULT, k_resume=k_resume,
                     diags=[diag(ERROR, 10.2)], t_fault=10.0, zero_bound_ms=8.0)
     assert r["passed"], r["detail"]
     err[k_resume + 700] = 3.0
     traj["spring_torque"] = traj["reference_torque"] - err
-    r = score_fault(fault, traj, 0.2, dt=DT, k_fault=K_FAULT, k_resume=k_resume,
+    r = score(fault, traj, 0.2, dt=DT, k_fault=K_FAULT, k_resume=k_resume,
                     diags=[diag(ERROR, 10.2)], t_fault=10.0, zero_bound_ms=8.0)
     assert not r["passed"]
 
@@ -180,33 +188,33 @@ def test_stall_needs_zero_then_tracking_after_settling():
 def test_restart_needs_recovery_within_bound():
     fault = FAULTS["plant_restart"]
     kw = dict(dt=DT, k_fault=0, diags=[diag(WARN, 10.5, "/controller")], t_fault=10.0)
-    assert score_fault(fault, trajectory(), 0.2, recovered_s=0.05, **kw)["passed"]
-    assert not score_fault(fault, trajectory(), 0.2, recovered_s=0.3, **kw)["passed"]
-    assert not score_fault(fault, trajectory(), 0.2, recovered_s=None, **kw)["passed"]
+    assert score(fault, trajectory(), 0.2, recovered_s=0.05, **kw)["passed"]
+    assert not score(fault, trajectory(), 0.2, recovered_s=0.3, **kw)["passed"]
+    assert not score(fault, trajectory(), 0.2, recovered_s=None, **kw)["passed"]
 
 
 def test_orphans_rejected_commands_and_missing_trajectory_fail():
     fault = FAULTS["recorder_kill"]
-    assert score_fault(fault, trajectory(), 0.2, dt=DT, k_fault=K_FAULT)["passed"]
-    assert not score_fault(fault, trajectory(), 0.2, dt=DT, k_fault=K_FAULT,
+    assert score(fault, trajectory(), 0.2, dt=DT, k_fault=K_FAULT)["passed"]
+    assert not score(fault, trajectory(), 0.2, dt=DT, k_fault=K_FAULT,
                            orphans=1)["passed"]
-    assert not score_fault(fault, trajectory(), 0.2, dt=DT, k_fault=K_FAULT,
+    assert not score(fault, trajectory(), 0.2, dt=DT, k_fault=K_FAULT,
                            rejected=3)["passed"]
-    r = score_fault(fault, None, 0.2, dt=DT, k_fault=K_FAULT)
+    r = score(fault, None, 0.2, dt=DT, k_fault=K_FAULT)
     assert not r["passed"] and math.isnan(r["max_force_error_nm"])
     # recorder_kill needs no level, but must not cause an ERROR
-    assert not score_fault(fault, trajectory(), 0.2, dt=DT, k_fault=K_FAULT, t_fault=10.0,
+    assert not score(fault, trajectory(), 0.2, dt=DT, k_fault=K_FAULT, t_fault=10.0,
                            diags=[diag(ERROR, 10.5)])["passed"]
 
 
 def test_param_extremes_bounded_by_the_envelope():
     fault = FAULTS["param_extremes"]
     traj = trajectory(err_after=5.0)  # tracking may suffer: not scored
-    assert score_fault(fault, traj, 0.2, dt=DT, k_fault=K_FAULT, envelope_nm=30.0)["passed"]
+    assert score(fault, traj, 0.2, dt=DT, k_fault=K_FAULT, envelope_nm=30.0)["passed"]
     traj["spring_torque"][K_FAULT + 10] = 31.0  # beyond, and the torque not zeroed
-    assert not score_fault(fault, traj, 0.2, dt=DT, k_fault=K_FAULT,
+    assert not score(fault, traj, 0.2, dt=DT, k_fault=K_FAULT,
                            envelope_nm=30.0)["passed"]
-    assert not score_fault(fault, trajectory(), 0.2, dt=DT, k_fault=K_FAULT,
+    assert not score(fault, trajectory(), 0.2, dt=DT, k_fault=K_FAULT,
                            envelope_nm=30.0, alive=False)["passed"]
 
 
@@ -232,10 +240,10 @@ def test_expected_timing_level():
     fresh[2000:2300] = False   # 30 % late
     assert expected_timing_level(fresh, 0.8, 0.05) == ERROR
     fault = FAULTS["cpu_contention"]
-    r = score_fault(fault, trajectory(), 0.2, dt=DT, k_fault=0, expected_level=WARN,
+    r = score(fault, trajectory(), 0.2, dt=DT, k_fault=0, expected_level=WARN,
                     diags=[diag(0, 1.0), diag(WARN, 3.0)])
     assert r["passed"], r["detail"]
-    r = score_fault(fault, trajectory(), 0.2, dt=DT, k_fault=0, expected_level=ERROR,
+    r = score(fault, trajectory(), 0.2, dt=DT, k_fault=0, expected_level=ERROR,
                     diags=[diag(WARN, 3.0)])
     assert not r["passed"]
 

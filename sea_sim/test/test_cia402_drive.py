@@ -1,4 +1,4 @@
-"""The CiA 402 backend against the simulated CANopen drive (sea_sim.cia402_drive).
+"""The CiA 402 backend against the simulated CANopen drive (sea_sim.sim.cia402_drive).
 
 Over python-can's ``virtual`` bus in lockstep on a simulated clock: bring-up (NMT,
 SDO, PDO mapping, CST mode), the closed loop against the in-process run, the
@@ -29,10 +29,10 @@ from sea_control.can.cia402_state import FAULT, OPERATION_ENABLED, SWITCHED_ON
 from sea_control.can.config import load_can_config
 from sea_control.can.driver import StateStatus
 from sea_control.safety import Level
-from sea_sim.cia402_drive import (Cia402Port, DriveFaults, main, simulate_over_cia402,
+from sea_sim.sim.cia402_drive import (Cia402Port, DriveFaults, main, simulate_over_cia402,
                                   virtual_cia402_pair)
-from sea_sim.inprocess import InProcessPort, run_closed_loop, simulate
-from sea_sim.plant import SeaPlant
+from sea_sim.sim.inprocess import InProcessPort, run_closed_loop, simulate
+from sea_sim.sim.plant import SeaPlant
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -268,7 +268,7 @@ def test_the_watchdog_zeroes_and_disables_the_drive(rig, cfg):
     got = rig.run(n, command=False)
     assert rig.drive.plant.applied_torque == 0.0 and rig.drive.state == SWITCHED_ON
     assert got[-1].status & StateStatus.STALE_COMMAND
-    assert rig.driver.stats.watchdog_trips == 1
+    assert rig.driver.guard.counts["watchdog_trips"] == 1
     rig.run(3)                                     # a fresh command re-enables
     assert rig.drive.state == OPERATION_ENABLED and rig.drive.plant.applied_torque != 0.0
 
@@ -277,7 +277,7 @@ def test_non_finite_commands_never_reach_the_drive(rig):
     rig.run(3)
     assert not rig.driver.command(rig.last.seq, float("nan"), run_id=rig.last.run_id,
                                   controller_id="test")
-    assert rig.driver.stats.nonfinite_commands == 1
+    assert rig.driver.guard.counts["nonfinite_commands"] == 1
     assert np.isfinite(rig.drive.plant.applied_torque)
 
 
@@ -421,7 +421,7 @@ def test_udp_multicast_across_two_processes(cfg, cia):
                                  channel=GROUP, udp_port=port, node_id=node)
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(
         [str(ROOT / "sea_control"), str(ROOT / "sea_sim"), os.environ.get("PYTHONPATH", "")]))
-    proc = subprocess.Popen([sys.executable, "-m", "sea_sim.cia402_drive", "--interface",
+    proc = subprocess.Popen([sys.executable, "-m", "sea_sim.sim.cia402_drive", "--interface",
                              "udp_multicast", "--channel", GROUP, "--port", str(port),
                              "--node-id", str(node), "--duration", "60"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)

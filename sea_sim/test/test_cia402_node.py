@@ -2,7 +2,7 @@
 in front of a CANopen drive.
 
 In-process: the node on a python-can ``virtual`` channel, the simulated CiA 402
-drive (sea_sim.cia402_drive) serving that channel in a thread, and a test node
+drive (sea_sim.sim.cia402_drive) serving that channel in a thread, and a test node
 playing the controller. Conditions are awaited with generous deadlines (no
 timing assertions).
 """
@@ -31,8 +31,8 @@ from sea_control.can.driver import StateStatus  # noqa: E402
 from sea_control.nodes.can_driver_node import CanDriverNode  # noqa: E402
 from sea_control.topics import COMMAND, DIAGNOSTICS, STATE, control_qos  # noqa: E402
 from sea_msgs.msg import ActuatorState, MotorTorqueCommand  # noqa: E402
-from sea_sim.cia402_drive import Cia402Drive, DriveFaults  # noqa: E402
-from sea_sim.plant import SeaPlant  # noqa: E402
+from sea_sim.sim.cia402_drive import Cia402Drive, DriveFaults  # noqa: E402
+from sea_sim.sim.plant import SeaPlant  # noqa: E402
 
 _names = itertools.count()
 

@@ -5,7 +5,7 @@ import pytest
 from sea_control.dob import DOB_FORMS, DisturbanceObserver
 from sea_control.force_controller import ForceController
 from sea_control.nominal_model import NominalPlant
-from sea_sim.plant import SeaPlant
+from sea_sim.sim.plant import SeaPlant
 
 
 def run_hold(cfg, mode, spring=0.0, link=0.0, seconds=1.5, ref_nm=5.0):

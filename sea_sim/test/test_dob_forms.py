@@ -12,7 +12,7 @@ from sea_control.force_controller import ForceController
 from sea_control.nominal_model import NominalPlant
 from sea_sim.analysis import frequency
 from sea_sim.analysis.linearize import build_loop
-from sea_sim.plant import SeaPlant
+from sea_sim.sim.plant import SeaPlant
 
 
 # a plant fast against the sample time: its ZOH zeros are a complex pair

@@ -5,7 +5,7 @@ import pytest
 from sea_control.dob import DOB_FORMS, DisturbanceObserver
 from sea_control.force_controller import ForceController
 from sea_control.nominal_model import NominalPlant
-from sea_sim.inprocess import build_plant
+from sea_sim.sim.inprocess import build_plant
 
 
 @pytest.fixture(scope="module", params=DOB_FORMS)

@@ -14,7 +14,7 @@ from rclpy.parameter import Parameter  # noqa: E402
 from sea_control.nodes.controller_node import ControllerNode  # noqa: E402
 from sea_control.nodes.dob_node import DobNode  # noqa: E402
 from sea_control.params import SECTIONS, field_specs  # noqa: E402
-from sea_sim.nodes.plant_node import PlantNode  # noqa: E402
+from sea_sim.sim.nodes.plant_node import PlantNode  # noqa: E402
 
 pytestmark = pytest.mark.ros
 

@@ -24,8 +24,8 @@ from sea_control.safety import Level, without_dob  # noqa: E402
 from sea_control.topics import COMMAND, DISTURBANCE, REFERENCE, STATE, control_qos  # noqa: E402
 from sea_msgs.msg import (ActuatorState, DisturbanceEstimate, ForceReference,  # noqa: E402
                           MotorTorqueCommand)
-from sea_sim.inprocess import build_plant  # noqa: E402
-from sea_sim.nodes.plant_node import PlantNode  # noqa: E402
+from sea_sim.sim.inprocess import build_plant  # noqa: E402
+from sea_sim.sim.nodes.plant_node import PlantNode  # noqa: E402
 
 pytestmark = pytest.mark.ros
 
@@ -284,8 +284,8 @@ def test_the_plant_follows_the_controller_it_armed_with(ros):
     assert h.plant.finished
     applied = h.plant.trajectory[2, :h.plant.n]
     assert set(applied.tolist()) == {0.1}
-    assert h.plant.gate.writer.owner == "/controller#a"
-    assert h.plant.gate.writer.others["/controller#b"] >= h.plant.n - 1  # the last after the end
+    assert h.plant.guard.owner == "/controller#a"
+    assert h.plant.guard.other_writers["/controller#b"] >= h.plant.n - 1  # the last after the end
     assert any("other writers" in f for f in h.plant.summary()["faults"])
     assert h.plant._diag_level()[0] == Level.ERROR
 
@@ -294,7 +294,7 @@ def test_the_plant_drops_commands_of_another_run(ros):
     h = PlantHarness(*ros)
     h.answer(lambda w, k: 1.0, run_id=12345, until=5)
     assert not h.plant.armed and h.plant.k == 0
-    assert h.plant.stats.totals.get("other_run_command", 0) >= 1
+    assert h.plant.guard.counts["other_run_commands"] >= 1
 
 
 def test_the_spring_torque_envelope_latches_zero_torque(ros, cfg):

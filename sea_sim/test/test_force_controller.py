@@ -7,8 +7,8 @@ import pytest
 
 from sea_control.dob import DisturbanceObserver
 from sea_control.force_controller import MODES, ForceController, SolverStatus, check_mode
-from sea_sim.dob_transients import dob_taken_back, dropped_and_taken_back_in_one_period
-from sea_sim.plant import SeaPlant
+from sea_sim.bench.dob_transients import dob_taken_back, dropped_and_taken_back_in_one_period
+from sea_sim.sim.plant import SeaPlant
 
 
 def test_unknown_mode_lists_valid_ones(cfg):
@@ -292,7 +292,7 @@ def test_under_noise_the_dob_taken_back_gives_the_law_back_what_it_took_up(
 
 
 def test_the_transients_bench_refuses_a_bad_override_in_one_line(tmp_path, capsys):
-    from sea_sim.dob_transients import main
+    from sea_sim.bench.dob_transients import main
     out = tmp_path / "dob_transients.json"
     assert main(["--set", "mpc.nokey=1", "--out", str(out)]) == 2
     err = capsys.readouterr().err

@@ -26,9 +26,9 @@ from sea_control.nodes.joint_state import JOINT_STATES, samples_per_message  # n
 from sea_control.params import ConfigError, JOINT_STATE_RATE_SPEC  # noqa: E402
 from sea_control.topics import COMMAND, STATE, control_qos  # noqa: E402
 from sea_msgs.msg import ActuatorState, MotorTorqueCommand  # noqa: E402
-from sea_sim.can_module import SimulatedModule  # noqa: E402
-from sea_sim.nodes.plant_node import PlantNode  # noqa: E402
-from sea_sim.plant import SeaPlant  # noqa: E402
+from sea_sim.sim.can_module import SimulatedModule  # noqa: E402
+from sea_sim.sim.nodes.plant_node import PlantNode  # noqa: E402
+from sea_sim.sim.plant import SeaPlant  # noqa: E402
 
 _ids = itertools.count()
 

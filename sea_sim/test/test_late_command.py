@@ -17,8 +17,8 @@ from sea_control.nominal_model import NominalPlant
 from sea_control.params import ConfigError, load_stack_config
 from sea_control.safety import MAX_PLANNED_PERIODS, late_command_torque, planned_periods
 from sea_control.scenario import load_scenario_param
-from sea_sim.bench_ros import CUTS, params_variant
-from sea_sim.starvation import Starvation, run_starved
+from sea_sim.bench.ros_graph import CUTS, params_variant
+from sea_sim.bench.starvation import Starvation, run_starved
 
 
 # -- the rule ----------------------------------------------------------------------------
@@ -146,7 +146,7 @@ def test_a_starved_mpc_runs_on_its_plan(cfg):
 @pytest.fixture
 def driver_rig(cfg):
     pytest.importorskip("can")
-    from sea_sim.can_lockstep import virtual_pair
+    from sea_sim.sim.can_lockstep import virtual_pair
     made = []
 
     def make(late_command):
@@ -183,7 +183,7 @@ def test_the_driver_refuses_a_non_finite_plan(driver_rig):
     driver, _, _ = driver_rig("plan")
     seq = driver.poll(0.0)[-1].seq
     assert not driver.command(seq, 0.1, planned=[0.2, math.nan])
-    assert driver.stats.nonfinite_commands == 1 and not driver.armed
+    assert driver.guard.counts["nonfinite_commands"] == 1 and not driver.armed
 
 
 # -- the plant node ----------------------------------------------------------------------
@@ -195,7 +195,7 @@ def test_the_plant_node_applies_the_plan_while_no_command_comes(domain, late_com
     import rclpy
     from rclpy.parameter import Parameter
     from sea_msgs.msg import MotorTorqueCommand
-    from sea_sim.nodes.plant_node import PlantNode
+    from sea_sim.sim.nodes.plant_node import PlantNode
 
     rclpy.init(args=["--ros-args"], domain_id=domain)
     try:
@@ -228,7 +228,7 @@ def test_the_plant_node_applies_the_plan_while_no_command_comes(domain, late_com
             expected = [0.1, 0.2, 0.3, 0.3] if late_command == "plan" else [0.1] * 4
             assert plant.trajectory[2, :4].tolist() == expected
             command(4, 0.5, plan=(math.inf,))                # never reaches the motor
-            assert plant.stats.totals.get("rejected_command") == 1
+            assert plant.guard.counts["nonfinite_commands"] == 1
         finally:
             plant.destroy_node()
     finally:

@@ -7,7 +7,7 @@ import pytest
 from sea_control.force_controller import ForceController
 from sea_control.mpc import ModelPredictiveController
 from sea_control.nominal_model import NominalPlant
-from sea_sim.plant import SeaPlant
+from sea_sim.sim.plant import SeaPlant
 
 
 def make_mpc(cfg, **changes):

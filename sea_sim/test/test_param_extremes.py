@@ -26,7 +26,7 @@ from sea_control.params import ConfigError, SECTIONS, config_dir, load_yaml, ros
     stack_keys
 from sea_control.params import _build  # the loader's own builder: same checks as a file
 from sea_control.scenario import Scenario, Signal
-from sea_sim.inprocess import InProcessPort, reference_preview
+from sea_sim.sim.inprocess import InProcessPort, reference_preview
 
 NYQUIST_KEYS = ("dob.q1_cutoff_hz", "ff_pid.q2_cutoff_hz", "ff_pid.derivative_filter_hz")
 PERIOD_KEYS = ("safety.command_timeout_s", "safety.state_timeout_s",
@@ -148,7 +148,7 @@ MODE_STEPS = 7  # periods per mode; every mode in one run of 6 x 7 periods
 
 def closed_loop(cfg, first_mode: str):
     """A short run on the simulated SEA that visits every mode (the loop of
-    sea_sim.inprocess.run_closed_loop, with a bumpless mode switch every
+    sea_sim.sim.inprocess.run_closed_loop, with a bumpless mode switch every
     MODE_STEPS periods). Returns the commands, the controller outputs, the DOB
     estimates and the spring torques, one row per period.
 

@@ -4,7 +4,7 @@ import pytest
 import scipy.signal as signal
 
 from sea_control.nominal_model import NominalPlant
-from sea_sim.plant import SeaPlant, continuous_model
+from sea_sim.sim.plant import SeaPlant, continuous_model
 
 
 def eq5_responses(p, w):

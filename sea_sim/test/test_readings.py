@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 from sea_control.dob import DOB_FORMS
-from sea_sim.inprocess import simulate
-from sea_sim.readings import CHOICES, conclusions, main, score_reading
-from sea_sim.readings_sim import run_ff_pid_dob_lanes, run_mpc_lanes, run_object_lanes
-from sea_sim.table3 import paper_table
+from sea_sim.sim.inprocess import simulate
+from sea_sim.paper.readings import CHOICES, conclusions, main, score_reading
+from sea_sim.paper.readings_sim import run_ff_pid_dob_lanes, run_mpc_lanes, run_object_lanes
+from sea_sim.paper.table3 import paper_table
 
 
 def short(scenario, names, seconds):
@@ -124,7 +124,7 @@ def test_a_bad_restriction_is_one_line_and_exit_2(tmp_path, capsys, bad):
 
 
 def test_figures_zoom_on_an_edge_and_a_disturbance_step(cfg, scenario, tmp_path):
-    from sea_sim.readings_figures import plot_scenario, zoom_windows
+    from sea_sim.paper.readings_figures import plot_scenario, zoom_windows
     (edge_title, e0, e1), (step_title, s0, s1) = zoom_windows(scenario("1"))
     assert e0 < 1.0 < e1 and s0 < 3.5 < s1 and "step" in step_title
     (peak_title, p0, p1), (sine_title, _, _) = zoom_windows(scenario("4"))
@@ -139,7 +139,7 @@ def test_the_variants_layer_on_sea_yaml_and_are_readings_of_the_search():
     """config/variants/*.yaml are partial files of the search's choices: layered on
     sea.yaml they build, and each is one of the readings (its choices at a level)."""
     from sea_control.params import config_dir, load_layered
-    from sea_sim.readings import config_choices
+    from sea_sim.paper.readings import config_choices
     for name in ("paper_reading", "before_readings"):
         cfg = load_layered([config_dir() / "sea.yaml", config_dir() / "variants" / f"{name}.yaml"])
         choices = config_choices(cfg)

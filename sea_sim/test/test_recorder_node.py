@@ -156,7 +156,7 @@ def test_replay_republishes_a_recording_the_recorder_gets_back(ros, tmp_path, re
 def recorded_run(cfg, scenario, tmp_path):
     import dataclasses
 
-    from sea_sim.from_run import record_run
-    from sea_sim.inprocess import simulate
+    from sea_sim.paper.from_run import record_run
+    from sea_sim.sim.inprocess import simulate
     sc = dataclasses.replace(scenario("3"), duration_s=0.2)
     return record_run(simulate(cfg, sc, "ff_pid_dob"), tmp_path / "orig.mcap", cfg, sc)

@@ -1,6 +1,6 @@
 """MCAP recording, reading (also damaged and foreign files), offline scoring and re-runs.
 
-No ROS graph: recordings come from in-process runs (sea_sim.from_run), which
+No ROS graph: recordings come from in-process runs (sea_sim.paper.from_run), which
 writes the messages the lockstep nodes publish. Needs rclpy.serialization and
 sea_msgs, hence the ROS environment (scripts/run.sh or make test).
 """
@@ -44,9 +44,9 @@ from sea_control.recording.replay import qos_from_metadata, schedule  # noqa: E4
 from sea_control.recording.schemas import DELIMITER, message_definition  # noqa: E402
 from sea_control.recording.writer import McapWriter, qos_profiles_yaml  # noqa: E402
 from sea_control.topics import control_qos  # noqa: E402
-from sea_sim import score_table  # noqa: E402
-from sea_sim.from_run import record_run  # noqa: E402
-from sea_sim.inprocess import simulate  # noqa: E402
+from sea_sim.paper import score_table  # noqa: E402
+from sea_sim.paper.from_run import record_run  # noqa: E402
+from sea_sim.sim.inprocess import simulate  # noqa: E402
 
 DURATION_S = 0.6          # short runs: the tests are about files, not control
 SMALL_CHUNK = 16 * 1024   # several chunks per file, to cut between and inside them
@@ -390,7 +390,7 @@ def test_robot_side_score_prints_each_run_and_writes_json(recorded, tmp_path, ca
     assert score_mod.main([str(folder), "--json", str(tmp_path / "scores.json")]) == 0
     text = capsys.readouterr().out
     assert "mode mpc_dob: RMS" in text and "mode ff_pid_dob: RMS" in text
-    assert "scenario |" not in text   # Table III is sea_sim.score_table's
+    assert "scenario |" not in text   # Table III is sea_sim.paper.score_table's
     runs = json.loads((tmp_path / "scores.json").read_text())
     assert {r["mode"] for r in runs} == {"mpc_dob", "ff_pid_dob"}
     assert all(r["complete"] and r["scenario"] == "1" for r in runs)

@@ -4,7 +4,7 @@ namespace with the parameter file, clock_mode to every node that has one (the
 plant, the DOB, the controller), and a Shutdown when the plant's run ends."""
 from pathlib import Path
 
-from sea_control.launch_structure import launch_problems, read_launch_file
+from launch_structure import launch_problems, read_launch_file
 from sea_control.node_params import NODES
 from sea_control.params import field_specs
 

@@ -1,9 +1,9 @@
-"""A starved controller, in-process (sea_sim.starvation): the shipped safety values keep
+"""A starved controller, in-process (sea_sim.bench.starvation): the shipped safety values keep
 the spring inside the envelope where the previous ones let a starved MPC out of it."""
 import numpy as np
 import pytest
 
-from sea_sim.starvation import Starvation, answer_pattern, is_unsafe, run_starved
+from sea_sim.bench.starvation import Starvation, answer_pattern, is_unsafe, run_starved
 
 # safety values before the starvation sweep (commit 13b0a3d): the DOB-less fallback,
 # a 0.2 s window cleared after one window, no stop, a late command's torque held
@@ -28,7 +28,7 @@ def test_the_pattern_is_unbroken_before_the_onset_and_starved_after(cfg):
 
 
 def test_an_unbroken_loop_is_the_inprocess_run(cfg, scenario):
-    from sea_sim.inprocess import simulate
+    from sea_sim.sim.inprocess import simulate
     import dataclasses
     sc = dataclasses.replace(scenario("1"), duration_s=1.0)
     r = run_starved(cfg, sc, "mpc_dob", Starvation(1.0, 1, onset_s=1.0))

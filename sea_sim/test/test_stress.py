@@ -1,4 +1,4 @@
-"""Stress plants beside Table III (sea_sim.stress, ``python -m sea_sim.table3 --stress``).
+"""Stress plants beside Table III (sea_sim.paper.stress, ``python -m sea_sim.paper.table3 --stress``).
 
 Short runs only: the real figures come from the command (results/stress.json).
 """
@@ -11,7 +11,7 @@ import pytest
 
 from sea_control.params import ConfigError, config_dir
 from sea_control.scenario import load_scenario, scenario_path
-from sea_sim import stress, table3
+from sea_sim.paper import stress, table3
 from sea_sim.analysis.perturbed import Perturbation, run
 
 

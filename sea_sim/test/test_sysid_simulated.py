@@ -1,4 +1,4 @@
-"""Identification from recordings of the simulator's plant (sea_sim.plant, an
+"""Identification from recordings of the simulator's plant (sea_sim.sim.plant, an
 implementation of eq. (1)-(5) independent of the fit's model): a wrong fit fails
 these tests. The full experiment with noise and the CAN path is ``make sysid``."""
 from __future__ import annotations
@@ -14,7 +14,7 @@ from sea_control.sysid import cli
 from sea_control.sysid.data import load_record
 from sea_control.sysid.excitation import excitation_path, load_excitation
 from sea_control.sysid.model import FREE
-from sea_sim.sysid_bench import record_excitation, true_plant
+from sea_sim.bench.sysid import record_excitation, true_plant
 
 pytestmark = pytest.mark.ros   # the recording holds sea_msgs messages
 
@@ -107,8 +107,8 @@ def test_sysid_excite_runs_in_real_time_against_a_module(cfg, tmp_path):
     from sea_control.can.codec import SeaCodec
     from sea_control.recording.run_info import config_from_metadata
     from sea_control.sysid import excite
-    from sea_sim.can_module import SimulatedModule
-    from sea_sim.plant import SeaPlant
+    from sea_sim.sim.can_module import SimulatedModule
+    from sea_sim.sim.plant import SeaPlant
 
     channel = f"sysid-rt-{time.monotonic_ns()}"
     can_raw = yaml.safe_load((config_dir() / "can.yaml").read_text())

@@ -9,6 +9,6 @@
             (the power state machine)
 
 The ROS adapter is ``sea_control.nodes.can_driver_node``; the simulated module
-on the bus is ``sea_sim.can_module`` (a CiA 402 drive: ``sea_sim.cia402_drive``);
-the benchmark (results/bench_can.json) is ``sea_sim.bench_can``.
+on the bus is ``sea_sim.sim.can_module`` (a CiA 402 drive: ``sea_sim.sim.cia402_drive``);
+the benchmark (results/bench_can.json) is ``sea_sim.bench.can_bus``.
 """

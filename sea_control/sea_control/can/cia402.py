@@ -265,7 +265,7 @@ class Cia402Driver(CanDriver):
         super().__init__(bus, codec, params, spring_stiffness, gear_ratio, clock, bus_factory,
                          safety=safety, period_s=period_s)
         self.stats = Cia402Stats(**dataclasses.asdict(self.stats))
-        self._diag_prev = self.stats.counters()
+        self._diag_prev = self.counters()
         self.network = canopen.Network(bus)
         self.node = canopen.RemoteNode(params.node_id, self.od)
         self.network.add_node(self.node)

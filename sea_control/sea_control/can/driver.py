@@ -3,10 +3,11 @@
 Once per control period the owner calls ``tick()``, which sends one command
 frame, then ``poll()``, which turns the module's answer into a ``StateRecord``
 (the content of a sea_msgs/ActuatorState). ``command()`` hands in the
-controller's newest torque from any thread. The safety rules are the plant
-simulator node's, taken from ``sea_control.safety`` (one implementation for
-both, values from the ``safety`` section of config/sea.yaml), so the rest of
-the stack cannot tell the two apart:
+controller's newest torque from any thread. What a command may do and which
+torque each period applies is decided by ``sea_control.actuator_guard.ActuatorGuard``
+(``self.guard``), the code the plant simulator node runs too (values from the
+``safety`` section of config/sea.yaml), so the rest of the stack cannot tell the
+two apart; the driver adds the bus, the frames and the module's own limits:
 
 * Runs (``RunEpoch`` on the consumers' side): the driver draws a new
   ``run_id`` (``new_run_id``) when it is created and at every ``start_run()``
@@ -80,8 +81,8 @@ from sea_control.can.codec import (AliveCounterCheck, CommandFrame, CounterVerdi
 from sea_control.can.config import CanParams, check_consistency
 from sea_control.params import SafetyParams
 from sea_control.params import load_stack_config
-from sea_control.safety import (ArmingGate, CommandWatchdog, StarvationStop, Level,
-                                TorqueEnvelope, late_command_torque, new_run_id)
+from sea_control.actuator_guard import ActuatorGuard, Source, Verdict
+from sea_control.safety import Level, new_run_id
 
 __all__ = ["CanDriver", "check_driver_params", "StateRecord", "StateStatus", "BusState",
            "DriverStats", "Diagnostics", "ERROR_CLASSES", "CAN_ERR_BUSOFF", "CAN_ERR_RESTARTED",
@@ -150,27 +151,13 @@ class StateRecord:
 
 @dataclass
 class DriverStats:
-    """Event counters since start (never reset)."""
+    """Bus and frame event counters since start (never reset); the command and
+    period counters are the guard's (``CanDriver.guard.counts``)."""
     tx_frames: int = 0
     rx_frames: int = 0
     states: int = 0
-    commands: int = 0
-    nonfinite_commands: int = 0
-    clamped_commands: int = 0
-    held_commands: int = 0         # period without a new command: previous torque resent
-    late_commands: int = 0         # the newest command answers an older sample than the newest
-    armed_periods: int = 0         # frames sent while armed (the late share's denominator)
-    other_run_commands: int = 0    # run_id not the current run (0 included): dropped
-    other_writer_commands: int = 0  # controller_id not the one that armed: dropped
-    unarmed_commands: int = 0      # before arming, not answering sample 0 validly: dropped
-    stopped_commands: int = 0      # while no run is open (node inactive): dropped
-    superseded_commands: int = 0   # older seq than the command already held: dropped
-    invalid_commands: int = 0      # stale-state / invalid-input answers (do not feed the watchdog)
     late_answers: int = 0          # periods whose answer had not come when poll() returned
     runs: int = 0                  # runs started (creation + start_run)
-    arms: int = 0                  # runs armed
-    watchdog_trips: int = 0        # enabled -> no command within the timeout
-    watchdog_frames: int = 0       # zero-torque frames sent by the watchdog
     counter_errors: int = 0        # repeated / out-of-order status counters
     lost_samples: int = 0          # counter gaps
     kinematics_missing: int = 0    # status without its kinematics frame
@@ -178,7 +165,6 @@ class DriverStats:
     foreign_frames: int = 0        # frames of other modules (user-space interfaces)
     own_frames: int = 0            # our own command frames seen again (multicast loopback)
     malformed_frames: int = 0
-    faults_latched: int = 0
     resets: int = 0
     resets_refused: int = 0
     status_timeouts: int = 0
@@ -285,10 +271,11 @@ class CanDriver:
         self.stats = DriverStats()
         self._lock = threading.Lock()
         now = clock()
-        self.watchdog = CommandWatchdog(safety.command_timeout_s, self.period_s)
-        self.envelope = TorqueEnvelope(self.envelope_limit_nm(params, safety))
-        self.gate = ArmingGate()
-        self.fault: str | None = None
+        self.guard = ActuatorGuard(safety, self.period_s,
+                                   envelope_limit_nm=self.envelope_limit_nm(params, safety),
+                                   torque_limit_nm=params.torque_limit_nm)
+        self._faults_logged = 0
+        self.enabled = False
         self._reset_epoch, self._reset_frames = 0, 0
         # transmit side (I/O thread)
         self._tx_counter = 0
@@ -312,7 +299,7 @@ class CanDriver:
         self._latencies = collections.deque(maxlen=2000)
         self._delays = collections.deque(maxlen=10_000)   # answer delays since diagnostics()
         self._begin_run(now)
-        self._diag_prev = self.stats.counters()
+        self._diag_prev = self.counters()
 
     def _install_filters(self) -> None:
         """Our frames only, in the kernel (SocketCAN). The user-space interfaces are
@@ -329,16 +316,11 @@ class CanDriver:
         """A new run: new id, disarmed, sample numbering from 0 (caller holds the
         lock or owns the driver alone)."""
         self.run_id = new_run_id()
-        self.running = True
-        self.gate.disarm()
+        self.guard.start_run(self.run_id)
         self.enabled = False
-        self._cmd_seq, self._cmd_torque, self._cmd_new = 0, 0.0, False
-        self._cmd_plan: list[float] = []
         # answers to the last run's frames (its stop's zero frames) may still come:
         # they must read as unanswered (stale command), not as this run's commands
         self._sent = [None] * COUNTER_MODULUS
-        self.watchdog = CommandWatchdog(self.safety.command_timeout_s, self.period_s)
-        self.starved = self._starvation_stop(self.safety)
         # sample numbering: _raw counts samples of this run from its first record;
         # seq = _raw - _base once armed (the record state 0 was last sent as), else 0
         self._raw: int | None = None
@@ -364,22 +346,42 @@ class CanDriver:
         ``zero_frames`` zero-torque frames with Enable = 0 at once, so the module
         stops now rather than at its own timeout. Returns the frames sent."""
         with self._lock:
-            self.running = False
-            self.gate.disarm()
+            self.guard.stop_run()
             self.enabled = False
         sent = sum(self.tick() for _ in range(zero_frames))
         _log.info("run %08x stopped: %d zero-torque frames sent, disabled", self.run_id, sent)
         return sent
 
+    # the guard's state, as the rest of the driver and its node read it
     @property
     def armed(self) -> bool:
-        return self.gate.armed
+        return self.guard.armed
+
+    @property
+    def running(self) -> bool:
+        return self.guard.running
+
+    @property
+    def fault(self) -> str | None:
+        return self.guard.fault
+
+    @property
+    def gate(self):
+        return self.guard.gate
+
+    @property
+    def envelope(self):
+        return self.guard.envelope
+
+    @property
+    def watchdog(self):
+        return self.guard.watchdog
+
+    def counters(self) -> dict[str, int]:
+        """The bus counters and the guard's, flat name -> count."""
+        return {**self.stats.counters(), **self.guard.counts}
 
     # -- parameters -------------------------------------------------------------------
-    def _starvation_stop(self, safety: SafetyParams) -> StarvationStop:
-        """The starvation stop over ``stop_window_s``, in this driver's periods."""
-        return StarvationStop(round(safety.stop_window_s / self.period_s),
-                              safety.stop_watchdog_trips)
 
     def envelope_limit_nm(self, params: CanParams, safety: SafetyParams) -> float:
         """The spring-torque envelope: the tighter of the stack's limit and the one
@@ -399,11 +401,8 @@ class CanDriver:
         with self._lock:
             self.params, self.safety = params, safety
             self._counter.max_jump = params.max_counter_jump
-            self.watchdog.timeout_s = safety.command_timeout_s
-            self.envelope.limit_nm = self.envelope_limit_nm(params, safety)
-            if (self.starved.window, self.starved.max_trips) != \
-                    (round(safety.stop_window_s / self.period_s), safety.stop_watchdog_trips):
-                self.starved = self._starvation_stop(safety)  # a latched fault stays
+            self.guard.update(safety, self.envelope_limit_nm(params, safety),
+                              params.torque_limit_nm)
 
     # -- controller side ----------------------------------------------------------------
     def command(self, seq: int, motor_torque: float, run_id: int | None = None,
@@ -420,52 +419,14 @@ class CanDriver:
         every drop is counted. A torque beyond ``torque_limit_nm`` is clipped, each
         planned one too.
         """
-        try:
-            torque = float(motor_torque)
-            plan = [float(p) for p in planned]
-        except (TypeError, ValueError):
-            torque, plan = math.nan, []
         with self._lock:
-            st = self.stats
-            if not (math.isfinite(torque) and all(map(math.isfinite, plan))):
-                st.nonfinite_commands += 1
-                return False
-            if run_id is not None and run_id != self.run_id:
-                st.other_run_commands += 1
-                return False
-            if not self.running:
-                st.stopped_commands += 1
-                return False
-            writer = str(controller_id)
-            if not self.gate.writer.accept(writer):
-                st.other_writer_commands += 1
-                return False
-            seq = int(seq)
-            if not self.gate.armed:
-                if not self.gate.offer(seq, bool(valid), writer):
-                    st.unarmed_commands += 1
-                    return False
+            verdict = self.guard.command(self._clock(), seq, motor_torque, planned, run_id,
+                                         controller_id, valid)
+            if verdict is Verdict.ARMED:
                 # state 0 of the run is the record last sent as seq 0
                 self._base = self._raw if self._raw is not None else 0
-                st.arms += 1
-                _log.info("run %08x armed by %r", self.run_id, writer)
-            elif seq < self._cmd_seq:
-                st.superseded_commands += 1   # reordered, or a resent answer to state 0
-                return False
-            lim = self.params.torque_limit_nm
-            if not -lim <= torque <= lim:
-                st.clamped_commands += 1
-                torque = min(max(torque, -lim), lim)
-            plan = [min(max(p, -lim), lim) for p in plan]
-            now = self._clock()
-            self._cmd_seq, self._cmd_torque, self._cmd_new = seq, torque, True
-            self._cmd_plan = plan
-            if valid:
-                self.watchdog.feed(now, seq)
-            else:
-                st.invalid_commands += 1
-            st.commands += 1
-        return True
+                _log.info("run %08x armed by %r", self.run_id, controller_id)
+        return verdict.accepted
 
     def reset(self) -> tuple[bool, str]:
         """Clear a latched fault (the ~/reset_fault service). Refused while the
@@ -476,21 +437,19 @@ class CanDriver:
                 return True, "no fault latched"
             last = self._last_status
             cause = self._limit_violation(last) if last is not None else None
-            if cause is None and self.envelope.fault is not None and last is not None \
-                    and not self.envelope.reset(self.spring_stiffness * last.deflection_rad):
-                cause = (f"spring torque {self.spring_stiffness * last.deflection_rad:+.2f} "
-                         f"N m outside the envelope +-{self.envelope.limit_nm:g} N m")
             if cause:
+                ok, why = False, f"not reset: {cause}"
+            else:
+                ok, why = self.guard.reset(self.spring_stiffness * last.deflection_rad
+                                           if last is not None else None)
+            if not ok:
                 self.stats.resets_refused += 1
-                return False, f"not reset: {cause}"
-            self.envelope.fault = None
-            self.starved.reset()
-            reason, self.fault = self.fault, None
+                return False, why
             self._reset_epoch += 1
             self._reset_frames = _RESET_FRAMES
         self.stats.resets += 1
-        _log.info("fault reset (was: %s)", reason)
-        return True, f"fault cleared (was: {reason})"
+        _log.info(why)
+        return True, why
 
     # -- one period ---------------------------------------------------------------------
     def tick(self) -> bool:
@@ -524,39 +483,17 @@ class CanDriver:
         return self._raw - self._base
 
     def _choose(self, now: float) -> tuple[float, bool, int, bool]:
-        """(torque, enable, seq, timed out) for this period; caller holds _lock."""
-        if self.fault is not None:
-            self.enabled = False
-            return 0.0, False, self._cmd_seq, False
-        if not self.running or not self.gate.armed:
-            self.enabled = False   # no run, or not armed yet: zero torque
-            return 0.0, False, self._cmd_seq, True
-        self.stats.armed_periods += 1
-        sample = self._sample()
-        fresh = self._cmd_new and self._cmd_seq >= sample
-        was_tripped = self.watchdog.tripped
-        expired = not fresh and self.watchdog.expired(now, sample)
-        if self.starved.update(not expired):   # live: a command, not the watchdog's zero
-            self._latch(self.starved.fault)
-            return 0.0, False, self._cmd_seq, False
-        if not fresh:
-            if expired:
-                if not was_tripped:
-                    self.stats.watchdog_trips += 1
-                    _log.warning("no valid controller command for %.1f ms: zero torque, "
-                                 "disabled", self.watchdog.timeout_s * 1e3)
-                self.enabled = False
-                self.stats.watchdog_frames += 1
-                return 0.0, False, self._cmd_seq, True
-            if self._cmd_new:
-                self.stats.late_commands += 1   # an older sample's answer: applied late
-            else:
-                self.stats.held_commands += 1
-        self._cmd_new = False
-        self.enabled = True
-        torque = self._cmd_torque if fresh else late_command_torque(
-            self._cmd_torque, self._cmd_plan, sample - self._cmd_seq, self.safety.late_command)
-        return torque, True, self._cmd_seq, False
+        """(torque, enable, seq, timed out) for this period, the guard's choice;
+        caller holds _lock."""
+        was_tripped = self.guard.watchdog.tripped
+        decision = self.guard.period(now, self._sample())
+        self.enabled = decision.enabled
+        self._log_new_faults()
+        if decision.source is Source.WATCHDOG and not was_tripped:
+            _log.warning("no valid controller command for %.1f ms: zero torque, disabled",
+                         self.guard.watchdog.timeout_s * 1e3)
+        timed_out = decision.source in (Source.WATCHDOG, Source.DISARMED)
+        return decision.torque_nm, decision.enabled, decision.command_seq, timed_out
 
     def poll(self, timeout: float = 0.0, max_frames: int = 256) -> list[StateRecord]:
         """Handle received frames: wait up to ``timeout`` [s, wall time] for the
@@ -724,15 +661,17 @@ class CanDriver:
             self._awaiting = None
         spring_torque = self.spring_stiffness * frame.deflection_rad
         with self._lock:
-            cause = self._limit_violation(frame) or self.envelope.check(spring_torque)
+            cause = self._limit_violation(frame)
             if cause:
                 self._latch(cause)
+            elif self.guard.spring_torque(spring_torque):
+                self._log_new_faults()
             elif frame.fault and (sent is None or sent.reset_epoch >= self._reset_epoch):
                 # (answers to frames sent before a reset may still carry the old fault)
                 self._latch("module reports a fault" + (
                     f": {self.module_fault.code_name}" if self.module_fault else ""))
             faulted = self.fault is not None
-            answered = sent.seq if sent is not None else self._cmd_seq
+            answered = sent.seq if sent is not None else self.guard.command_seq
             self._raw = raw
             # before arming every record is state 0 (resent with the newest data)
             seq = raw - self._base if self._base is not None else 0
@@ -784,12 +723,17 @@ class CanDriver:
         return None
 
     def _latch(self, reason: str) -> None:
-        """Latch a fault (caller may hold _lock: only plain assignments here)."""
-        if self.fault is None:
-            self.fault = reason
+        """Latch a fault the driver detected (caller may hold _lock)."""
+        self.guard.latch(reason)
+        self._log_new_faults()
+
+    def _log_new_faults(self) -> None:
+        """Say a fault the guard latched (the driver's or its own) once."""
+        latched = self.guard.counts["faults_latched"]
+        if latched > self._faults_logged:
+            self._faults_logged = latched
             self.enabled = False
-            self.stats.faults_latched += 1
-            _log.error("fault latched: %s (zero torque until reset)", reason)
+            _log.error("fault latched: %s (zero torque until reset)", self.guard.fault)
 
     def _on_error_frame(self, msg, now: float) -> None:
         self.stats.error_frames += 1
@@ -840,41 +784,29 @@ class CanDriver:
         (the window). ``command_publishers``: publishers on the command topic, as
         the node counts them (more than one is an ERROR)."""
         now = self._clock()
-        counters = self.stats.counters()
+        counters = self.counters()
         window = {k: v - self._diag_prev.get(k, 0) for k, v in counters.items()}
         self._diag_prev = counters
         delays = np.fromiter(self._delays, float) if self._delays else np.zeros(0)
         self._delays.clear()
         p = self.params
-        errors, warn = [], []
+        # the guard's verdict (fault, watchdog, other writers, late share, arming)
+        health = self.guard.health(window)
+        errors = [m for lvl, m in health if lvl == Level.ERROR]
+        warn = [m for lvl, m in health if lvl == Level.WARN]
         # ERROR: the motor is (or was, in the window) not under safe control
-        if self.fault is not None:
-            errors.append(f"fault latched: {self.fault}")
         if self.bus_state in (BusState.BUS_OFF, BusState.DOWN):
             errors.append(f"bus {self.bus_state.value}: {self.last_error}")
         if self.module_lost and self.running:
             errors.append(f"module lost: no status for {now - self._last_status_time:.3f} s")
-        if window.get("watchdog_trips") or (self.gate.armed and self.watchdog.tripped):
-            errors.append(f"command watchdog: no valid command for "
-                          f"{self.watchdog.timeout_s * 1e3:.1f} ms, zero torque "
-                          f"({window.get('watchdog_frames', 0)} zero frames in the window)")
-        others = self.gate.writer.others
-        if window.get("other_writer_commands"):
-            errors.append(f"{window['other_writer_commands']} commands from other writers "
-                          f"ignored ({', '.join(sorted(others))}); following "
-                          f"{self.gate.writer.owner!r}")
         if command_publishers is not None and command_publishers > 1:
             errors.append(f"{command_publishers} publishers on the command topic "
                           "(one controller may drive the motor)")
-        # WARN: degraded (late, lost, rejected, erroneous) or not producing torque
+        # WARN: degraded (late, lost, erroneous answers)
         armed_periods = window.get("armed_periods", 0)
         late = window.get("late_commands", 0) + window.get("held_commands", 0)
         late_share = late / armed_periods if armed_periods else 0.0
-        if late_share > self.safety.degraded_late_share:
-            warn.append(f"{late} of {armed_periods} periods with a late or held command")
-        rejected = window.get("nonfinite_commands", 0) + window.get("other_run_commands", 0)
-        if rejected:
-            warn.append(f"{rejected} commands rejected (non-finite or another run)")
+        others = self.guard.other_writers
         sent = window.get("tx_frames", 0)
         answers_late = window.get("late_answers", 0)
         answers_late_share = answers_late / sent if sent else 0.0
@@ -895,10 +827,6 @@ class CanDriver:
             "kinematics_missing", "error_frames") if window.get(name)]
         if self.bus_state in (BusState.WARNING, BusState.PASSIVE):
             warn.append(self.bus_state.value)
-        if not self.running:
-            warn.append("stopped: zero torque, disabled")
-        elif not self.gate.armed and self.fault is None:
-            warn.append("arming: no valid command answers state 0 yet (zero torque)")
         if errors:
             level, message = Level.ERROR, "; ".join(errors)
         elif warn:

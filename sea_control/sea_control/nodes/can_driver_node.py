@@ -149,7 +149,8 @@ class CanDriverNode(ManagedNode):
                                       on_change=self._on_stack_change,
                                       node_parameters=_CIA402_NAMES)
         self.dt = self._stack.config.sample_time_s
-        self.frame_id = declare_params(self, CanDriverNodeParams).frame_id
+        local = declare_params(self, CanDriverNodeParams)
+        self.frame_id, self.expected_subscribers = local.frame_id, local.expected_subscribers
         _forward_driver_log(self.get_logger())
         # can.* from config/can.yaml's values, checked across fields at configure
         self.params = declare_params(self, CanParams, _PREFIX, defaults=load_can_config())
@@ -325,6 +326,11 @@ class CanDriverNode(ManagedNode):
         driver = self.driver
         if driver is None or not self.is_active:
             self.loop_stats.count("inactive_command")
+            return
+        # matched (DDS), not only seen in the graph: a late-matching link loses samples
+        if not driver.armed and \
+                self._state_pub.get_subscription_count() < self.expected_subscribers:
+            self.loop_stats.count("unarmed_command")   # the graph is not all there yet
             return
         if driver.command(msg.seq, msg.motor_torque, run_id=msg.run_id,
                           controller_id=msg.controller_id,

@@ -1,7 +1,7 @@
 """``main()`` of every node: init, spin on an EventsExecutor, shut down cleanly.
 
-EventsExecutor: on this 2-core VM one inter-process hop costs ~0.3 ms with it
-against ~0.4 ms with the SingleThreadedExecutor (measured 2026-12-12, docs/real-time.md).
+EventsExecutor: an inter-process hop costs less with it than with the
+SingleThreadedExecutor (the runs: docs/results/history.md).
 
 Stopping: SIGINT and SIGTERM only set a flag (rclpy's own signal handlers are not
 installed: they shut the context down from another thread, in the middle of
@@ -283,9 +283,8 @@ def _teardown(nodes, ex) -> None:
     """Close the nodes, shut the executor down, destroy the nodes, shut rclpy down.
 
     The executor goes first, while every entity is still alive. Even so, teardown
-    was seen to hang (3 times in ~2400 node exits here) inside rclpy's C code
-    (the EventsExecutor's shutdown, or destroy_node) with the GIL held, so no
-    Python thread could end it. The watchdog is therefore the C level's: after
+    can hang inside rclpy's C code (the EventsExecutor's shutdown, or destroy_node)
+    with the GIL held, where no Python thread can end it. The watchdog is therefore the C level's: after
     TEARDOWN_LIMIT_S faulthandler prints every thread's stack, and a second later
     SIGALRM ends the process (``processes.TEARDOWN_HUNG_RETURNCODE``). The run's
     work is done and saved by then.

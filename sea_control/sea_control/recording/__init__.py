@@ -8,7 +8,7 @@ Modules, one job each:
 ``reader``     :class:`~.reader.Recording`: our, foreign and damaged files
 ``cdr``        fast decoder for flat messages (the scorer's hot path)
 ``score``      console script ``score``: RMS per run (Table III of a folder:
-               ``sea_sim.score_table``)
+               ``sea_sim.paper.score_table``)
 ``offline``    open-loop re-run of a recording through a controller / DOB
 ``replay``     console script ``replay``: republish like ``ros2 bag play``, or ``--offline``
 

@@ -7,7 +7,7 @@ compared with what the recording says was commanded (and estimated).
 
 Open loop: the plant does not react to the new commands, so this answers "what
 would controller X have commanded in exactly these situations", not "how would
-X have tracked" (that needs the closed loop: ``sea_sim.inprocess`` or the nodes).
+X have tracked" (that needs the closed loop: ``sea_sim.sim.inprocess`` or the nodes).
 The same mode and parameters as the recording reproduce its commands to
 rounding; a lockstep recording does so exactly. Any sample gap (a lost or
 invalid state) is reported: the observer and the controller run through it.

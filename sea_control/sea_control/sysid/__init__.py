@@ -20,5 +20,5 @@ Modules, one job each:
                 as MCAP; its loop also runs the simulator's lockstep experiment
 
 Robot side: nothing here needs the simulator (a module can identify itself).
-The simulated end-to-end experiment is ``sea_sim.sysid_bench`` (``make sysid``).
+The simulated end-to-end experiment is ``sea_sim.bench.sysid`` (``make sysid``).
 """

@@ -11,7 +11,7 @@ spring-torque envelope and the module's own limits (``sea_control.can.driver``,
 and applied, which is what ``sysid`` fits.
 
 ``excite`` is the loop, with hooks: the simulator runs it in lockstep with a
-simulated module (``sea_sim.sysid_bench``); ``main`` runs it in real time on the
+simulated module (``sea_sim.bench.sysid``); ``main`` runs it in real time on the
 bus of ``--can-file`` (python-can: socketcan, udp_multicast, virtual). Python is
 no real-time system: a late period is a held or zeroed torque, recorded as
 applied, so the fit stays right; many late periods trip the watchdog (see
@@ -206,7 +206,7 @@ def main(argv=None) -> int:
     write_recording(args.out, records, torque, cfg, meta)
     late = sum(1 for r in records if not r.valid)
     print(f"recorded {len(records)} states ({late} invalid) to {args.out}; watchdog trips "
-          f"{driver.stats.watchdog_trips}")
+          f"{driver.guard.counts['watchdog_trips']}")
     return status
 
 

@@ -1,7 +1,7 @@
 """Beyond the paper: robustness sweeps, frequency analysis, automatic tuning.
 
 Everything here is built on the in-process core (``sea_control`` controllers and
-``sea_sim.plant.SeaPlant``); nothing re-implements a control law or the plant.
+``sea_sim.sim.plant.SeaPlant``); nothing re-implements a control law or the plant.
 
 Modules
 -------

@@ -13,7 +13,7 @@ or in parallel) into one; they must share the sweep set-up and the grid.
 For each form (``sea_control.dob``; everything else from the stack file):
 
 - ``table3``: the three paper modes in-process on every Table III row, and the
-  paper's rankings (``sea_sim.choices.rankings``);
+  paper's rankings (``sea_sim.paper.choices.rankings``);
 - ``nominal``: stability, |S| peak, gain and phase margin of each DOB mode's
   linear loop around the nominal plant, without and with one extra sample;
 - ``link_inertia_scan``: the same around the nominal plant with J_l scaled by
@@ -57,8 +57,8 @@ from sea_sim.analysis.frequency import frequency_grid, robustness_metrics
 from sea_sim.analysis.linearize import build_loop, law_blocks
 from sea_sim.analysis.parallel import parallel_map
 from sea_sim.analysis.sweep import _scenario, draw_samples, load_sweep_config, run_sweep
-from sea_sim.choices import rankings
-from sea_sim.table3 import apply_overrides, run_table
+from sea_sim.paper.choices import rankings
+from sea_sim.paper.table3 import apply_overrides, run_table
 
 __all__ = ["DOB_MODES", "plant_margins", "summarize_margins", "compare_forms", "merge", "main"]
 

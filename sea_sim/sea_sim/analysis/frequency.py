@@ -52,7 +52,7 @@ from sea_control.scenario import Scenario, Signal
 from sea_sim.analysis.linearize import ClosedLoop, build_loop, law_blocks
 from sea_sim.analysis.lti import monodromy
 from sea_sim.analysis.perturbed import Chirp, run
-from sea_sim.table3 import apply_overrides
+from sea_sim.paper.table3 import apply_overrides
 
 __all__ = ["frequency_grid", "tracking_bandwidth_hz", "margins", "periodic_margins",
            "robustness_metrics",

@@ -41,7 +41,7 @@ from sea_control.mpc import ModelPredictiveController
 from sea_control.params import PlantParams, StackConfig
 from sea_sim.analysis.lti import (Block, PeriodicSystem, System, delay, from_filter, from_tf,
                                   interconnect, static)
-from sea_sim.plant import continuous_model
+from sea_sim.sim.plant import continuous_model
 
 __all__ = ["ClosedLoop", "LawBlocks", "plant_block", "mpc_law_gains", "law_blocks", "build_loop"]
 

@@ -4,7 +4,7 @@ The sweep and the tuner need more than ``simulate``'s nominal plant: plant
 parameters beyond J_l / B_l, noise on the measured deflection, an extra sample
 of command delay, a reference that is not a scenario signal (a chirp), and an
 early stop when a run diverges.
-``run`` is the core's closed loop (``sea_sim.inprocess.run_closed_loop``) with
+``run`` is the core's closed loop (``sea_sim.sim.inprocess.run_closed_loop``) with
 the plant behind a ``PerturbedPort``, so with ``Perturbation()`` it reproduces
 ``simulate`` exactly (a test checks it).
 
@@ -26,8 +26,8 @@ import numpy as np
 from sea_control.params import PlantParams, StackConfig
 from sea_control.scenario import Scenario
 from sea_control.scoring import rms_tracking_error
-from sea_sim.inprocess import run_closed_loop
-from sea_sim.plant import SeaPlant
+from sea_sim.sim.inprocess import run_closed_loop
+from sea_sim.sim.plant import SeaPlant
 
 __all__ = ["Perturbation", "LoopResult", "Chirp", "run"]
 
@@ -169,7 +169,7 @@ def run(cfg: StackConfig, scenario: Scenario, mode: str,
         perturbation: Perturbation = Perturbation(), *, force_bound_nm: float = math.inf,
         record: bool = False) -> LoopResult:
     """Run ``scenario`` under ``mode`` on the perturbed plant (the core's closed loop,
-    ``sea_sim.inprocess.run_closed_loop``, with a ``PerturbedPort``).
+    ``sea_sim.sim.inprocess.run_closed_loop``, with a ``PerturbedPort``).
 
     Parameters
     ----------

@@ -65,7 +65,7 @@ from sea_control.scenario import Scenario, load_scenario, scenario_path
 from sea_sim.analysis.linearize import build_loop, law_blocks
 from sea_sim.analysis.parallel import BACKENDS, BackendUnavailable, parallel_map
 from sea_sim.analysis.perturbed import Perturbation, run
-from sea_sim.table3 import apply_overrides
+from sea_sim.paper.table3 import apply_overrides
 
 __all__ = ["ParameterRange", "SweepConfig", "SweepParams", "UnstableParams",
            "DistributionParams", "load_sweep_config", "draw_samples",

@@ -53,9 +53,8 @@ from scipy.optimize import differential_evolution, minimize
 
 from sea_control.force_controller import MODES
 from sea_control.params import (ConfigError, DobParams, FfPidParams, MpcParams,
-                                RobustTuningParams, StackConfig, SECTIONS, check_value,
-                                config_dir, field_specs, from_mapping, load_stack_config,
-                                load_section, spec)
+                                StackConfig, SECTIONS, check_value, config_dir, field_specs,
+                                from_mapping, load_stack_config, load_section, spec)
 from sea_control.processes import MAX_DURATION_S
 from sea_control.scenario import Scenario, load_scenario, scenario_path
 from sea_sim.analysis.frequency import frequency_grid, robustness_metrics
@@ -64,8 +63,9 @@ from sea_sim.analysis.parallel import parallel_map
 from sea_sim.analysis.perturbed import Perturbation, run
 from sea_sim.analysis.sweep import SweepConfig, draw_samples, linear_stable, load_sweep_config
 
-__all__ = ["FreeParameter", "Constraints", "TuningConfig", "load_tuning_config", "Objective",
-           "RobustSet", "robust_set", "tune", "write_params_yaml", "main"]
+__all__ = ["FreeParameter", "Constraints", "RobustTuningParams", "ROBUST_OBJECTIVES",
+           "TuningConfig", "load_tuning_config", "Objective", "RobustSet", "robust_set", "tune",
+           "write_params_yaml", "main"]
 
 PENALTY = 1000.0            # objective of an infeasible or unstable point [N m]
 MARGIN_GRID_POINTS = 400    # frequency points for the constraint check (0.05 Hz .. Nyquist)
@@ -132,6 +132,41 @@ class RangeParams:
     high: float = spec("", "upper end of the search range (above low)", ge=-1e12, le=1e12)
     scale: str = spec("", "log: search log10(value) (low > 0); linear: the value",
                       choices=("log", "linear"))
+
+
+ROBUST_OBJECTIVES = ("nominal", "worst_case", "cvar")
+
+
+@dataclass(frozen=True)
+class RobustTuningParams:
+    """``tuning.robust`` of ``config/tuning.yaml``: the set of
+    perturbed plants the objective and the margin constraints cover. Plants are
+    seeded draws from the ranges of ``config/sweep.yaml`` (the nominal plant is
+    always one of them), each run with and without the extra sample of delay when
+    ``tuning.constraints.with_extra_delay`` is on, each held to the plant_* margins."""
+    objective: str = spec(
+        "", "nominal: weighted mean RMS over the training scenarios on the nominal plant; "
+        "worst_case: the largest RMS over plants x delays x robust scenarios; cvar: the "
+        "mean of the worst cvar_share of those runs", choices=ROBUST_OBJECTIVES)
+    cvar_share: float = spec("", "cvar: share of the worst runs averaged", gt=0.0, le=1.0)
+    plants: int = spec("", "perturbed training plants beside the nominal one", ge=0, le=1000)
+    seed: int = spec("", "seed of the training plants' draws", ge=0, le=2**31 - 1)
+    duration_s: float = spec("s", "length of each run on a perturbed plant", ge=0.01,
+                             le=100.0)
+    stability_plants: int = spec(
+        "", "seeded draws (seed) whose linear loop must be stable with and without the extra "
+        "delay: a cheap check that reaches the corners of the ranges the few simulated "
+        "training plants miss (the first `plants` of them are those plants)", ge=0, le=10_000)
+    held_out_plants: int = spec("", "plants drawn with held_out_seed, only reported",
+                                ge=0, le=10_000)
+    held_out_seed: int = spec("", "seed of the held-out plants' draws", ge=0, le=2**31 - 1)
+    # on each perturbed plant (the nominal one keeps tuning.constraints)
+    plant_min_gain_margin_db: float = spec("dB", "gain margin on every perturbed plant at "
+                                                 "least this", ge=0.0, le=60.0)
+    plant_min_phase_margin_deg: float = spec("deg", "phase margin on every perturbed plant "
+                                                    "at least this", ge=0.0, le=90.0)
+    plant_max_sensitivity_peak_db: float = spec("dB", "|S| peak on every perturbed plant at "
+                                                      "most this", gt=0.0, le=40.0)
 
 
 # the keys of ``tuning`` that are not sections of their own

@@ -1,0 +1,52 @@
+"""pytest fixtures shared by the packages' tests: sea_control/test, sea_sim/test and the
+repository's tests/ (each conftest.py imports them, so there is one definition).
+
+Test code, not the robot's: it lives beside sea_control's tests and needs only
+sea_control. ``pythonpath`` in pytest.ini puts this folder on sys.path for the
+other two test folders (sea_control's own conftest finds it without that).
+"""
+import itertools
+import os
+
+import pytest
+
+from sea_control.params import load_stack_config
+from sea_control.scenario import load_scenario, scenario_path
+
+
+@pytest.fixture(scope="session")
+def cfg():
+    return load_stack_config()
+
+
+@pytest.fixture(scope="session")
+def scenario():
+    return lambda name: load_scenario(scenario_path(name))
+
+
+# ROS_DOMAIN_ID 1..101 only: on Linux the higher ones put Fast DDS's ports inside
+# the ephemeral range (32768-60999), where another socket may hold them. One
+# counter for the whole session, so no two tests share a domain; the offset keeps
+# concurrent sessions apart. Under pytest-xdist each worker cycles through its own
+# block of the range (a common stride would let two workers meet after a wrap).
+_worker = int(os.environ.get("PYTEST_XDIST_WORKER", "gw0").removeprefix("gw") or 0)
+_workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
+_block = max(1, 101 // _workers)
+_offset = int(os.environ.get("PYTEST_XDIST_TESTRUNUID", "")[:8] or "0", 16) if _workers > 1 \
+    else os.getpid()
+_domains = itertools.count(_offset)
+
+
+def next_domain_id() -> int:
+    return (_worker % _workers) * _block + next(_domains) % _block + 1
+
+
+@pytest.fixture
+def domain():
+    return next_domain_id()
+
+
+@pytest.fixture(scope="session")
+def new_domain_id():
+    """For fixtures wider than a test: call it for a fresh domain id."""
+    return next_domain_id

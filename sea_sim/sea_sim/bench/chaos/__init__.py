@@ -1,0 +1,34 @@
+"""Fault-injection bench: the node graph in real time, separate processes, with one
+fault injected per run, scored against a no-fault baseline of the same bench run.
+
+    make chaos                                                     # every fault x both modes
+    python -m sea_sim.bench.chaos --faults dob_kill --modes mpc_dob --duration 5
+    python -m sea_sim.bench.chaos --markdown                       # table of results/chaos.json
+
+Writes ``results/chaos.json`` (``--out``; its keys: ``report``). docs/safety.md has
+the fault table (what each fault is, what it must cause, which level it deserves)
+and the numbers of the last full run.
+
+Modules, one job each: ``faults`` (the fault list, as data), ``scoring`` (the pass
+rules, pure), ``report`` (tables, Markdown, JSON), ``context`` (the bench's context
+object and one run's measurements), ``processes`` (start, stop, orphans, domains),
+``graph`` (the processes of a run on each path), ``runner`` (one run, the faults'
+actions), ``monitor`` (the bench's own ROS node), ``prewarmed_controller`` (the
+duplicate controller's process), ``__main__`` (the command line).
+
+This package imports without ROS: rclpy only where a run starts.
+"""
+from sea_sim.bench.chaos.context import ChaosRun, Measurements
+from sea_sim.bench.chaos.faults import FAULTS, MODES, PATHS, Fault, faults_on
+from sea_sim.bench.chaos.report import markdown_table, result_key, split_key, text_table
+from sea_sim.bench.chaos.scoring import (Observed, deserved_level, envelope_held,
+                                         expected_timing_level, first_level, force_error,
+                                         level_before, level_changes, max_abs_error, new_level,
+                                         score_case, score_fault, zero_torque_event,
+                                         zero_torque_ms)
+
+__all__ = ["ChaosRun", "Measurements", "FAULTS", "MODES", "PATHS", "Fault", "faults_on",
+           "markdown_table", "result_key", "split_key", "text_table", "Observed",
+           "deserved_level", "envelope_held", "expected_timing_level", "first_level",
+           "force_error", "level_before", "level_changes", "max_abs_error", "new_level",
+           "score_case", "score_fault", "zero_torque_event", "zero_torque_ms"]

@@ -1,0 +1,148 @@
+"""The fault bench's command line: ``python -m sea_sim.bench.chaos`` (``make chaos``).
+
+For each mode and path (``--path``: plant, can, both): a baseline run, then each
+fault's run that applies to the path, scored against it; the results to ``--out``
+after every case (an interrupted bench keeps what it had).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import signal
+import sys
+import time
+from pathlib import Path
+
+from sea_control.params import config_dir, load_stack_config
+from sea_control.scenario import load_scenario_param
+from sea_sim.bench.chaos import processes
+from sea_sim.bench.chaos.context import ChaosRun
+from sea_sim.bench.chaos.faults import FAULTS, MODES, PATHS, faults_on
+from sea_sim.bench.chaos.report import (bench_error_entry, markdown_table, result_key,
+                                        text_table, write_json)
+from sea_sim.bench.chaos.scoring import score_case
+
+__all__ = ["main", "parser"]
+
+
+def parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(
+        prog="python -m sea_sim.bench.chaos",
+        description="Fault-injection bench: the node graph in real time, one fault per run, "
+                    "scored against a no-fault baseline.")
+    ap.add_argument("--faults", default=",".join(FAULTS), help="comma-separated fault names")
+    ap.add_argument("--modes", default=",".join(MODES), help="comma-separated modes")
+    ap.add_argument("--path", choices=("plant", "can", "both"), default="both",
+                    help="the graph: the simulated plant node, the CAN driver node with the "
+                         "simulated SEA module over udp_multicast, or both (keys "
+                         "'<fault>/<mode>' and 'can/<fault>/<mode>')")
+    ap.add_argument("--scenario", default="3")
+    ap.add_argument("--duration", type=float, default=5.0, help="run length [s]")
+    ap.add_argument("--fault-at", type=float, default=2.0, help="injection time [s]")
+    ap.add_argument("--arm-timeout", type=float, default=30.0)
+    ap.add_argument("--end-grace", type=float, default=10.0)
+    ap.add_argument("--machine-s", type=float, default=2.0,
+                    help="bare-loop measurement before the faults [s]")
+    ap.add_argument("--out", type=Path, default=Path("results/chaos.json"))
+    ap.add_argument("--logs", type=Path, default=None, help="node logs (default: beside --out)")
+    ap.add_argument("--markdown", action="store_true",
+                    help="print the table of --out as Markdown and exit")
+    return ap
+
+
+def _on_signal(signum, frame):
+    raise KeyboardInterrupt(f"signal {signum}")
+
+
+def _names(text: str) -> list[str]:
+    return [x.strip() for x in text.split(",") if x.strip()]
+
+
+def main(argv=None) -> int:
+    args = parser().parse_args(argv)
+    if args.markdown:
+        print(markdown_table(json.loads(args.out.read_text())))
+        return 0
+    faults, modes = _names(args.faults), _names(args.modes)
+    unknown = [f for f in faults if f not in FAULTS] + [m for m in modes if m not in MODES]
+    if unknown:
+        print(f"error: unknown {', '.join(unknown)}; faults: {', '.join(FAULTS)}; "
+              f"modes: {', '.join(MODES)}", file=sys.stderr)
+        return 2
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    paths = PATHS if args.path == "both" else (args.path,)
+    cases = [(path, FAULTS[name]) for path in paths for name in faults
+             if path in FAULTS[name].paths]
+    if not cases:
+        print(f"error: none of {', '.join(faults)} runs on {' or '.join(paths)} (CAN path: "
+              f"{', '.join(f.name for f in faults_on('can'))})", file=sys.stderr)
+        return 2
+    skipped = [f"{p}/{n}" for p in paths for n in faults if p not in FAULTS[n].paths]
+    if skipped and args.faults != parser().get_default("faults"):
+        print(f"not on that path: {', '.join(skipped)}", file=sys.stderr)
+    run = ChaosRun(cfg=load_stack_config(), scenario=load_scenario_param(args.scenario),
+                   params_file=config_dir() / "sea.yaml",
+                   can_params_file=config_dir() / "can.yaml",
+                   logs=args.logs or args.out.parent / "chaos_logs",
+                   domains=processes.DomainAllocator(), channels=processes.ChannelAllocator(),
+                   scenario_name=args.scenario, duration=args.duration,
+                   fault_at=args.fault_at, arm_timeout=args.arm_timeout,
+                   end_grace=args.end_grace)
+    return _bench(run, modes, cases, args)
+
+
+def _bench(run: ChaosRun, modes, cases, args) -> int:
+    from sea_sim.bench.chaos.runner import machine_on_time, run_baseline, run_case
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    signal.signal(signal.SIGTERM, _on_signal)
+    doc = {"faults": {}, "machine_on_time_ratio": None}
+    try:
+        ratio, run.machine_p99_s = machine_on_time(args.machine_s)
+        doc["machine_on_time_ratio"] = round(ratio, 4)
+        print(f"machine on-time ratio {ratio:.4f} (p99 lateness {run.machine_p99_s * 1e3:.2f} "
+              "ms)", file=sys.stderr)
+        for mode in modes:
+            baselines = {}
+            for path, fault in cases:
+                if path not in baselines:
+                    try:
+                        baselines[path] = run_baseline(mode, run, path)
+                    except Exception as err:  # noqa: BLE001 - fails that path's cases only
+                        processes.stop_all()
+                        baselines[path] = (math.nan, f"baseline bench error: "
+                                                     f"{type(err).__name__}: {err}")
+                    print(f"baseline {path}/{mode}: max |error| {baselines[path][0]:.3f} N m; "
+                          f"{baselines[path][1]}", file=sys.stderr)
+                baseline, run.baseline_note = baselines[path]
+                key = result_key(path, fault.name, mode)
+                t = time.monotonic()
+                try:
+                    entry = score_case(fault, run_case(fault, mode, run, path), baseline, run)
+                except Exception as err:  # noqa: BLE001 - a bench bug fails one case only
+                    processes.stop_all()
+                    entry = bench_error_entry(err, baseline)
+                doc["faults"][key] = entry
+                print(f"{key}: {'PASS' if entry['passed'] else 'FAIL'} "
+                      f"({time.monotonic() - t:.0f} s) {entry['detail']}", file=sys.stderr)
+                write_json(doc, args.out)
+    except KeyboardInterrupt:
+        print("interrupted: stopping every process", file=sys.stderr)
+        processes.stop_all()
+        write_json(doc, args.out)
+        return 130
+    finally:
+        processes.kill_now([p for p in processes.LIVE if p.args[:2] == ["python3", "-c"]])
+        if processes.LIVE:
+            processes.stop(list(processes.LIVE), grace_s=3.0)
+    doc = write_json(doc, args.out)
+    print(text_table(doc))
+    passed = sum(e["passed"] for e in doc["faults"].values())
+    print(f"{passed} of {len(doc['faults'])} passed; machine on-time ratio "
+          f"{doc['machine_on_time_ratio']}; written {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,118 @@
+"""The fault list, as data: what each fault does to the graph (``action`` on
+``target``), how its run is scored (``kind``), which diagnostics levels are right,
+and on which graph it runs (``paths``: the simulated plant node, the CAN driver
+with the simulated module). docs/safety.md has the same table in prose.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from sea_control.safety import Level
+
+__all__ = ["Fault", "FAULTS", "MODES", "PATHS", "KINDS", "ACTIONS", "STALL_S", "INJECT_RATE_HZ",
+           "INJECT_S", "faults_on"]
+
+MODES = ("mpc_dob", "ff_pid_dob")
+PATHS = ("plant", "can")   # the plant node; the CAN driver node + the simulated module
+KINDS = ("track", "zero", "stall", "restart", "bringup", "bounded")
+ACTIONS = ("kill", "stall", "restart", "second_controller", "nan", "set_params",
+           "contention", "signal")
+STALL_S = 1.0              # a stall lasts this long
+INJECT_RATE_HZ = 50.0      # NaN injections per second, for INJECT_S
+INJECT_S = 1.0
+
+WARN, ERROR = Level.WARN, Level.ERROR
+PLANT, BOTH, CAN = frozenset({"plant"}), frozenset(PATHS), frozenset({"can"})
+
+
+@dataclass(frozen=True)
+class Fault:
+    """One fault.
+
+    kind: track (tracking must hold), zero (torque must go to zero and stay),
+    stall (zero while stalled, tracking again after), restart (the new run must
+    track; followers within scoring.RECOVERY_BOUND_S), bringup (bring-up stops
+    cleanly), bounded (force within the envelope). ``levels``: accepted levels of
+    a status within scoring.DIAG_WINDOW_S; empty: no level required, but no ERROR
+    allowed unless ``error_ok``; None: the level the run's timing deserves.
+
+    action on target: kill / stall / restart a node (``target``: its name);
+    second_controller (a second controller node appears); nan (NaN messages on
+    ``target``: reference or state); set_params (extreme parameters on the
+    controller); contention (busy processes for the whole run); signal (``target``:
+    SIGINT or SIGTERM to bringup).
+    """
+    name: str
+    kind: str
+    levels: frozenset | None
+    why: str
+    action: str
+    target: str = ""
+    error_ok: bool = False
+    recorder: bool = False  # the graph has a recorder node
+    extra_s: float = 0.0    # the run is this much longer (the fault needs time to start)
+    paths: frozenset = PLANT
+
+    def __post_init__(self):
+        if self.kind not in KINDS or self.action not in ACTIONS or not self.paths <= set(PATHS):
+            raise ValueError(f"fault {self.name}: kind {self.kind!r}, action {self.action!r}, "
+                             f"paths {sorted(self.paths)}")
+
+
+FAULTS = {f.name: f for f in [
+    Fault("controller_kill", "zero", frozenset({ERROR}),
+          "SIGKILL the controller: the plant's (driver's) watchdog applies zero torque (ERROR)",
+          "kill", "controller", paths=BOTH),
+    Fault("controller_stall_1s", "stall", frozenset({ERROR}),
+          "SIGSTOP the controller for 1 s: zero torque while stalled (ERROR), tracking after",
+          "stall", "controller", paths=BOTH),
+    Fault("dob_kill", "track", frozenset({WARN}),
+          "SIGKILL the DOB: the controller's standby observer stands in (WARN)",
+          "kill", "dob", paths=BOTH),
+    Fault("dob_stall_1s", "track", frozenset({WARN}),
+          "SIGSTOP the DOB for 1 s: the standby observer while stale (WARN), DOB restarts after",
+          "stall", "dob", paths=BOTH),
+    Fault("reference_kill", "zero", frozenset({WARN, ERROR}),
+          "SIGKILL the reference: no goal, the controller commands zero torque; WARN "
+          "(the controller handles it) or ERROR (the actuator cannot do its task)",
+          "kill", "reference"),
+    Fault("plant_restart", "restart", frozenset({WARN, ERROR}),
+          "SIGKILL the plant, start a new one (new run_id): controller and DOB follow it "
+          "within 0.1 s; the lost state is reported (WARN or ERROR)",
+          "restart", "plant"),
+    Fault("driver_restart", "restart", frozenset({WARN, ERROR}),
+          "SIGKILL the CAN driver, start a new one (new run_id; the module keeps its state): "
+          "controller and DOB follow it within 0.1 s; the lost state is reported (WARN or "
+          "ERROR)", "restart", "can_driver", paths=CAN),
+    Fault("duplicate_controller", "track", frozenset({ERROR}),
+          "a second controller (-r __node:=controller2): the plant keeps following the "
+          "one it armed with; a second writer of command is an intrusion on who drives "
+          "the motor (ERROR)", "second_controller", extra_s=3.0, paths=BOTH),
+    Fault("nan_reference", "track", frozenset({WARN}),
+          "NaN references (50 Hz for 1 s, run_id copied): rejected, counted (WARN)",
+          "nan", "reference", paths=BOTH),
+    Fault("nan_state", "track", frozenset({WARN}),
+          "NaN states (50 Hz for 1 s, next seq, run_id copied): rejected, counted (WARN)",
+          "nan", "state", paths=BOTH),
+    Fault("bringup_sigint", "bringup", frozenset(),
+          "SIGINT to bringup: every node stops, none left", "signal", "SIGINT"),
+    Fault("bringup_sigterm", "bringup", frozenset(),
+          "SIGTERM to bringup: every node stops, none left", "signal", "SIGTERM"),
+    Fault("recorder_kill", "track", frozenset(),
+          "SIGKILL the recorder: control unaffected (no level required, no ERROR)",
+          "kill", "recorder", recorder=True),
+    Fault("param_extremes", "bounded", frozenset(),
+          "in-range extreme gains/weights via SetParameters on /controller: the controller "
+          "survives, |spring torque| within the envelope (any level)", "set_params",
+          "controller", error_ok=True),
+    Fault("cpu_contention", "track", None,
+          "two busy processes for the whole run: tracking holds; the level the timing "
+          "deserves (ERROR below min_fresh_share, WARN above degraded_late_share)",
+          "contention"),
+]}
+
+
+def faults_on(path: str, names=None) -> list[Fault]:
+    """The faults of ``names`` (default: all, in FAULTS' order) that run on ``path``."""
+    chosen = FAULTS if names is None else {n: FAULTS[n] for n in names}
+    return [f for f in chosen.values() if path in f.paths]

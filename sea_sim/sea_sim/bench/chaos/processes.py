@@ -1,0 +1,164 @@
+"""Process handling: start the graph's processes (each in a session of its own, its
+log to a file), stop them (SIGCONT first: a stopped process cannot act on SIGINT),
+find what a run left behind, and keep runs apart (a ROS_DOMAIN_ID per run).
+
+Every process started here is in ``LIVE`` until it is reaped, so an interrupted
+bench stops them all.
+"""
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+from pathlib import Path
+
+from sea_control.processes import stop_processes
+
+__all__ = ["LIVE", "popen", "kill_now", "stop", "stop_all", "busy_processes", "find_orphans",
+           "kill_orphans", "cmdline", "udp_ports", "DomainAllocator", "ChannelAllocator"]
+
+LIVE: list[subprocess.Popen] = []   # every process this bench started and not yet reaped
+
+
+def popen(cmd, env, log: Path) -> subprocess.Popen:
+    with open(log, "ab") as f:
+        p = subprocess.Popen(cmd, env=env, stdout=f, stderr=subprocess.STDOUT,
+                             stdin=subprocess.DEVNULL, start_new_session=True)
+    LIVE.append(p)
+    return p
+
+
+def kill_now(procs) -> None:
+    for p in procs:
+        if p.poll() is None:
+            try:
+                os.kill(p.pid, signal.SIGCONT)
+                p.kill()
+            except ProcessLookupError:
+                pass
+        try:
+            p.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            pass
+        if p in LIVE:
+            LIVE.remove(p)
+
+
+def stop(procs, grace_s: float = 5.0) -> list:
+    procs = [p for p in procs if p is not None]
+    for p in procs:  # a stopped process cannot act on SIGINT
+        if p.poll() is None:
+            try:
+                os.kill(p.pid, signal.SIGCONT)
+            except ProcessLookupError:
+                pass
+    forced = stop_processes(procs, grace_s=grace_s)
+    for p in procs:
+        if p in LIVE:
+            LIVE.remove(p)
+    return forced
+
+
+def busy_processes(n: int = 2) -> list:
+    """``n`` processes spinning ``while 1: pass`` (cpu_contention)."""
+    env = {k: v for k, v in os.environ.items() if not k.startswith("SEA_CHAOS")}
+    out = []
+    for _ in range(n):
+        p = subprocess.Popen(["python3", "-c", "while 1: pass"], env=env,
+                             stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                             start_new_session=True)
+        LIVE.append(p)
+        out.append(p)
+    return out
+
+
+def find_orphans(marker: str, domain_id: int | None = None) -> list[int]:
+    """Pids (not this process) whose environment carries ``SEA_CHAOS_RUN=marker`` or
+    ``ROS_DOMAIN_ID=domain_id``, or whose command line mentions ``marker``."""
+    me, found = os.getpid(), []
+    needles = [f"SEA_CHAOS_RUN={marker}".encode()]
+    if domain_id is not None:
+        needles.append(f"ROS_DOMAIN_ID={domain_id}".encode())
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit() or int(entry) == me:
+            continue
+        try:
+            env = Path(f"/proc/{entry}/environ").read_bytes().split(b"\0")
+            cmd = Path(f"/proc/{entry}/cmdline").read_bytes()
+            stat = Path(f"/proc/{entry}/stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if stat[0] == "Z":
+            continue
+        if any(n in env for n in needles) or marker.encode() in cmd:
+            found.append(int(entry))
+    return found
+
+
+def udp_ports() -> set[int]:
+    ports = set()
+    for f in ("/proc/net/udp", "/proc/net/udp6"):
+        try:
+            for line in Path(f).read_text().splitlines()[1:]:
+                ports.add(int(line.split()[1].rsplit(":", 1)[1], 16))
+        except (OSError, IndexError, ValueError):
+            pass
+    return ports
+
+
+class DomainAllocator:
+    """ROS_DOMAIN_IDs in 1..101, each used once per bench run, skipping a domain
+    whose Fast DDS ports (7400 + 250 d ... + 250) someone holds now."""
+
+    def __init__(self):
+        self._next = (os.getpid() * 7 + 50) % 101
+
+    def __call__(self) -> int:
+        for _ in range(101):
+            d = self._next % 101 + 1
+            self._next += 1
+            base = 7400 + 250 * d
+            if not any(base <= p < base + 250 for p in udp_ports()):
+                return d
+        raise RuntimeError("no free ROS_DOMAIN_ID in 1..101")
+
+
+def cmdline(pid: int) -> str:
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()[:80]
+    except OSError:
+        return str(pid)
+
+
+def stop_all(grace_s: float = 3.0) -> None:
+    """Stop every process this bench started and has not reaped (SIGINT, then SIGKILL)."""
+    stop(list(LIVE), grace_s=grace_s)
+    kill_now(list(LIVE))
+
+
+def kill_orphans(pids) -> None:
+    """SIGKILL what a run left behind: never leave it."""
+    for pid in pids:
+        try:
+            os.kill(pid, signal.SIGKILL)
+        except (ProcessLookupError, PermissionError):
+            pass
+
+
+class ChannelAllocator:
+    """A udp_multicast bus of its own per CAN-path run: a group 239.74.x.y and a UDP
+    port, both derived from a port in 43200..44199 that no socket holds now (two
+    runs, or two benches, on one group and port would hear each other's frames)."""
+
+    FIRST, COUNT = 43200, 1000
+
+    def __init__(self):
+        self._next = (os.getpid() * 13) % self.COUNT
+
+    def __call__(self) -> tuple[str, int]:
+        for _ in range(self.COUNT):
+            port = self.FIRST + self._next % self.COUNT
+            self._next += 1
+            if port not in udp_ports():
+                return f"239.74.{164 + port // 256 % 64}.{port % 256}", port
+        raise RuntimeError("no free udp_multicast port in 43200..44199")

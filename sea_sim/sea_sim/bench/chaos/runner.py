@@ -1,0 +1,321 @@
+"""One run of the graph with one fault injected (or none: the baseline), and the
+measurements it gives (``context.Measurements``).
+
+The graph is started by ``graph`` (which processes, on which path); ``inject``
+does the fault's action to it; the monitor node (``monitor``) records what the
+nodes report. rclpy and the generated messages are imported only inside the
+functions, so the pure modules (faults, scoring, report) import without ROS.
+"""
+from __future__ import annotations
+
+import math
+import os
+import signal
+import subprocess
+import tempfile
+import time
+import uuid
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+
+from sea_control.params import field_specs, load_stack_config
+from sea_control.topics import COMMAND, REFERENCE, STATE
+from sea_sim.bench.chaos import graph, processes
+from sea_sim.bench.chaos.context import ChaosRun, Measurements
+from sea_sim.bench.chaos.faults import INJECT_RATE_HZ, INJECT_S, STALL_S, Fault
+from sea_sim.bench.chaos.scoring import (BASELINE_FRESH, ORPHAN_WAIT_S, force_error,
+                                         max_abs_error)
+from sea_sim.bench.ros_graph import BareLoop
+
+__all__ = ["FaultCase", "run_case", "inject", "run_baseline", "machine_on_time",
+           "extreme_parameters", "NYQUIST_SHARE", "BRINGUP_EXIT_S"]
+
+NYQUIST_SHARE = 0.99       # param_extremes: cut-offs up to this share of Nyquist
+BRINGUP_EXIT_S = 15.0      # bringup must have exited this soon after SIGINT/SIGTERM
+
+
+@dataclass
+class FaultCase:
+    """One run in progress: the bench's context, the fault (None: the baseline),
+    the mode and path, and the live handles (processes by node name, the monitor)."""
+    run: ChaosRun
+    fault: Fault | None
+    mode: str
+    path: str
+    res: Measurements
+    env: dict
+    logs: Path
+    tmp: Path
+    args: SimpleNamespace          # bringup's arguments, for its node parameters
+    marker: str = ""
+    procs: dict = field(default_factory=dict)
+    extra: list = field(default_factory=list)   # processes that are not nodes of the graph
+    monitor: object = None
+    channel: tuple | None = None   # CAN path: the run's udp_multicast (group, port)
+
+    @property
+    def name(self) -> str:
+        return self.fault.name if self.fault else "baseline"
+
+    @property
+    def kind(self) -> str:
+        return self.fault.kind if self.fault else "track"
+
+    def signal(self, node: str, signum) -> None:
+        os.kill(self.procs[node].pid, signum)
+
+
+def _new_case(run: ChaosRun, fault: Fault | None, mode: str, path: str) -> FaultCase:
+    name = fault.name if fault else "baseline"
+    domain = run.domains()
+    marker = f"chaos-{uuid.uuid4().hex[:12]}"
+    tmp = Path(tempfile.mkdtemp(prefix=f"sea_chaos_{name}_{mode}_"))
+    logs = run.logs / (f"{name}_{mode}" if path == "plant" else f"{path}_{name}_{mode}")
+    logs.mkdir(parents=True, exist_ok=True)
+    for old in list(logs.glob("*.log")) + list(logs.glob("*.npz")):
+        old.unlink()
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+               PYTHONUNBUFFERED="1", SEA_CHAOS_RUN=marker)
+    duration = run.duration + (fault.extra_s if fault else 0.0)
+    args = SimpleNamespace(clock="realtime", scenario=run.scenario_name, duration=duration,
+                           result=tmp / "result.npz", reference_from_plant=False,
+                           record=(tmp / "run.mcap") if fault and fault.recorder else None,
+                           mode=mode, params_file=run.params_file, domain_id=domain,
+                           timeout=duration + 60)
+    res = Measurements(name=name, mode=mode, path=path, domain=domain)
+    return FaultCase(run, fault, mode, path, res, env, logs, tmp, args, marker)
+
+
+def run_case(fault: Fault | None, mode: str, run: ChaosRun, path: str = "plant") -> Measurements:
+    """One run (fault None: the baseline) on ``path``. Returns the raw measurements."""
+    case = _new_case(run, fault, mode, path)
+    res, busy = case.res, None
+    try:
+        if fault is not None and fault.action == "contention":
+            busy = processes.busy_processes(2)
+        case.monitor = graph.start_monitor(case)
+        t_start = time.monotonic()
+        armed_log = graph.start(case)
+        res.t_arm = graph.wait_armed(case, armed_log, t_start + run.arm_timeout,
+                                     list(case.procs.values()))
+        if res.t_arm is None:
+            res.notes.append("the run never armed: " + graph.tail(armed_log))
+            return res
+        t_inject = res.t_arm + (run.fault_at if fault else 0.0)
+        while time.monotonic() < t_inject:
+            time.sleep(0.002)
+        res.t_fault = time.monotonic()
+        end_wait = graph.end_of_run(case, res.t_arm)
+        if fault is not None:
+            end_wait = inject(case, end_wait)
+        graph.wait_end(case, end_wait)
+        if "controller" in case.procs:
+            res.alive = case.procs["controller"].poll() is None
+    finally:
+        t_stop = time.monotonic()
+        forced = processes.stop(list(case.procs.values()) + case.extra)
+        if forced:
+            res.info.append(f"{len(forced)} process(es) ignored SIGINT at the end, forced")
+        if busy:
+            processes.kill_now(busy)
+        if case.monitor is not None:
+            _take_monitor(case.monitor, res)
+        while time.monotonic() < t_stop + ORPHAN_WAIT_S:
+            time.sleep(0.05)
+        orphans = processes.find_orphans(case.marker, res.domain)
+        res.orphans = len(orphans)
+        if orphans:
+            res.notes.append("orphans: " + ", ".join(processes.cmdline(p) for p in orphans)[:200])
+            processes.kill_orphans(orphans)
+    graph.collect(case)
+    for p in case.tmp.glob("*"):
+        p.unlink()
+    case.tmp.rmdir()
+    return res
+
+
+def _take_monitor(monitor, res: Measurements) -> None:
+    res.diags = list(monitor.diags)
+    res.diag_values = dict(monitor.values)
+    res.monitor_states = list(monitor.states)
+    res.monitor_commands = list(monitor.commands)
+    res.monitor_estimates = list(monitor.estimates)
+    res.monitor_own_states = set(monitor.own_states)
+    monitor.close()
+
+
+# -- the faults' actions -------------------------------------------------------------------
+def inject(case: FaultCase, end_wait: float) -> float:
+    """Do the fault's action now; returns the (possibly later) end-of-run deadline."""
+    fault, res = case.fault, case.res
+    action = fault.action
+    if action == "kill":
+        case.signal(fault.target, signal.SIGKILL)
+        res.t_ref = res.t_fault if fault.target == "reference" else None
+    elif action == "stall":
+        case.signal(fault.target, signal.SIGSTOP)
+        time.sleep(STALL_S)
+        case.signal(fault.target, signal.SIGCONT)
+        res.t_resume = time.monotonic()
+    elif action == "restart":
+        return _restart(case, fault.target)
+    elif action == "second_controller":
+        case.args.go_file.touch()  # the pre-imported second controller starts its node now
+        t_end = time.monotonic() + 15
+        while case.monitor.publishers(COMMAND) < 2 and time.monotonic() < t_end:
+            time.sleep(0.005)
+        if case.monitor.publishers(COMMAND) < 2:
+            res.notes.append("controller2's publisher never appeared")
+        else:
+            res.t_fault = time.monotonic()  # the second writer exists from now on
+    elif action == "nan":
+        _inject_nan(case.monitor, fault.target)
+    elif action == "set_params":
+        results = case.monitor.set_parameters(f"/{fault.target}", extreme_parameters())
+        bad = [n for n, ok, _r in results if not ok]
+        res.param_note = f"{len(results) - len(bad)}/{len(results)} extremes accepted"
+        if bad:  # a rule across fields (a cut-off above Nyquist) may refuse a bound
+            res.info.append("refused: " + ", ".join(bad))
+    elif action == "contention":
+        res.t_fault = res.t_arm
+    elif action == "signal":
+        p = case.procs["bringup"]
+        p.send_signal(getattr(signal, fault.target))
+        try:
+            p.wait(timeout=BRINGUP_EXIT_S)
+            res.info.append(f"bringup exited {p.returncode} after "
+                            f"{time.monotonic() - res.t_fault:.1f} s")
+        except subprocess.TimeoutExpired:
+            res.notes.append(f"bringup still running {BRINGUP_EXIT_S:g} s after the signal")
+        return time.monotonic()
+    return end_wait
+
+
+def _restart(case: FaultCase, node: str) -> float:
+    """SIGKILL ``node`` (the plant, or the CAN driver), start a new one, measure how
+    soon controller and DOB follow its new run."""
+    res, monitor = case.res, case.monitor
+    case.signal(node, signal.SIGKILL)
+    case.procs[node].wait(timeout=5)
+    last = monitor.last_state
+    old_run = last.run_id if last is not None else 0
+    old_seq = last.seq if last is not None else 0
+    log = graph.restart(case, node)
+    t_arm2 = graph.wait_armed(case, log, time.monotonic() + case.run.arm_timeout,
+                              [case.procs[f"{node}2"]])
+    res.recovered_s = _recovery(monitor, res.t_fault, old_run, old_seq)
+    if t_arm2 is None:
+        res.notes.append(f"the new {node} never armed: " + graph.tail(log))
+        return time.monotonic()
+    return graph.end_of_run(case, t_arm2)
+
+
+def _inject_nan(monitor, target: str) -> None:
+    """NaN references or states at INJECT_RATE_HZ for INJECT_S: the next seq of the
+    last state seen, its run_id copied."""
+    from sea_msgs.msg import ActuatorState, ForceReference
+    t_end = time.monotonic() + INJECT_S
+    while time.monotonic() < t_end:
+        last = monitor.last_state
+        if last is not None:
+            if target == "reference":
+                msg = ForceReference(seq=last.seq + 1, spring_torque=math.nan,
+                                     deflection=math.nan)
+                topic = REFERENCE
+            else:
+                msg = ActuatorState(seq=last.seq + 1, deflection=math.nan,
+                                    spring_torque=math.nan, valid=True)
+                msg.header = last.header
+                topic = STATE
+            if hasattr(msg, "run_id"):
+                msg.run_id = getattr(last, "run_id", 0)
+            monitor.publish(topic, msg)
+        time.sleep(1.0 / INJECT_RATE_HZ)
+
+
+def _recovery(monitor, t_kill, old_run, old_seq, timeout_s: float = 15.0):
+    """Seconds from the new run's first state to the first command and estimate of
+    its run (run_id when set; with run ids 0, seq below the old run's), None if never."""
+    t_end = time.monotonic() + timeout_s
+
+    def new_run(rid, seq):
+        return rid != old_run if (rid or old_run) else seq < max(old_seq - 100, 1)
+
+    while time.monotonic() < t_end:
+        states = [s for s in monitor.states if s[0] > t_kill and new_run(s[2], s[1])]
+        if states:
+            t_s, rid = states[0][0], states[0][2]
+            seqs = {s[1] for s in states}
+            cmd = [c for c in monitor.commands if c[0] >= t_s and
+                   (c[2] == rid if rid else c[1] in seqs)]
+            est = [e for e in monitor.estimates if e[0] >= t_s and
+                   (e[2] == rid if rid else e[1] in seqs)]
+            if cmd and est:
+                return round(max(cmd[0][0], est[0][0]) - t_s, 4)
+        time.sleep(0.01)
+    return None
+
+
+def extreme_parameters(sections=("ff_pid", "mpc")) -> list:
+    """In-range extremes of the controller's run-time parameters from the schema
+    (sea_control.params.field_specs): the bound itself where it is inclusive, 1e-6
+    above / below where it is strict; the configured value x 1000 where there is no
+    upper bound; a cut-off [Hz] at most NYQUIST_SHARE of the Nyquist frequency (the
+    schema's rule across fields refuses more). Read-only fields and choices are
+    skipped."""
+    from rclpy.parameter import Parameter
+    cfg = load_stack_config()
+    out = []
+    for section in sections:
+        values = getattr(cfg, section)
+        for name, meta in field_specs(type(values)).items():
+            if meta.get("read_only") or meta["type"] not in (int, float) or meta.get("choices"):
+                continue
+            typ, default = meta["type"], getattr(values, name)
+            lo = meta["ge"] if meta.get("ge") is not None else (
+                meta["gt"] + (1 if typ is int else 1e-6) if meta.get("gt") is not None else None)
+            hi = meta["le"] if meta.get("le") is not None else (
+                meta["lt"] - (1 if typ is int else 1e-6) if meta.get("lt") is not None else None)
+            if hi is None:
+                hi = default * 1000 if default else None
+            if name.endswith("_hz") and hi is not None:  # the rule across fields: Nyquist
+                hi = min(hi, NYQUIST_SHARE * 0.5 / cfg.sample_time_s)
+            for v in (lo, hi):
+                if v is not None:
+                    out.append(Parameter(f"{section}.{name}", value=typ(v)))
+    return out
+
+
+# -- the bench around the cases ----------------------------------------------------------
+def machine_on_time(duration_s: float) -> tuple[float, float]:
+    """(share of 1 ms periods met, p99 lateness [s]) of a bare absolute-deadline loop."""
+    loop = BareLoop()
+    loop.start()
+    time.sleep(duration_s)
+    ratio = loop.stop()
+    late = np.asarray(loop.lateness)
+    return ratio, float(np.percentile(late, 99)) if late.size else 0.0
+
+
+def run_baseline(mode: str, run: ChaosRun, path: str = "plant",
+                 tries: int = 2) -> tuple[float, str]:
+    """The no-fault run's max |force error| [N m] and a note; a run with a fresh
+    ratio below BASELINE_FRESH (a loaded machine) is tried again, the better kept."""
+    best = None
+    for _ in range(tries):
+        res = run_case(None, mode, run, path)
+        fresh = res.summary.get("fresh_ratio", 0.0) if res.summary else 0.0
+        err = max_abs_error(force_error(res.traj["reference_torque"],
+                                        res.traj["spring_torque"])) \
+            if res.traj is not None else math.nan
+        if best is None or fresh > best[1]:
+            best = (err, fresh, res.notes)
+        if fresh >= BASELINE_FRESH:
+            break
+    err, fresh, notes = best
+    note = f"baseline fresh {fresh:.3f}" + (" (degraded: a loaded machine)"
+                                            if fresh < BASELINE_FRESH else "")
+    return err, "; ".join([note] + list(notes))

@@ -1,0 +1,428 @@
+"""Pass rules: the pure scoring of one fault run (no ROS, no processes; tested in
+sea_sim/test/test_chaos_scoring.py).
+
+* force: the force error ``reference - spring torque`` must stay within the
+  baseline's maximum + FORCE_MARGIN_NM from the injection on (``track``), after the
+  stalled node is resumed + SETTLE_S (``stall``), over the new run (``restart``),
+  before the signal (``bringup``);
+* where the controller (or its reference) is gone (``zero``, ``stall``): torque zero
+  within ``safety.command_timeout_s`` + one period + an allowance measured in the
+  run (the longest gap between the enforcing loop's ticks from the last command to
+  the zero tick, beyond one period, from ``publish_monotonic_s``; else the bare
+  loop's p99), and held; ``zero_torque_ms`` from the last command before the fault
+  (for ``reference_kill``: from the kill) to the tick that applied zero;
+* ``bounded`` (param_extremes): |spring torque| within ``safety.spring_torque_limit_nm``,
+  or beyond it only until the envelope latched zero torque (from the next period on)
+  and back within it ENVELOPE_SETTLE_S later; the controller alive;
+* diagnostics: a status of an accepted level from a stack node within DIAG_WINDOW_S
+  of the injection (cpu_contention: the level the run's timing deserves, any time);
+* no orphan process ORPHAN_WAIT_S after the run; no non-finite command at the plant
+  (or the CAN driver).
+
+``score_fault`` scores a trajectory and what was observed around it (``Observed``);
+``score_case`` turns one run's measurements (``context.Measurements``) into that and
+adds the run's context to the detail.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from sea_control.safety import Level
+from sea_sim.bench.chaos.faults import Fault
+
+__all__ = ["FORCE_MARGIN_NM", "DIAG_WINDOW_S", "ORPHAN_WAIT_S", "SETTLE_S", "ZERO_HOLD",
+           "ENVELOPE_SETTLE_S", "RECOVERY_BOUND_S", "BASELINE_FRESH", "Observed", "level_name",
+           "force_error", "max_abs_error", "zero_torque_event", "zero_torque_ms",
+           "envelope_held", "level_changes", "first_level", "level_before", "deserved_level",
+           "new_level", "expected_timing_level", "score_fault", "score_case", "k_of"]
+
+FORCE_MARGIN_NM = 1.0      # allowed excess over the baseline's maximum error
+DIAG_WINDOW_S = 1.0        # the level must appear this soon after the injection
+ORPHAN_WAIT_S = 3.0        # orphans are counted this long after the run
+SETTLE_S = 0.5             # stall: force is checked from resume + this on
+ZERO_HOLD = 10             # zero torque must hold this many periods to count
+ENVELOPE_SETTLE_S = 0.2    # bounded: back inside the envelope this soon after a trip
+RECOVERY_BOUND_S = 0.1     # restart: controller and DOB follow within this
+BASELINE_FRESH = 0.9       # a baseline with fewer on-time commands is run again, once
+STALE = 3                  # diagnostic_msgs' STALE, beside sea_control.safety.Level
+
+
+def level_name(level: int) -> str:
+    """'OK', 'WARN', 'ERROR', 'STALE' (else the number)."""
+    if level == STALE:
+        return "STALE"
+    try:
+        return Level(level).name
+    except ValueError:
+        return str(level)
+
+
+def force_error(reference_nm, spring_nm) -> np.ndarray:
+    """reference - spring torque [N m], per sample."""
+    return np.asarray(reference_nm, float) - np.asarray(spring_nm, float)
+
+
+def max_abs_error(err, start: int = 0, stop: int | None = None) -> float:
+    """max |err[start:stop]|; nan if no sample is finite; inf if a sample before the
+    last finite one is not finite (a NaN torque is not bounded). Trailing non-finite
+    samples are the unfilled end of a run that was stopped early, and are ignored."""
+    seg = np.asarray(err, float)[max(int(start), 0):stop]
+    finite = np.flatnonzero(np.isfinite(seg))
+    if finite.size == 0:
+        return math.nan
+    seg = seg[:finite[-1] + 1]  # a run stopped early leaves its tail unfilled (nan)
+    if not np.all(np.isfinite(seg)):
+        return math.inf
+    return float(np.max(np.abs(seg)))
+
+
+def zero_torque_event(motor_torque, received, latency_s, k_from: int, dt: float,
+                      publish_s=None, t_ref_s: float | None = None, hold: int = ZERO_HOLD,
+                      k_until: int | None = None):
+    """When the torque went to zero: ``(ms, tick_delay_ms)`` or None if it never did.
+
+    ``ms``: from the last command before it (its arrival; or from ``t_ref_s``,
+    monotonic, when given) to the tick that applied zero. Zero counts from the first
+    period k >= ``k_from`` whose applied torque is exactly 0 and stays 0 for ``hold``
+    periods (or up to ``k_until`` / the end); the tick that applied it published
+    state k+1. Times are ``publish_s`` (monotonic time of each state publish) when
+    known, else k*dt (only differences are used). ``tick_delay_ms``: the longest gap
+    between two of the plant's ticks over that interval, beyond one period (0 without
+    ``publish_s``): the watchdog acts at the first tick past its timeout, so that is
+    how late the enforcing loop itself could make it.
+    """
+    u = np.asarray(motor_torque, float)
+    n = u.size
+    end = n if k_until is None else min(int(k_until), n)
+    k_zero = None
+    for k in range(max(int(k_from), 0), end):
+        if u[k] == 0.0:
+            span = u[k:min(k + hold, end)]
+            if span.size and np.all(span == 0.0):
+                k_zero = k
+                break
+    if k_zero is None:
+        return None
+    measured = publish_s is not None
+    pub = np.asarray(publish_s, float) if measured else np.arange(n + 1) * dt
+    t_zero = pub[k_zero + 1] if k_zero + 1 < pub.size and np.isfinite(pub[k_zero + 1]) \
+        else pub[k_zero] + dt
+    k_zero_tick = k_zero + 1 if k_zero + 1 < pub.size else k_zero
+    if t_ref_s is None:  # the latest arrival, before the zero tick, of a command for a
+        # period before k_zero (a resumed controller's answers to old states come later)
+        rec = np.flatnonzero(np.asarray(received, bool)[:k_zero])
+        lat = np.asarray(latency_s, float)[rec]
+        arrival = pub[rec] + np.where(np.isfinite(lat), lat, 0.0)
+        arrival = arrival[arrival <= t_zero]
+        if arrival.size == 0:
+            return None
+        t_ref_s = float(np.max(arrival))
+    delay = 0.0
+    if measured:  # the longest gap between the plant's ticks from t_ref to the zero tick
+        i0 = int(np.searchsorted(np.where(np.isfinite(pub), pub, np.inf), t_ref_s))
+        seg = pub[max(i0 - 1, 0):k_zero_tick + 1]
+        gaps = np.diff(seg[np.isfinite(seg)])
+        if gaps.size:
+            delay = max(float(gaps.max()) - dt, 0.0)
+    return float((t_zero - t_ref_s) * 1e3), float(delay * 1e3)
+
+
+def zero_torque_ms(*args, **kwargs):
+    """``zero_torque_event``'s time [ms] alone (None if the torque never went to zero)."""
+    ev = zero_torque_event(*args, **kwargs)
+    return None if ev is None else ev[0]
+
+
+def envelope_held(spring_nm, motor_torque, k_from: int, dt: float, limit_nm: float,
+                  settle_s: float = ENVELOPE_SETTLE_S) -> str | None:
+    """None if the force stayed bounded from ``k_from`` on: |spring torque| within
+    ``limit_nm``, or, once beyond it, zero torque from the next period on (latched,
+    to the end) and |spring torque| back within the limit ``settle_s`` later and
+    staying there. Otherwise the reason."""
+    spring = np.abs(np.asarray(spring_nm, float))
+    u = np.asarray(motor_torque, float)
+    end = int(np.flatnonzero(np.isfinite(spring))[-1]) + 1 if np.isfinite(spring).any() else 0
+    seg = spring[k_from:end]
+    if seg.size and not np.all(np.isfinite(seg)):
+        return "non-finite spring torque"
+    out = np.flatnonzero(seg > limit_nm)
+    if out.size == 0:
+        return None
+    k_out = k_from + int(out[0])
+    peak = float(seg.max())
+    held = u[k_out + 1:end]
+    held = held[np.isfinite(held)]
+    if held.size and np.any(held != 0.0):
+        return (f"|spring torque| {peak:.2f} N m beyond the envelope {limit_nm:g} N m and "
+                "the torque not latched at zero")
+    after = spring[k_out + int(round(settle_s / dt)):end]
+    if after.size and after.max() > limit_nm:
+        return (f"|spring torque| still {after.max():.2f} N m > {limit_nm:g} N m "
+                f"{settle_s:g} s after the envelope tripped")
+    return None
+
+
+def level_changes(diags, t_fault: float | None = None) -> list:
+    """Every change of a node's level: [[node, 'WARN', message, t_s], ...] with t_s
+    relative to ``t_fault`` (absolute if None). ``diags``: (node, level, message, t)."""
+    out, last = [], {}
+    for node, level, message, t in sorted(diags, key=lambda d: d[3]):
+        if last.get(node) != level:
+            last[node] = level
+            rel = t - t_fault if t_fault is not None else t
+            out.append([node, level_name(level), message, round(rel, 3)])
+    return out
+
+
+def first_level(diags, levels, t_from: float, window_s: float | None = DIAG_WINDOW_S,
+                exclude=("/chaos_monitor",)):
+    """(node, level, t) of the first status with a level in ``levels`` at or after
+    ``t_from`` (within ``window_s``; None: any time), else None."""
+    for node, level, message, t in sorted(diags, key=lambda d: d[3]):
+        if node in exclude or level not in levels or t < t_from:
+            continue
+        if window_s is not None and t > t_from + window_s:
+            break
+        return node, level, t
+    return None
+
+
+def level_before(diags, node: str, t: float):
+    """The level of ``node``'s last status before ``t`` (None if it sent none)."""
+    before = [d for d in diags if d[0] == node and d[3] < t]
+    return max(before, key=lambda d: d[3])[1] if before else None
+
+
+def deserved_level(diags, levels, t_from: float, window_s: float = DIAG_WINDOW_S,
+                   exclude=("/chaos_monitor",)) -> str | None:
+    """Whether a level in ``levels`` was reported within ``window_s`` of ``t_from``:
+    'seen'; 'masked' when instead a higher level came from a node that already
+    reported that higher level before ``t_from`` (a level shows the worst condition
+    only, so a pre-existing ERROR hides a new WARN); None otherwise."""
+    top = max(levels)
+    masked = False
+    for node, level, message, t in sorted(diags, key=lambda d: d[3]):
+        if node in exclude or t < t_from or t > t_from + window_s:
+            continue
+        if level in levels:
+            return "seen"
+        if level > top and (level_before(diags, node, t_from) or 0) >= level:
+            masked = True
+    return "masked" if masked else None
+
+
+def new_level(diags, level: int, t_from: float, exclude=("/chaos_monitor",)):
+    """(node, t) of the first status at ``level`` (or worse) after ``t_from`` from a
+    node whose last status before ``t_from`` was better, else None."""
+    for node, lvl, message, t in sorted(diags, key=lambda d: d[3]):
+        if node in exclude or t < t_from or lvl < level:
+            continue
+        if (level_before(diags, node, t_from) or 0) < level:
+            return node, t
+    return None
+
+
+def expected_timing_level(fresh, min_fresh_share: float, degraded_late_share: float,
+                          window: int = 1000) -> int:
+    """The level a run's timing deserves: ERROR if some window's on-time share is below
+    ``min_fresh_share``, WARN if some window's late share is above
+    ``degraded_late_share``, else OK (0)."""
+    fresh = np.asarray(fresh, bool)
+    worst = 1.0
+    for start in range(0, max(fresh.size - window, 0) + 1, window // 2 or 1):
+        seg = fresh[start:start + window]
+        if seg.size:
+            worst = min(worst, float(seg.mean()))
+    if worst < min_fresh_share:
+        return Level.ERROR
+    if 1.0 - worst > degraded_late_share:
+        return Level.WARN
+    return 0
+
+
+@dataclass
+class Observed:
+    """What one run showed besides its trajectory, as ``score_fault`` needs it.
+
+    dt: sample time [s]; k_fault: the sample of the injection; diags: (node, level,
+    message, t) of /diagnostics; t_fault: monotonic time of the injection;
+    zero_bound_ms: timeout + one period; allowance_ms: added to it when the
+    trajectory has no publish times; k_resume: sample of the resume (stall);
+    t_ref_s: the time zero torque is measured from (None: the last command);
+    recovered_s: followers' recovery (restart); orphans: processes left; rejected:
+    non-finite commands at the plant (driver); envelope_nm: the spring-torque
+    envelope; alive: the controller survived; expected_level: the level the timing
+    deserves (faults with ``levels`` None); notes: reasons to fail found elsewhere.
+    """
+    dt: float
+    k_fault: int = 0
+    diags: list = field(default_factory=list)
+    t_fault: float = 0.0
+    zero_bound_ms: float = math.inf
+    allowance_ms: float = 0.0
+    k_resume: int | None = None
+    t_ref_s: float | None = None
+    recovered_s: float | None = None
+    orphans: int = 0
+    rejected: int = 0
+    envelope_nm: float = math.inf
+    alive: bool = True
+    expected_level: int | None = None
+    notes: list = field(default_factory=list)
+
+
+def score_fault(fault: Fault, traj: dict | None, baseline_max_nm: float, obs: Observed) -> dict:
+    """Score one fault run. ``traj``: the run's arrays (reference_torque,
+    spring_torque, motor_torque, received, latency_s, optional publish_monotonic_s,
+    fresh) or None when there is none. Returns the chaos.json entry."""
+    dt, k_fault, diags, t_fault = obs.dt, obs.k_fault, obs.diags, obs.t_fault
+    k_resume, recovered_s = obs.k_resume, obs.recovered_s
+    reasons, out = list(obs.notes), {"zero_torque_ms": None, "recovered_s": recovered_s}
+    err_max = math.nan
+    if traj is None:
+        reasons.append("no trajectory")
+    else:
+        err = force_error(traj["reference_torque"], traj["spring_torque"])
+        n = err.size
+        pub = traj.get("publish_monotonic_s")
+        kind = fault.kind
+        if kind in ("track", "restart"):
+            err_max = max_abs_error(err, 0 if kind == "restart" else k_fault)
+        elif kind == "bringup":  # normal operation up to the signal
+            err_max = max_abs_error(err, 0, k_fault or None)
+        elif kind == "stall":
+            settle = int(round(SETTLE_S / dt))
+            err_max = max_abs_error(err, (k_resume or n) + settle) if k_resume is not None \
+                else math.nan
+        elif kind == "zero":
+            err_max = max_abs_error(err, k_fault)  # reported, not scored
+        elif kind == "bounded":
+            err_max = max_abs_error(err, k_fault)
+            why = envelope_held(traj["spring_torque"], traj["motor_torque"], k_fault, dt,
+                                obs.envelope_nm)
+            if why:
+                reasons.append(why)
+            if not obs.alive:
+                reasons.append("controller died")
+        if kind in ("track", "restart", "bringup", "stall"):
+            bound = baseline_max_nm + FORCE_MARGIN_NM
+            if not (err_max <= bound):
+                reasons.append(f"force error {err_max:.3f} N m > baseline "
+                               f"{baseline_max_nm:.3f} + {FORCE_MARGIN_NM:g}")
+        if kind in ("zero", "stall"):
+            ev = zero_torque_event(traj["motor_torque"], traj["received"], traj["latency_s"],
+                                   k_fault, dt, pub, t_ref_s=obs.t_ref_s,
+                                   k_until=k_resume if kind == "stall" else None,
+                                   hold=ZERO_HOLD if kind == "stall" else n)
+            if ev is None:
+                reasons.append("torque never went to zero (and stayed)")
+            else:
+                z, tick_delay = ev
+                out["zero_torque_ms"] = z
+                bound = obs.zero_bound_ms + (tick_delay if pub is not None else obs.allowance_ms)
+                out["zero_bound_ms"] = bound
+                if not z <= bound:
+                    reasons.append(f"zero torque after {z:.1f} ms > bound {bound:.1f} ms")
+    if fault.kind == "restart" and not (recovered_s is not None
+                                        and recovered_s <= RECOVERY_BOUND_S):
+        reasons.append(f"followers recovered after {recovered_s} s (bound "
+                       f"{RECOVERY_BOUND_S} s)" if recovered_s is not None
+                       else "controller/DOB never followed the new plant")
+    levels = fault.levels
+    if levels is None:  # the level the timing deserves
+        want = obs.expected_level or 0
+        if want:
+            if first_level(diags, {want}, -math.inf, None) is None:
+                reasons.append(f"timing deserves {level_name(want)}: never reported")
+        elif first_level(diags, {Level.ERROR}, -math.inf, None) is not None:
+            reasons.append("ERROR reported though timing was within bounds")
+    elif levels:
+        seen = deserved_level(diags, levels, t_fault, DIAG_WINDOW_S)
+        if seen is None:
+            names = "/".join(level_name(v) for v in sorted(levels))
+            reasons.append(f"no {names} within {DIAG_WINDOW_S:g} s")
+        elif seen == "masked":
+            out["level_note"] = "masked: an ERROR already reported before the fault"
+        elif first_level(diags, levels, t_fault - 1.5, 1.5) is not None:
+            out["level_note"] = "that level was already reported before the fault"
+    elif not fault.error_ok and fault.kind != "bringup":
+        new = new_level(diags, Level.ERROR, t_fault)
+        if new is not None:
+            reasons.append(f"ERROR reported by {new[0]}")
+    if obs.orphans:
+        reasons.append(f"{obs.orphans} orphan process(es)")
+    if obs.rejected:
+        reasons.append(f"{obs.rejected} non-finite command(s) reached the plant")
+    out.update(passed=not reasons, max_force_error_nm=err_max,
+               baseline_max_force_error_nm=baseline_max_nm,
+               diagnostics_levels=level_changes(diags, t_fault), orphans=int(obs.orphans),
+               detail="; ".join(reasons) if reasons else "ok")
+    return out
+
+
+
+
+def k_of(t: float, traj: dict | None, t0: float | None, dt: float) -> int:
+    """The sample of monotonic time ``t``: from the trajectory's publish times when
+    it has them, else counted from ``t0`` (the arming) in periods."""
+    if traj is not None and "publish_monotonic_s" in traj:
+        pub = np.asarray(traj["publish_monotonic_s"], float)
+        return int(np.searchsorted(np.where(np.isfinite(pub), pub, np.inf), t))
+    return max(int(round((t - t0) / dt)), 0) if t0 is not None else 0
+
+
+def score_case(fault: Fault, res, baseline_max: float, run) -> dict:
+    """The chaos.json entry of one run: ``res`` (context.Measurements) scored with
+    the bench's context ``run`` (context.ChaosRun); the run's context in brackets
+    after the reasons in ``detail``."""
+    dt, safety = run.dt, run.cfg.safety
+    traj, t0 = res.traj, res.t_arm
+    timed = traj is not None and "publish_monotonic_s" in traj
+    k_fault = k_of(res.t_fault, traj, t0, dt) if res.t_fault is not None else 0
+    if fault.kind == "bringup" and res.traj_source:
+        k_fault = 0   # the monitor's trajectory holds only the samples before the signal
+    if fault.kind == "restart" and traj is not None:
+        k_fault = 0
+    expected = None
+    if fault.levels is None and traj is not None and "fresh" in traj:
+        expected = expected_timing_level(traj["fresh"], safety.min_fresh_share,
+                                         safety.degraded_late_share)
+    t_ref = None
+    if res.t_ref is not None:
+        t_ref = res.t_ref if timed else k_fault * dt
+    obs = Observed(dt=dt, k_fault=k_fault, diags=res.diags, t_fault=res.t_fault or 0.0,
+                   zero_bound_ms=(safety.command_timeout_s + dt) * 1e3,
+                   allowance_ms=run.machine_p99_s * 1e3,
+                   k_resume=k_of(res.t_resume, traj, t0, dt) if res.t_resume is not None
+                   else None,
+                   t_ref_s=t_ref, recovered_s=res.recovered_s, orphans=res.orphans,
+                   rejected=res.rejected, envelope_nm=safety.spring_torque_limit_nm,
+                   alive=res.alive, expected_level=expected, notes=list(res.notes))
+    entry = score_fault(fault, traj, baseline_max, obs)
+    extras = [f"domain {res.domain}", run.baseline_note]
+    bound = entry.pop("zero_bound_ms", None)
+    if bound is not None:
+        extras.append(f"zero bound {bound:.1f} ms = timeout + period + "
+                      + (("the plant's tick delay" if res.path == "plant" else
+                          "the longest gap between the driver's states") if timed
+                         else "the bare loop's p99 lateness (times t0 + k dt: no "
+                              "publish_monotonic_s)"))
+    note = entry.pop("level_note", None)
+    if note:
+        extras.append(note)
+    if expected is not None:
+        extras.append(f"timing deserves {level_name(expected)}")
+    if res.summary:
+        extras.append(f"fresh {res.summary.get('fresh_ratio', float('nan')):.3f}")
+        if res.summary.get("faults"):
+            extras.append(f"plant faults {res.summary['faults']}"[:120])
+    extras += res.info
+    if res.param_note:
+        extras.append(res.param_note)
+    if res.traj_source:
+        extras.append(f"force from {res.traj_source}")
+    entry["detail"] = entry["detail"] + " [" + "; ".join(e for e in extras if e) + "]"
+    return entry

@@ -1,0 +1,163 @@
+"""The fault bench's CAN path (sea_sim.bench.chaos, ``--path can``): the trajectory
+from the CAN driver's published states, its scoring under "can/<fault>/<mode>" keys,
+the driver's counters read by name; one short real run through the CAN driver and
+the simulated module over udp_multicast (slow)."""
+import math
+import os
+
+import numpy as np
+import pytest
+
+from sea_control.safety import Level
+from sea_sim.bench.chaos import (FAULTS, Observed, faults_on, markdown_table, result_key,
+                                 score_fault, split_key)
+from sea_sim.bench.chaos.graph import driver_counter, traj_from_driver_states
+
+DT = 1e-3
+N = 3000
+K_FAULT = 2000
+RUN = 0xABCD
+
+
+class Ramp:
+    """A scenario stand-in: the reference torque is t [N m]."""
+
+    @staticmethod
+    def reference(t):
+        return t
+
+
+def driver_run(k_zero=None, err=0.1, t0=100.0, gaps=(), run_id=RUN):
+    """States as the monitor takes them from the CAN driver: seq 0 three times while
+    arming, then one per period; spring = reference - err; the torque applied over
+    [k, k+1) (reported by state k+1) 1.0, 0 from ``k_zero`` on; every state answered
+    0.3 ms later until the controller is gone at K_FAULT (if k_zero is set)."""
+    states, commands = [], []
+    for i in range(3):
+        states.append((t0 - 0.3 + 0.1 * i, 0, run_id, -err, 0.0, 0))
+    for k in range(1, N + 1):
+        if k in gaps:
+            continue
+        applied = 0.0 if k_zero is not None and k - 1 >= k_zero else 1.0
+        states.append((t0 + k * DT, k, run_id, k * DT - err, applied, k - 1))
+    for k in range(N):
+        if k_zero is not None and k >= K_FAULT:
+            break
+        commands.append((t0 + k * DT + 3e-4, k, run_id, "/controller", 1.0))
+    return states, commands
+
+
+def test_the_trajectory_is_the_driver_states_by_seq():
+    states, commands = driver_run(gaps={500})
+    # the bench's own NaN state (nan_state) and a state of another run are not the run's
+    states.insert(1000, (100.4995, 500, RUN, math.nan, 0.0, 0))
+    own = {(RUN, 500)}
+    traj, summary = traj_from_driver_states(states, commands, Ramp, DT, N, own=own)
+    assert traj["seq"][0] == 0 and traj["publish_monotonic_s"][0] == pytest.approx(99.9)
+    # sample 499 lacks state 500 (its applied torque), sample 500 lacks state 500
+    assert 499 not in traj["seq"] and 500 not in traj["seq"]
+    assert summary["samples"] == N - 2 and summary["missed_states"] == 2
+    assert np.all(np.isfinite(traj["spring_torque"]))
+    assert traj["reference_torque"] - traj["spring_torque"] == pytest.approx(0.1)
+    assert traj["received"].all() and summary["fresh_ratio"] == 1.0
+    assert traj["latency_s"][1:] == pytest.approx(3e-4)
+    other, _ = traj_from_driver_states(states, commands, Ramp, DT, N, run_id=0x1234)
+    assert other is None
+
+
+def test_after_a_restart_the_new_run_is_the_trajectory():
+    old, old_cmds = driver_run(run_id=0x1111)
+    new, new_cmds = driver_run(run_id=0x2222, t0=200.0, err=0.3)
+    traj, summary = traj_from_driver_states(old[:1500] + new, old_cmds + new_cmds, Ramp,
+                                            DT, N)
+    assert summary["run_id"] == 0x2222
+    assert traj["reference_torque"] - traj["spring_torque"] == pytest.approx(0.3)
+
+
+def test_scoring_a_can_result_controller_kill():
+    states, commands = driver_run(k_zero=K_FAULT + 12)
+    traj, summary = traj_from_driver_states(states, commands, Ramp, DT, N)
+    fault = FAULTS["controller_kill"]
+    t_fault = 100.0 + K_FAULT * DT
+    k_fault = int(np.searchsorted(traj["publish_monotonic_s"], t_fault))
+    obs = Observed(dt=DT, k_fault=k_fault, t_fault=t_fault, zero_bound_ms=14.0,
+                   diags=[("/can_driver", Level.ERROR, "command watchdog", t_fault + 0.4)])
+    entry = score_fault(fault, traj, 0.2, obs)
+    assert entry["passed"], entry["detail"]
+    # the last command arrived at (K-1) dt + 0.3 ms; state K+13 reports the zero
+    assert entry["zero_torque_ms"] == pytest.approx((14 * DT - 3e-4) * 1e3)
+    late = score_fault(fault, traj, 0.2, Observed(dt=DT, k_fault=k_fault, t_fault=t_fault,
+                                                  zero_bound_ms=13.0, diags=obs.diags))
+    assert not late["passed"] and "zero torque after" in late["detail"]
+    key = result_key("can", fault.name, "mpc_dob")
+    assert key == "can/controller_kill/mpc_dob" and split_key(key) == ("can", "controller_kill",
+                                                                        "mpc_dob")
+    assert split_key("dob_kill/mpc_dob") == ("plant", "dob_kill", "mpc_dob")
+    text = markdown_table({"faults": {key: entry}, "machine_on_time_ratio": 0.99})
+    assert "| can/controller_kill | mpc_dob | PASS |" in text
+
+
+def test_scoring_a_can_result_tracking_fault():
+    states, commands = driver_run(err=0.2)
+    traj, _ = traj_from_driver_states(states, commands, Ramp, DT, N)
+    fault = FAULTS["dob_kill"]
+    obs = Observed(dt=DT, k_fault=K_FAULT, t_fault=10.0,
+                   diags=[("/controller", Level.WARN, "DOB stale", 10.3)])
+    assert score_fault(fault, traj, 0.2, obs)["passed"]
+    assert not score_fault(fault, traj, 0.2, Observed(**{**vars(obs), "rejected": 2}))["passed"]
+
+
+def test_the_faults_of_the_can_path():
+    assert {f.name for f in faults_on("can")} == {
+        "controller_kill", "controller_stall_1s", "duplicate_controller", "nan_state",
+        "nan_reference", "driver_restart", "dob_kill", "dob_stall_1s"}
+    assert "driver_restart" not in {f.name for f in faults_on("plant")}
+
+
+def test_the_driver_counters_are_read_by_name():
+    assert driver_counter({"commands_total": "9", "nonfinite_commands_total": "3"},
+                          "nonfinite") == 3
+    assert driver_counter({"commands_total": "9"}, "nonfinite") == 0  # listed once non-zero
+    assert driver_counter({}, "nonfinite") is None                     # no counters at all
+    assert driver_counter(None, "other_writer") is None
+
+
+@pytest.mark.ros
+@pytest.mark.slow  # the graph in real time, five processes: ~20-40 s on 2 loaded cores
+@pytest.mark.skipif(not os.environ.get("SEA_ENV"), reason="ROS env not sourced (scripts/run.sh)")
+@pytest.mark.skipif(not os.environ.get("SEA_REALTIME_TESTS"),
+                    reason="a 1 kHz CAN-path run across five processes needs a quiet host: "
+                           "beside the parallel suite it falls behind; SEA_REALTIME_TESTS=1 "
+                           "runs it (make chaos runs the same path)")
+def test_a_real_can_path_run_is_scored(tmp_path):
+    """controller_kill through the CAN driver and the simulated module: the run arms,
+    the driver's states give a trajectory, the watchdog's zero torque is measured,
+    nothing is left behind. (Pass/fail of the timing bound is not asserted: a loaded
+    host misses it.)"""
+    import can
+
+    from sea_control.params import config_dir, load_stack_config
+    from sea_control.scenario import load_scenario_param
+    from sea_sim.bench.chaos import ChaosRun, score_case
+    from sea_sim.bench.chaos.processes import ChannelAllocator, DomainAllocator
+    from sea_sim.bench.chaos.runner import run_case
+
+    channels = ChannelAllocator()
+    group, port = channels()
+    try:
+        can.Bus(interface="udp_multicast", channel=group, port=port,
+                ignore_config=True).shutdown()
+    except (can.CanError, OSError) as err:
+        pytest.skip(f"udp_multicast unusable here: {err}")
+    run = ChaosRun(cfg=load_stack_config(), scenario=load_scenario_param("3"),
+                   params_file=config_dir() / "sea.yaml", logs=tmp_path,
+                   domains=DomainAllocator(), channels=channels,
+                   can_params_file=config_dir() / "can.yaml", duration=2.0, fault_at=1.0)
+    fault = FAULTS["controller_kill"]
+    res = run_case(fault, "mpc_dob", run, "can")
+    assert res.t_arm is not None, res.notes
+    assert res.traj is not None and res.traj["spring_torque"].size > 100
+    entry = score_case(fault, res, 20.0, run)
+    assert entry["zero_torque_ms"] is not None, entry["detail"]
+    assert entry["orphans"] == 0 and "bench error" not in entry["detail"]
+    assert any(n == "/can_driver" for n, *_ in res.diags)
