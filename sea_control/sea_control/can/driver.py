@@ -9,52 +9,29 @@ torque each period applies is decided by ``sea_control.actuator_guard.ActuatorGu
 ``safety`` section of config/sea.yaml), so the rest of the stack cannot tell the
 two apart; the driver adds the bus, the frames and the module's own limits:
 
-* Runs (``RunEpoch`` on the consumers' side): the driver draws a new
-  ``run_id`` (``new_run_id``) when it is created and at every ``start_run()``
-  (the node's lifecycle activate); every record carries it, and a command of
-  another run id is dropped and counted (``other_run_commands``). Run id 0 is
-  refused too: it cannot tell which run it answers, and a controller still
-  answering a previous run is exactly what the id is for. In-process callers
-  (lockstep, benches) own the driver and pass ``run_id=None``.
-* Arming (``ArmingGate`` / ``SingleWriter``): no torque until a valid command
-  answered sample 0 of the run. Until then every record is published as seq
-  0 (state 0 resent with the newest measurement, as the plant node resends
-  state 0), zero torque, disabled, STALE_COMMAND. The controller whose command
-  armed the gate is followed; commands of any other ``controller_id`` are
-  dropped and counted (``other_writer_commands``, diagnostics ERROR).
-* Watchdog (``CommandWatchdog``, ``safety.command_timeout_s``): no valid
-  command for the timeout, in wall time or in samples -> zero torque,
-  ``Enable = 0``, samples flagged STALE_COMMAND, from at most the timeout plus
-  one period after the last valid command; a fresh command re-enables.
-  Non-finite commands are refused and counted, never sent.
+* Runs: a new ``run_id`` when the driver is created and at every ``start_run()``
+  (the node's activate); every record carries it. In-process callers (lockstep,
+  benches) own the driver and pass ``run_id=None`` with their commands.
+* Arming: until a valid command answered sample 0 every record goes out as seq 0
+  (state 0 resent with the newest measurement, as the plant node resends it),
+  zero torque, disabled, STALE_COMMAND; once armed, seq counts the run's samples.
+* The guard's zero torque (watchdog, latched fault, not armed) goes out as
+  ``Enable = 0``; its late torques as the frame's torque.
 * Alive counters: a repeated or out-of-order status counter -> the sample is
   published with ``valid = False`` (the controller holds zero torque); lost
   frames advance ``seq`` by the gap so late data is visible as late.
-* Limits: |spring torque| K theta_d outside the envelope (``TorqueEnvelope``:
-  the tighter of ``safety.spring_torque_limit_nm`` and K
-  ``can.deflection_limit_rad``, the module's mechanical limit), a deflection at
-  the DBC range, |applied torque| beyond ``torque_limit_nm``, or a fault
-  reported by the module -> latched fault: zero torque, disabled, samples
-  ``valid = False`` with STATUS_FAULT, until ``reset()`` (refused while the
-  cause persists).
-* Starvation (``StarvationStop``): the watchdog tripping
-  ``safety.stop_watchdog_trips`` times within ``safety.stop_window_s`` (the
-  torque pulsing: a controller too starved to control) -> the same latched fault
-  (docs/safety.md).
+* The module's limits, latched in the guard (``ActuatorGuard.latch``): a
+  deflection at the DBC range, |applied torque| beyond ``torque_limit_nm``, a
+  fault the module reports; the envelope is the tighter of
+  ``safety.spring_torque_limit_nm`` and K ``can.deflection_limit_rad``.
+  ``reset()`` is refused while the cause persists.
 * Bus faults: error frames (bus-off, error-passive...), failed sends (ENOBUFS,
   ENETDOWN, can.CanOperationError) and failed receives are counted and
   reported; transmission pauses with exponential back-off and, after
   ``reopen_after_errors`` consecutive errors, the bus is reopened. Nothing
   raised by the bus leaves ``tick()`` or ``poll()``.
 
-``diagnostics()`` levels (over the window since its previous call): ERROR for a
-latched fault, a watchdog trip, another command writer (or more than one
-publisher, as the node counts them), bus-off / bus down, module lost; WARN when
-degraded: late or held commands above ``safety.degraded_late_share`` of the
-armed periods, rejected commands, answers later than the period's wait above
-that share, an answer delay (p99) above ``can.max_delay_s``, sample loss above
-``can.max_loss_share``, counter / frame / bus errors, not armed or stopped; OK
-only when all of it is clean.
+``diagnostics()``: ``sea_control.can.driver_report``.
 
 Threading: ``tick``/``poll``/``handle``/``start_run``/``stop_run`` belong to one
 I/O thread; ``command``, ``reset``, ``update_params`` and ``diagnostics`` may
@@ -63,13 +40,11 @@ come from another.
 from __future__ import annotations
 
 import collections
-import enum
 import errno
 import logging
 import math
 import threading
 import time
-from dataclasses import dataclass, field, fields
 from typing import Callable
 
 import can
@@ -78,9 +53,13 @@ import numpy as np
 from sea_control.can.codec import (AliveCounterCheck, CommandFrame, CounterVerdict, FaultFrame,
                                    FrameKind, HeartbeatFrame, KinematicsFrame, Rejected,
                                    RejectReason, SeaCodec, StatusFrame, COUNTER_MODULUS)
-from sea_control.can.config import CanParams, check_consistency
-from sea_control.params import SafetyParams
-from sea_control.params import load_stack_config
+from sea_control.can.config import CanParams
+from sea_control.can.driver_report import driver_report
+from sea_control.can.records import (CAN_ERR_BUSOFF, CAN_ERR_CRTL, CAN_ERR_RESTARTED,
+                                     CRTL_ACTIVE, CRTL_PASSIVE, CRTL_WARNING, ERROR_CLASSES,
+                                     RESET_FRAMES, BusState, Diagnostics, DriverStats,
+                                     SentFrame, StateRecord, StateStatus, check_driver_params)
+from sea_control.params import SafetyParams, load_stack_config
 from sea_control.actuator_guard import ActuatorGuard, Source, Verdict
 from sea_control.safety import Level, new_run_id
 
@@ -89,142 +68,6 @@ __all__ = ["CanDriver", "check_driver_params", "StateRecord", "StateStatus", "Bu
            "CAN_ERR_CRTL"]
 
 _log = logging.getLogger("sea_control.can.driver")
-
-
-class StateStatus(enum.IntFlag):
-    """The STATUS_* bits of sea_msgs/ActuatorState."""
-    OK = 0
-    STALE_COMMAND = 1
-    FAULT = 2
-    INVALID = 4
-
-
-class BusState(enum.Enum):
-    ACTIVE = "active"
-    WARNING = "error_warning"      # controller error counters above 96
-    PASSIVE = "error_passive"      # above 127
-    BUS_OFF = "bus_off"            # above 255: the controller left the bus
-    DOWN = "down"                  # sends or receives fail (interface down, ENETDOWN)
-
-
-# Error classes of a SocketCAN error frame's ID (linux/can/error.h)
-CAN_ERR_TX_TIMEOUT = 0x001
-CAN_ERR_LOSTARB = 0x002
-CAN_ERR_CRTL = 0x004
-CAN_ERR_PROT = 0x008
-CAN_ERR_TRX = 0x010
-CAN_ERR_ACK = 0x020
-CAN_ERR_BUSOFF = 0x040
-CAN_ERR_BUSERROR = 0x080
-CAN_ERR_RESTARTED = 0x100
-ERROR_CLASSES = {CAN_ERR_TX_TIMEOUT: "tx_timeout", CAN_ERR_LOSTARB: "lost_arbitration",
-                 CAN_ERR_CRTL: "controller", CAN_ERR_PROT: "protocol",
-                 CAN_ERR_TRX: "transceiver", CAN_ERR_ACK: "no_ack", CAN_ERR_BUSOFF: "bus_off",
-                 CAN_ERR_BUSERROR: "bus_error", CAN_ERR_RESTARTED: "restarted"}
-# data[1] of a CAN_ERR_CRTL frame
-_CRTL_WARNING = 0x04 | 0x08
-_CRTL_PASSIVE = 0x10 | 0x20
-_CRTL_ACTIVE = 0x40
-
-_RESET_FRAMES = 3  # FaultReset is repeated on this many command frames: one may be lost
-
-
-@dataclass(frozen=True)
-class StateRecord:
-    """One sample, field for field a sea_msgs/ActuatorState (SI units)."""
-    seq: int                      # sample index k
-    rx_timestamp: float           # bus timestamp of the status frame [s, epoch]
-    deflection: float             # theta_d [rad]
-    spring_torque: float          # K theta_d [N m]
-    motor_angle: float            # motor side [rad], N (theta_d + theta_l)
-    motor_velocity: float         # motor side [rad/s]
-    link_angle: float             # [rad]
-    link_velocity: float          # [rad/s]
-    applied_motor_torque: float   # applied over the period that ended at this sample [N m]
-    answered_command_seq: int     # seq of the controller command that produced it
-    run_id: int                   # the driver's run this sample belongs to
-    valid: bool
-    status: int                   # StateStatus bits
-    latency_s: float              # status frame on the bus -> this record [s]
-    counter_verdict: str          # CounterVerdict value, for diagnostics
-
-
-@dataclass
-class DriverStats:
-    """Bus and frame event counters since start (never reset); the command and
-    period counters are the guard's (``CanDriver.guard.counts``)."""
-    tx_frames: int = 0
-    rx_frames: int = 0
-    states: int = 0
-    late_answers: int = 0          # periods whose answer had not come when poll() returned
-    runs: int = 0                  # runs started (creation + start_run)
-    counter_errors: int = 0        # repeated / out-of-order status counters
-    lost_samples: int = 0          # counter gaps
-    kinematics_missing: int = 0    # status without its kinematics frame
-    unanswered_echo: int = 0       # status echoing a command counter this run did not send
-    foreign_frames: int = 0        # frames of other modules (user-space interfaces)
-    own_frames: int = 0            # our own command frames seen again (multicast loopback)
-    malformed_frames: int = 0
-    resets: int = 0
-    resets_refused: int = 0
-    status_timeouts: int = 0
-    error_frames: int = 0
-    bus_off_events: int = 0
-    bus_recoveries: int = 0
-    tx_errors: int = 0
-    tx_queue_full: int = 0         # ENOBUFS / transmit buffer full
-    tx_skipped_backoff: int = 0    # periods not sent while backing off
-    rx_errors: int = 0
-    bus_reopens: int = 0
-    bus_reopen_failures: int = 0
-    malformed: dict = field(default_factory=dict)      # reason -> count
-    error_classes: dict = field(default_factory=dict)  # error class -> count
-
-    def counters(self) -> dict[str, int]:
-        """Flat name -> count (the per-reason dictionaries prefixed)."""
-        out = {f.name: getattr(self, f.name) for f in fields(self)
-               if isinstance(getattr(self, f.name), int)}
-        out.update({f"malformed_{k}": v for k, v in self.malformed.items()})
-        out.update({f"error_{k}": v for k, v in self.error_classes.items()})
-        return out
-
-
-@dataclass(frozen=True)
-class Diagnostics:
-    """Level (0 OK, 1 WARN, 2 ERROR: diagnostic_msgs/DiagnosticStatus), message, values."""
-    level: int
-    message: str
-    values: dict
-
-
-def check_driver_params(p: CanParams, safety: SafetyParams, period_s: float,
-                        codec: SeaCodec) -> None:
-    """Every rule across the driver's parameters (the ``can`` fields, the ``safety``
-    values it applies, the period, the DBC); ValueError naming the fields."""
-    check_consistency(p)
-    defl_max = codec.value_range(FrameKind.STATUS, "deflection_rad")[1]
-    if p.deflection_limit_rad >= defl_max:
-        raise ValueError(f"'can.deflection_limit_rad' = {p.deflection_limit_rad} rad must "
-                         f"lie inside the DBC deflection range +-{defl_max} rad")
-    if p.response_timeout_s >= period_s:
-        raise ValueError(f"'can.response_timeout_s' = {p.response_timeout_s} s must be below "
-                         f"the sample time {period_s} s")
-    if safety.command_timeout_s < period_s:
-        raise ValueError(f"'safety.command_timeout_s' = {safety.command_timeout_s} s must be "
-                         f"at least one period ({period_s} s): it would trip every sample")
-    if p.max_delay_s < period_s:
-        raise ValueError(f"'can.max_delay_s' = {p.max_delay_s} s must be at least one period "
-                         f"({period_s} s): every answer takes part of one")
-
-
-@dataclass(frozen=True)
-class _Sent:
-    """What a command frame carried, looked up again by the counter its answer echoes."""
-    seq: int            # controller seq (the last one, for watchdog frames)
-    torque: float
-    timed_out: bool     # watchdog zero frame
-    reset_epoch: int    # number of resets before this frame
-    sent_at: float      # clock() when it went out [s], for the answer delay
 
 
 class CanDriver:
@@ -279,7 +122,7 @@ class CanDriver:
         self._reset_epoch, self._reset_frames = 0, 0
         # transmit side (I/O thread)
         self._tx_counter = 0
-        self._sent: list[_Sent | None] = []   # by echo counter; per run (_begin_run)
+        self._sent: list[SentFrame | None] = []   # by echo counter; per run (_begin_run)
         self._awaiting: int | None = None    # counter of the newest frame not yet answered
         self._sent_any = False
         self._answer_due = False             # a frame went out since the last poll()
@@ -341,7 +184,7 @@ class CanDriver:
                   run_id)
         return run_id
 
-    def stop_run(self, zero_frames: int = _RESET_FRAMES) -> int:
+    def stop_run(self, zero_frames: int = RESET_FRAMES) -> int:
         """Close the run (the node's deactivate, or an error): disarm and send
         ``zero_frames`` zero-torque frames with Enable = 0 at once, so the module
         stops now rather than at its own timeout. Returns the frames sent."""
@@ -446,7 +289,7 @@ class CanDriver:
                 self.stats.resets_refused += 1
                 return False, why
             self._reset_epoch += 1
-            self._reset_frames = _RESET_FRAMES
+            self._reset_frames = RESET_FRAMES
         self.stats.resets += 1
         _log.info(why)
         return True, why
@@ -468,7 +311,7 @@ class CanDriver:
         msg = self.codec.encode(CommandFrame(torque, enable, fault_reset, counter))
         if not self._send(msg, now):
             return False
-        self._sent[counter] = _Sent(seq, torque, timed_out, epoch, now)
+        self._sent[counter] = SentFrame(seq, torque, timed_out, epoch, now)
         self._awaiting, self._sent_any, self._answer_due = counter, True, True
         self._tx_counter = (counter + 1) % COUNTER_MODULUS
         if fault_reset:
@@ -743,11 +586,11 @@ class CanDriver:
                 self.stats.error_classes[name] = self.stats.error_classes.get(name, 0) + 1
         data = bytes(getattr(msg, "data", b"") or b"")
         if classes & CAN_ERR_CRTL and len(data) > 1:
-            if data[1] & _CRTL_PASSIVE:
+            if data[1] & CRTL_PASSIVE:
                 self.bus_state = BusState.PASSIVE
-            elif data[1] & _CRTL_WARNING:
+            elif data[1] & CRTL_WARNING:
                 self.bus_state = BusState.WARNING
-            elif data[1] & _CRTL_ACTIVE:
+            elif data[1] & CRTL_ACTIVE:
                 self.bus_state = BusState.ACTIVE
         if classes & CAN_ERR_BUSOFF:
             self.stats.bus_off_events += 1
@@ -780,85 +623,10 @@ class CanDriver:
         return float(p50), float(p99)
 
     def diagnostics(self, command_publishers: int | None = None) -> Diagnostics:
-        """Level, message and key values; counters as totals and since the last call
-        (the window). ``command_publishers``: publishers on the command topic, as
-        the node counts them (more than one is an ERROR)."""
-        now = self._clock()
-        counters = self.counters()
-        window = {k: v - self._diag_prev.get(k, 0) for k, v in counters.items()}
-        self._diag_prev = counters
-        delays = np.fromiter(self._delays, float) if self._delays else np.zeros(0)
-        self._delays.clear()
-        p = self.params
-        # the guard's verdict (fault, watchdog, other writers, late share, arming)
-        health = self.guard.health(window)
-        errors = [m for lvl, m in health if lvl == Level.ERROR]
-        warn = [m for lvl, m in health if lvl == Level.WARN]
-        # ERROR: the motor is (or was, in the window) not under safe control
-        if self.bus_state in (BusState.BUS_OFF, BusState.DOWN):
-            errors.append(f"bus {self.bus_state.value}: {self.last_error}")
-        if self.module_lost and self.running:
-            errors.append(f"module lost: no status for {now - self._last_status_time:.3f} s")
-        if command_publishers is not None and command_publishers > 1:
-            errors.append(f"{command_publishers} publishers on the command topic "
-                          "(one controller may drive the motor)")
-        # WARN: degraded (late, lost, erroneous answers)
-        armed_periods = window.get("armed_periods", 0)
-        late = window.get("late_commands", 0) + window.get("held_commands", 0)
-        late_share = late / armed_periods if armed_periods else 0.0
-        others = self.guard.other_writers
-        sent = window.get("tx_frames", 0)
-        answers_late = window.get("late_answers", 0)
-        answers_late_share = answers_late / sent if sent else 0.0
-        if answers_late_share > self.safety.degraded_late_share:
-            warn.append(f"{answers_late} of {sent} answers later than the period's wait")
-        delay_p99 = float(np.percentile(delays, 99)) if delays.size else math.nan
-        if delays.size and delay_p99 > p.max_delay_s:
-            warn.append(f"module answers {delay_p99 * 1e3:.1f} ms late (p99; bound "
-                        f"{p.max_delay_s * 1e3:g} ms)")
-        lost = window.get("lost_samples", 0)
-        samples = lost + window.get("states", 0)
-        loss_share = lost / samples if samples else 0.0
-        if loss_share > p.max_loss_share:
-            warn.append(f"{lost} of {samples} samples lost ({loss_share:.1%}; bound "
-                        f"{p.max_loss_share:.1%})")
-        warn += [f"{name} {window[name]}" for name in (
-            "counter_errors", "malformed_frames", "tx_errors", "rx_errors",
-            "kinematics_missing", "error_frames") if window.get(name)]
-        if self.bus_state in (BusState.WARNING, BusState.PASSIVE):
-            warn.append(self.bus_state.value)
-        if errors:
-            level, message = Level.ERROR, "; ".join(errors)
-        elif warn:
-            level, message = Level.WARN, "; ".join(warn)
-        else:
-            level, message = Level.OK, "armed, enabled"
-        p50, p99 = self.latency_percentiles()
-        values = {"node_id": self.codec.node_id, "interface": p.interface,
-                  "channel": p.channel, "bus_state": self.bus_state.value,
-                  "run_id": f"{self.run_id:08x}", "running": self.running,
-                  "armed": self.gate.armed, "following": self.gate.writer.owner or "",
-                  "enabled": self.enabled, "fault": self.fault or "",
-                  "envelope_nm": f"{self.envelope.limit_nm:g}",
-                  "command_timeout_ms": f"{self.watchdog.timeout_s * 1e3:g}",
-                  "late_share": f"{late_share:.4f}", "loss_share": f"{loss_share:.4f}",
-                  "late_answer_share": f"{answers_late_share:.4f}",
-                  "answer_delay_p99_ms": f"{delay_p99 * 1e3:.3f}",
-                  "latency_p50_us": f"{p50 * 1e6:.1f}", "latency_p99_us": f"{p99 * 1e6:.1f}",
-                  "last_error": self.last_error}
-        if command_publishers is not None:
-            values["command_publishers"] = command_publishers
-        if others:
-            values["other_writers"] = ", ".join(f"{w} ({n})" for w, n in sorted(others.items()))
-        if self.heartbeat is not None:
-            hb = self.heartbeat
-            values.update(module_state=hb.state_name, motor_current_a=f"{hb.motor_current_a:.3f}",
-                          temperature_c=f"{hb.temperature_c:.0f}",
-                          bus_voltage_v=f"{hb.bus_voltage_v:.2f}",
-                          module_tx_errors=hb.tx_error_count, module_rx_errors=hb.rx_error_count)
-        values.update({f"{k}_total": v for k, v in counters.items()})
-        values.update({f"{k}_window": v for k, v in window.items() if v})
-        return Diagnostics(int(level), message, values)
+        """Level, message and key values over the window since the previous call
+        (``sea_control.can.driver_report``). ``command_publishers``: publishers on
+        the command topic, as the node counts them (more than one is an ERROR)."""
+        return driver_report(self, command_publishers)
 
     def close(self) -> None:
         try:
