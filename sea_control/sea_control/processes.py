@@ -8,13 +8,16 @@ from __future__ import annotations
 import contextlib
 import math
 import os
+import re
 import signal
 import subprocess
+import time
 
 __all__ = ["stop_processes", "TEARDOWN_HUNG_RETURNCODE", "STOP_SIGNALS",
            "check_duration", "max_duration_s", "MAX_DURATION_S", "MIN_PERIODS",
            "PLANT_BYTES_PER_SAMPLE", "stop_signals_held", "set_realtime",
-           "middleware_above_executor"]
+           "middleware_above_executor", "stat_cpu_ticks", "cpu_snapshot", "window_cpu",
+           "thread_group_name"]
 
 # how a node process ends whose rclpy teardown hung: its watchdog's SIGALRM
 # (sea_control.nodes.runner); the run's work was done and saved before
@@ -141,6 +144,96 @@ def middleware_above_executor() -> int | None:
             except OSError:  # ended meanwhile, or not permitted: it stays as it was
                 pass
     return above
+
+
+# -- CPU time from /proc ---------------------------------------------------------------
+def stat_cpu_ticks(text: str) -> int:
+    """utime + stime [clock ticks] of one /proc/<pid>/stat or /proc/<pid>/task/<tid>/stat
+    line (fields 14 and 15; counted after the last ')', the command name may hold
+    spaces and parentheses). ValueError for a line that is not one."""
+    try:
+        fields = text.rsplit(")", 1)[1].split()
+        return int(fields[11]) + int(fields[12])
+    except (IndexError, ValueError):
+        raise ValueError(f"not a /proc stat line: {text[:80]!r}") from None
+
+
+def _read(path: str) -> str | None:
+    try:
+        with open(path) as f:
+            return f.read()
+    except OSError:  # the process or thread ended
+        return None
+
+
+def thread_group_name(comm: str) -> str:
+    """A thread's name with the numbers that differ between processes and runs (ports,
+    counters after a '.', '-' or '_') as 'N': Fast DDS's 'dds.rx.7412' -> 'dds.rx.N'."""
+    return re.sub(r"(?<=[.\-_])\d+", "N", comm.strip())
+
+
+def cpu_snapshot(pids: dict, proc: str = "/proc", clock=time.monotonic) -> dict:
+    """One reading of the CPU time of processes ``pids`` {label: pid} and of each of
+    their threads: {"t": clock(), "processes": {label: {"pid", "cpu_s", "threads"
+    {tid: [comm, cpu_s]}}}} (a process gone: absent). The process's own figure also
+    holds the threads that have ended."""
+    tick = os.sysconf("SC_CLK_TCK")
+    out = {}
+    for label, pid in pids.items():
+        text = _read(f"{proc}/{pid}/stat")
+        if text is None:
+            continue
+        threads = {}
+        try:
+            tids = sorted(int(t) for t in os.listdir(f"{proc}/{pid}/task"))
+        except OSError:
+            tids = []
+        for tid in tids:
+            stat = _read(f"{proc}/{pid}/task/{tid}/stat")
+            comm = _read(f"{proc}/{pid}/task/{tid}/comm")
+            if stat is None:
+                continue
+            threads[tid] = [(comm or "?").strip(), stat_cpu_ticks(stat) / tick]
+        out[label] = {"pid": pid, "cpu_s": stat_cpu_ticks(text) / tick, "threads": threads}
+    return {"t": clock(), "processes": out}
+
+
+def window_cpu(start: dict, end: dict) -> dict:
+    """The CPU time [s] between two ``cpu_snapshot`` readings: {"seconds",
+    "processes" {label: {"pid", "cpu_s", "main_thread_s", "other_threads_s",
+    "threads_s" {name: s}, "other_threads_each_s" [s, largest first]}}}. The main
+    thread is the one whose id is the process's;
+    ``other_threads_s`` is the process's time less the main thread's (so it holds
+    threads that ended inside the window too); ``threads_s`` the threads alive at
+    the end, by ``thread_group_name`` (one started inside the window from 0), and
+    what ended meanwhile as "(ended)" (where the middleware does not name its threads
+    they carry the process's name); ``other_threads_each_s`` each of those alive at
+    the end. A process in only one reading is left out."""
+    out = {}
+    for label, e in end["processes"].items():
+        s = start["processes"].get(label)
+        if s is None or s["pid"] != e["pid"]:
+            continue
+        pid = e["pid"]
+        total = e["cpu_s"] - s["cpu_s"]
+
+        def delta(tid):
+            before = s["threads"].get(tid)
+            return e["threads"][tid][1] - (before[1] if before else 0.0)
+        main = delta(pid) if pid in e["threads"] else 0.0
+        named, each = {}, []
+        for tid, (comm, _cpu) in e["threads"].items():
+            if tid != pid:
+                name = thread_group_name(comm)
+                named[name] = named.get(name, 0.0) + delta(tid)
+                each.append(delta(tid))
+        ended = total - main - sum(named.values())
+        if abs(ended) > 1e-9:
+            named["(ended)"] = ended
+        out[label] = {"pid": pid, "cpu_s": total, "main_thread_s": main,
+                      "other_threads_s": total - main, "threads_s": named,
+                      "other_threads_each_s": sorted(each, reverse=True)}
+    return {"seconds": end["t"] - start["t"], "processes": out}
 
 
 # -- stop ----------------------------------------------------------------------------

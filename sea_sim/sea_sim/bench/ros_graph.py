@@ -12,13 +12,32 @@ Writes ``results/bench_ros.json``:
                                "inprocess_max_abs_force_error_nm",
                                "latency_us_median" {..}, "latency_us_p99" {..},
                                "bare_loop_on_time_ratio" {..}, "cpu_pct" {node: median},
+                               "cpu_us_per_period" {..},
+                               "cpu_breakdown_us_per_period" {total, compute, serialisation,
+                                   main_thread_other, main_thread, middleware_threads,
+                                   middleware_threads_by_name, processes, run},
+                               "profile_top" {process: [[function, share], ...]} (--profile),
                                "lockstep_samples_per_s" {..} (--lockstep-rate),
                                "targets" {..}, "runs" [one dict per repetition]}},
      "cuts": {"<cut>": {"<wiring>": same as realtime}},   # --cuts: one change each
      "trace": {"<wiring>": {"hops_us", "compute_us", ...}},  # --trace: one traced run
      "codec_us": {"<type>": {"typed_serialize_us", "typed_deserialize_us", "raw_encode_us",
                              "raw_take_us", "new_message_us", "bytes"}},
-     "machine_on_time_ratio", "host": {"add_loop_s" [before, after], "load_average_1min"}}
+     "machine_on_time_ratio", "host": {"add_loop_s" [before, after], "load_average_1min"},
+     "compute_us": {"inprocess_cpu_us_per_sample", "controller_step_us_mean"},
+     "notes": {"cpu_breakdown_us_per_period": {part: how it is measured}}}
+
+CPU per period (``sea_sim.bench.cpu_budget``): bringup reads /proc for every process
+of the graph and each of its threads when the plant arms and when its run is done
+(``cpu_window`` in its summary); the total over the periods run, split into the
+main threads (executor, callbacks, loop; of which ``compute``, the core's steps as
+they cost in-process, and ``serialisation``, ``codec_us`` x the messages per
+period) and the other threads (Fast DDS's), listed by name.
+
+``--profile DIR``: one more real-time run per wiring with py-spy (``record
+--nonblocking --rate 250 --format raw``) on each of the graph's processes for the
+run window, ``DIR/<wiring>/<process>.txt`` (collapsed stacks); the functions with
+the most own time in ``realtime.<wiring>.profile_top``.
 
 Wirings (``WIRINGS``): ``separate`` (every node its own process), ``composed``
 (one process), ``separate_reference_from_plant`` (the plant publishes the
@@ -48,6 +67,7 @@ import dataclasses
 import json
 import os
 import shutil
+import signal
 import subprocess
 import sys
 import tempfile
@@ -61,6 +81,7 @@ import yaml
 from sea_control.force_controller import PAPER_MODES
 from sea_control.params import config_dir, load_stack_config
 from sea_control.scenario import load_scenario, scenario_path
+from sea_sim.bench import cpu_budget
 from sea_sim.sim.inprocess import simulate
 
 __all__ = ["WIRINGS", "CUTS", "BareLoop", "spread", "targets", "run_summary", "main"]
@@ -128,13 +149,24 @@ def params_variant(**safety) -> list[str]:
     return _VARIANTS[key]
 
 
-def bringup(*args: str, env: dict | None = None) -> tuple[dict, dict]:
-    """(the run summary bringup printed, arrays of its result .npz)."""
+def bringup(*args: str, env: dict | None = None,
+            profile_dir: Path | None = None) -> tuple[dict, dict]:
+    """(the run summary bringup printed, arrays of its result .npz). ``profile_dir``:
+    py-spy on each of the graph's processes for the run window (``Profiler``)."""
     with tempfile.TemporaryDirectory() as tmp:
         result = Path(tmp) / "r.npz"
-        proc = subprocess.run([sys.executable, "-m", "sea_sim.sim.bringup", "--result",
-                               str(result), *args], capture_output=True, text=True,
-                              timeout=600, env=dict(os.environ, **(env or {})))
+        cmd = [sys.executable, "-m", "sea_sim.sim.bringup", "--result", str(result), *args]
+        profiler = None
+        if profile_dir is not None:
+            profiler = Profiler(Path(tmp) / "window.jsonl", profile_dir)
+            cmd += ["--window-file", str(profiler.window_file)]
+            profiler.start()
+        try:
+            proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600,
+                                  env=dict(os.environ, **(env or {})))
+        finally:
+            if profiler is not None:
+                profiler.finish()
         lines = proc.stdout.strip().splitlines()
         if not lines:
             raise RuntimeError(f"bringup printed nothing: {proc.stderr[-2000:]}")
@@ -143,6 +175,70 @@ def bringup(*args: str, env: dict | None = None) -> tuple[dict, dict]:
             with np.load(result) as data:
                 arrays = {k: data[k] for k in ("spring_torque", "reference_torque", "fresh")}
     return json.loads(lines[-1]), arrays
+
+
+def py_spy() -> str | None:
+    """The py-spy executable: $SEA_PY_SPY, else on PATH (the venv's), else None."""
+    return os.environ.get("SEA_PY_SPY") or shutil.which("py-spy")
+
+
+class Profiler(threading.Thread):
+    """py-spy (a sampling profiler) on each process of a bringup run for its run
+    window: bringup appends the window's open and close, with the pids, to
+    ``window_file`` (``--window-file``); at open one ``py-spy record`` per process,
+    stopped with SIGINT at close (it then writes ``profile_dir/<process>.txt``,
+    collapsed stacks; its own output in ``<process>.log``)."""
+
+    RATE_HZ = 250
+
+    def __init__(self, window_file: Path, profile_dir: Path):
+        super().__init__(daemon=True, name="profiler")
+        self.window_file, self.profile_dir = window_file, profile_dir
+        self.procs: dict = {}
+        self._done = threading.Event()
+
+    def _events(self) -> list[dict]:
+        try:
+            return [json.loads(line) for line in self.window_file.read_text().splitlines()
+                    if line.strip()]
+        except (OSError, ValueError):
+            return []
+
+    def run(self) -> None:
+        exe = py_spy()
+        started = False
+        while not self._done.wait(0.02):
+            events = {e["event"]: e for e in self._events()}
+            if not started and "open" in events and exe:
+                self.profile_dir.mkdir(parents=True, exist_ok=True)
+                for label, pid in events["open"]["pids"].items():
+                    log = open(self.profile_dir / f"{label}.log", "w")
+                    self.procs[label] = (subprocess.Popen(
+                        [exe, "record", "--pid", str(pid), "--rate", str(self.RATE_HZ),
+                         "--nonblocking", "--format", "raw", "--output",
+                         str(self.profile_dir / f"{label}.txt")],
+                        stdout=log, stderr=subprocess.STDOUT), log)
+                started = True
+            if started and "close" in events:
+                break
+        self._stop_all()
+
+    def _stop_all(self) -> None:
+        for p, _log in self.procs.values():
+            if p.poll() is None:
+                p.send_signal(signal.SIGINT)
+        for p, log in self.procs.values():
+            try:
+                p.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+            log.close()
+
+    def finish(self) -> None:
+        """After bringup returned: stop what still runs."""
+        self._done.set()
+        self.join(30)
 
 
 class BareLoop(threading.Thread):
@@ -212,7 +308,20 @@ def run_summary(s: dict, arrays: dict, on_time: float) -> dict:
             "stale_command_periods": s.get("stale_command_periods"),
             "arming_s": s.get("arming_s"), "cpu_pct": s.get("cpu_pct", {}),
             "bare_loop_on_time_ratio": round(on_time, 4),
+            "cpu_window": s.get("cpu_window", {}),
             "warnings": s.get("warnings", [])}
+
+
+def cpu_figures(run: dict, wiring: str, wire: str, codec: dict, compute_us: float) -> None:
+    """Add ``cpu_us_per_period`` and ``cpu_breakdown_us_per_period`` to one run's
+    summary (from its ``cpu_window``; None and {} when it has none)."""
+    pp = cpu_budget.per_period(run.get("cpu_window") or {})
+    if not pp:
+        run["cpu_us_per_period"], run["cpu_breakdown_us_per_period"] = None, {}
+        return
+    ser = cpu_budget.serialisation_us(codec, cpu_budget.messages_per_period(wiring), wire)
+    run["cpu_us_per_period"] = round(pp["total"], 1)
+    run["cpu_breakdown_us_per_period"] = cpu_budget.breakdown(pp, compute_us, ser)
 
 
 def targets(wiring: str, row: dict) -> dict:
@@ -250,7 +359,13 @@ def aggregate(wiring: str, runs: list[dict], mode: str, duration: float,
            "bare_loop_on_time_ratio": spread(r["bare_loop_on_time_ratio"] for r in runs),
            "lockstep_samples_per_s": spread(r.get("lockstep_samples_per_s") for r in runs),
            "cpu_pct": {n: round(float(np.median(v)), 1) for n, v in cpu.items()},
+           "cpu_us_per_period": spread(r.get("cpu_us_per_period") for r in runs),
+           "cpu_breakdown_us_per_period": {},
            "runs": runs}
+    i = cpu_budget.median_run([r.get("cpu_us_per_period") for r in runs])
+    if i is not None:  # the run whose total is the median: its parts sum to its total
+        row["cpu_breakdown_us_per_period"] = {**runs[i]["cpu_breakdown_us_per_period"],
+                                              "run": i}
     row["targets"] = targets(wiring, row)
     return row
 
@@ -278,7 +393,7 @@ def lockstep(args, cfg, scenario, common) -> dict:
     return out
 
 
-def realtime(args, common, configs) -> dict:
+def realtime(args, common, configs, codec: dict, compute_us: float) -> dict:
     """{(wiring, cut): [run, ...]}: every configuration once per repetition, in turn."""
     runs = {c: [] for c in configs}
     for rep in range(args.repeats):
@@ -296,6 +411,7 @@ def realtime(args, common, configs) -> dict:
                 on_time = loop.stop()
                 busy.stop()
             r = run_summary(s, arrays, on_time)
+            cpu_figures(r, wiring, "raw" if "raw" in flags else "typed", codec, compute_us)
             if args.lockstep_rate:  # throughput: what a message costs, whatever the timing
                 ls, _ = bringup(*common, "--mode", args.realtime_mode, "--clock", "lockstep",
                                 "--duration", str(args.lockstep_duration), *WIRINGS[wiring],
@@ -305,9 +421,28 @@ def realtime(args, common, configs) -> dict:
             runs[(wiring, cut)].append(r)
             print(f"realtime {wiring}{'+' + cut if cut else ''} #{rep + 1}: "
                   f"fresh {r['fresh_ratio']}, rms {r['rms_nm']}, max |e| "
-                  f"{r['max_abs_force_error_nm']}, bare {r['bare_loop_on_time_ratio']}",
-                  file=sys.stderr)
+                  f"{r['max_abs_force_error_nm']}, bare {r['bare_loop_on_time_ratio']}, "
+                  f"cpu {r['cpu_us_per_period']} us/period", file=sys.stderr)
     return runs
+
+
+def inprocess_compute(cfg, scenario, duration_s: float, mode: str):
+    """(sea_sim.sim.inprocess.simulate of ``scenario`` for ``duration_s`` in ``mode``,
+    its CPU time per sample [us]): the CPU of that run less that of a run of
+    ``SHORT_PERIODS`` samples (the set-up: controller, QP, plant), over the samples
+    between them: what the core's steps (plant, DOB, controller) cost per period."""
+    def cpu(d):
+        c0 = time.process_time()
+        run = simulate(cfg, dataclasses.replace(scenario, duration_s=d), mode, time_steps=True)
+        return run, time.process_time() - c0
+    short_s = SHORT_PERIODS * cfg.sample_time_s
+    _, c_short = cpu(short_s)
+    run, c_long = cpu(duration_s)
+    extra = len(run.step_time_us) - SHORT_PERIODS
+    return run, (max(c_long - c_short, 0.0) / extra * 1e6 if extra > 0 else float("nan"))
+
+
+SHORT_PERIODS = 20
 
 
 def codec_costs(number: int = 5000) -> dict:
@@ -355,6 +490,34 @@ def traced(args, common, wirings) -> dict:
     return out
 
 
+def profiled(args, common, wirings) -> dict:
+    """One real-time run per wiring with py-spy on every process of the graph for
+    the run window: {wiring: {process: top functions by own time}}; {wiring:
+    {"skipped": why}} without py-spy."""
+    if py_spy() is None:
+        return {w: {"skipped": "py-spy not found (pip install py-spy, or SEA_PY_SPY=PATH)"}
+                for w in wirings}
+    out = {}
+    for wiring in wirings:
+        folder = Path(args.profile) / wiring
+        if folder.exists():
+            shutil.rmtree(folder)
+        top = {}
+        s, _ = bringup(*common, "--mode", args.realtime_mode, "--clock", "realtime",
+                       "--duration", str(args.realtime_duration), *WIRINGS[wiring],
+                       profile_dir=folder)
+        for txt in sorted(folder.glob("*.txt")):
+            top[txt.stem] = cpu_budget.profile_top(txt.read_text())
+        for log in sorted(folder.glob("*.log")):
+            if not top.get(log.stem):  # py-spy refused or failed: its last line says why
+                lines = log.read_text().strip().splitlines()
+                top[log.stem] = {"error": lines[-1] if lines else "py-spy wrote nothing"}
+        out[wiring] = top or {"error": "no profile: the run window never opened "
+                                                f"({s.get('failure', '')})"}
+        print(f"profiled {wiring}: {folder}", file=sys.stderr)
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenario", default="1")
@@ -372,6 +535,10 @@ def main(argv=None) -> int:
                     "same wiring and cut: its samples/s (key lockstep_samples_per_s)")
     ap.add_argument("--trace", action="store_true",
                     help="also one traced run per wiring: the per-hop breakdown (key trace)")
+    ap.add_argument("--profile", default=None, metavar="DIR",
+                    help="also one real-time run per wiring with py-spy on each process for "
+                    "the run window: DIR/<wiring>/<process>.txt (collapsed stacks), the top "
+                    "functions by own time in realtime.<wiring>.profile_top")
     ap.add_argument("--domain-id", type=int, default=77)
     ap.add_argument("--out", default="results")
     args = ap.parse_args(argv)
@@ -392,9 +559,15 @@ def main(argv=None) -> int:
     if not args.skip_lockstep:
         doc["lockstep"] = lockstep(args, cfg, scenario, common)
     configs = [(w, None) for w in wirings] + [(w, c) for c in cuts for w in wirings]
-    runs = realtime(args, common, configs)
-    inprocess = simulate(cfg, dataclasses.replace(scenario, duration_s=args.realtime_duration),
-                         args.realtime_mode)
+    doc["codec_us"] = codec_costs()
+    inprocess, compute_us = inprocess_compute(cfg, scenario, args.realtime_duration,
+                                              args.realtime_mode)
+    doc["compute_us"] = {"inprocess_cpu_us_per_sample": round(compute_us, 1),
+                         "controller_step_us_mean": round(float(np.mean(
+                             inprocess.step_time_us)), 1) if len(inprocess.step_time_us)
+                         else None}
+    doc["notes"] = {"cpu_breakdown_us_per_period": cpu_budget.NOTES}
+    runs = realtime(args, common, configs, doc["codec_us"], compute_us)
     doc["realtime"] = {w: aggregate(w, runs[(w, None)], args.realtime_mode,
                                     args.realtime_duration, inprocess) for w in wirings}
     if cuts:
@@ -403,7 +576,9 @@ def main(argv=None) -> int:
                        for c in cuts}
     if args.trace:
         doc["trace"] = traced(args, common, wirings)
-    doc["codec_us"] = codec_costs()
+    if args.profile:
+        for w, top in profiled(args, common, wirings).items():
+            doc["realtime"][w]["profile_top"] = top
     plain = [r["bare_loop_on_time_ratio"] for w in wirings for r in runs[(w, None)]]
     doc["machine_on_time_ratio"] = round(float(np.median(plain)), 4)
     host["add_loop_s"].append(add_loop_s())
@@ -414,7 +589,8 @@ def main(argv=None) -> int:
     (out / "bench_ros.json").write_text(json.dumps(doc, indent=2))
     print(json.dumps({w: {k: doc["realtime"][w][k] for k in
                           ("fresh_ratio", "rms_nm", "inprocess_rms_nm", "max_abs_force_error_nm",
-                           "bare_loop_on_time_ratio")} for w in wirings}, indent=1))
+                           "bare_loop_on_time_ratio", "cpu_us_per_period")} for w in wirings},
+                     indent=1))
     return 0
 
 

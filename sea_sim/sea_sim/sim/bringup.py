@@ -43,6 +43,7 @@ import importlib
 import json
 import math
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -65,7 +66,8 @@ from sea_control.nodes.stamps import TRACE_ENV, breakdown, load_traces
 from sea_control.nodes.wire import WIRE_ENV
 from sea_control.params import ConfigError, config_dir, load_stack_config
 from sea_control.processes import (STOP_SIGNALS, TEARDOWN_HUNG_RETURNCODE, check_duration,
-                                   set_realtime, stop_processes, stop_signals_held)
+                                   cpu_snapshot, set_realtime, stop_processes,
+                                   stop_signals_held, window_cpu)
 from sea_control.scenario import load_scenario_param
 
 __all__ = ["main", "node_command", "partition", "group_command", "NODES", "RT_PRIORITY",
@@ -280,6 +282,65 @@ def ros_args(params: dict, params_file: Path) -> list[str]:
     return out
 
 
+class CpuWindow:
+    """The CPU time of the graph's processes and of each of their threads over the
+    run window, from the plant's arming to its run's end: one reading of /proc
+    (``sea_control.processes.cpu_snapshot``) at each end, nothing in between. The
+    ends come from the plant's own log lines ("armed after", "run done:", as its
+    process writes them to stderr) or, composed, from the plant node itself.
+
+    ``file`` (``--window-file``): each end is also appended there as a JSON line
+    {"event": "open" | "close", "t" (monotonic), "pids" {process: pid}}, for a
+    profiler to attach for the window."""
+
+    ARMED = re.compile(r"\[(?:[\w.]*\.)?plant\]: armed after ")
+    DONE = re.compile(r"\[(?:[\w.]*\.)?plant\]: run done: ")
+
+    def __init__(self, file: Path | None = None):
+        self.pids: dict = {}
+        self.start = self.end = None
+        self.closed_by = ""
+        self.file = file
+        self._lock = threading.Lock()
+
+    def open(self) -> None:
+        with self._lock:
+            if self.start is None and self.pids:
+                self.start = cpu_snapshot(self.pids)
+                self._note("open", self.start["t"])
+
+    def close(self, how: str = "run done") -> None:
+        with self._lock:
+            if self.start is not None and self.end is None:
+                self.end = cpu_snapshot(self.pids)
+                self.closed_by = how
+                self._note("close", self.end["t"])
+
+    def on_line(self, line: str) -> None:
+        """A stderr line of the process holding the plant."""
+        if self.start is None:
+            if self.ARMED.search(line):
+                self.open()
+        elif self.end is None and self.DONE.search(line):
+            self.close()
+
+    def _note(self, event: str, t: float) -> None:
+        if self.file is not None:
+            with open(self.file, "a") as f:
+                f.write(json.dumps({"event": event, "t": t, "pids": self.pids}) + "\n")
+
+    def summary(self, sample_time_s: float) -> dict:
+        """{"seconds", "periods" (seconds / sample time), "closed_by", "processes"
+        (``window_cpu``)}, or {"error"} when the window never opened or closed."""
+        if self.start is None or self.end is None:
+            return {"error": "the run never armed" if self.start is None else
+                    "the window did not close"}
+        w = window_cpu(self.start, self.end)
+        return {"seconds": round(w["seconds"], 6),
+                "periods": round(w["seconds"] / sample_time_s, 1),
+                "closed_by": self.closed_by, "processes": w["processes"]}
+
+
 def process_cpu_s(pid: int) -> float | None:
     """User + system CPU time of a live process [s] (Linux /proc), None if gone."""
     try:
@@ -312,9 +373,9 @@ class CpuMeter:
 class StderrTail(threading.Thread):
     """Forwards a child's stderr to ours and keeps its last non-blank line."""
 
-    def __init__(self, stream):
+    def __init__(self, stream, on_line=None):
         super().__init__(daemon=True)
-        self.stream, self.last = stream, ""
+        self.stream, self.last, self.on_line = stream, "", on_line
         self.start()
 
     def run(self) -> None:
@@ -331,6 +392,8 @@ class StderrTail(threading.Thread):
             line = raw.decode(errors="replace").strip()
             if line:
                 self.last = line
+                if self.on_line is not None:
+                    self.on_line(line)
         self.stream.close()
 
     def line(self, wait_s: float = 2.0) -> str:
@@ -419,7 +482,9 @@ def run_separate(args, names) -> tuple[int, str]:
                 p = subprocess.Popen(group_command(group, args), env=env,
                                      start_new_session=True, stderr=subprocess.PIPE)
             procs[label] = p
-            tails[label] = StderrTail(p.stderr)
+            args.window.pids[label] = p.pid
+            tails[label] = StderrTail(p.stderr,
+                                      args.window.on_line if "plant" in group else None)
             priority = max((RT_PRIORITY[n] for n in group if n in RT_PRIORITY), default=None)
             if args.rt and priority is not None:
                 cores = critical if any(n in CRITICAL_PATH for n in group) else rest
@@ -450,6 +515,7 @@ def run_separate(args, names) -> tuple[int, str]:
             time.sleep(0.05)
     finally:
         args.run_end = time.monotonic()  # the CPU window ends here, not after the stop
+        args.window.close("stop")  # if the plant's "run done" line never came
         forced = stop_processes(procs.values(), sig=STOP_SIGNAL)
         if lifecycle is not None:
             lifecycle.stop()
@@ -494,13 +560,19 @@ def run_composed(args, names) -> tuple[int, str]:
     deadline = time.monotonic() + args.timeout
 
     next_sample = [0.0]
+    args.window.pids["composed"] = os.getpid()
 
     def until(nodes):  # called after every executor event: keep it cheap
         now = time.monotonic()
         if now >= next_sample[0]:
             args.cpu.sample("composed", process_cpu_s(os.getpid()))
             next_sample[0] = now + 0.05
-        return nodes[0].finished or now > deadline or Interrupt.signum is not None
+        plant = nodes[0]
+        if plant.armed and args.window.start is None:
+            args.window.open()
+        if plant.finished:
+            args.window.close()
+        return plant.finished or now > deadline or Interrupt.signum is not None
 
     rc = runner.run_nodes(factories, ["--ros-args", "--params-file", str(args.params_file)],
                           until=until)
@@ -545,6 +617,7 @@ def check_arguments(args) -> int:
     except ValueError as err:
         return refuse(str(err))
     args.scenario_duration_s = scenario.duration_s
+    args.sample_time_s = cfg.sample_time_s
     if args.group and args.composed:
         return refuse("--group and --composed exclude each other (--composed: one process)")
     try:
@@ -623,6 +696,10 @@ def _main(argv) -> int:
     ap.add_argument("--wire", choices=("typed", "raw"), default=None,
                     help="raw: the control topics' messages taken and sent as CDR bytes "
                     "(no rclpy message objects on the hot path); default typed")
+    ap.add_argument("--window-file", type=Path, default=None, metavar="FILE",
+                    help="append the run window's start (the plant armed) and end (its run "
+                    "done) to FILE as JSON lines with the processes' pids (for a profiler); "
+                    "the summary's cpu_window holds the CPU time read at those two moments")
     ap.add_argument("--record", type=Path, default=None, help="write an MCAP recording here")
     ap.add_argument("--result", type=Path, default=None, help="trajectory .npz (default: temp)")
     ap.add_argument("--params-file", type=Path, default=None,
@@ -651,6 +728,7 @@ def _main(argv) -> int:
             args.result.unlink(missing_ok=True)
         names = run_nodes_of(args)
         args.cpu = CpuMeter(0.8 * (args.duration or args.scenario_duration_s))
+        args.window = CpuWindow(args.window_file)
         args.warnings = []
         t0 = time.perf_counter()
         # from here on the handler only records; the run loops stop what they started
@@ -675,6 +753,7 @@ def _main(argv) -> int:
                                     + [f"safety fault(s): {'; '.join(faults)}"])
             summary["ok"] = rc == 0
             summary["cpu_pct"] = cpu_pct
+            summary["cpu_window"] = args.window.summary(args.sample_time_s)
             if args.trace is not None:
                 summary["trace"] = breakdown(*load_traces(args.trace), skip=1)
         elif not failure:
