@@ -35,7 +35,7 @@ they cost in-process, and ``serialisation``, ``codec_us`` x the messages per
 period) and the other threads (Fast DDS's), listed by name.
 
 ``--profile DIR``: one more real-time run per wiring with py-spy (``record
---nonblocking --rate 250 --format raw``) on each of the graph's processes for the
+--nonblocking --function --rate 250 --format raw``) on each of the graph's processes for the
 run window, ``DIR/<wiring>/<process>.txt`` (collapsed stacks); the functions with
 the most own time in ``realtime.<wiring>.profile_top``.
 
@@ -185,9 +185,11 @@ def py_spy() -> str | None:
 class Profiler(threading.Thread):
     """py-spy (a sampling profiler) on each process of a bringup run for its run
     window: bringup appends the window's open and close, with the pids, to
-    ``window_file`` (``--window-file``); at open one ``py-spy record`` per process,
-    stopped with SIGINT at close (it then writes ``profile_dir/<process>.txt``,
-    collapsed stacks; its own output in ``<process>.log``)."""
+    ``window_file`` (``--window-file``); at open one ``py-spy record`` per process
+    (``--nonblocking``: the process is not stopped to be read; ``--function``: frames
+    by function, not line), stopped with SIGINT at close (it then writes
+    ``profile_dir/<process>.txt``, collapsed stacks; its own output in
+    ``<process>.log``)."""
 
     RATE_HZ = 250
 
@@ -215,7 +217,7 @@ class Profiler(threading.Thread):
                     log = open(self.profile_dir / f"{label}.log", "w")
                     self.procs[label] = (subprocess.Popen(
                         [exe, "record", "--pid", str(pid), "--rate", str(self.RATE_HZ),
-                         "--nonblocking", "--format", "raw", "--output",
+                         "--nonblocking", "--function", "--format", "raw", "--output",
                          str(self.profile_dir / f"{label}.txt")],
                         stdout=log, stderr=subprocess.STDOUT), log)
                 started = True
@@ -567,6 +569,13 @@ def main(argv=None) -> int:
                              inprocess.step_time_us)), 1) if len(inprocess.step_time_us)
                          else None}
     doc["notes"] = {"cpu_breakdown_us_per_period": cpu_budget.NOTES}
+    if args.profile:
+        doc["notes"]["profile_top"] = (
+            "py-spy record --nonblocking --function --rate 250 --format raw on each process "
+            "for the run window of one more real-time run per wiring; share = samples whose "
+            "leaf frame is that function / all samples (idle samples left out); a Python "
+            "function's own time includes the C code it calls (rclpy's executor and wait "
+            "sets, serialisation: no --native)")
     runs = realtime(args, common, configs, doc["codec_us"], compute_us)
     doc["realtime"] = {w: aggregate(w, runs[(w, None)], args.realtime_mode,
                                     args.realtime_duration, inprocess) for w in wirings}
