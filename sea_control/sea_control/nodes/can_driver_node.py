@@ -173,7 +173,6 @@ class CanDriverNode(ManagedNode):
         self.create_timer(1.0, self._publish_diagnostics)
         self.loop_stats = LoopStats()
         self.overruns = 0
-        self._msg = ActuatorState()
         self._deadline: float | None = None   # monotonic time of the next exchange
         self._closed = False
         p = self.params
@@ -382,7 +381,9 @@ class CanDriverNode(ManagedNode):
         self.driver.tick()
         for record in self.driver.poll(self.params.response_timeout_s):
             try:
-                msg = record_to_msg(record, self.frame_id, self._msg)
+                # a new message per publish: one handed to a subscriber of this process
+                # (nodes/intra.py) must not change after publish
+                msg = record_to_msg(record, self.frame_id)
                 self._state_pub.publish(msg)
                 if record.valid:
                     self.joint_states.sample(record.seq, msg.header.stamp, record.motor_angle,

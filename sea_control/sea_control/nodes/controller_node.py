@@ -77,7 +77,9 @@ class ControllerNode(ManagedNode):
         self._heard = self._inputs.heard
         self._state_topic, self._reference_topic, self._estimate_topic = self._inputs.names
         self._inputs.need(self._estimate_topic, MODES[mode].use_dob)
-        self._msg = MotorTorqueCommand()   # the last command answering a state
+        # the last command answering a state (a new message per answer: one handed to
+        # a subscriber of this process, nodes/intra.py, must not change after publish)
+        self._msg = MotorTorqueCommand()
         self._sent: Command | None = None  # ... as the loop made it
         DiagnosticsPublisher(self, self.stats, extra=self._diag_extra, level=self._diag_level)
         self._state_timer = None
@@ -187,12 +189,12 @@ class ControllerNode(ManagedNode):
         if c is self._sent:
             self._pub.publish(self._msg)
             return
-        cmd = MotorTorqueCommand() if now else self._msg
+        cmd = MotorTorqueCommand()
         if now:
             cmd.header.stamp = self.get_clock().now().to_msg()
         else:
             cmd.header.stamp, cmd.header.frame_id = c.tag.stamp, c.tag.frame_id
-            self._sent = c
+            self._sent, self._msg = c, cmd
         cmd.seq, cmd.run_id, cmd.controller_id = c.seq, c.run_id, self.controller_id
         cmd.motor_torque, cmd.planned_motor_torque = c.motor_torque, list(c.planned_motor_torque)
         cmd.controller_output = c.controller_output

@@ -98,7 +98,9 @@ class DobNode(Node):
             self.stats.count("restarts")
             self.get_logger().warn(f"{est.missed} samples missed: observer restarted",
                                    throttle_duration_sec=1.0)
-        out = self._msg
+        # a new message per publish: one handed to a subscriber of this process
+        # (nodes/intra.py) must not change after publish
+        out = self._msg = DisturbanceEstimate()
         out.header = msg.header
         out.seq = msg.seq
         out.run_id = msg.run_id

@@ -33,7 +33,7 @@ from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.signals import SignalHandlerOptions
 
-from sea_control.nodes import stamps, wire
+from sea_control.nodes import intra, stamps, wire
 from sea_control.processes import STOP_SIGNALS, middleware_above_executor
 
 __all__ = ["make_executor", "run_node", "run_nodes", "stop_signal", "startup_failure",
@@ -147,11 +147,14 @@ def _run(factories, args, executor, until) -> int:
         return 0
     # before the nodes exist, innermost first: the timing loop's callback counter (so
     # the tracer still reads what the raw decoder leaves on its callback), the
-    # tracing mode (SEA_TRACE_DIR), then serialised messages (SEA_WIRE=raw; outside
+    # tracing mode (SEA_TRACE_DIR), local delivery between this process's nodes
+    # (SEA_INTRA; inside the tracer's publish stamps, outside the encoding, so it
+    # hands over the typed object), then serialised messages (SEA_WIRE=raw; outside
     # the tracer's stamps, so they time its encoding)
     _count_callbacks()
     tracer = stamps.install()
     try:
+        local = intra.install()
         wire.install()
     except ValueError as err:
         return _startup_failed(",".join(labels), err, config=True)
@@ -185,20 +188,28 @@ def _run(factories, args, executor, until) -> int:
     timed = [n for n in nodes if hasattr(n, "next_deadline")]
     try:
         while _stop_signal is None and rclpy.ok():
+            # messages between this process's nodes first (intra: FIFO, what their
+            # callbacks publish included, bounded), then DDS
+            if local is not None:
+                local.deliver(before_each=None if tracer is None else tracer.loop_free)
             timeout, due = 0.1, math.inf
             if timed:
                 due = min(n.next_deadline() for n in timed)
                 timeout = min(timeout, max(0.0, due - time.monotonic()))
+            if local is not None and local.pending:
+                timeout = 0.0   # the bound cut a chain short: on at once
             # spin_once with a timeout: the EventsExecutor's blocking spin has been
             # seen to ignore SIGTERM; a stop signal is seen within it.
             if tracer is None:
                 ex.spin_once(timeout_sec=timeout)
                 if time.monotonic() >= due:  # a tick is due: what is here goes first
                     _drain(ex)
+                    if local is not None:   # and what that (or the bound) left queued
+                        local.deliver()
                 for n in timed:
                     n.on_deadline()
             else:
-                _traced_turn(tracer, ex, timeout, timed, due)
+                _traced_turn(tracer, ex, timeout, timed, due, local)
             if until is not None and until(nodes):
                 break
     except (KeyboardInterrupt, ExternalShutdownException):
@@ -212,16 +223,20 @@ def _run(factories, args, executor, until) -> int:
         _teardown(nodes, ex)
         if tracer is not None:
             tracer.save(tracer.folder, "+".join(labels))
+        if local is not None:
+            intra.save_stats()
     return 0
 
 
-def _traced_turn(tracer, ex, timeout, timed, due) -> None:
+def _traced_turn(tracer, ex, timeout, timed, due, local=None) -> None:
     """One turn of the loop with the tracing mode's stamps: when the loop was free,
     and each real-time tick that published (a tick of the plant)."""
     tracer.loop_free()
     ex.spin_once(timeout_sec=timeout)
     if time.monotonic() >= due:
         _drain(ex, tracer.loop_free)
+        if local is not None:
+            local.deliver(before_each=tracer.loop_free)
     for n in timed:
         tracer.loop_free()
         entry, before = time.monotonic_ns(), len(tracer.pubs)

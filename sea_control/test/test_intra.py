@@ -1,0 +1,278 @@
+"""Nodes of one process talk without DDS (sea_control.nodes.intra): each local
+subscriber gets each message once, as the object; DDS carries it only for an
+outside subscriber (another rclpy Context here: another DDS participant), which
+gets every message; off installs nothing."""
+import json
+import os
+import subprocess
+import sys
+import time
+
+import pytest
+
+if not os.environ.get("SEA_ENV"):
+    pytest.skip("ROS env not sourced (use scripts/run.sh or make test)", allow_module_level=True)
+
+from sea_msgs.msg import ActuatorState  # noqa: E402
+
+from sea_control.nodes import intra  # noqa: E402
+from sea_control.topics import STATE, control_qos  # noqa: E402
+
+
+def test_an_unknown_intra_mode_is_refused():
+    with pytest.raises(ValueError, match="on or off"):
+        intra.install("zerocopy")
+
+
+def test_off_installs_nothing():
+    from rclpy.node import Node
+    before = (Node.create_publisher, Node.create_subscription, Node.destroy_subscription)
+    assert intra.install("off") is None
+    assert intra.active() is None
+    assert (Node.create_publisher, Node.create_subscription, Node.destroy_subscription) == before
+
+
+def _state(k: int, run_id: int = 7) -> ActuatorState:
+    msg = ActuatorState(seq=k, run_id=run_id, deflection=k * 1e-3)
+    msg.header.stamp.sec, msg.header.stamp.nanosec = 0, k * 1_000_000
+    return msg
+
+
+def test_local_subscribers_get_each_message_once_and_an_outside_one_gets_every_message(domain):
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+
+    inside, outside = rclpy.Context(), rclpy.Context()
+    dom = domain % 100 + 1
+    rclpy.init(context=inside, domain_id=dom)
+    rclpy.init(context=outside, domain_id=dom)
+    reg = intra.install("on")
+    assert reg is not None
+    try:
+        plant = Node("plant", context=inside)
+        pub = plant.create_publisher(ActuatorState, STATE, control_qos())
+        got = {"a": [], "b": [], "knee": [], "outside": []}
+        objects = []
+        a = Node("a", context=inside)
+        a.create_subscription(ActuatorState, STATE,
+                              lambda m: (got["a"].append(m.seq), objects.append(m)),
+                              control_qos())
+        b = Node("b", context=inside)
+        b.create_subscription(ActuatorState, STATE, lambda m: got["b"].append(m.seq),
+                              control_qos())
+        knee = Node("b", namespace="knee", context=inside)   # /knee/state is not /state
+        knee.create_subscription(ActuatorState, STATE, lambda m: got["knee"].append(m.seq),
+                                 control_qos())
+        ex_in = SingleThreadedExecutor(context=inside)
+        for n in (plant, a, b, knee):
+            ex_in.add_node(n)
+        ex_out = SingleThreadedExecutor(context=outside)
+
+        def turn(t=0.01):
+            reg.deliver()
+            ex_in.spin_once(timeout_sec=0.0 if reg.pending else t)
+            ex_out.spin_once(timeout_sec=0.0)
+
+        deadline = time.monotonic() + 20
+        while pub.get_subscription_count() < 2 and time.monotonic() < deadline:
+            turn()
+        assert pub.get_subscription_count() == 2   # a and b, over DDS too
+
+        # 1. only local subscribers: nothing on DDS, the object itself, once each
+        sent = [_state(k) for k in range(20)]
+        for burst in (sent[:10], sent[10:]):   # a burst of at most the depth (10)
+            for m in burst:
+                pub.publish(m)
+            assert reg.pending and len(got["a"]) == burst[0].seq   # not inside publish
+            end = time.monotonic() + 0.5
+            while time.monotonic() < end:
+                turn()
+        assert got["a"] == got["b"] == list(range(20))
+        assert all(x is y for x, y in zip(objects, sent))
+        assert reg.counts["dds_publishes"] == 0
+        assert reg.counts["local_only_publishes"] == 20
+        assert got["knee"] == []
+
+        # 2. an outside subscriber: DDS once per message, its copy dropped locally
+        watcher = Node("recorder", context=outside)
+        watcher.create_subscription(ActuatorState, STATE,
+                                    lambda m: got["outside"].append(m.seq), control_qos())
+        ex_out.add_node(watcher)
+        deadline = time.monotonic() + 30
+        while pub.get_subscription_count() < 3 and time.monotonic() < deadline:
+            turn()
+        assert pub.get_subscription_count() == 3
+        for k in range(20, 60):   # one at a time: depth 10 on every reader
+            pub.publish(_state(k))
+            n = k - 19
+            while (len(got["outside"]) < n or reg.counts["dds_copies_dropped"] < 2 * n) and \
+                    time.monotonic() < deadline:
+                turn()
+        end = time.monotonic() + 0.5   # anything late would come now
+        while time.monotonic() < end:
+            turn()
+        assert got["outside"] == list(range(20, 60))
+        assert got["a"] == got["b"] == list(range(60))
+        assert reg.counts["dds_publishes"] == 40
+        assert reg.counts["dds_copies_dropped"] == 80   # a's and b's DDS copies
+        assert got["knee"] == []
+
+        # 3. an outside publisher still reaches the local subscribers (over DDS)
+        deadline = time.monotonic() + 20
+        other_plant = Node("other_plant", context=outside)
+        other = other_plant.create_publisher(ActuatorState, STATE, control_qos())
+        while other.get_subscription_count() < 3 and time.monotonic() < deadline:
+            turn()
+        other.publish(_state(5, run_id=99))   # a seq this process sent, another run
+        while len(got["b"]) < 61 and time.monotonic() < deadline:
+            turn()
+        assert got["a"][-1] == got["b"][-1] == 5 and len(got["a"]) == 61
+
+        ex_in.shutdown()
+        ex_out.shutdown()
+    finally:
+        intra.uninstall()
+        rclpy.try_shutdown(context=inside)
+        rclpy.try_shutdown(context=outside)
+
+
+def test_a_local_keep_last_depth_holds_the_newest():
+    reg = intra.Registry()
+    s = intra._Local(depth=1, node="controller")
+    s.callback = []
+    got = []
+    s.callback = got.append
+    for k in range(5):
+        reg.enqueue([s], k)
+    assert reg.deliver() == 1 and got == [4]
+    assert reg.counts["local_overflow"] == 4 and not reg.pending
+
+
+TICK_LOOP = """
+import json, math, sys
+from rclpy.node import Node
+from sea_msgs.msg import ActuatorState, MotorTorqueCommand
+from sea_control.nodes.runner import run_nodes
+from sea_control.topics import COMMAND, STATE, control_qos
+
+TICKS = 300
+
+class Ticker(Node):
+    # a real-time tick that is always due: the process has fallen behind for good
+    def __init__(self):
+        super().__init__("plant")
+        self.pub = self.create_publisher(ActuatorState, STATE, control_qos())
+        self.create_subscription(MotorTorqueCommand, COMMAND, self.on_answer, control_qos())
+        self.k, self.answered, self.lags, self.finished = 0, -1, [], False
+
+    def on_answer(self, msg):
+        self.answered = max(self.answered, msg.seq)
+
+    def next_deadline(self):
+        return -math.inf if not self.finished else math.inf
+
+    def on_deadline(self):
+        if self.finished:
+            return
+        if self.k > 0:
+            self.lags.append(self.k - 1 - self.answered)  # 0: tick k-1 answered in time
+        if self.k == TICKS:
+            self.finished = True
+            print(json.dumps(self.lags), flush=True)
+            return
+        self.pub.publish(ActuatorState(seq=self.k))
+        self.k += 1
+
+class Answerer(Node):
+    def __init__(self):
+        super().__init__("controller")
+        self.pub = self.create_publisher(MotorTorqueCommand, COMMAND, control_qos())
+        self.create_subscription(ActuatorState, STATE,
+                                 lambda m: self.pub.publish(MotorTorqueCommand(seq=m.seq)),
+                                 control_qos())
+
+sys.exit(run_nodes([Ticker, Answerer], ["--ros-args"], until=lambda nodes: nodes[0].finished))
+"""
+
+
+@pytest.mark.parametrize("switch", ["on", "off"])
+def test_a_tick_runs_only_after_the_answers_to_the_one_before_locally(switch, tmp_path, domain):
+    """runner's order holds with local delivery: the answers to tick k (state ->
+    controller -> command -> plant, in the queue) before tick k + 1; nothing on DDS."""
+    proc = subprocess.run([sys.executable, "-c", TICK_LOOP], capture_output=True, text=True,
+                          timeout=60, env=dict(os.environ, ROS_DOMAIN_ID=str(domain),
+                                               ROS_AUTOMATIC_DISCOVERY_RANGE="OFF",
+                                               SEA_INTRA=switch, SEA_INTRA_STATS=str(tmp_path)))
+    assert proc.returncode == 0, proc.stderr
+    lags = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert len(lags) == 300
+    assert max(lags) == 0, lags
+    stats = list(tmp_path.glob("intra-*.json"))
+    if switch == "off":
+        assert stats == []
+        return
+    counts = json.loads(stats[0].read_text())
+    assert counts["local_deliveries"] == 600
+    assert counts["dds_publishes"] == 0 and counts["local_only_publishes"] == 600
+
+
+@pytest.mark.parametrize("which", ["controller", "dob"])
+def test_a_message_handed_over_does_not_change_after_its_publish(which, domain):
+    """The controller and the DOB once reused one message for every answer: handed
+    over by reference, a subscriber's message would change under it."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+
+    from sea_control.nodes.controller_node import ControllerNode
+    from sea_control.nodes.dob_node import DobNode
+    from sea_control.topics import COMMAND, DISTURBANCE, REFERENCE
+    from sea_msgs.msg import DisturbanceEstimate, ForceReference, MotorTorqueCommand
+    from rclpy.parameter import Parameter
+
+    context = rclpy.Context()
+    rclpy.init(args=["--ros-args"], context=context, domain_id=domain % 100 + 1)
+    reg = intra.install("on")
+    try:
+        ns = f"/intra_{which}_{os.getpid()}"
+        lockstep = [Parameter("clock_mode", value="lockstep")]
+        if which == "controller":
+            node = ControllerNode(namespace=ns, context=context, parameter_overrides=[
+                Parameter("mode", value="mpc_dob"), *lockstep])
+            out_type, out_topic = MotorTorqueCommand, COMMAND
+        else:
+            node = DobNode(namespace=ns, context=context, parameter_overrides=lockstep)
+            out_type, out_topic = DisturbanceEstimate, DISTURBANCE
+        io = rclpy.create_node("io", namespace=ns, context=context)
+        q = control_qos()
+        ref_pub = io.create_publisher(ForceReference, REFERENCE, q)
+        est_pub = io.create_publisher(DisturbanceEstimate, DISTURBANCE, q)
+        state_pub = io.create_publisher(ActuatorState, STATE, q)
+        kept = []
+        io.create_subscription(out_type, out_topic,
+                               lambda m: kept.append((m, m.seq, m.header.stamp.nanosec)), q)
+        ex = SingleThreadedExecutor(context=context)
+        ex.add_node(node)
+        ex.add_node(io)
+        for k in range(30):
+            if which == "controller":
+                ref_pub.publish(ForceReference(seq=k, run_id=3, deflection=1e-3))
+                est_pub.publish(DisturbanceEstimate(seq=k, run_id=3, valid=True))
+            state = _state(k, run_id=3)
+            state.valid = True
+            state_pub.publish(state)
+            deadline = time.monotonic() + 10
+            while len(kept) <= k and time.monotonic() < deadline:
+                reg.deliver()
+                ex.spin_once(timeout_sec=0.0 if reg.pending else 0.01)
+        assert reg.counts["dds_publishes"] == 0 and reg.counts["local_deliveries"] > 0
+        assert [s for _, s, _ in kept] == list(range(30))
+        assert [(m.seq, m.header.stamp.nanosec) for m, _, _ in kept] == \
+            [(s, ns_) for _, s, ns_ in kept]
+        assert len({id(m) for m, _, _ in kept}) == 30
+        ex.shutdown()
+        node.destroy_node()
+        io.destroy_node()
+    finally:
+        intra.uninstall()
+        rclpy.try_shutdown(context=context)
