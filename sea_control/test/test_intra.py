@@ -55,12 +55,12 @@ def test_local_subscribers_get_each_message_once_and_an_outside_one_gets_every_m
         got = {"a": [], "b": [], "knee": [], "outside": []}
         objects = []
         a = Node("a", context=inside)
-        a.create_subscription(ActuatorState, STATE,
-                              lambda m: (got["a"].append(m.seq), objects.append(m)),
-                              control_qos())
+        sub_a = a.create_subscription(ActuatorState, STATE,
+                                      lambda m: (got["a"].append(m.seq), objects.append(m)),
+                                      control_qos())
         b = Node("b", context=inside)
-        b.create_subscription(ActuatorState, STATE, lambda m: got["b"].append(m.seq),
-                              control_qos())
+        sub_b = b.create_subscription(ActuatorState, STATE,
+                                      lambda m: got["b"].append(m.seq), control_qos())
         knee = Node("b", namespace="knee", context=inside)   # /knee/state is not /state
         knee.create_subscription(ActuatorState, STATE, lambda m: got["knee"].append(m.seq),
                                  control_qos())
@@ -96,11 +96,13 @@ def test_local_subscribers_get_each_message_once_and_an_outside_one_gets_every_m
 
         # 2. an outside subscriber: DDS once per message, its copy dropped locally
         watcher = Node("recorder", context=outside)
-        watcher.create_subscription(ActuatorState, STATE,
-                                    lambda m: got["outside"].append(m.seq), control_qos())
+        sub_w = watcher.create_subscription(ActuatorState, STATE,
+                                            lambda m: got["outside"].append(m.seq), control_qos())
         ex_out.add_node(watcher)
         deadline = time.monotonic() + 30
-        while pub.get_subscription_count() < 3 and time.monotonic() < deadline:
+        # matching is seen from each side at its own time: wait for both ends
+        while (pub.get_subscription_count() < 3 or sub_w.get_publisher_count() < 1) and \
+                time.monotonic() < deadline:
             turn()
         assert pub.get_subscription_count() == 3
         for k in range(20, 60):   # one at a time: depth 10 on every reader
@@ -122,10 +124,11 @@ def test_local_subscribers_get_each_message_once_and_an_outside_one_gets_every_m
         deadline = time.monotonic() + 20
         other_plant = Node("other_plant", context=outside)
         other = other_plant.create_publisher(ActuatorState, STATE, control_qos())
-        while other.get_subscription_count() < 3 and time.monotonic() < deadline:
+        while (other.get_subscription_count() < 3 or sub_a.get_publisher_count() < 2
+               or sub_b.get_publisher_count() < 2) and time.monotonic() < deadline:
             turn()
         other.publish(_state(5, run_id=99))   # a seq this process sent, another run
-        while len(got["b"]) < 61 and time.monotonic() < deadline:
+        while min(len(got["a"]), len(got["b"])) < 61 and time.monotonic() < deadline:
             turn()
         assert got["a"][-1] == got["b"][-1] == 5 and len(got["a"]) == 61
 
