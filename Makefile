@@ -30,7 +30,7 @@ bench: setup
 	scripts/run.sh python -m sea_sim.bench.speed
 
 bench-ros: setup
-	scripts/run.sh python -m sea_sim.bench.ros_graph
+	scripts/run.sh python -m sea_sim.bench.ros_graph --actuators 1,2,4
 
 bench-can: setup
 	scripts/run.sh python -m sea_sim.bench.can_bus

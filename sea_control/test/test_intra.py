@@ -140,6 +140,48 @@ def test_local_subscribers_get_each_message_once_and_an_outside_one_gets_every_m
         rclpy.try_shutdown(context=outside)
 
 
+def test_dds_inputs_tells_whether_a_local_subscription_has_a_publisher_outside(domain):
+    """The runner's quiet turns rest on it: False only while every control input of
+    the process has its publisher here."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+
+    inside, outside = rclpy.Context(), rclpy.Context()
+    dom = domain % 100 + 1
+    rclpy.init(context=inside, domain_id=dom)
+    rclpy.init(context=outside, domain_id=dom)
+    reg = intra.install("on")
+    try:
+        plant = Node("plant", context=inside)
+        plant.create_publisher(ActuatorState, STATE, control_qos())
+        controller = Node("controller", context=inside)
+        sub = controller.create_subscription(ActuatorState, STATE, lambda m: None,
+                                             control_qos())
+        ex = SingleThreadedExecutor(context=inside)
+        ex.add_node(plant)
+        ex.add_node(controller)
+        deadline = time.monotonic() + 20
+        while sub.get_publisher_count() < 1 and time.monotonic() < deadline:
+            ex.spin_once(timeout_sec=0.01)
+        assert not reg.dds_inputs()
+        knee = Node("controller", namespace="knee", context=inside)   # /knee/state: nobody here
+        knee_sub = knee.create_subscription(ActuatorState, STATE, lambda m: None, control_qos())
+        assert reg.dds_inputs()
+        knee.destroy_subscription(knee_sub)
+        assert not reg.dds_inputs()
+        other = Node("other_plant", context=outside)
+        other.create_publisher(ActuatorState, STATE, control_qos())
+        while sub.get_publisher_count() < 2 and time.monotonic() < deadline:
+            ex.spin_once(timeout_sec=0.01)
+        assert reg.dds_inputs()
+        ex.shutdown()
+    finally:
+        intra.uninstall()
+        rclpy.try_shutdown(context=inside)
+        rclpy.try_shutdown(context=outside)
+
+
 def test_a_local_keep_last_depth_holds_the_newest():
     reg = intra.Registry()
     s = intra._Local(depth=1, node="controller")
@@ -156,8 +198,18 @@ TICK_LOOP = """
 import json, math, sys
 from rclpy.node import Node
 from sea_msgs.msg import ActuatorState, MotorTorqueCommand
-from sea_control.nodes.runner import run_nodes
+from sea_control.nodes import runner
 from sea_control.topics import COMMAND, STATE, control_qos
+
+spins = [0]
+make = runner.make_executor
+class Counting:
+    def __init__(self, ex): self.ex = ex
+    def __getattr__(self, name): return getattr(self.ex, name)
+    def spin_once(self, timeout_sec=None):
+        spins[0] += 1
+        return self.ex.spin_once(timeout_sec=timeout_sec)
+runner.make_executor = lambda kind="events": Counting(make(kind))
 
 TICKS = 300
 
@@ -182,7 +234,7 @@ class Ticker(Node):
             self.lags.append(self.k - 1 - self.answered)  # 0: tick k-1 answered in time
         if self.k == TICKS:
             self.finished = True
-            print(json.dumps(self.lags), flush=True)
+            print(json.dumps({"lags": self.lags, "spins": spins[0]}), flush=True)
             return
         self.pub.publish(ActuatorState(seq=self.k))
         self.k += 1
@@ -195,22 +247,30 @@ class Answerer(Node):
                                  lambda m: self.pub.publish(MotorTorqueCommand(seq=m.seq)),
                                  control_qos())
 
-sys.exit(run_nodes([Ticker, Answerer], ["--ros-args"], until=lambda nodes: nodes[0].finished))
+sys.exit(runner.run_nodes([Ticker, Answerer], ["--ros-args"],
+                          until=lambda nodes: nodes[0].finished))
 """
 
 
 @pytest.mark.parametrize("switch", ["on", "off"])
 def test_a_tick_runs_only_after_the_answers_to_the_one_before_locally(switch, tmp_path, domain):
     """runner's order holds with local delivery: the answers to tick k (state ->
-    controller -> command -> plant, in the queue) before tick k + 1; nothing on DDS."""
+    controller -> command -> plant, in the queue) before tick k + 1; nothing on DDS.
+    With every input local, the loop ticks without spinning DDS each period (a spin
+    every runner.HOUSEKEEPING_S); without local delivery it spins at least once a tick."""
     proc = subprocess.run([sys.executable, "-c", TICK_LOOP], capture_output=True, text=True,
                           timeout=60, env=dict(os.environ, ROS_DOMAIN_ID=str(domain),
                                                ROS_AUTOMATIC_DISCOVERY_RANGE="OFF",
                                                SEA_INTRA=switch, SEA_INTRA_STATS=str(tmp_path)))
     assert proc.returncode == 0, proc.stderr
-    lags = json.loads(proc.stdout.strip().splitlines()[-1])
+    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    lags = out["lags"]
     assert len(lags) == 300
     assert max(lags) == 0, lags
+    if switch == "on":
+        assert out["spins"] < 100, out["spins"]
+    else:
+        assert out["spins"] >= 300, out["spins"]
     stats = list(tmp_path.glob("intra-*.json"))
     if switch == "off":
         assert stats == []

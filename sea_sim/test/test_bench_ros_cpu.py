@@ -128,6 +128,11 @@ def test_serialisation_counts_publishes_and_takes():
     assert cpu_budget.serialisation_us(codec, plain, wire="raw") == pytest.approx(4 * 2 + 6 * 0.5)
     fewer = cpu_budget.messages_per_period("separate_reference_from_plant")
     assert cpu_budget.serialisation_us(codec, fewer) == pytest.approx(45.0)
+    # local delivery: one process serialises nothing; separate processes as before
+    assert cpu_budget.serialisation_us(
+        codec, cpu_budget.messages_per_period("robot", "on")) == 0.0
+    assert cpu_budget.serialisation_us(
+        codec, cpu_budget.messages_per_period("separate", "on")) == pytest.approx(46.0)
 
 
 def test_median_run():

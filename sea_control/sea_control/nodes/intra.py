@@ -103,11 +103,12 @@ class _Ring:
 
 class _Local:
     """One local subscription: its callback, its queue entries, its depth."""
-    __slots__ = ("key", "callback", "depth", "pending", "alive", "node")
+    __slots__ = ("key", "callback", "depth", "pending", "alive", "node", "subscription")
 
     def __init__(self, depth: int, node: str):
         self.key = None
         self.callback = None
+        self.subscription = None  # the rclpy Subscription (its DDS side)
         self.depth = depth        # 0: no limit (KEEP_ALL)
         self.pending: deque = deque()
         self.alive = True
@@ -121,6 +122,7 @@ class Registry:
         self.subs: dict = {}     # (context, resolved topic) -> [_Local]
         self.rings: dict = {}    # (context, resolved topic) -> _Ring
         self.queue: deque = deque()   # [local, msg, live]
+        self.publishers: dict = {}    # (context, resolved topic) -> local publishers
         self.counts = {"local_deliveries": 0, "dds_publishes": 0, "local_only_publishes": 0,
                        "dds_copies_dropped": 0, "local_overflow": 0}
 
@@ -155,6 +157,18 @@ class Registry:
             s.callback(msg)
         self.counts["local_deliveries"] += n
         return n
+
+    def dds_inputs(self) -> bool:
+        """Whether a local subscription has a publisher outside this process matched
+        (its DDS publisher count is above this process's publishers of the topic), or
+        none at all here: then what it takes comes over DDS."""
+        for key, subs in self.subs.items():
+            here = self.publishers.get(key, 0)
+            for s in subs:
+                if s.subscription is None or here == 0 or \
+                        s.subscription.get_publisher_count() > here:
+                    return True
+        return False
 
     def ring(self, key) -> _Ring:
         r = self.rings.get(key)
@@ -211,6 +225,7 @@ def install(value: str | None = None) -> Registry | None:
     create_publisher = Node.create_publisher
     create_subscription = Node.create_subscription
     destroy_subscription = Node.destroy_subscription
+    destroy_publisher = Node.destroy_publisher
     counts = reg.counts
 
     def intra_publisher(self, msg_type, topic, qos_profile, **kw):
@@ -237,6 +252,10 @@ def install(value: str | None = None) -> Registry | None:
                     else:
                         counts["local_only_publishes"] += 1
             kw["publisher_class"] = IntraPublisher
+            pub = create_publisher(self, msg_type, topic, qos_profile, **kw)
+            key = (context, pub.topic_name)
+            reg.publishers[key] = reg.publishers.get(key, 0) + 1
+            return pub
         return create_publisher(self, msg_type, topic, qos_profile, **kw)
 
     def intra_subscription(self, msg_type, topic, callback, qos_profile, **kw):
@@ -260,6 +279,7 @@ def install(value: str | None = None) -> Registry | None:
             callback = from_dds
         sub = create_subscription(self, msg_type, topic, callback, qos_profile, **kw)
         local.key = (self.context, sub.topic_name)
+        local.subscription = sub
         tracer = stamps.active_tracer()
         local.callback = typed if tracer is None else \
             tracer.wrap_callback(self.get_name(), topic, typed)
@@ -273,10 +293,21 @@ def install(value: str | None = None) -> Registry | None:
             reg.remove(local)
         return destroy_subscription(self, subscription)
 
+    def intra_destroy_publisher(self, publisher):
+        if type(publisher).__name__ == "IntraPublisher":
+            key = (self.context, publisher.topic_name)
+            n = reg.publishers.get(key, 0) - 1
+            if n > 0:
+                reg.publishers[key] = n
+            else:
+                reg.publishers.pop(key, None)
+        return destroy_publisher(self, publisher)
+
     Node.create_publisher = intra_publisher
     Node.create_subscription = intra_subscription
     Node.destroy_subscription = intra_destroy_subscription
-    _SAVED = (create_publisher, create_subscription, destroy_subscription)
+    Node.destroy_publisher = intra_destroy_publisher
+    _SAVED = (create_publisher, create_subscription, destroy_subscription, destroy_publisher)
     return reg
 
 
@@ -296,7 +327,8 @@ def uninstall() -> None:
     global _REGISTRY, _SAVED
     if _SAVED is not None:
         from rclpy.node import Node
-        Node.create_publisher, Node.create_subscription, Node.destroy_subscription = _SAVED
+        (Node.create_publisher, Node.create_subscription, Node.destroy_subscription,
+         Node.destroy_publisher) = _SAVED
         _SAVED = None
     _REGISTRY = None
     _by_sub.clear()

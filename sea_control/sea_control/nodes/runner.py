@@ -186,8 +186,13 @@ def _run(factories, args, executor, until) -> int:
     # Nodes with a real-time tick (the plant) expose next_deadline()/on_deadline():
     # this loop is their absolute-deadline timing loop.
     timed = [n for n in nodes if hasattr(n, "next_deadline")]
+    quiet = _Quiet(local if timed and tracer is None else None)
     try:
         while _stop_signal is None and rclpy.ok():
+            if quiet.turn(ex, timed):
+                if until is not None and until(nodes):
+                    break
+                continue
             # messages between this process's nodes first (intra: FIFO, what their
             # callbacks publish included, bounded), then DDS
             if local is not None:
@@ -226,6 +231,53 @@ def _run(factories, args, executor, until) -> int:
         if local is not None:
             intra.save_stats()
     return 0
+
+
+# -- a process whose loop needs no DDS: spin for the rest at a slower rate ----------
+# spin_once costs tens of microseconds even when nothing is ready, and the loop makes
+# at least two per period (wait, then drain). When every control input of this
+# process's nodes comes from a publisher in this process (local delivery: the robot
+# layout, composed), the period needs no DDS: the loop sleeps to the tick, ticks, and
+# spins once every HOUSEKEEPING_S for what DDS still carries (timers, parameters and
+# lifecycle services, diagnostics, an outside publisher appearing).
+HOUSEKEEPING_S = 0.01
+
+
+class _Quiet:
+    """The loop's quiet turns: only with local delivery, a real-time tick and no
+    tracing. ``turn`` runs one and returns True, or returns False: a plain turn is due
+    (DDS inputs matched, or housekeeping time)."""
+
+    def __init__(self, local):
+        self.local = local
+        self.dds_inputs = True
+        self.next_spin = 0.0
+
+    def turn(self, ex, timed) -> bool:
+        local = self.local
+        if local is None:
+            return False
+        now = time.monotonic()
+        if now >= self.next_spin:
+            # a plain turn (it spins), and then look again whether DDS is needed
+            self.next_spin = now + HOUSEKEEPING_S
+            self.dds_inputs = local.dds_inputs()
+            return False
+        if self.dds_inputs:
+            return False
+        local.deliver()
+        if local.pending:
+            return True   # the bound cut a chain short (lockstep): on at once
+        due = min(n.next_deadline() for n in timed)
+        wait = min(due, self.next_spin) - time.monotonic()
+        if wait > 0:
+            time.sleep(wait)
+        if time.monotonic() >= due:
+            local.deliver()
+            for n in timed:
+                n.on_deadline()
+            local.deliver()
+        return True
 
 
 def _traced_turn(tracer, ex, timeout, timed, due, local=None) -> None:

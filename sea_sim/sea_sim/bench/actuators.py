@@ -14,8 +14,12 @@ domain). Writes ``results/bench_actuators.json``:
         "cpu_us_per_period",          # CPU of the process from arming to the end / samples [us]
         "cpu_us_per_period_per_actuator",
         "fresh_ratio" [per actuator], "rms_nm" [..], "rms_ratio" [.. / in-process],
-        "faults" [per actuator: the plant's safety faults], "wall_s"}}},
-     "inprocess_rms_nm", "mode", "scenario", "duration_s", "machine_on_time_ratio"}
+        "faults" [per actuator: the plant's safety faults], "wall_s",
+        "inprocess_rms_nm", "bare_loop_on_time_ratio"}}},
+     "mode", "scenario", "duration_s"}
+
+``make bench-ros`` runs the same (``scaling``) for N = 1, 2, 4 in real time into
+``realtime.actuators.<n>`` of ``results/bench_ros.json``.
 
 In lockstep every actuator must equal the in-process run (rms_ratio 1 to the
 JSON's precision); in real time the targets are the issue's (fresh >= the bare
@@ -32,7 +36,7 @@ import tempfile
 import time
 from pathlib import Path
 
-__all__ = ["run_one", "main"]
+__all__ = ["run_one", "scaling", "main"]
 
 
 def _factories(n: int, args, results: Path):
@@ -118,6 +122,45 @@ def _machine_on_time(seconds: float = 2.0) -> float:
     return on / max(k - 1, 1)
 
 
+def scaling(counts, clock: str, mode: str, scenario: str, duration: float,
+            domain_id: int | None = None) -> dict:
+    """Runs of N actuators for each N of ``counts``, each in a process of its own:
+    {"<n>": run_one's figures + ``rms_ratio`` per actuator, ``inprocess_rms_nm`` and
+    ``bare_loop_on_time_ratio`` (a bare 1 kHz loop's on-time share just before the
+    run, in real time)}."""
+    import dataclasses
+
+    from sea_control.params import load_stack_config
+    from sea_control.scenario import load_scenario_param
+    from sea_sim.sim.inprocess import simulate
+
+    cfg = load_stack_config()
+    scen = dataclasses.replace(load_scenario_param(scenario), duration_s=duration)
+    reference_rms = simulate(cfg, scen, mode).rms_error
+    out = {}
+    for k, n in enumerate(counts):
+        bare = _machine_on_time() if clock == "realtime" else None
+        env = {**os.environ, "ROS_DOMAIN_ID": str(domain_id or 60 + k),
+               "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
+        cmd = [sys.executable, "-m", "sea_sim.bench.actuators", "--actuators-one", str(n),
+               "--clock", clock, "--mode", mode, "--scenario", scenario,
+               "--duration", str(duration), "--sample-time-s", str(cfg.sample_time_s)]
+        proc = subprocess.run(cmd, env=env, capture_output=True, text=True,
+                              timeout=120 + 20 * duration * n)
+        lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("{")]
+        row = json.loads(lines[-1]) if lines else {
+            "error": f"exit {proc.returncode}: {proc.stderr.strip().splitlines()[-1:]}"}
+        if "rms_nm" in row:
+            row["rms_ratio"] = [round(r / reference_rms, 4) for r in row["rms_nm"]]
+        row["inprocess_rms_nm"] = reference_rms
+        row["bare_loop_on_time_ratio"] = None if bare is None else round(bare, 4)
+        out[str(n)] = row
+        print(f"{n} actuator(s), {clock}: " + (row.get("error") or (
+            f"CPU {row['cpu_us_per_period']} us/period, fresh {row['fresh_ratio']}, "
+            f"RMS x{row['rms_ratio']}")), flush=True)
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m sea_sim.bench.actuators",
                                  description=__doc__.split("\n\n")[0])
@@ -143,35 +186,9 @@ def main(argv=None) -> int:
     except ValueError:
         ap.error(f"--actuators {args.actuators!r}: whole numbers from 1 to 16, comma-separated")
 
-    import dataclasses
-
-    from sea_control.params import load_stack_config
-    from sea_control.scenario import load_scenario_param
-    from sea_sim.sim.inprocess import simulate
-
-    cfg = load_stack_config()
-    scenario = dataclasses.replace(load_scenario_param(args.scenario), duration_s=args.duration)
-    reference_rms = simulate(cfg, scenario, args.mode).rms_error
     out = {"mode": args.mode, "scenario": args.scenario, "duration_s": args.duration,
-           "inprocess_rms_nm": reference_rms, "machine_on_time_ratio": _machine_on_time(),
-           args.clock: {"actuators": {}}}
-    for k, n in enumerate(counts):
-        env = {**os.environ, "ROS_DOMAIN_ID": str(args.domain_id or 60 + k),
-               "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
-        cmd = [sys.executable, "-m", "sea_sim.bench.actuators", "--actuators-one", str(n),
-               "--clock", args.clock, "--mode", args.mode, "--scenario", args.scenario,
-               "--duration", str(args.duration), "--sample-time-s", str(cfg.sample_time_s)]
-        proc = subprocess.run(cmd, env=env, capture_output=True, text=True,
-                              timeout=120 + 20 * args.duration * n)
-        lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("{")]
-        row = json.loads(lines[-1]) if lines else {
-            "error": f"exit {proc.returncode}: {proc.stderr.strip().splitlines()[-1:]}"}
-        if "rms_nm" in row:
-            row["rms_ratio"] = [round(r / reference_rms, 4) for r in row["rms_nm"]]
-        out[args.clock]["actuators"][str(n)] = row
-        print(f"{n} actuator(s), {args.clock}: " + (row.get("error") or (
-            f"CPU {row['cpu_us_per_period']} us/period, fresh {row['fresh_ratio']}, "
-            f"RMS x{row['rms_ratio']}")), flush=True)
+           args.clock: {"actuators": scaling(counts, args.clock, args.mode, args.scenario,
+                                             args.duration, args.domain_id)}}
     path = Path(args.out)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(out, indent=1))

@@ -37,8 +37,13 @@ _PLAIN = {"publish": {"ActuatorState": 1, "ForceReference": 1, "DisturbanceEstim
                       "MotorTorqueCommand": 1},
           "take": {"ActuatorState": 3, "ForceReference": 1, "DisturbanceEstimate": 1,
                    "MotorTorqueCommand": 1}}
+# with local delivery (sea_control.nodes.intra, SEA_INTRA=on) a one-process wiring
+# moves its messages as objects: nothing to serialise while no outside subscriber
+# (recorder, tool) is matched
+_LOCAL = {"publish": {}, "take": {}}
+ONE_PROCESS_WIRINGS = ("composed", "robot")
 WIRING_MESSAGES = {
-    "separate": _PLAIN, "composed": _PLAIN, "robot": _PLAIN,
+    "separate": _PLAIN, "composed": _PLAIN, "robot": _PLAIN, "robot_reference_outside": _PLAIN,
     "separate_reference_from_plant": {
         "publish": dict(_PLAIN["publish"]),
         "take": {**_PLAIN["take"], "ActuatorState": 2}},
@@ -68,8 +73,11 @@ NOTES = {
 }
 
 
-def messages_per_period(wiring: str) -> dict:
-    """{"publish": {type: n}, "take": {type: n}} per period for ``wiring``."""
+def messages_per_period(wiring: str, intra: str = "off") -> dict:
+    """{"publish": {type: n}, "take": {type: n}} serialised per period for ``wiring``
+    (``intra``: local delivery on or off in the graph's processes)."""
+    if intra == "on" and wiring in ONE_PROCESS_WIRINGS:
+        return _LOCAL
     return WIRING_MESSAGES.get(wiring, _PLAIN)
 
 

@@ -250,12 +250,14 @@ def render_bench_ros(doc: dict) -> list[str]:
     out: list[str] = []
     if "realtime" not in doc and "lockstep" not in doc:
         raise Malformed("neither 'realtime' nor 'lockstep'")
-    cols = ("fresh_ratio", "rms_nm", "rms_ratio", "max_abs_force_error_nm",
-            "latency_us_median", "bare_loop_on_time_ratio")
+    cols = ("cpu_us_per_period", "fresh_ratio", "rms_nm", "rms_ratio",
+            "max_abs_force_error_nm", "latency_us_median", "bare_loop_on_time_ratio")
 
     def rt_rows(block: dict, prefix: str = "") -> list[list]:
         rows = []
         for wiring, e in as_dict(block, "a real-time block").items():
+            if wiring == "actuators":
+                continue
             e = as_dict(e, f"wiring {wiring!r}")
             t = e.get("targets", {})
             met = [k.removesuffix("_met") for k in ("fresh_met", "rms_met", "max_error_met")
@@ -264,12 +266,22 @@ def render_bench_ros(doc: dict) -> list[str]:
                          *(spread(e.get(c)) for c in cols), num(e.get("inprocess_rms_nm")),
                          ", ".join(met) or "none"])
         return rows
-    header = ["wiring", "mode", "runs", "fresh", "RMS [N m]", "RMS / in-process",
+    header = ["wiring", "mode", "runs", "CPU [µs/period]", "fresh", "RMS [N m]",
+              "RMS / in-process",
               "max \\|force error\\| [N m]", "latency median [µs]", "bare loop on time",
               "in-process RMS [N m]", "targets met"]
     if "realtime" in doc:
         out += ["## Real time (`realtime`; min / median / max over the repetitions)", ""]
         out += table(header, rt_rows(doc["realtime"])) + [""]
+        scaling = as_dict(doc["realtime"].get("actuators", {}), "'realtime.actuators'")
+        if scaling:
+            body = [[n, num(e.get("cpu_us_per_period")), num(e.get("fresh_ratio")),
+                     num(e.get("rms_ratio")), num(e.get("bare_loop_on_time_ratio")),
+                     num(e.get("faults")), num(e.get("error", ""))]
+                    for n, e in ((n, as_dict(e, f"actuators {n!r}")) for n, e in scaling.items())]
+            out += ["## Several actuators in one process (`realtime.actuators.<n>`)", ""]
+            out += table(["N", "CPU [µs/period]", "fresh (each)", "RMS / in-process (each)",
+                          "bare loop on time", "faults", "error"], body) + [""]
     for cut, block in as_dict(doc.get("cuts", {}), "'cuts'").items():
         out += [f"### Cut `{cut}` (`cuts.{cut}`)", ""] + table(header, rt_rows(block)) + [""]
     if "lockstep" in doc:

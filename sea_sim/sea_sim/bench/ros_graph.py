@@ -19,6 +19,7 @@ Writes ``results/bench_ros.json``:
                                "profile_top" {process: [[function, share], ...]} (--profile),
                                "lockstep_samples_per_s" {..} (--lockstep-rate),
                                "targets" {..}, "runs" [one dict per repetition]}},
+     "realtime": {"actuators": {"<n>": ...}},   # --actuators: sea_sim.bench.actuators
      "cuts": {"<cut>": {"<wiring>": same as realtime}},   # --cuts: one change each
      "trace": {"<wiring>": {"hops_us", "compute_us", ...}},  # --trace: one traced run
      "codec_us": {"<type>": {"typed_serialize_us", "typed_deserialize_us", "raw_encode_us",
@@ -41,8 +42,10 @@ the most own time in ``realtime.<wiring>.profile_top``.
 
 Wirings (``WIRINGS``): ``separate`` (every node its own process), ``composed``
 (one process), ``separate_reference_from_plant`` (the plant publishes the
-reference), ``robot`` (plant + controller + DOB in one process, the reference
-outside: what a robot runs with its CAN driver in the plant's place).
+reference), ``robot`` (plant, controller, DOB and the scenario's reference node in
+one process: what a robot runs with its CAN driver in the plant's place),
+``robot_reference_outside`` (the same, the reference from another process: an
+application's setpoints).
 
 Real time: every repetition runs every wiring in turn (so a change in the host's
 load falls on all of them), each run beside a bare 1 kHz absolute-deadline loop
@@ -78,6 +81,8 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from sea_control.nodes import intra
+
 from sea_control.force_controller import PAPER_MODES
 from sea_control.params import config_dir, load_stack_config
 from sea_control.scenario import load_scenario, scenario_path
@@ -90,7 +95,8 @@ WIRINGS = {
     "separate": [],
     "composed": ["--composed"],
     "separate_reference_from_plant": ["--reference-from-plant"],
-    "robot": ["--group", "plant,controller,dob", "--group", "reference"],
+    "robot": ["--group", "plant,controller,dob,reference"],
+    "robot_reference_outside": ["--group", "plant,controller,dob", "--group", "reference"],
 }
 # the cuts of the period, each measured against the plain wiring in the same run:
 # (bringup flags, or a function making them, extra environment, busy processes on
@@ -126,7 +132,8 @@ CUTS = {
 LOCKSTEP_WIRINGS = ("separate", "composed", "separate_reference_from_plant")
 # which target each wiring answers to: (fresh rule, RMS ratio bound)
 TARGETS = {"separate": ("0.95", 1.15), "composed": ("bare-0.005", 1.05),
-           "robot": ("bare-0.005", 1.05), "separate_reference_from_plant": ("0.95", 1.15)}
+           "robot": ("bare-0.005", 1.05), "robot_reference_outside": ("bare-0.005", 1.05),
+           "separate_reference_from_plant": ("0.95", 1.15)}
 MAX_ERROR_MARGIN_NM = 1.0
 
 
@@ -321,7 +328,8 @@ def cpu_figures(run: dict, wiring: str, wire: str, codec: dict, compute_us: floa
     if not pp:
         run["cpu_us_per_period"], run["cpu_breakdown_us_per_period"] = None, {}
         return
-    ser = cpu_budget.serialisation_us(codec, cpu_budget.messages_per_period(wiring), wire)
+    ser = cpu_budget.serialisation_us(
+        codec, cpu_budget.messages_per_period(wiring, intra.mode()), wire)
     run["cpu_us_per_period"] = round(pp["total"], 1)
     run["cpu_breakdown_us_per_period"] = cpu_budget.breakdown(pp, compute_us, ser)
 
@@ -541,9 +549,20 @@ def main(argv=None) -> int:
                     help="also one real-time run per wiring with py-spy on each process for "
                     "the run window: DIR/<wiring>/<process>.txt (collapsed stacks), the top "
                     "functions by own time in realtime.<wiring>.profile_top")
+    ap.add_argument("--actuators", default="",
+                    help="also N actuators in one process (sea_sim.bench.actuators) in real "
+                    "time for each N of this list, e.g. 1,2,4: realtime.actuators.<n>")
     ap.add_argument("--domain-id", type=int, default=77)
     ap.add_argument("--out", default="results")
     args = ap.parse_args(argv)
+    try:
+        counts = [int(x) for x in args.actuators.split(",") if x]
+        if any(c < 1 or c > 16 for c in counts):
+            raise ValueError
+    except ValueError:
+        print(f"error: --actuators {args.actuators!r}: whole numbers from 1 to 16, "
+              "comma-separated", file=sys.stderr)
+        return 2
     wirings = [w for w in args.wirings.split(",") if w]
     cuts = [c for c in args.cuts.split(",") if c]
     bad = [w for w in wirings if w not in WIRINGS] + [c for c in cuts if c not in CUTS]
@@ -588,6 +607,11 @@ def main(argv=None) -> int:
     if args.profile:
         for w, top in profiled(args, common, wirings).items():
             doc["realtime"][w]["profile_top"] = top
+    if counts:
+        from sea_sim.bench.actuators import scaling
+        doc["realtime"]["actuators"] = scaling(counts, "realtime", args.realtime_mode,
+                                               args.scenario, args.realtime_duration,
+                                               args.domain_id)
     plain = [r["bare_loop_on_time_ratio"] for w in wirings for r in runs[(w, None)]]
     doc["machine_on_time_ratio"] = round(float(np.median(plain)), 4)
     host["add_loop_s"].append(add_loop_s())

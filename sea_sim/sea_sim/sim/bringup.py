@@ -4,7 +4,7 @@
     bringup --scenario 1 --mode mpc_dob --clock realtime --composed  # one process
     bringup ... --record run.mcap                                    # + the MCAP recorder
     bringup ... --clock realtime --rt        # SCHED_FIFO + a core for plant and controller
-    bringup ... --group plant,controller,dob # the robot layout: those three in one process
+    bringup ... --group plant,controller,dob,reference  # the robot layout: one process
     bringup ... --trace DIR                  # per-hop timing breakdown in the summary
 
 The equivalent of ``ros2 launch sea_sim sim.launch.py`` on hosts that have
@@ -686,7 +686,7 @@ def _main(argv) -> int:
     ap.add_argument("--group", action="append", default=None, metavar="NODE,NODE",
                     help="run these nodes in one process (repeatable; each node stays its "
                     "own node on its own topics); nodes in no group get a process each. "
-                    "The robot layout: --group plant,controller,dob")
+                    "The robot layout: --group plant,controller,dob,reference")
     ap.add_argument("--dds-profile", type=Path, default=None,
                     help="a Fast DDS XML profile for every node (e.g. "
                     "config/fastdds_one_host.xml: shared memory only)")

@@ -81,6 +81,9 @@ class SeaPlant:
         aug[:4, :4], aug[:4, 4:] = a, b
         e = la.expm(aug * h)
         self._ad, self._bd = e[:4, :4], e[:4, 4:]
+        # [A_d | B_d] as rows of floats: a 4-state substep in plain floats costs a
+        # fraction of two numpy products of this size
+        self._rows = tuple(tuple(float(v) for v in row) for row in e[:4, :])
         self._gravity_torque = (simulator.link_mass * simulator.gravity
                                 * simulator.link_length / 2.0 if gravity_on else 0.0)
         self.x = np.zeros(4)
@@ -120,14 +123,24 @@ class SeaPlant:
         lim = self.params.motor_torque_limit
         tau = min(max(motor_torque, -lim), lim)
         h = self.dt / self.substeps
-        x, ad, bd, g = self.x, self._ad, self._bd, self._gravity_torque
+        g = self._gravity_torque
+        (a00, a01, a02, a03, b00, b01, b02), (a10, a11, a12, a13, b10, b11, b12), \
+            (a20, a21, a22, a23, b20, b21, b22), (a30, a31, a32, a33, b30, b31, b32) = self._rows
+        x0, x1, x2, x3 = (float(v) for v in self.x)
+        ds_call, dl_call = callable(spring_disturbance), callable(link_disturbance)
+        ds, dl0 = spring_disturbance, link_disturbance
         for i in range(self.substeps):
             t = self.time + i * h
-            ds = spring_disturbance(t) if callable(spring_disturbance) else spring_disturbance
-            dl = link_disturbance(t) if callable(link_disturbance) else link_disturbance
+            if ds_call:
+                ds = spring_disturbance(t)
+            dl = link_disturbance(t) if dl_call else dl0
             if g:
-                dl -= g * math.sin(x[2])
-            x = ad @ x + bd @ np.array([tau, ds, dl])
-        self.x = x
+                dl -= g * math.sin(x2)
+            x0, x1, x2, x3 = (
+                a00 * x0 + a01 * x1 + a02 * x2 + a03 * x3 + b00 * tau + b01 * ds + b02 * dl,
+                a10 * x0 + a11 * x1 + a12 * x2 + a13 * x3 + b10 * tau + b11 * ds + b12 * dl,
+                a20 * x0 + a21 * x1 + a22 * x2 + a23 * x3 + b20 * tau + b21 * ds + b22 * dl,
+                a30 * x0 + a31 * x1 + a32 * x2 + a33 * x3 + b30 * tau + b31 * ds + b32 * dl)
+        self.x = np.array((x0, x1, x2, x3))
         self.time += self.dt
         self.applied_torque = tau
