@@ -165,6 +165,9 @@ class ControlLoop:
         self._references: dict[int, float] = {}   # seq -> desired deflection [rad]
         self._estimates: dict[int, float] = {}    # seq -> d_hat [N m]
         self.newest_reference: tuple[int, float] = (-1, math.nan)   # (seq, [rad])
+        # real time: the last few references, so that one sent ahead (for k + 1) waits
+        # for its own state
+        self._recent_references: collections.deque = collections.deque(maxlen=4)
         self.newest_estimate: tuple[int, float] = (-1, math.nan)    # (seq, [N m])
         self.early_inputs: collections.deque = collections.deque(maxlen=8)
         self._pending: _State | None = None
@@ -268,6 +271,7 @@ class ControlLoop:
         if self.clock_mode == "lockstep":
             self._references[seq] = deflection_rad
             return self._try_answer()
+        self._recent_references.append((seq, deflection_rad))
         return None
 
     def offer_estimate(self, seq: int, disturbance_estimate_nm: float, run_id: int = 0,
@@ -345,6 +349,7 @@ class ControlLoop:
         self._references.clear()
         self._estimates.clear()
         self.newest_reference = (-1, math.nan)
+        self._recent_references.clear()
         self.newest_estimate = (-1, math.nan)
         if self.standby is not None:
             self.standby.reset()
@@ -385,7 +390,7 @@ class ControlLoop:
                 for old in [s for s in table if s < k]:
                     del table[old]
         else:
-            seq_r, reference = self.newest_reference
+            seq_r, reference = self._reference_for(k)
             seq_e, estimate = self.newest_estimate
             if seq_r < k:
                 self.stats.count("old_reference")
@@ -400,6 +405,18 @@ class ControlLoop:
             seq_e, estimate = self._standing_in(st, seq_e, estimate)
         self._pending = None
         return self._answer(st, reference, estimate, seq_e)
+
+    def _reference_for(self, k: int) -> tuple[int, float]:
+        """Real time: (sample, deflection [rad]) of the newest reference of sample ``k``
+        or before. One that came ahead (the reference node sends k + 1 with state k)
+        waits for its own state: on time, real time pairs as lockstep does, and the
+        law gets no preview the in-process run does not have. None that old: the
+        oldest held."""
+        recent = self._recent_references
+        for seq, value in reversed(recent):
+            if seq <= k:
+                return seq, value
+        return recent[0] if recent else self.newest_reference
 
     def _standing_in(self, st: _State, seq_e: int, estimate: float) -> tuple[int, float]:
         """Real time: (sample, value) of the estimate to use for state ``st``: the

@@ -58,7 +58,7 @@ def test_lockstep_waits_for_the_reference_and_in_a_dob_mode_the_estimate(cfg):
     assert loop.offer_state(1, y, 0.0, 0, run_id=RUN_A).seq == 1    # reference 1, not 2
 
 
-def test_realtime_answers_at_once_with_the_newest_reference(cfg):
+def test_realtime_answers_at_once_with_the_newest_reference_of_its_sample(cfg):
     K = cfg.plant.spring_stiffness
     loop = ControlLoop(cfg, "pid", "realtime")
     ref = core(cfg, "pid")
@@ -67,7 +67,8 @@ def test_realtime_answers_at_once_with_the_newest_reference(cfg):
     loop.offer_reference(0, r0, RUN_A)
     assert loop.offer_reference(1, r5, RUN_A) is None   # real time: never waits for a state
     c0 = loop.offer_state(0, y0, 0.0, 0, run_id=RUN_A)
-    assert c0.motor_torque == ref.step(r5, y0).motor_torque   # reference 1 is the newest
+    # reference 1 came ahead: it waits for state 1 (no preview the in-process run lacks)
+    assert c0.motor_torque == ref.step(r0, y0).motor_torque
     c1 = loop.offer_state(1, y1, c0.motor_torque, 0, run_id=RUN_A)
     assert c1.motor_torque == ref.step(r5, y1).motor_torque
     c2 = loop.offer_state(2, y1, c1.motor_torque, 1, run_id=RUN_A)  # no reference 2 yet

@@ -165,6 +165,11 @@ def test_dds_inputs_tells_whether_a_local_subscription_has_a_publisher_outside(d
         while sub.get_publisher_count() < 1 and time.monotonic() < deadline:
             ex.spin_once(timeout_sec=0.01)
         assert not reg.dds_inputs()
+        assert not reg.dds_inputs([plant, controller])
+        from std_msgs.msg import Int64
+        probe = controller.create_subscription(Int64, "probe", lambda m: None, 10)
+        assert reg.dds_inputs([plant, controller])   # another topic: only over DDS
+        controller.destroy_subscription(probe)
         knee = Node("controller", namespace="knee", context=inside)   # /knee/state: nobody here
         knee_sub = knee.create_subscription(ActuatorState, STATE, lambda m: None, control_qos())
         assert reg.dds_inputs()

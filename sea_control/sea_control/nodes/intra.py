@@ -158,10 +158,14 @@ class Registry:
         self.counts["local_deliveries"] += n
         return n
 
-    def dds_inputs(self) -> bool:
-        """Whether a local subscription has a publisher outside this process matched
-        (its DDS publisher count is above this process's publishers of the topic), or
-        none at all here: then what it takes comes over DDS."""
+    def dds_inputs(self, nodes=()) -> bool:
+        """Whether something of this process comes over DDS: a subscription of
+        ``nodes`` that is not a local one (another topic), or a local subscription
+        with a publisher outside this process matched (its DDS publisher count above
+        this process's publishers of the topic) or none here at all."""
+        for node in nodes:
+            if any(id(s) not in _by_sub for s in node.subscriptions):
+                return True
         for key, subs in self.subs.items():
             here = self.publishers.get(key, 0)
             for s in subs:

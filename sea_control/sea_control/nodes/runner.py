@@ -186,7 +186,7 @@ def _run(factories, args, executor, until) -> int:
     # Nodes with a real-time tick (the plant) expose next_deadline()/on_deadline():
     # this loop is their absolute-deadline timing loop.
     timed = [n for n in nodes if hasattr(n, "next_deadline")]
-    quiet = _Quiet(local if timed and tracer is None else None)
+    quiet = _Quiet(local if timed and tracer is None else None, nodes)
     try:
         while _stop_signal is None and rclpy.ok():
             if quiet.turn(ex, timed):
@@ -235,9 +235,9 @@ def _run(factories, args, executor, until) -> int:
 
 # -- a process whose loop needs no DDS: spin for the rest at a slower rate ----------
 # spin_once costs tens of microseconds even when nothing is ready, and the loop makes
-# at least two per period (wait, then drain). When every control input of this
-# process's nodes comes from a publisher in this process (local delivery: the robot
-# layout, composed), the period needs no DDS: the loop sleeps to the tick, ticks, and
+# at least two per period (wait, then drain). When every subscription of this
+# process's nodes is a control input whose publisher is in this process (local
+# delivery: the robot layout, composed), the period needs no DDS: the loop sleeps to the tick, ticks, and
 # spins once every HOUSEKEEPING_S for what DDS still carries (timers, parameters and
 # lifecycle services, diagnostics, an outside publisher appearing).
 HOUSEKEEPING_S = 0.01
@@ -248,8 +248,8 @@ class _Quiet:
     tracing. ``turn`` runs one and returns True, or returns False: a plain turn is due
     (DDS inputs matched, or housekeeping time)."""
 
-    def __init__(self, local):
-        self.local = local
+    def __init__(self, local, nodes):
+        self.local, self.nodes = local, nodes
         self.dds_inputs = True
         self.next_spin = 0.0
 
@@ -261,7 +261,7 @@ class _Quiet:
         if now >= self.next_spin:
             # a plain turn (it spins), and then look again whether DDS is needed
             self.next_spin = now + HOUSEKEEPING_S
-            self.dds_inputs = local.dds_inputs()
+            self.dds_inputs = local.dds_inputs(self.nodes)
             return False
         if self.dds_inputs:
             return False
