@@ -141,8 +141,8 @@ def test_local_subscribers_get_each_message_once_and_an_outside_one_gets_every_m
 
 
 def test_dds_inputs_tells_whether_a_local_subscription_has_a_publisher_outside(domain):
-    """The runner's quiet turns rest on it: False only while every control input of
-    the process has its publisher here."""
+    """The runner's quiet turns rest on it (False only while every control input of
+    the process has its publisher here), the controller's state watch on local_only."""
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
@@ -166,6 +166,7 @@ def test_dds_inputs_tells_whether_a_local_subscription_has_a_publisher_outside(d
             ex.spin_once(timeout_sec=0.01)
         assert not reg.dds_inputs()
         assert not reg.dds_inputs([plant, controller])
+        assert intra.local_only(sub)        # the controller's state watch stands down
         from std_msgs.msg import Int64
         probe = controller.create_subscription(Int64, "probe", lambda m: None, 10)
         assert reg.dds_inputs([plant, controller])   # another topic: only over DDS
@@ -173,6 +174,7 @@ def test_dds_inputs_tells_whether_a_local_subscription_has_a_publisher_outside(d
         knee = Node("controller", namespace="knee", context=inside)   # /knee/state: nobody here
         knee_sub = knee.create_subscription(ActuatorState, STATE, lambda m: None, control_qos())
         assert reg.dds_inputs()
+        assert not intra.local_only(knee_sub)   # no publisher here: it would come over DDS
         knee.destroy_subscription(knee_sub)
         assert not reg.dds_inputs()
         other = Node("other_plant", context=outside)
@@ -180,6 +182,7 @@ def test_dds_inputs_tells_whether_a_local_subscription_has_a_publisher_outside(d
         while sub.get_publisher_count() < 2 and time.monotonic() < deadline:
             ex.spin_once(timeout_sec=0.01)
         assert reg.dds_inputs()
+        assert not intra.local_only(sub)
         ex.shutdown()
     finally:
         intra.uninstall()

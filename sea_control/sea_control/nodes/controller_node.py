@@ -29,6 +29,7 @@ import time
 from sea_control.control_loop import Command, ControlLoop
 from sea_control.force_controller import MODES, check_mode
 from sea_control.loop_stats import LoopStats
+from sea_control.nodes import intra
 from sea_control.nodes.announce import announce, watch_inputs
 from sea_control.nodes.diagnostics import DiagnosticsPublisher
 from sea_control.nodes.lifecycle import ManagedNode
@@ -66,7 +67,8 @@ class ControllerNode(ManagedNode):
 
         self._pub = self.create_publisher(MotorTorqueCommand, COMMAND, control_qos())
         qos = input_qos(self.clock_mode)
-        subs = [self.create_subscription(ActuatorState, STATE, self._on_state, qos)]
+        self._state_sub = self.create_subscription(ActuatorState, STATE, self._on_state, qos)
+        subs = [self._state_sub]
         self._reference_sub = self.create_subscription(ForceReference, REFERENCE,
                                                        self._on_reference, qos)
         subs += [self._reference_sub,
@@ -133,6 +135,11 @@ class ControllerNode(ManagedNode):
         self._state_timer = self.create_timer(self._armed_timeout_s, self._watch_state)
 
     def _watch_state(self) -> None:
+        # the watch guards the link to the plant; a plant in this process (composed,
+        # the robot layout) has none to lose, and a gap there is this process not
+        # being scheduled, which stalls the plant's tick as much as this timer
+        if intra.local_only(self._state_sub):
+            return
         if self.is_active and (cmd := self.loop.check_state_timeout()) is not None:
             self._publish(cmd, now=True)
 

@@ -49,7 +49,7 @@ from collections import deque
 from sea_control.topics import COMMAND, DISTURBANCE, REFERENCE, STATE
 
 __all__ = ["INTRA_ENV", "INTRA_STATS_ENV", "INTRA_TOPICS", "LOCAL_LIMIT", "RING", "DEFAULT",
-           "Registry", "install", "uninstall", "active", "mode", "save_stats"]
+           "Registry", "install", "uninstall", "active", "mode", "local_only", "save_stats"]
 
 INTRA_ENV = "SEA_INTRA"
 INTRA_STATS_ENV = "SEA_INTRA_STATS"   # a folder: each process's counts at its end (tests)
@@ -313,6 +313,17 @@ def install(value: str | None = None) -> Registry | None:
     Node.destroy_publisher = intra_destroy_publisher
     _SAVED = (create_publisher, create_subscription, destroy_subscription, destroy_publisher)
     return reg
+
+
+def local_only(subscription) -> bool:
+    """Whether every publisher matched to ``subscription`` is in this process (it is a
+    local subscription, this process publishes its topic, and DDS matches no other
+    publisher): what it takes cannot be lost between processes."""
+    reg, local = _REGISTRY, _by_sub.get(id(subscription))
+    if reg is None or local is None:
+        return False
+    here = reg.publishers.get(local.key, 0)
+    return here > 0 and subscription.get_publisher_count() <= here
 
 
 def save_stats() -> None:

@@ -237,46 +237,62 @@ def _run(factories, args, executor, until) -> int:
 # spin_once costs tens of microseconds even when nothing is ready, and the loop makes
 # at least two per period (wait, then drain). When every subscription of this
 # process's nodes is a control input whose publisher is in this process (local
-# delivery: the robot layout, composed), the period needs no DDS: the loop sleeps to the tick, ticks, and
-# spins once every HOUSEKEEPING_S for what DDS still carries (timers, parameters and
-# lifecycle services, diagnostics, an outside publisher appearing).
+# delivery: the robot layout, composed), the period needs no DDS: the loop sleeps to
+# the tick, ticks, delivers, and every HOUSEKEEPING_S spins for what DDS still carries
+# (timers, parameter and lifecycle services, diagnostics, an outside publisher
+# appearing). The spin comes after the tick, and not while the next tick is already
+# due: a process that was not scheduled for a while ticks first, so a timer judging
+# an input's age (the controller's state watch) sees this tick's input, not the gap
+# the whole process slept through.
 HOUSEKEEPING_S = 0.01
+HOUSEKEEPING_SPINS = 4   # events per housekeeping at most (spin_once runs one)
+HOUSEKEEPING_LATE_S = 0.1   # a process behind for this long spins all the same
 
 
 class _Quiet:
     """The loop's quiet turns: only with local delivery, a real-time tick and no
     tracing. ``turn`` runs one and returns True, or returns False: a plain turn is due
-    (DDS inputs matched, or housekeeping time)."""
+    (something of the process comes over DDS)."""
 
     def __init__(self, local, nodes):
         self.local, self.nodes = local, nodes
         self.dds_inputs = True
-        self.next_spin = 0.0
+        self.next_look = 0.0
 
     def turn(self, ex, timed) -> bool:
         local = self.local
         if local is None:
             return False
-        now = time.monotonic()
-        if now >= self.next_spin:
-            # a plain turn (it spins), and then look again whether DDS is needed
-            self.next_spin = now + HOUSEKEEPING_S
-            self.dds_inputs = local.dds_inputs(self.nodes)
-            return False
         if self.dds_inputs:
+            now = time.monotonic()
+            if now >= self.next_look:
+                self.next_look = now + HOUSEKEEPING_S
+                self.dds_inputs = local.dds_inputs(self.nodes)
             return False
         local.deliver()
         if local.pending:
             return True   # the bound cut a chain short (lockstep): on at once
         due = min(n.next_deadline() for n in timed)
-        wait = min(due, self.next_spin) - time.monotonic()
+        wait = min(due, self.next_look) - time.monotonic()
         if wait > 0:
             time.sleep(wait)
         if time.monotonic() >= due:
-            local.deliver()
             for n in timed:
                 n.on_deadline()
             local.deliver()
+        now = time.monotonic()
+        # not while a tick is due (the process fell behind): that tick first, unless
+        # housekeeping has waited HOUSEKEEPING_LATE_S for it
+        behind = now >= min(n.next_deadline() for n in timed)
+        if now >= self.next_look and (not behind or
+                                      now >= self.next_look + HOUSEKEEPING_LATE_S):
+            self.next_look = now + HOUSEKEEPING_S
+            for _ in range(HOUSEKEEPING_SPINS):
+                ex.spin_once(timeout_sec=0.0)
+                local.deliver()
+                if time.monotonic() >= min(n.next_deadline() for n in timed):
+                    break   # a tick came due meanwhile: it goes first
+            self.dds_inputs = local.dds_inputs(self.nodes)
         return True
 
 
