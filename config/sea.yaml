@@ -69,6 +69,10 @@
       timing_fallback_mode: ff_pid  # the law that stays inside the envelope when starved (docs/safety.md)
       degraded_late_share: 0.05   # late share in the 1 s diagnostics window above this: WARN
       spring_torque_limit_nm: 30.0  # |K theta_d| above: latched zero torque (3x the references' 10 N m)
+      setpoint_timeout_s: 0.25    # controller, setpoints: none this long -> the reference ramps to zero (WARN)
+      setpoint_stale_ramp_s: 0.2  # ... over this long
+      setpoint_torque_share: 0.8  # |setpoint| limited to this share of spring_torque_limit_nm (24 N m)
+      setpoint_max_slew_nm_per_s: 2000.0  # the reference follows a setpoint at most this fast (10 N m in 5 ms)
 
     simulator:                    # only the simulated plant reads these (a robot needs none)
       link_length: 0.3            # l_l [m], eq. (13); not given in the paper (our choice)

@@ -11,6 +11,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/ForceReference.msg"
   "msg/MotorTorqueCommand.msg"
   "msg/DisturbanceEstimate.msg"
+  "msg/ActuatorSetpoint.msg"
   DEPENDENCIES std_msgs builtin_interfaces
 )
 

@@ -6,6 +6,13 @@ generator, the DOB and the controller as separate processes in ``namespace``, on
 the recorder, writing the bag folder NAME (``NAME/NAME_0.mcap`` + ``metadata.yaml``).
 sea_control only: no simulator on a robot (``ros2 launch sea_sim sim.launch.py``).
 
+A safe first start: the controller starts inactive (``autostart:=false``): it
+answers every state with zero torque, which arms nothing, until it is activated
+by hand (``ros2 lifecycle set /<namespace>/controller configure`` then ``activate``);
+the default scenario is ``config/scenarios/check_1nm.yaml`` (1 N m peak). With
+``reference_source:=setpoint`` the reference node is not started and the
+controller takes an application's setpoints (docs/ros-host.md).
+
 Every node that has a clock takes ``clock_mode`` (the DOB's and the controller's
 input QoS and waiting follow it; the driver is real time by nature, so keep the
 default ``realtime`` on a robot). The launch ends, and so every node with it,
@@ -29,7 +36,13 @@ ARGUMENTS = [
                                           "sea.yaml"]), "the stack's parameter file"),
     ("can_params_file", PathJoinSubstitution([FindPackageShare("sea_control"), "config",
                                               "can.yaml"]), "the CAN driver's parameter file"),
-    ("scenario", "1", "Table III row or scenario YAML path (the reference)"),
+    ("scenario", PathJoinSubstitution([FindPackageShare("sea_control"), "config", "scenarios",
+                                       "check_1nm.yaml"]),
+     "Table III row or scenario YAML path (the reference); the default is a 1 N m check"),
+    ("reference_source", "scenario", "scenario (the reference node) | setpoint (an "
+                                     "application's ~/setpoint)"),
+    ("autostart", "false", "controller active at start-up (false: zero torque until "
+                           "activated by hand)"),
     ("mode", "mpc_dob", "control law: mpc, mpc_dob, ff_pid_dob, pid, ff_pid, pid_dob"),
     ("clock_mode", "realtime", "realtime | lockstep"),
     ("record", "", "bag folder to record to ('' = no recorder)"),
@@ -44,11 +57,16 @@ def generate_launch_description():
                   namespace=ns, parameters=[params, arg["can_params_file"],
                                             {"can.node_id": arg["node_id"]}])
     controller = Node(package="sea_control", executable="controller", name="controller",
-                      namespace=ns, parameters=[params, {"mode": arg["mode"],
-                                                         "clock_mode": clock}])
+                      namespace=ns, parameters=[params, {
+                          "mode": arg["mode"], "clock_mode": clock,
+                          "reference_source": arg["reference_source"],
+                          "autostart": PythonExpression(["'", arg["autostart"],
+                                                         "'.lower() == 'true'"])}])
     nodes = [
         driver,
         Node(package="sea_control", executable="reference", name="reference", namespace=ns,
+             condition=IfCondition(PythonExpression(["'", arg["reference_source"],
+                                                     "' == 'scenario'"])),
              parameters=[params, {"scenario": arg["scenario"]}]),
         Node(package="sea_control", executable="dob", name="dob", namespace=ns,
              parameters=[params, {"clock_mode": clock}]),

@@ -11,6 +11,9 @@ with seq k:
   (in a DOB mode) estimate k were offered, so a run is deterministic and equals
   the in-process run (sea_sim.sim.inprocess) sample for sample;
 * ``clock_mode="realtime"`` - the newest reference and estimate are used at once.
+  With ``reference_source="setpoint"`` the reference is an application's newest
+  setpoint instead (``offer_setpoint``; sea_control.setpoint: limited, slewed,
+  ramped to zero when stale, judged by arrival time), real time only.
   A reference more than ``safety.reference_max_age_s`` behind the state gives zero
   torque (status INVALID_INPUT); an estimate older than
   ``safety.estimate_max_age_s`` (or invalid) is replaced by the standby
@@ -74,12 +77,12 @@ from sea_control.dob_stream import StateObserver
 from sea_control.force_controller import MODES, ControlOutput, ForceController, SolverStatus, \
     check_mode
 from sea_control.loop_stats import LoopStats
+from sea_control.node_params import CLOCK_MODES, REFERENCE_SOURCES
 from sea_control.params import StackConfig
 from sea_control.safety import DegradeSupervisor, Level, RunEpoch, missed_periods_for
+from sea_control.setpoint import SetpointInput, SetpointVerdict
 
-__all__ = ["Command", "ControlLoop", "CLOCK_MODES"]
-
-CLOCK_MODES = ("lockstep", "realtime")
+__all__ = ["Command", "ControlLoop", "CLOCK_MODES", "REFERENCE_SOURCES"]
 
 
 @dataclass(frozen=True)
@@ -151,10 +154,19 @@ class ControlLoop:
                  stats: LoopStats | None = None,
                  warn: Callable[[str, str], None] | None = None,
                  info: Callable[[str], None] | None = None,
-                 clock: Callable[[], float] = time.monotonic):
+                 clock: Callable[[], float] = time.monotonic,
+                 reference_source: str = "scenario"):
         check_mode(mode)
         if clock_mode not in CLOCK_MODES:
             raise ValueError(f"unknown clock_mode {clock_mode!r}: {', '.join(CLOCK_MODES)}")
+        if reference_source not in REFERENCE_SOURCES:
+            raise ValueError(f"unknown reference_source {reference_source!r}: "
+                             f"{', '.join(REFERENCE_SOURCES)}")
+        if reference_source == "setpoint" and clock_mode != "realtime":
+            raise ValueError("reference_source 'setpoint' runs in real time only "
+                             "(clock_mode: realtime): a setpoint has no sample to wait for")
+        # an application's setpoints, when they are the reference
+        self.setpoints = SetpointInput(cfg.safety) if reference_source == "setpoint" else None
         self.clock_mode, self.requested_mode = clock_mode, mode
         self.stats = stats if stats is not None else LoopStats()
         self._warn, self._info, self._clock = warn or _quiet, info or _quiet, clock
@@ -208,6 +220,8 @@ class ControlLoop:
         self.controller = new
         if cfg.safety != self.cfg.safety:
             self._make_supervisor(cfg)
+            if self.setpoints is not None:
+                self.setpoints.configure(cfg.safety)
         elif self.standby is not None and (cfg.plant, cfg.dob) != (self.cfg.plant, self.cfg.dob):
             self._make_standby(cfg)
         self.cfg = cfg
@@ -271,7 +285,7 @@ class ControlLoop:
         if self.clock_mode == "lockstep":
             self._references[seq] = deflection_rad
             return self._try_answer()
-        self._recent_references.append((seq, deflection_rad))
+        self._recent_references.append((seq, deflection_rad, self._clock()))
         return None
 
     def offer_estimate(self, seq: int, disturbance_estimate_nm: float, run_id: int = 0,
@@ -286,6 +300,19 @@ class ControlLoop:
             self._estimates[seq] = value
             return self._try_answer()
         return None
+
+    def offer_setpoint(self, spring_torque_nm: float) -> SetpointVerdict:
+        """An application's setpoint [N m], as it arrives (reference_source
+        'setpoint'): taken at the next state (sea_control.setpoint)."""
+        if self.setpoints is None:
+            raise RuntimeError("offer_setpoint without reference_source 'setpoint'")
+        verdict = self.setpoints.offer(self._clock(), spring_torque_nm)
+        if verdict is SetpointVerdict.REFUSED:
+            self._warn("refused_setpoint", "non-finite setpoint refused")
+        elif verdict is SetpointVerdict.LIMITED:
+            self._warn("limited_setpoint", f"setpoint {spring_torque_nm:g} N m limited to "
+                       f"{self.setpoints.max_torque_nm:g} N m")
+        return verdict
 
     def _other_run_input(self, item: _Input, kind: str) -> None:
         """A retired run's input is dropped; a new run's may come just before its
@@ -351,6 +378,8 @@ class ControlLoop:
         self.newest_reference = (-1, math.nan)
         self._recent_references.clear()
         self.newest_estimate = (-1, math.nan)
+        if self.setpoints is not None:   # the setpoint held stays; taken up from zero
+            self.setpoints.restart()
         if self.standby is not None:
             self.standby.reset()
         self._pending = None
@@ -389,12 +418,22 @@ class ControlLoop:
             for table in (self._references, self._estimates):
                 for old in [s for s in table if s < k]:
                     del table[old]
+        elif self.setpoints is not None:
+            reference = self._setpoint_reference()
+            seq_e, estimate = self.newest_estimate
+            if self.controller.spec.use_dob and seq_e < k:
+                self.stats.count("old_estimate")
+            seq_e, estimate = self._standing_in(st, seq_e, estimate)
         else:
-            seq_r, reference = self._reference_for(k)
+            seq_r, reference, arrived_s = self._reference_for(k)
             seq_e, estimate = self.newest_estimate
             if seq_r < k:
                 self.stats.count("old_reference")
-            if (k - seq_r) * self.cfg.sample_time_s > self.safety.reference_max_age_s + 1e-9:
+            max_age = self.safety.reference_max_age_s + 1e-9
+            # too far behind the state, or ahead of it (a sender's own numbering) and
+            # not renewed within the age: judged by when it came
+            if (k - seq_r) * self.cfg.sample_time_s > max_age or \
+                    (seq_r > k and self._clock() - arrived_s > max_age):
                 # the reference source is gone (or this far behind): zero torque, not
                 # the last reference held for ever
                 reference = math.nan
@@ -406,17 +445,28 @@ class ControlLoop:
         self._pending = None
         return self._answer(st, reference, estimate, seq_e)
 
-    def _reference_for(self, k: int) -> tuple[int, float]:
-        """Real time: (sample, deflection [rad]) of the newest reference of sample ``k``
-        or before. One that came ahead (the reference node sends k + 1 with state k)
-        waits for its own state: on time, real time pairs as lockstep does, and the
-        law gets no preview the in-process run does not have. None that old: the
-        oldest held."""
+    def _setpoint_reference(self) -> float:
+        """The setpoint's reference for this period as a deflection [rad] (the nominal
+        plant's K); a stale setpoint's ramp to zero said once an episode."""
+        was_stale = self.setpoints.stale
+        torque = self.setpoints.reference_nm(self._clock())
+        if self.setpoints.stale and not was_stale:
+            self.stats.count("stale_setpoint")
+            self._warn("stale_setpoint", f"no setpoint for "
+                       f"{self.setpoints.timeout_s:g} s: the reference ramps to zero")
+        return torque / self.cfg.plant.spring_stiffness
+
+    def _reference_for(self, k: int) -> tuple[int, float, float]:
+        """Real time: (sample, deflection [rad], arrival [s]) of the newest reference
+        of sample ``k`` or before. One that came ahead (the reference node sends k + 1
+        with state k) waits for its own state: on time, real time pairs as lockstep
+        does, and the law gets no preview the in-process run does not have. None that
+        old: the oldest held."""
         recent = self._recent_references
-        for seq, value in reversed(recent):
-            if seq <= k:
-                return seq, value
-        return recent[0] if recent else self.newest_reference
+        for entry in reversed(recent):
+            if entry[0] <= k:
+                return entry
+        return recent[0] if recent else (*self.newest_reference, -math.inf)
 
     def _standing_in(self, st: _State, seq_e: int, estimate: float) -> tuple[int, float]:
         """Real time: (sample, value) of the estimate to use for state ``st``: the
@@ -498,7 +548,8 @@ class ControlLoop:
                 "on_time_share": f"{sup.on_time.share:.3f}",
                 "estimate_dropouts_total": sup.estimate_dropouts,
                 "qp_fallbacks_total": ctl.mpc.fallbacks,
-                "invalid_inputs_total": ctl.invalid_inputs}
+                "invalid_inputs_total": ctl.invalid_inputs,
+                **({} if self.setpoints is None else self.setpoints.report())}
 
     def health(self) -> tuple[Level, str]:
         """(level, message) of the loop over the stats window: ERROR while timing is
@@ -511,7 +562,12 @@ class ControlLoop:
                                  f"{self.supervisor.on_time.share:.2f})")
         if ctl.last.solver_status == SolverStatus.STALE_STATE:
             return Level.WARN, "state stale: zero torque"
-        if self.last_seq >= 0 and self.newest_reference[0] < 0:
+        if self.setpoints is not None:
+            if self.setpoints.stale:
+                return Level.WARN, "setpoint stale: the reference ramps to zero"
+            if self.last_seq >= 0 and not self.setpoints.received:
+                return Level.WARN, "no setpoint yet: zero torque reference"
+        elif self.last_seq >= 0 and self.newest_reference[0] < 0:
             return Level.WARN, "states but no reference yet: zero torque"
         if w.get("stale_reference"):
             return Level.WARN, f"reference stale in {w['stale_reference']} periods: zero torque"

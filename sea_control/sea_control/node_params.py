@@ -18,13 +18,14 @@ from dataclasses import dataclass
 from sea_control.params import JOINT_STATE_RATE_SPEC, field_specs, spec
 from sea_control.processes import MAX_DURATION_S
 
-__all__ = ["CLOCK_MODES", "LifecycleParams", "ControllerNodeParams", "DobNodeParams",
+__all__ = ["CLOCK_MODES", "REFERENCE_SOURCES", "LifecycleParams", "ControllerNodeParams", "DobNodeParams",
            "ReferenceNodeParams", "PlantNodeParams", "RecorderNodeParams",
            "CanDriverNodeParams", "JointStateParams", "NODES", "NODE_LOCAL_NAMES"]
 
 # lockstep: each sample waits for its inputs (deterministic, as fast as the host);
 # realtime: the newest input is used every period
 CLOCK_MODES = ("lockstep", "realtime")
+REFERENCE_SOURCES = ("scenario", "setpoint")
 
 _CLOCK_DESCRIPTION = ("lockstep: wait for the inputs of each sample; realtime: use the "
                       "newest")
@@ -57,6 +58,12 @@ class ControllerNodeParams:
     clock_mode: str = spec("", "lockstep: wait for reference and estimate of each sample; "
                                "realtime: use the newest", choices=CLOCK_MODES,
                            read_only=True, default="realtime")
+    reference_source: str = spec(
+        "", "scenario: the reference node's ForceReference on 'reference' (the paper's "
+            "scenarios, lockstep); setpoint: an application's setpoints on '~/setpoint' "
+            "(sea_msgs/ActuatorSetpoint) or '~/setpoint_torque' (std_msgs/Float64, N m), "
+            "real time only (safety.setpoint_*)",
+        choices=REFERENCE_SOURCES, read_only=True, default="scenario")
 
 
 @dataclass(frozen=True)

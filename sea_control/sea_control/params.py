@@ -335,6 +335,21 @@ class SafetyParams:
     spring_torque_limit_nm: float = spec(
         "N m", "|spring torque| above this: latched fault, zero torque (plant and driver)",
         gt=0, le=1000.0)
+    # an application's setpoints (controller, reference_source: setpoint)
+    setpoint_timeout_s: float = spec(
+        "s", "controller: no setpoint for this long (the application stopped or lags): "
+        "the torque reference ramps to zero over setpoint_stale_ramp_s, WARN; above the "
+        "application's own period; at least one period", ge=_SHORTEST_PERIOD, le=10.0)
+    setpoint_stale_ramp_s: float = spec(
+        "s", "controller: a stale setpoint's torque reference goes to zero over this long "
+        "(never a step)", gt=0, le=10.0)
+    setpoint_torque_share: float = spec(
+        "", "controller: a setpoint's |spring torque| is limited to this share of "
+        "spring_torque_limit_nm (counted), so that tracking overshoot stays inside the "
+        "envelope", gt=0, le=0.95)
+    setpoint_max_slew_nm_per_s: float = spec(
+        "N m/s", "controller: the torque reference follows a setpoint at most this fast "
+        "(a step becomes a ramp)", gt=0, le=1e6)
 
 
 SECTIONS = {"plant": PlantParams, "dob": DobParams, "ff_pid": FfPidParams, "mpc": MpcParams,
@@ -398,6 +413,7 @@ _RULES = [
     _period_rule("safety.timing_window_s"),
     _period_rule("safety.timing_recover_s"),
     _period_rule("safety.stop_window_s"),
+    _period_rule("safety.setpoint_timeout_s"),
 ]
 
 

@@ -7,13 +7,16 @@ covers any burst while a late sample stays visible as late (its seq says so).
 """
 from __future__ import annotations
 
-__all__ = ["STATE", "REFERENCE", "COMMAND", "DISTURBANCE", "DIAGNOSTICS", "CLOCK",
+__all__ = ["STATE", "REFERENCE", "COMMAND", "DISTURBANCE", "SETPOINT", "SETPOINT_TORQUE",
+           "DIAGNOSTICS", "CLOCK",
            "TOPIC_TYPES", "CONTROL_QOS_DEPTH", "control_qos", "input_qos"]
 
 STATE = "state"                        # sea_msgs/ActuatorState, plant or CAN driver -> all
 REFERENCE = "reference"                # sea_msgs/ForceReference, reference node -> controller
 COMMAND = "command"                    # sea_msgs/MotorTorqueCommand, controller -> plant/driver
 DISTURBANCE = "disturbance_estimate"   # sea_msgs/DisturbanceEstimate, DOB -> controller
+SETPOINT = "~/setpoint"                # sea_msgs/ActuatorSetpoint, an application -> controller
+SETPOINT_TORQUE = "~/setpoint_torque"  # std_msgs/Float64 [N m], a tool -> controller
 DIAGNOSTICS = "/diagnostics"           # diagnostic_msgs/DiagnosticArray, every node, 1 Hz
 CLOCK = "/clock"                       # rosgraph_msgs/Clock, plant in lockstep mode
 

@@ -236,3 +236,28 @@ def test_a_requested_mode_is_checked_and_switched_bumplessly(cfg):
         cmd = loop.step(r, k, d, k, k, y, 0.0, k - 1, run_id=RUN_A)
         assert cmd.motor_torque == ref.step(r, y, d).motor_torque
     assert cmd.mode == "ff_pid_dob"
+
+
+def test_a_reference_numbered_ahead_goes_stale_by_its_arrival_time(cfg):
+    """An application that numbered its reference 2**63 and then exited left the
+    actuator holding its last reference: a reference ahead of the state is judged by
+    when it came."""
+    K = cfg.plant.spring_stiffness
+    clock = [0.0]
+    dt = cfg.sample_time_s
+    limit = periods(cfg, cfg.safety.reference_max_age_s)
+    for renewed in (False, True):
+        loop = ControlLoop(cfg, "ff_pid", "realtime", clock=lambda: clock[0])
+        cmds = []
+        for k in range(limit + 10):
+            clock[0] = k * dt
+            r, y, _ = inputs(k, K)
+            if k == 0 or renewed:
+                loop.offer_reference(2**63, r, RUN_A)
+            cmds.append(loop.offer_state(k, y, cmds[-1].motor_torque if cmds else 0.0,
+                                         max(k - 1, 0), run_id=RUN_A))
+        stale = [c.solver_status == SolverStatus.INVALID_INPUT for c in cmds]
+        if renewed:
+            assert not any(stale)
+        else:
+            assert not any(stale[:limit + 1]) and all(stale[limit + 2:]), stale

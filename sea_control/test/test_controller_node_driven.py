@@ -29,9 +29,9 @@ RUN = 0x5EA
 
 
 def inputs(k, stiffness):
-    """(reference deflection [rad], measured deflection [rad], d_hat [N m]) of sample k:
-    a moving reference, a measurement lagging it, an estimate of a few 0.1 N m."""
-    reference = (5.0 + 3.0 * math.sin(0.02 * k)) / stiffness
+    """(reference spring torque [N m], measured deflection [rad], d_hat [N m]) of sample
+    k: a moving reference, a measurement lagging it, an estimate of a few 0.1 N m."""
+    reference = 5.0 + 3.0 * math.sin(0.02 * k)
     measured = (5.0 + 3.0 * math.sin(0.02 * (k - 7))) / stiffness + 1e-5 * math.cos(0.4 * k)
     return reference, measured, 0.2 * math.sin(0.03 * k) + 0.1
 
@@ -58,6 +58,7 @@ class Harness:
         ex.add_node(self.ctl)
         ex.add_node(self.io)
         self.ex = ex
+        self.stiffness = self.ctl.loop.cfg.plant.spring_stiffness
         q = control_qos()
         self.ref_pub = self.io.create_publisher(ForceReference, REFERENCE, q)
         self.est_pub = self.io.create_publisher(DisturbanceEstimate, DISTURBANCE, q)
@@ -74,7 +75,9 @@ class Harness:
 
     def sample(self, k, reference, measured, estimate):
         """Reference, estimate and state of sample k in; command k out."""
-        self.ref_pub.publish(ForceReference(seq=k, run_id=RUN, deflection=reference))
+        # the controller tracks the torque, over its nominal K (deflection informative)
+        self.ref_pub.publish(ForceReference(seq=k, run_id=RUN, spring_torque=reference,
+                                            deflection=reference / self.stiffness))
         self.est_pub.publish(DisturbanceEstimate(seq=k, run_id=RUN, valid=True,
                                                  disturbance_torque=estimate))
         self.state_pub.publish(ActuatorState(seq=k, run_id=RUN, valid=True,
@@ -104,24 +107,24 @@ def test_the_controller_node_sends_exactly_the_cores_commands(ros, cfg, mode, sw
     k = 0
     for k in range(60):
         r, y, d = inputs(k, K)
-        check(h.sample(k, r, y, d), core.step(r, y, d), k)
+        check(h.sample(k, r, y, d), core.step(r / K, y, d), k)
     assert len({h.commands[j].motor_torque for j in range(60)}) > 50   # the laws work
 
     k += 1                                    # a non-finite reference: zero torque ...
     r, y, d = inputs(k, K)
     cmd = h.sample(k, math.nan, y, d)
-    check(cmd, core.step(math.nan, y, d), k)
+    check(cmd, core.step(math.nan / K, y, d), k)
     assert cmd.motor_torque == 0.0 and cmd.solver_status == int(SolverStatus.INVALID_INPUT)
     for k in range(k + 1, k + 20):            # ... and the laws take over again
         r, y, d = inputs(k, K)
-        check(h.sample(k, r, y, d), core.step(r, y, d), k)
+        check(h.sample(k, r, y, d), core.step(r / K, y, d), k)
 
     # a run-time switch, bumpless in both: the node hands the core's set_mode the
     # newest reference, the last deflection and the newest estimate
     assert h.ctl.set_parameters([Parameter("mode", value=switch_to)])[0].successful
-    core.set_mode(switch_to, r, y, d)
+    core.set_mode(switch_to, r / K, y, d)
     for k in range(k + 1, k + 40):
         r, y, d = inputs(k, K)
         cmd = h.sample(k, r, y, d)
-        check(cmd, core.step(r, y, d), k)
+        check(cmd, core.step(r / K, y, d), k)
     assert cmd.mode == switch_to

@@ -2,5 +2,6 @@
 std_msgs/Header header
 uint64 seq                     # sample index k
 uint32 run_id                  # run epoch it belongs to (0: any run, e.g. a standalone reference)
-float64 spring_torque          # desired spring torque [Nm]
-float64 deflection             # desired spring deflection theta_d [rad] (= spring_torque / K)
+float64 spring_torque          # desired spring torque [Nm]: what the controller tracks
+float64 deflection             # desired spring deflection theta_d [rad] (= spring_torque / K of
+                               # the sender's model; informative: the controller divides by its own)

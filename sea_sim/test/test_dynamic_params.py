@@ -49,8 +49,8 @@ def used(node, section, field):
     """The value the node's working objects were built from."""
     if isinstance(node, ControllerNode):
         if section == "safety":
-            return getattr(node.safety, field)
-        return getattr(getattr(node.controller.cfg, section), field)
+            return getattr(node.loop.safety, field)
+        return getattr(getattr(node.loop.controller.cfg, section), field)
     return getattr(getattr(node.cfg, section), field)
 
 

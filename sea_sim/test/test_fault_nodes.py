@@ -105,9 +105,9 @@ class Harness:
                                                      disturbance_torque=d_hat))
         def arrived(newest, seq):  # taken, or kept for a run whose first state is next
             return newest[0] == seq or any(m.seq == seq and m.run_id == run_id
-                                           for m, _ in self.ctl._early_inputs)
-        spin_until(self.ex, lambda: (not reference or arrived(self.ctl._newest_reference, k)) and
-                   (not estimate or arrived(self.ctl._newest_estimate, k - 1)))
+                                           for m, _ in self.ctl.loop.early_inputs)
+        spin_until(self.ex, lambda: (not reference or arrived(self.ctl.loop.newest_reference, k)) and
+                   (not estimate or arrived(self.ctl.loop.newest_estimate, k - 1)))
         self.state_pub.publish(ActuatorState(
             seq=k, run_id=run_id, deflection=s.deflection, spring_torque=s.spring_torque,
             applied_motor_torque=self.plant.applied_torque, valid=True,
@@ -317,10 +317,10 @@ def test_safety_values_set_at_run_time_reach_the_watch_and_the_standby(ros, cfg,
     h = Harness(*ros, cfg, scenario("3"))
     for k in range(5):
         h.step(k)
-    assert h.ctl.standby is not None and h.ctl.standby.last_seq == 4
+    assert h.ctl.loop.standby is not None and h.ctl.loop.standby.last_seq == 4
     assert h.ctl.set_parameters([Parameter("safety.state_timeout_s", value=0.5)])[0].successful
-    assert h.ctl.state_timeout_s == 0.5
+    assert h.ctl.loop.state_timeout_s == 0.5
     assert h.ctl.set_parameters([Parameter("safety.dob_standby", value=False)])[0].successful
-    assert h.ctl.standby is None
+    assert h.ctl.loop.standby is None
     assert h.ctl.set_parameters([Parameter("safety.dob_standby", value=True)])[0].successful
-    assert h.ctl.standby is not None and h.ctl.standby.last_seq == -1
+    assert h.ctl.loop.standby is not None and h.ctl.loop.standby.last_seq == -1

@@ -37,9 +37,11 @@ from sea_control.node_params import ControllerNodeParams
 from sea_control.nodes.ros_params import StackParameters, declare_params
 from sea_control.nodes.runner import run_node
 from sea_control.safety import Level, writer_identity
-from sea_control.topics import (COMMAND, DISTURBANCE, REFERENCE, STATE, control_qos,
-                                 input_qos)
-from sea_msgs.msg import ActuatorState, DisturbanceEstimate, ForceReference, MotorTorqueCommand
+from sea_control.topics import (COMMAND, DISTURBANCE, REFERENCE, SETPOINT, SETPOINT_TORQUE,
+                                 STATE, control_qos, input_qos)
+from sea_msgs.msg import (ActuatorSetpoint, ActuatorState, DisturbanceEstimate, ForceReference,
+                          MotorTorqueCommand)
+from std_msgs.msg import Float64
 
 __all__ = ["ControllerNode", "main"]
 
@@ -56,11 +58,13 @@ class ControllerNode(ManagedNode):
                                           "safety.spring_torque_limit_nm"))
         local = declare_params(self, ControllerNodeParams)
         self.clock_mode, mode = local.clock_mode, local.mode
+        self.reference_source = local.reference_source
         self.stats = LoopStats()
         self._warned: dict[str, float] = {}
-        # a bad start-up mode is fatal (ValueError): nothing sensible to run
+        # a bad start-up mode (or setpoints in lockstep) is fatal (ValueError)
         self.loop = ControlLoop(self.params.config, mode, self.clock_mode, self.stats,
-                                warn=self._warn, info=self.get_logger().info)
+                                warn=self._warn, info=self.get_logger().info,
+                                reference_source=self.reference_source)
         self.controller_id = writer_identity(self.get_fully_qualified_name())
         self.params.add_check(self._check_mode_param)
         self.add_post_set_parameters_callback(self._apply_mode)
@@ -69,8 +73,16 @@ class ControllerNode(ManagedNode):
         qos = input_qos(self.clock_mode)
         self._state_sub = self.create_subscription(ActuatorState, STATE, self._on_state, qos)
         subs = [self._state_sub]
-        self._reference_sub = self.create_subscription(ForceReference, REFERENCE,
-                                                       self._on_reference, qos)
+        if self.reference_source == "setpoint":
+            # an application's, outside this loop's clock: every one, reliably
+            self._reference_sub = self.create_subscription(
+                ActuatorSetpoint, SETPOINT, lambda m: self._on_setpoint(m.spring_torque),
+                control_qos())
+            self._torque_sub = self.create_subscription(
+                Float64, SETPOINT_TORQUE, lambda m: self._on_setpoint(m.data), control_qos())
+        else:
+            self._reference_sub = self.create_subscription(ForceReference, REFERENCE,
+                                                           self._on_reference, qos)
         subs += [self._reference_sub,
                  self.create_subscription(DisturbanceEstimate, DISTURBANCE, self._on_estimate,
                                           qos)]
@@ -93,18 +105,6 @@ class ControllerNode(ManagedNode):
                     "mpc.control_horizon": cfg.mpc.control_horizon,
                     "ff_pid.kp": cfg.ff_pid.kp, "autostart": self.autostart})
         self.autostart_if_requested()
-
-    # the loop's working objects, for diagnostics and tests
-    controller = property(lambda self: self.loop.controller)
-    supervisor = property(lambda self: self.loop.supervisor)
-    standby = property(lambda self: self.loop.standby)
-    safety = property(lambda self: self.loop.safety)
-    epoch = property(lambda self: self.loop.epoch)
-    requested_mode = property(lambda self: self.loop.requested_mode)
-    state_timeout_s = property(lambda self: self.loop.state_timeout_s)
-    _newest_reference = property(lambda self: self.loop.newest_reference)
-    _newest_estimate = property(lambda self: self.loop.newest_estimate)
-    _early_inputs = property(lambda self: self.loop.early_inputs)
 
     def _warn(self, key: str, text: str) -> None:
         """A warning of the loop's, at most once a second per kind."""
@@ -170,8 +170,15 @@ class ControllerNode(ManagedNode):
 
     # -- messages ----------------------------------------------------------------
     def _on_reference(self, msg: ForceReference) -> None:
+        # the reference is the spring torque; the deflection it takes is the nominal
+        # plant's (msg.deflection, the sender's view of it, is informative)
         self._heard(self._reference_topic)
-        self._publish(self.loop.offer_reference(msg.seq, msg.deflection, msg.run_id))
+        self._publish(self.loop.offer_reference(
+            msg.seq, msg.spring_torque / self.loop.cfg.plant.spring_stiffness, msg.run_id))
+
+    def _on_setpoint(self, spring_torque_nm: float) -> None:
+        self._heard(self._reference_topic)
+        self.loop.offer_setpoint(spring_torque_nm)
 
     def _on_estimate(self, msg: DisturbanceEstimate) -> None:
         self._heard(self._estimate_topic)
@@ -225,6 +232,13 @@ class ControllerNode(ManagedNode):
         if writers > 1:
             return Level.ERROR, f"{writers} publishers on {COMMAND}: only one controller " \
                                 "may drive the motor"
+        topic = self._reference_sub.topic_name
+        sources = self.count_publishers(topic) + (
+            self.count_publishers(self._torque_sub.topic_name)
+            if self.reference_source == "setpoint" else 0)
+        if sources > 1:
+            return Level.ERROR, f"{sources} publishers of the reference ({topic}): their " \
+                                "values would be mixed; stop all but one"
         if not self.is_active:
             return Level.WARN, f"{self.lifecycle_state}: zero torque"
         return self.loop.health()

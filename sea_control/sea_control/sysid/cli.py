@@ -176,6 +176,10 @@ def main(argv=None) -> int:
                           base.plant, band, segment_s=args.segment_s)
     except ValueError as err:
         return _refuse(f"{args.recording}: {err}")
+    except ArithmeticError as err:   # a fit that ran out of range on this record
+        print(f"sysid: {args.recording}: the fit failed ({type(err).__name__}: {err}); "
+              "check the record's excitation and sample time", file=sys.stderr)
+        return 1
     out = args.out or args.recording.parent
     out.mkdir(parents=True, exist_ok=True)
     yaml_path = out / "identified.yaml"

@@ -66,9 +66,17 @@ def excite(driver, torque: np.ndarray, *, before: Callable[[int], None] | None =
     """
     torque = np.asarray(torque, dtype=float)
     n = len(torque)
-    records = list(driver.poll(timeout_s if first_timeout_s is None else first_timeout_s))
+    first_s = timeout_s if first_timeout_s is None else first_timeout_s
+    records = list(driver.poll(0.0))   # a module that sends samples by itself
+    deadline = time.monotonic() + first_s
+    while not records and time.monotonic() < deadline:
+        # a module that answers only commands: a frame of the disarmed run (zero
+        # torque, Enable = 0) asks it for its first sample
+        driver.tick()
+        records = list(driver.poll(min(timeout_s, first_s)))
     if not records:
-        raise RuntimeError("no answer from the module (no first sample)")
+        raise RuntimeError(f"no answer from the module within {first_s:g} s (no first "
+                           "sample: is it powered, on this bus, with this node id?)")
     newest = records[-1]
     for k in range(n):
         if before is not None:

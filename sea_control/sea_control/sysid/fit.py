@@ -44,10 +44,27 @@ from sea_control.sysid.model import (FREE, OUTPUTS, coefficients_to_params, disc
                                      simulate, values_of, with_values)
 
 __all__ = ["Frf", "Identification", "estimate_frf", "first_guess", "fit_output_error",
-           "fit_percent", "identify", "discrete_response"]
+           "fit_percent", "identify", "discrete_response", "intervals"]
 
 # z for a two-sided 95 % interval of a normal estimate
 _Z95 = 1.959963984540054
+_STD_UNBOUNDED = 300.0 / _Z95   # exp(+-Z95 sd) within float range below this
+
+
+def intervals(values, std) -> tuple[dict, dict, dict]:
+    """(relative std, 95 % low, 95 % high) per FREE parameter from the values and the
+    standard deviations of their logarithms; a spread beyond exp's range (NaN, inf,
+    a parameter the record does not determine) gives (inf, 0, inf), not an
+    OverflowError."""
+    rel, low, high = {}, {}, {}
+    for n, v, sd in zip(FREE, values, std):
+        sd = float(sd)
+        if not sd < _STD_UNBOUNDED:   # NaN too
+            rel[n], low[n], high[n] = math.inf, 0.0, math.inf
+        else:
+            rel[n] = float(np.expm1(sd))
+            low[n], high[n] = float(v * math.exp(-_Z95 * sd)), float(v * math.exp(_Z95 * sd))
+    return rel, low, high
 
 
 @dataclass
@@ -300,10 +317,10 @@ def identify(torque_nm: np.ndarray, measured: dict[str, np.ndarray], dt: float,
         std = np.full(len(FREE), math.inf)
         notes.append("the Jacobian is singular: the parameters are not all identifiable "
                      "from this record")
-    values = values_of(params)
-    rel_std = {n: float(np.expm1(sd)) for n, sd in zip(FREE, std)}
-    low = {n: float(v * math.exp(-_Z95 * sd)) for n, v, sd in zip(FREE, values, std)}
-    high = {n: float(v * math.exp(_Z95 * sd)) for n, v, sd in zip(FREE, values, std)}
+    rel_std, low, high = intervals(values_of(params), std)
+    if any(math.isinf(h) for h in high.values()):
+        notes.append("some parameters are not determined by this record (a 95 % interval "
+                     "of (0, inf)): excite more, or fix them from the base file")
     if not sol.success:
         notes.append(f"output-error fit: {sol.message}")
     initial_model = simulate(initial, u, dt, names)
