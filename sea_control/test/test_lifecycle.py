@@ -222,3 +222,26 @@ def test_a_slow_transition_is_waited_for_not_sent_again(ros, monkeypatch):
                 with pytest.raises(TransitionError, match="configure refused"):
                     drive_transitions(name, ["configure"], 10.0)
                 assert n.calls == ["configure"]
+
+
+def test_a_transition_id_the_state_does_not_have_is_refused_and_the_node_lives(ros):
+    """cleanup requested by id from active (a tool that sends ids): rclpy's handler
+    raised RCLError out of the service and the node died; now it answers False."""
+    from lifecycle_msgs.msg import Transition
+    from lifecycle_msgs.srv import ChangeState
+    n = Probe()
+    with spinning(n) as name:
+        assert drive_transitions(name, ["configure", "activate"], timeout_s=10.0) == "active"
+        client_node = rclpy.create_node(f"tool_{os.getpid()}")
+        try:
+            cli = client_node.create_client(ChangeState, f"{name}/change_state")
+            assert cli.wait_for_service(timeout_sec=10.0)
+            req = ChangeState.Request()
+            req.transition.id = Transition.TRANSITION_CLEANUP   # no label: by id only
+            future = cli.call_async(req)
+            rclpy.spin_until_future_complete(client_node, future, timeout_sec=10.0)
+            assert future.done() and future.result().success is False
+        finally:
+            client_node.destroy_node()
+        assert get_state(name, 5.0) == "active"             # still there, still active
+        assert drive_transitions(name, ["deactivate", "cleanup"], 10.0) == "unconfigured"

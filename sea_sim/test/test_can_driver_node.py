@@ -195,6 +195,24 @@ def test_limit_fault_latches_and_the_service_resets_it(graph):
     assert reply.success and reply.message == "no fault latched"
 
 
+def test_accepted_and_refused_resets_in_any_order_keep_the_node(graph):
+    """rclpy refuses a second severity at one log call site: an accepted reset then a
+    refused one (or the reverse) once raised inside the service and ended the node."""
+    import types
+
+    from std_srvs.srv import Trigger
+    g = graph()
+    real = g.node.driver
+    answers = iter([(True, "cleared"), (False, "refused"), (True, "cleared"), (False, "x")])
+    g.node.driver = types.SimpleNamespace(reset=lambda: next(answers))
+    try:
+        got = [g.node._on_reset(Trigger.Request(), Trigger.Response()).success
+               for _ in range(4)]
+    finally:
+        g.node.driver = real
+    assert got == [True, False, True, False]
+
+
 def test_parameters_are_checked_at_run_time(graph):
     g = graph(module=False)
     bad = {"can.deflection_limit_rad": (0.5, "DBC deflection range"),

@@ -351,8 +351,12 @@ class CanDriverNode(ManagedNode):
             response.success, response.message = False, f"not configured ({self.lifecycle_state})"
         else:
             response.success, response.message = self.driver.reset()
-        (self.get_logger().info if response.success else self.get_logger().warn)(
-            f"reset_fault: {response.message}")
+        # one call site per severity: rclpy refuses a second severity at one site
+        # ("Logger severity cannot be changed between calls"), which ended the node
+        if response.success:
+            self.get_logger().info(f"reset_fault: {response.message}")
+        else:
+            self.get_logger().warn(f"reset_fault: {response.message}")
         return response
 
     # -- the 1 kHz exchange ------------------------------------------------------------------

@@ -90,6 +90,29 @@ class ManagedNode(LifecycleNode):
         super().__init__(node_name, **kwargs)
         self.last_transition_error = ""
         self.autostart = declare_params(self, LifecycleParams).autostart
+        self._refuse_unknown_transitions()
+
+    def _refuse_unknown_transitions(self) -> None:
+        """A change_state request by transition id that the current state does not
+        have (cleanup from active) is answered ``success = False``: rclpy's handler
+        raises RCLError out of the service callback for it, which ended the node."""
+        service = getattr(self, "_service_change_state", None)
+        if service is None:
+            return
+        from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+        handler = service.callback
+
+        def change_state(request, response):
+            try:
+                return handler(request, response)
+            except _rclpy.RCLError as err:
+                self.get_logger().warn(
+                    f"lifecycle: transition {request.transition.id} "
+                    f"{request.transition.label!r} not possible from "
+                    f"{self.lifecycle_state}: refused ({' '.join(str(err).split())[:120]})")
+                response.success = False
+                return response
+        service.callback = change_state
 
     # -- hooks (override) --------------------------------------------------------------
     def do_configure(self) -> None:
