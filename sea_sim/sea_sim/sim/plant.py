@@ -87,7 +87,7 @@ class SeaPlant:
         self._gravity_torque = (simulator.link_mass * simulator.gravity
                                 * simulator.link_length / 2.0 if gravity_on else 0.0)
         self.x = np.zeros(4)
-        self.time = 0.0
+        self.periods = 0   # control periods stepped: the time is periods x dt, not a sum
         self.applied_torque = 0.0
 
     @classmethod
@@ -100,8 +100,14 @@ class SeaPlant:
 
     def reset(self) -> None:
         self.x = np.zeros(4)
-        self.time = 0.0
+        self.periods = 0   # control periods stepped: the time is periods x dt, not a sum
         self.applied_torque = 0.0
+
+    @property
+    def time(self) -> float:
+        """Plant time [s]: k dt after k periods (a running sum of dt drifts below k dt,
+        and a disturbance step due at k dt would start a substep late)."""
+        return round(self.periods * self.dt, 12)
 
     @property
     def deflection(self) -> float:
@@ -122,7 +128,8 @@ class SeaPlant:
             raise ValueError(f"non-finite motor torque {motor_torque!r}")
         lim = self.params.motor_torque_limit
         tau = min(max(motor_torque, -lim), lim)
-        h = self.dt / self.substeps
+        n, h = self.substeps, self.dt / self.substeps
+        k0 = self.periods * n
         g = self._gravity_torque
         (a00, a01, a02, a03, b00, b01, b02), (a10, a11, a12, a13, b10, b11, b12), \
             (a20, a21, a22, a23, b20, b21, b22), (a30, a31, a32, a33, b30, b31, b32) = self._rows
@@ -130,7 +137,7 @@ class SeaPlant:
         ds_call, dl_call = callable(spring_disturbance), callable(link_disturbance)
         ds, dl0 = spring_disturbance, link_disturbance
         for i in range(self.substeps):
-            t = self.time + i * h
+            t = round((k0 + i) * h, 12)   # substep k0 + i of the run, not a running sum
             if ds_call:
                 ds = spring_disturbance(t)
             dl = link_disturbance(t) if dl_call else dl0
@@ -142,5 +149,5 @@ class SeaPlant:
                 a20 * x0 + a21 * x1 + a22 * x2 + a23 * x3 + b20 * tau + b21 * ds + b22 * dl,
                 a30 * x0 + a31 * x1 + a32 * x2 + a33 * x3 + b30 * tau + b31 * ds + b32 * dl)
         self.x = np.array((x0, x1, x2, x3))
-        self.time += self.dt
+        self.periods += 1
         self.applied_torque = tau
