@@ -125,6 +125,23 @@ def test_units_come_from_the_drive(cfg):
         drive.bus.shutdown()
 
 
+def test_a_zero_rated_torque_is_refused_not_divided_by(cfg):
+    """An SDO write of 0 to 0x6076 once ended the simulated drive in a
+    ZeroDivisionError at the next SYNC; a drive refuses it (abort 0x06090032)."""
+    import canopen
+    driver, drive, clock = virtual_cia402_pair(cfg, bring_up=False)
+    try:
+        rated = drive._sdo_value(0x6076)
+        # the write callback (what the drive's SDO server calls before it stores)
+        with pytest.raises(canopen.SdoAbortedError):
+            drive._on_write(0x6076, 0, drive.od[0x6076], struct.pack("<I", 0))
+        drive._on_write(0x6076, 0, drive.od[0x6076], struct.pack("<I", 500))   # fine
+        assert drive._sdo_value(0x6076) == rated and drive._measured()
+    finally:
+        driver.close()
+        drive.bus.shutdown()
+
+
 def test_no_drive_on_the_bus_fails_bring_up_with_a_reason(cfg, cia):
     params = dataclasses.replace(load_can_config(), protocol="cia402", interface="virtual",
                                  channel=f"empty-{time.monotonic_ns()}")

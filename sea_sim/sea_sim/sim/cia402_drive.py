@@ -144,6 +144,9 @@ class Cia402Drive:
         self._order = itertools.count()
         self._last_due = -math.inf
         self._unit_cache: dict | None = None
+        if not self._sdo_value(0x6076) or self._sdo_value(0x6076) <= 0:
+            raise ValueError(f"{path}: the rated torque 0x6076 is "
+                             f"{self._sdo_value(0x6076)!r}: a drive scales torque by it")
         self._next_heartbeat = clock()
         self._rpdo_vars: dict = {}
         self._tpdos: list = []
@@ -210,6 +213,8 @@ class Cia402Drive:
 
     def _on_write(self, index: int, subindex: int, od, data: bytes):
         self._unit_cache = None      # (the value is stored after the callbacks)
+        if index == 0x6076 and od.decode_raw(data) <= 0:
+            raise canopen.sdo.SdoAbortedError(0x06090032)   # value written too low
         if index == 0x6040:
             self._controlword(od.decode_raw(data))
         elif index == 0x6060:
