@@ -80,6 +80,7 @@ from sea_control.loop_stats import LoopStats
 from sea_control.node_params import CLOCK_MODES, REFERENCE_SOURCES
 from sea_control.params import StackConfig
 from sea_control.safety import DegradeSupervisor, Level, RunEpoch, missed_periods_for
+from sea_control.impedance import Impedance
 from sea_control.setpoint import SetpointInput, SetpointVerdict
 
 __all__ = ["Command", "ControlLoop", "CLOCK_MODES", "REFERENCE_SOURCES"]
@@ -118,6 +119,8 @@ class _State(NamedTuple):
     answered_command_seq: int
     valid: bool
     tag: Any
+    link_angle_rad: float = 0.0       # read by an impedance setpoint only
+    link_velocity_rad_s: float = 0.0
 
 
 def _record(out: ControlOutput, seq: int, run_id: int, tag: Any = None) -> Command:
@@ -166,7 +169,8 @@ class ControlLoop:
             raise ValueError("reference_source 'setpoint' runs in real time only "
                              "(clock_mode: realtime): a setpoint has no sample to wait for")
         # an application's setpoints, when they are the reference
-        self.setpoints = SetpointInput(cfg.safety) if reference_source == "setpoint" else None
+        self.setpoints = SetpointInput(cfg.safety, cfg.plant.spring_stiffness) \
+            if reference_source == "setpoint" else None
         self.clock_mode, self.requested_mode = clock_mode, mode
         self.stats = stats if stats is not None else LoopStats()
         self._warn, self._info, self._clock = warn or _quiet, info or _quiet, clock
@@ -218,10 +222,10 @@ class ControlLoop:
         new.take_over(self.controller, self._reference_now(), self._last_deflection,
                       self.newest_estimate[1])
         self.controller = new
+        if self.setpoints is not None:
+            self.setpoints.configure(cfg.safety, cfg.plant.spring_stiffness)
         if cfg.safety != self.cfg.safety:
             self._make_supervisor(cfg)
-            if self.setpoints is not None:
-                self.setpoints.configure(cfg.safety)
         elif self.standby is not None and (cfg.plant, cfg.dob) != (self.cfg.plant, self.cfg.dob):
             self._make_standby(cfg)
         self.cfg = cfg
@@ -301,14 +305,18 @@ class ControlLoop:
             return self._try_answer()
         return None
 
-    def offer_setpoint(self, spring_torque_nm: float) -> SetpointVerdict:
-        """An application's setpoint [N m], as it arrives (reference_source
-        'setpoint'): taken at the next state (sea_control.setpoint)."""
+    def offer_setpoint(self, spring_torque_nm: float,
+                       impedance: Impedance | None = None) -> SetpointVerdict:
+        """An application's setpoint as it arrives (reference_source 'setpoint'): a
+        spring torque [N m], or an impedance with that feed-forward; taken at the next
+        state (sea_control.setpoint)."""
         if self.setpoints is None:
             raise RuntimeError("offer_setpoint without reference_source 'setpoint'")
-        verdict = self.setpoints.offer(self._clock(), spring_torque_nm)
+        verdict = self.setpoints.offer(self._clock(), spring_torque_nm, impedance)
         if verdict is SetpointVerdict.REFUSED:
-            self._warn("refused_setpoint", "non-finite setpoint refused")
+            why = (self.setpoints.why_refused(impedance) if impedance is not None
+                   else None) or "non-finite"
+            self._warn("refused_setpoint", f"setpoint refused: {why}")
         elif verdict is SetpointVerdict.LIMITED:
             self._warn("limited_setpoint", f"setpoint {spring_torque_nm:g} N m limited to "
                        f"{self.setpoints.max_torque_nm:g} N m")
@@ -324,7 +332,8 @@ class ControlLoop:
 
     def offer_state(self, seq: int, deflection_rad: float, applied_torque_prev_nm: float,
                     answered_command_seq: int, valid: bool = True, run_id: int = 0,
-                    tag: Any = None) -> Command | None:
+                    tag: Any = None, link_angle_rad: float = 0.0,
+                    link_velocity_rad_s: float = 0.0) -> Command | None:
         """State ``seq``: the deflection [rad], the torque applied over the period
         before it [N m], the seq of the command that torque came from. Returns its
         command once its inputs are there (lockstep) or at once (real time); for a
@@ -336,7 +345,8 @@ class ControlLoop:
             self.stats.count("duplicate_state")   # a resent or reordered sample
             return self.last_command if seq == self.last_seq else None
         self._pending = _State(seq, run_id, deflection_rad, applied_torque_prev_nm,
-                               answered_command_seq, valid, tag)
+                               answered_command_seq, valid, tag, link_angle_rad,
+                               link_velocity_rad_s)
         self._last_state_time = self._clock()
         return self._try_answer()
 
@@ -419,7 +429,7 @@ class ControlLoop:
                 for old in [s for s in table if s < k]:
                     del table[old]
         elif self.setpoints is not None:
-            reference = self._setpoint_reference()
+            reference = self._setpoint_reference(st)
             seq_e, estimate = self.newest_estimate
             if self.controller.spec.use_dob and seq_e < k:
                 self.stats.count("old_estimate")
@@ -445,11 +455,12 @@ class ControlLoop:
         self._pending = None
         return self._answer(st, reference, estimate, seq_e)
 
-    def _setpoint_reference(self) -> float:
+    def _setpoint_reference(self, st: _State) -> float:
         """The setpoint's reference for this period as a deflection [rad] (the nominal
         plant's K); a stale setpoint's ramp to zero said once an episode."""
         was_stale = self.setpoints.stale
-        torque = self.setpoints.reference_nm(self._clock())
+        torque = self.setpoints.reference_nm(self._clock(), st.link_angle_rad,
+                                             st.link_velocity_rad_s)
         if self.setpoints.stale and not was_stale:
             self.stats.count("stale_setpoint")
             self._warn("stale_setpoint", f"no setpoint for "

@@ -350,6 +350,13 @@ class SafetyParams:
     setpoint_max_slew_nm_per_s: float = spec(
         "N m/s", "controller: the torque reference follows a setpoint at most this fast "
         "(a step becomes a ramp)", gt=0, le=1e6)
+    setpoint_max_stiffness_share: float = spec(
+        "", "controller: an impedance setpoint's virtual stiffness may be at most this "
+        "share of the spring's (plant.spring_stiffness; above 1 an SEA cannot render it "
+        "passively); a stiffer one is refused", gt=0, le=1.0)
+    setpoint_max_damping_nm_s_per_rad: float = spec(
+        "N m s/rad", "controller: an impedance setpoint's virtual damping may be at most "
+        "this; a larger one is refused", gt=0, le=1000.0)
 
 
 SECTIONS = {"plant": PlantParams, "dob": DobParams, "ff_pid": FfPidParams, "mpc": MpcParams,

@@ -3,14 +3,19 @@ reference of each control period (plain Python, no rclpy).
 
 An application (a gait controller at 200 Hz, a teleoperation master, a tool) sends
 setpoints at its own rate; the controller's loop runs at 1 kHz. ``SetpointInput``
-holds the newest setpoint and gives, at each period, the spring-torque reference
-[N m] the force law tracks:
+holds the newest setpoint (a spring torque, or an impedance,
+sea_control.impedance, evaluated at each period on the link's measured state) and
+gives, at each period, the spring-torque reference [N m] the force law tracks:
 
 * before the first setpoint: 0 (nothing moves on a first start until the
   application says so);
-* a non-finite setpoint is refused (``refused_setpoints``), the one before kept;
-  a setpoint beyond ``safety.setpoint_torque_share`` of the spring-torque envelope
-  (``safety.spring_torque_limit_nm``) is limited to it (``limited_setpoints``);
+* a non-finite setpoint, or an impedance outside its limits (``impedance.check``:
+  ``safety.setpoint_max_stiffness_share`` of the spring's stiffness,
+  ``safety.setpoint_max_damping_nm_s_per_rad``), is refused
+  (``refused_setpoints``), the one before kept; a torque beyond
+  ``safety.setpoint_torque_share`` of the spring-torque envelope
+  (``safety.spring_torque_limit_nm``) is limited to it (``limited_setpoints``; an
+  impedance's output, per period: ``limited_periods``);
 * the reference follows the newest setpoint at most
   ``safety.setpoint_max_slew_nm_per_s`` fast (a step becomes a ramp);
 * a setpoint older than ``safety.setpoint_timeout_s`` (judged by when it arrived,
@@ -18,15 +23,17 @@ holds the newest setpoint and gives, at each period, the spring-torque reference
   the reference ramps to zero over ``safety.setpoint_stale_ramp_s`` from where it
   was (``stale_setpoints`` counts the episodes); a new setpoint ends the episode.
 
-    sp = SetpointInput(cfg.safety)
-    sp.offer(now_s, 5.0)              # from the application's callback
-    tau_ref = sp.reference_nm(now_s)  # once per control period
+    sp = SetpointInput(cfg.safety, cfg.plant.spring_stiffness)
+    sp.offer(now_s, 5.0)                                  # from the application's callback
+    sp.offer(now_s, 0.0, Impedance(0.2, 0.0, 50.0, 1.0))  # ... or an impedance
+    tau_ref = sp.reference_nm(now_s, link_angle_rad, link_velocity_rad_s)  # each period
 """
 from __future__ import annotations
 
 import math
 from enum import Enum
 
+from sea_control.impedance import Impedance, check
 from sea_control.params import SafetyParams
 
 __all__ = ["SetpointVerdict", "SetpointInput"]
@@ -35,7 +42,7 @@ __all__ = ["SetpointVerdict", "SetpointInput"]
 class SetpointVerdict(Enum):
     ACCEPTED = "accepted"
     LIMITED = "limited"     # taken, its magnitude limited
-    REFUSED = "refused"     # non-finite: dropped
+    REFUSED = "refused"     # non-finite, or an impedance outside its limits: dropped
 
 
 class SetpointInput:
@@ -45,18 +52,24 @@ class SetpointInput:
     ----------
     safety : SafetyParams
         ``setpoint_timeout_s``, ``setpoint_stale_ramp_s``, ``setpoint_torque_share`` (of
-        ``spring_torque_limit_nm``), ``setpoint_max_slew_nm_per_s``.
+        ``spring_torque_limit_nm``), ``setpoint_max_slew_nm_per_s``,
+        ``setpoint_max_stiffness_share``, ``setpoint_max_damping_nm_s_per_rad``.
+    spring_stiffness_nm_per_rad : float
+        The nominal plant's K (the impedance's stiffness limit is a share of it).
     """
 
-    COUNTS = ("setpoints", "refused_setpoints", "limited_setpoints", "stale_setpoints")
+    COUNTS = ("setpoints", "refused_setpoints", "limited_setpoints", "limited_periods",
+              "stale_setpoints")
 
-    def __init__(self, safety: SafetyParams):
-        self.configure(safety)
+    def __init__(self, safety: SafetyParams, spring_stiffness_nm_per_rad: float):
+        self.configure(safety, spring_stiffness_nm_per_rad)
         self.counts = dict.fromkeys(self.COUNTS, 0)
         self.reset()
 
-    def configure(self, safety: SafetyParams) -> None:
+    def configure(self, safety: SafetyParams, spring_stiffness_nm_per_rad: float) -> None:
         """New limits (a run-time parameter change); the setpoint held is kept."""
+        self.max_stiffness = safety.setpoint_max_stiffness_share * spring_stiffness_nm_per_rad
+        self.max_damping = safety.setpoint_max_damping_nm_s_per_rad
         self.timeout_s = safety.setpoint_timeout_s
         self.stale_ramp_s = safety.setpoint_stale_ramp_s
         self.max_torque_nm = safety.setpoint_torque_share * safety.spring_torque_limit_nm
@@ -66,6 +79,7 @@ class SetpointInput:
         """Forget the setpoint: zero reference until the next one (a new run, a
         deactivation)."""
         self.target_nm = 0.0
+        self.impedance: Impedance | None = None   # None: the torque target_nm
         self.arrived_s: float | None = None
         self.output_nm = 0.0
         self._last_s: float | None = None
@@ -81,8 +95,14 @@ class SetpointInput:
     def received(self) -> bool:
         return self.arrived_s is not None
 
-    def offer(self, now_s: float, spring_torque_nm: float) -> SetpointVerdict:
-        """A setpoint [N m] that arrived at ``now_s`` [s, monotonic]."""
+    def offer(self, now_s: float, spring_torque_nm: float,
+              impedance: Impedance | None = None) -> SetpointVerdict:
+        """A setpoint that arrived at ``now_s`` [s, monotonic]: a spring torque [N m],
+        or ``impedance`` (its feed-forward the torque)."""
+        if impedance is not None and check(impedance, self.max_stiffness,
+                                           self.max_damping) is not None:
+            self.counts["refused_setpoints"] += 1
+            return SetpointVerdict.REFUSED
         if not math.isfinite(spring_torque_nm):
             self.counts["refused_setpoints"] += 1
             return SetpointVerdict.REFUSED
@@ -94,11 +114,30 @@ class SetpointInput:
             verdict = SetpointVerdict.LIMITED
         self.counts["setpoints"] += 1
         self.target_nm, self.arrived_s = spring_torque_nm, now_s
+        self.impedance = impedance
         self.stale = False
         return verdict
 
-    def reference_nm(self, now_s: float) -> float:
-        """The spring-torque reference [N m] for the period starting at ``now_s``."""
+    def why_refused(self, impedance: Impedance) -> str | None:
+        """The reason ``offer`` would refuse this impedance, else None."""
+        return check(impedance, self.max_stiffness, self.max_damping)
+
+    def _target_nm(self, link_angle_rad: float, link_velocity_rad_s: float) -> float:
+        if self.impedance is None:
+            return self.target_nm
+        tau = self.impedance.spring_torque_nm(link_angle_rad, link_velocity_rad_s)
+        if not math.isfinite(tau):
+            return 0.0
+        if abs(tau) > self.max_torque_nm:
+            self.counts["limited_periods"] += 1
+            tau = math.copysign(self.max_torque_nm, tau)
+        return tau
+
+    def reference_nm(self, now_s: float, link_angle_rad: float = 0.0,
+                     link_velocity_rad_s: float = 0.0) -> float:
+        """The spring-torque reference [N m] for the period starting at ``now_s``, the
+        link at ``link_angle_rad`` [rad] and ``link_velocity_rad_s`` [rad/s] (read by
+        an impedance only)."""
         dt = 0.0 if self._last_s is None else min(max(now_s - self._last_s, 0.0), 1.0)
         self._last_s = now_s
         out = self.output_nm
@@ -111,7 +150,8 @@ class SetpointInput:
                 self._ramp_rate = abs(out) / self.stale_ramp_s
             target, rate = 0.0, self._ramp_rate
         else:
-            target, rate = self.target_nm, self.max_slew_nm_per_s
+            target = self._target_nm(link_angle_rad, link_velocity_rad_s)
+            rate = self.max_slew_nm_per_s
         step = rate * dt
         out = min(max(target, out - step), out + step)
         self.output_nm = out
@@ -120,5 +160,6 @@ class SetpointInput:
     def report(self) -> dict:
         """For diagnostics: the counts, the held setpoint and whether it is stale."""
         return {**self.counts, "setpoint_nm": self.target_nm,
+                "setpoint_mode": "force" if self.impedance is None else "impedance",
                 "setpoint_reference_nm": self.output_nm, "setpoint_stale": self.stale,
                 "setpoint_received": self.received}

@@ -27,7 +27,7 @@ def run(sp, t0, seconds):
 
 def test_zero_until_the_first_setpoint_then_a_ramp_not_a_step(cfg):
     s = cfg.safety
-    sp = SetpointInput(s)
+    sp = SetpointInput(s, cfg.plant.spring_stiffness)
     assert [tau for _, tau in run(sp, 0.0, 0.05)] == [0.0] * 50
     assert sp.offer(0.05, 10.0) is SetpointVerdict.ACCEPTED
     out = run(sp, 0.05, 0.02)
@@ -40,7 +40,7 @@ def test_zero_until_the_first_setpoint_then_a_ramp_not_a_step(cfg):
 
 def test_non_finite_refused_and_too_large_limited(cfg):
     s = cfg.safety
-    sp = SetpointInput(s)
+    sp = SetpointInput(s, cfg.plant.spring_stiffness)
     sp.offer(0.0, 2.0)
     assert sp.offer(0.001, math.nan) is SetpointVerdict.REFUSED
     assert sp.offer(0.001, math.inf) is SetpointVerdict.REFUSED
@@ -50,13 +50,13 @@ def test_non_finite_refused_and_too_large_limited(cfg):
     assert sp.offer(0.003, -1e6) is SetpointVerdict.LIMITED
     assert sp.target_nm == -sp.max_torque_nm
     assert sp.counts == {"setpoints": 3, "refused_setpoints": 2, "limited_setpoints": 2,
-                         "stale_setpoints": 0}
+                         "limited_periods": 0, "stale_setpoints": 0}
     assert sp.max_torque_nm < s.spring_torque_limit_nm
 
 
 def test_a_stale_setpoint_ramps_to_zero_over_the_ramp_time(cfg):
     s = cfg.safety
-    sp = SetpointInput(s)
+    sp = SetpointInput(s, cfg.plant.spring_stiffness)
     sp.offer(0.0, 8.0)
     settle = run(sp, 0.0, s.setpoint_timeout_s)          # the application then goes silent
     assert settle[-1][1] == 8.0 and not sp.stale
@@ -78,7 +78,8 @@ def test_a_stale_setpoint_ramps_to_zero_over_the_ramp_time(cfg):
 
 def test_the_setpoint_limit_is_a_share_of_the_envelope(cfg):
     s = cfg.safety
-    sp = SetpointInput(with_safety(cfg, spring_torque_limit_nm=10.0).safety)
+    sp = SetpointInput(with_safety(cfg, spring_torque_limit_nm=10.0).safety,
+                       cfg.plant.spring_stiffness)
     assert sp.max_torque_nm == pytest.approx(10.0 * s.setpoint_torque_share)
     with pytest.raises(ConfigError, match="setpoint_torque_share"):
         cfg.with_section("safety", setpoint_torque_share=1.0)
@@ -92,7 +93,7 @@ def test_the_loop_tracks_the_setpoint_as_a_reference_of_the_nominal_plant(cfg):
     core = ForceController(cfg, "ff_pid")
     core.hold_zero(SolverStatus.STALE_STATE)
     K = cfg.plant.spring_stiffness
-    sp = SetpointInput(cfg.safety)   # the same rules, by hand
+    sp = SetpointInput(cfg.safety, cfg.plant.spring_stiffness)   # the same rules, by hand
     y, applied = 0.0, 0.0
     for k in range(40):
         clock[0] = k * DT

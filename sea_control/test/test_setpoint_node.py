@@ -67,6 +67,14 @@ def test_setpoints_from_an_application_drive_the_law(domain):
         assert min(down) < 0.0                                          # ... then towards -2
         report = node.loop.report()
         assert report["setpoints"] == 2 and report["setpoint_nm"] == -2.0
+        # an impedance (a virtual spring pulling the link to +0.1 rad), then a bad mode
+        setpoint_pub.publish(ActuatorSetpoint(mode=ActuatorSetpoint.MODE_IMPEDANCE,
+                                              link_angle=0.1, stiffness=50.0))
+        pulled = states(140, 60)
+        assert max(pulled) > 0.0 and node.loop.report()["setpoint_mode"] == "impedance"
+        setpoint_pub.publish(ActuatorSetpoint(mode=7))
+        states(200, 5)
+        assert node.loop.report()["refused_setpoints"] == 1
         # two writers of the reference (here both topics) are an ERROR, one is not
         level, text = node._diag_level()
         assert level.name == "ERROR" and "publishers of the reference" in text, text

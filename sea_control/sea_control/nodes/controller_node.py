@@ -37,11 +37,9 @@ from sea_control.node_params import ControllerNodeParams
 from sea_control.nodes.ros_params import StackParameters, declare_params
 from sea_control.nodes.runner import run_node
 from sea_control.safety import Level, writer_identity
-from sea_control.topics import (COMMAND, DISTURBANCE, REFERENCE, SETPOINT, SETPOINT_TORQUE,
-                                 STATE, control_qos, input_qos)
-from sea_msgs.msg import (ActuatorSetpoint, ActuatorState, DisturbanceEstimate, ForceReference,
-                          MotorTorqueCommand)
-from std_msgs.msg import Float64
+from sea_control.nodes.reference_inputs import ReferenceInputs
+from sea_control.topics import COMMAND, DISTURBANCE, REFERENCE, STATE, control_qos, input_qos
+from sea_msgs.msg import ActuatorState, DisturbanceEstimate, MotorTorqueCommand
 
 __all__ = ["ControllerNode", "main"]
 
@@ -73,16 +71,10 @@ class ControllerNode(ManagedNode):
         qos = input_qos(self.clock_mode)
         self._state_sub = self.create_subscription(ActuatorState, STATE, self._on_state, qos)
         subs = [self._state_sub]
-        if self.reference_source == "setpoint":
-            # an application's, outside this loop's clock: every one, reliably
-            self._reference_sub = self.create_subscription(
-                ActuatorSetpoint, SETPOINT, lambda m: self._on_setpoint(m.spring_torque),
-                control_qos())
-            self._torque_sub = self.create_subscription(
-                Float64, SETPOINT_TORQUE, lambda m: self._on_setpoint(m.data), control_qos())
-        else:
-            self._reference_sub = self.create_subscription(ForceReference, REFERENCE,
-                                                           self._on_reference, qos)
+        self._reference = ReferenceInputs(
+            self, self.loop, self.reference_source, qos,
+            heard=lambda: self._heard(self._reference_topic), publish=self._publish)
+        self._reference_sub = self._reference.subscription
         subs += [self._reference_sub,
                  self.create_subscription(DisturbanceEstimate, DISTURBANCE, self._on_estimate,
                                           qos)]
@@ -169,17 +161,6 @@ class ControllerNode(ManagedNode):
             self._arm_state_watch()
 
     # -- messages ----------------------------------------------------------------
-    def _on_reference(self, msg: ForceReference) -> None:
-        # the reference is the spring torque; the deflection it takes is the nominal
-        # plant's (msg.deflection, the sender's view of it, is informative)
-        self._heard(self._reference_topic)
-        self._publish(self.loop.offer_reference(
-            msg.seq, msg.spring_torque / self.loop.cfg.plant.spring_stiffness, msg.run_id))
-
-    def _on_setpoint(self, spring_torque_nm: float) -> None:
-        self._heard(self._reference_topic)
-        self.loop.offer_setpoint(spring_torque_nm)
-
     def _on_estimate(self, msg: DisturbanceEstimate) -> None:
         self._heard(self._estimate_topic)
         self._publish(self.loop.offer_estimate(msg.seq, msg.disturbance_torque, msg.run_id,
@@ -193,7 +174,8 @@ class ControllerNode(ManagedNode):
             return
         self._publish(self.loop.offer_state(
             msg.seq, msg.deflection, msg.applied_motor_torque, msg.answered_command_seq,
-            msg.valid, msg.run_id, tag=msg.header))
+            msg.valid, msg.run_id, tag=msg.header, link_angle_rad=msg.link_angle,
+            link_velocity_rad_s=msg.link_velocity))
 
     def _publish(self, c: Command | None, now: bool = False) -> None:
         """Send the loop's command: an answer to a state (stamped as it), the same
@@ -232,13 +214,10 @@ class ControllerNode(ManagedNode):
         if writers > 1:
             return Level.ERROR, f"{writers} publishers on {COMMAND}: only one controller " \
                                 "may drive the motor"
-        topic = self._reference_sub.topic_name
-        sources = self.count_publishers(topic) + (
-            self.count_publishers(self._torque_sub.topic_name)
-            if self.reference_source == "setpoint" else 0)
-        if sources > 1:
-            return Level.ERROR, f"{sources} publishers of the reference ({topic}): their " \
-                                "values would be mixed; stop all but one"
+        if (sources := self._reference.writers()) > 1:
+            return Level.ERROR, f"{sources} publishers of the reference " \
+                f"({self._reference_sub.topic_name}): their values would be mixed; stop " \
+                "all but one"
         if not self.is_active:
             return Level.WARN, f"{self.lifecycle_state}: zero torque"
         return self.loop.health()
