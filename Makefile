@@ -1,6 +1,6 @@
 # SEA force-control stack. Every target that runs code first runs `setup`
 # (idempotent, stamp-based: a no-change `make setup` takes about a second).
-.PHONY: setup demo test table3 stress readings figures bench bench-ros bench-can bench-recording chaos starvation sweep frequency dob-forms tuning sysid report clean distclean
+.PHONY: setup demo test table3 stress readings figures bench interaction bench-ros bench-can bench-recording chaos starvation sweep frequency dob-forms tuning sysid report clean distclean
 
 setup:
 	scripts/setup_env.sh
@@ -28,6 +28,10 @@ figures: setup
 
 bench: setup
 	scripts/run.sh python -m sea_sim.bench.speed
+
+# In-process interaction figures (setpoints, impedance, transparency): results/interaction.json
+interaction: setup
+	scripts/run.sh python -m sea_sim.bench.interaction
 
 bench-ros: setup
 	scripts/run.sh python -m sea_sim.bench.ros_graph --actuators 1,2,4
