@@ -73,6 +73,7 @@
       setpoint_stale_ramp_s: 0.2  # ... over this long
       setpoint_torque_share: 0.8  # |setpoint| limited to this share of spring_torque_limit_nm (24 N m)
       setpoint_max_slew_nm_per_s: 2000.0  # the reference follows a setpoint at most this fast (10 N m in 5 ms)
+      setpoint_between: hold      # between force setpoints: the newest (linear: on along the last two; smooth streams only)
       setpoint_max_stiffness_share: 0.2   # impedance: virtual stiffness <= this x K (a conservative choice)
       setpoint_max_damping_nm_s_per_rad: 20.0  # impedance: virtual damping <= this (a conservative choice)
 

@@ -350,6 +350,12 @@ class SafetyParams:
     setpoint_max_slew_nm_per_s: float = spec(
         "N m/s", "controller: the torque reference follows a setpoint at most this fast "
         "(a step becomes a ramp)", gt=0, le=1e6)
+    setpoint_between: str = spec(
+        "", "controller: the reference between two force setpoints: hold the newest, or "
+        "linear: on along the line of the last two (by arrival time, at most one of "
+        "their intervals ahead, inside the torque limit; for smooth streams only: after "
+        "a step it overshoots by up to that step for one interval)",
+        choices=("hold", "linear"))
     setpoint_max_stiffness_share: float = spec(
         "", "controller: an impedance setpoint's virtual stiffness may be at most this "
         "share of the spring's (plant.spring_stiffness; above 1 an SEA cannot render it "

@@ -74,12 +74,14 @@ class SetpointInput:
         self.stale_ramp_s = safety.setpoint_stale_ramp_s
         self.max_torque_nm = safety.setpoint_torque_share * safety.spring_torque_limit_nm
         self.max_slew_nm_per_s = safety.setpoint_max_slew_nm_per_s
+        self.extrapolate = safety.setpoint_between == "linear"
 
     def reset(self) -> None:
         """Forget the setpoint: zero reference until the next one (a new run, a
         deactivation)."""
         self.target_nm = 0.0
         self.impedance: Impedance | None = None   # None: the torque target_nm
+        self._slope, self._interval = 0.0, 0.0
         self.arrived_s: float | None = None
         self.output_nm = 0.0
         self._last_s: float | None = None
@@ -113,6 +115,12 @@ class SetpointInput:
             self.counts["limited_setpoints"] += 1
             verdict = SetpointVerdict.LIMITED
         self.counts["setpoints"] += 1
+        # the slope since the one before (for linear extrapolation of force setpoints)
+        interval = now_s - self.arrived_s if self.arrived_s is not None else 0.0
+        self._slope = ((spring_torque_nm - self.target_nm) / interval
+                       if impedance is None and self.impedance is None
+                       and 0.0 < interval <= self.timeout_s else 0.0)
+        self._interval = interval
         self.target_nm, self.arrived_s = spring_torque_nm, now_s
         self.impedance = impedance
         self.stale = False
@@ -122,9 +130,15 @@ class SetpointInput:
         """The reason ``offer`` would refuse this impedance, else None."""
         return check(impedance, self.max_stiffness, self.max_damping)
 
-    def _target_nm(self, link_angle_rad: float, link_velocity_rad_s: float) -> float:
+    def _target_nm(self, link_angle_rad: float, link_velocity_rad_s: float,
+                   now_s: float) -> float:
         if self.impedance is None:
-            return self.target_nm
+            if not self.extrapolate or not self._slope:
+                return self.target_nm
+            # on along the last two setpoints' line, at most one of their intervals
+            ahead = min(now_s - self.arrived_s, self._interval)
+            tau = self.target_nm + self._slope * ahead
+            return max(-self.max_torque_nm, min(self.max_torque_nm, tau))
         tau = self.impedance.spring_torque_nm(link_angle_rad, link_velocity_rad_s)
         if not math.isfinite(tau):
             return 0.0
@@ -150,7 +164,7 @@ class SetpointInput:
                 self._ramp_rate = abs(out) / self.stale_ramp_s
             target, rate = 0.0, self._ramp_rate
         else:
-            target = self._target_nm(link_angle_rad, link_velocity_rad_s)
+            target = self._target_nm(link_angle_rad, link_velocity_rad_s, now_s)
             rate = self.max_slew_nm_per_s
         step = rate * dt
         out = min(max(target, out - step), out + step)

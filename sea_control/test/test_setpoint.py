@@ -130,3 +130,17 @@ def test_the_loop_ramps_a_silent_application_to_zero_and_says_so(cfg):
     assert loop.setpoints.stale and loop.setpoints.output_nm == 0.0
     assert warned.count("stale_setpoint") == 1 and loop.stats.totals["stale_setpoint"] == 1
     assert loop.health()[0].name == "WARN"
+
+
+def test_between_setpoints_hold_or_on_along_the_last_two(cfg):
+    K = cfg.plant.spring_stiffness
+    hold = SetpointInput(cfg.with_section("safety", setpoint_between="hold").safety, K)
+    linear = SetpointInput(cfg.with_section("safety", setpoint_between="linear").safety, K)
+    for sp in (hold, linear):
+        sp.offer(0.0, 0.0)
+        sp.offer(0.01, 1.0)                    # 100 N m/s over the last interval
+        out = {round(t, 4): tau for t, tau in run(sp, 0.01, 0.03)}
+    assert out[0.015] == pytest.approx(1.5, abs=1e-9)   # half an interval on
+    assert out[0.03] == pytest.approx(2.0, abs=1e-9)    # at most one interval ahead
+    held = {round(t, 4): tau for t, tau in run(hold, 0.04, 0.01)}
+    assert set(held.values()) == {1.0}

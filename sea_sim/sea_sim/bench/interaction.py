@@ -12,7 +12,9 @@ Writes ``results/interaction.json``:
     {"setpoint_tracking": {"<rate_hz>": {"<mode>": {
          "rms_nm",            # spring torque against the application's signal
          "scenario_rms_nm",   # the same signal as a per-sample scenario reference (lockstep)
-         "ratio"}}},          # rms_nm / scenario_rms_nm (target: <= 1.05 at 100 Hz)
+         "ratio",             # rms_nm / scenario_rms_nm (target: <= 1.05 at 100 Hz)
+         "between",           # safety.setpoint_between of those (the shipped value)
+         "linear_rms_nm", "linear_ratio"}}},   # the same with setpoint_between: linear
      "impedance": {"<K>": {"<mode>": {
          "commanded_nm_per_rad", "apparent_nm_per_rad",   # external step / link angle it leaves
          "relative_error"}}},                             # target: <= 0.05
@@ -22,8 +24,7 @@ Writes ``results/interaction.json``:
      "signal", "person", "setpoint_jitter", "duration_s", "modes"}
 
 The signal: a 1 Hz sine of 5 N m peak, sent as setpoints every 1 / rate s with
-arrival jitter up to 20 % of that period (seeded); the reference holds the newest
-setpoint (no interpolation). The person: a position source 0.3 rad sin(2 pi f t)
+arrival jitter up to 20 % of that period (seeded), each taken when it arrives. The person: a position source 0.3 rad sin(2 pi f t)
 through their own stiffness and damping (PERSON), felt as a link torque computed
 from the link's state at the start of each period.
 """
@@ -78,10 +79,12 @@ def run(cfg: StackConfig, mode: str, duration_s: float, *, setpoints=None, refer
     out = {k: np.zeros(n) for k in ("t", "spring_torque", "link_angle", "link_torque")}
     j = 0
     for k in range(n):
-        t = clock[0] = k * dt
+        t = k * dt
         while setpoints is not None and j < len(setpoints) and setpoints[j][0] <= t:
+            clock[0] = setpoints[j][0]   # taken when it arrives, as a node's callback is
             loop.offer_setpoint(setpoints[j][1], setpoints[j][2])
             j += 1
+        clock[0] = t
         y, applied = plant.deflection, plant.applied_torque
         d_hat = dob.step(y, applied)
         if setpoints is not None:
@@ -110,20 +113,25 @@ def _rms(x) -> float:
 
 def setpoint_tracking(cfg, mode, rate_hz, duration_s, seed=1) -> dict:
     """The signal sent as setpoints at ``rate_hz`` against the same signal as a
-    scenario; the first second (the start from rest) left out of both."""
+    scenario, with the shipped ``safety.setpoint_between`` and with ``linear``; the
+    first second (the start from rest) left out of each."""
     rng = random.Random(seed)
     period = 1.0 / rate_hz
     sent = [i * period for i in range(int(duration_s * rate_hz) + 1)]
     setpoints = [(s + rng.uniform(0.0, JITTER * period), signal_nm(s), None) for s in sent]
     setpoints.sort(key=lambda e: e[0])
-    live = run(cfg, mode, duration_s, setpoints=setpoints)
     ref = run(cfg, mode, duration_s, reference=signal_nm)
-    keep = live["t"] >= 1.0
-    want = np.array([signal_nm(t) for t in live["t"]])
-    rms = _rms((want - live["spring_torque"])[keep])
+    keep = ref["t"] >= 1.0
+    want = np.array([signal_nm(t) for t in ref["t"]])
     base = _rms((want - ref["spring_torque"])[keep])
-    return {"rms_nm": round(rms, 6), "scenario_rms_nm": round(base, 6),
-            "ratio": round(rms / base, 4) if base > 0 else None}
+    out = {"scenario_rms_nm": round(base, 6), "between": cfg.safety.setpoint_between}
+    for prefix, c in (("", cfg), ("linear_", cfg.with_section("safety",
+                                                              setpoint_between="linear"))):
+        live = run(c, mode, duration_s, setpoints=setpoints)
+        rms = _rms((want - live["spring_torque"])[keep])
+        out[prefix + "rms_nm"] = round(rms, 6)
+        out[prefix + "ratio"] = round(rms / base, 4) if base > 0 else None
+    return out
 
 
 def apparent_stiffness(cfg, mode, stiffness, duration_s=3.0, step_nm=1.0) -> dict:
