@@ -319,6 +319,32 @@ def flatten(value, prefix: str = "", depth: int = 0):
 GENERIC_ROWS = 120
 
 
+def render_interaction(doc: dict) -> list[str]:
+    need(doc, "setpoint_tracking", "impedance", "transparency")
+    try:
+        track = [[rate, m, num(e.get("between")), num(e.get("scenario_rms_nm")),
+                  num(e.get("rms_nm")), num(e.get("ratio")), num(e.get("linear_ratio"))]
+                 for rate, modes in as_dict(doc["setpoint_tracking"], "setpoint_tracking").items()
+                 for m, e in as_dict(modes, f"rate {rate}").items()]
+        imp = [[k, m, num(e.get("apparent_nm_per_rad")), num(e.get("relative_error"))]
+               for k, modes in as_dict(doc["impedance"], "impedance").items()
+               for m, e in as_dict(modes, f"K {k}").items()]
+        tr = [[m, f, num(e.get("rms_interaction_nm")), num(e.get("rms_person_torque_nm"))]
+              for m, fs in as_dict(doc["transparency"], "transparency").items()
+              for f, e in as_dict(fs, f"mode {m}").items()]
+    except AttributeError as e:
+        raise Malformed(f"an entry that is not an object ({e})") from None
+    return (["## Setpoints against the same signal as a scenario "
+             "(`setpoint_tracking.<rate_hz>.<mode>`)", ""]
+            + table(["rate [Hz]", "mode", "between", "scenario RMS [N m]", "RMS [N m]",
+                     "ratio", "linear ratio"], track)
+            + ["", "## Impedance: apparent stiffness (`impedance.<K>.<mode>`)", ""]
+            + table(["K [N m/rad]", "mode", "apparent [N m/rad]", "relative error"], imp)
+            + ["", "## Transparency under a person (`transparency.<mode>.<f_hz>`)", ""]
+            + table(["mode", "f [Hz]", "spring torque RMS [N m]", "person's torque RMS [N m]"],
+                    tr))
+
+
 def render_generic(doc) -> list[str]:
     if not isinstance(doc, (dict, list)):
         raise Malformed("not a JSON object or list")
@@ -343,6 +369,8 @@ PAGES: dict[str, tuple[str, str, Callable[[dict], list[str]], str]] = {
     "sweep": ("make sweep", "The robustness sweep", render_sweep, "analysis.md"),
     "bench_ros": ("make bench-ros", "The node graph, lockstep and real time",
                   render_bench_ros, "real-time.md"),
+    "interaction": ("make interaction", "Setpoints, impedance and transparency, in-process",
+                    render_interaction, "ros-host.md"),
     "bench_can": ("make bench-can", "The CAN driver's bench", render_generic, "can.md"),
     "bench_recording": ("make bench-recording", "The recorder's bench", render_generic,
                         "recording.md"),
