@@ -16,8 +16,12 @@ gives, at each period, the spring-torque reference [N m] the force law tracks:
   ``safety.setpoint_torque_share`` of the spring-torque envelope
   (``safety.spring_torque_limit_nm``) is limited to it (``limited_setpoints``; an
   impedance's output, per period: ``limited_periods``);
-* the reference follows the newest setpoint at most
-  ``safety.setpoint_max_slew_nm_per_s`` fast (a step becomes a ramp);
+* between two force setpoints the target is the newest (``safety.setpoint_between:
+  hold``) or goes on along the line of the last two, by arrival time, at most one
+  of their intervals ahead (``linear``: for smooth streams; after a step it
+  overshoots by up to that step for one interval);
+* the reference follows the target at most ``safety.setpoint_max_slew_nm_per_s``
+  fast (a step becomes a ramp);
 * a setpoint older than ``safety.setpoint_timeout_s`` (judged by when it arrived,
   on the caller's monotonic clock, not by anything the application wrote) is stale:
   the reference ramps to zero over ``safety.setpoint_stale_ramp_s`` from where it
