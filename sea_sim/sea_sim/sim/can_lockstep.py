@@ -50,7 +50,8 @@ class CanPort:
 
     Parameters
     ----------
-    driver, module : sharing one bus channel and ``clock``
+    driver, module : sharing one bus channel and ``clock`` (the CiA 402 port,
+        sea_sim.sim.cia402_drive.Cia402Port, is this with its driver and drive)
     clock : SimClock
     dt : float
         Sample time [s].
@@ -58,18 +59,24 @@ class CanPort:
         Wall time [s] to wait for an answer before giving up (RuntimeError).
     """
 
+    CONTROLLER_ID = "can_lockstep"   # the port answers the driver's own run, as one writer
+    DEVICE = "the simulated module"
+
     def __init__(self, driver: CanDriver, module: SimulatedModule, clock: SimClock, dt: float,
                  timeout: float = 1.0):
         self.driver, self.module, self.clock, self.dt, self.timeout = \
             driver, module, clock, dt, timeout
         self.records: list[StateRecord] = []
-        module.boot()
+        self._boot()
         self._record = self._next_record()
+
+    def _boot(self) -> None:
+        self.module.boot()
 
     def _next_record(self) -> StateRecord:
         records = self.driver.poll(self.timeout)
         if not records:
-            raise RuntimeError("no answer from the simulated module")
+            raise RuntimeError(f"no answer from {self.DEVICE}")
         self.records.extend(records)
         return records[-1]
 
@@ -81,9 +88,8 @@ class CanPort:
 
     def apply(self, k: int, motor_torque: float) -> None:
         self.clock.t = k * self.dt
-        # the port owns the driver: it answers the driver's own run, as one writer
         self.driver.command(self._record.seq, motor_torque, run_id=self._record.run_id,
-                            controller_id="can_lockstep")
+                            controller_id=self.CONTROLLER_ID)
         self.driver.tick()
         self.module.process_pending()
         self._record = self._next_record()

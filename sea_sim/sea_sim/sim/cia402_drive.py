@@ -52,7 +52,7 @@ from sea_control.can.config import CanParams, load_can_config
 from sea_control.can.driver import StateRecord
 from sea_control.params import ConfigError, StackConfig, load_stack_config
 from sea_control.scenario import Scenario, load_scenario, scenario_path
-from sea_sim.sim.can_lockstep import SimClock
+from sea_sim.sim.can_lockstep import CanPort, SimClock
 from sea_sim.sim.can_module import drain, serve
 from sea_sim.sim.inprocess import RunResult, build_plant, run_closed_loop, simulate
 from sea_sim.sim.plant import SeaPlant
@@ -390,41 +390,25 @@ class Cia402Drive:
 
 
 # -- the closed loop through CANopen, in lockstep --------------------------------------------
-class Cia402Port:
+class Cia402Port(CanPort):
     """Driver -> bus -> simulated drive, one SYNC per sample on a SimClock (the plant
-    port of ``sea_sim.sim.inprocess.run_closed_loop``)."""
+    port of ``sea_sim.sim.inprocess.run_closed_loop``): CanPort with the CiA 402 driver
+    and drive (which boots by itself)."""
+
+    CONTROLLER_ID = "cia402_lockstep"
+    DEVICE = "the simulated CiA 402 drive"
 
     def __init__(self, driver: Cia402Driver, drive: Cia402Drive, clock: SimClock, dt: float,
                  timeout: float = 1.0):
-        self.driver, self.drive, self.clock, self.dt, self.timeout = \
-            driver, drive, clock, dt, timeout
-        self.records: list[StateRecord] = []
-        self._record = self._next_record()
+        self.drive = drive
+        super().__init__(driver, drive, clock, dt, timeout)
 
-    def _next_record(self) -> StateRecord:
-        records = self.driver.poll(self.timeout)
-        if not records:
-            raise RuntimeError("no answer from the simulated CiA 402 drive")
-        self.records.extend(records)
-        return records[-1]
+    def _boot(self) -> None:
+        pass
 
     def true_deflection(self) -> float:
         """What is scored: the plant's deflection, not the encoder's (as in process)."""
         return self.drive.plant.deflection
-
-    def sample(self) -> tuple[float, float]:
-        r = self._record
-        if not r.valid:
-            raise RuntimeError(f"invalid sample {r}")
-        return r.deflection, r.applied_motor_torque
-
-    def apply(self, k: int, motor_torque: float) -> None:
-        self.clock.t = k * self.dt
-        self.driver.command(self._record.seq, motor_torque, run_id=self._record.run_id,
-                            controller_id="cia402_lockstep")
-        self.driver.tick()
-        self.drive.process_pending()
-        self._record = self._next_record()
 
 
 def virtual_cia402_pair(cfg: StackConfig, scenario: Scenario | None = None,
