@@ -39,7 +39,7 @@ from sea_control.can.bus import open_bus
 from sea_control.can.codec import (CommandFrame, FaultFrame, FrameKind, HeartbeatFrame,
                                    KinematicsFrame, Rejected, SeaCodec, StatusFrame,
                                    COUNTER_MODULUS)
-from sea_control.can.config import load_can_config
+from sea_control.can.config import CanParams, load_can_config
 from sea_control.can.driver import CAN_ERR_BUSOFF, CAN_ERR_RESTARTED
 from sea_control.params import ConfigError, load_stack_config
 from sea_control.scenario import load_scenario, scenario_path
@@ -275,18 +275,39 @@ def _error_frame(error_class: int) -> can.Message:
                        dlc=8, data=bytes(8))
 
 
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description="simulated SEA module on a CAN bus")
+def add_device_args(ap, channel: str, port: int) -> None:
+    """The arguments of every simulated device on a bus (this module, the CiA 402
+    drive): the bus, the node id, the stack file, the scenario, how long."""
     ap.add_argument("--interface", default="udp_multicast",
                     choices=("socketcan", "virtual", "udp_multicast"))
-    ap.add_argument("--channel", default="239.74.163.2")
-    ap.add_argument("--port", type=int, default=43113, help="udp_multicast port")
+    ap.add_argument("--channel", default=channel)
+    ap.add_argument("--port", type=int, default=port, help="udp_multicast port")
     ap.add_argument("--node-id", type=int, default=1)
-    ap.add_argument("--dbc", default=None, help="CAN database (default config/sea_module.dbc)")
     ap.add_argument("--config", default=None, help="sea.yaml (default config/sea.yaml)")
     ap.add_argument("--scenario", default=None,
                     help="Table III row: its disturbances and plant variation (default: none)")
     ap.add_argument("--duration", type=float, default=None, help="exit after [s] wall time")
+
+
+def device_plant(cfg, scenario: str | None):
+    """(plant, spring disturbance, link disturbance) of a simulated device: the
+    scenario's plant variation and disturbances, or the nominal plant and none."""
+    if scenario is None:
+        return SeaPlant(cfg.plant, cfg.sample_time_s, simulator=cfg.simulator), 0.0, 0.0
+    sc = load_scenario(scenario_path(scenario))
+    return build_plant(cfg, sc), sc.spring_disturbance, sc.link_disturbance
+
+
+def device_bus_params(args) -> CanParams:
+    """config/can.yaml with the device's --interface, --channel and --port."""
+    return dataclasses.replace(load_can_config(), interface=args.interface,
+                               channel=args.channel, udp_port=args.port)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description="simulated SEA module on a CAN bus")
+    add_device_args(ap, "239.74.163.2", 43113)
+    ap.add_argument("--dbc", default=None, help="CAN database (default config/sea_module.dbc)")
     ap.add_argument("--deflection-limit", type=float, default=math.inf,
                     help="module-side protection [rad]")
     ap.add_argument("--drop-probability", type=float, default=0.0)
@@ -302,16 +323,8 @@ def main(argv=None) -> int:
                                 args.corrupt_counter_probability, args.bus_off_at,
                                 args.bus_off_duration, args.seed)
         codec = SeaCodec(args.node_id, args.dbc)
-        if args.scenario is not None:
-            scenario = load_scenario(scenario_path(args.scenario))
-            plant = build_plant(cfg, scenario)
-            ds, dl = scenario.spring_disturbance, scenario.link_disturbance
-        else:
-            plant = SeaPlant(cfg.plant, cfg.sample_time_s, simulator=cfg.simulator)
-            ds, dl = 0.0, 0.0
-        params = dataclasses.replace(load_can_config(), interface=args.interface,
-                                     channel=args.channel, udp_port=args.port)
-        bus = open_bus(params, codec.receive_filters([FrameKind.COMMAND]))
+        plant, ds, dl = device_plant(cfg, args.scenario)
+        bus = open_bus(device_bus_params(args), codec.receive_filters([FrameKind.COMMAND]))
     except (ConfigError, ValueError, OSError, can.CanError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2

@@ -49,11 +49,10 @@ from sea_control.can.cia402_config import Cia402Params, eds_path, load_cia402_co
 from sea_control.can.cia402_state import (CST_MODE, FAULT, FAULT_REACTION, OPERATION_ENABLED,
                                           SWITCH_ON_DISABLED, drive_transition, statusword_of)
 from sea_control.can.config import CanParams, load_can_config
-from sea_control.can.driver import StateRecord
 from sea_control.params import ConfigError, StackConfig, load_stack_config
 from sea_control.scenario import Scenario, load_scenario, scenario_path
 from sea_sim.sim.can_lockstep import CanPort, SimClock
-from sea_sim.sim.can_module import drain, serve
+from sea_sim.sim.can_module import add_device_args, device_bus_params, device_plant, drain, serve
 from sea_sim.sim.inprocess import RunResult, build_plant, run_closed_loop, simulate
 from sea_sim.sim.plant import SeaPlant
 
@@ -461,16 +460,8 @@ def simulate_over_cia402(cfg: StackConfig, scenario: Scenario, mode: str,
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description="simulated CiA 402 drive (CANopen) with the SEA "
                                              "plant behind it")
-    ap.add_argument("--interface", default="udp_multicast",
-                    choices=("socketcan", "virtual", "udp_multicast"))
-    ap.add_argument("--channel", default="239.74.163.3")
-    ap.add_argument("--port", type=int, default=43114, help="udp_multicast port")
-    ap.add_argument("--node-id", type=int, default=1)
+    add_device_args(ap, "239.74.163.3", 43114)
     ap.add_argument("--eds", default=None, help="EDS (default config/sea_cia402.eds)")
-    ap.add_argument("--config", default=None, help="sea.yaml (default config/sea.yaml)")
-    ap.add_argument("--scenario", default=None,
-                    help="Table III row: its disturbances and plant variation (default: none)")
-    ap.add_argument("--duration", type=float, default=None, help="exit after [s] wall time")
     ap.add_argument("--emcy-at", type=float, default=None, help="plant time [s] of an EMCY")
     ap.add_argument("--emcy-code", type=lambda s: int(s, 0), default=0x2310)
     ap.add_argument("--heartbeat-lost-at", type=float, default=None, help="plant time [s]")
@@ -500,16 +491,8 @@ def main(argv=None) -> int:
         faults = DriveFaults(args.emcy_at, args.emcy_code, args.heartbeat_lost_at,
                              args.late_pdo_probability, args.late_pdo_ms * 1e-3,
                              args.refuse_enable, args.seed)
-        if args.scenario is not None:
-            scenario = load_scenario(scenario_path(args.scenario))
-            plant = build_plant(cfg, scenario)
-            ds, dl = scenario.spring_disturbance, scenario.link_disturbance
-        else:
-            plant = SeaPlant(cfg.plant, cfg.sample_time_s, simulator=cfg.simulator)
-            ds, dl = 0.0, 0.0
-        params = dataclasses.replace(load_can_config(), interface=args.interface,
-                                     channel=args.channel, udp_port=args.port)
-        bus = open_bus(params, [{"can_id": i, "can_mask": 0x7FF, "extended": False}
+        plant, ds, dl = device_plant(cfg, args.scenario)
+        bus = open_bus(device_bus_params(args), [{"can_id": i, "can_mask": 0x7FF, "extended": False}
                                 for i in (0, 0x80, 0x200 + args.node_id,
                                           0x300 + args.node_id, 0x600 + args.node_id)])
         drive = Cia402Drive(bus, args.node_id, plant, eds=args.eds, spring_disturbance=ds,
