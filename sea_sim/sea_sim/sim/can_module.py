@@ -67,6 +67,44 @@ class FaultInjection:
             raise ValueError("delays and durations must not be negative")
 
 
+class Outbox:
+    """A simulated device's transmit queue: frames sent when due [s, the device's
+    clock], in the order queued; a frame the bus refuses is counted, not raised."""
+
+    def __init__(self, bus, clock):
+        self.bus, self.clock = bus, clock
+        self._heap: list = []          # (due, order, message)
+        self._order = itertools.count()
+        self.send_errors = 0
+
+    def __bool__(self) -> bool:
+        return bool(self._heap)
+
+    def push(self, msg: can.Message, due: float) -> None:
+        heapq.heappush(self._heap, (due, next(self._order), msg))
+
+    def flush(self) -> None:
+        """Send every queued frame that is due."""
+        now = self.clock()
+        while self._heap and self._heap[0][0] <= now:
+            self.send_now(heapq.heappop(self._heap)[2])
+
+    def send_now(self, msg: can.Message) -> None:
+        try:
+            self.bus.send(msg, timeout=0.01)
+        except can.CanError:
+            self.send_errors += 1
+
+    def clear(self) -> None:
+        self._heap.clear()
+
+    def wait_s(self, longest_s: float = 0.001) -> float:
+        """How long a serving loop may wait for frames before the next one is due."""
+        if not self._heap:
+            return longest_s
+        return max(0.0, min(longest_s, self._heap[0][0] - self.clock()))
+
+
 class SimulatedModule:
     """Parameters
     ----------
@@ -110,8 +148,7 @@ class SimulatedModule:
         self._enabled = False
         self._torque_limited = False
         self._next_heartbeat = clock()
-        self._outbox: list = []          # heap of (due, order, message)
-        self._order = itertools.count()
+        self._outbox = Outbox(bus, clock)
         self._silent_until: float | None = None
         self._bus_off_done = faults.bus_off_at_s is None
         self.commands = 0                # command frames applied
@@ -119,23 +156,20 @@ class SimulatedModule:
         self.dropped = 0
         self.corrupted = 0
         self.corrupted_samples: list[int] = []   # sample indices sent with a stuck counter
-        self.send_errors = 0
 
     # -- frames out ----------------------------------------------------------------------
     def _queue(self, record_or_msg, delay: float = 0.0) -> None:
         msg = record_or_msg if isinstance(record_or_msg, can.Message) \
             else self.codec.encode(record_or_msg)
-        heapq.heappush(self._outbox, (self._clock() + delay, next(self._order), msg))
+        self._outbox.push(msg, self._clock() + delay)
 
     def flush(self) -> None:
         """Send every queued frame that is due."""
-        now = self._clock()
-        while self._outbox and self._outbox[0][0] <= now:
-            _, _, msg = heapq.heappop(self._outbox)
-            try:
-                self.bus.send(msg, timeout=0.01)
-            except can.CanError:
-                self.send_errors += 1
+        self._outbox.flush()
+
+    @property
+    def send_errors(self) -> int:
+        return self._outbox.send_errors
 
     def _sample_frames(self, command_counter: int) -> tuple[KinematicsFrame, StatusFrame]:
         s = self.plant.state()
@@ -228,10 +262,7 @@ class SimulatedModule:
         self._silent_until = self._clock() + duration_s
 
     def _send_now(self, msg: can.Message) -> None:
-        try:
-            self.bus.send(msg, timeout=0.01)
-        except can.CanError:
-            self.send_errors += 1
+        self._outbox.send_now(msg)
 
     def _housekeeping(self) -> None:
         now = self._clock()
@@ -259,9 +290,7 @@ class SimulatedModule:
         end = None if duration_s is None else time.monotonic() + duration_s
         self.boot()
         while not stop.is_set() and (end is None or time.monotonic() < end):
-            timeout = 0.001 if not self._outbox else \
-                max(0.0, min(0.001, self._outbox[0][0] - self._clock()))
-            self.process_pending(timeout)
+            self.process_pending(self._outbox.wait_s())
 
     def summary(self) -> dict:
         return {"node_id": self.codec.node_id, "commands": self.commands,

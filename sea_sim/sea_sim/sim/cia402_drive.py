@@ -28,7 +28,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import dataclasses
-import heapq
 import itertools
 import json
 import math
@@ -52,7 +51,8 @@ from sea_control.can.config import CanParams, load_can_config
 from sea_control.params import ConfigError, StackConfig, load_stack_config
 from sea_control.scenario import Scenario, load_scenario, scenario_path
 from sea_sim.sim.can_lockstep import CanPort, SimClock
-from sea_sim.sim.can_module import add_device_args, device_bus_params, device_plant, drain, serve
+from sea_sim.sim.can_module import (Outbox, add_device_args, device_bus_params, device_plant,
+                                    drain, serve)
 from sea_sim.sim.inprocess import RunResult, build_plant, run_closed_loop, simulate
 from sea_sim.sim.plant import SeaPlant
 
@@ -139,8 +139,7 @@ class Cia402Drive:
         self._cw_prev = 0
         self._target = 0
         self.error_code = 0
-        self._outbox: list = []
-        self._order = itertools.count()
+        self._outbox = Outbox(bus, clock)
         self._last_due = -math.inf
         self._unit_cache: dict | None = None
         if not self._sdo_value(0x6076) or self._sdo_value(0x6076) <= 0:
@@ -154,7 +153,6 @@ class Cia402Drive:
         self.late = 0            # TPDO sets sent late
         self.heartbeats = 0
         self.emcys = 0
-        self.send_errors = 0
         self._send_heartbeat()   # the boot-up message (state INITIALISING)
         self.node.nmt.send_command(_NMT_PREOP)
 
@@ -316,21 +314,16 @@ class Cia402Drive:
         for cob_id, objects in self._tpdos:
             data = b"".join(od.encode_raw(values.get(key, 0)) for key, od in objects)
             msg = can.Message(arbitration_id=cob_id, data=data, is_extended_id=False)
-            heapq.heappush(self._outbox, (due, next(self._order), msg))
-        self._flush()
+            self._outbox.push(msg, due)
+        self._outbox.flush()
 
     def _send_heartbeat(self) -> None:
         self.heartbeats += 1
         self.network.send_message(0x700 + self.node.id, [self.nmt_state])
 
-    def _flush(self) -> None:
-        now = self._clock()
-        while self._outbox and self._outbox[0][0] <= now:
-            _, _, msg = heapq.heappop(self._outbox)
-            try:
-                self.bus.send(msg, timeout=0.01)
-            except can.CanError:
-                self.send_errors += 1
+    @property
+    def send_errors(self) -> int:
+        return self._outbox.send_errors
 
     def _housekeeping(self) -> None:
         now = self._clock()
@@ -340,7 +333,7 @@ class Cia402Drive:
         if period_ms and not lost and now >= self._next_heartbeat:
             self._next_heartbeat = now + period_ms * 1e-3
             self._send_heartbeat()
-        self._flush()
+        self._outbox.flush()
 
     # -- serving the bus -------------------------------------------------------------------
     def handle(self, msg: can.Message) -> None:
@@ -361,9 +354,7 @@ class Cia402Drive:
         stop = stop or threading.Event()
         end = None if duration_s is None else time.monotonic() + duration_s
         while not stop.is_set() and (end is None or time.monotonic() < end):
-            timeout = 0.001 if not self._outbox else \
-                max(0.0, min(0.001, self._outbox[0][0] - self._clock()))
-            self.process_pending(timeout)
+            self.process_pending(self._outbox.wait_s())
 
     @contextlib.contextmanager
     def serving(self):
