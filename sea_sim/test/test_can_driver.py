@@ -904,3 +904,19 @@ def test_a_starved_controller_latches_a_fault_until_reset(rig, cfg):
     assert ok and "starved" in why and r.driver.fault is None
     r.step(torque=0.01, n=3)
     assert all(f.enable for f in r.sent_commands()[-2:])
+
+
+def test_a_simulated_device_can_run_without_link_gravity(cfg):
+    """Identification wants the link's gravity off (a horizontal axis)."""
+    from sea_sim.sim.can_module import device_plant
+    with_g, _, _ = device_plant(cfg, None)
+    without, _, _ = device_plant(cfg, None, gravity=False)
+    row, _, _ = device_plant(cfg, "1", gravity=False)
+    for p in (with_g, without, row):
+        p.x[2] = 0.3                 # the link tilted, at rest, the spring relaxed
+        p.x[0] = 0.3 * cfg.plant.gear_ratio
+    with_g.step(0.0)
+    without.step(0.0)
+    row.step(0.0)
+    assert with_g.x[3] < -1e-3                          # gravity pulls it down
+    assert abs(without.x[3]) < 1e-12 and abs(row.x[3]) < 1e-12

@@ -3,6 +3,8 @@
 On ActuatorState k it publishes ForceReference k+1 (and k, if that was not yet
 sent), so reference k is at the controller a whole period before state k: the
 reference adds no hop to the control loop, and lockstep stays deterministic.
+After the scenario's ``duration_s`` the reference is zero (a driver runs on after
+the scenario; the reference does not repeat it for ever), said once.
 """
 from __future__ import annotations
 
@@ -65,6 +67,9 @@ class ReferenceNode(Node):
             return
         for seq in range(max(self._next, k), k + 2):
             self._publish(seq)
+        if self._next <= self.scenario.steps(self.dt) < k + 2:
+            self.get_logger().info(f"scenario {self.scenario.name} done after "
+                                   f"{self.scenario.duration_s:g} s: zero reference from here")
         self._next = k + 2
         self.stats.done()
 
@@ -72,11 +77,11 @@ class ReferenceNode(Node):
 def reference_message(scenario, dt: float, spring_stiffness: float, k: int,
                       run_id: int = 0) -> ForceReference:
     """ForceReference of sample k of run ``run_id``: the scenario's torque at k dt
-    [N m] and the deflection that gives it [rad]."""
+    [N m] (0 once the scenario is over) and the deflection that gives it [rad]."""
     t = k * dt
     msg = ForceReference(seq=k, run_id=run_id)
     set_stamp(msg.header, t)
-    msg.spring_torque = scenario.reference(t)
+    msg.spring_torque = scenario.reference(t) if k < scenario.steps(dt) else 0.0
     msg.deflection = msg.spring_torque / spring_stiffness
     return msg
 

@@ -316,14 +316,20 @@ def add_device_args(ap, channel: str, port: int) -> None:
     ap.add_argument("--scenario", default=None,
                     help="Table III row: its disturbances and plant variation (default: none)")
     ap.add_argument("--duration", type=float, default=None, help="exit after [s] wall time")
+    ap.add_argument("--no-gravity", action="store_true",
+                    help="no link gravity (identification, a link on a horizontal axis)")
 
 
-def device_plant(cfg, scenario: str | None):
+def device_plant(cfg, scenario: str | None, gravity: bool = True):
     """(plant, spring disturbance, link disturbance) of a simulated device: the
-    scenario's plant variation and disturbances, or the nominal plant and none."""
+    scenario's plant variation and disturbances, or the nominal plant and none;
+    without link gravity if not ``gravity``."""
     if scenario is None:
-        return SeaPlant(cfg.plant, cfg.sample_time_s, simulator=cfg.simulator), 0.0, 0.0
+        return SeaPlant(cfg.plant, cfg.sample_time_s, gravity_on=gravity,
+                        simulator=cfg.simulator), 0.0, 0.0
     sc = load_scenario(scenario_path(scenario))
+    if not gravity:
+        sc = dataclasses.replace(sc, gravity=False)
     return build_plant(cfg, sc), sc.spring_disturbance, sc.link_disturbance
 
 
@@ -352,7 +358,7 @@ def main(argv=None) -> int:
                                 args.corrupt_counter_probability, args.bus_off_at,
                                 args.bus_off_duration, args.seed)
         codec = SeaCodec(args.node_id, args.dbc)
-        plant, ds, dl = device_plant(cfg, args.scenario)
+        plant, ds, dl = device_plant(cfg, args.scenario, gravity=not args.no_gravity)
         bus = open_bus(device_bus_params(args), codec.receive_filters([FrameKind.COMMAND]))
     except (ConfigError, ValueError, OSError, can.CanError) as err:
         print(f"error: {err}", file=sys.stderr)

@@ -482,7 +482,7 @@ def main(argv=None) -> int:
         faults = DriveFaults(args.emcy_at, args.emcy_code, args.heartbeat_lost_at,
                              args.late_pdo_probability, args.late_pdo_ms * 1e-3,
                              args.refuse_enable, args.seed)
-        plant, ds, dl = device_plant(cfg, args.scenario)
+        plant, ds, dl = device_plant(cfg, args.scenario, gravity=not args.no_gravity)
         bus = open_bus(device_bus_params(args), [{"can_id": i, "can_mask": 0x7FF, "extended": False}
                                 for i in (0, 0x80, 0x200 + args.node_id,
                                           0x300 + args.node_id, 0x600 + args.node_id)])
