@@ -58,7 +58,6 @@ class Harness:
         ex.add_node(self.ctl)
         ex.add_node(self.io)
         self.ex = ex
-        self.stiffness = self.ctl.loop.cfg.plant.spring_stiffness
         q = control_qos()
         self.ref_pub = self.io.create_publisher(ForceReference, REFERENCE, q)
         self.est_pub = self.io.create_publisher(DisturbanceEstimate, DISTURBANCE, q)
@@ -75,9 +74,10 @@ class Harness:
 
     def sample(self, k, reference, measured, estimate):
         """Reference, estimate and state of sample k in; command k out."""
-        # the controller tracks the torque, over its nominal K (deflection informative)
+        # the controller tracks the torque over its nominal K; the deflection field is
+        # informative (a sender's K), so a wrong one here must not change the command
         self.ref_pub.publish(ForceReference(seq=k, run_id=RUN, spring_torque=reference,
-                                            deflection=reference / self.stiffness))
+                                            deflection=0.0))
         self.est_pub.publish(DisturbanceEstimate(seq=k, run_id=RUN, valid=True,
                                                  disturbance_torque=estimate))
         self.state_pub.publish(ActuatorState(seq=k, run_id=RUN, valid=True,
