@@ -184,6 +184,9 @@ class ControlLoop:
         # real time: the last few references, so that one sent ahead (for k + 1) waits
         # for its own state
         self._recent_references: collections.deque = collections.deque(maxlen=4)
+        # when the newest reference came: (clock [s], states taken before it)
+        self._reference_heard: tuple[float, int] = (-math.inf, -1)
+        self._states_taken = 0
         self.newest_estimate: tuple[int, float] = (-1, math.nan)    # (seq, [N m])
         self.early_inputs: collections.deque = collections.deque(maxlen=8)
         self._pending: _State | None = None
@@ -289,7 +292,8 @@ class ControlLoop:
         if self.clock_mode == "lockstep":
             self._references[seq] = deflection_rad
             return self._try_answer()
-        self._recent_references.append((seq, deflection_rad, self._clock()))
+        self._recent_references.append((seq, deflection_rad))
+        self._reference_heard = (self._clock(), self._states_taken)
         return None
 
     def offer_estimate(self, seq: int, disturbance_estimate_nm: float, run_id: int = 0,
@@ -348,6 +352,7 @@ class ControlLoop:
                                answered_command_seq, valid, tag, link_angle_rad,
                                link_velocity_rad_s)
         self._last_state_time = self._clock()
+        self._states_taken += 1
         return self._try_answer()
 
     def step(self, reference_rad: float, reference_seq: int,
@@ -387,6 +392,7 @@ class ControlLoop:
         self._estimates.clear()
         self.newest_reference = (-1, math.nan)
         self._recent_references.clear()
+        self._reference_heard = (-math.inf, -1)
         self.newest_estimate = (-1, math.nan)
         if self.setpoints is not None:   # the setpoint held stays; taken up from zero
             self.setpoints.restart()
@@ -435,15 +441,15 @@ class ControlLoop:
                 self.stats.count("old_estimate")
             seq_e, estimate = self._standing_in(st, seq_e, estimate)
         else:
-            seq_r, reference, arrived_s = self._reference_for(k)
+            seq_r, reference = self._reference_for(k)
             seq_e, estimate = self.newest_estimate
             if seq_r < k:
                 self.stats.count("old_reference")
             max_age = self.safety.reference_max_age_s + 1e-9
             # too far behind the state, or ahead of it (a sender's own numbering) and
-            # not renewed within the age: judged by when it came
+            # its source silent: judged by when it came
             if (k - seq_r) * self.cfg.sample_time_s > max_age or \
-                    (seq_r > k and self._clock() - arrived_s > max_age):
+                    (seq_r > k and not self._reference_source_heard(max_age)):
                 # the reference source is gone (or this far behind): zero torque, not
                 # the last reference held for ever
                 reference = math.nan
@@ -467,17 +473,26 @@ class ControlLoop:
                        f"{self.setpoints.timeout_s:g} s: the reference ramps to zero")
         return torque / self.cfg.plant.spring_stiffness
 
-    def _reference_for(self, k: int) -> tuple[int, float, float]:
-        """Real time: (sample, deflection [rad], arrival [s]) of the newest reference
-        of sample ``k`` or before. One that came ahead (the reference node sends k + 1
-        with state k) waits for its own state: on time, real time pairs as lockstep
-        does, and the law gets no preview the in-process run does not have. None that
-        old: the oldest held."""
+    def _reference_for(self, k: int) -> tuple[int, float]:
+        """Real time: (sample, deflection [rad]) of the newest reference of sample
+        ``k`` or before. One that came ahead (the reference node sends k + 1 with state
+        k) waits for its own state: on time, real time pairs as lockstep does, and the
+        law gets no preview the in-process run does not have. None that old: the
+        oldest held."""
         recent = self._recent_references
         for entry in reversed(recent):
             if entry[0] <= k:
                 return entry
-        return recent[0] if recent else (*self.newest_reference, -math.inf)
+        return recent[0] if recent else self.newest_reference
+
+    def _reference_source_heard(self, max_age_s: float) -> bool:
+        """Real time: a reference came within ``max_age_s`` [s], or since the state
+        before this one. The second holds while the plant resends state 0 to arm
+        (every ``arming_resend_s``, longer than the age): the reference node's answer
+        to one resend comes after the controller answered it, so the next resend
+        finds it a resend period old, from a source that is there."""
+        heard_s, states_before = self._reference_heard
+        return self._clock() - heard_s <= max_age_s or states_before >= self._states_taken - 1
 
     def _standing_in(self, st: _State, seq_e: int, estimate: float) -> tuple[int, float]:
         """Real time: (sample, value) of the estimate to use for state ``st``: the

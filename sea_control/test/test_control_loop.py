@@ -261,3 +261,29 @@ def test_a_reference_numbered_ahead_goes_stale_by_its_arrival_time(cfg):
             assert not any(stale)
         else:
             assert not any(stale[:limit + 1]) and all(stale[limit + 2:]), stale
+
+
+def test_the_arming_resend_is_answered_from_the_reference_that_answered_the_last(cfg):
+    """Real time, the plant arming: it resends state 0 every arming_resend_s (longer
+    than reference_max_age_s) until a valid command answers it. Delivered in one
+    process, the controller takes each resend before the reference node answers it
+    with references 0 and 1, of which a depth-1 reader keeps 1. The next resend must
+    be answered from that reference, not judged stale for its age: the run arms."""
+    K = cfg.plant.spring_stiffness
+    resend_s = 4 * cfg.safety.reference_max_age_s
+    clock = [0.0]
+    loop = ControlLoop(cfg, "mpc_dob", "realtime", clock=lambda: clock[0])
+    r, y, d = inputs(0, K)
+    first = loop.offer_state(0, y, 0.0, -1, run_id=RUN_A)
+    assert first.solver_status == SolverStatus.INVALID_INPUT      # no reference yet
+    clock[0] += 1e-4
+    loop.offer_reference(1, inputs(1, K)[0], RUN_A)
+    loop.offer_estimate(0, d, RUN_A)
+    clock[0] += resend_s
+    armed = loop.offer_state(0, y, 0.0, -1, run_id=RUN_A)
+    assert armed.solver_status != SolverStatus.INVALID_INPUT, armed
+    # a source that then goes silent is still judged stale by its age
+    for k in range(1, periods(cfg, cfg.safety.reference_max_age_s) + 3):
+        clock[0] += cfg.sample_time_s
+        last = loop.offer_state(k, y, armed.motor_torque, k - 1, run_id=RUN_A)
+    assert last.solver_status == SolverStatus.INVALID_INPUT
