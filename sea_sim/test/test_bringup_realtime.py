@@ -2,6 +2,7 @@
 handed over locally) in real time: the plant arms and the run goes to its end."""
 import json
 import os
+import signal
 import subprocess
 import sys
 
@@ -17,10 +18,18 @@ def test_the_robot_layout_arms_and_runs_in_real_time(tmp_path, domain, cfg):
            "--group", "plant,controller,dob,reference"]
     env = {**os.environ, "ROS_DOMAIN_ID": str(domain),
            "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
-    proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=60)
-    lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("{")]
-    assert lines, proc.stderr[-2000:]
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    try:
+        out, err = proc.communicate(timeout=60)
+    except subprocess.TimeoutExpired:
+        # SIGTERM, not the SIGKILL of subprocess.run's timeout: bringup stops the node
+        # process it started (it outlives a killed bringup) and prints its summary
+        proc.send_signal(signal.SIGTERM)
+        out, err = proc.communicate(timeout=30)
+    lines = [ln for ln in out.splitlines() if ln.startswith("{")]
+    assert lines, err[-2000:]
     summary = json.loads(lines[-1])
-    assert summary["ok"], (summary, proc.stderr[-2000:])
+    assert summary["ok"], (summary, err[-2000:])
     assert summary["samples"] == round(duration_s / cfg.sample_time_s)
     assert summary["never_answered"] < summary["samples"] // 10, summary
