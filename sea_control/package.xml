@@ -14,8 +14,9 @@
   <!-- ROS 2 -->
   <exec_depend>rclpy</exec_depend>
   <exec_depend>sea_msgs</exec_depend>
-  <!-- std_msgs: not imported; the MCAP recorder reads std_msgs/Header's .msg from the ament index -->
+  <!-- std_msgs: Header (nodes/messages.py); the MCAP recorder reads its .msg from the ament index -->
   <exec_depend>std_msgs</exec_depend>
+  <exec_depend>builtin_interfaces</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>lifecycle_msgs</exec_depend>

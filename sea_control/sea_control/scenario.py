@@ -48,6 +48,19 @@ class Signal:
             return self.amplitude_nm if phase < 0.5 else -self.amplitude_nm
         return self.amplitude_nm * math.sin(2.0 * math.pi * self.frequency_hz * t)
 
+    def value_if_constant(self, first_s: float, last_s: float) -> float | None:
+        """The value the signal takes at every time from ``first_s`` to ``last_s`` [s]
+        (closed), when it is one value there; else None. A step and a square change
+        only at their edges, so equal values at both ends of a span shorter than half
+        a square's period mean no edge in between; a sine is not constant."""
+        if self.shape == "none":
+            return 0.0
+        if self.shape == "sine" or \
+                (self.shape == "square" and last_s - first_s >= 0.5 * self.period_s):
+            return None
+        first = self(first_s)
+        return first if self(last_s) == first else None
+
     def sample(self, times: np.ndarray) -> np.ndarray:
         return np.array([self(float(t)) for t in times])
 

@@ -4,6 +4,7 @@ import pytest
 import scipy.signal as signal
 
 from sea_control.nominal_model import NominalPlant
+from sea_control.scenario import Signal
 from sea_sim.sim.plant import SeaPlant, continuous_model
 
 
@@ -72,3 +73,22 @@ def test_torque_is_saturated_and_nan_refused(cfg):
     assert plant.applied_torque == cfg.plant.motor_torque_limit
     with pytest.raises(ValueError, match="non-finite"):
         plant.step(float("nan"))
+
+
+@pytest.mark.parametrize("signal_", [
+    Signal("step", amplitude_nm=2.5, start_s=0.0123456),
+    Signal("square", amplitude_nm=1.5, period_s=0.0104),
+    Signal("square", amplitude_nm=1.5, period_s=0.0012),   # two edges within some periods
+    Signal("sine", amplitude_nm=0.7, frequency_hz=40.0),
+    Signal("none")], ids=lambda s: s.shape)
+def test_a_signal_read_once_per_period_steps_the_plant_as_read_every_substep(cfg, signal_):
+    """A disturbance held over a period is read once (Signal.value_if_constant); the
+    plant must step exactly as when every substep reads it (a plain callable)."""
+    once, every = (SeaPlant(cfg.plant, cfg.sample_time_s, simulator=cfg.simulator)
+                   for _ in range(2))
+    assert once.substeps > 1
+    for k in range(60):
+        torque = 0.3 * np.sin(0.2 * k)
+        once.step(torque, signal_, signal_)
+        every.step(torque, lambda t: signal_(t), lambda t: signal_(t))
+        assert np.array_equal(once.x, every.x), k

@@ -29,7 +29,7 @@ import time
 from sea_control.control_loop import Command, ControlLoop
 from sea_control.force_controller import MODES, check_mode
 from sea_control.loop_stats import LoopStats
-from sea_control.nodes import intra
+from sea_control.nodes import intra, messages
 from sea_control.nodes.announce import announce, watch_inputs
 from sea_control.nodes.diagnostics import DiagnosticsPublisher
 from sea_control.nodes.lifecycle import ManagedNode
@@ -185,18 +185,15 @@ class ControllerNode(ManagedNode):
         if c is self._sent:
             self._pub.publish(self._msg)
             return
-        cmd = MotorTorqueCommand()
-        if now:
-            cmd.header.stamp = self.get_clock().now().to_msg()
-        else:
-            cmd.header.stamp, cmd.header.frame_id = c.tag.stamp, c.tag.frame_id
+        # stamped as the state it answers (the tag: that state's header)
+        hdr = messages.header(c.tag.stamp, c.tag.frame_id) if not now else \
+            messages.header(self.get_clock().now().to_msg(), "")
+        cmd = messages.motor_torque_command(
+            hdr, c.seq, c.run_id, self.controller_id, c.motor_torque, c.planned_motor_torque,
+            c.controller_output, c.disturbance_compensation, c.mode, c.saturated,
+            int(c.solver_status), c.solve_time_us)
+        if not now:
             self._sent, self._msg = c, cmd
-        cmd.seq, cmd.run_id, cmd.controller_id = c.seq, c.run_id, self.controller_id
-        cmd.motor_torque, cmd.planned_motor_torque = c.motor_torque, list(c.planned_motor_torque)
-        cmd.controller_output = c.controller_output
-        cmd.disturbance_compensation = c.disturbance_compensation
-        cmd.mode, cmd.saturated = c.mode, c.saturated
-        cmd.solver_status, cmd.solve_time_us = int(c.solver_status), c.solve_time_us
         self._pub.publish(cmd)
 
     # -- diagnostics ----------------------------------------------------------------

@@ -22,6 +22,7 @@ from rclpy.node import Node
 
 from sea_control.dob_stream import StateObserver
 from sea_control.loop_stats import LoopStats
+from sea_control.nodes import messages
 from sea_control.nodes.announce import announce, watch_inputs
 from sea_control.nodes.diagnostics import DiagnosticsPublisher
 from sea_control.node_params import DobNodeParams
@@ -100,14 +101,12 @@ class DobNode(Node):
                                    throttle_duration_sec=1.0)
         # a new message per publish: one handed to a subscriber of this process
         # (nodes/intra.py) must not change after publish
-        out = self._msg = DisturbanceEstimate()
-        out.header = msg.header
-        out.seq = msg.seq
-        out.run_id = msg.run_id
-        # while warming up after a restart the estimate is not offered for use
-        out.valid = est.valid
-        out.disturbance_torque = est.d_hat if math.isfinite(est.d_hat) else 0.0
-        if not math.isfinite(est.d_hat):   # flagged invalid, or not finite
+        # (the state's header: its stamp and frame). While warming up after a restart
+        # the estimate is not offered for use (valid false).
+        finite = math.isfinite(est.d_hat)
+        out = self._msg = messages.disturbance_estimate(
+            msg.header, msg.seq, msg.run_id, est.d_hat if finite else 0.0, est.valid)
+        if not finite:   # flagged invalid, or not finite
             self.stats.count("invalid_state")
         self._pub.publish(out)
         self.stats.done()

@@ -11,12 +11,12 @@ from __future__ import annotations
 from rclpy.node import Node
 
 from sea_control.loop_stats import LoopStats
+from sea_control.nodes import messages
 from sea_control.nodes.announce import announce, watch_inputs
 from sea_control.nodes.diagnostics import DiagnosticsPublisher
 from sea_control.node_params import ReferenceNodeParams
 from sea_control.nodes.ros_params import StackParameters, declare_params, refuse_changes
 from sea_control.nodes.runner import run_node
-from sea_control.nodes.stamps import set_stamp
 from sea_control.safety import RunEpoch
 from sea_control.scenario import load_scenario_param
 from sea_control.topics import REFERENCE, STATE, control_qos
@@ -79,11 +79,9 @@ def reference_message(scenario, dt: float, spring_stiffness: float, k: int,
     """ForceReference of sample k of run ``run_id``: the scenario's torque at k dt
     [N m] (0 once the scenario is over) and the deflection that gives it [rad]."""
     t = k * dt
-    msg = ForceReference(seq=k, run_id=run_id)
-    set_stamp(msg.header, t)
-    msg.spring_torque = scenario.reference(t) if k < scenario.steps(dt) else 0.0
-    msg.deflection = msg.spring_torque / spring_stiffness
-    return msg
+    spring_torque = scenario.reference(t) if k < scenario.steps(dt) else 0.0
+    return messages.force_reference(messages.header(messages.stamp(t), ""), k, run_id,
+                                    spring_torque, spring_torque / spring_stiffness)
 
 
 def main(args=None) -> int:

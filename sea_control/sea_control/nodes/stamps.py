@@ -37,7 +37,7 @@ import numpy as np
 
 from sea_control.topics import COMMAND, DISTURBANCE, REFERENCE, STATE
 
-__all__ = ["set_stamp", "TRACE_ENV", "TRACED_TOPICS", "Tracer", "install", "uninstall",
+__all__ = ["set_stamp", "stamp_parts", "TRACE_ENV", "TRACED_TOPICS", "Tracer", "install", "uninstall",
            "active_tracer",
            "load_traces", "breakdown"]
 
@@ -46,11 +46,15 @@ TRACED_TOPICS = (STATE, REFERENCE, COMMAND, DISTURBANCE)
 TICK = "tick"
 
 
+def stamp_parts(t: float) -> tuple[int, int]:
+    """(sec, nanosec) of a stamp at ``t`` >= 0 seconds, the nanoseconds rounded."""
+    sec = int(t)
+    return sec, min(int(round((t - sec) * 1e9)), 999_999_999)
+
+
 def set_stamp(header, t: float) -> None:
     """Set ``header.stamp`` to ``t`` seconds."""
-    sec = int(t)
-    header.stamp.sec = sec
-    header.stamp.nanosec = min(int(round((t - sec) * 1e9)), 999_999_999)
+    header.stamp.sec, header.stamp.nanosec = stamp_parts(t)
 
 
 _now = time.monotonic_ns

@@ -57,6 +57,17 @@ def continuous_model(p: PlantParams):
     return a, b
 
 
+def _held(disturbance, first_s: float, last_s: float):
+    """``disturbance`` (a number or a callable of time [s]) as a number when it
+    holds one value from ``first_s`` to ``last_s`` (a Signal says so:
+    ``value_if_constant``), else as it came."""
+    held = getattr(disturbance, "value_if_constant", None)
+    if held is None:
+        return disturbance
+    value = held(first_s, last_s)
+    return disturbance if value is None else value
+
+
 class SeaPlant:
     """Parameters
     ----------
@@ -134,13 +145,17 @@ class SeaPlant:
         (a00, a01, a02, a03, b00, b01, b02), (a10, a11, a12, a13, b10, b11, b12), \
             (a20, a21, a22, a23, b20, b21, b22), (a30, a31, a32, a33, b30, b31, b32) = self._rows
         x0, x1, x2, x3 = (float(v) for v in self.x)
-        ds_call, dl_call = callable(spring_disturbance), callable(link_disturbance)
         ds, dl0 = spring_disturbance, link_disturbance
+        if n > 1:   # a signal that holds one value over the period is read once
+            first, last = round(k0 * h, 12), round((k0 + n - 1) * h, 12)
+            ds = _held(ds, first, last)
+            dl0 = _held(dl0, first, last)
+        ds_call, dl_call = callable(ds), callable(dl0)
         for i in range(self.substeps):
             t = round((k0 + i) * h, 12)   # substep k0 + i of the run, not a running sum
             if ds_call:
                 ds = spring_disturbance(t)
-            dl = link_disturbance(t) if dl_call else dl0
+            dl = dl0(t) if dl_call else dl0
             if g:
                 dl -= g * math.sin(x2)
             x0, x1, x2, x3 = (

@@ -45,6 +45,7 @@ from rosgraph_msgs.msg import Clock
 
 from sea_control.actuator_guard import ActuatorGuard, Source, Verdict
 from sea_control.loop_stats import LoopStats
+from sea_control.nodes import messages
 from sea_control.nodes.announce import announce, watch_inputs
 from sea_control.nodes.diagnostics import DiagnosticsPublisher
 from sea_control.nodes.joint_state import JointStateOutput
@@ -53,7 +54,6 @@ from sea_control.nodes.reference_node import reference_message
 from sea_control.node_params import PlantNodeParams
 from sea_control.nodes.ros_params import StackParameters, declare_params, refuse_changes
 from sea_control.nodes.runner import run_nodes
-from sea_control.nodes.stamps import set_stamp
 from sea_control.processes import check_duration
 from sea_control.safety import Level, is_valid_answer, new_run_id
 from sea_control.scenario import load_scenario_param
@@ -193,21 +193,13 @@ class PlantNode(ManagedNode):
     # -- state out -------------------------------------------------------------------
     def _publish_state(self, k: int) -> None:
         s = self.plant.state()
-        msg = ActuatorState()
         t = k * self.dt
-        set_stamp(msg.header, t)
-        msg.header.frame_id = self.frame_id
-        msg.seq = k
-        msg.run_id = self.run_id
-        msg.deflection = s.deflection
-        msg.spring_torque = s.spring_torque
-        msg.motor_angle, msg.motor_velocity = s.motor_angle, s.motor_velocity
-        msg.link_angle, msg.link_velocity = s.link_angle, s.link_velocity
-        msg.applied_motor_torque = self.plant.applied_torque
-        msg.answered_command_seq = max(self._applied_seq, 0)
-        msg.valid = True
-        msg.status = (ActuatorState.STATUS_STALE_COMMAND if self._stale else 0) | \
-            (ActuatorState.STATUS_FAULT if self.guard.fault else 0)
+        msg = messages.actuator_state(
+            messages.header(messages.stamp(t), self.frame_id), k, self.run_id,
+            s.deflection, s.spring_torque, s.motor_angle, s.motor_velocity, s.link_angle,
+            s.link_velocity, self.plant.applied_torque, max(self._applied_seq, 0), True,
+            (ActuatorState.STATUS_STALE_COMMAND if self._stale else 0) |
+            (ActuatorState.STATUS_FAULT if self.guard.fault else 0))
         self.trajectory[:, k] = (t, s.spring_torque, math.nan,
                                  self.scenario.reference(t))
         self._publish_time[k] = time.monotonic()
