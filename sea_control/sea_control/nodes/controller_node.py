@@ -43,6 +43,10 @@ from sea_msgs.msg import ActuatorState, DisturbanceEstimate, MotorTorqueCommand
 
 __all__ = ["ControllerNode", "main"]
 
+# the state watch's period while every state publisher is in this process [s]: it has
+# no link to guard then, and an outside publisher appearing is seen within it
+LOCAL_WATCH_PERIOD_S = 0.1
+
 
 class ControllerNode(ManagedNode):
     node_name = "controller"   # what sea_control.nodes.runner calls it in errors
@@ -88,7 +92,7 @@ class ControllerNode(ManagedNode):
         self._msg = MotorTorqueCommand()
         self._sent: Command | None = None  # ... as the loop made it
         DiagnosticsPublisher(self, self.stats, extra=self._diag_extra, level=self._diag_level)
-        self._state_timer = None
+        self._state_timer = self._retired_timer = None
         self._arm_state_watch()
         cfg = self.params.config
         announce(self, self.clock_mode, subs, [self._pub], mode=mode,
@@ -117,20 +121,32 @@ class ControllerNode(ManagedNode):
 
     do_error = do_deactivate
 
-    def _arm_state_watch(self) -> None:
-        """Real time: check every state_timeout_s for a missing state."""
+    def _arm_state_watch(self, local: bool = False) -> None:
+        """Real time: check every state_timeout_s for a missing state; while every
+        state publisher is in this process (``local``), only every
+        LOCAL_WATCH_PERIOD_S for one outside appearing."""
         if self.clock_mode != "realtime":
             return
+        if self._retired_timer is not None:
+            self.destroy_timer(self._retired_timer)
+            self._retired_timer = None
         if self._state_timer is not None:
-            self.destroy_timer(self._state_timer)
-        self._armed_timeout_s = self.loop.state_timeout_s
-        self._state_timer = self.create_timer(self._armed_timeout_s, self._watch_state)
+            # cancelled, destroyed at the next arming: this may run inside its callback
+            self._state_timer.cancel()
+            self._retired_timer = self._state_timer
+        self._armed_timeout_s, self._watch_local = self.loop.state_timeout_s, local
+        period_s = max(self._armed_timeout_s, LOCAL_WATCH_PERIOD_S) if local \
+            else self._armed_timeout_s
+        self._state_timer = self.create_timer(period_s, self._watch_state)
 
     def _watch_state(self) -> None:
         # the watch guards the link to the plant; a plant in this process (composed,
         # the robot layout) has none to lose, and a gap there is this process not
         # being scheduled, which stalls the plant's tick as much as this timer
-        if intra.local_only(self._state_sub):
+        local = intra.local_only(self._state_sub)
+        if local != self._watch_local:
+            self._arm_state_watch(local)
+        if local:
             return
         if self.is_active and (cmd := self.loop.check_state_timeout()) is not None:
             self._publish(cmd, now=True)
@@ -158,7 +174,7 @@ class ControllerNode(ManagedNode):
         # torque last sent; a new state timeout re-arms the watch
         self.loop.reconfigure(cfg)
         if self._state_timer is not None and self.loop.state_timeout_s != self._armed_timeout_s:
-            self._arm_state_watch()
+            self._arm_state_watch(self._watch_local)
 
     # -- messages ----------------------------------------------------------------
     def _on_estimate(self, msg: DisturbanceEstimate) -> None:

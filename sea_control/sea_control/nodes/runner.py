@@ -288,8 +288,11 @@ class _Quiet:
                                       now >= self.next_look + HOUSEKEEPING_LATE_S):
             self.next_look = now + HOUSEKEEPING_S
             for _ in range(HOUSEKEEPING_SPINS):
+                count = _callbacks_run
                 ex.spin_once(timeout_sec=0.0)
                 local.deliver()
+                if _callbacks_run == count:
+                    break   # nothing was ready (an empty spin_once costs tens of us)
                 if time.monotonic() >= min(n.next_deadline() for n in timed):
                     break   # a tick came due meanwhile: it goes first
             self.dds_inputs = local.dds_inputs(self.nodes)
@@ -327,24 +330,37 @@ DRAIN_LIMIT = 32  # events per turn at most: a flood cannot hold the tick back f
 _callbacks_run = 0
 
 
-def _count_callbacks() -> None:
-    """Count every subscription callback of this process (``_callbacks_run``): the
-    only way to tell that ``spin_once(0)`` found nothing ready, which rclpy does not
-    say. Installed once per process, before the nodes exist."""
-    from rclpy.node import Node
-    create = Node.create_subscription
-    if getattr(create, "counts_callbacks", False):
-        return
+def _counted(callback):
+    def counted(*args):
+        global _callbacks_run
+        _callbacks_run += 1
+        return callback(*args)
+    counted.__wrapped__ = callback  # rclpy reads the signature (message_info or not)
+    return counted
 
-    def counting(self, msg_type, topic, callback, qos_profile, **kw):
-        def counted(*args):
-            global _callbacks_run
-            _callbacks_run += 1
-            return callback(*args)
-        counted.__wrapped__ = callback  # rclpy reads the signature (message_info or not)
-        return create(self, msg_type, topic, counted, qos_profile, **kw)
-    counting.counts_callbacks = True
-    Node.create_subscription = counting
+
+def _count_callbacks() -> None:
+    """Count every subscription, timer and service callback of this process
+    (``_callbacks_run``): the only way to tell that ``spin_once(0)`` found nothing
+    ready, which rclpy does not say. Installed once per process, before the nodes
+    exist (their parameter services included)."""
+    from rclpy.node import Node
+    if getattr(Node.create_subscription, "counts_callbacks", False):
+        return
+    create_subscription, create_timer, create_service = \
+        Node.create_subscription, Node.create_timer, Node.create_service
+
+    def subscription(self, msg_type, topic, callback, qos_profile, **kw):
+        return create_subscription(self, msg_type, topic, _counted(callback), qos_profile, **kw)
+
+    def timer(self, timer_period_sec, callback, *args, **kw):
+        return create_timer(self, timer_period_sec, _counted(callback), *args, **kw)
+
+    def service(self, srv_type, srv_name, callback, *args, **kw):
+        return create_service(self, srv_type, srv_name, _counted(callback), *args, **kw)
+    subscription.counts_callbacks = True
+    Node.create_subscription, Node.create_timer, Node.create_service = \
+        subscription, timer, service
 
 
 def _drain(ex, before_each=None) -> int:

@@ -145,17 +145,20 @@ class SeaPlant:
         (a00, a01, a02, a03, b00, b01, b02), (a10, a11, a12, a13, b10, b11, b12), \
             (a20, a21, a22, a23, b20, b21, b22), (a30, a31, a32, a33, b30, b31, b32) = self._rows
         x0, x1, x2, x3 = (float(v) for v in self.x)
-        ds, dl0 = spring_disturbance, link_disturbance
+        ds_of, dl_of = spring_disturbance, link_disturbance
         if n > 1:   # a signal that holds one value over the period is read once
             first, last = round(k0 * h, 12), round((k0 + n - 1) * h, 12)
-            ds = _held(ds, first, last)
-            dl0 = _held(dl0, first, last)
-        ds_call, dl_call = callable(ds), callable(dl0)
-        for i in range(self.substeps):
-            t = round((k0 + i) * h, 12)   # substep k0 + i of the run, not a running sum
-            if ds_call:
-                ds = spring_disturbance(t)
-            dl = dl0(t) if dl_call else dl0
+            ds_of, dl_of = _held(ds_of, first, last), _held(dl_of, first, last)
+        ds_call, dl_call = callable(ds_of), callable(dl_of)
+        ds, dl_held = (None if ds_call else ds_of), (None if dl_call else dl_of)
+        for i in range(n):
+            if ds_call or dl_call:
+                t = round((k0 + i) * h, 12)   # substep k0 + i of the run, not a running sum
+                if ds_call:
+                    ds = ds_of(t)
+                dl = dl_of(t) if dl_call else dl_held
+            else:
+                dl = dl_held
             if g:
                 dl -= g * math.sin(x2)
             x0, x1, x2, x3 = (
