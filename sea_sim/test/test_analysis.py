@@ -13,8 +13,8 @@ import pytest
 from sea_control.nominal_model import NominalPlant
 from sea_control.params import ConfigError, load_stack_config
 from sea_sim.analysis import frequency, parallel, sweep, tuning
-from sea_sim.analysis.linearize import build_loop, plant_block
-from sea_sim.analysis.lti import interconnect
+from sea_control.analysis.linearize import build_loop, plant_block
+from sea_control.analysis.lti import interconnect
 from sea_sim.analysis.perturbed import Perturbation, run
 from sea_sim.sim.inprocess import simulate
 

@@ -11,7 +11,7 @@ from sea_control.filters import butterworth2
 from sea_control.force_controller import ForceController
 from sea_control.nominal_model import NominalPlant
 from sea_sim.analysis import frequency
-from sea_sim.analysis.linearize import build_loop
+from sea_control.analysis.linearize import build_loop
 from sea_sim.sim.plant import SeaPlant
 
 

@@ -10,8 +10,8 @@ import pytest
 
 from sea_control.scenario import Scenario, Signal
 from sea_sim.analysis import frequency
-from sea_sim.analysis.linearize import ClosedLoop, build_loop
-from sea_sim.analysis.lti import PeriodicSystem
+from sea_control.analysis.linearize import ClosedLoop, build_loop
+from sea_control.analysis.lti import PeriodicSystem
 from sea_sim.analysis.perturbed import Chirp, run
 
 

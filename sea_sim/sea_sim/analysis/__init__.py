@@ -2,11 +2,11 @@
 
 Everything here is built on the in-process core (``sea_control`` controllers and
 ``sea_sim.sim.plant.SeaPlant``); nothing re-implements a control law or the plant.
+The linear loops and their margins are the controller's own
+(``sea_control.analysis``: lti, linearize, margins), shared with its stability gate.
 
 Modules
 -------
-lti          discrete state-space blocks and their interconnection (numpy only)
-linearize    LTI models of the core's plant, DOB, feedforward, PID and MPC law
 perturbed    one closed-loop run with plant variation, sensor noise, extra delay
 parallel     local / Ray / Dask map with a progress bar
 sweep        ``python -m sea_sim.analysis.sweep``: Monte-Carlo or grid robustness sweep

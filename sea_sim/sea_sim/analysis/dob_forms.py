@@ -54,7 +54,7 @@ from sea_control.force_controller import PAPER_MODES
 from sea_control.params import ConfigError, StackConfig, load_stack_config
 from sea_control.scenario import list_scenarios
 from sea_sim.analysis.frequency import frequency_grid, robustness_metrics
-from sea_sim.analysis.linearize import build_loop, law_blocks
+from sea_control.analysis.linearize import build_loop, law_blocks
 from sea_sim.analysis.parallel import parallel_map
 from sea_sim.analysis.sweep import _scenario, draw_samples, load_sweep_config, run_sweep
 from sea_sim.paper.choices import rankings

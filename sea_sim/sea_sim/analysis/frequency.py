@@ -16,23 +16,18 @@ Definitions (frequencies in Hz, z = exp(j 2 pi f T_s)):
   its low-frequency value;
 - sensitivity S = 1 / (1 + L), L the loop gain at the plant input (see
   ``linearize``); its peak is the inverse of the distance of L to -1;
-- gain margin: smallest factor > 1 on the actuator gain that reaches -1
-  (phase crossovers, Nyquist included); gain-reduction margin: the same below 1;
-- phase margin: smallest extra phase lag that reaches -1, over all gain
-  crossovers; delay margin = that lag / (2 pi f_c T_s) [samples];
+- gain, gain-reduction, phase and delay margins: ``sea_control.analysis.margins``
+  (its docstring defines them; a periodic loop's too);
 - disturbance-to-force: spring torque per N m of link (D_l) or spring (D_s)
   disturbance.
 
 An MPC that solves every n > 1 control periods (``mpc.sample_time_s``) makes
 the loop periodic, not time-invariant (``linearize.ClosedLoop.periods``). Its
-responses are then the 0th harmonic (a sine in, the same frequency out), |S| is
-the lifted loop's largest singular value, and the margins are found from
-stability itself: the smallest actuator gain factor g (real for the gain
-margins, exp(-j phi) for the phase margin) at which the frame's monodromy has a
-multiplier on the unit circle. At n = 1 that is exactly where L(z) reaches -1, so
-the two definitions agree (a test checks it); the frequency reported is the
-critical multiplier's, within [0, 1 / (2 n T_s)] (aliases of it are
-indistinguishable), and no delay margin is given.
+responses are then the 0th harmonic (a sine in, the same frequency out) and |S|
+is the lifted loop's largest singular value.
+
+The loops (``sea_control.analysis.linearize``) and the margins live in the
+controller's package: its stability gate refuses run-time changes with them.
 """
 from __future__ import annotations
 
@@ -46,11 +41,12 @@ from pathlib import Path
 import numpy as np
 from scipy.optimize import brentq
 
+from sea_control.analysis.linearize import ClosedLoop, build_loop, law_blocks
+from sea_control.analysis.margins import db as _db
+from sea_control.analysis.margins import frequency_grid, margins, periodic_margins
 from sea_control.force_controller import PAPER_MODES, check_mode
 from sea_control.params import StackConfig, load_stack_config
 from sea_control.scenario import Scenario, Signal
-from sea_sim.analysis.linearize import ClosedLoop, build_loop, law_blocks
-from sea_sim.analysis.lti import monodromy
 from sea_sim.analysis.perturbed import Chirp, run
 from sea_sim.paper.table3 import apply_overrides
 
@@ -60,24 +56,6 @@ __all__ = ["frequency_grid", "tracking_bandwidth_hz", "margins", "periodic_margi
            "chirp_estimate", "main"]
 
 DISTURBANCE_PROBE_HZ = 1.0  # the scenarios' sine disturbance frequency
-
-
-def frequency_grid(dt: float, points: int = 1500, f_min_hz: float = 0.05) -> np.ndarray:
-    """Log-spaced frequencies [Hz] from ``f_min_hz`` up to and including Nyquist."""
-    nyquist = 0.5 / dt
-    return np.concatenate([np.geomspace(f_min_hz, nyquist, points, endpoint=False), [nyquist]])
-
-
-def _db(x) -> np.ndarray:
-    return 20.0 * np.log10(np.maximum(np.abs(x), 1e-300))
-
-
-def _roots(fun, grid: np.ndarray, values: np.ndarray) -> list[float]:
-    """Refined zero crossings of ``fun`` between grid points where ``values`` changes sign."""
-    out = []
-    for i in np.nonzero(np.sign(values[:-1]) * np.sign(values[1:]) < 0)[0]:
-        out.append(brentq(fun, grid[i], grid[i + 1], xtol=1e-9, rtol=1e-12))
-    return out
 
 
 def tracking_bandwidth_hz(loop: ClosedLoop, grid: np.ndarray) -> float | None:
@@ -94,110 +72,6 @@ def tracking_bandwidth_hz(loop: ClosedLoop, grid: np.ndarray) -> float | None:
     i = below[0]
     lo = grid[i - 1] if i > 0 else 0.0
     return float(brentq(fun, lo, grid[i], xtol=1e-12, rtol=1e-10))
-
-
-def margins(loop: ClosedLoop, grid: np.ndarray) -> dict:
-    """Classical margins of L(z) over ``grid`` (see the module docstring).
-
-    Returns gain_margin_db / gain_margin_hz (None if no upper limit),
-    gain_reduction_margin_db / _hz (None if none), phase_margin_deg,
-    gain_crossover_hz and delay_margin_samples (None without a gain crossover).
-    """
-    if loop.periods > 1:
-        return periodic_margins(loop)
-    dt = loop.dt
-    lg = loop.loop_gain(grid)
-    # gain margins: L real and negative
-    phase_x = _roots(lambda f: loop.loop_gain([f])[0].imag, grid, lg.imag)
-    nyquist = grid[-1]
-    if abs(lg[-1].imag) < 1e-12 * max(abs(lg[-1]), 1e-300):
-        phase_x.append(float(nyquist))
-    upper, lower = [], []
-    for f in phase_x:
-        val = loop.loop_gain([f])[0]
-        if val.real < 0:
-            gm_db = -float(_db(val))
-            (upper if gm_db > 0 else lower).append((gm_db, f))
-    gm = min(upper) if upper else (None, None)
-    gr = max(lower) if lower else (None, None)
-    # phase margins: |L| = 1; lag margin in [0, 360) deg
-    crossings = _roots(lambda f: abs(loop.loop_gain([f])[0]) - 1.0, grid, np.abs(lg) - 1.0)
-    pms = []
-    for f in crossings:
-        lag = (math.degrees(np.angle(loop.loop_gain([f])[0])) + 180.0) % 360.0
-        pms.append((lag, f, math.radians(lag) / (2.0 * math.pi * f * dt)))
-    pm = min(pms) if pms else (None, None, None)
-    delay = min(p[2] for p in pms) if pms else None
-    return {"gain_margin_db": gm[0], "gain_margin_hz": gm[1],
-            "gain_reduction_margin_db": gr[0], "gain_reduction_margin_hz": gr[1],
-            "phase_margin_deg": pm[0], "gain_crossover_hz": pm[1],
-            "delay_margin_samples": delay}
-
-
-def _closed_under_gain(loop: ClosedLoop):
-    """g -> the phases' closed-loop A with tau_phys = g tau_a (g complex allowed)."""
-    phases = loop.opened.phases
-    i, o = phases[0].inputs.index("tau_phys"), phases[0].outputs.index("tau_a")
-
-    def a_of(g: complex) -> list[np.ndarray]:
-        return [ph.a + (g / (1.0 - g * ph.d[o, i])) * np.outer(ph.b[:, i], ph.c[o])
-                for ph in phases]
-    return a_of
-
-
-def _multipliers(a_phases) -> np.ndarray:
-    return np.linalg.eigvals(monodromy(a_phases))
-
-
-def _first_unstable(radius, values: np.ndarray):
-    """The first of ``values`` (a path of gains, from the nominal on) where the
-    frame's largest multiplier reaches the unit circle, refined; None if never."""
-    r = np.array([radius(v) for v in values]) - 1.0
-    hit = np.nonzero(r >= 0)[0]
-    if hit.size == 0:
-        return None
-    j = hit[0]
-    if j == 0:
-        return values[0]
-    return brentq(lambda v: radius(v) - 1.0, values[j - 1], values[j], xtol=1e-10)
-
-
-def periodic_margins(loop: ClosedLoop) -> dict:
-    """The margins of a periodic loop (module docstring), the keys of ``margins``.
-
-    All are None when the loop is unstable at nominal gain."""
-    none = {"gain_margin_db": None, "gain_margin_hz": None, "gain_reduction_margin_db": None,
-            "gain_reduction_margin_hz": None, "phase_margin_deg": None,
-            "gain_crossover_hz": None, "delay_margin_samples": None}
-    if not loop.is_stable():
-        return none
-    a_of = _closed_under_gain(loop)
-    frame_s = loop.dt * loop.periods
-
-    def radius_db(db):
-        return float(np.max(np.abs(_multipliers(a_of(10.0 ** (db / 20.0))))))
-
-    def radius_deg(deg):
-        return float(np.max(np.abs(_multipliers(a_of(np.exp(-1j * math.radians(deg)))))))
-
-    def critical_hz(g) -> float:
-        mult = _multipliers(a_of(g))
-        lam = mult[np.argmax(np.abs(mult))]
-        return abs(float(np.angle(lam))) / (2.0 * math.pi * frame_s)
-
-    out = dict(none)
-    up = _first_unstable(radius_db, np.linspace(0.0, 60.0, 241))
-    if up is not None:
-        out["gain_margin_db"], out["gain_margin_hz"] = up, critical_hz(10.0 ** (up / 20.0))
-    down = _first_unstable(radius_db, np.linspace(0.0, -60.0, 241))
-    if down is not None:
-        out["gain_reduction_margin_db"] = down
-        out["gain_reduction_margin_hz"] = critical_hz(10.0 ** (down / 20.0))
-    lag = _first_unstable(radius_deg, np.linspace(0.0, 360.0, 361))
-    if lag is not None:
-        out["phase_margin_deg"] = lag
-        out["gain_crossover_hz"] = critical_hz(np.exp(-1j * math.radians(lag)))
-    return out
 
 
 def _rounded(d: dict) -> dict:

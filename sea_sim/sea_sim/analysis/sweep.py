@@ -62,7 +62,7 @@ from sea_control.params import (ConfigError, StackConfig, config_dir, from_mappi
                                 load_section, load_stack_config, spec)
 from sea_control.processes import MAX_DURATION_S
 from sea_control.scenario import Scenario, load_scenario, scenario_path
-from sea_sim.analysis.linearize import build_loop, law_blocks
+from sea_control.analysis.linearize import build_loop, law_blocks
 from sea_sim.analysis.parallel import BACKENDS, BackendUnavailable, parallel_map
 from sea_sim.analysis.perturbed import Perturbation, run
 from sea_sim.paper.table3 import apply_overrides

@@ -58,7 +58,7 @@ from sea_control.params import (ConfigError, DobParams, FfPidParams, MpcParams,
 from sea_control.processes import MAX_DURATION_S
 from sea_control.scenario import Scenario, load_scenario, scenario_path
 from sea_sim.analysis.frequency import frequency_grid, robustness_metrics
-from sea_sim.analysis.linearize import build_loop, law_blocks
+from sea_control.analysis.linearize import build_loop, law_blocks
 from sea_sim.analysis.parallel import parallel_map
 from sea_sim.analysis.perturbed import Perturbation, run
 from sea_sim.analysis.sweep import SweepConfig, draw_samples, linear_stable, load_sweep_config

@@ -11,6 +11,9 @@ D_s acts in the spring (on both sides), D_l on the link; gravity (eq. 13) is a
 link torque of a pendulum hanging at theta_l = 0, so it restores. These signs
 reproduce eq. (5) exactly; tests check it.
 
+The linear part is ``sea_control.two_mass_model.continuous_model`` (the linear
+analysis closes its loops around the same model).
+
 Integration: the linear part is discretised exactly (zero-order hold) for a
 substep of T_s / integration_substeps; motor torque is held over the period,
 D_l, D_s and gravity are held over each substep.
@@ -24,6 +27,7 @@ import numpy as np
 import scipy.linalg as la
 
 from sea_control.params import PlantParams, SimulatorParams
+from sea_control.two_mass_model import continuous_model
 
 __all__ = ["SeaPlant", "PlantState", "continuous_model"]
 
@@ -36,25 +40,6 @@ class PlantState:
     link_velocity: float    # [rad/s]
     deflection: float       # theta_d [rad]
     spring_torque: float    # K theta_d [N m]
-
-
-def continuous_model(p: PlantParams):
-    """(A, B) of the linear part; inputs [tau_m, D_s, D_l + gravity] [N m]."""
-    n, k = p.gear_ratio, p.spring_stiffness
-    jm, bm, jl, bl = p.motor_inertia, p.motor_damping, p.link_inertia, p.link_damping
-    a = np.array([
-        [0.0, 1.0, 0.0, 0.0],
-        [-k / (n * n * jm), -bm / jm, k / (n * jm), 0.0],
-        [0.0, 0.0, 0.0, 1.0],
-        [k / (n * jl), 0.0, -k / jl, -bl / jl],
-    ])
-    b = np.array([
-        [0.0, 0.0, 0.0],
-        [1.0 / jm, -1.0 / (n * jm), 0.0],
-        [0.0, 0.0, 0.0],
-        [0.0, 1.0 / jl, 1.0 / jl],
-    ])
-    return a, b
 
 
 class SeaPlant:

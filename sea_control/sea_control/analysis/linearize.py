@@ -4,10 +4,12 @@ Nothing here designs a filter or a control law: the blocks come from the
 coefficients of the core's ``DiscreteFilter`` objects (DOB, feedforward, PID
 derivative), the PID gains, the MPC's augmented model, Kalman gain and QP cost
 (probed through ``linear_cost`` / ``unconstrained_first_move``), and the plant's
-``continuous_model``. With gravity off and no limit active, the response from
-the reference to the force is exactly what ``perturbed.run`` /
-``inprocess.simulate`` compute, sample for sample (the disturbance paths hold
-D_l, D_s per sample where the simulator holds them per substep).
+``two_mass_model.continuous_model``. With gravity off and no limit active, the
+response from the reference to the force is exactly what the simulator
+(``sea_sim.analysis.perturbed.run``, ``sea_sim.sim.inprocess.simulate``) computes,
+sample for sample (the disturbance paths hold D_l, D_s per sample where the
+simulator holds them per substep). Plain numpy/scipy: the controller's stability
+gate (``sea_control.analysis.stability``) builds its loops here.
 
 Signals (all per control sample k):
 
@@ -39,9 +41,9 @@ from sea_control.dob import DisturbanceObserver
 from sea_control.force_controller import ForceController, check_mode
 from sea_control.mpc import ModelPredictiveController
 from sea_control.params import PlantParams, StackConfig
-from sea_sim.analysis.lti import (Block, PeriodicSystem, System, delay, from_filter, from_tf,
+from sea_control.two_mass_model import continuous_model
+from sea_control.analysis.lti import (Block, PeriodicSystem, System, delay, from_filter, from_tf,
                                   interconnect, static)
-from sea_sim.sim.plant import continuous_model
 
 __all__ = ["ClosedLoop", "LawBlocks", "plant_block", "mpc_law_gains", "law_blocks", "build_loop"]
 
@@ -289,12 +291,18 @@ class LawBlocks:
     preview: bool
 
 
-def law_blocks(cfg: StackConfig, mode: str) -> LawBlocks:
+def law_blocks(cfg: StackConfig, mode: str,
+               controller: ForceController | None = None) -> LawBlocks:
     """The blocks of ``mode`` from a fresh ``ForceController(cfg, mode)``: build
-    once, reuse for several plants or delays (the MPC set-up is the costly part)."""
+    once, reuse for several plants or delays (the MPC set-up is the costly part).
+
+    ``controller``: one already built from ``cfg`` (in any mode: every law exists
+    in each), read instead of building another; its state is left as it was."""
     spec = check_mode(mode)
     dt = cfg.sample_time_s
-    ctrl = ForceController(cfg, mode)
+    if controller is not None and controller.cfg != cfg:
+        raise ValueError("law_blocks: the controller was built from another configuration")
+    ctrl = controller if controller is not None else ForceController(cfg, mode)
     law: list[Block]
     mpc = None
     preview = spec.law == "mpc" and cfg.mpc.reference_preview
@@ -330,7 +338,8 @@ def build_loop(cfg: StackConfig, mode: str, plant: PlantParams | None = None,
     plant : PlantParams, optional
         The plant the loop runs on (default: the nominal one).
     extra_delay : int
-        Samples between command and applied torque (as ``perturbed.run``).
+        Samples between command and applied torque (as the simulator's
+        ``perturbed.run``).
     actuator_gain : float
         tau_phys = gain * tau_a in the closed loop (1: exact actuator); used to
         check gain margins against the closed-loop poles.

@@ -1,0 +1,174 @@
+"""Gain and phase margins of a mode's loop broken at the plant input.
+
+The loop is ``linearize.build_loop``'s (L = -tau_a / tau_phys, see there). In
+Hz, z = exp(j 2 pi f T_s):
+
+- gain margin: smallest factor > 1 on the actuator gain that reaches -1
+  (phase crossovers, Nyquist included); gain-reduction margin: the same below 1;
+- phase margin: smallest extra phase lag that reaches -1, over all gain
+  crossovers; delay margin = that lag / (2 pi f_c T_s) [samples].
+
+An MPC that solves every n > 1 control periods (``mpc.sample_time_s``) makes
+the loop periodic (``linearize.ClosedLoop.periods``): its margins are found from
+stability itself, the smallest actuator gain factor g (real for the gain
+margins, exp(-j phi) for the phase margin) at which the frame's monodromy has a
+multiplier on the unit circle. At n = 1 that is exactly where L(z) reaches -1, so
+the two definitions agree (sea_sim/test/test_periodic_loop.py checks it); the
+frequency reported is the critical multiplier's, within [0, 1 / (2 n T_s)]
+(aliases of it are indistinguishable), and no delay margin is given.
+
+Used by the simulator's frequency analysis (``sea_sim.analysis.frequency``) and
+by the controller's stability gate (``sea_control.analysis.stability``).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy.optimize import brentq
+
+from sea_control.analysis.linearize import ClosedLoop
+from sea_control.analysis.lti import monodromy
+
+__all__ = ["frequency_grid", "db", "margins", "periodic_margins", "NO_MARGINS"]
+
+# the sweep of a periodic loop's margins: its steps, and how far it looks by default
+GAIN_STEP_DB = 0.25
+PHASE_STEP_DEG = 1.0
+GAIN_RANGE_DB = 60.0
+PHASE_RANGE_DEG = 360.0
+
+NO_MARGINS = {"gain_margin_db": None, "gain_margin_hz": None,
+              "gain_reduction_margin_db": None, "gain_reduction_margin_hz": None,
+              "phase_margin_deg": None, "gain_crossover_hz": None,
+              "delay_margin_samples": None}
+
+
+def frequency_grid(dt: float, points: int = 1500, f_min_hz: float = 0.05) -> np.ndarray:
+    """Log-spaced frequencies [Hz] from ``f_min_hz`` up to and including Nyquist."""
+    nyquist = 0.5 / dt
+    return np.concatenate([np.geomspace(f_min_hz, nyquist, points, endpoint=False), [nyquist]])
+
+
+def db(x) -> np.ndarray:
+    return 20.0 * np.log10(np.maximum(np.abs(x), 1e-300))
+
+
+def _roots(fun, grid: np.ndarray, values: np.ndarray) -> list[float]:
+    """Refined zero crossings of ``fun`` between grid points where ``values`` changes sign."""
+    out = []
+    for i in np.nonzero(np.sign(values[:-1]) * np.sign(values[1:]) < 0)[0]:
+        out.append(brentq(fun, grid[i], grid[i + 1], xtol=1e-9, rtol=1e-12))
+    return out
+
+
+def margins(loop: ClosedLoop, grid: np.ndarray, gain_range_db: float = GAIN_RANGE_DB,
+            phase_range_deg: float = PHASE_RANGE_DEG) -> dict:
+    """Classical margins of L(z) over ``grid`` (see the module docstring).
+
+    Returns gain_margin_db / gain_margin_hz (None if no upper limit),
+    gain_reduction_margin_db / _hz (None if none), phase_margin_deg,
+    gain_crossover_hz and delay_margin_samples (None without a gain crossover).
+    A periodic loop's are ``periodic_margins`` (the ranges are its search's).
+    """
+    if loop.periods > 1:
+        return periodic_margins(loop, gain_range_db, phase_range_deg)
+    dt = loop.dt
+    lg = loop.loop_gain(grid)
+    # gain margins: L real and negative
+    phase_x = _roots(lambda f: loop.loop_gain([f])[0].imag, grid, lg.imag)
+    nyquist = grid[-1]
+    if abs(lg[-1].imag) < 1e-12 * max(abs(lg[-1]), 1e-300):
+        phase_x.append(float(nyquist))
+    upper, lower = [], []
+    for f in phase_x:
+        val = loop.loop_gain([f])[0]
+        if val.real < 0:
+            gm_db = -float(db(val))
+            (upper if gm_db > 0 else lower).append((gm_db, f))
+    gm = min(upper) if upper else (None, None)
+    gr = max(lower) if lower else (None, None)
+    # phase margins: |L| = 1; lag margin in [0, 360) deg
+    crossings = _roots(lambda f: abs(loop.loop_gain([f])[0]) - 1.0, grid, np.abs(lg) - 1.0)
+    pms = []
+    for f in crossings:
+        lag = (math.degrees(np.angle(loop.loop_gain([f])[0])) + 180.0) % 360.0
+        pms.append((lag, f, math.radians(lag) / (2.0 * math.pi * f * dt)))
+    pm = min(pms) if pms else (None, None, None)
+    delay = min(p[2] for p in pms) if pms else None
+    return {"gain_margin_db": gm[0], "gain_margin_hz": gm[1],
+            "gain_reduction_margin_db": gr[0], "gain_reduction_margin_hz": gr[1],
+            "phase_margin_deg": pm[0], "gain_crossover_hz": pm[1],
+            "delay_margin_samples": delay}
+
+
+def _closed_under_gain(loop: ClosedLoop):
+    """g -> the phases' closed-loop A with tau_phys = g tau_a (g complex allowed)."""
+    phases = loop.opened.phases
+    i, o = phases[0].inputs.index("tau_phys"), phases[0].outputs.index("tau_a")
+
+    def a_of(g: complex) -> list[np.ndarray]:
+        return [ph.a + (g / (1.0 - g * ph.d[o, i])) * np.outer(ph.b[:, i], ph.c[o])
+                for ph in phases]
+    return a_of
+
+
+def _multipliers(a_phases) -> np.ndarray:
+    return np.linalg.eigvals(monodromy(a_phases))
+
+
+def _first_unstable(radius, values: np.ndarray):
+    """The first of ``values`` (a path of gains, from the nominal on) where the
+    frame's largest multiplier reaches the unit circle, refined; None if never.
+    The path is walked in order and left at the first such value."""
+    for j, v in enumerate(values):
+        if radius(v) >= 1.0:
+            if j == 0:
+                return values[0]
+            return brentq(lambda x: radius(x) - 1.0, values[j - 1], v, xtol=1e-10)
+    return None
+
+
+def _path(end: float, step: float) -> np.ndarray:
+    """0 to ``end`` in steps of at most ``step`` (both ends included)."""
+    return np.linspace(0.0, end, max(1, math.ceil(abs(end) / step - 1e-9)) + 1)
+
+
+def periodic_margins(loop: ClosedLoop, gain_range_db: float = GAIN_RANGE_DB,
+                     phase_range_deg: float = PHASE_RANGE_DEG) -> dict:
+    """The margins of a periodic loop (module docstring), the keys of ``margins``.
+
+    All are None when the loop is unstable at nominal gain. The gains are searched
+    up to ``gain_range_db`` either way and the lags up to ``phase_range_deg`` (in
+    steps of ``GAIN_STEP_DB`` and ``PHASE_STEP_DEG``): a margin beyond its range
+    is None, as one that does not exist (the stability gate looks only as far as
+    the minimum it asks for)."""
+    if not loop.is_stable():
+        return dict(NO_MARGINS)
+    a_of = _closed_under_gain(loop)
+    frame_s = loop.dt * loop.periods
+
+    def radius_db(gain_db):
+        return float(np.max(np.abs(_multipliers(a_of(10.0 ** (gain_db / 20.0))))))
+
+    def radius_deg(deg):
+        return float(np.max(np.abs(_multipliers(a_of(np.exp(-1j * math.radians(deg)))))))
+
+    def critical_hz(g) -> float:
+        mult = _multipliers(a_of(g))
+        lam = mult[np.argmax(np.abs(mult))]
+        return abs(float(np.angle(lam))) / (2.0 * math.pi * frame_s)
+
+    out = dict(NO_MARGINS)
+    up = _first_unstable(radius_db, _path(gain_range_db, GAIN_STEP_DB))
+    if up is not None:
+        out["gain_margin_db"], out["gain_margin_hz"] = up, critical_hz(10.0 ** (up / 20.0))
+    down = _first_unstable(radius_db, _path(-gain_range_db, GAIN_STEP_DB))
+    if down is not None:
+        out["gain_reduction_margin_db"] = down
+        out["gain_reduction_margin_hz"] = critical_hz(10.0 ** (down / 20.0))
+    lag = _first_unstable(radius_deg, _path(phase_range_deg, PHASE_STEP_DEG))
+    if lag is not None:
+        out["phase_margin_deg"] = lag
+        out["gain_crossover_hz"] = critical_hz(np.exp(-1j * math.radians(lag)))
+    return out
