@@ -69,6 +69,8 @@
       timing_fallback_mode: ff_pid  # the law that stays inside the envelope when starved (docs/safety.md)
       degraded_late_share: 0.05   # late share in the 1 s diagnostics window above this: WARN
       spring_torque_limit_nm: 30.0  # |K theta_d| above: latched zero torque (3x the references' 10 N m)
+      stability_min_gain_margin_db: 3.0    # controller: a run-time change or mode switch leaving less is refused (docs/safety.md)
+      stability_min_phase_margin_deg: 30.0  # ... and for the phase margin
       setpoint_timeout_s: 0.25    # controller, setpoints: none this long -> the reference ramps to zero (WARN)
       setpoint_stale_ramp_s: 0.2  # ... over this long
       setpoint_torque_share: 0.8  # |setpoint| limited to this share of spring_torque_limit_nm (24 N m)

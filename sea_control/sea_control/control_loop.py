@@ -73,6 +73,7 @@ import time
 from dataclasses import dataclass
 from typing import Any, Callable, NamedTuple
 
+from sea_control.analysis import stability
 from sea_control.dob_stream import StateObserver
 from sea_control.force_controller import MODES, ControlOutput, ForceController, SolverStatus, \
     check_mode
@@ -220,8 +221,16 @@ class ControlLoop:
     def reconfigure(self, cfg: StackConfig) -> None:
         """New parameters at run time: the laws are rebuilt and take over from the
         torque last sent (``ForceController.take_over``); new safety values rebuild
-        the supervisor and the standby, a new plant or DOB the standby."""
+        the supervisor and the standby, a new plant or DOB the standby.
+
+        A change of what the laws are built from (``stability.gate_inputs``) first
+        passes the stability gate for every mode the loop may run for the requested
+        one; if it does not, ``UnstableChange`` (a ValueError, one line) is raised
+        and nothing changes."""
         new = ForceController(cfg, self.controller.mode)
+        if stability.gate_inputs(cfg) != stability.gate_inputs(self.cfg):
+            stability.require(cfg, stability.modes_to_check(cfg, self.requested_mode), new,
+                              stability.describe_change(self.cfg, cfg))
         new.take_over(self.controller, self._reference_now(), self._last_deflection,
                       self.newest_estimate[1])
         self.controller = new
@@ -239,10 +248,20 @@ class ControlLoop:
         self.supervisor.on_time.reset()
 
     # -- the mode ----------------------------------------------------------------
-    def request_mode(self, mode: str) -> None:
-        """Run ``mode`` from the next state on, bumplessly (ValueError if unknown:
-        nothing changes)."""
+    def check_mode_request(self, mode: str, cfg: StackConfig | None = None) -> None:
+        """Raise ValueError if ``mode`` is unknown, or ``UnstableChange`` if a loop the
+        controller may run for it fails the stability gate under ``cfg`` (default:
+        the running parameters)."""
         check_mode(mode)
+        cfg = self.cfg if cfg is None else cfg
+        # the running controller serves as the gate's model when it was built from cfg
+        ctl = self.controller if self.controller.cfg == cfg else None
+        stability.require(cfg, stability.modes_to_check(cfg, mode), ctl, f"mode = {mode}")
+
+    def request_mode(self, mode: str) -> None:
+        """Run ``mode`` from the next state on, bumplessly (ValueError if unknown,
+        ``UnstableChange`` if it fails the stability gate: nothing changes)."""
+        self.check_mode_request(mode)
         self.requested_mode = mode
         self._switch(mode)
 

@@ -335,6 +335,17 @@ class SafetyParams:
     spring_torque_limit_nm: float = spec(
         "N m", "|spring torque| above this: latched fault, zero torque (plant and driver)",
         gt=0, le=1000.0)
+    # the stability gate (sea_control.analysis.stability): a gate against destabilising
+    # changes, not a tuning target, so well below what a tuned loop leaves
+    stability_min_gain_margin_db: float = spec(
+        "dB", "controller: a run-time change of the laws' parameters (or a mode switch) is "
+        "refused if a loop it may run (the mode, without its DOB, the timing fallback), on "
+        "the nominal plant with the command in its own period or one period late, is "
+        "unstable or leaves a gain margin, up or down, below this at the plant input; "
+        "0: stability only", ge=0.0, le=20.0)
+    stability_min_phase_margin_deg: float = spec(
+        "deg", "controller: as stability_min_gain_margin_db, for the phase margin at the "
+        "plant input; 0: stability only", ge=0.0, le=90.0)
     # an application's setpoints (controller, reference_source: setpoint)
     setpoint_timeout_s: float = spec(
         "s", "controller: no setpoint for this long (the application stopped or lags): "

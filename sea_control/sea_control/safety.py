@@ -36,7 +36,7 @@ from sea_control.periods import MAX_PLANNED_PERIODS, missed_periods_for, planned
 
 __all__ = ["Level", "CommandWatchdog", "ArmingGate", "SingleWriter", "RunEpoch", "InputAge",
            "OnTimeMonitor", "StarvationStop", "TorqueEnvelope", "DegradeSupervisor", "new_run_id",
-           "without_dob", "writer_identity", "is_valid_answer", "missed_periods_for",
+           "without_dob", "timing_fallback", "modes_run_for", "writer_identity", "is_valid_answer", "missed_periods_for",
            "late_command_torque", "planned_periods", "MAX_PLANNED_PERIODS"]
 
 
@@ -328,6 +328,20 @@ def without_dob(mode: str) -> str:
     return _WITHOUT_DOB.get(mode, mode)
 
 
+def timing_fallback(mode: str, fallback_mode: str) -> str:
+    """The mode run for ``mode`` while timing is lost (``safety.timing_fallback_mode``:
+    a mode, or ``without_dob``: the requested one without its DOB)."""
+    return without_dob(mode) if fallback_mode == "without_dob" else fallback_mode
+
+
+def modes_run_for(mode: str, fallback_mode: str) -> tuple[str, ...]:
+    """Every mode ``DegradeSupervisor.decide`` may run for the requested ``mode``: it,
+    it without its DOB (estimate stale), the timing fallback and that without its
+    DOB; each once, in that order. The stability gate checks all of them."""
+    fallback = timing_fallback(mode, fallback_mode)
+    return tuple(dict.fromkeys((mode, without_dob(mode), fallback, without_dob(fallback))))
+
+
 @dataclass
 class Health:
     """What the supervisor decided for one period (reported in the diagnostics)."""
@@ -385,8 +399,7 @@ class DegradeSupervisor:
             else self.on_time.lost
         target = mode
         if lost:
-            target = without_dob(mode) if self.fallback_mode == "without_dob" \
-                else self.fallback_mode
+            target = timing_fallback(mode, self.fallback_mode)
         reason = "timing lost: running the fallback mode" if lost else ""
         level = Level.ERROR if lost else Level.OK
         fresh = estimate_valid and self.estimate_age.fresh(estimate_sample, sample)

@@ -102,3 +102,40 @@ def test_the_plant_declares_its_stack_parameters_read_only(context):
         assert not result.successful
     finally:
         node.destroy_node()
+
+
+def test_the_controller_refuses_a_change_the_stability_gate_fails(context):
+    """Through the parameter service: the paper's K_p times 10^4 leaves FF+PID+DOB
+    unstable; refused with one line, the parameter and the running law unchanged.
+    K_p times 10 is stable with its margins: applied. A mode whose loop fails is
+    refused the same way."""
+    node = ControllerNode(parameter_overrides=[Parameter("mode", value="ff_pid_dob")])
+    try:
+        kp = node.get_parameter("ff_pid.kp").value
+        law = node.loop.controller
+        result = node.set_parameters([Parameter("ff_pid.kp", value=kp * 1e4)])[0]
+        assert not result.successful
+        assert "stability gate" in result.reason and f"ff_pid.kp = {kp * 1e4:g}" in \
+            result.reason and "\n" not in result.reason, result.reason
+        assert node.get_parameter("ff_pid.kp").value == kp
+        assert node.loop.controller is law and node.loop.cfg.ff_pid.kp == kp
+        result = node.set_parameters([Parameter("ff_pid.kp", value=kp * 10)])[0]
+        assert result.successful, result.reason
+        assert node.loop.controller.cfg.ff_pid.kp == kp * 10
+    finally:
+        node.destroy_node()
+    node = ControllerNode(parameter_overrides=[
+        Parameter("mode", value="mpc_dob"), Parameter("ff_pid.kp", value=3e4),
+        Parameter("safety.timing_fallback_mode", value="without_dob")])
+    try:
+        result = node.set_parameters([Parameter("mode", value="ff_pid_dob")])[0]
+        assert not result.successful and "mode = ff_pid_dob" in result.reason, result.reason
+        assert node.get_parameter("mode").value == "mpc_dob"
+        assert node.loop.requested_mode == "mpc_dob"
+        # the mode and a gain that makes it pass, atomically: judged together
+        result = node.set_parameters_atomically([Parameter("ff_pid.kp", value=3.0),
+                                                 Parameter("mode", value="ff_pid_dob")])
+        assert result.successful, result.reason
+        assert node.loop.requested_mode == "ff_pid_dob" and node.loop.cfg.ff_pid.kp == 3.0
+    finally:
+        node.destroy_node()

@@ -32,6 +32,7 @@ the DOB loops look as if they had no low-frequency gain.
 """
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -48,6 +49,7 @@ from sea_control.analysis.lti import (Block, PeriodicSystem, System, delay, from
 __all__ = ["ClosedLoop", "LawBlocks", "plant_block", "mpc_law_gains", "law_blocks", "build_loop"]
 
 
+@functools.lru_cache(maxsize=32)
 def plant_block(p: PlantParams, dt: float) -> Block:
     """The simulated plant from (tau_phys, d_s, d_l) [N m] to the deflection y [rad].
 
@@ -66,7 +68,9 @@ def plant_block(p: PlantParams, dt: float) -> Block:
     [theta_d, w_m, w_l] removes exactly that mode: its direction [N, 0, 1, 0]
     is mapped to zero by A, so the projection is exact. For the held motor
     torque the ZOH is exact (as the plant's substeps are); the disturbances are
-    held per substep in the simulation, per sample here.
+    held per substep in the simulation, per sample here. Cached per (plant, dt):
+    the discretisation is the costly part of building a loop, and a plant's
+    blocks are never changed.
     """
     a, b = continuous_model(p)
     t = np.array([[1.0 / p.gear_ratio, 0.0, -1.0, 0.0],
@@ -79,6 +83,8 @@ def plant_block(p: PlantParams, dt: float) -> Block:
     a_r, b_r = t @ a @ t_right, t @ b
     c_r, d_r = np.array([[1.0, 0.0, 0.0]]), np.zeros((1, 3))
     ad, bd, cd, dd, _ = signal.cont2discrete((a_r, b_r, c_r, d_r), dt, method="zoh")
+    for m in (ad, bd, cd, dd):
+        m.flags.writeable = False   # shared through the cache
     return Block(ad, bd, cd, dd, ("tau_phys", "d_s", "d_l"), ("y",))
 
 

@@ -78,6 +78,8 @@ def from_tf(num, den, source: str, target: str) -> Block:
     den = np.trim_zeros(np.atleast_1d(np.asarray(den, dtype=float)), "f")
     if len(num) > len(den):
         raise ValueError("improper transfer function")
+    if not len(num):   # a zero gain (a PID with K_i = 0): no state, not a hidden pole
+        return static([[0.0]], (source,), (target,))
     if len(den) == 1:
         return static([[num[0] / den[0] if len(num) else 0.0]], (source,), (target,))
     a, b, c, d = signal.tf2ss(num, den)

@@ -9,6 +9,9 @@ this node turns messages into its calls and its commands into messages.
 
 ``mode`` may change at run time (``ros2 param set /controller mode ff_pid_dob``);
 the switch is bumpless and an unknown mode is refused with the list of valid ones.
+A run-time change of the laws' parameters, or a mode switch, whose loop fails the
+stability gate (sea_control.analysis.stability; docs/safety.md) is refused with one
+line naming the value and the margin it would leave; the running law is untouched.
 ``mode`` is what was asked for; each command's ``mode`` is what ran. Each command
 is signed with the controller's identity (docs/safety.md, "Who may drive the motor").
 
@@ -137,10 +140,13 @@ class ControllerNode(ManagedNode):
 
     # -- parameters -----------------------------------------------------------
     def _check_mode_param(self, params) -> str | None:
+        """An unknown mode, or one whose loops fail the stability gate with the
+        parameters this change would leave, is refused (nothing changes)."""
         try:
             for p in params:
                 if p.name == "mode":
                     check_mode(p.value)
+                    self.loop.check_mode_request(p.value, self.params.would_be(params))
         except ValueError as err:
             return str(err)
         return None
@@ -155,7 +161,8 @@ class ControllerNode(ManagedNode):
 
     def _on_stack_change(self, cfg) -> None:
         # gains and weights define the laws' matrices: rebuilt, taking over from the
-        # torque last sent; a new state timeout re-arms the watch
+        # torque last sent, once the stability gate passed them (it raises a one-line
+        # UnstableChange, which refuses the change); a new state timeout re-arms the watch
         self.loop.reconfigure(cfg)
         if self._state_timer is not None and self.loop.state_timeout_s != self._armed_timeout_s:
             self._arm_state_watch()

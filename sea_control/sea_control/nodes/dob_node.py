@@ -48,7 +48,9 @@ class DobNode(Node):
                                         "stop_watchdog_trips",
                                         "stop_window_s",
                                         "timing_fallback_mode", "degraded_late_share",
-                                        "spring_torque_limit_nm")))
+                                        "spring_torque_limit_nm",
+                                        "stability_min_gain_margin_db",
+                                        "stability_min_phase_margin_deg")))
         self._rebuild(self.params.config)
         clock_mode = declare_params(self, DobNodeParams).clock_mode
         self._pub = self.create_publisher(DisturbanceEstimate, DISTURBANCE, control_qos())

@@ -414,16 +414,24 @@ class StackParameters:
             return SetParametersResult(successful=False,
                                        reason=f"{type(err).__name__}: {err}")
 
+    def _pending(self, params: list[Parameter]) -> dict:
+        """The checked values of the stack parameters among ``params``."""
+        return {p.name: check_change(p.name, p.value, self._specs[p.name])
+                for p in params if p.name in self._specs}
+
+    def would_be(self, params: list[Parameter]) -> StackConfig:
+        """The StackConfig these parameters would make (the current one if they hold
+        no stack key); ValueError as a refused change. For a node's own checks that
+        depend on the stack's values (the controller's stability gate on a mode)."""
+        pending = self._pending(params)
+        return self._read(pending) if pending else self.config
+
     def _validate(self, params: list[Parameter]) -> SetParametersResult:
         for check in self._extra_checks:
             reason = check(params)
             if reason:
                 return SetParametersResult(successful=False, reason=str(reason))
-        pending = {}
-        for p in params:
-            if p.name not in self._specs:
-                continue
-            pending[p.name] = check_change(p.name, p.value, self._specs[p.name])
+        pending = self._pending(params)
         if not pending:
             return SetParametersResult(successful=True)
         new = self._read(pending)

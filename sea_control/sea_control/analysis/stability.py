@@ -1,0 +1,201 @@
+"""The stability gate: may the controller run these parameters in these modes?
+
+Every loop the controller may run for a requested mode
+(``sea_control.safety.modes_run_for``: the mode, it without its DOB, the timing
+fallback) is closed around the nominal plant (``cfg.plant``) by
+``linearize.build_loop``, once with the command in its own period and once one
+period late (``GATE_DELAYS``: what real time on a busy host adds). The gate
+passes when every such loop
+
+* is stable: every eigenvalue of the discrete closed loop (every characteristic
+  multiplier of an MPC solving every n periods) strictly inside the unit circle;
+* leaves at the plant input (``margins``) a gain margin, up and down (a
+  gain-reduction margin, where the loop has one), of at least
+  ``safety.stability_min_gain_margin_db`` and a phase margin of at least
+  ``safety.stability_min_phase_margin_deg``. A margin that does not exist (no
+  phase crossover, no gain crossover) is not a shortfall.
+
+The loops are linear: gravity off, the torque limit inactive, and the MPC's
+unconstrained law (its QP's limits inactive). The gate guards against
+parameters that destabilise the loop on the model; it says nothing of a plant
+far from the nominal one.
+
+``check`` returns the verdict; ``require`` raises ``UnstableChange`` (a
+ValueError) with one line naming the change and the margin it would leave.
+``ControlLoop.reconfigure`` and ``ControlLoop.request_mode`` call it before
+anything changes; the controller node turns the error into a refused
+SetParameters. Verdicts are cached per (what the gate reads, mode): switching
+back and forth, or re-checking what was checked, costs nothing.
+"""
+from __future__ import annotations
+
+import collections
+import dataclasses
+import math
+from dataclasses import dataclass
+
+from sea_control.analysis.linearize import build_loop, law_blocks
+from sea_control.analysis.margins import frequency_grid, margins
+from sea_control.force_controller import ForceController, check_mode
+from sea_control.params import ConfigError, StackConfig
+from sea_control.safety import modes_run_for
+
+__all__ = ["GATE_DELAYS", "GRID_POINTS", "LoopVerdict", "GateVerdict", "UnstableChange",
+           "gate_inputs", "modes_to_check", "check", "require", "describe_change"]
+
+GATE_DELAYS = (0, 1)   # extra samples of command delay: in its own period, one late
+GRID_POINTS = 400      # log-spaced frequencies of the margin search (and Nyquist)
+_DELAY_TEXT = {0: "with the command in its own period", 1: "one period late"}
+_CACHE_SIZE = 64
+
+GAIN_KEY = "safety.stability_min_gain_margin_db"
+PHASE_KEY = "safety.stability_min_phase_margin_deg"
+
+
+class UnstableChange(ConfigError):
+    """A change the gate refuses; the text is the one line a caller reports."""
+
+
+@dataclass(frozen=True)
+class LoopVerdict:
+    """One mode's loop at one delay. Margins in dB / deg, None where none exists
+    (or, for an MPC solving every n periods, none within the minimum asked for)."""
+    mode: str
+    extra_delay: int
+    stable: bool
+    spectral_radius: float
+    gain_margin_db: float | None
+    gain_reduction_margin_db: float | None
+    phase_margin_deg: float | None
+    shortfall: str   # "" when the loop passes; else what it leaves, in words
+
+    @property
+    def ok(self) -> bool:
+        return not self.shortfall
+
+
+@dataclass(frozen=True)
+class GateVerdict:
+    loops: tuple[LoopVerdict, ...]
+
+    @property
+    def ok(self) -> bool:
+        return all(v.ok for v in self.loops)
+
+    @property
+    def failed(self) -> LoopVerdict | None:
+        """The first loop that does not pass (modes in order, then delays)."""
+        return next((v for v in self.loops if not v.ok), None)
+
+    def reason(self, change: str = "") -> str:
+        """One line: ``change`` (e.g. "ff_pid.kp = 30000") would leave <mode> <what>
+        <when>; empty when the gate passes."""
+        bad = self.failed
+        if bad is None:
+            return ""
+        head = change or "the configuration"
+        return (f"refused by the stability gate: {head} would leave {bad.mode} "
+                f"{bad.shortfall} {_DELAY_TEXT.get(bad.extra_delay, '')}".rstrip())
+
+
+def gate_inputs(cfg: StackConfig) -> tuple:
+    """What the gate's verdict depends on: the period, the nominal plant, the laws'
+    sections, the minimum margins and the timing fallback (which modes are run)."""
+    s = cfg.safety
+    return (cfg.sample_time_s, cfg.plant, cfg.dob, cfg.ff_pid, cfg.mpc,
+            s.stability_min_gain_margin_db, s.stability_min_phase_margin_deg,
+            s.timing_fallback_mode)
+
+
+def modes_to_check(cfg: StackConfig, mode: str) -> tuple[str, ...]:
+    """The modes the controller may run for the requested ``mode`` under ``cfg``."""
+    check_mode(mode)
+    return modes_run_for(mode, cfg.safety.timing_fallback_mode)
+
+
+def _judge(cfg: StackConfig, mode: str, extra_delay: int, law, grid) -> LoopVerdict:
+    s = cfg.safety
+    min_gm, min_pm = s.stability_min_gain_margin_db, s.stability_min_phase_margin_deg
+    loop = build_loop(cfg, mode, extra_delay=extra_delay, law=law)
+    radius = loop.closed.spectral_radius()
+    if not loop.is_stable():
+        return LoopVerdict(mode, extra_delay, False, radius, None, None, None,
+                           f"unstable (a closed-loop pole at |z| = {radius:.4g}, the gate "
+                           "needs every one inside the unit circle)")
+    # a periodic loop's margins are searched only as far as the minimum (its search
+    # is a sweep of the closed loop's stability, the costly part of the gate)
+    m = margins(loop, grid, gain_range_db=min_gm, phase_range_deg=min_pm)
+    gm, gr, pm = m["gain_margin_db"], m["gain_reduction_margin_db"], m["phase_margin_deg"]
+    shortfall = ""
+    if gm is not None and gm < min_gm:
+        shortfall = f"a gain margin of {gm:.2f} dB, below {GAIN_KEY} = {min_gm:g} dB"
+    elif gr is not None and -gr < min_gm:
+        shortfall = (f"a gain-reduction margin of {gr:.2f} dB, less than {GAIN_KEY} = "
+                     f"{min_gm:g} dB below the nominal gain")
+    elif pm is not None and pm < min_pm:
+        shortfall = f"a phase margin of {pm:.1f} deg, below {PHASE_KEY} = {min_pm:g} deg"
+    return LoopVerdict(mode, extra_delay, True, radius, gm, gr, pm, shortfall)
+
+
+_cache: collections.OrderedDict = collections.OrderedDict()
+
+
+def check(cfg: StackConfig, modes, controller: ForceController | None = None) -> GateVerdict:
+    """The verdict on running ``modes`` (each checked as is: see ``modes_to_check``)
+    with ``cfg``. ``controller``: a ForceController already built from ``cfg`` (the
+    one about to take over), read instead of building another."""
+    key = gate_inputs(cfg)
+    grid = None
+    loops: list[LoopVerdict] = []
+    for mode in modes:
+        check_mode(mode)
+        hit = _cache.get((key, mode))
+        if hit is None:
+            if controller is None:
+                controller = ForceController(cfg, mode)
+            if grid is None:
+                grid = frequency_grid(cfg.sample_time_s, points=GRID_POINTS)
+            law = law_blocks(cfg, mode, controller=controller)
+            hit = tuple(_judge(cfg, mode, d, law, grid) for d in GATE_DELAYS)
+            _cache[(key, mode)] = hit
+            while len(_cache) > _CACHE_SIZE:
+                _cache.popitem(last=False)
+        else:
+            _cache.move_to_end((key, mode))
+        loops.extend(hit)
+    return GateVerdict(tuple(loops))
+
+
+def describe_change(old: StackConfig | None, new: StackConfig) -> str:
+    """The keys of ``new`` that differ from ``old``, as "section.key = value, ..."
+    (the gate's keys first); "" if none or no ``old``."""
+    if old is None:
+        return ""
+    out = []
+    if old.sample_time_s != new.sample_time_s:
+        out.append(f"sample_time_s = {new.sample_time_s!r}")
+    for section in ("plant", "dob", "ff_pid", "mpc", "safety"):
+        a, b = getattr(old, section), getattr(new, section)
+        if a == b:
+            continue
+        for f in dataclasses.fields(b):
+            va, vb = getattr(a, f.name), getattr(b, f.name)
+            if va != vb:
+                out.append(f"{section}.{f.name} = {_fmt(vb)}")
+    return ", ".join(out)
+
+
+def _fmt(v) -> str:
+    if isinstance(v, float) and math.isfinite(v):
+        return f"{v:g}"
+    return str(v)
+
+
+def require(cfg: StackConfig, modes, controller: ForceController | None = None,
+            change: str = "") -> GateVerdict:
+    """``check``, raising UnstableChange (one line, ``change`` named) if it fails."""
+    verdict = check(cfg, modes, controller)
+    if not verdict.ok:
+        raise UnstableChange(verdict.reason(change))
+    return verdict
+
