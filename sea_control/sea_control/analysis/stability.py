@@ -41,7 +41,8 @@ from sea_control.params import ConfigError, StackConfig
 from sea_control.safety import modes_run_for
 
 __all__ = ["GATE_DELAYS", "GRID_POINTS", "LoopVerdict", "GateVerdict", "UnstableChange",
-           "gate_inputs", "modes_to_check", "check", "require", "describe_change"]
+           "gate_inputs", "modes_to_check", "check", "require", "describe_change",
+           "clear_cache"]
 
 GATE_DELAYS = (0, 1)   # extra samples of command delay: in its own period, one late
 GRID_POINTS = 400      # log-spaced frequencies of the margin search (and Nyquist)
@@ -138,6 +139,11 @@ def _judge(cfg: StackConfig, mode: str, extra_delay: int, law, grid) -> LoopVerd
 
 
 _cache: collections.OrderedDict = collections.OrderedDict()
+
+
+def clear_cache() -> None:
+    """Forget every verdict (a benchmark measuring the gate itself)."""
+    _cache.clear()
 
 
 def check(cfg: StackConfig, modes, controller: ForceController | None = None) -> GateVerdict:
