@@ -49,7 +49,16 @@ class Signal:
         return self.amplitude_nm * math.sin(2.0 * math.pi * self.frequency_hz * t)
 
     def sample(self, times: np.ndarray) -> np.ndarray:
-        return np.array([self(float(t)) for t in times])
+        """The signal at every time of ``times`` [s], equal to calling it at each.
+
+        'none' and 'step' in one numpy expression (the same comparison as the
+        call, so the same values); the others call it per time."""
+        t = np.asarray(times, dtype=float)
+        if self.shape == "none":
+            return np.zeros(t.shape)
+        if self.shape == "step":
+            return np.where(t >= self.start_s, self.amplitude_nm, 0.0)
+        return np.array([self(v) for v in t.ravel().tolist()]).reshape(t.shape)
 
 
 @dataclass(frozen=True)

@@ -29,7 +29,7 @@ from sea_control.scoring import rms_tracking_error
 from sea_sim.sim.inprocess import run_closed_loop
 from sea_sim.sim.plant import SeaPlant
 
-__all__ = ["Perturbation", "LoopResult", "Chirp", "run"]
+__all__ = ["Perturbation", "LoopResult", "Chirp", "run", "deflection_noise", "PerturbedPort"]
 
 
 @dataclass(frozen=True)
@@ -136,6 +136,15 @@ class LoopResult:
     motor_torque: np.ndarray | None = None
 
 
+def deflection_noise(perturbation: Perturbation, samples: int) -> np.ndarray:
+    """The noise [rad] added to each of ``samples`` deflection samples: seeded by
+    ``noise_seed``, so every mode (and the batched engine) sees the same."""
+    if not perturbation.deflection_noise_std_rad > 0:
+        return np.zeros(samples)
+    return np.random.default_rng(perturbation.noise_seed).normal(
+        0.0, perturbation.deflection_noise_std_rad, samples)
+
+
 class PerturbedPort:
     """The perturbed SeaPlant behind the closed loop's plant port: noise on the
     deflection the DOB and controller read, and ``extra_delay_samples`` of
@@ -145,10 +154,7 @@ class PerturbedPort:
         self.plant = SeaPlant(perturbation.plant_params(cfg.plant, scenario), cfg.sample_time_s,
                               scenario.gravity, simulator=cfg.simulator)
         self.scenario = scenario
-        n = scenario.steps(cfg.sample_time_s)
-        self._noise = (np.random.default_rng(perturbation.noise_seed)
-                       .normal(0.0, perturbation.deflection_noise_std_rad, n)
-                       if perturbation.deflection_noise_std_rad > 0 else np.zeros(n))
+        self._noise = deflection_noise(perturbation, scenario.steps(cfg.sample_time_s))
         self._pending = deque([0.0] * perturbation.extra_delay_samples)
         self._k = 0
 

@@ -37,6 +37,8 @@ from sea_control.mpc import solve_box_qp
 from sea_control.nominal_model import NominalPlant
 from sea_control.params import StackConfig
 from sea_control.scenario import Scenario
+from sea_sim.batch.filters import FilterBank
+from sea_sim.batch.qp import box_qp_lanes
 from sea_sim.sim.inprocess import build_plant, reference_preview
 
 __all__ = ["LaneScores", "run_mpc_lanes", "run_ff_pid_dob_lanes", "run_object_lanes",
@@ -91,15 +93,9 @@ def _build_signals(cfg: StackConfig, scenario: Scenario, lead: int) -> _Signals:
     ref = np.array([scenario.reference(k * dt) for k in range(n + lead)])
     fine = np.array([[scenario.reference(k * dt + i * h) for i in range(sub)]
                      for k in range(n)])
-    spring = np.empty((n, sub))
-    link = np.empty((n, sub))
-    time = 0.0  # accumulated as SeaPlant.time is, so a step lands on the same substep
-    for k in range(n):
-        for i in range(sub):
-            t = time + i * h
-            spring[k, i] = scenario.spring_disturbance(t)
-            link[k, i] = scenario.link_disturbance(t)
-        time += dt
+    times = plant.substep_times(n)  # where SeaPlant.step samples them
+    spring = scenario.spring_disturbance.sample(times)
+    link = scenario.link_disturbance.sample(times)
     return _Signals(ref, fine, spring, link, plant._ad, plant._bd, plant._gravity_torque,
                     plant.params.gear_ratio, plant.params.motor_torque_limit)
 
@@ -146,27 +142,6 @@ class _Plant:
         self.applied = tau
 
 
-class _Filters:
-    """DiscreteFilter.step over lanes (..., V), coefficients varying along V."""
-
-    def __init__(self, filters, shape):
-        order = max(f.order for f in filters)
-        pad = lambda c: np.pad(np.asarray(c, dtype=float), (0, order + 1 - len(c)))  # noqa: E731
-        self.b = np.stack([pad(f.b) for f in filters])   # trailing zeros: the same filter
-        self.a = np.stack([pad(f.a) for f in filters])
-        self.z = np.zeros(shape + (order,))
-
-    def step(self, x: np.ndarray) -> np.ndarray:
-        y = self.b[:, 0] * x + self.z[..., 0]
-        z = self.b[:, 1:] * x[..., None] - self.a[:, 1:] * y[..., None]
-        z[..., :-1] += self.z[..., 1:]
-        self.z = z
-        return y
-
-    def peek(self) -> np.ndarray:
-        return self.z[..., 0].copy()
-
-
 class _Dob:
     """DisturbanceObserver.step over lanes (..., V); a ``None`` form gives no estimate."""
 
@@ -179,8 +154,8 @@ class _Dob:
         self.ahead = np.array([o.reads_ahead for o in obs])
         self.q0 = np.array([o.torque_feedthrough if f == "current_torque" else 0.0
                             for o, f in zip(obs, forms)])
-        self.inverse = _Filters([o.inverse_model_filter for o in obs], shape)
-        self.q1 = _Filters([o.q1_filter for o in obs], shape)
+        self.inverse = FilterBank([o.inverse_model_filter for o in obs], shape)
+        self.q1 = FilterBank([o.q1_filter for o in obs], shape)
 
     def step(self, deflection, applied_prev):
         from_y = self.inverse.step(deflection)
@@ -194,37 +169,6 @@ def _fine_squares(plant: _Plant, reference_fine: np.ndarray, k: int, k_spring: f
     """Sum over the substeps of period k of (tau_ref - K theta_d)^2, per lane (S, N)."""
     e = reference_fine[:, k, :].T[:, :, None] - k_spring * plant.substep_deflection
     return np.einsum("isn,isn->sn", e, e)
-
-
-def _box_qp_lanes(h, q, lower, upper, fixed, steps: int):
-    """Primal-dual active-set steps on many box QPs at once (``solve_box_qp``'s first
-    phase, vectorised): h (L, M, M), q (L, M), fixed (L, M) a starting guess.
-    Returns (x, fixed, converged) with converged where the KKT conditions hold."""
-    eye = np.eye(h.shape[-1], dtype=bool)
-    weight = np.maximum(np.abs(np.diagonal(h, axis1=1, axis2=2)), 1e-300)
-    scale = np.maximum(1.0, np.maximum(np.abs(q).max(axis=1),
-                                       np.abs(h).max(axis=(1, 2)) * max(abs(lower), abs(upper))))
-    tol_x = 1e-12 * max(1.0, abs(lower), abs(upper))
-    converged = np.zeros(len(q), dtype=bool)
-    for _ in range(steps):
-        free = fixed == 0
-        bound = np.where(fixed < 0, lower, np.where(fixed > 0, upper, 0.0))
-        both = free[:, :, None] & free[:, None, :]
-        system = np.where(both, h, eye)
-        rhs = np.where(free, -q - np.einsum("lij,lj->li", h, np.where(free, 0.0, bound)), bound)
-        x = np.linalg.solve(system, rhs[..., None])[..., 0]
-        grad = np.where(free, 0.0, np.einsum("lij,lj->li", h, x) + q)
-        new = np.where(grad + weight * (lower - x) > 0, -1,
-                       np.where(grad + weight * (upper - x) < 0, 1, 0)).astype(np.int8)
-        same = np.all(new == fixed, axis=1)
-        kkt = (np.all((x >= lower - tol_x) & (x <= upper + tol_x), axis=1)
-               & np.all(np.where(fixed == -1, grad, np.where(fixed == 1, -grad, 0.0))
-                        >= -1e-11 * scale[:, None], axis=1))
-        converged = same & kkt
-        if converged.all():
-            break
-        fixed = np.where(converged[:, None], fixed, new)
-    return np.clip(x, lower, upper), fixed, converged
 
 
 def run_mpc_lanes(cfg: StackConfig, mpc_changes: list[dict], scenarios: list[Scenario],
@@ -347,7 +291,7 @@ def run_mpc_lanes(cfg: StackConfig, mpc_changes: list[dict], scenarios: list[Sce
                 cs, js = np.nonzero(blocked)
                 qb = np.einsum("lij,lj->li", box_q[g][cs], q[cs, js]) \
                     + box_u[g][cs] * ug[cs, js][:, None]
-                x, fixed, ok = _box_qp_lanes(box_h[g][cs], qb, u_min, u_max,
+                x, fixed, ok = box_qp_lanes(box_h[g][cs], qb, u_min, u_max,
                                              active[g][cs, js], 12)
                 for i in np.flatnonzero(~ok):  # the rest: the MPC's own exact solver
                     m = mpcs[lo + cs[i]]
@@ -392,9 +336,9 @@ def run_ff_pid_dob_lanes(cfgs: list[StackConfig], scenarios: list[Scenario]) -> 
     plant = _Plant(signals, C)
     dob = _Dob(base, [c.dob.form for c in cfgs], (S, C))
     laws = [ForceController(c, "ff_pid_dob").law("ff_pid") for c in cfgs]
-    ff = _Filters([law.ff.filter for law in laws], (S, C))
+    ff = FilterBank([law.ff.filter for law in laws], (S, C))
     pid = laws[0].pid
-    derivative = _Filters([pid.derivative_filter] * C, (S, C))
+    derivative = FilterBank([pid.derivative_filter] * C, (S, C))
     kp, half_ki_dt, limit = pid.kp, 0.5 * pid.ki * pid.dt, pid.limit
     integral = np.zeros((S, C))
     e_prev = np.zeros((S, C))

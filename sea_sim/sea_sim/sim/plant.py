@@ -109,6 +109,14 @@ class SeaPlant:
         and a disturbance step due at k dt would start a substep late)."""
         return round(self.periods * self.dt, 12)
 
+    def substep_times(self, periods: int) -> np.ndarray:
+        """The times [s] ``step`` samples the disturbances at over the first
+        ``periods`` control periods of a run, shaped (periods, substeps): substep j
+        of the run at j h, rounded as ``step`` rounds it."""
+        h = self.dt / self.substeps
+        return np.array([round(j * h, 12) for j in range(periods * self.substeps)]
+                        ).reshape(periods, self.substeps)
+
     @property
     def deflection(self) -> float:
         return float(self.x[0] / self.params.gear_ratio - self.x[2])
