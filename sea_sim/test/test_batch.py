@@ -145,3 +145,16 @@ def test_lanes_of_different_lengths_are_refused(cfg, scenario):
     with pytest.raises(ValueError, match="run length"):
         run_lanes([Lane(cfg, a, "mpc"), Lane(cfg, b, "mpc")])
     assert math.isfinite(run_lanes([Lane(cfg, a, "pid")]).rms_nm[0])
+
+
+def test_table3_on_the_batch_engine_keeps_its_keys_and_adds_the_timing(tmp_path):
+    import json
+    from sea_sim.paper import table3
+    assert table3.main(["--scenarios", "4", "--modes", "pid", "mpc_dob", "--no-plots",
+                        "--out", str(tmp_path)]) == 0
+    doc = json.loads((tmp_path / "table3.json").read_text())
+    assert {"rows", "paper", "config", "wall_s", "mpc_fallbacks"} <= doc.keys()
+    assert doc["engine"] == "batch" and doc["cpu_s"] > 0
+    assert doc["cpu_s_per_run"] == pytest.approx(doc["cpu_s"] / 2, abs=0.01)  # both rounded
+    assert set(doc["rows"]["4"]) == {"pid", "mpc_dob"}
+    assert all(math.isfinite(v) and v > 0.0 for v in doc["rows"]["4"].values())

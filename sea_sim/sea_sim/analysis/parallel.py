@@ -14,13 +14,22 @@ tqdm bar on stderr counts them as they finish.
 from __future__ import annotations
 
 import os
+import resource
 import sys
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from typing import Callable, Sequence
 
-__all__ = ["BACKENDS", "BackendUnavailable", "parallel_map"]
+__all__ = ["BACKENDS", "BackendUnavailable", "parallel_map", "cpu_seconds"]
 
 BACKENDS = ("local", "ray", "dask")
+
+
+def cpu_seconds() -> float:
+    """User + system CPU time of this process and its finished children [s] (the
+    local pool's workers are reaped when the pool closes)."""
+    me, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(
+        resource.RUSAGE_CHILDREN)
+    return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
 
 
 class BackendUnavailable(RuntimeError):

@@ -48,7 +48,6 @@ import json
 import math
 import os
 import platform
-import resource
 import sys
 import time
 from dataclasses import dataclass
@@ -63,7 +62,7 @@ from sea_control.params import (ConfigError, StackConfig, config_dir, from_mappi
 from sea_control.processes import MAX_DURATION_S
 from sea_control.scenario import Scenario, load_scenario, scenario_path
 from sea_sim.analysis.linearize import build_loop, law_blocks
-from sea_sim.analysis.parallel import BACKENDS, BackendUnavailable, parallel_map
+from sea_sim.analysis.parallel import BACKENDS, BackendUnavailable, cpu_seconds, parallel_map
 from sea_sim.analysis.perturbed import Perturbation, run
 from sea_sim.paper.table3 import apply_overrides
 
@@ -290,14 +289,6 @@ def _scenario(sc: SweepConfig) -> Scenario:
     return scenario
 
 
-def _cpu_seconds() -> float:
-    """User + system CPU time of this process and its finished children [s] (the
-    local pool's workers are reaped when the pool closes)."""
-    me, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(
-        resource.RUSAGE_CHILDREN)
-    return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
-
-
 def run_sweep(cfg: StackConfig, sc: SweepConfig, backend: str = "local", jobs: int | None = None,
               address: str | None = None, progress: bool = True) -> dict:
     """Run the sweep and return the ``sweep.json`` document (see the module docstring)."""
@@ -310,11 +301,11 @@ def run_sweep(cfg: StackConfig, sc: SweepConfig, backend: str = "local", jobs: i
              for i, p in enumerate(samples) for mode in sc.modes]
     jobs = max(1, jobs or os.cpu_count() or 1)
     load_before = os.getloadavg()[0]
-    cpu0 = _cpu_seconds()
+    cpu0 = cpu_seconds()
     t0 = time.perf_counter()
     results = parallel_map(_job, work, backend, jobs, address, progress, desc="sweep")
     wall = time.perf_counter() - t0
-    cpu = _cpu_seconds() - cpu0
+    cpu = cpu_seconds() - cpu0
     nominal_runs, runs = results[:len(sc.modes)], results[len(sc.modes):]
     modes = summarize(runs, sc.modes)
     for r in nominal_runs:

@@ -111,8 +111,10 @@ def render_table3(doc: dict) -> list[str]:
             f"- rows where MPC+DOB beats FF+PID+DOB: **{beats} of {len(paper_rows)}**",
             f"- rows where the DOB improves MPC (the paper: every row but 5.3): "
             f"**{improves} of {len(helps)}**",
-            f"- whole table: {num(doc.get('wall_s'))} s; MPC QP fallbacks: "
-            f"{num(doc.get('mpc_fallbacks'))}", ""]
+            f"- whole table: {num(doc.get('wall_s'))} s"
+            + (f" ({doc['engine']} engine, {num(doc.get('cpu_s_per_run'))} s CPU per run)"
+               if doc.get("engine") else "")
+            + f"; MPC QP fallbacks: {num(doc.get('mpc_fallbacks'))}", ""]
     cfg = doc.get("config", {})
     if isinstance(cfg, dict) and isinstance(cfg.get("mpc"), dict):
         out += [f"Configuration: `sample_time_s` {num(cfg.get('sample_time_s'))} s, "
@@ -138,7 +140,8 @@ def render_bench(doc: dict) -> list[str]:
                "`mpc.sample_time_s`, and the steps without one count as 0)."
                if qp.get("median") == 0 else "."),
             f"Whole in-process Table III (`table3_wall_s`): "
-            f"{num(doc.get('table3_wall_s'))} s.",
+            f"{num(doc.get('table3_wall_s'))} s"
+            + (f" ({doc['table3_engine']} engine)." if doc.get("table3_engine") else "."),
             "", "Targets (sea_sim/sea_sim/bench/speed.py): MPC+DOB step p99 ≤ 200 µs, the "
             "table ≤ 60 s: " + ("met" if steps.get("mpc_dob", {}).get("p99", math.inf) <= 200
                                 and doc.get("table3_wall_s", math.inf) <= 60 else "not met")

@@ -19,7 +19,7 @@ from sea_control.force_controller import MODES
 from sea_control.params import load_stack_config
 from sea_control.scenario import list_scenarios, load_scenario, scenario_path
 from sea_sim.sim.inprocess import simulate
-from sea_sim.paper.table3 import run_table
+from sea_sim.paper.table3 import ENGINES, run_table
 
 
 def percentiles(values) -> dict:
@@ -32,6 +32,8 @@ def main(argv=None) -> int:
     ap.add_argument("--scenario", default="1")
     ap.add_argument("--out", default="results")
     ap.add_argument("--skip-table", action="store_true", help="skip the Table III wall time")
+    ap.add_argument("--engine", choices=ENGINES, default="batch",
+                    help="the Table III engine timed (sea_sim.paper.table3 --engine)")
     args = ap.parse_args(argv)
     cfg = load_stack_config()
     scenario = load_scenario(scenario_path(args.scenario))
@@ -45,8 +47,10 @@ def main(argv=None) -> int:
            "scenario": args.scenario, "cpu_count": os.cpu_count()}
     if not args.skip_table:
         t0 = time.perf_counter()
-        run_table(cfg, list_scenarios(), list(MODES), os.cpu_count() or 1, progress=False)
+        run_table(cfg, list_scenarios(), list(MODES), os.cpu_count() or 1, progress=False,
+                  engine=args.engine)
         doc["table3_wall_s"] = round(time.perf_counter() - t0, 2)
+        doc["table3_engine"] = args.engine
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "bench.json").write_text(json.dumps(doc, indent=2))

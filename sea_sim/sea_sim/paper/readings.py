@@ -39,7 +39,6 @@ import itertools
 import json
 import math
 import os
-import resource
 import sys
 import time
 from pathlib import Path
@@ -50,7 +49,7 @@ from sea_control.dob import DOB_FORMS
 from sea_control.force_controller import PAPER_MODES
 from sea_control.params import ConfigError, StackConfig, load_stack_config
 from sea_control.scenario import Scenario, list_scenarios, load_scenario, scenario_path
-from sea_sim.analysis.parallel import BACKENDS, parallel_map
+from sea_sim.analysis.parallel import BACKENDS, cpu_seconds, parallel_map
 from sea_sim.sim.inprocess import simulate
 from sea_sim.paper.readings_sim import run_ff_pid_dob_lanes, run_mpc_lanes
 from sea_sim.paper.table3 import paper_table
@@ -333,10 +332,10 @@ def main(argv=None) -> int:
         print(f"error: {err}", file=sys.stderr)
         return 2
     progress = not args.no_progress
-    t0, c0 = time.perf_counter(), _cpu_seconds()
+    t0, c0 = time.perf_counter(), cpu_seconds()
     found = search(cfg, scenarios, restrict, args.jobs, args.backend, progress)
     readings = found["readings"]
-    wall, cpu = time.perf_counter() - t0, _cpu_seconds() - c0
+    wall, cpu = time.perf_counter() - t0, cpu_seconds() - c0
     check = {"checked": False}
     if not args.no_verify and readings:
         check = verify(cfg, readings, scenarios, args.jobs, args.backend, progress)
@@ -399,13 +398,6 @@ def markdown(readings: list[dict], summary: dict, top: int = 10) -> str:
                      f"{f['mean_abs_log_ratio']} | "
                      + ", ".join(f"{_SHORT[k]} {v}" for k, v in f["choices"].items()) + " |")
     return "\n".join(lines)
-
-
-def _cpu_seconds() -> float:
-    """CPU time of this process and its finished workers [s]."""
-    own = resource.getrusage(resource.RUSAGE_SELF)
-    kids = resource.getrusage(resource.RUSAGE_CHILDREN)
-    return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
 
 
 if __name__ == "__main__":

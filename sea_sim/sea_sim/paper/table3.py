@@ -3,8 +3,14 @@
     python -m sea_sim.paper.table3                      # all rows, all modes, plots
     python -m sea_sim.paper.table3 --set mpc.output_unit=nm --out results/nm
     python -m sea_sim.paper.table3 --stress             # the stress plants instead (sea_sim.paper.stress)
+    python -m sea_sim.paper.table3 --engine loop        # one scalar loop per run (the reference)
 
-Writes ``<out>/table3.json`` ({"rows", "paper", "config"}) and Fig. 5/6-style
+``--engine batch`` (the default) runs every scenario x mode together in numpy
+(``sea_sim.batch``, equal to the scalar loop run by run: sea_sim/test/test_batch.py),
+in this process; ``loop`` runs ``simulate`` once per run in ``--jobs`` processes.
+
+Writes ``<out>/table3.json`` ({"rows", "paper", "config", "engine", "wall_s", "cpu_s",
+"cpu_s_per_run", "mpc_fallbacks"}) and Fig. 5/6-style
 plots ``<out>/fig_scenario_<name>.png``; with ``--stress``, ``<out>/stress.json``
 (the plants of config/stress_plants.yaml beside the nominal one, the RMS of each
 window: see ``sea_sim.paper.stress``).
@@ -26,10 +32,15 @@ from sea_control.force_controller import MODES, PAPER_MODES, check_mode
 from sea_control.params import (ConfigError, StackConfig, config_dir, load_stack_config,
                                 parse_yaml)
 from sea_control.scenario import list_scenarios, load_scenario, scenario_path
+from sea_sim.analysis.parallel import cpu_seconds
+from sea_sim.batch.lanes import Lane
+from sea_sim.batch.runs import simulate_lanes
 from sea_sim.sim.inprocess import RunResult, simulate
 from sea_sim.paper.stress import format_stress, load_stress_config, run_stress
 
-__all__ = ["run_table", "paper_table", "apply_overrides", "main"]
+__all__ = ["run_table", "paper_table", "apply_overrides", "main", "ENGINES"]
+
+ENGINES = ("batch", "loop")
 
 
 def paper_table() -> dict:
@@ -55,8 +66,14 @@ def _job(args):
 
 
 def run_table(cfg: StackConfig, scenarios: list[str], modes: list[str], jobs: int,
-              progress: bool = True) -> list[RunResult]:
-    """All scenario x mode runs, in ``jobs`` processes, in a stable order."""
+              progress: bool = True, engine: str = "loop") -> list[RunResult]:
+    """All scenario x mode runs in a stable order: ``engine`` "loop", ``simulate`` in
+    ``jobs`` processes; "batch", all together in this process (``sea_sim.batch``)."""
+    if engine == "batch":
+        return simulate_lanes([Lane(cfg, load_scenario(scenario_path(s)), m)
+                               for s in scenarios for m in modes])
+    if engine != "loop":
+        raise ValueError(f"unknown engine {engine!r}; one of {', '.join(ENGINES)}")
     work = [(cfg, s, m) for s in scenarios for m in modes]
     if jobs <= 1:
         iterator = map(_job, work)
@@ -132,7 +149,11 @@ def main(argv=None) -> int:
                     help="override a parameter of config/sea.yaml (repeatable)")
     ap.add_argument("--config", default=None, help="stack parameter file (default config/sea.yaml)")
     ap.add_argument("--out", default="results", help="output folder")
-    ap.add_argument("--jobs", type=int, default=os.cpu_count() or 1)
+    ap.add_argument("--jobs", type=int, default=os.cpu_count() or 1,
+                    help="processes of the loop engine (the batch engine runs in one)")
+    ap.add_argument("--engine", choices=ENGINES, default="batch",
+                    help="batch: every run together in numpy (default); loop: one "
+                         "scalar loop per run")
     ap.add_argument("--no-plots", action="store_true")
     ap.add_argument("--stress", action="store_true",
                     help="run the stress plants (and the nominal one) instead of Table III")
@@ -160,9 +181,9 @@ def main(argv=None) -> int:
         print(format_stress(doc))
         print(f"\n{doc['wall_s']:.1f} s; wrote {out / 'stress.json'}")
         return 0
-    t0 = time.perf_counter()
-    results = run_table(cfg, scenarios, modes, args.jobs)
-    wall = time.perf_counter() - t0
+    t0, c0 = time.perf_counter(), cpu_seconds()
+    results = run_table(cfg, scenarios, modes, args.jobs, engine=args.engine)
+    wall, cpu = time.perf_counter() - t0, cpu_seconds() - c0
     rows: dict[str, dict] = {}
     fallbacks = 0
     for r in results:
@@ -174,11 +195,12 @@ def main(argv=None) -> int:
                       "ff_pid": dataclasses.asdict(cfg.ff_pid),
                       "plant": dataclasses.asdict(cfg.plant),
                       "sample_time_s": cfg.sample_time_s, "overrides": args.set},
-           "wall_s": round(wall, 2), "mpc_fallbacks": fallbacks}
+           "engine": args.engine, "wall_s": round(wall, 2), "cpu_s": round(cpu, 2),
+           "cpu_s_per_run": round(cpu / len(results), 4), "mpc_fallbacks": fallbacks}
     (out / "table3.json").write_text(json.dumps(doc, indent=2))
     print(format_table(rows, paper, modes))
-    print(f"\n{len(results)} runs in {wall:.1f} s; MPC QP fallbacks: {fallbacks}; "
-          f"wrote {out / 'table3.json'}")
+    print(f"\n{len(results)} runs ({args.engine} engine) in {wall:.1f} s, {cpu:.1f} s CPU; "
+          f"MPC QP fallbacks: {fallbacks}; wrote {out / 'table3.json'}")
     if not args.no_plots:
         paths = plot_runs(results, out)
         print(f"plots: {', '.join(str(p) for p in paths)}")
