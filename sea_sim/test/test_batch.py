@@ -158,3 +158,33 @@ def test_table3_on_the_batch_engine_keeps_its_keys_and_adds_the_timing(tmp_path)
     assert doc["cpu_s_per_run"] == pytest.approx(doc["cpu_s"] / 2, abs=0.01)  # both rounded
     assert set(doc["rows"]["4"]) == {"pid", "mpc_dob"}
     assert all(math.isfinite(v) and v > 0.0 for v in doc["rows"]["4"].values())
+
+
+def test_the_sweep_on_both_engines_gives_the_same_runs(cfg):
+    from sea_sim.analysis import sweep
+    sc = dataclasses.replace(sweep.load_sweep_config(), samples=4, duration_s=0.3)
+    exact = exact_qp(cfg)
+    batch = sweep.run_sweep(exact, sc, jobs=1, progress=False)
+    loop = sweep.run_sweep(exact, sc, jobs=1, progress=False, engine="loop")
+    assert batch["engine"] == "batch" and loop["engine"] == "loop"
+    assert len(batch["runs"]) == len(loop["runs"]) == 4 * len(sc.modes)
+    for b, lo in zip(batch["runs"], loop["runs"]):
+        assert (b["sample"], b["mode"], b["perturbation"]) == \
+            (lo["sample"], lo["mode"], lo["perturbation"])
+        assert (b["unstable"], b["reason"], b["linear_stable"]) == \
+            (lo["unstable"], lo["reason"], lo["linear_stable"])
+        assert abs(b["rms_nm"] - lo["rms_nm"]) <= 1.01e-6  # both rounded to 1e-6
+    for mode in sc.modes:
+        assert batch["modes"][mode]["nominal_rms_nm"] == \
+            pytest.approx(loop["modes"][mode]["nominal_rms_nm"], abs=1.01e-6)
+
+
+def test_sweep_blocks_cover_the_work_in_order_a_multiple_of_jobs():
+    from sea_sim.analysis.sweep import blocks
+    for total, jobs, most in ((1003, 1, 400), (1003, 2, 400), (1003, 3, 100), (9, 4, 3),
+                              (3, 4, 400)):
+        work = list(range(total))
+        parts = blocks(work, jobs, most)
+        assert [w for p in parts for w in p] == work
+        assert max(map(len, parts)) <= most and all(parts)
+        assert len(parts) % jobs == 0 or len(parts) == total

@@ -4,6 +4,12 @@
     python -m sea_sim.analysis.sweep --samples 20 --jobs 2 --bench
     python -m sea_sim.analysis.sweep --backend dask          # local Dask instance
     python -m sea_sim.analysis.sweep --backend ray --address auto
+    python -m sea_sim.analysis.sweep --engine loop           # one scalar loop per run
+
+The runs go through the batched engine (``sea_sim.batch``, equal to the scalar
+loop run by run: sea_sim/test/test_batch.py) in blocks of lanes, as many blocks
+as a multiple of ``--jobs`` (each at most ``MAX_LANES``), one per work item of
+the backend; ``--engine loop`` makes each run its own work item.
 
 Each sample is one ``perturbed.Perturbation`` (J_l, B_l, K, J_m, B_m scales,
 deflection noise, extra delay), run under every mode with the same noise
@@ -18,7 +24,7 @@ unstable share is reported beside them.
 
 Writes ``<out>/sweep.json``::
 
-    {"scenario", "duration_s", "method", "samples", "seed", "backend", "jobs",
+    {"scenario", "duration_s", "method", "samples", "seed", "engine", "backend", "jobs",
      "wall_s", "cpu_s" (local backend: CPU time of all workers), "load_average_1min":
      [before, after], "config_source", "stack_source",
      "unstable_definition": {"rms_nm", "force_bound_nm"},
@@ -64,6 +70,8 @@ from sea_control.scenario import Scenario, load_scenario, scenario_path
 from sea_sim.analysis.linearize import build_loop, law_blocks
 from sea_sim.analysis.parallel import BACKENDS, BackendUnavailable, cpu_seconds, parallel_map
 from sea_sim.analysis.perturbed import Perturbation, run
+from sea_sim.batch import Lane, run_lanes
+from sea_sim.batch.runs import loop_results
 from sea_sim.paper.table3 import apply_overrides
 
 __all__ = ["ParameterRange", "SweepConfig", "SweepParams", "UnstableParams",
@@ -73,6 +81,8 @@ __all__ = ["ParameterRange", "SweepConfig", "SweepParams", "UnstableParams",
 PARAMETERS = tuple(f.name for f in dataclasses.fields(Perturbation) if f.name != "noise_seed")
 DISTRIBUTIONS = ("uniform", "log_uniform", "choice", "fixed")
 BENCH_TARGET_S = 300.0  # the target: 200 samples x 3 modes of a 10 s scenario in 5 minutes
+ENGINES = ("batch", "loop")
+MAX_LANES = 400  # lanes of one batched block: ~30 MB of noise and state per block
 
 
 @dataclass(frozen=True)
@@ -255,6 +265,32 @@ def _job(work) -> dict:
     """One run (module level so that every backend can pickle it by reference)."""
     cfg, scenario, mode, index, perturbation, rms_limit, force_bound = work
     res = run(cfg, scenario, mode, perturbation, force_bound_nm=force_bound)
+    return _record(cfg, scenario, mode, index, perturbation, rms_limit, res)
+
+
+def _batch_job(work) -> list[dict]:
+    """A block of runs on the batched engine, one lane each (module level, as ``_job``)."""
+    lanes = [Lane(cfg, scenario, mode, perturbation)
+             for cfg, scenario, mode, _, perturbation, _, _ in work]
+    results = loop_results(run_lanes(lanes, force_bound_nm=work[0][6]))
+    return [_record(cfg, scenario, mode, index, perturbation, rms_limit, res)
+            for (cfg, scenario, mode, index, perturbation, rms_limit, _), res
+            in zip(work, results)]
+
+
+def blocks(work: list, jobs: int, max_lanes: int = MAX_LANES) -> list[list]:
+    """``work`` in consecutive blocks for the batched engine, of equal length to one:
+    a multiple of ``jobs`` of them (every worker gets as many; fewer when there is
+    less work than workers), each at most ``max_lanes`` long (memory)."""
+    jobs = max(1, jobs)
+    count = min(len(work), jobs * max(1, math.ceil(len(work) / (jobs * max_lanes))))
+    size, extra = divmod(len(work), max(1, count))
+    starts = [i * size + min(i, extra) for i in range(count + 1)]
+    return [work[a:b] for a, b in zip(starts, starts[1:])]
+
+
+def _record(cfg, scenario, mode, index, perturbation, rms_limit, res) -> dict:
+    """One run's entry of ``runs`` (see the module docstring)."""
     reason = "diverged" if res.diverged else ("rms" if res.rms_error > rms_limit else None)
     return {"sample": index, "mode": mode, "perturbation": dataclasses.asdict(perturbation),
             "rms_nm": None if res.diverged else round(res.rms_error, 6),
@@ -290,8 +326,14 @@ def _scenario(sc: SweepConfig) -> Scenario:
 
 
 def run_sweep(cfg: StackConfig, sc: SweepConfig, backend: str = "local", jobs: int | None = None,
-              address: str | None = None, progress: bool = True) -> dict:
-    """Run the sweep and return the ``sweep.json`` document (see the module docstring)."""
+              address: str | None = None, progress: bool = True, engine: str = "batch") -> dict:
+    """Run the sweep and return the ``sweep.json`` document (see the module docstring).
+
+    ``engine`` "batch": the runs in blocks of lanes on the batched engine
+    (``sea_sim.batch``), the backend's workers taking a block each; "loop": one
+    scalar loop (``perturbed.run``) per run and work item."""
+    if engine not in ENGINES:
+        raise ValueError(f"unknown engine {engine!r}; one of {', '.join(ENGINES)}")
     scenario = _scenario(sc)
     samples = draw_samples(sc)
     nominal = Perturbation()
@@ -303,7 +345,12 @@ def run_sweep(cfg: StackConfig, sc: SweepConfig, backend: str = "local", jobs: i
     load_before = os.getloadavg()[0]
     cpu0 = cpu_seconds()
     t0 = time.perf_counter()
-    results = parallel_map(_job, work, backend, jobs, address, progress, desc="sweep")
+    if engine == "batch":
+        results = [r for block in parallel_map(_batch_job, blocks(work, jobs), backend, jobs,
+                                               address, progress, desc="sweep blocks")
+                   for r in block]
+    else:
+        results = parallel_map(_job, work, backend, jobs, address, progress, desc="sweep")
     wall = time.perf_counter() - t0
     cpu = cpu_seconds() - cpu0
     nominal_runs, runs = results[:len(sc.modes)], results[len(sc.modes):]
@@ -311,7 +358,8 @@ def run_sweep(cfg: StackConfig, sc: SweepConfig, backend: str = "local", jobs: i
     for r in nominal_runs:
         modes[r["mode"]]["nominal_rms_nm"] = r["rms_nm"]
     return {"scenario": sc.scenario, "duration_s": scenario.duration_s, "method": sc.method,
-            "samples": len(samples), "seed": sc.seed, "backend": backend, "jobs": jobs,
+            "samples": len(samples), "seed": sc.seed, "engine": engine, "backend": backend,
+            "jobs": jobs,
             "wall_s": round(wall, 2), "cpu_s": round(cpu, 2) if backend == "local" else None,
             "load_average_1min": [round(load_before, 2),
                                                              round(os.getloadavg()[0], 2)],
@@ -368,6 +416,9 @@ def main(argv=None) -> int:
     ap.add_argument("--scenario", default=None, help="override sweep.scenario")
     ap.add_argument("--duration", type=float, default=None, help="override sweep.duration_s [s]")
     ap.add_argument("--modes", nargs="*", default=None, help="override sweep.modes")
+    ap.add_argument("--engine", choices=ENGINES, default="batch",
+                    help="batch: blocks of runs together in numpy (default); loop: one "
+                         "scalar loop per run")
     ap.add_argument("--backend", choices=BACKENDS, default="local")
     ap.add_argument("--address", default=None, help="join this Ray/Dask cluster")
     ap.add_argument("--jobs", type=int, default=os.cpu_count() or 1)
@@ -393,7 +444,8 @@ def main(argv=None) -> int:
         print(f"error: {err}", file=sys.stderr)
         return 2
     try:
-        doc = run_sweep(cfg, sc, args.backend, args.jobs, args.address, not args.no_progress)
+        doc = run_sweep(cfg, sc, args.backend, args.jobs, args.address, not args.no_progress,
+                        args.engine)
     except BackendUnavailable as err:
         print(f"error: {err}", file=sys.stderr)
         return 3
@@ -415,7 +467,8 @@ def main(argv=None) -> int:
     if not args.no_plots:
         print(f"plot: {plot_sweep(doc, out / 'sweep.png')}")
     if args.bench:
-        bench = {"what": "robustness sweep wall time", "samples": doc["samples"],
+        bench = {"what": "robustness sweep wall time", "engine": doc["engine"],
+                 "samples": doc["samples"],
                  "modes": list(doc["modes"]), "runs": runs, "scenario": doc["scenario"],
                  "duration_s": doc["duration_s"], "backend": doc["backend"], "jobs": doc["jobs"],
                  "cpu_count": os.cpu_count(), "wall_s": doc["wall_s"],
