@@ -9,6 +9,8 @@ What "works" means per kind, so the whole check stays a few tens of seconds:
   by argparse itself before `--help` is reached;
 - `scripts/run.sh ros2 run PKG TOOL ARGS` of a command-line tool (sysid...): as a
   module, through `--help`;
+- `scripts/run.sh python examples/X.py ARGS`: the file exists and
+  tests/test_examples.py runs it;
 - `scripts/run.sh ros2 run PKG NODE --ros-args ...`: the installed executable starts
   with those parameters, says so (an INFO line) and is still running two seconds
   later (a refused parameter exits 2 at once), then stops cleanly on SIGINT.
@@ -177,6 +179,17 @@ def check_node(command: list[str], env: dict) -> str | None:
         f"exit {proc.returncode} on SIGINT: {text.strip()[-300:]}"
 
 
+def check_example(argv) -> str | None:
+    """`scripts/run.sh python examples/X.py ARGS`: the file exists and
+    tests/test_examples.py runs it (a whole run there, not a --help here)."""
+    path = ROOT / argv[2]
+    if not path.is_file():
+        return f"no such file {argv[2]}"
+    if path.name not in (ROOT / "tests" / "test_examples.py").read_text():
+        return f"{argv[2]} is not run by tests/test_examples.py"
+    return None
+
+
 def test_every_documented_command_works_as_pasted(tmp_path, new_domain_id):
     commands = sorted({(page, concrete) for page, doc_cmd in documented_commands()
                        for concrete in fill_placeholders(doc_cmd, tmp_path)})
@@ -192,6 +205,9 @@ def test_every_documented_command_works_as_pasted(tmp_path, new_domain_id):
             verdicts[c] = check_make(c[1].split())
         elif c in tools:
             verdicts[c] = check_tool(c[1].split(), env)
+        elif c[1].split()[1:3] == ["python", c[1].split()[2]] and \
+                c[1].split()[2].startswith("examples/"):
+            verdicts[c] = check_example(c[1].split())
         elif c not in modules and c not in nodes:
             verdicts[c] = "not a kind of command this test knows: add it here"
     with ThreadPoolExecutor(max_workers=len(nodes) + 1) as pool:

@@ -260,6 +260,9 @@ def test_check_duration():
     (["--params-file", "/nonexistent/sea.yaml"], "/nonexistent/sea.yaml"),
     (["--scenario", "9.9"], "no scenario"),
     (["--scenario", "LONG"], "duration_s"),
+    (["--reference-source", "setpoint", "--clock", "lockstep"], "real time only"),
+    (["--reference-source", "setpoint", "--clock", "realtime", "--reference-from-plant"],
+     "--reference-from-plant"),
 ])
 def test_bad_input_exits_2_before_any_node_starts(argv, names, monkeypatch, capsys, tmp_path):
     if argv == ["--scenario", "LONG"]:  # a scenario file the plant could not hold

@@ -144,12 +144,17 @@ def load_scenario(path: Path | str) -> Scenario:
 
 
 def scenario_path(name: str) -> Path:
-    """config/scenarios/s<name>.yaml for a Table III row name such as '5.2'."""
-    path = config_dir() / "scenarios" / f"s{name}.yaml"
-    if not path.is_file():
-        raise ConfigError(f"no scenario {name!r} (looked for {path}); known: "
-                          f"{', '.join(list_scenarios())}")
-    return path
+    """config/scenarios/s<name>.yaml for a Table III row name such as '5.2', else
+    config/scenarios/<name>.yaml for another shipped scenario ('check_1nm')."""
+    folder = config_dir() / "scenarios"
+    for path in (folder / f"s{name}.yaml", folder / f"{name}.yaml"):
+        if path.is_file():
+            return path
+    others = sorted(p.stem for p in folder.glob("*.yaml")
+                    if p.stem[1:] not in list_scenarios())
+    raise ConfigError(f"no scenario {name!r} in {folder}; Table III rows: "
+                      f"{', '.join(list_scenarios())}; others: {', '.join(others)}; "
+                      f"or a path to a scenario .yaml")
 
 
 def list_scenarios() -> list[str]:

@@ -9,7 +9,8 @@ from sea_control.node_params import NODE_LOCAL_NAMES
 from sea_control.param_docs import SEA_CONTROL_README, render, sea_control_blocks, update_file
 from sea_control.params import ConfigError, config_dir, field_specs, load_layered, \
     load_stack_config, stack_keys
-from sea_control.scenario import list_scenarios, load_scenario, scenario_path
+from sea_control.scenario import list_scenarios, load_scenario, load_scenario_param, \
+    scenario_path
 
 
 def edited_copy(tmp_path, mutate, name="sea.yaml"):
@@ -201,8 +202,14 @@ def test_all_table3_scenarios_present_and_valid():
 
 
 def test_unknown_scenario_lists_known_ones():
-    with pytest.raises(ConfigError, match="5.2"):
+    with pytest.raises(ConfigError, match="5.2.*check_1nm"):
         scenario_path("7")
+
+
+def test_a_shipped_scenario_other_than_a_row_is_found_by_its_name():
+    """robot.launch's first-run check is what a user types as --scenario."""
+    assert load_scenario_param("check_1nm").name == "check_1nm"
+    assert scenario_path("check_1nm").name == "check_1nm.yaml"
 
 
 @pytest.mark.parametrize("mutate, words", [

@@ -6,6 +6,8 @@
     bringup ... --clock realtime --rt        # SCHED_FIFO + a core for plant and controller
     bringup ... --group plant,controller,dob,reference  # the robot layout: one process
     bringup ... --trace DIR                  # per-hop timing breakdown in the summary
+    bringup --scenario check_1nm --clock realtime --reference-source setpoint
+                                             # no reference node: an application's setpoints
 
 The equivalent of ``ros2 launch sea_sim sim.launch.py`` on hosts that have
 ros2launch (this machine has none). A simulator tool: the plant is sea_sim's; the
@@ -59,7 +61,7 @@ from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
 
 from sea_control.force_controller import MODES
-from sea_control.node_params import CLOCK_MODES
+from sea_control.node_params import CLOCK_MODES, REFERENCE_SOURCES
 from sea_control.nodes import runner
 from sea_control.nodes.lifecycle import TransitionError, drive_transitions
 from sea_control.nodes.stamps import TRACE_ENV, breakdown, load_traces
@@ -189,11 +191,11 @@ def node_parameters(name: str, args) -> dict:
     per_node = {
         "plant": {"scenario": args.scenario, "duration_s": float(args.duration or 0.0),
                   "result_path": str(args.result), "publish_reference": args.reference_from_plant,
-                  "expected_subscribers": (2 if args.reference_from_plant else 3)
+                  "expected_subscribers": (3 if uses_reference_node(args) else 2)
                   + (1 if args.record else 0)},
         "reference": {"scenario": args.scenario},
         "dob": {},
-        "controller": {"mode": args.mode},
+        "controller": {"mode": args.mode, "reference_source": args.reference_source},
         "recorder": {"output": str(args.record), "scenario": args.scenario, "mode": args.mode,
                      "params_file": str(args.params_file)},
     }[name]
@@ -618,6 +620,11 @@ def check_arguments(args) -> int:
         return refuse(str(err))
     args.scenario_duration_s = scenario.duration_s
     args.sample_time_s = cfg.sample_time_s
+    if args.reference_source == "setpoint" and args.clock != "realtime":
+        return refuse("--reference-source setpoint runs in real time only (--clock realtime)")
+    if args.reference_source == "setpoint" and args.reference_from_plant:
+        return refuse("--reference-source setpoint and --reference-from-plant exclude each "
+                      "other (the plant would publish the scenario's reference beside them)")
     if args.group and args.composed:
         return refuse("--group and --composed exclude each other (--composed: one process)")
     try:
@@ -632,9 +639,13 @@ def check_arguments(args) -> int:
     return 0
 
 
+def uses_reference_node(args) -> bool:
+    return not args.reference_from_plant and args.reference_source == "scenario"
+
+
 def run_nodes_of(args) -> list[str]:
     """The nodes this run starts, in start order."""
-    return ["plant"] + ([] if args.reference_from_plant else ["reference"]) \
+    return ["plant"] + (["reference"] if uses_reference_node(args) else []) \
         + ["dob", "controller"] + (["recorder"] if args.record else [])
 
 
@@ -700,6 +711,10 @@ def _main(argv) -> int:
                     help="append the run window's start (the plant armed) and end (its run "
                     "done) to FILE as JSON lines with the processes' pids (for a profiler); "
                     "the summary's cpu_window holds the CPU time read at those two moments")
+    ap.add_argument("--reference-source", choices=REFERENCE_SOURCES, default="scenario",
+                    help="setpoint: no reference node; the controller takes an application's "
+                    "setpoints (~/setpoint, ~/setpoint_torque; real time only) and the summary "
+                    "has no rms_nm (the scenario gives only the disturbances and the duration)")
     ap.add_argument("--record", type=Path, default=None, help="write an MCAP recording here")
     ap.add_argument("--result", type=Path, default=None, help="trajectory .npz (default: temp)")
     ap.add_argument("--params-file", type=Path, default=None,
@@ -752,6 +767,9 @@ def _main(argv) -> int:
                 failure = "; ".join(([failure] if failure else [])
                                     + [f"safety fault(s): {'; '.join(faults)}"])
             summary["ok"] = rc == 0
+            summary["reference_source"] = args.reference_source
+            if args.reference_source == "setpoint":   # not the scenario's reference
+                summary["rms_nm"] = None
             summary["cpu_pct"] = cpu_pct
             summary["cpu_window"] = args.window.summary(args.sample_time_s)
             if args.trace is not None:
