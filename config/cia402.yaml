@@ -14,6 +14,11 @@
       sdo_timeout_s: 0.5            # one SDO answer during bring-up
       heartbeat_period_ms: 20       # written to the drive's 0x1017
       heartbeat_timeout_s: 0.1      # consumer: no heartbeat for 100 ms (5 periods): latched fault
+      host_node_id: 127             # the host's heartbeat: 0x700 + 127, every...
+      host_heartbeat_period_ms: 20  # ...20 ms while the bus is open
+      drive_consumer_time_ms: 100   # written to the drive's 0x1016:01: no host heartbeat for
+                                    # 100 ms -> the drive's reaction (0x6007); 0: leave the drive's
+      disable_timeout_s: 0.1        # a stop: quick stop until disabled (at most 100 ms), NMT pre-op
       enable_timeout_s: 0.05        # OPERATION ENABLED within 50 ms of asking, else latched fault
       # PDO mappings, objects in order (sizes from the EDS); transmission type 1 (every SYNC)
       rpdo1_mapping: "0x6040 0x6071"          # controlword, target torque [per mille of 0x6076]

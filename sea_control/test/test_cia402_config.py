@@ -6,11 +6,13 @@ import dataclasses
 
 import pytest
 
+from sea_control.can.cia402_codec import check_cia402_params, units_from_od
 from sea_control.can.cia402_config import (Cia402Params, layout, load_cia402_config, load_od,
                                            parse_object)
-from sea_control.can.cia402_state import (FAULT, NOT_READY, OPERATION_ENABLED, QUICK_STOP,
-                                          READY, SWITCH_ON_DISABLED, SWITCHED_ON,
-                                          controlword_toward, drive_transition, state_of,
+from sea_control.can.cia402_state import (CW_QUICK_STOP, FAULT, NOT_READY, OPERATION_ENABLED,
+                                          QUICK_STOP, READY, SWITCH_ON_DISABLED, SWITCHED_ON,
+                                          connection_lost_state, controlword_toward,
+                                          drive_transition, quick_stop_end, state_of,
                                           statusword_of)
 from sea_control.can.config import load_can_config
 from sea_control.params import ConfigError, config_dir
@@ -57,7 +59,7 @@ def test_bad_objects_are_refused_naming_the_key(text):
     (dict(tpdo3_mapping="0x6064"), "more than once"),
     (dict(tpdo3_mapping="0x6076"), "not PDO mappable"),
     (dict(tpdo3_mapping="0x5000"), "not in the EDS"),
-    (dict(second_encoder_object="0x2005"), "not in the EDS"),
+    (dict(second_encoder_object="0x2FFF"), "not in the EDS"),
 ])
 def test_a_layout_the_driver_cannot_use_is_refused(cia, od, change, message):
     with pytest.raises(ValueError, match=message):
@@ -92,7 +94,68 @@ def test_a_missing_eds_is_named(cia):
         load_od(dataclasses.replace(cia, eds_file="/nonexistent/drive.eds"), 1)
 
 
+_HEARTBEAT_1017 = ("[1017]\nParameterName=Producer heartbeat time\nObjectType=0x7\n"
+                   "DataType=0x0006\nAccessType=rw\nDefaultValue=0")
+
+
+@pytest.mark.parametrize("old, new, key", [
+    (_HEARTBEAT_1017, _HEARTBEAT_1017[:-1] + "-20", "[1017]"),
+    (_HEARTBEAT_1017, _HEARTBEAT_1017[:-1] + "fast", "[1017]"),
+    ("DefaultValue=0x007F0064", "DefaultValue=0x1FFFFFFFF", "[1016sub1]"),
+])
+def test_a_bad_eds_value_names_the_file_and_the_entry(cia, tmp_path, old, new, key):
+    """canopen reads "fast" as no value (the heartbeat silently off) and keeps -20 (an
+    SDO that fails at bring-up): refused when the EDS is read, by the YAML loader too."""
+    text = (config_dir() / "sea_cia402.eds").read_text()
+    assert old in text
+    eds = tmp_path / "drive.eds"
+    eds.write_text(text.replace(old, new))
+    with pytest.raises(ValueError) as err:
+        load_od(dataclasses.replace(cia, eds_file=str(eds)), 1)
+    assert str(eds) in str(err.value) and key in str(err.value)
+    assert len(str(err.value).splitlines()) == 1
+    yaml = tmp_path / "cia402.yaml"
+    yaml.write_text((config_dir() / "cia402.yaml").read_text().replace(
+        'eds_file: ""', f'eds_file: "{eds}"'))
+    with pytest.raises(ConfigError, match=key.replace("[", r"\[").replace("]", r"\]")):
+        load_cia402_config(yaml)
+
+
+@pytest.mark.parametrize("change, key", [
+    (dict(host_node_id=1), "cia402.host_node_id"),
+    (dict(drive_consumer_time_ms=20), "cia402.drive_consumer_time_ms"),
+    (dict(disable_timeout_s=0.001), "cia402.disable_timeout_s"),
+])
+def test_host_heartbeat_and_stop_values_that_cannot_work_are_refused(cia, od, change, key):
+    params = load_can_config()          # node id 1, the drive's
+    units = units_from_od(cia, od)
+    check_cia402_params(params, cia, units, 0.001)
+    with pytest.raises(ValueError, match=key):
+        check_cia402_params(params, dataclasses.replace(cia, **change), units, 0.001)
+
+
 # -- the power state machine ---------------------------------------------------------------
+
+@pytest.mark.parametrize("start", [SWITCH_ON_DISABLED, READY, SWITCHED_ON, OPERATION_ENABLED])
+@pytest.mark.parametrize("option", range(0, 9))
+def test_quick_stop_ends_where_the_option_code_says(start, option):
+    """The stop's controlword from any state with no fault: no torque, and the end
+    state of 0x605A once the drive is where quick stop leaves it."""
+    state = drive_transition(start, CW_QUICK_STOP, 0x0F)
+    if state == QUICK_STOP:
+        state = quick_stop_end(option)
+    assert state == (QUICK_STOP if start == OPERATION_ENABLED and option >= 5
+                     else SWITCH_ON_DISABLED)
+    # held: quick stop again changes nothing
+    assert drive_transition(state, CW_QUICK_STOP, CW_QUICK_STOP) == state
+
+
+@pytest.mark.parametrize("abort, expected", [(0, OPERATION_ENABLED), (1, FAULT),
+                                             (2, SWITCH_ON_DISABLED), (3, SWITCH_ON_DISABLED)])
+def test_losing_the_host_takes_the_0x6007_reaction_while_powered(abort, expected):
+    assert connection_lost_state(OPERATION_ENABLED, abort, 2) == expected
+    assert connection_lost_state(SWITCH_ON_DISABLED, abort, 2) == SWITCH_ON_DISABLED
+    assert connection_lost_state(OPERATION_ENABLED, 3, 6) == QUICK_STOP
 
 @pytest.mark.parametrize("state", STATES)
 def test_statuswords_read_back_as_their_state(state):

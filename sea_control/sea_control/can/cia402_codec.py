@@ -92,6 +92,17 @@ def check_cia402_params(p: CanParams, cia: Cia402Params, units: Cia402Units,
         raise ValueError(f"'cia402.heartbeat_timeout_s' = {cia.heartbeat_timeout_s} s must "
                          f"exceed the heartbeat period 'cia402.heartbeat_period_ms' = "
                          f"{cia.heartbeat_period_ms} ms")
+    if cia.host_node_id == p.node_id:
+        raise ValueError(f"'cia402.host_node_id' = {cia.host_node_id} is the drive's node id "
+                         f"'can.node_id': the host's heartbeat would pass for the drive's")
+    if cia.drive_consumer_time_ms and \
+            cia.drive_consumer_time_ms <= cia.host_heartbeat_period_ms:
+        raise ValueError(f"'cia402.drive_consumer_time_ms' = {cia.drive_consumer_time_ms} ms "
+                         f"must exceed the host's heartbeat period "
+                         f"'cia402.host_heartbeat_period_ms' = {cia.host_heartbeat_period_ms} ms")
+    if cia.disable_timeout_s < 2 * period_s:
+        raise ValueError(f"'cia402.disable_timeout_s' = {cia.disable_timeout_s} s must be at "
+                         f"least two periods ({2 * period_s} s): a transition takes one")
     if cia.enable_timeout_s < 2 * period_s:
         raise ValueError(f"'cia402.enable_timeout_s' = {cia.enable_timeout_s} s must be at "
                          f"least two periods ({2 * period_s} s): a transition takes one")
@@ -102,7 +113,7 @@ class Cia402Codec:
     for the PDO layout of config/cia402.yaml."""
 
     def __init__(self, node_id: int, pdo_layout: Cia402Layout, units: Cia402Units,
-                 second_kind: str, path):
+                 second_kind: str, path, host_node_id: int | None = None):
         self.node_id, self.layout, self.units, self.path = node_id, pdo_layout, units, path
         self.second_kind = second_kind
         self.tpdo_ids = {0x180 + 0x100 * (n - 1) + node_id: n for n in pdo_layout.tpdos}
@@ -110,7 +121,10 @@ class Cia402Codec:
         self.emcy_id = 0x80 + node_id
         self.heartbeat_id = 0x700 + node_id
         self.sdo_tx_id, self.sdo_rx_id = 0x580 + node_id, 0x600 + node_id
-        self.own_ids = {SYNC_ID, 0, self.rpdo_id, self.sdo_rx_id}
+        # the host's own heartbeat (0x700 + its node id), looped back on udp_multicast
+        self.host_heartbeat_id = 0x700 + host_node_id if host_node_id else None
+        self.own_ids = {SYNC_ID, 0, self.rpdo_id, self.sdo_rx_id} | \
+            ({self.host_heartbeat_id} if host_node_id else set())
         self._rpdo = pdo_layout.rpdos[1]
 
     def resolution(self, kind: FrameKind, field: str) -> float:
@@ -139,6 +153,16 @@ class Cia402Codec:
         """Target torque 0x6071 [per mille of the rated torque], rounded, within INT16."""
         units = round(torque_nm / self.units.torque_nm_per_unit)
         return max(-_INT16_MAX, min(_INT16_MAX, units))
+
+    def encode_nmt(self, command: int) -> can.Message:
+        """An NMT command (1 start, 2 stop, 0x80 pre-operational) to this drive."""
+        return can.Message(arbitration_id=0, data=bytes([command, self.node_id]),
+                           is_extended_id=False)
+
+    def encode_host_heartbeat(self) -> can.Message:
+        """The host's heartbeat: its NMT state OPERATIONAL (5)."""
+        return can.Message(arbitration_id=self.host_heartbeat_id, data=b"\x05",
+                           is_extended_id=False)
 
     def encode_rpdo(self, controlword: int, torque_units: int) -> can.Message:
         values = {CONTROLWORD: controlword, TARGET_TORQUE: torque_units}

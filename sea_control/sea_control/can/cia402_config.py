@@ -16,7 +16,9 @@ mapped (RPDO: controlword 0x6040, target torque 0x6071; TPDO: statusword
 """
 from __future__ import annotations
 
+import configparser
 import re
+import struct
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -27,7 +29,8 @@ from sea_control.can.config import SECOND_ENCODER_KINDS, Cia402Params
 from sea_control.params import ConfigError, config_dir, load_params_section
 
 __all__ = ["Cia402Params", "Cia402Layout", "MappedObject", "SECOND_ENCODER_KINDS",
-           "load_cia402_config", "eds_path", "parse_object", "layout", "load_od",
+           "load_cia402_config", "eds_path", "parse_object", "layout", "load_od", "read_eds",
+           "HOST_OBJECTS",
            "CONTROLWORD", "STATUSWORD", "TARGET_TORQUE", "TORQUE_ACTUAL", "POSITION_ACTUAL",
            "VELOCITY_ACTUAL", "MAX_TPDOS", "MAX_RPDOS"]
 
@@ -35,6 +38,11 @@ CONTROLWORD, STATUSWORD = (0x6040, 0), (0x6041, 0)
 TARGET_TORQUE, TORQUE_ACTUAL = (0x6071, 0), (0x6077, 0)
 POSITION_ACTUAL, VELOCITY_ACTUAL = (0x6064, 0), (0x606C, 0)
 MAX_RPDOS, MAX_TPDOS = 1, 3     # the slots this schema has (rpdo1, tpdo1..3)
+# the objects whose EDS values the host relies on (read_eds checks them): cycle period,
+# consumer and producer heartbeat, the drive's reactions, torque and encoder units,
+# interpolation period
+HOST_OBJECTS = ((0x1006, 0), (0x1016, 1), (0x1017, 0), (0x6007, 0), (0x605A, 0), (0x6072, 0),
+                (0x6076, 0), (0x608F, 1), (0x608F, 2), (0x60C2, 1), (0x60C2, 2))
 
 # index: 0x hex (a bare 6041 would read as decimal); sub-index: hex, as CANopen documents
 # write it (6041:00), 0x optional
@@ -94,14 +102,50 @@ def eds_path(p: Cia402Params) -> Path:
 
 
 def load_od(p: Cia402Params, node_id: int) -> canopen.ObjectDictionary:
-    """The drive's object dictionary from its EDS; ValueError naming the file."""
+    """The drive's object dictionary from its EDS; ValueError naming the file (and the
+    entry, for a bad value of an object the host uses)."""
     path = eds_path(p)
     if not path.is_file():
         raise ValueError(f"'cia402.eds_file': {path} does not exist")
+    return read_eds(path, node_id)
+
+
+def read_eds(path, node_id: int, objects=HOST_OBJECTS) -> canopen.ObjectDictionary:
+    """The object dictionary of the EDS at ``path``, its DefaultValue of each of
+    ``objects`` (index, sub) checked: canopen reads a value that is not a number as
+    no value and keeps one outside the data type's range, so a heartbeat time
+    "abc" would silently disable the heartbeat and -5 fail at the first SDO.
+    ValueError naming the file and the entry."""
     try:
-        return canopen.import_od(str(path), node_id)
+        od = canopen.import_od(str(path), node_id)
     except Exception as err:  # noqa: BLE001 - the EDS parser raises many kinds
         raise ValueError(f"'cia402.eds_file': {path} is not a readable EDS: {err}") from None
+    raw = configparser.RawConfigParser(strict=False)
+    raw.optionxform = str
+    try:
+        raw.read(str(path), encoding="utf-8")
+    except (configparser.Error, UnicodeDecodeError):
+        raw.read(str(path), encoding="latin-1")
+    sections = {name.upper(): name for name in raw.sections()}
+    for index, sub in objects:
+        try:
+            top = od[index]
+            var = top if isinstance(top, canopen.objectdictionary.ODVariable) else top[sub]
+        except KeyError:
+            continue
+        key = f"{index:04X}" if var is top else f"{index:04X}SUB{sub:X}"
+        section = sections.get(key)
+        text = raw.get(section, "DefaultValue", fallback=None) if section else None
+        if text is None or not text.strip():
+            continue      # no default given: the driver reads the drive's value
+        where = f"{path}: [{section}] DefaultValue = {text.strip()!r} ({var.name})"
+        if var.default is None:
+            raise ValueError(f"{where} is not a number")
+        try:
+            var.encode_raw(var.default)
+        except (struct.error, ValueError, TypeError, OverflowError):
+            raise ValueError(f"{where} is outside its data type's range") from None
+    return od
 
 
 def _variable(od, index: int, sub: int, key: str):

@@ -90,6 +90,23 @@ class Cia402Params:
     heartbeat_timeout_s: float = spec("s", "heartbeat consumer: no heartbeat for this long "
                                            "-> latched fault, zero torque", gt=0.0, le=10.0,
                                       read_only=True)
+    host_node_id: int = spec("", "the host's own CANopen node id: its heartbeat goes out on "
+                                 "0x700 + this, and the drive's heartbeat consumer (0x1016:01) "
+                                 "watches it", ge=1, le=127, read_only=True)
+    host_heartbeat_period_ms: int = spec("ms", "the host's heartbeat producer time (the "
+                                               "host's 0x1017), while the bus is open",
+                                         ge=1, le=65535, read_only=True)
+    drive_consumer_time_ms: int = spec("ms", "written to the drive's consumer heartbeat time "
+                                             "0x1016:01 for host_node_id: no host heartbeat "
+                                             "for this long -> the drive's own "
+                                             "communication-loss reaction (0x6007); 0: the "
+                                             "drive's setting is left as it is", ge=0,
+                                       le=65535, read_only=True)
+    disable_timeout_s: float = spec("s", "every stop (deactivate, cleanup, shutdown, a stop "
+                                         "signal) sends quick stop until the drive reports "
+                                         "where its 0x605A ends (SWITCH ON DISABLED or QUICK "
+                                         "STOP ACTIVE), for at most this long, then NMT "
+                                         "pre-operational", gt=0.0, le=10.0, read_only=True)
     enable_timeout_s: float = spec("s", "the drive must reach OPERATION ENABLED (or, at "
                                         "bring-up, SWITCHED ON) this soon after it is asked "
                                         "to; else latched fault", gt=0.0, le=10.0,
