@@ -320,6 +320,24 @@ def test_stop_run_sends_zero_frames_and_drops_commands(rig):
     assert d.level == 1 and "stopped" in d.message
 
 
+def test_shutdown_leaves_the_module_disabled_at_zero_torque(rig):
+    """The stop that ends the driver (cleanup, shutdown, a stop signal) disables the
+    module whether or not a run is open; after a deactivate's stop it adds nothing."""
+    r = rig()
+    r.step(torque=0.05, n=5)
+    assert r.module._enabled and r.module.plant.applied_torque != 0.0
+    r.sent_commands()
+    assert r.driver.shutdown() == 3
+    assert [(f.enable, f.motor_torque_nm) for f in r.sent_commands()] == [(False, 0.0)] * 3
+    r.module.process_pending()
+    assert not r.module._enabled and r.module.plant.applied_torque == 0.0
+    again = rig()
+    again.step(torque=0.05, n=2)
+    again.driver.stop_run()
+    again.sent_commands()
+    assert again.driver.shutdown() == 0 and again.sent_commands() == []
+
+
 def test_a_second_writer_is_ignored_and_reported_at_error(rig):
     r = rig()
     assert r.driver.command(0, 0.01, controller_id="/controller#1")

@@ -10,6 +10,7 @@ failures. Across two processes over ``udp_multicast`` on loopback.
 from __future__ import annotations
 
 import dataclasses
+import json
 import os
 import random
 import signal
@@ -25,12 +26,14 @@ import pytest
 
 from sea_control.can.cia402 import Cia402Driver, Cia402Error
 from sea_control.can.cia402_config import load_cia402_config
-from sea_control.can.cia402_state import FAULT, OPERATION_ENABLED, SWITCHED_ON
+from sea_control.can.cia402_state import (FAULT, OPERATION_ENABLED, QUICK_STOP,
+                                          SWITCH_ON_DISABLED, SWITCHED_ON, state_of)
 from sea_control.can.config import load_can_config
 from sea_control.can.driver import StateStatus
 from sea_control.safety import Level
-from sea_sim.sim.cia402_drive import (Cia402Port, DriveFaults, main, simulate_over_cia402,
-                                  virtual_cia402_pair)
+from sea_sim.sim.cia402_drive import (EMCY_HEARTBEAT_LOST, EMCY_SYNC_LOST, Cia402Port,
+                                      DriveFaults, main, simulate_over_cia402,
+                                      virtual_cia402_pair)
 from sea_sim.sim.inprocess import InProcessPort, run_closed_loop, simulate
 from sea_sim.sim.plant import SeaPlant
 
@@ -45,10 +48,15 @@ def cia():
 class Rig:
     """Driver + drive on one virtual channel, stepped by hand on a simulated clock."""
 
-    def __init__(self, cfg, faults=DriveFaults(), cia=None, params=None):
+    def __init__(self, cfg, faults=DriveFaults(), cia=None, params=None, prepare=None):
+        """``prepare(drive)``: set the drive up (its own tool's settings) before bring-up."""
         self.cfg, self.dt = cfg, cfg.sample_time_s
-        self.driver, self.drive, self.clock = virtual_cia402_pair(cfg, None, params, cia,
-                                                                  faults=faults)
+        self.driver, self.drive, self.clock = virtual_cia402_pair(
+            cfg, None, params, cia, faults=faults, bring_up=prepare is None)
+        if prepare is not None:
+            prepare(self.drive)
+            with self.drive.serving():
+                self.driver.bring_up()
         self.k = 0
         self.last = self.driver.poll(1.0)[-1]      # sample 0
 
@@ -403,6 +411,175 @@ def test_malformed_and_foreign_frames_are_dropped_and_counted(rig):
     assert s.foreign_frames == 1 and rig.driver.fault is None and rig.last.valid
 
 
+# -- stopping, and losing the host --------------------------------------------------------------
+
+def _reported_state(drive):
+    """The state the drive's statusword reports (what a host reads from its TPDO)."""
+    return state_of(drive._measured()[(0x6041, 0)])
+
+
+def _set(drive, index, value, fmt="<h"):
+    """An object of the drive set as its own tool would (before the host brings it up)."""
+    drive.node.data_store[index] = {0: struct.pack(fmt, value)}
+    drive._unit_cache = None
+
+
+def test_stop_run_disables_the_drive_and_start_run_brings_it_back(rig):
+    rig.run(5, torque=0.05)
+    assert rig.drive.state == OPERATION_ENABLED and rig.drive.output_torque_nm != 0.0
+    with rig.drive.serving():          # the drive answers the stop's SYNCs meanwhile
+        sent = rig.driver.stop_run()
+    drive = rig.drive
+    # quick stop, 0x605A = 2 (the EDS): zero torque and SWITCH ON DISABLED, NMT pre-op
+    assert _reported_state(drive) == SWITCH_ON_DISABLED and drive.output_torque_nm == 0.0
+    assert drive.nmt_state == 127 and 1 <= sent <= 2
+    assert rig.driver.stats.stops == 1 and rig.driver.stats.stops_incomplete == 0
+    # its heartbeat in PRE-OPERATIONAL is what the host asked for: no fault
+    rig.k += 50
+    rig.clock.t = rig.k * rig.dt
+    drive.process_pending()
+    rig.driver.housekeeping()
+    assert rig.driver.fault is None and rig.driver.nmt_state == 127
+    with drive.serving():
+        rig.driver.start_run()         # NMT start again
+    assert drive.nmt_state == 5
+    rig.last = rig.driver.poll(1.0)[-1]       # the new run's state 0
+    rig.run(5, torque=0.05)
+    assert drive.state == OPERATION_ENABLED and rig.last.valid and rig.driver.fault is None
+
+
+def test_shutdown_before_any_run_disables_the_drive(cfg):
+    """configure then cleanup (or a stop signal) with no run: bring-up left the drive
+    SWITCHED ON, OPERATIONAL; the shutdown takes it to SWITCH ON DISABLED."""
+    r = Rig(cfg)
+    try:
+        assert r.drive.state == SWITCHED_ON
+        with r.drive.serving():
+            r.driver.shutdown()
+        assert _reported_state(r.drive) == SWITCH_ON_DISABLED and r.drive.nmt_state == 127
+    finally:
+        r.drive.bus.shutdown()
+
+
+def test_a_quick_stop_option_5_to_8_leaves_the_drive_in_quick_stop_active(cfg):
+    # quick stop ramp, then stay in QUICK STOP ACTIVE
+    r = Rig(cfg, prepare=lambda drive: _set(drive, 0x605A, 6))
+    try:
+        assert r.driver.quick_stop_option == 6     # read at bring-up
+        r.run(5, torque=0.05)
+        assert r.drive.state == OPERATION_ENABLED
+        with r.drive.serving():
+            r.driver.shutdown()
+        assert _reported_state(r.drive) == QUICK_STOP and r.drive.output_torque_nm == 0.0
+        assert r.driver.stats.stops_incomplete == 0 and r.drive.nmt_state == 127
+    finally:
+        r.close()
+
+
+def _silence(r, seconds):
+    """The host gone without its stop (kill -9): no RPDO, no SYNC, no heartbeat; the
+    drive's clock goes on."""
+    end = r.clock.t + seconds
+    while r.clock.t < end - 1e-12:
+        r.clock.t += r.dt
+        r.drive.process_pending()
+
+
+def _emcy_codes(bus):
+    codes = []
+    while (msg := bus.recv(0.0)) is not None:
+        if msg.arbitration_id == 0x81 and len(msg.data) == 8:
+            codes.append(struct.unpack_from("<H", msg.data)[0])
+    return codes
+
+
+@pytest.mark.parametrize("abort_option, reaction", [(1, FAULT), (2, SWITCH_ON_DISABLED),
+                                                    (3, SWITCH_ON_DISABLED)])
+def test_a_silent_host_meets_the_drives_own_reaction(cfg, cia, abort_option, reaction):
+    def prepare(drive):
+        _set(drive, 0x6007, abort_option)
+        _set(drive, 0x2005, 0, "<H")       # no SYNC supervision: the consumer alone
+    r = Rig(cfg, prepare=prepare)
+    try:
+        assert r.driver.abort_option == abort_option    # read at bring-up
+        consumer_s = cia.drive_consumer_time_ms * 1e-3
+        assert r.drive._sdo_value(0x1016, 1) == (cia.host_node_id << 16) | \
+            cia.drive_consumer_time_ms               # bring-up configured the consumer
+        r.run(40, torque=0.05)
+        assert r.drive.state == OPERATION_ENABLED and r.drive._host_heard_at is not None
+        while r.driver.bus.recv(0.0) is not None:
+            pass
+        _silence(r, consumer_s / 2)
+        assert r.drive.state == OPERATION_ENABLED    # not before the consumer time
+        _silence(r, consumer_s / 2 + 2 * cia.host_heartbeat_period_ms * 1e-3)
+        assert _reported_state(r.drive) == reaction and r.drive.output_torque_nm == 0.0
+        assert r.drive.host_losses == 1
+        assert _emcy_codes(r.driver.bus) == [EMCY_HEARTBEAT_LOST]
+        _silence(r, consumer_s)
+        assert r.drive.host_losses == 1              # one loss, one reaction
+    finally:
+        r.close()
+
+
+def test_a_hung_loop_with_its_heartbeat_alive_meets_the_sync_supervision(cfg):
+    """The host's heartbeat goes on (housekeeping) but no SYNC: the drive's SYNC loss
+    timeout 0x2005 (100 ms in the EDS) ends OPERATION ENABLED all the same."""
+    r = Rig(cfg)
+    try:
+        r.run(5, torque=0.05)
+        while r.driver.bus.recv(0.0) is not None:
+            pass
+        timeout_s = r.drive._sdo_value(0x2005) * 1e-3
+        end = r.clock.t + timeout_s + 5 * r.dt
+        while r.clock.t < end:
+            r.clock.t += r.dt
+            r.driver.housekeeping()
+            r.drive.process_pending()
+        assert r.drive.state == FAULT and r.drive.output_torque_nm == 0.0
+        # the host (alive here) hears the drive's EMCY and latches it
+        assert r.driver.last_emcy.code == EMCY_SYNC_LOST and "EMCY" in r.driver.fault
+        assert r.drive._host_heard_at is not None and not r.drive._host_lost
+    finally:
+        r.close()
+
+
+def test_diagnostics_say_the_drive_is_unknown_while_its_heartbeat_is_missing(cfg, cia):
+    r = _make(cfg, heartbeat_lost_at_s=0.01)
+    try:
+        r.run(5)
+        values = r.driver.diagnostics().values
+        assert values["nmt_state"] == "OPERATIONAL" and values["heartbeat"] == "ok"
+        r.run(int((0.01 + cia.heartbeat_timeout_s) / r.dt) + 10)
+        values = r.driver.diagnostics().values
+        assert values["heartbeat"] == "lost"
+        assert values["nmt_state"] == "LOST" and values["drive_state"] == "UNKNOWN"
+        assert values["last_heard_nmt_state"] == "OPERATIONAL"
+    finally:
+        r.close()
+
+
+@pytest.mark.parametrize("entry, bad, key", [
+    ("[1017]\nParameterName=Producer heartbeat time\nObjectType=0x7\nDataType=0x0006\n"
+     "AccessType=rw\nDefaultValue=0", "-20", "[1017]"),
+    ("[1017]\nParameterName=Producer heartbeat time\nObjectType=0x7\nDataType=0x0006\n"
+     "AccessType=rw\nDefaultValue=0", "twenty", "[1017]"),
+    ("DefaultValue=0x007F0064", None, "[1016sub1]"),
+    ("[6007]\nParameterName=Abort connection option code\nObjectType=0x7\n"
+     "DataType=0x0003\nAccessType=rw\nDefaultValue=1", "9", "0x6007"),
+])
+def test_the_drive_refuses_a_bad_eds_value_in_one_line(tmp_path, capsys, entry, bad, key):
+    text = (ROOT / "config" / "sea_cia402.eds").read_text()
+    assert entry in text
+    changed = entry.rsplit("=", 1)[0] + "=" + bad if bad is not None else "DefaultValue=-1"
+    eds = tmp_path / "bad.eds"
+    eds.write_text(text.replace(entry, changed))
+    assert main(["--interface", "virtual", "--channel", f"bad-eds-{time.monotonic_ns()}",
+                 "--eds", str(eds), "--duration", "0"]) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
+    assert str(eds) in err and key in err, err
+
+
 # -- across processes: udp_multicast on loopback ------------------------------------------------
 
 GROUP = "239.74.163.3"
@@ -474,7 +651,11 @@ def test_udp_multicast_across_two_processes(cfg, cia):
         proc.send_signal(signal.SIGINT)
         out, err = proc.communicate(timeout=10)
     assert proc.returncode == 0, err
-    assert '"syncs": 203' in out, out      # 200 + the three zero frames of stop_run
+    summary = json.loads(out.strip().splitlines()[-1])
+    # the stop: quick stop at the next SYNC (201) takes the drive to SWITCH ON DISABLED
+    # (0x605A = 2), then NMT pre-operational
+    assert summary["syncs"] == 201 and summary["state"] == "SWITCH ON DISABLED", out
+    assert summary["nmt_state"] == 127 and summary["host_losses"] == 0, out
 
 
 @pytest.mark.parametrize("argv, message", [(["--node-id", "200"], "--node-id 200"),

@@ -8,6 +8,10 @@ timing assertions).
 """
 import itertools
 import os
+import random
+import signal
+import struct
+import subprocess
 import threading
 import time
 
@@ -22,13 +26,16 @@ import can  # noqa: E402
 import rclpy  # noqa: E402
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from rclpy.lifecycle import TransitionCallbackReturn  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from std_srvs.srv import Trigger  # noqa: E402
 
-from sea_control.can.cia402_state import FAULT, OPERATION_ENABLED  # noqa: E402
+from sea_control.can.cia402_state import (FAULT, OPERATION_ENABLED,  # noqa: E402
+                                          SWITCH_ON_DISABLED, state_of)
 from sea_control.can.driver import StateStatus  # noqa: E402
 from sea_control.nodes.can_driver_node import CanDriverNode  # noqa: E402
+from sea_control.params import config_dir  # noqa: E402
 from sea_control.topics import COMMAND, DIAGNOSTICS, STATE, control_qos  # noqa: E402
 from sea_msgs.msg import ActuatorState, MotorTorqueCommand  # noqa: E402
 from sea_sim.sim.cia402_drive import Cia402Drive, DriveFaults  # noqa: E402
@@ -39,8 +46,10 @@ _names = itertools.count()
 
 @pytest.fixture(scope="module")
 def ros(new_domain_id):
-    rclpy.init(domain_id=new_domain_id())
-    yield
+    """This module's ROS domain id, rclpy initialised on it."""
+    domain_id = new_domain_id()
+    rclpy.init(domain_id=domain_id)
+    yield domain_id
     rclpy.try_shutdown()
 
 
@@ -69,14 +78,15 @@ class Controller(Node):
 
 
 class Graph:
-    def __init__(self, cfg, drive=True, faults=DriveFaults(), **overrides):
+    def __init__(self, cfg, drive=True, faults=DriveFaults(), sync_timeout_ms=2000,
+                 **overrides):
         channel = f"cia402-node-{next(_names)}-{time.monotonic_ns()}"
         # generous timeouts: one process on 2 shared cores answers late (see
         # test_can_driver_node.py, also why the starvation stop is off); the fault paths
         # have their fast tests in test_cia402_drive
         params = {"can.protocol": "cia402", "can.interface": "virtual", "can.channel": channel,
                   "safety.command_timeout_s": 0.05, "safety.stop_watchdog_trips": 0,
-                  "cia402.heartbeat_timeout_s": 2.0,
+                  "cia402.heartbeat_timeout_s": 2.0, "cia402.drive_consumer_time_ms": 2000,
                   "cia402.enable_timeout_s": 2.0, "cia402.boot_timeout_s": 1.0, **overrides}
         self.stop = threading.Event()
         self.drive = None
@@ -84,6 +94,8 @@ class Graph:
             bus = can.Bus(interface="virtual", channel=channel, ignore_config=True)
             plant = SeaPlant(cfg.plant, cfg.sample_time_s, simulator=cfg.simulator)
             self.drive = Cia402Drive(bus, 1, plant, faults=faults)
+            # the drive's SYNC loss timeout (0x2005), as its own tool would set it
+            self.drive.node.set_data(0x2005, 0, struct.pack("<H", sync_timeout_ms))
             self.thread = threading.Thread(target=self.drive.run, args=(self.stop,),
                                            daemon=True)
             self.thread.start()
@@ -149,7 +161,9 @@ def test_an_emcy_latches_and_the_service_resets_the_drive(graph):
     g.ctrl.torque = 0.01
     assert g.spin_until(lambda: g.ctrl.states and g.ctrl.states[-1].status & StateStatus.FAULT)
     assert "EMCY" in g.node.driver.fault and g.drive.state == FAULT
-    assert not g.ctrl.states[-1].valid and g.drive.plant.applied_torque == 0.0
+    # what the drive applies from now on (its plant still holds the torque of the SYNC
+    # it faulted at until the next one: reading that raced the drive's thread)
+    assert not g.ctrl.states[-1].valid and g.drive.output_torque_nm == 0.0
     assert g.ctrl.reset.wait_for_service(timeout_sec=5.0)
     future = g.ctrl.reset.call_async(Trigger.Request())
     assert g.spin_until(future.done)
@@ -161,3 +175,110 @@ def test_no_drive_fails_configure_with_the_reason(ros, cfg):
     # autostart: the runner prints this as one line and exits 2
     with pytest.raises(ValueError, match="configure failed: node 1: no boot-up message"):
         Graph(cfg, drive=False)
+
+
+def _disabled(drive):
+    """The drive as a stop must leave it: its statusword SWITCH ON DISABLED, no torque,
+    NMT pre-operational (no SYNC expected)."""
+    return (state_of(drive._measured()[(0x6041, 0)]) == SWITCH_ON_DISABLED
+            and drive.output_torque_nm == 0.0 and drive.nmt_state == 127)
+
+
+def _enabled(g):
+    g.ctrl.torque = 0.01
+    assert g.spin_until(lambda: g.drive.state == OPERATION_ENABLED
+                        and g.drive.output_torque_nm != 0.0)
+
+
+@pytest.mark.parametrize("path", ["deactivate", "shutdown", "close", "error"])
+def test_every_stop_from_active_disables_the_drive(graph, path):
+    """deactivate, the shutdown transition, close (what sea_control.nodes.runner calls on
+    SIGINT/SIGTERM) and a failed transition."""
+    g = graph()
+    _enabled(g)
+    if path == "deactivate":
+        assert g.node.trigger_deactivate() == TransitionCallbackReturn.SUCCESS
+    elif path == "shutdown":
+        assert g.node.trigger_shutdown() == TransitionCallbackReturn.SUCCESS
+    elif path == "close":
+        g.node.close()
+    else:
+        def broken():
+            raise RuntimeError("deactivate broke")
+        g.node.do_deactivate = broken            # on_error takes over
+        assert g.node.trigger_deactivate() == TransitionCallbackReturn.ERROR
+    g.spin_until(lambda: _disabled(g.drive), timeout=2.0)   # (the drive thread's last frame)
+    assert _disabled(g.drive), g.drive.summary()
+
+
+def test_cleanup_without_a_run_disables_the_drive(graph):
+    g = graph(autostart=False)
+    assert g.node.trigger_configure() == TransitionCallbackReturn.SUCCESS
+    assert g.drive.state == "SWITCHED ON" and g.drive.nmt_state == 5    # bring-up's
+    assert g.node.trigger_cleanup() == TransitionCallbackReturn.SUCCESS
+    g.spin_until(lambda: _disabled(g.drive), timeout=2.0)
+    assert _disabled(g.drive), g.drive.summary()
+
+
+def test_the_host_heartbeat_goes_on_between_runs_and_activate_restarts_the_drive(graph):
+    g = graph(**{"cia402.drive_consumer_time_ms": 200})
+    _enabled(g)
+    assert g.node.trigger_deactivate() == TransitionCallbackReturn.SUCCESS
+    stopped_at = time.monotonic()
+    g.spin_until(lambda: False, timeout=0.6)      # three consumer times, inactive
+    assert g.drive._host_heard_at > stopped_at     # (the drive's clock is monotonic)
+    assert g.drive.host_losses == 0 and _disabled(g.drive)
+    assert g.node.driver.fault is None
+    assert g.node.trigger_activate() == TransitionCallbackReturn.SUCCESS
+    n = len(g.ctrl.states)
+    assert g.spin_until(lambda: g.drive.state == OPERATION_ENABLED and len(g.ctrl.states) > n
+                        and g.ctrl.states[-1].valid)
+
+
+@pytest.mark.slow   # the driver process imports rclpy and the stack: seconds on 2 cores
+def test_sigint_of_the_driver_process_disables_the_drive(ros, cfg):
+    """Ctrl-C of the can_driver executable (the runner's stop flag, then the node's
+    close) leaves the drive, here in this process over udp_multicast, disabled."""
+    from ament_index_python.packages import get_package_prefix
+    exe = os.path.join(get_package_prefix("sea_control"), "lib", "sea_control", "can_driver")
+    assert os.path.isfile(exe), "can_driver not installed: run make setup"
+    group, port = "239.74.163.3", 44800 + random.Random(os.getpid()).randrange(150)
+    try:
+        bus = can.Bus(interface="udp_multicast", channel=group, port=port, ignore_config=True)
+    except (can.CanError, OSError) as err:
+        pytest.skip(f"udp_multicast unusable here: {err}")
+    drive = Cia402Drive(bus, 1, SeaPlant(cfg.plant, cfg.sample_time_s, simulator=cfg.simulator))
+    drive.node.set_data(0x2005, 0, struct.pack("<H", 5000))   # a loaded host: no SYNC loss
+    stop = threading.Event()
+    thread = threading.Thread(target=drive.run, args=(stop,), daemon=True)
+    thread.start()
+    ns = f"/cia402_sigint_{os.getpid()}"
+    proc = subprocess.Popen(
+        [exe, "--ros-args", "--params-file", str(config_dir() / "sea.yaml"),
+         "--params-file", str(config_dir() / "can.yaml"),
+         "--params-file", str(config_dir() / "cia402.yaml"),
+         "-p", "can.protocol:=cia402", "-p", "can.interface:=udp_multicast",
+         "-p", f"can.channel:={group}", "-p", f"can.udp_port:={port}", "-r", f"__ns:={ns}",
+         "-p", "safety.stop_watchdog_trips:=0", "-p", "safety.command_timeout_s:=0.5",
+         "-p", "cia402.heartbeat_timeout_s:=5.0", "-p", "cia402.enable_timeout_s:=5.0",
+         "-p", "cia402.boot_timeout_s:=20.0", "-p", "cia402.drive_consumer_time_ms:=5000"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        env=dict(os.environ, ROS_DOMAIN_ID=str(ros)))
+    ctrl = Controller(ns)
+    ctrl.torque = 0.01
+    try:
+        deadline = time.monotonic() + 60.0
+        while not (drive.state == OPERATION_ENABLED and drive.output_torque_nm != 0.0):
+            assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
+            rclpy.spin_once(ctrl, timeout_sec=0.05)
+    finally:
+        ctrl.destroy_node()
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=30)
+        time.sleep(0.2)                 # (the drive thread takes the last frames)
+        stop.set()
+        thread.join(5.0)
+        bus.shutdown()
+    assert proc.returncode == 0 and "Traceback" not in err, err[-2000:]
+    assert _disabled(drive), drive.summary()
+    assert drive.host_losses == 0

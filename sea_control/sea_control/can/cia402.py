@@ -31,7 +31,20 @@ and diagnostics. Only the frames differ (their codec and units:
 * **Latched faults with zero torque**, besides the DBC driver's: the drive in
   FAULT, an EMCY with an error code, no heartbeat for
   ``cia402.heartbeat_timeout_s`` (heartbeat consumer), a heartbeat reporting
-  any NMT state but OPERATIONAL.
+  any NMT state but the one the host put the drive in.
+* **The host's heartbeat** (0x700 + ``cia402.host_node_id`` every
+  ``cia402.host_heartbeat_period_ms``, from ``tick()`` in a run and from
+  ``housekeeping()`` between runs), which bring-up makes the drive's heartbeat
+  consumer watch (0x1016:01, ``cia402.drive_consumer_time_ms``): a host that
+  dies without its stop (kill -9, a hung loop, a cut cable) is met by the drive's
+  own reaction (0x6007), read and logged at bring-up with 0x605A.
+* **Every stop** (``stop_run``: deactivate; ``shutdown``: cleanup, shutdown, a
+  stop signal, a failed transition): RPDOs with quick stop (controlword 0x0002,
+  zero torque) and SYNC until the drive reports where its 0x605A quick stop
+  option code ends (SWITCH ON DISABLED, or QUICK STOP ACTIVE for codes 5..8) or
+  FAULT, for at most ``cia402.disable_timeout_s``; then NMT pre-operational (no
+  PDOs and no SYNC expected; not NMT stop, which is one of the events 0x6007
+  reacts to). ``start_run`` after a stop sends NMT start again.
 
 Units: torque [N m] = per mille x 0x6076 [mN m] / 1e6; motor angle [rad] =
 increments x 2 pi / increments per revolution; the second encoder's
@@ -61,9 +74,11 @@ from sea_control.can.cia402_config import (CONTROLWORD, POSITION_ACTUAL, STATUSW
                                            TARGET_TORQUE, TORQUE_ACTUAL, VELOCITY_ACTUAL,
                                            Cia402Layout, Cia402Params, eds_path, layout,
                                            load_od)
-from sea_control.can.cia402_state import (CST_MODE, FAULT, FAULT_REACTION, OPERATION_ENABLED,
-                                          SW_INTERNAL_LIMIT, SWITCHED_ON, controlword_toward,
-                                          state_of)
+from sea_control.can.cia402_state import (ABORT_OPTIONS, CST_MODE, CW_QUICK_STOP, FAULT,
+                                          FAULT_REACTION, NOT_READY, OPERATION_ENABLED,
+                                          QUICK_STOP_OPTION_DEFAULT, SW_INTERNAL_LIMIT,
+                                          SWITCH_ON_DISABLED, SWITCHED_ON, controlword_toward,
+                                          quick_stop_end, state_of)
 from sea_control.can.codec import (COUNTER_MODULUS, FrameKind, KinematicsFrame, StatusFrame)
 from sea_control.can.config import CanParams
 from sea_control.can.cia402_codec import (SYNC_ID, Cia402Codec, Cia402Error, Cia402Units,
@@ -79,6 +94,8 @@ __all__ = ["Cia402Driver", "Cia402Codec", "Cia402Units", "Cia402Stats", "Cia402E
 _log = logging.getLogger("sea_control.can.driver")
 
 NMT_OPERATIONAL = 5
+NMT_PRE_OPERATIONAL = 127
+_NMT_ENTER_PRE_OPERATIONAL = 0x80
 
 
 @dataclass
@@ -93,6 +110,9 @@ class Cia402Stats(DriverStats):
     duplicate_answers: int = 0     # a second complete TPDO set after one SYNC: dropped
     incomplete_answers: int = 0    # some TPDOs of a SYNC missing when the next went out
     sdo_frames: int = 0            # SDO answers outside bring-up (ignored)
+    host_heartbeats: int = 0       # the host's own heartbeats sent
+    stops: int = 0                 # disabling sequences run
+    stops_incomplete: int = 0      # ...that ended at disable_timeout_s, the drive not there
 
 
 class _BringUpListener(can.Listener):
@@ -138,7 +158,7 @@ class Cia402Driver(CanDriver):
         self.pdo_layout = layout(cia, self.od)
         self.units = units_from_od(cia, self.od)
         codec = Cia402Codec(params.node_id, self.pdo_layout, self.units, cia.second_encoder,
-                            eds_path(cia))
+                            eds_path(cia), cia.host_node_id)
         super().__init__(bus, codec, params, spring_stiffness, gear_ratio, clock, bus_factory,
                          safety=safety, period_s=period_s)
         self.stats = Cia402Stats(**dataclasses.asdict(self.stats))
@@ -166,6 +186,14 @@ class Cia402Driver(CanDriver):
         self._prev_second: tuple[int, float] | None = None
         self._keep_frames = False
         self._early: list = []             # the drive's frames the bring-up listener kept
+        # the host's side of the NMT: the drive OPERATIONAL (from bring-up or start_run
+        # until a stop put it in PRE-OPERATIONAL); the host's own heartbeat
+        self._operational = False
+        self._host_hb_due = -math.inf
+        self._stopping = False
+        # the drive's reactions, as read at bring-up (None: not in its EDS)
+        self.abort_option: int | None = None          # 0x6007
+        self.quick_stop_option = QUICK_STOP_OPTION_DEFAULT   # 0x605A
 
     # -- parameters -----------------------------------------------------------------------
     def _check_params(self, p: CanParams, safety: SafetyParams) -> None:
@@ -243,13 +271,9 @@ class Cia402Driver(CanDriver):
                            f"the drive did not take cyclic synchronous torque mode (0x6060 = "
                            f"{CST_MODE})")
             self._read_units()
+            self._read_reactions()
             self._switch_on()
-            with self._hb_lock:
-                self._hb_seen.clear()
-            self._keep_frames = True     # from NMT start on, the PDOs are the driver's
-            self.node.nmt.state = "OPERATIONAL"
-            self._wait_heartbeat({NMT_OPERATIONAL}, cia.boot_timeout_s,
-                                 "no heartbeat in OPERATIONAL after NMT start")
+            self._nmt_start()
         except Cia402Error:
             raise
         except Exception as err:  # noqa: BLE001 - canopen and the bus raise many kinds
@@ -257,14 +281,60 @@ class Cia402Driver(CanDriver):
         finally:
             notifier.stop()
             self._keep_frames = False
-        self.nmt_state, self._hb_time = NMT_OPERATIONAL, self._clock()
+        self._now_operational()
         self.brought_up = True
         _log.info("CiA 402 drive %d OPERATIONAL in cyclic synchronous torque mode, %s; rated "
-                  "torque %g N m, %d increments/rev", node_id, self.drive_state,
-                  self.units.rated_torque_nm, self.units.motor_increments_per_rev)
+                  "torque %g N m, %d increments/rev; on host loss: %s", node_id,
+                  self.drive_state, self.units.rated_torque_nm,
+                  self.units.motor_increments_per_rev, self._reaction_text())
+
+    def _nmt_start(self) -> None:
+        """NMT start and the OPERATIONAL heartbeat (a notifier reads the bus)."""
+        with self._hb_lock:
+            self._hb_seen.clear()
+        self._keep_frames = True     # from NMT start on, the PDOs are the driver's
+        self.node.nmt.state = "OPERATIONAL"
+        self._wait_heartbeat({NMT_OPERATIONAL}, self.cia.boot_timeout_s,
+                             "no heartbeat in OPERATIONAL after NMT start")
+
+    def _now_operational(self) -> None:
+        """The drive is OPERATIONAL: its heartbeat fresh, the host's own from now on."""
+        self.nmt_state, self._hb_time = NMT_OPERATIONAL, self._clock()
+        self._operational = True
+        self._host_hb_due = -math.inf
+        self._produce_heartbeat(self._clock())   # the drive's consumer starts on it
+
+    def _read_reactions(self) -> None:
+        """0x6007 and 0x605A, where the EDS has them: where a stop ends, what the
+        drive does on its own when the host is lost."""
+        if 0x6007 in self.od:
+            self.abort_option = int(self._sdo(0x6007, 0, what="abort connection option code"))
+            if self.abort_option == 0:
+                _log.warning("drive %d: abort connection option code 0x6007 = 0: the drive "
+                             "takes no action when it loses the host", self.codec.node_id)
+        if 0x605A in self.od:
+            self.quick_stop_option = int(self._sdo(0x605A, 0, what="quick stop option code"))
+
+    def _reaction_text(self) -> str:
+        consumer = (f"consumer heartbeat {self.cia.drive_consumer_time_ms} ms"
+                    if self.cia.drive_consumer_time_ms and 0x1016 in self.od
+                    else "no consumer heartbeat set")
+        reaction = ABORT_OPTIONS.get(self.abort_option, f"vendor code {self.abort_option}") \
+            if self.abort_option is not None else "0x6007 not in the EDS"
+        return (f"{consumer}, {reaction}; a stop ends in "
+                f"{quick_stop_end(self.quick_stop_option)} (0x605A = {self.quick_stop_option})")
 
     def _configure_sdo(self) -> None:
         self._sdo(0x1017, 0, self.cia.heartbeat_period_ms, "producer heartbeat time")
+        if self.cia.drive_consumer_time_ms:
+            if 0x1016 in self.od:
+                # sub-index 1: node id in bits 16..22, time [ms] in bits 0..15 (CiA 301)
+                self._sdo(0x1016, 1, (self.cia.host_node_id << 16)
+                          | self.cia.drive_consumer_time_ms, "consumer heartbeat time")
+            else:
+                _log.warning("drive %d has no consumer heartbeat time 0x1016 in its EDS: it "
+                             "will not notice a lost host (set its own communication "
+                             "monitoring with the vendor's tool)", self.codec.node_id)
         if 0x1006 in self.od:
             self._sdo(0x1006, 0, int(round(self.period_s * 1e6)), "communication cycle period")
         if 0x60C2 in self.od:
@@ -343,7 +413,8 @@ class Cia402Driver(CanDriver):
 
     # -- one period ---------------------------------------------------------------------------
     def tick(self) -> bool:
-        """This period's RPDO and SYNC; True if both went out."""
+        """This period's RPDO and SYNC (and the host's heartbeat when due); True if the
+        RPDO and the SYNC went out."""
         self._drain()
         now = self._clock()
         if self.running:
@@ -354,12 +425,14 @@ class Cia402Driver(CanDriver):
             fault_reset = self._reset_frames > 0
             epoch = self._reset_epoch
         self._check_enable(enable, now)
-        if self.fault is not None:
+        if self.fault is not None or self._stopping:
             torque, enable = 0.0, False
-        cw = controlword_toward(self.drive_state, enable, fault_reset)
+        cw = CW_QUICK_STOP if self._stopping else \
+            controlword_toward(self.drive_state, enable, fault_reset)
         if now < self._tx_resume_at:
             self.stats.tx_skipped_backoff += 1
             return False
+        self._produce_heartbeat(now)
         units = self.codec.torque_units(torque) if enable else 0
         if not self._send(self.codec.encode_rpdo(cw, units), now):
             return False
@@ -379,6 +452,89 @@ class Cia402Driver(CanDriver):
             with self._lock:
                 self._reset_frames = max(self._reset_frames - 1, 0)
         return True
+
+    def _produce_heartbeat(self, now: float) -> None:
+        """The host's heartbeat, every cia402.host_heartbeat_period_ms while the bus is
+        open (the drive's consumer 0x1016 watches it)."""
+        if now < self._host_hb_due or not self.brought_up and not self._operational:
+            return
+        self._host_hb_due = now + self.cia.host_heartbeat_period_ms * 1e-3
+        if self._send(self.codec.encode_host_heartbeat(), now):
+            self.stats.host_heartbeats += 1
+
+    def housekeeping(self) -> float:
+        """Between runs (the node inactive, the bus open): the drive's frames handled
+        (its heartbeat watched; no states: no run is open) and the host's heartbeat
+        sent when due. Returns the clock time [s] of the next call. Never raises."""
+        try:
+            for _ in range(256):
+                msg = self._recv(0.0)
+                if msg is None:
+                    break
+                self.handle(msg)
+            now = self._clock()
+            self._check_heartbeat(now)
+            if now >= self._tx_resume_at:
+                self._produce_heartbeat(now)
+        except Exception as err:  # noqa: BLE001 - the node's loop must go on
+            _log.error("housekeeping failed: %s", err)
+        return max(self._host_hb_due, self._clock() + self.period_s)
+
+    def _stop_device(self, zero_frames: int = 0) -> int:
+        """The drive's disabling sequence (the module docstring, "Every stop"):
+        bounded by cia402.disable_timeout_s, then NMT pre-operational. Returns the
+        RPDO + SYNC pairs sent."""
+        self._device_stopped = True
+        if not self._operational:
+            return 0           # never started, or stopped already: PDOs would not be heard
+        done = {SWITCH_ON_DISABLED, FAULT, NOT_READY, quick_stop_end(self.quick_stop_option)}
+        periods = max(2, math.ceil(self.cia.disable_timeout_s / self.period_s))
+        sent, reached = 0, False
+        self.stats.stops += 1
+        self._stopping = True
+        try:
+            for _ in range(periods):
+                sent += self.tick()
+                answered = self.poll(self.period_s)
+                if answered and self.drive_state in done:
+                    reached = True
+                    break
+        finally:
+            self._stopping = False
+            self._send(self.codec.encode_nmt(_NMT_ENTER_PRE_OPERATIONAL), self._clock())
+            self._operational = False
+            self._pending.clear()
+        if reached:
+            _log.info("run %08x stopped: drive %d %s (quick stop, %d periods), NMT "
+                      "pre-operational", self.run_id, self.codec.node_id, self.drive_state, sent)
+        else:
+            self.stats.stops_incomplete += 1
+            _log.error("run %08x stopped: drive %d not disabled within %g ms of quick stop "
+                       "(last heard: %s); NMT pre-operational sent", self.run_id,
+                       self.codec.node_id, self.cia.disable_timeout_s * 1e3, self.drive_state)
+        return sent
+
+    def start_run(self) -> int:
+        """A new run; a drive a stop left PRE-OPERATIONAL gets NMT start first (blocking,
+        up to cia402.boot_timeout_s; Cia402Error if it does not come back)."""
+        if self.brought_up and not self._operational:
+            notifier = can.Notifier(self.bus, [_BringUpListener(self)], timeout=0.01)
+            try:
+                self._nmt_start()
+            except Cia402Error:
+                raise
+            except Exception as err:  # noqa: BLE001 - canopen and the bus raise many kinds
+                raise Cia402Error(f"node {self.codec.node_id}: NMT start failed: {err}") \
+                    from None
+            finally:
+                notifier.stop()
+                self._keep_frames = False
+            # the sample the drive sends on NMT start is the new run's state 0
+            self._partial, self._window_answered, self._pending = {}, False, []
+            self._sent_any, self._awaiting, self._answer_due = False, None, False
+            self._prev_second = None
+            self._now_operational()
+        return super().start_run()
 
     def _take_early(self) -> None:
         early, self._early = self._early, []
@@ -441,7 +597,7 @@ class Cia402Driver(CanDriver):
                 self.stats.resets_refused += 1
                 return False, (f"not reset: no heartbeat from node {self.codec.node_id} for "
                                f"{(now - self._hb_time) * 1e3:.0f} ms")
-            if self.nmt_state != NMT_OPERATIONAL:
+            if self.nmt_state not in self._nmt_expected():
                 self.stats.resets_refused += 1
                 state = NMT_STATES.get(self.nmt_state, str(self.nmt_state))
                 return False, (f"not reset: the drive is {state}, not OPERATIONAL (bring it up "
@@ -493,12 +649,20 @@ class Cia402Driver(CanDriver):
         state = data[0] & 0x7F
         self.stats.heartbeats += 1
         self._hb_time, self.nmt_state = now, state
-        if self.brought_up and state != NMT_OPERATIONAL:
+        if self.brought_up and state not in self._nmt_expected():
             self.stats.nmt_state_errors += 1
             with self._lock:
                 self._latch(f"drive left OPERATIONAL: heartbeat reports "
                             f"{'boot-up' if state == 0 else NMT_STATES.get(state, state)}")
         return None
+
+    def _nmt_expected(self) -> set[int]:
+        """The NMT states the drive may report: OPERATIONAL in a run; after a stop
+        PRE-OPERATIONAL (or, in a heartbeat sent before the command, still
+        OPERATIONAL). Anything else (a boot-up: it was reset and lost its
+        configuration) is a fault."""
+        return {NMT_OPERATIONAL} if self._operational else {NMT_OPERATIONAL,
+                                                            NMT_PRE_OPERATIONAL}
 
     def _on_emcy(self, data: bytes, msg) -> None:
         if len(data) != 8:
@@ -574,10 +738,15 @@ class Cia402Driver(CanDriver):
         elif warn:
             message = f"{message}; {'; '.join(warn)}"
         now = self._clock()
+        nmt = NMT_STATES.get(self.nmt_state, "") if self.nmt_state is not None else ""
+        # what was last heard is not what the drive is now once its heartbeat is missing
+        lost = self.brought_up and now - self._hb_time > self.cia.heartbeat_timeout_s
         values.update(
-            protocol="cia402", drive_state=self.drive_state,
+            protocol="cia402", drive_state="UNKNOWN" if lost else self.drive_state,
             statusword=f"0x{self.statusword:04X}" if self.statusword is not None else "",
-            nmt_state=NMT_STATES.get(self.nmt_state, "") if self.nmt_state is not None else "",
+            nmt_state="LOST" if lost else nmt,
+            heartbeat="lost" if lost else ("ok" if self.brought_up else ""),
+            last_heard_drive_state=self.drive_state, last_heard_nmt_state=nmt,
             heartbeat_age_ms=f"{(now - self._hb_time) * 1e3:.1f}",
             last_emcy=str(self.last_emcy) if self.last_emcy is not None else "",
             rated_torque_nm=f"{self.units.rated_torque_nm:g}",
@@ -597,7 +766,7 @@ class Cia402Driver(CanDriver):
         OSError when the bus cannot be opened."""
         od = load_od(cia, params.node_id)
         codec = Cia402Codec(params.node_id, layout(cia, od), units_from_od(cia, od),
-                            cia.second_encoder, eds_path(cia))
+                            cia.second_encoder, eds_path(cia), cia.host_node_id)
         factory = lambda: open_bus(params, codec.receive_filters())  # noqa: E731
         return cls(factory(), params, cia, spring_stiffness, gear_ratio, bus_factory=factory,
                    safety=safety, period_s=period_s, od=od)

@@ -31,6 +31,13 @@ two apart; the driver adds the bus, the frames and the module's own limits:
   ``reopen_after_errors`` consecutive errors, the bus is reopened. Nothing
   raised by the bus leaves ``tick()`` or ``poll()``.
 
+* Stopping: ``stop_run()`` (the node's deactivate) and ``shutdown()`` (cleanup,
+  shutdown, a stop signal, a failed transition: the stop, then the bus closed)
+  both leave the device disabled at zero torque: here zero-torque frames with
+  ``Enable = 0``, for a CiA 402 drive its disabling sequence
+  (``sea_control.can.cia402``). Bounded in time; nothing raises out of them.
+  ``housekeeping()`` is what the device needs between runs (nothing here).
+
 ``diagnostics()``: ``sea_control.can.driver_report``.
 
 Threading: ``tick``/``poll``/``handle``/``start_run``/``stop_run`` belong to one
@@ -141,6 +148,7 @@ class CanDriver:
         self.last_record: StateRecord | None = None
         self._latencies = collections.deque(maxlen=2000)
         self._delays = collections.deque(maxlen=10_000)   # answer delays since diagnostics()
+        self._device_stopped = False         # the device was disabled since the last run
         self._begin_run(now)
         self._diag_prev = self.counters()
 
@@ -180,20 +188,51 @@ class CanDriver:
         with self._lock:
             self._begin_run(self._clock())
             run_id = self.run_id
+        self._device_stopped = False
         _log.info("run %08x started: zero torque until a valid command answers state 0",
                   run_id)
         return run_id
 
     def stop_run(self, zero_frames: int = RESET_FRAMES) -> int:
-        """Close the run (the node's deactivate, or an error): disarm and send
-        ``zero_frames`` zero-torque frames with Enable = 0 at once, so the module
-        stops now rather than at its own timeout. Returns the frames sent."""
+        """Close the run (the node's deactivate): disarm and disable the device at
+        once (``_stop_device``), so it stops now rather than at its own timeout.
+        Returns the frames sent. Never raises."""
         with self._lock:
             self.guard.stop_run()
             self.enabled = False
+        try:
+            return self._stop_device(zero_frames)
+        except Exception as err:  # noqa: BLE001 - a stop must not fail half-way
+            _log.error("stopping the device failed: %s", err)
+            return 0
+
+    def shutdown(self) -> int:
+        """The stop that ends the driver (cleanup, shutdown, a stop signal, a failed
+        transition): the run closed and the device disabled as ``stop_run`` does,
+        whether or not a run was open (unless this driver already disabled it since
+        its last run), then the bus closed. Bounded in time; never raises. Returns
+        the frames sent."""
+        sent = 0
+        try:
+            if self.running or not self._device_stopped:
+                sent = self.stop_run()
+        finally:
+            self.close()
+        return sent
+
+    def _stop_device(self, zero_frames: int = RESET_FRAMES) -> int:
+        """Disable the module: ``zero_frames`` zero-torque frames with Enable = 0 (the
+        guard is stopped, so ``tick`` sends nothing else)."""
         sent = sum(self.tick() for _ in range(zero_frames))
+        self._device_stopped = True
         _log.info("run %08x stopped: %d zero-torque frames sent, disabled", self.run_id, sent)
         return sent
+
+    def housekeeping(self) -> float:
+        """Between runs with the bus open (the node inactive): what the device needs
+        from the host meanwhile. Returns the clock time [s] of the next call (inf:
+        none needed, as for the DBC module)."""
+        return math.inf
 
     # the guard's state, as the rest of the driver and its node read it
     @property
@@ -629,6 +668,7 @@ class CanDriver:
         return driver_report(self, command_publishers)
 
     def close(self) -> None:
+        """Close the bus (no frames: ``shutdown`` stops the device first)."""
         try:
             self.bus.shutdown()
         except Exception:  # noqa: BLE001 - closing a broken bus

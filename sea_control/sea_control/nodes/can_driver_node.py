@@ -20,10 +20,14 @@ A lifecycle node (sea_control.nodes.lifecycle.ManagedNode):
 * configure: parameters validated (the CAN ones with the safety ones), bus opened;
 * activate: a new run (new run_id, the states carry it), armed by the first
   valid command answering its state 0, torque enabled from then on;
-* deactivate: zero-torque frames with Enable = 0 at once, disarmed, the
-  exchange stops (no states published while inactive);
-* cleanup / shutdown: bus closed (shutdown from active sends the zero frames first);
-* any failed transition (on_error): zero-torque frames, bus closed.
+* deactivate: the driver's stop (``stop_run``): the module or drive disabled at
+  zero torque at once (DBC: zero-torque frames with Enable = 0; CiA 402: quick
+  stop, then NMT pre-operational), disarmed, the exchange stops (no states
+  published while inactive; a CiA 402 host keeps its heartbeat:
+  ``CanDriver.housekeeping``);
+* cleanup / shutdown / a stop signal (``close``, from sea_control.nodes.runner) /
+  any failed transition (on_error): the driver's ``shutdown``: the same stop
+  (unless deactivate already made it), then the bus closed.
 
 ``autostart`` (default true) runs configure + activate at start, so
 ``ros2 run sea_control can_driver`` drives the module at once.
@@ -174,6 +178,7 @@ class CanDriverNode(ManagedNode):
         self.loop_stats = LoopStats()
         self.overruns = 0
         self._deadline: float | None = None   # monotonic time of the next exchange
+        self._idle_due = -math.inf   # monotonic time of the driver's next housekeeping
         self._closed = False
         p = self.params
         announce(self, "realtime", [command_sub], [
@@ -242,13 +247,17 @@ class CanDriverNode(ManagedNode):
         return driver
 
     def do_activate(self) -> None:
-        self.driver.start_run()
+        try:
+            self.driver.start_run()
+        except Cia402Error as err:
+            raise TransitionFailed(str(err)) from None
         self._deadline = None   # the exchange starts at once
         self._inputs.start()
 
     def do_deactivate(self) -> None:
         self._inputs.stop()
         self.driver.stop_run()
+        self._idle_due = -math.inf
 
     def do_cleanup(self) -> None:
         self._release()
@@ -260,15 +269,10 @@ class CanDriverNode(ManagedNode):
         self._release()
 
     def _release(self) -> None:
-        """Zero torque first if a run is open, then close the bus."""
+        """The driver's shutdown: the device disabled, the bus closed."""
         driver, self.driver = self.driver, None
-        if driver is None:
-            return
-        try:
-            if driver.running:
-                driver.stop_run()
-        finally:
-            driver.close()
+        if driver is not None:
+            driver.shutdown()
 
     # -- parameters ---------------------------------------------------------------------
     def _check(self, params: CanParams, stack: StackConfig) -> None:
@@ -361,16 +365,22 @@ class CanDriverNode(ManagedNode):
 
     # -- the 1 kHz exchange ------------------------------------------------------------------
     def next_deadline(self) -> float:
-        """Monotonic time [s] of the next exchange (inf unless active)."""
-        if self._closed or self.driver is None or not self.is_active:
+        """Monotonic time [s] of the next exchange; while inactive, of the driver's
+        next housekeeping (inf without a driver)."""
+        if self._closed or self.driver is None:
             return math.inf
+        if not self.is_active:
+            return self._idle_due
         if self._deadline is None:
             self._deadline = time.monotonic()
         return self._deadline
 
     def on_deadline(self) -> None:
-        """Run the exchange whose deadline has passed, if any."""
+        """Run the exchange (or, inactive, the housekeeping) whose deadline has passed."""
         if time.monotonic() < self.next_deadline():
+            return
+        if not self.is_active:
+            self._idle_due = self.driver.housekeeping()
             return
         self.exchange()
         self._deadline += self.dt

@@ -309,14 +309,16 @@ def bench_cia402_udp(duration_s: float) -> dict:
         return {"skipped": f"udp_multicast unusable: {err}"}
     try:
         proc.stdout.readline()             # the drive is listening
+        period, n = cfg.sample_time_s, int(round(duration_s / cfg.sample_time_s))
+        # before bring-up: a second without SYNC or host heartbeat after it would meet
+        # the drive's consumer (0x1016) and SYNC supervision
+        on_time = host_on_time_share(1.0, period)
         try:
             driver.bring_up()
         except Cia402Error as err:
             return {"skipped": f"bring-up failed: {err}"}
         last = driver.poll(1.0)
         last = last[-1] if last else driver.last_record
-        period, n = cfg.sample_time_s, int(round(duration_s / cfg.sample_time_s))
-        on_time = host_on_time_share(1.0, period)
         round_trip, answered = [], 0
         cpu0 = time.process_time()
         t_start = next_t = time.monotonic()
@@ -349,7 +351,7 @@ def bench_cia402_udp(duration_s: float) -> dict:
                 "host_on_time_share": on_time,
                 "load_average_1min": round(os.getloadavg()[0], 1)}
     finally:
-        driver.close()
+        driver.shutdown()                  # the drive disabled, then the bus closed
         stop_processes([proc])
 
 

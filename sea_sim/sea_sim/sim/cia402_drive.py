@@ -16,6 +16,16 @@ units: torque per mille of the rated torque 0x6076, encoder increments.
 A heartbeat goes out every 0x1017 ms of the drive's clock and on every NMT
 state change.
 
+Losing the host, as a real drive sees it: a heartbeat consumer (0x1016:01, the
+host's node id and time; monitoring starts with the first heartbeat heard) and
+a SYNC supervision while OPERATIONAL (vendor object 0x2005, SYNC loss timeout
+[ms]). Either missing for longer than its time: an EMCY (0x8130 heartbeat, 0x8100
+SYNC) and, while the power stage is on, the reaction of 0x6007 (fault, disable
+voltage or quick stop; ``sea_control.can.cia402_state.connection_lost_state``):
+zero torque from then on. A quick stop ends where 0x605A says
+(``quick_stop_end``); the simulated drive has no torque slope, so its ramps
+take no time: zero torque at the SYNC that brings it.
+
 Fault injection (``DriveFaults``, seeded): an EMCY with the drive going to
 FAULT at a given plant time, the heartbeat stopping, late TPDOs, a drive that
 refuses to enable (stays SWITCHED ON).
@@ -44,9 +54,13 @@ from canopen.network import PeriodicMessageTask
 
 from sea_control.can.bus import open_bus
 from sea_control.can.cia402 import Cia402Driver, Cia402Error
-from sea_control.can.cia402_config import Cia402Params, eds_path, load_cia402_config
-from sea_control.can.cia402_state import (CST_MODE, FAULT, FAULT_REACTION, OPERATION_ENABLED,
-                                          SWITCH_ON_DISABLED, drive_transition, statusword_of)
+from sea_control.can.cia402_config import (HOST_OBJECTS, Cia402Params, eds_path,
+                                           load_cia402_config, read_eds)
+from sea_control.can.cia402_state import (ABORT_OPTIONS, CST_MODE, FAULT, FAULT_REACTION,
+                                          OPERATION_ENABLED, QUICK_STOP,
+                                          QUICK_STOP_OPTION_DEFAULT, QUICK_STOP_OPTIONS,
+                                          SWITCH_ON_DISABLED, connection_lost_state,
+                                          drive_transition, quick_stop_end, statusword_of)
 from sea_control.can.config import CanParams, load_can_config
 from sea_control.params import ConfigError, StackConfig, load_stack_config
 from sea_control.scenario import Scenario, load_scenario, scenario_path
@@ -63,6 +77,11 @@ _channels = itertools.count()
 _NMT_START, _NMT_STOP, _NMT_PREOP, _NMT_RESET_NODE, _NMT_RESET_COMM = 1, 2, 128, 129, 130
 _OPERATIONAL, _PRE_OPERATIONAL = 5, 127
 _CST_SUPPORTED = 1 << 9          # 0x6502 bit 9: cyclic synchronous torque
+# the vendor objects the simulated drive reads besides the host's (read_eds checks them)
+_DRIVE_OBJECTS = HOST_OBJECTS + ((0x2003, 0), (0x2004, 0), (0x2005, 0))
+EMCY_HEARTBEAT_LOST = 0x8130     # CiA 301: life guard error or heartbeat error
+EMCY_SYNC_LOST = 0x8100          # CiA 301: communication, generic
+_ERROR_REGISTER_COMMUNICATION = 0x11   # 0x1001: generic error + communication error
 
 
 @dataclass(frozen=True)
@@ -125,7 +144,7 @@ class Cia402Drive:
         self.bus, self.plant, self.faults, self._clock = bus, plant, faults, clock
         self._ds, self._dl = spring_disturbance, link_disturbance
         path = eds if eds is not None else eds_path(load_cia402_config())
-        self.od = canopen.import_od(str(path), node_id)
+        self.od = read_eds(path, node_id, _DRIVE_OBJECTS)
         self.network = _DriveNetwork(bus)
         self.node = canopen.LocalNode(node_id, self.od)
         self.network.add_node(self.node)
@@ -145,6 +164,18 @@ class Cia402Drive:
         if not self._sdo_value(0x6076) or self._sdo_value(0x6076) <= 0:
             raise ValueError(f"{path}: the rated torque 0x6076 is "
                              f"{self._sdo_value(0x6076)!r}: a drive scales torque by it")
+        for index, known, what in ((0x6007, ABORT_OPTIONS, "abort connection option code"),
+                                   (0x605A, QUICK_STOP_OPTIONS, "quick stop option code")):
+            value = self._optional(index)
+            if value is not None and value not in known:
+                raise ValueError(f"{path}: the {what} 0x{index:04X} is {value!r}: the "
+                                 f"simulated drive models {min(known)}..{max(known)}")
+        # losing the host: the consumer's last heartbeat (None: not monitoring yet), the
+        # last SYNC while OPERATIONAL, and whether each loss has been reacted to
+        self._host_heard_at: float | None = None
+        self._sync_at: float | None = None
+        self._host_lost = self._sync_lost = False
+        self.host_losses = 0     # heartbeat or SYNC losses reacted to
         self._next_heartbeat = clock()
         self._rpdo_vars: dict = {}
         self._tpdos: list = []
@@ -166,6 +197,13 @@ class Cia402Drive:
         except KeyError:
             return obj.value if obj.value is not None else obj.default
 
+    def _optional(self, index: int, sub: int = 0):
+        """An object's value, None when the EDS has no such object."""
+        try:
+            return self._sdo_value(index, sub)
+        except KeyError:
+            return None
+
     def _units(self) -> dict:
         """The unit objects, read once after every write (a SYNC must not decode the
         object dictionary thirteen times)."""
@@ -175,7 +213,12 @@ class Cia402Drive:
                 "torque": v(0x6076) / 1e6,                 # per mille of mN m
                 "increments": v(0x608F, 1) / (v(0x608F, 2) or 1),
                 "deflection": v(0x2003), "link": v(0x2004), "max_torque": v(0x6072),
-                "heartbeat_ms": v(0x1017)}
+                "heartbeat_ms": v(0x1017), "consumer": self._optional(0x1016, 1) or 0,
+                "sync_timeout_ms": self._optional(0x2005) or 0,
+                "abort": self._optional(0x6007) or 0,     # none in the EDS: no action
+                "quick_stop": self._optional(0x605A)}
+            if self._unit_cache["quick_stop"] is None:    # none in the EDS: CiA 402's
+                self._unit_cache["quick_stop"] = QUICK_STOP_OPTION_DEFAULT
         return self._unit_cache
 
     @property
@@ -212,6 +255,11 @@ class Cia402Drive:
         self._unit_cache = None      # (the value is stored after the callbacks)
         if index == 0x6076 and od.decode_raw(data) <= 0:
             raise canopen.sdo.SdoAbortedError(0x06090032)   # value written too low
+        if (index == 0x6007 and od.decode_raw(data) not in ABORT_OPTIONS) or \
+                (index == 0x605A and od.decode_raw(data) not in QUICK_STOP_OPTIONS):
+            raise canopen.sdo.SdoAbortedError(0x06090030)   # value range exceeded
+        if index == 0x1016:
+            self._host_heard_at = None     # a new consumer entry: from its first heartbeat
         if index == 0x6040:
             self._controlword(od.decode_raw(data))
         elif index == 0x6060:
@@ -229,7 +277,9 @@ class Cia402Drive:
         if len(data) < 2 or data[1] not in (self.node.id, 0):
             return
         cmd = data[0]
+        self._sync_at = None               # SYNC supervision from the first SYNC after this
         if cmd in (_NMT_RESET_NODE, _NMT_RESET_COMM):
+            self._host_heard_at = None     # the consumer restarts too
             for index in [i for i in self.node.data_store if 0x1000 <= i < 0x2000]:
                 del self.node.data_store[index]   # communication parameters to defaults
             self._unit_cache = None
@@ -266,14 +316,10 @@ class Cia402Drive:
     def _on_sync(self, can_id, data, timestamp) -> None:
         if self.nmt_state != _OPERATIONAL:
             return
+        self._sync_at, self._sync_lost = self._clock(), False
         self._controlword(self._rpdo((0x6040, 0), self._cw_prev))
         self._target = self._rpdo((0x6071, 0), 0)
-        # per mille of the rated torque, within the drive's own limit (0x6072); the
-        # motor's limit is the plant's
-        u = self._units()
-        units = max(-u["max_torque"], min(u["max_torque"], self._target)) \
-            if self.state == OPERATION_ENABLED else 0
-        self.plant.step(units * u["torque"], self._ds, self._dl)
+        self.plant.step(self.output_torque_nm, self._ds, self._dl)
         self.syncs += 1
         self._maybe_fault()
         f = self.faults
@@ -282,8 +328,20 @@ class Cia402Drive:
         self.late += delay > 0
         self._send_tpdos(delay)
 
+    @property
+    def output_torque_nm(self) -> float:
+        """The torque the power stage applies from now on [N m]: the target in per mille
+        of the rated torque, within the drive's own limit (0x6072), while OPERATION
+        ENABLED; zero in every other state. (The motor's limit is the plant's.)"""
+        if self.state != OPERATION_ENABLED:
+            return 0.0
+        u = self._units()
+        return max(-u["max_torque"], min(u["max_torque"], self._target)) * u["torque"]
+
     def _controlword(self, cw: int) -> None:
         new = drive_transition(self.state, cw, self._cw_prev)
+        if new == QUICK_STOP and self.state != QUICK_STOP:
+            new = quick_stop_end(self._units()["quick_stop"])   # (its ramp takes no time)
         self._cw_prev = cw
         if new == OPERATION_ENABLED and self.state != OPERATION_ENABLED and \
                 (self.faults.refuse_enable or self.mode != CST_MODE):
@@ -299,11 +357,45 @@ class Cia402Drive:
         self._emcy_done = True
         self.fault(self.faults.emcy_code)
 
-    def fault(self, code: int) -> None:
+    def fault(self, code: int, register: int = 0x01) -> None:
         """Go to FAULT now and send an EMCY with ``code`` (error register: generic)."""
         self.state, self.error_code = FAULT, code
+        self._emcy(code, register)
+
+    def _emcy(self, code: int, register: int) -> None:
         self.emcys += 1
-        self.node.emcy.send(code, 0x01)
+        self.node.emcy.send(code, register)
+
+    # -- losing the host -------------------------------------------------------------------
+    def _consumer(self) -> tuple[int, float]:
+        """(host node id, consumer time [s]) of 0x1016:01; time 0: not monitored."""
+        entry = self._units()["consumer"]
+        host, ms = (entry >> 16) & 0x7F, entry & 0xFFFF
+        return host, (ms * 1e-3 if host else 0.0)
+
+    def _watch_host(self, now: float) -> None:
+        """The heartbeat consumer and the SYNC supervision (the drive's clock)."""
+        _, consumer_s = self._consumer()
+        if consumer_s and self._host_heard_at is not None and not self._host_lost and \
+                now - self._host_heard_at > consumer_s:
+            self._host_lost = True
+            self._connection_lost(EMCY_HEARTBEAT_LOST)
+        sync_s = self._units()["sync_timeout_ms"] * 1e-3
+        if sync_s and self.nmt_state == _OPERATIONAL and self._sync_at is not None and \
+                not self._sync_lost and now - self._sync_at > sync_s:
+            self._sync_lost = True
+            self._connection_lost(EMCY_SYNC_LOST)
+
+    def _connection_lost(self, code: int) -> None:
+        """The host is gone: EMCY, then 0x6007's reaction while the power stage is on."""
+        self.host_losses += 1
+        u = self._units()
+        new = connection_lost_state(self.state, u["abort"], u["quick_stop"])
+        if new == FAULT and self.state != FAULT:
+            self.fault(code, _ERROR_REGISTER_COMMUNICATION)
+            return
+        self.state = new
+        self._emcy(code, _ERROR_REGISTER_COMMUNICATION)
 
     # -- frames out ------------------------------------------------------------------------
     def _send_tpdos(self, delay: float) -> None:
@@ -327,6 +419,7 @@ class Cia402Drive:
 
     def _housekeeping(self) -> None:
         now = self._clock()
+        self._watch_host(now)
         period_ms = self._units()["heartbeat_ms"]
         lost = self.faults.heartbeat_lost_at_s is not None and \
             self.plant.time + 1e-12 >= self.faults.heartbeat_lost_at_s
@@ -339,6 +432,9 @@ class Cia402Drive:
     def handle(self, msg: can.Message) -> None:
         if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
             return
+        host, _ = self._consumer()
+        if host and msg.arbitration_id == 0x700 + host and len(msg.data) == 1:
+            self._host_heard_at, self._host_lost = self._clock(), False
         self.network.notify(msg.arbitration_id, bytes(msg.data), msg.timestamp)
 
     def process_pending(self, timeout: float = 0.0, max_frames: int = 256) -> int:
@@ -376,6 +472,7 @@ class Cia402Drive:
         return {"node_id": self.node.id, "syncs": self.syncs, "state": self.state,
                 "plant_time_s": round(self.plant.time, 6), "late_pdo_sets": self.late,
                 "heartbeats": self.heartbeats, "emcys": self.emcys,
+                "host_losses": self.host_losses, "nmt_state": self.nmt_state,
                 "send_errors": self.send_errors}
 
 
@@ -483,9 +580,13 @@ def main(argv=None) -> int:
                              args.late_pdo_probability, args.late_pdo_ms * 1e-3,
                              args.refuse_enable, args.seed)
         plant, ds, dl = device_plant(cfg, args.scenario, gravity=not args.no_gravity)
-        bus = open_bus(device_bus_params(args), [{"can_id": i, "can_mask": 0x7FF, "extended": False}
-                                for i in (0, 0x80, 0x200 + args.node_id,
-                                          0x300 + args.node_id, 0x600 + args.node_id)])
+        # NMT, SYNC, the RPDOs, SDO requests, and every heartbeat (the consumer's host
+        # id is what the host writes to 0x1016)
+        bus = open_bus(device_bus_params(args), [
+            {"can_id": i, "can_mask": 0x7FF, "extended": False}
+            for i in (0, 0x80, 0x200 + args.node_id, 0x300 + args.node_id,
+                      0x600 + args.node_id)] + [{"can_id": 0x700, "can_mask": 0x780,
+                                                 "extended": False}])
         drive = Cia402Drive(bus, args.node_id, plant, eds=args.eds, spring_disturbance=ds,
                             link_disturbance=dl, faults=faults)
     except (ConfigError, ValueError, OSError, can.CanError, struct.error, Cia402Error) as err:
