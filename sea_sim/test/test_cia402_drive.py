@@ -580,6 +580,22 @@ def test_the_drive_refuses_a_bad_eds_value_in_one_line(tmp_path, capsys, entry, 
     assert str(eds) in err and key in err, err
 
 
+def test_the_drive_process_says_a_bad_eds_value_in_one_line_and_nothing_more(tmp_path):
+    """As a process: the bus it opened is shut down, so python-can adds no warning at
+    exit (a second line)."""
+    text = (ROOT / "config" / "sea_cia402.eds").read_text()
+    eds = tmp_path / "bad.eds"
+    eds.write_text(text.replace("DefaultValue=0x007F0064", "DefaultValue=-1"))
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(
+        [str(ROOT / "sea_control"), str(ROOT / "sea_sim"), os.environ.get("PYTHONPATH", "")]))
+    proc = subprocess.run([sys.executable, "-m", "sea_sim.sim.cia402_drive", "--interface",
+                           "virtual", "--eds", str(eds), "--duration", "0"],
+                          capture_output=True, text=True, timeout=60, env=env)
+    assert proc.returncode == 2
+    assert proc.stderr.strip().splitlines() == [proc.stderr.strip()] and \
+        "[1016sub1]" in proc.stderr, proc.stderr
+
+
 # -- across processes: udp_multicast on loopback ------------------------------------------------
 
 GROUP = "239.74.163.3"

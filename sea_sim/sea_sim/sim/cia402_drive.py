@@ -587,8 +587,12 @@ def main(argv=None) -> int:
             for i in (0, 0x80, 0x200 + args.node_id, 0x300 + args.node_id,
                       0x600 + args.node_id)] + [{"can_id": 0x700, "can_mask": 0x780,
                                                  "extended": False}])
-        drive = Cia402Drive(bus, args.node_id, plant, eds=args.eds, spring_disturbance=ds,
-                            link_disturbance=dl, faults=faults)
+        try:
+            drive = Cia402Drive(bus, args.node_id, plant, eds=args.eds, spring_disturbance=ds,
+                                link_disturbance=dl, faults=faults)
+        except BaseException:
+            bus.shutdown()         # (else python-can warns at exit: a second line)
+            raise
     except (ConfigError, ValueError, OSError, can.CanError, struct.error, Cia402Error) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
