@@ -59,6 +59,7 @@ def test_bringup_refuses_bad_group_arguments_with_one_line(argv, needle, capsys)
 def test_a_group_gets_each_nodes_own_parameters():
     class Args:
         clock, scenario, duration, result, reference_from_plant = "realtime", "3", 1.0, "r", False
+        reference_source = "scenario"
         record, mode, params_file = None, "ff_pid_dob", config_dir() / "sea.yaml"
     cmd = bringup.group_command(["plant", "controller"], Args)
     assert cmd[1:3] == ["-m", "sea_control.nodes.group"]
