@@ -466,3 +466,34 @@ def test_sigkilled_writer_leaves_its_closed_chunks(tmp_path):
     assert seqs == list(range(closed))
     assert rec.chunks_read == n_chunks
     assert rec.metadata["sea_run"]["scenario"] == "kill"   # written first: survives
+
+
+def test_a_run_that_switched_modes_is_labelled_by_what_ran(tmp_path):
+    """The recorder's `mode` is what it was told at the start; the commands say which
+    law answered each sample."""
+    from mcap_ros2.writer import Writer as Ros2Writer
+    path = tmp_path / "switched.mcap"
+    with open(path, "wb") as f:
+        w = Ros2Writer(f)
+        defs = {t: w.register_msgdef(f"sea_msgs/msg/{t}", message_definition(f"sea_msgs/msg/{t}"))
+                for t in ("ActuatorState", "ForceReference", "MotorTorqueCommand")}
+        stamp = {"stamp": {"sec": 0, "nanosec": 0}, "frame_id": "sea"}
+        for k in range(10):
+            mode = "mpc_dob" if k < 6 else "ff_pid_dob"
+            w.write_message("/reference", defs["ForceReference"], {
+                "header": stamp, "seq": k, "spring_torque": 1.0, "deflection": 0.0}, k)
+            w.write_message("/state", defs["ActuatorState"], {
+                "header": stamp, "seq": k, "deflection": 0.0, "spring_torque": 0.5,
+                "motor_angle": 0.0, "motor_velocity": 0.0, "link_angle": 0.0,
+                "link_velocity": 0.0, "applied_motor_torque": 0.0, "answered_command_seq": 0,
+                "valid": True, "status": 0}, k)
+            w.write_message("/command", defs["MotorTorqueCommand"], {
+                "header": stamp, "seq": k, "run_id": 0, "controller_id": "c",
+                "motor_torque": 0.0, "planned_motor_torque": [], "controller_output": 0.0,
+                "disturbance_compensation": 0.0, "mode": mode, "saturated": False,
+                "solver_status": 1, "solve_time_us": 0.0}, k)
+        w.finish()
+    (s,) = score_mod.score_recording(path)
+    assert s.mode == "mpc_dob+ff_pid_dob" and s.modes == {"mpc_dob": 6, "ff_pid_dob": 4}
+    assert score_mod.score_record(s)["modes"] == s.modes
+    assert s.rms_nm == pytest.approx(0.5)

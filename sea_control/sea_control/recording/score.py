@@ -9,6 +9,9 @@ A run is one actuator namespace of a file (``/state`` + ``/reference``, or
 computes (``sea_control.scoring.rms_tracking_error`` of tau_ref - K theta_d) and a
 lockstep run's recording scores exactly like the in-process simulation.
 States flagged ``valid = false`` are left out; a resent sample counts once.
+The run's mode is what its commands say ran (``MotorTorqueCommand.mode``); a run
+that switched at run time is labelled ``first+second`` and ``modes`` counts the
+samples of each (no commands recorded: the recorder's ``mode``).
 
 A damaged file is scored from what it still holds, with a warning. Robot-side:
 no simulator needed. The Table III view of a folder (beside the paper's, with
@@ -59,6 +62,9 @@ class RunScore:
     problems: list = field(default_factory=list)
     result: RunResult | None = None   # the matched samples as a run
     parameters: str = ""      # sea_run.parameters (YAML text), '' if absent
+    # the modes that ran (MotorTorqueCommand.mode of the matched samples), in the order
+    # they first ran -> their samples; more than one: the run switched
+    modes: dict = field(default_factory=dict)
 
     @property
     def label(self) -> str:
@@ -103,6 +109,16 @@ def _collect(rec: Recording) -> dict:
     return runs
 
 
+def _modes_ran(seqs: list[int], commands: dict) -> dict[str, int]:
+    """mode -> matched samples its command answered, in the order the modes first ran."""
+    out: dict[str, int] = {}
+    for k in seqs:
+        c = commands.get(k)
+        if c is not None:
+            out[c[3]] = out.get(c[3], 0) + 1
+    return out
+
+
 def _run_result(scenario: str, mode: str, seqs: list[int], tables) -> RunResult:
     """The RunResult of the matched samples (what the Table III plots take)."""
     states, refs = tables[STATE_T], tables[REFERENCE_T]
@@ -143,8 +159,9 @@ def score_recording(path, warn: bool = True) -> list[RunScore]:
             continue
         valid = {k for k, s in states.items() if s[2]}
         seqs = sorted(valid & set(refs))
-        modes = collections.Counter(c[3] for c in tables[COMMAND_T].values())
-        mode = meta.get("mode") or (modes.most_common(1)[0][0] if modes else "unknown")
+        modes = _modes_ran(seqs, tables[COMMAND_T])
+        # what ran, not what the recorder was told at the start
+        mode = "+".join(modes) if modes else (meta.get("mode") or "unknown")
         scenario = meta.get("scenario") or "unknown"
         result = _run_result(scenario, mode, seqs, tables)
         rms = rms_tracking_error(result.reference_torque, result.spring_torque) if seqs \
@@ -153,7 +170,7 @@ def score_recording(path, warn: bool = True) -> list[RunScore]:
             Path(path), ns, scenario, mode, rms, len(seqs), len(states), len(refs),
             len(states) - len(valid), tables["duplicates"], result.fallbacks,
             rec.complete and not rec.problems, list(rec.problems), result,
-            meta.get("parameters", "")))
+            meta.get("parameters", ""), modes))
     if not scores:
         found = ", ".join(sorted({c.schema_name or "(no schema)" for c in rec.channels.values()}))
         problems = f"; problems: {' | '.join(rec.problems)}" if rec.problems else ""
@@ -180,7 +197,8 @@ def score_paths(paths, warn: bool = False) -> tuple[list[RunScore], list[str]]:
 def score_record(s: RunScore) -> dict:
     """One run's score as a JSON-able dict."""
     return {"file": str(s.path), "namespace": s.namespace, "scenario": s.scenario,
-            "mode": s.mode, "rms_nm": None if math.isnan(s.rms_nm) else round(s.rms_nm, 9),
+            "mode": s.mode, "modes": s.modes,
+            "rms_nm": None if math.isnan(s.rms_nm) else round(s.rms_nm, 9),
             "matched": s.matched, "complete": s.complete, "problems": s.problems}
 
 
@@ -196,8 +214,10 @@ def print_scores(scores: list[RunScore], errors: list[str]) -> int:
         return 2
     for s in scores:
         flag = "" if s.complete else "  (incomplete file: scored from what it holds)"
-        print(f"{s.label}: scenario {s.scenario} mode {s.mode}: RMS {s.rms_nm:.6f} N m over "
-              f"{s.matched} samples{flag}")
+        switched = "" if len(s.modes) < 2 else " (switched: " + ", ".join(
+            f"{m} {n}" for m, n in s.modes.items()) + " samples)"
+        print(f"{s.label}: scenario {s.scenario} mode {s.mode}{switched}: RMS {s.rms_nm:.6f} "
+              f"N m over {s.matched} samples{flag}")
     return 0
 
 
