@@ -158,3 +158,24 @@ def test_sysid_excite_runs_in_real_time_against_a_module(cfg, tmp_path):
     stored = config_from_metadata(rec.metadata, str(out))
     assert stored.plant.link_inertia == 0.031   # the layers, merged into one file
     assert stored.plant.gear_ratio == cfg.plant.gear_ratio
+
+
+def test_a_fit_of_part_of_the_record_says_which_part(fast, short_excitation, tmp_path, capsys,
+                                                     monkeypatch):
+    """Two invalid states: the fit takes the longest valid run after them and says so,
+    with the state it starts from rest at (it used to start there silently)."""
+    from sea_sim.bench import sysid as bench_sysid
+    plain = bench_sysid._run_inprocess
+
+    def with_invalid(plant, torque):
+        rows = plain(plant, torque)
+        for k in (40, 41):
+            rows[k].valid = False
+        return rows
+    monkeypatch.setattr(bench_sysid, "_run_inprocess", with_invalid)
+    path = tmp_path / "id.mcap"
+    record_excitation(fast, short_excitation, path, noise_std_rad=0.0, over_can=False)
+    status, report = identify_file(path, tmp_path, "--no-plot")
+    err = capsys.readouterr().err
+    assert "fitting states 42.." in err and "from rest at state 42" in err, err
+    assert report["first_fitted_state"] == 42 and report["skipped_states"] == 42   # 0..41

@@ -166,6 +166,13 @@ def main(argv=None) -> int:
         base, base_files = _base_config(record, str(args.recording), args.params_file)
     except (RecordingError, ConfigError) as err:
         return _refuse(str(err))
+    if record.skipped:
+        last = record.first_seq + len(record.torque_nm)
+        print(f"note: {args.recording}: fitting states {record.first_seq}..{last}, the "
+              f"longest run of consecutive valid ones; {record.skipped} of {record.states} "
+              f"left out (invalid, or apart by a gap). The model starts from rest at state "
+              f"{record.first_seq}: if the actuator was moving there, the fit is worse",
+              file=sys.stderr)
     dt = base.sample_time_s
     band = tuple(args.band) if args.band else (1.0 / args.segment_s, 0.4 / dt)
     if not (0 < band[0] < band[1] < 0.5 / dt):
@@ -195,7 +202,8 @@ def main(argv=None) -> int:
     yaml_path.write_text(text)
     report = summary(result, base) | {"recording": str(args.recording),
                                       "parameter_file": str(yaml_path),
-                                      "states": record.states, "skipped_states": record.skipped}
+                                      "states": record.states, "skipped_states": record.skipped,
+                                      "first_fitted_state": record.first_seq}
     report["bode_png"] = None if args.no_plot else str(write_bode(result, base,
                                                                   out / "bode.png"))
     json_path = args.json or out / "sysid.json"
