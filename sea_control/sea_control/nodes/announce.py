@@ -13,9 +13,9 @@ from __future__ import annotations
 
 from typing import Iterable
 
-from rclpy.clock import Clock, ClockType
 
 from sea_control.input_watch import InputSilence
+from sea_control.nodes.timers import steady_timer
 
 __all__ = ["start_line", "announce", "watch_inputs", "topic_names"]
 
@@ -71,5 +71,5 @@ def watch_inputs(node, inputs, *, started: bool = True, period_s: float = 0.25,
             log.warn(report.warning)
 
     # the steady clock: a simulated /clock stops exactly when the inputs do
-    node.create_timer(period_s, poll, clock=Clock(clock_type=ClockType.STEADY_TIME))
+    steady_timer(node, period_s, poll)
     return watch

@@ -66,6 +66,7 @@ from sea_control.nodes.lifecycle import ManagedNode, TransitionFailed
 from sea_control.node_params import CanDriverNodeParams
 from sea_control.nodes.ros_params import StackParameters, check_change, declare_params
 from sea_control.nodes.runner import run_node
+from sea_control.nodes.timers import steady_timer
 from sea_control.params import StackConfig, field_specs
 from sea_control.safety import Level, is_valid_answer
 from sea_control.topics import COMMAND, DIAGNOSTICS, STATE, control_qos
@@ -174,7 +175,7 @@ class CanDriverNode(ManagedNode):
         self.joint_states = JointStateOutput(self, self.dt, self.frame_id)
         self.create_service(Trigger, "~/reset_fault", self._on_reset)
         self._diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS, 10)
-        self.create_timer(1.0, self._publish_diagnostics)
+        steady_timer(self, 1.0, self._publish_diagnostics)
         self.loop_stats = LoopStats()
         self.overruns = 0
         self._deadline: float | None = None   # monotonic time of the next exchange

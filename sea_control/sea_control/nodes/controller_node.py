@@ -39,6 +39,7 @@ from sea_control.nodes.lifecycle import ManagedNode
 from sea_control.node_params import ControllerNodeParams
 from sea_control.nodes.ros_params import StackParameters, declare_params
 from sea_control.nodes.runner import run_node
+from sea_control.nodes.timers import steady_timer
 from sea_control.safety import Level, writer_identity
 from sea_control.nodes.reference_inputs import ReferenceInputs
 from sea_control.topics import COMMAND, DISTURBANCE, REFERENCE, STATE, control_qos, input_qos
@@ -140,7 +141,7 @@ class ControllerNode(ManagedNode):
         self._armed_timeout_s, self._watch_local = self.loop.state_timeout_s, local
         period_s = max(self._armed_timeout_s, LOCAL_WATCH_PERIOD_S) if local \
             else self._armed_timeout_s
-        self._state_timer = self.create_timer(period_s, self._watch_state)
+        self._state_timer = steady_timer(self, period_s, self._watch_state)
 
     def _watch_state(self) -> None:
         # the watch guards the link to the plant; a plant in this process (composed,

@@ -5,6 +5,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.node import Node
 
 from sea_control.loop_stats import LoopStats
+from sea_control.nodes.timers import steady_timer
 from sea_control.topics import DIAGNOSTICS
 
 __all__ = ["DiagnosticsPublisher"]
@@ -22,7 +23,7 @@ class DiagnosticsPublisher:
         self.node, self.stats = node, stats
         self._extra, self._level = extra, level
         self._pub = node.create_publisher(DiagnosticArray, DIAGNOSTICS, 10)
-        self._timer = node.create_timer(period_s, self.publish)
+        self._timer = steady_timer(node, period_s, self.publish)
 
     def publish(self) -> None:
         s = self.stats

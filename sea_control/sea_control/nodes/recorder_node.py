@@ -43,6 +43,7 @@ from sea_control.nodes.announce import announce, watch_inputs
 from sea_control.node_params import RecorderNodeParams
 from sea_control.nodes.ros_params import declare_params
 from sea_control.nodes.runner import make_executor
+from sea_control.nodes.timers import steady_timer
 from sea_control.recording.reader import import_message_class
 from sea_control.recording.run_info import run_metadata
 from sea_control.recording.writer import McapWriter, bag_paths
@@ -114,7 +115,7 @@ class RecorderNode(Node):
         for name in (REFERENCE, COMMAND, DISTURBANCE, STATE):
             self._subscribe(name, TOPIC_TYPES[name], qos)
         # a stalled stream still gets its open chunk written within this period
-        self.create_timer(min(chunk_period, 0.1), self.writer.flush_if_due)
+        steady_timer(self, min(chunk_period, 0.1), self.writer.flush_if_due)
         needed = [s for s in self._subs if s.topic_name.rsplit("/", 1)[-1] in (STATE, COMMAND)]
         watch = watch_inputs(self, needed)
         self._heard.update({s.topic_name: watch.heard for s in needed})

@@ -54,6 +54,7 @@ from sea_control.nodes.reference_node import reference_message
 from sea_control.node_params import PlantNodeParams
 from sea_control.nodes.ros_params import StackParameters, declare_params, refuse_changes
 from sea_control.nodes.runner import run_nodes
+from sea_control.nodes.timers import steady_timer
 from sea_control.processes import check_duration
 from sea_control.safety import Level, is_valid_answer, new_run_id
 from sea_control.scenario import load_scenario_param
@@ -122,7 +123,7 @@ class PlantNode(ManagedNode):
         self._run_started = self._run_ended = None
         self.stats = LoopStats()
         DiagnosticsPublisher(self, self.stats, extra=self._diag_extra, level=self._diag_level)
-        self._startup_timer = self.create_timer(0.01, self._try_start)
+        self._startup_timer = steady_timer(self, 0.01, self._try_start)
         self._t0 = None     # real time: monotonic time of tick 0
         self._tick = 0      # real time: next tick to run
         self._losses_reported = self._faults_reported = 0
@@ -162,7 +163,7 @@ class PlantNode(ManagedNode):
                                f"{self.clock_mode}")
         self._publish_state(0)
         self._arming_since = time.monotonic()
-        self._arming_timer = self.create_timer(self.arming_resend_s, self._arm)
+        self._arming_timer = steady_timer(self, self.arming_resend_s, self._arm)
 
     def _arm(self) -> None:
         """Before the run: resend state 0 (the reference node answers a resend
@@ -181,7 +182,7 @@ class PlantNode(ManagedNode):
         self._inputs.start()
         self._arming_timer.cancel()
         if self.clock_mode == "lockstep":  # from now on the slow resend covers losses
-            self.create_timer(self.resend_s, self._resend)
+            steady_timer(self, self.resend_s, self._resend)
         self.arming_s = now - self._arming_since
         self._run_started = now
         if self.clock_mode == "realtime":
