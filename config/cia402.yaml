@@ -16,6 +16,8 @@
       heartbeat_timeout_s: 0.1      # consumer: no heartbeat for 100 ms (5 periods): latched fault
       host_node_id: 127             # the host's heartbeat: 0x700 + 127, every...
       host_heartbeat_period_ms: 20  # ...20 ms while the bus is open
+      sync_cob_id: 128              # 0x080, CANopen's SYNC; a second drive on the bus: its
+                                    # own, e.g. 0x500 + its node id (docs/can.md)
       drive_consumer_time_ms: 100   # written to the drive's 0x1016:01: no host heartbeat for
                                     # 100 ms -> the drive's reaction (0x6007); 0: leave the drive's
       disable_timeout_s: 0.1        # a stop: quick stop until disabled (at most 100 ms), NMT pre-op

@@ -91,7 +91,8 @@ def test_node_id_is_added_to_the_dbc_base_ids():
     assert isinstance(got, Rejected) and got.reason is RejectReason.FOREIGN_NODE
     assert one.receive_filters() == [{"can_id": one.ids[k], "can_mask": 0x7FF, "extended": False}
                                      for k in (FrameKind.FAULT, FrameKind.KINEMATICS,
-                                               FrameKind.STATUS, FrameKind.HEARTBEAT)]
+                                               FrameKind.STATUS, FrameKind.HEARTBEAT,
+                                               FrameKind.COMMAND)]
 
 
 @pytest.mark.parametrize("node_id", [0, 128, -1, 1.0, True, "1"])

@@ -468,9 +468,11 @@ def test_spring_torque_envelope_latches_a_fault_until_reset(rig, cfg):
 def test_applied_torque_beyond_the_limit_latches_a_fault(rig, params):
     r = rig()
     r.step(torque=0.0)
-    bad = StatusFrame(0.0, params.torque_limit_nm + 0.5, 0, True, False, False, False,
+    # a drive that applies more than it was told (echoing a command it has not
+    # answered yet: a second answer to one would be taken for a second module)
+    bad = StatusFrame(0.0, params.torque_limit_nm + 0.5, 15, True, False, False, False,
                       (r.module._alive) % 16, False)
-    r.spy.send(r.codec.encode(bad))    # a drive that applies more than it was told
+    r.spy.send(r.codec.encode(bad))
     got = r.driver.poll(0.0)
     assert got and r.driver.fault and "applied torque" in r.driver.fault
     assert got[-1].status & StateStatus.FAULT and not got[-1].valid

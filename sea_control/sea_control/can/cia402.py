@@ -83,6 +83,7 @@ from sea_control.can.codec import (COUNTER_MODULUS, FrameKind, KinematicsFrame, 
 from sea_control.can.config import CanParams
 from sea_control.can.cia402_codec import (SYNC_ID, Cia402Codec, Cia402Error, Cia402Units,
                                           check_cia402_params, units_from_od, INT32_MAX)
+from sea_control.can.bus_claims import ClaimItem
 from sea_control.can.driver import CanDriver
 from sea_control.can.records import BusState, Diagnostics, DriverStats, SentFrame, StateRecord
 from sea_control.params import SafetyParams
@@ -96,6 +97,8 @@ _log = logging.getLogger("sea_control.can.driver")
 NMT_OPERATIONAL = 5
 NMT_PRE_OPERATIONAL = 127
 _NMT_ENTER_PRE_OPERATIONAL = 0x80
+# periods in a row with two TPDO sets after one SYNC that latch a fault
+_DUPLICATE_STREAK = 3
 
 
 @dataclass
@@ -107,7 +110,6 @@ class Cia402Stats(DriverStats):
     heartbeat_timeouts: int = 0
     nmt_state_errors: int = 0      # a heartbeat reporting anything but OPERATIONAL
     enable_timeouts: int = 0       # OPERATION ENABLED not reached in time
-    duplicate_answers: int = 0     # a second complete TPDO set after one SYNC: dropped
     incomplete_answers: int = 0    # some TPDOs of a SYNC missing when the next went out
     sdo_frames: int = 0            # SDO answers outside bring-up (ignored)
     host_heartbeats: int = 0       # the host's own heartbeats sent
@@ -158,7 +160,7 @@ class Cia402Driver(CanDriver):
         self.pdo_layout = layout(cia, self.od)
         self.units = units_from_od(cia, self.od)
         codec = Cia402Codec(params.node_id, self.pdo_layout, self.units, cia.second_encoder,
-                            eds_path(cia), cia.host_node_id)
+                            eds_path(cia), cia.host_node_id, cia.sync_cob_id)
         super().__init__(bus, codec, params, spring_stiffness, gear_ratio, clock, bus_factory,
                          safety=safety, period_s=period_s)
         self.stats = Cia402Stats(**dataclasses.asdict(self.stats))
@@ -182,6 +184,7 @@ class Cia402Driver(CanDriver):
         self._window = 0
         self._partial: dict[int, bytes] = {}
         self._window_answered = False
+        self._duplicate_window, self._duplicate_streak = -2, 0
         self._pending: list[StateRecord] = []
         self._prev_second: tuple[int, float] | None = None
         self._keep_frames = False
@@ -196,6 +199,20 @@ class Cia402Driver(CanDriver):
         self.quick_stop_option = QUICK_STOP_OPTION_DEFAULT   # 0x605A
 
     # -- parameters -----------------------------------------------------------------------
+    def _claim_items(self, params: CanParams) -> list[ClaimItem]:
+        """The drive's node id, the host's, and every COB-ID either sends (the SYNC's
+        among them)."""
+        cob_key = {self.codec.sync_id: "cia402.sync_cob_id",
+                   self.codec.host_heartbeat_id: "cia402.host_node_id"}
+        return [ClaimItem("node id", self.codec.node_id, "can.node_id"),
+                ClaimItem("node id", self.cia.host_node_id, "cia402.host_node_id")] + [
+            ClaimItem("COB-ID", cob, cob_key.get(cob, "can.node_id"))
+            for cob in self.codec.cob_ids()]
+
+    def probe_s(self) -> float:
+        """Long enough for another host's RPDO and SYNC (every period) and its heartbeat."""
+        return max(super().probe_s(), 2e-3 * self.cia.host_heartbeat_period_ms)
+
     def _check_params(self, p: CanParams, safety: SafetyParams) -> None:
         super()._check_params(p, safety)
         check_cia402_params(p, self.cia, self.codec.units, self.period_s)
@@ -326,6 +343,14 @@ class Cia402Driver(CanDriver):
 
     def _configure_sdo(self) -> None:
         self._sdo(0x1017, 0, self.cia.heartbeat_period_ms, "producer heartbeat time")
+        sync = self.cia.sync_cob_id
+        if 0x1005 in self.od:
+            # bit 30 clear: the drive consumes the SYNC, it does not produce one
+            self._sdo(0x1005, 0, sync, "COB-ID SYNC")
+        elif sync != SYNC_ID:
+            raise Cia402Error(f"node {self.codec.node_id}: 'cia402.sync_cob_id' = "
+                              f"0x{sync:03X} but the EDS has no COB-ID SYNC 0x1005: the "
+                              f"drive takes the SYNC on 0x{SYNC_ID:03X} only")
         if self.cia.drive_consumer_time_ms:
             if 0x1016 in self.od:
                 # sub-index 1: node id in bits 16..22, time [ms] in bits 0..15 (CiA 301)
@@ -436,8 +461,8 @@ class Cia402Driver(CanDriver):
         units = self.codec.torque_units(torque) if enable else 0
         if not self._send(self.codec.encode_rpdo(cw, units), now):
             return False
-        if not self._send(can.Message(arbitration_id=SYNC_ID, data=b"", is_extended_id=False),
-                          now):
+        if not self._send(can.Message(arbitration_id=self.codec.sync_id, data=b"",
+                                      is_extended_id=False), now):
             return False
         self.stats.sync_frames += 1
         if self._partial and not self._window_answered:
@@ -619,6 +644,10 @@ class Cia402Driver(CanDriver):
         if msg.is_extended_id or getattr(msg, "is_remote_frame", False):
             return self._malformed("not_classic_data_frame")
         codec = self.codec
+        if cob in codec.exclusive_ids:
+            self._check_sender(msg, "RPDO1" if cob == codec.rpdo_id else
+                               "SYNC" if cob == codec.sync_id else "host heartbeat")
+            return None
         if cob in codec.own_ids:
             self.stats.own_frames += 1
             return None
@@ -681,6 +710,15 @@ class Cia402Driver(CanDriver):
             return self._malformed("tpdo_length")
         if self._window_answered:
             self.stats.duplicate_answers += 1
+            # one late TPDO set makes one duplicate; a second drive at this node id
+            # makes one every period
+            self._duplicate_streak = self._duplicate_streak + 1 \
+                if self._duplicate_window == self._window - 1 else 1
+            self._duplicate_window = self._window
+            if self._duplicate_streak >= _DUPLICATE_STREAK:
+                self._latch(f"two TPDO sets per SYNC from node {self.codec.node_id} in "
+                            f"{self._duplicate_streak} periods in a row: a second drive at "
+                            f"this node id on this bus?")
             return None
         self._partial[number] = data
         if len(self._partial) < len(self.pdo_layout.tpdos):
@@ -766,7 +804,8 @@ class Cia402Driver(CanDriver):
         OSError when the bus cannot be opened."""
         od = load_od(cia, params.node_id)
         codec = Cia402Codec(params.node_id, layout(cia, od), units_from_od(cia, od),
-                            cia.second_encoder, eds_path(cia), cia.host_node_id)
+                            cia.second_encoder, eds_path(cia), cia.host_node_id,
+                            cia.sync_cob_id)
         factory = lambda: open_bus(params, codec.receive_filters())  # noqa: E731
         return cls(factory(), params, cia, spring_stiffness, gear_ratio, bus_factory=factory,
                    safety=safety, period_s=period_s, od=od)

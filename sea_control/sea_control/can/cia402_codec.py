@@ -15,10 +15,15 @@ from sea_control.can.cia402_config import CONTROLWORD, TARGET_TORQUE, Cia402Layo
 from sea_control.can.codec import FrameKind
 from sea_control.can.config import CanParams
 
-__all__ = ["SYNC_ID", "Cia402Error", "Cia402Units", "units_from_od", "check_cia402_params",
-           "Cia402Codec", "INT32_MAX"]
+__all__ = ["SYNC_ID", "RESTRICTED_COB_IDS", "Cia402Error", "Cia402Units", "units_from_od",
+           "check_cia402_params", "Cia402Codec", "INT32_MAX"]
 
-SYNC_ID = 0x80
+SYNC_ID = 0x80      # CANopen's default COB-ID SYNC (cia402.sync_cob_id)
+# CiA 301's restricted CAN-IDs (NMT, reserved, the default SDO channels, NMT error
+# control): no configurable COB-ID, a SYNC's included, may use them
+RESTRICTED_COB_IDS = ((0x000, 0x000), (0x001, 0x07F), (0x101, 0x180), (0x581, 0x5FF),
+                      (0x601, 0x67F), (0x6E0, 0x6FF), (0x701, 0x77F), (0x780, 0x7FF))
+_EMCY_IDS = (0x081, 0x0FF)   # the default EMCY COB-IDs of nodes 1..127
 INT32_MAX = 2**31 - 1
 _INT16_MAX = 2**15 - 1
 
@@ -92,6 +97,14 @@ def check_cia402_params(p: CanParams, cia: Cia402Params, units: Cia402Units,
         raise ValueError(f"'cia402.heartbeat_timeout_s' = {cia.heartbeat_timeout_s} s must "
                          f"exceed the heartbeat period 'cia402.heartbeat_period_ms' = "
                          f"{cia.heartbeat_period_ms} ms")
+    sync = cia.sync_cob_id
+    restricted = next((r for r in RESTRICTED_COB_IDS if r[0] <= sync <= r[1]), None)
+    if restricted is not None:
+        raise ValueError(f"'cia402.sync_cob_id' = 0x{sync:03X} lies in CiA 301's restricted "
+                         f"CAN-IDs 0x{restricted[0]:03X}..0x{restricted[1]:03X}")
+    if _EMCY_IDS[0] <= sync <= _EMCY_IDS[1]:
+        raise ValueError(f"'cia402.sync_cob_id' = 0x{sync:03X} is the EMCY COB-ID of node "
+                         f"{sync - 0x80}")
     if cia.host_node_id == p.node_id:
         raise ValueError(f"'cia402.host_node_id' = {cia.host_node_id} is the drive's node id "
                          f"'can.node_id': the host's heartbeat would pass for the drive's")
@@ -113,8 +126,10 @@ class Cia402Codec:
     for the PDO layout of config/cia402.yaml."""
 
     def __init__(self, node_id: int, pdo_layout: Cia402Layout, units: Cia402Units,
-                 second_kind: str, path, host_node_id: int | None = None):
+                 second_kind: str, path, host_node_id: int | None = None,
+                 sync_id: int = SYNC_ID):
         self.node_id, self.layout, self.units, self.path = node_id, pdo_layout, units, path
+        self.sync_id = sync_id
         self.second_kind = second_kind
         self.tpdo_ids = {0x180 + 0x100 * (n - 1) + node_id: n for n in pdo_layout.tpdos}
         self.rpdo_id = 0x200 + node_id
@@ -123,8 +138,15 @@ class Cia402Codec:
         self.sdo_tx_id, self.sdo_rx_id = 0x580 + node_id, 0x600 + node_id
         # the host's own heartbeat (0x700 + its node id), looped back on udp_multicast
         self.host_heartbeat_id = 0x700 + host_node_id if host_node_id else None
-        self.own_ids = {SYNC_ID, 0, self.rpdo_id, self.sdo_rx_id} | \
+        # what only this driver sends: another host's frame on one of these is a
+        # second driver for this drive (or this host node id, or this SYNC)
+        self.exclusive_ids = {sync_id, self.rpdo_id} | \
             ({self.host_heartbeat_id} if host_node_id else set())
+        self.own_ids = {0, self.sdo_rx_id} | self.exclusive_ids
+        if sync_id in self.tpdo_ids or sync_id in (self.emcy_id, self.heartbeat_id,
+                                                   self.sdo_tx_id):
+            raise ValueError(f"'cia402.sync_cob_id' = 0x{sync_id:03X} is one of drive "
+                             f"{node_id}'s own COB-IDs")
         self._rpdo = pdo_layout.rpdos[1]
 
     def resolution(self, kind: FrameKind, field: str) -> float:
@@ -145,8 +167,16 @@ class Cia402Codec:
             return -top, top
         raise KeyError(field)
 
+    def cob_ids(self) -> list[int]:
+        """Every COB-ID the drive or this driver sends (NMT aside: shared by all hosts)."""
+        return sorted(set(self.tpdo_ids) | {self.emcy_id, self.heartbeat_id, self.sdo_tx_id,
+                                            self.sdo_rx_id} | self.exclusive_ids)
+
     def receive_filters(self) -> list[dict]:
-        ids = sorted(self.tpdo_ids) + [self.emcy_id, self.heartbeat_id, self.sdo_tx_id]
+        """The drive's frames, and the ones only this driver sends (SocketCAN does not
+        hand a socket its own: there one is another host's)."""
+        ids = sorted(self.tpdo_ids) + [self.emcy_id, self.heartbeat_id, self.sdo_tx_id] + \
+            sorted(self.exclusive_ids)
         return [{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in ids]
 
     def torque_units(self, torque_nm: float) -> int:

@@ -234,9 +234,11 @@ class SeaCodec:
         return self._range[(kind, _SIGNALS[_RECORD_OF_KIND[kind]][field])]
 
     def receive_filters(self, kinds=(FrameKind.FAULT, FrameKind.KINEMATICS, FrameKind.STATUS,
-                                     FrameKind.HEARTBEAT)) -> list[dict]:
+                                     FrameKind.HEARTBEAT, FrameKind.COMMAND)) -> list[dict]:
         """python-can ``can_filters`` passing exactly our frames of ``kinds`` (exact
-        11-bit match): on SocketCAN they run in the kernel."""
+        11-bit match): on SocketCAN they run in the kernel. The host's default takes its
+        node's command frames too: a socket does not get its own, so one there is
+        another host's (the driver latches a fault on it)."""
         return [{"can_id": self.ids[k], "can_mask": 0x7FF, "extended": False} for k in kinds]
 
     # -- encode ---------------------------------------------------------------------

@@ -96,6 +96,11 @@ class Cia402Params:
     host_heartbeat_period_ms: int = spec("ms", "the host's heartbeat producer time (the "
                                                "host's 0x1017), while the bus is open",
                                          ge=1, le=65535, read_only=True)
+    sync_cob_id: int = spec("", "COB-ID of the SYNC this driver sends every period, written "
+                                "to the drive's COB-ID SYNC 0x1005 at bring-up (CANopen's "
+                                "default: 128 = 0x080); several drives on one bus: each "
+                                "driver its own (docs/can.md, several actuators)",
+                            ge=1, le=0x7FF, read_only=True)
     drive_consumer_time_ms: int = spec("ms", "written to the drive's consumer heartbeat time "
                                              "0x1016:01 for host_node_id: no host heartbeat "
                                              "for this long -> the drive's own "

@@ -25,6 +25,14 @@ two apart; the driver adds the bus, the frames and the module's own limits:
   fault the module reports; the envelope is the tighter of
   ``safety.spring_torque_limit_nm`` and K ``can.deflection_limit_rad``.
   ``reset()`` is refused while the cause persists.
+* Several actuators on one bus (docs/can.md): one driver per actuator, each
+  holding its node id on the bus (``sea_control.can.bus_claims``: a second driver
+  of this process for the same node id on the same bus is refused). What
+  another process does is seen on the bus: a command frame for this node id
+  that this driver did not send (another host drives the module) and a second
+  answer to one command frame (a second module at this node id) latch a fault;
+  ``heard_another_host`` listens for the first before anything is sent (the
+  node refuses configure on it).
 * Bus faults: error frames (bus-off, error-passive...), failed sends (ENOBUFS,
   ENETDOWN, can.CanOperationError) and failed receives are counted and
   reported; transmission pauses with exponential back-off and, after
@@ -57,6 +65,7 @@ from typing import Callable
 import can
 import numpy as np
 
+from sea_control.can.bus_claims import ClaimItem, claim
 from sea_control.can.codec import (AliveCounterCheck, CommandFrame, CounterVerdict, FaultFrame,
                                    FrameKind, HeartbeatFrame, KinematicsFrame, Rejected,
                                    RejectReason, SeaCodec, StatusFrame, COUNTER_MODULUS)
@@ -75,6 +84,15 @@ __all__ = ["CanDriver", "check_driver_params", "StateRecord", "StateStatus", "Bu
            "CAN_ERR_CRTL"]
 
 _log = logging.getLogger("sea_control.can.driver")
+
+# how long heard_another_host listens, in periods: another host running at the
+# same rate sends its frames every period, so a few periods see one even when
+# some are lost
+PROBE_PERIODS = 5
+# user-space interfaces that hand a bus's own frames back to it (python-can's
+# udp_multicast: the group loops back); on them an own frame is told from
+# another host's by matching it against the ones sent
+LOOPBACK_INTERFACES = ("udp_multicast",)
 
 
 class CanDriver:
@@ -112,6 +130,15 @@ class CanDriver:
             safety = safety if safety is not None else shipped.safety
             period_s = period_s if period_s is not None else shipped.sample_time_s
         self.bus, self.codec, self._clock, self._bus_factory = bus, codec, clock, bus_factory
+        try:
+            self._claim = claim(params, self._claim_items(params), self,
+                                f"the driver of node {codec.node_id}")
+        except ValueError:
+            bus.shutdown()    # the driver owns the bus, also when it refuses it
+            raise
+        self._loopback = params.interface in LOOPBACK_INTERFACES
+        self.other_host: str | None = None   # the last frame of another host, said
+        self._echoes: collections.deque = collections.deque(maxlen=4 * COUNTER_MODULUS)
         self._install_filters()
         self.spring_stiffness, self.gear_ratio = float(spring_stiffness), float(gear_ratio)
         self.period_s = float(period_s)
@@ -130,6 +157,7 @@ class CanDriver:
         # transmit side (I/O thread)
         self._tx_counter = 0
         self._sent: list[SentFrame | None] = []   # by echo counter; per run (_begin_run)
+        self._answered: list[bool] = []            # ...and whether it was answered
         self._awaiting: int | None = None    # counter of the newest frame not yet answered
         self._sent_any = False
         self._answer_due = False             # a frame went out since the last poll()
@@ -152,6 +180,11 @@ class CanDriver:
         self._begin_run(now)
         self._diag_prev = self.counters()
 
+    def _claim_items(self, params: CanParams) -> list[ClaimItem]:
+        """What this driver holds on its bus (``sea_control.can.bus_claims``)."""
+        return [ClaimItem("node id", self.codec.node_id, "can.node_id")] + [
+            ClaimItem("COB-ID", cob, "can.node_id") for cob in sorted(self.codec.ids.values())]
+
     def _install_filters(self) -> None:
         """Our frames only, in the kernel (SocketCAN). The user-space interfaces are
         left unfiltered: there a filter would also swallow error frames."""
@@ -172,6 +205,8 @@ class CanDriver:
         # answers to the last run's frames (its stop's zero frames) may still come:
         # they must read as unanswered (stale command), not as this run's commands
         self._sent = [None] * COUNTER_MODULUS
+        self._answered = [False] * COUNTER_MODULUS
+        self._duplicates_in_run = 0
         # sample numbering: _raw counts samples of this run from its first record;
         # seq = _raw - _base once armed (the record state 0 was last sent as), else 0
         self._raw: int | None = None
@@ -351,6 +386,7 @@ class CanDriver:
         if not self._send(msg, now):
             return False
         self._sent[counter] = SentFrame(seq, torque, timed_out, epoch, now)
+        self._answered[counter] = False
         self._awaiting, self._sent_any, self._answer_due = counter, True, True
         self._tx_counter = (counter + 1) % COUNTER_MODULUS
         if fault_reset:
@@ -420,6 +456,8 @@ class CanDriver:
             self._bus_error(f"send failed: {err}", now, "tx")
             return False
         self.stats.tx_frames += 1
+        if self._loopback:
+            self._echoes.append((msg.arbitration_id, bytes(msg.data)))
         self._errors_in_row["tx"] = 0
         self._backoff = self.params.backoff_initial_s
         return True
@@ -495,11 +533,13 @@ class CanDriver:
                 not isinstance(frame, CommandFrame):
             self._recovered("module heard again")
         if isinstance(frame, StatusFrame):
+            if self._second_answer(frame):
+                return None
             return self._on_status(frame, msg, now)
         if isinstance(frame, KinematicsFrame):
             self._kin = frame
         elif isinstance(frame, CommandFrame):
-            self.stats.own_frames += 1
+            self._check_sender(msg, "command frame")
         elif isinstance(frame, HeartbeatFrame):
             self.heartbeat = frame
         elif isinstance(frame, FaultFrame):
@@ -508,6 +548,60 @@ class CanDriver:
                 self._latch(f"module fault {frame.code_name} "
                             f"({', '.join(sorted(frame.flags)) or 'no flags'})")
         return None
+
+    # -- another host, a second device (several actuators on one bus) -------------------------
+    def _check_sender(self, msg, what: str) -> None:
+        """A frame that only this driver may send (its node's command frame, for a CiA 402
+        drive its RPDO, SYNC and the host's heartbeat): our own, looped back by the
+        interface, or another host's, which latches a fault."""
+        key = (msg.arbitration_id, bytes(msg.data))
+        if self._loopback and key in self._echoes:
+            self._echoes.remove(key)
+            self.stats.own_frames += 1
+            return
+        self.stats.other_host_frames += 1
+        self.other_host = (f"another host sends {what} 0x{msg.arbitration_id:03X} of node "
+                           f"{self.codec.node_id}: a second driver for this actuator on "
+                           f"this bus (each actuator needs its own node id)?")
+        self._latch(self.other_host)
+
+    def _second_answer(self, frame: StatusFrame) -> bool:
+        """True for a second status answering the same command frame, which is dropped: a
+        module answers each once. The second time in a run, a fault latches: a second
+        module at this node id answers every frame. (Once is not enough: a module that
+        boots just after the run's first frame went out sends its sample 0, echoing
+        counter 0, as the frame's answer comes.)"""
+        echo = frame.command_counter
+        if self._sent[echo] is None:
+            return False
+        if not self._answered[echo]:
+            self._answered[echo] = True
+            return False
+        self.stats.duplicate_answers += 1
+        self._duplicates_in_run += 1
+        if self._duplicates_in_run >= 2:
+                self._latch(f"two answers to one command frame (counter {echo}) from node "
+                        f"{self.codec.node_id}, {self._duplicates_in_run} times: a second "
+                        f"module at this node id on this bus?")
+        return True
+
+    def probe_s(self) -> float:
+        """How long ``heard_another_host`` listens [s]."""
+        return PROBE_PERIODS * self.period_s
+
+    def heard_another_host(self, listen_s: float | None = None) -> str | None:
+        """Listen for ``listen_s`` [s, wall time; default ``probe_s()``] before this
+        driver sends anything: the latched reason if another host sends what only
+        this driver may (another driver already runs this actuator), else None. The
+        frames heard meanwhile are handled as usual and their samples dropped."""
+        before = self.stats.other_host_frames
+        end = time.monotonic() + (self.probe_s() if listen_s is None else listen_s)
+        while (left := end - time.monotonic()) > 0:
+            msg = self._recv(left)
+            if msg is None:
+                break
+            self.handle(msg)
+        return self.other_host if self.stats.other_host_frames > before else None
 
     def _on_status(self, frame: StatusFrame, msg, now: float) -> StateRecord:
         verdict, step = self._counter.check(frame.counter)
@@ -668,7 +762,9 @@ class CanDriver:
         return driver_report(self, command_publishers)
 
     def close(self) -> None:
-        """Close the bus (no frames: ``shutdown`` stops the device first)."""
+        """Close the bus (no frames: ``shutdown`` stops the device first) and free what
+        the driver held on it."""
+        self._claim.release()
         try:
             self.bus.shutdown()
         except Exception:  # noqa: BLE001 - closing a broken bus

@@ -61,7 +61,7 @@ def driver_report(driver, command_publishers: int | None = None) -> Diagnostics:
         warn.append(f"{lost} of {samples} samples lost ({loss_share:.1%}; bound "
                     f"{p.max_loss_share:.1%})")
     warn += [f"{name} {window[name]}" for name in (
-        "counter_errors", "malformed_frames", "tx_errors", "rx_errors",
+        "counter_errors", "other_host_frames", "malformed_frames", "tx_errors", "rx_errors",
         "kinematics_missing", "error_frames") if window.get(name)]
     if driver.bus_state in (BusState.WARNING, BusState.PASSIVE):
         warn.append(driver.bus_state.value)

@@ -91,6 +91,8 @@ class DriverStats:
     unanswered_echo: int = 0       # status echoing a command counter this run did not send
     foreign_frames: int = 0        # frames of other modules (user-space interfaces)
     own_frames: int = 0            # our own command frames seen again (multicast loopback)
+    other_host_frames: int = 0     # frames only this driver may send, from another host
+    duplicate_answers: int = 0     # a second answer to one command frame / SYNC: dropped
     malformed_frames: int = 0
     resets: int = 0
     resets_refused: int = 0

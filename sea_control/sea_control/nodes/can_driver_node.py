@@ -216,8 +216,13 @@ class CanDriverNode(ManagedNode):
             bus = _DownBus(str(err))
         self._check_bitrate()
         plant = self._stack.config.plant
-        self.driver = CanDriver(bus, codec, p, plant.spring_stiffness, plant.gear_ratio,
-                                bus_factory=factory, safety=safety, period_s=self.dt)
+        try:
+            driver = CanDriver(bus, codec, p, plant.spring_stiffness, plant.gear_ratio,
+                               bus_factory=factory, safety=safety, period_s=self.dt)
+        except ValueError as err:     # this node id is another driver's here
+            raise TransitionFailed(str(err)) from None
+        self._refuse_if_not_alone(driver)
+        self.driver = driver
         self.get_logger().info(
             f"node {codec.node_id} on {p.interface}:{p.channel}, {1.0 / self.dt:.0f} Hz, "
             f"envelope +-{self.driver.envelope.limit_nm:g} N m, watchdog "
@@ -235,6 +240,7 @@ class CanDriverNode(ManagedNode):
             raise TransitionFailed(f"cannot open {p.interface} channel {p.channel!r}: "
                                    f"{err}") from None
         self._check_bitrate()
+        self._refuse_if_not_alone(driver)
         try:
             driver.bring_up()
         except Cia402Error as err:
@@ -245,6 +251,15 @@ class CanDriverNode(ManagedNode):
             f"{1.0 / self.dt:.0f} Hz, envelope +-{driver.envelope.limit_nm:g} N m, watchdog "
             f"{safety.command_timeout_s * 1e3:g} ms, EDS {driver.codec.path}")
         return driver
+
+    @staticmethod
+    def _refuse_if_not_alone(driver: CanDriver) -> None:
+        """Configure is refused when another host already sends what only this driver
+        may (another driver runs this actuator; docs/can.md, several actuators)."""
+        why = driver.heard_another_host()
+        if why:
+            driver.close()
+            raise TransitionFailed(why)
 
     def do_activate(self) -> None:
         try:

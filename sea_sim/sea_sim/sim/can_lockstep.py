@@ -24,13 +24,13 @@ from sea_control.params import StackConfig
 from sea_control.params import load_stack_config
 from sea_control.scenario import Scenario
 from sea_control.scenario import load_scenario, scenario_path
-from sea_sim.sim.can_module import FaultInjection, SimulatedModule
+from sea_sim.sim.can_module import DeviceGroup, FaultInjection, SimulatedModule
 from sea_sim.sim.inprocess import RunResult, build_plant, run_closed_loop
 from sea_sim.sim.inprocess import simulate
 from sea_sim.sim.plant import SeaPlant
 
 __all__ = ["CanPort", "SimClock",
-           "virtual_pair", "simulate_over_can"]
+           "virtual_pair", "virtual_bus", "simulate_over_can"]
 
 _channels = itertools.count()
 
@@ -123,6 +123,36 @@ def virtual_pair(cfg: StackConfig, scenario: Scenario | None = None,
     module = SimulatedModule(module_bus, codec, plant, faults=faults, clock=clock,
                              **module_kwargs)
     return driver, module, clock
+
+
+def virtual_bus(cfg: StackConfig, node_ids, params: CanParams | None = None, clock=None):
+    """Several actuators on one fresh python-can ``virtual`` channel: (drivers, group,
+    clock), a driver per node id (each its own bus object, as each driver process has
+    its own socket) and a ``DeviceGroup`` of simulated modules, one per node id, each
+    its own nominal plant, on one bus object (the modules' side of the cable)."""
+    params = params or load_can_config()
+    channel = f"sea-can-{next(_channels)}-{time.monotonic_ns()}"
+    clock = clock if clock is not None else SimClock()
+    drivers, modules = [], []
+    group_bus = can.Bus(interface="virtual", channel=channel, ignore_config=True)
+    try:
+        for node_id in node_ids:
+            p = dataclasses.replace(params, interface="virtual", channel=channel,
+                                    node_id=node_id)
+            codec = SeaCodec(node_id)
+            drivers.append(CanDriver(can.Bus(interface="virtual", channel=channel,
+                                             ignore_config=True), codec, p,
+                                     cfg.plant.spring_stiffness, cfg.plant.gear_ratio,
+                                     clock=clock, safety=cfg.safety,
+                                     period_s=cfg.sample_time_s))
+            modules.append(SimulatedModule(group_bus, codec, SeaPlant(
+                cfg.plant, cfg.sample_time_s, simulator=cfg.simulator), clock=clock))
+    except Exception:
+        for d in drivers:
+            d.close()
+        group_bus.shutdown()
+        raise
+    return drivers, DeviceGroup(group_bus, modules), clock
 
 
 def simulate_over_can(cfg: StackConfig, scenario: Scenario, mode: str,

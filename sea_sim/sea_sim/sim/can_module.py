@@ -15,12 +15,18 @@ Fault injection (``FaultInjection``, seeded, so runs repeat): drop answers,
 delay them, corrupt the alive counter (stuck), go bus-off for a while (an
 error frame as the kernel would report it, silence, then "restarted").
 
+Several modules on one bus (``DeviceGroup``, ``--node-id 1,2``): one bus object,
+every frame handed to each module (each takes its own node id's), each module
+its own plant, as separate modules on one cable would be.
+
     can_module --interface udp_multicast --channel 239.74.163.2 --node-id 1 --scenario 1
+    can_module --interface udp_multicast --channel 239.74.163.2 --node-id 1,2
     can_module --interface socketcan --channel vcan0 --node-id 1 --drop-probability 0.01
 """
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import heapq
 import itertools
@@ -46,7 +52,7 @@ from sea_control.scenario import load_scenario, scenario_path
 from sea_sim.sim.inprocess import build_plant
 from sea_sim.sim.plant import SeaPlant
 
-__all__ = ["FaultInjection", "SimulatedModule", "main"]
+__all__ = ["FaultInjection", "SimulatedModule", "DeviceGroup", "node_ids", "main"]
 
 
 @dataclass(frozen=True)
@@ -264,7 +270,13 @@ class SimulatedModule:
     def _send_now(self, msg: can.Message) -> None:
         self._outbox.send_now(msg)
 
-    def _housekeeping(self) -> None:
+    def wait_s(self, longest_s: float = 0.001) -> float:
+        """How long a serving loop may wait for frames before the next is due [s]."""
+        return self._outbox.wait_s(longest_s)
+
+    def housekeeping(self) -> None:
+        """What is due without a frame: the end of a bus-off, the heartbeat, the
+        outbox."""
         now = self._clock()
         if self._silent_until is not None and now >= self._silent_until:
             self._silent_until = None
@@ -279,9 +291,9 @@ class SimulatedModule:
     def process_pending(self, timeout: float = 0.0, max_frames: int = 256) -> int:
         """Handle what is on the bus (waiting up to ``timeout`` [s] for the first
         frame), then send what is due. Returns the number of commands applied."""
-        self._housekeeping()
+        self.housekeeping()
         applied = sum(drain(self.bus, self.handle, timeout, max_frames))
-        self._housekeeping()
+        self.housekeeping()
         return applied
 
     def run(self, stop: threading.Event | None = None, duration_s: float | None = None) -> None:
@@ -311,13 +323,73 @@ def add_device_args(ap, channel: str, port: int) -> None:
                     choices=("socketcan", "virtual", "udp_multicast"))
     ap.add_argument("--channel", default=channel)
     ap.add_argument("--port", type=int, default=port, help="udp_multicast port")
-    ap.add_argument("--node-id", type=int, default=1)
+    ap.add_argument("--node-id", default="1",
+                    help="node id, or several (1,2): one simulated device each, its own "
+                         "plant, on one bus")
     ap.add_argument("--config", default=None, help="sea.yaml (default config/sea.yaml)")
     ap.add_argument("--scenario", default=None,
                     help="Table III row: its disturbances and plant variation (default: none)")
     ap.add_argument("--duration", type=float, default=None, help="exit after [s] wall time")
     ap.add_argument("--no-gravity", action="store_true",
                     help="no link gravity (identification, a link on a horizontal axis)")
+
+
+def node_ids(text: str) -> list[int]:
+    """``--node-id``: ``1`` or ``1,2``: distinct node ids 1..127 (ValueError saying so)."""
+    try:
+        ids = [int(x) for x in text.split(",")]
+    except ValueError:
+        ids = []
+    if not ids or any(not 1 <= i <= 127 for i in ids) or len(set(ids)) != len(ids):
+        raise ValueError(f"--node-id {text}: distinct node ids 1..127, comma-separated")
+    return ids
+
+
+class DeviceGroup:
+    """Several simulated devices (``SimulatedModule``, ``Cia402Drive``) on one bus
+    object: each frame is handed to every device (each takes its own node id's),
+    each does its own housekeeping. ``run`` / ``summary`` as one device's, for
+    ``serve``."""
+
+    def __init__(self, bus, devices):
+        self.bus, self.devices = bus, list(devices)
+
+    def handle(self, msg) -> int:
+        return sum(bool(d.handle(msg)) for d in self.devices)
+
+    def process_pending(self, timeout: float = 0.0, max_frames: int = 256) -> int:
+        """As a device's: what is on the bus to every device, then what is due."""
+        for d in self.devices:
+            d.housekeeping()
+        handled = sum(drain(self.bus, self.handle, timeout, max_frames))
+        for d in self.devices:
+            d.housekeeping()
+        return handled
+
+    def run(self, stop: threading.Event | None = None, duration_s: float | None = None) -> None:
+        stop = stop or threading.Event()
+        end = None if duration_s is None else time.monotonic() + duration_s
+        for d in self.devices:
+            d.boot()
+        while not stop.is_set() and (end is None or time.monotonic() < end):
+            self.process_pending(min(d.wait_s() for d in self.devices))
+
+    @contextlib.contextmanager
+    def serving(self):
+        """Serve the bus in real time from a thread meanwhile (``run``)."""
+        stop = threading.Event()
+        thread = threading.Thread(target=self.run, args=(stop,), daemon=True)
+        thread.start()
+        try:
+            yield self
+        finally:
+            stop.set()
+            thread.join(5.0)
+
+    def summary(self) -> dict:
+        if len(self.devices) == 1:
+            return self.devices[0].summary()
+        return {"devices": [d.summary() for d in self.devices]}
 
 
 def device_plant(cfg, scenario: str | None, gravity: bool = True):
@@ -357,16 +429,23 @@ def main(argv=None) -> int:
         faults = FaultInjection(args.drop_probability, args.delay_ms * 1e-3,
                                 args.corrupt_counter_probability, args.bus_off_at,
                                 args.bus_off_duration, args.seed)
-        codec = SeaCodec(args.node_id, args.dbc)
-        plant, ds, dl = device_plant(cfg, args.scenario, gravity=not args.no_gravity)
-        bus = open_bus(device_bus_params(args), codec.receive_filters([FrameKind.COMMAND]))
+        args.node_id = node_ids(args.node_id)
+        codecs = [SeaCodec(n, args.dbc) for n in args.node_id]
+        plants = [device_plant(cfg, args.scenario, gravity=not args.no_gravity)
+                  for _ in codecs]
+        bus = open_bus(device_bus_params(args), [
+            f for c in codecs for f in c.receive_filters([FrameKind.COMMAND])])
     except (ConfigError, ValueError, OSError, can.CanError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
-    module = SimulatedModule(bus, codec, plant, spring_disturbance=ds, link_disturbance=dl,
-                             faults=faults, deflection_limit_rad=args.deflection_limit)
-    return serve(module, bus, f"can_module: node {args.node_id} on {args.interface}:"
-                              f"{args.channel}", args.duration)
+    # the fault injection's seed per module, so two modules do not drop the same answers
+    modules = [SimulatedModule(bus, codec, plant, spring_disturbance=ds, link_disturbance=dl,
+                               faults=dataclasses.replace(faults, seed=faults.seed + i),
+                               deflection_limit_rad=args.deflection_limit)
+               for i, (codec, (plant, ds, dl)) in enumerate(zip(codecs, plants))]
+    ids = ",".join(map(str, args.node_id))
+    return serve(DeviceGroup(bus, modules), bus,
+                 f"can_module: node {ids} on {args.interface}:{args.channel}", args.duration)
 
 
 def drain(bus, handle, timeout: float, max_frames: int):

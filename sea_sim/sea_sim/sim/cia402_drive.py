@@ -31,6 +31,7 @@ FAULT at a given plant time, the heartbeat stopping, late TPDOs, a drive that
 refuses to enable (stays SWITCHED ON).
 
     python -m sea_sim.sim.cia402_drive --interface udp_multicast --channel 239.74.163.3 --node-id 2
+    python -m sea_sim.sim.cia402_drive --interface udp_multicast --node-id 2,3   # two drives
     python -m sea_sim.sim.cia402_drive --lockstep --scenario 1 --mode mpc_dob   # vs in-process
 """
 from __future__ import annotations
@@ -65,12 +66,13 @@ from sea_control.can.config import CanParams, load_can_config
 from sea_control.params import ConfigError, StackConfig, load_stack_config
 from sea_control.scenario import Scenario, load_scenario, scenario_path
 from sea_sim.sim.can_lockstep import CanPort, SimClock
-from sea_sim.sim.can_module import (Outbox, add_device_args, device_bus_params, device_plant,
-                                    drain, serve)
+from sea_sim.sim.can_module import (DeviceGroup, Outbox, add_device_args, device_bus_params,
+                                    device_plant, drain, node_ids, serve)
 from sea_sim.sim.inprocess import RunResult, build_plant, run_closed_loop, simulate
 from sea_sim.sim.plant import SeaPlant
 
 __all__ = ["DriveFaults", "Cia402Drive", "Cia402Port", "virtual_cia402_pair",
+           "virtual_cia402_bus",
            "simulate_over_cia402", "main"]
 
 _channels = itertools.count()
@@ -151,7 +153,8 @@ class Cia402Drive:
         self.node.add_read_callback(self._on_read)
         self.node.add_write_callback(self._on_write)
         self.network.subscribe(0, self._on_nmt)      # after the NmtSlave's own handler
-        self.network.subscribe(0x80, self._on_sync)
+        self._sync_cob: int | None = None
+        self._listen_to_sync()
         self._rng = random.Random(faults.seed)
         self.state = SWITCH_ON_DISABLED     # NOT READY passes by itself at power-up
         self.mode = 0
@@ -186,6 +189,23 @@ class Cia402Drive:
         self.emcys = 0
         self._send_heartbeat()   # the boot-up message (state INITIALISING)
         self.node.nmt.send_command(_NMT_PREOP)
+
+    def _listen_to_sync(self, cob_id: int | None = None) -> None:
+        """Take the SYNC on ``cob_id`` (default: COB-ID SYNC 0x1005 as stored), as a
+        drive does from a write of 0x1005 or a reset on."""
+        if cob_id is None:
+            cob_id = int(self._sdo_value(0x1005)) if 0x1005 in self.od else 0x80
+        cob_id &= 0x7FF           # bits 29..31: frame format, producer, consumer flags
+        if cob_id == self._sync_cob:
+            return
+        if self._sync_cob is not None:
+            self.network.unsubscribe(self._sync_cob, self._on_sync)
+        self._sync_cob = cob_id
+        self.network.subscribe(cob_id, self._on_sync)
+
+    @property
+    def sync_cob_id(self) -> int:
+        return self._sync_cob
 
     # -- object dictionary ---------------------------------------------------------------
     def _sdo_value(self, index: int, sub: int = 0):
@@ -260,6 +280,8 @@ class Cia402Drive:
             raise canopen.sdo.SdoAbortedError(0x06090030)   # value range exceeded
         if index == 0x1016:
             self._host_heard_at = None     # a new consumer entry: from its first heartbeat
+        if index == 0x1005:
+            self._listen_to_sync(od.decode_raw(data))
         if index == 0x6040:
             self._controlword(od.decode_raw(data))
         elif index == 0x6060:
@@ -283,6 +305,7 @@ class Cia402Drive:
             for index in [i for i in self.node.data_store if 0x1000 <= i < 0x2000]:
                 del self.node.data_store[index]   # communication parameters to defaults
             self._unit_cache = None
+            self._listen_to_sync()
             self._tpdos, self._rpdo_vars = [], {}
             if cmd == _NMT_RESET_NODE:
                 self.state, self.mode, self.error_code = SWITCH_ON_DISABLED, 0, 0
@@ -417,7 +440,14 @@ class Cia402Drive:
     def send_errors(self) -> int:
         return self._outbox.send_errors
 
-    def _housekeeping(self) -> None:
+    def boot(self) -> None:
+        """Nothing: the drive sent its boot-up message when it was made."""
+
+    def wait_s(self, longest_s: float = 0.001) -> float:
+        """How long a serving loop may wait for frames before the next is due [s]."""
+        return self._outbox.wait_s(longest_s)
+
+    def housekeeping(self) -> None:
         now = self._clock()
         self._watch_host(now)
         period_ms = self._units()["heartbeat_ms"]
@@ -440,9 +470,9 @@ class Cia402Drive:
     def process_pending(self, timeout: float = 0.0, max_frames: int = 256) -> int:
         """Handle what is on the bus (waiting up to ``timeout`` [s] for the first
         frame), then send what is due. Returns the number of frames handled."""
-        self._housekeeping()
+        self.housekeeping()
         handled = sum(1 for _ in drain(self.bus, self.handle, timeout, max_frames))
-        self._housekeeping()
+        self.housekeeping()
         return handled
 
     def run(self, stop: threading.Event | None = None, duration_s: float | None = None) -> None:
@@ -532,6 +562,42 @@ def virtual_cia402_pair(cfg: StackConfig, scenario: Scenario | None = None,
     return driver, drive, clock
 
 
+def virtual_cia402_bus(cfg: StackConfig, actuators, params: CanParams | None = None,
+                       clock=None, bring_up: bool = True):
+    """Several CiA 402 drives on one fresh ``virtual`` channel: (drivers, group, clock),
+    one driver per (node id, cia402 values) of ``actuators`` (each its own bus object,
+    host node id and SYNC COB-ID: docs/can.md), a ``DeviceGroup`` of simulated
+    drives, one per node id, each its own nominal plant, on one bus object; brought
+    up one after the other unless ``bring_up`` is False."""
+    base = dataclasses.replace(params or load_can_config(), protocol="cia402",
+                               interface="virtual",
+                               channel=f"sea-cia402-{next(_channels)}-{time.monotonic_ns()}")
+    clock = clock if clock is not None else SimClock()
+    group_bus = can.Bus(interface="virtual", channel=base.channel, ignore_config=True)
+    drivers, drives = [], []
+    try:
+        for node_id, cia in actuators:
+            p = dataclasses.replace(base, node_id=node_id)
+            drives.append(Cia402Drive(group_bus, node_id, SeaPlant(
+                cfg.plant, cfg.sample_time_s, simulator=cfg.simulator), eds=eds_path(cia),
+                clock=clock))
+            drivers.append(Cia402Driver(
+                can.Bus(interface="virtual", channel=base.channel, ignore_config=True), p, cia,
+                cfg.plant.spring_stiffness, cfg.plant.gear_ratio, clock=clock,
+                safety=cfg.safety, period_s=cfg.sample_time_s))
+        group = DeviceGroup(group_bus, drives)
+        if bring_up:
+            with group.serving():
+                for driver in drivers:
+                    driver.bring_up()
+    except Exception:
+        for d in drivers:
+            d.close()
+        group_bus.shutdown()
+        raise
+    return drivers, group, clock
+
+
 def simulate_over_cia402(cfg: StackConfig, scenario: Scenario, mode: str,
                          params: CanParams | None = None, cia: Cia402Params | None = None
                          ) -> tuple[RunResult, Cia402Driver]:
@@ -563,8 +629,7 @@ def main(argv=None) -> int:
     ap.add_argument("--mode", default="mpc_dob")
     args = ap.parse_args(argv)
     try:
-        if not 1 <= args.node_id <= 127:
-            raise ValueError(f"--node-id {args.node_id}: a CANopen node id is 1..127")
+        args.node_id = node_ids(args.node_id)
         cfg = load_stack_config(args.config)
         if args.lockstep:
             scenario = load_scenario(scenario_path(args.scenario or "1"))
@@ -579,25 +644,25 @@ def main(argv=None) -> int:
         faults = DriveFaults(args.emcy_at, args.emcy_code, args.heartbeat_lost_at,
                              args.late_pdo_probability, args.late_pdo_ms * 1e-3,
                              args.refuse_enable, args.seed)
-        plant, ds, dl = device_plant(cfg, args.scenario, gravity=not args.no_gravity)
-        # NMT, SYNC, the RPDOs, SDO requests, and every heartbeat (the consumer's host
-        # id is what the host writes to 0x1016)
-        bus = open_bus(device_bus_params(args), [
-            {"can_id": i, "can_mask": 0x7FF, "extended": False}
-            for i in (0, 0x80, 0x200 + args.node_id, 0x300 + args.node_id,
-                      0x600 + args.node_id)] + [{"can_id": 0x700, "can_mask": 0x780,
-                                                 "extended": False}])
+        # no receive filters: the SYNC's COB-ID is what the host writes to 0x1005, and
+        # the heartbeat consumer's host id what it writes to 0x1016
+        bus = open_bus(device_bus_params(args))
         try:
-            drive = Cia402Drive(bus, args.node_id, plant, eds=args.eds, spring_disturbance=ds,
-                                link_disturbance=dl, faults=faults)
+            drives = []
+            for i, node_id in enumerate(args.node_id):
+                plant, ds, dl = device_plant(cfg, args.scenario, gravity=not args.no_gravity)
+                drives.append(Cia402Drive(
+                    bus, node_id, plant, eds=args.eds, spring_disturbance=ds,
+                    link_disturbance=dl, faults=dataclasses.replace(faults, seed=faults.seed + i)))
         except BaseException:
             bus.shutdown()         # (else python-can warns at exit: a second line)
             raise
     except (ConfigError, ValueError, OSError, can.CanError, struct.error, Cia402Error) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
-    return serve(drive, bus, f"cia402_drive: node {args.node_id} on {args.interface}:"
-                             f"{args.channel}", args.duration)
+    ids = ",".join(map(str, args.node_id))
+    return serve(DeviceGroup(bus, drives), bus,
+                 f"cia402_drive: node {ids} on {args.interface}:{args.channel}", args.duration)
 
 
 if __name__ == "__main__":
