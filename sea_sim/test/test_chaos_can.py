@@ -4,6 +4,7 @@ the driver's counters read by name; one short real run through the CAN driver an
 the simulated module over udp_multicast (slow)."""
 import math
 import os
+import shutil
 
 import numpy as np
 import pytest
@@ -161,3 +162,19 @@ def test_a_real_can_path_run_is_scored(tmp_path):
     assert entry["zero_torque_ms"] is not None, entry["detail"]
     assert entry["orphans"] == 0 and "bench error" not in entry["detail"]
     assert any(n == "/can_driver" for n, *_ in res.diags)
+
+
+def test_every_node_of_a_run_gets_bringups_parameters(tmp_path):
+    """A run's bringup arguments (runner._new_case) carry every argument bringup's
+    node_parameters reads: a bench whose arguments lack one fails every run."""
+    from sea_control.params import config_dir, load_stack_config
+    from sea_sim.bench.chaos.context import ChaosRun
+    from sea_sim.bench.chaos.graph import node_parameters_of
+    from sea_sim.bench.chaos.runner import _new_case
+    run = ChaosRun(cfg=load_stack_config(), scenario=None, params_file=config_dir() / "sea.yaml",
+                   logs=tmp_path, domains=lambda: 7)
+    case = _new_case(run, FAULTS["recorder_kill"], "mpc_dob", "plant")
+    shutil.rmtree(case.tmp)
+    for name in ("plant", "reference", "dob", "controller", "recorder"):
+        assert node_parameters_of(name, case.args)
+    assert node_parameters_of("controller", case.args)["reference_source"] == "scenario"

@@ -82,6 +82,7 @@ def _new_case(run: ChaosRun, fault: Fault | None, mode: str, path: str) -> Fault
     duration = run.duration + (fault.extra_s if fault else 0.0)
     args = SimpleNamespace(clock="realtime", scenario=run.scenario_name, duration=duration,
                            result=tmp / "result.npz", reference_from_plant=False,
+                           reference_source="scenario",
                            record=(tmp / "run.mcap") if fault and fault.recorder else None,
                            mode=mode, params_file=run.params_file, domain_id=domain,
                            timeout=duration + 60)
