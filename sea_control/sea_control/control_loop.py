@@ -14,8 +14,10 @@ with seq k:
   With ``reference_source="setpoint"`` the reference is an application's newest
   setpoint instead (``offer_setpoint``; sea_control.setpoint: limited, slewed,
   ramped to zero when stale, judged by arrival time), real time only.
-  A reference more than ``safety.reference_max_age_s`` behind the state gives zero
-  torque (status INVALID_INPUT); an estimate older than
+  A reference more than ``safety.reference_max_age_s`` behind the state, or none
+  for that long of plant time (its source silent: counted as the command watchdog
+  counts, so zero torque within that + one period), gives zero torque (status
+  INVALID_INPUT); an estimate older than
   ``safety.estimate_max_age_s`` (or invalid) is replaced by the standby
   observer's (``safety.dob_standby``: the same sea_control.dob_stream the DOB node
   runs, fed every state answered; docs/safety.md, "The DOB lost").
@@ -185,9 +187,10 @@ class ControlLoop:
         # real time: the last few references, so that one sent ahead (for k + 1) waits
         # for its own state
         self._recent_references: collections.deque = collections.deque(maxlen=4)
-        # when the newest reference came: (clock [s], states taken before it)
-        self._reference_heard: tuple[float, int] = (-math.inf, -1)
-        self._states_taken = 0
+        # real time: the newest state taken (-1: none in this run) and what it was when
+        # the newest reference came: the reference source's silence in plant time
+        self._newest_state_seq = -1
+        self._reference_heard_after = -1
         self.newest_estimate: tuple[int, float] = (-1, math.nan)    # (seq, [N m])
         self.early_inputs: collections.deque = collections.deque(maxlen=8)
         self._pending: _State | None = None
@@ -312,7 +315,7 @@ class ControlLoop:
             self._references[seq] = deflection_rad
             return self._try_answer()
         self._recent_references.append((seq, deflection_rad))
-        self._reference_heard = (self._clock(), self._states_taken)
+        self._reference_heard_after = self._newest_state_seq
         return None
 
     def offer_estimate(self, seq: int, disturbance_estimate_nm: float, run_id: int = 0,
@@ -371,7 +374,7 @@ class ControlLoop:
                                answered_command_seq, valid, tag, link_angle_rad,
                                link_velocity_rad_s)
         self._last_state_time = self._clock()
-        self._states_taken += 1
+        self._newest_state_seq = seq
         return self._try_answer()
 
     def step(self, reference_rad: float, reference_seq: int,
@@ -411,7 +414,7 @@ class ControlLoop:
         self._estimates.clear()
         self.newest_reference = (-1, math.nan)
         self._recent_references.clear()
-        self._reference_heard = (-math.inf, -1)
+        self._newest_state_seq = self._reference_heard_after = -1
         self.newest_estimate = (-1, math.nan)
         if self.setpoints is not None:   # the setpoint held stays; taken up from zero
             self.setpoints.restart()
@@ -464,11 +467,9 @@ class ControlLoop:
             seq_e, estimate = self.newest_estimate
             if seq_r < k:
                 self.stats.count("old_reference")
-            max_age = self.safety.reference_max_age_s + 1e-9
-            # too far behind the state, or ahead of it (a sender's own numbering) and
-            # its source silent: judged by when it came
-            if (k - seq_r) * self.cfg.sample_time_s > max_age or \
-                    (seq_r > k and not self._reference_source_heard(max_age)):
+            # too far behind the state, or its source silent (whatever its numbering)
+            if (k - seq_r) * self.cfg.sample_time_s > self.safety.reference_max_age_s + 1e-9 \
+                    or self._reference_silent(k):
                 # the reference source is gone (or this far behind): zero torque, not
                 # the last reference held for ever
                 reference = math.nan
@@ -504,14 +505,22 @@ class ControlLoop:
                 return entry
         return recent[0] if recent else self.newest_reference
 
-    def _reference_source_heard(self, max_age_s: float) -> bool:
-        """Real time: a reference came within ``max_age_s`` [s], or since the state
-        before this one. The second holds while the plant resends state 0 to arm
-        (every ``arming_resend_s``, longer than the age): the reference node's answer
-        to one resend comes after the controller answered it, so the next resend
-        finds it a resend period old, from a source that is there."""
-        heard_s, states_before = self._reference_heard
-        return self._clock() - heard_s <= max_age_s or states_before >= self._states_taken - 1
+    def _reference_silent(self, k: int) -> bool:
+        """Real time: no sign of the reference source for ``safety.reference_max_age_s``
+        of plant time before state ``k``, counted as the command watchdog counts (a
+        command that came after state h feeds it for sample h). Its last sign is the
+        state after which the newest reference came, or later, the sample before that
+        reference's own when that is not ahead of ``k`` (the reference node sends
+        k + 1 with state k; one taken after states that never reached this loop is
+        not old). So the command for state h + max_age / T is zero and the plant
+        applies it over that period: zero torque within max_age + one period of the
+        source's last reference, the command watchdog's bound. In plant time, not by
+        arrival time: the plant resending state 0 while it arms (every
+        ``arming_resend_s``, longer than the age) is one sample, and the reference
+        that answered the last resend is not old for it."""
+        heard, seq = self._reference_heard_after, self.newest_reference[0]
+        alive_at = max(heard, seq - 1) if seq <= k + 1 else heard
+        return (k - alive_at) * self.cfg.sample_time_s >= self.safety.reference_max_age_s - 1e-9
 
     def _standing_in(self, st: _State, seq_e: int, estimate: float) -> tuple[int, float]:
         """Real time: (sample, value) of the estimate to use for state ``st``: the

@@ -13,6 +13,7 @@ from sea_control.dob import DisturbanceObserver
 from sea_control.dob_stream import StateObserver
 from sea_control.force_controller import ForceController, SolverStatus
 from sea_control.nominal_model import NominalPlant
+from sea_control.safety import CommandWatchdog
 
 RUN_A, RUN_B = 0xA, 0xB
 
@@ -77,10 +78,14 @@ def test_realtime_answers_at_once_with_the_newest_reference_of_its_sample(cfg):
 
 
 def test_a_stale_reference_gives_zero_torque(cfg):
+    """The reference source dies after reference 9, which came after state 8 (as the
+    reference node sends k + 1 with state k): the command for state 8 + limit is the
+    first zero, the period the plant's command watchdog would zero for a command
+    that came then, so zero torque within reference_max_age_s + one period."""
     K = cfg.plant.spring_stiffness
     loop = ControlLoop(cfg, "ff_pid", "realtime")
     limit = periods(cfg, cfg.safety.reference_max_age_s)
-    assert limit >= 1
+    assert limit >= 2
     cmds = []
     for k in range(10 + limit + 5):
         r, y, _ = inputs(k, K)
@@ -88,12 +93,34 @@ def test_a_stale_reference_gives_zero_torque(cfg):
             loop.offer_reference(k, r, RUN_A)
         cmds.append(loop.offer_state(k, y, cmds[-1].motor_torque if cmds else 0.0,
                                      max(k - 1, 0), run_id=RUN_A))
-    held = cmds[10:10 + limit]                          # a late reference is used a while
-    assert all(c.motor_torque != 0.0 and c.solver_status == SolverStatus.NONE for c in held)
+    watchdog = CommandWatchdog(cfg.safety.reference_max_age_s, cfg.sample_time_s)
+    watchdog.feed(0.0, 8)
+    first_zero = next(s for s in range(9, 100) if watchdog.expired(0.0, s))
+    assert first_zero == 8 + limit
+    held = cmds[10:first_zero]                          # a late reference is used a while
+    assert held and all(c.motor_torque != 0.0 and c.solver_status == SolverStatus.NONE
+                        for c in held)
     assert all(c.motor_torque == 0.0 and c.solver_status == SolverStatus.INVALID_INPUT
-               for c in cmds[10 + limit:])
-    assert loop.stats.totals["stale_reference"] == 5
+               for c in cmds[first_zero:])
+    assert loop.stats.totals["stale_reference"] == len(cmds) - first_zero
     assert loop.health()[0].name == "WARN"
+
+
+def test_a_reference_behind_its_state_from_a_live_source_is_stale_by_its_sample(cfg):
+    """A source that keeps sending but lags: a reference more than
+    reference_max_age_s behind the state gives zero torque although it just came."""
+    K = cfg.plant.spring_stiffness
+    loop = ControlLoop(cfg, "ff_pid", "realtime")
+    limit = periods(cfg, cfg.safety.reference_max_age_s)
+    cmds = []
+    for k in range(20):
+        r, y, _ = inputs(k, K)
+        lag = 0 if k < 10 else limit + 1
+        loop.offer_reference(k - lag, r, RUN_A)
+        cmds.append(loop.offer_state(k, y, cmds[-1].motor_torque if cmds else 0.0,
+                                     max(k - 1, 0), run_id=RUN_A))
+    assert all(c.solver_status == SolverStatus.NONE for c in cmds[:10])
+    assert all(c.solver_status == SolverStatus.INVALID_INPUT for c in cmds[10:])
 
 
 def run_with_a_stalled_dob(cfg, stall_at=40, n=60):
@@ -238,10 +265,10 @@ def test_a_requested_mode_is_checked_and_switched_bumplessly(cfg):
     assert cmd.mode == "ff_pid_dob"
 
 
-def test_a_reference_numbered_ahead_goes_stale_by_its_arrival_time(cfg):
+def test_a_reference_numbered_ahead_goes_stale_when_its_source_is_silent(cfg):
     """An application that numbered its reference 2**63 and then exited left the
     actuator holding its last reference: a reference ahead of the state is judged by
-    when it came."""
+    its source's silence, in plant time."""
     K = cfg.plant.spring_stiffness
     clock = [0.0]
     dt = cfg.sample_time_s
@@ -260,7 +287,8 @@ def test_a_reference_numbered_ahead_goes_stale_by_its_arrival_time(cfg):
         if renewed:
             assert not any(stale)
         else:
-            assert not any(stale[:limit + 1]) and all(stale[limit + 2:]), stale
+            # it came before state 0: silent for limit periods at state limit - 1
+            assert not any(stale[:limit - 1]) and all(stale[limit - 1:]), stale
 
 
 def test_the_arming_resend_is_answered_from_the_reference_that_answered_the_last(cfg):

@@ -214,12 +214,15 @@ def test_a_stale_reference_gives_zero_torque_not_the_last_one_held(ros, cfg, sce
     h = Harness(*ros, cfg, scenario("1"), mode="ff_pid_dob")
     for k in range(50):
         h.step(k)
-    # the reference source dies after reference 49
+    # the reference source dies after reference 49, which came after state 48: the
+    # command for state 48 + limit is the first zero (the command watchdog's count)
     cmds = [h.step(k, reference=False) for k in range(50, 70)]
     limit = round(cfg.safety.reference_max_age_s / cfg.sample_time_s)
     torques = [c.motor_torque for c in cmds]
-    assert all(t != 0.0 for t in torques[:limit])  # a late reference is used a while
-    assert all(t == 0.0 for t in torques[limit:])
+    first_zero = 48 + limit - 50
+    assert first_zero >= 1
+    assert all(t != 0.0 for t in torques[:first_zero])  # a late reference is used a while
+    assert all(t == 0.0 for t in torques[first_zero:])
     assert cmds[-1].solver_status == MotorTorqueCommand.SOLVER_INVALID_INPUT
     assert h.ctl._diag_level()[0] == Level.WARN
 
