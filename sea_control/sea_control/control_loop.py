@@ -606,33 +606,41 @@ class ControlLoop:
                 **({} if self.setpoints is None else self.setpoints.report())}
 
     def health(self) -> tuple[Level, str]:
-        """(level, message) of the loop over the stats window: ERROR while timing is
-        lost; WARN while holding zero torque (stale state), without a reference,
-        with a stale reference or estimate, or rejected inputs; OK otherwise."""
+        """(level, message) of the loop: ERROR while timing is lost, judged on the
+        loop's own periods now (``OnTimeMonitor.health``: the share below the bound);
+        else WARN, every condition said, while timing recovers, while holding zero
+        torque (stale state), without a reference, and over the stats window with a
+        stale reference or estimate (the standby standing in), rejected inputs, or
+        timing lost earlier in the window; OK otherwise."""
         w, ctl = self.stats.window, self.controller
-        if w.get("timing_lost"):
-            return Level.ERROR, (f"timing lost: ran {self.supervisor.fallback_mode} for "
-                                 f"{w['timing_lost']} periods (on-time share "
-                                 f"{self.supervisor.on_time.share:.2f})")
+        timing = self.supervisor.on_time.health()
+        if timing is not None and timing[0] == Level.ERROR:
+            return Level.ERROR, f"{timing[1]}: running {ctl.mode}"
+        warn = [f"{timing[1]}: running {ctl.mode} until then"] if timing is not None else []
         if ctl.last.solver_status == SolverStatus.STALE_STATE:
-            return Level.WARN, "state stale: zero torque"
+            warn.append("state stale: zero torque")
         if self.setpoints is not None:
             if self.setpoints.stale:
-                return Level.WARN, "setpoint stale: the reference ramps to zero"
-            if self.last_seq >= 0 and not self.setpoints.received:
-                return Level.WARN, "no setpoint yet: zero torque reference"
+                warn.append("setpoint stale: the reference ramps to zero")
+            elif self.last_seq >= 0 and not self.setpoints.received:
+                warn.append("no setpoint yet: zero torque reference")
         elif self.last_seq >= 0 and self.newest_reference[0] < 0:
-            return Level.WARN, "states but no reference yet: zero torque"
+            warn.append("states but no reference yet: zero torque")
         if w.get("stale_reference"):
-            return Level.WARN, f"reference stale in {w['stale_reference']} periods: zero torque"
+            warn.append(f"reference stale in {w['stale_reference']} periods: zero torque")
         if w.get("standby_estimate"):
-            return Level.WARN, (f"DOB estimate stale in {w['standby_estimate']} periods: "
-                                "ran on the controller's standby observer")
+            warn.append(f"DOB estimate stale in {w['standby_estimate']} periods: "
+                        "ran on the controller's standby observer")
         if w.get("estimate_stale"):
-            return Level.WARN, (f"DOB estimate stale in {w['estimate_stale']} periods: "
-                                f"ran {ctl.mode} for {self.requested_mode}")
+            warn.append(f"DOB estimate stale in {w['estimate_stale']} periods: "
+                        f"ran {ctl.mode} for {self.requested_mode}")
         rejected = sum(w.get(k, 0) for k in ("rejected_reference", "invalid_input",
                                              "invalid_state", "stale_state"))
         if rejected:
-            return Level.WARN, f"{rejected} rejected or invalid inputs"
+            warn.append(f"{rejected} rejected or invalid inputs")
+        if w.get("timing_lost") and timing is None:   # an episode of the window, over
+            warn.append(f"timing was lost in {w['timing_lost']} periods "
+                        f"(ran {self.supervisor.fallback_mode})")
+        if warn:
+            return Level.WARN, "; ".join(warn)
         return Level.OK, f"running {ctl.mode}"

@@ -234,6 +234,20 @@ class OnTimeMonitor:
     def share(self) -> float:
         return self._on_time / len(self._ring) if self._ring else 1.0
 
+    def health(self) -> tuple[Level, str] | None:
+        """What the monitor says of the loop now, judged on its own window of periods
+        (not on whether timing was lost at some moment of a report's window): ERROR
+        while lost with the share below the bound; WARN while lost but the share back
+        above it (not yet ``recover`` periods on time in a row); None otherwise. One
+        rule for the plant, the CAN driver and the controller."""
+        if not self.lost:
+            return None
+        if self.share < self.min_share:
+            return Level.ERROR, (f"timing lost: on-time share {self.share:.2f} < "
+                                 f"{self.min_share:g} over the last {len(self._ring)} periods")
+        return Level.WARN, (f"timing recovering: on-time share {self.share:.2f}, "
+                            f"{self._good_run} of {self.recover} periods on time in a row")
+
     def update(self, on_time: bool) -> bool:
         """Record one period; returns ``lost``."""
         if len(self._ring) == self.window:

@@ -13,7 +13,7 @@ from sea_control.dob import DisturbanceObserver
 from sea_control.dob_stream import StateObserver
 from sea_control.force_controller import ForceController, SolverStatus
 from sea_control.nominal_model import NominalPlant
-from sea_control.safety import CommandWatchdog
+from sea_control.safety import CommandWatchdog, Level
 
 RUN_A, RUN_B = 0xA, 0xB
 
@@ -315,3 +315,29 @@ def test_the_arming_resend_is_answered_from_the_reference_that_answered_the_last
         clock[0] += cfg.sample_time_s
         last = loop.offer_state(k, y, armed.motor_torque, k - 1, run_id=RUN_A)
     assert last.solver_status == SolverStatus.INVALID_INPUT
+
+
+def test_the_dob_lost_after_timing_came_back_is_a_warn_not_the_windows_old_error(cfg):
+    """Timing is judged on the loop's own periods now: lost earlier in the same
+    diagnostics window and on time again since, the loop reports no ERROR, and the
+    DOB's death with the standby standing in is a WARN that says so."""
+    K = cfg.plant.spring_stiffness
+    window = periods(cfg, cfg.safety.timing_window_s)
+    loop = ControlLoop(cfg, "mpc_dob", "realtime")
+    applied, late_from, late_to = 0.0, 2 * window, 3 * window
+    dob_dies = 5 * window
+    for k in range(6 * window):
+        r, y, d = inputs(k, K)
+        loop.offer_reference(k, r, RUN_A)
+        if k < dob_dies:
+            loop.offer_estimate(k, d, RUN_A)
+        answered = k - 3 if late_from <= k < late_to else k - 1
+        cmd = loop.offer_state(k, y, applied, max(answered, 0), run_id=RUN_A)
+        applied = cmd.motor_torque
+        if k == late_to - 1:
+            assert loop.health()[0] == Level.ERROR     # lost, the share below the bound
+    assert loop.stats.window.get("timing_lost")       # in this diagnostics window
+    assert loop.supervisor.on_time.share == 1.0
+    level, text = loop.health()
+    assert level == Level.WARN, text
+    assert "standby" in text and "timing" in text

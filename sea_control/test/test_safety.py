@@ -87,6 +87,27 @@ def test_on_time_monitor_loses_and_regains_with_a_window_of_hysteresis():
     assert m.losses == 1
 
 
+def test_on_time_monitor_reports_on_its_own_periods_now():
+    """ERROR only while the share of its window is below the bound: lost but with
+    the window on time again (recovering) it is a WARN, never an ERROR at 1.00."""
+    m = OnTimeMonitor(10, 0.8, recover=25)
+    for _ in range(10):
+        m.update(True)
+    assert m.health() is None
+    for _ in range(3):
+        m.update(False)
+    level, text = m.health()
+    assert level == Level.ERROR and "0.70 < 0.8" in text
+    for _ in range(10):
+        m.update(True)
+    assert m.lost and m.share == 1.0
+    level, text = m.health()
+    assert level == Level.WARN and "recovering" in text and "1.00" in text
+    for _ in range(15):
+        m.update(True)
+    assert not m.lost and m.health() is None
+
+
 def test_on_time_monitor_takes_the_requested_law_back_only_after_recover_periods():
     m = OnTimeMonitor(10, 0.8, recover=25)
     for _ in range(10):

@@ -374,8 +374,9 @@ class PlantNode(ManagedNode):
     def _diag_level(self):
         """The guard's verdict over the 1 s window (ActuatorGuard.health: ERROR for a
         latched fault, a watchdog trip, another writer; WARN when
-        degraded or not armed), and ERROR for more than one publisher on
-        ``command`` or timing lost; OK otherwise."""
+        degraded or not armed), ERROR for more than one publisher on ``command``,
+        and the timing monitor's verdict on its own periods now (OnTimeMonitor.health:
+        ERROR lost, WARN recovering); OK otherwise."""
         window = self.guard.since(self._guard_window)
         self._guard_window = dict(self.guard.counts)
         health = self.guard.health(window) if self.started else []
@@ -383,9 +384,8 @@ class PlantNode(ManagedNode):
         if writers > 1:
             health.append((Level.ERROR, f"{writers} publishers on {COMMAND}; following "
                                         f"{self.guard.owner!r}, others ignored"))
-        if self.guard.on_time.lost:
-            health.append((Level.ERROR, "timing lost: on-time share "
-                                        f"{self.guard.on_time.share:.2f}"))
+        if (timing := self.guard.on_time.health()) is not None:
+            health.append(timing)
         if not health:
             return Level.OK, "ok" if self.armed else "waiting for the graph"
         level = max(lvl for lvl, _ in health)
