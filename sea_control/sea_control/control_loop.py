@@ -207,6 +207,8 @@ class ControlLoop:
         self.safety = s   # what the supervisor, the standby and the input ages are built from
         self.supervisor = DegradeSupervisor.from_params(s, dt)
         self.state_timeout_s = s.state_timeout_s
+        # real time: one plant followed; another run is taken once it is silent this long
+        self.epoch.hold_s = s.state_timeout_s if self.clock_mode == "realtime" else 0.0
         self.zero_after_missed = missed_periods_for(s.state_timeout_s, dt)
         self._make_standby(cfg)
 
@@ -396,10 +398,18 @@ class ControlLoop:
 
     def _follow(self, run_id: int) -> bool:
         """Take the run of a state: False for a retired run's (dropped, counted
-        stale_run_state); a new run restarts the loop (``_follow_new_run``)."""
-        run = self.epoch.classify(run_id)
+        stale_run_state) or, real time, another run's while the followed one's
+        states still come (``RunEpoch.hold_s`` = ``safety.state_timeout_s``: a
+        second plant, refused, counted other_run_state); a new run restarts the loop
+        (``_follow_new_run``)."""
+        run = self.epoch.classify(run_id, self._clock())
         if run == "stale":
             self.stats.count("stale_run_state")
+            return False
+        if run == "other":   # a second plant: the one followed is live
+            self.stats.count("other_run_state")
+            self._warn("other_run_state", f"state of run {run_id:08x} refused: following "
+                       f"run {self.epoch.run_id:08x}, whose plant is live")
             return False
         if run == "new":
             self._follow_new_run(run_id)
@@ -606,13 +616,20 @@ class ControlLoop:
                 **({} if self.setpoints is None else self.setpoints.report())}
 
     def health(self) -> tuple[Level, str]:
-        """(level, message) of the loop: ERROR while timing is lost, judged on the
-        loop's own periods now (``OnTimeMonitor.health``: the share below the bound);
+        """(level, message) of the loop: ERROR for states of another run refused over
+        the stats window (a second plant, ``RunEpoch.hold_s``), and while timing is
+        lost, judged on the loop's own periods now (``OnTimeMonitor.health``: the
+        share below the bound);
         else WARN, every condition said, while timing recovers, while holding zero
         torque (stale state), without a reference, and over the stats window with a
         stale reference or estimate (the standby standing in), rejected inputs, or
         timing lost earlier in the window; OK otherwise."""
         w, ctl = self.stats.window, self.controller
+        if w.get("other_run_state"):
+            others = ", ".join(f"{r:08x}" for r in sorted(self.epoch.others))
+            return Level.ERROR, (f"{w['other_run_state']} states of another run ({others}) "
+                                 f"refused, following run {self.epoch.run_id or 0:08x}: a "
+                                 "second plant or driver publishes state")
         timing = self.supervisor.on_time.health()
         if timing is not None and timing[0] == Level.ERROR:
             return Level.ERROR, f"{timing[1]}: running {ctl.mode}"

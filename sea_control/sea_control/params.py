@@ -277,11 +277,15 @@ class SafetyParams:
         "s", "no valid command for this long: zero torque (bound: this plus one period); "
         "at least one period", ge=_SHORTEST_PERIOD, le=1.0)
     state_timeout_s: float = spec(
-        "s", "controller: no state for this long: command zero torque; at least one period",
+        "s", "controller: no state for this long: command zero torque; controller and "
+        "DOB in real time: a state of another run (a restarted plant) is followed only "
+        "once the run followed has been silent this long, a second plant's states are "
+        "refused; at least one period",
         ge=_SHORTEST_PERIOD, le=1.0)
     reference_max_age_s: float = spec(
-        "s", "controller: a reference this many periods behind the state (its source "
-        "gone or stalled) gives zero torque, not the last one held", ge=0, le=1.0)
+        "s", "controller: a reference this many periods behind the state, or none for "
+        "this long of plant time (its source gone or stalled), gives zero torque, not the "
+        "last one held", ge=0, le=1.0)
     estimate_max_age_s: float = spec(
         "s", "controller: a DOB estimate older than this is not used; the DOB modes "
         "continue without it (mpc_dob as mpc, ff_pid_dob as ff_pid), bumplessly", ge=0,

@@ -35,6 +35,7 @@ from sea_control.force_controller import SolverStatus
 from sea_control.periods import MAX_PLANNED_PERIODS, missed_periods_for, planned_periods
 
 __all__ = ["Level", "CommandWatchdog", "ArmingGate", "SingleWriter", "RunEpoch", "InputAge",
+           "sole_publisher",
            "OnTimeMonitor", "StarvationStop", "TorqueEnvelope", "DegradeSupervisor", "new_run_id",
            "without_dob", "timing_fallback", "modes_run_for", "writer_identity", "is_valid_answer", "missed_periods_for",
            "late_command_torque", "planned_periods", "MAX_PLANNED_PERIODS"]
@@ -167,25 +168,41 @@ class RunEpoch:
     A message of another run id than the current one starts a new run, unless that
     id was retired (an earlier run: a late message of a dead plant); id 0 is
     "no run" and belongs to every run (a standalone reference generator).
+
+    ``hold_s`` > 0 (real time, the state timeout): a follower follows one plant. A
+    new run is taken only once the current one has been silent for ``hold_s`` (its
+    plant stopped or restarted); while the current one is live, states of another
+    run are refused ('other', counted in ``others``): a second plant or driver
+    publishing ``state`` does not take the loop over (sole_publisher reports it).
     """
 
-    def __init__(self):
+    def __init__(self, hold_s: float = 0.0):
         self.run_id: int | None = None
+        self.hold_s = float(hold_s)
         self._retired: collections.deque[int] = collections.deque(maxlen=16)
+        self._heard_s: float | None = None   # when the current run was last heard
         self.changes = 0
         self.stale = 0
+        self.others: dict[int, int] = {}     # refused run id -> its messages
 
-    def classify(self, run_id: int) -> str:
-        """'same', 'new' (adopted: the caller restarts its state) or 'stale' (drop it)."""
+    def classify(self, run_id: int, now_s: float | None = None) -> str:
+        """'same', 'new' (adopted: the caller restarts its state), 'stale' (a retired
+        run's: drop it) or 'other' (a run not taken while the current one is live:
+        drop it). ``now_s``: the follower's clock [s], for ``hold_s``."""
         if run_id == self.run_id:
+            self._heard_s = now_s
             return "same"
         if run_id in self._retired:
             self.stale += 1
             return "stale"
+        if self.run_id is not None and self.hold_s > 0 and now_s is not None \
+                and self._heard_s is not None and now_s - self._heard_s < self.hold_s - 1e-9:
+            self.others[run_id] = self.others.get(run_id, 0) + 1
+            return "other"
         if self.run_id is not None:
             self._retired.append(self.run_id)
             self.changes += 1
-        self.run_id = run_id
+        self.run_id, self._heard_s = run_id, now_s
         return "new"
 
     def is_retired(self, run_id: int) -> bool:
@@ -194,6 +211,16 @@ class RunEpoch:
     def matches(self, run_id: int) -> bool:
         """For inputs that follow the state's run (reference, estimate)."""
         return run_id == 0 or run_id == self.run_id
+
+
+def sole_publisher(count: int, topic: str, consequence: str) -> tuple[Level, str] | None:
+    """The rule for a topic that must have one writer (``command``: one controller
+    drives the motor; ``state``: one plant or driver is measured; the reference):
+    ``count`` publishers [graph] of ``topic`` beyond one is an ERROR, ``consequence``
+    saying what the node does about it. One rule for every node that checks it."""
+    if count > 1:
+        return Level.ERROR, f"{count} publishers on {topic}: {consequence}"
+    return None
 
 
 class InputAge:

@@ -232,6 +232,35 @@ def test_a_new_run_restarts_from_zero_torque_and_drops_the_old_runs_messages(cfg
     assert loop.last_seq == 0
 
 
+def test_real_time_follows_one_plant_and_refuses_a_second_ones_states(cfg):
+    """A second plant publishing state (run B) while run A's states still come: B's
+    states are refused (no command, ERROR), A's answered as if B were not there; once
+    A has been silent for the state timeout, B is a restart and followed."""
+    K = cfg.plant.spring_stiffness
+    clock = [0.0]
+    loop = ControlLoop(cfg, "pid", "realtime", clock=lambda: clock[0])
+    alone = ControlLoop(cfg, "pid", "realtime", clock=lambda: clock[0])
+    for k in range(40):
+        clock[0] = k * cfg.sample_time_s
+        r, y, _ = inputs(k, K)
+        for lp in (loop, alone):
+            lp.offer_reference(k, r, RUN_A)
+        if k >= 10:
+            assert loop.offer_state(k, 0.5 * y, 0.0, max(k - 1, 0), run_id=RUN_B) is None
+        a = loop.offer_state(k, y, 0.0, max(k - 1, 0), run_id=RUN_A)
+        assert a.run_id == RUN_A
+        assert a.motor_torque == alone.offer_state(k, y, 0.0, max(k - 1, 0),
+                                                   run_id=RUN_A).motor_torque
+    assert loop.stats.totals["other_run_state"] == 30
+    level, text = loop.health()
+    assert level == Level.ERROR and "second plant" in text
+    clock[0] += cfg.safety.state_timeout_s              # plant A stopped
+    r, y, _ = inputs(0, K)
+    loop.offer_reference(0, r, RUN_B)
+    cmd = loop.offer_state(0, y, 0.0, 0, run_id=RUN_B)
+    assert cmd is not None and cmd.run_id == RUN_B and loop.epoch.run_id == RUN_B
+
+
 def test_a_resent_state_gets_the_same_answer_and_the_laws_do_not_step_twice(cfg):
     K = cfg.plant.spring_stiffness
     loop = ControlLoop(cfg, "pid", "lockstep")

@@ -57,6 +57,20 @@ def test_run_epoch_follows_a_restart_and_drops_the_old_run():
     assert e.matches(22) and e.matches(0) and not e.matches(11)
 
 
+def test_a_run_epoch_with_a_hold_follows_one_plant():
+    """Real time: another run is taken only once the followed one is silent for the
+    hold (a restart); while it is live, the other run's states are refused."""
+    e = RunEpoch(hold_s=0.005)
+    assert e.classify(11, 0.0) == "new"
+    assert e.classify(11, 0.001) == "same"
+    assert e.classify(22, 0.002) == "other" and e.run_id == 11   # a second plant
+    assert e.classify(11, 0.003) == "same"
+    assert e.classify(22, 0.0079) == "other" and e.others == {22: 2}
+    assert e.classify(22, 0.008) == "new" and e.run_id == 22      # 11 silent for 5 ms
+    assert e.classify(11, 0.009) == "stale"
+    assert RunEpoch().classify(11, 0.0) == "new"                  # no hold: at once
+
+
 def test_new_run_ids_are_nonzero_and_differ():
     ids = {new_run_id() for _ in range(100)}
     assert len(ids) == 100 and 0 not in ids and max(ids) < 2**32

@@ -77,7 +77,7 @@ def test_setpoints_from_an_application_drive_the_law(domain):
         assert node.loop.report()["refused_setpoints"] == 1
         # two writers of the reference (here both topics) are an ERROR, one is not
         level, text = node._diag_level()
-        assert level.name == "ERROR" and "publishers of the reference" in text, text
+        assert level.name == "ERROR" and "publishers on the reference" in text, text
         app.destroy_publisher(torque_pub)
         end = time.monotonic() + 10
         while node._diag_level()[0].name == "ERROR" and time.monotonic() < end:

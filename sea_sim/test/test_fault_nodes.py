@@ -198,6 +198,8 @@ def test_a_new_run_is_followed_and_the_old_runs_messages_dropped(ros, cfg, scena
     for k in range(50):
         assert h.step(k).run_id == RUN_A
     h.plant = build_plant(cfg, scenario("1"))  # the plant restarts
+    # the old run silent for the state timeout: a restart, not a second plant
+    time.sleep(h.ctl.loop.epoch.hold_s)
     cmd = h.step(0, run_id=RUN_B)
     assert cmd.run_id == RUN_B and cmd.seq == 0 and math.isfinite(cmd.motor_torque)
     for k in range(1, 20):
@@ -208,6 +210,35 @@ def test_a_new_run_is_followed_and_the_old_runs_messages_dropped(ros, cfg, scena
     for _ in range(20):
         h.ex.spin_once(timeout_sec=0.01)
     assert len(h.commands) == n and h.ctl.stats.totals.get("stale_run_state") == 1
+
+
+def test_a_second_state_publisher_is_refused_and_reported_at_error(ros, cfg, scenario):
+    """A second plant on ``state`` (another run id, while the followed one is live):
+    its states get no answer, the followed run is still answered, and the controller
+    reports ERROR, from the publisher count as for ``command`` and the reference."""
+    h = Harness(*ros, cfg, scenario("1"), mode="ff_pid_dob")
+    for k in range(20):
+        h.step(k)
+    assert h.ctl._diag_level()[0] != Level.ERROR
+    intruder = rclpy.create_node("second_plant")
+    ros[1].append(intruder)
+    h.ex.add_node(intruder)
+    pub = intruder.create_publisher(ActuatorState, STATE, control_qos())
+    spin_until(h.ex, lambda: h.ctl.count_publishers(STATE) >= 2)
+    level, text = h.ctl._diag_level()
+    assert level == Level.ERROR and f"publishers on {STATE}" in text, text
+    n = len(h.commands)
+    for k in range(20, 40):
+        pub.publish(ActuatorState(seq=k, run_id=RUN_B, valid=True))
+        assert h.step(k).run_id == RUN_A          # the followed plant is still answered
+    assert not any(run == RUN_B for run, _ in h.commands)
+    assert len(h.commands) == n + 20
+    assert h.ctl.loop.epoch.run_id == RUN_A
+    assert h.ctl.stats.window.get("other_run_state", 0) >= 1
+    intruder.destroy_publisher(pub)
+    spin_until(h.ex, lambda: h.ctl.count_publishers(STATE) == 1)
+    level, text = h.ctl._diag_level()                # the refused states, in the window
+    assert level == Level.ERROR and "refused" in text, text
 
 
 def test_a_stale_reference_gives_zero_torque_not_the_last_one_held(ros, cfg, scenario):

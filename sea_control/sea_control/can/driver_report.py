@@ -12,7 +12,7 @@ import math
 import numpy as np
 
 from sea_control.can.records import BusState, Diagnostics
-from sea_control.safety import Level
+from sea_control.safety import Level, sole_publisher
 
 __all__ = ["driver_report"]
 
@@ -37,9 +37,10 @@ def driver_report(driver, command_publishers: int | None = None) -> Diagnostics:
         errors.append(f"bus {driver.bus_state.value}: {driver.last_error}")
     if driver.module_lost and driver.running:
         errors.append(f"module lost: no status for {now - driver._last_status_time:.3f} s")
-    if command_publishers is not None and command_publishers > 1:
-        errors.append(f"{command_publishers} publishers on the command topic "
-                      "(one controller may drive the motor)")
+    if command_publishers is not None and (extra := sole_publisher(
+            command_publishers, "the command topic",
+            f"only one controller may drive the motor; following {driver.guard.owner!r}")):
+        errors.append(extra[1])
     # WARN: degraded (late, lost, erroneous answers)
     armed_periods = window.get("armed_periods", 0)
     late = window.get("late_commands", 0) + window.get("held_commands", 0)

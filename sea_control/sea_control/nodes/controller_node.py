@@ -39,7 +39,7 @@ from sea_control.nodes.lifecycle import ManagedNode
 from sea_control.node_params import ControllerNodeParams
 from sea_control.nodes.ros_params import StackParameters, declare_params
 from sea_control.nodes.runner import run_node
-from sea_control.safety import Level, writer_identity
+from sea_control.safety import Level, sole_publisher, writer_identity
 from sea_control.nodes.reference_inputs import ReferenceInputs
 from sea_control.topics import COMMAND, DISTURBANCE, REFERENCE, STATE, control_qos, input_qos
 from sea_msgs.msg import ActuatorState, DisturbanceEstimate, MotorTorqueCommand
@@ -227,17 +227,21 @@ class ControllerNode(ManagedNode):
                 "reference_publishers_in_graph": self.count_publishers(REFERENCE)}
 
     def _diag_level(self):
-        """ERROR: a second writer on ``command``, or timing lost; WARN: inactive, or
-        degraded (ControlLoop.health); OK otherwise. Counts are over the 1 s
-        diagnostics window."""
-        writers = self.count_publishers(COMMAND)
-        if writers > 1:
-            return Level.ERROR, f"{writers} publishers on {COMMAND}: only one controller " \
-                                "may drive the motor"
-        if (sources := self._reference.writers()) > 1:
-            return Level.ERROR, f"{sources} publishers of the reference " \
-                f"({self._reference_sub.topic_name}): their values would be mixed; stop " \
-                "all but one"
+        """ERROR: more than one publisher on ``command``, ``state`` or the reference
+        (``sole_publisher``), or the loop's ERROR (timing lost, states of another run
+        refused); WARN: inactive, or degraded (ControlLoop.health); OK otherwise.
+        Counts are over the 1 s diagnostics window."""
+        for extra in (
+                sole_publisher(self.count_publishers(COMMAND), COMMAND,
+                               "only one controller may drive the motor"),
+                sole_publisher(self.count_publishers(STATE), STATE,
+                               "only one plant or driver may be measured; following run "
+                               f"{self.loop.epoch.run_id or 0:08x}, other runs refused"),
+                sole_publisher(self._reference.writers(),
+                               f"the reference ({self._reference_sub.topic_name})",
+                               "their values would be mixed; stop all but one")):
+            if extra is not None:
+                return extra
         if not self.is_active:
             return Level.WARN, f"{self.lifecycle_state}: zero torque"
         return self.loop.health()

@@ -17,6 +17,7 @@ without the DOB meanwhile. A new run id (a restarted plant) starts it from rest.
 from __future__ import annotations
 
 import math
+import time
 
 from rclpy.node import Node
 
@@ -28,7 +29,7 @@ from sea_control.nodes.diagnostics import DiagnosticsPublisher
 from sea_control.node_params import DobNodeParams
 from sea_control.nodes.ros_params import StackParameters, declare_params
 from sea_control.nodes.runner import run_node
-from sea_control.safety import Level, RunEpoch
+from sea_control.safety import Level, RunEpoch, sole_publisher
 from sea_control.topics import DISTURBANCE, STATE, control_qos, input_qos
 from sea_msgs.msg import ActuatorState, DisturbanceEstimate
 
@@ -41,8 +42,7 @@ class DobNode(Node):
         self.params = StackParameters(
             self, sections=("plant", "dob", "safety"), on_change=self._rebuild,
             unused=("plant.motor_torque_limit",) + tuple(
-                f"safety.{k}" for k in ("command_timeout_s", "state_timeout_s",
-                                        "reference_max_age_s", "estimate_max_age_s",
+                f"safety.{k}" for k in ("command_timeout_s", "reference_max_age_s", "estimate_max_age_s",
                                         "dob_ramp_in_s", "dob_standby",
                                         "timing_window_s", "timing_recover_s",
                                         "min_fresh_share", "late_command",
@@ -59,7 +59,10 @@ class DobNode(Node):
                                              input_qos(clock_mode))
         self._inputs = watch_inputs(self, [state_sub])
         self._state_topic = state_sub.topic_name
-        self.epoch = RunEpoch()
+        # real time: one plant followed (another run taken once it is silent for the
+        # state timeout; a second plant's states are refused)
+        self.epoch = RunEpoch(self.params.config.safety.state_timeout_s
+                              if clock_mode == "realtime" else 0.0)
         self._msg = DisturbanceEstimate()
         self.stats = LoopStats()
         DiagnosticsPublisher(self, self.stats, level=self._diag_level, extra=lambda: {
@@ -80,9 +83,12 @@ class DobNode(Node):
 
     def _on_state(self, msg: ActuatorState) -> None:
         self._inputs.heard(self._state_topic)
-        run = self.epoch.classify(msg.run_id)
+        run = self.epoch.classify(msg.run_id, time.monotonic())
         if run == "stale":
             self.stats.count("stale_run_state")
+            return
+        if run == "other":   # a second plant's, while the one followed is live
+            self.stats.count("other_run_state")
             return
         if run == "new":  # a new plant or driver: from rest at its first sample, as in-process
             if self.stream.last_seq >= 0:
@@ -114,9 +120,17 @@ class DobNode(Node):
         self.stats.done()
 
     def _diag_level(self):
-        """WARN while degraded (samples skipped, restarted, invalid states in the
+        """ERROR for more than one publisher on ``state`` (``sole_publisher``) or states
+        of another run refused; WARN while degraded (samples skipped, restarted, invalid states in the
         window, or still warming up); OK otherwise."""
         w = self.stats.window
+        if extra := sole_publisher(self.count_publishers(STATE), STATE,
+                                   f"following run {self.epoch.run_id or 0:08x}, other runs "
+                                   "refused"):
+            return extra
+        if w.get("other_run_state"):
+            return Level.ERROR, (f"{w['other_run_state']} states of another run refused: a "
+                                 "second plant or driver publishes state")
         if w.get("restarts"):
             return Level.WARN, f"observer restarted after a gap ({w['restarts']}x)"
         if w.get("invalid_state"):

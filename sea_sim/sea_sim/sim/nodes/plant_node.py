@@ -55,7 +55,7 @@ from sea_control.node_params import PlantNodeParams
 from sea_control.nodes.ros_params import StackParameters, declare_params, refuse_changes
 from sea_control.nodes.runner import run_nodes
 from sea_control.processes import check_duration
-from sea_control.safety import Level, is_valid_answer, new_run_id
+from sea_control.safety import Level, is_valid_answer, new_run_id, sole_publisher
 from sea_control.scenario import load_scenario_param
 from sea_control.topics import CLOCK, COMMAND, REFERENCE, STATE, control_qos, input_qos
 from sea_msgs.msg import ActuatorState, ForceReference, MotorTorqueCommand
@@ -380,10 +380,9 @@ class PlantNode(ManagedNode):
         window = self.guard.since(self._guard_window)
         self._guard_window = dict(self.guard.counts)
         health = self.guard.health(window) if self.started else []
-        writers = self.count_publishers(COMMAND)
-        if writers > 1:
-            health.append((Level.ERROR, f"{writers} publishers on {COMMAND}; following "
-                                        f"{self.guard.owner!r}, others ignored"))
+        if extra := sole_publisher(self.count_publishers(COMMAND), COMMAND,
+                                   f"following {self.guard.owner!r}, others ignored"):
+            health.append(extra)
         if (timing := self.guard.on_time.health()) is not None:
             health.append(timing)
         if not health:
