@@ -57,6 +57,20 @@ def test_run_epoch_follows_a_restart_and_drops_the_old_run():
     assert e.matches(22) and e.matches(0) and not e.matches(11)
 
 
+def test_a_run_epoch_with_a_hold_follows_one_plant():
+    """Real time: another run is taken only once the followed one is silent for the
+    hold (a restart); while it is live, the other run's states are refused."""
+    e = RunEpoch(hold_s=0.005)
+    assert e.classify(11, 0.0) == "new"
+    assert e.classify(11, 0.001) == "same"
+    assert e.classify(22, 0.002) == "other" and e.run_id == 11   # a second plant
+    assert e.classify(11, 0.003) == "same"
+    assert e.classify(22, 0.0079) == "other" and e.others == {22: 2}
+    assert e.classify(22, 0.008) == "new" and e.run_id == 22      # 11 silent for 5 ms
+    assert e.classify(11, 0.009) == "stale"
+    assert RunEpoch().classify(11, 0.0) == "new"                  # no hold: at once
+
+
 def test_new_run_ids_are_nonzero_and_differ():
     ids = {new_run_id() for _ in range(100)}
     assert len(ids) == 100 and 0 not in ids and max(ids) < 2**32
@@ -85,6 +99,27 @@ def test_on_time_monitor_loses_and_regains_with_a_window_of_hysteresis():
         assert m.update(True), i  # the share is back, but not for a whole window yet
     assert not m.update(True)
     assert m.losses == 1
+
+
+def test_on_time_monitor_reports_on_its_own_periods_now():
+    """ERROR only while the share of its window is below the bound: lost but with
+    the window on time again (recovering) it is a WARN, never an ERROR at 1.00."""
+    m = OnTimeMonitor(10, 0.8, recover=25)
+    for _ in range(10):
+        m.update(True)
+    assert m.health() is None
+    for _ in range(3):
+        m.update(False)
+    level, text = m.health()
+    assert level == Level.ERROR and "0.70 < 0.8" in text
+    for _ in range(10):
+        m.update(True)
+    assert m.lost and m.share == 1.0
+    level, text = m.health()
+    assert level == Level.WARN and "recovering" in text and "1.00" in text
+    for _ in range(15):
+        m.update(True)
+    assert not m.lost and m.health() is None
 
 
 def test_on_time_monitor_takes_the_requested_law_back_only_after_recover_periods():

@@ -56,7 +56,7 @@ from sea_control.nodes.ros_params import StackParameters, declare_params, refuse
 from sea_control.nodes.runner import run_nodes
 from sea_control.nodes.timers import steady_timer
 from sea_control.processes import check_duration
-from sea_control.safety import Level, is_valid_answer, new_run_id
+from sea_control.safety import Level, is_valid_answer, new_run_id, sole_publisher
 from sea_control.scenario import load_scenario_param
 from sea_control.topics import CLOCK, COMMAND, REFERENCE, STATE, control_qos, input_qos
 from sea_msgs.msg import ActuatorState, ForceReference, MotorTorqueCommand
@@ -375,18 +375,17 @@ class PlantNode(ManagedNode):
     def _diag_level(self):
         """The guard's verdict over the 1 s window (ActuatorGuard.health: ERROR for a
         latched fault, a watchdog trip, another writer; WARN when
-        degraded or not armed), and ERROR for more than one publisher on
-        ``command`` or timing lost; OK otherwise."""
+        degraded or not armed), ERROR for more than one publisher on ``command``,
+        and the timing monitor's verdict on its own periods now (OnTimeMonitor.health:
+        ERROR lost, WARN recovering); OK otherwise."""
         window = self.guard.since(self._guard_window)
         self._guard_window = dict(self.guard.counts)
         health = self.guard.health(window) if self.started else []
-        writers = self.count_publishers(COMMAND)
-        if writers > 1:
-            health.append((Level.ERROR, f"{writers} publishers on {COMMAND}; following "
-                                        f"{self.guard.owner!r}, others ignored"))
-        if self.guard.on_time.lost:
-            health.append((Level.ERROR, "timing lost: on-time share "
-                                        f"{self.guard.on_time.share:.2f}"))
+        if extra := sole_publisher(self.count_publishers(COMMAND), COMMAND,
+                                   f"following {self.guard.owner!r}, others ignored"):
+            health.append(extra)
+        if (timing := self.guard.on_time.health()) is not None:
+            health.append(timing)
         if not health:
             return Level.OK, "ok" if self.armed else "waiting for the graph"
         level = max(lvl for lvl, _ in health)
