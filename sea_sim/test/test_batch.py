@@ -15,7 +15,9 @@ from sea_control.scenario import Signal
 from sea_sim.analysis.perturbed import Perturbation, run
 from sea_sim.batch import Lane, run_lanes
 from sea_sim.batch.filters import FilterBank
+from sea_sim.batch.plant import BatchPlant
 from sea_sim.sim.inprocess import build_plant, simulate
+from sea_sim.sim.plant import SeaPlant
 
 TOLERANCE_NM = 1e-6
 FORCE_BOUND_NM = 30.0   # the envelope of config/sea.yaml
@@ -122,6 +124,35 @@ def test_the_filter_bank_is_each_lanes_filter_to_the_bit():
         peeks = bank.peek()
         assert list(peeks) == [f.peek() for f in filters]
         assert list(bank.step(x)) == [f.step(float(v)) for f, v in zip(filters, x)]
+
+
+def test_a_period_of_the_batch_plant_is_seaplant_step(cfg):
+    """Large link angles (sin far from linear), disturbances that change every
+    substep, and a light link under a heavy arm, where gravity couples the substeps
+    strongly: the batch's period (one product, then its gravity fixed point) is the
+    scalar substep recursion to rounding."""
+    light = dataclasses.replace(cfg.plant, link_inertia=1e-4)
+    heavy_arm = dataclasses.replace(cfg.simulator, link_mass=200.0, link_length=2.0)
+    plants = [SeaPlant(cfg.plant, cfg.sample_time_s, simulator=cfg.simulator),
+              SeaPlant(light, cfg.sample_time_s, simulator=heavy_arm)]
+    periods, n = 6, cfg.simulator.integration_substeps
+    rng = np.random.default_rng(3)
+    spring, link = rng.normal(size=(2, 2, periods, n)) * 5.0
+    batch = BatchPlant(plants, spring, link, np.arange(2), np.zeros((2, periods)),
+                       np.zeros(2, dtype=int))
+    start = np.array([[150.0, 30.0, 1.4, -2.0], [-80.0, -5.0, -2.5, 3.0]])
+    batch._x = start.copy()
+    for lane, plant in enumerate(plants):
+        plant.x = start[lane].copy()
+    for k in range(periods):
+        tau = rng.uniform(-5.0, 5.0, 2)
+        for lane, plant in enumerate(plants):
+            ds, dl = iter(spring[lane, k]), iter(link[lane, k])
+            plant.step(float(tau[lane]), lambda t: next(ds), lambda t: next(dl))
+        batch.step(k, tau)
+        for lane, plant in enumerate(plants):
+            np.testing.assert_allclose(batch.x[lane], plant.x, rtol=1e-12,
+                                       atol=1e-12 * np.abs(plant.x).max())
 
 
 def test_substep_times_are_where_the_plant_samples(cfg, scenario):

@@ -3,20 +3,70 @@
 Each lane's plant is a ``SeaPlant`` built as the scalar loop builds it; its ZOH
 matrices A_d, B_d, gravity torque and substeps are used as they are. Every
 substep is x+ = A_d x + B_d [tau, D_s, D_l - g sin(theta_l)], as ``SeaPlant.step``
-takes it (the sums in another order: equal to rounding); the disturbances are
-the scenario's signals at ``SeaPlant.substep_times``. The port part: the
-controllers read the deflection plus the lane's seeded noise, the plant applies
-the command
-``extra_delay_samples`` periods late (zero torque before the first arrives),
-and what is scored is the true deflection.
+takes it; the disturbances are the scenario's signals at
+``SeaPlant.substep_times``. The port part: the controllers read the deflection
+plus the lane's seeded noise, the plant applies the command
+``extra_delay_samples`` periods late (zero torque before the first arrives), and
+what is scored is the true deflection.
+
+One period in a few numpy calls, not a few per substep: unrolled, the n substeps
+are linear in u = [x_0, tau, D_s(n), D_l(n)] but for gravity's sin(theta_l) at each
+substep start, so the link angles theta_l,0..n-1 and x_n are y = u M + s G with
+s_j = sin(theta_l,j) and G strictly lower triangular in its theta_l part (a
+substep's gravity moves only the later ones). That is solved by fixed-point
+iteration s <- sin(theta_l(s)) from gravity's absence: each iteration makes one
+more substep's s exact (n iterations: all of them, and x_n), and the error shrinks by the norm of G's
+theta_l part per iteration (~1e-6 for a period of 1 ms in 10 substeps), so
+``_iterations`` stops it once that has reached rounding. The result is the
+scalar recursion's to rounding (the sums in another order).
 """
 from __future__ import annotations
+
+import math
 
 import numpy as np
 
 from sea_sim.sim.plant import SeaPlant
 
-__all__ = ["BatchPlant"]
+__all__ = ["BatchPlant", "period_maps"]
+
+THETA_L = 2  # the link angle's index in x
+
+
+def period_maps(plant: SeaPlant) -> tuple[np.ndarray, np.ndarray]:
+    """(M, G) of one control period of ``plant`` with n substeps: for the inputs
+    u = [x_0 (4), tau, D_s at substeps 0..n-1, D_l at 0..n-1] and s_j =
+    sin(theta_l at substep j), u M + s G = [theta_l at substeps 0..n-1, x_n (4)],
+    as the substeps of ``SeaPlant.step`` compute them; M (5 + 2n, n + 4), G (n, n + 4)."""
+    n = plant.substeps
+    ad, bd = plant._ad, plant._bd
+    powers = [np.eye(4)]
+    for _ in range(n):
+        powers.append(ad @ powers[-1])
+    m = np.zeros((5 + 2 * n, n + 4))
+    for i in range(n + 1):
+        col = slice(i, i + 1) if i < n else slice(n, n + 4)
+        pick = (lambda v: v[THETA_L:THETA_L + 1]) if i < n else (lambda v: v)  # noqa: E731
+        m[:4, col] = pick(powers[i]).T
+        for j in range(i):   # inputs held over substep j reach substep i through A^(i-1-j)
+            reach = powers[i - 1 - j] @ bd          # (4, 3): tau, D_s, D_l
+            m[4, col] += pick(reach[:, 0])
+            m[5 + j, col] = pick(reach[:, 1])
+            m[5 + n + j, col] = pick(reach[:, 2])
+    return m, -plant._gravity_torque * m[5 + n:]
+
+
+def _iterations(g: np.ndarray, substeps: int) -> int:
+    """Fixed-point iterations (products with G) after which every lane's s is its
+    exact one to rounding: the error of s starts at most 2 (a sine) and each
+    iteration multiplies it by at most the largest column sum of |G|'s theta_l
+    part; never more than n (exact: G is nilpotent there), none without gravity."""
+    contraction = float(np.abs(g[:, :, :substeps]).sum(axis=1).max(initial=0.0))
+    if contraction == 0.0:
+        return 0
+    if contraction >= 1.0:
+        return substeps
+    return min(substeps, math.ceil(math.log(1e-17 / 2.0) / math.log(contraction)))
 
 
 class BatchPlant:
@@ -38,22 +88,26 @@ class BatchPlant:
         subs = {p.substeps for p in plants}
         if len(subs) != 1:
             raise ValueError("the lanes of a batch must share simulator.integration_substeps")
-        self.substeps = subs.pop()
+        self.substeps = n = subs.pop()
         lanes = len(plants)
-        ad = np.stack([p._ad for p in plants])                 # (L, 4, 4)
-        bd = np.stack([p._bd for p in plants])                 # (L, 4, 3): tau, D_s, D_l
-        self.ad_t = np.ascontiguousarray(ad.transpose(0, 2, 1))  # x_next = x @ A_d^T
-        self.b_tau, self.b_spring, self.b_link = bd[:, None, :, 0], bd[:, None, :, 1], \
-            bd[:, None, :, 2]                                  # (L, 1, 4)
-        self.b_gravity = bd[:, :, 2] * np.array([p._gravity_torque for p in plants])[:, None]
+        maps = {}
+        for p in plants:
+            if id(p) not in maps:
+                maps[id(p)] = period_maps(p)
+        self.m = np.stack([maps[id(p)][0] for p in plants])   # (L, 5 + 2n, n + 4)
+        self.g = np.stack([maps[id(p)][1] for p in plants])   # (L, n, n + 4)
+        self.iterations = _iterations(self.g, n)
         self.gear = np.array([p.params.gear_ratio for p in plants])
         self.limit = np.array([p.params.motor_torque_limit for p in plants])
         self.spring, self.link = spring, link
         self.scenario = np.asarray(scenario_of_lane)
+        self.one_scenario = bool((self.scenario == self.scenario[0]).all())
         self.noise = noise
         self.delay = np.asarray(delay, dtype=int)
+        self.any_delay = bool(self.delay.any())
         self._queue = np.zeros((lanes, int(self.delay.max(initial=0)) + 1))
         self._lane = np.arange(lanes)
+        self._u = np.zeros((lanes, 1, 5 + 2 * n))   # the period's inputs, see period_maps
         self._x = np.zeros((lanes, 4))
         self.applied = np.zeros(lanes)
 
@@ -72,6 +126,9 @@ class BatchPlant:
 
     def apply(self, k: int, motor_torque: np.ndarray) -> None:
         """Queue ``motor_torque`` (L,) and advance one period with each lane's due one."""
+        if not self.any_delay:
+            self.step(k, motor_torque)
+            return
         q = self._queue
         q[:, 1:] = q[:, :-1]
         q[:, 0] = motor_torque
@@ -79,15 +136,21 @@ class BatchPlant:
 
     def step(self, k: int, motor_torque: np.ndarray) -> None:
         """One period holding ``motor_torque`` (L,) clipped to each plant's limit."""
+        n = self.substeps
         tau = np.clip(motor_torque, -self.limit, self.limit)
-        # the inputs held over each substep but gravity's, (L, substeps, 4)
-        drive = (self.b_tau * tau[:, None, None]
-                 + self.b_spring * self.spring[self.scenario, k][..., None]
-                 + self.b_link * self.link[self.scenario, k][..., None])
-        x, a_t, b_g = self._x, self.ad_t, self.b_gravity
-        for i in range(self.substeps):
-            x = np.matmul(x[:, None, :], a_t)[:, 0] + drive[:, i] - b_g * np.sin(x[:, 2:3])
-        self._x = x
+        u = self._u
+        u[:, 0, :4] = self._x
+        u[:, 0, 4] = tau
+        s = 0 if self.one_scenario else self.scenario
+        u[:, 0, 5:5 + n] = self.spring[s, k]
+        u[:, 0, 5 + n:] = self.link[s, k]
+        free = np.matmul(u, self.m)                   # (L, 1, n + 4), gravity aside
+        y = free
+        if self.iterations:
+            y = free + np.matmul(np.sin(free[..., :n]), self.g)
+            for _ in range(self.iterations - 1):
+                y = free + np.matmul(np.sin(y[..., :n]), self.g)
+        self._x = y[:, 0, n:]
         self.applied = tau
 
     def clear(self, lanes: np.ndarray) -> None:
