@@ -163,6 +163,18 @@ def test_substep_times_are_where_the_plant_samples(cfg, scenario):
     assert seen == plant.substep_times(3).ravel().tolist()
 
 
+@pytest.mark.parametrize("dt, substeps, periods", [(1e-3, 10, 20000), (7e-4, 7, 3000),
+                                                     (1.5e-11, 10, 200)])
+def test_substep_times_are_rounded_as_the_plant_rounds_them(cfg, dt, substeps, periods):
+    """round(j h, 12) for every substep j, also where j h 1e12 lies at a half (the
+    last grid: numpy's own rounding differs there)."""
+    plant = SeaPlant(cfg.plant, dt, simulator=dataclasses.replace(
+        cfg.simulator, integration_substeps=substeps))
+    h = dt / substeps
+    expected = [round(j * h, 12) for j in range(periods * substeps)]
+    assert plant.substep_times(periods).ravel().tolist() == expected
+
+
 @pytest.mark.parametrize("signal", [Signal("none"), Signal("step", 1.5, start_s=0.0015),
                                     Signal("square", 2.0, period_s=0.5),
                                     Signal("sine", 3.0, frequency_hz=2.0)])

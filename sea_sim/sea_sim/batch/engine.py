@@ -58,24 +58,47 @@ def run_lanes(lanes: list[Lane], force_bound_nm: float = math.inf,
     steps_of = {lane.scenario.steps(lane.cfg.sample_time_s) for lane in lanes}
     if len(dts) != 1 or len(steps_of) != 1:
         raise ValueError("the lanes of a batch must share sample_time_s and the run length")
-    n = steps_of.pop()
+    # the lanes of one law (each MPC configuration, then FF+PID / PID) side by side,
+    # so that each block reads and writes a slice, not a gathered copy
+    first: dict = {}   # an MPC configuration's first lane
+    for i, lane in enumerate(lanes):
+        if MODES[lane.mode].law == "mpc":
+            first.setdefault(lane.cfg, i)
+    order = sorted(range(len(lanes)), key=lambda i: (0, first[lanes[i].cfg])
+                   if MODES[lanes[i].mode].law == "mpc" else (1, 0))
+    res = _run([lanes[i] for i in order], steps_of.pop(), dts.pop(), force_bound_nm, record)
+    back = np.argsort(order)
+    series = None if res.series is None else {k: v[back] for k, v in res.series.items()}
+    return LaneResults(res.rms_nm[back], res.diverged[back], res.steps[back],
+                       res.max_abs_force_nm[back], res.saturated_steps[back],
+                       res.limit_solves[back], series)
+
+
+def _slice(idx: np.ndarray) -> slice:
+    """Contiguous lane indices as a slice."""
+    return slice(int(idx[0]), int(idx[-1]) + 1)
+
+
+def _run(lanes: list[Lane], n: int, dt: float, force_bound_nm: float,
+         record: bool) -> LaneResults:
     count = len(lanes)
     shared = Shared()
     controllers = [shared.controller(lane.cfg) for lane in lanes]
     specs = [MODES[lane.mode] for lane in lanes]
 
-    # the MPC lanes, one group per MPC (configuration)
+    # the MPC lanes, one block per MPC (configuration)
     groups: dict = {}
     for i, (lane, spec) in enumerate(zip(lanes, specs)):
         if spec.law == "mpc":
             groups.setdefault(lane.cfg, []).append(i)
-    mpcs = [(np.array(idx), BatchMpc(controllers[idx[0]].mpc, len(idx),
-                                     cfg.mpc.reference_preview))
+    mpcs = [(_slice(idx), BatchMpc(controllers[idx[0]].mpc, len(idx),
+                                   cfg.mpc.reference_preview))
             for cfg, idx in groups.items()]
     lead = 1 + max((int(m.offsets[-1]) for _, m in mpcs if m.previews), default=0)
     pid_idx = np.array([i for i, s in enumerate(specs) if s.law != "mpc"], dtype=int)
     pid = BatchPid([controllers[i].law(specs[i].law) for i in pid_idx]) if pid_idx.size \
         else None
+    pids = _slice(pid_idx) if pid is not None else None
 
     plants = [shared.plant(lane) for lane in lanes]
     scenario_index: dict = {}
@@ -87,59 +110,88 @@ def run_lanes(lanes: list[Lane], force_bound_nm: float = math.inf,
             tables.append(shared.signals(lane.scenario, plant, n, lead))
     scen = np.array([scenario_index[(lane.scenario, p.dt, p.substeps)]
                      for lane, p in zip(lanes, plants)])
+    one_scenario = len(tables) == 1
     reference = np.stack([t[0] for t in tables])                     # (S, n + lead)
+    noise = np.stack([deflection_noise(lane.perturbation, n) for lane in lanes])
+    noisy = bool(noise.any())
     plant = BatchPlant(plants, np.stack([t[1] for t in tables]), np.stack([t[2] for t in tables]),
-                       scen, np.stack([deflection_noise(lane.perturbation, n) for lane in lanes]),
+                       scen, noise,
                        np.array([lane.perturbation.extra_delay_samples for lane in lanes]))
     dob = BatchDob([shared.observer(lane.cfg) for lane in lanes])
     use_dob = np.array([s.use_dob for s in specs])
+    any_dob, all_dob = bool(use_dob.any()), bool(use_dob.all())
     q0 = np.where(use_dob, [c.torque_feedthrough for c in controllers], 0.0)
+    gain = 1.0 - q0
     limit = np.array([c.limit for c in controllers])
     k_spring = np.array([lane.cfg.plant.spring_stiffness for lane in lanes])
+    inside = (lambda f: np.abs(f) <= force_bound_nm) if math.isfinite(force_bound_nm) \
+        else np.isfinite   # NaN fails either test
+    if pid is not None:
+        half = gain[pids] * limit[pids]   # the window of u_c the motor torque leaves unclipped
+    mpc_refs = [(rows, m, scen[rows][:, None], k_spring[rows, None]) for rows, m in mpcs]
 
     alive = np.ones(count, dtype=bool)
+    all_alive = True
     steps = np.full(count, n)
     sq = np.zeros(count)
     max_force = np.zeros(count)
     saturated = np.zeros(count, dtype=int)
     u_c = np.zeros(count)
+    zero = np.zeros(count)
     series = {name: np.zeros((count, n)) for name in
               ("reference_torque", "spring_torque", "motor_torque", "controller_output",
                "disturbance_estimate")} if record else None
     for k in range(n):
         true = plant.true_deflection()
         force = k_spring * true
-        bad = alive & ~(np.isfinite(force) & (np.abs(force) <= force_bound_nm))
-        if bad.any():  # stopped here: zero the lane's states, so no inf or NaN spreads
-            steps[bad] = k
-            alive &= ~bad
-            plant.clear(bad)
-            dob.clear(bad)
-            for idx, m in mpcs:
-                m.clear(bad[idx])
-            if pid is not None:
-                pid.clear(bad[pid_idx])
-            true = plant.true_deflection()
-            force = k_spring * true
-        measured, applied_prev = plant.sample(k)
-        tau_ref = reference[scen, k]
-        e = np.where(alive, tau_ref - force, 0.0)
+        ok = inside(force)
+        if not ok.all():
+            bad = alive & ~ok
+            if bad.any():  # stopped here: zero the lane's states, so no inf or NaN spreads
+                steps[bad] = k
+                alive &= ~bad
+                all_alive = False
+                plant.clear(bad)
+                dob.clear(bad)
+                for rows, m in mpcs:
+                    m.clear(bad[rows])
+                if pid is not None:
+                    pid.clear(bad[pids])
+                true = plant.true_deflection()
+                force = k_spring * true
+        measured = true + plant.noise[:, k] if noisy else true
+        applied_prev = plant.applied
+        tau_ref = reference[0, k] if one_scenario else reference[scen, k]
+        e = tau_ref - force
+        abs_force = np.abs(force)
+        if not all_alive:   # a stopped lane's plant still feels its disturbances
+            e = np.where(alive, e, 0.0)
+            abs_force = np.where(alive, abs_force, 0.0)
         sq += e * e
-        np.maximum(max_force, np.where(alive, np.abs(force), 0.0), out=max_force)
-        d_hat = np.where(use_dob, dob.step(measured, applied_prev), 0.0)
+        np.maximum(max_force, abs_force, out=max_force)
+        if any_dob:
+            d_hat = dob.step(measured, applied_prev)
+            if not all_dob:
+                d_hat = np.where(use_dob, d_hat, 0.0)
+        else:
+            d_hat = zero
         r = tau_ref / k_spring
-        for idx, m in mpcs:
-            ref = reference[scen[idx][:, None], k + m.offsets] / k_spring[idx, None] \
-                if m.previews else r[idx]
-            u_c[idx] = m.step(k, measured[idx], ref, alive[idx])
+        for rows, m, scen_rows, k_rows in mpc_refs:
+            if m.previews:
+                ref = (reference[0, k + m.offsets][None, :] if one_scenario
+                       else reference[scen_rows, k + m.offsets]) / k_rows
+            else:
+                ref = r[rows]
+            u_c[rows] = m.step(k, measured[rows], ref, alive[rows])
         if pid is not None:
-            half = (1.0 - q0[pid_idx]) * limit[pid_idx]
-            est = d_hat[pid_idx]
-            u_c[pid_idx] = pid.step(r[pid_idx], measured[pid_idx], est - half, est + half)
-        tau = (u_c - d_hat) / (1.0 - q0)
-        saturated += alive & ((tau > limit) | (tau < -limit))
-        tau = np.clip(tau, -limit, limit)
-        tau = np.where(alive & np.isfinite(tau), tau, 0.0)  # nothing non-finite to a motor
+            est = d_hat[pids]
+            u_c[pids] = pid.step(r[pids], measured[pids], est - half, est + half)
+        tau = (u_c - d_hat) / gain
+        over = np.abs(tau) > limit
+        saturated += over if all_alive else alive & over
+        tau = np.minimum(np.maximum(tau, -limit), limit)   # NaN stays NaN: zeroed below
+        if not all_alive or np.isnan(tau).any():   # nothing non-finite to a motor
+            tau = np.where(alive & ~np.isnan(tau), tau, 0.0)
         if record:
             series["reference_torque"][:, k] = tau_ref
             series["spring_torque"][:, k] = np.where(alive, force, 0.0)
@@ -150,8 +202,8 @@ def run_lanes(lanes: list[Lane], force_bound_nm: float = math.inf,
     with np.errstate(invalid="ignore", divide="ignore"):
         rms = np.where(steps > 0, np.sqrt(sq / np.maximum(steps, 1)), np.nan)
     limit_solves = np.zeros(count, dtype=int)
-    for idx, m in mpcs:
-        limit_solves[idx] = m.limit_solves
+    for rows, m in mpcs:
+        limit_solves[rows] = m.limit_solves
     if record:
-        series["time_s"] = np.broadcast_to(np.arange(n) * dts.pop(), (count, n))
+        series["time_s"] = np.broadcast_to(np.arange(n) * dt, (count, n))
     return LaneResults(rms, ~alive, steps, max_force, saturated, limit_solves, series)

@@ -110,8 +110,15 @@ class SeaPlant:
         ``periods`` control periods of a run, shaped (periods, substeps): substep j
         of the run at j h, rounded as ``step`` rounds it."""
         h = self.dt / self.substeps
-        return np.array([round(j * h, 12) for j in range(periods * self.substeps)]
-                        ).reshape(periods, self.substeps)
+        times = np.arange(periods * self.substeps) * h   # (k0 + i) * h, as step forms it
+        scaled = times * 1e12
+        # np.round is rint(t 1e12) / 1e12: round(t, 12) wherever the product's own
+        # rounding cannot carry t 1e12 across a half (nor past exact integers)
+        close = (np.abs(scaled - np.floor(scaled) - 0.5) <= np.spacing(scaled)) \
+            | (scaled >= 2.0 ** 52)
+        out = np.round(times, 12)
+        out[close] = [round(t, 12) for t in times[close].tolist()]
+        return out.reshape(periods, self.substeps)
 
     @property
     def deflection(self) -> float:
