@@ -131,6 +131,33 @@ def test_robust_tuning_reports_held_out_plants(cfg):
     assert "sweep_plants" not in rb
 
 
+def test_the_tuner_takes_the_same_steps_on_both_engines(cfg):
+    """Differential evolution with each generation on the batched engine (its points in
+    two workers' blocks) and with a scalar loop per run: the same budget, points,
+    objective and report (to the engines' rounding)."""
+    tc = dataclasses.replace(robust_tc(stability_plants=4), method="differential_evolution",
+                             popsize=1, max_evaluations=10)
+    reports = {engine: tuning.tune(cfg, "ff_pid_dob", tc, workers=workers, progress=False,
+                                   sweep_check=False, engine=engine)[1]
+               for engine, workers in (("batch", 2), ("loop", 1))}
+    batch, loop = reports["batch"], reports["loop"]
+    assert (batch["engine"], loop["engine"]) == ("batch", "loop")
+    assert batch["evaluations"] == loop["evaluations"] == 10
+    for key in ("start", "tuned", "optimiser_best"):
+        assert batch["objective"][key] == pytest.approx(loop["objective"][key], abs=1.01e-6)
+    for name, p in batch["parameters"].items():
+        assert p["tuned"] == pytest.approx(loop["parameters"][name]["tuned"], rel=1e-9), name
+    assert batch["objective"]["tuned"] < batch["objective"]["start"]  # the search moved
+    held_b, held_l = batch["robust"]["held_out"], loop["robust"]["held_out"]
+    for group in ("start", "tuned"):
+        assert held_b[group]["unstable"] == held_l[group]["unstable"]
+        assert held_b[group]["mean_rms_nm"] == pytest.approx(held_l[group]["mean_rms_nm"],
+                                                             abs=1.01e-6)
+    for r in (batch, loop):
+        assert r["runs"] > 0 and r["cpu_s_per_run"] == pytest.approx(r["cpu_s"] / r["runs"],
+                                                                      abs=1e-3)
+
+
 def test_robust_section_errors_name_the_key(tmp_path):
     text = (tuning.config_dir() / "tuning.yaml").read_text()
     for old, new, key in (("objective: cvar ", "objective: median ", "tuning.robust.objective"),

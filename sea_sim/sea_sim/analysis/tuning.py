@@ -24,16 +24,27 @@ Reproducible: differential evolution is seeded and evaluates a whole
 generation before updating (``updating='deferred'``), so the result does not
 depend on ``workers``; Nelder-Mead is deterministic.
 
+``--engine batch`` (the default) runs the closed-loop runs of a generation's
+points together on the batched engine (``sea_sim.batch``: equal to the scalar
+loop run by run), one block of points per worker, and the report's runs as one
+batch; ``--engine loop`` runs ``perturbed.run`` per run, a point per worker task.
+Same points, same budget, the same objective to the engine's rounding
+(sea_sim/test/test_robust_tuning.py compares them).
+
 Writes, per mode, into ``--out`` (default results/tuning):
 
 - ``tuned_<mode>.yaml``: a complete ROS 2 parameter file in the format of
   config/sea.yaml (``--params-file`` of the nodes, ``load_stack_config``),
   with this mode's tuned values;
 - ``tuning_<mode>.json``: parameters (start, tuned, bounds), objective,
-  margins and the RMS per training and held-out scenario, start vs tuned;
+  margins and the RMS per training and held-out scenario, start vs tuned; the
+  optimisation's ``engine``, ``wall_s``, ``cpu_s`` (this process and its workers,
+  the linear checks included), ``runs`` (closed-loop runs made) and
+  ``cpu_s_per_run``;
 
 and ``tuning_summary.json`` with the per-scenario ranking of the modes, at
-the paper's parameters and tuned.
+the paper's parameters and tuned, and the whole command's ``engine``, ``wall_s``,
+``cpu_s`` (the optimisations' ``runs`` and ``cpu_s_per_run``).
 """
 from __future__ import annotations
 
@@ -43,6 +54,8 @@ import json
 import math
 import sys
 import time
+from concurrent.futures import ProcessPoolExecutor
+from contextlib import nullcontext
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Mapping
@@ -59,17 +72,20 @@ from sea_control.processes import MAX_DURATION_S
 from sea_control.scenario import Scenario, load_scenario, scenario_path
 from sea_sim.analysis.frequency import frequency_grid, robustness_metrics
 from sea_control.analysis.linearize import build_loop, law_blocks
-from sea_sim.analysis.parallel import parallel_map
+from sea_sim.analysis.parallel import cpu_seconds, parallel_map
 from sea_sim.analysis.perturbed import Perturbation, run
 from sea_sim.analysis.sweep import SweepConfig, draw_samples, linear_stable, load_sweep_config
+from sea_sim.batch import Lane
+from sea_sim.batch.runs import perturbed_runs
 
 __all__ = ["FreeParameter", "Constraints", "RobustTuningParams", "ROBUST_OBJECTIVES",
-           "TuningConfig", "load_tuning_config", "Objective", "RobustSet", "robust_set", "tune",
-           "write_params_yaml", "main"]
+           "TuningConfig", "load_tuning_config", "Objective", "Evaluator", "RobustSet",
+           "robust_set", "run_many", "tune", "write_params_yaml", "ENGINES", "main"]
 
 PENALTY = 1000.0            # objective of an infeasible or unstable point [N m]
 MARGIN_GRID_POINTS = 400    # frequency points for the constraint check (0.05 Hz .. Nyquist)
 METHODS = ("differential_evolution", "nelder_mead")
+ENGINES = ("batch", "loop")
 _TUNABLE_SECTIONS = {"dob": DobParams, "ff_pid": FfPidParams, "mpc": MpcParams}
 
 
@@ -435,8 +451,9 @@ class Objective:
     def values(self, x) -> list[float]:
         return [p.from_x(float(v)) for p, v in zip(self.params, x)]
 
-    def evaluate(self, x) -> dict:
-        """Everything about one point: objective, feasibility, margins, RMS per scenario."""
+    def prepare(self, x) -> tuple[dict, StackConfig | None]:
+        """One point's constraints: (its result so far, the configuration to simulate);
+        the configuration is None when the point is not simulated (the result is final)."""
         values = self.values(x)
         try:
             cfg = apply_values(self.cfg, self.params, values)
@@ -450,42 +467,115 @@ class Objective:
                 violation += extra + unstable
         except (ConfigError, ValueError, np.linalg.LinAlgError) as err:
             return {"objective": PENALTY * 11.0, "feasible": False, "error": str(err),
-                    "values": values, "margins": None, "rms": {}}
-        out = {"values": values, "margins": margins, "rms": {}, "violation": violation}
+                    "values": values, "margins": None, "rms": {}, "runs": 0}, None
+        out = {"values": values, "margins": margins, "rms": {}, "violation": violation,
+               "runs": 0}
         if violation > 0:
-            return out | {"objective": PENALTY * (1.0 + violation), "feasible": False}
+            return out | {"objective": PENALTY * (1.0 + violation), "feasible": False}, None
+        return out, cfg
+
+    def runs(self) -> list[tuple[Scenario, Perturbation]]:
+        """The closed-loop runs of a simulated point, in the order they are scored."""
         if self.robust is not None:
-            return out | self._robust_objective(cfg)
-        total = weight = 0.0
-        for scenario, w in self.scenarios:
-            res = run(cfg, scenario, self.mode, force_bound_nm=self.constraints.force_bound_nm)
+            return [(s, p) for p, s in self.robust.runs()]
+        return [(s, Perturbation()) for s, _ in self.scenarios]
+
+    def score(self, out: dict, results) -> dict:
+        """The objective from the ``runs()``' results (``LoopResult``s, in their order,
+        read up to the first that diverged: an iterator may run them lazily)."""
+        rms = []
+        for (scenario, perturbation), res in zip(self.runs(), results):
+            out["runs"] += 1
             if res.diverged or not math.isfinite(res.rms_error):
+                where = f"scenario {scenario.name}" + (f", {perturbation}" if self.robust
+                                                       is not None else "")
                 return out | {"objective": PENALTY, "feasible": False,
-                              "error": f"diverged on scenario {scenario.name}"}
-            out["rms"][scenario.name] = res.rms_error
-            total, weight = total + w * res.rms_error, weight + w
+                              "error": f"diverged on {where}"}
+            rms.append(res.rms_error)
+        if self.robust is not None:
+            score = self.robust.score(rms)
+            return out | {"objective": score, "feasible": True,
+                          "robust_rms": {"runs": len(rms), "mean_nm": float(np.mean(rms)),
+                                         "worst_nm": max(rms), "score_nm": score}}
+        total = weight = 0.0
+        for (scenario, w), value in zip(self.scenarios, rms):
+            out["rms"][scenario.name] = value
+            total, weight = total + w * value, weight + w
         return out | {"objective": total / weight, "feasible": True}
 
-    def _robust_objective(self, cfg: StackConfig) -> dict:
-        rms = []
-        for perturbation, scenario in self.robust.runs():
-            res = run(cfg, scenario, self.mode, perturbation,
-                      force_bound_nm=self.constraints.force_bound_nm)
-            if res.diverged or not math.isfinite(res.rms_error):
-                return {"objective": PENALTY, "feasible": False,
-                        "error": f"diverged on scenario {scenario.name}, {perturbation}"}
-            rms.append(res.rms_error)
-        score = self.robust.score(rms)
-        return {"objective": score, "feasible": True,
-                "robust_rms": {"runs": len(rms), "mean_nm": float(np.mean(rms)),
-                               "worst_nm": max(rms), "score_nm": score}}
+    def evaluate(self, x) -> dict:
+        """Everything about one point: objective, feasibility, margins, RMS per scenario
+        (or the robust runs' summary), ``runs`` simulated; each run a scalar loop."""
+        out, cfg = self.prepare(x)
+        if cfg is None:
+            return out
+        bound = self.constraints.force_bound_nm
+        return self.score(out, (run(cfg, s, self.mode, p, force_bound_nm=bound)
+                                for s, p in self.runs()))
+
+    def evaluate_many(self, xs) -> list[dict]:
+        """``evaluate`` of every point, the runs of all of them together on the batched
+        engine (``sea_sim.batch``)."""
+        prepared = [self.prepare(x) for x in xs]
+        runs = self.runs()
+        lanes = [Lane(cfg, s, self.mode, p) for _, cfg in prepared if cfg is not None
+                 for s, p in runs]
+        results = iter(perturbed_runs(lanes, self.constraints.force_bound_nm) if lanes else ())
+        out = []
+        for result, cfg in prepared:
+            if cfg is not None:
+                result = self.score(result, [next(results) for _ in runs])
+            out.append(result)
+        return out
 
     def __call__(self, x) -> float:
         return float(self.evaluate(x)["objective"])
 
 
-def _optimise(obj: Objective, x0: np.ndarray, tc: TuningConfig, budget: int, workers: int):
-    bounds = [p.bounds for p in obj.params]
+def _evaluate_points(work) -> list[dict]:
+    """A worker's share of ``Evaluator.many`` (module level: pickled by reference)."""
+    obj, engine, xs = work
+    return obj.evaluate_many(xs) if engine == "batch" else [obj.evaluate(x) for x in xs]
+
+
+class Evaluator:
+    """The points of ``obj`` evaluated on ``engine`` ("batch": each worker's points
+    together on the batched engine; "loop": a scalar loop per run) in ``pool``'s
+    ``workers`` processes (None: in this one); counts the closed-loop runs.
+    As a map-like callable, ``workers`` of differential_evolution (its ``func`` is
+    ``obj``'s objective: unused)."""
+
+    def __init__(self, obj: Objective, engine: str, workers: int = 1, pool=None):
+        if engine not in ENGINES:
+            raise ValueError(f"unknown engine {engine!r}; one of {', '.join(ENGINES)}")
+        self.obj, self.engine, self.workers, self.pool = obj, engine, workers, pool
+        self.runs = 0
+
+    def many(self, xs) -> list[dict]:
+        xs = [np.asarray(x, dtype=float) for x in xs]
+        # loop: a point per task (they differ in cost); batch: one block per worker
+        if self.engine == "loop":
+            parts = [[x] for x in xs]
+        else:
+            blocks = min(self.workers, len(xs)) if self.pool is not None else 1
+            parts = [[xs[i] for i in idx]
+                     for idx in np.array_split(np.arange(len(xs)), max(1, blocks))]
+        work = [(self.obj, self.engine, part) for part in parts]
+        if self.pool is not None and len(work) > 1:
+            done = list(self.pool.map(_evaluate_points, work))
+        else:
+            done = [_evaluate_points(w) for w in work]
+        results = [r for part in done for r in part]
+        self.runs += sum(r["runs"] for r in results)
+        return results
+
+    def __call__(self, func, xs) -> list[float]:
+        return [float(r["objective"]) for r in self.many(list(xs))]
+
+
+def _optimise(ev: Evaluator, x0: np.ndarray, tc: TuningConfig, budget: int):
+    bounds = [p.bounds for p in ev.obj.params]
+    objective = lambda x: float(ev.many([x])[0]["objective"])  # noqa: E731
     if tc.method == "nelder_mead":
         # first vertex = start, the others a tenth of each range away (inwards)
         simplex = [x0.copy()]
@@ -494,17 +584,17 @@ def _optimise(obj: Objective, x0: np.ndarray, tc: TuningConfig, budget: int, wor
             step = 0.1 * (hi - lo)
             v[i] = v[i] + step if v[i] + step <= hi else v[i] - step
             simplex.append(v)
-        res = minimize(obj, x0, method="Nelder-Mead", bounds=bounds,
+        res = minimize(objective, x0, method="Nelder-Mead", bounds=bounds,
                        options={"maxfev": budget, "initial_simplex": np.array(simplex),
                                 "xatol": 1e-3, "fatol": 1e-5})
         return res.x, float(res.fun), int(res.nfev)
     # whole generations within the budget (the initial population counts as one),
-    # but at least the initial population
+    # but at least the initial population; a generation is one call of ``ev``
     members = tc.popsize * len(bounds)
     maxiter = max(0, budget // members - 1)
-    res = differential_evolution(obj, bounds, maxiter=maxiter, popsize=tc.popsize, rng=tc.seed,
-                                 x0=x0, polish=False, init="latinhypercube", tol=0.0,
-                                 updating="deferred", workers=workers)
+    res = differential_evolution(objective, bounds, maxiter=maxiter, popsize=tc.popsize,
+                                 rng=tc.seed, x0=x0, polish=False, init="latinhypercube",
+                                 tol=0.0, updating="deferred", workers=ev)
     return res.x, float(res.fun), int(res.nfev)
 
 
@@ -519,21 +609,37 @@ def write_params_yaml(cfg: StackConfig, path: Path, header: str = "") -> Path:
     return path
 
 
-def _rms_job(work) -> float:
-    cfg, name, duration_s, mode, bound = work
-    res = run(cfg, _scenario(name, duration_s), mode, force_bound_nm=bound)
-    return None if res.diverged else round(res.rms_error, 6)
+def _run_job(work):
+    cfg, scenario, mode, perturbation, bound = work
+    return run(cfg, scenario, mode, perturbation, force_bound_nm=bound)
+
+
+def run_many(work: list, engine: str, workers: int, progress: bool = False, desc: str = ""):
+    """``perturbed.run`` of every (cfg, scenario, mode, perturbation, force bound) of
+    ``work`` (one force bound): "loop", a scalar loop each in ``workers`` processes;
+    "batch", all together on the batched engine (in this process)."""
+    if engine == "loop":
+        return parallel_map(_run_job, work, "local", workers, progress=progress, desc=desc)
+    if engine != "batch":
+        raise ValueError(f"unknown engine {engine!r}; one of {', '.join(ENGINES)}")
+    if not work:
+        return []
+    return perturbed_runs([Lane(c, s, m, p) for c, s, m, p, _ in work], work[0][4])
 
 
 def tune(cfg: StackConfig, mode: str, tc: TuningConfig, budget: int | None = None,
          workers: int | None = None, progress: bool = True, sweep: SweepConfig | None = None,
-         sweep_check: bool = True) -> tuple[StackConfig, dict]:
+         sweep_check: bool = True, engine: str = "batch") -> tuple[StackConfig, dict]:
     """Tune ``mode``; returns (tuned config, report dict of ``tuning_<mode>.json``).
 
     ``sweep`` (default config/sweep.yaml) gives the ranges the perturbed plants are
     drawn from; ``sweep_check``: also count, start vs tuned, the sweep's own plants
-    whose linear loop is unstable.
+    whose linear loop is unstable. ``engine``: the closed-loop runs on the batched
+    engine ("batch": a generation's points together, one block per worker) or a
+    scalar loop each ("loop"); the same points, the same objective to rounding.
     """
+    if engine not in ENGINES:
+        raise ValueError(f"unknown engine {engine!r}; one of {', '.join(ENGINES)}")
     if mode not in tc.modes:
         raise ConfigError(f"{tc.source}: no free parameters for mode {mode!r} "
                           f"(tuning.modes has {', '.join(tc.modes)})")
@@ -550,27 +656,34 @@ def tune(cfg: StackConfig, mode: str, tc: TuningConfig, budget: int | None = Non
             raise ConfigError(f"{tc.source}: start value {p.name} = {v} is outside "
                               f"[{p.low}, {p.high}]")
     x0 = np.array([p.to_x(v) for p, v in zip(params, start_values)])
-    start = obj.evaluate(x0)
-    t0 = time.perf_counter()
-    x, best, nfev = _optimise(obj, x0, tc, budget, workers)
-    wall = time.perf_counter() - t0
-    tuned_eval = obj.evaluate(x)
+    start = Evaluator(obj, engine).many([x0])[0]
+    t0, c0 = time.perf_counter(), cpu_seconds()
+    with ProcessPoolExecutor(max_workers=workers) if workers > 1 else nullcontext() as pool:
+        ev = Evaluator(obj, engine, workers, pool)
+        x, best, nfev = _optimise(ev, x0, tc, budget)
+    wall, cpu = time.perf_counter() - t0, cpu_seconds() - c0   # the pool's workers reaped
+    tuned_eval = Evaluator(obj, engine).many([x])[0]
     if not tuned_eval["objective"] <= start["objective"]:
         # cannot happen with x0 in the search; kept as a guard against optimiser changes
         x, tuned_eval = x0, start
     tuned_cfg = apply_values(cfg, params, tuned_eval["values"])
     # every scenario, start vs tuned (in parallel)
     names = [s for s, _ in tc.training] + [s for s in tc.held_out if s not in dict(tc.training)]
-    work = [(c, s, tc.duration_s, mode, tc.constraints.force_bound_nm)
+    work = [(c, _scenario(s, tc.duration_s), mode, Perturbation(), tc.constraints.force_bound_nm)
             for c in (cfg, tuned_cfg) for s in names]
-    rms = parallel_map(_rms_job, work, "local", workers, progress=progress, desc=f"report {mode}")
+    rms = [None if r.diverged else round(r.rms_error, 6)
+           for r in run_many(work, engine, workers, progress, f"report {mode}")]
     start_rms, tuned_rms = rms[:len(names)], rms[len(names):]
     per = {s: {"set": "training" if s in dict(tc.training) else "held_out",
                "start_rms_nm": a, "tuned_rms_nm": b}
            for s, a, b in zip(names, start_rms, tuned_rms)}
     report = {
         "mode": mode, "method": tc.method, "seed": tc.seed, "budget": budget,
-        "evaluations": nfev, "wall_s": round(wall, 1), "workers": workers,
+        "evaluations": nfev, "engine": engine, "workers": workers,
+        # the optimisation's (not the start, tuned and report runs'): wall time, CPU time
+        # of this process and its workers (linear checks included) per closed-loop run
+        "wall_s": round(wall, 1), "cpu_s": round(cpu, 2), "runs": ev.runs,
+        "cpu_s_per_run": round(cpu / ev.runs, 4) if ev.runs else None,
         "objective": {"definition": _definition(rs),
                       "start": round(start["objective"], 6),
                       "tuned": round(tuned_eval["objective"], 6),
@@ -594,7 +707,7 @@ def tune(cfg: StackConfig, mode: str, tc: TuningConfig, budget: int | None = Non
         "dob": dataclasses.asdict(cfg.dob)}
     if rs is not None:
         report["robust"] = robust_report(cfg, tuned_cfg, mode, tc, rs, sweep, start,
-                                         tuned_eval, workers, progress, sweep_check)
+                                         tuned_eval, workers, progress, sweep_check, engine)
     return tuned_cfg, report
 
 
@@ -607,14 +720,11 @@ def _definition(rs: RobustSet | None) -> str:
             f"{list(rs.delays)} x scenarios {[s.name for s in rs.scenarios]} [N m]")
 
 
-def _plant_job(work) -> dict:
+def _held_out_run(res, rms_limit: float, linear: bool) -> dict:
     """One held-out run: its RMS (None if diverged), unstable by the sweep's rule, and
     the linear loop's verdict."""
-    cfg, scenario, mode, perturbation, bound, rms_limit = work
-    res = run(cfg, scenario, mode, perturbation, force_bound_nm=bound)
     rms = None if res.diverged or not math.isfinite(res.rms_error) else res.rms_error
-    return {"rms_nm": rms, "unstable": rms is None or rms > rms_limit,
-            "linear_stable": linear_stable(cfg, mode, perturbation, scenario)}
+    return {"rms_nm": rms, "unstable": rms is None or rms > rms_limit, "linear_stable": linear}
 
 
 def _linear_job(work) -> bool:
@@ -631,7 +741,7 @@ def _plant_summary(runs: list[dict]) -> dict:
 
 
 def robust_report(cfg, tuned_cfg, mode, tc, rs, sweep, start, tuned_eval, workers, progress,
-                  sweep_check=True) -> dict:
+                  sweep_check=True, engine="batch") -> dict:
     """The ``robust`` key of ``tuning_<mode>.json``: the training plants' scores, start
     vs tuned, and the same on held-out plants (seeded draws of their own, with and
     without the extra delay; *unstable* by the sweep's rule: diverged or RMS above
@@ -642,10 +752,12 @@ def robust_report(cfg, tuned_cfg, mode, tc, rs, sweep, start, tuned_eval, worker
                      tuple(draw_plants(sweep, r.held_out_plants, r.held_out_seed)), rs.delays,
                      rs.scenarios)
     runs = held.runs()
-    work = [(c, s, mode, p, tc.constraints.force_bound_nm, sweep.rms_unstable_nm)
-            for c in (cfg, tuned_cfg) for p, s in runs]
-    out = parallel_map(_plant_job, work, "local", workers, progress=progress,
-                       desc=f"held-out plants {mode}")
+    work = [(c, s, mode, p, tc.constraints.force_bound_nm) for c in (cfg, tuned_cfg)
+            for p, s in runs]
+    results = run_many(work, engine, workers, progress, f"held-out plants {mode}")
+    linear = parallel_map(_linear_job, [(c, m, p, s) for c, s, m, p, _ in work], "local",
+                          workers, progress=progress, desc=f"held-out loops {mode}")
+    out = [_held_out_run(res, sweep.rms_unstable_nm, lin) for res, lin in zip(results, linear)]
     held_out = {"plants": r.held_out_plants, "seed": r.held_out_seed,
                 "start": _plant_summary(out[:len(runs)]),
                 "tuned": _plant_summary(out[len(runs):])}
@@ -744,6 +856,9 @@ def main(argv=None) -> int:
     ap.add_argument("--no-sweep-check", action="store_true",
                     help="skip the linear check of the sweep's own plants")
     ap.add_argument("--out", default="results/tuning")
+    ap.add_argument("--engine", choices=ENGINES, default="batch",
+                    help="batch: a generation's closed-loop runs together in numpy, one "
+                         "block per worker (default); loop: one scalar loop per run")
     ap.add_argument("--no-progress", action="store_true")
     args = ap.parse_args(argv)
     try:
@@ -775,9 +890,10 @@ def main(argv=None) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     reports = {}
+    t0, c0 = time.perf_counter(), cpu_seconds()
     for mode in args.modes:
         tuned_cfg, report = tune(cfg, mode, tc, args.budget, args.workers, not args.no_progress,
-                                 sweep, not args.no_sweep_check)
+                                 sweep, not args.no_sweep_check, args.engine)
         header = (f"Tuned by python -m sea_sim.analysis.tuning for mode {mode} "
                   f"({tc.method}, seed {tc.seed}, {report['evaluations']} evaluations).\n"
                   f"Objective ({report['objective']['definition']}): "
@@ -788,8 +904,14 @@ def main(argv=None) -> int:
                                                       header))
         (out / f"tuning_{mode}.json").write_text(json.dumps(report, indent=2))
         reports[mode] = report
+    wall, cpu = time.perf_counter() - t0, cpu_seconds() - c0
+    runs = sum(r["runs"] for r in reports.values())
+    optimiser_cpu = sum(r["cpu_s"] for r in reports.values())
     (out / "tuning_summary.json").write_text(json.dumps(
-        {"modes": {m: {"objective": r["objective"], "mean_rms_nm": r["mean_rms_nm"],
+        {"engine": args.engine, "wall_s": round(wall, 1), "cpu_s": round(cpu, 2),
+         # the optimisations' CPU per closed-loop run they made (as each mode's report)
+         "runs": runs, "cpu_s_per_run": round(optimiser_cpu / runs, 4) if runs else None,
+         "modes": {m: {"objective": r["objective"], "mean_rms_nm": r["mean_rms_nm"],
                        "parameters": r["parameters"], "params_file": r["params_file"]}
                    | ({"robust": {k: r["robust"][k] for k in ("training", "held_out",
                                                                "sweep_plants")
@@ -797,6 +919,8 @@ def main(argv=None) -> int:
                    for m, r in reports.items()},
          "scenarios": summary(reports)}, indent=2))
     print(format_report(reports))
+    print(f"{args.engine} engine: {wall:.1f} s, {cpu:.1f} s CPU; optimisation "
+          f"{runs} closed-loop runs")
     print(f"wrote {', '.join(r['params_file'] for r in reports.values())} and the reports in {out}")
     return 0
 

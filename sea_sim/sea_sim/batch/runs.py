@@ -12,8 +12,9 @@ from sea_sim.analysis.perturbed import LoopResult
 from sea_sim.batch.engine import LaneResults, run_lanes
 from sea_sim.batch.lanes import Lane
 
-__all__ = ["run_results", "loop_results", "simulate_lanes"]
+__all__ = ["run_results", "loop_results", "simulate_lanes", "perturbed_runs", "by_length"]
 
+MAX_LANES = 400  # lanes of one batch: memory (a lane's noise, signals and state)
 _SERIES = ("time_s", "reference_torque", "spring_torque", "motor_torque", "controller_output",
            "disturbance_estimate")
 
@@ -30,16 +31,34 @@ def run_results(lanes: list[Lane], res: LaneResults) -> list[RunResult]:
     return out
 
 
+def by_length(lanes: list[Lane], max_lanes: int = MAX_LANES) -> list[list[int]]:
+    """The lanes' indices in batches the engine can run together: one run length
+    (control period and samples) each, at most ``max_lanes`` (memory), in order."""
+    groups: dict = {}
+    for i, lane in enumerate(lanes):
+        groups.setdefault((lane.cfg.sample_time_s,
+                           lane.scenario.steps(lane.cfg.sample_time_s)), []).append(i)
+    return [idx[a:a + max_lanes] for idx in groups.values()
+            for a in range(0, len(idx), max_lanes)]
+
+
 def simulate_lanes(lanes: list[Lane]) -> list[RunResult]:
     """``simulate`` of every lane (one batch per run length), in the lanes' order."""
     out: list = [None] * len(lanes)
-    by_length: dict = {}
-    for i, lane in enumerate(lanes):
-        by_length.setdefault((lane.cfg.sample_time_s,
-                              lane.scenario.steps(lane.cfg.sample_time_s)), []).append(i)
-    for idx in by_length.values():
+    for idx in by_length(lanes):
         batch = [lanes[i] for i in idx]
         for i, r in zip(idx, run_results(batch, run_lanes(batch, record=True))):
+            out[i] = r
+    return out
+
+
+def perturbed_runs(lanes: list[Lane], force_bound_nm: float = math.inf) -> list[LoopResult]:
+    """``perturbed.run`` of every lane (``LoopResult`` without series; one batch per
+    run length), in the lanes' order."""
+    out: list = [None] * len(lanes)
+    for idx in by_length(lanes):
+        res = run_lanes([lanes[i] for i in idx], force_bound_nm=force_bound_nm)
+        for i, r in zip(idx, loop_results(res)):
             out[i] = r
     return out
 
