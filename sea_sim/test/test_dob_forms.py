@@ -126,6 +126,7 @@ def test_dob_forms_writes_its_keys_and_refuses_bad_arguments(tmp_path, capsys):
         "one_sample_delay_unstable_share", "nominal_one_sample_gain_margin_db",
         "nominal_one_sample_phase_margin_deg", "nominal_one_sample_sensitivity_peak_db"}
     assert doc["sweep_config"]["samples"] == 2
+    assert doc["engine"] == "batch" and doc["cpu_s"] >= 0.0
     for mode in ("mpc_dob", "ff_pid_dob"):
         s = entry["sweep_plants"][mode]
         assert s["no_extra_delay"]["plants"] == 2

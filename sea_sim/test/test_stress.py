@@ -105,3 +105,30 @@ def test_a_diverged_run_misses_its_target(cfg, tmp_path):
     doc = stress.run_stress(cfg, sc, jobs=1, progress=False, duration_s=0.6)
     r = doc["plants"]["soft"]["modes"]["mpc_dob"]["3"]
     assert r["diverged"] and r["rms_nm"] is None and not r["met"]
+
+
+def test_both_engines_give_the_same_windows_and_verdicts(cfg, tmp_path):
+    """The batched engine's recorded series cut into windows, against a scalar loop
+    per run: noise, an extra sample, a heavy link and a run that diverges."""
+    sc = tiny(tmp_path, "    noisy: {deflection_noise_std_rad: 2.0e-5, noise_seed: 3, "
+                        "window_rms_tolerance: 0.25}\n"
+                        "    late_heavy: {link_inertia_scale: 2.0, extra_delay_samples: 1, "
+                        "window_rms_tolerance: 0.25}\n"
+                        "    soft: {spring_stiffness_scale: 0.2, link_inertia_scale: 10.0, "
+                        "extra_delay_samples: 3, window_rms_tolerance: 10.0}\n")
+    sc = dataclasses.replace(sc, modes=("mpc_dob", "ff_pid_dob"), settings=dataclasses.replace(
+        sc.settings, force_bound_nm=12.0))
+    docs = {engine: stress.run_stress(cfg, sc, jobs=1, progress=False, duration_s=0.6,
+                                      engine=engine) for engine in stress.ENGINES}
+    batch, loop = docs["batch"], docs["loop"]
+    assert (batch["engine"], loop["engine"]) == ("batch", "loop")
+    assert batch["summary"] == loop["summary"]
+    diverged = 0
+    for plant, entry in loop["plants"].items():
+        for mode, rows in entry["modes"].items():
+            b, lo = batch["plants"][plant]["modes"][mode]["3"], rows["3"]
+            assert (b["diverged"], b.get("met")) == (lo["diverged"], lo.get("met")), plant
+            assert len(b["window_rms_nm"]) == len(lo["window_rms_nm"])
+            np.testing.assert_allclose(b["window_rms_nm"], lo["window_rms_nm"], atol=1.01e-6)
+            diverged += lo["diverged"]
+    assert diverged  # the stopped runs' windows are compared too

@@ -34,7 +34,11 @@ For each form (``sea_control.dob``; everything else from the stack file):
 
 Writes ``<out>/dob_forms.json``: {"forms": {form: {"table3", "nominal",
 "link_inertia_scan", "sweep_plants", "q1_scan", "sweep"?}}, "default_form", "modes", "sweep_config",
-"grid_points", "stack_source", "wall_s", "load_average_1min"}.
+"grid_points", "stack_source", "engine", "wall_s", "cpu_s", "load_average_1min"}.
+
+The simulated parts (``table3``, ``sweep``) run on the batched engine
+(``--engine batch``, the default; ``sea_sim.batch``) or a scalar loop per run
+(``--engine loop``); the linear parts are the same either way.
 """
 from __future__ import annotations
 
@@ -55,10 +59,10 @@ from sea_control.params import ConfigError, StackConfig, load_stack_config
 from sea_control.scenario import list_scenarios
 from sea_sim.analysis.frequency import frequency_grid, robustness_metrics
 from sea_control.analysis.linearize import build_loop, law_blocks
-from sea_sim.analysis.parallel import parallel_map
+from sea_sim.analysis.parallel import cpu_seconds, parallel_map
 from sea_sim.analysis.sweep import _scenario, draw_samples, load_sweep_config, run_sweep
 from sea_sim.paper.choices import rankings
-from sea_sim.paper.table3 import apply_overrides, run_table
+from sea_sim.paper.table3 import ENGINES, apply_overrides, run_table
 
 __all__ = ["DOB_MODES", "plant_margins", "summarize_margins", "compare_forms", "merge", "main"]
 
@@ -168,24 +172,30 @@ def q1_scan(cfg: StackConfig, plants, scenario, cutoffs_hz, grid_points: int,
 
 def compare_forms(cfg: StackConfig, forms, samples: int | None = None, jobs: int = 1,
                   table3: bool = True, sweep_runs: bool = False, grid_points: int = 400,
-                  progress: bool = True, q1_cutoffs_hz=Q1_SCAN_HZ) -> dict:
-    """The ``dob_forms.json`` document (module docstring)."""
+                  progress: bool = True, q1_cutoffs_hz=Q1_SCAN_HZ,
+                  engine: str = "batch") -> dict:
+    """The ``dob_forms.json`` document (module docstring); ``engine`` runs the
+    simulated parts (``table3``, ``sweep``): "batch" or "loop" (``table3.ENGINES``)."""
+    if engine not in ENGINES:
+        raise ValueError(f"unknown engine {engine!r}; one of {', '.join(ENGINES)}")
     sc = load_sweep_config()
     if samples is not None:
         sc = dataclasses.replace(sc, samples=samples)
     scenario = _scenario(sc)
     plants = draw_samples(sc)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), cpu_seconds()
     load0 = os.getloadavg()[0]
     doc: dict = {"forms": {}, "default_form": cfg.dob.form, "modes": list(DOB_MODES),
                  "sweep_config": {"source": sc.source, "scenario": sc.scenario,
                                   "samples": len(plants), "seed": sc.seed},
-                 "grid_points": grid_points + 1, "stack_source": cfg.source}
+                 "grid_points": grid_points + 1, "stack_source": cfg.source,
+                 "engine": engine}
     for form in forms:
         fcfg = cfg.with_section("dob", form=form)
         entry: dict = {}
         if table3:
-            results = run_table(fcfg, list_scenarios(), list(PAPER_MODES), jobs, progress)
+            results = run_table(fcfg, list_scenarios(), list(PAPER_MODES), jobs, progress,
+                                engine)
             rows: dict = {}
             for r in results:
                 rows.setdefault(r.scenario, {})[r.mode] = round(r.rms_error, 6)
@@ -204,10 +214,11 @@ def compare_forms(cfg: StackConfig, forms, samples: int | None = None, jobs: int
                                        jobs, progress)
         if sweep_runs:
             swept = run_sweep(fcfg, dataclasses.replace(sc, modes=DOB_MODES), "local", jobs,
-                              progress=progress)
+                              progress=progress, engine=engine)
             entry["sweep"] = swept["modes"]
         doc["forms"][form] = entry
     doc["wall_s"] = round(time.perf_counter() - t0, 1)
+    doc["cpu_s"] = round(cpu_seconds() - c0, 1)   # this process and its finished workers
     doc["load_average_1min"] = [round(load0, 2), round(os.getloadavg()[0], 2)]
     return doc
 
@@ -216,13 +227,14 @@ def merge(paths) -> dict:
     """One document from several (``--merge``); a different sweep set-up, grid or
     overrides is refused (ValueError naming the file)."""
     docs = [json.loads(p.read_text()) for p in paths]
-    out = dict(docs[0], forms={}, wall_s=0.0, merged_from=[str(p) for p in paths])
+    out = dict(docs[0], forms={}, wall_s=0.0, cpu_s=0.0, merged_from=[str(p) for p in paths])
     for p, d in zip(paths, docs):
-        for key in ("sweep_config", "grid_points", "overrides", "stack_source"):
+        for key in ("sweep_config", "grid_points", "overrides", "stack_source", "engine"):
             if d.get(key) != docs[0].get(key):
                 raise ValueError(f"{p}: '{key}' differs from {paths[0]}")
         out["forms"].update(d["forms"])
         out["wall_s"] = round(out["wall_s"] + d["wall_s"], 1)
+        out["cpu_s"] = round(out["cpu_s"] + d.get("cpu_s", 0.0), 1)
     return out
 
 
@@ -244,6 +256,9 @@ def main(argv=None) -> int:
                     metavar="HZ", help="Q1 cut-offs of the stability scan (none: skip it)")
     ap.add_argument("--sweep-runs", action="store_true",
                     help="also run the simulated sweep for the DOB modes (slow)")
+    ap.add_argument("--engine", choices=ENGINES, default="batch",
+                    help="the simulated runs (table3, --sweep-runs): batch, together in "
+                         "numpy (default); loop, one scalar loop per run")
     ap.add_argument("--jobs", type=int, default=os.cpu_count() or 1)
     ap.add_argument("--out", default="results")
     ap.add_argument("--no-progress", action="store_true")
@@ -278,7 +293,7 @@ def main(argv=None) -> int:
     else:
         doc = compare_forms(cfg, args.forms, args.samples, max(1, args.jobs),
                             not args.no_table3, args.sweep_runs, args.grid_points,
-                            not args.no_progress, tuple(args.q1_scan))
+                            not args.no_progress, tuple(args.q1_scan), args.engine)
         doc["overrides"] = args.set
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

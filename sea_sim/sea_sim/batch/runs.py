@@ -52,12 +52,14 @@ def simulate_lanes(lanes: list[Lane]) -> list[RunResult]:
     return out
 
 
-def perturbed_runs(lanes: list[Lane], force_bound_nm: float = math.inf) -> list[LoopResult]:
-    """``perturbed.run`` of every lane (``LoopResult`` without series; one batch per
-    run length), in the lanes' order."""
+def perturbed_runs(lanes: list[Lane], force_bound_nm: float = math.inf,
+                   record: bool = False) -> list[LoopResult]:
+    """``perturbed.run`` of every lane (one batch per run length), in the lanes' order;
+    ``record``: with its series, cut where the lane stopped."""
     out: list = [None] * len(lanes)
     for idx in by_length(lanes):
-        res = run_lanes([lanes[i] for i in idx], force_bound_nm=force_bound_nm)
+        res = run_lanes([lanes[i] for i in idx], force_bound_nm=force_bound_nm,
+                        record=record)
         for i, r in zip(idx, loop_results(res)):
             out[i] = r
     return out
@@ -65,11 +67,15 @@ def perturbed_runs(lanes: list[Lane], force_bound_nm: float = math.inf) -> list[
 
 def loop_results(res: LaneResults) -> list[LoopResult]:
     """One ``LoopResult`` per lane, as ``perturbed.run`` scores it (a diverged lane:
-    RMS and peak inf)."""
+    RMS and peak inf); from a ``record`` run with its series, cut where it stopped."""
     out = []
     for i in range(len(res.rms_nm)):
         diverged = bool(res.diverged[i])
         rms = math.inf if diverged else float(res.rms_nm[i])
         peak = math.inf if diverged else float(res.max_abs_force_nm[i])
-        out.append(LoopResult(rms, peak, diverged, int(res.steps[i]), 0))
+        n = int(res.steps[i])
+        series = () if res.series is None else tuple(
+            np.array(res.series[s][i, :n])
+            for s in ("reference_torque", "spring_torque", "motor_torque"))
+        out.append(LoopResult(rms, peak, diverged, n, 0, *series))
     return out

@@ -6,6 +6,10 @@ Each variant is config/sea.yaml with one or two parameters changed; for each it
 reports the three paper modes' RMS per row and whether the paper's rankings hold.
 The choices interact, so the reading closest to the paper comes from the full
 factorial of ``sea_sim.paper.readings``, not from these.
+
+``--engine batch`` (the default) runs each variant's table on the batched engine
+(``sea_sim.batch``), ``loop`` a scalar loop per run on every core; the time and
+CPU time they took go to stderr.
 """
 from __future__ import annotations
 
@@ -13,12 +17,14 @@ import argparse
 import json
 import os
 import sys
+import time
 from pathlib import Path
 
 from sea_control.force_controller import PAPER_MODES
 from sea_control.params import load_stack_config
 from sea_control.scenario import list_scenarios
-from sea_sim.paper.table3 import apply_overrides, paper_table, run_table
+from sea_sim.analysis.parallel import cpu_seconds
+from sea_sim.paper.table3 import ENGINES, apply_overrides, paper_table, run_table
 
 VARIANTS = {
     "default (config/sea.yaml)": [],
@@ -52,22 +58,30 @@ def rankings(rows: dict) -> dict:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default="results")
+    ap.add_argument("--engine", choices=ENGINES, default="batch",
+                    help="batch: each variant's runs together in numpy (default); loop: "
+                         "one scalar loop per run")
     args = ap.parse_args(argv)
     base = load_stack_config()
     scenarios = list_scenarios()
     doc = {}
+    t0, c0 = time.perf_counter(), cpu_seconds()
     for name, overrides in VARIANTS.items():
         cfg = apply_overrides(base, overrides)
         results = run_table(cfg, scenarios, list(PAPER_MODES), os.cpu_count() or 1,
-                            progress=False)
+                            progress=False, engine=args.engine)
         rows: dict = {}
         for r in results:
             rows.setdefault(r.scenario, {})[r.mode] = round(r.rms_error, 4)
         doc[name] = {"overrides": overrides, "rows": rows, **rankings(rows)}
         print(f"{name}: {rankings(rows)}", file=sys.stderr)
+    wall, cpu = time.perf_counter() - t0, cpu_seconds() - c0
+    runs = len(VARIANTS) * len(scenarios) * len(PAPER_MODES)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "choices.json").write_text(json.dumps(doc, indent=2))
+    print(f"{runs} runs ({args.engine} engine) in {wall:.1f} s, {cpu:.1f} s CPU "
+          f"({cpu / runs:.3f} s per run)", file=sys.stderr)
     total = len(scenarios)
     print("| variant | MPC s1 / s3 / s4 / 6.1 | MPC+DOB s1 / s3 / s4 / 6.1 | FF+PID+DOB s1 / s3 / s4 |"
           f" MPC+DOB < FF+PID+DOB (of {total}) | MPC+DOB < MPC (of 8) | cells within ±30 % (of "

@@ -17,7 +17,7 @@ scenario on the nominal plant. Doing better than nominal is never a miss.
 
     {"config_source", "stack_source", "window_s", "force_bound_nm", "duration_s"
      (null: each scenario's own), "scenarios",
-     "modes", "dob", "wall_s", "overrides",
+     "modes", "dob", "engine", "wall_s", "cpu_s", "cpu_s_per_run", "overrides",
      "plants": {plant: {"perturbation": {...}, "window_rms_tolerance",
                         "modes": {mode: {scenario: {"rms_nm", "window_rms_nm": [...],
                                                     "worst_window_ratio", "met",
@@ -26,6 +26,10 @@ scenario on the nominal plant. Doing better than nominal is never a miss.
 
 The nominal plant is the entry ``"nominal"`` (no ratio, no target). A diverged
 run has ``rms_nm`` null, the windows it completed, and ``met`` false.
+
+``engine`` "batch" (the default) runs every run together on the batched engine
+(``sea_sim.batch``, its recorded series cut into the windows); "loop" a scalar
+loop (``perturbed.run``) per run. ``cpu_s``: this process and its workers.
 """
 from __future__ import annotations
 
@@ -42,13 +46,16 @@ from sea_control.force_controller import check_mode
 from sea_control.params import (ConfigError, StackConfig, config_dir, from_mapping,
                                 load_section, spec)
 from sea_control.scenario import load_scenario, scenario_path
-from sea_sim.analysis.parallel import parallel_map
+from sea_sim.analysis.parallel import cpu_seconds, parallel_map
 from sea_sim.analysis.perturbed import Perturbation, run
+from sea_sim.batch.lanes import Lane
+from sea_sim.batch.runs import perturbed_runs
 
 __all__ = ["StressPlantParams", "StressParams", "StressConfig", "load_stress_config",
            "window_rms", "run_stress", "format_stress"]
 
 NOMINAL = "nominal"
+ENGINES = ("batch", "loop")
 _PERTURBATION_KEYS = tuple(f.name for f in dataclasses.fields(Perturbation))
 
 
@@ -142,18 +149,36 @@ def window_rms(error: np.ndarray, samples_per_window: int) -> list[float]:
             for i in range(0, error.size, samples_per_window)]
 
 
-def _job(work) -> dict:
-    cfg, scenario_name, mode, perturbation, window_s, bound, duration_s = work
-    scenario = load_scenario(scenario_path(scenario_name))
-    if duration_s is not None:
-        scenario = dataclasses.replace(scenario, duration_s=duration_s)
-    res = run(cfg, scenario, mode, perturbation, force_bound_nm=bound, record=True)
-    per_window = max(1, round(window_s / cfg.sample_time_s))
+def _scenario(name: str, duration_s: float | None):
+    scenario = load_scenario(scenario_path(name))
+    return scenario if duration_s is None else dataclasses.replace(scenario,
+                                                                   duration_s=duration_s)
+
+
+def _scored(res, sample_time_s: float, window_s: float) -> dict:
+    """One run's entry from its recorded series (``perturbed.run(..., record=True)``)."""
+    per_window = max(1, round(window_s / sample_time_s))
     windows = window_rms(res.reference_torque - res.spring_torque, per_window) \
         if res.steps else []
     return {"rms_nm": None if res.diverged else round(res.rms_error, 6),
             "window_rms_nm": [round(w, 6) for w in windows],
             "diverged": res.diverged, "mpc_fallbacks": res.fallbacks}
+
+
+def _job(work) -> dict:
+    cfg, scenario_name, mode, perturbation, window_s, bound, duration_s = work
+    res = run(cfg, _scenario(scenario_name, duration_s), mode, perturbation,
+              force_bound_nm=bound, record=True)
+    return _scored(res, cfg.sample_time_s, window_s)
+
+
+def _batch(work: list) -> list[dict]:
+    """Every run of ``work`` (``_job``'s items, one force bound) on the batched engine."""
+    lanes = [Lane(cfg, _scenario(s, duration_s), mode, perturbation)
+             for cfg, s, mode, perturbation, _, _, duration_s in work]
+    results = perturbed_runs(lanes, work[0][5], record=True)
+    return [_scored(res, cfg.sample_time_s, window_s)
+            for (cfg, _, _, _, window_s, _, _), res in zip(work, results)]
 
 
 def _judge(run_: dict, nominal: dict, tolerance: float) -> dict:
@@ -166,17 +191,22 @@ def _judge(run_: dict, nominal: dict, tolerance: float) -> dict:
 
 
 def run_stress(cfg: StackConfig, sc: StressConfig, jobs: int = 1, progress: bool = True,
-               duration_s: float | None = None) -> dict:
+               duration_s: float | None = None, engine: str = "batch") -> dict:
     """Every (nominal + stress) plant x mode x scenario; the ``stress.json`` document.
 
-    ``duration_s`` shortens every scenario [s] (None: the scenario's own)."""
+    ``duration_s`` shortens every scenario [s] (None: the scenario's own). ``engine``
+    "batch": every run together on the batched engine (this process); "loop": a
+    scalar loop per run in ``jobs`` processes."""
+    if engine not in ENGINES:
+        raise ValueError(f"unknown engine {engine!r}; one of {', '.join(ENGINES)}")
     plants = [(NOMINAL, None, Perturbation())] + [(n, p, sc.perturbation(p))
                                                   for n, p in sc.plants]
     work = [(cfg, s, m, pert, sc.settings.window_s, sc.settings.force_bound_nm, duration_s)
             for _, _, pert in plants for m in sc.modes for s in sc.scenarios]
-    t0 = time.perf_counter()
-    results = iter(parallel_map(_job, work, "local", jobs, progress=progress, desc="stress"))
-    wall = time.perf_counter() - t0
+    t0, c0 = time.perf_counter(), cpu_seconds()
+    results = iter(_batch(work) if engine == "batch" else
+                   parallel_map(_job, work, "local", jobs, progress=progress, desc="stress"))
+    wall, cpu = time.perf_counter() - t0, cpu_seconds() - c0
     doc_plants: dict[str, dict] = {}
     for name, params, pert in plants:
         modes = {m: {s: next(results) for s in sc.scenarios} for m in sc.modes}
@@ -196,7 +226,8 @@ def run_stress(cfg: StackConfig, sc: StressConfig, jobs: int = 1, progress: bool
             "window_s": sc.settings.window_s, "force_bound_nm": sc.settings.force_bound_nm,
             "duration_s": duration_s,
             "scenarios": list(sc.scenarios), "modes": list(sc.modes),
-            "dob": dataclasses.asdict(cfg.dob), "wall_s": round(wall, 2),
+            "dob": dataclasses.asdict(cfg.dob), "engine": engine, "wall_s": round(wall, 2),
+            "cpu_s": round(cpu, 2), "cpu_s_per_run": round(cpu / len(work), 4),
             "plants": doc_plants, "summary": summary}
 
 

@@ -176,10 +176,12 @@ def main(argv=None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     if stress is not None:
         stress = dataclasses.replace(stress, scenarios=tuple(scenarios), modes=tuple(modes))
-        doc = run_stress(cfg, stress, args.jobs) | {"overrides": args.set}
+        doc = run_stress(cfg, stress, args.jobs, engine=args.engine) | {"overrides": args.set}
         (out / "stress.json").write_text(json.dumps(doc, indent=1))
         print(format_stress(doc))
-        print(f"\n{doc['wall_s']:.1f} s; wrote {out / 'stress.json'}")
+        print(f"\n{len(stress.scenarios) * len(stress.modes) * (len(stress.plants) + 1)} runs "
+              f"({args.engine} engine) in {doc['wall_s']:.1f} s, {doc['cpu_s']:.1f} s CPU; "
+              f"wrote {out / 'stress.json'}")
         return 0
     t0, c0 = time.perf_counter(), cpu_seconds()
     results = run_table(cfg, scenarios, modes, args.jobs, engine=args.engine)
