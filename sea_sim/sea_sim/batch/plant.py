@@ -15,9 +15,9 @@ substep start, so the link angles theta_l,0..n-1 and x_n are y = u M + s G with
 s_j = sin(theta_l,j) and G strictly lower triangular in its theta_l part (a
 substep's gravity moves only the later ones). That is solved by fixed-point
 iteration s <- sin(theta_l(s)) from gravity's absence: each iteration makes one
-more substep's s exact (n iterations: all of them, and x_n), and the error shrinks by the norm of G's
-theta_l part per iteration (~1e-6 for a period of 1 ms in 10 substeps), so
-``_iterations`` stops it once that has reached rounding. The result is the
+more substep's s exact (n iterations: all of them, and x_n), and the error shrinks
+by the norm of G's theta_l part per iteration (~2e-5 for config/sea.yaml's plant:
+4 iterations, not 10), so ``_iterations`` stops it once that has reached rounding. The result is the
 scalar recursion's to rounding (the sums in another order).
 """
 from __future__ import annotations
