@@ -46,7 +46,27 @@ from sea_control.two_mass_model import continuous_model
 from sea_control.analysis.lti import (Block, PeriodicSystem, System, delay, from_filter, from_tf,
                                   interconnect, static)
 
-__all__ = ["ClosedLoop", "LawBlocks", "plant_block", "mpc_law_gains", "law_blocks", "build_loop"]
+__all__ = ["ClosedLoop", "LawBlocks", "plant_block", "link_plant_block", "mpc_law_gains",
+           "law_blocks", "close_loop", "build_loop"]
+
+
+def _reduced_model(p: PlantParams):
+    """(A, B) of ``continuous_model`` on the states [theta_d, w_m, w_l] (the
+    rigid-body mode projected out; see ``plant_block``); inputs as its."""
+    a, b = continuous_model(p)
+    t = np.array([[1.0 / p.gear_ratio, 0.0, -1.0, 0.0],
+                  [0.0, 1.0, 0.0, 0.0],
+                  [0.0, 0.0, 0.0, 1.0]])
+    rigid = np.array([p.gear_ratio, 0.0, 1.0, 0.0])
+    if np.abs(a @ rigid).max() > 1e-9 * np.abs(a).max():
+        raise ValueError("plant model changed: the rigid-body mode is no longer decoupled")
+    return t @ a @ np.linalg.pinv(t), t @ b
+
+
+def _frozen(*mats):
+    for m in mats:
+        m.flags.writeable = False   # shared through the cache
+    return mats
 
 
 @functools.lru_cache(maxsize=32)
@@ -72,20 +92,52 @@ def plant_block(p: PlantParams, dt: float) -> Block:
     the discretisation is the costly part of building a loop, and a plant's
     blocks are never changed.
     """
-    a, b = continuous_model(p)
-    t = np.array([[1.0 / p.gear_ratio, 0.0, -1.0, 0.0],
-                  [0.0, 1.0, 0.0, 0.0],
-                  [0.0, 0.0, 0.0, 1.0]])
-    rigid = np.array([p.gear_ratio, 0.0, 1.0, 0.0])
-    if np.abs(a @ rigid).max() > 1e-9 * np.abs(a).max():
-        raise ValueError("plant model changed: the rigid-body mode is no longer decoupled")
-    t_right = np.linalg.pinv(t)
-    a_r, b_r = t @ a @ t_right, t @ b
+    a_r, b_r = _reduced_model(p)
     c_r, d_r = np.array([[1.0, 0.0, 0.0]]), np.zeros((1, 3))
     ad, bd, cd, dd, _ = signal.cont2discrete((a_r, b_r, c_r, d_r), dt, method="zoh")
-    for m in (ad, bd, cd, dd):
-        m.flags.writeable = False   # shared through the cache
-    return Block(ad, bd, cd, dd, ("tau_phys", "d_s", "d_l"), ("y",))
+    return Block(*_frozen(ad, bd, cd, dd), ("tau_phys", "d_s", "d_l"), ("y",))
+
+
+@functools.lru_cache(maxsize=32)
+def link_plant_block(p: PlantParams, dt: float, with_angle: bool = True) -> Block:
+    """The plant as ``plant_block``, with the link's side as outputs too: for a loop
+    that feeds the link's state back (an impedance) and for the interaction port.
+
+    Outputs (per sample k, ZOH-exact for inputs held over the sample):
+
+    y        deflection theta_d [rad]
+    theta_l  link angle [rad] (``with_angle`` only)
+    omega_l  link velocity at the sample [rad/s]
+    v_l      the link's mean velocity over [k, k+1): (theta_l[k+1] - theta_l[k]) / dt
+             [rad/s]; for a link torque d_l held over the sample, d_l v_l dt is
+             exactly the work it does on the link in that sample
+
+    States [theta_d, w_m, w_l, theta_l]: the reduced model of ``plant_block`` and
+    the link angle integrating w_l. Nothing in the plant depends on theta_l (no
+    gravity in the linear model), so without ``with_angle`` that state is left
+    out exactly; with it, and nothing feeding theta_l back, it is a pole at z = 1
+    (the link's position is free).
+    """
+    a_r, b_r = _reduced_model(p)
+    a = np.zeros((4, 4))
+    a[:3, :3] = a_r
+    a[3, 2] = 1.0                       # d theta_l / dt = w_l
+    b = np.vstack([b_r, np.zeros((1, 3))])
+    ad, bd, *_ = signal.cont2discrete((a, b, np.eye(4), np.zeros((4, 3))), dt, method="zoh")
+    # theta_l[k+1] - theta_l[k] = (ad[3] - e_3) x + bd[3] u: independent of theta_l
+    step_row = ad[3].copy()
+    step_row[3] -= 1.0
+    rows = [np.eye(4)[0], np.eye(4)[3], np.eye(4)[2], step_row / dt]
+    feed = [np.zeros(3), np.zeros(3), np.zeros(3), bd[3] / dt]
+    names = ["y", "theta_l", "omega_l", "v_l"]
+    n = 4
+    if not with_angle:
+        rows, feed, names = rows[:1] + rows[2:], feed[:1] + feed[2:], names[:1] + names[2:]
+        ad, bd, n = ad[:3, :3], bd[:3], 3
+    c = np.array([r[:n] for r in rows])
+    d = np.array(feed)
+    return Block(*_frozen(np.ascontiguousarray(ad), np.ascontiguousarray(bd), c, d),
+                 ("tau_phys", "d_s", "d_l"), tuple(names))
 
 
 @dataclass(frozen=True)
@@ -356,16 +408,17 @@ def build_loop(cfg: StackConfig, mode: str, plant: PlantParams | None = None,
     law = law or law_blocks(cfg, mode)
     ref_in = "r_mpc" if law.preview else "r"
     around = [plant_block(plant or cfg.plant, dt), delay("c", "tau_a", extra_delay)]
-    closed, opened = [], []
-    for blocks in law.phases:
-        loop = list(blocks) + around
-        closed.append(interconnect(
-            loop + [static([[actuator_gain]], ("tau_a",), ("tau_phys",))],
-            (ref_in, "d_s", "d_l"), ("y", "tau_a"), dt))
-        opened.append(interconnect(loop, ("tau_phys", ref_in, "d_s", "d_l"), ("y", "tau_a"),
-                                   dt))
-    if len(law.phases) == 1:
-        closed, opened = closed[0], opened[0]
-    else:
-        closed, opened = PeriodicSystem(tuple(closed)), PeriodicSystem(tuple(opened))
+    closed = close_loop(law, around + [static([[actuator_gain]], ("tau_a",), ("tau_phys",))],
+                        (ref_in, "d_s", "d_l"), ("y", "tau_a"), dt)
+    opened = close_loop(law, around, ("tau_phys", ref_in, "d_s", "d_l"), ("y", "tau_a"), dt)
     return ClosedLoop(mode, closed, opened, cfg.plant.spring_stiffness, law.mpc, law.preview)
+
+
+def close_loop(law: LawBlocks, around: list[Block], inputs, outputs,
+               dt: float) -> System | PeriodicSystem:
+    """``law``'s blocks, each phase's, wired with the blocks ``around`` them (the
+    plant, the command's delay, an outer loop): one ``System``, or a
+    ``PeriodicSystem`` of one per phase."""
+    systems = [interconnect(list(blocks) + list(around), inputs, outputs, dt)
+               for blocks in law.phases]
+    return systems[0] if len(systems) == 1 else PeriodicSystem(tuple(systems))
