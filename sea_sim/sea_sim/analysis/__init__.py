@@ -12,4 +12,5 @@ parallel     local / Ray / Dask map with a progress bar
 sweep        ``python -m sea_sim.analysis.sweep``: Monte-Carlo or grid robustness sweep
 frequency    ``python -m sea_sim.analysis.frequency``: bandwidth, |S|, margins, Bode
 tuning       ``python -m sea_sim.analysis.tuning``: scipy.optimize tuning to a params YAML
+impedance_limits  the impedance mode's limits over the sweep's plants, the shipped ones
 """

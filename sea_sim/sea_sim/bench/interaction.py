@@ -1,5 +1,6 @@
 """Interaction figures in-process: an application's setpoints at its own rate, an
-impedance rendered on the link, a person moving a transparent link. The control
+impedance rendered on the link, a person moving a transparent link, the impedance's
+gain limits from the linear analysis and the energy its port gives out. The control
 loop is the nodes' own (sea_control.control_loop, reference_source 'setpoint', on
 a simulated clock), the plant sea_sim.sim.plant without link gravity, the DOB
 sea_control.dob; no ROS.
@@ -21,12 +22,34 @@ Writes ``results/interaction.json``:
      "transparency": {"<mode>": {"<f_hz>": {
          "rms_interaction_nm",      # the spring torque on the link (target: <= 0.1 at 1 Hz)
          "rms_person_torque_nm"}}},  # the person's, with the link's own inertia and damping
+     "impedance_limits": {"<mode>": {"nominal" | "sweep": {   # every mode, linear analysis
+         "stable_max_damping_nm_s_per_rad": {"<K_v>"},   # largest stable D_v at K_v =
+                                          # 0 and at the shipped maximum
+         "damping": {"<D_v>": {
+             "stable_max_nm_per_rad", "stable_max_share",   # largest stable K_v (/ K)
+             "passive_max_nm_per_rad"}},   # largest stable and passive K_v (null:
+                                           # not even K_v = 0 is)
+         "plants", "inner_unstable_plants"}}},   # sweep only
+     "shipped_limits": {"<mode>": {"nominal" | "sweep": {   # the modes it may run
+         "max_stiffness_nm_per_rad", "max_damping_nm_s_per_rad", "inside", "why"}}},
+     "passivity": {"<mode>": {
+         "max_energy_out_j",   # the most energy the port gave out in any run [J]
+         "worst": {...}, "min_energy_in_j", "runs", "grid"}},
      "signal", "person", "setpoint_jitter", "duration_s", "modes"}
 
+``impedance_limits``: sea_sim.analysis.impedance_limits (the nominal plant with the
+command in its own period and one late; the first LIMIT_SAMPLES plants of
+config/sweep.yaml; 2 with --quick). ``passivity``: the person's MOTIONS (0.5 and
+2 Hz at 0.3 rad; a 2 mrad vibration at 50 Hz) moving the link through every
+impedance of the grid (K_v 0, 20, 100 and the shipped maximum; D_v 1 and the
+shipped maximum), on the nominal plant and the first ENERGY_SAMPLES sweep plants
+(none with --quick), each run half the duration from rest (``port_energy``).
+
 The signal: a 1 Hz sine of 5 N m peak, sent as setpoints every 1 / rate s with
-arrival jitter up to 20 % of that period (seeded), each taken when it arrives. The person: a position source 0.3 rad sin(2 pi f t)
-through their own stiffness and damping (PERSON), felt as a link torque computed
-from the link's state at the start of each period.
+arrival jitter up to 20 % of that period (seeded), each taken when it arrives. The
+person: a position source 0.3 rad sin(2 pi f t) through their own stiffness and
+damping (PERSON), felt as a link torque computed from the link's state at the start
+of each period.
 """
 from __future__ import annotations
 
@@ -45,14 +68,22 @@ from sea_control.force_controller import MODES
 from sea_control.impedance import Impedance
 from sea_control.nominal_model import NominalPlant
 from sea_control.params import ConfigError, StackConfig, load_stack_config
+from sea_control.safety import modes_run_for
+from sea_sim.analysis.impedance_limits import DAMPINGS, mode_limits, shipped_inside, sweep_plants
+from sea_sim.analysis.perturbed import Perturbation, deflection_noise
 from sea_sim.sim.plant import SeaPlant
 
-__all__ = ["run", "setpoint_tracking", "apparent_stiffness", "transparency", "main",
-           "SIGNAL", "PERSON"]
+__all__ = ["run", "setpoint_tracking", "apparent_stiffness", "transparency", "person",
+           "port_energy", "passivity", "main", "SIGNAL", "PERSON"]
 
 SIGNAL = {"amplitude_nm": 5.0, "frequency_hz": 1.0}
 PERSON = {"amplitude_rad": 0.3, "stiffness_nm_per_rad": 200.0, "damping_nm_s_per_rad": 2.0}
 JITTER = 0.2          # arrival jitter, share of the setpoint period
+LIMIT_SAMPLES = 20    # sweep plants of the linear limits
+ENERGY_SAMPLES = 4    # ... and of the simulated port energy (the first of them)
+# the person's motions (frequency_hz, amplitude_rad) of the port energy: moving the
+# link, and a small vibration in the band where the DOB modes' port is active
+MOTIONS = ((0.5, PERSON["amplitude_rad"]), (2.0, PERSON["amplitude_rad"]), (50.0, 0.002))
 RUN_ID = 1
 
 
@@ -61,21 +92,26 @@ def signal_nm(t: float) -> float:
 
 
 def run(cfg: StackConfig, mode: str, duration_s: float, *, setpoints=None, reference=None,
-        link_torque=None) -> dict:
+        link_torque=None, perturbation: Perturbation = Perturbation()) -> dict:
     """One run of ``duration_s``: ``setpoints`` [(arrival_s, torque_nm, Impedance | None)]
     sorted by arrival (real time, reference_source 'setpoint'), or ``reference``
     (t -> N m, each sample's, lockstep); ``link_torque`` (plant -> N m on the link,
-    read at each period's start). Returns arrays t, spring_torque, link_angle,
-    link_torque."""
+    read at each period's start, held over the period); the simulated plant, its
+    deflection noise and extra command delay from ``perturbation`` (the controllers
+    keep the nominal model). Returns arrays t, spring_torque, link_angle (after each
+    period), link_torque."""
     dt, K = cfg.sample_time_s, cfg.plant.spring_stiffness
-    plant = SeaPlant(cfg.plant, dt, gravity_on=False, simulator=cfg.simulator)
+    plant = SeaPlant(perturbation.plant_params(cfg.plant), dt, gravity_on=False,
+                     simulator=cfg.simulator)
     dob = DisturbanceObserver.from_params(NominalPlant.from_params(cfg.plant), cfg.dob, dt)
+    pending = [0.0] * perturbation.extra_delay_samples
     clock = [0.0]
     loop = ControlLoop(cfg, mode, "realtime" if setpoints is not None else "lockstep",
                        clock=lambda: clock[0],
                        reference_source="setpoint" if setpoints is not None else "scenario")
     loop.activate()
     n = round(duration_s / dt)
+    noise = deflection_noise(perturbation, n)
     out = {k: np.zeros(n) for k in ("t", "spring_torque", "link_angle", "link_torque")}
     j = 0
     for k in range(n):
@@ -85,7 +121,7 @@ def run(cfg: StackConfig, mode: str, duration_s: float, *, setpoints=None, refer
             loop.offer_setpoint(setpoints[j][1], setpoints[j][2])
             j += 1
         clock[0] = t
-        y, applied = plant.deflection, plant.applied_torque
+        y, applied = plant.deflection + noise[k], plant.applied_torque
         d_hat = dob.step(y, applied)
         if setpoints is not None:
             loop.offer_estimate(k, d_hat, RUN_ID)
@@ -97,7 +133,8 @@ def run(cfg: StackConfig, mode: str, duration_s: float, *, setpoints=None, refer
                             run_id=RUN_ID)
         tau_link = 0.0 if link_torque is None else link_torque(plant)
         out["t"][k], out["link_torque"][k] = t, tau_link
-        plant.step(cmd.motor_torque, 0.0, tau_link)
+        pending.append(cmd.motor_torque)
+        plant.step(pending.pop(0), 0.0, tau_link)
         out["spring_torque"][k], out["link_angle"][k] = K * plant.deflection, plant.x[2]
     return out
 
@@ -147,21 +184,68 @@ def apparent_stiffness(cfg, mode, stiffness, duration_s=3.0, step_nm=1.0) -> dic
             "relative_error": round(abs(apparent - stiffness) / stiffness, 4)}
 
 
+def person(frequency_hz: float, amplitude_rad: float = PERSON["amplitude_rad"]):
+    """The person (PERSON, their position ``amplitude_rad`` sin(2 pi f t)) moving the
+    link at ``frequency_hz``: plant -> the torque [N m] they exert on it, from the
+    link's state."""
+    w, a = 2.0 * math.pi * frequency_hz, amplitude_rad
+    kh, dh = PERSON["stiffness_nm_per_rad"], PERSON["damping_nm_s_per_rad"]
+
+    def torque(p) -> float:
+        t = p.time
+        return kh * (a * math.sin(w * t) - p.x[2]) + dh * (a * w * math.cos(w * t) - p.x[3])
+    return torque
+
+
+def port_energy(cfg, mode, stiffness, damping, frequency_hz, perturbation=Perturbation(),
+                duration_s=3.0, amplitude_rad=PERSON["amplitude_rad"]) -> dict:
+    """The person moving the link at ``frequency_hz`` (``person``) through an
+    impedance (about 0 rad) from rest. E(t) = integral of tau omega dt, tau the
+    person's torque on the link (held over each period, so each period's share is
+    tau times the link's displacement in it: exact) and omega the link's velocity,
+    is the energy into the port; ``energy_out_j`` = max over t of -E(t), the most the port has given
+    out (0 for a passive port from rest), ``energy_in_j`` = E at the end."""
+    law = Impedance(stiffness_nm_per_rad=stiffness, damping_nm_s_per_rad=damping)
+    out = run(cfg, mode, duration_s, setpoints=held(law, duration_s),
+              link_torque=person(frequency_hz, amplitude_rad), perturbation=perturbation)
+    moved = np.diff(np.concatenate([[0.0], out["link_angle"]]))
+    energy = np.cumsum(out["link_torque"] * moved)
+    return {"energy_out_j": max(0.0, float(-energy.min())), "energy_in_j": float(energy[-1])}
+
+
+def passivity(cfg, mode, stiffnesses, dampings, motions, plants, duration_s=3.0) -> dict:
+    """``port_energy`` over the impedance grid (``stiffnesses`` x ``dampings``), the
+    person's ``motions`` ((frequency_hz, amplitude_rad) each) and the nominal plant
+    and ``plants`` (sweep samples): the largest energy the port gave out [J], in
+    which run, and the smallest energy it took in by a run's end."""
+    worst, least_in, runs = None, math.inf, 0
+    for index, p in [(-1, Perturbation())] + list(enumerate(plants)):
+        for k in stiffnesses:
+            for d in dampings:
+                for f, a in motions:
+                    e = port_energy(cfg, mode, k, d, f, p, duration_s, a)
+                    runs += 1
+                    least_in = min(least_in, e["energy_in_j"])
+                    if worst is None or e["energy_out_j"] > worst["energy_out_j"]:
+                        worst = {"energy_out_j": e["energy_out_j"], "stiffness_nm_per_rad": k,
+                                 "damping_nm_s_per_rad": d, "frequency_hz": f,
+                                 "amplitude_rad": a, "sweep_sample": index}
+    return {"max_energy_out_j": round(worst["energy_out_j"], 9),
+            "worst": {k: v for k, v in worst.items() if k != "energy_out_j"},
+            "min_energy_in_j": round(least_in, 6), "runs": runs,
+            "grid": {"stiffness_nm_per_rad": list(stiffnesses),
+                     "damping_nm_s_per_rad": list(dampings),
+                     "motions": [list(m) for m in motions], "sweep_samples": len(plants)}}
+
+
 def transparency(cfg, mode, frequency_hz, duration_s=4.0) -> dict:
     """A transparent link moved by the person at ``frequency_hz``, after the first
     second: the RMS of the spring torque (what the actuator exerts on the link and
     the person: the transparency figure) and of the torque the person exerts (that
     and the link's own inertia and damping, plant.link_inertia, plant.link_damping,
     which no actuator behind the spring can take away)."""
-    w = 2.0 * math.pi * frequency_hz
-    a, kh, dh = (PERSON[k] for k in ("amplitude_rad", "stiffness_nm_per_rad",
-                                     "damping_nm_s_per_rad"))
-
-    def person(p):
-        t = p.time
-        return kh * (a * math.sin(w * t) - p.x[2]) + dh * (a * w * math.cos(w * t) - p.x[3])
     out = run(cfg, mode, duration_s, setpoints=held(Impedance.transparent(), duration_s),
-              link_torque=person)
+              link_torque=person(frequency_hz))
     keep = out["t"] >= 1.0
     return {"rms_interaction_nm": round(_rms(out["spring_torque"][keep]), 5),
             "rms_person_torque_nm": round(_rms(out["link_torque"][keep]), 5)}
@@ -197,11 +281,25 @@ def main(argv=None) -> int:
         doc["impedance"][f"{k:g}"] = {m: apparent_stiffness(cfg, m, k) for m in modes}
     for m in modes:
         doc["transparency"][m] = {f"{f:g}": transparency(cfg, m, f) for f in (0.5, 1.0, 2.0)}
+    # the linear analysis's limits, for every mode a requested one may fall back to
+    max_d = cfg.safety.setpoint_max_damping_nm_s_per_rad
+    dampings = sorted(set(DAMPINGS) | {max_d})
+    plants = sweep_plants(2 if args.quick else LIMIT_SAMPLES)
+    doc["impedance_limits"] = {m: mode_limits(cfg, m, dampings, plants) for m in MODES}
+    fallback = cfg.safety.timing_fallback_mode
+    doc["shipped_limits"] = {
+        m: {where: shipped_inside(cfg, doc["impedance_limits"], modes_run_for(m, fallback),
+                                  where) for where in ("nominal", "sweep")}
+        for m in modes}
+    energy_plants = [] if args.quick else plants[:ENERGY_SAMPLES]
+    doc["passivity"] = {m: passivity(cfg, m, (0.0, 20.0, 100.0, max_k), (1.0, max_d),
+                                     MOTIONS, energy_plants, duration_s=duration / 2)
+                        for m in modes}
     path = Path(args.out)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(doc, indent=1))
-    print(json.dumps({k: doc[k] for k in ("setpoint_tracking", "impedance", "transparency")},
-                     indent=1))
+    print(json.dumps({k: doc[k] for k in ("setpoint_tracking", "impedance", "transparency",
+                                          "shipped_limits", "passivity")}, indent=1))
     print(f"wrote {path}")
     return 0
 
