@@ -15,8 +15,9 @@ Limits (``safety.setpoint_max_stiffness_share`` of the spring's stiffness,
 ``safety.setpoint_max_damping_nm_s_per_rad``) are checked by ``check``: a
 virtual stiffness above the physical spring's cannot be rendered passively by an
 SEA (Vallery et al., "Compliant actuation of rehabilitation robots", 2008), so
-the share stays below 1. The shipped values are conservative choices, not
-margins computed from the loop's linear analysis.
+the share stays below 1; the loop's own stability limits are lower
+(``sea_control.analysis.impedance``; the shipped values lie inside them on the
+nominal plant: docs/ros-host.md, section 5).
 """
 from __future__ import annotations
 

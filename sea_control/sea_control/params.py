@@ -369,11 +369,13 @@ class SafetyParams:
         choices=("hold", "linear"))
     setpoint_max_stiffness_share: float = spec(
         "", "controller: an impedance setpoint's virtual stiffness may be at most this "
-        "share of the spring's (plant.spring_stiffness; above 1 an SEA cannot render it "
-        "passively); a stiffer one is refused", gt=0, le=1.0)
+        "share of the spring's (plant.spring_stiffness); a stiffer one is refused. Above 1 "
+        "an SEA cannot render it passively; the loop's stability limit is lower "
+        "(`make interaction`: impedance_limits, docs/ros-host.md section 5)", gt=0, le=1.0)
     setpoint_max_damping_nm_s_per_rad: float = spec(
         "N m s/rad", "controller: an impedance setpoint's virtual damping may be at most "
-        "this; a larger one is refused", gt=0, le=1000.0)
+        "this; a larger one is refused (the loop's stability limit: `make interaction`, "
+        "impedance_limits)", gt=0, le=1000.0)
 
 
 SECTIONS = {"plant": PlantParams, "dob": DobParams, "ff_pid": FfPidParams, "mpc": MpcParams,

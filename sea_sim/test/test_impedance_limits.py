@@ -1,14 +1,18 @@
 """The impedance loop's linear verdicts (sea_control.analysis.impedance) against the
 loop simulated in-process (sea_sim.bench.interaction.run: the controller's own
 ControlLoop taking impedance setpoints, the SeaPlant): gains on each side of the
-computed stability limit, and the port's power against its Re Z."""
+computed stability limit, the port's power against its Re Z, and the shipped
+setpoint limits inside the nominal plant's limits."""
 import math
 
 import numpy as np
 import pytest
 
 from sea_control.analysis import impedance as imp
+from sea_control.force_controller import MODES
 from sea_control.impedance import Impedance
+from sea_control.safety import modes_run_for
+from sea_sim.analysis.impedance_limits import DAMPINGS, mode_limits, shipped_inside
 from sea_sim.bench.interaction import held, port_energy, run
 
 PULSE_NM = 0.5          # on the link, 0.10 .. 0.15 s
@@ -80,3 +84,16 @@ def test_a_port_the_analysis_calls_active_gives_energy_to_a_vibration(cfg):
         e = port_energy(cfg, mode, 0.0, 1.0, 50.0, duration_s=1.0, amplitude_rad=0.002)
         assert (re < 0) == active and (e["energy_out_j"] > 1e-3) == active, (mode, re, e)
 
+
+def test_the_shipped_setpoint_limits_are_inside_the_nominal_plants(cfg):
+    dampings = sorted(set(DAMPINGS) | {cfg.safety.setpoint_max_damping_nm_s_per_rad})
+    limits = {m: mode_limits(cfg, m, dampings, []) for m in MODES}
+    for mode in MODES:
+        verdict = shipped_inside(cfg, limits, modes_run_for(mode, cfg.safety.timing_fallback_mode),
+                                 "nominal")
+        assert verdict["inside"], verdict["why"]
+    # and a doubled stiffness limit is not (the check can fail)
+    doubled = cfg.with_section("safety", setpoint_max_stiffness_share=2 *
+                               cfg.safety.setpoint_max_stiffness_share)
+    limits = {m: mode_limits(doubled, m, dampings, []) for m in ("ff_pid_dob", "ff_pid")}
+    assert not shipped_inside(doubled, limits, ("ff_pid_dob", "ff_pid"), "nominal")["inside"]

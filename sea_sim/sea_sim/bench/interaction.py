@@ -34,7 +34,9 @@ Writes ``results/interaction.json``:
          "max_stiffness_nm_per_rad", "max_damping_nm_s_per_rad", "inside", "why"}}},
      "passivity": {"<mode>": {
          "max_energy_out_j",   # the most energy the port gave out in any run [J]
-         "worst": {...}, "min_energy_in_j", "runs", "grid"}},
+         "worst": {...},       # its run (sweep_sample -1: the nominal plant)
+         "by_motion": {"<f_hz>": {"nominal_j", "sweep_j"}},   # the same per motion
+         "min_energy_in_j", "runs", "grid"}},
      "signal", "person", "setpoint_jitter", "duration_s", "modes"}
 
 ``impedance_limits``: sea_sim.analysis.impedance_limits (the nominal plant with the
@@ -217,8 +219,10 @@ def passivity(cfg, mode, stiffnesses, dampings, motions, plants, duration_s=3.0)
     """``port_energy`` over the impedance grid (``stiffnesses`` x ``dampings``), the
     person's ``motions`` ((frequency_hz, amplitude_rad) each) and the nominal plant
     and ``plants`` (sweep samples): the largest energy the port gave out [J], in
-    which run, and the smallest energy it took in by a run's end."""
+    which run, per motion on the nominal plant and on the sweep's, and the smallest
+    energy it took in by a run's end."""
     worst, least_in, runs = None, math.inf, 0
+    by_motion = {f"{f:g}": {"nominal_j": 0.0, "sweep_j": 0.0} for f, _ in motions}
     for index, p in [(-1, Perturbation())] + list(enumerate(plants)):
         for k in stiffnesses:
             for d in dampings:
@@ -226,12 +230,17 @@ def passivity(cfg, mode, stiffnesses, dampings, motions, plants, duration_s=3.0)
                     e = port_energy(cfg, mode, k, d, f, p, duration_s, a)
                     runs += 1
                     least_in = min(least_in, e["energy_in_j"])
+                    slot = by_motion[f"{f:g}"]
+                    key = "nominal_j" if index < 0 else "sweep_j"
+                    slot[key] = max(slot[key], e["energy_out_j"])
                     if worst is None or e["energy_out_j"] > worst["energy_out_j"]:
                         worst = {"energy_out_j": e["energy_out_j"], "stiffness_nm_per_rad": k,
                                  "damping_nm_s_per_rad": d, "frequency_hz": f,
                                  "amplitude_rad": a, "sweep_sample": index}
     return {"max_energy_out_j": round(worst["energy_out_j"], 9),
             "worst": {k: v for k, v in worst.items() if k != "energy_out_j"},
+            "by_motion": {f: {k: round(v, 9) for k, v in slot.items()}
+                          for f, slot in by_motion.items()},
             "min_energy_in_j": round(least_in, 6), "runs": runs,
             "grid": {"stiffness_nm_per_rad": list(stiffnesses),
                      "damping_nm_s_per_rad": list(dampings),
@@ -257,6 +266,8 @@ def main(argv=None) -> int:
     ap.add_argument("--modes", default="mpc_dob,ff_pid_dob")
     ap.add_argument("--quick", action="store_true", help="shorter runs (a smoke test)")
     ap.add_argument("--out", default="results/interaction.json")
+    ap.add_argument("--config", default=None,
+                    help="stack parameter file (default config/sea.yaml)")
     args = ap.parse_args(argv)
     modes = [m for m in args.modes.split(",") if m]
     bad = [m for m in modes if m not in MODES]
@@ -265,7 +276,7 @@ def main(argv=None) -> int:
               f"known: {', '.join(MODES)}", file=sys.stderr)
         return 2
     try:
-        cfg = load_stack_config()
+        cfg = load_stack_config(args.config)
     except ConfigError as err:
         print(f"interaction: {err}", file=sys.stderr)
         return 2
