@@ -188,11 +188,15 @@ def _run(factories, args, executor, until) -> int:
     timed = [n for n in nodes if hasattr(n, "next_deadline")]
     quiet = _Quiet(local if timed and tracer is None else None, nodes)
     try:
-        while _stop_signal is None and rclpy.ok():
+        while _stop_signal is None:
             if quiet.turn(ex, timed):
-                if until is not None and until(nodes):
+                # the end of the run and a shut-down context are looked for at
+                # housekeeping (every HOUSEKEEPING_S), not at every 1 kHz tick
+                if quiet.housekept and (not rclpy.ok() or (until is not None and until(nodes))):
                     break
                 continue
+            if not rclpy.ok():
+                break
             # messages between this process's nodes first (intra: FIFO, what their
             # callbacks publish included, bounded), then DDS
             if local is not None:
@@ -258,6 +262,7 @@ class _Quiet:
         self.local, self.nodes = local, nodes
         self.dds_inputs = True
         self.next_look = 0.0
+        self.housekept = False   # the last quiet turn spun for DDS
 
     def turn(self, ex, timed) -> bool:
         local = self.local
@@ -269,6 +274,7 @@ class _Quiet:
                 self.next_look = now + HOUSEKEEPING_S
                 self.dds_inputs = local.dds_inputs(self.nodes)
             return False
+        self.housekept = False
         local.deliver()
         if local.pending:
             return True   # the bound cut a chain short (lockstep): on at once
@@ -286,6 +292,7 @@ class _Quiet:
         behind = now >= min(n.next_deadline() for n in timed)
         if now >= self.next_look and (not behind or
                                       now >= self.next_look + HOUSEKEEPING_LATE_S):
+            self.housekept = True
             self.next_look = now + HOUSEKEEPING_S
             for _ in range(HOUSEKEEPING_SPINS):
                 count = _callbacks_run
