@@ -625,11 +625,8 @@ class ControlLoop:
         stale reference or estimate (the standby standing in), rejected inputs, or
         timing lost earlier in the window; OK otherwise."""
         w, ctl = self.stats.window, self.controller
-        if w.get("other_run_state"):
-            others = ", ".join(f"{r:08x}" for r in sorted(self.epoch.others))
-            return Level.ERROR, (f"{w['other_run_state']} states of another run ({others}) "
-                                 f"refused, following run {self.epoch.run_id or 0:08x}: a "
-                                 "second plant or driver publishes state")
+        if (refused := self.epoch.refused(w.get("other_run_state", 0))) is not None:
+            return refused
         timing = self.supervisor.on_time.health()
         if timing is not None and timing[0] == Level.ERROR:
             return Level.ERROR, f"{timing[1]}: running {ctl.mode}"

@@ -205,6 +205,18 @@ class RunEpoch:
         self.run_id, self._heard_s = run_id, now_s
         return "new"
 
+    def refused(self, count: int) -> tuple[Level, str] | None:
+        """What a follower reports for ``count`` states of another run refused over a
+        report's window: ERROR (a second plant or driver publishes state, and this
+        follower stays with the run it follows); None for none. One rule for the
+        controller, the DOB and the reference."""
+        if not count:
+            return None
+        others = ", ".join(f"{r:08x}" for r in sorted(self.others))
+        return Level.ERROR, (f"{count} states of another run ({others}) refused, following "
+                             f"run {self.run_id or 0:08x}: a second plant or driver "
+                             "publishes state")
+
     def is_retired(self, run_id: int) -> bool:
         return run_id in self._retired
 

@@ -71,6 +71,15 @@ def test_a_run_epoch_with_a_hold_follows_one_plant():
     assert RunEpoch().classify(11, 0.0) == "new"                  # no hold: at once
 
 
+def test_refused_states_of_another_run_are_an_error_naming_both_runs():
+    e = RunEpoch(hold_s=0.005)
+    e.classify(0x11, 0.0)
+    assert e.refused(0) is None
+    e.classify(0x22, 0.001)
+    level, text = e.refused(1)
+    assert level == Level.ERROR and "00000022" in text and "following run 00000011" in text
+
+
 def test_new_run_ids_are_nonzero_and_differ():
     ids = {new_run_id() for _ in range(100)}
     assert len(ids) == 100 and 0 not in ids and max(ids) < 2**32

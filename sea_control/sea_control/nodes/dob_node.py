@@ -128,9 +128,8 @@ class DobNode(Node):
                                    f"following run {self.epoch.run_id or 0:08x}, other runs "
                                    "refused"):
             return extra
-        if w.get("other_run_state"):
-            return Level.ERROR, (f"{w['other_run_state']} states of another run refused: a "
-                                 "second plant or driver publishes state")
+        if (refused := self.epoch.refused(w.get("other_run_state", 0))) is not None:
+            return refused
         if w.get("restarts"):
             return Level.WARN, f"observer restarted after a gap ({w['restarts']}x)"
         if w.get("invalid_state"):

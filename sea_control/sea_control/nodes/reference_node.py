@@ -5,8 +5,17 @@ sent), so reference k is at the controller a whole period before state k: the
 reference adds no hop to the control loop, and lockstep stays deterministic.
 After the scenario's ``duration_s`` the reference is zero (a driver runs on after
 the scenario; the reference does not repeat it for ever), said once.
+
+It follows one plant, as the controller and the DOB do (``RunEpoch.hold_s`` =
+``safety.state_timeout_s``): a state of another run is taken as a restart (the
+scenario again from sample 0) only once the followed run has been silent that long;
+before, it is refused (a second plant or driver publishing ``state``), counted
+``other_run_state``, ERROR. In wall time, in either clock: it has no clock of its
+own, and a restarted plant resends its state 0 until it is answered.
 """
 from __future__ import annotations
+
+import time
 
 from rclpy.node import Node
 
@@ -17,7 +26,7 @@ from sea_control.nodes.diagnostics import DiagnosticsPublisher
 from sea_control.node_params import ReferenceNodeParams
 from sea_control.nodes.ros_params import StackParameters, declare_params, refuse_changes
 from sea_control.nodes.runner import run_node
-from sea_control.safety import RunEpoch
+from sea_control.safety import Level, RunEpoch, sole_publisher
 from sea_control.scenario import load_scenario_param
 from sea_control.topics import REFERENCE, STATE, control_qos
 from sea_msgs.msg import ActuatorState, ForceReference
@@ -28,7 +37,9 @@ __all__ = ["ReferenceNode", "reference_message", "main"]
 class ReferenceNode(Node):
     def __init__(self, **kwargs):
         super().__init__("reference", **kwargs)
-        cfg = StackParameters(self, sections=("plant",), on_change=refuse_changes).config
+        # safety: state_timeout_s, the hold of the run followed
+        cfg = StackParameters(self, sections=("plant", "safety"),
+                              on_change=refuse_changes).config
         self.scenario = load_scenario_param(declare_params(self, ReferenceNodeParams).scenario)
         self.dt = cfg.sample_time_s
         self.spring_stiffness = cfg.plant.spring_stiffness
@@ -38,12 +49,12 @@ class ReferenceNode(Node):
         self._inputs = watch_inputs(self, [state_sub])
         self._state_topic = state_sub.topic_name
         self._next = 0  # first seq not yet published
-        self.epoch = RunEpoch()
+        self.epoch = RunEpoch(cfg.safety.state_timeout_s)
         self.stats = LoopStats()
-        DiagnosticsPublisher(self, self.stats, extra=lambda: {"scenario": self.scenario.name,
-                                                               "next_seq": self._next,
-                                                               "subscribers_matched":
-                                                               self._pub.get_subscription_count()})
+        DiagnosticsPublisher(self, self.stats, level=self._diag_level, extra=lambda: {
+            "scenario": self.scenario.name, "next_seq": self._next,
+            "run_id": f"{self.epoch.run_id or 0:08x}",
+            "subscribers_matched": self._pub.get_subscription_count()})
         # no clock of its own: it answers each state, in either clock
         announce(self, None, [state_sub], [self._pub], scenario=self.scenario.name,
                  duration_s=self.scenario.duration_s, sample_time_s=self.dt)
@@ -54,8 +65,11 @@ class ReferenceNode(Node):
 
     def _on_state(self, msg: ActuatorState) -> None:
         self._inputs.heard(self._state_topic)
-        run = self.epoch.classify(msg.run_id)
+        run = self.epoch.classify(msg.run_id, time.monotonic())
         if run == "stale":
+            return
+        if run == "other":   # a second plant's, while the one followed is live
+            self.stats.count("other_run_state")
             return
         if run == "new":  # a restarted plant: its scenario starts again at sample 0
             self._next = 0
@@ -72,6 +86,17 @@ class ReferenceNode(Node):
                                    f"{self.scenario.duration_s:g} s: zero reference from here")
         self._next = k + 2
         self.stats.done()
+
+    def _diag_level(self):
+        """ERROR for more than one publisher on ``state`` (``sole_publisher``) or states
+        of another run refused over the window; OK otherwise."""
+        for extra in (sole_publisher(self.count_publishers(STATE), STATE,
+                                     f"following run {self.epoch.run_id or 0:08x}, other "
+                                     "runs refused"),
+                      self.epoch.refused(self.stats.window.get("other_run_state", 0))):
+            if extra is not None:
+                return extra
+        return Level.OK, "ok"
 
 
 def reference_message(scenario, dt: float, spring_stiffness: float, k: int,
