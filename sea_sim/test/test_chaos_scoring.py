@@ -8,6 +8,7 @@ import pytest
 
 from sea_control.params import config_dir
 from sea_control.safety import Level
+from sea_sim.bench.chaos.scoring import second_plant_reasons
 from sea_sim.bench.chaos import (FAULTS, Observed, envelope_held, expected_timing_level,
                                  first_level, level_changes, markdown_table, max_abs_error,
                                  score_fault, zero_torque_event, zero_torque_ms)
@@ -308,3 +309,95 @@ def test_sros2_every_node_has_an_enclave_and_may_publish_diagnostics():
     assert {"/sea/plant", "/sea/can_driver", "/sea/reference", "/sea/dob", "/sea/controller",
             "/sea/recorder"} <= paths
     assert policy_publishers("/diagnostics") >= paths - {"/sea/recorder"}
+
+
+# -- second_plant ------------------------------------------------------------------------
+SEEN = {"reported": True, "run_id": 0x5, "resends": 150, "answered_at": [], "armed_at": None}
+T0 = 8.0                            # monotonic time of sample 0: the injection is at 10.0 s
+T_END = T0 + (N - 1) * DT           # the followed run's last state
+PUBLISHERS = "2 publishers on state: only one plant or driver may be measured"
+
+
+def second_plant(traj=None, diags=None, intruder=SEEN, min_fresh_share=0.65):
+    if traj is None:
+        traj = trajectory(publish=T0 + np.arange(N) * DT)
+    return score(FAULTS["second_plant"], traj, 0.2, dt=DT, k_fault=K_FAULT, t_fault=10.0,
+                 intruder=intruder, min_fresh_share=min_fresh_share,
+                 diags=[diag(ERROR, 10.4, "/controller", PUBLISHERS)] if diags is None else diags)
+
+
+def test_second_plant_passes_when_the_followed_run_keeps_on_and_the_controller_says_error():
+    r = second_plant()
+    assert r["passed"], r["detail"]
+
+
+def test_second_plant_needs_the_error_from_the_controller_within_a_second():
+    late = second_plant(diags=[diag(ERROR, 11.2, "/controller", PUBLISHERS)])
+    assert not late["passed"] and "no ERROR from /controller saying" in late["detail"]
+    other = second_plant(diags=[diag(ERROR, 10.4, "/dob", PUBLISHERS),
+                                diag(ERROR, 10.4, "/reference", PUBLISHERS)])
+    assert not other["passed"]                    # the DOB's or the reference's is not it
+    assert not second_plant(diags=[diag(WARN, 10.4, "/controller", PUBLISHERS)])["passed"]
+    # an ERROR of another cause (timing lost, already before the fault) does not stand for it
+    timing = "timing lost: on-time share 0.52 < 0.65 over the last 50 periods: running ff_pid"
+    assert not second_plant(diags=[diag(ERROR, 9.0, "/controller", timing),
+                                   diag(ERROR, 10.4, "/controller", timing)])["passed"]
+    refused = "20 states of another run (00000005) refused, following run 00001111"
+    assert second_plant(diags=[diag(ERROR, 9.0, "/controller", timing),
+                               diag(ERROR, 10.4, "/controller", refused)])["passed"]
+
+
+def test_second_plant_fails_when_a_command_answers_its_run_while_the_followed_one_is_live():
+    for seen, words in (({**SEEN, "answered_at": [10.5, 10.6]}, "2 command(s) answered"),
+                        ({**SEEN, "armed_at": 11.0}, "was armed"),
+                        ({**SEEN, "resends": 0}, "published no state"),
+                        ({**SEEN, "reported": False}, "never reported"),
+                        (None, "never reported")):
+        r = second_plant(intruder=seen)
+        assert not r["passed"] and words in r["detail"], (seen, r["detail"])
+    # once the followed run has ended the second plant is the only one: following it
+    # then is a restart, by the rule
+    after = {**SEEN, "answered_at": [T_END + 0.01, T_END + 0.02], "armed_at": T_END + 0.03}
+    assert second_plant(intruder=after)["passed"]
+    assert second_plant_reasons(after) != []      # without the followed run's end: counted
+
+
+def test_second_plant_needs_the_followed_runs_timing_and_force_after_the_injection():
+    fresh = np.ones(N, bool)
+    fresh[K_FAULT + 200:K_FAULT + 900] = False    # 700 of a 1 s window's commands late
+    lost = trajectory(publish=T0 + np.arange(N) * DT)
+    lost["fresh"] = fresh
+    r = second_plant(traj=lost)
+    assert not r["passed"] and "on-time share" in r["detail"] and "min_fresh_share" in r["detail"]
+    before = trajectory(publish=T0 + np.arange(N) * DT)
+    before["fresh"] = np.roll(fresh, -K_FAULT)    # the same loss, before the injection
+    assert second_plant(traj=before)["passed"]
+    assert not second_plant(traj=trajectory(err_after=0.2 + 1.1,
+                                            publish=T0 + np.arange(N) * DT))["passed"]
+    # a run stopped early: its unfilled tail (nan, never fresh) is not a timing loss
+    short = trajectory(publish=T0 + np.arange(N) * DT)
+    short["spring_torque"] = short["spring_torque"].copy()
+    short["spring_torque"][N - 500:] = np.nan
+    short["fresh"] = np.arange(N) < N - 500
+    assert second_plant(traj=short)["passed"]
+
+
+def test_what_the_bench_saw_of_the_second_plant(tmp_path):
+    from sea_sim.bench.chaos.graph import logged_arming
+    from sea_sim.bench.chaos.runner import second_plant_seen
+    values = {"/second_plant": {"run_id": "0000abcd", "arming_resend_total": "150",
+                                "other_run_commands_total": "3000"},
+              "/plant": {"run_id": "00001111", "commands_total": "5000"}}
+    commands = [(1.0, 7, 0x1111, "/controller#1", 1.0), (2.0, 0, 0xABCD, "/c#1", 0.0)]
+    seen = second_plant_seen(values, commands, None)
+    assert seen == {"reported": True, "run_id": 0xABCD, "resends": 150, "answered_at": [2.0],
+                    "armed_at": None}
+    assert second_plant_seen({}, commands, None)["reported"] is False
+    log = tmp_path / "second_plant.log"
+    log.write_text("[INFO] [1700000000.5] [plant]: armed after 5 ms: realtime run started\n")
+    assert logged_arming(log, "second_plant") is None          # another node's line
+    log.write_text(log.read_text() + "[INFO] [1700000001.5] [second_plant]: armed after "
+                   "5025 ms: realtime run started\n")
+    assert logged_arming(log, "second_plant") - logged_arming(log, "plant") == \
+        pytest.approx(1.0, abs=0.01)   # each read takes the clocks' offset anew
+    assert logged_arming(tmp_path / "none.log", "plant") is None

@@ -73,3 +73,4 @@ class Measurements:
     monitor_commands: list = field(default_factory=list)
     monitor_estimates: list = field(default_factory=list)
     monitor_own_states: set = field(default_factory=set)   # (run_id, seq) it injected
+    intruder: dict | None = None   # second_plant: runner.second_plant_seen

@@ -8,6 +8,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from sea_control.safety import Level
+from sea_control.topics import STATE
 
 __all__ = ["Fault", "FAULTS", "MODES", "PATHS", "KINDS", "ACTIONS", "STALL_S", "INJECT_RATE_HZ",
            "INJECT_S", "faults_on"]
@@ -15,8 +16,8 @@ __all__ = ["Fault", "FAULTS", "MODES", "PATHS", "KINDS", "ACTIONS", "STALL_S", "
 MODES = ("mpc_dob", "ff_pid_dob")
 PATHS = ("plant", "can")   # the plant node; the CAN driver node + the simulated module
 KINDS = ("track", "zero", "stall", "restart", "bringup", "bounded")
-ACTIONS = ("kill", "stall", "restart", "second_controller", "nan", "set_params",
-           "contention", "signal")
+ACTIONS = ("kill", "stall", "restart", "second_controller", "second_plant", "nan",
+           "set_params", "contention", "signal")
 STALL_S = 1.0              # a stall lasts this long
 INJECT_RATE_HZ = 50.0      # NaN injections per second, for INJECT_S
 INJECT_S = 1.0
@@ -35,9 +36,16 @@ class Fault:
     cleanly), bounded (force within the envelope). ``levels``: accepted levels of
     a status within scoring.DIAG_WINDOW_S; empty: no level required, but no ERROR
     allowed unless ``error_ok``; None: the level the run's timing deserves.
+    ``level_from``: the node whose status must show the level (empty: any stack node);
+    ``level_says``: words one of which its message must hold (empty: any message), so
+    that a level the run had for another cause (timing lost) does not stand for it.
+    ``timing_held``: from the injection on, the run's timing must not deserve ERROR
+    (scoring.worst_on_time_share: no 1 s window of the plant's on-time commands below
+    ``safety.min_fresh_share``, cpu_contention's rule for ERROR).
 
     action on target: kill / stall / restart a node (``target``: its name);
-    second_controller (a second controller node appears); nan (NaN messages on
+    second_controller (a second controller node appears); second_plant (a second
+    plant node appears, with its own run id, on ``state``); nan (NaN messages on
     ``target``: reference or state); set_params (extreme parameters on the
     controller); contention (busy processes for the whole run); signal (``target``:
     SIGINT or SIGTERM to bringup).
@@ -51,6 +59,9 @@ class Fault:
     error_ok: bool = False
     recorder: bool = False  # the graph has a recorder node
     extra_s: float = 0.0    # the run is this much longer (the fault needs time to start)
+    level_from: str = ""
+    level_says: tuple = ()
+    timing_held: bool = False
     paths: frozenset = PLANT
 
     def __post_init__(self):
@@ -88,6 +99,14 @@ FAULTS = {f.name: f for f in [
           "a second controller (-r __node:=controller2): the plant keeps following the "
           "one it armed with; a second writer of command is an intrusion on who drives "
           "the motor (ERROR)", "second_controller", extra_s=3.0, paths=BOTH),
+    Fault("second_plant", "track", frozenset({ERROR}),
+          "a second plant process (-r __node:=second_plant, its own run id) on state: "
+          "controller, DOB and reference keep following the plant they follow (timing "
+          "and force as the baseline's), no command answers the second plant's states, "
+          "and the controller reports it (ERROR)", "second_plant", extra_s=3.0,
+          level_from="/controller", timing_held=True,
+          # sole_publisher's and RunEpoch.refused's messages
+          level_says=(f"publishers on {STATE}", "states of another run")),
     Fault("nan_reference", "track", frozenset({WARN}),
           "NaN references (50 Hz for 1 s, run_id copied): rejected, counted (WARN)",
           "nan", "reference", paths=BOTH),

@@ -31,11 +31,18 @@ import numpy as np
 from sea_sim.bench.chaos import processes
 from sea_sim.bench.chaos.monitor import Monitor
 
-__all__ = ["start_monitor", "start", "restart", "wait_armed", "end_of_run", "wait_end",
-           "collect", "load_npz", "traj_from_states", "traj_from_driver_states",
+__all__ = ["SECOND_NODES", "start_monitor", "start", "restart", "logged_arming", "wait_armed",
+           "end_of_run", "wait_end", "collect", "load_npz", "traj_from_states", "traj_from_driver_states",
            "driver_counter", "DRIVER_COUNTERS", "tail", "node_parameters_of"]
 
-_ARMED = {"plant": re.compile(rb"\[INFO\] \[(\d+\.\d+)\] \[plant\]: armed after"),
+
+def _plant_armed(node: str) -> re.Pattern:
+    """The log line of a plant node ``node`` whose run armed (group 1: its wall stamp)."""
+    return re.compile(rb"\[INFO\] \[(\d+\.\d+)\] \[" + re.escape(node.encode())
+                      + rb"\]: armed after")
+
+
+_ARMED = {"plant": _plant_armed("plant"),
           "can": re.compile(rb"\[INFO\] \[(\d+\.\d+)\] \[can_driver\]: run [0-9a-f]+ armed by")}
 CAN_END_S = 0.3     # CAN path: the run is stopped this long after its last sample is due
 CAN_NODE_ID = 1
@@ -90,7 +97,7 @@ def start_monitor(case) -> Monitor:
                        estimate=name == "driver_restart", complete=True)
     return Monitor(case.res.domain,
                    state=name in ("nan_reference", "nan_state", "plant_restart")
-                   or kind == "bringup", command=name == "plant_restart",
+                   or kind == "bringup", command=name in ("plant_restart", "second_plant"),
                    estimate=name == "plant_restart")
 
 
@@ -108,23 +115,33 @@ def start(case) -> Path:
         return logs / "bringup.log"
     for n in ["plant", "reference", "dob", "controller"] + (["recorder"] if args.record else []):
         case.procs[n] = processes.popen(_node_cmd(n, args), env, logs / f"{n}.log")
-    _second_controller(case)
+    _second_node(case)
     return logs / "plant.log"
 
 
-def _second_controller(case) -> None:
-    """duplicate_controller: the second controller's process starts with the others
-    and imports its modules (seconds on a loaded machine) but creates its node only
-    at the injection, when the bench creates ``go_file``."""
-    if case.fault is None or case.fault.action != "second_controller":
+# the intrusion faults' second node: (action) -> (node of the graph it is another of,
+# its node name)
+SECOND_NODES = {"second_controller": ("controller", "controller2"),
+                "second_plant": ("plant", "second_plant")}
+
+
+def _second_node(case) -> None:
+    """duplicate_controller, second_plant: the second node's process (another
+    controller; another plant, with its own run id and no result file: the followed
+    plant's is the run's) starts with the others and imports its modules (seconds on
+    a loaded machine) but creates its node only at the injection, when the bench
+    creates ``go_file``."""
+    if case.fault is None or case.fault.action not in SECOND_NODES:
         return
-    from sea_sim.sim.bringup import ros_args
-    case.args.go_file = case.tmp / "go_controller2"
-    cmd = [sys.executable, "-m", "sea_sim.bench.chaos.prewarmed_controller",
-           str(case.args.go_file)] + ros_args(node_parameters_of("controller", case.args),
-                                              case.args.params_file) + [
-        "-r", "__node:=controller2"]
-    case.extra.append(processes.popen(cmd, case.env, case.logs / "controller2.log"))
+    from sea_sim.sim.bringup import NODES, ros_args
+    node, name = SECOND_NODES[case.fault.action]
+    params = node_parameters_of(node, case.args)
+    if "result_path" in params:
+        params["result_path"] = ""
+    case.args.go_file = case.tmp / f"go_{name}"
+    cmd = [sys.executable, "-m", "sea_sim.bench.chaos.prewarmed", str(case.args.go_file),
+           NODES[node][2]] + ros_args(params, case.args.params_file) + ["-r", f"__node:={name}"]
+    case.extra.append(processes.popen(cmd, case.env, case.logs / f"{name}.log"))
 
 
 def _start_can(case) -> Path:
@@ -139,7 +156,7 @@ def _start_can(case) -> Path:
     case.procs["can_driver"] = processes.popen(_driver_cmd(case), env, logs / "can_driver.log")
     for n in ("reference", "dob", "controller"):
         case.procs[n] = processes.popen(_node_cmd(n, case.args), env, logs / f"{n}.log")
-    _second_controller(case)
+    _second_node(case)
     return logs / "can_driver.log"
 
 
@@ -174,6 +191,16 @@ def restart(case, node: str) -> Path:
     log = case.logs / f"{node}2.log"
     case.procs[f"{node}2"] = processes.popen(_node_cmd(node, args2), case.env, log)
     return log
+
+
+def logged_arming(log: Path, node: str) -> float | None:
+    """Monotonic time a plant node ``node`` armed its run, from its log line's wall
+    stamp (as ``wait_armed`` reads it); None if its log says it never did."""
+    try:
+        m = _plant_armed(node).search(log.read_bytes())
+    except OSError:
+        return None
+    return float(m.group(1)) - (time.time() - time.monotonic()) if m else None
 
 
 def wait_armed(case, log: Path, deadline: float, procs=()) -> float | None:

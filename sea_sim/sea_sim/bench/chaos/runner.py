@@ -30,8 +30,8 @@ from sea_sim.bench.chaos.scoring import (BASELINE_FRESH, ORPHAN_WAIT_S, force_er
                                          max_abs_error)
 from sea_sim.bench.ros_graph import BareLoop
 
-__all__ = ["FaultCase", "run_case", "inject", "run_baseline", "machine_on_time",
-           "extreme_parameters", "NYQUIST_SHARE", "BRINGUP_EXIT_S"]
+__all__ = ["FaultCase", "run_case", "inject", "second_plant_seen", "run_baseline",
+           "machine_on_time", "extreme_parameters", "NYQUIST_SHARE", "BRINGUP_EXIT_S"]
 
 NYQUIST_SHARE = 0.99       # param_extremes: cut-offs up to this share of Nyquist
 BRINGUP_EXIT_S = 15.0      # bringup must have exited this soon after SIGINT/SIGTERM
@@ -124,6 +124,11 @@ def run_case(fault: Fault | None, mode: str, run: ChaosRun, path: str = "plant")
             processes.kill_now(busy)
         if case.monitor is not None:
             _take_monitor(case.monitor, res)
+            if fault is not None and fault.action == "second_plant":
+                name = graph.SECOND_NODES["second_plant"][1]
+                res.intruder = second_plant_seen(
+                    res.diag_values, res.monitor_commands,
+                    graph.logged_arming(case.logs / f"{name}.log", name), name)
         while time.monotonic() < t_stop + ORPHAN_WAIT_S:
             time.sleep(0.05)
         orphans = processes.find_orphans(case.marker, res.domain)
@@ -163,15 +168,8 @@ def inject(case: FaultCase, end_wait: float) -> float:
         res.t_resume = time.monotonic()
     elif action == "restart":
         return _restart(case, fault.target)
-    elif action == "second_controller":
-        case.args.go_file.touch()  # the pre-imported second controller starts its node now
-        t_end = time.monotonic() + 15
-        while case.monitor.publishers(COMMAND) < 2 and time.monotonic() < t_end:
-            time.sleep(0.005)
-        if case.monitor.publishers(COMMAND) < 2:
-            res.notes.append("controller2's publisher never appeared")
-        else:
-            res.t_fault = time.monotonic()  # the second writer exists from now on
+    elif action in graph.SECOND_NODES:
+        _second_node(case)
     elif action == "nan":
         _inject_nan(case.monitor, fault.target)
     elif action == "set_params":
@@ -193,6 +191,46 @@ def inject(case: FaultCase, end_wait: float) -> float:
             res.notes.append(f"bringup still running {BRINGUP_EXIT_S:g} s after the signal")
         return time.monotonic()
     return end_wait
+
+
+def _second_node(case: FaultCase) -> None:
+    """The pre-imported second node (``graph.SECOND_NODES``) starts its node now; the
+    fault is timed from the moment its publisher (of ``command``, of ``state``) is seen."""
+    res, action = case.res, case.fault.action
+    topic = COMMAND if action == "second_controller" else STATE
+    name = graph.SECOND_NODES[action][1]
+    case.args.go_file.touch()
+    t_end = time.monotonic() + 15
+    while case.monitor.publishers(topic) < 2 and time.monotonic() < t_end:
+        time.sleep(0.005)
+    if case.monitor.publishers(topic) < 2:
+        res.notes.append(f"{name}'s publisher never appeared")
+    else:
+        res.t_fault = time.monotonic()  # the second writer exists from now on
+
+
+def second_plant_seen(diag_values: dict, commands, armed_at: float | None,
+                      name: str = "second_plant") -> dict:
+    """What the bench saw of the second plant (``second_plant``): whether it reported
+    (its last status' values), its run id, the resends of its state 0 it counted (it
+    published on ``state``), the arrival times of the commands of its run on the
+    command tap (answers) and when it armed (``armed_at``: from its log; None: never).
+    Times, monotonic [s], so that scoring tells the answers while the followed run
+    was live from those after its end (then the second plant is the only one, and
+    following it is a restart). No state tap: a 1 kHz callback in the bench's
+    process is load the run does not need."""
+    values = diag_values.get(f"/{name}") or {}
+    try:
+        run = int(values["run_id"], 16)
+    except (KeyError, ValueError):
+        run = None
+    try:
+        resends = int(values.get("arming_resend_total", 0))
+    except ValueError:
+        resends = 0
+    return {"reported": run is not None, "run_id": run, "resends": resends,
+            "answered_at": [c[0] for c in commands if run is not None and c[2] == run],
+            "armed_at": armed_at}
 
 
 def _restart(case: FaultCase, node: str) -> float:

@@ -14,8 +14,13 @@ sea_sim/test/test_chaos_scoring.py).
 * ``bounded`` (param_extremes): |spring torque| within ``safety.spring_torque_limit_nm``,
   or beyond it only until the envelope latched zero torque (from the next period on)
   and back within it ENVELOPE_SETTLE_S later; the controller alive;
-* diagnostics: a status of an accepted level from a stack node within DIAG_WINDOW_S
-  of the injection (cpu_contention: the level the run's timing deserves, any time);
+* diagnostics: a status of an accepted level from a stack node (the fault's
+  ``level_from`` node, when it names one) within DIAG_WINDOW_S of the injection
+  (cpu_contention: the level the run's timing deserves, any time);
+* ``timing_held`` (second_plant): no 1 s window of on-time commands below
+  ``safety.min_fresh_share`` from the injection on (the run keeps its timing);
+* second_plant: the second plant published, reported, and no command answered its
+  run (none of its run on the command tap, none accepted nor armed by its guard);
 * no orphan process ORPHAN_WAIT_S after the run; no non-finite command at the plant
   (or the CAN driver).
 
@@ -37,7 +42,8 @@ __all__ = ["FORCE_MARGIN_NM", "DIAG_WINDOW_S", "ORPHAN_WAIT_S", "SETTLE_S", "ZER
            "ENVELOPE_SETTLE_S", "RECOVERY_BOUND_S", "BASELINE_FRESH", "Observed", "level_name",
            "force_error", "max_abs_error", "zero_torque_event", "zero_torque_ms",
            "envelope_held", "level_changes", "first_level", "level_before", "deserved_level",
-           "new_level", "expected_timing_level", "score_fault", "score_case", "k_of"]
+           "new_level", "worst_on_time_share", "expected_timing_level", "second_plant_reasons",
+           "score_fault", "score_case", "k_of"]
 
 FORCE_MARGIN_NM = 1.0      # allowed excess over the baseline's maximum error
 DIAG_WINDOW_S = 1.0        # the level must appear this soon after the injection
@@ -197,17 +203,19 @@ def level_before(diags, node: str, t: float):
 
 
 def deserved_level(diags, levels, t_from: float, window_s: float = DIAG_WINDOW_S,
-                   exclude=("/chaos_monitor",)) -> str | None:
-    """Whether a level in ``levels`` was reported within ``window_s`` of ``t_from``:
-    'seen'; 'masked' when instead a higher level came from a node that already
-    reported that higher level before ``t_from`` (a level shows the worst condition
-    only, so a pre-existing ERROR hides a new WARN); None otherwise."""
+                   exclude=("/chaos_monitor",), only: str = "", says=()) -> str | None:
+    """Whether a level in ``levels`` was reported within ``window_s`` of ``t_from``
+    (by node ``only``, when given; with a message holding one of ``says``, when
+    given: that status is about the fault): 'seen'; 'masked' when instead a higher level came
+    from a node that already reported that higher level before ``t_from`` (a level
+    shows the worst condition only, so a pre-existing ERROR hides a new WARN); None
+    otherwise."""
     top = max(levels)
     masked = False
     for node, level, message, t in sorted(diags, key=lambda d: d[3]):
-        if node in exclude or t < t_from or t > t_from + window_s:
+        if node in exclude or (only and node != only) or t < t_from or t > t_from + window_s:
             continue
-        if level in levels:
+        if level in levels and (not says or any(w in message for w in says)):
             return "seen"
         if level > top and (level_before(diags, node, t_from) or 0) >= level:
             masked = True
@@ -225,22 +233,51 @@ def new_level(diags, level: int, t_from: float, exclude=("/chaos_monitor",)):
     return None
 
 
+def worst_on_time_share(fresh, start: int = 0, stop: int | None = None,
+                        window: int = 1000) -> float:
+    """The lowest on-time share of ``fresh[start:stop]`` over windows of ``window``
+    samples, half a window apart (1.0 with no sample)."""
+    fresh = np.asarray(fresh, bool)[max(int(start), 0):stop]
+    worst = 1.0
+    for first in range(0, max(fresh.size - window, 0) + 1, window // 2 or 1):
+        seg = fresh[first:first + window]
+        if seg.size:
+            worst = min(worst, float(seg.mean()))
+    return worst
+
+
 def expected_timing_level(fresh, min_fresh_share: float, degraded_late_share: float,
                           window: int = 1000) -> int:
     """The level a run's timing deserves: ERROR if some window's on-time share is below
     ``min_fresh_share``, WARN if some window's late share is above
     ``degraded_late_share``, else OK (0)."""
-    fresh = np.asarray(fresh, bool)
-    worst = 1.0
-    for start in range(0, max(fresh.size - window, 0) + 1, window // 2 or 1):
-        seg = fresh[start:start + window]
-        if seg.size:
-            worst = min(worst, float(seg.mean()))
+    worst = worst_on_time_share(fresh, window=window)
     if worst < min_fresh_share:
         return Level.ERROR
     if 1.0 - worst > degraded_late_share:
         return Level.WARN
     return 0
+
+
+def second_plant_reasons(seen: dict | None, t_end: float = math.inf) -> list[str]:
+    """Why a second_plant run fails on the second plant itself (``seen``:
+    runner.second_plant_seen): it must have published on ``state`` and reported, and
+    no command may have answered its run, nor armed it, before ``t_end`` (monotonic:
+    the followed run's last state; after it the second plant is the only one, and
+    the followers take it as a restart, by the rule)."""
+    if not seen or not seen.get("reported"):
+        return ["the second plant never reported (no status from it)"]
+    if not seen.get("resends"):
+        return ["the second plant published no state (not injected)"]
+    out = []
+    answers = sum(1 for t in seen.get("answered_at", ()) if t < t_end)
+    if answers:
+        out.append(f"{answers} command(s) answered the second plant's run while the "
+                   "followed run was live")
+    armed = seen.get("armed_at")
+    if armed is not None and armed < t_end:
+        out.append("the second plant's run was armed while the followed run was live")
+    return out
 
 
 @dataclass
@@ -255,7 +292,10 @@ class Observed:
     recovered_s: followers' recovery (restart); orphans: processes left; rejected:
     non-finite commands at the plant (driver); envelope_nm: the spring-torque
     envelope; alive: the controller survived; expected_level: the level the timing
-    deserves (faults with ``levels`` None); notes: reasons to fail found elsewhere.
+    deserves (faults with ``levels`` None); min_fresh_share: the bound of the
+    run's on-time share from the injection on (faults with ``timing_held``);
+    intruder: what was seen of the second plant (second_plant); notes: reasons to
+    fail found elsewhere.
     """
     dt: float
     k_fault: int = 0
@@ -271,6 +311,8 @@ class Observed:
     envelope_nm: float = math.inf
     alive: bool = True
     expected_level: int | None = None
+    min_fresh_share: float | None = None
+    intruder: dict | None = None
     notes: list = field(default_factory=list)
 
 
@@ -307,6 +349,14 @@ def score_fault(fault: Fault, traj: dict | None, baseline_max_nm: float, obs: Ob
                 reasons.append(why)
             if not obs.alive:
                 reasons.append("controller died")
+        if fault.timing_held and obs.min_fresh_share is not None and "fresh" in traj:
+            finite = np.flatnonzero(np.isfinite(np.asarray(traj["spring_torque"], float)))
+            stop = int(finite[-1]) + 1 if finite.size else 0  # an early stop's unfilled tail
+            worst = worst_on_time_share(traj["fresh"], k_fault, stop)
+            out["worst_on_time_share"] = round(worst, 3)
+            if worst < obs.min_fresh_share:
+                reasons.append(f"on-time share {worst:.2f} < min_fresh_share "
+                               f"{obs.min_fresh_share:g} in a 1 s window after the injection")
         if kind in ("track", "restart", "bringup", "stall"):
             bound = baseline_max_nm + FORCE_MARGIN_NM
             if not (err_max <= bound):
@@ -331,6 +381,12 @@ def score_fault(fault: Fault, traj: dict | None, baseline_max_nm: float, obs: Ob
         reasons.append(f"followers recovered after {recovered_s} s (bound "
                        f"{RECOVERY_BOUND_S} s)" if recovered_s is not None
                        else "controller/DOB never followed the new plant")
+    if fault.action == "second_plant":
+        pub = None if traj is None else traj.get("publish_monotonic_s")
+        pub = np.asarray(pub if pub is not None else [], float)
+        pub = pub[np.isfinite(pub) & (pub > 0)]   # unsent samples: 0 in the plant's .npz
+        reasons += second_plant_reasons(obs.intruder, float(pub.max()) if pub.size
+                                        else math.inf)
     levels = fault.levels
     if levels is None:  # the level the timing deserves
         want = obs.expected_level or 0
@@ -340,10 +396,14 @@ def score_fault(fault: Fault, traj: dict | None, baseline_max_nm: float, obs: Ob
         elif first_level(diags, {Level.ERROR}, -math.inf, None) is not None:
             reasons.append("ERROR reported though timing was within bounds")
     elif levels:
-        seen = deserved_level(diags, levels, t_fault, DIAG_WINDOW_S)
+        seen = deserved_level(diags, levels, t_fault, DIAG_WINDOW_S, only=fault.level_from,
+                              says=fault.level_says)
         if seen is None:
             names = "/".join(level_name(v) for v in sorted(levels))
-            reasons.append(f"no {names} within {DIAG_WINDOW_S:g} s")
+            by = f" from {fault.level_from}" if fault.level_from else ""
+            about = f" saying {' or '.join(repr(w) for w in fault.level_says)}" \
+                if fault.level_says else ""
+            reasons.append(f"no {names}{by}{about} within {DIAG_WINDOW_S:g} s")
         elif seen == "masked":
             out["level_note"] = "masked: an ERROR already reported before the fault"
         elif first_level(diags, levels, t_fault - 1.5, 1.5) is not None:
@@ -400,7 +460,9 @@ def score_case(fault: Fault, res, baseline_max: float, run) -> dict:
                    else None,
                    t_ref_s=t_ref, recovered_s=res.recovered_s, orphans=res.orphans,
                    rejected=res.rejected, envelope_nm=safety.spring_torque_limit_nm,
-                   alive=res.alive, expected_level=expected, notes=list(res.notes))
+                   alive=res.alive, expected_level=expected,
+                   min_fresh_share=safety.min_fresh_share if fault.timing_held else None,
+                   intruder=res.intruder, notes=list(res.notes))
     entry = score_fault(fault, traj, baseline_max, obs)
     extras = [f"domain {res.domain}", run.baseline_note]
     bound = entry.pop("zero_bound_ms", None)
@@ -410,6 +472,16 @@ def score_case(fault: Fault, res, baseline_max: float, run) -> dict:
                           "the longest gap between the driver's states") if timed
                          else "the bare loop's p99 lateness (times t0 + k dt: no "
                               "publish_monotonic_s)"))
+    worst = entry.pop("worst_on_time_share", None)
+    if worst is not None:
+        extras.append(f"worst 1 s on-time share after the injection {worst:.3f}")
+    if res.intruder:
+        seen = res.intruder
+        armed = seen.get("armed_at")
+        extras.append(f"second plant: {seen.get('resends', 0)} resends of its state 0, "
+                      f"{len(seen.get('answered_at', ()))} commands of its run, "
+                      + ("never armed" if armed is None else
+                         f"armed {armed - (res.t_fault or 0.0):+.2f} s from the injection"))
     note = entry.pop("level_note", None)
     if note:
         extras.append(note)
