@@ -14,6 +14,11 @@ path serves every case:
 - a corrupt chunk (failed CRC, undecompressible data): that chunk is skipped
   with a warning and the scan goes on with the next record; corrupt framing
   (a record running past the end, an unknown opcode) ends the scan with a warning;
+- a recording a write error stopped (a full disk: see
+  :mod:`.writer`): it ends early but whole, with a footer and no summary, and a
+  ``sea_recording_error`` metadata record, reported as a problem (the error, the
+  messages lost with the failed chunk); or, if not even its ending fitted, cut
+  at a record boundary: a truncated file as above;
 - a foreign file: channels that are not ``cdr`` are skipped with a warning; a
   ROS 2 type that is not installed is decoded from the schema text instead
   (``mcap_ros2``'s dynamic decoder).
@@ -33,6 +38,7 @@ from pathlib import Path
 from typing import Any, Callable, Iterable, Iterator
 
 from sea_control.recording.cdr import Unsupported, flat_decoder
+from sea_control.recording.writer import WRITE_ERROR_METADATA
 
 __all__ = ["RecordingError", "RecordingWarning", "ChannelInfo", "RawMessage", "Recording",
            "MCAP_MAGIC", "import_message_class"]
@@ -347,6 +353,12 @@ class Recording:
     def _finish(self) -> None:
         if self.header is None:
             self._problem("no MCAP header record")
+        stopped = self.metadata.get(WRITE_ERROR_METADATA)
+        if stopped is not None:
+            error = ": ".join(v for v in (stopped.get("errno"), stopped.get("error")) if v)
+            self._problem(f"the recording stopped early at a write error ({error or 'unknown'}); "
+                          f"{stopped.get('messages_lost', 'an unknown number of')} message(s) "
+                          "of the failed chunk lost, none written after it")
         if self.statistics is not None:
             expected = dict(self.statistics.channel_message_counts)
             got = {cid: self.counts.get(cid, 0) for cid in expected

@@ -25,9 +25,36 @@ whichever comes first. A SIGKILL therefore loses only the open chunk: at most
 ``chunk_period_s`` of messages (0.25 s by default; about 1000 messages, ~60 kB
 at 1 kHz on the four control topics), plus the summary, which
 :mod:`.reader` does without. ``fsync=True`` also survives a power cut, at a cost.
+
+A write that fails (a full disk: ENOSPC; a file size limit: EFBIG; EIO; any
+OSError of a chunk's write or ``fsync``) stops the recording at once, and the
+file is finished there, so that it stays valid whatever comes after (a kill):
+
+1. it is cut back (``ftruncate``) to the end of the last chunk written whole
+   with its message indexes: a failed write can leave part of a record, and a
+   reader would stop at it, or (a record that happened to be cut where a
+   following one could start) misread what follows; everything before the cut
+   is whole, checked records;
+2. it gets an ending of its own: the ``rosbag2`` metadata record (counts of
+   what the file holds), a ``sea_recording_error`` metadata record (the error,
+   its errno, the messages lost with the failed chunk), Data End and a Footer
+   *without summary* (``summary_start`` 0, which MCAP allows: readers then scan
+   the file, as :mod:`.reader` always does and the mcap package's seeking
+   reader does without a summary). Not the mcap writer's own summary: its
+   statistics and chunk indexes count the failed chunk. The ending is a few kB
+   and often fits where a 100 kB chunk did not: the cut frees the partial
+   record, and the file's last block is allocated already. If it still fails,
+   the ending without the ``rosbag2`` record (~300 bytes) is tried, and if that
+   fails too the file is left cut at the record boundary: no footer, which the
+   reader reports as a truncation and reads up to (see :attr:`McapWriter.ending`);
+3. the error is raised once, from the call that met it; from then on
+   :meth:`McapWriter.write` only counts (``dropped``) and :meth:`~McapWriter.flush`
+   does nothing, so a caller that must go on (the recorder) needs no second check.
+   A bag folder's ``metadata.yaml`` is written then too, if there is room.
 """
 from __future__ import annotations
 
+import errno
 import os
 import time
 from pathlib import Path
@@ -36,9 +63,10 @@ from typing import Any, Iterable, Mapping
 import yaml
 
 from sea_control.recording.schemas import message_definition, type_hash
+from sea_control.recording.sink import FileSink
 
-__all__ = ["McapWriter", "qos_profiles_yaml", "qos_to_dict", "bag_paths", "PROFILE", "LIBRARY",
-           "BAG_METADATA"]
+__all__ = ["McapWriter", "qos_profiles_yaml", "qos_to_dict", "bag_paths", "errno_name",
+           "PROFILE", "LIBRARY", "BAG_METADATA", "WRITE_ERROR_METADATA"]
 
 PROFILE = "ros2"
 SCHEMA_ENCODING = "ros2msg"
@@ -46,6 +74,7 @@ MESSAGE_ENCODING = "cdr"
 LIBRARY = "sea_control.recording"
 ROSBAG2_METADATA_VERSION = 9   # rosbag2 of Jazzy: QoS policies written as strings
 BAG_METADATA = "metadata.yaml"   # rosbag2's name for a bag folder's description
+WRITE_ERROR_METADATA = "sea_recording_error"   # the ending of a recording a write error stopped
 # Size of an MCAP Message record around its payload: opcode 1 + length 8 +
 # channel id 2 + sequence 4 + log time 8 + publish time 8 [bytes].
 _MESSAGE_RECORD_OVERHEAD = 31
@@ -112,6 +141,13 @@ def bag_paths(folder: Path | str) -> tuple[Path, Path]:
     return folder, folder / f"{folder.name}_0.mcap"
 
 
+def errno_name(err: OSError) -> str:
+    """``ENOSPC`` for an OSError of errno 28; the number if it has no name, '' without one."""
+    if err.errno is None:
+        return ""
+    return errno.errorcode.get(err.errno, str(err.errno))
+
+
 def qos_profiles_yaml(profiles: Iterable[Any]) -> str:
     """The ``offered_qos_profiles`` channel metadata: a YAML list of QoS mappings."""
     return yaml.safe_dump([qos_to_dict(p) for p in profiles], sort_keys=False,
@@ -142,6 +178,21 @@ class McapWriter:
         At close, also write ``metadata.yaml`` beside the file: the folder holding
         ``path`` is then a rosbag2 bag folder (give it ``path`` from :func:`bag_paths`).
 
+    Attributes
+    ----------
+    error : OSError or None
+        The write error that stopped the recording (see the module's docstring).
+    lost : int
+        Messages given to :meth:`write` before the error that the file does not
+        hold (the failed chunk's).
+    dropped : int
+        Messages given to :meth:`write` after the error (not written).
+    ending : str
+        How the file was finished after the error: ``'footer'`` (with the
+        ``rosbag2`` and ``sea_recording_error`` records), ``'footer without
+        rosbag2 metadata'``, ``'cut at a record boundary'`` (no footer), or
+        ``'not cut (ftruncate failed)'``; ``''`` while there was no error.
+
     Notes
     -----
     Not thread-safe: call it from one thread (the recorder's executor thread).
@@ -161,11 +212,10 @@ class McapWriter:
             raise ValueError(f"compression {compression!r}: use zstd, lz4 or none") from None
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._file = open(self.path, "wb")
+        self._file = FileSink(self.path)
         # The mcap Writer would close chunks by size only; give it a size it never
         # reaches and close chunks here, by size *and* age, flushing each to the OS.
         self._mcap = Writer(self._file, chunk_size=1 << 62, compression=kind, enable_crcs=True)
-        self._mcap.start(profile=PROFILE, library=f"{LIBRARY} (mcap-python)")
         self.compression = compression
         self.bag_metadata = bool(bag_metadata)
         self.chunk_size = int(chunk_size)
@@ -183,15 +233,31 @@ class McapWriter:
         self._first_log_ns: int | None = None
         self._last_log_ns = 0
         self.closed = False
+        self.error: OSError | None = None
+        self.lost = self.dropped = 0
+        self.ending = ""
         self.run_metadata = dict(run_metadata or {})
-        if run_metadata:
-            self.add_metadata("sea_run", run_metadata)
-            self._file.flush()
+        try:   # a disk full already: no recording (the caller's start-up fails)
+            self._mcap.start(profile=PROFILE, library=f"{LIBRARY} (mcap-python)")
+            if run_metadata:
+                self._mcap.add_metadata("sea_run", _strings(run_metadata))
+        except BaseException:
+            self._file.close()
+            raise
+        self._keep()
 
     # -- set-up -------------------------------------------------------------------
     def add_metadata(self, name: str, data: Mapping[str, str]) -> None:
-        """A metadata record (string keys and values), outside the chunks."""
-        self._mcap.add_metadata(name, {str(k): str(v) for k, v in data.items()})
+        """A metadata record (string keys and values), outside the chunks (written
+        at once; the open chunk stays open). Nothing after a write error."""
+        if self.error is not None:
+            return
+        try:
+            self._mcap.add_metadata(name, _strings(data))
+        except OSError as err:
+            self._fail(err)
+            raise
+        self._kept = (self._file.size,) + self._kept[1:]   # the open chunk is not on disk
 
     def add_topic(self, topic: str, type_name: str, offered_qos: Any = None) -> int:
         """Register ``topic`` of ``type_name`` (``pkg/msg/Type``) and return its channel id.
@@ -232,6 +298,9 @@ class McapWriter:
         """
         if self.closed:
             raise ValueError(f"{self.path}: writer is closed")
+        if self.error is not None:
+            self.dropped += 1
+            return
         try:
             channel = self._channels[topic]
         except KeyError:
@@ -269,13 +338,64 @@ class McapWriter:
         return False
 
     def flush(self) -> None:
-        """Close the open chunk (if it holds messages) and hand it to the OS."""
+        """Close the open chunk (if it holds messages) and hand it to the OS.
+        Raises the OSError that stops the recording (once; nothing after it)."""
+        if self.error is not None:
+            return
+        try:
+            self._mcap.flush()
+            if self._fsync:
+                self._file.fsync()
+        except OSError as err:
+            self._fail(err)
+            raise
         if self._open_messages:
             self.chunks_written += 1
-        self._mcap.flush()
-        if self._fsync:
-            os.fsync(self._file.fileno())
         self._open_bytes = self._open_messages = 0
+        self._keep()
+
+    # -- a write error --------------------------------------------------------------
+    def _keep(self) -> None:
+        """Remember what the file holds now, whole: its size (a record boundary) and
+        the counts and times of its messages."""
+        self._kept = (self._file.size, dict(self.counts), self._first_log_ns,
+                      self._last_log_ns, self.chunks_written)
+
+    def _fail(self, err: OSError) -> None:
+        """Stop at ``err`` and finish the file at its last whole chunk (module docstring)."""
+        self.error = err
+        written = self.message_count
+        size, counts, self._first_log_ns, self._last_log_ns, self.chunks_written = self._kept
+        self.counts = {topic: counts.get(topic, 0) for topic in self.counts}
+        self.lost = written - self.message_count
+        self._open_bytes = self._open_messages = 0
+        note = {"file": str(self.path), "error": err.strerror or str(err), "errno": errno_name(err),
+                "messages_lost": str(self.lost), "messages_kept": str(self.message_count)}
+        endings = (("footer", [("rosbag2", self._rosbag2_record()), (WRITE_ERROR_METADATA, note)]),
+                   ("footer without rosbag2 metadata", [(WRITE_ERROR_METADATA, note)]))
+        self.ending = "cut at a record boundary"
+        try:
+            for name, records in endings:
+                try:
+                    self._file.truncate(size)
+                    self._file.write(_ending(records))
+                    if self._fsync:
+                        self._file.fsync()
+                except OSError:
+                    continue
+                self.ending = name
+                break
+            else:
+                self._file.truncate(size)
+        except OSError:   # even the cut failed: the reader stops at the partial record
+            self.ending = "not cut (ftruncate failed)"
+        finally:
+            self._file.close()
+        if self.bag_metadata:
+            try:
+                self._write_bag_metadata()
+            except OSError:
+                pass   # no metadata.yaml: the MCAP file is the recording
 
     # -- end ------------------------------------------------------------------------
     @property
@@ -329,31 +449,69 @@ class McapWriter:
         text = yaml.safe_dump({"rosbag2_bagfile_information": self.rosbag2_metadata()},
                               sort_keys=False, default_flow_style=False)
         tmp = self.bag_metadata_path.with_suffix(".yaml.tmp")
-        with open(tmp, "w") as f:
-            f.write(text)
-            f.flush()
-            if self._fsync:
-                os.fsync(f.fileno())
-        os.replace(tmp, self.bag_metadata_path)
+        try:
+            with open(tmp, "w") as f:
+                f.write(text)
+                f.flush()
+                if self._fsync:
+                    os.fsync(f.fileno())
+            os.replace(tmp, self.bag_metadata_path)
+        except OSError:
+            tmp.unlink(missing_ok=True)
+            raise
+
+    def _rosbag2_record(self) -> dict:
+        return {"serialized_metadata": self.rosbag2_metadata_yaml(),
+                "ROS_DISTRO": os.environ.get("ROS_DISTRO", "jazzy")}
 
     def close(self) -> None:
-        """Write the last chunk, the ``rosbag2`` metadata, the summary and the footer."""
+        """Write the last chunk, the ``rosbag2`` metadata, the summary and the footer.
+
+        After a write error the file was finished then; this only marks the writer
+        closed. An error met here is handled as any other (the file is finished at
+        its last whole chunk) and raised.
+        """
         if self.closed:
             return
-        self.flush()
-        self.add_metadata("rosbag2", {"serialized_metadata": self.rosbag2_metadata_yaml(),
-                                      "ROS_DISTRO": os.environ.get("ROS_DISTRO", "jazzy")})
-        self._mcap.finish()
-        self._file.flush()
-        if self._fsync:
-            os.fsync(self._file.fileno())
-        self._file.close()
-        self.closed = True
-        if self.bag_metadata:
-            self._write_bag_metadata()
+        try:
+            if self.error is not None:
+                return
+            self.flush()   # raises a write error (the file is finished then)
+            try:
+                self._mcap.add_metadata("rosbag2", self._rosbag2_record())
+                self._mcap.finish()
+                if self._fsync:
+                    self._file.fsync()
+            except OSError as err:
+                self._fail(err)
+                raise
+            self._file.close()
+            if self.bag_metadata:
+                self._write_bag_metadata()
+        finally:
+            self.closed = True
 
     def __enter__(self) -> "McapWriter":
         return self
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def _ending(metadata: list[tuple[str, Mapping[str, str]]]) -> bytes:
+    """Metadata records, Data End and a Footer without summary, and the closing magic:
+    the end of a file whose data section stops early (see the module docstring)."""
+    from mcap.data_stream import RecordBuilder
+    from mcap.records import DataEnd, Footer, Metadata
+    from mcap.writer import MCAP0_MAGIC
+    builder = RecordBuilder()
+    for name, data in metadata:
+        Metadata(name=name, metadata=_strings(data)).write(builder)
+    DataEnd(data_section_crc=0).write(builder)   # 0: no CRC (the mcap writer's too)
+    Footer(summary_start=0, summary_offset_start=0, summary_crc=0).write(builder)
+    return builder.end() + MCAP0_MAGIC
+
+
+def _strings(data: Mapping[str, Any]) -> dict[str, str]:
+    """A metadata record's map: MCAP's keys and values are strings."""
+    return {str(k): str(v) for k, v in data.items()}
