@@ -6,6 +6,8 @@ before the stop signal every publisher waits until the recorder acknowledged
 all its messages (reliable QoS), so the count check is exact, not timing-based.
 """
 import os
+import re
+import resource
 import signal
 import subprocess
 import sys
@@ -22,7 +24,7 @@ import rclpy  # noqa: E402
 from rclpy.duration import Duration  # noqa: E402
 from rclpy.qos import QoSProfile  # noqa: E402
 
-from sea_control.recording.reader import Recording  # noqa: E402
+from sea_control.recording.reader import MCAP_MAGIC, Recording  # noqa: E402
 from sea_control.topics import COMMAND, DISTURBANCE, REFERENCE, STATE, control_qos  # noqa: E402
 from sea_msgs.msg import ActuatorState, DisturbanceEstimate, ForceReference, \
     MotorTorqueCommand  # noqa: E402
@@ -122,6 +124,73 @@ def test_recorder_keeps_every_message_at_1khz(ros, tmp_path, sig):
     assert {rec.channels[c].topic: n for c, n in rec.statistics.channel_message_counts.items()} \
         == {"/" + t: K for t in topics} | {"/diagnostics": N_DIAG}
     assert "wrote" in out   # the recorder logged its counts
+
+
+def test_a_full_disk_stops_the_recording_not_the_recorder(ros, tmp_path):
+    """K messages per topic on disk, then the disk full (RLIMIT_FSIZE on the recorder,
+    set from here: the kernel's EFBIG past it, a partial write first), K more, and K
+    more once the file is finished: the recorder logs the error, keeps taking messages
+    until SIGINT, exits 3, and the file holds a prefix of every topic; every message
+    is kept, lost with the failed chunk, or dropped (at least the last K per topic)."""
+    domain_id, ctx, node = ros
+    path = tmp_path / "run.mcap"
+    proc = start_recorder(domain_id, path, scenario="t", mode="pid")
+    qos = control_qos()
+    qos.depth = 2 * K + 10
+    topics = {STATE: ActuatorState, REFERENCE: ForceReference, COMMAND: MotorTorqueCommand,
+              DISTURBANCE: DisturbanceEstimate}
+    pubs = {t: node.create_publisher(cls, t, qos) for t, cls in topics.items()}
+
+    def publish(seqs, acked=True):
+        for k in seqs:   # at ~2 kHz: a burst overflows the transport and waits for repair
+            for topic, cls in topics.items():
+                pubs[topic].publish(cls(seq=k))
+            time.sleep(5e-4)
+        for p in pubs.values():
+            assert not acked or p.wait_for_all_acked(Duration(seconds=20)), "not acknowledged"
+
+    try:
+        wait_matched(list(pubs.values()), proc)
+        publish(range(K), acked=False)   # (acks come late: Fast DDS's heartbeat period)
+        deadline = time.monotonic() + 20   # the recorder's chunk timer writes them out
+        while time.monotonic() < deadline:
+            rec = Recording(path, warn=False)
+            rec.read_all()
+            if sorted(rec.topic_counts().values()) == [K] * len(topics):
+                break
+            time.sleep(0.05)
+        # 1 kB of room left: the ending fits, the next chunk does not (a chunk stays open
+        # chunk_period_s from its first message: ~1000 messages of the second batch)
+        resource.prlimit(proc.pid, resource.RLIMIT_FSIZE,
+                         (path.stat().st_size + 1024, resource.RLIM_INFINITY))
+        publish(range(K, 2 * K), acked=False)   # (acked with the third)
+        deadline = time.monotonic() + 20   # finished at the error: it ends in the magic
+        while not path.read_bytes().endswith(MCAP_MAGIC) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        publish(range(2 * K, 3 * K))       # after the error: taken and counted only
+        rc, out = stop(proc, signal.SIGINT)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert rc == 3, out
+    assert "Traceback" not in out
+    assert re.search(rf"ERROR.*{re.escape(str(path))}: write failed, EFBIG", out), out
+    end = re.search(r"ERROR.*recording stopped at a write error \(EFBIG\).*\); (\d+) "
+                    r"message\(s\) lost with the failed chunk, (\d+) dropped after it", out)
+    assert end, out
+    lost, dropped = int(end.group(1)), int(end.group(2))
+    assert dropped >= K * len(topics)   # the third batch, and what of the second came late
+    rec = Recording(path, warn=False)
+    seqs = {}
+    for raw in rec.messages():
+        seqs.setdefault(raw.topic, []).append(rec.decode(raw).seq)
+    assert rec.complete   # 1 kB held the ending: a footer
+    assert any("stopped early at a write error" in p for p in rec.problems)
+    for topic in topics:
+        got = seqs["/" + topic]
+        assert K <= len(got) < 2 * K and got == list(range(len(got))), topic
+    assert sum(map(len, seqs.values())) + lost + dropped == 3 * K * len(topics)
 
 
 def test_replay_republishes_a_recording_the_recorder_gets_back(ros, tmp_path, recorded_run):

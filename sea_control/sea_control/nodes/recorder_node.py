@@ -25,6 +25,17 @@ already delivered are still taken and written, then the file is closed with
 its summary (a complete, indexed file). A hard kill loses the open chunk only
 (``chunk_period_s``, default 0.25 s): see :mod:`sea_control.recording.writer`.
 The per-topic counts are logged at the end and returned by :meth:`close`.
+
+A write error (a full disk: ENOSPC, a file size limit: EFBIG, EIO) stops the
+recording, not the node: the writer finishes the file at once at its last whole
+chunk (:mod:`sea_control.recording.writer`), the node logs one ERROR naming the
+file, the errno and what the file holds, and goes on taking messages, only
+counting them, until SIGINT/SIGTERM; then it logs, at ERROR again, the messages
+lost with the failed chunk and dropped after it, and exits 3. It goes on because
+its exit would end the run where a supervisor stops the graph when a node dies
+(bringup does); nothing waits for the recorder, so the control loop never
+notices. The recorder publishes no diagnostics: the log and the exit status are
+how it says so.
 """
 from __future__ import annotations
 
@@ -46,11 +57,15 @@ from sea_control.nodes.runner import make_executor
 from sea_control.nodes.timers import steady_timer
 from sea_control.recording.reader import import_message_class
 from sea_control.recording.run_info import run_metadata
-from sea_control.recording.writer import McapWriter, bag_paths
+from sea_control.recording.writer import McapWriter, bag_paths, errno_name
 from sea_control.topics import COMMAND, DIAGNOSTICS, DISTURBANCE, REFERENCE, STATE, \
     TOPIC_TYPES, control_qos
 
-__all__ = ["RecorderNode", "main", "default_output", "output_paths"]
+__all__ = ["RecorderNode", "main", "default_output", "output_paths", "EXIT_STARTUP_FAILED",
+           "EXIT_WRITE_FAILED"]
+
+EXIT_STARTUP_FAILED = 1   # no recording (bad output, a disk full already)
+EXIT_WRITE_FAILED = 3     # a write error stopped the recording; the file holds what came before
 
 DIAGNOSTICS_TYPE = "diagnostic_msgs/msg/DiagnosticArray"
 JOINT_STATES = "joint_states"   # the plant's and the CAN driver's sensor_msgs/JointState
@@ -115,7 +130,7 @@ class RecorderNode(Node):
         for name in (REFERENCE, COMMAND, DISTURBANCE, STATE):
             self._subscribe(name, TOPIC_TYPES[name], qos)
         # a stalled stream still gets its open chunk written within this period
-        steady_timer(self, min(chunk_period, 0.1), self.writer.flush_if_due)
+        steady_timer(self, min(chunk_period, 0.1), self._flush_if_due)
         needed = [s for s in self._subs if s.topic_name.rsplit("/", 1)[-1] in (STATE, COMMAND)]
         watch = watch_inputs(self, needed)
         self._heard.update({s.topic_name: watch.heard for s in needed})
@@ -134,11 +149,15 @@ class RecorderNode(Node):
             if state["heard"] is not None:
                 state["heard"](state["topic"])
             now = self.get_clock().now().nanoseconds if self._sim_time else time.time_ns()
-            if info:   # single-threaded executor: the middleware's send time and counter
-                self.writer.write(state["topic"], data, now, info.get("source_timestamp") or now,
-                                  info.get("publication_sequence_number") or 0)
-            else:
-                self.writer.write(state["topic"], data, now)
+            try:
+                if info:   # single-threaded executor: the middleware's send time and counter
+                    self.writer.write(state["topic"], data, now,
+                                      info.get("source_timestamp") or now,
+                                      info.get("publication_sequence_number") or 0)
+                else:
+                    self.writer.write(state["topic"], data, now)
+            except OSError as err:   # the writer stopped and finished the file
+                self._write_failed(err)
 
         callback = on_message if self.with_info else (lambda data: on_message(data))
         sub = self.create_subscription(cls, topic, callback, qos, raw=True)
@@ -153,6 +172,21 @@ class RecorderNode(Node):
             offered = []
         self.writer.add_topic(topic, type_name, offered or None)
         return topic
+
+    def _flush_if_due(self) -> None:
+        try:
+            self.writer.flush_if_due()
+        except OSError as err:
+            self._write_failed(err)
+
+    def _write_failed(self, err: OSError) -> None:
+        """The one ERROR line of a write error (the writer raises it once)."""
+        w = self.writer
+        self.get_logger().error(
+            f"{self.path}: write failed, {errno_name(err) or 'OSError'} ({err.strerror or err}): "
+            f"recording stopped, the node goes on (nothing waits for it); the file holds "
+            f"{w.message_count} messages, finished: {w.ending}; {w.lost} lost with the "
+            "failed chunk; from now on messages are only counted")
 
     @property
     def counts(self) -> dict[str, int]:
@@ -179,16 +213,28 @@ class RecorderNode(Node):
 
     def close(self) -> dict[str, int]:
         """Drain, write the summary, close the file; returns the counts per topic."""
-        if not self.writer.closed:
+        w = self.writer
+        if not w.closed:
             self.drain()
-            self.writer.close()
-            self.get_logger().info(f"wrote {self.bag or self.path}: "
-                                   + ", ".join(f"{t} {n}" for t, n in self.counts.items()))
+            try:
+                w.close()
+            except OSError as err:
+                self._write_failed(err)
+            counts = ", ".join(f"{t} {n}" for t, n in self.counts.items())
+            if w.error is None:
+                self.get_logger().info(f"wrote {self.bag or self.path}: {counts}")
+            else:
+                self.get_logger().error(
+                    f"recording stopped at a write error ({errno_name(w.error) or 'OSError'}): "
+                    f"{self.path} holds {counts} (finished: {w.ending}); {w.lost} message(s) "
+                    f"lost with the failed chunk, {w.dropped} dropped after it")
         return self.counts
 
 
 def main(args=None) -> int:
-    """Record until SIGINT/SIGTERM; exit 0 with a complete file, 1 if start-up failed."""
+    """Record until SIGINT/SIGTERM. Exit 0: a complete file; 1 (EXIT_STARTUP_FAILED):
+    start-up failed, no recording; 3 (EXIT_WRITE_FAILED): a write error stopped the
+    recording, the file holds the messages before it (module docstring)."""
     # Own signal handling: rclpy's would shut the context down at once, and the
     # messages already delivered could then no longer be taken and written.
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
@@ -200,7 +246,7 @@ def main(args=None) -> int:
     except (ValueError, OSError) as err:
         print(f"error: {err}", file=sys.stderr)
         rclpy.try_shutdown()
-        return 1
+        return EXIT_STARTUP_FAILED
     executor = make_executor("single" if node.with_info else "events")
     executor.add_node(node)
     try:
@@ -214,7 +260,7 @@ def main(args=None) -> int:
         executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown()
-    return 0
+    return EXIT_WRITE_FAILED if node.writer.error is not None else 0
 
 
 if __name__ == "__main__":
