@@ -1,16 +1,10 @@
 """A write error stops a recording and leaves a valid file (sea_control.recording.writer).
 
-The full disk is the kernel's own: RLIMIT_FSIZE makes every write past the limit
-take the bytes that fit and then fail (EFBIG), exactly as a disk with that much
-room left takes what fits and fails with ENOSPC. Python ignores SIGXFSZ, so the
-limit is an error, not a kill. The limit is this process's (any file) and is
-lifted again at once; inside it only the recording grows.
+The full disk is the kernel's own (``disk_room.room``: RLIMIT_FSIZE, a partial
+write then EFBIG, as a full disk's partial write then ENOSPC).
 """
-import contextlib
 import errno
 import os
-import resource
-import signal
 
 import pytest
 
@@ -27,25 +21,10 @@ from sea_control.recording.writer import (BAG_METADATA, WRITE_ERROR_METADATA,  #
                                           McapWriter, bag_paths)
 from sea_msgs.msg import ActuatorState, ForceReference  # noqa: E402
 
+from disk_room import room  # noqa: E402
+
 STATE, REFERENCE = "/state", "/reference"
 BEFORE = 300   # samples written (state + reference) and flushed before the disk fills
-
-
-@pytest.fixture(autouse=True)
-def _sigxfsz_ignored():
-    if signal.getsignal(signal.SIGXFSZ) is not signal.SIG_IGN:
-        pytest.skip("SIGXFSZ is not ignored here: a file size limit would kill the process")
-
-
-@contextlib.contextmanager
-def room(nbytes):
-    """The disk has ``nbytes`` left (RLIMIT_FSIZE: no file may grow past that)."""
-    soft, hard = resource.getrlimit(resource.RLIMIT_FSIZE)
-    resource.setrlimit(resource.RLIMIT_FSIZE, (nbytes, hard))
-    try:
-        yield
-    finally:
-        resource.setrlimit(resource.RLIMIT_FSIZE, (soft, hard))
 
 
 def new_writer(path, **kw):

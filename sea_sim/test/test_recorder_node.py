@@ -191,6 +191,9 @@ def test_a_full_disk_stops_the_recording_not_the_recorder(ros, tmp_path):
         got = seqs["/" + topic]
         assert K <= len(got) < 2 * K and got == list(range(len(got))), topic
     assert sum(map(len, seqs.values())) + lost + dropped == 3 * K * len(topics)
+    # the fault bench's check (recorder_disk_full) reads this very log and file
+    from sea_sim.bench.chaos.recording_check import disk_full_findings
+    assert disk_full_findings(rc, out, path)[0] == []
 
 
 def test_replay_republishes_a_recording_the_recorder_gets_back(ros, tmp_path, recorded_run):

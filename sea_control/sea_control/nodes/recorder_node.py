@@ -61,8 +61,8 @@ from sea_control.recording.writer import McapWriter, bag_paths, errno_name
 from sea_control.topics import COMMAND, DIAGNOSTICS, DISTURBANCE, REFERENCE, STATE, \
     TOPIC_TYPES, control_qos
 
-__all__ = ["RecorderNode", "main", "default_output", "output_paths", "EXIT_STARTUP_FAILED",
-           "EXIT_WRITE_FAILED"]
+__all__ = ["RecorderNode", "main", "default_output", "output_paths", "write_failed_text",
+           "stopped_text", "EXIT_STARTUP_FAILED", "EXIT_WRITE_FAILED"]
 
 EXIT_STARTUP_FAILED = 1   # no recording (bad output, a disk full already)
 EXIT_WRITE_FAILED = 3     # a write error stopped the recording; the file holds what came before
@@ -96,6 +96,23 @@ def _params_file_from_args(argv) -> str:
         if arg == "--params-file":
             return argv[i + 1]
     return ""
+
+
+def write_failed_text(path: Path, writer: McapWriter, err: OSError) -> str:
+    """The recorder's ERROR line at a write error."""
+    return (f"{path}: write failed, {errno_name(err) or 'OSError'} ({err.strerror or err}): "
+            "recording stopped, the node goes on (nothing waits for it); the file holds "
+            f"{writer.message_count} messages, finished: {writer.ending}; {writer.lost} lost "
+            "with the failed chunk; from now on messages are only counted")
+
+
+def stopped_text(path: Path, writer: McapWriter) -> str:
+    """The recorder's closing ERROR line after a write error: what the file holds,
+    what was lost with the failed chunk and dropped after it."""
+    counts = ", ".join(f"{t} {n}" for t, n in writer.counts.items())
+    return (f"recording stopped at a write error ({errno_name(writer.error) or 'OSError'}): "
+            f"{path} holds {counts} (finished: {writer.ending}); {writer.lost} message(s) "
+            f"lost with the failed chunk, {writer.dropped} dropped after it")
 
 
 class RecorderNode(Node):
@@ -181,12 +198,7 @@ class RecorderNode(Node):
 
     def _write_failed(self, err: OSError) -> None:
         """The one ERROR line of a write error (the writer raises it once)."""
-        w = self.writer
-        self.get_logger().error(
-            f"{self.path}: write failed, {errno_name(err) or 'OSError'} ({err.strerror or err}): "
-            f"recording stopped, the node goes on (nothing waits for it); the file holds "
-            f"{w.message_count} messages, finished: {w.ending}; {w.lost} lost with the "
-            "failed chunk; from now on messages are only counted")
+        self.get_logger().error(write_failed_text(self.path, self.writer, err))
 
     @property
     def counts(self) -> dict[str, int]:
@@ -224,10 +236,7 @@ class RecorderNode(Node):
             if w.error is None:
                 self.get_logger().info(f"wrote {self.bag or self.path}: {counts}")
             else:
-                self.get_logger().error(
-                    f"recording stopped at a write error ({errno_name(w.error) or 'OSError'}): "
-                    f"{self.path} holds {counts} (finished: {w.ending}); {w.lost} message(s) "
-                    f"lost with the failed chunk, {w.dropped} dropped after it")
+                self.get_logger().error(stopped_text(self.path, w))
         return self.counts
 
 

@@ -13,7 +13,8 @@ Modules, one job each: ``faults`` (the fault list, as data), ``scoring`` (the pa
 rules, pure), ``report`` (tables, Markdown, JSON), ``context`` (the bench's context
 object and one run's measurements), ``processes`` (start, stop, orphans, domains),
 ``graph`` (the processes of a run on each path), ``runner`` (one run, the faults'
-actions), ``monitor`` (the bench's own ROS node), ``prewarmed_controller`` (the
+actions), ``recording_check`` (recorder_disk_full's rules on the recorder's exit, log
+and file), ``monitor`` (the bench's own ROS node), ``prewarmed_controller`` (the
 duplicate controller's process), ``__main__`` (the command line).
 
 This package imports without ROS: rclpy only where a run starts.

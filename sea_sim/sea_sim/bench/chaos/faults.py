@@ -10,16 +10,20 @@ from dataclasses import dataclass
 from sea_control.safety import Level
 
 __all__ = ["Fault", "FAULTS", "MODES", "PATHS", "KINDS", "ACTIONS", "STALL_S", "INJECT_RATE_HZ",
-           "INJECT_S", "faults_on"]
+           "INJECT_S", "DISK_ROOM_BYTES", "faults_on"]
 
 MODES = ("mpc_dob", "ff_pid_dob")
 PATHS = ("plant", "can")   # the plant node; the CAN driver node + the simulated module
 KINDS = ("track", "zero", "stall", "restart", "bringup", "bounded")
 ACTIONS = ("kill", "stall", "restart", "second_controller", "nan", "set_params",
-           "contention", "signal")
+           "contention", "signal", "disk_full")
 STALL_S = 1.0              # a stall lasts this long
 INJECT_RATE_HZ = 50.0      # NaN injections per second, for INJECT_S
 INJECT_S = 1.0
+# disk_full: the room left on the recorder's "disk" past its file's size at the
+# injection [bytes]: one block, what a full file system often still has in the
+# file's last one. The next chunk does not fit; the file's ending may.
+DISK_ROOM_BYTES = 4096
 
 WARN, ERROR = Level.WARN, Level.ERROR
 PLANT, BOTH, CAN = frozenset({"plant"}), frozenset(PATHS), frozenset({"can"})
@@ -40,7 +44,9 @@ class Fault:
     second_controller (a second controller node appears); nan (NaN messages on
     ``target``: reference or state); set_params (extreme parameters on the
     controller); contention (busy processes for the whole run); signal (``target``:
-    SIGINT or SIGTERM to bringup).
+    SIGINT or SIGTERM to bringup); disk_full (``target``'s files may grow no more
+    than DISK_ROOM_BYTES past the recording's size: RLIMIT_FSIZE set on its process,
+    the kernel then refuses the write, EFBIG, as a full disk does with ENOSPC).
     """
     name: str
     kind: str
@@ -101,6 +107,11 @@ FAULTS = {f.name: f for f in [
     Fault("recorder_kill", "track", frozenset(),
           "SIGKILL the recorder: control unaffected (no level required, no ERROR)",
           "kill", "recorder", recorder=True),
+    Fault("recorder_disk_full", "track", frozenset(),
+          "the recorder's disk full (RLIMIT_FSIZE on its process, 4 kB of room left): "
+          "control unaffected (no level required, no ERROR); the recorder logs the write "
+          "error, finishes its file and exits 3, the file readable",
+          "disk_full", "recorder", recorder=True),
     Fault("param_extremes", "bounded", frozenset(),
           "in-range extreme gains/weights via SetParameters on /controller: the controller "
           "survives, |spring torque| within the envelope (any level)", "set_params",

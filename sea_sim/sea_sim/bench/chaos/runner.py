@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import math
 import os
+import resource
+import shutil
 import signal
 import subprocess
 import tempfile
@@ -25,12 +27,13 @@ from sea_control.params import field_specs, load_stack_config
 from sea_control.topics import COMMAND, REFERENCE, STATE
 from sea_sim.bench.chaos import graph, processes
 from sea_sim.bench.chaos.context import ChaosRun, Measurements
-from sea_sim.bench.chaos.faults import INJECT_RATE_HZ, INJECT_S, STALL_S, Fault
+from sea_sim.bench.chaos.faults import DISK_ROOM_BYTES, INJECT_RATE_HZ, INJECT_S, STALL_S, Fault
+from sea_sim.bench.chaos.recording_check import disk_full_findings
 from sea_sim.bench.chaos.scoring import (BASELINE_FRESH, ORPHAN_WAIT_S, force_error,
                                          max_abs_error)
 from sea_sim.bench.ros_graph import BareLoop
 
-__all__ = ["FaultCase", "run_case", "inject", "run_baseline", "machine_on_time",
+__all__ = ["FaultCase", "run_case", "inject", "fill_disk", "run_baseline", "machine_on_time",
            "extreme_parameters", "NYQUIST_SHARE", "BRINGUP_EXIT_S"]
 
 NYQUIST_SHARE = 0.99       # param_extremes: cut-offs up to this share of Nyquist
@@ -75,7 +78,7 @@ def _new_case(run: ChaosRun, fault: Fault | None, mode: str, path: str) -> Fault
     tmp = Path(tempfile.mkdtemp(prefix=f"sea_chaos_{name}_{mode}_"))
     logs = run.logs / (f"{name}_{mode}" if path == "plant" else f"{path}_{name}_{mode}")
     logs.mkdir(parents=True, exist_ok=True)
-    for old in list(logs.glob("*.log")) + list(logs.glob("*.npz")):
+    for old in list(logs.glob("*.log")) + list(logs.glob("*.npz")) + list(logs.glob("*.mcap")):
         old.unlink()
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
                PYTHONUNBUFFERED="1", SEA_CHAOS_RUN=marker)
@@ -132,6 +135,8 @@ def run_case(fault: Fault | None, mode: str, run: ChaosRun, path: str = "plant")
             res.notes.append("orphans: " + ", ".join(processes.cmdline(p) for p in orphans)[:200])
             processes.kill_orphans(orphans)
     graph.collect(case)
+    if fault is not None and fault.action == "disk_full":
+        _check_recording(case)
     for p in case.tmp.glob("*"):
         p.unlink()
     case.tmp.rmdir()
@@ -182,6 +187,8 @@ def inject(case: FaultCase, end_wait: float) -> float:
             res.info.append("refused: " + ", ".join(bad))
     elif action == "contention":
         res.t_fault = res.t_arm
+    elif action == "disk_full":
+        fill_disk(case.procs[fault.target].pid, case.args.record, res)
     elif action == "signal":
         p = case.procs["bringup"]
         p.send_signal(getattr(signal, fault.target))
@@ -193,6 +200,33 @@ def inject(case: FaultCase, end_wait: float) -> float:
             res.notes.append(f"bringup still running {BRINGUP_EXIT_S:g} s after the signal")
         return time.monotonic()
     return end_wait
+
+
+def fill_disk(pid: int, path: Path, res: Measurements) -> None:
+    """No file of process ``pid`` may grow past ``path``'s size + DISK_ROOM_BYTES
+    (RLIMIT_FSIZE, set on the running process: prlimit(2), same user)."""
+    try:
+        size = path.stat().st_size
+        _, hard = resource.prlimit(pid, resource.RLIMIT_FSIZE)
+        resource.prlimit(pid, resource.RLIMIT_FSIZE, (size + DISK_ROOM_BYTES, hard))
+    except OSError as err:
+        res.notes.append(f"the disk could not be filled: {err}")
+        return
+    res.info.append(f"recorder's files limited to {size} + {DISK_ROOM_BYTES} bytes")
+
+
+def _check_recording(case: FaultCase) -> None:
+    """disk_full: the recorder's exit, log and file (kept beside the logs)."""
+    log, path = case.logs / "recorder.log", case.args.record
+    if path.is_file():
+        shutil.copyfile(path, case.logs / path.name)
+    try:
+        text = log.read_text(errors="replace")
+    except OSError:
+        text = ""
+    notes, info = disk_full_findings(case.procs["recorder"].returncode, text, path)
+    case.res.notes += notes
+    case.res.info += info
 
 
 def _restart(case: FaultCase, node: str) -> float:

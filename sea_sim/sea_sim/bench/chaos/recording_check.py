@@ -1,0 +1,55 @@
+"""recorder_disk_full's own pass rules: the recorder said so, and left a file the
+project's reader takes (what ``sea_control.recording.writer`` promises on a write
+error). Reads the recorder's exit status, its log and its file; no ROS graph."""
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+__all__ = ["disk_full_findings"]
+
+_FAILED = re.compile(r"\[ERROR\].*: write failed, (E[A-Z0-9]+)")
+_COUNTS = re.compile(r"\[ERROR\].*recording stopped at a write error.*; (\d+) message\(s\) "
+                     r"lost with the failed chunk, (\d+) dropped after it")
+
+
+def disk_full_findings(returncode: int | None, log_text: str,
+                       path: Path) -> tuple[list[str], list[str]]:
+    """(reasons to fail, context) of a run whose recorder's disk filled.
+
+    It passes when the recorder exited EXIT_WRITE_FAILED, its log has the write
+    error's ERROR line and its closing counts, and ``path`` reads with state
+    messages and either a footer (the writer's ending) or cut at a record boundary
+    (no room even for that), nothing else wrong with it.
+    """
+    from sea_control.nodes.recorder_node import EXIT_WRITE_FAILED
+    from sea_control.recording.reader import Recording, RecordingError
+    notes, info = [], []
+    if returncode != EXIT_WRITE_FAILED:
+        notes.append(f"recorder exit {returncode}, not {EXIT_WRITE_FAILED} (stopped by a "
+                     "write error)")
+    failed, counts = _FAILED.search(log_text), _COUNTS.search(log_text)
+    if failed is None:
+        notes.append("the recorder logged no write error")
+    if counts is None:
+        notes.append("the recorder logged no lost/dropped counts")
+    else:
+        info.append(f"recorder {failed.group(1) if failed else '?'}: {counts.group(1)} lost "
+                    f"with the failed chunk, {counts.group(2)} dropped after it")
+    try:
+        rec = Recording(path, warn=False)
+        states = [m for m in rec.messages() if m.topic.rsplit("/", 1)[-1] == "state"]
+    except RecordingError as err:
+        notes.append(f"recording unreadable: {err}")
+        return notes, info
+    cut = [p for p in rec.problems if "at a record boundary" in p]
+    other = [p for p in rec.problems if p not in cut and "stopped early at a write error" not in p]
+    ending = "a footer" if rec.complete else "cut at a record boundary" if cut else None
+    if ending is None or other:
+        notes.append("recording damaged: " + " | ".join(other or rec.problems)[:300])
+    if not states:
+        notes.append("the recording holds no state")
+    else:
+        info.append(f"recording: {sum(rec.topic_counts().values())} messages, states up to "
+                    f"seq {rec.decode(states[-1]).seq}, ending {ending}")
+    return notes, info
