@@ -336,16 +336,17 @@ def test_rt_runs_the_plant_sched_fifo_on_a_core_of_its_own_and_the_dob_below_it(
         kids = wait_for_nodes(proc, 3)
         by_name = {next(n for n in ("plant", "dob", "controller") if f"/{n} " in c + " "
                         or f"{n}_node" in c): p for p, (_, c) in kids.items()}
-        # bringup sets each process's scheduling just after it starts it: read once
-        # all three have theirs (or the deadline says they never did)
+        # bringup sets each process's policy, then its cores, just after it starts it:
+        # read once all three have both (or the deadline says they never did)
         deadline = time.monotonic() + 10.0
         while True:
             policy = {n: os.sched_getscheduler(p) for n, p in by_name.items()}
-            if all(v == os.SCHED_FIFO for v in policy.values()) \
-                    or time.monotonic() > deadline:
+            cores = {n: os.sched_getaffinity(p) for n, p in by_name.items()}
+            settled = all(v == os.SCHED_FIFO for v in policy.values()) and (
+                len(os.sched_getaffinity(0)) < 2 or cores["plant"] == cores["controller"])
+            if settled or time.monotonic() > deadline:
                 break
             time.sleep(0.05)
-        cores = {n: os.sched_getaffinity(p) for n, p in by_name.items()}
         prio = {n: os.sched_getparam(p).sched_priority for n, p in by_name.items()}
     finally:
         proc.send_signal(signal.SIGTERM)
