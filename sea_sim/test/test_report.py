@@ -78,3 +78,19 @@ def test_a_json_without_the_keys_its_page_needs_is_one_line_and_exit_2(tmp_path,
     assert report.main(["--results", str(results), "--out", str(tmp_path / "pages")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "bench.json" in err[0] and "qp_solve_us" in err[0], err
+
+
+def test_the_interaction_page_shows_the_impedance_limits_where_the_json_has_them():
+    render_interaction = report.render_interaction
+    base = {"setpoint_tracking": {}, "impedance": {}, "transparency": {}}
+    assert not any("Impedance limits" in line for line in render_interaction(base))
+    doc = {**base,
+           "impedance_limits": {"mpc_dob": {"nominal": {
+               "damping": {"0": {"stable_max_nm_per_rad": 1068.0,
+                                 "passive_max_nm_per_rad": None}},
+               "stable_max_damping_nm_s_per_rad": {"0": 14.87}}}},
+           "shipped_limits": {"mpc_dob": {"sweep": {"inside": False, "why": "below"}}},
+           "passivity": {"mpc_dob": {"max_energy_out_j": 3.446, "runs": 120}}}
+    text = "\n".join(render_interaction(doc))
+    assert "| mpc_dob | nominal | 1068 | - | 14.87 |" in text
+    assert "| mpc_dob | sweep | no | below |" in text and "| mpc_dob | 3.446 | 120 |" in text

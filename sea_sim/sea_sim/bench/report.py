@@ -345,7 +345,45 @@ def render_interaction(doc: dict) -> list[str]:
             + table(["K [N m/rad]", "mode", "apparent [N m/rad]", "relative error"], imp)
             + ["", "## Transparency under a person (`transparency.<mode>.<f_hz>`)", ""]
             + table(["mode", "f [Hz]", "spring torque RMS [N m]", "person's torque RMS [N m]"],
-                    tr))
+                    tr)
+            + _impedance_limits(doc))
+
+
+def _impedance_limits(doc: dict) -> list[str]:
+    """The impedance loop's limits and the port's energy, where the JSON has them
+    (``impedance_limits``, ``shipped_limits``, ``passivity``)."""
+    out = []
+    try:
+        if "impedance_limits" in doc:
+            rows = []
+            for m, plants in as_dict(doc["impedance_limits"], "impedance_limits").items():
+                for plant, e in as_dict(plants, f"mode {m}").items():
+                    at_zero = as_dict(e.get("damping", {}), "damping").get("0", {})
+                    damping = as_dict(e.get("stable_max_damping_nm_s_per_rad", {}),
+                                      "stable_max_damping_nm_s_per_rad")
+                    rows.append([m, plant, num(at_zero.get("stable_max_nm_per_rad")),
+                                 num(at_zero.get("passive_max_nm_per_rad")),
+                                 num(damping.get("0"))])
+            out += ["", "## Impedance limits of the linear loop (`impedance_limits.<mode>`)", "",
+                    "The largest stable (and passive) virtual stiffness at zero virtual "
+                    "damping, and the largest stable damping at zero stiffness; `sweep`: "
+                    "the least over the sweep's plants.", ""]
+            out += table(["mode", "plant", "stable K_v max [N m/rad]",
+                          "passive K_v max [N m/rad]", "stable D_v max [N m s/rad]"], rows)
+        if "shipped_limits" in doc:
+            rows = [[m, plant, num(e.get("inside")), num(e.get("why"))]
+                    for m, plants in as_dict(doc["shipped_limits"], "shipped_limits").items()
+                    for plant, e in as_dict(plants, f"mode {m}").items()]
+            out += ["", "## The shipped limits against them (`shipped_limits.<mode>`)", ""]
+            out += table(["mode", "plant", "inside", "why not"], rows)
+        if "passivity" in doc:
+            rows = [[m, num(e.get("max_energy_out_j")), num(e.get("runs"))]
+                    for m, e in as_dict(doc["passivity"], "passivity").items()]
+            out += ["", "## Energy the port gives out (`passivity.<mode>.max_energy_out_j`)", ""]
+            out += table(["mode", "max energy out [J]", "runs"], rows)
+    except AttributeError as e:
+        raise Malformed(f"an entry that is not an object ({e})") from None
+    return out
 
 
 def render_generic(doc) -> list[str]:
