@@ -50,3 +50,21 @@ def domain():
 def new_domain_id():
     """For fixtures wider than a test: call it for a fresh domain id."""
     return next_domain_id
+
+
+@pytest.fixture
+def ros(domain):
+    """(executor, nodes): rclpy started on this test's domain, a single-threaded
+    executor, and a list the test appends its nodes to (removed and destroyed at the
+    end, then rclpy shut down). rclpy is imported here: the fixture is shared by test
+    folders that also run without a ROS environment."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    rclpy.init(args=["--ros-args"], domain_id=domain)
+    ex = SingleThreadedExecutor()
+    nodes = []
+    yield ex, nodes
+    for n in nodes:
+        ex.remove_node(n)
+        n.destroy_node()
+    rclpy.try_shutdown()

@@ -14,7 +14,6 @@ if not os.environ.get("SEA_ENV"):
     pytest.skip("ROS env not sourced (use scripts/run.sh or make test)", allow_module_level=True)
 
 import rclpy  # noqa: E402
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 
 from sea_control.force_controller import ForceController, SolverStatus  # noqa: E402
@@ -34,18 +33,6 @@ def inputs(k, stiffness):
     reference = 5.0 + 3.0 * math.sin(0.02 * k)
     measured = (5.0 + 3.0 * math.sin(0.02 * (k - 7))) / stiffness + 1e-5 * math.cos(0.4 * k)
     return reference, measured, 0.2 * math.sin(0.03 * k) + 0.1
-
-
-@pytest.fixture
-def ros(domain):
-    rclpy.init(args=["--ros-args"], domain_id=domain)
-    ex = SingleThreadedExecutor()
-    nodes = []
-    yield ex, nodes
-    for n in nodes:
-        ex.remove_node(n)
-        n.destroy_node()
-    rclpy.try_shutdown()
 
 
 class Harness:

@@ -13,7 +13,6 @@ if not os.environ.get("SEA_ENV"):
     pytest.skip("ROS env not sourced (use scripts/run.sh or make test)", allow_module_level=True)
 
 import rclpy  # noqa: E402
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 
 from sea_control.dob import DisturbanceObserver  # noqa: E402
@@ -76,18 +75,6 @@ class Harness:
             self.ex.spin_once(timeout_sec=0.01)
         assert len(self.got) == n + expect, (k, len(self.got) - n)
         return self.got[n:]
-
-
-@pytest.fixture
-def ros(domain):
-    rclpy.init(args=["--ros-args"], domain_id=domain)
-    ex = SingleThreadedExecutor()
-    nodes = []
-    yield ex, nodes
-    for n in nodes:
-        ex.remove_node(n)
-        n.destroy_node()
-    rclpy.try_shutdown()
 
 
 def check(est, k, d_hat, valid=True, run_id=RUN_A):

@@ -13,7 +13,6 @@ if not os.environ.get("SEA_ENV"):
     pytest.skip("ROS env not sourced (use scripts/run.sh or make test)", allow_module_level=True)
 
 import rclpy  # noqa: E402
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 
 from sea_control.nodes.announce import start_line  # noqa: E402
@@ -23,18 +22,6 @@ from sea_control.nodes.reference_node import ReferenceNode  # noqa: E402
 from sea_msgs.msg import ActuatorState  # noqa: E402
 
 pytestmark = pytest.mark.ros
-
-
-@pytest.fixture
-def ros(domain):
-    rclpy.init(args=["--ros-args"], domain_id=domain)
-    ex = SingleThreadedExecutor()
-    nodes = []
-    yield ex, nodes
-    for n in nodes:
-        ex.remove_node(n)
-        n.destroy_node()
-    rclpy.try_shutdown()
 
 
 def spin_for(ex, seconds):

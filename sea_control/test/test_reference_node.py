@@ -12,7 +12,6 @@ if not os.environ.get("SEA_ENV"):
     pytest.skip("ROS env not sourced (use scripts/run.sh or make test)", allow_module_level=True)
 
 import rclpy  # noqa: E402
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 
 from sea_control.nodes.reference_node import ReferenceNode, reference_message  # noqa: E402
@@ -26,18 +25,6 @@ RUN_A, RUN_B = 0x1111, 0x2222
 # long enough that two states sent back to back by this test are never that far
 # apart, however loaded the host: the test does not depend on timing
 HOLD_S = 0.5
-
-
-@pytest.fixture
-def ros(domain):
-    rclpy.init(args=["--ros-args"], domain_id=domain)
-    ex = SingleThreadedExecutor()
-    nodes = []
-    yield ex, nodes
-    for n in nodes:
-        ex.remove_node(n)
-        n.destroy_node()
-    rclpy.try_shutdown()
 
 
 def spin_until(ex, cond, timeout_s=10.0):

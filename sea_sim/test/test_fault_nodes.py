@@ -14,7 +14,6 @@ if not os.environ.get("SEA_ENV"):
     pytest.skip("ROS env not sourced (use scripts/run.sh or make test)", allow_module_level=True)
 
 import rclpy  # noqa: E402
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 
 from sea_control.dob import DisturbanceObserver  # noqa: E402
@@ -30,18 +29,6 @@ from sea_sim.sim.nodes.plant_node import PlantNode  # noqa: E402
 pytestmark = pytest.mark.ros
 
 RUN_A, RUN_B = 0x1111, 0x2222
-
-
-@pytest.fixture
-def ros(domain):
-    rclpy.init(args=["--ros-args"], domain_id=domain)
-    ex = SingleThreadedExecutor()
-    nodes = []
-    yield ex, nodes
-    for n in nodes:
-        ex.remove_node(n)
-        n.destroy_node()
-    rclpy.try_shutdown()
 
 
 def spin_until(ex, cond, timeout_s=5.0):

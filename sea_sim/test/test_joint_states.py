@@ -16,7 +16,6 @@ if not os.environ.get("SEA_ENV"):
 
 import can  # noqa: E402
 import rclpy  # noqa: E402
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 
@@ -31,18 +30,6 @@ from sea_sim.sim.nodes.plant_node import PlantNode  # noqa: E402
 from sea_sim.sim.plant import SeaPlant  # noqa: E402
 
 _ids = itertools.count()
-
-
-@pytest.fixture
-def ros(domain):
-    rclpy.init(args=["--ros-args"], domain_id=domain)
-    ex = SingleThreadedExecutor()
-    nodes = []
-    yield ex, nodes
-    for n in nodes:
-        ex.remove_node(n)
-        n.destroy_node()
-    rclpy.try_shutdown()
 
 
 def stamp_ns(stamp):
