@@ -124,6 +124,15 @@ class RecorderNodeParams:
                             read_only=True, default="zstd")
     executor: str = spec("", "events (faster) or single (also records publish times)",
                          choices=("events", "single"), read_only=True, default="events")
+    wait_for: str = spec("", "control topics (comma-separated: reference, command, "
+                             "disturbance_estimate) whose readers must each match a "
+                             "publisher before the recorder takes states: a run starts once "
+                             "its state readers are there, so their first messages are "
+                             "recorded; empty: take states at once", read_only=True,
+                         default="")
+    wait_for_timeout_s: float = spec("s", "after this long, take states anyway (a WARN "
+                                          "names the topics not matched)", gt=0.0,
+                                     le=600.0, read_only=True, default=10.0)
 
 
 @dataclass(frozen=True)

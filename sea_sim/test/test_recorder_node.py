@@ -232,3 +232,52 @@ def recorded_run(cfg, scenario, tmp_path):
     from sea_sim.sim.inprocess import simulate
     sc = dataclasses.replace(scenario("3"), duration_s=0.2)
     return record_run(simulate(cfg, sc, "ff_pid_dob"), tmp_path / "orig.mcap", cfg, sc)
+
+
+def test_with_wait_for_the_recorder_takes_states_only_once_it_matched_those_writers(ros,
+                                                                                   tmp_path):
+    """A run starts once its state readers are there: with wait_for the recorder's
+    state reader comes only after its reference and command readers matched a
+    publisher, so those topics' first messages are in the file; without a writer of
+    one of them it takes states at the timeout, with a WARN."""
+    domain_id, ctx, node = ros
+    q = control_qos()
+    state_pub = node.create_publisher(ActuatorState, STATE, q)
+    proc = start_recorder(domain_id, tmp_path / "run.mcap", wait_for="reference,command",
+                          wait_for_timeout_s=60.0)
+    try:
+        deadline = time.monotonic() + 2.0   # the recorder up, its other readers matching
+        while time.monotonic() < deadline:
+            assert state_pub.get_subscription_count() == 0, "state taken before its writers"
+            time.sleep(0.05)
+        ref_pub = node.create_publisher(ForceReference, REFERENCE, q)
+        cmd_pub = node.create_publisher(MotorTorqueCommand, COMMAND, q)
+        wait_matched([state_pub, ref_pub, cmd_pub], proc)
+        for k in range(5):   # the first messages of a run, sent as soon as it may start
+            ref_pub.publish(ForceReference(seq=k))
+            state_pub.publish(ActuatorState(seq=k, valid=True))
+        for p in (ref_pub, state_pub):
+            assert p.wait_for_all_acked(Duration(seconds=10))
+    finally:
+        rc, out = stop(proc, signal.SIGINT)
+    assert rc == 0, out
+    counts = {}
+    for raw in Recording(tmp_path / "run.mcap").messages():
+        counts[raw.topic] = counts.get(raw.topic, 0) + 1
+    assert counts.get(f"/{REFERENCE}") == 5 and counts.get(f"/{STATE}") == 5, counts
+
+    proc = start_recorder(domain_id, tmp_path / "other.mcap", wait_for=DISTURBANCE,
+                          wait_for_timeout_s=0.5)
+    try:
+        wait_matched([state_pub], proc)
+    finally:
+        rc, out = stop(proc, signal.SIGINT)
+    assert rc == 0 and f"no publisher matched on /{DISTURBANCE}" in out, out
+
+
+def test_an_unknown_topic_to_wait_for_is_one_line(ros, tmp_path):
+    domain_id, ctx, node = ros
+    proc = start_recorder(domain_id, tmp_path / "run.mcap", wait_for="referenc")
+    out, _ = proc.communicate(timeout=60)
+    assert proc.returncode != 0 and "wait_for: referenc is not one of" in out, out
+    assert "Traceback" not in out, out

@@ -44,6 +44,7 @@ import signal
 import sys
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 import rclpy
 from rclpy.node import Node
@@ -87,6 +88,16 @@ def output_paths(output: str, scenario: str = "", mode: str = "") -> tuple[Path,
     if path.suffix == ".mcap":
         return path, False
     return bag_paths(path)[1], True
+
+
+def _topics(text: str, allowed, key: str) -> set[str]:
+    """The comma-separated topic names of ``text``; ValueError naming ``key`` for one
+    that is not ``allowed``."""
+    names = {t.strip() for t in text.split(",") if t.strip()}
+    unknown = sorted(names - set(allowed))
+    if unknown:
+        raise ValueError(f"{key}: {', '.join(unknown)} is not one of {', '.join(allowed)}")
+    return names
 
 
 def _params_file_from_args(argv) -> str:
@@ -140,20 +151,48 @@ class RecorderNode(Node):
         # diagnostics publishers use.
         self._subscribe(DIAGNOSTICS, DIAGNOSTICS_TYPE, QoSProfile(depth=100))
         self._subscribe(JOINT_STATES, JOINT_STATE_TYPE, QoSProfile(depth=100))
-        # state last: the plant starts a run once its state readers are there; made
-        # last, this reader is usually matched last too (Fast DDS announces a
-        # participant's endpoints in the order they are made), so the run's first
-        # commands and references find the other readers here. Likely, not certain.
-        for name in (REFERENCE, COMMAND, DISTURBANCE, STATE):
+        for name in (REFERENCE, COMMAND, DISTURBANCE):
             self._subscribe(name, TOPIC_TYPES[name], qos)
+        # state last: the plant starts a run once its state readers are there. With
+        # ``wait_for`` the state reader is made only once each of those topics' readers
+        # has matched a publisher (DDS matches each pair of processes on its own time:
+        # a reader made first is not matched first), so the run's first messages on
+        # them are recorded; else at once, and a reader matched late misses the start.
+        waited = _topics(local.wait_for, (REFERENCE, COMMAND, DISTURBANCE), "wait_for")
+        self._waited = [s for s in self._subs if s.topic_name.rsplit("/", 1)[-1] in waited]
+        self._state_qos = qos
+        self._wait_timeout_s = local.wait_for_timeout_s
+        self._wait_until = time.monotonic() + local.wait_for_timeout_s
+        self._wait_timer = None
+        if self._waited:
+            self._wait_timer = steady_timer(self, 0.01, self._take_states_once_matched)
+        else:
+            self._subscribe(STATE, TOPIC_TYPES[STATE], qos)
         # a stalled stream still gets its open chunk written within this period
         steady_timer(self, min(chunk_period, 0.1), self._flush_if_due)
-        needed = [s for s in self._subs if s.topic_name.rsplit("/", 1)[-1] in (STATE, COMMAND)]
+        state = SimpleNamespace(topic_name=self.resolve_topic_name(STATE))
+        needed = [s for s in self._subs if s.topic_name.rsplit("/", 1)[-1] == COMMAND] + [state]
         watch = watch_inputs(self, needed)
         self._heard.update({s.topic_name: watch.heard for s in needed})
-        announce(self, None, self._subs, [], output=self.bag or path,
-                 bag_folder=self.bag is not None, compression=compression,
-                 queue_depth=depth, executor="single" if self.with_info else "events")
+        announce(self, None, self._subs + ([state] if self._waited else []), [],
+                 output=self.bag or path, bag_folder=self.bag is not None,
+                 compression=compression, queue_depth=depth,
+                 executor="single" if self.with_info else "events",
+                 **({"wait_for": ",".join(sorted(waited))} if waited else {}))
+
+    def _take_states_once_matched(self) -> None:
+        """``wait_for``: make the state reader once every waited reader has matched a
+        publisher, or at the timeout (WARN naming the ones that did not)."""
+        missing = [s.topic_name for s in self._waited if s.get_publisher_count() < 1]
+        if missing and time.monotonic() < self._wait_until:
+            return
+        self._wait_timer.cancel()
+        if missing:
+            self.get_logger().warn(
+                f"no publisher matched on {', '.join(missing)} within "
+                f"{self._wait_timeout_s:g} s: taking states anyway (their first messages "
+                "may be missing)")
+        self._subscribe(STATE, TOPIC_TYPES[STATE], self._state_qos)
 
     def _subscribe(self, topic: str, type_name: str, qos) -> None:
         cls = import_message_class(type_name)

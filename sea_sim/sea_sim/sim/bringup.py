@@ -71,6 +71,7 @@ from sea_control.processes import (STOP_SIGNALS, TEARDOWN_HUNG_RETURNCODE, check
                                    cpu_snapshot, set_realtime, stop_processes,
                                    stop_signals_held, window_cpu)
 from sea_control.scenario import load_scenario_param
+from sea_control.topics import COMMAND, DISTURBANCE, REFERENCE
 
 __all__ = ["main", "node_command", "partition", "group_command", "NODES", "RT_PRIORITY",
            "MAX_DOMAIN_ID"]
@@ -197,7 +198,12 @@ def node_parameters(name: str, args) -> dict:
         "dob": {},
         "controller": {"mode": args.mode, "reference_source": args.reference_source},
         "recorder": {"output": str(args.record), "scenario": args.scenario, "mode": args.mode,
-                     "params_file": str(args.params_file)},
+                     "params_file": str(args.params_file),
+                     # the run's first messages recorded: the recorder takes states (and
+                     # so lets the plant start) once it matched each of these writers
+                     "wait_for": ",".join(
+                         ([REFERENCE] if args.reference_source == "scenario" else [])
+                         + [COMMAND, DISTURBANCE])},
     }[name]
     if name in ("reference", "recorder"):
         common = {}
