@@ -645,7 +645,8 @@ def test_udp_multicast_across_two_processes(cfg, cia):
         # the drive process needs a moment to import and open its socket
         deadline = time.monotonic() + 30.0
         while proc.stdout.readline().find("cia402_drive: node") < 0:
-            assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
+            assert proc.poll() is None, proc.communicate()   # ended: its output
+            assert time.monotonic() < deadline, "the drive process never said it was up"
         driver.bring_up()
         local = SeaPlant(cfg.plant, cfg.sample_time_s, simulator=cfg.simulator)
         last = driver.poll(2.0)[-1]

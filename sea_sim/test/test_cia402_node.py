@@ -269,7 +269,10 @@ def test_sigint_of_the_driver_process_disables_the_drive(ros, cfg):
     try:
         deadline = time.monotonic() + 60.0
         while not (drive.state == OPERATION_ENABLED and drive.output_torque_nm != 0.0):
-            assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
+            # (communicate() only on an ended process: on a live one it waits for ever)
+            assert proc.poll() is None, proc.communicate()
+            assert time.monotonic() < deadline, \
+                f"the drive not enabled with torque within 60 s: {drive.summary()}"
             rclpy.spin_once(ctrl, timeout_sec=0.05)
     finally:
         ctrl.destroy_node()
