@@ -21,7 +21,6 @@ from sea_msgs.msg import MotorTorqueCommand
 from sea_sim.sim.can_lockstep import virtual_pair
 from sea_sim.sim.nodes import plant_node as plant_node_module
 from sea_sim.sim.nodes.plant_node import PlantNode
-from test_fault_nodes import ros  # noqa: F401
 
 pytestmark = pytest.mark.ros
 

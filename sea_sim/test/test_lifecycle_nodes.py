@@ -13,7 +13,7 @@ from rclpy.parameter import Parameter  # noqa: E402
 from sea_control.nodes.controller_node import ControllerNode  # noqa: E402
 from sea_control.topics import COMMAND, REFERENCE, STATE, control_qos  # noqa: E402
 from sea_msgs.msg import ActuatorState, ForceReference, MotorTorqueCommand  # noqa: E402
-from test_fault_nodes import PlantHarness, ros, spin_until  # noqa: E402,F401
+from test_fault_nodes import PlantHarness, spin_until  # noqa: E402,F401
 
 pytestmark = pytest.mark.ros
 
