@@ -116,9 +116,10 @@ FAULTS = {f.name: f for f in [
     Fault("nan_reference", "track", frozenset({WARN}),
           "NaN references (50 Hz for 1 s, run_id copied): rejected, counted (WARN)",
           "nan", "reference", paths=BOTH),
-    Fault("nan_state", "track", frozenset({WARN}),
-          "NaN states (50 Hz for 1 s, next seq, run_id copied): rejected, counted (WARN)",
-          "nan", "state", paths=BOTH),
+    Fault("nan_state", "track", frozenset({WARN, ERROR}),
+          "NaN states (50 Hz for 1 s, next seq, run_id copied): rejected, counted (WARN); "
+          "the bench sends them as a second writer of state, which the followers report "
+          "as such (ERROR, sole_publisher)", "nan", "state", paths=BOTH),
     Fault("bringup_sigint", "bringup", frozenset(),
           "SIGINT to bringup: every node stops, none left", "signal", "SIGINT"),
     Fault("bringup_sigterm", "bringup", frozenset(),
