@@ -52,7 +52,23 @@ from sea_control.scenario import load_scenario, scenario_path
 from sea_sim.sim.inprocess import build_plant
 from sea_sim.sim.plant import SeaPlant
 
-__all__ = ["FaultInjection", "SimulatedModule", "DeviceGroup", "node_ids", "main"]
+__all__ = ["FaultInjection", "SimulatedModule", "DeviceGroup", "node_ids", "serving_in_thread",
+           "main"]
+
+
+@contextlib.contextmanager
+def serving_in_thread(device, serve):
+    """``with``: ``serve(stop)`` runs in a daemon thread until the block ends (then
+    ``stop`` is set and the thread joined, at most 5 s); yields ``device``. The
+    simulated devices serve a host's blocking calls (a bring-up, a stop) this way."""
+    stop = threading.Event()
+    thread = threading.Thread(target=serve, args=(stop,), daemon=True)
+    thread.start()
+    try:
+        yield device
+    finally:
+        stop.set()
+        thread.join(5.0)
 
 
 @dataclass(frozen=True)
@@ -374,17 +390,9 @@ class DeviceGroup:
         while not stop.is_set() and (end is None or time.monotonic() < end):
             self.process_pending(min(d.wait_s() for d in self.devices))
 
-    @contextlib.contextmanager
     def serving(self):
         """Serve the bus in real time from a thread meanwhile (``run``)."""
-        stop = threading.Event()
-        thread = threading.Thread(target=self.run, args=(stop,), daemon=True)
-        thread.start()
-        try:
-            yield self
-        finally:
-            stop.set()
-            thread.join(5.0)
+        return serving_in_thread(self, self.run)
 
     def summary(self) -> dict:
         if len(self.devices) == 1:

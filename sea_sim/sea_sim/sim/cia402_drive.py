@@ -37,7 +37,6 @@ refuses to enable (stays SWITCHED ON).
 from __future__ import annotations
 
 import argparse
-import contextlib
 import dataclasses
 import itertools
 import json
@@ -67,7 +66,7 @@ from sea_control.params import ConfigError, StackConfig, load_stack_config
 from sea_control.scenario import Scenario, load_scenario, scenario_path
 from sea_sim.sim.can_lockstep import CanPort, SimClock
 from sea_sim.sim.can_module import (DeviceGroup, Outbox, add_device_args, device_bus_params,
-                                    device_plant, drain, node_ids, serve)
+                                    device_plant, drain, node_ids, serve, serving_in_thread)
 from sea_sim.sim.inprocess import RunResult, build_plant, run_closed_loop, simulate
 from sea_sim.sim.plant import SeaPlant
 
@@ -482,17 +481,9 @@ class Cia402Drive:
         while not stop.is_set() and (end is None or time.monotonic() < end):
             self.process_pending(self._outbox.wait_s())
 
-    @contextlib.contextmanager
     def serving(self):
         """Serve the bus from a thread meanwhile (for the host's blocking bring-up)."""
-        stop = threading.Event()
-        thread = threading.Thread(target=lambda: self._serve(stop), daemon=True)
-        thread.start()
-        try:
-            yield self
-        finally:
-            stop.set()
-            thread.join(5.0)
+        return serving_in_thread(self, self._serve)
 
     def _serve(self, stop: threading.Event) -> None:
         while not stop.is_set():
