@@ -17,7 +17,7 @@ __all__ = ["stop_processes", "TEARDOWN_HUNG_RETURNCODE", "STOP_SIGNALS",
            "check_duration", "max_duration_s", "MAX_DURATION_S", "MIN_PERIODS",
            "PLANT_BYTES_PER_SAMPLE", "stop_signals_held", "set_realtime",
            "middleware_above_executor", "stat_cpu_ticks", "cpu_snapshot", "window_cpu",
-           "thread_group_name"]
+           "thread_group_name", "PARENT_PID_ENV", "die_with_parent"]
 
 # how a node process ends whose rclpy teardown hung: its watchdog's SIGALRM
 # (sea_control.nodes.runner); the run's work was done and saved before
@@ -95,6 +95,39 @@ def stop_signals_held(signals=(signal.SIGINT,)):
         yield
     finally:
         signal.pthread_sigmask(signal.SIG_SETMASK, old)
+
+
+# -- a node process does not outlive the bring-up that started it -------------------
+# Bring-up starts each node process in a session of its own (a Ctrl-C on the
+# terminal reaches bring-up, which stops the nodes in order). A SIGKILLed bring-up
+# cannot stop them, and a simulated plant or a driver left running holds the
+# actuator's topics for the next run. Bring-up names itself in this variable; the
+# child asks the kernel for SIGTERM when that parent dies (prctl PR_SET_PDEATHSIG),
+# which the runner turns into the clean stop a SIGTERM always is (zero torque).
+PARENT_PID_ENV = "SEA_PARENT_PID"
+_PR_SET_PDEATHSIG = 1
+
+
+def die_with_parent(environ=None) -> bool:
+    """SIGTERM to this process when the process named by ``$SEA_PARENT_PID`` dies.
+
+    Returns True when armed. A parent already gone (it died before this ran) is the
+    same event: SIGTERM now. Without the variable (``ros2 run``, a launch file: the
+    launcher stops its own) or off Linux nothing is done."""
+    environ = os.environ if environ is None else environ
+    text = environ.get(PARENT_PID_ENV, "")
+    if not text.isdigit():
+        return False
+    try:
+        import ctypes
+        libc = ctypes.CDLL(None, use_errno=True)
+        if libc.prctl(_PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0) != 0:
+            return False
+    except (OSError, AttributeError):
+        return False
+    if os.getppid() != int(text):   # the parent died before the request was made
+        os.kill(os.getpid(), signal.SIGTERM)
+    return True
 
 
 def _threads(pid: int) -> list[int]:

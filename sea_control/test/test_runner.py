@@ -3,6 +3,7 @@ what rclpy's teardown was seen to do, still ends the process) and its timing loo
 order (the answers to a tick run before the next one)."""
 import json
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -155,3 +156,19 @@ def test_a_real_time_process_puts_its_other_threads_above_its_executor():
     if prio == "not permitted":
         pytest.skip("SCHED_FIFO not permitted here")
     assert prio == {"main": 10, "other": 11, "other_policy": True, "above": 11}
+
+
+def test_a_process_whose_named_parent_is_gone_stops_at_once():
+    """die_with_parent with a $SEA_PARENT_PID that is not the parent (it died before
+    the child asked): SIGTERM at once; without the variable nothing happens."""
+    code = ("import time; from sea_control.processes import die_with_parent; "
+            "print(die_with_parent(), flush=True); time.sleep(10)")
+    gone = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=30, env={**os.environ, "SEA_PARENT_PID": "1"})
+    assert gone.returncode == -signal.SIGTERM, gone
+    plain = {k: v for k, v in os.environ.items() if k != "SEA_PARENT_PID"}
+    quick = ("from sea_control.processes import die_with_parent; "
+             "print(die_with_parent())")
+    kept = subprocess.run([sys.executable, "-c", quick], capture_output=True, text=True,
+                          timeout=30, env=plain)
+    assert kept.returncode == 0 and kept.stdout.strip() == "False", kept

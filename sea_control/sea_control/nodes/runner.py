@@ -34,7 +34,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.signals import SignalHandlerOptions
 
 from sea_control.nodes import intra, stamps, wire
-from sea_control.processes import STOP_SIGNALS, middleware_above_executor
+from sea_control.processes import STOP_SIGNALS, die_with_parent, middleware_above_executor
 
 __all__ = ["make_executor", "run_node", "run_nodes", "stop_signal", "startup_failure",
            "node_label", "CONFIG_ERROR_EXIT"]
@@ -131,6 +131,8 @@ def run_nodes(factories, args=None, executor: str = "events", until=None) -> int
             previous[sig] = signal.signal(sig, _on_stop)
         # SIGINT held by bring-up while this process started: delivered now, to _on_stop
         signal.pthread_sigmask(signal.SIG_UNBLOCK, STOP_SIGNALS)
+        # started by bring-up: stopped (SIGTERM, to _on_stop) when bring-up dies
+        die_with_parent()
     try:
         return _run(factories, args, executor, until)
     finally:

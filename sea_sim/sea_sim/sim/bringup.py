@@ -67,9 +67,9 @@ from sea_control.nodes.lifecycle import TransitionError, drive_transitions
 from sea_control.nodes.stamps import TRACE_ENV, breakdown, load_traces
 from sea_control.nodes.wire import WIRE_ENV
 from sea_control.params import ConfigError, config_dir, load_stack_config
-from sea_control.processes import (STOP_SIGNALS, TEARDOWN_HUNG_RETURNCODE, check_duration,
-                                   cpu_snapshot, set_realtime, stop_processes,
-                                   stop_signals_held, window_cpu)
+from sea_control.processes import (PARENT_PID_ENV, STOP_SIGNALS, TEARDOWN_HUNG_RETURNCODE,
+                                   check_duration, cpu_snapshot, set_realtime,
+                                   stop_processes, stop_signals_held, window_cpu)
 from sea_control.scenario import load_scenario_param
 from sea_control.topics import COMMAND, DISTURBANCE, REFERENCE
 
@@ -470,7 +470,8 @@ def run_separate(args, names) -> tuple[int, str]:
     """One process per group (``--group``; default: one per node)."""
     groups = partition(getattr(args, "group", None), names)
     os.environ.update(dds_environment(args))  # bringup's own participant (lifecycle) too
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    # each node process stops (SIGTERM) when this one dies, even by SIGKILL
+    env = dict(os.environ, PYTHONUNBUFFERED="1", **{PARENT_PID_ENV: str(os.getpid())})
     procs, tails = {}, {}
     rc, failure = 0, ""
     critical = rest = lifecycle = None
