@@ -52,6 +52,7 @@ setup(
             'score = sea_control.recording.score:main',
             'replay = sea_control.recording.replay:main',
             'recorder = sea_control.nodes.entry:recorder',
+            'group = sea_control.nodes.entry:group',
             'sysid = sea_control.sysid.cli:main',
             'sysid_excite = sea_control.sysid.excite:main',
         ],

@@ -42,3 +42,7 @@ def reference() -> int:
 
 def recorder() -> int:
     return run_main("sea_control.nodes.recorder_node")
+
+
+def group() -> int:
+    return run_main("sea_control.nodes.group")

@@ -1,4 +1,4 @@
-"""Several nodes in one process: a process group of bring-up.
+"""Several nodes in one process: a process group of bring-up, or a robot's actuators.
 
     python -m sea_control.nodes.group --node controller=sea_control.nodes.controller_node \
         --node dob=sea_control.nodes.dob_node --params '{"controller": {"mode": "mpc_dob"}}' \
@@ -6,32 +6,51 @@
 
 Each node stays its own node on its own topics; they share one process and one
 EventsExecutor (``runner.run_nodes``), so a message between them crosses no
-process boundary. ``--params`` gives each node its own parameters (ROS's ``-p``
-would set them for every node of the process). The process ends when every node
-that runs a scenario (a ``finished`` attribute: the plant) has finished, or on
-SIGINT/SIGTERM. A robot runs ``can_driver`` + ``controller`` + ``dob`` this way.
-Exit status: that of ``runner.run_nodes`` (2: one line naming the argument).
+process boundary (local delivery, docs/real-time.md). ``--params`` gives each node
+its own parameters (ROS's ``-p`` would set them for every node of the process).
+
+A node's name may carry a namespace, ``knee/controller=...``: that node runs
+under ``/knee`` (its topics ``/knee/state`` ...), so several actuators share one
+process, each its own driver, DOB and controller (``ros2 run sea_control group``,
+robot.launch.py ``layout:=robot``; docs/ros-host.md). Its ``--params`` key is the
+same ``knee/controller``. A namespace given with ``--ros-args -r __ns:=/robot`` (how
+a launch file's ``namespace`` reaches a process) comes before it (``/robot/knee``):
+the group takes that remap out of the arguments (rcl would give it to every node in
+place of its own namespace) and puts it in front of each node's.
+
+The process ends when every node that runs a scenario (a ``finished`` attribute:
+the plant) has finished, or on SIGINT/SIGTERM. A robot runs ``can_driver`` +
+``controller`` + ``dob`` (+ ``reference``) this way. Exit status: that of
+``runner.run_nodes`` (2: one line naming the argument).
 """
 from __future__ import annotations
 
 import importlib
 import json
+import re
 import sys
 
 from rclpy.parameter import Parameter
 
 from sea_control.nodes.runner import CONFIG_ERROR_EXIT, run_nodes
 
-__all__ = ["parse_nodes", "node_class", "main"]
+__all__ = ["parse_nodes", "node_class", "take_namespace", "main"]
+
+
+_NAME = re.compile(r"[A-Za-z][A-Za-z0-9_]*(/[A-Za-z][A-Za-z0-9_]*)*")
 
 
 def parse_nodes(specs) -> list[tuple[str, str]]:
-    """``["name=module", ...]`` -> [(name, module)]; ValueError naming a bad one."""
+    """``["name=module", "ns/name=module", ...]`` -> [(name, module)]; ValueError
+    naming a bad one."""
     out, seen = [], set()
     for spec in specs:
         name, sep, module = spec.partition("=")
         if not sep or not name or not module:
-            raise ValueError(f"--node {spec!r}: expected NAME=MODULE")
+            raise ValueError(f"--node {spec!r}: expected NAME=MODULE or NAMESPACE/NAME=MODULE")
+        if not _NAME.fullmatch(name):
+            raise ValueError(f"--node {spec!r}: {name!r} is not a node name (letters, "
+                             f"digits and '_', namespaces separated by '/')")
         if name in seen:
             raise ValueError(f"--node {name!r} given twice")
         seen.add(name)
@@ -50,10 +69,32 @@ def node_class(module: str):
     return getattr(mod, names[0])
 
 
-def _factory(name: str, cls, params: dict):
+def take_namespace(ros_args: list[str]) -> tuple[str, list[str]]:
+    """The process's ``-r __ns:=NS`` (``--remap``) out of ``ros_args``: (NS or "",
+    the arguments without it)."""
+    out, namespace, i = [], "", 0
+    while i < len(ros_args):
+        arg = ros_args[i]
+        if arg in ("-r", "--remap") and i + 1 < len(ros_args) and \
+                ros_args[i + 1].startswith("__ns:="):
+            namespace = ros_args[i + 1].partition(":=")[2]
+            i += 2
+            continue
+        out.append(arg)
+        i += 1
+    return namespace.rstrip("/"), out
+
+
+def _factory(name: str, cls, params: dict, outer: str = ""):
+    """``name`` ``ns/.../label``: the node under the namespace ``ns/...``, below the
+    process's ``outer`` one."""
     overrides = [Parameter(k, value=v) for k, v in params.items()]
+    inner = name.rpartition("/")[0]
+    namespace = "/".join(x for x in (outer, inner) if x)
 
     def make():
+        if namespace:
+            return cls(namespace=namespace, parameter_overrides=overrides)
         return cls(parameter_overrides=overrides)
     make.node_name = name
     return make
@@ -84,7 +125,8 @@ def main(argv=None) -> int:
         unknown = set(params) - {n for n, _ in nodes}
         if unknown:
             raise ValueError(f"--params for nodes not in the group: {', '.join(sorted(unknown))}")
-        factories = [_factory(n, node_class(m), params.get(n, {})) for n, m in nodes]
+        outer, ros = take_namespace(ros)
+        factories = [_factory(n, node_class(m), params.get(n, {}), outer) for n, m in nodes]
     except StopIteration:
         print("group: error: an option is missing its value", file=sys.stderr)
         return CONFIG_ERROR_EXIT
