@@ -212,8 +212,12 @@ def _run(factories, args, executor, until) -> int:
             # spin_once with a timeout: the EventsExecutor's blocking spin has been
             # seen to ignore SIGTERM; a stop signal is seen within it.
             if tracer is None:
+                count = _callbacks_run
                 ex.spin_once(timeout_sec=timeout)
-                if time.monotonic() >= due:  # a tick is due: what is here goes first
+                # a tick is due: what is here goes first. A spin that ran nothing found
+                # the queue empty (it waited out its timeout), so no drain: an empty
+                # spin_once costs more than the rest of the turn
+                if time.monotonic() >= due and _callbacks_run != count:
                     _drain(ex)
                     if local is not None:   # and what that (or the bound) left queued
                         local.deliver()
