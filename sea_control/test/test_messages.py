@@ -31,7 +31,8 @@ CASES = {
         seq=2**40 + 3, run_id=0xDEADBEEF, deflection=-1.5e-3, spring_torque=-12.25,
         motor_angle=101.5, motor_velocity=-3.25, link_angle=0.7, link_velocity=-0.01,
         applied_motor_torque=0.3125, answered_command_seq=2**40 + 2, valid=True,
-        status=ActuatorState.STATUS_STALE_COMMAND | ActuatorState.STATUS_FAULT)),
+        status=ActuatorState.STATUS_STALE_COMMAND | ActuatorState.STATUS_FAULT,
+        controller_id="/knee/controller#ab12")),
     MotorTorqueCommand: (messages.motor_torque_command, dict(
         seq=17, run_id=9, controller_id="/knee/controller#ab12", motor_torque=-0.75,
         planned_motor_torque=[0.1, -0.2, 0.3], controller_output=-0.5,

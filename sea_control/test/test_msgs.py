@@ -37,7 +37,8 @@ def _actuator_state():
         header=_header(), seq=U64_BIG, run_id=2**32 - 1, deflection=0.0123, spring_torque=4.56,
         motor_angle=-12.5, motor_velocity=314.159, link_angle=0.7071, link_velocity=-1.25,
         applied_motor_torque=0.333, answered_command_seq=U64_BIG - 1, valid=True,
-        status=sea.ActuatorState.STATUS_STALE_COMMAND | sea.ActuatorState.STATUS_INVALID)
+        status=sea.ActuatorState.STATUS_STALE_COMMAND | sea.ActuatorState.STATUS_INVALID,
+        controller_id="/knee/controller#1a2b")
 
 
 def _force_reference():
@@ -66,7 +67,7 @@ BUILDERS = {
 EXPECTED_FIELDS = {
     "ActuatorState": ["header", "seq", "run_id", "deflection", "spring_torque", "motor_angle",
                       "motor_velocity", "link_angle", "link_velocity", "applied_motor_torque",
-                      "answered_command_seq", "valid", "status"],
+                      "answered_command_seq", "valid", "status", "controller_id"],
     "ForceReference": ["header", "seq", "run_id", "spring_torque", "deflection"],
     "MotorTorqueCommand": ["header", "seq", "run_id", "controller_id", "motor_torque",
                            "planned_motor_torque", "controller_output",

@@ -19,3 +19,5 @@ float64 applied_motor_torque   # motor torque actually applied during the period
 uint64 answered_command_seq    # seq of the MotorTorqueCommand that produced applied_motor_torque
 bool valid                     # false: do not use this sample
 uint8 status                   # bit set of STATUS_* (0 = STATUS_OK)
+# the controller followed (last: a reader built before it still decodes the fields above)
+string controller_id           # its MotorTorqueCommand.controller_id, adopted at arming; empty: none (not armed, or the run closed)

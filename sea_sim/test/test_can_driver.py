@@ -255,6 +255,7 @@ def test_records_carry_the_run_id_and_state_0_repeats_until_armed(rig):
     got = r.step(n=3)                          # no controller yet
     assert [g.seq for g in got] == [0, 0, 0]   # state 0 resent with the newest data
     assert all(g.status & StateStatus.STALE_COMMAND and g.run_id == run for g in got)
+    assert {g.controller_id for g in got} == {""}   # following nobody yet
     assert not r.driver.armed
     assert r.driver.command(1, 0.1) is False             # answers no state 0: no arming
     assert r.driver.command(0, 0.1, valid=False) is False  # an invalid answer neither
@@ -266,6 +267,7 @@ def test_records_carry_the_run_id_and_state_0_repeats_until_armed(rig):
     r.module.process_pending()
     first = r.driver.poll(0.0)
     assert [g.seq for g in first] == [1] and r.sent_commands()[-1].enable
+    assert first[0].controller_id == "ctl"         # the states name who drives
 
 
 def test_commands_of_another_run_are_dropped_and_a_new_run_starts_over(rig):
@@ -279,7 +281,7 @@ def test_commands_of_another_run_are_dropped_and_a_new_run_starts_over(rig):
     new = r.driver.start_run()
     assert new != old and not r.driver.armed
     got = r.step(n=2)
-    assert [(g.seq, g.run_id) for g in got] == [(0, new), (0, new)]
+    assert [(g.seq, g.run_id, g.controller_id) for g in got] == [(0, new, "")] * 2
     assert r.driver.command(6, 0.01, run_id=old, controller_id="ctl") is False
     # another controller may arm the new run (the old owner was released)
     assert r.driver.command(0, 0.01, run_id=new, controller_id="ctl2")

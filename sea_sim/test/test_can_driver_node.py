@@ -282,6 +282,7 @@ def test_a_second_controller_is_ignored_and_reported_at_error(graph):
         assert g.spin_until(lambda: g.node.driver.guard.counts["other_writer_commands"] > 0)
         values = {kv.key: kv.value for kv in status.values}
         assert values["following"] == g.ctrl.controller_id
+        assert other.states and other.states[-1].controller_id == g.ctrl.controller_id
         # the motor kept the owner's torque throughout
         assert all(s.applied_motor_torque in (0.0, pytest.approx(0.01))
                    for s in g.ctrl.states)

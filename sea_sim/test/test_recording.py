@@ -361,6 +361,45 @@ def test_foreign_files(tmp_path, runs, recorded):
     assert (msg.x, msg.name) == (2.5, "left")
 
 
+def test_a_recording_made_before_a_field_was_added_reads_and_scores(tmp_path, runs):
+    """States recorded without ``controller_id`` (ActuatorState before it was added):
+    decoded from the file's own schema, scored as before; the installed layout would
+    misread them (rclpy refuses the short data)."""
+    from mcap_ros2.writer import Writer as Ros2Writer
+    from rclpy.serialization import deserialize_message
+    new = message_definition("sea_msgs/msg/ActuatorState")
+    (field,) = [line for line in new.splitlines() if line.startswith("string controller_id")]
+    old = new.replace(field + "\n", "")
+    result = runs[0]["mpc_dob"]
+    path = tmp_path / "old_state.mcap"
+    with open(path, "wb") as f:
+        w = Ros2Writer(f)
+        st = w.register_msgdef("sea_msgs/msg/ActuatorState", old)
+        rf = w.register_msgdef("sea_msgs/msg/ForceReference",
+                               message_definition("sea_msgs/msg/ForceReference"))
+        stamp = {"stamp": {"sec": 0, "nanosec": 0}, "frame_id": "sea"}
+        for k, (ref, meas) in enumerate(zip(result.reference_torque, result.spring_torque)):
+            w.write_message("/reference", rf, {"header": stamp, "seq": k,
+                                               "spring_torque": ref, "deflection": 0.0}, k)
+            w.write_message("/state", st, {
+                "header": stamp, "seq": k, "deflection": 0.0, "spring_torque": meas,
+                "motor_angle": 0.0, "motor_velocity": 0.0, "link_angle": 0.0,
+                "link_velocity": 0.0, "applied_motor_torque": 0.0, "answered_command_seq": k,
+                "valid": True, "status": 0}, k)
+        w.finish()
+    rec = Recording(path)
+    raw = next(m for m in rec.messages(["/state"]) if m.data)
+    with pytest.raises(Exception):
+        deserialize_message(raw.data, sea.ActuatorState)
+    msg = rec.decode(raw)
+    assert (msg.seq, msg.spring_torque, msg.valid) == (0, result.spring_torque[0], True)
+    read = rec.field_reader(raw.channel, ["seq", "spring_torque"])
+    assert read(raw) == (0, result.spring_torque[0])
+    (s,) = score_mod.score_recording(path)
+    assert s.matched == len(result.time_s)
+    assert s.rms_nm == pytest.approx(result.rms_error, abs=1e-12)
+
+
 # -- scoring ------------------------------------------------------------------------------
 @pytest.mark.parametrize("mode", ["mpc_dob", "ff_pid_dob"])
 def test_recorded_score_equals_inprocess_score(recorded, runs, mode):

@@ -654,6 +654,7 @@ class CanDriver:
             if self._base is None:
                 answered = 0
             run_id = self.run_id
+            followed = self.guard.owner or ""
         status = StateStatus.OK
         if (sent is None or sent.timed_out) or frame.command_timeout:
             status |= StateStatus.STALE_COMMAND
@@ -673,7 +674,8 @@ class CanDriver:
             run_id=run_id,
             # a faulted sample is not controllable: the controller must hold zero
             valid=usable and not faulted and not frame.deflection_overrange,
-            status=int(status), latency_s=(time.time() - stamp) if stamp > 0 else math.nan,
+            status=int(status), controller_id=followed,
+            latency_s=(time.time() - stamp) if stamp > 0 else math.nan,
             counter_verdict=verdict.value)
         self._last_status, self._last_status_time = frame, now
         if self.module_lost:

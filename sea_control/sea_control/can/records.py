@@ -72,6 +72,7 @@ class StateRecord:
     run_id: int                   # the driver's run this sample belongs to
     valid: bool
     status: int                   # StateStatus bits
+    controller_id: str            # the controller the guard follows ("" none: not armed)
     latency_s: float              # status frame on the bus -> this record [s]
     counter_verdict: str          # CounterVerdict value, for diagnostics
 

@@ -102,6 +102,7 @@ def record_to_msg(record: StateRecord, frame_id: str, msg: ActuatorState | None 
     msg.run_id = record.run_id
     msg.valid = record.valid
     msg.status = record.status
+    msg.controller_id = record.controller_id
     return msg
 
 

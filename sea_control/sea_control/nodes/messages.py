@@ -49,7 +49,8 @@ def header(time_stamp: Time, frame_id: str) -> Header:
 def actuator_state(hdr: Header, seq: int, run_id: int, deflection: float,
                    spring_torque: float, motor_angle: float, motor_velocity: float,
                    link_angle: float, link_velocity: float, applied_motor_torque: float,
-                   answered_command_seq: int, valid: bool, status: int) -> ActuatorState:
+                   answered_command_seq: int, valid: bool, status: int,
+                   controller_id: str) -> ActuatorState:
     m = _new(ActuatorState)
     m._check_fields = False
     m._header = hdr
@@ -65,6 +66,7 @@ def actuator_state(hdr: Header, seq: int, run_id: int, deflection: float,
     m._answered_command_seq = answered_command_seq
     m._valid = valid
     m._status = status
+    m._controller_id = controller_id
     return m
 
 

@@ -21,7 +21,10 @@ path serves every case:
   at a record boundary: a truncated file as above;
 - a foreign file: channels that are not ``cdr`` are skipped with a warning; a
   ROS 2 type that is not installed is decoded from the schema text instead
-  (``mcap_ros2``'s dynamic decoder).
+  (``mcap_ros2``'s dynamic decoder);
+- an older recording, whose schema of an installed type has other fields (made
+  before a field was added, ``schemas.same_layout``): decoded from its own schema
+  text the same way, so it reads with the fields it has.
 
 Only a file that is not MCAP at all (missing, empty, wrong magic) raises
 :class:`RecordingError`: there is nothing to salvage from it.
@@ -38,6 +41,7 @@ from pathlib import Path
 from typing import Any, Callable, Iterable, Iterator
 
 from sea_control.recording.cdr import Unsupported, flat_decoder
+from sea_control.recording.schemas import same_layout
 from sea_control.recording.writer import WRITE_ERROR_METADATA
 
 __all__ = ["RecordingError", "RecordingWarning", "ChannelInfo", "RawMessage", "Recording",
@@ -92,6 +96,14 @@ def import_message_class(type_name: str):
         return getattr(importlib.import_module(f"{parts[0]}.{parts[1]}"), parts[2])
     except (ImportError, AttributeError):
         return None
+
+
+def _installed_layout(channel: ChannelInfo) -> bool:
+    """Whether a channel's data has the installed type's layout (no ros2msg schema
+    to say otherwise, or one with the installed fields)."""
+    if channel.schema_encoding != "ros2msg" or not channel.schema_text:
+        return True
+    return same_layout(channel.schema_text, channel.schema_name)
 
 
 class _Msg:
@@ -385,7 +397,7 @@ class Recording:
     @staticmethod
     def _make_decoder(channel: ChannelInfo) -> Callable[[bytes], Any]:
         cls = import_message_class(channel.schema_name)
-        if cls is not None:
+        if cls is not None and _installed_layout(channel):
             from rclpy.serialization import deserialize_message
             return lambda data: deserialize_message(data, cls)
         if channel.schema_encoding != "ros2msg" or not channel.schema_text:
@@ -400,7 +412,7 @@ class Recording:
         """A function giving the fields ``names`` (dotted, e.g. ``'header.stamp.sec'``)
         of a message on ``channel`` as a tuple: the fast flat CDR decoder when the
         type allows (:mod:`.cdr`), else :meth:`decode` and attribute look-ups."""
-        fast = flat_decoder(channel.schema_name)
+        fast = flat_decoder(channel.schema_name) if _installed_layout(channel) else None
         if fast is not None and all(n in fast.names for n in names):
             idx = [fast.index(n) for n in names]
 

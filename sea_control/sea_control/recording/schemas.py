@@ -19,7 +19,7 @@ import re
 from pathlib import Path
 
 __all__ = ["SchemaError", "split_type_name", "message_definition", "type_hash",
-           "field_dependencies", "DELIMITER"]
+           "field_dependencies", "same_layout", "DELIMITER"]
 
 DELIMITER = "=" * 80
 
@@ -132,3 +132,23 @@ def type_hash(type_name: str) -> str:
         if entry.get("type_name") == full:
             return str(entry.get("hash_string", ""))
     return ""
+
+
+def _layout(text: str) -> tuple[str, ...]:
+    """A definition's lines without comments, blank lines or spacing: what fixes
+    the wire layout (a ``#`` inside a string constant is cut too, which can only
+    make two equal layouts read as different)."""
+    return tuple(" ".join(line.split("#", 1)[0].split()) for line in text.splitlines()
+                 if line.split("#", 1)[0].strip())
+
+
+def same_layout(schema_text: str, type_name: str) -> bool:
+    """Whether a recording's ``ros2msg`` schema of ``type_name`` has the fields of
+    the installed ``.msg`` (and of its dependencies), comments aside: if not (a
+    recording made before a field was added), its data must be decoded with the
+    recording's own schema. True when the installed definition cannot be read."""
+    try:
+        installed = message_definition(type_name)
+    except SchemaError:
+        return True
+    return _layout(schema_text) == _layout(installed)

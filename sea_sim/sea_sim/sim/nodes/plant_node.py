@@ -200,7 +200,8 @@ class PlantNode(ManagedNode):
             s.deflection, s.spring_torque, s.motor_angle, s.motor_velocity, s.link_angle,
             s.link_velocity, self.plant.applied_torque, max(self._applied_seq, 0), True,
             (ActuatorState.STATUS_STALE_COMMAND if self._stale else 0) |
-            (ActuatorState.STATUS_FAULT if self.guard.fault else 0))
+            (ActuatorState.STATUS_FAULT if self.guard.fault else 0),
+            self.guard.owner or "")
         self.trajectory[:, k] = (t, s.spring_torque, math.nan,
                                  self.scenario.reference(t))
         self._publish_time[k] = time.monotonic()
