@@ -10,6 +10,9 @@ What each block guarantees (docs/safety.md has the bounds as measured):
 * ``ArmingGate`` - torque only after a valid command has answered the first
   state of a run (the loop is proven end to end), and only from the writer that
   armed it (``SingleWriter``).
+* ``CommanderStandby`` - the controller's side of ``SingleWriter``: a controller
+  whose states name another one (the one the actuator follows) stands by: no law
+  runs, nothing is commanded.
 * ``RunEpoch`` - a restarted plant or driver starts a new run id; the nodes
   that follow it drop the old run's messages and restart with the new one.
 * ``InputAge`` - an input (the DOB estimate, the reference) is used only while it
@@ -30,11 +33,13 @@ import math
 import os
 import random
 from dataclasses import dataclass
+from typing import Callable
 
 from sea_control.force_controller import SolverStatus
 from sea_control.periods import MAX_PLANNED_PERIODS, missed_periods_for, planned_periods
 
-__all__ = ["Level", "CommandWatchdog", "ArmingGate", "SingleWriter", "RunEpoch", "InputAge",
+__all__ = ["Level", "CommandWatchdog", "ArmingGate", "SingleWriter", "CommanderStandby",
+           "RunEpoch", "InputAge",
            "sole_publisher",
            "OnTimeMonitor", "StarvationStop", "TorqueEnvelope", "DegradeSupervisor", "new_run_id",
            "without_dob", "timing_fallback", "modes_run_for", "writer_identity", "is_valid_answer", "missed_periods_for",
@@ -160,6 +165,62 @@ class ArmingGate:
     def disarm(self) -> None:
         self.armed = False
         self.writer.release()
+
+
+class CommanderStandby:
+    """Whether this controller (``own_id``, its ``MotorTorqueCommand.controller_id``)
+    drives the actuator, from the controller each state names
+    (``ActuatorState.controller_id``: the one the guard's ``SingleWriter`` follows,
+    empty while no run is armed).
+
+    * named, or nobody named in a run it has not stood by in (the run is arming):
+      it drives (answers every state);
+    * another named: it stands by (``standing_by``; ``followed`` is that one): no law
+      runs and nothing is commanded, so a second controller costs the one driving,
+      and the actuator, nothing but its own share of the host. The guard keeps the
+      controller it armed with for the whole run, silent or not (its watchdog gives
+      zero torque): nobody takes a run over half-way;
+    * nobody named in the run it stood by in (the run was closed): it stays standing by;
+    * nobody named in a new run (the actuator restarted or re-activated): it answers
+      only as the sole publisher of ``command`` (``sole_writer``, the graph's count
+      of publishers, its own included, is 1). While the controller it stood by for is
+      in the graph, that one arms the new run, whichever answers first; once it is
+      gone (killed, stopped), this one arms it, its laws from zero torque as at any
+      new run.
+    """
+
+    def __init__(self, own_id: str):
+        self.own_id = str(own_id)
+        self.followed: str | None = None   # the other controller the states name
+        self._run_id: int | None = None    # the run they named it in
+
+    @property
+    def standing_by(self) -> bool:
+        return self.followed is not None
+
+    def drives(self, run_id: int, named: str, sole_writer: Callable[[], bool]) -> bool:
+        """One state's verdict: True to answer it, False to stand by (the state is
+        not used). ``sole_writer()`` is asked only when a new run names nobody while
+        standing by."""
+        if named == self.own_id:
+            self.followed = None
+            return True
+        if named:
+            self.followed, self._run_id = named, run_id
+            return False
+        if self.followed is None:
+            return True
+        if run_id == self._run_id or not sole_writer():
+            return False
+        self.followed = None
+        return True
+
+    def health(self) -> tuple[Level, str] | None:
+        """ERROR while standing by (naming the controller that drives); None otherwise."""
+        if self.followed is None:
+            return None
+        return Level.ERROR, (f"another controller drives this actuator ({self.followed}): "
+                             "standing by, no law run, nothing commanded")
 
 
 class RunEpoch:

@@ -7,7 +7,7 @@ import pytest
 
 from sea_control.actuator_guard import ActuatorGuard, Source, Verdict
 from sea_control.params import load_stack_config
-from sea_control.safety import Level
+from sea_control.safety import CommanderStandby, Level
 
 DT = 0.001
 
@@ -132,3 +132,43 @@ def test_health_names_the_fault_the_trip_and_the_other_writer(safety):
     assert "command watchdog" in text and "intruder" in text
     assert ActuatorGuard(safety, DT).health({})[0] == (Level.WARN,
                                                         "stopped: zero torque, disabled")
+
+
+def test_a_standing_by_controller_takes_over_only_a_new_run_and_from_its_sample_0(safety):
+    """The first controller dies: its run stays its own (the watchdog's zero torque,
+    nobody else's commands); a new run is armed by the one left, not by whichever
+    controller answers first while the first is still there."""
+    g = armed(safety)                                   # "ctl" drives run 7
+    second = CommanderStandby("ctl2")
+    alive = {"ctl", "ctl2"}
+
+    def sole():
+        return alive == {"ctl2"}
+
+    torques = []
+    for k in range(1, 20):
+        if k < 5:
+            g.command(k * DT, k, 0.1, run_id=7, controller_id="ctl")
+        if k == 5:
+            alive.discard("ctl")                        # killed: silent from here on
+        # each state names the guard's owner; the second answers only if it drives
+        if second.drives(7, g.owner or "", sole):
+            g.command(k * DT, k, 0.5, run_id=7, controller_id="ctl2")
+        torques.append(g.period(k * DT, k).torque_nm)
+    assert g.owner == "ctl" and second.standing_by
+    assert g.counts["other_writer_commands"] == 0       # the second sent nothing
+    assert 0.5 not in torques and torques[-1] == 0.0    # held, then the watchdog's zero
+
+    alive.add("ctl")                                    # a new run while both are there
+    g.start_run(9)
+    assert not second.drives(9, g.owner or "", sole)   # "ctl" re-arms it
+    assert g.command(0.020, 0, 0.1, run_id=9, controller_id="ctl") is Verdict.ARMED
+    assert not second.drives(9, g.owner or "", sole)
+
+    alive.discard("ctl")                                # gone for good; a new run
+    g.start_run(11)
+    assert g.period(0.030, 0).torque_nm == 0.0          # disarmed until sample 0 answered
+    assert second.drives(11, g.owner or "", sole)
+    assert g.command(0.031, 3, 0.5, run_id=11, controller_id="ctl2") is Verdict.UNARMED
+    assert g.command(0.031, 0, 0.5, run_id=11, controller_id="ctl2") is Verdict.ARMED
+    assert second.drives(11, g.owner or "", sole) and g.owner == "ctl2"

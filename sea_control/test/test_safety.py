@@ -1,7 +1,8 @@
 """The safety rules (sea_control.safety) driven by hand with a fixed period."""
 import pytest
 
-from sea_control.safety import (ArmingGate, CommandWatchdog, DegradeSupervisor,
+from sea_control.safety import (ArmingGate, CommanderStandby, CommandWatchdog,
+                                DegradeSupervisor,
                                 StarvationStop, InputAge, Level, OnTimeMonitor, RunEpoch,
                                 SingleWriter, TorqueEnvelope, missed_periods_for, new_run_id,
                                 without_dob, writer_identity)
@@ -47,6 +48,28 @@ def test_arming_gate_adopts_the_writer_that_answered_sample_0():
 def test_single_writer_accepts_anyone_before_an_owner_is_chosen():
     w = SingleWriter()
     assert w.accept("/x#1") and w.accept("/y#2") and w.others == {}
+
+
+def test_a_controller_stands_by_while_its_states_name_another():
+    asked = []
+
+    def sole(answer):
+        return lambda: asked.append(answer) or answer
+
+    me = CommanderStandby("/controller2#b")
+    assert me.drives(7, "", sole(False))                  # arming: anyone may answer
+    assert not me.standing_by and me.health() is None
+    assert not me.drives(7, "/controller#a", sole(True))  # the actuator follows another
+    assert me.standing_by and me.followed == "/controller#a"
+    level, text = me.health()
+    assert level == Level.ERROR and "/controller#a" in text and "standing by" in text
+    assert not me.drives(7, "", sole(True))               # that run closed: still standing by
+    assert asked == []
+    assert not me.drives(9, "", sole(False))              # a new run, the other still there
+    assert me.drives(9, "", sole(True))                   # ... and gone: it answers
+    assert asked == [False, True] and not me.standing_by
+    assert me.drives(9, "/controller2#b", sole(False))    # armed with it
+    assert not me.drives(11, "/controller#a", sole(True)) # a later run armed by another
 
 
 def test_run_epoch_follows_a_restart_and_drops_the_old_run():

@@ -17,6 +17,7 @@ import rclpy  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 
 from sea_control.dob import DisturbanceObserver  # noqa: E402
+from sea_control.force_controller import ForceController, SolverStatus  # noqa: E402
 from sea_control.nodes.controller_node import ControllerNode  # noqa: E402
 from sea_control.nominal_model import NominalPlant  # noqa: E402
 from sea_control.safety import Level, without_dob  # noqa: E402
@@ -75,9 +76,10 @@ class Harness:
     def _on_command(self, msg):
         self.commands[(msg.run_id, msg.seq)] = msg
 
-    def step(self, k, run_id=RUN_A, estimate=True, answered=None, reference=True):
-        """Sample k: reference k and (if ``estimate``) estimate k-1, then state k;
-        returns command k. ``answered``: seq the state reports as applied."""
+    def step(self, k, run_id=RUN_A, estimate=True, answered=None, reference=True, named=""):
+        """Sample k: reference k and (if ``estimate``) estimate k-1, then state k
+        (naming ``named`` as the controller followed); returns command k.
+        ``answered``: seq the state reports as applied."""
         s = self.plant.state()
         self.plant_states.append((s.deflection, self.plant.applied_torque))
         ref = ForceReference(seq=k, run_id=run_id, spring_torque=self.reference_nm,
@@ -98,7 +100,8 @@ class Harness:
         self.state_pub.publish(ActuatorState(
             seq=k, run_id=run_id, deflection=s.deflection, spring_torque=s.spring_torque,
             applied_motor_torque=self.plant.applied_torque, valid=True,
-            answered_command_seq=max(k - 1, 0) if answered is None else answered))
+            answered_command_seq=max(k - 1, 0) if answered is None else answered,
+            controller_id=named))
         spin_until(self.ex, lambda: (run_id, k) in self.commands)
         cmd = self.commands[(run_id, k)]
         self.plant.step(cmd.motor_torque, self.spring_disturbance_nm)
@@ -226,6 +229,95 @@ def test_a_second_state_publisher_is_refused_and_reported_at_error(ros, cfg, sce
     spin_until(h.ex, lambda: h.ctl.count_publishers(STATE) == 1)
     level, text = h.ctl._diag_level()                # the refused states, in the window
     assert level == Level.ERROR and "refused" in text, text
+
+
+def counting_law_steps(monkeypatch):
+    """Count the calls of the laws' steps (ForceController.step and catch_up, which
+    run the MPC), by every controller of this process."""
+    calls = []
+    for name in ("step", "catch_up"):
+        real = getattr(ForceController, name)
+
+        def counted(self, *args, _real=real, **kwargs):
+            calls.append(self)
+            return _real(self, *args, **kwargs)
+        monkeypatch.setattr(ForceController, name, counted)
+    return calls
+
+
+def test_a_controller_whose_states_name_another_stands_by_then_takes_a_new_run(
+        ros, cfg, scenario, monkeypatch):
+    """States naming another controller: no law step, no command, ERROR; the same run
+    closed (nobody named): still standing by; a new run naming nobody, this the only
+    publisher of command: it answers from its sample 0, its laws from zero torque as a
+    fresh controller's."""
+    steps = counting_law_steps(monkeypatch)
+    h = Harness(*ros, cfg, scenario("1"), mode="mpc")
+    K = cfg.plant.spring_stiffness
+    for k in range(30):
+        for named in ("/controller#a", "") if k == 29 else ("/controller#a",):
+            h.ref_pub.publish(ForceReference(seq=k, run_id=RUN_A, spring_torque=5.0,
+                                             deflection=5.0 / K))
+            h.state_pub.publish(ActuatorState(seq=k, run_id=RUN_A, valid=True,
+                                              deflection=1e-3, controller_id=named))
+            spin_until(h.ex, lambda: h.ctl.stats.totals.get("standby_state", 0)
+                       >= k + 1 + (named == ""))
+    assert h.commands == {} and steps == []
+    level, text = h.ctl._diag_level()
+    assert level == Level.ERROR and "another controller drives" in text \
+        and "/controller#a" in text, text
+
+    core = ForceController(cfg, "mpc")
+    core.hold_zero(SolverStatus.STALE_STATE)
+    for k in range(20):
+        cmd = h.step(k, run_id=RUN_B, estimate=False)
+        assert cmd.controller_id == h.ctl.controller_id
+        want = core.step(h.reference_nm / K, h.plant_states[-1][0], 0.0)
+        assert (cmd.motor_torque, cmd.solver_status) == (want.motor_torque,
+                                                         int(want.solver_status)), k
+    assert not h.ctl.standby.standing_by and len(steps) >= 20
+    h.step(20, run_id=RUN_B, estimate=False, named=h.ctl.controller_id)   # armed with it
+
+
+def test_a_standing_by_controller_sends_the_plant_nothing(ros, scenario, monkeypatch):
+    """A second controller node (real time, with references) appears once the plant
+    armed with the first: it steps no law and the plant sees none of its commands."""
+    steps = counting_law_steps(monkeypatch)
+    ex, nodes = ros
+    plant = PlantNode(parameter_overrides=[
+        Parameter("clock_mode", value="lockstep"), Parameter("scenario", value="1"),
+        Parameter("expected_subscribers", value=1), Parameter("duration_s", value=0.3),
+        Parameter("publish_reference", value=True)])
+    io = rclpy.create_node("first_controller")
+    nodes += [plant, io]
+    ex.add_node(plant)
+    ex.add_node(io)
+    pub = io.create_publisher(MotorTorqueCommand, COMMAND, control_qos())
+    states = []
+    io.create_subscription(ActuatorState, STATE, states.append, control_qos())
+    done = [0]
+
+    def answer():
+        for s in states[done[0]:]:
+            done[0] += 1
+            pub.publish(MotorTorqueCommand(seq=s.seq, run_id=s.run_id,
+                                           controller_id="/controller#a", motor_torque=0.05,
+                                           solver_status=MotorTorqueCommand.SOLVER_OK))
+        return plant.finished
+    spin_until(ex, lambda: answer() or plant.k >= 20)
+    assert plant.armed and states[-1].controller_id == "/controller#a"
+    second = ControllerNode(
+        cli_args=["--ros-args", "-r", "__node:=controller2"], parameter_overrides=[
+            Parameter("mode", value="mpc"), Parameter("clock_mode", value="realtime"),
+            Parameter("safety.state_timeout_s", value=1.0)])
+    nodes.append(second)
+    ex.add_node(second)
+    spin_until(ex, lambda: answer() or plant.count_publishers(COMMAND) >= 2)
+    spin_until(ex, answer, timeout_s=30)
+    assert plant.guard.other_writers == {} and steps == []
+    assert second.stats.totals.get("standby_state", 0) >= 10
+    assert set(plant.trajectory[2, :plant.n].tolist()) == {0.05}
+    assert second._diag_level()[0] == Level.ERROR
 
 
 def test_a_stale_reference_gives_zero_torque_not_the_last_one_held(ros, cfg, scenario):

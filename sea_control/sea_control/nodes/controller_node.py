@@ -14,6 +14,10 @@ stability gate (sea_control.analysis.stability; docs/safety.md) is refused with 
 line naming the value and the margin it would leave; the running law is untouched.
 ``mode`` is what was asked for; each command's ``mode`` is what ran. Each command
 is signed with the controller's identity (docs/safety.md, "Who may drive the motor").
+A controller whose states name another controller (``ActuatorState.controller_id``,
+the one the actuator follows) stands by (``safety.CommanderStandby``): it takes no
+state into its laws and publishes nothing, reporting ERROR, until a new run it may
+arm.
 
 A lifecycle node (sea_control.nodes.lifecycle.ManagedNode): configure builds the
 laws (the QP) from the validated parameters; only while ``active`` does it
@@ -40,7 +44,7 @@ from sea_control.node_params import ControllerNodeParams
 from sea_control.nodes.ros_params import StackParameters, declare_params
 from sea_control.nodes.runner import run_node
 from sea_control.nodes.timers import steady_timer
-from sea_control.safety import Level, sole_publisher, writer_identity
+from sea_control.safety import CommanderStandby, Level, sole_publisher, writer_identity
 from sea_control.nodes.reference_inputs import ReferenceInputs
 from sea_control.topics import COMMAND, DISTURBANCE, REFERENCE, STATE, control_qos, input_qos
 from sea_msgs.msg import ActuatorState, DisturbanceEstimate, MotorTorqueCommand
@@ -72,6 +76,7 @@ class ControllerNode(ManagedNode):
                                 warn=self._warn, info=self.get_logger().info,
                                 reference_source=self.reference_source)
         self.controller_id = writer_identity(self.get_fully_qualified_name())
+        self.standby = CommanderStandby(self.controller_id)
         self.params.add_check(self._check_mode_param)
         self.add_post_set_parameters_callback(self._apply_mode)
 
@@ -152,7 +157,8 @@ class ControllerNode(ManagedNode):
             self._arm_state_watch(local)
         if local:
             return
-        if self.is_active and (cmd := self.loop.check_state_timeout()) is not None:
+        if self.is_active and not self.standby.standing_by \
+                and (cmd := self.loop.check_state_timeout()) is not None:
             self._publish(cmd, now=True)
 
     # -- parameters -----------------------------------------------------------
@@ -192,6 +198,18 @@ class ControllerNode(ManagedNode):
 
     def _on_state(self, msg: ActuatorState) -> None:
         self._heard(self._state_topic)
+        was_standing_by = self.standby.standing_by
+        if not self.standby.drives(msg.run_id, msg.controller_id, self._sole_commander):
+            self.stats.count("standby_state")
+            if not was_standing_by:
+                # from zero torque when it drives again (a new run restarts the laws
+                # too); and no state-timeout zero command meanwhile
+                self.loop.hold_zero()
+                self.get_logger().error(self.standby.health()[1])
+            return
+        if was_standing_by:
+            self.get_logger().info(f"run {msg.run_id:08x}: no other controller left, "
+                                   "answering its states")
         if not self.is_active:
             self.stats.count("inactive_state")
             self._publish(self.loop.hold_zero(msg.seq, msg.run_id), now=True)
@@ -201,10 +219,14 @@ class ControllerNode(ManagedNode):
             msg.valid, msg.run_id, tag=msg.header, link_angle_rad=msg.link_angle,
             link_velocity_rad_s=msg.link_velocity))
 
+    def _sole_commander(self) -> bool:
+        return self.count_publishers(COMMAND) <= 1
+
     def _publish(self, c: Command | None, now: bool = False) -> None:
         """Send the loop's command: an answer to a state (stamped as it), the same
-        answer again (a resent state), or ``now`` a zero-torque one stamped now."""
-        if c is None:
+        answer again (a resent state), or ``now`` a zero-torque one stamped now.
+        Nothing while standing by: the actuator follows another controller."""
+        if c is None or self.standby.standing_by:
             return
         if c is self._sent:
             self._pub.publish(self._msg)
@@ -224,15 +246,18 @@ class ControllerNode(ManagedNode):
     def _diag_extra(self) -> dict:
         # matched (DDS), not just seen in the graph: a link that never matched shows here
         return {**self.loop.report(), "controller_id": self.controller_id,
+                "standing_by_for": self.standby.followed or "",
                 "reference_publishers_matched": self._reference_sub.get_publisher_count(),
                 "reference_publishers_in_graph": self.count_publishers(REFERENCE)}
 
     def _diag_level(self):
-        """ERROR: more than one publisher on ``command``, ``state`` or the reference
-        (``sole_publisher``), or the loop's ERROR (timing lost, states of another run
+        """ERROR: standing by (``CommanderStandby.health``: another controller drives
+        the actuator), more than one publisher on ``command``, ``state`` or the
+        reference (``sole_publisher``), or the loop's ERROR (timing lost, states of another run
         refused); WARN: inactive, or degraded (ControlLoop.health); OK otherwise.
         Counts are over the 1 s diagnostics window."""
         for extra in (
+                self.standby.health(),
                 sole_publisher(self.count_publishers(COMMAND), COMMAND,
                                "only one controller may drive the motor"),
                 sole_publisher(self.count_publishers(STATE), STATE,
