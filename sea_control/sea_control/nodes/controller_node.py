@@ -205,11 +205,11 @@ class ControllerNode(ManagedNode):
                 # from zero torque when it drives again (a new run restarts the laws
                 # too); and no state-timeout zero command meanwhile
                 self.loop.hold_zero()
-                self.get_logger().error(self.standby.health()[1])
+                self.get_logger().error(self.standby.health()[1], throttle_duration_sec=1.0)
             return
         if was_standing_by:
             self.get_logger().info(f"run {msg.run_id:08x}: no other controller left, "
-                                   "answering its states")
+                                   "answering its states", throttle_duration_sec=1.0)
         if not self.is_active:
             self.stats.count("inactive_state")
             self._publish(self.loop.hold_zero(msg.seq, msg.run_id), now=True)

@@ -103,8 +103,9 @@ FAULTS = {f.name: f for f in [
           "ERROR)", "restart", "can_driver", paths=CAN),
     Fault("duplicate_controller", "track", frozenset({ERROR}),
           "a second controller (-r __node:=controller2): the plant keeps following the "
-          "one it armed with; a second writer of command is an intrusion on who drives "
-          "the motor (ERROR)", "second_controller", extra_s=3.0, paths=BOTH),
+          "one it armed with, whose states name it, and the second stands by (no law "
+          "run, no command); a second controller is an intrusion on who drives the "
+          "motor (ERROR)", "second_controller", extra_s=3.0, paths=BOTH),
     Fault("second_plant", "track", frozenset({ERROR}),
           "a second plant process (-r __node:=second_plant, its own run id) on state: "
           "controller, DOB and reference keep following the plant they follow (timing "
