@@ -186,13 +186,15 @@ class CommanderStandby:
       of publishers, its own included, is 1). While the controller it stood by for is
       in the graph, that one arms the new run, whichever answers first; once it is
       gone (killed, stopped), this one arms it, its laws from zero torque as at any
-      new run.
+      new run. Two left standing by each see the other: the new run stays unarmed
+      (zero torque), both say why, until one is stopped.
     """
 
     def __init__(self, own_id: str):
         self.own_id = str(own_id)
         self.followed: str | None = None   # the other controller the states name
         self._run_id: int | None = None    # the run they named it in
+        self._waiting: int | None = None   # a new run not answered: not the sole writer
 
     @property
     def standing_by(self) -> bool:
@@ -202,6 +204,7 @@ class CommanderStandby:
         """One state's verdict: True to answer it, False to stand by (the state is
         not used). ``sole_writer()`` is asked only when a new run names nobody while
         standing by."""
+        self._waiting = None
         if named == self.own_id:
             self.followed = None
             return True
@@ -210,15 +213,24 @@ class CommanderStandby:
             return False
         if self.followed is None:
             return True
-        if run_id == self._run_id or not sole_writer():
+        if run_id == self._run_id:
+            return False
+        if not sole_writer():
+            self._waiting = run_id
             return False
         self.followed = None
         return True
 
     def health(self) -> tuple[Level, str] | None:
-        """ERROR while standing by (naming the controller that drives); None otherwise."""
+        """ERROR while standing by (naming the controller that drives, or, in a new
+        run nobody armed yet, why this one does not answer it); None otherwise."""
         if self.followed is None:
             return None
+        if self._waiting is not None:
+            return Level.ERROR, (
+                f"standing by in run {self._waiting:08x}, not armed yet: another publisher "
+                f"of command ({self.followed}, or another) is in the graph; this "
+                "controller arms a run only as the sole publisher of command")
         return Level.ERROR, (f"another controller drives this actuator ({self.followed}): "
                              "standing by, no law run, nothing commanded")
 

@@ -66,6 +66,8 @@ def test_a_controller_stands_by_while_its_states_name_another():
     assert not me.drives(7, "", sole(True))               # that run closed: still standing by
     assert asked == []
     assert not me.drives(9, "", sole(False))              # a new run, the other still there
+    level, text = me.health()
+    assert level == Level.ERROR and "00000009, not armed yet" in text, text
     assert me.drives(9, "", sole(True))                   # ... and gone: it answers
     assert asked == [False, True] and not me.standing_by
     assert me.drives(9, "/controller2#b", sole(False))    # armed with it
