@@ -248,9 +248,10 @@ def counting_law_steps(monkeypatch):
 def test_a_controller_whose_states_name_another_stands_by_then_takes_a_new_run(
         ros, cfg, scenario, monkeypatch):
     """States naming another controller: no law step, no command, ERROR; the same run
-    closed (nobody named): still standing by; a new run naming nobody, this the only
-    publisher of command: it answers from its sample 0, its laws from zero torque as a
-    fresh controller's."""
+    closed (nobody named): still standing by; a new run naming nobody while another
+    publisher of command is in the graph: still standing by; once this is the only
+    one: it answers from its sample 0, its laws from zero torque as a fresh
+    controller's."""
     steps = counting_law_steps(monkeypatch)
     h = Harness(*ros, cfg, scenario("1"), mode="mpc")
     K = cfg.plant.spring_stiffness
@@ -266,6 +267,17 @@ def test_a_controller_whose_states_name_another_stands_by_then_takes_a_new_run(
     level, text = h.ctl._diag_level()
     assert level == Level.ERROR and "another controller drives" in text \
         and "/controller#a" in text, text
+
+    # a new run while the controller it stood by for is still in the graph: left to it
+    first = h.io.create_publisher(MotorTorqueCommand, COMMAND, control_qos())
+    spin_until(h.ex, lambda: h.ctl.count_publishers(COMMAND) >= 2)
+    n = h.ctl.stats.totals["standby_state"]
+    h.state_pub.publish(ActuatorState(seq=0, run_id=RUN_B, valid=True, deflection=1e-3))
+    spin_until(h.ex, lambda: h.ctl.stats.totals["standby_state"] > n)
+    assert h.commands == {} and steps == []
+    assert "not armed yet" in h.ctl._diag_level()[1]
+    h.io.destroy_publisher(first)                     # gone: this one takes the new run
+    spin_until(h.ex, lambda: h.ctl.count_publishers(COMMAND) == 1)
 
     core = ForceController(cfg, "mpc")
     core.hold_zero(SolverStatus.STALE_STATE)
