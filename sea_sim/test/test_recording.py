@@ -395,6 +395,10 @@ def test_a_recording_made_before_a_field_was_added_reads_and_scores(tmp_path, ru
     assert (msg.seq, msg.spring_torque, msg.valid) == (0, result.spring_torque[0], True)
     read = rec.field_reader(raw.channel, ["seq", "spring_torque"])
     assert read(raw) == (0, result.spring_torque[0])
+    # what a replay publishes: today's layout, the missing field at its default
+    back = deserialize_message(rec.installed_data(raw), sea.ActuatorState)
+    assert (back.seq, back.spring_torque, back.valid, back.header.frame_id,
+            back.controller_id) == (0, result.spring_torque[0], True, "sea", "")
     (s,) = score_mod.score_recording(path)
     assert s.matched == len(result.time_s)
     assert s.rms_nm == pytest.approx(result.rms_error, abs=1e-12)

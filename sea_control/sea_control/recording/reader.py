@@ -106,6 +106,21 @@ def _installed_layout(channel: ChannelInfo) -> bool:
     return same_layout(channel.schema_text, channel.schema_name)
 
 
+def _as_installed(value, cls):
+    """A message of the installed class ``cls`` from ``value`` (any object with
+    its fields as attributes, e.g. a dynamic decoder's): every field ``value`` has,
+    nested messages converted the same way; the others left at their defaults."""
+    msg = cls()
+    for name, kind in cls.get_fields_and_field_types().items():
+        if not hasattr(value, name):
+            continue
+        field = getattr(value, name)
+        if "/" in kind and "<" not in kind and "[" not in kind:
+            field = _as_installed(field, type(getattr(msg, name)))
+        setattr(msg, name, field)
+    return msg
+
+
 class _Msg:
     """A Message record from inside a chunk, parsed without mcap's per-field reads."""
     __slots__ = ("channel_id", "sequence", "log_time", "publish_time", "data")
@@ -407,6 +422,21 @@ class Recording:
         from mcap_ros2._dynamic import generate_dynamic
         decoders = generate_dynamic(channel.schema_name, channel.schema_text)
         return decoders[channel.schema_name]
+
+    def installed_data(self, raw: RawMessage) -> bytes:
+        """The message's CDR in the installed type's layout: ``raw.data`` itself when
+        the recording has it; for an older recording (``same_layout`` false), the
+        message decoded from its own schema and serialised as the installed type,
+        the fields it lacks at their defaults (what a replay may publish to today's
+        nodes)."""
+        if _installed_layout(raw.channel):
+            return raw.data
+        cls = import_message_class(raw.channel.schema_name)
+        if cls is None:
+            raise RecordingError(f"cannot re-encode {raw.channel.topic!r}: type "
+                                 f"{raw.channel.schema_name!r} is not installed")
+        from rclpy.serialization import serialize_message
+        return serialize_message(_as_installed(self.decode(raw), cls))
 
     def field_reader(self, channel: ChannelInfo, names: list[str]) -> Callable[[RawMessage], tuple]:
         """A function giving the fields ``names`` (dotted, e.g. ``'header.stamp.sec'``)

@@ -7,8 +7,9 @@
     replay run.mcap --offline ff_pid_dob              # open-loop re-run, no ROS graph
     replay run.mcap --offline dob                     # the observer alone
 
-Republishing sends the recorded CDR bytes unchanged on the recorded topic
-names, each topic with the QoS its publishers offered (from the channel's
+Republishing sends the recorded CDR bytes unchanged (an older recording's,
+made before a field was added, re-encoded in today's layout:
+``Recording.installed_data``) on the recorded topic names, each topic with the QoS its publishers offered (from the channel's
 ``offered_qos_profiles``; the control QoS if none), at the recorded log times
 scaled by ``1 / rate``. So a DOB or controller node can be run on recorded
 states and references (replay ``/state`` and ``/reference`` only and the node
@@ -22,6 +23,7 @@ with ``--json``. Exit status: 0, or 2 for an unreadable file or bad arguments.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import sys
@@ -175,6 +177,9 @@ def _republish(args, ros_args) -> int:
             # that matches a moment after us, or lags, still gets every message resent.
             qos.depth = max(qos.depth, PUBLISH_DEPTH)
             publishers[channel.topic] = node.create_publisher(cls, channel.topic, qos)
+        # an older recording's messages in today's layout: its bytes would be misread
+        messages = [m if (data := rec.installed_data(m)) is m.data
+                    else dataclasses.replace(m, data=data) for m in messages]
         plan = schedule(messages, args.rate, args.start_offset)
         if not _wait_for_subscribers(publishers.values(), args.wait_for_subscribers, 30.0):
             print(f"warning: fewer than {args.wait_for_subscribers} subscriber(s) after 30 s; "
