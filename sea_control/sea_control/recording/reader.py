@@ -21,7 +21,10 @@ path serves every case:
   at a record boundary: a truncated file as above;
 - a foreign file: channels that are not ``cdr`` are skipped with a warning; a
   ROS 2 type that is not installed is decoded from the schema text instead
-  (``mcap_ros2``'s dynamic decoder).
+  (``mcap_ros2``'s dynamic decoder);
+- an older recording, whose schema of an installed type has other fields (made
+  before a field was added, ``schemas.same_layout``): decoded from its own schema
+  text the same way, so it reads with the fields it has.
 
 Only a file that is not MCAP at all (missing, empty, wrong magic) raises
 :class:`RecordingError`: there is nothing to salvage from it.
@@ -38,6 +41,7 @@ from pathlib import Path
 from typing import Any, Callable, Iterable, Iterator
 
 from sea_control.recording.cdr import Unsupported, flat_decoder
+from sea_control.recording.schemas import same_layout
 from sea_control.recording.writer import WRITE_ERROR_METADATA
 
 __all__ = ["RecordingError", "RecordingWarning", "ChannelInfo", "RawMessage", "Recording",
@@ -92,6 +96,29 @@ def import_message_class(type_name: str):
         return getattr(importlib.import_module(f"{parts[0]}.{parts[1]}"), parts[2])
     except (ImportError, AttributeError):
         return None
+
+
+def _installed_layout(channel: ChannelInfo) -> bool:
+    """Whether a channel's data has the installed type's layout (no ros2msg schema
+    to say otherwise, or one with the installed fields)."""
+    if channel.schema_encoding != "ros2msg" or not channel.schema_text:
+        return True
+    return same_layout(channel.schema_text, channel.schema_name)
+
+
+def _as_installed(value, cls):
+    """A message of the installed class ``cls`` from ``value`` (any object with
+    its fields as attributes, e.g. a dynamic decoder's): every field ``value`` has,
+    nested messages converted the same way; the others left at their defaults."""
+    msg = cls()
+    for name, kind in cls.get_fields_and_field_types().items():
+        if not hasattr(value, name):
+            continue
+        field = getattr(value, name)
+        if "/" in kind and "<" not in kind and "[" not in kind:
+            field = _as_installed(field, type(getattr(msg, name)))
+        setattr(msg, name, field)
+    return msg
 
 
 class _Msg:
@@ -385,7 +412,7 @@ class Recording:
     @staticmethod
     def _make_decoder(channel: ChannelInfo) -> Callable[[bytes], Any]:
         cls = import_message_class(channel.schema_name)
-        if cls is not None:
+        if cls is not None and _installed_layout(channel):
             from rclpy.serialization import deserialize_message
             return lambda data: deserialize_message(data, cls)
         if channel.schema_encoding != "ros2msg" or not channel.schema_text:
@@ -396,11 +423,26 @@ class Recording:
         decoders = generate_dynamic(channel.schema_name, channel.schema_text)
         return decoders[channel.schema_name]
 
+    def installed_data(self, raw: RawMessage) -> bytes:
+        """The message's CDR in the installed type's layout: ``raw.data`` itself when
+        the recording has it; for an older recording (``same_layout`` false), the
+        message decoded from its own schema and serialised as the installed type,
+        the fields it lacks at their defaults (what a replay may publish to today's
+        nodes)."""
+        if _installed_layout(raw.channel):
+            return raw.data
+        cls = import_message_class(raw.channel.schema_name)
+        if cls is None:
+            raise RecordingError(f"cannot re-encode {raw.channel.topic!r}: type "
+                                 f"{raw.channel.schema_name!r} is not installed")
+        from rclpy.serialization import serialize_message
+        return serialize_message(_as_installed(self.decode(raw), cls))
+
     def field_reader(self, channel: ChannelInfo, names: list[str]) -> Callable[[RawMessage], tuple]:
         """A function giving the fields ``names`` (dotted, e.g. ``'header.stamp.sec'``)
         of a message on ``channel`` as a tuple: the fast flat CDR decoder when the
         type allows (:mod:`.cdr`), else :meth:`decode` and attribute look-ups."""
-        fast = flat_decoder(channel.schema_name)
+        fast = flat_decoder(channel.schema_name) if _installed_layout(channel) else None
         if fast is not None and all(n in fast.names for n in names):
             idx = [fast.index(n) for n in names]
 
