@@ -21,6 +21,7 @@ import can
 import numpy as np
 import pytest
 
+from sea_control.can import bus as can_bus
 from sea_control.can.bus import open_bus, socketcan_available
 from sea_control.can.codec import (CommandFrame, FrameKind, KinematicsFrame, SeaCodec,
                                    StatusFrame)
@@ -588,18 +589,29 @@ def test_delayed_answers_arrive_late_and_a_long_delay_reports_the_module_lost(ri
 
 # -- bus faults -----------------------------------------------------------------------------
 
-def test_bus_off_is_reported_backed_off_and_recovered(rig):
+def test_bus_off_latches_zero_torque_until_a_reset_after_the_bus_is_back(rig):
     r = rig(faults=FaultInjection(bus_off_at_s=0.010, bus_off_duration_s=0.050))
     r.step(torque=0.01, n=10)
     assert r.driver.bus_state is BusState.BUS_OFF
     assert r.driver.stats.bus_off_events == 1
+    assert "bus-off" in r.driver.fault
     assert r.driver.diagnostics().level == 2
     during = r.step(torque=0.01, n=45)
     assert during == [] and r.driver.stats.tx_skipped_backoff > 0
+    ok, why = r.driver.reset()
+    assert not ok and "bus-off" in why     # the cause persists: the bus is not back
     after = r.step(torque=0.01, n=20)
     assert r.driver.bus_state is BusState.ACTIVE and r.driver.stats.bus_recoveries == 1
-    assert after and after[-1].valid
     assert r.driver.stats.error_classes == {"bus_off": 1, "restarted": 1}
+    # the bus is back, the fault stays latched: zero torque, disabled, not controllable
+    assert after and not any(a.valid for a in after)
+    assert r.module.plant.applied_torque == 0.0 and not r.sent_commands()[-1].enable
+    r.driver.diagnostics()
+    r.step(torque=0.01, n=5)
+    assert r.driver.diagnostics().level == 2
+    assert r.driver.reset()[0]
+    r.step(torque=0.01, n=20)
+    assert r.last.valid and r.module.plant.applied_torque == pytest.approx(0.01)
     r.driver.diagnostics()
     r.step(torque=0.01, n=5)
     assert r.driver.diagnostics().level == 0
@@ -658,6 +670,95 @@ def test_any_exception_from_the_bus_is_contained(rig):
     assert r.driver.bus_state is BusState.ACTIVE  # heard from the module again
 
 
+@pytest.mark.parametrize("error", [
+    can.CanOperationError("Failed to transmit: [Errno 19] No such device", errno.ENODEV),
+    can.CanOperationError("Failed to transmit: [Errno 100] Network is down", errno.ENETDOWN),
+    can.CanOperationError("failed to send via socket")])   # udp_multicast, route gone
+def test_adapter_loss_latches_is_reported_and_a_reset_reconnects(cfg, params, error):
+    # reopen_after_errors 0: the driver never reopens on its own, only the reset does
+    p = dataclasses.replace(params, reopen_after_errors=0, backoff_initial_s=0.001)
+    driver, module, clock = virtual_pair(cfg, params=p)
+    channel = driver.params.channel
+    opened = []
+
+    def replugged():
+        opened.append(can.Bus(interface="virtual", channel=channel, ignore_config=True))
+        return opened[-1]
+    driver._bus_factory = replugged
+    seq = [0]
+
+    def period(k, torque):
+        clock.t = k * DT
+        driver.command(seq[0], torque)
+        driver.tick()
+        module.process_pending()
+        got = driver.poll(0.0)
+        if got:
+            seq[0] = got[-1].seq
+        return got
+    try:
+        module.boot()
+        driver.poll(0.0)
+        for k in range(1, 20):
+            period(k, 0.01)
+        assert module.plant.applied_torque == pytest.approx(0.01)
+        unplugged = FlakyBus(driver.bus, send_failures=10**6, recv_failures=0, error=error)
+        unplugged.clock = clock
+        driver.bus = unplugged
+        heard = module.commands
+        for k in range(20, 200):     # nothing raises out of tick/poll
+            period(k, 0.01)
+        assert module.commands == heard   # nothing reached the module
+        assert driver.fault is not None and "send failed" in driver.fault
+        assert driver.bus_state is BusState.DOWN
+        d = driver.diagnostics()
+        assert d.level == 2 and "bus down" in d.message
+        assert driver.stats.tx_errors > 1 and driver.stats.bus_reopens == 0
+        ok, why = driver.reset()
+        assert ok and "reopen" in why
+        for k in range(200, 230):
+            period(k, 0.01)
+        assert driver.bus is opened[-1] and driver.stats.bus_reopens == 1
+        assert driver.fault is None and driver.bus_state is BusState.ACTIVE
+        assert driver.last_record.valid
+        assert module.plant.applied_torque == pytest.approx(0.01)
+    finally:
+        driver.close()
+        module.bus.shutdown()
+
+
+def test_a_reset_while_the_adapter_is_still_gone_latches_again(cfg, params):
+    p = dataclasses.replace(params, reopen_after_errors=0, backoff_initial_s=0.001)
+    driver, module, clock = virtual_pair(cfg, params=p)
+
+    def still_gone():
+        raise can.CanInitializationError("No such device: can0")
+    driver._bus_factory = still_gone
+    try:
+        module.boot()
+        driver.poll(0.0)
+        unplugged = FlakyBus(driver.bus, send_failures=10**6,
+                             error=can.CanOperationError("No such device", errno.ENODEV))
+        unplugged.clock = clock
+        driver.bus = unplugged
+        for k in range(1, 50):
+            clock.t = k * DT
+            driver.tick()
+            module.process_pending()
+            driver.poll(0.0)
+        assert driver.fault is not None
+        assert driver.reset()[0]
+        for k in range(50, 100):
+            clock.t = k * DT
+            driver.tick()
+            driver.poll(0.0)
+        assert driver.stats.bus_reopen_failures == 1 and driver.fault is not None
+        assert driver.diagnostics().level == 2
+    finally:
+        driver.close()
+        module.bus.shutdown()
+
+
 def test_repeated_receive_errors_reopen_the_bus(cfg, params):
     p = dataclasses.replace(params, reopen_after_errors=3, backoff_initial_s=0.001)
     driver, module, clock = virtual_pair(cfg, params=p)
@@ -683,6 +784,42 @@ def test_repeated_receive_errors_reopen_the_bus(cfg, params):
     finally:
         driver.close()
         module.bus.shutdown()
+
+
+class WaitingBus(can.BusABC):
+    """A bus with no frame for a while: each receive waits out its timeout (on a
+    simulated monotonic clock), the third brings one."""
+
+    def __init__(self, mono):
+        self.mono, self.waits = mono, []
+        super().__init__(channel=None)
+
+    def send(self, msg, timeout=None):
+        pass
+
+    def _recv_internal(self, timeout):
+        self.waits.append(timeout)
+        if len(self.waits) >= 3:
+            return can.Message(arbitration_id=0x7FF, data=b"", is_extended_id=False), True
+        self.mono.t += timeout
+        return None, False
+
+
+def test_a_wall_clock_set_back_does_not_stretch_a_receive_wait(cfg, params, monkeypatch):
+    # python-can's BusABC.recv times its retries with time.time(): the wall clock is
+    # set back 10 s during the wait (injected into python-can, not the system's)
+    wall = iter([1000.0] + [990.0] * 10)
+    monkeypatch.setattr(can.bus, "time", lambda: next(wall))
+    mono = SimClock()
+    bus = WaitingBus(mono)
+    monkeypatch.setattr(can_bus, "monotonic", mono, raising=False)
+    driver = CanDriver(bus, SeaCodec(params.node_id), params, cfg.plant.spring_stiffness,
+                       cfg.plant.gear_ratio, clock=mono)
+    try:
+        assert driver._recv(0.0008) is None
+        assert max(bus.waits) <= 0.0008     # no wait of the 10 s the clock went back
+    finally:
+        driver.close()
 
 
 def test_two_modules_share_a_bus(cfg, params):

@@ -1,4 +1,5 @@
-"""Opening a python-can bus from the ``can`` parameters, and SocketCAN look-ups.
+"""Opening a python-can bus from the ``can`` parameters, receiving with a timeout on
+the monotonic clock (``recv_within``), and SocketCAN look-ups.
 
 Receive filters: on SocketCAN they are installed in the kernel (frames of other
 modules never wake the driver up; ``CanDriver`` installs its own) while error
@@ -13,12 +14,13 @@ import json
 import shutil
 import subprocess
 from pathlib import Path
+from time import monotonic
 
 import can
 
 from sea_control.can.config import CanParams
 
-__all__ = ["open_bus", "socketcan_available", "socketcan_bitrate"]
+__all__ = ["open_bus", "recv_within", "socketcan_available", "socketcan_bitrate"]
 
 
 def open_bus(params: CanParams, receive_filters: list[dict] | None = None) -> can.BusABC:
@@ -39,6 +41,28 @@ def open_bus(params: CanParams, receive_filters: list[dict] | None = None) -> ca
     else:
         kwargs["bitrate"] = params.bitrate
     return can.Bus(**kwargs)
+
+
+def recv_within(bus: can.BusABC, timeout_s: float) -> can.Message | None:
+    """``bus.recv(timeout_s)`` with the wait timed on the monotonic clock.
+
+    python-can's ``BusABC.recv`` times its retries (after a wait that brought no
+    frame, or one its filters drop) with ``time.time()``: a system clock set back
+    by 10 s (NTP, ``date -s``) in the middle of a wait makes it wait up to 10 s
+    more for a frame, which stalls a 1 kHz exchange. Here the same loop over the
+    interface's ``_recv_internal`` keeps its deadline on the monotonic clock. A
+    bus that implements ``recv`` itself is called as it is."""
+    if timeout_s is None or type(bus).recv is not can.BusABC.recv:
+        return bus.recv(timeout_s)
+    deadline = monotonic() + timeout_s
+    left = timeout_s
+    while True:
+        msg, filtered = bus._recv_internal(timeout=left)
+        if msg is not None and (filtered or bus._matches_filters(msg)):
+            return msg
+        left = deadline - monotonic()
+        if left <= 0:
+            return None
 
 
 def socketcan_available(channel: str) -> bool:

@@ -37,7 +37,13 @@ two apart; the driver adds the bus, the frames and the module's own limits:
   ENETDOWN, can.CanOperationError) and failed receives are counted and
   reported; transmission pauses with exponential back-off and, after
   ``reopen_after_errors`` consecutive errors, the bus is reopened. Nothing
-  raised by the bus leaves ``tick()`` or ``poll()``.
+  raised by the bus leaves ``tick()`` or ``poll()``. A bus-off and a lost
+  adapter (a failed send other than a full queue, a receive failing with the
+  device gone: ENODEV, ENETDOWN...) latch a fault: the module's torque went
+  out of the host's hands for a while, so torque comes back only by a
+  ``reset()``, refused while the bus is still off; with the bus down the reset
+  reopens it (in the I/O thread, before the next frame), and a bus that still
+  fails latches the fault again.
 
 * Stopping: ``stop_run()`` (the node's deactivate) and ``shutdown()`` (cleanup,
   shutdown, a stop signal, a failed transition: the stop, then the bus closed)
@@ -65,6 +71,7 @@ from typing import Callable
 import can
 import numpy as np
 
+from sea_control.can.bus import recv_within
 from sea_control.can.bus_claims import ClaimItem, claim
 from sea_control.can.codec import (AliveCounterCheck, CommandFrame, CounterVerdict, FaultFrame,
                                    FrameKind, HeartbeatFrame, KinematicsFrame, Rejected,
@@ -93,6 +100,21 @@ PROBE_PERIODS = 5
 # udp_multicast: the group loops back); on them an own frame is told from
 # another host's by matching it against the ones sent
 LOOPBACK_INTERFACES = ("udp_multicast",)
+
+
+# errnos of a receive that say the device itself is gone (unplugged adapter, interface
+# down), not one bad frame
+_DEVICE_GONE = frozenset({errno.ENODEV, errno.ENETDOWN, errno.ENXIO, errno.EBADF})
+
+
+def _device_gone(err: BaseException) -> bool:
+    """True when a bus error (python-can's, or the OSError it wraps) says the device
+    is gone."""
+    for e in (err, err.__cause__):
+        if e is not None and (getattr(e, "error_code", None) in _DEVICE_GONE
+                              or getattr(e, "errno", None) in _DEVICE_GONE):
+            return True
+    return False
 
 
 class CanDriver:
@@ -166,6 +188,7 @@ class CanDriver:
         self._errors_in_row = {"tx": 0, "rx": 0}
         self.bus_state = BusState.ACTIVE
         self.last_error = ""
+        self._reopen_due = False             # a reset asked for the bus to be reopened
         # receive side (I/O thread)
         self._counter = AliveCounterCheck(params.max_counter_jump)
         self._kin: KinematicsFrame | None = None
@@ -354,6 +377,9 @@ class CanDriver:
                 return True, "no fault latched"
             last = self._last_status
             cause = self._limit_violation(last) if last is not None else None
+            if self.bus_state is BusState.BUS_OFF:
+                cause = f"bus-off ({self.last_error}): the CAN controller is not back " \
+                        "on the bus"
             if cause:
                 ok, why = False, f"not reset: {cause}"
             else:
@@ -364,6 +390,9 @@ class CanDriver:
                 return False, why
             self._reset_epoch += 1
             self._reset_frames = RESET_FRAMES
+            if self.bus_state is BusState.DOWN and self._bus_factory is not None:
+                self._reopen_due = True
+                why += "; the bus is reopened"
         self.stats.resets += 1
         _log.info(why)
         return True, why
@@ -443,6 +472,9 @@ class CanDriver:
 
     # -- bus I/O ---------------------------------------------------------------------------
     def _send(self, msg: can.Message, now: float) -> bool:
+        if self._reopen_due:   # asked for by a reset (another thread): done here
+            self._reopen_due = False
+            self._reopen()
         try:
             # timeout 0: a full queue must cost this period, not block the next ones
             self.bus.send(msg, timeout=0.0)
@@ -451,8 +483,10 @@ class CanDriver:
             code = getattr(err, "error_code", None) or getattr(err, "errno", None)
             if code == errno.ENOBUFS or "buffer full" in str(err).lower():
                 self.stats.tx_queue_full += 1   # queue full: transient, not a dead bus
-            elif self.bus_state is not BusState.BUS_OFF:
-                self.bus_state = BusState.DOWN
+            else:
+                if self.bus_state is not BusState.BUS_OFF:
+                    self.bus_state = BusState.DOWN
+                self._latch_bus(f"bus down: send failed: {err}")
             self._bus_error(f"send failed: {err}", now, "tx")
             return False
         self.stats.tx_frames += 1
@@ -464,17 +498,25 @@ class CanDriver:
 
     def _recv(self, timeout: float) -> can.Message | None:
         try:
-            msg = self.bus.recv(timeout)
+            msg = recv_within(self.bus, timeout)
         except Exception as err:  # noqa: BLE001 - a receive error must not end the loop
             self.stats.rx_errors += 1
             if self.bus_state is not BusState.BUS_OFF:
                 self.bus_state = BusState.DOWN
+            if _device_gone(err):
+                self._latch_bus(f"bus down: receive failed: {err}")
             now = self._clock()
             self._bus_error(f"receive failed: {err}", now, "rx")
             self._rx_resume_at = self._tx_resume_at
             return None
         self._errors_in_row["rx"] = 0
         return msg
+
+    def _latch_bus(self, reason: str) -> None:
+        """A bus fault that took the module out of the host's hands (bus-off, the
+        adapter gone): latched like a limit, zero torque until ``reset``."""
+        with self._lock:
+            self._latch(reason)
 
     def _bus_error(self, text: str, now: float, direction: str) -> None:
         """Back off (exponentially) and, after many errors in a row in one
@@ -728,6 +770,7 @@ class CanDriver:
         if classes & CAN_ERR_BUSOFF:
             self.stats.bus_off_events += 1
             self.bus_state = BusState.BUS_OFF
+            self._latch_bus("bus-off: the CAN controller left the bus")
             self._bus_error("bus-off", now, "tx")
         if classes & CAN_ERR_RESTARTED:
             self._recovered("controller restarted after bus-off")

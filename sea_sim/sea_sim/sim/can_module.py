@@ -41,7 +41,7 @@ from dataclasses import dataclass
 
 import can
 
-from sea_control.can.bus import open_bus
+from sea_control.can.bus import open_bus, recv_within
 from sea_control.can.codec import (CommandFrame, FaultFrame, FrameKind, HeartbeatFrame,
                                    KinematicsFrame, Rejected, SeaCodec, StatusFrame,
                                    COUNTER_MODULUS)
@@ -462,7 +462,7 @@ def drain(bus, handle, timeout: float, max_frames: int):
     wait = timeout
     for _ in range(max_frames):
         try:
-            msg = bus.recv(wait)
+            msg = recv_within(bus, wait)
         except can.CanError:
             return
         if msg is None:
