@@ -617,6 +617,30 @@ def test_bus_off_latches_zero_torque_until_a_reset_after_the_bus_is_back(rig):
     assert r.driver.diagnostics().level == 0
 
 
+def test_a_requested_bus_off_comes_at_the_next_housekeeping(rig):
+    r = rig()
+    r.step(torque=0.01, n=5)
+    r.module.request_bus_off(0.020)     # what the module's SIGUSR1 handler does
+    assert r.driver.bus_state is BusState.ACTIVE
+    r.step(torque=0.01, n=2)
+    assert r.driver.stats.bus_off_events == 1 and "bus-off" in r.driver.fault
+    r.step(torque=0.01, n=40)
+    assert r.driver.bus_state is BusState.ACTIVE and r.module.ignored > 0
+
+
+def test_a_bus_off_in_the_window_is_an_error_though_the_bus_is_back_and_a_fault_was_latched(rig):
+    r = rig()
+    r.step(torque=0.01, n=5)
+    with r.driver._lock:
+        r.driver._latch("an earlier fault")     # the guard holds one fault: this one
+    r.driver.diagnostics()
+    r.module.request_bus_off(0.010)
+    r.step(torque=0.01, n=40)
+    assert r.driver.bus_state is BusState.ACTIVE and r.driver.fault == "an earlier fault"
+    d = r.driver.diagnostics()
+    assert d.level == 2 and "bus-off 1x" in d.message
+
+
 class FlakyBus(can.BusABC):
     """A bus whose send/recv fail on demand (ENOBUFS by default), else pass through."""
 

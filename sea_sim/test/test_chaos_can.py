@@ -111,8 +111,10 @@ def test_scoring_a_can_result_tracking_fault():
 def test_the_faults_of_the_can_path():
     assert {f.name for f in faults_on("can")} == {
         "controller_kill", "controller_stall_1s", "duplicate_controller", "nan_state",
-        "nan_reference", "driver_restart", "dob_kill", "dob_stall_1s"}
-    assert "driver_restart" not in {f.name for f in faults_on("plant")}
+        "nan_reference", "driver_restart", "dob_kill", "dob_stall_1s", "can_bus_off",
+        "can_adapter_loss", "clock_jump"}
+    plant = {f.name for f in faults_on("plant")}
+    assert not plant & {"driver_restart", "can_bus_off", "can_adapter_loss"}
 
 
 def test_the_driver_counters_are_read_by_name():

@@ -401,3 +401,98 @@ def test_what_the_bench_saw_of_the_second_plant(tmp_path):
     assert logged_arming(log, "second_plant") - logged_arming(log, "plant") == \
         pytest.approx(1.0, abs=0.01)   # each read takes the clocks' offset anew
     assert logged_arming(tmp_path / "none.log", "plant") is None
+
+
+# -- zero_then_track: a latched bus fault, a controller restarted, the clock stepped -------
+
+def latched_run(k_zero=K_FAULT + 2, k_back=K_FAULT + 100, k_resume=K_FAULT + 1100,
+                err_after_resume=0.3):
+    """Torque zero from ``k_zero`` up to ``k_resume`` (the reset), the bus silent from
+    the fault to ``k_back`` (no command arrives), tracking again after the resume +
+    a transient inside SETTLE_S."""
+    torque = np.ones(N)
+    torque[k_zero:k_resume] = 0.0
+    received = np.ones(N, bool)
+    received[K_FAULT:k_back] = False
+    err = np.full(N, 0.2)
+    err[K_FAULT:k_resume + 300] = 9.0
+    err[k_resume + 500:] = err_after_resume
+    traj = trajectory(torque=torque)
+    traj["received"] = received
+    traj["spring_torque"] = traj["reference_torque"] - err
+    return traj
+
+
+def driver_error(t, says="fault latched: bus-off: the CAN controller left the bus"):
+    return diag(ERROR, t, "/can_driver", says)
+
+
+@pytest.mark.parametrize("name, says", [("can_bus_off", "bus-off: the CAN controller"),
+                                        ("can_adapter_loss", "bus down: send failed")])
+def test_a_latched_bus_fault_passes_when_zero_holds_until_the_reset_then_tracks(name, says):
+    kw = dict(dt=DT, k_fault=K_FAULT, t_fault=10.0, zero_bound_ms=8.0, k_resume=K_FAULT + 1100,
+              k_clear=K_FAULT + 100, diags=[driver_error(10.3, says)])
+    r = score(FAULTS[name], latched_run(), 0.2, **kw)
+    assert r["passed"], r["detail"]
+    # the error must say the bus, from the driver: a watchdog's ERROR does not stand for it
+    other = dict(kw, diags=[diag(ERROR, 10.3, "/can_driver", "command watchdog tripped")])
+    assert "no ERROR from /can_driver" in score(FAULTS[name], latched_run(), 0.2,
+                                                **other)["detail"]
+    # not tracking after the reset
+    bad = score(FAULTS[name], latched_run(err_after_resume=3.0), 0.2, **kw)
+    assert not bad["passed"] and "force error" in bad["detail"]
+
+
+def test_a_latch_that_lets_torque_through_before_the_reset_fails():
+    traj = latched_run()
+    traj["motor_torque"][K_FAULT + 600] = 0.5    # the bus back, torque before the reset
+    r = score(FAULTS["can_bus_off"], traj, 0.2, dt=DT, k_fault=K_FAULT, t_fault=10.0,
+              zero_bound_ms=8.0, k_resume=K_FAULT + 1100, k_clear=K_FAULT + 100,
+              diags=[driver_error(10.3)])
+    assert not r["passed"] and "1 period(s) of torque after the zero" in r["detail"]
+
+
+def test_a_reset_before_the_bus_was_back_does_not_show_a_latch():
+    r = score(FAULTS["can_bus_off"], latched_run(k_resume=K_FAULT + 105), 0.2, dt=DT,
+              k_fault=K_FAULT, t_fault=10.0, zero_bound_ms=8.0, k_resume=K_FAULT + 105,
+              k_clear=K_FAULT + 100, diags=[driver_error(10.3)])
+    assert not r["passed"] and "latch was not seen holding" in r["detail"]
+
+
+def test_no_reset_accepted_fails():
+    r = score(FAULTS["can_adapter_loss"], latched_run(), 0.2, dt=DT, k_fault=K_FAULT,
+              t_fault=10.0, zero_bound_ms=8.0, k_resume=None, k_clear=K_FAULT + 100,
+              diags=[driver_error(10.3, "bus down")])
+    assert not r["passed"] and "never resumed" in r["detail"]
+
+
+def test_two_faults_at_once_need_each_parts_level():
+    fault = FAULTS["dob_stall_during_controller_restart"]
+    kw = dict(dt=DT, k_fault=K_FAULT, t_fault=10.0, zero_bound_ms=8.0, k_resume=K_FAULT + 1100)
+    both = [diag(ERROR, 10.1, "/plant"), diag(WARN, 10.6, "/controller")]
+    r = score(fault, latched_run(), 0.2, diags=both, **kw)
+    assert r["passed"], r["detail"]
+    no_warn = score(fault, latched_run(), 0.2, diags=both[:1], **kw)
+    assert not no_warn["passed"] and "dob_stall_1s's part: no WARN" in no_warn["detail"]
+    no_error = score(fault, latched_run(), 0.2, diags=both[1:], **kw)
+    assert not no_error["passed"] and "controller_kill's part: no ERROR" in no_error["detail"]
+    # the plant never followed the new controller: zero after its first command
+    stuck = latched_run()
+    stuck["motor_torque"][K_FAULT:] = 0.0
+    stuck["spring_torque"][K_FAULT + 1100:] = 0.0
+    r = score(fault, stuck, 0.2, diags=both, **kw)
+    assert not r["passed"] and "force error" in r["detail"]
+
+
+def test_clock_jump_is_opt_in_and_scored_as_tracking_without_error():
+    from sea_sim.bench.chaos.faults import default_faults
+    fault = FAULTS["clock_jump"]
+    assert fault.opt_in and "clock_jump" not in default_faults()
+    assert set(default_faults()) == {n for n, f in FAULTS.items() if not f.opt_in}
+    kw = dict(dt=DT, k_fault=K_FAULT, t_fault=10.0)
+    assert score(fault, trajectory(), 0.2, **kw)["passed"]
+    r = score(fault, trajectory(), 0.2, diags=[diag(OK_LEVEL, 9.0), diag(ERROR, 10.4)], **kw)
+    assert not r["passed"] and "ERROR reported by /plant" in r["detail"]
+
+
+OK_LEVEL = 0

@@ -1,6 +1,6 @@
 """The CAN driver's diagnostics: the level, message and key values of one 1 s
 window (ERROR for a latched fault, a watchdog trip, another command writer or
-more than one publisher, bus-off or down, the module lost; WARN when degraded:
+more than one publisher, bus-off or down (or a bus-off in the window), the module lost; WARN when degraded:
 late or held commands above ``safety.degraded_late_share``, rejected commands,
 late answers, an answer delay (p99) above ``can.max_delay_s``, sample loss above
 ``can.max_loss_share``, counter / frame / bus errors, not armed or stopped; OK only
@@ -35,6 +35,10 @@ def driver_report(driver, command_publishers: int | None = None) -> Diagnostics:
     # ERROR: the motor is (or was, in the window) not under safe control
     if driver.bus_state in (BusState.BUS_OFF, BusState.DOWN):
         errors.append(f"bus {driver.bus_state.value}: {driver.last_error}")
+    elif window.get("bus_off_events"):
+        # a bus-off shorter than the window (restart-ms) is gone by the snapshot, and
+        # its latch hidden behind a fault already latched: the window says it
+        errors.append(f"bus-off {window['bus_off_events']}x in the window, the bus back")
     if driver.module_lost and driver.running:
         errors.append(f"module lost: no status for {now - driver._last_status_time:.3f} s")
     if command_publishers is not None and (extra := sole_publisher(

@@ -13,7 +13,8 @@ module sets it when it zeroes the torque on its own.)
 
 Fault injection (``FaultInjection``, seeded, so runs repeat): drop answers,
 delay them, corrupt the alive counter (stuck), go bus-off for a while (an
-error frame as the kernel would report it, silence, then "restarted").
+error frame as the kernel would report it, silence, then "restarted"), at a plant
+time (``--bus-off-at``) or when the process gets SIGUSR1.
 
 Several modules on one bus (``DeviceGroup``, ``--node-id 1,2``): one bus object,
 every frame handed to each module (each takes its own node id's), each module
@@ -173,6 +174,7 @@ class SimulatedModule:
         self._outbox = Outbox(bus, clock)
         self._silent_until: float | None = None
         self._bus_off_done = faults.bus_off_at_s is None
+        self._bus_off_request: float | None = None   # request_bus_off's, for housekeeping
         self.commands = 0                # command frames applied
         self.ignored = 0                 # commands not heard (bus-off)
         self.dropped = 0
@@ -283,6 +285,11 @@ class SimulatedModule:
         self._send_now(_error_frame(CAN_ERR_BUSOFF))
         self._silent_until = self._clock() + duration_s
 
+    def request_bus_off(self, duration_s: float) -> None:
+        """Go bus-off for ``duration_s`` at the next housekeeping (safe from a signal
+        handler: only a flag is set here)."""
+        self._bus_off_request = float(duration_s)
+
     def _send_now(self, msg: can.Message) -> None:
         self._outbox.send_now(msg)
 
@@ -293,6 +300,9 @@ class SimulatedModule:
     def housekeeping(self) -> None:
         """What is due without a frame: the end of a bus-off, the heartbeat, the
         outbox."""
+        if self._bus_off_request is not None and self._silent_until is None:
+            duration, self._bus_off_request = self._bus_off_request, None
+            self.go_bus_off(duration)
         now = self._clock()
         if self._silent_until is not None and now >= self._silent_until:
             self._silent_until = None
@@ -452,6 +462,9 @@ def main(argv=None) -> int:
                                deflection_limit_rad=args.deflection_limit)
                for i, (codec, (plant, ds, dl)) in enumerate(zip(codecs, plants))]
     ids = ",".join(map(str, args.node_id))
+    # SIGUSR1: every module goes bus-off now, for --bus-off-duration (the fault bench)
+    signal.signal(signal.SIGUSR1, lambda *_: [m.request_bus_off(args.bus_off_duration)
+                                              for m in modules])
     return serve(DeviceGroup(bus, modules), bus,
                  f"can_module: node {ids} on {args.interface}:{args.channel}", args.duration)
 

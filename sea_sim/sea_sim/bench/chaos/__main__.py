@@ -19,7 +19,7 @@ from sea_control.params import config_dir, load_stack_config
 from sea_control.scenario import load_scenario_param
 from sea_sim.bench.chaos import processes
 from sea_sim.bench.chaos.context import ChaosRun
-from sea_sim.bench.chaos.faults import FAULTS, MODES, PATHS, faults_on
+from sea_sim.bench.chaos.faults import FAULTS, MODES, PATHS, default_faults, faults_on
 from sea_sim.bench.chaos.report import (bench_error_entry, markdown_table, result_key,
                                         text_table, write_json)
 from sea_sim.bench.chaos.scoring import score_case
@@ -32,7 +32,9 @@ def parser() -> argparse.ArgumentParser:
         prog="python -m sea_sim.bench.chaos",
         description="Fault-injection bench: the node graph in real time, one fault per run, "
                     "scored against a no-fault baseline.")
-    ap.add_argument("--faults", default=",".join(FAULTS), help="comma-separated fault names")
+    ap.add_argument("--faults", default=",".join(default_faults()),
+                    help="comma-separated fault names (default: all but the opt-in ones: "
+                         + ", ".join(n for n in FAULTS if n not in default_faults()) + ")")
     ap.add_argument("--modes", default=",".join(MODES), help="comma-separated modes")
     ap.add_argument("--path", choices=("plant", "can", "both"), default="both",
                     help="the graph: the simulated plant node, the CAN driver node with the "
@@ -70,6 +72,11 @@ def main(argv=None) -> int:
     if unknown:
         print(f"error: unknown {', '.join(unknown)}; faults: {', '.join(FAULTS)}; "
               f"modes: {', '.join(MODES)}", file=sys.stderr)
+        return 2
+    stepped = [f for f in faults if FAULTS[f].action == "clock_jump"]
+    if stepped and os.geteuid() != 0:
+        print(f"error: --faults {stepped[0]} steps the system clock: run as root "
+              "(CAP_SYS_TIME)", file=sys.stderr)
         return 2
     args.out.parent.mkdir(parents=True, exist_ok=True)
     paths = PATHS if args.path == "both" else (args.path,)

@@ -44,7 +44,9 @@ class Measurements:
     """What one run (a fault, or the baseline: ``name`` 'baseline') measured.
 
     Times are monotonic [s]: ``t_arm`` the arming, ``t_fault`` the injection,
-    ``t_resume`` the end of a stall, ``t_ref`` the time zero torque is measured from
+    ``t_resume`` the end of a stall (the accepted reset of a latched fault, the new
+    controller's first command), ``t_clear`` the moment a fault's cause had gone (the
+    bus back), ``t_ref`` the time zero torque is measured from
     (reference_kill). ``traj`` the trajectory (None: none), ``traj_source`` where it
     came from when not the plant's own .npz; ``summary`` the plant's summary (or
     its stand-in on the CAN path); ``notes`` reasons to fail, ``info`` context.
@@ -59,6 +61,7 @@ class Measurements:
     t_arm: float | None = None
     t_fault: float | None = None
     t_resume: float | None = None
+    t_clear: float | None = None
     t_ref: float | None = None
     recovered_s: float | None = None
     alive: bool = True

@@ -11,13 +11,15 @@ from sea_control.safety import Level
 from sea_control.topics import STATE
 
 __all__ = ["Fault", "FAULTS", "MODES", "PATHS", "KINDS", "ACTIONS", "STALL_S", "INJECT_RATE_HZ",
-           "INJECT_S", "DISK_ROOM_BYTES", "faults_on"]
+           "INJECT_S", "DISK_ROOM_BYTES", "RESET_AFTER_S", "CLOCK_STEP_S", "faults_on",
+           "default_faults"]
 
 MODES = ("mpc_dob", "ff_pid_dob")
 PATHS = ("plant", "can")   # the plant node; the CAN driver node + the simulated module
-KINDS = ("track", "zero", "stall", "restart", "bringup", "bounded")
+KINDS = ("track", "zero", "stall", "restart", "bringup", "bounded", "zero_then_track")
 ACTIONS = ("kill", "stall", "restart", "second_controller", "second_plant", "nan",
-           "set_params", "contention", "signal", "disk_full")
+           "set_params", "contention", "signal", "disk_full", "bus_off", "adapter_loss",
+           "stall_during_restart", "clock_jump")
 STALL_S = 1.0              # a stall lasts this long
 INJECT_RATE_HZ = 50.0      # NaN injections per second, for INJECT_S
 INJECT_S = 1.0
@@ -25,6 +27,10 @@ INJECT_S = 1.0
 # injection [bytes]: one block, what a full file system often still has in the
 # file's last one. The next chunk does not fit; the file's ending may.
 DISK_ROOM_BYTES = 4096
+# can_bus_off, can_adapter_loss: the bench resets the driver's latched fault this long
+# after the bus is back (the latch must hold the torque at zero meanwhile) [s]
+RESET_AFTER_S = 1.0
+CLOCK_STEP_S = 10.0        # clock_jump: CLOCK_REALTIME forward by this, back by it STALL_S later
 
 WARN, ERROR = Level.WARN, Level.ERROR
 PLANT, BOTH, CAN = frozenset({"plant"}), frozenset(PATHS), frozenset({"can"})
@@ -37,7 +43,9 @@ class Fault:
     kind: track (tracking must hold), zero (torque must go to zero and stay),
     stall (zero while stalled, tracking again after), restart (the new run must
     track; followers within scoring.RECOVERY_BOUND_S), bringup (bring-up stops
-    cleanly), bounded (force within the envelope). ``levels``: accepted levels of
+    cleanly), bounded (force within the envelope), zero_then_track (zero torque from
+    the injection, held up to the resume, the bench's reset of a latched fault or a
+    new controller's first command; tracking from the resume + scoring.SETTLE_S). ``levels``: accepted levels of
     a status within scoring.DIAG_WINDOW_S; empty: no level required, but no ERROR
     allowed unless ``error_ok``; None: the level the run's timing deserves.
     ``level_from``: the node whose status must show the level (empty: any stack node);
@@ -46,6 +54,9 @@ class Fault:
     ``timing_held``: from the injection on, the run's timing must not deserve ERROR
     (scoring.worst_on_time_share: no 1 s window of the plant's on-time commands below
     ``safety.min_fresh_share``, cpu_contention's rule for ERROR).
+    ``parts``: a fault made of others at once; each part's level rule (``levels``,
+    ``level_from``, ``level_says``) must hold as well. ``opt_in``: not in the default
+    fault list, run only when named (it acts on the host beyond the run's processes).
 
     action on target: kill / stall / restart a node (``target``: its name);
     second_controller (a second controller node appears); second_plant (a second
@@ -54,7 +65,13 @@ class Fault:
     controller); contention (busy processes for the whole run); signal (``target``:
     SIGINT or SIGTERM to bringup); disk_full (``target``'s files may grow no more
     than DISK_ROOM_BYTES past the recording's size: RLIMIT_FSIZE set on its process,
-    the kernel then refuses the write, EFBIG, as a full disk does with ENOSPC).
+    the kernel then refuses the write, EFBIG, as a full disk does with ENOSPC);
+    bus_off (SIGUSR1 to the simulated module: its bus-off, an error frame, silence,
+    "restarted"); adapter_loss (an unreachable route for the run's own udp_multicast
+    group for STALL_S: every send of the driver raises, as an unplugged adapter's);
+    stall_during_restart (SIGKILL the controller, a new one starts, prewarmed, and
+    ``target`` is stopped for STALL_S meanwhile); clock_jump (CLOCK_REALTIME stepped
+    forward by CLOCK_STEP_S, back STALL_S later: chaos.clock_step).
     """
     name: str
     kind: str
@@ -69,12 +86,18 @@ class Fault:
     level_says: tuple = ()
     timing_held: bool = False
     paths: frozenset = PLANT
+    parts: tuple = ()
+    opt_in: bool = False
 
     def __post_init__(self):
-        if self.kind not in KINDS or self.action not in ACTIONS or not self.paths <= set(PATHS):
+        if self.kind not in KINDS or self.action not in ACTIONS or not self.paths <= set(PATHS) \
+                or not set(self.parts) <= set(_PART_NAMES):
             raise ValueError(f"fault {self.name}: kind {self.kind!r}, action {self.action!r}, "
                              f"paths {sorted(self.paths)}")
 
+
+# the faults a combined one may name as its parts
+_PART_NAMES = ("controller_kill", "dob_stall_1s")
 
 FAULTS = {f.name: f for f in [
     Fault("controller_kill", "zero", frozenset({ERROR}),
@@ -140,7 +163,36 @@ FAULTS = {f.name: f for f in [
           "two busy processes for the whole run: tracking holds; the level the timing "
           "deserves (ERROR below min_fresh_share, WARN above degraded_late_share)",
           "contention"),
+    # -- the CAN bus lost, two faults at once, the system clock stepped ---------------
+    Fault("can_bus_off", "zero_then_track", frozenset({ERROR}),
+          "the bus goes bus-off (the simulated module's: an error frame, 0.1 s of silence, "
+          "restarted): the driver latches zero torque (ERROR, 'bus-off') and holds it once "
+          "the bus is back, until the bench's ~/reset_fault 1 s later; tracking after",
+          "bus_off", "can_module", extra_s=2.0, level_from="/can_driver",
+          level_says=("bus-off",), paths=CAN),
+    Fault("can_adapter_loss", "zero_then_track", frozenset({ERROR}),
+          "the driver's adapter lost for 1 s (the run's udp_multicast group unreachable: "
+          "every send raises CanOperationError): no crash, no traceback; zero torque "
+          "latched (ERROR, 'bus down') and held once the adapter is back, until the "
+          "bench's ~/reset_fault 1 s later; tracking after", "adapter_loss", "can_driver",
+          extra_s=2.5, level_from="/can_driver", level_says=("bus down",), paths=CAN),
+    Fault("dob_stall_during_controller_restart", "zero_then_track", frozenset(),
+          "SIGKILL the controller and start a new one (prewarmed) while the DOB is stopped "
+          "for 1 s: zero torque while no controller drives, tracking after the new one's "
+          "first command; each part's level (ERROR: controller_kill, WARN: dob_stall_1s)",
+          "stall_during_restart", "dob", error_ok=True, extra_s=3.0,
+          parts=("controller_kill", "dob_stall_1s")),
+    Fault("clock_jump", "track", frozenset(),
+          "the system clock (CLOCK_REALTIME) stepped +10 s, back 1 s later: tracking as "
+          "the baseline, no ERROR (nothing decides on the system time); opt-in: it moves "
+          "the host's clock under every process on it, not only the run's",
+          "clock_jump", paths=BOTH, opt_in=True),
 ]}
+
+
+def default_faults() -> list[str]:
+    """The faults a bench run without ``--faults`` runs: all but the opt-in ones."""
+    return [n for n, f in FAULTS.items() if not f.opt_in]
 
 
 def faults_on(path: str, names=None) -> list[Fault]:

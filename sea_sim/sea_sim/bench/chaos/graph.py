@@ -97,7 +97,8 @@ def start_monitor(case) -> Monitor:
                        estimate=name == "driver_restart", complete=True)
     return Monitor(case.res.domain,
                    state=name in ("nan_reference", "nan_state", "plant_restart")
-                   or kind == "bringup", command=name in ("plant_restart", "second_plant"),
+                   or kind == "bringup", command=name in ("plant_restart", "second_plant")
+                   or (case.fault is not None and case.fault.action == "stall_during_restart"),
                    estimate=name == "plant_restart")
 
 
@@ -116,6 +117,9 @@ def start(case) -> Path:
     for n in ["plant", "reference", "dob", "controller"] + (["recorder"] if args.record else []):
         case.procs[n] = processes.popen(_node_cmd(n, args), env, logs / f"{n}.log")
     _second_node(case)
+    if case.fault is not None and case.fault.action == "stall_during_restart":
+        from sea_sim.bench.chaos.combined import start_standby
+        start_standby(case)
     return logs / "plant.log"
 
 

@@ -1,7 +1,8 @@
 """The bench's own ROS node, ``/chaos_monitor``: an rclpy node in the bench's process
 on the run's domain, spun in a thread. It records /diagnostics (every status, and
 each node's last values), taps state, command and disturbance estimate when asked,
-publishes the NaN injections and calls SetParameters.
+publishes the NaN injections and calls SetParameters and Trigger services (a driver's
+``~/reset_fault``).
 
 Its own statuses never count for a fault (scoring excludes ``/chaos_monitor``).
 """
@@ -114,6 +115,25 @@ class Monitor:
         finally:
             self.node.destroy_client(client)
         return out
+
+    def trigger(self, service: str, timeout_s: float = 2.0) -> tuple[bool, str]:
+        """Call the std_srvs/Trigger ``service``: (success, message); (False, why) when
+        it is not there or does not answer within ``timeout_s``."""
+        from std_srvs.srv import Trigger
+        client = self.node.create_client(Trigger, service)
+        try:
+            if not client.wait_for_service(timeout_sec=timeout_s):
+                return False, f"{service} not available"
+            fut = client.call_async(Trigger.Request())
+            t_end = time.monotonic() + timeout_s
+            while not fut.done() and time.monotonic() < t_end:
+                time.sleep(0.005)
+            if not fut.done():
+                return False, f"{service}: no answer within {timeout_s:g} s"
+            r = fut.result()
+            return bool(r.success), r.message
+        finally:
+            self.node.destroy_client(client)
 
     def close(self) -> None:
         self._halt.set()

@@ -25,9 +25,11 @@ import numpy as np
 
 from sea_control.params import field_specs, load_stack_config
 from sea_control.topics import COMMAND, REFERENCE, STATE
-from sea_sim.bench.chaos import graph, processes
+from sea_sim.bench.chaos import can_faults, combined, graph, processes
+from sea_sim.bench.chaos.clock_step import clock_stepped
 from sea_sim.bench.chaos.context import ChaosRun, Measurements
-from sea_sim.bench.chaos.faults import DISK_ROOM_BYTES, INJECT_RATE_HZ, INJECT_S, STALL_S, Fault
+from sea_sim.bench.chaos.faults import (CLOCK_STEP_S, DISK_ROOM_BYTES, INJECT_RATE_HZ, INJECT_S,
+                                        STALL_S, Fault)
 from sea_sim.bench.chaos.recording_check import disk_full_findings
 from sea_sim.bench.chaos.scoring import (BASELINE_FRESH, ORPHAN_WAIT_S, force_error,
                                          max_abs_error)
@@ -143,6 +145,8 @@ def run_case(fault: Fault | None, mode: str, run: ChaosRun, path: str = "plant")
     graph.collect(case)
     if fault is not None and fault.action == "disk_full":
         _check_recording(case)
+    if fault is not None and fault.action in ("bus_off", "adapter_loss"):
+        res.notes += can_faults.driver_log_findings(case.logs / "can_driver.log")
     for p in case.tmp.glob("*"):
         p.unlink()
     case.tmp.rmdir()
@@ -188,6 +192,14 @@ def inject(case: FaultCase, end_wait: float) -> float:
         res.t_fault = res.t_arm
     elif action == "disk_full":
         fill_disk(case.procs[fault.target].pid, case.args.record, res)
+    elif action in ("bus_off", "adapter_loss"):
+        return can_faults.inject(case, end_wait)
+    elif action == "stall_during_restart":
+        return combined.inject(case, end_wait)
+    elif action == "clock_jump":
+        with clock_stepped(CLOCK_STEP_S):
+            time.sleep(STALL_S)
+        res.info.append(f"CLOCK_REALTIME +{CLOCK_STEP_S:g} s for {STALL_S:g} s, then back")
     elif action == "signal":
         p = case.procs["bringup"]
         p.send_signal(getattr(signal, fault.target))

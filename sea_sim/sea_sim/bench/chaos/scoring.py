@@ -5,12 +5,18 @@ sea_sim/test/test_chaos_scoring.py).
   baseline's maximum + FORCE_MARGIN_NM from the injection on (``track``), after the
   stalled node is resumed + SETTLE_S (``stall``), over the new run (``restart``),
   before the signal (``bringup``);
-* where the controller (or its reference) is gone (``zero``, ``stall``): torque zero
+* where the controller (or its reference) is gone (``zero``, ``stall``,
+  ``zero_then_track`` up to the resume): torque zero
   within ``safety.command_timeout_s`` + one period + an allowance measured in the
   run (the longest gap between the enforcing loop's ticks from the last command to
   the zero tick, beyond one period, from ``publish_monotonic_s``; else the bare
   loop's p99), and held; ``zero_torque_ms`` from the last command before the fault
   (for ``reference_kill``: from the kill) to the tick that applied zero;
+* ``zero_then_track`` (a latched bus fault, a controller restarted): the zero held
+  from the injection up to the resume (the reset, the new controller's first
+  command), with ZERO_HOLD samples of it after the cause had gone (the bus back:
+  the latch, not the dead bus, held it), and the force as for a stall from the
+  resume + SETTLE_S; a combined fault's parts' levels each;
 * ``bounded`` (param_extremes): |spring torque| within ``safety.spring_torque_limit_nm``,
   or beyond it only until the envelope latched zero torque (from the next period on)
   and back within it ENVELOPE_SETTLE_S later; the controller alive;
@@ -36,13 +42,14 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from sea_control.safety import Level
-from sea_sim.bench.chaos.faults import Fault
+from sea_sim.bench.chaos.faults import FAULTS, Fault
 
 __all__ = ["FORCE_MARGIN_NM", "DIAG_WINDOW_S", "ORPHAN_WAIT_S", "SETTLE_S", "ZERO_HOLD",
            "ENVELOPE_SETTLE_S", "RECOVERY_BOUND_S", "BASELINE_FRESH", "Observed", "level_name",
            "force_error", "max_abs_error", "zero_torque_event", "zero_torque_ms",
            "envelope_held", "level_changes", "first_level", "level_before", "deserved_level",
            "new_level", "worst_on_time_share", "expected_timing_level", "second_plant_reasons",
+           "held_after_clear", "torque_through", "parts_reasons",
            "score_fault", "score_case", "k_of"]
 
 FORCE_MARGIN_NM = 1.0      # allowed excess over the baseline's maximum error
@@ -294,8 +301,9 @@ class Observed:
     envelope; alive: the controller survived; expected_level: the level the timing
     deserves (faults with ``levels`` None); min_fresh_share: the bound of the
     run's on-time share from the injection on (faults with ``timing_held``);
-    intruder: what was seen of the second plant (second_plant); notes: reasons to
-    fail found elsewhere.
+    intruder: what was seen of the second plant (second_plant); k_clear: the
+    sample the fault's cause had gone by (zero_then_track: the bus back; None: no
+    such moment); notes: reasons to fail found elsewhere.
     """
     dt: float
     k_fault: int = 0
@@ -313,7 +321,43 @@ class Observed:
     expected_level: int | None = None
     min_fresh_share: float | None = None
     intruder: dict | None = None
+    k_clear: int | None = None
     notes: list = field(default_factory=list)
+
+
+def held_after_clear(k_clear: int | None, k_resume: int | None) -> str | None:
+    """zero_then_track: why the zero does not show a latch (None: it does, or the
+    fault has no moment its cause went): fewer than ZERO_HOLD samples between the
+    cause's end (``k_clear``) and the resume (``k_resume``)."""
+    if k_clear is None or k_resume is None:
+        return None
+    if k_resume - k_clear < ZERO_HOLD:
+        return (f"{max(k_resume - k_clear, 0)} sample(s) between the bus back and the reset "
+                f"(< {ZERO_HOLD}): the latch was not seen holding")
+    return None
+
+
+def torque_through(motor_torque, k_fault: int, k_resume: int | None) -> int:
+    """zero_then_track: periods of non-zero torque between the first zero one from
+    ``k_fault`` on and ``k_resume`` (a zero that did not hold up to the resume)."""
+    u = np.asarray(motor_torque, float)
+    stop = u.size if k_resume is None else min(int(k_resume), u.size)
+    zeros = np.flatnonzero(u[max(int(k_fault), 0):stop] == 0.0)
+    if zeros.size == 0:
+        return 0
+    return int(np.count_nonzero(u[max(int(k_fault), 0) + zeros[0]:stop] != 0.0))
+
+
+def parts_reasons(fault: Fault, diags, t_fault: float) -> list[str]:
+    """A combined fault: each part's level rule within DIAG_WINDOW_S of the injection."""
+    out = []
+    for name in fault.parts:
+        part = FAULTS[name]
+        if part.levels and deserved_level(diags, part.levels, t_fault, DIAG_WINDOW_S,
+                                          only=part.level_from, says=part.level_says) is None:
+            names = "/".join(level_name(v) for v in sorted(part.levels))
+            out.append(f"{name}'s part: no {names} within {DIAG_WINDOW_S:g} s")
+    return out
 
 
 def score_fault(fault: Fault, traj: dict | None, baseline_max_nm: float, obs: Observed) -> dict:
@@ -335,10 +379,19 @@ def score_fault(fault: Fault, traj: dict | None, baseline_max_nm: float, obs: Ob
             err_max = max_abs_error(err, 0 if kind == "restart" else k_fault)
         elif kind == "bringup":  # normal operation up to the signal
             err_max = max_abs_error(err, 0, k_fault or None)
-        elif kind == "stall":
+        elif kind in ("stall", "zero_then_track"):
             settle = int(round(SETTLE_S / dt))
             err_max = max_abs_error(err, (k_resume or n) + settle) if k_resume is not None \
                 else math.nan
+            if kind == "zero_then_track":
+                if k_resume is None:
+                    reasons.append("never resumed (no reset accepted, no new controller's "
+                                   "command)")
+                elif why := held_after_clear(obs.k_clear, k_resume):
+                    reasons.append(why)
+                if through := torque_through(traj["motor_torque"], k_fault, k_resume):
+                    reasons.append(f"{through} period(s) of torque after the zero, before "
+                                   "the resume: not held")
         elif kind == "zero":
             err_max = max_abs_error(err, k_fault)  # reported, not scored
         elif kind == "bounded":
@@ -357,15 +410,16 @@ def score_fault(fault: Fault, traj: dict | None, baseline_max_nm: float, obs: Ob
             if worst < obs.min_fresh_share:
                 reasons.append(f"on-time share {worst:.2f} < min_fresh_share "
                                f"{obs.min_fresh_share:g} in a 1 s window after the injection")
-        if kind in ("track", "restart", "bringup", "stall"):
+        if kind in ("track", "restart", "bringup", "stall", "zero_then_track"):
             bound = baseline_max_nm + FORCE_MARGIN_NM
             if not (err_max <= bound):
                 reasons.append(f"force error {err_max:.3f} N m > baseline "
                                f"{baseline_max_nm:.3f} + {FORCE_MARGIN_NM:g}")
-        if kind in ("zero", "stall"):
+        if kind in ("zero", "stall", "zero_then_track"):
+            # zero_then_track: held (every sample) up to the resume
             ev = zero_torque_event(traj["motor_torque"], traj["received"], traj["latency_s"],
                                    k_fault, dt, pub, t_ref_s=obs.t_ref_s,
-                                   k_until=k_resume if kind == "stall" else None,
+                                   k_until=k_resume if kind != "zero" else None,
                                    hold=ZERO_HOLD if kind == "stall" else n)
             if ev is None:
                 reasons.append("torque never went to zero (and stayed)")
@@ -412,6 +466,7 @@ def score_fault(fault: Fault, traj: dict | None, baseline_max_nm: float, obs: Ob
         new = new_level(diags, Level.ERROR, t_fault)
         if new is not None:
             reasons.append(f"ERROR reported by {new[0]}")
+    reasons += parts_reasons(fault, diags, t_fault)
     if obs.orphans:
         reasons.append(f"{obs.orphans} orphan process(es)")
     if obs.rejected:
@@ -462,7 +517,9 @@ def score_case(fault: Fault, res, baseline_max: float, run) -> dict:
                    rejected=res.rejected, envelope_nm=safety.spring_torque_limit_nm,
                    alive=res.alive, expected_level=expected,
                    min_fresh_share=safety.min_fresh_share if fault.timing_held else None,
-                   intruder=res.intruder, notes=list(res.notes))
+                   intruder=res.intruder,
+                   k_clear=k_of(res.t_clear, traj, t0, dt) if res.t_clear is not None else None,
+                   notes=list(res.notes))
     entry = score_fault(fault, traj, baseline_max, obs)
     extras = [f"domain {res.domain}", run.baseline_note]
     bound = entry.pop("zero_bound_ms", None)

@@ -1,0 +1,59 @@
+"""Two faults at once, ``dob_stall_during_controller_restart``: the controller killed
+and a new one started while the DOB is stopped for STALL_S.
+
+The new controller is the ``controller`` node again (a restart, not a second
+controller: same node name, its own ``controller_id``), started with the graph and
+prewarmed (``prewarmed``: its imports take seconds on a loaded machine) so that it
+comes up inside the DOB's stall; it creates its node when the bench creates its go
+file. ``res.t_resume``: the first command of another controller id than the killed
+one's on the bench's command tap (None: none came).
+"""
+from __future__ import annotations
+
+import signal
+import sys
+import time
+
+from sea_sim.bench.chaos import processes
+from sea_sim.bench.chaos.faults import STALL_S
+
+__all__ = ["start_standby", "inject", "FIRST_COMMAND_TIMEOUT_S", "STANDBY"]
+
+STANDBY = "controller2"          # case.procs' key of the new controller
+FIRST_COMMAND_TIMEOUT_S = 15.0
+
+
+def start_standby(case) -> None:
+    """The new controller's process, waiting for its go file (with the graph's start)."""
+    from sea_sim.bench.chaos.graph import node_parameters_of
+    from sea_sim.sim.bringup import NODES, ros_args
+    case.args.go_file = case.tmp / "go_controller"
+    cmd = [sys.executable, "-m",
+           "sea_sim.bench.chaos.prewarmed", str(case.args.go_file), NODES["controller"][2]] \
+        + ros_args(node_parameters_of("controller", case.args), case.args.params_file)
+    case.procs[STANDBY] = processes.popen(cmd, case.env, case.logs / f"{STANDBY}.log")
+
+
+def inject(case, end_wait: float) -> float:
+    res, monitor = case.res, case.monitor
+    old = {c[3] for c in monitor.commands}
+    case.signal("controller", signal.SIGKILL)
+    case.signal(case.fault.target, signal.SIGSTOP)
+    try:
+        case.args.go_file.touch()
+        time.sleep(STALL_S)
+    finally:
+        case.signal(case.fault.target, signal.SIGCONT)
+    t_end = time.monotonic() + FIRST_COMMAND_TIMEOUT_S
+    while time.monotonic() < t_end:
+        new = [c[0] for c in monitor.commands if c[0] > res.t_fault and c[3] not in old]
+        if new:
+            res.t_resume = new[0]
+            res.info.append(f"the new controller's first command "
+                            f"{res.t_resume - res.t_fault:.2f} s after the kill")
+            break
+        time.sleep(0.01)
+    else:
+        res.notes.append(f"the new controller sent no command within "
+                         f"{FIRST_COMMAND_TIMEOUT_S:g} s")
+    return end_wait
