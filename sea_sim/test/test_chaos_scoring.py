@@ -482,6 +482,9 @@ def test_two_faults_at_once_need_each_parts_level():
     stuck["spring_torque"][K_FAULT + 1100:] = 0.0
     r = score(fault, stuck, 0.2, diags=both, **kw)
     assert not r["passed"] and "force error" in r["detail"]
+    # ... and with a baseline as bad as no torque (a loaded host) it still fails
+    r = score(fault, stuck, 11.0, diags=both, **kw)
+    assert not r["passed"] and "no torque after the resume" in r["detail"]
 
 
 def test_clock_jump_is_opt_in_and_scored_as_tracking_without_error():

@@ -17,7 +17,7 @@ import time
 from sea_sim.bench.chaos import processes
 from sea_sim.bench.chaos.faults import STALL_S
 
-__all__ = ["start_standby", "inject", "FIRST_COMMAND_TIMEOUT_S", "STANDBY"]
+__all__ = ["start_standby", "inject", "followed", "FIRST_COMMAND_TIMEOUT_S", "STANDBY"]
 
 STANDBY = "controller2"          # case.procs' key of the new controller
 FIRST_COMMAND_TIMEOUT_S = 15.0
@@ -57,3 +57,14 @@ def inject(case, end_wait: float) -> float:
         res.notes.append(f"the new controller sent no command within "
                          f"{FIRST_COMMAND_TIMEOUT_S:g} s")
     return end_wait
+
+
+def followed(diag_values: dict) -> str:
+    """Whom the plant followed at the end and whom it ignored (its last status'
+    values), for the run's detail: a new controller's commands refused as another
+    writer's show here."""
+    values = diag_values.get("/plant") or {}
+    out = f"plant following {values.get('following') or values.get('owner') or '?'}"
+    if values.get("other_writers"):
+        out += f", ignoring {values['other_writers']}"
+    return out

@@ -130,6 +130,8 @@ def run_case(fault: Fault | None, mode: str, run: ChaosRun, path: str = "plant")
             processes.kill_now(busy)
         if case.monitor is not None:
             _take_monitor(case.monitor, res)
+            if fault is not None and fault.action == "stall_during_restart":
+                res.info.append(combined.followed(res.diag_values))
             if fault is not None and fault.action == "second_plant":
                 name = graph.SECOND_NODES["second_plant"][1]
                 res.intruder = second_plant_seen(

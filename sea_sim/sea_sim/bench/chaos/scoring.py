@@ -16,7 +16,9 @@ sea_sim/test/test_chaos_scoring.py).
   from the injection up to the resume (the reset, the new controller's first
   command), with ZERO_HOLD samples of it after the cause had gone (the bus back:
   the latch, not the dead bus, held it), and the force as for a stall from the
-  resume + SETTLE_S; a combined fault's parts' levels each;
+  resume + SETTLE_S, with some torque applied after the resume (a baseline degraded
+  by a loaded host allows the error of no torque at all); a combined fault's
+  parts' levels each;
 * ``bounded`` (param_extremes): |spring torque| within ``safety.spring_torque_limit_nm``,
   or beyond it only until the envelope latched zero torque (from the next period on)
   and back within it ENVELOPE_SETTLE_S later; the controller alive;
@@ -392,6 +394,11 @@ def score_fault(fault: Fault, traj: dict | None, baseline_max_nm: float, obs: Ob
                 if through := torque_through(traj["motor_torque"], k_fault, k_resume):
                     reasons.append(f"{through} period(s) of torque after the zero, before "
                                    "the resume: not held")
+                if k_resume is not None and not np.any(
+                        np.asarray(traj["motor_torque"], float)[k_resume:] != 0.0):
+                    # zero torque tracks nothing, whatever a degraded baseline allows
+                    reasons.append("no torque after the resume: the actuator never "
+                                   "followed again")
         elif kind == "zero":
             err_max = max_abs_error(err, k_fault)  # reported, not scored
         elif kind == "bounded":
