@@ -195,6 +195,46 @@ def test_limit_fault_latches_and_the_service_resets_it(graph):
     assert reply.success and reply.message == "no fault latched"
 
 
+class UnpluggedBus(can.BusABC):
+    """What an unplugged SocketCAN adapter's socket does: every send and receive fails
+    (ENODEV)."""
+
+    def __init__(self, real):
+        self.real = real
+        super().__init__(channel=None)
+
+    def send(self, msg, timeout=None):
+        raise can.CanOperationError("Failed to transmit: [Errno 19] No such device", 19)
+
+    def _recv_internal(self, timeout):
+        raise can.CanOperationError("Failed to receive: [Errno 19] No such device", 19)
+
+    def shutdown(self):
+        self.real.shutdown()
+        super().shutdown()
+
+
+def test_a_lost_adapter_latches_is_reported_and_the_reset_reconnects(graph):
+    g = graph(**{"can.reopen_after_errors": 0})   # only the reset reopens the bus
+    g.ctrl.torque = 0.01
+    assert g.spin_until(lambda: g.module.plant.applied_torque == pytest.approx(0.01))
+    driver = g.node.driver
+    driver.bus = UnpluggedBus(driver.bus)
+    heard = g.module.commands
+    error = lambda: any(d.status[0].level == DiagnosticStatus.ERROR  # noqa: E731
+                        and "bus down" in d.status[0].message for d in g.ctrl.diagnostics)
+    assert g.spin_until(error, timeout=5.0)
+    assert driver.fault and "No such device" in driver.fault
+    assert g.node.driver is driver and g.module.commands == heard   # alive, nothing sent
+    seen = len(g.ctrl.states)
+    reply = g.call_reset()
+    assert reply.success and "reopened" in reply.message
+    assert g.spin_until(lambda: g.module.commands > heard + 20 and len(g.ctrl.states) > seen
+                        and g.ctrl.states[-1].valid)
+    assert g.module.plant.applied_torque == pytest.approx(0.01)
+    assert not isinstance(driver.bus, UnpluggedBus) and driver.stats.bus_reopens == 1
+
+
 def test_accepted_and_refused_resets_in_any_order_keep_the_node(graph):
     """rclpy refuses a second severity at one log call site: an accepted reset then a
     refused one (or the reverse) once raised inside the service and ended the node."""
