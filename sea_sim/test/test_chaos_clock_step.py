@@ -68,3 +68,18 @@ class _nothing:
 
     def __exit__(self, *exc):
         return False
+
+
+def test_the_bench_refuses_clock_jump_without_root_in_one_line(monkeypatch, capsys, tmp_path):
+    from sea_sim.bench.chaos import __main__ as bench
+    monkeypatch.setattr(bench.os, "geteuid", lambda: 1000)
+    assert bench.main(["--faults", "clock_jump", "--out", str(tmp_path / "c.json")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "root" in err and "clock_jump" in err
+    assert not (tmp_path / "c.json").exists()
+
+
+def test_the_default_fault_list_leaves_clock_jump_out():
+    from sea_sim.bench.chaos.__main__ import parser
+    assert "clock_jump" not in parser().get_default("faults").split(",")
+    assert "can_bus_off" in parser().get_default("faults").split(",")

@@ -1,7 +1,7 @@
 """Fault-injection bench: the node graph in real time, separate processes, with one
 fault injected per run, scored against a no-fault baseline of the same bench run.
 
-    make chaos                                                     # every fault x both modes
+    make chaos                                                     # every fault but the opt-in ones x both modes
     python -m sea_sim.bench.chaos --faults dob_kill --modes mpc_dob --duration 5
     python -m sea_sim.bench.chaos --markdown                       # table of results/chaos.json
 
@@ -15,7 +15,10 @@ object and one run's measurements), ``processes`` (start, stop, orphans, domains
 ``graph`` (the processes of a run on each path), ``runner`` (one run, the faults'
 actions), ``recording_check`` (recorder_disk_full's rules on the recorder's exit, log
 and file), ``monitor`` (the bench's own ROS node), ``prewarmed`` (the second node of
-an intrusion fault: a controller, a plant), ``__main__`` (the command line).
+an intrusion fault: a controller, a plant), ``can_faults`` (bus-off and adapter
+loss on the CAN path, and the reset after them), ``combined`` (two faults at once:
+a DOB stall during a controller restart), ``clock_step`` (clock_jump's step of the
+system clock, put back in any case), ``__main__`` (the command line).
 
 This package imports without ROS: rclpy only where a run starts.
 """
