@@ -1103,3 +1103,43 @@ def test_a_simulated_device_can_run_without_link_gravity(cfg):
     row.step(0.0)
     assert with_g.x[3] < -1e-3                          # gravity pulls it down
     assert abs(without.x[3]) < 1e-12 and abs(row.x[3]) < 1e-12
+
+
+def test_each_driver_of_a_process_logs_under_its_own_node(cfg, params):
+    """Two drivers in one process (several actuators): each one's messages go to its
+    own node's ROS logger (can_driver_node.driver_log), not all to the last one's."""
+    from sea_control.nodes.can_driver_node import driver_log
+
+    class Node:
+        def __init__(self, name):
+            self.name, self.lines = name, []
+
+        def get_fully_qualified_name(self):
+            return self.name
+
+        def get_logger(self):
+            node = self
+
+            class Log:
+                def info(self, text):
+                    node.lines.append(text)
+                warn = error = info
+            return Log()
+    knee, hip = Node("/legs/knee/can_driver"), Node("/legs/hip/can_driver")
+    logs = {n.name: driver_log(n) for n in (knee, hip)}
+    channel = f"logs-{time.monotonic_ns()}"
+    drivers = [CanDriver(can.Bus(interface="virtual", channel=channel, ignore_config=True),
+                         SeaCodec(node_id), dataclasses.replace(params, node_id=node_id),
+                         cfg.plant.spring_stiffness, cfg.plant.gear_ratio, clock=SimClock(),
+                         log=logs[node.name])
+               for node_id, node in ((1, knee), (2, hip))]
+    try:
+        run_knee = drivers[0].start_run()
+        run_hip = drivers[1].start_run()
+    finally:
+        for d in drivers:
+            d.close()
+    assert [ln for ln in knee.lines if "started" in ln] == [
+        f"run {run_knee:08x} started: zero torque until a valid command answers state 0"]
+    assert [ln for ln in hip.lines if "started" in ln] == [
+        f"run {run_hip:08x} started: zero torque until a valid command answers state 0"]

@@ -92,7 +92,6 @@ from sea_control.safety import Level
 __all__ = ["Cia402Driver", "Cia402Codec", "Cia402Units", "Cia402Stats", "Cia402Error",
            "check_cia402_params", "units_from_od", "NMT_OPERATIONAL", "SYNC_ID"]
 
-_log = logging.getLogger("sea_control.can.driver")
 
 NMT_OPERATIONAL = 5
 NMT_PRE_OPERATIONAL = 127
@@ -154,7 +153,8 @@ class Cia402Driver(CanDriver):
                  spring_stiffness: float, gear_ratio: float,
                  clock: Callable[[], float] = time.monotonic,
                  bus_factory: Callable[[], can.BusABC] | None = None, *,
-                 safety: SafetyParams | None = None, period_s: float | None = None, od=None):
+                 safety: SafetyParams | None = None, period_s: float | None = None, od=None,
+                 log: logging.Logger | None = None):
         self.cia = cia
         self.od = od if od is not None else load_od(cia, params.node_id)
         self.pdo_layout = layout(cia, self.od)
@@ -162,7 +162,7 @@ class Cia402Driver(CanDriver):
         codec = Cia402Codec(params.node_id, self.pdo_layout, self.units, cia.second_encoder,
                             eds_path(cia), cia.host_node_id, cia.sync_cob_id)
         super().__init__(bus, codec, params, spring_stiffness, gear_ratio, clock, bus_factory,
-                         safety=safety, period_s=period_s)
+                         safety=safety, period_s=period_s, log=log)
         self.stats = Cia402Stats(**dataclasses.asdict(self.stats))
         self._diag_prev = self.counters()
         self.network = canopen.Network(bus)
@@ -300,7 +300,7 @@ class Cia402Driver(CanDriver):
             self._keep_frames = False
         self._now_operational()
         self.brought_up = True
-        _log.info("CiA 402 drive %d OPERATIONAL in cyclic synchronous torque mode, %s; rated "
+        self.log.info("CiA 402 drive %d OPERATIONAL in cyclic synchronous torque mode, %s; rated "
                   "torque %g N m, %d increments/rev; on host loss: %s", node_id,
                   self.drive_state, self.units.rated_torque_nm,
                   self.units.motor_increments_per_rev, self._reaction_text())
@@ -327,7 +327,7 @@ class Cia402Driver(CanDriver):
         if 0x6007 in self.od:
             self.abort_option = int(self._sdo(0x6007, 0, what="abort connection option code"))
             if self.abort_option == 0:
-                _log.warning("drive %d: abort connection option code 0x6007 = 0: the drive "
+                self.log.warning("drive %d: abort connection option code 0x6007 = 0: the drive "
                              "takes no action when it loses the host", self.codec.node_id)
         if 0x605A in self.od:
             self.quick_stop_option = int(self._sdo(0x605A, 0, what="quick stop option code"))
@@ -357,7 +357,7 @@ class Cia402Driver(CanDriver):
                 self._sdo(0x1016, 1, (self.cia.host_node_id << 16)
                           | self.cia.drive_consumer_time_ms, "consumer heartbeat time")
             else:
-                _log.warning("drive %d has no consumer heartbeat time 0x1016 in its EDS: it "
+                self.log.warning("drive %d has no consumer heartbeat time 0x1016 in its EDS: it "
                              "will not notice a lost host (set its own communication "
                              "monitoring with the vendor's tool)", self.codec.node_id)
         if 0x1006 in self.od:
@@ -502,7 +502,7 @@ class Cia402Driver(CanDriver):
             if now >= self._tx_resume_at:
                 self._produce_heartbeat(now)
         except Exception as err:  # noqa: BLE001 - the node's loop must go on
-            _log.error("housekeeping failed: %s", err)
+            self.log.error("housekeeping failed: %s", err)
         return max(self._host_hb_due, self._clock() + self.period_s)
 
     def _stop_device(self, zero_frames: int = 0) -> int:
@@ -530,11 +530,11 @@ class Cia402Driver(CanDriver):
             self._operational = False
             self._pending.clear()
         if reached:
-            _log.info("run %08x stopped: drive %d %s (quick stop, %d periods), NMT "
+            self.log.info("run %08x stopped: drive %d %s (quick stop, %d periods), NMT "
                       "pre-operational", self.run_id, self.codec.node_id, self.drive_state, sent)
         else:
             self.stats.stops_incomplete += 1
-            _log.error("run %08x stopped: drive %d not disabled within %g ms of quick stop "
+            self.log.error("run %08x stopped: drive %d not disabled within %g ms of quick stop "
                        "(last heard: %s); NMT pre-operational sent", self.run_id,
                        self.codec.node_id, self.cia.disable_timeout_s * 1e3, self.drive_state)
         return sent
@@ -798,7 +798,8 @@ class Cia402Driver(CanDriver):
     # -- construction ---------------------------------------------------------------------------
     @classmethod
     def open(cls, params: CanParams, cia: Cia402Params, spring_stiffness: float,
-             gear_ratio: float, *, safety: SafetyParams, period_s: float) -> "Cia402Driver":
+             gear_ratio: float, *, safety: SafetyParams, period_s: float,
+             log: logging.Logger | None = None) -> "Cia402Driver":
         """Open the bus of ``params`` (receive filters on SocketCAN) and build the
         driver; not brought up yet. ValueError for bad parameters, can.CanError /
         OSError when the bus cannot be opened."""
@@ -808,4 +809,4 @@ class Cia402Driver(CanDriver):
                             cia.sync_cob_id)
         factory = lambda: open_bus(params, codec.receive_filters())  # noqa: E731
         return cls(factory(), params, cia, spring_stiffness, gear_ratio, bus_factory=factory,
-                   safety=safety, period_s=period_s, od=od)
+                   safety=safety, period_s=period_s, od=od, log=log)

@@ -90,7 +90,9 @@ __all__ = ["CanDriver", "check_driver_params", "StateRecord", "StateStatus", "Bu
            "DriverStats", "Diagnostics", "ERROR_CLASSES", "CAN_ERR_BUSOFF", "CAN_ERR_RESTARTED",
            "CAN_ERR_CRTL"]
 
-_log = logging.getLogger("sea_control.can.driver")
+# where a driver logs unless given its own logger (the node gives each driver its own,
+# so that two drivers of one process do not log under each other's name)
+DRIVER_LOG = "sea_control.can.driver"
 
 # how long heard_another_host listens, in periods: another host running at the
 # same rate sends its frames every period, so a few periods see one even when
@@ -145,7 +147,9 @@ class CanDriver:
                  spring_stiffness: float, gear_ratio: float,
                  clock: Callable[[], float] = time.monotonic,
                  bus_factory: Callable[[], can.BusABC] | None = None, *,
-                 safety: SafetyParams | None = None, period_s: float | None = None):
+                 safety: SafetyParams | None = None, period_s: float | None = None,
+                 log: logging.Logger | None = None):
+        self.log = log if log is not None else logging.getLogger(DRIVER_LOG)
         if safety is None or period_s is None:
             # one source of the values even for callers that do not pass them
             shipped = load_stack_config()
@@ -247,7 +251,7 @@ class CanDriver:
             self._begin_run(self._clock())
             run_id = self.run_id
         self._device_stopped = False
-        _log.info("run %08x started: zero torque until a valid command answers state 0",
+        self.log.info("run %08x started: zero torque until a valid command answers state 0",
                   run_id)
         return run_id
 
@@ -261,7 +265,7 @@ class CanDriver:
         try:
             return self._stop_device(zero_frames)
         except Exception as err:  # noqa: BLE001 - a stop must not fail half-way
-            _log.error("stopping the device failed: %s", err)
+            self.log.error("stopping the device failed: %s", err)
             return 0
 
     def shutdown(self) -> int:
@@ -283,7 +287,7 @@ class CanDriver:
         guard is stopped, so ``tick`` sends nothing else)."""
         sent = sum(self.tick() for _ in range(zero_frames))
         self._device_stopped = True
-        _log.info("run %08x stopped: %d zero-torque frames sent, disabled", self.run_id, sent)
+        self.log.info("run %08x stopped: %d zero-torque frames sent, disabled", self.run_id, sent)
         return sent
 
     def housekeeping(self) -> float:
@@ -365,7 +369,7 @@ class CanDriver:
             if verdict is Verdict.ARMED:
                 # state 0 of the run is the record last sent as seq 0
                 self._base = self._raw if self._raw is not None else 0
-                _log.info("run %08x armed by %r", self.run_id, controller_id)
+                self.log.info("run %08x armed by %r", self.run_id, controller_id)
         return verdict.accepted
 
     def reset(self) -> tuple[bool, str]:
@@ -394,7 +398,7 @@ class CanDriver:
                 self._reopen_due = True
                 why += "; the bus is reopened"
         self.stats.resets += 1
-        _log.info(why)
+        self.log.info(why)
         return True, why
 
     # -- one period ---------------------------------------------------------------------
@@ -437,7 +441,7 @@ class CanDriver:
         self.enabled = decision.enabled
         self._log_new_faults()
         if decision.source is Source.WATCHDOG and not was_tripped:
-            _log.warning("no valid controller command for %.1f ms: zero torque, disabled",
+            self.log.warning("no valid controller command for %.1f ms: zero torque, disabled",
                          self.guard.watchdog.timeout_s * 1e3)
         timed_out = decision.source in (Source.WATCHDOG, Source.DISARMED)
         return decision.torque_nm, decision.enabled, decision.command_seq, timed_out
@@ -522,7 +526,7 @@ class CanDriver:
         """Back off (exponentially) and, after many errors in a row in one
         direction, reopen the bus (a socket can fail one way only)."""
         if text != self.last_error:
-            _log.warning("%s (backing off %.0f ms)", text, self._backoff * 1e3)
+            self.log.warning("%s (backing off %.0f ms)", text, self._backoff * 1e3)
         self.last_error = text
         self._errors_in_row[direction] += 1
         self._pause_tx(now)
@@ -545,14 +549,14 @@ class CanDriver:
         except Exception as err:  # noqa: BLE001
             self.stats.bus_reopen_failures += 1
             self.last_error = f"reopen failed: {err}"
-            _log.error("reopening the bus failed: %s", err)
+            self.log.error("reopening the bus failed: %s", err)
             return
         self.stats.bus_reopens += 1
         try:
             self._install_filters()
         except Exception as err:  # noqa: BLE001 - filters are an optimisation
-            _log.warning("receive filters not installed: %s", err)
-        _log.warning("bus reopened")
+            self.log.warning("receive filters not installed: %s", err)
+        self.log.warning("bus reopened")
 
     # -- received frames ----------------------------------------------------------------------
     def handle(self, msg) -> StateRecord | None:
@@ -722,7 +726,7 @@ class CanDriver:
         self._last_status, self._last_status_time = frame, now
         if self.module_lost:
             self.module_lost = False
-            _log.info("module answering again")
+            self.log.info("module answering again")
         self.last_record = record
         self.stats.states += 1
         if math.isfinite(record.latency_s):
@@ -753,7 +757,7 @@ class CanDriver:
         if latched > self._faults_logged:
             self._faults_logged = latched
             self.enabled = False
-            _log.error("fault latched: %s (zero torque until reset)", self.guard.fault)
+            self.log.error("fault latched: %s (zero torque until reset)", self.guard.fault)
 
     def _on_error_frame(self, msg, now: float) -> None:
         self.stats.error_frames += 1
@@ -783,13 +787,13 @@ class CanDriver:
         self._backoff = self.params.backoff_initial_s
         self._tx_resume_at = self._rx_resume_at = -math.inf
         self._errors_in_row = {"tx": 0, "rx": 0}
-        _log.info("bus recovered: %s", why)
+        self.log.info("bus recovered: %s", why)
 
     def _check_module(self, now: float) -> None:
         if not self.module_lost and now - self._last_status_time > self.params.status_timeout_s:
             self.module_lost = True
             self.stats.status_timeouts += 1
-            _log.error("no status frame from node %d for %.0f ms", self.codec.node_id,
+            self.log.error("no status frame from node %d for %.0f ms", self.codec.node_id,
                        (now - self._last_status_time) * 1e3)
 
     # -- reporting ----------------------------------------------------------------------------

@@ -58,7 +58,7 @@ from sea_control.can.codec import SeaCodec
 from sea_control.can.cia402 import Cia402Driver, Cia402Error
 from sea_control.can.cia402_config import Cia402Params, load_cia402_config
 from sea_control.can.config import CanParams, dbc_path, load_can_config
-from sea_control.can.driver import CanDriver, StateRecord, check_driver_params
+from sea_control.can.driver import DRIVER_LOG, CanDriver, StateRecord, check_driver_params
 from sea_control.loop_stats import LoopStats
 from sea_control.nodes.announce import announce, watch_inputs
 from sea_control.nodes.joint_state import JointStateOutput
@@ -123,12 +123,17 @@ class _RosLogHandler(logging.Handler):
             self._logger.info(text)
 
 
-def _forward_driver_log(ros_logger) -> None:
-    log = logging.getLogger("sea_control.can.driver")
+def driver_log(node) -> logging.Logger:
+    """The driver core's logger for ``node``: a child of DRIVER_LOG of its own per
+    node (its fully qualified name), forwarded to the node's ROS logger, so that each
+    driver of a process (several actuators in one) logs under its own node's name."""
+    log = logging.getLogger(f"{DRIVER_LOG}.{node.get_fully_qualified_name().strip('/')}"
+                            .replace("/", "."))
     log.handlers = [h for h in log.handlers if not isinstance(h, _RosLogHandler)]
-    log.addHandler(_RosLogHandler(ros_logger))
+    log.addHandler(_RosLogHandler(node.get_logger()))
     log.setLevel(logging.INFO)
     log.propagate = False
+    return log
 
 
 class _DownBus(can.BusABC):
@@ -157,7 +162,7 @@ class CanDriverNode(ManagedNode):
         self.dt = self._stack.config.sample_time_s
         local = declare_params(self, CanDriverNodeParams)
         self.frame_id, self.expected_subscribers = local.frame_id, local.expected_subscribers
-        _forward_driver_log(self.get_logger())
+        self._driver_log = driver_log(self)
         # can.* from config/can.yaml's values, checked across fields at configure
         self.params = declare_params(self, CanParams, _PREFIX, defaults=load_can_config())
         # cia402.* (config/cia402.yaml): read when can.protocol is cia402
@@ -220,7 +225,8 @@ class CanDriverNode(ManagedNode):
         plant = self._stack.config.plant
         try:
             driver = CanDriver(bus, codec, p, plant.spring_stiffness, plant.gear_ratio,
-                               bus_factory=factory, safety=safety, period_s=self.dt)
+                               bus_factory=factory, safety=safety, period_s=self.dt,
+                               log=self._driver_log)
         except ValueError as err:     # this node id is another driver's here
             raise TransitionFailed(str(err)) from None
         self._refuse_if_not_alone(driver)
@@ -235,7 +241,8 @@ class CanDriverNode(ManagedNode):
         plant = self._stack.config.plant
         try:
             driver = Cia402Driver.open(p, self.cia402, plant.spring_stiffness,
-                                       plant.gear_ratio, safety=safety, period_s=self.dt)
+                                       plant.gear_ratio, safety=safety, period_s=self.dt,
+                                       log=self._driver_log)
         except ValueError as err:
             raise TransitionFailed(str(err)) from None
         except Exception as err:  # noqa: BLE001 - python-can raises many kinds here
