@@ -69,6 +69,10 @@
       timing_fallback_mode: ff_pid  # the law that stays inside the envelope when starved (docs/safety.md)
       degraded_late_share: 0.05   # late share in the 1 s diagnostics window above this: WARN
       spring_torque_limit_nm: 30.0  # |K theta_d| above: latched zero torque (3x the references' 10 N m)
+      deflection_check_window_s: 0.02          # plant / driver: the deflection's residuals are averaged over this long (docs/safety.md)
+      deflection_kinematic_tolerance_nm: 0.5   # |K (theta_d - theta_m/N + theta_l)| above: deflection sensor fault; 0: off (no independent third angle)
+      deflection_motor_side_tolerance_nm: 2.0  # |K theta_d - what the motor side transmits| above: fault; above D_s (the scenarios' 1 N m); 0: off
+      deflection_check_reaction: latch         # latch (zero torque until reset, ERROR) | warn
       stability_min_gain_margin_db: 3.0    # controller: a run-time change or mode switch leaving less is refused (docs/safety.md)
       stability_min_phase_margin_deg: 30.0  # ... and for the phase margin
       setpoint_timeout_s: 0.25    # controller, setpoints: none this long -> the reference ramps to zero (WARN)

@@ -30,6 +30,13 @@ section of config/sea.yaml:
   torque outside the ``TorqueEnvelope``; ``latch(reason)`` latches any other fault
   the actuator detects (a module fault, a sensor at its range); ``reset`` clears
   a latched fault once the spring is back inside the envelope.
+* **A plausible but wrong deflection** (``measured``, with the nominal ``plant``
+  given): each state's deflection checked against the motor and link encoders
+  and against the motor side (``sea_control.deflection_check``); an inconsistency
+  latches zero torque (``safety.deflection_check_reaction: latch``: the force loop
+  and the envelope both read that sensor, so nothing that reads it can be trusted
+  to stop the spring; zero motor torque needs no sensor) or, for commissioning,
+  only warns; ``reset`` is refused while it persists.
 
 The guard keeps no clock of its own: every call takes the time [s] and the sample,
 so a test drives it by hand with a fixed period. It is not thread-safe; a driver
@@ -42,6 +49,7 @@ import enum
 import math
 from dataclasses import dataclass
 
+from sea_control.deflection_check import DeflectionCheck
 from sea_control.safety import (ArmingGate, CommandWatchdog, Level, OnTimeMonitor,
                                 StarvationStop, TorqueEnvelope, late_command_torque)
 
@@ -95,7 +103,7 @@ COUNTERS = ("commands", "arms", "invalid_commands", "clamped_commands", "nonfini
             "other_run_commands", "other_writer_commands", "stopped_commands",
             "unarmed_commands", "superseded_commands", "armed_periods", "fresh_periods",
             "late_commands", "held_commands", "watchdog_periods", "watchdog_trips",
-            "fault_periods", "timing_losses", "faults_latched")
+            "fault_periods", "timing_losses", "faults_latched", "inconsistent_deflection")
 
 
 class ActuatorGuard:
@@ -114,12 +122,20 @@ class ActuatorGuard:
         no clip.
     run_id : int, optional
         The first run's id (``start_run`` draws none for it); None: no run open.
+    plant : PlantParams, optional
+        The nominal model (``plant.*``) for the deflection check of ``measured``;
+        None: no such check (the envelope alone).
     """
 
     def __init__(self, safety, period_s: float, *, envelope_limit_nm: float | None = None,
-                 torque_limit_nm: float = math.inf, run_id: int | None = None):
+                 torque_limit_nm: float = math.inf, run_id: int | None = None,
+                 plant=None):
         self.period_s = float(period_s)
         self.safety = safety
+        self.plant = plant
+        self.deflection = DeflectionCheck.from_params(plant, safety, self.period_s) \
+            if plant is not None else None
+        self._deflection_fault = False   # the latched fault is the deflection check's
         self.torque_limit_nm = float(torque_limit_nm)
         self.envelope = TorqueEnvelope(safety.spring_torque_limit_nm
                                        if envelope_limit_nm is None else envelope_limit_nm)
@@ -149,6 +165,8 @@ class ActuatorGuard:
         self.on_time.reset()
         if self.starved.fault is None:   # a latched stop stays latched until reset
             self.starved = StarvationStop(self.starved.window, self.starved.max_trips)
+        if self.deflection is not None:
+            self.deflection.reset()
 
     def start_run(self, run_id: int) -> None:
         """Open a new run (a lifecycle activate, a restart): disarmed until a valid
@@ -182,7 +200,7 @@ class ActuatorGuard:
     def update(self, safety, envelope_limit_nm: float | None = None,
                torque_limit_nm: float | None = None) -> None:
         """New run-time values; a latched fault stays latched (``reset`` clears it)."""
-        self.safety = safety
+        old, self.safety = self.safety, safety
         self.watchdog.timeout_s = safety.command_timeout_s
         self.envelope.limit_nm = safety.spring_torque_limit_nm \
             if envelope_limit_nm is None else float(envelope_limit_nm)
@@ -195,6 +213,8 @@ class ActuatorGuard:
         timing = round(safety.timing_window_s / self.period_s)
         if (self.on_time.window, self.on_time.min_share) != (timing, safety.min_fresh_share):
             self.on_time = OnTimeMonitor(timing, safety.min_fresh_share)
+        if self.plant is not None and _deflection_keys(safety) != _deflection_keys(old):
+            self.deflection = DeflectionCheck.from_params(self.plant, safety, self.period_s)
 
     # -- commands in -----------------------------------------------------------------------
     def command(self, now_s: float, seq: int, motor_torque_nm: float, planned_nm=(),
@@ -293,6 +313,31 @@ class ActuatorGuard:
             self.latch(self.envelope.fault)
         return self.fault
 
+    def measured(self, sample: int, deflection_rad: float, spring_torque_nm: float,
+                 motor_velocity_rad_s: float, applied_motor_torque_nm: float,
+                 motor_angle_rad: float | None = None,
+                 link_angle_rad: float | None = None) -> str | None:
+        """Check one measured state (sample ``sample``): the spring torque [N m]
+        against the envelope (``spring_torque``) and the deflection [rad] against the
+        motor velocity [rad/s, motor side], the motor torque [N m] applied over the
+        period that ended at this sample and, when measured independently (not
+        derived from the deflection), the motor and link angles [rad]
+        (``sea_control.deflection_check``). An inconsistency latches zero torque or,
+        with ``safety.deflection_check_reaction: warn``, is counted
+        (``inconsistent_deflection``) and reported at WARN. Returns the latched
+        fault (None: none)."""
+        self.spring_torque(spring_torque_nm)
+        check = self.deflection
+        if check is None:
+            return self.fault
+        why = check.update(sample, deflection_rad, motor_velocity_rad_s,
+                           applied_motor_torque_nm, motor_angle_rad, link_angle_rad)
+        if why is not None:
+            self.counts["inconsistent_deflection"] += 1
+            if self.safety.deflection_check_reaction == "latch" and self.latch(why):
+                self._deflection_fault = True
+        return self.fault
+
     def latch(self, reason: str) -> bool:
         """Latch a fault: zero torque until ``reset``. True if it latched just now."""
         if self.fault is not None:
@@ -310,6 +355,13 @@ class ActuatorGuard:
                 and not self.envelope.reset(spring_torque_nm):
             return False, (f"not reset: spring torque {spring_torque_nm:+.2f} N m outside "
                            f"the envelope +-{self.envelope.limit_nm:g} N m")
+        check = self.deflection
+        if check is not None and check.inconsistent is not None:
+            return False, f"not reset: {check.inconsistent}"
+        if check is not None and self._deflection_fault and not check.settled:
+            return False, ("not reset: the deflection not yet judged consistent over a "
+                           f"full window ({check.window} periods of states)")
+        self._deflection_fault = False
         self.envelope.fault = None
         self.starved.reset()
         reason, self.fault = self.fault, None
@@ -327,6 +379,9 @@ class ActuatorGuard:
         if c["timing_losses"]:
             out.append(f"timing lost {c['timing_losses']}x (on-time share below "
                        f"{self.on_time.min_share:g} over {self.on_time.window} periods)")
+        if c["inconsistent_deflection"] and self.safety.deflection_check_reaction == "warn":
+            out.append(f"deflection inconsistent in {c['inconsistent_deflection']} states "
+                       "(warned, not latched)")
         if self.other_writers:
             out.append("commands from other writers ignored: " + ", ".join(
                 f"{w} ({n})" for w, n in sorted(self.other_writers.items())))
@@ -355,6 +410,11 @@ class ActuatorGuard:
         late = window.get("late_commands", 0) + window.get("held_commands", 0)
         if armed and late / armed > self.safety.degraded_late_share:
             out.append((Level.WARN, f"{late} of {armed} periods with a late or held command"))
+        inconsistent = window.get("inconsistent_deflection", 0)
+        if inconsistent and self.safety.deflection_check_reaction == "warn":
+            latest = self.deflection.inconsistent if self.deflection is not None else None
+            out.append((Level.WARN, f"{inconsistent} states with the deflection inconsistent"
+                        + (f" ({latest})" if latest else "") + "; not latched (warn)"))
         rejected = window.get("nonfinite_commands", 0) + window.get("other_run_commands", 0)
         if rejected:
             out.append((Level.WARN, f"{rejected} commands rejected (non-finite or another run)"))
@@ -369,3 +429,9 @@ class ActuatorGuard:
         """The counts since ``previous`` (a copy of ``counts`` taken earlier)."""
         return {k: v - previous.get(k, 0) for k, v in self.counts.items()
                 if v != previous.get(k, 0)}
+
+
+def _deflection_keys(safety) -> tuple:
+    """What ``DeflectionCheck`` is built from, of the ``safety`` section."""
+    return (safety.deflection_check_window_s, safety.deflection_kinematic_tolerance_nm,
+            safety.deflection_motor_side_tolerance_nm)

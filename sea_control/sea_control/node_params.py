@@ -103,6 +103,16 @@ class PlantNodeParams:
                                    read_only=True, default=False)
     duration_s: float = spec("s", "run length; 0: the scenario's duration", ge=0.0,
                              le=MAX_DURATION_S, default=0.0)
+    # a plausible but wrong deflection, injected (the chaos bench's deflection faults);
+    # changeable at run time: applied from the next period on
+    deflection_fault_offset_rad: float = spec(
+        "rad", "fault injection: the simulated deflection sensor reads "
+        "deflection_fault_scale theta_d + this (its spring torque K times that); the "
+        "motor and link encoders stay true; 0 with scale 1: none", ge=-0.05, le=0.05,
+        default=0.0)
+    deflection_fault_scale: float = spec(
+        "", "fault injection: the deflection sensor's scale (see "
+        "deflection_fault_offset_rad); 1: none", ge=0.1, le=10.0, default=1.0)
 
 
 @dataclass(frozen=True)

@@ -339,6 +339,31 @@ class SafetyParams:
     spring_torque_limit_nm: float = spec(
         "N m", "|spring torque| above this: latched fault, zero torque (plant and driver)",
         gt=0, le=1000.0)
+    # a plausible but wrong deflection (sea_control.deflection_check): finite, in range,
+    # and not the spring's; the envelope above is only as good as this sensor
+    deflection_check_window_s: float = spec(
+        "s", "plant / driver: the deflection's residuals against the motor and link "
+        "encoders and against the motor side are averaged over this long before they are "
+        "judged (one bad sample is not a fault); at least one period",
+        ge=_SHORTEST_PERIOD, le=1.0)
+    deflection_kinematic_tolerance_nm: float = spec(
+        "N m", "plant / driver: |K (theta_d - theta_m / N + theta_l)| (eq. 4) above this, "
+        "averaged over deflection_check_window_s, is a deflection sensor fault; above the "
+        "encoders' and the gear's transmission error. Needs three independently measured "
+        "angles (a spring encoder beside the motor and link encoders); a module that "
+        "derives one from the other two has nothing to check (the drivers skip it); "
+        "0: off", ge=0.0, le=1000.0)
+    deflection_motor_side_tolerance_nm: float = spec(
+        "N m", "plant / driver: |K theta_d - N (tau_m - B_m omega_m - J_m d omega_m/dt)| "
+        "(the measured spring torque minus what the motor's equation says it transmits, "
+        "eq. 1) above this, averaged over deflection_check_window_s, is a deflection "
+        "sensor fault; it cannot tell an offset from a spring-side torque the sensor does "
+        "not see (D_s) or from motor-side friction times N, so it must exceed both; "
+        "0: off", ge=0.0, le=1000.0)
+    deflection_check_reaction: str = spec(
+        "", "plant / driver, a deflection sensor fault: latch (zero torque until reset, "
+        "ERROR: the force loop and the envelope both read that sensor) or warn (WARN "
+        "only: for commissioning a module's tolerances)", choices=("latch", "warn"))
     # the stability gate (sea_control.analysis.stability): a gate against destabilising
     # changes, not a tuning target, so well below what a tuned loop leaves
     stability_min_gain_margin_db: float = spec(
@@ -444,6 +469,7 @@ _RULES = [
     _period_rule("safety.timing_recover_s"),
     _period_rule("safety.stop_window_s"),
     _period_rule("safety.setpoint_timeout_s"),
+    _period_rule("safety.deflection_check_window_s"),
 ]
 
 

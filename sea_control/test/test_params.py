@@ -265,7 +265,8 @@ def test_every_stack_and_node_key_is_in_a_table():
     robot = [k for k in stack_keys() if not k.startswith("simulator.")]
     names = robot + [f"can.{k}" for k in field_specs(CanParams)] + sorted(
         NODE_LOCAL_NAMES - {"expected_subscribers", "lockstep_resend_s", "arming_resend_s",
-                            "result_path", "publish_reference", "duration_s"})  # the plant's
+                            "result_path", "publish_reference", "duration_s",
+                            "deflection_fault_offset_rad", "deflection_fault_scale"})  # the plant's
     missing = [n for n in names if f"| `{n}` |" not in text]
     assert not missing, missing
     assert "| `simulator." not in text  # a robot needs none of them

@@ -109,7 +109,8 @@ def upgrade_parameters(text: str, source: str) -> str:
     the timing window (the only recovery there was) and
     ``safety.dob_ramp_in_s`` 0 (the DOB's compensation entered at once, and the
     law took up the last one when it was dropped) and
-    ``safety.dob_standby`` false (a stale estimate dropped the DOB). A file that has them
+    ``safety.dob_standby`` false (a stale estimate dropped the DOB) and the
+    deflection check off (``safety.deflection_*_tolerance_nm`` 0). A file that has them
     is returned unchanged, so a recording is never re-read with other values."""
     doc = parse_yaml(text, source)
     try:
@@ -143,6 +144,13 @@ def upgrade_parameters(text: str, source: str) -> str:
         changed = True
     if isinstance(safety, dict) and "dob_ramp_in_s" not in safety:
         safety["dob_ramp_in_s"] = 0.0  # the compensation entered at once
+        changed = True
+    if isinstance(safety, dict) and "deflection_check_reaction" not in safety:
+        # the deflection was not checked: both checks off
+        safety.setdefault("deflection_check_window_s", params.get("sample_time_s", 0.02))
+        safety.setdefault("deflection_kinematic_tolerance_nm", 0.0)
+        safety.setdefault("deflection_motor_side_tolerance_nm", 0.0)
+        safety["deflection_check_reaction"] = "latch"
         changed = True
     if isinstance(safety, dict) and "timing_recover_s" not in safety \
             and "timing_window_s" in safety:

@@ -23,7 +23,14 @@ decided by ``sea_control.actuator_guard.ActuatorGuard``, the same code the CAN
 drivers run (command checks, arming, single writer, run ids, watchdog, late
 commands, starvation stop, envelope; docs/safety.md). Each start draws a new
 ``run_id`` that the states carry. Every fault is listed in the summary's
-``faults``.
+``faults``. The guard judges the state as published (``ActuatorGuard.measured``:
+the envelope, the deflection against the encoders and the motor side), as a
+driver judges the module's; the trajectory keeps the true spring torque.
+
+A sensor fault can be injected (``deflection_fault_offset_rad``,
+``deflection_fault_scale``, changeable at run time): the published deflection
+and spring torque are then wrong, the encoders true; the summary's
+``deflection_fault_sample`` is the first state that carried it.
 
 A lifecycle node like the CAN driver (sea_control.nodes.lifecycle.ManagedNode):
 the run starts (and arms) only once ``active``; deactivate disables the torque
@@ -61,6 +68,7 @@ from sea_control.scenario import load_scenario_param
 from sea_control.topics import CLOCK, COMMAND, REFERENCE, STATE, control_qos, input_qos
 from sea_msgs.msg import ActuatorState, ForceReference, MotorTorqueCommand
 from sea_sim.sim.inprocess import build_plant
+from sea_sim.sim.plant import PlantState
 
 __all__ = ["PlantNode", "main"]
 
@@ -90,7 +98,13 @@ class PlantNode(ManagedNode):
         self.spring_stiffness = cfg.plant.spring_stiffness
         self.run_id = new_run_id()
         # the run opens at activate (start_run); deactivate closes it
-        self.guard = ActuatorGuard(cfg.safety, self.dt)
+        self.guard = ActuatorGuard(cfg.safety, self.dt, plant=cfg.plant)
+        # the deflection sensor's fault (none by default); the first state carrying it
+        self._fault_offset = local.deflection_fault_offset_rad
+        self._fault_scale = local.deflection_fault_scale
+        self.deflection_fault_sample: int | None = None
+        self._measured: tuple[int, PlantState] | None = None   # (k, state k as published)
+        self.add_post_set_parameters_callback(self._on_fault_params)
         self._guard_window: dict[str, int] = {}
 
         self._state_pub = self.create_publisher(ActuatorState, STATE, control_qos())
@@ -191,18 +205,41 @@ class PlantNode(ManagedNode):
         self.get_logger().info(f"armed after {self.arming_s * 1e3:.0f} ms: "
                                f"{self.clock_mode} run started")
 
+    # -- the deflection sensor ---------------------------------------------------------
+    def _on_fault_params(self, params) -> None:
+        for p in params:
+            if p.name == "deflection_fault_offset_rad":
+                self._fault_offset = float(p.value)
+            elif p.name == "deflection_fault_scale":
+                self._fault_scale = float(p.value)
+
+    def _measure(self, k: int) -> PlantState:
+        """State ``k`` as the sensors read it: the deflection sensor's fault applied
+        (its spring torque K times what it reads), the encoders true."""
+        s = self.plant.state()
+        if self._fault_offset or self._fault_scale != 1.0:
+            if self.deflection_fault_sample is None:
+                self.deflection_fault_sample = k
+            d = self._fault_scale * s.deflection + self._fault_offset
+            s = PlantState(s.motor_angle, s.motor_velocity, s.link_angle, s.link_velocity,
+                           d, self.plant.params.spring_stiffness * d)
+        self._measured = (k, s)
+        return s
+
     # -- state out -------------------------------------------------------------------
     def _publish_state(self, k: int) -> None:
-        s = self.plant.state()
+        m = self._measured[1] if self._measured and self._measured[0] == k \
+            else self._measure(k)
         t = k * self.dt
         msg = messages.actuator_state(
             messages.header(messages.stamp(t), self.frame_id), k, self.run_id,
-            s.deflection, s.spring_torque, s.motor_angle, s.motor_velocity, s.link_angle,
-            s.link_velocity, self.plant.applied_torque, max(self._applied_seq, 0), True,
+            m.deflection, m.spring_torque, m.motor_angle, m.motor_velocity, m.link_angle,
+            m.link_velocity, self.plant.applied_torque, max(self._applied_seq, 0), True,
             (ActuatorState.STATUS_STALE_COMMAND if self._stale else 0) |
             (ActuatorState.STATUS_FAULT if self.guard.fault else 0))
-        self.trajectory[:, k] = (t, s.spring_torque, math.nan,
-                                 self.scenario.reference(t))
+        # the true spring torque (what the bench scores), not the sensor's
+        self.trajectory[:, k] = (t, self.plant.params.spring_stiffness * self.plant.deflection,
+                                 math.nan, self.scenario.reference(t))
         self._publish_time[k] = time.monotonic()
         self._sent_at = self._publish_time[k]
         if self._reference_pub is not None:
@@ -212,8 +249,8 @@ class PlantNode(ManagedNode):
                 self._reference_pub.publish(reference_message(
                     self.scenario, self.dt, self.spring_stiffness, seq, self.run_id))
         self._state_pub.publish(msg)
-        self.joint_states.sample(k, msg.header.stamp, s.motor_angle, s.motor_velocity,
-                                 s.link_angle, s.link_velocity, s.spring_torque)
+        self.joint_states.sample(k, msg.header.stamp, m.motor_angle, m.motor_velocity,
+                                 m.link_angle, m.link_velocity, m.spring_torque)
         if self._clock_pub is not None:
             self._clock_pub.publish(Clock(clock=msg.header.stamp))
 
@@ -232,8 +269,11 @@ class PlantNode(ManagedNode):
         self.plant.step(torque, self.scenario.spring_disturbance, self.scenario.link_disturbance)
         self.trajectory[2, k] = torque
         self.k = k + 1
-        # the spring torque alone: the full state is built once per tick, for the message
-        self.guard.spring_torque(self.plant.params.spring_stiffness * self.plant.deflection)
+        # state k + 1 as it will be published (built once per tick), judged as a
+        # driver judges the module's
+        m = self._measure(k + 1)
+        self.guard.measured(k + 1, m.deflection, m.spring_torque, m.motor_velocity,
+                            self.plant.applied_torque, m.motor_angle, m.link_angle)
         self._report_guard()
 
     def _report_guard(self) -> None:
@@ -358,6 +398,7 @@ class PlantNode(ManagedNode):
             if self._run_ended and self._run_started else math.nan,
             "arming_s": self.arming_s,
             "run_id": self.run_id,
+            "deflection_fault_sample": self.deflection_fault_sample,
             "faults": self.faults(),
         }
 
