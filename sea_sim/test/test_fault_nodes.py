@@ -345,3 +345,40 @@ def test_safety_values_set_at_run_time_reach_the_watch_and_the_standby(ros, cfg,
     assert h.ctl.loop.standby is None
     assert h.ctl.set_parameters([Parameter("safety.dob_standby", value=True)])[0].successful
     assert h.ctl.loop.standby is not None and h.ctl.loop.standby.last_seq == -1
+
+
+def test_a_deflection_offset_latches_zero_torque_and_is_reported(ros, cfg):
+    """The plant's deflection sensor reads 5 N m of spring torque too much from state
+    100 on (deflection_fault_offset_rad, set at run time as the chaos bench sets it):
+    the guard finds it against the encoders within its window and latches zero
+    torque to the end of the run; the states carry the wrong deflection and
+    STATUS_FAULT, the diagnostics an ERROR naming it; the true spring stays inside
+    the envelope."""
+    h = PlantHarness(*ros, scenario="3")
+    k_spring = cfg.plant.spring_stiffness
+    offset_rad = 5.0 / k_spring
+    window = round(cfg.safety.deflection_check_window_s / cfg.sample_time_s)
+
+    def torque_of(w, k):
+        if k == 100 and not h.plant._fault_offset:
+            h.plant.set_parameters([Parameter("deflection_fault_offset_rad",
+                                              value=offset_rad)])
+        return 0.05
+
+    h.answer(torque_of)
+    assert h.plant.finished
+    k0 = h.plant.summary()["deflection_fault_sample"]
+    assert k0 is not None and 100 <= k0 <= 101
+    motor = h.plant.trajectory[2, :h.plant.n]
+    assert (motor[:k0] == 0.05).all()
+    zero = int(next(i for i in range(k0, h.plant.n) if motor[i] == 0.0))
+    assert zero <= k0 + window and (motor[zero:] == 0.0).all()
+    by_seq = {s.seq: s for s in h.states}
+    true = h.plant.trajectory[1, :h.plant.n]
+    assert by_seq[k0 + 5].spring_torque - true[k0 + 5] == pytest.approx(5.0)
+    assert by_seq[h.plant.n - 1].status & ActuatorState.STATUS_FAULT
+    assert not by_seq[k0 - 1].status & ActuatorState.STATUS_FAULT
+    assert any("deflection sensor inconsistent" in f for f in h.plant.summary()["faults"])
+    level, message = h.plant._diag_level()
+    assert level == Level.ERROR and "deflection sensor inconsistent" in message
+    assert (abs(true) <= cfg.safety.spring_torque_limit_nm).all()
