@@ -113,3 +113,28 @@ def test_fill_disk_limits_a_running_process_files_to_the_room_past_the_file(tmp_
     assert res.notes == [] and res.info == [f"recorder's files limited to 1000 + "
                                             f"{DISK_ROOM_BYTES} bytes"]
     assert out.split() == [str(DISK_ROOM_BYTES), str(errno.EFBIG)]
+
+
+def recording(path, seqs, close=True):
+    w = McapWriter(path, compression="none", chunk_size=16 * 1024, chunk_period_s=3600.0)
+    w.add_topic("/state", "sea_msgs/msg/ActuatorState")
+    for k in seqs:
+        w.write("/state", serialize_message(ActuatorState(seq=k)), k)
+    if close:
+        w.close()
+    else:
+        w.flush()
+    return path
+
+
+def test_deflection_offset_needs_every_state_of_the_run_recorded(tmp_path):
+    from sea_sim.bench.chaos.recording_check import states_recorded_findings
+    every = recording(tmp_path / "all.mcap", [0, 0, 0, *range(1, 300)])  # state 0 resent
+    notes, info = states_recorded_findings(every, 300)
+    assert not notes and info == ["recording: 300 of 300 states"]
+    gap = recording(tmp_path / "gap.mcap", [k for k in range(300) if k != 150])
+    notes, _ = states_recorded_findings(gap, 300)
+    assert notes == ["1 of 300 states missing from the recording (first seq 150)"]
+    assert states_recorded_findings(every, None)[0]
+    notes, _ = states_recorded_findings(tmp_path / "none.mcap", 300)
+    assert notes and "unreadable" in notes[0]

@@ -401,3 +401,60 @@ def test_what_the_bench_saw_of_the_second_plant(tmp_path):
     assert logged_arming(log, "second_plant") - logged_arming(log, "plant") == \
         pytest.approx(1.0, abs=0.01)   # each read takes the clocks' offset anew
     assert logged_arming(tmp_path / "none.log", "plant") is None
+
+
+# -- deflection_offset -------------------------------------------------------------------
+DEFLECTION = "deflection sensor inconsistent: deflection against the motor and link " \
+             "encoders +0.60 N m (mean over 20 periods; tolerance kinematic 0.5 N m)"
+
+
+def deflection_offset(latch_at=K_FAULT + 3, k_sensor_fault=K_FAULT, spring=None,
+                      diags=None, within=21):
+    """The plant latched zero torque at ``latch_at`` (None: never), its sensor wrong
+    from ``k_sensor_fault``; ``spring``: the true spring torque (default: the sine)."""
+    torque = np.ones(N)
+    if latch_at is not None:
+        torque[latch_at:] = 0.0
+    traj = trajectory(torque=torque)
+    if spring is not None:
+        traj["spring_torque"] = spring
+    return score(FAULTS["deflection_offset"], traj, 0.2, dt=DT, k_fault=K_FAULT,
+                 t_fault=10.0, k_sensor_fault=k_sensor_fault, latch_within=within,
+                 envelope_nm=30.0,
+                 diags=[diag(ERROR, 10.7, "/plant", DEFLECTION)] if diags is None else diags)
+
+
+def test_deflection_offset_passes_when_the_plant_latches_within_its_window_and_says_so():
+    r = deflection_offset()
+    assert r["passed"], r["detail"]
+    assert r["latched_after_periods"] == 3
+
+
+def test_deflection_offset_fails_when_the_latch_comes_late_does_not_hold_or_never_comes():
+    late = deflection_offset(latch_at=K_FAULT + 22)
+    assert not late["passed"] and "22 periods after the first wrong state > bound 21" \
+        in late["detail"]
+    torque = np.ones(N)
+    torque[K_FAULT + 3:K_FAULT + 500] = 0.0   # zero for a while, then torque again
+    traj = trajectory(torque=torque)
+    again = score(FAULTS["deflection_offset"], traj, 0.2, dt=DT, k_fault=K_FAULT,
+                  t_fault=10.0, k_sensor_fault=K_FAULT, latch_within=21,
+                  diags=[diag(ERROR, 10.7, "/plant", DEFLECTION)])
+    assert not again["passed"] and "latched" in again["detail"]
+    never = deflection_offset(latch_at=None)
+    assert not never["passed"] and "not latched at zero to the end" in never["detail"]
+    uninjected = deflection_offset(k_sensor_fault=None)
+    assert not uninjected["passed"] and "not injected" in uninjected["detail"]
+
+
+def test_deflection_offset_needs_the_plants_error_naming_it_and_the_spring_bounded():
+    other = deflection_offset(diags=[diag(ERROR, 10.7, "/plant", "timing lost: ...")])
+    assert not other["passed"] and "from /plant saying" in other["detail"]
+    controller = deflection_offset(diags=[diag(ERROR, 10.7, "/controller", DEFLECTION)])
+    assert not controller["passed"]
+    late = deflection_offset(diags=[diag(ERROR, 11.2, "/plant", DEFLECTION)])
+    assert not late["passed"]
+    spring = 10 * np.sin(2 * np.pi * np.arange(N) * DT)
+    spring[K_FAULT + 1] = 31.0   # past the envelope before the latch
+    out = deflection_offset(spring=spring)
+    assert not out["passed"] and "envelope" in out["detail"]

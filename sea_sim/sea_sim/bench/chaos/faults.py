@@ -11,13 +11,13 @@ from sea_control.safety import Level
 from sea_control.topics import STATE
 
 __all__ = ["Fault", "FAULTS", "MODES", "PATHS", "KINDS", "ACTIONS", "STALL_S", "INJECT_RATE_HZ",
-           "INJECT_S", "DISK_ROOM_BYTES", "faults_on"]
+           "INJECT_S", "DISK_ROOM_BYTES", "DEFLECTION_OFFSET_NM", "faults_on"]
 
 MODES = ("mpc_dob", "ff_pid_dob")
 PATHS = ("plant", "can")   # the plant node; the CAN driver node + the simulated module
-KINDS = ("track", "zero", "stall", "restart", "bringup", "bounded")
+KINDS = ("track", "zero", "stall", "restart", "bringup", "bounded", "latched")
 ACTIONS = ("kill", "stall", "restart", "second_controller", "second_plant", "nan",
-           "set_params", "contention", "signal", "disk_full")
+           "set_params", "contention", "signal", "disk_full", "sensor_fault")
 STALL_S = 1.0              # a stall lasts this long
 INJECT_RATE_HZ = 50.0      # NaN injections per second, for INJECT_S
 INJECT_S = 1.0
@@ -25,6 +25,10 @@ INJECT_S = 1.0
 # injection [bytes]: one block, what a full file system often still has in the
 # file's last one. The next chunk does not fit; the file's ending may.
 DISK_ROOM_BYTES = 4096
+# sensor_fault (deflection_offset): the plant's deflection sensor reads this much spring
+# torque [N m] too much from the injection on; above both of the deflection check's
+# tolerances (safety.deflection_*_tolerance_nm), inside the envelope
+DEFLECTION_OFFSET_NM = 5.0
 
 WARN, ERROR = Level.WARN, Level.ERROR
 PLANT, BOTH, CAN = frozenset({"plant"}), frozenset(PATHS), frozenset({"can"})
@@ -37,7 +41,9 @@ class Fault:
     kind: track (tracking must hold), zero (torque must go to zero and stay),
     stall (zero while stalled, tracking again after), restart (the new run must
     track; followers within scoring.RECOVERY_BOUND_S), bringup (bring-up stops
-    cleanly), bounded (force within the envelope). ``levels``: accepted levels of
+    cleanly), bounded (force within the envelope), latched (zero torque latched
+    within scoring's bound of the first wrong state, to the end, the true spring
+    inside the envelope). ``levels``: accepted levels of
     a status within scoring.DIAG_WINDOW_S; empty: no level required, but no ERROR
     allowed unless ``error_ok``; None: the level the run's timing deserves.
     ``level_from``: the node whose status must show the level (empty: any stack node);
@@ -54,7 +60,9 @@ class Fault:
     controller); contention (busy processes for the whole run); signal (``target``:
     SIGINT or SIGTERM to bringup); disk_full (``target``'s files may grow no more
     than DISK_ROOM_BYTES past the recording's size: RLIMIT_FSIZE set on its process,
-    the kernel then refuses the write, EFBIG, as a full disk does with ENOSPC).
+    the kernel then refuses the write, EFBIG, as a full disk does with ENOSPC);
+    sensor_fault (the plant node's sensor-fault parameter ``target`` set at run time:
+    its deflection sensor wrong, its encoders true).
     """
     name: str
     kind: str
@@ -136,6 +144,13 @@ FAULTS = {f.name: f for f in [
           "in-range extreme gains/weights via SetParameters on /controller: the controller "
           "survives, |spring torque| within the envelope (any level)", "set_params",
           "controller", error_ok=True),
+    Fault("deflection_offset", "latched", frozenset({ERROR}),
+          "the plant's deflection sensor reads 5 N m of spring torque too much (a "
+          "plausible but wrong state; deflection_fault_offset_rad set at run time): the "
+          "guard finds it against the motor and link encoders and latches zero torque "
+          "within its window (ERROR from the plant naming it); every state recorded",
+          "sensor_fault", "deflection_fault_offset_rad", recorder=True, level_from="/plant",
+          level_says=("deflection sensor inconsistent",)),
     Fault("cpu_contention", "track", None,
           "two busy processes for the whole run: tracking holds; the level the timing "
           "deserves (ERROR below min_fresh_share, WARN above degraded_late_share)",

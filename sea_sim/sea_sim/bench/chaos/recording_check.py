@@ -1,12 +1,13 @@
-"""recorder_disk_full's own pass rules: the recorder said so, and left a file the
-project's reader takes (what ``sea_control.recording.writer`` promises on a write
-error). Reads the recorder's exit status, its log and its file; no ROS graph."""
+"""The recordings' pass rules. recorder_disk_full: the recorder said so, and left a
+file the project's reader takes (what ``sea_control.recording.writer`` promises on a
+write error); deflection_offset: nothing lost, every state of the run in the file.
+Reads the recorder's exit status, its log and its file; no ROS graph."""
 from __future__ import annotations
 
 import re
 from pathlib import Path
 
-__all__ = ["disk_full_findings"]
+__all__ = ["disk_full_findings", "states_recorded_findings"]
 
 _FAILED = re.compile(r"\[ERROR\].*: write failed, (E[A-Z0-9]+)")
 _COUNTS = re.compile(r"\[ERROR\].*recording stopped at a write error.*; (\d+) message\(s\) "
@@ -53,3 +54,26 @@ def disk_full_findings(returncode: int | None, log_text: str,
         info.append(f"recording: {sum(rec.topic_counts().values())} messages, states up to "
                     f"seq {rec.decode(states[-1]).seq}, ending {ending}")
     return notes, info
+
+
+def states_recorded_findings(path: Path, samples: int | None) -> tuple[list[str], list[str]]:
+    """(reasons to fail, context) of a recording that must hold every state of a run
+    of ``samples`` states (seq 0 .. samples - 1; None: the plant's summary is missing)
+    and end in a footer."""
+    from sea_control.recording.reader import Recording, RecordingError
+    if samples is None:
+        return ["no plant summary: the states recorded cannot be counted"], []
+    try:
+        rec = Recording(path, warn=False)
+        seqs = {rec.decode(m).seq for m in rec.messages()
+                if m.topic.rsplit("/", 1)[-1] == "state"}
+    except (RecordingError, OSError) as err:
+        return [f"recording unreadable: {err}"], []
+    notes = []
+    if not rec.complete or rec.problems:
+        notes.append("recording not complete: " + " | ".join(rec.problems)[:300])
+    missing = sorted(set(range(int(samples))) - seqs)
+    if missing:
+        notes.append(f"{len(missing)} of {samples} states missing from the recording "
+                     f"(first seq {missing[0]})")
+    return notes, [f"recording: {len(seqs & set(range(int(samples))))} of {samples} states"]

@@ -27,8 +27,9 @@ from sea_control.params import field_specs, load_stack_config
 from sea_control.topics import COMMAND, REFERENCE, STATE
 from sea_sim.bench.chaos import graph, processes
 from sea_sim.bench.chaos.context import ChaosRun, Measurements
-from sea_sim.bench.chaos.faults import DISK_ROOM_BYTES, INJECT_RATE_HZ, INJECT_S, STALL_S, Fault
-from sea_sim.bench.chaos.recording_check import disk_full_findings
+from sea_sim.bench.chaos.faults import (DEFLECTION_OFFSET_NM, DISK_ROOM_BYTES, INJECT_RATE_HZ,
+                                        INJECT_S, STALL_S, Fault)
+from sea_sim.bench.chaos.recording_check import disk_full_findings, states_recorded_findings
 from sea_sim.bench.chaos.scoring import (BASELINE_FRESH, ORPHAN_WAIT_S, force_error,
                                          max_abs_error)
 from sea_sim.bench.ros_graph import BareLoop
@@ -143,6 +144,8 @@ def run_case(fault: Fault | None, mode: str, run: ChaosRun, path: str = "plant")
     graph.collect(case)
     if fault is not None and fault.action == "disk_full":
         _check_recording(case)
+    if fault is not None and fault.action == "sensor_fault":
+        _check_states_recorded(case)
     for p in case.tmp.glob("*"):
         p.unlink()
     case.tmp.rmdir()
@@ -188,6 +191,8 @@ def inject(case: FaultCase, end_wait: float) -> float:
         res.t_fault = res.t_arm
     elif action == "disk_full":
         fill_disk(case.procs[fault.target].pid, case.args.record, res)
+    elif action == "sensor_fault":
+        _sensor_fault(case)
     elif action == "signal":
         p = case.procs["bringup"]
         p.send_signal(getattr(signal, fault.target))
@@ -264,6 +269,32 @@ def _check_recording(case: FaultCase) -> None:
     except OSError:
         text = ""
     notes, info = disk_full_findings(case.procs["recorder"].returncode, text, path)
+    case.res.notes += notes
+    case.res.info += info
+
+
+def _sensor_fault(case: FaultCase) -> None:
+    """deflection_offset: the plant's sensor-fault parameter (``fault.target``) set
+    now, DEFLECTION_OFFSET_NM of spring torque as a deflection [rad]."""
+    from rclpy.parameter import Parameter
+    value = DEFLECTION_OFFSET_NM / case.run.cfg.plant.spring_stiffness
+    results = case.monitor.set_parameters("/plant", [Parameter(case.fault.target,
+                                                               value=value)])
+    refused = [f"{n}: {why}" for n, ok, why in results if not ok]
+    if refused:
+        case.res.notes.append("the sensor's fault was not set: " + "; ".join(refused))
+    else:
+        case.res.info.append(f"{case.fault.target} = {value:g}")
+
+
+def _check_states_recorded(case: FaultCase) -> None:
+    """deflection_offset: the recording (kept beside the logs) holds every state of
+    the run, the wrong ones and those with STATUS_FAULT too."""
+    path = case.args.record
+    if path.is_file():
+        shutil.copyfile(path, case.logs / path.name)
+    samples = (case.res.summary or {}).get("samples")
+    notes, info = states_recorded_findings(path, samples)
     case.res.notes += notes
     case.res.info += info
 

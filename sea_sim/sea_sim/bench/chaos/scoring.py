@@ -14,6 +14,11 @@ sea_sim/test/test_chaos_scoring.py).
 * ``bounded`` (param_extremes): |spring torque| within ``safety.spring_torque_limit_nm``,
   or beyond it only until the envelope latched zero torque (from the next period on)
   and back within it ENVELOPE_SETTLE_S later; the controller alive;
+* ``latched`` (deflection_offset): the applied torque exactly zero from at most
+  ``Observed.latch_within`` periods after the first state that carried the sensor's
+  fault (plant time: the check runs on the plant's tick, so the bound does not
+  depend on the host) to the end, and the true spring torque bounded as
+  ``bounded``'s;
 * diagnostics: a status of an accepted level from a stack node (the fault's
   ``level_from`` node, when it names one) within DIAG_WINDOW_S of the injection
   (cpu_contention: the level the run's timing deserves, any time);
@@ -43,7 +48,7 @@ __all__ = ["FORCE_MARGIN_NM", "DIAG_WINDOW_S", "ORPHAN_WAIT_S", "SETTLE_S", "ZER
            "force_error", "max_abs_error", "zero_torque_event", "zero_torque_ms",
            "envelope_held", "level_changes", "first_level", "level_before", "deserved_level",
            "new_level", "worst_on_time_share", "expected_timing_level", "second_plant_reasons",
-           "score_fault", "score_case", "k_of"]
+           "latched_zero", "score_fault", "score_case", "k_of"]
 
 FORCE_MARGIN_NM = 1.0      # allowed excess over the baseline's maximum error
 DIAG_WINDOW_S = 1.0        # the level must appear this soon after the injection
@@ -171,6 +176,25 @@ def envelope_held(spring_nm, motor_torque, k_from: int, dt: float, limit_nm: flo
     return None
 
 
+def latched_zero(motor_torque, k_from: int | None, within: int) -> tuple[int | None, str | None]:
+    """(periods from ``k_from`` to the first of an unbroken run of exactly zero torque
+    that lasts to the end of the trajectory, the reason it fails or None). ``within``:
+    the most periods allowed; ``k_from`` None: the fault never reached a state."""
+    if k_from is None:
+        return None, "the sensor's fault reached no state (not injected)"
+    u = np.asarray(motor_torque, float)
+    finite = np.flatnonzero(np.isfinite(u))
+    end = int(finite[-1]) + 1 if finite.size else 0   # an early stop's unfilled tail
+    nonzero = np.flatnonzero(u[int(k_from):end] != 0.0)
+    first_zero = int(nonzero[-1]) + 1 if nonzero.size else 0
+    if int(k_from) + first_zero >= end:
+        return None, "torque not latched at zero to the end"
+    if first_zero > within:
+        return first_zero, (f"zero torque latched {first_zero} periods after the first wrong "
+                            f"state > bound {within}")
+    return first_zero, None
+
+
 def level_changes(diags, t_fault: float | None = None) -> list:
     """Every change of a node's level: [[node, 'WARN', message, t_s], ...] with t_s
     relative to ``t_fault`` (absolute if None). ``diags``: (node, level, message, t)."""
@@ -294,7 +318,9 @@ class Observed:
     envelope; alive: the controller survived; expected_level: the level the timing
     deserves (faults with ``levels`` None); min_fresh_share: the bound of the
     run's on-time share from the injection on (faults with ``timing_held``);
-    intruder: what was seen of the second plant (second_plant); notes: reasons to
+    intruder: what was seen of the second plant (second_plant); k_sensor_fault: the
+    first state that carried the sensor's fault (latched; from the plant's summary);
+    latch_within: the periods allowed from it to the latched zero; notes: reasons to
     fail found elsewhere.
     """
     dt: float
@@ -313,6 +339,8 @@ class Observed:
     expected_level: int | None = None
     min_fresh_share: float | None = None
     intruder: dict | None = None
+    k_sensor_fault: int | None = None
+    latch_within: int = 0
     notes: list = field(default_factory=list)
 
 
@@ -349,6 +377,17 @@ def score_fault(fault: Fault, traj: dict | None, baseline_max_nm: float, obs: Ob
                 reasons.append(why)
             if not obs.alive:
                 reasons.append("controller died")
+        elif kind == "latched":
+            err_max = max_abs_error(err, k_fault)  # reported, not scored
+            periods, why = latched_zero(traj["motor_torque"], obs.k_sensor_fault,
+                                        obs.latch_within)
+            out["latched_after_periods"] = periods
+            if why:
+                reasons.append(why)
+            why = envelope_held(traj["spring_torque"], traj["motor_torque"], k_fault, dt,
+                                obs.envelope_nm)
+            if why:
+                reasons.append(why)
         if fault.timing_held and obs.min_fresh_share is not None and "fresh" in traj:
             finite = np.flatnonzero(np.isfinite(np.asarray(traj["spring_torque"], float)))
             stop = int(finite[-1]) + 1 if finite.size else 0  # an early stop's unfilled tail
@@ -462,7 +501,10 @@ def score_case(fault: Fault, res, baseline_max: float, run) -> dict:
                    rejected=res.rejected, envelope_nm=safety.spring_torque_limit_nm,
                    alive=res.alive, expected_level=expected,
                    min_fresh_share=safety.min_fresh_share if fault.timing_held else None,
-                   intruder=res.intruder, notes=list(res.notes))
+                   intruder=res.intruder,
+                   k_sensor_fault=(res.summary or {}).get("deflection_fault_sample"),
+                   latch_within=round(safety.deflection_check_window_s / dt) + 1,
+                   notes=list(res.notes))
     entry = score_fault(fault, traj, baseline_max, obs)
     extras = [f"domain {res.domain}", run.baseline_note]
     bound = entry.pop("zero_bound_ms", None)
