@@ -379,9 +379,11 @@ class ActuatorGuard:
         if c["timing_losses"]:
             out.append(f"timing lost {c['timing_losses']}x (on-time share below "
                        f"{self.on_time.min_share:g} over {self.on_time.window} periods)")
-        if c["inconsistent_deflection"] and self.safety.deflection_check_reaction == "warn":
-            out.append(f"deflection inconsistent in {c['inconsistent_deflection']} states "
-                       "(warned, not latched)")
+        if c["inconsistent_deflection"] and not self._deflection_fault:
+            out.append(f"deflection sensor inconsistent in {c['inconsistent_deflection']} "
+                       "states (" + ("warned, not latched" if
+                                     self.safety.deflection_check_reaction == "warn"
+                                     else "another fault latched first") + ")")
         if self.other_writers:
             out.append("commands from other writers ignored: " + ", ".join(
                 f"{w} ({n})" for w, n in sorted(self.other_writers.items())))
@@ -390,9 +392,10 @@ class ActuatorGuard:
     def health(self, window: dict[str, int]) -> list[tuple[Level, str]]:
         """What the guard has to say over a diagnostics window (``window``: its counts
         since the previous report, see ``since``), most severe first: ERROR for a
-        latched fault, a watchdog trip, another writer; WARN for late or held
+        latched fault, a watchdog trip, another writer, a deflection found
+        inconsistent while another fault was latched; WARN for late or held
         commands above ``safety.degraded_late_share`` of the armed periods, rejected
-        commands, not armed. (Timing lost, ``on_time``, is the plant's to report: a
+        commands, not armed, a deflection found inconsistent (reaction warn). (Timing lost, ``on_time``, is the plant's to report: a
         CAN module's answer lands a period late by design whenever the bus is slower
         than the controller.)"""
         out: list[tuple[Level, str]] = []
@@ -411,10 +414,15 @@ class ActuatorGuard:
         if armed and late / armed > self.safety.degraded_late_share:
             out.append((Level.WARN, f"{late} of {armed} periods with a late or held command"))
         inconsistent = window.get("inconsistent_deflection", 0)
-        if inconsistent and self.safety.deflection_check_reaction == "warn":
+        if inconsistent and not self._deflection_fault:
+            # warn; or latch with another fault latched first (a starved loop's stop):
+            # the sensor is still said to be wrong, at the level its reaction has
             latest = self.deflection.inconsistent if self.deflection is not None else None
-            out.append((Level.WARN, f"{inconsistent} states with the deflection inconsistent"
-                        + (f" ({latest})" if latest else "") + "; not latched (warn)"))
+            warn = self.safety.deflection_check_reaction == "warn"
+            out.append((Level.WARN if warn else Level.ERROR,
+                        f"{inconsistent} states with the deflection sensor inconsistent"
+                        + (f" ({latest})" if latest else "")
+                        + ("; not latched (warn)" if warn else "")))
         rejected = window.get("nonfinite_commands", 0) + window.get("other_run_commands", 0)
         if rejected:
             out.append((Level.WARN, f"{rejected} commands rejected (non-finite or another run)"))

@@ -170,7 +170,22 @@ def test_warn_only_reports_and_keeps_the_torque():
     assert Source.FAULT not in sources and g.fault is None
     assert g.counts["inconsistent_deflection"] > 0
     health = g.health(g.since({}))
-    assert any(lvl is Level.WARN and "deflection inconsistent" in m for lvl, m in health)
+    assert any(lvl is Level.WARN and "deflection sensor inconsistent" in m and "warn" in m
+               for lvl, m in health)
+
+
+def test_a_deflection_fault_is_reported_while_another_fault_is_latched():
+    """A starved loop's stop (or any fault) latched first: the torque is zero already,
+    and the sensor found wrong is still said, at ERROR."""
+    xs = states(1500)
+    g = guarded()
+    g.latch("starved: ...")
+    before = dict(g.counts)
+    run(g, xs, 2.5 * S.deflection_motor_side_tolerance_nm / K, 1000)
+    assert g.fault == "starved: ..."
+    health = g.health(g.since(before))
+    assert any(lvl is Level.ERROR and "deflection sensor inconsistent" in m
+               for lvl, m in health)
 
 
 def test_a_guard_without_the_plant_checks_the_envelope_only():
