@@ -110,3 +110,39 @@ def test_a_scale_error_is_found_once_the_spring_is_loaded():
     the reference, and the check finds it within a few N m of load."""
     port = run("3", "mpc_dob", scale=0.5, fault_from=2000)
     assert port.found is not None and 2000 <= port.found < 2000 + 100
+
+
+def test_over_the_dbc_path_the_driver_finds_an_offset_against_the_motor_side():
+    """The simulated CAN module's deflection sensor 5 N m wrong from 1 s on (the
+    DBC carries no motor angle: the motor side alone can tell): the driver's guard
+    latches zero torque within the window, and the sample goes out faulted and
+    invalid (the controller holds zero; the lockstep port stops there)."""
+    import dataclasses
+
+    from sea_control.can.records import StateStatus
+    from sea_control.actuator_guard import Source
+    from sea_sim.sim.can_lockstep import CanPort, virtual_pair
+
+    sc = dataclasses.replace(load_scenario_param("3"), duration_s=1.5)
+    driver, module, clock = virtual_pair(CFG, sc)
+    true_state, k0 = module.plant.state, 1000
+
+    def wrong_sensor():
+        s = true_state()
+        if module.plant.periods >= k0:
+            d = s.deflection + 5.0 / K
+            s = dataclasses.replace(s, deflection=d, spring_torque=K * d)
+        return s
+
+    module.plant.state = wrong_sensor
+    try:
+        with pytest.raises(RuntimeError, match="invalid sample"):
+            run_closed_loop(CFG, sc, "mpc_dob", CanPort(driver, module, clock, DT))
+        record = driver.last_record
+        assert "deflection against the motor side" in driver.guard.fault
+        assert record.status & StateStatus.FAULT and not record.valid
+        assert k0 <= record.seq <= k0 + WINDOW
+        assert driver.guard.period(clock(), record.seq).source is Source.FAULT
+    finally:
+        driver.close()
+        module.bus.shutdown()

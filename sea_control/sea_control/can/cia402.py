@@ -144,7 +144,7 @@ class Cia402Driver(CanDriver):
         The ``can`` section (node id, timeouts, limits).
     cia : Cia402Params
         The ``cia402`` section (EDS, PDO mapping, units, heartbeat, enable timeout).
-    spring_stiffness, gear_ratio, clock, bus_factory, safety, period_s
+    spring_stiffness, gear_ratio, clock, bus_factory, safety, period_s, plant
         As for ``CanDriver``.
     od : canopen.ObjectDictionary, optional
         The drive's object dictionary (default: from ``cia.eds_file``).
@@ -154,7 +154,8 @@ class Cia402Driver(CanDriver):
                  spring_stiffness: float, gear_ratio: float,
                  clock: Callable[[], float] = time.monotonic,
                  bus_factory: Callable[[], can.BusABC] | None = None, *,
-                 safety: SafetyParams | None = None, period_s: float | None = None, od=None):
+                 safety: SafetyParams | None = None, period_s: float | None = None, od=None,
+                 plant=None):
         self.cia = cia
         self.od = od if od is not None else load_od(cia, params.node_id)
         self.pdo_layout = layout(cia, self.od)
@@ -162,7 +163,7 @@ class Cia402Driver(CanDriver):
         codec = Cia402Codec(params.node_id, self.pdo_layout, self.units, cia.second_encoder,
                             eds_path(cia), cia.host_node_id, cia.sync_cob_id)
         super().__init__(bus, codec, params, spring_stiffness, gear_ratio, clock, bus_factory,
-                         safety=safety, period_s=period_s)
+                         safety=safety, period_s=period_s, plant=plant)
         self.stats = Cia402Stats(**dataclasses.asdict(self.stats))
         self._diag_prev = self.counters()
         self.network = canopen.Network(bus)
@@ -798,7 +799,8 @@ class Cia402Driver(CanDriver):
     # -- construction ---------------------------------------------------------------------------
     @classmethod
     def open(cls, params: CanParams, cia: Cia402Params, spring_stiffness: float,
-             gear_ratio: float, *, safety: SafetyParams, period_s: float) -> "Cia402Driver":
+             gear_ratio: float, *, safety: SafetyParams, period_s: float,
+             plant=None) -> "Cia402Driver":
         """Open the bus of ``params`` (receive filters on SocketCAN) and build the
         driver; not brought up yet. ValueError for bad parameters, can.CanError /
         OSError when the bus cannot be opened."""
@@ -808,4 +810,4 @@ class Cia402Driver(CanDriver):
                             cia.sync_cob_id)
         factory = lambda: open_bus(params, codec.receive_filters())  # noqa: E731
         return cls(factory(), params, cia, spring_stiffness, gear_ratio, bus_factory=factory,
-                   safety=safety, period_s=period_s, od=od)
+                   safety=safety, period_s=period_s, od=od, plant=plant)

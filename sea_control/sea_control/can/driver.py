@@ -117,13 +117,18 @@ class CanDriver:
         default: those of the shipped config/sea.yaml.
     period_s : float, optional
         The control period (sample_time_s); default: the shipped sea.yaml's.
+    plant : PlantParams, optional
+        The nominal model (``plant.*``): each sample's deflection is checked against
+        the motor side (``ActuatorGuard.measured``; the DBC carries no motor angle, the
+        host derives it, so there is no kinematic check); None: the envelope alone.
     """
 
     def __init__(self, bus: can.BusABC, codec: SeaCodec, params: CanParams,
                  spring_stiffness: float, gear_ratio: float,
                  clock: Callable[[], float] = time.monotonic,
                  bus_factory: Callable[[], can.BusABC] | None = None, *,
-                 safety: SafetyParams | None = None, period_s: float | None = None):
+                 safety: SafetyParams | None = None, period_s: float | None = None,
+                 plant=None):
         if safety is None or period_s is None:
             # one source of the values even for callers that do not pass them
             shipped = load_stack_config()
@@ -150,7 +155,7 @@ class CanDriver:
         now = clock()
         self.guard = ActuatorGuard(safety, self.period_s,
                                    envelope_limit_nm=self.envelope_limit_nm(params, safety),
-                                   torque_limit_nm=params.torque_limit_nm)
+                                   torque_limit_nm=params.torque_limit_nm, plant=plant)
         self._faults_logged = 0
         self.enabled = False
         self._reset_epoch, self._reset_frames = 0, 0
@@ -640,7 +645,12 @@ class CanDriver:
             cause = self._limit_violation(frame)
             if cause:
                 self._latch(cause)
-            elif self.guard.spring_torque(spring_torque):
+            elif self.guard.measured(
+                    raw, frame.deflection_rad, spring_torque,
+                    # kinematics one sample old say nothing about this one's dynamics
+                    kin.motor_velocity_rad_s if kin is not None
+                    and kin.counter == frame.counter else math.nan,
+                    frame.applied_torque_nm):
                 self._log_new_faults()
             elif frame.fault and (sent is None or sent.reset_epoch >= self._reset_epoch):
                 # (answers to frames sent before a reset may still carry the old fault)

@@ -219,7 +219,8 @@ class CanDriverNode(ManagedNode):
         plant = self._stack.config.plant
         try:
             driver = CanDriver(bus, codec, p, plant.spring_stiffness, plant.gear_ratio,
-                               bus_factory=factory, safety=safety, period_s=self.dt)
+                               bus_factory=factory, safety=safety, period_s=self.dt,
+                               plant=plant)
         except ValueError as err:     # this node id is another driver's here
             raise TransitionFailed(str(err)) from None
         self._refuse_if_not_alone(driver)
@@ -234,7 +235,8 @@ class CanDriverNode(ManagedNode):
         plant = self._stack.config.plant
         try:
             driver = Cia402Driver.open(p, self.cia402, plant.spring_stiffness,
-                                       plant.gear_ratio, safety=safety, period_s=self.dt)
+                                       plant.gear_ratio, safety=safety, period_s=self.dt,
+                                       plant=plant)
         except ValueError as err:
             raise TransitionFailed(str(err)) from None
         except Exception as err:  # noqa: BLE001 - python-can raises many kinds here

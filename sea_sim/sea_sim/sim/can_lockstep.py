@@ -113,7 +113,7 @@ def virtual_pair(cfg: StackConfig, scenario: Scenario | None = None,
     module_bus = can.Bus(interface="virtual", channel=channel, ignore_config=True)
     driver = CanDriver(host_bus, codec, params, cfg.plant.spring_stiffness,
                        cfg.plant.gear_ratio, clock=clock, safety=cfg.safety,
-                       period_s=cfg.sample_time_s)
+                       period_s=cfg.sample_time_s, plant=cfg.plant)
     if scenario is not None:
         plant = build_plant(cfg, scenario)
         module_kwargs.setdefault("spring_disturbance", scenario.spring_disturbance)

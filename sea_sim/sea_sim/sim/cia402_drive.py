@@ -541,7 +541,7 @@ def virtual_cia402_pair(cfg: StackConfig, scenario: Scenario | None = None,
                         spring_disturbance=ds, link_disturbance=dl, faults=faults, clock=clock)
     driver = Cia402Driver(host_bus, params, cia, cfg.plant.spring_stiffness,
                           cfg.plant.gear_ratio, clock=clock, safety=cfg.safety,
-                          period_s=cfg.sample_time_s)
+                          period_s=cfg.sample_time_s, plant=cfg.plant)
     if bring_up:
         try:
             with drive.serving():
