@@ -355,6 +355,10 @@ def test_a_deflection_offset_latches_zero_torque_and_is_reported(ros, cfg):
     STATUS_FAULT, the diagnostics an ERROR naming it; the true spring stays inside
     the envelope."""
     h = PlantHarness(*ros, scenario="3")
+    reported = []   # (sample, level) of every diagnostics report
+    publish = h.plant._diagnostics.publish
+    h.plant._diagnostics.publish = lambda: (reported.append(
+        (h.plant.k, h.plant._diag_level()[0])), publish())
     k_spring = cfg.plant.spring_stiffness
     offset_rad = 5.0 / k_spring
     window = round(cfg.safety.deflection_check_window_s / cfg.sample_time_s)
@@ -382,3 +386,5 @@ def test_a_deflection_offset_latches_zero_torque_and_is_reported(ros, cfg):
     level, message = h.plant._diag_level()
     assert level == Level.ERROR and "deflection sensor inconsistent" in message
     assert (abs(true) <= cfg.safety.spring_torque_limit_nm).all()
+    # reported in the tick that latched it, not up to a diagnostics period later
+    assert (zero, Level.ERROR) in reported

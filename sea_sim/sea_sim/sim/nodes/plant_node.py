@@ -136,7 +136,8 @@ class PlantNode(ManagedNode):
         self._sent_at = 0.0
         self._run_started = self._run_ended = None
         self.stats = LoopStats()
-        DiagnosticsPublisher(self, self.stats, extra=self._diag_extra, level=self._diag_level)
+        self._diagnostics = DiagnosticsPublisher(self, self.stats, extra=self._diag_extra,
+                                                 level=self._diag_level)
         self._startup_timer = steady_timer(self, 0.01, self._try_start)
         self._t0 = None     # real time: monotonic time of tick 0
         self._tick = 0      # real time: next tick to run
@@ -282,6 +283,8 @@ class PlantNode(ManagedNode):
         if c["faults_latched"] > self._faults_reported:
             self._faults_reported = c["faults_latched"]
             self.get_logger().error(f"{self.guard.fault}: zero torque, latched")
+            # at once, not up to a diagnostics period later: the fault holds to the end
+            self._diagnostics.publish()
         if c["timing_losses"] > self._losses_reported:
             self._losses_reported = c["timing_losses"]
             self.get_logger().error(f"timing lost: on-time share {self.guard.on_time.share:.2f} "
