@@ -136,6 +136,7 @@ class ActuatorGuard:
         self.deflection = DeflectionCheck.from_params(plant, safety, self.period_s) \
             if plant is not None else None
         self._deflection_fault = False   # the latched fault is the deflection check's
+        self._unlatched_inconsistent = 0  # states found wrong that latched nothing
         self.torque_limit_nm = float(torque_limit_nm)
         self.envelope = TorqueEnvelope(safety.spring_torque_limit_nm
                                        if envelope_limit_nm is None else envelope_limit_nm)
@@ -336,6 +337,8 @@ class ActuatorGuard:
             self.counts["inconsistent_deflection"] += 1
             if self.safety.deflection_check_reaction == "latch" and self.latch(why):
                 self._deflection_fault = True
+            if not self._deflection_fault:
+                self._unlatched_inconsistent += 1
         return self.fault
 
     def latch(self, reason: str) -> bool:
@@ -356,7 +359,8 @@ class ActuatorGuard:
             return False, (f"not reset: spring torque {spring_torque_nm:+.2f} N m outside "
                            f"the envelope +-{self.envelope.limit_nm:g} N m")
         check = self.deflection
-        if check is not None and check.inconsistent is not None:
+        if check is not None and check.inconsistent is not None \
+                and self.safety.deflection_check_reaction == "latch":
             return False, f"not reset: {check.inconsistent}"
         if check is not None and self._deflection_fault and not check.settled:
             return False, ("not reset: the deflection not yet judged consistent over a "
@@ -379,8 +383,8 @@ class ActuatorGuard:
         if c["timing_losses"]:
             out.append(f"timing lost {c['timing_losses']}x (on-time share below "
                        f"{self.on_time.min_share:g} over {self.on_time.window} periods)")
-        if c["inconsistent_deflection"] and not self._deflection_fault:
-            out.append(f"deflection sensor inconsistent in {c['inconsistent_deflection']} "
+        if self._unlatched_inconsistent:
+            out.append(f"deflection sensor inconsistent in {self._unlatched_inconsistent} "
                        "states (" + ("warned, not latched" if
                                      self.safety.deflection_check_reaction == "warn"
                                      else "another fault latched first") + ")")

@@ -148,6 +148,7 @@ def test_the_guard_latches_zero_torque_and_refuses_a_reset_while_it_persists():
     first = sources.index(Source.FAULT)
     assert 1000 < first <= 1000 + WINDOW and set(sources[first:]) == {Source.FAULT}
     assert "deflection sensor inconsistent" in g.fault
+    assert not any("not latched" in f or "latched first" in f for f in g.faults())
     level, text = g.health(g.since({}))[0]
     assert level is Level.ERROR and "deflection" in text and "zero torque" in text
     ok, why = g.reset(K * xs[-1, 4])
@@ -172,6 +173,7 @@ def test_warn_only_reports_and_keeps_the_torque():
     health = g.health(g.since({}))
     assert any(lvl is Level.WARN and "deflection sensor inconsistent" in m and "warn" in m
                for lvl, m in health)
+    assert any("warned, not latched" in f for f in g.faults())
 
 
 def test_a_deflection_fault_is_reported_while_another_fault_is_latched():
@@ -186,6 +188,7 @@ def test_a_deflection_fault_is_reported_while_another_fault_is_latched():
     health = g.health(g.since(before))
     assert any(lvl is Level.ERROR and "deflection sensor inconsistent" in m
                for lvl, m in health)
+    assert any("another fault latched first" in f for f in g.faults())
 
 
 def test_a_guard_without_the_plant_checks_the_envelope_only():
