@@ -141,6 +141,10 @@ class CanDriver:
         default: those of the shipped config/sea.yaml.
     period_s : float, optional
         The control period (sample_time_s); default: the shipped sea.yaml's.
+    plant : PlantParams, optional
+        The nominal model (``plant.*``): each sample's deflection is checked against
+        the motor side (``ActuatorGuard.measured``; the DBC carries no motor angle, the
+        host derives it, so there is no kinematic check); None: the envelope alone.
     """
 
     def __init__(self, bus: can.BusABC, codec: SeaCodec, params: CanParams,
@@ -148,7 +152,7 @@ class CanDriver:
                  clock: Callable[[], float] = time.monotonic,
                  bus_factory: Callable[[], can.BusABC] | None = None, *,
                  safety: SafetyParams | None = None, period_s: float | None = None,
-                 log: logging.Logger | None = None):
+                 plant=None, log: logging.Logger | None = None):
         self.log = log if log is not None else logging.getLogger(DRIVER_LOG)
         if safety is None or period_s is None:
             # one source of the values even for callers that do not pass them
@@ -176,7 +180,7 @@ class CanDriver:
         now = clock()
         self.guard = ActuatorGuard(safety, self.period_s,
                                    envelope_limit_nm=self.envelope_limit_nm(params, safety),
-                                   torque_limit_nm=params.torque_limit_nm)
+                                   torque_limit_nm=params.torque_limit_nm, plant=plant)
         self._faults_logged = 0
         self.enabled = False
         self._reset_epoch, self._reset_frames = 0, 0
@@ -686,7 +690,12 @@ class CanDriver:
             cause = self._limit_violation(frame)
             if cause:
                 self._latch(cause)
-            elif self.guard.spring_torque(spring_torque):
+            elif self.guard.measured(
+                    raw, frame.deflection_rad, spring_torque,
+                    # kinematics one sample old say nothing about this one's dynamics
+                    kin.motor_velocity_rad_s if kin is not None
+                    and kin.counter == frame.counter else math.nan,
+                    frame.applied_torque_nm):
                 self._log_new_faults()
             elif frame.fault and (sent is None or sent.reset_epoch >= self._reset_epoch):
                 # (answers to frames sent before a reset may still carry the old fault)

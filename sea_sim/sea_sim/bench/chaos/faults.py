@@ -11,15 +11,16 @@ from sea_control.safety import Level
 from sea_control.topics import STATE
 
 __all__ = ["Fault", "FAULTS", "MODES", "PATHS", "KINDS", "ACTIONS", "STALL_S", "INJECT_RATE_HZ",
-           "INJECT_S", "DISK_ROOM_BYTES", "RESET_AFTER_S", "CLOCK_STEP_S", "faults_on",
-           "default_faults"]
+           "INJECT_S", "DISK_ROOM_BYTES", "RESET_AFTER_S", "CLOCK_STEP_S",
+           "DEFLECTION_OFFSET_NM", "faults_on", "default_faults"]
 
 MODES = ("mpc_dob", "ff_pid_dob")
 PATHS = ("plant", "can")   # the plant node; the CAN driver node + the simulated module
-KINDS = ("track", "zero", "stall", "restart", "bringup", "bounded", "zero_then_track")
+KINDS = ("track", "zero", "stall", "restart", "bringup", "bounded", "zero_then_track",
+         "latched")
 ACTIONS = ("kill", "stall", "restart", "second_controller", "second_plant", "nan",
            "set_params", "contention", "signal", "disk_full", "bus_off", "adapter_loss",
-           "stall_during_restart", "clock_jump")
+           "stall_during_restart", "clock_jump", "sensor_fault")
 STALL_S = 1.0              # a stall lasts this long
 INJECT_RATE_HZ = 50.0      # NaN injections per second, for INJECT_S
 INJECT_S = 1.0
@@ -31,6 +32,10 @@ DISK_ROOM_BYTES = 4096
 # after the bus is back (the latch must hold the torque at zero meanwhile) [s]
 RESET_AFTER_S = 1.0
 CLOCK_STEP_S = 10.0        # clock_jump: CLOCK_REALTIME forward by this, back by it STALL_S later
+# sensor_fault (deflection_offset): the plant's deflection sensor reads this much spring
+# torque [N m] too much from the injection on; above both of the deflection check's
+# tolerances (safety.deflection_*_tolerance_nm), inside the envelope
+DEFLECTION_OFFSET_NM = 5.0
 
 WARN, ERROR = Level.WARN, Level.ERROR
 PLANT, BOTH, CAN = frozenset({"plant"}), frozenset(PATHS), frozenset({"can"})
@@ -45,7 +50,9 @@ class Fault:
     track; followers within scoring.RECOVERY_BOUND_S), bringup (bring-up stops
     cleanly), bounded (force within the envelope), zero_then_track (zero torque from
     the injection, held up to the resume, the bench's reset of a latched fault or a
-    new controller's first command; tracking from the resume + scoring.SETTLE_S). ``levels``: accepted levels of
+    new controller's first command; tracking from the resume + scoring.SETTLE_S),
+    latched (zero torque latched within scoring's bound of the first wrong state, to
+    the end, the true spring inside the envelope). ``levels``: accepted levels of
     a status within scoring.DIAG_WINDOW_S; empty: no level required, but no ERROR
     allowed unless ``error_ok``; None: the level the run's timing deserves.
     ``level_from``: the node whose status must show the level (empty: any stack node);
@@ -71,7 +78,9 @@ class Fault:
     group for STALL_S: every send of the driver raises, as an unplugged adapter's);
     stall_during_restart (SIGKILL the controller, a new one starts, prewarmed, and
     ``target`` is stopped for STALL_S meanwhile); clock_jump (CLOCK_REALTIME stepped
-    forward by CLOCK_STEP_S, back STALL_S later: chaos.clock_step).
+    forward by CLOCK_STEP_S, back STALL_S later: chaos.clock_step);
+    sensor_fault (the plant node's sensor-fault parameter ``target`` set at run time:
+    its deflection sensor wrong, its encoders true).
     """
     name: str
     kind: str
@@ -160,6 +169,13 @@ FAULTS = {f.name: f for f in [
           "in-range extreme gains/weights via SetParameters on /controller: the controller "
           "survives, |spring torque| within the envelope (any level)", "set_params",
           "controller", error_ok=True),
+    Fault("deflection_offset", "latched", frozenset({ERROR}),
+          "the plant's deflection sensor reads 5 N m of spring torque too much (a "
+          "plausible but wrong state; deflection_fault_offset_rad set at run time): the "
+          "guard finds it against the motor and link encoders and latches zero torque "
+          "within its window (ERROR from the plant naming it); every state recorded",
+          "sensor_fault", "deflection_fault_offset_rad", recorder=True, level_from="/plant",
+          level_says=("deflection sensor inconsistent",)),
     Fault("cpu_contention", "track", None,
           "two busy processes for the whole run: tracking holds; the level the timing "
           "deserves (ERROR below min_fresh_share, WARN above degraded_late_share)",

@@ -28,9 +28,9 @@ from sea_control.topics import COMMAND, REFERENCE, STATE
 from sea_sim.bench.chaos import can_faults, combined, graph, processes
 from sea_sim.bench.chaos.clock_step import clock_stepped
 from sea_sim.bench.chaos.context import ChaosRun, Measurements
-from sea_sim.bench.chaos.faults import (CLOCK_STEP_S, DISK_ROOM_BYTES, INJECT_RATE_HZ, INJECT_S,
-                                        STALL_S, Fault)
-from sea_sim.bench.chaos.recording_check import disk_full_findings
+from sea_sim.bench.chaos.faults import (CLOCK_STEP_S, DEFLECTION_OFFSET_NM, DISK_ROOM_BYTES,
+                                        INJECT_RATE_HZ, INJECT_S, STALL_S, Fault)
+from sea_sim.bench.chaos.recording_check import disk_full_findings, states_recorded_findings
 from sea_sim.bench.chaos.scoring import (BASELINE_FRESH, ORPHAN_WAIT_S, force_error,
                                          max_abs_error)
 from sea_sim.bench.ros_graph import BareLoop
@@ -149,6 +149,8 @@ def run_case(fault: Fault | None, mode: str, run: ChaosRun, path: str = "plant")
         _check_recording(case)
     if fault is not None and fault.action in ("bus_off", "adapter_loss"):
         res.notes += can_faults.driver_log_findings(case.logs / "can_driver.log")
+    if fault is not None and fault.action == "sensor_fault":
+        _check_states_recorded(case)
     for p in case.tmp.glob("*"):
         p.unlink()
     case.tmp.rmdir()
@@ -202,6 +204,8 @@ def inject(case: FaultCase, end_wait: float) -> float:
         with clock_stepped(CLOCK_STEP_S):
             time.sleep(STALL_S)
         res.info.append(f"CLOCK_REALTIME +{CLOCK_STEP_S:g} s for {STALL_S:g} s, then back")
+    elif action == "sensor_fault":
+        _sensor_fault(case)
     elif action == "signal":
         p = case.procs["bringup"]
         p.send_signal(getattr(signal, fault.target))
@@ -278,6 +282,32 @@ def _check_recording(case: FaultCase) -> None:
     except OSError:
         text = ""
     notes, info = disk_full_findings(case.procs["recorder"].returncode, text, path)
+    case.res.notes += notes
+    case.res.info += info
+
+
+def _sensor_fault(case: FaultCase) -> None:
+    """deflection_offset: the plant's sensor-fault parameter (``fault.target``) set
+    now, DEFLECTION_OFFSET_NM of spring torque as a deflection [rad]."""
+    from rclpy.parameter import Parameter
+    value = DEFLECTION_OFFSET_NM / case.run.cfg.plant.spring_stiffness
+    results = case.monitor.set_parameters("/plant", [Parameter(case.fault.target,
+                                                               value=value)])
+    refused = [f"{n}: {why}" for n, ok, why in results if not ok]
+    if refused:
+        case.res.notes.append("the sensor's fault was not set: " + "; ".join(refused))
+    else:
+        case.res.info.append(f"{case.fault.target} = {value:g}")
+
+
+def _check_states_recorded(case: FaultCase) -> None:
+    """deflection_offset: the recording (kept beside the logs) holds every state of
+    the run, the wrong ones and those with STATUS_FAULT too."""
+    path = case.args.record
+    if path.is_file():
+        shutil.copyfile(path, case.logs / path.name)
+    samples = (case.res.summary or {}).get("samples")
+    notes, info = states_recorded_findings(path, samples)
     case.res.notes += notes
     case.res.info += info
 
