@@ -466,25 +466,38 @@ def test_no_reset_accepted_fails():
     assert not r["passed"] and "never resumed" in r["detail"]
 
 
-def test_two_faults_at_once_need_each_parts_level():
+def restart_run(torque_after_k=None):
+    """The controller killed at K_FAULT: the last command held 6 periods, zero after,
+    to the end (or torque again from ``torque_after_k``: a new controller driving)."""
+    torque = np.ones(N)
+    torque[K_FAULT + 6:] = 0.0
+    received = np.ones(N, bool)
+    received[K_FAULT:] = False
+    if torque_after_k is not None:
+        torque[torque_after_k:] = 0.5
+        received[torque_after_k:] = True
+    traj = trajectory(err_after=8.0, torque=torque)
+    traj["received"] = received
+    return traj
+
+
+def test_two_faults_at_once_need_each_parts_level_and_a_zero_held_to_the_end():
     fault = FAULTS["dob_stall_during_controller_restart"]
-    kw = dict(dt=DT, k_fault=K_FAULT, t_fault=10.0, zero_bound_ms=8.0, k_resume=K_FAULT + 1100)
+    kw = dict(dt=DT, k_fault=K_FAULT, t_fault=10.0, zero_bound_ms=6.0, allowance_ms=2.0)
     both = [diag(ERROR, 10.1, "/plant"), diag(WARN, 10.6, "/controller")]
-    r = score(fault, latched_run(), 0.2, diags=both, **kw)
+    r = score(fault, restart_run(), 0.2, diags=both, **kw)
     assert r["passed"], r["detail"]
-    no_warn = score(fault, latched_run(), 0.2, diags=both[:1], **kw)
+    no_warn = score(fault, restart_run(), 0.2, diags=both[:1], **kw)
     assert not no_warn["passed"] and "dob_stall_1s's part: no WARN" in no_warn["detail"]
-    no_error = score(fault, latched_run(), 0.2, diags=both[1:], **kw)
+    no_error = score(fault, restart_run(), 0.2, diags=both[1:], **kw)
     assert not no_error["passed"] and "controller_kill's part: no ERROR" in no_error["detail"]
-    # the plant never followed the new controller: zero after its first command
-    stuck = latched_run()
-    stuck["motor_torque"][K_FAULT:] = 0.0
-    stuck["spring_torque"][K_FAULT + 1100:] = 0.0
-    r = score(fault, stuck, 0.2, diags=both, **kw)
-    assert not r["passed"] and "force error" in r["detail"]
-    # ... and with a baseline as bad as no torque (a loaded host) it still fails
-    r = score(fault, stuck, 11.0, diags=both, **kw)
-    assert not r["passed"] and "no torque after the resume" in r["detail"]
+    # the new controller drove the dead one's run: the zero did not hold
+    r = score(fault, restart_run(torque_after_k=K_FAULT + 1500), 0.2, diags=both, **kw)
+    assert not r["passed"] and "never went to zero (and stayed)" in r["detail"]
+    # ... or the bench saw a command of it (combined.inject's note)
+    r = score(fault, restart_run(), 0.2, diags=both,
+              notes=["the restarted controller drove the dead one's run"], **kw)
+    assert not r["passed"] and "drove the dead one's run" in r["detail"]
 
 
 def test_clock_jump_is_opt_in_and_scored_as_tracking_without_error():

@@ -5,8 +5,10 @@ The new controller is the ``controller`` node again (a restart, not a second
 controller: same node name, its own ``controller_id``), started with the graph and
 prewarmed (``prewarmed``: its imports take seconds on a loaded machine) so that it
 comes up inside the DOB's stall; it creates its node when the bench creates its go
-file. ``res.t_resume``: the first command of another controller id than the killed
-one's on the bench's command tap (None: none came).
+file. The plant follows the controller that armed the run for the whole run, so the
+new one must stand by (docs/safety.md, "Who may drive the motor"): a command of its
+on the bench's command tap within WATCH_S of the stall's end is a reason to fail
+(``res.notes``).
 """
 from __future__ import annotations
 
@@ -17,10 +19,10 @@ import time
 from sea_sim.bench.chaos import processes
 from sea_sim.bench.chaos.faults import STALL_S
 
-__all__ = ["start_standby", "inject", "followed", "FIRST_COMMAND_TIMEOUT_S", "STANDBY"]
+__all__ = ["start_standby", "inject", "followed", "WATCH_S", "STANDBY"]
 
 STANDBY = "controller2"          # case.procs' key of the new controller
-FIRST_COMMAND_TIMEOUT_S = 15.0
+WATCH_S = 2.0   # after the stall, how long no command of the new controller may come
 
 
 def start_standby(case) -> None:
@@ -44,18 +46,14 @@ def inject(case, end_wait: float) -> float:
         time.sleep(STALL_S)
     finally:
         case.signal(case.fault.target, signal.SIGCONT)
-    t_end = time.monotonic() + FIRST_COMMAND_TIMEOUT_S
-    while time.monotonic() < t_end:
-        new = [c[0] for c in monitor.commands if c[0] > res.t_fault and c[3] not in old]
-        if new:
-            res.t_resume = new[0]
-            res.info.append(f"the new controller's first command "
-                            f"{res.t_resume - res.t_fault:.2f} s after the kill")
-            break
-        time.sleep(0.01)
+    time.sleep(WATCH_S)
+    new = [c[0] for c in monitor.commands if c[0] > res.t_fault and c[3] not in old]
+    if new:
+        res.notes.append(f"the restarted controller drove the dead one's run: its first "
+                         f"command {new[0] - res.t_fault:.2f} s after the kill")
     else:
-        res.notes.append(f"the new controller sent no command within "
-                         f"{FIRST_COMMAND_TIMEOUT_S:g} s")
+        res.info.append(f"the restarted controller sent no command for {STALL_S + WATCH_S:g} s "
+                        "after the kill (it stands by)")
     return end_wait
 
 

@@ -193,10 +193,12 @@ FAULTS = {f.name: f for f in [
           "latched (ERROR, 'bus down') and held once the adapter is back, until the "
           "bench's ~/reset_fault 1 s later; tracking after", "adapter_loss", "can_driver",
           extra_s=2.5, level_from="/can_driver", level_says=("bus down",), paths=CAN),
-    Fault("dob_stall_during_controller_restart", "zero_then_track", frozenset(),
+    Fault("dob_stall_during_controller_restart", "zero", frozenset(),
           "SIGKILL the controller and start a new one (prewarmed) while the DOB is stopped "
-          "for 1 s: zero torque while no controller drives, tracking after the new one's "
-          "first command; each part's level (ERROR: controller_kill, WARN: dob_stall_1s)",
+          "for 1 s: the watchdog's zero torque, held to the end: the new controller does "
+          "not take over the dead one's run (its states name the armed controller: it "
+          "stands by, ERROR, until a new run is armed), no command of it reaches the "
+          "plant; each part's level (ERROR: controller_kill, WARN: dob_stall_1s)",
           "stall_during_restart", "dob", error_ok=True, extra_s=3.0,
           parts=("controller_kill", "dob_stall_1s")),
     Fault("clock_jump", "track", frozenset(),
