@@ -403,7 +403,7 @@ def test_what_the_bench_saw_of_the_second_plant(tmp_path):
     assert logged_arming(tmp_path / "none.log", "plant") is None
 
 
-# -- zero_then_track: a latched bus fault, a controller restarted, the clock stepped -------
+# -- zero_then_track: a latched bus fault, then the reset ---------------------------------
 
 def latched_run(k_zero=K_FAULT + 2, k_back=K_FAULT + 100, k_resume=K_FAULT + 1100,
                 err_after_resume=0.3):

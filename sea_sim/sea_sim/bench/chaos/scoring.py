@@ -12,9 +12,8 @@ sea_sim/test/test_chaos_scoring.py).
   the zero tick, beyond one period, from ``publish_monotonic_s``; else the bare
   loop's p99), and held; ``zero_torque_ms`` from the last command before the fault
   (for ``reference_kill``: from the kill) to the tick that applied zero;
-* ``zero_then_track`` (a latched bus fault, a controller restarted): the zero held
-  from the injection up to the resume (the reset, the new controller's first
-  command), with ZERO_HOLD samples of it after the cause had gone (the bus back:
+* ``zero_then_track`` (a latched bus fault): the zero held from the injection up to
+  the resume (the bench's accepted reset), with ZERO_HOLD samples of it after the cause had gone (the bus back:
   the latch, not the dead bus, held it), and the force as for a stall from the
   resume + SETTLE_S, with some torque applied after the resume (a baseline degraded
   by a loaded host allows the error of no torque at all); a combined fault's
