@@ -73,6 +73,7 @@
       stability_min_phase_margin_deg: 30.0  # ... and for the phase margin
       setpoint_timeout_s: 0.25    # controller, setpoints: none this long -> the reference ramps to zero (WARN)
       setpoint_stale_ramp_s: 0.2  # ... over this long
+      setpoint_start_ramp_s: 0.2  # at arming (and after a stale episode) the reference reaches the first setpoint over this long
       setpoint_torque_share: 0.8  # |setpoint| limited to this share of spring_torque_limit_nm (24 N m)
       setpoint_max_slew_nm_per_s: 2000.0  # the reference follows a setpoint at most this fast (10 N m in 5 ms)
       setpoint_between: hold      # between force setpoints: the newest (linear: on along the last two; smooth streams only)

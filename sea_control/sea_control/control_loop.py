@@ -248,9 +248,12 @@ class ControlLoop:
         self.cfg = cfg
 
     def activate(self) -> None:
-        """The laws start from zero torque at the next state (as after a stale state)."""
+        """The laws start from zero torque at the next state (as after a stale state);
+        a setpoint reference from the measured spring torque (``SetpointInput.restart``)."""
         self.controller.hold_zero(SolverStatus.STALE_STATE)
         self.supervisor.on_time.reset()
+        if self.setpoints is not None:
+            self.setpoints.restart()
 
     # -- the mode ----------------------------------------------------------------
     def check_mode_request(self, mode: str, cfg: StackConfig | None = None) -> None:
@@ -426,7 +429,7 @@ class ControlLoop:
         self._recent_references.clear()
         self._newest_state_seq = self._reference_heard_after = -1
         self.newest_estimate = (-1, math.nan)
-        if self.setpoints is not None:   # the setpoint held stays; taken up from zero
+        if self.setpoints is not None:   # the setpoint held stays; no step at the arming
             self.setpoints.restart()
         if self.standby is not None:
             self.standby.reset()
@@ -495,13 +498,14 @@ class ControlLoop:
         """The setpoint's reference for this period as a deflection [rad] (the nominal
         plant's K); a stale setpoint's ramp to zero said once an episode."""
         was_stale = self.setpoints.stale
+        K = self.cfg.plant.spring_stiffness
         torque = self.setpoints.reference_nm(self._clock(), st.link_angle_rad,
-                                             st.link_velocity_rad_s)
+                                             st.link_velocity_rad_s, K * st.deflection_rad)
         if self.setpoints.stale and not was_stale:
             self.stats.count("stale_setpoint")
             self._warn("stale_setpoint", f"no setpoint for "
                        f"{self.setpoints.timeout_s:g} s: the reference ramps to zero")
-        return torque / self.cfg.plant.spring_stiffness
+        return torque / K
 
     def _reference_for(self, k: int) -> tuple[int, float]:
         """Real time: (sample, deflection [rad]) of the newest reference of sample

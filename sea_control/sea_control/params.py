@@ -358,6 +358,12 @@ class SafetyParams:
     setpoint_stale_ramp_s: float = spec(
         "s", "controller: a stale setpoint's torque reference goes to zero over this long "
         "(never a step)", gt=0, le=10.0)
+    setpoint_start_ramp_s: float = spec(
+        "s", "controller: at a start (activation, a new run: arming, a re-arm) the torque "
+        "reference begins at the measured spring torque, and the first setpoint after a "
+        "start or a stale episode (force or impedance) is reached from where the "
+        "reference is over this long (never a step); at least one period",
+        ge=_SHORTEST_PERIOD, le=10.0)
     setpoint_torque_share: float = spec(
         "", "controller: a setpoint's |spring torque| is limited to this share of "
         "spring_torque_limit_nm (counted), so that tracking overshoot stays inside the "
@@ -444,6 +450,7 @@ _RULES = [
     _period_rule("safety.timing_recover_s"),
     _period_rule("safety.stop_window_s"),
     _period_rule("safety.setpoint_timeout_s"),
+    _period_rule("safety.setpoint_start_ramp_s"),
 ]
 
 

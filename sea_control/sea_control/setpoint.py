@@ -9,6 +9,13 @@ gives, at each period, the spring-torque reference [N m] the force law tracks:
 
 * before the first setpoint: 0 (nothing moves on a first start until the
   application says so);
+* a start (``restart``: an activation, a new run of the plant, so every arming and
+  re-arm) is no step: the reference of its first period is the measured spring
+  torque (zero if none is given or it is not finite), and from there it reaches its
+  target (the setpoint held, else zero) over ``safety.setpoint_start_ramp_s``,
+  linearly (an impedance's output, evaluated each period, is blended in the same
+  way); so is the first setpoint after a start without one and after a stale
+  episode, from where the reference is then;
 * a non-finite setpoint, or an impedance outside its limits (``impedance.check``:
   ``safety.setpoint_max_stiffness_share`` of the spring's stiffness,
   ``safety.setpoint_max_damping_nm_s_per_rad``), is refused
@@ -25,12 +32,14 @@ gives, at each period, the spring-torque reference [N m] the force law tracks:
 * a setpoint older than ``safety.setpoint_timeout_s`` (judged by when it arrived,
   on the caller's monotonic clock, not by anything the application wrote) is stale:
   the reference ramps to zero over ``safety.setpoint_stale_ramp_s`` from where it
-  was (``stale_setpoints`` counts the episodes); a new setpoint ends the episode.
+  was (``stale_setpoints`` counts the episodes); a new setpoint ends the episode
+  (and is reached over ``safety.setpoint_start_ramp_s``).
 
     sp = SetpointInput(cfg.safety, cfg.plant.spring_stiffness)
     sp.offer(now_s, 5.0)                                  # from the application's callback
     sp.offer(now_s, 0.0, Impedance(0.2, 0.0, 50.0, 1.0))  # ... or an impedance
-    tau_ref = sp.reference_nm(now_s, link_angle_rad, link_velocity_rad_s)  # each period
+    tau_ref = sp.reference_nm(now_s, link_angle_rad, link_velocity_rad_s,
+                              measured_spring_torque_nm)            # each period
 """
 from __future__ import annotations
 
@@ -55,8 +64,9 @@ class SetpointInput:
     Parameters
     ----------
     safety : SafetyParams
-        ``setpoint_timeout_s``, ``setpoint_stale_ramp_s``, ``setpoint_torque_share`` (of
-        ``spring_torque_limit_nm``), ``setpoint_max_slew_nm_per_s``,
+        ``setpoint_timeout_s``, ``setpoint_stale_ramp_s``, ``setpoint_start_ramp_s``,
+        ``setpoint_torque_share`` (of ``spring_torque_limit_nm``),
+        ``setpoint_max_slew_nm_per_s``,
         ``setpoint_max_stiffness_share``, ``setpoint_max_damping_nm_s_per_rad``.
     spring_stiffness_nm_per_rad : float
         The nominal plant's K (the impedance's stiffness limit is a share of it).
@@ -76,6 +86,7 @@ class SetpointInput:
         self.max_damping = safety.setpoint_max_damping_nm_s_per_rad
         self.timeout_s = safety.setpoint_timeout_s
         self.stale_ramp_s = safety.setpoint_stale_ramp_s
+        self.start_ramp_s = safety.setpoint_start_ramp_s
         self.max_torque_nm = safety.setpoint_torque_share * safety.spring_torque_limit_nm
         self.max_slew_nm_per_s = safety.setpoint_max_slew_nm_per_s
         self.extrapolate = safety.setpoint_between == "linear"
@@ -87,15 +98,23 @@ class SetpointInput:
         self.impedance: Impedance | None = None   # None: the torque target_nm
         self._slope, self._interval = 0.0, 0.0
         self.arrived_s: float | None = None
-        self.output_nm = 0.0
-        self._last_s: float | None = None
-        self.stale = False
         self._ramp_rate = 0.0
+        self.restart()
 
     def restart(self) -> None:
-        """The reference taken up from zero again (a new run of the plant); the
-        setpoint held stays."""
+        """The reference taken up again (an activation, a new run of the plant): from
+        the measured spring torque at the next period, to the target over
+        ``start_ramp_s``; the setpoint held stays, its age judged afresh (one already
+        stale begins a new stale episode, from the measured spring torque)."""
         self.output_nm, self._last_s = 0.0, None
+        self.stale = False
+        self._start: tuple[float, float] | None = None   # (t0 [s], from [N m]) of a start
+        self._start_due = False   # the next fresh setpoint is reached over start_ramp_s
+
+    @property
+    def starting(self) -> bool:
+        """Whether the reference is on its way to the target after a start."""
+        return self._start is not None
 
     @property
     def received(self) -> bool:
@@ -125,6 +144,8 @@ class SetpointInput:
                        if impedance is None and self.impedance is None
                        and 0.0 < interval <= self.timeout_s else 0.0)
         self._interval = interval
+        if self.arrived_s is None or self.stale:   # the first after a start, or a stale episode
+            self._start_due = True
         self.target_nm, self.arrived_s = spring_torque_nm, now_s
         self.impedance = impedance
         self.stale = False
@@ -152,11 +173,19 @@ class SetpointInput:
         return tau
 
     def reference_nm(self, now_s: float, link_angle_rad: float = 0.0,
-                     link_velocity_rad_s: float = 0.0) -> float:
+                     link_velocity_rad_s: float = 0.0,
+                     spring_torque_nm: float = 0.0) -> float:
         """The spring-torque reference [N m] for the period starting at ``now_s``, the
         link at ``link_angle_rad`` [rad] and ``link_velocity_rad_s`` [rad/s] (read by
-        an impedance only)."""
-        dt = 0.0 if self._last_s is None else min(max(now_s - self._last_s, 0.0), 1.0)
+        an impedance only), the spring torque measured at ``spring_torque_nm`` [N m]
+        (read by the first period after a start only)."""
+        if self._last_s is None:   # a start: from the measured spring torque
+            dt = 0.0
+            measured = spring_torque_nm if math.isfinite(spring_torque_nm) else 0.0
+            self.output_nm = max(-self.max_torque_nm, min(self.max_torque_nm, measured))
+            self._start, self._start_due = (now_s, self.output_nm), False
+        else:
+            dt = min(max(now_s - self._last_s, 0.0), 1.0)
         self._last_s = now_s
         out = self.output_nm
         if self.arrived_s is None:
@@ -166,18 +195,33 @@ class SetpointInput:
                 self.stale = True
                 self.counts["stale_setpoints"] += 1
                 self._ramp_rate = abs(out) / self.stale_ramp_s
+                self._start = None
             target, rate = 0.0, self._ramp_rate
         else:
+            if self._start_due:
+                self._start, self._start_due = (now_s, out), False
             target = self._target_nm(link_angle_rad, link_velocity_rad_s, now_s)
             rate = self.max_slew_nm_per_s
+        if self._start is not None and not self.stale:
+            target = self._blend(target, now_s)
         step = rate * dt
         out = min(max(target, out - step), out + step)
         self.output_nm = out
         return out
+
+    def _blend(self, target: float, now_s: float) -> float:
+        """The target [N m] of a period of a start ramp: from where the start began
+        to ``target`` linearly over ``start_ramp_s``; the ramp ends when it is there."""
+        t0, begin = self._start
+        share = (now_s - t0) / self.start_ramp_s
+        if share >= 1.0 - 1e-9:   # there (to the rounding of the clock's sums)
+            self._start = None
+            return target
+        return begin + (target - begin) * max(share, 0.0)
 
     def report(self) -> dict:
         """For diagnostics: the counts, the held setpoint and whether it is stale."""
         return {**self.counts, "setpoint_nm": self.target_nm,
                 "setpoint_mode": "force" if self.impedance is None else "impedance",
                 "setpoint_reference_nm": self.output_nm, "setpoint_stale": self.stale,
-                "setpoint_received": self.received}
+                "setpoint_received": self.received, "setpoint_starting": self.starting}

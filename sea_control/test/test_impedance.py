@@ -38,18 +38,19 @@ def test_an_impedance_setpoint_is_evaluated_on_the_link_each_period(cfg):
         is SetpointVerdict.REFUSED
     law = Impedance(link_angle_rad=0.1, stiffness_nm_per_rad=40.0, damping_nm_s_per_rad=1.0)
     assert sp.offer(0.0, 0.0, law) is SetpointVerdict.ACCEPTED
-    for j in range(50):                               # settle past the slew limit
+    n = round(cfg.safety.setpoint_start_ramp_s / DT) + 2
+    for j in range(n):                                # settle past the start ramp
         tau = sp.reference_nm(j * DT, 0.05, 0.5)
     assert tau == pytest.approx(law.spring_torque_nm(0.05, 0.5))   # 2.0 - 0.5 = 1.5
     # an output beyond the torque limit is limited, period by period
     far = Impedance(link_angle_rad=10.0, stiffness_nm_per_rad=40.0)
-    sp.offer(0.05, 0.0, far)
-    for j in range(50, 200):
+    sp.offer(n * DT, 0.0, far)
+    for j in range(n, n + 150):
         tau = sp.reference_nm(j * DT, 0.0, 0.0)
     assert tau == pytest.approx(sp.max_torque_nm) and sp.counts["limited_periods"] > 0
     # transparent: the reference goes to zero (at the slew limit)
-    sp.offer(0.2, 0.0, Impedance.transparent())
-    for j in range(200, 300):
+    sp.offer((n + 150) * DT, 0.0, Impedance.transparent())
+    for j in range(n + 150, n + 250):
         tau = sp.reference_nm(j * DT, 0.3, 1.0)
     assert tau == 0.0
 

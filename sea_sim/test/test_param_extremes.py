@@ -31,7 +31,8 @@ from sea_sim.sim.inprocess import InProcessPort, reference_preview
 NYQUIST_KEYS = ("dob.q1_cutoff_hz", "ff_pid.q2_cutoff_hz", "ff_pid.derivative_filter_hz")
 PERIOD_KEYS = ("safety.command_timeout_s", "safety.state_timeout_s",
                "safety.dob_restart_gap_s", "safety.timing_window_s", "safety.timing_recover_s",
-               "safety.stop_window_s", "safety.setpoint_timeout_s")
+               "safety.stop_window_s", "safety.setpoint_timeout_s",
+               "safety.setpoint_start_ramp_s")
 # read by the safety rules (sea_control.safety), not by the controller, DOB or plant:
 # their bounds are checked at load only
 NOT_IN_THE_LOOP = tuple(k for k in stack_keys() if k.startswith("safety."))

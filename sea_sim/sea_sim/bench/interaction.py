@@ -101,7 +101,7 @@ def run(cfg: StackConfig, mode: str, duration_s: float, *, setpoints=None, refer
     read at each period's start, held over the period); the simulated plant, its
     deflection noise and extra command delay from ``perturbation`` (the controllers
     keep the nominal model). Returns arrays t, spring_torque, link_angle (after each
-    period), link_torque."""
+    period), link_torque, motor_torque (the command answering each period's state)."""
     dt, K = cfg.sample_time_s, cfg.plant.spring_stiffness
     plant = SeaPlant(perturbation.plant_params(cfg.plant), dt, gravity_on=False,
                      simulator=cfg.simulator)
@@ -114,7 +114,8 @@ def run(cfg: StackConfig, mode: str, duration_s: float, *, setpoints=None, refer
     loop.activate()
     n = round(duration_s / dt)
     noise = deflection_noise(perturbation, n)
-    out = {k: np.zeros(n) for k in ("t", "spring_torque", "link_angle", "link_torque")}
+    out = {k: np.zeros(n) for k in ("t", "spring_torque", "link_angle", "link_torque",
+                                    "motor_torque")}
     j = 0
     for k in range(n):
         t = k * dt
@@ -135,6 +136,7 @@ def run(cfg: StackConfig, mode: str, duration_s: float, *, setpoints=None, refer
                             run_id=RUN_ID)
         tau_link = 0.0 if link_torque is None else link_torque(plant)
         out["t"][k], out["link_torque"][k] = t, tau_link
+        out["motor_torque"][k] = cmd.motor_torque
         pending.append(cmd.motor_torque)
         plant.step(pending.pop(0), 0.0, tau_link)
         out["spring_torque"][k], out["link_angle"][k] = K * plant.deflection, plant.x[2]
