@@ -1,12 +1,21 @@
 """Two can_driver nodes on one CAN bus in real time (docs/can.md, "Several actuators
 on one bus"): node ids 1 and 2, the second under its namespace's ``knee``; both
-simulated modules served by one process-side bus object (``DeviceGroup``). Each
-actuator's commands reach only its module, each reports its own state; a third
-driver for node id 1 on the same bus is refused at configure. A second or two of
-real time; conditions awaited with generous deadlines, no timing assertions.
+simulated devices served by one process-side bus object (``DeviceGroup``, what
+``--node-id 1,2`` of sea_sim.sim.can_module and sea_sim.sim.cia402_drive serves).
+DBC modules: each actuator's commands reach only its module, each reports its own
+state; a third driver for node id 1 on the same bus is refused at configure. CiA
+402 drives, each driver its own host node id and SYNC: both armed, each drive
+answering only its own driver's SYNCs and applying only its torque, both disabled
+by the stop. A few seconds of real time; conditions awaited with generous
+deadlines, no timing assertions.
+
+On python-can's ``virtual`` channel, in this process: ``udp_multicast`` reaches the
+drives of another process, but its datagrams leave by the machine's multicast
+route (not the loopback interface), which a test may not use.
 """
 import itertools
 import os
+import struct
 import time
 
 import pytest
@@ -19,14 +28,18 @@ if not os.environ.get("SEA_ENV"):
 import can  # noqa: E402
 import rclpy  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from rclpy.lifecycle import TransitionCallbackReturn  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 
 from sea_control.can.codec import SeaCodec  # noqa: E402
+from sea_control.can.cia402_state import OPERATION_ENABLED, SWITCH_ON_DISABLED, \
+    state_of  # noqa: E402
 from sea_control.nodes.can_driver_node import CanDriverNode  # noqa: E402
 from sea_control.topics import COMMAND, STATE, control_qos  # noqa: E402
 from sea_msgs.msg import ActuatorState, MotorTorqueCommand  # noqa: E402
 from sea_sim.sim.can_module import DeviceGroup, SimulatedModule  # noqa: E402
+from sea_sim.sim.cia402_drive import Cia402Drive  # noqa: E402
 from sea_sim.sim.plant import SeaPlant  # noqa: E402
 
 _names = itertools.count()
@@ -65,6 +78,20 @@ def _driver(namespace, channel, node_id, **extra):
         Parameter(k, value=v) for k, v in params.items()])
 
 
+def _spin(ex, drivers, until, timeout_s=10.0) -> bool:
+    """Spin the drivers' exchanges and the executor until ``until()`` or the timeout."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline and not until():
+        due = min(d.next_deadline() for d in drivers.values())
+        ex.spin_once(timeout_sec=min(0.005, max(0.0, due - time.monotonic())))
+        # a period brings four callbacks (two states, two commands): spin_once takes one
+        for _ in range(3):
+            ex.spin_once(timeout_sec=0.0)
+        for d in drivers.values():
+            d.on_deadline()
+    return until()
+
+
 def test_two_drivers_on_one_bus_each_drive_only_their_module(ros, cfg):
     channel = f"several-{os.getpid()}-{time.monotonic_ns()}"
     root = f"/several_{os.getpid()}_{next(_names)}"
@@ -88,17 +115,8 @@ def test_two_drivers_on_one_bus_each_drive_only_their_module(ros, cfg):
             def applied(n):
                 s = ctrls[n].states
                 return s and s[-1].applied_motor_torque == pytest.approx(TORQUE[n], abs=1e-5)
-            deadline = time.monotonic() + 10.0
-            while time.monotonic() < deadline and not (
-                    applied(1) and applied(2) and min(m.commands for m in modules) > 300):
-                due = min(d.next_deadline() for d in drivers.values())
-                ex.spin_once(timeout_sec=min(0.005, max(0.0, due - time.monotonic())))
-                # a period brings four callbacks (two states, two commands): spin_once
-                # takes one
-                for _ in range(3):
-                    ex.spin_once(timeout_sec=0.0)
-                for d in drivers.values():
-                    d.on_deadline()
+            _spin(ex, drivers, lambda: applied(1) and applied(2)
+                  and min(m.commands for m in modules) > 300)
             assert applied(1) and applied(2), [c.states[-1:] for c in ctrls.values()]
             # a third driver for node id 1 on this bus: refused at configure
             with pytest.raises(ValueError, match=r"configure failed: 'can.node_id': node id 1 "
@@ -123,3 +141,79 @@ def test_two_drivers_on_one_bus_each_drive_only_their_module(ros, cfg):
         assert TORQUE[n] in torques and torques <= {0.0, TORQUE[n]}, torques
         assert all(s.spring_torque == pytest.approx(5000.0 * s.deflection) for s in states)
     assert min(m.commands for m in modules) > 300
+
+
+def _disabled(drive) -> bool:
+    """As a stop leaves a drive: SWITCH ON DISABLED, no torque, NMT pre-operational."""
+    return (state_of(drive._measured()[(0x6041, 0)]) == SWITCH_ON_DISABLED
+            and drive.output_torque_nm == 0.0 and drive.nmt_state == 127)
+
+
+def test_two_cia402_drivers_on_one_bus_each_drive_only_their_drive(ros, cfg):
+    channel = f"several-cia402-{os.getpid()}-{time.monotonic_ns()}"
+    root = f"/several_cia402_{os.getpid()}_{next(_names)}"
+    namespaces = {1: root, 2: f"{root}/knee"}
+    # each driver its own host node id and SYNC (0x500 + node id: docs/can.md)
+    own = {1: {}, 2: {"cia402.host_node_id": 126, "cia402.sync_cob_id": 0x502}}
+    bus = can.Bus(interface="virtual", channel=channel, ignore_config=True)
+    drives = {n: Cia402Drive(bus, n, SeaPlant(cfg.plant, cfg.sample_time_s,
+                                              simulator=cfg.simulator)) for n in (1, 2)}
+    for n, drive in drives.items():
+        # as the drive's own tool would set them: its SYNC loss timeout (0x2005), generous
+        # as the timeouts below (two drivers, two controllers and the drives' thread on 2
+        # shared cores; test_cia402_node.py), and its heartbeat consumer (0x1016:01) on its
+        # own host. (The EDS's default watches host 127 for 100 ms: drive 2 would take
+        # driver 1's heartbeat for its host's and fault while driver 2's bring-up, in this
+        # one thread, holds driver 1's exchange.)
+        drive.node.set_data(0x2005, 0, struct.pack("<H", 2000))
+        host = own[n].get("cia402.host_node_id", 127)
+        drive.node.set_data(0x1016, 1, struct.pack("<I", host << 16 | 2000))
+    ex = SingleThreadedExecutor()
+    drivers, ctrls = {}, {}
+    with DeviceGroup(bus, drives.values()).serving():
+        try:
+            for n, ns in namespaces.items():
+                drivers[n] = _driver(ns, channel, n, **{
+                    "can.protocol": "cia402", "cia402.heartbeat_timeout_s": 2.0,
+                    "cia402.drive_consumer_time_ms": 2000, "cia402.enable_timeout_s": 2.0,
+                    "cia402.boot_timeout_s": 1.0, **own[n]})
+                ctrls[n] = Controller(ns, TORQUE[n])
+                ex.add_node(drivers[n])
+                ex.add_node(ctrls[n])
+            assert [drives[n].sync_cob_id for n in (1, 2)] == [0x080, 0x502]
+
+            def running(n):
+                return (drives[n].state == OPERATION_ENABLED and drives[n].syncs > 300
+                        and drives[n].output_torque_nm == pytest.approx(TORQUE[n], abs=1e-3))
+            assert _spin(ex, drivers, lambda: running(1) and running(2)), \
+                [d.summary() for d in drives.values()]
+            # the plants moved apart (torques of opposite signs): neither took the other's
+            assert drives[1].plant.deflection * drives[2].plant.deflection < 0
+            cores = {n: d.driver for n, d in drivers.items()}   # (close releases them)
+            for d in drivers.values():
+                assert d.trigger_deactivate() == TransitionCallbackReturn.SUCCESS
+            assert _spin(ex, drivers, lambda: all(_disabled(d) for d in drives.values()),
+                         timeout_s=2.0), [d.summary() for d in drives.values()]
+        finally:
+            for n in list(drivers):
+                drivers[n].close()
+            for node in list(drivers.values()) + list(ctrls.values()):
+                node.destroy_node()
+            ex.shutdown()
+    bus.shutdown()
+    for n in (1, 2):
+        driver, drive = cores[n], drives[n]
+        # each drive answered only its own driver's SYNCs: taking the other's too it
+        # would have answered about twice as many as its driver sent
+        assert 300 < drive.syncs <= driver.stats.sync_frames, (drive.syncs, driver.stats)
+        assert driver.guard.counts["arms"] == 1     # armed by its own controller, once
+        # no frame of the other host taken for its own (a TPDO set answering late may
+        # count as a duplicate answer in real time: not a fault unless three in a row)
+        assert driver.stats.other_host_frames == 0 and driver.fault is None, driver.fault
+        assert driver.stats.foreign_frames > 0      # while the other's frames were there
+        # its states applied its own torque and no other, in one run
+        states = [s for s in ctrls[n].states if s.seq > 0]
+        assert {s.run_id for s in states} == {states[-1].run_id}
+        torques = {round(s.applied_motor_torque, 3) for s in states}
+        assert TORQUE[n] in torques and torques <= {0.0, TORQUE[n]}, torques
+        assert _disabled(drive), drive.summary()
