@@ -19,6 +19,7 @@ def older_file() -> tuple[str, dict]:
     del params["dob"]["form"]
     del params["mpc"]["sample_time_s"]
     del params["safety"]["late_command"]
+    del params["safety"]["setpoint_start_ramp_s"]
     return yaml.safe_dump(doc), simulator
 
 
@@ -31,6 +32,7 @@ def test_an_older_recordings_parameters_give_todays_config():
     assert old.dob.form == "previous_torque"
     assert old.mpc.sample_time_s == old.sample_time_s
     assert old.safety.late_command == "hold"   # what every run did before the key
+    assert old.safety.setpoint_start_ramp_s == old.sample_time_s   # (no ramp: the shortest)
     assert old.plant == today.plant
 
 

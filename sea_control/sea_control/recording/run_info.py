@@ -109,8 +109,11 @@ def upgrade_parameters(text: str, source: str) -> str:
     the timing window (the only recovery there was) and
     ``safety.dob_ramp_in_s`` 0 (the DOB's compensation entered at once, and the
     law took up the last one when it was dropped) and
-    ``safety.dob_standby`` false (a stale estimate dropped the DOB). A file that has them
-    is returned unchanged, so a recording is never re-read with other values."""
+    ``safety.dob_standby`` false (a stale estimate dropped the DOB) and, beside the
+    other setpoint keys, ``safety.setpoint_start_ramp_s`` one period (there was no
+    start ramp; a scenario's run, which a recording replays, never reads it). A file
+    that has them is returned unchanged, so a recording is never re-read with other
+    values."""
     doc = parse_yaml(text, source)
     try:
         params = next(iter(doc.values()))["ros__parameters"]
@@ -143,6 +146,10 @@ def upgrade_parameters(text: str, source: str) -> str:
         changed = True
     if isinstance(safety, dict) and "dob_ramp_in_s" not in safety:
         safety["dob_ramp_in_s"] = 0.0  # the compensation entered at once
+        changed = True
+    if isinstance(safety, dict) and "setpoint_timeout_s" in safety \
+            and "setpoint_start_ramp_s" not in safety and "sample_time_s" in params:
+        safety["setpoint_start_ramp_s"] = params["sample_time_s"]   # the shortest there is
         changed = True
     if isinstance(safety, dict) and "timing_recover_s" not in safety \
             and "timing_window_s" in safety:
