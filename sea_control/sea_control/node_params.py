@@ -18,7 +18,8 @@ from dataclasses import dataclass
 from sea_control.params import JOINT_STATE_RATE_SPEC, field_specs, spec
 from sea_control.processes import MAX_DURATION_S
 
-__all__ = ["CLOCK_MODES", "REFERENCE_SOURCES", "LifecycleParams", "ControllerNodeParams", "DobNodeParams",
+__all__ = ["CLOCK_MODES", "REFERENCE_SOURCES", "LifecycleParams", "StackFilesParams",
+           "ControllerNodeParams", "DobNodeParams",
            "ReferenceNodeParams", "PlantNodeParams", "RecorderNodeParams",
            "CanDriverNodeParams", "JointStateParams", "NODES", "NODE_LOCAL_NAMES"]
 
@@ -37,6 +38,18 @@ class LifecycleParams:
     autostart: bool = spec("", "configure and activate on start (false: wait for a "
                                "lifecycle manager, e.g. bringup, to call ~/change_state)",
                            read_only=True, default=True)
+
+
+@dataclass(frozen=True)
+class StackFilesParams:
+    """Every node that reads the stack's parameters, and the recorder (which stores
+    them): the stack files it starts from."""
+    params_files: str = spec(
+        "", "stack parameter files layered in order by the stack's loader "
+            "(sea_control.params.load_layered: later keys override, every key known, "
+            "together complete; an error names the file): a list ([sea.yaml, model.yaml, "
+            "site.yaml]) or paths separated by commas; '' = config/sea.yaml. "
+            "--params-file and -p override single keys on top", read_only=True, default="")
 
 
 @dataclass(frozen=True)
@@ -114,8 +127,8 @@ class RecorderNodeParams:
     scenario: str = spec("", "scenario of the run (metadata)", read_only=True, default="")
     mode: str = spec("", "controller mode of the run (metadata)", read_only=True, default="")
     params_file: str = spec("", "parameter file whose text is stored; default: the "
-                                "--params-file given, else config/sea.yaml", read_only=True,
-                            default="")
+                                "params_files' merged text, else the --params-file given, "
+                                "else config/sea.yaml", read_only=True, default="")
     queue_depth: int = spec("", "reader history per control topic", ge=1, le=1_000_000,
                             read_only=True, default=1000)
     chunk_period_s: float = spec("s", "close a chunk at least this often (bounds a kill's "
@@ -147,12 +160,12 @@ class CanDriverNodeParams:
 
 # node -> the dataclasses of its node-local parameters (docs and the start-up check)
 NODES = {
-    "controller": (ControllerNodeParams, LifecycleParams),
-    "dob": (DobNodeParams,),
-    "reference": (ReferenceNodeParams,),
-    "can_driver": (CanDriverNodeParams, JointStateParams, LifecycleParams),
-    "recorder": (RecorderNodeParams,),
-    "plant": (PlantNodeParams, JointStateParams, LifecycleParams),
+    "controller": (ControllerNodeParams, LifecycleParams, StackFilesParams),
+    "dob": (DobNodeParams, StackFilesParams),
+    "reference": (ReferenceNodeParams, StackFilesParams),
+    "can_driver": (CanDriverNodeParams, JointStateParams, LifecycleParams, StackFilesParams),
+    "recorder": (RecorderNodeParams, StackFilesParams),
+    "plant": (PlantNodeParams, JointStateParams, LifecycleParams, StackFilesParams),
 }
 
 # every node-local name: a shared params file (``/**``) may carry any of them

@@ -40,7 +40,7 @@ __all__ = [
     "StackConfig", "config_dir", "load_stack_config", "load_layered", "load_yaml",
     "from_mapping", "spec", "field_specs", "load_section", "check_value",
     "check_consistency", "stack_keys", "ros_parameters", "parse_yaml",
-    "load_params_section", "whole_periods",
+    "load_params_section", "whole_periods", "params_file_list", "merged_parameters",
 ]
 
 
@@ -640,6 +640,37 @@ def load_layered(paths: Sequence[Path | str]) -> StackConfig:
     source = " + ".join(map(str, paths))
     hint = "" if len(paths) == 1 else f" (in none of {', '.join(map(str, paths))})"
     return _build(values, str(paths[-1]) if len(paths) == 1 else source, hint)
+
+
+def params_file_list(value: Any, source: str = "params_files") -> list[Path]:
+    """The stack files a ``params_files`` value names, in layering order: a list of
+    paths (what a launch argument ``[a.yaml, b.yaml]`` becomes), or one string of
+    paths separated by commas; '' or []: none. Anything else: ConfigError naming
+    ``source``."""
+    if isinstance(value, str):
+        items = value.split(",")
+    elif isinstance(value, (list, tuple)) and all(isinstance(v, str) for v in value):
+        items = list(value)
+    else:
+        raise ConfigError(f"{source}: {value!r} is not a list of parameter files (paths, "
+                          "or one string of paths separated by commas)")
+    paths = [item.strip() for item in items]
+    if any(not p for p in paths) and any(paths):
+        raise ConfigError(f"{source}: {value!r} has an empty path")
+    return [Path(p) for p in paths if p]
+
+
+def merged_parameters(paths: Sequence[Path | str]) -> str:
+    """One complete parameter file's text from layered ones (later keys override, as in
+    ``load_layered``), so a recording describes itself."""
+    merged: dict = {}
+    for path in paths:
+        for key, value in ros_parameters(load_yaml(path), str(path)).items():
+            if isinstance(value, dict):
+                merged.setdefault(key, {}).update(value)
+            else:
+                merged[key] = value
+    return yaml.safe_dump({"/**": {"ros__parameters": merged}}, sort_keys=False)
 
 
 def load_stack_config(path: Path | str | None = None,

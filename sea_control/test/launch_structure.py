@@ -141,7 +141,10 @@ def console_scripts(setup_py: Path | str) -> dict[str, str]:
     return out
 
 
-REQUIRED_ARGUMENTS = ("namespace", "params_file", "mode", "clock_mode", "record", "node_id")
+# each: a name, or a tuple of names of which one is declared (the stack's one file, or
+# its list of layered files)
+REQUIRED_ARGUMENTS = ("namespace", ("params_files", "params_file"), "mode", "clock_mode",
+                      "record", "node_id")
 def launch_problems(structure: LaunchStructure, packages: Mapping[str, Path],
                     must_end_with: Iterable[str], node_parameters: Mapping[str, Iterable[str]],
                     stack_params: str = "params") -> list[str]:
@@ -152,14 +155,17 @@ def launch_problems(structure: LaunchStructure, packages: Mapping[str, Path],
     schema, sea_control.node_params). Rules: the common arguments are declared;
     every Node runs a console script its package has, in the ``namespace``; a node
     that has ``clock_mode`` gets it; every node but the recorder gets the stack's
-    parameter file (variable ``stack_params``); the launch shuts down when any of
-    ``must_end_with`` (variables) exits."""
+    parameter file (variable ``stack_params``) or a ``params_files`` key (the list
+    the node layers itself); the launch shuts down when any of ``must_end_with``
+    (variables) exits."""
     out = []
     name = structure.path.name
     if "generate_launch_description" not in structure.functions:
         out.append(f"{name}: no generate_launch_description()")
-    out += [f"{name}: argument '{a}' not declared" for a in REQUIRED_ARGUMENTS
-            if a not in structure.arguments]
+    for wanted in REQUIRED_ARGUMENTS:
+        names = wanted if isinstance(wanted, tuple) else (wanted,)
+        if not any(a in structure.arguments for a in names):
+            out.append(f"{name}: argument '{' or '.join(names)}' not declared")
     scripts = {pkg: console_scripts(root / "setup.py") for pkg, root in packages.items()}
     for node in structure.nodes:
         if node.kind != "Node":
@@ -173,8 +179,10 @@ def launch_problems(structure: LaunchStructure, packages: Mapping[str, Path],
         if "clock_mode" in set(node_parameters.get(node.executable, ())) \
                 and "clock_mode" not in node.parameter_keys:
             out.append(f"{label}: declares clock_mode but the launch does not pass it")
-        if node.executable != "recorder" and stack_params not in node.parameter_names:
-            out.append(f"{label}: not given the parameter file ({stack_params})")
+        if node.executable != "recorder" and stack_params not in node.parameter_names \
+                and "params_files" not in node.parameter_keys:
+            out.append(f"{label}: not given the parameter file ({stack_params}) nor "
+                       "params_files")
     missing = set(must_end_with) - structure.shutdown_on_exit
     out += [f"{name}: no OnProcessExit -> Shutdown for '{v}'" for v in sorted(missing)]
     return out

@@ -1,5 +1,7 @@
 """Bad parameter and scenario files fail at load with the file and key named."""
+import dataclasses
 import math
+from pathlib import Path
 
 import pytest
 import yaml
@@ -8,7 +10,8 @@ from sea_control.can.config import CanParams
 from sea_control.node_params import NODE_LOCAL_NAMES
 from sea_control.param_docs import SEA_CONTROL_README, render, sea_control_blocks, update_file
 from sea_control.params import ConfigError, config_dir, field_specs, load_layered, \
-    load_stack_config, stack_keys
+    load_stack_config, params_file_list, stack_keys
+from sea_control.recording.run_info import config_from_metadata, run_metadata
 from sea_control.scenario import list_scenarios, load_scenario, load_scenario_param, \
     scenario_path
 
@@ -169,6 +172,28 @@ def test_layers_together_must_be_complete(tmp_path):
     with pytest.raises(ConfigError) as err:
         load_layered([a, b])
     assert "missing" in str(err.value) and str(a) in str(err.value) and str(b) in str(err.value)
+
+
+def test_a_params_files_value_names_the_layers_in_order():
+    assert params_file_list(["a.yaml", "b/c.yaml"]) == [Path("a.yaml"), Path("b/c.yaml")]
+    assert params_file_list("a.yaml, b/c.yaml") == [Path("a.yaml"), Path("b/c.yaml")]
+    assert params_file_list("a.yaml") == [Path("a.yaml")]
+    assert params_file_list("") == [] and params_file_list([]) == []
+    for bad, words in ((5, "not a list"), ([1, "a.yaml"], "not a list"),
+                       ("a.yaml,,b.yaml", "empty path")):
+        with pytest.raises(ConfigError, match=words) as err:
+            params_file_list(bad, "params_files")
+        assert str(err.value).startswith("params_files: ")
+
+
+def test_a_recording_of_layered_files_holds_their_merged_parameters(tmp_path, cfg):
+    site = write(tmp_path, PARTIAL, "site.yaml")
+    files = [config_dir() / "sea.yaml", site]
+    meta = run_metadata("1", "mpc_dob", files)
+    assert meta["parameters_file"] == " + ".join(map(str, files))
+    recorded = config_from_metadata(meta, "run.mcap")
+    assert recorded == dataclasses.replace(load_layered(files), source=recorded.source)
+    assert recorded.mpc != cfg.mpc   # the site's layer in it
 
 
 def test_every_number_has_finite_bounds():

@@ -1,8 +1,9 @@
 """robot.launch.py's structure, read with ast (``launch``/``launch_ros`` are not on
 PyPI, so the file cannot be run here): the arguments, every node in the
-namespace with the parameter file, clock_mode to every node that has one, and
-a Shutdown when the driver or the controller exits. The checker itself is
-tested on files with each fault planted."""
+namespace with the list of stack files (``params_files``, which the node layers
+itself: sea_sim/test/test_ros_params.py), clock_mode to every node that has one, and a
+Shutdown when the driver or the controller exits. The checker itself is tested on
+files with each fault planted."""
 import textwrap
 from pathlib import Path
 
@@ -30,7 +31,13 @@ def test_robot_launch_declares_every_argument_and_ends_with_the_driver_or_contro
     assert {e for e, n in by_exe.items() if "clock_mode" in n.parameter_keys} == \
         {"dob", "controller"}
     assert "can.node_id" in by_exe["can_driver"].parameter_keys
-    assert {"output", "params_file"} <= by_exe["recorder"].parameter_keys
+    assert "output" in by_exe["recorder"].parameter_keys
+    # every node, the recorder too, gets the list of stack files to layer, and no single
+    # stack file beside it (the driver's one plain file: its CAN parameters)
+    assert "params_files" in s.arguments and "params_file" not in s.arguments
+    assert all("params_files" in n.parameter_keys for n in s.nodes)
+    assert {e: n.parameter_names for e, n in by_exe.items() if n.parameter_names} == {}
+    assert "can_params_file" in s.arguments
     assert "condition" in by_exe["recorder"].keywords
 
 

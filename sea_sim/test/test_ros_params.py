@@ -252,3 +252,63 @@ def test_every_name_a_node_declares_is_known_to_the_override_check():
         cls.__name__ for cls in DRIVER_SECTIONS.values()}
     stray = {c: str(p.relative_to(ROOT)) for c, p in schemas.items() if c not in known}
     assert not stray, f"add these to sea_control.node_params.NODES: {stray}"
+
+
+# -- params_files: the stack's files layered by the one loader (robot.launch.py's list) --
+
+MODEL = """/**:
+  ros__parameters:
+    plant:
+      spring_stiffness: 4800.0
+      gear_ratio: 90.0
+"""
+SITE = """/**:
+  ros__parameters:
+    plant:
+      gear_ratio: 95.0
+    safety:
+      spring_torque_limit_nm: 20.0
+"""
+
+
+def _layers(tmp_path):
+    (tmp_path / "model.yaml").write_text(MODEL)
+    (tmp_path / "site.yaml").write_text(SITE)
+    return [SEA_YAML, str(tmp_path / "model.yaml"), str(tmp_path / "site.yaml")]
+
+
+def test_params_files_are_layered_in_order_by_the_stack_loader(make_node, tmp_path):
+    from sea_control.params import load_layered
+    files = _layers(tmp_path)
+    expected = load_layered(files)
+    assert (expected.plant.spring_stiffness, expected.plant.gear_ratio) == (4800.0, 95.0)
+    for value in (files, ",".join(files)):    # a launch argument's list, or one string
+        node = make_node(overrides=[Parameter("params_files", value=value)])
+        cfg = StackParameters(node).config
+        assert (cfg.plant, cfg.safety, cfg.mpc) == (expected.plant, expected.safety,
+                                                    expected.mpc)
+        assert node.get_parameter("plant.gear_ratio").value == 95.0   # what ros2 param says
+        assert node.get_parameter("params_files").value == value
+    # single keys on top: -p, and a partial --params-file after the complete layers
+    node = make_node(overrides=[Parameter("params_files", value=files[:2]),
+                                Parameter("plant.gear_ratio", value=80.0)])
+    assert StackParameters(node).config.plant.gear_ratio == 80.0
+    node = make_node(ros_args=["--params-file", files[2]],
+                     overrides=[Parameter("params_files", value=files[:2])])
+    cfg = StackParameters(node).config
+    assert (cfg.plant.gear_ratio, cfg.plant.spring_stiffness) == (95.0, 4800.0)
+
+
+def test_a_bad_params_files_layer_is_named(make_node, tmp_path):
+    files = _layers(tmp_path)
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(SITE.replace("gear_ratio", "gear_ratoi"))
+    for value, words in (([SEA_YAML, str(bad)], [str(bad), "gear_ratoi"]),
+                         (files[1:], ["missing", "in none of"]),   # no complete layer under them
+                         ([str(tmp_path / "none.yaml")], ["none.yaml", "cannot read"]),
+                         (5, ["params_files", "not a list"])):
+        node = make_node(overrides=[Parameter("params_files", value=value)])
+        with pytest.raises(ConfigError) as err:
+            StackParameters(node)
+        text = str(err.value)
+        assert "\n" not in text and all(w in text for w in words), text

@@ -53,7 +53,7 @@ from rclpy.signals import SignalHandlerOptions
 
 from sea_control.nodes.announce import announce, watch_inputs
 from sea_control.node_params import RecorderNodeParams
-from sea_control.nodes.ros_params import declare_params
+from sea_control.nodes.ros_params import declare_params, stack_files
 from sea_control.nodes.runner import make_executor
 from sea_control.nodes.timers import steady_timer
 from sea_control.recording.reader import import_message_class
@@ -130,14 +130,15 @@ class RecorderNode(Node):
     def __init__(self, argv=None, **kwargs):
         super().__init__("recorder", **kwargs)
         local = declare_params(self, RecorderNodeParams)
+        files = stack_files(self)
         output, self.scenario, self.mode = local.output, local.scenario, local.mode
         params_file, depth = local.params_file, local.queue_depth
         chunk_period, compression = local.chunk_period_s, local.compression
         self.with_info = local.executor == "single"
         path, is_bag = output_paths(output, self.scenario, self.mode)
         meta = run_metadata(self.scenario, self.mode,
-                            params_file or _params_file_from_args(argv or sys.argv) or None,
-                            recorder="sea_control recorder node")
+                            params_file or files or _params_file_from_args(argv or sys.argv)
+                            or None, recorder="sea_control recorder node")
         self.writer = McapWriter(path, run_metadata=meta, compression=compression,
                                  chunk_period_s=chunk_period, bag_metadata=is_bag)
         self.path = path

@@ -2,7 +2,10 @@
 
 Each dataclass field becomes a parameter ``<section>.<field>`` with a descriptor
 (description with unit, numeric range, read_only), its default taken from
-config/sea.yaml; ``--params-file`` and ``-p`` override as usual. Changes at run
+config/sea.yaml, or from the node's ``params_files`` (``stack_files``: a list of
+stack files, e.g. the stack's, an identified model's, a site's overrides, layered
+in order by the one loader, ``sea_control.params.load_layered``, which names the
+file of any error); ``--params-file`` and ``-p`` override as usual. Changes at run
 time go through one validating callback: a bad value is refused with the reason
 and the node keeps the old one; whatever the check raises, the node lives on.
 
@@ -53,14 +56,14 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from sea_control.can.config import CanParams, Cia402Params  # the CAN driver's schemas
-from sea_control.node_params import NODE_LOCAL_NAMES
+from sea_control.node_params import NODE_LOCAL_NAMES, StackFilesParams
 from sea_control.params import (ROBOT_SECTIONS, SAMPLE_TIME_SPEC, SECTIONS, ConfigError,
                                 SimulatorParams, StackConfig, check_value, field_specs,
-                                from_mapping, load_stack_config, load_yaml, parse_yaml,
-                                stack_keys)
+                                from_mapping, load_layered, load_stack_config, load_yaml,
+                                params_file_list, parse_yaml, stack_keys)
 
 __all__ = ["StackParameters", "declare_params", "declare_spec", "check_change",
-           "refuse_changes", "check_overrides",
+           "refuse_changes", "check_overrides", "stack_files",
            "SIMULATOR_KEYS",
            "NODE_LOCAL_NAMES"]
 
@@ -254,13 +257,16 @@ def _flatten(mapping: dict, prefix: str = "") -> dict[str, object]:
 
 
 def _check_params_files(argv: Sequence[str], node_names: set[str], stack: dict,
-                        local: set[str], simulator: bool = False) -> None:
+                        local: set[str], simulator: bool = False,
+                        layered_on: bool = False) -> None:
     """The ``--params-file`` files of ``argv``: known keys (errors name the file),
     not empty, and the ones with stack keys complete together: a partial file is
     layered explicitly (``--params-file config/sea.yaml --params-file mine.yaml``),
-    not silently filled in from sea.yaml's defaults. The simulator's section must be
-    complete only for a node that declares it (``simulator``) or once a file gives
-    one of its keys: a robot's files need not carry it."""
+    not silently filled in from sea.yaml's defaults, unless the node's
+    ``params_files`` gave the complete stack they override (``layered_on``). The
+    simulator's section must be complete only for a node that declares it
+    (``simulator``) or once a file gives one of its keys: a robot's files need not
+    carry it."""
     given: dict[str, str] = {}
     stack_files: list[str] = []
     for path in _ros_options(argv, ("--params-file",)):
@@ -277,7 +283,7 @@ def _check_params_files(argv: Sequence[str], node_names: set[str], stack: dict,
     if not simulator and not any(k in given for k in SIMULATOR_KEYS):
         stack = {k: m for k, m in stack.items() if k not in SIMULATOR_KEYS}
     missing = [k for k in stack if k not in given]
-    if stack_files and missing:
+    if stack_files and missing and not layered_on:
         raise ConfigError(f"{stack_files[-1]}: missing key '{missing[0]}'"
                           f"{f' (and {len(missing) - 1} more)' if len(missing) > 1 else ''}; "
                           "a partial file goes after a complete one: --params-file "
@@ -286,19 +292,21 @@ def _check_params_files(argv: Sequence[str], node_names: set[str], stack: dict,
 
 def check_overrides(node: Node, local: Iterable[str] = (),
                     argv: Sequence[str] | None = None,
-                    sections: Iterable[str] = _SECTIONS) -> None:
+                    sections: Iterable[str] = _SECTIONS, layered_on: bool = False) -> None:
     """Refuse, with a one-line ConfigError, an override of ``node`` that is not a
     known key or, for a stack key, has the wrong type or is out of range; so too a
     ``-p`` rule or ``--params-file`` in ``argv`` (default sys.argv: rcl keeps no
     copy, and drops some rules silently), where the file is then named and its
-    stack keys must be complete. ``local``: the node's own names beyond
-    NODE_LOCAL_NAMES. ``sections``: the ones the node declares (whether its files
-    must give the simulator's). The rule is in the module docstring."""
+    stack keys must be complete (unless ``layered_on``: the node's ``params_files``
+    gave the whole stack). ``local``: the node's own names beyond NODE_LOCAL_NAMES.
+    ``sections``: the ones the node declares (whether its files must give the
+    simulator's). The rule is in the module docstring."""
     stack, local = stack_keys(), set(local)
     names = {node.get_name(), node.get_fully_qualified_name().lstrip("/")}
     argv = sys.argv if argv is None else argv
     # first: these errors name the file
-    _check_params_files(argv, names, stack, local, simulator="simulator" in set(sections))
+    _check_params_files(argv, names, stack, local, simulator="simulator" in set(sections),
+                        layered_on=layered_on)
     for name, text in _command_line_rules(argv, names):
         why = _classify(name, stack, local)
         if why is not None:
@@ -324,6 +332,19 @@ def _check_stack_value(name: str, value, meta: dict, source: str) -> None:
         raise ConfigError(f"{source}: {err}") from None
 
 
+def stack_files(node: Node) -> list:
+    """Declare the node's ``params_files`` (StackFilesParams: read-only, a list or one
+    string of paths) and return the files it names, in layering order ([]: none)."""
+    meta = field_specs(StackFilesParams)["params_files"]
+    override = node._parameter_overrides.get("params_files")
+    value = override.value if override is not None else meta["default"]
+    files = params_file_list(value, "parameter override params_files")
+    descriptor = _descriptor("params_files", meta, read_only=True)
+    descriptor.dynamic_typing = True   # a launch argument [a.yaml, b.yaml] is a string array
+    node.declare_parameter("params_files", value, descriptor)
+    return files
+
+
 class StackParameters:
     """Declares ``sample_time_s`` and the sections of config/sea.yaml on ``node`` and
     keeps the validated StackConfig current.
@@ -345,8 +366,11 @@ class StackParameters:
                  node_parameters: Iterable[str] = (), unused: Iterable[str] = ()):
         self.node, self.sections, self.on_change = node, tuple(sections), on_change
         unused = frozenset(unused)
-        check_overrides(node, node_parameters, sections=self.sections)
-        defaults = load_stack_config()
+        files = stack_files(node)
+        check_overrides(node, node_parameters, sections=self.sections, layered_on=bool(files))
+        # the node starts from its params_files, layered by the one loader; the overrides
+        # (--params-file, -p) then set single keys on top
+        defaults = load_layered(files) if files else load_stack_config()
         self._defaults = defaults
         self._specs = {"sample_time_s": SAMPLE_TIME_SPEC}
         _take_int_as_float(node, "sample_time_s", SAMPLE_TIME_SPEC)

@@ -6,10 +6,12 @@ Keys (all strings, as MCAP metadata requires):
     Table III row name (e.g. ``"5.2"``) and controller mode (e.g. ``"mpc_dob"``).
 ``parameters``
     The full YAML text of the stack parameter file the run used (``config/sea.yaml``
-    or the ``--params-file`` given), so a recording can be re-run offline with
-    exactly its parameters.
+    or the ``--params-file`` given; for files layered in order, one file's text
+    merged from them, ``sea_control.params.merged_parameters``), so a recording can
+    be re-run offline with exactly its parameters.
 ``parameters_file``
-    Where that text was read from (informative only).
+    Where that text was read from (informative only; layered files joined by
+    `` + ``).
 ``git_revision``
     ``git rev-parse HEAD`` of the source tree, with ``-dirty`` if it had local
     changes; ``unknown`` outside a git checkout.
@@ -21,12 +23,12 @@ from __future__ import annotations
 import datetime
 import subprocess
 from pathlib import Path
-from typing import Mapping
+from typing import Mapping, Sequence
 
 import yaml
 
 from sea_control.params import (ConfigError, StackConfig, config_dir, load_stack_config,
-                                parse_yaml)
+                                merged_parameters, parse_yaml)
 
 __all__ = ["run_metadata", "git_revision", "config_from_metadata", "upgrade_parameters"]
 
@@ -46,24 +48,28 @@ def git_revision(start: Path | None = None) -> str:
     return head + ("-dirty" if dirty else "") if head else "unknown"
 
 
-def run_metadata(scenario: str, mode: str, parameters_file: Path | str | None = None,
+def run_metadata(scenario: str, mode: str,
+                 parameters_file: Path | str | Sequence[Path | str] | None = None,
                  recorder: str = "sea_control") -> dict[str, str]:
     """The ``sea_run`` record for a run of ``scenario`` under ``mode``.
 
-    ``parameters_file`` defaults to ``config/sea.yaml`` (:func:`config_dir`).
-    A file that cannot be read is recorded as an empty text, not an error: the
-    recording itself matters more than its description.
+    ``parameters_file``: a file, or files layered in order (their merged text is
+    stored); default ``config/sea.yaml`` (:func:`config_dir`). A file that cannot
+    be read is recorded as an empty text, not an error: the recording itself
+    matters more than its description.
     """
-    path = Path(parameters_file) if parameters_file else config_dir() / "sea.yaml"
+    files = [parameters_file] if isinstance(parameters_file, (str, Path)) \
+        else list(parameters_file or ())
+    paths = [Path(f) for f in files if f] or [config_dir() / "sea.yaml"]
     try:
-        text = path.read_text()
-    except OSError:
+        text = paths[0].read_text() if len(paths) == 1 else merged_parameters(paths)
+    except (OSError, ConfigError):
         text = ""
     return {
         "scenario": str(scenario),
         "mode": str(mode),
         "parameters": text,
-        "parameters_file": str(path),
+        "parameters_file": " + ".join(map(str, paths)),
         "git_revision": git_revision(),
         "created_utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
         "recorder": recorder,

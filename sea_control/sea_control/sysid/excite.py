@@ -31,22 +31,19 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-import yaml
-
 from sea_control.can.bus import open_bus
 from sea_control.can.codec import SeaCodec
 from sea_control.can.config import dbc_path, load_can_config
 from sea_control.can.driver import CanDriver
 from sea_control.force_controller import SolverStatus
-from sea_control.params import ConfigError, StackConfig, load_layered, load_yaml, ros_parameters
+from sea_control.params import ConfigError, StackConfig, load_layered, merged_parameters
 from sea_control.recording.run_info import run_metadata
 from sea_control.recording.writer import McapWriter
 from sea_control.sysid.excitation import excitation_path, load_excitation
 from sea_control.topics import COMMAND, STATE, TOPIC_TYPES, control_qos
 from sea_msgs.msg import ActuatorState, MotorTorqueCommand
 
-__all__ = ["CONTROLLER_ID", "excite", "write_recording", "excitation_metadata",
-           "merged_parameters", "main"]
+__all__ = ["CONTROLLER_ID", "excite", "write_recording", "excitation_metadata", "main"]
 
 CONTROLLER_ID = "sysid_excitation"
 _FIRST_SAMPLE_S = 2.0   # how long the module may take to send its first sample
@@ -137,19 +134,6 @@ def excitation_metadata(excitation, parameters_file: Path, recorder: str) -> dic
                         recorder=recorder)
     meta["excitation"] = Path(excitation.source).read_text() if excitation.source else ""
     return meta
-
-
-def merged_parameters(paths: Sequence[Path]) -> str:
-    """One complete parameter file from layered ones (later keys override), so the
-    recording describes itself: ``sysid`` reads it as the base."""
-    merged: dict = {}
-    for path in paths:
-        for key, value in ros_parameters(load_yaml(path), str(path)).items():
-            if isinstance(value, dict):
-                merged.setdefault(key, {}).update(value)
-            else:
-                merged[key] = value
-    return yaml.safe_dump({"/**": {"ros__parameters": merged}}, sort_keys=False)
 
 
 def main(argv=None) -> int:
