@@ -159,6 +159,7 @@ def upgrade_parameters(text: str, source: str) -> str:
         safety.setdefault("deflection_kinematic_tolerance_nm", 0.0)
         safety.setdefault("deflection_motor_side_tolerance_nm", 0.0)
         safety["deflection_check_reaction"] = "latch"
+        changed = True
     if isinstance(safety, dict) and "setpoint_timeout_s" in safety \
             and "setpoint_start_ramp_s" not in safety and "sample_time_s" in params:
         safety["setpoint_start_ramp_s"] = params["sample_time_s"]   # the shortest there is
