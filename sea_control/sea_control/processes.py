@@ -10,6 +10,7 @@ import math
 import os
 import re
 import signal
+import struct
 import subprocess
 import time
 
@@ -17,7 +18,8 @@ __all__ = ["stop_processes", "TEARDOWN_HUNG_RETURNCODE", "STOP_SIGNALS",
            "check_duration", "max_duration_s", "MAX_DURATION_S", "MIN_PERIODS",
            "PLANT_BYTES_PER_SAMPLE", "stop_signals_held", "set_realtime",
            "middleware_above_executor", "stat_cpu_ticks", "cpu_snapshot", "window_cpu",
-           "thread_group_name", "PARENT_PID_ENV", "die_with_parent"]
+           "thread_group_name", "PARENT_PID_ENV", "die_with_parent", "SLICE_ENV",
+           "request_slice", "slice_from_env"]
 
 # how a node process ends whose rclpy teardown hung: its watchdog's SIGALRM
 # (sea_control.nodes.runner); the run's work was done and saved before
@@ -128,6 +130,53 @@ def die_with_parent(environ=None) -> bool:
     if os.getppid() != int(text):   # the parent died before the request was made
         os.kill(os.getpid(), signal.SIGTERM)
     return True
+
+
+# -- a short scheduler slice, without privileges -------------------------------------
+# Linux's EEVDF scheduler (6.6 on; a slice per task since 6.12) lets a normal task ask
+# for a shorter slice (sched_setattr's sched_runtime for SCHED_OTHER, 0.1 to 100 ms,
+# no privilege needed): its virtual deadlines come sooner, so when it wakes it
+# preempts a busy task whose longer slice has not run out. A 1 kHz loop beside busy
+# processes asks for what its period's work takes. Threads created afterwards (the
+# middleware's) inherit it.
+SLICE_ENV = "SEA_SCHED_SLICE_US"
+_SYS_SCHED_SETATTR = {"x86_64": 314, "aarch64": 274}
+_SCHED_ATTR = struct.Struct("IIQiIQQQII")   # struct sched_attr, SCHED_ATTR_SIZE_VER1
+
+
+def request_slice(slice_us: float, tid: int = 0) -> str | None:
+    """Ask for a scheduler slice of ``slice_us`` for thread ``tid`` (0: the calling
+    one), keeping SCHED_OTHER and nice 0; None when granted, else why not."""
+    number = _SYS_SCHED_SETATTR.get(os.uname().machine)
+    if number is None:
+        return f"sched_setattr: unknown on {os.uname().machine}"
+    import ctypes
+    attr = ctypes.create_string_buffer(
+        _SCHED_ATTR.pack(_SCHED_ATTR.size, 0, 0, 0, 0, int(slice_us * 1e3), 0, 0, 0, 0))
+    libc = ctypes.CDLL(None, use_errno=True)
+    if libc.syscall(number, tid, attr, 0) != 0:
+        return f"sched_setattr: {os.strerror(ctypes.get_errno())}"
+    return None
+
+
+def slice_from_env(environ=None) -> str | None:
+    """``$SEA_SCHED_SLICE_US`` (a number of microseconds, 100 to 100000) asked for
+    every thread of this process; None when unset or granted, else one line saying
+    why not."""
+    environ = os.environ if environ is None else environ
+    text = environ.get(SLICE_ENV, "")
+    if not text:
+        return None
+    try:
+        slice_us = float(text)
+        if not 100 <= slice_us <= 100_000:
+            raise ValueError
+    except ValueError:
+        return f"${SLICE_ENV} {text!r}: a number of microseconds from 100 to 100000"
+    for tid in _threads(os.getpid()) or [0]:   # those already there; later ones inherit it
+        if (why := request_slice(slice_us, tid)) is not None:
+            return f"${SLICE_ENV}: not set ({why})"
+    return None
 
 
 def _threads(pid: int) -> list[int]:

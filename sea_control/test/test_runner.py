@@ -172,3 +172,24 @@ def test_a_process_whose_named_parent_is_gone_stops_at_once():
     kept = subprocess.run([sys.executable, "-c", quick], capture_output=True, text=True,
                           timeout=30, env=plain)
     assert kept.returncode == 0 and kept.stdout.strip() == "False", kept
+
+
+def test_a_short_scheduler_slice_is_asked_for_by_the_environment():
+    """$SEA_SCHED_SLICE_US: every thread of the process gets that slice (EEVDF, no
+    privilege needed); a bad value is one line naming the variable."""
+    code = ("import os; from sea_control.processes import slice_from_env; "
+            "print(slice_from_env()); "
+            "print(open('/proc/self/sched').read().split('se.slice')[1].split()[1])")
+    env = {**os.environ, "SEA_SCHED_SLICE_US": "250"}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=30, env=env)
+    if out.returncode != 0 and "IndexError" in out.stderr:
+        pytest.skip("this kernel shows no se.slice (no EEVDF custom slices)")
+    why, slice_ns = out.stdout.split()
+    if why != "None":
+        pytest.skip(f"not granted here: {why}")
+    assert int(slice_ns) == 250_000
+    from sea_control.processes import slice_from_env
+    assert "SEA_SCHED_SLICE_US '5'" in slice_from_env({"SEA_SCHED_SLICE_US": "5"})
+    assert "microseconds" in slice_from_env({"SEA_SCHED_SLICE_US": "fast"})
+    assert slice_from_env({}) is None

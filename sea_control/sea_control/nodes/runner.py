@@ -34,7 +34,8 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.signals import SignalHandlerOptions
 
 from sea_control.nodes import intra, stamps, wire
-from sea_control.processes import STOP_SIGNALS, die_with_parent, middleware_above_executor
+from sea_control.processes import (STOP_SIGNALS, die_with_parent, middleware_above_executor,
+                                   slice_from_env)
 
 __all__ = ["make_executor", "run_node", "run_nodes", "stop_signal", "startup_failure",
            "node_label", "CONFIG_ERROR_EXIT"]
@@ -154,6 +155,9 @@ def _run(factories, args, executor, until) -> int:
     # hands over the typed object), then serialised messages (SEA_WIRE=raw; outside
     # the tracer's stamps, so they time its encoding)
     _count_callbacks()
+    # before rclpy.init: the middleware's threads, created there, inherit it
+    if (why := slice_from_env()) is not None:
+        print(f"{','.join(labels)}: warning: {why}", file=sys.stderr, flush=True)
     tracer = stamps.install()
     try:
         local = intra.install()

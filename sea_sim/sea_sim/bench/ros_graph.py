@@ -110,6 +110,9 @@ CUTS = {
              str(config_dir() / "fastdds_one_host.xml")], {}, 0),
     "busy2": ([], {}, 2),
     "busy2_rt": (["--rt"], {}, 2),
+    # every node process asks the scheduler for a 100 us slice (processes.request_slice)
+    "slice": ([], {"SEA_SCHED_SLICE_US": "100"}, 0),
+    "slice_busy2": ([], {"SEA_SCHED_SLICE_US": "100"}, 2),
     # what a late period applies (safety.late_command), against the shipped choice
     "late_hold": (lambda: params_variant(late_command="hold"), {}, 0),
     "late_plan": (lambda: params_variant(late_command="plan"), {}, 0),
