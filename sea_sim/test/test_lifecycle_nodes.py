@@ -59,9 +59,10 @@ def test_controller_answers_zero_torque_outside_active(ros, cfg):
         ref_pub.publish(ForceReference(seq=k, run_id=7, spring_torque=torque_nm,
                                        deflection=torque_nm / cfg.plant.spring_stiffness))
         state_pub.publish(ActuatorState(seq=k, run_id=7, valid=True))
-        n = len(got)
-        spin_until(ex, lambda: len(got) > n)
-        return got[-1]
+        # the answer to state k (on a loaded host an earlier one, or a deactivate's
+        # zero command, can come in meanwhile)
+        spin_until(ex, lambda: any(c.seq == k for c in got))
+        return next(c for c in reversed(got) if c.seq == k)
 
     for k, transition in enumerate([None, ctl.trigger_configure, ctl.trigger_activate,
                                     ctl.trigger_deactivate, ctl.trigger_cleanup]):
