@@ -41,13 +41,14 @@ import scipy.signal as signal
 from sea_control.dob import DisturbanceObserver
 from sea_control.force_controller import ForceController, check_mode
 from sea_control.mpc import ModelPredictiveController
-from sea_control.params import PlantParams, StackConfig
+from sea_control.nominal_model import NominalPlant
+from sea_control.params import DobParams, PlantParams, StackConfig
 from sea_control.two_mass_model import continuous_model
-from sea_control.analysis.lti import (Block, PeriodicSystem, System, delay, from_filter, from_tf,
-                                  interconnect, static)
+from sea_control.analysis.lti import (Block, PeriodicSystem, System, Transfer, delay, from_filter,
+                                      from_tf, interconnect, static)
 
 __all__ = ["ClosedLoop", "LawBlocks", "plant_block", "link_plant_block", "mpc_law_gains",
-           "law_blocks", "close_loop", "build_loop"]
+           "dob_law_blocks", "law_blocks", "close_loop", "build_loop"]
 
 
 def _reduced_model(p: PlantParams):
@@ -264,6 +265,18 @@ def _dob_blocks(dob: DisturbanceObserver) -> list[Block]:
                      static([[1.0 / (1.0 - q0), -1.0 / (1.0 - q0)]], ("u_c", "dhat"), ("c",))]
 
 
+@functools.lru_cache(maxsize=32)
+def dob_law_blocks(plant: PlantParams, dob: DobParams, dt: float) -> tuple[Block, ...]:
+    """``_dob_blocks`` of the DOB the controller builds from ``plant`` (its nominal
+    model), ``dob`` and ``dt``. Cached: designing the DOB's filters is most of the
+    cost of a DOB mode's law blocks, and a change of the laws' gains leaves it as it is."""
+    blocks = tuple(_dob_blocks(DisturbanceObserver.from_params(NominalPlant.from_params(plant),
+                                                               dob, dt)))
+    for blk in blocks:
+        _frozen(blk.a, blk.b, blk.c, blk.d)
+    return blocks
+
+
 @dataclass(frozen=True)
 class ClosedLoop:
     """One mode's loop around one plant, closed and opened at the plant input.
@@ -313,6 +326,13 @@ class ClosedLoop:
     def loop_gain(self, f_hz) -> np.ndarray:
         """L(z) at the plant input (negative-feedback convention: S = 1 / (1 + L))."""
         return -self.opened.freqresp(f_hz, "tau_a", "tau_phys")
+
+    def loop_transfer(self) -> Transfer:
+        """L(z) as ``loop_gain``, prepared for many evaluations (``lti.Transfer``);
+        a time-invariant loop only."""
+        s = self.opened
+        i, o = s.inputs.index("tau_phys"), s.outputs.index("tau_a")
+        return Transfer(s.a, s.b[:, i], -s.c[o], -float(s.d[o, i]), s.dt)
 
     def sensitivity(self, f_hz) -> np.ndarray:
         return 1.0 / (1.0 + self.loop_gain(f_hz))
@@ -375,7 +395,7 @@ def law_blocks(cfg: StackConfig, mode: str,
     else:
         law = _pid_blocks(ctrl, with_ff=spec.law == "ff_pid")
     if spec.use_dob:
-        rest = _dob_blocks(DisturbanceObserver.from_params(ctrl.nominal, cfg.dob, dt))
+        rest = list(dob_law_blocks(cfg.plant, cfg.dob, dt))
     else:
         rest = [static([[1.0]], ("u_c",), ("c",))]
     solve = tuple(law + rest)

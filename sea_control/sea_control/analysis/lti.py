@@ -14,13 +14,19 @@ dependency for ~100 lines; scipy.signal has no interconnection at all.
 """
 from __future__ import annotations
 
+import cmath
+import functools
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.linalg as linalg
 import scipy.signal as signal
 
-__all__ = ["Block", "System", "PeriodicSystem", "monodromy", "static", "delay", "from_tf",
-           "from_filter", "interconnect"]
+# how far inside the unit circle every pole must be for a loop to count as stable
+STABLE_WITHIN = 1e-9
+
+__all__ = ["STABLE_WITHIN", "Block", "System", "Transfer", "PeriodicSystem", "monodromy",
+           "static", "delay", "from_tf", "from_filter", "interconnect"]
 
 
 @dataclass(frozen=True)
@@ -73,17 +79,28 @@ def delay(source: str, target: str, samples: int = 1) -> Block:
 
 
 def from_tf(num, den, source: str, target: str) -> Block:
-    """SISO block from a proper transfer function in z (descending powers)."""
-    num = np.trim_zeros(np.atleast_1d(np.asarray(num, dtype=float)), "f")
-    den = np.trim_zeros(np.atleast_1d(np.asarray(den, dtype=float)), "f")
+    """SISO block from a proper transfer function in z (descending powers).
+    Cached per (coefficients, signals): a block is never changed, and the loops of
+    one parameter change share most of their filters with the running ones."""
+    return _tf_block(tuple(np.atleast_1d(np.asarray(num, dtype=float)).tolist()),
+                     tuple(np.atleast_1d(np.asarray(den, dtype=float)).tolist()), source, target)
+
+
+@functools.lru_cache(maxsize=256)
+def _tf_block(num: tuple, den: tuple, source: str, target: str) -> Block:
+    num = np.trim_zeros(np.asarray(num, dtype=float), "f")
+    den = np.trim_zeros(np.asarray(den, dtype=float), "f")
     if len(num) > len(den):
         raise ValueError("improper transfer function")
     if not len(num):   # a zero gain (a PID with K_i = 0): no state, not a hidden pole
-        return static([[0.0]], (source,), (target,))
-    if len(den) == 1:
-        return static([[num[0] / den[0] if len(num) else 0.0]], (source,), (target,))
-    a, b, c, d = signal.tf2ss(num, den)
-    return Block(a, b, c, d, (source,), (target,))
+        blk = static([[0.0]], (source,), (target,))
+    elif len(den) == 1:
+        blk = static([[num[0] / den[0]]], (source,), (target,))
+    else:
+        blk = Block(*signal.tf2ss(num, den), (source,), (target,))
+    for m in (blk.a, blk.b, blk.c, blk.d):
+        m.flags.writeable = False   # shared through the cache
+    return blk
 
 
 def from_filter(filt, source: str, target: str) -> Block:
@@ -112,7 +129,7 @@ class System:
         p = self.poles()
         return float(np.max(np.abs(p))) if p.size else 0.0
 
-    def is_stable(self, margin: float = 1e-9) -> bool:
+    def is_stable(self, margin: float = STABLE_WITHIN) -> bool:
         """All poles strictly inside the unit circle (by ``margin``)."""
         return self.spectral_radius() < 1.0 - margin
 
@@ -144,6 +161,94 @@ class System:
             z[k] = self.c @ x + self.d @ w[k]
             x = self.a @ x + self.b @ w[k]
         return {name: z[:, j] for j, name in enumerate(self.outputs)}
+
+
+def _coupled(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """The states both reachable from the input (``b``) and seen at the output
+    (``c``) through the nonzero pattern of ``a``; the others do not enter the
+    response at all (exact zeros, not small numbers)."""
+    link = (a != 0.0).astype(float)
+    reach, seen = b != 0.0, c != 0.0
+    for _ in range(a.shape[0]):
+        more_reach, more_seen = reach | (link @ reach > 0), seen | (seen @ link > 0)
+        if (more_reach == reach).all() and (more_seen == seen).all():
+            break
+        reach, seen = more_reach, more_seen
+    return np.nonzero(reach & seen)[0]
+
+
+class Transfer:
+    """A SISO response ``c (zI - A)^-1 b + d``, z = exp(j 2 pi f dt), for evaluation
+    at many frequencies.
+
+    The states the input does not reach or the output does not see (by the pattern
+    of A, b, c: exactly) are dropped, and A is brought to complex Schur form
+    ``A = Q T Q^H`` once (unitary Q: backward stable, as ``System.freqresp``'s LU
+    solve per frequency); each frequency is then a triangular back-substitution,
+    vectorised over a grid (``__call__``) or in plain Python for one frequency
+    (``at``: a root search calls it one point at a time, where numpy's per-call
+    cost would dominate). At z = -1 (Nyquist) the response is real and computed
+    in real arithmetic, as it is exactly.
+    """
+
+    def __init__(self, a: np.ndarray, b: np.ndarray, c: np.ndarray, d: float, dt: float):
+        keep = _coupled(a, b, c)
+        self.dt, self.d = dt, d
+        self._real = (a[np.ix_(keep, keep)], b[keep], c[keep])
+        self.states = len(keep)
+        if self.states:
+            # balanced first (a diagonal similarity by powers of 2, exact): the loop's
+            # states differ in scale by many orders, which a unitary Q would mix
+            a_bal, scale = linalg.matrix_balance(self._real[0], permute=False, separate=True)
+            scale = scale[0]
+            t, q = linalg.schur(a_bal.astype(complex), output="complex")
+            self._t = t
+            self._qb = q.conj().T @ (self._real[1] / scale)
+            self._cq = (self._real[2] * scale) @ q
+            self._rows = [row[i:].tolist() for i, row in enumerate(t)]
+            self._qb_list, self._cq_list = self._qb.tolist(), self._cq.tolist()
+
+    def _nyquist(self) -> complex:
+        a, b, c = self._real
+        return complex(c @ np.linalg.solve(-np.eye(self.states) - a, b) + self.d) \
+            if self.states else complex(self.d)
+
+    def __call__(self, f_hz) -> np.ndarray:
+        """The response at each frequency of ``f_hz`` [Hz] (complex array)."""
+        f = np.atleast_1d(np.asarray(f_hz, dtype=float))
+        out = np.full(f.shape, self.d, dtype=complex)
+        n = self.states
+        if n:
+            z = np.exp(2j * np.pi * f * self.dt)
+            # column by column, each solved x_i entering the rows above it at once;
+            # elementwise, not matmul: a BLAS call per row would wake its threads
+            t, cq = self._t, self._cq
+            rhs = np.repeat(self._qb[:, None], len(f), axis=1)
+            for i in range(n - 1, -1, -1):
+                x_i = rhs[i] / (z - t[i, i])
+                rhs[:i] += t[:i, i, None] * x_i
+                out += cq[i] * x_i
+        nyq = f * self.dt == 0.5
+        if nyq.any():
+            out[nyq] = self._nyquist()
+        return out
+
+    def at(self, f_hz: float) -> complex:
+        """The response at one frequency [Hz] (as ``__call__``, without numpy)."""
+        n = self.states
+        if not n:
+            return complex(self.d)
+        if f_hz * self.dt == 0.5:
+            return self._nyquist()
+        z = cmath.exp(2j * cmath.pi * f_hz * self.dt)
+        rows, qb, x = self._rows, self._qb_list, [0j] * n
+        for i in range(n - 1, -1, -1):
+            row = rows[i]
+            acc = qb[i]
+            for j in range(1, n - i):
+                acc += row[j] * x[i + j]
+            x[i] = acc / (z - row[0])
+        return sum(ci * xi for ci, xi in zip(self._cq_list, x)) + self.d
 
 
 def _block_diag(mats, rows, cols) -> np.ndarray:
@@ -273,7 +378,7 @@ class PeriodicSystem:
         p = self.poles()
         return float(np.max(np.abs(p))) ** (1.0 / self.periods) if p.size else 0.0
 
-    def is_stable(self, margin: float = 1e-9) -> bool:
+    def is_stable(self, margin: float = STABLE_WITHIN) -> bool:
         return self.spectral_radius() < 1.0 - margin
 
     def lifted(self, output: str, input: str):

@@ -22,6 +22,7 @@ by the controller's stability gate (``sea_control.analysis.stability``).
 """
 from __future__ import annotations
 
+import cmath
 import math
 
 import numpy as np
@@ -63,36 +64,48 @@ def _roots(fun, grid: np.ndarray, values: np.ndarray) -> list[float]:
 
 
 def margins(loop: ClosedLoop, grid: np.ndarray, gain_range_db: float = GAIN_RANGE_DB,
-            phase_range_deg: float = PHASE_RANGE_DEG) -> dict:
+            phase_range_deg: float = PHASE_RANGE_DEG, response=None) -> dict:
     """Classical margins of L(z) over ``grid`` (see the module docstring).
 
     Returns gain_margin_db / gain_margin_hz (None if no upper limit),
     gain_reduction_margin_db / _hz (None if none), phase_margin_deg,
     gain_crossover_hz and delay_margin_samples (None without a gain crossover).
     A periodic loop's are ``periodic_margins`` (the ranges are its search's).
+
+    ``response``: f_hz (array) -> L, by default ``loop.loop_transfer()`` (its
+    Schur form, evaluated point by point in the root search); ``loop.loop_gain``
+    (one LU solve per frequency) gives the same margins, slower.
     """
     if loop.periods > 1:
         return periodic_margins(loop, gain_range_db, phase_range_deg)
     dt = loop.dt
-    lg = loop.loop_gain(grid)
+    if response is None:
+        lt = loop.loop_transfer()
+        at = lt.at
+    else:
+        lt = response
+
+        def at(f):
+            return lt([f])[0]
+    lg = lt(grid)
     # gain margins: L real and negative
-    phase_x = _roots(lambda f: loop.loop_gain([f])[0].imag, grid, lg.imag)
+    phase_x = _roots(lambda f: at(f).imag, grid, lg.imag)
     nyquist = grid[-1]
     if abs(lg[-1].imag) < 1e-12 * max(abs(lg[-1]), 1e-300):
         phase_x.append(float(nyquist))
     upper, lower = [], []
     for f in phase_x:
-        val = loop.loop_gain([f])[0]
+        val = at(f)
         if val.real < 0:
             gm_db = -float(db(val))
             (upper if gm_db > 0 else lower).append((gm_db, f))
     gm = min(upper) if upper else (None, None)
     gr = max(lower) if lower else (None, None)
     # phase margins: |L| = 1; lag margin in [0, 360) deg
-    crossings = _roots(lambda f: abs(loop.loop_gain([f])[0]) - 1.0, grid, np.abs(lg) - 1.0)
+    crossings = _roots(lambda f: abs(at(f)) - 1.0, grid, np.abs(lg) - 1.0)
     pms = []
     for f in crossings:
-        lag = (math.degrees(np.angle(loop.loop_gain([f])[0])) + 180.0) % 360.0
+        lag = (math.degrees(cmath.phase(at(f))) + 180.0) % 360.0
         pms.append((lag, f, math.radians(lag) / (2.0 * math.pi * f * dt)))
     pm = min(pms) if pms else (None, None, None)
     delay = min(p[2] for p in pms) if pms else None

@@ -24,8 +24,18 @@ far from the nominal one.
 ValueError) with one line naming the change and the margin it would leave.
 ``ControlLoop.reconfigure`` and ``ControlLoop.request_mode`` call it before
 anything changes; the controller node turns the error into a refused
-SetParameters. Verdicts are cached per (what the gate reads, mode): switching
-back and forth, or re-checking what was checked, costs nothing.
+SetParameters. Verdicts are cached per mode on what that mode's loop is built
+from (``loop_inputs``): switching back and forth, re-checking what was checked,
+or changing one law's gains while another law's loops stand, costs nothing for
+the loops that did not change.
+
+Cost: the gate runs in the controller's parameter callback, on the executor
+thread that also steps the 1 kHz loop, and ROS answers SetParameters only after
+it (the verdict is the answer, so it cannot be deferred). It is kept short
+instead: the loop gain's margins are searched on its Schur form
+(``margins.margins``, ``lti.Transfer``) rather than one solve per frequency, and
+the blocks that do not depend on a changed gain (the plant, the DOB, each filter)
+are reused (``linearize.dob_law_blocks``, ``lti.from_tf``).
 """
 from __future__ import annotations
 
@@ -34,14 +44,15 @@ import dataclasses
 import math
 from dataclasses import dataclass
 
-from sea_control.analysis.linearize import build_loop, law_blocks
+from sea_control.analysis.linearize import ClosedLoop, build_loop, law_blocks
+from sea_control.analysis.lti import STABLE_WITHIN
 from sea_control.analysis.margins import frequency_grid, margins
 from sea_control.force_controller import ForceController, check_mode
 from sea_control.params import ConfigError, StackConfig
 from sea_control.safety import modes_run_for
 
 __all__ = ["GATE_DELAYS", "GRID_POINTS", "LoopVerdict", "GateVerdict", "UnstableChange",
-           "gate_inputs", "modes_to_check", "check", "require", "describe_change",
+           "gate_inputs", "loop_inputs", "modes_to_check", "judge", "check", "require", "describe_change",
            "clear_cache"]
 
 GATE_DELAYS = (0, 1)   # extra samples of command delay: in its own period, one late
@@ -108,24 +119,40 @@ def gate_inputs(cfg: StackConfig) -> tuple:
             s.timing_fallback_mode)
 
 
+def loop_inputs(cfg: StackConfig, mode: str) -> tuple:
+    """What one mode's verdict depends on: the period, the nominal plant, the
+    sections its loop is built from (its law's; the DOB's in a DOB mode) and the
+    minimum margins. A change of one law's gains leaves the others' verdicts
+    standing (a change of ``ff_pid.kp`` re-judges no MPC loop)."""
+    spec = check_mode(mode)
+    s = cfg.safety
+    law = cfg.mpc if spec.law == "mpc" else cfg.ff_pid
+    return (mode, cfg.sample_time_s, cfg.plant, law, cfg.dob if spec.use_dob else None,
+            s.stability_min_gain_margin_db, s.stability_min_phase_margin_deg)
+
+
 def modes_to_check(cfg: StackConfig, mode: str) -> tuple[str, ...]:
     """The modes the controller may run for the requested ``mode`` under ``cfg``."""
     check_mode(mode)
     return modes_run_for(mode, cfg.safety.timing_fallback_mode)
 
 
-def _judge(cfg: StackConfig, mode: str, extra_delay: int, law, grid) -> LoopVerdict:
+def judge(cfg: StackConfig, loop: ClosedLoop, extra_delay: int, grid,
+          response=None) -> LoopVerdict:
+    """The verdict on one loop (``build_loop(cfg, mode, extra_delay=...)``) with the
+    minimum margins of ``cfg``, its margins searched over ``grid``. ``response``:
+    as ``margins.margins`` (default: the loop's Schur form)."""
     s = cfg.safety
     min_gm, min_pm = s.stability_min_gain_margin_db, s.stability_min_phase_margin_deg
-    loop = build_loop(cfg, mode, extra_delay=extra_delay, law=law)
+    mode = loop.mode
     radius = loop.closed.spectral_radius()
-    if not loop.is_stable():
+    if not radius < 1.0 - STABLE_WITHIN:   # loop.is_stable(), its eigenvalues once
         return LoopVerdict(mode, extra_delay, False, radius, None, None, None,
                            f"unstable (a closed-loop pole at |z| = {radius:.4g}, the gate "
                            "needs every one inside the unit circle)")
     # a periodic loop's margins are searched only as far as the minimum (its search
     # is a sweep of the closed loop's stability, the costly part of the gate)
-    m = margins(loop, grid, gain_range_db=min_gm, phase_range_deg=min_pm)
+    m = margins(loop, grid, gain_range_db=min_gm, phase_range_deg=min_pm, response=response)
     gm, gr, pm = m["gain_margin_db"], m["gain_reduction_margin_db"], m["phase_margin_deg"]
     shortfall = ""
     if gm is not None and gm < min_gm:
@@ -150,24 +177,24 @@ def check(cfg: StackConfig, modes, controller: ForceController | None = None) ->
     """The verdict on running ``modes`` (each checked as is: see ``modes_to_check``)
     with ``cfg``. ``controller``: a ForceController already built from ``cfg`` (the
     one about to take over), read instead of building another."""
-    key = gate_inputs(cfg)
     grid = None
     loops: list[LoopVerdict] = []
     for mode in modes:
-        check_mode(mode)
-        hit = _cache.get((key, mode))
+        key = loop_inputs(cfg, mode)
+        hit = _cache.get(key)
         if hit is None:
             if controller is None:
                 controller = ForceController(cfg, mode)
             if grid is None:
                 grid = frequency_grid(cfg.sample_time_s, points=GRID_POINTS)
             law = law_blocks(cfg, mode, controller=controller)
-            hit = tuple(_judge(cfg, mode, d, law, grid) for d in GATE_DELAYS)
-            _cache[(key, mode)] = hit
+            hit = tuple(judge(cfg, build_loop(cfg, mode, extra_delay=d, law=law), d, grid)
+                        for d in GATE_DELAYS)
+            _cache[key] = hit
             while len(_cache) > _CACHE_SIZE:
                 _cache.popitem(last=False)
         else:
-            _cache.move_to_end((key, mode))
+            _cache.move_to_end(key)
         loops.extend(hit)
     return GateVerdict(tuple(loops))
 

@@ -1,0 +1,82 @@
+"""The stability gate as it runs (sea_control.analysis.stability.check: the loop
+gain's margins on its Schur form, verdicts cached per mode on what that mode's
+loop is built from, filter and DOB blocks reused) against the analysis it must
+agree with: each loop built afresh (block caches emptied) and its margins found
+from one LU solve per frequency (``System.freqresp``, ``response=loop.loop_gain``),
+over a grid of run-time changes: the paper's parameters, the chaos bench's
+in-range extremes of ``ff_pid.*``, ``mpc.*`` and ``dob.*`` (the ``param_extremes``
+fault, ``extreme_parameters``) and gains on both sides of the gate's boundaries.
+
+Tolerance on the margins, 1e-6 dB / deg: the two paths evaluate the same L(z) to
+about 1e-11 relative (balanced Schur form against LU, both backward stable) and
+refine each crossing with the same brentq to 1e-9 Hz, so they differ by the
+slope of a margin times that (seen: below 1e-8). The verdicts, the stability and
+which margin falls short, must be equal."""
+import pytest
+
+from sea_control.analysis import linearize, lti, stability
+from sea_control.analysis.linearize import build_loop
+from sea_control.analysis.margins import frequency_grid
+from sea_control.force_controller import MODES
+from sea_control.params import ConfigError
+from sea_sim.bench.chaos.runner import extreme_parameters
+
+MARGIN_TOL = 1e-6    # dB, deg (module docstring)
+MARGINS = ("gain_margin_db", "gain_reduction_margin_db", "phase_margin_deg")
+# each side of the FF+PID+DOB boundaries (docs/safety.md, "The stability gate") and
+# of the DOB's Q1 cut-off
+GAINS = [("ff_pid", "kp", v) for v in (30.0, 300.0, 1000.0, 3000.0, 3e4)] + \
+        [("ff_pid", "kd", v) for v in (5.0, 50.0)] + \
+        [("dob", "q1_cutoff_hz", v) for v in (20.0, 400.0)]
+
+
+def _changes(cfg):
+    out = [("the paper's parameters", cfg)]
+    wanted = [tuple(p.name.split(".")) + (p.value,)
+              for p in extreme_parameters(("ff_pid", "mpc", "dob"))] + GAINS
+    for section, key, value in wanted:
+        try:
+            out.append((f"{section}.{key} = {value!r}", cfg.with_section(section, **{key: value})))
+        except ConfigError:   # a rule across fields (M > P): the node refuses it too
+            continue
+    return out
+
+
+def _reference(cfg, mode):
+    linearize.dob_law_blocks.cache_clear()
+    lti._tf_block.cache_clear()
+    grid = frequency_grid(cfg.sample_time_s, points=stability.GRID_POINTS)
+    out = []
+    for d in stability.GATE_DELAYS:
+        loop = build_loop(cfg, mode, extra_delay=d)
+        out.append(stability.judge(cfg, loop, d, grid, response=loop.loop_gain))
+    return out
+
+
+def _kind(v) -> str:
+    return v.shortfall.split(" of ")[0].split(" (")[0]   # "unstable", "a phase margin", ...
+
+
+def test_the_gate_gives_the_verdicts_and_margins_of_the_reference_analysis(cfg):
+    stability.clear_cache()
+    refused, passed = set(), set()
+    for name, new in _changes(cfg):
+        # the gate as a run sees it: the caches hold the verdicts of the changes before
+        fast = stability.check(new, tuple(MODES))
+        for mode in MODES:
+            got = [v for v in fast.loops if v.mode == mode]
+            for v, ref in zip(got, _reference(new, mode), strict=True):
+                where = (name, mode, v.extra_delay)
+                assert (v.extra_delay, v.stable, v.ok, _kind(v)) == \
+                    (ref.extra_delay, ref.stable, ref.ok, _kind(ref)), where
+                assert v.spectral_radius == pytest.approx(ref.spectral_radius, rel=1e-12), where
+                for key in MARGINS:
+                    a, b = getattr(v, key), getattr(ref, key)
+                    assert (a is None) == (b is None), (where, key, a, b)
+                    if a is not None:
+                        assert abs(a - b) <= MARGIN_TOL, (where, key, a, b)
+                (passed if v.ok else refused).add(_kind(v) or mode)
+    # both sides of the gate were met, and each way of falling short
+    assert {"unstable", "a phase margin", "a gain margin", "a gain-reduction margin"} <= refused, \
+        refused
+    assert passed >= set(MODES)
