@@ -5,6 +5,8 @@ a list is several times faster than numpy's per-call overhead.
 """
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import scipy.signal as signal
 
@@ -22,8 +24,17 @@ def tustin(num, den, dt: float) -> "DiscreteFilter":
     # a state-space realisation: for the 5th-order P_n^-1 Q filters with far-apart
     # poles (light link, cut-off near Nyquist) that realisation is singular to
     # working precision and loses three digits of the response.
-    b, a = signal.bilinear(np.atleast_1d(num), np.atleast_1d(den), fs=1.0 / dt)
-    return DiscreteFilter(np.ravel(b), np.ravel(a), dt)
+    b, a = _bilinear(tuple(np.atleast_1d(np.asarray(num, dtype=float)).tolist()),
+                     tuple(np.atleast_1d(np.asarray(den, dtype=float)).tolist()), float(dt))
+    return DiscreteFilter(b, a, dt)
+
+
+@functools.lru_cache(maxsize=256)
+def _bilinear(num: tuple, den: tuple, dt: float) -> tuple[tuple, tuple]:
+    """scipy's bilinear, cached: it is most of the cost of building a law, and a
+    run-time change of one gain leaves the other filters' designs as they were."""
+    b, a = signal.bilinear(np.array(num), np.array(den), fs=1.0 / dt)
+    return tuple(np.ravel(b).tolist()), tuple(np.ravel(a).tolist())
 
 
 class DiscreteFilter:

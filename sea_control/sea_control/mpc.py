@@ -28,6 +28,7 @@ predictions are the n-period model's one.
 """
 from __future__ import annotations
 
+import functools
 import math
 import time
 from dataclasses import dataclass
@@ -504,6 +505,16 @@ def _qp_scale(hessian: np.ndarray) -> float:
     return 2.0 ** round(math.log2(top))
 
 
+@functools.cache
+def _osqp_algebra() -> dict:
+    """OSQP's own default linear-algebra backend, looked up once: without it every
+    OSQP() tries to import each backend it knows (a failed import is not cached),
+    about 1 ms of a run-time rebuild of the laws. Empty for an osqp without the
+    choice."""
+    default = getattr(osqp, "default_algebra", None)
+    return {"algebra": default()} if default is not None else {}
+
+
 class _QpSolver:
     """OSQP behind the one call the 1 kHz loop needs.
 
@@ -516,7 +527,7 @@ class _QpSolver:
 
     def __init__(self, hessian, constraints, u_min, u_max, params: MpcParams):
         m = hessian.shape[0]
-        self._osqp = osqp.OSQP()
+        self._osqp = osqp.OSQP(**_osqp_algebra())
         self._osqp.setup(P=sparse.triu(sparse.csc_matrix(hessian), format="csc"),
                          q=np.zeros(m), A=sparse.csc_matrix(constraints),
                          l=np.full(m, u_min), u=np.full(m, u_max),

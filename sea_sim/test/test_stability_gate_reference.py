@@ -11,10 +11,13 @@ Tolerance on the margins, 1e-6 dB / deg: the two paths evaluate the same L(z) to
 about 1e-11 relative (balanced Schur form against LU, both backward stable) and
 refine each crossing with the same brentq to 1e-9 Hz, so they differ by the
 slope of a margin times that (seen: below 1e-8). The verdicts, the stability and
-which margin falls short, must be equal."""
+which margin falls short, must be equal. A periodic loop's (the MPC solving every
+n periods) margins come from a sweep of its multipliers over gains, all at once;
+the last test checks them against each gain's own closed loop."""
+import numpy as np
 import pytest
 
-from sea_control.analysis import linearize, lti, stability
+from sea_control.analysis import linearize, lti, margins, stability
 from sea_control.analysis.linearize import build_loop
 from sea_control.analysis.margins import frequency_grid
 from sea_control.force_controller import MODES
@@ -80,3 +83,22 @@ def test_the_gate_gives_the_verdicts_and_margins_of_the_reference_analysis(cfg):
     assert {"unstable", "a phase margin", "a gain margin", "a gain-reduction margin"} <= refused, \
         refused
     assert passed >= set(MODES)
+
+
+@pytest.mark.parametrize("change", [None, ("mpc", "output_weight", 1e6),
+                                    ("mpc", "estimator_disturbance_variance", 1e3)])
+def test_a_periodic_loops_sweep_judges_each_gain_as_one_at_a_time(cfg, change):
+    """The MPC's periodic loops: the sweep's multipliers, all gains of a path in one
+    stacked call, are those of each gain's own closed loop."""
+    if change is not None:
+        cfg = cfg.with_section(change[0], **{change[1]: change[2]})
+    gains = np.concatenate([10.0 ** (np.linspace(-3.0, 3.0, 25) / 20.0),
+                            np.exp(-1j * np.radians(np.linspace(0.0, 30.0, 31)))])
+    for mode in ("mpc", "mpc_dob"):
+        for d in stability.GATE_DELAYS:
+            loop = build_loop(cfg, mode, extra_delay=d)
+            assert loop.periods > 1
+            a_of = margins._closed_under_gain(loop)
+            one_at_a_time = [np.max(np.abs(margins._multipliers(a_of(g)))) for g in gains]
+            assert margins._radii_under_gains(loop, gains) == \
+                pytest.approx(one_at_a_time, rel=1e-12), (mode, d)

@@ -44,8 +44,8 @@ from sea_control.mpc import ModelPredictiveController
 from sea_control.nominal_model import NominalPlant
 from sea_control.params import DobParams, PlantParams, StackConfig
 from sea_control.two_mass_model import continuous_model
-from sea_control.analysis.lti import (Block, PeriodicSystem, System, Transfer, delay, from_filter,
-                                      from_tf, interconnect, static)
+from sea_control.analysis.lti import (Block, PeriodicSystem, System, Transfer, delay, feedback,
+                                      from_filter, from_tf, interconnect, static)
 
 __all__ = ["ClosedLoop", "LawBlocks", "plant_block", "link_plant_block", "mpc_law_gains",
            "dob_law_blocks", "law_blocks", "close_loop", "build_loop"]
@@ -428,9 +428,8 @@ def build_loop(cfg: StackConfig, mode: str, plant: PlantParams | None = None,
     law = law or law_blocks(cfg, mode)
     ref_in = "r_mpc" if law.preview else "r"
     around = [plant_block(plant or cfg.plant, dt), delay("c", "tau_a", extra_delay)]
-    closed = close_loop(law, around + [static([[actuator_gain]], ("tau_a",), ("tau_phys",))],
-                        (ref_in, "d_s", "d_l"), ("y", "tau_a"), dt)
     opened = close_loop(law, around, ("tau_phys", ref_in, "d_s", "d_l"), ("y", "tau_a"), dt)
+    closed = feedback(opened, "tau_a", "tau_phys", actuator_gain)   # tau_phys = gain tau_a
     return ClosedLoop(mode, closed, opened, cfg.plant.spring_stiffness, law.mpc, law.preview)
 
 

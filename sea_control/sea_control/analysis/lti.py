@@ -26,7 +26,7 @@ import scipy.signal as signal
 STABLE_WITHIN = 1e-9
 
 __all__ = ["STABLE_WITHIN", "Block", "System", "Transfer", "PeriodicSystem", "monodromy",
-           "static", "delay", "from_tf", "from_filter", "interconnect"]
+           "static", "delay", "from_tf", "from_filter", "interconnect", "feedback"]
 
 
 @dataclass(frozen=True)
@@ -317,6 +317,26 @@ def interconnect(blocks: list[Block], inputs, outputs, dt: float) -> System:
     c_cl = py @ e @ c
     d_cl = py @ e @ d @ nmat + pw
     return System(a_cl, b_cl, c_cl, d_cl, dt, inputs, outputs)
+
+
+def feedback(system, output: str, input: str, gain: float = 1.0):
+    """``system`` (a ``System`` or ``PeriodicSystem``) with its ``input`` driven by
+    ``gain`` times its ``output``: the loop closed, that input no longer an input.
+    What ``interconnect`` gives with a static ``gain`` block from output to input,
+    as one rank-one update (no second interconnection)."""
+    if isinstance(system, PeriodicSystem):
+        return PeriodicSystem(tuple(feedback(ph, output, input, gain) for ph in system.phases))
+    i, o = system.inputs.index(input), system.outputs.index(output)
+    den = 1.0 - gain * system.d[o, i]
+    if abs(den) < 1e-12:
+        raise ValueError("algebraic loop: the feedback's loop gain through D is 1")
+    k = gain / den
+    rest = [j for j in range(len(system.inputs)) if j != i]
+    b_i, d_i = system.b[:, i], system.d[:, i]
+    c_o, d_o = system.c[o], system.d[o, rest]
+    return System(system.a + k * np.outer(b_i, c_o), system.b[:, rest] + k * np.outer(b_i, d_o),
+                  system.c + k * np.outer(d_i, c_o), system.d[:, rest] + k * np.outer(d_i, d_o),
+                  system.dt, tuple(system.inputs[j] for j in rest), system.outputs)
 
 
 def monodromy(a_phases) -> np.ndarray:

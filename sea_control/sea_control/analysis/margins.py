@@ -126,16 +126,31 @@ def _closed_under_gain(loop: ClosedLoop):
     return a_of
 
 
+def _radii_under_gains(loop: ClosedLoop, gains: np.ndarray) -> np.ndarray:
+    """The frame's largest multiplier for each gain of ``gains`` (as ``_closed_under_gain``
+    and ``_multipliers``, all gains at once: one stacked product and eigenvalue call
+    instead of one per gain, the same matrices)."""
+    phases = loop.opened.phases
+    i, o = phases[0].inputs.index("tau_phys"), phases[0].outputs.index("tau_a")
+    gains = np.asarray(gains)
+    phi = None
+    for ph in phases:
+        k = gains / (1.0 - gains * ph.d[o, i])
+        a = ph.a[None] + k[:, None, None] * np.outer(ph.b[:, i], ph.c[o])[None]
+        phi = a if phi is None else a @ phi
+    return np.max(np.abs(np.linalg.eigvals(phi)), axis=1)
+
+
 def _multipliers(a_phases) -> np.ndarray:
     return np.linalg.eigvals(monodromy(a_phases))
 
 
-def _first_unstable(radius, values: np.ndarray):
+def _first_unstable(radius, values: np.ndarray, radii: np.ndarray):
     """The first of ``values`` (a path of gains, from the nominal on) where the
-    frame's largest multiplier reaches the unit circle, refined; None if never.
-    The path is walked in order and left at the first such value."""
+    frame's largest multiplier (``radii``, one per value) reaches the unit circle,
+    refined with ``radius``; None if never."""
     for j, v in enumerate(values):
-        if radius(v) >= 1.0:
+        if radii[j] >= 1.0:
             if j == 0:
                 return values[0]
             return brentq(lambda x: radius(x) - 1.0, values[j - 1], v, xtol=1e-10)
@@ -173,14 +188,19 @@ def periodic_margins(loop: ClosedLoop, gain_range_db: float = GAIN_RANGE_DB,
         return abs(float(np.angle(lam))) / (2.0 * math.pi * frame_s)
 
     out = dict(NO_MARGINS)
-    up = _first_unstable(radius_db, _path(gain_range_db, GAIN_STEP_DB))
+    ups, downs = _path(gain_range_db, GAIN_STEP_DB), _path(-gain_range_db, GAIN_STEP_DB)
+    lags = _path(phase_range_deg, PHASE_STEP_DEG)
+    gains = np.concatenate([10.0 ** (ups / 20.0), 10.0 ** (downs / 20.0)])
+    radii = _radii_under_gains(loop, gains)
+    lag_radii = _radii_under_gains(loop, np.exp(-1j * np.radians(lags)))
+    up = _first_unstable(radius_db, ups, radii[:len(ups)])
     if up is not None:
         out["gain_margin_db"], out["gain_margin_hz"] = up, critical_hz(10.0 ** (up / 20.0))
-    down = _first_unstable(radius_db, _path(-gain_range_db, GAIN_STEP_DB))
+    down = _first_unstable(radius_db, downs, radii[len(ups):])
     if down is not None:
         out["gain_reduction_margin_db"] = down
         out["gain_reduction_margin_hz"] = critical_hz(10.0 ** (down / 20.0))
-    lag = _first_unstable(radius_deg, _path(phase_range_deg, PHASE_STEP_DEG))
+    lag = _first_unstable(radius_deg, lags, lag_radii)
     if lag is not None:
         out["phase_margin_deg"] = lag
         out["gain_crossover_hz"] = critical_hz(np.exp(-1j * math.radians(lag)))
