@@ -166,15 +166,24 @@ class System:
 def _coupled(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
     """The states both reachable from the input (``b``) and seen at the output
     (``c``) through the nonzero pattern of ``a``; the others do not enter the
-    response at all (exact zeros, not small numbers)."""
-    link = (a != 0.0).astype(float)
-    reach, seen = b != 0.0, c != 0.0
-    for _ in range(a.shape[0]):
-        more_reach, more_seen = reach | (link @ reach > 0), seen | (seen @ link > 0)
-        if (more_reach == reach).all() and (more_seen == seen).all():
-            break
-        reach, seen = more_reach, more_seen
-    return np.nonzero(reach & seen)[0]
+    response at all (exact zeros, not small numbers). A search over the pattern in
+    plain Python: for a loop's dozen states, cheaper than numpy's per-call cost."""
+    drives: dict[int, list[int]] = {}   # state k -> the states whose update reads it
+    reads: dict[int, list[int]] = {}    # state r -> the states its update reads
+    for r, k in zip(*(idx.tolist() for idx in np.nonzero(a))):
+        drives.setdefault(k, []).append(r)
+        reads.setdefault(r, []).append(k)
+
+    def closure(start: list[int], edges: dict) -> set[int]:
+        found, todo = set(start), list(start)
+        while todo:
+            for m in edges.get(todo.pop(), ()):
+                if m not in found:
+                    found.add(m)
+                    todo.append(m)
+        return found
+    keep = closure(np.nonzero(b)[0].tolist(), drives) & closure(np.nonzero(c)[0].tolist(), reads)
+    return np.array(sorted(keep), dtype=int)
 
 
 class Transfer:
@@ -208,6 +217,7 @@ class Transfer:
             self._rows = [row[i:].tolist() for i, row in enumerate(t)]
             self._qb_list, self._cq_list = self._qb.tolist(), self._cq.tolist()
 
+    @functools.cached_property
     def _nyquist(self) -> complex:
         a, b, c = self._real
         return complex(c @ np.linalg.solve(-np.eye(self.states) - a, b) + self.d) \
@@ -230,7 +240,7 @@ class Transfer:
                 out += cq[i] * x_i
         nyq = f * self.dt == 0.5
         if nyq.any():
-            out[nyq] = self._nyquist()
+            out[nyq] = self._nyquist
         return out
 
     def at(self, f_hz: float) -> complex:
@@ -239,7 +249,7 @@ class Transfer:
         if not n:
             return complex(self.d)
         if f_hz * self.dt == 0.5:
-            return self._nyquist()
+            return self._nyquist
         z = cmath.exp(2j * cmath.pi * f_hz * self.dt)
         rows, qb, x = self._rows, self._qb_list, [0j] * n
         for i in range(n - 1, -1, -1):
@@ -278,13 +288,7 @@ def interconnect(blocks: list[Block], inputs, outputs, dt: float) -> System:
     (I - D M singular).
     """
     inputs, outputs = tuple(inputs), tuple(outputs)
-    sources: dict[str, tuple[str, int]] = {name: ("ext", j) for j, name in enumerate(inputs)}
-    y_names = [s for blk in blocks for s in blk.outputs]
-    for j, name in enumerate(y_names):
-        if name in sources:
-            raise ValueError(f"signal {name!r} has two sources")
-        sources[name] = ("blk", j)
-    u_names = [s for blk in blocks for s in blk.inputs]
+    m, nmat, py, pw = _wiring(tuple((blk.inputs, blk.outputs) for blk in blocks), inputs, outputs)
     ns = [blk.a.shape[0] for blk in blocks]
     nu = [len(blk.inputs) for blk in blocks]
     ny = [len(blk.outputs) for blk in blocks]
@@ -292,7 +296,30 @@ def interconnect(blocks: list[Block], inputs, outputs, dt: float) -> System:
     b = _block_diag([blk.b for blk in blocks], ns, nu)
     c = _block_diag([blk.c for blk in blocks], ny, ns)
     d = _block_diag([blk.d for blk in blocks], ny, nu)
-    # u_all = M y_all + N w
+    loop = np.eye(m.shape[1]) - d @ m
+    if abs(np.linalg.det(loop)) < 1e-12:
+        raise ValueError("algebraic loop: I - D M is singular")
+    e = np.linalg.inv(loop)
+    # y_all = E C x + E D N w
+    a_cl = a + b @ m @ e @ c
+    b_cl = b @ (m @ e @ d @ nmat + nmat)
+    c_cl = py @ e @ c
+    d_cl = py @ e @ d @ nmat + pw
+    return System(a_cl, b_cl, c_cl, d_cl, dt, inputs, outputs)
+
+
+@functools.lru_cache(maxsize=128)
+def _wiring(signals: tuple, inputs: tuple, outputs: tuple):
+    """(M, N, P_y, P_w) of ``interconnect`` for blocks with these (inputs, outputs):
+    u_all = M y_all + N w, z = P_y y_all + P_w w. Cached per wiring: the loops of
+    one mode are wired alike whatever their gains."""
+    sources: dict[str, tuple[str, int]] = {name: ("ext", j) for j, name in enumerate(inputs)}
+    y_names = [s for _ins, outs in signals for s in outs]
+    for j, name in enumerate(y_names):
+        if name in sources:
+            raise ValueError(f"signal {name!r} has two sources")
+        sources[name] = ("blk", j)
+    u_names = [s for ins, _outs in signals for s in ins]
     m = np.zeros((len(u_names), len(y_names)))
     nmat = np.zeros((len(u_names), len(inputs)))
     for i, name in enumerate(u_names):
@@ -300,13 +327,6 @@ def interconnect(blocks: list[Block], inputs, outputs, dt: float) -> System:
             raise ValueError(f"signal {name!r} has no source")
         kind, j = sources[name]
         (m if kind == "blk" else nmat)[i, j] = 1.0
-    loop = np.eye(len(y_names)) - d @ m
-    if abs(np.linalg.det(loop)) < 1e-12:
-        raise ValueError("algebraic loop: I - D M is singular")
-    e = np.linalg.inv(loop)
-    # y_all = E C x + E D N w
-    a_cl = a + b @ m @ e @ c
-    b_cl = b @ (m @ e @ d @ nmat + nmat)
     py = np.zeros((len(outputs), len(y_names)))
     pw = np.zeros((len(outputs), len(inputs)))
     for i, name in enumerate(outputs):
@@ -314,9 +334,9 @@ def interconnect(blocks: list[Block], inputs, outputs, dt: float) -> System:
             raise ValueError(f"output {name!r} is not a signal")
         kind, j = sources[name]
         (py if kind == "blk" else pw)[i, j] = 1.0
-    c_cl = py @ e @ c
-    d_cl = py @ e @ d @ nmat + pw
-    return System(a_cl, b_cl, c_cl, d_cl, dt, inputs, outputs)
+    for mat in (m, nmat, py, pw):
+        mat.flags.writeable = False   # shared through the cache
+    return m, nmat, py, pw
 
 
 def feedback(system, output: str, input: str, gain: float = 1.0):

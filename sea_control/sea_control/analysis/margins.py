@@ -55,11 +55,14 @@ def db(x) -> np.ndarray:
     return 20.0 * np.log10(np.maximum(np.abs(x), 1e-300))
 
 
-def _roots(fun, grid: np.ndarray, values: np.ndarray) -> list[float]:
-    """Refined zero crossings of ``fun`` between grid points where ``values`` changes sign."""
+def _roots(fun, grid: np.ndarray, values: np.ndarray, seed=None) -> list[float]:
+    """Refined zero crossings of ``fun`` between grid points where ``values`` changes
+    sign; ``seed(i)``, if given, is called first for each bracket [grid[i], grid[i+1]]."""
     out = []
     for i in np.nonzero(np.sign(values[:-1]) * np.sign(values[1:]) < 0)[0]:
-        out.append(brentq(fun, grid[i], grid[i + 1], xtol=1e-9, rtol=1e-12))
+        if seed is not None:
+            seed(i)
+        out.append(brentq(fun, float(grid[i]), float(grid[i + 1]), xtol=1e-9, rtol=1e-12))
     return out
 
 
@@ -79,17 +82,23 @@ def margins(loop: ClosedLoop, grid: np.ndarray, gain_range_db: float = GAIN_RANG
     if loop.periods > 1:
         return periodic_margins(loop, gain_range_db, phase_range_deg)
     dt = loop.dt
-    if response is None:
-        lt = loop.loop_transfer()
-        at = lt.at
-    else:
-        lt = response
-
-        def at(f):
-            return lt([f])[0]
+    lt = loop.loop_transfer() if response is None else response
+    one = lt.at if response is None else (lambda f: lt([f])[0])
     lg = lt(grid)
+    # every value found is kept: brentq starts at a bracket's grid points (known from
+    # the grid), and each crossing it refines is evaluated again for its margin
+    known: dict[float, complex] = {}
+
+    def at(f: float) -> complex:
+        v = known.get(f)
+        if v is None:
+            v = known[f] = one(f)
+        return v
+
+    def seed(i: int) -> None:
+        known[float(grid[i])], known[float(grid[i + 1])] = complex(lg[i]), complex(lg[i + 1])
     # gain margins: L real and negative
-    phase_x = _roots(lambda f: at(f).imag, grid, lg.imag)
+    phase_x = _roots(lambda f: at(f).imag, grid, lg.imag, seed)
     nyquist = grid[-1]
     if abs(lg[-1].imag) < 1e-12 * max(abs(lg[-1]), 1e-300):
         phase_x.append(float(nyquist))
@@ -102,7 +111,7 @@ def margins(loop: ClosedLoop, grid: np.ndarray, gain_range_db: float = GAIN_RANG
     gm = min(upper) if upper else (None, None)
     gr = max(lower) if lower else (None, None)
     # phase margins: |L| = 1; lag margin in [0, 360) deg
-    crossings = _roots(lambda f: abs(at(f)) - 1.0, grid, np.abs(lg) - 1.0)
+    crossings = _roots(lambda f: abs(at(f)) - 1.0, grid, np.abs(lg) - 1.0, seed)
     pms = []
     for f in crossings:
         lag = (math.degrees(cmath.phase(at(f))) + 180.0) % 360.0

@@ -12,7 +12,8 @@ makes. Per mode, in ms (median and max over the changes):
   given the controller reconfigure builds anyway (every mode it may run, both
   delays), wall time; ``stability_gate_cpu_ms`` the same in CPU time of this
   process (``time.process_time``: it counts the BLAS library's threads too);
-- ``stability_gate_by_key``: the same two for changes of ``ff_pid.kp`` and of
+- ``stability_gate_by_key``: {``wall``, ``cpu``, ``thread_cpu`` (this thread's
+  CPU time alone, ``time.thread_time``)} for changes of ``ff_pid.kp`` and of
   ``mpc.output_weight`` (an MPC mode's own law; its loops are the costly ones);
 - ``rebuild_ms``: building that ForceController (what a change cost before the gate);
 - ``reconfigure_ms``: the whole ``reconfigure`` (rebuild, gate, take-over);
@@ -89,7 +90,7 @@ def _changed(cfg, section: str, key: str, i: int, sign: float = 1.0):
 def _gate_times(gates, cfg, mode: str, changes: int) -> list[dict]:
     """Per gate of ``gates``: {key: (wall, cpu) lists} over ``changes`` changes of each
     of CHANGED_KEYS; the gates take turns, first one then the other."""
-    out = [{f"{s}.{k}": ([], []) for s, k in CHANGED_KEYS} for _ in gates]
+    out = [{f"{s}.{k}": ([], [], []) for s, k in CHANGED_KEYS} for _ in gates]
     for section, key in CHANGED_KEYS:
         for i in range(changes):
             new = _changed(cfg, section, key, i)
@@ -97,12 +98,14 @@ def _gate_times(gates, cfg, mode: str, changes: int) -> list[dict]:
             ctl = ForceController(new, mode)
             order = range(len(gates)) if i % 2 == 0 else reversed(range(len(gates)))
             for g in order:
-                w0, c0 = time.perf_counter(), time.process_time()
+                w0, c0, t0 = time.perf_counter(), time.process_time(), time.thread_time()
                 gates[g].check(new, modes, ctl)
-                wall, cpu = out[g][f"{section}.{key}"]
+                wall, cpu, thread = out[g][f"{section}.{key}"]
                 wall.append(time.perf_counter() - w0)
                 cpu.append(time.process_time() - c0)
-    return [{k: {"wall": _ms(w), "cpu": _ms(c)} for k, (w, c) in d.items()} for d in out]
+                thread.append(time.thread_time() - t0)
+    return [{k: {"wall": _ms(w), "cpu": _ms(c), "thread_cpu": _ms(t)} for k, (w, c, t) in d.items()}
+            for d in out]
 
 
 def measure(mode: str, changes: int, baseline=None) -> dict:
