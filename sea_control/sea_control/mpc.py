@@ -31,6 +31,7 @@ from __future__ import annotations
 import functools
 import math
 import time
+import types
 from dataclasses import dataclass
 
 import numpy as np
@@ -72,6 +73,96 @@ def preview_periods(params: MpcParams, dt: float) -> np.ndarray:
     return periods_per_sample(params, dt) * np.arange(1, params.prediction_horizon + 1)
 
 
+@functools.lru_cache(maxsize=16)
+def _design(num: tuple, den: tuple, params: MpcParams, dt: float, output_scale: float) -> dict:
+    """What ``ModelPredictiveController.__init__`` derives from the nominal model P_n
+    (``num``, ``den``), ``params``, the control period ``dt`` [s] and the output
+    scale: the augmented models, the Kalman gain, the prediction and cost matrices
+    and the QP's scale, as {attribute: value}. Its arrays are read-only: they are
+    shared by every controller built from the same values."""
+    nominal = NominalPlant(num=np.array(num), den=np.array(den))
+    p, m = params.prediction_horizon, params.control_horizon
+    n = periods_per_sample(params, dt)
+    d = types.SimpleNamespace(sample_time=n * dt, output_scale=output_scale)
+    # augmented models z = [x; d]: A, B at the MPC's sample time (prediction,
+    # Kalman gain), A_period, B_period over one control period (the estimator's
+    # prediction every period); the same object when n = 1
+    a, b, c, _ = nominal.discrete_state_space(d.sample_time)
+    c = c * d.output_scale
+    nx = a.shape[0]
+    d.A = la.block_diag(a, np.eye(1))
+    d.B = np.vstack([b, np.zeros((1, 1))])
+    d.C = np.hstack([c, np.ones((1, 1))])
+    if n == 1:
+        a1, b1 = a, b
+        d.A_period, d.B_period = d.A, d.B
+    else:
+        a1, b1, _, _ = nominal.discrete_state_space(dt)
+        d.A_period = la.block_diag(a1, np.eye(1))
+        d.B_period = np.vstack([b1, np.zeros((1, 1))])
+    d._b_period = d.B_period.ravel()
+    d._model_a, d._model_b, d._model_c = a1, b1, c
+    nz = nx + 1
+
+    d.kalman_gain = _kalman_gain(d.A, d.B, d.C, params)  # (nz, 1)
+
+    # Y = Psi z + Gamma U over j = 1..P; U = 1 u_prev + T dU
+    psi = np.zeros((p, nz))
+    markov = np.zeros(p)  # C A^i B
+    power = np.eye(nz)
+    for i in range(p):
+        markov[i] = (d.C @ power @ d.B).item()
+        power = d.A @ power
+        psi[i] = (d.C @ power).ravel()
+    gamma = np.zeros((p, p))
+    for i in range(p):
+        gamma[i, :i + 1] = markov[i::-1]
+    hold = np.zeros((p, m))
+    for i in range(p):
+        hold[i, :min(i, m - 1) + 1] = 1.0
+    g = gamma @ hold  # (P, M)
+
+    we, wu = params.output_weight, params.input_weight
+    if params.squared_weights:
+        we, wu = we * we, wu * wu
+    lower = np.tril(np.ones((m, m)))
+    hess = 2.0 * we * g.T @ g
+    d._q_from_z = 2.0 * we * g.T @ psi
+    d._q_from_u = 2.0 * we * g.T @ gamma.sum(axis=1)
+    d._q_from_r = -2.0 * we * g.T
+    if params.input_weight_on == "delta_u":
+        hess += 2.0 * wu * np.eye(m)
+    else:
+        hess += 2.0 * wu * lower.T @ lower
+        d._q_from_u = d._q_from_u + 2.0 * wu * lower.T @ np.ones(m)
+    d.hessian = hess
+    # pinv, not solve: with W_u = 0 and a long horizon the Hessian can be
+    # singular to working precision; the fallback must still be a number
+    d._hess_inv_first_row = la.pinvh(hess)[0] if _ill_conditioned(hess) \
+        else np.linalg.solve(hess, np.eye(m))[0]
+    d._lower = lower
+    # the exact fallback works on the absolute moves U = u_prev + L dU, whose
+    # constraints are a box: H_U = D^T H D with D = L^-1 (first differences)
+    diff = np.linalg.inv(lower)
+    d._box_hessian = diff.T @ hess @ diff
+    d._box_from_q = diff.T
+    d._box_from_u = -diff.T @ hess[:, 0]  # D 1 u_prev = e_0 u_prev
+    d.box_iteration_budget = 4 * m + 10
+
+    d._q_from_r_sum = d._q_from_r.sum(axis=1)  # a reference held over P
+    # OSQP works on H / s and q / s (same minimiser): its tolerances and step
+    # sizes are tuned for data of order one, and it refuses huge entries.
+    # s is a power of two (exact) and 1 for a Hessian already of moderate size,
+    # so the shipped tuning solves bit for bit as before.
+    d.qp_scale = _qp_scale(hess)
+    out = vars(d)
+    del out["sample_time"], out["output_scale"]   # the controller sets these itself
+    for value in out.values():
+        if isinstance(value, np.ndarray):
+            value.flags.writeable = False
+    return out
+
+
 class ModelPredictiveController:
     """Parameters
     ----------
@@ -98,78 +189,14 @@ class ModelPredictiveController:
         self.u_min, self.u_max = -torque_limit, torque_limit
         self.output_scale = spring_stiffness if params.output_unit == "nm" else 1.0
 
-        # augmented models z = [x; d]: A, B at the MPC's sample time (prediction,
-        # Kalman gain), A_period, B_period over one control period (the estimator's
-        # prediction every period); the same object when n = 1
-        a, b, c, _ = nominal.discrete_state_space(self.sample_time)
-        c = c * self.output_scale
-        nx = a.shape[0]
-        self.A = la.block_diag(a, np.eye(1))
-        self.B = np.vstack([b, np.zeros((1, 1))])
-        self.C = np.hstack([c, np.ones((1, 1))])
-        if n == 1:
-            a1, b1 = a, b
-            self.A_period, self.B_period = self.A, self.B
-        else:
-            a1, b1, _, _ = nominal.discrete_state_space(dt)
-            self.A_period = la.block_diag(a1, np.eye(1))
-            self.B_period = np.vstack([b1, np.zeros((1, 1))])
-        self._b_period = self.B_period.ravel()
-        self._model_a, self._model_b, self._model_c = a1, b1, c
-        nz = nx + 1
-
-        self.kalman_gain = _kalman_gain(self.A, self.B, self.C, params)  # (nz, 1)
-
-        # Y = Psi z + Gamma U over j = 1..P; U = 1 u_prev + T dU
-        psi = np.zeros((p, nz))
-        markov = np.zeros(p)  # C A^i B
-        power = np.eye(nz)
-        for i in range(p):
-            markov[i] = (self.C @ power @ self.B).item()
-            power = self.A @ power
-            psi[i] = (self.C @ power).ravel()
-        gamma = np.zeros((p, p))
-        for i in range(p):
-            gamma[i, :i + 1] = markov[i::-1]
-        hold = np.zeros((p, m))
-        for i in range(p):
-            hold[i, :min(i, m - 1) + 1] = 1.0
-        g = gamma @ hold  # (P, M)
-
-        we, wu = params.output_weight, params.input_weight
-        if params.squared_weights:
-            we, wu = we * we, wu * wu
-        lower = np.tril(np.ones((m, m)))
-        hess = 2.0 * we * g.T @ g
-        self._q_from_z = 2.0 * we * g.T @ psi
-        self._q_from_u = 2.0 * we * g.T @ gamma.sum(axis=1)
-        self._q_from_r = -2.0 * we * g.T
-        if params.input_weight_on == "delta_u":
-            hess += 2.0 * wu * np.eye(m)
-        else:
-            hess += 2.0 * wu * lower.T @ lower
-            self._q_from_u = self._q_from_u + 2.0 * wu * lower.T @ np.ones(m)
-        self.hessian = hess
-        # pinv, not solve: with W_u = 0 and a long horizon the Hessian can be
-        # singular to working precision; the fallback must still be a number
-        self._hess_inv_first_row = la.pinvh(hess)[0] if _ill_conditioned(hess) \
-            else np.linalg.solve(hess, np.eye(m))[0]
-        self._lower = lower
-        # the exact fallback works on the absolute moves U = u_prev + L dU, whose
-        # constraints are a box: H_U = D^T H D with D = L^-1 (first differences)
-        diff = np.linalg.inv(lower)
-        self._box_hessian = diff.T @ hess @ diff
-        self._box_from_q = diff.T
-        self._box_from_u = -diff.T @ hess[:, 0]  # D 1 u_prev = e_0 u_prev
-        self.box_iteration_budget = 4 * m + 10
-
-        self._q_from_r_sum = self._q_from_r.sum(axis=1)  # a reference held over P
-        # OSQP works on H / s and q / s (same minimiser): its tolerances and step
-        # sizes are tuned for data of order one, and it refuses huge entries.
-        # s is a power of two (exact) and 1 for a Hessian already of moderate size,
-        # so the shipped tuning solves bit for bit as before.
-        self.qp_scale = _qp_scale(hess)
-        self._solver = _QpSolver(hess / self.qp_scale, lower, self.u_min, self.u_max, params)
+        # the matrices, a pure function of the model, the weights and the rates, are
+        # designed once per such set and shared read-only: a run-time change of
+        # another law's gains rebuilds this law (its state, its QP) from them
+        for name, value in _design(tuple(nominal.num.tolist()), tuple(nominal.den.tolist()),
+                                   params, float(dt), float(self.output_scale)).items():
+            setattr(self, name, value)
+        self._solver = _QpSolver(self.hessian / self.qp_scale, self._lower, self.u_min,
+                                 self.u_max, params)
         self._bounds_lower = np.empty(m)
         self._bounds_upper = np.empty(m)
         self.fallbacks = 0
