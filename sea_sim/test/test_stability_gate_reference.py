@@ -1,7 +1,7 @@
 """The stability gate as it runs (sea_control.analysis.stability.check: the loop
 gain's margins on its Schur form, verdicts cached per mode on what that mode's
-loop is built from, filter and DOB blocks reused) against the analysis it must
-agree with: each loop built afresh (block caches emptied) and its margins found
+loop is built from, blocks and designs reused) against the analysis it must
+agree with: each loop built afresh (every cache emptied) and its margins found
 from one LU solve per frequency (``System.freqresp``, ``response=loop.loop_gain``),
 over a grid of run-time changes: the paper's parameters, the chaos bench's
 in-range extremes of ``ff_pid.*``, ``mpc.*`` and ``dob.*`` (the ``param_extremes``
@@ -12,11 +12,13 @@ about 1e-11 relative (balanced Schur form against LU, both backward stable) and
 refine each crossing with the same brentq to 1e-9 Hz, so they differ by the
 slope of a margin times that (seen: below 1e-8). The verdicts, the stability and
 which margin falls short, must be equal. A periodic loop's (the MPC solving every
-n periods) margins come from a sweep of its multipliers over gains, all at once;
-the last test checks them against each gain's own closed loop."""
+n periods) margins come from a sweep of its multipliers over gains, all at once,
+checked against each gain's own closed loop; and the closed loop, a rank-one
+feedback of the opened one, against the loop wired through an actuator block."""
 import numpy as np
 import pytest
 
+from sea_control import discrete_filter, mpc
 from sea_control.analysis import linearize, lti, margins, stability
 from sea_control.analysis.linearize import build_loop
 from sea_control.analysis.margins import frequency_grid
@@ -46,8 +48,9 @@ def _changes(cfg):
 
 
 def _reference(cfg, mode):
-    linearize.dob_law_blocks.cache_clear()
-    lti._tf_block.cache_clear()
+    for cached in (linearize.dob_law_blocks, lti._tf_block, lti._wiring, discrete_filter._bilinear,
+                   mpc._design):
+        cached.cache_clear()
     grid = frequency_grid(cfg.sample_time_s, points=stability.GRID_POINTS)
     out = []
     for d in stability.GATE_DELAYS:
@@ -102,3 +105,24 @@ def test_a_periodic_loops_sweep_judges_each_gain_as_one_at_a_time(cfg, change):
             one_at_a_time = [np.max(np.abs(margins._multipliers(a_of(g)))) for g in gains]
             assert margins._radii_under_gains(loop, gains) == \
                 pytest.approx(one_at_a_time, rel=1e-12), (mode, d)
+
+
+@pytest.mark.parametrize("mode", ["ff_pid_dob", "mpc_dob"])
+def test_the_closed_loop_is_the_one_wired_through_an_actuator_block(cfg, mode):
+    """``build_loop`` closes the opened loop by a rank-one feedback (``lti.feedback``):
+    the same system as wiring a static actuator gain from tau_a to tau_phys."""
+    law = linearize.law_blocks(cfg, mode)
+    for d in stability.GATE_DELAYS:
+        for gain in (1.0, 1.7):
+            loop = build_loop(cfg, mode, extra_delay=d, actuator_gain=gain, law=law)
+            around = [linearize.plant_block(cfg.plant, cfg.sample_time_s),
+                      lti.delay("c", "tau_a", d),
+                      lti.static([[gain]], ("tau_a",), ("tau_phys",))]
+            wired = linearize.close_loop(law, around, loop.closed.inputs, loop.closed.outputs,
+                                         cfg.sample_time_s)
+            for got, want in zip(getattr(loop.closed, "phases", [loop.closed]),
+                                 getattr(wired, "phases", [wired]), strict=True):
+                assert got.inputs == want.inputs and got.outputs == want.outputs
+                for m in "abcd":
+                    assert np.allclose(getattr(got, m), getattr(want, m), rtol=1e-12,
+                                       atol=1e-12 * np.abs(getattr(want, m)).max()), (mode, d, m)
