@@ -34,8 +34,8 @@ thread that also steps the 1 kHz loop, and ROS answers SetParameters only after
 it (the verdict is the answer, so it cannot be deferred). It is kept short
 instead: the loop gain's margins are searched on its Schur form
 (``margins.margins``, ``lti.Transfer``) rather than one solve per frequency, and
-the blocks that do not depend on a changed gain (the plant, the DOB, each filter)
-are reused (``linearize.dob_law_blocks``, ``lti.from_tf``).
+what does not depend on a changed gain (the plant, the DOB, each filter, the
+wiring, the MPC's design) is reused (docs/safety.md, "The stability gate").
 """
 from __future__ import annotations
 
@@ -52,8 +52,8 @@ from sea_control.params import ConfigError, StackConfig
 from sea_control.safety import modes_run_for
 
 __all__ = ["GATE_DELAYS", "GRID_POINTS", "LoopVerdict", "GateVerdict", "UnstableChange",
-           "gate_inputs", "loop_inputs", "modes_to_check", "judge", "check", "require", "describe_change",
-           "clear_cache"]
+           "gate_inputs", "loop_inputs", "modes_to_check", "judge", "check", "require",
+           "describe_change", "clear_cache"]
 
 GATE_DELAYS = (0, 1)   # extra samples of command delay: in its own period, one late
 GRID_POINTS = 400      # log-spaced frequencies of the margin search (and Nyquist)
