@@ -31,7 +31,8 @@ the loops that did not change.
 
 Cost: the gate runs in the controller's parameter callback, on the executor
 thread that also steps the 1 kHz loop, and ROS answers SetParameters only after
-it (the verdict is the answer, so it cannot be deferred). It is kept short
+it (the verdict is the answer, so it cannot be deferred; on another thread it
+would still hold the interpreter lock the loop needs). It is kept short
 instead: the loop gain's margins are searched on its Schur form
 (``margins.margins``, ``lti.Transfer``) rather than one solve per frequency, and
 what does not depend on a changed gain (the plant, the DOB, each filter, the
