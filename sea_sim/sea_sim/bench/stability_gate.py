@@ -66,8 +66,11 @@ def load_baseline(rev: str):
     sys.modules["_gate_baseline"] = pkg
     for name in _BASELINE_MODULES:
         path = f"sea_control/sea_control/analysis/{name}.py"
-        res = subprocess.run(["git", "-C", str(top), "show", f"{rev}:{path}"],
-                             capture_output=True, text=True)
+        try:
+            res = subprocess.run(["git", "-C", str(top), "show", f"{rev}:{path}"],
+                                 capture_output=True, text=True)
+        except OSError as err:   # no git on this machine
+            raise ValueError(f"--baseline {rev}: cannot run git: {err}") from None
         if res.returncode != 0:
             raise ValueError(f"--baseline {rev}: git cannot show {path}: "
                              f"{res.stderr.strip().splitlines()[-1] if res.stderr else ''}")
