@@ -14,13 +14,19 @@ dependency for ~100 lines; scipy.signal has no interconnection at all.
 """
 from __future__ import annotations
 
+import cmath
+import functools
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.linalg as linalg
 import scipy.signal as signal
 
-__all__ = ["Block", "System", "PeriodicSystem", "monodromy", "static", "delay", "from_tf",
-           "from_filter", "interconnect"]
+# how far inside the unit circle every pole must be for a loop to count as stable
+STABLE_WITHIN = 1e-9
+
+__all__ = ["STABLE_WITHIN", "Block", "System", "Transfer", "PeriodicSystem", "monodromy",
+           "static", "delay", "from_tf", "from_filter", "interconnect", "feedback"]
 
 
 @dataclass(frozen=True)
@@ -73,17 +79,28 @@ def delay(source: str, target: str, samples: int = 1) -> Block:
 
 
 def from_tf(num, den, source: str, target: str) -> Block:
-    """SISO block from a proper transfer function in z (descending powers)."""
-    num = np.trim_zeros(np.atleast_1d(np.asarray(num, dtype=float)), "f")
-    den = np.trim_zeros(np.atleast_1d(np.asarray(den, dtype=float)), "f")
+    """SISO block from a proper transfer function in z (descending powers).
+    Cached per (coefficients, signals): a block is never changed, and the loops of
+    one parameter change share most of their filters with the running ones."""
+    return _tf_block(tuple(np.atleast_1d(np.asarray(num, dtype=float)).tolist()),
+                     tuple(np.atleast_1d(np.asarray(den, dtype=float)).tolist()), source, target)
+
+
+@functools.lru_cache(maxsize=256)
+def _tf_block(num: tuple, den: tuple, source: str, target: str) -> Block:
+    num = np.trim_zeros(np.asarray(num, dtype=float), "f")
+    den = np.trim_zeros(np.asarray(den, dtype=float), "f")
     if len(num) > len(den):
         raise ValueError("improper transfer function")
     if not len(num):   # a zero gain (a PID with K_i = 0): no state, not a hidden pole
-        return static([[0.0]], (source,), (target,))
-    if len(den) == 1:
-        return static([[num[0] / den[0] if len(num) else 0.0]], (source,), (target,))
-    a, b, c, d = signal.tf2ss(num, den)
-    return Block(a, b, c, d, (source,), (target,))
+        blk = static([[0.0]], (source,), (target,))
+    elif len(den) == 1:
+        blk = static([[num[0] / den[0]]], (source,), (target,))
+    else:
+        blk = Block(*signal.tf2ss(num, den), (source,), (target,))
+    for m in (blk.a, blk.b, blk.c, blk.d):
+        m.flags.writeable = False   # shared through the cache
+    return blk
 
 
 def from_filter(filt, source: str, target: str) -> Block:
@@ -112,7 +129,7 @@ class System:
         p = self.poles()
         return float(np.max(np.abs(p))) if p.size else 0.0
 
-    def is_stable(self, margin: float = 1e-9) -> bool:
+    def is_stable(self, margin: float = STABLE_WITHIN) -> bool:
         """All poles strictly inside the unit circle (by ``margin``)."""
         return self.spectral_radius() < 1.0 - margin
 
@@ -146,6 +163,104 @@ class System:
         return {name: z[:, j] for j, name in enumerate(self.outputs)}
 
 
+def _coupled(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """The states both reachable from the input (``b``) and seen at the output
+    (``c``) through the nonzero pattern of ``a``; the others do not enter the
+    response at all (exact zeros, not small numbers). A search over the pattern in
+    plain Python: for a loop's dozen states, cheaper than numpy's per-call cost."""
+    drives: dict[int, list[int]] = {}   # state k -> the states whose update reads it
+    reads: dict[int, list[int]] = {}    # state r -> the states its update reads
+    for r, k in zip(*(idx.tolist() for idx in np.nonzero(a))):
+        drives.setdefault(k, []).append(r)
+        reads.setdefault(r, []).append(k)
+
+    def closure(start: list[int], edges: dict) -> set[int]:
+        found, todo = set(start), list(start)
+        while todo:
+            for m in edges.get(todo.pop(), ()):
+                if m not in found:
+                    found.add(m)
+                    todo.append(m)
+        return found
+    keep = closure(np.nonzero(b)[0].tolist(), drives) & closure(np.nonzero(c)[0].tolist(), reads)
+    return np.array(sorted(keep), dtype=int)
+
+
+class Transfer:
+    """A SISO response ``c (zI - A)^-1 b + d``, z = exp(j 2 pi f dt), for evaluation
+    at many frequencies.
+
+    The states the input does not reach or the output does not see (by the pattern
+    of A, b, c: exactly) are dropped, and A is brought to complex Schur form
+    ``A = Q T Q^H`` once (unitary Q: backward stable, as ``System.freqresp``'s LU
+    solve per frequency); each frequency is then a triangular back-substitution,
+    vectorised over a grid (``__call__``) or in plain Python for one frequency
+    (``at``: a root search calls it one point at a time, where numpy's per-call
+    cost would dominate). At z = -1 (Nyquist) the response is real and computed
+    in real arithmetic, as it is exactly.
+    """
+
+    def __init__(self, a: np.ndarray, b: np.ndarray, c: np.ndarray, d: float, dt: float):
+        keep = _coupled(a, b, c)
+        self.dt, self.d = dt, d
+        self._real = (a[np.ix_(keep, keep)], b[keep], c[keep])
+        self.states = len(keep)
+        if self.states:
+            # balanced first (a diagonal similarity by powers of 2, exact): the loop's
+            # states differ in scale by many orders, which a unitary Q would mix
+            a_bal, scale = linalg.matrix_balance(self._real[0], permute=False, separate=True)
+            scale = scale[0]
+            t, q = linalg.schur(a_bal.astype(complex), output="complex")
+            self._t = t
+            self._qb = q.conj().T @ (self._real[1] / scale)
+            self._cq = (self._real[2] * scale) @ q
+            self._rows = [row[i:].tolist() for i, row in enumerate(t)]
+            self._qb_list, self._cq_list = self._qb.tolist(), self._cq.tolist()
+
+    @functools.cached_property
+    def _nyquist(self) -> complex:
+        a, b, c = self._real
+        return complex(c @ np.linalg.solve(-np.eye(self.states) - a, b) + self.d) \
+            if self.states else complex(self.d)
+
+    def __call__(self, f_hz) -> np.ndarray:
+        """The response at each frequency of ``f_hz`` [Hz] (complex array)."""
+        f = np.atleast_1d(np.asarray(f_hz, dtype=float))
+        out = np.full(f.shape, self.d, dtype=complex)
+        n = self.states
+        if n:
+            z = np.exp(2j * np.pi * f * self.dt)
+            # column by column, each solved x_i entering the rows above it at once;
+            # elementwise, not matmul: a BLAS call per row would wake its threads
+            t, cq = self._t, self._cq
+            rhs = np.repeat(self._qb[:, None], len(f), axis=1)
+            for i in range(n - 1, -1, -1):
+                x_i = rhs[i] / (z - t[i, i])
+                rhs[:i] += t[:i, i, None] * x_i
+                out += cq[i] * x_i
+        nyq = f * self.dt == 0.5
+        if nyq.any():
+            out[nyq] = self._nyquist
+        return out
+
+    def at(self, f_hz: float) -> complex:
+        """The response at one frequency [Hz] (as ``__call__``, without numpy)."""
+        n = self.states
+        if not n:
+            return complex(self.d)
+        if f_hz * self.dt == 0.5:
+            return self._nyquist
+        z = cmath.exp(2j * cmath.pi * f_hz * self.dt)
+        rows, qb, x = self._rows, self._qb_list, [0j] * n
+        for i in range(n - 1, -1, -1):
+            row = rows[i]
+            acc = qb[i]
+            for j in range(1, n - i):
+                acc += row[j] * x[i + j]
+            x[i] = acc / (z - row[0])
+        return sum(ci * xi for ci, xi in zip(self._cq_list, x)) + self.d
+
+
 def _block_diag(mats, rows, cols) -> np.ndarray:
     out = np.zeros((sum(rows), sum(cols)))
     r = c = 0
@@ -173,13 +288,7 @@ def interconnect(blocks: list[Block], inputs, outputs, dt: float) -> System:
     (I - D M singular).
     """
     inputs, outputs = tuple(inputs), tuple(outputs)
-    sources: dict[str, tuple[str, int]] = {name: ("ext", j) for j, name in enumerate(inputs)}
-    y_names = [s for blk in blocks for s in blk.outputs]
-    for j, name in enumerate(y_names):
-        if name in sources:
-            raise ValueError(f"signal {name!r} has two sources")
-        sources[name] = ("blk", j)
-    u_names = [s for blk in blocks for s in blk.inputs]
+    m, nmat, py, pw = _wiring(tuple((blk.inputs, blk.outputs) for blk in blocks), inputs, outputs)
     ns = [blk.a.shape[0] for blk in blocks]
     nu = [len(blk.inputs) for blk in blocks]
     ny = [len(blk.outputs) for blk in blocks]
@@ -187,7 +296,30 @@ def interconnect(blocks: list[Block], inputs, outputs, dt: float) -> System:
     b = _block_diag([blk.b for blk in blocks], ns, nu)
     c = _block_diag([blk.c for blk in blocks], ny, ns)
     d = _block_diag([blk.d for blk in blocks], ny, nu)
-    # u_all = M y_all + N w
+    loop = np.eye(m.shape[1]) - d @ m
+    if abs(np.linalg.det(loop)) < 1e-12:
+        raise ValueError("algebraic loop: I - D M is singular")
+    e = np.linalg.inv(loop)
+    # y_all = E C x + E D N w
+    a_cl = a + b @ m @ e @ c
+    b_cl = b @ (m @ e @ d @ nmat + nmat)
+    c_cl = py @ e @ c
+    d_cl = py @ e @ d @ nmat + pw
+    return System(a_cl, b_cl, c_cl, d_cl, dt, inputs, outputs)
+
+
+@functools.lru_cache(maxsize=128)
+def _wiring(signals: tuple, inputs: tuple, outputs: tuple):
+    """(M, N, P_y, P_w) of ``interconnect`` for blocks with these (inputs, outputs):
+    u_all = M y_all + N w, z = P_y y_all + P_w w. Cached per wiring: the loops of
+    one mode are wired alike whatever their gains."""
+    sources: dict[str, tuple[str, int]] = {name: ("ext", j) for j, name in enumerate(inputs)}
+    y_names = [s for _ins, outs in signals for s in outs]
+    for j, name in enumerate(y_names):
+        if name in sources:
+            raise ValueError(f"signal {name!r} has two sources")
+        sources[name] = ("blk", j)
+    u_names = [s for ins, _outs in signals for s in ins]
     m = np.zeros((len(u_names), len(y_names)))
     nmat = np.zeros((len(u_names), len(inputs)))
     for i, name in enumerate(u_names):
@@ -195,13 +327,6 @@ def interconnect(blocks: list[Block], inputs, outputs, dt: float) -> System:
             raise ValueError(f"signal {name!r} has no source")
         kind, j = sources[name]
         (m if kind == "blk" else nmat)[i, j] = 1.0
-    loop = np.eye(len(y_names)) - d @ m
-    if abs(np.linalg.det(loop)) < 1e-12:
-        raise ValueError("algebraic loop: I - D M is singular")
-    e = np.linalg.inv(loop)
-    # y_all = E C x + E D N w
-    a_cl = a + b @ m @ e @ c
-    b_cl = b @ (m @ e @ d @ nmat + nmat)
     py = np.zeros((len(outputs), len(y_names)))
     pw = np.zeros((len(outputs), len(inputs)))
     for i, name in enumerate(outputs):
@@ -209,9 +334,29 @@ def interconnect(blocks: list[Block], inputs, outputs, dt: float) -> System:
             raise ValueError(f"output {name!r} is not a signal")
         kind, j = sources[name]
         (py if kind == "blk" else pw)[i, j] = 1.0
-    c_cl = py @ e @ c
-    d_cl = py @ e @ d @ nmat + pw
-    return System(a_cl, b_cl, c_cl, d_cl, dt, inputs, outputs)
+    for mat in (m, nmat, py, pw):
+        mat.flags.writeable = False   # shared through the cache
+    return m, nmat, py, pw
+
+
+def feedback(system, output: str, input: str, gain: float = 1.0):
+    """``system`` (a ``System`` or ``PeriodicSystem``) with its ``input`` driven by
+    ``gain`` times its ``output``: the loop closed, that input no longer an input.
+    What ``interconnect`` gives with a static ``gain`` block from output to input,
+    as one rank-one update (no second interconnection)."""
+    if isinstance(system, PeriodicSystem):
+        return PeriodicSystem(tuple(feedback(ph, output, input, gain) for ph in system.phases))
+    i, o = system.inputs.index(input), system.outputs.index(output)
+    den = 1.0 - gain * system.d[o, i]
+    if abs(den) < 1e-12:
+        raise ValueError("algebraic loop: the feedback's loop gain through D is 1")
+    k = gain / den
+    rest = [j for j in range(len(system.inputs)) if j != i]
+    b_i, d_i = system.b[:, i], system.d[:, i]
+    c_o, d_o = system.c[o], system.d[o, rest]
+    return System(system.a + k * np.outer(b_i, c_o), system.b[:, rest] + k * np.outer(b_i, d_o),
+                  system.c + k * np.outer(d_i, c_o), system.d[:, rest] + k * np.outer(d_i, d_o),
+                  system.dt, tuple(system.inputs[j] for j in rest), system.outputs)
 
 
 def monodromy(a_phases) -> np.ndarray:
@@ -273,7 +418,7 @@ class PeriodicSystem:
         p = self.poles()
         return float(np.max(np.abs(p))) ** (1.0 / self.periods) if p.size else 0.0
 
-    def is_stable(self, margin: float = 1e-9) -> bool:
+    def is_stable(self, margin: float = STABLE_WITHIN) -> bool:
         return self.spectral_radius() < 1.0 - margin
 
     def lifted(self, output: str, input: str):

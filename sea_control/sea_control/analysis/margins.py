@@ -22,6 +22,7 @@ by the controller's stability gate (``sea_control.analysis.stability``).
 """
 from __future__ import annotations
 
+import cmath
 import math
 
 import numpy as np
@@ -54,45 +55,66 @@ def db(x) -> np.ndarray:
     return 20.0 * np.log10(np.maximum(np.abs(x), 1e-300))
 
 
-def _roots(fun, grid: np.ndarray, values: np.ndarray) -> list[float]:
-    """Refined zero crossings of ``fun`` between grid points where ``values`` changes sign."""
+def _roots(fun, grid: np.ndarray, values: np.ndarray, seed=None) -> list[float]:
+    """Refined zero crossings of ``fun`` between grid points where ``values`` changes
+    sign; ``seed(i)``, if given, is called first for each bracket [grid[i], grid[i+1]]."""
     out = []
     for i in np.nonzero(np.sign(values[:-1]) * np.sign(values[1:]) < 0)[0]:
-        out.append(brentq(fun, grid[i], grid[i + 1], xtol=1e-9, rtol=1e-12))
+        if seed is not None:
+            seed(i)
+        out.append(brentq(fun, float(grid[i]), float(grid[i + 1]), xtol=1e-9, rtol=1e-12))
     return out
 
 
 def margins(loop: ClosedLoop, grid: np.ndarray, gain_range_db: float = GAIN_RANGE_DB,
-            phase_range_deg: float = PHASE_RANGE_DEG) -> dict:
+            phase_range_deg: float = PHASE_RANGE_DEG, response=None) -> dict:
     """Classical margins of L(z) over ``grid`` (see the module docstring).
 
     Returns gain_margin_db / gain_margin_hz (None if no upper limit),
     gain_reduction_margin_db / _hz (None if none), phase_margin_deg,
     gain_crossover_hz and delay_margin_samples (None without a gain crossover).
     A periodic loop's are ``periodic_margins`` (the ranges are its search's).
+
+    ``response``: f_hz (array) -> L, by default ``loop.loop_transfer()`` (its
+    Schur form, evaluated point by point in the root search); ``loop.loop_gain``
+    (one LU solve per frequency) gives the same margins, slower.
     """
     if loop.periods > 1:
         return periodic_margins(loop, gain_range_db, phase_range_deg)
     dt = loop.dt
-    lg = loop.loop_gain(grid)
+    lt = loop.loop_transfer() if response is None else response
+    one = lt.at if response is None else (lambda f: lt([f])[0])
+    lg = lt(grid)
+    # every value found is kept: brentq starts at a bracket's grid points (known from
+    # the grid), and each crossing it refines is evaluated again for its margin
+    known: dict[float, complex] = {}
+
+    def at(f: float) -> complex:
+        v = known.get(f)
+        if v is None:
+            v = known[f] = one(f)
+        return v
+
+    def seed(i: int) -> None:
+        known[float(grid[i])], known[float(grid[i + 1])] = complex(lg[i]), complex(lg[i + 1])
     # gain margins: L real and negative
-    phase_x = _roots(lambda f: loop.loop_gain([f])[0].imag, grid, lg.imag)
+    phase_x = _roots(lambda f: at(f).imag, grid, lg.imag, seed)
     nyquist = grid[-1]
     if abs(lg[-1].imag) < 1e-12 * max(abs(lg[-1]), 1e-300):
         phase_x.append(float(nyquist))
     upper, lower = [], []
     for f in phase_x:
-        val = loop.loop_gain([f])[0]
+        val = at(f)
         if val.real < 0:
             gm_db = -float(db(val))
             (upper if gm_db > 0 else lower).append((gm_db, f))
     gm = min(upper) if upper else (None, None)
     gr = max(lower) if lower else (None, None)
     # phase margins: |L| = 1; lag margin in [0, 360) deg
-    crossings = _roots(lambda f: abs(loop.loop_gain([f])[0]) - 1.0, grid, np.abs(lg) - 1.0)
+    crossings = _roots(lambda f: abs(at(f)) - 1.0, grid, np.abs(lg) - 1.0, seed)
     pms = []
     for f in crossings:
-        lag = (math.degrees(np.angle(loop.loop_gain([f])[0])) + 180.0) % 360.0
+        lag = (math.degrees(cmath.phase(at(f))) + 180.0) % 360.0
         pms.append((lag, f, math.radians(lag) / (2.0 * math.pi * f * dt)))
     pm = min(pms) if pms else (None, None, None)
     delay = min(p[2] for p in pms) if pms else None
@@ -113,16 +135,31 @@ def _closed_under_gain(loop: ClosedLoop):
     return a_of
 
 
+def _radii_under_gains(loop: ClosedLoop, gains: np.ndarray) -> np.ndarray:
+    """The frame's largest multiplier for each gain of ``gains`` (as ``_closed_under_gain``
+    and ``_multipliers``, all gains at once: one stacked product and eigenvalue call
+    instead of one per gain, the same matrices)."""
+    phases = loop.opened.phases
+    i, o = phases[0].inputs.index("tau_phys"), phases[0].outputs.index("tau_a")
+    gains = np.asarray(gains)
+    phi = None
+    for ph in phases:
+        k = gains / (1.0 - gains * ph.d[o, i])
+        a = ph.a[None] + k[:, None, None] * np.outer(ph.b[:, i], ph.c[o])[None]
+        phi = a if phi is None else a @ phi
+    return np.max(np.abs(np.linalg.eigvals(phi)), axis=1)
+
+
 def _multipliers(a_phases) -> np.ndarray:
     return np.linalg.eigvals(monodromy(a_phases))
 
 
-def _first_unstable(radius, values: np.ndarray):
+def _first_unstable(radius, values: np.ndarray, radii: np.ndarray):
     """The first of ``values`` (a path of gains, from the nominal on) where the
-    frame's largest multiplier reaches the unit circle, refined; None if never.
-    The path is walked in order and left at the first such value."""
+    frame's largest multiplier (``radii``, one per value) reaches the unit circle,
+    refined with ``radius``; None if never."""
     for j, v in enumerate(values):
-        if radius(v) >= 1.0:
+        if radii[j] >= 1.0:
             if j == 0:
                 return values[0]
             return brentq(lambda x: radius(x) - 1.0, values[j - 1], v, xtol=1e-10)
@@ -160,14 +197,19 @@ def periodic_margins(loop: ClosedLoop, gain_range_db: float = GAIN_RANGE_DB,
         return abs(float(np.angle(lam))) / (2.0 * math.pi * frame_s)
 
     out = dict(NO_MARGINS)
-    up = _first_unstable(radius_db, _path(gain_range_db, GAIN_STEP_DB))
+    ups, downs = _path(gain_range_db, GAIN_STEP_DB), _path(-gain_range_db, GAIN_STEP_DB)
+    lags = _path(phase_range_deg, PHASE_STEP_DEG)
+    gains = np.concatenate([10.0 ** (ups / 20.0), 10.0 ** (downs / 20.0)])
+    radii = _radii_under_gains(loop, gains)
+    lag_radii = _radii_under_gains(loop, np.exp(-1j * np.radians(lags)))
+    up = _first_unstable(radius_db, ups, radii[:len(ups)])
     if up is not None:
         out["gain_margin_db"], out["gain_margin_hz"] = up, critical_hz(10.0 ** (up / 20.0))
-    down = _first_unstable(radius_db, _path(-gain_range_db, GAIN_STEP_DB))
+    down = _first_unstable(radius_db, downs, radii[len(ups):])
     if down is not None:
         out["gain_reduction_margin_db"] = down
         out["gain_reduction_margin_hz"] = critical_hz(10.0 ** (down / 20.0))
-    lag = _first_unstable(radius_deg, _path(phase_range_deg, PHASE_STEP_DEG))
+    lag = _first_unstable(radius_deg, lags, lag_radii)
     if lag is not None:
         out["phase_margin_deg"] = lag
         out["gain_crossover_hz"] = critical_hz(np.exp(-1j * math.radians(lag)))
