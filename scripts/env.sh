@@ -2,7 +2,7 @@
 # Activates .venv (the venv root is the ROS 2 Jazzy prefix), puts it on
 # AMENT_PREFIX_PATH / CMAKE_PREFIX_PATH, sources ros2_ws/install/setup.bash
 # (sea_msgs, sea_control, sea_sim; sets LD_LIBRARY_PATH/PYTHONPATH for them) and
-# defaults ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST.
+# defaults ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and OPENBLAS_NUM_THREADS=1.
 # Safe to source from scripts running with `set -euo pipefail` (colcon's
 # setup.bash is not: it reads unset COLCON_TRACE etc.), and safe to source twice.
 # Create the environment first with `make setup` (scripts/setup_env.sh).
@@ -66,6 +66,12 @@ if [ "$_sea_ok" = 1 ]; then
   export ROS_PYTHON_VERSION="${ROS_PYTHON_VERSION:-3}"
   export RMW_IMPLEMENTATION="${RMW_IMPLEMENTATION:-rmw_fastrtps_cpp}"
   export ROS_AUTOMATIC_DISCOVERY_RANGE="${ROS_AUTOMATIC_DISCOVERY_RANGE:-LOCALHOST}"
+  # numpy's OpenBLAS on one thread (override by exporting before sourcing): every
+  # matrix here is tiny (a 4-state plant, loops of a few dozen states), so its threads
+  # only add hand-offs, and beside the process pools of the offline tools (one worker
+  # per core) they oversubscribe the cores: a process must set this before it loads
+  # numpy (docs/benchmarks.md, "BLAS threads")
+  export OPENBLAS_NUM_THREADS="${OPENBLAS_NUM_THREADS:-1}"
   export SEA_ROOT="$_sea_root"
   export SEA_ENV=1
 fi
