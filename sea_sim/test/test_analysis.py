@@ -13,7 +13,7 @@ import pytest
 from sea_control.nominal_model import NominalPlant
 from sea_control.params import ConfigError, load_stack_config
 from sea_sim.analysis import frequency, parallel, sweep, tuning
-from sea_control.analysis.linearize import build_loop, plant_block
+from sea_control.analysis.linearize import build_loop, closed_system, plant_block
 from sea_control.analysis.lti import interconnect
 from sea_sim.analysis.perturbed import Perturbation, run
 from sea_sim.sim.inprocess import simulate
@@ -181,6 +181,41 @@ def test_plant_block_is_the_nominal_model(cfg):
     nominal = np.array([(c @ np.linalg.solve(zi * np.eye(3) - a, b)).item() + d.item()
                         for zi in z])
     assert np.allclose(sysd.freqresp(f, "y", "tau_phys"), nominal, rtol=1e-8)
+
+
+@pytest.mark.parametrize("mode, mpc_changes", [("mpc_dob", {}), ("ff_pid_dob", {}),
+                                               ("mpc", {"sample_time_s": 0.003})])
+def test_closed_system_is_build_loops_closed_loop(cfg, mode, mpc_changes):
+    """The stability checks' closed loop alone is build_loop's, to the bit (a
+    periodic loop's phases too)."""
+    cfg = cfg.with_section("mpc", **mpc_changes) if mpc_changes else cfg
+    plant = Perturbation(link_inertia_scale=1.7, spring_stiffness_scale=0.8).plant_params(
+        cfg.plant)
+    for delay in (0, 1):
+        loop = build_loop(cfg, mode, plant=plant, extra_delay=delay, actuator_gain=1.3)
+        alone = closed_system(cfg, mode, plant=plant, extra_delay=delay, actuator_gain=1.3)
+        phases = getattr(loop.closed, "phases", (loop.closed,))
+        assert len(getattr(alone, "phases", (alone,))) == len(phases) == loop.periods
+        for a, b in zip(getattr(alone, "phases", (alone,)), phases):
+            for m in "abcd":
+                assert np.array_equal(getattr(a, m), getattr(b, m)), (mode, delay, m)
+            assert (a.inputs, a.outputs) == (b.inputs, b.outputs)
+
+
+def test_a_tuners_stability_plants_stay_in_the_plant_cache(cfg):
+    """Every point of a tuning checks the same plants: a second point builds no plant
+    block again (an LRU smaller than the plants would rebuild every one)."""
+    tc = tuning.load_tuning_config()
+    plants = tuning.draw_plants(sweep.load_sweep_config(), tc.robust.stability_plants,
+                                tc.robust.seed)
+    plant_block.cache_clear()
+    for p in plants:
+        plant_block(p.plant_params(cfg.plant), cfg.sample_time_s)
+    misses = plant_block.cache_info().misses
+    for p in plants:
+        plant_block(p.plant_params(cfg.plant), cfg.sample_time_s)
+    assert misses == len(set(p.plant_params(cfg.plant) for p in plants)) > 32
+    assert plant_block.cache_info().misses == misses
 
 
 CHIRP_TOLERANCE = 1e-3  # relative complex error: 0.009 dB and 0.06 deg

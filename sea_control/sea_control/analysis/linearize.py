@@ -47,7 +47,7 @@ from sea_control.analysis.lti import (Block, PeriodicSystem, System, delay, from
                                   interconnect, static)
 
 __all__ = ["ClosedLoop", "LawBlocks", "plant_block", "link_plant_block", "mpc_law_gains",
-           "law_blocks", "close_loop", "build_loop"]
+           "law_blocks", "close_loop", "build_loop", "closed_system"]
 
 
 def _reduced_model(p: PlantParams):
@@ -69,7 +69,12 @@ def _frozen(*mats):
     return mats
 
 
-@functools.lru_cache(maxsize=32)
+# a tuner's check runs the same few hundred perturbed plants at every point (at 32 an
+# LRU over them would miss every time); an entry is a few 3x3 matrices
+PLANT_CACHE = 1024
+
+
+@functools.lru_cache(maxsize=PLANT_CACHE)
 def plant_block(p: PlantParams, dt: float) -> Block:
     """The simulated plant from (tau_phys, d_s, d_l) [N m] to the deflection y [rad].
 
@@ -98,7 +103,7 @@ def plant_block(p: PlantParams, dt: float) -> Block:
     return Block(*_frozen(ad, bd, cd, dd), ("tau_phys", "d_s", "d_l"), ("y",))
 
 
-@functools.lru_cache(maxsize=32)
+@functools.lru_cache(maxsize=PLANT_CACHE)
 def link_plant_block(p: PlantParams, dt: float, with_angle: bool = True) -> Block:
     """The plant as ``plant_block``, with the link's side as outputs too: for a loop
     that feeds the link's state back (an impedance) and for the interaction port.
@@ -407,11 +412,27 @@ def build_loop(cfg: StackConfig, mode: str, plant: PlantParams | None = None,
     dt = cfg.sample_time_s
     law = law or law_blocks(cfg, mode)
     ref_in = "r_mpc" if law.preview else "r"
-    around = [plant_block(plant or cfg.plant, dt), delay("c", "tau_a", extra_delay)]
-    closed = close_loop(law, around + [static([[actuator_gain]], ("tau_a",), ("tau_phys",))],
-                        (ref_in, "d_s", "d_l"), ("y", "tau_a"), dt)
+    around = _around(cfg, plant, extra_delay)
+    closed = closed_system(cfg, mode, plant, extra_delay, actuator_gain, law)
     opened = close_loop(law, around, ("tau_phys", ref_in, "d_s", "d_l"), ("y", "tau_a"), dt)
     return ClosedLoop(mode, closed, opened, cfg.plant.spring_stiffness, law.mpc, law.preview)
+
+
+def _around(cfg: StackConfig, plant: PlantParams | None, extra_delay: int) -> list[Block]:
+    return [plant_block(plant or cfg.plant, cfg.sample_time_s),
+            delay("c", "tau_a", extra_delay)]
+
+
+def closed_system(cfg: StackConfig, mode: str, plant: PlantParams | None = None,
+                  extra_delay: int = 0, actuator_gain: float = 1.0,
+                  law: LawBlocks | None = None) -> System | PeriodicSystem:
+    """``build_loop(...).closed`` alone (the same arguments): what a stability
+    verdict reads, without the opened loop, which costs as much again to build."""
+    law = law or law_blocks(cfg, mode)
+    around = _around(cfg, plant, extra_delay)
+    return close_loop(law, around + [static([[actuator_gain]], ("tau_a",), ("tau_phys",))],
+                      ("r_mpc" if law.preview else "r", "d_s", "d_l"), ("y", "tau_a"),
+                      cfg.sample_time_s)
 
 
 def close_loop(law: LawBlocks, around: list[Block], inputs, outputs,

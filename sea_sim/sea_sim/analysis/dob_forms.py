@@ -58,7 +58,7 @@ from sea_control.force_controller import PAPER_MODES
 from sea_control.params import ConfigError, StackConfig, load_stack_config
 from sea_control.scenario import list_scenarios
 from sea_sim.analysis.frequency import frequency_grid, robustness_metrics
-from sea_control.analysis.linearize import build_loop, law_blocks
+from sea_control.analysis.linearize import build_loop, closed_system, law_blocks
 from sea_sim.analysis.parallel import cpu_seconds, parallel_map
 from sea_sim.analysis.sweep import _scenario, draw_samples, load_sweep_config, run_sweep
 from sea_sim.paper.choices import rankings
@@ -93,8 +93,8 @@ def plant_margins(work) -> dict:
         out[key] = {k: m[k] for k in ("stable",) + MARGIN_KEYS}
     drawn = perturbation.extra_delay_samples
     out["as_drawn_stable"] = out["no_extra_delay" if drawn == 0 else "one_sample_delay"]["stable"] \
-        if drawn in DELAYS.values() else build_loop(cfg, mode, plant=plant, extra_delay=drawn,
-                                                    law=law).is_stable()
+        if drawn in DELAYS.values() else closed_system(cfg, mode, plant=plant,
+                                                       extra_delay=drawn, law=law).is_stable()
     return out
 
 
@@ -143,8 +143,8 @@ def _link_inertia_scan(cfg: StackConfig, mode: str, grid_points: int) -> dict:
 def _stable_job(work) -> bool:
     cfg, mode, perturbation, scenario, delay = work
     law = _law(cfg, mode)
-    return build_loop(cfg, mode, plant=perturbation.plant_params(cfg.plant, scenario),
-                      extra_delay=delay, law=law).is_stable()
+    return closed_system(cfg, mode, plant=perturbation.plant_params(cfg.plant, scenario),
+                         extra_delay=delay, law=law).is_stable()
 
 
 def q1_scan(cfg: StackConfig, plants, scenario, cutoffs_hz, grid_points: int,

@@ -67,7 +67,7 @@ from sea_control.params import (ConfigError, StackConfig, config_dir, from_mappi
                                 load_section, load_stack_config, spec)
 from sea_control.processes import MAX_DURATION_S
 from sea_control.scenario import Scenario, load_scenario, scenario_path
-from sea_control.analysis.linearize import build_loop, law_blocks
+from sea_control.analysis.linearize import closed_system, law_blocks
 from sea_sim.analysis.parallel import BACKENDS, BackendUnavailable, cpu_seconds, parallel_map
 from sea_sim.analysis.perturbed import Perturbation, run
 from sea_sim.batch import Lane, run_lanes
@@ -256,9 +256,9 @@ def linear_stable(cfg: StackConfig, mode: str, perturbation: Perturbation,
     """Is the linear loop (``linearize``: no limits, gravity and noise off) around
     the perturbed plant (times the scenario's J_l / B_l scales), with its extra
     delay, stable?"""
-    loop = build_loop(cfg, mode, plant=perturbation.plant_params(cfg.plant, scenario),
-                      extra_delay=perturbation.extra_delay_samples, law=_law(cfg, mode))
-    return loop.is_stable()
+    return closed_system(cfg, mode, plant=perturbation.plant_params(cfg.plant, scenario),
+                         extra_delay=perturbation.extra_delay_samples,
+                         law=_law(cfg, mode)).is_stable()
 
 
 def _job(work) -> dict:

@@ -71,7 +71,7 @@ from sea_control.params import (ConfigError, DobParams, FfPidParams, MpcParams,
 from sea_control.processes import MAX_DURATION_S
 from sea_control.scenario import Scenario, load_scenario, scenario_path
 from sea_sim.analysis.frequency import frequency_grid, robustness_metrics
-from sea_control.analysis.linearize import build_loop, law_blocks
+from sea_control.analysis.linearize import build_loop, closed_system, law_blocks
 from sea_sim.analysis.parallel import cpu_seconds, parallel_map
 from sea_sim.analysis.perturbed import Perturbation, run
 from sea_sim.analysis.sweep import SweepConfig, draw_samples, linear_stable, load_sweep_config
@@ -387,8 +387,8 @@ def check_stability(cfg: StackConfig, mode: str, plants, delays) -> tuple[float,
     if not plants:
         return 0.0, {"loops": 0, "unstable": 0}
     law = law_blocks(cfg, mode)
-    unstable = sum(not build_loop(cfg, mode, plant=p.plant_params(cfg.plant), extra_delay=d,
-                                  law=law).is_stable()
+    unstable = sum(not closed_system(cfg, mode, plant=p.plant_params(cfg.plant),
+                                     extra_delay=d, law=law).is_stable()
                    for p in plants for d in delays)
     loops = len(plants) * len(delays)
     return 10.0 * unstable / loops, {"loops": loops, "unstable": unstable}
