@@ -118,6 +118,20 @@ def test_the_periodic_gain_margin_is_where_the_loop_goes_unstable(cfg, mode):
         assert 0.0 < m["phase_margin_deg"] < 180.0
 
 
+@pytest.mark.parametrize("gain", [1.0, 0.3, 4.0])
+def test_the_margins_walk_their_path_in_chunks_as_value_by_value(cfg, monkeypatch, gain):
+    """The path's multipliers in stacked chunks give the margins a walk value by value
+    gives, to the bit (the margins found early, late, in a later chunk or at the
+    path's first value)."""
+    from sea_control.analysis import margins
+    loops = [build_loop(_at(cfg, 3), mode, extra_delay=delay, actuator_gain=gain)
+             for mode in ("mpc_dob", "mpc") for delay in (0, 1)]
+    chunked = [margins.periodic_margins(loop) for loop in loops]
+    monkeypatch.setattr(margins, "PATH_CHUNK", 1)
+    assert [margins.periodic_margins(loop) for loop in loops] == chunked
+    assert any(v is not None for m in chunked for v in m.values())
+
+
 def test_an_unstable_periodic_loop_has_no_margins(cfg):
     slow = _at(cfg, 3)
     loop = build_loop(slow, "mpc_dob", extra_delay=1, actuator_gain=50.0)

@@ -215,8 +215,9 @@ def interconnect(blocks: list[Block], inputs, outputs, dt: float) -> System:
 
 
 def monodromy(a_phases) -> np.ndarray:
-    """A_{n-1} ... A_1 A_0 of the phases' state matrices (complex ones too)."""
-    phi = np.eye(a_phases[0].shape[0], dtype=np.result_type(*a_phases))
+    """A_{n-1} ... A_1 A_0 of the phases' state matrices (complex ones too; stacked
+    ones, (..., n, n), product by product)."""
+    phi = np.eye(a_phases[0].shape[-1], dtype=np.result_type(*a_phases))
     for a in a_phases:
         phi = a @ phi
     return phi

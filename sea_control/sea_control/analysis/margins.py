@@ -102,12 +102,17 @@ def margins(loop: ClosedLoop, grid: np.ndarray, gain_range_db: float = GAIN_RANG
             "delay_margin_samples": delay}
 
 
+PATH_CHUNK = 32  # path values whose multipliers are found in one stacked call
+
+
 def _closed_under_gain(loop: ClosedLoop):
-    """g -> the phases' closed-loop A with tau_phys = g tau_a (g complex allowed)."""
+    """g -> the phases' closed-loop A with tau_phys = g tau_a (g complex allowed);
+    g an array (G,) of gains -> each phase's A stacked, (G, n, n)."""
     phases = loop.opened.phases
     i, o = phases[0].inputs.index("tau_phys"), phases[0].outputs.index("tau_a")
 
-    def a_of(g: complex) -> list[np.ndarray]:
+    def a_of(g) -> list[np.ndarray]:
+        g = g[:, None, None] if np.ndim(g) else g
         return [ph.a + (g / (1.0 - g * ph.d[o, i])) * np.outer(ph.b[:, i], ph.c[o])
                 for ph in phases]
     return a_of
@@ -120,12 +125,16 @@ def _multipliers(a_phases) -> np.ndarray:
 def _first_unstable(radius, values: np.ndarray):
     """The first of ``values`` (a path of gains, from the nominal on) where the
     frame's largest multiplier reaches the unit circle, refined; None if never.
-    The path is walked in order and left at the first such value."""
-    for j, v in enumerate(values):
-        if radius(v) >= 1.0:
+    The path is walked in order and left at the first such value; ``radius`` takes
+    one value or an array of them (``PATH_CHUNK`` at a time: elementwise the same
+    numbers, a few calls instead of one per value)."""
+    for start in range(0, len(values), PATH_CHUNK):
+        hit = np.flatnonzero(radius(values[start:start + PATH_CHUNK]) >= 1.0)
+        if hit.size:
+            j = start + int(hit[0])
             if j == 0:
                 return values[0]
-            return brentq(lambda x: radius(x) - 1.0, values[j - 1], v, xtol=1e-10)
+            return brentq(lambda x: radius(x) - 1.0, values[j - 1], values[j], xtol=1e-10)
     return None
 
 
@@ -148,11 +157,15 @@ def periodic_margins(loop: ClosedLoop, gain_range_db: float = GAIN_RANGE_DB,
     a_of = _closed_under_gain(loop)
     frame_s = loop.dt * loop.periods
 
+    def radius(gain):   # the largest multiplier's modulus, per gain if an array
+        r = np.max(np.abs(_multipliers(a_of(gain))), axis=-1)
+        return r if np.ndim(gain) else float(r)
+
     def radius_db(gain_db):
-        return float(np.max(np.abs(_multipliers(a_of(10.0 ** (gain_db / 20.0))))))
+        return radius(10.0 ** (gain_db / 20.0))
 
     def radius_deg(deg):
-        return float(np.max(np.abs(_multipliers(a_of(np.exp(-1j * math.radians(deg)))))))
+        return radius(np.exp(-1j * (np.radians(deg) if np.ndim(deg) else math.radians(deg))))
 
     def critical_hz(g) -> float:
         mult = _multipliers(a_of(g))
