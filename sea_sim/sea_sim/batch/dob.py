@@ -15,21 +15,27 @@ __all__ = ["BatchDob"]
 
 
 class BatchDob:
+    """Both filters of every lane's observer in one bank (F of the lanes, then Q1 of
+    the lanes): one step a period for the two."""
+
     def __init__(self, observers: list[DisturbanceObserver]):
-        lanes = (len(observers),)
+        self.lanes = len(observers)
         self.ahead = np.array([o.reads_ahead for o in observers])
         self.any_ahead = bool(self.ahead.any())
-        self.inverse = FilterBank([o.inverse_model_filter for o in observers], lanes)
-        self.q1 = FilterBank([o.q1_filter for o in observers], lanes)
+        self.bank = FilterBank([o.inverse_model_filter for o in observers]
+                               + [o.q1_filter for o in observers], (2 * self.lanes,))
+        self._inputs = np.zeros(2 * self.lanes)
 
     def step(self, deflection: np.ndarray, applied_torque_prev: np.ndarray) -> np.ndarray:
         """theta_d[k] [rad], tau[k-1] [N m] per lane -> the estimate [N m] per lane."""
-        from_y = self.inverse.step(deflection)
-        from_tau = self.q1.step(applied_torque_prev)
-        if self.any_ahead:
-            from_tau = np.where(self.ahead, self.q1.peek(), from_tau)
-        return from_y - from_tau
+        n, x = self.lanes, self._inputs
+        x[:n] = deflection
+        x[n:] = applied_torque_prev
+        out = self.bank.step(x)
+        from_tau = out[n:]
+        if self.any_ahead:   # fed tau[k-1], Q1's next output less its feedthrough
+            from_tau = np.where(self.ahead, self.bank.peek()[n:], from_tau)
+        return out[:n] - from_tau
 
     def clear(self, lanes: np.ndarray) -> None:
-        self.inverse.clear(lanes)
-        self.q1.clear(lanes)
+        self.bank.clear(np.concatenate((lanes, lanes)))

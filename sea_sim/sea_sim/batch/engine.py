@@ -124,8 +124,11 @@ def _run(lanes: list[Lane], n: int, dt: float, force_bound_nm: float,
     gain = 1.0 - q0
     limit = np.array([c.limit for c in controllers])
     k_spring = np.array([lane.cfg.plant.spring_stiffness for lane in lanes])
-    inside = (lambda f: np.abs(f) <= force_bound_nm) if math.isfinite(force_bound_nm) \
-        else np.isfinite   # NaN fails either test
+    bounded = math.isfinite(force_bound_nm)
+    inside = (lambda f: np.abs(f) <= force_bound_nm) if bounded else np.isfinite
+    # every lane inside, from the largest |force| (a Python float; NaN fails both)
+    all_inside = (lambda peak: peak <= force_bound_nm) if bounded else math.isfinite
+    neg_limit = -limit
     if pid is not None:
         half = gain[pids] * limit[pids]   # the window of u_c the motor torque leaves unclipped
     mpc_refs = [(rows, m, scen[rows][:, None], k_spring[rows, None]) for rows, m in mpcs]
@@ -144,9 +147,9 @@ def _run(lanes: list[Lane], n: int, dt: float, force_bound_nm: float,
     for k in range(n):
         true = plant.true_deflection()
         force = k_spring * true
-        ok = inside(force)
-        if not ok.all():
-            bad = alive & ~ok
+        abs_force = np.abs(force)
+        if not all_inside(float(abs_force.max())):
+            bad = alive & ~inside(force)
             if bad.any():  # stopped here: zero the lane's states, so no inf or NaN spreads
                 steps[bad] = k
                 alive &= ~bad
@@ -159,11 +162,11 @@ def _run(lanes: list[Lane], n: int, dt: float, force_bound_nm: float,
                     pid.clear(bad[pids])
                 true = plant.true_deflection()
                 force = k_spring * true
+                abs_force = np.abs(force)
         measured = true + plant.noise[:, k] if noisy else true
         applied_prev = plant.applied
         tau_ref = reference[0, k] if one_scenario else reference[scen, k]
         e = tau_ref - force
-        abs_force = np.abs(force)
         if not all_alive:   # a stopped lane's plant still feels its disturbances
             e = np.where(alive, e, 0.0)
             abs_force = np.where(alive, abs_force, 0.0)
@@ -189,7 +192,7 @@ def _run(lanes: list[Lane], n: int, dt: float, force_bound_nm: float,
         tau = (u_c - d_hat) / gain
         over = np.abs(tau) > limit
         saturated += over if all_alive else alive & over
-        tau = np.minimum(np.maximum(tau, -limit), limit)   # NaN stays NaN: zeroed below
+        tau = np.minimum(np.maximum(tau, neg_limit), limit)   # NaN stays NaN: zeroed below
         if not all_alive or np.isnan(tau).any():   # nothing non-finite to a motor
             tau = np.where(alive & ~np.isnan(tau), tau, 0.0)
         if record:

@@ -28,16 +28,20 @@ class FilterBank:
         self.a = np.stack([pad(f.a) for f in filters])
         self.order = order
         self.z = np.zeros(tuple(shape) + (order,))
+        # the columns a step reads, contiguous once (a step is a few small products)
+        self._b0 = self.b[:, 0].copy()
+        self._b_rest = self.b[:, 1:].copy()
+        self._a_rest = self.a[:, 1:].copy()
 
     def step(self, x: np.ndarray) -> np.ndarray:
         """Advance every lane with input ``x`` (shape of the lanes); the outputs."""
-        y = self.b[:, 0] * x + self.z[..., 0] if self.order else self.b[:, 0] * x
         if not self.order:
-            return y
+            return self._b0 * x
+        y = self._b0 * x + self.z[..., 0]
         # z_i = z_{i+1} + b_{i+1} x - a_{i+1} y, summed as DiscreteFilter.step sums it
-        z = self.b[:, 1:] * x[..., None]
+        z = self._b_rest * x[..., None]
         z[..., :-1] += self.z[..., 1:]
-        z -= self.a[:, 1:] * y[..., None]
+        z -= self._a_rest * y[..., None]
         self.z = z
         return y
 

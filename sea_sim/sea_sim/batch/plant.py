@@ -108,6 +108,17 @@ class BatchPlant:
         self._queue = np.zeros((lanes, int(self.delay.max(initial=0)) + 1))
         self._lane = np.arange(lanes)
         self._u = np.zeros((lanes, 1, 5 + 2 * n))   # the period's inputs, see period_maps
+        # views of it and the scratch of a period, made once (a period of a few lanes
+        # is a few dozen small numpy calls: each slice made per call would count)
+        self._u_x, self._u_tau = self._u[:, 0, :4], self._u[:, 0, 4]
+        self._u_spring, self._u_link = self._u[:, 0, 5:5 + n], self._u[:, 0, 5 + n:]
+        self._spring0 = spring[self.scenario[0]]   # (n_periods, substeps): one scenario
+        self._link0 = link[self.scenario[0]]
+        self._neg_limit = -self.limit
+        self._free = np.zeros((lanes, 1, n + 4))
+        self._y = np.zeros((lanes, 1, n + 4))
+        self._s = np.zeros((lanes, 1, n))
+        self._free_theta, self._y_theta = self._free[..., :n], self._y[..., :n]
         self._x = np.zeros((lanes, 4))
         self.applied = np.zeros(lanes)
 
@@ -136,21 +147,26 @@ class BatchPlant:
 
     def step(self, k: int, motor_torque: np.ndarray) -> None:
         """One period holding ``motor_torque`` (L,) clipped to each plant's limit."""
-        n = self.substeps
-        tau = np.clip(motor_torque, -self.limit, self.limit)
-        u = self._u
-        u[:, 0, :4] = self._x
-        u[:, 0, 4] = tau
-        s = 0 if self.one_scenario else self.scenario
-        u[:, 0, 5:5 + n] = self.spring[s, k]
-        u[:, 0, 5 + n:] = self.link[s, k]
-        free = np.matmul(u, self.m)                   # (L, 1, n + 4), gravity aside
+        tau = np.minimum(np.maximum(motor_torque, self._neg_limit), self.limit)  # NaN stays
+        self._u_x[...] = self._x
+        self._u_tau[...] = tau
+        if self.one_scenario:
+            self._u_spring[...] = self._spring0[k]
+            self._u_link[...] = self._link0[k]
+        else:
+            self._u_spring[...] = self.spring[self.scenario, k]
+            self._u_link[...] = self.link[self.scenario, k]
+        free = np.matmul(self._u, self.m, out=self._free)   # (L, 1, n + 4), gravity aside
         y = free
         if self.iterations:
-            y = free + np.matmul(np.sin(free[..., :n]), self.g)
-            for _ in range(self.iterations - 1):
-                y = free + np.matmul(np.sin(y[..., :n]), self.g)
-        self._x = y[:, 0, n:]
+            # y = free + sin(theta_l) G, theta_l from gravity's absence, then from y
+            y, s, theta = self._y, self._s, self._free_theta
+            for _ in range(self.iterations):
+                np.matmul(np.sin(theta, out=s), self.g, out=y)
+                y += free
+                theta = self._y_theta
+        # the state read until the next period writes y (the inputs above read it first)
+        self._x = y[:, 0, self.substeps:]
         self.applied = tau
 
     def clear(self, lanes: np.ndarray) -> None:
