@@ -135,6 +135,20 @@ def test_figures_zoom_on_an_edge_and_a_disturbance_step(cfg, scenario, tmp_path)
     assert path.stat().st_size > 10_000
 
 
+def test_figures_run_on_the_batch_engine_and_say_so(tmp_path):
+    from sea_control.params import load_stack_config
+    from sea_sim.paper import readings_figures, table3
+    assert readings_figures.main(["--scenarios", "4", "--out", str(tmp_path)]) == 0
+    doc = json.loads((tmp_path / "rms.json").read_text())
+    assert {"rows", "config", "overrides"} <= doc.keys()
+    assert doc["engine"] == "batch" and doc["wall_s"] > 0 and doc["cpu_s"] > 0
+    assert doc["cpu_s_per_run"] == pytest.approx(doc["cpu_s"] / 3, abs=0.01)  # both rounded
+    assert (tmp_path / "scenario_4.png").stat().st_size > 10_000
+    rows = table3.run_table(load_stack_config(), ["4"], list(doc["rows"]["4"]), 1,
+                            engine="batch")
+    assert doc["rows"]["4"] == {r.mode: round(r.rms_error, 6) for r in rows}
+
+
 def test_the_variants_layer_on_sea_yaml_and_are_readings_of_the_search():
     """config/variants/*.yaml are partial files of the search's choices: layered on
     sea.yaml they build, and each is one of the readings (its choices at a level)."""

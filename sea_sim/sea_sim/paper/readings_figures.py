@@ -8,7 +8,11 @@ Each PNG, ``<out>/scenario_<row>.png``: the spring torque of MPC, MPC+DOB and
 FF+PID+DOB against the reference over the whole run (top), then the first
 reference edge after 0.5 s (a sine reference: its first peak) and the first
 disturbance step (sine disturbances: one period of them) zoomed, force above and
-tracking error below. ``<out>/rms.json``: the runs' RMS, row -> mode [N m].
+tracking error below. ``<out>/rms.json``: the runs' RMS, row -> mode [N m]
+(``rows``), ``config``, ``overrides``, and how they were run: ``engine`` (``batch``,
+the default: every run together, ``sea_sim.batch``; ``loop``: a scalar loop per run
+in ``--jobs`` processes), ``wall_s``, ``cpu_s`` (this process and its workers),
+``cpu_s_per_run``.
 """
 from __future__ import annotations
 
@@ -16,12 +20,14 @@ import argparse
 import json
 import os
 import sys
+import time
 from pathlib import Path
 
 from sea_control.force_controller import PAPER_MODES
 from sea_control.params import config_dir, load_layered, load_stack_config
 from sea_control.scenario import Scenario, list_scenarios, load_scenario, scenario_path
-from sea_sim.paper.table3 import apply_overrides, run_table
+from sea_sim.analysis.parallel import cpu_seconds
+from sea_sim.paper.table3 import ENGINES, apply_overrides, run_table
 
 __all__ = ["zoom_windows", "plot_scenario", "main"]
 
@@ -100,7 +106,11 @@ def main(argv=None) -> int:
     ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE")
     ap.add_argument("--scenarios", nargs="*", default=None)
     ap.add_argument("--out", default="results/fig5_6")
-    ap.add_argument("--jobs", type=int, default=os.cpu_count() or 1)
+    ap.add_argument("--jobs", type=int, default=os.cpu_count() or 1,
+                    help="processes of the loop engine (the batch engine runs in one)")
+    ap.add_argument("--engine", choices=ENGINES, default="batch",
+                    help="batch: every run together in numpy (default); loop: one "
+                         "scalar loop per run")
     args = ap.parse_args(argv)
     try:
         cfg = load_layered([config_dir() / "sea.yaml", args.config]) if args.config \
@@ -113,12 +123,16 @@ def main(argv=None) -> int:
         return 2
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    results = run_table(cfg, names, list(PAPER_MODES), args.jobs)
+    t0, c0 = time.perf_counter(), cpu_seconds()
+    results = run_table(cfg, names, list(PAPER_MODES), args.jobs, engine=args.engine)
+    wall, cpu = time.perf_counter() - t0, cpu_seconds() - c0
     rows: dict = {}
     for r in results:
         rows.setdefault(r.scenario, {})[r.mode] = round(r.rms_error, 6)
-    (out / "rms.json").write_text(json.dumps({"rows": rows, "config": cfg.source,
-                                              "overrides": args.set}, indent=1))
+    (out / "rms.json").write_text(json.dumps(
+        {"rows": rows, "config": cfg.source, "overrides": args.set, "engine": args.engine,
+         "wall_s": round(wall, 2), "cpu_s": round(cpu, 2),
+         "cpu_s_per_run": round(cpu / len(results), 4)}, indent=1))
     for sc in scenarios:
         runs = [r for r in results if r.scenario == sc.name]
         path = plot_scenario(runs, sc, out / f"scenario_{sc.name}.png")
