@@ -8,7 +8,8 @@ scenario, mode) and every lane advances together, period by period, in numpy:
   matrices, gravity torque and substeps, and the substeps, the held torque, the
   disturbances sampled at the plant's own substep times and gravity's sin(theta_l)
   are applied as ``SeaPlant.step`` applies them;
-- the DOB is each form's ``DisturbanceObserver`` filters, stepped as it steps them;
+- the DOB is each form's ``DisturbanceObserver`` filters, stepped as it steps them
+  (the batched engine's, ``sea_sim.batch.dob``);
 - the MPC is each reading's ``ModelPredictiveController``: its Kalman gain, models
   and condensed QP data (``condensed_law``). With no input limit in the way the
   QP's optimum is the unconstrained one, a matrix product; where a planned move
@@ -37,6 +38,7 @@ from sea_control.mpc import solve_box_qp
 from sea_control.nominal_model import NominalPlant
 from sea_control.params import StackConfig
 from sea_control.scenario import Scenario
+from sea_sim.batch.dob import BatchDob
 from sea_sim.batch.filters import FilterBank
 from sea_sim.batch.qp import box_qp_lanes
 from sea_sim.sim.inprocess import build_plant, reference_preview
@@ -143,7 +145,8 @@ class _Plant:
 
 
 class _Dob:
-    """DisturbanceObserver.step over lanes (..., V); a ``None`` form gives no estimate."""
+    """The batched engine's DOB (``sea_sim.batch.dob``) over lanes (..., V), one form
+    per V; a ``None`` form gives no estimate."""
 
     def __init__(self, cfg: StackConfig, forms: list[str | None], shape):
         nominal = NominalPlant.from_params(cfg.plant)
@@ -151,18 +154,15 @@ class _Dob:
         obs = [DisturbanceObserver.from_params(
             nominal, dataclasses.replace(cfg.dob, form=f or cfg.dob.form), dt) for f in forms]
         self.use = np.array([f is not None for f in forms])
-        self.ahead = np.array([o.reads_ahead for o in obs])
         self.q0 = np.array([o.torque_feedthrough if f == "current_torque" else 0.0
                             for o, f in zip(obs, forms)])
-        self.inverse = FilterBank([o.inverse_model_filter for o in obs], shape)
-        self.q1 = FilterBank([o.q1_filter for o in obs], shape)
+        self.observers = BatchDob(obs, shape)
 
     def step(self, deflection, applied_prev):
-        from_y = self.inverse.step(deflection)
-        from_tau = self.q1.step(applied_prev)
-        if self.ahead.any():
-            from_tau = np.where(self.ahead, self.q1.peek(), from_tau)
-        return np.where(self.use, from_y - from_tau, 0.0)
+        return np.where(self.use, self.observers.step(deflection, applied_prev), 0.0)
+
+    def clear(self, lanes: np.ndarray) -> None:
+        self.observers.clear(lanes)
 
 
 def _fine_squares(plant: _Plant, reference_fine: np.ndarray, k: int, k_spring: float):
@@ -256,8 +256,7 @@ def run_mpc_lanes(cfg: StackConfig, mpc_changes: list[dict], scenarios: list[Sce
             z_pred[bad_mpc] = 0.0
             u[bad_mpc] = 0.0
             bad3 = bad.reshape(S, C, V)
-            dob.inverse.z[bad3] = 0.0
-            dob.q1.z[bad3] = 0.0
+            dob.clear(bad3)
             deflection = plant.deflection
             force = k_spring * deflection
         e = ref[:, k, None] - force
