@@ -30,6 +30,8 @@ from sea_sim.batch.plant import BatchPlant
 
 __all__ = ["LaneResults", "run_lanes"]
 
+_max, _sum = np.maximum.reduce, np.add.reduce   # without ndarray.max's Python layer
+
 
 @dataclass
 class LaneResults:
@@ -148,7 +150,7 @@ def _run(lanes: list[Lane], n: int, dt: float, force_bound_nm: float,
         true = plant.true_deflection()
         force = k_spring * true
         abs_force = np.abs(force)
-        if not all_inside(float(abs_force.max())):
+        if not all_inside(float(_max(abs_force))):
             bad = alive & ~inside(force)
             if bad.any():  # stopped here: zero the lane's states, so no inf or NaN spreads
                 steps[bad] = k
@@ -193,7 +195,8 @@ def _run(lanes: list[Lane], n: int, dt: float, force_bound_nm: float,
         over = np.abs(tau) > limit
         saturated += over if all_alive else alive & over
         tau = np.minimum(np.maximum(tau, neg_limit), limit)   # NaN stays NaN: zeroed below
-        if not all_alive or np.isnan(tau).any():   # nothing non-finite to a motor
+        # nothing non-finite to a motor (tau is clipped: its sum is NaN only with a NaN)
+        if not all_alive or math.isnan(_sum(tau)):
             tau = np.where(alive & ~np.isnan(tau), tau, 0.0)
         if record:
             series["reference_torque"][:, k] = tau_ref

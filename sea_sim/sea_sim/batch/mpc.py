@@ -17,6 +17,8 @@ from sea_sim.batch.qp import solve_limited
 
 __all__ = ["BatchMpc"]
 
+_max, _min = np.maximum.reduce, np.minimum.reduce   # without ndarray.max's Python layer
+
 
 class BatchMpc:
     """Parameters
@@ -68,16 +70,20 @@ class BatchMpc:
         q = z @ self.q_z_t + self.q_u * u_prev[:, None] + ref_term
         plan = -(q @ self.h_inv_t)
         du = plan[:, 0]
-        absolute = u_prev[:, None] + np.cumsum(plan, axis=1)
-        blocked = alive & ((absolute.max(axis=1) > self.u_max)
-                           | (absolute.min(axis=1) < self.u_min))
-        if blocked.any():
-            rows = np.flatnonzero(blocked)
-            du = du.copy()
-            du[rows], self.fixed[rows] = solve_limited(self.mpc, self.law, q[rows],
-                                                       u_prev[rows], self.fixed[rows])
-            self.limit_solves += blocked
-        self.u = np.clip(u_prev + du, self.u_min, self.u_max)
+        absolute = u_prev[:, None] + plan.cumsum(axis=1)
+        # every lane's planned moves inside the limits (the usual case): no lane to test
+        # one by one (NaN fails the test and is tested: a stopped lane is not solved)
+        if not (_max(absolute, axis=None) <= self.u_max
+                and _min(absolute, axis=None) >= self.u_min):
+            blocked = alive & ((_max(absolute, axis=1) > self.u_max)
+                               | (_min(absolute, axis=1) < self.u_min))
+            if blocked.any():
+                rows = np.flatnonzero(blocked)
+                du = du.copy()
+                du[rows], self.fixed[rows] = solve_limited(self.mpc, self.law, q[rows],
+                                                           u_prev[rows], self.fixed[rows])
+                self.limit_solves += blocked
+        self.u = np.minimum(np.maximum(u_prev + du, self.u_min), self.u_max)
         self.z_pred = z @ self.a1_t + self.b1 * self.u[:, None]
         return self.u
 

@@ -18,7 +18,9 @@ iteration s <- sin(theta_l(s)) from gravity's absence: each iteration makes one
 more substep's s exact (n iterations: all of them, and x_n), and the error shrinks
 by the norm of G's theta_l part per iteration (~2e-5 for config/sea.yaml's plant:
 4 iterations, not 10), so ``_iterations`` stops it once that has reached rounding. The result is the
-scalar recursion's to rounding (the sums in another order).
+scalar recursion's to rounding (the sums in another order). An iteration takes the
+sines only of the substeps not yet exact (the others' stay bit for bit: G's zeros
+are exact) and, but for the last, the product with G's theta_l columns only.
 """
 from __future__ import annotations
 
@@ -118,7 +120,12 @@ class BatchPlant:
         self._free = np.zeros((lanes, 1, n + 4))
         self._y = np.zeros((lanes, 1, n + 4))
         self._s = np.zeros((lanes, 1, n))
-        self._free_theta, self._y_theta = self._free[..., :n], self._y[..., :n]
+        self._free_theta = self._free[..., :n]
+        self._theta = np.zeros((lanes, 1, n))
+        self._g_theta = np.ascontiguousarray(self.g[..., :n])
+        # (theta_l, its sines) of each iteration's substeps not yet settled, as views
+        self._sines = [((self._free_theta if i == 0 else self._theta)[..., i:],
+                        self._s[..., i:]) for i in range(min(self.iterations, n))]
         self._x = np.zeros((lanes, 4))
         self.applied = np.zeros(lanes)
 
@@ -159,12 +166,19 @@ class BatchPlant:
         free = np.matmul(self._u, self.m, out=self._free)   # (L, 1, n + 4), gravity aside
         y = free
         if self.iterations:
-            # y = free + sin(theta_l) G, theta_l from gravity's absence, then from y
-            y, s, theta = self._y, self._s, self._free_theta
-            for _ in range(self.iterations):
-                np.matmul(np.sin(theta, out=s), self.g, out=y)
-                y += free
-                theta = self._y_theta
+            # y = free + sin(theta_l) G, theta_l from gravity's absence, then from the
+            # last iteration's; only the last needs x_n (G's last 4 columns). Iteration i
+            # leaves theta_l at substeps 0..i as they stay (G strictly lower triangular
+            # there, its zeros exact): their sines are kept, not taken again
+            *first, last = self._sines
+            for theta, s in first:
+                np.sin(theta, out=s)
+                np.matmul(self._s, self._g_theta, out=self._theta)
+                self._theta += self._free_theta
+            theta, s = last
+            np.sin(theta, out=s)
+            y = np.matmul(self._s, self.g, out=self._y)
+            y += free
         # the state read until the next period writes y (the inputs above read it first)
         self._x = y[:, 0, self.substeps:]
         self.applied = tau
