@@ -210,6 +210,8 @@ def test_the_sweep_on_both_engines_gives_the_same_runs(cfg):
     batch = sweep.run_sweep(exact, sc, jobs=1, progress=False)
     loop = sweep.run_sweep(exact, sc, jobs=1, progress=False, engine="loop")
     assert batch["engine"] == "batch" and loop["engine"] == "loop"
+    runs = 5 * len(sc.modes)   # the samples' and the nominal plant's
+    assert batch["cpu_s_per_run"] == pytest.approx(batch["cpu_s"] / runs, abs=0.01)
     assert len(batch["runs"]) == len(loop["runs"]) == 4 * len(sc.modes)
     for b, lo in zip(batch["runs"], loop["runs"]):
         assert (b["sample"], b["mode"], b["perturbation"]) == \

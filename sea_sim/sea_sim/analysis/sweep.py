@@ -25,7 +25,9 @@ unstable share is reported beside them.
 Writes ``<out>/sweep.json``::
 
     {"scenario", "duration_s", "method", "samples", "seed", "engine", "backend", "jobs",
-     "wall_s", "cpu_s" (local backend: CPU time of all workers), "load_average_1min":
+     "wall_s", "cpu_s" (local backend: CPU time of all workers), "cpu_s_per_run" (of
+     every closed-loop run, the nominal ones included; its linear check in it),
+     "load_average_1min":
      [before, after], "config_source", "stack_source",
      "unstable_definition": {"rms_nm", "force_bound_nm"},
      "parameters": {name: {distribution, low, high, values, value}},
@@ -361,6 +363,7 @@ def run_sweep(cfg: StackConfig, sc: SweepConfig, backend: str = "local", jobs: i
             "samples": len(samples), "seed": sc.seed, "engine": engine, "backend": backend,
             "jobs": jobs,
             "wall_s": round(wall, 2), "cpu_s": round(cpu, 2) if backend == "local" else None,
+            "cpu_s_per_run": round(cpu / len(work), 4) if backend == "local" else None,
             "load_average_1min": [round(load_before, 2),
                                                              round(os.getloadavg()[0], 2)],
             "config_source": sc.source, "stack_source": cfg.source,
