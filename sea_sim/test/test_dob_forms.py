@@ -127,6 +127,7 @@ def test_dob_forms_writes_its_keys_and_refuses_bad_arguments(tmp_path, capsys):
         "nominal_one_sample_phase_margin_deg", "nominal_one_sample_sensitivity_peak_db"}
     assert doc["sweep_config"]["samples"] == 2
     assert doc["engine"] == "batch" and doc["cpu_s"] >= 0.0
+    assert doc["wall_s"] > 0.0 and doc["runs"] == 0 and doc["cpu_s_per_run"] is None  # --no-table3
     for mode in ("mpc_dob", "ff_pid_dob"):
         s = entry["sweep_plants"][mode]
         assert s["no_extra_delay"]["plants"] == 2
@@ -142,14 +143,30 @@ def test_dob_forms_writes_its_keys_and_refuses_bad_arguments(tmp_path, capsys):
     merged = tmp_path / "merged"
     assert dob_forms.main(["--merge", str(tmp_path / "dob_forms.json"), str(tmp_path / "b.json"),
                            "--out", str(merged)]) == 0
-    assert set(json.loads((merged / "dob_forms.json").read_text())["forms"]) == {
-        "current_torque", "zoh_previous_torque"}
+    both = json.loads((merged / "dob_forms.json").read_text())
+    assert set(both["forms"]) == {"current_torque", "zoh_previous_torque"}
+    assert both["runs"] == 0 and both["cpu_s_per_run"] is None
     (tmp_path / "c.json").write_text(json.dumps(dict(other, grid_points=7)))
     assert dob_forms.main(["--merge", str(tmp_path / "dob_forms.json"), str(tmp_path / "c.json"),
                            "--out", str(merged)]) == 2
     assert "'grid_points' differs" in capsys.readouterr().err
     assert dob_forms.main(["--q1-scan", "600", "--out", str(tmp_path)]) == 2
     assert "--q1-scan 600:" in capsys.readouterr().err
+
+
+def test_dob_forms_counts_its_closed_loop_runs(tmp_path):
+    """Table III's runs of a form (all rows x the paper's modes) are its runs; the CPU
+    per run is the whole command's CPU over them."""
+    import json
+    from sea_control.force_controller import PAPER_MODES
+    from sea_control.scenario import list_scenarios
+    from sea_sim.analysis import dob_forms
+    assert dob_forms.main(["--forms", "current_torque", "--samples", "1", "--grid-points",
+                           "60", "--jobs", "1", "--no-progress", "--q1-scan", "150",
+                           "--out", str(tmp_path)]) == 0
+    doc = json.loads((tmp_path / "dob_forms.json").read_text())
+    assert doc["runs"] == len(list_scenarios()) * len(PAPER_MODES)
+    assert doc["cpu_s_per_run"] == pytest.approx(doc["cpu_s"] / doc["runs"], abs=0.01)
 
 
 def test_q1_scan_a_cutoff_below_the_heavy_links_resonance_keeps_it_stable(cfg, scenario):

@@ -34,7 +34,9 @@ For each form (``sea_control.dob``; everything else from the stack file):
 
 Writes ``<out>/dob_forms.json``: {"forms": {form: {"table3", "nominal",
 "link_inertia_scan", "sweep_plants", "q1_scan", "sweep"?}}, "default_form", "modes", "sweep_config",
-"grid_points", "stack_source", "engine", "wall_s", "cpu_s", "load_average_1min"}.
+"grid_points", "stack_source", "engine", "wall_s", "cpu_s", "runs" (closed-loop runs
+made), "cpu_s_per_run" (``cpu_s`` over them, the linear analysis included; null
+without runs), "load_average_1min"}.
 
 The simulated parts (``table3``, ``sweep``) run on the batched engine
 (``--engine batch``, the default; ``sea_sim.batch``) or a scalar loop per run
@@ -185,6 +187,7 @@ def compare_forms(cfg: StackConfig, forms, samples: int | None = None, jobs: int
     plants = draw_samples(sc)
     t0, c0 = time.perf_counter(), cpu_seconds()
     load0 = os.getloadavg()[0]
+    runs = 0
     doc: dict = {"forms": {}, "default_form": cfg.dob.form, "modes": list(DOB_MODES),
                  "sweep_config": {"source": sc.source, "scenario": sc.scenario,
                                   "samples": len(plants), "seed": sc.seed},
@@ -200,6 +203,7 @@ def compare_forms(cfg: StackConfig, forms, samples: int | None = None, jobs: int
             for r in results:
                 rows.setdefault(r.scenario, {})[r.mode] = round(r.rms_error, 6)
             entry["table3"] = {"rows": rows, "rankings": rankings(rows)}
+            runs += len(results)
         entry["nominal"] = {m: _nominal(fcfg, m, grid_points) for m in DOB_MODES}
         entry["link_inertia_scan"] = {m: _link_inertia_scan(fcfg, m, grid_points)
                                       for m in DOB_MODES}
@@ -216,9 +220,12 @@ def compare_forms(cfg: StackConfig, forms, samples: int | None = None, jobs: int
             swept = run_sweep(fcfg, dataclasses.replace(sc, modes=DOB_MODES), "local", jobs,
                               progress=progress, engine=engine)
             entry["sweep"] = swept["modes"]
+            runs += len(swept["runs"]) + len(DOB_MODES)   # and the nominal plant's
         doc["forms"][form] = entry
     doc["wall_s"] = round(time.perf_counter() - t0, 1)
     doc["cpu_s"] = round(cpu_seconds() - c0, 1)   # this process and its finished workers
+    doc["runs"] = runs
+    doc["cpu_s_per_run"] = _per_run(doc)
     doc["load_average_1min"] = [round(load0, 2), round(os.getloadavg()[0], 2)]
     return doc
 
@@ -227,7 +234,8 @@ def merge(paths) -> dict:
     """One document from several (``--merge``); a different sweep set-up, grid or
     overrides is refused (ValueError naming the file)."""
     docs = [json.loads(p.read_text()) for p in paths]
-    out = dict(docs[0], forms={}, wall_s=0.0, cpu_s=0.0, merged_from=[str(p) for p in paths])
+    out = dict(docs[0], forms={}, wall_s=0.0, cpu_s=0.0, runs=0,
+               merged_from=[str(p) for p in paths])
     for p, d in zip(paths, docs):
         for key in ("sweep_config", "grid_points", "overrides", "stack_source", "engine"):
             if d.get(key) != docs[0].get(key):
@@ -235,7 +243,13 @@ def merge(paths) -> dict:
         out["forms"].update(d["forms"])
         out["wall_s"] = round(out["wall_s"] + d["wall_s"], 1)
         out["cpu_s"] = round(out["cpu_s"] + d.get("cpu_s", 0.0), 1)
+        out["runs"] += d.get("runs", 0)
+    out["cpu_s_per_run"] = _per_run(out)
     return out
+
+
+def _per_run(doc: dict):
+    return round(doc["cpu_s"] / doc["runs"], 4) if doc.get("runs") else None
 
 
 def _fmt(v, spec=".2f") -> str:
