@@ -71,7 +71,7 @@ from sea_control.params import (ConfigError, DobParams, FfPidParams, MpcParams,
 from sea_control.processes import MAX_DURATION_S
 from sea_control.scenario import Scenario, load_scenario, scenario_path
 from sea_sim.analysis.frequency import frequency_grid, robustness_metrics
-from sea_control.analysis.linearize import build_loop, closed_system, law_blocks
+from sea_control.analysis.linearize import LawBlocks, build_loop, closed_system, law_blocks
 from sea_sim.analysis.parallel import cpu_seconds, parallel_map
 from sea_sim.analysis.perturbed import Perturbation, run
 from sea_sim.analysis.sweep import SweepConfig, draw_samples, linear_stable, load_sweep_config
@@ -296,14 +296,16 @@ def apply_values(cfg: StackConfig, params, values) -> StackConfig:
     return cfg
 
 
-def check_constraints(cfg: StackConfig, mode: str, c: Constraints) -> tuple[float, dict]:
+def check_constraints(cfg: StackConfig, mode: str, c: Constraints,
+                      law: LawBlocks | None = None) -> tuple[float, dict]:
     """(violation >= 0, margins per delay case); violation 0 means feasible.
 
-    Each shortfall is relative to its bound; an unstable loop counts 10.
+    Each shortfall is relative to its bound; an unstable loop counts 10. ``law``:
+    ``law_blocks(cfg, mode)`` already built (the checks of a point share one).
     """
     grid = frequency_grid(cfg.sample_time_s, MARGIN_GRID_POINTS)
     violation, report = 0.0, {}
-    law = law_blocks(cfg, mode)
+    law = law or law_blocks(cfg, mode)
     for delay in ((0, 1) if c.with_extra_delay else (0,)):
         m = robustness_metrics(build_loop(cfg, mode, extra_delay=delay, law=law), grid)
         report[f"extra_delay_{delay}"] = {k: m[k] for k in (
@@ -380,13 +382,14 @@ def robust_set(tc: TuningConfig, sweep: SweepConfig) -> RobustSet | None:
                      plant_constraints, tuple(draw_plants(sweep, r.stability_plants, r.seed)))
 
 
-def check_stability(cfg: StackConfig, mode: str, plants, delays) -> tuple[float, dict]:
+def check_stability(cfg: StackConfig, mode: str, plants, delays,
+                    law: LawBlocks | None = None) -> tuple[float, dict]:
     """(violation, counts): each unstable linear loop of ``plants`` x ``delays`` adds
     ``_violation``'s 10 for an unstable loop divided by the number of loops, so that
     one is enough to make a point infeasible and fewer is always better."""
     if not plants:
         return 0.0, {"loops": 0, "unstable": 0}
-    law = law_blocks(cfg, mode)
+    law = law or law_blocks(cfg, mode)
     unstable = sum(not closed_system(cfg, mode, plant=p.plant_params(cfg.plant),
                                      extra_delay=d, law=law).is_stable()
                    for p in plants for d in delays)
@@ -395,11 +398,11 @@ def check_stability(cfg: StackConfig, mode: str, plants, delays) -> tuple[float,
 
 
 def check_plant_constraints(cfg: StackConfig, mode: str, c: Constraints,
-                            plants) -> tuple[float, dict]:
+                            plants, law: LawBlocks | None = None) -> tuple[float, dict]:
     """``check_constraints`` on the linear loop around each perturbed plant (and each
     delay case); (summed violation, the worst margins over them and how many fail)."""
     grid = frequency_grid(cfg.sample_time_s, MARGIN_GRID_POINTS)
-    law = law_blocks(cfg, mode)
+    law = law or law_blocks(cfg, mode)
     violation, unstable, failing = 0.0, 0, 0
     gm = pm = math.inf
     s_peak = -math.inf
@@ -457,13 +460,14 @@ class Objective:
         values = self.values(x)
         try:
             cfg = apply_values(self.cfg, self.params, values)
-            violation, margins = check_constraints(cfg, self.mode, self.constraints)
+            law = law_blocks(cfg, self.mode)   # the controller side of every check's loop
+            violation, margins = check_constraints(cfg, self.mode, self.constraints, law)
             if self.robust is not None:
                 extra, margins["perturbed_plants"] = check_plant_constraints(
                     cfg, self.mode, self.robust.plant_constraints or self.constraints,
-                    self.robust.plants[1:])
+                    self.robust.plants[1:], law)
                 unstable, margins["stability_plants"] = check_stability(
-                    cfg, self.mode, self.robust.stability_plants, self.robust.delays)
+                    cfg, self.mode, self.robust.stability_plants, self.robust.delays, law)
                 violation += extra + unstable
         except (ConfigError, ValueError, np.linalg.LinAlgError) as err:
             return {"objective": PENALTY * 11.0, "feasible": False, "error": str(err),
