@@ -360,8 +360,9 @@ def feedback(system, output: str, input: str, gain: float = 1.0):
 
 
 def monodromy(a_phases) -> np.ndarray:
-    """A_{n-1} ... A_1 A_0 of the phases' state matrices (complex ones too)."""
-    phi = np.eye(a_phases[0].shape[0], dtype=np.result_type(*a_phases))
+    """A_{n-1} ... A_1 A_0 of the phases' state matrices (complex ones too; stacked
+    ones, (..., n, n), product by product)."""
+    phi = np.eye(a_phases[0].shape[-1], dtype=np.result_type(*a_phases))
     for a in a_phases:
         phi = a @ phi
     return phi

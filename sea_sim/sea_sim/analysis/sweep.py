@@ -25,7 +25,9 @@ unstable share is reported beside them.
 Writes ``<out>/sweep.json``::
 
     {"scenario", "duration_s", "method", "samples", "seed", "engine", "backend", "jobs",
-     "wall_s", "cpu_s" (local backend: CPU time of all workers), "load_average_1min":
+     "wall_s", "cpu_s" (local backend: CPU time of all workers), "cpu_s_per_run" (of
+     every closed-loop run, the nominal ones included; its linear check in it),
+     "load_average_1min":
      [before, after], "config_source", "stack_source",
      "unstable_definition": {"rms_nm", "force_bound_nm"},
      "parameters": {name: {distribution, low, high, values, value}},
@@ -67,7 +69,7 @@ from sea_control.params import (ConfigError, StackConfig, config_dir, from_mappi
                                 load_section, load_stack_config, spec)
 from sea_control.processes import MAX_DURATION_S
 from sea_control.scenario import Scenario, load_scenario, scenario_path
-from sea_control.analysis.linearize import build_loop, law_blocks
+from sea_control.analysis.linearize import closed_system, law_blocks
 from sea_sim.analysis.parallel import BACKENDS, BackendUnavailable, cpu_seconds, parallel_map
 from sea_sim.analysis.perturbed import Perturbation, run
 from sea_sim.batch import Lane, run_lanes
@@ -256,9 +258,9 @@ def linear_stable(cfg: StackConfig, mode: str, perturbation: Perturbation,
     """Is the linear loop (``linearize``: no limits, gravity and noise off) around
     the perturbed plant (times the scenario's J_l / B_l scales), with its extra
     delay, stable?"""
-    loop = build_loop(cfg, mode, plant=perturbation.plant_params(cfg.plant, scenario),
-                      extra_delay=perturbation.extra_delay_samples, law=_law(cfg, mode))
-    return loop.is_stable()
+    return closed_system(cfg, mode, plant=perturbation.plant_params(cfg.plant, scenario),
+                         extra_delay=perturbation.extra_delay_samples,
+                         law=_law(cfg, mode)).is_stable()
 
 
 def _job(work) -> dict:
@@ -361,6 +363,7 @@ def run_sweep(cfg: StackConfig, sc: SweepConfig, backend: str = "local", jobs: i
             "samples": len(samples), "seed": sc.seed, "engine": engine, "backend": backend,
             "jobs": jobs,
             "wall_s": round(wall, 2), "cpu_s": round(cpu, 2) if backend == "local" else None,
+            "cpu_s_per_run": round(cpu / len(work), 4) if backend == "local" else None,
             "load_average_1min": [round(load_before, 2),
                                                              round(os.getloadavg()[0], 2)],
             "config_source": sc.source, "stack_source": cfg.source,

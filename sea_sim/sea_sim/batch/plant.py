@@ -18,7 +18,9 @@ iteration s <- sin(theta_l(s)) from gravity's absence: each iteration makes one
 more substep's s exact (n iterations: all of them, and x_n), and the error shrinks
 by the norm of G's theta_l part per iteration (~2e-5 for config/sea.yaml's plant:
 4 iterations, not 10), so ``_iterations`` stops it once that has reached rounding. The result is the
-scalar recursion's to rounding (the sums in another order).
+scalar recursion's to rounding (the sums in another order). An iteration takes the
+sines only of the substeps not yet exact (the others' stay bit for bit: G's zeros
+are exact) and, but for the last, the product with G's theta_l columns only.
 """
 from __future__ import annotations
 
@@ -108,6 +110,22 @@ class BatchPlant:
         self._queue = np.zeros((lanes, int(self.delay.max(initial=0)) + 1))
         self._lane = np.arange(lanes)
         self._u = np.zeros((lanes, 1, 5 + 2 * n))   # the period's inputs, see period_maps
+        # views of it and the scratch of a period, made once (a period of a few lanes
+        # is a few dozen small numpy calls: each slice made per call would count)
+        self._u_x, self._u_tau = self._u[:, 0, :4], self._u[:, 0, 4]
+        self._u_spring, self._u_link = self._u[:, 0, 5:5 + n], self._u[:, 0, 5 + n:]
+        self._spring0 = spring[self.scenario[0]]   # (n_periods, substeps): one scenario
+        self._link0 = link[self.scenario[0]]
+        self._neg_limit = -self.limit
+        self._free = np.zeros((lanes, 1, n + 4))
+        self._y = np.zeros((lanes, 1, n + 4))
+        self._s = np.zeros((lanes, 1, n))
+        self._free_theta = self._free[..., :n]
+        self._theta = np.zeros((lanes, 1, n))
+        self._g_theta = np.ascontiguousarray(self.g[..., :n])
+        # (theta_l, its sines) of each iteration's substeps not yet settled, as views
+        self._sines = [((self._free_theta if i == 0 else self._theta)[..., i:],
+                        self._s[..., i:]) for i in range(min(self.iterations, n))]
         self._x = np.zeros((lanes, 4))
         self.applied = np.zeros(lanes)
 
@@ -136,21 +154,33 @@ class BatchPlant:
 
     def step(self, k: int, motor_torque: np.ndarray) -> None:
         """One period holding ``motor_torque`` (L,) clipped to each plant's limit."""
-        n = self.substeps
-        tau = np.clip(motor_torque, -self.limit, self.limit)
-        u = self._u
-        u[:, 0, :4] = self._x
-        u[:, 0, 4] = tau
-        s = 0 if self.one_scenario else self.scenario
-        u[:, 0, 5:5 + n] = self.spring[s, k]
-        u[:, 0, 5 + n:] = self.link[s, k]
-        free = np.matmul(u, self.m)                   # (L, 1, n + 4), gravity aside
+        tau = np.minimum(np.maximum(motor_torque, self._neg_limit), self.limit)  # NaN stays
+        self._u_x[...] = self._x
+        self._u_tau[...] = tau
+        if self.one_scenario:
+            self._u_spring[...] = self._spring0[k]
+            self._u_link[...] = self._link0[k]
+        else:
+            self._u_spring[...] = self.spring[self.scenario, k]
+            self._u_link[...] = self.link[self.scenario, k]
+        free = np.matmul(self._u, self.m, out=self._free)   # (L, 1, n + 4), gravity aside
         y = free
         if self.iterations:
-            y = free + np.matmul(np.sin(free[..., :n]), self.g)
-            for _ in range(self.iterations - 1):
-                y = free + np.matmul(np.sin(y[..., :n]), self.g)
-        self._x = y[:, 0, n:]
+            # y = free + sin(theta_l) G, theta_l from gravity's absence, then from the
+            # last iteration's; only the last needs x_n (G's last 4 columns). Iteration i
+            # leaves theta_l at substeps 0..i as they stay (G strictly lower triangular
+            # there, its zeros exact): their sines are kept, not taken again
+            *first, last = self._sines
+            for theta, s in first:
+                np.sin(theta, out=s)
+                np.matmul(self._s, self._g_theta, out=self._theta)
+                self._theta += self._free_theta
+            theta, s = last
+            np.sin(theta, out=s)
+            y = np.matmul(self._s, self.g, out=self._y)
+            y += free
+        # the state read until the next period writes y (the inputs above read it first)
+        self._x = y[:, 0, self.substeps:]
         self.applied = tau
 
     def clear(self, lanes: np.ndarray) -> None:
