@@ -429,13 +429,18 @@ def build_loop(cfg: StackConfig, mode: str, plant: PlantParams | None = None,
     law : LawBlocks, optional
         ``law_blocks(cfg, mode)`` already built.
     """
-    dt = cfg.sample_time_s
     law = law or law_blocks(cfg, mode)
-    ref_in = "r_mpc" if law.preview else "r"
-    around = _around(cfg, plant, extra_delay)
-    opened = close_loop(law, around, ("tau_phys", ref_in, "d_s", "d_l"), ("y", "tau_a"), dt)
+    opened = _opened(cfg, plant, extra_delay, law)
     closed = feedback(opened, "tau_a", "tau_phys", actuator_gain)   # tau_phys = gain tau_a
     return ClosedLoop(mode, closed, opened, cfg.plant.spring_stiffness, law.mpc, law.preview)
+
+
+def _opened(cfg: StackConfig, plant: PlantParams | None, extra_delay: int,
+            law: LawBlocks) -> System | PeriodicSystem:
+    """The loop opened at the actuator (tau_phys in, tau_a out)."""
+    ref_in = "r_mpc" if law.preview else "r"
+    return close_loop(law, _around(cfg, plant, extra_delay), ("tau_phys", ref_in, "d_s", "d_l"),
+                      ("y", "tau_a"), cfg.sample_time_s)
 
 
 def _around(cfg: StackConfig, plant: PlantParams | None, extra_delay: int) -> list[Block]:
@@ -446,13 +451,10 @@ def _around(cfg: StackConfig, plant: PlantParams | None, extra_delay: int) -> li
 def closed_system(cfg: StackConfig, mode: str, plant: PlantParams | None = None,
                   extra_delay: int = 0, actuator_gain: float = 1.0,
                   law: LawBlocks | None = None) -> System | PeriodicSystem:
-    """``build_loop(...).closed`` alone (the same arguments): what a stability
-    verdict reads, without the opened loop, which costs as much again to build."""
+    """``build_loop(...).closed`` alone (the same arguments and the same numbers): what
+    a stability verdict reads, without the rest of ``ClosedLoop``."""
     law = law or law_blocks(cfg, mode)
-    around = _around(cfg, plant, extra_delay)
-    return close_loop(law, around + [static([[actuator_gain]], ("tau_a",), ("tau_phys",))],
-                      ("r_mpc" if law.preview else "r", "d_s", "d_l"), ("y", "tau_a"),
-                      cfg.sample_time_s)
+    return feedback(_opened(cfg, plant, extra_delay, law), "tau_a", "tau_phys", actuator_gain)
 
 
 def close_loop(law: LawBlocks, around: list[Block], inputs, outputs,
