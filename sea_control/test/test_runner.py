@@ -193,3 +193,14 @@ def test_a_short_scheduler_slice_is_asked_for_by_the_environment():
     assert "SEA_SCHED_SLICE_US '5'" in slice_from_env({"SEA_SCHED_SLICE_US": "5"})
     assert "microseconds" in slice_from_env({"SEA_SCHED_SLICE_US": "fast"})
     assert slice_from_env({}) is None
+
+
+def test_a_node_started_by_its_console_script_runs_blas_on_one_thread_unless_told():
+    """entry (every console script) sets OPENBLAS_NUM_THREADS=1 before numpy loads,
+    keeping a value the user exported."""
+    code = "import os, sea_control.nodes.entry; print(os.environ['OPENBLAS_NUM_THREADS'])"
+    plain = {k: v for k, v in os.environ.items() if k != "OPENBLAS_NUM_THREADS"}
+    for env, want in ((plain, "1"), ({**plain, "OPENBLAS_NUM_THREADS": "2"}, "2")):
+        out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                             timeout=30, env=env)
+        assert out.stdout.strip() == want, out

@@ -4,12 +4,19 @@ A node's module imports rclpy, numpy, scipy and osqp: seconds on a busy host.
 A Ctrl-C in those seconds would end the process with a KeyboardInterrupt
 traceback; here it ends it quietly with exit status 0, as a stop signal does at
 any later moment (``sea_control.nodes.runner``). This module imports nothing
-heavy so that the handler is in place before the node's imports start.
+heavy so that the handler is in place before the node's imports start, and so that
+``OPENBLAS_NUM_THREADS`` (one thread, unless set) is in place before numpy loads.
 """
 from __future__ import annotations
 
 import importlib
+import os
 import sys
+
+# numpy's OpenBLAS on one thread unless the user chose otherwise: the matrices of a
+# node are tiny, and OpenBLAS's extra threads (one per core) only spin beside the
+# 1 kHz loop. Set before the node's imports load numpy.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 __all__ = ["run_main"]
 
