@@ -167,3 +167,14 @@ def test_bringup_window_opens_and_closes_on_the_plant_lines(tmp_path):
     events = [json.loads(x)["event"] for x in (tmp_path / "w.jsonl").read_text().splitlines()]
     assert events == ["open", "close"]
     assert CpuWindow().summary(1e-3) == {"error": "the run never armed"}
+
+
+def test_the_codec_costs_cover_each_control_message():
+    """bench_ros's per-message costs (codec_us) build every control message as a run
+    fills it (its strings included) and time each codec on it."""
+    from sea_sim.bench.ros_graph import codec_costs
+    out = codec_costs(number=20)
+    assert set(out) >= {"ActuatorState", "ForceReference", "MotorTorqueCommand",
+                        "DisturbanceEstimate"}
+    assert all(v["typed_serialize_us"] > 0 and v["raw_encode_us"] > 0 for k, v in out.items()
+               if isinstance(v, dict) and "raw_encode_us" in v)

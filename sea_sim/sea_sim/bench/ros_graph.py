@@ -473,8 +473,11 @@ def codec_costs(number: int = 5000) -> dict:
     out = {}
     for cls in (ActuatorState, ForceReference, MotorTorqueCommand, DisturbanceEstimate):
         msg = cls()
+        # the strings a run's messages carry
         if hasattr(msg, "controller_id"):
-            msg.controller_id, msg.mode = "/controller#0123abcd", "mpc_dob"
+            msg.controller_id = "/controller#0123abcd"
+        if hasattr(msg, "mode"):
+            msg.mode = "mpc_dob"
         msg.header.frame_id = "sea"
         data, codec = serialize_message(msg), Codec(cls)
 
