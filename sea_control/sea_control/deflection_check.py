@@ -133,11 +133,15 @@ class DeflectionCheck:
         line), or None. A sample not following the previous one restarts the
         motor-side window (its integral spans consecutive periods only); a
         non-finite value restarts both and is not judged (the NaN rules reject it)."""
-        values = (deflection, motor_velocity, applied_motor_torque)
-        if not all(isinstance(v, (int, float)) and math.isfinite(v) for v in values):
+        try:
+            finite = math.isfinite(deflection) and math.isfinite(motor_velocity) and \
+                math.isfinite(applied_motor_torque)
+        except TypeError:   # not a number
+            finite = False
+        if not finite:
             self.reset()
             return None
-        why = []
+        why = None
         self._angles = motor_angle is not None and link_angle is not None
         if self.kinematic_tolerance_nm > 0 and self._angles:
             if math.isfinite(motor_angle) and math.isfinite(link_angle):
@@ -148,8 +152,8 @@ class DeflectionCheck:
                 self.kinematic_nm = None
             if self.kinematic_nm is not None and \
                     abs(self.kinematic_nm) > self.kinematic_tolerance_nm:
-                why.append(f"deflection against the motor and link encoders "
-                           f"{self.kinematic_nm:+.2f} N m")
+                why = [f"deflection against the motor and link encoders "
+                       f"{self.kinematic_nm:+.2f} N m"]
         if self.motor_side_tolerance_nm > 0:
             last = self._last
             if last is not None and sample == last[0] + 1:
@@ -166,7 +170,8 @@ class DeflectionCheck:
                 self.motor_side_nm = None
             if self.motor_side_nm is not None and \
                     abs(self.motor_side_nm) > self.motor_side_tolerance_nm:
-                why.append(f"deflection against the motor side {self.motor_side_nm:+.2f} N m")
+                why = (why or []) + [f"deflection against the motor side "
+                                     f"{self.motor_side_nm:+.2f} N m"]
         if self._last is None or sample != self._last[0]:
             self._last = (sample, deflection, motor_velocity)
         if why:

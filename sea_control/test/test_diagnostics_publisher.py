@@ -53,7 +53,7 @@ def test_a_rise_of_the_level_is_published_at_once_a_fall_at_the_report(ros):
     try:
         time.sleep(0.3)   # discovery
         level[:] = [Level.ERROR, "broken"]
-        # well before the 5 s report: the watch (0.1 s) says it
+        # well before the 5 s report: the watch (0.25 s) says it
         assert _spin_until(ex, lambda: got, 3.0), "the ERROR was not published"
         assert got[-1].level == bytes([Level.ERROR]) and got[-1].message == "broken"
         # no rise: nothing more until the report

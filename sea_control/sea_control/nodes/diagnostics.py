@@ -12,8 +12,10 @@ from sea_control.topics import DIAGNOSTICS
 __all__ = ["DiagnosticsPublisher", "LEVEL_WATCH_PERIOD_S"]
 
 # how often the level is looked at between the reports [s]: a rise (OK -> WARN,
-# WARN -> ERROR) is reported this soon, not up to a report period later
-LEVEL_WATCH_PERIOD_S = 0.1
+# WARN -> ERROR) is reported this soon, not up to a report period later. Each look
+# asks the graph for publisher counts, which is not free beside a 1 kHz loop in the
+# same process: a few looks a second
+LEVEL_WATCH_PERIOD_S = 0.25
 
 
 def _as_int(level) -> int:
