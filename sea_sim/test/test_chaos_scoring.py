@@ -487,6 +487,12 @@ def test_two_faults_at_once_need_each_parts_level_and_a_zero_held_to_the_end():
     both = [diag(ERROR, 10.1, "/plant"), diag(WARN, 10.6, "/controller")]
     r = score(fault, restart_run(), 0.2, diags=both, **kw)
     assert r["passed"], r["detail"]
+    # the stalled DOB says its gap once it runs again (the stall's end + 1 s), not later
+    dob_after = [diag(ERROR, 10.1, "/plant"), diag(WARN, 11.9, "/dob")]
+    assert score(fault, restart_run(), 0.2, diags=dob_after, **kw)["passed"]
+    late = [diag(ERROR, 10.1, "/plant"), diag(WARN, 12.2, "/dob")]
+    assert "dob_stall_1s's part: no WARN within 2 s" in \
+        score(fault, restart_run(), 0.2, diags=late, **kw)["detail"]
     no_warn = score(fault, restart_run(), 0.2, diags=both[:1], **kw)
     assert not no_warn["passed"] and "dob_stall_1s's part: no WARN" in no_warn["detail"]
     no_error = score(fault, restart_run(), 0.2, diags=both[1:], **kw)

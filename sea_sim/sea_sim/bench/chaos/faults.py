@@ -146,9 +146,10 @@ FAULTS = {f.name: f for f in [
           level_from="/controller", timing_held=True,
           # sole_publisher's and RunEpoch.refused's messages
           level_says=(f"publishers on {STATE}", "states of another run")),
-    Fault("nan_reference", "track", frozenset({WARN}),
-          "NaN references (50 Hz for 1 s, run_id copied): rejected, counted (WARN)",
-          "nan", "reference", paths=BOTH),
+    Fault("nan_reference", "track", frozenset({WARN, ERROR}),
+          "NaN references (50 Hz for 1 s, run_id copied): rejected, counted (WARN); the "
+          "bench sends them as a second writer of the reference, which the controller "
+          "reports as such (ERROR, sole_publisher)", "nan", "reference", paths=BOTH),
     Fault("nan_state", "track", frozenset({WARN, ERROR}),
           "NaN states (50 Hz for 1 s, next seq, run_id copied): rejected, counted (WARN); "
           "the bench sends them as a second writer of state, which the followers report "

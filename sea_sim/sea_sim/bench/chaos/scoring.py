@@ -48,7 +48,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from sea_control.safety import Level
-from sea_sim.bench.chaos.faults import FAULTS, Fault
+from sea_sim.bench.chaos.faults import FAULTS, STALL_S, Fault
 
 __all__ = ["FORCE_MARGIN_NM", "DIAG_WINDOW_S", "ORPHAN_WAIT_S", "SETTLE_S", "ZERO_HOLD",
            "ENVELOPE_SETTLE_S", "RECOVERY_BOUND_S", "BASELINE_FRESH", "Observed", "level_name",
@@ -378,14 +378,20 @@ def torque_through(motor_torque, k_fault: int, k_resume: int | None) -> int:
 
 
 def parts_reasons(fault: Fault, diags, t_fault: float) -> list[str]:
-    """A combined fault: each part's level rule within DIAG_WINDOW_S of the injection."""
+    """A combined fault: each part's level rule within DIAG_WINDOW_S of the injection;
+    a stalled part's within DIAG_WINDOW_S of the stall's end (STALL_S after the
+    injection): with the controller killed nothing reads the stalled node while it is
+    stopped (dob_stall_1s's WARN is the controller's, which stands by), and the node
+    says its gap itself once it runs again."""
     out = []
     for name in fault.parts:
         part = FAULTS[name]
-        if part.levels and deserved_level(diags, part.levels, t_fault, DIAG_WINDOW_S,
+        window = DIAG_WINDOW_S + (STALL_S if part.kind == "track" and part.action == "stall"
+                                  else 0.0)
+        if part.levels and deserved_level(diags, part.levels, t_fault, window,
                                           only=part.level_from, says=part.level_says) is None:
             names = "/".join(level_name(v) for v in sorted(part.levels))
-            out.append(f"{name}'s part: no {names} within {DIAG_WINDOW_S:g} s")
+            out.append(f"{name}'s part: no {names} within {window:g} s")
     return out
 
 
