@@ -68,3 +68,14 @@ def ros(domain):
         ex.remove_node(n)
         n.destroy_node()
     rclpy.try_shutdown()
+
+
+def installed_script(package: str, exe: str) -> str:
+    """The path of ``package``'s console script ``exe`` in the colcon install (what
+    ``ros2 run package exe`` runs); fails the test when it is not there."""
+    import os
+
+    from ament_index_python.packages import get_package_prefix
+    path = os.path.join(get_package_prefix(package), "lib", package, exe)
+    assert os.path.isfile(path), f"{exe} not installed: run make setup"
+    return path

@@ -14,6 +14,7 @@ import threading
 import time
 
 import pytest
+from shared_fixtures import installed_script
 
 pytestmark = pytest.mark.ros
 
@@ -458,11 +459,6 @@ def test_console_script_refuses_a_bad_params_file(tmp_path):
     assert proc.returncode == CONFIG_ERROR_EXIT and "torque_limit_nm" in proc.stderr
 
 
-def _installed(package, exe):
-    from ament_index_python.packages import get_package_prefix
-    path = os.path.join(get_package_prefix(package), "lib", package, exe)
-    assert os.path.isfile(path), f"{exe} not installed: run make setup"
-    return path
 
 
 def test_console_scripts_run_over_udp_multicast_and_stop_cleanly(ros, tmp_path):
@@ -480,10 +476,10 @@ def test_console_scripts_run_over_udp_multicast_and_stop_cleanly(ros, tmp_path):
     # a namespace of its own: a graph of another session on the same domain id must
     # not pass for this driver's states
     ns = f"/can_cli_{os.getpid()}"
-    module = subprocess.Popen([_installed("sea_sim", "can_module"), *bus_args],
+    module = subprocess.Popen([installed_script("sea_sim", "can_module"), *bus_args],
                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     driver = subprocess.Popen(
-        [_installed("sea_control", "can_driver"), "--ros-args",
+        [installed_script("sea_control", "can_driver"), "--ros-args",
          "--params-file", str(config_dir() / "sea.yaml"),
          "--params-file", str(config_dir() / "can.yaml"),
          "-p", "can.interface:=udp_multicast", "-p", "can.channel:=239.74.163.2",

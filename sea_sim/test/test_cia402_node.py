@@ -16,6 +16,7 @@ import threading
 import time
 
 import pytest
+from shared_fixtures import installed_script
 
 pytestmark = pytest.mark.ros
 
@@ -239,9 +240,7 @@ def test_the_host_heartbeat_goes_on_between_runs_and_activate_restarts_the_drive
 def test_sigint_of_the_driver_process_disables_the_drive(ros, cfg):
     """Ctrl-C of the can_driver executable (the runner's stop flag, then the node's
     close) leaves the drive, here in this process over udp_multicast, disabled."""
-    from ament_index_python.packages import get_package_prefix
-    exe = os.path.join(get_package_prefix("sea_control"), "lib", "sea_control", "can_driver")
-    assert os.path.isfile(exe), "can_driver not installed: run make setup"
+    exe = installed_script("sea_control", "can_driver")
     group, port = "239.74.163.3", 44800 + random.Random(os.getpid()).randrange(150)
     try:
         bus = can.Bus(interface="udp_multicast", channel=group, port=port, ignore_config=True)

@@ -13,6 +13,7 @@ import subprocess
 import time
 
 import pytest
+from shared_fixtures import installed_script
 
 pytestmark = pytest.mark.ros
 
@@ -42,11 +43,6 @@ def ros(new_domain_id):
     rclpy.try_shutdown()
 
 
-def _installed(package, exe):
-    from ament_index_python.packages import get_package_prefix
-    path = os.path.join(get_package_prefix(package), "lib", package, exe)
-    assert os.path.isfile(path), f"{exe} not installed: run make setup"
-    return path
 
 
 class Listener(Node):
@@ -62,7 +58,7 @@ class Listener(Node):
 
 def group_command(root: str, channel: str, port: int, mode: str) -> list[str]:
     """The robot process for ACTUATORS: what robot.launch.py ``layout:=robot`` runs."""
-    cmd = [_installed("sea_control", "group")]
+    cmd = [installed_script("sea_control", "group")]
     params = {}
     for ns, node_id in ACTUATORS.items():
         for name, module in NODES.items():
@@ -92,7 +88,7 @@ def test_two_actuators_run_in_one_robot_process(ros, cfg):
     env = dict(os.environ, ROS_DOMAIN_ID=str(ros))
     root = f"/robot_{os.getpid()}"
     module = subprocess.Popen(
-        [_installed("sea_sim", "can_module"), "--interface", "udp_multicast",
+        [installed_script("sea_sim", "can_module"), "--interface", "udp_multicast",
          "--channel", channel, "--port", str(port), "--node-id", "1,2"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     group = subprocess.Popen(group_command(root, channel, port, "ff_pid_dob"),
