@@ -337,13 +337,15 @@ class ControlLoop:
         return None
 
     def offer_setpoint(self, spring_torque_nm: float,
-                       impedance: Impedance | None = None) -> SetpointVerdict:
+                       impedance: Impedance | None = None,
+                       stamp_s: float | None = None) -> SetpointVerdict:
         """An application's setpoint as it arrives (reference_source 'setpoint'): a
-        spring torque [N m], or an impedance with that feed-forward; taken at the next
+        spring torque [N m], or an impedance with that feed-forward, ``stamp_s`` [s,
+        the sender's clock] the time it is for when it carries one; taken at the next
         state (sea_control.setpoint)."""
         if self.setpoints is None:
             raise RuntimeError("offer_setpoint without reference_source 'setpoint'")
-        verdict = self.setpoints.offer(self._clock(), spring_torque_nm, impedance)
+        verdict = self.setpoints.offer(self._clock(), spring_torque_nm, impedance, stamp_s)
         if verdict is SetpointVerdict.REFUSED:
             why = (self.setpoints.why_refused(impedance) if impedance is not None
                    else None) or "non-finite"

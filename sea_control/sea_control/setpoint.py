@@ -24,9 +24,12 @@ gives, at each period, the spring-torque reference [N m] the force law tracks:
   (``safety.spring_torque_limit_nm``) is limited to it (``limited_setpoints``; an
   impedance's output, per period: ``limited_periods``);
 * between two force setpoints the target is the newest (``safety.setpoint_between:
-  hold``) or goes on along the line of the last two, by arrival time, at most one
-  of their intervals ahead (``linear``: for smooth streams; after a step it
-  overshoots by up to that step for one interval);
+  hold``) or goes on along the line of the last two, at most one of their intervals
+  ahead (``linear``: for smooth streams; after a step it overshoots by up to that
+  step for one interval). The line is timed by the setpoints' own stamps when they
+  carry one (``SenderTiming``: the time each was meant for, on this clock; it goes
+  on for as much longer as the arrivals have spread), else by arrival, where the
+  transport's jitter becomes reference error (slope x jitter);
 * the reference follows the target at most ``safety.setpoint_max_slew_nm_per_s``
   fast (a step becomes a ramp);
 * a setpoint older than ``safety.setpoint_timeout_s`` (judged by when it arrived,
@@ -49,7 +52,47 @@ from enum import Enum
 from sea_control.impedance import Impedance, check
 from sea_control.params import SafetyParams
 
-__all__ = ["SetpointVerdict", "SetpointInput"]
+__all__ = ["SetpointVerdict", "SetpointInput", "SenderTiming"]
+
+
+class SenderTiming:
+    """When each stamped setpoint was meant, on the receiver's clock.
+
+    A setpoint's stamp is the sender's clock (``header.stamp``: the time its value is
+    for); its arrival is this clock, later by the offset between the two clocks plus
+    the transport's delay, whose jitter only ever adds. So the least (arrival - stamp)
+    over the last ``window`` setpoints is the clocks' offset plus the fastest delivery,
+    and stamp + that least is when the setpoint was meant, free of the jitter. A stamp
+    that goes back, or an arrival more than ``jump_s`` later than that estimate says
+    (a clock stepped on either side), starts the estimate afresh."""
+
+    def __init__(self, window: int = 32, jump_s: float = 0.25):
+        self.window, self.jump_s = int(window), float(jump_s)
+        self._delays: list[float] = []
+        self._last_stamp: float | None = None
+
+    def reset(self) -> None:
+        self._delays.clear()
+        self._last_stamp = None
+
+    def meant(self, arrival_s: float, stamp_s: float) -> float:
+        """The time [s, the receiver's clock] the setpoint stamped ``stamp_s`` [s, the
+        sender's clock] that arrived at ``arrival_s`` was meant for."""
+        delay = arrival_s - stamp_s
+        if (self._last_stamp is not None and stamp_s < self._last_stamp) or \
+                (self._delays and delay - min(self._delays) > self.jump_s):
+            self.reset()
+        self._last_stamp = stamp_s
+        self._delays.append(delay)
+        if len(self._delays) > self.window:
+            del self._delays[0]
+        return stamp_s + min(self._delays)
+
+    @property
+    def spread_s(self) -> float:
+        """How much later than the fastest the setpoints of the window came [s]: how
+        long after its time a setpoint may still be on its way."""
+        return max(self._delays) - min(self._delays) if self._delays else 0.0
 
 
 class SetpointVerdict(Enum):
@@ -96,8 +139,10 @@ class SetpointInput:
         deactivation)."""
         self.target_nm = 0.0
         self.impedance: Impedance | None = None   # None: the torque target_nm
-        self._slope, self._interval = 0.0, 0.0
+        self._slope, self._ahead_s = 0.0, 0.0
         self.arrived_s: float | None = None
+        self._meant_s: float | None = None   # when the newest was meant (SenderTiming)
+        self._timing = SenderTiming(jump_s=self.timeout_s)
         self._ramp_rate = 0.0
         self.restart()
 
@@ -121,9 +166,12 @@ class SetpointInput:
         return self.arrived_s is not None
 
     def offer(self, now_s: float, spring_torque_nm: float,
-              impedance: Impedance | None = None) -> SetpointVerdict:
+              impedance: Impedance | None = None,
+              stamp_s: float | None = None) -> SetpointVerdict:
         """A setpoint that arrived at ``now_s`` [s, monotonic]: a spring torque [N m],
-        or ``impedance`` (its feed-forward the torque)."""
+        or ``impedance`` (its feed-forward the torque); ``stamp_s`` [s, the sender's
+        clock], when it carries one, times the line of ``linear`` (its age is judged
+        by arrival all the same)."""
         if impedance is not None and check(impedance, self.max_stiffness,
                                            self.max_damping) is not None:
             self.counts["refused_setpoints"] += 1
@@ -138,12 +186,20 @@ class SetpointInput:
             self.counts["limited_setpoints"] += 1
             verdict = SetpointVerdict.LIMITED
         self.counts["setpoints"] += 1
-        # the slope since the one before (for linear extrapolation of force setpoints)
-        interval = now_s - self.arrived_s if self.arrived_s is not None else 0.0
+        # the slope since the one before (for linear extrapolation of force setpoints),
+        # on the times they were meant for
+        if stamp_s is not None and math.isfinite(stamp_s):
+            meant, spread = self._timing.meant(now_s, stamp_s), self._timing.spread_s
+        else:
+            self._timing.reset()
+            meant, spread = now_s, 0.0
+        interval = meant - self._meant_s if self._meant_s is not None else 0.0
         self._slope = ((spring_torque_nm - self.target_nm) / interval
                        if impedance is None and self.impedance is None
                        and 0.0 < interval <= self.timeout_s else 0.0)
-        self._interval = interval
+        # on along the line for one interval, and while the next may still be on its way
+        self._ahead_s = interval + spread
+        self._meant_s = meant
         if self.arrived_s is None or self.stale:   # the first after a start, or a stale episode
             self._start_due = True
         self.target_nm, self.arrived_s = spring_torque_nm, now_s
@@ -161,7 +217,8 @@ class SetpointInput:
             if not self.extrapolate or not self._slope:
                 return self.target_nm
             # on along the last two setpoints' line, at most one of their intervals
-            ahead = min(now_s - self.arrived_s, self._interval)
+            # (and the spread of their arrivals, when stamped) ahead
+            ahead = max(0.0, min(now_s - self._meant_s, self._ahead_s))
             tau = self.target_nm + self._slope * ahead
             return max(-self.max_torque_nm, min(self.max_torque_nm, tau))
         tau = self.impedance.spring_torque_nm(link_angle_rad, link_velocity_rad_s)

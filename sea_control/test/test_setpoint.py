@@ -229,3 +229,45 @@ def test_between_setpoints_hold_or_on_along_the_last_two(cfg):
     assert out[0.03] == pytest.approx(2.0, abs=1e-9)    # at most one interval ahead
     held = {round(t, 4): tau for t, tau in run(hold, t0 + 0.04, 0.01)}
     assert set(held.values()) == {1.0}
+
+
+def test_senders_stamps_time_the_line_free_of_the_arrival_jitter(cfg):
+    """A 100 N m/s ramp sent every 10 ms, stamped with its sending time (the sender's
+    clock 1000 s ahead of this one) and arriving 0 to 2 ms late: with the stamps the
+    reference between setpoints is the ramp; by arrival it errs by slope x jitter."""
+    K = cfg.plant.spring_stiffness
+    lin = cfg.with_section("safety", setpoint_between="linear").safety
+    arrivals = [0.0, 0.0015, 0.0004, 0.002, 0.0, 0.0011, 0.0019, 0.0003, 0.0008, 0.0]
+    errors = {}
+    for stamped in (True, False):
+        sp = SetpointInput(lin, K)
+        sp.offer(0.0, 0.0)
+        t0 = started(sp)
+        worst = 0.0
+        for i, late in enumerate(arrivals):
+            sent = t0 + 0.01 * i
+            sp.offer(sent + late, 1.0 * i, stamp_s=1000.0 + sent if stamped else None)
+            # the periods until the next one arrives (beyond the first two: a slope)
+            for t, tau in run(sp, sent + late, 0.01 + arrivals[(i + 1) % len(arrivals)] - late):
+                if i >= 2:
+                    worst = max(worst, abs(tau - 100.0 * (t - t0)))
+        errors[stamped] = worst
+    # the jitter's error went: what is left is the start of the line before its first
+    # fast arrival (the least delay seen is the offset: 0 here, from the first)
+    assert errors[True] < 1e-9
+    assert errors[False] > 0.1     # up to 100 N m/s x 2 ms
+
+
+def test_a_stamp_that_jumps_starts_the_timing_afresh():
+    """The sender's clock stepped back 10 s (or on): the estimate restarts, the line
+    is not extrapolated 10 s ahead."""
+    from sea_control.setpoint import SenderTiming
+    timing = SenderTiming(window=8, jump_s=0.25)
+    for i in range(5):
+        assert timing.meant(10.0 + 0.01 * i + 0.001, 500.0 + 0.01 * i) == \
+            pytest.approx(10.0 + 0.01 * i + 0.001)
+    # arrives 10 s "late" by the old offset: a stepped clock, not a slow network
+    assert timing.meant(10.06, 490.06) == pytest.approx(10.06)
+    assert timing.meant(10.07, 490.07) == pytest.approx(10.07)
+    # a stamp going back restarts too
+    assert timing.meant(10.08, 480.0) == pytest.approx(10.08)

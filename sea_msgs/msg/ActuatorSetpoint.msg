@@ -5,7 +5,7 @@ uint8 MODE_FORCE=0             # track spring_torque
 uint8 MODE_IMPEDANCE=1         # a virtual spring-damper on the link, spring_torque its feed-forward
 uint8 MODE_TRANSPARENT=2       # zero spring torque: the link moves freely (the other fields unused)
 
-std_msgs/Header header         # when the application made it (informative)
+std_msgs/Header header         # stamp: the time the value is for (the sender's clock; times linear extrapolation; 0: by arrival)
 uint8 mode                     # MODE_FORCE, MODE_IMPEDANCE or MODE_TRANSPARENT
 float64 spring_torque          # desired spring torque [N m] (impedance: the feed-forward)
 float64 link_angle             # impedance: desired link angle theta_d [rad]

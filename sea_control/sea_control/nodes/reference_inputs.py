@@ -45,7 +45,9 @@ class ReferenceInputs:
     def _on_setpoint(self, msg: ActuatorSetpoint) -> None:
         self._heard()
         if msg.mode == ActuatorSetpoint.MODE_FORCE:
-            self.loop.offer_setpoint(msg.spring_torque)
+            stamp = msg.header.stamp   # the time the value is for; unset (0): by arrival
+            self.loop.offer_setpoint(msg.spring_torque, stamp_s=(
+                stamp.sec + stamp.nanosec * 1e-9) if (stamp.sec or stamp.nanosec) else None)
         elif msg.mode == ActuatorSetpoint.MODE_TRANSPARENT:
             self.loop.offer_setpoint(0.0, Impedance.transparent())
         elif msg.mode == ActuatorSetpoint.MODE_IMPEDANCE:

@@ -47,8 +47,9 @@ impedance of the grid (K_v 0, 20, 100 and the shipped maximum; D_v 1 and the
 shipped maximum), on the nominal plant and the first ENERGY_SAMPLES sweep plants
 (none with --quick), each run half the duration from rest (``port_energy``).
 
-The signal: a 1 Hz sine of 5 N m peak, sent as setpoints every 1 / rate s with
-arrival jitter up to 20 % of that period (seeded), each taken when it arrives. The
+The signal: a 1 Hz sine of 5 N m peak, sent as setpoints every 1 / rate s, each
+stamped with its sending time (as ``ActuatorSetpoint.header.stamp``) and arriving
+up to 20 % of that period later (seeded), taken when it arrives. The
 person: a position source 0.3 rad sin(2 pi f t) through their own stiffness and
 damping (PERSON), felt as a link torque computed from the link's state at the start
 of each period.
@@ -121,7 +122,7 @@ def run(cfg: StackConfig, mode: str, duration_s: float, *, setpoints=None, refer
         t = k * dt
         while setpoints is not None and j < len(setpoints) and setpoints[j][0] <= t:
             clock[0] = setpoints[j][0]   # taken when it arrives, as a node's callback is
-            loop.offer_setpoint(setpoints[j][1], setpoints[j][2])
+            loop.offer_setpoint(*setpoints[j][1:])   # value, impedance[, stamp]
             j += 1
         clock[0] = t
         y, applied = plant.deflection + noise[k], plant.applied_torque
@@ -159,7 +160,9 @@ def setpoint_tracking(cfg, mode, rate_hz, duration_s, seed=1) -> dict:
     rng = random.Random(seed)
     period = 1.0 / rate_hz
     sent = [i * period for i in range(int(duration_s * rate_hz) + 1)]
-    setpoints = [(s + rng.uniform(0.0, JITTER * period), signal_nm(s), None) for s in sent]
+    # each stamped with the time it is for (its sending time), as ActuatorSetpoint's
+    # header carries it; it arrives up to JITTER of a period later
+    setpoints = [(s + rng.uniform(0.0, JITTER * period), signal_nm(s), None, s) for s in sent]
     setpoints.sort(key=lambda e: e[0])
     ref = run(cfg, mode, duration_s, reference=signal_nm)
     keep = ref["t"] >= 1.0
