@@ -28,7 +28,8 @@ gives, at each period, the spring-torque reference [N m] the force law tracks:
   ahead (``linear``: for smooth streams; after a step it overshoots by up to that
   step for one interval). The line is timed by the setpoints' own stamps when they
   carry one (``SenderTiming``: the time each was meant for, on this clock; it goes
-  on for as much longer as the arrivals have spread), else by arrival, where the
+  on for as much longer as the arrivals have spread, at most one more interval), else
+  by arrival, where the
   transport's jitter becomes reference error (slope x jitter);
 * the reference follows the target at most ``safety.setpoint_max_slew_nm_per_s``
   fast (a step becomes a ramp);
@@ -197,8 +198,10 @@ class SetpointInput:
         self._slope = ((spring_torque_nm - self.target_nm) / interval
                        if impedance is None and self.impedance is None
                        and 0.0 < interval <= self.timeout_s else 0.0)
-        # on along the line for one interval, and while the next may still be on its way
-        self._ahead_s = interval + spread
+        # on along the line for one interval, and while the next may still be on its
+        # way, but never beyond a second interval (one delivery held up for long would
+        # otherwise let the line run on that long when the stream stops)
+        self._ahead_s = interval + min(spread, interval)
         self._meant_s = meant
         if self.arrived_s is None or self.stale:   # the first after a start, or a stale episode
             self._start_due = True

@@ -271,3 +271,18 @@ def test_a_stamp_that_jumps_starts_the_timing_afresh():
     assert timing.meant(10.07, 490.07) == pytest.approx(10.07)
     # a stamp going back restarts too
     assert timing.meant(10.08, 480.0) == pytest.approx(10.08)
+
+
+def test_a_delivery_held_up_long_does_not_let_the_line_run_on(cfg):
+    """One stamped setpoint 0.2 s late (the arrivals' spread 0.2 s): when the stream
+    then stops, the line goes at most two intervals beyond its newest setpoint."""
+    K = cfg.plant.spring_stiffness
+    sp = SetpointInput(cfg.with_section("safety", setpoint_between="linear").safety, K)
+    sp.offer(0.0, 0.0)
+    t0 = started(sp)
+    # 0..2 on time; 3, 4, 5 held up and delivered together 0.2 s after 3 was sent
+    arrivals = [0.0, 0.01, 0.02, 0.23, 0.2301, 0.2302]
+    for i, arrival in enumerate(arrivals):
+        sp.offer(t0 + arrival, 1.0 * i, stamp_s=t0 + 0.01 * i)
+    out = run(sp, t0 + 0.2303, 0.05)     # the stream stopped after 5 N m
+    assert max(tau for _, tau in out) == pytest.approx(5.0 + 2 * 1.0, abs=1e-9)
