@@ -196,6 +196,20 @@ def test_limit_fault_latches_and_the_service_resets_it(graph):
     assert reply.success and reply.message == "no fault latched"
 
 
+def test_a_latched_fault_is_reported_at_once_not_at_the_next_report(graph):
+    """The 1 Hz report stopped: the ERROR of a latch still reaches /diagnostics, from
+    the period that latched it."""
+    g = graph()
+    for t in g.node.timers:
+        if t.timer_period_ns == 1_000_000_000:   # the 1 Hz diagnostics report
+            t.cancel()
+    g.ctrl.torque = 1.0          # winds the spring beyond the module's limit
+    error = lambda: any(d.status[0].level == DiagnosticStatus.ERROR  # noqa: E731
+                        for d in g.ctrl.diagnostics)
+    assert g.spin_until(lambda: g.node.driver.fault is not None)
+    assert g.spin_until(error, timeout=2.0), [d.status[0].message for d in g.ctrl.diagnostics]
+
+
 class UnpluggedBus(can.BusABC):
     """What an unplugged SocketCAN adapter's socket does: every send and receive fails
     (ENODEV)."""

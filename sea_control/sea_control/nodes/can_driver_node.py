@@ -182,6 +182,7 @@ class CanDriverNode(ManagedNode):
         self.create_service(Trigger, "~/reset_fault", self._on_reset)
         self._diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS, 10)
         steady_timer(self, 1.0, self._publish_diagnostics)
+        self._faults_published = 0   # the guard's faults_latched count last reported
         self.loop_stats = LoopStats()
         self.overruns = 0
         self._deadline: float | None = None   # monotonic time of the next exchange
@@ -203,6 +204,7 @@ class CanDriverNode(ManagedNode):
             raise TransitionFailed("; ".join(f"'{k}' was replaced by '{_MOVED[k]}' "
                                              "(config/sea.yaml)" for k in moved))
         p, safety = self.params, self._stack.config.safety
+        self._faults_published = 0   # a new driver, a new guard
         if p.protocol == "cia402":
             self.driver = self._configure_cia402(p, safety)
             return
@@ -432,6 +434,12 @@ class CanDriverNode(ManagedNode):
                 self.get_logger().error(f"publishing the state failed: {err}",
                                         throttle_duration_sec=1.0)
         self.loop_stats.done()
+        # a fault the guard latched (a bus-off, the envelope, a wrong deflection...) is
+        # said now, not up to a diagnostics period later: it holds until a reset
+        latched = self.driver.guard.counts["faults_latched"]
+        if latched > self._faults_published:
+            self._faults_published = latched
+            self._publish_diagnostics()
 
     # -- diagnostics -------------------------------------------------------------------------
     def _publish_diagnostics(self) -> None:
