@@ -753,6 +753,45 @@ def test_adapter_loss_latches_is_reported_and_a_reset_reconnects(cfg, params, er
         module.bus.shutdown()
 
 
+def test_a_reset_reopens_the_bus_before_the_next_receive_not_only_the_next_send(cfg, params):
+    # the I/O thread may poll before it sends again (the send side still backing
+    # off): that receive must already use the new bus, or the old, unplugged one
+    # latches the fault the reset just cleared
+    p = dataclasses.replace(params, reopen_after_errors=0)
+    driver, module, clock = virtual_pair(cfg, params=p)
+    channel = driver.params.channel
+    driver._bus_factory = lambda: can.Bus(interface="virtual", channel=channel,
+                                          ignore_config=True)
+    gone = can.CanOperationError("No such device", errno.ENODEV)
+    try:
+        module.boot()
+        driver.poll(0.0)
+        unplugged = FlakyBus(driver.bus, send_failures=10**6, recv_failures=10**6, error=gone)
+        unplugged.clock = clock
+        unplugged._recv_internal = lambda timeout: (_ for _ in ()).throw(gone)
+        driver.bus = unplugged
+        for k in range(1, 30):
+            clock.t = k * DT
+            driver.tick()
+            driver.poll(0.0)
+        assert driver.fault is not None and driver.bus_state is BusState.DOWN
+        assert driver.reset()[0]
+        clock.t += 1.0
+        driver.poll(0.0)                     # before any send
+        assert driver.bus is not unplugged and driver.stats.bus_reopens == 1
+        assert driver.fault is None, driver.fault
+        for k in range(1, 30):
+            clock.t += DT
+            driver.command(0, 0.0)
+            driver.tick()
+            module.process_pending()
+            driver.poll(0.0)
+        assert driver.fault is None and driver.bus_state is BusState.ACTIVE
+    finally:
+        driver.close()
+        module.bus.shutdown()
+
+
 def test_a_reset_while_the_adapter_is_still_gone_latches_again(cfg, params):
     p = dataclasses.replace(params, reopen_after_errors=0, backoff_initial_s=0.001)
     driver, module, clock = virtual_pair(cfg, params=p)

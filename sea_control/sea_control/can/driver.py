@@ -42,8 +42,8 @@ two apart; the driver adds the bus, the frames and the module's own limits:
   device gone: ENODEV, ENETDOWN...) latch a fault: the module's torque went
   out of the host's hands for a while, so torque comes back only by a
   ``reset()``, refused while the bus is still off; with the bus down the reset
-  reopens it (in the I/O thread, before the next frame), and a bus that still
-  fails latches the fault again.
+  reopens it (in the I/O thread, before it next sends or receives), and a bus
+  that will not reopen, or still fails, latches the fault again.
 
 * Stopping: ``stop_run()`` (the node's deactivate) and ``shutdown()`` (cleanup,
   shutdown, a stop signal, a failed transition: the stop, then the bus closed)
@@ -415,6 +415,7 @@ class CanDriver:
             torque, enable, seq, timed_out = self._choose(now)
             fault_reset = self._reset_frames > 0
             epoch = self._reset_epoch
+        self._reopen_if_due()
         if now < self._tx_resume_at:
             self.stats.tx_skipped_backoff += 1
             return False
@@ -456,6 +457,7 @@ class CanDriver:
         returning it with any late answers to earlier frames; then take whatever
         else is queued (at most ``max_frames`` frames)."""
         records: list[StateRecord] = []
+        self._reopen_if_due()
         if self._clock() < self._rx_resume_at:
             return records
         deadline = time.monotonic() + timeout
@@ -479,10 +481,21 @@ class CanDriver:
         return records
 
     # -- bus I/O ---------------------------------------------------------------------------
+    def _reopen_if_due(self) -> None:
+        """Reopen the bus a reset asked for (from another thread), before this I/O
+        thread touches the bus again in either direction: a receive on the old
+        socket while the send side is still backing off would latch the lost
+        adapter again. The old bus's back-off does not apply to the new one."""
+        if not self._reopen_due:
+            return
+        self._reopen_due = False
+        if self._reopen():
+            self._backoff = self.params.backoff_initial_s
+            self._tx_resume_at = self._rx_resume_at = -math.inf
+        else:   # the adapter is still gone: the reset changed nothing
+            self._latch_bus(f"bus down: {self.last_error}")
+
     def _send(self, msg: can.Message, now: float) -> bool:
-        if self._reopen_due:   # asked for by a reset (another thread): done here
-            self._reopen_due = False
-            self._reopen()
         try:
             # timeout 0: a full queue must cost this period, not block the next ones
             self.bus.send(msg, timeout=0.0)
@@ -542,7 +555,8 @@ class CanDriver:
         self._tx_resume_at = now + self._backoff
         self._backoff = min(self._backoff * 2.0, self.params.backoff_max_s)
 
-    def _reopen(self) -> None:
+    def _reopen(self) -> bool:
+        """Close the bus and open a new one; False if the new one would not open."""
         self._errors_in_row = {"tx": 0, "rx": 0}
         try:
             self.bus.shutdown()
@@ -554,13 +568,14 @@ class CanDriver:
             self.stats.bus_reopen_failures += 1
             self.last_error = f"reopen failed: {err}"
             self.log.error("reopening the bus failed: %s", err)
-            return
+            return False
         self.stats.bus_reopens += 1
         try:
             self._install_filters()
         except Exception as err:  # noqa: BLE001 - filters are an optimisation
             self.log.warning("receive filters not installed: %s", err)
         self.log.warning("bus reopened")
+        return True
 
     # -- received frames ----------------------------------------------------------------------
     def handle(self, msg) -> StateRecord | None:
