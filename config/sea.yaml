@@ -81,8 +81,8 @@
       setpoint_torque_share: 0.8  # |setpoint| limited to this share of spring_torque_limit_nm (24 N m)
       setpoint_max_slew_nm_per_s: 2000.0  # the reference follows a setpoint at most this fast (10 N m in 5 ms)
       setpoint_between: hold      # between force setpoints: the newest (linear: on along the last two; smooth streams only)
-      setpoint_max_stiffness_share: 0.12  # impedance: virtual stiffness <= this x K (inside the linear limits: docs/ros-host.md, section 5)
-      setpoint_max_damping_nm_s_per_rad: 10.0  # impedance: virtual damping <= this (the same)
+      setpoint_max_stiffness_share: 0.05  # impedance: virtual stiffness <= this x K (inside the linear limits on the nominal and the sweep's plants: docs/ros-host.md, section 5)
+      setpoint_max_damping_nm_s_per_rad: 1.0   # impedance: virtual damping <= this (the same)
 
     simulator:                    # only the simulated plant reads these (a robot needs none)
       link_length: 0.3            # l_l [m], eq. (13); not given in the paper (our choice)

@@ -12,8 +12,8 @@ from sea_control.analysis import impedance as imp
 from sea_control.force_controller import MODES
 from sea_control.impedance import Impedance
 from sea_control.safety import modes_run_for
-from sea_sim.analysis.impedance_limits import DAMPINGS, mode_limits, shipped_inside
-from sea_sim.bench.interaction import held, port_energy, run
+from sea_sim.analysis.impedance_limits import DAMPINGS, mode_limits, shipped_inside, sweep_plants
+from sea_sim.bench.interaction import LIMIT_SAMPLES, held, port_energy, run
 
 PULSE_NM = 0.5          # on the link, 0.10 .. 0.15 s
 DURATION_S = 1.5
@@ -92,8 +92,25 @@ def test_the_shipped_setpoint_limits_are_inside_the_nominal_plants(cfg):
         verdict = shipped_inside(cfg, limits, modes_run_for(mode, cfg.safety.timing_fallback_mode),
                                  "nominal")
         assert verdict["inside"], verdict["why"]
-    # and a doubled stiffness limit is not (the check can fail)
-    doubled = cfg.with_section("safety", setpoint_max_stiffness_share=2 *
-                               cfg.safety.setpoint_max_stiffness_share)
-    limits = {m: mode_limits(doubled, m, dampings, []) for m in ("ff_pid_dob", "ff_pid")}
-    assert not shipped_inside(doubled, limits, ("ff_pid_dob", "ff_pid"), "nominal")["inside"]
+    # and a stiffness limit above ff_pid_dob's (about 0.14 K) is not (the check can fail)
+    stiff = cfg.with_section("safety", setpoint_max_stiffness_share=0.3)
+    limits = {m: mode_limits(stiff, m, dampings, []) for m in ("ff_pid_dob", "ff_pid")}
+    assert not shipped_inside(stiff, limits, ("ff_pid_dob", "ff_pid"), "nominal")["inside"]
+
+
+def test_the_shipped_setpoint_limits_are_inside_the_sweeps_plants(cfg):
+    # a gain the schema accepts must be stable on every plant the robustness sweep
+    # allows (config/sweep.yaml, the plants make interaction judges), in every mode
+    # and every mode it may fall back to
+    dampings = sorted(set(DAMPINGS) | {cfg.safety.setpoint_max_damping_nm_s_per_rad})
+    plants = sweep_plants(LIMIT_SAMPLES)
+    limits = {m: mode_limits(cfg, m, dampings, plants) for m in MODES}
+    for mode in MODES:
+        verdict = shipped_inside(cfg, limits, modes_run_for(mode, cfg.safety.timing_fallback_mode),
+                                 "sweep")
+        assert verdict["inside"], verdict["why"]
+    # a box inside the nominal limits only (0.12 K, 10 N m s/rad) is not inside these
+    nominal_only = cfg.with_section("safety", setpoint_max_stiffness_share=0.12,
+                                    setpoint_max_damping_nm_s_per_rad=10.0)
+    limits = {"ff_pid_dob": mode_limits(nominal_only, "ff_pid_dob", (0.0,), plants)}
+    assert not shipped_inside(nominal_only, limits, ("ff_pid_dob",), "sweep")["inside"]

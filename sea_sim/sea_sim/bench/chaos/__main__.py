@@ -47,11 +47,25 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--end-grace", type=float, default=10.0)
     ap.add_argument("--machine-s", type=float, default=2.0,
                     help="bare-loop measurement before the faults [s]")
+    ap.add_argument("--rt", action="store_true",
+                    help="run the graph's processes as bringup --rt does (SCHED_FIFO, the "
+                         "critical path on a core of its own; docs/real-time.md), the way a "
+                         "real-time host runs them; where not permitted, one warning line")
     ap.add_argument("--out", type=Path, default=Path("results/chaos.json"))
     ap.add_argument("--logs", type=Path, default=None, help="node logs (default: beside --out)")
     ap.add_argument("--markdown", action="store_true",
                     help="print the table of --out as Markdown and exit")
     return ap
+
+
+def _rt_summary():
+    """``rt`` of chaos.json: false, or the --rt run's problems (empty: every process
+    got its priority and cores)."""
+    rt = processes.RT
+    if rt["on"] and rt["problems"] and not rt.get("warned"):
+        rt["warned"] = True
+        print(f"warning: --rt: {'; '.join(rt['problems'])}; running anyway", file=sys.stderr)
+    return {"problems": list(rt["problems"])} if rt["on"] else False
 
 
 def _on_signal(signum, frame):
@@ -104,7 +118,12 @@ def _bench(run: ChaosRun, modes, cases, args) -> int:
     from sea_sim.bench.chaos.runner import machine_on_time, run_baseline, run_case
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     signal.signal(signal.SIGTERM, _on_signal)
-    doc = {"faults": {}, "machine_on_time_ratio": None}
+    doc = {"faults": {}, "machine_on_time_ratio": None, "rt": False}
+    if args.rt:
+        processes.use_rt()
+        from sea_sim.sim.bringup import apply_rt
+        if processes.RT["rest"]:   # the bench itself off the critical path's core
+            processes.RT["problems"] += apply_rt(0, None, processes.RT["rest"])
     try:
         ratio, run.machine_p99_s = machine_on_time(args.machine_s)
         doc["machine_on_time_ratio"] = round(ratio, 4)
@@ -131,6 +150,7 @@ def _bench(run: ChaosRun, modes, cases, args) -> int:
                     processes.stop_all()
                     entry = bench_error_entry(err, baseline)
                 doc["faults"][key] = entry
+                doc["rt"] = _rt_summary()
                 print(f"{key}: {'PASS' if entry['passed'] else 'FAIL'} "
                       f"({time.monotonic() - t:.0f} s) {entry['detail']}", file=sys.stderr)
                 write_json(doc, args.out)

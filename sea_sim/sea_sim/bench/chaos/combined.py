@@ -33,7 +33,8 @@ def start_standby(case) -> None:
     cmd = [sys.executable, "-m",
            "sea_sim.bench.chaos.prewarmed", str(case.args.go_file), NODES["controller"][2]] \
         + ros_args(node_parameters_of("controller", case.args), case.args.params_file)
-    case.procs[STANDBY] = processes.popen(cmd, case.env, case.logs / f"{STANDBY}.log")
+    case.procs[STANDBY] = processes.popen(cmd, case.env, case.logs / f"{STANDBY}.log",
+                                           role="controller")
 
 
 def inject(case, end_wait: float) -> float:

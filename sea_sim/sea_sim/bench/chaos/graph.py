@@ -115,7 +115,8 @@ def start(case) -> Path:
         case.procs["bringup"] = processes.popen(cmd, env, logs / "bringup.log")
         return logs / "bringup.log"
     for n in ["plant", "reference", "dob", "controller"] + (["recorder"] if args.record else []):
-        case.procs[n] = processes.popen(_node_cmd(n, args), env, logs / f"{n}.log")
+        case.procs[n] = processes.popen(_node_cmd(n, args), env, logs / f"{n}.log",
+                                         role=n if n != "recorder" else None)
     _second_node(case)
     if case.fault is not None and case.fault.action == "stall_during_restart":
         from sea_sim.bench.chaos.combined import start_standby
@@ -145,7 +146,7 @@ def _second_node(case) -> None:
     case.args.go_file = case.tmp / f"go_{name}"
     cmd = [sys.executable, "-m", "sea_sim.bench.chaos.prewarmed", str(case.args.go_file),
            NODES[node][2]] + ros_args(params, case.args.params_file) + ["-r", f"__node:={name}"]
-    case.extra.append(processes.popen(cmd, case.env, case.logs / f"{name}.log"))
+    case.extra.append(processes.popen(cmd, case.env, case.logs / f"{name}.log", role=node))
 
 
 def _start_can(case) -> Path:
@@ -156,10 +157,11 @@ def _start_can(case) -> Path:
     module = [sys.executable, "-m", "sea_sim.sim.can_module", "--interface", "udp_multicast",
               "--channel", group, "--port", str(port), "--node-id", str(CAN_NODE_ID),
               "--scenario", run.scenario_name]
-    case.extra.append(processes.popen(module, env, logs / "can_module.log"))
-    case.procs["can_driver"] = processes.popen(_driver_cmd(case), env, logs / "can_driver.log")
+    case.extra.append(processes.popen(module, env, logs / "can_module.log", role="can_module"))
+    case.procs["can_driver"] = processes.popen(_driver_cmd(case), env, logs / "can_driver.log",
+                                               role="can_driver")
     for n in ("reference", "dob", "controller"):
-        case.procs[n] = processes.popen(_node_cmd(n, case.args), env, logs / f"{n}.log")
+        case.procs[n] = processes.popen(_node_cmd(n, case.args), env, logs / f"{n}.log", role=n)
     _second_node(case)
     return logs / "can_driver.log"
 
@@ -188,12 +190,13 @@ def restart(case, node: str) -> Path:
     """Start ``node`` again (after its kill) as ``<node>2``; returns its log."""
     if case.path == "can":
         log = case.logs / f"{node}2.log"
-        case.procs[f"{node}2"] = processes.popen(_driver_cmd(case), case.env, log)
+        case.procs[f"{node}2"] = processes.popen(_driver_cmd(case), case.env, log,
+                                                 role="can_driver")
         return log
     args = case.args
     args2 = type(args)(**{**vars(args), "result": args.result.with_name("result2.npz")})
     log = case.logs / f"{node}2.log"
-    case.procs[f"{node}2"] = processes.popen(_node_cmd(node, args2), case.env, log)
+    case.procs[f"{node}2"] = processes.popen(_node_cmd(node, args2), case.env, log, role=node)
     return log
 
 

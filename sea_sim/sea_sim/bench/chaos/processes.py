@@ -14,17 +14,45 @@ from pathlib import Path
 
 from sea_control.processes import stop_processes
 
-__all__ = ["LIVE", "popen", "kill_now", "stop", "stop_all", "busy_processes", "find_orphans",
+__all__ = ["LIVE", "RT", "RT_ROLES", "use_rt", "popen", "kill_now", "stop", "stop_all", "busy_processes", "find_orphans",
            "kill_orphans", "cmdline", "udp_ports", "DomainAllocator", "ChannelAllocator"]
 
 LIVE: list[subprocess.Popen] = []   # every process this bench started and not yet reaped
 
+# --rt: each graph process's SCHED_FIFO priority and cores by its role, as bringup --rt
+# gives them (sea_sim.sim.bringup.RT_PRIORITY, the critical path on a core of its own).
+# The CAN driver is the plant's part of the critical path; the simulated SEA module
+# stands for hardware with its own processor, so it runs beside, off that core.
+RT_ROLES = {"plant": ("plant", True), "can_driver": ("plant", True),
+            "controller": ("controller", True), "dob": ("dob", False),
+            "reference": ("reference", False), "can_module": ("plant", False)}
+RT: dict = {"on": False, "critical": None, "rest": None, "problems": []}
 
-def popen(cmd, env, log: Path) -> subprocess.Popen:
+
+def use_rt() -> list[str]:
+    """Give every process started from now on with a ``role`` its --rt priority and
+    cores; returns what could not be planned (one core only)."""
+    from sea_sim.sim.bringup import rt_plan
+    critical, rest, problems = rt_plan()
+    RT.update(on=True, critical=critical, rest=rest, problems=list(problems))
+    return problems
+
+
+def popen(cmd, env, log: Path, role: str | None = None) -> subprocess.Popen:
+    """Start ``cmd`` logging to ``log``; with --rt (``use_rt``) and a ``role`` of
+    ``RT_ROLES``, at that role's SCHED_FIFO priority and cores (a refusal is noted in
+    ``RT["problems"]``, the process runs anyway)."""
     with open(log, "ab") as f:
         p = subprocess.Popen(cmd, env=env, stdout=f, stderr=subprocess.STDOUT,
                              stdin=subprocess.DEVNULL, start_new_session=True)
     LIVE.append(p)
+    if RT["on"] and role is not None:
+        from sea_sim.sim.bringup import RT_PRIORITY, apply_rt
+        node, critical = RT_ROLES[role]
+        cores = RT["critical"] if critical else RT["rest"]
+        for problem in apply_rt(p.pid, RT_PRIORITY[node], cores):
+            if problem not in RT["problems"]:
+                RT["problems"].append(problem)
     return p
 
 
