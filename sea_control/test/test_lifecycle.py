@@ -18,7 +18,7 @@ from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.lifecycle import TransitionCallbackReturn  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 
-from sea_control.nodes import lifecycle  # noqa: E402
+from sea_control.nodes import lifecycle, runner  # noqa: E402
 from sea_control.nodes.lifecycle import (ManagedNode, TransitionError,  # noqa: E402
                                          TransitionFailed, drive_transitions, get_state)
 
@@ -53,16 +53,26 @@ _names = iter(range(10**6))
 
 
 class Probe(ManagedNode):
-    """Records the hooks it ran; ``refuse`` / ``explode`` name a hook to fail."""
+    """Records the hooks it ran (also in ``order``, as (label, hook), when given);
+    ``refuse`` / ``explode`` name a hook to fail."""
 
-    def __init__(self, refuse="", explode="", autostart=False, slow_s=0.0):
+    def __init__(self, refuse="", explode="", autostart=False, slow_s=0.0, order=None,
+                 label=""):
         self.calls, self.refuse, self.explode, self.slow_s = [], refuse, explode, slow_s
+        self.order, self.label = order, label
         super().__init__(f"probe_{os.getpid()}_{next(_names)}", parameter_overrides=[
             Parameter("autostart", value=autostart)])
         self.autostart_if_requested()
 
+    def close(self):
+        """As the CAN driver's: the runner's stop is the shutdown transition."""
+        if self.lifecycle_state in ("unconfigured", "inactive", "active"):
+            self.trigger_shutdown()
+
     def _hook(self, name):
         self.calls.append(name)
+        if self.order is not None:
+            self.order.append((self.label, name))
         time.sleep(self.slow_s)
         if name == self.refuse:
             raise TransitionFailed(f"{name} refused on purpose")
@@ -135,6 +145,52 @@ def test_autostart(ros):
         n.destroy_node()
     with pytest.raises(ValueError, match="configure failed: configure refused on purpose"):
         Probe(autostart=True, refuse="configure")
+
+
+def test_nodes_started_together_are_all_configured_before_one_is_activated(ros):
+    """runner.start_nodes (the group, composed): configure each node as it is made,
+    then activate them in their order; a node without autostart is left alone."""
+    order = []
+    makes = [lambda k=k: Probe(autostart=k != "manual", order=order, label=k)
+             for k in ("a", "manual", "b", "c")]
+    nodes = runner.start_nodes(makes)
+    try:
+        assert order == [("a", "configure"), ("b", "configure"), ("c", "configure"),
+                         ("a", "activate"), ("b", "activate"), ("c", "activate")]
+        assert [n.lifecycle_state for n in nodes] == ["active", "unconfigured", "active",
+                                                      "active"]
+    finally:
+        for n in nodes:
+            n.destroy_node()
+    # a node made alone still configures and activates in its constructor
+    alone = Probe(autostart=True, order=order, label="alone")
+    try:
+        assert order[-2:] == [("alone", "configure"), ("alone", "activate")]
+    finally:
+        alone.destroy_node()
+
+
+def test_a_failed_start_stops_every_node_already_started_and_names_its_own(ros):
+    order = []
+    makes = [lambda: Probe(autostart=True, order=order, label="a"),
+             lambda: Probe(autostart=True, order=order, label="b"),
+             lambda: Probe(autostart=True, order=order, label="c", explode="activate")]
+    with pytest.raises(runner.StartFailed) as failed:
+        runner.start_nodes(makes)
+    assert failed.value.index == 2      # the factory whose node failed: c
+    assert isinstance(failed.value.cause, ValueError)
+    assert "activate failed: RuntimeError: activate exploded" in str(failed.value.cause)
+    # a and b were active: each closed (its stop) before the error went up
+    assert order == [("a", "configure"), ("b", "configure"), ("c", "configure"),
+                     ("a", "activate"), ("b", "activate"), ("c", "activate"), ("c", "error"),
+                     ("a", "shutdown"), ("b", "shutdown"), ("c", "shutdown")]
+    # a configure that fails: the node being made is named, the ones before are closed
+    order.clear()
+    with pytest.raises(runner.StartFailed) as failed:
+        runner.start_nodes([makes[0], lambda: Probe(autostart=True, refuse="configure")])
+    assert failed.value.index == 1
+    assert "configure failed: configure refused on purpose" in str(failed.value.cause)
+    assert order == [("a", "configure"), ("a", "shutdown")]
 
 
 def test_drive_transitions_over_the_services(ros):

@@ -35,6 +35,7 @@ from rclpy.parameter import Parameter  # noqa: E402
 from sea_control.can.codec import SeaCodec  # noqa: E402
 from sea_control.can.cia402_state import OPERATION_ENABLED, SWITCH_ON_DISABLED, \
     state_of  # noqa: E402
+from sea_control.nodes import runner  # noqa: E402
 from sea_control.nodes.can_driver_node import CanDriverNode  # noqa: E402
 from sea_control.topics import COMMAND, STATE, control_qos  # noqa: E402
 from sea_msgs.msg import ActuatorState, MotorTorqueCommand  # noqa: E402
@@ -149,12 +150,12 @@ def _disabled(drive) -> bool:
             and drive.output_torque_nm == 0.0 and drive.nmt_state == 127)
 
 
-def test_two_cia402_drivers_on_one_bus_each_drive_only_their_drive(ros, cfg):
-    channel = f"several-cia402-{os.getpid()}-{time.monotonic_ns()}"
-    root = f"/several_cia402_{os.getpid()}_{next(_names)}"
-    namespaces = {1: root, 2: f"{root}/knee"}
-    # each driver its own host node id and SYNC (0x500 + node id: docs/can.md)
-    own = {1: {}, 2: {"cia402.host_node_id": 126, "cia402.sync_cob_id": 0x502}}
+# each CiA 402 driver its own host node id and SYNC (0x500 + node id: docs/can.md)
+OWN = {1: {}, 2: {"cia402.host_node_id": 126, "cia402.sync_cob_id": 0x502}}
+
+
+def _cia402_drives(cfg, channel):
+    """(bus, {node id: simulated drive}) for the drivers of OWN."""
     bus = can.Bus(interface="virtual", channel=channel, ignore_config=True)
     drives = {n: Cia402Drive(bus, n, SeaPlant(cfg.plant, cfg.sample_time_s,
                                               simulator=cfg.simulator)) for n in (1, 2)}
@@ -166,17 +167,31 @@ def test_two_cia402_drivers_on_one_bus_each_drive_only_their_drive(ros, cfg):
         # driver 1's heartbeat for its host's and fault while driver 2's bring-up, in this
         # one thread, holds driver 1's exchange.)
         drive.node.set_data(0x2005, 0, struct.pack("<H", 2000))
-        host = own[n].get("cia402.host_node_id", 127)
+        host = OWN[n].get("cia402.host_node_id", 127)
         drive.node.set_data(0x1016, 1, struct.pack("<I", host << 16 | 2000))
+    return bus, drives
+
+
+def _cia402_driver(namespace, channel, node_id):
+    # a drive's consumer runs from its driver's configure (the bring-up's end) on: the
+    # next driver's bring-up holds this one's heartbeat, so a generous consumer time
+    return _driver(namespace, channel, node_id, **{
+        "can.protocol": "cia402", "cia402.heartbeat_timeout_s": 2.0,
+        "cia402.drive_consumer_time_ms": 2000, "cia402.enable_timeout_s": 2.0,
+        "cia402.boot_timeout_s": 1.0, **OWN.get(node_id, {})})
+
+
+def test_two_cia402_drivers_on_one_bus_each_drive_only_their_drive(ros, cfg):
+    channel = f"several-cia402-{os.getpid()}-{time.monotonic_ns()}"
+    root = f"/several_cia402_{os.getpid()}_{next(_names)}"
+    namespaces = {1: root, 2: f"{root}/knee"}
+    bus, drives = _cia402_drives(cfg, channel)
     ex = SingleThreadedExecutor()
     drivers, ctrls = {}, {}
     with DeviceGroup(bus, drives.values()).serving():
         try:
             for n, ns in namespaces.items():
-                drivers[n] = _driver(ns, channel, n, **{
-                    "can.protocol": "cia402", "cia402.heartbeat_timeout_s": 2.0,
-                    "cia402.drive_consumer_time_ms": 2000, "cia402.enable_timeout_s": 2.0,
-                    "cia402.boot_timeout_s": 1.0, **own[n]})
+                drivers[n] = _cia402_driver(ns, channel, n)
                 ctrls[n] = Controller(ns, TORQUE[n])
                 ex.add_node(drivers[n])
                 ex.add_node(ctrls[n])
@@ -217,3 +232,56 @@ def test_two_cia402_drivers_on_one_bus_each_drive_only_their_drive(ros, cfg):
         torques = {round(s.applied_motor_torque, 3) for s in states}
         assert TORQUE[n] in torques and torques <= {0.0, TORQUE[n]}, torques
         assert _disabled(drive), drive.summary()
+
+
+def test_a_group_configures_every_cia402_driver_before_it_activates_the_first(ros, cfg):
+    """Two drivers made the way ``ros2 run sea_control group`` makes them
+    (runner.start_nodes): the second's configure (its blocking bring-up) runs while
+    the first is only configured, then both are activated, in their order."""
+    channel = f"several-start-{os.getpid()}-{time.monotonic_ns()}"
+    root = f"/several_start_{os.getpid()}_{next(_names)}"
+    bus, drives = _cia402_drives(cfg, channel)
+    nodes, seen = [], []
+
+    def factory(ns, node_id):
+        def make():
+            # what the nodes made before this one are while this one is made (and so
+            # configured, autostart being true)
+            seen.append([n.lifecycle_state for n in nodes])
+            nodes.append(_cia402_driver(ns, channel, node_id))
+            return nodes[-1]
+        return make
+    with DeviceGroup(bus, drives.values()).serving():
+        started = []
+        try:
+            started = runner.start_nodes([factory(root, 1), factory(f"{root}/knee", 2)])
+            assert started == nodes
+            assert seen == [[], ["inactive"]]
+            assert [n.lifecycle_state for n in nodes] == ["active", "active"]
+            assert all(n.driver.running and n.driver.fault is None for n in nodes)
+        finally:
+            for n in started:
+                n.close()
+                n.destroy_node()
+    bus.shutdown()
+    assert all(_disabled(d) for d in drives.values()), [d.summary() for d in drives.values()]
+
+
+def test_a_group_whose_second_driver_is_refused_stops_the_first(ros, cfg):
+    """The group's start-up error: one ValueError naming the refused driver, and the
+    driver already configured (its drive brought up, SWITCHED ON) stopped, its drive
+    disabled, before the process goes on to report it."""
+    channel = f"several-refused-{os.getpid()}-{time.monotonic_ns()}"
+    root = f"/several_refused_{os.getpid()}_{next(_names)}"
+    bus, drives = _cia402_drives(cfg, channel)
+    with DeviceGroup(bus, drives.values()).serving():
+        with pytest.raises(runner.StartFailed) as failed:
+            runner.start_nodes([lambda: _cia402_driver(root, channel, 1),
+                                lambda: _cia402_driver(f"{root}/twin", channel, 1)])
+        # (the drives' thread still serving: the stop's quick stop was answered)
+        first_disabled = _disabled(drives[1])
+    bus.shutdown()
+    assert failed.value.index == 1
+    assert isinstance(failed.value.cause, ValueError)
+    assert "configure failed: 'can.node_id': node id 1" in str(failed.value.cause)
+    assert first_disabled, drives[1].summary()

@@ -29,10 +29,18 @@ Every transition logs exactly one INFO line (``lifecycle: configure
 unconfigured -> inactive (3.1 ms)``, or at WARN/ERROR when refused or failed).
 
 ``autostart`` (bool parameter, read-only, default true): ``autostart_if_requested()``
-runs configure + activate from the constructor, so ``ros2 run`` and the tests
-get a working node with no manager; a failed autostart raises ``ValueError``
-with the reason, which ``sea_control.nodes.runner`` reports as a start-up error
-(exit code 1). Bringup sets it false and drives the transitions itself.
+runs ``start()`` from the constructor, configure + activate, so ``ros2 run`` and
+the tests get a working node with no manager; a failed autostart raises
+``ValueError`` with the reason, which ``sea_control.nodes.runner`` reports as a
+start-up error (exit code 2, one line). Bringup sets it false and drives the
+transitions itself.
+
+Several nodes in one process (``runner.start_nodes``: the group, the composed
+wirings) are built inside ``activation_deferred()``: there ``start()``
+configures and leaves the activate to the caller, who runs each node's
+``start_activate()`` once every node exists, in the nodes' order. So no node is
+active while another is still being configured (a CAN driver's blocking
+bring-up, its configure, holds the whole process's executor).
 
 Properties: ``lifecycle_state`` (label: 'unconfigured', 'inactive', 'active',
 'finalized', or a transition state while one runs), ``is_active``; and
@@ -56,6 +64,7 @@ deactivate, shutdown (the last from any primary state).
 """
 from __future__ import annotations
 
+import contextlib
 import time
 import traceback
 
@@ -66,13 +75,31 @@ from sea_control.node_params import LifecycleParams
 from sea_control.nodes.ros_params import declare_params
 
 __all__ = ["ManagedNode", "TransitionFailed", "TransitionError", "drive_transitions",
-           "get_state", "PRIMARY_STATES"]
+           "get_state", "activation_deferred", "PRIMARY_STATES"]
 
 PRIMARY_STATES = ("unconfigured", "inactive", "active", "finalized")
 
 # where each transition ends when its hook succeeds (for the log line)
 _GOAL = {"configure": "inactive", "activate": "active", "deactivate": "inactive",
          "cleanup": "unconfigured", "shutdown": "finalized", "error": "unconfigured"}
+
+
+# the nodes whose activate waits for the caller of activation_deferred(), else None
+_deferred: list | None = None
+
+
+@contextlib.contextmanager
+def activation_deferred():
+    """Within the block ``start()`` configures a node and leaves its activate to the
+    caller: yields the list those nodes join, in the order they started (the
+    caller runs their ``start_activate()``). Not for threads: one process builds
+    its nodes in one thread."""
+    global _deferred
+    outer, _deferred = _deferred, []
+    try:
+        yield _deferred
+    finally:
+        _deferred = outer
 
 
 class TransitionFailed(Exception):
@@ -143,17 +170,31 @@ class ManagedNode(LifecycleNode):
         return self.lifecycle_state == "active"
 
     def autostart_if_requested(self) -> None:
-        """configure + activate when ``autostart`` is true; ValueError if either fails.
-        Call it at the end of the subclass's ``__init__``."""
+        """``start()`` when ``autostart`` is true. Call it at the end of the
+        subclass's ``__init__``."""
         if not self.autostart:
             self.get_logger().info("lifecycle: unconfigured, waiting for configure "
                                    "(autostart false)")
             return
-        for name, trigger in (("configure", self.trigger_configure),
-                              ("activate", self.trigger_activate)):
-            if trigger() != TransitionCallbackReturn.SUCCESS:
-                raise ValueError(f"{self.get_name()}: {name} failed: "
-                                 f"{self.last_transition_error or 'see the log'}")
+        self.start()
+
+    def start(self) -> None:
+        """configure, then activate: at once, or inside ``activation_deferred()``
+        when its caller runs ``start_activate()``. ValueError if either fails."""
+        self._start_step("configure", self.trigger_configure)
+        if _deferred is not None:
+            _deferred.append(self)
+        else:
+            self.start_activate()
+
+    def start_activate(self) -> None:
+        """The activate of ``start()``; ValueError if it fails."""
+        self._start_step("activate", self.trigger_activate)
+
+    def _start_step(self, name: str, trigger) -> None:
+        if trigger() != TransitionCallbackReturn.SUCCESS:
+            raise ValueError(f"{self.get_name()}: {name} failed: "
+                             f"{self.last_transition_error or 'see the log'}")
 
     # -- rclpy callbacks -----------------------------------------------------------------
     def _run(self, name: str, hook, previous: LifecycleState) -> TransitionCallbackReturn:

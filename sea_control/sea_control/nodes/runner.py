@@ -33,12 +33,12 @@ from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.signals import SignalHandlerOptions
 
-from sea_control.nodes import intra, stamps, wire
+from sea_control.nodes import intra, lifecycle, stamps, wire
 from sea_control.processes import (STOP_SIGNALS, die_with_parent, middleware_above_executor,
                                    slice_from_env)
 
-__all__ = ["make_executor", "run_node", "run_nodes", "stop_signal", "startup_failure",
-           "node_label", "CONFIG_ERROR_EXIT"]
+__all__ = ["make_executor", "run_node", "run_nodes", "start_nodes", "StartFailed",
+           "stop_signal", "startup_failure", "node_label", "CONFIG_ERROR_EXIT"]
 
 CONFIG_ERROR_EXIT = 2
 
@@ -110,6 +110,47 @@ def _quietly(fn) -> None:
         pass
 
 
+class StartFailed(Exception):
+    """A node of ``start_nodes`` did not start: ``index`` of its factory, ``cause``
+    what its construction, configure or activate raised (a stop's
+    KeyboardInterrupt included)."""
+
+    def __init__(self, index: int, cause: BaseException):
+        super().__init__(f"node {index}: {cause!r}")
+        self.index, self.cause = index, cause
+
+
+def start_nodes(factories, stopped=lambda: False) -> list:
+    """The nodes of ``factories``, made in order. A node that starts itself
+    (``ManagedNode.start``: autostart) is configured as it is made and activated,
+    in the same order, only once every node exists: a driver's blocking
+    configure (a CiA 402 bring-up) never runs while another node of the process
+    is already active, and the executor spins right after the last activate.
+
+    ``stopped()`` true (a stop signal): no further node is made or activated.
+    Raises ``StartFailed`` once every node made so far is closed (an active
+    driver's stop: zero torque, the drive disabled) and destroyed."""
+    nodes, activating = [], None
+    try:
+        with lifecycle.activation_deferred() as waiting:
+            for make in factories:
+                if stopped():
+                    break
+                nodes.append(make())
+        for activating in waiting:
+            if stopped():
+                break
+            activating.start_activate()
+    except BaseException as err:  # noqa: BLE001 - the caller reports it, or a stop
+        # the factory whose node failed: the one being made, or the one activating
+        index = next((i for i, n in enumerate(nodes) if n is activating), len(nodes))
+        _close(nodes, quietly=True)
+        for n in nodes:
+            _quietly(n.destroy_node)
+        raise StartFailed(index, err) from err
+    return nodes
+
+
 def run_nodes(factories, args=None, executor: str = "events", until=None) -> int:
     """Create the nodes, spin until stopped (or until ``until(nodes)`` is true), destroy.
 
@@ -170,21 +211,16 @@ def _run(factories, args, executor, until) -> int:
         if _stop_signal is not None:
             return 0
         return _startup_failed(",".join(labels), err, config=True)
-    nodes = []
     try:
-        for make in factories:
-            if _stop_signal is not None:
-                break
-            nodes.append(make())
-    except BaseException as err:  # noqa: BLE001 - reported below, or a stop
-        for n in nodes:
-            _quietly(n.destroy_node)
+        nodes = start_nodes(factories, stopped=lambda: _stop_signal is not None)
+    except StartFailed as failed:
         rclpy.try_shutdown()
+        err = failed.cause
         if _stop_signal is not None or isinstance(err, KeyboardInterrupt):
             return 0
         if not isinstance(err, Exception):
-            raise
-        return _startup_failed(labels[len(nodes)], err, isinstance(err, _CONFIG_ERRORS))
+            raise err from None
+        return _startup_failed(labels[failed.index], err, isinstance(err, _CONFIG_ERRORS))
     ex = make_executor(executor)
     for n in nodes:
         ex.add_node(n)
@@ -408,16 +444,25 @@ def _teardown(nodes, ex) -> None:
     faulthandler.dump_traceback_later(TEARDOWN_LIMIT_S)
     signal.signal(signal.SIGALRM, signal.SIG_DFL)
     signal.alarm(TEARDOWN_LIMIT_S + 1)
-    for n in nodes:
-        close = getattr(n, "close", None)
-        if close is not None:
-            close()
+    _close(nodes)
     ex.shutdown()
     for n in nodes:
         n.destroy_node()
     rclpy.try_shutdown()
     signal.alarm(0)
     faulthandler.cancel_dump_traceback_later()
+
+
+def _close(nodes, quietly: bool = False) -> None:
+    """Each node's ``close`` where it has one (a driver's stop, the plant's result)."""
+    for n in nodes:
+        close = getattr(n, "close", None)
+        if close is None:
+            continue
+        if quietly:
+            _quietly(close)
+        else:
+            close()
 
 
 def run_node(cls, args=None) -> int:

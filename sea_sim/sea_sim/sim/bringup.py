@@ -266,16 +266,13 @@ class Lifecycle(threading.Thread):
 
 def activated(make, name):
     """``make`` (a node factory) followed by configure and activate, for the
-    composed wiring, where bringup drives its in-process nodes directly."""
+    composed wiring, where bringup drives its in-process nodes directly
+    (``ManagedNode.start``: under ``runner.start_nodes`` every node is configured
+    before the first is activated)."""
     def build():
         node = make()
         if name in MANAGED:
-            for label, trigger in (("configure", node.trigger_configure),
-                                   ("activate", node.trigger_activate)):
-                trigger()
-                if node.lifecycle_state not in ("inactive", "active"):
-                    raise ValueError(f"{name}: {label} failed: "
-                                     f"{node.last_transition_error or 'see the log'}")
+            node.start()
         return node
     build.node_name = name
     return build
