@@ -18,6 +18,10 @@ a launch file's ``namespace`` reaches a process) comes before it (``/robot/knee`
 the group takes that remap out of the arguments (rcl would give it to every node in
 place of its own namespace) and puts it in front of each node's.
 
+At start-up each node that starts itself (``autostart``) is configured as it is
+made, and all of them are activated, in the ``--node`` order, once every node
+exists (``runner.start_nodes``); then the executor spins.
+
 The process ends when every node that runs a scenario (a ``finished`` attribute:
 the plant) has finished, or on SIGINT/SIGTERM. A robot runs ``can_driver`` +
 ``controller`` + ``dob`` (+ ``reference``) this way. Exit status: that of
