@@ -1,10 +1,16 @@
 """ros2 launch sea_control robot.launch.py namespace:=knee node_id:=2 mode:=mpc_dob record:=knee_run
 
 The robot: the CAN driver (the module with ``node_id`` on the bus), the reference
-generator, the DOB and the controller as separate processes in ``namespace``, on
-``params_files`` (+ ``can_params_file`` for the driver); with ``record:=NAME`` also
-the recorder, writing the bag folder NAME (``NAME/NAME_0.mcap`` + ``metadata.yaml``).
+generator, the DOB and the controller in ``namespace``, on ``params_files`` (+
+``can_params_file`` for the driver); with ``record:=NAME`` also the recorder,
+writing the bag folder NAME (``NAME/NAME_0.mcap`` + ``metadata.yaml``).
 sea_control only: no simulator on a robot (``ros2 launch sea_sim sim.launch.py``).
+
+``layout:=robot`` (the default) runs the driver, the reference, the DOB and the
+controller in one process (``ros2 run sea_control group``), ``layout:=separate`` each
+in its own; the same nodes, topics and parameters either way
+(``sea_control.nodes.robot_layout``, which this file only turns into launch
+actions). The recorder is always a process of its own.
 
 ``params_files`` is a list of stack files layered in order, later keys overriding
 (the stack's, an identified model's, a site's overrides):
@@ -28,19 +34,23 @@ when the driver or the controller exits (a fault, a stop): nothing keeps
 commanding, or waiting for, a motor whose loop is gone.
 
 ROS 2 hosts only: this machine has no ``launch``/``launch_ros`` (not on PyPI);
-sea_control/test/test_robot_launch.py checks the file's structure instead, and
-sea_sim/test/test_ros_params.py the layering the nodes do.
+sea_control/test/test_robot_launch.py checks the processes ``robot_layout`` plans and
+this file's structure instead, sea_sim/test/test_robot_process.py runs a robot-layout
+process, and sea_sim/test/test_ros_params.py the layering the nodes do.
 """
 from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument, RegisterEventHandler, Shutdown
-from launch.conditions import IfCondition
+from launch.actions import DeclareLaunchArgument, OpaqueFunction, RegisterEventHandler, Shutdown
 from launch.event_handlers import OnProcessExit
-from launch.substitutions import LaunchConfiguration, PathJoinSubstitution, PythonExpression
+from launch.substitutions import LaunchConfiguration, PathJoinSubstitution
 from launch_ros.actions import Node
 from launch_ros.substitutions import FindPackageShare
 
+from sea_control.nodes.robot_layout import robot_processes
+
 ARGUMENTS = [
     ("namespace", "", "namespace of every node and topic (one actuator per namespace)"),
+    ("layout", "robot", "robot (driver, reference, DOB and controller in one process) | "
+                        "separate (a process each)"),
     ("params_files", PathJoinSubstitution([FindPackageShare("sea_control"), "config",
                                            "sea.yaml"]),
      "the stack's parameter files, layered in order: one path or a list "
@@ -61,35 +71,23 @@ ARGUMENTS = [
 ]
 
 
+def launch_processes(context):
+    """One Node per process ``robot_layout`` plans for the arguments' values, and a
+    Shutdown when one holding the driver or the controller exits."""
+    values = {name: LaunchConfiguration(name).perform(context) for name, _, _ in ARGUMENTS}
+    actions = []
+    for p in robot_processes(values):
+        node = Node(package="sea_control", executable=p.executable, name=p.name,
+                    namespace=values["namespace"], parameters=[*p.files, p.parameters],
+                    arguments=list(p.arguments))
+        actions.append(node)
+        if p.ends_launch:
+            actions.append(RegisterEventHandler(OnProcessExit(
+                target_action=node, on_exit=[Shutdown(reason=f"{p.executable} exited")])))
+    return actions
+
+
 def generate_launch_description():
-    arg = {name: LaunchConfiguration(name) for name, _, _ in ARGUMENTS}
-    ns, files, clock = arg["namespace"], arg["params_files"], arg["clock_mode"]
-    driver = Node(package="sea_control", executable="can_driver", name="can_driver",
-                  namespace=ns, parameters=[arg["can_params_file"], {
-                      "params_files": files, "can.node_id": arg["node_id"]}])
-    controller = Node(package="sea_control", executable="controller", name="controller",
-                      namespace=ns, parameters=[{
-                          "params_files": files, "mode": arg["mode"], "clock_mode": clock,
-                          "reference_source": arg["reference_source"],
-                          "autostart": PythonExpression(["'", arg["autostart"],
-                                                         "'.lower() == 'true'"])}])
-    nodes = [
-        driver,
-        Node(package="sea_control", executable="reference", name="reference", namespace=ns,
-             condition=IfCondition(PythonExpression(["'", arg["reference_source"],
-                                                     "' == 'scenario'"])),
-             parameters=[{"params_files": files, "scenario": arg["scenario"]}]),
-        Node(package="sea_control", executable="dob", name="dob", namespace=ns,
-             parameters=[{"params_files": files, "clock_mode": clock}]),
-        controller,
-        Node(package="sea_control", executable="recorder", name="recorder", namespace=ns,
-             condition=IfCondition(PythonExpression(["'", arg["record"], "' != ''"])),
-             parameters=[{"output": arg["record"], "scenario": arg["scenario"],
-                          "mode": arg["mode"], "params_files": files}]),
-    ]
-    ends = [RegisterEventHandler(OnProcessExit(
-        target_action=action, on_exit=[Shutdown(reason=f"{label} exited")]))
-        for action, label in ((driver, "can_driver"), (controller, "controller"))]
     return LaunchDescription(
         [DeclareLaunchArgument(name, default_value=default, description=text)
-         for name, default, text in ARGUMENTS] + nodes + ends)
+         for name, default, text in ARGUMENTS] + [OpaqueFunction(function=launch_processes)])

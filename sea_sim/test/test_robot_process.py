@@ -1,12 +1,11 @@
-"""Two actuators in one robot process (``ros2 run sea_control group``, robot.launch.py
-``layout:=robot``): for each of ``knee`` and ``hip`` a CAN driver, reference, DOB and
+"""Two actuators in one robot process (``ros2 run sea_control group``, each actuator's
+nodes as robot.launch.py ``layout:=robot`` plans them): for each of ``knee`` and ``hip`` a CAN driver, reference, DOB and
 controller under its namespace, one process, against the simulated module serving
 node ids 1 and 2 over udp_multicast in another process. Each actuator arms its own
 module, tracks its own reference, and a SIGINT stops the group cleanly. A few
 seconds of real time; conditions awaited with generous deadlines, no timing
 assertions.
 """
-import json
 import os
 import signal
 import subprocess
@@ -24,14 +23,11 @@ import can  # noqa: E402
 import rclpy  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 
+from sea_control.nodes.robot_layout import group_arguments, node_parameters  # noqa: E402
 from sea_control.params import config_dir  # noqa: E402
 from sea_control.topics import STATE, control_qos  # noqa: E402
 from sea_msgs.msg import ActuatorState  # noqa: E402
 
-NODES = {"can_driver": "sea_control.nodes.can_driver_node",
-         "reference": "sea_control.nodes.reference_node",
-         "dob": "sea_control.nodes.dob_node",
-         "controller": "sea_control.nodes.controller_node"}
 ACTUATORS = {"knee": 1, "hip": 2}    # namespace: CAN node id
 
 
@@ -41,8 +37,6 @@ def ros(new_domain_id):
     rclpy.init(domain_id=domain)
     yield domain
     rclpy.try_shutdown()
-
-
 
 
 class Listener(Node):
@@ -57,17 +51,17 @@ class Listener(Node):
 
 
 def group_command(root: str, channel: str, port: int, mode: str) -> list[str]:
-    """The robot process for ACTUATORS: what robot.launch.py ``layout:=robot`` runs."""
-    cmd = [installed_script("sea_control", "group")]
-    params = {}
+    """The robot process for ACTUATORS: each actuator's nodes with the parameters
+    robot.launch.py ``layout:=robot`` gives them (``robot_layout.node_parameters``),
+    under its namespace, in one group."""
+    nodes = {}
     for ns, node_id in ACTUATORS.items():
-        for name, module in NODES.items():
-            cmd += ["--node", f"{ns}/{name}={module}"]
-        params[f"{ns}/can_driver"] = {"can.node_id": node_id}
-        params[f"{ns}/controller"] = {"mode": mode}
-        params[f"{ns}/reference"] = {
-            "scenario": str(config_dir() / "scenarios" / "check_1nm.yaml")}
-    return cmd + ["--params", json.dumps(params), "--ros-args",
+        values = {"node_id": str(node_id), "mode": mode, "clock_mode": "realtime",
+                  "reference_source": "scenario", "autostart": "true",
+                  "scenario": str(config_dir() / "scenarios" / "check_1nm.yaml")}
+        nodes |= {f"{ns}/{n}": p for n, p in node_parameters(values).items()}
+    cmd = [installed_script("sea_control", "group")] + group_arguments(nodes)
+    return cmd + ["--ros-args",
                   "--params-file", str(config_dir() / "sea.yaml"),
                   "--params-file", str(config_dir() / "can.yaml"),
                   "-p", "can.interface:=udp_multicast", "-p", f"can.channel:={channel}",
