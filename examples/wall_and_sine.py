@@ -44,8 +44,8 @@ PARAMETERS = {                 # name: (default, unit)
     "amplitude_nm": (2.0, "N m"),
     "frequency_hz": (0.25, "Hz"),
     "wall_rad": (0.15, "rad"),
-    "wall_stiffness": (500.0, "N m/rad"),
-    "wall_damping": (5.0, "N m s/rad"),
+    "wall_stiffness": (200.0, "N m/rad"),   # inside safety.setpoint_max_stiffness_share
+    "wall_damping": (1.0, "N m s/rad"),     # and setpoint_max_damping_nm_s_per_rad
 }
 
 

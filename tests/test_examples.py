@@ -15,7 +15,7 @@ EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "wall_and_sine.py"
 
 
 def test_the_wall_and_sine_example_tracks_the_sine_and_renders_the_wall(domain):
-    amplitude_nm, stiffness, wall_rad = 2.0, 500.0, 0.08
+    amplitude_nm, stiffness, wall_rad = 2.0, 200.0, 0.08
     cmd = [sys.executable, str(EXAMPLE), "--simulate", "--ros-args",
            "-p", "phase_s:=2.0", "-p", "frequency_hz:=0.5", "-p", f"wall_rad:={wall_rad}",
            "-p", f"amplitude_nm:={amplitude_nm}", "-p", f"wall_stiffness:={stiffness}"]

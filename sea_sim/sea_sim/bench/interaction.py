@@ -308,7 +308,7 @@ def main(argv=None) -> int:
                                   where) for where in ("nominal", "sweep")}
         for m in modes}
     energy_plants = [] if args.quick else plants[:ENERGY_SAMPLES]
-    doc["passivity"] = {m: passivity(cfg, m, (0.0, 20.0, 100.0, max_k), (1.0, max_d),
+    doc["passivity"] = {m: passivity(cfg, m, (0.0, 20.0, 100.0, max_k), sorted({1.0, max_d}),
                                      MOTIONS, energy_plants, duration_s=duration / 2)
                         for m in modes}
     path = Path(args.out)
