@@ -172,13 +172,15 @@ def _cia402_drives(cfg, channel):
     return bus, drives
 
 
-def _cia402_driver(namespace, channel, node_id):
-    # a drive's consumer runs from its driver's configure (the bring-up's end) on: the
-    # next driver's bring-up holds this one's heartbeat, so a generous consumer time
+def _cia402_driver(namespace, channel, node_id, consumer_ms=2000):
+    # generous timeouts, the drive's consumer time (0x1016:01, from activate on) among
+    # them unless ``consumer_ms`` is None (the default): two drivers, two controllers and
+    # the drives' thread share 2 loaded cores
+    consumer = {} if consumer_ms is None else {"cia402.drive_consumer_time_ms": consumer_ms}
     return _driver(namespace, channel, node_id, **{
         "can.protocol": "cia402", "cia402.heartbeat_timeout_s": 2.0,
-        "cia402.drive_consumer_time_ms": 2000, "cia402.enable_timeout_s": 2.0,
-        "cia402.boot_timeout_s": 1.0, **OWN.get(node_id, {})})
+        "cia402.enable_timeout_s": 2.0, "cia402.boot_timeout_s": 1.0, **consumer,
+        **OWN.get(node_id, {})})
 
 
 def test_two_cia402_drivers_on_one_bus_each_drive_only_their_drive(ros, cfg):
@@ -265,6 +267,60 @@ def test_a_group_configures_every_cia402_driver_before_it_activates_the_first(ro
                 n.destroy_node()
     bus.shutdown()
     assert all(_disabled(d) for d in drives.values()), [d.summary() for d in drives.values()]
+
+
+def test_a_group_of_cia402_drivers_at_the_default_consumer_time_loses_no_host(ros, cfg):
+    """Two drivers made as the group makes them (runner.start_nodes), each drive's
+    consumer 0x1016:01 at the default cia402.drive_consumer_time_ms: configure sends no
+    host heartbeat, so the first drive's consumer is not running while the second
+    driver's bring-up holds the process; activate starts both, and both track with no
+    host lost (no EMCY 0x8130, no FAULT)."""
+    channel = f"several-default-{os.getpid()}-{time.monotonic_ns()}"
+    root = f"/several_default_{os.getpid()}_{next(_names)}"
+    namespaces = {1: root, 2: f"{root}/knee"}
+    bus, drives = _cia402_drives(cfg, channel)
+    nodes, first_drive = [], []
+
+    def factory(node_id):
+        def make():
+            if nodes:      # the first driver is configured, not yet activated
+                first_drive.append((drives[1].nmt_state, drives[1]._host_heard_at))
+            nodes.append(_cia402_driver(namespaces[node_id], channel, node_id,
+                                        consumer_ms=None))
+            return nodes[-1]
+        return make
+    ex = SingleThreadedExecutor()
+    ctrls, started = {}, []
+    with DeviceGroup(bus, drives.values()).serving():
+        try:
+            started = runner.start_nodes([factory(1), factory(2)])
+            # while the second driver was configured: drive 1 PRE-OPERATIONAL, its
+            # consumer not started (no host heartbeat heard)
+            assert first_drive == [(127, None)]
+            assert [d.nmt_state for d in drives.values()] == [5, 5]
+            drivers = dict(zip(namespaces, started))
+            for n, ns in namespaces.items():
+                ctrls[n] = Controller(ns, TORQUE[n])
+                ex.add_node(drivers[n])
+                ex.add_node(ctrls[n])
+
+            def running(n):
+                return (drives[n].state == OPERATION_ENABLED and drives[n].syncs > 100
+                        and drives[n].output_torque_nm == pytest.approx(TORQUE[n], abs=1e-3))
+            assert _spin(ex, drivers, lambda: running(1) and running(2)), \
+                [d.summary() for d in drives.values()]
+            cores = [d.driver for d in started]
+        finally:
+            for n in started:
+                n.close()
+            for node in started + list(ctrls.values()):
+                node.destroy_node()
+            ex.shutdown()
+    bus.shutdown()
+    for driver, drive in zip(cores, drives.values()):
+        assert drive.host_losses == 0 and drive.emcys == 0, drive.summary()
+        assert driver.fault is None and driver.last_emcy is None, driver.fault
+        assert _disabled(drive), drive.summary()
 
 
 def test_a_group_whose_second_driver_is_refused_stops_the_first(ros, cfg):

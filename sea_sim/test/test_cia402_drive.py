@@ -48,17 +48,21 @@ def cia():
 class Rig:
     """Driver + drive on one virtual channel, stepped by hand on a simulated clock."""
 
-    def __init__(self, cfg, faults=DriveFaults(), cia=None, params=None, prepare=None):
-        """``prepare(drive)``: set the drive up (its own tool's settings) before bring-up."""
+    def __init__(self, cfg, faults=DriveFaults(), cia=None, params=None, prepare=None,
+                 start=True):
+        """``prepare(drive)``: set the drive up (its own tool's settings) before bring-up;
+        ``start``: the activate after it (NMT start), else configured only."""
         self.cfg, self.dt = cfg, cfg.sample_time_s
         self.driver, self.drive, self.clock = virtual_cia402_pair(
-            cfg, None, params, cia, faults=faults, bring_up=prepare is None)
+            cfg, None, params, cia, faults=faults, bring_up=prepare is None, start=start)
         if prepare is not None:
             prepare(self.drive)
             with self.drive.serving():
                 self.driver.bring_up()
+                if start:
+                    self.driver.start_run()
         self.k = 0
-        self.last = self.driver.poll(1.0)[-1]      # sample 0
+        self.last = self.driver.poll(1.0)[-1] if start else None     # sample 0
 
     def step(self, torque=0.02, command=True, timeout=1.0):
         """One period: command answering the newest sample, RPDO + SYNC, the drive,
@@ -111,6 +115,50 @@ def test_bring_up_configures_the_drive_as_the_yaml_says(rig, cia):
     assert rig.last.seq == 0 and rig.last.valid
 
 
+def test_configure_leaves_the_drive_pre_operational_and_activate_starts_it(cfg, cia):
+    """Bring-up (the node's configure) ends with the drive SWITCHED ON in PRE-OPERATIONAL
+    and no host heartbeat sent: the drive's consumer (0x1016:01) starts at the first one
+    it hears, so however long the node stays inactive (another driver's bring-up in
+    the same process) it has no host to lose. Activate (start_run) sends NMT start and
+    the first host heartbeat; then the drive tracks."""
+    driver, drive, clock = virtual_cia402_pair(cfg, bring_up=False)
+    dt = cfg.sample_time_s
+    try:
+        with drive.serving():
+            driver.bring_up()
+        assert drive.nmt_state == 127 and drive.state == SWITCHED_ON and drive.mode == 10
+        assert drive._host_heard_at is None and driver.stats.host_heartbeats == 0
+        # inactive for ten consumer times: the housekeeping (the inactive node's) watches
+        # the drive's heartbeat and sends none of its own
+        while clock.t < 10 * cia.drive_consumer_time_ms * 1e-3:
+            clock.t += dt
+            driver.housekeeping()
+            drive.process_pending()
+        assert drive._host_heard_at is None and driver.stats.host_heartbeats == 0
+        assert drive.host_losses == 0 and drive.emcys == 0 and drive.state == SWITCHED_ON
+        assert driver.fault is None and drive.heartbeats > 10     # (heard, in PRE-OP)
+        values = driver.diagnostics().values
+        assert values["nmt_state"] == "PRE-OPERATIONAL" and values["heartbeat"] == "ok"
+        with drive.serving():
+            driver.start_run()
+        assert drive.nmt_state == 5 and drive._host_heard_at is not None
+        last = driver.poll(1.0)[-1]                # the run's state 0, sent on NMT start
+        assert last.seq == 0
+        for _ in range(10):
+            clock.t += dt
+            driver.command(last.seq, 0.02, run_id=last.run_id, controller_id="test")
+            driver.tick()
+            drive.process_pending()
+            last = driver.poll(1.0)[-1]
+        assert drive.state == OPERATION_ENABLED and last.valid and last.seq == 10
+        assert last.applied_motor_torque == pytest.approx(
+            0.02, abs=driver.units.torque_nm_per_unit)
+        assert drive.host_losses == 0 and driver.fault is None
+    finally:
+        driver.close()
+        drive.bus.shutdown()
+
+
 def test_units_come_from_the_drive(cfg):
     """A drive with another rated torque and encoder: the driver scales by what it reads."""
     driver, drive, clock = virtual_cia402_pair(cfg, bring_up=False)
@@ -119,6 +167,7 @@ def test_units_come_from_the_drive(cfg):
         drive.node.data_store[0x608F] = {1: struct.pack("<I", 4096), 2: struct.pack("<I", 1)}
         with drive.serving():
             driver.bring_up()
+            driver.start_run()
         assert driver.units.rated_torque_nm == 2.0
         assert driver.units.motor_increments_per_rev == 4096
         rig_last = driver.poll(1.0)[-1]
@@ -368,6 +417,25 @@ def test_the_drive_leaving_operational_latches(rig):
     assert not ok and "bring it up again" in msg
 
 
+def test_a_configured_drive_started_by_another_master_latches(cfg):
+    """Configure leaves the drive PRE-OPERATIONAL: a heartbeat reporting OPERATIONAL
+    before this host's activate means another NMT master started it."""
+    r = Rig(cfg, start=False)
+    other = can.Bus(interface="virtual", channel=r.driver.params.channel, ignore_config=True)
+    try:
+        other.send(can.Message(arbitration_id=0, data=bytes([0x01, 1]), is_extended_id=False))
+        r.drive.process_pending(0.5)
+        r.driver.housekeeping()
+        assert r.drive.nmt_state == 5
+        assert r.driver.fault is not None and \
+            "not PRE-OPERATIONAL: heartbeat reports OPERATIONAL" in r.driver.fault
+        ok, msg = r.driver.reset()
+        assert not ok and "bring it up again" in msg
+    finally:
+        other.shutdown()
+        r.close()
+
+
 def test_late_pdos_are_counted_and_warned(cfg):
     r = _make(cfg, late_pdo_probability=0.2, late_pdo_delay_s=1.5 * cfg.sample_time_s, seed=3)
     try:
@@ -451,14 +519,33 @@ def test_stop_run_disables_the_drive_and_start_run_brings_it_back(rig):
 
 
 def test_shutdown_before_any_run_disables_the_drive(cfg):
-    """configure then cleanup (or a stop signal) with no run: bring-up left the drive
-    SWITCHED ON, OPERATIONAL; the shutdown takes it to SWITCH ON DISABLED."""
-    r = Rig(cfg)
+    """configure then cleanup (or a stop signal) with no activate: bring-up left the
+    drive SWITCHED ON, PRE-OPERATIONAL (PDOs ignored); the shutdown's quick stop goes
+    by SDO and takes it to SWITCH ON DISABLED."""
+    r = Rig(cfg, start=False)
     try:
-        assert r.drive.state == SWITCHED_ON
+        assert r.drive.state == SWITCHED_ON and r.drive.nmt_state == 127
+        syncs = r.drive.syncs
         with r.drive.serving():
-            r.driver.shutdown()
+            assert r.driver.shutdown() == 0            # no RPDO: by SDO
         assert _reported_state(r.drive) == SWITCH_ON_DISABLED and r.drive.nmt_state == 127
+        assert r.drive.output_torque_nm == 0.0 and r.drive.syncs == syncs
+        s = r.driver.stats
+        assert s.stops == 1 and s.stops_incomplete == 0 and s.host_heartbeats == 0
+    finally:
+        r.drive.bus.shutdown()
+
+
+def test_a_stop_by_sdo_without_an_answer_is_bounded_and_reported(cfg, cia):
+    """A configured drive that no longer answers (unplugged before activate): the
+    stop gives up after its SDO timeout, counts the stop as incomplete, never raises."""
+    quick = dataclasses.replace(cia, sdo_timeout_s=0.05)
+    r = Rig(cfg, cia=quick, start=False)
+    try:
+        assert r.driver.shutdown() == 0             # the drive's thread is not serving
+        s = r.driver.stats
+        assert s.stops == 1 and s.stops_incomplete == 1 and s.sync_frames == 0
+        assert r.drive.state == SWITCHED_ON         # (it heard nothing: nothing changed)
     finally:
         r.drive.bus.shutdown()
 
@@ -650,6 +737,7 @@ def test_udp_multicast_across_two_processes(cfg, cia):
             assert proc.poll() is None, proc.communicate()   # ended: its output
             assert time.monotonic() < deadline, "the drive process never said it was up"
         driver.bring_up()
+        driver.start_run()
         local = SeaPlant(cfg.plant, cfg.sample_time_s, simulator=cfg.simulator)
         last = driver.poll(2.0)[-1]
         torques = 0.05 * np.sin(np.arange(200) * 0.05)

@@ -215,7 +215,10 @@ def test_every_stop_from_active_disables_the_drive(graph, path):
 def test_cleanup_without_a_run_disables_the_drive(graph):
     g = graph(autostart=False)
     assert g.node.trigger_configure() == TransitionCallbackReturn.SUCCESS
-    assert g.drive.state == "SWITCHED ON" and g.drive.nmt_state == 5    # bring-up's
+    # bring-up's: SWITCHED ON, PRE-OPERATIONAL, no host heartbeat (the drive's consumer
+    # starts at activate); the stop goes by SDO
+    assert g.drive.state == "SWITCHED ON" and g.drive.nmt_state == 127
+    assert g.drive._host_heard_at is None
     assert g.node.trigger_cleanup() == TransitionCallbackReturn.SUCCESS
     g.spin_until(lambda: _disabled(g.drive), timeout=2.0)
     assert _disabled(g.drive), g.drive.summary()

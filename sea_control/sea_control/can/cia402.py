@@ -7,12 +7,18 @@ and diagnostics. Only the frames differ (their codec and units:
 ``sea_control.can.cia402_codec``):
 
 * **Bring-up** (``bring_up()``, blocking, the node's configure): NMT reset
-  communication and the boot-up message; over SDO the heartbeat producer time
-  (0x1017), the communication cycle period (0x1006) and interpolation period
-  (0x60C2), the PDO mapping of config/cia402.yaml (transmission type 1: every
-  SYNC), cyclic synchronous torque mode (0x6060 = 10, checked in 0x6061), the
-  units (rated torque 0x6076 [mN m], encoder increments 0x608F), the power
-  state machine up to SWITCHED ON (clearing a fault first), then NMT start.
+  communication and the boot-up message, NMT enter pre-operational; over SDO
+  the heartbeat producer time (0x1017), the heartbeat consumer (0x1016:01), the
+  communication cycle period (0x1006) and interpolation period (0x60C2), the
+  PDO mapping of config/cia402.yaml (transmission type 1: every SYNC), cyclic
+  synchronous torque mode (0x6060 = 10, checked in 0x6061), the units (rated
+  torque 0x6076 [mN m], encoder increments 0x608F), the reactions (0x6007,
+  0x605A), a heartbeat in PRE-OPERATIONAL, the power state machine up to
+  SWITCHED ON (clearing a fault first). The drive is left there: PRE-OPERATIONAL
+  (no PDOs, no SYNC), no torque, and no host heartbeat sent yet.
+* **Start** (``start_run()``, the node's activate, every one): NMT start, the
+  drive's OPERATIONAL heartbeat (its sample sent on NMT start is the run's state
+  0), then the host's heartbeat from then on.
 * **Each period** (``tick()``): RPDO1 (controlword, target torque in per mille
   of the rated torque) then SYNC. The drive applies the torque and answers
   with its TPDOs (statusword, torque, position, velocity, the second encoder);
@@ -34,17 +40,23 @@ and diagnostics. Only the frames differ (their codec and units:
   any NMT state but the one the host put the drive in.
 * **The host's heartbeat** (0x700 + ``cia402.host_node_id`` every
   ``cia402.host_heartbeat_period_ms``, from ``tick()`` in a run and from
-  ``housekeeping()`` between runs), which bring-up makes the drive's heartbeat
-  consumer watch (0x1016:01, ``cia402.drive_consumer_time_ms``): a host that
-  dies without its stop (kill -9, a hung loop, a cut cable) is met by the drive's
-  own reaction (0x6007), read and logged at bring-up with 0x605A.
+  ``housekeeping()`` between runs), from the first NMT start after bring-up
+  until the bus closes. The drive's heartbeat consumer (0x1016:01,
+  ``cia402.drive_consumer_time_ms``, written at bring-up) starts at the first
+  one it hears (CiA 301), so a driver configured but not yet activated (while
+  the other drivers of its process bring theirs up) has no host for its drive to
+  lose; from activate on, a host that dies without its stop (kill -9, a hung
+  loop, a cut cable) is met by the drive's own reaction (0x6007), read and
+  logged at bring-up with 0x605A.
 * **Every stop** (``stop_run``: deactivate; ``shutdown``: cleanup, shutdown, a
   stop signal, a failed transition): RPDOs with quick stop (controlword 0x0002,
   zero torque) and SYNC until the drive reports where its 0x605A quick stop
   option code ends (SWITCH ON DISABLED, or QUICK STOP ACTIVE for codes 5..8) or
   FAULT, for at most ``cia402.disable_timeout_s``; then NMT pre-operational (no
   PDOs and no SYNC expected; not NMT stop, which is one of the events 0x6007
-  reacts to). ``start_run`` after a stop sends NMT start again.
+  reacts to). A drive not OPERATIONAL (configured, never started; or stopped
+  already) ignores PDOs: its quick stop goes by SDO (controlword 0x6040, the
+  statusword 0x6041 read back), bounded alike, then NMT pre-operational.
 
 Units: torque [N m] = per mille x 0x6076 [mN m] / 1e6; motor angle [rad] =
 increments x 2 pi / increments per revolution; the second encoder's
@@ -54,6 +66,7 @@ velocity of the other side is the difference quotient over the period.
 """
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import logging
 import math
@@ -117,9 +130,10 @@ class Cia402Stats(DriverStats):
 
 
 class _BringUpListener(can.Listener):
-    """During bring-up a notifier thread reads the bus: frames go to canopen (SDO
-    answers, heartbeats); after NMT start the drive's PDOs and EMCYs are also kept
-    for the driver, so the first sample is not lost to the thread."""
+    """While canopen talks to the drive (bring-up, NMT start, a stop by SDO) a
+    notifier thread reads the bus: frames go to canopen (SDO answers, heartbeats);
+    after NMT start the drive's PDOs and EMCYs are also kept for the driver, so the
+    first sample is not lost to the thread."""
 
     def __init__(self, driver: "Cia402Driver"):
         self.driver = driver
@@ -189,9 +203,11 @@ class Cia402Driver(CanDriver):
         self._prev_second: tuple[int, float] | None = None
         self._keep_frames = False
         self._early: list = []             # the drive's frames the bring-up listener kept
-        # the host's side of the NMT: the drive OPERATIONAL (from bring-up or start_run
-        # until a stop put it in PRE-OPERATIONAL); the host's own heartbeat
+        # the host's side of the NMT: the drive OPERATIONAL (from start_run until a stop
+        # put it in PRE-OPERATIONAL); the host's own heartbeat, on from the first NMT
+        # start after bring-up (the drive's consumer starts at the first one it hears)
         self._operational = False
+        self._host_heartbeat_on = False
         self._host_hb_due = -math.inf
         self._stopping = False
         # the drive's reactions, as read at bring-up (None: not in its EDS)
@@ -266,20 +282,43 @@ class Cia402Driver(CanDriver):
         except KeyError:
             return "not in the EDS"
 
-    def bring_up(self) -> None:
-        """Configure the drive and start it (see the module docstring). Blocking, for
-        at most the boot, SDO and enable timeouts; Cia402Error says what failed."""
-        cia, node_id = self.cia, self.codec.node_id
-        self.network.bus = self.bus
-        self.node.sdo.RESPONSE_TIMEOUT = cia.sdo_timeout_s
-        notifier = can.Notifier(self.bus, [_BringUpListener(self)], timeout=0.01)
+    @contextlib.contextmanager
+    def _canopen_session(self, what: str):
+        """canopen talks to the drive meanwhile (a notifier thread reads the bus);
+        Cia402Error naming ``what`` for anything else canopen or the bus raises."""
+        self.network.bus = self.bus         # (a reset may have reopened the bus)
+        self.node.sdo.RESPONSE_TIMEOUT = self.cia.sdo_timeout_s
+        notifier = None
         try:
+            notifier = can.Notifier(self.bus, [_BringUpListener(self)], timeout=0.01)
+            yield
+        except Cia402Error:
+            raise
+        except Exception as err:  # noqa: BLE001 - canopen and the bus raise many kinds
+            raise Cia402Error(f"node {self.codec.node_id}: {what} failed: {err}") from None
+        finally:
+            if notifier is not None:
+                notifier.stop()
+            self._keep_frames = False
+
+    def bring_up(self) -> None:
+        """Configure the drive and leave it SWITCHED ON in PRE-OPERATIONAL, with no
+        host heartbeat yet (see the module docstring; ``start_run`` starts it).
+        Blocking, for at most the boot, SDO and enable timeouts; Cia402Error says
+        what failed."""
+        cia, node_id = self.cia, self.codec.node_id
+        # a new bring-up resets the drive's communication, its consumer with it: the
+        # host's heartbeat waits for the next start
+        self.brought_up = self._operational = self._host_heartbeat_on = False
+        with self._canopen_session("bring-up"):
             with self._hb_lock:
                 self._hb_seen.clear()
             if cia.reset_communication:
                 self.node.nmt.state = "RESET COMMUNICATION"
                 self._wait_heartbeat({0}, cia.boot_timeout_s,
                                      "no boot-up message after NMT reset communication")
+            with self._hb_lock:
+                self._hb_seen.clear()
             self.node.nmt.state = "PRE-OPERATIONAL"
             self._configure_sdo()
             self._configure_pdos()
@@ -289,24 +328,22 @@ class Cia402Driver(CanDriver):
                            f"{CST_MODE})")
             self._read_units()
             self._read_reactions()
+            # (0x1017 is written: a heartbeat every period from then on, if not on the
+            # command itself)
+            self._wait_heartbeat({NMT_PRE_OPERATIONAL}, cia.boot_timeout_s,
+                                 "no heartbeat in PRE-OPERATIONAL after NMT enter "
+                                 "pre-operational")
             self._switch_on()
-            self._nmt_start()
-        except Cia402Error:
-            raise
-        except Exception as err:  # noqa: BLE001 - canopen and the bus raise many kinds
-            raise Cia402Error(f"node {node_id}: bring-up failed: {err}") from None
-        finally:
-            notifier.stop()
-            self._keep_frames = False
-        self._now_operational()
+        self.nmt_state, self._hb_time = NMT_PRE_OPERATIONAL, self._clock()
         self.brought_up = True
-        self.log.info("CiA 402 drive %d OPERATIONAL in cyclic synchronous torque mode, %s; rated "
-                  "torque %g N m, %d increments/rev; on host loss: %s", node_id,
-                  self.drive_state, self.units.rated_torque_nm,
-                  self.units.motor_increments_per_rev, self._reaction_text())
+        self.log.info("CiA 402 drive %d configured: PRE-OPERATIONAL, %s, cyclic synchronous "
+                  "torque mode; rated torque %g N m, %d increments/rev; on host loss: %s; NMT "
+                  "start and the host heartbeat at activate", node_id, self.drive_state,
+                  self.units.rated_torque_nm, self.units.motor_increments_per_rev,
+                  self._reaction_text())
 
     def _nmt_start(self) -> None:
-        """NMT start and the OPERATIONAL heartbeat (a notifier reads the bus)."""
+        """NMT start and the OPERATIONAL heartbeat (in a canopen session)."""
         with self._hb_lock:
             self._hb_seen.clear()
         self._keep_frames = True     # from NMT start on, the PDOs are the driver's
@@ -317,7 +354,7 @@ class Cia402Driver(CanDriver):
     def _now_operational(self) -> None:
         """The drive is OPERATIONAL: its heartbeat fresh, the host's own from now on."""
         self.nmt_state, self._hb_time = NMT_OPERATIONAL, self._clock()
-        self._operational = True
+        self._operational = self._host_heartbeat_on = True
         self._host_hb_due = -math.inf
         self._produce_heartbeat(self._clock())   # the drive's consumer starts on it
 
@@ -479,9 +516,10 @@ class Cia402Driver(CanDriver):
         return True
 
     def _produce_heartbeat(self, now: float) -> None:
-        """The host's heartbeat, every cia402.host_heartbeat_period_ms while the bus is
-        open (the drive's consumer 0x1016 watches it)."""
-        if now < self._host_hb_due or not self.brought_up and not self._operational:
+        """The host's heartbeat, every cia402.host_heartbeat_period_ms from the first
+        NMT start after bring-up while the bus is open (the drive's consumer 0x1016
+        watches it from the first one on)."""
+        if now < self._host_hb_due or not self._host_heartbeat_on:
             return
         self._host_hb_due = now + self.cia.host_heartbeat_period_ms * 1e-3
         if self._send(self.codec.encode_host_heartbeat(), now):
@@ -489,8 +527,9 @@ class Cia402Driver(CanDriver):
 
     def housekeeping(self) -> float:
         """Between runs (the node inactive, the bus open): the drive's frames handled
-        (its heartbeat watched; no states: no run is open) and the host's heartbeat
-        sent when due. Returns the clock time [s] of the next call. Never raises."""
+        (its heartbeat watched; no states: no run is open) and, once a run started the
+        drive, the host's heartbeat sent when due. Returns the clock time [s] of the
+        next call. Never raises."""
         try:
             for _ in range(256):
                 msg = self._recv(0.0)
@@ -503,16 +542,21 @@ class Cia402Driver(CanDriver):
                 self._produce_heartbeat(now)
         except Exception as err:  # noqa: BLE001 - the node's loop must go on
             self.log.error("housekeeping failed: %s", err)
-        return max(self._host_hb_due, self._clock() + self.period_s)
+        now = self._clock()
+        due = self._host_hb_due if self._host_heartbeat_on else \
+            now + self.cia.host_heartbeat_period_ms * 1e-3
+        return max(due, now + self.period_s)
 
     def _stop_device(self, zero_frames: int = 0) -> int:
         """The drive's disabling sequence (the module docstring, "Every stop"):
         bounded by cia402.disable_timeout_s, then NMT pre-operational. Returns the
         RPDO + SYNC pairs sent."""
         self._device_stopped = True
+        if not self.brought_up:
+            return 0           # not configured by this driver: nothing to undo
         if not self._operational:
-            return 0           # never started, or stopped already: PDOs would not be heard
-        done = {SWITCH_ON_DISABLED, FAULT, NOT_READY, quick_stop_end(self.quick_stop_option)}
+            return self._stop_by_sdo()     # PDOs would not be heard
+        done = self._stopped_states()
         periods = max(2, math.ceil(self.cia.disable_timeout_s / self.period_s))
         sent, reached = 0, False
         self.stats.stops += 1
@@ -539,26 +583,66 @@ class Cia402Driver(CanDriver):
                        self.codec.node_id, self.cia.disable_timeout_s * 1e3, self.drive_state)
         return sent
 
+    def _stopped_states(self) -> set[str]:
+        """Where a stop may end: where 0x605A's quick stop ends, or without power."""
+        return {SWITCH_ON_DISABLED, FAULT, NOT_READY, quick_stop_end(self.quick_stop_option)}
+
+    def _stop_by_sdo(self) -> int:
+        """The disabling sequence for a drive that is not OPERATIONAL (configure left it
+        SWITCHED ON in PRE-OPERATIONAL; or a stop or a failed start left it): it ignores
+        PDOs, so quick stop as an SDO download of the controlword 0x6040, the statusword
+        0x6041 read by SDO until a stopped state, for at most cia402.disable_timeout_s
+        (and one SDO timeout); then NMT pre-operational. Returns 0 (no RPDO sent)."""
+        done = self._stopped_states()
+        self.stats.stops += 1
+        reached, why = False, ""
+        deadline = time.monotonic() + self.cia.disable_timeout_s
+        try:
+            with self._canopen_session("the stop by SDO"):
+                commanded = False
+                while True:
+                    sw = self._sdo(0x6041, 0, what="statusword")
+                    self.statusword, self.drive_state = sw, state_of(sw)
+                    if self.drive_state in done:
+                        reached = True
+                        break
+                    if time.monotonic() > deadline:
+                        break
+                    if not commanded:
+                        self._sdo(0x6040, 0, CW_QUICK_STOP, "controlword")
+                        commanded = True
+                    else:
+                        time.sleep(0.002)
+        except Cia402Error as err:
+            why = f": {err}"
+        finally:
+            self._send(self.codec.encode_nmt(_NMT_ENTER_PRE_OPERATIONAL), self._clock())
+        if reached:
+            self.log.info("run %08x stopped: drive %d %s (quick stop by SDO: not OPERATIONAL), "
+                      "NMT pre-operational", self.run_id, self.codec.node_id, self.drive_state)
+        else:
+            self.stats.stops_incomplete += 1
+            self.log.error("run %08x stopped: drive %d not disabled by SDO within %g ms of quick "
+                       "stop (last heard: %s)%s; NMT pre-operational sent", self.run_id,
+                       self.codec.node_id, self.cia.disable_timeout_s * 1e3, self.drive_state,
+                       why)
+        return 0
+
     def start_run(self) -> int:
-        """A new run; a drive a stop left PRE-OPERATIONAL gets NMT start first (blocking,
-        up to cia402.boot_timeout_s; Cia402Error if it does not come back)."""
+        """A new run (every activate): a brought-up drive not OPERATIONAL (configure
+        and every stop leave it PRE-OPERATIONAL) gets NMT start first (blocking, up to
+        cia402.boot_timeout_s; Cia402Error if it does not come), then the host's
+        heartbeat from now on."""
         if self.brought_up and not self._operational:
-            notifier = can.Notifier(self.bus, [_BringUpListener(self)], timeout=0.01)
-            try:
+            with self._canopen_session("NMT start"):
                 self._nmt_start()
-            except Cia402Error:
-                raise
-            except Exception as err:  # noqa: BLE001 - canopen and the bus raise many kinds
-                raise Cia402Error(f"node {self.codec.node_id}: NMT start failed: {err}") \
-                    from None
-            finally:
-                notifier.stop()
-                self._keep_frames = False
             # the sample the drive sends on NMT start is the new run's state 0
             self._partial, self._window_answered, self._pending = {}, False, []
             self._sent_any, self._awaiting, self._answer_due = False, None, False
             self._prev_second = None
             self._now_operational()
+            self.log.info("drive %d OPERATIONAL (NMT start); the host heartbeat from now on",
+                          self.codec.node_id)
         return super().start_run()
 
     def _take_early(self) -> None:
@@ -615,7 +699,8 @@ class Cia402Driver(CanDriver):
 
     def reset(self) -> tuple[bool, str]:
         """Clear a latched fault; refused while the drive's heartbeat is missing or it is
-        not OPERATIONAL. A drive in FAULT gets fault reset on the next periods."""
+        not in the NMT state the host put it in. A drive in FAULT gets fault reset on
+        the next periods of a run."""
         if self.fault is not None:
             now = self._clock()
             if now - self._hb_time > self.cia.heartbeat_timeout_s:
@@ -625,8 +710,8 @@ class Cia402Driver(CanDriver):
             if self.nmt_state not in self._nmt_expected():
                 self.stats.resets_refused += 1
                 state = NMT_STATES.get(self.nmt_state, str(self.nmt_state))
-                return False, (f"not reset: the drive is {state}, not OPERATIONAL (bring it up "
-                               "again: lifecycle cleanup, configure)")
+                return False, (f"not reset: the drive is {state}, not {self._expected_text()} "
+                               "(bring it up again: lifecycle cleanup, configure)")
         ok, message = super().reset()
         if ok:
             self._reset_at = self._clock()
@@ -681,17 +766,23 @@ class Cia402Driver(CanDriver):
         if self.brought_up and state not in self._nmt_expected():
             self.stats.nmt_state_errors += 1
             with self._lock:
-                self._latch(f"drive left OPERATIONAL: heartbeat reports "
+                self._latch(f"drive not {self._expected_text()}: heartbeat reports "
                             f"{'boot-up' if state == 0 else NMT_STATES.get(state, state)}")
         return None
 
     def _nmt_expected(self) -> set[int]:
-        """The NMT states the drive may report: OPERATIONAL in a run; after a stop
-        PRE-OPERATIONAL (or, in a heartbeat sent before the command, still
-        OPERATIONAL). Anything else (a boot-up: it was reset and lost its
-        configuration) is a fault."""
-        return {NMT_OPERATIONAL} if self._operational else {NMT_OPERATIONAL,
-                                                            NMT_PRE_OPERATIONAL}
+        """The NMT states the drive may report: OPERATIONAL in a run; PRE-OPERATIONAL
+        after bring-up until the first start; after a stop PRE-OPERATIONAL (or, in a
+        heartbeat sent before the command, still OPERATIONAL). Anything else (a
+        boot-up: it was reset and lost its configuration) is a fault."""
+        if self._operational:
+            return {NMT_OPERATIONAL}
+        if not self._host_heartbeat_on:       # never started since bring-up
+            return {NMT_PRE_OPERATIONAL}
+        return {NMT_OPERATIONAL, NMT_PRE_OPERATIONAL}
+
+    def _expected_text(self) -> str:
+        return " or ".join(NMT_STATES[s] for s in sorted(self._nmt_expected()))
 
     def _on_emcy(self, data: bytes, msg) -> None:
         if len(data) != 8:
@@ -784,6 +875,7 @@ class Cia402Driver(CanDriver):
             statusword=f"0x{self.statusword:04X}" if self.statusword is not None else "",
             nmt_state="LOST" if lost else nmt,
             heartbeat="lost" if lost else ("ok" if self.brought_up else ""),
+            host_heartbeat="on" if self._host_heartbeat_on else "off",
             last_heard_drive_state=self.drive_state, last_heard_nmt_state=nmt,
             heartbeat_age_ms=f"{(now - self._hb_time) * 1e3:.1f}",
             last_emcy=str(self.last_emcy) if self.last_emcy is not None else "",

@@ -18,13 +18,16 @@ A lifecycle node (sea_control.nodes.lifecycle.ManagedNode):
 
 * unconfigured: parameters declared, no bus;
 * configure: parameters validated (the CAN ones with the safety ones), bus opened;
+  a CiA 402 drive brought up and left SWITCHED ON in PRE-OPERATIONAL, no host
+  heartbeat yet (its consumer starts at activate);
 * activate: a new run (new run_id, the states carry it), armed by the first
-  valid command answering its state 0, torque enabled from then on;
+  valid command answering its state 0, torque enabled from then on (CiA 402: NMT
+  start and the host heartbeat first);
 * deactivate: the driver's stop (``stop_run``): the module or drive disabled at
   zero torque at once (DBC: zero-torque frames with Enable = 0; CiA 402: quick
   stop, then NMT pre-operational), disarmed, the exchange stops (no states
-  published while inactive; a CiA 402 host keeps its heartbeat:
-  ``CanDriver.housekeeping``);
+  published while inactive; a CiA 402 host keeps its heartbeat once a run
+  started it: ``CanDriver.housekeeping``);
 * cleanup / shutdown / a stop signal (``close``, from sea_control.nodes.runner) /
   any failed transition (on_error): the driver's ``shutdown``: the same stop
   (unless deactivate already made it), then the bus closed.
@@ -239,7 +242,8 @@ class CanDriverNode(ManagedNode):
             f"{safety.command_timeout_s * 1e3:g} ms, DBC {codec.path}")
 
     def _configure_cia402(self, p: CanParams, safety) -> Cia402Driver:
-        """Open the bus and bring the CiA 402 drive up (NMT, SDO, PDOs, SWITCHED ON)."""
+        """Open the bus and bring the CiA 402 drive up (NMT, SDO, PDOs, SWITCHED ON; left
+        PRE-OPERATIONAL: activate's ``start_run`` starts it)."""
         plant = self._stack.config.plant
         try:
             driver = Cia402Driver.open(p, self.cia402, plant.spring_stiffness,

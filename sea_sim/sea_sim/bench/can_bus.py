@@ -310,11 +310,12 @@ def bench_cia402_udp(duration_s: float) -> dict:
     try:
         proc.stdout.readline()             # the drive is listening
         period, n = cfg.sample_time_s, int(round(duration_s / cfg.sample_time_s))
-        # before bring-up: a second without SYNC or host heartbeat after it would meet
-        # the drive's consumer (0x1016) and SYNC supervision
+        # before bring-up and start: a second without SYNC or host heartbeat after the
+        # start would meet the drive's consumer (0x1016) and SYNC supervision
         on_time = host_on_time_share(1.0, period)
         try:
             driver.bring_up()
+            driver.start_run()       # (the node's activate: NMT start, the host heartbeat)
         except Cia402Error as err:
             return {"skipped": f"bring-up failed: {err}"}
         last = driver.poll(1.0)

@@ -522,9 +522,11 @@ class Cia402Port(CanPort):
 def virtual_cia402_pair(cfg: StackConfig, scenario: Scenario | None = None,
                         params: CanParams | None = None, cia: Cia402Params | None = None,
                         faults: DriveFaults = DriveFaults(), clock=None,
-                        bring_up: bool = True):
+                        bring_up: bool = True, start: bool = True):
     """(driver, drive, clock) on a fresh python-can ``virtual`` channel, brought up
-    (NMT, SDO, PDOs, SWITCHED ON, OPERATIONAL) unless ``bring_up`` is False."""
+    (the node's configure: NMT, SDO, PDOs, SWITCHED ON, left PRE-OPERATIONAL) unless
+    ``bring_up`` is False, then started (its activate: NMT start, OPERATIONAL, the
+    host heartbeat, the run's state 0 waiting in ``poll``) unless ``start`` is False."""
     params = dataclasses.replace(params or load_can_config(), protocol="cia402",
                                  interface="virtual",
                                  channel=f"sea-cia402-{next(_channels)}-{time.monotonic_ns()}")
@@ -546,6 +548,8 @@ def virtual_cia402_pair(cfg: StackConfig, scenario: Scenario | None = None,
         try:
             with drive.serving():
                 driver.bring_up()
+                if start:
+                    driver.start_run()
         except Exception:
             driver.close()
             drive_bus.shutdown()
@@ -559,7 +563,8 @@ def virtual_cia402_bus(cfg: StackConfig, actuators, params: CanParams | None = N
     one driver per (node id, cia402 values) of ``actuators`` (each its own bus object,
     host node id and SYNC COB-ID: docs/can.md), a ``DeviceGroup`` of simulated
     drives, one per node id, each its own nominal plant, on one bus object; brought
-    up one after the other unless ``bring_up`` is False."""
+    up one after the other, then started in the same order (as the group configures
+    every node, then activates them), unless ``bring_up`` is False."""
     base = dataclasses.replace(params or load_can_config(), protocol="cia402",
                                interface="virtual",
                                channel=f"sea-cia402-{next(_channels)}-{time.monotonic_ns()}")
@@ -581,6 +586,8 @@ def virtual_cia402_bus(cfg: StackConfig, actuators, params: CanParams | None = N
             with group.serving():
                 for driver in drivers:
                     driver.bring_up()
+                for driver in drivers:
+                    driver.start_run()
     except Exception:
         for d in drivers:
             d.close()
