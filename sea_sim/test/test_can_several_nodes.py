@@ -163,9 +163,9 @@ def _cia402_drives(cfg, channel):
         # as the drive's own tool would set them: its SYNC loss timeout (0x2005), generous
         # as the timeouts below (two drivers, two controllers and the drives' thread on 2
         # shared cores; test_cia402_node.py), and its heartbeat consumer (0x1016:01) on its
-        # own host. (The EDS's default watches host 127 for 100 ms: drive 2 would take
-        # driver 1's heartbeat for its host's and fault while driver 2's bring-up, in this
-        # one thread, holds driver 1's exchange.)
+        # own host, what it watches until its driver's bring-up writes the driver's own.
+        # (The EDS's default watches host 127: drive 2 would take driver 1's heartbeat for
+        # its host's; docs/can.md, a distinct host node id per driver.)
         drive.node.set_data(0x2005, 0, struct.pack("<H", 2000))
         host = OWN[n].get("cia402.host_node_id", 127)
         drive.node.set_data(0x1016, 1, struct.pack("<I", host << 16 | 2000))
