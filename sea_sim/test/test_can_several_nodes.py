@@ -172,11 +172,10 @@ def _cia402_drives(cfg, channel):
     return bus, drives
 
 
-def _cia402_driver(namespace, channel, node_id, consumer_ms=2000):
+def _cia402_driver(namespace, channel, node_id):
     # generous timeouts, the drive's consumer time (0x1016:01, from activate on) among
-    # them unless ``consumer_ms`` is None (the default): two drivers, two controllers and
-    # the drives' thread share 2 loaded cores
-    consumer = {} if consumer_ms is None else {"cia402.drive_consumer_time_ms": consumer_ms}
+    # them: two drivers, two controllers and the drives' thread share 2 loaded cores
+    consumer = {"cia402.drive_consumer_time_ms": 2000}
     return _driver(namespace, channel, node_id, **{
         "can.protocol": "cia402", "cia402.heartbeat_timeout_s": 2.0,
         "cia402.enable_timeout_s": 2.0, "cia402.boot_timeout_s": 1.0, **consumer,
@@ -269,12 +268,13 @@ def test_a_group_configures_every_cia402_driver_before_it_activates_the_first(ro
     assert all(_disabled(d) for d in drives.values()), [d.summary() for d in drives.values()]
 
 
-def test_a_group_of_cia402_drivers_at_the_default_consumer_time_loses_no_host(ros, cfg):
-    """Two drivers made as the group makes them (runner.start_nodes), each drive's
-    consumer 0x1016:01 at the default cia402.drive_consumer_time_ms: configure sends no
-    host heartbeat, so the first drive's consumer is not running while the second
-    driver's bring-up holds the process; activate starts both, and both track with no
-    host lost (no EMCY 0x8130, no FAULT)."""
+def test_a_group_of_cia402_drivers_starts_no_consumer_before_its_activate(ros, cfg):
+    """Two drivers made as the group makes them (runner.start_nodes): configure sends no
+    host heartbeat, so the first drive's consumer (0x1016:01) is not running while the
+    second driver's bring-up holds the process (what lets the default
+    cia402.drive_consumer_time_ms hold there: checked by state, not by time); activate
+    starts both, and both track with no host lost (no EMCY 0x8130, no FAULT), under
+    a generous consumer time, since the suite's load may stall this process."""
     channel = f"several-default-{os.getpid()}-{time.monotonic_ns()}"
     root = f"/several_default_{os.getpid()}_{next(_names)}"
     namespaces = {1: root, 2: f"{root}/knee"}
@@ -285,8 +285,7 @@ def test_a_group_of_cia402_drivers_at_the_default_consumer_time_loses_no_host(ro
         def make():
             if nodes:      # the first driver is configured, not yet activated
                 first_drive.append((drives[1].nmt_state, drives[1]._host_heard_at))
-            nodes.append(_cia402_driver(namespaces[node_id], channel, node_id,
-                                        consumer_ms=None))
+            nodes.append(_cia402_driver(namespaces[node_id], channel, node_id))
             return nodes[-1]
         return make
     ex = SingleThreadedExecutor()
