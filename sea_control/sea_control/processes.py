@@ -17,7 +17,8 @@ import time
 __all__ = ["stop_processes", "TEARDOWN_HUNG_RETURNCODE", "STOP_SIGNALS",
            "check_duration", "max_duration_s", "MAX_DURATION_S", "MIN_PERIODS",
            "PLANT_BYTES_PER_SAMPLE", "stop_signals_held", "set_realtime",
-           "middleware_above_executor", "stat_cpu_ticks", "cpu_snapshot", "window_cpu",
+           "middleware_above_executor", "realtime_from_env", "rt_environment", "RT_PRIORITY_ENV",
+           "RT_CPUS_ENV", "stat_cpu_ticks", "cpu_snapshot", "window_cpu",
            "thread_group_name", "PARENT_PID_ENV", "die_with_parent", "SLICE_ENV",
            "request_slice", "slice_from_env"]
 
@@ -200,6 +201,49 @@ def set_realtime(pid: int, priority: int | None = None, cpus=None) -> None:
         except ProcessLookupError:  # a thread that ended meanwhile
             if tid == pid:
                 raise
+
+
+RT_PRIORITY_ENV = "SEA_RT_PRIORITY"
+RT_CPUS_ENV = "SEA_RT_CPUS"
+
+
+def rt_environment(environ, priority: int | None, cpus=None) -> dict:
+    """``environ`` with the scheduling a node process takes once its nodes exist
+    (``realtime_from_env``): SCHED_FIFO ``priority`` and/or the CPUs ``cpus``."""
+    out = dict(environ)
+    if priority is not None:
+        out[RT_PRIORITY_ENV] = str(int(priority))
+    if cpus:
+        out[RT_CPUS_ENV] = ",".join(str(c) for c in sorted(cpus))
+    return out
+
+
+def realtime_from_env(environ=None) -> str | None:
+    """``$SEA_RT_PRIORITY`` (SCHED_FIFO 1..99) and ``$SEA_RT_CPUS`` (CPU numbers, comma
+    separated) for every thread of this process, taken by the process itself once
+    its nodes exist (``runner``): its imports and configure, seconds of CPU at start,
+    run at normal priority, where they cannot starve the host's kernel threads
+    (the network's softirq work among them). None when unset or granted, else one
+    line saying why not (the process runs on as it is)."""
+    environ = os.environ if environ is None else environ
+    text, cpus_text = environ.get(RT_PRIORITY_ENV, ""), environ.get(RT_CPUS_ENV, "")
+    if not text and not cpus_text:
+        return None
+    try:
+        priority = int(text) if text else None
+        if priority is not None and not 1 <= priority <= 99:
+            raise ValueError
+    except ValueError:
+        return f"${RT_PRIORITY_ENV} {text!r}: a SCHED_FIFO priority from 1 to 99"
+    try:
+        cpus = {int(c) for c in cpus_text.split(",")} if cpus_text else None
+    except ValueError:
+        return f"${RT_CPUS_ENV} {cpus_text!r}: CPU numbers separated by commas"
+    try:
+        set_realtime(0, priority, cpus)
+    except OSError as err:
+        return f"${RT_PRIORITY_ENV}/${RT_CPUS_ENV}: not set ({err.strerror or err})"
+    return None
 
 
 def middleware_above_executor() -> int | None:

@@ -195,6 +195,36 @@ def test_a_short_scheduler_slice_is_asked_for_by_the_environment():
     assert slice_from_env({}) is None
 
 
+def test_real_time_scheduling_is_taken_from_the_environment():
+    """$SEA_RT_PRIORITY / $SEA_RT_CPUS (``rt_environment``): every thread of the
+    process gets that SCHED_FIFO priority and those CPUs when it asks
+    (``realtime_from_env``, the runner's call once its nodes exist), not before; a
+    bad value is one line naming the variable."""
+    from sea_control.processes import realtime_from_env, rt_environment
+    cpu = min(os.sched_getaffinity(0))
+    code = ("import os, threading, time, json; "
+            "from sea_control.processes import realtime_from_env; "
+            "before = os.sched_getscheduler(0); "
+            "t = threading.Thread(target=time.sleep, args=(1,)); t.start(); "
+            "why = realtime_from_env(); "
+            "print(json.dumps([before == os.SCHED_OTHER, why, "
+            "os.sched_getscheduler(0) == os.SCHED_FIFO, os.sched_getparam(0).sched_priority, "
+            "os.sched_getparam(t.native_id).sched_priority, sorted(os.sched_getaffinity(0))]))")
+    env = rt_environment(os.environ, 12, {cpu})
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=30, env=env)
+    assert out.returncode == 0, out.stderr
+    normal_before, why, fifo, prio, thread_prio, cpus = json.loads(out.stdout)
+    assert normal_before
+    if why is not None:
+        assert "not set" in why and "SEA_RT_PRIORITY" in why
+        pytest.skip(f"SCHED_FIFO not permitted here: {why}")
+    assert fifo and prio == thread_prio == 12 and cpus == [cpu]
+    assert "SEA_RT_PRIORITY '0'" in realtime_from_env({"SEA_RT_PRIORITY": "0"})
+    assert "SEA_RT_CPUS 'one'" in realtime_from_env({"SEA_RT_CPUS": "one"})
+    assert realtime_from_env({}) is None
+
+
 def test_a_node_started_by_its_console_script_runs_blas_on_one_thread_unless_told():
     """entry (every console script) sets OPENBLAS_NUM_THREADS=1 before numpy loads,
     keeping a value the user exported."""

@@ -1,5 +1,5 @@
-"""The fault bench's process start with --rt: each graph process at its role's
-SCHED_FIFO priority and cores, as bringup --rt gives them."""
+"""The fault bench's process start with --rt: each graph process asked for its role's
+SCHED_FIFO priority and cores, as bringup --rt asks for them."""
 import os
 import sys
 
@@ -22,20 +22,26 @@ def _sleeper(tmp_path, role):
                            dict(os.environ), tmp_path / f"{role}.log", role=role)
 
 
+def _environ(pid) -> dict:
+    with open(f"/proc/{pid}/environ", "rb") as f:
+        items = f.read().split(b"\0")
+    return dict(i.decode(errors="replace").partition("=")[::2] for i in items if i)
+
+
 @pytest.mark.parametrize("role", ["controller", "can_driver", "dob", "can_module"])
-def test_with_rt_a_process_gets_its_roles_priority_and_cores(rt, tmp_path, role):
+def test_with_rt_a_process_is_asked_for_its_roles_priority_and_cores(rt, tmp_path, role):
+    # asked by its environment: a node process takes it once its nodes exist
+    # (sea_control.processes.realtime_from_env, tested with the runner)
     if rt.use_rt():
         pytest.skip("one CPU: no core of its own for the critical path")
     p = _sleeper(tmp_path, role)
     try:
         node, critical = rt.RT_ROLES[role]
-        if rt.RT["problems"]:    # not permitted here: said, and the process runs anyway
-            assert any("SCHED_FIFO not set" in x for x in rt.RT["problems"])
-            assert p.poll() is None
-            return
-        assert os.sched_getscheduler(p.pid) == os.SCHED_FIFO
-        assert os.sched_getparam(p.pid).sched_priority == RT_PRIORITY[node]
-        assert os.sched_getaffinity(p.pid) == (rt.RT["critical"] if critical else rt.RT["rest"])
+        env = _environ(p.pid)
+        cores = rt.RT["critical"] if critical else rt.RT["rest"]
+        assert env["SEA_RT_PRIORITY"] == str(RT_PRIORITY[node])
+        assert env["SEA_RT_CPUS"] == ",".join(str(c) for c in sorted(cores))
+        assert os.sched_getscheduler(p.pid) == os.SCHED_OTHER   # not before it asks
     finally:
         p.kill()
         p.wait()
@@ -50,7 +56,7 @@ def test_without_rt_or_a_role_a_process_runs_at_normal_priority(rt, tmp_path):
                         dict(os.environ), tmp_path / "tap.log")
     try:
         for proc in (p, q):
-            assert os.sched_getscheduler(proc.pid) == os.SCHED_OTHER
+            assert "SEA_RT_PRIORITY" not in _environ(proc.pid)
     finally:
         for proc in (p, q):
             proc.kill()

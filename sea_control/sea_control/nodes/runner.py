@@ -35,7 +35,7 @@ from rclpy.signals import SignalHandlerOptions
 
 from sea_control.nodes import intra, lifecycle, stamps, wire
 from sea_control.processes import (STOP_SIGNALS, die_with_parent, middleware_above_executor,
-                                   slice_from_env)
+                                   realtime_from_env, slice_from_env)
 
 __all__ = ["make_executor", "run_node", "run_nodes", "start_nodes", "StartFailed",
            "stop_signal", "startup_failure", "node_label", "CONFIG_ERROR_EXIT"]
@@ -224,7 +224,12 @@ def _run(factories, args, executor, until) -> int:
     ex = make_executor(executor)
     for n in nodes:
         ex.add_node(n)
-    middleware_above_executor()  # their threads exist now (bringup --rt set this one's)
+    # the nodes exist, their imports and configure done: the real-time scheduling this
+    # process was asked for ($SEA_RT_PRIORITY, $SEA_RT_CPUS), then the middleware's
+    # threads above the executor's (bringup --rt may have set this one's already)
+    if (why := realtime_from_env()) is not None:
+        print(f"{','.join(labels)}: warning: {why}", file=sys.stderr, flush=True)
+    middleware_above_executor()
     # Nodes with a real-time tick (the plant) expose next_deadline()/on_deadline():
     # this loop is their absolute-deadline timing loop.
     timed = [n for n in nodes if hasattr(n, "next_deadline")]

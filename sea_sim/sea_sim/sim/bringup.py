@@ -68,7 +68,7 @@ from sea_control.nodes.stamps import TRACE_ENV, breakdown, load_traces
 from sea_control.nodes.wire import WIRE_ENV
 from sea_control.params import ConfigError, config_dir, load_stack_config
 from sea_control.processes import (PARENT_PID_ENV, STOP_SIGNALS, TEARDOWN_HUNG_RETURNCODE,
-                                   check_duration, cpu_snapshot, set_realtime,
+                                   check_duration, cpu_snapshot, rt_environment, set_realtime,
                                    stop_processes, stop_signals_held, window_cpu)
 from sea_control.scenario import load_scenario_param
 from sea_control.topics import COMMAND, DISTURBANCE, REFERENCE
@@ -484,17 +484,20 @@ def run_separate(args, names) -> tuple[int, str]:
                 break
             label = group_label(group)
             runner_main = any(n in RUNNER_NODES for n in group)
+            priority = max((RT_PRIORITY[n] for n in group if n in RT_PRIORITY), default=None)
+            child_env = env
+            if args.rt and priority is not None and runner_main:
+                # taken by the process once its nodes exist (runner): its imports run
+                # at normal priority, not starving the kernel's threads on that core
+                cores = critical if any(n in CRITICAL_PATH for n in group) else rest
+                child_env = rt_environment(env, priority, cores)
             with stop_signals_held() if runner_main else contextlib.nullcontext():
-                p = subprocess.Popen(group_command(group, args), env=env,
+                p = subprocess.Popen(group_command(group, args), env=child_env,
                                      start_new_session=True, stderr=subprocess.PIPE)
             procs[label] = p
             args.window.pids[label] = p.pid
             tails[label] = StderrTail(p.stderr,
                                       args.window.on_line if "plant" in group else None)
-            priority = max((RT_PRIORITY[n] for n in group if n in RT_PRIORITY), default=None)
-            if args.rt and priority is not None:
-                cores = critical if any(n in CRITICAL_PATH for n in group) else rest
-                problems += apply_rt(p.pid, priority, cores)
         if args.rt:
             rt_warning(args, problems)
         lifecycle = Lifecycle(args.domain_id, [n for g in groups for n in g

@@ -12,7 +12,7 @@ import signal
 import subprocess
 from pathlib import Path
 
-from sea_control.processes import stop_processes
+from sea_control.processes import rt_environment, stop_processes
 
 __all__ = ["LIVE", "RT", "RT_ROLES", "use_rt", "popen", "kill_now", "stop", "stop_all", "busy_processes", "find_orphans",
            "kill_orphans", "cmdline", "udp_ports", "DomainAllocator", "ChannelAllocator"]
@@ -41,19 +41,18 @@ def use_rt() -> list[str]:
 
 def popen(cmd, env, log: Path, role: str | None = None) -> subprocess.Popen:
     """Start ``cmd`` logging to ``log``; with --rt (``use_rt``) and a ``role`` of
-    ``RT_ROLES``, at that role's SCHED_FIFO priority and cores (a refusal is noted in
-    ``RT["problems"]``, the process runs anyway)."""
+    ``RT_ROLES``, asked for that role's SCHED_FIFO priority and cores, which the
+    process takes once its nodes exist (``sea_control.processes.realtime_from_env``;
+    where not permitted it logs one warning line and runs on)."""
+    if RT["on"] and role is not None:
+        from sea_sim.sim.bringup import RT_PRIORITY
+        node, critical = RT_ROLES[role]
+        env = rt_environment(env, RT_PRIORITY[node],
+                             RT["critical"] if critical else RT["rest"])
     with open(log, "ab") as f:
         p = subprocess.Popen(cmd, env=env, stdout=f, stderr=subprocess.STDOUT,
                              stdin=subprocess.DEVNULL, start_new_session=True)
     LIVE.append(p)
-    if RT["on"] and role is not None:
-        from sea_sim.sim.bringup import RT_PRIORITY, apply_rt
-        node, critical = RT_ROLES[role]
-        cores = RT["critical"] if critical else RT["rest"]
-        for problem in apply_rt(p.pid, RT_PRIORITY[node], cores):
-            if problem not in RT["problems"]:
-                RT["problems"].append(problem)
     return p
 
 
