@@ -59,8 +59,9 @@ def parser() -> argparse.ArgumentParser:
 
 
 def _rt_summary():
-    """``rt`` of chaos.json: false, or the --rt run's problems (empty: every process
-    got its priority and cores)."""
+    """``rt`` of chaos.json: false, or what the --rt run could not plan or set for the
+    bench itself (empty: nothing; a node process not permitted its scheduling says so
+    in its own log)."""
     rt = processes.RT
     if rt["on"] and rt["problems"] and not rt.get("warned"):
         rt["warned"] = True
