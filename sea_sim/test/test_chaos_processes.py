@@ -62,23 +62,3 @@ def test_without_rt_or_a_role_a_process_runs_at_normal_priority(rt, tmp_path):
             proc.kill()
             proc.wait()
             processes.LIVE.remove(proc)
-
-
-def test_with_rt_the_busy_processes_may_run_on_every_core(rt):
-    # cpu_contention's load is the host's other software: on the critical core too,
-    # though the bench keeps itself off it
-    if rt.use_rt():
-        pytest.skip("one CPU")
-    every = rt.RT["every"]
-    os.sched_setaffinity(0, rt.RT["rest"])
-    try:
-        busy = processes.busy_processes(1)
-        try:
-            assert os.sched_getaffinity(busy[0].pid) == every
-        finally:
-            for p in busy:
-                p.kill()
-                p.wait()
-                processes.LIVE.remove(p)
-    finally:
-        os.sched_setaffinity(0, every)

@@ -121,10 +121,9 @@ def _bench(run: ChaosRun, modes, cases, args) -> int:
     signal.signal(signal.SIGTERM, _on_signal)
     doc = {"faults": {}, "machine_on_time_ratio": None, "rt": False}
     if args.rt:
+        # the bench (its tap on every state, its /diagnostics) stays at normal priority
+        # on every core: what the real-time processes leave of both
         processes.use_rt()
-        from sea_sim.sim.bringup import apply_rt
-        if processes.RT["rest"]:   # the bench itself off the critical path's core
-            processes.RT["problems"] += apply_rt(0, None, processes.RT["rest"])
     try:
         ratio, run.machine_p99_s = machine_on_time(args.machine_s)
         doc["machine_on_time_ratio"] = round(ratio, 4)

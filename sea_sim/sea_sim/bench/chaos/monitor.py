@@ -27,7 +27,7 @@ class Monitor:
         trajectory from them; else the newest only (best effort), as a control node."""
         import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
-        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.experimental import EventsExecutor
         from rclpy.signals import SignalHandlerOptions
 
         from sea_msgs.msg import ActuatorState, DisturbanceEstimate, MotorTorqueCommand
@@ -56,7 +56,8 @@ class Monitor:
                                                                  getattr(m, "run_id", 0))),
                                           qos)
         self._pubs = {}
-        self.ex = SingleThreadedExecutor(context=self.ctx)
+        # the events executor: a complete tap takes 2000 messages a second in Python
+        self.ex = EventsExecutor(context=self.ctx)
         self.ex.add_node(self.node)
         self._halt = threading.Event()
         self._thread = threading.Thread(target=self._spin, daemon=True)

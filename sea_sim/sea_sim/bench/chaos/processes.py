@@ -26,7 +26,7 @@ LIVE: list[subprocess.Popen] = []   # every process this bench started and not y
 RT_ROLES = {"plant": ("plant", True), "can_driver": ("plant", True),
             "controller": ("controller", True), "dob": ("dob", False),
             "reference": ("reference", False), "can_module": ("plant", False)}
-RT: dict = {"on": False, "critical": None, "rest": None, "every": None, "problems": []}
+RT: dict = {"on": False, "critical": None, "rest": None, "problems": []}
 
 
 def use_rt() -> list[str]:
@@ -34,8 +34,7 @@ def use_rt() -> list[str]:
     cores; returns what could not be planned (one core only)."""
     from sea_sim.sim.bringup import rt_plan
     critical, rest, problems = rt_plan()
-    RT.update(on=True, critical=critical, rest=rest, problems=list(problems),
-              every=os.sched_getaffinity(0))
+    RT.update(on=True, critical=critical, rest=rest, problems=list(problems))
     return problems
 
 
@@ -88,11 +87,8 @@ def stop(procs, grace_s: float = 5.0) -> list:
 
 
 def busy_processes(n: int = 2) -> list:
-    """``n`` processes spinning ``while 1: pass`` (cpu_contention), free to run on
-    every core (other software of the host: not kept off the critical path's core
-    as the bench keeps itself under --rt)."""
+    """``n`` processes spinning ``while 1: pass`` (cpu_contention)."""
     env = {k: v for k, v in os.environ.items() if not k.startswith("SEA_CHAOS")}
-    every_core = RT.get("every") if RT["on"] else None
     out = []
     for _ in range(n):
         p = subprocess.Popen(["python3", "-c", "while 1: pass"], env=env,
@@ -100,11 +96,6 @@ def busy_processes(n: int = 2) -> list:
                              start_new_session=True)
         LIVE.append(p)
         out.append(p)
-        if every_core:
-            try:
-                os.sched_setaffinity(p.pid, every_core)
-            except OSError:
-                pass
     return out
 
 
