@@ -792,6 +792,34 @@ def test_a_reset_reopens_the_bus_before_the_next_receive_not_only_the_next_send(
         module.bus.shutdown()
 
 
+def test_answers_held_up_beyond_the_echos_16_periods_are_no_second_module(cfg, params):
+    # the module's answers to 20 frames arrive at once (a stall of the bus or of this
+    # host's receive side): frames 16..19 echo the counters of frames 0..3, but each
+    # answer carries the module's next alive counter, so it is the one module, late
+    driver, module, clock = virtual_pair(cfg, params=params)
+    try:
+        module.boot()
+        driver.poll(0.0)
+        for k in range(1, 6):
+            clock.t = k * DT
+            driver.command(0, 0.0)
+            driver.tick()
+            module.process_pending()
+            driver.poll(0.0)
+        for k in range(6, 26):        # 20 frames out, none answered yet
+            clock.t = k * DT
+            driver.tick()
+            driver.poll(0.0)
+        module.process_pending()
+        got = driver.poll(0.005)
+        assert len(got) >= 16
+        assert driver.fault is None, driver.fault
+        assert driver.stats.duplicate_answers == 0 and driver.stats.aliased_answers >= 1
+    finally:
+        driver.close()
+        module.bus.shutdown()
+
+
 def test_a_reset_while_the_adapter_is_still_gone_latches_again(cfg, params):
     p = dataclasses.replace(params, reopen_after_errors=0, backoff_initial_s=0.001)
     driver, module, clock = virtual_pair(cfg, params=p)

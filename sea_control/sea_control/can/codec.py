@@ -383,6 +383,10 @@ class AliveCounterCheck:
         self._last: int | None = None
         self._candidate: int | None = None
 
+    def follows(self, counter: int) -> bool:
+        """True if ``counter`` is the one after the last good one (nothing changed)."""
+        return self._last is not None and (counter - self._last) % COUNTER_MODULUS == 1
+
     def check(self, counter: int) -> tuple[CounterVerdict, int]:
         """Verdict and step (1 for OK, the jump for LOST, 0 otherwise)."""
         if self._last is None:

@@ -635,12 +635,20 @@ class CanDriver:
         module answers each once. The second time in a run, a fault latches: a second
         module at this node id answers every frame. (Once is not enough: a module that
         boots just after the run's first frame went out sends its sample 0, echoing
-        counter 0, as the frame's answer comes.)"""
+        counter 0, as the frame's answer comes.) An answer that carries the module's
+        next alive counter is no second answer: it is the same module answering the
+        frame 16 periods after the one this echo first matched, its answers that late
+        (a stall of the bus or of the host's receive side, caught up at once), where
+        the 4-bit echo wraps; a second module's own counter does not go on the first
+        one's."""
         echo = frame.command_counter
         if self._sent[echo] is None:
             return False
         if not self._answered[echo]:
             self._answered[echo] = True
+            return False
+        if self._counter.follows(frame.counter):
+            self.stats.aliased_answers += 1
             return False
         self.stats.duplicate_answers += 1
         self._duplicates_in_run += 1

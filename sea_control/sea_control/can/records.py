@@ -94,6 +94,8 @@ class DriverStats:
     own_frames: int = 0            # our own command frames seen again (multicast loopback)
     other_host_frames: int = 0     # frames only this driver may send, from another host
     duplicate_answers: int = 0     # a second answer to one command frame / SYNC: dropped
+    aliased_answers: int = 0       # an echo already answered, from the module's next sample:
+                                   # answers 16 periods late (the 4-bit echo wrapped)
     malformed_frames: int = 0
     resets: int = 0
     resets_refused: int = 0

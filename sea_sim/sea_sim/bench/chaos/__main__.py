@@ -121,9 +121,13 @@ def _bench(run: ChaosRun, modes, cases, args) -> int:
     signal.signal(signal.SIGTERM, _on_signal)
     doc = {"faults": {}, "machine_on_time_ratio": None, "rt": False}
     if args.rt:
-        # the bench (its tap on every state, its /diagnostics) stays at normal priority
-        # on every core: what the real-time processes leave of both
+        # the bench is the instrument (its tap on every state, its /diagnostics): below
+        # every process of the graph, above the normal ones (cpu_contention's), on every
+        # core; at normal priority its reader matched the CAN driver's states seconds
+        # late and the run's first states were lost to it
         processes.use_rt()
+        from sea_sim.sim.bringup import apply_rt
+        processes.RT["problems"] += apply_rt(0, processes.BENCH_RT_PRIORITY, None)
     try:
         ratio, run.machine_p99_s = machine_on_time(args.machine_s)
         doc["machine_on_time_ratio"] = round(ratio, 4)

@@ -14,7 +14,7 @@ from pathlib import Path
 
 from sea_control.processes import rt_environment, stop_processes
 
-__all__ = ["LIVE", "RT", "RT_ROLES", "use_rt", "popen", "kill_now", "stop", "stop_all", "busy_processes", "find_orphans",
+__all__ = ["LIVE", "RT", "RT_ROLES", "BENCH_RT_PRIORITY", "use_rt", "popen", "kill_now", "stop", "stop_all", "busy_processes", "find_orphans",
            "kill_orphans", "cmdline", "udp_ports", "DomainAllocator", "ChannelAllocator"]
 
 LIVE: list[subprocess.Popen] = []   # every process this bench started and not yet reaped
@@ -27,6 +27,7 @@ RT_ROLES = {"plant": ("plant", True), "can_driver": ("plant", True),
             "controller": ("controller", True), "dob": ("dob", False),
             "reference": ("reference", False), "can_module": ("plant", False)}
 RT: dict = {"on": False, "critical": None, "rest": None, "problems": []}
+BENCH_RT_PRIORITY = 40   # --rt: the bench itself, below the graph's (bringup.RT_PRIORITY)
 
 
 def use_rt() -> list[str]:
