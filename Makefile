@@ -44,7 +44,7 @@ bench-recording: setup
 
 # Fault injection, real time, separate processes (docs/safety.md; not the opt-in clock_jump): results/chaos.json
 chaos: setup
-	scripts/run.sh python -m sea_sim.bench.chaos
+	scripts/run.sh python -m sea_sim.bench.chaos --rt
 
 # A starved controller, in-process, under the shipped safety values: results/starvation.json
 starvation: setup
