@@ -62,3 +62,27 @@ def test_without_rt_or_a_role_a_process_runs_at_normal_priority(rt, tmp_path):
             proc.kill()
             proc.wait()
             processes.LIVE.remove(proc)
+
+
+def test_under_rt_the_benchs_children_start_at_normal_priority(rt, tmp_path):
+    # the bench runs at BENCH_RT_PRIORITY under --rt; its children must not inherit it
+    # (a busy loop or a node's imports at FIFO priority starve the host)
+    if rt.use_rt():
+        pytest.skip("one CPU")
+    me = os.sched_getscheduler(0), os.sched_getparam(0)
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(processes.BENCH_RT_PRIORITY))
+    except PermissionError:
+        pytest.skip("SCHED_FIFO not permitted here")
+    try:
+        kids = processes.busy_processes(1) + [_sleeper(tmp_path, "dob")]
+    finally:
+        os.sched_setscheduler(0, *me)
+    try:
+        for p in kids:
+            assert os.sched_getscheduler(p.pid) == os.SCHED_OTHER
+    finally:
+        for p in kids:
+            p.kill()
+            p.wait()
+            processes.LIVE.remove(p)
