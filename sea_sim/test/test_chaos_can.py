@@ -180,3 +180,16 @@ def test_every_node_of_a_run_gets_bringups_parameters(tmp_path):
     for name in ("plant", "reference", "dob", "controller", "recorder"):
         assert node_parameters_of(name, case.args)
     assert node_parameters_of("controller", case.args)["reference_source"] == "scenario"
+
+
+def test_the_injection_waits_for_the_tap_to_have_seen_the_run():
+    # the CAN path's trajectory is the tap's: a fault injected before it saw the run
+    # would be scored on the states after it only
+    from types import SimpleNamespace
+    from sea_sim.bench.chaos.graph import TAP_LEAD_S, tap_shift
+
+    def case(path, first):
+        return SimpleNamespace(path=path, monitor=SimpleNamespace(states=[(first, 0)]))
+    assert tap_shift(case("can", 100.0), 102.0) == 0.0          # seen 2 s before
+    assert tap_shift(case("can", 101.8), 102.0) == pytest.approx(TAP_LEAD_S - 0.2)
+    assert tap_shift(case("plant", 105.0), 102.0) == 0.0       # the plant's own file

@@ -2,6 +2,8 @@
 SCHED_FIFO priority and cores, as bringup --rt asks for them."""
 import os
 import sys
+import time
+from pathlib import Path
 
 import pytest
 
@@ -23,6 +25,11 @@ def _sleeper(tmp_path, role):
 
 
 def _environ(pid) -> dict:
+    """The child's environment once it has exec'd (before, /proc shows the parent's)."""
+    deadline = time.monotonic() + 10.0
+    cmdline = Path(f"/proc/{pid}/cmdline")
+    while b"time.sleep" not in cmdline.read_bytes() and time.monotonic() < deadline:
+        time.sleep(0.005)
     with open(f"/proc/{pid}/environ", "rb") as f:
         items = f.read().split(b"\0")
     return dict(i.decode(errors="replace").partition("=")[::2] for i in items if i)
@@ -62,27 +69,3 @@ def test_without_rt_or_a_role_a_process_runs_at_normal_priority(rt, tmp_path):
             proc.kill()
             proc.wait()
             processes.LIVE.remove(proc)
-
-
-def test_under_rt_the_benchs_children_start_at_normal_priority(rt, tmp_path):
-    # the bench runs at BENCH_RT_PRIORITY under --rt; its children must not inherit it
-    # (a busy loop or a node's imports at FIFO priority starve the host)
-    if rt.use_rt():
-        pytest.skip("one CPU")
-    me = os.sched_getscheduler(0), os.sched_getparam(0)
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(processes.BENCH_RT_PRIORITY))
-    except PermissionError:
-        pytest.skip("SCHED_FIFO not permitted here")
-    try:
-        kids = processes.busy_processes(1) + [_sleeper(tmp_path, "dob")]
-    finally:
-        os.sched_setscheduler(0, *me)
-    try:
-        for p in kids:
-            assert os.sched_getscheduler(p.pid) == os.SCHED_OTHER
-    finally:
-        for p in kids:
-            p.kill()
-            p.wait()
-            processes.LIVE.remove(p)

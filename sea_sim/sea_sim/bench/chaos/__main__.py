@@ -121,13 +121,10 @@ def _bench(run: ChaosRun, modes, cases, args) -> int:
     signal.signal(signal.SIGTERM, _on_signal)
     doc = {"faults": {}, "machine_on_time_ratio": None, "rt": False}
     if args.rt:
-        # the bench is the instrument (its tap on every state, its /diagnostics): below
-        # every process of the graph, above the normal ones (cpu_contention's), on every
-        # core; at normal priority its reader matched the CAN driver's states seconds
-        # late and the run's first states were lost to it
+        # the bench (its tap, its /diagnostics, its injections) stays at normal priority
+        # on every core: at a FIFO priority of its own, a publisher it created at an
+        # injection stalled the graph's readers for a third of a second
         processes.use_rt()
-        from sea_sim.sim.bringup import apply_rt
-        processes.RT["problems"] += apply_rt(0, processes.BENCH_RT_PRIORITY, None)
     try:
         ratio, run.machine_p99_s = machine_on_time(args.machine_s)
         doc["machine_on_time_ratio"] = round(ratio, 4)

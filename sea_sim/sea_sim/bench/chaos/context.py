@@ -47,7 +47,9 @@ class Measurements:
     ``t_resume`` the end of a stall (the accepted reset of a latched fault, the new
     controller's first command), ``t_clear`` the moment a fault's cause had gone (the
     bus back), ``t_ref`` the time zero torque is measured from
-    (reference_kill). ``traj`` the trajectory (None: none), ``traj_source`` where it
+    (reference_kill), ``tap_shift_s`` how much later than planned the CAN path's
+    injection and end came, for the bench's tap to see the run first (``graph.tap_shift``).
+    ``traj`` the trajectory (None: none), ``traj_source`` where it
     came from when not the plant's own .npz; ``summary`` the plant's summary (or
     its stand-in on the CAN path); ``notes`` reasons to fail, ``info`` context.
     """
@@ -63,6 +65,7 @@ class Measurements:
     t_resume: float | None = None
     t_clear: float | None = None
     t_ref: float | None = None
+    tap_shift_s: float = 0.0
     recovered_s: float | None = None
     alive: bool = True
     orphans: int = 0

@@ -32,7 +32,7 @@ from sea_sim.bench.chaos import processes
 from sea_sim.bench.chaos.monitor import Monitor
 
 __all__ = ["SECOND_NODES", "start_monitor", "start", "restart", "logged_arming", "wait_armed",
-           "end_of_run", "wait_end", "collect", "load_npz", "traj_from_states", "traj_from_driver_states",
+           "tap_shift", "TAP_LEAD_S", "TAP_WAIT_S", "end_of_run", "wait_end", "collect", "load_npz", "traj_from_states", "traj_from_driver_states",
            "driver_counter", "DRIVER_COUNTERS", "tail", "node_parameters_of"]
 
 
@@ -228,6 +228,26 @@ def wait_armed(case, log: Path, deadline: float, procs=()) -> float | None:
     return None
 
 
+TAP_LEAD_S = 0.5      # CAN path: the tap sees this much of the run before the injection
+TAP_WAIT_S = 10.0     # ... and waits this long at most for its first state
+
+
+def tap_shift(case, t_inject: float) -> float:
+    """CAN path: how much later than ``t_inject`` the fault must come for the bench's
+    tap, the run's only trajectory there, to have seen TAP_LEAD_S of the run first
+    (its reliable reader may match the driver's states a while after the driver
+    counted it: what came before is not sent again); the run's end moves as much.
+    0 on the plant path (the plant writes its own trajectory)."""
+    if case.path != "can":
+        return 0.0
+    deadline = time.monotonic() + TAP_WAIT_S
+    while not case.monitor.states and time.monotonic() < deadline:
+        time.sleep(0.002)
+    if not case.monitor.states:
+        return 0.0
+    return max(0.0, case.monitor.states[0][0] + TAP_LEAD_S - t_inject)
+
+
 def end_of_run(case, t_arm: float) -> float:
     """The latest time the run may end, from its arming at ``t_arm``: a loaded
     machine runs the plant late (it catches up), so up to twice its length; the CAN
@@ -272,7 +292,7 @@ def collect(case) -> None:
 
 def _collect_can(case) -> None:
     res, run = case.res, case.run
-    n = int(round(case.args.duration / run.dt))
+    n = int(round((case.args.duration + res.tap_shift_s) / run.dt))
     res.traj, res.summary = traj_from_driver_states(
         res.monitor_states, res.monitor_commands, run.scenario, run.dt, n,
         own=res.monitor_own_states)

@@ -14,7 +14,7 @@ from pathlib import Path
 
 from sea_control.processes import rt_environment, stop_processes
 
-__all__ = ["LIVE", "RT", "RT_ROLES", "BENCH_RT_PRIORITY", "use_rt", "normal_priority", "popen", "kill_now", "stop", "stop_all", "busy_processes", "find_orphans",
+__all__ = ["LIVE", "RT", "RT_ROLES", "use_rt", "popen", "kill_now", "stop", "stop_all", "busy_processes", "find_orphans",
            "kill_orphans", "cmdline", "udp_ports", "DomainAllocator", "ChannelAllocator"]
 
 LIVE: list[subprocess.Popen] = []   # every process this bench started and not yet reaped
@@ -27,7 +27,6 @@ RT_ROLES = {"plant": ("plant", True), "can_driver": ("plant", True),
             "controller": ("controller", True), "dob": ("dob", False),
             "reference": ("reference", False), "can_module": ("plant", False)}
 RT: dict = {"on": False, "critical": None, "rest": None, "problems": []}
-BENCH_RT_PRIORITY = 40   # --rt: the bench itself, below the graph's (bringup.RT_PRIORITY)
 
 
 def use_rt() -> list[str]:
@@ -53,21 +52,7 @@ def popen(cmd, env, log: Path, role: str | None = None) -> subprocess.Popen:
         p = subprocess.Popen(cmd, env=env, stdout=f, stderr=subprocess.STDOUT,
                              stdin=subprocess.DEVNULL, start_new_session=True)
     LIVE.append(p)
-    normal_priority(p.pid)
     return p
-
-
-def normal_priority(pid: int) -> None:
-    """A child of the bench back at SCHED_OTHER: under --rt the bench runs at
-    BENCH_RT_PRIORITY and a child inherits it (a node's imports, a busy loop of
-    cpu_contention, at FIFO priority, would starve the host). Between fork and this
-    call the child runs microseconds of it."""
-    if not RT["on"]:
-        return
-    try:
-        os.sched_setscheduler(pid, os.SCHED_OTHER, os.sched_param(0))
-    except OSError:   # gone already, or the bench not real time (nothing inherited)
-        pass
 
 
 def kill_now(procs) -> None:
@@ -110,7 +95,6 @@ def busy_processes(n: int = 2) -> list:
                              stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
                              start_new_session=True)
         LIVE.append(p)
-        normal_priority(p.pid)
         out.append(p)
     return out
 

@@ -112,10 +112,16 @@ def run_case(fault: Fault | None, mode: str, run: ChaosRun, path: str = "plant")
             res.notes.append("the run never armed: " + graph.tail(armed_log))
             return res
         t_inject = res.t_arm + (run.fault_at if fault else 0.0)
+        res.tap_shift_s = graph.tap_shift(case, t_inject)
+        if res.tap_shift_s > 0.0:
+            first = case.monitor.states[0][0] - res.t_arm
+            res.info.append(f"the tap's first state {first:.2f} s after the arming: injection "
+                            f"and end {res.tap_shift_s:.2f} s later")
+        t_inject += res.tap_shift_s
         while time.monotonic() < t_inject:
             time.sleep(0.002)
         res.t_fault = time.monotonic()
-        end_wait = graph.end_of_run(case, res.t_arm)
+        end_wait = graph.end_of_run(case, res.t_arm + res.tap_shift_s)
         if fault is not None:
             end_wait = inject(case, end_wait)
         graph.wait_end(case, end_wait)
