@@ -40,6 +40,7 @@ def test_each_json_gets_a_page_with_its_figures_and_the_index_lists_them(tmp_pat
     assert "`make table3`" in table3 and "host at the time of the report" in table3
     assert "| mpc_dob | 24.5 | 48.1 |" in (out / "bench.md").read_text()
     assert "**1 of 2**" in (out / "chaos.md").read_text()
+    assert "scheduling (`rt`): normal priority" in (out / "chaos.md").read_text()
     assert "| `a.b` | 3.25 |" in (out / "mystery.md").read_text()
     index = (out / "README.md").read_text()
     assert "[table3.md](table3.md)" in index and "[mystery.md](mystery.md)" in index

@@ -207,10 +207,19 @@ def render_chaos(doc: dict) -> list[str]:
     out = ["## Summary", "",
            f"- passed: **{passed} of {len(faults)}** (`faults.*.passed`)",
            f"- a bare 1 kHz loop on time (`machine_on_time_ratio`): "
-           f"{num(doc.get('machine_on_time_ratio'), '{:.4f}')}", "",
+           f"{num(doc.get('machine_on_time_ratio'), '{:.4f}')}",
+           f"- scheduling (`rt`): {_chaos_rt(doc.get('rt'))}", "",
            "## Per fault (`faults`)", ""]
     return out + table(["fault", "mode", "result", "max err N m", "baseline N m", "zero ms",
                         "recovered s", "orphans", "detail"], body)
+
+
+def _chaos_rt(rt) -> str:
+    """chaos.json's ``rt``: false (or absent), or the --rt run's problems."""
+    if not rt:
+        return "normal priority (without `--rt`)"
+    problems = rt.get("problems") if isinstance(rt, dict) else None
+    return "`--rt`" + (f", not permitted: {'; '.join(problems)}" if problems else "")
 
 
 def render_stress(doc: dict) -> list[str]:
