@@ -122,8 +122,8 @@ def _bench(run: ChaosRun, modes, cases, args) -> int:
     doc = {"faults": {}, "machine_on_time_ratio": None, "rt": False}
     if args.rt:
         # the bench (its tap, its /diagnostics, its injections) stays at normal priority
-        # on every core: at a FIFO priority of its own, a publisher it created at an
-        # injection stalled the graph's readers for a third of a second
+        # on every core, and so do the processes it starts without a role: they would
+        # inherit a FIFO priority of its own (cpu_contention's busy loops among them)
         processes.use_rt()
     try:
         ratio, run.machine_p99_s = machine_on_time(args.machine_s)

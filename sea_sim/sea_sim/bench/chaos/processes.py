@@ -14,8 +14,8 @@ from pathlib import Path
 
 from sea_control.processes import rt_environment, stop_processes
 
-__all__ = ["LIVE", "RT", "RT_ROLES", "use_rt", "popen", "kill_now", "stop", "stop_all", "busy_processes", "find_orphans",
-           "kill_orphans", "cmdline", "udp_ports", "DomainAllocator", "ChannelAllocator"]
+__all__ = ["LIVE", "RT", "RT_ROLES", "use_rt", "popen", "kill_now", "stop", "stop_all",
+           "busy_processes", "find_orphans", "kill_orphans", "cmdline", "udp_ports", "DomainAllocator", "ChannelAllocator"]
 
 LIVE: list[subprocess.Popen] = []   # every process this bench started and not yet reaped
 
