@@ -125,11 +125,7 @@ def test_two_drivers_on_one_bus_each_drive_only_their_module(ros, cfg):
                                                  r"of node 1"):
                 _driver(f"{root}/twin", channel, 1)
         finally:
-            for n in list(drivers):
-                drivers[n].close()
-            for node in list(drivers.values()) + list(ctrls.values()):
-                node.destroy_node()
-            ex.shutdown()
+            _tear_down(drivers, ctrls, ex)
     bus.shutdown()
     for n in (1, 2):
         # each module applied its own driver's torque and no other (the applied torque
@@ -172,6 +168,15 @@ def _cia402_drives(cfg, channel):
     return bus, drives
 
 
+def _tear_down(drivers: dict, ctrls: dict, ex) -> None:
+    """Each driver's stop (zero torque, disabled), then every node and the executor."""
+    for d in drivers.values():
+        d.close()
+    for node in list(drivers.values()) + list(ctrls.values()):
+        node.destroy_node()
+    ex.shutdown()
+
+
 def _cia402_driver(namespace, channel, node_id):
     # generous timeouts, the drive's consumer time (0x1016:01, from activate on) among
     # them: two drivers, two controllers and the drives' thread share 2 loaded cores
@@ -211,11 +216,7 @@ def test_two_cia402_drivers_on_one_bus_each_drive_only_their_drive(ros, cfg):
             assert _spin(ex, drivers, lambda: all(_disabled(d) for d in drives.values()),
                          timeout_s=2.0), [d.summary() for d in drives.values()]
         finally:
-            for n in list(drivers):
-                drivers[n].close()
-            for node in list(drivers.values()) + list(ctrls.values()):
-                node.destroy_node()
-            ex.shutdown()
+            _tear_down(drivers, ctrls, ex)
     bus.shutdown()
     for n in (1, 2):
         driver, drive = cores[n], drives[n]
