@@ -82,7 +82,8 @@ from sea_control.force_controller import MODES, ControlOutput, ForceController, 
 from sea_control.loop_stats import LoopStats
 from sea_control.node_params import CLOCK_MODES, REFERENCE_SOURCES
 from sea_control.params import StackConfig
-from sea_control.safety import DegradeSupervisor, Level, RunEpoch, missed_periods_for
+from sea_control.safety import (DegradeSupervisor, Level, RunEpoch, malformed_state,
+                                missed_periods_for)
 from sea_control.impedance import Impedance
 from sea_control.setpoint import SetpointInput, SetpointVerdict
 
@@ -371,7 +372,12 @@ class ControlLoop:
         before it [N m], the seq of the command that torque came from. Returns its
         command once its inputs are there (lockstep) or at once (real time); for a
         state resent after it was answered, that command again (``last_command``);
-        None for one dropped (a retired run's, an older one) or still waiting."""
+        None for one dropped (a retired run's, an older one, a malformed one:
+        ``safety.malformed_state``) or still waiting."""
+        if malformed_state(valid, deflection_rad, applied_torque_prev_nm):
+            self.stats.count("invalid_state")
+            self._warn("invalid_state", "malformed state (flagged valid, not finite) dropped")
+            return None
         if not self._follow(run_id):
             return None
         if seq <= self.last_seq and not self._answer_again(seq):

@@ -15,6 +15,10 @@ What each block guarantees (docs/safety.md has the bounds as measured):
   runs, nothing is commanded.
 * ``RunEpoch`` - a restarted plant or driver starts a new run id; the nodes
   that follow it drop the old run's messages and restart with the new one.
+* ``malformed_state`` - a state that says it is valid but carries a non-finite
+  deflection or torque is no sample at all: it is dropped before it can take its
+  sample number, start a run or reach a filter, so the genuine state of that
+  sample (from the plant the loop follows) is still used.
 * ``InputAge`` - an input (the DOB estimate, the reference) is used only while it
   is at most a few periods older than the sample it serves.
 * ``OnTimeMonitor`` - the share of periods whose command was on time over a
@@ -40,7 +44,7 @@ from sea_control.periods import MAX_PLANNED_PERIODS, missed_periods_for, planned
 
 __all__ = ["Level", "CommandWatchdog", "ArmingGate", "SingleWriter", "CommanderStandby",
            "RunEpoch", "InputAge",
-           "sole_publisher",
+           "sole_publisher", "malformed_state",
            "OnTimeMonitor", "StarvationStop", "TorqueEnvelope", "DegradeSupervisor", "new_run_id",
            "without_dob", "timing_fallback", "modes_run_for", "writer_identity", "is_valid_answer", "missed_periods_for",
            "late_command_torque", "planned_periods", "MAX_PLANNED_PERIODS"]
@@ -306,6 +310,19 @@ def sole_publisher(count: int, topic: str, consequence: str) -> tuple[Level, str
     if count > 1:
         return Level.ERROR, f"{count} publishers on {topic}: {consequence}"
     return None
+
+
+def malformed_state(valid: bool, deflection_rad: float, applied_torque_prev_nm: float) -> bool:
+    """Whether a state is malformed: flagged valid, with a non-finite deflection [rad]
+    or applied torque [N m]. A plant or driver says a sample has no measurement by
+    ``valid`` False (that state is the sample, answered with zero torque); a
+    malformed one contradicts itself and may come from another writer, so the
+    nodes drop it (counted invalid_state) without letting it take the sample's
+    number: taken, it made the genuine state of that sample a duplicate, and each
+    one cost the controller a period of zero torque and its DOB for
+    ``safety.dob_warmup_s``."""
+    return bool(valid) and not (math.isfinite(deflection_rad)
+                                and math.isfinite(applied_torque_prev_nm))
 
 
 class InputAge:

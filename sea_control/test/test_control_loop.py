@@ -275,6 +275,34 @@ def test_a_resent_state_gets_the_same_answer_and_the_laws_do_not_step_twice(cfg)
         want.step(r1, y1).motor_torque
 
 
+def test_a_malformed_state_takes_no_sample_and_starts_no_run(cfg):
+    """A state flagged valid with a NaN deflection (another writer's, numbered as
+    the next sample, or with a new run id) is dropped before it takes the number:
+    the genuine state of that sample gets the answer a loop that never saw it
+    gives, and the DOB stays in, with no period of zero torque."""
+    K = cfg.plant.spring_stiffness
+    seen, clean = ControlLoop(cfg, "mpc_dob", "realtime"), ControlLoop(cfg, "mpc_dob", "realtime")
+    applied = 0.0
+    for k in range(40):
+        r, y, d = inputs(k, K)
+        if k in (10, 20):
+            assert seen.offer_state(k, math.nan, applied, k - 1, run_id=RUN_A) is None
+        if k == 30:   # a new run id on a malformed state: not followed
+            assert seen.offer_state(k, y, math.inf, k - 1, run_id=RUN_B) is None
+        outs = []
+        for loop in (seen, clean):
+            loop.offer_reference(k, r, RUN_A)
+            loop.offer_estimate(k, d, RUN_A)
+            outs.append(loop.offer_state(k, y, applied, k - 1, run_id=RUN_A))
+        a, b = outs
+        assert (a.seq, a.mode, a.motor_torque) == (b.seq, b.mode, b.motor_torque), k
+        applied = a.motor_torque
+    assert seen.stats.totals["invalid_state"] == 3
+    assert "duplicate_state" not in seen.stats.totals
+    assert seen.epoch.run_id == RUN_A
+    assert seen.health()[0] == Level.WARN and "invalid" in seen.health()[1]
+
+
 def test_a_requested_mode_is_checked_and_switched_bumplessly(cfg):
     K = cfg.plant.spring_stiffness
     loop, ref = ControlLoop(cfg, "mpc_dob"), core(cfg, "mpc_dob")

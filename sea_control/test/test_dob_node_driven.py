@@ -2,7 +2,8 @@
 state, each compared exactly (==) with the core's observer fed the same sequence
 in this process (sea_control.dob): plain steps, a resent state, a short gap
 (interpolated), a long gap (restart, then invalid while warming up), an invalid
-state, a new run (from rest) and a late state of the old run (dropped)."""
+state, a malformed one (dropped, its sample left open), a new run (from rest) and
+a late state of the old run (dropped)."""
 import math
 import os
 import time
@@ -63,11 +64,12 @@ class Harness:
             assert time.monotonic() < deadline, "no match"
             ex.spin_once(timeout_sec=0.02)
 
-    def send(self, k, run_id=RUN_A, valid=True, expect=1):
+    def send(self, k, run_id=RUN_A, valid=True, expect=1, deflection_rad=None):
         """State k in; the ``expect`` estimates it gives (0: it is dropped)."""
         n = len(self.got)
+        value = deflection(k) if deflection_rad is None else deflection_rad
         self.pub.publish(ActuatorState(seq=k, run_id=run_id, valid=valid,
-                                       deflection=deflection(k), applied_motor_torque=applied(k)))
+                                       deflection=value, applied_motor_torque=applied(k)))
         deadline = time.monotonic() + (10 if expect else 0.3)
         while len(self.got) < n + expect or not expect:
             if time.monotonic() > deadline:
@@ -116,6 +118,13 @@ def test_the_dob_node_gives_exactly_the_cores_estimates(ros, cfg):
     k += 1                                                 # the observer did not step on it
     (est,) = h.send(k)
     check(est, k, core.step(deflection(k), applied(k)))
+
+    k += 1                                                 # a malformed state (valid, NaN)
+    invalid = h.dob.stats.totals.get("invalid_state", 0)   # numbered as the next sample,
+    h.send(k, run_id=0xC3, deflection_rad=math.nan, expect=0)   # another run's id: no
+    assert h.dob.stats.totals.get("invalid_state") == invalid + 1   # estimate, no new run
+    (est,) = h.send(k)                                     # and the genuine state of that
+    check(est, k, core.step(deflection(k), applied(k)))    # sample is stepped as usual
 
     fresh = core_observer(cfg)                             # a new run: from rest
     for j in range(30):

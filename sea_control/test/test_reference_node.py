@@ -1,8 +1,10 @@
 """The reference node follows one plant: a second publisher of ``state`` (another run
 id, while the followed run's states still come) does not move it off that run, and a
-restart (the old run silent for the state timeout) is followed from sample 0.
+restart (the old run silent for the state timeout) is followed from sample 0; a
+malformed state (flagged valid, NaN) is neither a restart nor a sample.
 
 In-process, on a private domain, states sent by hand from two publishers."""
+import math
 import os
 import time
 
@@ -99,3 +101,29 @@ def test_a_second_plant_does_not_move_the_reference_off_its_run_a_restart_does(r
     pub_a.publish(ActuatorState(seq=1, run_id=RUN_B, valid=True))
     spin_until(ex, lambda: (RUN_B, 2) in got)
     assert len(got) == n + 1 and ref.epoch.run_id == RUN_B
+
+
+def test_a_malformed_state_restarts_nothing(ros):
+    ex, nodes = ros
+    ref = ReferenceNode(parameter_overrides=[
+        Parameter("scenario", value="3"), Parameter("safety.state_timeout_s", value=HOLD_S)])
+    plant = rclpy.create_node("plant")
+    nodes += [ref, plant]
+    for n in nodes:
+        ex.add_node(n)
+    got = {}
+    plant.create_subscription(ForceReference, REFERENCE,
+                              lambda m: got.setdefault((m.run_id, m.seq), m), control_qos())
+    pub = plant.create_publisher(ActuatorState, STATE, control_qos())
+    spin_until(ex, lambda: pub.get_subscription_count() >= 1
+               and ref.count_subscribers(REFERENCE) >= 1)
+    for k in range(10):
+        pub.publish(ActuatorState(seq=k, run_id=RUN_A, valid=True))
+        spin_until(ex, lambda: (RUN_A, k + 1) in got)
+    time.sleep(HOLD_S)   # run A silent for the hold: a new run id would now be followed
+    pub.publish(ActuatorState(seq=0, run_id=RUN_B, valid=True, deflection=math.nan))
+    pub.publish(ActuatorState(seq=10, run_id=RUN_A, valid=True))   # after it, in order
+    spin_until(ex, lambda: (RUN_A, 11) in got)
+    assert ref.epoch.run_id == RUN_A and not any(run == RUN_B for run, _ in got)
+    assert ref.stats.totals.get("invalid_state") == 1
+    assert ref._diag_level() == (Level.WARN, "1 malformed states dropped")

@@ -29,7 +29,7 @@ from sea_control.nodes.diagnostics import DiagnosticsPublisher
 from sea_control.node_params import DobNodeParams
 from sea_control.nodes.ros_params import StackParameters, declare_params
 from sea_control.nodes.runner import run_node
-from sea_control.safety import Level, RunEpoch, sole_publisher
+from sea_control.safety import Level, RunEpoch, malformed_state, sole_publisher
 from sea_control.topics import DISTURBANCE, STATE, control_qos, input_qos
 from sea_msgs.msg import ActuatorState, DisturbanceEstimate
 
@@ -83,6 +83,9 @@ class DobNode(Node):
 
     def _on_state(self, msg: ActuatorState) -> None:
         self._inputs.heard(self._state_topic)
+        if malformed_state(msg.valid, msg.deflection, msg.applied_motor_torque):
+            self.stats.count("invalid_state")   # no estimate: its sample stays open
+            return
         run = self.epoch.classify(msg.run_id, time.monotonic())
         if run == "stale":
             self.stats.count("stale_run_state")

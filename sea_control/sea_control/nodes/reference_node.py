@@ -26,7 +26,7 @@ from sea_control.nodes.diagnostics import DiagnosticsPublisher
 from sea_control.node_params import ReferenceNodeParams
 from sea_control.nodes.ros_params import StackParameters, declare_params, refuse_changes
 from sea_control.nodes.runner import run_node
-from sea_control.safety import Level, RunEpoch, sole_publisher
+from sea_control.safety import Level, RunEpoch, malformed_state, sole_publisher
 from sea_control.scenario import load_scenario_param
 from sea_control.topics import REFERENCE, STATE, control_qos
 from sea_msgs.msg import ActuatorState, ForceReference
@@ -65,6 +65,9 @@ class ReferenceNode(Node):
 
     def _on_state(self, msg: ActuatorState) -> None:
         self._inputs.heard(self._state_topic)
+        if malformed_state(msg.valid, msg.deflection, msg.applied_motor_torque):
+            self.stats.count("invalid_state")   # no sample: neither a run nor a number
+            return
         run = self.epoch.classify(msg.run_id, time.monotonic())
         if run == "stale":
             return
@@ -89,13 +92,16 @@ class ReferenceNode(Node):
 
     def _diag_level(self):
         """ERROR for more than one publisher on ``state`` (``sole_publisher``) or states
-        of another run refused over the window; OK otherwise."""
+        of another run refused over the window; WARN for malformed states dropped
+        over it (``safety.malformed_state``); OK otherwise."""
         for extra in (sole_publisher(self.count_publishers(STATE), STATE,
                                      f"following run {self.epoch.run_id or 0:08x}, other "
                                      "runs refused"),
                       self.epoch.refused(self.stats.window.get("other_run_state", 0))):
             if extra is not None:
                 return extra
+        if dropped := self.stats.window.get("invalid_state"):
+            return Level.WARN, f"{dropped} malformed states dropped"
         return Level.OK, "ok"
 
 
