@@ -1,6 +1,6 @@
 # SEA force-control stack. Every target that runs code first runs `setup`
 # (idempotent, stamp-based: a no-change `make setup` takes about a second).
-.PHONY: setup demo test table3 stress readings figures bench interaction bench-ros bench-can bench-recording chaos starvation sweep frequency dob-forms tuning sysid report clean distclean
+.PHONY: setup demo test table3 stress readings figures bench interaction bench-ros bench-can bench-recording bench-discovery chaos starvation sweep frequency dob-forms tuning sysid report clean distclean
 
 setup:
 	scripts/setup_env.sh
@@ -35,6 +35,11 @@ interaction: setup
 
 bench-ros: setup
 	scripts/run.sh python -m sea_sim.bench.ros_graph --actuators 1,2,4
+
+# how soon a node joining the running graph is matched, Fast DDS's defaults vs the
+# shipped discovery profile (docs/real-time.md, "Discovery"): results/discovery.json
+bench-discovery: setup
+	scripts/run.sh python -m sea_sim.bench.discovery
 
 bench-can: setup
 	scripts/run.sh python -m sea_sim.bench.can_bus

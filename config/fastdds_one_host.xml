@@ -9,6 +9,9 @@
   types, which ours are not (strings: frame_id, controller_id, mode).
   What it changed here: docs/real-time.md (bench-ros, cuts.shm).
   Not for a graph that spans hosts (or containers without a shared /dev/shm).
+  Participant discovery as config/fastdds_discovery.xml (announcements every
+  0.1 s), which a file given in its place must say again: Fast DDS takes one
+  default profile.
 -->
 <dds xmlns="http://www.eprosima.com">
   <profiles>
@@ -25,6 +28,14 @@
           <transport_id>shm_one_host</transport_id>
         </userTransports>
         <useBuiltinTransports>false</useBuiltinTransports>
+        <builtin>
+          <discovery_config>
+            <leaseAnnouncement>
+              <sec>0</sec>
+              <nanosec>100000000</nanosec>
+            </leaseAnnouncement>
+          </discovery_config>
+        </builtin>
       </rtps>
     </participant>
   </profiles>

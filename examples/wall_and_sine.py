@@ -36,6 +36,7 @@ import rclpy
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
+from sea_control.processes import discovery_profile
 from sea_msgs.msg import ActuatorSetpoint, ActuatorState
 
 PARAMETERS = {                 # name: (default, unit)
@@ -119,6 +120,10 @@ def main(argv=None) -> int:
     simulate = "--simulate" in argv
     if simulate:
         argv.remove("--simulate")
+    # the stack's discovery profile (announcements every 0.1 s; docs/ros-host.md,
+    # "Discovery"): this node is up before the nodes it talks to, which on Fast DDS's
+    # defaults matched it only at its next announcement, seconds into their run
+    discovery_profile()
     rclpy.init(args=argv)
     node = WallAndSine()
     sim = start_simulator(2.0 * node.phase_s + 1.0) if simulate else None

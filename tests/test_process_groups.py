@@ -70,6 +70,24 @@ def test_a_group_gets_each_nodes_own_parameters():
     assert bringup.group_command(["dob"], Args)[-2:] == ["-p", 'clock_mode:="realtime"']
 
 
+def test_both_fast_dds_profiles_announce_the_participant_every_tenth_of_a_second():
+    """The node processes' default profile (processes.discovery_profile) and the one
+    that replaces it for one host say the same announcement period; the discovery
+    profile keeps Fast DDS's transports (a graph may span hosts)."""
+    import xml.etree.ElementTree as ET
+    ns = {"d": "http://www.eprosima.com"}
+    for name in ("fastdds_discovery.xml", "fastdds_one_host.xml"):
+        root = ET.parse(config_dir() / name).getroot()
+        (participant,) = root.iterfind(".//d:participant", ns)
+        assert participant.get("is_default_profile") == "true", name
+        period = participant.find("d:rtps/d:builtin/d:discovery_config/d:leaseAnnouncement", ns)
+        seconds = int(period.find("d:sec", ns).text) + int(period.find("d:nanosec", ns).text) / 1e9
+        assert seconds == 0.1, (name, seconds)
+    root = ET.parse(config_dir() / "fastdds_discovery.xml").getroot()
+    assert root.find(".//d:userTransports", ns) is None
+    assert root.find(".//d:useBuiltinTransports", ns) is None
+
+
 def test_the_one_host_profile_is_fast_dds_xml_with_shared_memory_only():
     import xml.etree.ElementTree as ET
     root = ET.parse(config_dir() / "fastdds_one_host.xml").getroot()

@@ -1,5 +1,6 @@
 """The node processes we start (bring-up, benchmarks, tests): their limits, their
-start with the stop signals held, their real-time scheduling, their stop.
+start with the stop signals held, their real-time scheduling, their middleware's
+discovery profile, their stop.
 
 Plain Python (no rclpy): the plant node may import ``check_duration`` from here.
 """
@@ -20,7 +21,8 @@ __all__ = ["stop_processes", "TEARDOWN_HUNG_RETURNCODE", "STOP_SIGNALS",
            "middleware_above_executor", "realtime_from_env", "rt_environment", "RT_PRIORITY_ENV",
            "RT_CPUS_ENV", "stat_cpu_ticks", "cpu_snapshot", "window_cpu",
            "thread_group_name", "PARENT_PID_ENV", "die_with_parent", "SLICE_ENV",
-           "request_slice", "slice_from_env"]
+           "request_slice", "slice_from_env", "discovery_profile", "DDS_PROFILE_ENV",
+           "DISCOVERY_PROFILE"]
 
 # how a node process ends whose rclpy teardown hung: its watchdog's SIGALRM
 # (sea_control.nodes.runner); the run's work was done and saved before
@@ -178,6 +180,36 @@ def slice_from_env(environ=None) -> str | None:
         if (why := request_slice(slice_us, tid)) is not None:
             return f"${SLICE_ENV}: not set ({why})"
     return None
+
+
+# -- the middleware's discovery --------------------------------------------------------
+# Fast DDS 2.x (ROS 2 Jazzy) reads its default XML profile from this variable
+DDS_PROFILE_ENV = "FASTRTPS_DEFAULT_PROFILES_FILE"
+DISCOVERY_PROFILE = "fastdds_discovery.xml"   # in config/
+
+
+def discovery_profile(environ=None) -> str | None:
+    """Make ``config/fastdds_discovery.xml`` (participant announcements every 0.1 s)
+    this process's Fast DDS default profile, unless ``$FASTRTPS_DEFAULT_PROFILES_FILE``
+    already names one (the user's profile wins; a profile given in its place should
+    say the same announcement period, as config/fastdds_one_host.xml does).
+
+    Called before rclpy.init (``runner``; Fast DDS reads the variable when the
+    process's first participant is made). Returns the profile in force, None when
+    the file cannot be found (Fast DDS's defaults then: a restart followed and an
+    intruder reported up to 3 s late, docs/real-time.md "Discovery")."""
+    environ = os.environ if environ is None else environ
+    if environ.get(DDS_PROFILE_ENV):
+        return environ[DDS_PROFILE_ENV]
+    from sea_control.params import ConfigError, config_dir
+    try:
+        path = config_dir() / DISCOVERY_PROFILE
+    except ConfigError:
+        return None
+    if not path.is_file():
+        return None
+    environ[DDS_PROFILE_ENV] = str(path)
+    return str(path)
 
 
 def _threads(pid: int) -> list[int]:

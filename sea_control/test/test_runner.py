@@ -234,3 +234,34 @@ def test_a_node_started_by_its_console_script_runs_blas_on_one_thread_unless_tol
         out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                              timeout=30, env=env)
         assert out.stdout.strip() == want, out
+
+
+PROFILE_PROBE = """
+import os, sys
+from rclpy.node import Node
+from sea_control.nodes.runner import run_nodes
+
+class Probe(Node):
+    def __init__(self):
+        super().__init__("profile_probe")
+        print(os.environ.get("FASTRTPS_DEFAULT_PROFILES_FILE", "-"), flush=True)
+        self.done = True
+
+sys.exit(run_nodes([Probe], ["--ros-args"], until=lambda nodes: nodes[0].done))
+"""
+
+
+def test_a_node_process_takes_the_discovery_profile_unless_given_one(tmp_path):
+    """runner makes config/fastdds_discovery.xml the process's Fast DDS default
+    profile before rclpy.init; a profile the user exported is kept."""
+    from sea_control.params import config_dir
+    from sea_control.processes import DDS_PROFILE_ENV
+    plain = {k: v for k, v in os.environ.items() if k != DDS_PROFILE_ENV}
+    own = tmp_path / "mine.xml"
+    own.write_text((config_dir() / "fastdds_discovery.xml").read_text())
+    for env, want in ((plain, str(config_dir() / "fastdds_discovery.xml")),
+                      ({**plain, DDS_PROFILE_ENV: str(own)}, str(own))):
+        out = subprocess.run([sys.executable, "-c", PROFILE_PROBE], capture_output=True,
+                             text=True, timeout=60, env=env)
+        assert out.returncode == 0, out.stderr
+        assert out.stdout.strip().splitlines()[-1] == want, out

@@ -53,6 +53,7 @@ from rclpy.signals import SignalHandlerOptions
 
 from sea_control.nodes.announce import announce, watch_inputs
 from sea_control.node_params import RecorderNodeParams
+from sea_control.processes import discovery_profile
 from sea_control.nodes.ros_params import declare_params, stack_files
 from sea_control.nodes.runner import make_executor
 from sea_control.nodes.timers import steady_timer
@@ -286,6 +287,7 @@ def main(args=None) -> int:
     recording, the file holds the messages before it (module docstring)."""
     # Own signal handling: rclpy's would shut the context down at once, and the
     # messages already delivered could then no longer be taken and written.
+    discovery_profile()   # joins a running graph: matched in tenths of a second
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     stop = []
     for sig in (signal.SIGINT, signal.SIGTERM):

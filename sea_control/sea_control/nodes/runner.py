@@ -34,8 +34,9 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.signals import SignalHandlerOptions
 
 from sea_control.nodes import intra, lifecycle, stamps, wire
-from sea_control.processes import (STOP_SIGNALS, die_with_parent, middleware_above_executor,
-                                   realtime_from_env, slice_from_env)
+from sea_control.processes import (STOP_SIGNALS, die_with_parent, discovery_profile,
+                                   middleware_above_executor, realtime_from_env,
+                                   slice_from_env)
 
 __all__ = ["make_executor", "run_node", "run_nodes", "start_nodes", "StartFailed",
            "stop_signal", "startup_failure", "node_label", "CONFIG_ERROR_EXIT"]
@@ -199,6 +200,10 @@ def _run(factories, args, executor, until) -> int:
     # before rclpy.init: the middleware's threads, created there, inherit it
     if (why := slice_from_env()) is not None:
         print(f"{','.join(labels)}: warning: {why}", file=sys.stderr, flush=True)
+    # before rclpy.init: the participant announces itself every 0.1 s, so a node
+    # that joins the running graph (a restart, an intruder) is matched within
+    # tenths of a second, not Fast DDS's 3 s (processes.discovery_profile)
+    discovery_profile()
     tracer = stamps.install()
     try:
         local = intra.install()

@@ -32,6 +32,7 @@ import time
 import yaml
 
 from sea_control.params import ConfigError, load_stack_config
+from sea_control.processes import discovery_profile
 from sea_control.recording.offline import rerun
 from sea_control.recording.reader import Recording, RecordingError
 from sea_control.recording.reader import import_message_class
@@ -161,6 +162,7 @@ def _republish(args, ros_args) -> int:
     missing = set(args.topics or ()) - {c.topic for c in rec.channels.values()}
     if missing:
         print(f"warning: not in the recording: {', '.join(sorted(missing))}", file=sys.stderr)
+    discovery_profile()   # joins a running graph: matched in tenths of a second
     rclpy.init(args=["replay"] + ros_args)
     node = rclpy.create_node("replay")
     publishers = {}

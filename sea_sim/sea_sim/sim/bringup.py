@@ -68,7 +68,8 @@ from sea_control.nodes.stamps import TRACE_ENV, breakdown, load_traces
 from sea_control.nodes.wire import WIRE_ENV
 from sea_control.params import ConfigError, config_dir, load_stack_config
 from sea_control.processes import (PARENT_PID_ENV, STOP_SIGNALS, TEARDOWN_HUNG_RETURNCODE,
-                                   check_duration, cpu_snapshot, rt_environment, set_realtime,
+                                   check_duration, cpu_snapshot, discovery_profile,
+                                   rt_environment, set_realtime,
                                    stop_processes, stop_signals_held, window_cpu)
 from sea_control.scenario import load_scenario_param
 from sea_control.topics import COMMAND, DISTURBANCE, REFERENCE
@@ -232,6 +233,7 @@ class Lifecycle(threading.Thread):
 
     def run(self) -> None:
         context = self._context
+        discovery_profile()
         rclpy.init(context=context, domain_id=self.domain_id,
                    signal_handler_options=SignalHandlerOptions.NO)
         try:

@@ -11,6 +11,7 @@ from __future__ import annotations
 import threading
 import time
 
+from sea_control.processes import discovery_profile
 from sea_control.topics import COMMAND, DIAGNOSTICS, DISTURBANCE, STATE, control_qos, input_qos
 
 __all__ = ["Monitor", "TAP_DEPTH"]
@@ -32,6 +33,7 @@ class Monitor:
 
         from sea_msgs.msg import ActuatorState, DisturbanceEstimate, MotorTorqueCommand
         self._rclpy = rclpy
+        discovery_profile()   # its tap hears a newcomer as soon as the nodes do
         self.ctx = rclpy.Context()
         rclpy.init(context=self.ctx, domain_id=domain_id,
                    signal_handler_options=SignalHandlerOptions.NO)
