@@ -6,7 +6,9 @@ A state resent for a sample already seen is answered with the estimate it had
 never saw, a busy host) is interpolated; a gap of ``safety.dob_restart_gap_s`` or
 more restarts the filters from the current measurement (stepping once over a
 long gap kicked d_hat to ~-25 N m) and the estimate is not valid for
-``safety.dob_warmup_s`` after it.
+``safety.dob_warmup_s`` after it. State 0 of a run steps the observer from rest;
+a run's first state that is a later one (a run joined after its start) restarts
+it in the same way.
 """
 from __future__ import annotations
 
@@ -58,10 +60,14 @@ class StateObserver:
         if seq <= self.last_seq:
             return Estimate(self._last.d_hat, self._last.valid and seq == self.last_seq,
                             "resent")
-        gap = seq - self.last_seq - 1 if self.last_seq >= 0 else 0
+        gap = seq - self.last_seq - 1
+        # a run joined after its start (the feeder's link matched late, the node
+        # started mid-run) restarts like a long gap: stepped from rest onto a
+        # deflection that is not at rest, d_hat kicked, and was offered as valid
+        joined = self.last_seq < 0 and seq > 0
         if not valid:
             d_hat, how = math.nan, "invalid"
-        elif gap >= self.restart_gap:
+        elif gap >= self.restart_gap or joined:
             d_hat, how = self.observer.restart(deflection, applied_torque_prev), "restart"
             self.warm_until = seq + self.warmup
         elif gap:

@@ -132,3 +132,30 @@ def test_the_dob_node_gives_exactly_the_cores_estimates(ros, cfg):
         check(est, j, fresh.step(deflection(j), applied(j)), run_id=RUN_B)
     h.send(k + 1, run_id=RUN_A, expect=0)                  # the old run's late state: dropped
     assert h.dob.stats.totals.get("stale_run_state") == 1
+
+
+def test_the_dob_node_gates_its_own_changes_as_the_controller_gates_its(ros):
+    """A run-time change of dob.q1_cutoff_hz is applied exactly when the stability
+    gate passes it on every loop the estimate may serve (``observer_modes``, on the
+    node's own laws); a refused one is one line naming it, the observer untouched."""
+    from sea_control.analysis import stability
+    ex, nodes = ros
+    dob = DobNode(namespace=f"/dob_gate_{os.getpid()}",
+                  parameter_overrides=[Parameter("clock_mode", value="lockstep")])
+    nodes.append(dob)
+    refused = applied = 0
+    for value in (20.0, 100.0, 400.0, 150.0):
+        before, observer = dob.cfg, dob.observer
+        new = before.with_section("dob", q1_cutoff_hz=value)
+        verdict = stability.check(new, stability.observer_modes(new))
+        (result,) = dob.set_parameters([Parameter("dob.q1_cutoff_hz", value=value)])
+        assert result.successful == verdict.ok, (value, result.reason)
+        if verdict.ok:
+            assert dob.observer.q1_cutoff_hz == value and dob.observer is not observer
+            applied += 1
+        else:
+            assert "\n" not in result.reason and f"dob.q1_cutoff_hz = {value:g}" in \
+                result.reason and verdict.failed.mode in result.reason, result.reason
+            assert dob.cfg is before and dob.observer is observer
+            refused += 1
+    assert refused >= 1 and applied >= 1   # both sides of the gate were met

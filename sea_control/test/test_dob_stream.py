@@ -43,3 +43,17 @@ def test_resent_short_gap_long_gap_and_invalid_states(cfg):
     assert not stream.warming_up
     stream.reset()                                # a new run: from rest, sample 0 next
     assert stream.feed(0, *x[0]) == StateObserver(cfg).feed(0, *x[0])
+
+
+def test_a_run_joined_after_its_start_is_a_gap_not_a_step_from_rest(cfg):
+    """The first state of a run that is not state 0 (the node's link matched late,
+    the node started mid-run): restarted from that measurement and warming up,
+    never a step from rest offered as valid."""
+    x = states(400)
+    for first in (1, 3, 300):
+        stream = StateObserver(cfg)
+        est = stream.feed(first, *x[first])
+        assert (est.how, est.valid, est.missed) == ("restart", False, first), first
+        assert stream.warming_up
+    stream = StateObserver(cfg)                   # state 0 first: from rest, as in-process
+    assert (stream.feed(0, *x[0]).how, stream.warming_up) == ("step", False)

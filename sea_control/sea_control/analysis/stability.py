@@ -23,7 +23,8 @@ far from the nominal one.
 ``check`` returns the verdict; ``require`` raises ``UnstableChange`` (a
 ValueError) with one line naming the change and the margin it would leave.
 ``ControlLoop.reconfigure`` and ``ControlLoop.request_mode`` call it before
-anything changes; the controller node turns the error into a refused
+anything changes, and the DOB node on its own ``dob.*``, ``plant.*`` and
+``sample_time_s`` (``observer_modes``); the nodes turn the error into a refused
 SetParameters. Verdicts are cached per mode on what that mode's loop is built
 from (``loop_inputs``): switching back and forth, re-checking what was checked,
 or changing one law's gains while another law's loops stand, costs nothing for
@@ -48,13 +49,13 @@ from dataclasses import dataclass
 from sea_control.analysis.linearize import ClosedLoop, build_loop, law_blocks
 from sea_control.analysis.lti import STABLE_WITHIN
 from sea_control.analysis.margins import frequency_grid, margins
-from sea_control.force_controller import ForceController, check_mode
+from sea_control.force_controller import MODES, ForceController, check_mode
 from sea_control.params import ConfigError, StackConfig
 from sea_control.safety import modes_run_for
 
 __all__ = ["GATE_DELAYS", "GRID_POINTS", "LoopVerdict", "GateVerdict", "UnstableChange",
-           "gate_inputs", "loop_inputs", "modes_to_check", "judge", "check", "require",
-           "describe_change", "clear_cache"]
+           "gate_inputs", "loop_inputs", "modes_to_check", "observer_inputs",
+           "observer_modes", "judge", "check", "require", "describe_change", "clear_cache"]
 
 GATE_DELAYS = (0, 1)   # extra samples of command delay: in its own period, one late
 GRID_POINTS = 400      # log-spaced frequencies of the margin search (and Nyquist)
@@ -136,6 +137,26 @@ def modes_to_check(cfg: StackConfig, mode: str) -> tuple[str, ...]:
     """The modes the controller may run for the requested ``mode`` under ``cfg``."""
     check_mode(mode)
     return modes_run_for(mode, cfg.safety.timing_fallback_mode)
+
+
+def observer_inputs(cfg: StackConfig) -> tuple:
+    """What a DOB node's part of the verdict depends on: the period, the nominal
+    plant, the DOB's section and the minimum margins."""
+    s = cfg.safety
+    return (cfg.sample_time_s, cfg.plant, cfg.dob, s.stability_min_gain_margin_db,
+            s.stability_min_phase_margin_deg)
+
+
+def observer_modes(cfg: StackConfig) -> tuple[str, ...]:
+    """The modes a DOB node's estimate may serve: every DOB mode, with what each may
+    fall back to. A DOB node does not know the controller's mode (nor its run-time
+    gains: it judges the laws of its own parameter files), so its changes are judged
+    on all of them."""
+    out: list[str] = []
+    for mode, spec in MODES.items():
+        if spec.use_dob:
+            out += [m for m in modes_to_check(cfg, mode) if m not in out]
+    return tuple(out)
 
 
 def judge(cfg: StackConfig, loop: ClosedLoop, extra_delay: int, grid,

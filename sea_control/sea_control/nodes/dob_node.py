@@ -13,6 +13,12 @@ a longer gap (a stall) the observer restarts from the current measurement and
 flags its estimate invalid for ``safety.dob_warmup_s``, so the controller uses
 its standby observer (``safety.dob_standby``, the same StateObserver) or runs
 without the DOB meanwhile. A new run id (a restarted plant) starts it from rest.
+
+A change of ``dob.*``, ``plant.*`` or ``sample_time_s`` passes the stability gate
+first (``sea_control.analysis.stability.observer_modes``: every DOB mode, on the
+laws of the node's parameter files) or is refused with one line, the running
+observer untouched; the controller's standby observer covers the estimate while
+the gate runs.
 """
 from __future__ import annotations
 
@@ -21,6 +27,7 @@ import time
 
 from rclpy.node import Node
 
+from sea_control.analysis import stability
 from sea_control.dob_stream import StateObserver
 from sea_control.loop_stats import LoopStats
 from sea_control.nodes import messages
@@ -49,9 +56,7 @@ class DobNode(Node):
                                         "stop_watchdog_trips",
                                         "stop_window_s",
                                         "timing_fallback_mode", "degraded_late_share",
-                                        "spring_torque_limit_nm",
-                                        "stability_min_gain_margin_db",
-                                        "stability_min_phase_margin_deg")))
+                                        "spring_torque_limit_nm")))
         self._rebuild(self.params.config)
         clock_mode = declare_params(self, DobNodeParams).clock_mode
         self._pub = self.create_publisher(DisturbanceEstimate, DISTURBANCE, control_qos())
@@ -76,7 +81,13 @@ class DobNode(Node):
                     "safety.dob_restart_gap_s": cfg.safety.dob_restart_gap_s})
 
     def _rebuild(self, cfg) -> None:
-        # A new cut-off or nominal model restarts the observer from rest.
+        # The stability gate first, on every loop this estimate may serve (refused:
+        # UnstableChange, one line; the running observer untouched). Then a new
+        # cut-off or nominal model restarts the observer from rest.
+        old = getattr(self, "cfg", None)
+        if old is None or stability.observer_inputs(old) != stability.observer_inputs(cfg):
+            stability.require(cfg, stability.observer_modes(cfg),
+                              change=stability.describe_change(old, cfg))
         self.cfg = cfg  # what the observer and the gap rules are built from
         self.stream = StateObserver(cfg)
         self.observer = self.stream.observer
