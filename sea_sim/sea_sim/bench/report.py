@@ -424,6 +424,8 @@ PAGES: dict[str, tuple[str, str, Callable[[dict], list[str]], str]] = {
     "bench_can": ("make bench-can", "The CAN driver's bench", render_generic, "can.md"),
     "bench_recording": ("make bench-recording", "The recorder's bench", render_generic,
                         "recording.md"),
+    "discovery": ("make bench-discovery", "How soon a node joining the graph is matched",
+                  render_generic, "real-time.md"),
     "frequency": ("make frequency", "The frequency analysis", render_generic, "analysis.md"),
     "dob_forms": ("make dob-forms", "The DOB's discretisations", render_generic,
                   "robust-loops.md"),
