@@ -62,8 +62,8 @@ class StateObserver:
                             "resent")
         gap = seq - self.last_seq - 1
         # a run joined after its start (the feeder's link matched late, the node
-        # started mid-run) restarts like a long gap: stepped from rest onto a
-        # deflection that is not at rest, d_hat kicked, and was offered as valid
+        # started mid-run) restarts like a long gap: a step from rest onto a
+        # deflection that is not at rest would kick d_hat and offer it as valid
         joined = self.last_seq < 0 and seq > 0
         if not valid:
             d_hat, how = math.nan, "invalid"

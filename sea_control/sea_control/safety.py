@@ -318,9 +318,9 @@ def malformed_state(valid: bool, deflection_rad: float, applied_torque_prev_nm: 
     ``valid`` False (that state is the sample, answered with zero torque); a
     malformed one contradicts itself and may come from another writer, so the
     nodes drop it (counted invalid_state) without letting it take the sample's
-    number: taken, it made the genuine state of that sample a duplicate, and each
-    one cost the controller a period of zero torque and its DOB for
-    ``safety.dob_warmup_s``."""
+    number: taken as the sample, it would make the genuine state of that sample a
+    duplicate, and cost the controller a period of zero torque and its DOB for
+    ``safety.dob_warmup_s`` each time."""
     return bool(valid) and not (math.isfinite(deflection_rad)
                                 and math.isfinite(applied_torque_prev_nm))
 
