@@ -6,9 +6,10 @@ A state resent for a sample already seen is answered with the estimate it had
 never saw, a busy host) is interpolated; a gap of ``safety.dob_restart_gap_s`` or
 more restarts the filters from the current measurement (stepping once over a
 long gap kicked d_hat to ~-25 N m) and the estimate is not valid for
-``safety.dob_warmup_s`` after it. State 0 of a run steps the observer from rest;
-a run's first state that is a later one (a run joined after its start) restarts
-it in the same way.
+``safety.dob_warmup_s`` after it. A run's first state restarts it in the same
+way, unless it is state 0 of a plant at rest (zero deflection and torque), which
+steps the observer from rest as the in-process run does: a run joined after its
+start, or a restarted driver whose module kept its spring deflected.
 """
 from __future__ import annotations
 
@@ -61,10 +62,13 @@ class StateObserver:
             return Estimate(self._last.d_hat, self._last.valid and seq == self.last_seq,
                             "resent")
         gap = seq - self.last_seq - 1
-        # a run joined after its start (the feeder's link matched late, the node
-        # started mid-run) restarts like a long gap: a step from rest onto a
-        # deflection that is not at rest would kick d_hat and offer it as valid
-        joined = self.last_seq < 0 and seq > 0
+        # a run's first state restarts the observer like a long gap unless it is
+        # state 0 of a plant at rest: a step from rest onto a deflection that is not
+        # at rest (a run joined after its start, the feeder's link matched late, a
+        # restarted driver whose module kept its deflected spring) would kick d_hat
+        # and offer it as valid
+        joined = self.last_seq < 0 and not (
+            seq == 0 and deflection == 0.0 and applied_torque_prev == 0.0)
         if not valid:
             d_hat, how = math.nan, "invalid"
         elif gap >= self.restart_gap or joined:

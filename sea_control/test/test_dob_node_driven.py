@@ -36,12 +36,12 @@ def core_observer(cfg):
     return DisturbanceObserver(nominal, cfg.dob.q1_cutoff_hz, dt)
 
 
-def deflection(k):   # [rad]: a few mrad, two tones, never constant
-    return 1e-3 * math.sin(0.05 * k) + 2e-4 * math.cos(0.31 * k)
+def deflection(k):   # [rad]: a few mrad, two tones, never constant, from rest
+    return 1e-3 * math.sin(0.05 * k) + 2e-4 * math.sin(0.31 * k)
 
 
 def applied(k):      # [N m], the torque applied over the period before sample k
-    return 0.3 * math.sin(0.02 * k) - 0.05
+    return 0.3 * math.sin(0.02 * k) - 0.05 * math.sin(0.007 * k)
 
 
 class Harness:

@@ -8,8 +8,8 @@ from sea_control.nominal_model import NominalPlant
 
 
 def states(n):
-    """(deflection [rad], torque [N m]) of a made-up but smooth run."""
-    return [(1e-4 * math.sin(0.02 * k), 0.05 * math.cos(0.013 * k)) for k in range(n)]
+    """(deflection [rad], torque [N m]) of a made-up but smooth run, from rest."""
+    return [(1e-4 * math.sin(0.02 * k), 0.05 * math.sin(0.013 * k)) for k in range(n)]
 
 
 def test_an_unbroken_stream_is_the_observer_stepped(cfg):
@@ -46,14 +46,18 @@ def test_resent_short_gap_long_gap_and_invalid_states(cfg):
 
 
 def test_a_run_joined_after_its_start_is_a_gap_not_a_step_from_rest(cfg):
-    """The first state of a run that is not state 0 (the node's link matched late,
-    the node started mid-run): restarted from that measurement and warming up,
-    never a step from rest offered as valid."""
+    """The first state of a run that is not state 0 of a plant at rest (the node's
+    link matched late, the node started mid-run, a driver restarted on a deflected
+    spring): restarted from that measurement and warming up, never a step from rest
+    offered as valid."""
     x = states(400)
     for first in (1, 3, 300):
         stream = StateObserver(cfg)
         est = stream.feed(first, *x[first])
         assert (est.how, est.valid, est.missed) == ("restart", False, first), first
         assert stream.warming_up
-    stream = StateObserver(cfg)                   # state 0 first: from rest, as in-process
-    assert (stream.feed(0, *x[0]).how, stream.warming_up) == ("step", False)
+    stream = StateObserver(cfg)                   # state 0 at rest: from rest, as in-process
+    assert (stream.feed(0, 0.0, 0.0).how, stream.warming_up) == ("step", False)
+    stream = StateObserver(cfg)                   # state 0 of a deflected spring (a driver
+    est = stream.feed(0, 2e-3, 0.1)               # restarted, its module's state kept)
+    assert (est.how, est.valid) == ("restart", False) and stream.warming_up
