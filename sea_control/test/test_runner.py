@@ -134,28 +134,36 @@ except PermissionError:
     print(json.dumps("not permitted"))
     raise SystemExit(0)
 go = threading.Event()
-t = threading.Thread(target=go.wait)
+t, writer = threading.Thread(target=go.wait), threading.Thread(target=go.wait)
 t.start()
+writer.start()
+with open(f"/proc/self/task/{writer.native_id}/comm", "w") as f:
+    f.write("dds.asyn.0.0")   # Fast DDS's asynchronous writer thread's name
+set_realtime(0, priority=10)   # every thread at 10, as realtime_from_env leaves them
 above = middleware_above_executor()
 prio = {"main": os.sched_getparam(0).sched_priority,
         "other": os.sched_getparam(t.native_id).sched_priority,
-        "other_policy": os.sched_getscheduler(t.native_id) == os.SCHED_FIFO, "above": above}
+        "other_policy": os.sched_getscheduler(t.native_id) == os.SCHED_FIFO, "above": above,
+        "writer_policy_other": os.sched_getscheduler(writer.native_id) == os.SCHED_OTHER}
 go.set()
 t.join()
+writer.join()
 print(json.dumps(prio))
 """
 
 
 def test_a_real_time_process_puts_its_other_threads_above_its_executor():
     """At one SCHED_FIFO priority on one core a message from another process waited
-    for the executor thread to block; the middleware's threads go one above it."""
+    for the executor thread to block; the middleware's threads go one above it, but
+    Fast DDS's asynchronous writer thread leaves real time (NOT_REAL_TIME_THREADS)."""
     proc = subprocess.run([sys.executable, "-c", MIDDLEWARE_ABOVE], capture_output=True,
                           text=True, timeout=60)
     assert proc.returncode == 0, proc.stderr
     prio = json.loads(proc.stdout.strip().splitlines()[-1])
     if prio == "not permitted":
         pytest.skip("SCHED_FIFO not permitted here")
-    assert prio == {"main": 10, "other": 11, "other_policy": True, "above": 11}
+    assert prio == {"main": 10, "other": 11, "other_policy": True, "above": 11,
+                    "writer_policy_other": True}
 
 
 def test_a_process_whose_named_parent_is_gone_stops_at_once():
@@ -265,3 +273,52 @@ def test_a_node_process_takes_the_discovery_profile_unless_given_one(tmp_path):
                              text=True, timeout=60, env=env)
         assert out.returncode == 0, out.stderr
         assert out.stdout.strip().splitlines()[-1] == want, out
+
+
+REAL_TIME_SLEEPER = """
+import threading, time
+from sea_control.processes import set_realtime
+try:
+    set_realtime(0, priority=10)
+except PermissionError:
+    print("not permitted", flush=True)
+    raise SystemExit(0)
+threading.Thread(target=time.sleep, args=(60,), daemon=True).start()
+print("ready", flush=True)
+time.sleep(60)
+"""
+
+
+def test_a_killed_process_that_does_not_end_is_taken_out_of_real_time(monkeypatch):
+    """A SIGKILLed process whose threads cannot run to exit (a real-time thread of it
+    spinning on their core) would be waited for forever: after KILLED_WAIT_S every
+    thread of it still there is put at SCHED_OTHER, then it is waited for."""
+    from sea_control import processes
+    child = subprocess.Popen([sys.executable, "-c", REAL_TIME_SLEEPER],
+                             stdout=subprocess.PIPE, text=True)
+    try:
+        line = child.stdout.readline().strip()
+        if line == "not permitted":
+            pytest.skip("SCHED_FIFO not permitted here")
+        assert line == "ready"
+        tids = processes._threads(child.pid)
+        assert len(tids) >= 2 and all(os.sched_getscheduler(t) == os.SCHED_FIFO for t in tids)
+        seen = {}
+
+        class Stuck:   # the killed process as the wait sees it: not gone in time
+            pid, calls = child.pid, 0
+
+            def wait(self, timeout=None):
+                self.calls += 1
+                if self.calls == 1:
+                    assert timeout == processes.KILLED_WAIT_S
+                    raise subprocess.TimeoutExpired("child", timeout)
+                seen.update({t: os.sched_getscheduler(t) for t in processes._threads(child.pid)})
+                return 0
+
+        processes._killed_wait(Stuck())
+        assert seen and set(seen.values()) == {os.SCHED_OTHER}, seen
+    finally:
+        child.kill()
+        child.wait()
+        child.stdout.close()
