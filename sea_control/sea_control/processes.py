@@ -22,7 +22,6 @@ __all__ = ["stop_processes", "TEARDOWN_HUNG_RETURNCODE", "STOP_SIGNALS",
            "RT_CPUS_ENV", "stat_cpu_ticks", "cpu_snapshot", "window_cpu",
            "thread_group_name", "PARENT_PID_ENV", "die_with_parent", "SLICE_ENV",
            "request_slice", "slice_from_env", "discovery_profile", "DDS_PROFILE_ENV",
-           "NOT_REAL_TIME_THREADS",
            "DISCOVERY_PROFILE"]
 
 # how a node process ends whose rclpy teardown hung: its watchdog's SIGALRM
@@ -279,25 +278,21 @@ def realtime_from_env(environ=None) -> str | None:
     return None
 
 
-# Threads (by name prefix) that leave real-time scheduling instead: Fast DDS's
-# asynchronous writer thread carries no 1 kHz data (rmw_fastrtps publishes
-# synchronously; it resends for reliable writers and feeds late joiners), and it has
-# been seen spinning at 100 % (ros2/rmw_fastrtps#666; here once, in the DOB's
-# process during the fault bench): at p + 1 it took the core from everything below
-# it, the dying process's own threads included, so not even SIGKILL ended it.
-NOT_REAL_TIME_THREADS = ("dds.asyn",)
-
-
 def middleware_above_executor() -> int | None:
     """In a process whose main thread (the executor) runs SCHED_FIFO at p, put every
-    other thread (the middleware's: Fast DDS receive, event and watchdog threads)
-    at p + 1, but those named in NOT_REAL_TIME_THREADS at SCHED_OTHER; returns p + 1,
-    or None when the process is not real time.
+    other thread (the middleware's: Fast DDS receive, event, watchdog and
+    asynchronous writer threads) at p + 1; returns p + 1, or None when the process
+    is not real time.
 
     At one priority on one core, SCHED_FIFO never preempts: a message from another
     process waited until the executor thread blocked, and a process that had fallen
     behind (so never blocked) stopped hearing the reference for seconds
-    (docs/real-time.md). The middleware's threads do little and must not wait."""
+    (docs/real-time.md). The middleware's threads do little and must not wait. The
+    asynchronous writer thread stays with them although it carries no 1 kHz data:
+    it holds the writers' locks the executor's publishes take, and below the
+    executor it could be preempted holding one while the executor waits for it. Its
+    own hazard, a busy loop (ros2/rmw_fastrtps#666), is bounded where the processes
+    stop (``stop_processes``)."""
     pid = os.getpid()
     try:
         if os.sched_getscheduler(pid) != os.SCHED_FIFO:
@@ -307,16 +302,11 @@ def middleware_above_executor() -> int | None:
     except OSError:
         return None
     for tid in _threads(pid):
-        if tid == pid:
-            continue
-        comm = (_read(f"/proc/{pid}/task/{tid}/comm") or "").strip()
-        try:
-            if comm.startswith(NOT_REAL_TIME_THREADS):
-                os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
-            else:
+        if tid != pid:
+            try:
                 os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(above))
-        except OSError:  # ended meanwhile, or not permitted: it stays as it was
-            pass
+            except OSError:  # ended meanwhile, or not permitted: it stays as it was
+                pass
     return above
 
 
@@ -442,8 +432,8 @@ KILLED_WAIT_S = 5.0   # for a SIGKILLed process to be gone before it is taken ou
 
 def _killed_wait(p: subprocess.Popen) -> None:
     """Wait for a SIGKILLed process. Its threads must each run to exit: a real-time
-    thread of it spinning on their core (seen: Fast DDS's asynchronous writer thread
-    at 100 %, NOT_REAL_TIME_THREADS) keeps the others from ever running, so after
+    thread of it spinning on their core (Fast DDS's asynchronous writer thread can,
+    ros2/rmw_fastrtps#666) keeps the others from ever running, so after
     KILLED_WAIT_S every thread still there is put at SCHED_OTHER, and then it ends."""
     try:
         p.wait(timeout=KILLED_WAIT_S)

@@ -134,36 +134,28 @@ except PermissionError:
     print(json.dumps("not permitted"))
     raise SystemExit(0)
 go = threading.Event()
-t, writer = threading.Thread(target=go.wait), threading.Thread(target=go.wait)
+t = threading.Thread(target=go.wait)
 t.start()
-writer.start()
-with open(f"/proc/self/task/{writer.native_id}/comm", "w") as f:
-    f.write("dds.asyn.0.0")   # Fast DDS's asynchronous writer thread's name
-set_realtime(0, priority=10)   # every thread at 10, as realtime_from_env leaves them
 above = middleware_above_executor()
 prio = {"main": os.sched_getparam(0).sched_priority,
         "other": os.sched_getparam(t.native_id).sched_priority,
-        "other_policy": os.sched_getscheduler(t.native_id) == os.SCHED_FIFO, "above": above,
-        "writer_policy_other": os.sched_getscheduler(writer.native_id) == os.SCHED_OTHER}
+        "other_policy": os.sched_getscheduler(t.native_id) == os.SCHED_FIFO, "above": above}
 go.set()
 t.join()
-writer.join()
 print(json.dumps(prio))
 """
 
 
 def test_a_real_time_process_puts_its_other_threads_above_its_executor():
     """At one SCHED_FIFO priority on one core a message from another process waited
-    for the executor thread to block; the middleware's threads go one above it, but
-    Fast DDS's asynchronous writer thread leaves real time (NOT_REAL_TIME_THREADS)."""
+    for the executor thread to block; the middleware's threads go one above it."""
     proc = subprocess.run([sys.executable, "-c", MIDDLEWARE_ABOVE], capture_output=True,
                           text=True, timeout=60)
     assert proc.returncode == 0, proc.stderr
     prio = json.loads(proc.stdout.strip().splitlines()[-1])
     if prio == "not permitted":
         pytest.skip("SCHED_FIFO not permitted here")
-    assert prio == {"main": 10, "other": 11, "other_policy": True, "above": 11,
-                    "writer_policy_other": True}
+    assert prio == {"main": 10, "other": 11, "other_policy": True, "above": 11}
 
 
 def test_a_process_whose_named_parent_is_gone_stops_at_once():
