@@ -7,9 +7,9 @@ never saw, a busy host) is interpolated; a gap of ``safety.dob_restart_gap_s`` o
 more restarts the filters from the current measurement (stepping once over a
 long gap kicked d_hat to ~-25 N m) and the estimate is not valid for
 ``safety.dob_warmup_s`` after it. A run's first state restarts it in the same
-way, unless it is state 0 of a plant at rest (zero deflection and torque), which
-steps the observer from rest as the in-process run does: a run joined after its
-start, or a restarted driver whose module kept its spring deflected.
+way (a run joined after its start, a restarted driver whose module kept its spring
+deflected), unless it is state 0 of a plant at rest (zero deflection and torque),
+which steps the observer from rest as the in-process run does.
 """
 from __future__ import annotations
 
