@@ -101,8 +101,9 @@ class _MpcLaw:
 
     def restart(self, reference: float, deflection: float) -> None:
         """After a zero-torque hold: from zero torque at the measured deflection (the
-        move penalty makes the return to the reference gradual)."""
-        self.handover(0.0, reference, deflection)
+        move penalty makes the return to the reference gradual), the deflection in
+        the model's state (``restart_at``)."""
+        self.mpc.restart_at(self.mpc.output_of(deflection), u_prev=0.0)
 
     def track(self, reference: float, deflection: float, u_c: float) -> None:
         self.mpc.track(deflection, u_c)

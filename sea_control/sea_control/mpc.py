@@ -217,6 +217,27 @@ class ModelPredictiveController:
         self._countdown = 0
         self._plan, self._plan_at = _NO_PLAN, 0
 
+    def restart_at(self, measured_output: float, u_prev: float = 0.0) -> None:
+        """Start from rest at ``measured_output`` (in the MPC's output unit): the
+        model's state the steady state that has that output, the output
+        disturbance as the estimator last had it, and ``u_prev`` [N m] the input
+        held so far (after a zero-torque hold: 0).
+
+        ``reset(u_prev, measured_output)`` puts the whole difference between the
+        measurement and the steady state of ``u_prev`` into the output-disturbance
+        state, which the estimator moves only slowly: after a hold at zero torque
+        with the spring loaded, that is the whole spring torque, and the law would
+        track with an offset of several N m for about a second. Here the deflection
+        is where the plant has it, in the model's state."""
+        nx = self._model_a.shape[0]
+        per_unit = np.linalg.solve(np.eye(nx) - self._model_a, self._model_b.ravel())
+        gain = float((self._model_c @ per_unit).item())
+        d = float(self._z_pred[nx])
+        self._z_pred = np.concatenate([per_unit * ((measured_output - d) / gain), [d]])
+        self.u_prev = float(u_prev)
+        self._countdown = 0
+        self._plan, self._plan_at = _NO_PLAN, 0
+
     def shift_input(self, u_new: float, solve_next: bool = True) -> None:
         """Continue as if ``u_new`` [N m] had been the input held so far, e.g. when the
         DOB's compensation is dropped or taken back (the law's output then jumps by

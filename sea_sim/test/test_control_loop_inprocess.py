@@ -33,3 +33,53 @@ def test_lockstep_sample_by_sample_equals_the_inprocess_run(cfg, scenario, mode)
     assert np.count_nonzero(ref.motor_torque) > 100
     np.testing.assert_array_equal(np.array(torques), ref.motor_torque)
     assert loop.stats.totals.get("degraded_switch", 0) == 0
+
+
+def _real_time_run(cfg, sc, mode, held_up=range(0)):
+    """ControlLoop in real time on the simulated plant, the reference node answering
+    state k with references k and k + 1, except over ``held_up`` (states it took
+    late: their references come in one burst with the next state's). Returns the
+    force error [N m] and motor torque per sample."""
+    dt, K = cfg.sample_time_s, cfg.plant.spring_stiffness
+    clock = [0.0]
+    loop = ControlLoop(cfg, mode, "realtime", clock=lambda: clock[0])
+    plant = build_plant(cfg, sc)
+    dob = DisturbanceObserver.from_params(NominalPlant.from_params(cfg.plant), cfg.dob, dt)
+    queued, u, answered = [], 0.0, -1
+    err, torque = [], []
+    for k in range(sc.steps(dt)):
+        clock[0] = k * dt
+        y, applied = plant.deflection, plant.applied_torque
+        d_hat = dob.step(y, applied)
+        queued.append(k)
+        if k not in held_up:
+            for j in queued:
+                for seq in (j, j + 1):
+                    loop.offer_reference(seq, sc.reference(seq * dt) / K, run_id=7)
+            queued = []
+        loop.offer_estimate(k, d_hat, run_id=7)
+        cmd = loop.offer_state(k, y, applied, answered, True, run_id=7)
+        if cmd is not None:
+            u, answered = cmd.motor_torque, k
+        err.append(sc.reference(k * dt) - K * y)
+        torque.append(u)
+        plant.step(u, sc.spring_disturbance, sc.link_disturbance)
+    return np.array(err), np.array(torque)
+
+
+@pytest.mark.parametrize("mode", ["mpc_dob", "mpc", "ff_pid_dob"])
+def test_a_zero_torque_hold_on_a_loaded_spring_leaves_no_offset(cfg, scenario, mode):
+    """The reference late for longer than safety.reference_max_age_s at the sine's
+    peak (the spring at ~10 N m): a few periods of zero torque, then the law restarts
+    from the measured deflection and tracks as the uninterrupted run does. (In the
+    MPC's slow output-disturbance state, the spring torque would be an offset of
+    ~3.5 N m for about a second.)"""
+    sc = dataclasses.replace(scenario("3"), duration_s=0.7)
+    dt = cfg.sample_time_s
+    k0 = round(0.25 / dt)                                # 1 Hz sine: its peak
+    gap = round(cfg.safety.reference_max_age_s / dt) + 2
+    base, _ = _real_time_run(cfg, sc, mode)
+    err, torque = _real_time_run(cfg, sc, mode, held_up=range(k0, k0 + gap))
+    assert np.count_nonzero(torque[k0:k0 + gap + 2] == 0.0) >= 1   # the hold happened
+    after = slice(k0 + round(0.1 / dt), None)                        # 0.1 s on
+    assert np.max(np.abs(err[after])) <= np.max(np.abs(base[after])) + 0.1
