@@ -411,11 +411,14 @@ class ControlLoop:
         """Take the run of a state: False for a retired run's (dropped, counted
         stale_run_state) or, real time, another run's while the followed one's
         states still come (``RunEpoch.hold_s`` = ``safety.state_timeout_s``: a
-        second plant, refused, counted other_run_state); a new run restarts the loop
+        second plant, refused, counted other_run_state) or before its states have
+        lasted that long (``RunEpoch``'s 'pending'); a new run restarts the loop
         (``_follow_new_run``)."""
         run = self.epoch.classify(run_id, self._clock())
         if run == "stale":
             self.stats.count("stale_run_state")
+            return False
+        if run == "pending":   # another run while the followed one is silent: not yet
             return False
         if run == "other":   # a second plant: the one followed is live
             self.stats.count("other_run_state")

@@ -251,6 +251,17 @@ class RunEpoch:
     plant stopped or restarted); while the current one is live, states of another
     run are refused ('other', counted in ``others``): a second plant or driver
     publishing ``state`` does not take the loop over (sole_publisher reports it).
+
+    Silence is judged on the follower's clock, when it takes each state, so a
+    follower that was itself held up (a busy core) takes its queued states in a
+    burst: the first of them may be another run's while the followed plant's are
+    queued right behind it. So the first state of another run after the silence
+    only makes that run the candidate ('pending': dropped, not counted as
+    refused); it is taken ('new') at one of its states ``hold_s`` or more after
+    that, if no state of the followed run came in between (any clears the
+    candidate). A restarted plant, which resends its state 0 until it is answered,
+    is followed that much later; a burst that a held-up follower takes in a
+    moment never holds states of another run ``hold_s`` apart.
     """
 
     def __init__(self, hold_s: float = 0.0):
@@ -261,21 +272,32 @@ class RunEpoch:
         self.changes = 0
         self.stale = 0
         self.others: dict[int, int] = {}     # refused run id -> its messages
+        self._candidate: tuple[int, float] | None = None  # (run id, first taken at [s])
 
     def classify(self, run_id: int, now_s: float | None = None) -> str:
         """'same', 'new' (adopted: the caller restarts its state), 'stale' (a retired
-        run's: drop it) or 'other' (a run not taken while the current one is live:
-        drop it). ``now_s``: the follower's clock [s], for ``hold_s``."""
+        run's: drop it), 'other' (a run not taken while the current one is live:
+        drop it) or 'pending' (another run, the current one silent, not yet taken:
+        drop it, it is no refusal). ``now_s``: the follower's clock [s], for
+        ``hold_s``."""
         if run_id == self.run_id:
-            self._heard_s = now_s
+            self._heard_s, self._candidate = now_s, None
             return "same"
         if run_id in self._retired:
             self.stale += 1
             return "stale"
-        if self.run_id is not None and self.hold_s > 0 and now_s is not None \
-                and self._heard_s is not None and now_s - self._heard_s < self.hold_s - 1e-9:
+        held = self.run_id is not None and self.hold_s > 0 and now_s is not None \
+            and self._heard_s is not None
+        if held and now_s - self._heard_s < self.hold_s - 1e-9:
             self.others[run_id] = self.others.get(run_id, 0) + 1
             return "other"
+        if held:   # the followed run silent: take the other only once it is seen to last
+            if self._candidate is None or self._candidate[0] != run_id:
+                self._candidate = (run_id, now_s)
+                return "pending"
+            if now_s - self._candidate[1] < self.hold_s - 1e-9:
+                return "pending"
+        self._candidate = None
         if self.run_id is not None:
             self._retired.append(self.run_id)
             self.changes += 1
@@ -293,6 +315,11 @@ class RunEpoch:
         return Level.ERROR, (f"{count} states of another run ({others}) refused, following "
                              f"run {self.run_id or 0:08x}: a second plant or driver "
                              "publishes state")
+
+    @property
+    def pending_run(self) -> int | None:
+        """The run id that is the candidate ('pending'), None if none."""
+        return None if self._candidate is None else self._candidate[0]
 
     def is_retired(self, run_id: int) -> bool:
         return run_id in self._retired

@@ -235,7 +235,8 @@ def test_a_new_run_restarts_from_zero_torque_and_drops_the_old_runs_messages(cfg
 def test_real_time_follows_one_plant_and_refuses_a_second_ones_states(cfg):
     """A second plant publishing state (run B) while run A's states still come: B's
     states are refused (no command, ERROR), A's answered as if B were not there; once
-    A has been silent for the state timeout, B is a restart and followed."""
+    A has been silent for the state timeout and B's states have lasted as long, B is
+    a restart and followed."""
     K = cfg.plant.spring_stiffness
     clock = [0.0]
     loop = ControlLoop(cfg, "pid", "realtime", clock=lambda: clock[0])
@@ -257,8 +258,11 @@ def test_real_time_follows_one_plant_and_refuses_a_second_ones_states(cfg):
     clock[0] += cfg.safety.state_timeout_s              # plant A stopped
     r, y, _ = inputs(0, K)
     loop.offer_reference(0, r, RUN_B)
+    assert loop.offer_state(0, y, 0.0, 0, run_id=RUN_B) is None   # B not yet taken
+    clock[0] += cfg.safety.state_timeout_s              # B resends its state 0
     cmd = loop.offer_state(0, y, 0.0, 0, run_id=RUN_B)
     assert cmd is not None and cmd.run_id == RUN_B and loop.epoch.run_id == RUN_B
+    assert loop.stats.totals["other_run_state"] == 30   # B's first state was no refusal
 
 
 def test_a_resent_state_gets_the_same_answer_and_the_laws_do_not_step_twice(cfg):

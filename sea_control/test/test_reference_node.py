@@ -90,9 +90,14 @@ def test_a_second_plant_does_not_move_the_reference_off_its_run_a_restart_does(r
     assert level == Level.ERROR and "refused" in text and f"{RUN_B:08x}" in text, text
     assert not any(run == RUN_B for run, _ in got)
 
-    # plant A stops; once it has been silent for the hold, a new run is a restart
+    # plant A stops; once it has been silent for the hold, and the new run's states
+    # have lasted as long, the new run is a restart
     time.sleep(HOLD_S)
     pub_a.publish(ActuatorState(seq=0, run_id=RUN_B, valid=True))
+    spin_until(ex, lambda: ref.epoch.pending_run == RUN_B)
+    assert ref.epoch.run_id == RUN_A and not any(run == RUN_B for run, _ in got)
+    time.sleep(HOLD_S)
+    pub_a.publish(ActuatorState(seq=0, run_id=RUN_B, valid=True))   # resent
     spin_until(ex, lambda: (RUN_B, 1) in got)
     assert ref.epoch.run_id == RUN_B
     assert same(got[(RUN_B, 0)], want(0, RUN_B)) and same(got[(RUN_B, 1)], want(1, RUN_B))

@@ -91,9 +91,30 @@ def test_a_run_epoch_with_a_hold_follows_one_plant():
     assert e.classify(22, 0.002) == "other" and e.run_id == 11   # a second plant
     assert e.classify(11, 0.003) == "same"
     assert e.classify(22, 0.0079) == "other" and e.others == {22: 2}
-    assert e.classify(22, 0.008) == "new" and e.run_id == 22      # 11 silent for 5 ms
-    assert e.classify(11, 0.009) == "stale"
+    assert e.classify(22, 0.008) == "pending" and e.run_id == 11  # 11 silent for 5 ms
+    assert e.classify(22, 0.0129) == "pending"                    # 22 seen for < 5 ms
+    assert e.classify(22, 0.013) == "new" and e.run_id == 22      # ... and it lasted
+    assert e.classify(11, 0.014) == "stale"
+    assert e.others == {22: 2}                                    # pending is no refusal
     assert RunEpoch().classify(11, 0.0) == "new"                  # no hold: at once
+
+
+def test_a_held_up_follower_keeps_its_run_through_the_burst_of_queued_states():
+    """A follower held up for longer than the hold takes the states queued meanwhile
+    at once: another run's first, the followed plant's right behind it. The other
+    run is not taken on that silence, which was the follower's own."""
+    e = RunEpoch(hold_s=0.005)
+    assert e.classify(11, 0.0) == "new"
+    assert all(e.classify(11, k * 1e-3) == "same" for k in range(1, 100))
+    # held up from 0.0995 to 0.107; queued: 22's state 0 (resent), then 11's states
+    assert e.classify(22, 0.1070) == "pending"
+    for t in (0.1071, 0.1072, 0.1073):
+        assert e.classify(11, t) == "same"
+    assert all(e.classify(11, k * 1e-3) == "same" for k in range(108, 127))
+    assert e.classify(22, 0.1271) == "other" and e.run_id == 11   # its next resend
+    # a plant that stops: the other run is taken at its first state 5 ms after its
+    # first one, the restarted plant's resends every 20 ms: at the second
+    assert e.classify(22, 0.150) == "pending" and e.classify(22, 0.170) == "new"
 
 
 def test_refused_states_of_another_run_are_an_error_naming_both_runs():

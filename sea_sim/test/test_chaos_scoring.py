@@ -8,7 +8,7 @@ import pytest
 
 from sea_control.params import config_dir
 from sea_control.safety import Level
-from sea_sim.bench.chaos.scoring import second_plant_reasons
+from sea_sim.bench.chaos.scoring import RECOVERY_BOUND_S, second_plant_reasons
 from sea_sim.bench.chaos import (FAULTS, Observed, envelope_held, expected_timing_level,
                                  first_level, level_changes, markdown_table, max_abs_error,
                                  score_fault, zero_torque_event, zero_torque_ms)
@@ -190,7 +190,9 @@ def test_restart_needs_recovery_within_bound():
     fault = FAULTS["plant_restart"]
     kw = dict(dt=DT, k_fault=0, diags=[diag(WARN, 10.5, "/controller")], t_fault=10.0)
     assert score(fault, trajectory(), 0.2, recovered_s=0.05, **kw)["passed"]
-    assert not score(fault, trajectory(), 0.2, recovered_s=0.3, **kw)["passed"]
+    assert score(fault, trajectory(), 0.2, recovered_s=RECOVERY_BOUND_S, **kw)["passed"]
+    assert not score(fault, trajectory(), 0.2, recovered_s=RECOVERY_BOUND_S + 0.01,
+                     **kw)["passed"]
     assert not score(fault, trajectory(), 0.2, recovered_s=None, **kw)["passed"]
 
 

@@ -188,8 +188,14 @@ def test_a_new_run_is_followed_and_the_old_runs_messages_dropped(ros, cfg, scena
     for k in range(50):
         assert h.step(k).run_id == RUN_A
     h.plant = build_plant(cfg, scenario("1"))  # the plant restarts
-    # the old run silent for the state timeout: a restart, not a second plant
-    time.sleep(h.ctl.loop.epoch.hold_s)
+    # the old run silent for the state timeout: a restart, not a second plant, once
+    # the new run's states have lasted as long (the new plant resends its state 0)
+    epoch = h.ctl.loop.epoch
+    time.sleep(epoch.hold_s)
+    h.state_pub.publish(ActuatorState(seq=0, run_id=RUN_B, valid=True))
+    spin_until(h.ex, lambda: epoch.pending_run == RUN_B)
+    assert epoch.run_id == RUN_A and not any(run == RUN_B for run, _ in h.commands)
+    time.sleep(epoch.hold_s)
     cmd = h.step(0, run_id=RUN_B)
     assert cmd.run_id == RUN_B and cmd.seq == 0 and math.isfinite(cmd.motor_torque)
     for k in range(1, 20):

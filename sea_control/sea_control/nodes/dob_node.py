@@ -101,6 +101,8 @@ class DobNode(Node):
         if run == "stale":
             self.stats.count("stale_run_state")
             return
+        if run == "pending":   # another run while the followed one is silent: not yet
+            return
         if run == "other":   # a second plant's, while the one followed is live
             self.stats.count("other_run_state")
             return

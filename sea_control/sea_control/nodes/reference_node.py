@@ -8,10 +8,12 @@ the scenario; the reference does not repeat it for ever), said once.
 
 It follows one plant, as the controller and the DOB do (``RunEpoch.hold_s`` =
 ``safety.state_timeout_s``): a state of another run is taken as a restart (the
-scenario again from sample 0) only once the followed run has been silent that long;
-before, it is refused (a second plant or driver publishing ``state``), counted
-``other_run_state``, ERROR. In wall time, in either clock: it has no clock of its
-own, and a restarted plant resends its state 0 until it is answered.
+scenario again from sample 0) only once the followed run has been silent that long
+and the other run's states have lasted as long (``RunEpoch``: a held-up node's
+queued states are no silence); before, it is refused (a second plant or driver
+publishing ``state``), counted ``other_run_state``, ERROR. In wall time, in either
+clock: it has no clock of its own, and a restarted plant resends its state 0 until
+it is answered.
 """
 from __future__ import annotations
 
@@ -69,12 +71,14 @@ class ReferenceNode(Node):
             self.stats.count("invalid_state")   # no sample: neither a run nor a number
             return
         run = self.epoch.classify(msg.run_id, time.monotonic())
-        if run == "stale":
+        if run in ("stale", "pending"):
             return
         if run == "other":   # a second plant's, while the one followed is live
             self.stats.count("other_run_state")
             return
         if run == "new":  # a restarted plant: its scenario starts again at sample 0
+            if self._next:
+                self.get_logger().info(f"new run {msg.run_id:08x}: scenario from sample 0")
             self._next = 0
         self.stats.tick()
         k = msg.seq

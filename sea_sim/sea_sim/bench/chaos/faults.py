@@ -127,12 +127,12 @@ FAULTS = {f.name: f for f in [
           "kill", "reference"),
     Fault("plant_restart", "restart", frozenset({WARN, ERROR}),
           "SIGKILL the plant, start a new one (new run_id): controller and DOB follow it "
-          "within 0.1 s; the lost state is reported (WARN or ERROR)",
+          "once they have discovered it (within 1 s); the lost state is reported (WARN or ERROR)",
           "restart", "plant"),
     Fault("driver_restart", "restart", frozenset({WARN, ERROR}),
           "SIGKILL the CAN driver, start a new one (new run_id; the module keeps its state): "
-          "controller and DOB follow it within 0.1 s; the lost state is reported (WARN or "
-          "ERROR)", "restart", "can_driver", paths=CAN),
+          "controller and DOB follow it once they have discovered it (within 1 s); the lost "
+          "state is reported (WARN or ERROR)", "restart", "can_driver", paths=CAN),
     Fault("duplicate_controller", "track", frozenset({ERROR}),
           "a second controller (-r __node:=controller2): the plant keeps following the "
           "one it armed with, whose states name it, and the second stands by (no law "

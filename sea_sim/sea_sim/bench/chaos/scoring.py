@@ -64,7 +64,12 @@ ORPHAN_WAIT_S = 3.0        # orphans are counted this long after the run
 SETTLE_S = 0.5             # stall: force is checked from resume + this on
 ZERO_HOLD = 10             # zero torque must hold this many periods to count
 ENVELOPE_SETTLE_S = 0.2    # bounded: back inside the envelope this soon after a trip
-RECOVERY_BOUND_S = 0.1     # restart: controller and DOB follow within this
+# restart: controller and DOB answer the new run this soon after its first state. The
+# new plant (driver) is a new DDS participant, which each follower can answer only once
+# it has matched it: that is discovery (docs/real-time.md, "Discovery": up to 0.54 s
+# on the discovery bench), not the followers' own work, which is one period. Until a
+# valid command arms the new run, the actuator holds zero torque.
+RECOVERY_BOUND_S = 1.0
 BASELINE_FRESH = 0.9       # a baseline with fewer on-time commands is run again, once
 STALE = 3                  # diagnostic_msgs' STALE, beside sea_control.safety.Level
 
