@@ -81,6 +81,15 @@ class DiscreteFilter:
         input: the part fixed by the inputs already taken."""
         return self._z[0] if self._z else 0.0
 
+    def continue_from(self, other: "DiscreteFilter") -> bool:
+        """Take ``other``'s state if it is the same filter (the same coefficients):
+        a law rebuilt with other gains keeps the filters its change left as they
+        were where they stand, not at a steady state. False (nothing changed) if not."""
+        if not isinstance(other, DiscreteFilter) or (self.b, self.a) != (other.b, other.a):
+            return False
+        self._z = list(other._z)
+        return True
+
     def reset(self, steady_input: float = 0.0) -> None:
         """Set the state to the steady state for a constant input (0: at rest)."""
         if self.order == 0:

@@ -1,6 +1,7 @@
 """Model-based feedforward P_n^-1 Q2 and PID feedback on deflection (Section II-C, [1])."""
 from __future__ import annotations
 
+import collections
 import math
 
 import numpy as np
@@ -16,11 +17,20 @@ __all__ = ["Feedforward", "PidController"]
 class Feedforward:
     """u_ff = P_n^-1 Q2 theta_d_ref: the torque that makes the nominal plant follow
     the low-passed reference. Q2 is second order so that P_n^-1 Q2 (P_n has relative
-    degree 2) is proper; Tustin-discretised."""
+    degree 2) is proper; Tustin-discretised.
+
+    It keeps its last ``REPLAY_S`` of references, so that a feedforward of another
+    design (a new Q2 or nominal plant at run time) can take over where this one
+    stands (``continue_from``)."""
+
+    REPLAY_S = 0.2   # [s] of references a new design replays: about 4 time constants at 3 Hz
 
     def __init__(self, nominal: NominalPlant, q2_form: str, q2_cutoff_hz: float, dt: float):
         q_num, q_den = lowpass2(q2_form, q2_cutoff_hz)
         self._filter = tustin(np.polymul(q_num, nominal.den), np.polymul(q_den, nominal.num), dt)
+        self._history: collections.deque[float] = collections.deque(
+            maxlen=max(1, round(self.REPLAY_S / dt)))
+        self.last = 0.0
 
     @property
     def filter(self):
@@ -29,10 +39,33 @@ class Feedforward:
 
     def reset(self, reference_deflection: float = 0.0) -> None:
         self._filter.reset(reference_deflection)
+        self._history.clear()
+        self.last = self._filter.dc_gain * reference_deflection
+
+    def continue_from(self, other: "Feedforward") -> bool:
+        """Take over from ``other`` where it stands: its state, if it is the same
+        filter; else this design's response to the references ``other`` last took
+        (from steady state at the oldest), as if this one had run all along. A
+        feedforward reset to steady state in the middle of a motion steps its
+        output, and the PID's integrator carries the step for seconds. False
+        (nothing changed) if ``other`` has taken no reference."""
+        if self._filter.continue_from(other._filter):
+            self._history = collections.deque(other._history, maxlen=self._history.maxlen)
+            self.last = other.last
+            return True
+        if not other._history:
+            return False
+        history = list(other._history)[-self._history.maxlen:]
+        self.reset(history[0])
+        for r in history:
+            self.step(r)
+        return True
 
     def step(self, reference_deflection: float) -> float:
         """theta_d_ref [rad] -> feedforward torque [N m]."""
-        return self._filter.step(reference_deflection)
+        self._history.append(reference_deflection)
+        self.last = self._filter.step(reference_deflection)
+        return self.last
 
 
 class PidController:
@@ -63,12 +96,23 @@ class PidController:
         self._derivative.reset()
         self.integral = float(integral_torque)
         self._e_prev = 0.0
+        self.last_derivative = 0.0   # the derivative term's last output [N m]
+
+    def continue_from(self, other: "PidController") -> bool:
+        """Take ``other``'s derivative filter state and last error if its derivative
+        filter is the same (K_d and its roll-off unchanged); the integrator is the
+        caller's to set. False (nothing changed) if not."""
+        if not self._derivative.continue_from(other._derivative):
+            return False
+        self._e_prev, self.last_derivative = other._e_prev, other.last_derivative
+        return True
 
     def track(self, error: float, offset: float, applied: float) -> None:
         """Follow while another law drives the plant: keep the derivative filter
         current and set the integrator so that this PID plus ``offset`` would have
         produced ``applied`` [N m]."""
-        p_d = self.kp * error + self._derivative.step(error)
+        self.last_derivative = self._derivative.step(error)
+        p_d = self.kp * error + self.last_derivative
         self.integral = min(max(applied - offset, -self.limit), self.limit) - p_d
         self._e_prev = error
 
@@ -82,7 +126,8 @@ class PidController:
         compensation), so that anti-windup sees the torque actually applied."""
         low, high = (-self.limit, self.limit) if window is None else window
         candidate = self.integral + 0.5 * self.ki * self.dt * (error + self._e_prev)
-        p_d = self.kp * error + self._derivative.step(error)
+        self.last_derivative = self._derivative.step(error)
+        p_d = self.kp * error + self.last_derivative
         total = p_d + candidate + offset
         winding_out = (total > high and error > 0) or (total < low and error < 0)
         if not winding_out:

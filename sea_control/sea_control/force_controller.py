@@ -95,8 +95,14 @@ class _MpcLaw:
                                              cfg.plant.spring_stiffness,
                                              cfg.plant.motor_torque_limit)
 
-    def handover(self, u_c: float, reference: float, deflection: float) -> None:
-        """Cold start from steady state at ``u_c`` (new gains, ``take_over``)."""
+    def handover(self, u_c: float, reference: float, deflection: float,
+                 previous: "_MpcLaw | None" = None) -> None:
+        """Start from ``u_c`` (new gains, ``take_over``): with ``previous`` (the MPC
+        of the controller being replaced) on the same model, its estimator's state
+        goes on (``continue_from``: new weights change the moves, not what the plant
+        is doing); otherwise a cold start from steady state at ``u_c``."""
+        if previous is not None and self.mpc.continue_from(previous.mpc, u_c):
+            return
         self.mpc.reset(u_prev=u_c, measured_output=self.mpc.output_of(deflection))
 
     def restart(self, reference: float, deflection: float) -> None:
@@ -140,14 +146,28 @@ class _PidLaw:
         self._ff_dc = 1.0 / nominal.dc_gain
         self._last_output = 0.0
 
-    def handover(self, u_c: float, reference: float, deflection: float) -> None:
-        """Cold start from steady state at ``u_c`` (new gains, ``take_over``): the
-        integrator takes up what the feedforward and P term do not give."""
-        u_ff = 0.0
-        if self.ff is not None:
+    def handover(self, u_c: float, reference: float, deflection: float,
+                 previous: "_PidLaw | None" = None) -> None:
+        """Start from ``u_c`` (new gains, ``take_over``): the integrator takes up
+        what the feedforward, P and D terms do not give. With ``previous`` (this law
+        of the controller being replaced), the feedforward and the derivative
+        filter go on from where they stand when the change left their designs as
+        they were; otherwise they start from steady state (the feedforward at the
+        reference, the derivative at rest), which in the middle of a motion steps
+        their outputs: a 1 % change of ``kp`` at a sine's peak doubled the force
+        error for half a second."""
+        if self.ff is not None and previous is not None and previous.ff is not None \
+                and self.ff.continue_from(previous.ff):
+            u_ff = self.ff.last
+        elif self.ff is not None:
             self.ff.reset(reference)
             u_ff = self._ff_dc * reference
-        self.pid.reset(integral_torque=u_c - u_ff - self.pid.kp * (reference - deflection))
+        else:
+            u_ff = 0.0
+        if previous is None or not self.pid.continue_from(previous.pid):
+            self.pid.reset()
+        self.pid.integral = (u_c - u_ff - self.pid.kp * (reference - deflection)
+                             - self.pid.last_derivative)
         self._last_output = u_c
 
     def restart(self, reference: float, deflection: float) -> None:
@@ -320,8 +340,8 @@ class ForceController:
         self._compensation_lp_nm = previous._compensation_lp_nm
         u_c = self._law_output(previous.last.motor_torque, disturbance_estimate,
                                self.spec.use_dob)
-        for law in self._laws.values():
-            law.handover(u_c, reference, deflection)
+        for name, law in self._laws.items():
+            law.handover(u_c, reference, deflection, previous._laws.get(name))
 
     def bridge_gap(self, missed: int, zero_after: int, reference_before: float,
                    reference: float, deflection_before: float, deflection: float,

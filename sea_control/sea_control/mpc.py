@@ -238,6 +238,26 @@ class ModelPredictiveController:
         self._countdown = 0
         self._plan, self._plan_at = _NO_PLAN, 0
 
+    def continue_from(self, other: "ModelPredictiveController", u_prev: float) -> bool:
+        """Go on from ``other``'s estimate of the plant if ``other`` has the same
+        model (the same nominal plant, sample time and output unit; weights,
+        horizons and the estimator's variances may differ): its state and disturbance estimate and the input it
+        held, then shifted bumplessly to ``u_prev`` [N m] (``shift_input``: the
+        DOB's compensation may differ between the two). The first move is solved
+        in the next period. False (nothing changed) if the models differ."""
+        same = self.periods_per_sample == other.periods_per_sample and \
+            self.output_scale == other.output_scale and all(
+                np.array_equal(mine, theirs) for mine, theirs in (
+                    (self.A_period, other.A_period), (self._b_period, other._b_period),
+                    (self.C, other.C), (self._model_a, other._model_a),
+                    (self._model_b, other._model_b)))
+        if not same:
+            return False
+        self._z_pred = np.array(other._z_pred, dtype=float)
+        self.u_prev = float(other.u_prev)
+        self.shift_input(u_prev, solve_next=True)
+        return True
+
     def shift_input(self, u_new: float, solve_next: bool = True) -> None:
         """Continue as if ``u_new`` [N m] had been the input held so far, e.g. when the
         DOB's compensation is dropped or taken back (the law's output then jumps by

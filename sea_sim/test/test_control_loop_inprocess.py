@@ -35,11 +35,12 @@ def test_lockstep_sample_by_sample_equals_the_inprocess_run(cfg, scenario, mode)
     assert loop.stats.totals.get("degraded_switch", 0) == 0
 
 
-def _real_time_run(cfg, sc, mode, held_up=range(0)):
+def _real_time_run(cfg, sc, mode, held_up=range(0), change=None):
     """ControlLoop in real time on the simulated plant, the reference node answering
     state k with references k and k + 1, except over ``held_up`` (states it took
-    late: their references come in one burst with the next state's). Returns the
-    force error [N m] and motor torque per sample."""
+    late: their references come in one burst with the next state's); ``change``:
+    (k, cfg) reconfigures the loop before state k. Returns the force error [N m]
+    and motor torque per sample."""
     dt, K = cfg.sample_time_s, cfg.plant.spring_stiffness
     clock = [0.0]
     loop = ControlLoop(cfg, mode, "realtime", clock=lambda: clock[0])
@@ -49,6 +50,8 @@ def _real_time_run(cfg, sc, mode, held_up=range(0)):
     err, torque = [], []
     for k in range(sc.steps(dt)):
         clock[0] = k * dt
+        if change is not None and k == change[0]:
+            loop.reconfigure(change[1])
         y, applied = plant.deflection, plant.applied_torque
         d_hat = dob.step(y, applied)
         queued.append(k)
@@ -83,3 +86,24 @@ def test_a_zero_torque_hold_on_a_loaded_spring_leaves_no_offset(cfg, scenario, m
     assert np.count_nonzero(torque[k0:k0 + gap + 2] == 0.0) >= 1   # the hold happened
     after = slice(k0 + round(0.1 / dt), None)                        # 0.1 s on
     assert np.max(np.abs(err[after])) <= np.max(np.abs(base[after])) + 0.1
+
+
+@pytest.mark.parametrize("mode, key", [("mpc_dob", "mpc.output_weight"),
+                                       ("ff_pid_dob", "ff_pid.kp"),
+                                       ("ff_pid_dob", "ff_pid.q2_cutoff_hz")])
+def test_a_small_run_time_change_in_the_middle_of_a_motion_moves_the_force_little(
+        cfg, scenario, mode, key):
+    """A 1 % change of a gain or a cut-off at the sine's peak: the rebuilt laws take
+    over where the old ones stand (the MPC's estimate, the feedforward and the
+    derivative filter), so the force tracks as the unchanged run's. (Restarted
+    from steady state mid-motion, they would double the force error for half a
+    second.)"""
+    sc = dataclasses.replace(scenario("3"), duration_s=0.8)
+    dt = cfg.sample_time_s
+    k0 = round(0.25 / dt)
+    section, name = key.split(".")
+    new = cfg.with_section(section, **{name: getattr(getattr(cfg, section), name) * 1.01})
+    base, _ = _real_time_run(cfg, sc, mode)
+    err, _ = _real_time_run(cfg, sc, mode, change=(k0, new))
+    after = slice(k0, None)
+    assert np.max(np.abs(err[after])) <= np.max(np.abs(base[after])) + 0.05
