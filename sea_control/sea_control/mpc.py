@@ -218,10 +218,11 @@ class ModelPredictiveController:
         self._plan, self._plan_at = _NO_PLAN, 0
 
     def restart_at(self, measured_output: float, u_prev: float = 0.0) -> None:
-        """Start from rest at ``measured_output`` (in the MPC's output unit): the
-        model's state the steady state that has that output, the output
-        disturbance as the estimator last had it, and ``u_prev`` [N m] the input
-        held so far (after a zero-torque hold: 0).
+        """Start from rest at ``measured_output`` (in the MPC's output unit), as at a
+        run's start: the model's state the steady state that has that output, the
+        output disturbance zero, and ``u_prev`` [N m] the input held so far (after a
+        zero-torque hold: 0). What the estimator had learned of the disturbance
+        belongs to before the hold (after a new run, to another run altogether).
 
         ``reset(u_prev, measured_output)`` puts the whole difference between the
         measurement and the steady state of ``u_prev`` into the output-disturbance
@@ -232,8 +233,7 @@ class ModelPredictiveController:
         nx = self._model_a.shape[0]
         per_unit = np.linalg.solve(np.eye(nx) - self._model_a, self._model_b.ravel())
         gain = float((self._model_c @ per_unit).item())
-        d = float(self._z_pred[nx])
-        self._z_pred = np.concatenate([per_unit * ((measured_output - d) / gain), [d]])
+        self._z_pred = np.concatenate([per_unit * (measured_output / gain), [0.0]])
         self.u_prev = float(u_prev)
         self._countdown = 0
         self._plan, self._plan_at = _NO_PLAN, 0

@@ -7,6 +7,7 @@ import pytest
 
 from sea_control.control_loop import ControlLoop
 from sea_control.dob import DisturbanceObserver
+from sea_control.dob_stream import StateObserver
 from sea_control.nominal_model import NominalPlant
 from sea_sim.sim.inprocess import build_plant, simulate
 
@@ -107,3 +108,40 @@ def test_a_small_run_time_change_in_the_middle_of_a_motion_moves_the_force_littl
     err, _ = _real_time_run(cfg, sc, mode, change=(k0, new))
     after = slice(k0, None)
     assert np.max(np.abs(err[after])) <= np.max(np.abs(base[after])) + 0.05
+
+
+@pytest.mark.parametrize("mode", ["mpc_dob", "mpc"])
+def test_a_new_run_on_a_loaded_spring_is_tracked_without_an_offset(cfg, scenario, mode):
+    """A restarted driver whose module kept its spring loaded (~10 N m at the sine's
+    peak): the new run's first state restarts the laws and the DOB from there, and
+    0.25 s into it the force tracks the scenario (restarted at sample 0) about as
+    well as the first run did. (With the spring torque in the MPC's
+    output-disturbance state, the error would stay at ~3 N m for about a second.)"""
+    sc = dataclasses.replace(scenario("3"), duration_s=0.8)
+    dt, K = cfg.sample_time_s, cfg.plant.spring_stiffness
+    k_new, n = round(0.25 / dt), sc.steps(dt)
+    clock = [0.0]
+    loop = ControlLoop(cfg, mode, "realtime", clock=lambda: clock[0])
+    plant = build_plant(cfg, sc)
+    observer = StateObserver(cfg)       # the DOB node's rules for a run's first state
+    u, answered, err, loaded_nm = 0.0, -1, {1: [], 2: []}, None
+    for step in range(k_new + n):
+        run, seq = (1, step) if step < k_new else (2, step - k_new)
+        if step == k_new:
+            answered, loaded_nm = -1, K * plant.deflection
+            observer.reset()
+        clock[0] = step * dt
+        y, applied = plant.deflection, plant.applied_torque
+        est = observer.feed(seq, y, applied)
+        for s in (seq, seq + 1):
+            loop.offer_reference(s, sc.reference(s * dt) / K, run)
+        if est.valid:
+            loop.offer_estimate(seq, est.d_hat, run)
+        cmd = loop.offer_state(seq, y, applied, answered, True, run)
+        u, answered = (cmd.motor_torque, seq) if cmd is not None else (0.0, answered)
+        err[run].append(sc.reference(seq * dt) - K * y)
+        plant.step(u, sc.spring_disturbance, sc.link_disturbance)
+    assert loaded_nm > 9.0 and loop.epoch.run_id == 2
+    first = np.max(np.abs(err[1][round(0.1 / dt):]))      # the first run, tracking
+    new = np.max(np.abs(err[2][round(0.25 / dt):]))
+    assert new <= first + 0.5, (new, first)
