@@ -154,8 +154,8 @@ class _PidLaw:
         filter go on from where they stand when the change left their designs as
         they were; otherwise they start from steady state (the feedforward at the
         reference, the derivative at rest), which in the middle of a motion steps
-        their outputs: a 1 % change of ``kp`` at a sine's peak doubled the force
-        error for half a second."""
+        their outputs: a 1 % change of ``kp`` at a sine's peak would double the
+        force error for half a second."""
         if self.ff is not None and previous is not None and previous.ff is not None \
                 and self.ff.continue_from(previous.ff):
             u_ff = self.ff.last

@@ -241,10 +241,11 @@ class ModelPredictiveController:
     def continue_from(self, other: "ModelPredictiveController", u_prev: float) -> bool:
         """Go on from ``other``'s estimate of the plant if ``other`` has the same
         model (the same nominal plant, sample time and output unit; weights,
-        horizons and the estimator's variances may differ): its state and disturbance estimate and the input it
-        held, then shifted bumplessly to ``u_prev`` [N m] (``shift_input``: the
-        DOB's compensation may differ between the two). The first move is solved
-        in the next period. False (nothing changed) if the models differ."""
+        horizons and the estimator's variances may differ): its state, disturbance
+        estimate and held input, then shifted bumplessly to ``u_prev`` [N m]
+        (``shift_input``: the DOB's compensation may differ between the two). The
+        first move is solved in the next period. False (nothing changed) if the
+        models differ."""
         same = self.periods_per_sample == other.periods_per_sample and \
             self.output_scale == other.output_scale and all(
                 np.array_equal(mine, theirs) for mine, theirs in (
