@@ -279,8 +279,8 @@ class SafetyParams:
     state_timeout_s: float = spec(
         "s", "controller: no state for this long: command zero torque; controller and "
         "DOB in real time: a state of another run (a restarted plant) is followed only "
-        "once the run followed has been silent this long, a second plant's states are "
-        "refused; at least one period",
+        "once the run followed has been silent this long and the other run's states "
+        "have lasted as long, a second plant's states are refused; at least one period",
         ge=_SHORTEST_PERIOD, le=1.0)
     reference_max_age_s: float = spec(
         "s", "controller: a reference this many periods behind the state, or none for "

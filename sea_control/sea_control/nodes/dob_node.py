@@ -64,8 +64,9 @@ class DobNode(Node):
                                              input_qos(clock_mode))
         self._inputs = watch_inputs(self, [state_sub])
         self._state_topic = state_sub.topic_name
-        # real time: one plant followed (another run taken once it is silent for the
-        # state timeout; a second plant's states are refused)
+        # real time: one plant followed (another run taken once the followed one is
+        # silent for the state timeout and the other's states last as long; a second
+        # plant's states are refused: RunEpoch)
         self.epoch = RunEpoch(self.params.config.safety.state_timeout_s
                               if clock_mode == "realtime" else 0.0)
         self._msg = DisturbanceEstimate()
