@@ -36,39 +36,48 @@ def test_lockstep_sample_by_sample_equals_the_inprocess_run(cfg, scenario, mode)
     assert loop.stats.totals.get("degraded_switch", 0) == 0
 
 
-def _real_time_run(cfg, sc, mode, held_up=range(0), change=None):
-    """ControlLoop in real time on the simulated plant, the reference node answering
-    state k with references k and k + 1, except over ``held_up`` (states it took
-    late: their references come in one burst with the next state's); ``change``:
-    (k, cfg) reconfigures the loop before state k. Returns the force error [N m]
-    and motor torque per sample."""
+def _real_time_run(cfg, sc, mode, held_up=range(0), change=None, new_run_at=None):
+    """ControlLoop in real time on the simulated plant, the DOB by the DOB node's rules
+    (``StateObserver``), the reference node answering state k with references k and
+    k + 1, except over ``held_up`` (states it took late: their references come in one
+    burst with the next state's); ``change``: (k, cfg) reconfigures the loop before
+    state k; ``new_run_at``: from that period on the states are a new run's, numbered
+    from 0 again, on the plant as it stands (a restarted driver whose module kept its
+    state), the scenario from its start. A period the loop does not answer applies
+    zero torque (the watchdog). Returns {run id: force error [N m] per sample}, the
+    motor torque per period and the loop."""
     dt, K = cfg.sample_time_s, cfg.plant.spring_stiffness
     clock = [0.0]
     loop = ControlLoop(cfg, mode, "realtime", clock=lambda: clock[0])
     plant = build_plant(cfg, sc)
-    dob = DisturbanceObserver.from_params(NominalPlant.from_params(cfg.plant), cfg.dob, dt)
-    queued, u, answered = [], 0.0, -1
-    err, torque = [], []
-    for k in range(sc.steps(dt)):
-        clock[0] = k * dt
-        if change is not None and k == change[0]:
+    observer = StateObserver(cfg)
+    queued, answered, run, first = [], -1, 1, 0
+    err, torque = {1: []}, []
+    for step in range(sc.steps(dt) + (new_run_at or 0)):
+        clock[0] = step * dt
+        if step == new_run_at:
+            run, first, answered, queued = 2, step, -1, []
+            err[run] = []
+            observer.reset()
+        if change is not None and step == change[0]:
             loop.reconfigure(change[1])
+        k = step - first
         y, applied = plant.deflection, plant.applied_torque
-        d_hat = dob.step(y, applied)
+        est = observer.feed(k, y, applied)
         queued.append(k)
-        if k not in held_up:
+        if step not in held_up:
             for j in queued:
                 for seq in (j, j + 1):
-                    loop.offer_reference(seq, sc.reference(seq * dt) / K, run_id=7)
+                    loop.offer_reference(seq, sc.reference(seq * dt) / K, run_id=run)
             queued = []
-        loop.offer_estimate(k, d_hat, run_id=7)
-        cmd = loop.offer_state(k, y, applied, answered, True, run_id=7)
-        if cmd is not None:
-            u, answered = cmd.motor_torque, k
-        err.append(sc.reference(k * dt) - K * y)
+        if est.valid:
+            loop.offer_estimate(k, est.d_hat, run_id=run)
+        cmd = loop.offer_state(k, y, applied, answered, True, run_id=run)
+        u, answered = (cmd.motor_torque, k) if cmd is not None else (0.0, answered)
+        err[run].append(sc.reference(k * dt) - K * y)
         torque.append(u)
         plant.step(u, sc.spring_disturbance, sc.link_disturbance)
-    return np.array(err), np.array(torque)
+    return {r: np.array(e) for r, e in err.items()}, np.array(torque), loop
 
 
 @pytest.mark.parametrize("mode", ["mpc_dob", "mpc", "ff_pid_dob"])
@@ -82,8 +91,9 @@ def test_a_zero_torque_hold_on_a_loaded_spring_leaves_no_offset(cfg, scenario, m
     dt = cfg.sample_time_s
     k0 = round(0.25 / dt)                                # 1 Hz sine: its peak
     gap = round(cfg.safety.reference_max_age_s / dt) + 2
-    base, _ = _real_time_run(cfg, sc, mode)
-    err, torque = _real_time_run(cfg, sc, mode, held_up=range(k0, k0 + gap))
+    base = _real_time_run(cfg, sc, mode)[0][1]
+    errs, torque, _ = _real_time_run(cfg, sc, mode, held_up=range(k0, k0 + gap))
+    err = errs[1]
     assert np.count_nonzero(torque[k0:k0 + gap + 2] == 0.0) >= 1   # the hold happened
     after = slice(k0 + round(0.1 / dt), None)                        # 0.1 s on
     assert np.max(np.abs(err[after])) <= np.max(np.abs(base[after])) + 0.1
@@ -104,8 +114,8 @@ def test_a_small_run_time_change_in_the_middle_of_a_motion_moves_the_force_littl
     k0 = round(0.25 / dt)
     section, name = key.split(".")
     new = cfg.with_section(section, **{name: getattr(getattr(cfg, section), name) * 1.01})
-    base, _ = _real_time_run(cfg, sc, mode)
-    err, _ = _real_time_run(cfg, sc, mode, change=(k0, new))
+    base = _real_time_run(cfg, sc, mode)[0][1]
+    err = _real_time_run(cfg, sc, mode, change=(k0, new))[0][1]
     after = slice(k0, None)
     assert np.max(np.abs(err[after])) <= np.max(np.abs(base[after])) + 0.05
 
@@ -119,28 +129,9 @@ def test_a_new_run_on_a_loaded_spring_is_tracked_without_an_offset(cfg, scenario
     output-disturbance state, the error would stay at ~3 N m for about a second.)"""
     sc = dataclasses.replace(scenario("3"), duration_s=0.8)
     dt, K = cfg.sample_time_s, cfg.plant.spring_stiffness
-    k_new, n = round(0.25 / dt), sc.steps(dt)
-    clock = [0.0]
-    loop = ControlLoop(cfg, mode, "realtime", clock=lambda: clock[0])
-    plant = build_plant(cfg, sc)
-    observer = StateObserver(cfg)       # the DOB node's rules for a run's first state
-    u, answered, err, loaded_nm = 0.0, -1, {1: [], 2: []}, None
-    for step in range(k_new + n):
-        run, seq = (1, step) if step < k_new else (2, step - k_new)
-        if step == k_new:
-            answered, loaded_nm = -1, K * plant.deflection
-            observer.reset()
-        clock[0] = step * dt
-        y, applied = plant.deflection, plant.applied_torque
-        est = observer.feed(seq, y, applied)
-        for s in (seq, seq + 1):
-            loop.offer_reference(s, sc.reference(s * dt) / K, run)
-        if est.valid:
-            loop.offer_estimate(seq, est.d_hat, run)
-        cmd = loop.offer_state(seq, y, applied, answered, True, run)
-        u, answered = (cmd.motor_torque, seq) if cmd is not None else (0.0, answered)
-        err[run].append(sc.reference(seq * dt) - K * y)
-        plant.step(u, sc.spring_disturbance, sc.link_disturbance)
+    k_new = round(0.25 / dt)
+    err, _, loop = _real_time_run(cfg, sc, mode, new_run_at=k_new)
+    loaded_nm = sc.reference((k_new - 1) * dt) - err[1][-1]   # the spring torque then
     assert loaded_nm > 9.0 and loop.epoch.run_id == 2
     first = np.max(np.abs(err[1][round(0.1 / dt):]))      # the first run, tracking
     new = np.max(np.abs(err[2][round(0.25 / dt):]))
