@@ -1,6 +1,6 @@
 # SEA force-control stack. Every target that runs code first runs `setup`
 # (idempotent, stamp-based: a no-change `make setup` takes about a second).
-.PHONY: setup demo test table3 stress readings figures bench interaction bench-ros bench-can bench-recording bench-discovery chaos starvation sweep frequency dob-forms tuning sysid report clean distclean
+.PHONY: setup demo test table3 stress readings figures bench interaction bench-ros bench-can bench-recording bench-discovery bench-parameters chaos starvation sweep frequency dob-forms tuning sysid report clean distclean
 
 setup:
 	scripts/setup_env.sh
@@ -35,6 +35,10 @@ interaction: setup
 
 bench-ros: setup
 	scripts/run.sh python -m sea_sim.bench.ros_graph --actuators 1,2,4
+
+# What a run-time change holds up the controller's executor: results/parameter_stall.json
+bench-parameters: setup
+	scripts/run.sh python -m sea_sim.bench.parameter_stall
 
 # how soon a node joining the running graph is matched, Fast DDS's defaults vs the
 # shipped discovery profile (docs/real-time.md, "Discovery"): results/discovery.json

@@ -201,6 +201,7 @@ class ControlLoop:
         self.last_command: Command | None = None
         self._last_state_time: float | None = None
         self._solve_us_sum, self._solve_n = 0.0, 0
+        self._prepared: tuple | None = None   # (cfg, running mode, laws built from them)
 
     # -- building ----------------------------------------------------------------
     def _make_supervisor(self, cfg: StackConfig) -> None:
@@ -232,8 +233,13 @@ class ControlLoop:
         A change of what the laws are built from (``stability.gate_inputs``) first
         passes the stability gate for every mode the loop may run for the requested
         one; if it does not, ``UnstableChange`` (a ValueError, one line) is raised
-        and nothing changes."""
-        new = ForceController(cfg, self.controller.mode)
+        and nothing changes. Laws ``prepare`` built from ``cfg`` are taken instead of
+        building them again."""
+        prepared, self._prepared = self._prepared, None
+        if prepared is not None and prepared[:2] == (cfg, self.controller.mode):
+            new = prepared[2]
+        else:
+            new = ForceController(cfg, self.controller.mode)
         if stability.gate_inputs(cfg) != stability.gate_inputs(self.cfg):
             stability.require(cfg, stability.modes_to_check(cfg, self.requested_mode), new,
                               stability.describe_change(self.cfg, cfg))
@@ -247,6 +253,19 @@ class ControlLoop:
         elif self.standby is not None and (cfg.plant, cfg.dob) != (self.cfg.plant, self.cfg.dob):
             self._make_standby(cfg)
         self.cfg = cfg
+
+    def prepare(self, cfg: StackConfig, mode: str | None = None) -> None:
+        """Do ahead, on any thread, the costly part of taking ``cfg`` (and requesting
+        ``mode``, default the requested one): the stability gate's verdicts (cached,
+        ``stability.check``) and the laws ``reconfigure(cfg)`` would build. Reads the
+        loop, changes nothing it runs with; raises what the gate or the laws raise.
+        ``reconfigure`` and ``request_mode`` still judge, from the cache."""
+        mode = self.requested_mode if mode is None else mode
+        running = self.controller.mode
+        new = ForceController(cfg, running) if cfg != self.cfg else None
+        stability.check(cfg, stability.modes_to_check(cfg, mode), new)
+        if new is not None:
+            self._prepared = (cfg, running, new)
 
     def activate(self) -> None:
         """The laws start from zero torque at the next state (as after a stale state);

@@ -24,6 +24,7 @@ together must give every key.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import os
 import re
@@ -68,7 +69,13 @@ _TYPES = {"float": float, "int": int, "str": str, "bool": bool}
 def field_specs(cls) -> dict[str, dict]:
     """Field name -> metadata dict: the Python type under 'type' (of the items, with
     'sequence' true, for a tuple field), 'nullable' for ``X | None``, and 'default'
-    when the field has one."""
+    when the field has one. A copy the caller may change (read once per class: a
+    node validates its whole configuration at every run-time change)."""
+    return {name: dict(meta) for name, meta in _field_specs(cls).items()}
+
+
+@functools.cache
+def _field_specs(cls) -> dict[str, dict]:
     out = {}
     for f in dataclasses.fields(cls):
         meta = dict(f.metadata)

@@ -38,6 +38,11 @@ GAIN_STEP_DB = 0.25
 PHASE_STEP_DEG = 1.0
 GAIN_RANGE_DB = 60.0
 PHASE_RANGE_DEG = 360.0
+# matrices per eigenvalue call of a sweep: numpy's eigvals holds the interpreter lock
+# for the whole call, so a stacked call of a whole path would keep the node's loop
+# thread from running for its duration when the gate runs on another thread
+# (nodes/parameter_service.py); two per call hold it for a fraction of a period
+EIG_CHUNK = 2
 
 NO_MARGINS = {"gain_margin_db": None, "gain_margin_hz": None,
               "gain_reduction_margin_db": None, "gain_reduction_margin_hz": None,
@@ -149,7 +154,8 @@ def _radii_under_gains(loop: ClosedLoop, gains: np.ndarray) -> np.ndarray:
         k = gains / (1.0 - gains * ph.d[o, i])
         a = ph.a[None] + k[:, None, None] * np.outer(ph.b[:, i], ph.c[o])[None]
         phi = a if phi is None else a @ phi
-    return np.max(np.abs(np.linalg.eigvals(phi)), axis=1)
+    return np.concatenate([np.max(np.abs(np.linalg.eigvals(phi[j:j + EIG_CHUNK])), axis=1)
+                           for j in range(0, len(phi), EIG_CHUNK)])
 
 
 def _multipliers(a_phases) -> np.ndarray:

@@ -30,13 +30,13 @@ from (``loop_inputs``): switching back and forth, re-checking what was checked,
 or changing one law's gains while another law's loops stand, costs nothing for
 the loops that did not change.
 
-Cost: the gate runs in the controller's parameter callback, on the executor
-thread that also steps the 1 kHz loop, and ROS answers SetParameters only after
-it (the verdict is the answer, so it cannot be deferred; on another thread it
-would still hold the interpreter lock the loop needs). It is kept short
-instead: the loop gain's margins are searched on its Schur form
-(``margins.margins``, ``lti.Transfer``) rather than one solve per frequency, and
-what does not depend on a changed gain (the plant, the DOB, each filter, the
+Where it runs: a node judges a run-time change ahead on its parameter services'
+thread (``sea_control.nodes.parameter_service``; ``ControlLoop.prepare``), so its
+executor thread, which steps the 1 kHz loop, finds the verdicts cached when it
+applies the change; the cache is shared by the threads (a lock guards its order).
+The gate itself is kept short: the loop gain's margins are searched on its Schur
+form (``margins.margins``, ``lti.Transfer``) rather than one solve per frequency,
+and what does not depend on a changed gain (the plant, the DOB, each filter, the
 wiring, the MPC's design) is reused (docs/safety.md, "The stability gate").
 """
 from __future__ import annotations
@@ -44,6 +44,7 @@ from __future__ import annotations
 import collections
 import dataclasses
 import math
+import threading
 from dataclasses import dataclass
 
 from sea_control.analysis.linearize import ClosedLoop, build_loop, law_blocks
@@ -188,11 +189,15 @@ def judge(cfg: StackConfig, loop: ClosedLoop, extra_delay: int, grid,
 
 
 _cache: collections.OrderedDict = collections.OrderedDict()
+# a node may judge a change ahead on another thread (nodes/parameter_service.py); the
+# lock guards the cache's order, not the judging (two threads may judge one loop twice)
+_cache_lock = threading.Lock()
 
 
 def clear_cache() -> None:
     """Forget every verdict (a benchmark measuring the gate itself)."""
-    _cache.clear()
+    with _cache_lock:
+        _cache.clear()
 
 
 def check(cfg: StackConfig, modes, controller: ForceController | None = None) -> GateVerdict:
@@ -203,7 +208,10 @@ def check(cfg: StackConfig, modes, controller: ForceController | None = None) ->
     loops: list[LoopVerdict] = []
     for mode in modes:
         key = loop_inputs(cfg, mode)
-        hit = _cache.get(key)
+        with _cache_lock:
+            hit = _cache.get(key)
+            if hit is not None:
+                _cache.move_to_end(key)
         if hit is None:
             if controller is None:
                 controller = ForceController(cfg, mode)
@@ -212,11 +220,10 @@ def check(cfg: StackConfig, modes, controller: ForceController | None = None) ->
             law = law_blocks(cfg, mode, controller=controller)
             hit = tuple(judge(cfg, build_loop(cfg, mode, extra_delay=d, law=law), d, grid)
                         for d in GATE_DELAYS)
-            _cache[key] = hit
-            while len(_cache) > _CACHE_SIZE:
-                _cache.popitem(last=False)
-        else:
-            _cache.move_to_end(key)
+            with _cache_lock:
+                _cache[key] = hit
+                while len(_cache) > _CACHE_SIZE:
+                    _cache.popitem(last=False)
         loops.extend(hit)
     return GateVerdict(tuple(loops))
 

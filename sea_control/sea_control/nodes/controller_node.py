@@ -12,7 +12,9 @@ the switch is bumpless and an unknown mode is refused with the list of valid one
 A run-time change of the laws' parameters, or a mode switch, whose loop fails the
 stability gate (sea_control.analysis.stability; docs/safety.md) is refused with one
 line naming the value and the margin it would leave; the running law is untouched.
-``mode`` is what was asked for; each command's ``mode`` is what ran. Each command
+The parameter services answer from a thread of their own, which judges a change
+before the executor thread applies it (nodes/parameter_service.py): the gate does
+not hold up the loop. ``mode`` is what was asked for; each command's ``mode`` is what ran. Each command
 is signed with the controller's identity (docs/safety.md, "Who may drive the motor").
 A controller whose states name another controller (``ActuatorState.controller_id``,
 the one the actuator follows) stands by (``safety.CommanderStandby``): it takes no
@@ -40,6 +42,7 @@ from sea_control.nodes import intra, messages
 from sea_control.nodes.announce import announce, watch_inputs
 from sea_control.nodes.diagnostics import DiagnosticsPublisher
 from sea_control.nodes.lifecycle import ManagedNode
+from sea_control.nodes.parameter_service import ParametersOffLoop
 from sea_control.node_params import ControllerNodeParams
 from sea_control.nodes.ros_params import StackParameters, declare_params
 from sea_control.nodes.runner import run_node
@@ -56,11 +59,11 @@ __all__ = ["ControllerNode", "main"]
 LOCAL_WATCH_PERIOD_S = 0.1
 
 
-class ControllerNode(ManagedNode):
+class ControllerNode(ParametersOffLoop, ManagedNode):
     node_name = "controller"   # what sea_control.nodes.runner calls it in errors
 
     def __init__(self, **kwargs):
-        super().__init__("controller", **kwargs)
+        super().__init__("controller", start_parameter_services=False, **kwargs)
         self.params = StackParameters(self, on_change=self._on_stack_change,
                                       unused=(
                                           "safety.command_timeout_s",
@@ -109,6 +112,8 @@ class ControllerNode(ManagedNode):
                  **{"mpc.prediction_horizon": cfg.mpc.prediction_horizon,
                     "mpc.control_horizon": cfg.mpc.control_horizon,
                     "ff_pid.kp": cfg.ff_pid.kp, "autostart": self.autostart})
+        # a change's gate and laws prepared off the loop's thread (nodes/parameter_service)
+        self.serve_parameters(self._prepare_parameters)
         self.autostart_if_requested()
 
     def _warn(self, key: str, text: str) -> None:
@@ -162,6 +167,13 @@ class ControllerNode(ManagedNode):
             self._publish(cmd, now=True)
 
     # -- parameters -----------------------------------------------------------
+    def _prepare_parameters(self, groups) -> None:
+        """On the parameter services' thread, before a set request runs here: the
+        stability gate's verdicts and the laws of each change it would make."""
+        for cfg, so_far in self.params.each_would_be(groups):
+            mode = next((p.value for p in reversed(so_far) if p.name == "mode"), None)
+            self.loop.prepare(cfg, mode)
+
     def _check_mode_param(self, params) -> str | None:
         """An unknown mode, or one whose loops fail the stability gate with the
         parameters this change would leave, is refused (nothing changes)."""

@@ -17,8 +17,9 @@ without the DOB meanwhile. A new run id (a restarted plant) starts it from rest.
 A change of ``dob.*``, ``plant.*`` or ``sample_time_s`` passes the stability gate
 first (``sea_control.analysis.stability.observer_modes``: every DOB mode, on the
 laws of the node's parameter files) or is refused with one line, the running
-observer untouched; the controller's standby observer covers the estimate while
-the gate runs.
+observer untouched. The gate judges the change on the parameter services' own
+thread, before the executor thread applies it (nodes/parameter_service.py), so
+the estimates go on meanwhile.
 """
 from __future__ import annotations
 
@@ -34,6 +35,7 @@ from sea_control.nodes import messages
 from sea_control.nodes.announce import announce, watch_inputs
 from sea_control.nodes.diagnostics import DiagnosticsPublisher
 from sea_control.node_params import DobNodeParams
+from sea_control.nodes.parameter_service import ParametersOffLoop
 from sea_control.nodes.ros_params import StackParameters, declare_params
 from sea_control.nodes.runner import run_node
 from sea_control.safety import Level, RunEpoch, malformed_state, sole_publisher
@@ -43,9 +45,9 @@ from sea_msgs.msg import ActuatorState, DisturbanceEstimate
 __all__ = ["DobNode", "main"]
 
 
-class DobNode(Node):
+class DobNode(ParametersOffLoop, Node):
     def __init__(self, **kwargs):
-        super().__init__("dob", **kwargs)
+        super().__init__("dob", start_parameter_services=False, **kwargs)
         self.params = StackParameters(
             self, sections=("plant", "dob", "safety"), on_change=self._rebuild,
             unused=("plant.motor_torque_limit",) + tuple(
@@ -80,6 +82,16 @@ class DobNode(Node):
         announce(self, clock_mode, [state_sub], [self._pub], sample_time_s=cfg.sample_time_s,
                  **{"dob.q1_cutoff_hz": cfg.dob.q1_cutoff_hz,
                     "safety.dob_restart_gap_s": cfg.safety.dob_restart_gap_s})
+        # a change's gate judged off the observer's thread (nodes/parameter_service)
+        self.serve_parameters(self._prepare_parameters)
+
+    def _prepare_parameters(self, groups) -> None:
+        """On the parameter services' thread, before a set request runs here: the
+        stability gate's verdicts on each change it would make (``_rebuild`` then
+        finds them cached)."""
+        for cfg, _ in self.params.each_would_be(groups):
+            if stability.observer_inputs(cfg) != stability.observer_inputs(self.cfg):
+                stability.check(cfg, stability.observer_modes(cfg))
 
     def _rebuild(self, cfg) -> None:
         # The stability gate first, on every loop this estimate may serve (refused:

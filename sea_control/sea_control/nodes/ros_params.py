@@ -450,6 +450,16 @@ class StackParameters:
         pending = self._pending(params)
         return self._read(pending) if pending else self.config
 
+    def each_would_be(self, groups):
+        """(StackConfig, parameters so far) after each group of ``groups``, as rclpy
+        applies a request's groups one after another, each taken as accepted
+        (ValueError at the first one refused). For a change prepared ahead
+        (nodes/parameter_service.py)."""
+        so_far: list[Parameter] = []
+        for group in groups:
+            so_far = so_far + list(group)
+            yield self.would_be(so_far), so_far
+
     def _validate(self, params: list[Parameter]) -> SetParametersResult:
         for check in self._extra_checks:
             reason = check(params)

@@ -25,8 +25,9 @@ makes. Per mode, in ms (median and max over the changes):
 beside the current one) judges the same changes in the same run, interleaved
 change by change; ``baseline`` holds its ``stability_gate_by_key`` per mode.
 
-The parameter callback runs on the node's executor thread, so the loop waits
-this long for its next state. Measured here, never asserted in tests.
+The nodes judge a change on their parameter services' thread, off the loop's
+(``python -m sea_sim.bench.parameter_stall`` measures what a change still holds
+up the executor). Measured here, never asserted in tests.
 """
 from __future__ import annotations
 
