@@ -125,3 +125,33 @@ def test_a_request_the_executor_never_takes_is_refused_and_never_applied(ros, mo
         ex.spin_once(timeout_sec=0.01)
     assert ctl.params.config.ff_pid.kp == before
     assert ctl.get_parameter("ff_pid.kp").value == before
+
+
+def test_the_services_thread_prepares_below_the_executor_thread():
+    """SCHED_FIFO 1 below a SCHED_FIFO executor (above every normal task, below the
+    stack's real-time threads); a normal thread below a normal executor."""
+    import os
+    executor = threading.get_native_id()
+    seen = []
+
+    def prepare_like_the_helper(start_fifo):
+        if start_fifo:   # as middleware_above_executor leaves the threads made before it
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(51))
+        parameter_service.below_executor(executor)
+        seen.append((os.sched_getscheduler(0), os.sched_getparam(0).sched_priority))
+
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(50))
+    except PermissionError:
+        pytest.skip("SCHED_FIFO not permitted here")
+    try:
+        for start_fifo in (False, True):
+            t = threading.Thread(target=prepare_like_the_helper, args=(start_fifo,))
+            t.start()
+            t.join()
+    finally:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    t = threading.Thread(target=prepare_like_the_helper, args=(True,))
+    t.start()
+    t.join()
+    assert seen == [(os.SCHED_FIFO, 1), (os.SCHED_FIFO, 1), (os.SCHED_OTHER, 0)]

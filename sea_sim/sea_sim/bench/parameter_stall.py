@@ -13,6 +13,11 @@ in turns: once with the node's services as shipped (``off_loop``:
 with rclpy's own ``ParameterService`` on the node (``on_executor``: the gate
 inside the service callback, on the executor thread).
 
+``--rt PRIORITY``: once the node exists, every thread of the process runs
+SCHED_FIFO at PRIORITY and the middleware's one above, as a node process under
+``bringup --rt`` runs (``processes.set_realtime``, ``middleware_above_executor``);
+the client's thread, which stands for another process, runs as a normal thread.
+
 Per arm: ``timer_gap_ms`` {``max``, ``p999``} (the longest gap between two timer
 callbacks, and the 99.9th percentile), ``gaps_over_3ms`` (gaps of more than
 3 ms during the changes), ``quiet_gaps_over_3ms`` (the same over as long a time
@@ -43,7 +48,7 @@ def _ms(values) -> dict:
     return {"median": round(float(np.median(v)), 3), "max": round(float(np.max(v)), 3)}
 
 
-def _arm(arm: str, mode: str, changes: int, domain: int) -> dict:
+def _arm(arm: str, mode: str, changes: int, domain: int, rt: int | None = None) -> dict:
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.experimental import EventsExecutor
@@ -55,6 +60,7 @@ def _arm(arm: str, mode: str, changes: int, domain: int) -> dict:
     from sea_control.nodes import parameter_service
     from sea_control.nodes.controller_node import ControllerNode
     from sea_control.nodes.timers import steady_timer
+    from sea_control.processes import middleware_above_executor, set_realtime
 
     stability.clear_cache()
     serve = parameter_service.ParametersOffLoop.serve_parameters
@@ -76,8 +82,13 @@ def _arm(arm: str, mode: str, changes: int, domain: int) -> dict:
     cex.add_node(io)
     base = node.params.config.mpc.output_weight
     answers, applied, window = [], [], {}
+    if rt is not None:
+        set_realtime(0, rt)
+        middleware_above_executor()
 
     def client() -> None:
+        if rt is not None:
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
         cli.wait_for_services(10.0)
         time.sleep(0.5)
         window["quiet"] = (time.perf_counter(), None)
@@ -115,6 +126,8 @@ def _arm(arm: str, mode: str, changes: int, domain: int) -> dict:
     io.destroy_node()
     node.destroy_node()
     rclpy.try_shutdown()
+    if rt is not None:   # the next arm starts as this one did
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
     return result
 
 
@@ -124,9 +137,14 @@ def main(argv=None) -> int:
     ap.add_argument("--changes", type=int, default=10, help="changes per arm (>= 1)")
     ap.add_argument("--rounds", type=int, default=2, help="runs of each arm, in turns (>= 1)")
     ap.add_argument("--domain", type=int, default=91, help="ROS domain id of the runs")
+    ap.add_argument("--rt", type=int, metavar="PRIORITY",
+                    help="SCHED_FIFO priority of the node's threads (1..98)")
     ap.add_argument("--out", default="results")
     args = ap.parse_args(argv)
     from sea_control.force_controller import MODES
+    if args.rt is not None and not 1 <= args.rt <= 98:
+        print("error: --rt: a SCHED_FIFO priority from 1 to 98", file=sys.stderr)
+        return 2
     if args.mode not in MODES or args.changes < 1 or args.rounds < 1:
         print("error: " + (f"--mode: unknown {args.mode!r} ({', '.join(MODES)})"
                            if args.mode not in MODES else "--changes and --rounds must be >= 1"),
@@ -136,8 +154,12 @@ def main(argv=None) -> int:
     runs = {arm: [] for arm in ARMS}
     for r in range(args.rounds):
         for arm in (ARMS if r % 2 == 0 else ARMS[::-1]):
-            runs[arm].append(_arm(arm, args.mode, args.changes, args.domain))
-    doc = {"mode": args.mode, "changes": args.changes, "rounds": args.rounds,
+            try:
+                runs[arm].append(_arm(arm, args.mode, args.changes, args.domain, args.rt))
+            except PermissionError as err:
+                print(f"error: --rt {args.rt}: not permitted ({err.strerror})", file=sys.stderr)
+                return 2
+    doc = {"mode": args.mode, "changes": args.changes, "rounds": args.rounds, "rt": args.rt,
            "arms": runs, "cpu_count": os.cpu_count(),
            "load_average_1min": [round(load0, 2), round(os.getloadavg()[0], 2)]}
     out = Path(args.out)
