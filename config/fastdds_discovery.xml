@@ -13,10 +13,19 @@
   Every node process takes this file as its Fast DDS default profile unless
   FASTRTPS_DEFAULT_PROFILES_FILE names another one (sea_control.processes.
   discovery_profile, called by the node runner before rclpy.init). Transports are
-  Fast DDS's defaults (shared memory and UDP). The lease stays at Fast DDS's
-  default (20 s): a participant that stops announcing is dropped then, but the
-  nodes judge a silent input by their own timeouts, not by the lease.
-  The figures: docs/real-time.md ("Discovery"), results/discovery.json.
+  Fast DDS's defaults (shared memory and UDP).
+
+  Lease 1.5 s (Fast DDS's default: 20 s): a participant that stops announcing (a
+  SIGKILLed process) is dropped by the others 1.5 s after its last announcement.
+  Why: a shared-memory reader that dies keeps the buffers its port still holds;
+  once a writer's segment has filled with them, about 2 s on at 1 kHz, each
+  publish of that writer cost about six times as much until the reader's
+  participant was dropped, and with every node of the loop publishing to the
+  dead recorder the loop lost its timing (docs/safety.md, recorder_kill). The
+  lease is 15 announcement periods: a node held up for 1 s (a SIGSTOP, a starved
+  host) is not dropped. The nodes judge a silent input by their own timeouts, not
+  by the lease. The figures: docs/real-time.md ("Discovery"),
+  results/discovery.json.
 -->
 <dds xmlns="http://www.eprosima.com">
   <profiles>
@@ -24,6 +33,10 @@
       <rtps>
         <builtin>
           <discovery_config>
+            <leaseDuration>
+              <sec>1</sec>
+              <nanosec>500000000</nanosec>
+            </leaseDuration>
             <leaseAnnouncement>
               <sec>0</sec>
               <nanosec>100000000</nanosec>

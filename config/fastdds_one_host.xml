@@ -10,8 +10,8 @@
   What it changed here: docs/real-time.md (bench-ros, cuts.shm).
   Not for a graph that spans hosts (or containers without a shared /dev/shm).
   Participant discovery as config/fastdds_discovery.xml (announcements every
-  0.1 s), which a file given in its place must say again: Fast DDS takes one
-  default profile.
+  0.1 s, lease 1.5 s), which a file given in its place must say again: Fast DDS
+  takes one default profile.
 -->
 <dds xmlns="http://www.eprosima.com">
   <profiles>
@@ -30,6 +30,10 @@
         <useBuiltinTransports>false</useBuiltinTransports>
         <builtin>
           <discovery_config>
+            <leaseDuration>
+              <sec>1</sec>
+              <nanosec>500000000</nanosec>
+            </leaseDuration>
             <leaseAnnouncement>
               <sec>0</sec>
               <nanosec>100000000</nanosec>

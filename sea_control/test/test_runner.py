@@ -267,6 +267,67 @@ def test_a_node_process_takes_the_discovery_profile_unless_given_one(tmp_path):
         assert out.stdout.strip().splitlines()[-1] == want, out
 
 
+DEAD_READER = """
+import os, sys, rclpy
+from sea_control.processes import discovery_profile
+from sea_control.topics import control_qos
+from sea_msgs.msg import ActuatorState
+discovery_profile()
+rclpy.init(args=["--ros-args"])
+node = rclpy.create_node("dead_reader")
+node.create_subscription(ActuatorState, "state", lambda m: None, control_qos())
+print("ready", flush=True)
+rclpy.spin(node)
+"""
+
+
+def test_a_sigkilled_participant_is_dropped_within_the_shipped_profiles_lease(domain):
+    """Under config/fastdds_discovery.xml a writer drops the reader of a SIGKILLed
+    process within about the lease (1.5 s; Fast DDS's default is 20 s): while a dead
+    shared-memory reader stays matched, every publish of a 1 kHz writer costs several
+    times as much once the buffers it holds have filled the writer's segment."""
+    import rclpy
+    from sea_control.processes import DDS_PROFILE_ENV, discovery_profile
+    from sea_control.topics import control_qos
+    from sea_msgs.msg import ActuatorState
+    env = {k: v for k, v in os.environ.items() if k != DDS_PROFILE_ENV}
+    env["ROS_DOMAIN_ID"] = str(domain)
+    reader = subprocess.Popen([sys.executable, "-c", DEAD_READER], stdout=subprocess.PIPE,
+                              text=True, env=env)
+    saved = os.environ.pop(DDS_PROFILE_ENV, None)
+    try:
+        assert reader.stdout.readline().strip() == "ready"
+        discovery_profile()
+        rclpy.init(args=["--ros-args"], domain_id=domain)
+        node = rclpy.create_node("live_writer")
+        pub = node.create_publisher(ActuatorState, "state", control_qos())
+        deadline = time.monotonic() + 20
+        while pub.get_subscription_count() < 1:
+            assert time.monotonic() < deadline, "the reader never matched"
+            pub.publish(ActuatorState())
+            time.sleep(0.01)
+        reader.send_signal(signal.SIGKILL)
+        reader.wait(timeout=10)
+        killed = time.monotonic()
+        while pub.get_subscription_count() > 0 and time.monotonic() - killed < 8.0:
+            pub.publish(ActuatorState())
+            time.sleep(0.001)
+        dropped_after_s = time.monotonic() - killed
+        # the lease counts from the last announcement (every 0.1 s) and is checked by
+        # a timer: a second beyond it is slack, far below the default's 20 s
+        assert dropped_after_s < 3.0, dropped_after_s
+    finally:
+        if reader.poll() is None:
+            reader.kill()
+        reader.wait(timeout=10)
+        reader.stdout.close()
+        rclpy.try_shutdown()
+        if saved is None:
+            os.environ.pop(DDS_PROFILE_ENV, None)
+        else:
+            os.environ[DDS_PROFILE_ENV] = saved
+
+
 REAL_TIME_SLEEPER = """
 import threading, time
 from sea_control.processes import set_realtime
