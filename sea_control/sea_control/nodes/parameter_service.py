@@ -12,8 +12,9 @@ context, spun on a thread of its own. For a set request it first calls
 ahead (the gate's verdicts, which ``sea_control.analysis.stability`` caches, and
 the laws the change would build). Then the request itself, as rclpy would run
 it (``ParameterService``'s callbacks: the node's ``on_set`` callbacks, the
-parameters set), is handed to the node's executor thread, which takes it at its
-next ``HANDOFF_S`` timer; the helper answers once it has run. Every change of
+parameters set), is handed to the node's executor thread, which takes it
+``HANDOFF_S`` later (a steady timer on the node, armed for the request: no
+callback while none is waiting); the helper answers once it has run. Every change of
 the node and of its parameters thus still happens on the executor thread,
 between two of its callbacks; what the executor thread spends on a change is
 what ``prepare`` could not do ahead (validating the parameters, the take-over
@@ -57,7 +58,7 @@ from sea_control.nodes.timers import steady_timer
 __all__ = ["OffLoopParameters", "ParametersOffLoop", "below_executor", "HANDOFF_S",
            "PREPARE_SWITCH_S", "ANSWER_TIMEOUT_S"]
 
-HANDOFF_S = 0.01           # how often the executor thread looks for a handed-over request [s]
+HANDOFF_S = 0.001          # the executor thread takes a handed-over request this much later [s]
 PREPARE_SWITCH_S = 2e-4    # the interpreter's switch interval while a request is prepared [s]
 ANSWER_TIMEOUT_S = 10.0    # a request not taken by the executor thread within this is refused [s]
 _SPIN_S = 0.1              # the helper's spin timeout: how soon it sees close() [s]
@@ -114,7 +115,9 @@ class OffLoopParameters(ParameterService):
             self._helper.create_service(srv_type, f"{name}/{suffix}",
                                         self._serve(getattr(self, callback), groups),
                                         qos_profile=qos_profile_parameters)
+        # armed by each request handed over (rclpy timers may be reset from any thread)
         self._timer = steady_timer(node, HANDOFF_S, self.run_pending)
+        self._timer.cancel()
         self._spinner = SingleThreadedExecutor(context=node.context)
         self._spinner.add_node(self._helper)
         self._thread = threading.Thread(target=self._spin, name=f"{name} parameters",
@@ -169,6 +172,7 @@ class OffLoopParameters(ParameterService):
         service closed): it then never runs."""
         req = _Request(run)
         self._queue.append(req)
+        self._timer.reset()
         if req.done.wait(ANSWER_TIMEOUT_S) and req.taken:
             return req
         with self._lock:
@@ -180,7 +184,9 @@ class OffLoopParameters(ParameterService):
 
     # -- the executor thread ------------------------------------------------------------
     def run_pending(self) -> None:
-        """Run the requests handed over (the node's timer calls this every HANDOFF_S)."""
+        """Run the requests handed over (the node's timer, armed for them, calls this)."""
+        # disarmed first: a request handed over from now on arms it again
+        self._timer.cancel()
         while self._queue:
             req = self._queue.popleft()
             with self._lock:
