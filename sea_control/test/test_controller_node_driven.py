@@ -36,10 +36,10 @@ def inputs(k, stiffness):
 
 
 class Harness:
-    def __init__(self, ex, nodes, mode):
+    def __init__(self, ex, nodes, mode, clock_mode="lockstep"):
         ns = f"/ctl_driven_{os.getpid()}"
         self.ctl = ControllerNode(namespace=ns, parameter_overrides=[
-            Parameter("mode", value=mode), Parameter("clock_mode", value="lockstep")])
+            Parameter("mode", value=mode), Parameter("clock_mode", value=clock_mode)])
         self.io = rclpy.create_node("io", namespace=ns)
         nodes += [self.ctl, self.io]
         ex.add_node(self.ctl)
@@ -60,11 +60,12 @@ class Harness:
             ex.spin_once(timeout_sec=0.02)
 
     def sample(self, k, reference, measured, estimate):
-        """Reference, estimate and state of sample k in; command k out."""
+        """Reference (none if None), estimate and state of sample k in; command k out."""
         # the controller tracks the torque over its nominal K; the deflection field is
         # informative (a sender's K), so a wrong one here must not change the command
-        self.ref_pub.publish(ForceReference(seq=k, run_id=RUN, spring_torque=reference,
-                                            deflection=0.0))
+        if reference is not None:
+            self.ref_pub.publish(ForceReference(seq=k, run_id=RUN, spring_torque=reference,
+                                                deflection=0.0))
         self.est_pub.publish(DisturbanceEstimate(seq=k, run_id=RUN, valid=True,
                                                  disturbance_torque=estimate))
         self.state_pub.publish(ActuatorState(seq=k, run_id=RUN, valid=True,
@@ -115,3 +116,47 @@ def test_the_controller_node_sends_exactly_the_cores_commands(ros, cfg, mode, sw
         cmd = h.sample(k, r, y, d)
         check(cmd, core.step(r / K, y, d), k)
     assert cmd.mode == switch_to
+
+
+def test_the_zero_command_goes_out_before_the_warning_that_says_why(ros):
+    """A log line costs a fraction of a period (its /rosout publish): the warning the
+    loop makes with a command (real time, the reference gone stale: zero torque) is
+    said once that command is out, not in front of it."""
+    ex, nodes = ros
+    h = Harness(ex, nodes, "ff_pid_dob", clock_mode="realtime")
+    events = []
+
+    class Recorded:
+        def __init__(self, inner, kind):
+            self._inner, self._kind = inner, kind
+
+        def __getattr__(self, name):
+            attr = getattr(self._inner, name)
+            if name not in ("publish", "warn", "info", "error"):
+                return attr
+
+            def call(*args, **kwargs):
+                events.append((self._kind, name, args[0]))
+                return attr(*args, **kwargs)
+            return call
+    h.ctl._pub = Recorded(h.ctl._pub, "command")
+    logger = Recorded(h.ctl.get_logger(), "log")
+    h.ctl.get_logger = lambda: logger
+    K = h.ctl.params.config.plant.spring_stiffness
+    for k in range(20):
+        r, y, d = inputs(k, K)
+        h.sample(k, r, y, d)
+        time.sleep(0.001)   # the state timeout is not what this is about
+    events.clear()
+    for k in range(20, 40):   # the reference stops: stale after reference_max_age_s
+        _, y, d = inputs(k, K)
+        cmd = h.sample(k, None, y, d)
+        time.sleep(0.001)
+        if cmd.motor_torque == 0.0:
+            break
+    assert cmd.motor_torque == 0.0
+    said = [i for i, e in enumerate(events) if e[:2] == ("log", "warn")
+            and "reference stale" in e[2]]
+    sent = [i for i, e in enumerate(events) if e[:2] == ("command", "publish")
+            and e[2].seq == cmd.seq]
+    assert said and sent and sent[0] < said[0], events

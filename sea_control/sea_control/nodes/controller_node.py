@@ -74,9 +74,13 @@ class ControllerNode(ParametersOffLoop, ManagedNode):
         self.reference_source = local.reference_source
         self.stats = LoopStats()
         self._warned: dict[str, float] = {}
+        # what the loop says while it makes a command, said once the command is out: a
+        # log line costs a fraction of a period (its /rosout publish) and the zero
+        # command on a stale input must not wait for it
+        self._unsaid: list[tuple[bool, str]] = []   # (a warning, else a notice; text)
         # a bad start-up mode (or setpoints in lockstep) is fatal (ValueError)
         self.loop = ControlLoop(self.params.config, mode, self.clock_mode, self.stats,
-                                warn=self._warn, info=self.get_logger().info,
+                                warn=self._warn, info=self._info,
                                 reference_source=self.reference_source)
         self.controller_id = writer_identity(self.get_fully_qualified_name())
         self.standby = CommanderStandby(self.controller_id)
@@ -117,11 +121,24 @@ class ControllerNode(ParametersOffLoop, ManagedNode):
         self.autostart_if_requested()
 
     def _warn(self, key: str, text: str) -> None:
-        """A warning of the loop's, at most once a second per kind."""
+        """A warning of the loop's, at most once a second per kind (said by ``_say``)."""
         now = time.monotonic()
         if now - self._warned.get(key, -math.inf) >= 1.0:
             self._warned[key] = now
-            self.get_logger().warn(text)
+            self._unsaid.append((True, text))
+
+    def _info(self, text: str) -> None:
+        self._unsaid.append((False, text))
+
+    def _say(self) -> None:
+        """Log what the loop said since the last command went out (one call site per
+        severity: rclpy refuses a call site whose severity changes)."""
+        while self._unsaid:
+            warning, text = self._unsaid.pop(0)
+            if warning:
+                self.get_logger().warn(text)
+            else:
+                self.get_logger().info(text)
 
     # -- lifecycle ----------------------------------------------------------------
     def do_configure(self) -> None:
@@ -165,6 +182,7 @@ class ControllerNode(ParametersOffLoop, ManagedNode):
         if self.is_active and not self.standby.standing_by \
                 and (cmd := self.loop.check_state_timeout()) is not None:
             self._publish(cmd, now=True)
+        self._say()
 
     # -- parameters -----------------------------------------------------------
     def _prepare_parameters(self, groups) -> None:
@@ -192,6 +210,7 @@ class ControllerNode(ParametersOffLoop, ManagedNode):
                 old = self.loop.requested_mode
                 self._inputs.need(self._estimate_topic, MODES[p.value].use_dob)
                 self.loop.request_mode(p.value)
+                self._say()
                 self.get_logger().info(f"mode {old} -> {p.value}")
 
     def _on_stack_change(self, cfg) -> None:
@@ -199,6 +218,7 @@ class ControllerNode(ParametersOffLoop, ManagedNode):
         # torque last sent, once the stability gate passed them (it raises a one-line
         # UnstableChange, which refuses the change); a new state timeout re-arms the watch
         self.loop.reconfigure(cfg)
+        self._say()
         if self._state_timer is not None and self.loop.state_timeout_s != self._armed_timeout_s:
             self._arm_state_watch(self._watch_local)
 
@@ -217,6 +237,7 @@ class ControllerNode(ParametersOffLoop, ManagedNode):
                 # from zero torque when it drives again (a new run restarts the laws
                 # too); and no state-timeout zero command meanwhile
                 self.loop.hold_zero()
+                self._say()
                 self.get_logger().error(self.standby.health()[1], throttle_duration_sec=1.0)
             return
         if was_standing_by:
@@ -239,9 +260,11 @@ class ControllerNode(ParametersOffLoop, ManagedNode):
         answer again (a resent state), or ``now`` a zero-torque one stamped now.
         Nothing while standing by: the actuator follows another controller."""
         if c is None or self.standby.standing_by:
+            self._say()
             return
         if c is self._sent:
             self._pub.publish(self._msg)
+            self._say()
             return
         # stamped as the state it answers (the tag: that state's header)
         hdr = messages.header(c.tag.stamp, c.tag.frame_id) if not now else \
@@ -253,6 +276,7 @@ class ControllerNode(ParametersOffLoop, ManagedNode):
         if not now:
             self._sent, self._msg = c, cmd
         self._pub.publish(cmd)
+        self._say()
 
     # -- diagnostics ----------------------------------------------------------------
     def _diag_extra(self) -> dict:
