@@ -69,6 +69,7 @@ from sea_control.nodes.lifecycle import ManagedNode, TransitionFailed
 from sea_control.node_params import CanDriverNodeParams
 from sea_control.nodes.ros_params import StackParameters, check_change, declare_params
 from sea_control.nodes.runner import run_node
+from sea_control.nodes.said_after import SaidAfter
 from sea_control.nodes.timers import steady_timer
 from sea_control.params import StackConfig, field_specs
 from sea_control.safety import Level, is_valid_answer
@@ -110,20 +111,24 @@ def record_to_msg(record: StateRecord, frame_id: str, msg: ActuatorState | None 
 
 
 class _RosLogHandler(logging.Handler):
-    """The driver core logs with ``logging``; in the node that goes to the ROS log."""
+    """The driver core logs with ``logging``; in the node that goes to the ROS log.
+    While ``later`` (a SaidAfter) is set, the lines are held there: an exchange's
+    lines are said once its states are out."""
 
     def __init__(self, logger):
         super().__init__()
         self._logger = logger
+        self.later: SaidAfter | None = None
 
     def emit(self, record: logging.LogRecord) -> None:
         text = self.format(record)
+        out = self.later if self.later is not None else self._logger
         if record.levelno >= logging.ERROR:
-            self._logger.error(text)
+            out.error(text)
         elif record.levelno >= logging.WARNING:
-            self._logger.warn(text)
+            out.warn(text)
         else:
-            self._logger.info(text)
+            out.info(text)
 
 
 def driver_log(node) -> logging.Logger:
@@ -166,6 +171,10 @@ class CanDriverNode(ManagedNode):
         local = declare_params(self, CanDriverNodeParams)
         self.frame_id, self.expected_subscribers = local.frame_id, local.expected_subscribers
         self._driver_log = driver_log(self)
+        # an exchange's log lines, said once its states are out (nodes/said_after)
+        self._later = SaidAfter(self)
+        self._log_handler = next(h for h in self._driver_log.handlers
+                                 if isinstance(h, _RosLogHandler))
         # can.* from config/can.yaml's values, checked across fields at configure
         self.params = declare_params(self, CanParams, _PREFIX, defaults=load_can_config())
         # cia402.* (config/cia402.yaml): read when can.protocol is cia402
@@ -422,21 +431,27 @@ class CanDriverNode(ManagedNode):
     def exchange(self) -> None:
         """One period: command frame out, the module's answer in, states published."""
         self.loop_stats.tick()
-        self.driver.tick()
-        for record in self.driver.poll(self.params.response_timeout_s):
-            try:
-                # a new message per publish: one handed to a subscriber of this process
-                # (nodes/intra.py) must not change after publish
-                msg = record_to_msg(record, self.frame_id)
-                self._state_pub.publish(msg)
-                if record.valid:
-                    self.joint_states.sample(record.seq, msg.header.stamp, record.motor_angle,
-                                             record.motor_velocity, record.link_angle,
-                                             record.link_velocity, record.spring_torque)
-            except Exception as err:  # noqa: BLE001 - rclpy raises RCLError
-                self.loop_stats.count("publish_error")
-                self.get_logger().error(f"publishing the state failed: {err}",
-                                        throttle_duration_sec=1.0)
+        self._log_handler.later = self._later
+        try:
+            self.driver.tick()
+            for record in self.driver.poll(self.params.response_timeout_s):
+                try:
+                    # a new message per publish: one handed to a subscriber of this
+                    # process (nodes/intra.py) must not change after publish
+                    msg = record_to_msg(record, self.frame_id)
+                    self._state_pub.publish(msg)
+                    if record.valid:
+                        self.joint_states.sample(record.seq, msg.header.stamp,
+                                                 record.motor_angle, record.motor_velocity,
+                                                 record.link_angle, record.link_velocity,
+                                                 record.spring_torque)
+                except Exception as err:  # noqa: BLE001 - rclpy raises RCLError
+                    self.loop_stats.count("publish_error")
+                    self.get_logger().error(f"publishing the state failed: {err}",
+                                            throttle_duration_sec=1.0)
+        finally:
+            self._log_handler.later = None
+            self._later.say()
         self.loop_stats.done()
         # a fault the guard latched (a bus-off, the envelope, a wrong deflection...) is
         # said now, not up to a diagnostics period later: it holds until a reset

@@ -46,6 +46,7 @@ from sea_control.nodes.parameter_service import ParametersOffLoop
 from sea_control.node_params import ControllerNodeParams
 from sea_control.nodes.ros_params import StackParameters, declare_params
 from sea_control.nodes.runner import run_node
+from sea_control.nodes.said_after import SaidAfter
 from sea_control.nodes.timers import steady_timer
 from sea_control.safety import CommanderStandby, Level, sole_publisher, writer_identity
 from sea_control.nodes.reference_inputs import ReferenceInputs
@@ -74,10 +75,9 @@ class ControllerNode(ParametersOffLoop, ManagedNode):
         self.reference_source = local.reference_source
         self.stats = LoopStats()
         self._warned: dict[str, float] = {}
-        # what the loop says while it makes a command, said once the command is out: a
-        # log line costs a fraction of a period (its /rosout publish) and the zero
-        # command on a stale input must not wait for it
-        self._unsaid: list[tuple[bool, str]] = []   # (a warning, else a notice; text)
+        # what the loop says while it makes a command, said once the command is out:
+        # the zero command on a stale input must not wait for a log line (said_after)
+        self._later = SaidAfter(self)
         # a bad start-up mode (or setpoints in lockstep) is fatal (ValueError)
         self.loop = ControlLoop(self.params.config, mode, self.clock_mode, self.stats,
                                 warn=self._warn, info=self._info,
@@ -125,20 +125,14 @@ class ControllerNode(ParametersOffLoop, ManagedNode):
         now = time.monotonic()
         if now - self._warned.get(key, -math.inf) >= 1.0:
             self._warned[key] = now
-            self._unsaid.append((True, text))
+            self._later.warn(text)
 
     def _info(self, text: str) -> None:
-        self._unsaid.append((False, text))
+        self._later.info(text)
 
     def _say(self) -> None:
-        """Log what the loop said since the last command went out (one call site per
-        severity: rclpy refuses a call site whose severity changes)."""
-        while self._unsaid:
-            warning, text = self._unsaid.pop(0)
-            if warning:
-                self.get_logger().warn(text)
-            else:
-                self.get_logger().info(text)
+        """Log what the loop said since the last command went out."""
+        self._later.say()
 
     # -- lifecycle ----------------------------------------------------------------
     def do_configure(self) -> None:

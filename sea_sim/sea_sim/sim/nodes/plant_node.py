@@ -61,6 +61,7 @@ from sea_control.nodes.reference_node import reference_message
 from sea_control.node_params import PlantNodeParams
 from sea_control.nodes.ros_params import StackParameters, declare_params, refuse_changes
 from sea_control.nodes.runner import run_nodes
+from sea_control.nodes.said_after import SaidAfter
 from sea_control.nodes.timers import steady_timer
 from sea_control.processes import check_duration
 from sea_control.safety import Level, is_valid_answer, new_run_id, sole_publisher
@@ -77,6 +78,7 @@ class PlantNode(ManagedNode):
 
     def __init__(self, **kwargs):
         super().__init__("plant", **kwargs)
+        self._later = SaidAfter(self)   # what a tick logs, said once its state is out
         self.params = StackParameters(self, sections=("plant", "simulator", "safety"),
                                       on_change=refuse_changes)
         cfg = self.params.config
@@ -265,7 +267,7 @@ class PlantNode(ManagedNode):
             self._applied_seq = decision.command_seq
         stale = decision.source is Source.WATCHDOG
         if stale and not self._stale:
-            self.get_logger().warn("no command within the timeout: zero torque")
+            self._later.warn("no command within the timeout: zero torque")
         self._stale = stale if stale or decision.fresh else self._stale
         torque = decision.torque_nm
         self.plant.step(torque, self.scenario.spring_disturbance, self.scenario.link_disturbance)
@@ -283,12 +285,12 @@ class PlantNode(ManagedNode):
         c = self.guard.counts
         if c["faults_latched"] > self._faults_reported:
             self._faults_reported = c["faults_latched"]
-            self.get_logger().error(f"{self.guard.fault}: zero torque, latched")
+            self._later.error(f"{self.guard.fault}: zero torque, latched")
             # at once, not up to a diagnostics period later: the fault holds to the end
             self._diagnostics.publish()
         if c["timing_losses"] > self._losses_reported:
             self._losses_reported = c["timing_losses"]
-            self.get_logger().error(f"timing lost: on-time share {self.guard.on_time.share:.2f} "
+            self._later.error(f"timing lost: on-time share {self.guard.on_time.share:.2f} "
                                     f"< {self.guard.on_time.min_share:g}")
 
     # -- commands in -----------------------------------------------------------------
@@ -326,6 +328,7 @@ class PlantNode(ManagedNode):
                 self._finish()
             else:
                 self._publish_state(self.k)
+            self._later.say()
             self.stats.done()
 
     def _resend(self) -> None:
@@ -364,6 +367,7 @@ class PlantNode(ManagedNode):
             self._publish_state(k)
         else:
             self._finish()
+        self._later.say()   # what the tick logged, once its state is out
         self.stats.done()
 
     # -- end of run ---------------------------------------------------------------------
