@@ -14,8 +14,9 @@ stability gate (sea_control.analysis.stability; docs/safety.md) is refused with 
 line naming the value and the margin it would leave; the running law is untouched.
 The parameter services answer from a thread of their own, which judges a change
 before the executor thread applies it (nodes/parameter_service.py): the gate does
-not hold up the loop. ``mode`` is what was asked for; each command's ``mode`` is what ran. Each command
-is signed with the controller's identity (docs/safety.md, "Who may drive the motor").
+not hold up the loop. ``mode`` is what was asked for; each command's ``mode`` is
+what ran. Each command is signed with the controller's identity (docs/safety.md,
+"Who may drive the motor").
 A controller whose states name another controller (``ActuatorState.controller_id``,
 the one the actuator follows) stands by (``safety.CommanderStandby``): it takes no
 state into its laws and publishes nothing, reporting ERROR, until a new run it may
