@@ -69,3 +69,34 @@ def test_without_rt_or_a_role_a_process_runs_at_normal_priority(rt, tmp_path):
             proc.kill()
             proc.wait()
             processes.LIVE.remove(proc)
+
+
+HUNG_CASE = """
+import time
+from sea_sim.bench.chaos.__main__ import bounded
+print("case started", flush=True)
+with bounded(0.5):
+    time.sleep(60)   # a case stuck past its limit (in C: a Fast DDS deadlock)
+print("not reached", flush=True)
+"""
+
+
+def test_a_case_past_its_limit_ends_the_bench_with_every_threads_stack():
+    """chaos.bounded: a hang no Python handler can interrupt still ends the bench
+    (exit 1, the stacks on stderr) instead of keeping `make chaos` forever."""
+    import subprocess
+    # the 60 s sleep would outlast this timeout: ended early, or the test fails
+    out = subprocess.run([sys.executable, "-c", HUNG_CASE], capture_output=True, text=True,
+                         timeout=30)
+    assert out.returncode == 1, out
+    assert "case started" in out.stdout and "not reached" not in out.stdout
+    assert "Timeout" in out.stderr and "Thread" in out.stderr, out.stderr
+
+
+def test_the_bench_tells_its_node_processes_to_end_with_it(tmp_path):
+    p = processes.popen([sys.executable, "-c",
+                         "import os; print(os.environ['SEA_PARENT_PID'])"],
+                        dict(os.environ), tmp_path / "child.log")
+    p.wait(timeout=30)
+    processes.LIVE.remove(p)
+    assert (tmp_path / "child.log").read_text().strip() == str(os.getpid())

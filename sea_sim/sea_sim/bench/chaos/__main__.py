@@ -7,6 +7,8 @@ after every case (an interrupted bench keeps what it had).
 from __future__ import annotations
 
 import argparse
+import contextlib
+import faulthandler
 import json
 import math
 import os
@@ -73,6 +75,26 @@ def _on_signal(signum, frame):
     raise KeyboardInterrupt(f"signal {signum}")
 
 
+# the longest a case (or a baseline) may take before the bench gives up [s]: a case
+# bounds its own waits (arming, the run, the stop) to about a minute; what it cannot
+# bound is a hang inside the middleware's C code (eProsima/Fast-DDS#6502, seen once
+# in this process's teardown of a run), where no Python signal handler runs
+CASE_LIMIT_S = 300.0
+
+
+@contextlib.contextmanager
+def bounded(limit_s: float = CASE_LIMIT_S):
+    """Past ``limit_s`` the process prints every thread's stack to stderr and exits 1
+    (``faulthandler``: its own thread, which runs while the main one is stuck in C
+    with the interpreter lock held). The cases done are in the JSON already: it is
+    written after each one."""
+    faulthandler.dump_traceback_later(limit_s, exit=True, file=sys.stderr)
+    try:
+        yield
+    finally:
+        faulthandler.cancel_dump_traceback_later()
+
+
 def _names(text: str) -> list[str]:
     return [x.strip() for x in text.split(",") if x.strip()]
 
@@ -135,7 +157,8 @@ def _bench(run: ChaosRun, modes, cases, args) -> int:
             for path, fault in cases:
                 if path not in baselines:
                     try:
-                        baselines[path] = run_baseline(mode, run, path)
+                        with bounded():
+                            baselines[path] = run_baseline(mode, run, path)
                     except Exception as err:  # noqa: BLE001 - fails that path's cases only
                         processes.stop_all()
                         baselines[path] = (math.nan, f"baseline bench error: "
@@ -146,7 +169,9 @@ def _bench(run: ChaosRun, modes, cases, args) -> int:
                 key = result_key(path, fault.name, mode)
                 t = time.monotonic()
                 try:
-                    entry = score_case(fault, run_case(fault, mode, run, path), baseline, run)
+                    with bounded():
+                        result = run_case(fault, mode, run, path)
+                    entry = score_case(fault, result, baseline, run)
                 except Exception as err:  # noqa: BLE001 - a bench bug fails one case only
                     processes.stop_all()
                     entry = bench_error_entry(err, baseline)

@@ -12,7 +12,7 @@ import signal
 import subprocess
 from pathlib import Path
 
-from sea_control.processes import rt_environment, stop_processes
+from sea_control.processes import PARENT_PID_ENV, rt_environment, stop_processes
 
 __all__ = ["LIVE", "RT", "RT_ROLES", "use_rt", "popen", "kill_now", "stop", "stop_all",
            "busy_processes", "find_orphans", "kill_orphans", "cmdline", "udp_ports", "DomainAllocator", "ChannelAllocator"]
@@ -48,6 +48,9 @@ def popen(cmd, env, log: Path, role: str | None = None) -> subprocess.Popen:
         node, critical = RT_ROLES[role]
         env = rt_environment(env, RT_PRIORITY[node],
                              RT["critical"] if critical else RT["rest"])
+    # a node process ends with the bench (SIGTERM, sea_control.processes.die_with_parent)
+    # should the bench itself end without stopping it (a hung case, chaos.bounded)
+    env = {**env, PARENT_PID_ENV: str(os.getpid())}
     with open(log, "ab") as f:
         p = subprocess.Popen(cmd, env=env, stdout=f, stderr=subprocess.STDOUT,
                              stdin=subprocess.DEVNULL, start_new_session=True)
