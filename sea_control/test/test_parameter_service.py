@@ -155,3 +155,18 @@ def test_the_services_thread_prepares_below_the_executor_thread():
     t.start()
     t.join()
     assert seen == [(os.SCHED_FIFO, 1), (os.SCHED_FIFO, 1), (os.SCHED_OTHER, 0)]
+
+
+def test_the_helper_serves_the_nodes_parameter_services_and_nothing_of_its_own(ros):
+    """The helper node's services are the node's six parameter services, under the
+    node's name (an SROS2 policy names those); it has no service of its own."""
+    ex, nodes = ros
+    ns = f"/param_srv_names_{os.getpid()}"
+    ctl = ControllerNode(namespace=ns)
+    nodes.append(ctl)
+    helper = ctl._parameters_off_loop._helper
+    names = sorted(n for n, _ in helper.get_service_names_and_types_by_node(
+        helper.get_name(), helper.get_namespace()))
+    assert names == sorted(f"{ns}/controller/{s}" for s in (
+        "describe_parameters", "get_parameter_types", "get_parameters", "list_parameters",
+        "set_parameters", "set_parameters_atomically")), names

@@ -108,9 +108,13 @@ class OffLoopParameters(ParameterService):
         self._closed = threading.Event()
         self._executor_tid = threading.get_native_id()   # the thread that spins the node
         name = node.get_name()
+        # nothing of its own beyond the node's services (an SROS2 enclave's policy
+        # names the node's: config/sros2/policy.xml), hence no type description service
         self._helper = Node(f"_{name}_parameters", namespace=node.get_namespace(),
                             context=node.context, use_global_arguments=False,
-                            enable_rosout=False, start_parameter_services=False)
+                            enable_rosout=False, start_parameter_services=False,
+                            parameter_overrides=[Parameter(
+                                "start_type_description_service", value=False)])
         for srv_type, suffix, callback, groups in _SERVICES:
             self._helper.create_service(srv_type, f"{name}/{suffix}",
                                         self._serve(getattr(self, callback), groups),
