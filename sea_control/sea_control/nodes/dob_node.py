@@ -38,6 +38,7 @@ from sea_control.node_params import DobNodeParams
 from sea_control.nodes.parameter_service import ParametersOffLoop
 from sea_control.nodes.ros_params import StackParameters, declare_params
 from sea_control.nodes.runner import run_node
+from sea_control.nodes.said_after import SaidAfter
 from sea_control.safety import Level, RunEpoch, malformed_state, sole_publisher
 from sea_control.topics import DISTURBANCE, STATE, control_qos, input_qos
 from sea_msgs.msg import ActuatorState, DisturbanceEstimate
@@ -48,6 +49,8 @@ __all__ = ["DobNode", "main"]
 class DobNode(ParametersOffLoop, Node):
     def __init__(self, **kwargs):
         super().__init__("dob", start_parameter_services=False, **kwargs)
+        self._later = SaidAfter(self)   # a sample's log lines, said after its estimate
+        self._restart_said = -math.inf
         self.params = StackParameters(
             self, sections=("plant", "dob", "safety"), on_change=self._rebuild,
             unused=("plant.motor_torque_limit",) + tuple(
@@ -121,21 +124,24 @@ class DobNode(ParametersOffLoop, Node):
             return
         if run == "new":  # a new plant or driver: from rest at its first sample, as in-process
             if self.stream.last_seq >= 0:
-                self.get_logger().info(f"new run {msg.run_id:08x}: observer from rest")
+                self._later.info(f"new run {msg.run_id:08x}: observer from rest")
             self.stream.reset()
         est = self.stream.feed(msg.seq, msg.deflection, msg.applied_motor_torque, msg.valid)
         if est.how == "resent":
             self.stats.count("duplicate_state")
             if msg.seq == self.stream.last_seq:
                 self._pub.publish(self._msg)
+            self._later.say()
             return
         self.stats.tick()
         if est.missed:
             self.stats.count("skipped_samples", est.missed)
         if est.how == "restart":
             self.stats.count("restarts")
-            self.get_logger().warn(f"{est.missed} samples missed: observer restarted",
-                                   throttle_duration_sec=1.0)
+            now = time.monotonic()
+            if now - self._restart_said >= 1.0:   # at most once a second
+                self._restart_said = now
+                self._later.warn(f"{est.missed} samples missed: observer restarted")
         # a new message per publish: one handed to a subscriber of this process
         # (nodes/intra.py) must not change after publish
         # (the state's header: its stamp and frame). While warming up after a restart
@@ -146,6 +152,7 @@ class DobNode(ParametersOffLoop, Node):
         if not finite:   # flagged invalid, or not finite
             self.stats.count("invalid_state")
         self._pub.publish(out)
+        self._later.say()   # what this sample logged, once its estimate is out
         self.stats.done()
 
     def _diag_level(self):
