@@ -73,7 +73,7 @@ def test_without_rt_or_a_role_a_process_runs_at_normal_priority(rt, tmp_path):
 
 HUNG_CASE = """
 import time
-from sea_sim.bench.chaos.__main__ import bounded
+from sea_sim.bench.chaos.isolated import bounded
 print("case started", flush=True)
 with bounded(0.5):
     time.sleep(60)   # a case stuck past its limit (in C: a Fast DDS deadlock)
@@ -82,8 +82,8 @@ print("not reached", flush=True)
 
 
 def test_a_case_past_its_limit_ends_the_bench_with_every_threads_stack():
-    """chaos.bounded: a hang no Python handler can interrupt still ends the bench
-    (exit 1, the stacks on stderr) instead of keeping `make chaos` forever."""
+    """isolated.bounded: a hang no Python handler can interrupt still ends the run's
+    process (exit 1, the stacks on stderr) instead of keeping `make chaos` forever."""
     import subprocess
     # the 60 s sleep would outlast this timeout: ended early, or the test fails
     out = subprocess.run([sys.executable, "-c", HUNG_CASE], capture_output=True, text=True,
@@ -91,6 +91,71 @@ def test_a_case_past_its_limit_ends_the_bench_with_every_threads_stack():
     assert out.returncode == 1, out
     assert "case started" in out.stdout and "not reached" not in out.stdout
     assert "Timeout" in out.stderr and "Thread" in out.stderr, out.stderr
+
+
+# -- each run in a process of its own (sea_sim.bench.chaos.isolated) ---------------------
+def _answer(x):
+    from sea_sim.bench.chaos.monitor import Monitor
+    return {"x": x, "pid": os.getpid(), "destroys_dds_entities": Monitor.destroy_on_close}
+
+
+def _raise():
+    raise ValueError("a bench bug")
+
+
+def _hang_in_python():
+    time.sleep(60)
+
+
+def _hang_beyond_help(sleeper_log):
+    """A node process of its own, then a hang not even faulthandler's thread can end
+    (the whole process stopped)."""
+    import signal
+    processes.popen([sys.executable, "-c", SLEEPER], dict(os.environ), Path(sleeper_log))
+    os.kill(os.getpid(), signal.SIGSTOP)
+
+
+SLEEPER = ("import os, time; from sea_control.processes import die_with_parent; "
+           "die_with_parent(); print(os.getpid(), flush=True); time.sleep(60)")
+
+
+def test_a_run_in_its_own_process_answers_and_leaves_its_dds_entities_to_its_exit():
+    from sea_sim.bench.chaos import isolated
+    out = isolated.call(_answer, 7)
+    assert out["x"] == 7 and out["pid"] != os.getpid()
+    assert out["destroys_dds_entities"] is False
+    from sea_sim.bench.chaos.monitor import Monitor
+    assert Monitor.destroy_on_close is True   # in-process runs (the tests) still do
+
+
+def test_a_run_that_raises_or_hangs_is_a_bench_error_and_the_next_run_goes_on():
+    from sea_sim.bench.chaos import isolated
+    with pytest.raises(isolated.RunFailed, match="ValueError: a bench bug"):
+        isolated.call(_raise)
+    t = time.monotonic()
+    with pytest.raises(isolated.RunFailed, match="without a result"):
+        isolated.call(_hang_in_python, limit_s=0.5)
+    assert time.monotonic() - t < 20.0   # ended by its own limit, not the 60 s sleep
+    assert isolated.call(_answer, 1)["x"] == 1
+
+
+def test_a_run_past_all_help_is_killed_and_its_node_processes_end_with_it(monkeypatch,
+                                                                           tmp_path):
+    from sea_sim.bench.chaos import isolated
+    monkeypatch.setattr(isolated, "ANSWER_GRACE_S", 1.0)
+    log = tmp_path / "sleeper.log"
+    with pytest.raises(isolated.RunFailed, match="no answer within"):
+        isolated.call(_hang_beyond_help, str(log), limit_s=2.0)
+    pid = int(log.read_text().split()[0])
+    deadline = time.monotonic() + 10.0
+    while Path(f"/proc/{pid}").exists() and time.monotonic() < deadline:
+        stat = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        if stat[0] == "Z":
+            break
+        time.sleep(0.05)
+    alive = Path(f"/proc/{pid}").exists() and \
+        Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    assert not alive
 
 
 def test_the_bench_tells_its_node_processes_to_end_with_it(tmp_path):

@@ -18,7 +18,8 @@ and file), ``monitor`` (the bench's own ROS node), ``prewarmed`` (the second nod
 an intrusion fault: a controller, a plant), ``can_faults`` (bus-off and adapter
 loss on the CAN path, and the reset after them), ``combined`` (two faults at once:
 a DOB stall during a controller restart), ``clock_step`` (clock_jump's step of the
-system clock, put back in any case), ``__main__`` (the command line).
+system clock, put back in any case), ``isolated`` (each case in a process of its
+own, killed past its limit), ``__main__`` (the command line).
 
 This package imports without ROS: rclpy only where a run starts.
 """

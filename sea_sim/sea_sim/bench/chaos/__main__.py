@@ -7,8 +7,7 @@ after every case (an interrupted bench keeps what it had).
 from __future__ import annotations
 
 import argparse
-import contextlib
-import faulthandler
+import dataclasses
 import json
 import math
 import os
@@ -19,12 +18,11 @@ from pathlib import Path
 
 from sea_control.params import config_dir, load_stack_config
 from sea_control.scenario import load_scenario_param
-from sea_sim.bench.chaos import processes
+from sea_sim.bench.chaos import isolated, processes
 from sea_sim.bench.chaos.context import ChaosRun
 from sea_sim.bench.chaos.faults import FAULTS, MODES, PATHS, default_faults, faults_on
 from sea_sim.bench.chaos.report import (bench_error_entry, markdown_table, result_key,
                                         text_table, write_json)
-from sea_sim.bench.chaos.scoring import score_case
 
 __all__ = ["main", "parser"]
 
@@ -75,26 +73,6 @@ def _on_signal(signum, frame):
     raise KeyboardInterrupt(f"signal {signum}")
 
 
-# the longest a case (or a baseline) may take before the bench gives up [s]: a case
-# bounds its own waits (arming, the run, the stop) to about a minute; what it cannot
-# bound is a hang inside the middleware's C code (eProsima/Fast-DDS#6502, seen once
-# in this process's teardown of a run), where no Python signal handler runs
-CASE_LIMIT_S = 300.0
-
-
-@contextlib.contextmanager
-def bounded(limit_s: float = CASE_LIMIT_S):
-    """Past ``limit_s`` the process prints every thread's stack to stderr and exits 1
-    (``faulthandler``: its own thread, which runs while the main one is stuck in C
-    with the interpreter lock held). The cases done are in the JSON already: it is
-    written after each one."""
-    faulthandler.dump_traceback_later(limit_s, exit=True, file=sys.stderr)
-    try:
-        yield
-    finally:
-        faulthandler.cancel_dump_traceback_later()
-
-
 def _names(text: str) -> list[str]:
     return [x.strip() for x in text.split(",") if x.strip()]
 
@@ -137,11 +115,24 @@ def main(argv=None) -> int:
     return _bench(run, modes, cases, args)
 
 
+def _for_process(run: ChaosRun, path: str) -> ChaosRun:
+    """``run`` for one run in a process of its own (``isolated``): its domain (and on
+    the CAN path its bus) allocated here, so that every run of the bench stays apart."""
+    return dataclasses.replace(run, domains=processes.Given([run.domains()]),
+                               channels=processes.Given([run.channels()] if path == "can"
+                                                        else []))
+
+
 def _bench(run: ChaosRun, modes, cases, args) -> int:
-    from sea_sim.bench.chaos.runner import machine_on_time, run_baseline, run_case
+    from sea_sim.bench.chaos.runner import (baseline_run, machine_on_time, run_baseline,
+                                            scored_case)
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     signal.signal(signal.SIGTERM, _on_signal)
     doc = {"faults": {}, "machine_on_time_ratio": None, "rt": False}
+
+    def baseline_in_own_process(mode_, run_, path_):
+        return isolated.call(baseline_run, mode_, _for_process(run_, path_), path_, rt=args.rt)
+
     if args.rt:
         # the bench (its tap, its /diagnostics, its injections) stays at normal priority
         # on every core, and so do the processes it starts without a role: they would
@@ -157,10 +148,9 @@ def _bench(run: ChaosRun, modes, cases, args) -> int:
             for path, fault in cases:
                 if path not in baselines:
                     try:
-                        with bounded():
-                            baselines[path] = run_baseline(mode, run, path)
+                        baselines[path] = run_baseline(mode, run, path,
+                                                       one_run=baseline_in_own_process)
                     except Exception as err:  # noqa: BLE001 - fails that path's cases only
-                        processes.stop_all()
                         baselines[path] = (math.nan, f"baseline bench error: "
                                                      f"{type(err).__name__}: {err}")
                     print(f"baseline {path}/{mode}: max |error| {baselines[path][0]:.3f} N m; "
@@ -169,11 +159,9 @@ def _bench(run: ChaosRun, modes, cases, args) -> int:
                 key = result_key(path, fault.name, mode)
                 t = time.monotonic()
                 try:
-                    with bounded():
-                        result = run_case(fault, mode, run, path)
-                    entry = score_case(fault, result, baseline, run)
+                    entry = isolated.call(scored_case, fault.name, mode,
+                                          _for_process(run, path), path, baseline, rt=args.rt)
                 except Exception as err:  # noqa: BLE001 - a bench bug fails one case only
-                    processes.stop_all()
                     entry = bench_error_entry(err, baseline)
                 doc["faults"][key] = entry
                 doc["rt"] = _rt_summary()
@@ -181,14 +169,9 @@ def _bench(run: ChaosRun, modes, cases, args) -> int:
                       f"({time.monotonic() - t:.0f} s) {entry['detail']}", file=sys.stderr)
                 write_json(doc, args.out)
     except KeyboardInterrupt:
-        print("interrupted: stopping every process", file=sys.stderr)
-        processes.stop_all()
+        print("interrupted: every run's process stopped", file=sys.stderr)
         write_json(doc, args.out)
         return 130
-    finally:
-        processes.kill_now([p for p in processes.LIVE if p.args[:2] == ["python3", "-c"]])
-        if processes.LIVE:
-            processes.stop(list(processes.LIVE), grace_s=3.0)
     doc = write_json(doc, args.out)
     print(text_table(doc))
     passed = sum(e["passed"] for e in doc["faults"].values())

@@ -20,7 +20,14 @@ TAP_DEPTH = 2000   # a complete tap (every state and command): reliable, this de
 
 
 class Monitor:
-    """An rclpy node in this process on the run's domain, spun in a thread."""
+    """An rclpy node in this process on the run's domain, spun in a thread.
+
+    ``destroy_on_close``: False in a process that ends right after its run
+    (``isolated``): ``close`` then only stops the spinning and leaves the node and
+    its participant to the process's end, since destroying DDS entities is where
+    Fast DDS can deadlock (eProsima/Fast-DDS#6502)."""
+
+    destroy_on_close = True
 
     def __init__(self, domain_id: int, state=False, command=False, estimate=False,
                  complete=False):
@@ -141,6 +148,8 @@ class Monitor:
     def close(self) -> None:
         self._halt.set()
         self._thread.join(timeout=2)
+        if not self.destroy_on_close:
+            return
         try:
             self.ex.shutdown(timeout_sec=1)
             self.node.destroy_node()

@@ -15,7 +15,7 @@ from pathlib import Path
 from sea_control.processes import PARENT_PID_ENV, rt_environment, stop_processes
 
 __all__ = ["LIVE", "RT", "RT_ROLES", "use_rt", "popen", "kill_now", "stop", "stop_all",
-           "busy_processes", "find_orphans", "kill_orphans", "cmdline", "udp_ports", "DomainAllocator", "ChannelAllocator"]
+           "busy_processes", "find_orphans", "kill_orphans", "cmdline", "udp_ports", "DomainAllocator", "ChannelAllocator", "Given"]
 
 LIVE: list[subprocess.Popen] = []   # every process this bench started and not yet reaped
 
@@ -173,6 +173,19 @@ def kill_orphans(pids) -> None:
             os.kill(pid, signal.SIGKILL)
         except (ProcessLookupError, PermissionError):
             pass
+
+
+class Given:
+    """An allocator that gives, in turn, the values the bench allocated already for
+    the runs of a process of their own (``isolated``)."""
+
+    def __init__(self, values):
+        self.values = list(values)
+
+    def __call__(self):
+        if not self.values:
+            raise RuntimeError("more runs than values allocated for them")
+        return self.values.pop(0)
 
 
 class ChannelAllocator:

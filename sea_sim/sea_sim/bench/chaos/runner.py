@@ -29,14 +29,14 @@ from sea_sim.bench.chaos import can_faults, combined, graph, processes
 from sea_sim.bench.chaos.clock_step import clock_stepped
 from sea_sim.bench.chaos.context import ChaosRun, Measurements
 from sea_sim.bench.chaos.faults import (CLOCK_STEP_S, DEFLECTION_OFFSET_NM, DISK_ROOM_BYTES,
-                                        INJECT_RATE_HZ, INJECT_S, STALL_S, Fault)
+                                        FAULTS, INJECT_RATE_HZ, INJECT_S, STALL_S, Fault)
 from sea_sim.bench.chaos.recording_check import disk_full_findings, states_recorded_findings
 from sea_sim.bench.chaos.scoring import (BASELINE_FRESH, ORPHAN_WAIT_S, force_error,
-                                         max_abs_error)
+                                         max_abs_error, score_case)
 from sea_sim.bench.ros_graph import BareLoop
 
-__all__ = ["FaultCase", "run_case", "inject", "second_plant_seen", "fill_disk",
-           "run_baseline", "machine_on_time", "extreme_parameters", "NYQUIST_SHARE",
+__all__ = ["FaultCase", "run_case", "scored_case", "inject", "second_plant_seen", "fill_disk",
+           "run_baseline", "baseline_run", "machine_on_time", "extreme_parameters", "NYQUIST_SHARE",
            "BRINGUP_EXIT_S"]
 
 NYQUIST_SHARE = 0.99       # param_extremes: cut-offs up to this share of Nyquist
@@ -161,6 +161,15 @@ def run_case(fault: Fault | None, mode: str, run: ChaosRun, path: str = "plant")
         p.unlink()
     case.tmp.rmdir()
     return res
+
+
+def scored_case(fault_name: str, mode: str, run: ChaosRun, path: str,
+                baseline: float) -> dict:
+    """One fault's run on ``path``, scored against ``baseline`` (its max |force
+    error| [N m]): the entry of chaos.json (what the bench runs in a process of its
+    own: ``isolated``)."""
+    fault = FAULTS[fault_name]
+    return score_case(fault, run_case(fault, mode, run, path), baseline, run)
 
 
 def _take_monitor(monitor, res: Measurements) -> None:
@@ -424,19 +433,29 @@ def machine_on_time(duration_s: float) -> tuple[float, float]:
     return ratio, float(np.percentile(late, 99)) if late.size else 0.0
 
 
-def run_baseline(mode: str, run: ChaosRun, path: str = "plant",
-                 tries: int = 2) -> tuple[float, str]:
+BASELINE_TRIES = 2   # a baseline on a loaded machine is tried again this often, at most
+
+
+def baseline_run(mode: str, run: ChaosRun, path: str = "plant") -> tuple[float, float, list]:
+    """One no-fault run: its max |force error| [N m], its fresh ratio and its notes."""
+    res = run_case(None, mode, run, path)
+    fresh = res.summary.get("fresh_ratio", 0.0) if res.summary else 0.0
+    err = max_abs_error(force_error(res.traj["reference_torque"], res.traj["spring_torque"])) \
+        if res.traj is not None else math.nan
+    return err, fresh, list(res.notes)
+
+
+def run_baseline(mode: str, run: ChaosRun, path: str = "plant", tries: int = BASELINE_TRIES,
+                 one_run=baseline_run) -> tuple[float, str]:
     """The no-fault run's max |force error| [N m] and a note; a run with a fresh
-    ratio below BASELINE_FRESH (a loaded machine) is tried again, the better kept."""
+    ratio below BASELINE_FRESH (a loaded machine) is tried again, the better kept.
+    ``one_run(mode, run, path)``: how a try is run (``baseline_run``; the bench runs
+    each in a process of its own)."""
     best = None
     for _ in range(tries):
-        res = run_case(None, mode, run, path)
-        fresh = res.summary.get("fresh_ratio", 0.0) if res.summary else 0.0
-        err = max_abs_error(force_error(res.traj["reference_torque"],
-                                        res.traj["spring_torque"])) \
-            if res.traj is not None else math.nan
+        err, fresh, notes = one_run(mode, run, path)
         if best is None or fresh > best[1]:
-            best = (err, fresh, res.notes)
+            best = (err, fresh, notes)
         if fresh >= BASELINE_FRESH:
             break
     err, fresh, notes = best
