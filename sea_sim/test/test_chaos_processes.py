@@ -165,3 +165,10 @@ def test_the_bench_tells_its_node_processes_to_end_with_it(tmp_path):
     p.wait(timeout=30)
     processes.LIVE.remove(p)
     assert (tmp_path / "child.log").read_text().strip() == str(os.getpid())
+
+
+def test_the_reference_which_has_no_stand_in_outranks_the_dob_which_has_one():
+    # a late reference zeroes the torque, a late estimate brings in the standby
+    # observer; they share the cores off the critical path (bringup.RT_PRIORITY)
+    assert RT_PRIORITY["reference"] > RT_PRIORITY["dob"]
+    assert RT_PRIORITY["controller"] > RT_PRIORITY["reference"]

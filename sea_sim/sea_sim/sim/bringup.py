@@ -95,7 +95,11 @@ RUNNER_NODES = ("plant", "reference", "dob", "controller")
 # late takes the torque to zero or the DOB out (safety.reference_max_age_s,
 # estimate_max_age_s). (Alone this did not cure the robot layout's lost reference
 # beside two busy processes; the middleware's priority did, docs/real-time.md.)
-RT_PRIORITY = {"plant": 80, "controller": 70, "dob": 60, "reference": 50}
+# The reference above the DOB: a late reference zeroes the torque, a late estimate
+# only brings in the controller's standby observer; and a process runs its own exit
+# (SIGKILL: its memory unmapped, about 10 ms here) and the backlog of a stall at its
+# priority, which held the reference up that long when the DOB was the higher.
+RT_PRIORITY = {"plant": 80, "controller": 70, "reference": 60, "dob": 50}
 CRITICAL_PATH = ("plant", "controller")
 COMPOSED_RT_PRIORITY = 80
 
