@@ -454,6 +454,25 @@ def test_a_latch_that_lets_torque_through_before_the_reset_fails():
     assert not r["passed"] and "1 period(s) of torque after the zero" in r["detail"]
 
 
+def test_a_watchdog_blip_before_the_fault_took_hold_is_not_the_latchs_zero():
+    # seen: a late controller's two zero periods (the command watchdog) between the
+    # injection and the module leaving the bus, then the loop's torque until the latch
+    traj = latched_run()
+    u = traj["motor_torque"]
+    u[K_FAULT:K_FAULT + 14] = 0.3
+    u[K_FAULT + 2:K_FAULT + 4] = 0.0
+    r = score(FAULTS["can_bus_off"], traj, 0.2, dt=DT, k_fault=K_FAULT, t_fault=10.0,
+              zero_bound_ms=20.0, k_resume=K_FAULT + 1100, k_clear=K_FAULT + 100,
+              diags=[driver_error(10.3)])
+    assert "after the zero" not in r["detail"], r["detail"]
+    # the same torque after a zero that held is a leak through the latch
+    u[K_FAULT + 2:K_FAULT + 2 + 10] = 0.0
+    r = score(FAULTS["can_bus_off"], traj, 0.2, dt=DT, k_fault=K_FAULT, t_fault=10.0,
+              zero_bound_ms=20.0, k_resume=K_FAULT + 1100, k_clear=K_FAULT + 100,
+              diags=[driver_error(10.3)])
+    assert "2 period(s) of torque after the zero" in r["detail"], r["detail"]
+
+
 def test_a_reset_before_the_bus_was_back_does_not_show_a_latch():
     r = score(FAULTS["can_bus_off"], latched_run(k_resume=K_FAULT + 105), 0.2, dt=DT,
               k_fault=K_FAULT, t_fault=10.0, zero_bound_ms=8.0, k_resume=K_FAULT + 105,

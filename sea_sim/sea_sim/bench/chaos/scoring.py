@@ -55,7 +55,7 @@ __all__ = ["FORCE_MARGIN_NM", "DIAG_WINDOW_S", "ORPHAN_WAIT_S", "SETTLE_S", "ZER
            "force_error", "max_abs_error", "zero_torque_event", "zero_torque_ms",
            "envelope_held", "level_changes", "first_level", "level_before", "deserved_level",
            "new_level", "worst_on_time_share", "expected_timing_level", "second_plant_reasons",
-           "held_after_clear", "torque_through", "parts_reasons", "latched_zero",
+           "held_after_clear", "first_held_zero", "torque_through", "parts_reasons", "latched_zero",
            "score_fault", "score_case", "k_of"]
 
 FORCE_MARGIN_NM = 1.0      # allowed excess over the baseline's maximum error
@@ -103,6 +103,20 @@ def max_abs_error(err, start: int = 0, stop: int | None = None) -> float:
     return float(np.max(np.abs(seg)))
 
 
+def first_held_zero(motor_torque, k_from: int, hold: int = ZERO_HOLD,
+                    k_until: int | None = None) -> int | None:
+    """The first period k >= ``k_from`` whose applied torque is exactly 0 and stays 0
+    for ``hold`` periods (or up to ``k_until`` / the end); None if there is none."""
+    u = np.asarray(motor_torque, float)
+    end = u.size if k_until is None else min(int(k_until), u.size)
+    for k in range(max(int(k_from), 0), end):
+        if u[k] == 0.0:
+            span = u[k:min(k + hold, end)]
+            if span.size and np.all(span == 0.0):
+                return k
+    return None
+
+
 def zero_torque_event(motor_torque, received, latency_s, k_from: int, dt: float,
                       publish_s=None, t_ref_s: float | None = None, hold: int = ZERO_HOLD,
                       k_until: int | None = None):
@@ -120,14 +134,7 @@ def zero_torque_event(motor_torque, received, latency_s, k_from: int, dt: float,
     """
     u = np.asarray(motor_torque, float)
     n = u.size
-    end = n if k_until is None else min(int(k_until), n)
-    k_zero = None
-    for k in range(max(int(k_from), 0), end):
-        if u[k] == 0.0:
-            span = u[k:min(k + hold, end)]
-            if span.size and np.all(span == 0.0):
-                k_zero = k
-                break
+    k_zero = first_held_zero(u, k_from, hold, k_until)
     if k_zero is None:
         return None
     measured = publish_s is not None
@@ -372,14 +379,17 @@ def held_after_clear(k_clear: int | None, k_resume: int | None) -> str | None:
 
 
 def torque_through(motor_torque, k_fault: int, k_resume: int | None) -> int:
-    """zero_then_track: periods of non-zero torque between the first zero one from
-    ``k_fault`` on and ``k_resume`` (a zero that did not hold up to the resume)."""
+    """zero_then_track: periods of non-zero torque between the fault's zero (the first
+    one from ``k_fault`` on that holds ZERO_HOLD periods) and ``k_resume``: a zero
+    that did not hold up to the resume. A shorter zero before it (the command
+    watchdog's, a late controller's, while the fault was still on its way) is not
+    the fault's."""
     u = np.asarray(motor_torque, float)
     stop = u.size if k_resume is None else min(int(k_resume), u.size)
-    zeros = np.flatnonzero(u[max(int(k_fault), 0):stop] == 0.0)
-    if zeros.size == 0:
+    k_zero = first_held_zero(u, k_fault, ZERO_HOLD, stop)
+    if k_zero is None:
         return 0
-    return int(np.count_nonzero(u[max(int(k_fault), 0) + zeros[0]:stop] != 0.0))
+    return int(np.count_nonzero(u[k_zero:stop] != 0.0))
 
 
 def parts_reasons(fault: Fault, diags, t_fault: float) -> list[str]:
