@@ -17,11 +17,11 @@
 
   Lease 1.5 s (Fast DDS's default: 20 s): a participant that stops announcing (a
   SIGKILLed process) is dropped by the others 1.5 s after its last announcement.
-  Why: a shared-memory reader that dies keeps the buffers its port still holds;
-  once a writer's segment has filled with them, about 2 s on at 1 kHz, each
-  publish of that writer cost about six times as much until the reader's
-  participant was dropped, and with every node of the loop publishing to the
-  dead recorder the loop lost its timing (docs/safety.md, recorder_kill). The
+  Why: a shared-memory reader that dies stays matched until then, and once Fast
+  DDS's shared-memory watchdog has declared its port dead (about 2 s after the
+  kill with the 1 s port health check, its default) each publish of a writer to
+  it cost about ten times as much, and with every node of the loop publishing to
+  the dead recorder the loop lost its timing (docs/safety.md, recorder_kill). The
   lease is 15 announcement periods: a node held up for 1 s (a SIGSTOP, a starved
   host) is not dropped. The nodes judge a silent input by their own timeouts, not
   by the lease. The figures: docs/real-time.md ("Discovery"),
