@@ -108,10 +108,12 @@ def _hang_in_python():
 
 
 def _hang_beyond_help(sleeper_log):
-    """A node process of its own, then a hang not even faulthandler's thread can end
-    (the whole process stopped)."""
+    """A node process of its own and a busy loop (cpu_contention's), then a hang not
+    even faulthandler's thread can end (the whole process stopped)."""
     import signal
     processes.popen([sys.executable, "-c", SLEEPER], dict(os.environ), Path(sleeper_log))
+    [busy] = processes.busy_processes(1)
+    Path(sleeper_log).with_suffix(".busy").write_text(str(busy.pid))
     os.kill(os.getpid(), signal.SIGSTOP)
 
 
@@ -146,16 +148,19 @@ def test_a_run_past_all_help_is_killed_and_its_node_processes_end_with_it(monkey
     log = tmp_path / "sleeper.log"
     with pytest.raises(isolated.RunFailed, match="no answer within"):
         isolated.call(_hang_beyond_help, str(log), limit_s=2.0)
-    pid = int(log.read_text().split()[0])
-    deadline = time.monotonic() + 10.0
-    while Path(f"/proc/{pid}").exists() and time.monotonic() < deadline:
-        stat = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-        if stat[0] == "Z":
-            break
-        time.sleep(0.05)
-    alive = Path(f"/proc/{pid}").exists() and \
-        Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
-    assert not alive
+    for pid in (int(log.read_text().split()[0]), int(log.with_suffix(".busy").read_text())):
+        deadline = time.monotonic() + 10.0
+        while _running(pid) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert not _running(pid), processes.cmdline(pid)
+
+
+def _running(pid: int) -> bool:
+    """Alive and not a zombie (a reaped or never-reaped exit is not running)."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
 
 
 def test_the_bench_tells_its_node_processes_to_end_with_it(tmp_path):

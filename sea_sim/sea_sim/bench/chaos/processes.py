@@ -15,7 +15,8 @@ from pathlib import Path
 from sea_control.processes import PARENT_PID_ENV, rt_environment, stop_processes
 
 __all__ = ["LIVE", "RT", "RT_ROLES", "use_rt", "popen", "kill_now", "stop", "stop_all",
-           "busy_processes", "find_orphans", "kill_orphans", "cmdline", "udp_ports", "DomainAllocator", "ChannelAllocator", "Given"]
+           "busy_processes", "find_orphans", "kill_orphans", "cmdline", "udp_ports",
+           "DomainAllocator", "ChannelAllocator", "Given"]
 
 LIVE: list[subprocess.Popen] = []   # every process this bench started and not yet reaped
 
@@ -89,12 +90,21 @@ def stop(procs, grace_s: float = 5.0) -> list:
     return forced
 
 
+# a busy loop that ends with the process that started it (PR_SET_PDEATHSIG: a run's
+# process killed past its limit, ``isolated``, leaves no core spinning)
+BUSY_LOOP = ("import ctypes, os, signal, sys\n"
+             "ctypes.CDLL(None).prctl(1, signal.SIGKILL)\n"
+             "if os.getppid() != int(sys.argv[1]): sys.exit()\n"
+             "while 1: pass")
+
+
 def busy_processes(n: int = 2) -> list:
-    """``n`` processes spinning ``while 1: pass`` (cpu_contention)."""
+    """``n`` processes spinning ``while 1: pass`` (cpu_contention), each killed when
+    this process ends."""
     env = {k: v for k, v in os.environ.items() if not k.startswith("SEA_CHAOS")}
     out = []
     for _ in range(n):
-        p = subprocess.Popen(["python3", "-c", "while 1: pass"], env=env,
+        p = subprocess.Popen(["python3", "-c", BUSY_LOOP, str(os.getpid())], env=env,
                              stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
                              start_new_session=True)
         LIVE.append(p)

@@ -35,9 +35,9 @@ from sea_sim.bench.chaos.scoring import (BASELINE_FRESH, ORPHAN_WAIT_S, force_er
                                          max_abs_error, score_case)
 from sea_sim.bench.ros_graph import BareLoop
 
-__all__ = ["FaultCase", "run_case", "scored_case", "inject", "second_plant_seen", "fill_disk",
-           "run_baseline", "baseline_run", "machine_on_time", "extreme_parameters", "NYQUIST_SHARE",
-           "BRINGUP_EXIT_S"]
+__all__ = ["FaultCase", "run_case", "scored_case", "inject", "second_plant_seen",
+           "fill_disk", "run_baseline", "baseline_run", "machine_on_time",
+           "extreme_parameters", "NYQUIST_SHARE", "BRINGUP_EXIT_S"]
 
 NYQUIST_SHARE = 0.99       # param_extremes: cut-offs up to this share of Nyquist
 BRINGUP_EXIT_S = 15.0      # bringup must have exited this soon after SIGINT/SIGTERM
