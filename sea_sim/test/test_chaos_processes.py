@@ -96,7 +96,19 @@ def test_a_case_past_its_limit_ends_the_bench_with_every_threads_stack():
 # -- each run in a process of its own (sea_sim.bench.chaos.isolated) ---------------------
 def _answer(x):
     from sea_sim.bench.chaos.monitor import Monitor
-    return {"x": x, "pid": os.getpid(), "destroys_dds_entities": Monitor.destroy_on_close}
+    return {"x": x, "pid": os.getpid(), "destroys_on_close": Monitor.destroy_on_close}
+
+
+def _shm_files() -> set:
+    return {p.name for p in Path("/dev/shm").glob("fastrtps_*")}
+
+
+def _monitor_closed():
+    """A monitor as a run makes one, closed as a run closes it: its segment files."""
+    from sea_sim.bench.chaos.monitor import Monitor
+    before = _shm_files()
+    Monitor(processes.DomainAllocator()(), state=True).close()
+    return sorted(_shm_files() - before)
 
 
 def _raise():
@@ -121,13 +133,22 @@ SLEEPER = ("import os, time; from sea_control.processes import die_with_parent; 
            "die_with_parent(); print(os.getpid(), flush=True); time.sleep(60)")
 
 
-def test_a_run_in_its_own_process_answers_and_leaves_its_dds_entities_to_its_exit():
+def test_a_run_in_its_own_process_answers_before_it_destroys_its_dds_entities():
     from sea_sim.bench.chaos import isolated
     out = isolated.call(_answer, 7)
     assert out["x"] == 7 and out["pid"] != os.getpid()
-    assert out["destroys_dds_entities"] is False
+    assert out["destroys_on_close"] is False
     from sea_sim.bench.chaos.monitor import Monitor
     assert Monitor.destroy_on_close is True   # in-process runs (the tests) still do
+
+
+@pytest.mark.ros
+def test_a_run_in_its_own_process_leaves_no_shared_memory_segment_behind():
+    # os._exit alone would leave the monitor's Fast DDS segment in /dev/shm, every run
+    from sea_sim.bench.chaos import isolated
+    made = isolated.call(_monitor_closed)
+    assert made, "the monitor made no shared-memory files: nothing to check"
+    assert not set(made) & _shm_files(), made
 
 
 def test_a_run_that_raises_or_hangs_is_a_bench_error_and_the_next_run_goes_on():

@@ -9,10 +9,11 @@ it, not even a Python signal handler. So:
 * the run's process is forked from a server that has imported the bench once
   (multiprocessing's ``forkserver``: no DDS participant exists there, so a fork is
   safe, and a run starts in milliseconds, not the seconds of a fresh interpreter);
-* it sends its result before it tears anything down, and then ends without
-  destroying its DDS entities at all (``os._exit``; the monitor only stops
-  spinning: ``Monitor.destroy_on_close``), so a teardown is not where a result
-  can be lost;
+* it sends its result before it tears anything down (the monitor only stops
+  spinning: ``Monitor.destroy_on_close``), then destroys its monitors, which
+  removes their shared-memory segments from /dev/shm, within ``TEARDOWN_LIMIT_S``
+  (past it, faulthandler ends the process: the result is out already), and ends
+  with ``os._exit``; a teardown is not where a result can be lost;
 * it ends itself after ``limit_s`` with every thread's stack on stderr
   (``bounded``), and the bench kills it ``ANSWER_GRACE_S`` later if it is still
   there; the case counts as a bench error and the bench goes on with the next one.
@@ -28,13 +29,15 @@ import signal
 import sys
 import traceback
 
-__all__ = ["CASE_LIMIT_S", "ANSWER_GRACE_S", "bounded", "call", "RunFailed"]
+__all__ = ["CASE_LIMIT_S", "ANSWER_GRACE_S", "TEARDOWN_LIMIT_S", "bounded", "call",
+           "RunFailed"]
 
 # the longest a case (or a baseline) may take: a case bounds its own waits (arming,
 # the run, the stop) to about a minute; what it cannot bound is a hang inside the
 # middleware's C code [s]
 CASE_LIMIT_S = 300.0
 ANSWER_GRACE_S = 15.0   # after its limit, how long the bench waits before killing it [s]
+TEARDOWN_LIMIT_S = 10.0   # the monitors' destruction, once the result is out [s]
 
 # imported once by the server every run's process is forked from
 PRELOAD = ["sea_sim.bench.chaos.runner", "sea_sim.bench.chaos.monitor", "rclpy"]
@@ -75,7 +78,7 @@ def _child(conn, rt: bool, limit_s: float, job, args) -> None:
     signal.signal(signal.SIGTERM, _interrupt)
     from sea_sim.bench.chaos import processes
     from sea_sim.bench.chaos.monitor import Monitor
-    Monitor.destroy_on_close = False   # this process ends right after: os._exit below
+    Monitor.destroy_on_close = False   # destroyed once the result is out (below)
     if rt:
         processes.use_rt()
     try:
@@ -89,6 +92,9 @@ def _child(conn, rt: bool, limit_s: float, job, args) -> None:
     try:
         conn.send(out)
         conn.close()
+        with bounded(TEARDOWN_LIMIT_S):
+            while Monitor.deferred:
+                Monitor.deferred.pop().destroy()
     finally:
         sys.stdout.flush()
         sys.stderr.flush()

@@ -22,12 +22,13 @@ TAP_DEPTH = 2000   # a complete tap (every state and command): reliable, this de
 class Monitor:
     """An rclpy node in this process on the run's domain, spun in a thread.
 
-    ``destroy_on_close``: False in a process that ends right after its run
-    (``isolated``): ``close`` then only stops the spinning and leaves the node and
-    its participant to the process's end, since destroying DDS entities is where
+    ``destroy_on_close``: False in a run's own process (``isolated``): ``close`` then
+    only stops the spinning and puts the monitor in ``deferred``, and the process
+    destroys it once its result is out, since destroying DDS entities is where
     Fast DDS can deadlock (eProsima/Fast-DDS#6502)."""
 
     destroy_on_close = True
+    deferred: list = []   # closed, not yet destroyed (destroy_on_close False)
 
     def __init__(self, domain_id: int, state=False, command=False, estimate=False,
                  complete=False):
@@ -146,10 +147,17 @@ class Monitor:
             self.node.destroy_client(client)
 
     def close(self) -> None:
+        """Stop spinning, and destroy the node and its participant (unless
+        ``destroy_on_close`` is False: then ``destroy`` is left to the caller, in
+        ``deferred``)."""
         self._halt.set()
         self._thread.join(timeout=2)
         if not self.destroy_on_close:
+            Monitor.deferred.append(self)
             return
+        self.destroy()
+
+    def destroy(self) -> None:
         try:
             self.ex.shutdown(timeout_sec=1)
             self.node.destroy_node()
