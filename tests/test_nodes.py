@@ -284,7 +284,10 @@ def test_mode_switch_at_run_time_and_refused_parameters(domain, tmp_path):
         assert spin_until(lambda: {"plant", "controller", "dob", "reference"} <= diagnostics.keys()
                           and diagnostics["controller"].get("mode") == "ff_pid_dob", 30), \
             {k: diagnostics.get(k) for k in ("plant", "controller")}
-        assert float(diagnostics["controller"]["rate_hz"]) > 0
+        # a report whose window held no state (lockstep: the plant waiting on a period)
+        # says 0 Hz; the controller runs if a later one counts states
+        assert spin_until(lambda: float(diagnostics["controller"]["rate_hz"]) > 0, 30), \
+            diagnostics["controller"]
         node.destroy_node()
     finally:
         rclpy.shutdown(context=ctx)
