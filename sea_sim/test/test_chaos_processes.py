@@ -103,12 +103,20 @@ def _shm_files() -> set:
     return {p.name for p in Path("/dev/shm").glob("fastrtps_*")}
 
 
+def _mapped_shm_files() -> set:
+    """The Fast DDS files of /dev/shm this process has mapped (its own participant's
+    segment among them); other processes' files (the parallel suite) are not."""
+    text = Path("/proc/self/maps").read_text()
+    return {line.rsplit("/", 1)[1] for line in text.splitlines() if "/dev/shm/fastrtps_" in line}
+
+
 def _monitor_closed():
-    """A monitor as a run makes one, closed as a run closes it: its segment files."""
+    """A monitor as a run makes one, closed as a run closes it: the shared-memory files
+    it made and mapped (its participant's segment)."""
     from sea_sim.bench.chaos.monitor import Monitor
     before = _shm_files()
     Monitor(processes.DomainAllocator()(), state=True).close()
-    return sorted(_shm_files() - before)
+    return sorted((_shm_files() - before) & _mapped_shm_files())
 
 
 def _raise():
