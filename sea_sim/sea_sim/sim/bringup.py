@@ -97,7 +97,7 @@ RUNNER_NODES = ("plant", "reference", "dob", "controller")
 # beside two busy processes; the middleware's priority did, docs/real-time.md.)
 # The reference above the DOB: a late reference zeroes the torque, a late estimate
 # only brings in the controller's standby observer; and a process runs its own exit
-# (SIGKILL: its memory unmapped, about 10 ms here) and the backlog of a stall at its
+# (SIGKILL: its memory unmapped, milliseconds) and the backlog of a stall at its
 # priority, which held the reference up that long when the DOB was the higher.
 RT_PRIORITY = {"plant": 80, "controller": 70, "reference": 60, "dob": 50}
 CRITICAL_PATH = ("plant", "controller")
