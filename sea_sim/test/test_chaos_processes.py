@@ -71,6 +71,29 @@ def test_without_rt_or_a_role_a_process_runs_at_normal_priority(rt, tmp_path):
             processes.LIVE.remove(proc)
 
 
+def _may_use_fifo() -> bool:
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
+    except OSError:
+        return False
+    os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    return True
+
+
+def test_with_rt_a_timed_injection_runs_above_the_loop_then_back(rt):
+    if not _may_use_fifo():
+        pytest.skip("SCHED_FIFO not permitted here")
+    before = os.sched_getscheduler(0), os.sched_getparam(0).sched_priority
+    rt.RT["on"] = True
+    with processes.above_the_loop():
+        inside = os.sched_getscheduler(0), os.sched_getparam(0).sched_priority
+    assert inside == (os.SCHED_FIFO, max(RT_PRIORITY.values()) + 1)
+    assert (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority) == before
+    rt.RT["on"] = False
+    with processes.above_the_loop():
+        assert os.sched_getscheduler(0) == before[0]
+
+
 HUNG_CASE = """
 import time
 from sea_sim.bench.chaos.isolated import bounded

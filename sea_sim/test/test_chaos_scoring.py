@@ -142,6 +142,20 @@ def test_tick_delay_comes_from_publish_times():
     assert ms == pytest.approx((7 * DT - 3e-4 + 0.004) * 1e3)
 
 
+def test_ticks_each_a_little_late_count_as_the_span_they_add_up_to():
+    # a zero counted in samples (the stale-reference rule) comes as late as the
+    # span's ticks made it: six gaps of 1.04 ms add 0.24 ms, though none exceeds 0.04
+    torque = np.ones(N)
+    torque[K_FAULT + 5:] = 0.0
+    publish = 100.0 + np.arange(N) * DT
+    publish[K_FAULT:] += 0.04e-3 * np.arange(1, N - K_FAULT + 1)
+    t_kill = publish[K_FAULT - 1] + 0.5e-3
+    ms, delay = zero_torque_event(torque, np.ones(N, bool), np.full(N, 3e-4), K_FAULT, DT,
+                                  publish, t_ref_s=t_kill, hold=N)
+    assert delay == pytest.approx(0.04 * 7)
+    assert ms == pytest.approx((publish[K_FAULT + 6] - t_kill) * 1e3)
+
+
 def test_last_command_is_the_latest_arrival_not_the_highest_seq():
     torque = np.ones(N)
     torque[K_FAULT + 6:] = 0.0

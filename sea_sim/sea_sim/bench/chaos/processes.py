@@ -7,6 +7,7 @@ bench stops them all.
 """
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import subprocess
@@ -14,7 +15,7 @@ from pathlib import Path
 
 from sea_control.processes import PARENT_PID_ENV, rt_environment, stop_processes
 
-__all__ = ["LIVE", "RT", "RT_ROLES", "use_rt", "popen", "kill_now", "stop", "stop_all",
+__all__ = ["LIVE", "RT", "RT_ROLES", "use_rt", "above_the_loop", "popen", "kill_now", "stop", "stop_all",
            "busy_processes", "find_orphans", "kill_orphans", "cmdline", "udp_ports",
            "DomainAllocator", "ChannelAllocator", "Given"]
 
@@ -37,6 +38,30 @@ def use_rt() -> list[str]:
     critical, rest, problems = rt_plan()
     RT.update(on=True, critical=critical, rest=rest, problems=list(problems))
     return problems
+
+
+@contextlib.contextmanager
+def above_the_loop():
+    """With --rt (``use_rt``): the calling thread at a SCHED_FIFO priority one above
+    the loop's highest for the block, then back to its own policy. For an injection
+    that is timed: at normal priority, a tick of the loop (and the nodes it wakes) can
+    run between the bench's clock read and its signal, and the fault would be charged
+    the time the bench waited. Without --rt, or without the right to it, the block
+    runs as it is."""
+    if not RT["on"]:
+        yield
+        return
+    from sea_sim.sim.bringup import RT_PRIORITY
+    policy, param = os.sched_getscheduler(0), os.sched_getparam(0)
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(max(RT_PRIORITY.values()) + 1))
+    except OSError:
+        yield
+        return
+    try:
+        yield
+    finally:
+        os.sched_setscheduler(0, policy, param)
 
 
 def popen(cmd, env, log: Path, role: str | None = None) -> subprocess.Popen:

@@ -70,8 +70,15 @@ class FaultCase:
     def kind(self) -> str:
         return self.fault.kind if self.fault else "track"
 
-    def signal(self, node: str, signum) -> None:
-        os.kill(self.procs[node].pid, signum)
+    def signal(self, node: str, signum) -> float:
+        """Send ``signum`` to ``node``'s process; returns the monotonic time [s] it
+        was sent (read at once before it, above the loop's priorities with --rt:
+        ``processes.above_the_loop``)."""
+        pid = self.procs[node].pid
+        with processes.above_the_loop():
+            sent = time.monotonic()
+            os.kill(pid, signum)
+        return sent
 
 
 def _new_case(run: ChaosRun, fault: Fault | None, mode: str, path: str) -> FaultCase:
@@ -188,8 +195,8 @@ def inject(case: FaultCase, end_wait: float) -> float:
     fault, res = case.fault, case.res
     action = fault.action
     if action == "kill":
-        case.signal(fault.target, signal.SIGKILL)
-        res.t_ref = res.t_fault if fault.target == "reference" else None
+        sent = case.signal(fault.target, signal.SIGKILL)
+        res.t_ref = sent if fault.target == "reference" else None
     elif action == "stall":
         case.signal(fault.target, signal.SIGSTOP)
         time.sleep(STALL_S)

@@ -129,8 +129,10 @@ def zero_torque_event(motor_torque, received, latency_s, k_from: int, dt: float,
     state k+1. Times are ``publish_s`` (monotonic time of each state publish) when
     known, else k*dt (only differences are used). ``tick_delay_ms``: the longest gap
     between two of the plant's ticks over that interval, beyond one period (0 without
-    ``publish_s``): the watchdog acts at the first tick past its timeout, so that is
-    how late the enforcing loop itself could make it.
+    ``publish_s``), or the lateness of the whole span beyond its periods when that is
+    more: the watchdog acts at the first tick past its timeout, the controller's
+    stale-reference rule a number of samples on, so that is how late the enforcing
+    loop itself could make it.
     """
     u = np.asarray(motor_torque, float)
     n = u.size
@@ -152,12 +154,15 @@ def zero_torque_event(motor_torque, received, latency_s, k_from: int, dt: float,
             return None
         t_ref_s = float(np.max(arrival))
     delay = 0.0
-    if measured:  # the longest gap between the plant's ticks from t_ref to the zero tick
+    if measured:  # how late the plant's ticks from t_ref to the zero tick came
         i0 = int(np.searchsorted(np.where(np.isfinite(pub), pub, np.inf), t_ref_s))
         seg = pub[max(i0 - 1, 0):k_zero_tick + 1]
-        gaps = np.diff(seg[np.isfinite(seg)])
+        seg = seg[np.isfinite(seg)]
+        gaps = np.diff(seg)
         if gaps.size:
-            delay = max(float(gaps.max()) - dt, 0.0)
+            # a wall-time deadline meets the longest gap; one counted in samples (the
+            # controller's stale reference) meets the whole span's lateness
+            delay = max(float(gaps.max()) - dt, float(seg[-1] - seg[0]) - gaps.size * dt, 0.0)
     return float((t_zero - t_ref_s) * 1e3), float(delay * 1e3)
 
 
