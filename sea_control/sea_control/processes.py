@@ -19,6 +19,7 @@ __all__ = ["stop_processes", "TEARDOWN_HUNG_RETURNCODE", "STOP_SIGNALS",
            "check_duration", "max_duration_s", "MAX_DURATION_S", "MIN_PERIODS",
            "PLANT_BYTES_PER_SAMPLE", "stop_signals_held", "set_realtime",
            "middleware_above_executor", "realtime_from_env", "rt_environment", "RT_PRIORITY_ENV",
+           "in_background", "realtime_again", "normal_priority",
            "RT_CPUS_ENV", "stat_cpu_ticks", "cpu_snapshot", "window_cpu",
            "thread_group_name", "PARENT_PID_ENV", "die_with_parent", "SLICE_ENV",
            "request_slice", "slice_from_env", "discovery_profile", "DDS_PROFILE_ENV",
@@ -310,6 +311,61 @@ def middleware_above_executor() -> int | None:
     return above
 
 
+def in_background(environ=None) -> bool:
+    """A process that asked for real-time scheduling (``$SEA_RT_PRIORITY``,
+    ``$SEA_RT_CPUS``) and has, for a while, no part in the loop (a controller standing
+    by for another): every thread at normal priority (SCHED_OTHER), off the CPUs it
+    asked for when other CPUs are online, so that the loop's processes, on those
+    CPUs, do not share them with its work. ``realtime_again`` undoes it. True when
+    changed; False when the process asked for nothing or it was not permitted."""
+    environ = os.environ if environ is None else environ
+    if not environ.get(RT_PRIORITY_ENV) and not environ.get(RT_CPUS_ENV):
+        return False
+    asked = environ.get(RT_CPUS_ENV, "")
+    try:
+        rt_cpus = {int(c) for c in asked.split(",")} if asked else set()
+    except ValueError:
+        rt_cpus = set()
+    others = (_online_cpus() or set(range(os.cpu_count() or 1))) - rt_cpus
+    return normal_priority(os.getpid(), others or None) > 0
+
+
+def normal_priority(pid: int, cpus=None) -> int:
+    """Every thread of ``pid`` at SCHED_OTHER (and on ``cpus``, when given); returns
+    how many were changed (a thread that ended meanwhile, or one not permitted, is
+    left out)."""
+    changed = 0
+    for tid in _threads(pid):
+        try:
+            os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
+            if cpus:
+                os.sched_setaffinity(tid, cpus)
+            changed += 1
+        except OSError:
+            pass
+    return changed
+
+
+def _online_cpus() -> set[int]:
+    """The CPUs online (/sys/devices/system/cpu/online: '0-1', '0,2-3')."""
+    cpus: set[int] = set()
+    text = _read("/sys/devices/system/cpu/online") or ""
+    for part in text.strip().split(","):
+        if part:
+            lo, _, hi = part.partition("-")
+            cpus.update(range(int(lo), int(hi or lo) + 1))
+    return cpus
+
+
+def realtime_again(environ=None) -> str | None:
+    """The real-time scheduling the process asked for, as the node runner gives it
+    once its nodes exist (``realtime_from_env``, then ``middleware_above_executor``):
+    after ``in_background``. None when granted or not asked for, else why not."""
+    why = realtime_from_env(environ)
+    middleware_above_executor()
+    return why
+
+
 # -- CPU time from /proc ---------------------------------------------------------------
 def stat_cpu_ticks(text: str) -> int:
     """utime + stime [clock ticks] of one /proc/<pid>/stat or /proc/<pid>/task/<tid>/stat
@@ -440,9 +496,5 @@ def _killed_wait(p: subprocess.Popen) -> None:
         return
     except subprocess.TimeoutExpired:
         pass
-    for tid in _threads(p.pid):
-        try:
-            os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
-        except OSError:
-            pass
+    normal_priority(p.pid)
     p.wait()

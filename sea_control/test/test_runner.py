@@ -225,6 +225,48 @@ def test_real_time_scheduling_is_taken_from_the_environment():
     assert realtime_from_env({}) is None
 
 
+BACKGROUND = """
+import json, os, threading, time
+from sea_control.processes import in_background, realtime_again, realtime_from_env
+why = realtime_from_env()
+t = threading.Thread(target=time.sleep, args=(2,))
+t.start()
+def seen():
+    return [[os.sched_getscheduler(i) == os.SCHED_FIFO, os.sched_getparam(i).sched_priority,
+             sorted(os.sched_getaffinity(i))] for i in (0, t.native_id)]
+rt = seen()
+changed = in_background()
+background = seen()
+again = realtime_again()
+print(json.dumps([why, rt, changed, background, again, seen()]))
+"""
+
+
+def test_a_process_out_of_the_loop_for_a_while_leaves_its_real_time_scheduling_and_takes_it_back():
+    """A real-time process standing by (a second controller): every thread at normal
+    priority, off the CPU it asked for (the loop's), then back to what it asked for,
+    its middleware threads one above its executor as the runner gives them. A
+    process that asked for nothing is left as it is."""
+    from sea_control.processes import in_background, rt_environment
+    assert in_background({}) is False
+    online = sorted(os.sched_getaffinity(0))
+    if len(online) < 2:
+        pytest.skip("one CPU: nothing to move off")
+    cpu = online[-1]
+    out = subprocess.run([sys.executable, "-c", BACKGROUND], capture_output=True, text=True,
+                         timeout=30, env=rt_environment(os.environ, 12, {cpu}))
+    assert out.returncode == 0, out.stderr
+    why, rt, changed, background, again, restored = json.loads(out.stdout)
+    if why is not None:
+        pytest.skip(f"SCHED_FIFO not permitted here: {why}")
+    assert rt == [[True, 12, [cpu]], [True, 12, [cpu]]]
+    assert changed is True
+    others = [c for c in online if c != cpu]
+    assert background == [[False, 0, others], [False, 0, others]]
+    assert again is None
+    assert restored == [[True, 12, [cpu]], [True, 13, [cpu]]]
+
+
 def test_a_node_started_by_its_console_script_runs_blas_on_one_thread_unless_told():
     """entry (every console script) sets OPENBLAS_NUM_THREADS=1 before numpy loads,
     keeping a value the user exported."""

@@ -18,6 +18,7 @@ from rclpy.parameter import Parameter  # noqa: E402
 
 from sea_control.dob import DisturbanceObserver  # noqa: E402
 from sea_control.force_controller import ForceController, SolverStatus  # noqa: E402
+from sea_control.nodes import controller_node  # noqa: E402
 from sea_control.nodes.controller_node import ControllerNode  # noqa: E402
 from sea_control.nominal_model import NominalPlant  # noqa: E402
 from sea_control.safety import Level, without_dob  # noqa: E402
@@ -259,6 +260,11 @@ def test_a_controller_whose_states_name_another_stands_by_then_takes_a_new_run(
     one: it answers from its sample 0, its laws from zero torque as a fresh
     controller's."""
     steps = counting_law_steps(monkeypatch)
+    scheduling = []   # a real-time one stands by off the loop's scheduling, then back
+    monkeypatch.setattr(controller_node, "in_background",
+                        lambda: scheduling.append("background") or True)
+    monkeypatch.setattr(controller_node, "realtime_again",
+                        lambda: scheduling.append("realtime") and None)
     h = Harness(*ros, cfg, scenario("1"), mode="mpc")
     K = cfg.plant.spring_stiffness
     for k in range(30):
@@ -270,6 +276,7 @@ def test_a_controller_whose_states_name_another_stands_by_then_takes_a_new_run(
             spin_until(h.ex, lambda: h.ctl.stats.totals.get("standby_state", 0)
                        >= k + 1 + (named == ""))
     assert h.commands == {} and steps == []
+    assert scheduling == ["background"]
     level, text = h.ctl._diag_level()
     assert level == Level.ERROR and "another controller drives" in text \
         and "/controller#a" in text, text
@@ -294,6 +301,7 @@ def test_a_controller_whose_states_name_another_stands_by_then_takes_a_new_run(
         assert (cmd.motor_torque, cmd.solver_status) == (want.motor_torque,
                                                          int(want.solver_status)), k
     assert not h.ctl.standby.standing_by and len(steps) >= 20
+    assert scheduling == ["background", "realtime"]
     h.step(20, run_id=RUN_B, estimate=False, named=h.ctl.controller_id)   # armed with it
 
 

@@ -20,7 +20,9 @@ what ran. Each command is signed with the controller's identity (docs/safety.md,
 A controller whose states name another controller (``ActuatorState.controller_id``,
 the one the actuator follows) stands by (``safety.CommanderStandby``): it takes no
 state into its laws and publishes nothing, reporting ERROR, until a new run it may
-arm.
+arm. A real-time one (``$SEA_RT_PRIORITY``, bringup --rt) stands by at normal
+priority off its real-time cores (``processes.in_background``) and takes its
+real-time scheduling back when it drives again.
 
 A lifecycle node (sea_control.nodes.lifecycle.ManagedNode): configure builds the
 laws (the QP) from the validated parameters; only while ``active`` does it
@@ -51,6 +53,7 @@ from sea_control.nodes.said_after import SaidAfter
 from sea_control.nodes.timers import steady_timer
 from sea_control.safety import CommanderStandby, Level, sole_publisher, writer_identity
 from sea_control.nodes.reference_inputs import ReferenceInputs
+from sea_control.processes import in_background, realtime_again
 from sea_control.topics import COMMAND, DISTURBANCE, REFERENCE, STATE, control_qos, input_qos
 from sea_msgs.msg import ActuatorState, DisturbanceEstimate, MotorTorqueCommand
 
@@ -85,6 +88,7 @@ class ControllerNode(ParametersOffLoop, ManagedNode):
                                 reference_source=self.reference_source)
         self.controller_id = writer_identity(self.get_fully_qualified_name())
         self.standby = CommanderStandby(self.controller_id)
+        self._in_background = False   # standing by, off the real-time scheduling asked for
         self.params.add_check(self._check_mode_param)
         self.add_post_set_parameters_callback(self._apply_mode)
 
@@ -232,10 +236,17 @@ class ControllerNode(ParametersOffLoop, ManagedNode):
                 # from zero torque when it drives again (a new run restarts the laws
                 # too); and no state-timeout zero command meanwhile
                 self.loop.hold_zero()
+                # a real-time process that drives nothing leaves the loop's cores and
+                # priorities to the controller that drives
+                self._in_background = in_background()
                 self._say()
                 self.get_logger().error(self.standby.health()[1], throttle_duration_sec=1.0)
             return
         if was_standing_by:
+            if self._in_background:
+                self._in_background = False
+                if (why := realtime_again()) is not None:
+                    self.get_logger().warn(why)
             self.get_logger().info(f"run {msg.run_id:08x}: no other controller left, "
                                    "answering its states", throttle_duration_sec=1.0)
         if not self.is_active:
