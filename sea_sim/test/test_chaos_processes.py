@@ -229,3 +229,25 @@ def test_the_reference_which_has_no_stand_in_outranks_the_dob_which_has_one():
     # observer; they share the cores off the critical path (bringup.RT_PRIORITY)
     assert RT_PRIORITY["reference"] > RT_PRIORITY["dob"]
     assert RT_PRIORITY["controller"] > RT_PRIORITY["reference"]
+
+
+def test_a_domains_dead_shared_memory_ports_are_removed_and_a_held_one_kept(tmp_path):
+    import fcntl
+    base = 7400 + 250 * 5
+    dead, held, orphan, other = base + 11, base + 13, base + 15, base + 250 + 11
+    for port in (dead, held, other):
+        for name in (f"fastrtps_port{port}", f"fastrtps_port{port}_el",
+                     f"sem.fastrtps_port{port}_mutex"):
+            (tmp_path / name).write_bytes(b"")
+    # a port whose lock file is gone (Fast DDS's own clean-up leaves it)
+    (tmp_path / f"fastrtps_port{orphan}").write_bytes(b"")
+    (tmp_path / f"sem.fastrtps_port{orphan}_mutex").write_bytes(b"")
+    (tmp_path / "fastrtps_0123456789abcdef").write_bytes(b"")   # a segment: not a port
+    with open(tmp_path / f"fastrtps_port{held}_el", "ab") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)   # a live participant's listener
+        assert processes.clear_dead_ports(5, tmp_path) == [dead, orphan]
+    left = sorted(p.name for p in tmp_path.iterdir())
+    assert left == sorted([f"fastrtps_port{held}", f"fastrtps_port{held}_el",
+                           f"sem.fastrtps_port{held}_mutex", f"fastrtps_port{other}",
+                           f"fastrtps_port{other}_el", f"sem.fastrtps_port{other}_mutex",
+                           "fastrtps_0123456789abcdef"])

@@ -8,7 +8,9 @@ bench stops them all.
 from __future__ import annotations
 
 import contextlib
+import fcntl
 import os
+import re
 import signal
 import subprocess
 from pathlib import Path
@@ -17,7 +19,7 @@ from sea_control.processes import PARENT_PID_ENV, rt_environment, stop_processes
 
 __all__ = ["LIVE", "RT", "RT_ROLES", "use_rt", "above_the_loop", "popen", "kill_now", "stop", "stop_all",
            "busy_processes", "find_orphans", "kill_orphans", "cmdline", "udp_ports",
-           "DomainAllocator", "ChannelAllocator", "Given"]
+           "DomainAllocator", "ChannelAllocator", "Given", "clear_dead_ports"]
 
 LIVE: list[subprocess.Popen] = []   # every process this bench started and not yet reaped
 
@@ -208,6 +210,52 @@ def kill_orphans(pids) -> None:
             os.kill(pid, signal.SIGKILL)
         except (ProcessLookupError, PermissionError):
             pass
+
+
+_PORT_FILE = re.compile(r"^(?:sem\.)?fastrtps_port(\d+)(?:_el|_sl|_mutex)?$")
+
+
+def _locked(path: Path) -> bool:
+    """Whether a live process holds ``path``'s lock (Fast DDS's port lock files)."""
+    try:
+        with open(path, "ab") as f:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            fcntl.flock(f, fcntl.LOCK_UN)
+        return False
+    except OSError:
+        return True
+
+
+def clear_dead_ports(domain: int, shm: Path = Path("/dev/shm")) -> list[int]:
+    """Remove the Fast DDS shared-memory ports of ROS_DOMAIN_ID ``domain`` (port
+    numbers 7400 + 250 d ... + 250: the files fastrtps_port<n>, its _el/_sl lock
+    files and its sem.…_mutex) that no live process holds; returns their numbers.
+
+    Why: the bench SIGKILLs nodes, and a process killed with a port open leaves it
+    behind, its mutex possibly held for ever; a later participant given that port
+    number opens the dead one (Fast DDS's own clean-up, ``fastdds shm clean``, skips
+    a port whose lock file is gone). Called for a domain the bench has just
+    allocated, whose UDP ports no process holds; a port whose lock a process holds
+    is left."""
+    base = 7400 + 250 * int(domain)
+    ports: dict[int, list[Path]] = {}
+    try:
+        names = os.listdir(shm)
+    except OSError:
+        return []
+    for name in names:
+        m = _PORT_FILE.match(name)
+        if m and base <= int(m.group(1)) < base + 250:
+            ports.setdefault(int(m.group(1)), []).append(shm / name)
+    cleared = []
+    for port, files in sorted(ports.items()):
+        if any(f.name.endswith(("_el", "_sl")) and _locked(f) for f in files):
+            continue
+        for f in files:
+            with contextlib.suppress(OSError):
+                f.unlink()
+        cleared.append(port)
+    return cleared
 
 
 class Given:

@@ -100,6 +100,8 @@ def _new_case(run: ChaosRun, fault: Fault | None, mode: str, path: str) -> Fault
                            mode=mode, params_file=run.params_file, domain_id=domain,
                            timeout=duration + 60)
     res = Measurements(name=name, mode=mode, path=path, domain=domain)
+    if dead := processes.clear_dead_ports(domain):
+        res.info.append(f"{len(dead)} dead shared-memory port(s) of domain {domain} removed")
     return FaultCase(run, fault, mode, path, res, env, logs, tmp, args, marker)
 
 
