@@ -15,6 +15,7 @@ On a ROS 2 host the same manifests go through rosdep and pip
 """
 from __future__ import annotations
 
+import importlib.util
 import json
 import os
 import re
@@ -103,7 +104,13 @@ def closure(names: list[str]) -> set[str]:
 
 
 def make_view(where: Path, dists: set[str]) -> Path:
-    """A venv with exactly `dists` installed (their files linked); returns its python."""
+    """A venv with exactly `dists` installed (their files linked); returns its python.
+
+    Each module's byte code is linked beside it (pip compiles what it installs; some
+    RECORDs list their __pycache__, the ROS wheels' do not): without it every process
+    in the view compiles numpy, scipy, rclpy... from source, and, under
+    PYTHONDONTWRITEBYTECODE, again in each process. A .pyc in __pycache__ is only
+    ever loaded for its own .py, so this makes nothing importable that was not."""
     venv.create(where, with_pip=False, symlinks=True)
     site = next((where / "lib").glob("python3.*")) / "site-packages"
     for name in sorted(dists):
@@ -115,6 +122,13 @@ def make_view(where: Path, dists: set[str]) -> Path:
                 continue
             dst.parent.mkdir(parents=True, exist_ok=True)
             os.symlink(src, dst)
+            if dst.suffix == ".py":
+                cached = Path(importlib.util.cache_from_source(str(src)))
+                if cached.is_file():
+                    target = Path(importlib.util.cache_from_source(str(dst)))
+                    target.parent.mkdir(exist_ok=True)
+                    if not target.exists():
+                        os.symlink(cached, target)
     return where / "bin" / "python"
 
 
@@ -193,8 +207,11 @@ def recording(views, tmp_path_factory, new_domain_id) -> Path:
     python, domain = str(views["sim"]), new_domain_id()
     env = view_env(views["sim"].parent.parent, ("sea_msgs", "sea_control", "sea_sim"), domain)
     out = tmp_path_factory.mktemp("recorded") / "run.mcap"
+    # 0.3 s (300 periods): what is checked is that the view's graph starts, runs in
+    # lockstep to its end and writes a recording the robot's view can score; none of
+    # that depends on how long the run is (each further second is ~3 s of wall time)
     run = subprocess.run([python, "-m", "sea_sim.sim.bringup", "--scenario", "1", "--mode", "mpc_dob",
-                          "--clock", "lockstep", "--duration", "1.0", "--record", str(out),
+                          "--clock", "lockstep", "--duration", "0.3", "--record", str(out),
                           "--domain-id", str(domain)],
                          env=env, capture_output=True, text=True, timeout=240, cwd=out.parent)
     assert run.returncode == 0, (run.stdout[-1500:], run.stderr[-3000:])
