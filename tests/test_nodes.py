@@ -157,8 +157,12 @@ def test_controller_killed_plant_goes_to_zero_torque(domain, tmp_path):
     # 50 ms, not the 5 ms default: on a loaded 2-core VM a real-time controller can
     # lag several periods, and the test needs it driving the plant before the kill
     timeout_s = 0.05
+    # 3 s: killed 1.5 s after the start, the plant runs on for ~1.5 s (1500 periods)
+    # without commands, far more than the 100 the assertions need after the last
+    # command plus the timeout; what is checked (zero torque from the timeout on,
+    # every later period counted stale) holds for any length past that
     g = Graph(domain, {
-        "plant": {"clock_mode": "realtime", "scenario": "5.1", "duration_s": 4.0,
+        "plant": {"clock_mode": "realtime", "scenario": "5.1", "duration_s": 3.0,
                   "result_path": str(result), "safety.command_timeout_s": timeout_s},
         "reference": {"scenario": "5.1"},
         "dob": {"clock_mode": "realtime"},
