@@ -204,17 +204,18 @@ def test_every_documented_command_works_as_pasted(tmp_path, new_domain_id):
         if c[1].startswith("make "):
             verdicts[c] = check_make(c[1].split())
         elif c in tools:
-            verdicts[c] = check_tool(c[1].split(), env)
+            pass  # in the pool below, beside the nodes (each is a process start-up)
         elif c[1].split()[1:3] == ["python", c[1].split()[2]] and \
                 c[1].split()[2].startswith("examples/"):
             verdicts[c] = check_example(c[1].split())
         elif c not in modules and c not in nodes:
             verdicts[c] = "not a kind of command this test knows: add it here"
-    with ThreadPoolExecutor(max_workers=len(nodes) + 1) as pool:
+    with ThreadPoolExecutor(max_workers=len(nodes) + len(tools) + 1) as pool:
         node_runs = {c: pool.submit(check_node, c[1].split(),
                                     dict(env, ROS_DOMAIN_ID=str(new_domain_id())))
                      for c in nodes}
+        tool_runs = {c: pool.submit(check_tool, c[1].split(), env) for c in tools}
         verdicts.update(zip(modules, check_python_modules([c[1].split() for c in modules], env)))
-        verdicts.update({c: run.result() for c, run in node_runs.items()})
+        verdicts.update({c: run.result() for c, run in {**node_runs, **tool_runs}.items()})
     failures = [f"{page}: `{cmd}`: {why}" for (page, cmd), why in sorted(verdicts.items()) if why]
     assert not failures, "\n".join(failures)
