@@ -15,7 +15,6 @@ On a ROS 2 host the same manifests go through rosdep and pip
 """
 from __future__ import annotations
 
-import importlib.util
 import json
 import os
 import re
@@ -122,13 +121,13 @@ def make_view(where: Path, dists: set[str]) -> Path:
                 continue
             dst.parent.mkdir(parents=True, exist_ok=True)
             os.symlink(src, dst)
-            if dst.suffix == ".py":
-                cached = Path(importlib.util.cache_from_source(str(src)))
-                if cached.is_file():
-                    target = Path(importlib.util.cache_from_source(str(dst)))
+            if dst.suffix == ".py":  # where pip puts it, whatever sys.pycache_prefix says
+                pyc = f"{src.stem}.{sys.implementation.cache_tag}.pyc"
+                cached = src.parent / "__pycache__" / pyc
+                target = dst.parent / "__pycache__" / pyc
+                if cached.is_file() and not target.exists():
                     target.parent.mkdir(exist_ok=True)
-                    if not target.exists():
-                        os.symlink(cached, target)
+                    os.symlink(cached, target)
     return where / "bin" / "python"
 
 
