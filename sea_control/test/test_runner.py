@@ -267,6 +267,53 @@ def test_a_process_out_of_the_loop_for_a_while_leaves_its_real_time_scheduling_a
     assert restored == [[True, 12, [cpu]], [True, 13, [cpu]]]
 
 
+SCHEDULING_OF = """
+import json, os, sys
+from rclpy.node import Node
+from sea_control.nodes.runner import run_nodes
+
+class Probe(Node):
+    realtime_once_driving = {once}
+    def __init__(self):
+        super().__init__("probe")
+        self.done = False
+        self.create_timer(0.05, self.look)
+    def look(self):
+        if not self.done:
+            self.done = True
+            print(json.dumps([os.sched_getscheduler(0) == os.SCHED_FIFO,
+                              getattr(self, "scheduling_owned", None),
+                              sorted(os.sched_getaffinity(0))]), flush=True)
+
+sys.exit(run_nodes([Probe], ["--ros-args"], until=lambda nodes: nodes[0].done))
+"""
+
+
+@pytest.mark.ros
+def test_a_process_of_controllers_alone_is_left_its_scheduling_until_one_drives(domain):
+    """The runner gives a node process the real-time scheduling asked for once its
+    nodes exist, except a process whose nodes all take it once they drive
+    (``realtime_once_driving``, the controller): that one stays at normal priority,
+    off the CPUs asked for, and its nodes own the switch (``scheduling_owned``)."""
+    from sea_control.processes import rt_environment
+    online = sorted(os.sched_getaffinity(0))
+    cpu = online[-1]
+    env = rt_environment({**os.environ, "ROS_DOMAIN_ID": str(domain),
+                          "ROS_AUTOMATIC_DISCOVERY_RANGE": "OFF"}, 12, {cpu})
+    seen = {}
+    for once in (False, True):
+        out = subprocess.run([sys.executable, "-c", SCHEDULING_OF.format(once=once)],
+                             capture_output=True, text=True, timeout=60, env=env)
+        assert out.returncode == 0, out.stderr
+        if "not set" in out.stderr:
+            pytest.skip(f"SCHED_FIFO not permitted here: {out.stderr.strip()}")
+        seen[once] = json.loads(out.stdout.strip().splitlines()[-1])
+    assert seen[False] == [True, None, [cpu]]
+    assert seen[True][:2] == [False, True]
+    if len(online) > 1:
+        assert cpu not in seen[True][2]
+
+
 def test_a_node_started_by_its_console_script_runs_blas_on_one_thread_unless_told():
     """entry (every console script) sets OPENBLAS_NUM_THREADS=1 before numpy loads,
     keeping a value the user exported."""

@@ -266,6 +266,7 @@ def test_a_controller_whose_states_name_another_stands_by_then_takes_a_new_run(
     monkeypatch.setattr(controller_node, "realtime_again",
                         lambda: scheduling.append("realtime") and None)
     h = Harness(*ros, cfg, scenario("1"), mode="mpc")
+    h.ctl.scheduling_owned = True   # as the node runner leaves it to a process of its own
     K = cfg.plant.spring_stiffness
     for k in range(30):
         for named in ("/controller#a", "") if k == 29 else ("/controller#a",):
@@ -276,7 +277,7 @@ def test_a_controller_whose_states_name_another_stands_by_then_takes_a_new_run(
             spin_until(h.ex, lambda: h.ctl.stats.totals.get("standby_state", 0)
                        >= k + 1 + (named == ""))
     assert h.commands == {} and steps == []
-    assert scheduling == ["background"]
+    assert scheduling == []   # it never drove: still in the background the runner left it in
     level, text = h.ctl._diag_level()
     assert level == Level.ERROR and "another controller drives" in text \
         and "/controller#a" in text, text
@@ -301,8 +302,13 @@ def test_a_controller_whose_states_name_another_stands_by_then_takes_a_new_run(
         assert (cmd.motor_torque, cmd.solver_status) == (want.motor_torque,
                                                          int(want.solver_status)), k
     assert not h.ctl.standby.standing_by and len(steps) >= 20
-    assert scheduling == ["background", "realtime"]
+    assert scheduling == ["realtime"]   # never driven before: background since its start
     h.step(20, run_id=RUN_B, estimate=False, named=h.ctl.controller_id)   # armed with it
+    # a later run another controller armed: it stands by again, off the loop's scheduling
+    h.state_pub.publish(ActuatorState(seq=0, run_id=RUN_B + 1, valid=True, deflection=1e-3,
+                                      controller_id="/controller#a"))
+    spin_until(h.ex, lambda: h.ctl.standby.standing_by)
+    assert scheduling == ["realtime", "background"]
 
 
 def test_a_standing_by_controller_sends_the_plant_nothing(ros, scenario, monkeypatch):

@@ -20,9 +20,12 @@ what ran. Each command is signed with the controller's identity (docs/safety.md,
 A controller whose states name another controller (``ActuatorState.controller_id``,
 the one the actuator follows) stands by (``safety.CommanderStandby``): it takes no
 state into its laws and publishes nothing, reporting ERROR, until a new run it may
-arm. A real-time one (``$SEA_RT_PRIORITY``, bringup --rt) stands by at normal
-priority off its real-time cores (``processes.in_background``) and takes its
-real-time scheduling back when it drives again.
+arm. A controller alone in its process (``realtime_once_driving``: the node runner
+leaves that process's scheduling to it) takes the real-time scheduling asked for
+(``$SEA_RT_PRIORITY``, bringup --rt) only once it drives, and leaves it while it
+stands by (``processes.in_background``: normal priority, off the loop's cores), so
+that neither a newcomer's start (its discovery work) nor its standing by takes the
+loop's cores and priorities from the controller that drives.
 
 A lifecycle node (sea_control.nodes.lifecycle.ManagedNode): configure builds the
 laws (the QP) from the validated parameters; only while ``active`` does it
@@ -66,6 +69,10 @@ LOCAL_WATCH_PERIOD_S = 0.1
 
 class ControllerNode(ParametersOffLoop, ManagedNode):
     node_name = "controller"   # what sea_control.nodes.runner calls it in errors
+    # a process holding only controllers: the runner leaves its real-time scheduling
+    # to them (``scheduling_owned``), taken once one drives (``_drives``)
+    realtime_once_driving = True
+    scheduling_owned = False
 
     def __init__(self, **kwargs):
         super().__init__("controller", start_parameter_services=False, **kwargs)
@@ -88,7 +95,7 @@ class ControllerNode(ParametersOffLoop, ManagedNode):
                                 reference_source=self.reference_source)
         self.controller_id = writer_identity(self.get_fully_qualified_name())
         self.standby = CommanderStandby(self.controller_id)
-        self._in_background = False   # standing by, off the real-time scheduling asked for
+        self._realtime = False   # (scheduling_owned) the real-time scheduling asked for taken
         self.params.add_check(self._check_mode_param)
         self.add_post_set_parameters_callback(self._apply_mode)
 
@@ -236,27 +243,34 @@ class ControllerNode(ParametersOffLoop, ManagedNode):
                 # from zero torque when it drives again (a new run restarts the laws
                 # too); and no state-timeout zero command meanwhile
                 self.loop.hold_zero()
-                # a real-time process that drives nothing leaves the loop's cores and
-                # priorities to the controller that drives
-                self._in_background = in_background()
+                self._drives(False)
                 self._say()
                 self.get_logger().error(self.standby.health()[1], throttle_duration_sec=1.0)
             return
         if was_standing_by:
-            if self._in_background:
-                self._in_background = False
-                if (why := realtime_again()) is not None:
-                    self.get_logger().warn(why)
             self.get_logger().info(f"run {msg.run_id:08x}: no other controller left, "
                                    "answering its states", throttle_duration_sec=1.0)
         if not self.is_active:
             self.stats.count("inactive_state")
             self._publish(self.loop.hold_zero(msg.seq, msg.run_id), now=True)
             return
+        self._drives(True)
         self._publish(self.loop.offer_state(
             msg.seq, msg.deflection, msg.applied_motor_torque, msg.answered_command_seq,
             msg.valid, msg.run_id, tag=msg.header, link_angle_rad=msg.link_angle,
             link_velocity_rad_s=msg.link_velocity))
+
+    def _drives(self, driving: bool) -> None:
+        """With ``scheduling_owned``: the real-time scheduling asked for while this
+        controller drives the actuator, normal priority off the loop's cores while it
+        does not (it stands by, or it has not driven yet)."""
+        if not self.scheduling_owned or driving == self._realtime:
+            return
+        self._realtime = driving
+        if not driving:
+            in_background()
+        elif (why := realtime_again()) is not None:
+            self.get_logger().warn(why)
 
     def _sole_commander(self) -> bool:
         return self.count_publishers(COMMAND) <= 1

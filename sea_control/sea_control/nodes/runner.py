@@ -35,8 +35,8 @@ from rclpy.signals import SignalHandlerOptions
 
 from sea_control.nodes import intra, lifecycle, stamps, wire
 from sea_control.processes import (STOP_SIGNALS, die_with_parent, discovery_profile,
-                                   middleware_above_executor, realtime_from_env,
-                                   slice_from_env)
+                                   in_background, middleware_above_executor,
+                                   realtime_from_env, slice_from_env)
 
 __all__ = ["make_executor", "run_node", "run_nodes", "start_nodes", "StartFailed",
            "stop_signal", "startup_failure", "node_label", "CONFIG_ERROR_EXIT"]
@@ -231,10 +231,19 @@ def _run(factories, args, executor, until) -> int:
         ex.add_node(n)
     # the nodes exist, their imports and configure done: the real-time scheduling this
     # process was asked for ($SEA_RT_PRIORITY, $SEA_RT_CPUS), then the middleware's
-    # threads above the executor's (bringup --rt may have set this one's already)
-    if (why := realtime_from_env()) is not None:
-        print(f"{','.join(labels)}: warning: {why}", file=sys.stderr, flush=True)
-    middleware_above_executor()
+    # threads above the executor's (bringup --rt may have set this one's already).
+    # A process of controllers alone leaves it to them: taken once one drives
+    # (ControllerNode), so a controller that never drives (a second one standing by)
+    # and any one's start (its discovery work, in threads above its executor) stay
+    # off the loop's cores meanwhile
+    if nodes and all(getattr(n, "realtime_once_driving", False) for n in nodes):
+        for n in nodes:
+            n.scheduling_owned = True
+        in_background()
+    else:
+        if (why := realtime_from_env()) is not None:
+            print(f"{','.join(labels)}: warning: {why}", file=sys.stderr, flush=True)
+        middleware_above_executor()
     # Nodes with a real-time tick (the plant) expose next_deadline()/on_deadline():
     # this loop is their absolute-deadline timing loop.
     timed = [n for n in nodes if hasattr(n, "next_deadline")]
