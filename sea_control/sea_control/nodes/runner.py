@@ -200,6 +200,12 @@ def _run(factories, args, executor, until) -> int:
     # before rclpy.init: the middleware's threads, created there, inherit it
     if (why := slice_from_env()) is not None:
         print(f"{','.join(labels)}: warning: {why}", file=sys.stderr, flush=True)
+    # a process of controllers alone starts off the loop's cores, its middleware's
+    # threads (created from here on) with it: its scheduling is theirs (below)
+    deferred = bool(factories) and all(getattr(f, "realtime_once_driving", False)
+                                       for f in factories)
+    if deferred:
+        in_background()
     # before rclpy.init: the participant announces itself every 0.1 s, so a node
     # that joins the running graph (a restart, an intruder) is matched within
     # tenths of a second, not Fast DDS's 3 s (processes.discovery_profile)
@@ -236,10 +242,9 @@ def _run(factories, args, executor, until) -> int:
     # (ControllerNode), so a controller that never drives (a second one standing by)
     # and any one's start (its discovery work, in threads above its executor) stay
     # off the loop's cores meanwhile
-    if nodes and all(getattr(n, "realtime_once_driving", False) for n in nodes):
+    if deferred:
         for n in nodes:
             n.scheduling_owned = True
-        in_background()
     else:
         if (why := realtime_from_env()) is not None:
             print(f"{','.join(labels)}: warning: {why}", file=sys.stderr, flush=True)
