@@ -285,33 +285,37 @@ class Probe(Node):
                               getattr(self, "scheduling_owned", None),
                               sorted(os.sched_getaffinity(0))]), flush=True)
 
-sys.exit(run_nodes([Probe], ["--ros-args"], until=lambda nodes: nodes[0].done))
+sys.exit(run_nodes([Probe] * {count}, ["--ros-args"],
+                   until=lambda nodes: all(n.done for n in nodes)))
 """
 
 
 @pytest.mark.ros
-def test_a_process_of_controllers_alone_is_left_its_scheduling_until_one_drives(domain):
+def test_a_process_of_a_controller_alone_is_left_its_scheduling_until_it_drives(domain):
     """The runner gives a node process the real-time scheduling asked for once its
-    nodes exist, except a process whose nodes all take it once they drive
+    nodes exist, except a process whose one node takes it once it drives
     (``realtime_once_driving``, the controller): that one stays at normal priority,
-    off the CPUs asked for, and its nodes own the switch (``scheduling_owned``)."""
+    off the CPUs asked for, and its node owns the switch (``scheduling_owned``); two
+    such nodes in one process do not (one could stand by while the other drives)."""
     from sea_control.processes import rt_environment
     online = sorted(os.sched_getaffinity(0))
     cpu = online[-1]
     env = rt_environment({**os.environ, "ROS_DOMAIN_ID": str(domain),
                           "ROS_AUTOMATIC_DISCOVERY_RANGE": "OFF"}, 12, {cpu})
     seen = {}
-    for once in (False, True):
-        out = subprocess.run([sys.executable, "-c", SCHEDULING_OF.format(once=once)],
-                             capture_output=True, text=True, timeout=60, env=env)
+    for once, count in ((False, 1), (True, 1), (True, 2)):
+        code = SCHEDULING_OF.format(once=once, count=count)
+        out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                             timeout=60, env=env)
         assert out.returncode == 0, out.stderr
         if "not set" in out.stderr:
             pytest.skip(f"SCHED_FIFO not permitted here: {out.stderr.strip()}")
-        seen[once] = json.loads(out.stdout.strip().splitlines()[-1])
-    assert seen[False] == [True, None, [cpu]]
-    assert seen[True][:2] == [False, True]
+        seen[once, count] = json.loads(out.stdout.strip().splitlines()[-1])
+    assert seen[False, 1] == [True, None, [cpu]]
+    assert seen[True, 1][:2] == [False, True]
     if len(online) > 1:
-        assert cpu not in seen[True][2]
+        assert cpu not in seen[True, 1][2]
+    assert seen[True, 2] == [True, None, [cpu]]   # two: the runner's, as any process
 
 
 def test_a_node_started_by_its_console_script_runs_blas_on_one_thread_unless_told():

@@ -69,8 +69,8 @@ LOCAL_WATCH_PERIOD_S = 0.1
 
 class ControllerNode(ParametersOffLoop, ManagedNode):
     node_name = "controller"   # what sea_control.nodes.runner calls it in errors
-    # a process holding only controllers: the runner leaves its real-time scheduling
-    # to them (``scheduling_owned``), taken once one drives (``_drives``)
+    # a process holding this controller alone: the runner leaves its real-time
+    # scheduling to it (``scheduling_owned``), taken once it drives (``_drives``)
     realtime_once_driving = True
     scheduling_owned = False
 

@@ -200,10 +200,10 @@ def _run(factories, args, executor, until) -> int:
     # before rclpy.init: the middleware's threads, created there, inherit it
     if (why := slice_from_env()) is not None:
         print(f"{','.join(labels)}: warning: {why}", file=sys.stderr, flush=True)
-    # a process of controllers alone starts off the loop's cores, its middleware's
-    # threads (created from here on) with it: its scheduling is theirs (below)
-    deferred = bool(factories) and all(getattr(f, "realtime_once_driving", False)
-                                       for f in factories)
+    # a process of a controller alone starts off the loop's cores, its middleware's
+    # threads (created from here on) with it: its scheduling is the controller's
+    # (below). Alone: two nodes could each want another (one drives, one stands by)
+    deferred = len(factories) == 1 and getattr(factories[0], "realtime_once_driving", False)
     if deferred:
         in_background()
     # before rclpy.init: the participant announces itself every 0.1 s, so a node
@@ -238,13 +238,12 @@ def _run(factories, args, executor, until) -> int:
     # the nodes exist, their imports and configure done: the real-time scheduling this
     # process was asked for ($SEA_RT_PRIORITY, $SEA_RT_CPUS), then the middleware's
     # threads above the executor's (bringup --rt may have set this one's already).
-    # A process of controllers alone leaves it to them: taken once one drives
-    # (ControllerNode), so a controller that never drives (a second one standing by)
-    # and any one's start (its discovery work, in threads above its executor) stay
-    # off the loop's cores meanwhile
+    # A process of a controller alone leaves it to the controller: taken once it
+    # drives (ControllerNode), so a controller that never drives (a second one
+    # standing by) and its start (its discovery work, in threads above its executor)
+    # stay off the loop's cores meanwhile
     if deferred:
-        for n in nodes:
-            n.scheduling_owned = True
+        nodes[0].scheduling_owned = True
     else:
         if (why := realtime_from_env()) is not None:
             print(f"{','.join(labels)}: warning: {why}", file=sys.stderr, flush=True)
