@@ -254,7 +254,8 @@ def rt_environment(environ, priority: int | None, cpus=None) -> dict:
 def realtime_from_env(environ=None) -> str | None:
     """``$SEA_RT_PRIORITY`` (SCHED_FIFO 1..99) and ``$SEA_RT_CPUS`` (CPU numbers, comma
     separated) for every thread of this process, taken by the process itself once
-    its nodes exist (``runner``): its imports and configure, seconds of CPU at start,
+    its nodes exist (``runner``; a process of a controller alone once it drives,
+    ``realtime_again``): its imports and configure, seconds of CPU at start,
     run at normal priority, where they cannot starve the host's kernel threads
     (the network's softirq work among them). None when unset or granted, else one
     line saying why not (the process runs on as it is)."""
@@ -269,7 +270,7 @@ def realtime_from_env(environ=None) -> str | None:
     except ValueError:
         return f"${RT_PRIORITY_ENV} {text!r}: a SCHED_FIFO priority from 1 to 99"
     try:
-        cpus = {int(c) for c in cpus_text.split(",")} if cpus_text else None
+        cpus = _asked_cpus(cpus_text) or None
     except ValueError:
         return f"${RT_CPUS_ENV} {cpus_text!r}: CPU numbers separated by commas"
     try:
@@ -311,6 +312,12 @@ def middleware_above_executor() -> int | None:
     return above
 
 
+def _asked_cpus(text: str) -> set[int]:
+    """The CPUs of a ``$SEA_RT_CPUS`` value ('1', '2,3'; empty: none). ValueError
+    for one that is not a list of numbers."""
+    return {int(c) for c in text.split(",")} if text else set()
+
+
 def in_background(environ=None) -> bool:
     """A process that asked for real-time scheduling (``$SEA_RT_PRIORITY``,
     ``$SEA_RT_CPUS``) and has, for a while, no part in the loop (a controller standing
@@ -321,10 +328,9 @@ def in_background(environ=None) -> bool:
     environ = os.environ if environ is None else environ
     if not environ.get(RT_PRIORITY_ENV) and not environ.get(RT_CPUS_ENV):
         return False
-    asked = environ.get(RT_CPUS_ENV, "")
     try:
-        rt_cpus = {int(c) for c in asked.split(",")} if asked else set()
-    except ValueError:
+        rt_cpus = _asked_cpus(environ.get(RT_CPUS_ENV, ""))
+    except ValueError:   # realtime_from_env says so; nothing to move off
         rt_cpus = set()
     others = (_online_cpus() or set(range(os.cpu_count() or 1))) - rt_cpus
     return normal_priority(os.getpid(), others or None) > 0
