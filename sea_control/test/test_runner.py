@@ -468,3 +468,38 @@ def test_a_killed_process_that_does_not_end_is_taken_out_of_real_time(monkeypatc
         child.kill()
         child.wait()
         child.stdout.close()
+
+
+FROZEN_PROBE = """
+import gc, json, sys
+from rclpy.node import Node
+from sea_control.nodes.runner import run_nodes
+
+class Probe(Node):
+    def __init__(self):
+        super().__init__("heap_probe")
+        self.done = False
+        self.create_timer(0.05, self.look)
+    def look(self):
+        if not self.done:
+            self.done = True
+            print(json.dumps([gc.get_freeze_count(), len(gc.get_objects())]), flush=True)
+
+sys.exit(run_nodes([Probe], ["--ros-args"], until=lambda nodes: nodes[0].done))
+"""
+
+
+@pytest.mark.ros
+def test_a_node_process_starts_its_loop_with_the_start_up_heap_frozen(domain):
+    """Once its nodes exist, the runner freezes what the collector tracks
+    (sea_control.heap.settle): a collection in the loop walks only what the run
+    allocated since, not the tens of thousands of objects rclpy, numpy and the node
+    left from start-up."""
+    out = subprocess.run([sys.executable, "-c", FROZEN_PROBE], capture_output=True,
+                         text=True, timeout=60,
+                         env=dict(os.environ, ROS_DOMAIN_ID=str(domain),
+                                  ROS_AUTOMATIC_DISCOVERY_RANGE="OFF"))
+    assert out.returncode == 0, out.stderr
+    frozen, tracked = json.loads(out.stdout.strip().splitlines()[-1])
+    assert frozen > 20000, frozen        # rclpy and numpy alone leave more than this
+    assert tracked < frozen / 10, (tracked, frozen)

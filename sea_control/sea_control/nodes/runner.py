@@ -33,6 +33,7 @@ from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.signals import SignalHandlerOptions
 
+from sea_control import heap
 from sea_control.nodes import intra, lifecycle, stamps, wire
 from sea_control.processes import (STOP_SIGNALS, die_with_parent, discovery_profile,
                                    in_background, middleware_above_executor,
@@ -235,6 +236,8 @@ def _run(factories, args, executor, until) -> int:
     ex = make_executor(executor)
     for n in nodes:
         ex.add_node(n)
+    # start-up's heap frozen (sea_control.heap): no collection in the loop walks it
+    heap.settle()
     # the nodes exist, their imports and configure done: the real-time scheduling this
     # process was asked for ($SEA_RT_PRIORITY, $SEA_RT_CPUS), then the middleware's
     # threads above the executor's (bringup --rt may have set this one's already).

@@ -42,6 +42,7 @@ from dataclasses import dataclass
 
 import can
 
+from sea_control import heap
 from sea_control.can.bus import open_bus, recv_within
 from sea_control.processes import realtime_from_env
 from sea_control.can.codec import (CommandFrame, FaultFrame, FrameKind, HeartbeatFrame,
@@ -493,8 +494,9 @@ def serve(device, bus, banner: str, duration_s: float | None) -> int:
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
     print(banner, flush=True)
-    # the scheduling asked for ($SEA_RT_PRIORITY, as a node process takes it), now
-    # that the imports are done
+    # now that the imports are done: start-up's heap frozen (sea_control.heap), then
+    # the scheduling asked for ($SEA_RT_PRIORITY, as a node process takes it)
+    heap.settle()
     if (why := realtime_from_env()) is not None:
         print(f"warning: {why}", file=sys.stderr, flush=True)
     try:
