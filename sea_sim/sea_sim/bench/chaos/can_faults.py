@@ -4,8 +4,8 @@ made unreachable, so that every send of the driver raises, as an unplugged adapt
 do), each followed, once the bus is back, by RESET_AFTER_S of the latched zero torque
 and the bench's ``~/reset_fault``.
 
-The route is on the run's own group address (``ChannelAllocator``: no other run or
-host process uses it), added with ``ip route`` (root) and removed in a ``finally``.
+The route is the run's own group's (``bus_route.unreachable``: root), its route
+before put back after the fault.
 """
 from __future__ import annotations
 
@@ -15,9 +15,10 @@ import subprocess
 import time
 from pathlib import Path
 
+from sea_sim.bench.chaos.bus_route import unreachable
 from sea_sim.bench.chaos.faults import RESET_AFTER_S, STALL_S
 
-__all__ = ["inject", "unreachable", "driver_log_findings", "BACK_TIMEOUT_S", "RESET_TRIES"]
+__all__ = ["inject", "driver_log_findings", "BACK_TIMEOUT_S", "RESET_TRIES"]
 
 BACK_TIMEOUT_S = 5.0    # the bus must be back (a state after the cause) this soon
 RESET_TRIES = 3         # a refused reset is tried again this often, RESET_AFTER_S / 2 apart
@@ -28,25 +29,6 @@ def _module(case):
         if "sea_sim.sim.can_module" in p.args:
             return p
     raise RuntimeError("no simulated module in this run")
-
-
-class unreachable:
-    """``with unreachable(group):`` the route to the multicast ``group`` (a dotted
-    IPv4 address) is ``unreachable`` inside the block: sends to it fail with
-    EHOSTUNREACH, which python-can's udp_multicast raises as CanOperationError."""
-
-    def __init__(self, group: str):
-        self.route = ["unreachable", f"{group}/32"]
-
-    def __enter__(self):
-        subprocess.run(["ip", "route", "add", *self.route], check=True, capture_output=True,
-                       timeout=5)
-        return self
-
-    def __exit__(self, *exc):
-        subprocess.run(["ip", "route", "del", *self.route], check=False, capture_output=True,
-                       timeout=5)
-        return False
 
 
 def _state_after(monitor, t: float, timeout_s: float) -> float | None:

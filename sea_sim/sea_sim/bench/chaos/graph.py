@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sea_sim.bench.chaos import processes
+from sea_sim.bench.chaos import bus_route, processes
 from sea_sim.bench.chaos.monitor import Monitor
 
 __all__ = ["SECOND_NODES", "start_monitor", "start", "restart", "logged_arming", "wait_armed",
@@ -154,6 +154,11 @@ def _start_can(case) -> Path:
     case.channel = run.channels()
     group, port = case.channel
     case.res.info.append(f"udp_multicast {group}:{port}")
+    # before any bus opens (its members join the group where the route says)
+    route = bus_route.Loopback(group)
+    if (why := route.add()) is not None:
+        case.res.info.append(f"the bus over the default route (not over lo: {why})")
+    case.routes.append(route)
     module = [sys.executable, "-m", "sea_sim.sim.can_module", "--interface", "udp_multicast",
               "--channel", group, "--port", str(port), "--node-id", str(CAN_NODE_ID),
               "--scenario", run.scenario_name]

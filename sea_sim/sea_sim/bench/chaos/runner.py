@@ -61,6 +61,7 @@ class FaultCase:
     extra: list = field(default_factory=list)   # processes that are not nodes of the graph
     monitor: object = None
     channel: tuple | None = None   # CAN path: the run's udp_multicast (group, port)
+    routes: list = field(default_factory=list)   # its bus_route.Loopback, removed at the end
 
     @property
     def name(self) -> str:
@@ -141,6 +142,8 @@ def run_case(fault: Fault | None, mode: str, run: ChaosRun, path: str = "plant")
         forced = processes.stop(list(case.procs.values()) + case.extra)
         if forced:
             res.info.append(f"{len(forced)} process(es) ignored SIGINT at the end, forced")
+        for route in case.routes:
+            route.remove()
         if busy:
             processes.kill_now(busy)
         if case.monitor is not None:
