@@ -8,7 +8,8 @@ from __future__ import annotations
 import functools
 
 import numpy as np
-import scipy.signal as signal
+
+from sea_control.lti_convert import bilinear, lfiltic
 
 __all__ = ["DiscreteFilter", "tustin"]
 
@@ -33,7 +34,7 @@ def tustin(num, den, dt: float) -> "DiscreteFilter":
 def _bilinear(num: tuple, den: tuple, dt: float) -> tuple[tuple, tuple]:
     """scipy's bilinear, cached: it is most of the cost of building a law, and a
     run-time change of one gain leaves the other filters' designs as they were."""
-    b, a = signal.bilinear(np.array(num), np.array(den), fs=1.0 / dt)
+    b, a = bilinear(np.array(num), np.array(den), fs=1.0 / dt)
     return tuple(np.ravel(b).tolist()), tuple(np.ravel(a).tolist())
 
 
@@ -94,7 +95,7 @@ class DiscreteFilter:
         """Set the state to the steady state for a constant input (0: at rest)."""
         if self.order == 0:
             return
-        zi = signal.lfiltic(self.b, self.a, [self.dc_gain * steady_input] * self.order,
+        zi = lfiltic(self.b, self.a, [self.dc_gain * steady_input] * self.order,
                             [steady_input] * self.order)
         self._z = [float(v) for v in zi]
 

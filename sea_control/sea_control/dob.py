@@ -38,10 +38,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
-import scipy.signal as signal
 
 from sea_control.discrete_filter import DiscreteFilter, tustin
 from sea_control.filters import butterworth2
+from sea_control.lti_convert import ss2tf
 from sea_control.nominal_model import NominalPlant
 from sea_control.params import DobParams, field_specs
 from sea_control.periods import across_gap
@@ -58,7 +58,7 @@ def zoh_matched_filters(nominal: NominalPlant, q_den: np.ndarray, dt: float
     proper with the ZOH plant's sampling zero and the poles of the continuous
     denominator ``q_den`` mapped by z = exp(s dt); F = Q_d / P_zoh."""
     a, b, c, d = nominal.discrete_state_space(dt)
-    num, den = signal.ss2tf(a, b, c, d)
+    num, den = ss2tf(a, b, c, d)
     num, den = np.ravel(num), np.ravel(den)
     # D = 0: the leading coefficient is rounding; relative degree 1 leaves 2 zeros
     num = num[len(num) - len(den) + 1:] if abs(num[0]) <= 1e-9 * np.abs(num).max() else num

@@ -4,8 +4,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.signal as signal
 
+from sea_control.lti_convert import cont2discrete_zoh, freqs, tf2ss
 from sea_control.params import PlantParams
 
 __all__ = ["NominalPlant"]
@@ -63,12 +63,11 @@ class NominalPlant:
 
     def state_space(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Minimal continuous realisation (A, B, C, D), 3 states."""
-        return signal.tf2ss(self.num, self.den)
+        return tf2ss(self.num, self.den)
 
     def discrete_state_space(self, dt: float):
         """Zero-order-hold discretisation at ``dt`` [s]: exact for a held motor torque."""
-        a, b, c, d, _ = signal.cont2discrete(self.state_space(), dt, method="zoh")
-        return a, b, c, d
+        return cont2discrete_zoh(*self.state_space(), dt)
 
     def frequency_response(self, w_rad_s) -> np.ndarray:
-        return signal.freqs(self.num, self.den, worN=np.asarray(w_rad_s, dtype=float))[1]
+        return freqs(self.num, self.den, np.asarray(w_rad_s, dtype=float))

@@ -36,10 +36,10 @@ import functools
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.signal as signal
 
 from sea_control.dob import DisturbanceObserver
 from sea_control.force_controller import ForceController, check_mode
+from sea_control.lti_convert import cont2discrete_zoh
 from sea_control.mpc import ModelPredictiveController
 from sea_control.nominal_model import NominalPlant
 from sea_control.params import DobParams, PlantParams, StackConfig
@@ -100,7 +100,7 @@ def plant_block(p: PlantParams, dt: float) -> Block:
     """
     a_r, b_r = _reduced_model(p)
     c_r, d_r = np.array([[1.0, 0.0, 0.0]]), np.zeros((1, 3))
-    ad, bd, cd, dd, _ = signal.cont2discrete((a_r, b_r, c_r, d_r), dt, method="zoh")
+    ad, bd, cd, dd = cont2discrete_zoh(a_r, b_r, c_r, d_r, dt)
     return Block(*_frozen(ad, bd, cd, dd), ("tau_phys", "d_s", "d_l"), ("y",))
 
 
@@ -129,7 +129,7 @@ def link_plant_block(p: PlantParams, dt: float, with_angle: bool = True) -> Bloc
     a[:3, :3] = a_r
     a[3, 2] = 1.0                       # d theta_l / dt = w_l
     b = np.vstack([b_r, np.zeros((1, 3))])
-    ad, bd, *_ = signal.cont2discrete((a, b, np.eye(4), np.zeros((4, 3))), dt, method="zoh")
+    ad, bd, *_ = cont2discrete_zoh(a, b, np.eye(4), np.zeros((4, 3)), dt)
     # theta_l[k+1] - theta_l[k] = (ad[3] - e_3) x + bd[3] u: independent of theta_l
     step_row = ad[3].copy()
     step_row[3] -= 1.0

@@ -20,7 +20,8 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg as linalg
-import scipy.signal as signal
+
+from sea_control.lti_convert import tf2ss
 
 # how far inside the unit circle every pole must be for a loop to count as stable
 STABLE_WITHIN = 1e-9
@@ -97,7 +98,7 @@ def _tf_block(num: tuple, den: tuple, source: str, target: str) -> Block:
     elif len(den) == 1:
         blk = static([[num[0] / den[0]]], (source,), (target,))
     else:
-        blk = Block(*signal.tf2ss(num, den), (source,), (target,))
+        blk = Block(*tf2ss(num, den), (source,), (target,))
     for m in (blk.a, blk.b, blk.c, blk.d):
         m.flags.writeable = False   # shared through the cache
     return blk
