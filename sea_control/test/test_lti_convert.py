@@ -1,22 +1,31 @@
-"""sea_control.lti_convert against scipy.signal.
+"""sea_control.lti_convert and margins.brentq against scipy.signal and scipy.optimize,
+and the node processes' start-up without either.
 
 Each conversion is compared with scipy's on the arguments the package itself passes
 (recorded while every mode's laws, every DOB form and the stability gate are built
 from config/), on random stable systems and on the edge cases the call sites can
-meet.
+meet. The last tests start a fresh interpreter: importing the node modules and
+building every mode's laws must not import scipy.signal, scipy.optimize,
+scipy.stats or scipy.interpolate (the bulk of a node's start-up).
 """
+import json
+import os
+import subprocess
+import sys
 import warnings
 
 import numpy as np
 import pytest
+import scipy.optimize
 import scipy.signal as signal
 
 from sea_control import discrete_filter, dob, lti_convert, mpc, nominal_model
-from sea_control.analysis import linearize, lti, stability
+from sea_control.analysis import linearize, lti, margins, stability
 from sea_control.dob import DOB_FORMS, DisturbanceObserver
 from sea_control.force_controller import MODES, ForceController
 from sea_control.nominal_model import NominalPlant
 from sea_control.params import config_dir, load_layered, load_stack_config
+from shared_fixtures import next_domain_id
 
 RTOL = 1e-12
 
@@ -248,3 +257,126 @@ def test_lfiltic_random_filters():
         # a[0] != 1 and short histories (scipy pads them with zeros)
         _close(lti_convert.lfiltic(b, 2.0 * a, y[:1], x[:1]),
                signal.lfiltic(b, 2.0 * a, y[:1], x[:1]))
+
+
+# -- brentq ----------------------------------------------------------------------------
+BRACKETED = [
+    (lambda x: x * x - 2.0, 0.0, 2.0),
+    (lambda x: np.cos(x) - x, 0.0, 1.0),
+    (lambda x: (x - 1e-3) ** 3, -1.0, 1.0),
+    (lambda x: np.tanh(50.0 * (x - 0.3)), -2.0, 5.0),
+    (lambda x: np.exp(x) - 1e4, 0.0, 20.0),
+    (lambda x: 0.1 - 1.0 / (x - 0.5), 0.51, 30.0),
+    (lambda x: x - 7.0, 7.0, 9.0),                 # a root at an end
+]
+
+
+@pytest.mark.parametrize("xtol, rtol", [(1e-9, 1e-12), (1e-10, margins.BRENT_RTOL),
+                                        (2e-12, margins.BRENT_RTOL)])
+def test_brentq_is_scipys_step_for_step(xtol, rtol):
+    for fun, lo, hi in BRACKETED:
+        for a, b in ((lo, hi), (hi, lo)):
+            assert _outcome(margins.brentq, fun, a, b, xtol, rtol) == \
+                _outcome(scipy.optimize.brentq, fun, a, b, xtol, rtol)
+
+
+def _outcome(brentq, fun, a, b, xtol, rtol):
+    """The root found, or the kind of error (a cubic's flat root at 2e-12 takes more
+    than the 100 iterations)."""
+    try:
+        return brentq(fun, a, b, xtol=xtol, rtol=rtol)
+    except (ValueError, RuntimeError) as err:
+        return type(err)
+
+
+def test_brentq_refuses_what_scipy_refuses():
+    with pytest.raises(ValueError, match="different signs"):
+        margins.brentq(lambda x: x * x + 1.0, -1.0, 1.0, xtol=1e-9)
+    with pytest.raises(ValueError, match="NaN"):
+        margins.brentq(lambda x: np.nan if x > 0 else -1.0, -1.0, 1.0, xtol=1e-9)
+    with pytest.raises(ValueError, match="rtol"):
+        margins.brentq(lambda x: x, -1.0, 1.0, xtol=1e-9, rtol=1e-17)
+    with pytest.raises(RuntimeError, match="converge"):
+        margins.brentq(lambda x: (x - 1e-3) ** 3, -1.0, 1.0, xtol=1e-9, maxiter=3)
+
+
+def test_the_gates_margins_are_scipys(monkeypatch):
+    """Every mode's margins, classical (a controller solving every period) and periodic
+    (sea.yaml's MPC solving every third), with this brentq and with scipy's."""
+    cfg = load_stack_config()
+    every_period = cfg.with_section("mpc", sample_time_s=cfg.sample_time_s)
+    grid = margins.frequency_grid(cfg.sample_time_s, points=400)
+    loops = [linearize.build_loop(c, mode) for c in (cfg, every_period) for mode in MODES]
+    assert {loop.periods for loop in loops} == {1, 3}
+    mine = [margins.margins(loop, grid) for loop in loops]
+    monkeypatch.setattr(margins, "brentq", scipy.optimize.brentq)
+    ref = [margins.margins(loop, grid) for loop in loops]
+    for m, r in zip(mine, ref):
+        assert m.keys() == r.keys()
+        for key in m:
+            assert (m[key] is None) == (r[key] is None), key
+            if m[key] is not None:
+                assert m[key] == pytest.approx(r[key], rel=RTOL, abs=1e-300), key
+
+
+# -- start-up without scipy.signal ----------------------------------------------------
+HEAVY = ("scipy.signal", "scipy.optimize", "scipy.stats", "scipy.interpolate")
+
+NODE_MODULES = ("sea_control.nodes.controller_node", "sea_control.nodes.dob_node",
+                "sea_control.nodes.reference_node", "sea_control.nodes.can_driver_node",
+                "sea_control.nodes.recorder_node", "sea_sim.sim.nodes.plant_node")
+
+# the laws of every mode as a controller's loop configures them, every DOB form, the
+# gate on every mode (the DOB node judges its modes at start)
+BUILD = """
+from sea_control.analysis import stability
+from sea_control.control_loop import ControlLoop
+from sea_control.dob import DOB_FORMS
+from sea_control.dob_stream import StateObserver
+from sea_control.force_controller import MODES
+from sea_control.params import load_stack_config
+cfg = load_stack_config()
+for mode in MODES:
+    ControlLoop(cfg, mode).configure(cfg)
+for form in DOB_FORMS:
+    StateObserver(cfg.with_section("dob", form=form))
+stability.check(cfg, stability.observer_modes(cfg))
+for mode in MODES:
+    stability.check(cfg, stability.modes_to_check(cfg, mode))
+"""
+
+# the nodes themselves, configured and active (autostart), in every controller mode
+NODES = """
+import rclpy
+from rclpy.parameter import Parameter
+from sea_control.nodes.controller_node import ControllerNode
+from sea_control.nodes.dob_node import DobNode
+rclpy.init()
+for mode in MODES:
+    ControllerNode(namespace="/startup_" + mode,
+                   parameter_overrides=[Parameter("mode", value=mode)]).destroy_node()
+DobNode(namespace="/startup_dob").destroy_node()
+rclpy.shutdown()
+"""
+
+
+def _heavy_after(code: str) -> list[str]:
+    probe = (code + "\nimport json, sys\n"
+             f"print(json.dumps(sorted(m for m in {HEAVY!r} if m in sys.modules)))\n")
+    env = dict(os.environ, ROS_DOMAIN_ID=str(next_domain_id()))
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True,
+                         env=env, timeout=300)
+    assert out.returncode == 0, out.stderr[-3000:]
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def test_building_every_law_imports_no_scipy_signal():
+    assert _heavy_after(BUILD) == []
+
+
+@pytest.mark.ros
+@pytest.mark.skipif(not os.environ.get("SEA_ENV"),
+                    reason="ROS env not sourced (use scripts/run.sh or make test)")
+def test_the_node_modules_start_without_scipy_signal():
+    imports = "".join(f"import {m}\n" for m in NODE_MODULES)
+    assert _heavy_after(imports + BUILD + NODES) == []

@@ -26,7 +26,6 @@ import cmath
 import math
 
 import numpy as np
-from scipy.optimize import brentq
 
 from sea_control.analysis.linearize import ClosedLoop
 from sea_control.analysis.lti import monodromy
@@ -48,6 +47,68 @@ NO_MARGINS = {"gain_margin_db": None, "gain_margin_hz": None,
               "gain_reduction_margin_db": None, "gain_reduction_margin_hz": None,
               "phase_margin_deg": None, "gain_crossover_hz": None,
               "delay_margin_samples": None}
+
+
+# scipy.optimize.brentq's defaults
+BRENT_RTOL = 4.0 * np.finfo(float).eps
+BRENT_MAXITER = 100
+
+
+def brentq(fun, xa: float, xb: float, xtol: float, rtol: float = BRENT_RTOL,
+           maxiter: int = BRENT_MAXITER) -> float:
+    """A zero of ``fun`` in [xa, xb] (signs differ at the ends): scipy.optimize.brentq
+    step for step (scipy's Zeros/brentq.c), so its iterates, its result and its
+    tolerance (|error| < xtol + rtol |x|) are scipy's. Here because scipy.optimize's
+    import is several times the gate's own cost at a node's start (the DOB node
+    judges its loops there); sea_control/test/test_lti_convert.py compares it."""
+    if xtol <= 0:
+        raise ValueError(f"xtol too small ({xtol:g} <= 0)")
+    if rtol < BRENT_RTOL:
+        raise ValueError(f"rtol too small ({rtol:g} < {BRENT_RTOL:g})")
+
+    def f(x: float) -> float:
+        v = float(fun(x))
+        if math.isnan(v):
+            raise ValueError(f"The function value at x={x} is NaN; solver cannot continue.")
+        return v
+    xpre, xcur = float(xa), float(xb)
+    xblk = fblk = spre = scur = 0.0
+    fpre, fcur = f(xpre), f(xcur)
+    if fpre * fcur > 0:
+        raise ValueError("f(a) and f(b) must have different signs")
+    if fpre == 0:
+        return xpre
+    if fcur == 0:
+        return xcur
+    for _ in range(maxiter):
+        if fpre != 0 and fcur != 0 and \
+                (math.copysign(1.0, fpre) < 0) != (math.copysign(1.0, fcur) < 0):
+            xblk, fblk = xpre, fpre
+            spre = scur = xcur - xpre
+        if abs(fblk) < abs(fcur):
+            xpre, xcur, xblk = xcur, xblk, xcur
+            fpre, fcur, fblk = fcur, fblk, fcur
+        delta = (xtol + rtol * abs(xcur)) / 2
+        sbis = (xblk - xcur) / 2
+        if fcur == 0 or abs(sbis) < delta:
+            return xcur
+        if abs(spre) > delta and abs(fcur) < abs(fpre):
+            if xpre == xblk:   # interpolate
+                stry = -fcur * (xcur - xpre) / (fcur - fpre)
+            else:              # extrapolate
+                dpre = (fpre - fcur) / (xpre - xcur)
+                dblk = (fblk - fcur) / (xblk - xcur)
+                stry = -fcur * (fblk * dblk - fpre * dpre) / (dblk * dpre * (fblk - fpre))
+            if 2 * abs(stry) < min(abs(spre), 3 * abs(sbis) - delta):
+                spre, scur = scur, stry   # a good short step
+            else:
+                spre = scur = sbis        # bisect
+        else:
+            spre = scur = sbis            # bisect
+        xpre, fpre = xcur, fcur
+        xcur += scur if abs(scur) > delta else (delta if sbis > 0 else -delta)
+        fcur = f(xcur)
+    raise RuntimeError(f"Failed to converge after {maxiter} iterations, value is {xcur:f}.")
 
 
 def frequency_grid(dt: float, points: int = 1500, f_min_hz: float = 0.05) -> np.ndarray:
