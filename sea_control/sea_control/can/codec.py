@@ -216,12 +216,23 @@ class SeaCodec:
                 raise ValueError(f"{path}: {kind.value} lacks signal(s) {', '.join(sorted(missing))}")
             self._messages[kind] = msg
             self.ids[kind] = msg.frame_id + node_id
-        self._kind_by_id = {fid: kind for kind, fid in self.ids.items()}
         self._kind_by_base = {m.frame_id: kind for kind, m in self._messages.items()}
         self._mask = mask
         # [min, max] per signal: encode clips to it (cantools would otherwise raise)
         self._range = {(kind, s.name): (s.minimum, s.maximum)
                        for kind, m in self._messages.items() for s in m.signals}
+        # per record type and per frame ID, what encode and decode look up, in flat
+        # tuples: the driver encodes and decodes a few frames every period, and enum
+        # keys hash in Python
+        self._encode_plan = {
+            cls: (kind, self._messages[kind], self.ids[kind],
+                  tuple((name, sig) + self._range[(kind, sig)] for name, sig in sigs.items()))
+            for cls, sigs in _SIGNALS.items() for kind in (_KIND_OF_RECORD[cls],)}
+        self._decode_plan = {
+            self.ids[kind]: (kind, self._messages[kind], cls,
+                             tuple((name, sig, _FIELD_TYPES[cls][name])
+                                   for name, sig in _SIGNALS[cls].items()))
+            for cls, kind in _KIND_OF_RECORD.items()}
 
     # -- introspection --------------------------------------------------------------
     def resolution(self, kind: FrameKind, field: str) -> float:
@@ -249,20 +260,17 @@ class SeaCodec:
         range end, the module flags deflection overrange itself). A non-finite
         number, or a counter outside 0..15, is a caller bug: ValueError.
         """
-        kind = _KIND_OF_RECORD[type(record)]
-        msg = self._messages[kind]
+        kind, msg, frame_id, plan = self._encode_plan[type(record)]
         data = {}
-        for name, signal in _SIGNALS[type(record)].items():
+        for name, signal, lo, hi in plan:
             value = getattr(record, name)
             if isinstance(value, bool):
                 value = int(value)
             elif isinstance(value, float):
                 if not math.isfinite(value):
                     raise ValueError(f"{kind.value}.{signal}: non-finite value {value!r}")
-                lo, hi = self._range[(kind, signal)]
                 value = min(max(value, lo), hi)
             elif isinstance(value, int):
-                lo, hi = self._range[(kind, signal)]
                 if not lo <= value <= hi:
                     raise ValueError(f"{kind.value}.{signal} = {value} outside {lo}..{hi}")
             data[signal] = value
@@ -273,7 +281,7 @@ class SeaCodec:
             data.update({f: int(f in record.flags) for f in FAULT_FLAGS})
         # strict=False: ranges were enforced above, and strict costs ~4x the encode
         payload = msg.encode(data, strict=False)
-        return can.Message(arbitration_id=self.ids[kind], data=payload, is_extended_id=False,
+        return can.Message(arbitration_id=frame_id, data=payload, is_extended_id=False,
                            dlc=len(payload))
 
     # -- decode ---------------------------------------------------------------------
@@ -308,15 +316,15 @@ class SeaCodec:
             return Rejected(RejectReason.EXTENDED_ID, arbitration_id, dlc)
         if is_fd:
             return Rejected(RejectReason.FD_FRAME, arbitration_id, dlc)
-        kind = self._kind_by_id.get(arbitration_id)
-        if kind is None:
+        plan = self._decode_plan.get(arbitration_id)
+        if plan is None:
             if 0 <= arbitration_id <= 0x7FF and \
                     (arbitration_id & ~self._mask) in self._kind_by_base and \
                     arbitration_id & self._mask:
                 return Rejected(RejectReason.FOREIGN_NODE, arbitration_id, dlc)
             return Rejected(RejectReason.UNKNOWN_ID, arbitration_id, dlc)
+        kind, message, cls, fields_ = plan
         payload = bytes(data) if data is not None else b""
-        message = self._messages[kind]
         # The DLC field and the payload must both be what the DBC says: a short
         # frame would decode from missing bytes, a long one hides a layout change.
         if len(payload) != message.length or (dlc is not None and dlc != message.length):
@@ -325,12 +333,9 @@ class SeaCodec:
                             f"{kind.value}: expected {message.length} bytes, got "
                             f"{len(payload)} (dlc {dlc})")
         values = message.decode(payload, decode_choices=False, scaling=True)
-        cls = _RECORD_OF_KIND[kind]
-        types = _FIELD_TYPES[cls]
         kwargs = {}
-        for name, signal in _SIGNALS[cls].items():
+        for name, signal, typ in fields_:
             value = values[signal]
-            typ = types[name]
             if typ in ("bool", bool):
                 value = bool(value)
             elif typ in ("int", int):
