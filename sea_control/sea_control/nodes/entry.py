@@ -1,7 +1,9 @@
 """The console scripts' entry points (``ros2 run sea_control controller``...).
 
-A node's module imports rclpy, numpy, scipy and osqp: seconds on a busy host.
-A Ctrl-C in those seconds would end the process with a KeyboardInterrupt
+A node's module imports rclpy, numpy, scipy.linalg, scipy.sparse and osqp (not
+scipy.signal, which brings scipy.stats and scipy.optimize: ``sea_control.lti_convert``):
+under a second, more on a busy host.
+A Ctrl-C during that time would end the process with a KeyboardInterrupt
 traceback; here it ends it quietly with exit status 0, as a stop signal does at
 any later moment (``sea_control.nodes.runner``). This module imports nothing
 heavy so that the handler is in place before the node's imports start, and so that
