@@ -67,6 +67,7 @@ class DiscreteFilter:
         self.dt = float(dt)
         self.order = n - 1
         self._z = [0.0] * self.order
+        self._unit_steady_state: list[float] | None = None   # reset's, once needed
 
     @property
     def dc_gain(self) -> float:
@@ -95,9 +96,14 @@ class DiscreteFilter:
         """Set the state to the steady state for a constant input (0: at rest)."""
         if self.order == 0:
             return
-        zi = lfiltic(self.b, self.a, [self.dc_gain * steady_input] * self.order,
-                            [steady_input] * self.order)
-        self._z = [float(v) for v in zi]
+        # the steady state is linear in the input: the one of a unit input, scaled
+        # (a law restarts on the first sample after a hold: at 1 kHz, not a design step)
+        unit = self._unit_steady_state
+        if unit is None:
+            unit = self._unit_steady_state = [
+                float(v) for v in lfiltic(self.b, self.a, [self.dc_gain] * self.order,
+                                          [1.0] * self.order)]
+        self._z = [steady_input * v for v in unit]
 
     def step(self, x: float) -> float:
         """Advance one sample with input ``x`` and return the output."""

@@ -56,6 +56,17 @@ def test_reset_to_a_steady_input_holds_the_dc_output():
     assert [f.step(1.5) for _ in range(5)] == pytest.approx([3.0] * 5, rel=1e-12)
 
 
+def test_every_reset_holds_its_own_input_and_zero_is_at_rest():
+    """reset scales the steady state of a unit input it computed once: each later
+    reset, to any input, still holds its DC output, and 0 leaves the state at rest."""
+    f = tustin([4.0, 1.0], [1e-6, 3e-4, 0.03, 1.0], DT)   # third order, DC gain 1
+    for u in (1.5, -0.4, 2e-3, 0.0):
+        f.reset(steady_input=u)
+        assert [f.step(u) for _ in range(5)] == pytest.approx([u * f.dc_gain] * 5,
+                                                              rel=1e-12, abs=1e-15)
+    assert f._z == [0.0] * f.order
+
+
 @pytest.mark.parametrize("num, den, dt", [([1.0, 0.0, 0.0], [1.0, 1.0], DT),
                                           ([1.0], [1.0, 1.0], 0.0),
                                           ([1.0], [1.0, 1.0], math.nan)])
