@@ -351,7 +351,7 @@ import rclpy
 from rclpy.parameter import Parameter
 from sea_control.nodes.controller_node import ControllerNode
 from sea_control.nodes.dob_node import DobNode
-rclpy.init()
+rclpy.init(domain_id=DOMAIN)
 for mode in MODES:
     ControllerNode(namespace="/startup_" + mode,
                    parameter_overrides=[Parameter("mode", value=mode)]).destroy_node()
@@ -361,9 +361,12 @@ rclpy.shutdown()
 
 
 def _heavy_after(code: str) -> list[str]:
-    probe = (code + "\nimport json, sys\n"
+    probe = (f"DOMAIN = {next_domain_id()}\n" + code + "\nimport json, sys\n"
              f"print(json.dumps(sorted(m for m in {HEAVY!r} if m in sys.modules)))\n")
-    env = dict(os.environ, ROS_DOMAIN_ID=str(next_domain_id()))
+    # its nodes discover no one, and its environment names no domain: a bench that
+    # clears a domain's leftover processes by their ROS_DOMAIN_ID does not take it
+    env = {k: v for k, v in os.environ.items() if k != "ROS_DOMAIN_ID"}
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "OFF"
     out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True,
                          env=env, timeout=300)
     assert out.returncode == 0, out.stderr[-3000:]
