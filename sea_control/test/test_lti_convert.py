@@ -242,7 +242,10 @@ def test_bilinear_random_and_edge_cases():
     ]
     for num, den in cases:
         for fs in (1e3, 333.3):
-            _all_close(lti_convert.bilinear(num, den, fs), signal.bilinear(num, den, fs=fs))
+            ref, ref_warned = _warned(signal.bilinear, num, den, fs)
+            mine, warned = _warned(lti_convert.bilinear, num, den, fs)
+            _all_close(mine, ref)
+            assert warned == ref_warned
 
 
 def test_lfiltic_random_filters():
