@@ -251,3 +251,29 @@ def test_a_domains_dead_shared_memory_ports_are_removed_and_a_held_one_kept(tmp_
                            f"sem.fastrtps_port{held}_mutex", f"fastrtps_port{other}",
                            f"fastrtps_port{other}_el", f"sem.fastrtps_port{other}_mutex",
                            "fastrtps_0123456789abcdef"])
+
+
+def test_orphans_are_the_runs_and_a_benchs_on_its_domain_never_anothers(tmp_path):
+    """What a run left behind carries its marker (or a bench's, on its domain): a
+    process on the same domain that no fault bench started (a test, a user's graph)
+    is not the run's to kill."""
+    import subprocess
+    base = {k: v for k, v in os.environ.items() if not k.startswith("SEA_CHAOS")}
+    sleep = [sys.executable, "-c", "import time; time.sleep(30)"]
+    procs = {name: subprocess.Popen(sleep, env={**base, **extra})
+             for name, extra in (("run", {"SEA_CHAOS_RUN": "chaos-aaaa", "ROS_DOMAIN_ID": "77"}),
+                                 ("bench_on_domain", {"SEA_CHAOS_RUN": "chaos-bbbb",
+                                                      "ROS_DOMAIN_ID": "77"}),
+                                 ("foreign_on_domain", {"ROS_DOMAIN_ID": "77"}),
+                                 ("other_domain", {"SEA_CHAOS_RUN": "chaos-cccc",
+                                                   "ROS_DOMAIN_ID": "78"}))}
+    try:
+        time.sleep(0.2)
+        found = set(processes.find_orphans("chaos-aaaa", 77))
+        pids = {name: p.pid for name, p in procs.items()}
+        assert pids["run"] in found and pids["bench_on_domain"] in found
+        assert pids["foreign_on_domain"] not in found and pids["other_domain"] not in found
+    finally:
+        for p in procs.values():
+            p.kill()
+            p.wait()

@@ -140,12 +140,13 @@ def busy_processes(n: int = 2) -> list:
 
 
 def find_orphans(marker: str, domain_id: int | None = None) -> list[int]:
-    """Pids (not this process) whose environment carries ``SEA_CHAOS_RUN=marker`` or
-    ``ROS_DOMAIN_ID=domain_id``, or whose command line mentions ``marker``."""
+    """Pids (not this process) whose environment carries ``SEA_CHAOS_RUN=marker``, or
+    a fault bench's marker (any run's) and ``ROS_DOMAIN_ID=domain_id``, or whose
+    command line mentions ``marker``. A process on the run's domain that no bench
+    started (a test, a user's own graph on a domain the run took) is not the run's."""
     me, found = os.getpid(), []
-    needles = [f"SEA_CHAOS_RUN={marker}".encode()]
-    if domain_id is not None:
-        needles.append(f"ROS_DOMAIN_ID={domain_id}".encode())
+    ours = f"SEA_CHAOS_RUN={marker}".encode()
+    on_domain = f"ROS_DOMAIN_ID={domain_id}".encode() if domain_id is not None else None
     for entry in os.listdir("/proc"):
         if not entry.isdigit() or int(entry) == me:
             continue
@@ -157,7 +158,8 @@ def find_orphans(marker: str, domain_id: int | None = None) -> list[int]:
             continue
         if stat[0] == "Z":
             continue
-        if any(n in env for n in needles) or marker.encode() in cmd:
+        if ours in env or marker.encode() in cmd or (
+                on_domain in env and any(v.startswith(b"SEA_CHAOS_RUN=") for v in env)):
             found.append(int(entry))
     return found
 
