@@ -98,6 +98,10 @@ class Period:
         return self.source is Source.FRESH
 
 
+# faults kept beside a latched one (``ActuatorGuard.also``): each is said once; a
+# cause that keeps changing its text cannot grow the list without bound
+MAX_ALSO = 4
+
 # Every counter the guard keeps, in the order the diagnostics list them.
 COUNTERS = ("commands", "arms", "invalid_commands", "clamped_commands", "nonfinite_commands",
             "other_run_commands", "other_writer_commands", "stopped_commands",
@@ -143,6 +147,10 @@ class ActuatorGuard:
         self.gate = ArmingGate()
         self.counts: dict[str, int] = collections.defaultdict(int)
         self.fault: str | None = None
+        # faults found while one was latched (distinct, in order, at most MAX_ALSO):
+        # each said and reported beside it, all cleared by the same reset
+        self.also: list[str] = []
+        self.latest: str | None = None   # the fault latched last (``fault`` or one of ``also``)
         self.run_id: int | None = None
         self.running = False
         self._build_monitors(safety)
@@ -335,19 +343,32 @@ class ActuatorGuard:
                            applied_motor_torque_nm, motor_angle_rad, link_angle_rad)
         if why is not None:
             self.counts["inconsistent_deflection"] += 1
-            if self.safety.deflection_check_reaction == "latch" and self.latch(why):
+            # its own count below says an inconsistency while another fault is latched
+            if self.safety.deflection_check_reaction == "latch" and self.latch(why, also=False):
                 self._deflection_fault = True
             if not self._deflection_fault:
                 self._unlatched_inconsistent += 1
         return self.fault
 
-    def latch(self, reason: str) -> bool:
-        """Latch a fault: zero torque until ``reset``. True if it latched just now."""
-        if self.fault is not None:
+    def latch(self, reason: str, also: bool = True) -> bool:
+        """Latch a fault: zero torque until ``reset``. True if it latched just now.
+
+        A different fault found while one is latched (a bus-off while starved) holds
+        nothing more, zero torque is already held, but it is not swallowed: with
+        ``also`` it joins ``also`` (counted in ``faults_latched``, said by the caller
+        as ``latest``, reported beside the first, cleared by the same reset). False
+        then, as for a repeat of a latched fault."""
+        first = self.fault is None
+        if first:
+            self.fault = reason
+        elif not also or reason == self.fault or reason in self.also \
+                or len(self.also) >= MAX_ALSO:
             return False
-        self.fault = reason
+        else:
+            self.also.append(reason)
+        self.latest = reason
         self.counts["faults_latched"] += 1
-        return True
+        return first
 
     def reset(self, spring_torque_nm: float | None = None) -> tuple[bool, str]:
         """Clear a latched fault (a reset_fault service); refused while the spring
@@ -368,7 +389,8 @@ class ActuatorGuard:
         self._deflection_fault = False
         self.envelope.fault = None
         self.starved.reset()
-        reason, self.fault = self.fault, None
+        reason = "; ".join([self.fault] + self.also)
+        self.fault, self.also = None, []
         return True, f"fault cleared (was: {reason})"
 
     # -- reporting ---------------------------------------------------------------------------
@@ -380,6 +402,7 @@ class ActuatorGuard:
                        f"({c['watchdog_periods']} zero-torque periods)")
         if self.fault:
             out.append(self.fault)
+        out += [f"{f} (while latched)" for f in self.also]
         if c["timing_losses"]:
             out.append(f"timing lost {c['timing_losses']}x (on-time share below "
                        f"{self.on_time.min_share:g} over {self.on_time.window} periods)")
@@ -404,7 +427,8 @@ class ActuatorGuard:
         than the controller.)"""
         out: list[tuple[Level, str]] = []
         if self.fault is not None:
-            out.append((Level.ERROR, f"{self.fault}: zero torque (latched)"))
+            also = "".join(f"; also {f}" for f in self.also)
+            out.append((Level.ERROR, f"{self.fault}: zero torque (latched){also}"))
         if window.get("watchdog_trips") or (self.armed and self.watchdog.tripped):
             out.append((Level.ERROR, f"command watchdog: no valid command for "
                         f"{self.watchdog.timeout_s * 1e3:.1f} ms, zero torque "

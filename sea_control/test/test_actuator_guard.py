@@ -111,6 +111,34 @@ def test_a_pulsing_torque_latches_the_starvation_stop(safety):
     assert g.period(k * DT, k).source is Source.FAULT
 
 
+def test_a_fault_found_while_another_is_latched_is_reported_beside_it_and_reset_with_it(safety):
+    """A bus-off while the starvation stop holds zero torque is not swallowed: it is
+    counted and named (``latest``, the ERROR's text, ``faults``), and the one reset
+    clears both; a repeat, and more than MAX_ALSO others, add nothing."""
+    from sea_control.actuator_guard import MAX_ALSO
+    g = armed(safety)
+    assert g.latch("starved: pulsing") and g.latest == "starved: pulsing"
+    assert not g.latch("bus-off: the CAN controller left the bus")
+    assert g.fault == "starved: pulsing" and g.latest.startswith("bus-off")
+    assert g.counts["faults_latched"] == 2
+    assert not g.latch("bus-off: the CAN controller left the bus")   # a repeat
+    assert not g.latch("starved: pulsing")
+    assert g.counts["faults_latched"] == 2
+    level, text = g.health({})[0]
+    assert level == Level.ERROR and "starved" in text and "also bus-off" in text
+    assert "bus-off: the CAN controller left the bus (while latched)" in g.faults()
+    for i in range(2 * MAX_ALSO):
+        g.latch(f"other {i}")
+    assert len(g.also) == MAX_ALSO
+    g.command(0.001, 1, 0.2, run_id=7, controller_id="ctl")
+    assert g.period(0.001, 1).source is Source.FAULT
+    ok, why = g.reset(0.0)
+    assert ok and "starved" in why and "bus-off" in why
+    assert g.fault is None and g.also == []
+    g.command(0.002, 2, 0.2, run_id=7, controller_id="ctl")
+    assert g.period(0.002, 2).torque_nm == 0.2
+
+
 def test_a_new_run_starts_disarmed_and_drops_the_old_runs_commands(safety):
     g = armed(safety)
     g.start_run(9)

@@ -789,7 +789,7 @@ class CanDriver:
         if latched > self._faults_logged:
             self._faults_logged = latched
             self.enabled = False
-            self.log.error("fault latched: %s (zero torque until reset)", self.guard.fault)
+            self.log.error("fault latched: %s (zero torque until reset)", self.guard.latest)
 
     def _on_error_frame(self, msg, now: float) -> None:
         self.stats.error_frames += 1

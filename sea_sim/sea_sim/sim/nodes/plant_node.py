@@ -285,7 +285,7 @@ class PlantNode(ManagedNode):
         c = self.guard.counts
         if c["faults_latched"] > self._faults_reported:
             self._faults_reported = c["faults_latched"]
-            self._later.error(f"{self.guard.fault}: zero torque, latched")
+            self._later.error(f"{self.guard.latest}: zero torque, latched")
             # at once, not up to a diagnostics period later: the fault holds to the end
             self._diagnostics.publish()
         if c["timing_losses"] > self._losses_reported:
