@@ -193,3 +193,21 @@ def test_the_injection_waits_for_the_tap_to_have_seen_the_run():
     assert tap_shift(case("can", 100.0), 102.0) == 0.0          # seen 2 s before
     assert tap_shift(case("can", 101.8), 102.0) == pytest.approx(TAP_LEAD_S - 0.2)
     assert tap_shift(case("plant", 105.0), 102.0) == 0.0       # the plant's own file
+
+
+def test_a_reset_the_drivers_log_shows_done_counts_though_its_answer_was_lost(tmp_path):
+    """can_faults.reset_in_log: an accepted reset (INFO) stamped after the request is
+    found; one before it, or a refused one (WARN), is not."""
+    import time
+
+    from sea_sim.bench.chaos.can_faults import reset_in_log
+    now_wall, now = time.time(), time.monotonic()
+    log = tmp_path / "can_driver.log"
+    log.write_text(
+        f"[INFO] [{now_wall - 5:.9f}] [can_driver]: reset_fault: fault cleared (was: old)\n"
+        f"[WARN] [{now_wall + 1:.9f}] [can_driver]: reset_fault: not reset: spring torque\n"
+        f"[INFO] [{now_wall + 2:.9f}] [can_driver]: reset_fault: fault cleared (was: "
+        "starved; bus-off)\n")
+    assert reset_in_log(log, now) == "fault cleared (was: starved; bus-off)"
+    assert reset_in_log(log, now + 3.0) is None
+    assert reset_in_log(tmp_path / "missing.log", now) is None

@@ -2,7 +2,8 @@
 module's bus-off, on SIGUSR1) and ``can_adapter_loss`` (the run's udp_multicast group
 made unreachable, so that every send of the driver raises, as an unplugged adapter's
 do), each followed, once the bus is back, by RESET_AFTER_S of the latched zero torque
-and the bench's ``~/reset_fault``.
+and the bench's ``~/reset_fault`` (a reset that the driver's log shows done counts
+even when its answer does not reach the bench: ``reset_in_log``).
 
 The route is the run's own group's (``bus_route.unreachable``: root), its route
 before put back after the fault.
@@ -10,6 +11,7 @@ before put back after the fault.
 from __future__ import annotations
 
 import os
+import re
 import signal
 import subprocess
 import time
@@ -18,7 +20,8 @@ from pathlib import Path
 from sea_sim.bench.chaos.bus_route import unreachable
 from sea_sim.bench.chaos.faults import RESET_AFTER_S, STALL_S
 
-__all__ = ["inject", "driver_log_findings", "BACK_TIMEOUT_S", "RESET_TRIES"]
+__all__ = ["inject", "reset_in_log", "driver_log_findings", "BACK_TIMEOUT_S",
+           "RESET_TRIES"]
 
 BACK_TIMEOUT_S = 5.0    # the bus must be back (a state after the cause) this soon
 RESET_TRIES = 3         # a refused reset is tried again this often, RESET_AFTER_S / 2 apart
@@ -70,6 +73,10 @@ def inject(case, end_wait: float) -> float:
         # the request, the tracking from then on
         t_request = time.monotonic()
         ok, message = case.monitor.trigger("/can_driver/reset_fault")
+        if not ok and (done := reset_in_log(case.logs / "can_driver.log", t_request)):
+            # the driver reset, its answer lost or late (a starved host, the client's
+            # reply matched late): the reset is what the run is scored by
+            ok, message = True, f"{done} (the driver's log; its answer did not come: {message})"
         if ok:
             res.t_resume = t_request
             res.info.append(f"reset {res.t_resume - res.t_fault:.2f} s after the injection: "
@@ -79,6 +86,24 @@ def inject(case, end_wait: float) -> float:
         time.sleep(RESET_AFTER_S / 2)
     res.notes.append("no reset accepted")
     return end_wait
+
+
+_RESET_DONE = re.compile(rb"\[INFO\] \[(\d+\.\d+)\] \[can_driver\]: reset_fault: ([^\n]*)")
+
+
+def reset_in_log(log: Path, t_request: float) -> str | None:
+    """What an accepted reset of the driver said (its INFO line: a refused one is a
+    WARN), if its log has one stamped at or after monotonic ``t_request`` (the wall
+    stamp read as ``graph.wait_armed`` reads the arming); None otherwise."""
+    offset = time.time() - time.monotonic()
+    try:
+        text = log.read_bytes()
+    except OSError:
+        return None
+    for m in _RESET_DONE.finditer(text):
+        if float(m.group(1)) - offset >= t_request:
+            return m.group(2).decode(errors="replace")
+    return None
 
 
 def driver_log_findings(log: Path) -> list[str]:
