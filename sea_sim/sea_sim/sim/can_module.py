@@ -157,6 +157,10 @@ class SimulatedModule:
                  torque_constant: float = 0.5, deflection_limit_rad: float = math.inf,
                  heartbeat_period_s: float = 0.1):
         self.bus, self.codec, self.plant, self.faults = bus, codec, plant, faults
+        # looked up once: a frame of another ID (our own answers, looped back on a
+        # udp_multicast bus, two a period) is dropped before it is decoded
+        self._command_id = codec.ids[FrameKind.COMMAND]
+        self._deflection_range = codec.value_range(FrameKind.STATUS, "deflection_rad")
         self._ds, self._dl = spring_disturbance, link_disturbance
         self._clock = clock
         self.torque_constant = torque_constant
@@ -199,7 +203,7 @@ class SimulatedModule:
 
     def _sample_frames(self, command_counter: int) -> tuple[KinematicsFrame, StatusFrame]:
         s = self.plant.state()
-        lo, hi = self.codec.value_range(FrameKind.STATUS, "deflection_rad")
+        lo, hi = self._deflection_range
         counter = self._alive
         if self.faults.corrupt_counter_probability and \
                 self._rng.random() < self.faults.corrupt_counter_probability:
@@ -242,6 +246,8 @@ class SimulatedModule:
     # -- frames in -----------------------------------------------------------------------
     def handle(self, msg: can.Message) -> bool:
         """Process one received frame; True if it was a command that was applied."""
+        if getattr(msg, "arbitration_id", None) != self._command_id:
+            return False   # others' frames, our own answers (multicast loopback), junk
         frame = self.codec.decode(msg)
         if isinstance(frame, Rejected) or not isinstance(frame, CommandFrame):
             return False   # others' frames, our own answers (multicast loopback), junk
