@@ -585,6 +585,8 @@ class CanDriver:
         if getattr(msg, "is_error_frame", False):
             self._on_error_frame(msg, now)
             return None
+        if self._own_echo(msg):   # our command, looped back: one a period, not decoded
+            return None
         frame = self.codec.decode(msg)
         if isinstance(frame, Rejected):
             if frame.reason is RejectReason.FOREIGN_NODE:
@@ -619,16 +621,25 @@ class CanDriver:
         """A frame that only this driver may send (its node's command frame, for a CiA 402
         drive its RPDO, SYNC and the host's heartbeat): our own, looped back by the
         interface, or another host's, which latches a fault."""
-        key = (msg.arbitration_id, bytes(msg.data))
-        if self._loopback and key in self._echoes:
-            self._echoes.remove(key)
-            self.stats.own_frames += 1
+        if self._own_echo(msg):
             return
         self.stats.other_host_frames += 1
         self.other_host = (f"another host sends {what} 0x{msg.arbitration_id:03X} of node "
                            f"{self.codec.node_id}: a second driver for this actuator on "
                            f"this bus (each actuator needs its own node id)?")
         self._latch(self.other_host)
+
+    def _own_echo(self, msg) -> bool:
+        """True (counted ``own_frames``, forgotten) for a frame this driver sent, as a
+        loopback interface (udp_multicast, virtual) hands it back."""
+        if not self._loopback or not self._echoes:
+            return False
+        key = (msg.arbitration_id, bytes(msg.data))
+        if key not in self._echoes:
+            return False
+        self._echoes.remove(key)
+        self.stats.own_frames += 1
+        return True
 
     def _second_answer(self, frame: StatusFrame) -> bool:
         """True for a second status answering the same command frame, which is dropped: a
