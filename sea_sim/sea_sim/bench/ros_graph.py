@@ -87,6 +87,7 @@ from sea_control.force_controller import PAPER_MODES
 from sea_control.params import config_dir, load_stack_config
 from sea_control.scenario import load_scenario, scenario_path
 from sea_sim.bench import cpu_budget
+from sea_sim.bench.host import HostSpeed
 from sea_sim.sim.inprocess import simulate
 
 __all__ = ["WIRINGS", "CUTS", "BareLoop", "spread", "targets", "run_summary", "main"]
@@ -383,13 +384,6 @@ def aggregate(wiring: str, runs: list[dict], mode: str, duration: float,
     return row
 
 
-def add_loop_s() -> float:
-    """Host-speed indicator: 10^7 Python additions, in a fresh interpreter [s]."""
-    t0 = time.perf_counter()
-    subprocess.run([sys.executable, "-c", "s = 0\nfor i in range(10**7): s += i"], check=True)
-    return round(time.perf_counter() - t0, 2)
-
-
 def lockstep(args, cfg, scenario, common) -> dict:
     short = dataclasses.replace(scenario, duration_s=args.lockstep_duration)
     out = {}
@@ -578,8 +572,8 @@ def main(argv=None) -> int:
         return 2
     cfg = load_stack_config()
     scenario = load_scenario(scenario_path(args.scenario))
-    host = {"add_loop_s": [add_loop_s()], "load_average_1min": [round(os.getloadavg()[0], 2)],
-            "cpus": os.cpu_count()}
+    speed = HostSpeed()
+    host = {**speed.sample(), "cpus": os.cpu_count()}
     common = ["--scenario", args.scenario, "--domain-id", str(args.domain_id)]
     doc = {"scenario": args.scenario, "date_utc": time.strftime("%Y-%m-%d %H:%M",
                                                                 time.gmtime())}
@@ -620,9 +614,7 @@ def main(argv=None) -> int:
                                                args.domain_id)
     plain = [r["bare_loop_on_time_ratio"] for w in wirings for r in runs[(w, None)]]
     doc["machine_on_time_ratio"] = round(float(np.median(plain)), 4)
-    host["add_loop_s"].append(add_loop_s())
-    host["load_average_1min"].append(round(os.getloadavg()[0], 2))
-    doc["host"] = host
+    doc["host"] = {**speed.sample(), "cpus": host["cpus"]}
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "bench_ros.json").write_text(json.dumps(doc, indent=2))

@@ -23,6 +23,7 @@ from sea_sim.bench.chaos.context import ChaosRun
 from sea_sim.bench.chaos.faults import FAULTS, MODES, PATHS, default_faults, faults_on
 from sea_sim.bench.chaos.report import (bench_error_entry, markdown_table, result_key,
                                         text_table, write_json)
+from sea_sim.bench.host import HostSpeed
 
 __all__ = ["main", "parser"]
 
@@ -128,7 +129,8 @@ def _bench(run: ChaosRun, modes, cases, args) -> int:
                                             scored_case)
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     signal.signal(signal.SIGTERM, _on_signal)
-    doc = {"faults": {}, "machine_on_time_ratio": None, "rt": False}
+    speed = HostSpeed()
+    doc = {"faults": {}, "machine_on_time_ratio": None, "rt": False, "host": speed.sample()}
 
     def baseline_in_own_process(mode_, run_, path_):
         return isolated.call(baseline_run, mode_, _for_process(run_, path_), path_, rt=args.rt)
@@ -172,11 +174,13 @@ def _bench(run: ChaosRun, modes, cases, args) -> int:
         print("interrupted: every run's process stopped", file=sys.stderr)
         write_json(doc, args.out)
         return 130
+    doc["host"] = speed.sample()
     doc = write_json(doc, args.out)
     print(text_table(doc))
     passed = sum(e["passed"] for e in doc["faults"].values())
     print(f"{passed} of {len(doc['faults'])} passed; machine on-time ratio "
-          f"{doc['machine_on_time_ratio']}; written {args.out}")
+          f"{doc['machine_on_time_ratio']}; host add loop {doc['host']['add_loop_s']} s "
+          f"(before, after); written {args.out}")
     return 0
 
 

@@ -6,7 +6,7 @@ chaos.json::
     {"faults": {"<fault>/<mode>" | "can/<fault>/<mode>": {
         "passed", "max_force_error_nm", "baseline_max_force_error_nm", "zero_torque_ms",
         "recovered_s", "diagnostics_levels", "orphans", "detail"}},
-     "machine_on_time_ratio": ..}
+     "machine_on_time_ratio": .., "rt": .., "host": {"add_loop_s", "load_average_1min"}}
 
 Plant-path keys are ``"<fault>/<mode>"`` (e.g. ``"dob_stall_1s/mpc_dob"``), CAN-path
 keys ``"can/<fault>/<mode>"``. ``diagnostics_levels`` lists every change of a
