@@ -62,6 +62,28 @@ def test_track_passes_within_margin_and_fails_beyond():
     assert not bad["passed"] and "force error" in bad["detail"]
 
 
+def test_a_starved_baseline_judges_no_force_rule():
+    """A baseline whose commands were on time less than BASELINE_FRESH of its periods
+    (a loaded host: its error is that of no control) cannot pass a case whose verdict
+    is its force error; a rule that needs no baseline (zero torque in time) still can."""
+    from sea_sim.bench.chaos.scoring import BASELINE_FRESH
+    common = dict(dt=DT, k_fault=K_FAULT, diags=[diag(WARN, 10.5, "/controller")],
+                  t_fault=10.0)
+    track = FAULTS["dob_kill"]
+    fine = score(track, trajectory(err_after=0.5), 0.2, baseline_fresh=BASELINE_FRESH, **common)
+    assert fine["passed"], fine["detail"]
+    assert fine["baseline_fresh"] == BASELINE_FRESH
+    starved = score(track, trajectory(err_after=0.5), 11.0, baseline_fresh=0.112, **common)
+    assert not starved["passed"]
+    assert "baseline starved (fresh 0.112 < 0.9)" in starved["detail"]
+    torque = np.ones(N)
+    torque[K_FAULT + 3:] = 0.0
+    zero = FAULTS["controller_kill"]
+    z = score(zero, trajectory(torque=torque), 11.0, baseline_fresh=0.112, dt=DT,
+              k_fault=K_FAULT, diags=[diag(ERROR, 10.1)], t_fault=10.0, zero_bound_ms=6.0)
+    assert z["passed"], z["detail"]
+
+
 def test_error_before_the_fault_is_not_counted():
     fault = FAULTS["dob_kill"]
     r = score(fault, trajectory(err_before=5.0, err_after=0.2), 0.2, dt=DT,

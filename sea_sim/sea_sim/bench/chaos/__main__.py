@@ -153,18 +153,18 @@ def _bench(run: ChaosRun, modes, cases, args) -> int:
                         baselines[path] = run_baseline(mode, run, path,
                                                        one_run=baseline_in_own_process)
                     except Exception as err:  # noqa: BLE001 - fails that path's cases only
-                        baselines[path] = (math.nan, f"baseline bench error: "
-                                                     f"{type(err).__name__}: {err}")
+                        baselines[path] = (math.nan, None, f"baseline bench error: "
+                                                           f"{type(err).__name__}: {err}")
                     print(f"baseline {path}/{mode}: max |error| {baselines[path][0]:.3f} N m; "
-                          f"{baselines[path][1]}", file=sys.stderr)
-                baseline, run.baseline_note = baselines[path]
+                          f"{baselines[path][2]}", file=sys.stderr)
+                baseline, run.baseline_fresh, run.baseline_note = baselines[path]
                 key = result_key(path, fault.name, mode)
                 t = time.monotonic()
                 try:
                     entry = isolated.call(scored_case, fault.name, mode,
                                           _for_process(run, path), path, baseline, rt=args.rt)
                 except Exception as err:  # noqa: BLE001 - a bench bug fails one case only
-                    entry = bench_error_entry(err, baseline)
+                    entry = bench_error_entry(err, baseline, run.baseline_fresh)
                 doc["faults"][key] = entry
                 doc["rt"] = _rt_summary()
                 print(f"{key}: {'PASS' if entry['passed'] else 'FAIL'} "

@@ -4,7 +4,8 @@ that could not be measured written as null).
 chaos.json::
 
     {"faults": {"<fault>/<mode>" | "can/<fault>/<mode>": {
-        "passed", "max_force_error_nm", "baseline_max_force_error_nm", "zero_torque_ms",
+        "passed", "max_force_error_nm", "baseline_max_force_error_nm", "baseline_fresh",
+        "zero_torque_ms",
         "recovered_s", "diagnostics_levels", "orphans", "detail"}},
      "machine_on_time_ratio": .., "rt": .., "host": {"add_loop_s", "load_average_1min"}}
 
@@ -116,9 +117,11 @@ def write_json(doc: dict, path: Path) -> dict:
     return doc
 
 
-def bench_error_entry(err: BaseException, baseline: float) -> dict:
+def bench_error_entry(err: BaseException, baseline: float,
+                      baseline_fresh: float | None = None) -> dict:
     """The entry of a case the bench itself failed on (a bug fails one case only)."""
     return {"passed": False, "max_force_error_nm": None,
-            "baseline_max_force_error_nm": baseline, "zero_torque_ms": None,
+            "baseline_max_force_error_nm": baseline, "baseline_fresh": baseline_fresh,
+            "zero_torque_ms": None,
             "recovered_s": None, "diagnostics_levels": [], "orphans": 0,
             "detail": f"bench error: {type(err).__name__}: {err}"}

@@ -458,11 +458,11 @@ def baseline_run(mode: str, run: ChaosRun, path: str = "plant") -> tuple[float, 
 
 
 def run_baseline(mode: str, run: ChaosRun, path: str = "plant", tries: int = BASELINE_TRIES,
-                 one_run=baseline_run) -> tuple[float, str]:
-    """The no-fault run's max |force error| [N m] and a note; a run with a fresh
-    ratio below BASELINE_FRESH (a loaded machine) is tried again, the better kept.
-    ``one_run(mode, run, path)``: how a try is run (``baseline_run``; the bench runs
-    each in a process of its own)."""
+                 one_run=baseline_run) -> tuple[float, float, str]:
+    """The no-fault run's max |force error| [N m], its fresh ratio and a note; a run
+    with a fresh ratio below BASELINE_FRESH (a loaded machine) is tried again, the
+    better kept. ``one_run(mode, run, path)``: how a try is run (``baseline_run``;
+    the bench runs each in a process of its own)."""
     best = None
     for _ in range(tries):
         err, fresh, notes = one_run(mode, run, path)
@@ -473,4 +473,4 @@ def run_baseline(mode: str, run: ChaosRun, path: str = "plant", tries: int = BAS
     err, fresh, notes = best
     note = f"baseline fresh {fresh:.3f}" + (" (degraded: a loaded machine)"
                                             if fresh < BASELINE_FRESH else "")
-    return err, "; ".join([note] + list(notes))
+    return err, fresh, "; ".join([note] + list(notes))

@@ -4,7 +4,9 @@ sea_sim/test/test_chaos_scoring.py).
 * force: the force error ``reference - spring torque`` must stay within the
   baseline's maximum + FORCE_MARGIN_NM from the injection on (``track``), after the
   stalled node is resumed + SETTLE_S (``stall``), over the new run (``restart``),
-  before the signal (``bringup``);
+  before the signal (``bringup``); a baseline whose commands were on time less than
+  BASELINE_FRESH of its periods (starved: its error is that of no control) judges
+  nothing, and such a case does not pass;
 * where the controller (or its reference) is gone (``zero``, ``stall``,
   ``zero_then_track`` up to the resume): torque zero
   within ``safety.command_timeout_s`` + one period + an allowance measured in the
@@ -70,7 +72,10 @@ ENVELOPE_SETTLE_S = 0.2    # bounded: back inside the envelope this soon after a
 # on the discovery bench), not the followers' own work, which is one period. Until a
 # valid command arms the new run, the actuator holds zero torque.
 RECOVERY_BOUND_S = 1.0
-BASELINE_FRESH = 0.9       # a baseline with fewer on-time commands is run again, once
+# a baseline with fewer on-time commands is run again, once; one below it still (a
+# starved loop: a loaded host) cannot judge a run's force error, so a case whose
+# verdict rests on it does not pass
+BASELINE_FRESH = 0.9
 STALE = 3                  # diagnostic_msgs' STALE, beside sea_control.safety.Level
 
 
@@ -347,7 +352,8 @@ class Observed:
     sample the fault's cause had gone by (zero_then_track: the bus back; None: no
     such moment); k_sensor_fault: the first state that carried the sensor's fault
     (latched; from the plant's summary); latch_within: the periods allowed from it to
-    the latched zero; notes: reasons to fail found elsewhere.
+    the latched zero; baseline_fresh: the baseline's on-time share of commands (None:
+    not known); notes: reasons to fail found elsewhere.
     """
     dt: float
     k_fault: int = 0
@@ -368,6 +374,7 @@ class Observed:
     k_clear: int | None = None
     k_sensor_fault: int | None = None
     latch_within: int = 0
+    baseline_fresh: float | None = None
     notes: list = field(default_factory=list)
 
 
@@ -482,6 +489,9 @@ def score_fault(fault: Fault, traj: dict | None, baseline_max_nm: float, obs: Ob
                 reasons.append(f"on-time share {worst:.2f} < min_fresh_share "
                                f"{obs.min_fresh_share:g} in a 1 s window after the injection")
         if kind in ("track", "restart", "bringup", "stall", "zero_then_track"):
+            if obs.baseline_fresh is not None and not obs.baseline_fresh >= BASELINE_FRESH:
+                reasons.append(f"baseline starved (fresh {obs.baseline_fresh:.3f} < "
+                               f"{BASELINE_FRESH:g}): its force error cannot judge this run's")
             bound = baseline_max_nm + FORCE_MARGIN_NM
             if not (err_max <= bound):
                 reasons.append(f"force error {err_max:.3f} N m > baseline "
@@ -544,6 +554,8 @@ def score_fault(fault: Fault, traj: dict | None, baseline_max_nm: float, obs: Ob
         reasons.append(f"{obs.rejected} non-finite command(s) reached the plant")
     out.update(passed=not reasons, max_force_error_nm=err_max,
                baseline_max_force_error_nm=baseline_max_nm,
+               baseline_fresh=(None if obs.baseline_fresh is None
+                               else round(obs.baseline_fresh, 4)),
                diagnostics_levels=level_changes(diags, t_fault), orphans=int(obs.orphans),
                detail="; ".join(reasons) if reasons else "ok")
     return out
@@ -592,7 +604,7 @@ def score_case(fault: Fault, res, baseline_max: float, run) -> dict:
                    k_clear=k_of(res.t_clear, traj, t0, dt) if res.t_clear is not None else None,
                    k_sensor_fault=(res.summary or {}).get("deflection_fault_sample"),
                    latch_within=round(safety.deflection_check_window_s / dt) + 1,
-                   notes=list(res.notes))
+                   baseline_fresh=run.baseline_fresh, notes=list(res.notes))
     entry = score_fault(fault, traj, baseline_max, obs)
     extras = [f"domain {res.domain}", run.baseline_note]
     bound = entry.pop("zero_bound_ms", None)
