@@ -62,9 +62,9 @@ def test_track_passes_within_margin_and_fails_beyond():
     assert not bad["passed"] and "force error" in bad["detail"]
 
 
-def test_a_starved_baseline_judges_no_force_rule():
+def test_a_degraded_baseline_judges_no_force_rule():
     """A baseline whose commands were on time less than BASELINE_FRESH of its periods
-    (a loaded host: its error is that of no control) cannot pass a case whose verdict
+    (a loaded host: at worst its error is that of no control) cannot pass a case whose verdict
     is its force error; a rule that needs no baseline (zero torque in time) still can."""
     from sea_sim.bench.chaos.scoring import BASELINE_FRESH
     common = dict(dt=DT, k_fault=K_FAULT, diags=[diag(WARN, 10.5, "/controller")],
@@ -75,7 +75,7 @@ def test_a_starved_baseline_judges_no_force_rule():
     assert fine["baseline_fresh"] == BASELINE_FRESH
     starved = score(track, trajectory(err_after=0.5), 11.0, baseline_fresh=0.112, **common)
     assert not starved["passed"]
-    assert "baseline starved (fresh 0.112 < 0.9)" in starved["detail"]
+    assert "baseline degraded (fresh 0.112 < 0.9: a loaded host)" in starved["detail"]
     torque = np.ones(N)
     torque[K_FAULT + 3:] = 0.0
     zero = FAULTS["controller_kill"]

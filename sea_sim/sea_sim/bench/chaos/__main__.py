@@ -132,8 +132,9 @@ def _bench(run: ChaosRun, modes, cases, args) -> int:
     speed = HostSpeed()
     doc = {"faults": {}, "machine_on_time_ratio": None, "rt": False, "host": speed.sample()}
 
-    def baseline_in_own_process(mode_, run_, path_):
-        return isolated.call(baseline_run, mode_, _for_process(run_, path_), path_, rt=args.rt)
+    def baseline_in_own_process(mode_, run_, path_, recorded):
+        return isolated.call(baseline_run, mode_, _for_process(run_, path_), path_, recorded,
+                             rt=args.rt)
 
     if args.rt:
         # the bench (its tap, its /diagnostics, its injections) stays at normal priority
@@ -148,16 +149,21 @@ def _bench(run: ChaosRun, modes, cases, args) -> int:
         for mode in modes:
             baselines = {}
             for path, fault in cases:
-                if path not in baselines:
+                # the yardstick is the case's graph without the fault: with a recorder
+                # for the faults whose graph has one
+                graph_key = (path, fault.recorder)
+                if graph_key not in baselines:
                     try:
-                        baselines[path] = run_baseline(mode, run, path,
-                                                       one_run=baseline_in_own_process)
-                    except Exception as err:  # noqa: BLE001 - fails that path's cases only
-                        baselines[path] = (math.nan, None, f"baseline bench error: "
-                                                           f"{type(err).__name__}: {err}")
-                    print(f"baseline {path}/{mode}: max |error| {baselines[path][0]:.3f} N m; "
-                          f"{baselines[path][2]}", file=sys.stderr)
-                baseline, run.baseline_fresh, run.baseline_note = baselines[path]
+                        baselines[graph_key] = run_baseline(mode, run, path,
+                                                            one_run=baseline_in_own_process,
+                                                            recorded=fault.recorder)
+                    except Exception as err:  # noqa: BLE001 - fails that graph's cases only
+                        baselines[graph_key] = (math.nan, None, f"baseline bench error: "
+                                                                f"{type(err).__name__}: {err}")
+                    label = f"{path}/{mode}" + (" with a recorder" if fault.recorder else "")
+                    print(f"baseline {label}: max |error| {baselines[graph_key][0]:.3f} N m; "
+                          f"{baselines[graph_key][2]}", file=sys.stderr)
+                baseline, run.baseline_fresh, run.baseline_note = baselines[graph_key]
                 key = result_key(path, fault.name, mode)
                 t = time.monotonic()
                 try:

@@ -82,8 +82,10 @@ class FaultCase:
         return sent
 
 
-def _new_case(run: ChaosRun, fault: Fault | None, mode: str, path: str) -> FaultCase:
-    name = fault.name if fault else "baseline"
+def _new_case(run: ChaosRun, fault: Fault | None, mode: str, path: str,
+              recorded: bool = False) -> FaultCase:
+    recorded = bool(fault.recorder) if fault else recorded
+    name = fault.name if fault else "baseline_recorded" if recorded else "baseline"
     domain = run.domains()
     marker = f"chaos-{uuid.uuid4().hex[:12]}"
     tmp = Path(tempfile.mkdtemp(prefix=f"sea_chaos_{name}_{mode}_"))
@@ -97,7 +99,7 @@ def _new_case(run: ChaosRun, fault: Fault | None, mode: str, path: str) -> Fault
     args = SimpleNamespace(clock="realtime", scenario=run.scenario_name, duration=duration,
                            result=tmp / "result.npz", reference_from_plant=False,
                            reference_source="scenario",
-                           record=(tmp / "run.mcap") if fault and fault.recorder else None,
+                           record=(tmp / "run.mcap") if recorded else None,
                            mode=mode, params_file=run.params_file, domain_id=domain,
                            timeout=duration + 60)
     res = Measurements(name=name, mode=mode, path=path, domain=domain)
@@ -106,9 +108,11 @@ def _new_case(run: ChaosRun, fault: Fault | None, mode: str, path: str) -> Fault
     return FaultCase(run, fault, mode, path, res, env, logs, tmp, args, marker)
 
 
-def run_case(fault: Fault | None, mode: str, run: ChaosRun, path: str = "plant") -> Measurements:
-    """One run (fault None: the baseline) on ``path``. Returns the raw measurements."""
-    case = _new_case(run, fault, mode, path)
+def run_case(fault: Fault | None, mode: str, run: ChaosRun, path: str = "plant",
+             recorded: bool = False) -> Measurements:
+    """One run (fault None: the baseline; ``recorded``: its graph with a recorder, as
+    a fault's with ``Fault.recorder``) on ``path``. Returns the raw measurements."""
+    case = _new_case(run, fault, mode, path, recorded)
     res, busy = case.res, None
     try:
         if fault is not None and fault.action == "contention":
@@ -448,9 +452,11 @@ def machine_on_time(duration_s: float) -> tuple[float, float]:
 BASELINE_TRIES = 2   # a baseline on a loaded machine is tried again this often, at most
 
 
-def baseline_run(mode: str, run: ChaosRun, path: str = "plant") -> tuple[float, float, list]:
-    """One no-fault run: its max |force error| [N m], its fresh ratio and its notes."""
-    res = run_case(None, mode, run, path)
+def baseline_run(mode: str, run: ChaosRun, path: str = "plant",
+                 recorded: bool = False) -> tuple[float, float, list]:
+    """One no-fault run (``recorded``: with a recorder): its max |force error| [N m],
+    its fresh ratio and its notes."""
+    res = run_case(None, mode, run, path, recorded)
     fresh = res.summary.get("fresh_ratio", 0.0) if res.summary else 0.0
     err = max_abs_error(force_error(res.traj["reference_torque"], res.traj["spring_torque"])) \
         if res.traj is not None else math.nan
@@ -458,19 +464,22 @@ def baseline_run(mode: str, run: ChaosRun, path: str = "plant") -> tuple[float, 
 
 
 def run_baseline(mode: str, run: ChaosRun, path: str = "plant", tries: int = BASELINE_TRIES,
-                 one_run=baseline_run) -> tuple[float, float, str]:
+                 one_run=baseline_run, recorded: bool = False) -> tuple[float, float, str]:
     """The no-fault run's max |force error| [N m], its fresh ratio and a note; a run
     with a fresh ratio below BASELINE_FRESH (a loaded machine) is tried again, the
-    better kept. ``one_run(mode, run, path)``: how a try is run (``baseline_run``;
-    the bench runs each in a process of its own)."""
+    better kept. ``recorded``: the graph with a recorder (the yardstick of the faults
+    whose graph has one: the same graph but the fault). ``one_run(mode, run, path,
+    recorded)``: how a try is run (``baseline_run``; the bench runs each in a process
+    of its own)."""
     best = None
     for _ in range(tries):
-        err, fresh, notes = one_run(mode, run, path)
+        err, fresh, notes = one_run(mode, run, path, recorded)
         if best is None or fresh > best[1]:
             best = (err, fresh, notes)
         if fresh >= BASELINE_FRESH:
             break
     err, fresh, notes = best
-    note = f"baseline fresh {fresh:.3f}" + (" (degraded: a loaded machine)"
+    note = f"baseline{' (recorded)' if recorded else ''} fresh {fresh:.3f}" + (
+        " (degraded: a loaded machine)"
                                             if fresh < BASELINE_FRESH else "")
     return err, fresh, "; ".join([note] + list(notes))

@@ -5,8 +5,8 @@ sea_sim/test/test_chaos_scoring.py).
   baseline's maximum + FORCE_MARGIN_NM from the injection on (``track``), after the
   stalled node is resumed + SETTLE_S (``stall``), over the new run (``restart``),
   before the signal (``bringup``); a baseline whose commands were on time less than
-  BASELINE_FRESH of its periods (starved: its error is that of no control) judges
-  nothing, and such a case does not pass;
+  BASELINE_FRESH of its periods (degraded by a loaded host: at worst its error is
+  that of no control) judges nothing, and such a case does not pass;
 * where the controller (or its reference) is gone (``zero``, ``stall``,
   ``zero_then_track`` up to the resume): torque zero
   within ``safety.command_timeout_s`` + one period + an allowance measured in the
@@ -73,7 +73,7 @@ ENVELOPE_SETTLE_S = 0.2    # bounded: back inside the envelope this soon after a
 # valid command arms the new run, the actuator holds zero torque.
 RECOVERY_BOUND_S = 1.0
 # a baseline with fewer on-time commands is run again, once; one below it still (a
-# starved loop: a loaded host) cannot judge a run's force error, so a case whose
+# degraded loop: a loaded host) cannot judge a run's force error, so a case whose
 # verdict rests on it does not pass
 BASELINE_FRESH = 0.9
 STALE = 3                  # diagnostic_msgs' STALE, beside sea_control.safety.Level
@@ -490,8 +490,9 @@ def score_fault(fault: Fault, traj: dict | None, baseline_max_nm: float, obs: Ob
                                f"{obs.min_fresh_share:g} in a 1 s window after the injection")
         if kind in ("track", "restart", "bringup", "stall", "zero_then_track"):
             if obs.baseline_fresh is not None and not obs.baseline_fresh >= BASELINE_FRESH:
-                reasons.append(f"baseline starved (fresh {obs.baseline_fresh:.3f} < "
-                               f"{BASELINE_FRESH:g}): its force error cannot judge this run's")
+                reasons.append(f"baseline degraded (fresh {obs.baseline_fresh:.3f} < "
+                               f"{BASELINE_FRESH:g}: a loaded host): its force error cannot "
+                               "judge this run's")
             bound = baseline_max_nm + FORCE_MARGIN_NM
             if not (err_max <= bound):
                 reasons.append(f"force error {err_max:.3f} N m > baseline "

@@ -1,0 +1,40 @@
+"""The fault bench's baselines (``runner.run_baseline``): a starved try run again and
+the better kept, and the graph with a recorder as the yardstick of the faults whose
+graph has one."""
+from sea_sim.bench.chaos.faults import FAULTS
+from sea_sim.bench.chaos.runner import BASELINE_TRIES, run_baseline
+from sea_sim.bench.chaos.scoring import BASELINE_FRESH
+
+
+def tries(*fresh):
+    """A stand-in for one baseline run: the given fresh ratios in turn, and the calls."""
+    calls, seq = [], iter(fresh)
+
+    def one_run(mode, run, path, recorded):
+        calls.append((mode, path, recorded))
+        f = next(seq)
+        return 10.0 * (1.0 - f), f, []
+    return one_run, calls
+
+
+def test_the_recorded_graph_is_asked_for_and_named():
+    one_run, calls = tries(0.97)
+    err, fresh, note = run_baseline("mpc_dob", None, "plant", one_run=one_run, recorded=True)
+    assert calls == [("mpc_dob", "plant", True)]
+    assert fresh == 0.97 and note.startswith("baseline (recorded) fresh 0.970")
+    one_run, calls = tries(0.97)
+    run_baseline("mpc_dob", None, "can", one_run=one_run)
+    assert calls == [("mpc_dob", "can", False)]
+
+
+def test_a_starved_try_is_run_again_and_the_better_kept():
+    one_run, calls = tries(0.30, 0.60)
+    err, fresh, note = run_baseline("ff_pid_dob", None, "plant", one_run=one_run)
+    assert len(calls) == BASELINE_TRIES == 2
+    assert fresh == 0.60 and err == 4.0
+    assert fresh < BASELINE_FRESH and "(degraded: a loaded machine)" in note
+
+
+def test_the_faults_with_a_recorder_are_the_recorder_faults_and_the_sensor_offset():
+    assert {f.name for f in FAULTS.values() if f.recorder} == {
+        "recorder_kill", "recorder_disk_full", "deflection_offset"}
