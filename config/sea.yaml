@@ -54,6 +54,7 @@
     safety:                       # fault detection and reaction (docs/safety.md)
       command_timeout_s: 0.005    # plant / driver: zero torque this long after the last valid command
       state_timeout_s: 0.005      # controller: zero torque this long after the last state
+      run_takeover_s: 0.2         # controller, DOB, reference: another run (a restarted plant) followed once the followed one is this long silent (docs/safety.md)
       reference_max_age_s: 0.005  # controller: an older reference gives zero torque (its source is gone)
       estimate_max_age_s: 0.003   # controller: older DOB estimates unused (DOB modes continue without)
       dob_restart_gap_s: 0.01     # DOB: shorter gaps are interpolated, longer ones restart the observer

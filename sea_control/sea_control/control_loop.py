@@ -210,7 +210,7 @@ class ControlLoop:
         self.supervisor = DegradeSupervisor.from_params(s, dt)
         self.state_timeout_s = s.state_timeout_s
         # real time: one plant followed; another run is taken once it is silent this long
-        self.epoch.hold_s = s.state_timeout_s if self.clock_mode == "realtime" else 0.0
+        self.epoch.hold_s = s.run_takeover_s if self.clock_mode == "realtime" else 0.0
         self.zero_after_missed = missed_periods_for(s.state_timeout_s, dt)
         self._make_standby(cfg)
 
@@ -429,7 +429,7 @@ class ControlLoop:
     def _follow(self, run_id: int) -> bool:
         """Take the run of a state: False for a retired run's (dropped, counted
         stale_run_state) or, real time, another run's while the followed one's
-        states still come (``RunEpoch.hold_s`` = ``safety.state_timeout_s``: a
+        states still come (``RunEpoch.hold_s`` = ``safety.run_takeover_s``: a
         second plant, refused, counted other_run_state) or before its states have
         lasted that long (``RunEpoch``'s 'pending'); a new run restarts the loop
         (``_follow_new_run``)."""

@@ -284,11 +284,15 @@ class SafetyParams:
         "s", "no valid command for this long: zero torque (bound: this plus one period); "
         "at least one period", ge=_SHORTEST_PERIOD, le=1.0)
     state_timeout_s: float = spec(
-        "s", "controller: no state for this long: command zero torque; controller and "
-        "DOB in real time: a state of another run (a restarted plant) is followed only "
-        "once the run followed has been silent this long and the other run's states "
-        "have lasted as long, a second plant's states are refused; at least one period",
-        ge=_SHORTEST_PERIOD, le=1.0)
+        "s", "controller: no state for this long: command zero torque; at least one "
+        "period", ge=_SHORTEST_PERIOD, le=1.0)
+    run_takeover_s: float = spec(
+        "s", "controller, DOB and reference in real time: a state of another run (a "
+        "restarted plant or driver) is followed only once the run followed has been "
+        "silent this long and the other run's states have lasted as long; until then "
+        "they are refused (a second plant or driver publishing state). Longer than a "
+        "live plant's stall on a loaded host, shorter than a restart; at least one period",
+        ge=_SHORTEST_PERIOD, le=10.0)
     reference_max_age_s: float = spec(
         "s", "controller: a reference this many periods behind the state, or none for "
         "this long of plant time (its source gone or stalled), gives zero torque, not the "
@@ -477,6 +481,7 @@ _RULES = [
     # a timeout shorter than the period trips on every sample
     _period_rule("safety.command_timeout_s"),
     _period_rule("safety.state_timeout_s"),
+    _period_rule("safety.run_takeover_s"),
     _period_rule("safety.dob_restart_gap_s"),
     _period_rule("safety.timing_window_s"),
     _period_rule("safety.timing_recover_s"),

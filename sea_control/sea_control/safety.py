@@ -246,7 +246,7 @@ class RunEpoch:
     id was retired (an earlier run: a late message of a dead plant); id 0 is
     "no run" and belongs to every run (a standalone reference generator).
 
-    ``hold_s`` > 0 (real time, the state timeout): a follower follows one plant. A
+    ``hold_s`` > 0 (real time, ``safety.run_takeover_s``): a follower follows one plant. A
     new run is taken only once the current one has been silent for ``hold_s`` (its
     plant stopped or restarted); while the current one is live, states of another
     run are refused ('other', counted in ``others``): a second plant or driver

@@ -235,8 +235,8 @@ def test_a_new_run_restarts_from_zero_torque_and_drops_the_old_runs_messages(cfg
 def test_real_time_follows_one_plant_and_refuses_a_second_ones_states(cfg):
     """A second plant publishing state (run B) while run A's states still come: B's
     states are refused (no command, ERROR), A's answered as if B were not there; once
-    A has been silent for the state timeout and B's states have lasted as long, B is
-    a restart and followed."""
+    A has been silent for ``safety.run_takeover_s`` and B's states have lasted as
+    long, B is a restart and followed."""
     K = cfg.plant.spring_stiffness
     clock = [0.0]
     loop = ControlLoop(cfg, "pid", "realtime", clock=lambda: clock[0])
@@ -255,14 +255,44 @@ def test_real_time_follows_one_plant_and_refuses_a_second_ones_states(cfg):
     assert loop.stats.totals["other_run_state"] == 30
     level, text = loop.health()
     assert level == Level.ERROR and "second plant" in text
-    clock[0] += cfg.safety.state_timeout_s              # plant A stopped
+    clock[0] += cfg.safety.run_takeover_s               # plant A stopped
     r, y, _ = inputs(0, K)
     loop.offer_reference(0, r, RUN_B)
     assert loop.offer_state(0, y, 0.0, 0, run_id=RUN_B) is None   # B not yet taken
-    clock[0] += cfg.safety.state_timeout_s              # B resends its state 0
+    clock[0] += cfg.safety.run_takeover_s               # B resends its state 0
     cmd = loop.offer_state(0, y, 0.0, 0, run_id=RUN_B)
     assert cmd is not None and cmd.run_id == RUN_B and loop.epoch.run_id == RUN_B
     assert loop.stats.totals["other_run_state"] == 30   # B's first state was no refusal
+
+
+def test_a_stalled_plant_keeps_its_loop_from_a_second_plants_states(cfg):
+    """The followed plant silent for 30 state timeouts (a stall on a loaded host),
+    while a second plant resends its state 0 every 20 ms (arming): the second plant's
+    states stay refused, none is answered, and A's next state is answered in A's run.
+    (With the hold at the state timeout, two of B's resends 20 ms apart took the loop.)"""
+    K = cfg.plant.spring_stiffness
+    dt, stall_s = cfg.sample_time_s, 30 * cfg.safety.state_timeout_s
+    assert stall_s < cfg.safety.run_takeover_s
+    clock = [0.0]
+    loop = ControlLoop(cfg, "pid", "realtime", clock=lambda: clock[0])
+    for k in range(20):
+        clock[0] = k * dt
+        r, y, _ = inputs(k, K)
+        loop.offer_reference(k, r, RUN_A)
+        assert loop.offer_state(k, y, 0.0, max(k - 1, 0), run_id=RUN_A).run_id == RUN_A
+    last_a = clock[0]
+    r0, y0, _ = inputs(0, K)
+    t = last_a
+    while t + 0.02 < last_a + stall_s:
+        t += 0.02
+        clock[0] = t
+        assert loop.offer_state(0, 0.3 * y0, 0.0, 0, run_id=RUN_B) is None
+    clock[0] = last_a + stall_s
+    r, y, _ = inputs(20, K)
+    loop.offer_reference(20, r, RUN_A)
+    cmd = loop.offer_state(20, y, 0.0, 19, run_id=RUN_A)
+    assert cmd is not None and cmd.run_id == RUN_A and loop.epoch.run_id == RUN_A
+    assert loop.epoch.changes == 0
 
 
 def test_a_resent_state_gets_the_same_answer_and_the_laws_do_not_step_twice(cfg):

@@ -40,7 +40,7 @@ def spin_until(ex, cond, timeout_s=10.0):
 def test_a_second_plant_does_not_move_the_reference_off_its_run_a_restart_does(ros):
     ex, nodes = ros
     ref = ReferenceNode(parameter_overrides=[
-        Parameter("scenario", value="3"), Parameter("safety.state_timeout_s", value=HOLD_S)])
+        Parameter("scenario", value="3"), Parameter("safety.run_takeover_s", value=HOLD_S)])
     plant_a, plant_b = rclpy.create_node("plant"), rclpy.create_node("second_plant")
     nodes += [ref, plant_a, plant_b]
     for n in nodes:
@@ -111,7 +111,7 @@ def test_a_second_plant_does_not_move_the_reference_off_its_run_a_restart_does(r
 def test_a_malformed_state_restarts_nothing(ros):
     ex, nodes = ros
     ref = ReferenceNode(parameter_overrides=[
-        Parameter("scenario", value="3"), Parameter("safety.state_timeout_s", value=HOLD_S)])
+        Parameter("scenario", value="3"), Parameter("safety.run_takeover_s", value=HOLD_S)])
     plant = rclpy.create_node("plant")
     nodes += [ref, plant]
     for n in nodes:

@@ -169,7 +169,7 @@ def test_the_loop_tracks_the_setpoint_as_a_reference_of_the_nominal_plant(cfg):
 
 def test_the_loop_arms_and_re_arms_from_the_measured_spring_torque(cfg):
     """Each run's first state (the arming; a re-arm is a new run id, taken once the
-    old run is silent for safety.state_timeout_s and the new one has lasted as long:
+    old run is silent for safety.run_takeover_s and the new one has lasted as long:
     its state 0 resent) and each activation begin the
     reference at the spring torque the state measures: the law's first step sees no
     error, whatever setpoint is held."""
@@ -181,11 +181,11 @@ def test_the_loop_arms_and_re_arms_from_the_measured_spring_torque(cfg):
     t, seq = 0.0, 0
     for run_id, y in ((1, 0.4 / K), (2, -1.0 / K), (2, 0.7 / K)):
         if run_id != loop.epoch.run_id:               # the old run silent: a re-arm
-            t, seq = t + 2 * cfg.safety.state_timeout_s, 0
+            t, seq = t + 2 * cfg.safety.run_takeover_s, 0
             if loop.epoch.run_id is not None:         # its first state 0: not yet taken
                 clock[0] = t
                 assert loop.offer_state(0, y, 0.0, -1, run_id=run_id) is None
-                t += cfg.safety.state_timeout_s       # resent
+                t += cfg.safety.run_takeover_s        # resent
         else:
             loop.activate()                           # a lifecycle re-activation
         clock[0] = t

@@ -126,9 +126,12 @@ def test_a_new_run_on_a_loaded_spring_is_tracked_without_an_offset(cfg, scenario
     peak): the new run's first state restarts the laws and the DOB from there, and
     0.25 s into it the force tracks the scenario (restarted at sample 0) about as
     well as the first run did. (With the spring torque in the MPC's
-    output-disturbance state, the error would stay at ~3 N m for about a second.)"""
+    output-disturbance state, the error would stay at ~3 N m for about a second.)
+    The new run is taken a period after its first state (``safety.run_takeover_s``
+    at one period): this is about the laws' restart, not about when a run is taken."""
     sc = dataclasses.replace(scenario("3"), duration_s=0.8)
     dt, K = cfg.sample_time_s, cfg.plant.spring_stiffness
+    cfg = cfg.with_section("safety", run_takeover_s=dt)
     k_new = round(0.25 / dt)
     err, _, loop = _real_time_run(cfg, sc, mode, new_run_at=k_new)
     loaded_nm = sc.reference((k_new - 1) * dt) - err[1][-1]   # the spring torque then

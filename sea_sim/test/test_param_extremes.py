@@ -29,7 +29,7 @@ from sea_control.scenario import Scenario, Signal
 from sea_sim.sim.inprocess import InProcessPort, reference_preview
 
 NYQUIST_KEYS = ("dob.q1_cutoff_hz", "ff_pid.q2_cutoff_hz", "ff_pid.derivative_filter_hz")
-PERIOD_KEYS = ("safety.command_timeout_s", "safety.state_timeout_s",
+PERIOD_KEYS = ("safety.command_timeout_s", "safety.state_timeout_s", "safety.run_takeover_s",
                "safety.dob_restart_gap_s", "safety.timing_window_s", "safety.timing_recover_s",
                "safety.stop_window_s", "safety.setpoint_timeout_s",
                "safety.deflection_check_window_s",

@@ -70,9 +70,9 @@ class DobNode(ParametersOffLoop, Node):
         self._inputs = watch_inputs(self, [state_sub])
         self._state_topic = state_sub.topic_name
         # real time: one plant followed (another run taken once the followed one is
-        # silent for the state timeout and the other's states last as long; a second
-        # plant's states are refused: RunEpoch)
-        self.epoch = RunEpoch(self.params.config.safety.state_timeout_s
+        # silent for safety.run_takeover_s and the other's states last as long; a
+        # second plant's states are refused: RunEpoch)
+        self.epoch = RunEpoch(self.params.config.safety.run_takeover_s
                               if clock_mode == "realtime" else 0.0)
         self._msg = DisturbanceEstimate()
         self.stats = LoopStats()

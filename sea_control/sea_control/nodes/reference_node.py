@@ -7,7 +7,7 @@ After the scenario's ``duration_s`` the reference is zero (a driver runs on afte
 the scenario; the reference does not repeat it for ever), said once.
 
 It follows one plant, as the controller and the DOB do (``RunEpoch.hold_s`` =
-``safety.state_timeout_s``): a state of another run is taken as a restart (the
+``safety.run_takeover_s``): a state of another run is taken as a restart (the
 scenario again from sample 0) only once the followed run has been silent that long
 and the other run's states have lasted as long (``RunEpoch``: a held-up node's
 queued states are no silence); before, it is refused (a second plant or driver
@@ -39,7 +39,7 @@ __all__ = ["ReferenceNode", "reference_message", "main"]
 class ReferenceNode(Node):
     def __init__(self, **kwargs):
         super().__init__("reference", **kwargs)
-        # safety: state_timeout_s, the hold of the run followed
+        # safety: run_takeover_s, the hold of the run followed
         cfg = StackParameters(self, sections=("plant", "safety"),
                               on_change=refuse_changes).config
         self.scenario = load_scenario_param(declare_params(self, ReferenceNodeParams).scenario)
@@ -51,7 +51,7 @@ class ReferenceNode(Node):
         self._inputs = watch_inputs(self, [state_sub])
         self._state_topic = state_sub.topic_name
         self._next = 0  # first seq not yet published
-        self.epoch = RunEpoch(cfg.safety.state_timeout_s)
+        self.epoch = RunEpoch(cfg.safety.run_takeover_s)
         self.stats = LoopStats()
         DiagnosticsPublisher(self, self.stats, level=self._diag_level, extra=lambda: {
             "scenario": self.scenario.name, "next_seq": self._next,
