@@ -2,14 +2,19 @@
 
 Names are relative, so ``--ros-args -r __ns:=/knee`` runs a second actuator.
 All control topics are RELIABLE, KEEP_LAST: a lockstep run must not lose a
-sample and the recorder must see every message; on a 1 kHz loop a depth of 10
-covers any burst while a late sample stays visible as late (its seq says so).
+sample and the recorder must see every message; on a 1 kHz loop a reader depth of
+10 covers any burst while a late sample stays visible as late (its seq says so).
+Their publishers keep CONTROL_WRITER_DEPTH samples (1 s at 1 kHz): what a reliable
+reader that was stalled (the recorder on a loaded host, its listener not scheduled
+until the shared-memory port overflowed) is sent again; with a writer history of
+10 such a reader lost what came in the stall beyond it.
 """
 from __future__ import annotations
 
 __all__ = ["STATE", "REFERENCE", "COMMAND", "DISTURBANCE", "SETPOINT", "SETPOINT_TORQUE",
            "DIAGNOSTICS", "CLOCK",
-           "TOPIC_TYPES", "CONTROL_QOS_DEPTH", "control_qos", "input_qos"]
+           "TOPIC_TYPES", "CONTROL_QOS_DEPTH", "CONTROL_WRITER_DEPTH", "control_qos",
+           "control_writer_qos", "input_qos"]
 
 STATE = "state"                        # sea_msgs/ActuatorState, plant or CAN driver -> all
 REFERENCE = "reference"                # sea_msgs/ForceReference, reference node -> controller
@@ -28,6 +33,7 @@ TOPIC_TYPES = {
 }
 
 CONTROL_QOS_DEPTH = 10
+CONTROL_WRITER_DEPTH = 1000
 
 
 def control_qos(depth: int = CONTROL_QOS_DEPTH):
@@ -36,6 +42,13 @@ def control_qos(depth: int = CONTROL_QOS_DEPTH):
     return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
                       reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.VOLATILE)
+
+
+def control_writer_qos():
+    """QoS of a control topic's publisher: ``control_qos`` with a history of
+    CONTROL_WRITER_DEPTH samples, what a stalled reliable reader can be sent again
+    (the reader's depth is its own; matching is unchanged)."""
+    return control_qos(CONTROL_WRITER_DEPTH)
 
 
 def input_qos(clock_mode: str):

@@ -1,6 +1,6 @@
 """The reference node follows one plant: a second publisher of ``state`` (another run
 id, while the followed run's states still come) does not move it off that run, and a
-restart (the old run silent for the state timeout) is followed from sample 0; a
+restart (the old run silent for safety.run_takeover_s) is followed from sample 0; a
 malformed state (flagged valid, NaN) is neither a restart nor a sample.
 
 In-process, on a private domain, states sent by hand from two publishers."""

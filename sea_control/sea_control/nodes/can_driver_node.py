@@ -73,7 +73,7 @@ from sea_control.nodes.said_after import SaidAfter
 from sea_control.nodes.timers import steady_timer
 from sea_control.params import StackConfig, field_specs
 from sea_control.safety import Level, is_valid_answer
-from sea_control.topics import COMMAND, DIAGNOSTICS, STATE, control_qos
+from sea_control.topics import COMMAND, DIAGNOSTICS, STATE, control_qos, control_writer_qos
 from sea_msgs.msg import ActuatorState, MotorTorqueCommand
 
 __all__ = ["CanDriverNode", "main", "record_to_msg"]
@@ -184,7 +184,7 @@ class CanDriverNode(ManagedNode):
         self.add_on_set_parameters_callback(self._on_set)
 
         qos = control_qos()
-        self._state_pub = self.create_publisher(ActuatorState, STATE, qos)
+        self._state_pub = self.create_publisher(ActuatorState, STATE, control_writer_qos())
         command_sub = self.create_subscription(MotorTorqueCommand, COMMAND, self._on_command,
                                                qos)
         # commands are needed while active (a run is open)

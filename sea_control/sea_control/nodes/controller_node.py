@@ -57,7 +57,8 @@ from sea_control.nodes.timers import steady_timer
 from sea_control.safety import CommanderStandby, Level, sole_publisher, writer_identity
 from sea_control.nodes.reference_inputs import ReferenceInputs
 from sea_control.processes import in_background, realtime_again
-from sea_control.topics import COMMAND, DISTURBANCE, REFERENCE, STATE, control_qos, input_qos
+from sea_control.topics import (COMMAND, DISTURBANCE, REFERENCE, STATE, control_writer_qos,
+                                input_qos)
 from sea_msgs.msg import ActuatorState, DisturbanceEstimate, MotorTorqueCommand
 
 __all__ = ["ControllerNode", "main"]
@@ -99,7 +100,7 @@ class ControllerNode(ParametersOffLoop, ManagedNode):
         self.params.add_check(self._check_mode_param)
         self.add_post_set_parameters_callback(self._apply_mode)
 
-        self._pub = self.create_publisher(MotorTorqueCommand, COMMAND, control_qos())
+        self._pub = self.create_publisher(MotorTorqueCommand, COMMAND, control_writer_qos())
         qos = input_qos(self.clock_mode)
         self._state_sub = self.create_subscription(ActuatorState, STATE, self._on_state, qos)
         subs = [self._state_sub]

@@ -40,7 +40,7 @@ from sea_control.nodes.ros_params import StackParameters, declare_params
 from sea_control.nodes.runner import run_node
 from sea_control.nodes.said_after import SaidAfter
 from sea_control.safety import Level, RunEpoch, malformed_state, sole_publisher
-from sea_control.topics import DISTURBANCE, STATE, control_qos, input_qos
+from sea_control.topics import DISTURBANCE, STATE, control_writer_qos, input_qos
 from sea_msgs.msg import ActuatorState, DisturbanceEstimate
 
 __all__ = ["DobNode", "main"]
@@ -64,7 +64,7 @@ class DobNode(ParametersOffLoop, Node):
                                         "spring_torque_limit_nm")))
         self._rebuild(self.params.config)
         clock_mode = declare_params(self, DobNodeParams).clock_mode
-        self._pub = self.create_publisher(DisturbanceEstimate, DISTURBANCE, control_qos())
+        self._pub = self.create_publisher(DisturbanceEstimate, DISTURBANCE, control_writer_qos())
         state_sub = self.create_subscription(ActuatorState, STATE, self._on_state,
                                              input_qos(clock_mode))
         self._inputs = watch_inputs(self, [state_sub])

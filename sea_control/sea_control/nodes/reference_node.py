@@ -30,7 +30,7 @@ from sea_control.nodes.ros_params import StackParameters, declare_params, refuse
 from sea_control.nodes.runner import run_node
 from sea_control.safety import Level, RunEpoch, malformed_state, sole_publisher
 from sea_control.scenario import load_scenario_param
-from sea_control.topics import REFERENCE, STATE, control_qos
+from sea_control.topics import REFERENCE, STATE, control_qos, control_writer_qos
 from sea_msgs.msg import ActuatorState, ForceReference
 
 __all__ = ["ReferenceNode", "reference_message", "main"]
@@ -45,9 +45,9 @@ class ReferenceNode(Node):
         self.scenario = load_scenario_param(declare_params(self, ReferenceNodeParams).scenario)
         self.dt = cfg.sample_time_s
         self.spring_stiffness = cfg.plant.spring_stiffness
-        qos = control_qos()
-        self._pub = self.create_publisher(ForceReference, REFERENCE, qos)
-        state_sub = self.create_subscription(ActuatorState, STATE, self._on_state, qos)
+        self._pub = self.create_publisher(ForceReference, REFERENCE, control_writer_qos())
+        state_sub = self.create_subscription(ActuatorState, STATE, self._on_state,
+                                             control_qos())
         self._inputs = watch_inputs(self, [state_sub])
         self._state_topic = state_sub.topic_name
         self._next = 0  # first seq not yet published

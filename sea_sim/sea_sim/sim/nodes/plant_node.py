@@ -66,7 +66,7 @@ from sea_control.nodes.timers import steady_timer
 from sea_control.processes import check_duration
 from sea_control.safety import Level, is_valid_answer, new_run_id, sole_publisher
 from sea_control.scenario import load_scenario_param
-from sea_control.topics import CLOCK, COMMAND, REFERENCE, STATE, control_qos, input_qos
+from sea_control.topics import CLOCK, COMMAND, REFERENCE, STATE, control_writer_qos, input_qos
 from sea_msgs.msg import ActuatorState, ForceReference, MotorTorqueCommand
 from sea_sim.sim.inprocess import build_plant
 from sea_sim.sim.plant import PlantState
@@ -109,10 +109,10 @@ class PlantNode(ManagedNode):
         self.add_post_set_parameters_callback(self._on_fault_params)
         self._guard_window: dict[str, int] = {}
 
-        self._state_pub = self.create_publisher(ActuatorState, STATE, control_qos())
+        self._state_pub = self.create_publisher(ActuatorState, STATE, control_writer_qos())
         self._clock_pub = self.create_publisher(Clock, CLOCK, 10) \
             if self.clock_mode == "lockstep" else None
-        self._reference_pub = self.create_publisher(ForceReference, REFERENCE, control_qos()) \
+        self._reference_pub = self.create_publisher(ForceReference, REFERENCE, control_writer_qos()) \
             if self.publish_reference else None
         command_sub = self.create_subscription(MotorTorqueCommand, COMMAND, self._on_command,
                                                input_qos(self.clock_mode))
