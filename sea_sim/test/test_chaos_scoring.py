@@ -62,25 +62,27 @@ def test_track_passes_within_margin_and_fails_beyond():
     assert not bad["passed"] and "force error" in bad["detail"]
 
 
-def test_a_degraded_baseline_judges_no_force_rule():
-    """A baseline whose commands were on time less than BASELINE_FRESH of its periods
-    (a loaded host: at worst its error is that of no control) cannot pass a case whose verdict
-    is its force error; a rule that needs no baseline (zero torque in time) still can."""
-    from sea_sim.bench.chaos.scoring import BASELINE_FRESH
+def test_a_starved_baseline_judges_no_force_rule():
+    """A baseline whose commands were on time in less than min_fresh_share of its
+    periods (timing lost: its error is that of the fallback or of no control) cannot
+    pass a case whose verdict is its force error; one above it can, and a rule that
+    needs no baseline (zero torque in time) still can."""
     common = dict(dt=DT, k_fault=K_FAULT, diags=[diag(WARN, 10.5, "/controller")],
-                  t_fault=10.0)
+                  t_fault=10.0, starved_below=0.65)
     track = FAULTS["dob_kill"]
-    fine = score(track, trajectory(err_after=0.5), 0.2, baseline_fresh=BASELINE_FRESH, **common)
+    fine = score(track, trajectory(err_after=0.5), 0.2, baseline_fresh=0.73, **common)
     assert fine["passed"], fine["detail"]
-    assert fine["baseline_fresh"] == BASELINE_FRESH
+    assert fine["baseline_fresh"] == 0.73
     starved = score(track, trajectory(err_after=0.5), 11.0, baseline_fresh=0.112, **common)
     assert not starved["passed"]
-    assert "baseline degraded (fresh 0.112 < 0.9: a loaded host)" in starved["detail"]
+    assert "baseline starved (fresh 0.112 < min_fresh_share 0.65: timing lost)" \
+        in starved["detail"]
     torque = np.ones(N)
     torque[K_FAULT + 3:] = 0.0
     zero = FAULTS["controller_kill"]
-    z = score(zero, trajectory(torque=torque), 11.0, baseline_fresh=0.112, dt=DT,
-              k_fault=K_FAULT, diags=[diag(ERROR, 10.1)], t_fault=10.0, zero_bound_ms=6.0)
+    z = score(zero, trajectory(torque=torque), 11.0, baseline_fresh=0.112, starved_below=0.65,
+              dt=DT, k_fault=K_FAULT, diags=[diag(ERROR, 10.1)], t_fault=10.0,
+              zero_bound_ms=6.0)
     assert z["passed"], z["detail"]
 
 

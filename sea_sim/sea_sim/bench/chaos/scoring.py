@@ -4,9 +4,10 @@ sea_sim/test/test_chaos_scoring.py).
 * force: the force error ``reference - spring torque`` must stay within the
   baseline's maximum + FORCE_MARGIN_NM from the injection on (``track``), after the
   stalled node is resumed + SETTLE_S (``stall``), over the new run (``restart``),
-  before the signal (``bringup``); a baseline whose commands were on time less than
-  BASELINE_FRESH of its periods (degraded by a loaded host: at worst its error is
-  that of no control) judges nothing, and such a case does not pass;
+  before the signal (``bringup``); a starved baseline, its commands on time in
+  less than ``safety.min_fresh_share`` of its periods (the loop's own "timing
+  lost": its error is that of the fallback or of no control), judges nothing, and
+  such a case does not pass;
 * where the controller (or its reference) is gone (``zero``, ``stall``,
   ``zero_then_track`` up to the resume): torque zero
   within ``safety.command_timeout_s`` + one period + an allowance measured in the
@@ -72,10 +73,7 @@ ENVELOPE_SETTLE_S = 0.2    # bounded: back inside the envelope this soon after a
 # on the discovery bench), not the followers' own work, which is one period. Until a
 # valid command arms the new run, the actuator holds zero torque.
 RECOVERY_BOUND_S = 1.0
-# a baseline with fewer on-time commands is run again, once; one below it still (a
-# degraded loop: a loaded host) cannot judge a run's force error, so a case whose
-# verdict rests on it does not pass
-BASELINE_FRESH = 0.9
+BASELINE_FRESH = 0.9       # a baseline with fewer on-time commands is run again, once
 STALE = 3                  # diagnostic_msgs' STALE, beside sea_control.safety.Level
 
 
@@ -353,7 +351,8 @@ class Observed:
     such moment); k_sensor_fault: the first state that carried the sensor's fault
     (latched; from the plant's summary); latch_within: the periods allowed from it to
     the latched zero; baseline_fresh: the baseline's on-time share of commands (None:
-    not known); notes: reasons to fail found elsewhere.
+    not known); starved_below: a baseline below this share (``safety.min_fresh_share``)
+    judges no force rule; notes: reasons to fail found elsewhere.
     """
     dt: float
     k_fault: int = 0
@@ -375,6 +374,7 @@ class Observed:
     k_sensor_fault: int | None = None
     latch_within: int = 0
     baseline_fresh: float | None = None
+    starved_below: float = 0.0
     notes: list = field(default_factory=list)
 
 
@@ -489,10 +489,10 @@ def score_fault(fault: Fault, traj: dict | None, baseline_max_nm: float, obs: Ob
                 reasons.append(f"on-time share {worst:.2f} < min_fresh_share "
                                f"{obs.min_fresh_share:g} in a 1 s window after the injection")
         if kind in ("track", "restart", "bringup", "stall", "zero_then_track"):
-            if obs.baseline_fresh is not None and not obs.baseline_fresh >= BASELINE_FRESH:
-                reasons.append(f"baseline degraded (fresh {obs.baseline_fresh:.3f} < "
-                               f"{BASELINE_FRESH:g}: a loaded host): its force error cannot "
-                               "judge this run's")
+            if obs.baseline_fresh is not None and not obs.baseline_fresh >= obs.starved_below:
+                reasons.append(f"baseline starved (fresh {obs.baseline_fresh:.3f} < "
+                               f"min_fresh_share {obs.starved_below:g}: timing lost): its "
+                               "force error cannot judge this run's")
             bound = baseline_max_nm + FORCE_MARGIN_NM
             if not (err_max <= bound):
                 reasons.append(f"force error {err_max:.3f} N m > baseline "
@@ -605,7 +605,8 @@ def score_case(fault: Fault, res, baseline_max: float, run) -> dict:
                    k_clear=k_of(res.t_clear, traj, t0, dt) if res.t_clear is not None else None,
                    k_sensor_fault=(res.summary or {}).get("deflection_fault_sample"),
                    latch_within=round(safety.deflection_check_window_s / dt) + 1,
-                   baseline_fresh=run.baseline_fresh, notes=list(res.notes))
+                   baseline_fresh=run.baseline_fresh, starved_below=safety.min_fresh_share,
+                   notes=list(res.notes))
     entry = score_fault(fault, traj, baseline_max, obs)
     extras = [f"domain {res.domain}", run.baseline_note]
     bound = entry.pop("zero_bound_ms", None)
