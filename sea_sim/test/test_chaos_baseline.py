@@ -13,15 +13,16 @@ def tries(*fresh):
     def one_run(mode, run, path, recorded):
         calls.append((mode, path, recorded))
         f = next(seq)
-        return 10.0 * (1.0 - f), f, []
+        return 10.0 * (1.0 - f), f, f / 2, []   # error, fresh, worst 1 s share, notes
     return one_run, calls
 
 
 def test_the_recorded_graph_is_asked_for_and_named():
     one_run, calls = tries(0.97)
-    err, fresh, note = run_baseline("mpc_dob", None, "plant", one_run=one_run, recorded=True)
+    err, worst, note = run_baseline("mpc_dob", None, "plant", one_run=one_run, recorded=True)
     assert calls == [("mpc_dob", "plant", True)]
-    assert fresh == 0.97 and note.startswith("baseline (recorded) fresh 0.970")
+    assert worst == 0.485
+    assert note.startswith("baseline (recorded) fresh 0.970, worst 1 s on-time share 0.485")
     one_run, calls = tries(0.97)
     run_baseline("mpc_dob", None, "can", one_run=one_run)
     assert calls == [("mpc_dob", "can", False)]
@@ -29,10 +30,10 @@ def test_the_recorded_graph_is_asked_for_and_named():
 
 def test_a_starved_try_is_run_again_and_the_better_kept():
     one_run, calls = tries(0.30, 0.60)
-    err, fresh, note = run_baseline("ff_pid_dob", None, "plant", one_run=one_run)
+    err, worst, note = run_baseline("ff_pid_dob", None, "plant", one_run=one_run)
     assert len(calls) == BASELINE_TRIES == 2
-    assert fresh == 0.60 and err == 4.0
-    assert fresh < BASELINE_FRESH and "(degraded: a loaded machine)" in note
+    assert worst == 0.30 and err == 4.0                 # the try with fresh 0.60 kept
+    assert 0.60 < BASELINE_FRESH and "fresh 0.600 (degraded: a loaded machine)" in note
 
 
 def test_the_faults_with_a_recorder_are_the_recorder_faults_and_the_sensor_offset():

@@ -63,24 +63,24 @@ def test_track_passes_within_margin_and_fails_beyond():
 
 
 def test_a_starved_baseline_judges_no_force_rule():
-    """A baseline whose commands were on time in less than min_fresh_share of its
-    periods (timing lost: its error is that of the fallback or of no control) cannot
+    """A baseline whose commands were on time in less than min_fresh_share of the
+    periods of some 1 s window (timing lost: its error is that of the fallback or of no control) cannot
     pass a case whose verdict is its force error; one above it can, and a rule that
     needs no baseline (zero torque in time) still can."""
     common = dict(dt=DT, k_fault=K_FAULT, diags=[diag(WARN, 10.5, "/controller")],
                   t_fault=10.0, starved_below=0.65)
     track = FAULTS["dob_kill"]
-    fine = score(track, trajectory(err_after=0.5), 0.2, baseline_fresh=0.73, **common)
+    fine = score(track, trajectory(err_after=0.5), 0.2, baseline_worst_share=0.73, **common)
     assert fine["passed"], fine["detail"]
-    assert fine["baseline_fresh"] == 0.73
-    starved = score(track, trajectory(err_after=0.5), 11.0, baseline_fresh=0.112, **common)
+    assert fine["baseline_worst_on_time_share"] == 0.73
+    starved = score(track, trajectory(err_after=0.5), 11.0, baseline_worst_share=0.112, **common)
     assert not starved["passed"]
-    assert "baseline starved (fresh 0.112 < min_fresh_share 0.65: timing lost)" \
-        in starved["detail"]
+    assert "baseline starved (on-time share 0.112 < min_fresh_share 0.65 in a 1 s " \
+        "window: timing lost)" in starved["detail"]
     torque = np.ones(N)
     torque[K_FAULT + 3:] = 0.0
     zero = FAULTS["controller_kill"]
-    z = score(zero, trajectory(torque=torque), 11.0, baseline_fresh=0.112, starved_below=0.65,
+    z = score(zero, trajectory(torque=torque), 11.0, baseline_worst_share=0.112, starved_below=0.65,
               dt=DT, k_fault=K_FAULT, diags=[diag(ERROR, 10.1)], t_fault=10.0,
               zero_bound_ms=6.0)
     assert z["passed"], z["detail"]

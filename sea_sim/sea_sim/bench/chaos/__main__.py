@@ -163,14 +163,14 @@ def _bench(run: ChaosRun, modes, cases, args) -> int:
                     label = f"{path}/{mode}" + (" with a recorder" if fault.recorder else "")
                     print(f"baseline {label}: max |error| {baselines[graph_key][0]:.3f} N m; "
                           f"{baselines[graph_key][2]}", file=sys.stderr)
-                baseline, run.baseline_fresh, run.baseline_note = baselines[graph_key]
+                baseline, run.baseline_worst_share, run.baseline_note = baselines[graph_key]
                 key = result_key(path, fault.name, mode)
                 t = time.monotonic()
                 try:
                     entry = isolated.call(scored_case, fault.name, mode,
                                           _for_process(run, path), path, baseline, rt=args.rt)
                 except Exception as err:  # noqa: BLE001 - a bench bug fails one case only
-                    entry = bench_error_entry(err, baseline, run.baseline_fresh)
+                    entry = bench_error_entry(err, baseline, run.baseline_worst_share)
                 doc["faults"][key] = entry
                 doc["rt"] = _rt_summary()
                 print(f"{key}: {'PASS' if entry['passed'] else 'FAIL'} "

@@ -33,7 +33,7 @@ class ChaosRun:
     end_grace: float = 10.0
     machine_p99_s: float = 0.0     # the bare loop's p99 lateness (allowance without publish times)
     baseline_note: str = ""        # the current mode's baseline, for the details
-    baseline_fresh: float | None = None   # its on-time share of commands (None: unknown)
+    baseline_worst_share: float | None = None   # its lowest 1 s on-time share (None: unknown)
 
     @property
     def dt(self) -> float:

@@ -4,7 +4,7 @@ that could not be measured written as null).
 chaos.json::
 
     {"faults": {"<fault>/<mode>" | "can/<fault>/<mode>": {
-        "passed", "max_force_error_nm", "baseline_max_force_error_nm", "baseline_fresh",
+        "passed", "max_force_error_nm", "baseline_max_force_error_nm", "baseline_worst_on_time_share",
         "zero_torque_ms",
         "recovered_s", "diagnostics_levels", "orphans", "detail"}},
      "machine_on_time_ratio": .., "rt": .., "host": {"add_loop_s", "load_average_1min"}}
@@ -118,10 +118,11 @@ def write_json(doc: dict, path: Path) -> dict:
 
 
 def bench_error_entry(err: BaseException, baseline: float,
-                      baseline_fresh: float | None = None) -> dict:
+                      baseline_worst_share: float | None = None) -> dict:
     """The entry of a case the bench itself failed on (a bug fails one case only)."""
     return {"passed": False, "max_force_error_nm": None,
-            "baseline_max_force_error_nm": baseline, "baseline_fresh": baseline_fresh,
+            "baseline_max_force_error_nm": baseline,
+            "baseline_worst_on_time_share": baseline_worst_share,
             "zero_torque_ms": None,
             "recovered_s": None, "diagnostics_levels": [], "orphans": 0,
             "detail": f"bench error: {type(err).__name__}: {err}"}

@@ -32,7 +32,7 @@ from sea_sim.bench.chaos.faults import (CLOCK_STEP_S, DEFLECTION_OFFSET_NM, DISK
                                         FAULTS, INJECT_RATE_HZ, INJECT_S, STALL_S, Fault)
 from sea_sim.bench.chaos.recording_check import disk_full_findings, states_recorded_findings
 from sea_sim.bench.chaos.scoring import (BASELINE_FRESH, ORPHAN_WAIT_S, force_error,
-                                         max_abs_error, score_case)
+                                         max_abs_error, score_case, worst_on_time_share)
 from sea_sim.bench.ros_graph import BareLoop
 
 __all__ = ["FaultCase", "run_case", "scored_case", "inject", "second_plant_seen",
@@ -453,33 +453,40 @@ BASELINE_TRIES = 2   # a baseline on a loaded machine is tried again this often,
 
 
 def baseline_run(mode: str, run: ChaosRun, path: str = "plant",
-                 recorded: bool = False) -> tuple[float, float, list]:
+                 recorded: bool = False) -> tuple[float, float, float, list]:
     """One no-fault run (``recorded``: with a recorder): its max |force error| [N m],
-    its fresh ratio and its notes."""
+    its fresh ratio, its lowest on-time share over 1 s windows and its notes."""
     res = run_case(None, mode, run, path, recorded)
     fresh = res.summary.get("fresh_ratio", 0.0) if res.summary else 0.0
-    err = max_abs_error(force_error(res.traj["reference_torque"], res.traj["spring_torque"])) \
-        if res.traj is not None else math.nan
-    return err, fresh, list(res.notes)
+    err, worst = math.nan, 0.0
+    if res.traj is not None:
+        err = max_abs_error(force_error(res.traj["reference_torque"],
+                                        res.traj["spring_torque"]))
+        if "fresh" in res.traj:
+            finite = np.flatnonzero(np.isfinite(np.asarray(res.traj["spring_torque"], float)))
+            worst = worst_on_time_share(res.traj["fresh"], 0,
+                                        int(finite[-1]) + 1 if finite.size else 0)
+    return err, fresh, worst, list(res.notes)
 
 
 def run_baseline(mode: str, run: ChaosRun, path: str = "plant", tries: int = BASELINE_TRIES,
                  one_run=baseline_run, recorded: bool = False) -> tuple[float, float, str]:
-    """The no-fault run's max |force error| [N m], its fresh ratio and a note; a run
-    with a fresh ratio below BASELINE_FRESH (a loaded machine) is tried again, the
-    better kept. ``recorded``: the graph with a recorder (the yardstick of the faults
+    """The no-fault run's max |force error| [N m], its lowest on-time share over 1 s
+    windows and a note; a run with a fresh ratio below BASELINE_FRESH (a loaded
+    machine) is tried again, the better kept. ``recorded``: the graph with a recorder (the yardstick of the faults
     whose graph has one: the same graph but the fault). ``one_run(mode, run, path,
     recorded)``: how a try is run (``baseline_run``; the bench runs each in a process
     of its own)."""
     best = None
     for _ in range(tries):
-        err, fresh, notes = one_run(mode, run, path, recorded)
+        err, fresh, worst, notes = one_run(mode, run, path, recorded)
         if best is None or fresh > best[1]:
-            best = (err, fresh, notes)
+            best = (err, fresh, worst, notes)
         if fresh >= BASELINE_FRESH:
             break
-    err, fresh, notes = best
+    err, fresh, worst, notes = best
     note = f"baseline{' (recorded)' if recorded else ''} fresh {fresh:.3f}" + (
         " (degraded: a loaded machine)"
                                             if fresh < BASELINE_FRESH else "")
-    return err, fresh, "; ".join([note] + list(notes))
+    note += f", worst 1 s on-time share {worst:.3f}"
+    return err, worst, "; ".join([note] + list(notes))

@@ -5,9 +5,9 @@ sea_sim/test/test_chaos_scoring.py).
   baseline's maximum + FORCE_MARGIN_NM from the injection on (``track``), after the
   stalled node is resumed + SETTLE_S (``stall``), over the new run (``restart``),
   before the signal (``bringup``); a starved baseline, its commands on time in
-  less than ``safety.min_fresh_share`` of its periods (the loop's own "timing
-  lost": its error is that of the fallback or of no control), judges nothing, and
-  such a case does not pass;
+  less than ``safety.min_fresh_share`` of the periods of some 1 s window (the
+  loop's own "timing lost": its error is that of the fallback or of no control),
+  judges nothing, and such a case does not pass;
 * where the controller (or its reference) is gone (``zero``, ``stall``,
   ``zero_then_track`` up to the resume): torque zero
   within ``safety.command_timeout_s`` + one period + an allowance measured in the
@@ -350,9 +350,10 @@ class Observed:
     sample the fault's cause had gone by (zero_then_track: the bus back; None: no
     such moment); k_sensor_fault: the first state that carried the sensor's fault
     (latched; from the plant's summary); latch_within: the periods allowed from it to
-    the latched zero; baseline_fresh: the baseline's on-time share of commands (None:
-    not known); starved_below: a baseline below this share (``safety.min_fresh_share``)
-    judges no force rule; notes: reasons to fail found elsewhere.
+    the latched zero; baseline_worst_share: the baseline's lowest on-time share of
+    commands over 1 s windows (None: not known); starved_below: a baseline below
+    this (``safety.min_fresh_share``) judges no force rule; notes: reasons to fail
+    found elsewhere.
     """
     dt: float
     k_fault: int = 0
@@ -373,7 +374,7 @@ class Observed:
     k_clear: int | None = None
     k_sensor_fault: int | None = None
     latch_within: int = 0
-    baseline_fresh: float | None = None
+    baseline_worst_share: float | None = None
     starved_below: float = 0.0
     notes: list = field(default_factory=list)
 
@@ -489,9 +490,10 @@ def score_fault(fault: Fault, traj: dict | None, baseline_max_nm: float, obs: Ob
                 reasons.append(f"on-time share {worst:.2f} < min_fresh_share "
                                f"{obs.min_fresh_share:g} in a 1 s window after the injection")
         if kind in ("track", "restart", "bringup", "stall", "zero_then_track"):
-            if obs.baseline_fresh is not None and not obs.baseline_fresh >= obs.starved_below:
-                reasons.append(f"baseline starved (fresh {obs.baseline_fresh:.3f} < "
-                               f"min_fresh_share {obs.starved_below:g}: timing lost): its "
+            if obs.baseline_worst_share is not None and not obs.baseline_worst_share >= obs.starved_below:
+                reasons.append(f"baseline starved (on-time share "
+                               f"{obs.baseline_worst_share:.3f} < min_fresh_share "
+                               f"{obs.starved_below:g} in a 1 s window: timing lost): its "
                                "force error cannot judge this run's")
             bound = baseline_max_nm + FORCE_MARGIN_NM
             if not (err_max <= bound):
@@ -555,8 +557,8 @@ def score_fault(fault: Fault, traj: dict | None, baseline_max_nm: float, obs: Ob
         reasons.append(f"{obs.rejected} non-finite command(s) reached the plant")
     out.update(passed=not reasons, max_force_error_nm=err_max,
                baseline_max_force_error_nm=baseline_max_nm,
-               baseline_fresh=(None if obs.baseline_fresh is None
-                               else round(obs.baseline_fresh, 4)),
+               baseline_worst_on_time_share=(None if obs.baseline_worst_share is None
+                                             else round(obs.baseline_worst_share, 4)),
                diagnostics_levels=level_changes(diags, t_fault), orphans=int(obs.orphans),
                detail="; ".join(reasons) if reasons else "ok")
     return out
@@ -605,7 +607,7 @@ def score_case(fault: Fault, res, baseline_max: float, run) -> dict:
                    k_clear=k_of(res.t_clear, traj, t0, dt) if res.t_clear is not None else None,
                    k_sensor_fault=(res.summary or {}).get("deflection_fault_sample"),
                    latch_within=round(safety.deflection_check_window_s / dt) + 1,
-                   baseline_fresh=run.baseline_fresh, starved_below=safety.min_fresh_share,
+                   baseline_worst_share=run.baseline_worst_share, starved_below=safety.min_fresh_share,
                    notes=list(res.notes))
     entry = score_fault(fault, traj, baseline_max, obs)
     extras = [f"domain {res.domain}", run.baseline_note]
