@@ -64,9 +64,9 @@ def test_track_passes_within_margin_and_fails_beyond():
 
 def test_a_starved_baseline_judges_no_force_rule():
     """A baseline whose commands were on time in less than min_fresh_share of the
-    periods of some 1 s window (timing lost: its error is that of the fallback or of no control) cannot
-    pass a case whose verdict is its force error; one above it can, and a rule that
-    needs no baseline (zero torque in time) still can."""
+    periods of some 1 s window (timing lost: its error is that of the fallback or of
+    no control) cannot pass a case whose verdict is its force error; one above it
+    can, and a rule that needs no baseline (zero torque in time) still can."""
     common = dict(dt=DT, k_fault=K_FAULT, diags=[diag(WARN, 10.5, "/controller")],
                   t_fault=10.0, starved_below=0.65)
     track = FAULTS["dob_kill"]

@@ -4,9 +4,9 @@ that could not be measured written as null).
 chaos.json::
 
     {"faults": {"<fault>/<mode>" | "can/<fault>/<mode>": {
-        "passed", "max_force_error_nm", "baseline_max_force_error_nm", "baseline_worst_on_time_share",
-        "zero_torque_ms",
-        "recovered_s", "diagnostics_levels", "orphans", "detail"}},
+        "passed", "max_force_error_nm", "baseline_max_force_error_nm",
+        "baseline_worst_on_time_share", "zero_torque_ms", "recovered_s",
+        "diagnostics_levels", "orphans", "detail"}},
      "machine_on_time_ratio": .., "rt": .., "host": {"add_loop_s", "load_average_1min"}}
 
 Plant-path keys are ``"<fault>/<mode>"`` (e.g. ``"dob_stall_1s/mpc_dob"``), CAN-path

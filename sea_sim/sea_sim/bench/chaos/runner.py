@@ -31,8 +31,9 @@ from sea_sim.bench.chaos.context import ChaosRun, Measurements
 from sea_sim.bench.chaos.faults import (CLOCK_STEP_S, DEFLECTION_OFFSET_NM, DISK_ROOM_BYTES,
                                         FAULTS, INJECT_RATE_HZ, INJECT_S, STALL_S, Fault)
 from sea_sim.bench.chaos.recording_check import disk_full_findings, states_recorded_findings
-from sea_sim.bench.chaos.scoring import (BASELINE_FRESH, ORPHAN_WAIT_S, force_error,
-                                         max_abs_error, score_case, worst_on_time_share)
+from sea_sim.bench.chaos.scoring import (BASELINE_FRESH, ORPHAN_WAIT_S, filled_length,
+                                         force_error, max_abs_error, score_case,
+                                         worst_on_time_share)
 from sea_sim.bench.ros_graph import BareLoop
 
 __all__ = ["FaultCase", "run_case", "scored_case", "inject", "second_plant_seen",
@@ -463,9 +464,8 @@ def baseline_run(mode: str, run: ChaosRun, path: str = "plant",
         err = max_abs_error(force_error(res.traj["reference_torque"],
                                         res.traj["spring_torque"]))
         if "fresh" in res.traj:
-            finite = np.flatnonzero(np.isfinite(np.asarray(res.traj["spring_torque"], float)))
             worst = worst_on_time_share(res.traj["fresh"], 0,
-                                        int(finite[-1]) + 1 if finite.size else 0)
+                                        filled_length(res.traj["spring_torque"]))
     return err, fresh, worst, list(res.notes)
 
 
@@ -473,10 +473,10 @@ def run_baseline(mode: str, run: ChaosRun, path: str = "plant", tries: int = BAS
                  one_run=baseline_run, recorded: bool = False) -> tuple[float, float, str]:
     """The no-fault run's max |force error| [N m], its lowest on-time share over 1 s
     windows and a note; a run with a fresh ratio below BASELINE_FRESH (a loaded
-    machine) is tried again, the better kept. ``recorded``: the graph with a recorder (the yardstick of the faults
-    whose graph has one: the same graph but the fault). ``one_run(mode, run, path,
-    recorded)``: how a try is run (``baseline_run``; the bench runs each in a process
-    of its own)."""
+    machine) is tried again, the better kept. ``recorded``: the graph with a
+    recorder (the yardstick of the faults whose graph has one: the same graph but
+    the fault). ``one_run(mode, run, path, recorded)``: how a try is run
+    (``baseline_run``; the bench runs each in a process of its own)."""
     best = None
     for _ in range(tries):
         err, fresh, worst, notes = one_run(mode, run, path, recorded)
@@ -485,8 +485,7 @@ def run_baseline(mode: str, run: ChaosRun, path: str = "plant", tries: int = BAS
         if fresh >= BASELINE_FRESH:
             break
     err, fresh, worst, notes = best
-    note = f"baseline{' (recorded)' if recorded else ''} fresh {fresh:.3f}" + (
-        " (degraded: a loaded machine)"
-                                            if fresh < BASELINE_FRESH else "")
-    note += f", worst 1 s on-time share {worst:.3f}"
+    note = (f"baseline{' (recorded)' if recorded else ''} fresh {fresh:.3f}"
+            + (" (degraded: a loaded machine)" if fresh < BASELINE_FRESH else "")
+            + f", worst 1 s on-time share {worst:.3f}")
     return err, worst, "; ".join([note] + list(notes))

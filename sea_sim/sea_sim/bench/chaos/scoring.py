@@ -58,8 +58,8 @@ __all__ = ["FORCE_MARGIN_NM", "DIAG_WINDOW_S", "ORPHAN_WAIT_S", "SETTLE_S", "ZER
            "force_error", "max_abs_error", "zero_torque_event", "zero_torque_ms",
            "envelope_held", "level_changes", "first_level", "level_before", "deserved_level",
            "new_level", "worst_on_time_share", "expected_timing_level", "second_plant_reasons",
-           "held_after_clear", "first_held_zero", "torque_through", "parts_reasons", "latched_zero",
-           "score_fault", "score_case", "k_of"]
+           "held_after_clear", "first_held_zero", "filled_length", "torque_through",
+           "parts_reasons", "latched_zero", "score_fault", "score_case", "k_of"]
 
 FORCE_MARGIN_NM = 1.0      # allowed excess over the baseline's maximum error
 DIAG_WINDOW_S = 1.0        # the level must appear this soon after the injection
@@ -211,8 +211,7 @@ def latched_zero(motor_torque, k_from: int | None, within: int) -> tuple[int | N
     if k_from is None:
         return None, "the sensor's fault reached no state (not injected)"
     u = np.asarray(motor_torque, float)
-    finite = np.flatnonzero(np.isfinite(u))
-    end = int(finite[-1]) + 1 if finite.size else 0   # an early stop's unfilled tail
+    end = filled_length(u)
     nonzero = np.flatnonzero(u[int(k_from):end] != 0.0)
     first_zero = int(nonzero[-1]) + 1 if nonzero.size else 0
     if int(k_from) + first_zero >= end:
@@ -296,6 +295,13 @@ def worst_on_time_share(fresh, start: int = 0, stop: int | None = None,
         if seg.size:
             worst = min(worst, float(seg.mean()))
     return worst
+
+
+def filled_length(values) -> int:
+    """The samples up to the last finite one: a run stopped early leaves its tail
+    unfilled (nan)."""
+    finite = np.flatnonzero(np.isfinite(np.asarray(values, float)))
+    return int(finite[-1]) + 1 if finite.size else 0
 
 
 def expected_timing_level(fresh, min_fresh_share: float, degraded_late_share: float,
@@ -482,17 +488,17 @@ def score_fault(fault: Fault, traj: dict | None, baseline_max_nm: float, obs: Ob
             if why:
                 reasons.append(why)
         if fault.timing_held and obs.min_fresh_share is not None and "fresh" in traj:
-            finite = np.flatnonzero(np.isfinite(np.asarray(traj["spring_torque"], float)))
-            stop = int(finite[-1]) + 1 if finite.size else 0  # an early stop's unfilled tail
-            worst = worst_on_time_share(traj["fresh"], k_fault, stop)
+            worst = worst_on_time_share(traj["fresh"], k_fault,
+                                        filled_length(traj["spring_torque"]))
             out["worst_on_time_share"] = round(worst, 3)
             if worst < obs.min_fresh_share:
                 reasons.append(f"on-time share {worst:.2f} < min_fresh_share "
                                f"{obs.min_fresh_share:g} in a 1 s window after the injection")
         if kind in ("track", "restart", "bringup", "stall", "zero_then_track"):
-            if obs.baseline_worst_share is not None and not obs.baseline_worst_share >= obs.starved_below:
+            starved = obs.baseline_worst_share
+            if starved is not None and not starved >= obs.starved_below:
                 reasons.append(f"baseline starved (on-time share "
-                               f"{obs.baseline_worst_share:.3f} < min_fresh_share "
+                               f"{starved:.3f} < min_fresh_share "
                                f"{obs.starved_below:g} in a 1 s window: timing lost): its "
                                "force error cannot judge this run's")
             bound = baseline_max_nm + FORCE_MARGIN_NM
@@ -607,8 +613,8 @@ def score_case(fault: Fault, res, baseline_max: float, run) -> dict:
                    k_clear=k_of(res.t_clear, traj, t0, dt) if res.t_clear is not None else None,
                    k_sensor_fault=(res.summary or {}).get("deflection_fault_sample"),
                    latch_within=round(safety.deflection_check_window_s / dt) + 1,
-                   baseline_worst_share=run.baseline_worst_share, starved_below=safety.min_fresh_share,
-                   notes=list(res.notes))
+                   baseline_worst_share=run.baseline_worst_share,
+                   starved_below=safety.min_fresh_share, notes=list(res.notes))
     entry = score_fault(fault, traj, baseline_max, obs)
     extras = [f"domain {res.domain}", run.baseline_note]
     bound = entry.pop("zero_bound_ms", None)

@@ -112,8 +112,8 @@ class PlantNode(ManagedNode):
         self._state_pub = self.create_publisher(ActuatorState, STATE, control_writer_qos())
         self._clock_pub = self.create_publisher(Clock, CLOCK, 10) \
             if self.clock_mode == "lockstep" else None
-        self._reference_pub = self.create_publisher(ForceReference, REFERENCE, control_writer_qos()) \
-            if self.publish_reference else None
+        self._reference_pub = self.create_publisher(
+            ForceReference, REFERENCE, control_writer_qos()) if self.publish_reference else None
         command_sub = self.create_subscription(MotorTorqueCommand, COMMAND, self._on_command,
                                                input_qos(self.clock_mode))
         # commands are needed once the run is armed (before, the arming warns)
