@@ -1,6 +1,6 @@
 # SEA force-control stack. Every target that runs code first runs `setup`
 # (idempotent, stamp-based: a no-change `make setup` takes about a second).
-.PHONY: setup demo test table3 stress readings figures bench interaction bench-ros bench-can bench-recording bench-discovery bench-parameters chaos starvation sweep frequency dob-forms tuning sysid report clean distclean
+.PHONY: setup demo test table3 stress readings figures bench interaction bench-ros bench-can bench-recording bench-discovery bench-writer-history bench-parameters chaos starvation sweep frequency dob-forms tuning sysid report clean distclean
 
 setup:
 	scripts/setup_env.sh
@@ -44,6 +44,10 @@ bench-parameters: setup
 # shipped discovery profile (docs/real-time.md, "Discovery"): results/discovery.json
 bench-discovery: setup
 	scripts/run.sh python -m sea_sim.bench.discovery
+
+# What a stalled reliable reader still receives per writer depth: results/writer_history.json
+bench-writer-history: setup
+	scripts/run.sh python -m sea_sim.bench.writer_history
 
 bench-can: setup
 	scripts/run.sh python -m sea_sim.bench.can_bus
