@@ -177,6 +177,18 @@ def test_dds_inputs_tells_whether_a_local_subscription_has_a_publisher_outside(d
         assert not intra.local_only(knee_sub)   # no publisher here: it would come over DDS
         knee.destroy_subscription(knee_sub)
         assert not reg.dds_inputs()
+        # a subscriber outside (a recorder, a tool): what is published goes on DDS too,
+        # and its copies come back to the local subscription's DDS reader, an executor
+        # event each: input from DDS until a look finds nothing published since
+        tool = Node("tool", context=outside)   # raw: not entered as a local one
+        tool.create_subscription(ActuatorState, STATE, lambda m: None, control_qos(), raw=True)
+        state_pub = next(p for p in plant.publishers if p.topic_name == "/state")
+        while state_pub.get_subscription_count() < 2 and time.monotonic() < deadline:
+            ex.spin_once(timeout_sec=0.01)
+        assert not reg.dds_inputs()      # nothing published yet
+        state_pub.publish(_state(1))
+        assert reg.dds_inputs()
+        assert not reg.dds_inputs()      # nothing published since that look
         other = Node("other_plant", context=outside)
         other.create_publisher(ActuatorState, STATE, control_qos())
         while sub.get_publisher_count() < 2 and time.monotonic() < deadline:

@@ -26,7 +26,9 @@ reaches them (a second controller in another process is still seen, and refused,
 the plant). The DDS copy of a message this process published is dropped there: each
 topic keeps a ring of the identities of its last ``RING`` messages published on DDS
 (seq, run_id, controller_id, header stamp) and a DDS message whose identity is in
-it is dropped (``dds_copies_dropped``).
+it is dropped (``dds_copies_dropped``). Those copies are events of the process's
+executor: ``Registry.dds_inputs`` counts them as input from DDS, so the runner's
+loop spins for them (no quiet turns while a subscriber outside is served).
 
 A message handed over by reference must not change after ``publish``: the nodes
 allocate a new message per publish.
@@ -123,6 +125,10 @@ class Registry:
         self.rings: dict = {}    # (context, resolved topic) -> _Ring
         self.queue: deque = deque()   # [local, msg, live]
         self.publishers: dict = {}    # (context, resolved topic) -> local publishers
+        # a message published on DDS since dds_inputs last looked: its copies come back
+        # to this process's own DDS readers of the topic (to be dropped), one event
+        # each in the executor, so the process is not quiet
+        self.echoing = False
         self.counts = {"local_deliveries": 0, "dds_publishes": 0, "local_only_publishes": 0,
                        "dds_copies_dropped": 0, "local_overflow": 0}
 
@@ -160,9 +166,15 @@ class Registry:
 
     def dds_inputs(self, nodes=()) -> bool:
         """Whether something of this process comes over DDS: a subscription of
-        ``nodes`` that is not a local one (another topic), or a local subscription
+        ``nodes`` that is not a local one (another topic), a local subscription
         with a publisher outside this process matched (its DDS publisher count above
-        this process's publishers of the topic) or none here at all."""
+        this process's publishers of the topic) or none here at all, or the copies of
+        what this process published on DDS since the last call (for a subscriber
+        outside: a recorder, a tool), which its local subscriptions' DDS readers
+        receive too."""
+        if self.echoing:
+            self.echoing = False
+            return True
         for node in nodes:
             if any(id(s) not in _by_sub for s in node.subscriptions):
                 return True
@@ -251,6 +263,7 @@ def install(value: str | None = None) -> Registry | None:
                     reg.enqueue(subs, msg)
                     if self.get_subscription_count() > len(subs):
                         reg.ring(key).add(identity(msg))
+                        reg.echoing = True
                         counts["dds_publishes"] += 1
                         super().publish(msg)
                     else:
