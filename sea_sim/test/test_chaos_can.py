@@ -129,7 +129,8 @@ def test_the_driver_counters_are_read_by_name():
 @pytest.mark.slow  # the graph in real time, five processes: ~20-40 s on 2 loaded cores
 @pytest.mark.skipif(not os.environ.get("SEA_ENV"), reason="ROS env not sourced (scripts/run.sh)")
 @pytest.mark.skipif(not os.environ.get("SEA_REALTIME_TESTS"),
-                    reason="a 1 kHz CAN-path run across five processes needs a quiet host: "
+                    reason="a 1 kHz CAN-path run (its node processes, the simulated module, "
+                           "the bench) needs a quiet host: "
                            "beside the parallel suite it falls behind; SEA_REALTIME_TESTS=1 "
                            "runs it (make chaos runs the same path)")
 def test_a_real_can_path_run_is_scored(tmp_path):
@@ -211,3 +212,58 @@ def test_a_reset_the_drivers_log_shows_done_counts_though_its_answer_was_lost(tm
     assert reset_in_log(log, now) == "fault cleared (was: starved; bus-off)"
     assert reset_in_log(log, now + 3.0) is None
     assert reset_in_log(tmp_path / "missing.log", now) is None
+
+
+def test_the_robot_layout_groups_the_four_nodes_but_the_one_a_fault_signals():
+    """graph.can_processes: the robot layout's one process, the node a kill, stall or
+    restart acts on split out (its signal must not take the others with it); the
+    separate layout one process per node; another layout refused by name."""
+    from sea_control.nodes.robot_layout import GROUPED
+    from sea_sim.bench.chaos.graph import SIGNALLED, can_processes
+    assert can_processes(None, "robot") == [GROUPED]
+    for fault in faults_on("can"):
+        procs = can_processes(fault, "robot")
+        assert sorted(n for p in procs for n in p) == sorted(GROUPED), fault.name
+        if fault.action in SIGNALLED:
+            assert procs[1] == (fault.target,) and len(procs) == 2, fault.name
+        else:
+            assert procs == [GROUPED], fault.name
+    assert can_processes(FAULTS["dob_kill"], "separate") == [(n,) for n in GROUPED]
+    with pytest.raises(ValueError, match="--can-layout 'robots'"):
+        can_processes(None, "robots")
+
+
+def test_a_group_takes_the_scheduling_of_its_highest_member():
+    from sea_sim.bench.chaos.processes import group_role
+    assert group_role(("can_driver", "reference", "dob", "controller")) == "can_driver"
+    assert group_role(("reference", "dob", "controller")) == "controller"
+    assert group_role(("dob",)) == "dob"
+
+
+def test_the_drivers_run_values_win_over_its_files_in_either_layout(tmp_path):
+    """The driver's multicast group reaches it alone (-p after both files: a file
+    after a -p overrides it, and can.yaml says socketcan) and grouped (in its own
+    --params, not given to the other nodes)."""
+    import json
+
+    from sea_control.params import config_dir, load_stack_config
+    from sea_sim.bench.chaos.context import ChaosRun
+    from sea_sim.bench.chaos.graph import _driver_cmd, _group_cmd
+    from sea_sim.bench.chaos.runner import _new_case
+    run = ChaosRun(cfg=load_stack_config(), scenario=None, params_file=config_dir() / "sea.yaml",
+                   can_params_file=config_dir() / "can.yaml", logs=tmp_path, domains=lambda: 7)
+    case = _new_case(run, FAULTS["nan_state"], "mpc_dob", "can")
+    shutil.rmtree(case.tmp)
+    case.channel = ("239.74.0.1", 43999)
+    alone = _driver_cmd(case)
+    files = [i for i, a in enumerate(alone) if a == "--params-file"]
+    overrides = [i for i, a in enumerate(alone) if a == "-p"]
+    assert [alone[i + 1] for i in files] == [str(run.params_file), str(run.can_params_file)]
+    assert max(files) < min(overrides)
+    assert "can.interface:=\"udp_multicast\"" in alone and "can.udp_port:=43999" in alone
+    grouped = _group_cmd(case, ("can_driver", "reference", "dob", "controller"))
+    assert "-p" not in grouped
+    params = json.loads(grouped[grouped.index("--params") + 1])
+    assert params["can_driver"]["can.channel"] == "239.74.0.1"
+    assert all("can.channel" not in params[n] for n in ("reference", "dob", "controller"))
+    assert params["controller"]["mode"] == "mpc_dob"

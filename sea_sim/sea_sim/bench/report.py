@@ -208,8 +208,10 @@ def render_chaos(doc: dict) -> list[str]:
            f"- passed: **{passed} of {len(faults)}** (`faults.*.passed`)",
            f"- a bare 1 kHz loop on time (`machine_on_time_ratio`): "
            f"{num(doc.get('machine_on_time_ratio'), '{:.4f}')}",
-           f"- scheduling (`rt`): {_chaos_rt(doc.get('rt'))}", "",
-           "## Per fault (`faults`)", ""]
+           f"- scheduling (`rt`): {_chaos_rt(doc.get('rt'))}",
+           f"- the CAN path's processes (`can_layout`): "
+           f"{doc.get('can_layout') or 'separate (not recorded: a file from before the key)'}",
+           "", "## Per fault (`faults`)", ""]
     return out + table(["fault", "mode", "result", "max err N m", "baseline N m", "zero ms",
                         "recovered s", "orphans", "detail"], body)
 

@@ -284,8 +284,12 @@ def activated(make, name):
     return build
 
 
-def ros_args(params: dict, params_file: Path) -> list[str]:
-    out = ["--ros-args", "--params-file", str(params_file)]
+def ros_args(params: dict, params_file: Path, *more_files: Path) -> list[str]:
+    """``--ros-args``: the parameter files in order, then ``params`` as ``-p`` (after
+    the files: a file given after a ``-p`` would override it)."""
+    out = ["--ros-args"]
+    for f in (params_file, *more_files):
+        out += ["--params-file", str(f)]
     for key, value in params.items():
         text = json.dumps(value) if isinstance(value, str) else str(value).lower() \
             if isinstance(value, bool) else repr(value)

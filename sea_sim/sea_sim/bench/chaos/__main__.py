@@ -19,7 +19,7 @@ from pathlib import Path
 from sea_control.params import config_dir, load_stack_config
 from sea_control.scenario import load_scenario_param
 from sea_sim.bench.chaos import isolated, processes
-from sea_sim.bench.chaos.context import ChaosRun
+from sea_sim.bench.chaos.context import CAN_LAYOUTS, ChaosRun
 from sea_sim.bench.chaos.faults import FAULTS, MODES, PATHS, default_faults, faults_on
 from sea_sim.bench.chaos.report import (bench_error_entry, markdown_table, result_key,
                                         text_table, write_json)
@@ -41,6 +41,11 @@ def parser() -> argparse.ArgumentParser:
                     help="the graph: the simulated plant node, the CAN driver node with the "
                          "simulated SEA module over udp_multicast, or both (keys "
                          "'<fault>/<mode>' and 'can/<fault>/<mode>')")
+    ap.add_argument("--can-layout", choices=CAN_LAYOUTS, default="robot",
+                    help="the CAN path's processes: robot (driver, reference, DOB and "
+                         "controller in one process, as a robot runs them; the node a "
+                         "fault kills, stops or restarts in one of its own) or separate "
+                         "(a process per node)")
     ap.add_argument("--scenario", default="3")
     ap.add_argument("--duration", type=float, default=5.0, help="run length [s]")
     ap.add_argument("--fault-at", type=float, default=2.0, help="injection time [s]")
@@ -107,7 +112,7 @@ def main(argv=None) -> int:
         print(f"not on that path: {', '.join(skipped)}", file=sys.stderr)
     run = ChaosRun(cfg=load_stack_config(), scenario=load_scenario_param(args.scenario),
                    params_file=config_dir() / "sea.yaml",
-                   can_params_file=config_dir() / "can.yaml",
+                   can_params_file=config_dir() / "can.yaml", can_layout=args.can_layout,
                    logs=args.logs or args.out.parent / "chaos_logs",
                    domains=processes.DomainAllocator(), channels=processes.ChannelAllocator(),
                    scenario_name=args.scenario, duration=args.duration,
@@ -130,7 +135,8 @@ def _bench(run: ChaosRun, modes, cases, args) -> int:
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     signal.signal(signal.SIGTERM, _on_signal)
     speed = HostSpeed()
-    doc = {"faults": {}, "machine_on_time_ratio": None, "rt": False, "host": speed.sample()}
+    doc = {"faults": {}, "machine_on_time_ratio": None, "rt": False, "host": speed.sample(),
+           "can_layout": run.can_layout}
 
     def baseline_in_own_process(mode_, run_, path_, recorded):
         return isolated.call(baseline_run, mode_, _for_process(run_, path_), path_, recorded,

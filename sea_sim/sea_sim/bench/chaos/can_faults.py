@@ -17,6 +17,7 @@ import subprocess
 import time
 from pathlib import Path
 
+from sea_sim.bench.chaos import graph
 from sea_sim.bench.chaos.bus_route import unreachable
 from sea_sim.bench.chaos.faults import RESET_AFTER_S, STALL_S
 
@@ -73,7 +74,7 @@ def inject(case, end_wait: float) -> float:
         # the request, the tracking from then on
         t_request = time.monotonic()
         ok, message = case.monitor.trigger("/can_driver/reset_fault")
-        if not ok and (done := reset_in_log(case.logs / "can_driver.log", t_request)):
+        if not ok and (done := reset_in_log(graph.node_log(case, "can_driver"), t_request)):
             # the driver reset, its answer lost or late (a starved host, the client's
             # reply matched late): the reset is what the run is scored by
             ok, message = True, f"{done} (the driver's log; its answer did not come: {message})"

@@ -6,7 +6,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
-__all__ = ["ChaosRun", "Measurements"]
+__all__ = ["CAN_LAYOUTS", "ChaosRun", "Measurements"]
+
+# the CAN path's layouts (--can-layout; graph.can_processes): robot_layout's one
+# process, or one per node
+CAN_LAYOUTS = ("robot", "separate")
 
 
 @dataclass
@@ -26,6 +30,7 @@ class ChaosRun:
     domains: Callable[[], int]
     channels: Callable[[], tuple[str, int]] | None = None
     can_params_file: Path | None = None
+    can_layout: str = "robot"      # one of CAN_LAYOUTS (graph.can_processes)
     scenario_name: str = "3"
     duration: float = 5.0          # run length [s]
     fault_at: float = 2.0          # injection, from the arming [s]

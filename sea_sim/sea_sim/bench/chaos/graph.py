@@ -7,8 +7,12 @@ when it ends, and where its trajectory comes from.
   is the plant's own .npz (``result_path``).
 * can: the simulated SEA module (``python -m sea_sim.sim.can_module``) and the CAN
   driver node (``can_driver``, ``can.interface:=udp_multicast``) on a multicast
-  group and port of the run's own, in place of the plant; reference, dob,
-  controller as on the plant path. Armed when the driver logs it; the run ends
+  group and port of the run's own, in place of the plant, with reference, dob and
+  controller. Laid out as ``ChaosRun.can_layout`` says (``can_processes``): ``robot``
+  (the default), the four nodes in one process as a robot runs them
+  (``sea_control.nodes.robot_layout``, ``python -m sea_control.nodes.group``), but
+  the node a fault signals (kill, stall, restart) in a process of its own;
+  ``separate``, a process per node. Armed when the driver logs it; the run ends
   ``duration`` after the arming (the driver and module live in real time: no
   catching up). The trajectory is the driver's published states, every one, as the
   bench's monitor node took them (``traj_from_driver_states``): the spring torque
@@ -29,9 +33,11 @@ from pathlib import Path
 import numpy as np
 
 from sea_sim.bench.chaos import bus_route, processes
+from sea_sim.bench.chaos.context import CAN_LAYOUTS
 from sea_sim.bench.chaos.monitor import Monitor
 
-__all__ = ["SECOND_NODES", "start_monitor", "start", "restart", "logged_arming", "wait_armed",
+__all__ = ["SECOND_NODES", "SIGNALLED", "can_processes", "node_log", "start_monitor",
+           "start", "restart", "logged_arming", "wait_armed",
            "tap_shift", "TAP_LEAD_S", "TAP_WAIT_S", "end_of_run", "wait_end", "collect", "load_npz", "traj_from_states", "traj_from_driver_states",
            "driver_counter", "DRIVER_COUNTERS", "tail", "node_parameters_of"]
 
@@ -149,6 +155,31 @@ def _second_node(case) -> None:
     case.extra.append(processes.popen(cmd, case.env, case.logs / f"{name}.log", role=node))
 
 
+# the fault actions that signal their target's process: a grouped target is split out
+SIGNALLED = ("kill", "stall", "restart")
+
+
+def can_processes(fault, layout: str) -> list[tuple[str, ...]]:
+    """The CAN path's node processes, in start order (the driver's first): ``robot``,
+    robot_layout.GROUPED in one process but for the node ``fault`` signals (its own
+    process, after the group); ``separate``, each node alone. ValueError for another
+    layout."""
+    from sea_control.nodes.robot_layout import GROUPED
+    if layout not in CAN_LAYOUTS:
+        raise ValueError(f"--can-layout {layout!r}: one of {', '.join(CAN_LAYOUTS)}")
+    if layout == "separate":
+        return [(n,) for n in GROUPED]
+    own = fault.target if fault is not None and fault.action in SIGNALLED \
+        and fault.target in GROUPED else None
+    group = tuple(n for n in GROUPED if n != own)
+    return [group] + ([(own,)] if own else [])
+
+
+def node_log(case, node: str) -> Path:
+    """The log of the process holding ``node`` (the group's when grouped)."""
+    return case.logs / case.logs_of.get(node, f"{node}.log")
+
+
 def _start_can(case) -> Path:
     run, env, logs = case.run, case.env, case.logs
     case.channel = run.channels()
@@ -163,18 +194,39 @@ def _start_can(case) -> Path:
               "--channel", group, "--port", str(port), "--node-id", str(CAN_NODE_ID),
               "--scenario", run.scenario_name]
     case.extra.append(processes.popen(module, env, logs / "can_module.log", role="can_module"))
-    case.procs["can_driver"] = processes.popen(_driver_cmd(case), env, logs / "can_driver.log",
-                                               role="can_driver")
-    for n in ("reference", "dob", "controller"):
-        case.procs[n] = processes.popen(_node_cmd(n, case.args), env, logs / f"{n}.log", role=n)
+    for nodes in can_processes(case.fault, case.run.can_layout):
+        label = "+".join(nodes)
+        if len(nodes) > 1:
+            cmd = _group_cmd(case, nodes)
+        elif nodes[0] == "can_driver":
+            cmd = _driver_cmd(case)
+        else:
+            cmd = _node_cmd(nodes[0], case.args)
+        proc = processes.popen(cmd, env, logs / f"{label}.log", role=processes.group_role(nodes))
+        for n in nodes:
+            case.procs[n] = proc
+            case.logs_of[n] = f"{label}.log"
     _second_node(case)
-    return logs / "can_driver.log"
+    return node_log(case, "can_driver")
+
+
+def _driver_params(case) -> dict:
+    """The CAN driver's parameters beyond the files: the run's multicast group."""
+    group, port = case.channel
+    return {"can.interface": "udp_multicast", "can.channel": group, "can.udp_port": port,
+            "can.node_id": CAN_NODE_ID,
+            # DOB, controller and the bench's tap: the tap sees the run from state 0
+            "expected_subscribers": 3}
+
+
+def _can_yaml(case) -> Path:
+    return case.run.can_params_file or case.run.params_file.with_name("can.yaml")
 
 
 def _driver_cmd(case) -> list[str]:
-    """The CAN driver node (the installed executable, what ``ros2 run sea_control
+    """The CAN driver node alone (the installed executable, what ``ros2 run sea_control
     can_driver`` runs; else ``python -m``) on the run's multicast group."""
-    group, port = case.channel
+    from sea_sim.sim.bringup import ros_args
     try:
         from ament_index_python.packages import get_package_prefix
         exe = Path(get_package_prefix("sea_control")) / "lib" / "sea_control" / "can_driver"
@@ -182,13 +234,18 @@ def _driver_cmd(case) -> list[str]:
     except Exception:  # noqa: BLE001 - not installed: the module
         cmd = None
     cmd = cmd or [sys.executable, "-m", "sea_control.nodes.can_driver_node"]
-    can_yaml = case.run.can_params_file or case.run.params_file.with_name("can.yaml")
-    return cmd + ["--ros-args", "--params-file", str(case.run.params_file),
-                  "--params-file", str(can_yaml),
-                  "-p", "can.interface:=udp_multicast", "-p", f"can.channel:={group}",
-                  "-p", f"can.udp_port:={port}", "-p", f"can.node_id:={CAN_NODE_ID}",
-                  # DOB, controller and the bench's tap: the tap sees the run from state 0
-                  "-p", "expected_subscribers:=3"]
+    return cmd + ros_args(_driver_params(case), case.run.params_file, _can_yaml(case))
+
+
+def _group_cmd(case, nodes) -> list[str]:
+    """``nodes`` in one process as the robot layout runs them (``sea_control.nodes.group``,
+    each node its own parameters; the files shared, can.yaml included)."""
+    from sea_control.nodes.robot_layout import group_arguments
+    own = {n: _driver_params(case) if n == "can_driver" else node_parameters_of(n, case.args)
+           for n in nodes}
+    return [sys.executable, "-m", "sea_control.nodes.group", *group_arguments(own),
+            "--ros-args", "--params-file", str(case.run.params_file),
+            "--params-file", str(_can_yaml(case))]
 
 
 def restart(case, node: str) -> Path:

@@ -17,7 +17,7 @@ from pathlib import Path
 
 from sea_control.processes import PARENT_PID_ENV, rt_environment, stop_processes
 
-__all__ = ["LIVE", "RT", "RT_ROLES", "use_rt", "above_the_loop", "popen", "kill_now", "stop",
+__all__ = ["LIVE", "RT", "RT_ROLES", "group_role", "use_rt", "above_the_loop", "popen", "kill_now", "stop",
            "stop_all", "busy_processes", "find_orphans", "kill_orphans", "cmdline", "udp_ports",
            "DomainAllocator", "ChannelAllocator", "Given", "clear_dead_ports"]
 
@@ -31,6 +31,14 @@ RT_ROLES = {"plant": ("plant", True), "can_driver": ("plant", True),
             "controller": ("controller", True), "dob": ("dob", False),
             "reference": ("reference", False), "can_module": ("plant", False)}
 RT: dict = {"on": False, "critical": None, "rest": None, "problems": []}
+
+
+def group_role(nodes) -> str:
+    """The --rt role of a process holding ``nodes``: its member of the highest
+    priority (bringup --rt's rule for a group: that priority and, as the plant's or
+    the controller's, the critical core)."""
+    from sea_sim.sim.bringup import RT_PRIORITY
+    return max(nodes, key=lambda n: RT_PRIORITY[RT_ROLES[n][0]])
 
 
 def use_rt() -> list[str]:

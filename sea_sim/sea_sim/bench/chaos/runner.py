@@ -58,7 +58,8 @@ class FaultCase:
     tmp: Path
     args: SimpleNamespace          # bringup's arguments, for its node parameters
     marker: str = ""
-    procs: dict = field(default_factory=dict)
+    procs: dict = field(default_factory=dict)   # node -> its process (grouped nodes share one)
+    logs_of: dict = field(default_factory=dict)  # node -> its process's log name, where not <node>.log
     extra: list = field(default_factory=list)   # processes that are not nodes of the graph
     monitor: object = None
     channel: tuple | None = None   # CAN path: the run's udp_multicast (group, port)
@@ -144,7 +145,7 @@ def run_case(fault: Fault | None, mode: str, run: ChaosRun, path: str = "plant",
             res.alive = case.procs["controller"].poll() is None
     finally:
         t_stop = time.monotonic()
-        forced = processes.stop(list(case.procs.values()) + case.extra)
+        forced = processes.stop(list(dict.fromkeys(case.procs.values())) + case.extra)
         if forced:
             res.info.append(f"{len(forced)} process(es) ignored SIGINT at the end, forced")
         for route in case.routes:
@@ -171,7 +172,7 @@ def run_case(fault: Fault | None, mode: str, run: ChaosRun, path: str = "plant",
     if fault is not None and fault.action == "disk_full":
         _check_recording(case)
     if fault is not None and fault.action in ("bus_off", "adapter_loss"):
-        res.notes += can_faults.driver_log_findings(case.logs / "can_driver.log")
+        res.notes += can_faults.driver_log_findings(graph.node_log(case, "can_driver"))
     if fault is not None and fault.action == "sensor_fault":
         _check_states_recorded(case)
     for p in case.tmp.glob("*"):
