@@ -219,7 +219,8 @@ def test_the_robot_layout_groups_the_four_nodes_but_the_one_a_fault_signals():
     restart acts on split out (its signal must not take the others with it); the
     separate layout one process per node; another layout refused by name."""
     from sea_control.nodes.robot_layout import GROUPED
-    from sea_sim.bench.chaos.graph import SIGNALLED, can_processes
+    from sea_sim.bench.chaos.faults import SIGNALLED, case_layout
+    from sea_sim.bench.chaos.graph import can_processes
     assert can_processes(None, "robot") == [GROUPED]
     for fault in faults_on("can"):
         procs = can_processes(fault, "robot")
@@ -229,6 +230,11 @@ def test_the_robot_layout_groups_the_four_nodes_but_the_one_a_fault_signals():
         else:
             assert procs == [GROUPED], fault.name
     assert can_processes(FAULTS["dob_kill"], "separate") == [(n,) for n in GROUPED]
+    # the driver's restart has no robot-layout counterpart: separate, its baseline too
+    assert case_layout(FAULTS["driver_restart"], "robot") == "separate"
+    assert case_layout(FAULTS["dob_kill"], "robot") == "robot"
+    assert case_layout(FAULTS["can_adapter_loss"], "robot") == "robot"   # no signal
+    assert case_layout(None, "separate") == "separate"
     with pytest.raises(ValueError, match="--can-layout 'robots'"):
         can_processes(None, "robots")
 

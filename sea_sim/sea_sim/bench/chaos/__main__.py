@@ -20,7 +20,8 @@ from sea_control.params import config_dir, load_stack_config
 from sea_control.scenario import load_scenario_param
 from sea_sim.bench.chaos import isolated, processes
 from sea_sim.bench.chaos.context import CAN_LAYOUTS, ChaosRun
-from sea_sim.bench.chaos.faults import FAULTS, MODES, PATHS, default_faults, faults_on
+from sea_sim.bench.chaos.faults import (FAULTS, MODES, PATHS, case_layout, default_faults,
+                                        faults_on)
 from sea_sim.bench.chaos.report import (bench_error_entry, markdown_table, result_key,
                                         text_table, write_json)
 from sea_sim.bench.host import HostSpeed
@@ -156,8 +157,9 @@ def _bench(run: ChaosRun, modes, cases, args) -> int:
             baselines = {}
             for path, fault in cases:
                 # the yardstick is the case's graph without the fault: with a recorder
-                # for the faults whose graph has one
-                graph_key = (path, fault.recorder)
+                # for the faults whose graph has one, in the CAN layout of the fault's
+                run = dataclasses.replace(run, can_layout=case_layout(fault, args.can_layout))
+                graph_key = (path, fault.recorder, run.can_layout if path == "can" else None)
                 if graph_key not in baselines:
                     try:
                         baselines[graph_key] = run_baseline(mode, run, path,
@@ -166,7 +168,8 @@ def _bench(run: ChaosRun, modes, cases, args) -> int:
                     except Exception as err:  # noqa: BLE001 - fails that graph's cases only
                         baselines[graph_key] = (math.nan, None, f"baseline bench error: "
                                                                 f"{type(err).__name__}: {err}")
-                    label = f"{path}/{mode}" + (" with a recorder" if fault.recorder else "")
+                    label = f"{path}/{mode}" + (" with a recorder" if fault.recorder else "") \
+                        + (f", {run.can_layout} layout" if path == "can" else "")
                     print(f"baseline {label}: max |error| {baselines[graph_key][0]:.3f} N m; "
                           f"{baselines[graph_key][2]}", file=sys.stderr)
                 baseline, run.baseline_worst_share, run.baseline_note = baselines[graph_key]

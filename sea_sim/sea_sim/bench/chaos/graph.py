@@ -11,8 +11,9 @@ when it ends, and where its trajectory comes from.
   controller. Laid out as ``ChaosRun.can_layout`` says (``can_processes``): ``robot``
   (the default), the four nodes in one process as a robot runs them
   (``sea_control.nodes.robot_layout``, ``python -m sea_control.nodes.group``), but
-  the node a fault signals (kill, stall, restart) in a process of its own;
-  ``separate``, a process per node. Armed when the driver logs it; the run ends
+  the node a fault signals (kill, stall, restart) in a process of its own, and the
+  driver's restart in ``separate`` (``case_layout``); ``separate``, a process per
+  node. Armed when the driver logs it; the run ends
   ``duration`` after the arming (the driver and module live in real time: no
   catching up). The trajectory is the driver's published states, every one, as the
   bench's monitor node took them (``traj_from_driver_states``): the spring torque
@@ -34,9 +35,10 @@ import numpy as np
 
 from sea_sim.bench.chaos import bus_route, processes
 from sea_sim.bench.chaos.context import CAN_LAYOUTS
+from sea_sim.bench.chaos.faults import SIGNALLED
 from sea_sim.bench.chaos.monitor import Monitor
 
-__all__ = ["SECOND_NODES", "SIGNALLED", "can_processes", "node_log", "start_monitor",
+__all__ = ["SECOND_NODES", "can_processes", "node_log", "start_monitor",
            "start", "restart", "logged_arming", "wait_armed",
            "tap_shift", "TAP_LEAD_S", "TAP_WAIT_S", "end_of_run", "wait_end", "collect", "load_npz", "traj_from_states", "traj_from_driver_states",
            "driver_counter", "DRIVER_COUNTERS", "tail", "node_parameters_of"]
@@ -155,10 +157,6 @@ def _second_node(case) -> None:
     case.extra.append(processes.popen(cmd, case.env, case.logs / f"{name}.log", role=node))
 
 
-# the fault actions that signal their target's process: a grouped target is split out
-SIGNALLED = ("kill", "stall", "restart")
-
-
 def can_processes(fault, layout: str) -> list[tuple[str, ...]]:
     """The CAN path's node processes, in start order (the driver's first): ``robot``,
     robot_layout.GROUPED in one process but for the node ``fault`` signals (its own
@@ -194,7 +192,8 @@ def _start_can(case) -> Path:
               "--channel", group, "--port", str(port), "--node-id", str(CAN_NODE_ID),
               "--scenario", run.scenario_name]
     case.extra.append(processes.popen(module, env, logs / "can_module.log", role="can_module"))
-    for nodes in can_processes(case.fault, case.run.can_layout):
+    layout = can_processes(case.fault, case.run.can_layout)
+    for nodes in layout:
         label = "+".join(nodes)
         if len(nodes) > 1:
             cmd = _group_cmd(case, nodes)
@@ -202,7 +201,12 @@ def _start_can(case) -> Path:
             cmd = _driver_cmd(case)
         else:
             cmd = _node_cmd(nodes[0], case.args)
-        proc = processes.popen(cmd, env, logs / f"{label}.log", role=processes.group_role(nodes))
+        # --rt: the group holding the driver has the critical core to itself, as a
+        # robot's one process has; a node split out of it runs beside, off that core
+        # (beside the group there, the controller's own DDS traffic overloaded it)
+        split_out = len(layout) > 1 and len(nodes) == 1
+        proc = processes.popen(cmd, env, logs / f"{label}.log", role=processes.group_role(nodes),
+                               off_critical=split_out)
         for n in nodes:
             case.procs[n] = proc
             case.logs_of[n] = f"{label}.log"

@@ -74,16 +74,18 @@ def above_the_loop():
         os.sched_setscheduler(0, policy, param)
 
 
-def popen(cmd, env, log: Path, role: str | None = None) -> subprocess.Popen:
+def popen(cmd, env, log: Path, role: str | None = None,
+          off_critical: bool = False) -> subprocess.Popen:
     """Start ``cmd`` logging to ``log``; with --rt (``use_rt``) and a ``role`` of
-    ``RT_ROLES``, asked for that role's SCHED_FIFO priority and cores, which the
-    process takes once its nodes exist (``sea_control.processes.realtime_from_env``;
-    where not permitted it logs one warning line and runs on)."""
+    ``RT_ROLES``, asked for that role's SCHED_FIFO priority and cores (``off_critical``:
+    the other cores whatever the role), which the process takes once its nodes exist
+    (``sea_control.processes.realtime_from_env``; where not permitted it logs one
+    warning line and runs on)."""
     if RT["on"] and role is not None:
         from sea_sim.sim.bringup import RT_PRIORITY
         node, critical = RT_ROLES[role]
         env = rt_environment(env, RT_PRIORITY[node],
-                             RT["critical"] if critical else RT["rest"])
+                             RT["critical"] if critical and not off_critical else RT["rest"])
     # a node process ends with the bench (SIGTERM, sea_control.processes.die_with_parent)
     # should the bench itself end without stopping it (a hung case, chaos.bounded)
     env = {**env, PARENT_PID_ENV: str(os.getpid())}
