@@ -55,6 +55,24 @@ def test_with_rt_a_process_is_asked_for_its_roles_priority_and_cores(rt, tmp_pat
         processes.LIVE.remove(p)
 
 
+def test_with_rt_a_node_split_out_of_the_robot_group_runs_off_the_critical_core(rt, tmp_path):
+    """graph._start_can: the controller split out of the group holding the driver
+    keeps its priority, on the other cores (the group has the critical one)."""
+    if rt.use_rt():
+        pytest.skip("one CPU: no core of its own for the critical path")
+    p = processes.popen([sys.executable, "-c", "import time; time.sleep(30)"],
+                        dict(os.environ), tmp_path / "controller.log", role="controller",
+                        off_critical=True)
+    try:
+        env = _environ(p.pid)
+        assert env["SEA_RT_PRIORITY"] == str(RT_PRIORITY["controller"])
+        assert env["SEA_RT_CPUS"] == ",".join(str(c) for c in sorted(rt.RT["rest"]))
+    finally:
+        p.kill()
+        p.wait()
+        processes.LIVE.remove(p)
+
+
 def test_without_rt_or_a_role_a_process_runs_at_normal_priority(rt, tmp_path):
     processes.RT["on"] = False
     p = _sleeper(tmp_path, "controller")
