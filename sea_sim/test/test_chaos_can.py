@@ -220,7 +220,7 @@ def test_the_robot_layout_groups_the_four_nodes_but_the_one_a_fault_signals():
     separate layout one process per node; another layout refused by name."""
     from sea_control.nodes.robot_layout import GROUPED
     from sea_sim.bench.chaos.faults import SIGNALLED, case_layout
-    from sea_sim.bench.chaos.graph import can_processes
+    from sea_sim.bench.chaos.graph import can_processes, split_out
     assert can_processes(None, "robot") == [GROUPED]
     for fault in faults_on("can"):
         procs = can_processes(fault, "robot")
@@ -230,6 +230,11 @@ def test_the_robot_layout_groups_the_four_nodes_but_the_one_a_fault_signals():
         else:
             assert procs == [GROUPED], fault.name
     assert can_processes(FAULTS["dob_kill"], "separate") == [(n,) for n in GROUPED]
+    # --rt: only a node split out of the robot group runs off the critical core
+    robot = can_processes(FAULTS["controller_stall_1s"], "robot")
+    assert [split_out("robot", robot, p) for p in robot] == [False, True]
+    separate = can_processes(FAULTS["controller_stall_1s"], "separate")
+    assert not any(split_out("separate", separate, p) for p in separate)
     # the driver's restart has no robot-layout counterpart: separate, its baseline too
     assert case_layout(FAULTS["driver_restart"], "robot") == "separate"
     assert case_layout(FAULTS["dob_kill"], "robot") == "robot"

@@ -12,7 +12,7 @@ when it ends, and where its trajectory comes from.
   (the default), the four nodes in one process as a robot runs them
   (``sea_control.nodes.robot_layout``, ``python -m sea_control.nodes.group``), but
   the node a fault signals (kill, stall, restart) in a process of its own, and the
-  driver's restart in ``separate`` (``case_layout``); ``separate``, a process per
+  driver's restart in ``separate`` (``faults.case_layout``); ``separate``, a process per
   node. Armed when the driver logs it; the run ends
   ``duration`` after the arming (the driver and module live in real time: no
   catching up). The trajectory is the driver's published states, every one, as the
@@ -38,7 +38,7 @@ from sea_sim.bench.chaos.context import CAN_LAYOUTS
 from sea_sim.bench.chaos.faults import SIGNALLED
 from sea_sim.bench.chaos.monitor import Monitor
 
-__all__ = ["SECOND_NODES", "can_processes", "node_log", "start_monitor",
+__all__ = ["SECOND_NODES", "can_processes", "split_out", "node_log", "start_monitor",
            "start", "restart", "logged_arming", "wait_armed",
            "tap_shift", "TAP_LEAD_S", "TAP_WAIT_S", "end_of_run", "wait_end", "collect", "load_npz", "traj_from_states", "traj_from_driver_states",
            "driver_counter", "DRIVER_COUNTERS", "tail", "node_parameters_of"]
@@ -173,6 +173,14 @@ def can_processes(fault, layout: str) -> list[tuple[str, ...]]:
     return [group] + ([(own,)] if own else [])
 
 
+def split_out(layout: str, procs, nodes) -> bool:
+    """Whether ``nodes`` (one of ``procs``, ``can_processes``' answer for ``layout``) is
+    a node split out of the robot group. With --rt it runs off the critical core: the
+    group holding the driver has that core to itself, as a robot's one process has
+    (beside the group there, the controller's own DDS traffic overloaded it)."""
+    return layout == "robot" and len(procs) > 1 and len(nodes) == 1
+
+
 def node_log(case, node: str) -> Path:
     """The log of the process holding ``node`` (the group's when grouped)."""
     return case.logs / case.logs_of.get(node, f"{node}.log")
@@ -201,12 +209,8 @@ def _start_can(case) -> Path:
             cmd = _driver_cmd(case)
         else:
             cmd = _node_cmd(nodes[0], case.args)
-        # --rt: the group holding the driver has the critical core to itself, as a
-        # robot's one process has; a node split out of it runs beside, off that core
-        # (beside the group there, the controller's own DDS traffic overloaded it)
-        split_out = len(layout) > 1 and len(nodes) == 1
         proc = processes.popen(cmd, env, logs / f"{label}.log", role=processes.group_role(nodes),
-                               off_critical=split_out)
+                               off_critical=split_out(case.run.can_layout, layout, nodes))
         for n in nodes:
             case.procs[n] = proc
             case.logs_of[n] = f"{label}.log"
