@@ -39,3 +39,30 @@ def test_a_starved_try_is_run_again_and_the_better_kept():
 def test_the_faults_with_a_recorder_are_the_recorder_faults_and_the_sensor_offset():
     assert {f.name for f in FAULTS.values() if f.recorder} == {
         "recorder_kill", "recorder_disk_full", "deflection_offset"}
+
+
+def test_a_baseline_whose_torque_the_guard_held_at_zero_is_not_on_time(monkeypatch):
+    """baseline_run: commands on time but a latched stop holding zero torque (the CAN
+    path's tap sees every command arrive) are not control: the worst 1 s share is
+    that of the commands applied."""
+    import numpy as np
+
+    from sea_sim.bench.chaos import runner
+    from sea_sim.bench.chaos.context import Measurements
+    n = 3000
+
+    def case(torque):
+        def run_case(fault, mode, run, path, recorded):
+            res = Measurements(name="baseline", mode=mode, path=path)
+            res.traj = {"reference_torque": np.ones(n), "spring_torque": np.ones(n) * 0.9,
+                        "fresh": np.ones(n, bool), "motor_torque": torque}
+            res.summary = {"fresh_ratio": 1.0}
+            return res
+        monkeypatch.setattr(runner, "run_case", run_case)
+        return runner.baseline_run("mpc_dob", None, "can")
+
+    err, fresh, worst, _ = case(np.full(n, 0.4))
+    assert fresh == 1.0 and worst == 1.0 and abs(err - 0.1) < 1e-9
+    held = np.full(n, 0.4)
+    held[1000:] = 0.0            # a stop latched 1 s in
+    assert case(held)[2] == 0.0

@@ -76,7 +76,7 @@ def test_a_starved_baseline_judges_no_force_rule():
     starved = score(track, trajectory(err_after=0.5), 11.0, baseline_worst_share=0.112, **common)
     assert not starved["passed"]
     assert "baseline starved (on-time share 0.112 < min_fresh_share 0.65 in a 1 s " \
-        "window: timing lost)" in starved["detail"]
+        "window: timing lost or a stop latched)" in starved["detail"]
     torque = np.ones(N)
     torque[K_FAULT + 3:] = 0.0
     zero = FAULTS["controller_kill"]

@@ -457,16 +457,18 @@ BASELINE_TRIES = 2   # a baseline on a loaded machine is tried again this often,
 def baseline_run(mode: str, run: ChaosRun, path: str = "plant",
                  recorded: bool = False) -> tuple[float, float, float, list]:
     """One no-fault run (``recorded``: with a recorder): its max |force error| [N m],
-    its fresh ratio, its lowest on-time share over 1 s windows and its notes."""
+    its fresh ratio, its lowest on-time share over 1 s windows and its notes. A
+    period counts on time when its command came in time and was applied: one the
+    actuator's guard held at zero (a latched stop) is not control, on time or not."""
     res = run_case(None, mode, run, path, recorded)
     fresh = res.summary.get("fresh_ratio", 0.0) if res.summary else 0.0
     err, worst = math.nan, 0.0
     if res.traj is not None:
-        err = max_abs_error(force_error(res.traj["reference_torque"],
-                                        res.traj["spring_torque"]))
-        if "fresh" in res.traj:
-            worst = worst_on_time_share(res.traj["fresh"], 0,
-                                        filled_length(res.traj["spring_torque"]))
+        traj = res.traj
+        err = max_abs_error(force_error(traj["reference_torque"], traj["spring_torque"]))
+        if "fresh" in traj:
+            applied = np.asarray(traj["fresh"], bool) & (np.asarray(traj["motor_torque"]) != 0.0)
+            worst = worst_on_time_share(applied, 0, filled_length(traj["spring_torque"]))
     return err, fresh, worst, list(res.notes)
 
 

@@ -499,8 +499,8 @@ def score_fault(fault: Fault, traj: dict | None, baseline_max_nm: float, obs: Ob
             if starved is not None and not starved >= obs.starved_below:
                 reasons.append(f"baseline starved (on-time share "
                                f"{starved:.3f} < min_fresh_share "
-                               f"{obs.starved_below:g} in a 1 s window: timing lost): its "
-                               "force error cannot judge this run's")
+                               f"{obs.starved_below:g} in a 1 s window: timing lost or a "
+                               "stop latched): its force error cannot judge this run's")
             bound = baseline_max_nm + FORCE_MARGIN_NM
             if not (err_max <= bound):
                 reasons.append(f"force error {err_max:.3f} N m > baseline "
