@@ -165,6 +165,20 @@ def test_watchdog_zeroes_and_disables_then_a_fresh_command_reenables(rig, cfg):
     assert r.driver.enabled and not r.last.status & StateStatus.STALE_COMMAND
 
 
+def test_the_level_so_far_is_read_without_closing_the_window(rig, cfg):
+    """CanDriver.level_now: the node's look between reports (its level watch) sees a
+    watchdog trip as ERROR at once, and the 1 s report after it still has the trip."""
+    r = rig()
+    r.step(torque=0.05, n=5)
+    r.driver.diagnostics()                         # a report closes the window
+    assert r.driver.level_now() == 0
+    r.step(n=int(round(cfg.safety.command_timeout_s / DT)) + 2)
+    assert r.driver.level_now() == 2
+    assert r.driver.level_now() == 2               # read only
+    d = r.driver.diagnostics()
+    assert d.level == 2 and "watchdog" in d.message
+
+
 def test_watchdog_counts_samples_too(rig, cfg):
     """Plant time: when samples come back to back (a module catching up), the
     watchdog trips on the samples answered without a command even though little

@@ -847,6 +847,19 @@ class CanDriver:
         p50, p99 = np.percentile(np.fromiter(self._latencies, float), [50, 99])
         return float(p50), float(p99)
 
+    def level_now(self) -> int:
+        """The most severe level of the guard's verdict (``ActuatorGuard.health``) over
+        the diagnostics window so far, read only (the window is not closed): the node
+        looks at it between its 1 s reports to say a rise at once."""
+        _, window = self.window_so_far()
+        return max((int(level) for level, _ in self.guard.health(window)),
+                   default=int(Level.OK))
+
+    def window_so_far(self) -> tuple[dict, dict]:
+        """(the counters' totals, their counts since the last diagnostics report)."""
+        counters = self.counters()
+        return counters, {k: v - self._diag_prev.get(k, 0) for k, v in counters.items()}
+
     def diagnostics(self, command_publishers: int | None = None) -> Diagnostics:
         """Level, message and key values over the window since the previous call
         (``sea_control.can.driver_report``). ``command_publishers``: publishers on

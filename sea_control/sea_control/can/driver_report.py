@@ -22,8 +22,7 @@ def driver_report(driver, command_publishers: int | None = None) -> Diagnostics:
     (the window). ``command_publishers``: publishers on the command topic, as
     the node counts them (more than one is an ERROR)."""
     now = driver._clock()
-    counters = driver.counters()
-    window = {k: v - driver._diag_prev.get(k, 0) for k, v in counters.items()}
+    counters, window = driver.window_so_far()
     driver._diag_prev = counters
     delays = np.fromiter(driver._delays, float) if driver._delays else np.zeros(0)
     driver._delays.clear()

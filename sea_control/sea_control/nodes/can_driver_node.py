@@ -64,6 +64,7 @@ from sea_control.can.config import CanParams, dbc_path, load_can_config
 from sea_control.can.driver import DRIVER_LOG, CanDriver, StateRecord, check_driver_params
 from sea_control.loop_stats import LoopStats
 from sea_control.nodes.announce import announce, watch_inputs
+from sea_control.nodes.diagnostics import LEVEL_WATCH_PERIOD_S
 from sea_control.nodes.joint_state import JointStateOutput
 from sea_control.nodes.lifecycle import ManagedNode, TransitionFailed
 from sea_control.node_params import CanDriverNodeParams
@@ -194,6 +195,10 @@ class CanDriverNode(ManagedNode):
         self.create_service(Trigger, "~/reset_fault", self._on_reset)
         self._diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS, 10)
         steady_timer(self, 1.0, self._publish_diagnostics)
+        # a rise of the guard's level (a watchdog trip, another writer) is said within
+        # LEVEL_WATCH_PERIOD_S, not up to a report later, as DiagnosticsPublisher does
+        steady_timer(self, LEVEL_WATCH_PERIOD_S, self._watch_level)
+        self._published_level = int(Level.OK)
         self._faults_published = 0   # the guard's faults_latched count last reported
         self.loop_stats = LoopStats()
         self.overruns = 0
@@ -461,6 +466,11 @@ class CanDriverNode(ManagedNode):
             self._publish_diagnostics()
 
     # -- diagnostics -------------------------------------------------------------------------
+    def _watch_level(self) -> None:
+        if self.driver is not None and self.is_active and \
+                self.driver.level_now() > self._published_level:
+            self._publish_diagnostics()
+
     def _publish_diagnostics(self) -> None:
         state = self.lifecycle_state
         if self.driver is not None:
@@ -473,6 +483,7 @@ class CanDriverNode(ManagedNode):
         values.update({k: str(v) for k, v in extra.items()})
         values["lifecycle_state"] = state
         values["overruns_total"] = str(self.overruns)
+        self._published_level = int(level)
         status = DiagnosticStatus(level=bytes([level]),
                                   name=self.get_fully_qualified_name(), message=message,
                                   hardware_id=f"{self.params.interface}:{self.params.channel}/"
