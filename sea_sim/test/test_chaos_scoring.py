@@ -287,6 +287,29 @@ def test_expected_timing_level():
     r = score(fault, trajectory(), 0.2, dt=DT, k_fault=0, expected_level=ERROR,
                     diags=[diag(WARN, 3.0)])
     assert not r["passed"]
+    # an ERROR where the 1 s windows deserve less: wrong, unless some window of the
+    # loop's own (safety.timing_window_s) lost its timing, the loop's rule
+    r = score(fault, trajectory(), 0.2, dt=DT, k_fault=0, expected_level=0,
+              diags=[diag(0, 1.0), diag(ERROR, 3.0)])
+    assert "ERROR reported though timing was within bounds" in r["detail"]
+    r = score(fault, trajectory(), 0.2, dt=DT, k_fault=0, expected_level=0,
+              loop_error=True, diags=[diag(0, 1.0), diag(ERROR, 3.0)])
+    assert r["passed"], r["detail"]
+
+
+def test_the_loops_own_rules_tell_a_short_loss_of_timing_and_a_watchdog_trip():
+    from sea_sim.bench.chaos.scoring import loop_error
+    fresh = np.ones(5000, bool)
+    fresh[1000:1020:2] = False    # 10 late in 20: no 5 in a row
+    fresh[1020:1030] = False      # ... then 10 more: 20 of 50 late, on time 0.6
+    assert loop_error(fresh, 0.65, 50, 1000)
+    assert not loop_error(fresh, 0.65, 1000, 1000)   # 0.98 over a second
+    assert expected_timing_level(fresh, 0.65, 0.05) == 0
+    fresh[1000:1030] = True
+    fresh[3000:3005] = False      # 5 in a row: the 5 ms watchdog's zero torque
+    assert loop_error(fresh, 0.65, 50, 5) and not loop_error(fresh, 0.65, 50, 6)
+    fresh[3000:3005] = True
+    assert not loop_error(fresh, 0.65, 50, 5)
 
 
 def test_level_changes_and_first_level():

@@ -158,28 +158,31 @@ def _bench(run: ChaosRun, modes, cases, args) -> int:
             for path, fault in cases:
                 # the yardstick is the case's graph without the fault: with a recorder
                 # for the faults whose graph has one, in the CAN layout of the fault's
-                run = dataclasses.replace(run, can_layout=case_layout(fault, args.can_layout))
-                graph_key = (path, fault.recorder, run.can_layout if path == "can" else None)
+                case_run = dataclasses.replace(run, can_layout=case_layout(fault,
+                                                                           run.can_layout))
+                graph_key = (path, fault.recorder, case_run.can_layout if path == "can" else None)
                 if graph_key not in baselines:
                     try:
-                        baselines[graph_key] = run_baseline(mode, run, path,
+                        baselines[graph_key] = run_baseline(mode, case_run, path,
                                                             one_run=baseline_in_own_process,
                                                             recorded=fault.recorder)
                     except Exception as err:  # noqa: BLE001 - fails that graph's cases only
                         baselines[graph_key] = (math.nan, None, f"baseline bench error: "
                                                                 f"{type(err).__name__}: {err}")
                     label = f"{path}/{mode}" + (" with a recorder" if fault.recorder else "") \
-                        + (f", {run.can_layout} layout" if path == "can" else "")
+                        + (f", {case_run.can_layout} layout" if path == "can" else "")
                     print(f"baseline {label}: max |error| {baselines[graph_key][0]:.3f} N m; "
                           f"{baselines[graph_key][2]}", file=sys.stderr)
-                baseline, run.baseline_worst_share, run.baseline_note = baselines[graph_key]
+                baseline, case_run.baseline_worst_share, case_run.baseline_note = \
+                    baselines[graph_key]
                 key = result_key(path, fault.name, mode)
                 t = time.monotonic()
                 try:
                     entry = isolated.call(scored_case, fault.name, mode,
-                                          _for_process(run, path), path, baseline, rt=args.rt)
+                                          _for_process(case_run, path), path, baseline,
+                                          rt=args.rt)
                 except Exception as err:  # noqa: BLE001 - a bench bug fails one case only
-                    entry = bench_error_entry(err, baseline, run.baseline_worst_share)
+                    entry = bench_error_entry(err, baseline, case_run.baseline_worst_share)
                 doc["faults"][key] = entry
                 doc["rt"] = _rt_summary()
                 print(f"{key}: {'PASS' if entry['passed'] else 'FAIL'} "

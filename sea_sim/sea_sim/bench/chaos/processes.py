@@ -17,8 +17,8 @@ from pathlib import Path
 
 from sea_control.processes import PARENT_PID_ENV, rt_environment, stop_processes
 
-__all__ = ["LIVE", "RT", "RT_ROLES", "group_role", "use_rt", "above_the_loop", "popen", "kill_now", "stop",
-           "stop_all", "busy_processes", "find_orphans", "kill_orphans", "cmdline", "udp_ports",
+__all__ = ["LIVE", "RT", "RT_ROLES", "group_role", "use_rt", "above_the_loop", "popen",
+           "kill_now", "stop", "stop_all", "busy_processes", "find_orphans", "kill_orphans", "cmdline", "udp_ports",
            "DomainAllocator", "ChannelAllocator", "Given", "clear_dead_ports"]
 
 LIVE: list[subprocess.Popen] = []   # every process this bench started and not yet reaped

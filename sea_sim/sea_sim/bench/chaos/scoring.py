@@ -57,7 +57,8 @@ __all__ = ["FORCE_MARGIN_NM", "DIAG_WINDOW_S", "ORPHAN_WAIT_S", "SETTLE_S", "ZER
            "ENVELOPE_SETTLE_S", "RECOVERY_BOUND_S", "BASELINE_FRESH", "Observed", "level_name",
            "force_error", "max_abs_error", "zero_torque_event", "zero_torque_ms",
            "envelope_held", "level_changes", "first_level", "level_before", "deserved_level",
-           "new_level", "worst_on_time_share", "expected_timing_level", "second_plant_reasons",
+           "new_level", "worst_on_time_share", "expected_timing_level", "loop_error",
+           "second_plant_reasons",
            "held_after_clear", "first_held_zero", "filled_length", "torque_through",
            "parts_reasons", "latched_zero", "score_fault", "score_case", "k_of"]
 
@@ -317,6 +318,24 @@ def expected_timing_level(fresh, min_fresh_share: float, degraded_late_share: fl
     return 0
 
 
+def loop_error(fresh, min_fresh_share: float, window: int, watchdog_periods: int) -> bool:
+    """Whether the periods of ``fresh`` (on time or not) met one of the actuator
+    loop's own ERROR rules: the on-time share of some ``window`` consecutive periods
+    below ``min_fresh_share`` (timing lost: ``sea_control.safety.OnTimeMonitor``, a
+    window of ``safety.timing_window_s``), or ``watchdog_periods`` in a row without a
+    command on time (the command watchdog's zero torque, ``safety.command_timeout_s``)."""
+    f = np.asarray(fresh, bool)
+    late = np.concatenate([[0], (~f).astype(np.int8), [0]])
+    edges = np.flatnonzero(np.diff(late))
+    if edges.size and np.max(edges[1::2] - edges[::2]) >= max(int(watchdog_periods), 1):
+        return True
+    window = max(int(window), 1)
+    if f.size < window:
+        return False
+    sums = np.cumsum(np.concatenate([[0.0], f.astype(float)]))
+    return bool(np.min(sums[window:] - sums[:-window]) < min_fresh_share * window)
+
+
 def second_plant_reasons(seen: dict | None, t_end: float = math.inf) -> list[str]:
     """Why a second_plant run fails on the second plant itself (``seen``:
     runner.second_plant_seen): it must have published on ``state`` and reported, and
@@ -350,7 +369,10 @@ class Observed:
     recovered_s: followers' recovery (restart); orphans: processes left; rejected:
     non-finite commands at the plant (driver); envelope_nm: the spring-torque
     envelope; alive: the controller survived; expected_level: the level the timing
-    deserves (faults with ``levels`` None); min_fresh_share: the bound of the
+    deserves (faults with ``levels`` None); loop_error: the periods met one of the
+    loop's own ERROR rules (``loop_error``: a timing window below
+    ``min_fresh_share``, the command watchdog), so an ERROR is right even where the
+    1 s windows of ``expected_level`` deserve less; min_fresh_share: the bound of the
     run's on-time share from the injection on (faults with ``timing_held``);
     intruder: what was seen of the second plant (second_plant); k_clear: the
     sample the fault's cause had gone by (zero_then_track: the bus back; None: no
@@ -375,6 +397,7 @@ class Observed:
     envelope_nm: float = math.inf
     alive: bool = True
     expected_level: int | None = None
+    loop_error: bool = False
     min_fresh_share: float | None = None
     intruder: dict | None = None
     k_clear: int | None = None
@@ -537,7 +560,8 @@ def score_fault(fault: Fault, traj: dict | None, baseline_max_nm: float, obs: Ob
         if want:
             if first_level(diags, {want}, -math.inf, None) is None:
                 reasons.append(f"timing deserves {level_name(want)}: never reported")
-        elif first_level(diags, {Level.ERROR}, -math.inf, None) is not None:
+        elif first_level(diags, {Level.ERROR}, -math.inf, None) is not None \
+                and not obs.loop_error:
             reasons.append("ERROR reported though timing was within bounds")
     elif levels:
         seen = deserved_level(diags, levels, t_fault, DIAG_WINDOW_S, only=fault.level_from,
@@ -593,10 +617,13 @@ def score_case(fault: Fault, res, baseline_max: float, run) -> dict:
         k_fault = 0   # the monitor's trajectory holds only the samples before the signal
     if fault.kind == "restart" and traj is not None:
         k_fault = 0
-    expected = None
+    expected, loop_lost = None, False
     if fault.levels is None and traj is not None and "fresh" in traj:
         expected = expected_timing_level(traj["fresh"], safety.min_fresh_share,
                                          safety.degraded_late_share)
+        loop_lost = loop_error(traj["fresh"], safety.min_fresh_share,
+                               round(safety.timing_window_s / dt),
+                               round(safety.command_timeout_s / dt))
     t_ref = None
     if res.t_ref is not None:
         t_ref = res.t_ref if timed else k_fault * dt
@@ -607,7 +634,7 @@ def score_case(fault: Fault, res, baseline_max: float, run) -> dict:
                    else None,
                    t_ref_s=t_ref, recovered_s=res.recovered_s, orphans=res.orphans,
                    rejected=res.rejected, envelope_nm=safety.spring_torque_limit_nm,
-                   alive=res.alive, expected_level=expected,
+                   alive=res.alive, expected_level=expected, loop_error=loop_lost,
                    min_fresh_share=safety.min_fresh_share if fault.timing_held else None,
                    intruder=res.intruder,
                    k_clear=k_of(res.t_clear, traj, t0, dt) if res.t_clear is not None else None,
