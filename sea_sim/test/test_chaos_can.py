@@ -278,3 +278,26 @@ def test_the_drivers_run_values_win_over_its_files_in_either_layout(tmp_path):
     assert params["can_driver"]["can.channel"] == "239.74.0.1"
     assert all("can.channel" not in params[n] for n in ("reference", "dob", "controller"))
     assert params["controller"]["mode"] == "mpc_dob"
+
+
+def test_a_baselines_cpu_is_read_per_process_a_group_once():
+    """graph.process_pids labels a group by its nodes and reads it once;
+    graph.cpu_cores turns two /proc readings into cores per process and their total."""
+    import os
+    from types import SimpleNamespace
+
+    from sea_sim.bench.chaos.graph import cpu_cores, process_pids
+    group, alone = SimpleNamespace(pid=101), SimpleNamespace(pid=102)
+    module = SimpleNamespace(pid=103, args=["python", "-m", "sea_sim.sim.can_module"])
+    case = SimpleNamespace(
+        procs={"can_driver": group, "reference": group, "controller": group, "dob": alone},
+        logs_of={n: "can_driver+reference+controller.log"
+                 for n in ("can_driver", "reference", "controller")} | {"dob": "dob.log"},
+        extra=[module])
+    assert process_pids(case) == {"can_driver+reference+controller": 101, "dob": 102,
+                                  "can_module": 103, "bench": os.getpid()}
+    start = {"t": 10.0, "processes": {"a": {"pid": 1, "cpu_s": 1.0, "threads": {}},
+                                      "b": {"pid": 2, "cpu_s": 0.5, "threads": {}}}}
+    end = {"t": 12.0, "processes": {"a": {"pid": 1, "cpu_s": 2.2, "threads": {}},
+                                    "b": {"pid": 2, "cpu_s": 0.9, "threads": {}}}}
+    assert cpu_cores(start, end) == {"a": 0.6, "b": 0.2, "total": 0.8}

@@ -81,6 +81,7 @@ class Measurements:
     notes: list = field(default_factory=list)
     info: list = field(default_factory=list)
     param_note: str = ""
+    cpu_cores: dict = field(default_factory=dict)   # baseline: {process: cores} from its arming
     monitor_states: list = field(default_factory=list)
     monitor_commands: list = field(default_factory=list)
     monitor_estimates: list = field(default_factory=list)

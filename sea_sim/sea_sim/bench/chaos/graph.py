@@ -38,7 +38,8 @@ from sea_sim.bench.chaos.context import CAN_LAYOUTS
 from sea_sim.bench.chaos.faults import SIGNALLED
 from sea_sim.bench.chaos.monitor import Monitor
 
-__all__ = ["SECOND_NODES", "can_processes", "split_out", "node_log", "start_monitor",
+__all__ = ["SECOND_NODES", "can_processes", "split_out", "process_pids", "cpu_cores",
+           "node_log", "start_monitor",
            "start", "restart", "logged_arming", "wait_armed",
            "tap_shift", "TAP_LEAD_S", "TAP_WAIT_S", "end_of_run", "wait_end", "collect", "load_npz", "traj_from_states", "traj_from_driver_states",
            "driver_counter", "DRIVER_COUNTERS", "tail", "node_parameters_of"]
@@ -179,6 +180,34 @@ def split_out(layout: str, procs, nodes) -> bool:
     group holding the driver has that core to itself, as a robot's one process has
     (beside the group there, the controller's own DDS traffic overloaded it)."""
     return layout == "robot" and len(procs) > 1 and len(nodes) == 1
+
+
+def process_pids(case) -> dict:
+    """{label: pid} of the run's processes for a CPU reading: each node process once
+    (a group by its nodes, ``a+b``), the simulated module, and the bench's own (its
+    tap; ``bench``)."""
+    import os
+    out = {}
+    for node, proc in case.procs.items():
+        label = case.logs_of.get(node, f"{node}.log").removesuffix(".log")
+        out.setdefault(label, proc.pid)
+    for proc in case.extra:
+        if "sea_sim.sim.can_module" in proc.args:
+            out["can_module"] = proc.pid
+    out["bench"] = os.getpid()
+    return out
+
+
+def cpu_cores(start: dict, end: dict) -> dict:
+    """{label: cores} between two ``sea_control.processes.cpu_snapshot`` readings (CPU
+    seconds / wall seconds, every thread), and ``total``."""
+    from sea_control.processes import window_cpu
+    w = window_cpu(start, end)
+    if w["seconds"] <= 0:
+        return {}
+    out = {label: round(p["cpu_s"] / w["seconds"], 2) for label, p in w["processes"].items()}
+    out["total"] = round(sum(out.values()), 2)
+    return out
 
 
 def node_log(case, node: str) -> Path:

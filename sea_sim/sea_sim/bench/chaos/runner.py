@@ -24,6 +24,7 @@ from types import SimpleNamespace
 import numpy as np
 
 from sea_control.params import field_specs, load_stack_config
+from sea_control.processes import cpu_snapshot
 from sea_control.topics import COMMAND, REFERENCE, STATE
 from sea_sim.bench.chaos import can_faults, combined, graph, processes
 from sea_sim.bench.chaos.clock_step import clock_stepped
@@ -115,7 +116,7 @@ def run_case(fault: Fault | None, mode: str, run: ChaosRun, path: str = "plant",
     """One run (fault None: the baseline; ``recorded``: its graph with a recorder, as
     a fault's with ``Fault.recorder``) on ``path``. Returns the raw measurements."""
     case = _new_case(run, fault, mode, path, recorded)
-    res, busy = case.res, None
+    res, busy, cpu_start = case.res, None, None
     try:
         if fault is not None and fault.action == "contention":
             busy = processes.busy_processes(2)
@@ -127,6 +128,9 @@ def run_case(fault: Fault | None, mode: str, run: ChaosRun, path: str = "plant",
         if res.t_arm is None:
             res.notes.append("the run never armed: " + graph.tail(armed_log))
             return res
+        # a baseline's CPU per process from its arming to its end (one /proc reading
+        # at each end): what the graph costs the host without a fault
+        cpu_start = cpu_snapshot(graph.process_pids(case)) if fault is None else None
         t_inject = res.t_arm + (run.fault_at if fault else 0.0)
         res.tap_shift_s = graph.tap_shift(case, t_inject)
         if res.tap_shift_s > 0.0:
@@ -145,6 +149,8 @@ def run_case(fault: Fault | None, mode: str, run: ChaosRun, path: str = "plant",
             res.alive = case.procs["controller"].poll() is None
     finally:
         t_stop = time.monotonic()
+        if cpu_start is not None:
+            res.cpu_cores = graph.cpu_cores(cpu_start, cpu_snapshot(graph.process_pids(case)))
         forced = processes.stop(list(dict.fromkeys(case.procs.values())) + case.extra)
         if forced:
             res.info.append(f"{len(forced)} process(es) ignored SIGINT at the end, forced")
@@ -469,7 +475,11 @@ def baseline_run(mode: str, run: ChaosRun, path: str = "plant",
         if "fresh" in traj:
             applied = np.asarray(traj["fresh"], bool) & (np.asarray(traj["motor_torque"]) != 0.0)
             worst = worst_on_time_share(applied, 0, filled_length(traj["spring_torque"]))
-    return err, fresh, worst, list(res.notes)
+    notes = list(res.notes)
+    if res.cpu_cores:
+        notes.append("CPU from the arming [cores]: " + ", ".join(
+            f"{k} {v:.2f}" for k, v in res.cpu_cores.items()))
+    return err, fresh, worst, notes
 
 
 def run_baseline(mode: str, run: ChaosRun, path: str = "plant", tries: int = BASELINE_TRIES,
