@@ -214,34 +214,50 @@ def test_a_reset_the_drivers_log_shows_done_counts_though_its_answer_was_lost(tm
     assert reset_in_log(tmp_path / "missing.log", now) is None
 
 
-def test_the_robot_layout_groups_the_four_nodes_but_the_one_a_fault_signals():
-    """graph.can_processes: the robot layout's one process, the node a kill, stall or
+@pytest.mark.parametrize("path", ["plant", "can"])
+def test_the_robot_layout_groups_the_four_nodes_but_the_ones_a_fault_signals(path):
+    """graph.node_processes: the robot layout's one process, each node a kill, stall or
     restart acts on split out (its signal must not take the others with it); the
     separate layout one process per node; another layout refused by name."""
-    from sea_control.nodes.robot_layout import GROUPED
-    from sea_sim.bench.chaos.faults import SIGNALLED, case_layout
-    from sea_sim.bench.chaos.graph import can_processes, split_out
-    assert can_processes(None, "robot") == [GROUPED]
-    for fault in faults_on("can"):
-        procs = can_processes(fault, "robot")
-        assert sorted(n for p in procs for n in p) == sorted(GROUPED), fault.name
-        if fault.action in SIGNALLED:
+    from sea_sim.bench.chaos.faults import SIGNALLED
+    from sea_sim.bench.chaos.graph import GROUPS, node_processes, split_out
+    nodes = GROUPS[path]
+    assert node_processes(None, path, "robot") == [nodes]
+    for fault in faults_on(path):
+        procs = node_processes(fault, path, "robot")
+        assert sorted(n for p in procs for n in p) == sorted(nodes), fault.name
+        if fault.action in SIGNALLED and fault.target in nodes:
             assert procs[1] == (fault.target,) and len(procs) == 2, fault.name
-        else:
-            assert procs == [GROUPED], fault.name
-    assert can_processes(FAULTS["dob_kill"], "separate") == [(n,) for n in GROUPED]
+        elif not fault.parts:
+            assert procs == [nodes], fault.name
+    assert node_processes(FAULTS["dob_kill"], path, "separate") == [(n,) for n in nodes]
     # --rt: only a node split out of the robot group runs off the critical core
-    robot = can_processes(FAULTS["controller_stall_1s"], "robot")
+    robot = node_processes(FAULTS["controller_stall_1s"], path, "robot")
     assert [split_out("robot", robot, p) for p in robot] == [False, True]
-    separate = can_processes(FAULTS["controller_stall_1s"], "separate")
+    separate = node_processes(FAULTS["controller_stall_1s"], path, "separate")
     assert not any(split_out("separate", separate, p) for p in separate)
-    # the driver's restart has no robot-layout counterpart: separate, its baseline too
+    with pytest.raises(ValueError, match=f"--{path}-layout 'robots'"):
+        node_processes(None, path, "robots")
+
+
+def test_a_fault_made_of_two_splits_out_both_nodes_it_signals():
+    from sea_sim.bench.chaos.faults import signalled_nodes
+    from sea_sim.bench.chaos.graph import node_processes
+    fault = FAULTS["dob_stall_during_controller_restart"]
+    assert signalled_nodes(fault) == {"dob", "controller"}
+    assert node_processes(fault, "plant", "robot") == [("plant", "reference"), ("dob",),
+                                                        ("controller",)]
+    assert signalled_nodes(FAULTS["nan_state"]) == frozenset()
+
+
+def test_the_drivers_restart_runs_in_separate_processes_its_baseline_too():
+    """In the robot layout the driver's process is the actuator's only one: its kill
+    is every node's, so driver_restart has no robot-layout counterpart."""
+    from sea_sim.bench.chaos.faults import case_layout
     assert case_layout(FAULTS["driver_restart"], "robot") == "separate"
     assert case_layout(FAULTS["dob_kill"], "robot") == "robot"
     assert case_layout(FAULTS["can_adapter_loss"], "robot") == "robot"   # no signal
     assert case_layout(None, "separate") == "separate"
-    with pytest.raises(ValueError, match="--can-layout 'robots'"):
-        can_processes(None, "robots")
 
 
 def test_a_group_takes_the_scheduling_of_its_highest_member():

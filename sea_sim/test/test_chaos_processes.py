@@ -56,7 +56,7 @@ def test_with_rt_a_process_is_asked_for_its_roles_priority_and_cores(rt, tmp_pat
 
 
 def test_with_rt_a_node_split_out_of_the_robot_group_runs_off_the_critical_core(rt, tmp_path):
-    """graph._start_can: the controller split out of the group holding the driver
+    """graph._start_nodes: the controller split out of the robot group
     keeps its priority, on the other cores (the group has the critical one)."""
     if rt.use_rt():
         pytest.skip("one CPU: no core of its own for the critical path")

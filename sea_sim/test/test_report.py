@@ -19,7 +19,7 @@ CHAOS = {"faults": {"dob_kill/mpc_dob": {"passed": True, "max_force_error_nm": 1
                                          "detail": "ok"},
                     "reference_kill/mpc_dob": {"passed": False, "zero_torque_ms": 8.0,
                                                "orphans": 0, "detail": "late"}},
-         "machine_on_time_ratio": 0.997, "can_layout": "robot"}
+         "machine_on_time_ratio": 0.997, "can_layout": "robot", "plant_layout": "separate"}
 
 
 def run(results, out):
@@ -42,6 +42,7 @@ def test_each_json_gets_a_page_with_its_figures_and_the_index_lists_them(tmp_pat
     assert "**1 of 2**" in (out / "chaos.md").read_text()
     assert "scheduling (`rt`): normal priority" in (out / "chaos.md").read_text()
     assert "CAN path's processes (`can_layout`): robot" in (out / "chaos.md").read_text()
+    assert "plant path's processes (`plant_layout`): separate" in (out / "chaos.md").read_text()
     assert "| `a.b` | 3.25 |" in (out / "mystery.md").read_text()
     index = (out / "README.md").read_text()
     assert "[table3.md](table3.md)" in index and "[mystery.md](mystery.md)" in index

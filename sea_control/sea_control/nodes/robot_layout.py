@@ -107,13 +107,14 @@ def node_parameters(args: Mapping[str, str]) -> dict[str, dict]:
     return out
 
 
-def group_arguments(nodes: Mapping[str, dict]) -> list[str]:
+def group_arguments(nodes: Mapping[str, dict], modules: Mapping[str, str] = MODULES) -> list[str]:
     """``group``'s own arguments (before ``--ros-args``) for ``nodes`` {name: its
     parameters}: a name may carry a namespace (``knee/controller``), its module is
-    that of the name's last part (``MODULES``)."""
+    that of the name's last part in ``modules`` (default ``MODULES``; a simulator
+    adds its plant node's)."""
     out, params = [], {}
     for name, values in nodes.items():
-        out += ["--node", f"{name}={MODULES[name.rpartition('/')[2]]}"]
+        out += ["--node", f"{name}={modules[name.rpartition('/')[2]]}"]
         if values:
             params[name] = dict(values)
     return out + (["--params", json.dumps(params, sort_keys=True)] if params else [])

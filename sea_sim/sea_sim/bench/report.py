@@ -209,6 +209,8 @@ def render_chaos(doc: dict) -> list[str]:
            f"- a bare 1 kHz loop on time (`machine_on_time_ratio`): "
            f"{num(doc.get('machine_on_time_ratio'), '{:.4f}')}",
            f"- scheduling (`rt`): {_chaos_rt(doc.get('rt'))}",
+           f"- the plant path's processes (`plant_layout`): "
+           f"{doc.get('plant_layout') or 'separate (not recorded: a file from before the key)'}",
            f"- the CAN path's processes (`can_layout`): "
            f"{doc.get('can_layout') or 'separate (not recorded: a file from before the key)'}",
            "", "## Per fault (`faults`)", ""]

@@ -19,7 +19,7 @@ from pathlib import Path
 from sea_control.params import config_dir, load_stack_config
 from sea_control.scenario import load_scenario_param
 from sea_sim.bench.chaos import isolated, processes
-from sea_sim.bench.chaos.context import CAN_LAYOUTS, ChaosRun
+from sea_sim.bench.chaos.context import LAYOUTS, ChaosRun
 from sea_sim.bench.chaos.faults import (FAULTS, MODES, PATHS, case_layout, default_faults,
                                         faults_on)
 from sea_sim.bench.chaos.report import (bench_error_entry, markdown_table, result_key,
@@ -42,9 +42,14 @@ def parser() -> argparse.ArgumentParser:
                     help="the graph: the simulated plant node, the CAN driver node with the "
                          "simulated SEA module over udp_multicast, or both (keys "
                          "'<fault>/<mode>' and 'can/<fault>/<mode>')")
-    ap.add_argument("--can-layout", choices=CAN_LAYOUTS, default="robot",
+    ap.add_argument("--plant-layout", choices=LAYOUTS, default="robot",
+                    help="the plant path's processes: robot (plant, reference, DOB and "
+                         "controller in one process, as a robot runs its nodes with the "
+                         "plant in the driver's place; a node a fault kills, stops or "
+                         "restarts in one of its own) or separate (a process per node)")
+    ap.add_argument("--can-layout", choices=LAYOUTS, default="robot",
                     help="the CAN path's processes: robot (driver, reference, DOB and "
-                         "controller in one process, as a robot runs them; the node a "
+                         "controller in one process, as a robot runs them; a node a "
                          "fault kills, stops or restarts in one of its own) or separate "
                          "(a process per node)")
     ap.add_argument("--scenario", default="3")
@@ -114,6 +119,7 @@ def main(argv=None) -> int:
     run = ChaosRun(cfg=load_stack_config(), scenario=load_scenario_param(args.scenario),
                    params_file=config_dir() / "sea.yaml",
                    can_params_file=config_dir() / "can.yaml", can_layout=args.can_layout,
+                   plant_layout=args.plant_layout,
                    logs=args.logs or args.out.parent / "chaos_logs",
                    domains=processes.DomainAllocator(), channels=processes.ChannelAllocator(),
                    scenario_name=args.scenario, duration=args.duration,
@@ -137,7 +143,7 @@ def _bench(run: ChaosRun, modes, cases, args) -> int:
     signal.signal(signal.SIGTERM, _on_signal)
     speed = HostSpeed()
     doc = {"faults": {}, "machine_on_time_ratio": None, "rt": False, "host": speed.sample(),
-           "can_layout": run.can_layout}
+           "can_layout": run.can_layout, "plant_layout": run.plant_layout}
 
     def baseline_in_own_process(mode_, run_, path_, recorded):
         return isolated.call(baseline_run, mode_, _for_process(run_, path_), path_, recorded,
@@ -160,7 +166,7 @@ def _bench(run: ChaosRun, modes, cases, args) -> int:
                 # for the faults whose graph has one, in the CAN layout of the fault's
                 case_run = dataclasses.replace(run, can_layout=case_layout(fault,
                                                                            run.can_layout))
-                graph_key = (path, fault.recorder, case_run.can_layout if path == "can" else None)
+                graph_key = (path, fault.recorder, case_run.layout(path))
                 if graph_key not in baselines:
                     try:
                         baselines[graph_key] = run_baseline(mode, case_run, path,
@@ -170,7 +176,7 @@ def _bench(run: ChaosRun, modes, cases, args) -> int:
                         baselines[graph_key] = (math.nan, None, f"baseline bench error: "
                                                                 f"{type(err).__name__}: {err}")
                     label = f"{path}/{mode}" + (" with a recorder" if fault.recorder else "") \
-                        + (f", {case_run.can_layout} layout" if path == "can" else "")
+                        + f", {case_run.layout(path)} layout"
                     print(f"baseline {label}: max |error| {baselines[graph_key][0]:.3f} N m; "
                           f"{baselines[graph_key][2]}", file=sys.stderr)
                 baseline, case_run.baseline_worst_share, case_run.baseline_note = \

@@ -6,11 +6,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
-__all__ = ["CAN_LAYOUTS", "ChaosRun", "Measurements"]
+__all__ = ["LAYOUTS", "ChaosRun", "Measurements"]
 
-# the CAN path's layouts (--can-layout; graph.can_processes): robot_layout's one
-# process, or one per node
-CAN_LAYOUTS = ("robot", "separate")
+# a path's layouts (--plant-layout, --can-layout; graph.node_processes): the robot
+# layout's one process, or one per node
+LAYOUTS = ("robot", "separate")
 
 
 @dataclass
@@ -30,7 +30,8 @@ class ChaosRun:
     domains: Callable[[], int]
     channels: Callable[[], tuple[str, int]] | None = None
     can_params_file: Path | None = None
-    can_layout: str = "robot"      # one of CAN_LAYOUTS (graph.can_processes)
+    can_layout: str = "robot"      # one of LAYOUTS (graph.node_processes)
+    plant_layout: str = "robot"    # one of LAYOUTS, the plant path's
     scenario_name: str = "3"
     duration: float = 5.0          # run length [s]
     fault_at: float = 2.0          # injection, from the arming [s]
@@ -43,6 +44,10 @@ class ChaosRun:
     @property
     def dt(self) -> float:
         return self.cfg.sample_time_s
+
+    def layout(self, path: str) -> str:
+        """The layout of ``path``'s node processes ("plant" or "can")."""
+        return self.can_layout if path == "can" else self.plant_layout
 
 
 @dataclass

@@ -12,7 +12,8 @@ from sea_control.topics import STATE
 
 __all__ = ["Fault", "FAULTS", "MODES", "PATHS", "KINDS", "ACTIONS", "STALL_S", "INJECT_RATE_HZ",
            "INJECT_S", "DISK_ROOM_BYTES", "RESET_AFTER_S", "CLOCK_STEP_S",
-           "DEFLECTION_OFFSET_NM", "SIGNALLED", "faults_on", "default_faults", "case_layout"]
+           "DEFLECTION_OFFSET_NM", "SIGNALLED", "signalled_nodes", "faults_on", "default_faults",
+           "case_layout"]
 
 MODES = ("mpc_dob", "ff_pid_dob")
 PATHS = ("plant", "can")   # the plant node; the CAN driver node + the simulated module
@@ -223,6 +224,18 @@ def faults_on(path: str, names=None) -> list[Fault]:
 
 # the fault actions that signal their target's process: a grouped target is split out
 SIGNALLED = ("kill", "stall", "restart")
+
+
+def signalled_nodes(fault) -> frozenset:
+    """The nodes whose processes ``fault`` signals (kills, stops, restarts): its
+    target for a SIGNALLED action, and each part's for a fault made of others
+    (``dob_stall_during_controller_restart``: the DOB and the controller)."""
+    if fault is None:
+        return frozenset()
+    own = {fault.target} if fault.action in SIGNALLED or fault.parts else set()
+    for part in fault.parts:
+        own |= signalled_nodes(FAULTS[part])
+    return frozenset(own)
 
 
 def case_layout(fault, layout: str) -> str:

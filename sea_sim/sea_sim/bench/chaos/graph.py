@@ -1,19 +1,21 @@
 """The graph of one run, per path: which processes, how the run's arming is seen,
 when it ends, and where its trajectory comes from.
 
-* plant: plant, reference, dob, controller nodes (+ recorder; or bringup for the
-  bring-up faults); armed when the plant logs it; the run ends when the plant
-  finishes (a loaded machine runs it late: up to twice its length); the trajectory
-  is the plant's own .npz (``result_path``).
+Each path's nodes (``GROUPS``) are laid out as ``ChaosRun.layout`` says
+(``node_processes``): ``robot`` (the default), in one process as a robot runs them
+(``python -m sea_control.nodes.group``; on the plant path the plant stands where
+the driver stands on a robot), but each node a fault signals (kill, stall, restart:
+``faults.signalled_nodes``) in a process of its own; ``separate``, a process per node.
+
+* plant: plant, reference, dob, controller nodes (+ recorder, always a process of
+  its own; or bringup for the bring-up faults); armed when the plant logs it; the
+  run ends when the plant finishes (a loaded machine runs it late: up to twice its
+  length); the trajectory is the plant's own .npz (``result_path``).
 * can: the simulated SEA module (``python -m sea_sim.sim.can_module``) and the CAN
   driver node (``can_driver``, ``can.interface:=udp_multicast``) on a multicast
   group and port of the run's own, in place of the plant, with reference, dob and
-  controller. Laid out as ``ChaosRun.can_layout`` says (``can_processes``): ``robot``
-  (the default), the four nodes in one process as a robot runs them
-  (``sea_control.nodes.robot_layout``, ``python -m sea_control.nodes.group``), but
-  the node a fault signals (kill, stall, restart) in a process of its own, and the
-  driver's restart in ``separate`` (``faults.case_layout``); ``separate``, a process per
-  node. Armed when the driver logs it; the run ends
+  controller; the driver's restart runs in ``separate`` (``faults.case_layout``).
+  Armed when the driver logs it; the run ends
   ``duration`` after the arming (the driver and module live in real time: no
   catching up). The trajectory is the driver's published states, every one, as the
   bench's monitor node took them (``traj_from_driver_states``): the spring torque
@@ -34,11 +36,11 @@ from pathlib import Path
 import numpy as np
 
 from sea_sim.bench.chaos import bus_route, processes
-from sea_sim.bench.chaos.context import CAN_LAYOUTS
-from sea_sim.bench.chaos.faults import SIGNALLED
+from sea_sim.bench.chaos.context import LAYOUTS
+from sea_sim.bench.chaos.faults import signalled_nodes
 from sea_sim.bench.chaos.monitor import Monitor
 
-__all__ = ["SECOND_NODES", "can_processes", "split_out", "process_pids", "cpu_cores",
+__all__ = ["SECOND_NODES", "GROUPS", "node_processes", "split_out", "process_pids", "cpu_cores",
            "node_log", "start_monitor",
            "start", "restart", "logged_arming", "wait_armed",
            "tap_shift", "TAP_LEAD_S", "TAP_WAIT_S", "end_of_run", "wait_end", "collect", "load_npz", "traj_from_states", "traj_from_driver_states",
@@ -123,14 +125,31 @@ def start(case) -> Path:
                str(args.result), "--timeout", str(run.duration + 60)]
         case.procs["bringup"] = processes.popen(cmd, env, logs / "bringup.log")
         return logs / "bringup.log"
-    for n in ["plant", "reference", "dob", "controller"] + (["recorder"] if args.record else []):
-        case.procs[n] = processes.popen(_node_cmd(n, args), env, logs / f"{n}.log",
-                                         role=n if n != "recorder" else None)
+    _start_nodes(case, lambda nodes: _group_cmd(case, nodes) if len(nodes) > 1
+                 else _node_cmd(nodes[0], args))
+    if args.record:
+        case.procs["recorder"] = processes.popen(_node_cmd("recorder", args), env,
+                                                 logs / "recorder.log")
     _second_node(case)
     if case.fault is not None and case.fault.action == "stall_during_restart":
         from sea_sim.bench.chaos.combined import start_standby
         start_standby(case)
-    return logs / "plant.log"
+    return node_log(case, "plant")
+
+
+def _start_nodes(case, command) -> None:
+    """Start the path's node processes (``node_processes``), ``command(nodes)`` each,
+    logged as ``a+b+c.log`` (a group) or ``<node>.log``."""
+    layout = case.run.layout(case.path)
+    procs = node_processes(case.fault, case.path, layout)
+    for nodes in procs:
+        label = "+".join(nodes)
+        proc = processes.popen(command(nodes), case.env, case.logs / f"{label}.log",
+                               role=processes.group_role(nodes),
+                               off_critical=split_out(layout, procs, nodes))
+        for n in nodes:
+            case.procs[n] = proc
+            case.logs_of[n] = f"{label}.log"
 
 
 # the intrusion faults' second node: (action) -> (node of the graph it is another of,
@@ -144,7 +163,11 @@ def _second_node(case) -> None:
     controller; another plant, with its own run id and no result file: the followed
     plant's is the run's) starts with the others and imports its modules (seconds on
     a loaded machine) but creates its node only at the injection, when the bench
-    creates ``go_file``."""
+    creates ``go_file``. With --rt the second controller takes the controller's
+    scheduling (the robot's own launch, started twice); the second plant runs at
+    normal priority: it stands for a stray simulator on the robot's domain, which
+    nothing starts on the loop's core at the loop's priority (what a process there
+    does to the loop's timing is cpu_contention's question, not the intrusion's)."""
     if case.fault is None or case.fault.action not in SECOND_NODES:
         return
     from sea_sim.sim.bringup import NODES, ros_args
@@ -155,29 +178,33 @@ def _second_node(case) -> None:
     case.args.go_file = case.tmp / f"go_{name}"
     cmd = [sys.executable, "-m", "sea_sim.bench.chaos.prewarmed", str(case.args.go_file),
            NODES[node][2]] + ros_args(params, case.args.params_file) + ["-r", f"__node:={name}"]
-    case.extra.append(processes.popen(cmd, case.env, case.logs / f"{name}.log", role=node))
+    role = node if case.fault.action == "second_controller" else None
+    case.extra.append(processes.popen(cmd, case.env, case.logs / f"{name}.log", role=role))
 
 
-def can_processes(fault, layout: str) -> list[tuple[str, ...]]:
-    """The CAN path's node processes, in start order (the driver's first): ``robot``,
-    robot_layout.GROUPED in one process but for the node ``fault`` signals (its own
-    process, after the group); ``separate``, each node alone. ValueError for another
-    layout."""
-    from sea_control.nodes.robot_layout import GROUPED
-    if layout not in CAN_LAYOUTS:
-        raise ValueError(f"--can-layout {layout!r}: one of {', '.join(CAN_LAYOUTS)}")
+# each path's nodes that the robot layout puts in one process, in start order (the
+# state's source first: the controller's first state comes from it)
+GROUPS = {"plant": ("plant", "reference", "dob", "controller"),
+          "can": ("can_driver", "reference", "dob", "controller")}
+
+
+def node_processes(fault, path: str, layout: str) -> list[tuple[str, ...]]:
+    """``path``'s node processes, in start order: ``robot``, its ``GROUPS`` in one
+    process but for each node ``fault`` signals (a process of its own each, after
+    the group); ``separate``, each node alone. ValueError for another layout."""
+    nodes = GROUPS[path]
+    if layout not in LAYOUTS:
+        raise ValueError(f"--{path}-layout {layout!r}: one of {', '.join(LAYOUTS)}")
     if layout == "separate":
-        return [(n,) for n in GROUPED]
-    own = fault.target if fault is not None and fault.action in SIGNALLED \
-        and fault.target in GROUPED else None
-    group = tuple(n for n in GROUPED if n != own)
-    return [group] + ([(own,)] if own else [])
+        return [(n,) for n in nodes]
+    own = [n for n in nodes if n in signalled_nodes(fault)]
+    return [tuple(n for n in nodes if n not in own)] + [(n,) for n in own]
 
 
 def split_out(layout: str, procs, nodes) -> bool:
-    """Whether ``nodes`` (one of ``procs``, ``can_processes``' answer for ``layout``) is
+    """Whether ``nodes`` (one of ``procs``, ``node_processes``' answer for ``layout``) is
     a node split out of the robot group. With --rt it runs off the critical core: the
-    group holding the driver has that core to itself, as a robot's one process has
+    group has that core to itself, as a robot's one process has
     (beside the group there, the controller's own DDS traffic overloaded it)."""
     return layout == "robot" and len(procs) > 1 and len(nodes) == 1
 
@@ -229,20 +256,9 @@ def _start_can(case) -> Path:
               "--channel", group, "--port", str(port), "--node-id", str(CAN_NODE_ID),
               "--scenario", run.scenario_name]
     case.extra.append(processes.popen(module, env, logs / "can_module.log", role="can_module"))
-    layout = can_processes(case.fault, case.run.can_layout)
-    for nodes in layout:
-        label = "+".join(nodes)
-        if len(nodes) > 1:
-            cmd = _group_cmd(case, nodes)
-        elif nodes[0] == "can_driver":
-            cmd = _driver_cmd(case)
-        else:
-            cmd = _node_cmd(nodes[0], case.args)
-        proc = processes.popen(cmd, env, logs / f"{label}.log", role=processes.group_role(nodes),
-                               off_critical=split_out(case.run.can_layout, layout, nodes))
-        for n in nodes:
-            case.procs[n] = proc
-            case.logs_of[n] = f"{label}.log"
+    _start_nodes(case, lambda nodes: _group_cmd(case, nodes) if len(nodes) > 1
+                 else _driver_cmd(case) if nodes == ("can_driver",)
+                 else _node_cmd(nodes[0], case.args))
     _second_node(case)
     return node_log(case, "can_driver")
 
@@ -276,13 +292,15 @@ def _driver_cmd(case) -> list[str]:
 
 def _group_cmd(case, nodes) -> list[str]:
     """``nodes`` in one process as the robot layout runs them (``sea_control.nodes.group``,
-    each node its own parameters; the files shared, can.yaml included)."""
-    from sea_control.nodes.robot_layout import group_arguments
+    each node its own parameters; the files shared, on the CAN path can.yaml too)."""
+    from sea_control.nodes.robot_layout import MODULES, group_arguments
+    from sea_sim.sim.bringup import NODES
     own = {n: _driver_params(case) if n == "can_driver" else node_parameters_of(n, case.args)
            for n in nodes}
-    return [sys.executable, "-m", "sea_control.nodes.group", *group_arguments(own),
-            "--ros-args", "--params-file", str(case.run.params_file),
-            "--params-file", str(_can_yaml(case))]
+    files = [case.run.params_file] + ([_can_yaml(case)] if case.path == "can" else [])
+    return [sys.executable, "-m", "sea_control.nodes.group",
+            *group_arguments(own, {**MODULES, "plant": NODES["plant"][2]}),
+            "--ros-args", *[a for f in files for a in ("--params-file", str(f))]]
 
 
 def restart(case, node: str) -> Path:
@@ -295,7 +313,11 @@ def restart(case, node: str) -> Path:
     args = case.args
     args2 = type(args)(**{**vars(args), "result": args.result.with_name("result2.npz")})
     log = case.logs / f"{node}2.log"
-    case.procs[f"{node}2"] = processes.popen(_node_cmd(node, args2), case.env, log, role=node)
+    layout = case.run.layout(case.path)
+    # where the killed one ran: split out of the robot group, off the critical core
+    off = split_out(layout, node_processes(case.fault, case.path, layout), (node,))
+    case.procs[f"{node}2"] = processes.popen(_node_cmd(node, args2), case.env, log, role=node,
+                                             off_critical=off)
     return log
 
 

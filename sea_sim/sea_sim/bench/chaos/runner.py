@@ -111,12 +111,26 @@ def _new_case(run: ChaosRun, fault: Fault | None, mode: str, path: str,
     return FaultCase(run, fault, mode, path, res, env, logs, tmp, args, marker)
 
 
+# a baseline's CPU is read this long before its run's due end [s]: on the plant path
+# the processes holding the plant end with its run, and a process gone reads as none
+CPU_READ_LEAD_S = 0.5
+
+
+def _cpu_before_the_end(case, t_end: float) -> dict:
+    """The ``cpu_snapshot`` of the run's processes CPU_READ_LEAD_S before ``t_end``
+    (monotonic [s]), or at once when one of them has already exited."""
+    procs = list(dict.fromkeys(case.procs.values()))
+    while time.monotonic() < t_end - CPU_READ_LEAD_S and all(p.poll() is None for p in procs):
+        time.sleep(0.02)
+    return cpu_snapshot(graph.process_pids(case))
+
+
 def run_case(fault: Fault | None, mode: str, run: ChaosRun, path: str = "plant",
              recorded: bool = False) -> Measurements:
     """One run (fault None: the baseline; ``recorded``: its graph with a recorder, as
     a fault's with ``Fault.recorder``) on ``path``. Returns the raw measurements."""
     case = _new_case(run, fault, mode, path, recorded)
-    res, busy, cpu_start = case.res, None, None
+    res, busy, cpu_start, cpu_end = case.res, None, None, None
     try:
         if fault is not None and fault.action == "contention":
             busy = processes.busy_processes(2)
@@ -144,13 +158,19 @@ def run_case(fault: Fault | None, mode: str, run: ChaosRun, path: str = "plant",
         end_wait = graph.end_of_run(case, res.t_arm + res.tap_shift_s)
         if fault is not None:
             end_wait = inject(case, end_wait)
+        else:
+            cpu_end = _cpu_before_the_end(case, res.t_arm + res.tap_shift_s + run.duration)
         graph.wait_end(case, end_wait)
         if "controller" in case.procs:
-            res.alive = case.procs["controller"].poll() is None
+            proc = case.procs["controller"]
+            # grouped with the plant, the controller's process ends with the plant's run
+            res.alive = proc.poll() is None or (proc is case.procs.get("plant")
+                                                and proc.returncode == 0)
     finally:
         t_stop = time.monotonic()
         if cpu_start is not None:
-            res.cpu_cores = graph.cpu_cores(cpu_start, cpu_snapshot(graph.process_pids(case)))
+            res.cpu_cores = graph.cpu_cores(cpu_start, cpu_end
+                                            or cpu_snapshot(graph.process_pids(case)))
         forced = processes.stop(list(dict.fromkeys(case.procs.values())) + case.extra)
         if forced:
             res.info.append(f"{len(forced)} process(es) ignored SIGINT at the end, forced")
