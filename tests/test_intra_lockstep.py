@@ -58,12 +58,14 @@ def test_lockstep_composed_equals_inprocess_with_intra(cfg, scenario, domain, tm
 
 def test_lockstep_robot_layout_with_intra_equals_inprocess(cfg, scenario, domain, tmp_path):
     """plant, controller and DOB in one process, the reference in another: the state
-    goes to DDS once per message (the reference node subscribes it), its DDS copy is
-    dropped at the local controller and DOB; the command and the estimate stay local."""
+    goes to DDS once per message (the reference node subscribes it), and no DDS copy
+    of it comes back to the local controller and DOB (the group's profile,
+    config/fastdds_local_delivery.xml, leaves the process's own endpoints unmatched);
+    the command and the estimate stay local."""
     summary, result, counts = run(domain, tmp_path, "on", "--group", "plant,controller,dob")
     equals_inprocess(cfg, scenario, result)
     assert summary["processes"] == [["plant", "dob", "controller"], ["reference"]]
     group = max(counts, key=lambda c: c["local_deliveries"])
     assert group["dds_publishes"] >= 400, group       # the states (and resends)
     assert group["local_only_publishes"] >= 800, group  # commands and estimates
-    assert group["dds_copies_dropped"] > 0, group
+    assert group["dds_copies_dropped"] == 0, group

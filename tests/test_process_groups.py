@@ -70,22 +70,53 @@ def test_a_group_gets_each_nodes_own_parameters():
     assert bringup.group_command(["dob"], Args)[-2:] == ["-p", 'clock_mode:="realtime"']
 
 
-def test_both_fast_dds_profiles_announce_the_participant_every_tenth_of_a_second():
-    """The node processes' default profile (processes.discovery_profile) and the one
-    that replaces it for one host say the same announcement period; the discovery
-    profile keeps Fast DDS's transports (a graph may span hosts)."""
+def test_every_fast_dds_profile_announces_every_tenth_of_a_second_with_one_lease():
+    """The node processes' default profile (processes.discovery_profile), the one of a
+    process of several nodes (local delivery) and the one that replaces them for one
+    host say the same announcement period and lease; the discovery and local-delivery
+    profiles keep Fast DDS's transports (a graph may span hosts); only the
+    local-delivery profile leaves a process's own endpoints unmatched."""
     import xml.etree.ElementTree as ET
+    from sea_control.processes import ignores_local_endpoints
     ns = {"d": "http://www.eprosima.com"}
-    for name in ("fastdds_discovery.xml", "fastdds_one_host.xml"):
+
+    def seconds(node):
+        return int(node.find("d:sec", ns).text) + int(node.find("d:nanosec", ns).text) / 1e9
+    for name in ("fastdds_discovery.xml", "fastdds_local_delivery.xml", "fastdds_one_host.xml"):
         root = ET.parse(config_dir() / name).getroot()
         (participant,) = root.iterfind(".//d:participant", ns)
         assert participant.get("is_default_profile") == "true", name
-        period = participant.find("d:rtps/d:builtin/d:discovery_config/d:leaseAnnouncement", ns)
-        seconds = int(period.find("d:sec", ns).text) + int(period.find("d:nanosec", ns).text) / 1e9
-        assert seconds == 0.1, (name, seconds)
-    root = ET.parse(config_dir() / "fastdds_discovery.xml").getroot()
-    assert root.find(".//d:userTransports", ns) is None
-    assert root.find(".//d:useBuiltinTransports", ns) is None
+        discovery = participant.find("d:rtps/d:builtin/d:discovery_config", ns)
+        assert seconds(discovery.find("d:leaseAnnouncement", ns)) == 0.1, name
+        assert seconds(discovery.find("d:leaseDuration", ns)) == 1.5, name
+        assert ignores_local_endpoints(str(config_dir() / name)) == \
+            (name == "fastdds_local_delivery.xml"), name
+    for name in ("fastdds_discovery.xml", "fastdds_local_delivery.xml"):
+        root = ET.parse(config_dir() / name).getroot()
+        assert root.find(".//d:userTransports", ns) is None, name
+        assert root.find(".//d:useBuiltinTransports", ns) is None, name
+
+
+def test_ignoring_local_endpoints_is_read_from_the_default_participant_only(tmp_path):
+    from sea_control.processes import ignores_local_endpoints
+
+    def profile(default: str, value: str) -> str:
+        path = tmp_path / f"p_{default}_{value}.xml"
+        path.write_text(
+            '<dds xmlns="http://www.eprosima.com"><profiles>'
+            f'<participant profile_name="p" is_default_profile="{default}"><rtps>'
+            '<propertiesPolicy><properties><property>'
+            f'<name>fastdds.ignore_local_endpoints</name><value>{value}</value>'
+            '</property></properties></propertiesPolicy></rtps></participant>'
+            '</profiles></dds>')
+        return str(path)
+    assert ignores_local_endpoints(profile("true", "true"))
+    assert not ignores_local_endpoints(profile("true", "false"))
+    assert not ignores_local_endpoints(profile("false", "true"))   # not the default one
+    (tmp_path / "bad.xml").write_text("<dds")
+    assert not ignores_local_endpoints(str(tmp_path / "bad.xml"))
+    assert not ignores_local_endpoints(str(tmp_path / "missing.xml"))
+    assert not ignores_local_endpoints(None)
 
 
 def test_the_one_host_profile_is_fast_dds_xml_with_shared_memory_only():

@@ -23,7 +23,7 @@ __all__ = ["stop_processes", "TEARDOWN_HUNG_RETURNCODE", "STOP_SIGNALS",
            "RT_CPUS_ENV", "stat_cpu_ticks", "cpu_snapshot", "window_cpu",
            "thread_group_name", "PARENT_PID_ENV", "die_with_parent", "SLICE_ENV",
            "request_slice", "slice_from_env", "discovery_profile", "DDS_PROFILE_ENV",
-           "DISCOVERY_PROFILE"]
+           "DISCOVERY_PROFILE", "LOCAL_DELIVERY_PROFILE", "ignores_local_endpoints"]
 
 # how a node process ends whose rclpy teardown hung: its watchdog's SIGALRM
 # (sea_control.nodes.runner); the run's work was done and saved before
@@ -187,13 +187,20 @@ def slice_from_env(environ=None) -> str | None:
 # Fast DDS 2.x (ROS 2 Jazzy) reads its default XML profile from this variable
 DDS_PROFILE_ENV = "FASTRTPS_DEFAULT_PROFILES_FILE"
 DISCOVERY_PROFILE = "fastdds_discovery.xml"   # in config/
+# the same, but the process's DDS readers do not match its own writers (a group of
+# nodes that hand their messages over themselves: sea_control.nodes.intra)
+LOCAL_DELIVERY_PROFILE = "fastdds_local_delivery.xml"   # in config/
+_IGNORE_LOCAL = "fastdds.ignore_local_endpoints"
 
 
-def discovery_profile(environ=None) -> str | None:
+def discovery_profile(environ=None, local_delivery: bool = False) -> str | None:
     """Make ``config/fastdds_discovery.xml`` (participant announcements every 0.1 s)
     this process's Fast DDS default profile, unless ``$FASTRTPS_DEFAULT_PROFILES_FILE``
     already names one (the user's profile wins; a profile given in its place should
     say the same announcement period, as config/fastdds_one_host.xml does).
+    ``local_delivery``: ``config/fastdds_local_delivery.xml`` instead, the same with
+    the process's own endpoints unmatched, for a process whose nodes hand their
+    control messages to each other (``sea_control.nodes.intra``).
 
     Called before rclpy.init (``runner``; Fast DDS reads the variable when the
     process's first participant is made). Returns the profile in force, None when
@@ -204,13 +211,38 @@ def discovery_profile(environ=None) -> str | None:
         return environ[DDS_PROFILE_ENV]
     from sea_control.params import ConfigError, config_dir
     try:
-        path = config_dir() / DISCOVERY_PROFILE
+        path = config_dir() / (LOCAL_DELIVERY_PROFILE if local_delivery else DISCOVERY_PROFILE)
     except ConfigError:
         return None
     if not path.is_file():
         return None
     environ[DDS_PROFILE_ENV] = str(path)
     return str(path)
+
+
+def ignores_local_endpoints(profile: str | None) -> bool:
+    """Whether the default participant profile of the Fast DDS XML file ``profile``
+    sets ``fastdds.ignore_local_endpoints`` true (a process's readers then do not
+    match its own writers). False for None, a file that cannot be read or parsed,
+    or one without a default participant profile."""
+    if not profile:
+        return False
+    import xml.etree.ElementTree as ET
+    try:
+        root = ET.parse(profile).getroot()
+    except (OSError, ET.ParseError):
+        return False
+    for participant in root.iter():
+        if participant.tag.rpartition("}")[2] != "participant" or \
+                participant.get("is_default_profile", "").lower() != "true":
+            continue
+        for prop in participant.iter():
+            if prop.tag.rpartition("}")[2] != "property":
+                continue
+            fields = {c.tag.rpartition("}")[2]: (c.text or "").strip() for c in prop}
+            if fields.get("name") == _IGNORE_LOCAL:
+                return fields.get("value", "").lower() == "true"
+    return False
 
 
 def _threads(pid: int) -> list[int]:

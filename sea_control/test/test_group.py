@@ -43,3 +43,26 @@ def test_each_node_is_built_under_its_namespace(name, outer, namespace):
     assert make.node_name == name
     assert made.get("namespace") == namespace
     assert [(p.name, p.value) for p in made["parameter_overrides"]] == [("mode", "mpc")]
+
+
+def test_local_delivery_off_under_a_profile_that_ignores_local_endpoints_is_refused(tmp_path):
+    """Nodes of one process with local delivery off talk over DDS, which such a
+    profile would not let them do: one line naming both, exit 2, no node started."""
+    import os
+    import subprocess
+    import sys
+
+    from sea_control.params import config_dir
+    from sea_control.processes import DDS_PROFILE_ENV
+    profile = str(config_dir() / "fastdds_local_delivery.xml")
+    proc = subprocess.run(
+        [sys.executable, "-m", "sea_control.nodes.group",
+         "--node", "dob=sea_control.nodes.dob_node",
+         "--node", "reference=sea_control.nodes.reference_node",
+         "--ros-args", "--params-file", str(config_dir() / "sea.yaml")],
+        capture_output=True, text=True, timeout=60,
+        env={**os.environ, "SEA_INTRA": "off", DDS_PROFILE_ENV: profile})
+    assert proc.returncode == 2, proc.stderr
+    lines = [line for line in proc.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and "SEA_INTRA=off" in lines[0] and profile in lines[0], lines
+    assert "started" not in proc.stdout + proc.stderr

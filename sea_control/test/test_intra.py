@@ -359,3 +359,90 @@ def test_a_message_handed_over_does_not_change_after_its_publish(which, domain):
     finally:
         intra.uninstall()
         rclpy.try_shutdown(context=context)
+
+
+UNMATCHED = """
+import json, sys, time
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from sea_msgs.msg import ActuatorState
+from sea_control.nodes import intra
+from sea_control.processes import discovery_profile, ignores_local_endpoints
+from sea_control.topics import STATE, control_qos
+
+profile = discovery_profile(local_delivery=True)
+reg = intra.install("on", local_matched=not ignores_local_endpoints(profile))
+inside, outside = rclpy.Context(), rclpy.Context()
+rclpy.init(context=inside)
+rclpy.init(context=outside)
+plant = Node("plant", context=inside)
+pub = plant.create_publisher(ActuatorState, STATE, control_qos())
+got = {"a": [], "b": [], "outside": []}
+a = Node("a", context=inside)
+sub_a = a.create_subscription(ActuatorState, STATE, lambda m: got["a"].append(m.seq),
+                              control_qos())
+b = Node("b", context=inside)
+b.create_subscription(ActuatorState, STATE, lambda m: got["b"].append(m.seq), control_qos())
+watcher = Node("recorder", context=outside)
+sub_w = watcher.create_subscription(ActuatorState, STATE,
+                                    lambda m: got["outside"].append(m.seq), control_qos())
+ex_in, ex_out = SingleThreadedExecutor(context=inside), SingleThreadedExecutor(context=outside)
+for n in (plant, a, b):
+    ex_in.add_node(n)
+ex_out.add_node(watcher)
+
+def turn():
+    reg.deliver()
+    ex_in.spin_once(timeout_sec=0.0 if reg.pending else 0.005)
+    ex_out.spin_once(timeout_sec=0.0)
+
+deadline = time.monotonic() + 30
+while (pub.get_subscription_count() < 1 or sub_w.get_publisher_count() < 1) and \\
+        time.monotonic() < deadline:
+    turn()
+for k in range(40):
+    m = ActuatorState()
+    m.seq = k
+    pub.publish(m)
+    while len(got["outside"]) < k + 1 and time.monotonic() < deadline:
+        turn()
+end = time.monotonic() + 0.5   # a copy that came back would come now
+while time.monotonic() < end:
+    turn()
+print(json.dumps({"got": got, "counts": reg.counts, "local_matched": reg.local_matched,
+                  "matched": pub.get_subscription_count(),
+                  "reached": intra.matched_subscriptions(pub),
+                  "publishers_of_a": intra.matched_publishers(sub_a)}))
+"""
+
+
+@pytest.mark.parametrize("profile", ["local_delivery", "exported_discovery"])
+def test_under_the_local_delivery_profile_nothing_published_comes_back(profile, domain):
+    """config/fastdds_local_delivery.xml (processes.discovery_profile(local_delivery=
+    True)): DDS does not match the process's own endpoints, so an outside subscriber
+    still gets every message, once, the local ones get theirs locally, and no DDS
+    copy comes back to be dropped. With the discovery profile exported in its place
+    (the user's wins) the copies come back and are dropped, as before."""
+    from sea_control.params import config_dir
+    from sea_control.processes import DDS_PROFILE_ENV
+    env = {k: v for k, v in os.environ.items() if k != DDS_PROFILE_ENV}
+    env.update(ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    if profile == "exported_discovery":
+        env[DDS_PROFILE_ENV] = str(config_dir() / "fastdds_discovery.xml")
+    proc = subprocess.run([sys.executable, "-c", UNMATCHED], capture_output=True, text=True,
+                          timeout=90, env=env)
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    got, counts = out["got"], out["counts"]
+    assert got["outside"] == got["a"] == got["b"] == list(range(40))
+    assert counts["dds_publishes"] == 40
+    assert out["reached"] == 3 and out["publishers_of_a"] == 1
+    if profile == "local_delivery":
+        assert out["local_matched"] is False
+        assert out["matched"] == 1                  # the outside reader only
+        assert counts["dds_copies_dropped"] == 0
+    else:
+        assert out["local_matched"] is True
+        assert out["matched"] == 3                  # a, b and the outside reader
+        assert counts["dds_copies_dropped"] == 80   # a's and b's copies

@@ -63,6 +63,7 @@ from sea_control.can.cia402_config import Cia402Params, load_cia402_config
 from sea_control.can.config import CanParams, dbc_path, load_can_config
 from sea_control.can.driver import DRIVER_LOG, CanDriver, StateRecord, check_driver_params
 from sea_control.loop_stats import LoopStats
+from sea_control.nodes import intra
 from sea_control.nodes.announce import announce, watch_inputs
 from sea_control.nodes.diagnostics import LEVEL_WATCH_PERIOD_S
 from sea_control.nodes.joint_state import JointStateOutput
@@ -374,9 +375,10 @@ class CanDriverNode(ManagedNode):
         if driver is None or not self.is_active:
             self.loop_stats.count("inactive_command")
             return
-        # matched (DDS), not only seen in the graph: a late-matching link loses samples
+        # matched (DDS, or local in this process), not only seen in the graph: a
+        # late-matching link loses samples
         if not driver.armed and \
-                self._state_pub.get_subscription_count() < self.expected_subscribers:
+                intra.matched_subscriptions(self._state_pub) < self.expected_subscribers:
             self.loop_stats.count("unarmed_command")   # the graph is not all there yet
             return
         if driver.command(msg.seq, msg.motor_torque, run_id=msg.run_id,

@@ -304,7 +304,7 @@ class ControllerNode(ParametersOffLoop, ManagedNode):
         # matched (DDS), not just seen in the graph: a link that never matched shows here
         return {**self.loop.report(), "controller_id": self.controller_id,
                 "standing_by_for": self.standby.followed or "",
-                "reference_publishers_matched": self._reference_sub.get_publisher_count(),
+                "reference_publishers_matched": intra.matched_publishers(self._reference_sub),
                 "reference_publishers_in_graph": self.count_publishers(REFERENCE)}
 
     def _diag_level(self):

@@ -6,7 +6,10 @@
 
 Each node stays its own node on its own topics; they share one process and one
 EventsExecutor (``runner.run_nodes``), so a message between them crosses no
-process boundary (local delivery, docs/real-time.md). ``--params`` gives each node
+process boundary (local delivery, docs/real-time.md), and the process runs under
+``config/fastdds_local_delivery.xml`` (unless a profile is exported): DDS does not
+match its nodes with each other, so what it publishes for a subscriber outside
+(the recorder) does not come back to its own readers. ``--params`` gives each node
 its own parameters (ROS's ``-p`` would set them for every node of the process).
 
 A node's name may carry a namespace, ``knee/controller=...``: that node runs
@@ -137,7 +140,8 @@ def main(argv=None) -> int:
     except (ValueError, ImportError) as err:
         print(f"group: error: {err}", file=sys.stderr)
         return CONFIG_ERROR_EXIT
-    return run_nodes(factories, ros, until=_until)
+    # the nodes hand their messages to each other (intra): DDS need not match them
+    return run_nodes(factories, ros, until=_until, local_delivery=True)
 
 
 if __name__ == "__main__":

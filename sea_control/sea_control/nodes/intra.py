@@ -16,19 +16,28 @@ process). ``publish(msg)`` then
   while the queue is not empty (``sea_control.nodes.runner``). Never inline inside
   ``publish``: no re-entrancy. A subscription's QoS depth holds as on DDS (KEEP_LAST:
   a newer message for it replaces the oldest still queued, ``local_overflow``).
-* publishes on DDS only when the publisher's matched subscriptions
-  (``get_subscription_count``, which include this process's own) outnumber the
-  local subscriptions of that topic: a recorder, a tool, a node in another process
-  or on another host. Then once, not per local subscriber.
+* publishes on DDS only when the publisher has a matched subscription outside
+  this process: a recorder, a tool, a node in another process or on another host.
+  Then once, not per local subscriber.
 
 The local subscriptions keep their DDS subscriptions, so an outside publisher still
 reaches them (a second controller in another process is still seen, and refused, by
-the plant). The DDS copy of a message this process published is dropped there: each
-topic keeps a ring of the identities of its last ``RING`` messages published on DDS
-(seq, run_id, controller_id, header stamp) and a DDS message whose identity is in
-it is dropped (``dds_copies_dropped``). Those copies are events of the process's
-executor: ``Registry.dds_inputs`` counts them as input from DDS, so the runner's
-loop spins for them (no quiet turns while a subscriber outside is served).
+the plant). Whether DDS matches this process's own endpoints with each other is the
+process's Fast DDS profile's choice (``Registry.local_matched``, from
+``processes.ignores_local_endpoints``):
+
+* unmatched (``config/fastdds_local_delivery.xml``, what ``python -m
+  sea_control.nodes.group`` runs under): a publisher's matched subscriptions are
+  all outside, and nothing this process publishes on DDS comes back to it;
+* matched (Fast DDS's default; a process of one node, or a profile of the user's):
+  ``get_subscription_count`` includes the local subscriptions, so DDS is used when
+  it outnumbers them, and the DDS copy of a message this process published comes
+  back to each of its own readers of the topic. There it is dropped: each topic
+  keeps a ring of the identities of its last ``RING`` messages published on DDS
+  (seq, run_id, controller_id, header stamp) and a DDS message whose identity is in
+  it is dropped (``dds_copies_dropped``). Those copies are events of the process's
+  executor: ``Registry.dds_inputs`` counts them as input from DDS, so the runner's
+  loop spins for them (no quiet turns while a subscriber outside is served).
 
 A message handed over by reference must not change after ``publish``: the nodes
 allocate a new message per publish.
@@ -51,7 +60,8 @@ from collections import deque
 from sea_control.topics import COMMAND, DISTURBANCE, REFERENCE, STATE
 
 __all__ = ["INTRA_ENV", "INTRA_STATS_ENV", "INTRA_TOPICS", "LOCAL_LIMIT", "RING", "DEFAULT",
-           "Registry", "install", "uninstall", "active", "mode", "local_only", "save_stats"]
+           "Registry", "install", "uninstall", "active", "mode", "local_only",
+           "matched_subscriptions", "matched_publishers", "save_stats"]
 
 INTRA_ENV = "SEA_INTRA"
 INTRA_STATS_ENV = "SEA_INTRA_STATS"   # a folder: each process's counts at its end (tests)
@@ -120,7 +130,9 @@ class _Local:
 class Registry:
     """This process's local subscriptions, the delivery queue and the counts."""
 
-    def __init__(self):
+    def __init__(self, local_matched: bool = True):
+        # whether DDS matches this process's endpoints with each other (its profile)
+        self.local_matched = local_matched
         self.subs: dict = {}     # (context, resolved topic) -> [_Local]
         self.rings: dict = {}    # (context, resolved topic) -> _Ring
         self.queue: deque = deque()   # [local, msg, live]
@@ -182,9 +194,13 @@ class Registry:
             here = self.publishers.get(key, 0)
             for s in subs:
                 if s.subscription is None or here == 0 or \
-                        s.subscription.get_publisher_count() > here:
+                        s.subscription.get_publisher_count() > self.own(here):
                     return True
         return False
+
+    def own(self, n: int) -> int:
+        """How many of a matched count are this process's own, ``n`` of them here."""
+        return n if self.local_matched else 0
 
     def ring(self, key) -> _Ring:
         r = self.rings.get(key)
@@ -223,11 +239,13 @@ def _depth(qos_profile) -> int:
     return qos_profile.depth
 
 
-def install(value: str | None = None) -> Registry | None:
+def install(value: str | None = None, local_matched: bool = True) -> Registry | None:
     """Local delivery on this process's control topics unless ``value`` (default:
     ``SEA_INTRA``, else DEFAULT) is ``off``; the registry, else None. ValueError for
-    another value. Before the nodes exist; after ``stamps.install``, before
-    ``wire.install`` (so a publish reaches it typed, after the tracer's stamp)."""
+    another value. ``local_matched``: whether DDS matches this process's endpoints
+    with each other (its Fast DDS profile: ``processes.ignores_local_endpoints``).
+    Before the nodes exist; after ``stamps.install``, before ``wire.install`` (so a
+    publish reaches it typed, after the tracer's stamp)."""
     global _REGISTRY, _SAVED
     if mode(value) == "off":
         return None
@@ -237,7 +255,7 @@ def install(value: str | None = None) -> Registry | None:
     from rclpy.publisher import Publisher
 
     from sea_control.nodes import stamps, wire
-    reg = _REGISTRY = Registry()
+    reg = _REGISTRY = Registry(local_matched)
     create_publisher = Node.create_publisher
     create_subscription = Node.create_subscription
     destroy_subscription = Node.destroy_subscription
@@ -261,16 +279,17 @@ def install(value: str | None = None) -> Registry | None:
                         super().publish(msg)
                         return
                     reg.enqueue(subs, msg)
-                    if self.get_subscription_count() > len(subs):
-                        reg.ring(key).add(identity(msg))
-                        reg.echoing = True
+                    if self.get_subscription_count() > reg.own(len(subs)):
+                        if reg.local_matched:   # its copies come back here
+                            reg.ring(key).add(identity(msg))
+                            reg.echoing = True
                         counts["dds_publishes"] += 1
                         super().publish(msg)
                     else:
                         counts["local_only_publishes"] += 1
             kw["publisher_class"] = IntraPublisher
             pub = create_publisher(self, msg_type, topic, qos_profile, **kw)
-            key = (context, pub.topic_name)
+            key = pub._intra_key = (context, pub.topic_name)
             reg.publishers[key] = reg.publishers.get(key, 0) + 1
             return pub
         return create_publisher(self, msg_type, topic, qos_profile, **kw)
@@ -336,7 +355,30 @@ def local_only(subscription) -> bool:
     if reg is None or local is None:
         return False
     here = reg.publishers.get(local.key, 0)
-    return here > 0 and subscription.get_publisher_count() <= here
+    return here > 0 and subscription.get_publisher_count() <= reg.own(here)
+
+
+def matched_publishers(subscription) -> int:
+    """The publishers that reach ``subscription``: DDS's matched count, and this
+    process's publishers of its topic where DDS does not match them (as
+    ``matched_subscriptions``)."""
+    n = subscription.get_publisher_count()
+    reg, local = _REGISTRY, _by_sub.get(id(subscription))
+    if reg is None or reg.local_matched or local is None:
+        return n
+    return n + reg.publishers.get(local.key, 0)
+
+
+def matched_subscriptions(publisher) -> int:
+    """The subscriptions ``publisher`` reaches: DDS's matched count, and this
+    process's local subscriptions of its topic where DDS does not match them
+    (``Registry.local_matched`` false). Outside local delivery: DDS's count."""
+    n = publisher.get_subscription_count()
+    reg = _REGISTRY
+    if reg is None or reg.local_matched:
+        return n
+    key = getattr(publisher, "_intra_key", None)
+    return n + len(reg.subs.get(key, ())) if key is not None else n
 
 
 def save_stats() -> None:

@@ -22,7 +22,7 @@ import time
 from rclpy.node import Node
 
 from sea_control.loop_stats import LoopStats
-from sea_control.nodes import messages
+from sea_control.nodes import intra, messages
 from sea_control.nodes.announce import announce, watch_inputs
 from sea_control.nodes.diagnostics import DiagnosticsPublisher
 from sea_control.node_params import ReferenceNodeParams
@@ -56,7 +56,7 @@ class ReferenceNode(Node):
         DiagnosticsPublisher(self, self.stats, level=self._diag_level, extra=lambda: {
             "scenario": self.scenario.name, "next_seq": self._next,
             "run_id": f"{self.epoch.run_id or 0:08x}",
-            "subscribers_matched": self._pub.get_subscription_count()})
+            "subscribers_matched": intra.matched_subscriptions(self._pub)})
         # no clock of its own: it answers each state, in either clock
         announce(self, None, [state_sub], [self._pub], scenario=self.scenario.name,
                  duration_s=self.scenario.duration_s, sample_time_s=self.dt)

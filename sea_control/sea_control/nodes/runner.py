@@ -36,7 +36,8 @@ from rclpy.signals import SignalHandlerOptions
 from sea_control import heap
 from sea_control.nodes import intra, lifecycle, stamps, wire
 from sea_control.processes import (STOP_SIGNALS, die_with_parent, discovery_profile,
-                                   in_background, middleware_above_executor,
+                                   ignores_local_endpoints, in_background,
+                                   middleware_above_executor,
                                    realtime_from_env, slice_from_env)
 
 __all__ = ["make_executor", "run_node", "run_nodes", "start_nodes", "StartFailed",
@@ -153,8 +154,14 @@ def start_nodes(factories, stopped=lambda: False) -> list:
     return nodes
 
 
-def run_nodes(factories, args=None, executor: str = "events", until=None) -> int:
+def run_nodes(factories, args=None, executor: str = "events", until=None,
+              local_delivery: bool = False) -> int:
     """Create the nodes, spin until stopped (or until ``until(nodes)`` is true), destroy.
+
+    ``local_delivery``: the process's own DDS endpoints unmatched
+    (``processes.discovery_profile``), for a process of several nodes that hand their
+    control messages to each other (``intra``, when on): what it publishes on DDS
+    for a subscriber outside does not come back to its own readers.
 
     SIGINT and SIGTERM stop it cleanly (``stop_signal()`` tells which came).
     Returns 0; 2 when a node's construction refused its configuration (ValueError,
@@ -178,7 +185,7 @@ def run_nodes(factories, args=None, executor: str = "events", until=None) -> int
         # started by bring-up: stopped (SIGTERM, to _on_stop) when bring-up dies
         die_with_parent()
     try:
-        return _run(factories, args, executor, until)
+        return _run(factories, args, executor, until, local_delivery)
     finally:
         # give back handlers a caller installed (bringup --composed); a node
         # process keeps _on_stop, so a late second Ctrl-C prints nothing
@@ -187,7 +194,7 @@ def run_nodes(factories, args=None, executor: str = "events", until=None) -> int
                 signal.signal(sig, handler)
 
 
-def _run(factories, args, executor, until) -> int:
+def _run(factories, args, executor, until, local_delivery=False) -> int:
     labels = [node_label(f) for f in factories]
     if _stop_signal is not None:
         return 0
@@ -210,10 +217,20 @@ def _run(factories, args, executor, until) -> int:
     # before rclpy.init: the participant announces itself every 0.1 s, so a node
     # that joins the running graph (a restart, an intruder) is matched within
     # tenths of a second, not Fast DDS's 3 s (processes.discovery_profile)
-    discovery_profile()
+    try:
+        delivering = intra.mode() == "on"
+    except ValueError as err:
+        return _startup_failed(",".join(labels), err, config=True)
+    profile = discovery_profile(local_delivery=local_delivery and delivering)
+    unmatched = ignores_local_endpoints(profile)
+    if unmatched and not delivering and len(factories) > 1:
+        return _startup_failed(",".join(labels), ValueError(
+            f"{intra.INTRA_ENV}=off with the Fast DDS profile {profile}, which ignores "
+            "local endpoints: the nodes of this process would not hear each other"),
+            config=True)
     tracer = stamps.install()
     try:
-        local = intra.install()
+        local = intra.install(local_matched=not unmatched)
         wire.install()
     except ValueError as err:
         return _startup_failed(",".join(labels), err, config=True)
