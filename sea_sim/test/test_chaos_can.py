@@ -317,3 +317,23 @@ def test_a_baselines_cpu_is_read_per_process_a_group_once():
     end = {"t": 12.0, "processes": {"a": {"pid": 1, "cpu_s": 2.2, "threads": {}},
                                     "b": {"pid": 2, "cpu_s": 0.9, "threads": {}}}}
     assert cpu_cores(start, end) == {"a": 0.6, "b": 0.2, "total": 0.8}
+
+
+@pytest.mark.parametrize("layout, groups", [("robot", ["plant,reference,dob,controller"]),
+                                            ("separate", [])])
+def test_the_bringup_faults_run_bringup_in_their_baselines_layout(layout, groups):
+    """The bring-up faults are scored against the plant path's baseline: bringup runs
+    the same graph (its --group for the robot layout, which bringup accepts)."""
+    import types
+    from sea_sim.bench.chaos.context import ChaosRun
+    from sea_sim.bench.chaos.graph import bringup_cmd
+    from sea_sim.sim import bringup
+    run = ChaosRun(cfg=None, scenario=None, params_file=None, logs=None, domains=None,
+                   plant_layout=layout)
+    case = types.SimpleNamespace(run=run, path="plant", mode="mpc_dob",
+                                 res=types.SimpleNamespace(domain=7),
+                                 args=types.SimpleNamespace(result="r.npz"))
+    cmd = bringup_cmd(case)
+    assert [cmd[i + 1] for i, a in enumerate(cmd) if a == "--group"] == groups
+    names = ["plant", "reference", "dob", "controller"]
+    assert sorted(n for g in bringup.partition(groups, names) for n in g) == sorted(names)

@@ -8,7 +8,8 @@ the driver stands on a robot), but each node a fault signals (kill, stall, resta
 ``faults.signalled_nodes``) in a process of its own; ``separate``, a process per node.
 
 * plant: plant, reference, dob, controller nodes (+ recorder, always a process of
-  its own; or bringup for the bring-up faults); armed when the plant logs it; the
+  its own; or bringup for the bring-up faults, with ``--group`` for the robot
+  layout); armed when the plant logs it; the
   run ends when the plant finishes (a loaded machine runs it late: up to twice its
   length); the trajectory is the plant's own .npz (``result_path``).
 * can: the simulated SEA module (``python -m sea_sim.sim.can_module``) and the CAN
@@ -35,12 +36,13 @@ from pathlib import Path
 
 import numpy as np
 
+from sea_control.nodes.robot_layout import GROUPED
 from sea_sim.bench.chaos import bus_route, processes
 from sea_sim.bench.chaos.context import LAYOUTS
 from sea_sim.bench.chaos.faults import signalled_nodes
 from sea_sim.bench.chaos.monitor import Monitor
 
-__all__ = ["SECOND_NODES", "GROUPS", "node_processes", "split_out", "process_pids", "cpu_cores",
+__all__ = ["SECOND_NODES", "GROUPS", "node_processes", "split_out", "bringup_cmd", "process_pids", "cpu_cores",
            "node_log", "start_monitor",
            "start", "restart", "logged_arming", "wait_armed",
            "tap_shift", "TAP_LEAD_S", "TAP_WAIT_S", "end_of_run", "wait_end", "collect", "load_npz", "traj_from_states", "traj_from_driver_states",
@@ -119,11 +121,7 @@ def start(case) -> Path:
     if case.path == "can":
         return _start_can(case)
     if case.kind == "bringup":
-        cmd = [sys.executable, "-m", "sea_sim.sim.bringup", "--scenario", run.scenario_name,
-               "--mode", case.mode, "--clock", "realtime", "--duration",
-               str(run.duration + 30), "--domain-id", str(case.res.domain), "--result",
-               str(args.result), "--timeout", str(run.duration + 60)]
-        case.procs["bringup"] = processes.popen(cmd, env, logs / "bringup.log")
+        case.procs["bringup"] = processes.popen(bringup_cmd(case), env, logs / "bringup.log")
         return logs / "bringup.log"
     _start_nodes(case, lambda nodes: _group_cmd(case, nodes) if len(nodes) > 1
                  else _node_cmd(nodes[0], args))
@@ -135,6 +133,19 @@ def start(case) -> Path:
         from sea_sim.bench.chaos.combined import start_standby
         start_standby(case)
     return node_log(case, "plant")
+
+
+def bringup_cmd(case) -> list[str]:
+    """The bring-up faults' bringup, in the plant path's layout (the baseline's graph:
+    ``--group`` for the robot layout)."""
+    run = case.run
+    cmd = [sys.executable, "-m", "sea_sim.sim.bringup", "--scenario", run.scenario_name,
+           "--mode", case.mode, "--clock", "realtime", "--duration",
+           str(run.duration + 30), "--domain-id", str(case.res.domain), "--result",
+           str(case.args.result), "--timeout", str(run.duration + 60)]
+    if run.layout(case.path) == "robot":
+        cmd += ["--group", ",".join(GROUPS["plant"])]
+    return cmd
 
 
 def _start_nodes(case, command) -> None:
@@ -183,9 +194,9 @@ def _second_node(case) -> None:
 
 
 # each path's nodes that the robot layout puts in one process, in start order (the
-# state's source first: the controller's first state comes from it)
-GROUPS = {"plant": ("plant", "reference", "dob", "controller"),
-          "can": ("can_driver", "reference", "dob", "controller")}
+# state's source first: the controller's first state comes from it); on the plant
+# path the plant stands in the driver's place
+GROUPS = {"can": GROUPED, "plant": ("plant",) + GROUPED[1:]}
 
 
 def node_processes(fault, path: str, layout: str) -> list[tuple[str, ...]]:
