@@ -250,14 +250,28 @@ def test_a_fault_made_of_two_splits_out_both_nodes_it_signals():
     assert signalled_nodes(FAULTS["nan_state"]) == frozenset()
 
 
-def test_the_drivers_restart_runs_in_separate_processes_its_baseline_too():
-    """In the robot layout the driver's process is the actuator's only one: its kill
-    is every node's, so driver_restart has no robot-layout counterpart."""
-    from sea_sim.bench.chaos.faults import case_layout
-    assert case_layout(FAULTS["driver_restart"], "robot") == "separate"
-    assert case_layout(FAULTS["dob_kill"], "robot") == "robot"
-    assert case_layout(FAULTS["can_adapter_loss"], "robot") == "robot"   # no signal
-    assert case_layout(None, "separate") == "separate"
+def test_the_drivers_restart_splits_the_driver_out_and_starts_the_new_one_where_it_ran(
+        tmp_path, monkeypatch):
+    """driver_restart in the robot layout: the driver in a process of its own beside
+    the group (the rule of every signalled node), and its restart placed as the
+    killed one was (off the group's critical core under --rt)."""
+    import types
+    from sea_sim.bench.chaos import graph, processes
+    from sea_sim.bench.chaos.context import ChaosRun
+    fault = FAULTS["driver_restart"]
+    assert graph.node_processes(fault, "can", "robot") == [("reference", "dob", "controller"),
+                                                          ("can_driver",)]
+    started = []
+    monkeypatch.setattr(processes, "popen", lambda cmd, env, log, role=None,
+                        off_critical=False: started.append((role, off_critical)) or object())
+    monkeypatch.setattr(graph, "_driver_cmd", lambda case: ["driver"])
+    for layout, off in (("robot", True), ("separate", False)):
+        run = ChaosRun(cfg=None, scenario=None, params_file=None, logs=None, domains=None,
+                       can_layout=layout)
+        case = types.SimpleNamespace(run=run, path="can", fault=fault, logs=tmp_path,
+                                     env={}, procs={})
+        graph.restart(case, "can_driver")
+        assert started[-1] == ("can_driver", off), layout
 
 
 def test_a_group_takes_the_scheduling_of_its_highest_member():

@@ -20,7 +20,7 @@ from sea_control.params import config_dir, load_stack_config
 from sea_control.scenario import load_scenario_param
 from sea_sim.bench.chaos import isolated, processes
 from sea_sim.bench.chaos.context import LAYOUTS, ChaosRun
-from sea_sim.bench.chaos.faults import (FAULTS, MODES, PATHS, case_layout, default_faults,
+from sea_sim.bench.chaos.faults import (FAULTS, MODES, PATHS, default_faults,
                                         faults_on)
 from sea_sim.bench.chaos.report import (bench_error_entry, markdown_table, result_key,
                                         text_table, write_json)
@@ -163,9 +163,8 @@ def _bench(run: ChaosRun, modes, cases, args) -> int:
             baselines = {}
             for path, fault in cases:
                 # the yardstick is the case's graph without the fault: with a recorder
-                # for the faults whose graph has one, in the CAN layout of the fault's
-                case_run = dataclasses.replace(run, can_layout=case_layout(fault,
-                                                                           run.can_layout))
+                # for the faults whose graph has one, in the path's layout
+                case_run = dataclasses.replace(run)
                 graph_key = (path, fault.recorder, case_run.layout(path))
                 if graph_key not in baselines:
                     try:

@@ -12,8 +12,7 @@ from sea_control.topics import STATE
 
 __all__ = ["Fault", "FAULTS", "MODES", "PATHS", "KINDS", "ACTIONS", "STALL_S", "INJECT_RATE_HZ",
            "INJECT_S", "DISK_ROOM_BYTES", "RESET_AFTER_S", "CLOCK_STEP_S",
-           "DEFLECTION_OFFSET_NM", "SIGNALLED", "signalled_nodes", "faults_on", "default_faults",
-           "case_layout"]
+           "DEFLECTION_OFFSET_NM", "SIGNALLED", "signalled_nodes", "faults_on", "default_faults"]
 
 MODES = ("mpc_dob", "ff_pid_dob")
 PATHS = ("plant", "can")   # the plant node; the CAN driver node + the simulated module
@@ -237,12 +236,3 @@ def signalled_nodes(fault) -> frozenset:
         own |= signalled_nodes(FAULTS[part])
     return frozenset(own)
 
-
-def case_layout(fault, layout: str) -> str:
-    """The CAN path's layout for ``fault`` (its baseline's too) when the bench's is
-    ``layout``: ``separate`` for a fault that signals the driver (``driver_restart``),
-    which has no robot-layout counterpart (there the driver's process is the
-    actuator's only one: its kill is every node's), else ``layout``."""
-    if fault is not None and fault.action in SIGNALLED and fault.target == "can_driver":
-        return "separate"
-    return layout

@@ -15,8 +15,7 @@ the driver stands on a robot), but each node a fault signals (kill, stall, resta
 * can: the simulated SEA module (``python -m sea_sim.sim.can_module``) and the CAN
   driver node (``can_driver``, ``can.interface:=udp_multicast``) on a multicast
   group and port of the run's own, in place of the plant, with reference, dob and
-  controller; the driver's restart runs in ``separate`` (``faults.case_layout``).
-  Armed when the driver logs it; the run ends
+  controller. Armed when the driver logs it; the run ends
   ``duration`` after the arming (the driver and module live in real time: no
   catching up). The trajectory is the driver's published states, every one, as the
   bench's monitor node took them (``traj_from_driver_states``): the spring torque
@@ -315,20 +314,18 @@ def _group_cmd(case, nodes) -> list[str]:
 
 
 def restart(case, node: str) -> Path:
-    """Start ``node`` again (after its kill) as ``<node>2``; returns its log."""
-    if case.path == "can":
-        log = case.logs / f"{node}2.log"
-        case.procs[f"{node}2"] = processes.popen(_driver_cmd(case), case.env, log,
-                                                 role="can_driver")
-        return log
-    args = case.args
-    args2 = type(args)(**{**vars(args), "result": args.result.with_name("result2.npz")})
-    log = case.logs / f"{node}2.log"
+    """Start ``node`` again (after its kill) as ``<node>2``, where the killed one ran
+    (split out of the robot group: off the critical core); returns its log."""
     layout = case.run.layout(case.path)
-    # where the killed one ran: split out of the robot group, off the critical core
     off = split_out(layout, node_processes(case.fault, case.path, layout), (node,))
-    case.procs[f"{node}2"] = processes.popen(_node_cmd(node, args2), case.env, log, role=node,
-                                             off_critical=off)
+    log = case.logs / f"{node}2.log"
+    if case.path == "can":
+        cmd = _driver_cmd(case)
+    else:
+        args = case.args
+        cmd = _node_cmd(node, type(args)(**{**vars(args),
+                                            "result": args.result.with_name("result2.npz")}))
+    case.procs[f"{node}2"] = processes.popen(cmd, case.env, log, role=node, off_critical=off)
     return log
 
 
