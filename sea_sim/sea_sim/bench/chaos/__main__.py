@@ -163,7 +163,8 @@ def _bench(run: ChaosRun, modes, cases, args) -> int:
             baselines = {}
             for path, fault in cases:
                 # the yardstick is the case's graph without the fault: with a recorder
-                # for the faults whose graph has one, in the path's layout
+                # for the faults whose graph has one, in the path's layout (a copy of
+                # the run: the baseline's figures go on it for this case)
                 case_run = dataclasses.replace(run)
                 graph_key = (path, fault.recorder, case_run.layout(path))
                 if graph_key not in baselines:

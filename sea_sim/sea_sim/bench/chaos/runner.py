@@ -90,7 +90,7 @@ def _new_case(run: ChaosRun, fault: Fault | None, mode: str, path: str,
     recorded = bool(fault.recorder) if fault else recorded
     name = fault.name if fault else "baseline_recorded" if recorded else "baseline"
     if fault is None and run.layout(path) == "separate":
-        name += "_separate"   # beside the robot layout's baseline (driver_restart's)
+        name += "_separate"   # its logs apart from a robot-layout baseline's
     domain = run.domains()
     marker = f"chaos-{uuid.uuid4().hex[:12]}"
     tmp = Path(tempfile.mkdtemp(prefix=f"sea_chaos_{name}_{mode}_"))
