@@ -302,14 +302,17 @@ def test_the_loops_own_rules_tell_a_short_loss_of_timing_and_a_watchdog_trip():
     fresh = np.ones(5000, bool)
     fresh[1000:1020:2] = False    # 10 late in 20: no 5 in a row
     fresh[1020:1030] = False      # ... then 10 more: 20 of 50 late, on time 0.6
-    assert loop_error(fresh, 0.65, 50, 1000)
-    assert not loop_error(fresh, 0.65, 1000, 1000)   # 0.98 over a second
+    assert loop_error(fresh, 0.65, 0.05, 1.0, 1e-3)
+    assert not loop_error(fresh, 0.65, 1.0, 1.0, 1e-3)   # 0.98 over a second
     assert expected_timing_level(fresh, 0.65, 0.05) == 0
     fresh[1000:1030] = True
     fresh[3000:3005] = False      # 5 in a row: the 5 ms watchdog's zero torque
-    assert loop_error(fresh, 0.65, 50, 5) and not loop_error(fresh, 0.65, 50, 6)
+    assert loop_error(fresh, 0.65, 0.05, 5e-3, 1e-3)
+    assert not loop_error(fresh, 0.65, 0.05, 6e-3, 1e-3)
     fresh[3000:3005] = True
-    assert not loop_error(fresh, 0.65, 50, 5)
+    assert not loop_error(fresh, 0.65, 0.05, 5e-3, 1e-3)
+    fresh[:10] = False            # before the first command on time: not armed, no trip
+    assert not loop_error(fresh, 0.65, 0.05, 5e-3, 1e-3)
 
 
 def test_level_changes_and_first_level():

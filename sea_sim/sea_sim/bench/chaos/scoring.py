@@ -318,22 +318,25 @@ def expected_timing_level(fresh, min_fresh_share: float, degraded_late_share: fl
     return 0
 
 
-def loop_error(fresh, min_fresh_share: float, window: int, watchdog_periods: int) -> bool:
-    """Whether the periods of ``fresh`` (on time or not) met one of the actuator
-    loop's own ERROR rules: the on-time share of some ``window`` consecutive periods
-    below ``min_fresh_share`` (timing lost: ``sea_control.safety.OnTimeMonitor``, a
-    window of ``safety.timing_window_s``), or ``watchdog_periods`` in a row without a
-    command on time (the command watchdog's zero torque, ``safety.command_timeout_s``)."""
-    f = np.asarray(fresh, bool)
-    late = np.concatenate([[0], (~f).astype(np.int8), [0]])
-    edges = np.flatnonzero(np.diff(late))
-    if edges.size and np.max(edges[1::2] - edges[::2]) >= max(int(watchdog_periods), 1):
-        return True
-    window = max(int(window), 1)
-    if f.size < window:
-        return False
-    sums = np.cumsum(np.concatenate([[0.0], f.astype(float)]))
-    return bool(np.min(sums[window:] - sums[:-window]) < min_fresh_share * window)
+def loop_error(fresh, min_fresh_share: float, timing_window_s: float,
+               command_timeout_s: float, dt: float) -> bool:
+    """Whether the periods of ``fresh`` (on time or not, ``dt`` [s] apart) met one of
+    the actuator loop's own ERROR rules, replayed through the loop's own monitors:
+    timing lost (``sea_control.safety.OnTimeMonitor`` over ``timing_window_s``
+    against ``min_fresh_share``) or a command watchdog trip
+    (``sea_control.safety.CommandWatchdog``, ``command_timeout_s``; from the first
+    command on time, as an armed loop counts it)."""
+    from sea_control.safety import CommandWatchdog, OnTimeMonitor
+    timing = OnTimeMonitor(round(timing_window_s / dt), min_fresh_share)
+    watchdog = CommandWatchdog(command_timeout_s, dt)
+    for k, on_time in enumerate(np.asarray(fresh, bool).tolist()):
+        if on_time:
+            watchdog.feed(k * dt, k)
+        else:
+            watchdog.expired(k * dt, k)
+        if timing.update(on_time) or watchdog.trips:
+            return True
+    return False
 
 
 def second_plant_reasons(seen: dict | None, t_end: float = math.inf) -> list[str]:
@@ -622,8 +625,7 @@ def score_case(fault: Fault, res, baseline_max: float, run) -> dict:
         expected = expected_timing_level(traj["fresh"], safety.min_fresh_share,
                                          safety.degraded_late_share)
         loop_lost = loop_error(traj["fresh"], safety.min_fresh_share,
-                               round(safety.timing_window_s / dt),
-                               round(safety.command_timeout_s / dt))
+                               safety.timing_window_s, safety.command_timeout_s, dt)
     t_ref = None
     if res.t_ref is not None:
         t_ref = res.t_ref if timed else k_fault * dt
