@@ -171,12 +171,11 @@ def group_command(group, args) -> list[str]:
     if len(group) == 1:
         return node_command(group[0]) + ros_args(node_parameters(group[0], args),
                                                  args.params_file)
-    cmd = [sys.executable, "-m", "sea_control.nodes.group"]
-    for name in group:
-        cmd += ["--node", f"{name}={NODES[name][2]}"]
-    params = {name: node_parameters(name, args) for name in group}
-    return cmd + ["--params", json.dumps(params), "--ros-args", "--params-file",
-                  str(args.params_file)]
+    from sea_control.nodes.robot_layout import group_arguments
+    own = group_arguments({name: node_parameters(name, args) for name in group},
+                          {name: NODES[name][2] for name in group})
+    return [sys.executable, "-m", "sea_control.nodes.group", *own, "--ros-args",
+            "--params-file", str(args.params_file)]
 
 
 def node_command(name: str) -> list[str]:
