@@ -226,7 +226,7 @@ def test_the_robot_layout_groups_the_four_nodes_but_the_ones_a_fault_signals(pat
     for fault in faults_on(path):
         procs = node_processes(fault, path, "robot")
         assert sorted(n for p in procs for n in p) == sorted(nodes), fault.name
-        if fault.action in SIGNALLED and fault.target in nodes:
+        if fault.action in SIGNALLED and fault.target in nodes and not fault.whole_process:
             assert procs[1] == (fault.target,) and len(procs) == 2, fault.name
         elif not fault.parts:
             assert procs == [nodes], fault.name
@@ -250,28 +250,59 @@ def test_a_fault_made_of_two_splits_out_both_nodes_it_signals():
     assert signalled_nodes(FAULTS["nan_state"]) == frozenset()
 
 
-def test_the_drivers_restart_splits_the_driver_out_and_starts_the_new_one_where_it_ran(
-        tmp_path, monkeypatch):
-    """driver_restart in the robot layout: the driver in a process of its own beside
-    the group (the rule of every signalled node), and its restart placed as the
-    killed one was (off the group's critical core under --rt)."""
+def test_a_restart_starts_the_killed_process_again_as_it_ran(tmp_path, monkeypatch):
+    """graph.restart: driver_restart (whole_process) kills the process that runs the
+    driver, in the robot layout the group, and starts the group again on the
+    critical core; in separate processes the driver alone. plant_restart splits the
+    plant out, and its new plant starts off the group's core under --rt, as the
+    killed one ran. The killed group's followers are lost with it (the scoring's
+    ``followers_lost``), a split node's are not."""
     import types
-    from sea_sim.bench.chaos import graph, processes
-    from sea_sim.bench.chaos.context import ChaosRun
-    fault = FAULTS["driver_restart"]
-    assert graph.node_processes(fault, "can", "robot") == [("reference", "dob", "controller"),
-                                                          ("can_driver",)]
+    from sea_sim.bench.chaos import graph, processes, runner
+    from sea_sim.bench.chaos.context import ChaosRun, Measurements
+    driver, plant = FAULTS["driver_restart"], FAULTS["plant_restart"]
+    assert graph.node_processes(driver, "can", "robot") == [graph.GROUPS["can"]]
+    assert graph.node_processes(driver, "can", "separate") == [
+        (n,) for n in graph.GROUPS["can"]]
+    assert graph.node_processes(plant, "plant", "robot")[1] == ("plant",)
     started = []
     monkeypatch.setattr(processes, "popen", lambda cmd, env, log, role=None,
-                        off_critical=False: started.append((role, off_critical)) or object())
+                        off_critical=False: started.append((cmd, role, off_critical, log.name))
+                        or types.SimpleNamespace(pid=0, wait=lambda timeout: 0))
     monkeypatch.setattr(graph, "_driver_cmd", lambda case: ["driver"])
-    for layout, off in (("robot", True), ("separate", False)):
+    monkeypatch.setattr(graph, "_group_cmd", lambda case, nodes, args=None: ["group", *nodes])
+    monkeypatch.setattr(graph, "_node_cmd", lambda node, args: [node, args.result.name])
+    args = types.SimpleNamespace(result=tmp_path / "result.npz")
+    cases = [("can", driver, "robot",
+              (["group", *graph.GROUPS["can"]], "can_driver", False,
+               "can_driver2+reference2+dob2+controller2.log")),
+             ("can", driver, "separate", (["driver"], "can_driver", False, "can_driver2.log")),
+             ("plant", plant, "robot", (["plant", "result2.npz"], "plant", True, "plant2.log")),
+             ("plant", plant, "separate",
+              (["plant", "result2.npz"], "plant", False, "plant2.log"))]
+    for path, fault, layout, want in cases:
         run = ChaosRun(cfg=None, scenario=None, params_file=None, logs=None, domains=None,
-                       can_layout=layout)
-        case = types.SimpleNamespace(run=run, path="can", fault=fault, logs=tmp_path,
-                                     env={}, procs={})
-        graph.restart(case, "can_driver")
-        assert started[-1] == ("can_driver", off), layout
+                       can_layout=layout, plant_layout=layout)
+        case = types.SimpleNamespace(run=run, path=path, fault=fault, logs=tmp_path, env={},
+                                     args=args, procs={})
+        graph.restart(case, fault.target)
+        assert started[-1] == want, (path, layout)
+        assert case.procs[f"{fault.target}2"] is not None
+    # who is lost with the killed process
+    monkeypatch.setattr(graph, "restart", lambda case, node: tmp_path / "new.log")
+    monkeypatch.setattr(graph, "wait_armed", lambda *a: None)
+    monkeypatch.setattr(runner, "_recovery", lambda *a: None)
+    for grouped in (True, False):
+        group = types.SimpleNamespace(pid=0, wait=lambda timeout: 0)
+        procs = {n: group if grouped else types.SimpleNamespace(pid=0, wait=lambda timeout: 0)
+                 for n in graph.GROUPS["can"]}
+        procs["can_driver2"] = None
+        case = types.SimpleNamespace(res=Measurements(name="driver_restart", mode="mpc_dob"),
+                                     monitor=types.SimpleNamespace(last_state=None),
+                                     procs=procs, signal=lambda node, sig: 0.0,
+                                     run=types.SimpleNamespace(arm_timeout=1.0))
+        runner._restart(case, "can_driver")
+        assert case.res.followers_lost is grouped
 
 
 def test_a_group_takes_the_scheduling_of_its_highest_member():

@@ -234,6 +234,21 @@ def test_restart_needs_recovery_within_bound():
     assert not score(fault, trajectory(), 0.2, recovered_s=None, **kw)["passed"]
 
 
+def test_a_restart_that_took_the_followers_needs_no_level_and_allows_no_error():
+    """driver_restart of a group (followers_lost): nothing of the stack lived on to
+    report the loss, so no WARN/ERROR is required; an ERROR after it fails the run.
+    The driver restarted alone still needs its followers' WARN or ERROR."""
+    fault = FAULTS["driver_restart"]
+    kw = dict(dt=DT, k_fault=0, t_fault=10.0, recovered_s=0.05)
+    assert not score(fault, trajectory(), 0.2, diags=[], **kw)["passed"]
+    assert score(fault, trajectory(), 0.2, diags=[], followers_lost=True, **kw)["passed"]
+    r = score(fault, trajectory(), 0.2, diags=[diag(ERROR, 11.5, "/controller")],
+              followers_lost=True, **kw)
+    assert not r["passed"] and "ERROR reported by /controller" in r["detail"]
+    assert score(fault, trajectory(), 0.2, diags=[diag(ERROR, 10.5, "/controller")],
+                 **kw)["passed"]
+
+
 def test_orphans_rejected_commands_and_missing_trajectory_fail():
     fault = FAULTS["recorder_kill"]
     assert score(fault, trajectory(), 0.2, dt=DT, k_fault=K_FAULT)["passed"]

@@ -141,7 +141,9 @@ class DobNode(ParametersOffLoop, Node):
             now = time.monotonic()
             if now - self._restart_said >= 1.0:   # at most once a second
                 self._restart_said = now
-                self._later.warn(f"{est.missed} samples missed: observer restarted")
+                why = f"{est.missed} samples missed" if est.missed else \
+                    "the run's first state on a loaded spring"
+                self._later.warn(f"{why}: observer restarted")
         # a new message per publish: one handed to a subscriber of this process
         # (nodes/intra.py) must not change after publish
         # (the state's header: its stamp and frame). While warming up after a restart

@@ -78,6 +78,8 @@ class Measurements:
     t_ref: float | None = None
     tap_shift_s: float = 0.0
     recovered_s: float | None = None
+    # a restart's killed process held other nodes of the stack (Fault.whole_process)
+    followers_lost: bool = False
     alive: bool = True
     orphans: int = 0
     rejected: int = 0

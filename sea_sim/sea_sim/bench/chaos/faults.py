@@ -61,6 +61,10 @@ class Fault:
     ``timing_held``: from the injection on, the run's timing must not deserve ERROR
     (scoring.worst_on_time_share: no 1 s window of the plant's on-time commands below
     ``safety.min_fresh_share``, cpu_contention's rule for ERROR).
+    ``whole_process``: the target is signalled in the process the layout runs it in
+    (the robot layout: its group, all of it), not split out of it; where that process
+    holds other nodes of the stack, ``levels`` is not required (nothing lives on to
+    report) and no ERROR may follow.
     ``parts``: a fault made of others at once; each part's level rule (``levels``,
     ``level_from``, ``level_says``) must hold as well. ``opt_in``: not in the default
     fault list, run only when named (it acts on the host beyond the run's processes).
@@ -95,6 +99,7 @@ class Fault:
     level_says: tuple = ()
     timing_held: bool = False
     paths: frozenset = PLANT
+    whole_process: bool = False
     parts: tuple = ()
     opt_in: bool = False
 
@@ -130,9 +135,13 @@ FAULTS = {f.name: f for f in [
           "once they have discovered it (within 1 s); the lost state is reported (WARN or ERROR)",
           "restart", "plant"),
     Fault("driver_restart", "restart", frozenset({WARN, ERROR}),
-          "SIGKILL the CAN driver, start a new one (new run_id; the module keeps its state): "
-          "controller and DOB follow it once they have discovered it (within 1 s); the lost "
-          "state is reported (WARN or ERROR)", "restart", "can_driver", paths=CAN),
+          "SIGKILL the process that runs the CAN driver and start it again (new run_id; the "
+          "module keeps its state): in the robot layout that process is the group, driver, "
+          "reference, DOB and controller, as a robot's crash takes them all; its new run "
+          "arms and tracks, and no ERROR after (nothing of the stack lives on to report the "
+          "loss). In separate processes the driver alone: controller and DOB follow it "
+          "once they have discovered it (within 1 s), the lost state reported (WARN or "
+          "ERROR)", "restart", "can_driver", paths=CAN, whole_process=True),
     Fault("duplicate_controller", "track", frozenset({ERROR}),
           "a second controller (-r __node:=controller2): the plant keeps following the "
           "one it armed with, whose states name it, and the second stands by (no law "
@@ -228,8 +237,9 @@ SIGNALLED = ("kill", "stall", "restart")
 def signalled_nodes(fault) -> frozenset:
     """The nodes whose processes ``fault`` signals (kills, stops, restarts): its
     target for a SIGNALLED action, and each part's for a fault made of others
-    (``dob_stall_during_controller_restart``: the DOB and the controller)."""
-    if fault is None:
+    (``dob_stall_during_controller_restart``: the DOB and the controller); none for
+    a ``whole_process`` fault, which signals its target where it runs."""
+    if fault is None or fault.whole_process:
         return frozenset()
     own = {fault.target} if fault.action in SIGNALLED or fault.parts else set()
     for part in fault.parts:

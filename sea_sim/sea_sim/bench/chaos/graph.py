@@ -5,7 +5,9 @@ Each path's nodes (``GROUPS``) are laid out as ``ChaosRun.layout`` says
 (``node_processes``): ``robot`` (the default), in one process as a robot runs them
 (``python -m sea_control.nodes.group``; on the plant path the plant stands where
 the driver stands on a robot), but each node a fault signals (kill, stall, restart:
-``faults.signalled_nodes``) in a process of its own; ``separate``, a process per node.
+``faults.signalled_nodes``) in a process of its own, unless the fault acts on its
+target's process as it runs (``Fault.whole_process``: ``driver_restart`` kills and
+restarts the group); ``separate``, a process per node.
 
 * plant: plant, reference, dob, controller nodes (+ recorder, always a process of
   its own; or bringup for the bring-up faults, with ``--group`` for the robot
@@ -300,12 +302,14 @@ def _driver_cmd(case) -> list[str]:
     return cmd + ros_args(_driver_params(case), case.run.params_file, _can_yaml(case))
 
 
-def _group_cmd(case, nodes) -> list[str]:
+def _group_cmd(case, nodes, args=None) -> list[str]:
     """``nodes`` in one process as the robot layout runs them (``sea_control.nodes.group``,
-    each node its own parameters; the files shared, on the CAN path can.yaml too)."""
+    each node its own parameters, from ``args``, default the case's; the files
+    shared, on the CAN path can.yaml too)."""
     from sea_control.nodes.robot_layout import MODULES, group_arguments
     from sea_sim.sim.bringup import NODES
-    own = {n: _driver_params(case) if n == "can_driver" else node_parameters_of(n, case.args)
+    args = args or case.args
+    own = {n: _driver_params(case) if n == "can_driver" else node_parameters_of(n, args)
            for n in nodes}
     files = [case.run.params_file] + ([_can_yaml(case)] if case.path == "can" else [])
     return [sys.executable, "-m", "sea_control.nodes.group",
@@ -314,18 +318,26 @@ def _group_cmd(case, nodes) -> list[str]:
 
 
 def restart(case, node: str) -> Path:
-    """Start ``node`` again (after its kill) as ``<node>2``, where the killed one ran
-    (split out of the robot group: off the critical core); returns its log."""
+    """Start the process of ``node`` again (after its kill), where the killed one ran
+    (split out of the robot group: off the critical core), as ``<node>2`` in
+    ``case.procs``: ``node`` alone, or its whole group (``Fault.whole_process``);
+    returns its log."""
     layout = case.run.layout(case.path)
-    off = split_out(layout, node_processes(case.fault, case.path, layout), (node,))
-    log = case.logs / f"{node}2.log"
-    if case.path == "can":
+    procs = node_processes(case.fault, case.path, layout)
+    nodes = next(p for p in procs if node in p)
+    args = case.args
+    if case.path == "plant":
+        args = type(args)(**{**vars(args), "result": args.result.with_name("result2.npz")})
+    if len(nodes) > 1:
+        cmd = _group_cmd(case, nodes, args)
+    elif case.path == "can":
         cmd = _driver_cmd(case)
     else:
-        args = case.args
-        cmd = _node_cmd(node, type(args)(**{**vars(args),
-                                            "result": args.result.with_name("result2.npz")}))
-    case.procs[f"{node}2"] = processes.popen(cmd, case.env, log, role=node, off_critical=off)
+        cmd = _node_cmd(node, args)
+    log = case.logs / f"{'+'.join(n + '2' for n in nodes)}.log"
+    case.procs[f"{node}2"] = processes.popen(cmd, case.env, log,
+                                             role=processes.group_role(nodes),
+                                             off_critical=split_out(layout, procs, nodes))
     return log
 
 

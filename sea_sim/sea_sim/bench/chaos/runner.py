@@ -374,9 +374,11 @@ def _check_states_recorded(case: FaultCase) -> None:
 
 
 def _restart(case: FaultCase, node: str) -> float:
-    """SIGKILL ``node`` (the plant, or the CAN driver), start a new one, measure how
-    soon controller and DOB follow its new run."""
+    """SIGKILL ``node``'s process (the plant's, or the CAN driver's), start it again,
+    measure how soon controller and DOB answer its new run (followers of another
+    process, or the new process's own)."""
     res, monitor = case.res, case.monitor
+    res.followers_lost = any(p is case.procs[node] for n, p in case.procs.items() if n != node)
     case.signal(node, signal.SIGKILL)
     case.procs[node].wait(timeout=5)
     last = monitor.last_state

@@ -383,8 +383,10 @@ class Observed:
     (latched; from the plant's summary); latch_within: the periods allowed from it to
     the latched zero; baseline_worst_share: the baseline's lowest on-time share of
     commands over 1 s windows (None: not known); starved_below: a baseline below
-    this (``safety.min_fresh_share``) judges no force rule; notes: reasons to fail
-    found elsewhere.
+    this (``safety.min_fresh_share``) judges no force rule; followers_lost: the
+    killed process held the other nodes too (``Fault.whole_process`` in a group:
+    nothing lived on to report, so ``levels`` is not required, and no ERROR may
+    follow); notes: reasons to fail found elsewhere.
     """
     dt: float
     k_fault: int = 0
@@ -408,6 +410,7 @@ class Observed:
     latch_within: int = 0
     baseline_worst_share: float | None = None
     starved_below: float = 0.0
+    followers_lost: bool = False
     notes: list = field(default_factory=list)
 
 
@@ -557,7 +560,7 @@ def score_fault(fault: Fault, traj: dict | None, baseline_max_nm: float, obs: Ob
         pub = pub[np.isfinite(pub) & (pub > 0)]   # unsent samples: 0 in the plant's .npz
         reasons += second_plant_reasons(obs.intruder, float(pub.max()) if pub.size
                                         else math.inf)
-    levels = fault.levels
+    levels = frozenset() if obs.followers_lost else fault.levels
     if levels is None:  # the level the timing deserves
         want = obs.expected_level or 0
         if want:
@@ -643,7 +646,8 @@ def score_case(fault: Fault, res, baseline_max: float, run) -> dict:
                    k_sensor_fault=(res.summary or {}).get("deflection_fault_sample"),
                    latch_within=round(safety.deflection_check_window_s / dt) + 1,
                    baseline_worst_share=run.baseline_worst_share,
-                   starved_below=safety.min_fresh_share, notes=list(res.notes))
+                   starved_below=safety.min_fresh_share, followers_lost=res.followers_lost,
+                   notes=list(res.notes))
     entry = score_fault(fault, traj, baseline_max, obs)
     extras = [f"domain {res.domain}", run.baseline_note]
     bound = entry.pop("zero_bound_ms", None)
