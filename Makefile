@@ -55,7 +55,7 @@ bench-can: setup
 bench-recording: setup
 	scripts/run.sh python -m sea_sim.bench.recording
 
-# Fault injection, real time, separate processes (docs/safety.md; not the opt-in clock_jump): results/chaos.json
+# Fault injection, real time, the robot layout (docs/safety.md; not the opt-in clock_jump): results/chaos.json
 chaos: setup
 	scripts/run.sh python -m sea_sim.bench.chaos --rt
 
