@@ -6,6 +6,7 @@ drive (sea_sim.sim.cia402_drive) serving that channel in a thread, and a test no
 playing the controller. Conditions are awaited with generous deadlines (no
 timing assertions).
 """
+import contextlib
 import itertools
 import os
 import random
@@ -239,12 +240,15 @@ def test_the_host_heartbeat_goes_on_between_runs_and_activate_restarts_the_drive
                         and g.ctrl.states[-1].valid)
 
 
-@pytest.mark.slow   # the driver process imports rclpy and the stack: seconds on 2 cores
-def test_sigint_of_the_driver_process_disables_the_drive(ros, cfg):
-    """Ctrl-C of the can_driver executable (the runner's stop flag, then the node's
-    close) leaves the drive, here in this process over udp_multicast, disabled."""
+@contextlib.contextmanager
+def _driver_process_driving(ros, cfg, name, consumer_ms):
+    """The can_driver executable (cia402 over udp_multicast) in a process of its own,
+    the simulated drive serving the bus in this process and a test controller at a
+    small torque; yields (the process, the drive) once the drive is enabled with
+    torque. The drive's heartbeat consumer is ``consumer_ms``; its SYNC supervision
+    5 s (a loaded host). On the way out the process is stopped if it still runs."""
     exe = installed_script("sea_control", "can_driver")
-    group, port = "239.74.163.3", 44800 + random.Random(os.getpid()).randrange(150)
+    group, port = "239.74.163.3", 44800 + random.Random(f"{os.getpid()}{name}").randrange(150)
     try:
         bus = can.Bus(interface="udp_multicast", channel=group, port=port, ignore_config=True)
     except (can.CanError, OSError) as err:
@@ -254,7 +258,7 @@ def test_sigint_of_the_driver_process_disables_the_drive(ros, cfg):
     stop = threading.Event()
     thread = threading.Thread(target=drive.run, args=(stop,), daemon=True)
     thread.start()
-    ns = f"/cia402_sigint_{os.getpid()}"
+    ns = f"/cia402_{name}_{os.getpid()}"
     proc = subprocess.Popen(
         [exe, "--ros-args", "--params-file", str(config_dir() / "sea.yaml"),
          "--params-file", str(config_dir() / "can.yaml"),
@@ -263,27 +267,60 @@ def test_sigint_of_the_driver_process_disables_the_drive(ros, cfg):
          "-p", f"can.channel:={group}", "-p", f"can.udp_port:={port}", "-r", f"__ns:={ns}",
          "-p", "safety.stop_watchdog_trips:=0", "-p", "safety.command_timeout_s:=0.5",
          "-p", "cia402.heartbeat_timeout_s:=5.0", "-p", "cia402.enable_timeout_s:=5.0",
-         "-p", "cia402.boot_timeout_s:=20.0", "-p", "cia402.drive_consumer_time_ms:=5000"],
+         "-p", "cia402.boot_timeout_s:=20.0", "-p", f"cia402.drive_consumer_time_ms:={consumer_ms}"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         env=dict(os.environ, ROS_DOMAIN_ID=str(ros)))
     ctrl = Controller(ns)
     ctrl.torque = 0.01
     try:
-        deadline = time.monotonic() + 60.0
-        while not (drive.state == OPERATION_ENABLED and drive.output_torque_nm != 0.0):
-            # (communicate() only on an ended process: on a live one it waits for ever)
-            assert proc.poll() is None, proc.communicate()
-            assert time.monotonic() < deadline, \
-                f"the drive not enabled with torque within 60 s: {drive.summary()}"
-            rclpy.spin_once(ctrl, timeout_sec=0.05)
+        try:
+            deadline = time.monotonic() + 60.0
+            while not (drive.state == OPERATION_ENABLED and drive.output_torque_nm != 0.0):
+                # (communicate() only on an ended process: on a live one it waits for ever)
+                assert proc.poll() is None, proc.communicate()
+                assert time.monotonic() < deadline, \
+                    f"the drive not enabled with torque within 60 s: {drive.summary()}"
+                rclpy.spin_once(ctrl, timeout_sec=0.05)
+        finally:
+            ctrl.destroy_node()
+        yield proc, drive
     finally:
-        ctrl.destroy_node()
-        proc.send_signal(signal.SIGINT)
-        out, err = proc.communicate(timeout=30)
-        time.sleep(0.2)                 # (the drive thread takes the last frames)
+        if proc.poll() is None:
+            proc.kill()
+        proc.communicate(timeout=30)
         stop.set()
         thread.join(5.0)
         bus.shutdown()
+
+
+@pytest.mark.slow   # the driver process imports rclpy and the stack: seconds on 2 cores
+def test_sigint_of_the_driver_process_disables_the_drive(ros, cfg):
+    """Ctrl-C of the can_driver executable (the runner's stop flag, then the node's
+    close) leaves the drive, here in this process over udp_multicast, disabled."""
+    with _driver_process_driving(ros, cfg, "sigint", consumer_ms=5000) as (proc, drive):
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=30)
+        time.sleep(0.2)                 # (the drive thread takes the last frames)
     assert proc.returncode == 0 and "Traceback" not in err, err[-2000:]
     assert _disabled(drive), drive.summary()
     assert drive.host_losses == 0
+
+
+@pytest.mark.slow
+def test_kill_9_of_the_driver_process_meets_the_drives_own_reaction(ros, cfg):
+    """SIGKILL of the can_driver executable runs none of the host's stop: the drive's
+    heartbeat consumer (0x1016:01, written at bring-up) misses the host for its time
+    and the drive takes 0x6007's reaction by itself (the EDS default, 1: FAULT), EMCY
+    0x8130, zero torque."""
+    consumer_ms = 1000
+    with _driver_process_driving(ros, cfg, "kill", consumer_ms=consumer_ms) as (proc, drive):
+        assert drive.host_losses == 0 and drive._consumer()[1] == consumer_ms * 1e-3
+        proc.kill()
+        proc.wait(timeout=10)
+        deadline = time.monotonic() + 10 * consumer_ms * 1e-3
+        while drive.host_losses == 0 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        reacted = drive.summary()
+    assert reacted["host_losses"] == 1, reacted
+    assert drive.state == FAULT and drive.error_code == 0x8130, drive.summary()
+    assert drive.output_torque_nm == 0.0
