@@ -22,7 +22,9 @@ from sea_control.nodes import controller_node  # noqa: E402
 from sea_control.nodes.controller_node import ControllerNode  # noqa: E402
 from sea_control.nominal_model import NominalPlant  # noqa: E402
 from sea_control.safety import Level, without_dob  # noqa: E402
-from sea_control.topics import COMMAND, DISTURBANCE, REFERENCE, STATE, control_qos  # noqa: E402
+from sea_control.topics import (COMMAND, DIAGNOSTICS, DISTURBANCE, REFERENCE,  # noqa: E402
+                                STATE, control_qos)
+from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from sea_msgs.msg import (ActuatorState, DisturbanceEstimate, ForceReference,  # noqa: E402
                           MotorTorqueCommand)
 from sea_sim.sim.inprocess import build_plant  # noqa: E402
@@ -62,6 +64,9 @@ class Harness:
         self.est_pub = self.io.create_publisher(DisturbanceEstimate, DISTURBANCE, q)
         self.commands = {}
         self.io.create_subscription(MotorTorqueCommand, COMMAND, self._on_command, q)
+        self.reports = []   # (stamp [s, the node's clock], level) of the controller's
+        self.io.create_subscription(DiagnosticArray, DIAGNOSTICS, self._on_diagnostics, 10)
+        self.created_s = self.ctl.get_clock().now().nanoseconds * 1e-9
         spin_until(ex, lambda: all(p.get_subscription_count() >= 1 for p in
                                    (self.state_pub, self.ref_pub, self.est_pub))
                    and self.ctl.count_subscribers(COMMAND) >= 1)
@@ -76,6 +81,26 @@ class Harness:
 
     def _on_command(self, msg):
         self.commands[(msg.run_id, msg.seq)] = msg
+
+    def _on_diagnostics(self, msg):
+        for status in msg.status:
+            if status.name == self.ctl.get_fully_qualified_name():
+                stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+                self.reports.append((stamp, status.level[0]))
+
+    def now_s(self) -> float:
+        """The controller's clock [s], as its reports are stamped."""
+        return self.ctl.get_clock().now().nanoseconds * 1e-9
+
+    def level_since(self, t0: float) -> int:
+        """The controller's diagnostics level: the worst of its level now and of the
+        reports it published from ``t0`` (``now_s``) on. A report closes the window the
+        level counts over, and a rise is reported within LEVEL_WATCH_PERIOD_S, so a
+        level read now alone depends on when the reports fell."""
+        for _ in range(5):   # the reports already out
+            self.ex.spin_once(timeout_sec=0.01)
+        return max([int(self.ctl._diag_level()[0]),
+                    *(level for stamp, level in self.reports if stamp >= t0)])
 
     def step(self, k, run_id=RUN_A, estimate=True, answered=None, reference=True, named=""):
         """Sample k: reference k and (if ``estimate``) estimate k-1, then state k
@@ -121,6 +146,7 @@ def test_stale_estimate_runs_mpc_dob_as_mpc_bumplessly_and_takes_it_back(
     # no estimate yet at k = 0: without the DOB until it has been fresh for take_back
     assert {c.mode for c in cmds[take_back + 1:]} == {"mpc_dob"} and cmds[0].mode == "mpc"
     # the DOB stalls at k = 200: its last estimate (sent with state 199) is for 198
+    t_stall = h.now_s()
     cmds += [h.step(k, estimate=False) for k in range(200, 260)]
     max_age = round(cfg.safety.estimate_max_age_s / cfg.sample_time_s)
     first_mpc = next(k for k in range(200, 260) if cmds[k].mode == "mpc")
@@ -130,7 +156,7 @@ def test_stale_estimate_runs_mpc_dob_as_mpc_bumplessly_and_takes_it_back(
     left = [abs(cmds[k].disturbance_compensation) for k in range(first_mpc, first_mpc + ramp)]
     assert left[0] < 0.05 * abs(cmds[first_mpc - 1].disturbance_compensation)
     assert cmds[first_mpc + ramp].disturbance_compensation == 0.0
-    assert h.ctl._diag_level()[0] == Level.WARN
+    assert h.level_since(t_stall) == Level.WARN
     # bumpless: dropping the compensation does not step the torque by it (the law
     # takes over from the torque last sent)
     d_hat = cmds[first_mpc - 1].disturbance_compensation
@@ -168,6 +194,7 @@ def test_a_stale_estimate_is_replaced_by_the_standby_observers_and_the_dob_kept(
     for k in range(200):   # the harness's DOB, as the node's: sample k's estimate
         own.step(h.plant_states[k][0], h.plant_states[k][1])
     stalled = []
+    t_stall = h.now_s()
     for k in range(200, 260):          # the DOB node stalls
         h.step(k, estimate=False)
         stalled.append((h.commands[(RUN_A, k)], own.step(*h.plant_states[k])))
@@ -178,7 +205,7 @@ def test_a_stale_estimate_is_replaced_by_the_standby_observers_and_the_dob_kept(
     for c, d_hat in stalled[first - 200:]:
         assert c.disturbance_compensation == pytest.approx(d_hat, rel=1e-9, abs=1e-12)
     assert h.ctl.stats.totals.get("standby_estimate") == 1 + 260 - first  # and state 0
-    assert h.ctl._diag_level()[0] == Level.WARN
+    assert h.level_since(t_stall) == Level.WARN
     cmds += [h.step(k) for k in range(260, 330)]
     before, after = max(h.force_error_nm[100:200]), max(h.force_error_nm[200:330])
     assert after <= before + 0.1, (before, after)
@@ -216,7 +243,7 @@ def test_a_second_state_publisher_is_refused_and_reported_at_error(ros, cfg, sce
     h = Harness(*ros, cfg, scenario("1"), mode="ff_pid_dob")
     for k in range(20):
         h.step(k)
-    assert h.ctl._diag_level()[0] != Level.ERROR
+    assert h.level_since(h.created_s) != Level.ERROR
     intruder = rclpy.create_node("second_plant")
     ros[1].append(intruder)
     h.ex.add_node(intruder)
@@ -358,6 +385,7 @@ def test_a_stale_reference_gives_zero_torque_not_the_last_one_held(ros, cfg, sce
         h.step(k)
     # the reference source dies after reference 49, which came after state 48: the
     # command for state 48 + limit is the first zero (the command watchdog's count)
+    t_stale = h.now_s()
     cmds = [h.step(k, reference=False) for k in range(50, 70)]
     limit = round(cfg.safety.reference_max_age_s / cfg.sample_time_s)
     torques = [c.motor_torque for c in cmds]
@@ -366,7 +394,7 @@ def test_a_stale_reference_gives_zero_torque_not_the_last_one_held(ros, cfg, sce
     assert all(t != 0.0 for t in torques[:first_zero])  # a late reference is used a while
     assert all(t == 0.0 for t in torques[first_zero:])
     assert cmds[-1].solver_status == MotorTorqueCommand.SOLVER_INVALID_INPUT
-    assert h.ctl._diag_level()[0] == Level.WARN
+    assert h.level_since(t_stale) == Level.WARN
 
 
 def test_lost_timing_runs_the_fallback_mode_at_error(ros, cfg, scenario):
@@ -375,6 +403,7 @@ def test_lost_timing_runs_the_fallback_mode_at_error(ros, cfg, scenario):
     for k in range(window):
         assert h.step(k).mode == "mpc_dob" or k <= 20
     # every state now says our command came a period late
+    t_late = h.now_s()
     modes = [h.step(k, answered=k - 2).mode for k in range(window, window + 60)]
     # the most late periods a window may hold and keep its share; modes[i] comes
     # with i + 1 of them
@@ -382,7 +411,7 @@ def test_lost_timing_runs_the_fallback_mode_at_error(ros, cfg, scenario):
     fallback = cfg.safety.timing_fallback_mode
     expected = without_dob("mpc_dob") if fallback == "without_dob" else fallback
     assert modes[late_allowed - 1] == "mpc_dob" and modes[late_allowed] == expected
-    assert h.ctl._diag_level()[0] == Level.ERROR
+    assert h.level_since(t_late) == Level.ERROR
 
 
 class PlantHarness:
