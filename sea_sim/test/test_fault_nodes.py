@@ -14,6 +14,7 @@ if not os.environ.get("SEA_ENV"):
     pytest.skip("ROS env not sourced (use scripts/run.sh or make test)", allow_module_level=True)
 
 import rclpy  # noqa: E402
+from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 
 from sea_control.dob import DisturbanceObserver  # noqa: E402
@@ -24,7 +25,6 @@ from sea_control.nominal_model import NominalPlant  # noqa: E402
 from sea_control.safety import Level, without_dob  # noqa: E402
 from sea_control.topics import (COMMAND, DIAGNOSTICS, DISTURBANCE, REFERENCE,  # noqa: E402
                                 STATE, control_qos)
-from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from sea_msgs.msg import (ActuatorState, DisturbanceEstimate, ForceReference,  # noqa: E402
                           MotorTorqueCommand)
 from sea_sim.sim.inprocess import build_plant  # noqa: E402
@@ -65,11 +65,13 @@ class Harness:
         self.commands = {}
         self.io.create_subscription(MotorTorqueCommand, COMMAND, self._on_command, q)
         self.reports = []   # (stamp [s, the node's clock], level) of the controller's
-        self.io.create_subscription(DiagnosticArray, DIAGNOSTICS, self._on_diagnostics, 10)
-        self.created_s = self.ctl.get_clock().now().nanoseconds * 1e-9
+        diagnostics = self.io.create_subscription(DiagnosticArray, DIAGNOSTICS,
+                                                  self._on_diagnostics, 10)
+        self.created_s = self.now_s()
         spin_until(ex, lambda: all(p.get_subscription_count() >= 1 for p in
                                    (self.state_pub, self.ref_pub, self.est_pub))
-                   and self.ctl.count_subscribers(COMMAND) >= 1)
+                   and self.ctl.count_subscribers(COMMAND) >= 1
+                   and diagnostics.get_publisher_count() >= 1)
         self.plant = build_plant(cfg, scenario)
         self.dob = DisturbanceObserver(NominalPlant.from_params(cfg.plant),
                                        cfg.dob.q1_cutoff_hz, cfg.sample_time_s)
@@ -96,11 +98,13 @@ class Harness:
         """The controller's diagnostics level: the worst of its level now and of the
         reports it published from ``t0`` (``now_s``) on. A report closes the window the
         level counts over, and a rise is reported within LEVEL_WATCH_PERIOD_S, so a
-        level read now alone depends on when the reports fell."""
-        for _ in range(5):   # the reports already out
+        level read now alone depends on when the reports fell. The level now is read
+        before spinning (a report the spin lets out closes its window), then the
+        reports already out are taken."""
+        now = int(self.ctl._diag_level()[0])
+        for _ in range(5):
             self.ex.spin_once(timeout_sec=0.01)
-        return max([int(self.ctl._diag_level()[0]),
-                    *(level for stamp, level in self.reports if stamp >= t0)])
+        return max([now, *(level for stamp, level in self.reports if stamp >= t0)])
 
     def step(self, k, run_id=RUN_A, estimate=True, answered=None, reference=True, named=""):
         """Sample k: reference k and (if ``estimate``) estimate k-1, then state k
