@@ -313,21 +313,31 @@ def test_expected_timing_level():
 
 
 def test_the_loops_own_rules_tell_a_short_loss_of_timing_and_a_watchdog_trip():
+    import dataclasses
+
+    from sea_control.params import load_stack_config
     from sea_sim.bench.chaos.scoring import loop_error
+    shipped = load_stack_config().safety
+
+    def lost(fresh, window_s, timeout_s):
+        return loop_error(fresh, dataclasses.replace(
+            shipped, min_fresh_share=0.65, timing_window_s=window_s,
+            command_timeout_s=timeout_s), 1e-3)
     fresh = np.ones(5000, bool)
     fresh[1000:1020:2] = False    # 10 late in 20: no 5 in a row
     fresh[1020:1030] = False      # ... then 10 more: 20 of 50 late, on time 0.6
-    assert loop_error(fresh, 0.65, 0.05, 1.0, 1e-3)
-    assert not loop_error(fresh, 0.65, 1.0, 1.0, 1e-3)   # 0.98 over a second
+    assert lost(fresh, 0.05, 1.0)
+    assert not lost(fresh, 1.0, 1.0)   # 0.98 over a second
     assert expected_timing_level(fresh, 0.65, 0.05) == 0
     fresh[1000:1030] = True
     fresh[3000:3005] = False      # 5 in a row: the 5 ms watchdog's zero torque
-    assert loop_error(fresh, 0.65, 0.05, 5e-3, 1e-3)
-    assert not loop_error(fresh, 0.65, 0.05, 6e-3, 1e-3)
+    assert lost(fresh, 0.05, 5e-3)
+    assert not lost(fresh, 0.05, 6e-3)
     fresh[3000:3005] = True
-    assert not loop_error(fresh, 0.65, 0.05, 5e-3, 1e-3)
+    assert not lost(fresh, 0.05, 5e-3)
     fresh[:10] = False            # before the first command on time: not armed, no trip
-    assert not loop_error(fresh, 0.65, 0.05, 5e-3, 1e-3)
+    assert not lost(fresh, 0.05, 5e-3)
+    assert not lost(np.zeros(100, bool), 0.05, 5e-3)   # never armed
 
 
 def test_level_changes_and_first_level():

@@ -318,23 +318,24 @@ def expected_timing_level(fresh, min_fresh_share: float, degraded_late_share: fl
     return 0
 
 
-def loop_error(fresh, min_fresh_share: float, timing_window_s: float,
-               command_timeout_s: float, dt: float) -> bool:
+def loop_error(fresh, safety, dt: float) -> bool:
     """Whether the periods of ``fresh`` (on time or not, ``dt`` [s] apart) met one of
-    the actuator loop's own ERROR rules, replayed through the loop's own monitors:
-    timing lost (``sea_control.safety.OnTimeMonitor`` over ``timing_window_s``
-    against ``min_fresh_share``) or a command watchdog trip
-    (``sea_control.safety.CommandWatchdog``, ``command_timeout_s``; from the first
-    command on time, as an armed loop counts it)."""
-    from sea_control.safety import CommandWatchdog, OnTimeMonitor
-    timing = OnTimeMonitor(round(timing_window_s / dt), min_fresh_share)
-    watchdog = CommandWatchdog(command_timeout_s, dt)
-    for k, on_time in enumerate(np.asarray(fresh, bool).tolist()):
+    the actuator loop's own ERROR rules: the periods replayed through the actuator's
+    own guard (``sea_control.actuator_guard.ActuatorGuard`` with the ``safety``
+    section), each on-time period's command offered before its period, the first one
+    arming the run as it arms a real one. True once the guard counts a timing loss
+    (``OnTimeMonitor``) or a command watchdog trip."""
+    from sea_control.actuator_guard import ActuatorGuard
+    guard = ActuatorGuard(safety, dt, run_id=1)
+    first = next((k for k, on_time in enumerate(fresh) if on_time), None)
+    if first is None:
+        return False
+    for sample, on_time in enumerate(np.asarray(fresh, bool)[first:].tolist()):
+        now = sample * dt
         if on_time:
-            watchdog.feed(k * dt, k)
-        else:
-            watchdog.expired(k * dt, k)
-        if timing.update(on_time) or watchdog.trips:
+            guard.command(now, sample, 0.0, run_id=1)
+        guard.period(now, sample)
+        if guard.counts["timing_losses"] or guard.counts["watchdog_trips"]:
             return True
     return False
 
@@ -627,8 +628,7 @@ def score_case(fault: Fault, res, baseline_max: float, run) -> dict:
     if fault.levels is None and traj is not None and "fresh" in traj:
         expected = expected_timing_level(traj["fresh"], safety.min_fresh_share,
                                          safety.degraded_late_share)
-        loop_lost = loop_error(traj["fresh"], safety.min_fresh_share,
-                               safety.timing_window_s, safety.command_timeout_s, dt)
+        loop_lost = loop_error(traj["fresh"], safety, dt)
     t_ref = None
     if res.t_ref is not None:
         t_ref = res.t_ref if timed else k_fault * dt
